@@ -1,0 +1,388 @@
+"""Every message of the semnav wire contract, as pydantic models.
+
+This module *is* the contract (see ``docs/wire.md`` for the prose version). Units are SI,
+poses and points are in the world frame (x forward along the scene, y left, z up, metres;
+theta in radians, counter-clockwise from +x) unless a field says otherwise. Camera frames
+follow the OpenCV pinhole convention (x right, y down, z forward).
+
+Each model validates once, when built or decoded: strict types (no bool for int, no
+string for float), no NaN/inf in scalar floats, exact array dtypes and shapes, and no
+unknown fields. Header fields have defaults so that a service can build a message and
+let its publisher stamp ``seq``, ``wall_time`` and ``source``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, ClassVar, Literal, Self
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from schemas.arrays import ArraySpec
+
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Stationarity = Literal[0, 1]
+"""1 = likely-static (walls, flat-base drawers), 0 = likely-dynamic (wheeled drawers...)."""
+
+Image3u8 = Annotated[np.ndarray, ArraySpec("|u1", 3, (None, None, 3))]
+Imagef32 = Annotated[np.ndarray, ArraySpec("<f4", 2, min_value=0.0)]
+Imagei32 = Annotated[np.ndarray, ArraySpec("<i4", 2, min_value=-1)]
+Transform = Annotated[np.ndarray, ArraySpec("<f8", 2, (4, 4))]
+Points3f32 = Annotated[np.ndarray, ArraySpec("<f4", 2, (None, 3))]
+Volumef32 = Annotated[np.ndarray, ArraySpec("<f4", 3)]
+Gridf32 = Annotated[np.ndarray, ArraySpec("<f4", 2)]
+Gridi32 = Annotated[np.ndarray, ArraySpec("<i4", 2, min_value=-1)]
+States = Annotated[np.ndarray, ArraySpec("<f8", 2, (None, 3))]
+Vectorf64 = Annotated[np.ndarray, ArraySpec("<f8", 1)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(
+        strict=True,
+        extra="forbid",
+        allow_inf_nan=False,
+        arbitrary_types_allowed=True,
+        populate_by_name=True,
+        frozen=False,
+    )
+
+
+class Pose(_Model):
+    """Planar pose of the robot base in the world frame."""
+
+    x: float = Field(description="m")
+    y: float = Field(description="m")
+    theta: float = Field(description="rad, counter-clockwise from +x")
+
+
+class Message(_Model):
+    """Common header of every message."""
+
+    SCHEMA: ClassVar[str] = ""
+
+    schema_: str = Field(alias="schema", description='"<Name>/<version>", e.g. "CbfGrid/1"')
+    seq: int = Field(0, ge=0, description="per-publisher counter, starts at 0")
+    stamp: float = Field(0.0, description="simulation time, s")
+    frame_seq: int = Field(-1, ge=-1, description="seq of the sensor frame this derives from")
+    wall_time: float = Field(0.0, ge=0.0, description="Unix time at publication, s")
+    source: str = Field("", max_length=64, description="publishing service")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_schema(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "schema" not in data and "schema_" not in data:
+            data = {**data, "schema": cls.SCHEMA}
+        return data
+
+    @model_validator(mode="after")
+    def _check_schema(self) -> Self:
+        if self.schema_ != self.SCHEMA:
+            raise ValueError(f"schema: {self.schema_!r}, expected {self.SCHEMA!r}")
+        return self
+
+
+# --- simulator -------------------------------------------------------------------------
+
+
+class CameraInfo(_Model):
+    """Pinhole intrinsics (pixels) and the camera's mount on the robot base."""
+
+    width: int = Field(gt=0, le=4096, description="image width, px")
+    height: int = Field(gt=0, le=4096, description="image height, px")
+    fx: float = Field(gt=0.0, description="focal length x, px")
+    fy: float = Field(gt=0.0, description="focal length y, px")
+    cx: float = Field(description="principal point x, px")
+    cy: float = Field(description="principal point y, px")
+    T_base_camera: Transform = Field(description="float64 (4,4): camera pose in the base frame")
+
+
+class InstanceInfo(_Model):
+    """One object instance visible in a frame's instance mask."""
+
+    instance_id: int = Field(ge=0)
+    class_name: str = Field(min_length=1, max_length=64)
+
+
+class Frame(Message):
+    """One RGB-D frame with ground-truth instance masks and odometry."""
+
+    SCHEMA: ClassVar[str] = "Frame/1"
+
+    rgb: Image3u8 = Field(description="uint8 (H,W,3)")
+    depth: Imagef32 = Field(
+        description="float32 (H,W), metres along the optical axis, 0 = no return"
+    )
+    instance: Imagei32 = Field(description="int32 (H,W), instance id, -1 where no object")
+    instances: list[InstanceInfo] = Field(description="the instances of this frame's mask")
+    camera: CameraInfo
+    odometry: Pose = Field(description="noisy dead-reckoning pose of the base")
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Self:
+        hw = (self.camera.height, self.camera.width)
+        for name in ("rgb", "depth", "instance"):
+            if getattr(self, name).shape[:2] != hw:
+                raise ValueError(f"{name}: shape {getattr(self, name).shape[:2]}, camera says {hw}")
+        return self
+
+
+class TruthObject(_Model):
+    """Ground truth of one scene object (an oriented box)."""
+
+    instance_id: int = Field(ge=0)
+    name: str = Field(min_length=1, max_length=64)
+    class_name: str = Field(min_length=1, max_length=64)
+    position: Vec3 = Field(description="box centre [x,y,z], m")
+    heading: float = Field(description="yaw, rad")
+    size: Vec3 = Field(description="[sx,sy,sz], m, in the box's own frame")
+
+
+class GroundTruth(Message):
+    """The simulator's truth, for evaluation only (no service may steer on it)."""
+
+    SCHEMA: ClassVar[str] = "GroundTruth/1"
+
+    robot: Pose
+    objects: list[TruthObject]
+    collisions: int = Field(ge=0, description="collisions so far (rising edges of contact)")
+    in_collision: bool
+    clearance: float = Field(description="robot surface to nearest object surface, m")
+
+
+class SimEvent(Message):
+    """Something that happened in the simulation."""
+
+    SCHEMA: ClassVar[str] = "SimEvent/1"
+
+    kind: Literal["object_move_started", "object_moved", "collision", "scenario_end"]
+    object_name: str | None = Field(None, description="object concerned, if any")
+    position: Vec3 | None = Field(None, description="object or robot position, m")
+    reason: str = Field("", max_length=256, description='e.g. "goal_reached", "timeout"')
+
+
+# --- perception ------------------------------------------------------------------------
+
+
+class PoseEstimate(Message):
+    """The localised pose of the robot base (world frame)."""
+
+    SCHEMA: ClassVar[str] = "PoseEstimate/1"
+
+    x: float = Field(description="m")
+    y: float = Field(description="m")
+    theta: float = Field(description="rad")
+    localisation: Literal["registered", "odometry"] = Field(
+        "odometry", description="registered against static structure, or odometry fallback"
+    )
+
+
+class ObservationCamera(CameraInfo):
+    """Camera of an observation, with its pose in the world as estimated."""
+
+    T_world_camera: Transform = Field(description="float64 (4,4): camera pose in the world")
+
+
+class Segment(_Model):
+    """One object instance segmented from a frame."""
+
+    instance_id: int = Field(ge=0)
+    class_name: str = Field(min_length=1, max_length=64)
+    stationarity: Stationarity
+    points: Points3f32 = Field(description="float32 (N,3), world frame, m")
+    centroid: Vec3 = Field(description="[x,y,z], world frame, m")
+
+
+class Observations(Message):
+    """Semantic point-cloud observations of one frame."""
+
+    SCHEMA: ClassVar[str] = "Observations/1"
+
+    pose: Pose
+    camera: ObservationCamera
+    depth: Imagef32 = Field(description="float32 (H,W), m, 0 = no return or ignored")
+    instance: Imagei32 = Field(description="int32 (H,W), segment instance id, -1 = none")
+    segments: list[Segment]
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Self:
+        hw = (self.camera.height, self.camera.width)
+        for name in ("depth", "instance"):
+            if getattr(self, name).shape != hw:
+                raise ValueError(f"{name}: shape {getattr(self, name).shape}, camera says {hw}")
+        return self
+
+
+# --- mapper ----------------------------------------------------------------------------
+
+
+class GaussBetaState(_Model):
+    """POCD's Gaussian-Beta state over geometric change l and consistency v."""
+
+    mu: float = Field(description="mean of l, m")
+    sigma: float = Field(ge=0.0, description="std of l, m")
+    alpha: float = Field(gt=0.0)
+    beta: float = Field(gt=0.0)
+
+
+class Tsdf(_Model):
+    """A world-frame TSDF voxel grid."""
+
+    origin: Vec3 = Field(description="centre of voxel [0,0,0], world frame, m")
+    voxel_size: float = Field(gt=0.0, description="m")
+    distance: Volumef32 = Field(description="float32 (nx,ny,nz) [ix,iy,iz], m, positive outside")
+    weight: Volumef32 = Field(description="float32 (nx,ny,nz), 0 = unobserved")
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Self:
+        if self.distance.shape != self.weight.shape:
+            raise ValueError(
+                f"weight: shape {self.weight.shape} differs from distance {self.distance.shape}"
+            )
+        return self
+
+
+class MappedObject(_Model):
+    """One object of the library."""
+
+    id: int = Field(ge=0, description="stable while the object lives")
+    class_name: str = Field(min_length=1, max_length=64)
+    stationarity: Stationarity
+    position: Vec3 = Field(description="[x,y,z], world frame, m")
+    heading: float = Field(description="yaw, rad")
+    consistency: float = Field(ge=0.0, le=1.0, description="E[v]")
+    state: GaussBetaState
+    n_observations: int = Field(ge=0)
+    last_seen: float = Field(description="sim time of the last association, s")
+    tsdf: Tsdf
+
+
+class ObjectLibrary(Message):
+    """The object-level map."""
+
+    SCHEMA: ClassVar[str] = "ObjectLibrary/1"
+
+    objects: list[MappedObject]
+
+
+# --- cbf -------------------------------------------------------------------------------
+
+
+class CbfParams(_Model):
+    """Parameters of the object-aware CBF (MATH.md section 2)."""
+
+    theta_z: float = Field(description="top of the traversable height band, m")
+    theta_zero: float = Field(description="zero-level threshold, m")
+    cutoff: float = Field(description="theta_cutoff")
+    bias: float = Field(description="b, m")
+    lambda_c: float = Field(description="consistency factor")
+    lambda_s: float = Field(description="stationarity factor")
+
+
+class CbfGrid(Message):
+    """The CBF h over the floor."""
+
+    SCHEMA: ClassVar[str] = "CbfGrid/1"
+
+    origin: Vec2 = Field(description="centre of cell [0,0], world frame, m")
+    resolution: float = Field(gt=0.0, description="cell size, m")
+    h: Gridf32 = Field(description="float32 (ny,nx) [iy,ix]; h[iy,ix] at origin + (ix,iy)*res")
+    object_id: Gridi32 = Field(description="int32 (ny,nx), object attaining the min, -1 none")
+    mode: Literal["semantic", "geometric"]
+    params: CbfParams
+    library_seq: int = Field(ge=-1, description="seq of the ObjectLibrary it was built from")
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Self:
+        if self.h.shape != self.object_id.shape:
+            raise ValueError(
+                f"object_id: shape {self.object_id.shape} differs from h {self.h.shape}"
+            )
+        return self
+
+
+# --- controller ------------------------------------------------------------------------
+
+CommandStatus = Literal[
+    "ok", "slack", "fallback", "stale_input", "no_goal", "no_map", "goal_reached"
+]
+
+
+class Goal(Message):
+    """Navigation goal."""
+
+    SCHEMA: ClassVar[str] = "Goal/1"
+
+    x: float = Field(description="m")
+    y: float = Field(description="m")
+    theta: float | None = Field(None, description="optional final heading, rad")
+    tolerance: float = Field(0.2, gt=0.0, description="position tolerance, m")
+
+
+class VelocityCommand(Message):
+    """World-frame velocity command for the omnidirectional base."""
+
+    SCHEMA: ClassVar[str] = "VelocityCommand/1"
+
+    vx: float = Field(description="m/s, world frame")
+    vy: float = Field(description="m/s, world frame")
+    omega: float = Field(description="rad/s")
+    status: CommandStatus
+    solve_ms: float = Field(ge=0.0, description="QP build + solve time, ms")
+    h: float | None = Field(description="CBF at the current pose (None without a map)")
+    pose_seq: int = Field(ge=-1, description="seq of the PoseEstimate used")
+    grid_seq: int = Field(ge=-1, description="seq of the CbfGrid used, -1 none")
+
+
+class Plan(Message):
+    """The MPC's predicted trajectory."""
+
+    SCHEMA: ClassVar[str] = "Plan/1"
+
+    states: States = Field(description="float64 (T+1,3) [x,y,theta]")
+    inputs: States = Field(description="float64 (T,3) [vx,vy,omega]")
+    h: Vectorf64 = Field(description="float64 (T+1,), h along the plan")
+    dt: float = Field(gt=0.0, description="s")
+    gamma: float = Field(gt=0.0, le=1.0, description="gamma_bar")
+    controller: Literal["cbf", "state"]
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Self:
+        n = self.inputs.shape[0]
+        for name in ("states", "h"):
+            if getattr(self, name).shape[0] != n + 1:
+                raise ValueError(f"{name}: needs {n + 1} rows for {n} inputs")
+        return self
+
+
+# --- every service ---------------------------------------------------------------------
+
+
+class ServiceStatus(Message):
+    """1 Hz heartbeat of a service."""
+
+    SCHEMA: ClassVar[str] = "ServiceStatus/1"
+
+    service: str = Field(min_length=1, max_length=64)
+    state: Literal["starting", "running", "degraded", "stopping"]
+    rate_hz: float = Field(ge=0.0, description="main-loop output rate over the last second")
+    last_error: str | None = None
+    counters: dict[str, int] = Field(default_factory=dict)
+
+
+MESSAGES: tuple[type[Message], ...] = (
+    Frame,
+    GroundTruth,
+    SimEvent,
+    PoseEstimate,
+    Observations,
+    ObjectLibrary,
+    CbfGrid,
+    Goal,
+    VelocityCommand,
+    Plan,
+    ServiceStatus,
+)
+"""Every message model; tests walk this so a new one cannot be missed."""
+
+BY_SCHEMA: dict[str, type[Message]] = {m.SCHEMA: m for m in MESSAGES}
