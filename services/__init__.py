@@ -1,0 +1,1 @@
+"""semnav services: one folder per process, each a pure core plus a thin bus shell."""

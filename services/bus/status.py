@@ -1,0 +1,80 @@
+"""Counters, rate and error reporting of one service (pure; published by the bus)."""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from typing import Literal
+
+ServiceState = Literal["starting", "running", "degraded", "stopping"]
+
+
+class StatusReporter:
+    """Thread-safe counters plus an output rate over a sliding one-second window.
+
+    Counter names used by the bus: ``received``, ``published``, ``rejected``, ``errors``,
+    and per topic ``received.<suffix>``, ``rejected.<suffix>``. Services add their own.
+    A rejection or error is logged once per distinct reason, then only counted.
+    """
+
+    def __init__(self, service: str, logger: logging.Logger | None = None) -> None:
+        self.service = service
+        self.state: ServiceState = "starting"
+        self.last_error: str | None = None
+        self._counters: collections.Counter[str] = collections.Counter()
+        self._ticks: collections.deque[float] = collections.deque()
+        self._logged: set[str] = set()
+        self._lock = threading.Lock()
+        self._log = logger or logging.getLogger(f"semnav.{service}")
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._counters[name] += n
+
+    def tick(self, now: float | None = None) -> None:
+        """Record one main-loop output (for ``rate_hz``)."""
+        t = time.monotonic() if now is None else now
+        with self._lock:
+            self._ticks.append(t)
+            self._trim(t)
+
+    def reject(self, topic: str, reason: str) -> None:
+        """A message on ``topic`` failed to decode or validate: count, log once."""
+        self.count("rejected")
+        self.count(f"rejected.{topic}")
+        self._once(f"rejected {topic}: {reason}", logging.WARNING)
+
+    def error(self, where: str, exc: BaseException) -> None:
+        """An exception in the service's own work: count, remember, log once per type."""
+        self.count("errors")
+        text = f"{where}: {type(exc).__name__}: {exc}"
+        with self._lock:
+            self.last_error = text[:500]
+        self._once(f"{where}: {type(exc).__name__}", logging.ERROR, text)
+
+    def _once(self, key: str, level: int, text: str | None = None) -> None:
+        with self._lock:
+            if key in self._logged or len(self._logged) > 1000:
+                return
+            self._logged.add(key)
+        self._log.log(level, "%s (further occurrences are only counted)", text or key)
+
+    def _trim(self, now: float) -> None:
+        while self._ticks and self._ticks[0] < now - 1.0:
+            self._ticks.popleft()
+
+    def rate_hz(self, now: float | None = None) -> float:
+        t = time.monotonic() if now is None else now
+        with self._lock:
+            self._trim(t)
+            return float(len(self._ticks))
+
+    def counters(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._counters)
+
+    def get(self, name: str) -> int:
+        with self._lock:
+            return self._counters[name]

@@ -1,0 +1,97 @@
+"""The Zenoh transport: the only module of semnav that imports zenoh."""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from services.bus.config import BusConfig
+from services.bus.core import Bus, RawSink
+
+log = logging.getLogger("semnav.bus")
+
+
+def zenoh_config(config: BusConfig) -> zenoh.Config:
+    """Build the zenoh.Config of a session from typed settings (once, at the edge)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(config.mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
+    conf.insert_json5("connect/endpoints", json.dumps(config.connect))
+    conf.insert_json5("listen/endpoints", json.dumps(config.listen))
+    conf.insert_json5("transport/link/tx/lease", str(config.lease_ms))
+    conf.insert_json5("transport/link/tx/keep_alive", str(config.keep_alive))
+    if config.mode != "router":
+        # keep retrying the router instead of exiting, so a service can start first
+        conf.insert_json5("connect/timeout_ms", "-1")
+        conf.insert_json5("connect/exit_on_failure", "false")
+    if config.user is not None and config.password is not None:
+        conf.insert_json5(
+            "transport/auth/usrpwd",
+            json.dumps({"user": config.user, "password": config.password}),
+        )
+    return conf
+
+
+class ZenohBus(Bus):
+    """A service's bus over one zenoh session."""
+
+    def __init__(self, service: str, config: BusConfig) -> None:
+        super().__init__(service, config)
+        self.session = zenoh.open(zenoh_config(config))
+        self._entities: list[Any] = []
+
+    def _declare_publisher(self, key: str) -> RawSink:
+        pub = self.session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            express=True,
+            reliability=zenoh.Reliability.RELIABLE,
+        )
+        self._entities.append(pub)
+
+        def sink(payload: bytes) -> None:
+            pub.put(payload)
+
+        return sink
+
+    def _declare_subscriber(self, key_expr: str, on_payload: Callable[[str, bytes], None]) -> None:
+        def callback(sample: zenoh.Sample) -> None:
+            on_payload(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._entities.append(self.session.declare_subscriber(key_expr, callback))
+
+    def _declare_token(self, key: str) -> None:
+        self._entities.append(self.session.liveliness().declare_token(key))
+
+    def _watch_liveliness(self, key_expr: str, on_change: Callable[[str, bool], None]) -> None:
+        def callback(sample: zenoh.Sample) -> None:
+            on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._entities.append(
+            self.session.liveliness().declare_subscriber(key_expr, callback, history=True)
+        )
+
+    def _close_transport(self) -> None:
+        for ent in reversed(self._entities):
+            try:
+                ent.undeclare()
+            except Exception as exc:
+                log.debug("undeclare failed: %s", exc)
+        self._entities.clear()
+        self.session.close()  # type: ignore[no-untyped-call]
+
+
+class Router:
+    """The embedded zenoh router that every service connects to (no zenohd needed)."""
+
+    def __init__(self, listen: list[str], lease_ms: int = 1000, keep_alive: int = 4) -> None:
+        cfg = BusConfig(mode="router", connect=[], listen=listen, lease_ms=lease_ms,
+                        keep_alive=keep_alive)
+        self.session = zenoh.open(zenoh_config(cfg))
+
+    def close(self) -> None:
+        self.session.close()  # type: ignore[no-untyped-call]
