@@ -13,7 +13,7 @@ let its publisher stamp ``seq``, ``wall_time`` and ``source``.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar, Literal, Self
+from typing import Annotated, ClassVar, Literal, Self
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -61,23 +61,20 @@ class Message(_Model):
 
     SCHEMA: ClassVar[str] = ""
 
-    schema_: str = Field(alias="schema", description='"<Name>/<version>", e.g. "CbfGrid/1"')
+    schema_: str = Field(
+        "", alias="schema", description='"<Name>/<version>", e.g. "CbfGrid/1" (filled in)'
+    )
     seq: int = Field(0, ge=0, description="per-publisher counter, starts at 0")
     stamp: float = Field(0.0, description="simulation time, s")
     frame_seq: int = Field(-1, ge=-1, description="seq of the sensor frame this derives from")
     wall_time: float = Field(0.0, ge=0.0, description="Unix time at publication, s")
     source: str = Field("", max_length=64, description="publishing service")
 
-    @model_validator(mode="before")
-    @classmethod
-    def _default_schema(cls, data: Any) -> Any:
-        if isinstance(data, dict) and "schema" not in data and "schema_" not in data:
-            data = {**data, "schema": cls.SCHEMA}
-        return data
-
     @model_validator(mode="after")
     def _check_schema(self) -> Self:
-        if self.schema_ != self.SCHEMA:
+        if not self.schema_:
+            self.schema_ = self.SCHEMA
+        elif self.schema_ != self.SCHEMA:
             raise ValueError(f"schema: {self.schema_!r}, expected {self.SCHEMA!r}")
         return self
 
