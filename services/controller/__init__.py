@@ -1,0 +1,1 @@
+"""Controller service: linearised MPC-CBF in ProxSuite, classic-MPC baseline, fail-safe stop."""

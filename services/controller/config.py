@@ -1,0 +1,110 @@
+"""Typed settings of the controller service (MPC-CBF weights, limits, solver and fail-safe)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+Weights = tuple[NonNegative, NonNegative, NonNegative]
+PositiveWeights = tuple[Positive, Positive, Positive]
+
+
+class ControllerSettings(BaseModel):
+    """Settings of the MPC-CBF controller (MATH.md section 3).
+
+    State `x = [x, y, theta]` (m, m, rad) and input `u = [vx, vy, omega]` (m/s, m/s, rad/s),
+    both in the world frame. Weights are the diagonals of Q, R, P.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    controller: Literal["cbf", "state"] = Field(
+        "cbf",
+        description="Safety rows: 'cbf' = discrete-time CBF h(x_k+1) - h(x_k) >= -gamma_bar h(x_k) "
+        "(the paper's MPC-CBF); 'state' = classic-MPC baseline h(x_k) >= 0 for k = 1..T.",
+    )
+    horizon: int = Field(20, ge=1, le=200, description="Prediction horizon T (steps).")
+    dt: float = Field(0.2, gt=0.0, le=5.0, description="Step of the prediction model (s); 5 Hz.")
+    Q: Weights = Field(
+        (1.0, 1.0, 0.5),
+        description="Stage state weight diag (1/m^2, 1/m^2, 1/rad^2) on x_k - x_ref, k < T.",
+    )
+    R: PositiveWeights = Field(
+        (0.5, 0.5, 0.1),
+        description="Stage input weight diag (s^2/m^2, s^2/m^2, s^2/rad^2) on u_k.",
+    )
+    P: Weights = Field(
+        (10.0, 10.0, 2.0),
+        description="Terminal state weight diag (1/m^2, 1/m^2, 1/rad^2) on x_T - x_ref.",
+    )
+    u_max: PositiveWeights = Field(
+        (0.5, 0.5, 1.0),
+        description="Symmetric input box |vx|, |vy| <= u_max[0:2] (m/s), |omega| <= u_max[2] "
+        "(rad/s).",
+    )
+    gamma_bar: float = Field(
+        0.1,
+        gt=0.0,
+        le=1.0,
+        description="DCBF decay gamma_bar in (0, 1]; smaller is more conservative (paper: 0.1 "
+        "in simulation, 0.03 on the robot).",
+    )
+    slack_linear: Positive = Field(
+        1.0e4,
+        description="Linear penalty on each safety-row slack (cost per unit of h); exact penalty "
+        "when larger than the rows' multipliers.",
+    )
+    slack_quadratic: Positive = Field(
+        1.0e4, description="Quadratic penalty on each safety-row slack (cost per unit of h^2)."
+    )
+    slack_tolerance: Positive = Field(
+        1.0e-5,
+        description="A slack above this (units of h) makes the command status 'slack' instead "
+        "of 'ok'.",
+    )
+    max_iter: int = Field(
+        200,
+        ge=1,
+        le=100_000,
+        description="ProxSuite iteration cap per solve; an infeasible QP otherwise runs for "
+        "hundreds of ms.",
+    )
+    eps_abs: Positive = Field(1.0e-6, description="ProxSuite absolute tolerance (residuals).")
+    goal_tolerance: Positive = Field(
+        0.1, description="Default goal position tolerance (m) when a goal gives none."
+    )
+    goal_heading_tolerance: Positive = Field(
+        0.3,
+        description="Goal heading tolerance (rad), used only when the goal gives a heading.",
+    )
+    pose_timeout: Positive = Field(
+        0.5, description="Pose older than this (s) stops the robot with status 'stale_input'."
+    )
+    grid_timeout: Positive = Field(
+        3.0, description="CBF grid older than this (s) stops the robot with status 'stale_input'."
+    )
+    heading_policy: Literal["travel", "bearing", "hold"] = Field(
+        "travel",
+        description="Heading reference per stage: 'travel' = direction of the planned velocity "
+        "(previous plan), 'bearing' = bearing to the goal, 'hold' = keep the current heading. "
+        "Near the goal a goal heading, if given, takes over.",
+    )
+    heading_min_speed: Positive = Field(
+        0.05,
+        description="Below this planned speed (m/s) 'travel' falls back to the bearing to the "
+        "goal.",
+    )
+    heading_goal_radius: Positive = Field(
+        0.5,
+        description="Within this distance of the goal (m) the goal heading (if any) is the "
+        "reference; without one the heading is held.",
+    )
+
+    @model_validator(mode="after")
+    def _check_slack_tolerance(self) -> ControllerSettings:
+        if self.slack_tolerance >= 1.0:
+            raise ValueError("slack_tolerance must be < 1 (units of h)")
+        return self
