@@ -1,0 +1,1 @@
+"""Simulator service: a PyBullet indoor scene, an omnidirectional robot and its RGB-D camera."""
