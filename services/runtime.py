@@ -1,0 +1,159 @@
+"""The start convention every service shares.
+
+``python -m services.<name> [--connect EP]... [--listen EP]... [--namespace NS]
+[--config FILE] [--set key=value]...`` builds the service's typed settings (defaults,
+then the TOML file, then ``--set`` overrides with dotted keys), opens the bus, runs the
+service's loop until SIGINT/SIGTERM, and closes the bus. Signal handlers only set the
+stop event; the loop notices it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import threading
+import tomllib
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ValidationError
+
+from services.bus import Bus, BusConfig, open_bus
+
+S = TypeVar("S", bound=BaseModel)
+RunFn = Callable[[Bus, S, threading.Event], None]
+
+
+class SettingsError(ValueError):
+    """Settings that do not validate; the message names the field."""
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: a TOML literal if it parses as one (number, bool, list,
+    quoted string), else the raw string (so ``mode=geometric`` works unquoted)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_override(data: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set ``data[a][b]... = value`` for ``dotted = "a.b..."``, creating tables."""
+    parts = dotted.split(".")
+    if not all(parts):
+        raise SettingsError(f"--set {dotted}: empty key segment")
+    node = data
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise SettingsError(f"--set {dotted}: {p} is not a table")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def build_settings(
+    model: type[S], config_file: str | None = None, overrides: Sequence[str] = ()
+) -> S:
+    """Defaults < TOML file < ``key=value`` overrides, validated by ``model``."""
+    data: dict[str, Any] = {}
+    if config_file:
+        path = Path(config_file)
+        try:
+            data = tomllib.loads(path.read_text())
+        except OSError as exc:
+            raise SettingsError(f"--config {path}: {exc.strerror}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise SettingsError(f"--config {path}: {exc}") from None
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise SettingsError(f"--set {item!r}: expected key=value")
+        apply_override(data, key.strip(), parse_value(text.strip()))
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        lines = []
+        for err in exc.errors(include_url=False):
+            loc = ".".join(str(p) for p in err["loc"]) or "<settings>"
+            lines.append(f"{loc}: {err['msg']}")
+        raise SettingsError(f"{model.__name__}: " + "; ".join(lines)) from None
+
+
+def argument_parser(name: str, description: str) -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
+    ap.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                    help="zenoh endpoint to connect to (default tcp/127.0.0.1:7447)")
+    ap.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                    help="zenoh endpoint to listen on (default none)")
+    ap.add_argument("--namespace", default=None, help="key prefix (default semnav)")
+    ap.add_argument("--config", default=None, metavar="FILE", help="TOML settings file")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    dest="overrides", help="override one setting (dotted keys for nested)")
+    ap.add_argument("--log-level", default="INFO")
+    return ap
+
+
+def bus_config(args: argparse.Namespace) -> BusConfig:
+    kw: dict[str, Any] = {}
+    if args.connect is not None:
+        kw["connect"] = args.connect
+    if args.listen is not None:
+        kw["listen"] = args.listen
+    if args.namespace is not None:
+        kw["namespace"] = args.namespace
+    return BusConfig(**kw)
+
+
+def watch_parent(stop: threading.Event, period: float = 0.5) -> None:
+    """Stop when the parent (the supervisor) dies, so a SIGKILLed supervisor leaves no
+    orphans. Polls getppid(): PR_SET_PDEATHSIG would follow the spawning *thread*."""
+    parent = os.getppid()
+    if parent == 1:
+        return
+
+    def watch() -> None:
+        while not stop.wait(period):
+            if os.getppid() != parent:
+                stop.set()
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def service_main(
+    name: str,
+    settings_model: type[S],
+    run: RunFn[S],
+    description: str,
+    argv: Sequence[str] | None = None,
+) -> int:
+    """Parse the command line, open the bus, run ``run(bus, settings, stop)``."""
+    args = argument_parser(name, description).parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level.upper(),
+        format=f"%(asctime)s {name} %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    log = logging.getLogger(f"semnav.{name}")
+    try:
+        settings = build_settings(settings_model, args.config, args.overrides)
+        config = bus_config(args)
+    except (SettingsError, ValidationError) as exc:
+        print(f"{name}: bad settings: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    watch_parent(stop)
+    with open_bus(name, config) as bus:
+        log.info("up (namespace %s, connect %s)", config.namespace, config.connect)
+        run(bus, settings, stop)
+    log.info("stopped")
+    return 0

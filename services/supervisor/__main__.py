@@ -1,0 +1,72 @@
+"""``python -m services.supervisor --stack FILE``: run a stack in the foreground."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from services.runtime import parse_value
+from services.supervisor.api import ApiServer
+from services.supervisor.node import Supervisor
+from services.supervisor.stack import Stack, StackError, load_stack
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m services.supervisor", description=__doc__)
+    ap.add_argument("--stack", default="default", help="shipped stack name or TOML path")
+    ap.add_argument("--router", action="append", default=None, metavar="ENDPOINT",
+                    help="override the router's listen endpoint(s)")
+    ap.add_argument("--api-port", type=int, default=None)
+    ap.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE",
+                    help="override one service setting, e.g. simulator.scenario=narrow_gap")
+    ap.add_argument("--log-level", default="INFO")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(),
+                        format="%(asctime)s supervisor %(levelname)s %(message)s")
+    try:
+        stack = load_stack(args.stack)
+        apply_overrides(stack, args.set)
+    except (StackError, ValueError) as exc:
+        print(f"semnav: {exc}", file=sys.stderr)
+        return 2
+    if args.router:
+        stack.router.listen = args.router
+    if args.api_port is not None:
+        stack.api.port = args.api_port
+    return run_stack(stack)
+
+
+def apply_overrides(stack: Stack, items: list[str]) -> None:
+    """``SERVICE.KEY=VALUE`` items into the services' ``set`` tables."""
+    for item in items:
+        key, sep, value = item.partition("=")
+        svc, dot, field = key.partition(".")
+        if not sep or not dot or not field:
+            raise ValueError(f"--set {item!r}: expected SERVICE.KEY=VALUE")
+        try:
+            stack.service(svc).set[field] = parse_value(value)
+        except KeyError:
+            raise ValueError(f"--set {item!r}: no service {svc!r} in the stack") from None
+
+
+def run_stack(stack: Stack) -> int:
+    """Run the stack and its HTTP API until SIGINT/SIGTERM."""
+    sup = Supervisor(stack)
+    sup.install_signal_handlers()
+    api = ApiServer(sup, stack.api.host, stack.api.port)
+    api.start()
+    print(
+        f"semnav: stack {stack.name!r}: router {', '.join(stack.router.listen)}, "
+        f"API http://{stack.api.host}:{stack.api.port}/services; Ctrl-C stops everything",
+        flush=True,
+    )
+    try:
+        sup.run()
+    finally:
+        api.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,84 @@
+"""The supervisor's HTTP API (FastAPI on uvicorn, bound to 127.0.0.1 by default).
+
+    GET  /health                         -> {"ok": true, "ready": bool}
+    GET  /services                       -> [ {name, pid, state, alive, restarts, ...} ]
+    GET  /services/{name}
+    POST /services/{name}/kill           SIGKILL (the restart policy applies)
+    POST /services/{name}/freeze?seconds=N   SIGSTOP, SIGCONT after N s if given
+    POST /services/{name}/resume         SIGCONT
+    POST /services/{name}/restart        graceful stop, then start
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import uvicorn
+from fastapi import FastAPI, HTTPException, Query
+
+from services.supervisor.node import Supervisor
+
+
+def make_app(sup: Supervisor) -> FastAPI:
+    app = FastAPI(title="semnav supervisor", version="1")
+
+    def act(name: str, fn: Any, *args: Any) -> dict[str, Any]:
+        try:
+            fn(name, *args)
+        except KeyError as exc:
+            raise HTTPException(404, str(exc.args[0])) from None
+        except RuntimeError as exc:
+            raise HTTPException(409, str(exc)) from None
+        return next(r for r in sup.describe() if r["name"] == name)
+
+    @app.get("/health")
+    def health() -> dict[str, Any]:
+        return {"ok": True, "ready": sup.ready.is_set(), "stack": sup.stack.name,
+                "startup_seconds": sup.startup_seconds}
+
+    @app.get("/services")
+    def services() -> list[dict[str, Any]]:
+        return sup.describe()
+
+    @app.get("/services/{name}")
+    def service(name: str) -> dict[str, Any]:
+        for r in sup.describe():
+            if r["name"] == name:
+                return r
+        raise HTTPException(404, f"no service {name!r}")
+
+    @app.post("/services/{name}/kill")
+    def kill(name: str) -> dict[str, Any]:
+        return act(name, sup.kill)
+
+    @app.post("/services/{name}/freeze")
+    def freeze(name: str, seconds: float | None = Query(None, gt=0, le=3600)) -> dict[str, Any]:
+        return act(name, sup.freeze, seconds)
+
+    @app.post("/services/{name}/resume")
+    def resume(name: str) -> dict[str, Any]:
+        return act(name, sup.resume)
+
+    @app.post("/services/{name}/restart")
+    def restart(name: str) -> dict[str, Any]:
+        return act(name, sup.restart)
+
+    return app
+
+
+class ApiServer:
+    """uvicorn in a background thread (it skips signal handlers off the main thread)."""
+
+    def __init__(self, sup: Supervisor, host: str, port: int) -> None:
+        config = uvicorn.Config(make_app(sup), host=host, port=port, log_level="warning",
+                                access_log=False, lifespan="off")
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, name="api", daemon=True)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(timeout=5.0)

@@ -1,0 +1,324 @@
+"""The supervisor process: router, children, restart policy, liveliness, HTTP API.
+
+Shape of uvicorn's multiprocess supervisor: signal handlers only enqueue; one loop
+handles signals, API requests' effects, child exits, restarts and timed resumes.
+Children run ``python -m <module> --connect <router> --namespace <ns> ...`` in their own
+process group; they also stop by themselves if the supervisor disappears (see
+``services.runtime``).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from schemas.messages import ServiceStatus
+from services.bus import Bus, BusConfig, Latest, LivelinessView, open_bus
+from services.supervisor.stack import ServiceSpec, Stack, backoff_delay, should_restart
+
+log = logging.getLogger("semnav.supervisor")
+
+ChildState = Literal[
+    "pending", "starting", "running", "frozen", "backoff", "exited", "failed", "stopped"
+]
+
+
+@dataclass
+class Child:
+    """Book-keeping of one supervised service."""
+
+    spec: ServiceSpec
+    proc: subprocess.Popen[bytes] | None = None
+    state: ChildState = "pending"
+    restarts: int = 0
+    failures: int = 0
+    started_at: float = 0.0
+    restart_at: float | None = None
+    resume_at: float | None = None
+    exit_code: int | None = None
+    status: Latest[ServiceStatus] | None = None
+    history: list[str] = field(default_factory=list)
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc is not None and self.proc.poll() is None else None
+
+
+class Supervisor:
+    """Runs one stack. ``run()`` blocks until ``request_stop()`` (or a signal)."""
+
+    def __init__(self, stack: Stack, python: str = sys.executable) -> None:
+        self.stack = stack
+        self.python = python
+        self.children = {s.name: Child(s) for s in stack.services}
+        self._events: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self._lock = threading.RLock()
+        self._stopping = threading.Event()
+        self.ready = threading.Event()
+        self.started_at = time.monotonic()
+        self.startup_seconds: float | None = None
+        self.router: Any = None
+        self.bus: Bus | None = None
+        self.alive: LivelinessView | None = None
+
+    # -- commands (thread-safe; used by the API and signal handlers) ----------------------
+    def request_stop(self) -> None:
+        self._events.put(("stop", None))
+
+    def _child(self, name: str) -> Child:
+        try:
+            return self.children[name]
+        except KeyError:
+            raise KeyError(f"no service {name!r} in stack {self.stack.name!r}") from None
+
+    def kill(self, name: str) -> None:
+        """SIGKILL a service (the restart policy then applies)."""
+        with self._lock:
+            c = self._child(name)
+            if c.proc is None or c.proc.poll() is not None:
+                raise RuntimeError(f"{name} is not running")
+            c.history.append(f"{time.time():.3f} kill")
+            os.kill(c.proc.pid, signal.SIGKILL)
+
+    def freeze(self, name: str, seconds: float | None = None) -> None:
+        """SIGSTOP a service, optionally resuming it after ``seconds``."""
+        with self._lock:
+            c = self._child(name)
+            if c.proc is None or c.proc.poll() is not None:
+                raise RuntimeError(f"{name} is not running")
+            os.kill(c.proc.pid, signal.SIGSTOP)
+            c.state = "frozen"
+            c.resume_at = time.monotonic() + seconds if seconds else None
+            c.history.append(f"{time.time():.3f} freeze {seconds}")
+
+    def resume(self, name: str) -> None:
+        with self._lock:
+            c = self._child(name)
+            if c.proc is None or c.proc.poll() is not None:
+                raise RuntimeError(f"{name} is not running")
+            os.kill(c.proc.pid, signal.SIGCONT)
+            c.resume_at = None
+            c.state = "running" if self._is_alive(name) else "starting"
+            c.history.append(f"{time.time():.3f} resume")
+
+    def restart(self, name: str) -> None:
+        """Stop a service gracefully and start it again now."""
+        with self._lock:
+            c = self._child(name)
+            self._terminate(c)
+            c.restarts += 1
+            self._spawn(c)
+
+    def describe(self) -> list[dict[str, Any]]:
+        """What the API lists: one row per service."""
+        with self._lock:
+            rows = []
+            for c in self.children.values():
+                st = c.status.peek() if c.status is not None else None
+                rows.append(
+                    {
+                        "name": c.spec.name,
+                        "pid": c.pid,
+                        "state": c.state,
+                        "alive": self._is_alive(c.spec.name),
+                        "restarts": c.restarts,
+                        "exit_code": c.exit_code,
+                        "restart_policy": c.spec.restart,
+                        "uptime": round(time.monotonic() - c.started_at, 3) if c.pid else None,
+                        "last_status": None
+                        if st is None
+                        else {
+                            "state": st.state,
+                            "rate_hz": st.rate_hz,
+                            "last_error": st.last_error,
+                            "counters": st.counters,
+                            "wall_time": st.wall_time,
+                        },
+                    }
+                )
+            return rows
+
+    # -- process handling -----------------------------------------------------------------
+    def command(self, spec: ServiceSpec) -> list[str]:
+        cmd = [self.python, "-m", spec.python_module, "--namespace", self.stack.namespace]
+        for ep in self._client_endpoints():
+            cmd += ["--connect", ep]
+        if spec.config:
+            cmd += ["--config", str(self.stack.base_dir / spec.config)]
+        for k, v in spec.set.items():
+            cmd += ["--set", f"{k}={_toml_value(v)}"]
+        return cmd + list(spec.args)
+
+    def _client_endpoints(self) -> list[str]:
+        out = []
+        for ep in self.stack.router.listen:
+            proto, _, addr = ep.partition("/")
+            host, _, port = addr.rpartition(":")
+            if host in ("0.0.0.0", "[::]"):
+                host = "127.0.0.1"
+            out.append(f"{proto}/{host}:{port}")
+        return out
+
+    def _spawn(self, c: Child) -> None:
+        cmd = self.command(c.spec)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        c.proc = subprocess.Popen(cmd, env=env, start_new_session=True)
+        c.state = "starting"
+        c.started_at = time.monotonic()
+        c.restart_at = None
+        c.exit_code = None
+        c.history.append(f"{time.time():.3f} start pid {c.proc.pid}")
+        log.info("started %s (pid %d)", c.spec.name, c.proc.pid)
+
+    def _terminate(self, c: Child) -> None:
+        p = c.proc
+        if p is None or p.poll() is not None:
+            return
+        try:
+            os.kill(p.pid, signal.SIGCONT)  # a frozen child cannot handle SIGTERM
+            p.terminate()
+            p.wait(timeout=c.spec.stop_timeout)
+        except subprocess.TimeoutExpired:
+            log.warning("%s ignored SIGTERM for %.1f s: SIGKILL", c.spec.name, c.spec.stop_timeout)
+            p.kill()
+            p.wait()
+        except ProcessLookupError:
+            pass
+        c.exit_code = p.returncode
+        c.state = "stopped"
+
+    def _is_alive(self, name: str) -> bool:
+        return self.alive is not None and self.alive.is_alive(name)
+
+    def _wait_ready(self, c: Child) -> bool:
+        deadline = time.monotonic() + c.spec.ready_timeout
+        while time.monotonic() < deadline and not self._stopping.is_set():
+            if self._is_alive(c.spec.name):
+                c.state = "running"
+                return True
+            if c.proc is not None and c.proc.poll() is not None:
+                return False
+            self._poll_events(0.02)
+        return False
+
+    # -- main loop ------------------------------------------------------------------------
+    def _poll_events(self, timeout: float) -> None:
+        try:
+            kind, _ = self._events.get(timeout=timeout)
+        except queue.Empty:
+            return
+        if kind == "stop":
+            self._stopping.set()
+
+    def install_signal_handlers(self) -> None:
+        def on_signal(signum: int, _frame: object) -> None:
+            self._events.put(("stop", signum))
+
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+
+    def start(self) -> None:
+        """Open the router and the supervisor's own bus, then start every service."""
+        from services.bus.zenoh_bus import Router
+
+        self.router = Router(self.stack.router.listen, lease_ms=self.stack.router.lease_ms)
+        self.bus = open_bus(
+            "supervisor",
+            BusConfig(connect=self._client_endpoints(), namespace=self.stack.namespace,
+                      lease_ms=self.stack.router.lease_ms),
+        )
+        self.alive = self.bus.liveliness()
+        for c in self.children.values():
+            c.status = self.bus.latest(f"status/{c.spec.name}", ServiceStatus)
+        self.bus.start()
+        for spec in self.stack.start_order():
+            if self._stopping.is_set():
+                return
+            c = self.children[spec.name]
+            with self._lock:
+                self._spawn(c)
+            if not self._wait_ready(c):
+                log.error("%s did not become ready within %.0f s", spec.name, spec.ready_timeout)
+        self.startup_seconds = time.monotonic() - self.started_at
+        self.ready.set()
+        log.info("stack %r up in %.2f s", self.stack.name, self.startup_seconds)
+
+    def tick(self) -> None:
+        """One pass of supervision: reap, restart, resume, refresh states."""
+        now = time.monotonic()
+        with self._lock:
+            for c in self.children.values():
+                if c.proc is not None and c.state not in ("stopped", "exited", "failed", "backoff"):
+                    rc = c.proc.poll()
+                    if rc is not None:
+                        self._on_exit(c, rc, now)
+                if c.state == "backoff" and c.restart_at is not None and now >= c.restart_at:
+                    c.restarts += 1
+                    self._spawn(c)
+                if c.state == "frozen" and c.resume_at is not None and now >= c.resume_at:
+                    self.resume(c.spec.name)
+                if c.state == "starting" and self._is_alive(c.spec.name):
+                    c.state = "running"
+                if c.state == "running" and now - c.started_at > c.spec.stable_after:
+                    c.failures = 0
+
+    def _on_exit(self, c: Child, rc: int, now: float) -> None:
+        c.exit_code = rc
+        c.history.append(f"{time.time():.3f} exit {rc}")
+        if should_restart(c.spec.restart, rc, self._stopping.is_set()):
+            c.failures += 1
+            delay = backoff_delay(c.spec, c.failures)
+            c.state = "backoff"
+            c.restart_at = now + delay
+            log.warning("%s exited (%d); restarting in %.2f s", c.spec.name, rc, delay)
+        else:
+            c.state = "exited" if rc == 0 else "failed"
+            log.warning(
+                "%s exited (%d); policy %s: not restarting", c.spec.name, rc, c.spec.restart
+            )
+
+    def run(self) -> None:
+        """Start the stack and supervise it until asked to stop; then stop everything."""
+        try:
+            self.start()
+            while not self._stopping.is_set():
+                self._poll_events(0.05)
+                self.tick()
+        finally:
+            self.shutdown()
+
+    def shutdown(self) -> None:
+        """Stop services in reverse dependency order, then the bus and the router."""
+        self._stopping.set()
+        with self._lock:
+            for spec in reversed(self.stack.start_order()):
+                c = self.children[spec.name]
+                self._terminate(c)
+                log.info("stopped %s", spec.name)
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+        if self.router is not None:
+            self.router.close()
+            self.router = None
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return v
+    if isinstance(v, list):
+        items = (f'"{x}"' if isinstance(x, str) else _toml_value(x) for x in v)
+        return "[" + ", ".join(items) + "]"
+    raise TypeError(f"cannot pass {type(v).__name__} as --set value")

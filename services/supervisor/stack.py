@@ -1,0 +1,200 @@
+"""Compose (stack) files: which services run, with what settings, in what order.
+
+A stack file is TOML::
+
+    name = "default"
+    [router]
+    listen = ["tcp/127.0.0.1:7447"]     # the embedded zenoh router
+    [api]
+    host = "127.0.0.1"
+    port = 7450
+    [defaults]                           # any ServiceSpec field, for every service
+    restart = "on-failure"
+    [[services]]
+    name = "simulator"
+    set = { clock = "lockstep", scenario = "corridor" }
+    restart = "always"
+    depends_on = []
+
+``load_stack`` rejects a bad file with a :class:`StackError` that names the file and
+the line (syntax errors) or the field (``services[1].restart: ...``).
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from services.bus.config import DEFAULT_ENDPOINT
+
+RestartPolicy = Literal["never", "on-failure", "always"]
+_NAME = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
+COMPOSE_DIR = Path(__file__).resolve().parents[2] / "compose"
+
+
+class StackError(ValueError):
+    """A stack file that cannot be used; the message names the file and field or line."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ServiceSpec(_Strict):
+    """One service of the stack."""
+
+    name: str = Field(description="service name, also its bus identity")
+    module: str | None = Field(None, description="python module to run (services.<name>)")
+    args: list[str] = Field(default_factory=list, description="extra command-line arguments")
+    set: dict[str, Any] = Field(default_factory=dict, description="--set overrides")
+    config: str | None = Field(None, description="--config TOML file, relative to the stack")
+    depends_on: list[str] = Field(default_factory=list)
+    restart: RestartPolicy = "on-failure"
+    backoff_initial: float = Field(0.5, gt=0, le=60, description="first restart delay, s")
+    backoff_max: float = Field(10.0, gt=0, le=600, description="restart delay cap, s")
+    stable_after: float = Field(10.0, gt=0, description="uptime that resets the backoff, s")
+    ready_timeout: float = Field(30.0, gt=0, description="wait for its liveliness token, s")
+    stop_timeout: float = Field(5.0, gt=0, description="SIGTERM to SIGKILL, s")
+
+    @model_validator(mode="after")
+    def _check(self) -> ServiceSpec:
+        if not _NAME.match(self.name):
+            raise ValueError(f"name {self.name!r} must match {_NAME.pattern}")
+        return self
+
+    @property
+    def python_module(self) -> str:
+        return self.module or f"services.{self.name}"
+
+
+class RouterSpec(_Strict):
+    listen: list[str] = Field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    lease_ms: int = Field(1000, ge=100, le=60_000)
+
+
+class ApiSpec(_Strict):
+    host: str = "127.0.0.1"
+    port: int = Field(7450, ge=0, le=65535)
+
+
+class Stack(_Strict):
+    """A whole stack file."""
+
+    name: str = "stack"
+    namespace: str = "semnav"
+    router: RouterSpec = Field(default_factory=RouterSpec)
+    api: ApiSpec = Field(default_factory=ApiSpec)
+    services: list[ServiceSpec] = Field(default_factory=list)
+    base_dir: Path = Field(Path("."), exclude=True)
+
+    @model_validator(mode="after")
+    def _check(self) -> Stack:
+        names = [s.name for s in self.services]
+        for i, s in enumerate(self.services):
+            if names.count(s.name) > 1:
+                raise ValueError(f"services[{i}].name: duplicate service {s.name!r}")
+            for d in s.depends_on:
+                if d not in names:
+                    raise ValueError(f"services[{i}].depends_on: unknown service {d!r}")
+        self.start_order()  # raises on a cycle
+        return self
+
+    def start_order(self) -> list[ServiceSpec]:
+        """Services in dependency order (stable: file order among independents)."""
+        by_name = {s.name: s for s in self.services}
+        order: list[ServiceSpec] = []
+        state: dict[str, int] = {}
+
+        def visit(name: str, path: list[str]) -> None:
+            if state.get(name) == 2:
+                return
+            if state.get(name) == 1:
+                raise ValueError(f"depends_on: cycle {' -> '.join([*path, name])}")
+            state[name] = 1
+            for d in by_name[name].depends_on:
+                visit(d, [*path, name])
+            state[name] = 2
+            order.append(by_name[name])
+
+        for s in self.services:
+            visit(s.name, [])
+        return order
+
+    def service(self, name: str) -> ServiceSpec:
+        for s in self.services:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+
+def _format_errors(exc: ValidationError) -> str:
+    out = []
+    for err in exc.errors(include_url=False):
+        parts: list[str] = []
+        for p in err["loc"]:
+            if isinstance(p, int):
+                parts[-1] = f"{parts[-1]}[{p}]" if parts else f"[{p}]"
+            else:
+                parts.append(str(p))
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        out.append(f"{'.'.join(parts) or '<file>'}: {msg}")
+    return "; ".join(out)
+
+
+def resolve_stack_path(name_or_path: str) -> Path:
+    """A shipped stack name (``default``) or any path to a TOML file."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    shipped = COMPOSE_DIR / f"{name_or_path}.toml"
+    if shipped.exists():
+        return shipped
+    known = sorted(q.stem for q in COMPOSE_DIR.glob("*.toml"))
+    raise StackError(f"no stack file {name_or_path!r} (shipped: {', '.join(known)})")
+
+
+def parse_stack(text: str, source: str = "<string>", base_dir: Path | None = None) -> Stack:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise StackError(f"{source}: {exc}") from None
+    defaults = data.pop("defaults", {})
+    if not isinstance(defaults, dict):
+        raise StackError(f"{source}: defaults: must be a table")
+    services = data.get("services", [])
+    if isinstance(services, list):
+        data["services"] = [
+            {**defaults, **s} if isinstance(s, dict) else s for s in services
+        ]
+    try:
+        stack = Stack.model_validate(data)
+    except ValidationError as exc:
+        raise StackError(f"{source}: {_format_errors(exc)}") from None
+    stack.base_dir = base_dir or Path(".")
+    return stack
+
+
+def load_stack(name_or_path: str) -> Stack:
+    path = resolve_stack_path(name_or_path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise StackError(f"{path}: {exc.strerror}") from None
+    return parse_stack(text, str(path), path.parent)
+
+
+def backoff_delay(spec: ServiceSpec, consecutive_failures: int) -> float:
+    """Restart delay after the n-th consecutive failure (n >= 1): doubling, capped."""
+    n = max(1, consecutive_failures)
+    return float(min(spec.backoff_max, spec.backoff_initial * 2 ** (n - 1)))
+
+
+def should_restart(policy: RestartPolicy, returncode: int, stopping: bool) -> bool:
+    """Restart policy as data: never, on-failure (non-zero exit or signal), always."""
+    if stopping or policy == "never":
+        return False
+    return policy == "always" or returncode != 0
