@@ -1,0 +1,1 @@
+"""Object-aware control barrier function service: object library in, CBF grid out."""

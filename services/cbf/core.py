@@ -1,0 +1,372 @@
+"""Object library -> object-aware CBF grid (MATH.md section 2), pure numpy/scipy.
+
+Algorithm, for every object ``i`` with TSDF ``M_i`` (world frame, positive outside):
+
+1. Sampling. The 2D grid lives on the global lattice ``x = k * resolution`` (so grids of
+   successive libraries line up). At every cell centre inside the xy extent of the
+   object's voxel grid, and for every voxel layer whose centre height satisfies
+   ``0 < z <= theta_z``, ``M_i`` is interpolated bilinearly in xy from its *observed*
+   voxels (weight > 0; the bilinear weights are renormalised over the observed corners;
+   a sample with no observed corner is unobserved). Layers are the voxel layers
+   themselves, so the trilinear interpolant is exact in z at every sample.
+2. 2.5D band and zero-level set. ``A_i = min_z |M_i|`` over the observed samples of
+   the band; the object's surface cells are ``A_i <= theta_zero`` (compared with a
+   1 um tolerance for float32 rounding).
+3. Inside. A cell whose band contains an observed negative distance is inside object
+   ``i``; so is a cell enclosed (4-connected) by the object's own surface and inside
+   cells. Both join the object's zero-level set. Without this a cell deep inside a large
+   object, where ``|M|`` is the truncation distance, would look far from any surface and
+   come out safe. With it ``h = -bias_i < 0`` everywhere inside, and distances seen
+   from outside are unchanged (the outer band already encloses the interior).
+4. Object-aware EDF. ``h_i(p) = slope_i * dist(p, S_i) - bias_i`` with the exact
+   Euclidean distance between cell centres (``scipy.ndimage.distance_transform_edt``),
+   where semantic mode uses ``slope_i = lambda_c E[v_i]`` and
+   ``bias_i = [lambda_s (1 - s_i) + s_i] b`` and geometric mode ``slope_i = 1``,
+   ``bias_i = b``. Objects sharing ``(slope, bias)`` share one transform. Each
+   transform runs on a window: the group's surface bounding box grown by
+   ``(cutoff + bias_i) / slope_i``, beyond which ``h_i >= cutoff`` anyway, so the
+   crop changes nothing.
+5. ``h = min(min_i h_i, cutoff)``; ``object_id`` is the object attaining the minimum
+   where it is below the cutoff, -1 elsewhere.
+
+Each object keeps all of its own surface cells. MATH.md takes the global TSDF
+``min_i M_i`` before the absolute value; the two agree wherever objects do not
+interpenetrate, and where they do the per-object form only adds surface cells (it is
+never less safe).
+
+Unobserved space: unobserved voxels are ignored. A cell that no object observes gets
+no surface and ends up at ``cutoff`` unless it is near an observed surface. An object
+seen from one side only is obstacle up to the depth its TSDF observed as negative;
+deeper unobserved parts behind it count as inside only once they are enclosed by the
+object's surface cells.
+
+Grid extent: the xy extents of all voxel grids plus ``settings.margin`` on every side,
+snapped outward to the lattice. An empty library gives a single cell at (0, 0) with
+``h = cutoff``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from scipy import ndimage
+
+from services.cbf.config import CbfSettings
+from services.cbf.errors import CbfError
+
+__all__ = [
+    "CbfError",
+    "CbfGridResult",
+    "ObjectTsdf",
+    "SurfaceWindow",
+    "build_grid",
+    "grid_geometry",
+    "object_slope_bias",
+    "sample_surface",
+    "validate_library",
+]
+
+F64 = npt.NDArray[np.float64]
+F32 = npt.NDArray[np.float32]
+I32 = npt.NDArray[np.int32]
+BoolArr = npt.NDArray[np.bool_]
+
+_SNAP = 1e-6  # fractional-index tolerance: a sample this close to a node sits on it
+ZERO_LEVEL_TOLERANCE = 1e-6
+"""m: ``|M| <= theta_zero + 1 um`` is surface, so a stored float32 distance of exactly
+theta_zero (0.15 rounds to 0.15000000596) still counts, as the math intends."""
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectTsdf:
+    """One mapped object as the CBF needs it (world frame, SI units)."""
+
+    id: int
+    """Object id, stable while the object lives; unique within a library."""
+    stationarity: int
+    """Stationarity class s: 1 likely-static, 0 likely-dynamic."""
+    consistency: float
+    """Consistency estimate E[v] in [0, 1]."""
+    origin: F64
+    """(3,) world-frame centre of voxel [0, 0, 0], m."""
+    voxel_size: float
+    """Voxel edge length, m."""
+    distance: F32
+    """(nx, ny, nz) signed distance indexed [ix, iy, iz], m, positive outside."""
+    weight: F32
+    """(nx, ny, nz) integration weight, 0 = unobserved."""
+
+
+@dataclass(frozen=True, eq=False)
+class CbfGridResult:
+    """The CBF on a 2D grid; ``h[iy, ix]`` is at ``origin + (ix, iy) * resolution``."""
+
+    origin: F64
+    """(2,) world-frame xy of the centre of cell [0, 0], m."""
+    resolution: float
+    """Cell size, m."""
+    h: F32
+    """(ny, nx) CBF value, indexed [iy, ix]; < 0 unsafe, == cutoff far from everything."""
+    object_id: I32
+    """(ny, nx) id of the object attaining the minimum, -1 where h is at the cutoff."""
+    mode: Literal["semantic", "geometric"]
+    """Which CBF this is (settings.mode)."""
+    params: dict[str, float]
+    """theta_z, theta_zero, cutoff, bias, lambda_c, lambda_s used for this grid."""
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceWindow:
+    """An object's zero-level set (surface and inside cells) on a window of the grid."""
+
+    ix0: int
+    """Grid column of mask[:, 0]."""
+    iy0: int
+    """Grid row of mask[0, :]."""
+    mask: BoolArr
+    """(my, mx) True where the cell belongs to the object's zero-level set."""
+
+
+def object_slope_bias(obj: ObjectTsdf, settings: CbfSettings) -> tuple[float, float]:
+    """Slope and bias of one object's term ``slope * dist - bias`` (MATH.md 2.4)."""
+    if settings.mode == "geometric":
+        return 1.0, settings.bias
+    s = float(obj.stationarity)
+    return (
+        settings.lambda_c * float(obj.consistency),
+        (settings.lambda_s * (1.0 - s) + s) * settings.bias,
+    )
+
+
+def _xy_extent(obj: ObjectTsdf) -> tuple[float, float, float, float]:
+    nx, ny = obj.distance.shape[0], obj.distance.shape[1]
+    x0, y0 = float(obj.origin[0]), float(obj.origin[1])
+    v = float(obj.voxel_size)
+    return x0, x0 + (nx - 1) * v, y0, y0 + (ny - 1) * v
+
+
+def grid_geometry(objects: Sequence[ObjectTsdf], settings: CbfSettings) -> tuple[F64, int, int]:
+    """Grid ``(origin (2,), nx, ny)`` covering every voxel grid plus the margin.
+
+    The origin is a multiple of the resolution. Assumes a validated library.
+    """
+    res = settings.resolution
+    if not objects:
+        return np.zeros(2), 1, 1
+    ext = np.array([_xy_extent(o) for o in objects])
+    lo = np.array([ext[:, 0].min(), ext[:, 2].min()]) - settings.margin
+    hi = np.array([ext[:, 1].max(), ext[:, 3].max()]) + settings.margin
+    k_lo = np.floor(lo / res + _SNAP)
+    k_hi = np.ceil(hi / res - _SNAP)
+    n = (k_hi - k_lo).astype(np.int64) + 1
+    return k_lo * res, int(n[0]), int(n[1])
+
+
+def validate_library(objects: Sequence[ObjectTsdf], settings: CbfSettings) -> None:
+    """Reject a library the CBF cannot use; raise :class:`CbfError` naming object and field.
+
+    Checks: unique ids; stationarity in {0, 1}; consistency finite in [0, 1]; origin a
+    finite (3,) vector; voxel size finite in (0, max_voxel_size]; distance and weight
+    3-D arrays of the same shape with at least one voxel and at most
+    max_object_voxels; no NaN/inf distance; weights finite and >= 0; the resulting
+    2D grid at most max_cells cells.
+    """
+    seen: dict[int, int] = {}
+    for k, obj in enumerate(objects):
+        where = f"objects[{k}] (id {obj.id})"
+        if obj.id in seen:
+            raise CbfError(f"{where}: id duplicates objects[{seen[obj.id]}].id")
+        seen[obj.id] = k
+        if obj.stationarity not in (0, 1):
+            raise CbfError(f"{where}: stationarity must be 0 or 1, got {obj.stationarity!r}")
+        c = float(obj.consistency)
+        if not (math.isfinite(c) and 0.0 <= c <= 1.0):
+            raise CbfError(f"{where}: consistency must be in [0, 1], got {obj.consistency!r}")
+        origin = np.asarray(obj.origin)
+        if origin.shape != (3,) or not np.all(np.isfinite(origin)):
+            raise CbfError(f"{where}: origin must be a finite (3,) vector, got {origin!r}")
+        v = float(obj.voxel_size)
+        if not (math.isfinite(v) and 0.0 < v <= settings.max_voxel_size):
+            raise CbfError(
+                f"{where}: voxel_size must be in (0, {settings.max_voxel_size}] m, "
+                f"got {obj.voxel_size!r}"
+            )
+        d, w = np.asarray(obj.distance), np.asarray(obj.weight)
+        if d.ndim != 3:
+            raise CbfError(f"{where}: distance must be 3-D (nx, ny, nz), got shape {d.shape}")
+        if w.shape != d.shape:
+            raise CbfError(
+                f"{where}: weight shape {w.shape} does not match distance shape {d.shape}"
+            )
+        if d.size == 0:
+            raise CbfError(f"{where}: distance is empty, shape {d.shape}")
+        if d.size > settings.max_object_voxels:
+            raise CbfError(
+                f"{where}: distance has {d.size} voxels, more than max_object_voxels="
+                f"{settings.max_object_voxels}"
+            )
+        if not (np.issubdtype(d.dtype, np.floating) and np.issubdtype(w.dtype, np.floating)):
+            raise CbfError(
+                f"{where}: distance and weight must be floating point, got {d.dtype} and {w.dtype}"
+            )
+        if not np.all(np.isfinite(d)):
+            raise CbfError(f"{where}: distance contains NaN or inf")
+        if not (np.all(np.isfinite(w)) and np.all(w >= 0)):
+            raise CbfError(f"{where}: weight must be finite and >= 0")
+    _, nx, ny = grid_geometry(objects, settings)
+    if nx * ny > settings.max_cells:
+        raise CbfError(
+            f"grid extent: library spans {nx} x {ny} = {nx * ny} cells, more than "
+            f"max_cells={settings.max_cells}"
+        )
+
+
+def _axis_samples(
+    grid_o: float, res: float, n_grid: int, vox_o: float, v: float, n_vox: int
+) -> tuple[int, npt.NDArray[np.intp], npt.NDArray[np.intp], F64] | None:
+    """Grid cells inside the voxel extent on one axis and their bilinear stencil."""
+    lo = math.ceil((vox_o - grid_o) / res - _SNAP)
+    hi = math.floor((vox_o + (n_vox - 1) * v - grid_o) / res + _SNAP)
+    lo, hi = max(lo, 0), min(hi, n_grid - 1)
+    if hi < lo:
+        return None
+    f = (grid_o + np.arange(lo, hi + 1) * res - vox_o) / v
+    f_round = np.round(f)
+    f = np.clip(np.where(np.abs(f - f_round) < _SNAP, f_round, f), 0.0, n_vox - 1)
+    i0 = np.minimum(np.floor(f).astype(np.intp), max(n_vox - 2, 0))
+    t = f - i0
+    i1 = np.minimum(i0 + 1, n_vox - 1)
+    return lo, i0, i1, t
+
+
+def _fill_enclosed(mask: BoolArr) -> BoolArr:
+    """``mask`` plus every cell 4-connected-enclosed by it (not reachable from outside)."""
+    padded = np.pad(~mask, 1, constant_values=True)
+    labels, _ = ndimage.label(padded)
+    outside: BoolArr = np.asarray(labels == labels[0, 0], dtype=bool)
+    filled: BoolArr = mask | ~outside[1:-1, 1:-1]
+    return filled
+
+
+def sample_surface(
+    obj: ObjectTsdf, settings: CbfSettings, origin: F64, nx: int, ny: int
+) -> SurfaceWindow | None:
+    """The object's zero-level set (steps 1-3 of the module docstring) on the grid.
+
+    ``origin`` (2,) and ``nx, ny`` describe the grid (see :func:`grid_geometry`).
+    Returns None if the object has no zero-level cell on the grid.
+    """
+    res = settings.resolution
+    v = float(obj.voxel_size)
+    ox, oy, oz = (float(c) for c in obj.origin)
+    nvx, nvy, nvz = obj.distance.shape
+    # voxel layers with centre height in (0, theta_z]
+    kz_lo = max(math.floor(-oz / v) + 1, 0)
+    kz_hi = min(math.floor((settings.theta_z - oz) / v + _SNAP), nvz - 1)
+    if kz_hi < kz_lo:
+        return None
+    sx = _axis_samples(float(origin[0]), res, nx, ox, v, nvx)
+    sy = _axis_samples(float(origin[1]), res, ny, oy, v, nvy)
+    if sx is None or sy is None:
+        return None
+    ix0, i0, i1, tx = sx
+    iy0, j0, j1, ty = sy
+    band = slice(kz_lo, kz_hi + 1)
+    D = np.asarray(obj.distance)[:, :, band]
+    W = np.asarray(obj.weight)[:, :, band] > 0
+    if not (np.any(tx) or np.any(ty)):
+        # cell centres sit on voxel centres: plain gather
+        val = D[np.ix_(i0, j0)]
+        obs = W[np.ix_(i0, j0)]
+    else:
+        acc = np.zeros((i0.size, j0.size, D.shape[2]))
+        wsum = np.zeros_like(acc)
+        for a, wa in ((i0, 1.0 - tx), (i1, tx)):
+            for b, wb in ((j0, 1.0 - ty), (j1, ty)):
+                wab = np.outer(wa, wb)[:, :, None] * W[np.ix_(a, b)]
+                acc += wab * D[np.ix_(a, b)]
+                wsum += wab
+        obs = wsum > 0
+        val = np.divide(acc, wsum, out=np.zeros_like(acc), where=obs)
+    near = np.any(obs & (np.abs(val) <= settings.theta_zero + ZERO_LEVEL_TOLERANCE), axis=2)
+    inside = np.any(obs & (val < 0), axis=2)
+    mask = (near | inside).T  # (my, mx), [iy, ix]
+    if not mask.any():
+        return None
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    mask = mask[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
+    return SurfaceWindow(ix0=ix0 + int(cols[0]), iy0=iy0 + int(rows[0]), mask=_fill_enclosed(mask))
+
+
+def build_grid(objects: Sequence[ObjectTsdf], settings: CbfSettings) -> CbfGridResult:
+    """Build the CBF grid of a library (validates it first; raises :class:`CbfError`)."""
+    validate_library(objects, settings)
+    res = settings.resolution
+    cutoff = settings.cutoff
+    origin, nx, ny = grid_geometry(objects, settings)
+    h = np.full((ny, nx), cutoff, dtype=np.float64)
+    object_id = np.full((ny, nx), -1, dtype=np.int32)
+
+    groups: dict[tuple[float, float], list[tuple[int, SurfaceWindow]]] = {}
+    for obj in objects:
+        win = sample_surface(obj, settings, origin, nx, ny)
+        if win is not None:
+            groups.setdefault(object_slope_bias(obj, settings), []).append((obj.id, win))
+
+    for (slope, bias), members in groups.items():
+        # cells further than reach from the group's surface have h_i >= cutoff
+        reach_cells = math.inf if slope <= 0.0 else (cutoff + bias) / slope / res
+        pad = nx + ny if not reach_cells < nx + ny else math.ceil(reach_cells) + 1
+        bx0 = min(w.ix0 for _, w in members)
+        by0 = min(w.iy0 for _, w in members)
+        bx1 = max(w.ix0 + w.mask.shape[1] for _, w in members)
+        by1 = max(w.iy0 + w.mask.shape[0] for _, w in members)
+        wx0, wy0 = max(bx0 - pad, 0), max(by0 - pad, 0)
+        wx1, wy1 = min(bx1 + pad, nx), min(by1 + pad, ny)
+        surface = np.zeros((wy1 - wy0, wx1 - wx0), dtype=bool)
+        owner = np.full(surface.shape, -1, dtype=np.int32) if len(members) > 1 else None
+        for oid, w in members:
+            sl = (
+                slice(w.iy0 - wy0, w.iy0 - wy0 + w.mask.shape[0]),
+                slice(w.ix0 - wx0, w.ix0 - wx0 + w.mask.shape[1]),
+            )
+            if owner is not None:
+                # first object of the library wins a cell two objects share
+                owner[sl][w.mask & ~surface[sl]] = oid
+            surface[sl] |= w.mask
+        if owner is None:
+            dist = ndimage.distance_transform_edt(~surface, sampling=res)
+            ids: I32 | int = members[0][0]
+        else:
+            dist, (niy, nix) = ndimage.distance_transform_edt(
+                ~surface, sampling=res, return_indices=True
+            )
+            ids = owner[niy, nix]
+        h_i = slope * dist - bias
+        h_win = h[wy0:wy1, wx0:wx1]
+        id_win = object_id[wy0:wy1, wx0:wx1]
+        better = h_i < h_win
+        h_win[better] = h_i[better]
+        id_win[better] = ids[better] if isinstance(ids, np.ndarray) else ids
+
+    return CbfGridResult(
+        origin=origin,
+        resolution=res,
+        h=h.astype(np.float32),
+        object_id=object_id,
+        mode=settings.mode,
+        params={
+            "theta_z": settings.theta_z,
+            "theta_zero": settings.theta_zero,
+            "cutoff": settings.cutoff,
+            "bias": settings.bias,
+            "lambda_c": settings.lambda_c,
+            "lambda_s": settings.lambda_s,
+        },
+    )
