@@ -1,0 +1,120 @@
+"""The ``semnav`` command line.
+
+    semnav up [--stack FILE] [--scenario NAME] [--set SERVICE.KEY=VALUE]...
+    semnav status
+    semnav kill|freeze|resume|restart SERVICE [--seconds N]
+    semnav service NAME [ARGS...]        run one service in the foreground
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import runpy
+import sys
+from typing import Any
+
+DEFAULT_API = "http://127.0.0.1:7450"
+SERVICES = ("simulator", "perception", "mapper", "cbf", "controller", "dashboard", "supervisor")
+
+
+def _api(method: str, url: str) -> Any:
+    import httpx
+
+    try:
+        r = httpx.request(method, url, timeout=10.0)
+    except httpx.HTTPError as exc:
+        raise SystemExit(
+            f"semnav: cannot reach the supervisor at {url} ({exc}); is it up?"
+        ) from None
+    if r.status_code >= 400:
+        raise SystemExit(f"semnav: {r.json().get('detail', r.text)}")
+    return r.json()
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from services.supervisor.__main__ import main as supervisor_main
+
+    argv = ["--stack", args.stack]
+    for ep in args.router or []:
+        argv += ["--router", ep]
+    if args.api_port is not None:
+        argv += ["--api-port", str(args.api_port)]
+    sets = list(args.set)
+    if args.scenario:
+        sets.append(f"simulator.scenario={args.scenario}")
+    for s in sets:
+        argv += ["--set", s]
+    return supervisor_main(argv)
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    rows = _api("GET", f"{args.api}/services")
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print(f"{'service':12s} {'state':9s} {'alive':5s} {'pid':>7s} {'restarts':>8s} "
+          f"{'rate Hz':>7s} {'rejected':>8s}  last error")
+    for r in rows:
+        st = r.get("last_status") or {}
+        counters = st.get("counters") or {}
+        print(f"{r['name']:12s} {r['state']:9s} {'yes' if r['alive'] else 'no':5s} "
+              f"{r['pid'] or '-':>7} {r['restarts']:>8d} {st.get('rate_hz', 0.0):>7.1f} "
+              f"{counters.get('rejected', 0):>8d}  {st.get('last_error') or ''}")
+    return 0
+
+
+def cmd_action(args: argparse.Namespace) -> int:
+    url = f"{args.api}/services/{args.service}/{args.action}"
+    if args.action == "freeze" and args.seconds:
+        url += f"?seconds={args.seconds}"
+    row = _api("POST", url)
+    print(f"{row['name']}: {row['state']} (pid {row['pid']}, restarts {row['restarts']})")
+    return 0
+
+
+def cmd_service(args: argparse.Namespace) -> int:
+    sys.argv = [f"services.{args.name}", *args.args]
+    runpy.run_module(f"services.{args.name}", run_name="__main__", alter_sys=True)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="semnav", description="semantically safe navigation stack")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    up = sub.add_parser("up", help="start the stack under the supervisor (foreground)")
+    up.add_argument("--stack", default="default", help="shipped stack name or TOML path")
+    up.add_argument("--scenario", default=None, help="scenario name or path for the simulator")
+    up.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE")
+    up.add_argument("--router", action="append", default=None, metavar="ENDPOINT")
+    up.add_argument("--api-port", type=int, default=None)
+    up.set_defaults(fn=cmd_up)
+
+    st = sub.add_parser("status", help="list services with state, pid, restarts, counters")
+    st.add_argument("--api", default=DEFAULT_API)
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(fn=cmd_status)
+
+    for action in ("kill", "freeze", "resume", "restart"):
+        p = sub.add_parser(action, help=f"{action} a service through the supervisor")
+        p.add_argument("service")
+        p.add_argument("--api", default=DEFAULT_API)
+        if action == "freeze":
+            p.add_argument("--seconds", type=float, default=None, help="resume after N s")
+        p.set_defaults(fn=cmd_action, action=action)
+
+    sv = sub.add_parser("service", help="run one service in the foreground")
+    sv.add_argument("name", choices=SERVICES)
+    sv.add_argument("args", nargs=argparse.REMAINDER)
+    sv.set_defaults(fn=cmd_service)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.fn(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,171 @@
+"""The simulator's bus shell: frames, truth and events out; velocity commands in.
+
+Clocks (ARCHITECTURE.md "Time"):
+
+* ``lockstep``: publish frame n, then wait for the VelocityCommand whose
+  ``frame_seq == n`` (up to ``lockstep_timeout``); on timeout apply zero velocity and
+  count a ``late_steps``. When no controller holds its liveliness token there is
+  nobody to wait for: the step applies zero at ``rate`` Hz without waiting.
+* ``realtime``: step every ``1 / rate`` s of wall time with the newest command, or zero
+  if it arrived more than ``command_timeout`` ago.
+
+Either way the robot stops when commands stop.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from schemas.messages import (
+    CameraInfo,
+    Frame,
+    GroundTruth,
+    InstanceInfo,
+    Pose,
+    SimEvent,
+    TruthObject,
+    VelocityCommand,
+)
+from services.bus import Bus, LivelinessView, Queue
+from services.simulator.config import SimulatorSettings
+from services.simulator.errors import ScenarioError
+from services.simulator.scenario import load_scenario
+from services.simulator.world import RenderedFrame, SimEventRecord, SimWorld, TruthState
+
+log = logging.getLogger("semnav.simulator")
+ZERO = (0.0, 0.0, 0.0)
+
+
+def frame_message(frame: RenderedFrame, odometry: Pose, seq: int) -> Frame:
+    """The wire Frame of a rendered frame (the true camera pose is not sent)."""
+    i = frame.intrinsics
+    return Frame(
+        stamp=frame.time,
+        frame_seq=seq,
+        rgb=frame.rgb,
+        depth=frame.depth,
+        instance=frame.instance,
+        instances=[InstanceInfo(instance_id=x.instance_id, class_name=x.class_name)
+                   for x in frame.instances],
+        camera=CameraInfo(width=i.width, height=i.height, fx=i.fx, fy=i.fy, cx=i.cx, cy=i.cy,
+                          T_base_camera=frame.T_base_camera),
+        odometry=odometry,
+    )
+
+
+def truth_message(truth: TruthState, seq: int) -> GroundTruth:
+    return GroundTruth(
+        stamp=truth.time,
+        frame_seq=seq,
+        robot=Pose(x=truth.robot.x, y=truth.robot.y, theta=truth.robot.theta),
+        objects=[
+            TruthObject(instance_id=o.instance_id, name=o.name, class_name=o.class_name,
+                        position=list(o.position), heading=o.heading, size=list(o.size))
+            for o in truth.objects
+        ],
+        collisions=truth.collisions,
+        in_collision=truth.in_collision,
+        clearance=truth.clearance,
+    )
+
+
+def event_message(ev: SimEventRecord, seq: int) -> SimEvent:
+    return SimEvent(stamp=ev.time, frame_seq=seq, kind=ev.kind, object_name=ev.object_name,
+                    position=None if ev.position is None else list(ev.position), reason=ev.reason)
+
+
+class SimulatorNode:
+    """Owns the world and its publishers; ``run`` is the service loop."""
+
+    def __init__(self, bus: Bus, settings: SimulatorSettings) -> None:
+        self.bus = bus
+        self.settings = settings
+        self.scenario = load_scenario(settings.scenario)
+        self.world = SimWorld(self.scenario, settings)
+        self.pub_frame = bus.publisher("sim/frame", Frame)
+        self.pub_truth = bus.publisher("sim/truth", GroundTruth)
+        self.pub_events = bus.publisher("sim/events", SimEvent)
+        self.commands: Queue[VelocityCommand] = bus.queue("controller/cmd_vel", VelocityCommand)
+        self.alive: LivelinessView = bus.liveliness()
+        self._newest: tuple[VelocityCommand, float] | None = None  # realtime: (cmd, received)
+
+    def publish_frame(self) -> int:
+        """Render and publish frame n and the truth at the same instant; returns n."""
+        n = self.pub_frame.next_seq
+        odo = self.world.odometry()
+        frame = self.world.render()
+        self.pub_frame.put(frame_message(frame, Pose(x=odo.x, y=odo.y, theta=odo.theta), n))
+        self.pub_truth.put(truth_message(self.world.truth(), n))
+        return n
+
+    def wait_command(self, n: int, stop: threading.Event) -> tuple[float, float, float]:
+        """Lockstep: the command for frame n, or zero after the timeout."""
+        deadline = time.monotonic() + self.settings.lockstep_timeout
+        while not stop.is_set():
+            for cmd in self.commands.drain():
+                if cmd.frame_seq == n:
+                    return (cmd.vx, cmd.vy, cmd.omega)
+                self.bus.status.count("stale_commands")
+            if not self.alive.is_alive("controller"):
+                stop.wait(1.0 / self.settings.rate)
+                self.bus.status.count("steps_without_controller")
+                return ZERO
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                self.bus.status.count("late_steps")
+                return ZERO
+            self.bus.wait(min(remaining, 0.05))
+        return ZERO
+
+    def realtime_command(self) -> tuple[float, float, float]:
+        now = time.monotonic()
+        for cmd in self.commands.drain():
+            self._newest = (cmd, now)
+        if self._newest is None or now - self._newest[1] > self.settings.command_timeout:
+            return ZERO
+        c = self._newest[0]
+        return (c.vx, c.vy, c.omega)
+
+    def step(self, cmd: tuple[float, float, float], n: int) -> None:
+        for ev in self.world.step(cmd):
+            self.pub_events.put(event_message(ev, n))
+            if ev.kind == "scenario_end":
+                log.info("scenario %s ended: %s", self.scenario.name, ev.reason)
+
+    def run(self, stop: threading.Event) -> None:
+        period = 1.0 / self.settings.rate
+        next_tick = time.monotonic()
+        while not stop.is_set():
+            try:
+                n = self.publish_frame()
+                if self.settings.clock == "lockstep":
+                    cmd = self.wait_command(n, stop)
+                else:
+                    next_tick += period
+                    stop.wait(max(0.0, next_tick - time.monotonic()))
+                    cmd = self.realtime_command()
+                self.step(cmd, n)
+                self.bus.status.tick()
+            except Exception as exc:  # keep the service up; the error is counted
+                self.bus.status.error("step", exc)
+                stop.wait(period)
+
+    def close(self) -> None:
+        self.world.close()
+
+
+def run(bus: Bus, settings: SimulatorSettings, stop: threading.Event) -> None:
+    try:
+        node = SimulatorNode(bus, settings)
+    except ScenarioError as exc:
+        log.error("%s", exc)
+        raise SystemExit(2) from None
+    bus.start()
+    log.info("scenario %s, clock %s, %dx%d", node.scenario.name, settings.clock,
+             settings.camera.width, settings.camera.height)
+    try:
+        node.run(stop)
+    finally:
+        node.close()
