@@ -47,10 +47,19 @@ def frame_message(frame: RenderedFrame, odometry: Pose, seq: int) -> Frame:
         rgb=frame.rgb,
         depth=frame.depth,
         instance=frame.instance,
-        instances=[InstanceInfo(instance_id=x.instance_id, class_name=x.class_name)
-                   for x in frame.instances],
-        camera=CameraInfo(width=i.width, height=i.height, fx=i.fx, fy=i.fy, cx=i.cx, cy=i.cy,
-                          T_base_camera=frame.T_base_camera),
+        instances=[
+            InstanceInfo(instance_id=x.instance_id, class_name=x.class_name)
+            for x in frame.instances
+        ],
+        camera=CameraInfo(
+            width=i.width,
+            height=i.height,
+            fx=i.fx,
+            fy=i.fy,
+            cx=i.cx,
+            cy=i.cy,
+            T_base_camera=frame.T_base_camera,
+        ),
         odometry=odometry,
     )
 
@@ -61,8 +70,14 @@ def truth_message(truth: TruthState, seq: int) -> GroundTruth:
         frame_seq=seq,
         robot=Pose(x=truth.robot.x, y=truth.robot.y, theta=truth.robot.theta),
         objects=[
-            TruthObject(instance_id=o.instance_id, name=o.name, class_name=o.class_name,
-                        position=list(o.position), heading=o.heading, size=list(o.size))
+            TruthObject(
+                instance_id=o.instance_id,
+                name=o.name,
+                class_name=o.class_name,
+                position=list(o.position),
+                heading=o.heading,
+                size=list(o.size),
+            )
             for o in truth.objects
         ],
         collisions=truth.collisions,
@@ -72,8 +87,14 @@ def truth_message(truth: TruthState, seq: int) -> GroundTruth:
 
 
 def event_message(ev: SimEventRecord, seq: int) -> SimEvent:
-    return SimEvent(stamp=ev.time, frame_seq=seq, kind=ev.kind, object_name=ev.object_name,
-                    position=None if ev.position is None else list(ev.position), reason=ev.reason)
+    return SimEvent(
+        stamp=ev.time,
+        frame_seq=seq,
+        kind=ev.kind,
+        object_name=ev.object_name,
+        position=None if ev.position is None else list(ev.position),
+        reason=ev.reason,
+    )
 
 
 class SimulatorNode:
@@ -163,8 +184,13 @@ def run(bus: Bus, settings: SimulatorSettings, stop: threading.Event) -> None:
         log.error("%s", exc)
         raise SystemExit(2) from None
     bus.start()
-    log.info("scenario %s, clock %s, %dx%d", node.scenario.name, settings.clock,
-             settings.camera.width, settings.camera.height)
+    log.info(
+        "scenario %s, clock %s, %dx%d",
+        node.scenario.name,
+        settings.clock,
+        settings.camera.width,
+        settings.camera.height,
+    )
     try:
         node.run(stop)
     finally:

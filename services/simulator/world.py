@@ -245,10 +245,14 @@ class SimWorld:
 
         cam = settings.camera
         fx = cam.width / (2.0 * math.tan(math.radians(cam.hfov_deg) / 2.0))
-        self.intrinsics = CameraIntrinsics(
-            cam.width, cam.height, fx, fx, (cam.width - 1) / 2.0, (cam.height - 1) / 2.0
-        )
-        """Pinhole intrinsics of the rendered images."""
+        if self.renderer_used == "tiny":
+            # TinyRenderer samples pixel (u, v) on the ray through (u - W/2, v - H/2 + 1)
+            # (measured on tilted planes; see tests/simulator), not at pixel centres
+            cx, cy = cam.width / 2.0, cam.height / 2.0 - 1.0
+        else:  # OpenGL samples at pixel centres
+            cx, cy = (cam.width - 1) / 2.0, (cam.height - 1) / 2.0
+        self.intrinsics = CameraIntrinsics(cam.width, cam.height, fx, fx, cx, cy)
+        """Pinhole intrinsics of the rendered images (``u = fx X/Z + cx``, OpenCV)."""
         T = np.eye(4)
         T[:3, :3] = _camera_rotation(cam.pitch_deg)
         T[:3, 3] = [cam.mount_x, 0.0, cam.mount_height]

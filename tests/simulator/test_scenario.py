@@ -1,0 +1,157 @@
+"""Scenario files: the shipped scenes load and are passable; bad files name the field."""
+
+from pathlib import Path
+
+import pytest
+
+from services.simulator.config import CameraSettings, SimulatorSettings
+from services.simulator.errors import ScenarioError
+from services.simulator.scenario import load_scenario, shipped_scenarios
+from services.simulator.world import SimWorld
+
+GOOD = """
+name = "tiny"
+[robot]
+start = [0.0, 0.0, 0.0]
+[goal]
+position = [2.0, 0.0]
+[[objects]]
+name = "wall"
+class = "wall"
+size = [0.1, 4.0, 1.0]
+position = [3.0, 0.0]
+[[objects]]
+name = "box_a"
+class = "cart"
+size = [0.4, 0.4, 0.5]
+position = [1.0, 1.0]
+[[objects]]
+name = "box_b"
+class = "chair"
+size = [0.4, 0.4, 0.5]
+position = [1.0, -1.0]
+[[events]]
+time = 1.0
+object = "box_a"
+move_to = [1.0, 0.8]
+"""
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "scene.toml"
+    path.write_text(text)
+    return path
+
+
+def _error(tmp_path: Path, text: str) -> ScenarioError:
+    path = _write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert str(path) in str(info.value)
+    return info.value
+
+
+def test_three_scenarios_are_shipped() -> None:
+    assert {"corridor", "narrow_gap", "scene_change"} <= set(shipped_scenarios())
+
+
+@pytest.mark.parametrize("name", ["corridor", "narrow_gap", "scene_change"])
+def test_shipped_scenario_start_and_goal_are_collision_free(name: str) -> None:
+    scenario = load_scenario(name)
+    assert scenario.name == name
+    settings = SimulatorSettings(camera=CameraSettings(width=160, height=120))
+    with SimWorld(scenario, settings) as world:
+        sx, sy, _ = scenario.robot.start
+        gx, gy = scenario.goal.position
+        # at least the object-aware unsafe reach of a static object (0.40 m) minus the radius
+        assert world.clearance_at(sx, sy) > 0.4
+        assert world.clearance_at(gx, gy) > 0.4
+        for _ in range(round(20.0 / settings.dt)):  # past every scripted event
+            world.step((0.0, 0.0, 0.0))
+        assert world.clearance_at(gx, gy) > 0.4
+        assert world.truth().clearance > 0.0
+
+
+def test_narrow_gap_geometry() -> None:
+    scenario = load_scenario("narrow_gap")
+    left, right = scenario.objects[0], scenario.objects[1]
+    assert (left.class_name, right.class_name) == ("drawer_wheeled", "drawer_static")
+    gap = (left.position[1] - left.size[1] / 2) - (right.position[1] + right.size[1] / 2)
+    assert gap == pytest.approx(2.0)
+    assert left.rgb != right.rgb
+    assert scenario.robot.start[1] == scenario.goal.position[1] == 0.0
+    assert left.position[0] - scenario.robot.start[0] == pytest.approx(3.0)
+    assert scenario.goal.position[0] - left.position[0] == pytest.approx(3.0)
+
+
+def test_every_object_has_a_distinct_colour_except_walls() -> None:
+    for name in shipped_scenarios():
+        objects = [o for o in load_scenario(name).objects if o.class_name != "wall"]
+        colours = [o.rgb for o in objects]
+        assert len(set(colours)) == len(colours), name
+
+
+def test_load_by_path(tmp_path: Path) -> None:
+    scenario = load_scenario(_write(tmp_path, GOOD))
+    assert [o.name for o in scenario.objects] == ["wall", "box_a", "box_b"]
+    assert scenario.robot.radius == 0.25
+    assert scenario.events[0].duration == 1.0
+    assert scenario.objects[0].rgb == (0.80, 0.80, 0.78)  # the class default
+
+
+def test_bad_size_names_the_field(tmp_path: Path) -> None:
+    err = _error(
+        tmp_path,
+        GOOD.replace(
+            "size = [0.4, 0.4, 0.5]\nposition = [1.0, -1.0]",
+            "size = [0.4, -0.4, 0.5]\nposition = [1.0, -1.0]",
+        ),
+    )
+    assert any(p.startswith("objects[2].size[1]:") for p in err.problems), err.problems
+
+
+def test_wrong_arity_names_the_field(tmp_path: Path) -> None:
+    err = _error(tmp_path, GOOD.replace("start = [0.0, 0.0, 0.0]", "start = [0.0, 0.0]"))
+    assert err.problems == ["robot.start[2]: Field required"]
+
+
+def test_unknown_class_names_the_field(tmp_path: Path) -> None:
+    err = _error(tmp_path, GOOD.replace('class = "chair"', 'class = "sofa"'))
+    assert len(err.problems) == 1
+    assert err.problems[0].startswith("objects[2].class:")
+    assert "'sofa'" in err.problems[0]
+
+
+def test_event_naming_an_unknown_object(tmp_path: Path) -> None:
+    err = _error(tmp_path, GOOD.replace('object = "box_a"', 'object = "box_c"'))
+    assert err.problems == [
+        "events[0].object: no object named 'box_c' (objects: wall, box_a, box_b)"
+    ]
+
+
+def test_duplicate_names(tmp_path: Path) -> None:
+    err = _error(tmp_path, GOOD.replace('name = "box_b"', 'name = "box_a"'))
+    assert err.problems == ["objects[2].name: duplicate 'box_a' (objects[1])"]
+
+
+def test_overlapping_moves_of_one_object(tmp_path: Path) -> None:
+    second = '\n[[events]]\ntime = 1.5\nobject = "box_a"\nmove_to = [1.0, 0.5]\n'
+    err = _error(tmp_path, GOOD + second)
+    assert len(err.problems) == 1
+    assert err.problems[0].startswith("events[1].time:")
+
+
+def test_colour_out_of_range_and_unknown_field(tmp_path: Path) -> None:
+    text = GOOD.replace('class = "cart"', 'class = "cart"\ncolor = [255, 0, 0]\nmass = 3.0')
+    err = _error(tmp_path, text)
+    assert any(p.startswith("objects[1].color[0]:") for p in err.problems), err.problems
+    assert any(p.startswith("objects[1].mass:") for p in err.problems), err.problems
+
+
+def test_missing_section_invalid_toml_and_missing_file(tmp_path: Path) -> None:
+    err = _error(tmp_path, GOOD.replace("[goal]\nposition = [2.0, 0.0]\n", ""))
+    assert err.problems == ["goal: Field required"]
+    err = _error(tmp_path, GOOD + "\n[robot\n")
+    assert err.problems[0].startswith("not valid TOML")
+    with pytest.raises(ScenarioError, match=r"no such file.*corridor"):
+        load_scenario("no_such_scene")
