@@ -1,0 +1,1 @@
+"""Mapper: object library with per-object TSDFs, Hungarian association and POCD consistency."""

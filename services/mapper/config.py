@@ -1,0 +1,158 @@
+"""Typed settings of the mapper (POCD defaults, adapted to the simulator's sensor)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Self
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+#: Zero-level threshold of the CBF (MATH.md section 2); the TSDF truncation must exceed it.
+CBF_THETA_ZERO = 0.15  # m
+
+
+class PriorSettings(BaseModel):
+    """Gaussian-Beta prior of a newly spawned object (MATH.md section 1)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mu: float = Field(0.0, description="Prior mean of the geometric change l, metres.")
+    sigma: float = Field(0.5, gt=0.0, description="Prior standard deviation of l, metres.")
+    alpha: float = Field(2.0, gt=0.0, description="Prior Beta alpha (consistent counts).")
+    beta: float = Field(1.0, gt=0.0, description="Prior Beta beta (inconsistent counts).")
+
+
+class MapperSettings(BaseModel):
+    """Everything the mapper core can be tuned with. Lengths in metres."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    # --- consistency filter (POCD) ---
+    tau: float = Field(
+        0.03,
+        gt=0.0,
+        le=1.0,
+        description=(
+            "Frame-to-frame spread of Delta for an unchanged object, metres (a steady bias is "
+            "absorbed by the filter's mean mu). Delta averages the TSDF residual over about a "
+            "thousand points, so the per-point depth noise (0.01 m, or 0.01 m per metre of "
+            "range) averages out to millimetres; what remains is view dependent: the "
+            "quantisation of 5 cm voxels (about 1 cm as the view changes) and localisation "
+            "error (1-2 cm), together about 2-3 cm. A 0.5 m displacement gives Delta of "
+            "about 0.2 m, some 7 tau away, so mu cannot drift to it. POCD's 0.2 m was tuned "
+            "for a RealSense with SLAM drift in a warehouse."
+        ),
+    )
+    delta_max: float = Field(
+        4.0, gt=0.0, description="Half-width of the uniform outlier density U(Delta), metres."
+    )
+    theta_stat: float = Field(
+        0.4, ge=0.0, le=1.0, description="Objects with E[v] below this are removed."
+    )
+    min_updates_before_pruning: int = Field(
+        2, ge=0, description="An object is pruned only after more than this many updates."
+    )
+    prior: PriorSettings = Field(
+        default_factory=PriorSettings, description="Prior of spawned objects."
+    )
+    counter_cap: float = Field(
+        25.0, gt=1.0, description="Cap on max(alpha, beta); both are scaled down to keep E[v]."
+    )
+    k_semantic: float = Field(
+        3.0, ge=0.0, description="Weight k of the semantic evidence when it applies (table)."
+    )
+    forced_delta: float = Field(
+        100.0, description="Delta of the forced outlier update (POCD's released code), metres."
+    )
+    forced_tau: float = Field(1e-5, gt=0.0, description="tau of the forced outlier update, metres.")
+
+    # --- association ---
+    weight_centroid: float = Field(
+        1.0, ge=0.0, description="Association cost per metre of centroid distance."
+    )
+    weight_semantic: float = Field(
+        1000.0, ge=0.0, description="Association cost of a class mismatch (never matched)."
+    )
+    centroid_gate: float = Field(
+        0.9, gt=0.0, description="Largest centroid distance that may be associated, metres."
+    )
+    cutoff_cost: float = Field(
+        3.6, gt=0.0, description="Assignments costing more than this are dropped."
+    )
+
+    # --- TSDF ---
+    voxel_size: float = Field(0.05, gt=0.0, le=1.0, description="TSDF voxel edge, metres.")
+    truncation: float = Field(
+        0.25,
+        gt=0.0,
+        description=(
+            "TSDF truncation distance, metres; a whole number of voxels (default 5) and above "
+            "the CBF's theta_zero = 0.15 m, or every observed voxel would count as surface."
+        ),
+    )
+    grid_padding: float = Field(
+        0.35,
+        ge=0.0,
+        description=(
+            "Free-space margin kept around an object's points in its grid, metres; observed "
+            "free space there is what reveals a moved object."
+        ),
+    )
+    max_weight: float = Field(
+        64.0, gt=0.0, description="Cap on the per-voxel integration weight (adaptivity)."
+    )
+    max_voxels_per_object: int = Field(
+        4_000_000, gt=0, description="Largest grid an object may grow to, voxels."
+    )
+    depth_range: float = Field(3.0, gt=0.0, description="Depth beyond this is ignored, metres.")
+    min_segment_points: int = Field(
+        30, ge=1, description="Segments with fewer points are ignored (no spawn, no update)."
+    )
+    max_delta_points: int = Field(
+        3000, ge=10, description="Segment points used for Delta (evenly strided), count."
+    )
+
+    # --- forced outlier visibility ---
+    visible_min_fraction: float = Field(
+        0.3,
+        gt=0.0,
+        le=1.0,
+        description=(
+            "An unassociated object gets the forced outlier update when at least this fraction "
+            "of its surface voxels is visible (in frustum, in range, not occluded)."
+        ),
+    )
+    visible_min_voxels: int = Field(
+        20, ge=1, description="... and at least this many surface voxels are visible."
+    )
+    occlusion_margin: float = Field(
+        0.1,
+        ge=0.0,
+        description=(
+            "A surface voxel counts as occluded when the measured depth at its pixel is "
+            "nearer than its depth by more than this, metres."
+        ),
+    )
+
+    # --- persistence ---
+    snapshot_every: int = Field(
+        50, ge=1, description="Write a snapshot every this many integrated frames."
+    )
+    snapshot_path: Path = Field(
+        Path("var/mapper/library.msgpack"), description="Snapshot file (written atomically)."
+    )
+
+    @model_validator(mode="after")
+    def _check_truncation(self) -> Self:
+        n_voxels = self.truncation / self.voxel_size
+        if abs(n_voxels - round(n_voxels)) > 1e-6 or round(n_voxels) < 1:
+            raise ValueError(
+                f"truncation ({self.truncation} m) must be a whole number of voxels "
+                f"(voxel_size {self.voxel_size} m)"
+            )
+        if self.truncation <= CBF_THETA_ZERO:
+            raise ValueError(
+                f"truncation ({self.truncation} m) must exceed the CBF theta_zero "
+                f"({CBF_THETA_ZERO} m)"
+            )
+        return self

@@ -1,0 +1,111 @@
+"""Delta, the average TSDF difference between a reconstruction and a new observation.
+
+Delta (metres, >= 0) is the mean of two terms, each an average over what both the
+reconstruction and the observation can speak about (a term with nothing to average is
+left out):
+
+forward
+    At the segment's new surface points that fall in observed voxels of the object's
+    TSDF: ``|M(p)|`` by trilinear interpolation where it lies inside the truncation band;
+    where it does not (observed free space, or deep inside), the distance to the nearest
+    surface voxel, capped at Delta_max. Points in never-observed space (a side seen for
+    the first time, a wall's new stretch) are left out.
+reverse
+    At the reconstruction's surface voxels that the camera sees now (in the image, within
+    range, not occluded by nearer depth): the distance to the nearest new point minus the
+    voxel's own ``|M(v)|`` (its offset from the surface), clipped at 0, capped at
+    Delta_max. This catches an object that moved away from where it was seen, which the
+    forward term cannot (its new points may lie in never-observed space).
+
+An unchanged object gives Delta near the depth noise; a moved one gives a Delta that grows
+with the displacement instead of saturating at the truncation distance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .observation import F64, B, FrameObservation, project
+from .tsdf import ObjectTsdf
+
+
+@dataclass(frozen=True)
+class DeltaMeasurement:
+    """Result of :func:`measure_delta`; means in metres, counts of points/voxels used."""
+
+    delta: float | None
+    """Mean of the available terms; None when neither term had anything to average."""
+    forward_mean: float | None
+    n_forward: int
+    reverse_mean: float | None
+    n_reverse: int
+
+
+def stride_subsample(points: F64, max_points: int) -> F64:
+    """At most ``max_points`` rows of (N,3), evenly strided (deterministic)."""
+    n = points.shape[0]
+    if n <= max_points:
+        return points
+    idx = np.linspace(0, n - 1, max_points).astype(np.int64)
+    return points[idx]
+
+
+def visible_mask(
+    points: F64, frame: FrameObservation, depth_range: float, occlusion_margin: float
+) -> B:
+    """Which world points (N,3) the camera sees: in the image, z within depth_range, and
+    not behind the measured depth by more than ``occlusion_margin`` (a pixel with no
+    return counts as seen through)."""
+    proj = project(points, frame.camera, frame.T_world_camera)
+    d = frame.depth[proj.row, proj.col].astype(np.float64)
+    unoccluded = (d == 0.0) | (d >= proj.z - occlusion_margin)
+    result: B = proj.inside & (proj.z <= depth_range) & unoccluded
+    return result
+
+
+def measure_delta(
+    tsdf: ObjectTsdf,
+    points: F64,
+    frame: FrameObservation,
+    delta_max: float,
+    depth_range: float,
+    occlusion_margin: float,
+    max_points: int = 3000,
+) -> DeltaMeasurement:
+    """Delta of an object's reconstruction ``tsdf`` against its new segment ``points``
+    (N,3 world, metres) seen in ``frame``; see the module docstring."""
+    pts = stride_subsample(np.asarray(points, dtype=np.float64).reshape(-1, 3), max_points)
+    surface_idx = tsdf.surface_index()
+    surface = tsdf.voxel_centres(surface_idx)
+    if surface.shape[0] == 0 or pts.shape[0] == 0:
+        return DeltaMeasurement(None, None, 0, None, 0)
+    surface_tree = cKDTree(surface)
+
+    # forward: new points against the reconstruction
+    values, observed = tsdf.evaluate(pts)
+    band_limit = tsdf.truncation - 0.5 * tsdf.voxel_size
+    known = pts[observed]
+    known_values = np.abs(values[observed])
+    far = known_values >= band_limit
+    if far.any():
+        nn, _ = surface_tree.query(known[far], k=1)
+        known_values[far] = np.minimum(nn, delta_max)
+    forward_mean = float(known_values.mean()) if known_values.size else None
+
+    # reverse: the visible reconstructed surface against the new points
+    vis = visible_mask(surface, frame, depth_range, occlusion_margin)
+    reverse_mean: float | None = None
+    n_reverse = int(np.count_nonzero(vis))
+    if n_reverse:
+        point_tree = cKDTree(pts)
+        nn, _ = point_tree.query(surface[vis], k=1)
+        vi = surface_idx[vis]
+        offset = np.abs(tsdf.distance[vi[:, 0], vi[:, 1], vi[:, 2]].astype(np.float64))
+        reverse_mean = float(np.minimum(np.maximum(nn - offset, 0.0), delta_max).mean())
+
+    terms = [m for m in (forward_mean, reverse_mean) if m is not None]
+    delta = float(np.mean(terms)) if terms else None
+    return DeltaMeasurement(delta, forward_mean, int(known_values.size), reverse_mean, n_reverse)

@@ -1,0 +1,243 @@
+"""Per-object TSDF on a world-aligned voxel grid that grows as the object is seen.
+
+Layout (the ObjectLibrary/1 wire layout): voxel [ix, iy, iz] has its centre at
+``origin + voxel_size * (ix, iy, iz)`` in the world frame; ``distance`` float32
+(nx, ny, nz) is the signed distance in metres, positive outside (in front of the surface
+as seen from the camera), clipped to [-truncation, truncation]; ``weight`` float32
+(nx, ny, nz) counts the integrated observations, 0 = never observed. Every grid lies on
+the global lattice ``voxel_size * Z^3``, so growing the grid only pads the arrays.
+
+Integration is projective: each voxel centre is projected into the depth image and
+``sdf = depth(pixel) - z_voxel`` (along the optical axis). A voxel is updated when the
+pixel belongs to the object and ``sdf >= -truncation`` (surface band and the free space
+in front), or when the pixel shows anything else at least ``truncation`` behind the voxel
+(observed free space around the object). Free space around the object is what later
+shows that the object has moved.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import MapperError
+from .observation import F32, F64, I32, I64, B, CameraIntrinsics
+
+_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)
+
+
+class ObjectTsdf:
+    """Truncated signed distance field of one object (world frame, metres)."""
+
+    def __init__(
+        self,
+        voxel_size: float,
+        truncation: float,
+        max_weight: float = 64.0,
+        max_voxels: int = 4_000_000,
+    ) -> None:
+        if voxel_size <= 0 or truncation <= 0:
+            raise MapperError(
+                f"voxel_size ({voxel_size}) and truncation ({truncation}) must be positive"
+            )
+        self.voxel_size = float(voxel_size)
+        self.truncation = float(truncation)
+        self.max_weight = float(max_weight)
+        self.max_voxels = int(max_voxels)
+        self.origin_index = np.zeros(3, dtype=np.int64)
+        """Lattice index of voxel [0,0,0]; origin = voxel_size * origin_index."""
+        self.distance: F32 = np.full((0, 0, 0), self.truncation, dtype=np.float32)
+        self.weight: F32 = np.zeros((0, 0, 0), dtype=np.float32)
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def origin(self) -> F64:
+        """World position of the centre of voxel [0,0,0], metres, (3,)."""
+        return self.origin_index.astype(np.float64) * self.voxel_size
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(nx, ny, nz)."""
+        nx, ny, nz = self.distance.shape
+        return (nx, ny, nz)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the distance and weight arrays."""
+        return int(self.distance.nbytes + self.weight.nbytes)
+
+    def voxel_centres(self, index: I64) -> F64:
+        """World centres (M,3) of voxels given by integer indices (M,3)."""
+        return self.origin + self.voxel_size * index.astype(np.float64)
+
+    def ensure_contains(self, lo: F64, hi: F64) -> None:
+        """Grow the grid (padding with unobserved voxels) to cover the world box [lo, hi]."""
+        lo_idx = np.floor(np.asarray(lo, dtype=np.float64) / self.voxel_size).astype(np.int64)
+        hi_idx = np.ceil(np.asarray(hi, dtype=np.float64) / self.voxel_size).astype(np.int64)
+        if self.distance.size == 0:
+            new_lo, new_hi = lo_idx, hi_idx
+        else:
+            cur_hi = self.origin_index + np.array(self.shape, dtype=np.int64) - 1
+            new_lo = np.minimum(self.origin_index, lo_idx)
+            new_hi = np.maximum(cur_hi, hi_idx)
+            if np.array_equal(new_lo, self.origin_index) and np.array_equal(new_hi, cur_hi):
+                return
+        new_shape = tuple(int(n) for n in (new_hi - new_lo + 1))
+        n_voxels = int(np.prod(new_shape))
+        if n_voxels > self.max_voxels:
+            raise MapperError(
+                f"tsdf grid would grow to {new_shape} = {n_voxels} voxels, above "
+                f"max_voxels_per_object ({self.max_voxels})"
+            )
+        distance = np.full(new_shape, self.truncation, dtype=np.float32)
+        weight = np.zeros(new_shape, dtype=np.float32)
+        if self.distance.size:
+            o = self.origin_index - new_lo
+            nx, ny, nz = self.shape
+            distance[o[0] : o[0] + nx, o[1] : o[1] + ny, o[2] : o[2] + nz] = self.distance
+            weight[o[0] : o[0] + nx, o[1] : o[1] + ny, o[2] : o[2] + nz] = self.weight
+        self.origin_index = new_lo
+        self.distance = distance
+        self.weight = weight
+
+    # --------------------------------------------------------------- integration
+    def integrate(
+        self,
+        depth: F32,
+        instance: I32,
+        instance_id: int,
+        camera: CameraIntrinsics,
+        T_world_camera: F64,
+        depth_range: float,
+    ) -> int:
+        """Fuse one depth image; pixels with ``instance == instance_id`` are this object.
+
+        depth: float32 (H,W) metres, 0 = no return; instance: int32 (H,W);
+        T_world_camera: (4,4). Returns the number of voxels updated.
+        """
+        if self.distance.size == 0:
+            return 0
+        R = T_world_camera[:3, :3]
+        t = T_world_camera[:3, 3]
+        c0 = (self.origin - t) @ R
+        step = self.voxel_size * R  # row a = camera-frame step of lattice axis a
+        nx, ny, nz = self.shape
+        ix = np.arange(nx, dtype=np.float64)[:, None, None]
+        iy = np.arange(ny, dtype=np.float64)[None, :, None]
+        iz = np.arange(nz, dtype=np.float64)[None, None, :]
+        Z = (c0[2] + step[0, 2] * ix + step[1, 2] * iy + step[2, 2] * iz).ravel()
+        front = np.flatnonzero((Z > 1e-3) & (depth_range + self.truncation >= Z))
+        if front.size == 0:
+            return 0
+        i, rem = np.divmod(front, ny * nz)
+        j, k = np.divmod(rem, nz)
+        z = Z[front]
+        x = c0[0] + step[0, 0] * i + step[1, 0] * j + step[2, 0] * k
+        y = c0[1] + step[0, 1] * i + step[1, 1] * j + step[2, 1] * k
+        col = np.rint(camera.fx * x / z + camera.cx)
+        row = np.rint(camera.fy * y / z + camera.cy)
+        inside = (col >= 0) & (col < camera.width) & (row >= 0) & (row < camera.height)
+        if not inside.any():
+            return 0
+        flat = front[inside]
+        z = z[inside]
+        pix = row[inside].astype(np.int64) * camera.width + col[inside].astype(np.int64)
+        d = depth.ravel()[pix].astype(np.float64)
+        own = instance.ravel()[pix] == instance_id
+        sdf = d - z
+        valid = (d > 0) & (d <= depth_range)
+        update = valid & ((own & (sdf >= -self.truncation)) | (sdf > self.truncation))
+        if not update.any():
+            return 0
+        flat = flat[update]
+        sdf = np.clip(sdf[update], -self.truncation, self.truncation)
+        dist = self.distance.reshape(-1)
+        wgt = self.weight.reshape(-1)
+        w_old = wgt[flat].astype(np.float64)
+        dist[flat] = ((dist[flat] * w_old + sdf) / (w_old + 1.0)).astype(np.float32)
+        wgt[flat] = np.minimum(w_old + 1.0, self.max_weight).astype(np.float32)
+        return int(flat.size)
+
+    # ---------------------------------------------------------------- evaluation
+    def evaluate(self, points: F64) -> tuple[F64, B]:
+        """Trilinear TSDF at world points (N,3), metres, using observed corners only.
+
+        Returns (distance (N,), observed (N,)): observed where the observed corners carry
+        more than half of the trilinear weight; elsewhere distance is +truncation.
+        """
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        n = pts.shape[0]
+        out = np.full(n, self.truncation, dtype=np.float64)
+        observed = np.zeros(n, dtype=bool)
+        if self.distance.size == 0 or n == 0:
+            return out, observed
+        g = (pts - self.origin) / self.voxel_size
+        base = np.floor(g).astype(np.int64)
+        frac = g - base
+        shape = np.array(self.shape, dtype=np.int64)
+        num = np.zeros(n)
+        den = np.zeros(n)
+        dist = self.distance
+        wgt = self.weight
+        for corner in _CORNERS:
+            idx = base + corner
+            ok = np.all((idx >= 0) & (idx < shape), axis=1)
+            coef = np.prod(np.where(corner == 1, frac, 1.0 - frac), axis=1)
+            ii = np.where(ok[:, None], idx, 0)
+            w = wgt[ii[:, 0], ii[:, 1], ii[:, 2]]
+            use = ok & (w > 0)
+            c = np.where(use, coef, 0.0)
+            num += c * dist[ii[:, 0], ii[:, 1], ii[:, 2]]
+            den += c
+        observed = den > 0.5
+        out[observed] = num[observed] / den[observed]
+        return out, observed
+
+    def surface_index(self, band: float | None = None) -> I64:
+        """Integer indices (M,3) of surface voxels: observed and |distance| < band
+        (default: one voxel, i.e. about two voxel layers around the zero crossing)."""
+        limit = self.voxel_size if band is None else band
+        mask = (self.weight > 0) & (np.abs(self.distance) < limit)
+        return np.argwhere(mask).astype(np.int64)
+
+    def surface_points(self, band: float | None = None) -> F64:
+        """World centres (M,3) of the surface voxels (see :meth:`surface_index`), metres."""
+        return self.voxel_centres(self.surface_index(band))
+
+    def observed_count(self) -> int:
+        """Number of voxels with weight > 0."""
+        return int(np.count_nonzero(self.weight))
+
+    # ------------------------------------------------------------------ transfer
+    def copy(self) -> ObjectTsdf:
+        """A deep copy."""
+        other = ObjectTsdf(self.voxel_size, self.truncation, self.max_weight, self.max_voxels)
+        other.origin_index = self.origin_index.copy()
+        other.distance = self.distance.copy()
+        other.weight = self.weight.copy()
+        return other
+
+    @classmethod
+    def from_arrays(
+        cls,
+        origin_index: I64,
+        distance: F32,
+        weight: F32,
+        voxel_size: float,
+        truncation: float,
+        max_weight: float = 64.0,
+        max_voxels: int = 4_000_000,
+    ) -> ObjectTsdf:
+        """Rebuild a TSDF from its arrays (as in a snapshot)."""
+        distance = np.asarray(distance, dtype=np.float32)
+        weight = np.asarray(weight, dtype=np.float32)
+        origin_index = np.asarray(origin_index, dtype=np.int64).reshape(-1)
+        if distance.ndim != 3 or weight.shape != distance.shape or origin_index.shape != (3,):
+            raise MapperError(
+                f"tsdf arrays inconsistent: distance {distance.shape}, weight {weight.shape}, "
+                f"origin_index {origin_index.shape}"
+            )
+        tsdf = cls(voxel_size, truncation, max_weight, max_voxels)
+        tsdf.origin_index = origin_index.copy()
+        tsdf.distance = distance.copy()
+        tsdf.weight = weight.copy()
+        return tsdf
