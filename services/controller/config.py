@@ -66,11 +66,18 @@ class ControllerSettings(BaseModel):
         "of 'ok'.",
     )
     max_iter: int = Field(
-        200,
+        100,
         ge=1,
         le=100_000,
-        description="ProxSuite iteration cap per solve; an infeasible QP otherwise runs for "
-        "hundreds of ms.",
+        description="ProxSuite iteration cap per solve. A feasible warm-started QP takes ~5-30; "
+        "an infeasible one otherwise runs for hundreds of ms (~70 us per iteration at T = 20).",
+    )
+    cold_start_passes: int = Field(
+        2,
+        ge=0,
+        le=20,
+        description="Extra re-linearisations about the QP's own solution when there is no "
+        "previous plan to warm start from (first step, new goal, after a fallback).",
     )
     eps_abs: Positive = Field(1.0e-6, description="ProxSuite absolute tolerance (residuals).")
     goal_tolerance: Positive = Field(

@@ -2,7 +2,10 @@
 
 Each `MpcCbf.step` linearises about the previous plan shifted one step (last input repeated,
 re-simulated from the current pose), solves the hard QP, retries with slack on the safety rows
-when that fails, and brakes (zero velocity) when even the slack QP fails.
+when that fails, and brakes (zero velocity) when even the slack QP fails. Without a previous
+plan (first step, new goal, after a fallback) the operating point is standing still, where a
+cut-off barrier has no gradient; `cold_start_passes` extra re-linearisations about the QP's
+own solution then let the first plan see the obstacles ahead.
 
 Heading policy (the omni base drives in any direction, the camera looks along +x of the base):
 theta does not enter h, so the heading is a pure tracking task inside the same QP. The
@@ -10,8 +13,8 @@ reference heading of stage k is, by default ('travel'), the direction of the pla
 of stage k in the previous plan, so the camera looks where the robot is about to go, including
 while it turns aside around an obstacle; with no previous plan or a planned speed below
 `heading_min_speed` it is the bearing to the goal. Within `heading_goal_radius` of the goal the
-goal heading takes over when the goal has one (else the heading is held). References are
-unwrapped next to the current heading, so the robot never turns the long way round.
+goal heading takes over when the goal has one (else the last heading from outside is kept).
+References are unwrapped next to the current heading, so the robot never turns the long way.
 """
 
 from __future__ import annotations
@@ -87,7 +90,6 @@ class MpcCbf:
         call's resets the warm start. Never raises for a solver failure: that is 'fallback'.
         """
         s = self.settings
-        T = s.horizon
         x = np.asarray(x_t, dtype=np.float64)
         if x.shape != (NX,) or not np.all(np.isfinite(x)):
             raise ControllerError(f"x_t must be 3 finite numbers, got {x.tolist()}")
@@ -99,33 +101,56 @@ class MpcCbf:
             self._goal = g
 
         start = time.perf_counter()
+        cold = self._inputs is None
         ubar = self._operating_inputs()
-        xbar = rollout(x, ubar, s.dt)
-        x_ref = np.empty((T + 1, NX))
-        x_ref[:, :2] = g[:2]
-        x_ref[:, 2] = self._heading_reference(x, xbar, ubar, g)
-
         iterations = 0
         qp_status = ""
-        for slack in (False, True):
+        accepted: tuple[QpProblem, QpSolution] | None = None
+        for attempt in range(1 + (s.cold_start_passes if cold else 0)):
             try:
-                problem = build_qp(x, x_ref, xbar, ubar, barrier, s, slack=slack)
+                problem, solution, its, qp_status = self._solve(x, g, ubar, barrier, attempt == 0)
             except ControllerError as error:
                 return self._fallback(x, barrier, start, iterations, f"build: {error}")
+            iterations += its
+            if solution is None:
+                break
+            accepted = (problem, solution)
+            self._solution = solution
+            ubar = solution.inputs
+        if accepted is None:
+            return self._fallback(x, barrier, start, iterations, qp_status)
+        return self._accept(*accepted, barrier, start, iterations)
+
+    def _solve(
+        self, x: FloatArray, goal: FloatArray, ubar: FloatArray, barrier: Barrier, shift: bool
+    ) -> tuple[QpProblem, QpSolution | None, int, str]:
+        """Linearise about ubar (re-simulated from x); hard QP, then the slack QP.
+
+        Returns the last problem, its solution (None when both attempts failed), the
+        iterations spent and the last solver status. Raises ControllerError if building fails.
+        """
+        s = self.settings
+        xbar = rollout(x, ubar, s.dt)
+        x_ref = np.empty((s.horizon + 1, NX))
+        x_ref[:, :2] = goal[:2]
+        x_ref[:, 2] = self._heading_reference(x, xbar, ubar, goal)
+        iterations = 0
+        status = ""
+        for slack in (False, True):
+            problem = build_qp(x, x_ref, xbar, ubar, barrier, s, slack=slack)
             try:
                 solution = solve_qp(
                     problem,
-                    self._warm_start(problem),
+                    self._warm_start(problem, shift),
                     max_iter=s.max_iter,
                     eps_abs=s.eps_abs,
                 )
             except NoSolutionFoundError as failure:
                 iterations += failure.solution.iterations
-                qp_status = failure.solution.status
+                status = failure.solution.status
                 continue
-            iterations += solution.iterations
-            return self._accept(problem, solution, barrier, start, iterations)
-        return self._fallback(x, barrier, start, iterations, qp_status)
+            return problem, solution, iterations + solution.iterations, solution.status
+        return problem, None, iterations, status
 
     # -- internals -------------------------------------------------------------------------
 
@@ -155,15 +180,25 @@ class MpcCbf:
             travel = np.arctan2(v[:, 1], v[:, 0])
             target = np.where(speed >= s.heading_min_speed, travel, bearing)
         near = np.linalg.norm(to_goal, axis=1) <= s.heading_goal_radius
-        final = goal[2] if goal.shape == (3,) else x[2]
-        target = np.where(near, final, target)
+        if goal.shape == (3,):
+            target = np.where(near, goal[2], target)
+        else:
+            # No goal heading: stages near the goal keep the last reference from outside
+            # (the current heading if the robot is already there).
+            values = np.concatenate([[x[2]], target])
+            keep = np.concatenate([[True], ~near])
+            last = np.maximum.accumulate(np.where(keep, np.arange(values.size), 0))
+            target = values[last][1:]
         return _unwrap_towards(float(x[2]), target)
 
-    def _warm_start(self, problem: QpProblem) -> QpWarmStart | None:
-        """Zero primal (the operating point is the shifted plan) and shifted multipliers."""
+    def _warm_start(self, problem: QpProblem, shift: bool) -> QpWarmStart | None:
+        """Zero primal (the operating point is the previous plan) and its multipliers, shifted
+        one step when the operating point is the shifted plan."""
         prev = self._solution
         if prev is None or prev.z.shape != (problem.n_vars,):
             return None
+        if not shift:
+            return QpWarmStart(z=np.zeros(problem.n_vars), y=prev.y, w=prev.w)
         T = problem.horizon
         y = _shift_blocks(prev.y, NX)
         w = prev.w.copy()
@@ -185,7 +220,7 @@ class MpcCbf:
     ) -> MpcResult:
         u_max = np.asarray(self.settings.u_max)
         inputs = np.clip(solution.inputs, -u_max, u_max)
-        states = rollout(solution.states[0], inputs, problem.dt)
+        states = rollout(problem.xbar[0], inputs, problem.dt)  # xbar_0 is the pose x_t
         try:
             h, _ = evaluate_barrier(barrier, states[:, :2])
         except ControllerError:

@@ -293,7 +293,7 @@ def solve_qp(
     problem: QpProblem,
     warm_start: QpWarmStart | None = None,
     *,
-    max_iter: int = 200,
+    max_iter: int = 100,
     eps_abs: float = 1e-6,
 ) -> QpSolution:
     """Solve `problem` with ProxSuite's dense solver (diagonal Hessian), iterations capped.
