@@ -388,30 +388,30 @@ class SimWorld:
             physicsClientId=self._client,
         )
         rgb = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(H, W, 4)[:, :, :3])
-        b = np.asarray(zbuf, dtype=np.float64).reshape(H, W)
-        seg_a = np.asarray(seg, dtype=np.int64).reshape(H, W)
+        b = np.asarray(zbuf, dtype=np.float32).reshape(H, W)
+        seg_a = np.asarray(seg, dtype=np.int32).reshape(H, W)  # body unique id, -1 = none
 
         # OpenGL depth buffer b in [0, 1] -> distance along the optical axis:
         # z_ndc = 2b - 1, z = 2 n f / (f + n - z_ndc (f - n)) = n f / (f - (f - n) b)
         n, f = cam.near, cam.far
-        hit = (b < 1.0) & (seg_a >= 0)
-        z = np.where(hit, n * f / (f - (f - n) * np.minimum(b, 1.0)), 0.0)
-        noise = self._rng_depth.standard_normal((H, W))
+        depth = np.float32(n * f) / (np.float32(f) - np.float32(f - n) * b)
+        noise = self._rng_depth.standard_normal((H, W), dtype=np.float32)  # drawn every frame
         if self.settings.depth_noise_sigma > 0.0:
-            z = np.where(hit, np.maximum(z + self.settings.depth_noise_sigma * noise, 0.0), 0.0)
-        depth = z.astype(np.float32)
+            depth += np.float32(self.settings.depth_noise_sigma) * noise
+            np.maximum(depth, 0.0, out=depth)
+        depth[(b >= 1.0) | (seg_a < 0)] = 0.0  # no return
 
-        seg_ids = np.where(seg_a >= 0, seg_a & ((1 << 24) - 1), -1)
-        instance = self._seg_lut[np.clip(seg_ids + 1, 0, self._seg_lut.size - 1)]
-        present = np.unique(instance[instance >= 0])
+        instance = self._seg_lut[seg_a + 1]
+        counts = np.bincount(instance.ravel() + 1, minlength=len(self._bodies) + 1)
         instances = [
-            InstanceLabel(int(i), self.scenario.objects[int(i)].class_name) for i in present
+            InstanceLabel(int(i), self.scenario.objects[int(i)].class_name)
+            for i in np.flatnonzero(counts[1:])
         ]
         return RenderedFrame(
             time=self._time,
             rgb=rgb,
             depth=depth,
-            instance=instance.astype(np.int32, copy=False),
+            instance=instance,
             instances=instances,
             intrinsics=self.intrinsics,
             T_base_camera=self.T_base_camera.copy(),
