@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field
 
 
 class _Settings(BaseModel):
@@ -20,7 +20,7 @@ class CameraSettings(_Settings):
     hfov_deg: float = Field(
         69.0, gt=10.0, lt=150.0, description="horizontal field of view, deg (D435 colour: 69)"
     )
-    near: float = Field(0.1, gt=0.0, le=1.0, description="nearest return, m")
+    near: float = Field(0.1, gt=0.0, le=1.0, description="nearest return, m (< far)")
     far: float = Field(10.0, gt=1.0, le=50.0, description="farthest return (max range), m")
     mount_x: float = Field(
         0.2, ge=-0.5, le=0.5, description="camera ahead of the base centre, base frame x, m"
@@ -29,12 +29,6 @@ class CameraSettings(_Settings):
     pitch_deg: float = Field(
         0.0, ge=-45.0, le=45.0, description="downward tilt of the optical axis, deg"
     )
-
-    @model_validator(mode="after")
-    def _range(self) -> CameraSettings:
-        if self.far <= self.near:
-            raise ValueError(f"far ({self.far} m) must exceed near ({self.near} m)")
-        return self
 
     @property
     def vfov_deg(self) -> float:

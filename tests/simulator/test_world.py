@@ -369,19 +369,43 @@ def test_odometry_drifts_by_the_configured_amount() -> None:
             world.step(cmd)
             odo, true = world.odometry(), world.truth().robot
             assert (odo.x, odo.y, odo.theta) == pytest.approx((true.x, true.y, true.theta))
-    # drift: 5 % per metre relative, over 6.5 m travelled, 100 runs
+    # drift: 5 % relative noise on each 0.1 m step, nothing else
     drift = OdometrySettings(
         trans_mult_sigma=0.05, rot_mult_sigma=0.0, trans_add_sigma=0.0, rot_add_sigma=0.0
     )
-    errors = []
-    for seed in range(100):
-        with SimWorld(load_scenario("corridor"), _settings(odometry=drift, seed=seed)) as world:
-            for _ in range(65):
-                world.step((0.5, 0.0, 0.0))
-            before = world.odometry()
-            world.step((0.0, 0.0, 0.0))
-            assert world.odometry() == before  # no drift while standing still
-            errors.append(before.x - world.truth().robot.x)
-    # 65 independent 0.1 m steps with 5 % noise: std = 0.05 * 0.1 * sqrt(65) = 0.0403 m
-    assert np.std(errors) == pytest.approx(0.05 * 0.1 * math.sqrt(65), rel=0.2)
-    assert abs(np.mean(errors)) < 0.015
+    far_wall = {"name": "w", "class": "wall", "size": [0.2, 9.0, 1.0], "position": [500.0, 0.0]}
+    with SimWorld(_scene([far_wall]), _settings(odometry=drift, seed=5)) as world:
+        increments = []
+        for _ in range(2000):
+            before = world.odometry().x
+            world.step((0.5, 0.0, 0.0))
+            increments.append(world.odometry().x - before)
+            assert world.odometry().y == 0.0 and world.odometry().theta == 0.0
+        odo_x = world.odometry().x
+        world.step((0.0, 0.0, 0.0))
+        assert world.odometry().x == odo_x  # no drift while standing still
+        true_x = world.truth().robot.x
+    assert true_x == pytest.approx(200.0)
+    assert np.mean(increments) == pytest.approx(0.1, abs=3 * 0.005 / math.sqrt(2000))
+    assert np.std(increments) == pytest.approx(0.05 * 0.1, rel=0.05)
+    assert odo_x != true_x
+
+
+def test_egl_renderer_agrees_with_its_intrinsics_and_depth() -> None:
+    """The EGL plugin (software GL here) samples pixel centres; depth is 24-bit."""
+    th = 0.3
+    scene = _scene([_wall_ahead(3.0, height=3.0)], robot={"start": [0.0, 0.0, th]})
+    with SimWorld(scene, _settings(depth_noise_sigma=0.0, renderer="egl")) as world:
+        if world.renderer_used != "egl":
+            pytest.skip("the EGL renderer plugin does not load on this machine")
+        frame = world.render()
+    K = frame.intrinsics
+    assert (K.cx, K.cy) == (79.5, 59.5)
+    D = 3.0 - 0.2 * math.cos(th)
+    u = np.arange(K.width)
+    slope, icpt = np.polyfit(u, 1.0 / frame.depth[K.height // 2].astype(np.float64), 1)
+    fx = math.sin(th) / (slope * D)
+    cx = (math.cos(th) - icpt * D) * fx / math.sin(th)
+    assert fx == pytest.approx(K.fx, rel=1e-3)
+    assert cx == pytest.approx(K.cx, abs=0.05)
+    assert (frame.instance[: K.height // 2] == 0).all()  # wall above the horizon
