@@ -23,8 +23,8 @@ not does not change the odometry.
 
 from __future__ import annotations
 
+import importlib.util
 import math
-import pkgutil
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Literal, Self
@@ -273,11 +273,10 @@ class SimWorld:
 
     def _load_egl(self) -> None:
         """Load the EGL renderer plugin (must happen before any body exists)."""
-        loader = pkgutil.get_loader("eglRenderer")
-        if loader is None:
+        spec = importlib.util.find_spec("eglRenderer")
+        if spec is None or spec.origin is None:
             return
-        filename = loader.get_filename()  # type: ignore[attr-defined]
-        plugin = pb.loadPlugin(filename, "_eglRendererPlugin", physicsClientId=self._client)
+        plugin = pb.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=self._client)
         if plugin >= 0:
             self._egl_plugin = plugin
             self.renderer_used = "egl"
