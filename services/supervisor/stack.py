@@ -94,9 +94,11 @@ class Stack(_Strict):
     @model_validator(mode="after")
     def _check(self) -> Stack:
         names = [s.name for s in self.services]
+        seen: set[str] = set()
         for i, s in enumerate(self.services):
-            if names.count(s.name) > 1:
+            if s.name in seen:
                 raise ValueError(f"services[{i}].name: duplicate service {s.name!r}")
+            seen.add(s.name)
             for d in s.depends_on:
                 if d not in names:
                     raise ValueError(f"services[{i}].depends_on: unknown service {d!r}")
@@ -141,7 +143,7 @@ def _format_errors(exc: ValidationError) -> str:
             else:
                 parts.append(str(p))
         msg = str(err["msg"]).removeprefix("Value error, ")
-        out.append(f"{'.'.join(parts) or '<file>'}: {msg}")
+        out.append(f"{'.'.join(parts)}: {msg}" if parts else msg)
     return "; ".join(out)
 
 

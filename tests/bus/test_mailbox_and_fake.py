@@ -1,0 +1,110 @@
+"""Mailboxes, status counting and the fake bus (no zenoh)."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from schemas import encode
+from schemas.messages import Goal, PoseEstimate, ServiceStatus
+from services.bus import FakeBus, FakeHub, Latest, Queue, StatusReporter, Wakeup
+
+
+def test_latest_wins_and_counts_drops() -> None:
+    box: Latest[int] = Latest()
+    assert box.take() is None
+    for i in range(5):
+        box.put(i)
+    assert box.take() == 4
+    assert box.take() is None
+    assert box.peek() == 4
+    assert (box.received, box.dropped) == (5, 4)
+
+
+def test_queue_keeps_order_and_bounds() -> None:
+    q: Queue[int] = Queue(maxlen=3)
+    for i in range(5):
+        q.put(i)
+    assert len(q) == 3 and q.dropped == 2
+    assert q.take() == 2
+    assert q.drain() == [3, 4]
+    assert q.take() is None
+
+
+def test_wakeup_is_not_lost_between_wait_and_check() -> None:
+    w = Wakeup()
+    box: Queue[int] = Queue(wakeup=w)
+    box.put(1)
+    assert w.wait(0.0) is True
+    assert box.drain() == [1]
+    assert w.wait(0.0) is False
+    t = threading.Thread(target=box.put, args=(2,))
+    t.start()
+    assert w.wait(5.0) is True
+    t.join()
+    assert box.drain() == [2]
+
+
+def test_status_rate_window_and_log_once(caplog: pytest.LogCaptureFixture) -> None:
+    s = StatusReporter("svc")
+    for k in range(10):
+        s.tick(now=100.0 + 0.1 * k)
+    assert s.rate_hz(now=100.95) == 10.0
+    assert s.rate_hz(now=101.55) == 4.0  # ticks at 100.6 .. 100.9 remain
+    with caplog.at_level("WARNING"):
+        for _ in range(50):
+            s.reject("goal", "x: Input should be a valid number")
+    assert s.get("rejected") == 50 and s.get("rejected.goal") == 50
+    assert sum("rejected goal" in r.message for r in caplog.records) == 1
+
+
+def test_fake_bus_typed_round_trip_and_header_stamping() -> None:
+    hub = FakeHub()
+    a, b = FakeBus("a", hub), FakeBus("b", hub)
+    box = b.latest("goal", Goal)
+    pub = a.publisher("goal", Goal)
+    sent = [pub.put(Goal(x=float(i), y=0.0)) for i in range(3)]
+    got = box.take()
+    assert got is not None and got.x == 2.0 and got.seq == 2 and got.source == "a"
+    assert [m.seq for m in sent] == [0, 1, 2]
+    assert got.wall_time > 0
+
+
+def test_publisher_refuses_the_wrong_model_for_a_contract_topic() -> None:
+    bus = FakeBus("a", FakeHub())
+    with pytest.raises(TypeError, match="carries Goal"):
+        bus.publisher("goal", PoseEstimate)
+    pub = bus.publisher("goal", Goal)
+    with pytest.raises(TypeError):
+        pub.put(PoseEstimate(x=0.0, y=0.0, theta=0.0))  # type: ignore[arg-type]
+
+
+def test_malformed_payloads_are_counted_never_delivered() -> None:
+    hub = FakeHub()
+    bus = FakeBus("b", hub)
+    box = bus.queue("perception/pose", PoseEstimate)
+    hub.put("semnav/perception/pose", b"\x00garbage")
+    hub.put("semnav/perception/pose", encode(Goal(x=1.0, y=1.0)))  # wrong schema
+    good = PoseEstimate(x=1.0, y=2.0, theta=0.0)
+    hub.put("semnav/perception/pose", encode(good))
+    assert [m.x for m in box.drain()] == [1.0]
+    c = bus.status.counters()
+    assert c["received"] == 3 and c["rejected"] == 2 and c["rejected.perception/pose"] == 2
+
+
+def test_liveliness_and_status_heartbeat() -> None:
+    hub = FakeHub()
+    watcher = FakeBus("watcher", hub)
+    view = watcher.liveliness()
+    statuses = watcher.queue("status/*", ServiceStatus)
+    svc = FakeBus("svc", hub)
+    svc.start()
+    assert view.alive() == {"svc"}
+    svc.status.count("widgets", 3)
+    svc.publish_status()
+    st = statuses.drain()[-1]
+    assert st.service == "svc" and st.state == "running" and st.counters["widgets"] == 3
+    svc.close()
+    assert view.alive() == set()
+    assert statuses.drain()[-1].state == "stopping"

@@ -1,0 +1,225 @@
+"""Codec round-trips and rejection of bad payloads, for every message model."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from schemas import MESSAGES, Message, WireError, decode, decode_any, encode
+from schemas.arrays import ArraySpec
+from schemas.codec import to_wire
+from schemas.messages import CbfGrid, Frame, ObjectLibrary, VelocityCommand
+from tests.schemas.samples import SAMPLES
+
+MODELS = list(MESSAGES)
+
+
+def equal(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b)
+    if isinstance(a, Message | dict):
+        da = a.__dict__ if isinstance(a, Message) else a
+        db = b.__dict__ if isinstance(b, Message) else b
+        return da.keys() == db.keys() and all(equal(da[k], db[k]) for k in da)
+    if hasattr(a, "__dict__") and hasattr(b, "__dict__"):
+        return equal(a.__dict__, b.__dict__)
+    if isinstance(a, list):
+        return len(a) == len(b) and all(equal(x, y) for x, y in zip(a, b, strict=True))
+    return bool(a == b)
+
+
+def wire(model: type[Message]) -> dict[str, Any]:
+    return msgpack.unpackb(encode(SAMPLES[model]()), raw=False)
+
+
+def arrays_in(obj: Any, path: str = "") -> list[str]:
+    """Dotted paths of every array map inside an unpacked message."""
+    out = []
+    if isinstance(obj, dict):
+        if set(obj) == {"dtype", "shape", "data"}:
+            return [path]
+        for k, v in obj.items():
+            out += arrays_in(v, f"{path}.{k}" if path else k)
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            out += arrays_in(v, f"{path}.{i}")
+    return out
+
+
+def get(obj: Any, path: str) -> Any:
+    for p in path.split("."):
+        obj = obj[int(p)] if isinstance(obj, list) else obj[p]
+    return obj
+
+
+def put(obj: Any, path: str, value: Any) -> None:
+    *head, last = path.split(".")
+    parent = get(obj, ".".join(head)) if head else obj
+    if isinstance(parent, list):
+        parent[int(last)] = value
+    else:
+        parent[last] = value
+
+
+def reject(model: type[Message], obj: Any) -> WireError:
+    with pytest.raises(WireError) as err:
+        decode(msgpack.packb(obj, use_bin_type=True), model)
+    return err.value
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
+def test_round_trip(model: type[Message]) -> None:
+    msg = SAMPLES[model]()
+    back = decode(encode(msg), model)
+    assert equal(msg, back)
+    assert back.schema_ == model.SCHEMA
+    assert decode_any(encode(msg)).__class__ is model
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
+def test_plain_msgpack_reads_the_wire(model: type[Message]) -> None:
+    """An outside client with only msgpack and numpy decodes every field."""
+    msg = SAMPLES[model]()
+    obj = msgpack.unpackb(encode(msg), raw=False)
+    assert isinstance(obj, dict) and all(isinstance(k, str) for k in obj)
+    assert obj["schema"] == model.SCHEMA
+    for k, t in {"seq": int, "stamp": float, "frame_seq": int, "wall_time": float,
+                 "source": str}.items():
+        assert isinstance(obj[k], t), k
+    for path in arrays_in(obj):
+        m = get(obj, path)
+        a = np.frombuffer(m["data"], dtype=np.dtype(m["dtype"])).reshape(m["shape"])
+        expected = get(to_wire(msg), path)
+        assert m["dtype"] == expected["dtype"]
+        np.testing.assert_array_equal(a, np.frombuffer(expected["data"], m["dtype"]).reshape(
+            expected["shape"]))
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
+def test_wrong_schema_and_version(model: type[Message]) -> None:
+    obj = wire(model)
+    name, _, version = model.SCHEMA.partition("/")
+    obj["schema"] = f"{name}/{int(version) + 1}"
+    assert reject(model, obj).field == "schema"
+    obj["schema"] = "Other/1"
+    assert reject(model, obj).field == "schema"
+    del obj["schema"]
+    assert reject(model, obj).field == "schema"
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
+def test_missing_and_extra_fields(model: type[Message]) -> None:
+    required = [n for n, f in model.model_fields.items() if f.is_required()]
+    for name in required:
+        obj = wire(model)
+        key = model.model_fields[name].alias or name
+        del obj[key]
+        err = reject(model, obj)
+        assert err.field == key and "required" in err.reason.lower()
+    obj = wire(model)
+    obj["surprise"] = 1
+    assert reject(model, obj).field == "surprise"
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
+def test_header_types(model: type[Message]) -> None:
+    for key, bad in [("seq", True), ("seq", "3"), ("seq", -1), ("stamp", "1.0"),
+                     ("stamp", math.nan), ("wall_time", math.inf), ("source", 3)]:
+        obj = wire(model)
+        obj[key] = bad
+        assert reject(model, obj).field == key, (key, bad)
+
+
+@pytest.mark.parametrize("model", [m for m in MODELS if arrays_in(wire(m))],
+                         ids=lambda m: m.SCHEMA)
+def test_bad_arrays(model: type[Message]) -> None:
+    for path in arrays_in(wire(model)):
+        base = get(wire(model), path)
+        dt = np.dtype(base["dtype"])
+        cases: list[dict[str, Any]] = [
+            {**base, "dtype": "<f8" if dt != np.dtype("<f8") else "<f4"},  # wrong dtype
+            {**base, "data": base["data"][:-1]},                            # truncated buffer
+            {**base, "shape": [*base["shape"], 1]},                         # wrong ndim
+            {**base, "shape": "4x4"},                                        # wrong type
+            {"dtype": base["dtype"], "shape": base["shape"]},                # missing data
+        ]
+        if dt.kind == "f":
+            a = np.frombuffer(base["data"], dt).copy()
+            a[0] = np.nan
+            cases.append({**base, "data": a.tobytes()})
+        for case in cases:
+            obj = wire(model)
+            put(obj, path, case)
+            assert reject(model, obj).field.startswith(path), (path, case.get("dtype"))
+
+
+def test_array_size_limit_is_enforced_before_allocation() -> None:
+    obj = wire(Frame)
+    obj["depth"] = {"dtype": "<f4", "shape": [100000, 100000], "data": b""}
+    err = reject(Frame, obj)
+    assert err.field == "depth" and "exceeds the limit" in err.reason
+    small = msgpack.packb(wire(Frame), use_bin_type=True)
+    with pytest.raises(WireError, match="exceeds the limit"):
+        decode(small, Frame, max_array_bytes=16)
+
+
+def test_shapes_must_agree_across_fields() -> None:
+    obj = wire(Frame)
+    obj["depth"] = ArraySpec("<f4", 2).to_wire(np.ones((3, 3), np.float32))
+    assert reject(Frame, obj).field == "depth"
+    obj = wire(CbfGrid)
+    obj["object_id"] = ArraySpec("<i4", 2).to_wire(np.zeros((2, 2), np.int32))
+    assert reject(CbfGrid, obj).field == "object_id"
+    obj = wire(ObjectLibrary)
+    obj["objects"][0]["tsdf"]["weight"] = ArraySpec("<f4", 3).to_wire(np.ones((1, 1, 1)))
+    assert reject(ObjectLibrary, obj).field == "objects.0.tsdf.weight"
+
+
+def test_value_ranges() -> None:
+    obj = wire(ObjectLibrary)
+    obj["objects"][0]["consistency"] = 1.5
+    assert reject(ObjectLibrary, obj).field == "objects.0.consistency"
+    obj = wire(VelocityCommand)
+    obj["status"] = "driving"
+    assert reject(VelocityCommand, obj).field == "status"
+
+
+@pytest.mark.parametrize("payload", [b"", b"\xc1", b"\x93\x01\x02\x03", b"\x81\xa1a",
+                                     msgpack.packb([1, 2]), msgpack.packb({1: 2})])
+def test_garbage_payloads(payload: bytes) -> None:
+    for model in MODELS:
+        with pytest.raises(WireError) as err:
+            decode(payload, model)
+        assert err.value.field in ("<payload>", "schema")
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=512))
+def test_fuzz_random_bytes_only_raise_wire_error(data: bytes) -> None:
+    for model in MODELS:
+        with contextlib.suppress(WireError):
+            decode(data, model)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(MODELS), st.data())
+def test_fuzz_truncated_and_flipped_payloads(model: type[Message], data: st.DataObject) -> None:
+    payload = bytearray(encode(SAMPLES[model]()))
+    cut = data.draw(st.integers(0, len(payload)))
+    flips = data.draw(st.lists(st.integers(0, max(0, cut - 1)), max_size=4))
+    mutated = payload[:cut]
+    for i in flips:
+        if mutated:
+            mutated[i] ^= 0xFF
+    try:
+        msg = decode(bytes(mutated), model)
+    except WireError:
+        return
+    assert isinstance(msg, model)  # a surviving payload still validates completely

@@ -1,0 +1,112 @@
+"""The simulator's bus shell on a fake bus: lockstep, timeouts, message contents."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from schemas.messages import Frame, GroundTruth, SimEvent, VelocityCommand
+from services.bus import FakeBus, FakeHub
+from services.runtime import build_settings
+from services.simulator.config import SimulatorSettings
+from services.simulator.node import SimulatorNode
+from tests.util import wait_for
+
+SMALL = ["camera.width=64", "camera.height=48", "lockstep_timeout=0.3"]
+
+
+class Harness:
+    """A simulator node running in a thread on a fake hub, plus a fake controller."""
+
+    def __init__(self, overrides: list[str]) -> None:
+        self.hub = FakeHub()
+        self.controller = FakeBus("controller", self.hub)
+        self.frames = self.controller.queue("sim/frame", Frame, maxlen=1000)
+        self.truth = self.controller.queue("sim/truth", GroundTruth, maxlen=1000)
+        self.events = self.controller.queue("sim/events", SimEvent, maxlen=1000)
+        self.cmd = self.controller.publisher("controller/cmd_vel", VelocityCommand)
+        self.controller.start()
+        self.sim_bus = FakeBus("simulator", self.hub)
+        self.node = SimulatorNode(self.sim_bus, build_settings(SimulatorSettings, None, overrides))
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
+
+    def __enter__(self) -> Harness:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(10.0)
+        self.node.close()
+        self.controller.close()
+
+    def answer(self, n: int, v: tuple[float, float, float]) -> None:
+        self.cmd.put(VelocityCommand(vx=v[0], vy=v[1], omega=v[2], status="ok", solve_ms=0.0,
+                                     h=None, pose_seq=n, grid_seq=-1, frame_seq=n))
+
+    def drive(self, commands: list[tuple[float, float, float]]) -> list[GroundTruth]:
+        """Answer frame n with commands[n]; returns the truth of frames 0..len."""
+        for n, v in enumerate(commands):
+            f = wait_for(self.frames.take, 10.0, f"frame {n}")
+            assert f.seq == n and f.frame_seq == n
+            self.answer(n, v)
+        wait_for(lambda: len(self.truth) > len(commands), 10.0, "last truth")
+        return self.truth.drain()[: len(commands) + 1]
+
+
+@pytest.fixture
+def commands() -> Iterator[list[tuple[float, float, float]]]:
+    rng = np.random.default_rng(3)
+    yield [tuple(rng.uniform([-0.1, -0.3, -0.5], [0.5, 0.3, 0.5])) for _ in range(12)]
+
+
+def test_lockstep_applies_the_command_of_each_frame(
+    commands: list[tuple[float, float, float]],
+) -> None:
+    with Harness(SMALL) as h:
+        truth = h.drive(commands)
+    xs = np.array([[t.robot.x, t.robot.y] for t in truth])
+    steps = np.diff(xs, axis=0)
+    expected = np.array([[vx, vy] for vx, vy, _ in commands]) * 0.2
+    np.testing.assert_allclose(steps, expected, atol=1e-9)
+    assert [t.stamp for t in truth] == pytest.approx([0.2 * k for k in range(len(truth))])
+    assert h.sim_bus.status.get("late_steps") == 0
+
+
+def test_lockstep_runs_are_identical_for_the_same_seed(
+    commands: list[tuple[float, float, float]],
+) -> None:
+    runs = []
+    for _ in range(2):
+        with Harness([*SMALL, "seed=11"]) as h:
+            truth = h.drive(commands)
+            runs.append([(t.robot.x, t.robot.y, t.robot.theta) for t in truth])
+    assert runs[0] == runs[1]
+
+
+def test_missing_command_times_out_to_zero_velocity() -> None:
+    with Harness(SMALL) as h:
+        f0 = wait_for(h.frames.take, 10.0, "frame 0")
+        # no answer for frame 0: after lockstep_timeout the step applies zero
+        f1 = wait_for(h.frames.take, 10.0, "frame 1")
+        assert (f0.seq, f1.seq) == (0, 1)
+        h.answer(0, (0.5, 0.0, 0.0))  # late: for a frame already stepped, must be ignored
+        h.answer(1, (0.0, 0.0, 0.0))
+        wait_for(lambda: h.sim_bus.status.get("stale_commands") >= 1, 10.0, "stale count")
+        truth = h.truth.drain()
+    assert h.sim_bus.status.get("late_steps") >= 1
+    assert truth[1].robot.x == truth[0].robot.x
+
+
+def test_frame_carries_camera_and_masks() -> None:
+    with Harness(SMALL) as h:
+        f = wait_for(h.frames.take, 10.0, "frame 0")
+    assert f.depth.shape == (48, 64) and f.rgb.shape == (48, 64, 3)
+    assert f.camera.width == 64 and f.camera.T_base_camera.shape == (4, 4)
+    ids = {i.instance_id for i in f.instances}
+    assert ids == set(np.unique(f.instance[f.instance >= 0]).tolist())
+    assert np.isfinite(f.depth).all() and (f.depth >= 0).all()

@@ -1,0 +1,87 @@
+"""Stack files: validation with errors that name the field or line, order, policy."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.supervisor.stack import (
+    ServiceSpec,
+    StackError,
+    backoff_delay,
+    load_stack,
+    parse_stack,
+    should_restart,
+)
+
+GOOD = """
+name = "t"
+[defaults]
+restart = "always"
+[[services]]
+name = "controller"
+depends_on = ["cbf", "perception"]
+[[services]]
+name = "perception"
+depends_on = ["simulator"]
+[[services]]
+name = "simulator"
+restart = "never"
+set = { scenario = "corridor" }
+[[services]]
+name = "cbf"
+"""
+
+
+def test_start_order_follows_dependencies_and_defaults_apply() -> None:
+    stack = parse_stack(GOOD)
+    order = [s.name for s in stack.start_order()]
+    assert order.index("simulator") < order.index("perception") < order.index("controller")
+    assert order.index("cbf") < order.index("controller")
+    assert stack.service("cbf").restart == "always"
+    assert stack.service("simulator").restart == "never"
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ('[[services]]\nname = "a"\nrestart = "sometimes"', "services[0].restart"),
+        ('[[services]]\nname = "a"\ndepends_on = ["b"]',
+         "services[0].depends_on: unknown service 'b'"),
+        ('[[services]]\nname = "a"\n[[services]]\nname = "a"', "services[1].name: duplicate"),
+        ('[[services]]\nname = "a"\ndepends_on=["b"]\n[[services]]\nname="b"\ndepends_on=["a"]',
+         "cycle a -> b -> a"),
+        ('[[services]]\nname = "a"\ncolour = "red"', "services[0].colour: Extra inputs"),
+        ('[[services]]\nname = "Bad Name"', "services[0]: name 'Bad Name'"),
+        ('[[services]]\nname = "a"\nbackoff_initial = -1', "services[0].backoff_initial"),
+        ('[api]\nport = 99999', "api.port"),
+        ('name = "x"\n[[services]\nname = "a"', "line 2"),
+    ],
+)
+def test_bad_files_name_the_field_or_line(text: str, expected: str) -> None:
+    with pytest.raises(StackError) as err:
+        parse_stack(text, "bad.toml")
+    assert expected in str(err.value) and str(err.value).startswith("bad.toml:")
+
+
+def test_shipped_default_stack_loads() -> None:
+    stack = load_stack("default")
+    assert stack.api.host == "127.0.0.1"
+    assert all(ep.startswith("tcp/127.0.0.1:") for ep in stack.router.listen)
+    assert "simulator" in [s.name for s in stack.services]
+
+
+def test_unknown_stack_name_lists_shipped_ones() -> None:
+    with pytest.raises(StackError, match=r"shipped: .*default"):
+        load_stack("no_such_stack")
+
+
+def test_backoff_doubles_and_caps() -> None:
+    spec = ServiceSpec(name="a", backoff_initial=0.5, backoff_max=3.0)
+    assert [backoff_delay(spec, n) for n in range(1, 6)] == [0.5, 1.0, 2.0, 3.0, 3.0]
+
+
+def test_restart_policies() -> None:
+    assert should_restart("always", 0, False) and should_restart("always", -9, False)
+    assert should_restart("on-failure", -9, False) and not should_restart("on-failure", 0, False)
+    assert not should_restart("never", -9, False)
+    assert not should_restart("always", -9, True)  # never while the stack is stopping

@@ -1,0 +1,118 @@
+"""The supervisor as a real process: start order, restart by policy, fault hooks, clean stop."""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.conftest import Procs
+from tests.util import free_port, wait_for
+
+STACK = """
+name = "test"
+[router]
+listen = ["tcp/127.0.0.1:{router}"]
+[api]
+port = {api}
+[defaults]
+backoff_initial = 0.2
+[[services]]
+name = "simulator"
+restart = "on-failure"
+set = {{ scenario = "corridor", clock = "realtime", "camera.width" = 64, "camera.height" = 48 }}
+[[services]]
+name = "ping"
+module = "services.bus.ping"
+restart = "never"
+depends_on = ["simulator"]
+"""
+
+
+def pid_gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    # a zombie still answers kill(0); look at its state
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+class Api:
+    def __init__(self, port: int) -> None:
+        self.base = f"http://127.0.0.1:{port}"
+
+    def get(self, path: str) -> Any:
+        return httpx.get(self.base + path, timeout=5.0).json()
+
+    def post(self, path: str) -> httpx.Response:
+        return httpx.post(self.base + path, timeout=10.0)
+
+    def ready(self) -> bool:
+        try:
+            return bool(self.get("/health")["ready"])
+        except httpx.HTTPError:
+            return False
+
+    def service(self, name: str) -> dict[str, Any]:
+        row: dict[str, Any] = self.get(f"/services/{name}")
+        return row
+
+
+@pytest.fixture
+def stack(tmp_path: Path, procs: Procs) -> tuple[Any, Api]:
+    api_port = free_port()
+    path = tmp_path / "stack.toml"
+    path.write_text(STACK.format(router=free_port(), api=api_port))
+    sup = procs.start("-m", "services.supervisor", "--stack", str(path), "--log-level", "WARNING")
+    api = Api(api_port)
+    wait_for(api.ready, 60.0, "the stack to come up")
+    return sup, api
+
+
+def test_supervisor_restarts_by_policy_and_stops_cleanly(stack: tuple[Any, Api]) -> None:
+    sup, api = stack
+    rows = {r["name"]: r for r in api.get("/services")}
+    assert rows["simulator"]["state"] == "running" and rows["simulator"]["alive"]
+    assert rows["ping"]["state"] == "running" and rows["ping"]["alive"]
+    first_pid = rows["simulator"]["pid"]
+
+    # SIGKILL the simulator: on-failure restarts it with a new pid and a new token
+    assert api.post("/services/simulator/kill").status_code == 200
+    row = wait_for(lambda: (r := api.service("simulator"))["restarts"] == 1
+                   and r["state"] == "running" and r["alive"] and r, 30.0, "simulator restart")
+    assert row["pid"] != first_pid and pid_gone(first_pid)
+
+    # freeze for a bounded time: frozen now, running again by itself afterwards
+    assert api.post("/services/simulator/freeze?seconds=1").json()["state"] == "frozen"
+    wait_for(lambda: api.service("simulator")["state"] == "running", 15.0, "timed resume")
+
+    # SIGKILL a restart="never" service: it stays down
+    ping_pid = api.service("ping")["pid"]
+    api.post("/services/ping/kill")
+    wait_for(lambda: api.service("ping")["state"] == "failed", 10.0, "ping marked failed")
+    assert api.service("ping")["restarts"] == 0 and pid_gone(ping_pid)
+    assert api.post("/services/ping/kill").status_code == 409
+    assert api.post("/services/nobody/kill").status_code == 404
+
+    # SIGTERM: everything stops, nothing is left behind
+    children = [r["pid"] for r in api.get("/services") if r["pid"]]
+    sup.send_signal(signal.SIGTERM)
+    assert sup.wait(timeout=30) == 0
+    assert all(pid_gone(p) for p in children)
+
+
+def test_children_stop_when_the_supervisor_is_killed(stack: tuple[Any, Api]) -> None:
+    sup, api = stack
+    children = [r["pid"] for r in api.get("/services") if r["pid"]]
+    assert len(children) == 2
+    os.kill(sup.pid, signal.SIGKILL)
+    sup.wait()
+    wait_for(lambda: all(pid_gone(p) for p in children), 20.0, "orphans to stop by themselves")
