@@ -1,8 +1,9 @@
 """Delta, the average TSDF difference between a reconstruction and a new observation.
 
-Delta (metres, >= 0) is the mean of two terms, each an average over what both the
-reconstruction and the observation can speak about (a term with nothing to average is
-left out):
+Delta (metres, >= 0) is the larger of two directed mean distances, each averaged over
+what both the reconstruction and the observation can speak about (a term with nothing to
+average is left out); the larger of the two directed means is the modified Hausdorff
+distance of Dubuisson and Jain, here with the TSDF standing in for one point set:
 
 forward
     At the segment's new surface points that fall in observed voxels of the object's
@@ -37,7 +38,7 @@ class DeltaMeasurement:
     """Result of :func:`measure_delta`; means in metres, counts of points/voxels used."""
 
     delta: float | None
-    """Mean of the available terms; None when neither term had anything to average."""
+    """Larger of the available terms; None when neither term had anything to average."""
     forward_mean: float | None
     n_forward: int
     reverse_mean: float | None
@@ -107,5 +108,5 @@ def measure_delta(
         reverse_mean = float(np.minimum(np.maximum(nn - offset, 0.0), delta_max).mean())
 
     terms = [m for m in (forward_mean, reverse_mean) if m is not None]
-    delta = float(np.mean(terms)) if terms else None
+    delta = max(terms) if terms else None
     return DeltaMeasurement(delta, forward_mean, int(known_values.size), reverse_mean, n_reverse)

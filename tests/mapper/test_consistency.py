@@ -1,0 +1,103 @@
+"""The POCD filter against MATH.md section 1: check values, k rule, cap, forced update."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from services.mapper.consistency import (
+    GaussBeta,
+    choose_k,
+    forced_outlier,
+    inlier_weight,
+    is_inlier,
+    measurement_update,
+    update,
+)
+from services.mapper.errors import MapperError
+
+PRIOR = GaussBeta(mu=0.0, sigma2=0.25, alpha=2.0, beta=1.0)
+
+
+def test_check_value_static_inlier() -> None:
+    new = update(PRIOR, delta=0.05, s=1, k=3, tau=0.2, delta_max=4.0, cap=25.0)
+    assert inlier_weight(PRIOR, 0.05, 1, 3, 0.2, 4.0) == pytest.approx(0.9672187429, abs=1e-8)
+    assert new.mu == pytest.approx(0.0416904631, abs=1e-8)
+    assert new.sigma2 == pytest.approx(0.041606592737, abs=1e-8)
+    assert new.alpha == pytest.approx(5.7301542895, abs=1e-8)
+    assert new.beta == pytest.approx(0.9917511333, abs=1e-8)
+
+
+def test_check_value_dynamic_outlier() -> None:
+    new = update(PRIOR, delta=1.5, s=0, k=3, tau=0.2, delta_max=4.0, cap=25.0)
+    assert inlier_weight(PRIOR, 1.5, 0, 3, 0.2, 4.0) == pytest.approx(0.0577026742, abs=1e-8)
+    assert new.mu == pytest.approx(0.0746155269, abs=1e-8)
+    assert new.sigma2 == pytest.approx(0.32848219716, abs=1e-8)
+    assert new.alpha == pytest.approx(1.9728651480, abs=1e-8)
+    assert new.beta == pytest.approx(4.7385301422, abs=1e-8)
+
+
+def test_rule_picks_the_k_of_the_check_values() -> None:
+    """The k = 0 inlier test classifies both check measurements as MATH.md uses them."""
+    first = measurement_update(PRIOR, 0.05, 1, tau=0.2, delta_max=4.0)
+    assert first.inlier and first.k == 3.0
+    assert first.state.alpha == pytest.approx(5.7301542895, abs=1e-8)
+    second = measurement_update(PRIOR, 1.5, 0, tau=0.2, delta_max=4.0)
+    assert not second.inlier and second.k == 3.0
+    assert second.state.beta == pytest.approx(4.7385301422, abs=1e-8)
+    assert choose_k(0, True) == 0.0 and choose_k(0, False) == 3.0
+    assert choose_k(1, True) == 3.0 and choose_k(1, False) == 0.0
+
+
+def test_inlier_test_is_c1_ge_c2_at_k0() -> None:
+    # E[v] N(Delta | mu, tau^2 + sigma^2) >= (1 - E[v]) / (2 Delta_max), solved for Delta
+    var = 0.2**2 + 0.25
+    ev = PRIOR.expected_v
+    edge = math.sqrt(-2 * var * math.log((1 - ev) / 8 / ev * math.sqrt(2 * math.pi * var)))
+    assert is_inlier(PRIOR, edge - 1e-6, 0.2, 4.0)
+    assert not is_inlier(PRIOR, edge + 1e-6, 0.2, 4.0)
+    assert is_inlier(PRIOR, -(edge - 1e-6), 0.2, 4.0)
+
+
+def test_counter_cap_keeps_expectation() -> None:
+    state = GaussBeta(0.0, 0.01, 24.0, 1.0)
+    uncapped = update(state, 0.0, 1, 3, 0.05, 4.0, cap=1e9)
+    capped = update(state, 0.0, 1, 3, 0.05, 4.0, cap=25.0)
+    assert uncapped.alpha > 25.0
+    assert max(capped.alpha, capped.beta) == pytest.approx(25.0, rel=1e-12)
+    assert capped.expected_v == pytest.approx(uncapped.expected_v, rel=1e-12)
+
+
+def test_static_rises_faster_than_dynamic_and_falls_slower() -> None:
+    static, dynamic = PRIOR, PRIOR
+    for _ in range(10):
+        static = measurement_update(static, 0.02, 1, 0.03, 4.0).state
+        dynamic = measurement_update(dynamic, 0.02, 0, 0.03, 4.0).state
+    assert static.expected_v > 0.97
+    assert PRIOR.expected_v < dynamic.expected_v < static.expected_v - 0.04
+    s_ev, d_ev = static.expected_v, dynamic.expected_v
+    for _ in range(3):
+        static = measurement_update(static, 0.3, 1, 0.03, 4.0).state
+        dynamic = measurement_update(dynamic, 0.3, 0, 0.03, 4.0).state
+    assert dynamic.expected_v < 0.5 and static.expected_v > 0.85
+    assert s_ev - static.expected_v < d_ev - dynamic.expected_v
+
+
+def test_forced_outlier_lowers_consistency_only() -> None:
+    state = GaussBeta(0.02, 0.001, 20.0, 1.0)
+    result = forced_outlier(state, delta_max=4.0)
+    assert not result.inlier and result.k == 3.0 and result.C1 == 0.0
+    assert result.state.mu == pytest.approx(state.mu, abs=1e-12)
+    assert result.state.sigma2 == pytest.approx(state.sigma2, rel=1e-9)
+    # outlier with s = 0, k = 3: E[v] = alpha / (alpha + beta + 4)
+    assert result.state.expected_v == pytest.approx(20.0 / 25.0, rel=1e-9)
+
+
+def test_bad_arguments_are_named() -> None:
+    with pytest.raises(MapperError, match="stationarity"):
+        update(PRIOR, 0.0, 2, 3, 0.2, 4.0)
+    with pytest.raises(MapperError, match="tau"):
+        update(PRIOR, 0.0, 1, 3, 0.0, 4.0)
+    with pytest.raises(MapperError, match="sigma2"):
+        update(GaussBeta(0.0, 0.0, 1.0, 1.0), 0.0, 1, 3, 0.2, 4.0)

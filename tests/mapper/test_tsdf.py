@@ -1,0 +1,108 @@
+"""Per-object TSDF (integration, growth, evaluation, wire layout) and the Delta measure."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from services.mapper.config import MapperSettings
+from services.mapper.delta import measure_delta
+from services.mapper.errors import MapperError
+from services.mapper.tsdf import ObjectTsdf
+from tests.mapper.mapper_scene import Box, drawer, look_at, orbit_pose, render
+
+CFG = MapperSettings()
+
+
+def _fused(box_frames: int = 6, stationarity: int = 1) -> tuple[ObjectTsdf, Box]:
+    box = drawer(stationarity=stationarity)
+    tsdf = ObjectTsdf(CFG.voxel_size, CFG.truncation)
+    for i in range(box_frames):
+        frame = render([box], orbit_pose(i), seed=i)
+        pts = frame.segments[0].points.astype(np.float64)
+        tsdf.ensure_contains(pts.min(0) - CFG.grid_padding, pts.max(0) + CFG.grid_padding)
+        tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0)
+    return tsdf, box
+
+
+def test_front_face_distances_are_signed_and_truncated() -> None:
+    """Camera straight in front of a box face at x = 1.75: TSDF = 1.75 - x near it."""
+    box = drawer()
+    T = look_at((0.0, 0.0, 0.4), (2.0, 0.0, 0.4))
+    frame = render([box], T, noise_per_metre=0.0, floor=False)
+    tsdf = ObjectTsdf(0.05, 0.25)
+    tsdf.ensure_contains(np.array([1.2, -0.5, 0.0]), np.array([2.6, 0.5, 0.9]))
+    assert tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, T, 3.0) > 0
+    xs = np.array([1.55, 1.65, 1.70, 1.75, 1.80, 1.90])
+    pts = np.stack([xs, np.full(6, 0.02), np.full(6, 0.41)], axis=1)
+    values, observed = tsdf.evaluate(pts)
+    assert observed.all()
+    np.testing.assert_allclose(values, 1.75 - xs, atol=0.01)
+    far, far_obs = tsdf.evaluate(np.array([[1.3, 0.0, 0.4]]))
+    assert far_obs[0] and far[0] == pytest.approx(0.25, abs=1e-6)
+    # behind the truncation band inside the box: never observed, weight 0
+    ix = np.round((np.array([2.2, 0.0, 0.4]) - tsdf.origin) / 0.05).astype(int)
+    assert tsdf.weight[tuple(ix)] == 0.0
+    _, behind_obs = tsdf.evaluate(np.array([[2.2, 0.0, 0.4]]))
+    assert not behind_obs[0]
+
+
+def test_wire_layout_origin_is_voxel_zero_centre() -> None:
+    tsdf = ObjectTsdf(0.05, 0.25)
+    tsdf.ensure_contains(np.array([0.97, -0.02, 0.0]), np.array([1.2, 0.1, 0.3]))
+    assert tsdf.distance.dtype == np.float32 and tsdf.weight.dtype == np.float32
+    np.testing.assert_allclose(tsdf.origin, [0.95, -0.05, 0.0], atol=1e-12)
+    assert tsdf.shape == (6, 4, 7)
+    assert np.all(tsdf.weight == 0.0) and np.all(tsdf.distance == np.float32(0.25))
+
+
+def test_growth_pads_and_keeps_values() -> None:
+    tsdf, _ = _fused(3)
+    before = tsdf.evaluate(np.array([[1.72, 0.0, 0.4], [1.80, 0.1, 0.5]]))
+    shape, count = tsdf.shape, tsdf.observed_count()
+    tsdf.ensure_contains(tsdf.origin - 1.0, tsdf.origin + 0.1)
+    assert all(n > m for n, m in zip(tsdf.shape, shape, strict=True))
+    assert tsdf.observed_count() == count
+    after = tsdf.evaluate(np.array([[1.72, 0.0, 0.4], [1.80, 0.1, 0.5]]))
+    np.testing.assert_array_equal(before[0], after[0])
+    np.testing.assert_array_equal(before[1], after[1])
+
+
+def test_growth_beyond_limit_is_refused() -> None:
+    tsdf = ObjectTsdf(0.05, 0.25, max_voxels=1000)
+    with pytest.raises(MapperError, match="max_voxels_per_object"):
+        tsdf.ensure_contains(np.zeros(3), np.ones(3))
+
+
+def _delta(tsdf: ObjectTsdf, box_moved: Box, seed: int = 100) -> float:
+    frame = render([box_moved], orbit_pose(7), seed=seed)
+    m = measure_delta(
+        tsdf,
+        frame.segments[0].points.astype(np.float64),
+        frame,
+        CFG.delta_max,
+        CFG.depth_range,
+        CFG.occlusion_margin,
+    )
+    assert m.delta is not None
+    return m.delta
+
+
+def test_delta_is_noise_level_for_an_unchanged_object() -> None:
+    tsdf, box = _fused()
+    deltas = [_delta(tsdf, box, seed) for seed in (100, 101, 102)]
+    # depth noise at 2.3 m range: sigma = 0.023 m, E|e| = 0.018 m
+    assert max(deltas) < 0.03
+    assert np.std(deltas) < 0.003
+
+
+@pytest.mark.parametrize("axis", ["dx", "dy"])
+def test_delta_grows_with_displacement_past_truncation(axis: str) -> None:
+    tsdf, box = _fused()
+    shifts = [0.0, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0]
+    deltas = [_delta(tsdf, box.moved(**{axis: d})) for d in shifts]
+    assert all(b > a for a, b in itertools.pairwise(deltas)), deltas
+    assert deltas[-2] > CFG.truncation  # 0.7 m: beyond the truncation distance
+    assert deltas[-1] > 2 * CFG.truncation  # 1.0 m: no saturation
