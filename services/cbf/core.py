@@ -253,6 +253,45 @@ def _fill_enclosed(mask: BoolArr) -> BoolArr:
     return filled
 
 
+def _bilinear_zero_level(
+    dist: F32,
+    seen: BoolArr,
+    stencil_x: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], F64],
+    stencil_y: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], F64],
+    threshold: float,
+) -> BoolArr:
+    """(mx, my): some band layer's observed-only bilinear value is <= threshold.
+
+    dist, seen: (nvx, nvy, nz) band of the object's TSDF and its observed mask.
+    The observed-only bilinear value is a convex combination of the observed corners
+    with positive weight, so a cell whose corners are all <= threshold in one layer is
+    in, one with no such corner in any layer is out, and only the rest (the cells along
+    the contour) are interpolated in floating point.
+    """
+    i0, i1, tx = stencil_x
+    j0, j1, ty = stencil_y
+    good = seen & (dist <= threshold)
+    # corners of zero bilinear weight do not count: True for "all", False for "any"
+    use_i0, use_i1 = (tx < 1)[:, None, None], (tx > 0)[:, None, None]
+    all_x = (good[i0] | ~use_i0) & (good[i1] | ~use_i1)
+    any_x = (good[i0] & use_i0) | (good[i1] & use_i1)
+    use_j0, use_j1 = (ty < 1)[None, :, None], (ty > 0)[None, :, None]
+    certain = np.any((all_x[:, j0] | ~use_j0) & (all_x[:, j1] | ~use_j1), axis=2)
+    possible = np.any((any_x[:, j0] & use_j0) | (any_x[:, j1] & use_j1), axis=2)
+    ux, uy = np.nonzero(possible & ~certain)
+    acc = np.zeros((ux.size, dist.shape[2]))
+    wsum = np.zeros_like(acc)
+    for a, wa in ((i0[ux], 1.0 - tx[ux]), (i1[ux], tx[ux])):
+        for b, wb in ((j0[uy], 1.0 - ty[uy]), (j1[uy], ty[uy])):
+            w = (wa * wb)[:, None] * seen[a, b]
+            acc += w * dist[a, b]
+            wsum += w
+    zero_level: BoolArr = np.array(certain, dtype=bool)
+    # acc / wsum <= threshold, without dividing, where observed (wsum > 0)
+    zero_level[ux, uy] = np.any((wsum > 0) & (acc <= threshold * wsum), axis=1)
+    return zero_level
+
+
 def sample_surface(
     obj: ObjectTsdf, settings: CbfSettings, origin: F64, nx: int, ny: int
 ) -> SurfaceWindow | None:
@@ -277,25 +316,26 @@ def sample_surface(
     ix0, i0, i1, tx = sx
     iy0, j0, j1, ty = sy
     band = slice(kz_lo, kz_hi + 1)
-    D = np.asarray(obj.distance)[:, :, band]
-    W = np.asarray(obj.weight)[:, :, band] > 0
-    if not (np.any(tx) or np.any(ty)):
-        # cell centres sit on voxel centres: plain gather
-        val = D[np.ix_(i0, j0)]
-        obs = W[np.ix_(i0, j0)]
+    # surface (|M| <= theta_zero) or inside (M < 0) is M <= theta_zero, observed only
+    threshold = settings.theta_zero + ZERO_LEVEL_TOLERANCE
+    if np.all((tx == 0) | (tx == 1)) and np.all((ty == 0) | (ty == 1)):
+        # every cell centre sits on a voxel column: reduce the columns, then gather
+        ia, ja = i0 + (tx == 1), j0 + (ty == 1)
+        xs = slice(int(ia[0]), int(ia[-1]) + 1)
+        ys = slice(int(ja[0]), int(ja[-1]) + 1)
+        dist = np.asarray(obj.distance)[xs, ys, band]
+        weight = np.asarray(obj.weight)[xs, ys, band]
+        column = np.any((weight > 0) & (dist <= threshold), axis=2)
+        zero_level = column[np.ix_(ia - ia[0], ja - ja[0])]
     else:
-        acc = np.zeros((i0.size, j0.size, D.shape[2]))
-        wsum = np.zeros_like(acc)
-        for a, wa in ((i0, 1.0 - tx), (i1, tx)):
-            for b, wb in ((j0, 1.0 - ty), (j1, ty)):
-                wab = np.outer(wa, wb)[:, :, None] * W[np.ix_(a, b)]
-                acc += wab * D[np.ix_(a, b)]
-                wsum += wab
-        obs = wsum > 0
-        val = np.divide(acc, wsum, out=np.zeros_like(acc), where=obs)
-    near = np.any(obs & (np.abs(val) <= settings.theta_zero + ZERO_LEVEL_TOLERANCE), axis=2)
-    inside = np.any(obs & (val < 0), axis=2)
-    mask = (near | inside).T  # (my, mx), [iy, ix]
+        zero_level = _bilinear_zero_level(
+            np.asarray(obj.distance)[:, :, band],
+            np.asarray(obj.weight)[:, :, band] > 0,
+            (i0, i1, tx),
+            (j0, j1, ty),
+            threshold,
+        )
+    mask = zero_level.T  # (my, mx), [iy, ix]
     if not mask.any():
         return None
     rows = np.flatnonzero(mask.any(axis=1))

@@ -91,10 +91,11 @@ def box_tsdf(
 def reference_surface(
     obj: ObjectTsdf, settings: CbfSettings, origin: F64, nx: int, ny: int
 ) -> npt.NDArray[np.bool_]:
-    """Zero-level set of an everywhere-observed object on the full grid, independently.
+    """Zero-level set of an object on the full grid, computed independently.
 
-    Bilinear xy sampling with scipy's map_coordinates on each band layer, then
-    |M| <= theta_zero or M < 0, then scipy's binary_fill_holes. Returns (ny, nx) bool.
+    Per band layer, scipy's map_coordinates (order 1) interpolates the weight-masked
+    distance and the observed mask; their ratio is the observed-only bilinear value.
+    Then |M| <= theta_zero or M < 0, then scipy's binary_fill_holes. Returns (ny, nx).
     """
     res = settings.resolution
     v = obj.voxel_size
@@ -107,17 +108,21 @@ def reference_surface(
     in_x = (fx >= -eps) & (fx <= nvx - 1 + eps)
     in_y = (fy >= -eps) & (fy <= nvy - 1 + eps)
     FX, FY = np.meshgrid(np.clip(fx, 0, nvx - 1), np.clip(fy, 0, nvy - 1), indexing="xy")
+    coords = [FX.ravel(), FY.ravel()]
     inside_ext = np.outer(in_y, in_x)
     mask = np.zeros((ny, nx), dtype=bool)
     for k in range(nvz):
         z = obj.origin[2] + k * v
         if not (z > 0 and z <= settings.theta_z + 1e-9):
             continue
-        layer = obj.distance[:, :, k].astype(np.float64)
-        val = ndimage.map_coordinates(
-            layer, [FX.ravel(), FY.ravel()], order=1, mode="nearest"
-        ).reshape(ny, nx)
-        mask |= inside_ext & ((np.abs(val) <= settings.theta_zero + ZERO_LEVEL_TOLERANCE) | (val < 0))
+        seen = (obj.weight[:, :, k] > 0).astype(np.float64)
+        masked = seen * obj.distance[:, :, k]
+        acc = ndimage.map_coordinates(masked, coords, order=1, mode="nearest").reshape(ny, nx)
+        wsum = ndimage.map_coordinates(seen, coords, order=1, mode="nearest").reshape(ny, nx)
+        observed = wsum > 1e-12
+        val = np.divide(acc, wsum, out=np.zeros_like(acc), where=observed)
+        near = np.abs(val) <= settings.theta_zero + ZERO_LEVEL_TOLERANCE
+        mask |= inside_ext & observed & (near | (val < 0))
     filled: npt.NDArray[np.bool_] = ndimage.binary_fill_holes(mask)
     return filled
 

@@ -297,11 +297,18 @@ def test_matches_brute_force_at_default_settings() -> None:
     np.testing.assert_allclose(r.h, h_bf.astype(np.float32), rtol=0, atol=1e-6)
 
 
-@settings(max_examples=10, deadline=None)
-@given(objs=libraries())
-def test_zero_level_set_matches_reference_sampler(objs: list[ObjectTsdf]) -> None:
-    """Fully observed objects: the core's sampling equals map_coordinates + fill_holes."""
-    objs = [dataclasses.replace(o, weight=np.ones_like(o.weight)) for o in objs]
+@settings(max_examples=15, deadline=None)
+@given(objs=libraries(), dropout=st.sampled_from([0.0, 0.3, 0.8]), seed=st.integers(0, 2**16))
+def test_zero_level_set_matches_reference_sampler(
+    objs: list[ObjectTsdf], dropout: float, seed: int
+) -> None:
+    """The core's sampling equals map_coordinates of weight-masked distances + fill_holes,
+    also with scattered unobserved voxels."""
+    rng = np.random.default_rng(seed)
+    objs = [
+        dataclasses.replace(o, weight=o.weight * (rng.random(o.weight.shape) >= dropout))
+        for o in objs
+    ]
     origin, nx, ny = grid_geometry(objs, SMALL)
     for obj in objs:
         ref = reference_surface(obj, SMALL, origin, nx, ny)

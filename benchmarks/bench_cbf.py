@@ -1,0 +1,133 @@
+"""CBF grid build time: 10 m x 10 m at 5 cm with 1, 10 and 50 objects.
+
+Run: ``python benchmarks/bench_cbf.py [--repeats N]``. Prints one table row per case:
+median and 90th percentile of ``build_grid`` over the repeats, and the ratio of the
+median to one plain ``scipy.ndimage.distance_transform_edt`` of the whole 200 x 200
+grid (the lower bound of the work: every cell needs a distance). Objects are random
+boxes (0.2-0.8 m footprints, 0.4-1.2 m tall, 5 cm voxels, 0.3 m truncation) placed so
+within 4 m x 4 m; the margin (>= 3 m) is set per case so that the grid spans 10 m
+along its longer axis. "semantic" gives every
+object its own E[v] and so its own distance transform; "geometric" shares one
+transform among all objects; "4 cm voxels" exercises the bilinear resampling path
+(voxel centres off the cell centres).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from services.cbf.config import CbfSettings
+from services.cbf.core import ObjectTsdf, build_grid
+
+
+def box(rng: np.random.Generator, object_id: int, voxel: float, trunc: float = 0.3) -> ObjectTsdf:
+    """A random upright box TSDF (observed everywhere, truncated) near the origin."""
+    half = rng.uniform(0.1, 0.4, size=2)
+    height = rng.uniform(0.4, 1.2)
+    pad = 0.35
+    reach = 2.0 - pad - half.max()  # keep every voxel grid inside [-2, 2]^2
+    center = rng.uniform(-reach, reach, size=2)
+    heading = rng.uniform(-math.pi, math.pi)
+    r = float(np.hypot(*half)) + pad
+    lo = np.array([center[0] - r, center[1] - r, -pad])
+    hi = np.array([center[0] + r, center[1] + r, height + pad])
+    k_lo, k_hi = np.floor(lo / voxel), np.ceil(hi / voxel)
+    origin = k_lo * voxel
+    n = (k_hi - k_lo).astype(int) + 1
+    axes = [origin[i] + np.arange(n[i]) * voxel for i in range(3)]
+    X, Y, Z = np.meshgrid(*axes, indexing="ij")
+    c, s = math.cos(heading), math.sin(heading)
+    dx, dy = X - center[0], Y - center[1]
+    q = np.stack(
+        [
+            np.abs(c * dx + s * dy) - half[0],
+            np.abs(-s * dx + c * dy) - half[1],
+            np.abs(Z - height / 2) - height / 2,
+        ],
+        axis=-1,
+    )
+    sdf = np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(axis=-1), 0)
+    return ObjectTsdf(
+        id=object_id,
+        stationarity=int(rng.integers(0, 2)),
+        consistency=float(rng.uniform(0.4, 1.0)),
+        origin=origin,
+        voxel_size=voxel,
+        distance=np.clip(sdf, -trunc, trunc).astype(np.float32),
+        weight=np.ones(sdf.shape, dtype=np.float32),
+    )
+
+
+def area_margin(objects: list[ObjectTsdf], side: float) -> float:
+    """The margin that makes the grid span ``side`` metres along the longer axis."""
+    lo = np.min([o.origin[:2] for o in objects], axis=0)
+    hi = np.max(
+        [o.origin[:2] + (np.array(o.distance.shape[:2]) - 1) * o.voxel_size for o in objects],
+        axis=0,
+    )
+    return float((side - (hi - lo).max()) / 2)
+
+
+def timed(fn: object, repeats: int) -> list[float]:
+    """Wall times of ``fn()`` in ms, after one warm-up call."""
+    assert callable(fn)
+    fn()
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return out
+
+
+def p90(xs: list[float]) -> float:
+    return float(np.percentile(xs, 90))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=40)
+    args = parser.parse_args()
+
+    mask = np.ones((200, 200), dtype=bool)
+    mask[95:105, 95:105] = False
+    edt_ms = statistics.median(
+        timed(lambda: ndimage.distance_transform_edt(mask, sampling=0.05), args.repeats * 2)
+    )
+    print(f"plain distance_transform_edt, 200 x 200 grid: {edt_ms:.3f} ms (median)\n")
+    print(
+        f"{'case':<28} {'objects':>7} {'grid (ny x nx)':>15} {'median ms':>10} "
+        f"{'p90 ms':>8} {'x EDT':>7}"
+    )
+    cases = [
+        ("semantic", CbfSettings(), 0.05),
+        ("geometric", CbfSettings(mode="geometric"), 0.05),
+        ("semantic, 4 cm voxels", CbfSettings(), 0.04),
+    ]
+    for name, cfg, voxel in cases:
+        for n in (1, 10, 50):
+            rng = np.random.default_rng(n)
+            objects = [box(rng, i, voxel) for i in range(n)]
+            cfg = cfg.model_copy(update={"margin": area_margin(objects, 10.0)})
+            result = build_grid(objects, cfg)
+            times = timed(lambda objects=objects, cfg=cfg: build_grid(objects, cfg), args.repeats)
+            med = statistics.median(times)
+            ny, nx = result.h.shape
+            print(
+                f"{name:<28} {n:>7} {f'{ny} x {nx}':>15} {med:>10.2f} "
+                f"{p90(times):>8.2f} {med / edt_ms:>7.1f}"
+            )
+
+
+if __name__ == "__main__":
+    main()
