@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from services.mapper.config import MapperSettings
-from services.mapper.errors import ObservationError, SnapshotError
+from services.mapper.errors import MapperError, ObservationError, SnapshotError
 from services.mapper.library import ObjectLibrary, load_library
 from services.mapper.observation import FrameObservation
 from tests.mapper.mapper_scene import Box, drawer, look_at, orbit_pose, render
@@ -236,3 +237,33 @@ def test_malformed_observations_are_rejected_with_the_field_named() -> None:
         type(seg)(1, "chair", 2, seg.points, seg.centroid)
     with pytest.raises(ObservationError, match="duplicate"):
         FrameObservation(good.camera, good.T_world_camera, good.depth, good.instance, (seg, seg))
+
+
+def test_wall_seen_a_stretch_at_a_time_stays_one_consistent_object() -> None:
+    wall = Box(3, "wall", 1, (3.0, 1.5, 0.5), (8.0, 0.1, 1.0))
+    lib = ObjectLibrary()
+    shapes = []
+    for i in range(15):
+        T = look_at((0.3 * i, 0.0, 0.4), (0.3 * i + 2.0, 1.0, 0.4))
+        rep = lib.integrate(render([wall], T, seed=i), 0.1 * i)
+        assert i == 0 or (rep.spawned == () and rep.matched[0].inlier)
+        shapes.append(lib.objects[0].tsdf.shape[0])
+    assert len(lib) == 1 and lib.objects[0].consistency > 0.98
+    assert shapes[-1] > shapes[0] + 20  # the grid grew along the wall by > 1 m
+
+
+def test_settings_validate_truncation_and_forbid_unknown_fields() -> None:
+    assert MapperSettings().truncation == 0.25
+    with pytest.raises(ValidationError, match="theta_zero"):
+        MapperSettings(truncation=0.15)
+    with pytest.raises(ValidationError, match="whole number of voxels"):
+        MapperSettings(truncation=0.27)
+    with pytest.raises(ValidationError, match="extra"):
+        MapperSettings(tua=0.1)  # type: ignore[call-arg]
+    with pytest.raises(ValidationError, match="tau"):
+        MapperSettings(tau=-1.0)
+
+
+def test_non_finite_stamp_is_rejected() -> None:
+    with pytest.raises(MapperError, match="stamp"):
+        ObjectLibrary().integrate(render([drawer()], orbit_pose(0)), float("nan"))
