@@ -65,6 +65,11 @@ class ControllerSettings(BaseModel):
         description="A slack above this (units of h) makes the command status 'slack' instead "
         "of 'ok'.",
     )
+    qp_backend: Literal["dense", "sparse"] = Field(
+        "dense",
+        description="ProxSuite backend: 'dense' (proxqp.dense, diagonal Hessian) or 'sparse' "
+        "(proxqp.sparse; faster for long horizons, T >= 40).",
+    )
     max_iter: int = Field(
         100,
         ge=1,

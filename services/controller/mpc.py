@@ -144,6 +144,7 @@ class MpcCbf:
                     self._warm_start(problem, shift),
                     max_iter=s.max_iter,
                     eps_abs=s.eps_abs,
+                    backend=s.qp_backend,
                 )
             except NoSolutionFoundError as failure:
                 iterations += failure.solution.iterations

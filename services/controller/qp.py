@@ -15,11 +15,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from proxsuite import proxqp
+from scipy.sparse import csc_matrix
 
 from services.controller.barrier import Barrier, evaluate_barrier
 from services.controller.config import ControllerSettings
@@ -295,16 +296,28 @@ def solve_qp(
     *,
     max_iter: int = 100,
     eps_abs: float = 1e-6,
+    backend: Literal["dense", "sparse"] = "dense",
 ) -> QpSolution:
-    """Solve `problem` with ProxSuite's dense solver (diagonal Hessian), iterations capped.
+    """Solve `problem` with ProxSuite, iterations capped, no preconditioning (the QP is scaled
+    in SI units already).
 
-    With `warm_start` the solver starts from its primal and dual guesses; otherwise from the
-    equality-constrained initial guess. Raises NoSolutionFoundError(problem, solution) unless
-    ProxSuite reports PROXQP_SOLVED.
+    `backend` 'dense' is proxqp.dense (diagonal Hessian); 'sparse' is proxqp.sparse on CSC
+    copies of H, A, C (faster from T ~ 20 on, see benchmarks/bench_controller.py). With a
+    `warm_start` of the right size the solver starts from its primal and dual guesses;
+    otherwise from the equality-constrained initial guess. Raises
+    NoSolutionFoundError(problem, solution) unless ProxSuite reports PROXQP_SOLVED.
     """
     n, n_eq, n_in = problem.n_vars, problem.A.shape[0], problem.C.shape[0]
     start = time.perf_counter()
-    qp = proxqp.dense.QP(n, n_eq, n_in, False, proxqp.dense.HessianType.Diagonal)
+    qp: Any
+    if backend == "dense":
+        qp = proxqp.dense.QP(n, n_eq, n_in, False, proxqp.dense.HessianType.Diagonal)
+        H, A, C = problem.H, problem.A, problem.C
+    elif backend == "sparse":
+        qp = proxqp.sparse.QP(n, n_eq, n_in)
+        H, A, C = (csc_matrix(M) for M in (problem.H, problem.A, problem.C))
+    else:
+        raise ControllerError(f"backend must be 'dense' or 'sparse', got {backend!r}")
     qp.settings.eps_abs = eps_abs
     qp.settings.eps_rel = 0.0
     qp.settings.max_iter = max_iter
@@ -312,16 +325,7 @@ def solve_qp(
     use_warm = warm_start is not None and _fits(warm_start, n, n_eq, n_in)
     if use_warm:
         qp.settings.initial_guess = proxqp.InitialGuess.WARM_START
-    qp.init(
-        problem.H,
-        problem.g,
-        problem.A,
-        problem.b,
-        problem.C,
-        problem.l,
-        problem.u,
-        compute_preconditioner=False,
-    )
+    qp.init(H, problem.g, A, problem.b, C, problem.l, problem.u, compute_preconditioner=False)
     if use_warm:
         assert warm_start is not None
         qp.solve(warm_start.z, warm_start.y, warm_start.w)

@@ -148,6 +148,20 @@ def test_warm_start_from_the_solution_returns_it_at_once() -> None:
     assert solve_qp(p, wrong, eps_abs=1e-9, max_iter=1000).iterations == cold.iterations
 
 
+def test_sparse_backend_solves_the_same_qp() -> None:
+    s = ControllerSettings()
+    barrier = DiskBarrier(((0.0, 0.0),), (0.5,), slope=3.0, bias=0.75, cutoff=1.8)
+    x_t = np.array([-2.5, 0.6, 0.0])
+    ubar = np.tile([0.5, 0.0, 0.0], (20, 1))
+    p = build_qp(x_t, np.array([3.0, 0.0, 0.0]), rollout(x_t, ubar, 0.2), ubar, barrier, s)
+    dense = solve_qp(p, eps_abs=1e-9, max_iter=1000)
+    sparse = solve_qp(p, eps_abs=1e-9, max_iter=1000, backend="sparse")
+    np.testing.assert_allclose(sparse.z, dense.z, atol=1e-6)
+    assert sparse.objective == pytest.approx(dense.objective, rel=1e-8)
+    with pytest.raises(ControllerError, match="backend"):
+        solve_qp(p, backend="qpoases")  # type: ignore[arg-type]
+
+
 @settings(max_examples=25, deadline=None)
 @given(
     x0=st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3, 3)),

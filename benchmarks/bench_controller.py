@@ -1,0 +1,216 @@
+"""Controller QP speed: build and solve times, and solver peers on identical QPs.
+
+Run: `python benchmarks/bench_controller.py [--repeats N]`.
+
+The QPs are the ones a closed loop really solves: MpcCbf drives a single integrator from
+(-3, 0.05) to (3, 0) past a 0.5 m disk obstacle with the paper-shaped CBF (slope 3, bias
+0.75, cutoff 1.8), and every step's operating point is recorded. For each horizon T the table
+gives the median and p99 over those QPs of: building the QP (`build_qp`), ProxSuite dense as
+the controller calls it (`solve_qp`, cold and warm-started from the previous step's plan),
+ProxSuite sparse, OSQP and scipy SLSQP on the same H, g, A, b, C, l, u. Peers are given as
+ratios to ProxSuite dense (cold), with their largest objective difference to it.
+Sparse/OSQP matrices are converted to CSC outside the timed region (a sparse-native builder
+would produce them directly); their setup is inside it, like ProxSuite dense's init.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from proxsuite import proxqp
+from scipy.optimize import LinearConstraint, minimize
+
+from services.controller.barrier import DiskBarrier
+from services.controller.config import ControllerSettings
+from services.controller.mpc import MpcCbf
+from services.controller.qp import QpProblem, QpWarmStart, build_qp, rollout, solve_qp
+
+BARRIER = DiskBarrier(((0.0, 0.0),), (0.5,), slope=3.0, bias=0.75, cutoff=1.8)
+START = np.array([-3.0, 0.05, 0.0])
+GOAL = np.array([3.0, 0.0])
+EPS = 1e-6  # absolute tolerance for every solver
+TARGET_MS = 2.0  # build + solve median at T = 20
+
+
+@dataclass
+class Case:
+    """One recorded operating point and the QP built from it."""
+
+    x_t: np.ndarray
+    x_ref: np.ndarray
+    xbar: np.ndarray
+    ubar: np.ndarray
+    warm: QpWarmStart | None
+    problem: QpProblem
+
+
+def record(settings: ControllerSettings, steps: int = 80) -> tuple[list[Case], list[float]]:
+    """Closed loop; capture every step's first (hard) QP and warm start, and step times."""
+    mpc = MpcCbf(settings)
+    cases: list[Case] = []
+    step_ms: list[float] = []
+    captured: list[tuple[QpProblem, QpWarmStart | None]] = []
+    original = mpc._solve
+
+    def spy(
+        x: np.ndarray, goal: np.ndarray, ubar: np.ndarray, barrier: DiskBarrier, shift: bool
+    ) -> tuple[QpProblem, object, int, str]:
+        xbar = rollout(x, ubar, settings.dt)
+        x_ref = np.empty((settings.horizon + 1, 3))
+        x_ref[:, :2] = goal[:2]
+        x_ref[:, 2] = mpc._heading_reference(x, xbar, ubar, goal)
+        problem = build_qp(x, x_ref, xbar, ubar, barrier, settings)
+        captured.append((problem, mpc._warm_start(problem, shift)))
+        return original(x, goal, ubar, barrier, shift)
+
+    mpc._solve = spy  # type: ignore[method-assign,assignment]
+    x = START.copy()
+    for _ in range(steps):
+        captured.clear()
+        result = mpc.step(x, GOAL, BARRIER)
+        step_ms.append(result.solve_ms)
+        problem, warm = captured[0]
+        cases.append(Case(x, problem.x_ref, problem.xbar, problem.ubar, warm, problem))
+        x = x + settings.dt * result.u
+        if np.linalg.norm(x[:2] - GOAL) < settings.goal_tolerance:
+            break
+    return cases, step_ms
+
+
+def timed(repeats: int, fn: Callable[..., object], *args: object, **kwargs: object) -> list[float]:
+    """Wall times (ms) of `repeats` calls fn(*args, **kwargs)."""
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(*args, **kwargs)
+        out.append(1e3 * (time.perf_counter() - t0))
+    return out
+
+
+def proxsuite_sparse(p: QpProblem, mats: tuple[sp.csc_matrix, ...]) -> np.ndarray:
+    H, A, C = mats
+    qp = proxqp.sparse.QP(p.n_vars, p.A.shape[0], p.C.shape[0])
+    qp.settings.eps_abs = EPS
+    qp.settings.eps_rel = 0.0
+    qp.settings.verbose = False
+    qp.init(H, p.g, A, p.b, C, p.l, p.u)
+    qp.solve()
+    return np.array(qp.results.x)
+
+
+def osqp_solve(p: QpProblem, mats: tuple[sp.csc_matrix, ...]) -> np.ndarray:
+    P_upper, M = mats
+    lo = np.concatenate([p.b, p.l])
+    hi = np.concatenate([p.b, np.where(np.isinf(p.u), 1e30, p.u)])
+    solver = osqp.OSQP()
+    solver.setup(P_upper, p.g, M, lo, hi, verbose=False, eps_abs=EPS, eps_rel=0.0, polishing=True)
+    return np.array(solver.solve().x)
+
+
+def slsqp_solve(p: QpProblem) -> np.ndarray:
+    finite = np.isfinite(p.u)
+    res = minimize(
+        lambda z: 0.5 * z @ (p.H @ z) + p.g @ z,
+        np.zeros(p.n_vars),
+        jac=lambda z: p.H @ z + p.g,
+        method="SLSQP",
+        constraints=[
+            LinearConstraint(p.A, p.b, p.b),
+            LinearConstraint(p.C, p.l, np.where(finite, p.u, np.inf)),
+        ],
+        options={"ftol": 1e-10, "maxiter": 500},
+    )
+    return np.asarray(res.x)
+
+
+def stats(ms: list[float]) -> str:
+    return f"{np.median(ms):7.3f} {np.percentile(ms, 99):7.3f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3, help="timings per QP")
+    parser.add_argument("--slsqp-cases", type=int, default=8, help="QPs given to SLSQP per T")
+    args = parser.parse_args()
+
+    print("controller QP benchmark (times in ms: median p99 over the recorded closed-loop QPs)")
+    print(f"ProxSuite {proxqp.__name__}, OSQP {osqp.__version__}, eps_abs = {EPS:g}\n")
+    header = (
+        f"{'T':>3} {'n':>4} {'QPs':>4} | {'build':>15} | {'dense cold':>15} | "
+        f"{'dense warm':>15} | {'build+warm':>15} | {'MpcCbf.step':>15}"
+    )
+    print(header)
+    print("-" * len(header))
+    peers_rows = []
+    target_line = ""
+    for T in (10, 20, 40):
+        settings = ControllerSettings(horizon=T)
+        cases, step_ms = record(settings)
+        build, cold, warm, total = [], [], [], []
+        r, it = args.repeats, settings.max_iter
+        for c in cases:
+            b_ms = timed(r, build_qp, c.x_t, c.x_ref, c.xbar, c.ubar, BARRIER, settings)
+            c_ms = timed(r, solve_qp, c.problem, max_iter=it)
+            w_ms = timed(r, solve_qp, c.problem, c.warm, max_iter=it)
+            build += b_ms
+            cold += c_ms
+            warm += w_ms
+            total += [b + w for b, w in zip(b_ms, w_ms, strict=True)]
+        n = cases[0].problem.n_vars
+        print(
+            f"{T:>3} {n:>4} {len(cases):>4} | {stats(build)} | {stats(cold)} | {stats(warm)} | "
+            f"{stats(total)} | {stats(step_ms)}"
+        )
+        if T == 20:
+            med = float(np.median(total))
+            verdict = "meets" if med < TARGET_MS else "MISSES"
+            target_line = (
+                f"T = 20: build + solve (warm, as in the loop) median {med:.3f} ms {verdict} the "
+                f"{TARGET_MS:.0f} ms target; cold {np.median(build) + np.median(cold):.3f} ms"
+            )
+
+        # Peers on identical QPs.
+        peer_ms: dict[str, list[float]] = {"sparse": [], "osqp": [], "slsqp": []}
+        peer_err: dict[str, float] = {"sparse": 0.0, "osqp": 0.0, "slsqp": 0.0}
+        for i, c in enumerate(cases):
+            p = c.problem
+            ref = solve_qp(p, max_iter=settings.max_iter).objective
+            scale = max(1.0, abs(ref))
+            ps = (sp.csc_matrix(p.H), sp.csc_matrix(p.A), sp.csc_matrix(p.C))
+            po = (sp.triu(sp.csc_matrix(p.H), format="csc"), sp.csc_matrix(np.vstack([p.A, p.C])))
+            peer_ms["sparse"] += timed(r, proxsuite_sparse, p, ps)
+            peer_ms["osqp"] += timed(r, osqp_solve, p, po)
+            for name, z in (("sparse", proxsuite_sparse(p, ps)), ("osqp", osqp_solve(p, po))):
+                peer_err[name] = max(peer_err[name], abs(p.objective(z) - ref) / scale)
+            if i < args.slsqp_cases:
+                peer_ms["slsqp"] += timed(1, slsqp_solve, p)
+                z = slsqp_solve(p)
+                peer_err["slsqp"] = max(peer_err["slsqp"], abs(p.objective(z) - ref) / scale)
+        dense_med = float(np.median(cold))
+        peers_rows.append((T, dense_med, peer_ms, peer_err))
+
+    print()
+    print(target_line)
+    print("\npeers on identical QPs: solve median (ms), ratio to ProxSuite dense cold,")
+    print("largest relative objective difference to ProxSuite dense")
+    header = f"{'T':>3} | {'dense':>8} | " + " | ".join(
+        f"{name:>26}" for name in ("ProxSuite sparse", "OSQP", "SLSQP")
+    )
+    print(header)
+    print("-" * len(header))
+    for T, dense_med, peer_ms, peer_err in peers_rows:
+        cells = []
+        for name in ("sparse", "osqp", "slsqp"):
+            med = float(np.median(peer_ms[name]))
+            cells.append(f"{med:8.3f} x{med / dense_med:6.2f} {peer_err[name]:8.1e}")
+        print(f"{T:>3} | {dense_med:8.3f} | " + " | ".join(f"{c:>26}" for c in cells))
+
+
+if __name__ == "__main__":
+    main()
