@@ -15,6 +15,8 @@ from schemas.messages import (
     Plan,
     PoseEstimate,
     ServiceStatus,
+    SettingsUpdate,
+    SimControl,
     SimEvent,
     VelocityCommand,
 )
@@ -32,6 +34,7 @@ TOPICS: dict[str, type[Message]] = {
     "controller/cmd_vel": VelocityCommand,
     "controller/plan": Plan,
     "goal": Goal,
+    "sim/control": SimControl,
 }
 """Key suffix -> the one schema published on it."""
 
@@ -55,6 +58,10 @@ class Keys:
         """Key of a service's 1 Hz ServiceStatus."""
         return f"{self.namespace}/status/{service}"
 
+    def settings(self, service: str) -> str:
+        """Key of live SettingsUpdate messages for a service."""
+        return f"{self.namespace}/settings/{service}"
+
     def alive(self, service: str) -> str:
         """Key of a service's liveliness token."""
         return f"{self.namespace}/alive/{service}"
@@ -77,12 +84,15 @@ class Keys:
     cmd_vel = property(lambda self: self.key("controller/cmd_vel"))
     plan = property(lambda self: self.key("controller/plan"))
     goal = property(lambda self: self.key("goal"))
+    sim_control = property(lambda self: self.key("sim/control"))
 
 
 def schema_for(suffix: str) -> type[Message]:
     """The model of a topic suffix (``status/<service>`` gives ServiceStatus)."""
     if suffix.startswith("status/"):
         return ServiceStatus
+    if suffix.startswith("settings/"):
+        return SettingsUpdate
     try:
         return TOPICS[suffix]
     except KeyError:

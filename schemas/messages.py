@@ -367,6 +367,37 @@ class ServiceStatus(Message):
     counters: dict[str, int] = Field(default_factory=dict)
 
 
+# --- control from the dashboard and experiments -----------------------------------------
+
+SettingValue = bool | int | float | str
+
+
+class SettingsUpdate(Message):
+    """Live change of a service's settings (dashboard sliders, experiments).
+
+    ``values`` uses the same dotted keys as ``--set`` (e.g. ``{"gamma_bar": 0.03}``).
+    The service validates the result against its typed settings and applies all of
+    ``values`` or none; a rejected update is counted in its status with the reason.
+    """
+
+    SCHEMA: ClassVar[str] = "SettingsUpdate/1"
+
+    service: str = Field(min_length=1, max_length=64, description="target service")
+    values: dict[str, SettingValue] = Field(description="dotted setting key -> new value")
+
+
+class SimControl(Message):
+    """Commands to the simulator: pause/resume the clock, trigger a scripted event now."""
+
+    SCHEMA: ClassVar[str] = "SimControl/1"
+
+    action: Literal["pause", "resume", "trigger_event"]
+    event: int | None = Field(
+        None, ge=0, description="trigger_event: index into the scenario's [[events]]; "
+        "None = the next one not yet started"
+    )
+
+
 MESSAGES: tuple[type[Message], ...] = (
     Frame,
     GroundTruth,
@@ -379,6 +410,8 @@ MESSAGES: tuple[type[Message], ...] = (
     VelocityCommand,
     Plan,
     ServiceStatus,
+    SettingsUpdate,
+    SimControl,
 )
 """Every message model; tests walk this so a new one cannot be missed."""
 

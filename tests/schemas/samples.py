@@ -18,6 +18,8 @@ from schemas.messages import (
     Plan,
     PoseEstimate,
     ServiceStatus,
+    SettingsUpdate,
+    SimControl,
     SimEvent,
     VelocityCommand,
 )
@@ -101,5 +103,8 @@ SAMPLES: dict[type[Message], Callable[[], Message]] = {
     Plan: plan,
     ServiceStatus: lambda: ServiceStatus(service="cbf", state="running", rate_hz=5.0,
                                          counters={"received": 3}),
+    SettingsUpdate: lambda: SettingsUpdate(service="cbf", values={"lambda_c": 2.5,
+                                                                   "mode": "geometric"}),
+    SimControl: lambda: SimControl(action="trigger_event", event=0),
 }
 assert set(SAMPLES) == set(MESSAGES), "every message model needs a sample"
