@@ -121,6 +121,8 @@ class MpcCbf:
             return self._fallback(x, barrier, start, iterations, qp_status)
         return self._accept(*accepted, barrier, start, iterations)
 
+    # -- internals -------------------------------------------------------------------------
+
     def _solve(
         self, x: FloatArray, goal: FloatArray, ubar: FloatArray, barrier: Barrier, shift: bool
     ) -> tuple[QpProblem, QpSolution | None, int, str]:
@@ -152,8 +154,6 @@ class MpcCbf:
                 continue
             return problem, solution, iterations + solution.iterations, solution.status
         return problem, None, iterations, status
-
-    # -- internals -------------------------------------------------------------------------
 
     def _operating_inputs(self) -> FloatArray:
         """Previous plan's inputs shifted one step, last repeated, clipped to the box."""
