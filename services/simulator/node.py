@@ -9,7 +9,8 @@ Clocks (ARCHITECTURE.md "Time"):
 * ``realtime``: step every ``1 / rate`` s of wall time with the newest command, or zero
   if it arrived more than ``command_timeout`` ago.
 
-Either way the robot stops when commands stop.
+Either way the robot stops when commands stop. SimControl/1 on ``sim/control`` pauses
+(no steps, no frames) and resumes the clock, and starts a scripted event now.
 """
 
 from __future__ import annotations
@@ -24,13 +25,14 @@ from schemas.messages import (
     GroundTruth,
     InstanceInfo,
     Pose,
+    SimControl,
     SimEvent,
     TruthObject,
     VelocityCommand,
 )
 from services.bus import Bus, LivelinessView, Queue
 from services.simulator.config import SimulatorSettings
-from services.simulator.errors import ScenarioError
+from services.simulator.errors import ScenarioError, SimulatorError
 from services.simulator.scenario import load_scenario
 from services.simulator.world import RenderedFrame, SimEventRecord, SimWorld, TruthState
 
@@ -109,7 +111,9 @@ class SimulatorNode:
         self.pub_truth = bus.publisher("sim/truth", GroundTruth)
         self.pub_events = bus.publisher("sim/events", SimEvent)
         self.commands: Queue[VelocityCommand] = bus.queue("controller/cmd_vel", VelocityCommand)
+        self.control: Queue[SimControl] = bus.queue("sim/control", SimControl)
         self.alive: LivelinessView = bus.liveliness()
+        self.paused = False
         self._newest: tuple[VelocityCommand, float] | None = None  # realtime: (cmd, received)
 
     def publish_frame(self) -> int:
@@ -155,11 +159,32 @@ class SimulatorNode:
             if ev.kind == "scenario_end":
                 log.info("scenario %s ended: %s", self.scenario.name, ev.reason)
 
+    def handle_control(self) -> None:
+        for c in self.control.drain():
+            if c.action == "pause":
+                self.paused = True
+            elif c.action == "resume":
+                self.paused = False
+            else:
+                try:
+                    index = self.world.trigger_event(c.event)
+                except SimulatorError as exc:
+                    self.bus.status.count("control_rejected")
+                    log.warning("sim/control rejected: %s", exc)
+                    continue
+                log.info("scripted event %d triggered now", index)
+            self.bus.status.count(f"control.{c.action}")
+
     def run(self, stop: threading.Event) -> None:
         period = 1.0 / self.settings.rate
         next_tick = time.monotonic()
         while not stop.is_set():
             try:
+                self.handle_control()
+                if self.paused:
+                    self.bus.wait(0.1)
+                    next_tick = time.monotonic()
+                    continue
                 n = self.publish_frame()
                 if self.settings.clock == "lockstep":
                     cmd = self.wait_command(n, stop)

@@ -174,6 +174,7 @@ class SimEventRecord:
 class _ActiveEvent:
     spec: EventSpec
     index: int  # object index
+    time: float  # s: when the move starts (the spec's time, or earlier if triggered)
     start: tuple[float, float, float] | None = None  # x, y, heading when the move began
     done: bool = False
 
@@ -239,7 +240,7 @@ class SimWorld:
         self._bodies: list[_Body] = []
         self._build_scene()
         self._events = [
-            _ActiveEvent(ev, scenario.object_index(ev.object))
+            _ActiveEvent(ev, scenario.object_index(ev.object), ev.time)
             for ev in sorted(scenario.events, key=lambda e: e.time)
         ]
 
@@ -445,6 +446,25 @@ class SimWorld:
             ended=self._ended,
         )
 
+    def trigger_event(self, index: int | None = None) -> int:
+        """Start scripted event ``index`` (default: the next not yet started) at the next
+        step instead of at its scripted time; returns the index.
+
+        Raises:
+            SimulatorError: no such event, or it has already started.
+        """
+        pending = [i for i, ev in enumerate(self._events) if ev.start is None]
+        if index is None:
+            if not pending:
+                raise SimulatorError("event: every scripted event has already started")
+            index = min(pending, key=lambda i: self._events[i].time)
+        if not 0 <= index < len(self._events):
+            raise SimulatorError(f"event: no event {index} (scenario has {len(self._events)})")
+        if index not in pending:
+            raise SimulatorError(f"event: event {index} has already started")
+        self._events[index].time = self._time
+        return index
+
     def odometry(self) -> Pose2D:
         """Noisy dead-reckoning pose of the base (world frame; equals truth at t = 0)."""
         return self._odom
@@ -510,7 +530,7 @@ class SimWorld:
         t = self._time
         for ev in self._events:
             spec = ev.spec
-            if ev.done or t < spec.time - _T_EPS:
+            if ev.done or t < ev.time - _T_EPS:
                 continue
             row = self._boxes[ev.index]
             name = self.scenario.objects[ev.index].name
@@ -527,11 +547,11 @@ class SimWorld:
                 )
             x0, y0, h0 = ev.start
             h1 = h0 if spec.heading is None else spec.heading
-            if t >= spec.time + spec.duration - _T_EPS:
+            if t >= ev.time + spec.duration - _T_EPS:
                 progress = 1.0
                 ev.done = True
             else:
-                progress = (t - spec.time) / spec.duration
+                progress = (t - ev.time) / spec.duration
             row[0] = x0 + progress * (spec.move_to[0] - x0)
             row[1] = y0 + progress * (spec.move_to[1] - y0)
             row[2] = h1 if ev.done else h0 + progress * wrap_angle(h1 - h0)

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from schemas.messages import Frame, GroundTruth, SimEvent, VelocityCommand
+from schemas.messages import Frame, GroundTruth, SimControl, SimEvent, VelocityCommand
 from services.bus import FakeBus, FakeHub
 from services.runtime import build_settings
 from services.simulator.config import SimulatorSettings
@@ -110,3 +110,22 @@ def test_frame_carries_camera_and_masks() -> None:
     ids = {i.instance_id for i in f.instances}
     assert ids == set(np.unique(f.instance[f.instance >= 0]).tolist())
     assert np.isfinite(f.depth).all() and (f.depth >= 0).all()
+
+
+def test_sim_control_pauses_resumes_and_triggers_events() -> None:
+    with Harness([*SMALL, "scenario=scene_change", "clock=realtime", "rate=50"]) as h:
+        ctl = h.controller.publisher("sim/control", SimControl)
+        wait_for(lambda: len(h.frames) >= 2, 10.0, "frames flowing")
+        ctl.put(SimControl(action="pause"))
+        wait_for(lambda: h.sim_bus.status.get("control.pause") == 1, 10.0, "pause handled")
+        h.frames.drain()
+        before = h.node.world.time
+        ctl.put(SimControl(action="trigger_event"))
+        wait_for(lambda: h.sim_bus.status.get("control.trigger_event") == 1, 10.0, "trigger")
+        assert h.node.world.time == before and len(h.frames) == 0  # paused: no steps
+        ctl.put(SimControl(action="resume"))
+        started = wait_for(lambda: [e for e in h.events.drain()
+                                    if e.kind == "object_move_started"], 10.0, "the push")
+        ctl.put(SimControl(action="trigger_event", event=0))  # already started: rejected
+        wait_for(lambda: h.sim_bus.status.get("control_rejected") == 1, 10.0, "rejection")
+    assert started[0].stamp < 1.0  # scripted at 6 s, triggered at once
