@@ -8,7 +8,10 @@ Algorithm, for every object ``i`` with TSDF ``M_i`` (world frame, positive outsi
    ``0 < z <= theta_z``, ``M_i`` is interpolated bilinearly in xy from its *observed*
    voxels (weight > 0; the bilinear weights are renormalised over the observed corners;
    a sample with no observed corner is unobserved). Layers are the voxel layers
-   themselves, so the trilinear interpolant is exact in z at every sample.
+   themselves, so the trilinear interpolant is exact in z at every sample. (Where cell
+   centres sit on voxel columns this is a plain gather; otherwise a cell whose
+   corners decide the outcome, since the value is their convex combination, is not
+   interpolated, and only the cells along the contour are.)
 2. 2.5D band and zero-level set. ``A_i = min_z |M_i|`` over the observed samples of
    the band; the object's surface cells are ``A_i <= theta_zero`` (compared with a
    1 um tolerance for float32 rounding).
@@ -80,6 +83,9 @@ _SNAP = 1e-6  # fractional-index tolerance: a sample this close to a node sits o
 ZERO_LEVEL_TOLERANCE = 1e-6
 """m: ``|M| <= theta_zero + 1 um`` is surface, so a stored float32 distance of exactly
 theta_zero (0.15 rounds to 0.15000000596) still counts, as the math intends."""
+Z_TOLERANCE = 1e-6
+"""m: a voxel layer is in the band if its centre height is in (1 um, theta_z + 1 um], so
+float rounding of ``origin_z + k * voxel_size`` cannot move a layer at 0 or theta_z."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -304,10 +310,10 @@ def sample_surface(
     v = float(obj.voxel_size)
     ox, oy, oz = (float(c) for c in obj.origin)
     nvx, nvy, nvz = obj.distance.shape
-    # voxel layers with centre height in (0, theta_z]
-    kz_lo = max(math.floor(-oz / v) + 1, 0)
-    kz_hi = min(math.floor((settings.theta_z - oz) / v + _SNAP), nvz - 1)
-    if kz_hi < kz_lo:
+    # voxel layers with centre height in (0, theta_z], to within Z_TOLERANCE
+    z = oz + np.arange(nvz) * v
+    layers = np.flatnonzero((z > Z_TOLERANCE) & (z <= settings.theta_z + Z_TOLERANCE))
+    if layers.size == 0:
         return None
     sx = _axis_samples(float(origin[0]), res, nx, ox, v, nvx)
     sy = _axis_samples(float(origin[1]), res, ny, oy, v, nvy)
@@ -315,7 +321,7 @@ def sample_surface(
         return None
     ix0, i0, i1, tx = sx
     iy0, j0, j1, ty = sy
-    band = slice(kz_lo, kz_hi + 1)
+    band = slice(int(layers[0]), int(layers[-1]) + 1)
     # surface (|M| <= theta_zero) or inside (M < 0) is M <= theta_zero, observed only
     threshold = settings.theta_zero + ZERO_LEVEL_TOLERANCE
     if np.all((tx == 0) | (tx == 1)) and np.all((ty == 0) | (ty == 1)):

@@ -10,6 +10,7 @@ from scipy import ndimage
 
 from services.cbf.config import CbfSettings
 from services.cbf.core import (
+    Z_TOLERANCE,
     ZERO_LEVEL_TOLERANCE,
     CbfGridResult,
     ObjectTsdf,
@@ -113,7 +114,7 @@ def reference_surface(
     mask = np.zeros((ny, nx), dtype=bool)
     for k in range(nvz):
         z = obj.origin[2] + k * v
-        if not (z > 0 and z <= settings.theta_z + 1e-9):
+        if not (z > Z_TOLERANCE and z <= settings.theta_z + Z_TOLERANCE):
             continue
         seen = (obj.weight[:, :, k] > 0).astype(np.float64)
         masked = seen * obj.distance[:, :, k]

@@ -464,4 +464,4 @@ def test_settings_reject_a_margin_that_cannot_hold_the_cutoff_contour() -> None:
     with pytest.raises(ValidationError, match="extra"):
         CbfSettings(theta_cutoff=1.0)  # type: ignore[call-arg]
     with pytest.raises(ValidationError, match="mode"):
-        CbfSettings(mode="fancy")  # type: ignore[arg-type]
+        CbfSettings(mode="fancy")
