@@ -113,7 +113,7 @@ class GridField:
         """grad h at world points ``xy`` (N, 2), m -> (N, 2) float64 (dh/dx, dh/dy), 1/m."""
         return self._gradient(self._check(xy))
 
-    def value_and_gradient(self, xy: F64) -> tuple[F64, F64]:
+    def value_and_gradient(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """h (N,) and grad_h (N, 2), float64, at world points ``xy`` (N, 2), m."""
         p = self._check(xy)
         return self._bilinear(p), self._gradient(p)
