@@ -140,6 +140,11 @@ class ArraySpec:
 
     # -- serialisation ------------------------------------------------------------------
     def to_wire(self, arr: np.ndarray) -> dict[str, Any]:
-        """The contract's array map; the buffer is C order in the contract dtype."""
+        """The contract's array map; the buffer is C order in the contract dtype.
+
+        ``data`` is a byte view on the array, not a copy (msgpack packs it as bin), so
+        pack the map before mutating the array.
+        """
         a = np.ascontiguousarray(arr, dtype=np.dtype(self.dtype))
-        return {"dtype": self.dtype, "shape": list(a.shape), "data": a.tobytes()}
+        data = memoryview(a).cast("B") if a.size else b""
+        return {"dtype": self.dtype, "shape": list(a.shape), "data": data}
