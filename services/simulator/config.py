@@ -90,3 +90,7 @@ class SimulatorSettings(_Settings):
         2.0, gt=0.0, le=60.0, description="lockstep: wait this long for the command, then step"
     )
     max_time: float = Field(120.0, gt=0.0, description="simulated time of the timeout end, s")
+    start_paused: bool = Field(
+        False, description="wait for SimControl resume before the first frame (experiments "
+        "start the clock once every service is up and the goal is out)"
+    )

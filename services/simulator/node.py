@@ -113,7 +113,7 @@ class SimulatorNode:
         self.commands: Queue[VelocityCommand] = bus.queue("controller/cmd_vel", VelocityCommand)
         self.control: Queue[SimControl] = bus.queue("sim/control", SimControl)
         self.alive: LivelinessView = bus.liveliness()
-        self.paused = False
+        self.paused = settings.start_paused
         self._newest: tuple[VelocityCommand, float] | None = None  # realtime: (cmd, received)
 
     def publish_frame(self) -> int:
