@@ -146,5 +146,5 @@ class ArraySpec:
         pack the map before mutating the array.
         """
         a = np.ascontiguousarray(arr, dtype=np.dtype(self.dtype))
-        data = memoryview(a).cast("B") if a.size else b""
+        data = a.data.cast("B") if a.size else b""
         return {"dtype": self.dtype, "shape": list(a.shape), "data": data}
