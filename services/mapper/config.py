@@ -90,6 +90,15 @@ class MapperSettings(BaseModel):
             "the CBF's theta_zero = 0.15 m, or every observed voxel would count as surface."
         ),
     )
+    truncation_behind: float = Field(
+        0.1,
+        gt=0.0,
+        description=(
+            "How far behind a measured surface voxels are fused as inside, metres (<= "
+            "truncation). Short, because a ray crossing a box's corner is inside it only "
+            "briefly; the CBF needs only the outside band."
+        ),
+    )
     grid_padding: float = Field(
         0.35,
         ge=0.0,
@@ -106,7 +115,17 @@ class MapperSettings(BaseModel):
     )
     depth_range: float = Field(3.0, gt=0.0, description="Depth beyond this is ignored, metres.")
     min_segment_points: int = Field(
-        30, ge=1, description="Segments with fewer points are ignored (no spawn, no update)."
+        50,
+        ge=1,
+        description=(
+            "Segments with fewer points within depth_range are ignored (no spawn, no update)."
+        ),
+    )
+    min_delta_points: int = Field(
+        50, ge=1, description="Least points for Delta's forward term to count."
+    )
+    min_delta_voxels: int = Field(
+        10, ge=1, description="Least visible surface voxels for Delta's reverse term to count."
     )
     max_delta_points: int = Field(
         3000, ge=10, description="Segment points used for Delta (evenly strided), count."
@@ -149,6 +168,11 @@ class MapperSettings(BaseModel):
             raise ValueError(
                 f"truncation ({self.truncation} m) must be a whole number of voxels "
                 f"(voxel_size {self.voxel_size} m)"
+            )
+        if self.truncation_behind > self.truncation:
+            raise ValueError(
+                f"truncation_behind ({self.truncation_behind} m) must not exceed truncation "
+                f"({self.truncation} m)"
             )
         if self.truncation <= CBF_THETA_ZERO:
             raise ValueError(

@@ -7,9 +7,11 @@ distance of Dubuisson and Jain, here with the TSDF standing in for one point set
 
 forward
     At the segment's new surface points that fall in observed voxels of the object's
-    TSDF: ``|M(p)|`` by trilinear interpolation where it lies inside the truncation band;
-    where it does not (observed free space, or deep inside), the distance to the nearest
-    surface voxel, capped at Delta_max. Points in never-observed space (a side seen for
+    TSDF: ``min(|M(p)|, distance to the nearest surface voxel)`` where ``M(p)``
+    (trilinear) lies inside the truncation band (a projective TSDF overstates distances
+    near silhouettes and grazing faces, the nearest surface voxel does not); where it
+    does not (observed free space, or deep inside), the distance to the nearest surface
+    voxel, capped at Delta_max. Points in never-observed space (a side seen for
     the first time, a wall's new stretch) are left out.
 reverse
     At the reconstruction's surface voxels that the camera sees now (in the image, within
@@ -18,7 +20,9 @@ reverse
     Delta_max. This catches an object that moved away from where it was seen, which the
     forward term cannot (its new points may lie in never-observed space).
 
-An unchanged object gives Delta near the depth noise; a moved one gives a Delta that grows
+A term counts only with enough support (``min_points`` points, ``min_voxels`` voxels),
+so a sliver of an object at the image border cannot decide its fate. An unchanged
+object gives Delta near the depth noise; a moved one gives a Delta that grows
 with the displacement instead of saturating at the truncation distance.
 """
 
@@ -75,6 +79,8 @@ def measure_delta(
     depth_range: float,
     occlusion_margin: float,
     max_points: int = 3000,
+    min_points: int = 50,
+    min_voxels: int = 10,
 ) -> DeltaMeasurement:
     """Delta of an object's reconstruction ``tsdf`` against its new segment ``points``
     (N,3 world, metres) seen in ``frame``; see the module docstring."""
@@ -90,17 +96,18 @@ def measure_delta(
     band_limit = tsdf.truncation - 0.5 * tsdf.voxel_size
     known = pts[observed]
     known_values = np.abs(values[observed])
-    far = known_values >= band_limit
-    if far.any():
-        nn, _ = surface_tree.query(known[far], k=1)
-        known_values[far] = np.minimum(nn, delta_max)
-    forward_mean = float(known_values.mean()) if known_values.size else None
+    if known.shape[0]:
+        nn, _ = surface_tree.query(known, k=1)
+        far = known_values >= band_limit
+        known_values = np.where(far, np.minimum(nn, delta_max), np.minimum(known_values, nn))
+    n_forward = int(known_values.size)
+    forward_mean = float(known_values.mean()) if n_forward >= min_points else None
 
     # reverse: the visible reconstructed surface against the new points
     vis = visible_mask(surface, frame, depth_range, occlusion_margin)
     reverse_mean: float | None = None
     n_reverse = int(np.count_nonzero(vis))
-    if n_reverse:
+    if n_reverse >= min_voxels:
         point_tree = cKDTree(pts)
         nn, _ = point_tree.query(surface[vis], k=1)
         vi = surface_idx[vis]
@@ -109,4 +116,4 @@ def measure_delta(
 
     terms = [m for m in (forward_mean, reverse_mean) if m is not None]
     delta = max(terms) if terms else None
-    return DeltaMeasurement(delta, forward_mean, int(known_values.size), reverse_mean, n_reverse)
+    return DeltaMeasurement(delta, forward_mean, n_forward, reverse_mean, n_reverse)

@@ -2,7 +2,9 @@
 
 One call per frame, :meth:`ObjectLibrary.integrate`, does in order:
 
-1. drop segments with fewer than ``min_segment_points`` points (reported);
+1. keep the points of each segment within ``depth_range`` of the camera (along its
+   optical axis) and recompute its centroid from them; drop segments with fewer than
+   ``min_segment_points`` such points (reported);
 2. associate segments to objects (Hungarian, :mod:`.association`);
 3. for each match: measure Delta (:mod:`.delta`) against the object's reconstruction
    before this frame, or, during a run of outliers, against the reconstruction as it was
@@ -40,8 +42,8 @@ from .config import MapperSettings
 from .consistency import GaussBeta, UpdateResult, forced_outlier, measurement_update
 from .delta import measure_delta, visible_mask
 from .errors import MapperError, SnapshotError
-from .observation import F32, F64, FrameObservation, Segment
-from .tsdf import ObjectTsdf
+from .observation import F32, F64, B, FrameObservation, Segment
+from .tsdf import ObjectTsdf, depth_edges
 
 SNAPSHOT_FORMAT = "semnav-mapper-library"
 SNAPSHOT_VERSION = 1
@@ -193,6 +195,7 @@ class ObjectLibrary:
         self.next_id = 0
         self.frame_count = 0
         self.stamp = 0.0
+        self._edges: tuple[FrameObservation, B] | None = None
 
     # ----------------------------------------------------------------- queries
     def __len__(self) -> int:
@@ -244,12 +247,17 @@ class ObjectLibrary:
         segments: list[Segment] = []
         ignored: list[tuple[int, str]] = []
         for seg in frame.segments:
-            if seg.points.shape[0] < cfg.min_segment_points:
+            kept = self._in_range(seg, frame)
+            if kept.points.shape[0] < cfg.min_segment_points:
                 ignored.append(
-                    (seg.instance_id, f"{seg.points.shape[0]} points < min_segment_points")
+                    (
+                        seg.instance_id,
+                        f"{kept.points.shape[0]} points within depth_range "
+                        f"< min_segment_points ({cfg.min_segment_points})",
+                    )
                 )
             else:
-                segments.append(seg)
+                segments.append(kept)
 
         objects = list(self.objects.values())
         matches = associate(
@@ -313,7 +321,20 @@ class ObjectLibrary:
             snapshot_due=self.frame_count % cfg.snapshot_every == 0,
         )
 
+    def _in_range(self, seg: Segment, frame: FrameObservation) -> Segment:
+        R = frame.T_world_camera[:3, :3]
+        t = frame.T_world_camera[:3, 3]
+        z = (seg.points.astype(np.float64) - t) @ R[:, 2]
+        keep = (z > 0) & (z <= self.settings.depth_range)
+        if keep.all():
+            return seg
+        pts = seg.points[keep]
+        centroid = pts.mean(axis=0).astype(np.float64) if pts.shape[0] else seg.centroid
+        return Segment(seg.instance_id, seg.class_name, seg.stationarity, pts, centroid)
+
     def _fuse(self, tsdf: ObjectTsdf, seg: Segment, frame: FrameObservation) -> None:
+        if self._edges is None or self._edges[0] is not frame:
+            self._edges = (frame, depth_edges(frame.depth, frame.instance))
         pad = self.settings.grid_padding
         pts = seg.points.astype(np.float64)
         tsdf.ensure_contains(pts.min(axis=0) - pad, pts.max(axis=0) + pad)
@@ -324,6 +345,7 @@ class ObjectLibrary:
             frame.camera,
             frame.T_world_camera,
             self.settings.depth_range,
+            self._edges[1],
         )
 
     def _update_matched(
@@ -338,6 +360,8 @@ class ObjectLibrary:
             cfg.depth_range,
             cfg.occlusion_margin,
             cfg.max_delta_points,
+            cfg.min_delta_points,
+            cfg.min_delta_voxels,
         )
         obj.n_observations += 1
         obj.last_seen = float(stamp)
@@ -382,11 +406,20 @@ class ObjectLibrary:
         ignored: list[tuple[int, str]],
     ) -> MappedObject | None:
         cfg = self.settings
-        tsdf = ObjectTsdf(cfg.voxel_size, cfg.truncation, cfg.max_weight, cfg.max_voxels_per_object)
+        tsdf = ObjectTsdf(
+            cfg.voxel_size,
+            cfg.truncation,
+            cfg.max_weight,
+            cfg.max_voxels_per_object,
+            cfg.truncation_behind,
+        )
         try:
             self._fuse(tsdf, seg, frame)
         except MapperError as exc:
             ignored.append((seg.instance_id, str(exc)))
+            return None
+        if tsdf.surface_index().shape[0] == 0:
+            ignored.append((seg.instance_id, "no surface voxel after integration"))
             return None
         prior = cfg.prior
         obj = MappedObject(
@@ -569,6 +602,7 @@ def _tsdf_to_dict(t: ObjectTsdf) -> dict[str, Any]:
         "voxel_size": t.voxel_size,
         "truncation": t.truncation,
         "max_weight": t.max_weight,
+        "truncation_behind": t.truncation_behind,
         "origin_index": encode_array(t.origin_index),
         "distance": encode_array(t.distance),
         "weight": encode_array(t.weight),
@@ -584,6 +618,7 @@ def _tsdf_from_dict(t: Any, name: str, settings: MapperSettings) -> ObjectTsdf:
         float(t["truncation"]),
         float(t["max_weight"]),
         settings.max_voxels_per_object,
+        float(t["truncation_behind"]),
     )
 
 

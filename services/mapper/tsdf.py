@@ -8,11 +8,19 @@ as seen from the camera), clipped to [-truncation, truncation]; ``weight`` float
 the global lattice ``voxel_size * Z^3``, so growing the grid only pads the arrays.
 
 Integration is projective: each voxel centre is projected into the depth image and
-``sdf = depth(pixel) - z_voxel`` (along the optical axis). A voxel is updated when the
-pixel belongs to the object and ``sdf >= -truncation`` (surface band and the free space
-in front), or when the pixel shows anything else at least ``truncation`` behind the voxel
-(observed free space around the object). Free space around the object is what later
-shows that the object has moved.
+``sdf = depth(pixel) - z_voxel`` (along the optical axis). A voxel is updated
+
+* when the pixel belongs to the object and ``sdf >= -truncation_behind``: the surface
+  band and the free space in front. The band behind the surface is short (two voxels by
+  default): a ray that crosses a corner of a box is inside it for less than the
+  truncation distance, and voxels it marked as inside beyond the corner, later seen as
+  free, would average into phantom surface;
+* when the pixel shows anything else at least ``truncation`` behind the voxel: observed
+  free space around the object, which is what later shows that the object has moved.
+
+At depth discontinuities (pixels within one pixel of a depth jump or an instance
+boundary, see :func:`depth_edges`) only the side in front of the surface is fused: a
+voxel behind a silhouette edge is not known to be inside.
 """
 
 from __future__ import annotations
@@ -25,6 +33,24 @@ from .observation import F32, F64, I32, I64, B, CameraIntrinsics
 _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)
 
 
+def _window_extremes(a: F64) -> tuple[F64, F64]:
+    """Max and min over each pixel's 3x3 neighbourhood (edge-replicated)."""
+    p = np.pad(a, 1, mode="edge")
+    h, w = a.shape
+    views = [p[i : i + h, j : j + w] for i in range(3) for j in range(3)]
+    return np.maximum.reduce(views), np.minimum.reduce(views)
+
+
+def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
+    """Pixels (H,W) within one pixel of a depth jump above ``jump`` metres, a missing
+    return, or a change of instance id."""
+    d = depth.astype(np.float64)
+    d_max, d_min = _window_extremes(d)
+    i_max, i_min = _window_extremes(instance.astype(np.float64))
+    edges: B = (d_max - d_min > jump) | (d_min <= 0.0) | (i_max != i_min)
+    return edges
+
+
 class ObjectTsdf:
     """Truncated signed distance field of one object (world frame, metres)."""
 
@@ -34,6 +60,7 @@ class ObjectTsdf:
         truncation: float,
         max_weight: float = 64.0,
         max_voxels: int = 4_000_000,
+        truncation_behind: float | None = None,
     ) -> None:
         if voxel_size <= 0 or truncation <= 0:
             raise MapperError(
@@ -41,6 +68,14 @@ class ObjectTsdf:
             )
         self.voxel_size = float(voxel_size)
         self.truncation = float(truncation)
+        self.truncation_behind = float(
+            min(truncation, 2.0 * voxel_size) if truncation_behind is None else truncation_behind
+        )
+        """Depth behind the measured surface that is still fused (as inside), metres."""
+        if not 0.0 < self.truncation_behind <= self.truncation:
+            raise MapperError(
+                f"truncation_behind ({self.truncation_behind}) must be in (0, truncation]"
+            )
         self.max_weight = float(max_weight)
         self.max_voxels = int(max_voxels)
         self.origin_index = np.zeros(3, dtype=np.int64)
@@ -108,14 +143,19 @@ class ObjectTsdf:
         camera: CameraIntrinsics,
         T_world_camera: F64,
         depth_range: float,
+        edges: B | None = None,
     ) -> int:
         """Fuse one depth image; pixels with ``instance == instance_id`` are this object.
 
         depth: float32 (H,W) metres, 0 = no return; instance: int32 (H,W);
-        T_world_camera: (4,4). Returns the number of voxels updated.
+        T_world_camera: (4,4); edges: bool (H,W) from :func:`depth_edges` (computed here
+        when None; pass it when fusing one frame into several objects). Returns the
+        number of voxels updated.
         """
         if self.distance.size == 0:
             return 0
+        if edges is None:
+            edges = depth_edges(depth, instance)
         R = T_world_camera[:3, :3]
         t = T_world_camera[:3, 3]
         c0 = (self.origin - t) @ R
@@ -145,7 +185,8 @@ class ObjectTsdf:
         own = instance.ravel()[pix] == instance_id
         sdf = d - z
         valid = (d > 0) & (d <= depth_range)
-        update = valid & ((own & (sdf >= -self.truncation)) | (sdf > self.truncation))
+        behind_limit = np.where(edges.ravel()[pix], 0.0, -self.truncation_behind)
+        update = valid & ((own & (sdf >= behind_limit)) | (sdf > self.truncation))
         if not update.any():
             return 0
         flat = flat[update]
@@ -210,7 +251,13 @@ class ObjectTsdf:
     # ------------------------------------------------------------------ transfer
     def copy(self) -> ObjectTsdf:
         """A deep copy."""
-        other = ObjectTsdf(self.voxel_size, self.truncation, self.max_weight, self.max_voxels)
+        other = ObjectTsdf(
+            self.voxel_size,
+            self.truncation,
+            self.max_weight,
+            self.max_voxels,
+            self.truncation_behind,
+        )
         other.origin_index = self.origin_index.copy()
         other.distance = self.distance.copy()
         other.weight = self.weight.copy()
@@ -226,6 +273,7 @@ class ObjectTsdf:
         truncation: float,
         max_weight: float = 64.0,
         max_voxels: int = 4_000_000,
+        truncation_behind: float | None = None,
     ) -> ObjectTsdf:
         """Rebuild a TSDF from its arrays (as in a snapshot)."""
         distance = np.asarray(distance, dtype=np.float32)
@@ -236,7 +284,7 @@ class ObjectTsdf:
                 f"tsdf arrays inconsistent: distance {distance.shape}, weight {weight.shape}, "
                 f"origin_index {origin_index.shape}"
             )
-        tsdf = cls(voxel_size, truncation, max_weight, max_voxels)
+        tsdf = cls(voxel_size, truncation, max_weight, max_voxels, truncation_behind)
         tsdf.origin_index = origin_index.copy()
         tsdf.distance = distance.copy()
         tsdf.weight = weight.copy()

@@ -35,18 +35,19 @@ def test_front_face_distances_are_signed_and_truncated() -> None:
     tsdf = ObjectTsdf(0.05, 0.25)
     tsdf.ensure_contains(np.array([1.2, -0.5, 0.0]), np.array([2.6, 0.5, 0.9]))
     assert tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, T, 3.0) > 0
-    xs = np.array([1.55, 1.65, 1.70, 1.75, 1.80, 1.90])
+    xs = np.array([1.55, 1.65, 1.70, 1.75, 1.78, 1.80])
     pts = np.stack([xs, np.full(6, 0.02), np.full(6, 0.41)], axis=1)
     values, observed = tsdf.evaluate(pts)
     assert observed.all()
     np.testing.assert_allclose(values, 1.75 - xs, atol=0.01)
     far, far_obs = tsdf.evaluate(np.array([[1.3, 0.0, 0.4]]))
     assert far_obs[0] and far[0] == pytest.approx(0.25, abs=1e-6)
-    # behind the truncation band inside the box: never observed, weight 0
-    ix = np.round((np.array([2.2, 0.0, 0.4]) - tsdf.origin) / 0.05).astype(int)
-    assert tsdf.weight[tuple(ix)] == 0.0
-    _, behind_obs = tsdf.evaluate(np.array([[2.2, 0.0, 0.4]]))
-    assert not behind_obs[0]
+    # beyond the band behind the surface (0.1 m) inside the box: never observed, weight 0
+    for x in (1.95, 2.2):
+        ix = np.round((np.array([x, 0.0, 0.4]) - tsdf.origin) / 0.05).astype(int)
+        assert tsdf.weight[tuple(ix)] == 0.0
+    _, behind_obs = tsdf.evaluate(np.array([[1.95, 0.0, 0.4], [2.2, 0.0, 0.4]]))
+    assert not behind_obs.any()
 
 
 def test_wire_layout_origin_is_voxel_zero_centre() -> None:

@@ -1,0 +1,205 @@
+"""Mapper speed and memory: library update per frame, library bytes, TSDF integration.
+
+Run: ``python benchmarks/bench_mapper.py [--frames N] [--repeats N]``.
+
+Scene: a 6 m x 5 m room (4 walls) with 6 drawers (3 likely-static, 3 likely-dynamic),
+10 objects in all, rendered at 320x240 (70 deg horizontal field of view, depth noise
+0.01 m per metre) from a camera 0.6 m high that walks a loop around the room looking
+inward. The frames are rendered once, then fed through ``ObjectLibrary.integrate``
+twice: the first pass builds the library, the second (timed) pass is the steady state
+(every object mapped; association, Delta, POCD update, TSDF fusion, forced-outlier
+visibility checks). Target: median under 30 ms per frame.
+
+TSDF integration peer: Open3D's TSDF volume needs heavy extra dependencies (its wheel is
+about 300 MB unpacked and imports dash, plotly and libusb), so the peer is a plain
+reference integrator: the textbook per-voxel projection over an explicit (N, 3) array of
+voxel centres (meshgrid, matrix product, projection, gather, weighted update), vectorised
+with numpy but without the separable-coordinate and frustum-culling shortcuts of
+``ObjectTsdf.integrate``. Both run the same update rule (including the depth-edge rule)
+on the same grids and frames, with the frame's edge mask computed once beforehand; the
+table gives the largest difference of their results, as a correctness check.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from services.mapper.config import MapperSettings
+from services.mapper.library import ObjectLibrary
+from services.mapper.observation import CameraIntrinsics, FrameObservation
+from services.mapper.tsdf import ObjectTsdf, depth_edges
+from tests.mapper.mapper_scene import Box, camera, drawer, look_at, render
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+
+
+def room() -> list[Box]:
+    """4 walls and 6 drawers: 10 objects."""
+    walls = [
+        Box(1, "wall", 1, (0.0, 2.55, 0.5), (6.2, 0.1, 1.0)),
+        Box(2, "wall", 1, (0.0, -2.55, 0.5), (6.2, 0.1, 1.0)),
+        Box(3, "wall", 1, (3.05, 0.0, 0.5), (0.1, 5.0, 1.0)),
+        Box(4, "wall", 1, (-3.05, 0.0, 0.5), (0.1, 5.0, 1.0)),
+    ]
+    spots = [(-1.5, 1.2), (0.0, 1.4), (1.5, 1.2), (-1.5, -1.2), (0.0, -1.4), (1.5, -1.2)]
+    drawers = [
+        drawer(10 + i, x, y, stationarity=i % 2, size=(0.5, 0.5, 0.75))
+        for i, (x, y) in enumerate(spots)
+    ]
+    return walls + drawers
+
+
+def frames(n: int, cam: CameraIntrinsics) -> list[FrameObservation]:
+    """A walk around an ellipse inside the room, looking at the centre-ish."""
+    boxes = room()
+    out = []
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        eye = (2.0 * np.cos(a), 0.3 * np.sin(a), 0.6)
+        target = (-2.0 * np.cos(a + 0.6), 1.5 * np.sin(a + 1.2), 0.4)
+        out.append(render(boxes, look_at(eye, target), cam, seed=i))
+    return out
+
+
+def naive_integrate(
+    tsdf: ObjectTsdf,
+    depth: F32,
+    instance: npt.NDArray[np.int32],
+    instance_id: int,
+    cam: CameraIntrinsics,
+    T_world_camera: F64,
+    depth_range: float,
+    edges: npt.NDArray[np.bool_],
+) -> None:
+    """Reference projective integration over every voxel centre (same update rule)."""
+    nx, ny, nz = tsdf.shape
+    ii, jj, kk = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+    centres = tsdf.origin + tsdf.voxel_size * np.stack([ii, jj, kk], -1).reshape(-1, 3)
+    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
+    p_c = (centres - t) @ R
+    z = p_c[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        col = np.rint(cam.fx * p_c[:, 0] / z + cam.cx)
+        row = np.rint(cam.fy * p_c[:, 1] / z + cam.cy)
+    ok = (z > 1e-3) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
+    ci = np.where(ok, col, 0).astype(np.int64)
+    ri = np.where(ok, row, 0).astype(np.int64)
+    d = depth[ri, ci].astype(np.float64)
+    own = instance[ri, ci] == instance_id
+    sdf = d - z
+    trunc = tsdf.truncation
+    behind = np.where(edges[ri, ci], 0.0, -tsdf.truncation_behind)
+    upd = ok & (d > 0) & (d <= depth_range) & ((own & (sdf >= behind)) | (sdf > trunc))
+    dist = tsdf.distance.reshape(-1)
+    wgt = tsdf.weight.reshape(-1)
+    w_old = wgt[upd].astype(np.float64)
+    val = np.clip(sdf[upd], -trunc, trunc)
+    dist[upd] = ((dist[upd] * w_old + val) / (w_old + 1.0)).astype(np.float32)
+    wgt[upd] = np.minimum(w_old + 1.0, tsdf.max_weight).astype(np.float32)
+
+
+def percentile(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument("--repeats", type=int, default=3, help="timed passes over the frames")
+    args = parser.parse_args()
+
+    cam = camera(320, 240, 70.0)
+    settings = MapperSettings()
+    seq = frames(args.frames, cam)
+    lib = ObjectLibrary(settings)
+    for i, frame in enumerate(seq):
+        lib.integrate(frame, 0.1 * i)
+    n_objects = len(lib)
+    times: list[float] = []
+    segs: list[int] = []
+    for rep in range(args.repeats):
+        for i, frame in enumerate(seq):
+            t0 = time.perf_counter()
+            lib.integrate(frame, 0.1 * (i + (rep + 1) * len(seq)))
+            times.append((time.perf_counter() - t0) * 1e3)
+            segs.append(len(frame.segments))
+    voxels = sum(int(np.prod(o.tsdf.shape)) for o in lib.objects.values())
+    refs = sum(o.reference.nbytes for o in lib.objects.values() if o.reference is not None)
+
+    print("## mapper update (320x240, 10-object room)")
+    print()
+    print("| objects mapped | segments/frame | median ms | p90 ms | max ms | target |")
+    print("|---|---|---|---|---|---|")
+    print(
+        f"| {n_objects} (now {len(lib)}) | {statistics.mean(segs):.1f} | "
+        f"{statistics.median(times):.1f} | {percentile(times, 90):.1f} | {max(times):.1f} "
+        f"| < 30 ms |"
+    )
+    print()
+    print("## library memory")
+    print()
+    print("| voxels | TSDF bytes (distance+weight) | reference copies | snapshot bytes |")
+    print("|---|---|---|---|")
+    snap = len(lib.to_snapshot_bytes())
+    print(f"| {voxels:,} | {lib.nbytes:,} | {refs:,} | {snap:,} |")
+    print()
+
+    # TSDF integration vs the reference integrator: every (object, frame) pair of the room
+    print("## TSDF integration vs plain reference integrator (same grids, same frames)")
+    print()
+    print("| object | grid | ours ms | reference ms | reference / ours | max |diff| m |")
+    print("|---|---|---|---|---|---|")
+    boxes = {b.instance_id: b for b in room()}
+    edge_ms = []
+    edges_of = {}
+    for frame in seq:
+        t0 = time.perf_counter()
+        edges_of[id(frame)] = depth_edges(frame.depth, frame.instance)
+        edge_ms.append((time.perf_counter() - t0) * 1e3)
+    for obj in sorted(lib.objects.values(), key=lambda o: int(np.prod(o.tsdf.shape))):
+        if obj.class_name != "wall" and obj.id % 2:
+            continue  # half of the drawers are enough
+        inst = min(
+            boxes.values(), key=lambda b: float(np.linalg.norm(np.array(b.center) - obj.position))
+        ).instance_id
+        ours_t: list[float] = []
+        ref_t: list[float] = []
+        worst = 0.0
+        for frame in seq[:: max(1, len(seq) // 10)]:
+            a = obj.tsdf.copy()
+            b = a.copy()
+            edges = edges_of[id(frame)]
+            T = frame.T_world_camera
+            t0 = time.perf_counter()
+            a.integrate(frame.depth, frame.instance, inst, cam, T, 3.0, edges)
+            t1 = time.perf_counter()
+            naive_integrate(b, frame.depth, frame.instance, inst, cam, T, 3.0, edges)
+            t2 = time.perf_counter()
+            ours_t.append((t1 - t0) * 1e3)
+            ref_t.append((t2 - t1) * 1e3)
+            worst = max(worst, float(np.max(np.abs(a.distance - b.distance))))
+        mo, mr = statistics.median(ours_t), statistics.median(ref_t)
+        nx, ny, nz = obj.tsdf.shape
+        print(
+            f"| {obj.class_name} #{obj.id} | {nx}x{ny}x{nz} | {mo:.2f} | {mr:.2f} | "
+            f"{mr / mo:.2f} | {worst:.1e} |"
+        )
+    print()
+    print(
+        f"Depth-edge mask (once per frame, shared by all objects, not in the rows above): "
+        f"median {statistics.median(edge_ms):.2f} ms."
+    )
+
+
+if __name__ == "__main__":
+    main()
