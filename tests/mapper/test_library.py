@@ -9,7 +9,7 @@ from pydantic import ValidationError
 
 from services.mapper.config import MapperSettings
 from services.mapper.errors import MapperError, ObservationError, SnapshotError
-from services.mapper.library import ObjectLibrary, load_library
+from services.mapper.library import ObjectLibrary, load_library, principal_heading
 from services.mapper.observation import FrameObservation
 from tests.mapper.mapper_scene import Box, drawer, look_at, orbit_pose, render
 
@@ -267,3 +267,17 @@ def test_settings_validate_truncation_and_forbid_unknown_fields() -> None:
 def test_non_finite_stamp_is_rejected() -> None:
     with pytest.raises(MapperError, match="stamp"):
         ObjectLibrary().integrate(render([drawer()], orbit_pose(0)), float("nan"))
+
+
+def test_heading_is_the_principal_horizontal_axis() -> None:
+    t = np.linspace(-1.0, 1.0, 41)
+    line = np.stack([np.cos(0.5) * t, np.sin(0.5) * t], axis=1)
+    assert principal_heading(line) == pytest.approx(0.5, abs=1e-9)
+    assert principal_heading(-line[::-1] @ np.array([[-1.0, 0.0], [0.0, -1.0]])) == (
+        pytest.approx(0.5, abs=1e-9)
+    )
+    square = np.array([[x, y] for x in np.linspace(0, 1, 11) for y in np.linspace(0, 1, 11)])
+    assert principal_heading(square) == 0.0
+    # a wall along y maps to +-pi/2 folded into (-pi/2, pi/2]
+    wall = np.stack([np.zeros(21), np.linspace(0, 4, 21)], axis=1)
+    assert principal_heading(wall) == pytest.approx(np.pi / 2, abs=1e-9)

@@ -107,3 +107,26 @@ def test_delta_grows_with_displacement_past_truncation(axis: str) -> None:
     assert all(b > a for a, b in itertools.pairwise(deltas)), deltas
     assert deltas[-2] > CFG.truncation  # 0.7 m: beyond the truncation distance
     assert deltas[-1] > 2 * CFG.truncation  # 1.0 m: no saturation
+
+
+@pytest.mark.parametrize(("behind", "phantoms"), [(None, False), (0.25, True)])
+def test_no_phantom_surface_behind_corners(behind: float | None, phantoms: bool) -> None:
+    """Views sweeping around a box corner: with the short band behind surfaces no surface
+    voxel lies more than a voxel outside the box (a full-truncation band behind makes
+    phantom surface beyond the corners, which this test would catch)."""
+    cfg = MapperSettings() if behind is None else MapperSettings(truncation_behind=behind)
+    box = drawer()
+    tsdf = ObjectTsdf(cfg.voxel_size, cfg.truncation, truncation_behind=cfg.truncation_behind)
+    for i in range(12):
+        a = -1.2 + 0.2 * i
+        eye = (2.0 - 1.8 * np.cos(a), 1.8 * np.sin(a), 1.0)
+        frame = render([box], look_at(eye, (2.0, 0.0, 0.4)), seed=i)
+        pts = frame.segments[0].points.astype(np.float64)
+        tsdf.ensure_contains(pts.min(0) - cfg.grid_padding, pts.max(0) + cfg.grid_padding)
+        tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0)
+    surface = tsdf.surface_points(0.5 * cfg.voxel_size)
+    lo = np.array(box.center) - 0.5 * np.array(box.size)
+    hi = np.array(box.center) + 0.5 * np.array(box.size)
+    outside = np.linalg.norm(np.maximum(lo - surface, 0) + np.maximum(surface - hi, 0), axis=1)
+    assert surface.shape[0] > 300
+    assert (outside.max() > 1.5 * cfg.voxel_size) == phantoms
