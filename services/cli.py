@@ -4,6 +4,8 @@
     semnav status
     semnav kill|freeze|resume|restart SERVICE [--seconds N]
     semnav service NAME [ARGS...]        run one service in the foreground
+    semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
+               [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
 """
 
 from __future__ import annotations
@@ -79,6 +81,26 @@ def cmd_service(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from services.runner.config import RunSettings
+    from services.runner.node import Run
+    from services.simulator.errors import ScenarioError
+
+    out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
+    settings = RunSettings(scenario=args.scenario, map=args.map, controller=args.controller,
+                           gamma=args.gamma, clock=args.clock, seed=args.seed,
+                           max_time=args.max_time, out=out, dashboard=args.dashboard)
+    try:
+        result = Run(settings).execute()
+    except ScenarioError as exc:
+        raise SystemExit(f"semnav: {exc}") from None
+    print(f"{result['end_reason']}: time to goal {result['time_to_goal']}, collisions "
+          f"{result['collisions']}, path {result['path_length']:.2f} m; results in {out}/")
+    return 0 if result["collisions"] == 0 else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="semnav", description="semantically safe navigation stack")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -103,6 +125,18 @@ def build_parser() -> argparse.ArgumentParser:
         if action == "freeze":
             p.add_argument("--seconds", type=float, default=None, help="resume after N s")
         p.set_defaults(fn=cmd_action, action=action)
+
+    run = sub.add_parser("run", help="one closed-loop run of a scenario, with results")
+    run.add_argument("scenario", help="shipped scenario name or path of a scenario file")
+    run.add_argument("--map", choices=("semantic", "geometric"), default="semantic")
+    run.add_argument("--controller", choices=("cbf", "state"), default="cbf")
+    run.add_argument("--gamma", type=float, default=0.1)
+    run.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--max-time", type=float, default=60.0, help="simulated seconds")
+    run.add_argument("--out", default=None, help="output directory (default runs/SCENARIO)")
+    run.add_argument("--dashboard", action="store_true", help="also start the dashboard")
+    run.set_defaults(fn=cmd_run)
 
     sv = sub.add_parser("service", help="run one service in the foreground")
     sv.add_argument("name", choices=SERVICES)

@@ -1,0 +1,177 @@
+"""What a run records, and the numbers of run.json computed from it (pure).
+
+Rows are plain tuples of floats and strings in simulation time; the recorder fills them
+from the bus, these functions only read them.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.simulator.geometry import box_signed_distance
+
+
+@dataclass
+class TruthRow:
+    """Ground truth at one frame."""
+
+    t: float
+    frame_seq: int
+    x: float
+    y: float
+    theta: float
+    collisions: int
+    clearance: float
+    wall_time: float
+    boxes: dict[str, tuple[float, float, float, float, float]]
+    """object name -> footprint [cx, cy, heading, sx, sy]"""
+
+
+@dataclass
+class CommandRow:
+    t: float
+    frame_seq: int
+    vx: float
+    vy: float
+    omega: float
+    status: str
+    solve_ms: float
+    h: float | None
+    wall_time: float
+
+
+@dataclass
+class PoseRow:
+    t: float
+    frame_seq: int
+    x: float
+    y: float
+    theta: float
+
+
+@dataclass
+class ObjectRow:
+    t: float
+    id: int
+    class_name: str
+    stationarity: int
+    consistency: float
+    x: float
+    y: float
+
+
+@dataclass
+class RunRecord:
+    """Everything recorded during one run."""
+
+    robot_radius: float
+    goal: tuple[float, float]
+    truth: list[TruthRow] = field(default_factory=list)
+    commands: list[CommandRow] = field(default_factory=list)
+    poses: list[PoseRow] = field(default_factory=list)
+    objects: list[ObjectRow] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    end_reason: str = "unknown"
+    end_time: float | None = None
+    start_wall: float = 0.0
+    end_wall: float = 0.0
+
+
+def _pct(xs: list[float], q: float) -> float | None:
+    return float(np.percentile(xs, q)) if xs else None
+
+
+def min_clearances(rec: RunRecord) -> dict[str, float]:
+    """Minimum ground-truth clearance of the robot disk to each object, m."""
+    best: dict[str, float] = {}
+    for row in rec.truth:
+        for name, box in row.boxes.items():
+            d = float(box_signed_distance(row.x, row.y, np.array([box]))[0]) - rec.robot_radius
+            if d < best.get(name, math.inf):
+                best[name] = d
+    return best
+
+
+def path_length(rec: RunRecord) -> float:
+    if len(rec.truth) < 2:
+        return 0.0
+    xy = np.array([[r.x, r.y] for r in rec.truth])
+    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
+
+
+def latencies_ms(rec: RunRecord) -> list[float]:
+    """Frame to command latency: truth (published with frame n) to the command for n."""
+    sent = {r.frame_seq: r.wall_time for r in rec.truth}
+    return [1e3 * (c.wall_time - sent[c.frame_seq]) for c in rec.commands
+            if c.frame_seq in sent and c.wall_time >= sent[c.frame_seq]]
+
+
+def summary(rec: RunRecord, settings: dict[str, Any]) -> dict[str, Any]:
+    """The numbers of run.json."""
+    solve = [c.solve_ms for c in rec.commands if c.status in ("ok", "slack", "fallback")]
+    lat = latencies_ms(rec)
+    wall = max(rec.end_wall - rec.start_wall, 1e-9)
+    pose_err = pose_errors(rec)
+    goal_dist = None
+    if rec.truth:
+        last = rec.truth[-1]
+        goal_dist = math.hypot(last.x - rec.goal[0], last.y - rec.goal[1])
+    return {
+        "settings": settings,
+        "end_reason": rec.end_reason,
+        "reached_goal": rec.end_reason == "goal_reached",
+        "time_to_goal": rec.end_time if rec.end_reason == "goal_reached" else None,
+        "sim_time": rec.truth[-1].t if rec.truth else 0.0,
+        "final_distance_to_goal": goal_dist,
+        "collisions": rec.truth[-1].collisions if rec.truth else 0,
+        "min_clearance": min_clearances(rec),
+        "path_length": path_length(rec),
+        "qp_status": dict(Counter(c.status for c in rec.commands)),
+        "solve_ms": {"median": _pct(solve, 50), "p99": _pct(solve, 99)},
+        "loop_rate_hz": len(rec.commands) / wall,
+        "latency_ms": {"median": _pct(lat, 50), "p99": _pct(lat, 99)},
+        "localisation_rmse": pose_err,
+        "frames": len(rec.truth),
+        "commands": len(rec.commands),
+        "wall_time": wall,
+    }
+
+
+def pose_errors(rec: RunRecord) -> float | None:
+    """RMSE of the estimated position against ground truth at the same frame, m."""
+    truth = {r.frame_seq: r for r in rec.truth}
+    errs = [math.hypot(p.x - truth[p.frame_seq].x, p.y - truth[p.frame_seq].y)
+            for p in rec.poses if p.frame_seq in truth]
+    return float(np.sqrt(np.mean(np.square(errs)))) if errs else None
+
+
+def write_csvs(rec: RunRecord, out: Path) -> None:
+    """trajectory.csv (one row per frame) and objects.csv (one row per object per library)."""
+    poses = {p.frame_seq: p for p in rec.poses}
+    cmds = {c.frame_seq: c for c in rec.commands}
+    with (out / "trajectory.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["time", "frame_seq", "x", "y", "theta", "est_x", "est_y", "est_theta",
+                    "vx", "vy", "omega", "h", "status", "clearance", "collisions"])
+        for r in rec.truth:
+            p, c = poses.get(r.frame_seq), cmds.get(r.frame_seq)
+            w.writerow([f"{r.t:.3f}", r.frame_seq, f"{r.x:.4f}", f"{r.y:.4f}", f"{r.theta:.4f}",
+                        *(["", "", ""] if p is None else
+                          [f"{p.x:.4f}", f"{p.y:.4f}", f"{p.theta:.4f}"]),
+                        *(["", "", "", "", ""] if c is None else
+                          [f"{c.vx:.4f}", f"{c.vy:.4f}", f"{c.omega:.4f}",
+                           "" if c.h is None else f"{c.h:.4f}", c.status]),
+                        f"{r.clearance:.4f}", r.collisions])
+    with (out / "objects.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["time", "id", "class", "stationarity", "consistency", "x", "y"])
+        for o in rec.objects:
+            w.writerow([f"{o.t:.3f}", o.id, o.class_name, o.stationarity,
+                        f"{o.consistency:.4f}", f"{o.x:.4f}", f"{o.y:.4f}"])

@@ -1,0 +1,113 @@
+"""Run records to run.json numbers, CSVs and figures; the run's stack file."""
+
+from __future__ import annotations
+
+import csv
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.runner.config import RunSettings
+from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
+from services.runner.record import (
+    CommandRow,
+    ObjectRow,
+    PoseRow,
+    RunRecord,
+    TruthRow,
+    latencies_ms,
+    min_clearances,
+    summary,
+    write_csvs,
+)
+from services.runner.stack import build_stack, stack_toml
+from services.simulator.scenario import load_scenario
+
+BOX = (2.0, 1.0, 0.0, 0.5, 0.5)  # footprint [cx, cy, heading, sx, sy]
+
+
+def straight_run() -> RunRecord:
+    """The robot drives along y = 0 from x = 0 to x = 4 in 20 steps of 0.2 s."""
+    rec = RunRecord(robot_radius=0.25, goal=(4.0, 0.0), start_wall=100.0, end_wall=104.0)
+    for k in range(21):
+        x = 0.2 * k
+        rec.truth.append(TruthRow(t=0.2 * k, frame_seq=k, x=x, y=0.0, theta=0.0, collisions=0,
+                                  clearance=0.0, wall_time=100.0 + 0.2 * k,
+                                  boxes={"drawer": BOX}))
+        rec.poses.append(PoseRow(t=0.2 * k, frame_seq=k, x=x + 0.03, y=0.04, theta=0.0))
+        rec.commands.append(CommandRow(t=0.2 * k, frame_seq=k, vx=1.0, vy=0.0, omega=0.0,
+                                       status="slack" if k == 3 else "ok", solve_ms=1.0 + k,
+                                       h=0.5, wall_time=100.0 + 0.2 * k + 0.015))
+        rec.objects.append(ObjectRow(t=0.2 * k, id=7, class_name="drawer_static",
+                                     stationarity=1, consistency=0.67 + 0.01 * k, x=2.0, y=1.0))
+    rec.end_reason, rec.end_time = "goal_reached", 4.0
+    return rec
+
+
+def test_summary_numbers() -> None:
+    rec = straight_run()
+    s = summary(rec, {"scenario": "x"})
+    assert s["reached_goal"] and s["time_to_goal"] == 4.0
+    assert s["path_length"] == pytest.approx(4.0)
+    # nearest approach: robot centre at (2, 0), box face at y = 0.75, radius 0.25
+    assert s["min_clearance"]["drawer"] == pytest.approx(0.5)
+    assert s["qp_status"] == {"ok": 20, "slack": 1}
+    assert s["solve_ms"]["median"] == pytest.approx(11.0)
+    assert s["latency_ms"]["median"] == pytest.approx(15.0, abs=1e-6)
+    assert s["localisation_rmse"] == pytest.approx(0.05)
+    assert s["loop_rate_hz"] == pytest.approx(21 / 4.0)
+
+
+def test_clearance_to_a_rotated_box_and_latency_pairing() -> None:
+    rec = RunRecord(robot_radius=0.25, goal=(0.0, 0.0))
+    rec.truth.append(TruthRow(t=0.0, frame_seq=5, x=0.0, y=0.0, theta=0.0, collisions=0,
+                              clearance=0.0, wall_time=10.0,
+                              boxes={"b": (2.0, 0.0, math.pi / 4, 1.0, 1.0)}))
+    assert min_clearances(rec)["b"] == pytest.approx(2.0 - math.sqrt(0.5) - 0.25)
+    rec.commands.append(CommandRow(t=0.0, frame_seq=5, vx=0, vy=0, omega=0, status="ok",
+                                   solve_ms=1, h=None, wall_time=10.25))
+    rec.commands.append(CommandRow(t=0.0, frame_seq=9, vx=0, vy=0, omega=0, status="ok",
+                                   solve_ms=1, h=None, wall_time=11.0))  # no frame 9: skipped
+    assert latencies_ms(rec) == [pytest.approx(250.0)]
+
+
+def test_csvs_and_figures(tmp_path: Path) -> None:
+    rec = straight_run()
+    write_csvs(rec, tmp_path)
+    rows = list(csv.DictReader((tmp_path / "trajectory.csv").read_text().splitlines()))
+    assert len(rows) == 21 and rows[3]["status"] == "slack"
+    assert float(rows[10]["x"]) == pytest.approx(2.0) and float(rows[10]["est_y"]) == 0.04
+    objs = list(csv.DictReader((tmp_path / "objects.csv").read_text().splitlines()))
+    assert len(objs) == 21 and objs[-1]["class"] == "drawer_static"
+    ys, xs = np.mgrid[-1.0:3.0:0.05, -1.0:5.0:0.05]
+    h = np.minimum(3.0 * (np.hypot(xs - 2.0, ys - 1.0) - 0.4) - 0.75, 1.8).astype(np.float32)
+    grid = GridSnapshot(t=1.0, origin=(-1.0, -1.0), resolution=0.05, h=h, cutoff=1.8,
+                        mode="semantic")
+    top_down(rec, grid, tmp_path / "top.png", "test")
+    regions_over_time(rec, [grid, grid], tmp_path / "regions.png", "test")
+    consistency_plot(rec, tmp_path / "cons.png", "test")
+    for name in ("top.png", "regions.png", "cons.png"):
+        data = (tmp_path / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_run_stack_chains_the_loop_and_carries_the_settings(tmp_path: Path) -> None:
+    settings = RunSettings(scenario="narrow_gap", map="geometric", controller="state",
+                           gamma=0.03, seed=4, max_time=20.0, out=tmp_path,
+                           set={"perception": {"segmenter": "color"}})
+    text = stack_toml(settings, load_scenario("narrow_gap"), tmp_path, 17001, 17002,
+                      {"simulator", "perception", "cbf", "controller", "dashboard"})
+    stack = build_stack(text, tmp_path)
+    order = [s.name for s in stack.start_order()]
+    assert order == ["simulator", "perception", "cbf", "controller"]  # no mapper, no dashboard
+    assert stack.service("cbf").depends_on == ["perception"]
+    sim = stack.service("simulator").set
+    assert sim["seed"] == 4 and sim["start_paused"] is True and sim["max_time"] == 20.0
+    assert Path(str(sim["scenario"])).name == "narrow_gap.toml"
+    assert stack.service("cbf").set == {"mode": "geometric"}
+    assert stack.service("controller").set["gamma_bar"] == 0.03
+    assert stack.service("perception").set == {"segmenter": "color"}
+    assert tomllib.loads(text)["router"]["listen"] == ["tcp/127.0.0.1:17001"]
