@@ -1,0 +1,272 @@
+"""The cbf service's bus shell: ObjectLibrary/1 in, CbfGrid/1 out, live settings.
+
+Inputs: ``mapper/objects`` (latest wins: only the newest library matters) and
+``settings/cbf`` (a FIFO: every update is applied or rejected on its own). Output:
+``cbf/grid``, one grid per library, so the lockstep loop can wait for the grid of
+frame n. Every grid carries the ``stamp`` and ``frame_seq`` of the newest library
+received, and ``library_seq`` = the ``seq`` of the library its content was built from.
+
+Rejected library (the core raises :class:`CbfError`: inconsistent TSDF shapes, duplicate
+ids, absurd sizes, ...): counted in ``libraries_rejected``, the reason logged once and
+kept in ``last_error``, the state becomes ``degraded``, and the last good grid is
+re-published with the rejected library's ``stamp``/``frame_seq`` but its own, older
+``library_seq`` (so the lockstep loop keeps flowing and a reader can tell the grid is
+stale). Before the first good grid nothing is published. The next good library
+returns the state to ``running``.
+
+Live settings (SettingsUpdate with ``service == "cbf"``; dotted keys as ``--set``):
+all or nothing. The update is applied to the current settings and re-validated
+strictly by :class:`CbfSettings` (so ``True`` is not a number and ``"0.5"`` not a
+float); if there is a good library it is also rebuilt with the new settings, and an
+update that library cannot be built with (e.g. a resolution that makes the grid
+exceed ``max_cells``) is rejected too. An applied update publishes the rebuilt grid at
+once. Counted: ``settings_applied``, ``settings_rejected`` (with the reason logged).
+
+Other counters: ``grids_published`` (every grid sent, re-publications included),
+``grids_republished`` (the last good grid sent again for a rejected library),
+``grids_built``, ``build_us_last`` and ``build_us_avg`` (time of one
+library-to-grid build in microseconds: the last one, and an exponential moving
+average over about the last ten builds).
+
+No computation runs in callbacks: the loop waits on ``bus.wait``, then looks at its
+mailboxes. An unexpected exception is counted (``errors``), remembered in
+``last_error`` and the loop goes on; for a library it is handled as a rejection
+(the last good grid goes out again).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from schemas.messages import CbfGrid, CbfParams, ObjectLibrary, SettingsUpdate
+from services.bus import Bus, Latest, Queue
+from services.cbf.config import CbfSettings
+from services.cbf.core import CbfGridResult, ObjectTsdf, build_grid
+from services.cbf.errors import CbfError
+from services.runtime import SettingsError, apply_override
+
+log = logging.getLogger("semnav.cbf")
+
+POLL_S = 0.1
+"""s: longest wait of the loop between looks at the stop event."""
+BUILD_AVG_WEIGHT = 0.2
+"""Weight of the newest build in ``build_us_avg`` (about ten builds of memory)."""
+MAX_LOGGED_REASONS = 100
+"""Distinct rejection reasons logged before they are only counted."""
+
+
+def library_objects(library: ObjectLibrary) -> list[ObjectTsdf]:
+    """The core's view of a decoded library (arrays are shared, not copied)."""
+    return [
+        ObjectTsdf(
+            id=o.id,
+            stationarity=o.stationarity,
+            consistency=o.consistency,
+            origin=np.asarray(o.tsdf.origin, dtype=np.float64),
+            voxel_size=o.tsdf.voxel_size,
+            distance=o.tsdf.distance,
+            weight=o.tsdf.weight,
+        )
+        for o in library.objects
+    ]
+
+
+def grid_message(result: CbfGridResult, stamp: float, frame_seq: int, library_seq: int) -> CbfGrid:
+    """The wire CbfGrid of a built grid (header seq/wall_time/source left to the publisher)."""
+    return CbfGrid(
+        stamp=stamp,
+        frame_seq=frame_seq,
+        origin=[float(result.origin[0]), float(result.origin[1])],
+        resolution=float(result.resolution),
+        h=result.h,
+        object_id=result.object_id,
+        mode=result.mode,
+        params=CbfParams(**{k: float(v) for k, v in result.params.items()}),
+        library_seq=library_seq,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class LibraryInput:
+    """A received library as the node keeps it."""
+
+    seq: int
+    """seq of the ObjectLibrary message (becomes the grid's library_seq)."""
+    stamp: float
+    """Simulation time of the library, s."""
+    frame_seq: int
+    """Sensor frame the library derives from."""
+    objects: list[ObjectTsdf]
+    """Its objects in the core's form."""
+
+    @classmethod
+    def of(cls, library: ObjectLibrary) -> LibraryInput:
+        return cls(library.seq, library.stamp, library.frame_seq, library_objects(library))
+
+
+def settings_with(settings: CbfSettings, values: dict[str, Any]) -> CbfSettings:
+    """``settings`` with the dotted-key ``values`` applied, re-validated strictly.
+
+    Raises SettingsError (bad key) or pydantic's ValidationError (bad value).
+    """
+    data = settings.model_dump()
+    for key, value in values.items():
+        apply_override(data, key, value)
+    return CbfSettings.model_validate(data, strict=True)
+
+
+def _reason(exc: BaseException) -> str:
+    if isinstance(exc, ValidationError):
+        return "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or '<settings>'}: {e['msg']}"
+            for e in exc.errors(include_url=False)
+        )
+    return str(exc)
+
+
+class CbfNode:
+    """Owns the subscriptions, the settings, the last good grid; ``run`` is the loop."""
+
+    def __init__(self, bus: Bus, settings: CbfSettings) -> None:
+        self.bus = bus
+        self.settings = settings
+        self.libraries: Latest[ObjectLibrary] = bus.latest("mapper/objects", ObjectLibrary)
+        self.updates: Queue[SettingsUpdate] = bus.queue(
+            f"settings/{bus.service}", SettingsUpdate, maxlen=64
+        )
+        self.pub = bus.publisher("cbf/grid", CbfGrid)
+        self.good: LibraryInput | None = None
+        """The last library that built into a grid."""
+        self.grid: CbfGrid | None = None
+        """The grid of ``good`` under the current settings (header as last published)."""
+        self.latest: tuple[float, int] | None = None
+        """(stamp, frame_seq) of the newest library received, good or not."""
+        self._build_avg_us: float | None = None
+        self._logged: set[str] = set()
+
+    # -- building -----------------------------------------------------------------------
+    def build(self, lib: LibraryInput, settings: CbfSettings) -> CbfGrid:
+        """Build ``lib`` under ``settings`` and time it; raises CbfError if rejected."""
+        t0 = time.perf_counter_ns()
+        result = build_grid(lib.objects, settings)
+        us = (time.perf_counter_ns() - t0) // 1000
+        self._build_avg_us = (
+            float(us)
+            if self._build_avg_us is None
+            else self._build_avg_us + BUILD_AVG_WEIGHT * (us - self._build_avg_us)
+        )
+        self._set_counter("build_us_last", int(us))
+        self._set_counter("build_us_avg", round(self._build_avg_us))
+        self.bus.status.count("grids_built")
+        return grid_message(result, lib.stamp, lib.frame_seq, lib.seq)
+
+    def _set_counter(self, name: str, value: int) -> None:
+        # StatusReporter only increments; only this loop writes these counters
+        status = self.bus.status
+        status.count(name, value - status.get(name))
+
+    def publish(self, grid: CbfGrid) -> None:
+        """Send ``grid`` stamped with the newest library's stamp and frame_seq."""
+        if self.latest is not None:
+            grid = grid.model_copy(update={"stamp": self.latest[0], "frame_seq": self.latest[1]})
+        self.pub.put(grid)
+        self.bus.status.count("grids_published")
+        self.bus.status.tick()
+
+    def _log_once(self, level: int, text: str) -> None:
+        if text in self._logged or len(self._logged) >= MAX_LOGGED_REASONS:
+            return
+        self._logged.add(text)
+        log.log(level, "%s (further occurrences are only counted)", text)
+
+    # -- inputs -------------------------------------------------------------------------
+    def handle_library(self, library: ObjectLibrary) -> None:
+        """Build and publish one library; on rejection re-publish the last good grid."""
+        self.latest = (library.stamp, library.frame_seq)
+        try:
+            lib = LibraryInput.of(library)
+            grid = self.build(lib, self.settings)
+        except CbfError as exc:
+            self.bus.status.count("libraries_rejected")
+            text = f"library seq {library.seq} rejected: {exc}"
+            self.bus.status.last_error = text[:500]
+            self._log_once(logging.WARNING, f"library rejected: {exc}")
+            self._fall_back()
+            return
+        except Exception as exc:  # a core bug must not stall the lockstep loop
+            self.bus.status.error("build", exc)
+            self._fall_back()
+            return
+        self.good, self.grid = lib, grid
+        self.bus.status.state = "running"
+        self.publish(grid)
+
+    def _fall_back(self) -> None:
+        self.bus.status.state = "degraded"
+        if self.grid is not None:
+            self.bus.status.count("grids_republished")
+            self.publish(self.grid)
+
+    def apply_settings(self, update: SettingsUpdate) -> bool:
+        """Apply one update all or nothing; True if applied (``self.grid`` then rebuilt)."""
+        try:
+            if update.service != self.bus.service:
+                raise SettingsError(
+                    f"service: update is for {update.service!r}, this is {self.bus.service!r}"
+                )
+            new = settings_with(self.settings, dict(update.values))
+            grid = None if self.good is None else self.build(self.good, new)
+        except (SettingsError, ValidationError, CbfError) as exc:
+            self.bus.status.count("settings_rejected")
+            reason = _reason(exc)
+            if isinstance(exc, CbfError):
+                reason = f"the current library cannot be built with them: {reason}"
+            self.bus.status.last_error = f"settings {dict(update.values)} rejected: {reason}"[:500]
+            log.warning("settings %s rejected: %s", dict(update.values), reason)
+            return False
+        changed = {k: v for k, v in new.model_dump().items() if getattr(self.settings, k) != v}
+        self.settings = new
+        if grid is not None:
+            self.grid = grid
+        self.bus.status.count("settings_applied")
+        log.info("settings applied: %s", changed or "no change")
+        return True
+
+    # -- loop ---------------------------------------------------------------------------
+    def step(self) -> None:
+        """Handle everything that arrived: settings first, then the newest library."""
+        rebuilt = False
+        for update in self.updates.drain():
+            rebuilt |= self.apply_settings(update) and self.good is not None
+        library = self.libraries.take()
+        if library is not None:
+            self.handle_library(library)
+        elif rebuilt and self.grid is not None:
+            self.publish(self.grid)
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            self.bus.wait(POLL_S)
+            if stop.is_set():
+                break
+            try:
+                self.step()
+            except Exception as exc:  # keep the service up; the error is counted
+                self.bus.status.error("step", exc)
+
+
+def run(bus: Bus, settings: CbfSettings, stop: threading.Event) -> None:
+    node = CbfNode(bus, settings)
+    bus.start()
+    log.info(
+        "mode %s, resolution %.3f m, cutoff %.2f", settings.mode, settings.resolution,
+        settings.cutoff,
+    )
+    node.run(stop)
