@@ -1,0 +1,1 @@
+"""Perception service: semantic point clouds and localisation on likely-static structure."""

@@ -1,0 +1,105 @@
+"""Depth image to 3D points, and voxel averaging (pure numpy).
+
+A pixel (u, v) with depth z (metres along the optical axis) is the camera-frame point
+``(z (u - cx) / fx, z (v - cy) / fy, z)`` (OpenCV frame, see ``geometry``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from services.perception.errors import PerceptionError
+from services.perception.geometry import CameraModel
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+I32 = npt.NDArray[np.int32]
+I64 = npt.NDArray[np.int64]
+B = npt.NDArray[np.bool_]
+
+_KEY_BITS = 16  # bits per voxel coordinate in a packed key
+_KEY_HALF = 1 << (_KEY_BITS - 1)
+MAX_LABEL = (1 << (63 - 3 * _KEY_BITS)) - 1
+"""Largest label :func:`voxel_average` can pack with the voxel coordinates."""
+
+
+def pixel_rays(camera: CameraModel) -> tuple[F32, F32]:
+    """``((u - cx) / fx, (v - cy) / fy)`` of every pixel: two float32 (H,W) arrays."""
+    u = (np.arange(camera.width, dtype=np.float64) - camera.cx) / camera.fx
+    v = (np.arange(camera.height, dtype=np.float64) - camera.cy) / camera.fy
+    ru = np.broadcast_to(u.astype(np.float32), camera.shape)
+    rv = np.broadcast_to(v.astype(np.float32)[:, None], camera.shape)
+    return np.ascontiguousarray(ru), np.ascontiguousarray(rv)
+
+
+def valid_depth(depth: F32, max_depth: float) -> B:
+    """Pixels with a usable return: finite, > 0 and <= ``max_depth`` (m); bool (H,W)."""
+    with np.errstate(invalid="ignore"):
+        ok: B = np.isfinite(depth) & (depth > 0.0) & (depth <= max_depth)
+    return ok
+
+
+def backproject(
+    depth: F32, camera: CameraModel, rays: tuple[F32, F32] | None = None
+) -> F32:
+    """Camera-frame points of every pixel, float32 (H,W,3), metres.
+
+    Pixels without a return come out on the camera centre (depth 0) or NaN (NaN
+    depth); mask them with :func:`valid_depth`. ``rays`` may pass a cached
+    :func:`pixel_rays` of the same camera.
+
+    Raises:
+        PerceptionError: ``depth`` is not (height, width) of ``camera``.
+    """
+    if depth.shape != camera.shape:
+        raise PerceptionError(f"depth: shape {depth.shape}, camera says {camera.shape}")
+    ru, rv = pixel_rays(camera) if rays is None else rays
+    z = depth.astype(np.float32, copy=False)
+    out = np.empty((*camera.shape, 3), dtype=np.float32)
+    np.multiply(z, ru, out=out[..., 0])
+    np.multiply(z, rv, out=out[..., 1])
+    out[..., 2] = z
+    return out
+
+
+def transform(T: F64, points: F32) -> F32:
+    """Apply a float64 (4,4) rigid transform to float32 points (..., 3)."""
+    R = T[:3, :3].astype(np.float32)
+    t = T[:3, 3].astype(np.float32)
+    out: F32 = points @ R.T + t
+    return out
+
+
+def voxel_average(
+    points: F32, labels: I32, voxel_size: float
+) -> tuple[F32, I32, I64]:
+    """Average the points of each (label, voxel) pair.
+
+    Args:
+        points: float32 (N,3), metres, any frame.
+        labels: int32 (N,), in [0, MAX_LABEL]; points of different labels never merge.
+        voxel_size: edge of the cubic voxels, m.
+
+    Returns:
+        ``(centroids float32 (M,3), labels int32 (M,), counts int64 (M,))`` sorted by
+        label (then voxel).
+    """
+    if voxel_size <= 0.0:
+        raise PerceptionError(f"voxel_size: must be positive, got {voxel_size}")
+    if len(points) == 0:
+        return (np.zeros((0, 3), np.float32), np.zeros(0, np.int32), np.zeros(0, np.int64))
+    if labels.min() < 0 or labels.max() > MAX_LABEL:
+        raise PerceptionError(f"labels: must be in [0, {MAX_LABEL}]")
+    ijk = np.floor(points / np.float32(voxel_size)).astype(np.int64)
+    np.clip(ijk, -_KEY_HALF, _KEY_HALF - 1, out=ijk)
+    ijk += _KEY_HALF
+    key = labels.astype(np.int64)
+    for axis in range(3):
+        key = (key << _KEY_BITS) | ijk[:, axis]
+    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    out = np.empty((len(uniq), 3), dtype=np.float32)
+    for axis in range(3):
+        out[:, axis] = np.bincount(inverse, weights=points[:, axis], minlength=len(uniq)) / counts
+    out_labels = (uniq >> (3 * _KEY_BITS)).astype(np.int32)
+    return out, out_labels, counts.astype(np.int64)

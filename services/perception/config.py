@@ -1,0 +1,203 @@
+"""Typed settings of the perception service.
+
+Defaults follow the paper's simulation setting: ground-truth masks, POCD's depth cutoff
+theta_depth = 3 m for observations, localisation on likely-static structure only.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Self
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from schemas.classes import CLASS_TABLE, UnknownClassError
+
+RGB = tuple[float, float, float]
+
+
+class _Settings(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _check_rgb(value: RGB, field: str) -> RGB:
+    if not all(0.0 <= c <= 1.0 for c in value):
+        raise ValueError(f"{field}: every channel must be in [0, 1], got {list(value)}")
+    if sum(value) <= 0.0:
+        raise ValueError(f"{field}: black has no chromaticity, got {list(value)}")
+    return value
+
+
+class ColorClass(_Settings):
+    """One row of the colour segmenter's table: a surface colour and the class it means."""
+
+    color: RGB = Field(description="r, g, b in [0, 1] as in the scenario files")
+    class_name: str = Field(min_length=1, max_length=64, description="a class of the class table")
+
+    @field_validator("color")
+    @classmethod
+    def _color(cls, value: RGB) -> RGB:
+        return _check_rgb(value, "color")
+
+    @field_validator("class_name")
+    @classmethod
+    def _known(cls, value: str) -> str:
+        if value not in CLASS_TABLE:
+            raise ValueError(str(UnknownClassError(value)))
+        return value
+
+
+def _default_color_table() -> list[ColorClass]:
+    # every class's default colour plus every colour the shipped scenarios set
+    # (compose/scenarios/*.toml); chromaticity is what the segmenter compares
+    rows = [ColorClass(color=info.default_color, class_name=name)
+            for name, info in CLASS_TABLE.items()]
+    rows += [
+        ColorClass(color=(0.85, 0.20, 0.15), class_name="drawer_wheeled"),  # narrow_gap left
+        ColorClass(color=(0.15, 0.35, 0.85), class_name="drawer_static"),  # narrow_gap right
+        ColorClass(color=(0.15, 0.65, 0.35), class_name="drawer_static"),  # scene_change
+    ]
+    return rows
+
+
+class ColorSegmenterSettings(_Settings):
+    """The ``color`` segmenter: class from colour, instances from depth connectivity.
+
+    Pixels are compared by chromaticity ``rgb / (r + g + b)``, which the renderer's
+    diffuse shading does not change; a pixel takes the class of the nearest table
+    colour within ``max_chroma_distance``. Floor pixels (below ``floor_height`` or of a
+    floor colour) are never objects.
+    """
+
+    table: list[ColorClass] = Field(
+        default_factory=_default_color_table, min_length=1,
+        description="colour -> class rows",
+    )
+    floor_colors: list[RGB] = Field(
+        default_factory=lambda: [(0.45, 0.45, 0.47)],
+        description="colours that are floor, not objects (the simulator's floor)",
+    )
+    max_chroma_distance: float = Field(
+        0.05, gt=0.0, le=1.0, description="largest chromaticity distance of a match, 1"
+    )
+    min_brightness: float = Field(
+        0.05, ge=0.0, lt=1.0, description="darker pixels (max channel, [0,1]) are not classified"
+    )
+    floor_height: float = Field(
+        0.03, ge=0.0, le=0.5, description="points below this height (world z) are floor, m"
+    )
+    depth_jump: float = Field(
+        0.05, gt=0.0, le=2.0, description="neighbouring pixels farther apart in depth are "
+        "not connected: depth_jump + depth_jump_relative * depth, m"
+    )
+    depth_jump_relative: float = Field(
+        0.03, ge=0.0, le=1.0, description="depth-proportional part of the jump, 1"
+    )
+    min_component_pixels: int = Field(
+        20, ge=1, le=100_000, description="smaller connected components are dropped, px"
+    )
+
+    @field_validator("floor_colors")
+    @classmethod
+    def _floor(cls, value: list[RGB]) -> list[RGB]:
+        return [_check_rgb(v, "floor_colors") for v in value]
+
+
+class IcpSettings(_Settings):
+    """SE(2) point-to-plane ICP of the frame's likely-static points on the static map."""
+
+    max_range: float = Field(
+        5.0, gt=0.1, le=50.0, description="pixels deeper than this are not used to localise, m"
+    )
+    min_height: float = Field(
+        0.05, ge=0.0, le=2.0, description="points lower than this (floor) are not used, m"
+    )
+    max_height: float = Field(
+        2.0, gt=0.0, le=10.0, description="points higher than this are not used, m"
+    )
+    cell_size: float = Field(
+        0.05, gt=0.005, le=1.0, description="source points are averaged per 2D cell, m"
+    )
+    max_iterations: int = Field(15, ge=1, le=200, description="Gauss-Newton iterations")
+    max_correspondence: float = Field(
+        0.25, gt=0.0, le=5.0, description="nearest map point farther than this: no match, m"
+    )
+    huber: float = Field(0.02, gt=0.0, le=1.0, description="Huber width of the residual, m")
+    outlier_sigmas: float = Field(
+        3.0, gt=0.5, le=20.0, description="matches beyond this many robust sigmas are dropped"
+    )
+    min_matches: int = Field(
+        25, ge=3, le=100_000, description="fewer inlier matches: fall back to odometry"
+    )
+    min_overlap: float = Field(
+        0.3, ge=0.0, le=1.0, description="fewer inliers per source point: fall back, 1"
+    )
+    degeneracy_threshold: float = Field(
+        0.02, gt=0.0, lt=1.0, description="a direction whose mean information per match "
+        "(unit normals; rotation scaled by lever_arm) is below this is not corrected, 1"
+    )
+    lever_arm: float = Field(
+        1.0, gt=0.0, le=10.0, description="length that makes rotation comparable to "
+        "translation in the degeneracy check, m"
+    )
+    max_translation_step: float = Field(
+        0.3, gt=0.0, le=10.0, description="a correction that moves the pose more than this "
+        "from the odometry prediction in one frame is rejected, m"
+    )
+    max_rotation_step: float = Field(
+        0.2, gt=0.0, le=3.2, description="same for heading, rad"
+    )
+    tolerance: float = Field(
+        1e-4, gt=0.0, le=0.1, description="stop when a step is smaller (m, and rad)"
+    )
+
+    @model_validator(mode="after")
+    def _heights(self) -> Self:
+        if self.max_height <= self.min_height:
+            raise ValueError(
+                f"max_height: {self.max_height} must exceed min_height {self.min_height}"
+            )
+        return self
+
+
+class StaticMapSettings(_Settings):
+    """The static map: footprint (2D cells) of the likely-static structure seen so far."""
+
+    cell_size: float = Field(0.05, gt=0.005, le=1.0, description="cell side, m")
+    max_cells: int = Field(
+        40_000, ge=100, le=5_000_000, description="the least recently seen cells go beyond this"
+    )
+    max_weight: int = Field(
+        20, ge=1, le=10_000, description="a cell's mean keeps adapting: frames it averages, 1"
+    )
+    normal_radius: float = Field(
+        0.16, gt=0.0, le=2.0, description="neighbours within this fit a cell's normal, m"
+    )
+    max_flatness: float = Field(
+        0.1, gt=0.0, le=1.0, description="cells whose neighbourhood is less line-like "
+        "(smaller / larger eigenvalue above this) have no normal and are not matched, 1"
+    )
+
+
+class PerceptionSettings(_Settings):
+    """Everything the perception service needs."""
+
+    segmenter: Literal["ground_truth", "color"] = Field(
+        "ground_truth", description="ground_truth: the simulator's masks (the paper's simulation); "
+        "color: class from colour, instances from depth connectivity (its real robot)"
+    )
+    depth_cutoff: float = Field(
+        3.0, gt=0.0, le=50.0, description="observations ignore deeper pixels (POCD theta_depth), m"
+    )
+    voxel_size: float = Field(
+        0.05, gt=0.0, le=1.0, description="segment points are averaged per voxel, m"
+    )
+    min_segment_points: int = Field(
+        10, ge=1, le=1_000_000, description="segments with fewer points (after voxels) are dropped"
+    )
+    localise: bool = Field(True, description="False: the pose is the raw odometry")
+    use_all_points: bool = Field(
+        False, description="ablation: also localise on likely-dynamic points (the paper does not)"
+    )
+    color: ColorSegmenterSettings = Field(default_factory=ColorSegmenterSettings)
+    icp: IcpSettings = Field(default_factory=IcpSettings)
+    static_map: StaticMapSettings = Field(default_factory=StaticMapSettings)

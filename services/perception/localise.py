@@ -1,0 +1,154 @@
+"""SE(2) point-to-plane ICP of a frame's likely-static points on the static map.
+
+Model: the source points ``s_i`` (base frame, 2D) are placed in the world by the pose
+``T = (x, y, theta)``: ``p_i = R(theta) s_i + t``. Each is matched to its nearest map
+cell ``q_i`` (k-d tree, at most ``max_correspondence`` away) with normal ``n_i``; the
+residual is ``r_i = n_i . (p_i - q_i)``. A Gauss-Newton step on the robust cost
+``sum_i rho(r_i)`` (Huber weights; matches beyond ``outlier_sigmas`` robust sigmas,
+sigma = 1.4826 median |r|, dropped) perturbs the pose about the robot's centre:
+``p_i' = R(dtheta) (p_i - t) + t + dt``, whose Jacobian row is
+``a_i = [n_x, n_y, n_i . J (p_i - t)]`` with ``J = [[0, -1], [1, 0]]``.
+
+Degeneracy: the information ``H = sum w_i a_i a_i^T`` (rotation column scaled by
+``1 / lever_arm``) is split into eigen-directions; a direction whose eigenvalue per unit
+weight is below ``degeneracy_threshold`` is unobservable (e.g. along a corridor whose
+end is out of range) and the step leaves it alone, keeping the prediction there. If no
+direction is observable the registration fails with reason ``"degenerate"``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+import numpy.typing as npt
+
+from services.perception.config import IcpSettings
+from services.perception.geometry import Pose2, wrap_angle
+from services.perception.static_map import StaticMap
+
+F64 = npt.NDArray[np.float64]
+
+REASONS = (
+    "registered",
+    "partially_constrained",
+    "map_empty",
+    "too_few_points",
+    "too_few_matches",
+    "poor_overlap",
+    "degenerate",
+    "implausible_correction",
+)
+"""Every ``IcpResult.reason``; the first two mean the registration was accepted."""
+
+
+@dataclass(frozen=True)
+class IcpResult:
+    """Outcome of one registration.
+
+    pose: refined ``T_world_base`` if ``ok``, else the initial guess; reason: one of
+    :data:`REASONS`; n_source: source points; n_matches: inlier matches at the last
+    iteration; overlap: ``n_matches / n_source``; rms: root mean square point-to-plane
+    residual of the inliers, m; constrained: observable directions (0..3); min_information:
+    smallest eigenvalue of the information per unit weight (1); iterations: done.
+    """
+
+    pose: Pose2
+    ok: bool
+    reason: str
+    n_source: int
+    n_matches: int = 0
+    overlap: float = 0.0
+    rms: float = 0.0
+    constrained: int = 0
+    min_information: float = 0.0
+    iterations: int = 0
+
+
+def register(
+    source_xy: F64, initial: Pose2, static_map: StaticMap, settings: IcpSettings
+) -> IcpResult:
+    """Refine ``initial`` (``T_world_base``) so that ``source_xy`` lies on the map.
+
+    Args:
+        source_xy: float64 (N,2) likely-static points in the base frame, m (e.g. cell
+            means of the frame's points).
+        initial: the prediction (correction composed with odometry).
+        static_map: the map so far (its tree and normals).
+        settings: ICP parameters.
+
+    Returns:
+        The result; never raises on degenerate input (it says why in ``reason``).
+    """
+    s = settings
+    n_source = len(source_xy)
+    tree = static_map.tree
+    if tree is None or len(static_map) == 0:
+        return IcpResult(initial, False, "map_empty", n_source)
+    if n_source < s.min_matches:
+        return IcpResult(initial, False, "too_few_points", n_source)
+    q_all = static_map.points
+    n_all = static_map.normals
+    usable = static_map.has_normal
+    x, y, th = initial.x, initial.y, initial.theta
+    L = s.lever_arm
+    n_in = 0
+    rms = 0.0
+    constrained = 0
+    min_info = 0.0
+    it = 0
+    for it in range(1, s.max_iterations + 1):
+        c, sn = math.cos(th), math.sin(th)
+        rel = source_xy @ np.array([[c, sn], [-sn, c]])  # R s, (N,2)
+        p = rel + np.array([x, y])
+        dist, idx = tree.query(p, distance_upper_bound=s.max_correspondence)
+        m = np.isfinite(dist)
+        m[m] &= usable[idx[m]]
+        if int(m.sum()) < s.min_matches:
+            return IcpResult(initial, False, "too_few_matches", n_source, int(m.sum()),
+                             iterations=it)
+        nrm = n_all[idx[m]]
+        r = np.einsum("ij,ij->i", nrm, p[m] - q_all[idx[m]])
+        sigma = max(1.4826 * float(np.median(np.abs(r))), s.huber)
+        inl = np.abs(r) <= s.outlier_sigmas * sigma
+        n_in = int(inl.sum())
+        if n_in < s.min_matches:
+            return IcpResult(initial, False, "too_few_matches", n_source, n_in, iterations=it)
+        r = r[inl]
+        nrm = nrm[inl]
+        lever = rel[m][inl]
+        a = np.empty((n_in, 3))
+        a[:, :2] = nrm
+        a[:, 2] = (nrm[:, 1] * lever[:, 0] - nrm[:, 0] * lever[:, 1]) / L  # n . J (p - t)
+        absr = np.abs(r)
+        w = np.where(absr <= s.huber, 1.0, s.huber / np.maximum(absr, 1e-12))
+        H = (a * w[:, None]).T @ a
+        g = (a * w[:, None]).T @ r
+        lam, V = np.linalg.eigh(H)
+        info = lam / float(w.sum())
+        keep = info > s.degeneracy_threshold
+        constrained = int(keep.sum())
+        min_info = float(info[0])
+        rms = float(np.sqrt(np.mean(r**2)))
+        if constrained == 0:
+            return IcpResult(initial, False, "degenerate", n_source, n_in, n_in / n_source,
+                             rms, 0, min_info, it)
+        Vk = V[:, keep]
+        delta = -Vk @ ((Vk.T @ g) / lam[keep])
+        dx, dy, dth = float(delta[0]), float(delta[1]), float(delta[2]) / L
+        # rotate about the robot centre: p' = R(dth) (p - t) + t + d
+        x, y, th = x + dx, y + dy, wrap_angle(th + dth)
+        if math.hypot(dx, dy) < s.tolerance and abs(dth) < s.tolerance:
+            break
+    pose = Pose2(x, y, th)
+    overlap = n_in / n_source
+    base = IcpResult(initial, False, "", n_source, n_in, overlap, rms, constrained, min_info, it)
+    if overlap < s.min_overlap:
+        return replace(base, reason="poor_overlap")
+    step = initial.inverse() @ pose
+    if math.hypot(step.x, step.y) > s.max_translation_step or abs(step.theta) > s.max_rotation_step:
+        return replace(base, reason="implausible_correction")
+    reason = "registered" if constrained == 3 else "partially_constrained"
+    return replace(base, pose=pose, ok=True, reason=reason)
+

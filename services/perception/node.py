@@ -1,0 +1,217 @@
+"""The perception service's bus shell: frames in; pose and observations out.
+
+For every frame taken from ``sim/frame`` it publishes a PoseEstimate (always, also for a
+frame it cannot use: then the odometry prediction with ``localisation = "odometry"``, so
+that a lockstep loop never stalls) and, when the frame has usable depth, an Observations
+message; both carry the frame's ``stamp`` and ``frame_seq``. Frames are latest-wins: in
+lockstep there is one in flight; in realtime a slow perception skips to the newest frame
+(counted as ``frames_skipped``).
+
+Status counters: ``frames``, ``localisation.registered|odometry``, ``reason.<reason>``
+(see ``services.perception.localise.REASONS``, plus ``localisation_off``, ``no_camera``,
+``bad_depth``, ``error``), ``issue.<issue>`` (input problems, e.g. ``issue.nan_depth``,
+``issue.unknown_class``), ``settings_applied``, ``settings_rejected``. The state is
+``degraded`` while the newest frame had input problems, else ``running``.
+
+Live settings: ``settings/perception`` (SettingsUpdate/1, dotted keys as ``--set``),
+applied all-or-nothing; the static map survives unless its own settings change.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any
+
+from pydantic import ValidationError
+
+from schemas.messages import (
+    Frame,
+    ObservationCamera,
+    Observations,
+    Pose,
+    PoseEstimate,
+    Segment,
+    SettingsUpdate,
+)
+from services.bus import Bus, Latest
+from services.perception.config import PerceptionSettings
+from services.perception.core import FrameInput, Perception, PerceptionResult
+from services.perception.errors import PerceptionError
+from services.perception.geometry import CameraModel, Pose2
+from services.runtime import SettingsError, apply_override
+
+log = logging.getLogger("semnav.perception")
+
+
+def frame_input(msg: Frame) -> FrameInput:
+    """The core's view of a wire Frame."""
+    c = msg.camera
+    camera = CameraModel(c.width, c.height, c.fx, c.fy, c.cx, c.cy, c.T_base_camera)
+    o = msg.odometry
+    return FrameInput(
+        stamp=msg.stamp,
+        odometry=Pose2(o.x, o.y, o.theta),
+        camera=camera,
+        depth=msg.depth,
+        rgb=msg.rgb,
+        instance=msg.instance,
+        instances={i.instance_id: i.class_name for i in msg.instances},
+    )
+
+
+def pose_message(frame: Frame, pose: Pose2, registered: bool) -> PoseEstimate:
+    """The PoseEstimate of ``frame`` (stamp and frame_seq of the frame)."""
+    return PoseEstimate(
+        stamp=frame.stamp,
+        frame_seq=frame.frame_seq,
+        x=pose.x,
+        y=pose.y,
+        theta=pose.theta,
+        localisation="registered" if registered else "odometry",
+    )
+
+
+def observations_message(frame: Frame, result: PerceptionResult) -> Observations | None:
+    """The Observations of ``frame``, or None when the result has no observation."""
+    obs = result.observation
+    if obs is None:
+        return None
+    c = frame.camera
+    p = result.pose
+    return Observations(
+        stamp=frame.stamp,
+        frame_seq=frame.frame_seq,
+        pose=Pose(x=p.x, y=p.y, theta=p.theta),
+        camera=ObservationCamera(
+            width=c.width,
+            height=c.height,
+            fx=c.fx,
+            fy=c.fy,
+            cx=c.cx,
+            cy=c.cy,
+            T_base_camera=c.T_base_camera,
+            T_world_camera=obs.T_world_camera,
+        ),
+        depth=obs.depth,
+        instance=obs.instance,
+        segments=[
+            Segment(
+                instance_id=s.instance_id,
+                class_name=s.class_name,
+                stationarity=s.stationarity,
+                points=s.points,
+                centroid=[float(v) for v in s.centroid],
+            )
+            for s in obs.segments
+        ],
+    )
+
+
+class PerceptionNode:
+    """Owns the core, the subscriptions and the publishers; ``run`` is the service loop."""
+
+    def __init__(self, bus: Bus, settings: PerceptionSettings) -> None:
+        self.bus = bus
+        self.settings = settings
+        self.core = Perception(settings)
+        self.frames: Latest[Frame] = bus.latest("sim/frame", Frame)
+        self.updates: Latest[SettingsUpdate] = bus.latest(f"settings/{bus.service}", SettingsUpdate)
+        self.pub_pose = bus.publisher("perception/pose", PoseEstimate)
+        self.pub_obs = bus.publisher("perception/observations", Observations)
+        self._unknown_logged: set[str] = set()
+
+    def apply_settings(self, update: SettingsUpdate) -> bool:
+        """Apply a live update all-or-nothing; False (counted, logged) if it is rejected."""
+        data: dict[str, Any] = self.settings.model_dump()
+        try:
+            for key, value in update.values.items():
+                apply_override(data, key, value)
+            new = PerceptionSettings.model_validate(data)
+        except (SettingsError, ValidationError) as exc:
+            self.bus.status.count("settings_rejected")
+            log.warning("settings update rejected: %s", exc)
+            return False
+        self.settings = new
+        self.core.configure(new)
+        self.bus.status.count("settings_applied")
+        log.info("settings applied: %s", dict(update.values))
+        return True
+
+    def handle(self, frame: Frame) -> PoseEstimate:
+        """Process one frame and publish its pose (always) and observations (if any)."""
+        status = self.bus.status
+        status.count("frames")
+        try:
+            result = self.core.process(frame_input(frame))
+        except PerceptionError as exc:  # nothing usable, not even the odometry
+            status.error("frame", exc)
+            return self._fallback(frame, "error")
+        except Exception as exc:  # a bug must not stall the loop: publish odometry
+            status.error("process", exc)
+            return self._fallback(frame, "error")
+        registered = result.localisation == "registered"
+        sent = self.pub_pose.put(pose_message(frame, result.pose, registered))
+        obs = observations_message(frame, result)
+        if obs is not None:
+            self.pub_obs.put(obs)
+        status.count(f"localisation.{result.localisation}")
+        status.count(f"reason.{result.reason}")
+        for issue in result.issues:
+            kind, _, detail = issue.partition(":")
+            status.count(f"issue.{kind}")
+            if detail and issue not in self._unknown_logged and len(self._unknown_logged) < 100:
+                self._unknown_logged.add(issue)
+                log.warning("frame %d: %s", frame.frame_seq, issue)
+        status.state = "degraded" if result.issues else "running"
+        status.tick()
+        return sent
+
+    def _fallback(self, frame: Frame, reason: str) -> PoseEstimate:
+        """Odometry pose (with the current correction, where finite) after a failure."""
+        o = frame.odometry
+        pose = self.core.correction @ Pose2(o.x, o.y, o.theta)
+        if not pose.is_finite():
+            pose = Pose2(o.x, o.y, o.theta)
+        self.bus.status.count("localisation.odometry")
+        self.bus.status.count(f"reason.{reason}")
+        self.bus.status.state = "degraded"
+        sent = self.pub_pose.put(pose_message(frame, pose, registered=False))
+        self.bus.status.tick()
+        return sent
+
+    def step(self) -> bool:
+        """Apply a pending settings update and handle the newest frame; True if one came."""
+        update = self.updates.take()
+        if update is not None:
+            self.apply_settings(update)
+        frame = self.frames.take()
+        if frame is None:
+            return False
+        skipped = self.frames.dropped - self.bus.status.get("frames_skipped")
+        if skipped > 0:
+            self.bus.status.count("frames_skipped", skipped)
+        self.handle(frame)
+        return True
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            try:
+                if not self.step():
+                    self.bus.wait(0.1)
+            except Exception as exc:  # keep the service up; the error is counted
+                self.bus.status.error("loop", exc)
+                stop.wait(0.1)
+
+
+def run(bus: Bus, settings: PerceptionSettings, stop: threading.Event) -> None:
+    node = PerceptionNode(bus, settings)
+    bus.start()
+    log.info(
+        "segmenter %s, depth cutoff %.1f m, localise %s%s",
+        settings.segmenter,
+        settings.depth_cutoff,
+        settings.localise,
+        " (all points)" if settings.use_all_points else "",
+    )
+    node.run(stop)

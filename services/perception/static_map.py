@@ -1,0 +1,160 @@
+"""The static map that localisation registers against.
+
+It holds the footprint of the likely-static structure seen so far: world-frame points
+projected on the floor plane and averaged per square cell (``cell_size``). The scenes
+are built of vertical faces (walls, box furniture), whose 2D footprints are lines; SE(2)
+registration needs no more than that, and a 2D map stays small (a 10 m wall at 5 cm is
+200 cells). Each cell carries a normal fitted (PCA) to the cells around it; cells whose
+neighbourhood is not line-like (corners, filled areas) get none and are not matched.
+
+A cell's position is a running mean over at most ``max_weight`` frames, so it keeps
+adapting; beyond ``max_cells`` the least recently seen cells are dropped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial import cKDTree
+
+from services.perception.config import StaticMapSettings
+from services.perception.errors import PerceptionError
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+B = npt.NDArray[np.bool_]
+
+_NORMAL_NEIGHBOURS = 9  # cells (itself included) that fit a cell's normal, at most
+
+
+def cell_average(xy: F64, cell_size: float) -> tuple[I64, F64, I64]:
+    """Group 2D points (N,2) by square cell: (sorted cell keys (M,), means (M,2), counts (M,))."""
+    ij = np.floor(xy / cell_size).astype(np.int64)
+    key = (ij[:, 0] << 32) + ij[:, 1]
+    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    means = np.empty((len(uniq), 2))
+    for axis in range(2):
+        means[:, axis] = np.bincount(inverse, weights=xy[:, axis], minlength=len(uniq)) / counts
+    return uniq, means, counts
+
+
+class StaticMap:
+    """2D cells of likely-static structure, world frame; see the module docstring."""
+
+    def __init__(self, settings: StaticMapSettings) -> None:
+        self.settings = settings
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget every cell."""
+        self._keys = np.zeros(0, np.int64)
+        self._xy = np.zeros((0, 2))
+        self._weight = np.zeros(0, np.int64)
+        self._last_seen = np.zeros(0, np.int64)
+        self._normals = np.zeros((0, 2))
+        self._has_normal = np.zeros(0, dtype=bool)
+        self._tree: cKDTree | None = None
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    @property
+    def points(self) -> F64:
+        """float64 (M,2): cell means, world frame, m."""
+        return self._xy
+
+    @property
+    def normals(self) -> F64:
+        """float64 (M,2): unit normals (sign arbitrary); zero where :attr:`has_normal` is False."""
+        return self._normals
+
+    @property
+    def has_normal(self) -> B:
+        """bool (M,): the cell lies on a line-like neighbourhood and may be matched."""
+        return self._has_normal
+
+    @property
+    def tree(self) -> cKDTree | None:
+        """k-d tree over :attr:`points` (None while the map is empty)."""
+        return self._tree
+
+    def insert(self, xy: F64, stamp: int) -> None:
+        """Add one frame's points.
+
+        Args:
+            xy: float64 (N,2) world-frame points, m (e.g. source cells after registration).
+            stamp: frame counter; the least recently stamped cells go first when full.
+        """
+        xy = np.asarray(xy, dtype=np.float64)
+        if xy.ndim != 2 or xy.shape[1] != 2:
+            raise PerceptionError(f"xy: must be (N,2), got {xy.shape}")
+        xy = xy[np.isfinite(xy).all(axis=1)]
+        if len(xy) == 0:
+            return
+        s = self.settings
+        keys, means, _ = cell_average(xy, s.cell_size)
+        pos = np.searchsorted(self._keys, keys)
+        hit = np.zeros(len(keys), dtype=bool)
+        inside = pos < len(self._keys)
+        hit[inside] = self._keys[pos[inside]] == keys[inside]
+        # existing cells: running mean, one frame = one observation, weight capped
+        old = pos[hit]
+        w = self._weight[old].astype(np.float64)
+        self._xy[old] = (self._xy[old] * w[:, None] + means[hit]) / (w[:, None] + 1.0)
+        self._weight[old] = np.minimum(self._weight[old] + 1, s.max_weight)
+        self._last_seen[old] = stamp
+        # new cells
+        new = ~hit
+        if new.any():
+            n_new = int(new.sum())
+            keys_all = np.concatenate([self._keys, keys[new]])
+            order = np.argsort(keys_all, kind="stable")
+            self._keys = keys_all[order]
+            self._xy = np.concatenate([self._xy, means[new]])[order]
+            self._weight = np.concatenate([self._weight, np.ones(n_new, np.int64)])[order]
+            self._last_seen = np.concatenate(
+                [self._last_seen, np.full(n_new, stamp, np.int64)]
+            )[order]
+        if len(self._keys) > s.max_cells:
+            keep = np.sort(np.argsort(-self._last_seen, kind="stable")[: s.max_cells])
+            self._keys = self._keys[keep]
+            self._xy = self._xy[keep]
+            self._weight = self._weight[keep]
+            self._last_seen = self._last_seen[keep]
+        self._refresh()
+
+    def _refresh(self) -> None:
+        """Rebuild the k-d tree and the cell normals."""
+        M = len(self._keys)
+        if M == 0:
+            self._tree = None
+            return
+        self._tree = cKDTree(self._xy)
+        k = min(_NORMAL_NEIGHBOURS, M)
+        dist, idx = self._tree.query(
+            self._xy, k=k, distance_upper_bound=self.settings.normal_radius
+        )
+        dist = dist.reshape(M, k)
+        idx = idx.reshape(M, k)
+        ok = np.isfinite(dist)
+        n = ok.sum(axis=1)
+        pts = self._xy[np.where(ok, idx, 0)]  # (M,k,2)
+        w = ok[..., None]
+        mean = (pts * w).sum(axis=1) / n[:, None]
+        d = (pts - mean[:, None, :]) * w
+        cxx = (d[..., 0] ** 2).sum(axis=1)
+        cyy = (d[..., 1] ** 2).sum(axis=1)
+        cxy = (d[..., 0] * d[..., 1]).sum(axis=1)
+        # eigenvalues of [[cxx, cxy], [cxy, cyy]]
+        half_tr = 0.5 * (cxx + cyy)
+        disc = np.sqrt(np.maximum(0.25 * (cxx - cyy) ** 2 + cxy**2, 0.0))
+        lam_max = half_tr + disc
+        lam_min = half_tr - disc
+        # the line direction is the eigenvector of lam_max; the normal is perpendicular
+        angle = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+        normals = np.stack([-np.sin(angle), np.cos(angle)], axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            flat = np.where(lam_max > 0.0, lam_min / lam_max, 1.0)
+        good = (n >= 3) & (flat <= self.settings.max_flatness)
+        self._normals = np.where(good[:, None], normals, 0.0)
+        self._has_normal = good
