@@ -33,6 +33,11 @@ class StatusReporter:
         with self._lock:
             self._counters[name] += n
 
+    def set(self, name: str, value: int) -> None:
+        """Set a gauge-like counter (e.g. the last solve time in microseconds)."""
+        with self._lock:
+            self._counters[name] = value
+
     def tick(self, now: float | None = None) -> None:
         """Record one main-loop output (for ``rate_hz``)."""
         t = time.monotonic() if now is None else now

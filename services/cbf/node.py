@@ -162,15 +162,10 @@ class CbfNode:
             if self._build_avg_us is None
             else self._build_avg_us + BUILD_AVG_WEIGHT * (us - self._build_avg_us)
         )
-        self._set_counter("build_us_last", int(us))
-        self._set_counter("build_us_avg", round(self._build_avg_us))
+        self.bus.status.set("build_us_last", int(us))
+        self.bus.status.set("build_us_avg", round(self._build_avg_us))
         self.bus.status.count("grids_built")
         return grid_message(result, lib.stamp, lib.frame_seq, lib.seq)
-
-    def _set_counter(self, name: str, value: int) -> None:
-        # StatusReporter only increments; only this loop writes these counters
-        status = self.bus.status
-        status.count(name, value - status.get(name))
 
     def publish(self, grid: CbfGrid) -> None:
         """Send ``grid`` stamped with the newest library's stamp and frame_seq."""
