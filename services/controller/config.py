@@ -115,6 +115,18 @@ class ControllerSettings(BaseModel):
         "reference; without one the heading is held.",
     )
 
+    clock: Literal["lockstep", "realtime"] = Field(
+        "lockstep",
+        description="Node timing: 'lockstep' = the command for pose n waits (up to grid_wait) for "
+        "the grid derived from frame n; 'realtime' = the newest grid is used at once.",
+    )
+    grid_wait: Positive = Field(
+        1.0,
+        le=60.0,
+        description="Lockstep: longest wall time (s) a pose waits for the grid with frame_seq >= "
+        "its own; after it the newest grid is used.",
+    )
+
     @model_validator(mode="after")
     def _check_slack_tolerance(self) -> ControllerSettings:
         if self.slack_tolerance >= 1.0:

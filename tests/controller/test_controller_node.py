@@ -1,0 +1,408 @@
+"""The controller's bus shell on a fake bus: one command per pose, lockstep grid matching,
+fail-safe stops, live settings, exceptions."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from schemas.messages import (
+    CbfGrid,
+    CbfParams,
+    Goal,
+    Plan,
+    PoseEstimate,
+    SettingsUpdate,
+    VelocityCommand,
+)
+from services.bus import FakeBus, FakeHub
+from services.cbf.sampling import GridField
+from services.controller.config import ControllerSettings
+from services.controller.node import ControllerNode, updated_settings
+from services.runtime import SettingsError, build_settings
+from tests.util import wait_for
+
+CENTRE = (1.5, 0.05)
+RADIUS = 0.3
+GOAL = (3.0, 0.0)
+PARAMS = CbfParams(theta_z=0.6, theta_zero=0.15, cutoff=1.8, bias=0.75, lambda_c=3.0,
+                   lambda_s=2.0)
+
+
+def disk_h(xy: np.ndarray) -> np.ndarray:
+    """The analytic barrier the grids sample: min(3 (|p - c| - r) - 0.75, 1.8)."""
+    d = np.linalg.norm(xy - np.asarray(CENTRE), axis=-1)
+    h: np.ndarray = np.minimum(3.0 * (d - RADIUS) - 0.75, 1.8)
+    return h
+
+
+def disk_grid(frame_seq: int = -1, stamp: float = 0.0, resolution: float = 0.05) -> CbfGrid:
+    """A 5 cm CbfGrid of `disk_h` over x in [-1, 4], y in [-1.5, 1.5]."""
+    origin = np.array([-1.0, -1.5])
+    nx, ny = round(5.0 / resolution) + 1, round(3.0 / resolution) + 1
+    ix, iy = np.meshgrid(np.arange(nx), np.arange(ny))
+    xy = origin + resolution * np.stack([ix, iy], axis=-1)
+    h = disk_h(xy).astype(np.float32)
+    return CbfGrid(origin=origin.tolist(), resolution=resolution, h=h,
+                   object_id=np.zeros(h.shape, np.int32), mode="semantic", params=PARAMS,
+                   library_seq=0, frame_seq=frame_seq, stamp=stamp)
+
+
+def field_of(grid: CbfGrid) -> GridField:
+    return GridField(grid.origin, grid.resolution, grid.h)
+
+
+class Harness:
+    """A controller node in a thread on a fake hub, and the test's side of the wire."""
+
+    def __init__(self, overrides: list[str]) -> None:
+        self.hub = FakeHub()
+        self.test = FakeBus("test", self.hub)
+        self.cmds = self.test.queue("controller/cmd_vel", VelocityCommand, maxlen=1000)
+        self.plans = self.test.queue("controller/plan", Plan, maxlen=1000)
+        self.pose_pub = self.test.publisher("perception/pose", PoseEstimate)
+        self.grid_pub = self.test.publisher("cbf/grid", CbfGrid)
+        self.goal_pub = self.test.publisher("goal", Goal)
+        self.settings_pub = self.test.publisher("settings/controller", SettingsUpdate)
+        self.bus = FakeBus("controller", self.hub)
+        self.node = ControllerNode(self.bus, build_settings(ControllerSettings, None, overrides))
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
+
+    def __enter__(self) -> Harness:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(10.0)
+        assert not self.thread.is_alive()
+
+    def pose(self, n: int, x: float = 0.0, y: float = 0.0, theta: float = 0.0,
+             stamp: float | None = None) -> PoseEstimate:
+        return self.pose_pub.put(PoseEstimate(x=x, y=y, theta=theta, frame_seq=n,
+                                              stamp=0.2 * n if stamp is None else stamp))
+
+    def goal(self, x: float = GOAL[0], y: float = GOAL[1], **kw: Any) -> Goal:
+        return self.goal_pub.put(Goal(x=x, y=y, **kw))
+
+    def grid(self, n: int = -1, stamp: float | None = None) -> CbfGrid:
+        return self.grid_pub.put(disk_grid(n, 0.2 * max(n, 0) if stamp is None else stamp))
+
+    def command(self, n: int | None = None, timeout: float = 10.0) -> VelocityCommand:
+        """The next command (for frame n when given; others are skipped)."""
+        def next_one() -> VelocityCommand | None:
+            while (c := self.cmds.take()) is not None:
+                if n is None or c.frame_seq == n:
+                    return c
+            return None
+        return wait_for(next_one, timeout, f"command for frame {n}")
+
+    def settings(self, **values: Any) -> None:
+        self.settings_pub.put(SettingsUpdate(service="controller", values=values))
+
+    def counter(self, name: str) -> int:
+        return self.bus.status.get(name)
+
+
+@pytest.fixture
+def lockstep() -> Iterator[Harness]:
+    with Harness(["grid_wait=5.0"]) as h:
+        yield h
+
+
+@pytest.fixture
+def realtime() -> Iterator[Harness]:
+    with Harness(["clock=realtime"]) as h:
+        yield h
+
+
+def test_pose_grid_and_goal_give_a_command_for_that_frame_and_a_plan(lockstep: Harness) -> None:
+    h = lockstep
+    grid = h.grid(5)
+    h.goal()
+    pose = h.pose(5, x=0.0, y=0.0)
+    cmd = h.command(5)
+    assert cmd.status == "ok"
+    assert (cmd.frame_seq, cmd.stamp, cmd.pose_seq, cmd.grid_seq) == (5, 1.0, pose.seq, grid.seq)
+    assert cmd.source == "controller"
+    assert 0.1 < cmd.vx <= 0.5 + 1e-9 and abs(cmd.vy) <= 0.5 + 1e-9  # towards the goal, boxed
+    assert cmd.h == pytest.approx(float(field_of(grid).value(np.zeros((1, 2)))[0]), abs=1e-9)
+    assert cmd.h == pytest.approx(float(disk_h(np.zeros(2))), abs=0.01)
+    assert cmd.solve_ms > 0.0
+    plan = wait_for(h.plans.take, 10.0, "plan")
+    assert (plan.frame_seq, plan.stamp, plan.controller, plan.gamma, plan.dt) == (
+        5, 1.0, "cbf", 0.1, 0.2)
+    assert plan.states.shape == (21, 3) and plan.inputs.shape == (20, 3) and plan.h.shape == (21,)
+    np.testing.assert_allclose(plan.states[0], [0.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(plan.inputs[0], [cmd.vx, cmd.vy, cmd.omega], atol=1e-12)
+    np.testing.assert_allclose(plan.h, field_of(grid).value(plan.states[:, :2]), atol=1e-9)
+    assert plan.h.min() >= 0.0
+    assert h.counter("status.ok") == 1 and h.counter("plans") == 1
+    assert h.counter("solve_us_last") == round(1e3 * cmd.solve_ms)
+
+
+def test_lockstep_waits_for_the_grid_of_the_poses_frame(lockstep: Harness) -> None:
+    h = lockstep
+    h.grid(4)
+    h.goal()
+    h.pose(5)
+    newer = h.grid(5)  # the grid derived from frame 5 arrives after the pose
+    cmd = h.command(5)
+    assert cmd.grid_seq == newer.seq and cmd.status == "ok"
+    assert h.counter("grid_wait_timeouts") == 0
+
+
+def test_a_newer_pose_supersedes_the_waiting_one(lockstep: Harness) -> None:
+    h = lockstep
+    h.grid(4)
+    h.goal()
+    h.pose(5)
+    wait_for(lambda: h.node._pending is not None, 10.0, "pose 5 waiting for its grid")
+    h.pose(6, x=0.1)
+    wait_for(lambda: h.counter("poses_superseded") == 1, 10.0, "pose 6 superseding pose 5")
+    grid = h.grid(6)
+    cmd = h.command()
+    assert (cmd.frame_seq, cmd.grid_seq) == (6, grid.seq)
+    assert len(h.cmds) == 0  # pose 5 got no command
+
+
+def test_lockstep_uses_the_newest_grid_after_grid_wait() -> None:
+    with Harness(["grid_wait=0.2"]) as h:
+        old = h.grid(4)
+        h.goal()
+        h.pose(5)
+        cmd = h.command(5)
+        assert cmd.grid_seq == old.seq and cmd.status == "ok"
+        assert h.counter("grid_wait_timeouts") == 1
+
+
+def test_realtime_uses_the_newest_grid_at_once(realtime: Harness) -> None:
+    h = realtime
+    old = h.grid(4)
+    h.goal()
+    h.pose(5)
+    cmd = h.command(5)
+    assert cmd.grid_seq == old.seq and cmd.status == "ok"
+    assert h.counter("grid_wait_timeouts") == 0
+
+
+def test_no_goal_is_a_zero_command(lockstep: Harness) -> None:
+    h = lockstep
+    grid = h.grid(0)
+    h.pose(0, x=0.5, y=-0.2)
+    cmd = h.command(0)
+    assert (cmd.status, cmd.vx, cmd.vy, cmd.omega, cmd.grid_seq) == ("no_goal", 0, 0, 0, grid.seq)
+    assert cmd.h == pytest.approx(float(field_of(grid).value(np.array([[0.5, -0.2]]))[0]))
+    assert len(h.plans) == 0 and h.counter("status.no_goal") == 1
+
+
+def test_no_grid_is_a_zero_no_map_command(realtime: Harness) -> None:
+    h = realtime
+    h.goal()
+    h.pose(0)
+    cmd = h.command(0)
+    assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("no_map", 0, 0, 0)
+    assert cmd.h is None and cmd.grid_seq == -1
+    # the map arrives: the next pose drives, no restart needed
+    h.grid(1)
+    h.pose(1)
+    assert h.command(1).status == "ok"
+
+
+def test_no_pose_stops_on_a_timer_until_a_pose_arrives() -> None:
+    pose_timeout, dt, margin = 0.3, 0.2, 0.5
+    with Harness(["clock=realtime", f"pose_timeout={pose_timeout}", f"dt={dt}"]) as h:
+        first = h.command(timeout=10.0)  # before any pose: stale, frame_seq -1
+        assert (first.status, first.frame_seq, first.pose_seq, first.h) == (
+            "stale_input", -1, -1, None)
+        h.grid(0)
+        h.goal()
+        for n in range(3):
+            t_last = time.time()  # just before the last pose
+            h.pose(n, x=0.1 * n)
+            assert h.command(n).status == "ok"
+        stale = h.command(timeout=10.0)
+        assert stale.status == "stale_input" and stale.frame_seq == 2
+        assert (stale.vx, stale.vy, stale.omega) == (0.0, 0.0, 0.0)
+        assert stale.h == pytest.approx(float(disk_h(np.array([0.2, 0.0]))), abs=0.01)
+        assert pose_timeout - 0.01 <= stale.wall_time - t_last <= pose_timeout + dt + margin
+        again = h.command(timeout=10.0)  # repeated every control period
+        assert again.status == "stale_input" and again.frame_seq == 2
+        assert 0.5 * dt <= again.wall_time - stale.wall_time <= dt + margin
+        h.pose(3, x=0.3)
+        back = h.command(3)
+        assert back.status == "ok" and back.vx > 0.0
+        assert h.counter("status.stale_input") >= 3
+
+
+def test_grid_too_old_in_sim_time_is_stale(lockstep: Harness) -> None:
+    h = lockstep
+    h.grid(100, stamp=0.0)  # frame_seq ahead of the poses: no lockstep wait
+    h.goal()
+    h.pose(10, stamp=2.9)  # grid 2.9 s old in sim time: within grid_timeout = 3 s
+    assert h.command(10).status == "ok"
+    h.pose(16, stamp=3.2)  # 3.2 s old: stale
+    cmd = h.command(16)
+    assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("stale_input", 0, 0, 0)
+
+
+def test_grid_not_renewed_in_wall_time_is_stale() -> None:
+    grid_timeout = 0.3
+    with Harness(["clock=realtime", f"grid_timeout={grid_timeout}"]) as h:
+        h.grid(0, stamp=0.0)
+        t_grid = time.time()
+        h.goal()
+        n = iter(range(10_000))
+
+        def stale() -> VelocityCommand | None:
+            k = next(n)
+            h.pose(k, stamp=0.0)  # same sim time as the grid: only wall time ages it
+            c = h.command(k)
+            return c if c.status == "stale_input" else None
+
+        cmd = wait_for(stale, 10.0, "wall-clock grid staleness")
+        assert cmd.wall_time - t_grid >= grid_timeout - 0.01
+        h.grid(1, stamp=0.0)
+        h.pose(next(n), stamp=0.0)
+        assert h.command().status == "ok"
+
+
+def test_goal_reached_is_zero_and_a_new_goal_drives_again(lockstep: Harness) -> None:
+    h = lockstep
+    h.grid(10)  # derived from a frame ahead of the poses: no lockstep wait
+    h.goal(x=0.1, y=0.05, tolerance=0.2)
+    h.pose(0)
+    cmd = h.command(0)
+    assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("goal_reached", 0, 0, 0)
+    h.goal()
+    h.pose(1)
+    assert h.command(1).status == "ok"
+    h.goal(x=0.0, y=0.0, theta=1.0, tolerance=0.2)  # position reached, heading not
+    h.pose(2)
+    turning = h.command(2)
+    assert turning.status == "ok" and turning.omega > 0.1
+
+
+def test_live_settings_switch_to_the_state_baseline(lockstep: Harness) -> None:
+    h = lockstep
+    h.grid(10)  # derived from a frame ahead of the poses: no lockstep wait
+    h.goal()
+    h.pose(0)
+    h.command(0)
+    assert wait_for(h.plans.take, 10.0, "plan 0").controller == "cbf"
+    h.settings(controller="state", gamma_bar=0.03, horizon=10)
+    wait_for(lambda: h.counter("settings_applied") == 1, 10.0, "settings applied")
+    h.pose(1)
+    h.command(1)
+    plan = wait_for(h.plans.take, 10.0, "plan 1")
+    assert (plan.controller, plan.gamma, plan.inputs.shape) == ("state", 0.03, (10, 3))
+
+
+@pytest.mark.parametrize("values", [
+    {"gamma_bar": 5.0},  # out of range
+    {"controller": "state", "gamma_bar": 0.0},  # all or nothing: the valid key is not applied
+    {"no_such_setting": 1},
+    {"Q.3": 1.0},  # index out of range
+])
+def test_a_bad_settings_update_is_counted_and_ignored(
+    lockstep: Harness, values: dict[str, Any]
+) -> None:
+    h = lockstep
+    h.grid(0)
+    h.goal()
+    h.settings(**values)
+    wait_for(lambda: h.counter("settings_rejected") == 1, 10.0, "settings rejected")
+    h.pose(0)
+    assert h.command(0).status == "ok"
+    plan = wait_for(h.plans.take, 10.0, "plan")
+    assert (plan.controller, plan.gamma) == ("cbf", 0.1)
+    assert h.counter("settings_applied") == 0
+
+
+def test_settings_update_for_another_service_is_rejected(lockstep: Harness) -> None:
+    h = lockstep
+    h.settings_pub.put(SettingsUpdate(service="cbf", values={"gamma_bar": 0.05}))
+    wait_for(lambda: h.counter("settings_rejected") == 1, 10.0, "settings rejected")
+    assert h.node.settings.gamma_bar == 0.1
+
+
+def test_updated_settings_sets_tuple_elements_and_whole_tuples() -> None:
+    s = ControllerSettings()
+    assert updated_settings(s, {"Q.1": 3.0}).Q == (1.0, 3.0, 0.5)
+    assert updated_settings(s, {"u_max": "[0.3, 0.3, 0.8]"}).u_max == (0.3, 0.3, 0.8)
+    assert updated_settings(s, {"clock": "realtime", "grid_wait": 0.5}).grid_wait == 0.5
+    with pytest.raises(SettingsError, match="R"):
+        updated_settings(s, {"R.0": 0.0})  # R must stay > 0
+    assert s.Q == (1.0, 1.0, 0.5)  # the original is untouched
+
+
+def test_a_bad_grid_is_counted_and_the_previous_one_kept(lockstep: Harness) -> None:
+    h = lockstep
+    good = h.grid(0)
+    h.goal()
+    wait_for(lambda: h.node.grid is not None, 10.0, "the good grid taken")
+    empty = np.zeros((0, 4), np.float32)
+    h.grid_pub.put(CbfGrid(origin=[0.0, 0.0], resolution=0.05, h=empty,
+                           object_id=np.zeros((0, 4), np.int32), mode="semantic",
+                           params=PARAMS, library_seq=0, frame_seq=1))
+    wait_for(lambda: h.counter("grid_rejected") == 1, 10.0, "grid rejected")
+    h.pose(0)
+    cmd = h.command(0)
+    assert cmd.status == "ok" and cmd.grid_seq == good.seq
+
+
+def test_an_exception_stops_the_robot_and_the_loop_goes_on(
+    lockstep: Harness, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    h = lockstep
+    h.grid(10)  # derived from a frame ahead of the poses: no lockstep wait
+    h.goal()
+    h.pose(0)
+    assert h.command(0).status == "ok"
+
+    def boom(*args: object) -> None:
+        raise RuntimeError("solver exploded")
+
+    monkeypatch.setattr(h.node.mpc, "step", boom)
+    h.pose(1, x=0.1)
+    cmd = h.command(1)
+    assert (cmd.status, cmd.vx, cmd.vy, cmd.omega, cmd.frame_seq) == ("fallback", 0, 0, 0, 1)
+    assert h.counter("errors") == 1 and "solver exploded" in (h.bus.status.last_error or "")
+    states = [h.bus.status.state]
+    monkeypatch.undo()
+    h.pose(2, x=0.1)
+    assert h.command(2).status == "ok"
+    states.append(h.bus.status.state)
+    assert states == ["degraded", "running"]
+
+
+def test_closed_loop_on_the_fake_bus_reaches_the_goal_safely(lockstep: Harness) -> None:
+    h = lockstep
+    field = field_of(disk_grid())
+    x = np.array([0.0, 0.0, 0.0])
+    h.goal(tolerance=0.1)
+    statuses = []
+    h_min, y_max = np.inf, 0.0
+    for n in range(120):
+        h.grid(n)
+        h.pose(n, *x)
+        cmd = h.command(n)
+        statuses.append(cmd.status)
+        if cmd.status == "goal_reached":
+            break
+        x = x + 0.2 * np.array([cmd.vx, cmd.vy, cmd.omega])
+        h_min = min(h_min, float(field.value(x[None, :2])[0]))
+        y_max = max(y_max, abs(x[1]))
+    assert statuses[-1] == "goal_reached"
+    assert np.hypot(x[0] - GOAL[0], x[1] - GOAL[1]) <= 0.1
+    # the straight line passes 0.05 m from the centre (h = -1.5): the robot went round, inside
+    # the cautious band (h < 1.8) but never into h < 0
+    assert 0.0 <= h_min < 1.0
+    assert y_max >= 0.5
+    assert set(statuses[:-1]) <= {"ok", "slack"}
