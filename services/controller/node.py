@@ -38,8 +38,9 @@ Fail-safe (ARCHITECTURE.md "Reliability rules"), every stop is a zero command:
 A new goal resets the MPC's warm start (`MpcCbf.step` compares goals); every stop resets it
 too. A new grid replaces the barrier at once. Live settings are applied all-or-nothing: the
 update's dotted keys (``Q.0`` sets one weight, a string like ``"[1, 1, 0.5]"`` a whole tuple)
-are re-validated as a whole ControllerSettings, a rejection is logged and counted in
-``settings_rejected``; an accepted update rebuilds the MPC.
+are re-validated strictly as a whole ControllerSettings, a rejection is logged and counted in
+``settings_rejected``; an accepted update rebuilds the MPC. Updates queue up (none is lost)
+and are applied in order before the next command.
 
 Counters: ``status.<status>`` per command, ``solve_us_last`` (build + solve of the last MPC
 step, microseconds), ``plans``, ``settings_applied``, ``settings_rejected``,
@@ -70,7 +71,7 @@ from schemas.messages import (
     SettingValue,
     VelocityCommand,
 )
-from services.bus import Bus, Latest
+from services.bus import Bus, Latest, Queue
 from services.cbf.errors import CbfError
 from services.cbf.sampling import GridField
 from services.controller.config import ControllerSettings
@@ -89,7 +90,8 @@ MAX_WAIT = 0.1
 def updated_settings(
     settings: ControllerSettings, values: Mapping[str, SettingValue]
 ) -> ControllerSettings:
-    """`settings` with every dotted key of `values` applied, validated as a whole.
+    """`settings` with every dotted key of `values` applied, re-validated strictly as a whole
+    (so ``True`` is not a number and ``"0.5"`` not a float).
 
     ``"Q.1": 2.0`` replaces one element of a tuple field; a string value for a tuple field is
     parsed as a TOML literal (``"Q": "[1, 1, 0.5]"``). Raises SettingsError naming the
@@ -99,7 +101,7 @@ def updated_settings(
     for key, value in values.items():
         _override(data, key, value)
     try:
-        return ControllerSettings.model_validate(data)
+        return ControllerSettings.model_validate(data, strict=True)
     except ValidationError as exc:
         errors = "; ".join(
             f"{'.'.join(str(p) for p in e['loc']) or '<settings>'}: {e['msg']}"
@@ -127,11 +129,12 @@ def _override(data: dict[str, Any], key: str, value: SettingValue) -> None:
                 raise SettingsError(f"{key}: index {index} out of range (length {len(container)})")
             items = list(container)
             items[index] = value
-            apply_override(data, ".".join(parts[:-1]), items)
+            apply_override(data, ".".join(parts[:-1]), tuple(items))
             return
     current = _lookup(data, parts)
     if isinstance(current, list | tuple) and isinstance(value, str):
-        apply_override(data, key, parse_value(value))
+        parsed = parse_value(value)
+        apply_override(data, key, tuple(parsed) if isinstance(parsed, list) else parsed)
     else:
         apply_override(data, key, value)
 
@@ -169,8 +172,8 @@ class ControllerNode:
         self._poses: Latest[PoseEstimate] = bus.latest("perception/pose", PoseEstimate)
         self._grids: Latest[CbfGrid] = bus.latest("cbf/grid", CbfGrid)
         self._goals: Latest[Goal] = bus.latest("goal", Goal)
-        self._updates: Latest[SettingsUpdate] = bus.latest(
-            f"settings/{bus.service}", SettingsUpdate
+        self._updates: Queue[SettingsUpdate] = bus.queue(
+            f"settings/{bus.service}", SettingsUpdate, maxlen=64
         )
         self._cmd_pub = bus.publisher("controller/cmd_vel", VelocityCommand)
         self._plan_pub = bus.publisher("controller/plan", Plan)
@@ -180,7 +183,6 @@ class ControllerNode:
         self._pending: ReceivedPose | None = None
         self._fresh_since = clock()
         self._next_stale: float | None = None
-        self._gauges: dict[str, int] = {}
 
     # -- loop --------------------------------------------------------------------------------
 
@@ -218,8 +220,7 @@ class ControllerNode:
     def _take_inputs(self, now: float) -> None:
         # The pose first: whatever arrived before it (settings, goal, grid) is then seen too.
         pose = self._poses.take()
-        update = self._updates.take()
-        if update is not None:
+        for update in self._updates.drain():
             self._apply_settings(update)
         goal = self._goals.take()
         if goal is not None:
@@ -300,7 +301,7 @@ class ControllerNode:
         assert grid is not None and self.goal is not None  # decide checked both
         result = self.mpc.step(x, self.goal.as_array(), grid.field)
         h0 = float(result.h[0])
-        self._gauge("solve_us_last", round(1e3 * result.solve_ms))
+        self.bus.status.set("solve_us_last", round(1e3 * result.solve_ms))
         self._publish_command(
             pose, result.u, result.status, result.solve_ms, h0 if math.isfinite(h0) else None
         )
@@ -377,11 +378,6 @@ class ControllerNode:
             return None
         value = float(self.grid.field.value(x[None, :2])[0])
         return value if math.isfinite(value) else None
-
-    def _gauge(self, name: str, value: int) -> None:
-        """Set counter `name` to `value` (the status reporter only adds)."""
-        self.bus.status.count(name, value - self._gauges.get(name, 0))
-        self._gauges[name] = value
 
 
 def run(bus: Bus, settings: ControllerSettings, stop: threading.Event) -> None:

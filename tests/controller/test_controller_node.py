@@ -296,8 +296,9 @@ def test_live_settings_switch_to_the_state_baseline(lockstep: Harness) -> None:
     h.pose(0)
     h.command(0)
     assert wait_for(h.plans.take, 10.0, "plan 0").controller == "cbf"
-    h.settings(controller="state", gamma_bar=0.03, horizon=10)
-    wait_for(lambda: h.counter("settings_applied") == 1, 10.0, "settings applied")
+    h.settings(controller="state")
+    h.settings(gamma_bar=0.03, horizon=10)  # back to back: both applied, in order
+    wait_for(lambda: h.counter("settings_applied") == 2, 10.0, "settings applied")
     h.pose(1)
     h.command(1)
     plan = wait_for(h.plans.take, 10.0, "plan 1")
@@ -309,6 +310,8 @@ def test_live_settings_switch_to_the_state_baseline(lockstep: Harness) -> None:
     {"controller": "state", "gamma_bar": 0.0},  # all or nothing: the valid key is not applied
     {"no_such_setting": 1},
     {"Q.3": 1.0},  # index out of range
+    {"gamma_bar": "0.05"},  # strict: a string is not a number
+    {"horizon": True},  # strict: a bool is not an integer
 ])
 def test_a_bad_settings_update_is_counted_and_ignored(
     lockstep: Harness, values: dict[str, Any]
