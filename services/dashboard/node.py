@@ -1,0 +1,126 @@
+"""The dashboard's bus shell: every stream in, goals/settings/sim control out.
+
+Bus callbacks only hand messages over (latest-wins mailboxes for state streams, bounded
+queues for events and status); the render loop at ``render_rate`` moves them into the
+:class:`~services.dashboard.state.DashboardState` and lets the view redraw what changed.
+GUI callbacks (viser's threads) publish through the same thread-safe publishers.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import viser
+
+from schemas.messages import (
+    Goal,
+    Message,
+    ServiceStatus,
+    SettingsUpdate,
+    SimControl,
+    SimEvent,
+)
+from services.bus import Bus, Latest, LivelinessView, Queue
+from services.dashboard.config import DashboardSettings
+from services.dashboard.state import EVENT_STREAM, STATE_STREAMS, STATUS_STREAM, DashboardState
+from services.dashboard.view import DashboardView
+
+log = logging.getLogger("semnav.dashboard")
+
+
+class DashboardNode:
+    """Owns the subscriptions, the state, the viser server and the view."""
+
+    def __init__(
+        self, bus: Bus, settings: DashboardSettings, server: viser.ViserServer | None = None
+    ) -> None:
+        self.bus = bus
+        self.settings = settings
+        self.state = DashboardState(settings)
+        self.boxes: dict[str, Latest[Message]] = {
+            suffix: bus.latest(suffix, model)
+            for suffix, model in STATE_STREAMS.items()
+        }
+        self.events: Queue[SimEvent] = bus.queue(EVENT_STREAM, SimEvent, maxlen=256)
+        self.statuses: Queue[ServiceStatus] = bus.queue(STATUS_STREAM, ServiceStatus, 512)
+        self.alive: LivelinessView = bus.liveliness()
+        self.pub_goal = bus.publisher("goal", Goal)
+        self.pub_settings = {
+            "cbf": bus.publisher("settings/cbf", SettingsUpdate),
+            "controller": bus.publisher("settings/controller", SettingsUpdate),
+        }
+        self.pub_sim = bus.publisher("sim/control", SimControl)
+        self._owns_server = server is None
+        self.server = server or viser.ViserServer(
+            host=settings.host, port=settings.port, label="semnav", verbose=False
+        )
+        self.view = DashboardView(self.server, settings, self)
+        self.view.enable_click()
+
+    # -- Actions (called from viser's threads) ---------------------------------------
+    def send_goal(self, goal: Goal) -> None:
+        sent = self.pub_goal.put(goal)
+        self.bus.status.count("goals_sent")
+        log.info("goal (%.2f, %.2f) sent (seq %d)", sent.x, sent.y, sent.seq)
+
+    def send_settings(self, update: SettingsUpdate) -> None:
+        self.pub_settings[update.service].put(update)
+        self.bus.status.count("settings_sent")
+
+    def send_sim_control(self, control: SimControl) -> None:
+        self.pub_sim.put(control)
+        self.bus.status.count("sim_controls_sent")
+
+    def report_error(self, where: str, exc: BaseException) -> None:
+        self.bus.status.error(where, exc)
+
+    # -- loop --------------------------------------------------------------------------
+    def poll(self, now: float | None = None) -> int:
+        """Move every waiting message into the state; returns how many."""
+        t = time.monotonic() if now is None else now
+        n = 0
+        for suffix, box in self.boxes.items():
+            msg = box.take()
+            if msg is not None:
+                self.state.ingest(suffix, msg, t)
+                n += 1
+        for ev in self.events.drain():
+            self.state.ingest(EVENT_STREAM, ev, t)
+            n += 1
+        for st in self.statuses.drain():
+            self.state.ingest(STATUS_STREAM, st, t)
+            n += 1
+        self.state.set_alive(self.alive.alive())
+        return n
+
+    def step(self, now: float | None = None) -> None:
+        """One render-loop iteration: take the newest data, redraw what changed."""
+        self.poll(now)
+        self.view.render(self.state, now)
+
+    def run(self, stop: threading.Event) -> None:
+        period = 1.0 / self.settings.render_rate
+        while not stop.is_set():
+            t0 = time.monotonic()
+            try:
+                self.step()
+                self.bus.status.tick()
+            except Exception as exc:  # keep serving; the error is counted and shown
+                self.bus.status.error("render", exc)
+            stop.wait(max(0.0, period - (time.monotonic() - t0)))
+
+    def close(self) -> None:
+        if self._owns_server:
+            self.server.stop()
+
+
+def run(bus: Bus, settings: DashboardSettings, stop: threading.Event) -> None:
+    node = DashboardNode(bus, settings)
+    bus.start()
+    log.info("dashboard on http://%s:%d", settings.host, node.server.get_port())
+    try:
+        node.run(stop)
+    finally:
+        node.close()
