@@ -289,9 +289,10 @@ class ControllerNode:
         x = np.array([pose.x, pose.y, pose.theta])
         grid = self.grid
         grid_stamp = None
-        if grid is not None:
+        if grid is not None:  # the grid's age on one clock: the larger of sim and wall age
             age = max(pose.stamp - grid.msg.stamp, now - grid.received)
             grid_stamp = now - age
+        # The pose being answered is fresh (pose staleness is the timer's business).
         reason = decide(now, now, grid_stamp, self.goal, x, s)
         self._fresh_since = now
         if reason is not None:

@@ -44,7 +44,10 @@ def test_controller_process_drives_an_integrator_to_the_goal(
         return next((c for c in cmds.drain() if c.frame_seq == 0 and c.status == "ok"), None)
 
     cmd = wait_for(first_command, 20.0, "the first 'ok' command", interval=0.1)
-    statuses, hs, ys, plan_frames = [], [], [], set()
+    statuses: list[str] = []
+    hs: list[float] = []
+    ys: list[float] = []
+    plan_frames: set[int] = set()
     n = 0
     while cmd.status != "goal_reached":
         assert n < 150, f"goal not reached in {n} steps; last status {cmd.status}"
