@@ -96,10 +96,11 @@ def naive_integrate(
     ri = np.where(ok, row, 0).astype(np.int64)
     d = depth[ri, ci].astype(np.float64)
     own = instance[ri, ci] == instance_id
-    sdf = d - z
+    sdf = np.minimum(d, depth_range) - z
     trunc = tsdf.truncation
     behind = np.where(edges[ri, ci], 0.0, -tsdf.truncation_behind)
-    upd = ok & (d > 0) & (d <= depth_range) & ((own & (sdf >= behind)) | (sdf > trunc))
+    surface = (d <= depth_range) & own & (sdf >= behind)
+    upd = ok & (d > 0) & (surface | (sdf > trunc))
     dist = tsdf.distance.reshape(-1)
     wgt = tsdf.weight.reshape(-1)
     w_old = wgt[upd].astype(np.float64)
@@ -134,7 +135,6 @@ def main() -> None:
             times.append((time.perf_counter() - t0) * 1e3)
             segs.append(len(frame.segments))
     voxels = sum(int(np.prod(o.tsdf.shape)) for o in lib.objects.values())
-    refs = sum(o.reference.nbytes for o in lib.objects.values() if o.reference is not None)
 
     print("## mapper update (320x240, 10-object room)")
     print()
@@ -148,10 +148,10 @@ def main() -> None:
     print()
     print("## library memory")
     print()
-    print("| voxels | TSDF bytes (distance+weight) | reference copies | snapshot bytes |")
-    print("|---|---|---|---|")
+    print("| voxels | TSDF bytes (live + reference layers) | snapshot bytes |")
+    print("|---|---|---|")
     snap = len(lib.to_snapshot_bytes())
-    print(f"| {voxels:,} | {lib.nbytes:,} | {refs:,} | {snap:,} |")
+    print(f"| {voxels:,} | {lib.nbytes:,} | {snap:,} |")
     print()
 
     # TSDF integration vs the reference integrator: every (object, frame) pair of the room

@@ -110,6 +110,14 @@ class MapperSettings(BaseModel):
     max_weight: float = Field(
         64.0, gt=0.0, description="Cap on the per-voxel integration weight (adaptivity)."
     )
+    freeze_weight: float = Field(
+        10.0,
+        ge=1.0,
+        description=(
+            "Observations after which a voxel of an object's reference reconstruction (what "
+            "Delta is measured against) stops changing; the live map keeps averaging."
+        ),
+    )
     max_voxels_per_object: int = Field(
         4_000_000, gt=0, description="Largest grid an object may grow to, voxels."
     )
@@ -128,7 +136,7 @@ class MapperSettings(BaseModel):
         10, ge=1, description="Least visible surface voxels for Delta's reverse term to count."
     )
     max_delta_points: int = Field(
-        3000, ge=10, description="Segment points used for Delta (evenly strided), count."
+        1500, ge=10, description="Segment points used for Delta (evenly strided), count."
     )
 
     # --- forced outlier visibility ---

@@ -78,21 +78,22 @@ def measure_delta(
     delta_max: float,
     depth_range: float,
     occlusion_margin: float,
-    max_points: int = 3000,
+    max_points: int = 1500,
     min_points: int = 50,
     min_voxels: int = 10,
 ) -> DeltaMeasurement:
-    """Delta of an object's reconstruction ``tsdf`` against its new segment ``points``
-    (N,3 world, metres) seen in ``frame``; see the module docstring."""
+    """Delta of an object's reconstruction (the reference layer of ``tsdf``) against its
+    new segment ``points`` (N,3 world, metres) seen in ``frame``; see the module
+    docstring."""
     pts = stride_subsample(np.asarray(points, dtype=np.float64).reshape(-1, 3), max_points)
-    surface_idx = tsdf.surface_index()
+    surface_idx = tsdf.surface_index(reference=True)
     surface = tsdf.voxel_centres(surface_idx)
     if surface.shape[0] == 0 or pts.shape[0] == 0:
         return DeltaMeasurement(None, None, 0, None, 0)
     surface_tree = cKDTree(surface)
 
     # forward: new points against the reconstruction
-    values, observed = tsdf.evaluate(pts)
+    values, observed = tsdf.evaluate(pts, reference=True)
     band_limit = tsdf.truncation - 0.5 * tsdf.voxel_size
     known = pts[observed]
     known_values = np.abs(values[observed])
@@ -111,7 +112,7 @@ def measure_delta(
         point_tree = cKDTree(pts)
         nn, _ = point_tree.query(surface[vis], k=1)
         vi = surface_idx[vis]
-        offset = np.abs(tsdf.distance[vi[:, 0], vi[:, 1], vi[:, 2]].astype(np.float64))
+        offset = np.abs(tsdf.ref_distance[vi[:, 0], vi[:, 1], vi[:, 2]].astype(np.float64))
         reverse_mean = float(np.minimum(np.maximum(nn - offset, 0.0), delta_max).mean())
 
     terms = [m for m in (forward_mean, reverse_mean) if m is not None]

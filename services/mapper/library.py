@@ -6,11 +6,11 @@ One call per frame, :meth:`ObjectLibrary.integrate`, does in order:
    optical axis) and recompute its centroid from them; drop segments with fewer than
    ``min_segment_points`` such points (reported);
 2. associate segments to objects (Hungarian, :mod:`.association`);
-3. for each match: measure Delta (:mod:`.delta`) against the object's reconstruction
-   before this frame, or, during a run of outliers, against the reconstruction as it was
-   before the run began (``MappedObject.reference``); run the POCD update (k from class
-   and inlier test, :mod:`.consistency`); fuse the observation into the live TSDF (so the
-   map shows where the object is now, also while its consistency falls);
+3. for each match: measure Delta (:mod:`.delta`) against the reference layer of the
+   object's TSDF (its reconstruction as first seen, see :mod:`.tsdf`); run the POCD
+   update (k from class and inlier test, :mod:`.consistency`); fuse the observation
+   into the TSDF's live layer (which follows the object, so the map shows where it is
+   now also while its consistency falls) and, if it was an inlier, into the reference;
 4. spawn a new object with the prior for each unmatched segment;
 5. give the forced outlier update to each object that was not associated although enough
    of its surface is visible (in the image, in range, not occluded);
@@ -71,11 +71,6 @@ class MappedObject:
     """Lower corner of the axis-aligned box of the surface voxels."""
     upper: F64 = field(default_factory=lambda: np.zeros(3))
     last_delta: float | None = None
-    reference: ObjectTsdf | None = None
-    """The reconstruction as it was before the current run of outlier measurements
-    (None while measurements are inliers). Delta is measured against it, so fusing the
-    outliers (which keeps the live map where the object now is) cannot teach the filter
-    that a moved object is consistent."""
 
     @property
     def consistency(self) -> float:
@@ -332,7 +327,13 @@ class ObjectLibrary:
         centroid = pts.mean(axis=0).astype(np.float64) if pts.shape[0] else seg.centroid
         return Segment(seg.instance_id, seg.class_name, seg.stationarity, pts, centroid)
 
-    def _fuse(self, tsdf: ObjectTsdf, seg: Segment, frame: FrameObservation) -> None:
+    def _fuse(
+        self,
+        tsdf: ObjectTsdf,
+        seg: Segment,
+        frame: FrameObservation,
+        update_reference: bool = True,
+    ) -> None:
         if self._edges is None or self._edges[0] is not frame:
             self._edges = (frame, depth_edges(frame.depth, frame.instance))
         pad = self.settings.grid_padding
@@ -346,6 +347,7 @@ class ObjectLibrary:
             frame.T_world_camera,
             self.settings.depth_range,
             self._edges[1],
+            update_reference,
         )
 
     def _update_matched(
@@ -353,7 +355,7 @@ class ObjectLibrary:
     ) -> MatchReport:
         cfg = self.settings
         meas = measure_delta(
-            obj.reference if obj.reference is not None else obj.tsdf,
+            obj.tsdf,
             seg.points.astype(np.float64),
             frame,
             cfg.delta_max,
@@ -379,13 +381,9 @@ class ObjectLibrary:
             )
             obj.state = result.state
             obj.n_updates += 1
-            if result.inlier:
-                obj.reference = None
-            elif obj.reference is None:
-                obj.reference = obj.tsdf.copy()
         fused = True
         try:
-            self._fuse(obj.tsdf, seg, frame)
+            self._fuse(obj.tsdf, seg, frame, result is None or result.inlier)
         except MapperError:
             fused = False  # grid at its size limit: keep the reconstruction as it is
         obj.refresh_pose(seg.centroid)
@@ -412,6 +410,7 @@ class ObjectLibrary:
             cfg.max_weight,
             cfg.max_voxels_per_object,
             cfg.truncation_behind,
+            cfg.freeze_weight,
         )
         try:
             self._fuse(tsdf, seg, frame)
@@ -593,7 +592,6 @@ def _object_to_dict(obj: MappedObject) -> dict[str, Any]:
         "upper": encode_array(obj.upper),
         "last_delta": obj.last_delta,
         "tsdf": _tsdf_to_dict(t),
-        "reference": None if obj.reference is None else _tsdf_to_dict(obj.reference),
     }
 
 
@@ -603,9 +601,12 @@ def _tsdf_to_dict(t: ObjectTsdf) -> dict[str, Any]:
         "truncation": t.truncation,
         "max_weight": t.max_weight,
         "truncation_behind": t.truncation_behind,
+        "freeze_weight": t.freeze_weight,
         "origin_index": encode_array(t.origin_index),
         "distance": encode_array(t.distance),
         "weight": encode_array(t.weight),
+        "ref_distance": encode_array(t.ref_distance),
+        "ref_weight": encode_array(t.ref_weight),
     }
 
 
@@ -619,16 +620,15 @@ def _tsdf_from_dict(t: Any, name: str, settings: MapperSettings) -> ObjectTsdf:
         float(t["max_weight"]),
         settings.max_voxels_per_object,
         float(t["truncation_behind"]),
+        float(t["freeze_weight"]),
+        decode_array(t["ref_distance"], f"{name}.ref_distance"),
+        decode_array(t["ref_weight"], f"{name}.ref_weight"),
     )
 
 
 def _object_from_dict(raw: Any, settings: MapperSettings) -> MappedObject:
     oid = raw["id"]
     tsdf = _tsdf_from_dict(raw["tsdf"], f"objects[{oid}].tsdf", settings)
-    ref_raw = raw["reference"]
-    reference = (
-        None if ref_raw is None else _tsdf_from_dict(ref_raw, f"objects[{oid}].reference", settings)
-    )
     st = raw["state"]
     state = GaussBeta(float(st["mu"]), float(st["sigma2"]), float(st["alpha"]), float(st["beta"]))
     if not (state.sigma2 > 0 and state.alpha > 0 and state.beta > 0):
@@ -652,5 +652,4 @@ def _object_from_dict(raw: Any, settings: MapperSettings) -> MappedObject:
         lower=decode_array(raw["lower"], f"objects[{oid}].lower").astype(np.float64),
         upper=decode_array(raw["upper"], f"objects[{oid}].upper").astype(np.float64),
         last_delta=None if last_delta is None else float(last_delta),
-        reference=reference,
     )

@@ -7,6 +7,17 @@ as seen from the camera), clipped to [-truncation, truncation]; ``weight`` float
 (nx, ny, nz) counts the integrated observations, 0 = never observed. Every grid lies on
 the global lattice ``voxel_size * Z^3``, so growing the grid only pads the arrays.
 
+Two layers share the grid. The *live* layer (``distance``, ``weight``; exported) is the
+running average of every observation, so the map follows the object. The *reference*
+layer (``ref_distance``, ``ref_weight``) is what Delta is measured against: the object's
+reconstruction as first seen (the seed paper: "l estimates the average TSDF change
+between the initial reconstruction and subsequent measurements"). Only observations
+that agreed with it (inliers) are fused into it, and a voxel of it stops changing once
+it has ``freeze_weight`` observations or once it has been seen as free space (an
+unchanged object never fills space that was seen empty). It still grows into space seen
+for the first time, so new sides of an object are learnt, while a push spread over
+several frames, each step small, adds up to the whole displacement.
+
 Integration is projective: each voxel centre is projected into the depth image and
 ``sdf = depth(pixel) - z_voxel`` (along the optical axis). A voxel is updated
 
@@ -15,8 +26,10 @@ Integration is projective: each voxel centre is projected into the depth image a
   default): a ray that crosses a corner of a box is inside it for less than the
   truncation distance, and voxels it marked as inside beyond the corner, later seen as
   free, would average into phantom surface;
-* when the pixel shows anything else at least ``truncation`` behind the voxel: observed
-  free space around the object, which is what later shows that the object has moved.
+* when the pixel shows anything at least ``truncation`` behind the voxel: observed free
+  space around the object, which is what later shows that the object has moved. A
+  return beyond ``depth_range`` counts as free space up to ``depth_range``; a pixel with
+  no return (0) says nothing.
 
 At depth discontinuities (pixels within one pixel of a depth jump or an instance
 boundary, see :func:`depth_edges`) only the side in front of the surface is fused: a
@@ -26,6 +39,7 @@ voxel behind a silhouette edge is not known to be inside.
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
 
 from .errors import MapperError
 from .observation import F32, F64, I32, I64, B, CameraIntrinsics
@@ -33,20 +47,13 @@ from .observation import F32, F64, I32, I64, B, CameraIntrinsics
 _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)
 
 
-def _window_extremes(a: F64) -> tuple[F64, F64]:
-    """Max and min over each pixel's 3x3 neighbourhood (edge-replicated)."""
-    p = np.pad(a, 1, mode="edge")
-    h, w = a.shape
-    views = [p[i : i + h, j : j + w] for i in range(3) for j in range(3)]
-    return np.maximum.reduce(views), np.minimum.reduce(views)
-
-
 def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
     """Pixels (H,W) within one pixel of a depth jump above ``jump`` metres, a missing
     return, or a change of instance id."""
-    d = depth.astype(np.float64)
-    d_max, d_min = _window_extremes(d)
-    i_max, i_min = _window_extremes(instance.astype(np.float64))
+    d_max = ndimage.maximum_filter(depth, size=3, mode="nearest")
+    d_min = ndimage.minimum_filter(depth, size=3, mode="nearest")
+    i_max = ndimage.maximum_filter(instance, size=3, mode="nearest")
+    i_min = ndimage.minimum_filter(instance, size=3, mode="nearest")
     edges: B = (d_max - d_min > jump) | (d_min <= 0.0) | (i_max != i_min)
     return edges
 
@@ -61,6 +68,7 @@ class ObjectTsdf:
         max_weight: float = 64.0,
         max_voxels: int = 4_000_000,
         truncation_behind: float | None = None,
+        freeze_weight: float = 10.0,
     ) -> None:
         if voxel_size <= 0 or truncation <= 0:
             raise MapperError(
@@ -80,8 +88,13 @@ class ObjectTsdf:
         self.max_voxels = int(max_voxels)
         self.origin_index = np.zeros(3, dtype=np.int64)
         """Lattice index of voxel [0,0,0]; origin = voxel_size * origin_index."""
+        if freeze_weight < 1.0:
+            raise MapperError(f"freeze_weight ({freeze_weight}) must be >= 1")
+        self.freeze_weight = float(freeze_weight)
         self.distance: F32 = np.full((0, 0, 0), self.truncation, dtype=np.float32)
         self.weight: F32 = np.zeros((0, 0, 0), dtype=np.float32)
+        self.ref_distance: F32 = np.full((0, 0, 0), self.truncation, dtype=np.float32)
+        self.ref_weight: F32 = np.zeros((0, 0, 0), dtype=np.float32)
 
     # ------------------------------------------------------------------ geometry
     @property
@@ -97,8 +110,13 @@ class ObjectTsdf:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held by the distance and weight arrays."""
-        return int(self.distance.nbytes + self.weight.nbytes)
+        """Bytes held by the live and reference arrays."""
+        return int(
+            self.distance.nbytes
+            + self.weight.nbytes
+            + self.ref_distance.nbytes
+            + self.ref_weight.nbytes
+        )
 
     def voxel_centres(self, index: I64) -> F64:
         """World centres (M,3) of voxels given by integer indices (M,3)."""
@@ -123,16 +141,21 @@ class ObjectTsdf:
                 f"tsdf grid would grow to {new_shape} = {n_voxels} voxels, above "
                 f"max_voxels_per_object ({self.max_voxels})"
             )
-        distance = np.full(new_shape, self.truncation, dtype=np.float32)
-        weight = np.zeros(new_shape, dtype=np.float32)
-        if self.distance.size:
-            o = self.origin_index - new_lo
-            nx, ny, nz = self.shape
-            distance[o[0] : o[0] + nx, o[1] : o[1] + ny, o[2] : o[2] + nz] = self.distance
-            weight[o[0] : o[0] + nx, o[1] : o[1] + ny, o[2] : o[2] + nz] = self.weight
+        o = self.origin_index - new_lo
+        nx, ny, nz = self.shape
+        inner = (slice(o[0], o[0] + nx), slice(o[1], o[1] + ny), slice(o[2], o[2] + nz))
+
+        def grown(old: F32, fill: float) -> F32:
+            new = np.full(new_shape, fill, dtype=np.float32)
+            if old.size:
+                new[inner] = old
+            return new
+
+        self.distance = grown(self.distance, self.truncation)
+        self.weight = grown(self.weight, 0.0)
+        self.ref_distance = grown(self.ref_distance, self.truncation)
+        self.ref_weight = grown(self.ref_weight, 0.0)
         self.origin_index = new_lo
-        self.distance = distance
-        self.weight = weight
 
     # --------------------------------------------------------------- integration
     def integrate(
@@ -144,12 +167,15 @@ class ObjectTsdf:
         T_world_camera: F64,
         depth_range: float,
         edges: B | None = None,
+        update_reference: bool = True,
     ) -> int:
         """Fuse one depth image; pixels with ``instance == instance_id`` are this object.
 
         depth: float32 (H,W) metres, 0 = no return; instance: int32 (H,W);
         T_world_camera: (4,4); edges: bool (H,W) from :func:`depth_edges` (computed here
-        when None; pass it when fusing one frame into several objects). Returns the
+        when None; pass it when fusing one frame into several objects);
+        update_reference: also fuse into the reference layer's voxels that are not yet
+        frozen (False for an observation that disagrees with the reference). Returns the
         number of voxels updated.
         """
         if self.distance.size == 0:
@@ -183,27 +209,38 @@ class ObjectTsdf:
         pix = row[inside].astype(np.int64) * camera.width + col[inside].astype(np.int64)
         d = depth.ravel()[pix].astype(np.float64)
         own = instance.ravel()[pix] == instance_id
-        sdf = d - z
-        valid = (d > 0) & (d <= depth_range)
+        sdf = np.minimum(d, depth_range) - z
+        in_range = (d > 0) & (d <= depth_range)
         behind_limit = np.where(edges.ravel()[pix], 0.0, -self.truncation_behind)
-        update = valid & ((own & (sdf >= behind_limit)) | (sdf > self.truncation))
+        surface = in_range & own & (sdf >= behind_limit)
+        update = surface | ((d > 0) & (sdf > self.truncation))
         if not update.any():
             return 0
         flat = flat[update]
         sdf = np.clip(sdf[update], -self.truncation, self.truncation)
-        dist = self.distance.reshape(-1)
-        wgt = self.weight.reshape(-1)
-        w_old = wgt[flat].astype(np.float64)
-        dist[flat] = ((dist[flat] * w_old + sdf) / (w_old + 1.0)).astype(np.float32)
-        wgt[flat] = np.minimum(w_old + 1.0, self.max_weight).astype(np.float32)
+        _fuse_into(self.distance, self.weight, flat, sdf, self.max_weight)
+        if not update_reference:
+            return int(flat.size)
+        ref_w = self.ref_weight.reshape(-1)
+        ref_d = self.ref_distance.reshape(-1)
+        seen_free = (ref_w[flat] > 0) & (ref_d[flat] >= self.truncation)
+        open_ = (ref_w[flat] < self.freeze_weight) & ~seen_free
+        _fuse_into(self.ref_distance, self.ref_weight, flat[open_], sdf[open_], np.inf)
         return int(flat.size)
 
     # ---------------------------------------------------------------- evaluation
-    def evaluate(self, points: F64) -> tuple[F64, B]:
+    def layer(self, reference: bool) -> tuple[F32, F32]:
+        """(distance, weight) of the reference or the live layer."""
+        if reference:
+            return self.ref_distance, self.ref_weight
+        return self.distance, self.weight
+
+    def evaluate(self, points: F64, reference: bool = False) -> tuple[F64, B]:
         """Trilinear TSDF at world points (N,3), metres, using observed corners only.
 
         Returns (distance (N,), observed (N,)): observed where the observed corners carry
         more than half of the trilinear weight; elsewhere distance is +truncation.
+        ``reference`` selects the reference layer instead of the live one.
         """
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         n = pts.shape[0]
@@ -217,8 +254,7 @@ class ObjectTsdf:
         shape = np.array(self.shape, dtype=np.int64)
         num = np.zeros(n)
         den = np.zeros(n)
-        dist = self.distance
-        wgt = self.weight
+        dist, wgt = self.layer(reference)
         for corner in _CORNERS:
             idx = base + corner
             ok = np.all((idx >= 0) & (idx < shape), axis=1)
@@ -233,16 +269,17 @@ class ObjectTsdf:
         out[observed] = num[observed] / den[observed]
         return out, observed
 
-    def surface_index(self, band: float | None = None) -> I64:
+    def surface_index(self, band: float | None = None, reference: bool = False) -> I64:
         """Integer indices (M,3) of surface voxels: observed and |distance| < band
         (default: one voxel, i.e. about two voxel layers around the zero crossing)."""
         limit = self.voxel_size if band is None else band
-        mask = (self.weight > 0) & (np.abs(self.distance) < limit)
+        dist, wgt = self.layer(reference)
+        mask = (wgt > 0) & (np.abs(dist) < limit)
         return np.argwhere(mask).astype(np.int64)
 
-    def surface_points(self, band: float | None = None) -> F64:
+    def surface_points(self, band: float | None = None, reference: bool = False) -> F64:
         """World centres (M,3) of the surface voxels (see :meth:`surface_index`), metres."""
-        return self.voxel_centres(self.surface_index(band))
+        return self.voxel_centres(self.surface_index(band, reference))
 
     def observed_count(self) -> int:
         """Number of voxels with weight > 0."""
@@ -257,10 +294,13 @@ class ObjectTsdf:
             self.max_weight,
             self.max_voxels,
             self.truncation_behind,
+            self.freeze_weight,
         )
         other.origin_index = self.origin_index.copy()
         other.distance = self.distance.copy()
         other.weight = self.weight.copy()
+        other.ref_distance = self.ref_distance.copy()
+        other.ref_weight = self.ref_weight.copy()
         return other
 
     @classmethod
@@ -274,18 +314,37 @@ class ObjectTsdf:
         max_weight: float = 64.0,
         max_voxels: int = 4_000_000,
         truncation_behind: float | None = None,
+        freeze_weight: float = 10.0,
+        ref_distance: F32 | None = None,
+        ref_weight: F32 | None = None,
     ) -> ObjectTsdf:
-        """Rebuild a TSDF from its arrays (as in a snapshot)."""
+        """Rebuild a TSDF from its arrays (as in a snapshot); the reference layer defaults
+        to a copy of the live one."""
         distance = np.asarray(distance, dtype=np.float32)
         weight = np.asarray(weight, dtype=np.float32)
+        ref_d = distance if ref_distance is None else np.asarray(ref_distance, np.float32)
+        ref_w = weight if ref_weight is None else np.asarray(ref_weight, np.float32)
         origin_index = np.asarray(origin_index, dtype=np.int64).reshape(-1)
-        if distance.ndim != 3 or weight.shape != distance.shape or origin_index.shape != (3,):
+        shapes = {distance.shape, weight.shape, ref_d.shape, ref_w.shape}
+        if distance.ndim != 3 or len(shapes) != 1 or origin_index.shape != (3,):
             raise MapperError(
                 f"tsdf arrays inconsistent: distance {distance.shape}, weight {weight.shape}, "
+                f"ref_distance {ref_d.shape}, ref_weight {ref_w.shape}, "
                 f"origin_index {origin_index.shape}"
             )
-        tsdf = cls(voxel_size, truncation, max_weight, max_voxels, truncation_behind)
+        tsdf = cls(voxel_size, truncation, max_weight, max_voxels, truncation_behind, freeze_weight)
         tsdf.origin_index = origin_index.copy()
         tsdf.distance = distance.copy()
         tsdf.weight = weight.copy()
+        tsdf.ref_distance = ref_d.copy()
+        tsdf.ref_weight = ref_w.copy()
         return tsdf
+
+
+def _fuse_into(distance: F32, weight: F32, flat: I64, sdf: F64, max_weight: float) -> None:
+    """Running weighted average of ``sdf`` into the voxels ``flat`` (raveled indices)."""
+    dist = distance.reshape(-1)
+    wgt = weight.reshape(-1)
+    w_old = wgt[flat].astype(np.float64)
+    dist[flat] = ((dist[flat] * w_old + sdf) / (w_old + 1.0)).astype(np.float32)
+    wgt[flat] = np.minimum(w_old + 1.0, max_weight).astype(np.float32)

@@ -9,9 +9,9 @@ from pydantic import ValidationError
 
 from services.mapper.config import MapperSettings
 from services.mapper.errors import MapperError, ObservationError, SnapshotError
-from services.mapper.library import ObjectLibrary, load_library, principal_heading
+from services.mapper.library import MatchReport, ObjectLibrary, load_library, principal_heading
 from services.mapper.observation import FrameObservation
-from tests.mapper.mapper_scene import Box, drawer, look_at, orbit_pose, render
+from tests.mapper.mapper_scene import Box, camera, drawer, look_at, orbit_pose, render
 
 
 def _run(lib: ObjectLibrary, boxes: list[Box], frames: range) -> None:
@@ -160,7 +160,7 @@ def test_snapshot_round_trip_continues_identically() -> None:
     lib = ObjectLibrary(MapperSettings(snapshot_every=3))
     boxes = [drawer(1, y=-0.4, stationarity=1), drawer(2, y=0.4, stationarity=0)]
     _run(lib, boxes, range(4))
-    _run(lib, [boxes[0], boxes[1].moved(dy=0.6)], range(4, 5))  # leaves a reference tsdf
+    _run(lib, [boxes[0], boxes[1].moved(dy=0.6)], range(4, 5))  # live and reference differ
     data = lib.to_snapshot_bytes()
     back = ObjectLibrary.from_snapshot_bytes(data, lib.settings)
     assert back.next_id == lib.next_id and back.frame_count == lib.frame_count
@@ -171,8 +171,11 @@ def test_snapshot_round_trip_continues_identically() -> None:
         np.testing.assert_array_equal(other.tsdf.distance, obj.tsdf.distance)
         np.testing.assert_array_equal(other.tsdf.weight, obj.tsdf.weight)
         np.testing.assert_array_equal(other.position, obj.position)
-        assert (other.reference is None) == (obj.reference is None)
-    assert any(o.reference is not None for o in back.objects.values())
+        np.testing.assert_array_equal(other.tsdf.ref_distance, obj.tsdf.ref_distance)
+        np.testing.assert_array_equal(other.tsdf.ref_weight, obj.tsdf.ref_weight)
+    assert any(
+        not np.array_equal(o.tsdf.ref_distance, o.tsdf.distance) for o in back.objects.values()
+    )
     frame = render([boxes[0], boxes[1].moved(dy=0.6)], orbit_pose(5), seed=5)
     rep_a, rep_b = lib.integrate(frame, 0.5), back.integrate(frame, 0.5)
     assert rep_a == rep_b and rep_a.snapshot_due  # frame 6, snapshot_every 3
@@ -281,3 +284,31 @@ def test_heading_is_the_principal_horizontal_axis() -> None:
     # a wall along y maps to +-pi/2 folded into (-pi/2, pi/2]
     wall = np.stack([np.zeros(21), np.linspace(0, 4, 21)], axis=1)
     assert principal_heading(wall) == pytest.approx(np.pi / 2, abs=1e-9)
+
+
+def test_gradual_push_is_not_absorbed() -> None:
+    """scene_change in miniature: the robot drives along x past a likely-static drawer
+    that is pushed 0.5 m toward its path in five 0.1 m steps. Each step alone looks
+    small; measured against the reference reconstruction the displacement adds up, so
+    every frame after the push is an outlier and the consistency keeps falling. (The
+    walls are beyond the 3 m depth range here: background only.)"""
+    cam = camera(160, 120, 69.0)
+    walls = [
+        Box(2, "wall", 1, (4.5, 2.55, 0.5), (12.2, 0.1, 1.0)),
+        Box(3, "wall", 1, (4.5, -2.55, 0.5), (12.2, 0.1, 1.0)),
+    ]
+    lib = ObjectLibrary()
+    after: list[MatchReport] = []
+    for i in range(50):
+        t = 0.2 * i
+        x = min(0.45 * t, 4.0)
+        dy = 0.0 if t < 6 else -0.5 * min(1.0, (t - 6) / 1.0)
+        drawer_box = Box(1, "drawer_static", 1, (4.5, 1.25 + dy, 0.375), (0.5, 0.5, 0.75))
+        frame = render([drawer_box, *walls], look_at((x, 0, 0.4), (x + 1, 0, 0.4)), cam, seed=i)
+        rep = lib.integrate(frame, t)
+        if t > 7.1:
+            after += [m for m in rep.matched if lib.objects[m.object_id].class_name != "wall"]
+    assert len(after) >= 10
+    assert all(m.inlier is False and m.delta is not None and m.delta > 0.2 for m in after)
+    evs = [m.consistency for m in after]
+    assert np.all(np.diff(evs) < 0) and evs[-1] < 0.6
