@@ -106,7 +106,11 @@ class IcpSettings(_Settings):
     """SE(2) point-to-plane ICP of the frame's likely-static points on the static map."""
 
     max_range: float = Field(
-        5.0, gt=0.1, le=50.0, description="pixels deeper than this are not used to localise, m"
+        10.0, gt=0.1, le=100.0, description="pixels deeper than this are not used to localise, "
+        "m. A cutoff inside the sensor's range biases the surfaces that straddle it (pixels "
+        "are kept on their noisy depth, so the kept ones are nearer on average: about 1 cm "
+        "per frame at 1 cm noise, which the map accumulates), so the default is the "
+        "simulator's far plane: every return"
     )
     min_height: float = Field(
         0.05, ge=0.0, le=2.0, description="points lower than this (floor) are not used, m"
@@ -120,6 +124,10 @@ class IcpSettings(_Settings):
     max_iterations: int = Field(15, ge=1, le=200, description="Gauss-Newton iterations")
     max_correspondence: float = Field(
         0.25, gt=0.0, le=5.0, description="nearest map point farther than this: no match, m"
+    )
+    max_normal_angle: float = Field(
+        0.5, gt=0.0, le=1.6, description="a match whose source and map normals differ by "
+        "more than this is dropped (corners, other faces); >= pi/2 turns the check off, rad"
     )
     huber: float = Field(0.02, gt=0.0, le=1.0, description="Huber width of the residual, m")
     outlier_sigmas: float = Field(
@@ -138,6 +146,18 @@ class IcpSettings(_Settings):
     lever_arm: float = Field(
         1.0, gt=0.0, le=10.0, description="length that makes rotation comparable to "
         "translation in the degeneracy check, m"
+    )
+    point_sigma: float = Field(
+        0.03, gt=0.0, le=1.0, description="effective noise of one match (sensor and map), "
+        "weighs the matches against the odometry prior, m"
+    )
+    prior_translation: float = Field(
+        0.02, gt=0.0, le=10.0, description="std of the odometry prediction's error per "
+        "frame, each of x and y, m"
+    )
+    prior_rotation: float = Field(
+        0.02, gt=0.0, le=3.2, description="std of the odometry prediction's heading error "
+        "per frame, rad"
     )
     max_translation_step: float = Field(
         0.3, gt=0.0, le=10.0, description="a correction that moves the pose more than this "

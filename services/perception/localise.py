@@ -9,11 +9,17 @@ sigma = 1.4826 median |r|, dropped) perturbs the pose about the robot's centre:
 ``p_i' = R(dtheta) (p_i - t) + t + dt``, whose Jacobian row is
 ``a_i = [n_x, n_y, n_i . J (p_i - t)]`` with ``J = [[0, -1], [1, 0]]``.
 
+Odometry prior: the step also minimises ``(xi - xi_0)^T P^-1 (xi - xi_0)`` over the pose
+``xi`` relative to the prediction ``xi_0``, ``P = diag(prior_translation^2 (x2),
+prior_rotation^2)``, with the matches weighted by ``1 / point_sigma^2``: directions the
+matches pin down weakly stay near the prediction instead of following noise.
+
 Degeneracy: the information ``H = sum w_i a_i a_i^T`` (rotation column scaled by
 ``1 / lever_arm``) is split into eigen-directions; a direction whose eigenvalue per unit
 weight is below ``degeneracy_threshold`` is unobservable (e.g. along a corridor whose
-end is out of range) and the step leaves it alone, keeping the prediction there. If no
-direction is observable the registration fails with reason ``"degenerate"``.
+end is out of range): the prior keeps the prediction there and the result says
+``"partially_constrained"``. If no direction is observable the registration fails with
+reason ``"degenerate"``.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy.typing as npt
 
 from services.perception.config import IcpSettings
 from services.perception.geometry import Pose2, wrap_angle
-from services.perception.static_map import StaticMap
+from services.perception.static_map import StaticMap, line_normals
 
 F64 = npt.NDArray[np.float64]
 
@@ -91,8 +97,18 @@ def register(
     q_all = static_map.points
     n_all = static_map.normals
     usable = static_map.has_normal
+    if s.max_normal_angle < math.pi / 2:
+        src_normals, src_ok = line_normals(source_xy, static_map.settings.normal_radius,
+                                           static_map.settings.max_flatness)
+    else:
+        src_normals, src_ok = np.zeros_like(source_xy), np.ones(n_source, dtype=bool)
+    cos_max = math.cos(s.max_normal_angle)
     x, y, th = initial.x, initial.y, initial.theta
     L = s.lever_arm
+    sp2 = s.point_sigma**2
+    prior = np.diag(
+        [s.prior_translation**-2, s.prior_translation**-2, (L * s.prior_rotation) ** -2]
+    )
     n_in = 0
     rms = 0.0
     constrained = 0
@@ -103,8 +119,12 @@ def register(
         rel = source_xy @ np.array([[c, sn], [-sn, c]])  # R s, (N,2)
         p = rel + np.array([x, y])
         dist, idx = tree.query(p, distance_upper_bound=s.max_correspondence)
-        m = np.isfinite(dist)
+        m = np.isfinite(dist) & src_ok
         m[m] &= usable[idx[m]]
+        if s.max_normal_angle < math.pi / 2:
+            # normals turn with the pose: compare in the world frame
+            n_src = src_normals[m] @ np.array([[c, sn], [-sn, c]])
+            m[m] &= np.abs(np.einsum("ij,ij->i", n_src, n_all[idx[m]])) >= cos_max
         if int(m.sum()) < s.min_matches:
             return IcpResult(initial, False, "too_few_matches", n_source, int(m.sum()),
                              iterations=it)
@@ -125,7 +145,7 @@ def register(
         w = np.where(absr <= s.huber, 1.0, s.huber / np.maximum(absr, 1e-12))
         H = (a * w[:, None]).T @ a
         g = (a * w[:, None]).T @ r
-        lam, V = np.linalg.eigh(H)
+        lam = np.linalg.eigvalsh(H)
         info = lam / float(w.sum())
         keep = info > s.degeneracy_threshold
         constrained = int(keep.sum())
@@ -134,8 +154,9 @@ def register(
         if constrained == 0:
             return IcpResult(initial, False, "degenerate", n_source, n_in, n_in / n_source,
                              rms, 0, min_info, it)
-        Vk = V[:, keep]
-        delta = -Vk @ ((Vk.T @ g) / lam[keep])
+        # Gauss-Newton on matches plus the odometry prior, in (x, y, L theta)
+        e = np.array([x - initial.x, y - initial.y, L * wrap_angle(th - initial.theta)])
+        delta = -np.linalg.solve(H / sp2 + prior, g / sp2 + prior @ e)
         dx, dy, dth = float(delta[0]), float(delta[1]), float(delta[2]) / L
         # rotate about the robot centre: p' = R(dth) (p - t) + t + d
         x, y, th = x + dx, y + dy, wrap_angle(th + dth)

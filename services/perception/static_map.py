@@ -125,36 +125,52 @@ class StaticMap:
 
     def _refresh(self) -> None:
         """Rebuild the k-d tree and the cell normals."""
-        M = len(self._keys)
-        if M == 0:
+        if len(self._keys) == 0:
             self._tree = None
+            self._normals = np.zeros((0, 2))
+            self._has_normal = np.zeros(0, dtype=bool)
             return
         self._tree = cKDTree(self._xy)
-        k = min(_NORMAL_NEIGHBOURS, M)
-        dist, idx = self._tree.query(
-            self._xy, k=k, distance_upper_bound=self.settings.normal_radius
+        self._normals, self._has_normal = line_normals(
+            self._xy, self.settings.normal_radius, self.settings.max_flatness, self._tree
         )
-        dist = dist.reshape(M, k)
-        idx = idx.reshape(M, k)
-        ok = np.isfinite(dist)
-        n = ok.sum(axis=1)
-        pts = self._xy[np.where(ok, idx, 0)]  # (M,k,2)
-        w = ok[..., None]
-        mean = (pts * w).sum(axis=1) / n[:, None]
-        d = (pts - mean[:, None, :]) * w
-        cxx = (d[..., 0] ** 2).sum(axis=1)
-        cyy = (d[..., 1] ** 2).sum(axis=1)
-        cxy = (d[..., 0] * d[..., 1]).sum(axis=1)
-        # eigenvalues of [[cxx, cxy], [cxy, cyy]]
-        half_tr = 0.5 * (cxx + cyy)
-        disc = np.sqrt(np.maximum(0.25 * (cxx - cyy) ** 2 + cxy**2, 0.0))
-        lam_max = half_tr + disc
-        lam_min = half_tr - disc
-        # the line direction is the eigenvector of lam_max; the normal is perpendicular
-        angle = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
-        normals = np.stack([-np.sin(angle), np.cos(angle)], axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            flat = np.where(lam_max > 0.0, lam_min / lam_max, 1.0)
-        good = (n >= 3) & (flat <= self.settings.max_flatness)
-        self._normals = np.where(good[:, None], normals, 0.0)
-        self._has_normal = good
+
+
+def line_normals(
+    xy: F64, radius: float, max_flatness: float, tree: cKDTree | None = None
+) -> tuple[F64, B]:
+    """Normals of 2D points (N,2) from a PCA of their neighbours within ``radius`` (m).
+
+    Returns ``(normals (N,2) unit, sign arbitrary, zero where not ok; ok (N,) bool)``:
+    ok where at least 3 neighbours lie on a line-like patch (smaller over larger
+    eigenvalue of their covariance at most ``max_flatness``).
+    """
+    N = len(xy)
+    if N == 0:
+        return np.zeros((0, 2)), np.zeros(0, dtype=bool)
+    tree = cKDTree(xy) if tree is None else tree
+    k = min(_NORMAL_NEIGHBOURS, N)
+    dist, idx = tree.query(xy, k=k, distance_upper_bound=radius)
+    dist = dist.reshape(N, k)
+    idx = idx.reshape(N, k)
+    ok = np.isfinite(dist)
+    n = ok.sum(axis=1)
+    pts = xy[np.where(ok, idx, 0)]  # (N,k,2)
+    w = ok[..., None]
+    mean = (pts * w).sum(axis=1) / n[:, None]
+    d = (pts - mean[:, None, :]) * w
+    cxx = (d[..., 0] ** 2).sum(axis=1)
+    cyy = (d[..., 1] ** 2).sum(axis=1)
+    cxy = (d[..., 0] * d[..., 1]).sum(axis=1)
+    # eigenvalues of [[cxx, cxy], [cxy, cyy]]
+    half_tr = 0.5 * (cxx + cyy)
+    disc = np.sqrt(np.maximum(0.25 * (cxx - cyy) ** 2 + cxy**2, 0.0))
+    lam_max = half_tr + disc
+    lam_min = half_tr - disc
+    # the line runs along the eigenvector of lam_max; the normal is perpendicular to it
+    angle = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+    normals = np.stack([-np.sin(angle), np.cos(angle)], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        flat = np.where(lam_max > 0.0, lam_min / lam_max, 1.0)
+    good = (n >= 3) & (flat <= max_flatness)
+    return np.where(good[:, None], normals, 0.0), good
