@@ -4,6 +4,7 @@
     semnav status
     semnav kill|freeze|resume|restart SERVICE [--seconds N]
     semnav service NAME [ARGS...]        run one service in the foreground
+    semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N]
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
 """
@@ -101,6 +102,31 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0 if result["collisions"] == 0 else 1
 
 
+def cmd_experiments(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from services.runner.config import RunSettings
+    from services.runner.experiments import RunOutcome, run_all
+    from services.runner.node import Run
+
+    out = Path(args.out)
+
+    def run(label: str, settings: RunSettings) -> RunOutcome:
+        settings = settings.model_copy(update={"out": out / label})
+        print(f"== {label}: {settings.scenario}, {settings.map} map, {settings.controller}, "
+              f"gamma {settings.gamma}", file=sys.stderr)
+        r = Run(settings)
+        summary = r.execute()
+        assert r.record is not None
+        return RunOutcome(label, settings, summary, r.record, r.grids)
+
+    only = {int(x) for x in args.only.split(",")} if args.only else None
+    base = RunSettings(scenario="corridor", seed=args.seed, max_time=args.max_time, out=out)
+    report = run_all(run, out, base, only)
+    print(f"report: {report}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="semnav", description="semantically safe navigation stack")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -137,6 +163,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default=None, help="output directory (default runs/SCENARIO)")
     run.add_argument("--dashboard", action="store_true", help="also start the dashboard")
     run.set_defaults(fn=cmd_run)
+
+    ex = sub.add_parser("experiments", help="the paper's experiment set, with a report")
+    ex.add_argument("--out", default="runs/experiments")
+    ex.add_argument("--only", default=None, help="comma-separated experiment numbers (1-4)")
+    ex.add_argument("--seed", type=int, default=0)
+    ex.add_argument("--max-time", type=float, default=60.0, help="simulated seconds per run")
+    ex.set_defaults(fn=cmd_experiments)
 
     sv = sub.add_parser("service", help="run one service in the foreground")
     sv.add_argument("name", choices=SERVICES)

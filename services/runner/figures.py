@@ -30,6 +30,10 @@ class GridSnapshot:
     """float32 (ny, nx) indexed [iy, ix]"""
     cutoff: float
     mode: str
+    object_id: np.ndarray | None = None
+    """int32 (ny, nx): object attaining the minimum, -1 none"""
+    consistency: dict[int, float] | None = None
+    """E[v] of each mapped object when the grid was built (from the newest library)"""
 
 
 def _footprint(box: tuple[float, float, float, float, float]) -> np.ndarray:

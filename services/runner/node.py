@@ -107,9 +107,12 @@ class Recorder:
                                              x=o.position[0], y=o.position[1]))
         g = self.grid.take()
         if g is not None:
+            lib_now = self.library.peek()
             snap = GridSnapshot(t=g.stamp, origin=(g.origin[0], g.origin[1]),
                                 resolution=g.resolution, h=g.h.copy(), cutoff=g.params.cutoff,
-                                mode=g.mode)
+                                mode=g.mode, object_id=g.object_id.copy(),
+                                consistency=None if lib_now is None else
+                                {o.id: o.consistency for o in lib_now.objects})
             self.last_grid = snap
             if not self.grids or snap.t >= self.grids[-1].t + SNAPSHOT_EVERY:
                 self.grids.append(snap)
@@ -133,6 +136,8 @@ class Run:
         self.router_port = free_port()
         self.api_port = free_port()
         self.proc: subprocess.Popen[bytes] | None = None
+        self.record: RunRecord | None = None
+        self.grids: list[GridSnapshot] = []
 
     def _start_stack(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -175,6 +180,7 @@ class Run:
         goal = GoalMsg(x=sc.goal.position[0], y=sc.goal.position[1], theta=sc.goal.heading,
                        tolerance=sc.goal.tolerance)
         rec = RunRecord(robot_radius=sc.robot.radius, goal=(goal.x, goal.y))
+        self.record = rec
         self._start_stack()
         bus: Bus | None = None
         try:
@@ -189,6 +195,7 @@ class Run:
             if bus is not None:
                 bus.close()
             self._stop_stack()
+        self.grids = recorder.grids
         return self._write(rec, recorder.grids, recorder.last_grid)
 
     def _drive(self, bus: Bus, recorder: Recorder, goal_pub: Any, control: Any,

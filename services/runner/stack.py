@@ -13,7 +13,7 @@ PIPELINE = ("simulator", "perception", "mapper", "cbf", "controller")
 """Services of the closed loop, in data-flow order (each depends on the one before)."""
 
 
-def _toml(v: Any) -> str:
+def toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):
@@ -21,9 +21,9 @@ def _toml(v: Any) -> str:
     if isinstance(v, str | Path):
         return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     if isinstance(v, dict):
-        return "{ " + ", ".join(f'"{k}" = {_toml(x)}' for k, x in v.items()) + " }"
+        return "{ " + ", ".join(f'"{k}" = {toml_value(x)}' for k, x in v.items()) + " }"
     raise TypeError(f"cannot write {type(v).__name__} as TOML")
 
 
@@ -78,7 +78,7 @@ def stack_toml(settings: RunSettings, scenario: Scenario, out: Path, router_port
                 lines.append(f'depends_on = ["{prev}"]')
             prev = name
         if sets.get(name):
-            lines.append(f"set = {_toml(sets[name])}")
+            lines.append(f"set = {toml_value(sets[name])}")
     return "\n".join(lines) + "\n"
 
 
