@@ -38,7 +38,9 @@ def marching_squares(
     crossings are linearly interpolated along the cell edges, so for a field that is
     linear along each edge the segment end points lie exactly on the level set. A
     saddle cell is resolved by the mean of its corners. Cells with a NaN corner are
-    skipped. "Inside" is ``field < level``.
+    skipped. "Inside" is ``field < level``; zero-length pieces (where the level set passes
+    exactly through a sample) are dropped, so a closed contour's end points are each
+    shared by exactly two segments.
     """
     _check_grid(field, resolution, "field")
     f = np.asarray(field, dtype=np.float64)
@@ -97,7 +99,10 @@ def marching_squares(
             pb = edge_pt[idx, pairs[:, 1]]
             segs.append(np.stack([pa + off, pb + off], axis=1))
     out = np.concatenate(segs, axis=0)
-    return out * resolution + np.asarray(origin, dtype=np.float64)
+    # a level set through a sample point gives zero-length pieces in the cells beside it
+    out = out[np.linalg.norm(out[:, 1] - out[:, 0], axis=1) > 1e-9]
+    world: Segments = out * resolution + np.asarray(origin, dtype=np.float64)
+    return world
 
 
 def region_boundaries(

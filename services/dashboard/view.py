@@ -87,6 +87,24 @@ class _Rate:
         return False
 
 
+class _Text:
+    """A markdown element that is only re-sent when its text changed."""
+
+    def __init__(self, handle: Any) -> None:
+        self.handle = handle
+        self._content: str = handle.content
+
+    @property
+    def content(self) -> str:
+        return self._content
+
+    @content.setter
+    def content(self, text: str) -> None:
+        if text != self._content:
+            self._content = text
+            self.handle.content = text
+
+
 class DashboardView:
     """The scene layers, the panels and the controls on one viser server."""
 
@@ -154,18 +172,19 @@ class DashboardView:
         gui.add_markdown("**semnav dashboard**: the perception-action loop, live")
         tabs = gui.add_tab_group()
         with tabs.add_tab("Overview"):
-            self.md_controller = gui.add_markdown(panels.controller_markdown(None, None, []))
-            self.md_objects = gui.add_markdown(panels.objects_markdown(None))
-            self.md_cbf = gui.add_markdown(panels.cbf_markdown(None, None, -1))
+            self.md_controller = _Text(
+                gui.add_markdown(panels.controller_markdown(None, None, [])))
+            self.md_objects = _Text(gui.add_markdown(panels.objects_markdown(None)))
+            self.md_cbf = _Text(gui.add_markdown(panels.cbf_markdown(None, None, -1)))
             gui.add_html(panels.legend_html())
-            self.md_events = gui.add_markdown(panels.events_markdown([]))
+            self.md_events = _Text(gui.add_markdown(panels.events_markdown([])))
         with tabs.add_tab("Controls"):
             self._build_controls()
         with tabs.add_tab("Health"):
-            self.md_health = gui.add_markdown("_no status yet_")
-            self.md_streams = gui.add_markdown("")
+            self.md_health = _Text(gui.add_markdown("_no status yet_"))
+            self.md_streams = _Text(gui.add_markdown(""))
         with tabs.add_tab("Camera"):
-            self.md_camera = gui.add_markdown(f"**Camera**: {panels.NO_DATA}")
+            self.md_camera = _Text(gui.add_markdown(f"**Camera**: {panels.NO_DATA}"))
             blank = np.full((48, 64, 3), 235, dtype=np.uint8)
             self.img_rgb = gui.add_image(blank, label="RGB", format="jpeg", visible=False)
             self.img_depth = gui.add_image(blank, label="depth", format="jpeg", visible=False)
@@ -191,7 +210,7 @@ class DashboardView:
     def _build_controls(self) -> None:
         gui = self.gui
         with gui.add_folder("Goal"):
-            self.md_goal = gui.add_markdown(f"goal: {panels.NO_DATA}")
+            self.md_goal = _Text(gui.add_markdown(f"goal: {panels.NO_DATA}"))
             self.cb_click_goal = gui.add_checkbox(
                 "Click floor sets goal", True, hint="a click on the floor sends Goal/1 there"
             )

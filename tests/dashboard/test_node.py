@@ -1,0 +1,128 @@
+"""The dashboard node on a fake bus: every stream reaches the state model and the scene,
+and the controls publish Goal/1, SettingsUpdate/1 and SimControl/1."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+
+import pytest
+
+from schemas.messages import Goal
+from tests.dashboard.fixtures import messages
+from tests.dashboard.harness import Harness
+from tests.util import wait_for
+
+
+@pytest.fixture
+def h() -> Iterator[Harness]:
+    harness = Harness()
+    yield harness
+    harness.close()
+
+
+def test_before_any_data_the_panels_say_no_data_yet(h: Harness) -> None:
+    h.node.step(now=0.0)
+    v = h.node.view
+    assert "no data yet" in v.md_objects.content
+    assert "no data yet" in v.md_controller.content
+    assert "| `cbf/grid` | 0 | | | _no data yet_ |" in v.md_streams.content
+    assert "cbf/grid" not in h.node.state.latest
+    assert not v.robot.visible
+
+
+def test_one_message_of_every_stream_updates_state_and_scene(h: Harness) -> None:
+    sent = {k: h.publish(k, m) for k, m in messages().items()}
+    h.node.step(now=10.0)
+    st = h.node.state
+    for suffix in ("sim/frame", "sim/truth", "perception/observations", "perception/pose",
+                   "mapper/objects", "cbf/grid", "controller/cmd_vel", "controller/plan",
+                   "goal"):
+        assert st.versions[suffix] == 1, suffix
+        assert st.latest[suffix].seq == sent[suffix].seq and st.latest[suffix].source == "simulator"
+    assert [e.kind for e in st.events] == ["object_move_started"]
+    rows = {r.service: r for r in st.health.rows(10.0)}
+    assert rows["simulator"].alive and rows["simulator"].rejected == 2
+    assert rows["perception"].state == "down"
+    assert len(st.truth_path) == 1 and len(st.estimate_path) == 1
+    assert st.consistency.labels() == ["#0 drawer_wheeled", "#1 drawer_static"]
+    v = h.node.view
+    for layer in ("robot", "cloud", "library", "heat", "image", "controller/plan", "goal",
+                  "panels", "plots", "truth_boxes"):
+        assert v.renders.get(layer) == 1, layer
+    assert v.robot.visible and tuple(v.robot.position) == pytest.approx((1.0, 0.2, 0.0))
+    assert "drawer_wheeled" in v.md_objects.content and "0.60" in v.md_objects.content
+    assert "status **ok**" in v.md_controller.content
+    assert "semantic" in v.md_cbf.content
+    assert [lbl.text for lbl in v._region_labels] == ["region #0", "region #1"]
+    # nothing new: the next frame rebuilds no heavy layer
+    h.node.step(now=20.0)
+    assert v.renders["heat"] == v.renders["library"] == v.renders["cloud"] == 1
+    # a new grid is redrawn, a second one within the heat-map period waits for the next
+    h.publish("cbf/grid", messages()["cbf/grid"])
+    h.node.step(now=20.1)
+    h.publish("cbf/grid", messages()["cbf/grid"])
+    h.node.step(now=20.2)
+    assert v.renders["heat"] == 2
+    h.node.step(now=21.0)
+    assert v.renders["heat"] == 3 and st.versions["cbf/grid"] == 3
+
+
+def test_click_and_typed_goal_publish_goal(h: Harness) -> None:
+    v = h.node.view
+    v.on_scene_click((0.0, -5.0, 5.0), (0.5, 0.5, -0.5))
+    g = h.goals.take()
+    assert g is not None and (g.x, g.y) == pytest.approx((5.0, 0.0))
+    assert g.tolerance == h.node.settings.goal_tolerance and g.source == "dashboard"
+    v.on_scene_click((0.0, 0.0, 5.0), (1.0, 0.0, 0.2))  # at the sky: no goal
+    assert h.goals.take() is None
+    v.num_goal_x.value = 1.5
+    v.num_goal_y.value = -0.75
+    v.btn_goal.value = True  # a click on "Send goal"
+    g2 = h.goals.take()
+    assert g2 is not None and (g2.x, g2.y) == (1.5, -0.75) and g2.seq == g.seq + 1
+    # the dashboard hears its own goal and draws it
+    h.node.step(now=1.0)
+    assert h.node.state.get("goal", Goal) == g2
+    assert "(1.50, -0.75)" in v.md_goal.content
+    v.cb_click_goal.value = False
+    v.on_scene_click((0.0, -5.0, 5.0), (0.5, 0.5, -0.5))
+    assert h.goals.take() is None
+
+
+def test_sliders_and_buttons_publish_settings_and_sim_control(h: Harness) -> None:
+    v = h.node.view
+    v.sliders["lambda_c"].value = 2.5
+    v.dd_mode.value = "geometric"
+    v.sliders["gamma_bar"].value = 0.03
+    v.dd_controller.value = "state"
+    cbf = h.cbf.drain()
+    ctl = h.ctl.drain()
+    assert [(u.service, u.values) for u in cbf] == [
+        ("cbf", {"lambda_c": 2.5}), ("cbf", {"mode": "geometric"})]
+    assert [(u.service, u.values) for u in ctl] == [
+        ("controller", {"gamma_bar": 0.03}), ("controller", {"controller": "state"})]
+    v.btn_pause.value = True
+    v.btn_resume.value = True
+    v.btn_trigger.value = True
+    v.num_event.value = 1
+    v.btn_trigger.value = True
+    assert [(c.action, c.event) for c in h.sim.drain()] == [
+        ("pause", None), ("resume", None), ("trigger_event", None), ("trigger_event", 1)]
+    assert h.bus.status.get("settings_sent") == 4 and h.bus.status.get("sim_controls_sent") == 4
+
+
+def test_run_loop_renders_until_stopped(h: Harness) -> None:
+    stop = threading.Event()
+    t = threading.Thread(target=h.node.run, args=(stop,), daemon=True)
+    t.start()
+    try:
+        for k, m in messages().items():
+            h.publish(k, m)
+        wait_for(lambda: h.node.view.renders.get("heat"), 10.0, "heat map drawn by the loop")
+        wait_for(lambda: h.bus.status.rate_hz() > 0, 10.0, "render ticks")
+    finally:
+        stop.set()
+        t.join(10.0)
+    assert not t.is_alive()
+    assert h.bus.status.get("errors") == 0, h.bus.status.last_error
