@@ -54,7 +54,7 @@ def _default_color_table() -> list[ColorClass]:
     rows += [
         ColorClass(color=(0.85, 0.20, 0.15), class_name="drawer_wheeled"),  # narrow_gap left
         ColorClass(color=(0.15, 0.35, 0.85), class_name="drawer_static"),  # narrow_gap right
-        ColorClass(color=(0.15, 0.65, 0.35), class_name="drawer_static"),  # scene_change
+        ColorClass(color=(0.15, 0.65, 0.35), class_name="drawer_wheeled"),  # scene_change
     ]
     return rows
 

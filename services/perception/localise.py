@@ -5,7 +5,9 @@ Model: the source points ``s_i`` (base frame, 2D) are placed in the world by the
 cell ``q_i`` (k-d tree, at most ``max_correspondence`` away) with normal ``n_i``; the
 residual is ``r_i = n_i . (p_i - q_i)``. A Gauss-Newton step on the robust cost
 ``sum_i rho(r_i)`` (Huber weights; matches beyond ``outlier_sigmas`` robust sigmas,
-sigma = 1.4826 median |r|, dropped) perturbs the pose about the robot's centre:
+sigma = 1.4826 median |r| but at least ``huber``, dropped: e.g. a moved object's points;
+so the prediction must lie within about that gate, as one frame of odometry does)
+perturbs the pose about the robot's centre:
 ``p_i' = R(dtheta) (p_i - t) + t + dt``, whose Jacobian row is
 ``a_i = [n_x, n_y, n_i . J (p_i - t)]`` with ``J = [[0, -1], [1, 0]]``.
 
