@@ -166,7 +166,22 @@ class MapperSettings(BaseModel):
         50, ge=1, description="Write a snapshot every this many integrated frames."
     )
     snapshot_path: Path = Field(
-        Path("var/mapper/library.msgpack"), description="Snapshot file (written atomically)."
+        Path("var/mapper/library.msgpack"),
+        description=(
+            "Snapshot file (written atomically), relative to the working directory unless "
+            "absolute; restored on start."
+        ),
+    )
+
+    # --- bus shell ---
+    observation_queue: int = Field(
+        16,
+        ge=1,
+        le=1024,
+        description=(
+            "Observations buffered while the loop is busy, count. In lockstep one is in "
+            "flight; in realtime a loop that falls behind drops the oldest (counted)."
+        ),
     )
 
     @model_validator(mode="after")

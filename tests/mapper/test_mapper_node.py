@@ -1,0 +1,347 @@
+"""The mapper's bus shell on a fake bus: libraries per observation, rejection, snapshots,
+restart, corrupt snapshot, live settings, realtime drops."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from schemas.messages import (
+    ObjectLibrary,
+    ObservationCamera,
+    Observations,
+    Pose,
+    SettingsUpdate,
+)
+from schemas.messages import Segment as WireSegment
+from services.bus import FakeBus, FakeHub
+from services.mapper.config import MapperSettings
+from services.mapper.library import ObjectLibrary as Library
+from services.mapper.library import load_library
+from services.mapper.node import MapperNode, run
+from services.mapper.observation import FrameObservation
+from tests.mapper.mapper_scene import Box, drawer, orbit_pose, render
+from tests.util import wait_for
+
+TWO_DRAWERS = [drawer(1, y=-0.45, stationarity=0), drawer(2, y=0.45, stationarity=1)]
+
+
+def observation_message(frame: FrameObservation, stamp: float, frame_seq: int) -> Observations:
+    """Observations/1 carrying a rendered frame exactly (T_base_camera is a filler)."""
+    cam = frame.camera
+    T = frame.T_world_camera
+    return Observations(
+        stamp=stamp,
+        frame_seq=frame_seq,
+        pose=Pose(x=float(T[0, 3]), y=float(T[1, 3]), theta=0.0),
+        camera=ObservationCamera(
+            width=cam.width,
+            height=cam.height,
+            fx=cam.fx,
+            fy=cam.fy,
+            cx=cam.cx,
+            cy=cam.cy,
+            T_base_camera=np.eye(4),
+            T_world_camera=np.ascontiguousarray(T, dtype=np.float64),
+        ),
+        depth=frame.depth,
+        instance=frame.instance,
+        segments=[
+            WireSegment(
+                instance_id=s.instance_id,
+                class_name=s.class_name,
+                stationarity=1 if s.stationarity else 0,
+                points=s.points,
+                centroid=[float(c) for c in s.centroid],
+            )
+            for s in frame.segments
+        ],
+    )
+
+
+def scene_frame(i: int, boxes: list[Box] = TWO_DRAWERS) -> FrameObservation:
+    return render(boxes, orbit_pose(i), seed=i)
+
+
+def assert_same_objects(lib: ObjectLibrary, ref: Library, tol: float = 0.0) -> None:
+    """The wire library carries exactly the core library's objects."""
+    exported = ref.export_objects()
+    assert [o.id for o in lib.objects] == [e.id for e in exported]
+    for o, e in zip(lib.objects, exported, strict=True):
+        assert (o.class_name, o.stationarity, o.n_observations) == (
+            e.class_name,
+            e.stationarity,
+            e.n_observations,
+        )
+        assert o.consistency == pytest.approx(e.consistency, abs=tol)
+        assert [o.state.mu, o.state.sigma, o.state.alpha, o.state.beta] == pytest.approx(
+            [e.mu, e.sigma, e.alpha, e.beta], abs=tol
+        )
+        np.testing.assert_allclose(o.position, e.position, atol=tol)
+        np.testing.assert_allclose(o.tsdf.origin, e.tsdf.origin, atol=1e-12)
+        np.testing.assert_array_equal(o.tsdf.distance, e.tsdf.distance)
+        np.testing.assert_array_equal(o.tsdf.weight, e.tsdf.weight)
+        assert o.tsdf.voxel_size == e.tsdf.voxel_size and o.last_seen == e.last_seen
+
+
+class Harness:
+    """A mapper (``node.run``: restore, start, loop, save) in a thread on a fake hub, with
+    a fake perception and a fake CBF."""
+
+    def __init__(self, settings: MapperSettings) -> None:
+        self.settings = settings
+        self.hub = FakeHub()
+        self.perception = FakeBus("perception", self.hub)
+        self.obs_pub = self.perception.publisher("perception/observations", Observations)
+        self.settings_pub = self.perception.publisher("settings/mapper", SettingsUpdate)
+        self.cbf = FakeBus("cbf", self.hub)
+        self.libraries = self.cbf.queue("mapper/objects", ObjectLibrary, maxlen=1000)
+        self.bus = FakeBus("mapper", self.hub)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(
+            target=run, args=(self.bus, settings, self.stop), daemon=True
+        )
+
+    def __enter__(self) -> Harness:
+        self.thread.start()
+        wait_for(lambda: self.bus.status.state != "starting", 10.0, "the mapper to start")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if not self.thread.is_alive():
+            return
+        self.stop.set()
+        self.thread.join(20.0)
+        assert not self.thread.is_alive()
+        self.bus.close()
+
+    def counter(self, name: str) -> int:
+        return self.bus.status.get(name)
+
+    def send(self, frame: FrameObservation, stamp: float, frame_seq: int) -> None:
+        self.obs_pub.put(observation_message(frame, stamp, frame_seq))
+
+    def library(self, what: str = "library") -> ObjectLibrary:
+        return wait_for(self.libraries.take, 20.0, what)
+
+    def update(self, values: dict[str, Any], service: str = "mapper") -> None:
+        self.settings_pub.put(SettingsUpdate(service=service, values=values))
+
+
+@pytest.fixture
+def settings(tmp_path: Path) -> MapperSettings:
+    return MapperSettings(snapshot_path=tmp_path / "snap" / "library.msgpack", snapshot_every=3)
+
+
+def test_observations_in_libraries_out_as_the_core_computes(settings: MapperSettings) -> None:
+    ref = Library(settings)
+    with Harness(settings) as h:
+        for n in range(5):
+            frame = scene_frame(n)
+            h.send(frame, 0.2 * n, 10 + n)
+            report = ref.integrate(frame, 0.2 * n)
+            lib = h.library(f"library of frame {10 + n}")
+            assert (lib.frame_seq, lib.stamp, lib.seq) == (10 + n, 0.2 * n, n)
+            assert lib.source == "mapper" and lib.schema_ == "ObjectLibrary/1"
+            assert_same_objects(lib, ref)
+            assert report.matched or report.spawned
+        assert [(o.id, o.class_name, o.stationarity) for o in lib.objects] == [
+            (0, "drawer_wheeled", 0),
+            (1, "drawer_static", 1),
+        ]
+        assert all(o.n_observations == 5 for o in lib.objects)
+        # the static drawer rises faster than the dynamic one (k = 3 on its inliers)
+        assert lib.objects[1].consistency > lib.objects[0].consistency > 2 / 3
+        for o, box in zip(lib.objects, TWO_DRAWERS, strict=True):
+            assert np.linalg.norm(np.subtract(o.position, box.center)) <= settings.voxel_size
+        assert h.counter("frames_integrated") == 5
+        assert h.counter("libraries_published") == 5
+        assert h.counter("objects") == 2 and h.counter("objects_spawned") == 2
+        assert h.counter("objects_removed") == 0 and h.counter("forced_outliers") == 0
+        assert h.counter("update_us_last") > 0
+        assert h.counter("observations_rejected") == 0 and h.counter("errors") == 0
+        assert h.bus.status.state == "running"
+
+
+def test_malformed_observation_counted_library_unchanged_and_published(
+    settings: MapperSettings,
+) -> None:
+    with Harness(settings) as h:
+        for n in range(3):
+            h.send(scene_frame(n), 0.2 * n, n)
+            before = h.library()
+        assert len(before.objects) == 2
+
+        # codec-valid, rejected by the core: a scaled rotation in T_world_camera
+        bad = observation_message(scene_frame(3), 0.6, 3)
+        T = bad.camera.T_world_camera.copy()
+        T[:3, :3] *= 1.1
+        bad.camera.T_world_camera = T
+        h.obs_pub.put(bad)
+        lib = h.library("library of the rejected frame")
+        assert (lib.frame_seq, lib.stamp) == (3, 0.6)
+        assert [o.model_dump() for o in lib.objects] == [o.model_dump() for o in before.objects]
+        assert h.counter("observations_rejected") == 1
+        assert h.counter("frames_integrated") == 3
+        assert h.bus.status.state == "degraded"
+        assert "frame_seq 3 rejected" in (h.bus.status.last_error or "")
+        assert "T_world_camera rotation is not orthonormal" in (h.bus.status.last_error or "")
+
+        # duplicate segment ids: rejected the same way
+        dup = observation_message(scene_frame(4), 0.8, 4)
+        dup.segments[1].instance_id = dup.segments[0].instance_id
+        h.obs_pub.put(dup)
+        lib = h.library("library of the second rejected frame")
+        assert lib.frame_seq == 4
+        assert [o.model_dump() for o in lib.objects] == [o.model_dump() for o in before.objects]
+        assert h.counter("observations_rejected") == 2
+        assert "duplicate instance_id" in (h.bus.status.last_error or "")
+
+        # the next good frame is integrated and the state recovers
+        h.send(scene_frame(5), 1.0, 5)
+        lib = h.library("library after recovery")
+        assert lib.frame_seq == 5 and h.counter("frames_integrated") == 4
+        assert [o.n_observations for o in lib.objects] == [4, 4]
+        assert h.bus.status.state == "running"
+        assert h.counter("errors") == 0
+
+
+def test_snapshot_every_n_frames_and_on_stop(settings: MapperSettings) -> None:
+    path = settings.snapshot_path
+    ref = Library(settings)
+    h = Harness(settings)
+    with h:
+        for n in range(3):
+            frame = scene_frame(n)
+            ref.integrate(frame, 0.2 * n)
+            h.send(frame, 0.2 * n, n)
+            h.library()
+        wait_for(lambda: h.counter("snapshots_written") == 1, 10.0, "the first snapshot")
+        assert not any(p.name.startswith(".") for p in path.parent.iterdir())  # no temp left
+        at3 = load_library(path, settings)
+        assert at3.status == "loaded" and at3.library.frame_count == 3
+        assert at3.library.to_snapshot_bytes() == ref.to_snapshot_bytes()
+        for n in range(3, 5):
+            frame = scene_frame(n)
+            ref.integrate(frame, 0.2 * n)
+            h.send(frame, 0.2 * n, n)
+            h.library()
+        assert h.counter("snapshots_written") == 1  # not due at frames 4 and 5
+    assert h.counter("snapshots_written") == 2  # on stop
+    at5 = load_library(path, settings)
+    assert at5.status == "loaded" and at5.library.frame_count == 5
+    assert at5.library.to_snapshot_bytes() == ref.to_snapshot_bytes()
+
+
+def test_restart_from_the_snapshot_restores_the_same_objects(settings: MapperSettings) -> None:
+    with Harness(settings) as h:
+        for n in range(4):
+            h.send(scene_frame(n), 0.2 * n, n)
+            last = h.library()
+    assert len(last.objects) == 2
+
+    with Harness(settings) as h2:
+        restored = h2.library("the restored library")
+        assert h2.counter("snapshot_restored") == 1 and h2.counter("objects") == 2
+        assert (restored.frame_seq, restored.stamp) == (-1, last.stamp)
+        assert [(o.id, o.class_name, o.n_observations) for o in restored.objects] == [
+            (o.id, o.class_name, o.n_observations) for o in last.objects
+        ]
+        for a, b in zip(restored.objects, last.objects, strict=True):
+            assert a.consistency == pytest.approx(b.consistency, abs=1e-9)
+            np.testing.assert_allclose(a.position, b.position, atol=1e-9)
+            np.testing.assert_array_equal(a.tsdf.distance, b.tsdf.distance)
+            np.testing.assert_array_equal(a.tsdf.weight, b.tsdf.weight)
+            assert a.tsdf.origin == b.tsdf.origin
+        # the map continues: the next frame matches the restored objects, spawns nothing
+        h2.send(scene_frame(4), 0.8, 4)
+        lib = h2.library("library after restart")
+        assert [o.id for o in lib.objects] == [0, 1]
+        assert [o.n_observations for o in lib.objects] == [5, 5]
+        assert h2.counter("objects_spawned") == 0
+
+
+def test_corrupt_snapshot_is_moved_aside_and_reported(settings: MapperSettings) -> None:
+    path = settings.snapshot_path
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"\x93not a snapshot")
+    with Harness(settings) as h:
+        assert h.counter("snapshot_corrupt") == 1 and h.counter("snapshot_restored") == 0
+        moved = list(path.parent.glob("library.msgpack.corrupt-*"))
+        assert len(moved) == 1 and moved[0].read_bytes() == b"\x93not a snapshot"
+        assert not path.exists()
+        assert str(moved[0]) in (h.bus.status.last_error or "")
+        h.send(scene_frame(0), 0.0, 0)
+        lib = h.library("first library")
+        assert [o.id for o in lib.objects] == [0, 1]  # started empty
+    assert load_library(path, settings).status == "loaded"  # written on stop
+
+
+def test_failing_snapshot_is_counted_and_not_fatal(tmp_path: Path) -> None:
+    blocker = tmp_path / "not_a_dir"
+    blocker.write_text("a file where the snapshot directory should be")
+    settings = MapperSettings(snapshot_path=blocker / "library.msgpack", snapshot_every=2)
+    with Harness(settings) as h:
+        for n in range(3):
+            h.send(scene_frame(n), 0.2 * n, n)
+            lib = h.library()
+            assert lib.frame_seq == n
+        assert h.counter("snapshot_failed") == 1 and h.counter("snapshots_written") == 0
+        assert h.bus.status.state == "degraded"
+        assert "snapshot (periodic)" in (h.bus.status.last_error or "")
+        assert h.counter("frames_integrated") == 3
+    assert h.counter("snapshot_failed") == 2  # the one on stop too
+
+
+def test_live_settings_all_or_nothing(settings: MapperSettings) -> None:
+    with Harness(settings) as h:
+        h.update({"prior.alpha": 8.0, "centroid_gate": 0.5})
+        h.update({"tau": 0.05, "voxel_size": 0.1})  # voxel_size is not live: none applied
+        h.update({"tau": -1.0})
+        h.update({"tau": 0.05}, service="cbf")
+        h.send(scene_frame(0), 0.0, 0)
+        lib = h.library()
+        assert h.counter("settings_applied") == 1 and h.counter("settings_rejected") == 3
+        # objects spawned after the update start from the new prior: E[v] = 8 / (8 + 1)
+        assert [o.consistency for o in lib.objects] == pytest.approx([8 / 9, 8 / 9], abs=1e-12)
+        assert [o.state.alpha for o in lib.objects] == [8.0, 8.0]
+        assert "service: update is for 'cbf'" in (h.bus.status.last_error or "")
+
+
+def test_rejected_setting_names_the_key(settings: MapperSettings) -> None:
+    with Harness(settings) as h:
+        h.update({"voxel_size": 0.1})
+        wait_for(lambda: h.counter("settings_rejected") == 1, 10.0, "the rejection")
+        assert "voxel_size: cannot change at runtime" in (h.bus.status.last_error or "")
+        h.update({"no_such_key": 1})
+        wait_for(lambda: h.counter("settings_rejected") == 2, 10.0, "the second rejection")
+        assert "no_such_key: unknown setting" in (h.bus.status.last_error or "")
+        h.send(scene_frame(0), 0.0, 0)
+        lib = h.library()
+        assert [o.tsdf.voxel_size for o in lib.objects] == [0.05, 0.05]
+
+
+def test_realtime_backlog_drops_the_oldest_and_counts(tmp_path: Path) -> None:
+    settings = MapperSettings(snapshot_path=tmp_path / "lib.msgpack", observation_queue=2)
+    hub = FakeHub()
+    perception = FakeBus("perception", hub)
+    pub = perception.publisher("perception/observations", Observations)
+    cbf = FakeBus("cbf", hub)
+    libraries = cbf.queue("mapper/objects", ObjectLibrary, maxlen=100)
+    bus = FakeBus("mapper", hub)
+    node = MapperNode(bus, settings)
+    for n in range(5):  # the loop is busy elsewhere: the queue overflows
+        pub.put(observation_message(scene_frame(n), 0.2 * n, n))
+    node.step()
+    assert [lib.frame_seq for lib in libraries.drain()] == [3, 4]
+    assert bus.status.get("observations_dropped") == 3
+    assert bus.status.get("frames_integrated") == 2
+    for bus_ in (bus, cbf, perception):
+        bus_.close()
