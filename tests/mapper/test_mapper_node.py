@@ -125,6 +125,9 @@ class Harness:
     def counter(self, name: str) -> int:
         return self.bus.status.get(name)
 
+    def state(self) -> str:
+        return self.bus.status.state
+
     def send(self, frame: FrameObservation, stamp: float, frame_seq: int) -> None:
         self.obs_pub.put(observation_message(frame, stamp, frame_seq))
 
@@ -167,7 +170,7 @@ def test_observations_in_libraries_out_as_the_core_computes(settings: MapperSett
         assert h.counter("objects_removed") == 0 and h.counter("forced_outliers") == 0
         assert h.counter("update_us_last") > 0
         assert h.counter("observations_rejected") == 0 and h.counter("errors") == 0
-        assert h.bus.status.state == "running"
+        assert h.state() == "running"
 
 
 def test_malformed_observation_counted_library_unchanged_and_published(
@@ -190,7 +193,7 @@ def test_malformed_observation_counted_library_unchanged_and_published(
         assert [o.model_dump() for o in lib.objects] == [o.model_dump() for o in before.objects]
         assert h.counter("observations_rejected") == 1
         assert h.counter("frames_integrated") == 3
-        assert h.bus.status.state == "degraded"
+        assert h.state() == "degraded"
         assert "frame_seq 3 rejected" in (h.bus.status.last_error or "")
         assert "T_world_camera rotation is not orthonormal" in (h.bus.status.last_error or "")
 
@@ -209,7 +212,7 @@ def test_malformed_observation_counted_library_unchanged_and_published(
         lib = h.library("library after recovery")
         assert lib.frame_seq == 5 and h.counter("frames_integrated") == 4
         assert [o.n_observations for o in lib.objects] == [4, 4]
-        assert h.bus.status.state == "running"
+        assert h.state() == "running"
         assert h.counter("errors") == 0
 
 
@@ -294,7 +297,7 @@ def test_failing_snapshot_is_counted_and_not_fatal(tmp_path: Path) -> None:
             lib = h.library()
             assert lib.frame_seq == n
         assert h.counter("snapshot_failed") == 1 and h.counter("snapshots_written") == 0
-        assert h.bus.status.state == "degraded"
+        assert h.state() == "degraded"
         assert "snapshot (periodic)" in (h.bus.status.last_error or "")
         assert h.counter("frames_integrated") == 3
     assert h.counter("snapshot_failed") == 2  # the one on stop too
