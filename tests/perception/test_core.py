@@ -1,0 +1,113 @@
+"""The perception core on bad input: it says why, falls back to odometry, and goes on."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from services.perception.config import PerceptionSettings
+from services.perception.core import FrameInput, Perception
+from services.perception.errors import FrameError
+from services.perception.geometry import Pose2
+from services.simulator.config import SimulatorSettings
+from services.simulator.world import SimWorld
+from tests.perception.perception_sim import SMALL, command, frame_input, load_scenario
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[FrameInput]:
+    """Six real frames of the corridor (true odometry), 160x120."""
+    out = []
+    with SimWorld(load_scenario("corridor"), SimulatorSettings(camera=SMALL)) as world:
+        for k in range(6):
+            o = world.odometry()
+            out.append(frame_input(world.render(), Pose2(o.x, o.y, o.theta)))
+            world.step(command(k))
+    return out
+
+
+def warmed(frames: list[FrameInput]) -> Perception:
+    """A core that has mapped the first five frames."""
+    core = Perception(PerceptionSettings())
+    for f in frames[:5]:
+        core.process(f)
+    return core
+
+
+def test_good_frames_register(frames: list[FrameInput]) -> None:
+    core = warmed(frames)
+    r = core.process(frames[5])
+    assert r.localisation == "registered" and r.issues == ()
+    assert r.observation is not None and len(r.observation.segments) >= 1
+
+
+def test_all_zero_depth_falls_back_with_an_empty_observation(frames: list[FrameInput]) -> None:
+    core = warmed(frames)
+    f = dataclasses.replace(frames[5], depth=np.zeros_like(frames[5].depth))
+    r = core.process(f)
+    assert r.localisation == "odometry" and r.reason == "too_few_points"
+    assert "no_valid_depth" in r.issues
+    assert r.observation is not None and r.observation.segments == []
+    assert not r.observation.depth.any() and (r.observation.instance == -1).all()
+    assert r.pose == core.correction @ f.odometry
+
+
+def test_nan_depth_is_no_return(frames: list[FrameInput]) -> None:
+    core = warmed(frames)
+    assert frames[5].depth is not None
+    depth = frames[5].depth.copy()
+    depth[::2] = np.nan  # every other row
+    r = core.process(dataclasses.replace(frames[5], depth=depth))
+    assert "nan_depth" in r.issues and r.localisation == "registered"
+    assert r.observation is not None and np.isfinite(r.observation.depth).all()
+    assert (r.observation.depth[::2] == 0).all()
+    all_nan = np.full_like(depth, np.nan)
+    r = core.process(dataclasses.replace(frames[5], depth=all_nan))
+    assert {"nan_depth", "no_valid_depth"} <= set(r.issues) and r.localisation == "odometry"
+
+
+def test_unknown_classes_are_dropped_and_reported(frames: list[FrameInput]) -> None:
+    f = frames[5]
+    good = warmed(frames).process(f).observation
+    assert good is not None
+    seen = good.segments[0].instance_id  # a segment of a known class
+    instances = dict(f.instances)
+    instances[seen] = "sofa"
+    r = warmed(frames).process(dataclasses.replace(f, instances=instances))
+    assert "unknown_class:sofa" in r.issues
+    assert r.observation is not None
+    assert seen not in {s.instance_id for s in r.observation.segments}
+    assert not (r.observation.instance == seen).any()
+
+
+def test_missing_camera_and_bad_shapes_give_the_odometry_pose(frames: list[FrameInput]) -> None:
+    core = warmed(frames)
+    f = frames[5]
+    r = core.process(dataclasses.replace(f, camera=None))
+    assert (r.reason, r.localisation, r.observation) == ("no_camera", "odometry", None)
+    assert r.pose == core.correction @ f.odometry
+    r = core.process(dataclasses.replace(f, depth=np.zeros((3, 4), np.float32)))
+    assert (r.reason, r.observation) == ("bad_depth", None)
+    assert f.depth is not None
+    r = core.process(dataclasses.replace(f, rgb=np.zeros((3, 4, 3), np.uint8),
+                                         instance=np.zeros((2, 2), np.int32)))
+    assert {"bad_shape:rgb", "bad_shape:instance", "no_mask"} <= set(r.issues)
+    r = core.process(f)  # and it goes on
+    assert r.localisation == "registered"
+
+
+def test_non_finite_odometry_raises_a_frame_error(frames: list[FrameInput]) -> None:
+    core = warmed(frames)
+    with pytest.raises(FrameError, match="odometry"):
+        core.process(dataclasses.replace(frames[5], odometry=Pose2(math.nan, 0.0, 0.0)))
+
+
+def test_time_going_backwards_resets_map_and_correction(frames: list[FrameInput]) -> None:
+    core = warmed(frames)
+    core.correction = Pose2(0.1, 0.0, 0.0)
+    r = core.process(frames[0])
+    assert "time_reversed" in r.issues and r.reason == "map_empty"
+    assert r.pose == frames[0].odometry
