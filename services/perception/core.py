@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from schemas.classes import stationarity
-from services.perception.backproject import backproject, pixel_rays, transform, valid_depth
+from services.perception.backproject import pixel_rays, transform, valid_depth
 from services.perception.config import PerceptionSettings
 from services.perception.errors import FrameError
 from services.perception.geometry import CameraModel, Pose2
@@ -118,8 +118,7 @@ class Perception:
         self.frames = 0
         """frames processed since the last reset"""
         self._last_stamp: float | None = None
-        self._rays: tuple[tuple[int, int, float, float, float, float], tuple[F32, F32]] | None
-        self._rays = None
+        self._rays: tuple[tuple[object, bytes], F32] | None = None
 
     def reset(self) -> None:
         """Forget the map and the correction (e.g. the simulation restarted)."""
@@ -135,10 +134,14 @@ class Perception:
         self.settings = settings
         self.segmenter = make_segmenter(settings)
 
-    def _pixel_rays(self, camera: CameraModel) -> tuple[F32, F32]:
-        key = camera.key()
+    def _base_rays(self, camera: CameraModel) -> F32:
+        """float32 (H,W,3): each pixel's ray ``R_base_camera (u', v', 1)`` (cached)."""
+        key = (camera.key(), camera.T_base_camera.tobytes())
         if self._rays is None or self._rays[0] != key:
-            self._rays = (key, pixel_rays(camera))
+            ru, rv = pixel_rays(camera)
+            rays = np.stack([ru, rv, np.ones_like(ru)], axis=-1)
+            self._rays = (key, transform(camera.T_base_camera, rays) -
+                          camera.T_base_camera[:3, 3].astype(np.float32))
         return self._rays[1]
 
     def process(self, frame: FrameInput) -> PerceptionResult:
@@ -185,8 +188,9 @@ class Perception:
         if not valid.any():
             issues.append("no_valid_depth")
 
-        points_base = transform(camera.T_base_camera,
-                                backproject(depth, camera, self._pixel_rays(camera)))
+        # base-frame points: depth times the pixel's base-frame ray, plus the mount offset
+        points_base = depth[..., None] * self._base_rays(camera)
+        points_base += camera.T_base_camera[:3, 3].astype(np.float32)
         labels = self.segmenter.label(
             SegmenterInput(rgb=rgb, depth=depth, valid=valid, points_base=points_base,
                            instance=instance, instances=frame.instances)

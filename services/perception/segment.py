@@ -35,6 +35,8 @@ I32 = npt.NDArray[np.int32]
 U8 = npt.NDArray[np.uint8]
 B = npt.NDArray[np.bool_]
 
+_LUT_BITS = 6  # bits per channel of the colour segmenter's look-up table
+
 
 @dataclass(frozen=True)
 class SegmenterInput:
@@ -137,21 +139,30 @@ class ColorSegmenter:
             [self.class_names.index(r.class_name) for r in settings.table] + [-1] * len(floor),
             dtype=np.int32,
         )
+        n = 1 << _LUT_BITS
+        centres = (np.arange(n, dtype=np.float32) + 0.5) * np.float32((256 // n) / 255.0)
+        cube = np.stack(np.meshgrid(centres, centres, centres, indexing="ij"), axis=-1)
+        self._lut = self._classify_colors(cube.reshape(-1, 3))
 
     def classify(self, rgb: U8, candidates: B) -> I32:
-        """Class index (into :attr:`class_names`) of every pixel, -1 = none; int32 (H,W)."""
-        out = np.full(candidates.shape, -1, np.int32)
-        idx = np.flatnonzero(candidates)
-        if len(idx) == 0:
-            return out
-        c = rgb.reshape(-1, 3)[idx].astype(np.float32) * np.float32(1.0 / 255.0)
+        """Class index (into :attr:`class_names`) of every pixel, -1 = none; int32 (H,W).
+
+        A look-up table over the colour cube quantised to ``_LUT_BITS`` bits per channel
+        (classified at each bin's centre, once, at construction) keeps this O(pixels).
+        """
+        q = (rgb >> np.uint8(8 - _LUT_BITS)).astype(np.int32)
+        index = (q[..., 0] << (2 * _LUT_BITS)) | (q[..., 1] << _LUT_BITS) | q[..., 2]
+        out: I32 = np.where(candidates, self._lut[index], np.int32(-1))
+        return out
+
+    def _classify_colors(self, c: F32) -> I32:
+        """Class index of colours (N,3) in [0,1], -1 = none (dark, floor or no match)."""
         bright = c.max(axis=1) >= self.settings.min_brightness
         ch = _chroma(c)
         d2 = ((ch[:, None, :] - self._ref[None, :, :]) ** 2).sum(axis=2)
         nearest = d2.argmin(axis=1)
-        ok = bright & (d2[np.arange(len(idx)), nearest] <= self.settings.max_chroma_distance**2)
-        cls = np.where(ok, self._ref_class[nearest], -1)
-        out.reshape(-1)[idx] = cls
+        ok = bright & (d2[np.arange(len(c)), nearest] <= self.settings.max_chroma_distance**2)
+        out: I32 = np.where(ok, self._ref_class[nearest], -1).astype(np.int32)
         return out
 
     def depth_edges(self, depth: F32, same: B) -> B:
@@ -287,7 +298,12 @@ def build_segments(
             )
         )
     if kept.any():
-        keep_ids = known[kept]
         lab = labels.label
-        out_label = np.where(sel & np.isin(lab, keep_ids), lab, -1).astype(np.int32)
+        if known[-1] < 1 << 20:  # a look-up table over ids (label + 1; -1 -> False)
+            lut = np.zeros(int(known[-1]) + 2, dtype=bool)
+            lut[known[kept] + 1] = True
+            keep = lut[np.clip(lab, -1, int(known[-1])) + 1]
+        else:
+            keep = np.isin(lab, known[kept])
+        out_label = np.where(sel & keep, lab, -1).astype(np.int32)
     return segments, out_label
