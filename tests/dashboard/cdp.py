@@ -31,11 +31,14 @@ class Browser:
 
     def __init__(self, executable: str, profile: Path, width: int, height: int,
                  timeout: float = 60.0) -> None:
-        self.proc = subprocess.Popen(
-            [executable, *FLAGS, f"--user-data-dir={profile}", f"--window-size={width},{height}",
-             "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-        )
+        profile.mkdir(parents=True, exist_ok=True)
+        self.log = profile / "chromium.log"  # a file, not a pipe: chromium logs a lot
+        with self.log.open("w") as err:
+            self.proc = subprocess.Popen(
+                [executable, *FLAGS, f"--user-data-dir={profile}",
+                 f"--window-size={width},{height}", "about:blank"],
+                stdout=subprocess.DEVNULL, stderr=err,
+            )
         self._ids = itertools.count(1)
         url = self._devtools_url(timeout)
         page = self._page_ws(url, timeout)
@@ -46,15 +49,14 @@ class Browser:
                   deviceScaleFactor=1, mobile=False)
 
     def _devtools_url(self, timeout: float) -> str:
-        assert self.proc.stderr is not None
         deadline = time.monotonic() + timeout
-        for line in self.proc.stderr:
-            m = re.search(r"DevTools listening on (ws://\S+)", line)
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            m = re.search(r"DevTools listening on (ws://\S+)", self.log.read_text())
             if m:
                 return m.group(1)
-            if time.monotonic() > deadline:
-                break
-        raise RuntimeError("chromium did not print its DevTools address")
+            time.sleep(0.05)
+        raise RuntimeError(f"chromium did not print its DevTools address: "
+                           f"{self.log.read_text()[-2000:]}")
 
     def _page_ws(self, browser_ws: str, timeout: float) -> str:
         with connect(browser_ws, open_timeout=timeout) as ws:
