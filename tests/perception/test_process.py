@@ -1,0 +1,33 @@
+"""``python -m services.perception`` as a real process on a zenoh router."""
+
+from __future__ import annotations
+
+from schemas.messages import Frame, Observations, Pose, PoseEstimate
+from services.bus import Bus
+from services.simulator.config import SimulatorSettings
+from services.simulator.node import frame_message
+from services.simulator.world import SimWorld
+from tests.conftest import Procs
+from tests.perception.perception_sim import SMALL, load_scenario
+from tests.util import wait_for
+
+
+def test_the_service_answers_frames_with_poses_and_observations(
+    router: str, test_bus: Bus, procs: Procs
+) -> None:
+    with SimWorld(load_scenario("corridor"), SimulatorSettings(camera=SMALL)) as world:
+        o = world.odometry()
+        frame = frame_message(world.render(), Pose(x=o.x, y=o.y, theta=o.theta), 0)
+    poses = test_bus.queue("perception/pose", PoseEstimate)
+    obs = test_bus.queue("perception/observations", Observations)
+    pub = test_bus.publisher("sim/frame", Frame)
+    view = test_bus.liveliness()
+    procs.start("-m", "services.perception", "--connect", router, "--log-level", "WARNING",
+                "--set", "segmenter=color")
+    wait_for(lambda: view.is_alive("perception"), 30.0, "perception's liveliness token")
+    # subscriptions propagate asynchronously: resend until the first pose comes back
+    pose = wait_for(lambda: pub.put(frame) and poses.take(), 20.0, "a pose")
+    assert pose.frame_seq == 0 and pose.source == "perception"
+    o_msg = wait_for(obs.take, 10.0, "observations")
+    assert o_msg.frame_seq == 0 and o_msg.segments
+    assert all(s.class_name == "wall" for s in o_msg.segments)
