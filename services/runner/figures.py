@@ -52,8 +52,10 @@ def draw_grid(ax: Axes, g: GridSnapshot, heat: bool = True) -> None:
     if heat:
         ext = (xs[0] - g.resolution / 2, xs[-1] + g.resolution / 2,
                ys[0] - g.resolution / 2, ys[-1] + g.resolution / 2)
-        ax.imshow(g.h, origin="lower", extent=ext, cmap="viridis", alpha=0.55,
-                  vmin=float(min(g.h.min(), 0.0)), vmax=g.cutoff)
+        # only where h is below the cutoff: beyond it the CBF says nothing
+        shown = np.ma.masked_where(g.h >= g.cutoff - 1e-3, g.h)
+        ax.imshow(shown, origin="lower", extent=ext, cmap="magma", alpha=0.45,
+                  vmin=float(min(g.h.min(), -0.5)), vmax=g.cutoff, interpolation="nearest")
     if nx > 1 and ny > 1:
         ax.contourf(xs, ys, g.h, levels=[-1e9, 0.0], colors=[UNSAFE], alpha=0.25)
         ax.contour(xs, ys, g.h, levels=[0.0], colors=[UNSAFE], linewidths=1.6)
@@ -113,9 +115,12 @@ def regions_over_time(rec: RunRecord, grids: list[GridSnapshot], path: Path, tit
     """Up to four CBF snapshots side by side, each with the path so far."""
     picks = grids if len(grids) <= 4 else [grids[i] for i in
                                            np.linspace(0, len(grids) - 1, 4).astype(int)]
-    fig, axes = plt.subplots(1, max(1, len(picks)), figsize=(4.2 * max(1, len(picks)), 4.2),
-                             dpi=100, squeeze=False)
-    for ax, g in zip(axes[0], picks, strict=False):
+    n = max(1, len(picks))
+    xy = np.array([[r.x, r.y] for r in rec.truth] + [list(rec.goal)])
+    wide = np.ptp(xy[:, 0]) > 2.0 * max(np.ptp(xy[:, 1]), 2.0)
+    shape, size = ((n, 1), (9.0, 2.6 * n)) if wide else ((1, n), (4.2 * n, 4.2))
+    fig, axes = plt.subplots(*shape, figsize=size, dpi=100, squeeze=False)
+    for ax, g in zip(axes.ravel(), picks, strict=False):
         draw_grid(ax, g)
         draw_scene(ax, rec, upto=g.t)
         _limits(ax, rec)

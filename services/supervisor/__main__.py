@@ -56,9 +56,15 @@ def run_stack(stack: Stack) -> int:
     sup.install_signal_handlers()
     api = ApiServer(sup, stack.api.host, stack.api.port)
     api.start()
+    names = [s.name for s in stack.services]
+    where = ""
+    if "dashboard" in names:
+        d = stack.service("dashboard").set
+        where = f"dashboard http://{d.get('host', '127.0.0.1')}:{d.get('port', 8080)}, "
     print(
-        f"semnav: stack {stack.name!r}: router {', '.join(stack.router.listen)}, "
-        f"API http://{stack.api.host}:{stack.api.port}/services; Ctrl-C stops everything",
+        f"semnav: stack {stack.name!r} ({', '.join(names)}): {where}"
+        f"API http://{stack.api.host}:{stack.api.port}/services, "
+        f"router {', '.join(stack.router.listen)}; Ctrl-C stops everything",
         flush=True,
     )
     try:
