@@ -145,10 +145,10 @@ class Run:
                           self.api_port, available_services())
         stack_file = self.out / "stack.toml"
         stack_file.write_text(text)
-        logf = (self.out / "stack.log").open("wb")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "services.supervisor", "--stack", str(stack_file)],
-            stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
+        with (self.out / "stack.log").open("wb") as logf:  # the child keeps its own copy
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "services.supervisor", "--stack", str(stack_file)],
+                stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
 
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.settings.ready_timeout

@@ -1,0 +1,61 @@
+"""The whole stack of separate processes drives the robot through a scene (issue 8).
+
+Each run starts the supervisor with the closed loop (simulator, perception, mapper, cbf,
+controller) on free loopback ports in lockstep, sends the scenario's goal, records, and
+writes the run's results. The paper's full experiment set is behind the ``slow`` marker
+(``make test-slow``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from services.runner.config import RunSettings
+from services.runner.node import Run, available_services
+
+
+def test_corridor_reaches_the_goal_safely(tmp_path: Path) -> None:
+    assert {"simulator", "perception", "mapper", "cbf", "controller"} <= available_services()
+    run = Run(RunSettings(scenario="corridor", max_time=40.0, out=tmp_path), progress=False)
+    s = run.execute()
+    assert s["reached_goal"], s["end_reason"]
+    assert s["collisions"] == 0
+    # the drawer (likely-static, consistent) is passed outside its unsafe band
+    assert 0.15 < s["min_clearance"]["drawer"] < 1.0
+    assert min(v for k, v in s["min_clearance"].items() if k.startswith("wall")) > 0.5
+    assert s["localisation_rmse"] < 0.05
+    assert s["qp_status"].get("ok", 0) > 0.9 * s["commands"]
+    assert s["latency_ms"]["median"] is not None
+    for name in ("run.json", "trajectory.csv", "objects.csv", "top_down.png", "regions.png",
+                 "consistency.png", "stack.toml"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    rows = list(csv.DictReader((tmp_path / "trajectory.csv").read_text().splitlines()))
+    assert len(rows) == s["frames"] and rows[-1]["status"] in ("ok", "slack", "goal_reached")
+    assert json.loads((tmp_path / "run.json").read_text())["reached_goal"] is True
+    objects = list(csv.DictReader((tmp_path / "objects.csv").read_text().splitlines()))
+    drawer = [r for r in objects if r["class"] == "drawer_static"]
+    assert drawer and float(drawer[-1]["consistency"]) > 0.8  # rises while it is watched
+
+
+def test_lockstep_runs_repeat(tmp_path: Path) -> None:
+    """Same scenario, settings and seed: the same trajectory, frame by frame."""
+    paths = []
+    for k in range(2):
+        out = tmp_path / f"r{k}"
+        Run(RunSettings(scenario="corridor", max_time=6.0, out=out), progress=False).execute()
+        rows = (out / "trajectory.csv").read_text().splitlines()
+        paths.append([r.split(",")[:5] for r in rows])
+    assert len(paths[0]) > 20
+    assert paths[0] == paths[1]
+
+
+@pytest.mark.slow
+def test_experiment_set(tmp_path: Path) -> None:
+    from services.cli import main
+
+    assert main(["experiments", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "report.md").stat().st_size > 0
