@@ -4,18 +4,36 @@ the controller."""
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from schemas.messages import ObjectLibrary, Observations, ServiceStatus
-from services.bus import Bus
+from schemas.messages import (
+    Frame,
+    GroundTruth,
+    MappedObject,
+    ObjectLibrary,
+    Observations,
+    ServiceStatus,
+    SimControl,
+    TruthObject,
+    VelocityCommand,
+)
+from services.bus import Bus, BusConfig, Latest, Queue, open_bus
 from services.mapper.library import ObjectLibrary as Library
 from tests.conftest import Procs
 from tests.mapper.test_mapper_node import observation_message, scene_frame
 from tests.util import wait_for
 
 SNAPSHOT_EVERY = 3
+OBSERVATION_RANGE = 5.0
+"""m: perception depth_cutoff and mapper depth_range of the scene_change test."""
+STOP_X = 2.0
+"""m: the test's controller drives along +x up to here, then stands still."""
+MAX_FRAMES = 80
+"""scene_change frames at most (0.2 s each; the push is at 6-7 s)."""
 
 
 def _start_mapper(procs: Procs, router: str, snapshot: Path) -> None:
@@ -53,7 +71,7 @@ def test_killed_mapper_restarts_with_the_same_library(
     # feed frames until the second snapshot is on disk, then kill the mapper mid-run
     for n in range(1, 6 * SNAPSHOT_EVERY):
         observations.put(observation_message(scene_frame(n), 0.2 * n, n))
-        answered[0.2 * n] = wait_for(lambda n=n: answer_to(n, False), 15.0, f"frame {n}")
+        answered[0.2 * n] = wait_for(partial(answer_to, n, False), 15.0, f"frame {n}")
         on_disk = _on_disk(snapshot)
         if on_disk is not None and on_disk.frame_count >= 2 * SNAPSHOT_EVERY:
             break
@@ -113,3 +131,153 @@ def test_killed_mapper_restarts_with_the_same_library(
     for a, b in zip(after.objects, before.objects, strict=True):
         assert np.linalg.norm(np.subtract(a.position, b.position)) < 0.05
 
+
+
+def test_scene_change_pushed_drawer_is_replaced_walls_stay(
+    router: str, test_bus: Bus, procs: Procs, tmp_path: Path
+) -> None:
+    """Simulator, perception and mapper as processes; the test is the controller: it answers
+    every frame (after the mapper has published that frame's library) with vx = 0.4 m/s
+    until the robot is at x = 2 m, then stops, so the drawer stays in view 2.3 m ahead.
+
+    The observation range is 5 m instead of the default 3 m (perception ``depth_cutoff``,
+    mapper ``depth_range``): driving down the middle, the side walls enter the 69 degree
+    view no nearer than 2.55 / tan(34.5 deg) = 3.7 m, so with 3 m they are never mapped."""
+    frames = test_bus.queue("sim/frame", Frame, maxlen=1000)
+    truths = test_bus.queue("sim/truth", GroundTruth, maxlen=1000)
+    libraries = test_bus.queue("mapper/objects", ObjectLibrary, maxlen=1000)
+    status = test_bus.latest("status/mapper", ServiceStatus)
+    view = test_bus.liveliness()
+    procs.start(
+        "-m", "services.mapper", "--connect", router, "--log-level", "WARNING",
+        "--set", f"snapshot_path={str(tmp_path / 'library.msgpack')!r}",
+        "--set", f"depth_range={OBSERVATION_RANGE}",
+    )
+    procs.start(
+        "-m", "services.perception", "--connect", router, "--log-level", "WARNING",
+        "--set", f"depth_cutoff={OBSERVATION_RANGE}",
+    )
+    procs.start(
+        "-m", "services.simulator", "--connect", router, "--log-level", "WARNING",
+        "--set", "scenario=scene_change", "--set", "clock=lockstep",
+        "--set", "camera.width=320", "--set", "camera.height=240", "--set", "start_paused=true",
+    )
+    with open_bus("controller", BusConfig(connect=[router])) as controller:
+        commands = controller.publisher("controller/cmd_vel", VelocityCommand)
+        control = controller.publisher("sim/control", SimControl)
+        wait_for(
+            lambda: all(view.is_alive(s) for s in ("mapper", "perception", "simulator")),
+            30.0,
+            "the three services' liveliness tokens",
+        )
+        controller.start()  # the simulator now waits for our commands
+
+        def resumed() -> Frame | None:
+            control.put(SimControl(action="resume"))
+            return frames.take()
+
+        first = wait_for(resumed, 20.0, "the first frame", interval=0.3)
+        pending = [first]
+        runs: list[tuple[GroundTruth, ObjectLibrary]] = []
+        truth_by_seq: dict[int, GroundTruth] = {}
+        replaced_at: int | None = None
+        for n in range(MAX_FRAMES):
+            if not pending:
+                pending = [wait_for(frames.take, 10.0, f"frame {n}")]
+            frame = pending.pop(0)
+            assert frame.frame_seq == n
+
+            def truth_of_frame(n: int = n) -> GroundTruth | None:
+                truth_by_seq.update((g.frame_seq, g) for g in truths.drain())
+                return truth_by_seq.get(n)
+
+            truth = wait_for(truth_of_frame, 10.0, f"the truth of frame {n}")
+            library = wait_for(
+                partial(_library_of, libraries, n), 10.0, f"the library of frame {n}"
+            )
+            runs.append((truth, library))
+            vx = 0.4 if truth.robot.x < STOP_X else 0.0
+            commands.put(
+                VelocityCommand(
+                    vx=vx, vy=0.0, omega=0.0, status="ok", solve_ms=0.0, h=None,
+                    pose_seq=n, grid_seq=-1, frame_seq=n,
+                )
+            )
+            if replaced_at is None and _respawned(runs):
+                replaced_at = n
+            if replaced_at is not None and n >= replaced_at + 5:
+                break
+        counters = wait_for(
+            partial(_counters_after, status, len(runs)), 10.0, "a status with every frame"
+        )
+
+    drawer_y = np.array([_truth_drawer(t).position[1] for t, _ in runs])
+    moving = np.flatnonzero(np.abs(drawer_y - drawer_y[0]) > 1e-6)
+    assert moving.size > 0, "the scripted push never happened"
+    push_start = int(moving[0])
+    push_end = int(np.flatnonzero(np.abs(drawer_y - drawer_y[-1]) < 1e-6)[0])
+    assert drawer_y[0] == pytest.approx(1.25) and drawer_y[-1] == pytest.approx(0.75)
+
+    # the drawer before the push: one consistent drawer_wheeled object at its pose
+    _, lib0 = runs[push_start - 1]
+    drawers0 = [o for o in lib0.objects if o.class_name == "drawer_wheeled"]
+    assert len(drawers0) == 1 and drawers0[0].stationarity == 0
+    old = drawers0[0]
+    assert old.consistency > 0.9
+    assert _xy_error(old, runs[push_start - 1][0]) <= 0.05
+
+    # after the push its E[v] falls; it is removed (E[v] < theta_stat = 0.4) while in view
+    old_ev = [_consistency(lib, old.id) for _, lib in runs]
+    removed_at = next(i for i in range(push_start, len(runs)) if old_ev[i] is None)
+    assert push_end < removed_at <= push_end + 12, (push_end, removed_at)
+    seen_after = [v for v in old_ev[push_end:removed_at] if v is not None]
+    assert seen_after[-1] < 0.5 and np.all(np.diff(seen_after) < 0)
+    assert counters["objects_removed"] == 1
+
+    # a new drawer object at the new pose, within one voxel (5 cm) in the floor plane
+    assert replaced_at is not None and replaced_at >= removed_at
+    truth_n, lib_n = runs[-1]
+    new = [o for o in lib_n.objects if o.class_name == "drawer_wheeled"]
+    assert len(new) == 1 and new[0].id != old.id
+    error = _xy_error(new[0], truth_n)
+    print(f"scene_change: push frames {push_start}-{push_end}, old drawer removed at frame "
+          f"{removed_at} (last E[v] {seen_after[-1]:.3f}), new drawer at frame {replaced_at}, "
+          f"{error * 100:.1f} cm from the truth")
+    assert error <= 0.05
+
+    # the walls: both side walls mapped and above 0.9 from the push to the end
+    walls = {o.id for o in lib0.objects if o.class_name == "wall"}
+    assert len(walls) == 2
+    for _, lib in runs[push_start:]:
+        evs = {o.id: o.consistency for o in lib.objects if o.class_name == "wall"}
+        assert set(evs) == walls and min(evs.values()) > 0.9, evs
+    assert counters.get("observations_rejected", 0) == 0 and counters.get("errors", 0) == 0
+
+
+def _counters_after(status: Latest[ServiceStatus], frames: int) -> dict[str, int] | None:
+    s = status.take()
+    ok = s is not None and s.counters.get("frames_integrated", 0) >= frames
+    return s.counters if s is not None and ok else None
+
+
+def _library_of(libraries: Queue[ObjectLibrary], n: int) -> ObjectLibrary | None:
+    return next((lib for lib in libraries.drain() if lib.frame_seq == n), None)
+
+
+def _truth_drawer(truth: GroundTruth) -> TruthObject:
+    return next(o for o in truth.objects if o.name == "drawer")
+
+
+def _xy_error(obj: MappedObject, truth: GroundTruth) -> float:
+    d = _truth_drawer(truth)
+    return float(np.hypot(obj.position[0] - d.position[0], obj.position[1] - d.position[1]))
+
+
+def _consistency(library: ObjectLibrary, object_id: int) -> float | None:
+    return next((o.consistency for o in library.objects if o.id == object_id), None)
+
+
+def _respawned(runs: list[tuple[GroundTruth, ObjectLibrary]]) -> bool:
+    """A drawer object appeared whose id is newer than the first drawer's."""
+    ids = [o.id for _, lib in runs for o in lib.objects if o.class_name == "drawer_wheeled"]
+    return len(set(ids)) >= 2
