@@ -256,7 +256,7 @@ class MapperNode:
         path = self.settings.snapshot_path
         try:
             written = self.library.save_atomic(path)
-        except (OSError, MapperError, ValueError) as exc:
+        except Exception as exc:  # OSError mostly; whatever it is, the map keeps running
             self.bus.status.count("snapshot_failed")
             text = f"snapshot ({why}) to {path} failed: {type(exc).__name__}: {exc}"
             self.bus.status.last_error = text[:500]

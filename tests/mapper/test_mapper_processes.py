@@ -170,6 +170,11 @@ def test_scene_change_pushed_drawer_is_replaced_walls_stay(
             30.0,
             "the three services' liveliness tokens",
         )
+        # a heartbeat of each comes a second after its subscriptions were declared, so by
+        # then the frames reach perception and the observations reach the mapper
+        for service in ("perception", "mapper"):
+            beat = test_bus.latest(f"status/{service}", ServiceStatus)
+            wait_for(beat.take, 20.0, f"a status of {service}")
         controller.start()  # the simulator now waits for our commands
 
         def resumed() -> Frame | None:
