@@ -43,7 +43,7 @@ from .consistency import GaussBeta, UpdateResult, forced_outlier, measurement_up
 from .delta import measure_delta, visible_mask
 from .errors import MapperError, SnapshotError
 from .observation import F32, F64, B, FrameObservation, Segment
-from .tsdf import ObjectTsdf, depth_edges
+from .tsdf import ObjectTsdf, depth_edges, euclidean_estimate
 
 SNAPSHOT_FORMAT = "semnav-mapper-library"
 SNAPSHOT_VERSION = 1
@@ -191,6 +191,7 @@ class ObjectLibrary:
         self.frame_count = 0
         self.stamp = 0.0
         self._edges: tuple[FrameObservation, B] | None = None
+        self._export_cache: dict[int, tuple[tuple[Any, ...], F32]] = {}
 
     # ----------------------------------------------------------------- queries
     def __len__(self) -> int:
@@ -223,12 +224,25 @@ class ObjectLibrary:
                     tsdf=TsdfExport(
                         origin=obj.tsdf.origin,
                         voxel_size=obj.tsdf.voxel_size,
-                        distance=obj.tsdf.distance.copy(),
+                        distance=self._euclidean(obj),
                         weight=obj.tsdf.weight.copy(),
                     ),
                 )
             )
         return out
+
+    def _euclidean(self, obj: MappedObject) -> F32:
+        """The exported distances of ``obj`` (see ``euclidean_estimate``), recomputed only
+        when its TSDF changed (objects out of view keep theirs)."""
+        t = obj.tsdf
+        key = (t.distance.shape, float(t.weight.sum()), float(t.distance.sum()))
+        hit = self._export_cache.get(obj.id)
+        if hit is not None and hit[0] == key:
+            return hit[1].copy()
+        d = euclidean_estimate(t.distance, t.weight, t.voxel_size)
+        self._export_cache = {i: v for i, v in self._export_cache.items() if i in self.objects}
+        self._export_cache[obj.id] = (key, d)
+        return d.copy()
 
     # ----------------------------------------------------------------- update
     def integrate(self, frame: FrameObservation, stamp: float) -> UpdateReport:

@@ -39,6 +39,7 @@ voxel behind a silhouette edge is not known to be inside.
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 from scipy import ndimage
 
 from .errors import MapperError
@@ -348,3 +349,47 @@ def _fuse_into(distance: F32, weight: F32, flat: I64, sdf: F64, max_weight: floa
     w_old = wgt[flat].astype(np.float64)
     dist[flat] = ((dist[flat] * w_old + sdf) / (w_old + 1.0)).astype(np.float32)
     wgt[flat] = np.minimum(w_old + 1.0, max_weight).astype(np.float32)
+
+
+
+def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
+    """Observed distances made no larger than the Euclidean distance to the surface.
+
+    A projective TSDF stores distances along camera rays, which overstate the distance
+    to a face seen at a grazing angle (by 1/cos of the angle), and a voxel just in front
+    of a face that was only ever seen through rays hitting something else carries the
+    truncation value. Either way the band ``|M| <= theta_zero`` that the CBF takes as the
+    object's surface shrinks towards the face (measured on the corridor drawer: the
+    unsafe contour 8 cm too close). Here every observed voxel gets
+    ``sign(d) * min(|d|, EDT to the surface voxels)``, where surface voxels are the
+    observed ones within half a voxel of zero or on either side of a sign change (they
+    get at most half a voxel). The magnitude never grows, so the band can only widen (the safe side). float32, same
+    shape; unobserved voxels are returned unchanged.
+    """
+    obs = weight > 0
+    if not obs.any():
+        return distance.copy()
+    inside = obs & (distance <= 0)
+    outside = obs & (distance > 0)
+    surface = obs & (np.abs(distance) <= 0.5 * voxel_size)
+    for axis in range(3):
+        n = distance.shape[axis]
+        if n < 2:
+            continue
+        a = [slice(None)] * 3
+        b = [slice(None)] * 3
+        a[axis], b[axis] = slice(0, n - 1), slice(1, n)
+        ta, tb = tuple(a), tuple(b)
+        change = (inside[ta] & outside[tb]) | (outside[ta] & inside[tb])
+        surface[ta] |= change
+        surface[tb] |= change
+    if not surface.any():
+        return distance.copy()
+    # a surface voxel lies on average half a voxel from the zero crossing, so distances
+    # measured from surface-voxel centres are half a voxel short: add it back
+    edt = distance_transform_edt(~surface, sampling=voxel_size) + 0.5 * voxel_size
+    magnitude = np.minimum(np.abs(distance), edt)
+    out: F32 = np.where(obs, np.where(distance > 0, magnitude, -magnitude), distance).astype(
+        np.float32
+    )
+    return out

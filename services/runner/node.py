@@ -21,6 +21,7 @@ import time
 from typing import Any
 
 import httpx
+import numpy as np
 
 from schemas.messages import (
     CbfGrid,
@@ -254,6 +255,10 @@ class Run:
         write_csvs(rec, self.out)
         title = (f"{self.scenario.name}: {s.map} map, {s.controller} controller, "
                  f"gamma {s.gamma} ({rec.end_reason})")
+        if last_grid is not None:
+            np.savez_compressed(self.out / "grid_final.npz", h=last_grid.h,
+                                object_id=last_grid.object_id, origin=np.array(last_grid.origin),
+                                resolution=last_grid.resolution, t=last_grid.t)
         top_down(rec, last_grid, self.out / "top_down.png", title)
         if grids:
             regions_over_time(rec, grids, self.out / "regions.png", title)

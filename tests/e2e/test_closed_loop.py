@@ -12,6 +12,7 @@ import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from services.runner.config import RunSettings
@@ -38,7 +39,18 @@ def test_corridor_reaches_the_goal_safely(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "run.json").read_text())["reached_goal"] is True
     objects = list(csv.DictReader((tmp_path / "objects.csv").read_text().splitlines()))
     drawer = [r for r in objects if r["class"] == "drawer_static"]
-    assert drawer and float(drawer[-1]["consistency"]) > 0.8  # rises while it is watched
+    assert drawer and float(drawer[-1]["consistency"]) > 0.95  # rises while it is watched
+    # perceived, mapped and turned into a CBF, the consistent static drawer's unsafe
+    # contour lies 0.40 m in front of its face (MATH.md: theta_zero + b / lambda_c)
+    z = np.load(tmp_path / "grid_final.npz")
+    h, origin, res = z["h"], z["origin"], float(z["resolution"])
+    ix = round((4.0 - origin[0]) / res)  # the column through the drawer's centre
+    ys = origin[1] + res * np.arange(h.shape[0])
+    sel = (ys > -0.3) & (ys < 0.75)  # the face is at y = 0.75
+    col, yy = h[sel, ix], ys[sel]
+    k = int(np.nonzero(np.diff(np.sign(col)))[0][0])
+    y0 = yy[k] + res * col[k] / (col[k] - col[k + 1])
+    assert 0.75 - y0 == pytest.approx(0.40, abs=res)
 
 
 def test_lockstep_runs_repeat(tmp_path: Path) -> None:
