@@ -39,7 +39,6 @@ voxel behind a silhouette edge is not known to be inside.
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 from scipy import ndimage
 
 from .errors import MapperError
@@ -363,8 +362,8 @@ def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
     unsafe contour 8 cm too close). Here every observed voxel gets
     ``sign(d) * min(|d|, EDT to the surface voxels)``, where surface voxels are the
     observed ones within half a voxel of zero or on either side of a sign change (they
-    get at most half a voxel). The magnitude never grows, so the band can only widen (the safe side). float32, same
-    shape; unobserved voxels are returned unchanged.
+    get at most half a voxel). The magnitude never grows, so the band can only widen
+    (the safe side). float32, same shape; unobserved voxels are returned unchanged.
     """
     obs = weight > 0
     if not obs.any():
@@ -387,7 +386,7 @@ def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
         return distance.copy()
     # a surface voxel lies on average half a voxel from the zero crossing, so distances
     # measured from surface-voxel centres are half a voxel short: add it back
-    edt = distance_transform_edt(~surface, sampling=voxel_size) + 0.5 * voxel_size
+    edt = ndimage.distance_transform_edt(~surface, sampling=voxel_size) + 0.5 * voxel_size
     magnitude = np.minimum(np.abs(distance), edt)
     out: F32 = np.where(obs, np.where(distance > 0, magnitude, -magnitude), distance).astype(
         np.float32
