@@ -257,7 +257,8 @@ class Run:
                  f"gamma {s.gamma} ({rec.end_reason})")
         if last_grid is not None:
             np.savez_compressed(self.out / "grid_final.npz", h=last_grid.h,
-                                object_id=last_grid.object_id, origin=np.array(last_grid.origin),
+                                object_id=np.asarray(last_grid.object_id),
+                                origin=np.array(last_grid.origin),
                                 resolution=last_grid.resolution, t=last_grid.t)
         top_down(rec, last_grid, self.out / "top_down.png", title)
         if grids:
