@@ -128,4 +128,4 @@ def test_sim_control_pauses_resumes_and_triggers_events() -> None:
                                     if e.kind == "object_move_started"], 10.0, "the push")
         ctl.put(SimControl(action="trigger_event", event=0))  # already started: rejected
         wait_for(lambda: h.sim_bus.status.get("control_rejected") == 1, 10.0, "rejection")
-    assert started[0].stamp < 1.0  # scripted at 6 s, triggered at once
+    assert started[0].stamp < 1.0  # scripted at 3 s, triggered at once

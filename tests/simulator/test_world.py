@@ -293,7 +293,9 @@ def test_object_pushed_into_the_robot_is_a_collision_and_the_robot_can_leave() -
 
 
 def test_scripted_event_moves_the_object_to_move_to_at_time_plus_duration() -> None:
-    scenario = load_scenario("scene_change")  # drawer (4.5, 1.25) -> (4.5, 0.75), t = 6 s, 1 s
+    scenario = load_scenario("scene_change").model_copy(deep=True)
+    # drawer (4.5, 1.25) -> (4.5, 0.75) from t = 3 s, here over 1 s to see it move
+    scenario.events[0] = scenario.events[0].model_copy(update={"duration": 1.0})
     settings = _settings(depth_noise_sigma=0.0)
     with SimWorld(scenario, settings) as world:
         cols_before = np.flatnonzero((world.render().instance == 0).any(axis=0))
@@ -304,13 +306,13 @@ def test_scripted_event_moves_the_object_to_move_to_at_time_plus_duration() -> N
             drawer = world.truth().objects[0]
             log[k] = (drawer.position[0], drawer.position[1])
         cols_after = np.flatnonzero((world.render().instance == 0).any(axis=0))
-    assert log[29] == (4.5, 1.25)  # t = 5.8 s: not yet
-    assert log[30] == pytest.approx((4.5, 1.25))  # t = 6.0 s: starts
-    assert log[33] == pytest.approx((4.5, 1.25 - 0.5 * 0.6))  # t = 6.6 s: 60 % of the way
-    assert log[35] == (4.5, 0.75)  # t = 7.0 s: arrived, exactly
+    assert log[14] == (4.5, 1.25)  # t = 2.8 s: not yet
+    assert log[15] == pytest.approx((4.5, 1.25))  # t = 3.0 s: starts
+    assert log[18] == pytest.approx((4.5, 1.25 - 0.5 * 0.6))  # t = 3.6 s: 60 % of the way
+    assert log[20] == (4.5, 0.75)  # t = 4.0 s: arrived, exactly
     assert log[40] == (4.5, 0.75)
     moves = [(r.kind, r.object_name, round(r.time, 6)) for r in records]
-    assert moves == [("object_move_started", "drawer", 6.0), ("object_moved", "drawer", 7.0)]
+    assert moves == [("object_move_started", "drawer", 3.0), ("object_moved", "drawer", 4.0)]
     assert records[1].position == (4.5, 0.75, 0.375)
     # the rendered body moved too: toward the image centre (the robot looks along +x)
     assert cols_after.mean() > cols_before.mean() + 5
