@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT))
 from schemas import encode  # noqa: E402
 from schemas.messages import Frame, Goal, Pose  # noqa: E402
 from services.bus import BusConfig, open_bus  # noqa: E402
+from services.bus.config import RouterConfig  # noqa: E402
 from services.bus.zenoh_bus import Router, zenoh_config  # noqa: E402
 from services.simulator.config import CameraSettings, SimulatorSettings  # noqa: E402
 from services.simulator.node import frame_message  # noqa: E402
@@ -93,8 +94,18 @@ def bench_frames(endpoint: str, repeats: int) -> None:
 
 def start_ping(endpoint: str) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
-        [sys.executable, "-m", "services.bus.ping", "--connect", endpoint, "--log-level",
-         "WARNING"], cwd=ROOT, start_new_session=True)
+        [
+            sys.executable,
+            "-m",
+            "services.bus.ping",
+            "--connect",
+            endpoint,
+            "--log-level",
+            "WARNING",
+        ],
+        cwd=ROOT,
+        start_new_session=True,
+    )
 
 
 def bench_round_trips(endpoint: str, repeats: int) -> None:
@@ -109,11 +120,23 @@ def bench_round_trips(endpoint: str, repeats: int) -> None:
                 raise SystemExit("ping responder did not come up")
             time.sleep(0.05)
         depth = np.random.default_rng(0).uniform(0.3, 3.0, (480, 640)).astype(np.float32)
-        cam = {"width": 640, "height": 480, "fx": 400.0, "fy": 400.0, "cx": 320.0,
-               "cy": 239.0, "T_base_camera": np.eye(4)}
-        big = Frame(rgb=np.zeros((480, 640, 3), np.uint8), depth=depth,
-                    instance=np.full((480, 640), -1, np.int32), instances=[], camera=cam,
-                    odometry=Pose(x=0.0, y=0.0, theta=0.0))
+        cam = {
+            "width": 640,
+            "height": 480,
+            "fx": 400.0,
+            "fy": 400.0,
+            "cx": 320.0,
+            "cy": 239.0,
+            "T_base_camera": np.eye(4),
+        }
+        big = Frame(
+            rgb=np.zeros((480, 640, 3), np.uint8),
+            depth=depth,
+            instance=np.full((480, 640), -1, np.int32),
+            instances=[],
+            camera=cam,
+            odometry=Pose(x=0.0, y=0.0, theta=0.0),
+        )
         results: dict[str, list[float]] = {}
         for name, model, msg in (("goal", Goal, Goal(x=1.0, y=2.0)), ("frame", Frame, big)):
             pub = bus.publisher(f"diag/ping/{name}", model)
@@ -135,11 +158,17 @@ def bench_round_trips(endpoint: str, repeats: int) -> None:
                 times.append(time.perf_counter() - t0)
             results[name] = times
         raw = raw_round_trips(endpoint, repeats, len(encode(big)))
-        row("Goal/1 (small), typed bus", results["goal"], statistics.median(results["goal"])
-            / statistics.median(raw["small"]))
+        row(
+            "Goal/1 (small), typed bus",
+            results["goal"],
+            statistics.median(results["goal"]) / statistics.median(raw["small"]),
+        )
         row("raw bytes, plain zenoh (peer)", raw["small"], 1.0)
-        row("Frame/1 640x480 (rgb+depth+mask), typed bus", results["frame"],
-            statistics.median(results["frame"]) / statistics.median(raw["big"]))
+        row(
+            "Frame/1 640x480 (rgb+depth+mask), typed bus",
+            results["frame"],
+            statistics.median(results["frame"]) / statistics.median(raw["big"]),
+        )
         row("raw bytes of the same size (peer)", raw["big"], 1.0)
         print(f"(Frame/1 640x480 payload: {len(encode(big)) / 1e6:.2f} MB; ratio = bus / raw)")
     finally:
@@ -189,9 +218,22 @@ def bench_startup(repeats: int) -> None:
             path.write_text(stack)
             t0 = time.perf_counter()
             p = subprocess.Popen(
-                [sys.executable, "-m", "services.supervisor", "--stack", str(path), "--router",
-                 f"tcp/127.0.0.1:{free_port()}", "--api-port", str(api), "--log-level",
-                 "WARNING"], cwd=ROOT, stdout=subprocess.DEVNULL)
+                [
+                    sys.executable,
+                    "-m",
+                    "services.supervisor",
+                    "--stack",
+                    str(path),
+                    "--router",
+                    f"tcp/127.0.0.1:{free_port()}",
+                    "--api-port",
+                    str(api),
+                    "--log-level",
+                    "WARNING",
+                ],
+                cwd=ROOT,
+                stdout=subprocess.DEVNULL,
+            )
             while True:
                 try:
                     health = httpx.get(f"http://127.0.0.1:{api}/health", timeout=1.0).json()
@@ -214,7 +256,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=100)
     args = ap.parse_args()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = Router([endpoint])
+    router = Router(RouterConfig(listen=[endpoint]))
     try:
         bench_frames(endpoint, args.repeats)
         bench_round_trips(endpoint, args.repeats)

@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from services.bus import Bus, BusConfig, open_bus
+from services.bus.config import RouterConfig
 from services.bus.zenoh_bus import Router
 from tests.util import free_port
 
@@ -20,7 +21,7 @@ from tests.util import free_port
 def router() -> Iterator[str]:
     """An embedded zenoh router on a free loopback port; yields its endpoint."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    r = Router([endpoint])
+    r = Router(RouterConfig(listen=[endpoint]))
     yield endpoint
     r.close()
 

@@ -53,3 +53,20 @@ class BusConfig(BaseModel):
             if not addr:
                 raise ValueError(f"endpoint {ep!r} has no address")
         return v
+
+
+class RouterConfig(BaseModel):
+    """The embedded zenoh router that every service connects to (run by the supervisor)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    listen: list[str] = Field(
+        default_factory=lambda: [DEFAULT_ENDPOINT], description="endpoints to listen on"
+    )
+    lease_ms: int = Field(1000, ge=100, le=60_000, description="transport lease, ms")
+    keep_alive: int = Field(4, ge=1, le=32, description="keep-alives sent per lease")
+
+    @field_validator("listen")
+    @classmethod
+    def _endpoints(cls, v: list[str]) -> list[str]:
+        return BusConfig._endpoints(v)

@@ -9,7 +9,7 @@ from typing import Any
 
 import zenoh
 
-from services.bus.config import BusConfig
+from services.bus.config import BusConfig, RouterConfig
 from services.bus.core import Bus, RawSink
 
 log = logging.getLogger("semnav.bus")
@@ -85,13 +85,20 @@ class ZenohBus(Bus):
         self.session.close()  # type: ignore[no-untyped-call]
 
 
+def router_config(config: RouterConfig) -> zenoh.Config:
+    """The zenoh.Config of the embedded router."""
+    return zenoh_config(
+        BusConfig(mode="router", connect=[], listen=config.listen, lease_ms=config.lease_ms,
+                  keep_alive=config.keep_alive)
+    )
+
+
 class Router:
     """The embedded zenoh router that every service connects to (no zenohd needed)."""
 
-    def __init__(self, listen: list[str], lease_ms: int = 1000, keep_alive: int = 4) -> None:
-        cfg = BusConfig(mode="router", connect=[], listen=listen, lease_ms=lease_ms,
-                        keep_alive=keep_alive)
-        self.session = zenoh.open(zenoh_config(cfg))
+    def __init__(self, config: RouterConfig) -> None:
+        self.config = config
+        self.session = zenoh.open(router_config(config))
 
     def close(self) -> None:
         self.session.close()  # type: ignore[no-untyped-call]

@@ -229,7 +229,7 @@ class Supervisor:
         """Open the router and the supervisor's own bus, then start every service."""
         from services.bus.zenoh_bus import Router
 
-        self.router = Router(self.stack.router.listen, lease_ms=self.stack.router.lease_ms)
+        self.router = Router(self.stack.router)
         self.bus = open_bus(
             "supervisor",
             BusConfig(connect=self._client_endpoints(), namespace=self.stack.namespace,

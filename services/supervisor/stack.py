@@ -29,7 +29,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from services.bus.config import DEFAULT_ENDPOINT
+from services.bus.config import RouterConfig
 
 RestartPolicy = Literal["never", "on-failure", "always"]
 _NAME = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
@@ -71,9 +71,8 @@ class ServiceSpec(_Strict):
         return self.module or f"services.{self.name}"
 
 
-class RouterSpec(_Strict):
-    listen: list[str] = Field(default_factory=lambda: [DEFAULT_ENDPOINT])
-    lease_ms: int = Field(1000, ge=100, le=60_000)
+class RouterSpec(RouterConfig):
+    """``[router]`` of a stack file: the bus's RouterConfig."""
 
 
 class ApiSpec(_Strict):
