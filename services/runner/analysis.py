@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.cbf.sampling import GridField
 from services.runner.figures import GridSnapshot
 from services.runner.record import RunRecord, TruthRow
 
@@ -18,9 +19,9 @@ class RegionReach:
     t: float
     consistency: float | None
     unsafe: float
-    """m: largest distance from the object's footprint of a cell with h < 0 attributed to it"""
+    """m: from the object's surface to the zero contour, toward the robot's path"""
     cautious: float
-    """m: the same for h below the cutoff"""
+    """m: the same to the cutoff contour"""
 
 
 def truth_at(rec: RunRecord, t: float) -> TruthRow | None:
@@ -46,24 +47,38 @@ def mapped_id(rec: RunRecord, name: str, t: float, radius: float = 0.6) -> int |
 
 
 def region_reach(rec: RunRecord, grid: GridSnapshot, name: str) -> RegionReach | None:
-    """Reach of the regions of scene object ``name`` in one grid snapshot."""
-    if grid.object_id is None:
+    """Reach of the regions of scene object ``name`` in one grid snapshot, measured on the
+    side the robot passes: along the ray from the object's centre to the nearest point of
+    the robot's path, from the object's true surface out to where h first reaches 0
+    (unsafe) and the cutoff (cautious), on the bilinear h that the controller sees."""
+    if grid.object_id is None or not rec.truth:
         return None
     oid = mapped_id(rec, name, grid.t)
     row = truth_at(rec, grid.t)
-    if oid is None or row is None:
+    if oid is None or row is None or not (grid.object_id == oid).any():
         return None
-    iy, ix = np.nonzero(grid.object_id == oid)
-    if iy.size == 0:
+    box = row.boxes[name]
+    path = np.array([[r.x, r.y] for r in rec.truth])
+    centre = np.array(box[:2])
+    nearest = path[np.argmin(np.linalg.norm(path - centre, axis=1))]
+    direction = nearest - centre
+    if np.linalg.norm(direction) < 1e-6:
         return None
-    xs = grid.origin[0] + ix * grid.resolution
-    ys = grid.origin[1] + iy * grid.resolution
-    d = points_to_box(xs, ys, row.boxes[name])
-    h = grid.h[iy, ix]
-    unsafe = float(d[h < 0].max()) if (h < 0).any() else 0.0
-    cautious = float(d[h < grid.cutoff - 1e-3].max()) if (h < grid.cutoff - 1e-3).any() else 0.0
+    direction /= np.linalg.norm(direction)
+    steps = np.arange(0.0, 4.0, grid.resolution / 4)
+    pts = centre + steps[:, None] * direction
+    d = points_to_box(pts[:, 0], pts[:, 1], box)
+    field = GridField(np.array(grid.origin), grid.resolution, grid.h)
+    h = field.value(pts)
+    outside = d >= 0
+
+    def first(mask: np.ndarray) -> float:
+        idx = np.nonzero(outside & mask)[0]
+        return float(d[idx[0]]) if idx.size else float(d[-1])
+
     ev = None if grid.consistency is None else grid.consistency.get(oid)
-    return RegionReach(t=grid.t, consistency=ev, unsafe=unsafe, cautious=cautious)
+    return RegionReach(t=grid.t, consistency=ev, unsafe=first(h >= 0.0),
+                       cautious=first(h >= grid.cutoff - 1e-3))
 
 
 def points_to_box(

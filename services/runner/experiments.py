@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import json
+import math
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -74,94 +75,136 @@ def _fmt(v: float | None, nd: int = 2) -> str:
     return "-" if v is None else f"{v:.{nd}f}"
 
 
-def experiment_1(run: RunFn, out: Path, base: RunSettings) -> list[str]:
+Section = tuple[list[str], dict[str, Any]]
+"""Markdown lines of a report section, and its numbers (for experiments.json and tests)."""
+
+
+def experiment_1(run: RunFn, out: Path, base: RunSettings) -> Section:
     dyn = relabelled("corridor", "drawer", "drawer_wheeled", out / "scenarios")
-    md = ["## 1. Consistency and CBF regions (`corridor`)", ""]
-    rows: dict[str, list[Any]] = {}
-    for label, scen in (("likely-static drawer", "corridor"), ("likely-dynamic drawer", str(dyn))):
-        o = run(f"e1_{'static' if scen == 'corridor' else 'dynamic'}",
-                base.model_copy(update={"scenario": scen}))
+    md = ["## 1. Consistency and CBF regions (`corridor`)", "",
+          "Reach of the drawer's regions from its surface toward the robot's path, on the "
+          "CBF the controller used, as the drawer's consistency E[v] evolves.", ""]
+    facts: dict[str, Any] = {}
+    for key, label, scen in (("static", "likely-static drawer", "corridor"),
+                             ("dynamic", "likely-dynamic drawer", str(dyn))):
+        o = run(f"e1_{key}", base.model_copy(update={"scenario": scen}))
         reach = [r for g in o.grids if (r := region_reach(o.record, g, "drawer")) is not None]
-        rows[label] = reach
-        md.append(f"**{label}** (`{o.settings.out.name}/`): ![regions]({o.settings.out.name}/"
-                  "regions.png)")
+        facts[key] = [{"t": r.t, "consistency": r.consistency, "unsafe": r.unsafe,
+                       "cautious": r.cautious} for r in reach]
+        md += [f"**{label}** (`e1_{key}/`): ![regions](e1_{key}/regions.png)", "",
+               "| t [s] | E[v] | unsafe reach [m] | cautious reach [m] | band [m] |",
+               "|---|---|---|---|---|"]
+        picks = reach if len(reach) <= 8 else reach[:: max(1, len(reach) // 8)]
+        md += [f"| {r.t:.1f} | {_fmt(r.consistency)} | {r.unsafe:.2f} | {r.cautious:.2f} | "
+               f"{r.cautious - r.unsafe:.2f} |" for r in picks]
         md.append("")
-        md.append("| t [s] | E[v] | unsafe reach [m] | cautious reach [m] |")
-        md.append("|---|---|---|---|")
-        picks = reach if len(reach) <= 6 else reach[:: max(1, len(reach) // 6)]
-        md += [f"| {r.t:.1f} | {_fmt(r.consistency)} | {r.unsafe:.2f} | {r.cautious:.2f} |"
-               for r in picks]
-        md.append("")
-    st, dy = rows["likely-static drawer"], rows["likely-dynamic drawer"]
+    st, dy = facts["static"], facts["dynamic"]
+
+    def band(r: dict[str, Any]) -> float:
+        return float(r["cautious"] - r["unsafe"])
+
     if st and dy:
-        md.append(f"Static drawer: unsafe reach {st[0].unsafe:.2f} m at E[v] "
-                  f"{_fmt(st[0].consistency)} -> {st[-1].unsafe:.2f} m at E[v] "
-                  f"{_fmt(st[-1].consistency)}; cautious {st[0].cautious:.2f} -> "
-                  f"{st[-1].cautious:.2f} m. Dynamic label at the end: unsafe "
-                  f"{dy[-1].unsafe:.2f} m, cautious {dy[-1].cautious:.2f} m (E[v] "
-                  f"{_fmt(dy[-1].consistency)}).")
+        md.append(f"Static: unsafe reach {st[0]['unsafe']:.2f} -> {st[-1]['unsafe']:.2f} m and "
+                  f"cautious {st[0]['cautious']:.2f} -> {st[-1]['cautious']:.2f} m as E[v] rises "
+                  f"{_fmt(st[0]['consistency'])} -> {_fmt(st[-1]['consistency'])}. Labelled "
+                  f"likely-dynamic, the unsafe reach ends at {dy[-1]['unsafe']:.2f} m while the "
+                  f"cautious band (cautious - unsafe) is {band(dy[-1]):.2f} m against "
+                  f"{band(st[-1]):.2f} m.")
         md.append("")
-    return md
+    return md, facts
 
 
-def experiment_2(run: RunFn, out: Path, base: RunSettings) -> list[str]:
+def experiment_2(run: RunFn, out: Path, base: RunSettings) -> Section:
     md = ["## 2. `gamma_bar` sweep (`corridor`)", "",
           "| gamma_bar | reached | time to goal [s] | min clearance to drawer [m] | "
           "min clearance to walls [m] | QP statuses |", "|---|---|---|---|---|---|"]
+    facts: dict[str, Any] = {}
     for g in GAMMAS:
         o = run(f"e2_gamma_{g}", base.model_copy(update={"scenario": "corridor", "gamma": g}))
         s = o.summary
         mc = s["min_clearance"]
         walls = min((v for k, v in mc.items() if k.startswith("wall")), default=None)
+        facts[str(g)] = {"reached": s["reached_goal"], "drawer": mc.get("drawer"),
+                         "walls": walls, "collisions": s["collisions"]}
         md.append(f"| {g} | {s['reached_goal']} | {_fmt(s['time_to_goal'], 1)} | "
                   f"{_fmt(mc.get('drawer'))} | {_fmt(walls)} | {s['qp_status']} |")
     md += ["", "Paths: " + ", ".join(f"[gamma {g}](e2_gamma_{g}/top_down.png)" for g in GAMMAS),
            ""]
-    return md
+    return md, facts
 
 
-def experiment_3(run: RunFn, out: Path, base: RunSettings) -> list[str]:
+def experiment_3(run: RunFn, out: Path, base: RunSettings) -> Section:
     md = ["## 3. Three controllers through `narrow_gap` (gamma_bar = 0.03)", "",
           "| controller | reached | time to goal [s] | clearance to likely-dynamic (left) [m] "
           "| clearance to likely-static (right) [m] | QP statuses |",
           "|---|---|---|---|---|---|"]
     cases = (("object-aware MPC-CBF", "semantic", "cbf"), ("naive MPC-CBF", "geometric", "cbf"),
              ("classic MPC", "geometric", "state"))
+    facts: dict[str, Any] = {}
     for label, mode, ctl in cases:
         o = run(f"e3_{mode}_{ctl}", base.model_copy(update={
             "scenario": "narrow_gap", "map": mode, "controller": ctl, "gamma": 0.03}))
         s = o.summary
         mc = s["min_clearance"]
+        facts[f"{mode}_{ctl}"] = {"reached": s["reached_goal"], "time": s["time_to_goal"],
+                                  "dynamic": mc.get("drawer_left"),
+                                  "static": mc.get("drawer_right"),
+                                  "collisions": s["collisions"]}
         md.append(f"| {label} | {s['reached_goal']} | {_fmt(s['time_to_goal'], 1)} | "
                   f"{_fmt(mc.get('drawer_left'))} | {_fmt(mc.get('drawer_right'))} | "
                   f"{s['qp_status']} |")
     md += ["", " ".join(f"![{m}-{c}](e3_{m}_{c}/top_down.png)" for _, m, c in cases), ""]
-    return md
+    return md, facts
 
 
-def experiment_4(run: RunFn, out: Path, base: RunSettings) -> list[str]:
+def experiment_4(run: RunFn, out: Path, base: RunSettings) -> Section:
     o = run("e4_scene_change", base.model_copy(update={"scenario": "scene_change"}))
     s = o.summary
     track = consistency_track(o.record, "drawer")
     ids = list(dict.fromkeys(oid for _, oid, _ in track))
-    low = [t for t, _, ev in track if ev < 0.4]
+    push = next((e["t"] for e in o.record.events if e["kind"] == "object_move_started"), None)
+    facts: dict[str, Any] = {"reached": s["reached_goal"], "collisions": s["collisions"],
+                             "ids": ids, "push": push,
+                             "deviation": max_abs_lateral(o.record, 3.0, 6.0)}
+    lines = [f"- the drawer is shoved toward the path at t = {_fmt(push, 1)} s"]
+    if len(ids) > 1:
+        old = [(t, ev) for t, oid, ev in track if oid == ids[0]]
+        new = [(t, ev) for t, oid, ev in track if oid == ids[1]]
+        err = _recreated_error(o.record, ids[1])
+        facts.update({"old_last_consistency": old[-1][1], "removed_after": old[-1][0],
+                      "recreated_at": new[0][0], "recreated_error": err,
+                      "new_final_consistency": new[-1][1]})
+        lines.append(
+            f"- its E[v] falls to {old[-1][1]:.2f} at t = {old[-1][0]:.1f} s; the next outlier "
+            f"takes it below 0.4 and it is removed; it is re-created as object {ids[1]} at "
+            f"t = {new[0][0]:.1f} s with E[v] {new[0][1]:.2f}, {err:.3f} m from its new pose, "
+            f"and rises to {new[-1][1]:.2f}")
+    else:
+        lines.append(f"- never re-created (mapped ids {ids})")
     md = ["## 4. Scene change (`scene_change`)", "",
           "![regions](e4_scene_change/regions.png) "
           "![consistency](e4_scene_change/consistency.png)", "",
           f"- reached the goal: {s['reached_goal']} (time {_fmt(s['time_to_goal'], 1)} s), "
           f"collisions {s['collisions']}",
-          f"- mapped ids of the drawer over the run: {ids} "
-          f"({'re-created after the push' if len(ids) > 1 else 'never re-created'})",
-          f"- first E[v] < 0.4 at t = {_fmt(low[0] if low else None, 1)} s",
-          f"- largest |y| of the path while passing the drawer: "
-          f"{max_abs_lateral(o.record, 3.0, 6.0):.2f} m",
+          *lines,
+          f"- largest |y| of the path while passing the drawer: {facts['deviation']:.2f} m",
           f"- min clearance to the drawer: {_fmt(s['min_clearance'].get('drawer'))} m", ""]
     reach = [r for g in o.grids if (r := region_reach(o.record, g, "drawer")) is not None]
+    facts["reach"] = [{"t": r.t, "consistency": r.consistency, "unsafe": r.unsafe}
+                      for r in reach]
     if reach:
         md += ["| t [s] | E[v] | unsafe reach [m] |", "|---|---|---|"]
-        md += [f"| {r.t:.1f} | {_fmt(r.consistency)} | {r.unsafe:.2f} |" for r in reach]
+        md += [f"| {r.t:.1f} | {_fmt(r.consistency)} | {r.unsafe:.2f} |" for r in reach[:12]]
         md.append("")
-    return md
+    return md, facts
+
+
+def _recreated_error(rec: RunRecord, oid: int) -> float:
+    """Planar distance of a re-created object's first position from the true pose."""
+    first = next(o for o in rec.objects if o.id == oid)
+    row = min(rec.truth, key=lambda r: abs(r.t - first.t))
+    cx, cy = row.boxes["drawer"][:2]
+    return math.hypot(first.x - cx, first.y - cy)
 
 
 EXPERIMENTS = (experiment_1, experiment_2, experiment_3, experiment_4)
@@ -174,11 +217,13 @@ def run_all(run: RunFn, out: Path, base: RunSettings, only: set[int] | None = No
           "Every run is the whole stack of separate processes over Zenoh, in lockstep, "
           f"seed {base.seed}. Each run's directory holds run.json, trajectory.csv, "
           "objects.csv and its figures.", ""]
+    facts: dict[str, Any] = {"seed": base.seed}
     for i, exp in enumerate(EXPERIMENTS, start=1):
         if only is None or i in only:
-            md += exp(run, out, base)
+            lines, numbers = exp(run, out, base)
+            md += lines
+            facts[str(i)] = numbers
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n")
-    (out / "experiments.json").write_text(json.dumps({"experiments": sorted(only or {1, 2, 3, 4}),
-                                                      "seed": base.seed}, indent=2))
+    (out / "experiments.json").write_text(json.dumps(facts, indent=2))
     return path

@@ -65,6 +65,15 @@ def available_services() -> set[str]:
     return {n for n in names if importlib.util.find_spec(f"services.{n}.__main__") is not None}
 
 
+def _changed(before: dict[int, float] | None, after: dict[int, float] | None) -> bool:
+    """Did an object appear, vanish or change its E[v] by more than 0.03?"""
+    if before is None or after is None:
+        return before is not after
+    if before.keys() != after.keys():
+        return True
+    return any(abs(after[i] - before[i]) > 0.03 for i in after)
+
+
 class Recorder:
     """Subscribes to what a run needs and turns messages into record rows."""
 
@@ -115,7 +124,9 @@ class Recorder:
                                 consistency=None if lib_now is None else
                                 {o.id: o.consistency for o in lib_now.objects})
             self.last_grid = snap
-            if not self.grids or snap.t >= self.grids[-1].t + SNAPSHOT_EVERY:
+            if not self.grids or snap.t >= self.grids[-1].t + SNAPSHOT_EVERY or _changed(
+                self.grids[-1].consistency, snap.consistency
+            ):
                 self.grids.append(snap)
         for e in self.events.drain():
             rec.events.append({"t": e.stamp, "kind": e.kind, "object": e.object_name,

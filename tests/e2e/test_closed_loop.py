@@ -66,8 +66,31 @@ def test_lockstep_runs_repeat(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_experiment_set(tmp_path: Path) -> None:
+def test_experiment_set_reproduces_the_papers_findings(tmp_path: Path) -> None:
+    """The four experiments of issue 8, with the paper's claims as assertions."""
     from services.cli import main
 
     assert main(["experiments", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "report.md").stat().st_size > 0
+    f = json.loads((tmp_path / "experiments.json").read_text())
+    # 1. the static drawer's regions shrink as E[v] rises; labelled likely-dynamic the
+    #    unsafe region is larger while the cautious band keeps its width
+    st, dy = f["1"]["static"], f["1"]["dynamic"]
+    assert st[0]["consistency"] < st[-1]["consistency"]
+    assert st[-1]["unsafe"] <= st[0]["unsafe"] and st[-1]["cautious"] < st[0]["cautious"]
+    assert dy[-1]["unsafe"] > st[-1]["unsafe"] + 0.15
+    band = [r["cautious"] - r["unsafe"] for r in (st[-1], dy[-1])]
+    assert abs(band[0] - band[1]) < 0.1
+    # 2. smaller gamma_bar is more conservative (never closer to the drawer)
+    clear = [f["2"][g]["drawer"] for g in ("0.03", "0.1", "0.3", "1.0")]
+    assert all(a >= b - 0.01 for a, b in zip(clear, clear[1:], strict=False))
+    assert clear[0] > clear[-1]
+    # 3. object-aware passes closer to the likely-static drawer; naive takes the middle
+    aware, naive = f["3"]["semantic_cbf"], f["3"]["geometric_cbf"]
+    assert aware["dynamic"] > aware["static"] + 0.08
+    assert abs(naive["dynamic"] - naive["static"]) < 0.05
+    assert all(c["collisions"] == 0 for c in f["3"].values())
+    # 4. the shoved drawer is removed and re-created at its new pose; the robot goes on
+    sc = f["4"]
+    assert sc["reached"] and sc["collisions"] == 0 and len(sc["ids"]) >= 2
+    assert sc["recreated_error"] < 0.1 and sc["deviation"] > 0.15
