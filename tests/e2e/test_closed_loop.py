@@ -9,6 +9,7 @@ writes the run's results. The paper's full experiment set is behind the ``slow``
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 from pathlib import Path
 
@@ -83,7 +84,7 @@ def test_experiment_set_reproduces_the_papers_findings(tmp_path: Path) -> None:
     assert abs(band[0] - band[1]) < 0.1
     # 2. smaller gamma_bar is more conservative (never closer to the drawer)
     clear = [f["2"][g]["drawer"] for g in ("0.03", "0.1", "0.3", "1.0")]
-    assert all(a >= b - 0.01 for a, b in zip(clear, clear[1:], strict=False))
+    assert all(a >= b - 0.01 for a, b in itertools.pairwise(clear))
     assert clear[0] > clear[-1]
     # 3. object-aware passes closer to the likely-static drawer; naive takes the middle
     aware, naive = f["3"]["semantic_cbf"], f["3"]["geometric_cbf"]
