@@ -6,21 +6,32 @@ status heartbeat, liveliness views). A transport subclass supplies four primitiv
 declare a raw publisher, declare a raw subscriber, declare a liveliness token and
 watch liveliness. :class:`~services.bus.zenoh_bus.ZenohBus` is the real one,
 :class:`~services.bus.fake.FakeBus` the in-memory one for unit tests.
+
+Fault injection (diagnostics): from :meth:`Bus.start` on, every bus obeys SettingsUpdate/1
+messages on ``<ns>/diag/delay/<service>`` (``DELAY_SUFFIX``) with ``values``
+``{"delay_ms": N}`` or ``{"delay_ms": N, "seconds": S}``: each later ``put`` of this bus
+first sleeps N ms (0 = off), for S s of wall time if given. The sleep is in the
+publisher's thread, so the service's loop is held up exactly like a slow service. The bus,
+not the service, handles these (services validate their own settings and would reject an
+unknown key); the supervisor's ``POST /services/{name}/delay`` sends them. Status: gauge
+``delay_ms`` (the delay in force), counters ``delayed`` (messages held back) and
+``diag_rejected`` (malformed delay requests, which change nothing).
 """
 
 from __future__ import annotations
 
 import abc
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, TypeGuard, TypeVar
 
 from schemas.codec import decode, encode
 from schemas.errors import WireError
 from schemas.keys import TOPICS, Keys
-from schemas.messages import Message, ServiceStatus
+from schemas.messages import Message, ServiceStatus, SettingsUpdate
 from services.bus.config import BusConfig
 from services.bus.mailbox import Latest, Mailbox, Queue, Wakeup
 from services.bus.status import StatusReporter
@@ -28,6 +39,92 @@ from services.bus.status import StatusReporter
 M = TypeVar("M", bound=Message)
 RawSink = Callable[[bytes], None]
 log = logging.getLogger("semnav.bus")
+DELAY_SUFFIX = "diag/delay"
+"""Key suffix of output-delay requests: ``<ns>/diag/delay/<service>``, SettingsUpdate/1."""
+MAX_DELAY_MS = 60_000
+MAX_DELAY_SECONDS = 3600.0
+
+
+class DiagError(ValueError):
+    """A diagnostic (fault injection) request that cannot be applied; names the field."""
+
+
+class OutputDelay:
+    """The output delay in force on one bus (thread-safe; ``clock`` is monotonic seconds).
+
+    ``set(ms, seconds)`` turns it on (``ms > 0``) or off (``ms == 0``); with ``seconds`` it
+    switches itself off that long after the call. ``hold()`` is what a publisher does
+    before each put: sleep the delay in force.
+    """
+
+    def __init__(
+        self,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        self._clock = clock
+        self._sleep = sleep
+        self._lock = threading.Lock()
+        self._ms = 0
+        self._until: float | None = None
+
+    def set(self, ms: int, seconds: float | None = None) -> None:
+        if not 0 <= ms <= MAX_DELAY_MS:
+            raise DiagError(f"delay_ms: {ms} is not in [0, {MAX_DELAY_MS}]")
+        if seconds is not None and not 0.0 < seconds <= MAX_DELAY_SECONDS:
+            raise DiagError(f"seconds: {seconds} is not in (0, {MAX_DELAY_SECONDS}]")
+        with self._lock:
+            self._ms = ms
+            self._until = None if seconds is None or ms == 0 else self._clock() + seconds
+
+    @property
+    def ms(self) -> int:
+        """The delay in force now, ms (0 after an expiry)."""
+        with self._lock:
+            if self._until is not None and self._clock() >= self._until:
+                self._ms, self._until = 0, None
+            return self._ms
+
+    def hold(self) -> float:
+        """Sleep for the delay in force (a publisher calls this before each put); returns
+        the seconds slept (0.0 when off)."""
+        seconds = self.ms / 1e3
+        if seconds > 0.0:
+            self._sleep(seconds)
+        return seconds
+
+    @staticmethod
+    def parse(update: SettingsUpdate, service: str) -> tuple[int, float | None]:
+        """(ms, seconds) of a delay request for ``service``; DiagError if malformed."""
+        if update.service != service:
+            raise DiagError(f"service: request is for {update.service!r}, not {service!r}")
+        unknown = set(update.values) - {"delay_ms", "seconds"}
+        if unknown:
+            raise DiagError(f"values: unknown key(s) {sorted(unknown)}")
+        if "delay_ms" not in update.values:
+            raise DiagError("values: delay_ms is missing")
+        ms = update.values["delay_ms"]
+        if not _is_number(ms) or ms != int(ms):
+            raise DiagError(f"delay_ms: {ms!r} is not a whole number of ms")
+        seconds = update.values.get("seconds")
+        if seconds is not None and not _is_number(seconds):
+            raise DiagError(f"seconds: {seconds!r} is not a finite number")
+        return int(ms), None if seconds is None else float(seconds)
+
+
+def _is_number(v: object) -> TypeGuard[int | float]:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+class _DelayInbox(Mailbox[SettingsUpdate]):
+    """Applies each delay request as it arrives (in the transport's thread)."""
+
+    def __init__(self, bus: Bus) -> None:
+        super().__init__(None)
+        self._bus = bus
+
+    def _put(self, item: SettingsUpdate) -> None:
+        self._bus._apply_delay(item)
 
 
 class Publisher(Generic[M]):
@@ -50,6 +147,8 @@ class Publisher(Generic[M]):
         with self._lock:
             seq = self._seq
             self._seq += 1
+        if self._bus.delay.hold() > 0.0:
+            self._bus.status.count("delayed")
         stamped = msg.model_copy(
             update={"seq": seq, "wall_time": time.time(), "source": self._bus.service}
         )
@@ -104,6 +203,8 @@ class Bus(abc.ABC):
         self._closed = threading.Event()
         self._heartbeat: threading.Thread | None = None
         self._status_pub: Publisher[ServiceStatus] | None = None
+        self.delay = OutputDelay()
+        """Output delay for fault injection (see the module docstring)."""
 
     # -- transport primitives -----------------------------------------------------------
     @abc.abstractmethod
@@ -182,7 +283,10 @@ class Bus(abc.ABC):
 
     # -- lifecycle ----------------------------------------------------------------------
     def start(self, state: Any = "running") -> None:
-        """Declare this service alive and start the 1 Hz status heartbeat."""
+        """Declare this service alive, start the 1 Hz status heartbeat and obey delay
+        requests on ``diag/delay/<service>``."""
+        self.subscribe(f"{DELAY_SUFFIX}/{self.service}", SettingsUpdate, _DelayInbox(self))
+        self.status.set("delay_ms", 0)
         self._declare_token(self.keys.alive(self.service))
         self._status_pub = self.publisher(f"status/{self.service}", ServiceStatus)
         self.status.state = state
@@ -191,10 +295,23 @@ class Bus(abc.ABC):
         )
         self._heartbeat.start()
 
+    def _apply_delay(self, update: SettingsUpdate) -> None:
+        try:
+            ms, seconds = OutputDelay.parse(update, self.service)
+            self.delay.set(ms, seconds)
+        except DiagError as exc:
+            self.status.count("diag_rejected")
+            log.warning("%s: delay request %s rejected: %s", self.service, update.values, exc)
+            return
+        self.status.set("delay_ms", ms)
+        log.warning("%s: output delay %d ms%s", self.service, ms,
+                    "" if seconds is None or ms == 0 else f" for {seconds:g} s")
+
     def publish_status(self) -> None:
         if self._status_pub is None:
             return
         s = self.status
+        s.set("delay_ms", self.delay.ms)
         self._status_pub.put(
             ServiceStatus(
                 service=self.service,

@@ -7,6 +7,14 @@
     POST /services/{name}/freeze?seconds=N   SIGSTOP, SIGCONT after N s if given
     POST /services/{name}/resume         SIGCONT
     POST /services/{name}/restart        graceful stop, then start
+    POST /services/{name}/delay?ms=N[&seconds=S]
+                                         the service delays every message it publishes
+                                         by N ms (0 = off), off again after S s if given
+
+The delay is fault injection through the bus: the supervisor publishes SettingsUpdate/1
+``{"delay_ms": N[, "seconds": S]}`` on ``<ns>/diag/delay/<name>``; the service's bus (not
+the service) obeys it by sleeping N ms before each put, which holds up the service's loop
+like a slow service (gauge ``delay_ms`` in its status; see ``services.bus.core``).
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from typing import Any
 import uvicorn
 from fastapi import FastAPI, HTTPException, Query
 
+from services.bus.core import MAX_DELAY_MS, MAX_DELAY_SECONDS
 from services.supervisor.node import Supervisor
 
 
@@ -30,6 +39,8 @@ def make_app(sup: Supervisor) -> FastAPI:
             raise HTTPException(404, str(exc.args[0])) from None
         except RuntimeError as exc:
             raise HTTPException(409, str(exc)) from None
+        except ValueError as exc:
+            raise HTTPException(422, str(exc)) from None
         return next(r for r in sup.describe() if r["name"] == name)
 
     @app.get("/health")
@@ -59,6 +70,14 @@ def make_app(sup: Supervisor) -> FastAPI:
     @app.post("/services/{name}/resume")
     def resume(name: str) -> dict[str, Any]:
         return act(name, sup.resume)
+
+    @app.post("/services/{name}/delay")
+    def delay(
+        name: str,
+        ms: int = Query(ge=0, le=MAX_DELAY_MS),
+        seconds: float | None = Query(None, gt=0, le=MAX_DELAY_SECONDS),
+    ) -> dict[str, Any]:
+        return act(name, sup.delay, ms, seconds)
 
     @app.post("/services/{name}/restart")
     def restart(name: str) -> dict[str, Any]:

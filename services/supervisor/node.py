@@ -20,8 +20,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from schemas.messages import ServiceStatus
-from services.bus import Bus, BusConfig, Latest, LivelinessView, open_bus
+from schemas.messages import ServiceStatus, SettingsUpdate
+from services.bus import Bus, BusConfig, Latest, LivelinessView, Publisher, open_bus
+from services.bus.core import DELAY_SUFFIX, MAX_DELAY_MS, MAX_DELAY_SECONDS
 from services.supervisor.stack import ServiceSpec, Stack, backoff_delay, should_restart
 
 log = logging.getLogger("semnav.supervisor")
@@ -68,6 +69,7 @@ class Supervisor:
         self.router: Any = None
         self.bus: Bus | None = None
         self.alive: LivelinessView | None = None
+        self._delay_pubs: dict[str, Publisher[SettingsUpdate]] = {}
 
     # -- commands (thread-safe; used by the API and signal handlers) ----------------------
     def request_stop(self) -> None:
@@ -108,6 +110,31 @@ class Supervisor:
             c.resume_at = None
             c.state = "running" if self._is_alive(name) else "starting"
             c.history.append(f"{time.time():.3f} resume")
+
+    def delay(self, name: str, ms: int, seconds: float | None = None) -> None:
+        """Make a service delay every message it publishes by ``ms`` (0 = off), for
+        ``seconds`` of wall time if given: a SettingsUpdate/1 on ``diag/delay/<name>``
+        that the service's bus obeys (``services.bus.core``). A restarted service starts
+        without delay."""
+        if not 0 <= ms <= MAX_DELAY_MS:
+            raise ValueError(f"ms: {ms} is not in [0, {MAX_DELAY_MS}]")
+        if seconds is not None and not 0.0 < seconds <= MAX_DELAY_SECONDS:
+            raise ValueError(f"seconds: {seconds} is not in (0, {MAX_DELAY_SECONDS}]")
+        with self._lock:
+            c = self._child(name)
+            if c.proc is None or c.proc.poll() is not None:
+                raise RuntimeError(f"{name} is not running")
+            pub = self._delay_pubs.get(name)
+            if pub is None:
+                if self.bus is None:
+                    raise RuntimeError("the supervisor's bus is not open")
+                pub = self.bus.publisher(f"{DELAY_SUFFIX}/{name}", SettingsUpdate)
+                self._delay_pubs[name] = pub
+            values: dict[str, int | float] = {"delay_ms": ms}
+            if seconds is not None:
+                values["seconds"] = seconds
+            pub.put(SettingsUpdate(service=name, values=dict(values), stamp=0.0))
+            c.history.append(f"{time.time():.3f} delay {ms} ms for {seconds}")
 
     def restart(self, name: str) -> None:
         """Stop a service gracefully and start it again now."""
@@ -238,6 +265,9 @@ class Supervisor:
         self.alive = self.bus.liveliness()
         for c in self.children.values():
             c.status = self.bus.latest(f"status/{c.spec.name}", ServiceStatus)
+            self._delay_pubs[c.spec.name] = self.bus.publisher(
+                f"{DELAY_SUFFIX}/{c.spec.name}", SettingsUpdate
+            )
         self.bus.start()
         for spec in self.stack.start_order():
             if self._stopping.is_set():
@@ -306,6 +336,7 @@ class Supervisor:
         if self.bus is not None:
             self.bus.close()
             self.bus = None
+            self._delay_pubs.clear()
         if self.router is not None:
             self.router.close()
             self.router = None
