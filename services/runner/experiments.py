@@ -83,7 +83,9 @@ def experiment_1(run: RunFn, out: Path, base: RunSettings) -> Section:
     dyn = relabelled("corridor", "drawer", "drawer_wheeled", out / "scenarios")
     md = ["## 1. Consistency and CBF regions (`corridor`)", "",
           "Reach of the drawer's regions from its surface toward the robot's path, on the "
-          "CBF the controller used, as the drawer's consistency E[v] evolves.", ""]
+          "CBF the controller used, as the drawer's consistency E[v] evolves. In the first "
+          "frames the face toward the path is seen from afar and only partly mapped, so the "
+          "unsafe reach starts short and grows as that face fills in.", ""]
     facts: dict[str, Any] = {}
     for key, label, scen in (("static", "likely-static drawer", "corridor"),
                              ("dynamic", "likely-dynamic drawer", str(dyn))):

@@ -74,12 +74,17 @@ def test_experiment_set_reproduces_the_papers_findings(tmp_path: Path) -> None:
     assert main(["experiments", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "report.md").stat().st_size > 0
     f = json.loads((tmp_path / "experiments.json").read_text())
-    # 1. the static drawer's regions shrink as E[v] rises; labelled likely-dynamic the
-    #    unsafe region is larger while the cautious band keeps its width
+    # 1. the static drawer's cautious region shrinks as E[v] rises, to MATH.md's contours
+    #    (0.40 m / 1.00 m at E[v] = 1; early on the face toward the path is not mapped yet,
+    #    so the first unsafe reach is short); labelled likely-dynamic the unsafe region is
+    #    larger (0.15 + lambda_s b / (lambda_c E[v])) while the band keeps its width
     st, dy = f["1"]["static"], f["1"]["dynamic"]
-    assert st[0]["consistency"] < st[-1]["consistency"]
-    assert st[-1]["unsafe"] <= st[0]["unsafe"] and st[-1]["cautious"] < st[0]["cautious"]
-    assert dy[-1]["unsafe"] > st[-1]["unsafe"] + 0.15
+    assert st[0]["consistency"] < st[-1]["consistency"] and st[-1]["consistency"] > 0.95
+    assert st[-1]["cautious"] < st[0]["cautious"]
+    assert st[-1]["unsafe"] == pytest.approx(0.40, abs=0.05)
+    assert st[-1]["cautious"] == pytest.approx(1.00, abs=0.07)
+    ev = dy[-1]["consistency"]
+    assert dy[-1]["unsafe"] == pytest.approx(0.15 + 2.0 * 0.75 / (3.0 * ev), abs=0.05)
     band = [r["cautious"] - r["unsafe"] for r in (st[-1], dy[-1])]
     assert abs(band[0] - band[1]) < 0.1
     # 2. smaller gamma_bar is more conservative (never closer to the drawer)
