@@ -1,7 +1,8 @@
 """The start convention every service shares.
 
 ``python -m services.<name> [--connect EP]... [--listen EP]... [--namespace NS]
-[--config FILE] [--set key=value]...`` builds the service's typed settings (defaults,
+[--user NAME --password-file FILE] [--tls-root-ca FILE] [--config FILE]
+[--set key=value]...`` builds the service's typed settings (defaults,
 then the TOML file, then ``--set`` overrides with dotted keys), opens the bus, runs the
 service's loop until SIGINT/SIGTERM, and closes the bus. Signal handlers only set the
 stop event; the loop notices it.
@@ -23,6 +24,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from services.bus import Bus, BusConfig, open_bus
+from services.bus.config import BusConfigError, read_password
 
 S = TypeVar("S", bound=BaseModel)
 RunFn = Callable[[Bus, S, threading.Event], None]
@@ -90,6 +92,12 @@ def argument_parser(name: str, description: str) -> argparse.ArgumentParser:
     ap.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                     help="zenoh endpoint to listen on (default none)")
     ap.add_argument("--namespace", default=None, help="key prefix (default semnav)")
+    ap.add_argument("--user", default=None, help="zenoh user/password authentication: user")
+    ap.add_argument("--password-file", default=None, metavar="FILE",
+                    help="file whose first line is the user's password (never on the "
+                    "command line, where ps shows it)")
+    ap.add_argument("--tls-root-ca", default=None, metavar="FILE",
+                    help="CA certificate (PEM) that verifies the router on tls/ endpoints")
     ap.add_argument("--config", default=None, metavar="FILE", help="TOML settings file")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     dest="overrides", help="override one setting (dotted keys for nested)")
@@ -105,6 +113,13 @@ def bus_config(args: argparse.Namespace) -> BusConfig:
         kw["listen"] = args.listen
     if args.namespace is not None:
         kw["namespace"] = args.namespace
+    if (args.user is None) != (args.password_file is None):
+        raise SettingsError("--user and --password-file: give both or neither")
+    if args.user is not None:
+        kw["user"] = args.user
+        kw["password"] = read_password(Path(args.password_file))
+    if args.tls_root_ca is not None:
+        kw["tls_root_ca"] = Path(args.tls_root_ca)
     return BusConfig(**kw)
 
 
@@ -141,7 +156,7 @@ def service_main(
     try:
         settings = build_settings(settings_model, args.config, args.overrides)
         config = bus_config(args)
-    except (SettingsError, ValidationError) as exc:
+    except (SettingsError, BusConfigError, ValidationError) as exc:
         print(f"{name}: bad settings: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()

@@ -1,16 +1,60 @@
-"""Typed settings of a bus session (no zenoh import: built at the edge, passed in)."""
+"""Typed settings of a bus session and of the router (no zenoh import: built at the edge).
+
+Security settings map onto Zenoh 1.x's own configuration (see ``docs/security.md``):
+
+* user/password authentication (``transport/auth/usrpwd``): the router checks every
+  session against a dictionary file of ``user:password`` lines; a session presents
+  ``user`` and ``password``;
+* TLS (``transport/link/tls``): the router listens on ``tls/<host>:<port>`` with a
+  certificate and private key; sessions verify it against a root CA certificate;
+* access control (``access_control``): rules, subjects and policies, passed to the
+  router as given.
+"""
 
 from __future__ import annotations
 
-from typing import Literal
+from pathlib import Path
+from typing import Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from schemas.arrays import DEFAULT_MAX_ARRAY_BYTES
 from schemas.keys import DEFAULT_NAMESPACE
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the supervisor's embedded Zenoh router listens and services connect."""
+
+PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "unixsock-stream", "ws"})
+
+
+class BusConfigError(ValueError):
+    """Bus or router settings that cannot be used; the message names the field."""
+
+
+def read_password(path: Path) -> str:
+    """The password in ``path``: its first line without the line break.
+
+    Passwords travel in files (mode 0600), never on a command line where ``ps`` shows
+    them.
+    """
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise BusConfigError(f"password_file {path}: {exc.strerror}") from None
+    lines = text.splitlines()
+    if not lines or not lines[0]:
+        raise BusConfigError(f"password_file {path}: empty")
+    return lines[0]
+
+
+def check_endpoints(v: list[str]) -> list[str]:
+    for ep in v:
+        proto, sep, addr = ep.partition("/")
+        if not sep or proto not in PROTOCOLS:
+            raise ValueError(f"endpoint {ep!r} is not '<proto>/<address>'")
+        if not addr:
+            raise ValueError(f"endpoint {ep!r} has no address")
+    return v
 
 
 class BusConfig(BaseModel):
@@ -40,23 +84,38 @@ class BusConfig(BaseModel):
     max_array_bytes: int = Field(
         DEFAULT_MAX_ARRAY_BYTES, gt=0, description="largest array accepted from the wire, bytes"
     )
-    user: str | None = Field(None, description="zenoh usrpwd authentication user")
-    password: str | None = Field(None, description="zenoh usrpwd authentication password")
+    user: str | None = Field(
+        None, min_length=1, description="zenoh usrpwd authentication user (needs password)"
+    )
+    password: str | None = Field(
+        None, min_length=1, repr=False,
+        description="zenoh usrpwd authentication password (needs user); never printed",
+    )
+    tls_root_ca: Path | None = Field(
+        None, description="CA certificate (PEM) that verifies the router's TLS certificate "
+        "on tls/ endpoints"
+    )
 
     @field_validator("connect", "listen")
     @classmethod
     def _endpoints(cls, v: list[str]) -> list[str]:
-        for ep in v:
-            proto, sep, addr = ep.partition("/")
-            if not sep or proto not in {"tcp", "udp", "tls", "quic", "unixsock-stream", "ws"}:
-                raise ValueError(f"endpoint {ep!r} is not '<proto>/<address>'")
-            if not addr:
-                raise ValueError(f"endpoint {ep!r} has no address")
-        return v
+        return check_endpoints(v)
+
+    @model_validator(mode="after")
+    def _credentials(self) -> Self:
+        if (self.user is None) != (self.password is None):
+            raise ValueError("user and password: give both or neither")
+        return self
 
 
 class RouterConfig(BaseModel):
-    """The embedded zenoh router that every service connects to (run by the supervisor)."""
+    """The embedded zenoh router that every service connects to (run by the supervisor).
+
+    Besides the router's own settings it names the credentials its clients use
+    (``user``, ``password_file``, ``tls_root_ca``): the supervisor joins with them and
+    passes them to every service it starts (``--user``, ``--password-file``,
+    ``--tls-root-ca``). Relative paths are resolved against the stack file's folder.
+    """
 
     model_config = ConfigDict(extra="forbid")
 
@@ -65,8 +124,85 @@ class RouterConfig(BaseModel):
     )
     lease_ms: int = Field(1000, ge=100, le=60_000, description="transport lease, ms")
     keep_alive: int = Field(4, ge=1, le=32, description="keep-alives sent per lease")
+    users_file: Path | None = Field(
+        None, description="zenoh usrpwd dictionary file of 'user:password' lines; when set, "
+        "a session without valid credentials cannot open"
+    )
+    user: str | None = Field(
+        None, min_length=1, description="user the supervisor and its services authenticate as"
+    )
+    password_file: Path | None = Field(
+        None, description="file whose first line is that user's password"
+    )
+    tls_certificate: Path | None = Field(
+        None, description="router's TLS certificate (PEM) for its tls/ endpoints"
+    )
+    tls_private_key: Path | None = Field(
+        None, description="router's TLS private key (PEM) for its tls/ endpoints"
+    )
+    tls_root_ca: Path | None = Field(
+        None, description="CA certificate (PEM) the supervisor's services verify the router with"
+    )
+    access_control: dict[str, Any] | None = Field(
+        None, description="zenoh access_control table (enabled, default_permission, rules, "
+        "subjects, policies), given to the router as is"
+    )
 
     @field_validator("listen")
     @classmethod
     def _endpoints(cls, v: list[str]) -> list[str]:
-        return BusConfig._endpoints(v)
+        return check_endpoints(v)
+
+    @model_validator(mode="after")
+    def _pairs(self) -> Self:
+        if (self.user is None) != (self.password_file is None):
+            raise ValueError("user and password_file: give both or neither")
+        if (self.tls_certificate is None) != (self.tls_private_key is None):
+            raise ValueError("tls_certificate and tls_private_key: give both or neither")
+        uses_tls = any(ep.startswith("tls/") for ep in self.listen)
+        if uses_tls and self.tls_certificate is None:
+            raise ValueError("listen: tls/ endpoints need tls_certificate and tls_private_key")
+        return self
+
+    def with_base(self, base: Path) -> Self:
+        """A copy with every relative file path made absolute against ``base``."""
+        update: dict[str, Path] = {}
+        for name in ("users_file", "password_file", "tls_certificate", "tls_private_key",
+                     "tls_root_ca"):
+            p = getattr(self, name)
+            if p is not None and not p.is_absolute():
+                update[name] = (base / p).resolve()
+        return self.model_copy(update=update)
+
+    def client_endpoints(self) -> list[str]:
+        """Where a client on this machine connects: the listen endpoints, with a wildcard
+        address (``0.0.0.0``, ``[::]``) replaced by loopback."""
+        out = []
+        for ep in self.listen:
+            proto, _, addr = ep.partition("/")
+            host, _, port = addr.rpartition(":")
+            if host in ("0.0.0.0", "[::]"):
+                host = "127.0.0.1"
+            out.append(f"{proto}/{host}:{port}")
+        return out
+
+    def client_args(self) -> list[str]:
+        """Command-line options that give a service this router's client credentials."""
+        args: list[str] = []
+        if self.user is not None and self.password_file is not None:
+            args += ["--user", self.user, "--password-file", str(self.password_file)]
+        if self.tls_root_ca is not None:
+            args += ["--tls-root-ca", str(self.tls_root_ca)]
+        return args
+
+    def client_config(self, namespace: str, connect: list[str] | None = None) -> BusConfig:
+        """The BusConfig of a client of this router (reads the password file)."""
+        return BusConfig(
+            connect=self.client_endpoints() if connect is None else connect,
+            namespace=namespace,
+            lease_ms=self.lease_ms,
+            keep_alive=self.keep_alive,
+            user=self.user,
+            password=None if self.password_file is None else read_password(self.password_file),
+            tls_root_ca=self.tls_root_ca,
+        )

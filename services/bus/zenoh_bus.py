@@ -29,9 +29,11 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
         conf.insert_json5("connect/timeout_ms", "-1")
         conf.insert_json5("connect/exit_on_failure", "false")
     if config.user is not None and config.password is not None:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(config.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(config.password))
+    if config.tls_root_ca is not None:
         conf.insert_json5(
-            "transport/auth/usrpwd",
-            json.dumps({"user": config.user, "password": config.password}),
+            "transport/link/tls/root_ca_certificate", json.dumps(str(config.tls_root_ca))
         )
     return conf
 
@@ -86,15 +88,34 @@ class ZenohBus(Bus):
 
 
 def router_config(config: RouterConfig) -> zenoh.Config:
-    """The zenoh.Config of the embedded router."""
-    return zenoh_config(
+    """The zenoh.Config of the embedded router: listen endpoints, lease, and the security
+    settings (usrpwd dictionary, TLS certificate and key, access control)."""
+    conf = zenoh_config(
         BusConfig(mode="router", connect=[], listen=config.listen, lease_ms=config.lease_ms,
                   keep_alive=config.keep_alive)
     )
+    if config.users_file is not None:
+        conf.insert_json5(
+            "transport/auth/usrpwd/dictionary_file", json.dumps(str(config.users_file))
+        )
+    if config.tls_certificate is not None and config.tls_private_key is not None:
+        conf.insert_json5(
+            "transport/link/tls/listen_certificate", json.dumps(str(config.tls_certificate))
+        )
+        conf.insert_json5(
+            "transport/link/tls/listen_private_key", json.dumps(str(config.tls_private_key))
+        )
+    if config.access_control is not None:
+        conf.insert_json5("access_control", json.dumps(config.access_control))
+    return conf
 
 
 class Router:
-    """The embedded zenoh router that every service connects to (no zenohd needed)."""
+    """The embedded zenoh router that every service connects to (no zenohd needed).
+
+    Opening fails (``zenoh.ZError``) when an endpoint cannot be bound or a security file
+    (users, certificate, key) cannot be read.
+    """
 
     def __init__(self, config: RouterConfig) -> None:
         self.config = config

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from schemas.messages import ServiceStatus, SettingsUpdate
-from services.bus import Bus, BusConfig, Latest, LivelinessView, Publisher, open_bus
+from services.bus import Bus, Latest, LivelinessView, Publisher, open_bus
 from services.bus.core import DELAY_SUFFIX, MAX_DELAY_MS, MAX_DELAY_SECONDS
 from services.supervisor.stack import ServiceSpec, Stack, backoff_delay, should_restart
 
@@ -178,6 +178,7 @@ class Supervisor:
         cmd = [self.python, "-m", spec.python_module, "--namespace", self.stack.namespace]
         for ep in self._client_endpoints():
             cmd += ["--connect", ep]
+        cmd += self.stack.router.client_args()  # credentials: names of files, no secrets
         if spec.config:
             cmd += ["--config", str(self.stack.base_dir / spec.config)]
         for k, v in spec.set.items():
@@ -259,8 +260,7 @@ class Supervisor:
         self.router = Router(self.stack.router)
         self.bus = open_bus(
             "supervisor",
-            BusConfig(connect=self._client_endpoints(), namespace=self.stack.namespace,
-                      lease_ms=self.stack.router.lease_ms),
+            self.stack.router.client_config(self.stack.namespace, self._client_endpoints()),
         )
         self.alive = self.bus.liveliness()
         for c in self.children.values():

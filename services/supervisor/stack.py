@@ -5,6 +5,9 @@ A stack file is TOML::
     name = "default"
     [router]
     listen = ["tcp/127.0.0.1:7447"]     # the embedded zenoh router
+    # users_file = "users.txt"          # optional: docs/security.md (auth, TLS, ACL)
+    # user = "semnav"
+    # password_file = "semnav.password"
     [api]
     host = "127.0.0.1"
     port = 7450
@@ -176,6 +179,7 @@ def parse_stack(text: str, source: str = "<string>", base_dir: Path | None = Non
     except ValidationError as exc:
         raise StackError(f"{source}: {_format_errors(exc)}") from None
     stack.base_dir = base_dir or Path(".")
+    stack.router = stack.router.with_base(stack.base_dir)
     return stack
 
 
