@@ -22,7 +22,7 @@ from typing import Any
 
 from services.runner.analysis import consistency_track, max_abs_lateral, region_reach
 from services.runner.config import RunSettings
-from services.runner.figures import GridSnapshot
+from services.runner.figures import GridSnapshot, regions_over_time
 from services.runner.record import RunRecord
 from services.runner.stack import toml_value
 from services.simulator.scenario import scenario_path
@@ -191,9 +191,22 @@ def experiment_4(run: RunFn, out: Path, base: RunSettings) -> Section:
           *lines,
           f"- largest |y| of the path while passing the drawer: {facts['deviation']:.2f} m",
           f"- min clearance to the drawer: {_fmt(s['min_clearance'].get('drawer'))} m", ""]
-    reach = [r for g in o.grids if (r := region_reach(o.record, g, "drawer")) is not None]
+    pairs = [(g, r) for g in o.grids if (r := region_reach(o.record, g, "drawer")) is not None]
+    reach = [r for _, r in pairs]
     facts["reach"] = [{"t": r.t, "consistency": r.consistency, "unsafe": r.unsafe}
                       for r in reach]
+    if push is not None and pairs:
+        before = [p for p in pairs if p[1].t < push]
+        after = [p for p in pairs if push <= p[1].t <= push + 1.0]
+        story = [(before[-1] if before else pairs[0], "before the push")]
+        if after:
+            story.append((max(after, key=lambda p: p[1].unsafe), "inconsistent"))
+        later = [p for p in pairs if p[1].t >= push + 2.0]
+        if later:
+            story += [(later[0], "re-created"), (pairs[-1], "end")]
+        regions_over_time(o.record, [g for (g, _), _ in story], o.settings.out / "regions.png",
+                          f"scene_change: the shoved drawer's regions (gamma {base.gamma})",
+                          [c for _, c in story])
     if reach:
         md += ["| t [s] | E[v] | unsafe reach [m] |", "|---|---|---|"]
         md += [f"| {r.t:.1f} | {_fmt(r.consistency)} | {r.unsafe:.2f} |" for r in reach[:12]]

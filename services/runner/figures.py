@@ -111,20 +111,27 @@ def top_down(rec: RunRecord, grid: GridSnapshot | None, path: Path, title: str) 
     plt.close(fig)
 
 
-def regions_over_time(rec: RunRecord, grids: list[GridSnapshot], path: Path, title: str) -> None:
-    """Up to four CBF snapshots side by side, each with the path so far."""
-    picks = grids if len(grids) <= 4 else [grids[i] for i in
-                                           np.linspace(0, len(grids) - 1, 4).astype(int)]
+def regions_over_time(rec: RunRecord, grids: list[GridSnapshot], path: Path, title: str,
+                      captions: list[str] | None = None) -> None:
+    """Up to four CBF snapshots (evenly spread unless chosen), each with the path so far."""
+    mapped = [g for g in grids if g.consistency] or grids
+    picks = mapped if len(mapped) <= 4 else [mapped[i] for i in
+                                             np.linspace(0, len(mapped) - 1, 4).astype(int)]
     n = max(1, len(picks))
     xy = np.array([[r.x, r.y] for r in rec.truth] + [list(rec.goal)])
     wide = np.ptp(xy[:, 0]) > 2.0 * max(np.ptp(xy[:, 1]), 2.0)
-    shape, size = ((n, 1), (9.0, 2.6 * n)) if wide else ((1, n), (4.2 * n, 4.2))
-    fig, axes = plt.subplots(*shape, figsize=size, dpi=100, squeeze=False)
-    for ax, g in zip(axes.ravel(), picks, strict=False):
+    cols = 2 if wide and n > 2 else n
+    rows = (n + cols - 1) // cols
+    size = (6.0 * cols, 3.0 * rows) if wide else (4.2 * cols, 4.2 * rows)
+    fig, axes = plt.subplots(rows, cols, figsize=size, dpi=100, squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    for k, (ax, g) in enumerate(zip(axes.ravel(), picks, strict=False)):
         draw_grid(ax, g)
         draw_scene(ax, rec, upto=g.t)
         _limits(ax, rec)
-        ax.set_title(f"t = {g.t:.1f} s", fontsize=9)
+        caption = f" ({captions[k]})" if captions and k < len(captions) else ""
+        ax.set_title(f"t = {g.t:.1f} s{caption}", fontsize=9)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
