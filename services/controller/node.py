@@ -14,7 +14,11 @@ Timing (ARCHITECTURE.md "Time"):
 * ``clock = "lockstep"`` (default): the command for the pose of frame n waits, up to
   ``grid_wait`` s of wall time, for a grid with ``frame_seq >= n`` (the grid derived from the
   same frame, which arrives once the mapper and the CBF service have processed frame n); after
-  the wait it uses the newest grid it has (counted in ``grid_wait_timeouts``).
+  the wait (counted in ``grid_wait_timeouts``) the pose is answered with a zero
+  ``stale_input`` command: in lockstep the frame's grid is the fresh map, and one that did not
+  come means the map pipeline (perception, mapper, CBF) is down or stalled, so the robot does
+  not drive on an older map (a killed or frozen mapper would otherwise move it for up to
+  ``grid_timeout`` s of wall time, several steps).
   ``clock = "realtime"``: the newest grid is used at once.
 * While a pose waits, the loop keeps taking poses, grids, goals and settings: a newer pose
   supersedes the waiting one (counted in ``poses_superseded``; the older pose gets no command).
@@ -29,7 +33,8 @@ Fail-safe (ARCHITECTURE.md "Reliability rules"), every stop is a zero command:
   pose treats that pose as fresh.
 * ``stale_input`` (grid): the grid's age exceeds ``grid_timeout``, the age being the larger of
   the pose's stamp minus the grid's stamp (simulation seconds: deterministic in lockstep) and
-  the wall time since the grid arrived.
+  the wall time since the grid arrived; in lockstep also a grid older than the pose's frame
+  after ``grid_wait`` (above).
 * ``no_map`` until a grid exists, ``no_goal`` until a goal exists, ``goal_reached`` within the
   goal's tolerance (`services.controller.failsafe.decide` orders these checks).
 * Any exception in the loop is counted (``errors``, ``last_error``) and answered with a zero
@@ -294,6 +299,9 @@ class ControllerNode:
             grid_stamp = now - age
         # The pose being answered is fresh (pose staleness is the timer's business).
         reason = decide(now, now, grid_stamp, self.goal, x, s)
+        if (reason is None and s.clock == "lockstep" and grid is not None
+                and grid.msg.frame_seq < pose.frame_seq):
+            reason = "stale_input"  # this frame's grid did not come within grid_wait
         self._fresh_since = now
         if reason is not None:
             self.mpc.reset()

@@ -172,13 +172,20 @@ def test_a_newer_pose_supersedes_the_waiting_one(lockstep: Harness) -> None:
     assert len(h.cmds) == 0  # pose 5 got no command
 
 
-def test_lockstep_uses_the_newest_grid_after_grid_wait() -> None:
+def test_lockstep_stops_when_the_frames_grid_does_not_come_within_grid_wait() -> None:
+    """A killed or frozen mapper/CBF: the robot does not drive on the older grid."""
     with Harness(["grid_wait=0.2"]) as h:
         old = h.grid(4)
         h.goal()
         h.pose(5)
         cmd = h.command(5)
-        assert cmd.grid_seq == old.seq and cmd.status == "ok"
+        assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("stale_input", 0.0, 0.0, 0.0)
+        assert cmd.grid_seq == old.seq
+        assert h.counter("grid_wait_timeouts") == 1
+        fresh = h.grid(6)  # the pipeline is back: the next frame's grid comes, it drives
+        h.pose(6)
+        cmd = h.command(6)
+        assert cmd.status == "ok" and cmd.grid_seq == fresh.seq and cmd.vx > 0.1
         assert h.counter("grid_wait_timeouts") == 1
 
 
