@@ -127,12 +127,16 @@ def main() -> None:
         lib.integrate(frame, 0.1 * i)
     n_objects = len(lib)
     times: list[float] = []
+    exports: list[float] = []
     segs: list[int] = []
     for rep in range(args.repeats):
         for i, frame in enumerate(seq):
             t0 = time.perf_counter()
             lib.integrate(frame, 0.1 * (i + (rep + 1) * len(seq)))
-            times.append((time.perf_counter() - t0) * 1e3)
+            t1 = time.perf_counter()
+            lib.export_objects()  # what the node publishes every frame (Euclidean export)
+            times.append((t1 - t0) * 1e3)
+            exports.append((time.perf_counter() - t1) * 1e3)
             segs.append(len(frame.segments))
     voxels = sum(int(np.prod(o.tsdf.shape)) for o in lib.objects.values())
 
@@ -144,6 +148,16 @@ def main() -> None:
         f"| {n_objects} (now {len(lib)}) | {statistics.mean(segs):.1f} | "
         f"{statistics.median(times):.1f} | {percentile(times, 90):.1f} | {max(times):.1f} "
         f"| < 30 ms |"
+    )
+    total = [a + b for a, b in zip(times, exports, strict=True)]
+    print(
+        f"| export_objects (Euclidean distances, cached per object) | | "
+        f"{statistics.median(exports):.1f} | {percentile(exports, 90):.1f} | "
+        f"{max(exports):.1f} | |"
+    )
+    print(
+        f"| integrate + export (one frame of the node) | | {statistics.median(total):.1f} | "
+        f"{percentile(total, 90):.1f} | {max(total):.1f} | < 30 ms |"
     )
     print()
     print("## library memory")
