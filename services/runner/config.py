@@ -5,7 +5,46 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class FaultSpec(BaseModel):
+    """One fault injected into a run through the supervisor's HTTP API.
+
+    ``kill``: SIGKILL (the supervisor's restart policy brings the service back);
+    ``freeze``: SIGSTOP for ``seconds`` s of wall time, then SIGCONT; ``delay``: the
+    service delays every message it publishes by ``ms`` ms for ``seconds`` s of wall time.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    at: float = Field(ge=0.0, le=3600.0, description="inject once the recorded sim time "
+                      "reaches this, s")
+    service: Literal["simulator", "perception", "mapper", "cbf", "controller", "dashboard"]
+    action: Literal["kill", "freeze", "delay"]
+    seconds: float | None = Field(None, gt=0.0, le=600.0,
+                                  description="freeze/delay: length, s of wall time")
+    ms: int | None = Field(None, ge=1, le=60_000, description="delay: per message, ms")
+
+    @model_validator(mode="after")
+    def _fields_of_action(self) -> FaultSpec:
+        if self.action == "kill" and (self.seconds is not None or self.ms is not None):
+            raise ValueError("kill takes neither seconds nor ms")
+        if self.action == "freeze" and (self.seconds is None or self.ms is not None):
+            raise ValueError("freeze needs seconds and takes no ms")
+        if self.action == "delay" and (self.seconds is None or self.ms is None):
+            raise ValueError("delay needs ms and seconds")
+        return self
+
+    @property
+    def label(self) -> str:
+        """Short description, e.g. ``delay cbf 500 ms for 3 s at 4 s``."""
+        what = ""
+        if self.action == "freeze":
+            what = f" for {self.seconds:g} s"
+        elif self.action == "delay":
+            what = f" {self.ms} ms for {self.seconds:g} s"
+        return f"{self.action} {self.service}{what} at {self.at:g} s"
 
 
 class RunSettings(BaseModel):
@@ -29,4 +68,7 @@ class RunSettings(BaseModel):
     ready_timeout: float = Field(120.0, gt=0.0, description="stack start-up limit, s")
     set: dict[str, dict[str, str | int | float | bool]] = Field(
         default_factory=dict, description="extra per-service settings: {service: {key: value}}"
+    )
+    faults: list[FaultSpec] = Field(
+        default_factory=list, description="faults to inject, by sim time (see FaultSpec)"
     )

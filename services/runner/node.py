@@ -4,7 +4,14 @@ The stack runs under the supervisor in its own process (on free loopback ports, 
 run never collides with a stack started by ``make run``); this process records what it
 needs from the bus and writes ``run.json``, ``trajectory.csv``, ``objects.csv`` and the
 figures into the output directory. The goal is re-sent every ``GOAL_RESEND`` s so that a
-restarted controller gets it back.
+restarted controller gets it back, and the clock's ``resume`` whenever no truth came for
+``RESUME_AFTER`` s, so that a restarted simulator (which starts paused) goes on.
+
+Faults (``RunSettings.faults``): each is injected through the supervisor's HTTP API once
+the recorded simulation time reaches its ``at``; the wall and simulation time of the
+injection and of the recovery go into run.json's ``faults`` (see
+:mod:`services.runner.faults`), and the supervisor's view of every service at the end
+(restarts, alive, counters) into its ``services``.
 """
 
 from __future__ import annotations
@@ -35,9 +42,11 @@ from schemas.messages import (
 from schemas.messages import Goal as GoalMsg
 from services.bus import Bus, BusConfig, open_bus
 from services.runner.config import RunSettings
+from services.runner.faults import FaultEvent, FaultSchedule, fault_report
 from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
 from services.runner.record import (
     CommandRow,
+    LibraryRow,
     ObjectRow,
     PoseRow,
     RunRecord,
@@ -50,6 +59,8 @@ from services.simulator.scenario import Scenario, load_scenario
 
 log = logging.getLogger("semnav.run")
 GOAL_RESEND = 2.0  # s of wall time
+RESUME_AFTER = 1.0  # s of wall time without truth before the clock's resume is re-sent
+API_TIMEOUT = 10.0  # s, one HTTP request to the supervisor
 SNAPSHOT_EVERY = 1.0  # s of simulation time between kept CBF grids
 
 
@@ -84,11 +95,17 @@ class Recorder:
         self.cmds = bus.queue("controller/cmd_vel", VelocityCommand, maxlen=100_000)
         self.poses = bus.queue("perception/pose", PoseEstimate, maxlen=100_000)
         self.events = bus.queue("sim/events", SimEvent, maxlen=10_000)
-        self.library = bus.latest("mapper/objects", ObjectLibrary)
+        self.libraries = bus.queue("mapper/objects", ObjectLibrary, maxlen=10_000)
+        self.library: ObjectLibrary | None = None
         self.grid = bus.latest("cbf/grid", CbfGrid)
         self.grids: list[GridSnapshot] = []
         self.last_grid: GridSnapshot | None = None
         self.last_status = "-"
+
+    def dropped(self) -> int:
+        """Messages the recorder's queues dropped (a record that lost data: must be 0)."""
+        return sum(q.dropped for q in (self.truth, self.cmds, self.poses, self.events,
+                                       self.libraries))
 
     def poll(self) -> str | None:
         """Move new messages into the record; returns why the run ended, if it did."""
@@ -108,16 +125,19 @@ class Recorder:
         for p in self.poses.drain():
             rec.poses.append(PoseRow(t=p.stamp, frame_seq=p.frame_seq, x=p.x, y=p.y,
                                      theta=p.theta))
-        lib = self.library.take()
-        if lib is not None:
+        for lib in self.libraries.drain():  # every library: a restored one is followed fast
+            rec.libraries.append(LibraryRow(t=lib.stamp, frame_seq=lib.frame_seq,
+                                            wall_time=lib.wall_time, source=lib.source,
+                                            ids=tuple(o.id for o in lib.objects)))
             for o in lib.objects:
                 rec.objects.append(ObjectRow(t=lib.stamp, id=o.id, class_name=o.class_name,
                                              stationarity=o.stationarity,
                                              consistency=o.consistency,
                                              x=o.position[0], y=o.position[1]))
+            self.library = lib
         g = self.grid.take()
         if g is not None:
-            lib_now = self.library.peek()
+            lib_now = self.library
             snap = GridSnapshot(t=g.stamp, origin=(g.origin[0], g.origin[1]),
                                 resolution=g.resolution, h=g.h.copy(), cutoff=g.params.cutoff,
                                 mode=g.mode, object_id=g.object_id.copy(),
@@ -150,6 +170,11 @@ class Run:
         self.proc: subprocess.Popen[bytes] | None = None
         self.record: RunRecord | None = None
         self.grids: list[GridSnapshot] = []
+        self.faults = FaultSchedule(settings.faults)
+        self.dropped = 0
+        self.services_end: list[dict[str, Any]] = []
+        """GET /services just before the stack stops (restarts, alive, counters)."""
+        self._api = f"http://127.0.0.1:{self.api_port}"
 
     def _start_stack(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -203,11 +228,13 @@ class Run:
             control = bus.publisher("sim/control", SimControl)
             bus.start()
             self._drive(bus, recorder, goal_pub, control, goal, rec)
+            self.services_end = self._services()
         finally:
             if bus is not None:
                 bus.close()
             self._stop_stack()
         self.grids = recorder.grids
+        self.dropped = recorder.dropped()
         return self._write(rec, recorder.grids, recorder.last_grid)
 
     def _drive(self, bus: Bus, recorder: Recorder, goal_pub: Any, control: Any,
@@ -220,11 +247,19 @@ class Run:
         rec.start_wall = time.time()
         started = time.monotonic()
         last_goal = last_print = last_resume = 0.0
+        frames_seen, last_frame = 0, started
         while True:
             now = time.monotonic()
-            if not rec.truth and now - last_resume > 1.0:
-                control.put(SimControl(action="resume"))
+            if len(rec.truth) != frames_seen:
+                frames_seen, last_frame = len(rec.truth), now
+            if now - last_frame > RESUME_AFTER and now - last_resume > RESUME_AFTER:
+                control.put(SimControl(action="resume"))  # also a restarted simulator's
                 last_resume = now
+            if rec.truth:
+                for ev in self.faults.due(rec.truth[-1].t):
+                    self._inject(ev, rec.truth[-1])
+            if self.faults.awaiting_recovery():
+                self._check_recovery()
             if now - last_goal > GOAL_RESEND:
                 goal_pub.put(goal)
                 last_goal = now
@@ -245,6 +280,67 @@ class Run:
             self._print_progress(recorder, rec)
             print(file=sys.stderr)
 
+    # -- faults ------------------------------------------------------------------------
+    def _services(self) -> list[dict[str, Any]]:
+        try:
+            rows: list[dict[str, Any]] = httpx.get(f"{self._api}/services",
+                                                   timeout=API_TIMEOUT).json()
+        except (httpx.HTTPError, ValueError) as exc:
+            log.warning("GET /services failed: %s", exc)
+            return []
+        return rows
+
+    def _row(self, name: str, rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+        return next((r for r in rows if r.get("name") == name), None)
+
+    def _inject(self, ev: FaultEvent, at: TruthRow) -> None:
+        """One fault through the supervisor's HTTP API."""
+        spec = ev.spec
+        params: dict[str, float | int] = {}
+        if spec.action == "freeze":
+            assert spec.seconds is not None
+            params = {"seconds": spec.seconds}
+        elif spec.action == "delay":
+            assert spec.ms is not None and spec.seconds is not None
+            params = {"ms": spec.ms, "seconds": spec.seconds}
+        url = f"{self._api}/services/{spec.service}/{spec.action}"
+        ev.injected_sim, ev.injected_frame = at.t, at.frame_seq
+        ev.pid_before = (self._row(spec.service, self._services()) or {}).get("pid")
+        try:
+            r = httpx.post(url, params=params, timeout=API_TIMEOUT)
+        except httpx.HTTPError as exc:
+            ev.error = f"{type(exc).__name__}: {exc}"
+        else:
+            if r.status_code != 200:
+                ev.error = f"HTTP {r.status_code}: {r.text[:200]}"
+        ev.injected_wall = time.time()  # the signal is delivered when the API answers
+        if ev.error is not None:
+            log.error("fault %s not injected: %s", spec.label, ev.error)
+        else:
+            log.info("fault injected: %s (frame %d)", spec.label, at.frame_seq)
+
+    def _check_recovery(self) -> None:
+        """A kill is over when the service holds its liveliness token under a new pid, a
+        freeze when it is resumed and alive, a delay when its seconds are over."""
+        rows = self._services()
+        now = time.time()
+        for ev in self.faults.awaiting_recovery():
+            row = self._row(ev.spec.service, rows)
+            if row is None:
+                continue
+            due = ev.recovery_due()
+            if ev.spec.action == "kill":
+                back = row["alive"] and row["pid"] is not None and row["pid"] != ev.pid_before
+            elif ev.spec.action == "freeze":
+                back = (due is not None and now >= due and row["state"] != "frozen"
+                        and row["alive"])
+            else:
+                back = due is not None and now >= due
+            if back:
+                ev.recovered_wall, ev.pid_after = now, row["pid"]
+                log.info("recovered from %s after %.2f s", ev.spec.label,
+                         now - (ev.injected_wall or now))
+
     def _print_progress(self, recorder: Recorder, rec: RunRecord) -> None:
         if not rec.truth:
             print("\rwaiting for the first frame...", end="", file=sys.stderr, flush=True)
@@ -262,6 +358,15 @@ class Run:
                     "gamma": s.gamma, "clock": s.clock, "seed": s.seed, "max_time": s.max_time,
                     "services": sorted(available_services())}
         result = summary(rec, settings)
+        if s.faults:
+            settings["faults"] = [f.model_dump() for f in s.faults]
+            result["faults"] = [fault_report(ev, rec.truth, rec.libraries)
+                                for ev in self.faults.events]
+        result["recorder_dropped"] = self.dropped
+        result["services"] = {r["name"]: {
+            "restarts": r["restarts"], "alive": r["alive"], "state": r["state"],
+            "counters": (r.get("last_status") or {}).get("counters", {})}
+            for r in self.services_end}
         (self.out / "run.json").write_text(json.dumps(result, indent=2))
         write_csvs(rec, self.out)
         title = (f"{self.scenario.name}: {s.map} map, {s.controller} controller, "

@@ -68,6 +68,17 @@ class ObjectRow:
 
 
 @dataclass
+class LibraryRow:
+    """One ObjectLibrary as received (frame_seq -1: a mapper's restored snapshot)."""
+
+    t: float
+    frame_seq: int
+    wall_time: float
+    source: str
+    ids: tuple[int, ...]
+
+
+@dataclass
 class RunRecord:
     """Everything recorded during one run."""
 
@@ -77,6 +88,7 @@ class RunRecord:
     commands: list[CommandRow] = field(default_factory=list)
     poses: list[PoseRow] = field(default_factory=list)
     objects: list[ObjectRow] = field(default_factory=list)
+    libraries: list[LibraryRow] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
     end_reason: str = "unknown"
     end_time: float | None = None

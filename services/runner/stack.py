@@ -11,6 +11,8 @@ from services.supervisor.stack import Stack, parse_stack
 
 PIPELINE = ("simulator", "perception", "mapper", "cbf", "controller")
 """Services of the closed loop, in data-flow order (each depends on the one before)."""
+FAULT_SNAPSHOT_EVERY = 5
+"""Mapper snapshot period in runs with faults, frames (the default is 50)."""
 
 
 def toml_value(v: Any) -> str:
@@ -46,6 +48,8 @@ def service_settings(
                        "clock": settings.clock},
         "dashboard": {},
     }
+    if settings.faults:  # a killed mapper comes back with a library at most 1 s old
+        sets["mapper"]["snapshot_every"] = FAULT_SNAPSHOT_EVERY
     for svc, values in settings.set.items():
         sets.setdefault(svc, {}).update(values)
     return sets

@@ -1,0 +1,227 @@
+"""Fault bookkeeping and the numbers of a run with faults (pure: no bus, no HTTP).
+
+The runner injects each :class:`~services.runner.config.FaultSpec` once the recorded
+simulation time reaches its ``at``, and fills a :class:`FaultEvent` with the wall and
+simulation time of the injection and of the recovery (a killed service's liveliness token
+back under a new pid; a frozen service resumed and alive; a delay's ``seconds`` over).
+The metrics below read only the run's record.
+
+Applied speed. The simulator steps the robot with the command for frame ``k`` between the
+truth of frame ``k`` and that of frame ``k + 1``, so the speed it applied at step ``k`` is
+the distance between the two truth positions over their time difference (m/s). The speed
+is read from the truth, not from the commands: it is what the robot did, whichever
+command (or the simulator's own zero after its lockstep timeout) produced it.
+
+The speed rule of a fault (kill or freeze). A step is *applied after the fault* when the
+truth that follows it was published after the injection (its ``wall_time``), and *before
+the service is back* when that truth was published before the recovery. Among these
+steps, at most the first may move the robot (the command already computed from the last
+fresh input, one control period); every later one must be zero. ``time_to_zero`` is the
+simulation time from the injection to the start of the first zero step.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from services.runner.config import FaultSpec
+from services.runner.record import LibraryRow, TruthRow
+
+STILL = 1e-6
+"""Applied speeds at or below this are zero, m/s (a zero command moves the robot by
+exactly nothing; any real command moves it by at least micrometres)."""
+
+
+@dataclass
+class FaultEvent:
+    """One fault of a run: what was asked and what happened (wall time: Unix s)."""
+
+    spec: FaultSpec
+    injected_wall: float | None = None
+    injected_sim: float | None = None
+    injected_frame: int | None = None
+    pid_before: int | None = None
+    recovered_wall: float | None = None
+    pid_after: int | None = None
+    error: str | None = None
+    """Why the injection failed (the API's answer), if it did."""
+
+    @property
+    def injected(self) -> bool:
+        return self.injected_wall is not None and self.error is None
+
+    @property
+    def recovered(self) -> bool:
+        return self.recovered_wall is not None
+
+    def recovery_due(self) -> float | None:
+        """Freeze and delay: the wall time their ``seconds`` end (None for a kill)."""
+        if self.injected_wall is None or self.spec.seconds is None:
+            return None
+        return self.injected_wall + self.spec.seconds
+
+
+class FaultSchedule:
+    """The faults of a run in order of ``at``; tells which are due and which await recovery."""
+
+    def __init__(self, specs: list[FaultSpec]) -> None:
+        self.events = [FaultEvent(s) for s in sorted(specs, key=lambda s: s.at)]
+
+    def due(self, sim_time: float) -> list[FaultEvent]:
+        """Faults not injected yet whose ``at`` the simulation time has reached."""
+        return [e for e in self.events
+                if e.injected_wall is None and e.error is None and sim_time >= e.spec.at]
+
+    def awaiting_recovery(self) -> list[FaultEvent]:
+        return [e for e in self.events if e.injected and not e.recovered]
+
+
+@dataclass(frozen=True)
+class Step:
+    """One applied simulator step: from the truth of ``frame_seq`` to the next one."""
+
+    frame_seq: int
+    t: float
+    """simulation time at the start of the step, s"""
+    end_wall: float
+    """wall time the truth after the step was published, Unix s"""
+    speed: float
+    """applied speed, m/s"""
+
+
+def applied_steps(truth: list[TruthRow]) -> list[Step]:
+    """The steps between consecutive frames (a simulator restart, where ``frame_seq``
+    does not follow on, starts a new sequence and gives no step)."""
+    out = []
+    for a, b in itertools.pairwise(truth):
+        if b.frame_seq != a.frame_seq + 1 or b.t <= a.t:
+            continue
+        speed = math.hypot(b.x - a.x, b.y - a.y) / (b.t - a.t)
+        out.append(Step(a.frame_seq, a.t, b.wall_time, speed))
+    return out
+
+
+def sim_time_at(truth: list[TruthRow], wall: float) -> float | None:
+    """Simulation time of the first truth published at or after ``wall`` (None if none)."""
+    for r in truth:
+        if r.wall_time >= wall:
+            return r.t
+    return None
+
+
+def steps_while_down(ev: FaultEvent, steps: list[Step]) -> list[Step]:
+    """Steps applied after the injection and before the recovery (see the module doc)."""
+    if ev.injected_wall is None:
+        return []
+    end = math.inf if ev.recovered_wall is None else ev.recovered_wall
+    return [s for s in steps if ev.injected_wall < s.end_wall <= end]
+
+
+@dataclass(frozen=True)
+class SpeedRule:
+    """The speed rule of one fault (module docstring)."""
+
+    steps: int
+    """steps applied while the service was down"""
+    moving: int
+    """of them, steps that moved the robot"""
+    time_to_zero: float | None
+    """simulation s from the injection to the first zero step (None: no zero step)"""
+    ok: bool
+    """at most the first step moved"""
+
+
+def speed_rule(ev: FaultEvent, steps: list[Step]) -> SpeedRule:
+    down = steps_while_down(ev, steps)
+    moving = [s for s in down if s.speed > STILL]
+    first_zero = next((s for s in down if s.speed <= STILL), None)
+    ttz = None
+    if first_zero is not None and ev.injected_sim is not None:
+        ttz = max(first_zero.t - ev.injected_sim, 0.0)
+    ok = not moving or (len(moving) == 1 and moving[0] is down[0])
+    return SpeedRule(len(down), len(moving), ttz, ok)
+
+
+@dataclass(frozen=True)
+class LibraryRestore:
+    """What a restarted mapper published first, against what it had published before."""
+
+    before: tuple[int, ...]
+    """ids of the last library published before the kill"""
+    restored: tuple[int, ...] | None
+    """ids of the first library after the kill (None: none came)"""
+    restored_frame_seq: int | None
+    """-1 when it is the restored snapshot"""
+    snapshot: tuple[int, ...] | None
+    """ids of the library published before the kill with the restored one's stamp (the
+    library the snapshot was written from), None if there is no such library"""
+    stamp_gap: float | None
+    """simulation s between the last library before the kill and the restored one"""
+
+    @property
+    def lost(self) -> tuple[int, ...]:
+        """ids of the snapshot's library missing from the restored one (must be none)."""
+        if self.snapshot is None:
+            return self.before
+        return tuple(sorted(set(self.snapshot) - set(self.restored or ())))
+
+
+def library_restore(ev: FaultEvent, libraries: list[LibraryRow]) -> LibraryRestore | None:
+    """For a killed mapper: did it come back with the library of its snapshot?"""
+    if ev.injected_wall is None:
+        return None
+    t0 = ev.injected_wall
+    before = [lib for lib in libraries if lib.wall_time < t0]
+    after = [lib for lib in libraries if lib.wall_time >= t0]
+    last = before[-1] if before else None
+    first = after[0] if after else None
+    snap = None
+    if first is not None:
+        snap = next((lib for lib in reversed(before) if lib.t == first.t), None)
+    return LibraryRestore(
+        before=() if last is None else last.ids,
+        restored=None if first is None else first.ids,
+        restored_frame_seq=None if first is None else first.frame_seq,
+        snapshot=None if snap is None else snap.ids,
+        stamp_gap=None if first is None or last is None else last.t - first.t,
+    )
+
+
+def fault_report(ev: FaultEvent, truth: list[TruthRow],
+                 libraries: list[LibraryRow]) -> dict[str, Any]:
+    """The run.json entry of one fault."""
+    spec = ev.spec
+    rule = speed_rule(ev, applied_steps(truth))
+    out: dict[str, Any] = {
+        **spec.model_dump(),
+        "label": spec.label,
+        "injected": ev.injected,
+        "error": ev.error,
+        "injected_wall": ev.injected_wall,
+        "injected_sim": ev.injected_sim,
+        "injected_frame": ev.injected_frame,
+        "pid_before": ev.pid_before,
+        "pid_after": ev.pid_after,
+        "recovered": ev.recovered,
+        "recovered_wall": ev.recovered_wall,
+        "recovered_sim": None if ev.recovered_wall is None
+        else sim_time_at(truth, ev.recovered_wall),
+        "recovery_seconds": None if ev.recovered_wall is None or ev.injected_wall is None
+        else ev.recovered_wall - ev.injected_wall,
+        "steps_while_down": rule.steps,
+        "moving_steps_while_down": rule.moving,
+        "time_to_zero": rule.time_to_zero,
+        "speed_rule_ok": rule.ok,
+    }
+    if spec.service == "mapper" and spec.action == "kill":
+        lr = library_restore(ev, libraries)
+        if lr is not None:
+            out["library"] = {"before": list(lr.before),
+                              "restored": None if lr.restored is None else list(lr.restored),
+                              "restored_frame_seq": lr.restored_frame_seq,
+                              "snapshot": None if lr.snapshot is None else list(lr.snapshot),
+                              "stamp_gap": lr.stamp_gap, "lost": list(lr.lost)}
+    return out

@@ -1,0 +1,193 @@
+"""Fault bookkeeping and metrics on synthetic records (no stack): applied speeds from the
+truth, the speed rule of a fault, the restored mapper library, the schedule and the spec."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import pytest
+from pydantic import ValidationError
+
+from services.runner.config import FaultSpec, RunSettings
+from services.runner.faults import (
+    FaultEvent,
+    FaultSchedule,
+    applied_steps,
+    fault_report,
+    library_restore,
+    sim_time_at,
+    speed_rule,
+    steps_while_down,
+)
+from services.runner.record import LibraryRow, TruthRow
+from services.runner.stack import FAULT_SNAPSHOT_EVERY, stack_toml
+from services.simulator.scenario import load_scenario
+
+DT = 0.2
+KILL = FaultSpec(at=2.0, service="perception", action="kill")
+
+
+def truth(moves: list[float], wall0: float = 100.0, wall_step: float = 0.1,
+          seq0: int = 0, t0: float = 0.0) -> list[TruthRow]:
+    """Frames every DT s of sim time and wall_step s of wall time; step k moves the robot
+    by moves[k] m along x."""
+    rows, x = [], 0.0
+    for k in range(len(moves) + 1):
+        rows.append(TruthRow(t=t0 + DT * k, frame_seq=seq0 + k, x=x, y=0.0, theta=0.0,
+                             collisions=0, clearance=1.0, wall_time=wall0 + wall_step * k,
+                             boxes={}))
+        if k < len(moves):
+            x += moves[k]
+    return rows
+
+
+def injected(spec: FaultSpec, wall: float, sim: float, recovered: float | None) -> FaultEvent:
+    return FaultEvent(spec, injected_wall=wall, injected_sim=sim, injected_frame=round(sim / DT),
+                      recovered_wall=recovered)
+
+
+def test_applied_speed_is_read_from_consecutive_truths_and_not_across_a_restart() -> None:
+    rows = truth([0.1, 0.05, 0.0]) + truth([0.1], wall0=200.0)  # a restarted simulator
+    steps = applied_steps(rows)
+    assert [s.frame_seq for s in steps] == [0, 1, 2, 0]
+    assert [s.speed for s in steps] == pytest.approx([0.5, 0.25, 0.0, 0.5])
+    assert [s.t for s in steps] == pytest.approx([0.0, 0.2, 0.4, 0.0])
+    assert steps[1].end_wall == pytest.approx(100.2)
+
+
+def test_one_step_at_the_old_velocity_then_zero_keeps_the_rule() -> None:
+    # 0.5 m/s up to frame 10 (t = 2.0, wall 101.0); the fault lands at wall 101.05; the
+    # step from frame 10 still moves (the command in flight), then every step is zero
+    # until the service is back at wall 101.75, then it drives again
+    rows = truth([0.1] * 11 + [0.0] * 6 + [0.1] * 3)
+    ev = injected(KILL, 101.05, 2.0, 101.75)
+    rule = speed_rule(ev, applied_steps(rows))
+    assert (rule.steps, rule.moving, rule.ok) == (7, 1, True)
+    assert rule.time_to_zero == pytest.approx(DT)
+    down = steps_while_down(ev, applied_steps(rows))
+    assert [s.frame_seq for s in down] == list(range(10, 17))
+
+
+def test_driving_on_after_the_fault_breaks_the_rule() -> None:
+    rows = truth([0.1] * 13 + [0.0] * 4)  # two more moving steps after the first
+    rule = speed_rule(injected(KILL, 101.05, 2.0, 101.75), applied_steps(rows))
+    assert (rule.moving, rule.ok) == (3, False)
+    assert rule.time_to_zero == pytest.approx(3 * DT)
+
+
+def test_a_late_moving_step_breaks_the_rule_even_after_zeros() -> None:
+    moves = [0.1] * 10 + [0.0] * 3 + [0.1] + [0.0] * 3
+    rule = speed_rule(injected(KILL, 101.05, 2.0, 101.75), applied_steps(truth(moves)))
+    assert (rule.moving, rule.ok) == (1, False)  # one moving step, but not the first
+    assert rule.time_to_zero == pytest.approx(0.0)
+
+
+def test_without_recovery_the_window_runs_to_the_end_and_without_steps_is_empty() -> None:
+    rows = truth([0.1] * 11 + [0.0] * 20)
+    rule = speed_rule(injected(KILL, 101.05, 2.0, None), applied_steps(rows))
+    assert (rule.steps, rule.moving, rule.ok) == (21, 1, True)
+    # a killed simulator: no step at all while it is down
+    rule = speed_rule(injected(KILL, 200.0, 2.0, 205.0), applied_steps(rows))
+    assert (rule.steps, rule.moving, rule.time_to_zero, rule.ok) == (0, 0, None, True)
+    assert speed_rule(FaultEvent(KILL), applied_steps(rows)).steps == 0  # never injected
+
+
+def test_sim_time_at_a_wall_time() -> None:
+    rows = truth([0.1] * 5)
+    assert sim_time_at(rows, 100.25) == pytest.approx(0.6)
+    assert sim_time_at(rows, 50.0) == pytest.approx(0.0)
+    assert sim_time_at(rows, 101.0) is None
+
+
+MAPPER_KILL = FaultSpec(at=2.0, service="mapper", action="kill")
+
+
+def lib(t: float, seq: int, wall: float, ids: tuple[int, ...]) -> LibraryRow:
+    return LibraryRow(t=t, frame_seq=seq, wall_time=wall, source="mapper", ids=ids)
+
+
+def test_a_restarted_mapper_comes_back_with_its_snapshot() -> None:
+    libs = [lib(1.0, 5, 100.5, (0, 1)), lib(1.2, 6, 100.6, (0, 1, 2)),
+            lib(1.4, 7, 100.7, (0, 1, 2, 3)),
+            lib(1.2, -1, 102.0, (0, 1, 2)),  # restored from the snapshot of frame 6
+            lib(1.6, 8, 102.2, (0, 1, 2, 4))]
+    lr = library_restore(injected(MAPPER_KILL, 100.8, 1.4, 102.1), libs)
+    assert lr is not None
+    assert (lr.before, lr.restored, lr.restored_frame_seq) == ((0, 1, 2, 3), (0, 1, 2), -1)
+    assert lr.snapshot == (0, 1, 2) and lr.lost == ()
+    assert lr.stamp_gap == pytest.approx(0.2)
+    report = fault_report(injected(MAPPER_KILL, 100.8, 1.4, 102.1), truth([0.1] * 10), libs)
+    assert report["library"]["lost"] == [] and report["library"]["restored_frame_seq"] == -1
+
+
+def test_a_mapper_that_forgot_objects_or_came_back_empty_loses_them() -> None:
+    libs = [lib(1.2, 6, 100.6, (0, 1, 2)), lib(1.2, -1, 102.0, (0, 2))]
+    lr = library_restore(injected(MAPPER_KILL, 100.8, 1.4, 102.1), libs)
+    assert lr is not None and lr.lost == (1,)
+    libs = [lib(1.2, 6, 100.6, (0, 1, 2)), lib(0.0, 0, 102.0, ())]  # no snapshot: empty
+    lr = library_restore(injected(MAPPER_KILL, 100.8, 1.4, 102.1), libs)
+    assert lr is not None and lr.snapshot is None and lr.lost == (0, 1, 2)
+    lr = library_restore(injected(MAPPER_KILL, 100.8, 1.4, None), libs[:1])
+    assert lr is not None and lr.restored is None and lr.lost == (0, 1, 2)
+
+
+def test_the_schedule_injects_each_fault_once_in_order_of_at() -> None:
+    late = FaultSpec(at=6.0, service="cbf", action="delay", ms=500, seconds=3.0)
+    early = FaultSpec(at=3.0, service="perception", action="freeze", seconds=2.0)
+    sched = FaultSchedule([late, early])
+    assert sched.due(2.9) == []
+    due = sched.due(3.0)
+    assert [e.spec for e in due] == [early]
+    due[0].injected_wall = 50.0
+    assert sched.due(10.0)[0].spec == late and len(sched.due(10.0)) == 1
+    assert sched.awaiting_recovery() == [due[0]] and due[0].recovery_due() == 52.0
+    failed = sched.due(10.0)[0]
+    failed.error = "HTTP 409: cbf is not running"
+    assert sched.due(10.0) == [] and not failed.injected
+    assert sched.awaiting_recovery() == [due[0]]
+
+
+@pytest.mark.parametrize(
+    ("fields", "why"),
+    [
+        ({"action": "kill", "seconds": 2.0}, "kill takes neither"),
+        ({"action": "freeze"}, "freeze needs seconds"),
+        ({"action": "delay", "seconds": 3.0}, "delay needs ms"),
+        ({"action": "delay", "ms": 0, "seconds": 3.0}, "ms"),
+        ({"action": "freeze", "seconds": -1.0}, "seconds"),
+        ({"action": "stall"}, "action"),
+        ({"action": "kill", "service": "router"}, "service"),
+        ({"action": "kill", "at": -1.0}, "at"),
+    ],
+)
+def test_fault_specs_are_validated(fields: dict[str, object], why: str) -> None:
+    data = {"at": 3.0, "service": "mapper", **fields}
+    with pytest.raises(ValidationError, match=why):
+        FaultSpec.model_validate(data)
+
+
+def test_labels() -> None:
+    assert KILL.label == "kill perception at 2 s"
+    spec = FaultSpec(at=4.0, service="cbf", action="delay", ms=500, seconds=3.0)
+    assert spec.label == "delay cbf 500 ms for 3 s at 4 s"
+    assert FaultSpec(at=4.5, service="cbf", action="freeze", seconds=3.0).label == (
+        "freeze cbf for 3 s at 4.5 s")
+
+
+def test_runs_with_faults_snapshot_the_mapper_often(tmp_path: Path) -> None:
+    sc = load_scenario("corridor")
+
+    def mapper_set(settings: RunSettings) -> dict[str, object]:
+        text = stack_toml(settings, sc, tmp_path, 7447, 8000,
+                          {"simulator", "perception", "mapper", "cbf", "controller"})
+        svc = next(s for s in tomllib.loads(text)["services"] if s["name"] == "mapper")
+        return dict(svc["set"])
+
+    plain = RunSettings(scenario="corridor", out=tmp_path)
+    assert "snapshot_every" not in mapper_set(plain)
+    faulty = RunSettings(scenario="corridor", out=tmp_path, faults=[MAPPER_KILL])
+    assert mapper_set(faulty)["snapshot_every"] == FAULT_SNAPSHOT_EVERY == 5
+    mine = RunSettings(scenario="corridor", out=tmp_path, faults=[MAPPER_KILL],
+                       set={"mapper": {"snapshot_every": 2}})
+    assert mapper_set(mine)["snapshot_every"] == 2
