@@ -17,7 +17,9 @@ truth that follows it was published after the injection (its ``wall_time``), and
 the service is back* when that truth was published before the recovery. Among these
 steps, at most the first may move the robot (the command already computed from the last
 fresh input, one control period); every later one must be zero. ``time_to_zero`` is the
-simulation time from the injection to the start of the first zero step.
+simulation time from the injection (the last truth published before the API acknowledged
+it: the runner, polling the bus, may have seen an older frame when it sent the request) to
+the start of the first zero step.
 """
 
 from __future__ import annotations
@@ -41,7 +43,9 @@ class FaultEvent:
 
     spec: FaultSpec
     injected_wall: float | None = None
+    """when the API acknowledged the injection (the signal is delivered then)"""
     injected_sim: float | None = None
+    """the newest simulation time the runner had seen when it sent the request"""
     injected_frame: int | None = None
     pid_before: int | None = None
     recovered_wall: float | None = None
@@ -112,6 +116,17 @@ def sim_time_at(truth: list[TruthRow], wall: float) -> float | None:
     return None
 
 
+def sim_time_before(truth: list[TruthRow], wall: float) -> float | None:
+    """Simulation time of the last truth published at or before ``wall`` (None if none):
+    the state of the world when a fault acknowledged at ``wall`` landed."""
+    t = None
+    for r in truth:
+        if r.wall_time > wall:
+            break
+        t = r.t
+    return t
+
+
 def steps_while_down(ev: FaultEvent, steps: list[Step]) -> list[Step]:
     """Steps applied after the injection and before the recovery (see the module doc)."""
     if ev.injected_wall is None:
@@ -134,13 +149,17 @@ class SpeedRule:
     """at most the first step moved"""
 
 
-def speed_rule(ev: FaultEvent, steps: list[Step]) -> SpeedRule:
+def speed_rule(ev: FaultEvent, steps: list[Step], landed_sim: float | None = None) -> SpeedRule:
+    """``landed_sim``: simulation time the fault landed at (default ``ev.injected_sim``, the
+    runner's view when it sent the request; :func:`sim_time_before` of the record at the
+    acknowledgement is exact, the runner polling the bus at 10 Hz may lag a frame)."""
     down = steps_while_down(ev, steps)
     moving = [s for s in down if s.speed > STILL]
     first_zero = next((s for s in down if s.speed <= STILL), None)
+    t0 = ev.injected_sim if landed_sim is None else landed_sim
     ttz = None
-    if first_zero is not None and ev.injected_sim is not None:
-        ttz = max(first_zero.t - ev.injected_sim, 0.0)
+    if first_zero is not None and t0 is not None:
+        ttz = max(first_zero.t - t0, 0.0)
     ok = not moving or (len(moving) == 1 and moving[0] is down[0])
     return SpeedRule(len(down), len(moving), ttz, ok)
 
@@ -194,15 +213,17 @@ def fault_report(ev: FaultEvent, truth: list[TruthRow],
                  libraries: list[LibraryRow]) -> dict[str, Any]:
     """The run.json entry of one fault."""
     spec = ev.spec
-    rule = speed_rule(ev, applied_steps(truth))
+    landed = None if ev.injected_wall is None else sim_time_before(truth, ev.injected_wall)
+    rule = speed_rule(ev, applied_steps(truth), landed)
     out: dict[str, Any] = {
         **spec.model_dump(),
         "label": spec.label,
         "injected": ev.injected,
         "error": ev.error,
         "injected_wall": ev.injected_wall,
-        "injected_sim": ev.injected_sim,
-        "injected_frame": ev.injected_frame,
+        "requested_sim": ev.injected_sim,
+        "requested_frame": ev.injected_frame,
+        "injected_sim": landed if landed is not None else ev.injected_sim,
         "pid_before": ev.pid_before,
         "pid_after": ev.pid_after,
         "recovered": ev.recovered,

@@ -17,6 +17,7 @@ from services.runner.faults import (
     fault_report,
     library_restore,
     sim_time_at,
+    sim_time_before,
     speed_rule,
     steps_while_down,
 )
@@ -67,6 +68,23 @@ def test_one_step_at_the_old_velocity_then_zero_keeps_the_rule() -> None:
     assert rule.time_to_zero == pytest.approx(DT)
     down = steps_while_down(ev, applied_steps(rows))
     assert [s.frame_seq for s in down] == list(range(10, 17))
+
+
+def test_time_to_zero_counts_from_the_frame_the_fault_landed_at() -> None:
+    # the runner asked at sim 2.0 (frame 10) but the API acknowledged at wall 101.15, after
+    # frame 11 (t = 2.2) was out: steps 10 and 11 moved, step 10 before the fault landed
+    rows = truth([0.1] * 12 + [0.0] * 5)
+    ev = injected(KILL, 101.15, 2.0, 101.65)
+    landed = sim_time_before(rows, ev.injected_wall or 0.0)
+    assert landed == pytest.approx(2.2)
+    rule = speed_rule(ev, applied_steps(rows), landed)
+    assert (rule.steps, rule.moving, rule.ok) == (5, 1, True)
+    assert rule.time_to_zero == pytest.approx(DT)
+    assert speed_rule(ev, applied_steps(rows)).time_to_zero == pytest.approx(2 * DT)
+    report = fault_report(ev, rows, [])
+    assert report["injected_sim"] == pytest.approx(2.2) and report["requested_sim"] == 2.0
+    assert report["time_to_zero"] == pytest.approx(DT) and report["speed_rule_ok"]
+    assert sim_time_before(rows, 50.0) is None
 
 
 def test_driving_on_after_the_fault_breaks_the_rule() -> None:
