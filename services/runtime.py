@@ -17,7 +17,7 @@ import signal
 import sys
 import threading
 import tomllib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -57,6 +57,39 @@ def apply_override(data: dict[str, Any], dotted: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
+def validation_reason(exc: ValidationError) -> str:
+    """``field: message`` for every error of a pydantic ValidationError, joined."""
+    return "; ".join(
+        f"{'.'.join(str(p) for p in e['loc']) or '<settings>'}: {e['msg']}"
+        for e in exc.errors(include_url=False)
+    )
+
+
+def updated_settings(
+    settings: S, values: Mapping[str, Any], live_keys: Collection[str] | None = None
+) -> S:
+    """``settings`` with the dotted-key ``values`` applied, re-validated strictly as a
+    whole (``True`` is not a number, ``"0.5"`` not a float), for live SettingsUpdate/1.
+
+    ``live_keys`` limits which top-level settings may change at runtime. Raises
+    SettingsError naming the offending key or field; nothing is applied then.
+    """
+    data = settings.model_dump()
+    for key, value in values.items():
+        top = key.split(".", 1)[0]
+        if live_keys is not None and top not in live_keys:
+            known = top in type(settings).model_fields
+            raise SettingsError(
+                f"{key}: " + ("cannot change at runtime (restart the service)" if known
+                              else "unknown setting")
+            )
+        apply_override(data, key, value)
+    try:
+        return type(settings).model_validate(data, strict=True)
+    except ValidationError as exc:
+        raise SettingsError(validation_reason(exc)) from None
+
+
 def build_settings(
     model: type[S], config_file: str | None = None, overrides: Sequence[str] = ()
 ) -> S:
@@ -78,11 +111,7 @@ def build_settings(
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        lines = []
-        for err in exc.errors(include_url=False):
-            loc = ".".join(str(p) for p in err["loc"]) or "<settings>"
-            lines.append(f"{loc}: {err['msg']}")
-        raise SettingsError(f"{model.__name__}: " + "; ".join(lines)) from None
+        raise SettingsError(f"{model.__name__}: {validation_reason(exc)}") from None
 
 
 def argument_parser(name: str, description: str) -> argparse.ArgumentParser:

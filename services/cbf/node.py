@@ -40,17 +40,15 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
 from schemas.messages import CbfGrid, CbfParams, ObjectLibrary, SettingsUpdate
 from services.bus import Bus, Latest, Queue
 from services.cbf.config import CbfSettings
 from services.cbf.core import CbfGridResult, ObjectTsdf, build_grid
 from services.cbf.errors import CbfError
-from services.runtime import SettingsError, apply_override
+from services.runtime import SettingsError, updated_settings
 
 log = logging.getLogger("semnav.cbf")
 
@@ -109,26 +107,6 @@ class LibraryInput:
     @classmethod
     def of(cls, library: ObjectLibrary) -> LibraryInput:
         return cls(library.seq, library.stamp, library.frame_seq, library_objects(library))
-
-
-def settings_with(settings: CbfSettings, values: dict[str, Any]) -> CbfSettings:
-    """``settings`` with the dotted-key ``values`` applied, re-validated strictly.
-
-    Raises SettingsError (bad key) or pydantic's ValidationError (bad value).
-    """
-    data = settings.model_dump()
-    for key, value in values.items():
-        apply_override(data, key, value)
-    return CbfSettings.model_validate(data, strict=True)
-
-
-def _reason(exc: BaseException) -> str:
-    if isinstance(exc, ValidationError):
-        return "; ".join(
-            f"{'.'.join(str(p) for p in e['loc']) or '<settings>'}: {e['msg']}"
-            for e in exc.errors(include_url=False)
-        )
-    return str(exc)
 
 
 class CbfNode:
@@ -216,11 +194,11 @@ class CbfNode:
                 raise SettingsError(
                     f"service: update is for {update.service!r}, this is {self.bus.service!r}"
                 )
-            new = settings_with(self.settings, dict(update.values))
+            new = updated_settings(self.settings, dict(update.values))
             grid = None if self.good is None else self.build(self.good, new)
-        except (SettingsError, ValidationError, CbfError) as exc:
+        except (SettingsError, CbfError) as exc:
             self.bus.status.count("settings_rejected")
-            reason = _reason(exc)
+            reason = str(exc)
             if isinstance(exc, CbfError):
                 reason = f"the current library cannot be built with them: {reason}"
             self.bus.status.last_error = f"settings {dict(update.values)} rejected: {reason}"[:500]

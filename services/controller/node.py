@@ -83,7 +83,7 @@ from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError
 from services.controller.failsafe import GoalSpec, decide
 from services.controller.mpc import MpcCbf, MpcResult
-from services.runtime import SettingsError, apply_override, parse_value
+from services.runtime import SettingsError, apply_override, parse_value, validation_reason
 
 log = logging.getLogger("semnav.controller")
 
@@ -108,11 +108,7 @@ def updated_settings(
     try:
         return ControllerSettings.model_validate(data, strict=True)
     except ValidationError as exc:
-        errors = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc']) or '<settings>'}: {e['msg']}"
-            for e in exc.errors(include_url=False)
-        )
-        raise SettingsError(errors) from None
+        raise SettingsError(validation_reason(exc)) from None
 
 
 def _lookup(data: Mapping[str, Any], parts: list[str]) -> Any:

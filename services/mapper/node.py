@@ -58,10 +58,8 @@ import logging
 import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
 from schemas.messages import (
     GaussBetaState,
@@ -77,7 +75,7 @@ from services.mapper.errors import MapperError
 from services.mapper.library import LoadResult, ObjectExport, load_library
 from services.mapper.library import ObjectLibrary as Library
 from services.mapper.observation import CameraIntrinsics, FrameObservation, Segment
-from services.runtime import SettingsError, apply_override
+from services.runtime import SettingsError, updated_settings
 
 log = logging.getLogger("semnav.mapper")
 
@@ -167,34 +165,6 @@ def library_message(library: Library, stamp: float, frame_seq: int) -> ObjectLib
         frame_seq=frame_seq,
         objects=[mapped_object(e) for e in library.export_objects()],
     )
-
-
-def settings_with(settings: MapperSettings, values: dict[str, Any]) -> MapperSettings:
-    """``settings`` with the dotted-key ``values`` applied, re-validated strictly.
-
-    Raises SettingsError for a key that is not live-settable (see :data:`LIVE_KEYS`) or
-    unknown, pydantic's ValidationError for a bad value; nothing is applied then.
-    """
-    data = settings.model_dump()
-    for key, value in values.items():
-        top = key.split(".", 1)[0]
-        if top not in LIVE_KEYS:
-            known = top in MapperSettings.model_fields
-            raise SettingsError(
-                f"{key}: "
-                + ("cannot change at runtime (restart the mapper)" if known else "unknown setting")
-            )
-        apply_override(data, key, value)
-    return MapperSettings.model_validate(data, strict=True)
-
-
-def _reason(exc: BaseException) -> str:
-    if isinstance(exc, ValidationError):
-        return "; ".join(
-            f"{'.'.join(str(p) for p in e['loc']) or '<settings>'}: {e['msg']}"
-            for e in exc.errors(include_url=False)
-        )
-    return str(exc)
 
 
 class MapperNode:
@@ -318,10 +288,10 @@ class MapperNode:
                 raise SettingsError(
                     f"service: update is for {update.service!r}, this is {self.bus.service!r}"
                 )
-            new = settings_with(self.settings, dict(update.values))
-        except (SettingsError, ValidationError) as exc:
+            new = updated_settings(self.settings, dict(update.values), LIVE_KEYS)
+        except SettingsError as exc:
             self.bus.status.count("settings_rejected")
-            reason = _reason(exc)
+            reason = str(exc)
             self.bus.status.last_error = f"settings {dict(update.values)} rejected: {reason}"[:500]
             log.warning("settings %s rejected: %s", dict(update.values), reason)
             return False
