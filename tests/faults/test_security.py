@@ -442,3 +442,18 @@ def test_router_config_carries_the_security_settings(tmp_path: Path, users_file:
         RouterConfig(user="semnav")
     with pytest.raises(ValueError, match="user and password"):
         BusConfig(user="semnav")
+
+
+def test_the_documented_access_control_example_opens_a_router(
+    tmp_path: Path, users_file: Path
+) -> None:
+    """docs/security.md's [router.access_control] block, as a stack file's, is accepted
+    by zenoh and gives the policy tested above."""
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "security.md").read_text()
+    blocks = [b.split("```")[0] for b in doc.split("```toml")[1:]]
+    block = next(b for b in blocks if "[router.access_control]" in b)
+    port = free_port()
+    stack = parse_stack(f'[router]\nlisten = ["tcp/127.0.0.1:{port}"]\n'
+                        f'users_file = "{users_file}"\n' + block, "doc", tmp_path)
+    assert stack.router.access_control == cmd_vel_acl("controller", ["semnav", "dashboard"])
+    Router(stack.router).close()
