@@ -41,7 +41,7 @@ supervisor: ``restarts >= 1``); nothing the runner records was dropped. Per faul
 The default run (``make test``) has one case per fault kind on ``corridor`` (kill mapper,
 freeze perception, delay cbf, about 15 s of wall time each). The full matrix, 5 services x
 3 faults x 2 scenarios (``corridor``, ``scene_change``) = 30 runs, is behind
-``@pytest.mark.slow`` (``make test-slow``, about 10 min). A module fixture writes the
+``@pytest.mark.slow`` (``make test-slow``, about 7 min). A module fixture writes the
 figures of whatever ran to ``<basetemp>/fault_matrix.json`` (README, "Reliability").
 """
 
