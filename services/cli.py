@@ -3,6 +3,7 @@
     semnav up [--stack FILE] [--scenario NAME] [--set SERVICE.KEY=VALUE]...
     semnav status
     semnav kill|freeze|resume|restart SERVICE [--seconds N]
+    semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
     semnav service NAME [ARGS...]        run one service in the foreground
     semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N]
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
@@ -69,8 +70,13 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 def cmd_action(args: argparse.Namespace) -> int:
     url = f"{args.api}/services/{args.service}/{args.action}"
-    if args.action == "freeze" and args.seconds:
-        url += f"?seconds={args.seconds}"
+    query = []
+    if args.action == "delay":
+        query.append(f"ms={args.ms}")
+    if args.action in ("freeze", "delay") and args.seconds:
+        query.append(f"seconds={args.seconds}")
+    if query:
+        url += "?" + "&".join(query)
     row = _api("POST", url)
     print(f"{row['name']}: {row['state']} (pid {row['pid']}, restarts {row['restarts']})")
     return 0
@@ -144,12 +150,14 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--json", action="store_true")
     st.set_defaults(fn=cmd_status)
 
-    for action in ("kill", "freeze", "resume", "restart"):
+    for action in ("kill", "freeze", "resume", "restart", "delay"):
         p = sub.add_parser(action, help=f"{action} a service through the supervisor")
         p.add_argument("service")
         p.add_argument("--api", default=DEFAULT_API)
-        if action == "freeze":
-            p.add_argument("--seconds", type=float, default=None, help="resume after N s")
+        if action == "delay":
+            p.add_argument("--ms", type=int, required=True, help="delay per message, ms")
+        if action in ("freeze", "delay"):
+            p.add_argument("--seconds", type=float, default=None, help="undo after N s")
         p.set_defaults(fn=cmd_action, action=action)
 
     run = sub.add_parser("run", help="one closed-loop run of a scenario, with results")

@@ -57,6 +57,11 @@ class UpdateResult:
     """The Delta used, metres."""
 
 
+COUNT_FLOOR = 1e-3
+"""Smallest alpha or beta after an update (E[v] stays within 4e-5 of 0 and 1 with cap 25)."""
+_F_EPS = 1e-9
+
+
 def _log_weights(
     state: GaussBeta, delta: float, s: int, k: float, tau: float, delta_max: float
 ) -> tuple[float, float]:
@@ -129,12 +134,23 @@ def update(
     aks = a + k * s
     f = C1 * (aks + 1.0) / n + C2 * aks / n
     e = C1 * (aks + 2.0) * (aks + 1.0) / (n * (n + 1.0)) + C2 * (aks + 1.0) * aks / (n * (n + 1.0))
-    alpha_new = f * (f - e) / (e - f * f)
+    var = e - f * f
+    if not (var > 0.0 and 0.0 < f < 1.0):
+        # the smaller count has shrunk until f or the variance rounds to 0 or 1 (a wall
+        # seen a few hundred times with k = 3): fall back to the same mean with the
+        # variance of Beta(n f, n (1 - f))
+        f = min(max(f, _F_EPS), 1.0 - _F_EPS)
+        var = f * (1.0 - f) / (n + 1.0)
+    alpha_new = f * (f * (1.0 - f) - var) / var
     beta_new = alpha_new * (1.0 - f) / f
     top = max(alpha_new, beta_new)
     if top > cap:
         alpha_new /= top / cap
         beta_new /= top / cap
+    # without a floor the smaller count decays geometrically under repeated k = 3 updates
+    # and underflows within minutes at 5 Hz; the floor keeps E[v] within (0, 1)
+    alpha_new = max(alpha_new, COUNT_FLOOR)
+    beta_new = max(beta_new, COUNT_FLOOR)
     return GaussBeta(mu=mu_new, sigma2=sigma2_new, alpha=alpha_new, beta=beta_new)
 
 

@@ -97,7 +97,8 @@ class Recorder:
         self.events = bus.queue("sim/events", SimEvent, maxlen=10_000)
         self.libraries = bus.queue("mapper/objects", ObjectLibrary, maxlen=10_000)
         self.library: ObjectLibrary | None = None
-        self.grid = bus.latest("cbf/grid", CbfGrid)
+        self.grid = bus.queue("cbf/grid", CbfGrid, maxlen=10_000)
+        self._consistency: dict[int, dict[int, float]] = {}  # frame_seq -> {id: E[v]}
         self.grids: list[GridSnapshot] = []
         self.last_grid: GridSnapshot | None = None
         self.last_status = "-"
@@ -105,7 +106,7 @@ class Recorder:
     def dropped(self) -> int:
         """Messages the recorder's queues dropped (a record that lost data: must be 0)."""
         return sum(q.dropped for q in (self.truth, self.cmds, self.poses, self.events,
-                                       self.libraries))
+                                       self.libraries, self.grid))
 
     def poll(self) -> str | None:
         """Move new messages into the record; returns why the run ended, if it did."""
@@ -135,19 +136,24 @@ class Recorder:
                                              consistency=o.consistency,
                                              x=o.position[0], y=o.position[1]))
             self.library = lib
-        g = self.grid.take()
-        if g is not None:
-            lib_now = self.library
+            self._consistency[lib.frame_seq] = {o.id: o.consistency for o in lib.objects}
+        # every grid, each with the library of its own frame, so which grids are kept
+        # depends only on the run, not on when this loop happened to poll
+        for g in self.grid.drain():
+            cons = self._consistency.get(g.frame_seq)
+            if cons is None and self.library is not None:
+                cons = {o.id: o.consistency for o in self.library.objects}
             snap = GridSnapshot(t=g.stamp, origin=(g.origin[0], g.origin[1]),
                                 resolution=g.resolution, h=g.h.copy(), cutoff=g.params.cutoff,
-                                mode=g.mode, object_id=g.object_id.copy(),
-                                consistency=None if lib_now is None else
-                                {o.id: o.consistency for o in lib_now.objects})
+                                mode=g.mode, object_id=g.object_id.copy(), consistency=cons)
             self.last_grid = snap
             if not self.grids or snap.t >= self.grids[-1].t + SNAPSHOT_EVERY or _changed(
                 self.grids[-1].consistency, snap.consistency
             ):
                 self.grids.append(snap)
+        for seq in [k for k in self._consistency if k < (rec.truth[-1].frame_seq - 50
+                                                          if rec.truth else 0)]:
+            del self._consistency[seq]
         for e in self.events.drain():
             rec.events.append({"t": e.stamp, "kind": e.kind, "object": e.object_name,
                                "reason": e.reason})

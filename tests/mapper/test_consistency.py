@@ -101,3 +101,19 @@ def test_bad_arguments_are_named() -> None:
         update(PRIOR, 0.0, 1, 3, 0.0, 4.0)
     with pytest.raises(MapperError, match="sigma2"):
         update(GaussBeta(0.0, 0.0, 1.0, 1.0), 0.0, 1, 3, 0.2, 4.0)
+
+
+def test_long_runs_of_updates_stay_finite_and_inside_the_unit_interval() -> None:
+    """A wall seen at 5 Hz for minutes: thousands of k = 3 inlier updates (and a vanished
+    dynamic object: thousands of k = 3 outliers) must neither raise nor reach 0 or 1."""
+    from services.mapper.consistency import COUNT_FLOOR, GaussBeta, update
+
+    static = GaussBeta(mu=0.0, sigma2=0.25, alpha=2.0, beta=1.0)
+    gone = GaussBeta(mu=0.0, sigma2=0.25, alpha=2.0, beta=1.0)
+    for _ in range(3000):
+        static = update(static, 0.01, 1, 3.0, 0.03, 4.0)
+        gone = update(gone, 3.0, 0, 3.0, 0.03, 4.0)
+    for st in (static, gone):
+        assert min(st.alpha, st.beta) >= COUNT_FLOOR and max(st.alpha, st.beta) <= 25.0 + 1e-9
+        assert 0.0 < st.expected_v < 1.0 and st.sigma2 > 0.0
+    assert static.expected_v > 0.9999 and gone.expected_v < 1e-3
