@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-slow lint typecheck bench clean
+.PHONY: run test test-slow lint typecheck bench clean browser
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -12,10 +12,20 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
 
+# The dashboard's browser test needs Debian's chromium (Playwright drives it; it never
+# downloads a browser). Best effort: installed where we are root with apt-get, else the
+# test is skipped with the reason.
+browser:
+	@if [ -x /usr/bin/chromium ]; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		(apt-get update -qq && apt-get install -y -qq chromium >/dev/null) \
+		|| echo "chromium could not be installed: the browser test will be skipped"; \
+	else echo "no chromium and not root: the browser test will be skipped"; fi
+
 run: $(STAMP)
 	$(VENV)/bin/semnav up $(ARGS)
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(PY) -m ruff check schemas services tests benchmarks
 	$(PY) -m mypy schemas services
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
