@@ -54,6 +54,18 @@ def test_corridor_reaches_the_goal_safely(tmp_path: Path) -> None:
     assert 0.75 - y0 == pytest.approx(0.40, abs=res)
 
 
+def test_narrow_gap_object_aware_keeps_further_from_the_dynamic_drawer(tmp_path: Path) -> None:
+    """The paper's real-robot experiment: object-aware MPC-CBF through a 2 m gap between a
+    wheeled (likely-dynamic) drawer and a flat-base (likely-static) one, gamma_bar 0.03."""
+    run = Run(RunSettings(scenario="narrow_gap", gamma=0.03, max_time=40.0, out=tmp_path),
+              progress=False)
+    s = run.execute()
+    assert s["reached_goal"] and s["collisions"] == 0
+    dynamic, static = s["min_clearance"]["drawer_left"], s["min_clearance"]["drawer_right"]
+    assert dynamic > static + 0.08, (dynamic, static)  # 0.79 / 0.64 m here
+    assert static > 0.3  # and not into the static drawer's unsafe band either
+
+
 def test_lockstep_runs_repeat(tmp_path: Path) -> None:
     """Same scenario, settings and seed: the same trajectory, frame by frame."""
     paths = []
