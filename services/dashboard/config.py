@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class DashboardSettings(BaseModel):
@@ -67,6 +71,14 @@ class DashboardSettings(BaseModel):
     goal_tolerance: float = Field(0.2, gt=0.0, le=5.0, description="tolerance of sent goals, m")
     floor_size: float = Field(20.0, gt=0.0, le=1000.0, description="side of the floor grid, m")
     robot_radius: float = Field(0.25, gt=0.0, le=5.0, description="footprint disk radius, m")
+    camera_position: tuple[Finite, Finite, Finite] | None = Field(
+        None, description="initial camera position of new browser tabs (world frame), m; "
+        "None: framed on the robot, the goal and the objects at the first truth"
+    )
+    camera_look_at: tuple[Finite, Finite, Finite] | None = Field(
+        None, description="point the initial camera looks at (world frame), m; with "
+        "camera_position"
+    )
     expected_services: tuple[str, ...] = Field(
         ("simulator", "perception", "mapper", "cbf", "controller"),
         description="services listed in the health panel even before they appear",
@@ -74,3 +86,11 @@ class DashboardSettings(BaseModel):
     status_timeout: float = Field(
         3.0, gt=0.0, le=60.0, description="a status older than this is shown as stale, s"
     )
+
+    @model_validator(mode="after")
+    def _camera_pair(self) -> DashboardSettings:
+        if (self.camera_position is None) != (self.camera_look_at is None):
+            raise ValueError("camera_position, camera_look_at: give both or neither")
+        if self.camera_position is not None and self.camera_position == self.camera_look_at:
+            raise ValueError("camera_look_at: must differ from camera_position")
+        return self

@@ -130,6 +130,10 @@ class DashboardView:
         }
         self._truth_boxes_key: tuple[Any, ...] = ()
         self._camera_framed = False
+        self.on_layer: Callable[[str, int, float], None] | None = None
+        """Called after a layer's scene update was handed to viser, with the layer name
+        (``"heat"``, ``"library"``, ``"cloud"``), the ``seq`` of the message it shows and
+        ``time.time()`` then (wall s); the benchmark measures latency with it."""
         self.renders: dict[str, int] = {}
         """How often each layer was rebuilt (for tests and the benchmark)."""
         self._build_scene()
@@ -163,8 +167,13 @@ class DashboardView:
             "/estimate/heading", np.array([[[0.0, 0.0, 0.03], [r + 0.15, 0.0, 0.03]]]),
             ESTIMATE_PATH_COLOR, thickness=0.02,
         )
-        self.server.initial_camera.position = (-3.0, -7.0, 9.0)
-        self.server.initial_camera.look_at = (3.0, 0.0, 0.0)
+        if s.camera_position is not None and s.camera_look_at is not None:
+            self.server.initial_camera.position = s.camera_position
+            self.server.initial_camera.look_at = s.camera_look_at
+            self._camera_framed = True  # the configured view is kept
+        else:
+            self.server.initial_camera.position = (-3.0, -7.0, 9.0)
+            self.server.initial_camera.look_at = (3.0, 0.0, 0.0)
 
     def _build_gui(self) -> None:
         gui = self.gui
@@ -320,6 +329,10 @@ class DashboardView:
         if self._rates["plot"].due(t):
             self._plots(state)
 
+    def _pushed(self, layer: str, seq: int) -> None:
+        if self.on_layer is not None:
+            self.on_layer(layer, seq, time.time())
+
     def _robot(self, state: DashboardState) -> None:
         streams = ("sim/truth", "perception/pose", "sim/frame")
         key = sum(state.versions.get(s, 0) for s in streams)
@@ -342,12 +355,15 @@ class DashboardView:
         self.renders["robot"] = self.renders.get("robot", 0) + 1
 
     def _frame_camera(self, state: DashboardState) -> None:
-        """Centre the floor and the initial camera (new browser tabs) on the scene."""
+        """Centre the floor and the initial camera (new browser tabs) on the robot, the
+        goal and the objects other than walls (the room would make them small)."""
         truth = state.get("sim/truth", GroundTruth)
         if truth is None:
             return
         pts = [(truth.robot.x, truth.robot.y)]
         for o in truth.objects:
+            if o.class_name == "wall":
+                continue
             r = 0.5 * math.hypot(o.size[0], o.size[1])
             pts += [(o.position[0] - r, o.position[1] - r), (o.position[0] + r, o.position[1] + r)]
         goal = state.get("goal", Goal)
@@ -476,6 +492,7 @@ class DashboardView:
         cols = colors.class_colors([s.class_name for s in segs], [s.points.shape[0] for s in segs])
         idx = surface.subsample_indices(pts.shape[0], self.settings.max_cloud_points)
         self._points("/observations", pts[idx], cols[idx], 0.03)
+        self._pushed("cloud", obs.seq)
 
     def _library(self, state: DashboardState) -> None:
         lib = state.get("mapper/objects", ObjectLibrary)
@@ -504,6 +521,7 @@ class DashboardView:
         idx = surface.subsample_indices(pts.shape[0], self.settings.max_surface_points)
         self._points("/objects/surface", pts[idx], cols[idx], 0.04)
         self.md_objects.content = panels.objects_markdown(lib)
+        self._pushed("library", lib.seq)
 
     def _heat(self, state: DashboardState) -> None:
         grid = state.get("cbf/grid", CbfGrid)
@@ -541,6 +559,7 @@ class DashboardView:
             for r in contours.region_labels(grid.object_id, grid.h, p.cutoff, origin, res)
         ]
         self.md_cbf.content = panels.cbf_markdown(p.model_dump(), grid.mode, grid.library_seq)
+        self._pushed("heat", grid.seq)
 
     def _images(self, state: DashboardState) -> None:
         frame = state.get("sim/frame", Frame)

@@ -1,112 +1,232 @@
-"""The dashboard in a real headless Chromium (Debian's ``chromium``, driven over the
-DevTools protocol): the page loads, the scene shows the robot and the CBF layer, the
-panel shows the object table, and a click on the floor publishes a Goal on the bus.
+"""The dashboard of a running stack in a real headless Chromium (Debian's ``chromium``,
+driven by Playwright with ``executable_path``).
 
-Skipped when /usr/bin/chromium is absent (``apt-get install -y chromium``). The
-screenshot is saved to ``$SEMNAV_ARTIFACT_DIR`` (default: the test's tmp dir).
+The supervisor starts the closed loop on ``narrow_gap`` in real time with the dashboard
+(the run's own stack file, :func:`services.runner.stack.stack_toml`, with the dashboard
+on a free port and a fixed initial camera); the test sends the scenario's goal, starts
+the clock, takes the screenshot once the robot is at the gap, pauses, and checks in the
+browser that the scene shows the robot and the CBF layer (unsafe red and cautious
+orange pixels), that the panel lists both drawers, and that a click on the floor
+publishes a Goal/1 from the dashboard at the clicked floor point.
+
+Skipped when /usr/bin/chromium is absent (``apt-get install -y chromium``) or the
+``playwright`` package cannot be imported. The screenshot is saved to
+``$SEMNAV_ARTIFACT_DIR`` (default: the test's tmp dir); ``docs/figures/dashboard.png``
+is this screenshot.
 """
 
 from __future__ import annotations
 
+import io
 import math
 import os
-import shutil
+import signal
+import subprocess
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
+import httpx
 import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from schemas.messages import Goal
-from tests.dashboard.cdp import Browser
-from tests.dashboard.fixtures import messages
-from tests.dashboard.harness import Harness
-from tests.util import wait_for
+from schemas.messages import Goal, GroundTruth, ServiceStatus, SimControl
+from services.bus import Bus, BusConfig, Queue, open_bus
+from services.runner.config import RunSettings
+from services.runner.stack import stack_toml, toml_value
+from services.simulator.scenario import load_scenario
+from tests.conftest import Procs
+from tests.util import free_port, wait_for
 
 CHROMIUM = "/usr/bin/chromium"
-W, H = 1280, 800
-pytestmark = pytest.mark.skipif(
-    not os.path.exists(CHROMIUM),
-    reason="needs Debian's chromium at /usr/bin/chromium (apt-get install -y chromium)",
-)
+W, H = 1440, 900  # viewport, CSS px
+FOV = math.radians(75.0)  # viser's default vertical fov of the initial camera
+CAMERA_POSITION = (1.0, -3.4, 3.2)  # m: behind and right of the gap, looking at it
+CAMERA_LOOK_AT = (3.5, 0.3, 0.0)
+PAUSE_AT_X = 2.6  # m: the robot is at the gap's entry (drawer faces at x = 2.75)
+FLAGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-background-networking",
+         "--use-gl=angle", "--use-angle=swiftshader"]
+
+try:
+    from playwright.sync_api import Page, sync_playwright
+except ImportError:  # pragma: no cover - depends on the environment
+    sync_playwright = None
+
+pytestmark = [
+    pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="needs Debian's chromium at "
+                       "/usr/bin/chromium (apt-get install -y chromium)"),
+    pytest.mark.skipif(sync_playwright is None, reason="needs the playwright package "
+                       "(pip install playwright; its browsers are not needed)"),
+]
+
+
+class DashboardStack:
+    """The closed loop plus the dashboard under a supervisor, observed by a test bus."""
+
+    def __init__(self, out: Path, procs: Procs) -> None:
+        self.scenario = load_scenario("narrow_gap")
+        self.dashboard_port = free_port()
+        router_port, api_port = free_port(), free_port()
+        self.endpoint = f"tcp/127.0.0.1:{router_port}"
+        settings = RunSettings(scenario="narrow_gap", out=out, max_time=60.0, dashboard=True,
+                               clock="realtime",
+                               set={"dashboard": {"port": self.dashboard_port}})
+        text = stack_toml(settings, self.scenario, out, router_port, api_port,
+                          {"simulator", "perception", "mapper", "cbf", "controller",
+                           "dashboard"})
+        # the camera is a list, which RunSettings.set does not take: patch the line in
+        old = f"set = {toml_value({'port': self.dashboard_port})}"
+        assert old in text
+        text = text.replace(old, "set = " + toml_value({
+            "port": self.dashboard_port, "camera_position": list(CAMERA_POSITION),
+            "camera_look_at": list(CAMERA_LOOK_AT)}))
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "stack.toml").write_text(text)
+        self.log = (out / "stack.log").open("wb")
+        self.sup = procs.start("-m", "services.supervisor", "--stack", str(out / "stack.toml"),
+                               "--log-level", "WARNING", stdout=self.log, stderr=self.log)
+        self.api = f"http://127.0.0.1:{api_port}"
+        wait_for(self._ready, 120.0, "the stack to come up", 0.2)
+        self.bus: Bus = open_bus("test", BusConfig(connect=[self.endpoint]))
+        self.truth = self.bus.latest("sim/truth", GroundTruth)
+        self.goals: Queue[Goal] = self.bus.queue("goal", Goal, maxlen=1000)
+        self.controller = self.bus.latest("status/controller", ServiceStatus)
+        self.goal = self.bus.publisher("goal", Goal)
+        self.control = self.bus.publisher("sim/control", SimControl)
+        self.bus.start()
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.dashboard_port}"
+
+    def _ready(self) -> bool:
+        try:
+            return bool(httpx.get(self.api + "/health", timeout=2.0).json()["ready"])
+        except httpx.HTTPError:
+            return False
+
+    def start_driving(self) -> None:
+        """Send the scenario's goal until the controller has it, then start the clock."""
+        g = self.scenario.goal
+
+        def controller_has_goal() -> bool:
+            self.goal.put(Goal(x=g.position[0], y=g.position[1], tolerance=g.tolerance))
+            st = self.controller.peek()
+            return st is not None and st.counters.get("received.goal", 0) > 0
+
+        wait_for(controller_has_goal, 30.0, "the controller to receive the goal", 0.2)
+        self.control.put(SimControl(action="resume"))
+
+    def close(self) -> None:
+        self.bus.close()
+        if self.sup.poll() is None:
+            self.sup.send_signal(signal.SIGTERM)
+            try:
+                self.sup.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self.sup.kill()
+                self.sup.wait()
+        self.log.close()
 
 
 @pytest.fixture
-def dashboard() -> Iterator[Harness]:
-    """A dashboard that has drawn one message of every stream."""
-    h = Harness()
-    for k, m in messages().items():
-        h.publish(k, m)
-    h.node.step()
-    h.goals.drain()  # the fixture's own goal
-    yield h
-    h.close()
+def stack(tmp_path: Path, procs: Procs) -> Iterator[DashboardStack]:
+    s = DashboardStack(tmp_path / "run", procs)
+    yield s
+    s.close()
 
 
 @pytest.fixture
-def browser(tmp_path: Path) -> Iterator[Browser]:
-    b = Browser(CHROMIUM, tmp_path / "profile", W, H)
-    yield b
-    b.close()
+def page() -> Iterator[Page]:
+    assert sync_playwright is not None
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+        try:
+            yield browser.new_page(viewport={"width": W, "height": H})
+        finally:
+            browser.close()
 
 
-def expected_click(h: Harness, px: float, py: float) -> tuple[float, float]:
-    """Where a click at pixel (px, py) meets the floor, from viser's initial camera
-    (pinhole, vertical fov, looking at ``look_at`` with +z up)."""
-    cam = h.node.server.initial_camera
-    pos, look = np.asarray(cam.position, float), np.asarray(cam.look_at, float)
+def floor_point(px: float, py: float) -> tuple[float, float]:
+    """Where the pixel (px, py) of the viewport meets the floor, from the configured
+    initial camera (pinhole, vertical fov, looking at ``CAMERA_LOOK_AT`` with +z up)."""
+    pos, look = np.asarray(CAMERA_POSITION, float), np.asarray(CAMERA_LOOK_AT, float)
     f = (look - pos) / np.linalg.norm(look - pos)
     right = np.cross(f, [0.0, 0.0, 1.0])
     right /= np.linalg.norm(right)
     up = np.cross(right, f)
-    t = math.tan(cam.fov / 2.0)
+    t = math.tan(FOV / 2.0)
     d = f + (2 * px / W - 1) * t * (W / H) * right - (2 * py / H - 1) * t * up
     s = -pos[2] / d[2]
     return float(pos[0] + s * d[0]), float(pos[1] + s * d[1])
 
 
-def test_dashboard_in_chromium(dashboard: Harness, browser: Browser, tmp_path: Path) -> None:
-    browser.call("Page.navigate", url=dashboard.url)
-    wait_for(lambda: browser.evaluate(
-        "!!document.body && document.body.innerText.includes('Mapped objects')"),
-        60.0, "the dashboard's object table in the page")
-    text = browser.evaluate("document.body.innerText")
-    assert "semnav dashboard" in text
-    assert "drawer_wheeled" in text and "drawer_static" in text and "status ok" in text
-    wait_for(lambda: browser.evaluate("document.querySelectorAll('canvas').length > 0"),
-             30.0, "the scene canvas")
-    wait_for(lambda: len(dashboard.node.server.get_clients()) > 0, 30.0, "client connected")
+def pixel_counts(png: bytes) -> tuple[int, int, int, float]:
+    """(unsafe red, cautious orange, robot grey) pixels and the image's std."""
+    img = (imread(io.BytesIO(png))[..., :3] * 255).astype(np.int32)
+    assert img.shape == (H, W, 3)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    unsafe = (r > 180) & (g < 90) & (b < 90)  # zero contour and unsafe heat map
+    cautious = (r > 200) & (g > 120) & (g < 200) & (b < 90)  # the cutoff contour
+    robot = (np.abs(r - 60) < 25) & (np.abs(g - 60) < 25) & (np.abs(b - 70) < 25)
+    return int(unsafe.sum()), int(cautious.sum()), int(robot.sum()), float(img.std())
 
-    shot = tmp_path / "dashboard.png"
-    counts: list[tuple[int, int, int]] = []
 
-    def scene_drawn() -> bool:
-        """Screenshot; True once the robot, unsafe and cautious colours are all there
-        (viser fades the scene in, so the first frames are pale)."""
-        browser.screenshot(shot)
-        img = (imread(shot)[..., :3] * 255).astype(np.int32)
-        assert img.shape == (H, W, 3)
-        r, g, b = img[..., 0], img[..., 1], img[..., 2]
-        unsafe = (r > 180) & (g < 90) & (b < 90)  # zero contour and unsafe heat map
-        cautious = (r > 200) & (g > 120) & (g < 200) & (b < 90)  # the cutoff contour
-        robot = (np.abs(r - 60) < 25) & (np.abs(g - 60) < 25) & (np.abs(b - 70) < 25)
-        counts.append((int(unsafe.sum()), int(cautious.sum()), int(robot.sum())))
-        return img.std() > 20.0 and counts[-1][0] > 2000 and counts[-1][1] > 300 \
-            and counts[-1][2] > 200
+def close_webgl_toast(page: Page) -> None:
+    """Dismiss viser's 'Software WebGL rendering detected' notification if shown."""
+    toast = page.locator(".mantine-Notification-root", has_text="Software WebGL")
+    if toast.count() > 0:
+        toast.first.locator("button").first.click()
+        toast.first.wait_for(state="detached", timeout=10_000)
+
+
+def test_dashboard_of_a_running_stack(stack: DashboardStack, page: Page,
+                                      tmp_path: Path) -> None:
+    page.goto(stack.url)
+    page.wait_for_selector("canvas", timeout=60_000)
+    page.get_by_text("Mapped objects").wait_for(timeout=60_000)
+    close_webgl_toast(page)
+    stack.start_driving()  # in real time: the screenshot shows the loop running
+
+    counts: list[tuple[int, int, int, float]] = []
+    shot: dict[str, Any] = {}
+
+    def at_gap_and_drawn() -> bool:
+        """Screenshot once the robot is at the gap; True when the robot, unsafe and
+        cautious colours are all on screen (viser fades the scene in, so the first
+        frames are pale)."""
+        t = stack.truth.peek()
+        if t is None or t.robot.x < PAUSE_AT_X:
+            return False
+        shot["png"] = page.screenshot()
+        c = pixel_counts(shot["png"])
+        counts.append(c)
+        return c[3] > 20.0 and c[0] > 2000 and c[1] > 300 and c[2] > 200
 
     try:
-        wait_for(scene_drawn, 60.0, "robot and CBF layer in the screenshot", interval=0.5)
+        wait_for(at_gap_and_drawn, 60.0, "the robot at the gap, robot and CBF layer in the "
+                 "screenshot", interval=0.1)
     finally:
         out_dir = Path(os.environ.get("SEMNAV_ARTIFACT_DIR", tmp_path))
         out_dir.mkdir(parents=True, exist_ok=True)
-        if out_dir != tmp_path and shot.exists():
-            shutil.copy(shot, out_dir / "dashboard.png")
-    print("pixel counts (unsafe, cautious, robot) per screenshot:", counts)
+        if "png" in shot:
+            (out_dir / "dashboard.png").write_bytes(shot["png"])
+    print("pixel counts (unsafe, cautious, robot, std) per screenshot:", counts)
+    stack.control.put(SimControl(action="pause"))  # the click's goal must not move it on
+    t = stack.truth.peek()
+    assert t is not None and t.collisions == 0
+    text = page.inner_text("body")
+    assert "semnav dashboard" in text and "Mapped objects" in text
+    assert "drawer_wheeled" in text and "drawer_static" in text  # the object table
 
-    px, py = 420.0, 620.0  # on the floor, left of the panel
-    browser.click(px, py)
-    goal: Goal = wait_for(dashboard.goals.take, 30.0, "a Goal from the click")
-    ex, ey = expected_click(dashboard, px, py)
+    stack.goals.drain()  # the test's own goals
+    px, py = 300.0, 700.0  # on the floor, left of the panel, in front of the camera
+    page.mouse.click(px, py)
+
+    def dashboard_goal() -> Goal | None:
+        return next((g for g in stack.goals.drain() if g.source == "dashboard"), None)
+
+    goal = wait_for(dashboard_goal, 30.0, "a Goal from the dashboard's click", 0.05)
+    ex, ey = floor_point(px, py)
     assert (goal.x, goal.y) == pytest.approx((ex, ey), abs=0.3)
-    assert goal.source == "dashboard"

@@ -8,7 +8,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from schemas.messages import Goal
+from schemas.messages import Goal, GroundTruth, TruthObject
+from services.dashboard.config import DashboardSettings
 from tests.dashboard.fixtures import messages
 from tests.dashboard.harness import Harness
 from tests.util import wait_for
@@ -126,3 +127,44 @@ def test_run_loop_renders_until_stopped(h: Harness) -> None:
         t.join(10.0)
     assert not t.is_alive()
     assert h.bus.status.get("errors") == 0, h.bus.status.last_error
+
+
+def test_layer_hook_reports_the_seq_of_each_pushed_layer(h: Harness) -> None:
+    pushed: list[tuple[str, int, float]] = []
+    h.node.view.on_layer = lambda layer, seq, t: pushed.append((layer, seq, t))
+    sent = {k: h.publish(k, m) for k, m in messages().items()}
+    h.node.step(now=10.0)
+    seqs = {layer: seq for layer, seq, _t in pushed}
+    assert seqs == {"heat": sent["cbf/grid"].seq, "library": sent["mapper/objects"].seq,
+                    "cloud": sent["perception/observations"].seq}
+    assert all(t >= sent["cbf/grid"].wall_time for _l, _s, t in pushed)
+    h.node.step(now=20.0)  # nothing new: nothing pushed
+    assert len(pushed) == 3
+
+
+def test_configured_camera_is_kept_and_walls_do_not_frame_the_view() -> None:
+    cam = {"camera_position": (1.0, -3.0, 3.0), "camera_look_at": (3.0, 0.0, 0.0)}
+    fixed = Harness(**cam)
+    auto = Harness()
+    try:
+        msgs = messages()
+        truth = msgs["sim/truth"]
+        assert isinstance(truth, GroundTruth)
+        wall = TruthObject(instance_id=9, name="wall_far", class_name="wall",
+                           position=[40.0, 0.0, 0.5], heading=0.0, size=[0.1, 6.0, 1.0])
+        msgs["sim/truth"] = truth.model_copy(update={"objects": [*truth.objects, wall]})
+        for harness in (fixed, auto):
+            for k, m in msgs.items():
+                harness.publish(k, m)
+            harness.node.step(now=10.0)
+        c = fixed.node.server.initial_camera
+        assert tuple(c.position) == pytest.approx(cam["camera_position"])
+        assert tuple(c.look_at) == pytest.approx(cam["camera_look_at"])
+        # robot at x = 1, drawers at x = 3, goal at x = 6: the middle, not toward x = 40
+        look = auto.node.server.initial_camera.look_at
+        assert 2.5 < look[0] < 4.5
+    finally:
+        fixed.close()
+        auto.close()
+    with pytest.raises(ValueError, match="camera_position, camera_look_at"):
+        DashboardSettings(camera_position=(0.0, 0.0, 1.0))
