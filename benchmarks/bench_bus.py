@@ -170,6 +170,7 @@ def bench_round_trips(endpoint: str, repeats: int) -> None:
             statistics.median(results["frame"]) / statistics.median(raw["big"]),
         )
         row("raw bytes of the same size (peer)", raw["big"], 1.0)
+        row("raw bytes of one 640x480 float32 depth (1.2 MB)", raw["depth"])
         print(f"(Frame/1 640x480 payload: {len(encode(big)) / 1e6:.2f} MB; ratio = bus / raw)")
     finally:
         os.killpg(ping.pid, signal.SIGTERM)
@@ -188,7 +189,8 @@ def raw_round_trips(endpoint: str, repeats: int, big_size: int) -> dict[str, lis
     a.declare_subscriber("raw/pong", lambda s: got.set())
     pub = a.declare_publisher("raw/ping", express=True)
     out: dict[str, list[float]] = {}
-    for name, payload in (("small", b"x" * 200), ("big", os.urandom(big_size))):
+    for name, payload in (("small", b"x" * 200), ("big", os.urandom(big_size)),
+                          ("depth", os.urandom(640 * 480 * 4))):
         while True:
             got.clear()
             pub.put(payload)
