@@ -20,23 +20,20 @@ from __future__ import annotations
 import io
 import math
 import os
-import signal
-import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from schemas.messages import Goal, GroundTruth, ServiceStatus, SimControl
-from services.bus import Bus, BusConfig, Queue, open_bus
+from schemas.messages import Goal, GroundTruth, SimControl
+from services.bus import Queue
 from services.runner.config import RunSettings
-from services.runner.stack import stack_toml, toml_value
-from services.simulator.scenario import load_scenario
+from services.runner.stack import toml_value
 from tests.conftest import Procs
+from tests.stack_harness import StackUnderTest
 from tests.util import free_port, wait_for
 
 CHROMIUM = "/usr/bin/chromium"
@@ -61,73 +58,38 @@ pytestmark = [
 ]
 
 
-class DashboardStack:
+class DashboardStack(StackUnderTest):
     """The closed loop plus the dashboard under a supervisor, observed by a test bus."""
 
     def __init__(self, out: Path, procs: Procs) -> None:
-        self.scenario = load_scenario("narrow_gap")
         self.dashboard_port = free_port()
-        router_port, api_port = free_port(), free_port()
-        self.endpoint = f"tcp/127.0.0.1:{router_port}"
         settings = RunSettings(scenario="narrow_gap", out=out, max_time=60.0, dashboard=True,
                                clock="realtime",
                                set={"dashboard": {"port": self.dashboard_port}})
-        text = stack_toml(settings, self.scenario, out, router_port, api_port,
-                          {"simulator", "perception", "mapper", "cbf", "controller",
-                           "dashboard"})
-        # the camera is a list, which RunSettings.set does not take: patch the line in
-        old = f"set = {toml_value({'port': self.dashboard_port})}"
-        assert old in text
-        text = text.replace(old, "set = " + toml_value({
-            "port": self.dashboard_port, "camera_position": list(CAMERA_POSITION),
-            "camera_look_at": list(CAMERA_LOOK_AT)}))
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "stack.toml").write_text(text)
-        self.log = (out / "stack.log").open("wb")
-        self.sup = procs.start("-m", "services.supervisor", "--stack", str(out / "stack.toml"),
-                               "--log-level", "WARNING", stdout=self.log, stderr=self.log)
-        self.api = f"http://127.0.0.1:{api_port}"
-        wait_for(self._ready, 120.0, "the stack to come up", 0.2)
-        self.bus: Bus = open_bus("test", BusConfig(connect=[self.endpoint]))
+
+        def camera(text: str) -> str:
+            # the camera is a list, which RunSettings.set does not take: patch the line in
+            old = f"set = {toml_value({'port': self.dashboard_port})}"
+            assert old in text
+            return text.replace(old, "set = " + toml_value({
+                "port": self.dashboard_port, "camera_position": list(CAMERA_POSITION),
+                "camera_look_at": list(CAMERA_LOOK_AT)}))
+
+        super().__init__(out, procs, settings,
+                         {"simulator", "perception", "mapper", "cbf", "controller",
+                          "dashboard"}, patch=camera, observer="test")
         self.truth = self.bus.latest("sim/truth", GroundTruth)
         self.goals: Queue[Goal] = self.bus.queue("goal", Goal, maxlen=1000)
-        self.controller = self.bus.latest("status/controller", ServiceStatus)
-        self.goal = self.bus.publisher("goal", Goal)
-        self.control = self.bus.publisher("sim/control", SimControl)
         self.bus.start()
 
     @property
     def url(self) -> str:
         return f"http://127.0.0.1:{self.dashboard_port}"
 
-    def _ready(self) -> bool:
-        try:
-            return bool(httpx.get(self.api + "/health", timeout=2.0).json()["ready"])
-        except httpx.HTTPError:
-            return False
-
     def start_driving(self) -> None:
         """Send the scenario's goal until the controller has it, then start the clock."""
-        g = self.scenario.goal
-
-        def controller_has_goal() -> bool:
-            self.goal.put(Goal(x=g.position[0], y=g.position[1], tolerance=g.tolerance))
-            st = self.controller.peek()
-            return st is not None and st.counters.get("received.goal", 0) > 0
-
-        wait_for(controller_has_goal, 30.0, "the controller to receive the goal", 0.2)
+        self.send_goal()
         self.control.put(SimControl(action="resume"))
-
-    def close(self) -> None:
-        self.bus.close()
-        if self.sup.poll() is None:
-            self.sup.send_signal(signal.SIGTERM)
-            try:
-                self.sup.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                self.sup.kill()
-                self.sup.wait()
-        self.log.close()
 
 
 @pytest.fixture

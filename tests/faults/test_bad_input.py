@@ -21,14 +21,11 @@ same seed (same frames at the same sim times, positions within 1 um).
 from __future__ import annotations
 
 import math
-import signal
-import subprocess
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-import httpx
 import msgpack
 import numpy as np
 import pytest
@@ -41,21 +38,18 @@ from schemas.keys import TOPICS, schema_for
 from schemas.messages import (
     BY_SCHEMA,
     GroundTruth,
-    ServiceStatus,
     SettingsUpdate,
     SimControl,
     SimEvent,
 )
-from schemas.messages import Goal as GoalMsg
-from services.bus import BusConfig, open_bus
+from services.bus import BusConfig
 from services.bus.zenoh_bus import zenoh_config
 from services.runner.config import RunSettings
-from services.runner.node import available_services
-from services.runner.stack import PIPELINE, stack_toml
-from services.simulator.scenario import load_scenario
+from services.runner.stack import PIPELINE
 from tests.conftest import Procs
 from tests.schemas.samples import SAMPLES
-from tests.util import free_port, wait_for
+from tests.stack_harness import StackUnderTest
+from tests.util import wait_for
 
 try:  # the output-delay requests every bus obeys (fault injection, issue 9)
     from services.bus.core import DELAY_SUFFIX
@@ -399,55 +393,16 @@ def test_the_generator_covers_every_kind_on_every_key() -> None:
 
 # -- the running stack -------------------------------------------------------------------
 
-class LockstepStack:
-    """The closed loop of one run (its stack file) under a supervisor, driven by a test.
-
-    ``available`` limits the services the supervisor starts (others may be started by
-    the test itself); ``extra_listen`` adds router endpoints to the loopback one.
-    """
+class LockstepStack(StackUnderTest):
+    """The closed loop of one run under a supervisor, driven by a test (see
+    :class:`tests.stack_harness.StackUnderTest` for the arguments)."""
 
     def __init__(self, out: Path, procs: Procs, settings: RunSettings,
                  available: set[str] | None = None, extra_listen: tuple[str, ...] = ()) -> None:
-        self.out = out
-        self.settings = settings
-        self.scenario = load_scenario(settings.scenario)
-        self.router_port = free_port()
-        self.api_port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
-        names = available_services() if available is None else available
-        text = stack_toml(settings, self.scenario, out, self.router_port, self.api_port, names)
-        if extra_listen:
-            listen = ", ".join(f'"{ep}"' for ep in (self.endpoint, *extra_listen))
-            text = text.replace(f'listen = ["{self.endpoint}"]', f"listen = [{listen}]")
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "stack.toml").write_text(text)
-        self.log = (out / "stack.log").open("wb")
-        self.sup = procs.start("-m", "services.supervisor", "--stack", str(out / "stack.toml"),
-                               "--log-level", "WARNING", stdout=self.log, stderr=self.log)
-        self.api = f"http://127.0.0.1:{self.api_port}"
-        wait_for(self._ready, 120.0, "the stack to come up")
-        self.bus = open_bus("observer", BusConfig(connect=[self.endpoint]))
+        super().__init__(out, procs, settings, available, extra_listen)
         self.truth = self.bus.queue("sim/truth", GroundTruth, maxlen=100_000)
         self.events = self.bus.queue("sim/events", SimEvent, maxlen=10_000)
-        self.statuses = {s: self.bus.latest(f"status/{s}", ServiceStatus)
-                         for s in (*PIPELINE, "supervisor")}
-        self.goal = self.bus.publisher("goal", GoalMsg)
-        self.control = self.bus.publisher("sim/control", SimControl)
         self.bus.start()
-
-    def _ready(self) -> bool:
-        try:
-            return bool(httpx.get(self.api + "/health", timeout=2.0).json()["ready"])
-        except httpx.HTTPError:
-            return False
-
-    def services(self) -> list[dict[str, Any]]:
-        rows: list[dict[str, Any]] = httpx.get(self.api + "/services", timeout=5.0).json()
-        return rows
-
-    def counter(self, service: str, name: str) -> int:
-        st_ = self.statuses[service].peek()
-        return -1 if st_ is None else st_.counters.get(name, 0)
 
     def drive(self, on_frame: Callable[[int], None] | None = None,
               wall_limit: float = 240.0) -> tuple[list[tuple[int, float, float, float, float,
@@ -455,15 +410,7 @@ class LockstepStack:
         """Send the goal, start the clock once the controller has it, and record truth
         rows ``(frame_seq, t, x, y, theta, collisions)`` until the scenario ends;
         ``on_frame(n)`` runs after each recorded frame. Returns (rows, end reason)."""
-        sc = self.scenario
-        goal = GoalMsg(x=sc.goal.position[0], y=sc.goal.position[1], theta=sc.goal.heading,
-                       tolerance=sc.goal.tolerance)
-
-        def controller_has_goal() -> bool:
-            self.goal.put(goal)
-            return self.counter("controller", "received.goal") > 0
-
-        wait_for(controller_has_goal, 30.0, "the controller to receive the goal", 0.2)
+        self.send_goal()
         rows: list[tuple[int, float, float, float, float, int]] = []
         deadline = time.monotonic() + wall_limit
         last_resume = 0.0
@@ -484,18 +431,6 @@ class LockstepStack:
                               t.collisions) for t in self.truth.drain()]
                     return rows, e.reason
             self.bus.wait(0.1)
-
-    def close(self) -> None:
-        """Close the observer and stop the stack (SIGTERM: services stop in order)."""
-        self.bus.close()
-        if self.sup.poll() is None:
-            self.sup.send_signal(signal.SIGTERM)
-            try:
-                self.sup.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                self.sup.kill()
-                self.sup.wait()
-        self.log.close()
 
 
 def run_settings(out: Path) -> RunSettings:
