@@ -25,7 +25,7 @@ import socket
 import subprocess
 import sys
 import time
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx
 import numpy as np
@@ -76,6 +76,18 @@ def available_services() -> set[str]:
     return {n for n in names if importlib.util.find_spec(f"services.{n}.__main__") is not None}
 
 
+R = TypeVar("R", TruthRow, CommandRow, PoseRow)
+
+
+def _cut_tail(rows: list[R], last: int) -> list[R]:
+    """``rows`` without the trailing ones of frames after ``last`` (only the tail: after
+    a restarted simulator, earlier rows may carry larger frame numbers)."""
+    i = len(rows)
+    while i > 0 and rows[i - 1].frame_seq > last:
+        i -= 1
+    return rows[:i]
+
+
 def _changed(before: dict[int, float] | None, after: dict[int, float] | None) -> bool:
     """Did an object appear, vanish or change its E[v] by more than 0.03?"""
     if before is None or after is None:
@@ -102,6 +114,7 @@ class Recorder:
         self.grids: list[GridSnapshot] = []
         self.last_grid: GridSnapshot | None = None
         self.last_status = "-"
+        self.end_frame: int | None = None
 
     def dropped(self) -> int:
         """Messages the recorder's queues dropped (a record that lost data: must be 0)."""
@@ -160,7 +173,32 @@ class Recorder:
             if e.kind == "scenario_end":
                 end = e.reason or "ended"
                 rec.end_time = e.stamp
+                self.end_frame = e.frame_seq
         return end
+
+    def finish(self, timeout: float = 5.0) -> None:
+        """After a scenario end: wait for the truth of the step that ended it (frame
+        ``end_frame + 1``; the simulator steps on after the end) and cut every stream
+        there, so that the record of a run does not depend on when polling stopped."""
+        if self.end_frame is None:
+            return
+        last = self.end_frame + 1
+        deadline = time.monotonic() + timeout
+        def have(rows: list[TruthRow] | list[CommandRow]) -> bool:
+            return any(r.frame_seq >= last for r in rows[-3:])
+
+        # the truth of that frame, and (if the controller is up) the command answering it
+        while not (have(self.rec.truth) and have(self.rec.commands)):
+            if time.monotonic() > deadline:
+                if not have(self.rec.truth):
+                    return
+                break
+            self.bus.wait(0.05)
+            self.poll()
+        rec = self.rec
+        rec.truth = _cut_tail(rec.truth, last)
+        rec.commands = _cut_tail(rec.commands, last)
+        rec.poses = _cut_tail(rec.poses, last)
 
 
 class Run:
@@ -281,6 +319,7 @@ class Run:
                 rec.end_reason = end
                 break
             bus.wait(0.1)
+        recorder.finish()
         rec.end_wall = time.time()
         if self.progress:
             self._print_progress(recorder, rec)

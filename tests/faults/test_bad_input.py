@@ -427,9 +427,18 @@ class LockstepStack(StackUnderTest):
                     on_frame(t.frame_seq)
             for e in self.events.drain():
                 if e.kind == "scenario_end":
-                    rows += [(t.frame_seq, t.stamp, t.robot.x, t.robot.y, t.robot.theta,
-                              t.collisions) for t in self.truth.drain()]
-                    return rows, e.reason
+                    # the simulator steps on after the end: cut the record at the truth
+                    # of the step that ended it (frame e.frame_seq + 1), which may still
+                    # be on its way, so both runs of a comparison end at the same frame
+                    last = e.frame_seq + 1
+
+                    def arrived(last: int = last) -> bool:
+                        rows.extend((t.frame_seq, t.stamp, t.robot.x, t.robot.y,
+                                     t.robot.theta, t.collisions) for t in self.truth.drain())
+                        return any(r[0] >= last for r in rows)
+
+                    wait_for(arrived, 30.0, "the truth after the final step")
+                    return [r for r in rows if r[0] <= last], e.reason
             self.bus.wait(0.1)
 
 
