@@ -147,13 +147,22 @@ def summary(rec: RunRecord, settings: dict[str, Any]) -> dict[str, Any]:
         "path_length": path_length(rec),
         "qp_status": dict(Counter(c.status for c in rec.commands)),
         "solve_ms": {"median": _pct(solve, 50), "p99": _pct(solve, 99)},
-        "loop_rate_hz": len(rec.commands) / wall,
+        "loop_rate_hz": loop_rate_hz(rec),
         "latency_ms": {"median": _pct(lat, 50), "p99": _pct(lat, 99)},
         "localisation_rmse": pose_err,
         "frames": len(rec.truth),
         "commands": len(rec.commands),
         "wall_time": wall,
     }
+
+
+def loop_rate_hz(rec: RunRecord) -> float:
+    """Achieved loop rate: commands per second of wall time between the first and the
+    last command that answered a frame (start-up and shutdown are not the loop's)."""
+    walls = sorted(c.wall_time for c in rec.commands if c.frame_seq >= 0)
+    if len(walls) < 2 or walls[-1] <= walls[0]:
+        return 0.0
+    return (len(walls) - 1) / (walls[-1] - walls[0])
 
 
 def pose_errors(rec: RunRecord) -> float | None:

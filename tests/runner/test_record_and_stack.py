@@ -58,7 +58,7 @@ def test_summary_numbers() -> None:
     assert s["solve_ms"]["median"] == pytest.approx(11.0)
     assert s["latency_ms"]["median"] == pytest.approx(15.0, abs=1e-6)
     assert s["localisation_rmse"] == pytest.approx(0.05)
-    assert s["loop_rate_hz"] == pytest.approx(21 / 4.0)
+    assert s["loop_rate_hz"] == pytest.approx(20 / 4.0)  # 21 commands over 4.0 s
 
 
 def test_clearance_to_a_rotated_box_and_latency_pairing() -> None:
