@@ -168,3 +168,25 @@ def test_configured_camera_is_kept_and_walls_do_not_frame_the_view() -> None:
         auto.close()
     with pytest.raises(ValueError, match="camera_position, camera_look_at"):
         DashboardSettings(camera_position=(0.0, 0.0, 1.0))
+
+
+def test_the_dashboards_goal_is_resent_until_someone_else_sets_one(h: Harness) -> None:
+    """A controller restarted by the supervisor has no goal (goals go out on change):
+    the dashboard re-sends its own every goal_resend s while it is the newest one."""
+    import time
+
+    h.node.view.on_scene_click((0.0, -5.0, 5.0), (0.5, 0.5, -0.5))
+    first = h.goals.take()
+    assert first is not None
+    sent_at = time.monotonic()
+    h.node.step(now=sent_at + 0.5)  # hears its own goal; too early to re-send
+    assert h.goals.take() is None
+    h.node.step(now=sent_at + 2.5)
+    again = h.goals.take()
+    assert again is not None and (again.x, again.y) == (first.x, first.y)
+    assert again.seq == first.seq + 1 and h.bus.status.get("goals_resent") == 1
+    h.publish("goal", Goal(x=-1.0, y=2.0))  # the CLI sets another goal
+    h.node.step(now=sent_at + 10.0)
+    h.goals.drain()
+    h.node.step(now=sent_at + 20.0)
+    assert h.goals.take() is None and h.bus.status.get("goals_resent") == 1
