@@ -13,6 +13,7 @@ the ratio 'bus / raw'. Targets (issue 2): 320x240 frame < 20 ms; depth-frame rou
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import socket
@@ -237,12 +238,10 @@ def bench_startup(repeats: int) -> None:
                 stdout=subprocess.DEVNULL,
             )
             while True:
-                try:
+                with contextlib.suppress(httpx.HTTPError):  # not listening yet
                     health = httpx.get(f"http://127.0.0.1:{api}/health", timeout=1.0).json()
                     if health["ready"]:
                         break
-                except httpx.HTTPError:
-                    pass
                 time.sleep(0.01)
             times.append(time.perf_counter() - t0)
             internal.append(float(health["startup_seconds"]))

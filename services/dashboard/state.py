@@ -11,15 +11,12 @@ from __future__ import annotations
 import collections
 from typing import TypeVar
 
+from schemas.keys import TOPICS
 from schemas.messages import (
-    CbfGrid,
     Frame,
-    Goal,
     GroundTruth,
     Message,
     ObjectLibrary,
-    Observations,
-    Plan,
     PoseEstimate,
     ServiceStatus,
     SimEvent,
@@ -31,21 +28,14 @@ from services.dashboard.history import SeriesHistory, TrajectoryBuffer
 
 M = TypeVar("M", bound=Message)
 
-STATE_STREAMS: dict[str, type[Message]] = {
-    "sim/frame": Frame,
-    "sim/truth": GroundTruth,
-    "perception/observations": Observations,
-    "perception/pose": PoseEstimate,
-    "mapper/objects": ObjectLibrary,
-    "cbf/grid": CbfGrid,
-    "controller/cmd_vel": VelocityCommand,
-    "controller/plan": Plan,
-    "goal": Goal,
-}
-"""Latest-wins streams the dashboard shows: key suffix -> model."""
-
 EVENT_STREAM = "sim/events"
 STATUS_STREAM = "status/*"
+
+STATE_STREAMS: dict[str, type[Message]] = {
+    suffix: model for suffix, model in TOPICS.items()
+    if suffix not in (EVENT_STREAM, "sim/control")  # events are queued; control is ours
+}
+"""Latest-wins streams the dashboard shows (the contract's topics): suffix -> model."""
 
 
 def object_key(object_id: int, class_name: str) -> str:

@@ -16,6 +16,7 @@ injection and of the recovery go into run.json's ``faults`` (see
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import logging
@@ -238,11 +239,9 @@ class Run:
             if self.proc is not None and self.proc.poll() is not None:
                 raise RuntimeError(f"the stack exited ({self.proc.returncode}); see "
                                    f"{self.out / 'stack.log'}")
-            try:
+            with contextlib.suppress(httpx.HTTPError):  # the API is not up yet
                 if httpx.get(url, timeout=1.0).json().get("ready"):
                     return
-            except httpx.HTTPError:
-                pass
             time.sleep(0.1)
         raise RuntimeError(f"the stack was not ready after {self.settings.ready_timeout} s")
 

@@ -218,8 +218,8 @@ class Supervisor:
             log.warning("%s ignored SIGTERM for %.1f s: SIGKILL", c.spec.name, c.spec.stop_timeout)
             p.kill()
             p.wait()
-        except ProcessLookupError:
-            pass
+        except ProcessLookupError:  # it exited on its own meanwhile
+            p.wait()
         c.exit_code = p.returncode
         c.state = "stopped"
 
