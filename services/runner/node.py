@@ -139,7 +139,7 @@ class Recorder:
             self.last_status = c.status
         for p in self.poses.drain():
             rec.poses.append(PoseRow(t=p.stamp, frame_seq=p.frame_seq, x=p.x, y=p.y,
-                                     theta=p.theta))
+                                     theta=p.theta, wall_time=p.wall_time))
         for lib in self.libraries.drain():  # every library: a restored one is followed fast
             rec.libraries.append(LibraryRow(t=lib.stamp, frame_seq=lib.frame_seq,
                                             wall_time=lib.wall_time, source=lib.source,
@@ -154,6 +154,7 @@ class Recorder:
         # every grid, each with the library of its own frame, so which grids are kept
         # depends only on the run, not on when this loop happened to poll
         for g in self.grid.drain():
+            rec.grid_walls.setdefault(g.frame_seq, g.wall_time)
             cons = self._consistency.get(g.frame_seq)
             if cons is None and self.library is not None:
                 cons = {o.id: o.consistency for o in self.library.objects}

@@ -54,6 +54,7 @@ class PoseRow:
     x: float
     y: float
     theta: float
+    wall_time: float = math.nan
 
 
 @dataclass
@@ -89,6 +90,8 @@ class RunRecord:
     poses: list[PoseRow] = field(default_factory=list)
     objects: list[ObjectRow] = field(default_factory=list)
     libraries: list[LibraryRow] = field(default_factory=list)
+    grid_walls: dict[int, float] = field(default_factory=dict)
+    """frame_seq -> wall time the CbfGrid of that frame was published"""
     events: list[dict[str, Any]] = field(default_factory=list)
     end_reason: str = "unknown"
     end_time: float | None = None
@@ -125,6 +128,33 @@ def latencies_ms(rec: RunRecord) -> list[float]:
             if c.frame_seq in sent and c.wall_time >= sent[c.frame_seq]]
 
 
+STAGES = ("simulator", "perception", "mapper", "cbf", "controller")
+
+
+def stage_ms(rec: RunRecord) -> dict[str, dict[str, float | None]]:
+    """Where one loop step's wall time goes, median and p99 per stage, ms.
+
+    Each stage runs from the publication of its input to the publication of its output
+    (so it includes the hop, the decode and the encode): simulator = command n-1 to frame
+    n, perception = frame n to pose n, mapper = pose n to library n, cbf = library n to
+    grid n, controller = grid n to command n. Only frames with every stamp count.
+    """
+    truth = {r.frame_seq: r.wall_time for r in rec.truth}
+    pose = {p.frame_seq: p.wall_time for p in rec.poses if not math.isnan(p.wall_time)}
+    lib = {r.frame_seq: r.wall_time for r in rec.libraries if r.frame_seq >= 0}
+    grid = rec.grid_walls
+    cmd = {c.frame_seq: c.wall_time for c in rec.commands if c.frame_seq >= 0}
+    spans: dict[str, list[float]] = {s: [] for s in STAGES}
+    for n in sorted(truth):
+        chain = [cmd.get(n - 1), truth[n], pose.get(n), lib.get(n), grid.get(n), cmd.get(n)]
+        if any(v is None for v in chain):
+            continue
+        walls = [float(v) for v in chain if v is not None]
+        for name, a, b in zip(STAGES, walls, walls[1:], strict=False):
+            spans[name].append(1e3 * (b - a))
+    return {s: {"median": _pct(v, 50), "p99": _pct(v, 99)} for s, v in spans.items()}
+
+
 def summary(rec: RunRecord, settings: dict[str, Any]) -> dict[str, Any]:
     """The numbers of run.json."""
     solve = [c.solve_ms for c in rec.commands if c.status in ("ok", "slack", "fallback")]
@@ -149,6 +179,7 @@ def summary(rec: RunRecord, settings: dict[str, Any]) -> dict[str, Any]:
         "solve_ms": {"median": _pct(solve, 50), "p99": _pct(solve, 99)},
         "loop_rate_hz": loop_rate_hz(rec),
         "latency_ms": {"median": _pct(lat, 50), "p99": _pct(lat, 99)},
+        "stage_ms": stage_ms(rec),
         "localisation_rmse": pose_err,
         "frames": len(rec.truth),
         "commands": len(rec.commands),

@@ -14,12 +14,14 @@ from services.runner.config import RunSettings
 from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
 from services.runner.record import (
     CommandRow,
+    LibraryRow,
     ObjectRow,
     PoseRow,
     RunRecord,
     TruthRow,
     latencies_ms,
     min_clearances,
+    stage_ms,
     summary,
     write_csvs,
 )
@@ -59,6 +61,31 @@ def test_summary_numbers() -> None:
     assert s["latency_ms"]["median"] == pytest.approx(15.0, abs=1e-6)
     assert s["localisation_rmse"] == pytest.approx(0.05)
     assert s["loop_rate_hz"] == pytest.approx(20 / 4.0)  # 21 commands over 4.0 s
+
+
+def test_stage_breakdown_spans_each_hop_of_the_loop() -> None:
+    """Stages run from each input's publication to the output's: command n-1 -> frame n ->
+    pose n -> library n -> grid n -> command n; frames missing a stamp are skipped."""
+    rec = RunRecord(robot_radius=0.25, goal=(0.0, 0.0))
+    for k in range(5):
+        t0 = 10.0 + 0.05 * k  # frame k published
+        rec.truth.append(TruthRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0, collisions=0,
+                                  clearance=1.0, wall_time=t0, boxes={}))
+        rec.poses.append(PoseRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0,
+                                 wall_time=t0 + 0.008))
+        if k != 3:  # frame 3 has no library: it counts for no stage
+            rec.libraries.append(LibraryRow(t=0.2 * k, frame_seq=k, wall_time=t0 + 0.020,
+                                            source="mapper", ids=()))
+        rec.grid_walls[k] = t0 + 0.024
+        rec.commands.append(CommandRow(t=0.2 * k, frame_seq=k, vx=0, vy=0, omega=0,
+                                       status="ok", solve_ms=1, h=None, wall_time=t0 + 0.027))
+    st = stage_ms(rec)
+    want = {"simulator": 23.0, "perception": 8.0, "mapper": 12.0, "cbf": 4.0, "controller": 3.0}
+    for name, ms in want.items():
+        assert st[name]["median"] == pytest.approx(ms, abs=1e-6), name
+    # frames 1, 2 and 4 have every stamp and a command before them (frame 0 has none)
+    rec.libraries.clear()
+    assert stage_ms(rec)["mapper"]["median"] is None
 
 
 def test_clearance_to_a_rotated_box_and_latency_pairing() -> None:
