@@ -38,6 +38,9 @@ voxel behind a silhouette edge is not known to be inside.
 
 from __future__ import annotations
 
+import functools
+import math
+
 import numpy as np
 from scipy import ndimage
 
@@ -47,13 +50,26 @@ from .observation import F32, F64, I32, I64, B, CameraIntrinsics
 _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)
 
 
+def _window3(a: np.ndarray, op: np.ufunc) -> np.ndarray:
+    """``op`` (np.maximum or np.minimum) over each pixel's 3x3 window of a (H,W) image,
+    the window clipped at the border; equal to ``ndimage.maximum_filter`` / ``minimum_filter``
+    with ``size=3, mode="nearest"`` (an edge-replicated pixel is already in the window)."""
+    rows = a.copy()
+    op(rows[:, 1:], a[:, :-1], out=rows[:, 1:])
+    op(rows[:, :-1], a[:, 1:], out=rows[:, :-1])
+    out = rows.copy()
+    op(out[1:], rows[:-1], out=out[1:])
+    op(out[:-1], rows[1:], out=out[:-1])
+    return out
+
+
 def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
     """Pixels (H,W) within one pixel of a depth jump above ``jump`` metres, a missing
     return, or a change of instance id."""
-    d_max = ndimage.maximum_filter(depth, size=3, mode="nearest")
-    d_min = ndimage.minimum_filter(depth, size=3, mode="nearest")
-    i_max = ndimage.maximum_filter(instance, size=3, mode="nearest")
-    i_min = ndimage.minimum_filter(instance, size=3, mode="nearest")
+    d_max = _window3(depth, np.maximum)
+    d_min = _window3(depth, np.minimum)
+    i_max = _window3(instance, np.maximum)
+    i_min = _window3(instance, np.minimum)
     edges: B = (d_max - d_min > jump) | (d_min <= 0.0) | (i_max != i_min)
     return edges
 
@@ -368,6 +384,54 @@ def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
     obs = weight > 0
     if not obs.any():
         return distance.copy()
+    surface = _surface_voxels(distance, obs, voxel_size)
+    if not surface.any():
+        return distance.copy()
+    if distance.dtype != np.float32:
+        return euclidean_estimate_scipy(distance, weight, voxel_size)
+    # Only an EDT whose value (plus half a voxel) is below the largest |d| changes
+    # anything: at ``radius`` voxels, r v + v/2 >= max |d|, and a voxel whose nearest
+    # surface voxel is farther (at least sqrt(r**2 + 1) voxels) keeps its |d|. So a
+    # bounded exact EDT in whole voxels suffices, on the box around the surface voxels
+    # widened by the radius (outside it every voxel keeps its value), then a table of the
+    # float32 values scipy's EDT gives: the result is that of euclidean_estimate_scipy.
+    radius = max(0, math.ceil(float(np.abs(distance[obs]).max()) / voxel_size - 0.5))
+    table = _edt_table(float(voxel_size), radius)
+    if table is None:
+        return euclidean_estimate_scipy(distance, weight, voxel_size)
+    box = tuple(
+        slice(max(int(idx.min()) - radius, 0), min(int(idx.max()) + radius + 1, n))
+        for idx, n in zip(np.nonzero(surface), surface.shape, strict=True)
+    )
+    d = distance[box]
+    magnitude = np.minimum(np.abs(d), table[_bounded_sq_edt(surface[box], radius)])
+    np.negative(magnitude, out=magnitude, where=~(d > 0))
+    out: F32 = distance.copy()
+    np.copyto(out[box], magnitude, where=obs[box])
+    return out
+
+
+def euclidean_estimate_scipy(distance: F32, weight: F32, voxel_size: float) -> F32:
+    """:func:`euclidean_estimate` computed with scipy's full EDT over the whole grid (the
+    reference the bounded computation reproduces exactly; also its fallback)."""
+    obs = weight > 0
+    if not obs.any():
+        return distance.copy()
+    surface = _surface_voxels(distance, obs, voxel_size)
+    if not surface.any():
+        return distance.copy()
+    # a surface voxel lies on average half a voxel from the zero crossing, so distances
+    # measured from surface-voxel centres are half a voxel short: add it back
+    edt = ndimage.distance_transform_edt(~surface, sampling=voxel_size) + 0.5 * voxel_size
+    magnitude = np.minimum(np.abs(distance), edt)
+    out: F32 = np.where(obs, np.where(distance > 0, magnitude, -magnitude), distance).astype(
+        np.float32
+    )
+    return out
+
+
+def _surface_voxels(distance: F32, obs: B, voxel_size: float) -> B:
+    """Observed voxels within half a voxel of zero or on either side of a sign change."""
     inside = obs & (distance <= 0)
     outside = obs & (distance > 0)
     surface = obs & (np.abs(distance) <= 0.5 * voxel_size)
@@ -382,13 +446,65 @@ def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
         change = (inside[ta] & outside[tb]) | (outside[ta] & inside[tb])
         surface[ta] |= change
         surface[tb] |= change
-    if not surface.any():
-        return distance.copy()
-    # a surface voxel lies on average half a voxel from the zero crossing, so distances
-    # measured from surface-voxel centres are half a voxel short: add it back
-    edt = ndimage.distance_transform_edt(~surface, sampling=voxel_size) + 0.5 * voxel_size
-    magnitude = np.minimum(np.abs(distance), edt)
-    out: F32 = np.where(obs, np.where(distance > 0, magnitude, -magnitude), distance).astype(
-        np.float32
-    )
-    return out
+    return surface
+
+
+_MAX_EDT_RADIUS = 11
+"""Voxels: the bounded EDT's squared distances (up to 2 r**2 + 1) must fit in uint8; above
+it (|d| beyond 11 voxels, not a TSDF of this mapper) scipy's EDT is used."""
+
+
+@functools.lru_cache(maxsize=16)
+def _edt_table(voxel_size: float, radius: int) -> F32 | None:
+    """float32 (radius**2 + 2,): entry s is ``float32(EDT + 0.5 voxel)`` for a squared
+    distance of s whole voxels, computed as scipy's EDT computes it (per-axis offsets times
+    the sampling, squared, summed over the axes in order, square root); entries above
+    radius**2 are +inf (beyond every |d|, so the |d| stays). None when two offsets of the
+    same squared length give different float32 values (then only scipy's own choice of
+    the nearest surface voxel would say which) or the radius is too large."""
+    if radius > _MAX_EDT_RADIUS:
+        return None
+    r = np.arange(radius + 1, dtype=np.int32)
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij")).reshape(3, -1)
+    sq = np.sum(offsets.astype(np.int64) ** 2, axis=0)
+    keep = sq <= radius * radius
+    offsets, sq = offsets[:, keep], sq[keep]
+    dt = offsets.astype(np.float64)
+    for axis in range(3):
+        dt[axis, ...] *= voxel_size
+    np.multiply(dt, dt, dt)
+    value = (np.sqrt(np.add.reduce(dt, axis=0)) + 0.5 * voxel_size).astype(np.float32)
+    table = np.full(radius * radius + 2, np.inf, dtype=np.float32)
+    table[sq] = value
+    if not np.array_equal(table[sq], value):
+        return None
+    table.setflags(write=False)
+    return table
+
+
+def _bounded_sq_edt(surface: B, radius: int) -> np.ndarray:
+    """Squared distance (whole voxels, uint8, same shape) from each voxel to the nearest
+    ``surface`` voxel where that is at most ``radius**2``; ``radius**2 + 1`` elsewhere.
+
+    Separable exact EDT (a minimum over one axis at a time of ``g(x') + (x - x')**2``)
+    restricted to offsets of at most ``radius`` per axis: every surface voxel within
+    ``radius`` of a voxel is within that cube, so those distances are exact, and any
+    other value is above ``radius**2`` and set to ``radius**2 + 1``."""
+    far = np.uint8(radius * radius + 1)
+    g = np.where(surface, np.uint8(0), far)
+    for _ in range(3):
+        # the pass runs along the first axis; the transpose brings the next one first
+        # (contiguous slices), and after three passes the axes are back in order
+        h = g.copy()
+        step_buf = np.empty_like(g)
+        n = g.shape[0]
+        for o in range(1, min(radius, n - 1) + 1):
+            step = np.uint8(o * o)
+            shifted = step_buf[: n - o]
+            np.add(g[o:], step, out=shifted)
+            np.minimum(h[:-o], shifted, out=h[:-o])
+            np.add(g[:-o], step, out=shifted)
+            np.minimum(h[o:], shifted, out=h[o:])
+        np.minimum(h, far, out=h)
+        g = np.ascontiguousarray(h.transpose(1, 2, 0))
+    return g

@@ -5,8 +5,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
+from scipy import ndimage
 
-from services.mapper.tsdf import euclidean_estimate
+from services.mapper import tsdf as tsdf_module
+from services.mapper.config import MapperSettings
+from services.mapper.tsdf import ObjectTsdf, euclidean_estimate, euclidean_estimate_scipy
+from tests.mapper.mapper_scene import drawer, orbit_pose, render
 
 V = 0.05  # voxel, m
 TRUNC = 0.25  # m
@@ -59,3 +64,91 @@ def test_nothing_observed() -> None:
     d = np.full((3, 3, 3), TRUNC, np.float32)
     w = np.zeros_like(d)
     np.testing.assert_array_equal(euclidean_estimate(d, w, V), d)
+
+
+# ---------------------------------------------- bounded EDT == scipy's full-grid EDT
+def _byte_equal(a: np.ndarray, b: np.ndarray) -> None:
+    """Same dtype, shape and bytes (so also the sign of every zero)."""
+    assert a.dtype == b.dtype and a.shape == b.shape
+    assert a.tobytes() == b.tobytes(), float(np.max(np.abs(a - b)))
+
+
+def _random_tsdf(
+    rng: np.random.Generator, shape: tuple[int, int, int], voxel: float, trunc: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Two noisy spheres clipped at the truncation, a third of the voxels unobserved and
+    some exact zeros of both signs."""
+    idx = np.indices(shape).astype(np.float64) * voxel
+    c1 = np.array(shape) * voxel * 0.3
+    c2 = np.array(shape) * voxel * 0.7
+    r1 = np.linalg.norm(idx - c1[:, None, None, None], axis=0) - 0.2
+    r2 = np.linalg.norm(idx - c2[:, None, None, None], axis=0) - 0.15
+    d = np.minimum(r1, r2) * rng.uniform(1.0, 2.5, shape) + rng.normal(0.0, 0.3 * voxel, shape)
+    d = np.clip(d, -trunc, trunc).astype(np.float32)
+    d[rng.random(shape) < 0.01] = 0.0
+    d[rng.random(shape) < 0.01] = -0.0
+    w = (rng.random(shape) > 0.33).astype(np.float32) * rng.integers(1, 64, shape)
+    return d, w.astype(np.float32)
+
+
+@pytest.mark.parametrize(
+    ("voxel", "trunc"), [(0.05, 0.25), (0.05, 0.4), (0.04, 0.2), (0.1, 0.3), (0.02, 0.16)]
+)
+def test_bounded_edt_equals_scipy_full_edt(voxel: float, trunc: float) -> None:
+    rng = np.random.default_rng(int(voxel * 1000 + trunc * 100))
+    for shape in [(20, 17, 23), (40, 6, 9), (1, 12, 12), (7, 1, 30), (3, 3, 3)]:
+        d, w = _random_tsdf(rng, shape, voxel, trunc)
+        _byte_equal(euclidean_estimate(d, w, voxel), euclidean_estimate_scipy(d, w, voxel))
+
+
+def test_bounded_edt_equals_scipy_on_fused_objects() -> None:
+    """Real TSDFs: a drawer seen from around it, and the plane fixtures."""
+    cfg = MapperSettings()
+    box = drawer()
+    tsdf = ObjectTsdf(cfg.voxel_size, cfg.truncation)
+    for i in range(8):
+        frame = render([box], orbit_pose(i), seed=i)
+        pts = frame.segments[0].points.astype(np.float64)
+        tsdf.ensure_contains(pts.min(0) - cfg.grid_padding, pts.max(0) + cfg.grid_padding)
+        tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0)
+        for dist, wgt in (tsdf.layer(False), tsdf.layer(True)):
+            _byte_equal(
+                euclidean_estimate(dist, wgt, cfg.voxel_size),
+                euclidean_estimate_scipy(dist, wgt, cfg.voxel_size),
+            )
+    for angle in (0.0, 40.0, 70.0, 85.0):
+        proj, weight, _ = plane_tsdf(angle)
+        _byte_equal(euclidean_estimate(proj, weight, V), euclidean_estimate_scipy(proj, weight, V))
+
+
+def test_default_geometry_takes_the_bounded_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With 5 cm voxels and |d| up to the truncation the scipy EDT is not used at all."""
+    proj, weight, _ = plane_tsdf(70.0)
+    expected = euclidean_estimate_scipy(proj, weight, V)
+
+    def refuse(*args: object) -> np.ndarray:
+        raise AssertionError("fell back to scipy's EDT")
+
+    monkeypatch.setattr(tsdf_module, "euclidean_estimate_scipy", refuse)
+    _byte_equal(euclidean_estimate(proj, weight, V), expected)
+
+
+def test_distances_beyond_the_table_fall_back_to_scipy() -> None:
+    """|d| of 30 voxels: the bounded EDT's uint8 range is exceeded; scipy's result."""
+    rng = np.random.default_rng(3)
+    d, w = _random_tsdf(rng, (30, 30, 30), V, 1.5)
+    assert np.abs(d[w > 0]).max() > 12 * V
+    _byte_equal(euclidean_estimate(d, w, V), euclidean_estimate_scipy(d, w, V))
+
+
+@pytest.mark.parametrize("radius", [0, 1, 3, 6, 11])
+def test_bounded_squared_edt_is_exact_within_its_radius(radius: int) -> None:
+    rng = np.random.default_rng(radius)
+    surface = rng.random((25, 19, 31)) < 0.004
+    surface[3, 4, 5] = True
+    got = tsdf_module._bounded_sq_edt(surface, radius).astype(np.int64)
+    full = ndimage.distance_transform_edt(~surface, return_indices=True)[1]
+    exact = np.sum((full - np.indices(surface.shape)) ** 2, axis=0)
+    near = exact <= radius * radius
+    np.testing.assert_array_equal(got[near], exact[near])
+    assert (got[~near] == radius * radius + 1).all()

@@ -6,11 +6,12 @@ import itertools
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from services.mapper.config import MapperSettings
 from services.mapper.delta import measure_delta
 from services.mapper.errors import MapperError
-from services.mapper.tsdf import ObjectTsdf
+from services.mapper.tsdf import ObjectTsdf, depth_edges
 from tests.mapper.mapper_scene import Box, drawer, look_at, orbit_pose, render
 
 CFG = MapperSettings()
@@ -130,3 +131,31 @@ def test_no_phantom_surface_behind_corners(behind: float | None, phantoms: bool)
     outside = np.linalg.norm(np.maximum(lo - surface, 0) + np.maximum(surface - hi, 0), axis=1)
     assert surface.shape[0] > 300
     assert (outside.max() > 1.5 * cfg.voxel_size) == phantoms
+
+
+def _depth_edges_scipy(depth: np.ndarray, instance: np.ndarray, jump: float = 0.1) -> np.ndarray:
+    """The depth-edge mask with scipy's 3x3 rank filters (the reference)."""
+    d_max = ndimage.maximum_filter(depth, size=3, mode="nearest")
+    d_min = ndimage.minimum_filter(depth, size=3, mode="nearest")
+    i_max = ndimage.maximum_filter(instance, size=3, mode="nearest")
+    i_min = ndimage.minimum_filter(instance, size=3, mode="nearest")
+    edges: np.ndarray = (d_max - d_min > jump) | (d_min <= 0.0) | (i_max != i_min)
+    return edges
+
+
+@pytest.mark.parametrize("shape", [(120, 160), (7, 5), (1, 9), (9, 1), (2, 2), (1, 1)])
+def test_depth_edges_equal_scipy_rank_filters(shape: tuple[int, int]) -> None:
+    rng = np.random.default_rng(shape[0] * 1000 + shape[1])
+    for _ in range(5):
+        # blocky depth with jumps near the 0.1 m threshold, holes, and blocky instances
+        depth = rng.choice([1.0, 1.05, 1.1, 1.2, 2.0, 0.0], size=shape).astype(np.float32)
+        depth += rng.normal(0.0, 0.02, shape).astype(np.float32) * (depth > 0)
+        instance = rng.choice([-1, 0, 3, 7], size=shape).astype(np.int32)
+        np.testing.assert_array_equal(
+            depth_edges(depth, instance), _depth_edges_scipy(depth, instance)
+        )
+    frame = render([drawer(1), drawer(2, y=0.8)], orbit_pose(3), seed=3)
+    np.testing.assert_array_equal(
+        depth_edges(frame.depth, frame.instance),
+        _depth_edges_scipy(frame.depth, frame.instance),
+    )
