@@ -49,6 +49,13 @@ class DeltaMeasurement:
     n_reverse: int
 
 
+def _tree(points: F64) -> cKDTree:
+    """A k-d tree for exact nearest-neighbour distances; sliding-midpoint splits without
+    shrunk node boxes build in half the time of the default and find the same nearest
+    distances (a query is exact whatever the splits)."""
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)
+
+
 def stride_subsample(points: F64, max_points: int) -> F64:
     """At most ``max_points`` rows of (N,3), evenly strided (deterministic)."""
     n = points.shape[0]
@@ -90,7 +97,7 @@ def measure_delta(
     surface = tsdf.voxel_centres(surface_idx)
     if surface.shape[0] == 0 or pts.shape[0] == 0:
         return DeltaMeasurement(None, None, 0, None, 0)
-    surface_tree = cKDTree(surface)
+    surface_tree = _tree(surface)
 
     # forward: new points against the reconstruction
     values, observed = tsdf.evaluate(pts, reference=True)
@@ -109,7 +116,7 @@ def measure_delta(
     reverse_mean: float | None = None
     n_reverse = int(np.count_nonzero(vis))
     if n_reverse >= min_voxels:
-        point_tree = cKDTree(pts)
+        point_tree = _tree(pts)
         nn, _ = point_tree.query(surface[vis], k=1)
         vi = surface_idx[vis]
         offset = np.abs(tsdf.ref_distance[vi[:, 0], vi[:, 1], vi[:, 2]].astype(np.float64))

@@ -267,19 +267,29 @@ class ObjectTsdf:
         g = (pts - self.origin) / self.voxel_size
         base = np.floor(g).astype(np.int64)
         frac = g - base
-        shape = np.array(self.shape, dtype=np.int64)
+        nx, ny, nz = self.shape
+        # per axis and corner side (0: base, 1: base + 1): index in range, and the weight
+        ok = [
+            [(base[:, a] + c >= 0) & (base[:, a] + c < size) for c in (0, 1)]
+            for a, size in enumerate((nx, ny, nz))
+        ]
+        lin = [[1.0 - frac[:, a], frac[:, a]] for a in range(3)]
+        flat_x = [(base[:, 0] + c) * (ny * nz) for c in (0, 1)]
+        flat_y = [(base[:, 1] + c) * nz for c in (0, 1)]
+        flat_z = [base[:, 2] + c for c in (0, 1)]
         num = np.zeros(n)
         den = np.zeros(n)
         dist, wgt = self.layer(reference)
-        for corner in _CORNERS:
-            idx = base + corner
-            ok = np.all((idx >= 0) & (idx < shape), axis=1)
-            coef = np.prod(np.where(corner == 1, frac, 1.0 - frac), axis=1)
-            ii = np.where(ok[:, None], idx, 0)
-            w = wgt[ii[:, 0], ii[:, 1], ii[:, 2]]
-            use = ok & (w > 0)
+        dist_flat = dist.reshape(-1)
+        wgt_flat = wgt.reshape(-1)
+        for i, j, k in _CORNERS:
+            ok_c = ok[0][i] & ok[1][j] & ok[2][k]
+            flat = np.where(ok_c, flat_x[i] + flat_y[j] + flat_z[k], 0)
+            # same product order as np.prod over the axes: (x * y) * z
+            coef = lin[0][i] * lin[1][j] * lin[2][k]
+            use = ok_c & (wgt_flat[flat] > 0)
             c = np.where(use, coef, 0.0)
-            num += c * dist[ii[:, 0], ii[:, 1], ii[:, 2]]
+            num += c * dist_flat[flat]
             den += c
         observed = den > 0.5
         out[observed] = num[observed] / den[observed]

@@ -7,7 +7,9 @@ import itertools
 import numpy as np
 import pytest
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
+from services.mapper import delta as delta_module
 from services.mapper.config import MapperSettings
 from services.mapper.delta import measure_delta
 from services.mapper.errors import MapperError
@@ -159,3 +161,60 @@ def test_depth_edges_equal_scipy_rank_filters(shape: tuple[int, int]) -> None:
         depth_edges(frame.depth, frame.instance),
         _depth_edges_scipy(frame.depth, frame.instance),
     )
+
+
+def _evaluate_reference(
+    tsdf: ObjectTsdf, points: np.ndarray, reference: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Trilinear evaluation one corner at a time on (i, j, k) indices (the reference)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    out = np.full(pts.shape[0], tsdf.truncation)
+    g = (pts - tsdf.origin) / tsdf.voxel_size
+    base = np.floor(g).astype(np.int64)
+    frac = g - base
+    shape = np.array(tsdf.shape, dtype=np.int64)
+    num = np.zeros(pts.shape[0])
+    den = np.zeros(pts.shape[0])
+    dist, wgt = tsdf.layer(reference)
+    for corner in itertools.product((0, 1), repeat=3):
+        idx = base + np.array(corner)
+        ok = np.all((idx >= 0) & (idx < shape), axis=1)
+        coef = np.prod(np.where(np.array(corner) == 1, frac, 1.0 - frac), axis=1)
+        ii = np.where(ok[:, None], idx, 0)
+        use = ok & (wgt[ii[:, 0], ii[:, 1], ii[:, 2]] > 0)
+        c = np.where(use, coef, 0.0)
+        num += c * dist[ii[:, 0], ii[:, 1], ii[:, 2]]
+        den += c
+    observed = den > 0.5
+    out[observed] = num[observed] / den[observed]
+    return out, observed
+
+
+def test_evaluate_equals_the_per_corner_reference() -> None:
+    """Bit for bit, on both layers, at points on and off the grid and across its faces."""
+    tsdf, box = _fused(4)
+    rng = np.random.default_rng(5)
+    frame = render([box], orbit_pose(9), seed=9)
+    lo, hi = tsdf.origin - 0.2, tsdf.origin + np.array(tsdf.shape) * tsdf.voxel_size + 0.2
+    points = np.concatenate(
+        [
+            frame.segments[0].points.astype(np.float64),
+            rng.uniform(lo, hi, (3000, 3)),
+            tsdf.voxel_centres(tsdf.surface_index()),  # exactly on lattice points
+        ]
+    )
+    for reference in (False, True):
+        got = tsdf.evaluate(points, reference)
+        want = _evaluate_reference(tsdf, points, reference)
+        assert got[1].any() and not got[1].all()
+        np.testing.assert_array_equal(got[1], want[1])
+        assert got[0].tobytes() == want[0].tobytes()
+
+
+def test_delta_with_fast_trees_equals_default_trees(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The unbalanced k-d trees give exactly the Delta of scipy's default trees."""
+    tsdf, box = _fused()
+    fast = [_delta(tsdf, box.moved(dx=d), seed) for seed, d in enumerate((0.0, 0.1, 0.4))]
+    monkeypatch.setattr(delta_module, "_tree", cKDTree)
+    default = [_delta(tsdf, box.moved(dx=d), seed) for seed, d in enumerate((0.0, 0.1, 0.4))]
+    assert fast == default
