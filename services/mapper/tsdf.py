@@ -210,11 +210,11 @@ class ObjectTsdf:
         front = np.flatnonzero((Z > 1e-3) & (depth_range + self.truncation >= Z))
         if front.size == 0:
             return 0
-        i, rem = np.divmod(front, ny * nz)
-        j, k = np.divmod(rem, nz)
         z = Z[front]
-        x = c0[0] + step[0, 0] * i + step[1, 0] * j + step[2, 0] * k
-        y = c0[1] + step[0, 1] * i + step[1, 1] * j + step[2, 1] * k
+        # camera x, y of every voxel summed in the same order as Z (a whole-grid
+        # broadcast and a gather cost less than recovering (i, j, k) from ``front``)
+        x = (c0[0] + step[0, 0] * ix + step[1, 0] * iy + step[2, 0] * iz).reshape(-1)[front]
+        y = (c0[1] + step[0, 1] * ix + step[1, 1] * iy + step[2, 1] * iz).reshape(-1)[front]
         col = np.rint(camera.fx * x / z + camera.cx)
         row = np.rint(camera.fy * y / z + camera.cy)
         inside = (col >= 0) & (col < camera.width) & (row >= 0) & (row < camera.height)

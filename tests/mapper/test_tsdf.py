@@ -13,6 +13,7 @@ from services.mapper import delta as delta_module
 from services.mapper.config import MapperSettings
 from services.mapper.delta import measure_delta
 from services.mapper.errors import MapperError
+from services.mapper.observation import FrameObservation
 from services.mapper.tsdf import ObjectTsdf, depth_edges
 from tests.mapper.mapper_scene import Box, drawer, look_at, orbit_pose, render
 
@@ -218,3 +219,61 @@ def test_delta_with_fast_trees_equals_default_trees(monkeypatch: pytest.MonkeyPa
     monkeypatch.setattr(delta_module, "_tree", cKDTree)
     default = [_delta(tsdf, box.moved(dx=d), seed) for seed, d in enumerate((0.0, 0.1, 0.4))]
     assert fast == default
+
+
+def _integrate_reference(
+    tsdf: ObjectTsdf, frame: FrameObservation, instance_id: int, edges: np.ndarray
+) -> None:
+    """Projective integration with (i, j, k) recovered from the raveled in-front indices
+    (the reference of ObjectTsdf.integrate's whole-grid x, y)."""
+    R, t = frame.T_world_camera[:3, :3], frame.T_world_camera[:3, 3]
+    cam = frame.camera
+    c0 = (tsdf.origin - t) @ R
+    step = tsdf.voxel_size * R
+    nx, ny, nz = tsdf.shape
+    ix = np.arange(nx, dtype=np.float64)[:, None, None]
+    iy = np.arange(ny, dtype=np.float64)[None, :, None]
+    iz = np.arange(nz, dtype=np.float64)[None, None, :]
+    Z = (c0[2] + step[0, 2] * ix + step[1, 2] * iy + step[2, 2] * iz).ravel()
+    front = np.flatnonzero((Z > 1e-3) & (3.0 + tsdf.truncation >= Z))
+    i, rem = np.divmod(front, ny * nz)
+    j, k = np.divmod(rem, nz)
+    z = Z[front]
+    x = c0[0] + step[0, 0] * i + step[1, 0] * j + step[2, 0] * k
+    y = c0[1] + step[0, 1] * i + step[1, 1] * j + step[2, 1] * k
+    col = np.rint(cam.fx * x / z + cam.cx)
+    row = np.rint(cam.fy * y / z + cam.cy)
+    inside = (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
+    flat, z = front[inside], z[inside]
+    pix = row[inside].astype(np.int64) * cam.width + col[inside].astype(np.int64)
+    d = frame.depth.ravel()[pix].astype(np.float64)
+    own = frame.instance.ravel()[pix] == instance_id
+    sdf = np.minimum(d, 3.0) - z
+    behind = np.where(edges.ravel()[pix], 0.0, -tsdf.truncation_behind)
+    surface = (d > 0) & (d <= 3.0) & own & (sdf >= behind)
+    update = surface | ((d > 0) & (sdf > tsdf.truncation))
+    flat = flat[update]
+    sdf = np.clip(sdf[update], -tsdf.truncation, tsdf.truncation)
+    dv, wv = tsdf.distance.reshape(-1), tsdf.weight.reshape(-1)
+    w_old = wv[flat].astype(np.float64)
+    dv[flat] = ((dv[flat] * w_old + sdf) / (w_old + 1.0)).astype(np.float32)
+    wv[flat] = np.minimum(w_old + 1.0, tsdf.max_weight).astype(np.float32)
+
+
+def test_integrate_equals_the_index_recovering_reference() -> None:
+    """The live layer bit for bit after fusing frames from around the box."""
+    box = drawer()
+    ours = ObjectTsdf(CFG.voxel_size, CFG.truncation, truncation_behind=CFG.truncation_behind)
+    for i in range(6):
+        frame = render([box, drawer(2, y=0.7)], orbit_pose(i), seed=i)
+        pts = frame.segments[0].points.astype(np.float64)
+        ours.ensure_contains(pts.min(0) - CFG.grid_padding, pts.max(0) + CFG.grid_padding)
+        ref = ours.copy()
+        edges = depth_edges(frame.depth, frame.instance)
+        ours.integrate(
+            frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0, edges
+        )
+        _integrate_reference(ref, frame, 1, edges)
+        assert ours.distance.tobytes() == ref.distance.tobytes()
+        assert ours.weight.tobytes() == ref.weight.tobytes()
+    assert ours.observed_count() > 1000
