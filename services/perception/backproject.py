@@ -11,6 +11,7 @@ import numpy.typing as npt
 
 from services.perception.errors import PerceptionError
 from services.perception.geometry import CameraModel
+from services.perception.grouping import dense_limit, group_rows
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
@@ -93,13 +94,20 @@ def voxel_average(
         raise PerceptionError(f"labels: must be in [0, {MAX_LABEL}]")
     ijk = np.floor(points / np.float32(voxel_size)).astype(np.int64)
     np.clip(ijk, -_KEY_HALF, _KEY_HALF - 1, out=ijk)
-    ijk += _KEY_HALF
-    key = labels.astype(np.int64)
+    lab = labels.astype(np.int64)
+    # (label, i, j, k) in lexicographic order: the order of the packed keys below
+    grouped = group_rows([lab, ijk[:, 0], ijk[:, 1], ijk[:, 2]], dense_limit(len(lab)))
+    if grouped is not None:
+        rows, inverse, counts = grouped
+        out_labels = rows[0].astype(np.int32)
+    else:
+        ijk += _KEY_HALF
+        key = lab
+        for axis in range(3):
+            key = (key << _KEY_BITS) | ijk[:, axis]
+        uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+        out_labels = (uniq >> (3 * _KEY_BITS)).astype(np.int32)
+    out = np.empty((len(counts), 3), dtype=np.float32)
     for axis in range(3):
-        key = (key << _KEY_BITS) | ijk[:, axis]
-    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    out = np.empty((len(uniq), 3), dtype=np.float32)
-    for axis in range(3):
-        out[:, axis] = np.bincount(inverse, weights=points[:, axis], minlength=len(uniq)) / counts
-    out_labels = (uniq >> (3 * _KEY_BITS)).astype(np.int32)
+        out[:, axis] = np.bincount(inverse, weights=points[:, axis], minlength=len(counts)) / counts
     return out, out_labels, counts.astype(np.int64)

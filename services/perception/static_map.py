@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 
 from services.perception.config import StaticMapSettings
 from services.perception.errors import PerceptionError
+from services.perception.grouping import dense_limit, group_rows
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -27,11 +28,26 @@ B = npt.NDArray[np.bool_]
 _NORMAL_NEIGHBOURS = 9  # cells (itself included) that fit a cell's normal, at most
 
 
+_KEY_LIMIT = 1 << 31  # |cell index| below this packs into the int64 key in order
+
+
 def cell_average(xy: F64, cell_size: float) -> tuple[I64, F64, I64]:
-    """Group 2D points (N,2) by square cell: (sorted cell keys (M,), means (M,2), counts (M,))."""
+    """Group 2D points (N,2) by square cell: (sorted cell keys (M,), means (M,2), counts (M,)).
+
+    A cell (i, j) = floor(xy / cell_size) has the key ``(i << 32) + j``; a mean sums its
+    points in input order.
+    """
     ij = np.floor(xy / cell_size).astype(np.int64)
-    key = (ij[:, 0] << 32) + ij[:, 1]
-    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    grouped = group_rows([ij[:, 0], ij[:, 1]], dense_limit(len(ij))) if len(ij) else None
+    if grouped is not None:
+        (ui, uj), inverse, counts = grouped
+        if max(-ui[0], ui[-1], -uj.min(), uj.max()) < _KEY_LIMIT:
+            uniq = (ui << 32) + uj
+        else:
+            grouped = None
+    if grouped is None:
+        key = (ij[:, 0] << 32) + ij[:, 1]
+        uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     means = np.empty((len(uniq), 2))
     for axis in range(2):
         means[:, axis] = np.bincount(inverse, weights=xy[:, axis], minlength=len(uniq)) / counts

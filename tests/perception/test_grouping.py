@@ -1,0 +1,123 @@
+"""Counting-based grouping (voxels, cells) against the straightforward computation.
+
+The references group with a dict and sum each group's values in input order, as the
+sorting implementations (``np.unique`` + ``np.bincount``) did: the results must be equal
+to the last bit, on both the counting path and the sorting fallback.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Sequence
+
+import numpy as np
+import pytest
+
+from services.perception.backproject import voxel_average
+from services.perception.grouping import dense_limit, group_rows
+from services.perception.static_map import cell_average
+
+
+def reference_groups(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(sorted unique rows (M,d), inverse (N,), counts (M,)) with plain Python."""
+    keys = sorted({tuple(r) for r in rows.tolist()})
+    index = {k: i for i, k in enumerate(keys)}
+    inverse = np.array([index[tuple(r)] for r in rows.tolist()])
+    counts = np.bincount(inverse, minlength=len(keys))
+    return np.array(keys, dtype=np.int64).reshape(-1, rows.shape[1]), inverse, counts
+
+
+def reference_means(
+    groups: Sequence[tuple[int, ...]], values: np.ndarray
+) -> dict[tuple[int, ...], np.ndarray]:
+    """Per group, the float64 mean of its rows of ``values``, summed in input order."""
+    sums: dict[tuple[int, ...], list[float]] = defaultdict(lambda: [0.0] * values.shape[1])
+    counts: dict[tuple[int, ...], int] = defaultdict(int)
+    for g, row in zip(groups, values.tolist(), strict=True):
+        acc = sums[g]
+        for a, v in enumerate(row):
+            acc[a] += v
+        counts[g] += 1
+    return {g: np.array(s) / counts[g] for g, s in sums.items()}
+
+
+def test_group_rows_matches_sorting_in_lexicographic_order() -> None:
+    rng = np.random.default_rng(0)
+    rows = np.stack([rng.integers(-3, 3, 500), rng.integers(-40, 7, 500),
+                     rng.integers(100, 120, 500)], axis=1).astype(np.int64)
+    got = group_rows([rows[:, 0], rows[:, 1], rows[:, 2]], 10**6)
+    assert got is not None
+    uniq, inverse, counts = got
+    ref_uniq, ref_inverse, ref_counts = reference_groups(rows)
+    np.testing.assert_array_equal(np.stack(uniq, axis=1), ref_uniq)
+    np.testing.assert_array_equal(inverse, ref_inverse)
+    np.testing.assert_array_equal(counts, ref_counts)
+    assert all(u.dtype == np.int64 for u in uniq) and counts.dtype == np.int64
+
+
+def test_group_rows_declines_a_box_beyond_the_limit() -> None:
+    cols = [np.array([0, 1000], np.int64), np.array([0, 1000], np.int64)]
+    assert group_rows(cols, 1001 * 1001 - 1) is None
+    assert group_rows(cols, 1001 * 1001) is not None
+
+
+def _cell_reference(xy: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ij: list[tuple[int, ...]] = [(math.floor(x / cell), math.floor(y / cell))
+                                 for x, y in xy.tolist()]
+    means = reference_means(ij, xy)
+    keys = sorted(means)
+    packed = np.array([(i << 32) + j for i, j in keys], dtype=np.int64)
+    counts = np.array([ij.count(k) for k in keys], dtype=np.int64)
+    return packed, np.array([means[k] for k in keys]), counts
+
+
+@pytest.mark.parametrize("spread", [3.0, 5000.0], ids=["counting", "sorting"])
+def test_cell_average_equals_the_reference(spread: float) -> None:
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-spread, spread, (2000, 2))
+    xy[:300] = xy[:1] + rng.normal(0.0, 0.01, (300, 2))  # a crowded cell or few
+    if spread > 100.0:  # the box is far beyond dense_limit: the sorting path
+        assert math.prod(np.ptp(np.floor(xy / 0.05), axis=0) + 1) > dense_limit(len(xy))
+    keys, means, counts = cell_average(xy, 0.05)
+    ref_keys, ref_means, ref_counts = _cell_reference(xy, 0.05)
+    np.testing.assert_array_equal(keys, ref_keys)
+    np.testing.assert_array_equal(counts, ref_counts)
+    np.testing.assert_array_equal(means, ref_means)  # same order of additions: exact
+
+
+def test_cell_average_of_nothing_is_empty() -> None:
+    keys, means, counts = cell_average(np.zeros((0, 2)), 0.05)
+    assert keys.shape == (0,) and means.shape == (0, 2) and counts.shape == (0,)
+
+
+def _voxel_reference(points: np.ndarray, labels: np.ndarray, size: float) -> tuple[
+        np.ndarray, np.ndarray, np.ndarray]:
+    half = 1 << 15
+    q = np.floor(points / np.float32(size)).tolist()
+    groups = [(int(lab), *(min(max(int(c), -half), half - 1) for c in row))
+              for lab, row in zip(labels.tolist(), q, strict=True)]
+    means = reference_means(groups, points.astype(np.float64))
+    keys = sorted(means)
+    return (np.array([means[k] for k in keys], dtype=np.float32),
+            np.array([k[0] for k in keys], dtype=np.int32),
+            np.array([groups.count(k) for k in keys], dtype=np.int64))
+
+
+@pytest.mark.parametrize("spread", [0.3, 4000.0], ids=["counting", "sorting"])
+def test_voxel_average_equals_the_reference(spread: float) -> None:
+    rng = np.random.default_rng(2)
+    points = rng.uniform(-spread, spread, (3000, 3)).astype(np.float32)
+    points[:500] = points[:1] + rng.normal(0.0, 0.02, (500, 3)).astype(np.float32)
+    if spread > 100.0:  # also beyond the key range at 0.05 m: clipped to its edge
+        points[-5:] = [[3000.0, 0, 0], [-3000.0, 1, 1], [0, 5000.0, 0], [0, 0, -4000.0],
+                       [3100.0, 0, 0]]  # the first and the last share the edge voxel
+    labels = rng.integers(0, 4, len(points)).astype(np.int32)
+    labels[-5:] = 0
+    box = 4 * math.prod(np.ptp(np.floor(points / np.float32(0.05)), axis=0) + 1)  # 4 labels
+    assert (box > dense_limit(len(points))) == (spread > 100.0)
+    got = voxel_average(points, labels, 0.05)
+    ref = _voxel_reference(points, labels, 0.05)
+    for g, r in zip(got, ref, strict=True):
+        assert np.asarray(g).dtype == r.dtype
+        np.testing.assert_array_equal(g, r)  # same order of additions: exact
