@@ -6,6 +6,8 @@ A pixel (u, v) with depth z (metres along the optical axis) is the camera-frame 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
@@ -69,6 +71,37 @@ def transform(T: F64, points: F32) -> F32:
     R = T[:3, :3].astype(np.float32)
     t = T[:3, 3].astype(np.float32)
     out: F32 = points @ R.T + t
+    return out
+
+
+def ray_points(depth: F32, rays: F32, offset: F32) -> F32:
+    """Every pixel's point ``depth * ray + offset``: float32 (H,W,3), metres.
+
+    Args:
+        depth: float32 (H,W), m; rays: float32 (3,H,W), one plane per coordinate (e.g.
+            :func:`pixel_rays` turned into another frame); offset: float32 (3,), m.
+
+    The result is a view on three contiguous (H,W) planes (strides (W, 1, H*W) items),
+    which :func:`take` and per-coordinate work read fast.
+    """
+    planes = depth * rays
+    planes += offset[:, None, None]
+    out: F32 = np.moveaxis(planes, 0, -1)
+    return out
+
+
+def take(
+    points: F32, mask: B, axes: int = 3, dtype: npt.DTypeLike = np.float32
+) -> npt.NDArray[Any]:
+    """``points[mask][:, :axes]`` as a C-contiguous (N, axes) array of ``dtype``.
+
+    ``points`` is (H,W,3) (any strides), ``mask`` bool (H,W). Selected one coordinate at
+    a time: numpy indexes a plane by a mask several times faster than whole rows, most
+    of all when the planes are contiguous (points from :func:`ray_points`).
+    """
+    out = np.empty((int(np.count_nonzero(mask)), axes), dtype=dtype)
+    for axis in range(axes):
+        out[:, axis] = points[..., axis][mask]
     return out
 
 

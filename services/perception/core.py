@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from schemas.classes import stationarity
-from services.perception.backproject import pixel_rays, transform, valid_depth
+from services.perception.backproject import pixel_rays, ray_points, take, transform, valid_depth
 from services.perception.config import PerceptionSettings
 from services.perception.errors import FrameError
 from services.perception.geometry import CameraModel, Pose2
@@ -135,13 +135,15 @@ class Perception:
         self.segmenter = make_segmenter(settings)
 
     def _base_rays(self, camera: CameraModel) -> F32:
-        """float32 (H,W,3): each pixel's ray ``R_base_camera (u', v', 1)`` (cached)."""
+        """float32 (3,H,W): each pixel's ray ``R_base_camera (u', v', 1)``, one plane per
+        coordinate (cached)."""
         key = (camera.key(), camera.T_base_camera.tobytes())
         if self._rays is None or self._rays[0] != key:
             ru, rv = pixel_rays(camera)
             rays = np.stack([ru, rv, np.ones_like(ru)], axis=-1)
-            self._rays = (key, transform(camera.T_base_camera, rays) -
-                          camera.T_base_camera[:3, 3].astype(np.float32))
+            rays = transform(camera.T_base_camera, rays) - camera.T_base_camera[:3, 3].astype(
+                np.float32)
+            self._rays = (key, np.ascontiguousarray(np.moveaxis(rays, -1, 0)))
         return self._rays[1]
 
     def process(self, frame: FrameInput) -> PerceptionResult:
@@ -189,8 +191,8 @@ class Perception:
             issues.append("no_valid_depth")
 
         # base-frame points: depth times the pixel's base-frame ray, plus the mount offset
-        points_base = depth[..., None] * self._base_rays(camera)
-        points_base += camera.T_base_camera[:3, 3].astype(np.float32)
+        points_base = ray_points(depth, self._base_rays(camera),
+                                 camera.T_base_camera[:3, 3].astype(np.float32))
         labels = self.segmenter.label(
             SegmenterInput(rgb=rgb, depth=depth, valid=valid, points_base=points_base,
                            instance=instance, instances=frame.instances)
@@ -246,7 +248,7 @@ class Perception:
             & (z <= s.icp.max_height)
             & use[np.clip(labels.label, -1, top) + 1]
         )
-        xy = points_base[..., :2][m].astype(np.float64)
+        xy = take(points_base, m, 2, np.float64)
         if len(xy) == 0:
             return np.zeros((0, 2))
         _, means, _ = cell_average(xy, s.icp.cell_size)

@@ -25,7 +25,7 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from schemas.classes import CLASS_TABLE, Stationarity, stationarity
-from services.perception.backproject import transform, voxel_average
+from services.perception.backproject import take, transform, voxel_average
 from services.perception.config import ColorSegmenterSettings, PerceptionSettings
 from services.perception.errors import PerceptionError
 
@@ -273,7 +273,9 @@ def build_segments(
     pos = np.minimum(pos, len(known) - 1)
     ok = known[pos] == ids  # labels without a class (should not happen) are dropped
     compact = pos[ok].astype(np.int32)
-    pts = points[sel][ok]
+    pts = take(points, sel)
+    if not ok.all():
+        pts = pts[ok]
     if T_world_points is not None:
         pts = transform(T_world_points, pts)
     centroids, vlab, _ = voxel_average(pts, compact, voxel_size)

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
-from services.perception.backproject import voxel_average
+from services.perception.backproject import ray_points, take, voxel_average
 from services.perception.grouping import dense_limit, group_rows
 from services.perception.static_map import cell_average
 
@@ -121,3 +121,20 @@ def test_voxel_average_equals_the_reference(spread: float) -> None:
     for g, r in zip(got, ref, strict=True):
         assert np.asarray(g).dtype == r.dtype
         np.testing.assert_array_equal(g, r)  # same order of additions: exact
+
+
+def test_ray_points_and_take_equal_the_plain_expressions() -> None:
+    rng = np.random.default_rng(3)
+    depth = rng.uniform(0.0, 5.0, (7, 9)).astype(np.float32)
+    rays = rng.normal(0.0, 1.0, (3, 7, 9)).astype(np.float32)
+    offset = np.array([0.2, -0.1, 0.4], np.float32)
+    p = ray_points(depth, rays, offset)
+    plain = depth[..., None] * np.moveaxis(rays, 0, -1) + offset
+    assert p.shape == (7, 9, 3) and p.dtype == np.float32
+    np.testing.assert_array_equal(p, plain)
+    mask = depth > 2.0
+    for points in (p, np.ascontiguousarray(plain)):
+        np.testing.assert_array_equal(take(points, mask), plain[mask])
+        xy = take(points, mask, 2, np.float64)
+        assert xy.dtype == np.float64 and xy.flags.c_contiguous
+        np.testing.assert_array_equal(xy, plain[mask][:, :2].astype(np.float64))
