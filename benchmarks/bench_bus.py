@@ -172,6 +172,9 @@ def bench_round_trips(endpoint: str, repeats: int) -> None:
         )
         row("raw bytes of the same size (peer)", raw["big"], 1.0)
         row("raw bytes of one 640x480 float32 depth (1.2 MB)", raw["depth"])
+        tcp = raw_round_trips(endpoint, repeats, len(encode(big)), shared_memory=False)
+        row("the same, zenoh shared memory off (TCP copy)", tcp["depth"],
+            statistics.median(tcp["depth"]) / statistics.median(raw["depth"]))
         print(f"(Frame/1 640x480 payload: {len(encode(big)) / 1e6:.2f} MB; ratio = bus / raw)")
     finally:
         os.killpg(ping.pid, signal.SIGTERM)
@@ -179,9 +182,10 @@ def bench_round_trips(endpoint: str, repeats: int) -> None:
         bus.close()
 
 
-def raw_round_trips(endpoint: str, repeats: int, big_size: int) -> dict[str, list[float]]:
+def raw_round_trips(endpoint: str, repeats: int, big_size: int,
+                    shared_memory: bool = True) -> dict[str, list[float]]:
     """The peer: plain zenoh sessions echoing raw bytes (no codec, no validation)."""
-    cfg = BusConfig(connect=[endpoint])
+    cfg = BusConfig(connect=[endpoint], shared_memory=shared_memory)
     a = zenoh.open(zenoh_config(cfg))
     b = zenoh.open(zenoh_config(cfg))
     echo_pub = b.declare_publisher("raw/pong", express=True)

@@ -81,6 +81,11 @@ class BusConfig(BaseModel):
         "after about this long (zenoh's default is 10 s)",
     )
     keep_alive: int = Field(4, ge=1, le=32, description="keep-alives sent per lease")
+    shared_memory: bool = Field(
+        True, description="let zenoh hand large payloads to processes on the same host "
+        "through shared memory (no effect across hosts; off, a 1.2 MB frame hop over loopback "
+        "TCP takes several times longer)"
+    )
     max_array_bytes: int = Field(
         DEFAULT_MAX_ARRAY_BYTES, gt=0, description="largest array accepted from the wire, bytes"
     )

@@ -24,6 +24,7 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
     conf.insert_json5("listen/endpoints", json.dumps(config.listen))
     conf.insert_json5("transport/link/tx/lease", str(config.lease_ms))
     conf.insert_json5("transport/link/tx/keep_alive", str(config.keep_alive))
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(config.shared_memory))
     if config.mode != "router":
         # keep retrying the router instead of exiting, so a service can start first
         conf.insert_json5("connect/timeout_ms", "-1")

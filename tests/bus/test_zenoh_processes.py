@@ -4,15 +4,20 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 
 import numpy as np
+import pytest
+import zenoh
 
 from schemas.messages import Frame, Goal
-from services.bus import Bus
+from services.bus import Bus, BusConfig
+from services.bus.config import RouterConfig
+from services.bus.zenoh_bus import Router, zenoh_config
 from tests.conftest import Procs
 from tests.schemas.samples import frame
-from tests.util import wait_for
+from tests.util import free_port, wait_for
 
 
 def start_ping(procs: Procs, router: str, test_bus: Bus) -> int:
@@ -65,3 +70,35 @@ def test_killed_and_frozen_processes_leave_liveliness(
     pid2 = start_ping(procs, router, test_bus)
     os.kill(pid2, signal.SIGKILL)
     wait_for(lambda: not view.is_alive("ping"), 5.0, "the killed process's token to vanish")
+
+
+@pytest.mark.parametrize("shared_memory", [True, False])
+def test_large_payloads_go_through_shared_memory_when_enabled(shared_memory: bool) -> None:
+    """BusConfig.shared_memory decides whether zenoh hands a 1.2 MB payload (a 640x480
+    float32 depth image) over as shared memory or copies it through the TCP link."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = Router(RouterConfig(listen=[endpoint]))
+    cfg = BusConfig(connect=[endpoint], shared_memory=shared_memory)
+    a, b = zenoh.open(zenoh_config(cfg)), zenoh.open(zenoh_config(cfg))
+    try:
+        got: list[tuple[bool, int]] = []
+        arrived = threading.Event()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            got.append((sample.payload.as_shm() is not None, len(sample.payload.to_bytes())))
+            arrived.set()
+
+        b.declare_subscriber("semnav/test/shm", on_sample)
+        pub = a.declare_publisher("semnav/test/shm")
+        payload = bytes(640 * 480 * 4)
+        for _ in range(20):  # zenoh sets its shared-memory pool up with the first payloads
+            arrived.clear()
+            wait_for(lambda: (pub.put(payload), arrived.wait(0.2))[1], 20.0, "the payload")
+        assert all(n == len(payload) for _, n in got)
+        assert got[-1][0] is shared_memory
+        if not shared_memory:
+            assert not any(shm for shm, _ in got)
+    finally:
+        a.close()
+        b.close()
+        router.close()
