@@ -144,7 +144,8 @@ class UpdateReport:
 
 @dataclass(frozen=True)
 class TsdfExport:
-    """An object's TSDF in the wire layout (see :mod:`.tsdf`)."""
+    """An object's TSDF in the wire layout (see :mod:`.tsdf`); the arrays are read-only
+    and shared by every export while the object's TSDF is unchanged."""
 
     origin: F64
     voxel_size: float
@@ -191,7 +192,7 @@ class ObjectLibrary:
         self.frame_count = 0
         self.stamp = 0.0
         self._edges: tuple[FrameObservation, B] | None = None
-        self._export_cache: dict[int, tuple[tuple[Any, ...], F32]] = {}
+        self._export_cache: dict[int, tuple[tuple[ObjectTsdf, int, F32, F32], TsdfExport]] = {}
 
     # ----------------------------------------------------------------- queries
     def __len__(self) -> int:
@@ -221,28 +222,31 @@ class ObjectLibrary:
                     beta=st.beta,
                     n_observations=obj.n_observations,
                     last_seen=obj.last_seen,
-                    tsdf=TsdfExport(
-                        origin=obj.tsdf.origin,
-                        voxel_size=obj.tsdf.voxel_size,
-                        distance=self._euclidean(obj),
-                        weight=obj.tsdf.weight.copy(),
-                    ),
+                    tsdf=self._tsdf_export(obj),
                 )
             )
         return out
 
-    def _euclidean(self, obj: MappedObject) -> F32:
-        """The exported distances of ``obj`` (see ``euclidean_estimate``), recomputed only
-        when its TSDF changed (objects out of view keep theirs)."""
+    def _tsdf_export(self, obj: MappedObject) -> TsdfExport:
+        """The exported TSDF of ``obj`` (distances: ``euclidean_estimate``), recomputed only
+        when its TSDF changed (objects out of view keep theirs, the same arrays)."""
         t = obj.tsdf
-        key = (t.distance.shape, float(t.weight.sum()), float(t.distance.sum()))
         hit = self._export_cache.get(obj.id)
-        if hit is not None and hit[0] == key:
-            return hit[1].copy()
-        d = euclidean_estimate(t.distance, t.weight, t.voxel_size)
+        if hit is not None:
+            (tsdf, version, distance, weight), cached = hit
+            if tsdf is t and version == t.version and distance is t.distance and weight is t.weight:
+                return cached
+        export = TsdfExport(
+            t.origin,
+            t.voxel_size,
+            euclidean_estimate(t.distance, t.weight, t.voxel_size),
+            t.weight.copy(),
+        )
+        for array in (export.origin, export.distance, export.weight):
+            array.setflags(write=False)
         self._export_cache = {i: v for i, v in self._export_cache.items() if i in self.objects}
-        self._export_cache[obj.id] = (key, d)
-        return d.copy()
+        self._export_cache[obj.id] = ((t, t.version, t.distance, t.weight), export)
+        return export
 
     # ----------------------------------------------------------------- update
     def integrate(self, frame: FrameObservation, stamp: float) -> UpdateReport:

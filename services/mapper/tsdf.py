@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
@@ -72,6 +73,20 @@ def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
     i_min = _window3(instance, np.minimum)
     edges: B = (d_max - d_min > jump) | (d_min <= 0.0) | (i_max != i_min)
     return edges
+
+
+@dataclass
+class _SurfaceMemo:
+    """Surface voxels of one band and layer, valid while version and arrays are the same."""
+
+    version: int
+    distance: F32
+    weight: F32
+    index: I64
+    points: F64 | None = None
+
+    def holds(self, version: int, distance: F32, weight: F32) -> bool:
+        return version == self.version and distance is self.distance and weight is self.weight
 
 
 class ObjectTsdf:
@@ -111,6 +126,11 @@ class ObjectTsdf:
         self.weight: F32 = np.zeros((0, 0, 0), dtype=np.float32)
         self.ref_distance: F32 = np.full((0, 0, 0), self.truncation, dtype=np.float32)
         self.ref_weight: F32 = np.zeros((0, 0, 0), dtype=np.float32)
+        self.version = 0
+        """Incremented whenever integration or growth changes the arrays; with the arrays'
+        identity it keys what is derived from them (surface voxels here, the export in the
+        library). The arrays are changed only through these methods."""
+        self._surface_memo: dict[tuple[float, bool], _SurfaceMemo] = {}
 
     # ------------------------------------------------------------------ geometry
     @property
@@ -172,6 +192,8 @@ class ObjectTsdf:
         self.ref_distance = grown(self.ref_distance, self.truncation)
         self.ref_weight = grown(self.ref_weight, 0.0)
         self.origin_index = new_lo
+        self.version += 1
+        self._surface_memo.clear()
 
     # --------------------------------------------------------------- integration
     def integrate(
@@ -235,6 +257,7 @@ class ObjectTsdf:
         flat = flat[update]
         sdf = np.clip(sdf[update], -self.truncation, self.truncation)
         _fuse_into(self.distance, self.weight, flat, sdf, self.max_weight)
+        self.version += 1
         if not update_reference:
             return int(flat.size)
         ref_w = self.ref_weight.reshape(-1)
@@ -297,15 +320,39 @@ class ObjectTsdf:
 
     def surface_index(self, band: float | None = None, reference: bool = False) -> I64:
         """Integer indices (M,3) of surface voxels: observed and |distance| < band
-        (default: one voxel, i.e. about two voxel layers around the zero crossing)."""
-        limit = self.voxel_size if band is None else band
-        dist, wgt = self.layer(reference)
-        mask = (wgt > 0) & (np.abs(dist) < limit)
-        return np.argwhere(mask).astype(np.int64)
+        (default: one voxel, i.e. about two voxel layers around the zero crossing).
+        Read-only; the same array is returned until the TSDF changes."""
+        return self._surface(band, reference, with_points=False)[0]
 
     def surface_points(self, band: float | None = None, reference: bool = False) -> F64:
-        """World centres (M,3) of the surface voxels (see :meth:`surface_index`), metres."""
-        return self.voxel_centres(self.surface_index(band, reference))
+        """World centres (M,3) of the surface voxels (see :meth:`surface_index`), metres.
+        Read-only; the same array is returned until the TSDF changes."""
+        points = self._surface(band, reference, with_points=True)[1]
+        assert points is not None
+        return points
+
+    def _surface(
+        self, band: float | None, reference: bool, with_points: bool
+    ) -> tuple[I64, F64 | None]:
+        """(surface_index, surface_points if asked for), memoised per band and layer."""
+        limit = self.voxel_size if band is None else band
+        dist, wgt = self.layer(reference)
+        key = (float(limit), reference)
+        memo = self._surface_memo.get(key)
+        if memo is None or not memo.holds(self.version, dist, wgt):
+            mask = np.abs(dist) < limit
+            mask &= wgt > 0
+            # flatnonzero + unravel_index: np.argwhere's rows in a third of the time, and
+            # its layout (the transpose of (3, M)), so that sums over them round the same
+            index: I64 = np.transpose(np.unravel_index(np.flatnonzero(mask), mask.shape))
+            index = index.astype(np.int64)
+            index.setflags(write=False)
+            memo = _SurfaceMemo(self.version, dist, wgt, index)
+            self._surface_memo[key] = memo
+        if with_points and memo.points is None:
+            memo.points = self.voxel_centres(memo.index)
+            memo.points.setflags(write=False)
+        return memo.index, memo.points
 
     def observed_count(self) -> int:
         """Number of voxels with weight > 0."""

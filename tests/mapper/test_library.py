@@ -9,8 +9,15 @@ from pydantic import ValidationError
 
 from services.mapper.config import MapperSettings
 from services.mapper.errors import MapperError, ObservationError, SnapshotError
-from services.mapper.library import MatchReport, ObjectLibrary, load_library, principal_heading
+from services.mapper.library import (
+    MatchReport,
+    ObjectExport,
+    ObjectLibrary,
+    load_library,
+    principal_heading,
+)
 from services.mapper.observation import FrameObservation
+from services.mapper.tsdf import euclidean_estimate
 from tests.mapper.mapper_scene import Box, camera, drawer, look_at, orbit_pose, render
 
 
@@ -312,3 +319,33 @@ def test_gradual_push_is_not_absorbed() -> None:
     assert all(m.inlier is False and m.delta is not None and m.delta > 0.2 for m in after)
     evs = [m.consistency for m in after]
     assert np.all(np.diff(evs) < 0) and evs[-1] < 0.6
+
+
+def test_export_is_recomputed_exactly_when_the_tsdf_changes() -> None:
+    """Unchanged objects export the same (read-only) arrays; a fused one is recomputed;
+    every export equals euclidean_estimate of the current TSDF."""
+    lib = ObjectLibrary()
+    near, far = drawer(1, y=-0.4), drawer(2, x=2.0, y=0.4)
+    _run(lib, [near, far], range(3))
+
+    def check(exports: list[ObjectExport]) -> None:
+        for e in exports:
+            t = lib.objects[e.id].tsdf
+            want = euclidean_estimate(t.distance, t.weight, t.voxel_size)
+            assert e.tsdf.distance.tobytes() == want.tobytes()
+            np.testing.assert_array_equal(e.tsdf.weight, t.weight)
+            np.testing.assert_array_equal(e.tsdf.origin, t.origin)
+            assert not e.tsdf.distance.flags.writeable and not e.tsdf.weight.flags.writeable
+
+    before = lib.export_objects()
+    check(before)
+    again = lib.export_objects()
+    assert all(a.tsdf is b.tsdf for a, b in zip(before, again, strict=True))
+    # only the first drawer is in this frame: its export changes, the other one's does not
+    lib.integrate(render([near], orbit_pose(3), seed=3), 0.3)
+    after = lib.export_objects()
+    check(after)
+    changed = {a.id for a, b in zip(before, after, strict=True) if a.tsdf is not b.tsdf}
+    assert len(changed) == 1
+    (oid,) = changed
+    assert lib.objects[oid].tsdf.weight.sum() > 0

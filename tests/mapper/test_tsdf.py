@@ -277,3 +277,34 @@ def test_integrate_equals_the_index_recovering_reference() -> None:
         assert ours.distance.tobytes() == ref.distance.tobytes()
         assert ours.weight.tobytes() == ref.weight.tobytes()
     assert ours.observed_count() > 1000
+
+
+def test_surface_index_is_argwhere_and_follows_every_change() -> None:
+    """Same rows and memory layout as np.argwhere; recomputed after integration, growth
+    or a replaced array; read-only."""
+    tsdf, box = _fused(2)
+
+    def argwhere(band: float, reference: bool) -> np.ndarray:
+        dist, wgt = tsdf.layer(reference)
+        return np.argwhere((wgt > 0) & (np.abs(dist) < band)).astype(np.int64)
+
+    def check() -> None:
+        for band, reference in ((0.05, False), (0.025, False), (0.05, True)):
+            got, want = tsdf.surface_index(band, reference), argwhere(band, reference)
+            np.testing.assert_array_equal(got, want)
+            assert got.strides == want.strides and got.dtype == want.dtype
+            np.testing.assert_array_equal(
+                tsdf.surface_points(band, reference), tsdf.voxel_centres(want)
+            )
+
+    check()
+    first = tsdf.surface_index()
+    assert tsdf.surface_index() is first and not first.flags.writeable
+    frame = render([box], orbit_pose(5), seed=5)
+    tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0)
+    assert tsdf.surface_index() is not first
+    check()
+    tsdf.ensure_contains(tsdf.origin - 0.2, tsdf.origin)
+    check()
+    tsdf.distance = np.full_like(tsdf.distance, 0.01)
+    check()
