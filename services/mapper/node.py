@@ -72,7 +72,7 @@ from schemas.messages import (
 from services.bus import Bus, Queue
 from services.mapper.config import MapperSettings
 from services.mapper.errors import MapperError
-from services.mapper.library import LoadResult, ObjectExport, load_library
+from services.mapper.library import LoadResult, ObjectExport, TsdfExport, load_library
 from services.mapper.library import ObjectLibrary as Library
 from services.mapper.observation import CameraIntrinsics, FrameObservation, Segment
 from services.runtime import SettingsError, updated_settings
@@ -135,8 +135,40 @@ def frame_observation(msg: Observations) -> FrameObservation:
     )
 
 
-def mapped_object(e: ObjectExport) -> MappedObject:
-    """The wire form of one exported object (arrays shared, not copied)."""
+def wire_tsdf(t: TsdfExport) -> Tsdf:
+    """The wire form of an exported TSDF (arrays shared, not copied; validated here)."""
+    return Tsdf(
+        origin=[float(v) for v in t.origin],
+        voxel_size=float(t.voxel_size),
+        distance=np.ascontiguousarray(t.distance, dtype=np.float32),
+        weight=np.ascontiguousarray(t.weight, dtype=np.float32),
+    )
+
+
+class WireTsdfCache:
+    """Wire TSDFs by object id, reused while the library exports the same TsdfExport (its
+    arrays are read-only and unchanged), so an unchanged grid is not validated again."""
+
+    def __init__(self) -> None:
+        self._by_id: dict[int, tuple[TsdfExport, Tsdf]] = {}
+
+    def get(self, object_id: int, t: TsdfExport) -> Tsdf:
+        hit = self._by_id.get(object_id)
+        if hit is not None and hit[0] is t:
+            return hit[1]
+        wire = wire_tsdf(t)
+        self._by_id[object_id] = (t, wire)
+        return wire
+
+    def keep_only(self, object_ids: set[int]) -> None:
+        """Forget the objects that are gone."""
+        for oid in [i for i in self._by_id if i not in object_ids]:
+            del self._by_id[oid]
+
+
+def mapped_object(e: ObjectExport, tsdf: Tsdf | None = None) -> MappedObject:
+    """The wire form of one exported object (arrays shared, not copied); ``tsdf``: its
+    wire TSDF if already built (see :class:`WireTsdfCache`)."""
     return MappedObject(
         id=e.id,
         class_name=e.class_name,
@@ -149,21 +181,25 @@ def mapped_object(e: ObjectExport) -> MappedObject:
         ),
         n_observations=int(e.n_observations),
         last_seen=float(e.last_seen),
-        tsdf=Tsdf(
-            origin=[float(v) for v in e.tsdf.origin],
-            voxel_size=float(e.tsdf.voxel_size),
-            distance=np.ascontiguousarray(e.tsdf.distance, dtype=np.float32),
-            weight=np.ascontiguousarray(e.tsdf.weight, dtype=np.float32),
-        ),
+        tsdf=wire_tsdf(e.tsdf) if tsdf is None else tsdf,
     )
 
 
-def library_message(library: Library, stamp: float, frame_seq: int) -> ObjectLibrary:
-    """ObjectLibrary/1 of the library's current state (header seq etc. left to the publisher)."""
+def library_message(
+    library: Library, stamp: float, frame_seq: int, cache: WireTsdfCache | None = None
+) -> ObjectLibrary:
+    """ObjectLibrary/1 of the library's current state (header seq etc. left to the
+    publisher); with ``cache``, unchanged TSDFs reuse their wire form."""
+    exports = library.export_objects()
+    if cache is not None:
+        cache.keep_only({e.id for e in exports})
     return ObjectLibrary(
         stamp=float(stamp),
         frame_seq=frame_seq,
-        objects=[mapped_object(e) for e in library.export_objects()],
+        objects=[
+            mapped_object(e, None if cache is None else cache.get(e.id, e.tsdf))
+            for e in exports
+        ],
     )
 
 
@@ -187,6 +223,7 @@ class MapperNode:
         self._rejected_last = False
         self._save_failed = False
         self._logged: set[str] = set()
+        self._wire = WireTsdfCache()
 
     # -- persistence --------------------------------------------------------------------
     def restore(self) -> LoadResult | None:
@@ -276,7 +313,7 @@ class MapperNode:
             self.save("periodic")
 
     def publish(self, stamp: float, frame_seq: int) -> ObjectLibrary:
-        sent = self.pub.put(library_message(self.library, stamp, frame_seq))
+        sent = self.pub.put(library_message(self.library, stamp, frame_seq, self._wire))
         self.bus.status.count("libraries_published")
         self.bus.status.tick()
         return sent

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from schemas.codec import encode
 from schemas.messages import (
     ObjectLibrary,
     ObservationCamera,
@@ -22,7 +23,7 @@ from services.bus import FakeBus, FakeHub
 from services.mapper.config import MapperSettings
 from services.mapper.library import ObjectLibrary as Library
 from services.mapper.library import load_library
-from services.mapper.node import MapperNode, run
+from services.mapper.node import MapperNode, WireTsdfCache, library_message, run
 from services.mapper.observation import FrameObservation
 from tests.mapper.mapper_scene import Box, drawer, orbit_pose, render
 from tests.util import wait_for
@@ -348,3 +349,25 @@ def test_realtime_backlog_drops_the_oldest_and_counts(tmp_path: Path) -> None:
     assert bus.status.get("frames_integrated") == 2
     for bus_ in (bus, cbf, perception):
         bus_.close()
+
+
+def test_wire_tsdfs_are_reused_only_while_the_export_is_unchanged() -> None:
+    lib = Library(MapperSettings())
+    near, far = drawer(1, y=-0.45), drawer(2, y=0.45, stationarity=1)
+    for n in range(3):
+        lib.integrate(render([near, far], orbit_pose(n), seed=n), 0.2 * n)
+    cache = WireTsdfCache()
+    first = library_message(lib, 0.4, 2, cache)
+    second = library_message(lib, 0.4, 2, cache)
+    assert [a.tsdf is b.tsdf for a, b in zip(first.objects, second.objects, strict=True)] == [
+        True,
+        True,
+    ]
+    lib.integrate(render([near], orbit_pose(3), seed=3), 0.6)  # only one drawer seen
+    third = library_message(lib, 0.6, 3, cache)
+    uncached = library_message(lib, 0.6, 3)
+    assert sum(a.tsdf is b.tsdf for a, b in zip(second.objects, third.objects, strict=True)) == 1
+    assert encode(third) == encode(uncached)
+    del lib.objects[min(lib.objects)]
+    fourth = library_message(lib, 0.8, 4, cache)
+    assert len(fourth.objects) == 1 and len(cache._by_id) == 1
