@@ -70,7 +70,9 @@ def transform(T: F64, points: F32) -> F32:
     """Apply a float64 (4,4) rigid transform to float32 points (..., 3)."""
     R = T[:3, :3].astype(np.float32)
     t = T[:3, 3].astype(np.float32)
-    out: F32 = points @ R.T + t
+    out: F32 = points @ R.T
+    for axis in range(3):  # per coordinate: numpy broadcasts a (3,) row slowly
+        out[..., axis] += t[axis]
     return out
 
 
@@ -91,15 +93,17 @@ def ray_points(depth: F32, rays: F32, offset: F32) -> F32:
 
 
 def take(
-    points: F32, mask: B, axes: int = 3, dtype: npt.DTypeLike = np.float32
+    points: F32, mask: B, axes: int = 3, dtype: npt.DTypeLike | None = None
 ) -> npt.NDArray[Any]:
-    """``points[mask][:, :axes]`` as a C-contiguous (N, axes) array of ``dtype``.
+    """``points[mask][:, :axes]`` as a C-contiguous (N, axes) array of ``dtype`` (by
+    default that of ``points``).
 
     ``points`` is (H,W,3) (any strides), ``mask`` bool (H,W). Selected one coordinate at
     a time: numpy indexes a plane by a mask several times faster than whole rows, most
     of all when the planes are contiguous (points from :func:`ray_points`).
     """
-    out = np.empty((int(np.count_nonzero(mask)), axes), dtype=dtype)
+    n = int(np.count_nonzero(mask))
+    out = np.empty((n, axes), dtype=points.dtype if dtype is None else dtype)
     for axis in range(axes):
         out[:, axis] = points[..., axis][mask]
     return out
@@ -125,19 +129,22 @@ def voxel_average(
         return (np.zeros((0, 3), np.float32), np.zeros(0, np.int32), np.zeros(0, np.int64))
     if labels.min() < 0 or labels.max() > MAX_LABEL:
         raise PerceptionError(f"labels: must be in [0, {MAX_LABEL}]")
-    ijk = np.floor(points / np.float32(voxel_size)).astype(np.int64)
-    np.clip(ijk, -_KEY_HALF, _KEY_HALF - 1, out=ijk)
-    lab = labels.astype(np.int64)
-    # (label, i, j, k) in lexicographic order: the order of the packed keys below
-    grouped = group_rows([lab, ijk[:, 0], ijk[:, 1], ijk[:, 2]], dense_limit(len(lab)))
+    cols = [labels.astype(np.int64)]  # (label, i, j, k), each contiguous
+    for axis in range(3):
+        q = points[:, axis] / np.float32(voxel_size)
+        np.floor(q, out=q)
+        c = q.astype(np.int64)
+        np.clip(c, -_KEY_HALF, _KEY_HALF - 1, out=c)
+        cols.append(c)
+    # lexicographic order of (label, i, j, k): the order of the packed keys below
+    grouped = group_rows(cols, dense_limit(len(points)))
     if grouped is not None:
         rows, inverse, counts = grouped
         out_labels = rows[0].astype(np.int32)
     else:
-        ijk += _KEY_HALF
-        key = lab
-        for axis in range(3):
-            key = (key << _KEY_BITS) | ijk[:, axis]
+        key = cols[0]
+        for c in cols[1:]:
+            key = (key << _KEY_BITS) | (c + _KEY_HALF)
         uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
         out_labels = (uniq >> (3 * _KEY_BITS)).astype(np.int32)
     out = np.empty((len(counts), 3), dtype=np.float32)

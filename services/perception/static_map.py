@@ -37,8 +37,12 @@ def cell_average(xy: F64, cell_size: float) -> tuple[I64, F64, I64]:
     A cell (i, j) = floor(xy / cell_size) has the key ``(i << 32) + j``; a mean sums its
     points in input order.
     """
-    ij = np.floor(xy / cell_size).astype(np.int64)
-    grouped = group_rows([ij[:, 0], ij[:, 1]], dense_limit(len(ij))) if len(ij) else None
+    ij = []  # (i, j), each contiguous
+    for axis in range(2):
+        q = xy[:, axis] / cell_size
+        np.floor(q, out=q)
+        ij.append(q.astype(np.int64))
+    grouped = group_rows(ij, dense_limit(len(xy))) if len(xy) else None
     if grouped is not None:
         (ui, uj), inverse, counts = grouped
         if max(-ui[0], ui[-1], -uj.min(), uj.max()) < _KEY_LIMIT:
@@ -46,7 +50,7 @@ def cell_average(xy: F64, cell_size: float) -> tuple[I64, F64, I64]:
         else:
             grouped = None
     if grouped is None:
-        key = (ij[:, 0] << 32) + ij[:, 1]
+        key = (ij[0] << 32) + ij[1]
         uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     means = np.empty((len(uniq), 2))
     for axis in range(2):

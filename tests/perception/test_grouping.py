@@ -138,3 +138,6 @@ def test_ray_points_and_take_equal_the_plain_expressions() -> None:
         xy = take(points, mask, 2, np.float64)
         assert xy.dtype == np.float64 and xy.flags.c_contiguous
         np.testing.assert_array_equal(xy, plain[mask][:, :2].astype(np.float64))
+    wide = plain.astype(np.float64)  # the dtype is kept unless one is asked for
+    assert take(wide, mask).dtype == np.float64
+    np.testing.assert_array_equal(take(wide, mask), wide[mask])
