@@ -36,6 +36,7 @@ U8 = npt.NDArray[np.uint8]
 B = npt.NDArray[np.bool_]
 
 _LUT_BITS = 6  # bits per channel of the colour segmenter's look-up table
+_LUT_IDS = 1 << 20  # instance ids below this are mapped by a look-up table
 
 
 @dataclass(frozen=True)
@@ -91,13 +92,16 @@ class GroundTruthSegmenter:
             return Labels(np.full(shape, -1, np.int32), {}, ("no_mask",))
         mask = inp.instance
         issues: list[str] = []
-        top = int(mask.max()) if mask.size else -1
+        # every id of the mask starts a run of equal pixels (row-major): look at those only
+        flat = mask.ravel()
+        runs = np.concatenate([flat[:1], flat[np.flatnonzero(flat[1:] != flat[:-1]) + 1]])
+        top = int(runs.max()) if runs.size else -1
         if top < 0:
             present = np.zeros(0, np.int64)
         elif top < 1 << 16:
-            present = np.flatnonzero(np.bincount(mask.ravel() + 1, minlength=top + 2)[1:])
+            present = np.flatnonzero(np.bincount(runs + 1, minlength=top + 2)[1:])
         else:
-            present = np.unique(mask[mask >= 0])
+            present = np.unique(runs[runs >= 0])
         classes: dict[int, str] = {}
         for raw in present.tolist():
             i = int(raw)
@@ -109,7 +113,10 @@ class GroundTruthSegmenter:
             else:
                 classes[i] = name
         if len(classes) == len(present):
-            label = np.where(mask >= 0, mask, -1).astype(np.int32, copy=False)
+            if runs.size and int(runs.min()) >= -1:  # nothing to clip: the mask is the label
+                label = mask.astype(np.int32, copy=False)
+            else:
+                label = np.where(mask >= 0, mask, -1).astype(np.int32, copy=False)
         else:
             keep = np.isin(mask, np.fromiter(classes, dtype=np.int64, count=len(classes)))
             label = np.where(keep, mask, -1).astype(np.int32, copy=False)
@@ -268,19 +275,29 @@ def build_segments(
     if len(known) == 0:
         return [], out_label
     sel = mask & (labels.label >= 0)
-    ids = labels.label[sel].astype(np.int64)
-    pos = np.searchsorted(known, ids)
-    pos = np.minimum(pos, len(known) - 1)
-    ok = known[pos] == ids  # labels without a class (should not happen) are dropped
-    compact = pos[ok].astype(np.int32)
+    ids = labels.label[sel]
+    # pos: index into known of each selected pixel's label
+    top = max(int(ids.max()) if len(ids) else -1, int(known[-1]))
+    if top < _LUT_IDS:
+        lut = np.full(top + 1, -1, np.int32)
+        lut[known] = np.arange(len(known), dtype=np.int32)
+        pos = lut[ids]
+        ok = pos >= 0
+    else:
+        ids64 = ids.astype(np.int64)
+        pos = np.minimum(np.searchsorted(known, ids64), len(known) - 1).astype(np.int32)
+        ok = known[pos] == ids64
+    # labels without a class (should not happen) are dropped
+    every = bool(ok.all())
+    compact = pos if every else pos[ok]
     pts = take(points, sel)
-    if not ok.all():
+    if not every:
         pts = pts[ok]
     if T_world_points is not None:
         pts = transform(T_world_points, pts)
-    centroids, vlab, _ = voxel_average(pts, compact, voxel_size)
-    n_pixels = np.bincount(compact, minlength=len(known))
+    centroids, vlab, vcount = voxel_average(pts, compact, voxel_size)
     starts = np.searchsorted(vlab, np.arange(len(known) + 1))
+    n_pixels = np.concatenate([[0], np.cumsum(vcount)])[starts]  # pixels before label j
     segments: list[SegmentData] = []
     kept = np.zeros(len(known), dtype=bool)
     for j, instance_id in enumerate(known.tolist()):
@@ -296,16 +313,9 @@ def build_segments(
                 stationarity=stationarity(name),
                 points=np.ascontiguousarray(p),
                 centroid=p.astype(np.float64).mean(axis=0),
-                n_pixels=int(n_pixels[j]),
+                n_pixels=int(n_pixels[j + 1] - n_pixels[j]),
             )
         )
     if kept.any():
-        lab = labels.label
-        if known[-1] < 1 << 20:  # a look-up table over ids (label + 1; -1 -> False)
-            lut = np.zeros(int(known[-1]) + 2, dtype=bool)
-            lut[known[kept] + 1] = True
-            keep = lut[np.clip(lab, -1, int(known[-1])) + 1]
-        else:
-            keep = np.isin(lab, known[kept])
-        out_label = np.where(sel & keep, lab, -1).astype(np.int32)
+        out_label[sel] = np.where(ok & kept[pos], ids, np.int32(-1))
     return segments, out_label

@@ -113,3 +113,74 @@ def test_build_segments_voxels_centroid_stationarity_and_min_points() -> None:
     segs, _ = build_segments(labels, pts, np.ones((1, 4), bool), 0.05, 1, T)
     np.testing.assert_allclose(segs[0].centroid, [1.2, 2.0, 0.0], atol=1e-6)
     assert segs[1].stationarity == 0
+
+
+def test_ground_truth_segmenter_finds_every_id_of_a_busy_mask() -> None:
+    rng = np.random.default_rng(4)
+    for top in (40, 70_000):  # small ids are counted, large ones sorted
+        mask = np.repeat(rng.integers(-1, 6, (30, 8)), 5, axis=1).astype(np.int32)
+        ids = rng.choice(np.arange(6, top), 12, replace=False)
+        mask.flat[rng.choice(mask.size, 12, replace=False)] = ids  # single pixels
+        present = np.unique(mask[mask >= 0]).tolist()
+        inp = SegmenterInput(rgb=None, depth=np.ones(mask.shape, np.float32),
+                             valid=np.ones(mask.shape, bool),
+                             points_base=np.zeros((*mask.shape, 3), np.float32),
+                             instance=mask, instances={i: "wall" for i in present})
+        labels = GroundTruthSegmenter().label(inp)
+        assert sorted(labels.classes) == present and labels.issues == ()
+        np.testing.assert_array_equal(labels.label, mask)
+        assert labels.label.dtype == np.int32
+
+
+def _segments_reference(labels: Labels, points: np.ndarray, mask: np.ndarray, size: float,
+                        min_points: int, T: np.ndarray) -> tuple[list[tuple[Any, ...]],
+                                                                  np.ndarray]:
+    """build_segments written plainly: per instance, its pixels, world points, voxel means."""
+    out = np.full(mask.shape, -1, np.int32)
+    # BLAS may round a row differently by where it sits in the matrix: transform the
+    # rows build_segments transforms, all the selected pixels in row-major order
+    sel = mask & np.isin(labels.label, list(labels.classes))
+    world = np.zeros_like(points)
+    world[sel] = points[sel] @ T[:3, :3].astype(np.float32).T + T[:3, 3].astype(np.float32)
+    segs = []
+    for i in sorted(labels.classes):
+        px = mask & (labels.label == i)
+        p = world[px]
+        voxels: dict[tuple[int, ...], list[list[float]]] = {}
+        for q, row in zip(np.floor(p / np.float32(size)).astype(int).tolist(), p.tolist(),
+                          strict=True):
+            voxels.setdefault(tuple(q), []).append(row)
+        means = []
+        for key in sorted(voxels):
+            acc = [0.0, 0.0, 0.0]
+            for row in voxels[key]:
+                acc = [a + v for a, v in zip(acc, row, strict=True)]
+            means.append([a / len(voxels[key]) for a in acc])
+        if len(means) < min_points:
+            continue
+        out[px] = i
+        segs.append((i, labels.classes[i], np.array(means, np.float32), int(px.sum())))
+    return segs, out
+
+
+def test_build_segments_equals_the_plain_computation() -> None:
+    rng = np.random.default_rng(5)
+    h, w = 24, 30
+    label = np.repeat(rng.integers(-1, 6, (h, 6)), 5, axis=1).astype(np.int32)
+    label[0, :3] = 6  # too few voxels to keep
+    points = (rng.uniform(-0.4, 0.4, (h, w, 3)) + label[..., None]).astype(np.float32)
+    mask = rng.uniform(size=(h, w)) < 0.8
+    classes = {0: "wall", 2: "chair", 3: "drawer_static", 5: "cart", 6: "wall"}  # 1, 4: none
+    labels = Labels(label, classes)
+    T = np.eye(4)
+    c, s = np.cos(0.7), np.sin(0.7)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = [1.5, -2.0, 0.05]
+    segs, out = build_segments(labels, points, mask, 0.1, 8, T)
+    ref, ref_out = _segments_reference(labels, points, mask, 0.1, 8, T)
+    assert [r[0] for r in ref] == [0, 2, 3, 5]
+    assert [(x.instance_id, x.class_name, x.n_pixels) for x in segs] == [
+        (i, name, n) for i, name, _, n in ref]
+    for x, (_, _, means, _) in zip(segs, ref, strict=True):
+        np.testing.assert_array_equal(x.points, means)
+    np.testing.assert_array_equal(out, ref_out)
