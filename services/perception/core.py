@@ -241,13 +241,8 @@ class Perception:
         for i, name in labels.classes.items():
             use[i + 1] = s.use_all_points or stationarity(name) == 1
         z = points_base[..., 2]
-        m = (
-            valid
-            & (depth <= s.icp.max_range)
-            & (z >= s.icp.min_height)
-            & (z <= s.icp.max_height)
-            & use[np.clip(labels.label, -1, top) + 1]
-        )
+        m = valid & (depth <= s.icp.max_range) & (z >= s.icp.min_height) & (z <= s.icp.max_height)
+        m[m] = use[np.clip(labels.label[m], -1, top) + 1]  # the classes, on fewer pixels
         xy = take(points_base, m, 2, np.float64)
         if len(xy) == 0:
             return np.zeros((0, 2))

@@ -74,6 +74,16 @@ class IcpResult:
     iterations: int = 0
 
 
+def _median(a: F64) -> float:
+    """``np.median`` of a non-empty 1-D array (the same value), without its overhead."""
+    n = len(a)
+    k = n // 2
+    part = np.partition(a, [k, n - 1] if n % 2 else [k - 1, k, n - 1])
+    if np.isnan(part[-1]):
+        return math.nan
+    return float(part[k] if n % 2 else (part[k - 1] + part[k]) / 2.0)
+
+
 def register(
     source_xy: F64, initial: Pose2, static_map: StaticMap, settings: IcpSettings
 ) -> IcpResult:
@@ -132,8 +142,9 @@ def register(
                              iterations=it)
         nrm = n_all[idx[m]]
         r = np.einsum("ij,ij->i", nrm, p[m] - q_all[idx[m]])
-        sigma = max(1.4826 * float(np.median(np.abs(r))), s.huber)
-        inl = np.abs(r) <= s.outlier_sigmas * sigma
+        absr = np.abs(r)
+        sigma = max(1.4826 * _median(absr), s.huber)
+        inl = absr <= s.outlier_sigmas * sigma
         n_in = int(inl.sum())
         if n_in < s.min_matches:
             return IcpResult(initial, False, "too_few_matches", n_source, n_in, iterations=it)
@@ -143,7 +154,7 @@ def register(
         a = np.empty((n_in, 3))
         a[:, :2] = nrm
         a[:, 2] = (nrm[:, 1] * lever[:, 0] - nrm[:, 0] * lever[:, 1]) / L  # n . J (p - t)
-        absr = np.abs(r)
+        absr = absr[inl]
         w = np.where(absr <= s.huber, 1.0, s.huber / np.maximum(absr, 1e-12))
         H = (a * w[:, None]).T @ a
         g = (a * w[:, None]).T @ r

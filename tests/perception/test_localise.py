@@ -9,7 +9,7 @@ import pytest
 
 from services.perception.config import IcpSettings, StaticMapSettings
 from services.perception.geometry import Pose2
-from services.perception.localise import register
+from services.perception.localise import _median, register
 from services.perception.static_map import StaticMap
 
 ICP = IcpSettings()
@@ -131,3 +131,15 @@ def test_static_map_cells_average_and_stay_bounded() -> None:
     m.insert(row(20.05, 50), 11)  # 50 more
     assert len(m) == 100
     assert (m.points[:, 0] > 20.0).sum() == 50  # all of the newest are kept
+
+
+def test_median_equals_numpy() -> None:
+    rng = np.random.default_rng(6)
+    for n in (1, 2, 3, 10, 11, 400, 401):
+        a = np.abs(rng.standard_normal(n))
+        assert _median(a) == float(np.median(a))
+        a[:2] = 0.5  # ties
+        assert _median(a) == float(np.median(a))
+    a[7] = np.nan
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(_median(a)) and np.isnan(np.median(a))
