@@ -26,6 +26,7 @@ horizontal axis of its surface voxels, 0 when the footprint has no dominant axis
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -472,6 +473,23 @@ class ObjectLibrary:
         )
 
     # -------------------------------------------------------------- snapshots
+    def frozen_copy(self) -> ObjectLibrary:
+        """An independent copy of the library's state (every array copied), which another
+        thread may serialise or save while this library goes on integrating."""
+        other = ObjectLibrary(self.settings)
+        other.next_id = self.next_id
+        other.frame_count = self.frame_count
+        other.stamp = self.stamp
+        for oid, obj in self.objects.items():
+            other.objects[oid] = dataclasses.replace(
+                obj,
+                tsdf=obj.tsdf.copy(),
+                position=obj.position.copy(),
+                lower=obj.lower.copy(),
+                upper=obj.upper.copy(),
+            )
+        return other
+
     def to_snapshot_bytes(self) -> bytes:
         """The whole library as msgpack (format and version tagged, CRC-32 checked)."""
         payload = {

@@ -27,7 +27,11 @@ moved aside (an OS error) counts ``snapshot_unreadable``. Either failure starts 
 A snapshot is written atomically (:meth:`ObjectLibrary.save_atomic`) after publishing a
 frame whose report says ``snapshot_due`` (every ``snapshot_every`` integrated frames),
 and on shutdown if anything was integrated since the last write; counted in
-``snapshots_written``. A failed write (read-only directory, full disk) is counted in
+``snapshots_written``. The loop only takes a copy of the library
+(:meth:`ObjectLibrary.frozen_copy`, a fraction of a millisecond); a thread of its own
+(:class:`SnapshotWriter`) serialises and writes it, so the loop never waits on the disk,
+and the file always holds the latest complete snapshot written. Shutdown waits for the
+writer. A failed write (read-only directory, full disk) is counted in
 ``snapshot_failed``, logged, kept in ``last_error`` and makes the state ``degraded``
 until a write succeeds; it never stops the service.
 
@@ -57,6 +61,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -203,6 +208,83 @@ def library_message(
     )
 
 
+SnapshotDone = Callable[[str, Path, Library, "Exception | None"], None]
+"""(why, path, the library saved, the error or None), called after each write."""
+
+
+class SnapshotWriter:
+    """Writes library snapshots from a thread of its own, so the loop never waits on the
+    disk.
+
+    :meth:`submit` hands over a library that nothing else changes any more
+    (:meth:`ObjectLibrary.frozen_copy`). A snapshot still waiting when a newer one comes is
+    replaced by it (the newer holds everything the older does). Each write is
+    :meth:`ObjectLibrary.save_atomic` (temp file, fsync, rename, fsync of the directory),
+    so the file on disk is always the latest complete snapshot written, whenever the
+    process dies. The thread starts with the first submission.
+    """
+
+    def __init__(self, on_done: SnapshotDone) -> None:
+        self._on_done = on_done
+        self._cond = threading.Condition()
+        self._pending: tuple[str, Path, Library] | None = None
+        self._busy = False
+        self._closed = False
+        """Tells the running thread to stop; close() clears it once the thread is gone."""
+        self._thread: threading.Thread | None = None
+
+    def submit(self, why: str, path: Path, library: Library) -> None:
+        with self._cond:
+            self._pending = (why, path, library)
+            if self._thread is None:
+                self._thread = threading.Thread(
+                    target=self._run, name="mapper-snapshot", daemon=True
+                )
+                self._thread.start()
+            self._cond.notify_all()
+
+    def flush(self, timeout: float | None = None) -> bool:
+        """Wait until everything submitted is written (or failed); False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(
+                lambda: self._pending is None and not self._busy, timeout
+            )
+
+    def close(self) -> None:
+        """Write what is pending, then stop the thread (a later submission starts another)."""
+        self.flush()
+        with self._cond:
+            thread, self._thread = self._thread, None
+            self._closed = True
+            self._cond.notify_all()
+        if thread is not None:
+            thread.join()
+        with self._cond:
+            self._closed = False
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending is not None or self._closed)
+                if self._pending is None:
+                    return
+                why, path, library = self._pending
+                self._pending = None
+                self._busy = True
+            error: Exception | None = None
+            try:
+                library.save_atomic(path)
+            except Exception as exc:  # reported to the node, which counts it
+                error = exc
+            try:
+                self._on_done(why, path, library, error)
+            except Exception:  # a reporting bug must not stop later snapshots
+                log.exception("snapshot report failed")
+            with self._cond:
+                self._busy = False
+                self._cond.notify_all()
+
+
 class MapperNode:
     """Owns the subscriptions, the library and its persistence; ``run`` is the loop."""
 
@@ -223,7 +305,9 @@ class MapperNode:
         self._rejected_last = False
         self._save_failed = False
         self._logged: set[str] = set()
+        self._state_lock = threading.Lock()
         self._wire = WireTsdfCache()
+        self._writer = SnapshotWriter(self._snapshot_done)
 
     # -- persistence --------------------------------------------------------------------
     def restore(self) -> LoadResult | None:
@@ -258,25 +342,26 @@ class MapperNode:
         self.bus.status.set("objects", len(self.library))
         return result
 
-    def save(self, why: str) -> Path | None:
-        """Write the snapshot atomically; a failure is counted and logged, never raised."""
-        path = self.settings.snapshot_path
-        try:
-            written = self.library.save_atomic(path)
-        except Exception as exc:  # OSError mostly; whatever it is, the map keeps running
+    def save(self, why: str) -> None:
+        """Hand a copy of the library to the snapshot writer; returns without waiting for
+        the disk. The outcome is counted and logged when the write is done; a failure is
+        never raised."""
+        self._writer.submit(why, self.settings.snapshot_path, self.library.frozen_copy())
+
+    def _snapshot_done(self, why: str, path: Path, saved: Library, error: Exception | None) -> None:
+        """Called by the writer thread after each write."""
+        if error is not None:  # OSError mostly; whatever it is, the map keeps running
             self.bus.status.count("snapshot_failed")
-            text = f"snapshot ({why}) to {path} failed: {type(exc).__name__}: {exc}"
+            text = f"snapshot ({why}) to {path} failed: {type(error).__name__}: {error}"
             self.bus.status.last_error = text[:500]
             self._log_once(logging.ERROR, text)
             self._save_failed = True
-            self._update_state()
-            return None
-        self._saved_frames = self.library.frame_count
-        self._save_failed = False
+        else:
+            self._saved_frames = saved.frame_count
+            self._save_failed = False
+            self.bus.status.count("snapshots_written")
+            log.debug("snapshot (%s) written to %s: %d objects", why, path, len(saved))
         self._update_state()
-        self.bus.status.count("snapshots_written")
-        log.debug("snapshot (%s) written to %s: %d objects", why, written, len(self.library))
-        return written
 
     # -- inputs -------------------------------------------------------------------------
     def handle_observation(self, msg: Observations) -> None:
@@ -341,14 +426,16 @@ class MapperNode:
         return True
 
     def _update_state(self) -> None:
-        self.bus.status.state = (
-            "degraded" if self._rejected_last or self._save_failed else "running"
-        )
+        with self._state_lock:  # the loop and the snapshot writer both call this
+            self.bus.status.state = (
+                "degraded" if self._rejected_last or self._save_failed else "running"
+            )
 
     def _log_once(self, level: int, text: str) -> None:
-        if text in self._logged or len(self._logged) >= MAX_LOGGED_REASONS:
-            return
-        self._logged.add(text)
+        with self._state_lock:
+            if text in self._logged or len(self._logged) >= MAX_LOGGED_REASONS:
+                return
+            self._logged.add(text)
         log.log(level, "%s (further occurrences are only counted)", text)
 
     # -- loop ---------------------------------------------------------------------------
@@ -379,9 +466,12 @@ class MapperNode:
         self.shutdown()
 
     def shutdown(self) -> None:
-        """The snapshot on stop: written if frames were integrated since the last one."""
+        """The snapshot on stop: after the writer has finished what it was given, written
+        (and waited for) if frames were integrated since the last snapshot written."""
+        self._writer.flush()
         if self._saved_frames != self.library.frame_count:
             self.save("shutdown")
+        self._writer.close()
 
 
 def run(bus: Bus, settings: MapperSettings, stop: threading.Event) -> None:

@@ -23,7 +23,13 @@ from services.bus import FakeBus, FakeHub
 from services.mapper.config import MapperSettings
 from services.mapper.library import ObjectLibrary as Library
 from services.mapper.library import load_library
-from services.mapper.node import MapperNode, WireTsdfCache, library_message, run
+from services.mapper.node import (
+    MapperNode,
+    SnapshotWriter,
+    WireTsdfCache,
+    library_message,
+    run,
+)
 from services.mapper.observation import FrameObservation
 from tests.mapper.mapper_scene import Box, drawer, orbit_pose, render
 from tests.util import wait_for
@@ -297,8 +303,9 @@ def test_failing_snapshot_is_counted_and_not_fatal(tmp_path: Path) -> None:
             h.send(scene_frame(n), 0.2 * n, n)
             lib = h.library()
             assert lib.frame_seq == n
+        # the write runs in the background: wait for its report
+        wait_for(lambda: h.state() == "degraded", 10.0, "the failed snapshot's report")
         assert h.counter("snapshot_failed") == 1 and h.counter("snapshots_written") == 0
-        assert h.state() == "degraded"
         assert "snapshot (periodic)" in (h.bus.status.last_error or "")
         assert h.counter("frames_integrated") == 3
     assert h.counter("snapshot_failed") == 2  # the one on stop too
@@ -371,3 +378,71 @@ def test_wire_tsdfs_are_reused_only_while_the_export_is_unchanged() -> None:
     del lib.objects[min(lib.objects)]
     fourth = library_message(lib, 0.8, 4, cache)
     assert len(fourth.objects) == 1 and len(cache._by_id) == 1
+
+
+def test_snapshot_is_written_in_the_background_from_a_copy(
+    settings: MapperSettings, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """While the disk is slow (a write blocked) the loop goes on publishing; the file then
+    holds the library of the due frame (3), not what was integrated after it."""
+    releases = [threading.Event(), threading.Event()]
+    started: list[int] = []
+    real_save = Library.save_atomic
+
+    def slow_save(self: Library, path: Path | str) -> Path:
+        started.append(self.frame_count)
+        assert releases[len(started) - 1].wait(20.0)
+        return real_save(self, path)
+
+    monkeypatch.setattr(Library, "save_atomic", slow_save)
+    ref = Library(settings)
+    with Harness(settings) as h:
+        for n in range(6):
+            frame = scene_frame(n)
+            h.send(frame, 0.2 * n, n)
+            assert h.library().frame_seq == n  # published although the write is stuck
+            ref.integrate(frame, 0.2 * n)
+            if n == 2:
+                at3 = ref.to_snapshot_bytes()
+                wait_for(lambda: started == [3], 10.0, "the snapshot write to start")
+        assert h.counter("snapshots_written") == 0 and not settings.snapshot_path.exists()
+        releases[0].set()
+        wait_for(lambda: h.counter("snapshots_written") == 1, 10.0, "the first snapshot")
+        assert load_library(settings.snapshot_path, settings).library.to_snapshot_bytes() == at3
+        wait_for(lambda: started == [3, 6], 10.0, "the second write to start")
+        releases[1].set()
+    at6 = load_library(settings.snapshot_path, settings).library  # stop waits for writes
+    assert at6.frame_count == 6 and at6.to_snapshot_bytes() == ref.to_snapshot_bytes()
+    assert h.counter("snapshots_written") == 2
+
+
+def test_snapshot_writer_keeps_only_the_newest_waiting_and_reports_each_write(
+    tmp_path: Path,
+) -> None:
+    done: list[tuple[str, int, Exception | None]] = []
+    gate = threading.Event()
+
+    def on_done(why: str, path: Path, saved: Library, error: Exception | None) -> None:
+        gate.wait(10.0)
+        done.append((why, saved.frame_count, error))
+
+    writer = SnapshotWriter(on_done)
+    lib = Library(MapperSettings())
+    path = tmp_path / "lib.msgpack"
+    for n in range(1, 5):  # the first is being written (held in on_done); 2 and 3 replaced
+        lib.frame_count = n
+        writer.submit(f"f{n}", path, lib.frozen_copy())
+        if n == 1:
+            wait_for(lambda: path.exists(), 10.0, "the first write")
+    assert not writer.flush(timeout=0.05)
+    gate.set()
+    assert writer.flush(timeout=10.0)
+    assert done == [("f1", 1, None), ("f4", 4, None)]
+    assert Library.from_snapshot_bytes(path.read_bytes()).frame_count == 4
+    (tmp_path / "blocker").write_text("not a directory")
+    writer.submit("bad", tmp_path / "blocker" / "lib.msgpack", lib.frozen_copy())
+    writer.close()
+    assert done[-1][0] == "bad" and isinstance(done[-1][2], OSError)
+    writer.submit("again", path, lib.frozen_copy())  # a closed writer starts anew
+    writer.close()
+    assert done[-1] == ("again", 4, None)

@@ -36,10 +36,10 @@ MAX_FRAMES = 80
 """scene_change frames at most (0.2 s each; the push is at 6-7 s)."""
 
 
-def _start_mapper(procs: Procs, router: str, snapshot: Path) -> None:
+def _start_mapper(procs: Procs, router: str, snapshot: Path, every: int) -> None:
     procs.start(
         "-m", "services.mapper", "--connect", router, "--log-level", "WARNING",
-        "--set", f"snapshot_path={str(snapshot)!r}", "--set", f"snapshot_every={SNAPSHOT_EVERY}",
+        "--set", f"snapshot_path={str(snapshot)!r}", "--set", f"snapshot_every={every}",
     )
 
 
@@ -48,16 +48,20 @@ def _on_disk(path: Path) -> Library | None:
     return Library.from_snapshot_bytes(path.read_bytes()) if path.exists() else None
 
 
+@pytest.mark.parametrize("every", [SNAPSHOT_EVERY, 1], ids=["every-3", "every-frame"])
 def test_killed_mapper_restarts_with_the_same_library(
-    router: str, test_bus: Bus, procs: Procs, tmp_path: Path
+    router: str, test_bus: Bus, procs: Procs, tmp_path: Path, every: int
 ) -> None:
+    """SIGKILL mid-run, then a restart from the snapshot. Snapshots are written by a
+    background thread; with one due every frame the kill comes while a write is under
+    way, and the file must still be the latest complete snapshot."""
     snapshot = tmp_path / "mapper" / "library.msgpack"
     libraries = test_bus.queue("mapper/objects", ObjectLibrary, maxlen=1000)
     status = test_bus.queue("status/mapper", ServiceStatus, maxlen=1000)
     observations = test_bus.publisher("perception/observations", Observations)
     view = test_bus.liveliness()
 
-    _start_mapper(procs, router, snapshot)
+    _start_mapper(procs, router, snapshot, every)
     wait_for(lambda: view.is_alive("mapper"), 20.0, "the mapper's liveliness token")
 
     def answer_to(n: int, resend: bool) -> ObjectLibrary | None:
@@ -77,8 +81,8 @@ def test_killed_mapper_restarts_with_the_same_library(
             break
     procs.procs[-1].kill()  # SIGKILL: no shutdown snapshot
     procs.procs[-1].wait()
-    saved = _on_disk(snapshot)
-    assert saved is not None and saved.frame_count % SNAPSHOT_EVERY == 0
+    saved = _on_disk(snapshot)  # complete: it passes its crc32 check
+    assert saved is not None and saved.frame_count % every == 0
     before = answered[saved.stamp]  # the library published for the snapshot's frame
     assert [(o.id, o.class_name) for o in before.objects] == [
         (0, "drawer_wheeled"),
@@ -89,7 +93,7 @@ def test_killed_mapper_restarts_with_the_same_library(
     libraries.drain()
     status.drain()
 
-    _start_mapper(procs, router, snapshot)
+    _start_mapper(procs, router, snapshot, every)
     wait_for(lambda: view.is_alive("mapper"), 20.0, "the restarted mapper's token")
     restored_status = wait_for(
         lambda: next((s for s in status.drain() if s.state != "starting"), None),
