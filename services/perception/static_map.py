@@ -175,13 +175,23 @@ def line_normals(
     idx = idx.reshape(N, k)
     ok = np.isfinite(dist)
     n = ok.sum(axis=1)
-    pts = xy[np.where(ok, idx, 0)]  # (N,k,2)
-    w = ok[..., None]
-    mean = (pts * w).sum(axis=1) / n[:, None]
-    d = (pts - mean[:, None, :]) * w
-    cxx = (d[..., 0] ** 2).sum(axis=1)
-    cyy = (d[..., 1] ** 2).sum(axis=1)
-    cxy = (d[..., 0] * d[..., 1]).sum(axis=1)
+    near = np.where(ok, idx, 0)
+    # per coordinate (N,k), which numpy handles much faster than (N,k,2); the sums keep
+    # the order of additions of the (N,k,2) form (sequential over k for the means)
+    px = xy[:, 0][near]
+    py = xy[:, 1][near]
+    wx = px * ok
+    wy = py * ok
+    sx = np.zeros(N)
+    sy = np.zeros(N)
+    for j in range(k):
+        sx += wx[:, j]
+        sy += wy[:, j]
+    dx = (px - (sx / n)[:, None]) * ok
+    dy = (py - (sy / n)[:, None]) * ok
+    cxx = (dx**2).sum(axis=1)
+    cyy = (dy**2).sum(axis=1)
+    cxy = (dx * dy).sum(axis=1)
     # eigenvalues of [[cxx, cxy], [cxy, cyy]]
     half_tr = 0.5 * (cxx + cyy)
     disc = np.sqrt(np.maximum(0.25 * (cxx - cyy) ** 2 + cxy**2, 0.0))
@@ -189,7 +199,9 @@ def line_normals(
     lam_min = half_tr - disc
     # the line runs along the eigenvector of lam_max; the normal is perpendicular to it
     angle = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
-    normals = np.stack([-np.sin(angle), np.cos(angle)], axis=1)
+    normals = np.empty((N, 2))
+    np.negative(np.sin(angle), out=normals[:, 0])
+    np.cos(angle, out=normals[:, 1])
     with np.errstate(invalid="ignore", divide="ignore"):
         flat = np.where(lam_max > 0.0, lam_min / lam_max, 1.0)
     good = (n >= 3) & (flat <= max_flatness)

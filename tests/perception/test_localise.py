@@ -10,7 +10,7 @@ import pytest
 from services.perception.config import IcpSettings, StaticMapSettings
 from services.perception.geometry import Pose2
 from services.perception.localise import _median, register
-from services.perception.static_map import StaticMap
+from services.perception.static_map import StaticMap, line_normals
 
 ICP = IcpSettings()
 
@@ -143,3 +143,45 @@ def test_median_equals_numpy() -> None:
     a[7] = np.nan
     with np.errstate(invalid="ignore"):
         assert np.isnan(_median(a)) and np.isnan(np.median(a))
+
+
+def _normals_reference(xy: np.ndarray, radius: float, max_flatness: float) -> tuple[
+        np.ndarray, np.ndarray]:
+    """line_normals in its plain (N,k,2) form."""
+    from scipy.spatial import cKDTree
+
+    k = min(9, len(xy))
+    dist, idx = cKDTree(xy).query(xy, k=k, distance_upper_bound=radius)
+    dist, idx = dist.reshape(len(xy), k), idx.reshape(len(xy), k)
+    ok = np.isfinite(dist)
+    n = ok.sum(axis=1)
+    pts = xy[np.where(ok, idx, 0)]
+    w = ok[..., None]
+    mean = (pts * w).sum(axis=1) / n[:, None]
+    d = (pts - mean[:, None, :]) * w
+    cxx = (d[..., 0] ** 2).sum(axis=1)
+    cyy = (d[..., 1] ** 2).sum(axis=1)
+    cxy = (d[..., 0] * d[..., 1]).sum(axis=1)
+    half_tr = 0.5 * (cxx + cyy)
+    disc = np.sqrt(np.maximum(0.25 * (cxx - cyy) ** 2 + cxy**2, 0.0))
+    lam_max, lam_min = half_tr + disc, half_tr - disc
+    angle = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+    normals = np.stack([-np.sin(angle), np.cos(angle)], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        flat = np.where(lam_max > 0.0, lam_min / lam_max, 1.0)
+    good = (n >= 3) & (flat <= max_flatness)
+    return np.where(good[:, None], normals, 0.0), good
+
+
+def test_line_normals_equal_the_plain_computation_bit_for_bit() -> None:
+    rng = np.random.default_rng(7)
+    lines = np.concatenate([segment((0.0, 0.0), (2.0, 0.0)),  # exact: zero covariances
+                            segment((-1.0, 1.0), (-1.0, 3.0)),
+                            segment((1.0, 1.0), (2.5, 2.2))])
+    for xy in (lines, lines + rng.normal(0.0, 0.01, lines.shape),
+               rng.uniform(-1.0, 1.0, (300, 2)), lines[:5], lines[:1]):
+        got, ok = line_normals(xy, 0.16, 0.1)
+        ref, ref_ok = _normals_reference(xy, 0.16, 0.1)
+        np.testing.assert_array_equal(ok, ref_ok)
+        np.testing.assert_array_equal(got, ref)
+        np.testing.assert_array_equal(np.signbit(got), np.signbit(ref))  # even zeros' signs
