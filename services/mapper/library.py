@@ -44,7 +44,7 @@ from .consistency import GaussBeta, UpdateResult, forced_outlier, measurement_up
 from .delta import measure_delta, visible_mask
 from .errors import MapperError, SnapshotError
 from .observation import F32, F64, B, FrameObservation, Segment
-from .tsdf import ObjectTsdf, depth_edges, euclidean_estimate
+from .tsdf import ObjectTsdf, depth_edges, euclidean_estimate, object_depth_edges
 
 SNAPSHOT_FORMAT = "semnav-mapper-library"
 SNAPSHOT_VERSION = 1
@@ -354,7 +354,11 @@ class ObjectLibrary:
         update_reference: bool = True,
     ) -> None:
         if self._edges is None or self._edges[0] is not frame:
-            self._edges = (frame, depth_edges(frame.depth, frame.instance))
+            if all(s.instance_id >= 0 for s in frame.segments):
+                edges = object_depth_edges(frame.depth, frame.instance)
+            else:
+                edges = depth_edges(frame.depth, frame.instance)
+            self._edges = (frame, edges)
         pad = self.settings.grid_padding
         pts = seg.points.astype(np.float64)
         tsdf.ensure_contains(pts.min(axis=0) - pad, pts.max(axis=0) + pad)

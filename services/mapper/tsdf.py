@@ -75,6 +75,26 @@ def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
     return edges
 
 
+def object_depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
+    """:func:`depth_edges` on the bounding box of the pixels with ``instance >= 0``, False
+    elsewhere. ``ObjectTsdf.integrate`` reads the mask only at pixels of the instance it
+    fuses, so for instance ids >= 0 this gives the same integration for less work."""
+    objects = instance >= 0
+    rows = np.flatnonzero(objects.any(axis=1))
+    cols = np.flatnonzero(objects.any(axis=0))
+    edges: B = np.zeros(instance.shape, dtype=bool)
+    if rows.size == 0:
+        return edges
+    r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    # one more pixel around the box: the 3x3 windows of its pixels are then complete (or
+    # clipped at the image border just as on the whole image)
+    box = (slice(max(r0 - 1, 0), r1 + 1), slice(max(c0 - 1, 0), c1 + 1))
+    top, left = box[0].start, box[1].start
+    crop = depth_edges(depth[box], instance[box], jump)
+    edges[r0:r1, c0:c1] = crop[r0 - top : r1 - top, c0 - left : c1 - left]
+    return edges
+
+
 @dataclass
 class _SurfaceMemo:
     """Surface voxels of one band and layer, valid while version and arrays are the same."""
@@ -229,20 +249,24 @@ class ObjectTsdf:
         iy = np.arange(ny, dtype=np.float64)[None, :, None]
         iz = np.arange(nz, dtype=np.float64)[None, None, :]
         Z = (c0[2] + step[0, 2] * ix + step[1, 2] * iy + step[2, 2] * iz).ravel()
-        front = np.flatnonzero((Z > 1e-3) & (depth_range + self.truncation >= Z))
-        if front.size == 0:
-            return 0
-        z = Z[front]
+        in_front = (Z > 1e-3) & (depth_range + self.truncation >= Z)
         # camera x, y of every voxel summed in the same order as Z (a whole-grid
         # broadcast and a gather cost less than recovering (i, j, k) from ``front``)
-        x = (c0[0] + step[0, 0] * ix + step[1, 0] * iy + step[2, 0] * iz).reshape(-1)[front]
-        y = (c0[1] + step[0, 1] * ix + step[1, 1] * iy + step[2, 1] * iz).reshape(-1)[front]
+        x = (c0[0] + step[0, 0] * ix + step[1, 0] * iy + step[2, 0] * iz).reshape(-1)
+        y = (c0[1] + step[0, 1] * ix + step[1, 1] * iy + step[2, 1] * iz).reshape(-1)
+        front: I64 | None = None  # None: every voxel (the usual case, no gathers)
+        z = Z
+        if not in_front.all():
+            front = np.flatnonzero(in_front)
+            if front.size == 0:
+                return 0
+            z, x, y = Z[front], x[front], y[front]
         col = np.rint(camera.fx * x / z + camera.cx)
         row = np.rint(camera.fy * y / z + camera.cy)
         inside = (col >= 0) & (col < camera.width) & (row >= 0) & (row < camera.height)
         if not inside.any():
             return 0
-        flat = front[inside]
+        flat = np.flatnonzero(inside) if front is None else front[inside]
         z = z[inside]
         pix = row[inside].astype(np.int64) * camera.width + col[inside].astype(np.int64)
         d = depth.ravel()[pix].astype(np.float64)

@@ -14,7 +14,7 @@ from services.mapper.config import MapperSettings
 from services.mapper.delta import measure_delta
 from services.mapper.errors import MapperError
 from services.mapper.observation import FrameObservation
-from services.mapper.tsdf import ObjectTsdf, depth_edges
+from services.mapper.tsdf import ObjectTsdf, depth_edges, object_depth_edges
 from tests.mapper.mapper_scene import Box, drawer, look_at, orbit_pose, render
 
 CFG = MapperSettings()
@@ -264,8 +264,13 @@ def test_integrate_equals_the_index_recovering_reference() -> None:
     """The live layer bit for bit after fusing frames from around the box."""
     box = drawer()
     ours = ObjectTsdf(CFG.voxel_size, CFG.truncation, truncation_behind=CFG.truncation_behind)
-    for i in range(6):
-        frame = render([box, drawer(2, y=0.7)], orbit_pose(i), seed=i)
+    # orbit views (the whole grid in front, within range) and views from 3 m away, where
+    # the far part of the grid lies beyond depth_range + truncation
+    poses = [orbit_pose(i) for i in range(4)] + [
+        look_at((-1.0, y, 0.6), (2.0, 0.0, 0.4)) for y in (-0.5, 0.5)
+    ]
+    for i, pose in enumerate(poses):
+        frame = render([box, drawer(2, y=0.7)], pose, seed=i)
         pts = frame.segments[0].points.astype(np.float64)
         ours.ensure_contains(pts.min(0) - CFG.grid_padding, pts.max(0) + CFG.grid_padding)
         ref = ours.copy()
@@ -308,3 +313,44 @@ def test_surface_index_is_argwhere_and_follows_every_change() -> None:
     check()
     tsdf.distance = np.full_like(tsdf.distance, 0.01)
     check()
+
+
+def test_object_depth_edges_equal_depth_edges_on_every_object_pixel() -> None:
+    """Equal to the whole-image mask inside the objects' bounding box (so at every pixel
+    of an object, the only pixels integration reads it at), False outside it."""
+    rng = np.random.default_rng(11)
+    frames = [render([drawer(1), drawer(2, y=0.8)], orbit_pose(i), seed=i) for i in (0, 4, 8)]
+    for frame in frames:
+        full = depth_edges(frame.depth, frame.instance)
+        got = object_depth_edges(frame.depth, frame.instance)
+        rows = np.flatnonzero((frame.instance >= 0).any(axis=1))
+        cols = np.flatnonzero((frame.instance >= 0).any(axis=0))
+        inner = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+        np.testing.assert_array_equal(got[inner], full[inner])
+        outside = np.ones_like(got)
+        outside[inner] = False
+        assert not got[outside].any() and full[outside].any()
+    # objects touching the image border, a single object pixel, and none
+    depth = rng.uniform(0.5, 3.0, (30, 40)).astype(np.float32)
+    for corner in [(slice(0, 5), slice(0, 7)), (slice(25, 30), slice(33, 40)), (3, 4)]:
+        instance = np.full((30, 40), -1, np.int32)
+        instance[corner] = 5
+        full = depth_edges(depth, instance)
+        got = object_depth_edges(depth, instance)
+        np.testing.assert_array_equal(got[instance >= 0], full[instance >= 0])
+    assert not object_depth_edges(depth, np.full((30, 40), -1, np.int32)).any()
+
+
+def test_integration_with_object_edges_equals_whole_image_edges() -> None:
+    box = drawer()
+    a = ObjectTsdf(CFG.voxel_size, CFG.truncation, truncation_behind=CFG.truncation_behind)
+    for i in range(6):
+        frame = render([box, drawer(2, y=0.7)], orbit_pose(i), seed=i)
+        pts = frame.segments[0].points.astype(np.float64)
+        a.ensure_contains(pts.min(0) - CFG.grid_padding, pts.max(0) + CFG.grid_padding)
+        b = a.copy()
+        args = (frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0)
+        a.integrate(*args, object_depth_edges(frame.depth, frame.instance))
+        b.integrate(*args, depth_edges(frame.depth, frame.instance))
+        layers = zip(a.layer(False) + a.layer(True), b.layer(False) + b.layer(True), strict=True)
+        assert all(x.tobytes() == y.tobytes() for x, y in layers)
