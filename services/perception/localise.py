@@ -84,6 +84,11 @@ def _median(a: F64) -> float:
     return float(part[k] if n % 2 else (part[k - 1] + part[k]) / 2.0)
 
 
+def _rms(r: F64) -> float:
+    """Root mean square of the residuals (N,) > 0, m."""
+    return float(np.sqrt(np.mean(r**2)))
+
+
 def register(
     source_xy: F64, initial: Pose2, static_map: StaticMap, settings: IcpSettings
 ) -> IcpResult:
@@ -122,26 +127,28 @@ def register(
         [s.prior_translation**-2, s.prior_translation**-2, (L * s.prior_rotation) ** -2]
     )
     n_in = 0
-    rms = 0.0
+    r = np.zeros(0)
     constrained = 0
     min_info = 0.0
     it = 0
     for it in range(1, s.max_iterations + 1):
         c, sn = math.cos(th), math.sin(th)
-        rel = source_xy @ np.array([[c, sn], [-sn, c]])  # R s, (N,2)
+        R_T = np.array([[c, sn], [-sn, c]])
+        rel = source_xy @ R_T  # R s, (N,2)
         p = rel + np.array([x, y])
         dist, idx = tree.query(p, distance_upper_bound=s.max_correspondence)
         m = np.isfinite(dist) & src_ok
         m[m] &= usable[idx[m]]
         if s.max_normal_angle < math.pi / 2:
             # normals turn with the pose: compare in the world frame
-            n_src = src_normals[m] @ np.array([[c, sn], [-sn, c]])
+            n_src = src_normals[m] @ R_T
             m[m] &= np.abs(np.einsum("ij,ij->i", n_src, n_all[idx[m]])) >= cos_max
-        if int(m.sum()) < s.min_matches:
-            return IcpResult(initial, False, "too_few_matches", n_source, int(m.sum()),
-                             iterations=it)
-        nrm = n_all[idx[m]]
-        r = np.einsum("ij,ij->i", nrm, p[m] - q_all[idx[m]])
+        n_m = int(m.sum())
+        if n_m < s.min_matches:
+            return IcpResult(initial, False, "too_few_matches", n_source, n_m, iterations=it)
+        match = idx[m]
+        nrm = n_all[match]
+        r = np.einsum("ij,ij->i", nrm, p[m] - q_all[match])
         absr = np.abs(r)
         sigma = max(1.4826 * _median(absr), s.huber)
         inl = absr <= s.outlier_sigmas * sigma
@@ -156,17 +163,17 @@ def register(
         a[:, 2] = (nrm[:, 1] * lever[:, 0] - nrm[:, 0] * lever[:, 1]) / L  # n . J (p - t)
         absr = absr[inl]
         w = np.where(absr <= s.huber, 1.0, s.huber / np.maximum(absr, 1e-12))
-        H = (a * w[:, None]).T @ a
-        g = (a * w[:, None]).T @ r
+        aw = a * w[:, None]
+        H = aw.T @ a
+        g = aw.T @ r
         lam = np.linalg.eigvalsh(H)
         info = lam / float(w.sum())
         keep = info > s.degeneracy_threshold
         constrained = int(keep.sum())
         min_info = float(info[0])
-        rms = float(np.sqrt(np.mean(r**2)))
         if constrained == 0:
             return IcpResult(initial, False, "degenerate", n_source, n_in, n_in / n_source,
-                             rms, 0, min_info, it)
+                             _rms(r), 0, min_info, it)
         # Gauss-Newton on matches plus the odometry prior, in (x, y, L theta)
         e = np.array([x - initial.x, y - initial.y, L * wrap_angle(th - initial.theta)])
         delta = -np.linalg.solve(H / sp2 + prior, g / sp2 + prior @ e)
@@ -176,6 +183,7 @@ def register(
         if math.hypot(dx, dy) < s.tolerance and abs(dth) < s.tolerance:
             break
     pose = Pose2(x, y, th)
+    rms = _rms(r)  # of the last iteration's inliers
     overlap = n_in / n_source
     base = IcpResult(initial, False, "", n_source, n_in, overlap, rms, constrained, min_info, it)
     if overlap < s.min_overlap:
