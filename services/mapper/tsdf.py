@@ -480,16 +480,21 @@ def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
     table = _edt_table(float(voxel_size), radius)
     if table is None:
         return euclidean_estimate_scipy(distance, weight, voxel_size)
-    box = tuple(
-        slice(max(int(idx.min()) - radius, 0), min(int(idx.max()) + radius + 1, n))
-        for idx, n in zip(np.nonzero(surface), surface.shape, strict=True)
-    )
+    box = tuple(_widened_extent(surface, axis, radius) for axis in range(3))
     d = distance[box]
     magnitude = np.minimum(np.abs(d), table[_bounded_sq_edt(surface[box], radius)])
     np.negative(magnitude, out=magnitude, where=~(d > 0))
     out: F32 = distance.copy()
     np.copyto(out[box], magnitude, where=obs[box])
     return out
+
+
+def _widened_extent(mask: B, axis: int, margin: int) -> slice:
+    """Indices along ``axis`` from the first to the last one holding a True of ``mask``
+    (not empty), widened by ``margin`` on each side within the grid."""
+    others = tuple(a for a in range(mask.ndim) if a != axis)
+    hit = np.flatnonzero(mask.any(axis=others))
+    return slice(max(int(hit[0]) - margin, 0), min(int(hit[-1]) + margin + 1, mask.shape[axis]))
 
 
 def euclidean_estimate_scipy(distance: F32, weight: F32, voxel_size: float) -> F32:
