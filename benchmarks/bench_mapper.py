@@ -8,7 +8,9 @@ Scene: a 6 m x 5 m room (4 walls) with 6 drawers (3 likely-static, 3 likely-dyna
 inward. The frames are rendered once, then fed through ``ObjectLibrary.integrate``
 twice: the first pass builds the library, the second (timed) pass is the steady state
 (every object mapped; association, Delta, POCD update, TSDF fusion, forced-outlier
-visibility checks). Target: median under 30 ms per frame.
+visibility checks), then ``export_objects`` as the node publishes it every frame (the
+Euclidean distances of the objects whose TSDF changed). Target: median under 30 ms per
+frame.
 
 TSDF integration peer: Open3D's TSDF volume needs heavy extra dependencies (its wheel is
 about 300 MB unpacked and imports dash, plotly and libusb), so the peer is a plain
@@ -36,7 +38,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from services.mapper.config import MapperSettings
 from services.mapper.library import ObjectLibrary
 from services.mapper.observation import CameraIntrinsics, FrameObservation
-from services.mapper.tsdf import ObjectTsdf, depth_edges
+from services.mapper.tsdf import (
+    ObjectTsdf,
+    depth_edges,
+    euclidean_estimate,
+    euclidean_estimate_scipy,
+    object_depth_edges,
+)
 from tests.mapper.mapper_scene import Box, camera, drawer, look_at, render
 
 F32 = npt.NDArray[np.float32]
@@ -174,12 +182,16 @@ def main() -> None:
     print("| object | grid | ours ms | reference ms | reference / ours | max |diff| m |")
     print("|---|---|---|---|---|---|")
     boxes = {b.instance_id: b for b in room()}
-    edge_ms = []
+    edge_ms: list[float] = []
+    object_edge_ms: list[float] = []
     edges_of = {}
     for frame in seq:
         t0 = time.perf_counter()
         edges_of[id(frame)] = depth_edges(frame.depth, frame.instance)
-        edge_ms.append((time.perf_counter() - t0) * 1e3)
+        t1 = time.perf_counter()
+        object_depth_edges(frame.depth, frame.instance)
+        edge_ms.append((t1 - t0) * 1e3)
+        object_edge_ms.append((time.perf_counter() - t1) * 1e3)
     for obj in sorted(lib.objects.values(), key=lambda o: int(np.prod(o.tsdf.shape))):
         if obj.class_name != "wall" and obj.id % 2:
             continue  # half of the drawers are enough
@@ -211,8 +223,33 @@ def main() -> None:
     print()
     print(
         f"Depth-edge mask (once per frame, shared by all objects, not in the rows above): "
-        f"median {statistics.median(edge_ms):.2f} ms."
+        f"median {statistics.median(edge_ms):.2f} ms on the whole image, "
+        f"{statistics.median(object_edge_ms):.2f} ms on the objects' bounding box (what the "
+        f"library computes)."
     )
+    print()
+
+    # the exported Euclidean distances: bounded EDT vs scipy's EDT over the whole grid
+    print("## Euclidean export: bounded EDT vs scipy's whole-grid EDT (same grids)")
+    print()
+    print("| object | grid | ours ms | scipy ms | scipy / ours | identical |")
+    print("|---|---|---|---|---|---|")
+    for obj in sorted(lib.objects.values(), key=lambda o: int(np.prod(o.tsdf.shape))):
+        t = obj.tsdf
+        ours_t, ref_t = [], []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            ours = euclidean_estimate(t.distance, t.weight, t.voxel_size)
+            t1 = time.perf_counter()
+            ref = euclidean_estimate_scipy(t.distance, t.weight, t.voxel_size)
+            ours_t.append((t1 - t0) * 1e3)
+            ref_t.append((time.perf_counter() - t1) * 1e3)
+        mo, mr = statistics.median(ours_t), statistics.median(ref_t)
+        nx, ny, nz = t.shape
+        print(
+            f"| {obj.class_name} #{obj.id} | {nx}x{ny}x{nz} | {mo:.2f} | {mr:.2f} | "
+            f"{mr / mo:.2f} | {ours.tobytes() == ref.tobytes()} |"
+        )
 
 
 if __name__ == "__main__":
