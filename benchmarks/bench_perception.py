@@ -3,10 +3,12 @@
 Run: ``python benchmarks/bench_perception.py [--frames N] [--steps N] [--seeds N]``.
 
 Table 1 (speed): frames of ``scene_change`` are rendered first (not timed), then
-``Perception.process`` runs on them in order and is timed per frame: back-projection,
-segmentation, ICP against the static map, map update and the segments' voxels, i.e.
-everything between a decoded Frame and the messages to publish. One row per resolution
-and segmenter; median and 90th percentile in ms. Target: under 15 ms at 320x240.
+``Perception.process`` and ``Perception.flush`` run on them in order and are timed per
+frame: back-projection, segmentation, ICP against the static map, the segments' voxels
+(process: everything between a decoded Frame and the messages to publish) and the map
+update (flush, which the node runs after publishing). One row per resolution and
+segmenter; median and 90th percentile of the whole in ms, and the median of process
+alone. Target: under 15 ms at 320x240.
 
 Table 2 (accuracy): the robot drives a fixed command sequence (forward 0.4 m/s, weaving
 sideways and in heading) through ``corridor`` and ``scene_change`` at 320x240 with
@@ -89,17 +91,23 @@ def record(
     return frames, odom, truth
 
 
-def time_frames(frames: list[RenderedFrame], odom: list[Pose2], segmenter: str) -> list[float]:
+def time_frames(
+    frames: list[RenderedFrame], odom: list[Pose2], segmenter: str
+) -> tuple[list[float], list[float]]:
+    """Per timed frame: ms of process and flush together, and of process alone."""
     core = Perception(PerceptionSettings.model_validate({"segmenter": segmenter}))
     masks = segmenter == "ground_truth"
     inputs = [frame_input(f, o, masks) for f, o in zip(frames, odom, strict=True)]
-    times = []
+    total, process = [], []
     for k, fi in enumerate(inputs):
         t0 = time.perf_counter()
         core.process(fi)
+        t1 = time.perf_counter()
+        core.flush()
         if k >= WARMUP:
-            times.append(1e3 * (time.perf_counter() - t0))
-    return times
+            total.append(1e3 * (time.perf_counter() - t0))
+            process.append(1e3 * (t1 - t0))
+    return total, process
 
 
 def run_errors(
@@ -126,16 +134,20 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=60, help="timed frames per case")
     ap.add_argument("--steps", type=int, default=100, help="frames per accuracy run")
     ap.add_argument("--seeds", type=int, default=3, help="seeds per accuracy row")
+    ap.add_argument("--speed-only", action="store_true", help="table 1 only")
     args = ap.parse_args()
 
     print("perception time per frame (scene_change, drift on; segmentation + localisation)")
-    print(f"{'resolution':>10} {'segmenter':>12} {'median ms':>10} {'p90 ms':>8}")
+    print(f"{'resolution':>10} {'segmenter':>12} {'median ms':>10} {'p90 ms':>8} "
+          f"{'process ms':>11}")
     for w, h in RESOLUTIONS:
         frames, odom, _ = record("scene_change", w, h, args.frames + WARMUP, seed=0)
         for seg in ("ground_truth", "color"):
-            t = time_frames(frames, odom, seg)
+            t, p = time_frames(frames, odom, seg)
             print(f"{f'{w}x{h}':>10} {seg:>12} {statistics.median(t):>10.2f} "
-                  f"{pct(t, 90):>8.2f}")
+                  f"{pct(t, 90):>8.2f} {statistics.median(p):>11.2f}")
+    if args.speed_only:
+        return 0
 
     print()
     print(f"localisation RMSE vs ground truth (m), 320x240, {args.steps} frames, "
