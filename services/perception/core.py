@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from schemas.classes import stationarity
-from services.perception.backproject import pixel_rays, ray_points, take, transform, valid_depth
+from services.perception.backproject import pixel_rays, ray_points, take, transform
 from services.perception.config import PerceptionSettings
 from services.perception.errors import FrameError
 from services.perception.geometry import CameraModel, Pose2
@@ -204,14 +204,19 @@ class Perception:
             issues.append("bad_shape:instance")
 
         depth_in = frame.depth.astype(np.float32, copy=False)
+        returns = depth_in > 0.0  # finite ones below; NaN compares False
         finite = np.isfinite(depth_in)
-        if not finite.all():
+        if finite.all():
+            negative = bool(depth_in.min() < 0.0)
+        else:
             issues.append("nan_depth")
-        depth = np.where(finite & (depth_in > 0.0), depth_in, np.float32(0.0))
-        if (depth_in[finite] < 0.0).any():
+            returns &= finite
+            negative = bool((finite & (depth_in < 0.0)).any())
+        depth = np.where(returns, depth_in, np.float32(0.0))
+        if negative:
             issues.append("negative_depth")
         max_range = max(s.depth_cutoff, s.icp.max_range) if s.localise else s.depth_cutoff
-        valid = valid_depth(depth, max_range)
+        valid = returns & (depth_in <= max_range)  # valid_depth(depth, max_range)
         if not valid.any():
             issues.append("no_valid_depth")
 
