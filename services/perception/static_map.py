@@ -45,7 +45,7 @@ def cell_average(xy: F64, cell_size: float) -> tuple[I64, F64, I64]:
     grouped = group_rows(ij, dense_limit(len(xy))) if len(xy) else None
     if grouped is not None:
         (ui, uj), inverse, counts = grouped
-        if max(-ui[0], ui[-1], -uj.min(), uj.max()) < _KEY_LIMIT:
+        if max(-int(ui[0]), int(ui[-1]), -int(uj.min()), int(uj.max())) < _KEY_LIMIT:
             uniq = (ui << 32) + uj
         else:
             grouped = None
