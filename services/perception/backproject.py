@@ -6,6 +6,7 @@ A pixel (u, v) with depth z (metres along the optical axis) is the camera-frame 
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -13,12 +14,13 @@ import numpy.typing as npt
 
 from services.perception.errors import PerceptionError
 from services.perception.geometry import CameraModel
-from services.perception.grouping import dense_limit, group_rows
+from services.perception.grouping import count_cells, dense_limit, group_rows
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
 I32 = npt.NDArray[np.int32]
 I64 = npt.NDArray[np.int64]
+IP = npt.NDArray[np.intp]
 B = npt.NDArray[np.bool_]
 
 _KEY_BITS = 16  # bits per voxel coordinate in a packed key
@@ -109,6 +111,37 @@ def take(
     return out
 
 
+def _count_voxels(q: F32, labels: I32, max_cells: int) -> tuple[I32, IP, I64] | None:
+    """The counting path of :func:`voxel_average`, or None where it does not apply.
+
+    ``q``: float32 (3,N) floored voxel coordinates. Applies when they are finite, inside
+    the key range (nothing to clip) and the (label, voxel) box has at most ``max_cells``
+    (< 2**24) cells: then the box index is computed exactly in float32, whose integers
+    are exact below 2**24. Returns ``(labels (M,), inverse (N,), counts (M,))`` in the
+    order of the packed keys.
+    """
+    lo, hi = q.min(axis=1), q.max(axis=1)
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()
+            and lo.min() >= -_KEY_HALF and hi.max() <= _KEY_HALF - 1):
+        return None
+    l_lo = int(labels.min())
+    dims = [int(labels.max()) - l_lo + 1,
+            *(int(h) - int(low) + 1 for low, h in zip(lo.tolist(), hi.tolist(), strict=True))]
+    cells = math.prod(dims)
+    if cells > min(max_cells, (1 << 24) - 1):
+        return None
+    q -= lo[:, None]
+    box = q[0] * np.float32(dims[2] * dims[3])
+    box += q[1] * np.float32(dims[3])
+    box += q[2]
+    lin = box.astype(np.intp)
+    if dims[0] > 1:
+        lin += (labels - l_lo).astype(np.intp) * (cells // dims[0])
+    occupied, inverse, counts = count_cells(lin, cells)
+    out_labels = (occupied // (cells // dims[0]) + l_lo).astype(np.int32)
+    return out_labels, inverse, counts
+
+
 def voxel_average(
     points: F32, labels: I32, voxel_size: float
 ) -> tuple[F32, I32, I64]:
@@ -129,24 +162,26 @@ def voxel_average(
         return (np.zeros((0, 3), np.float32), np.zeros(0, np.int32), np.zeros(0, np.int64))
     if labels.min() < 0 or labels.max() > MAX_LABEL:
         raise PerceptionError(f"labels: must be in [0, {MAX_LABEL}]")
-    cols = [labels.astype(np.int64)]  # (label, i, j, k), each contiguous
-    for axis in range(3):
-        q = points[:, axis] / np.float32(voxel_size)
-        np.floor(q, out=q)
-        c = q.astype(np.int64)
-        np.clip(c, -_KEY_HALF, _KEY_HALF - 1, out=c)
-        cols.append(c)
-    # lexicographic order of (label, i, j, k): the order of the packed keys below
-    grouped = group_rows(cols, dense_limit(len(points)))
+    q = np.empty((3, len(points)), np.float32)  # voxel coordinates, a row per axis
+    np.divide(points.T, np.float32(voxel_size), out=q)
+    np.floor(q, out=q)
+    grouped = _count_voxels(q, labels, dense_limit(len(points)))
     if grouped is not None:
-        rows, inverse, counts = grouped
-        out_labels = rows[0].astype(np.int32)
+        out_labels, inverse, counts = grouped
     else:
-        key = cols[0]
-        for c in cols[1:]:
-            key = (key << _KEY_BITS) | (c + _KEY_HALF)
-        uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-        out_labels = (uniq >> (3 * _KEY_BITS)).astype(np.int32)
+        ijk = q.astype(np.int64)
+        np.clip(ijk, -_KEY_HALF, _KEY_HALF - 1, out=ijk)
+        # lexicographic order of (label, i, j, k): the order of the packed keys below
+        cols = [labels.astype(np.int64), ijk[0], ijk[1], ijk[2]]
+        rows = group_rows(cols, dense_limit(len(points)))
+        if rows is not None:
+            out_labels, inverse, counts = rows[0][0].astype(np.int32), rows[1], rows[2]
+        else:
+            key = cols[0]
+            for c in cols[1:]:
+                key = (key << _KEY_BITS) | (c + _KEY_HALF)
+            uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+            out_labels = (uniq >> (3 * _KEY_BITS)).astype(np.int32)
     out = np.empty((len(counts), 3), dtype=np.float32)
     for axis in range(3):
         out[:, axis] = np.bincount(inverse, weights=points[:, axis], minlength=len(counts)) / counts

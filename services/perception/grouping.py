@@ -44,12 +44,19 @@ def group_rows(cols: Sequence[I64], max_cells: int) -> tuple[list[I64], IP, I64]
         lin *= d
         lin += c
         lin -= low
-    full = np.bincount(lin, minlength=math.prod(dims))
+    occupied, inverse, counts = count_cells(lin, math.prod(dims))
+    rows = [(u + low).astype(np.int64, copy=False)
+            for u, low in zip(np.unravel_index(occupied, dims), lo, strict=True)]
+    return rows, inverse, counts
+
+
+def count_cells(lin: npt.NDArray[np.integer], cells: int) -> tuple[IP, IP, I64]:
+    """Group N cell indices in [0, cells): ``(occupied cells ascending (M,), inverse (N,)
+    index -> position in occupied, counts int64 (M,))``."""
+    full = np.bincount(lin, minlength=cells)
     occupied = np.flatnonzero(full)
     lut = np.empty(len(full), dtype=np.intp)
     lut[occupied] = np.arange(len(occupied))
     inverse: IP = lut[lin]
-    rows = [(u + low).astype(np.int64, copy=False)
-            for u, low in zip(np.unravel_index(occupied, dims), lo, strict=True)]
     counts: I64 = full[occupied].astype(np.int64, copy=False)
-    return rows, inverse, counts
+    return occupied, inverse, counts

@@ -104,23 +104,37 @@ def _voxel_reference(points: np.ndarray, labels: np.ndarray, size: float) -> tup
             np.array([groups.count(k) for k in keys], dtype=np.int64))
 
 
-@pytest.mark.parametrize("spread", [0.3, 4000.0], ids=["counting", "sorting"])
-def test_voxel_average_equals_the_reference(spread: float) -> None:
+@pytest.mark.parametrize(("spread", "n_labels"), [(0.3, 4), (0.3, 1), (4000.0, 4)],
+                         ids=["counting", "counting-one-label", "sorting"])
+def test_voxel_average_equals_the_reference(spread: float, n_labels: int) -> None:
     rng = np.random.default_rng(2)
     points = rng.uniform(-spread, spread, (3000, 3)).astype(np.float32)
     points[:500] = points[:1] + rng.normal(0.0, 0.02, (500, 3)).astype(np.float32)
     if spread > 100.0:  # also beyond the key range at 0.05 m: clipped to its edge
         points[-5:] = [[3000.0, 0, 0], [-3000.0, 1, 1], [0, 5000.0, 0], [0, 0, -4000.0],
                        [3100.0, 0, 0]]  # the first and the last share the edge voxel
-    labels = rng.integers(0, 4, len(points)).astype(np.int32)
-    labels[-5:] = 0
-    box = 4 * math.prod(np.ptp(np.floor(points / np.float32(0.05)), axis=0) + 1)  # 4 labels
+    labels = rng.integers(0, n_labels, len(points)).astype(np.int32) + 3
+    labels[-5:] = 3
+    box = n_labels * math.prod(np.ptp(np.floor(points / np.float32(0.05)), axis=0) + 1)
     assert (box > dense_limit(len(points))) == (spread > 100.0)
     got = voxel_average(points, labels, 0.05)
     ref = _voxel_reference(points, labels, 0.05)
     for g, r in zip(got, ref, strict=True):
         assert np.asarray(g).dtype == r.dtype
         np.testing.assert_array_equal(g, r)  # same order of additions: exact
+
+
+def test_voxel_average_clips_to_the_key_range_then_counts() -> None:
+    # every point beyond the key range along x: one slab of edge voxels, a small box again
+    rng = np.random.default_rng(8)
+    points = (rng.uniform(-0.3, 0.3, (2000, 3)) + np.array([2000.0, 0.0, 0.0])).astype(np.float32)
+    points[:1000, 0] += 500.0
+    labels = rng.integers(0, 3, len(points)).astype(np.int32)
+    got = voxel_average(points, labels, 0.05)
+    ref = _voxel_reference(points, labels, 0.05)
+    assert len(got[0]) < 3 * 13 * 13  # the two x-slabs merged at the edge
+    for g, r in zip(got, ref, strict=True):
+        np.testing.assert_array_equal(g, r)
 
 
 def test_ray_points_and_take_equal_the_plain_expressions() -> None:
