@@ -14,13 +14,12 @@ import numpy.typing as npt
 
 from services.perception.errors import PerceptionError
 from services.perception.geometry import CameraModel
-from services.perception.grouping import count_cells, dense_limit, group_rows
+from services.perception.grouping import count_floored, dense_limit, group_rows
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
 I32 = npt.NDArray[np.int32]
 I64 = npt.NDArray[np.int64]
-IP = npt.NDArray[np.intp]
 B = npt.NDArray[np.bool_]
 
 _KEY_BITS = 16  # bits per voxel coordinate in a packed key
@@ -111,37 +110,6 @@ def take(
     return out
 
 
-def _count_voxels(q: F32, labels: I32, max_cells: int) -> tuple[I32, IP, I64] | None:
-    """The counting path of :func:`voxel_average`, or None where it does not apply.
-
-    ``q``: float32 (3,N) floored voxel coordinates. Applies when they are finite, inside
-    the key range (nothing to clip) and the (label, voxel) box has at most ``max_cells``
-    (< 2**24) cells: then the box index is computed exactly in float32, whose integers
-    are exact below 2**24. Returns ``(labels (M,), inverse (N,), counts (M,))`` in the
-    order of the packed keys.
-    """
-    lo, hi = q.min(axis=1), q.max(axis=1)
-    if not (np.isfinite(lo).all() and np.isfinite(hi).all()
-            and lo.min() >= -_KEY_HALF and hi.max() <= _KEY_HALF - 1):
-        return None
-    l_lo = int(labels.min())
-    dims = [int(labels.max()) - l_lo + 1,
-            *(int(h) - int(low) + 1 for low, h in zip(lo.tolist(), hi.tolist(), strict=True))]
-    cells = math.prod(dims)
-    if cells > min(max_cells, (1 << 24) - 1):
-        return None
-    q -= lo[:, None]
-    box = q[0] * np.float32(dims[2] * dims[3])
-    box += q[1] * np.float32(dims[3])
-    box += q[2]
-    lin = box.astype(np.intp)
-    if dims[0] > 1:
-        lin += (labels - l_lo).astype(np.intp) * (cells // dims[0])
-    occupied, inverse, counts = count_cells(lin, cells)
-    out_labels = (occupied // (cells // dims[0]) + l_lo).astype(np.int32)
-    return out_labels, inverse, counts
-
-
 def voxel_average(
     points: F32, labels: I32, voxel_size: float
 ) -> tuple[F32, I32, I64]:
@@ -162,14 +130,17 @@ def voxel_average(
         return (np.zeros((0, 3), np.float32), np.zeros(0, np.int32), np.zeros(0, np.int64))
     if labels.min() < 0 or labels.max() > MAX_LABEL:
         raise PerceptionError(f"labels: must be in [0, {MAX_LABEL}]")
-    q = np.empty((3, len(points)), np.float32)  # voxel coordinates, a row per axis
-    np.divide(points.T, np.float32(voxel_size), out=q)
-    np.floor(q, out=q)
-    grouped = _count_voxels(q, labels, dense_limit(len(points)))
-    if grouped is not None:
-        out_labels, inverse, counts = grouped
+    # rows (label, i, j, k); float32 holds the labels exactly (MAX_LABEL < 2**24)
+    q = np.empty((4, len(points)), np.float32)
+    q[0] = labels
+    np.divide(points.T, np.float32(voxel_size), out=q[1:])
+    np.floor(q[1:], out=q[1:])
+    counted = count_floored(q, dense_limit(len(points)), -_KEY_HALF, _KEY_HALF - 1)
+    if counted is not None:  # nothing to clip
+        lo, dims, occupied, inverse, counts = counted
+        out_labels = (occupied // (math.prod(dims) // dims[0]) + lo[0]).astype(np.int32)
     else:
-        ijk = q.astype(np.int64)
+        ijk = q[1:].astype(np.int64)
         np.clip(ijk, -_KEY_HALF, _KEY_HALF - 1, out=ijk)
         # lexicographic order of (label, i, j, k): the order of the packed keys below
         cols = [labels.astype(np.int64), ijk[0], ijk[1], ijk[2]]

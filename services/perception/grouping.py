@@ -4,6 +4,10 @@
 (a frame's voxels or cells usually occupy a box of a few times N cells) one
 ``np.bincount`` over the box finds the occupied cells in the same (lexicographic)
 order in O(N + box). Callers keep their sorting path for a box that is too large.
+
+:func:`count_floored` does it on floored float coordinates (one row per coordinate),
+indexing the box in the floats' own exact integer arithmetic: fewer passes than
+converting every coordinate to int64 first.
 """
 
 from __future__ import annotations
@@ -60,3 +64,41 @@ def count_cells(lin: npt.NDArray[np.integer], cells: int) -> tuple[IP, IP, I64]:
     inverse: IP = lut[lin]
     counts: I64 = full[occupied].astype(np.int64, copy=False)
     return occupied, inverse, counts
+
+
+def count_floored(
+    q: npt.NDArray[np.floating], max_cells: int, low: float, high: float
+) -> tuple[list[int], list[int], IP, IP, I64] | None:
+    """Group the columns of ``q`` (d,N), integral floats, by equal columns.
+
+    Args:
+        q: float32 or float64 (d,N) (N > 0), e.g. floored voxel coordinates, the first
+            row the most significant; modified in place.
+        max_cells: the largest bounding box to count.
+        low, high: the range every value must lie in (e.g. a key's).
+
+    Returns:
+        ``(lo, dims, occupied, inverse, counts)``: the box's corner and size per row, the
+        occupied box cells in lexicographic order of the columns (``np.unravel_index(
+        occupied, dims) + lo`` are the unique columns), inverse (N,) column -> group and
+        counts int64 (M,); None when a value is not finite or outside [low, high], or the
+        box has more than ``max_cells`` cells or more than the float type counts exactly.
+    """
+    lo_q, hi_q = q.min(axis=1), q.max(axis=1)
+    if not (np.isfinite(lo_q).all() and np.isfinite(hi_q).all()
+            and lo_q.min() >= low and hi_q.max() <= high):
+        return None
+    lo = [int(v) for v in lo_q.tolist()]
+    dims = [int(h) - low_ + 1 for h, low_ in zip(hi_q.tolist(), lo, strict=True)]
+    cells = math.prod(dims)
+    exact = 1 << (np.finfo(q.dtype).nmant + 1)  # every integer below is exact
+    if cells > min(max_cells, exact - 1):
+        return None
+    q -= lo_q[:, None]
+    box = q[0] * q.dtype.type(cells // dims[0])
+    stride = cells // dims[0]
+    for row, d in zip(q[1:], dims[1:], strict=True):
+        stride //= d
+        box += row * q.dtype.type(stride)
+    occupied, inverse, counts = count_cells(box.astype(np.intp), cells)
+    return lo, dims, occupied, inverse, counts

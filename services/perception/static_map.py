@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from services.perception.config import StaticMapSettings
 from services.perception.errors import PerceptionError
-from services.perception.grouping import dense_limit, group_rows
+from services.perception.grouping import count_floored, dense_limit
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -37,19 +37,18 @@ def cell_average(xy: F64, cell_size: float) -> tuple[I64, F64, I64]:
     A cell (i, j) = floor(xy / cell_size) has the key ``(i << 32) + j``; a mean sums its
     points in input order.
     """
-    ij = []  # (i, j), each contiguous
-    for axis in range(2):
-        q = xy[:, axis] / cell_size
-        np.floor(q, out=q)
-        ij.append(q.astype(np.int64))
-    grouped = group_rows(ij, dense_limit(len(xy))) if len(xy) else None
-    if grouped is not None:
-        (ui, uj), inverse, counts = grouped
-        if max(-int(ui[0]), int(ui[-1]), -int(uj.min()), int(uj.max())) < _KEY_LIMIT:
-            uniq = (ui << 32) + uj
-        else:
-            grouped = None
-    if grouped is None:
+    q = np.empty((2, len(xy)))  # rows (i, j)
+    np.divide(xy.T, cell_size, out=q)
+    np.floor(q, out=q)
+    counted = None
+    if len(xy):
+        counted = count_floored(q, dense_limit(len(xy)), 1 - _KEY_LIMIT, _KEY_LIMIT - 1)
+    if counted is not None:
+        lo, dims, occupied, inverse, counts = counted
+        ui, uj = np.unravel_index(occupied, dims)
+        uniq = ((ui + lo[0]) << 32) + (uj + lo[1])
+    else:
+        ij = q.astype(np.int64)
         key = (ij[0] << 32) + ij[1]
         uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     means = np.empty((len(uniq), 2))
