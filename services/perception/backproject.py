@@ -130,8 +130,9 @@ def voxel_average(
         return (np.zeros((0, 3), np.float32), np.zeros(0, np.int32), np.zeros(0, np.int64))
     if labels.min() < 0 or labels.max() > MAX_LABEL:
         raise PerceptionError(f"labels: must be in [0, {MAX_LABEL}]")
-    # rows (label, i, j, k); float32 holds the labels exactly (MAX_LABEL < 2**24)
-    q = np.empty((4, len(points)), np.float32)
+    # rows (label, i, j, k) in the type of points / voxel_size (float32 for float32
+    # points), which holds the labels exactly (MAX_LABEL < 2**24)
+    q = np.empty((4, len(points)), np.result_type(points.dtype, np.float32))
     q[0] = labels
     np.divide(points.T, np.float32(voxel_size), out=q[1:])
     np.floor(q[1:], out=q[1:])

@@ -37,7 +37,7 @@ def cell_average(xy: F64, cell_size: float) -> tuple[I64, F64, I64]:
     A cell (i, j) = floor(xy / cell_size) has the key ``(i << 32) + j``; a mean sums its
     points in input order.
     """
-    q = np.empty((2, len(xy)))  # rows (i, j)
+    q = np.empty((2, len(xy)), np.result_type(xy.dtype, cell_size))  # rows (i, j)
     np.divide(xy.T, cell_size, out=q)
     np.floor(q, out=q)
     counted = None

@@ -63,8 +63,7 @@ def test_group_rows_declines_a_box_beyond_the_limit() -> None:
 
 
 def _cell_reference(xy: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    ij: list[tuple[int, ...]] = [(math.floor(x / cell), math.floor(y / cell))
-                                 for x, y in xy.tolist()]
+    ij: list[tuple[int, ...]] = [tuple(r) for r in np.floor(xy / cell).astype(int).tolist()]
     means = reference_means(ij, xy)
     keys = sorted(means)
     packed = np.array([(i << 32) + j for i, j in keys], dtype=np.int64)
@@ -79,11 +78,15 @@ def test_cell_average_equals_the_reference(spread: float) -> None:
     xy[:300] = xy[:1] + rng.normal(0.0, 0.01, (300, 2))  # a crowded cell or few
     if spread > 100.0:  # the box is far beyond dense_limit: the sorting path
         assert math.prod(np.ptp(np.floor(xy / 0.05), axis=0) + 1) > dense_limit(len(xy))
-    keys, means, counts = cell_average(xy, 0.05)
-    ref_keys, ref_means, ref_counts = _cell_reference(xy, 0.05)
-    np.testing.assert_array_equal(keys, ref_keys)
-    np.testing.assert_array_equal(counts, ref_counts)
-    np.testing.assert_array_equal(means, ref_means)  # same order of additions: exact
+    narrow = xy.astype(np.float32)
+    # a cell boundary that a float64 quotient puts elsewhere: two cells, not one
+    narrow[1:3] = [[-1.35, 0.01], [-1.36, 0.01]]
+    for p in (xy, narrow):  # cells of p / size in p's type
+        keys, means, counts = cell_average(p, 0.05)
+        ref_keys, ref_means, ref_counts = _cell_reference(p, 0.05)
+        np.testing.assert_array_equal(keys, ref_keys)
+        np.testing.assert_array_equal(counts, ref_counts)
+        np.testing.assert_array_equal(means, ref_means)  # same order of additions: exact
 
 
 def test_cell_average_of_nothing_is_empty() -> None:
@@ -117,11 +120,16 @@ def test_voxel_average_equals_the_reference(spread: float, n_labels: int) -> Non
     labels[-5:] = 3
     box = n_labels * math.prod(np.ptp(np.floor(points / np.float32(0.05)), axis=0) + 1)
     assert (box > dense_limit(len(points))) == (spread > 100.0)
-    got = voxel_average(points, labels, 0.05)
-    ref = _voxel_reference(points, labels, 0.05)
-    for g, r in zip(got, ref, strict=True):
-        assert np.asarray(g).dtype == r.dtype
-        np.testing.assert_array_equal(g, r)  # same order of additions: exact
+    wide = points.astype(np.float64)
+    # a voxel boundary that a float32 quotient rounds across: one voxel, not two
+    wide[1:3] = [[0.01, 4.29999994, 0.01], [0.01, 4.27, 0.01]]
+    labels[1:3] = labels[0]
+    for p in (points, wide):  # voxels of p / size in p's type
+        got = voxel_average(p, labels, 0.05)
+        ref = _voxel_reference(p, labels, 0.05)
+        for g, r in zip(got, ref, strict=True):
+            assert np.asarray(g).dtype == r.dtype
+            np.testing.assert_array_equal(g, r)  # same order of additions: exact
 
 
 def test_voxel_average_clips_to_the_key_range_then_counts() -> None:
