@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from services.perception.backproject import backproject, transform, valid_depth, voxel_average
-from services.perception.errors import PerceptionError
-from services.perception.geometry import CameraModel, Pose2
+from services.perception.errors import FrameError, PerceptionError
+from services.perception.geometry import CameraModel, Pose2, _close
 from services.simulator.config import SimulatorSettings
 from services.simulator.scenario import parse_scenario
 from services.simulator.world import SimWorld
@@ -104,3 +104,17 @@ def test_voxel_average_keeps_labels_apart_and_averages() -> None:
     np.testing.assert_allclose(c[2], [0.02, 0.02, 0.02], atol=1e-7)
     with pytest.raises(PerceptionError, match="voxel_size"):
         voxel_average(pts, labels, 0.0)
+
+
+def test_camera_model_takes_rigid_mounts_only() -> None:
+    rng = np.random.default_rng(9)
+    for _ in range(500):  # _close is np.allclose on finite arrays
+        a = rng.normal(size=(3, 3))
+        b = a + rng.normal(size=(3, 3)) * 10 ** rng.uniform(-10, -4)
+        assert _close(a, b, 1e-6) == np.allclose(a, b, atol=1e-6)
+    nearly = T_BC.copy()
+    nearly[:3, :3] += 1e-8  # within the tolerance
+    CameraModel(80, 60, 60.0, 60.0, 40.0, 29.0, nearly)
+    for bad in (np.diag([2.0, 1.0, 1.0, 1.0]), T_BC * [[1.0], [1.0], [1.0], [0.5]]):
+        with pytest.raises(FrameError, match="rigid"):
+            CameraModel(80, 60, 60.0, 60.0, 40.0, 29.0, bad)
