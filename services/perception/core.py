@@ -272,7 +272,8 @@ class Perception:
             use[i + 1] = s.use_all_points or stationarity(name) == 1
         z = points_base[..., 2]
         m = valid & (depth <= s.icp.max_range) & (z >= s.icp.min_height) & (z <= s.icp.max_height)
-        m[m] = use[np.clip(labels.label[m], -1, top) + 1]  # the classes, on fewer pixels
+        # the classes, on fewer pixels: use[clip(label, -1, top) + 1]
+        m[m] = use.take(np.add(labels.label[m], 1, dtype=np.intp), mode="clip")
         xy = take(points_base, m, 2, np.float64)
         if len(xy) == 0:
             return np.zeros((0, 2))

@@ -58,10 +58,10 @@ def count_cells(lin: npt.NDArray[np.integer], cells: int) -> tuple[IP, IP, I64]:
     """Group N cell indices in [0, cells): ``(occupied cells ascending (M,), inverse (N,)
     index -> position in occupied, counts int64 (M,))``."""
     full = np.bincount(lin, minlength=cells)
-    occupied = np.flatnonzero(full)
+    occupied = np.flatnonzero(full != 0)  # numpy finds a bool array's nonzeros much faster
     lut = np.empty(len(full), dtype=np.intp)
     lut[occupied] = np.arange(len(occupied))
-    inverse: IP = lut[lin]
+    inverse: IP = lut.take(lin)
     counts: I64 = full[occupied].astype(np.int64, copy=False)
     return occupied, inverse, counts
 
