@@ -28,7 +28,7 @@ A snapshot is written atomically (:meth:`ObjectLibrary.save_atomic`) after publi
 frame whose report says ``snapshot_due`` (every ``snapshot_every`` integrated frames),
 and on shutdown if anything was integrated since the last write; counted in
 ``snapshots_written``. The loop only takes a copy of the library
-(:meth:`ObjectLibrary.frozen_copy`, a fraction of a millisecond); a thread of its own
+(:meth:`ObjectLibrary.frozen_copy`, a memory copy of its arrays); a thread of its own
 (:class:`SnapshotWriter`) serialises and writes it, so the loop never waits on the disk,
 and the file always holds the latest complete snapshot written. Shutdown waits for the
 writer. A failed write (read-only directory, full disk) is counted in
