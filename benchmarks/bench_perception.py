@@ -3,12 +3,10 @@
 Run: ``python benchmarks/bench_perception.py [--frames N] [--steps N] [--seeds N]``.
 
 Table 1 (speed): frames of ``scene_change`` are rendered first (not timed), then
-``Perception.process`` and ``Perception.flush`` run on them in order and are timed per
-frame: back-projection, segmentation, ICP against the static map, the segments' voxels
-(process: everything between a decoded Frame and the messages to publish) and the map
-update (flush, which the node runs after publishing). One row per resolution and
-segmenter; median and 90th percentile of the whole in ms, and the median of process
-alone. Target: under 15 ms at 320x240.
+``Perception.process`` runs on them in order and is timed per frame: back-projection,
+segmentation, ICP against the static map, map update and the segments' voxels, i.e.
+everything between a decoded Frame and the messages to publish. One row per resolution
+and segmenter; median and 90th percentile in ms. Target: under 15 ms at 320x240.
 
 Table 2 (accuracy): the robot drives a fixed command sequence (forward 0.4 m/s, weaving
 sideways and in heading) through ``corridor`` and ``scene_change`` at 320x240 with
@@ -91,23 +89,17 @@ def record(
     return frames, odom, truth
 
 
-def time_frames(
-    frames: list[RenderedFrame], odom: list[Pose2], segmenter: str
-) -> tuple[list[float], list[float]]:
-    """Per timed frame: ms of process and flush together, and of process alone."""
+def time_frames(frames: list[RenderedFrame], odom: list[Pose2], segmenter: str) -> list[float]:
     core = Perception(PerceptionSettings.model_validate({"segmenter": segmenter}))
     masks = segmenter == "ground_truth"
     inputs = [frame_input(f, o, masks) for f, o in zip(frames, odom, strict=True)]
-    total, process = [], []
+    times = []
     for k, fi in enumerate(inputs):
         t0 = time.perf_counter()
         core.process(fi)
-        t1 = time.perf_counter()
-        core.flush()
         if k >= WARMUP:
-            total.append(1e3 * (time.perf_counter() - t0))
-            process.append(1e3 * (t1 - t0))
-    return total, process
+            times.append(1e3 * (time.perf_counter() - t0))
+    return times
 
 
 def run_errors(
@@ -138,14 +130,13 @@ def main() -> int:
     args = ap.parse_args()
 
     print("perception time per frame (scene_change, drift on; segmentation + localisation)")
-    print(f"{'resolution':>10} {'segmenter':>12} {'median ms':>10} {'p90 ms':>8} "
-          f"{'process ms':>11}")
+    print(f"{'resolution':>10} {'segmenter':>12} {'median ms':>10} {'p90 ms':>8}")
     for w, h in RESOLUTIONS:
         frames, odom, _ = record("scene_change", w, h, args.frames + WARMUP, seed=0)
         for seg in ("ground_truth", "color"):
-            t, p = time_frames(frames, odom, seg)
+            t = time_frames(frames, odom, seg)
             print(f"{f'{w}x{h}':>10} {seg:>12} {statistics.median(t):>10.2f} "
-                  f"{pct(t, 90):>8.2f} {statistics.median(p):>11.2f}")
+                  f"{pct(t, 90):>8.2f}")
     if args.speed_only:
         return 0
 

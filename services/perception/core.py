@@ -6,8 +6,7 @@ correction, ``C_{k-1} ∘ odom_k``, registers the frame's likely-static points o
 static map (:mod:`services.perception.localise`) and, when the registration is
 accepted, sets ``C_k = pose_k ∘ odom_k^-1``; otherwise the prediction is published
 with ``localisation = "odometry"`` and the reason. The frame's likely-static points
-then enter the static map at the published pose (in :meth:`Perception.flush`, after the
-results are out; the next frame flushes first). Likely-dynamic points are never used
+then enter the static map at the published pose. Likely-dynamic points are never used
 unless ``use_all_points`` (an ablation) is set.
 
 Bad input never raises here (except non-finite odometry, which leaves no pose to
@@ -113,48 +112,25 @@ class Perception:
     def __init__(self, settings: PerceptionSettings) -> None:
         self.settings = settings
         self.segmenter = make_segmenter(settings)
-        self._map = StaticMap(settings.static_map)
+        self.static_map = StaticMap(settings.static_map)
         self.correction = Pose2.identity()
         """``C``: published pose = C ∘ odometry."""
         self.frames = 0
         """frames processed since the last reset"""
         self._last_stamp: float | None = None
         self._rays: tuple[tuple[object, bytes], F32] | None = None
-        self._pending: tuple[F64, Pose2, int] | None = None
-        """the last frame's map update: base-frame source cells, their pose, frame count"""
-
-    @property
-    def static_map(self) -> StaticMap:
-        """The map, with every processed frame in it."""
-        self.flush()
-        return self._map
-
-    def flush(self) -> None:
-        """Put the last frame's static points into the map.
-
-        :meth:`process` leaves this for later, as nothing it returns depends on it, so that
-        a caller may publish the frame's results first (the node does; the map update then
-        overlaps the next stages of the loop). The next :meth:`process` and every access
-        to :attr:`static_map` flush first, so the map is the same either way.
-        """
-        if self._pending is not None:
-            source, pose, frame = self._pending
-            self._pending = None
-            self._map.insert(pose.apply(source), frame)
 
     def reset(self) -> None:
         """Forget the map and the correction (e.g. the simulation restarted)."""
-        self._pending = None
-        self._map.clear()
+        self.static_map.clear()
         self.correction = Pose2.identity()
         self.frames = 0
         self._last_stamp = None
 
     def configure(self, settings: PerceptionSettings) -> None:
         """Apply new settings; the map is kept unless its own settings changed."""
-        self.flush()
         if settings.static_map != self.settings.static_map:
-            self._map = StaticMap(settings.static_map)
+            self.static_map = StaticMap(settings.static_map)
         self.settings = settings
         self.segmenter = make_segmenter(settings)
 
@@ -176,7 +152,6 @@ class Perception:
         Raises:
             FrameError: the odometry is not finite (there is no pose to fall back on).
         """
-        self.flush()
         odom = frame.odometry
         if not odom.is_finite():
             raise FrameError(f"odometry: must be finite, got {odom}")
@@ -237,14 +212,14 @@ class Perception:
         else:
             source = self._static_source(labels, depth, valid, points_base)
             n_static = len(source)
-            icp = register(source, prediction, self._map, s.icp)
+            icp = register(source, prediction, self.static_map, s.icp)
             if icp.ok:
                 pose, loc, reason = icp.pose, "registered", icp.reason
                 self.correction = pose @ odom.inverse()
             else:
                 pose, loc, reason = prediction, "odometry", icp.reason
-            if n_static:  # enters the map at the next flush
-                self._pending = (source, pose, self.frames)
+            if n_static:
+                self.static_map.insert(pose.apply(source), self.frames)
 
         # --- observations ----------------------------------------------------------------
         T_world_base = pose.matrix()

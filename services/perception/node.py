@@ -3,8 +3,7 @@
 For every frame taken from ``sim/frame`` it publishes a PoseEstimate (always, also for a
 frame it cannot use: then the odometry prediction with ``localisation = "odometry"``, so
 that a lockstep loop never stalls) and, when the frame has usable depth, an Observations
-message; both carry the frame's ``stamp`` and ``frame_seq``; the frame's static-map
-update runs after both are out (it only serves the next frame). Frames are latest-wins: in
+message; both carry the frame's ``stamp`` and ``frame_seq``. Frames are latest-wins: in
 lockstep there is one in flight; in realtime a slow perception skips to the newest frame
 (counted as ``frames_skipped``).
 
@@ -156,7 +155,6 @@ class PerceptionNode:
         obs = observations_message(frame, result)
         if obs is not None:
             self.pub_obs.put(obs)
-        self.core.flush()  # the map update, once the results are out
         status.count(f"localisation.{result.localisation}")
         status.count(f"reason.{result.reason}")
         for issue in result.issues:

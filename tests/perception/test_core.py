@@ -111,18 +111,3 @@ def test_time_going_backwards_resets_map_and_correction(frames: list[FrameInput]
     r = core.process(frames[0])
     assert "time_reversed" in r.issues and r.reason == "map_empty"
     assert r.pose == frames[0].odometry
-
-
-def test_the_deferred_map_update_changes_nothing(frames: list[FrameInput]) -> None:
-    flushing, lazy = Perception(PerceptionSettings()), Perception(PerceptionSettings())
-    for f in frames:
-        before = len(flushing.static_map)
-        a = flushing.process(f)
-        flushing.flush()
-        b = lazy.process(f)  # its map update waits for the next frame or a map access
-        assert (a.pose, a.reason, a.n_static) == (b.pose, b.reason, b.n_static)
-        assert len(flushing.static_map) > before or a.n_static == 0
-    np.testing.assert_array_equal(lazy.static_map.points, flushing.static_map.points)
-    np.testing.assert_array_equal(lazy.static_map.normals, flushing.static_map.normals)
-    lazy.configure(PerceptionSettings(depth_cutoff=2.0))  # keeps the map, with the last frame
-    assert len(lazy.static_map) == len(flushing.static_map)

@@ -98,7 +98,6 @@ def test_each_frame_gives_a_pose_and_observations_with_its_frame_seq(
     counters = harness.bus.status.counters()
     assert counters["frames"] == len(frames)
     assert counters["localisation.registered"] == len(frames) - 1
-    assert harness.node.core._pending is None  # the map update ran after publishing
 
 
 def test_bad_frames_still_give_poses_and_are_counted(
