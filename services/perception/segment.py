@@ -316,6 +316,8 @@ def build_segments(
                 n_pixels=int(n_pixels[j + 1] - n_pixels[j]),
             )
         )
-    if kept.any():
+    if every and kept.all():  # every selected pixel stays
+        out_label = np.where(sel, labels.label, np.int32(-1)).astype(np.int32, copy=False)
+    elif kept.any():
         out_label[sel] = np.where(ok & kept[pos], ids, np.int32(-1))
     return segments, out_label

@@ -184,3 +184,6 @@ def test_build_segments_equals_the_plain_computation() -> None:
     for x, (_, _, means, _) in zip(segs, ref, strict=True):
         np.testing.assert_array_equal(x.points, means)
     np.testing.assert_array_equal(out, ref_out)
+    every = Labels(label, {**classes, 1: "chair", 4: "cart"})  # each label a class, all kept
+    _, out = build_segments(every, points, mask, 0.1, 1, T)
+    np.testing.assert_array_equal(out, _segments_reference(every, points, mask, 0.1, 1, T)[1])
