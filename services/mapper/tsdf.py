@@ -447,7 +447,6 @@ def _fuse_into(distance: F32, weight: F32, flat: I64, sdf: F64, max_weight: floa
     wgt[flat] = np.minimum(w_old + 1.0, max_weight).astype(np.float32)
 
 
-
 def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
     """Observed distances made no larger than the Euclidean distance to the surface.
 
@@ -462,14 +461,12 @@ def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
     get at most half a voxel). The magnitude never grows, so the band can only widen
     (the safe side). float32, same shape; unobserved voxels are returned unchanged.
     """
-    obs = weight > 0
-    if not obs.any():
+    found = _observed_surface(distance, weight, voxel_size)
+    if found is None:
         return distance.copy()
-    surface = _surface_voxels(distance, obs, voxel_size)
-    if not surface.any():
-        return distance.copy()
+    obs, surface = found
     if distance.dtype != np.float32:
-        return euclidean_estimate_scipy(distance, weight, voxel_size)
+        return _clamp_by_scipy_edt(distance, obs, surface, voxel_size)
     # Only an EDT whose value (plus half a voxel) is below the largest |d| changes
     # anything: at ``radius`` voxels, r v + v/2 >= max |d|, and a voxel whose nearest
     # surface voxel is farther (at least sqrt(r**2 + 1) voxels) keeps its |d|. So a
@@ -479,7 +476,7 @@ def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
     radius = max(0, math.ceil(float(np.abs(distance[obs]).max()) / voxel_size - 0.5))
     table = _edt_table(float(voxel_size), radius)
     if table is None:
-        return euclidean_estimate_scipy(distance, weight, voxel_size)
+        return _clamp_by_scipy_edt(distance, obs, surface, voxel_size)
     box = tuple(_widened_extent(surface, axis, radius) for axis in range(3))
     d = distance[box]
     magnitude = np.minimum(np.abs(d), table[_bounded_sq_edt(surface[box], radius)])
@@ -500,12 +497,26 @@ def _widened_extent(mask: B, axis: int, margin: int) -> slice:
 def euclidean_estimate_scipy(distance: F32, weight: F32, voxel_size: float) -> F32:
     """:func:`euclidean_estimate` computed with scipy's full EDT over the whole grid (the
     reference the bounded computation reproduces exactly; also its fallback)."""
+    found = _observed_surface(distance, weight, voxel_size)
+    if found is None:
+        return distance.copy()
+    return _clamp_by_scipy_edt(distance, *found, voxel_size)
+
+
+def _observed_surface(distance: F32, weight: F32, voxel_size: float) -> tuple[B, B] | None:
+    """(observed, surface) voxel masks, or None when either is empty (nothing to clamp)."""
     obs = weight > 0
     if not obs.any():
-        return distance.copy()
+        return None
     surface = _surface_voxels(distance, obs, voxel_size)
     if not surface.any():
-        return distance.copy()
+        return None
+    return obs, surface
+
+
+def _clamp_by_scipy_edt(distance: F32, obs: B, surface: B, voxel_size: float) -> F32:
+    """``sign(d) * min(|d|, EDT to surface + half a voxel)`` on the observed voxels, with
+    scipy's EDT over the whole grid."""
     # a surface voxel lies on average half a voxel from the zero crossing, so distances
     # measured from surface-voxel centres are half a voxel short: add it back
     edt = ndimage.distance_transform_edt(~surface, sampling=voxel_size) + 0.5 * voxel_size
