@@ -106,6 +106,11 @@ def reference_surface(
     fx = (xs - obj.origin[0]) / v
     fy = (ys - obj.origin[1]) / v
     eps = 1e-6
+    # a sample within eps of a voxel node sits on it (the core's tolerance for the float
+    # noise of origin arithmetic): otherwise a 1e-11 bilinear weight on the next row
+    # would decide whether an unobserved node's neighbour counts as observed
+    fx = np.where(np.abs(fx - np.round(fx)) < eps, np.round(fx), fx)
+    fy = np.where(np.abs(fy - np.round(fy)) < eps, np.round(fy), fy)
     in_x = (fx >= -eps) & (fx <= nvx - 1 + eps)
     in_y = (fy >= -eps) & (fy <= nvy - 1 + eps)
     FX, FY = np.meshgrid(np.clip(fx, 0, nvx - 1), np.clip(fy, 0, nvy - 1), indexing="xy")
