@@ -179,7 +179,9 @@ def summary(rec: RunRecord, settings: dict[str, Any]) -> dict[str, Any]:
         "solve_ms": {"median": _pct(solve, 50), "p99": _pct(solve, 99)},
         "loop_rate_hz": loop_rate_hz(rec),
         "latency_ms": {"median": _pct(lat, 50), "p99": _pct(lat, 99)},
-        "stage_ms": stage_ms(rec),
+        # in realtime the controller answers a pose with whichever grid is newest, so the
+        # chain frame n -> grid n -> command n only holds in lockstep
+        "stage_ms": stage_ms(rec) if settings.get("clock", "lockstep") == "lockstep" else None,
         "localisation_rmse": pose_err,
         "frames": len(rec.truth),
         "commands": len(rec.commands),

@@ -86,6 +86,8 @@ def test_stage_breakdown_spans_each_hop_of_the_loop() -> None:
     # frames 1, 2 and 4 have every stamp and a command before them (frame 0 has none)
     rec.libraries.clear()
     assert stage_ms(rec)["mapper"]["median"] is None
+    assert summary(rec, {"clock": "lockstep"})["stage_ms"] is not None
+    assert summary(rec, {"clock": "realtime"})["stage_ms"] is None  # no frame pairing there
 
 
 def test_clearance_to_a_rotated_box_and_latency_pairing() -> None:
