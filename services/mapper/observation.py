@@ -116,16 +116,6 @@ class Segment:
         object.__setattr__(self, "centroid", centroid)
 
 
-_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
-_EYE3 = np.eye(3)
-
-
-def _allclose(a: F64, b: F64, atol: float, rtol: float = 1e-5) -> bool:
-    """``np.allclose(a, b, rtol, atol)`` for finite arrays (its test, without the overhead
-    of its NaN and inf handling)."""
-    return bool(np.all(np.abs(a - b) <= atol + rtol * np.abs(b)))
-
-
 @dataclass(frozen=True)
 class FrameObservation:
     """One perceived frame (from Observations/1).
@@ -147,10 +137,10 @@ class FrameObservation:
             raise ObservationError(
                 f"T_world_camera must be a finite (4,4) matrix, got shape {T.shape}"
             )
-        if not _allclose(T[3], _LAST_ROW, atol=1e-9):
+        if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
             raise ObservationError(f"T_world_camera last row must be [0,0,0,1], got {T[3]}")
         R = T[:3, :3]
-        if not _allclose(R.T @ R, _EYE3, atol=1e-5) or np.linalg.det(R) < 0:
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
             raise ObservationError("T_world_camera rotation is not orthonormal")
         shape = (self.camera.height, self.camera.width)
         depth = np.asarray(self.depth)

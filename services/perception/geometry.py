@@ -71,11 +71,6 @@ class Pose2:
         return T
 
 
-def _close(a: F64, b: F64, atol: float) -> bool:
-    """``np.allclose(a, b, atol=atol)`` for finite arrays, without its overhead."""
-    return bool((np.abs(a - b) <= atol + 1e-5 * np.abs(b)).all())
-
-
 @dataclass(frozen=True)
 class CameraModel:
     """Pinhole intrinsics (px) and the camera's mount ``T_base_camera`` (float64 (4,4))."""
@@ -101,8 +96,9 @@ class CameraModel:
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise FrameError(f"camera.T_base_camera: must be a finite (4,4), got {T.shape}")
         R = T[:3, :3]
-        if not (_close(R.T @ R, np.eye(3), 1e-6) and _close(T[3], np.array([0.0, 0.0, 0.0, 1.0]),
-                                                         1e-8)):
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or not np.allclose(
+            T[3], [0.0, 0.0, 0.0, 1.0]
+        ):
             raise FrameError("camera.T_base_camera: not a rigid transform")
         object.__setattr__(self, "T_base_camera", T)
 

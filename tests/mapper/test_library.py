@@ -16,7 +16,7 @@ from services.mapper.library import (
     load_library,
     principal_heading,
 )
-from services.mapper.observation import _LAST_ROW, FrameObservation, _allclose
+from services.mapper.observation import FrameObservation
 from services.mapper.tsdf import euclidean_estimate
 from tests.mapper.mapper_scene import Box, camera, drawer, look_at, orbit_pose, render
 
@@ -350,13 +350,3 @@ def test_export_is_recomputed_exactly_when_the_tsdf_changes() -> None:
     (oid,) = changed
     assert lib.objects[oid].tsdf.weight.sum() > 0
 
-
-def test_pose_checks_decide_as_np_allclose() -> None:
-    """The last-row and orthonormality tolerances of FrameObservation are np.allclose's."""
-    rng = np.random.default_rng(2)
-    for scale in (1e-10, 1e-9, 2e-9, 1e-6, 1e-5, 1.2e-5, 1e-3):
-        for _ in range(20):
-            a = np.eye(3) + rng.normal(0.0, scale, (3, 3))
-            b = np.array([0.0, 0.0, 0.0, 1.0]) + rng.normal(0.0, scale, 4)
-            assert _allclose(a, np.eye(3), atol=1e-5) == np.allclose(a, np.eye(3), atol=1e-5)
-            assert _allclose(b, _LAST_ROW, atol=1e-9) == np.allclose(b, _LAST_ROW, atol=1e-9)

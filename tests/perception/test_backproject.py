@@ -7,7 +7,7 @@ import pytest
 
 from services.perception.backproject import backproject, transform, valid_depth, voxel_average
 from services.perception.errors import FrameError, PerceptionError
-from services.perception.geometry import CameraModel, Pose2, _close
+from services.perception.geometry import CameraModel, Pose2
 from services.simulator.config import SimulatorSettings
 from services.simulator.scenario import parse_scenario
 from services.simulator.world import SimWorld
@@ -107,11 +107,6 @@ def test_voxel_average_keeps_labels_apart_and_averages() -> None:
 
 
 def test_camera_model_takes_rigid_mounts_only() -> None:
-    rng = np.random.default_rng(9)
-    for _ in range(500):  # _close is np.allclose on finite arrays
-        a = rng.normal(size=(3, 3))
-        b = a + rng.normal(size=(3, 3)) * 10 ** rng.uniform(-10, -4)
-        assert _close(a, b, 1e-6) == np.allclose(a, b, atol=1e-6)
     nearly = T_BC.copy()
     nearly[:3, :3] += 1e-8  # within the tolerance
     CameraModel(80, 60, 60.0, 60.0, 40.0, 29.0, nearly)
