@@ -14,7 +14,7 @@ import numpy.typing as npt
 
 from services.perception.errors import PerceptionError
 from services.perception.geometry import CameraModel
-from services.perception.grouping import count_floored, dense_limit, group_rows
+from services.perception.grouping import count_floored, dense_limit
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
@@ -140,20 +140,14 @@ def voxel_average(
     if counted is not None:  # nothing to clip
         lo, dims, occupied, inverse, counts = counted
         out_labels = (occupied // (math.prod(dims) // dims[0]) + lo[0]).astype(np.int32)
-    else:
+    else:  # values to clip into the key range, or a box too large to count: sort
         ijk = q[1:].astype(np.int64)
         np.clip(ijk, -_KEY_HALF, _KEY_HALF - 1, out=ijk)
-        # lexicographic order of (label, i, j, k): the order of the packed keys below
-        cols = [labels.astype(np.int64), ijk[0], ijk[1], ijk[2]]
-        rows = group_rows(cols, dense_limit(len(points)))
-        if rows is not None:
-            out_labels, inverse, counts = rows[0][0].astype(np.int32), rows[1], rows[2]
-        else:
-            key = cols[0]
-            for c in cols[1:]:
-                key = (key << _KEY_BITS) | (c + _KEY_HALF)
-            uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-            out_labels = (uniq >> (3 * _KEY_BITS)).astype(np.int32)
+        key = labels.astype(np.int64)
+        for axis in range(3):
+            key = (key << _KEY_BITS) | (ijk[axis] + _KEY_HALF)
+        uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+        out_labels = (uniq >> (3 * _KEY_BITS)).astype(np.int32)
     out = np.empty((len(counts), 3), dtype=np.float32)
     for axis in range(3):
         out[:, axis] = np.bincount(inverse, weights=points[:, axis], minlength=len(counts)) / counts

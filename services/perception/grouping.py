@@ -3,7 +3,8 @@
 ``np.unique`` on packed keys sorts all N rows; when the rows' bounding box is small
 (a frame's voxels or cells usually occupy a box of a few times N cells) one
 ``np.bincount`` over the box finds the occupied cells in the same (lexicographic)
-order in O(N + box). Callers keep their sorting path for a box that is too large.
+order in O(N + box). Callers keep their sorting path (np.unique) for a box that is too
+large.
 
 :func:`count_floored` does it on floored float coordinates (one row per coordinate),
 indexing the box in the floats' own exact integer arithmetic: fewer passes than
@@ -13,7 +14,6 @@ converting every coordinate to int64 first.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -25,33 +25,6 @@ IP = npt.NDArray[np.intp]
 def dense_limit(n: int) -> int:
     """Largest bounding box (cells) worth counting for ``n`` rows; beyond it, sort."""
     return 4 * n + 4096
-
-
-def group_rows(cols: Sequence[I64], max_cells: int) -> tuple[list[I64], IP, I64] | None:
-    """Group rows of integer coordinates by equal rows, in lexicographic row order.
-
-    Args:
-        cols: one int64 (N,) array per coordinate (N > 0), the first the most significant.
-        max_cells: the largest bounding box (product of the coordinate ranges) to count.
-
-    Returns:
-        ``(unique rows as one int64 (M,) array per coordinate, inverse intp (N,) row ->
-        group, counts int64 (M,))``, the same as ``np.unique`` on any key that orders the
-        rows lexicographically; None when the bounding box exceeds ``max_cells``.
-    """
-    lo = [int(c.min()) for c in cols]
-    dims = [int(c.max()) - low + 1 for c, low in zip(cols, lo, strict=True)]
-    if math.prod(dims) > max_cells:
-        return None
-    lin = cols[0] - lo[0]
-    for c, low, d in zip(cols[1:], lo[1:], dims[1:], strict=True):
-        lin *= d
-        lin += c
-        lin -= low
-    occupied, inverse, counts = count_cells(lin, math.prod(dims))
-    rows = [(u + low).astype(np.int64, copy=False)
-            for u, low in zip(np.unravel_index(occupied, dims), lo, strict=True)]
-    return rows, inverse, counts
 
 
 def count_cells(lin: npt.NDArray[np.integer], cells: int) -> tuple[IP, IP, I64]:

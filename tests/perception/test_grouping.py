@@ -15,17 +15,8 @@ import numpy as np
 import pytest
 
 from services.perception.backproject import ray_points, take, voxel_average
-from services.perception.grouping import dense_limit, group_rows
+from services.perception.grouping import dense_limit
 from services.perception.static_map import cell_average
-
-
-def reference_groups(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(sorted unique rows (M,d), inverse (N,), counts (M,)) with plain Python."""
-    keys = sorted({tuple(r) for r in rows.tolist()})
-    index = {k: i for i, k in enumerate(keys)}
-    inverse = np.array([index[tuple(r)] for r in rows.tolist()])
-    counts = np.bincount(inverse, minlength=len(keys))
-    return np.array(keys, dtype=np.int64).reshape(-1, rows.shape[1]), inverse, counts
 
 
 def reference_means(
@@ -40,26 +31,6 @@ def reference_means(
             acc[a] += v
         counts[g] += 1
     return {g: np.array(s) / counts[g] for g, s in sums.items()}
-
-
-def test_group_rows_matches_sorting_in_lexicographic_order() -> None:
-    rng = np.random.default_rng(0)
-    rows = np.stack([rng.integers(-3, 3, 500), rng.integers(-40, 7, 500),
-                     rng.integers(100, 120, 500)], axis=1).astype(np.int64)
-    got = group_rows([rows[:, 0], rows[:, 1], rows[:, 2]], 10**6)
-    assert got is not None
-    uniq, inverse, counts = got
-    ref_uniq, ref_inverse, ref_counts = reference_groups(rows)
-    np.testing.assert_array_equal(np.stack(uniq, axis=1), ref_uniq)
-    np.testing.assert_array_equal(inverse, ref_inverse)
-    np.testing.assert_array_equal(counts, ref_counts)
-    assert all(u.dtype == np.int64 for u in uniq) and counts.dtype == np.int64
-
-
-def test_group_rows_declines_a_box_beyond_the_limit() -> None:
-    cols = [np.array([0, 1000], np.int64), np.array([0, 1000], np.int64)]
-    assert group_rows(cols, 1001 * 1001 - 1) is None
-    assert group_rows(cols, 1001 * 1001) is not None
 
 
 def _cell_reference(xy: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -132,8 +103,8 @@ def test_voxel_average_equals_the_reference(spread: float, n_labels: int) -> Non
             np.testing.assert_array_equal(g, r)  # same order of additions: exact
 
 
-def test_voxel_average_clips_to_the_key_range_then_counts() -> None:
-    # every point beyond the key range along x: one slab of edge voxels, a small box again
+def test_voxel_average_clips_to_the_key_range() -> None:
+    # every point beyond the key range along x: clipped into one slab of edge voxels
     rng = np.random.default_rng(8)
     points = (rng.uniform(-0.3, 0.3, (2000, 3)) + np.array([2000.0, 0.0, 0.0])).astype(np.float32)
     points[:1000, 0] += 500.0
