@@ -53,9 +53,7 @@ class DashboardNode:
         }
         self.pub_sim = bus.publisher("sim/control", SimControl)
         self._owns_server = server is None
-        self.server = server or viser.ViserServer(
-            host=settings.host, port=settings.port, label="semnav", verbose=False
-        )
+        self.server = server or open_server(settings)
         self.view = DashboardView(self.server, settings, self)
         self.view.enable_click()
         self._goal: tuple[Goal, float] | None = None  # the last goal sent, when
@@ -138,8 +136,37 @@ class DashboardNode:
             self.server.stop()
 
 
+class PortTakenError(RuntimeError):
+    """The configured port is taken; the message names it and the setting to change."""
+
+
+def open_server(settings: DashboardSettings) -> viser.ViserServer:
+    """The viser server on exactly ``settings.host:settings.port``.
+
+    viser moves to the next free port when the one asked for is taken, which would leave
+    the dashboard where nobody looks (the supervisor prints the configured URL); this
+    stops that server again and raises :class:`PortTakenError` instead.
+    """
+    server = viser.ViserServer(
+        host=settings.host, port=settings.port, label="semnav", verbose=False
+    )
+    got = server.get_port()
+    if got != settings.port:
+        server.stop()
+        raise PortTakenError(
+            f"dashboard: port {settings.port} on {settings.host} is taken (another "
+            f"dashboard or program listens there); choose another with --set "
+            f"port=N (semnav up: --set dashboard.port=N)"
+        )
+    return server
+
+
 def run(bus: Bus, settings: DashboardSettings, stop: threading.Event) -> None:
-    node = DashboardNode(bus, settings)
+    try:
+        node = DashboardNode(bus, settings)
+    except PortTakenError as exc:
+        log.error("%s", exc)
+        raise SystemExit(2) from None
     bus.start()
     log.info("dashboard on http://%s:%d", settings.host, node.server.get_port())
     try:

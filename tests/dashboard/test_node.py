@@ -190,3 +190,30 @@ def test_the_dashboards_goal_is_resent_until_someone_else_sets_one(h: Harness) -
     h.goals.drain()
     h.node.step(now=sent_at + 20.0)
     assert h.goals.take() is None and h.bus.status.get("goals_resent") == 1
+
+
+def test_a_taken_port_is_refused_with_its_number_and_the_option_to_change() -> None:
+    """viser would silently move to the next port; the dashboard refuses to start."""
+    import socket
+
+    from services.bus import FakeBus, FakeHub
+    from services.dashboard.node import DashboardNode, PortTakenError, run
+    from tests.util import free_port
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", free_port()))
+        taken.listen()
+        port = int(taken.getsockname()[1])
+        settings = DashboardSettings(port=port)
+        bus = FakeBus("dashboard", FakeHub())
+        try:
+            with pytest.raises(PortTakenError) as err:
+                DashboardNode(bus, settings)
+            assert f"port {port} on 127.0.0.1 is taken" in str(err.value)
+            assert "--set dashboard.port=N" in str(err.value)
+            # the service's entry point exits with status 2 instead of a traceback
+            with pytest.raises(SystemExit) as ex:
+                run(bus, settings, threading.Event())
+            assert ex.value.code == 2
+        finally:
+            bus.close()
