@@ -27,6 +27,7 @@ from services.supervisor.stack import ServiceSpec, Stack, backoff_delay, should_
 
 log = logging.getLogger("semnav.supervisor")
 
+ReadyOutcome = Literal["ready", "exited", "interrupted", "timeout"]
 ChildState = Literal[
     "pending", "starting", "running", "frozen", "backoff", "exited", "failed", "stopped"
 ]
@@ -226,16 +227,22 @@ class Supervisor:
     def _is_alive(self, name: str) -> bool:
         return self.alive is not None and self.alive.is_alive(name)
 
-    def _wait_ready(self, c: Child) -> bool:
+    def _wait_ready(self, c: Child) -> ReadyOutcome:
+        """Wait for the child's liveliness token: ``ready``, or why not: ``exited`` (it
+        died first), ``interrupted`` (a stop was asked for meanwhile, e.g. Ctrl-C) or
+        ``timeout`` (``ready_timeout`` passed)."""
         deadline = time.monotonic() + c.spec.ready_timeout
-        while time.monotonic() < deadline and not self._stopping.is_set():
+        while True:
+            if self._stopping.is_set():
+                return "interrupted"
             if self._is_alive(c.spec.name):
                 c.state = "running"
-                return True
+                return "ready"
             if c.proc is not None and c.proc.poll() is not None:
-                return False
+                return "exited"
+            if time.monotonic() >= deadline:
+                return "timeout"
             self._poll_events(0.02)
-        return False
 
     # -- main loop ------------------------------------------------------------------------
     def _poll_events(self, timeout: float) -> None:
@@ -275,7 +282,17 @@ class Supervisor:
             c = self.children[spec.name]
             with self._lock:
                 self._spawn(c)
-            if not self._wait_ready(c):
+            outcome = self._wait_ready(c)
+            waited = time.monotonic() - c.started_at
+            if outcome == "interrupted":
+                log.warning("start-up interrupted (stop requested) while waiting %.2f s for "
+                            "%s to become ready; stopping the stack", waited, spec.name)
+                return
+            if outcome == "exited":
+                rc = c.proc.returncode if c.proc is not None else None
+                log.error("%s exited (%s) %.2f s after its start, before it became ready",
+                          spec.name, rc, waited)
+            elif outcome == "timeout":
                 log.error("%s did not become ready within %.0f s", spec.name, spec.ready_timeout)
         self.startup_seconds = time.monotonic() - self.started_at
         self.ready.set()

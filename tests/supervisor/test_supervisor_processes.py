@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -116,3 +117,55 @@ def test_children_stop_when_the_supervisor_is_killed(stack: tuple[Any, Api]) -> 
     os.kill(sup.pid, signal.SIGKILL)
     sup.wait()
     wait_for(lambda: all(pid_gone(p) for p in children), 20.0, "orphans to stop by themselves")
+
+
+NEVER_READY = """
+name = "test"
+[router]
+listen = ["tcp/127.0.0.1:{router}"]
+[api]
+port = {api}
+[[services]]
+name = "ping"
+module = "services.bus.ping"
+# its token goes to another namespace: the supervisor waits for it until ready_timeout
+args = [{args}]
+restart = "never"
+ready_timeout = 60.0
+"""
+
+
+def _supervise(tmp_path: Path, procs: Procs, args: str) -> tuple[Any, Path]:
+    path = tmp_path / "stack.toml"
+    path.write_text(NEVER_READY.format(router=free_port(), api=free_port(), args=args))
+    log = tmp_path / "supervisor.log"
+    with log.open("wb") as out:
+        sup = procs.start("-m", "services.supervisor", "--stack", str(path),
+                          stdout=out, stderr=subprocess.STDOUT)
+    return sup, log
+
+
+def test_ctrl_c_during_start_up_is_reported_as_an_interrupted_start_up(
+    tmp_path: Path, procs: Procs
+) -> None:
+    sup, log = _supervise(tmp_path, procs, '"--namespace", "elsewhere"')
+    wait_for(lambda: "started ping" in log.read_text(), 30.0, "the supervisor to start ping")
+    os.kill(sup.pid, signal.SIGINT)
+    assert sup.wait(timeout=30.0) == 0
+    text = log.read_text()
+    assert "start-up interrupted (stop requested) while waiting" in text
+    assert "for ping to become ready" in text
+    assert "did not become ready" not in text
+    assert "stopped ping" in text
+
+
+def test_a_service_that_dies_during_start_up_is_reported_as_exited(
+    tmp_path: Path, procs: Procs
+) -> None:
+    sup, log = _supervise(tmp_path, procs, '"--no-such-option"')
+    wait_for(lambda: "stack 'test' up" in log.read_text(), 30.0, "the start-up to end")
+    text = log.read_text()
+    assert "ping exited (2)" in text and "before it became ready" in text
+    assert "did not become ready" not in text
+    os.kill(sup.pid, signal.SIGINT)
+    assert sup.wait(timeout=30.0) == 0
