@@ -92,7 +92,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from services.runner.config import RunSettings
-    from services.runner.node import Run
+    from services.runner.node import EXIT_INVALID_RUN, Run
     from services.simulator.errors import ScenarioError
 
     out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
@@ -103,6 +103,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         result = Run(settings).execute()
     except ScenarioError as exc:
         raise SystemExit(f"semnav: {exc}") from None
+    if not result["valid"]:
+        print(f"invalid run ({result['end_reason']}): {result['invalid_reason']}; results "
+              f"so far in {out}/", file=sys.stderr)
+        return EXIT_INVALID_RUN
     print(f"{result['end_reason']}: time to goal {result['time_to_goal']}, collisions "
           f"{result['collisions']}, path {result['path_length']:.2f} m; results in {out}/")
     return 0 if result["collisions"] == 0 else 1

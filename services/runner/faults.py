@@ -12,14 +12,29 @@ the distance between the two truth positions over their time difference (m/s). T
 is read from the truth, not from the commands: it is what the robot did, whichever
 command (or the simulator's own zero after its lockstep timeout) produced it.
 
+The fault window (kill or freeze) runs from the injection to the service's first *fresh
+output*: the wall time of its first publication after the injection (simulator: truth,
+perception: pose, mapper: library, cbf: grid, controller: command; :func:`output_walls`),
+read from the record after the run. Its liveliness token is no measure of that: after
+SIGCONT a frozen service's output can come before its token (the lockstep freeze case
+flaked on exactly that). Without a fresh output (the run ended first)
+the window falls back to the token (``recovered_wall``), then to the end of the record.
+
 The speed rule of a fault (kill or freeze). A step is *applied after the fault* when the
 truth that follows it was published after the injection (its ``wall_time``), and *before
-the service is back* when that truth was published before the recovery. Among these
+the service is back* when that truth was published before the window ends. Among these
 steps, at most the first may move the robot (the command already computed from the last
 fresh input, one control period); every later one must be zero. ``time_to_zero`` is the
 simulation time from the injection (the last truth published before the API acknowledged
 it: the runner, polling the bus, may have seen an older frame when it sent the request) to
 the start of the first zero step.
+
+In realtime (:func:`realtime_rule`) the simulator steps on its own clock with the newest
+command, so a fault stops the robot only through a timeout: the controller's
+``pose_timeout`` (no pose) or ``grid_timeout`` (no new grid), or the simulator's own
+``command_timeout`` (no command). :func:`stop_window` says which one applies to a service;
+a moving step whose truth came later than that window (plus one control period for the
+command in flight) after the injection breaks the rule.
 """
 
 from __future__ import annotations
@@ -30,7 +45,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from services.runner.config import FaultSpec
-from services.runner.record import LibraryRow, TruthRow
+from services.runner.record import LibraryRow, RunRecord, TruthRow
 
 STILL = 1e-6
 """Applied speeds at or below this are zero, m/s (a zero command moves the robot by
@@ -52,6 +67,9 @@ class FaultEvent:
     pid_after: int | None = None
     error: str | None = None
     """Why the injection failed (the API's answer), if it did."""
+    fresh_wall: float | None = None
+    """kill/freeze: wall time of the service's first publication after the injection
+    (:func:`first_output_after`), set from the record after the run"""
 
     @property
     def injected(self) -> bool:
@@ -60,6 +78,13 @@ class FaultEvent:
     @property
     def recovered(self) -> bool:
         return self.recovered_wall is not None
+
+    def window_end(self) -> float | None:
+        """End of the fault window (module docstring): the first fresh output for a kill
+        or a freeze, else the recovery (liveliness token; a delay's seconds over)."""
+        if self.spec.action in ("kill", "freeze") and self.fresh_wall is not None:
+            return self.fresh_wall
+        return self.recovered_wall
 
     def recovery_due(self) -> float | None:
         """Freeze and delay: the wall time their ``seconds`` end (None for a kill)."""
@@ -127,12 +152,90 @@ def sim_time_before(truth: list[TruthRow], wall: float) -> float | None:
     return t
 
 
+def output_walls(service: str, rec: RunRecord) -> list[float] | None:
+    """Wall times (Unix s, ascending) of what ``service`` published during the run, as
+    far as the record holds it (None: the run records nothing of that service)."""
+    if service == "simulator":
+        walls = [r.wall_time for r in rec.truth]
+    elif service == "perception":
+        walls = [r.wall_time for r in rec.poses]
+    elif service == "mapper":
+        walls = [r.wall_time for r in rec.libraries]
+    elif service == "cbf":
+        walls = list(rec.grid_walls.values())
+    elif service == "controller":
+        walls = [r.wall_time for r in rec.commands]
+    else:
+        return None
+    return sorted(w for w in walls if math.isfinite(w))
+
+
+def first_output_after(walls: list[float] | None, t0: float | None) -> float | None:
+    """The first of ``walls`` after ``t0`` (None if none, or no ``t0``)."""
+    if walls is None or t0 is None:
+        return None
+    return next((w for w in walls if w > t0), None)
+
+
 def steps_while_down(ev: FaultEvent, steps: list[Step]) -> list[Step]:
-    """Steps applied after the injection and before the recovery (see the module doc)."""
+    """Steps applied after the injection and before the window's end (module doc)."""
     if ev.injected_wall is None:
         return []
-    end = math.inf if ev.recovered_wall is None else ev.recovered_wall
+    end_wall = ev.window_end()
+    end = math.inf if end_wall is None else end_wall
     return [s for s in steps if ev.injected_wall < s.end_wall <= end]
+
+
+def stop_window(service: str, pose_timeout: float, grid_timeout: float,
+                command_timeout: float) -> float:
+    """Realtime: the longest wall time (s) a fault of ``service`` may leave the robot
+    moving, from the timeouts that stop it (module docstring).
+
+    simulator: 0 (nothing steps the robot); perception: no pose, so the controller's
+    ``pose_timeout`` zero, or the simulator's ``command_timeout`` on the last command,
+    whichever comes first; mapper and cbf: no new grid, ``grid_timeout``; controller: no
+    command, ``command_timeout``.
+    """
+    if service == "simulator":
+        return 0.0
+    if service == "perception":
+        return min(pose_timeout, command_timeout)
+    if service in ("mapper", "cbf"):
+        return grid_timeout
+    if service == "controller":
+        return command_timeout
+    raise ValueError(f"service: no stop window for {service!r}")
+
+
+@dataclass(frozen=True)
+class RealtimeRule:
+    """The realtime speed rule of one fault (module docstring)."""
+
+    window: float
+    """allowed wall time of motion after the injection, s (stop window + one period)"""
+    moving: int
+    """steps that moved the robot while the service was down"""
+    late: int
+    """of them, steps whose truth came later than ``window`` after the injection"""
+    last_moving: float | None
+    """wall s from the injection to the truth after the last moving step (None: none)"""
+
+    @property
+    def ok(self) -> bool:
+        return self.late == 0
+
+
+def realtime_rule(ev: FaultEvent, steps: list[Step], stop_after: float,
+                  period: float) -> RealtimeRule:
+    """``stop_after``: :func:`stop_window` of the service; ``period``: the simulator's
+    step period (1 / rate), s: the command in flight at the fault."""
+    down = steps_while_down(ev, steps)
+    moving = [s for s in down if s.speed > STILL]
+    t0 = ev.injected_wall if ev.injected_wall is not None else 0.0
+    window = stop_after + period
+    late = [s for s in moving if s.end_wall - t0 > window]
+    last = max((s.end_wall - t0 for s in moving), default=None)
+    return RealtimeRule(window, len(moving), len(late), last)
 
 
 @dataclass(frozen=True)
@@ -211,8 +314,9 @@ def library_restore(ev: FaultEvent, libraries: list[LibraryRow]) -> LibraryResto
 
 def fault_report(ev: FaultEvent, truth: list[TruthRow],
                  libraries: list[LibraryRow]) -> dict[str, Any]:
-    """The run.json entry of one fault."""
+    """The run.json entry of one fault (its window from ``ev.fresh_wall`` when set)."""
     spec = ev.spec
+    end = ev.window_end()
     landed = None if ev.injected_wall is None else sim_time_before(truth, ev.injected_wall)
     rule = speed_rule(ev, applied_steps(truth), landed)
     out: dict[str, Any] = {
@@ -232,6 +336,9 @@ def fault_report(ev: FaultEvent, truth: list[TruthRow],
         else sim_time_at(truth, ev.recovered_wall),
         "recovery_seconds": None if ev.recovered_wall is None or ev.injected_wall is None
         else ev.recovered_wall - ev.injected_wall,
+        "fresh_wall": ev.fresh_wall,
+        "window_seconds": None if end is None or ev.injected_wall is None
+        else end - ev.injected_wall,
         "steps_while_down": rule.steps,
         "moving_steps_while_down": rule.moving,
         "time_to_zero": rule.time_to_zero,

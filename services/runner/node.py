@@ -4,8 +4,12 @@ The stack runs under the supervisor in its own process (on free loopback ports, 
 run never collides with a stack started by ``make run``); this process records what it
 needs from the bus and writes ``run.json``, ``trajectory.csv``, ``objects.csv`` and the
 figures into the output directory. The goal is re-sent every ``GOAL_RESEND`` s so that a
-restarted controller gets it back, and the clock's ``resume`` whenever no truth came for
-``RESUME_AFTER`` s, so that a restarted simulator (which starts paused) goes on.
+restarted controller gets it back, and the clock's ``resume`` every ``RESUME_AFTER`` s
+until the first truth comes (the simulator starts paused).
+
+A restarted simulator ends the run (:data:`SIMULATOR_RESTARTED`): the supervisor's view of
+it (pid, restarts) is read every ``SERVICES_POLL`` s, and frames whose ``frame_seq`` starts
+again are a second sign; the restarted one is never resumed.
 
 Faults (``RunSettings.faults``): each is injected through the supervisor's HTTP API once
 the recorded simulation time reaches its ``at``; the wall and simulation time of the
@@ -43,7 +47,13 @@ from schemas.messages import (
 from schemas.messages import Goal as GoalMsg
 from services.bus import Bus, BusConfig, open_bus
 from services.runner.config import RunSettings
-from services.runner.faults import FaultEvent, FaultSchedule, fault_report
+from services.runner.faults import (
+    FaultEvent,
+    FaultSchedule,
+    fault_report,
+    first_output_after,
+    output_walls,
+)
 from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
 from services.runner.record import (
     CommandRow,
@@ -59,6 +69,16 @@ from services.runner.stack import stack_toml
 from services.simulator.scenario import Scenario, load_scenario
 
 log = logging.getLogger("semnav.run")
+SIMULATOR_RESTARTED = "simulator_restarted"
+"""End reason of a run whose simulator restarted: the new one starts its scenario again
+from t = 0 (robot at its start, objects at their scripted start) while perception's
+localisation, the mapper's library and the controller's goal carry on from the old world,
+so the rest of the record would not be one closed-loop run. Such a run is invalid
+(run.json ``valid: false``) and ``semnav run`` exits with ``EXIT_INVALID_RUN``."""
+INVALID_END_REASONS = frozenset({SIMULATOR_RESTARTED})
+EXIT_INVALID_RUN = 5
+"""``semnav run``'s exit status for an invalid run (see :data:`SIMULATOR_RESTARTED`)."""
+SERVICES_POLL = 0.5  # s of wall time between looks at the supervisor's view of the simulator
 GOAL_RESEND = 2.0  # s of wall time
 RESUME_AFTER = 1.0  # s of wall time without truth before the clock's resume is re-sent
 API_TIMEOUT = 10.0  # s, one HTTP request to the supervisor
@@ -116,6 +136,8 @@ class Recorder:
         self.last_grid: GridSnapshot | None = None
         self.last_status = "-"
         self.end_frame: int | None = None
+        self.restarted: str | None = None
+        """Why the simulator is known to have restarted (its frames started again)."""
 
     def dropped(self) -> int:
         """Messages the recorder's queues dropped (a record that lost data: must be 0)."""
@@ -127,6 +149,13 @@ class Recorder:
         rec = self.rec
         end: str | None = None
         for t in self.truth.drain():
+            if self.restarted is not None:
+                continue  # a restarted simulator's world is not this run's
+            if rec.truth and t.frame_seq <= rec.truth[-1].frame_seq:
+                self.restarted = (f"the simulator's frames started again (frame {t.frame_seq} "
+                                  f"at t = {t.stamp:.1f} s after frame "
+                                  f"{rec.truth[-1].frame_seq} at t = {rec.truth[-1].t:.1f} s)")
+                continue
             rec.truth.append(TruthRow(
                 t=t.stamp, frame_seq=t.frame_seq, x=t.robot.x, y=t.robot.y, theta=t.robot.theta,
                 collisions=t.collisions, clearance=t.clearance, wall_time=t.wall_time,
@@ -290,15 +319,24 @@ class Run:
             bus.wait(0.1)
         rec.start_wall = time.time()
         started = time.monotonic()
-        last_goal = last_print = last_resume = 0.0
-        frames_seen, last_frame = 0, started
+        last_goal = last_print = last_look = 0.0
+        last_resume = started
+        simulator = self._row("simulator", self._services()) or {}
         while True:
             now = time.monotonic()
-            if len(rec.truth) != frames_seen:
-                frames_seen, last_frame = len(rec.truth), now
-            if now - last_frame > RESUME_AFTER and now - last_resume > RESUME_AFTER:
-                control.put(SimControl(action="resume"))  # also a restarted simulator's
+            # the start's resume may reach the simulator before its subscription: again
+            # until frames come (never for a restarted simulator: that ends the run)
+            if not rec.truth and now - last_resume > RESUME_AFTER:
+                control.put(SimControl(action="resume"))
                 last_resume = now
+            if now - last_look > SERVICES_POLL and simulator:
+                last_look = now
+                row = self._row("simulator", self._services()) or {}
+                if row and (row.get("restarts", 0) > simulator.get("restarts", 0)
+                            or row.get("pid") not in (None, simulator.get("pid"))):
+                    recorder.restarted = recorder.restarted or (
+                        f"the supervisor restarted the simulator (pid {simulator.get('pid')} "
+                        f"-> {row.get('pid')}, restarts {row.get('restarts')})")
             if rec.truth:
                 for ev in self.faults.due(rec.truth[-1].t):
                     self._inject(ev, rec.truth[-1])
@@ -308,6 +346,14 @@ class Run:
                 goal_pub.put(goal)
                 last_goal = now
             end = recorder.poll()
+            if recorder.restarted is not None:
+                end = SIMULATOR_RESTARTED
+                rec.end_time = rec.truth[-1].t if rec.truth else 0.0
+                rec.events.append({"t": rec.end_time, "kind": SIMULATOR_RESTARTED,
+                                   "object": None, "reason": recorder.restarted})
+                log.error("invalid run: %s; the new simulator starts its scenario again "
+                          "from t = 0 while the rest of the stack keeps its state",
+                          recorder.restarted)
             if end is None and s.stop_on_collision and rec.truth and rec.truth[-1].collisions:
                 end, rec.end_time = "collision", rec.truth[-1].t
             if end is None and now - started > s.wall_timeout:
@@ -319,7 +365,8 @@ class Run:
                 rec.end_reason = end
                 break
             bus.wait(0.1)
-        recorder.finish()
+        if rec.end_reason != SIMULATOR_RESTARTED:
+            recorder.finish()
         rec.end_wall = time.time()
         if self.progress:
             self._print_progress(recorder, rec)
@@ -403,8 +450,15 @@ class Run:
                     "gamma": s.gamma, "clock": s.clock, "seed": s.seed, "max_time": s.max_time,
                     "services": sorted(available_services())}
         result = summary(rec, settings)
+        result["valid"] = rec.end_reason not in INVALID_END_REASONS
+        result["invalid_reason"] = None if result["valid"] else next(
+            (e["reason"] for e in reversed(rec.events) if e["kind"] == rec.end_reason), "")
         if s.faults:
             settings["faults"] = [f.model_dump() for f in s.faults]
+            for ev in self.faults.events:  # the window ends at the first fresh output
+                if ev.spec.action in ("kill", "freeze"):
+                    ev.fresh_wall = first_output_after(output_walls(ev.spec.service, rec),
+                                                       ev.injected_wall)
             result["faults"] = [fault_report(ev, rec.truth, rec.libraries)
                                 for ev in self.faults.events]
         result["recorder_dropped"] = self.dropped

@@ -15,13 +15,17 @@ from services.runner.faults import (
     FaultSchedule,
     applied_steps,
     fault_report,
+    first_output_after,
     library_restore,
+    output_walls,
+    realtime_rule,
     sim_time_at,
     sim_time_before,
     speed_rule,
     steps_while_down,
+    stop_window,
 )
-from services.runner.record import LibraryRow, TruthRow
+from services.runner.record import CommandRow, LibraryRow, PoseRow, RunRecord, TruthRow
 from services.runner.stack import FAULT_SNAPSHOT_EVERY, stack_toml
 from services.simulator.scenario import load_scenario
 
@@ -109,6 +113,73 @@ def test_without_recovery_the_window_runs_to_the_end_and_without_steps_is_empty(
     rule = speed_rule(injected(KILL, 200.0, 2.0, 205.0), applied_steps(rows))
     assert (rule.steps, rule.moving, rule.time_to_zero, rule.ok) == (0, 0, None, True)
     assert speed_rule(FaultEvent(KILL), applied_steps(rows)).steps == 0  # never injected
+
+
+def test_the_window_ends_at_the_first_fresh_output_not_at_the_token() -> None:
+    # a frozen controller, SIGCONT at wall 101.55: its first command comes at 101.6 and the
+    # robot drives from frame 16 on, its liveliness token only at 102.0. Counted to the
+    # token, the moving steps after its fresh output would break the rule; the window
+    # ends at the fresh output
+    rows = truth([0.1] * 11 + [0.0] * 5 + [0.1] * 6)
+    freeze = FaultSpec(at=2.0, service="controller", action="freeze", seconds=0.5)
+    ev = FaultEvent(freeze, injected_wall=101.05, injected_sim=2.0, injected_frame=10,
+                    recovered_wall=102.0)
+    assert not speed_rule(ev, applied_steps(rows)).ok
+    commands = [CommandRow(t=0.2 * k, frame_seq=k, vx=0.5, vy=0.0, omega=0.0, status="ok",
+                           solve_ms=1.0, h=None, wall_time=w)
+                for k, w in enumerate([100.0, 100.5, 101.0, 101.6, 101.7])]
+    rec = RunRecord(robot_radius=0.25, goal=(8.0, 0.0), truth=rows, commands=commands)
+    ev.fresh_wall = first_output_after(output_walls("controller", rec), ev.injected_wall)
+    assert ev.fresh_wall == pytest.approx(101.6)
+    rule = speed_rule(ev, applied_steps(rows))
+    assert (rule.steps, rule.moving, rule.ok) == (6, 1, True)
+    report = fault_report(ev, rows, [])
+    assert report["window_seconds"] == pytest.approx(0.55)
+    assert report["recovery_seconds"] == pytest.approx(0.95)
+    # no fresh output (the run ended first): the token, then the end of the record
+    assert first_output_after(output_walls("controller", rec), 102.0) is None
+    assert first_output_after(None, 101.0) is None
+
+
+def test_output_walls_are_what_each_service_publishes() -> None:
+    rec = RunRecord(robot_radius=0.25, goal=(0.0, 0.0), truth=truth([0.0], wall0=1.0),
+                    poses=[PoseRow(t=0.0, frame_seq=0, x=0, y=0, theta=0, wall_time=2.0)],
+                    libraries=[LibraryRow(t=0.0, frame_seq=0, wall_time=3.0, source="mapper",
+                                          ids=(1,))],
+                    grid_walls={0: 4.0, 1: 4.5})
+    assert output_walls("simulator", rec) == pytest.approx([1.0, 1.1])
+    assert output_walls("perception", rec) == [2.0]
+    assert output_walls("mapper", rec) == [3.0]
+    assert output_walls("cbf", rec) == [4.0, 4.5]
+    assert output_walls("controller", rec) == []
+    assert output_walls("dashboard", rec) is None
+
+
+def test_the_realtime_stop_window_comes_from_the_timeout_that_stops_each_fault() -> None:
+    assert stop_window("simulator", 0.5, 3.0, 0.4) == 0.0
+    assert stop_window("perception", 0.5, 3.0, 0.4) == 0.4
+    assert stop_window("perception", 0.3, 3.0, 0.4) == 0.3
+    assert stop_window("mapper", 0.5, 3.0, 0.4) == 3.0
+    assert stop_window("cbf", 0.5, 2.0, 0.4) == 2.0
+    assert stop_window("controller", 0.5, 3.0, 0.7) == 0.7
+    with pytest.raises(ValueError, match="dashboard"):
+        stop_window("dashboard", 0.5, 3.0, 0.5)
+
+
+def test_the_realtime_rule_allows_motion_within_the_window_only() -> None:
+    # realtime: wall time follows sim time; fault at wall 102.05 (just after frame 10)
+    rows = truth([0.1] * 13 + [0.0] * 10, wall_step=DT)
+    ev = injected(KILL, 102.05, 2.0, 104.0)
+    # three moving steps after the fault, the last one's truth at wall 102.6: 0.55 s
+    rule = realtime_rule(ev, applied_steps(rows), stop_after=0.5, period=DT)
+    assert (rule.moving, rule.late, rule.ok) == (3, 0, True)
+    assert rule.window == pytest.approx(0.7) and rule.last_moving == pytest.approx(0.55)
+    rule = realtime_rule(ev, applied_steps(rows), stop_after=0.3, period=DT)
+    assert (rule.moving, rule.late, rule.ok) == (3, 1, False)
+    # a step moving after the window, even after zeros, breaks it
+    moves = [0.1] * 11 + [0.0] * 5 + [0.1] + [0.0] * 5
+    rule = realtime_rule(ev, applied_steps(truth(moves, wall_step=DT)), 0.5, DT)
+    assert (rule.moving, rule.late, rule.ok) == (2, 1, False)
 
 
 def test_sim_time_at_a_wall_time() -> None:
