@@ -78,6 +78,7 @@ so the rest of the record would not be one closed-loop run. Such a run is invali
 INVALID_END_REASONS = frozenset({SIMULATOR_RESTARTED})
 EXIT_INVALID_RUN = 5
 """``semnav run``'s exit status for an invalid run (see :data:`SIMULATOR_RESTARTED`)."""
+RESTART_WAIT = 30.0  # s of wall time a run that ends on a restart waits for the simulator
 SERVICES_POLL = 0.5  # s of wall time between looks at the supervisor's view of the simulator
 GOAL_RESEND = 2.0  # s of wall time
 RESUME_AFTER = 1.0  # s of wall time without truth before the clock's resume is re-sent
@@ -367,10 +368,26 @@ class Run:
             bus.wait(0.1)
         if rec.end_reason != SIMULATOR_RESTARTED:
             recorder.finish()
+        else:
+            self._await_simulator()
         rec.end_wall = time.time()
         if self.progress:
             self._print_progress(recorder, rec)
             print(file=sys.stderr)
+
+    def _await_simulator(self, timeout: float = RESTART_WAIT) -> None:
+        """After a simulator restart: wait (bounded) until the new one holds its token,
+        so that run.json's services and faults show the stack as it came back (it stays
+        paused: its world is not this run's)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.faults.awaiting_recovery():
+                self._check_recovery()
+            row = self._row("simulator", self._services()) or {}
+            if row.get("alive") and not self.faults.awaiting_recovery():
+                return
+            time.sleep(0.2)
+        log.warning("the restarted simulator did not come up within %.0f s", timeout)
 
     # -- faults ------------------------------------------------------------------------
     def _services(self) -> list[dict[str, Any]]:

@@ -35,8 +35,21 @@ supervisor: ``restarts >= 1``); nothing the runner records was dropped. Per faul
 * kill mapper: the first library after the restart is the restored snapshot
   (``frame_seq`` -1) with every object of the library it was written from (ids present
   before the kill reappear, none lost), at most ``FAULT_SNAPSHOT_EVERY`` frames old.
-* kill simulator: the simulator is the world; a restarted one starts its scenario again
-  from t = 0 (the robot back at the start), and the run still reaches the goal.
+* kill simulator: the simulator is the world; a restarted one would start its scenario
+  again from t = 0 while the rest of the stack keeps its state, so the run ends there as
+  invalid: end_reason ``simulator_restarted``, ``valid`` false, the restarted simulator
+  never resumed (one sequence of frames in the record), no collision, every service alive.
+
+Realtime (``test_fault_realtime``, ``corridor``, every pipeline service x kill, freeze,
+delay under ``@pytest.mark.slow``; one cheap case in ``make test``): the simulator steps on
+its own clock with the newest command, so only timeouts stop the robot, and the speed rule
+becomes the realtime rule of ``services.runner.faults``: every step that moved the robot
+while the service was down (up to its first fresh output) came within the stop window of
+the timeout that applies (``stop_window``: the controller's ``pose_timeout`` for
+perception, ``grid_timeout`` for mapper and cbf, the simulator's ``command_timeout`` for
+the controller; the settings' defaults) plus one step period after the injection. During
+a delay every moving step applied an MPC answer (``ok``/``slack``) the controller had
+published within ``command_timeout`` (plus one period) before it. The rest as in lockstep.
 
 The default run (``make test``) has one case per fault kind on ``corridor`` (kill mapper,
 freeze perception, delay cbf, about 15 s of wall time each). The full matrix, 5 services x
@@ -55,9 +68,18 @@ from typing import Any
 
 import pytest
 
+from services.controller.config import ControllerSettings
 from services.runner.config import FaultSpec, RunSettings
-from services.runner.node import Run
+from services.runner.faults import (
+    FaultEvent,
+    applied_steps,
+    realtime_rule,
+    steps_while_down,
+    stop_window,
+)
+from services.runner.node import SIMULATOR_RESTARTED, Run
 from services.runner.stack import FAULT_SNAPSHOT_EVERY, PIPELINE
+from services.simulator.config import SimulatorSettings
 
 AT = 4.0  # s of simulation time: the robot is under way (scene_change: after the shove)
 FREEZE_S = 3.0
@@ -68,6 +90,13 @@ ACTIONS = ("kill", "freeze", "delay")
 SCENARIOS = ("corridor", "scene_change")
 DEFAULT = {("corridor", "mapper", "kill"), ("corridor", "perception", "freeze"),
            ("corridor", "cbf", "delay")}
+REALTIME_DEFAULT = {("corridor", "perception", "freeze")}
+CONTROLLER = ControllerSettings.model_fields
+SIMULATOR = SimulatorSettings.model_fields
+POSE_TIMEOUT = float(CONTROLLER["pose_timeout"].default)
+GRID_TIMEOUT = float(CONTROLLER["grid_timeout"].default)
+COMMAND_TIMEOUT = float(SIMULATOR["command_timeout"].default)
+PERIOD = 1.0 / float(SIMULATOR["rate"].default)  # realtime step period, s of wall time
 
 
 def spec(service: str, action: str) -> FaultSpec:
@@ -79,15 +108,16 @@ def spec(service: str, action: str) -> FaultSpec:
     return FaultSpec.model_validate({"at": AT, "service": service, "action": action, **extra})
 
 
-def cases() -> Iterator[Any]:
-    for scenario in SCENARIOS:
+def cases(scenarios: tuple[str, ...] = SCENARIOS,
+          default: set[tuple[str, str, str]] = DEFAULT) -> Iterator[Any]:
+    for scenario in scenarios:
         for service in PIPELINE:
             for action in ACTIONS:
                 case = (scenario, service, action)
                 name = "-".join(case)
-                if case in DEFAULT:
+                if case in default:
                     yield pytest.param(*case, id=name)
-                # the whole matrix under the marker, so that `make test-slow` runs all 30
+                # the whole matrix under the marker, so that `make test-slow` runs all
                 yield pytest.param(*case, id=f"{name}-matrix", marks=pytest.mark.slow)
 
 
@@ -105,6 +135,7 @@ def matrix(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[dict[str, 
         "reached_goal": sum(r["reached_goal"] for r in rows),
         "collisions": sum(r["collisions"] for r in rows),
         "restarts": sum(r["restarts"] for r in rows),
+        "invalid_runs": sum(r.get("end_reason") == SIMULATOR_RESTARTED for r in rows),
         "speed_rule_violations": sum(r["speed_rule_ok"] is False for r in rows),
         "max_time_to_zero": max((r["time_to_zero"] for r in rows
                                  if r["time_to_zero"] is not None), default=None),
@@ -129,12 +160,13 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
     assert run.record is not None
     (f,) = s["faults"]
     services = s["services"]
-    row = {"case": f"{scenario}/{service}/{action}", "injected": f["injected"],
+    row = {"case": f"{scenario}/{service}/{action}", "clock": "lockstep",
+           "injected": f["injected"], "end_reason": s["end_reason"],
            "survived": False, "reached_goal": s["reached_goal"],
            "collisions": max_collisions(run), "restarts": services[service]["restarts"],
            "speed_rule_ok": f["speed_rule_ok"] if action != "delay" else None,
            "time_to_zero": f["time_to_zero"] if action != "delay" else None,
-           "steps_while_down": f["steps_while_down"],
+           "steps_while_down": f["steps_while_down"], "window_seconds": f["window_seconds"],
            "recovery_seconds": f["recovery_seconds"], "time_to_goal": s["time_to_goal"],
            "objects_lost": len(f.get("library", {}).get("lost", [])),
            "records_dropped": s["recorder_dropped"]}
@@ -143,7 +175,11 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
     assert f["injected"], f["error"]
     assert f["recovered"], f"{service} did not come back after {f['label']}"
     assert row["collisions"] == 0
-    assert s["reached_goal"], s["end_reason"]
+    if (service, action) == ("simulator", "kill"):
+        check_simulator_restarted(run, s)
+    else:
+        assert s["reached_goal"], s["end_reason"]
+        assert s["valid"]
     assert s["recorder_dropped"] == 0
     assert set(services) == set(PIPELINE)
     assert all(v["alive"] for v in services.values()), services
@@ -163,17 +199,24 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
         assert lib["snapshot"] is not None and lib["restored"] == lib["snapshot"]
         assert lib["lost"] == [] and len(lib["restored"]) >= 1
         assert lib["stamp_gap"] <= FAULT_SNAPSHOT_EVERY * DT + 1e-9
-    if (service, action) == ("simulator", "kill"):
-        seqs = [r.frame_seq for r in run.record.truth]
-        assert seqs.count(0) == 2  # the restarted simulator started its scenario again
     row["survived"] = True
+
+
+def check_simulator_restarted(run: Run, s: dict[str, Any]) -> None:
+    """A killed simulator ended the run as invalid, before its new world ran."""
+    assert run.record is not None
+    assert s["end_reason"] == SIMULATOR_RESTARTED and s["valid"] is False
+    assert "restarted the simulator" in s["invalid_reason"]
+    assert not s["reached_goal"] and s["time_to_goal"] is None
+    seqs = [r.frame_seq for r in run.record.truth]
+    assert seqs.count(0) == 1 and seqs == sorted(seqs)  # one world: never resumed
+    assert s["sim_time"] >= AT
+    assert any(e["kind"] == SIMULATOR_RESTARTED for e in run.record.events)
 
 
 def check_delay(run: Run, f: dict[str, Any], counters: dict[str, int]) -> None:
     """While the output delay lasted, the robot moved only on an MPC answer to the pose
     of the frame it was applied at."""
-    from services.runner.faults import FaultEvent, applied_steps, steps_while_down
-
     assert counters.get("delayed", 0) >= 1 and counters.get("delay_ms") == 0
     assert run.record is not None
     ev = FaultEvent(spec(f["service"], "delay"), injected_wall=f["injected_wall"],
@@ -183,6 +226,82 @@ def check_delay(run: Run, f: dict[str, Any], counters: dict[str, int]) -> None:
     for step in down:
         if step.speed > 1e-6:
             answers = [c for c in run.record.commands if c.frame_seq == step.frame_seq
+                       and c.status in ("ok", "slack")
+                       and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3]
+            assert answers, step
+
+
+@pytest.mark.parametrize(("scenario", "service", "action"),
+                         list(cases(("corridor",), REALTIME_DEFAULT)))
+def test_fault_realtime(scenario: str, service: str, action: str, tmp_path: Path,
+                        matrix: list[dict[str, Any]]) -> None:
+    """The same fault in ``--clock realtime``: the timeouts stop the robot."""
+    run = Run(RunSettings(scenario=scenario, clock="realtime", max_time=60.0, out=tmp_path,
+                          wall_timeout=300.0, faults=[spec(service, action)]), progress=False)
+    s = run.execute()
+    assert run.record is not None
+    (f,) = s["faults"]
+    services = s["services"]
+    ev = FaultEvent(spec(service, action), injected_wall=f["injected_wall"],
+                    recovered_wall=f["recovered_wall"], fresh_wall=f["fresh_wall"])
+    steps = applied_steps(run.record.truth)
+    window = stop_window(service, POSE_TIMEOUT, GRID_TIMEOUT, COMMAND_TIMEOUT)
+    rule = realtime_rule(ev, steps, window, PERIOD)
+    row = {"case": f"{scenario}/{service}/{action}", "clock": "realtime",
+           "injected": f["injected"], "end_reason": s["end_reason"], "survived": False,
+           "reached_goal": s["reached_goal"], "collisions": max_collisions(run),
+           "restarts": services[service]["restarts"],
+           "speed_rule_ok": rule.ok if action != "delay" else None,
+           "time_to_zero": None, "stop_window": window if action != "delay" else None,
+           "moving_steps_while_down": rule.moving,
+           "last_moving_after": rule.last_moving if action != "delay" else None,
+           "steps_while_down": f["steps_while_down"], "window_seconds": f["window_seconds"],
+           "recovery_seconds": f["recovery_seconds"], "time_to_goal": s["time_to_goal"],
+           "objects_lost": len(f.get("library", {}).get("lost", [])),
+           "records_dropped": s["recorder_dropped"]}
+    matrix.append(row)
+
+    assert f["injected"], f["error"]
+    assert f["recovered"], f"{service} did not come back after {f['label']}"
+    assert row["collisions"] == 0
+    if (service, action) == ("simulator", "kill"):
+        check_simulator_restarted(run, s)
+    else:
+        assert s["reached_goal"], s["end_reason"]
+        assert s["valid"]
+    assert s["recorder_dropped"] == 0
+    assert set(services) == set(PIPELINE)
+    assert all(v["alive"] for v in services.values()), services
+    if action == "kill":
+        assert services[service]["restarts"] >= 1
+        assert f["pid_after"] != f["pid_before"]
+    else:
+        assert all(v["restarts"] == 0 for v in services.values()), services
+    if action in ("kill", "freeze"):
+        assert f["fresh_wall"] is not None or (service, action) == ("simulator", "kill")
+        assert rule.ok, (f"{rule.late} of {rule.moving} moving steps came later than "
+                         f"{rule.window:.2f} s after the fault (last {rule.last_moving} s)")
+    else:
+        check_delay_realtime(run, f, services[service]["counters"])
+    if (service, action) == ("mapper", "kill"):
+        lib = f["library"]
+        assert lib["restored_frame_seq"] == -1 and lib["lost"] == []
+    row["survived"] = True
+
+
+def check_delay_realtime(run: Run, f: dict[str, Any], counters: dict[str, int]) -> None:
+    """While the delay lasted, every step that moved the robot applied an MPC answer that
+    the controller had published within the simulator's command timeout before it."""
+    assert counters.get("delayed", 0) >= 1 and counters.get("delay_ms") == 0
+    assert run.record is not None
+    ev = FaultEvent(spec(f["service"], "delay"), injected_wall=f["injected_wall"],
+                    recovered_wall=f["recovered_wall"])
+    down = steps_while_down(ev, applied_steps(run.record.truth))
+    assert down, "no step was applied during the delay"
+    for step in down:
+        if step.speed > 1e-6:
+            answers = [c for c in run.record.commands
+                       if step.end_wall - COMMAND_TIMEOUT - PERIOD <= c.wall_time <= step.end_wall
                        and c.status in ("ok", "slack")
                        and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3]
             assert answers, step
