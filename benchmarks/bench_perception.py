@@ -71,6 +71,12 @@ def scene(name: str) -> Scenario:
     return pushed_cart_scenario() if name == "pushed_cart" else load_scenario(name)
 
 
+def colour_settings(name: str) -> PerceptionSettings:
+    """The colour segmenter with the scene's object colours, as ``semnav run`` passes them."""
+    table = scene(name).service_settings()["perception"].get("color.table", [])
+    return PerceptionSettings.model_validate({"segmenter": "color", "color": {"table": table}})
+
+
 def record(
     scenario: str, width: int, height: int, steps: int, seed: int
 ) -> tuple[list[RenderedFrame], list[Pose2], list[Pose2]]:
@@ -152,7 +158,7 @@ def main() -> int:
             o_err = [math.hypot(o.x - t.x, o.y - t.y) for o, t in zip(odom, truth, strict=True)]
             static, accepted = run_errors(frames, odom, truth, PerceptionSettings())
             every, _ = run_errors(frames, odom, truth, PerceptionSettings(use_all_points=True))
-            colour, _ = run_errors(frames, odom, truth, PerceptionSettings(segmenter="color"))
+            colour, _ = run_errors(frames, odom, truth, colour_settings(scenario))
             rows.append([float(np.sqrt(np.mean(np.square(o_err)))), static, every, colour,
                          accepted])
         m = np.mean(rows, axis=0)

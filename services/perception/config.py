@@ -8,9 +8,15 @@ from __future__ import annotations
 
 from typing import Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
-from schemas.classes import CLASS_TABLE, UnknownClassError
+from schemas.classes import (
+    SHIPPED,
+    ClassTable,
+    ClassTableError,
+    UnknownClassError,
+    load_class_table,
+)
 
 RGB = tuple[float, float, float]
 
@@ -31,32 +37,21 @@ class ColorClass(_Settings):
     """One row of the colour segmenter's table: a surface colour and the class it means."""
 
     color: RGB = Field(description="r, g, b in [0, 1] as in the scenario files")
-    class_name: str = Field(min_length=1, max_length=64, description="a class of the class table")
+    class_name: str = Field(
+        min_length=1, max_length=64, description="a class of the class table in use "
+        "(checked against it by PerceptionSettings)"
+    )
 
     @field_validator("color")
     @classmethod
     def _color(cls, value: RGB) -> RGB:
         return _check_rgb(value, "color")
 
-    @field_validator("class_name")
-    @classmethod
-    def _known(cls, value: str) -> str:
-        if value not in CLASS_TABLE:
-            raise ValueError(str(UnknownClassError(value)))
-        return value
 
-
-def _default_color_table() -> list[ColorClass]:
-    # every class's default colour plus every colour the shipped scenarios set
-    # (compose/scenarios/*.toml); chromaticity is what the segmenter compares
-    rows = [ColorClass(color=info.default_color, class_name=name)
-            for name, info in CLASS_TABLE.items()]
-    rows += [
-        ColorClass(color=(0.85, 0.20, 0.15), class_name="drawer_wheeled"),  # narrow_gap left
-        ColorClass(color=(0.15, 0.35, 0.85), class_name="drawer_static"),  # narrow_gap right
-        ColorClass(color=(0.15, 0.65, 0.35), class_name="drawer_wheeled"),  # scene_change
-    ]
-    return rows
+def class_color_rows(table: ClassTable) -> list[ColorClass]:
+    """The colour rows a class table implies: every class's colour and further colours."""
+    return [ColorClass(color=c, class_name=name)
+            for name, info in table.items() for c in (info.default_color, *info.colors)]
 
 
 class ColorSegmenterSettings(_Settings):
@@ -69,8 +64,9 @@ class ColorSegmenterSettings(_Settings):
     """
 
     table: list[ColorClass] = Field(
-        default_factory=_default_color_table, min_length=1,
-        description="colour -> class rows",
+        default_factory=list, description="colour -> class rows on top of the class table's "
+        "own (every class's color and colors); `semnav run` and `semnav up --scenario` put "
+        "the scenario's custom object colours here"
     )
     floor_colors: list[RGB] = Field(
         default_factory=lambda: [(0.45, 0.45, 0.47)],
@@ -218,6 +214,34 @@ class PerceptionSettings(_Settings):
     use_all_points: bool = Field(
         False, description="ablation: also localise on likely-dynamic points (the paper does not)"
     )
+    classes: str | None = Field(
+        None, min_length=1, description="class table file (TOML, schemas/classes.py) that "
+        "adds classes and their stationarity to the shipped table; None = the shipped table"
+    )
     color: ColorSegmenterSettings = Field(default_factory=ColorSegmenterSettings)
     icp: IcpSettings = Field(default_factory=IcpSettings)
     static_map: StaticMapSettings = Field(default_factory=StaticMapSettings)
+    _table: ClassTable = PrivateAttr(default=SHIPPED)
+
+    @model_validator(mode="after")
+    def _class_table(self) -> Self:
+        try:
+            table = load_class_table(self.classes)
+        except ClassTableError as exc:
+            raise ValueError(f"classes: {exc}") from None
+        for i, row in enumerate(self.color.table):
+            if row.class_name not in table:
+                raise ValueError(f"color.table[{i}].class_name: "
+                                 f"{UnknownClassError(row.class_name, table)}")
+        self._table = table
+        return self
+
+    @property
+    def class_table(self) -> ClassTable:
+        """The class table in use (``classes``, else the shipped one)."""
+        return self._table
+
+    def color_rows(self) -> list[ColorClass]:
+        """The colour segmenter's references: the class table's colours, then
+        ``color.table``."""
+        return [*class_color_rows(self._table), *self.color.table]

@@ -24,7 +24,6 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from schemas.classes import stationarity
 from services.perception.backproject import pixel_rays, ray_points, take, transform
 from services.perception.config import PerceptionSettings
 from services.perception.errors import FrameError
@@ -225,7 +224,8 @@ class Perception:
         T_world_base = pose.matrix()
         obs_mask = valid & (depth <= s.depth_cutoff)
         segments, seg_label = build_segments(
-            labels, points_base, obs_mask, s.voxel_size, s.min_segment_points, T_world_base
+            labels, points_base, obs_mask, s.voxel_size, s.min_segment_points, T_world_base,
+            s.class_table,
         )
         observation = ObservationData(
             T_world_camera=T_world_base @ camera.T_base_camera,
@@ -244,7 +244,7 @@ class Perception:
         top = max(labels.classes)
         use = np.zeros(top + 2, dtype=bool)  # index label + 1; label -1 -> False
         for i, name in labels.classes.items():
-            use[i + 1] = s.use_all_points or stationarity(name) == 1
+            use[i + 1] = s.use_all_points or s.class_table.stationarity(name) == 1
         z = points_base[..., 2]
         m = valid & (depth <= s.icp.max_range) & (z >= s.icp.min_height) & (z <= s.icp.max_height)
         # the classes, on fewer pixels: use[clip(label, -1, top) + 1]

@@ -24,9 +24,14 @@ import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
 
-from schemas.classes import CLASS_TABLE, Stationarity, stationarity
+from schemas.classes import SHIPPED, ClassTable, Stationarity
 from services.perception.backproject import take, transform, voxel_average
-from services.perception.config import ColorSegmenterSettings, PerceptionSettings
+from services.perception.config import (
+    ColorClass,
+    ColorSegmenterSettings,
+    PerceptionSettings,
+    class_color_rows,
+)
 from services.perception.errors import PerceptionError
 
 F32 = npt.NDArray[np.float32]
@@ -82,9 +87,12 @@ class Segmenter(Protocol):
 
 
 class GroundTruthSegmenter:
-    """The simulator's instance masks; instances of unknown classes are dropped."""
+    """The simulator's instance masks; instances of classes ``table`` lacks are dropped."""
 
     name = "ground_truth"
+
+    def __init__(self, table: ClassTable = SHIPPED) -> None:
+        self.table = table
 
     def label(self, inp: SegmenterInput) -> Labels:
         shape = inp.valid.shape
@@ -108,7 +116,7 @@ class GroundTruthSegmenter:
             name = inp.instances.get(i)
             if name is None:
                 issues.append("unlisted_instance")
-            elif name not in CLASS_TABLE:
+            elif name not in self.table:
                 issues.append(f"unknown_class:{name}")
             else:
                 classes[i] = name
@@ -135,15 +143,19 @@ class ColorSegmenter:
 
     name = "color"
 
-    def __init__(self, settings: ColorSegmenterSettings) -> None:
+    def __init__(self, settings: ColorSegmenterSettings,
+                 table: list[ColorClass] | None = None) -> None:
+        """``table``: the colour -> class rows (default: the shipped class table's
+        colours, then ``settings.table``; :meth:`PerceptionSettings.color_rows`)."""
         self.settings = settings
-        self.class_names: list[str] = list(dict.fromkeys(r.class_name for r in settings.table))
-        rows = [np.array(r.color, np.float32) for r in settings.table]
+        table = [*class_color_rows(SHIPPED), *settings.table] if table is None else table
+        self.class_names: list[str] = list(dict.fromkeys(r.class_name for r in table))
+        rows = [np.array(r.color, np.float32) for r in table]
         floor = [np.array(c, np.float32) for c in settings.floor_colors]
         self._ref = _chroma(np.array(rows + floor, np.float32))  # (K + F, 3)
         # reference row -> class index; floor rows -> -1
         self._ref_class = np.array(
-            [self.class_names.index(r.class_name) for r in settings.table] + [-1] * len(floor),
+            [self.class_names.index(r.class_name) for r in table] + [-1] * len(floor),
             dtype=np.int32,
         )
         n = 1 << _LUT_BITS
@@ -224,9 +236,9 @@ class ColorSegmenter:
 def make_segmenter(settings: PerceptionSettings) -> Segmenter:
     """The segmenter ``settings.segmenter`` names."""
     if settings.segmenter == "ground_truth":
-        return GroundTruthSegmenter()
+        return GroundTruthSegmenter(settings.class_table)
     if settings.segmenter == "color":
-        return ColorSegmenter(settings.color)
+        return ColorSegmenter(settings.color, settings.color_rows())
     raise PerceptionError(f"segmenter: unknown {settings.segmenter!r}")
 
 
@@ -255,6 +267,7 @@ def build_segments(
     voxel_size: float,
     min_points: int,
     T_world_points: F64 | None = None,
+    table: ClassTable = SHIPPED,
 ) -> tuple[list[SegmentData], I32]:
     """The segments of the pixels in ``mask`` (bool (H,W)) with a label.
 
@@ -265,6 +278,7 @@ def build_segments(
             with ``T_world_base``); voxels are aligned with the world axes.
         mask: bool (H,W): pixels that may enter a segment (e.g. depth within the cutoff).
         voxel_size: m; min_points: segments with fewer voxels are dropped.
+        table: the class table that gives each segment's stationarity.
 
     Returns:
         The segments (ascending id) and the label image of what they contain
@@ -310,7 +324,7 @@ def build_segments(
             SegmentData(
                 instance_id=int(instance_id),
                 class_name=name,
-                stationarity=stationarity(name),
+                stationarity=table.stationarity(name),
                 points=np.ascontiguousarray(p),
                 centroid=p.astype(np.float64).mean(axis=0),
                 n_pixels=int(n_pixels[j + 1] - n_pixels[j]),

@@ -63,6 +63,10 @@ class SimulatorSettings(_Settings):
     """Everything the simulator needs besides its scenario file."""
 
     scenario: str = Field("corridor", min_length=1, description="shipped name or path to TOML")
+    classes: str | None = Field(
+        None, min_length=1, description="class table file (TOML, schemas/classes.py); None = "
+        "the one the scenario's settings.classes names, else the shipped table"
+    )
     clock: Literal["lockstep", "realtime"] = Field(
         "lockstep", description="lockstep: step on the command for the last frame; realtime"
     )

@@ -19,6 +19,7 @@ import logging
 import threading
 import time
 
+from schemas.classes import ClassTableError, load_class_table
 from schemas.messages import (
     CameraInfo,
     Frame,
@@ -105,7 +106,8 @@ class SimulatorNode:
     def __init__(self, bus: Bus, settings: SimulatorSettings) -> None:
         self.bus = bus
         self.settings = settings
-        self.scenario = load_scenario(settings.scenario)
+        table = None if settings.classes is None else load_class_table(settings.classes)
+        self.scenario = load_scenario(settings.scenario, table)
         self.world = SimWorld(self.scenario, settings)
         self.pub_frame = bus.publisher("sim/frame", Frame)
         self.pub_truth = bus.publisher("sim/truth", GroundTruth)
@@ -205,7 +207,7 @@ class SimulatorNode:
 def run(bus: Bus, settings: SimulatorSettings, stop: threading.Event) -> None:
     try:
         node = SimulatorNode(bus, settings)
-    except ScenarioError as exc:
+    except (ScenarioError, ClassTableError) as exc:
         log.error("%s", exc)
         raise SystemExit(2) from None
     bus.start()

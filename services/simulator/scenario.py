@@ -29,7 +29,19 @@ Format (see ARCHITECTURE.md, "Scenarios"); units are SI, poses in the world fram
     heading = 0.0               # optional new yaw (else kept)
     duration = 1.0              # s, linear interpolation from the pose at `time`
 
-Walls are objects of class ``wall``. Colours are floats in [0, 1] (not 0-255).
+    [settings]                  # optional: this scene's settings defaults
+    classes = "my_classes.toml" # a class table file (schemas/classes.py), relative to here
+
+    [settings.controller]       # per service, as its --set keys (nested tables allowed)
+    gamma_bar = 0.03
+
+Walls are objects of class ``wall``. Colours are floats in [0, 1] (not 0-255). Object
+classes must be in the class table in use: the shipped one, or the file that
+``settings.classes`` (or the caller, e.g. ``semnav run --classes``) names.
+
+Settings defaults: ``semnav run`` and ``semnav up --scenario`` pass a scenario's
+``[settings.<service>]`` values to the service, above the service's own defaults (and the
+stack file's ``set``) and below anything given on the command line.
 """
 
 from __future__ import annotations
@@ -38,9 +50,24 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
-from schemas.classes import CLASS_TABLE, UnknownClassError, default_color
+from schemas.classes import (
+    SHIPPED,
+    ClassTable,
+    ClassTableError,
+    UnknownClassError,
+    load_class_table,
+)
 from services.simulator.errors import ScenarioError
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "compose" / "scenarios"
@@ -85,15 +112,11 @@ class ObjectSpec(_Strict):
 
     @field_validator("class_name")
     @classmethod
-    def _known_class(cls, value: str) -> str:
-        if value not in CLASS_TABLE:
-            raise ValueError(str(UnknownClassError(value)))
+    def _known_class(cls, value: str, info: ValidationInfo) -> str:
+        table = _table(info)
+        if value not in table:
+            raise ValueError(str(UnknownClassError(value, table)))
         return value
-
-    @property
-    def rgb(self) -> tuple[float, float, float]:
-        """The colour to render: the given one or the class default."""
-        return self.color if self.color is not None else default_color(self.class_name)
 
 
 class EventSpec(_Strict):
@@ -110,6 +133,50 @@ class EventSpec(_Strict):
     )
 
 
+SERVICES = ("simulator", "perception", "mapper", "cbf", "controller", "dashboard")
+Setting = str | int | float | bool | list[Any]
+
+
+def _table(info: ValidationInfo) -> ClassTable:
+    ctx = info.context
+    table = ctx.get("classes") if isinstance(ctx, dict) else None
+    return table if isinstance(table, ClassTable) else SHIPPED
+
+
+def _flatten(prefix: str, value: Any, out: dict[str, Setting]) -> None:
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
+    else:
+        out[prefix] = value
+
+
+class ScenarioSettings(_Strict):
+    """``[settings]``: a scene's settings defaults (module docstring)."""
+
+    classes: str | None = Field(
+        None, min_length=1, description="class table file, relative to the scenario file")
+    simulator: dict[str, Any] = Field(default_factory=dict)
+    perception: dict[str, Any] = Field(default_factory=dict)
+    mapper: dict[str, Any] = Field(default_factory=dict)
+    cbf: dict[str, Any] = Field(default_factory=dict)
+    controller: dict[str, Any] = Field(default_factory=dict)
+    dashboard: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("simulator")
+    @classmethod
+    def _not_the_world(cls, value: dict[str, Any]) -> dict[str, Any]:
+        if "scenario" in value:
+            raise ValueError("scenario: a scenario cannot name another scenario")
+        return value
+
+    def service(self, name: str) -> dict[str, Setting]:
+        """The dotted-key defaults of one service (nested tables flattened)."""
+        out: dict[str, Setting] = {}
+        _flatten("", getattr(self, name), out)
+        return out
+
+
 class Scenario(_Strict):
     """A whole scene: robot, goal, objects and scripted events."""
 
@@ -118,6 +185,39 @@ class Scenario(_Strict):
     goal: GoalSpec
     objects: list[ObjectSpec] = Field(min_length=1)
     events: list[EventSpec] = Field(default_factory=list)
+    settings: ScenarioSettings = Field(default_factory=ScenarioSettings)
+    _classes: ClassTable = PrivateAttr(default=SHIPPED)
+
+    @property
+    def classes(self) -> ClassTable:
+        """The class table the objects were validated against."""
+        return self._classes
+
+    def rgb(self, obj: ObjectSpec) -> tuple[float, float, float]:
+        """The colour to render ``obj``: its own or its class's default."""
+        return obj.color if obj.color is not None else self._classes.default_color(obj.class_name)
+
+    def service_settings(self) -> dict[str, dict[str, Setting]]:
+        """Per-service settings this scene implies, as dotted ``--set`` keys: its
+        ``[settings.<service>]`` defaults; the class table file (absolute) for the
+        services that read classes (simulator, perception), when it is not the shipped
+        one; and perception's ``color.table`` with every custom object colour of the
+        scene (the colour segmenter's references come from the user's data, never from
+        code)."""
+        out = {svc: self.settings.service(svc) for svc in SERVICES}
+        if self._classes.path is not None:
+            for svc in ("simulator", "perception"):
+                out[svc]["classes"] = str(self._classes.path)
+        rows: list[dict[str, Any]] = []
+        for obj in self.objects:
+            if obj.color is None:
+                continue
+            row = {"color": list(obj.color), "class_name": obj.class_name}
+            if row not in rows:
+                rows.append(row)
+        if rows and "color.table" not in out["perception"]:
+            out["perception"]["color.table"] = rows
+        return out
 
     @model_validator(mode="after")
     def _cross_references(self) -> Scenario:
@@ -181,16 +281,36 @@ def shipped_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
-    """Validate an already-parsed TOML table; raises :class:`ScenarioError` naming the field."""
+def parse_scenario(data: dict[str, Any], source: str = "<scenario>",
+                   classes: ClassTable | None = None, base_dir: Path | None = None) -> Scenario:
+    """Validate an already-parsed TOML table; raises :class:`ScenarioError` naming the field.
+
+    ``classes``: the class table to check the objects against; None = the file its
+    ``settings.classes`` names (relative to ``base_dir``), else the shipped table.
+    """
+    if classes is None:
+        raw = data.get("settings", {})
+        ref = raw.get("classes") if isinstance(raw, dict) else None
+        classes = SHIPPED
+        if isinstance(ref, str) and ref:
+            path = Path(ref) if base_dir is None else base_dir / ref
+            try:
+                classes = load_class_table(path)
+            except ClassTableError as err:
+                raise ScenarioError(source, [f"settings.classes: {err}"]) from None
     try:
-        return Scenario.model_validate(data)
+        scenario = Scenario.model_validate(data, context={"classes": classes})
     except ValidationError as err:
         raise ScenarioError(source, _format_errors(err)) from None
+    scenario._classes = classes
+    return scenario
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
+def load_scenario(name_or_path: str | Path, classes: ClassTable | None = None) -> Scenario:
     """Load a scenario by shipped name (``compose/scenarios/<name>.toml``) or by path.
+
+    ``classes``: the class table in use (a service's ``classes`` setting); None = the one
+    the scenario's ``settings.classes`` names, else the shipped table.
 
     Raises:
         ScenarioError: the file is missing, is not valid TOML, or fails validation; the
@@ -204,4 +324,4 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ScenarioError(str(path), [f"not valid TOML: {err}"]) from None
-    return parse_scenario(data, str(path))
+    return parse_scenario(data, str(path), classes, path.parent)

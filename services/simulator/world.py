@@ -33,7 +33,7 @@ import numpy as np
 import pybullet as pb
 from numpy.typing import NDArray
 
-from schemas.classes import Stationarity, stationarity
+from schemas.classes import Stationarity
 from services.simulator.config import SimulatorSettings
 from services.simulator.errors import SimulatorError
 from services.simulator.geometry import disk_clearance, wrap_angle
@@ -299,7 +299,7 @@ class SimWorld:
             vis = pb.createVisualShape(
                 pb.GEOM_BOX,
                 halfExtents=[sx / 2.0, sy / 2.0, sz / 2.0],
-                rgbaColor=[*obj.rgb, 1.0],
+                rgbaColor=[*self.scenario.rgb(obj), 1.0],
                 physicsClientId=cid,
             )
             uid = pb.createMultiBody(
@@ -429,7 +429,7 @@ class SimWorld:
                     instance_id=i,
                     name=obj.name,
                     class_name=obj.class_name,
-                    stationarity=stationarity(obj.class_name),
+                    stationarity=self.scenario.classes.stationarity(obj.class_name),
                     position=(cx, cy, body.size[2] / 2.0),
                     heading=heading,
                     size=body.size,

@@ -42,7 +42,10 @@ def test_corrected_pose_beats_drifting_odometry(scenario: str) -> None:
 
 
 def test_colour_segmenter_localises_as_well_as_the_masks() -> None:
-    run = drive(load_scenario("scene_change"), PerceptionSettings(segmenter="color"), STEPS)
+    scene = load_scenario("scene_change")  # with its colours, as `semnav run` passes them
+    table = scene.service_settings()["perception"]["color.table"]
+    run = drive(scene, PerceptionSettings.model_validate(
+        {"segmenter": "color", "color": {"table": table}}), STEPS)
     assert run.pose_rmse < 0.3 * run.odometry_rmse
 
 

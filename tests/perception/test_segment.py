@@ -15,8 +15,10 @@ from services.perception.segment import (
     SegmenterInput,
     build_segments,
 )
+from services.runner.stack import toml_value
+from services.runtime import build_settings
 from services.simulator.config import SimulatorSettings
-from services.simulator.scenario import parse_scenario
+from services.simulator.scenario import Scenario, parse_scenario
 from services.simulator.world import RenderedFrame, SimWorld
 from tests.perception.perception_sim import SMALL, frame_input
 
@@ -25,12 +27,15 @@ BLUE = [0.15, 0.35, 0.85]
 
 
 def render(objects: list[dict[str, Any]]) -> RenderedFrame:
-    scene = parse_scenario({
+    with SimWorld(scene_of(objects), SimulatorSettings(camera=SMALL)) as world:
+        return world.render()
+
+
+def scene_of(objects: list[dict[str, Any]]) -> Scenario:
+    return parse_scenario({
         "name": "t", "robot": {"start": [0.0, 0.0, 0.0]}, "goal": {"position": [50.0, 0.0]},
         "objects": objects,
     })
-    with SimWorld(scene, SimulatorSettings(camera=SMALL)) as world:
-        return world.render()
 
 
 def drawer(name: str, cls: str, x: float, y: float, color: list[float]) -> dict[str, Any]:
@@ -38,8 +43,12 @@ def drawer(name: str, cls: str, x: float, y: float, color: list[float]) -> dict[
             "color": color}
 
 
-def colour_observation(frame: RenderedFrame) -> Any:
-    core = Perception(PerceptionSettings(segmenter="color"))
+def colour_observation(frame: RenderedFrame, scene: Scenario | None = None) -> Any:
+    """The colour segmenter's observation of ``frame``, with the colour references of
+    ``scene``'s objects as ``semnav run`` passes them (None: the class table's only)."""
+    values = {} if scene is None else scene.service_settings()["perception"]
+    core = Perception(build_settings(PerceptionSettings, None, [
+        "segmenter=color", *(f"{k}={toml_value(v)}" for k, v in values.items())]))
     r = core.process(frame_input(frame, Pose2(0.0, 0.0, 0.0), masks=False))
     assert r.observation is not None
     return r.observation
@@ -47,9 +56,10 @@ def colour_observation(frame: RenderedFrame) -> Any:
 
 def test_colour_segmenter_separates_two_adjacent_drawers_of_different_colours() -> None:
     # side by side, touching, front faces coplanar at x = 1.75: depth cannot split them
-    f = render([drawer("wheeled", "drawer_wheeled", 2.0, 0.25, RED),
-                drawer("static", "drawer_static", 2.0, -0.25, BLUE)])
-    obs = colour_observation(f)
+    objects = [drawer("wheeled", "drawer_wheeled", 2.0, 0.25, RED),
+               drawer("static", "drawer_static", 2.0, -0.25, BLUE)]
+    f = render(objects)
+    obs = colour_observation(f, scene_of(objects))
     assert sorted(s.class_name for s in obs.segments) == ["drawer_static", "drawer_wheeled"]
     for seg in obs.segments:
         truth = f.instance == (0 if seg.class_name == "drawer_wheeled" else 1)
@@ -62,19 +72,32 @@ def test_colour_segmenter_separates_two_adjacent_drawers_of_different_colours() 
         assert seg.stationarity == (0 if seg.class_name == "drawer_wheeled" else 1)
 
 
+def test_an_unseen_scenes_custom_colours_come_from_its_own_data() -> None:
+    # a purple wheeled drawer: no class table colour is near it, so without the scene's
+    # colours it stays unclassified; with them (as `semnav run` passes them) it is found
+    purple = [0.55, 0.15, 0.75]
+    objects = [drawer("odd", "drawer_wheeled", 2.0, 0.0, purple)]
+    f = render(objects)
+    assert colour_observation(f).segments == []
+    (seg,) = colour_observation(f, scene_of(objects)).segments
+    assert seg.class_name == "drawer_wheeled" and seg.stationarity == 0
+
+
 def test_colour_segmenter_splits_one_colour_at_a_depth_jump() -> None:
     # two blue drawers, the far one partly behind the near one in the image
-    f = render([drawer("near", "drawer_static", 1.5, 0.2, BLUE),
-                drawer("far", "drawer_static", 2.6, -0.2, BLUE)])
-    obs = colour_observation(f)
+    objects = [drawer("near", "drawer_static", 1.5, 0.2, BLUE),
+               drawer("far", "drawer_static", 2.6, -0.2, BLUE)]
+    f = render(objects)
+    obs = colour_observation(f, scene_of(objects))
     assert [s.class_name for s in obs.segments] == ["drawer_static", "drawer_static"]
     xs = sorted(float(s.centroid[0]) for s in obs.segments)
     np.testing.assert_allclose(xs, [1.25, 2.35], atol=0.05)
 
 
 def test_colour_segmenter_never_labels_the_floor() -> None:
-    f = render([drawer("static", "drawer_static", 2.0, 0.0, BLUE)])
-    obs = colour_observation(f)
+    objects = [drawer("static", "drawer_static", 2.0, 0.0, BLUE)]
+    f = render(objects)
+    obs = colour_observation(f, scene_of(objects))
     floor = (f.instance < 0) & (f.depth > 0)
     assert floor.sum() > 5000
     assert (obs.instance[floor] >= 0).sum() == 0

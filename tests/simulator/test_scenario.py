@@ -78,7 +78,7 @@ def test_narrow_gap_geometry() -> None:
     assert (left.class_name, right.class_name) == ("drawer_wheeled", "drawer_static")
     gap = (left.position[1] - left.size[1] / 2) - (right.position[1] + right.size[1] / 2)
     assert gap == pytest.approx(2.0)
-    assert left.rgb != right.rgb
+    assert scenario.rgb(left) != scenario.rgb(right)
     assert scenario.robot.start[1] == scenario.goal.position[1] == 0.0
     assert left.position[0] - scenario.robot.start[0] == pytest.approx(3.0)
     assert scenario.goal.position[0] - left.position[0] == pytest.approx(3.0)
@@ -86,8 +86,9 @@ def test_narrow_gap_geometry() -> None:
 
 def test_every_object_has_a_distinct_colour_except_walls() -> None:
     for name in shipped_scenarios():
-        objects = [o for o in load_scenario(name).objects if o.class_name != "wall"]
-        colours = [o.rgb for o in objects]
+        scenario = load_scenario(name)
+        objects = [o for o in scenario.objects if o.class_name != "wall"]
+        colours = [scenario.rgb(o) for o in objects]
         assert len(set(colours)) == len(colours), name
 
 
@@ -96,7 +97,7 @@ def test_load_by_path(tmp_path: Path) -> None:
     assert [o.name for o in scenario.objects] == ["wall", "box_a", "box_b"]
     assert scenario.robot.radius == 0.25
     assert scenario.events[0].duration == 1.0
-    assert scenario.objects[0].rgb == (0.80, 0.80, 0.78)  # the class default
+    assert scenario.rgb(scenario.objects[0]) == (0.80, 0.80, 0.78)  # the class default
 
 
 def test_bad_size_names_the_field(tmp_path: Path) -> None:
