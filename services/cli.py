@@ -1,6 +1,6 @@
 """The ``semnav`` command line.
 
-    semnav up [--stack FILE] [--scenario NAME] [--set SERVICE.KEY=VALUE]...
+    semnav up [--stack FILE] [--scenario NAME] [--classes FILE] [--set SERVICE.KEY=VALUE]...
     semnav status
     semnav kill|freeze|resume|restart SERVICE [--seconds N]
     semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
@@ -8,6 +8,7 @@
     semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N]
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
+               [--classes FILE] [--set SERVICE.KEY=VALUE]...
 """
 
 from __future__ import annotations
@@ -37,19 +38,53 @@ def _api(method: str, url: str) -> Any:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
+    from schemas.classes import ClassTableError
+    from services.simulator.errors import ScenarioError
     from services.supervisor.__main__ import main as supervisor_main
+    from services.supervisor.stack import StackError
 
     argv = ["--stack", args.stack]
     for ep in args.router or []:
         argv += ["--router", ep]
     if args.api_port is not None:
         argv += ["--api-port", str(args.api_port)]
-    sets = list(args.set)
-    if args.scenario:
-        sets.append(f"simulator.scenario={args.scenario}")
+    sets: list[str] = []
+    if args.scenario or args.classes:
+        try:
+            sets += scenario_sets(args.stack, args.scenario, args.classes)
+        except (ScenarioError, ClassTableError, StackError) as exc:
+            print(f"semnav: {exc}", file=sys.stderr)
+            return 2
+    sets += args.set  # the command line's own, last: above the scenario's
     for s in sets:
         argv += ["--set", s]
     return supervisor_main(argv)
+
+
+def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) -> list[str]:
+    """``SERVICE.KEY=VALUE`` items for ``semnav up``: the scenario (for the simulator)
+    and what it implies for the stack's services (its [settings] defaults, class table
+    file, object colours; :meth:`Scenario.service_settings`), and the class table."""
+    from pathlib import Path
+
+    from schemas.classes import load_class_table
+    from services.runner.stack import toml_value
+    from services.simulator.scenario import load_scenario, scenario_path
+    from services.supervisor.stack import load_stack
+
+    names = {s.name for s in load_stack(stack_name).services}
+    table = None if classes is None else load_class_table(classes)
+    if scenario is None:
+        if table is None:
+            return []
+        path = toml_value(str(Path(classes or "").resolve()))
+        return [f"{svc}.classes={path}" for svc in ("simulator", "perception") if svc in names]
+    scen = load_scenario(scenario, table)
+    out = [f"simulator.scenario={scenario_path(scenario).resolve()}"]
+    for svc, values in scen.service_settings().items():
+        if svc in names:
+            out += [f"{svc}.{k}={toml_value(v)}" for k, v in values.items()]
+    return out
 
 
 def cmd_status(args: argparse.Namespace) -> int:
@@ -88,21 +123,43 @@ def cmd_service(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def run_settings(args: argparse.Namespace) -> Any:
+    """``semnav run``'s RunSettings: only what the command line gives is set (the rest
+    defaults to the scenario's [settings], then RunSettings' defaults)."""
     from pathlib import Path
 
     from services.runner.config import RunSettings
+    from services.runtime import parse_value
+
+    out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
+    given = {k: v for k, v in (("map", args.map), ("controller", args.controller),
+                               ("gamma", args.gamma), ("clock", args.clock),
+                               ("seed", args.seed), ("max_time", args.max_time),
+                               ("classes", args.classes)) if v is not None}
+    sets: dict[str, dict[str, Any]] = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        svc, dot, field = key.partition(".")
+        if not sep or not dot or not field:
+            raise SystemExit(f"semnav: --set {item!r}: expected SERVICE.KEY=VALUE")
+        sets.setdefault(svc, {})[field] = parse_value(value)
+    return RunSettings(scenario=args.scenario, out=out, dashboard=args.dashboard, set=sets,
+                       **given)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from schemas.classes import ClassTableError
     from services.runner.node import EXIT_INVALID_RUN, Run
     from services.simulator.errors import ScenarioError
 
-    out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
-    settings = RunSettings(scenario=args.scenario, map=args.map, controller=args.controller,
-                           gamma=args.gamma, clock=args.clock, seed=args.seed,
-                           max_time=args.max_time, out=out, dashboard=args.dashboard)
     try:
+        settings = run_settings(args)
         result = Run(settings).execute()
-    except ScenarioError as exc:
+    except (ScenarioError, ClassTableError, ValidationError) as exc:
         raise SystemExit(f"semnav: {exc}") from None
+    out = settings.out
     if not result["valid"]:
         print(f"invalid run ({result['end_reason']}): {result['invalid_reason']}; results "
               f"so far in {out}/", file=sys.stderr)
@@ -143,7 +200,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     up = sub.add_parser("up", help="start the stack under the supervisor (foreground)")
     up.add_argument("--stack", default="default", help="shipped stack name or TOML path")
-    up.add_argument("--scenario", default=None, help="scenario name or path for the simulator")
+    up.add_argument("--scenario", default=None, help="scenario name or path for the simulator "
+                    "(its [settings] defaults go to the stack's services)")
+    up.add_argument("--classes", default=None, metavar="FILE",
+                    help="class table file (TOML) adding classes to the shipped table")
     up.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE")
     up.add_argument("--router", action="append", default=None, metavar="ENDPOINT")
     up.add_argument("--api-port", type=int, default=None)
@@ -166,12 +226,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="one closed-loop run of a scenario, with results")
     run.add_argument("scenario", help="shipped scenario name or path of a scenario file")
-    run.add_argument("--map", choices=("semantic", "geometric"), default="semantic")
-    run.add_argument("--controller", choices=("cbf", "state"), default="cbf")
-    run.add_argument("--gamma", type=float, default=0.1)
-    run.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    run.add_argument("--seed", type=int, default=0)
-    run.add_argument("--max-time", type=float, default=60.0, help="simulated seconds")
+    # unset options take the scenario's [settings] defaults, then these defaults
+    run.add_argument("--map", choices=("semantic", "geometric"), default=None,
+                     help="CBF mode (default semantic)")
+    run.add_argument("--controller", choices=("cbf", "state"), default=None,
+                     help="default cbf")
+    run.add_argument("--gamma", type=float, default=None, help="gamma_bar (default 0.1)")
+    run.add_argument("--clock", choices=("lockstep", "realtime"), default=None,
+                     help="default lockstep")
+    run.add_argument("--seed", type=int, default=None, help="default 0")
+    run.add_argument("--max-time", type=float, default=None,
+                     help="simulated seconds (default 60)")
+    run.add_argument("--classes", default=None, metavar="FILE",
+                     help="class table file (TOML) adding classes to the shipped table")
+    run.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE",
+                     help="one service setting, above the scenario's and the run's")
     run.add_argument("--out", default=None, help="output directory (default runs/SCENARIO)")
     run.add_argument("--dashboard", action="store_true", help="also start the dashboard")
     run.set_defaults(fn=cmd_run)

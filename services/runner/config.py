@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -48,7 +48,12 @@ class FaultSpec(BaseModel):
 
 
 class RunSettings(BaseModel):
-    """One run: a scenario under a map mode, a controller and a clock."""
+    """One run: a scenario under a map mode, a controller and a clock.
+
+    A field left at its default takes the scenario's ``[settings]`` value where it has one
+    (``services.runner.stack.RUN_KEYS``: ``gamma`` from ``controller.gamma_bar`` ...); a
+    field given explicitly (``semnav run --gamma``) wins over the scenario.
+    """
 
     model_config = ConfigDict(extra="forbid")
 
@@ -66,7 +71,11 @@ class RunSettings(BaseModel):
         900.0, gt=0.0, description="give up after this much wall time, s (a stuck stack)"
     )
     ready_timeout: float = Field(120.0, gt=0.0, description="stack start-up limit, s")
-    set: dict[str, dict[str, str | int | float | bool]] = Field(
+    classes: Path | None = Field(
+        None, description="class table file (schemas/classes.py) for simulator and "
+        "perception; None = the scenario's settings.classes, else the shipped table"
+    )
+    set: dict[str, dict[str, str | int | float | bool | list[Any]]] = Field(
         default_factory=dict, description="extra per-service settings: {service: {key: value}}"
     )
     faults: list[FaultSpec] = Field(

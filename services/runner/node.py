@@ -35,6 +35,7 @@ from typing import Any, TypeVar
 import httpx
 import numpy as np
 
+from schemas.classes import load_class_table
 from schemas.messages import (
     CbfGrid,
     GroundTruth,
@@ -65,7 +66,7 @@ from services.runner.record import (
     summary,
     write_csvs,
 )
-from services.runner.stack import stack_toml
+from services.runner.stack import resolve_settings, stack_toml
 from services.simulator.scenario import Scenario, load_scenario
 
 log = logging.getLogger("semnav.run")
@@ -237,8 +238,11 @@ class Run:
     """Orchestrates one run; ``execute()`` returns the run.json summary."""
 
     def __init__(self, settings: RunSettings, progress: bool = True) -> None:
+        """Raises ScenarioError or ClassTableError for a bad scenario or class table."""
+        table = None if settings.classes is None else load_class_table(settings.classes)
+        self.scenario: Scenario = load_scenario(settings.scenario, table)
+        settings = resolve_settings(settings, self.scenario)  # the scenario's defaults
         self.settings = settings
-        self.scenario: Scenario = load_scenario(settings.scenario)
         self.out = settings.out
         self.progress = progress
         self.router_port = free_port()

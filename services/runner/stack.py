@@ -5,7 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from services.runner.config import RunSettings
+from services.simulator.errors import ScenarioError
 from services.simulator.scenario import Scenario, scenario_path
 from services.supervisor.stack import Stack, parse_stack
 
@@ -29,10 +32,48 @@ def toml_value(v: Any) -> str:
     raise TypeError(f"cannot write {type(v).__name__} as TOML")
 
 
+RUN_KEYS: dict[str, tuple[str, str]] = {
+    "gamma": ("controller", "gamma_bar"),
+    "controller": ("controller", "controller"),
+    "map": ("cbf", "mode"),
+    "clock": ("simulator", "clock"),
+    "seed": ("simulator", "seed"),
+    "max_time": ("simulator", "max_time"),
+}
+"""RunSettings field -> the service setting it sets (and a scenario may default)."""
+
+
+def resolve_settings(settings: RunSettings, scenario: Scenario) -> RunSettings:
+    """``settings`` with the scenario's ``[settings]`` defaults for every run field not
+    given explicitly (e.g. ``narrow_gap``'s ``controller.gamma_bar`` unless ``--gamma``).
+
+    Raises:
+        ScenarioError: a scenario default the run refuses, naming the scenario's field.
+    """
+    update: dict[str, Any] = {}
+    where: dict[str, str] = {}
+    for field, (svc, key) in RUN_KEYS.items():
+        values = scenario.settings.service(svc)
+        if field not in settings.model_fields_set and key in values:
+            update[field] = values[key]
+            where[field] = f"settings.{svc}.{key}"
+    if not update:
+        return settings
+    data = {**settings.model_dump(include=settings.model_fields_set), **update}
+    try:
+        return RunSettings.model_validate(data)
+    except ValidationError as exc:
+        problems = [f"{where.get(str(e['loc'][0]), e['loc'][0])}: {e['msg']}"
+                    for e in exc.errors(include_url=False)]
+        raise ScenarioError(scenario.name, problems) from None
+
+
 def service_settings(
     settings: RunSettings, scenario: Scenario, out: Path
 ) -> dict[str, dict[str, Any]]:
-    """Per-service ``--set`` values implied by the run settings."""
+    """Per-service ``--set`` values of a run: the scenario's (its settings defaults, class
+    table file, object colours), then those the run settings imply, then ``settings.set``.
+    ``settings`` should be :func:`resolve_settings`' (the run fields' scenario defaults)."""
     sets: dict[str, dict[str, Any]] = {
         "simulator": {
             "scenario": str(scenario_path(settings.scenario).resolve()),
@@ -50,9 +91,12 @@ def service_settings(
     }
     if settings.faults:  # a killed mapper comes back with a library at most 1 s old
         sets["mapper"]["snapshot_every"] = FAULT_SNAPSHOT_EVERY
+    merged = {svc: dict(values) for svc, values in scenario.service_settings().items()}
+    for svc, values in sets.items():
+        merged.setdefault(svc, {}).update(values)
     for svc, values in settings.set.items():
-        sets.setdefault(svc, {}).update(values)
-    return sets
+        merged.setdefault(svc, {}).update(values)
+    return merged
 
 
 def stack_toml(settings: RunSettings, scenario: Scenario, out: Path, router_port: int,

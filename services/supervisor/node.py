@@ -359,14 +359,18 @@ class Supervisor:
             self.router = None
 
 
-def _toml_value(v: Any) -> str:
+def _toml_value(v: Any, top: bool = True) -> str:
+    """A ``--set`` value as the service's TOML-literal parser reads it; a top-level
+    string goes raw (``mode=geometric``), strings inside lists and tables quoted."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):
         return repr(v)
     if isinstance(v, str):
-        return v
+        return v if top else '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, list):
-        items = (f'"{x}"' if isinstance(x, str) else _toml_value(x) for x in v)
-        return "[" + ", ".join(items) + "]"
+        return "[" + ", ".join(_toml_value(x, False) for x in v) + "]"
+    if isinstance(v, dict):
+        items = (f'"{k}" = {_toml_value(x, False)}' for k, x in v.items())
+        return "{ " + ", ".join(items) + " }"
     raise TypeError(f"cannot pass {type(v).__name__} as --set value")

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from services.perception.config import PerceptionSettings
 from services.runner.config import RunSettings
 from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
 from services.runner.record import (
@@ -25,8 +26,24 @@ from services.runner.record import (
     summary,
     write_csvs,
 )
-from services.runner.stack import build_stack, stack_toml
+from services.runner.stack import build_stack, resolve_settings, service_settings, stack_toml
+from services.runtime import build_settings
+from services.simulator.errors import ScenarioError
 from services.simulator.scenario import load_scenario
+from services.supervisor.node import Supervisor
+
+SCENE = """name = "scene"
+[robot]
+start = [0.0, 0.0, 0.0]
+[goal]
+position = [3.0, 0.0]
+[[objects]]
+name = "thing"
+class = "cart"
+size = [0.5, 0.5, 0.75]
+position = [1.5, 1.0]
+color = [0.5, 0.2, 0.6]
+"""
 
 BOX = (2.0, 1.0, 0.0, 0.5, 0.5)  # footprint [cx, cy, heading, sx, sy]
 
@@ -138,5 +155,71 @@ def test_run_stack_chains_the_loop_and_carries_the_settings(tmp_path: Path) -> N
     assert Path(str(sim["scenario"])).name == "narrow_gap.toml"
     assert stack.service("cbf").set == {"mode": "geometric"}
     assert stack.service("controller").set["gamma_bar"] == 0.03
-    assert stack.service("perception").set == {"segmenter": "color"}
+    perception = stack.service("perception").set
+    assert perception["segmenter"] == "color"
+    # the scene's own object colours are the colour segmenter's references
+    assert perception["color.table"] == [
+        {"color": [0.85, 0.20, 0.15], "class_name": "drawer_wheeled"},
+        {"color": [0.15, 0.35, 0.85], "class_name": "drawer_static"}]
     assert tomllib.loads(text)["router"]["listen"] == ["tcp/127.0.0.1:17001"]
+
+
+def test_a_scenarios_settings_are_defaults_below_the_command_line(tmp_path: Path) -> None:
+    scenario = load_scenario("narrow_gap")  # [settings.controller] gamma_bar = 0.03
+    plain = resolve_settings(RunSettings(scenario="narrow_gap", out=tmp_path), scenario)
+    assert plain.gamma == 0.03
+    given = resolve_settings(RunSettings(scenario="narrow_gap", gamma=0.1, out=tmp_path),
+                             scenario)
+    assert given.gamma == 0.1
+    ctl = service_settings(plain, scenario, tmp_path)["controller"]
+    assert ctl["gamma_bar"] == 0.03
+    over = RunSettings(scenario="narrow_gap", out=tmp_path,
+                       set={"controller": {"gamma_bar": 0.5}})
+    assert service_settings(resolve_settings(over, scenario), scenario,
+                            tmp_path)["controller"]["gamma_bar"] == 0.5
+    # a scene without settings keeps the run's defaults
+    corridor = load_scenario("corridor")
+    assert resolve_settings(RunSettings(scenario="corridor", out=tmp_path), corridor).gamma == 0.1
+
+
+def test_every_run_field_a_scenario_may_default_and_a_bad_one_names_its_field(
+    tmp_path: Path,
+) -> None:
+    f = tmp_path / "scene.toml"
+    base = (SCENE + '[settings.simulator]\nseed = 7\nclock = "realtime"\nmax_time = 30.0\n'
+            '[settings.cbf]\nmode = "geometric"\n[settings.controller]\ncontroller = "state"\n'
+            'horizon = 12\n')
+    f.write_text(base)
+    scenario = load_scenario(f)
+    r = resolve_settings(RunSettings(scenario=str(f), out=tmp_path, seed=2), scenario)
+    assert (r.seed, r.clock, r.max_time, r.map, r.controller) == (2, "realtime", 30.0,
+                                                                  "geometric", "state")
+    sets = service_settings(r, scenario, tmp_path)
+    assert sets["controller"]["horizon"] == 12 and sets["controller"]["clock"] == "realtime"
+    assert sets["simulator"]["seed"] == 2
+    f.write_text(SCENE + "[settings.controller]\ngamma_bar = 5.0\n")
+    with pytest.raises(ScenarioError, match=r"settings.controller.gamma_bar: Input should be "
+                       r"less than or equal to 1"):
+        resolve_settings(RunSettings(scenario=str(f), out=tmp_path), load_scenario(f))
+
+
+def test_a_user_class_table_reaches_simulator_and_perception(tmp_path: Path) -> None:
+    classes = tmp_path / "office.toml"
+    classes.write_text('[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 0.2]\n')
+    f = tmp_path / "office_scene.toml"
+    f.write_text(SCENE.replace('class = "cart"', 'class = "sofa"')
+                 + '[settings]\nclasses = "office.toml"\n')
+    scenario = load_scenario(f)
+    assert scenario.classes.stationarity("sofa") == 1
+    settings = resolve_settings(RunSettings(scenario=str(f), out=tmp_path), scenario)
+    text = stack_toml(settings, scenario, tmp_path, 17001, 17002,
+                      {"simulator", "perception", "mapper", "cbf", "controller"})
+    stack = build_stack(text, tmp_path)
+    for svc in ("simulator", "perception"):
+        assert stack.service(svc).set["classes"] == str(classes.resolve())
+    # what the supervisor puts on the command line, perception reads back
+    cmd = Supervisor(stack).command(stack.service("perception"))
+    items = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--set"]
+    ps = build_settings(PerceptionSettings, None, items)
+    assert ps.class_table.stationarity("sofa") == 1
+    assert [r.class_name for r in ps.color.table] == ["sofa"]

@@ -156,3 +156,59 @@ def test_missing_section_invalid_toml_and_missing_file(tmp_path: Path) -> None:
     assert err.problems[0].startswith("not valid TOML")
     with pytest.raises(ScenarioError, match=r"no such file.*corridor"):
         load_scenario("no_such_scene")
+
+
+def test_a_scenario_carries_settings_defaults_and_its_class_table(tmp_path: Path) -> None:
+    (tmp_path / "office.toml").write_text(
+        '[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n')
+    text = GOOD.replace('class = "chair"', 'class = "sofa"') + (
+        '[settings]\nclasses = "office.toml"\n'
+        '[settings.controller]\ngamma_bar = 0.03\n'
+        '[settings.perception.color]\nmax_chroma_distance = 0.08\n')
+    scenario = load_scenario(_write(tmp_path, text))
+    assert scenario.classes.path == (tmp_path / "office.toml").resolve()
+    assert scenario.classes.stationarity("sofa") == 1
+    assert scenario.rgb(scenario.objects[2]) == (0.55, 0.35, 0.25)  # the user's default
+    sets = scenario.service_settings()
+    assert sets["controller"] == {"gamma_bar": 0.03}
+    assert sets["perception"] == {"color.max_chroma_distance": 0.08,
+                                  "classes": str((tmp_path / "office.toml").resolve())}
+    assert sets["simulator"] == {"classes": str((tmp_path / "office.toml").resolve())}
+    assert sets["mapper"] == sets["cbf"] == sets["dashboard"] == {}
+    # the world renders the user class, with its stationarity in the truth
+    with SimWorld(scenario, SimulatorSettings(camera=CameraSettings(width=64, height=48))) as w:
+        sofa = next(o for o in w.truth().objects if o.name == "box_b")
+        assert sofa.stationarity == 1
+
+
+def test_an_unknown_class_names_the_class_table_file(tmp_path: Path) -> None:
+    (tmp_path / "office.toml").write_text(
+        '[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n')
+    text = (GOOD.replace('class = "chair"', 'class = "lamp"')
+            + '[settings]\nclasses = "office.toml"\n')
+    err = _error(tmp_path, text)
+    assert err.problems[0].startswith("objects[2].class: unknown object class 'lamp' in "
+                                      f"class table {tmp_path / 'office.toml'}")
+    # without a table the shipped one is named
+    err = _error(tmp_path, GOOD.replace('class = "chair"', 'class = "lamp"'))
+    assert "'lamp' in the shipped class table" in err.problems[0]
+    # a bad table file is the scenario's error, naming both
+    (tmp_path / "office.toml").write_text("[classes.sofa]\nstationarity = 2\ncolor = [1, 1, 1]\n")
+    err = _error(tmp_path, GOOD + '[settings]\nclasses = "office.toml"\n')
+    assert err.problems[0].startswith("settings.classes: class table ")
+    assert "classes.sofa.stationarity" in err.problems[0]
+
+
+def test_bad_settings_tables_are_refused(tmp_path: Path) -> None:
+    err = _error(tmp_path, GOOD + "[settings.planner]\nspeed = 1\n")
+    assert err.problems[0].startswith("settings.planner: Extra inputs are not permitted")
+    err = _error(tmp_path, GOOD + '[settings.simulator]\nscenario = "corridor"\n')
+    assert err.problems[0].startswith("settings.simulator: scenario: a scenario cannot name")
+    err = _error(tmp_path, GOOD + "[settings]\nclasses = 3\n")
+    assert err.problems[0].startswith("settings.classes:")
+
+
+def test_narrow_gap_carries_the_papers_gamma_bar() -> None:
+    assert load_scenario("narrow_gap").service_settings()["controller"] == {"gamma_bar": 0.03}
+    for name in ("corridor", "scene_change"):
+        assert load_scenario(name).service_settings()["controller"] == {}
