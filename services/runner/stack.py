@@ -72,8 +72,10 @@ def service_settings(
     settings: RunSettings, scenario: Scenario, out: Path
 ) -> dict[str, dict[str, Any]]:
     """Per-service ``--set`` values of a run: the scenario's (its settings defaults, class
-    table file, object colours), then those the run settings imply, then ``settings.set``.
-    ``settings`` should be :func:`resolve_settings`' (the run fields' scenario defaults)."""
+    table file, object colours), then those the run settings imply (after
+    :func:`resolve_settings`: a run field not given takes the scenario's default), then
+    ``settings.set``."""
+    settings = resolve_settings(settings, scenario)
     sets: dict[str, dict[str, Any]] = {
         "simulator": {
             "scenario": str(scenario_path(settings.scenario).resolve()),

@@ -25,9 +25,9 @@ supervisor: ``restarts >= 1``); nothing the runner records was dropped. Per faul
   is back (``services.runner.faults``, module docstring), at most the first moves the
   robot (the command computed from the last fresh input: one control period), and
   every later one is zero: ``time_to_zero <= dt``, no nonzero command is applied while a
-  killed or frozen service is down. The service being back (its liveliness token) comes
-  before its first fresh output, so the checked window lies inside "until fresh input
-  arrives".
+  killed or frozen service is down. The window ends at the service's first fresh output
+  (its first publication after the fault, read from the record), not at its liveliness
+  token: after SIGCONT its output can come before the token.
 * delay: the delay was in force (the service's ``delayed`` counter), and while it lasted
   the robot moved only on an MPC answer (``ok``/``slack``) to the pose of that very frame
   (lockstep pairing survives a slow service; a late grid makes a stop, see the
