@@ -65,7 +65,7 @@ def resolve_settings(settings: RunSettings, scenario: Scenario) -> RunSettings:
     except ValidationError as exc:
         problems = [f"{where.get(str(e['loc'][0]), e['loc'][0])}: {e['msg']}"
                     for e in exc.errors(include_url=False)]
-        raise ScenarioError(scenario.name, problems) from None
+        raise ScenarioError(str(scenario_path(settings.scenario)), problems) from None
 
 
 def service_settings(
