@@ -19,7 +19,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pydantic import GetCoreSchemaHandler, ValidationInfo
+from pydantic import GetCoreSchemaHandler, GetJsonSchemaHandler, ValidationInfo
+from pydantic.json_schema import JsonSchemaValue
 from pydantic_core import PydanticCustomError, core_schema
 
 DEFAULT_MAX_ARRAY_BYTES = 64 * 1024 * 1024
@@ -55,6 +56,37 @@ class ArraySpec:
                 self.to_wire, when_used="always"
             ),
         )
+
+    def __get_pydantic_json_schema__(
+        self, schema: core_schema.CoreSchema, handler: GetJsonSchemaHandler
+    ) -> JsonSchemaValue:
+        """The wire map as JSON Schema (what a recording stores as the field's schema).
+
+        msgpack ``bin`` has no JSON type; ``data`` is described as a binary string."""
+        dims: dict[str, Any] = {"type": "integer", "minimum": 0}
+        shape: dict[str, Any] = {
+            "type": "array", "minItems": self.ndim, "maxItems": self.ndim, "items": dims,
+        }
+        if self.shape is not None:
+            shape["prefixItems"] = [
+                dims if n is None else {"const": n} for n in self.shape
+            ]
+        out: dict[str, Any] = {
+            "type": "object",
+            "properties": {
+                "dtype": {"const": self.dtype},
+                "shape": shape,
+                "data": {"type": "string", "contentEncoding": "binary",
+                         "description": "msgpack bin, C order"},
+            },
+            "required": ["dtype", "shape", "data"],
+            "additionalProperties": False,
+        }
+        if self.min_value is not None:
+            out["x-min-value"] = self.min_value
+        if self.finite and np.dtype(self.dtype).kind == "f":
+            out["x-finite"] = True
+        return out
 
     # -- validation -------------------------------------------------------------------
     def _validate(self, value: Any, info: ValidationInfo) -> np.ndarray:

@@ -258,6 +258,32 @@ class Bus(abc.ABC):
         self._declare_subscriber(self.keys.key(suffix), on_payload)
         return mailbox
 
+    def subscribe_raw(self, suffix: str, on_payload: Callable[[str, bytes], None]) -> None:
+        """Hand every payload on ``suffix`` (may contain ``*``/``**``) to ``on_payload``
+        undecoded, with its key suffix (the part after the namespace), for tools that keep
+        the wire bytes (the recorder). The callback must only hand over; it runs in the
+        transport's thread."""
+        skip = len(self.keys.namespace) + 1
+        status = self.status
+
+        def on_raw(key: str, payload: bytes) -> None:
+            status.count("received")
+            on_payload(key[skip:], payload)
+
+        self._declare_subscriber(self.keys.key(suffix), on_raw)
+
+    def publisher_raw(self, suffix: str) -> RawSink:
+        """A sink that puts payloads on ``suffix`` exactly as given (no stamping): replay
+        of recorded wire bytes. The caller is responsible for the payload's validity."""
+        sink = self._declare_publisher(self.keys.key(suffix))
+        status = self.status
+
+        def put(payload: bytes) -> None:
+            sink(payload)
+            status.count("published")
+
+        return put
+
     def latest(self, suffix: str, model: type[M]) -> Latest[M]:
         """Subscribe with latest-wins hand-over (state streams)."""
         box: Latest[M] = Latest(self.wakeup)

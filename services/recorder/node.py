@@ -1,0 +1,324 @@
+"""The recorder's and the replayer's bus shells (the only code here that touches the bus).
+
+:class:`Recorder` subscribes to raw payloads; the bus callback only stamps the receive
+time and hands the bytes to a bounded queue; a writer thread writes them (and the viewer
+channels derived from them) into the MCAP file. :class:`Replayer` publishes the raw
+channels of a file back, paced by rate or in lockstep with the controller's commands.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+from schemas.codec import unpack, validate
+from schemas.errors import WireError
+from schemas.messages import ServiceStatus, VelocityCommand
+from services.bus import Bus, Latest, Queue
+from services.recorder.config import RecorderSettings, ReplaySettings
+from services.recorder.mcapio import McapSink, RawMessage, model_of
+from services.recorder.pacing import FRAME_KEY, RatePacer, frame_seq_of, lockstep_steps
+from services.recorder.topics import KeyFilter
+from services.recorder.viewer import VIEWED_SUFFIXES, ViewerState
+
+log = logging.getLogger("semnav.recorder")
+_STOP = object()
+
+
+class Recorder:
+    """Records a live bus into one MCAP file.
+
+    ``Recorder(bus, path, keys=None, viewer=True, metadata=None, settings=None)``;
+    ``start()`` begins writing (messages are buffered from construction on), ``stop()``
+    finishes the file and returns the counts. ``keys`` are patterns after the namespace
+    (default everything but ``diag/**``); ``metadata`` maps record names to string maps
+    (e.g. ``{"semnav.run": {"scenario": ..., "settings": json}}``), written first.
+    """
+
+    def __init__(self, bus: Bus, path: Path, keys: Iterable[str] | None = None,
+                 viewer: bool = True, metadata: Mapping[str, Mapping[str, str]] | None = None,
+                 settings: RecorderSettings | None = None, clock: str = "") -> None:
+        s = settings or RecorderSettings()
+        if keys is not None:
+            s = s.model_copy(update={"keys": list(keys)})
+        s = RecorderSettings.model_validate({**s.model_dump(), "viewer": viewer})
+        self.settings = s
+        self.bus = bus
+        self.path = Path(path)
+        self.clock = clock
+        self.filter = KeyFilter(s.keys, s.exclude)
+        self.sink = McapSink(self.path, namespace=bus.keys.namespace, chunk_size=s.chunk_size,
+                             compression=s.compression, flush_seconds=s.flush_seconds,
+                             overwrite=s.overwrite)
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=s.queue_size)
+        self.counts: dict[str, int] = {"received": 0, "recorded": 0, "dropped": 0,
+                                       "excluded": 0, "undecodable": 0, "viewer": 0,
+                                       "viewer_errors": 0}
+        self._frame_stamps: list[tuple[int, float]] = []
+        self._viewer = ViewerState()
+        self._schemas: dict[type, tuple[str, bytes]] = {}
+        self._thread: threading.Thread | None = None
+        self._started_wall = time.time()
+        self.sink.metadata("semnav.recording", {
+            "namespace": bus.keys.namespace, "keys": json.dumps(s.keys),
+            "exclude": json.dumps(s.exclude), "viewer": json.dumps(s.viewer),
+            "started_wall": repr(self._started_wall)})
+        for name, data in (metadata or {}).items():
+            self.sink.metadata(name, dict(data))
+        for pattern in s.keys:
+            bus.subscribe_raw(pattern, self._on_payload)
+
+    # bus thread: stamp and hand over, nothing else
+    def _on_payload(self, suffix: str, payload: bytes) -> None:
+        now = time.time_ns()
+        if not self.filter(suffix):
+            self.counts["excluded"] += 1
+            return
+        try:
+            self._queue.put_nowait((suffix, payload, now))
+        except queue.Full:
+            self.counts["dropped"] += 1
+
+    def start(self) -> Recorder:
+        self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while True:
+            try:
+                item = self._queue.get(timeout=0.2)
+            except queue.Empty:
+                self.sink.tick()
+                continue
+            if item is _STOP:
+                return
+            suffix, payload, log_ns = item
+            try:
+                self._write(suffix, payload, log_ns)
+            except Exception as exc:  # one bad message must not end the recording
+                self.counts["undecodable"] += 1
+                log.warning("recorder: %s not recorded: %s", suffix, exc)
+            self.sink.tick()
+
+    def _write(self, suffix: str, payload: bytes, log_ns: int) -> None:
+        self.counts["received"] += 1
+        obj: dict[str, Any] | None
+        try:
+            obj = unpack(payload)
+        except WireError:
+            obj = None
+            self.counts["undecodable"] += 1
+        wall = obj.get("wall_time") if obj is not None else None
+        seq = obj.get("seq") if obj is not None else None
+        publish_ns = round(wall * 1e9) if isinstance(wall, int | float) and wall >= 0 else log_ns
+        self.sink.raw(suffix, payload, log_ns, publish_ns,
+                      seq if isinstance(seq, int) and seq >= 0 else 0)
+        self.counts["recorded"] += 1
+        if obj is None:
+            return
+        stamp = obj.get("stamp")
+        if suffix == FRAME_KEY and isinstance(seq, int) and isinstance(stamp, int | float):
+            self._frame_stamps.append((seq, float(stamp)))
+        if not self.settings.viewer or suffix not in VIEWED_SUFFIXES:
+            return
+        model = model_of(suffix)
+        if model is None:
+            return
+        try:
+            msg = validate(obj, model)
+            views = self._viewer.views(suffix, msg)
+        except (WireError, ValueError) as exc:
+            self.counts["viewer_errors"] += 1
+            log.debug("no viewer message for %s: %s", suffix, exc)
+            return
+        for topic, vmsg in views:
+            name, data = self._schema(type(vmsg))
+            self.sink.viewer(topic, name, data, vmsg.encode(), log_ns, publish_ns)
+            self.counts["viewer"] += 1
+
+    def _schema(self, cls: type) -> tuple[str, bytes]:
+        got = self._schemas.get(cls)
+        if got is None:
+            schema = cls.get_schema()  # type: ignore[attr-defined]
+            got = (str(schema.name), bytes(schema.data))
+            self._schemas[cls] = got
+        return got
+
+    def stop(self, metadata: Mapping[str, Mapping[str, str]] | None = None) -> dict[str, int]:
+        """Write what is queued, the closing metadata (``semnav.time``,
+        ``semnav.recorder``, then ``metadata``) and finish the file."""
+        if self.sink.closed:
+            return self.counts
+        if self._thread is not None:
+            self._queue.put(_STOP)
+            self._thread.join()
+        else:
+            while not self._queue.empty():
+                item = self._queue.get_nowait()
+                if item is not _STOP:
+                    self._write(*item)
+        stamps = self._frame_stamps
+        self.sink.metadata("semnav.time", {
+            "clock": self.clock or "unknown",
+            "log_time": "receive time, Unix ns",
+            "publish_time": "header wall_time, Unix ns",
+            "sim_time": "header stamp, s (in each payload)",
+            "frames": str(len(stamps)),
+            "first_stamp": repr(stamps[0][1]) if stamps else "",
+            "last_stamp": repr(stamps[-1][1]) if stamps else "",
+            "frame_stamps": json.dumps(stamps),
+        })
+        counts = {**self.counts, "chunks_by_time": self.sink.stats.chunks_flushed_by_time}
+        self.sink.metadata("semnav.recorder", {k: str(v) for k, v in counts.items()}
+                           | {"stopped_wall": repr(time.time())})
+        for name, data in (metadata or {}).items():
+            self.sink.metadata(name, dict(data))
+        self.sink.close()
+        return self.counts
+
+
+class Replayer:
+    """Publishes recorded raw messages onto a bus.
+
+    ``messages`` in file order (``read_raw``); only keys matching ``settings.keys`` are
+    published, with their recorded bytes (headers included: a replayed frame keeps its
+    ``seq`` and ``stamp``, so everything derived from it carries the original frame
+    numbers). Lockstep waits, after each frame, for the controller's command with that
+    ``frame_seq``.
+    """
+
+    def __init__(self, bus: Bus, settings: ReplaySettings,
+                 progress: Callable[[str], None] | None = None) -> None:
+        self.bus = bus
+        self.settings = settings
+        self.filter = KeyFilter(settings.keys, ())
+        self._sinks: dict[str, Callable[[bytes], None]] = {}
+        self._cmds: Queue[VelocityCommand] = bus.queue("controller/cmd_vel", VelocityCommand,
+                                                       maxlen=4096)
+        self._status: Latest[ServiceStatus] = bus.latest("status/*", ServiceStatus)
+        self._received: dict[str, dict[str, int]] = {}
+        self._progress = progress
+        self.counts: dict[str, int] = {"published": 0, "frames": 0, "late_steps": 0,
+                                       "resent": 0, "commands": 0}
+        self.last_answered = -1
+
+    def _sink(self, key: str) -> Callable[[bytes], None]:
+        s = self._sinks.get(key)
+        if s is None:
+            s = self._sinks[key] = self.bus.publisher_raw(key)
+        return s
+
+    def _publish(self, m: RawMessage) -> None:
+        assert m.key is not None
+        self._sink(m.key)(m.data)
+        self.counts["published"] += 1
+
+    def _take_status(self) -> None:
+        st = self._status.take()
+        while st is not None:
+            self._received[st.service] = dict(st.counters)
+            st = self._status.take()
+
+    def received(self, key: str) -> int:
+        """How many messages on ``key`` the services said (in their status) they got."""
+        self._take_status()
+        return sum(c.get(f"received.{key}", 0) for c in self._received.values())
+
+    def wanted(self, messages: Iterable[RawMessage]) -> list[RawMessage]:
+        return [m for m in messages if m.key is not None and self.filter(m.key)]
+
+    def run(self, messages: Iterable[RawMessage], stop: threading.Event | None = None) -> dict[
+            str, int]:
+        """Replay; returns the counts (``published``, ``frames``, ``late_steps`` ...)."""
+        stop = stop or threading.Event()
+        todo = self.wanted(messages)
+        if self.settings.lockstep:
+            self._lockstep(todo, stop)
+        else:
+            self._rate(todo, stop)
+        return self.counts
+
+    def _rate(self, todo: list[RawMessage], stop: threading.Event) -> None:
+        if not todo:
+            return
+        pacer = RatePacer(self.settings.rate, todo[0].log_time)
+        start = time.monotonic()
+        for m in todo:
+            wait = start + pacer.due(m.log_time) - time.monotonic()
+            if wait > 0 and stop.wait(wait):
+                return
+            self._publish(m)
+            if m.key == FRAME_KEY:
+                self.counts["frames"] += 1
+
+    def _deliver_first(self, m: RawMessage, stop: threading.Event) -> None:
+        """Publish a message nothing has received yet until a service counts it (routes
+        to a freshly started stack appear asynchronously)."""
+        assert m.key is not None
+        deadline = time.monotonic() + self.settings.ready_timeout
+        before = self.received(m.key)
+        while not stop.is_set():
+            self._publish(m)
+            if self._wait(lambda: self.received(m.key or "") > before, 1.5, stop):
+                return
+            if time.monotonic() > deadline:
+                log.warning("replay: no service counted %s after %.0f s", m.key,
+                            self.settings.ready_timeout)
+                return
+            self.counts["resent"] += 1
+
+    def _wait(self, cond: Callable[[], bool], seconds: float, stop: threading.Event) -> bool:
+        deadline = time.monotonic() + seconds
+        while not cond():
+            left = deadline - time.monotonic()
+            if left <= 0 or stop.is_set():
+                return False
+            self.bus.wait(min(left, 0.05))
+        return True
+
+    def _answered(self, seq: int) -> bool:
+        for c in self._cmds.drain():
+            self.counts["commands"] += 1
+            self.last_answered = max(self.last_answered, c.frame_seq)
+        return self.last_answered >= seq
+
+    def _lockstep(self, todo: list[RawMessage], stop: threading.Event) -> None:
+        first_seen: set[str] = set()
+        for step in lockstep_steps(todo):
+            for m in step.before:
+                if m.key not in first_seen:
+                    first_seen.add(m.key or "")
+                    self._deliver_first(m, stop)
+                else:
+                    self._publish(m)
+            if step.frame is None or stop.is_set():
+                continue
+            seq = frame_seq_of(step.frame.data)
+            if FRAME_KEY not in first_seen:
+                first_seen.add(FRAME_KEY)
+                got = self.received(FRAME_KEY)
+                self._publish(step.frame)
+                # the first frame again only if no service received it (a route not yet
+                # there); a frame received twice would be processed twice
+                while not self._wait(partial(self._answered, seq), 2.0, stop):
+                    if stop.is_set() or self.received(FRAME_KEY) > got:
+                        break
+                    self._publish(step.frame)
+                    self.counts["resent"] += 1
+            else:
+                self._publish(step.frame)
+            self.counts["frames"] += 1
+            if not self._wait(partial(self._answered, seq), self.settings.step_timeout, stop):
+                self.counts["late_steps"] += 1
+                log.warning("replay: no command for frame %d within %.1f s", seq,
+                            self.settings.step_timeout)
+            if self._progress is not None and self.counts["frames"] % 20 == 0:
+                self._progress(f"frame {seq}, {self.counts['frames']} replayed")

@@ -1,0 +1,245 @@
+"""The recorder's cores and its bus shell on a FakeBus: file layout, raw bytes, viewer
+channels against foxglove-sdk's own MCAP writer, key filters, the schema check, pacing."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import foxglove
+import msgpack
+import numpy as np
+import pytest
+from foxglove.messages import RawImage
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+
+from schemas.codec import decode, encode
+from schemas.keys import TOPICS
+from schemas.messages import CbfGrid, Frame, Goal, ObjectLibrary
+from services.bus import FakeBus, FakeHub
+from services.recorder.mcapio import (
+    check_schemas,
+    info,
+    json_schema,
+    read_raw,
+    schema_differences,
+)
+from services.recorder.node import Recorder
+from services.recorder.pacing import RatePacer, lockstep_steps
+from services.recorder.topics import KeyFilter, check_pattern, key_matches
+from services.recorder.viewer import consistency_rgb, quaternion_xyzw, object_box
+from tests.schemas.samples import SAMPLES
+
+
+def publish_all(bus: FakeBus, n: int = 3) -> dict[str, list[bytes]]:
+    """Publish every contract topic's sample n times; returns the payloads sent per key."""
+    pubs = {suffix: bus.publisher(suffix, model) for suffix, model in TOPICS.items()}
+    sent: dict[str, list[bytes]] = {}
+    for i in range(n):
+        for suffix, model in TOPICS.items():
+            msg = SAMPLES[model]()
+            msg = msg.model_copy(update={"stamp": 0.2 * i, "frame_seq": i})
+            pubs[suffix].put(msg)
+            sent.setdefault(suffix, []).append(bus.hub.sent[-1][1])
+    return sent
+
+
+@pytest.fixture
+def recorded(tmp_path: Path) -> tuple[Path, dict[str, list[bytes]]]:
+    hub = FakeHub()
+    pub = FakeBus("publisher", hub)
+    rec_bus = FakeBus("recorder", hub)
+    path = tmp_path / "out.mcap"
+    rec = Recorder(rec_bus, path, metadata={"semnav.run": {"scenario": "unit"}}, clock="lockstep")
+    rec.start()
+    sent = publish_all(pub)
+    hub.put("semnav/diag/delay/cbf", encode(SAMPLES[Goal]()))  # excluded by default
+    counts = rec.stop()
+    assert counts["dropped"] == 0 and counts["excluded"] == 1
+    return path, sent
+
+
+def test_raw_channels_hold_the_wire_bytes_with_schema_and_times(
+    recorded: tuple[Path, dict[str, list[bytes]]],
+) -> None:
+    path, sent = recorded
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.chunk_indexes  # chunked and indexed
+        assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+        got: dict[str, list[bytes]] = {}
+        for schema, channel, message in reader.iter_messages():
+            if channel.message_encoding != "msgpack":
+                continue
+            suffix = channel.metadata["key"]
+            assert channel.topic == f"semnav/{suffix}"
+            assert schema is not None and schema.encoding == "jsonschema"
+            model = TOPICS[suffix]
+            assert schema.name == model.SCHEMA
+            assert json.loads(schema.data) == model.model_json_schema(by_alias=True)
+            wire = msgpack.unpackb(message.data, raw=False)  # plain msgpack decodes it
+            assert wire["schema"] == model.SCHEMA
+            assert message.publish_time == round(wire["wall_time"] * 1e9)
+            assert message.log_time >= message.publish_time - 1_000_000  # received after
+            assert message.sequence == wire["seq"]
+            got.setdefault(suffix, []).append(bytes(message.data))
+    assert got == sent  # every key, every payload, byte for byte, in order
+    assert not any(k.startswith("diag/") for k in got)
+
+
+def test_info_counts_channels_and_keeps_metadata(
+    recorded: tuple[Path, dict[str, list[bytes]]],
+) -> None:
+    path, sent = recorded
+    fi = info(path)
+    assert fi.complete and fi.truncated_at is None
+    for suffix, payloads in sent.items():
+        assert fi.channels[f"semnav/{suffix}"].messages == len(payloads)
+    assert fi.metadata["semnav.run"] == {"scenario": "unit"}
+    t = fi.metadata["semnav.time"]
+    assert t["clock"] == "lockstep"
+    assert json.loads(t["frame_stamps"]) == [[0, 0.0], [1, 0.2], [2, 0.4]]  # seq, stamp
+    assert fi.metadata["semnav.recorder"]["recorded"] == str(sum(map(len, sent.values())))
+    assert fi.channels["semnav/viewer/camera/rgb"].schema_name == "foxglove.RawImage"
+
+
+def _decoder(schema_name: str, data: bytes) -> type:
+    fds = descriptor_pb2.FileDescriptorSet.FromString(data)
+    pool = descriptor_pool.DescriptorPool()
+    for fd in fds.file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+
+
+def test_viewer_channels_decode_with_their_schemas(
+    recorded: tuple[Path, dict[str, list[bytes]]],
+) -> None:
+    path, sent = recorded
+    frames = [decode(p, Frame) for p in sent["sim/frame"]]
+    grids = [decode(p, CbfGrid) for p in sent["cbf/grid"]]
+    seen: dict[str, int] = {}
+    with path.open("rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.message_encoding != "protobuf":
+                continue
+            assert schema is not None and schema.encoding == "protobuf"
+            msg = _decoder(schema.name, schema.data).FromString(message.data)
+            topic = channel.topic.removeprefix("semnav/viewer/")
+            i = seen.get(topic, 0)
+            seen[topic] = i + 1
+            frame = frames[min(i, len(frames) - 1)]
+            if topic == "camera/rgb":
+                assert (msg.width, msg.height, msg.encoding) == (frame.camera.width,
+                                                                 frame.camera.height, "rgb8")
+                assert len(msg.data) == frame.rgb.nbytes
+            if topic == "camera/depth":
+                depth = np.frombuffer(msg.data, "<f4").reshape(frame.depth.shape)
+                assert np.array_equal(depth, frame.depth)
+            if topic == "cbf/grid":
+                g = grids[i]
+                cells = np.frombuffer(msg.data, dtype=[("h", "<f4"), ("object", "<i4")])
+                assert msg.column_count == g.h.shape[1]
+                assert np.array_equal(cells["h"].reshape(g.h.shape), g.h)
+                assert msg.pose.position.x == pytest.approx(g.origin[0] - g.resolution / 2)
+            if topic == "objects":
+                (ent,) = msg.entities
+                assert "E[v]=0.67" in ent.texts[0].text
+                c = ent.cubes[0].color
+                assert (c.r, c.g, c.b) == pytest.approx(consistency_rgb(0.67))
+                assert (c.r, c.g) == pytest.approx((1.0, 0.9))  # E[v] 0.67: orange-yellow
+            if topic == "camera/calibration":
+                assert list(msg.K)[0] == frame.camera.fx and list(msg.K)[2] == frame.camera.cx
+    for topic in ("camera/rgb", "camera/depth", "camera/calibration", "tf", "poses/true",
+                  "poses/estimated", "truth/objects", "objects", "cbf/grid", "plan"):
+        assert seen.get(topic, 0) >= 3, topic
+
+
+def test_viewer_schemas_are_those_of_foxgloves_own_mcap_writer(tmp_path: Path) -> None:
+    """What foxglove-sdk's MCAPWriter writes for a RawImage (encoding, schema name and
+    descriptor, message bytes) is what the recorder writes."""
+    img = RawImage(width=2, height=1, encoding="rgb8", step=6, data=bytes(range(6)),
+                   frame_id="camera")
+    ref = tmp_path / "ref.mcap"
+    ctx = foxglove.Context()
+    with foxglove.open_mcap(ref, context=ctx):
+        foxglove.Channel("img", schema=RawImage.get_schema(), message_encoding="protobuf",
+                         context=ctx).log(img.encode())
+    with ref.open("rb") as f:
+        (schema, channel, message), = list(make_reader(f).iter_messages())
+    assert channel.message_encoding == "protobuf"
+    ours = RawImage.get_schema()
+    assert (schema.name, schema.encoding, schema.data) == (ours.name, ours.encoding,
+                                                           bytes(ours.data))
+    assert message.data == img.encode()
+
+
+def test_key_patterns() -> None:
+    assert key_matches("sim/*", "sim/frame") and not key_matches("sim/*", "sim/a/b")
+    assert key_matches("**", "status/cbf") and key_matches("status/**", "status/cbf")
+    assert key_matches("a/**/c", "a/c") and key_matches("a/**/c", "a/b/x/c")
+    assert not key_matches("goal", "goals")
+    f = KeyFilter()
+    assert f("sim/frame") and f("settings/cbf") and not f("diag/delay/cbf")
+    with pytest.raises(ValueError, match="keys: 'sim/fr\\*'"):
+        check_pattern("sim/fr*")
+    with pytest.raises(ValueError, match="empty chunk"):
+        check_pattern("sim//frame")
+
+
+def test_schema_check_names_message_and_field() -> None:
+    installed = json.loads(json_schema(Frame))
+    assert check_schemas({"Frame/1": json_schema(Frame)}) == []
+    changed = json.loads(json_schema(Frame))
+    changed["$defs"]["CameraInfo"]["properties"]["fx"]["type"] = "integer"
+    changed["properties"]["exposure"] = {"type": "number"}
+    diffs = schema_differences(changed, installed)
+    assert "field camera.fx: type is 'integer' in the file, 'number' installed" in diffs
+    assert "field exposure: in the file, not installed" in diffs
+    # documentation is no mismatch
+    doc = json.loads(json_schema(Frame))
+    doc["properties"]["rgb"]["description"] = "another text"
+    assert schema_differences(doc, installed) == []
+    problems = check_schemas({"Frame/1": json.dumps(changed).encode(), "Frame/9": b"{}"})
+    assert "Frame/1: field camera.fx: type is 'integer' in the file, 'number' installed" \
+        in problems
+    assert "Frame/9: not a message of the installed contract" in problems
+
+
+def test_object_box_in_the_objects_frame() -> None:
+    lib = SAMPLES[ObjectLibrary]()
+    o = lib.objects[0]
+    box = object_box(o)
+    assert box is not None
+    centre, size = box
+    t = o.tsdf
+    near = (np.abs(t.distance) <= t.voxel_size) & (t.weight > 0)
+    pts = np.asarray(t.origin) + np.argwhere(near) * t.voxel_size
+    c, s = np.cos(o.heading), np.sin(o.heading)
+    rel = pts - centre
+    local = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1],
+                      rel[:, 2]], axis=1)
+    # every near-surface voxel centre lies inside the box, half a voxel from its faces
+    assert np.all(np.abs(local) <= size / 2 - t.voxel_size / 2 + 1e-9)
+    q = quaternion_xyzw(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
+    assert q == pytest.approx((0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)))  # yaw +90 deg
+    # the simulator's optical frame: camera z forward along base x, camera x along -y
+    optical = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    assert quaternion_xyzw(optical) == pytest.approx((-0.5, 0.5, -0.5, 0.5))
+
+
+def test_pacing_and_lockstep_steps(recorded: tuple[Path, dict[str, list[bytes]]]) -> None:
+    path, _ = recorded
+    p = RatePacer(2.0, first_log_ns=1_000_000_000)
+    assert p.due(3_000_000_000) == 1.0 and p.due(0) == 0.0
+    with pytest.raises(ValueError, match="rate"):
+        RatePacer(0.0, 0)
+    msgs = [m for m in read_raw(path) if m.key in ("sim/frame", "goal")]
+    steps = list(lockstep_steps(msgs))
+    # each round published the frame first and the goal after it: the last goal makes
+    # a step of its own after the last frame
+    assert [s.frame is not None for s in steps] == [True, True, True, False]
+    assert [s.frame_seq for s in steps] == [0, 1, 2, -1]
+    assert [len(s.before) for s in steps] == [0, 1, 1, 1]
+    assert all(m.key == "goal" for s in steps for m in s.before)
