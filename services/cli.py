@@ -8,6 +8,12 @@
     semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N]
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
+               [--record]
+    semnav record OUT.mcap [--connect EP | --api URL] [--keys PATTERN...] [--duration S]
+               [--no-viewer]
+    semnav replay IN.mcap [--connect EP] [--keys PATTERN...] [--rate R | --lockstep]
+               [--set SERVICE.KEY=VALUE]... [--record OUT.mcap] [--force]
+    semnav info IN.mcap [--json]
 """
 
 from __future__ import annotations
@@ -98,7 +104,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
     settings = RunSettings(scenario=args.scenario, map=args.map, controller=args.controller,
                            gamma=args.gamma, clock=args.clock, seed=args.seed,
-                           max_time=args.max_time, out=out, dashboard=args.dashboard)
+                           max_time=args.max_time, out=out, dashboard=args.dashboard,
+                           record=args.record)
     try:
         result = Run(settings).execute()
     except ScenarioError as exc:
@@ -170,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--max-time", type=float, default=60.0, help="simulated seconds")
     run.add_argument("--out", default=None, help="output directory (default runs/SCENARIO)")
     run.add_argument("--dashboard", action="store_true", help="also start the dashboard")
+    run.add_argument("--record", action="store_true", help="also write run.mcap (the wire)")
     run.set_defaults(fn=cmd_run)
 
     ex = sub.add_parser("experiments", help="the paper's experiment set, with a report")
@@ -178,6 +186,10 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--seed", type=int, default=0)
     ex.add_argument("--max-time", type=float, default=60.0, help="simulated seconds per run")
     ex.set_defaults(fn=cmd_experiments)
+
+    from services.recorder.commands import add_parsers as recorder_parsers
+
+    recorder_parsers(sub)
 
     sv = sub.add_parser("service", help="run one service in the foreground")
     sv.add_argument("name", choices=SERVICES)

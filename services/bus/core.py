@@ -272,6 +272,15 @@ class Bus(abc.ABC):
 
         self._declare_subscriber(self.keys.key(suffix), on_raw)
 
+    def has_subscribers(self, suffix: str) -> bool | None:
+        """Whether the transport knows of a subscriber for a key this bus publishes on
+        (True/False), or None if it cannot tell. Routes appear asynchronously: a tool
+        that must not lose its first messages (the replayer) waits for True."""
+        return self._matching(self.keys.key(suffix))
+
+    def _matching(self, key: str) -> bool | None:
+        return None
+
     def publisher_raw(self, suffix: str) -> RawSink:
         """A sink that puts payloads on ``suffix`` exactly as given (no stamping): replay
         of recorded wire bytes. The caller is responsible for the payload's validity."""

@@ -38,6 +38,10 @@ class FakeHub:
         for cb in subs:
             cb(key, payload)
 
+    def has_subscriber(self, key: str) -> bool:
+        with self._lock:
+            return any(self._match(pat, key) for pat, _ in self._subs)
+
     def subscribe(self, pattern: str, cb: Callable[[str, bytes], None]) -> None:
         with self._lock:
             self._subs.append((pattern, cb))
@@ -70,6 +74,9 @@ class FakeBus(Bus):
 
     def _declare_subscriber(self, key_expr: str, on_payload: Callable[[str, bytes], None]) -> None:
         self.hub.subscribe(key_expr, on_payload)
+
+    def _matching(self, key: str) -> bool | None:
+        return self.hub.has_subscriber(key)
 
     def _declare_token(self, key: str) -> None:
         self._tokens.append(key)

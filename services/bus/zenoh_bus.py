@@ -46,6 +46,7 @@ class ZenohBus(Bus):
         super().__init__(service, config)
         self.session = zenoh.open(zenoh_config(config))
         self._entities: list[Any] = []
+        self._publishers: dict[str, zenoh.Publisher] = {}
 
     def _declare_publisher(self, key: str) -> RawSink:
         pub = self.session.declare_publisher(
@@ -55,11 +56,19 @@ class ZenohBus(Bus):
             reliability=zenoh.Reliability.RELIABLE,
         )
         self._entities.append(pub)
+        self._publishers[key] = pub
 
         def sink(payload: bytes) -> None:
             pub.put(payload)
 
         return sink
+
+    def _matching(self, key: str) -> bool | None:
+        pub = self._publishers.get(key)
+        if pub is None:
+            return None
+        status = pub.matching_status  # a MatchingStatus at runtime (the stub says bool)
+        return bool(getattr(status, "matching", status))
 
     def _declare_subscriber(self, key_expr: str, on_payload: Callable[[str, bytes], None]) -> None:
         def callback(sample: zenoh.Sample) -> None:
@@ -85,6 +94,7 @@ class ZenohBus(Bus):
             except Exception as exc:
                 log.debug("undeclare failed: %s", exc)
         self._entities.clear()
+        self._publishers.clear()
         self.session.close()  # type: ignore[no-untyped-call]
 
 

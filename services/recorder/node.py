@@ -240,11 +240,29 @@ class Replayer:
         """Replay; returns the counts (``published``, ``frames``, ``late_steps`` ...)."""
         stop = stop or threading.Event()
         todo = self.wanted(messages)
+        self._await_routes({m.key for m in todo if m.key is not None}, stop)
         if self.settings.lockstep:
             self._lockstep(todo, stop)
         else:
             self._rate(todo, stop)
         return self.counts
+
+    def _await_routes(self, keys: set[str], stop: threading.Event) -> None:
+        """Declare a publisher per key and wait until each has a subscriber (a message
+        put before its route exists is lost), at most ``ready_timeout`` s in all."""
+        for k in sorted(keys):
+            self._sink(k)
+        deadline = time.monotonic() + self.settings.ready_timeout
+        waiting = set(keys)
+        while waiting and not stop.is_set():
+            waiting = {k for k in waiting if self.bus.has_subscribers(k) is False}
+            if not waiting:
+                return
+            if time.monotonic() > deadline:
+                log.warning("replay: nothing subscribes to %s; publishing anyway",
+                            ", ".join(sorted(waiting)))
+                return
+            stop.wait(0.05)
 
     def _rate(self, todo: list[RawMessage], stop: threading.Event) -> None:
         if not todo:

@@ -61,6 +61,7 @@ class RunSettings(BaseModel):
     max_time: float = Field(60.0, gt=0.0, description="simulated time limit, s")
     out: Path = Field(Path("runs/latest"), description="output directory")
     dashboard: bool = Field(False, description="also start the dashboard")
+    record: bool = Field(False, description="also record the wire into run.mcap")
     stop_on_collision: bool = Field(True, description="end the run at the first collision")
     wall_timeout: float = Field(
         900.0, gt=0.0, description="give up after this much wall time, s (a stuck stack)"

@@ -42,6 +42,8 @@ from schemas.messages import (
 )
 from schemas.messages import Goal as GoalMsg
 from services.bus import Bus, BusConfig, open_bus
+from services.recorder.config import RecorderSettings
+from services.recorder.node import Recorder as WireRecorder
 from services.runner.config import RunSettings
 from services.runner.faults import FaultEvent, FaultSchedule, fault_report
 from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
@@ -55,7 +57,7 @@ from services.runner.record import (
     summary,
     write_csvs,
 )
-from services.runner.stack import stack_toml
+from services.runner.stack import service_settings, stack_toml
 from services.simulator.scenario import Scenario, load_scenario
 
 log = logging.getLogger("semnav.run")
@@ -219,6 +221,8 @@ class Run:
         self.faults = FaultSchedule(settings.faults)
         self.dropped = 0
         self.services_end: list[dict[str, Any]] = []
+        self.wire: WireRecorder | None = None
+        """The run.mcap recorder (``settings.record``)."""
         """GET /services just before the stack stops (restarts, alive, counters)."""
         self._api = f"http://127.0.0.1:{self.api_port}"
 
@@ -232,6 +236,15 @@ class Run:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "services.supervisor", "--stack", str(stack_file)],
                 stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def _wire_recorder(self, bus: Bus) -> WireRecorder:
+        """run.mcap: every key but diag/, with the scenario and settings as metadata."""
+        meta = {"scenario": self.scenario.name, "settings": self.settings.model_dump_json(),
+                "service_settings": json.dumps(service_settings(self.settings, self.scenario,
+                                                                self.out))}
+        return WireRecorder(bus, self.out / "run.mcap", metadata={"semnav.run": meta},
+                            settings=RecorderSettings(overwrite=True),
+                            clock=self.settings.clock).start()
 
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.settings.ready_timeout
@@ -267,6 +280,8 @@ class Run:
         try:
             self._wait_ready()
             bus = open_bus("runner", BusConfig(connect=[f"tcp/127.0.0.1:{self.router_port}"]))
+            if self.settings.record:
+                self.wire = self._wire_recorder(bus)
             recorder = Recorder(bus, rec)
             goal_pub = bus.publisher("goal", GoalMsg)
             control = bus.publisher("sim/control", SimControl)
@@ -274,6 +289,8 @@ class Run:
             self._drive(bus, recorder, goal_pub, control, goal, rec)
             self.services_end = self._services()
         finally:
+            if self.wire is not None:
+                self.wire.stop()
             if bus is not None:
                 bus.close()
             self._stop_stack()

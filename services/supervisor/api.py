@@ -46,7 +46,8 @@ def make_app(sup: Supervisor) -> FastAPI:
     @app.get("/health")
     def health() -> dict[str, Any]:
         return {"ok": True, "ready": sup.ready.is_set(), "stack": sup.stack.name,
-                "startup_seconds": sup.startup_seconds}
+                "startup_seconds": sup.startup_seconds,
+                "router": sup._client_endpoints(), "namespace": sup.stack.namespace}
 
     @app.get("/services")
     def services() -> list[dict[str, Any]]:

@@ -28,7 +28,7 @@ from services.recorder.mcapio import (
 from services.recorder.node import Recorder
 from services.recorder.pacing import RatePacer, lockstep_steps
 from services.recorder.topics import KeyFilter, check_pattern, key_matches
-from services.recorder.viewer import consistency_rgb, quaternion_xyzw, object_box
+from services.recorder.viewer import consistency_rgb, object_box, quaternion_xyzw
 from tests.schemas.samples import SAMPLES
 
 
@@ -150,7 +150,9 @@ def test_viewer_channels_decode_with_their_schemas(
                 assert (c.r, c.g, c.b) == pytest.approx(consistency_rgb(0.67))
                 assert (c.r, c.g) == pytest.approx((1.0, 0.9))  # E[v] 0.67: orange-yellow
             if topic == "camera/calibration":
-                assert list(msg.K)[0] == frame.camera.fx and list(msg.K)[2] == frame.camera.cx
+                k = list(msg.K)
+                assert (k[0], k[2], k[4], k[5]) == (frame.camera.fx, frame.camera.cx,
+                                                    frame.camera.fy, frame.camera.cy)
     for topic in ("camera/rgb", "camera/depth", "camera/calibration", "tf", "poses/true",
                   "poses/estimated", "truth/objects", "objects", "cbf/grid", "plan"):
         assert seen.get(topic, 0) >= 3, topic

@@ -1,0 +1,137 @@
+"""The replay's own stack: fresh perception, mapper, cbf and controller under a supervisor.
+
+Their settings are those the recording's run used (``semnav.run`` metadata,
+``service_settings``), so a lockstep replay of the frames recomputes the run; the
+mapper starts without a snapshot (its snapshot goes to a fresh directory), and extra
+``--set SERVICE.KEY=VALUE`` items are applied on top (how a user tests a change).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from services.recorder.errors import RecordingError
+
+PIPELINE = ("perception", "mapper", "cbf", "controller")
+"""What a replay of frames feeds, in data-flow order."""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def toml_value(v: Any) -> str:
+    """A TOML literal of a bool, int, float or str (JSON's spelling is valid TOML there)."""
+    if isinstance(v, bool | int | float | str):
+        return json.dumps(v)
+    raise RecordingError(f"setting value {v!r}: not a bool, int, float or str")
+
+
+def replay_settings(recorded: Mapping[str, Mapping[str, Any]], lockstep: bool,
+                    snapshot_dir: Path,
+                    extra: Mapping[str, Mapping[str, Any]] | None = None) -> dict[
+                        str, dict[str, Any]]:
+    """Per-service settings of the replay stack: the recorded ones of the pipeline, the
+    mapper's snapshot in ``snapshot_dir``, the controller's clock, then ``extra``."""
+    sets: dict[str, dict[str, Any]] = {s: dict(recorded.get(s, {})) for s in PIPELINE}
+    sets["mapper"]["snapshot_path"] = str((snapshot_dir / "mapper.snapshot").resolve())
+    if lockstep:
+        sets["controller"]["clock"] = "lockstep"
+    for svc, values in (extra or {}).items():
+        if svc not in sets:
+            raise RecordingError(f"--set {svc}...: the replay stack runs only "
+                                 f"{', '.join(PIPELINE)}")
+        sets[svc].update(values)
+    return sets
+
+
+def stack_toml(sets: Mapping[str, Mapping[str, Any]], namespace: str, router_port: int,
+               api_port: int) -> str:
+    """The replay stack file (loopback router and API on the given ports)."""
+    lines = [
+        'name = "replay"',
+        f"namespace = {toml_value(namespace)}",
+        "[router]",
+        f'listen = ["tcp/127.0.0.1:{router_port}"]',
+        "[api]",
+        'host = "127.0.0.1"',
+        f"port = {api_port}",
+        "[defaults]",
+        'restart = "never"',
+        "ready_timeout = 60.0",
+    ]
+    prev: str | None = None
+    for name in PIPELINE:
+        lines += ["[[services]]", f'name = "{name}"']
+        if prev is not None:
+            lines.append(f'depends_on = ["{prev}"]')
+        prev = name
+        values = sets.get(name, {})
+        if values:
+            body = ", ".join(f"{json.dumps(k)} = {toml_value(v)}" for k, v in values.items())
+            lines.append(f"set = {{ {body} }}")
+    return "\n".join(lines) + "\n"
+
+
+class ReplayStack:
+    """A supervisor running :func:`stack_toml` in its own process group."""
+
+    def __init__(self, workdir: Path, sets: Mapping[str, Mapping[str, Any]],
+                 namespace: str = "semnav", ready_timeout: float = 120.0) -> None:
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        router_port, api_port = free_port(), free_port()
+        self.endpoint = f"tcp/127.0.0.1:{router_port}"
+        self.api = f"http://127.0.0.1:{api_port}"
+        self.stack_file = self.workdir / "replay_stack.toml"
+        self.stack_file.write_text(stack_toml(sets, namespace, router_port, api_port))
+        self.ready_timeout = ready_timeout
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> ReplayStack:
+        log = (self.workdir / "replay_stack.log").open("wb")
+        with log:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "services.supervisor", "--stack", str(self.stack_file),
+                 "--log-level", "WARNING"],
+                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + self.ready_timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RecordingError(f"the replay stack exited ({self.proc.returncode}); "
+                                     f"see {self.workdir / 'replay_stack.log'}")
+            with contextlib.suppress(httpx.HTTPError, ValueError):
+                if httpx.get(f"{self.api}/health", timeout=1.0).json().get("ready"):
+                    return self
+            time.sleep(0.1)
+        self.stop()
+        raise RecordingError(f"the replay stack was not ready after {self.ready_timeout} s")
+
+    def stop(self) -> None:
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+    def __enter__(self) -> ReplayStack:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
