@@ -8,7 +8,12 @@
     semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N]
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
-               [--classes FILE] [--set SERVICE.KEY=VALUE]...
+               [--classes FILE] [--set SERVICE.KEY=VALUE]... [--record]
+    semnav record OUT.mcap [--connect EP | --api URL] [--keys PATTERN...] [--duration S]
+               [--no-viewer]
+    semnav replay IN.mcap [--connect EP] [--keys PATTERN...] [--rate R | --lockstep]
+               [--set SERVICE.KEY=VALUE]... [--record OUT.mcap] [--force]
+    semnav info IN.mcap [--json]
 """
 
 from __future__ import annotations
@@ -144,7 +149,7 @@ def run_settings(args: argparse.Namespace) -> Any:
             raise SystemExit(f"semnav: --set {item!r}: expected SERVICE.KEY=VALUE")
         sets.setdefault(svc, {})[field] = parse_value(value)
     return RunSettings(scenario=args.scenario, out=out, dashboard=args.dashboard, set=sets,
-                       **given)
+                       record=args.record, **given)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -243,6 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="one service setting, above the scenario's and the run's")
     run.add_argument("--out", default=None, help="output directory (default runs/SCENARIO)")
     run.add_argument("--dashboard", action="store_true", help="also start the dashboard")
+    run.add_argument("--record", action="store_true", help="also write run.mcap (the wire)")
     run.set_defaults(fn=cmd_run)
 
     ex = sub.add_parser("experiments", help="the paper's experiment set, with a report")
@@ -251,6 +257,10 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--seed", type=int, default=0)
     ex.add_argument("--max-time", type=float, default=60.0, help="simulated seconds per run")
     ex.set_defaults(fn=cmd_experiments)
+
+    from services.recorder.commands import add_parsers as recorder_parsers
+
+    recorder_parsers(sub)
 
     sv = sub.add_parser("service", help="run one service in the foreground")
     sv.add_argument("name", choices=SERVICES)
