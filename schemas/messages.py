@@ -62,7 +62,7 @@ class Message(_Model):
     SCHEMA: ClassVar[str] = ""
 
     schema_: str = Field(
-        "", alias="schema", description='"<Name>/<version>", e.g. "CbfGrid/1" (filled in)'
+        "", alias="schema", description='"<Name>/<version>", e.g. "CbfGrid/2" (filled in)'
     )
     seq: int = Field(0, ge=0, description="per-publisher counter, starts at 0")
     stamp: float = Field(0.0, description="simulation time, s")
@@ -277,9 +277,17 @@ class CbfParams(_Model):
 
 
 class CbfGrid(Message):
-    """The CBF h over the floor."""
+    """The CBF h over the floor, and which map data it was built from.
 
-    SCHEMA: ClassVar[str] = "CbfGrid/1"
+    The header (``stamp``, ``frame_seq``) is that of the newest ObjectLibrary the CBF
+    service received, so that the lockstep loop can pair the grid with frame n. The
+    content may be older: ``library_seq``, ``library_stamp`` and ``library_frame_seq`` name
+    the library it was built from, and ``degraded`` says why it is not built from the
+    newest one (None when it is). A consumer measures the map's age from
+    ``library_stamp``, never from the header.
+    """
+
+    SCHEMA: ClassVar[str] = "CbfGrid/2"
 
     origin: Vec2 = Field(description="centre of cell [0,0], world frame, m")
     resolution: float = Field(gt=0.0, description="cell size, m")
@@ -288,6 +296,21 @@ class CbfGrid(Message):
     mode: Literal["semantic", "geometric"]
     params: CbfParams
     library_seq: int = Field(ge=-1, description="seq of the ObjectLibrary it was built from")
+    library_stamp: float = Field(
+        description="stamp of the ObjectLibrary it was built from (sim time of its data), s"
+    )
+    library_frame_seq: int = Field(
+        ge=-1, description="frame_seq of the ObjectLibrary it was built from (-1: a snapshot)"
+    )
+    library_source: str = Field(
+        "", max_length=64, description="source of the ObjectLibrary it was built from"
+    )
+    degraded: str | None = Field(
+        None,
+        max_length=500,
+        description="None: built from the newest library; else why not (that library was "
+        "rejected, or the build failed) and this is the last good grid sent again",
+    )
 
     @model_validator(mode="after")
     def _shapes(self) -> Self:
@@ -301,8 +324,11 @@ class CbfGrid(Message):
 # --- controller ------------------------------------------------------------------------
 
 CommandStatus = Literal[
-    "ok", "slack", "fallback", "stale_input", "no_goal", "no_map", "goal_reached"
+    "ok", "slack", "fallback", "stale_input", "stale_map", "no_goal", "no_map", "goal_reached"
 ]
+"""Why the command is what it is; every status but ok/slack is a zero command. ``stale_map``:
+the map data is older than ``grid_timeout`` or the CBF grid is not built from the newest
+library (``CbfGrid.degraded``)."""
 
 
 class Goal(Message):

@@ -1,18 +1,21 @@
-"""The cbf service's bus shell: ObjectLibrary/1 in, CbfGrid/1 out, live settings.
+"""The cbf service's bus shell: ObjectLibrary/1 in, CbfGrid/2 out, live settings.
 
 Inputs: ``mapper/objects`` (latest wins: only the newest library matters) and
 ``settings/cbf`` (a FIFO: every update is applied or rejected on its own). Output:
 ``cbf/grid``, one grid per library, so the lockstep loop can wait for the grid of
-frame n. Every grid carries the ``stamp`` and ``frame_seq`` of the newest library
-received, and ``library_seq`` = the ``seq`` of the library its content was built from.
+frame n. Every grid's header carries the ``stamp`` and ``frame_seq`` of the newest
+library received; its body says which library its content was built from
+(``library_seq``, ``library_stamp``, ``library_frame_seq``, ``library_source``) and, in
+``degraded``, why that is not the newest library (None when it is).
 
 Rejected library (the core raises :class:`CbfError`: inconsistent TSDF shapes, duplicate
 ids, absurd sizes, ...): counted in ``libraries_rejected``, the reason logged once and
 kept in ``last_error``, the state becomes ``degraded``, and the last good grid is
-re-published with the rejected library's ``stamp``/``frame_seq`` but its own, older
-``library_seq`` (so the lockstep loop keeps flowing and a reader can tell the grid is
-stale). Before the first good grid nothing is published. The next good library
-returns the state to ``running``.
+re-published with the rejected library's ``stamp``/``frame_seq`` (so the lockstep loop
+keeps flowing) but its own, older ``library_*`` fields and ``degraded`` set to the
+reason, so no reader can take it for a map of the newest data (the controller stops
+on it with ``stale_map``). Before the first good grid nothing is published. The next
+good library returns the state to ``running`` and ``degraded`` to None.
 
 Live settings (SettingsUpdate with ``service == "cbf"``; dotted keys as ``--set``):
 all or nothing. The update is applied to the current settings and re-validated
@@ -76,18 +79,23 @@ def library_objects(library: ObjectLibrary) -> list[ObjectTsdf]:
     ]
 
 
-def grid_message(result: CbfGridResult, stamp: float, frame_seq: int, library_seq: int) -> CbfGrid:
-    """The wire CbfGrid of a built grid (header seq/wall_time/source left to the publisher)."""
+def grid_message(result: CbfGridResult, lib: LibraryInput) -> CbfGrid:
+    """The wire CbfGrid of ``lib``'s built grid, header stamped with ``lib`` (seq,
+    wall_time and source are left to the publisher)."""
     return CbfGrid(
-        stamp=stamp,
-        frame_seq=frame_seq,
+        stamp=lib.stamp,
+        frame_seq=lib.frame_seq,
         origin=[float(result.origin[0]), float(result.origin[1])],
         resolution=float(result.resolution),
         h=result.h,
         object_id=result.object_id,
         mode=result.mode,
         params=CbfParams(**{k: float(v) for k, v in result.params.items()}),
-        library_seq=library_seq,
+        library_seq=lib.seq,
+        library_stamp=lib.stamp,
+        library_frame_seq=lib.frame_seq,
+        library_source=lib.source,
+        degraded=None,
     )
 
 
@@ -101,12 +109,15 @@ class LibraryInput:
     """Simulation time of the library, s."""
     frame_seq: int
     """Sensor frame the library derives from."""
+    source: str
+    """Publishing service of the library."""
     objects: list[ObjectTsdf]
     """Its objects in the core's form."""
 
     @classmethod
     def of(cls, library: ObjectLibrary) -> LibraryInput:
-        return cls(library.seq, library.stamp, library.frame_seq, library_objects(library))
+        return cls(library.seq, library.stamp, library.frame_seq, library.source,
+                   library_objects(library))
 
 
 class CbfNode:
@@ -126,6 +137,8 @@ class CbfNode:
         """The grid of ``good`` under the current settings (header as last published)."""
         self.latest: tuple[float, int] | None = None
         """(stamp, frame_seq) of the newest library received, good or not."""
+        self.rejected: str | None = None
+        """Why the newest library built no grid (None if it did): the grids' ``degraded``."""
         self._build_avg_us: float | None = None
         self._logged: set[str] = set()
 
@@ -143,12 +156,15 @@ class CbfNode:
         self.bus.status.set("build_us_last", int(us))
         self.bus.status.set("build_us_avg", round(self._build_avg_us))
         self.bus.status.count("grids_built")
-        return grid_message(result, lib.stamp, lib.frame_seq, lib.seq)
+        return grid_message(result, lib)
 
     def publish(self, grid: CbfGrid) -> None:
-        """Send ``grid`` stamped with the newest library's stamp and frame_seq."""
+        """Send ``grid`` stamped with the newest library's stamp and frame_seq, and
+        ``degraded`` with why it is not built from that library (None if it is)."""
+        update: dict[str, object] = {"degraded": self.rejected}
         if self.latest is not None:
-            grid = grid.model_copy(update={"stamp": self.latest[0], "frame_seq": self.latest[1]})
+            update |= {"stamp": self.latest[0], "frame_seq": self.latest[1]}
+        grid = grid.model_copy(update=update)
         self.pub.put(grid)
         self.bus.status.count("grids_published")
         self.bus.status.tick()
@@ -171,17 +187,19 @@ class CbfNode:
             text = f"library seq {library.seq} rejected: {exc}"
             self.bus.status.last_error = text[:500]
             self._log_once(logging.WARNING, f"library rejected: {exc}")
-            self._fall_back()
+            self._fall_back(text)
             return
         except Exception as exc:  # a core bug must not stall the lockstep loop
             self.bus.status.error("build", exc)
-            self._fall_back()
+            self._fall_back(f"library seq {library.seq}: build failed: "
+                            f"{type(exc).__name__}: {exc}")
             return
-        self.good, self.grid = lib, grid
+        self.good, self.grid, self.rejected = lib, grid, None
         self.bus.status.state = "running"
         self.publish(grid)
 
-    def _fall_back(self) -> None:
+    def _fall_back(self, reason: str) -> None:
+        self.rejected = reason[:500]
         self.bus.status.state = "degraded"
         if self.grid is not None:
             self.bus.status.count("grids_republished")

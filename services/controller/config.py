@@ -88,6 +88,19 @@ class ControllerSettings(BaseModel):
     goal_tolerance: Positive = Field(
         0.1, description="Default goal position tolerance (m) when a goal gives none."
     )
+    goal_settle_fraction: float = Field(
+        0.25,
+        gt=0.0,
+        le=1.0,
+        description="The robot drives to the goal itself, not to the rim of its tolerance: it "
+        "stops ('goal_reached') once within this fraction of the goal's tolerance, or once "
+        "settled inside the tolerance (planned speed below goal_settle_speed).",
+    )
+    goal_settle_speed: Positive = Field(
+        0.02,
+        description="Inside the goal tolerance, a planned speed below this (m/s) counts as "
+        "settled: the robot cannot get closer (e.g. the CBF holds it) and stops.",
+    )
     goal_heading_tolerance: Positive = Field(
         0.3,
         description="Goal heading tolerance (rad), used only when the goal gives a heading.",
@@ -96,7 +109,11 @@ class ControllerSettings(BaseModel):
         0.5, description="Pose older than this (s) stops the robot with status 'stale_input'."
     )
     grid_timeout: Positive = Field(
-        3.0, description="CBF grid older than this (s) stops the robot with status 'stale_input'."
+        3.0,
+        description="Map data older than this (s) stops the robot with status 'stale_map': the "
+        "age of the library the CBF grid was built from (CbfGrid.library_stamp against the "
+        "pose's stamp, and the wall time since that data first arrived), not of the grid "
+        "message.",
     )
     heading_policy: Literal["travel", "bearing", "hold"] = Field(
         "travel",

@@ -1,7 +1,7 @@
 """The controller's bus shell: pose, grid, goal and live settings in; one VelocityCommand per
 pose (and a Plan whenever a QP was solved) out.
 
-Inputs: PoseEstimate/1 on ``perception/pose``, CbfGrid/1 on ``cbf/grid``, Goal/1 on ``goal``,
+Inputs: PoseEstimate/1 on ``perception/pose``, CbfGrid/2 on ``cbf/grid``, Goal/1 on ``goal``,
 SettingsUpdate/1 on ``settings/controller``. Outputs: VelocityCommand/1 on
 ``controller/cmd_vel`` and Plan/1 on ``controller/plan``. Subscription callbacks only hand
 messages over; every computation happens in the node's loop.
@@ -31,12 +31,26 @@ Fail-safe (ARCHITECTURE.md "Reliability rules"), every stop is a zero command:
   zero command on a timer, every ``dt`` s, until a pose arrives; its header carries the last
   pose's ``frame_seq`` and ``stamp`` (-1 and 0.0 before the first pose). A command answering a
   pose treats that pose as fresh.
-* ``stale_input`` (grid): the grid's age exceeds ``grid_timeout``, the age being the larger of
-  the pose's stamp minus the grid's stamp (simulation seconds: deterministic in lockstep) and
-  the wall time since the grid arrived; in lockstep also a grid older than the pose's frame
-  after ``grid_wait`` (above).
-* ``no_map`` until a grid exists, ``no_goal`` until a goal exists, ``goal_reached`` within the
-  goal's tolerance (`services.controller.failsafe.decide` orders these checks).
+* ``stale_input`` (grid, lockstep): the grid of the pose's frame did not come within
+  ``grid_wait`` (above): the map pipeline is down or stalled.
+* ``stale_map``: the grid is not built from the newest library (its ``degraded`` is set:
+  the CBF rejected the newest library or failed to build it, and sent its last good grid
+  again), or the map *data* is older than ``grid_timeout``. The age is that of the library
+  the grid was built from: the larger of the pose's stamp minus ``library_stamp``
+  (simulation seconds: deterministic in lockstep) and the wall time since a grid of that
+  library first arrived (a grid re-sent or rebuilt from the same library does not renew
+  it). The header of the grid (stamp, frame_seq: the newest library received) never
+  counts as map age. The reason (the CBF's, or the age) is kept in ``last_error``.
+* ``no_map`` until a grid exists, ``no_goal`` until a goal exists.
+* ``goal_reached``: the robot drives to the goal itself, not to the rim of its tolerance
+  circle. It stops once within ``goal_settle_fraction`` of the goal's tolerance (goal
+  heading, if any, met), or once settled inside the tolerance (the MPC's planned speed
+  below ``goal_settle_speed``: the robot gets no closer, e.g. the CBF holds it back).
+  Having stopped it holds still while its estimate stays inside the tolerance (estimate
+  jitter does not restart it). This is the controller's own belief from its estimated
+  pose; whether a run reached its goal is judged on the true pose by the simulator and
+  ``semnav run`` (README, "Running an experiment").
+  `services.controller.failsafe.decide` orders these checks.
 * Any exception in the loop is counted (``errors``, ``last_error``) and answered with a zero
   command with status ``fallback``, and the loop goes on.
 
@@ -50,7 +64,8 @@ and are applied in order before the next command.
 Counters: ``status.<status>`` per command, ``solve_us_last`` (build + solve of the last MPC
 step, microseconds), ``plans``, ``settings_applied``, ``settings_rejected``,
 ``goal_rejected``, ``grid_rejected``, ``grid_wait_timeouts``, ``poses_superseded``.
-ServiceStatus ``state`` is ``degraded`` while the inputs are stale or after an exception.
+ServiceStatus ``state`` is ``degraded`` while the inputs or the map are stale or after an
+exception.
 """
 
 from __future__ import annotations
@@ -81,7 +96,7 @@ from services.cbf.errors import CbfError
 from services.cbf.sampling import GridField
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError
-from services.controller.failsafe import GoalSpec, decide
+from services.controller.failsafe import GoalSpec, decide, goal_reached
 from services.controller.mpc import MpcCbf, MpcResult
 from services.runtime import SettingsError, apply_override, parse_value, validation_reason
 
@@ -150,11 +165,18 @@ class ReceivedPose:
 
 @dataclass(frozen=True)
 class ReceivedGrid:
-    """A grid, its sampler and when it arrived (monotonic wall time, s)."""
+    """A grid, its sampler, when it arrived and when its map data first arrived (monotonic
+    wall time, s: a grid re-sent or rebuilt from the same library keeps the data's time)."""
 
     msg: CbfGrid
     field: GridField
     received: float
+    data_received: float
+
+
+def map_data(grid: CbfGrid) -> tuple[str, int, float, int]:
+    """What identifies the map data of a grid: the library it was built from."""
+    return (grid.library_source, grid.library_seq, grid.library_stamp, grid.library_frame_seq)
 
 
 class ControllerNode:
@@ -184,6 +206,10 @@ class ControllerNode:
         self._pending: ReceivedPose | None = None
         self._fresh_since = clock()
         self._next_stale: float | None = None
+        self._goal_held = False
+        """The current goal was reached and the pose has stayed inside its tolerance since."""
+        self._map_problem: str | None = None
+        """Why the last command stopped on the map ('stale_map'), for status and logs."""
 
     # -- loop --------------------------------------------------------------------------------
 
@@ -253,10 +279,15 @@ class ControllerNode:
 
     def _set_goal(self, goal: Goal) -> None:
         try:
-            self.goal = GoalSpec(x=goal.x, y=goal.y, theta=goal.theta, tolerance=goal.tolerance)
+            spec = GoalSpec(x=goal.x, y=goal.y, theta=goal.theta, tolerance=goal.tolerance)
         except ControllerError as exc:
             self.bus.status.count("goal_rejected")
             log.warning("goal rejected: %s", exc)
+            return
+        if spec != self.goal:  # the same goal again (a latched re-delivery) changes nothing
+            self._goal_held = False
+            log.info("goal (%.2f, %.2f) from %s", spec.x, spec.y, goal.source or "?")
+        self.goal = spec
 
     def _set_grid(self, grid: CbfGrid, now: float) -> None:
         try:
@@ -265,7 +296,9 @@ class ControllerNode:
             self.bus.status.count("grid_rejected")
             log.warning("grid %d rejected: %s", grid.seq, exc)
             return
-        self.grid = ReceivedGrid(grid, field, now)
+        old = self.grid
+        same_data = old is not None and map_data(old.msg) == map_data(grid)
+        self.grid = ReceivedGrid(grid, field, now, old.data_received if old and same_data else now)
 
     def _grid_ready(self, pose: ReceivedPose, now: float) -> bool:
         if self.settings.clock == "realtime":
@@ -289,29 +322,66 @@ class ControllerNode:
         s = self.settings
         x = np.array([pose.x, pose.y, pose.theta])
         grid = self.grid
-        grid_stamp = None
-        if grid is not None:  # the grid's age on one clock: the larger of sim and wall age
-            age = max(pose.stamp - grid.msg.stamp, now - grid.received)
-            grid_stamp = now - age
+        map_stamp = None
+        age = 0.0
+        if grid is not None:
+            # the age of the map *data* (the library the grid was built from) on one clock:
+            # the larger of its sim age and the wall time since that data first arrived
+            age = max(pose.stamp - grid.msg.library_stamp, now - grid.data_received)
+            map_stamp = now - age
+        goal = self.goal
+        if goal is None or not goal_reached(x, goal, s):
+            self._goal_held = False
         # The pose being answered is fresh (pose staleness is the timer's business).
-        reason = decide(now, now, grid_stamp, self.goal, x, s)
+        reason = decide(now, now, map_stamp, goal, x, s,
+                        map_degraded=None if grid is None else grid.msg.degraded,
+                        goal_held=self._goal_held)
         if (reason is None and s.clock == "lockstep" and grid is not None
                 and grid.msg.frame_seq < pose.frame_seq):
             reason = "stale_input"  # this frame's grid did not come within grid_wait
+        self._note_map(reason, grid, age)
         self._fresh_since = now
         if reason is not None:
+            self._goal_held = reason == "goal_reached"
             self.mpc.reset()
             self._publish_command(pose, ZERO, reason, 0.0, self._h_at(x))
             return
-        assert grid is not None and self.goal is not None  # decide checked both
-        result = self.mpc.step(x, self.goal.as_array(), grid.field)
+        assert grid is not None and goal is not None  # decide checked both
+        result = self.mpc.step(x, goal.as_array(), grid.field)
         h0 = float(result.h[0])
         self.bus.status.set("solve_us_last", round(1e3 * result.solve_ms))
+        if (result.status != "fallback" and goal_reached(x, goal, s)
+                and float(np.hypot(result.u[0], result.u[1])) < s.goal_settle_speed):
+            # settled inside the tolerance: the plan gets no closer (the CBF holds it)
+            self._goal_held = True
+            self.mpc.reset()
+            self._publish_command(pose, ZERO, "goal_reached", result.solve_ms,
+                                  h0 if math.isfinite(h0) else None)
+            return
         self._publish_command(
             pose, result.u, result.status, result.solve_ms, h0 if math.isfinite(h0) else None
         )
         if result.status != "fallback" and np.all(np.isfinite(result.h)):
             self._publish_plan(pose, result)
+
+    def _note_map(self, reason: str | None, grid: ReceivedGrid | None, age: float) -> None:
+        """Keep why the robot stops on the map in the status (``last_error``) and log each
+        change once; the CBF's ``degraded`` reason is passed on as it is."""
+        problem = None
+        if reason == "stale_map" and grid is not None:
+            g = grid.msg
+            problem = (f"stale_map: grid {g.seq} not built from the newest library: cbf "
+                       f"degraded: {g.degraded}" if g.degraded is not None else
+                       f"stale_map: map data {age:.2f} s old (library {g.library_seq} of "
+                       f"frame {g.library_frame_seq}, t = {g.library_stamp:.2f} s) > "
+                       f"grid_timeout {self.settings.grid_timeout} s")
+        if problem is not None:
+            self.bus.status.last_error = problem[:500]
+            if self._map_problem is None:
+                log.warning("%s", problem)
+        elif self._map_problem is not None:
+            log.info("map fresh again")
+        self._map_problem = problem
 
     def _publish_stale(self) -> None:
         self.mpc.reset()
@@ -344,7 +414,7 @@ class ControllerNode:
         the command sees them too."""
         grid = self.grid
         self.bus.status.count(f"status.{status}")
-        degraded = degraded or status == "stale_input"
+        degraded = degraded or status in ("stale_input", "stale_map")
         self.bus.status.state = "degraded" if degraded else "running"
         self._cmd_pub.put(
             VelocityCommand(

@@ -1,6 +1,6 @@
 """Contours and object regions of a CBF grid (pure numpy, no plotting library).
 
-Grids follow CbfGrid/1: ``field[iy, ix]`` is the value at world
+Grids follow CbfGrid/2: ``field[iy, ix]`` is the value at world
 ``(origin_x + ix * res, origin_y + iy * res)``. Segments are returned in the world
 frame as float64 arrays of shape (N, 2, 2): ``seg[k] = [[x0, y0], [x1, y1]]``, m.
 """

@@ -131,7 +131,7 @@ def test_library_in_grid_out_matches_the_core(harness: Harness) -> None:
     sent = harness.send(objects, 1.4, 7)  # seq 1
     grid = harness.grid("grid of library 1")
     expected = build_grid(objects, DEFAULT)
-    assert grid.source == "cbf" and grid.schema_ == "CbfGrid/1"
+    assert grid.source == "cbf" and grid.schema_ == "CbfGrid/2"
     assert (grid.stamp, grid.frame_seq, grid.library_seq) == (1.4, 7, sent.seq)
     assert grid.mode == "semantic"
     np.testing.assert_array_equal(grid.h, expected.h)
@@ -195,7 +195,12 @@ def test_rejected_library_republishes_the_last_good_grid(
     harness.libraries.put(bad)
     g1 = harness.grid("re-published grid")
     assert (g1.stamp, g1.frame_seq) == (2.2, 11)  # the lockstep loop keeps flowing
-    assert g1.library_seq == g0.library_seq == 0  # ... and a reader can tell it is old
+    assert g1.library_seq == g0.library_seq == 0  # ... and a reader can tell it is old:
+    assert (g1.library_stamp, g1.library_frame_seq) == (2.0, 10)  # the data it was built from
+    assert g1.library_source == "mapper"
+    assert g0.degraded is None
+    assert g1.degraded is not None and "library seq 1 rejected" in g1.degraded
+    assert reason in g1.degraded
     assert g1.seq == g0.seq + 1
     np.testing.assert_array_equal(g1.h, g0.h)
     np.testing.assert_array_equal(g1.object_id, g0.object_id)
@@ -210,7 +215,21 @@ def test_rejected_library_republishes_the_last_good_grid(
     harness.send(good, 2.4, 12)
     g2 = harness.grid("grid of the next good library")
     assert (g2.frame_seq, g2.library_seq) == (12, 2)
+    assert (g2.library_stamp, g2.library_frame_seq, g2.degraded) == (2.4, 12, None)
     assert harness.state() == "running"
+
+
+def test_settings_rebuild_after_a_rejected_library_stays_degraded(harness: Harness) -> None:
+    """A live update rebuilds the last good library; the newest one is still the rejected
+    one, so the rebuilt grid must still say it is not built from it."""
+    harness.send(two_boxes(), 2.0, 10)
+    harness.grid("good grid")
+    harness.send(_duplicate_ids(two_boxes()), 2.2, 11)
+    assert harness.grid("re-published grid").degraded is not None
+    harness.update({"bias": 0.45})
+    g = harness.grid("rebuilt grid")
+    assert (g.frame_seq, g.library_frame_seq, g.library_stamp) == (11, 10, 2.0)
+    assert g.degraded is not None and "library seq 1 rejected" in g.degraded
 
 
 def test_rejected_library_before_any_good_one_publishes_nothing(harness: Harness) -> None:
@@ -242,6 +261,7 @@ def test_unexpected_build_failure_is_counted_and_the_loop_goes_on(
     harness.send(two_boxes(), 0.4, 2)
     g1 = harness.grid("re-published grid after the failure")
     assert (g1.frame_seq, g1.library_seq) == (2, g0.library_seq)
+    assert g1.degraded is not None and "build failed: RuntimeError: boom" in g1.degraded
     assert harness.counter("errors") == 1
     assert "RuntimeError: boom" in (harness.bus.status.last_error or "")
     harness.send(two_boxes(), 0.6, 3)

@@ -28,7 +28,7 @@ def test_fresh_inputs_and_a_far_goal_mean_solve() -> None:
         (9.49, 9.0, GOAL, "stale_input"),  # pose 0.51 s old > 0.5 s
         (9.5, 9.0, GOAL, None),  # exactly at the timeout is still fresh
         (9.9, None, GOAL, "no_map"),
-        (9.9, 6.99, GOAL, "stale_input"),  # grid 3.01 s old > 3 s
+        (9.9, 6.99, GOAL, "stale_map"),  # map data 3.01 s old > 3 s
         (9.9, 9.0, None, "no_goal"),
         (None, None, None, "stale_input"),  # pose first: without it nothing is known
         (9.9, None, None, "no_map"),  # map before goal
@@ -44,12 +44,30 @@ def test_missing_pose_array_is_stale() -> None:
     assert decide(10.0, 9.9, 9.0, GOAL, None, S) == "stale_input"
 
 
-def test_goal_reached_uses_the_goal_tolerance_then_the_default() -> None:
-    near = np.array([2.09, 1.0, 0.0])
-    assert decide(10.0, 9.9, 9.0, GOAL, near, S) == "goal_reached"
-    assert decide(10.0, 9.9, 9.0, GOAL, np.array([2.11, 1.0, 0.0]), S) is None
-    loose = GoalSpec(x=2.0, y=1.0, tolerance=0.3)
-    assert decide(10.0, 9.9, 9.0, loose, np.array([2.25, 1.0, 0.0]), S) == "goal_reached"
+def test_a_grid_not_built_from_the_newest_library_is_a_stale_map() -> None:
+    fresh = 9.9  # map data 0.1 s old: only the CBF's degraded reason stops the robot
+    assert decide(10.0, 9.9, fresh, GOAL, POSE, S, map_degraded="library seq 4 rejected") == (
+        "stale_map")
+    assert decide(10.0, 9.9, fresh, GOAL, POSE, S, map_degraded=None) is None
+    # a stale pose is still named first: without a pose nothing else is known
+    assert decide(10.0, 9.0, fresh, GOAL, POSE, S, map_degraded="x") == "stale_input"
+
+
+def test_the_goal_is_reached_at_the_goal_not_at_the_rim_of_its_tolerance() -> None:
+    # tolerance 0.1 m (the default of S), goal_settle_fraction 0.25: stop within 0.025 m
+    assert S.goal_settle_fraction == 0.25
+    assert decide(10.0, 9.9, 9.0, GOAL, np.array([2.02, 1.0, 0.0]), S) == "goal_reached"
+    inside = np.array([2.09, 1.0, 0.0])  # inside the tolerance, 0.09 m away: keep converging
+    assert goal_reached(inside, GOAL, S)
+    assert decide(10.0, 9.9, 9.0, GOAL, inside, S) is None
+    # once reached, it holds while the estimate stays inside the tolerance ...
+    assert decide(10.0, 9.9, 9.0, GOAL, inside, S, goal_held=True) == "goal_reached"
+    # ... and drives again once it leaves it
+    outside = np.array([2.11, 1.0, 0.0])
+    assert decide(10.0, 9.9, 9.0, GOAL, outside, S, goal_held=True) is None
+    loose = GoalSpec(x=2.0, y=1.0, tolerance=0.3)  # the goal's own tolerance: 0.075 m
+    assert decide(10.0, 9.9, 9.0, loose, np.array([2.07, 1.0, 0.0]), S) == "goal_reached"
+    assert decide(10.0, 9.9, 9.0, loose, np.array([2.08, 1.0, 0.0]), S) is None
 
 
 def test_goal_heading_must_match_when_given() -> None:

@@ -50,7 +50,8 @@ def disk_grid(frame_seq: int = -1, stamp: float = 0.0, resolution: float = 0.05)
     h = disk_h(xy).astype(np.float32)
     return CbfGrid(origin=origin.tolist(), resolution=resolution, h=h,
                    object_id=np.zeros(h.shape, np.int32), mode="semantic", params=PARAMS,
-                   library_seq=0, frame_seq=frame_seq, stamp=stamp)
+                   library_seq=0, frame_seq=frame_seq, stamp=stamp,
+                   library_stamp=stamp, library_frame_seq=frame_seq)
 
 
 def field_of(grid: CbfGrid) -> GridField:
@@ -256,7 +257,70 @@ def test_grid_too_old_in_sim_time_is_stale(lockstep: Harness) -> None:
     assert h.command(10).status == "ok"
     h.pose(16, stamp=3.2)  # 3.2 s old: stale
     cmd = h.command(16)
-    assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("stale_input", 0, 0, 0)
+    assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("stale_map", 0, 0, 0)
+    assert "map data 3.20 s old" in (h.bus.status.last_error or "")
+    assert h.bus.status.state == "degraded"
+
+
+def test_map_age_is_the_age_of_the_library_not_of_the_grid_message(lockstep: Harness) -> None:
+    """A grid whose header is new (the newest library's stamp and frame) but whose content
+    was built from a library 3.2 s older is a stale map, whatever its header says."""
+    h = lockstep
+    h.goal()
+    old = disk_grid(0, 0.0)
+    h.grid_pub.put(old.model_copy(update={"stamp": 3.2, "frame_seq": 16}))
+    h.pose(16, stamp=3.2)
+    cmd = h.command(16)
+    assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("stale_map", 0, 0, 0)
+    h.grid(17)  # a grid built from frame 17's library
+    h.pose(17)
+    assert h.command(17).status == "ok"
+
+
+def test_a_degraded_grid_stops_the_robot_with_the_cbf_reason(lockstep: Harness) -> None:
+    """The CBF re-sent its last good grid for a library it rejected: the controller stops
+    at once (stale_map) although the data is young, and says why in its status."""
+    h = lockstep
+    h.goal()
+    h.grid(3)
+    h.pose(3)
+    assert h.command(3).status == "ok"
+    reason = "library seq 4 rejected: objects: duplicate id 2"
+    resent = disk_grid(3, 0.6).model_copy(update={"stamp": 0.8, "frame_seq": 4,
+                                                  "degraded": reason})
+    h.grid_pub.put(resent)
+    h.pose(4)
+    cmd = h.command(4)
+    assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("stale_map", 0, 0, 0)
+    last_error = h.bus.status.last_error or ""
+    assert "cbf degraded" in last_error and reason in last_error
+    assert h.bus.status.state == "degraded" and h.counter("status.stale_map") == 1
+    h.grid(5)  # the CBF builds from the newest library again
+    h.pose(5)
+    assert h.command(5).status == "ok"
+    assert h.bus.status.state == "running"
+
+
+def test_a_resent_grid_of_the_same_library_does_not_renew_the_map_in_wall_time() -> None:
+    grid_timeout = 0.3
+    with Harness(["clock=realtime", f"grid_timeout={grid_timeout}"]) as h:
+        base = disk_grid(0, 0.0)
+        h.grid_pub.put(base)
+        t_data = time.time()
+        h.goal()
+        n = iter(range(10_000))
+
+        def stale() -> VelocityCommand | None:
+            k = next(n)
+            # the same library's grid again, with a new header each time (as the CBF
+            # re-sends it), and a pose at the same sim time: only wall time ages the data
+            h.grid_pub.put(base.model_copy(update={"frame_seq": k}))
+            h.pose(k, stamp=0.0)
+            c = h.command(k)
+            return c if c.status == "stale_map" else None
+
+        cmd = wait_for(stale, 10.0, "wall-clock map staleness")
+        assert cmd.wall_time - t_data >= grid_timeout - 0.01
 
 
 def test_grid_not_renewed_in_wall_time_is_stale() -> None:
@@ -271,7 +335,7 @@ def test_grid_not_renewed_in_wall_time_is_stale() -> None:
             k = next(n)
             h.pose(k, stamp=0.0)  # same sim time as the grid: only wall time ages it
             c = h.command(k)
-            return c if c.status == "stale_input" else None
+            return c if c.status == "stale_map" else None
 
         cmd = wait_for(stale, 10.0, "wall-clock grid staleness")
         assert cmd.wall_time - t_grid >= grid_timeout - 0.01
@@ -283,16 +347,22 @@ def test_grid_not_renewed_in_wall_time_is_stale() -> None:
 def test_goal_reached_is_zero_and_a_new_goal_drives_again(lockstep: Harness) -> None:
     h = lockstep
     h.grid(10)  # derived from a frame ahead of the poses: no lockstep wait
-    h.goal(x=0.1, y=0.05, tolerance=0.2)
+    h.goal(x=0.1, y=0.05, tolerance=0.2)  # 0.11 m away: inside the tolerance, not at the goal
     h.pose(0)
     cmd = h.command(0)
-    assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("goal_reached", 0, 0, 0)
-    h.goal()
+    assert cmd.status == "ok" and cmd.vx > 0.0 and cmd.vy > 0.0  # drives on to the goal
+    h.goal(x=0.03, y=0.04, tolerance=0.2)  # 0.05 m: within goal_settle_fraction 0.25 of 0.2
     h.pose(1)
-    assert h.command(1).status == "ok"
+    cmd = h.command(1)
+    assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("goal_reached", 0, 0, 0)
+    h.pose(2, x=-0.1)  # estimate jitter inside the tolerance: it holds still
+    assert h.command(2).status == "goal_reached"
+    h.goal()
+    h.pose(3)
+    assert h.command(3).status == "ok"
     h.goal(x=0.0, y=0.0, theta=1.0, tolerance=0.2)  # position reached, heading not
-    h.pose(2)
-    turning = h.command(2)
+    h.pose(4)
+    turning = h.command(4)
     assert turning.status == "ok" and turning.omega > 0.1
 
 
@@ -360,7 +430,8 @@ def test_a_bad_grid_is_counted_and_the_previous_one_kept(lockstep: Harness) -> N
     empty = np.zeros((0, 4), np.float32)
     h.grid_pub.put(CbfGrid(origin=[0.0, 0.0], resolution=0.05, h=empty,
                            object_id=np.zeros((0, 4), np.int32), mode="semantic",
-                           params=PARAMS, library_seq=0, frame_seq=1))
+                           params=PARAMS, library_seq=0, frame_seq=1,
+                           library_stamp=0.0, library_frame_seq=1))
     wait_for(lambda: h.counter("grid_rejected") == 1, 10.0, "grid rejected")
     h.pose(0)
     cmd = h.command(0)
@@ -410,9 +481,33 @@ def test_closed_loop_on_the_fake_bus_reaches_the_goal_safely(lockstep: Harness) 
         h_min = min(h_min, float(field.value(x[None, :2])[0]))
         y_max = max(y_max, abs(x[1]))
     assert statuses[-1] == "goal_reached"
-    assert np.hypot(x[0] - GOAL[0], x[1] - GOAL[1]) <= 0.1
+    # it drove to the goal, not to the rim of the 0.1 m circle: within 0.25 of it
+    assert np.hypot(x[0] - GOAL[0], x[1] - GOAL[1]) <= 0.025
     # the straight line passes 0.05 m from the centre (h = -1.5): the robot went round, inside
     # the cautious band (h < 1.8) but never into h < 0
     assert 0.0 <= h_min < 1.0
     assert y_max >= 0.5
     assert set(statuses[:-1]) <= {"ok", "slack"}
+
+
+def test_a_goal_the_cbf_keeps_it_from_settles_inside_the_tolerance(lockstep: Harness) -> None:
+    """The goal is the disk's centre, tolerance 0.8 m: the CBF stops the robot near the
+    zero level (0.55 m from the centre), short of 0.25 x 0.8 = 0.2 m. Inside the tolerance
+    and no longer getting closer it settles: 'goal_reached', zero, instead of pushing on."""
+    h = lockstep
+    field = field_of(disk_grid())
+    x = np.array([0.0, 0.0, 0.0])
+    h.goal(x=CENTRE[0], y=CENTRE[1], tolerance=0.8)
+    statuses = []
+    for n in range(300):
+        h.grid(n)
+        h.pose(n, *x)
+        cmd = h.command(n)
+        statuses.append(cmd.status)
+        if cmd.status == "goal_reached":
+            break
+        x = x + 0.2 * np.array([cmd.vx, cmd.vy, cmd.omega])
+        assert float(field.value(x[None, :2])[0]) >= -1e-3
+    assert statuses[-1] == "goal_reached", statuses[-5:]
+    d = float(np.hypot(x[0] - CENTRE[0], x[1] - CENTRE[1]))
+    assert 0.2 < d <= 0.8

@@ -82,7 +82,7 @@ def cbf_grid(res: float = 0.05) -> CbfGrid:
         object_id=object_id.astype(np.int32), mode="semantic",
         params=CbfParams(theta_z=1.0, theta_zero=theta_zero, cutoff=cutoff, bias=b,
                          lambda_c=lc, lambda_s=ls),
-        library_seq=7,
+        library_seq=7, library_stamp=4.0, library_frame_seq=20,
     )
 
 

@@ -80,7 +80,9 @@ def grid() -> CbfGrid:
     return CbfGrid(origin=[-1.0, -2.0], resolution=0.05, h=h,
                    object_id=np.full((5, 7), -1, np.int32), mode="semantic",
                    params={"theta_z": 0.6, "theta_zero": 0.15, "cutoff": 1.8,
-                           "bias": 0.75, "lambda_c": 3.0, "lambda_s": 2.0}, library_seq=9)
+                           "bias": 0.75, "lambda_c": 3.0, "lambda_s": 2.0}, library_seq=9,
+                   library_stamp=1.2, library_frame_seq=6, library_source="mapper",
+                   degraded="library seq 10 rejected: objects: duplicate id 3")
 
 
 def plan() -> Plan:
