@@ -19,6 +19,25 @@ import sys
 from typing import Any
 
 DEFAULT_API = "http://127.0.0.1:7450"
+
+# exit codes of `semnav run` and `semnav experiments` (README, "Running an experiment");
+# 1 is any error before or around a run (bad scenario, stack failed), 2 argparse's usage error
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_COLLISION = 3
+EXIT_TIMEOUT = 4
+EXIT_STUCK = 5
+EXIT_INVALID = 6
+EXIT_FINDING_FAILED = 7
+
+
+def run_exit_code(result: dict[str, Any]) -> int:
+    """The exit code of one run from its run.json summary: a collision first (a run that
+    hit something failed even if it got there), then the end reason."""
+    if result.get("collisions", 0):
+        return EXIT_COLLISION
+    return {"goal_reached": EXIT_OK, "collision": EXIT_COLLISION, "timeout": EXIT_TIMEOUT,
+            "stuck": EXIT_STUCK}.get(str(result.get("end_reason")), EXIT_INVALID)
 SERVICES = ("simulator", "perception", "mapper", "cbf", "controller", "dashboard", "supervisor")
 
 
@@ -103,9 +122,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         result = Run(settings).execute()
     except ScenarioError as exc:
         raise SystemExit(f"semnav: {exc}") from None
-    print(f"{result['end_reason']}: time to goal {result['time_to_goal']}, collisions "
-          f"{result['collisions']}, path {result['path_length']:.2f} m; results in {out}/")
-    return 0 if result["collisions"] == 0 else 1
+    dist = result.get("final_distance_to_goal")
+    where = "" if dist is None else (f", true position {dist:.3f} m from the goal (tolerance "
+                                     f"{result.get('goal_tolerance')} m)")
+    stuck = "" if result.get("stuck_for") is None else (
+        f", no progress for {result['stuck_for']:.1f} s")
+    print(f"{result['end_reason']}: reached_goal {result['reached_goal']}, time to goal "
+          f"{result['time_to_goal']}{where}{stuck}, collisions {result['collisions']}, path "
+          f"{result['path_length']:.2f} m; results in {out}/")
+    return run_exit_code(result)
 
 
 def cmd_experiments(args: argparse.Namespace) -> int:
@@ -128,9 +153,13 @@ def cmd_experiments(args: argparse.Namespace) -> int:
 
     only = {int(x) for x in args.only.split(",")} if args.only else None
     base = RunSettings(scenario="corridor", seed=args.seed, max_time=args.max_time, out=out)
-    report = run_all(run, out, base, only)
-    print(f"report: {report}")
-    return 0
+    report, found = run_all(run, out, base, only)
+    failed = [x for x in found if not x.passed]
+    for x in failed:
+        print(f"finding failed: experiment {x.experiment}: {x.claim} ({x.detail})",
+              file=sys.stderr)
+    print(f"report: {report}; {len(found) - len(failed)} of {len(found)} findings hold")
+    return EXIT_FINDING_FAILED if failed else EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -7,6 +7,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from services.runner.progress import ProgressSettings
+
 
 class FaultSpec(BaseModel):
     """One fault injected into a run through the supervisor's HTTP API.
@@ -71,4 +73,8 @@ class RunSettings(BaseModel):
     )
     faults: list[FaultSpec] = Field(
         default_factory=list, description="faults to inject, by sim time (see FaultSpec)"
+    )
+    progress: ProgressSettings = Field(
+        default_factory=ProgressSettings,
+        description="when a run that makes no progress ends 'stuck' (services.runner.progress)",
     )

@@ -3,9 +3,15 @@
 The stack runs under the supervisor in its own process (on free loopback ports, so a
 run never collides with a stack started by ``make run``); this process records what it
 needs from the bus and writes ``run.json``, ``trajectory.csv``, ``objects.csv`` and the
-figures into the output directory. The goal is re-sent every ``GOAL_RESEND`` s so that a
-restarted controller gets it back, and the clock's ``resume`` whenever no truth came for
-``RESUME_AFTER`` s, so that a restarted simulator (which starts paused) goes on.
+figures into the output directory. The goal goes out once on a latched key (a restarted
+controller gets it back from the bus, see ``services.bus``), and the clock's ``resume``
+whenever no truth came for ``RESUME_AFTER`` s, so that a restarted simulator (which starts
+paused) goes on.
+
+How a run ends (:mod:`services.runner.progress`): the simulator's ``scenario_end``
+(``goal_reached`` on the true pose, or ``timeout`` at ``max_time``), a collision, the
+progress rule (``stuck``, with ``stuck_for``) or ``wall_timeout``; a run whose robot stands
+inside the goal at its last frame is ``goal_reached`` whatever ended it but a collision.
 
 Faults (``RunSettings.faults``): each is injected through the supervisor's HTTP API once
 the recorded simulation time reaches its ``at``; the wall and simulation time of the
@@ -45,6 +51,7 @@ from services.bus import Bus, BusConfig, open_bus
 from services.runner.config import RunSettings
 from services.runner.faults import FaultEvent, FaultSchedule, fault_report
 from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
+from services.runner.progress import RunJudge
 from services.runner.record import (
     CommandRow,
     LibraryRow,
@@ -59,7 +66,6 @@ from services.runner.stack import stack_toml
 from services.simulator.scenario import Scenario, load_scenario
 
 log = logging.getLogger("semnav.run")
-GOAL_RESEND = 2.0  # s of wall time
 RESUME_AFTER = 1.0  # s of wall time without truth before the clock's resume is re-sent
 API_TIMEOUT = 10.0  # s, one HTTP request to the supervisor
 SNAPSHOT_EVERY = 1.0  # s of simulation time between kept CBF grids
@@ -101,9 +107,12 @@ def _changed(before: dict[int, float] | None, after: dict[int, float] | None) ->
 class Recorder:
     """Subscribes to what a run needs and turns messages into record rows."""
 
-    def __init__(self, bus: Bus, rec: RunRecord) -> None:
+    def __init__(self, bus: Bus, rec: RunRecord, judge: RunJudge | None = None) -> None:
         self.bus = bus
         self.rec = rec
+        self.judge = judge
+        self._status_of: dict[int, str] = {}  # frame_seq -> status of the command answering it
+        self._cmd_frame = -1  # newest frame_seq answered by a command
         self.truth = bus.queue("sim/truth", GroundTruth, maxlen=100_000)
         self.cmds = bus.queue("controller/cmd_vel", VelocityCommand, maxlen=100_000)
         self.poses = bus.queue("perception/pose", PoseEstimate, maxlen=100_000)
@@ -137,6 +146,9 @@ class Recorder:
                                            omega=c.omega, status=c.status, solve_ms=c.solve_ms,
                                            h=c.h, wall_time=c.wall_time))
             self.last_status = c.status
+            if c.frame_seq >= 0:
+                self._status_of.setdefault(c.frame_seq, c.status)
+                self._cmd_frame = max(self._cmd_frame, c.frame_seq)
         for p in self.poses.drain():
             rec.poses.append(PoseRow(t=p.stamp, frame_seq=p.frame_seq, x=p.x, y=p.y,
                                      theta=p.theta, wall_time=p.wall_time))
@@ -176,7 +188,28 @@ class Recorder:
                 end = e.reason or "ended"
                 rec.end_time = e.stamp
                 self.end_frame = e.frame_seq
+        if end is None and self._judge_frames(final=False):
+            assert self.judge is not None and self.judge.stuck_at is not None
+            stuck_t, stuck_frame, _ = self.judge.stuck_at
+            end, rec.end_time, self.end_frame = "stuck", stuck_t, stuck_frame - 1
         return end
+
+    def _judge_frames(self, final: bool) -> bool:
+        """Feed the judge every truth row whose preceding command has had time to arrive
+        (a command answering its frame or a later one was recorded, or five more frames
+        came); all of them when ``final``. True once the run is stuck."""
+        judge, truth = self.judge, self.rec.truth
+        if judge is None:
+            return False
+        stuck = judge.stuck_at is not None
+        while judge.fed < len(truth) and not stuck:
+            row = truth[judge.fed]
+            if not (final or self._cmd_frame >= row.frame_seq
+                    or len(truth) > judge.fed + 5):
+                break
+            stuck = judge.feed(row.t, row.frame_seq, row.x, row.y, row.theta,
+                               self._status_of.get(row.frame_seq - 1))
+        return stuck
 
     def finish(self, timeout: float = 5.0) -> None:
         """After a scenario end: wait for the truth of the step that ended it (frame
@@ -201,6 +234,12 @@ class Recorder:
         rec.truth = _cut_tail(rec.truth, last)
         rec.commands = _cut_tail(rec.commands, last)
         rec.poses = _cut_tail(rec.poses, last)
+
+    def judge_rest(self) -> None:
+        """After the end: the judge sees every kept truth row (for the final verdict)."""
+        if self.judge is not None and self.judge.stuck_at is None:
+            self.judge.fed = min(self.judge.fed, len(self.rec.truth))
+            self._judge_frames(final=True)
 
 
 class Run:
@@ -260,14 +299,15 @@ class Run:
         sc = self.scenario
         goal = GoalMsg(x=sc.goal.position[0], y=sc.goal.position[1], theta=sc.goal.heading,
                        tolerance=sc.goal.tolerance)
-        rec = RunRecord(robot_radius=sc.robot.radius, goal=(goal.x, goal.y))
+        rec = RunRecord(robot_radius=sc.robot.radius, goal=(goal.x, goal.y),
+                        goal_tolerance=sc.goal.tolerance)
         self.record = rec
         self._start_stack()
         bus: Bus | None = None
         try:
             self._wait_ready()
             bus = open_bus("runner", BusConfig(connect=[f"tcp/127.0.0.1:{self.router_port}"]))
-            recorder = Recorder(bus, rec)
+            recorder = Recorder(bus, rec, RunJudge(sc.goal, self.settings.progress))
             goal_pub = bus.publisher("goal", GoalMsg)
             control = bus.publisher("sim/control", SimControl)
             bus.start()
@@ -284,13 +324,14 @@ class Run:
     def _drive(self, bus: Bus, recorder: Recorder, goal_pub: Any, control: Any,
                goal: GoalMsg, rec: RunRecord) -> None:
         s = self.settings
-        # routes propagate asynchronously: the goal goes out a few times before the clock
-        for _ in range(3):
-            goal_pub.put(goal)
-            bus.wait(0.1)
+        # the goal key is latched: the controller gets this goal from the bus's history even
+        # if the put itself comes before the routes are set up, and so does a restarted one;
+        # the short wait lets it arrive before the clock starts
+        goal_pub.put(goal)
+        bus.wait(0.3)
         rec.start_wall = time.time()
         started = time.monotonic()
-        last_goal = last_print = last_resume = 0.0
+        last_print = last_resume = 0.0
         frames_seen, last_frame = 0, started
         while True:
             now = time.monotonic()
@@ -304,9 +345,6 @@ class Run:
                     self._inject(ev, rec.truth[-1])
             if self.faults.awaiting_recovery():
                 self._check_recovery()
-            if now - last_goal > GOAL_RESEND:
-                goal_pub.put(goal)
-                last_goal = now
             end = recorder.poll()
             if end is None and s.stop_on_collision and rec.truth and rec.truth[-1].collisions:
                 end, rec.end_time = "collision", rec.truth[-1].t
@@ -320,6 +358,11 @@ class Run:
                 break
             bus.wait(0.1)
         recorder.finish()
+        recorder.judge_rest()
+        assert recorder.judge is not None
+        verdict = recorder.judge.final(rec.end_reason, rec.end_time)
+        rec.end_reason, rec.end_time, rec.stuck_for = (verdict.end_reason, verdict.end_time,
+                                                       verdict.stuck_for)
         rec.end_wall = time.time()
         if self.progress:
             self._print_progress(recorder, rec)

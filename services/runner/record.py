@@ -95,6 +95,10 @@ class RunRecord:
     events: list[dict[str, Any]] = field(default_factory=list)
     end_reason: str = "unknown"
     end_time: float | None = None
+    stuck_for: float | None = None
+    """Simulated s of driving without progress when the run ended 'stuck'."""
+    goal_tolerance: float | None = None
+    """The goal's position tolerance, m (for run.json's reached definition)."""
     start_wall: float = 0.0
     end_wall: float = 0.0
 
@@ -170,6 +174,8 @@ def summary(rec: RunRecord, settings: dict[str, Any]) -> dict[str, Any]:
         "end_reason": rec.end_reason,
         "reached_goal": rec.end_reason == "goal_reached",
         "time_to_goal": rec.end_time if rec.end_reason == "goal_reached" else None,
+        "stuck_for": rec.stuck_for,
+        "goal_tolerance": rec.goal_tolerance,
         "sim_time": rec.truth[-1].t if rec.truth else 0.0,
         "final_distance_to_goal": goal_dist,
         "collisions": rec.truth[-1].collisions if rec.truth else 0,
