@@ -38,6 +38,13 @@ TOPICS: dict[str, type[Message]] = {
 }
 """Key suffix -> the one schema published on it."""
 
+LATCHED: frozenset[str] = frozenset({"goal"})
+"""Latched topics: state that is published on change only, so a subscriber that starts
+late (a restarted controller, a dashboard opened later) gets the newest message that is
+still held by a live publisher (the bus's publishers of these keys keep their last
+message; its subscribers ask for it when they start, and keep the newest by
+``wall_time``: a message older than one already delivered is dropped)."""
+
 
 @dataclass(frozen=True)
 class Keys:

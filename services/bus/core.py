@@ -7,6 +7,15 @@ declare a raw publisher, declare a raw subscriber, declare a liveliness token an
 watch liveliness. :class:`~services.bus.zenoh_bus.ZenohBus` is the real one,
 :class:`~services.bus.fake.FakeBus` the in-memory one for unit tests.
 
+Latched topics (``schemas.keys.LATCHED``, e.g. ``goal``): a publisher of such a key
+keeps its last message and serves it to subscribers that start later; a subscription to
+it asks every live publisher for its last message when it is declared, and hands over
+only messages newer (by header ``wall_time``, then ``source`` and ``seq``) than the
+newest it already handed over, so the current goal wins over an older one delivered
+late (dropped ones are counted in ``latched_older.<topic>``). The transport supplies the
+mechanism (zenoh: AdvancedPublisher with a cache of one sample and publisher detection,
+AdvancedSubscriber with history and late-publisher detection; FakeHub: kept payloads).
+
 Fault injection (diagnostics): from :meth:`Bus.start` on, every bus obeys SettingsUpdate/1
 messages on ``<ns>/diag/delay/<service>`` (``DELAY_SUFFIX``) with ``values``
 ``{"delay_ms": N}`` or ``{"delay_ms": N, "seconds": S}``: each later ``put`` of this bus
@@ -30,7 +39,7 @@ from typing import Any, Generic, TypeGuard, TypeVar
 
 from schemas.codec import decode, encode
 from schemas.errors import WireError
-from schemas.keys import TOPICS, Keys
+from schemas.keys import LATCHED, TOPICS, Keys
 from schemas.messages import Message, ServiceStatus, SettingsUpdate
 from services.bus.config import BusConfig
 from services.bus.mailbox import Latest, Mailbox, Queue, Wakeup
@@ -208,11 +217,15 @@ class Bus(abc.ABC):
 
     # -- transport primitives -----------------------------------------------------------
     @abc.abstractmethod
-    def _declare_publisher(self, key: str) -> RawSink: ...
+    def _declare_publisher(self, key: str, latched: bool = False) -> RawSink:
+        """A raw sink for ``key``; ``latched``: keep the last payload for late subscribers."""
 
     @abc.abstractmethod
-    def _declare_subscriber(self, key_expr: str, on_payload: Callable[[str, bytes], None]) -> None:
-        ...
+    def _declare_subscriber(
+        self, key_expr: str, on_payload: Callable[[str, bytes], None], latched: bool = False
+    ) -> None:
+        """Deliver payloads on ``key_expr``; ``latched``: also ask the live publishers for
+        the payload they keep, once, now."""
 
     @abc.abstractmethod
     def _declare_token(self, key: str) -> None: ...
@@ -230,7 +243,8 @@ class Bus(abc.ABC):
         want = TOPICS.get(suffix)
         if want is not None and want is not model:
             raise TypeError(f"{suffix} carries {want.__name__}, not {model.__name__}")
-        return Publisher(self, suffix, model, self._declare_publisher(self.keys.key(suffix)))
+        sink = self._declare_publisher(self.keys.key(suffix), latched=suffix in LATCHED)
+        return Publisher(self, suffix, model, sink)
 
     def subscribe(self, suffix: str, model: type[M], mailbox: Mailbox[M]) -> Mailbox[M]:
         """Decode every payload on ``suffix`` (may end in ``*``) into ``mailbox``.
@@ -240,6 +254,9 @@ class Bus(abc.ABC):
         """
         limit = self.config.max_array_bytes
         status = self.status
+        latched = suffix in LATCHED
+        newest: list[tuple[float, str, int]] = []  # latched: the newest handed over
+        newest_lock = threading.Lock()
 
         def on_payload(key: str, payload: bytes) -> None:
             topic = key[len(self.keys.namespace) + 1 :]
@@ -253,9 +270,16 @@ class Bus(abc.ABC):
             except Exception as exc:  # a decoder bug must not kill the transport thread
                 status.reject(topic, f"{type(exc).__name__}")
                 return
+            if latched:
+                order = (msg.wall_time, msg.source, msg.seq)
+                with newest_lock:
+                    if newest and order <= newest[0]:
+                        status.count(f"latched_older.{topic}")
+                        return
+                    newest[:] = [order]
             mailbox.put(msg)
 
-        self._declare_subscriber(self.keys.key(suffix), on_payload)
+        self._declare_subscriber(self.keys.key(suffix), on_payload, latched=latched)
         return mailbox
 
     def latest(self, suffix: str, model: type[M]) -> Latest[M]:

@@ -7,11 +7,14 @@ would decode from the wire. Delivery is synchronous, in the publisher's thread.
 from __future__ import annotations
 
 import fnmatch
+import itertools
 import threading
 from collections.abc import Callable
 
 from services.bus.config import BusConfig
 from services.bus.core import Bus, RawSink
+
+_PUBLISHER_IDS = itertools.count()
 
 
 class FakeHub:
@@ -23,6 +26,7 @@ class FakeHub:
         self._watchers: list[tuple[str, Callable[[str, bool], None]]] = []
         self._lock = threading.Lock()
         self.sent: list[tuple[str, bytes]] = []
+        self._kept: dict[int, tuple[str, bytes]] = {}  # latched publisher id -> last payload
 
     @staticmethod
     def _match(pattern: str, key: str) -> bool:
@@ -38,9 +42,25 @@ class FakeHub:
         for cb in subs:
             cb(key, payload)
 
-    def subscribe(self, pattern: str, cb: Callable[[str, bytes], None]) -> None:
+    def subscribe(self, pattern: str, cb: Callable[[str, bytes], None], latched: bool = False
+                  ) -> None:
+        """Subscribe; ``latched``: first deliver what every live latched publisher keeps."""
         with self._lock:
             self._subs.append((pattern, cb))
+            kept = [kp for kp in self._kept.values() if self._match(pattern, kp[0])]
+        if latched:
+            for key, payload in kept:
+                cb(key, payload)
+
+    def keep(self, publisher: int, key: str, payload: bytes) -> None:
+        """A latched publisher's last payload (what a late subscriber gets)."""
+        with self._lock:
+            self._kept[publisher] = (key, payload)
+
+    def forget(self, publisher: int) -> None:
+        """A latched publisher is gone (its bus closed): nobody serves its payload."""
+        with self._lock:
+            self._kept.pop(publisher, None)
 
     def token(self, key: str, alive: bool) -> None:
         with self._lock:
@@ -64,12 +84,24 @@ class FakeBus(Bus):
         super().__init__(service, config or BusConfig())
         self.hub = hub
         self._tokens: list[str] = []
+        self._latched: list[int] = []
 
-    def _declare_publisher(self, key: str) -> RawSink:
-        return lambda payload: self.hub.put(key, payload)
+    def _declare_publisher(self, key: str, latched: bool = False) -> RawSink:
+        if not latched:
+            return lambda payload: self.hub.put(key, payload)
+        ident = next(_PUBLISHER_IDS)
+        self._latched.append(ident)
 
-    def _declare_subscriber(self, key_expr: str, on_payload: Callable[[str, bytes], None]) -> None:
-        self.hub.subscribe(key_expr, on_payload)
+        def sink(payload: bytes) -> None:
+            self.hub.keep(ident, key, payload)
+            self.hub.put(key, payload)
+
+        return sink
+
+    def _declare_subscriber(
+        self, key_expr: str, on_payload: Callable[[str, bytes], None], latched: bool = False
+    ) -> None:
+        self.hub.subscribe(key_expr, on_payload, latched)
 
     def _declare_token(self, key: str) -> None:
         self._tokens.append(key)
@@ -81,3 +113,5 @@ class FakeBus(Bus):
     def _close_transport(self) -> None:
         for key in self._tokens:
             self.hub.token(key, False)
+        for ident in self._latched:
+            self.hub.forget(ident)

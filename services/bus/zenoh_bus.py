@@ -8,6 +8,7 @@ from collections.abc import Callable
 from typing import Any
 
 import zenoh
+import zenoh.ext
 
 from services.bus.config import BusConfig, RouterConfig
 from services.bus.core import Bus, RawSink
@@ -25,6 +26,8 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
     conf.insert_json5("transport/link/tx/lease", str(config.lease_ms))
     conf.insert_json5("transport/link/tx/keep_alive", str(config.keep_alive))
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(config.shared_memory))
+    # latched topics use zenoh's AdvancedPublisher, whose cache orders samples by timestamp
+    conf.insert_json5("timestamping/enabled", "true")
     if config.mode != "router":
         # keep retrying the router instead of exiting, so a service can start first
         conf.insert_json5("connect/timeout_ms", "-1")
@@ -47,13 +50,27 @@ class ZenohBus(Bus):
         self.session = zenoh.open(zenoh_config(config))
         self._entities: list[Any] = []
 
-    def _declare_publisher(self, key: str) -> RawSink:
-        pub = self.session.declare_publisher(
-            key,
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            express=True,
-            reliability=zenoh.Reliability.RELIABLE,
-        )
+    def _declare_publisher(self, key: str, latched: bool = False) -> RawSink:
+        pub: Any
+        if latched:
+            # keeps its last sample and announces itself, so that late subscribers (and
+            # subscribers that see it late) query it: zenoh-ext's AdvancedPublisher
+            pub = zenoh.ext.declare_advanced_publisher(
+                self.session,
+                key,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True,
+                reliability=zenoh.Reliability.RELIABLE,
+                cache=zenoh.ext.CacheConfig(1),
+                publisher_detection=True,
+            )
+        else:
+            pub = self.session.declare_publisher(
+                key,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True,
+                reliability=zenoh.Reliability.RELIABLE,
+            )
         self._entities.append(pub)
 
         def sink(payload: bytes) -> None:
@@ -61,11 +78,19 @@ class ZenohBus(Bus):
 
         return sink
 
-    def _declare_subscriber(self, key_expr: str, on_payload: Callable[[str, bytes], None]) -> None:
+    def _declare_subscriber(
+        self, key_expr: str, on_payload: Callable[[str, bytes], None], latched: bool = False
+    ) -> None:
         def callback(sample: zenoh.Sample) -> None:
             on_payload(str(sample.key_expr), sample.payload.to_bytes())
 
-        self._entities.append(self.session.declare_subscriber(key_expr, callback))
+        if latched:
+            # asks every (also every later-detected) AdvancedPublisher for its last sample
+            history = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
+            self._entities.append(zenoh.ext.declare_advanced_subscriber(
+                self.session, key_expr, callback, history=history))
+        else:
+            self._entities.append(self.session.declare_subscriber(key_expr, callback))
 
     def _declare_token(self, key: str) -> None:
         self._entities.append(self.session.liveliness().declare_token(key))

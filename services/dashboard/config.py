@@ -69,11 +69,6 @@ class DashboardSettings(BaseModel):
         0.75, ge=0.0, le=1.0, description="opacity of the heat map where h <= 0, 1"
     )
     goal_tolerance: float = Field(0.2, gt=0.0, le=5.0, description="tolerance of sent goals, m")
-    goal_resend: float = Field(
-        2.0, ge=0.0, le=60.0,
-        description="re-send the dashboard's goal every this many s while it is the newest "
-        "goal on the bus, so a restarted controller gets it back (0 = never), s",
-    )
     floor_size: float = Field(20.0, gt=0.0, le=1000.0, description="side of the floor grid, m")
     robot_radius: float = Field(0.25, gt=0.0, le=5.0, description="footprint disk radius, m")
     camera_position: tuple[Finite, Finite, Finite] | None = Field(

@@ -58,33 +58,14 @@ class DashboardNode:
         )
         self.view = DashboardView(self.server, settings, self)
         self.view.enable_click()
-        self._goal: tuple[Goal, float] | None = None  # the last goal sent, when
 
     # -- Actions (called from viser's threads) ---------------------------------------
     def send_goal(self, goal: Goal) -> None:
+        """Publish a goal once: the goal key is latched, so a controller that starts or
+        restarts later gets it from the bus while this dashboard runs."""
         sent = self.pub_goal.put(goal)
-        self._goal = (goal, time.monotonic())
         self.bus.status.count("goals_sent")
         log.info("goal (%.2f, %.2f) sent (seq %d)", sent.x, sent.y, sent.seq)
-
-    def resend_goal(self, now: float) -> bool:
-        """Goals are published on change only, so a controller restarted by the
-        supervisor has none: re-send ours every ``goal_resend`` s while it is still the
-        newest goal on the bus (someone else's newer goal stops it). True if re-sent."""
-        if self._goal is None or self.settings.goal_resend <= 0.0:
-            return False
-        goal, sent_at = self._goal
-        newest = self.state.get("goal", Goal)
-        if newest is not None and (newest.source != self.bus.service
-                                   or (newest.x, newest.y) != (goal.x, goal.y)):
-            self._goal = None
-            return False
-        if now - sent_at < self.settings.goal_resend:
-            return False
-        self.pub_goal.put(goal)
-        self._goal = (goal, now)
-        self.bus.status.count("goals_resent")
-        return True
 
     def send_settings(self, update: SettingsUpdate) -> None:
         self.pub_settings[update.service].put(update)
@@ -119,7 +100,6 @@ class DashboardNode:
     def step(self, now: float | None = None) -> None:
         """One render-loop iteration: take the newest data, redraw what changed."""
         self.poll(now)
-        self.resend_goal(time.monotonic() if now is None else now)
         self.view.render(self.state, now)
 
     def run(self, stop: threading.Event) -> None:

@@ -83,6 +83,8 @@ def controller_markdown(
             f"- h at robot: {h}",
             f"- solve: {cmd.solve_ms:.1f} ms{mean}",
         ]
+        if cmd.status == "stale_map":
+            lines.append("- stopped: the map is not current (why: CBF panel, service health)")
         if status_counts:
             counts = ", ".join(f"{k} {v}" for k, v in sorted(status_counts.items()))
             lines.append(f"- statuses so far: {counts}")
@@ -97,16 +99,24 @@ def controller_markdown(
     return "\n".join(lines)
 
 
-def cbf_markdown(params: Mapping[str, float] | None, mode: str | None, library_seq: int) -> str:
-    """The parameters the CBF service reports it used for its newest grid."""
+def cbf_markdown(params: Mapping[str, float] | None, mode: str | None, library_seq: int,
+                 degraded: str | None = None, library_stamp: float | None = None) -> str:
+    """The parameters the CBF service reports it used for its newest grid, and, when the
+    grid is not built from the newest library (CbfGrid ``degraded``), that the map shown is
+    not current and why."""
     if params is None or mode is None:
         return f"CBF in use: {NO_DATA}"
     p = params
-    return (
+    built = f"library {library_seq}" + (
+        "" if library_stamp is None else f", t = {library_stamp:.1f} s")
+    text = (
         f"CBF in use: **{mode}**, λc {p['lambda_c']:.2f}, λs {p['lambda_s']:.2f}, "
         f"b {p['bias']:.2f} m, cutoff {p['cutoff']:.2f}, θ0 {p['theta_zero']:.2f} m "
-        f"(library {library_seq})"
+        f"({built})"
     )
+    if degraded is not None:
+        text += f"\n\n**CBF degraded: the map is not current** ({built} shown): {degraded}"
+    return text
 
 
 def events_markdown(events: Iterable[SimEvent], limit: int = 8) -> str:

@@ -558,7 +558,8 @@ class DashboardView:
                                  position=(r.x, r.y, 0.05), font_screen_scale=0.8)
             for r in contours.region_labels(grid.object_id, grid.h, p.cutoff, origin, res)
         ]
-        self.md_cbf.content = panels.cbf_markdown(p.model_dump(), grid.mode, grid.library_seq)
+        self.md_cbf.content = panels.cbf_markdown(p.model_dump(), grid.mode, grid.library_seq,
+                                                  grid.degraded, grid.library_stamp)
         self._pushed("heat", grid.seq)
 
     def _images(self, state: DashboardState) -> None:

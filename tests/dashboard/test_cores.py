@@ -281,3 +281,12 @@ def test_plot_renders_series_and_an_empty_plot() -> None:
     assert red.sum() > 100  # the line is drawn in its colour
     empty = render_plot({}, title="E[v]", ylabel="E[v]", width=300, height=160)
     assert empty.shape == (160, 300, 3) and not np.array_equal(empty, img)
+
+
+def test_the_cbf_panel_says_when_the_map_is_not_current() -> None:
+    params = {"lambda_c": 3.0, "lambda_s": 2.0, "bias": 0.75, "cutoff": 1.8, "theta_zero": 0.15}
+    fresh = panels.cbf_markdown(params, "semantic", 7, None, 1.4)
+    assert "library 7, t = 1.4 s" in fresh and "degraded" not in fresh
+    reason = "library seq 9 rejected: objects: duplicate id 2"
+    stale = panels.cbf_markdown(params, "semantic", 7, reason, 1.4)
+    assert "CBF degraded: the map is not current" in stale and reason in stale

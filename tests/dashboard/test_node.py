@@ -9,6 +9,7 @@ from collections.abc import Iterator
 import pytest
 
 from schemas.messages import Goal, GroundTruth, TruthObject
+from services.bus import FakeBus
 from services.dashboard.config import DashboardSettings
 from tests.dashboard.fixtures import messages
 from tests.dashboard.harness import Harness
@@ -170,23 +171,15 @@ def test_configured_camera_is_kept_and_walls_do_not_frame_the_view() -> None:
         DashboardSettings(camera_position=(0.0, 0.0, 1.0))
 
 
-def test_the_dashboards_goal_is_resent_until_someone_else_sets_one(h: Harness) -> None:
-    """A controller restarted by the supervisor has no goal (goals go out on change):
-    the dashboard re-sends its own every goal_resend s while it is the newest one."""
-    import time
-
+def test_the_dashboards_goal_is_sent_once_and_latched(h: Harness) -> None:
+    """No periodic re-send: the goal key is latched, so a controller that (re)starts later
+    gets the dashboard's goal from the bus."""
     h.node.view.on_scene_click((0.0, -5.0, 5.0), (0.5, 0.5, -0.5))
     first = h.goals.take()
     assert first is not None
-    sent_at = time.monotonic()
-    h.node.step(now=sent_at + 0.5)  # hears its own goal; too early to re-send
-    assert h.goals.take() is None
-    h.node.step(now=sent_at + 2.5)
-    again = h.goals.take()
-    assert again is not None and (again.x, again.y) == (first.x, first.y)
-    assert again.seq == first.seq + 1 and h.bus.status.get("goals_resent") == 1
-    h.publish("goal", Goal(x=-1.0, y=2.0))  # the CLI sets another goal
-    h.node.step(now=sent_at + 10.0)
-    h.goals.drain()
-    h.node.step(now=sent_at + 20.0)
-    assert h.goals.take() is None and h.bus.status.get("goals_resent") == 1
+    for k in range(1, 30):
+        h.node.step(now=100.0 + k)
+    assert h.goals.take() is None and h.bus.status.get("goals_sent") == 1
+    restarted = FakeBus("controller", h.hub).latest("goal", Goal).take()
+    assert restarted is not None and (restarted.x, restarted.y) == (first.x, first.y)
+    assert restarted.source == "dashboard"
