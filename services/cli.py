@@ -1,6 +1,6 @@
 """The ``semnav`` command line.
 
-    semnav up [--stack FILE] [--scenario NAME] [--set SERVICE.KEY=VALUE]...
+    semnav up [--stack FILE] [--scenario NAME] [--no-goal] [--set SERVICE.KEY=VALUE]...
     semnav status
     semnav kill|freeze|resume|restart SERVICE [--seconds N]
     semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
@@ -55,10 +55,45 @@ def _api(method: str, url: str) -> Any:
     return r.json()
 
 
+def scenario_goal_argv(stack: str, scenario: str | None, sets: list[str]) -> list[str]:
+    """``--goal X,Y[,THETA] --goal-tolerance T`` for the supervisor: the goal of the scenario
+    the stack's simulator will run (``--scenario``, else a ``simulator.scenario`` override,
+    else the stack file's, else the simulator's default). Empty when the stack has no
+    simulator; SystemExit naming the file when the scenario cannot be loaded."""
+    from services.simulator.config import SimulatorSettings
+    from services.simulator.errors import ScenarioError
+    from services.simulator.scenario import load_scenario
+    from services.supervisor.stack import StackError, load_stack
+
+    try:
+        spec = load_stack(stack)
+    except StackError as exc:
+        raise SystemExit(f"semnav: {exc}") from None
+    sim = next((s for s in spec.services if s.name == "simulator"), None)
+    if sim is None:
+        return []
+    name = scenario
+    for item in sets:
+        key, _, value = item.partition("=")
+        if key == "simulator.scenario" and name is None:
+            name = value
+    name = name or str(sim.set.get("scenario", SimulatorSettings().scenario))
+    try:
+        goal = load_scenario(name).goal
+    except ScenarioError as exc:
+        raise SystemExit(f"semnav: {exc}") from None
+    xy = f"{goal.position[0]!r},{goal.position[1]!r}"
+    if goal.heading is not None:
+        xy += f",{goal.heading!r}"
+    return ["--goal", xy, "--goal-tolerance", repr(goal.tolerance)]
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from services.supervisor.__main__ import main as supervisor_main
 
     argv = ["--stack", args.stack]
+    if not args.no_goal:
+        argv += scenario_goal_argv(args.stack, args.scenario, list(args.set))
     for ep in args.router or []:
         argv += ["--router", ep]
     if args.api_port is not None:
@@ -172,6 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE")
     up.add_argument("--router", action="append", default=None, metavar="ENDPOINT")
     up.add_argument("--api-port", type=int, default=None)
+    up.add_argument("--no-goal", action="store_true",
+                    help="do not send the scenario's goal at start; wait for one (a click)")
     up.set_defaults(fn=cmd_up)
 
     st = sub.add_parser("status", help="list services with state, pid, restarts, counters")

@@ -6,6 +6,9 @@ import argparse
 import logging
 import sys
 
+from pydantic import ValidationError
+
+from schemas.messages import Goal
 from services.runtime import parse_value
 from services.supervisor.api import ApiServer
 from services.supervisor.node import Supervisor
@@ -20,6 +23,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--api-port", type=int, default=None)
     ap.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE",
                     help="override one service setting, e.g. simulator.scenario=narrow_gap")
+    ap.add_argument("--goal", default=None, metavar="X,Y[,THETA]",
+                    help="publish this goal (world frame, m, rad) once the bus is open; the "
+                    "goal key is latched, so the controller gets it whenever it starts")
+    ap.add_argument("--goal-tolerance", type=float, default=0.2, help="of --goal, m")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(),
@@ -30,11 +37,32 @@ def main(argv: list[str] | None = None) -> int:
     except (StackError, ValueError) as exc:
         print(f"semnav: {exc}", file=sys.stderr)
         return 2
+    try:
+        goal = None if args.goal is None else parse_goal(args.goal, args.goal_tolerance)
+    except ValueError as exc:
+        print(f"semnav: {exc}", file=sys.stderr)
+        return 2
     if args.router:
         stack.router.listen = args.router
     if args.api_port is not None:
         stack.api.port = args.api_port
-    return run_stack(stack)
+    return run_stack(stack, goal)
+
+
+def parse_goal(text: str, tolerance: float) -> Goal:
+    """``X,Y`` or ``X,Y,THETA`` (m, m, rad) into a Goal/1; ValueError naming the option."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--goal {text!r}: expected X,Y or X,Y,THETA (numbers)") from None
+    if len(values) not in (2, 3):
+        raise ValueError(f"--goal {text!r}: expected X,Y or X,Y,THETA")
+    try:
+        return Goal(x=values[0], y=values[1], theta=values[2] if len(values) == 3 else None,
+                    tolerance=tolerance)
+    except ValidationError as exc:
+        raise ValueError(f"--goal {text!r} / --goal-tolerance {tolerance}: "
+                         f"{exc.errors()[0]['msg']}") from None
 
 
 def apply_overrides(stack: Stack, items: list[str]) -> None:
@@ -50,9 +78,9 @@ def apply_overrides(stack: Stack, items: list[str]) -> None:
             raise ValueError(f"--set {item!r}: no service {svc!r} in the stack") from None
 
 
-def run_stack(stack: Stack) -> int:
-    """Run the stack and its HTTP API until SIGINT/SIGTERM."""
-    sup = Supervisor(stack)
+def run_stack(stack: Stack, goal: Goal | None = None) -> int:
+    """Run the stack and its HTTP API until SIGINT/SIGTERM; publish ``goal`` at start."""
+    sup = Supervisor(stack, goal=goal)
     sup.install_signal_handlers()
     api = ApiServer(sup, stack.api.host, stack.api.port)
     api.start()

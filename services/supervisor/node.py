@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from schemas.messages import ServiceStatus, SettingsUpdate
+from schemas.messages import Goal, ServiceStatus, SettingsUpdate
 from services.bus import Bus, Latest, LivelinessView, Publisher, open_bus
 from services.bus.core import DELAY_SUFFIX, MAX_DELAY_MS, MAX_DELAY_SECONDS
 from services.supervisor.stack import ServiceSpec, Stack, backoff_delay, should_restart
@@ -56,9 +56,16 @@ class Child:
 class Supervisor:
     """Runs one stack. ``run()`` blocks until ``request_stop()`` (or a signal)."""
 
-    def __init__(self, stack: Stack, python: str = sys.executable) -> None:
+    def __init__(
+        self, stack: Stack, python: str = sys.executable, goal: Goal | None = None
+    ) -> None:
         self.stack = stack
         self.python = python
+        self.goal = goal
+        """Published once on the latched ``goal`` key when the bus opens (``semnav up``
+        sends the scenario's goal); the supervisor's publisher keeps serving it to any
+        controller that starts later, until a newer goal (a click) supersedes it."""
+        self._goal_pub: Publisher[Goal] | None = None
         self.children = {s.name: Child(s) for s in stack.services}
         self._events: queue.Queue[tuple[str, Any]] = queue.Queue()
         self._lock = threading.RLock()
@@ -269,6 +276,11 @@ class Supervisor:
                 f"{DELAY_SUFFIX}/{c.spec.name}", SettingsUpdate
             )
         self.bus.start()
+        if self.goal is not None:
+            self._goal_pub = self.bus.publisher("goal", Goal)
+            sent = self._goal_pub.put(self.goal)
+            log.info("goal (%.2f, %.2f), tolerance %.2f m, sent (latched)", sent.x, sent.y,
+                     sent.tolerance)
         for spec in self.stack.start_order():
             if self._stopping.is_set():
                 return
