@@ -1,6 +1,7 @@
 """The ``semnav`` command line.
 
-    semnav up [--stack FILE] [--scenario NAME] [--classes FILE] [--set SERVICE.KEY=VALUE]...
+    semnav up [--stack FILE] [--scenario NAME] [--classes FILE] [--no-goal]
+              [--set SERVICE.KEY=VALUE]...
     semnav status
     semnav kill|freeze|resume|restart SERVICE [--seconds N]
     semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
@@ -25,6 +26,25 @@ import sys
 from typing import Any
 
 DEFAULT_API = "http://127.0.0.1:7450"
+
+# exit codes of `semnav run` and `semnav experiments` (README, "Running an experiment");
+# 1 is any error before or around a run (bad scenario, stack failed), 2 argparse's usage error
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_COLLISION = 3
+EXIT_TIMEOUT = 4
+EXIT_STUCK = 5
+EXIT_INVALID = 6
+EXIT_FINDING_FAILED = 7
+
+
+def run_exit_code(result: dict[str, Any]) -> int:
+    """The exit code of one run from its run.json summary: a collision first (a run that
+    hit something failed even if it got there), then the end reason."""
+    if result.get("collisions", 0):
+        return EXIT_COLLISION
+    return {"goal_reached": EXIT_OK, "collision": EXIT_COLLISION, "timeout": EXIT_TIMEOUT,
+            "stuck": EXIT_STUCK}.get(str(result.get("end_reason")), EXIT_INVALID)
 SERVICES = ("simulator", "perception", "mapper", "cbf", "controller", "dashboard", "supervisor")
 
 
@@ -42,6 +62,39 @@ def _api(method: str, url: str) -> Any:
     return r.json()
 
 
+def scenario_goal_argv(stack: str, scenario: str | None, sets: list[str]) -> list[str]:
+    """``--goal X,Y[,THETA] --goal-tolerance T`` for the supervisor: the goal of the scenario
+    the stack's simulator will run (``--scenario``, else a ``simulator.scenario`` override,
+    else the stack file's, else the simulator's default). Empty when the stack has no
+    simulator; SystemExit naming the file when the scenario cannot be loaded."""
+    from services.simulator.config import SimulatorSettings
+    from services.simulator.errors import ScenarioError
+    from services.simulator.scenario import load_scenario
+    from services.supervisor.stack import StackError, load_stack
+
+    try:
+        spec = load_stack(stack)
+    except StackError as exc:
+        raise SystemExit(f"semnav: {exc}") from None
+    sim = next((s for s in spec.services if s.name == "simulator"), None)
+    if sim is None:
+        return []
+    name = scenario
+    for item in sets:
+        key, _, value = item.partition("=")
+        if key == "simulator.scenario" and name is None:
+            name = value
+    name = name or str(sim.set.get("scenario", SimulatorSettings().scenario))
+    try:
+        goal = load_scenario(name).goal
+    except ScenarioError as exc:
+        raise SystemExit(f"semnav: {exc}") from None
+    xy = f"{goal.position[0]!r},{goal.position[1]!r}"
+    if goal.heading is not None:
+        xy += f",{goal.heading!r}"
+    return ["--goal", xy, "--goal-tolerance", repr(goal.tolerance)]
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from schemas.classes import ClassTableError
     from services.simulator.errors import ScenarioError
@@ -49,6 +102,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     from services.supervisor.stack import StackError
 
     argv = ["--stack", args.stack]
+    if not args.no_goal:
+        argv += scenario_goal_argv(args.stack, args.scenario, list(args.set))
     for ep in args.router or []:
         argv += ["--router", ep]
     if args.api_port is not None:
@@ -156,7 +211,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from schemas.classes import ClassTableError
-    from services.runner.node import EXIT_INVALID_RUN, Run
+    from services.runner.node import Run
     from services.simulator.errors import ScenarioError
 
     try:
@@ -168,10 +223,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not result["valid"]:
         print(f"invalid run ({result['end_reason']}): {result['invalid_reason']}; results "
               f"so far in {out}/", file=sys.stderr)
-        return EXIT_INVALID_RUN
-    print(f"{result['end_reason']}: time to goal {result['time_to_goal']}, collisions "
-          f"{result['collisions']}, path {result['path_length']:.2f} m; results in {out}/")
-    return 0 if result["collisions"] == 0 else 1
+        return EXIT_INVALID
+    dist = result.get("final_distance_to_goal")
+    where = "" if dist is None else (f", true position {dist:.3f} m from the goal (tolerance "
+                                     f"{result.get('goal_tolerance')} m)")
+    stuck = "" if result.get("stuck_for") is None else (
+        f", no progress for {result['stuck_for']:.1f} s")
+    print(f"{result['end_reason']}: reached_goal {result['reached_goal']}, time to goal "
+          f"{result['time_to_goal']}{where}{stuck}, collisions {result['collisions']}, path "
+          f"{result['path_length']:.2f} m; results in {out}/")
+    return run_exit_code(result)
 
 
 def cmd_experiments(args: argparse.Namespace) -> int:
@@ -194,9 +255,13 @@ def cmd_experiments(args: argparse.Namespace) -> int:
 
     only = {int(x) for x in args.only.split(",")} if args.only else None
     base = RunSettings(scenario="corridor", seed=args.seed, max_time=args.max_time, out=out)
-    report = run_all(run, out, base, only)
-    print(f"report: {report}")
-    return 0
+    report, found = run_all(run, out, base, only)
+    failed = [x for x in found if not x.passed]
+    for x in failed:
+        print(f"finding failed: experiment {x.experiment}: {x.claim} ({x.detail})",
+              file=sys.stderr)
+    print(f"report: {report}; {len(found) - len(failed)} of {len(found)} findings hold")
+    return EXIT_FINDING_FAILED if failed else EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -212,6 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE")
     up.add_argument("--router", action="append", default=None, metavar="ENDPOINT")
     up.add_argument("--api-port", type=int, default=None)
+    up.add_argument("--no-goal", action="store_true",
+                    help="do not send the scenario's goal at start; wait for one (a click)")
     up.set_defaults(fn=cmd_up)
 
     st = sub.add_parser("status", help="list services with state, pid, restarts, counters")
