@@ -17,7 +17,7 @@ from services.supervisor.stack import load_stack
 def test_semnav_run_sets_only_what_the_command_line_gives(tmp_path: Path) -> None:
     args = build_parser().parse_args(["run", "narrow_gap", "--out", str(tmp_path)])
     settings = run_settings(args)
-    assert settings.model_fields_set == {"scenario", "out", "dashboard", "set"}
+    assert settings.model_fields_set == {"scenario", "out", "dashboard", "set", "record"}
     # so the scenario's gamma_bar 0.03 applies, and --gamma wins over it
     assert resolve_settings(settings, load_scenario("narrow_gap")).gamma == 0.03
     args = build_parser().parse_args(["run", "narrow_gap", "--gamma", "0.3", "--seed", "5",
