@@ -6,8 +6,12 @@ Everything runs on loopback on free ports: an embedded router in this process, t
 responder (``services.bus.ping``) in a child process. Round trips go test -> router ->
 ping -> router -> test, with a decode and re-encode in the responder, as any service's
 would. Peers: the same trip with raw bytes through plain zenoh sessions (no codec), as
-the ratio 'bus / raw'. Targets (issue 2): 320x240 frame < 20 ms; depth-frame round trip
-< 1 ms median.
+the ratio 'typed / raw', the trips interleaved one by one so that both see the same
+load. Targets: 320x240 frame < 20 ms (issue 2); issue 16's figure 1, typed Frame/1
+640x480 round trip / raw round trip of the same bytes <= 1.3; figure 6, stack start-up /
+the slowest single service's own start <= 1.5.
+
+    python benchmarks/bench_bus.py --only round_trips --repeats 300
 """
 
 from __future__ import annotations
@@ -31,6 +35,9 @@ import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from summary import record  # noqa: E402
 
 from schemas import encode  # noqa: E402
 from schemas.messages import Frame, Goal, Pose  # noqa: E402
@@ -109,36 +116,86 @@ def start_ping(endpoint: str) -> subprocess.Popen[bytes]:
     )
 
 
+class RawPeer:
+    """The peer: two plain zenoh sessions echoing raw bytes (no codec, no validation).
+
+    The echo takes its payload into Python (``to_bytes``) and puts it back, as any
+    client must; the receiving end either only notes the arrival ('arrival', the peer
+    as measured before issue 16) or also takes the bytes ('bytes read'), which a typed
+    round trip has to do and zenoh-python 1.10 cannot do without a copy (its ZBytes has
+    no buffer protocol).
+    """
+
+    def __init__(self, endpoint: str, shared_memory: bool = True) -> None:
+        cfg = BusConfig(connect=[endpoint], shared_memory=shared_memory)
+        self.a = zenoh.open(zenoh_config(cfg))
+        self.b = zenoh.open(zenoh_config(cfg))
+        echo_pub = self.b.declare_publisher("raw/pong", express=True)
+        self.b.declare_subscriber("raw/ping", lambda s: echo_pub.put(s.payload.to_bytes()))
+        self.got = threading.Event()
+        self.read = False
+
+        def on_pong(sample: zenoh.Sample) -> None:
+            if self.read:
+                sample.payload.to_bytes()
+            self.got.set()
+
+        self.a.declare_subscriber("raw/pong", on_pong)
+        self.pub = self.a.declare_publisher("raw/ping", express=True)
+
+    def trip(self, payload: bytes, read: bool) -> float:
+        self.read = read
+        self.got.clear()
+        t0 = time.perf_counter()
+        self.pub.put(payload)
+        if not self.got.wait(5.0):
+            raise SystemExit("raw round trip timed out")
+        return time.perf_counter() - t0
+
+    def warm(self, payload: bytes) -> None:
+        while True:
+            self.got.clear()
+            self.pub.put(payload)
+            if self.got.wait(0.5):
+                return
+
+    def close(self) -> None:
+        self.a.close()
+        self.b.close()
+
+
+BLOCK, WARM = 25, 5
+
+
+def big_frame() -> Frame:
+    depth = np.random.default_rng(0).uniform(0.3, 3.0, (480, 640)).astype(np.float32)
+    cam = {"width": 640, "height": 480, "fx": 400.0, "fy": 400.0, "cx": 320.0, "cy": 239.0,
+           "T_base_camera": np.eye(4)}
+    return Frame(rgb=np.zeros((480, 640, 3), np.uint8), depth=depth,
+                 instance=np.full((480, 640), -1, np.int32), instances=[], camera=cam,
+                 odometry=Pose(x=0.0, y=0.0, theta=0.0))
+
+
 def bench_round_trips(endpoint: str, repeats: int) -> None:
-    header("bus round trip (test -> router -> ping -> router -> test)")
+    header("bus round trip (test -> router -> ping -> router -> test), typed and raw "
+           "interleaved")
     bus = open_bus("bench", BusConfig(connect=[endpoint]))
     alive = bus.liveliness()
     ping = start_ping(endpoint)
+    raw = RawPeer(endpoint)
     try:
         deadline = time.monotonic() + 30
         while not alive.is_alive("ping"):
             if time.monotonic() > deadline:
                 raise SystemExit("ping responder did not come up")
             time.sleep(0.05)
-        depth = np.random.default_rng(0).uniform(0.3, 3.0, (480, 640)).astype(np.float32)
-        cam = {
-            "width": 640,
-            "height": 480,
-            "fx": 400.0,
-            "fy": 400.0,
-            "cx": 320.0,
-            "cy": 239.0,
-            "T_base_camera": np.eye(4),
-        }
-        big = Frame(
-            rgb=np.zeros((480, 640, 3), np.uint8),
-            depth=depth,
-            instance=np.full((480, 640), -1, np.int32),
-            instances=[],
-            camera=cam,
-            odometry=Pose(x=0.0, y=0.0, theta=0.0),
-        )
-        results: dict[str, list[float]] = {}
+        big = big_frame()
+        size = len(encode(big))
+        payloads = {"goal": b"x" * len(encode(Goal(x=1.0, y=2.0))), "frame": os.urandom(size),
+                    "depth": os.urandom(640 * 480 * 4)}
+        typed: dict[str, list[float]] = {}
+        arrival: dict[str, list[float]] = {}
+        read: dict[str, list[float]] = {}
         for name, model, msg in (("goal", Goal, Goal(x=1.0, y=2.0)), ("frame", Frame, big)):
             pub = bus.publisher(f"diag/ping/{name}", model)
             box = bus.queue(f"diag/pong/{name}", model, maxlen=16)
@@ -146,72 +203,52 @@ def bench_round_trips(endpoint: str, repeats: int) -> None:
                 pub.put(msg)
                 if bus.wait(0.5) and box.drain():
                     break
-            times = []
-            for _ in range(repeats):
-                box.drain()
+            raw.warm(payloads[name])
+            typed[name], arrival[name], read[name] = [], [], []
+
+            def typed_trip() -> float:
+                box.drain()  # noqa: B023
                 t0 = time.perf_counter()
-                sent = pub.put(msg)
+                sent = pub.put(msg)  # noqa: B023 (used within this iteration)
                 while True:
                     bus.wait(1.0)
-                    got = box.drain()
-                    if any(g.frame_seq == sent.seq for g in got):
-                        break
-                times.append(time.perf_counter() - t0)
-            results[name] = times
-        raw = raw_round_trips(endpoint, repeats, len(encode(big)))
-        row(
-            "Goal/1 (small), typed bus",
-            results["goal"],
-            statistics.median(results["goal"]) / statistics.median(raw["small"]),
-        )
-        row("raw bytes, plain zenoh (peer)", raw["small"], 1.0)
-        row(
-            "Frame/1 640x480 (rgb+depth+mask), typed bus",
-            results["frame"],
-            statistics.median(results["frame"]) / statistics.median(raw["big"]),
-        )
-        row("raw bytes of the same size (peer)", raw["big"], 1.0)
-        row("raw bytes of one 640x480 float32 depth (1.2 MB)", raw["depth"])
-        tcp = raw_round_trips(endpoint, repeats, len(encode(big)), shared_memory=False)
-        row("the same, zenoh shared memory off (TCP copy)", tcp["depth"],
-            statistics.median(tcp["depth"]) / statistics.median(raw["depth"]))
-        print(f"(Frame/1 640x480 payload: {len(encode(big)) / 1e6:.2f} MB; ratio = bus / raw)")
+                    if any(g.frame_seq == sent.seq for g in box.drain()):  # noqa: B023
+                        return time.perf_counter() - t0
+
+            # blocks of BLOCK trips per kind, the kinds taking turns (both warm, both
+            # under the same load over the run); the first WARM trips of a block are
+            # not counted
+            for _ in range(max(1, repeats // (BLOCK - WARM))):
+                for out, trip in ((typed[name], typed_trip),
+                                  (arrival[name], lambda: raw.trip(payloads[name], False)),  # noqa: B023
+                                  (read[name], lambda: raw.trip(payloads[name], True))):  # noqa: B023
+                    times = [trip() for _ in range(BLOCK)]
+                    out.extend(times[WARM:])
+        med = statistics.median
+        for name, label in (("goal", "Goal/1 (small)"),
+                            ("frame", "Frame/1 640x480 (rgb+depth+mask)")):
+            row(f"{label}, typed bus", typed[name], med(typed[name]) / med(read[name]))
+            row("  raw bytes, peer reads them (peer)", read[name], 1.0)
+            row("  raw bytes, peer notes arrival only", arrival[name],
+                med(typed[name]) / med(arrival[name]))
+        depth = [raw.trip(payloads["depth"], read=False) for _ in range(repeats)]
+        row("raw bytes of one 640x480 float32 depth (1.2 MB)", depth)
+        raw.close()
+        tcp = RawPeer(endpoint, shared_memory=False)
+        tcp.warm(payloads["depth"])
+        off = [tcp.trip(payloads["depth"], read=False) for _ in range(repeats)]
+        tcp.close()
+        row("the same, zenoh shared memory off (TCP copy)", off, med(off) / med(depth))
+        ratio = med(typed["frame"]) / med(read["frame"])
+        print(f"(Frame/1 640x480 payload: {size / 1e6:.2f} MB; ratio = typed / raw, medians "
+              f"of {len(typed['frame'])} trips each, in alternating blocks of {BLOCK - WARM})")
+        record("1", ratio, f"{med(typed['frame']) * 1e3:.2f} ms typed, "
+               f"{med(read['frame']) * 1e3:.2f} ms raw read, "
+               f"{med(typed['frame']) / med(arrival['frame']):.2f}x raw arrival-only")
     finally:
         os.killpg(ping.pid, signal.SIGTERM)
         ping.wait()
         bus.close()
-
-
-def raw_round_trips(endpoint: str, repeats: int, big_size: int,
-                    shared_memory: bool = True) -> dict[str, list[float]]:
-    """The peer: plain zenoh sessions echoing raw bytes (no codec, no validation)."""
-    cfg = BusConfig(connect=[endpoint], shared_memory=shared_memory)
-    a = zenoh.open(zenoh_config(cfg))
-    b = zenoh.open(zenoh_config(cfg))
-    echo_pub = b.declare_publisher("raw/pong", express=True)
-    b.declare_subscriber("raw/ping", lambda s: echo_pub.put(s.payload.to_bytes()))
-    got = threading.Event()
-    a.declare_subscriber("raw/pong", lambda s: got.set())
-    pub = a.declare_publisher("raw/ping", express=True)
-    out: dict[str, list[float]] = {}
-    for name, payload in (("small", b"x" * 200), ("big", os.urandom(big_size)),
-                          ("depth", os.urandom(640 * 480 * 4))):
-        while True:
-            got.clear()
-            pub.put(payload)
-            if got.wait(0.5):
-                break
-        times = []
-        for _ in range(repeats):
-            got.clear()
-            t0 = time.perf_counter()
-            pub.put(payload)
-            got.wait(5.0)
-            times.append(time.perf_counter() - t0)
-        out[name] = times
-    a.close()
-    b.close()
-    return out
 
 
 def bench_startup(repeats: int) -> None:
@@ -259,15 +296,21 @@ def bench_startup(repeats: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=100)
+    ap.add_argument("--only", choices=["frames", "round_trips", "startup"], action="append",
+                    help="run only these sections (repeatable)")
     args = ap.parse_args()
+    only = set(args.only or ["frames", "round_trips", "startup"])
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = Router(RouterConfig(listen=[endpoint]))
     try:
-        bench_frames(endpoint, args.repeats)
-        bench_round_trips(endpoint, args.repeats)
+        if "frames" in only:
+            bench_frames(endpoint, args.repeats)
+        if "round_trips" in only:
+            bench_round_trips(endpoint, args.repeats)
     finally:
         router.close()
-    bench_startup(max(3, args.repeats // 20))
+    if "startup" in only:
+        bench_startup(max(3, args.repeats // 20))
 
 
 if __name__ == "__main__":

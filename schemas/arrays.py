@@ -131,6 +131,8 @@ class ArraySpec:
                         "array_shape", "size {got} on axis {axis}, contract says {want}",
                         {"got": got, "axis": axis, "want": want},
                     )
+        if arr.size and _values_plainly_fine(arr, self.finite, self.min_value):
+            return
         if arr.dtype.kind == "f" and self.finite and arr.size and not np.isfinite(arr).all():
             raise PydanticCustomError("array_finite", "contains NaN or inf")
         if self.min_value is not None and arr.size and arr.min() < self.min_value:
@@ -148,3 +150,33 @@ class ArraySpec:
         a = np.ascontiguousarray(arr, dtype=np.dtype(self.dtype))
         data = a.data.cast("B") if a.size else b""
         return {"dtype": self.dtype, "shape": list(a.shape), "data": data}
+
+
+_F32_MAX_BITS = np.uint32(0x7F7FFFFF)  # the bits of float32's largest finite value
+
+
+def _values_plainly_fine(arr: np.ndarray, finite: bool, min_value: float | None) -> bool:
+    """One read of ``arr`` that proves the finite and min-value checks pass (a False is
+    no verdict: the exact checks then run and name what is wrong).
+
+    * float32 with ``min_value == 0``: as uint32 bits, every value in [+0, largest
+      finite] is at most 0x7F7FFFFF, and inf, NaN and anything with the sign bit are
+      above it (so -0.0, which the exact check accepts, only takes the slow way);
+    * other floats that must be finite: the sum of squares is finite only if every
+      value is (a huge but finite array may overflow it: no verdict);
+    * ints with a lower bound: the minimum.
+    """
+    kind = arr.dtype.kind
+    if kind == "f":
+        if not finite:
+            return False
+        if arr.dtype == np.float32 and min_value == 0.0 and arr.flags.c_contiguous:
+            return bool(arr.view(np.uint32).max() <= _F32_MAX_BITS)
+        if min_value is not None:
+            return False
+        flat = arr.reshape(-1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return bool(np.isfinite(np.dot(flat, flat)))
+    if min_value is None:
+        return True
+    return bool(arr.min() >= min_value)

@@ -86,6 +86,15 @@ class BusConfig(BaseModel):
         "through shared memory (no effect across hosts; off, a 1.2 MB frame hop over loopback "
         "TCP takes several times longer)"
     )
+    shm_pool_mb: int = Field(
+        32, ge=0, le=4096, description="with shared_memory: this bus's own shared-memory pool, "
+        "MB, into which payloads of at least shm_min_bytes are written once and handed to "
+        "zenoh without a further copy (created on the first such payload; 0 = off: zenoh then "
+        "copies each payload into its own pool)"
+    )
+    shm_min_bytes: int = Field(
+        64 * 1024, ge=0, description="smallest payload written to this bus's pool, bytes"
+    )
     max_array_bytes: int = Field(
         DEFAULT_MAX_ARRAY_BYTES, gt=0, description="largest array accepted from the wire, bytes"
     )

@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable
 from typing import Any, Generic, TypeGuard, TypeVar
 
-from schemas.codec import decode, encode
+from schemas.codec import decode, encode_into
 from schemas.errors import WireError
 from schemas.keys import TOPICS, Keys
 from schemas.messages import Message, ServiceStatus, SettingsUpdate
@@ -37,7 +37,8 @@ from services.bus.mailbox import Latest, Mailbox, Queue, Wakeup
 from services.bus.status import StatusReporter
 
 M = TypeVar("M", bound=Message)
-RawSink = Callable[[bytes], None]
+RawSink = Callable[[bytes | bytearray], None]
+"""Sends one payload; it must not keep the buffer after returning (publishers reuse it)."""
 log = logging.getLogger("semnav.bus")
 DELAY_SUFFIX = "diag/delay"
 """Key suffix of output-delay requests: ``<ns>/diag/delay/<service>``, SettingsUpdate/1."""
@@ -137,6 +138,8 @@ class Publisher(Generic[M]):
         self._sink = sink
         self._seq = 0
         self._lock = threading.Lock()
+        self._buffer = bytearray()
+        self._buffer_lock = threading.Lock()
 
     def put(self, msg: M) -> M:
         """Stamp and send ``msg``; returns the message as sent."""
@@ -152,7 +155,10 @@ class Publisher(Generic[M]):
         stamped = msg.model_copy(
             update={"seq": seq, "wall_time": time.time(), "source": self._bus.service}
         )
-        self._sink(encode(stamped))
+        with self._buffer_lock:
+            # one buffer per publisher, reused: no fresh multi-MB allocation per message
+            encode_into(stamped, self._buffer)
+            self._sink(self._buffer)
         self._bus.status.count("published")
         return stamped
 

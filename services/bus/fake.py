@@ -66,7 +66,7 @@ class FakeBus(Bus):
         self._tokens: list[str] = []
 
     def _declare_publisher(self, key: str) -> RawSink:
-        return lambda payload: self.hub.put(key, payload)
+        return lambda payload: self.hub.put(key, bytes(payload))
 
     def _declare_subscriber(self, key_expr: str, on_payload: Callable[[str, bytes], None]) -> None:
         self.hub.subscribe(key_expr, on_payload)

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from typing import Any
 
 import zenoh
+import zenoh.shm
 
 from services.bus.config import BusConfig, RouterConfig
 from services.bus.core import Bus, RawSink
@@ -46,6 +47,9 @@ class ZenohBus(Bus):
         super().__init__(service, config)
         self.session = zenoh.open(zenoh_config(config))
         self._entities: list[Any] = []
+        self._shm: Any = None
+        self._shm_policy: Any = None
+        self._shm_failed = False
 
     def _declare_publisher(self, key: str) -> RawSink:
         pub = self.session.declare_publisher(
@@ -56,10 +60,38 @@ class ZenohBus(Bus):
         )
         self._entities.append(pub)
 
-        def sink(payload: bytes) -> None:
-            pub.put(payload)
+        def sink(payload: bytes | bytearray) -> None:
+            pub.put(self._shm_payload(payload))
 
         return sink
+
+    def _shm_payload(self, payload: bytes | bytearray) -> Any:
+        """``payload`` written into this bus's shared-memory pool when it is large (one
+        copy, and zenoh passes the buffer on as it is), else ``payload`` itself (zenoh
+        copies it, and into its own pool when large). A full pool falls back to the
+        latter: a slow subscriber never blocks the publisher here."""
+        cfg = self.config
+        if (
+            not cfg.shared_memory
+            or cfg.shm_pool_mb == 0
+            or len(payload) < max(cfg.shm_min_bytes, 1)
+            or self._shm_failed
+        ):
+            return payload
+        try:
+            if self._shm is None:
+                self._shm = zenoh.shm.ShmProvider.default_backend(cfg.shm_pool_mb << 20)
+                self._shm_policy = zenoh.shm.GarbageCollect()
+            buf = self._shm.alloc(len(payload), self._shm_policy)
+        except zenoh.ZError as exc:  # the pool is full (or shared memory unavailable)
+            if self._shm is None:
+                self._shm_failed = True
+                log.warning("%s: no shared-memory pool (%s); zenoh copies payloads", self.service,
+                            exc)
+            self.status.count("shm_fallback")
+            return payload
+        buf[0 : len(payload)] = payload
+        return buf
 
     def _declare_subscriber(self, key_expr: str, on_payload: Callable[[str, bytes], None]) -> None:
         def callback(sample: zenoh.Sample) -> None:

@@ -102,3 +102,49 @@ def test_large_payloads_go_through_shared_memory_when_enabled(shared_memory: boo
         a.close()
         b.close()
         router.close()
+
+
+@pytest.mark.parametrize("pool_mb", [32, 1])
+def test_bus_writes_large_payloads_into_its_own_shared_memory_pool(pool_mb: int) -> None:
+    """A large payload is written into the bus's pool and reaches a plain zenoh subscriber
+    as shared memory with the exact bytes; a pool too small for it falls back to zenoh's
+    copy (counted as shm_fallback) and the payload still arrives whole."""
+    from schemas.codec import encode
+    from services.bus import open_bus
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = Router(RouterConfig(listen=[endpoint]))
+    cfg = BusConfig(connect=[endpoint], shm_pool_mb=pool_mb)
+    raw = zenoh.open(zenoh_config(cfg))
+    bus = open_bus("shmtest", cfg)
+    try:
+        got: list[tuple[bool, bytes]] = []
+        arrived = threading.Event()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            got.append((sample.payload.as_shm() is not None, sample.payload.to_bytes()))
+            arrived.set()
+
+        raw.declare_subscriber("semnav/sim/frame", on_sample)
+        pub = bus.publisher("sim/frame", Frame)
+        base = frame()
+        cam = base.camera.model_copy(update={"width": 640, "height": 480})
+        f = base.model_copy(update={"depth": np.full((480, 640), 1.5, np.float32),
+                                    "rgb": np.zeros((480, 640, 3), np.uint8),
+                                    "instance": np.full((480, 640), -1, np.int32),
+                                    "camera": cam})
+        sent = []
+        for _ in range(10):
+            arrived.clear()
+            wait_for(lambda: (sent.append(pub.put(f)), arrived.wait(0.2))[1], 20.0, "frame")
+        shm, payload = got[-1]
+        assert payload == encode(sent[-1]) and len(payload) > 3 << 20
+        fallbacks = bus.status.counters().get("shm_fallback", 0)
+        if pool_mb == 32:
+            assert shm and fallbacks == 0
+        else:
+            assert fallbacks == len(sent)
+    finally:
+        bus.close()
+        raw.close()
+        router.close()

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from schemas import MESSAGES, Message, WireError, decode, decode_any, encode
 from schemas.arrays import ArraySpec
-from schemas.codec import to_wire
+from schemas.codec import decode_plain, encode_into, to_wire, unpack, unpack_views
 from schemas.messages import CbfGrid, Frame, ObjectLibrary, VelocityCommand
 from tests.schemas.samples import SAMPLES
 
@@ -223,3 +223,112 @@ def test_fuzz_truncated_and_flipped_payloads(model: type[Message], data: st.Data
     except WireError:
         return
     assert isinstance(msg, model)  # a surviving payload still validates completely
+
+
+# -- the fast paths against the plain ones ----------------------------------------------
+
+
+def outcome(decoder: Any, payload: bytes, model: type[Message]) -> tuple[str, Any]:
+    try:
+        return "ok", decoder(payload, model)
+    except WireError as exc:
+        return "error", (exc.field, exc.reason)
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
+def test_encoder_writes_the_bytes_of_plain_msgpack(model: type[Message]) -> None:
+    msg = SAMPLES[model]()
+    assert encode(msg) == msgpack.packb(to_wire(msg), use_bin_type=True)
+    buf = bytearray(b"left over from a longer message" * 1000)
+    encode_into(msg, buf)
+    assert bytes(buf) == encode(msg)
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
+def test_fast_decoder_equals_plain_and_views_the_payload(model: type[Message]) -> None:
+    payload = encode(SAMPLES[model]())
+    fast, plain = decode(payload, model), decode_plain(payload, model)
+    assert equal(fast, plain)
+    views = unpack_views(payload, model)
+    if not arrays_in(wire(model)):
+        assert views is None  # nothing to gain: the plain decoder serves it
+        return
+    assert views is not None and equal(views, unpack(payload))
+    for path in arrays_in(views):
+        data = get(views, path)["data"]
+        assert isinstance(data, memoryview) and data.obj is payload  # no copy
+    frame_like = [getattr(fast, n) for n in ("depth", "h", "states") if hasattr(fast, n)]
+    for arr in frame_like:
+        assert not arr.flags.writeable
+
+
+@pytest.mark.parametrize("model", [m for m in MODELS if arrays_in(wire(m))],
+                         ids=lambda m: m.SCHEMA)
+def test_fast_decoder_gives_the_plain_errors(model: type[Message]) -> None:
+    """Every mutation the plain tests reject is rejected with the same field and reason."""
+    cases: list[dict[str, Any]] = []
+    for name, f in model.model_fields.items():
+        obj = wire(model)
+        if f.is_required():
+            del obj[f.alias or name]
+            cases.append(obj)
+    obj = wire(model)
+    obj["surprise"] = 1
+    cases.append(obj)
+    for path in arrays_in(wire(model)):
+        base = get(wire(model), path)
+        for bad in ({**base, "data": "text"}, {**base, "extra": 1}, [1, 2, 3], 7,
+                    {"dtype": base["dtype"], "shape": base["shape"]},
+                    {**base, "data": base["data"][:-1]}):
+            obj = wire(model)
+            put(obj, path, bad)
+            cases.append(obj)
+    for obj in cases:
+        payload = msgpack.packb(obj, use_bin_type=True)
+        assert outcome(decode, payload, model) == outcome(decode_plain, payload, model)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from([m for m in MODELS if arrays_in(wire(m))]), st.data())
+def test_fuzz_fast_and_plain_decoders_agree(model: type[Message], data: st.DataObject) -> None:
+    payload = bytearray(encode(SAMPLES[model]()))
+    cut = data.draw(st.integers(0, len(payload)))
+    flips = data.draw(st.lists(st.integers(0, max(0, cut - 1)), max_size=4))
+    mutated = payload[:cut]
+    for i in flips:
+        if mutated:
+            mutated[i] ^= 0xFF
+    fast = outcome(decode, bytes(mutated), model)
+    plain = outcome(decode_plain, bytes(mutated), model)
+    assert fast[0] == plain[0]
+    if fast[0] == "ok":
+        assert equal(fast[1], plain[1])
+    else:
+        assert fast[1] == plain[1]
+
+
+@pytest.mark.parametrize("spec", [ArraySpec("<f4", 1, min_value=0.0), ArraySpec("<f4", 1),
+                                  ArraySpec("<f8", 1), ArraySpec("<i4", 1, min_value=-1),
+                                  ArraySpec("<f4", 1, finite=False)],
+                         ids=lambda s: f"{s.dtype}-{s.min_value}-{s.finite}")
+def test_one_pass_value_check_agrees_with_the_exact_checks(spec: ArraySpec) -> None:
+    """The one-read shortcut never passes what the exact checks refuse."""
+    rng = np.random.default_rng(0)
+    dt = np.dtype(spec.dtype)
+    specials = [0.0, -0.0, 1.0, -1.0, -2.0, np.inf, -np.inf, np.nan, 3.0e38, -3.0e38] \
+        if dt.kind == "f" else [0, -1, -2, 5, np.iinfo(dt).max, np.iinfo(dt).min]
+    for _ in range(300):
+        n = int(rng.integers(1, 6))
+        a = np.asarray(rng.choice(np.asarray(specials, dtype=dt), n), dtype=dt)
+        exact_ok = True
+        if dt.kind == "f" and spec.finite and not np.isfinite(a).all():
+            exact_ok = False
+        if spec.min_value is not None and a.min() < spec.min_value:
+            exact_ok = False
+        wire_map = spec.to_wire(a)
+        try:
+            spec._validate(wire_map, info=type("I", (), {"context": None})())  # type: ignore[arg-type]
+            got_ok = True
+        except Exception:
+            got_ok = False
+        assert got_ok == exact_ok, a
