@@ -251,10 +251,49 @@ def bench_round_trips(endpoint: str, repeats: int) -> None:
         bus.close()
 
 
+def single_starts(stack_path: Path, repeats: int) -> dict[str, list[float]]:
+    """Each service of the stack alone, the exact command the supervisor runs, on a
+    router of this process: seconds from spawn (import and all) to its liveliness
+    token."""
+    from services.supervisor.node import Supervisor
+    from services.supervisor.stack import load_stack
+
+    stack = load_stack(str(stack_path))
+    port = free_port()
+    stack.router.listen = [f"tcp/127.0.0.1:{port}"]
+    router = Router(RouterConfig(listen=stack.router.listen))
+    bus = open_bus("bench", BusConfig(connect=stack.router.listen,
+                                      namespace=stack.namespace))
+    alive = bus.liveliness()
+    sup = Supervisor(stack)
+    out: dict[str, list[float]] = {s.name: [] for s in stack.services}
+    try:
+        for _ in range(repeats):
+            for spec in stack.services:
+                t0 = time.perf_counter()
+                p = subprocess.Popen(sup.command(spec), cwd=stack_path.parent,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                     start_new_session=True)
+                while not alive.is_alive(spec.name):
+                    if p.poll() is not None:
+                        raise SystemExit(f"{spec.name} exited during start-up")
+                    time.sleep(0.005)
+                out[spec.name].append(time.perf_counter() - t0)
+                os.killpg(p.pid, signal.SIGTERM)
+                p.wait(timeout=30)
+                while alive.is_alive(spec.name):
+                    time.sleep(0.005)
+    finally:
+        bus.close()
+        router.close()
+    return out
+
+
 def bench_startup(repeats: int) -> None:
     header("supervisor start-up of the default stack (until /health says ready)")
     times, internal = [], []
-    for _ in range(repeats):
+    singles: dict[str, list[float]] = {}
+    for _ in range(repeats):  # stack and single starts take turns: the same load
         api = free_port()
         with tempfile.TemporaryDirectory() as tmp:
             stack = (ROOT / "compose" / "default.toml").read_text()
@@ -275,8 +314,9 @@ def bench_startup(repeats: int) -> None:
                     "--log-level",
                     "WARNING",
                 ],
-                cwd=ROOT,
+                cwd=tmp,
                 stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
             )
             while True:
                 with contextlib.suppress(httpx.HTTPError):  # not listening yet
@@ -288,9 +328,20 @@ def bench_startup(repeats: int) -> None:
             internal.append(float(health["startup_seconds"]))
             p.send_signal(signal.SIGTERM)
             p.wait(timeout=30)
+            for name, xs in single_starts(path, 1).items():
+                singles.setdefault(name, []).extend(xs)
     n = (ROOT / "compose" / "default.toml").read_text().count("[[services]]")
-    row(f"process start to ready ({n} services)", times)
-    row("supervisor's own start_order (router up to last token)", internal)
+    med = statistics.median
+    slowest = max(singles, key=lambda k: med(singles[k]))
+    row(f"process start to ready ({n} services)", times, med(times) / med(singles[slowest]))
+    row("supervisor's own start (router up to last token)", internal,
+        med(internal) / med(singles[slowest]))
+    for name, xs in sorted(singles.items(), key=lambda kv: -med(kv[1])):
+        row(f"  {name} alone, spawn to token" + (" (slowest: peer)" if name == slowest else ""),
+            xs, med(xs) / med(singles[slowest]))
+    record("6", med(times) / med(singles[slowest]),
+           f"{med(times):.2f} s to /health ready, slowest alone {slowest} "
+           f"{med(singles[slowest]):.2f} s")
 
 
 def main() -> None:
@@ -310,7 +361,7 @@ def main() -> None:
     finally:
         router.close()
     if "startup" in only:
-        bench_startup(max(3, args.repeats // 20))
+        bench_startup(max(5, args.repeats // 20))
 
 
 if __name__ == "__main__":

@@ -226,17 +226,6 @@ class Supervisor:
     def _is_alive(self, name: str) -> bool:
         return self.alive is not None and self.alive.is_alive(name)
 
-    def _wait_ready(self, c: Child) -> bool:
-        deadline = time.monotonic() + c.spec.ready_timeout
-        while time.monotonic() < deadline and not self._stopping.is_set():
-            if self._is_alive(c.spec.name):
-                c.state = "running"
-                return True
-            if c.proc is not None and c.proc.poll() is not None:
-                return False
-            self._poll_events(0.02)
-        return False
-
     # -- main loop ------------------------------------------------------------------------
     def _poll_events(self, timeout: float) -> None:
         try:
@@ -269,17 +258,41 @@ class Supervisor:
                 f"{DELAY_SUFFIX}/{c.spec.name}", SettingsUpdate
             )
         self.bus.start()
-        for spec in self.stack.start_order():
-            if self._stopping.is_set():
-                return
-            c = self.children[spec.name]
-            with self._lock:
-                self._spawn(c)
-            if not self._wait_ready(c):
-                log.error("%s did not become ready within %.0f s", spec.name, spec.ready_timeout)
+        self._start_all()
         self.startup_seconds = time.monotonic() - self.started_at
         self.ready.set()
         log.info("stack %r up in %.2f s", self.stack.name, self.startup_seconds)
+
+    def _start_all(self) -> None:
+        """Start every service as soon as the services it ``depends_on`` are ready (hold
+        their liveliness token), so independent services start together; a service that
+        does not become ready within its ``ready_timeout`` (or exits first) is logged and
+        its dependents are started anyway, as in a one-by-one start."""
+        pending = list(self.stack.start_order())
+        settled: set[str] = set()  # ready, or given up on
+        starting: dict[str, float] = {}  # name -> deadline
+        while (pending or starting) and not self._stopping.is_set():
+            for spec in list(pending):
+                if all(d in settled for d in spec.depends_on):
+                    pending.remove(spec)
+                    with self._lock:
+                        self._spawn(self.children[spec.name])
+                    starting[spec.name] = time.monotonic() + spec.ready_timeout
+            for name, deadline in list(starting.items()):
+                c = self.children[name]
+                if self._is_alive(name):
+                    c.state = "running"
+                elif c.proc is not None and c.proc.poll() is not None:
+                    log.error("%s exited before it became ready", name)
+                elif time.monotonic() >= deadline:
+                    log.error("%s did not become ready within %.0f s", name,
+                              c.spec.ready_timeout)
+                else:
+                    continue
+                del starting[name]
+                settled.add(name)
+            if starting:
+                self._poll_events(0.01)
 
     def tick(self) -> None:
         """One pass of supervision: reap, restart, resume, refresh states."""
