@@ -26,8 +26,12 @@ from scipy import ndimage
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from summary import record
+
 from services.cbf.config import CbfSettings
-from services.cbf.core import ObjectTsdf, build_grid
+from services.cbf.core import GridBuilder, ObjectTsdf, build_grid, grid_geometry
 
 
 def box(rng: np.random.Generator, object_id: int, voxel: float, trunc: float = 0.3) -> ObjectTsdf:
@@ -127,6 +131,65 @@ def main() -> None:
                 f"{name:<28} {n:>7} {f'{ny} x {nx}':>15} {med:>10.2f} "
                 f"{p90(times):>8.2f} {med / edt_ms:>7.1f}"
             )
+    figure4(args.repeats * 3)
+
+
+def figure4(repeats: int) -> None:
+    """Issue 16's figure 4, side by side: per repetition one plain EDT of the grid, one
+    full build, and one GridBuilder frame where one object changed (its E[v]; its TSDF),
+    so the three see the same load."""
+    import dataclasses
+
+    rng = np.random.default_rng(10)
+    objects = [box(rng, i, 0.05) for i in range(10)]
+    cfg = CbfSettings().model_copy(update={"margin": area_margin(objects, 10.0)})
+    _, nx, ny = grid_geometry(objects, cfg)
+    mask = np.ones((ny, nx), dtype=bool)
+    mask[ny // 2 - 5 : ny // 2 + 5, nx // 2 - 5 : nx // 2 + 5] = False
+    builder = GridBuilder()
+    builder.build(objects, cfg)
+    k = 4
+    variants = []
+    for j in range(2):  # the changed object alternates between two states
+        o = objects[k]
+        d = o.distance.copy()
+        d[d.shape[0] // 2, 0, :] += 0.01 * (j + 1)
+        variants.append((dataclasses.replace(o, consistency=o.consistency * (0.9 + 0.05 * j)),
+                         dataclasses.replace(o, distance=d)))
+    edt, full, one_ev, one_tsdf = [], [], [], []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        ndimage.distance_transform_edt(mask, sampling=cfg.resolution)
+        t1 = time.perf_counter()
+        build_grid(objects, cfg)
+        t2 = time.perf_counter()
+        lib = objects.copy()
+        lib[k] = variants[r % 2][0]
+        t3 = time.perf_counter()
+        builder.build(lib, cfg)
+        t4 = time.perf_counter()
+        lib[k] = variants[r % 2][1]
+        t5 = time.perf_counter()
+        builder.build(lib, cfg)
+        t6 = time.perf_counter()
+        edt.append(t1 - t0)
+        full.append(t2 - t1)
+        one_ev.append(t4 - t3)
+        one_tsdf.append(t6 - t5)
+    med = statistics.median
+    e = med(edt)
+    print(f"\nissue 16 figure 4: 10 objects, {ny} x {nx} grid, {repeats} repetitions "
+          "side by side")
+    print(f"{'case':<52} {'median ms':>10} {'p90 ms':>8} {'x EDT':>7}")
+    for name, xs in (("plain distance_transform_edt of the grid (peer)", edt),
+                     ("full build (build_grid)", full),
+                     ("GridBuilder, one object's E[v] changed", one_ev),
+                     ("GridBuilder, one object's TSDF changed", one_tsdf)):
+        ms = [x * 1e3 for x in xs]
+        print(f"{name:<52} {med(ms):>10.2f} {p90(ms):>8.2f} {med(xs) / e:>7.2f}")
+    record("4", med(full) / e, f"full build {med(full) * 1e3:.2f} ms, EDT {e * 1e3:.2f} ms")
+    record("4b", max(med(one_ev), med(one_tsdf)) / e,
+           f"E[v] {med(one_ev) / e:.2f}x, TSDF {med(one_tsdf) / e:.2f}x")
 
 
 if __name__ == "__main__":

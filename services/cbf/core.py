@@ -65,6 +65,7 @@ from services.cbf.errors import CbfError
 __all__ = [
     "CbfError",
     "CbfGridResult",
+    "GridBuilder",
     "ObjectTsdf",
     "SurfaceWindow",
     "build_grid",
@@ -184,46 +185,55 @@ def validate_library(objects: Sequence[ObjectTsdf], settings: CbfSettings) -> No
     """
     seen: dict[int, int] = {}
     for k, obj in enumerate(objects):
-        where = f"objects[{k}] (id {obj.id})"
         if obj.id in seen:
-            raise CbfError(f"{where}: id duplicates objects[{seen[obj.id]}].id")
+            raise CbfError(f"objects[{k}] (id {obj.id}): id duplicates objects[{seen[obj.id]}].id")
         seen[obj.id] = k
-        if obj.stationarity not in (0, 1):
-            raise CbfError(f"{where}: stationarity must be 0 or 1, got {obj.stationarity!r}")
-        c = float(obj.consistency)
-        if not (math.isfinite(c) and 0.0 <= c <= 1.0):
-            raise CbfError(f"{where}: consistency must be in [0, 1], got {obj.consistency!r}")
-        origin = np.asarray(obj.origin)
-        if origin.shape != (3,) or not np.all(np.isfinite(origin)):
-            raise CbfError(f"{where}: origin must be a finite (3,) vector, got {origin!r}")
-        v = float(obj.voxel_size)
-        if not (math.isfinite(v) and 0.0 < v <= settings.max_voxel_size):
-            raise CbfError(
-                f"{where}: voxel_size must be in (0, {settings.max_voxel_size}] m, "
-                f"got {obj.voxel_size!r}"
-            )
-        d, w = np.asarray(obj.distance), np.asarray(obj.weight)
-        if d.ndim != 3:
-            raise CbfError(f"{where}: distance must be 3-D (nx, ny, nz), got shape {d.shape}")
-        if w.shape != d.shape:
-            raise CbfError(
-                f"{where}: weight shape {w.shape} does not match distance shape {d.shape}"
-            )
-        if d.size == 0:
-            raise CbfError(f"{where}: distance is empty, shape {d.shape}")
-        if d.size > settings.max_object_voxels:
-            raise CbfError(
-                f"{where}: distance has {d.size} voxels, more than max_object_voxels="
-                f"{settings.max_object_voxels}"
-            )
-        if not (np.issubdtype(d.dtype, np.floating) and np.issubdtype(w.dtype, np.floating)):
-            raise CbfError(
-                f"{where}: distance and weight must be floating point, got {d.dtype} and {w.dtype}"
-            )
-        if not np.all(np.isfinite(d)):
-            raise CbfError(f"{where}: distance contains NaN or inf")
-        if not (np.all(np.isfinite(w)) and np.all(w >= 0)):
-            raise CbfError(f"{where}: weight must be finite and >= 0")
+        _validate_object(k, obj, settings)
+    _check_extent(objects, settings)
+
+
+def _validate_object(k: int, obj: ObjectTsdf, settings: CbfSettings) -> None:
+    """The checks of :func:`validate_library` on one object (``k`` its index)."""
+    where = f"objects[{k}] (id {obj.id})"
+    if obj.stationarity not in (0, 1):
+        raise CbfError(f"{where}: stationarity must be 0 or 1, got {obj.stationarity!r}")
+    c = float(obj.consistency)
+    if not (math.isfinite(c) and 0.0 <= c <= 1.0):
+        raise CbfError(f"{where}: consistency must be in [0, 1], got {obj.consistency!r}")
+    origin = np.asarray(obj.origin)
+    if origin.shape != (3,) or not np.all(np.isfinite(origin)):
+        raise CbfError(f"{where}: origin must be a finite (3,) vector, got {origin!r}")
+    v = float(obj.voxel_size)
+    if not (math.isfinite(v) and 0.0 < v <= settings.max_voxel_size):
+        raise CbfError(
+            f"{where}: voxel_size must be in (0, {settings.max_voxel_size}] m, "
+            f"got {obj.voxel_size!r}"
+        )
+    d, w = np.asarray(obj.distance), np.asarray(obj.weight)
+    if d.ndim != 3:
+        raise CbfError(f"{where}: distance must be 3-D (nx, ny, nz), got shape {d.shape}")
+    if w.shape != d.shape:
+        raise CbfError(
+            f"{where}: weight shape {w.shape} does not match distance shape {d.shape}"
+        )
+    if d.size == 0:
+        raise CbfError(f"{where}: distance is empty, shape {d.shape}")
+    if d.size > settings.max_object_voxels:
+        raise CbfError(
+            f"{where}: distance has {d.size} voxels, more than max_object_voxels="
+            f"{settings.max_object_voxels}"
+        )
+    if not (np.issubdtype(d.dtype, np.floating) and np.issubdtype(w.dtype, np.floating)):
+        raise CbfError(
+            f"{where}: distance and weight must be floating point, got {d.dtype} and {w.dtype}"
+        )
+    if not np.all(np.isfinite(d)):
+        raise CbfError(f"{where}: distance contains NaN or inf")
+    if not (np.all(np.isfinite(w)) and np.all(w >= 0)):
+        raise CbfError(f"{where}: weight must be finite and >= 0")
+
+
+def _check_extent(objects: Sequence[ObjectTsdf], settings: CbfSettings) -> None:
     _, nx, ny = grid_geometry(objects, settings)
     if nx * ny > settings.max_cells:
         raise CbfError(
@@ -350,69 +360,297 @@ def sample_surface(
     return SurfaceWindow(ix0=ix0 + int(cols[0]), iy0=iy0 + int(rows[0]), mask=_fill_enclosed(mask))
 
 
+@dataclass(frozen=True, eq=False)
+class GroupField:
+    """The term ``slope * dist - bias`` of one group of objects sharing (slope, bias), on
+    the window ``[wy0:wy1, wx0:wx1]`` of the grid beyond which it is >= cutoff."""
+
+    wy0: int
+    wy1: int
+    wx0: int
+    wx1: int
+    h: F64
+    """(wy1 - wy0, wx1 - wx0) the group's h_i."""
+    ids: I32 | int
+    """Object attaining it per cell, or the one id of a one-object group."""
+
+
+Members = list[tuple[int, SurfaceWindow]]
+
+
+def _groups(
+    objects: Sequence[ObjectTsdf],
+    windows: Sequence[SurfaceWindow | None],
+    settings: CbfSettings,
+) -> dict[tuple[float, float], Members]:
+    """Objects with a zero-level set, grouped by (slope, bias) in library order."""
+    groups: dict[tuple[float, float], Members] = {}
+    for obj, win in zip(objects, windows, strict=True):
+        if win is not None:
+            groups.setdefault(object_slope_bias(obj, settings), []).append((obj.id, win))
+    return groups
+
+
+def group_field(
+    slope: float, bias: float, members: Members, settings: CbfSettings, nx: int, ny: int
+) -> GroupField:
+    """One distance transform for a group (step 4 of the module docstring)."""
+    res, cutoff = settings.resolution, settings.cutoff
+    # cells further than reach from the group's surface have h_i >= cutoff
+    reach_cells = math.inf if slope <= 0.0 else (cutoff + bias) / slope / res
+    pad = nx + ny if not reach_cells < nx + ny else math.ceil(reach_cells) + 1
+    bx0 = min(w.ix0 for _, w in members)
+    by0 = min(w.iy0 for _, w in members)
+    bx1 = max(w.ix0 + w.mask.shape[1] for _, w in members)
+    by1 = max(w.iy0 + w.mask.shape[0] for _, w in members)
+    wx0, wy0 = max(bx0 - pad, 0), max(by0 - pad, 0)
+    wx1, wy1 = min(bx1 + pad, nx), min(by1 + pad, ny)
+    surface = np.zeros((wy1 - wy0, wx1 - wx0), dtype=bool)
+    owner = np.full(surface.shape, -1, dtype=np.int32) if len(members) > 1 else None
+    for oid, w in members:
+        sl = (
+            slice(w.iy0 - wy0, w.iy0 - wy0 + w.mask.shape[0]),
+            slice(w.ix0 - wx0, w.ix0 - wx0 + w.mask.shape[1]),
+        )
+        if owner is not None:
+            # first object of the library wins a cell two objects share
+            owner[sl][w.mask & ~surface[sl]] = oid
+        surface[sl] |= w.mask
+    if owner is None:
+        dist = ndimage.distance_transform_edt(~surface, sampling=res)
+        ids: I32 | int = members[0][0]
+    else:
+        dist, (niy, nix) = ndimage.distance_transform_edt(
+            ~surface, sampling=res, return_indices=True
+        )
+        ids = owner[niy, nix]
+    return GroupField(wy0, wy1, wx0, wx1, slope * dist - bias, ids)
+
+
+def _apply(
+    h: F64, object_id: I32, f: GroupField, box: tuple[int, int, int, int] | None = None
+) -> None:
+    """Step 5 for one group: take its term where it is below the current minimum (on
+    ``box`` = (y0, y1, x0, x1) of the grid only, if given)."""
+    y0, y1, x0, x1 = f.wy0, f.wy1, f.wx0, f.wx1
+    if box is not None:
+        y0, y1 = max(y0, box[0]), min(y1, box[1])
+        x0, x1 = max(x0, box[2]), min(x1, box[3])
+        if y0 >= y1 or x0 >= x1:
+            return
+    h_i = f.h[y0 - f.wy0 : y1 - f.wy0, x0 - f.wx0 : x1 - f.wx0]
+    h_win = h[y0:y1, x0:x1]
+    id_win = object_id[y0:y1, x0:x1]
+    better = h_i < h_win
+    h_win[better] = h_i[better]
+    if isinstance(f.ids, np.ndarray):
+        id_win[better] = f.ids[y0 - f.wy0 : y1 - f.wy0, x0 - f.wx0 : x1 - f.wx0][better]
+    else:
+        id_win[better] = f.ids
+
+
+def _params(settings: CbfSettings) -> dict[str, float]:
+    return {
+        "theta_z": settings.theta_z,
+        "theta_zero": settings.theta_zero,
+        "cutoff": settings.cutoff,
+        "bias": settings.bias,
+        "lambda_c": settings.lambda_c,
+        "lambda_s": settings.lambda_s,
+    }
+
+
 def build_grid(objects: Sequence[ObjectTsdf], settings: CbfSettings) -> CbfGridResult:
     """Build the CBF grid of a library (validates it first; raises :class:`CbfError`)."""
     validate_library(objects, settings)
-    res = settings.resolution
-    cutoff = settings.cutoff
     origin, nx, ny = grid_geometry(objects, settings)
-    h = np.full((ny, nx), cutoff, dtype=np.float64)
+    h = np.full((ny, nx), settings.cutoff, dtype=np.float64)
     object_id = np.full((ny, nx), -1, dtype=np.int32)
-
-    groups: dict[tuple[float, float], list[tuple[int, SurfaceWindow]]] = {}
-    for obj in objects:
-        win = sample_surface(obj, settings, origin, nx, ny)
-        if win is not None:
-            groups.setdefault(object_slope_bias(obj, settings), []).append((obj.id, win))
-
-    for (slope, bias), members in groups.items():
-        # cells further than reach from the group's surface have h_i >= cutoff
-        reach_cells = math.inf if slope <= 0.0 else (cutoff + bias) / slope / res
-        pad = nx + ny if not reach_cells < nx + ny else math.ceil(reach_cells) + 1
-        bx0 = min(w.ix0 for _, w in members)
-        by0 = min(w.iy0 for _, w in members)
-        bx1 = max(w.ix0 + w.mask.shape[1] for _, w in members)
-        by1 = max(w.iy0 + w.mask.shape[0] for _, w in members)
-        wx0, wy0 = max(bx0 - pad, 0), max(by0 - pad, 0)
-        wx1, wy1 = min(bx1 + pad, nx), min(by1 + pad, ny)
-        surface = np.zeros((wy1 - wy0, wx1 - wx0), dtype=bool)
-        owner = np.full(surface.shape, -1, dtype=np.int32) if len(members) > 1 else None
-        for oid, w in members:
-            sl = (
-                slice(w.iy0 - wy0, w.iy0 - wy0 + w.mask.shape[0]),
-                slice(w.ix0 - wx0, w.ix0 - wx0 + w.mask.shape[1]),
-            )
-            if owner is not None:
-                # first object of the library wins a cell two objects share
-                owner[sl][w.mask & ~surface[sl]] = oid
-            surface[sl] |= w.mask
-        if owner is None:
-            dist = ndimage.distance_transform_edt(~surface, sampling=res)
-            ids: I32 | int = members[0][0]
-        else:
-            dist, (niy, nix) = ndimage.distance_transform_edt(
-                ~surface, sampling=res, return_indices=True
-            )
-            ids = owner[niy, nix]
-        h_i = slope * dist - bias
-        h_win = h[wy0:wy1, wx0:wx1]
-        id_win = object_id[wy0:wy1, wx0:wx1]
-        better = h_i < h_win
-        h_win[better] = h_i[better]
-        id_win[better] = ids[better] if isinstance(ids, np.ndarray) else ids
-
+    windows = [sample_surface(obj, settings, origin, nx, ny) for obj in objects]
+    for (slope, bias), members in _groups(objects, windows, settings).items():
+        _apply(h, object_id, group_field(slope, bias, members, settings, nx, ny))
     return CbfGridResult(
         origin=origin,
-        resolution=res,
+        resolution=settings.resolution,
         h=h.astype(np.float32),
         object_id=object_id,
         mode=settings.mode,
-        params={
-            "theta_z": settings.theta_z,
-            "theta_zero": settings.theta_zero,
-            "cutoff": settings.cutoff,
-            "bias": settings.bias,
-            "lambda_c": settings.lambda_c,
-            "lambda_s": settings.lambda_s,
-        },
+        params=_params(settings),
     )
+
+
+def _same_array(a: npt.NDArray[np.generic], b: npt.NDArray[np.generic]) -> bool:
+    return a is b or (
+        a.shape == b.shape and a.dtype == b.dtype and bool(np.array_equal(a, b))
+    )
+
+
+@dataclass(eq=False)
+class _Seen:
+    """What the builder remembers of one object: its inputs and its zero-level set."""
+
+    obj: ObjectTsdf
+    window: SurfaceWindow | None
+
+    def same_geometry(self, obj: ObjectTsdf) -> bool:
+        """Same TSDF (values and weights), voxel size and origin: same window."""
+        o = self.obj
+        return (
+            o.voxel_size == obj.voxel_size
+            and _same_array(np.asarray(o.origin), np.asarray(obj.origin))
+            and _same_array(o.distance, obj.distance)
+            and _same_array(o.weight, obj.weight)
+        )
+
+    def same(self, obj: ObjectTsdf) -> bool:
+        """Same everything the grid depends on (so it passed validation before)."""
+        o = self.obj
+        return (
+            o.stationarity == obj.stationarity
+            and o.consistency == obj.consistency
+            and self.same_geometry(obj)
+        )
+
+
+class GridBuilder:
+    """:func:`build_grid` that remembers the last library: an object whose TSDF, pose
+    (origin), class (stationarity) and E[v] are unchanged keeps its zero-level set, a
+    group whose members are unchanged keeps its distance transform, and only the cells
+    within the windows of groups that changed are composed again (the final minimum is
+    per cell, so elsewhere it cannot change). The result is bit-identical to
+    :func:`build_grid` (tested on random sequences of changes); a change of settings or
+    of the grid's extent starts from scratch.
+
+    Counters of the last build: ``rebuilt`` / ``reused`` objects (sampled again or not)
+    and ``transforms`` (distance transforms run).
+    """
+
+    def __init__(self) -> None:
+        self._seen: dict[int, _Seen] = {}
+        self._fields: list[tuple[tuple[float, float], Members, GroupField]] = []
+        self._key: tuple[object, ...] | None = None
+        self._h: F64 | None = None
+        self._ids: I32 | None = None
+        self.rebuilt = self.reused = self.transforms = 0
+
+    def build(self, objects: Sequence[ObjectTsdf], settings: CbfSettings) -> CbfGridResult:
+        """The grid of ``objects``; raises :class:`CbfError` like :func:`build_grid`."""
+        same_settings = self._key is not None and self._key[0] == settings
+        seen_ids: dict[int, int] = {}
+        for k, obj in enumerate(objects):
+            if obj.id in seen_ids:
+                raise CbfError(
+                    f"objects[{k}] (id {obj.id}): id duplicates objects[{seen_ids[obj.id]}].id"
+                )
+            seen_ids[obj.id] = k
+            prev = self._seen.get(obj.id)
+            if prev is None or not same_settings or not prev.same(obj):
+                _validate_object(k, obj, settings)
+        _check_extent(objects, settings)
+        origin, nx, ny = grid_geometry(objects, settings)
+        key = (settings, float(origin[0]), float(origin[1]), nx, ny)
+        if not same_settings or key[1:] != (self._key or ())[1:]:
+            self._seen.clear()
+            self._fields = []
+            self._h = self._ids = None
+        self.rebuilt = self.reused = self.transforms = 0
+
+        windows: list[SurfaceWindow | None] = []
+        seen: dict[int, _Seen] = {}
+        for obj in objects:
+            prev = self._seen.get(obj.id)
+            if prev is not None and prev.same_geometry(obj):
+                win = prev.window
+                self.reused += 1
+            else:
+                win = sample_surface(obj, settings, origin, nx, ny)
+                self.rebuilt += 1
+            windows.append(win)
+            seen[obj.id] = _Seen(obj, win)
+        self._seen = seen
+
+        fields: list[tuple[tuple[float, float], Members, GroupField]] = []
+        old = list(self._fields)
+        for sb, members in _groups(objects, windows, settings).items():
+            field = None
+            for i, (osb, omembers, ofield) in enumerate(old):
+                if osb == sb and len(omembers) == len(members) and all(
+                    a[0] == b[0] and a[1] is b[1] for a, b in zip(omembers, members, strict=True)
+                ):
+                    field = ofield
+                    del old[i]
+                    break
+            if field is None:
+                field = group_field(sb[0], sb[1], members, settings, nx, ny)
+                self.transforms += 1
+            fields.append((sb, members, field))
+        self._compose(fields, settings, nx, ny)
+        self._fields = fields
+        self._key = key
+        assert self._h is not None and self._ids is not None
+        return CbfGridResult(
+            origin=origin,
+            resolution=settings.resolution,
+            h=self._h.astype(np.float32),
+            object_id=self._ids.copy(),
+            mode=settings.mode,
+            params=_params(settings),
+        )
+
+    def _compose(
+        self,
+        fields: list[tuple[tuple[float, float], Members, GroupField]],
+        settings: CbfSettings,
+        nx: int,
+        ny: int,
+    ) -> None:
+        new = [f for _, _, f in fields]
+        before = [f for _, _, f in self._fields]
+        kept_now = [f for f in new if any(f is b for b in before)]
+        kept_before = [b for b in before if any(b is f for f in new)]
+        if self._h is None or self._ids is None or kept_now != kept_before:
+            # first grid, or the kept groups changed order (a tie could go the other way)
+            self._h = np.full((ny, nx), settings.cutoff, dtype=np.float64)
+            self._ids = np.full((ny, nx), -1, dtype=np.int32)
+            for f in new:
+                _apply(self._h, self._ids, f)
+            return
+        dirty = [f for f in new if not any(f is b for b in before)]
+        dirty += [b for b in before if not any(b is f for f in new)]
+        boxes: list[tuple[int, int, int, int]] = []
+        for d in dirty:  # overlapping windows are composed once, as their bounding box
+            box = (d.wy0, d.wy1, d.wx0, d.wx1)
+            for i, b in enumerate(boxes):
+                if box[0] < b[1] and b[0] < box[1] and box[2] < b[3] and b[2] < box[3]:
+                    boxes[i] = (min(b[0], box[0]), max(b[1], box[1]),
+                                min(b[2], box[2]), max(b[3], box[3]))
+                    break
+            else:
+                boxes.append(box)
+        for box in boxes:  # compose every cell of the box again, all groups in order
+            _compose_box(self._h, self._ids, new, box, settings.cutoff)
+
+
+def _compose_box(
+    h: F64, object_id: I32, fields: Sequence[GroupField], box: tuple[int, int, int, int],
+    cutoff: float,
+) -> None:
+    """Steps 5 of every group, in order, on ``box`` = (y0, y1, x0, x1) of the grid, in one
+    go: the first of (cutoff, group 1, group 2, ...) attaining the per-cell minimum is
+    what applying the groups one after another with a strict ``<`` keeps."""
+    y0, y1, x0, x1 = box
+    shape = (y1 - y0, x1 - x0)
+    inside = [f for f in fields if f.wy0 < y1 and y0 < f.wy1 and f.wx0 < x1 and x0 < f.wx1]
+    vals = np.full((len(inside) + 1, *shape), np.inf)
+    ids = np.full(vals.shape, -1, dtype=np.int32)
+    vals[0] = cutoff
+    for k, f in enumerate(inside, start=1):
+        fy0, fy1 = max(f.wy0, y0), min(f.wy1, y1)
+        fx0, fx1 = max(f.wx0, x0), min(f.wx1, x1)
+        src = (slice(fy0 - f.wy0, fy1 - f.wy0), slice(fx0 - f.wx0, fx1 - f.wx0))
+        dst = (k, slice(fy0 - y0, fy1 - y0), slice(fx0 - x0, fx1 - x0))
+        vals[dst] = f.h[src]
+        ids[dst] = f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids
+    win = np.argmin(vals, axis=0)[None]
+    h[y0:y1, x0:x1] = np.take_along_axis(vals, win, axis=0)[0]
+    object_id[y0:y1, x0:x1] = np.take_along_axis(ids, win, axis=0)[0]

@@ -46,7 +46,7 @@ import numpy as np
 from schemas.messages import CbfGrid, CbfParams, ObjectLibrary, SettingsUpdate
 from services.bus import Bus, Latest, Queue
 from services.cbf.config import CbfSettings
-from services.cbf.core import CbfGridResult, ObjectTsdf, build_grid
+from services.cbf.core import CbfGridResult, GridBuilder, ObjectTsdf
 from services.cbf.errors import CbfError
 from services.runtime import SettingsError, updated_settings
 
@@ -128,12 +128,14 @@ class CbfNode:
         """(stamp, frame_seq) of the newest library received, good or not."""
         self._build_avg_us: float | None = None
         self._logged: set[str] = set()
+        self.builder = GridBuilder()
+        """Rebuilds only the objects that changed since the last library (same grid)."""
 
     # -- building -----------------------------------------------------------------------
     def build(self, lib: LibraryInput, settings: CbfSettings) -> CbfGrid:
         """Build ``lib`` under ``settings`` and time it; raises CbfError if rejected."""
         t0 = time.perf_counter_ns()
-        result = build_grid(lib.objects, settings)
+        result = self.builder.build(lib.objects, settings)
         us = (time.perf_counter_ns() - t0) // 1000
         self._build_avg_us = (
             float(us)
@@ -143,6 +145,7 @@ class CbfNode:
         self.bus.status.set("build_us_last", int(us))
         self.bus.status.set("build_us_avg", round(self._build_avg_us))
         self.bus.status.count("grids_built")
+        self.bus.status.set("objects_rebuilt_last", self.builder.rebuilt)
         return grid_message(result, lib.stamp, lib.frame_seq, lib.seq)
 
     def publish(self, grid: CbfGrid) -> None:

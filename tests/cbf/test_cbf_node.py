@@ -22,7 +22,7 @@ from schemas.messages import (
 )
 from services.bus import FakeBus, FakeHub
 from services.cbf.config import CbfSettings
-from services.cbf.core import ObjectTsdf, build_grid
+from services.cbf.core import GridBuilder, ObjectTsdf, build_grid
 from services.cbf.node import CbfNode
 from services.cbf.sampling import GridField
 from tests.cbf.cbf_fixtures import box_tsdf, crossing
@@ -229,16 +229,16 @@ def test_unexpected_build_failure_is_counted_and_the_loop_goes_on(
 ) -> None:
     harness.send(two_boxes(), 0.2, 1)
     g0 = harness.grid()
-    real = build_grid
+    real = GridBuilder.build
     calls: list[int] = []
 
-    def flaky(objects: list[ObjectTsdf], settings: CbfSettings) -> Any:
+    def flaky(self: GridBuilder, objects: list[ObjectTsdf], settings: CbfSettings) -> Any:
         calls.append(1)
         if len(calls) == 1:
             raise RuntimeError("boom")
-        return real(objects, settings)
+        return real(self, objects, settings)
 
-    monkeypatch.setattr("services.cbf.node.build_grid", flaky)
+    monkeypatch.setattr("services.cbf.node.GridBuilder.build", flaky)
     harness.send(two_boxes(), 0.4, 2)
     g1 = harness.grid("re-published grid after the failure")
     assert (g1.frame_seq, g1.library_seq) == (2, g0.library_seq)
