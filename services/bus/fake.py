@@ -92,13 +92,14 @@ class FakeBus(Bus):
 
     def _declare_publisher(self, key: str, latched: bool = False) -> RawSink:
         if not latched:
-            return lambda payload: self.hub.put(key, payload)
+            return lambda payload: self.hub.put(key, bytes(payload))
         ident = next(_PUBLISHER_IDS)
         self._latched.append(ident)
 
-        def sink(payload: bytes) -> None:
-            self.hub.keep(ident, key, payload)
-            self.hub.put(key, payload)
+        def sink(payload: bytes | bytearray) -> None:
+            data = bytes(payload)
+            self.hub.keep(ident, key, data)
+            self.hub.put(key, data)
 
         return sink
 

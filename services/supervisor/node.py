@@ -27,7 +27,6 @@ from services.supervisor.stack import ServiceSpec, Stack, backoff_delay, should_
 
 log = logging.getLogger("semnav.supervisor")
 
-ReadyOutcome = Literal["ready", "exited", "interrupted", "timeout"]
 ChildState = Literal[
     "pending", "starting", "running", "frozen", "backoff", "exited", "failed", "stopped"
 ]
@@ -234,23 +233,6 @@ class Supervisor:
     def _is_alive(self, name: str) -> bool:
         return self.alive is not None and self.alive.is_alive(name)
 
-    def _wait_ready(self, c: Child) -> ReadyOutcome:
-        """Wait for the child's liveliness token: ``ready``, or why not: ``exited`` (it
-        died first), ``interrupted`` (a stop was asked for meanwhile, e.g. Ctrl-C) or
-        ``timeout`` (``ready_timeout`` passed)."""
-        deadline = time.monotonic() + c.spec.ready_timeout
-        while True:
-            if self._stopping.is_set():
-                return "interrupted"
-            if self._is_alive(c.spec.name):
-                c.state = "running"
-                return "ready"
-            if c.proc is not None and c.proc.poll() is not None:
-                return "exited"
-            if time.monotonic() >= deadline:
-                return "timeout"
-            self._poll_events(0.02)
-
     # -- main loop ------------------------------------------------------------------------
     def _poll_events(self, timeout: float) -> None:
         try:
@@ -288,27 +270,52 @@ class Supervisor:
             sent = self._goal_pub.put(self.goal)
             log.info("goal (%.2f, %.2f), tolerance %.2f m, sent (latched)", sent.x, sent.y,
                      sent.tolerance)
-        for spec in self.stack.start_order():
-            if self._stopping.is_set():
-                return
-            c = self.children[spec.name]
-            with self._lock:
-                self._spawn(c)
-            outcome = self._wait_ready(c)
-            waited = time.monotonic() - c.started_at
-            if outcome == "interrupted":
-                log.warning("start-up interrupted (stop requested) while waiting %.2f s for "
-                            "%s to become ready; stopping the stack", waited, spec.name)
-                return
-            if outcome == "exited":
-                rc = c.proc.returncode if c.proc is not None else None
-                log.error("%s exited (%s) %.2f s after its start, before it became ready",
-                          spec.name, rc, waited)
-            elif outcome == "timeout":
-                log.error("%s did not become ready within %.0f s", spec.name, spec.ready_timeout)
+        if not self._start_all():
+            return
         self.startup_seconds = time.monotonic() - self.started_at
         self.ready.set()
         log.info("stack %r up in %.2f s", self.stack.name, self.startup_seconds)
+
+    def _start_all(self) -> bool:
+        """Start every service as soon as the services it ``depends_on`` are ready (hold
+        their liveliness token), so independent services start together. A service that
+        exits before its token, or does not become ready within its ``ready_timeout``, is
+        logged as what happened and its dependents are started anyway, as in a one-by-one
+        start; a stop asked for meanwhile (Ctrl-C) ends the start-up as interrupted.
+        Returns False when it was interrupted."""
+        pending = list(self.stack.start_order())
+        settled: set[str] = set()  # ready, or given up on
+        starting: dict[str, float] = {}  # name -> deadline
+        while pending or starting:
+            if self._stopping.is_set():
+                waiting = ", ".join(sorted(starting)) or "the next service"
+                log.warning("start-up interrupted (stop requested) while waiting for %s to "
+                            "become ready; stopping the stack", waiting)
+                return False
+            for spec in list(pending):
+                if all(d in settled for d in spec.depends_on):
+                    pending.remove(spec)
+                    with self._lock:
+                        self._spawn(self.children[spec.name])
+                    starting[spec.name] = time.monotonic() + spec.ready_timeout
+            for name, deadline in list(starting.items()):
+                c = self.children[name]
+                waited = time.monotonic() - c.started_at
+                if self._is_alive(name):
+                    c.state = "running"
+                elif c.proc is not None and c.proc.poll() is not None:
+                    log.error("%s exited (%s) %.2f s after its start, before it became ready",
+                              name, c.proc.returncode, waited)
+                elif time.monotonic() >= deadline:
+                    log.error("%s did not become ready within %.0f s", name,
+                              c.spec.ready_timeout)
+                else:
+                    continue
+                del starting[name]
+                settled.add(name)
+            if starting:
+                self._poll_events(0.01)
+        return True
 
     def tick(self) -> None:
         """One pass of supervision: reap, restart, resume, refresh states."""
