@@ -33,8 +33,12 @@ In realtime (:func:`realtime_rule`) the simulator steps on its own clock with th
 command, so a fault stops the robot only through a timeout: the controller's
 ``pose_timeout`` (no pose) or ``grid_timeout`` (no new grid), or the simulator's own
 ``command_timeout`` (no command). :func:`stop_window` says which one applies to a service;
-a moving step whose truth came later than that window (plus one control period for the
-command in flight) after the injection breaks the rule.
+a moving step that *started* (its first truth) later than that window plus one step period
+after the injection breaks the rule. The period is the command in flight (a command
+computed just before the timeout is applied until the next one replaces it) and the
+simulator's clock (it reads the command somewhere between a step's two truths); the
+start, not the end, because the truth after a step is published only once the next frame
+is rendered, which under load takes tens of milliseconds more.
 """
 
 from __future__ import annotations
@@ -119,6 +123,9 @@ class Step:
     """wall time the truth after the step was published, Unix s"""
     speed: float
     """applied speed, m/s"""
+    start_wall: float = math.nan
+    """wall time the truth before the step was published, Unix s (in realtime the
+    simulator reads the command it applies between the two)"""
 
 
 def applied_steps(truth: list[TruthRow]) -> list[Step]:
@@ -129,7 +136,7 @@ def applied_steps(truth: list[TruthRow]) -> list[Step]:
         if b.frame_seq != a.frame_seq + 1 or b.t <= a.t:
             continue
         speed = math.hypot(b.x - a.x, b.y - a.y) / (b.t - a.t)
-        out.append(Step(a.frame_seq, a.t, b.wall_time, speed))
+        out.append(Step(a.frame_seq, a.t, b.wall_time, speed, a.wall_time))
     return out
 
 
@@ -216,9 +223,9 @@ class RealtimeRule:
     moving: int
     """steps that moved the robot while the service was down"""
     late: int
-    """of them, steps whose truth came later than ``window`` after the injection"""
+    """of them, steps that started later than ``window`` after the injection"""
     last_moving: float | None
-    """wall s from the injection to the truth after the last moving step (None: none)"""
+    """wall s from the injection to the start of the last moving step (None: none)"""
 
     @property
     def ok(self) -> bool:
@@ -233,8 +240,8 @@ def realtime_rule(ev: FaultEvent, steps: list[Step], stop_after: float,
     moving = [s for s in down if s.speed > STILL]
     t0 = ev.injected_wall if ev.injected_wall is not None else 0.0
     window = stop_after + period
-    late = [s for s in moving if s.end_wall - t0 > window]
-    last = max((s.end_wall - t0 for s in moving), default=None)
+    late = [s for s in moving if s.start_wall - t0 > window]
+    last = max((s.start_wall - t0 for s in moving), default=None)
     return RealtimeRule(window, len(moving), len(late), last)
 
 

@@ -170,11 +170,11 @@ def test_the_realtime_rule_allows_motion_within_the_window_only() -> None:
     # realtime: wall time follows sim time; fault at wall 102.05 (just after frame 10)
     rows = truth([0.1] * 13 + [0.0] * 10, wall_step=DT)
     ev = injected(KILL, 102.05, 2.0, 104.0)
-    # three moving steps after the fault, the last one's truth at wall 102.6: 0.55 s
+    # three moving steps end after the fault, the last one starting at wall 102.4: 0.35 s
     rule = realtime_rule(ev, applied_steps(rows), stop_after=0.5, period=DT)
     assert (rule.moving, rule.late, rule.ok) == (3, 0, True)
-    assert rule.window == pytest.approx(0.7) and rule.last_moving == pytest.approx(0.55)
-    rule = realtime_rule(ev, applied_steps(rows), stop_after=0.3, period=DT)
+    assert rule.window == pytest.approx(0.7) and rule.last_moving == pytest.approx(0.35)
+    rule = realtime_rule(ev, applied_steps(rows), stop_after=0.1, period=DT)
     assert (rule.moving, rule.late, rule.ok) == (3, 1, False)
     # a step moving after the window, even after zeros, breaks it
     moves = [0.1] * 11 + [0.0] * 5 + [0.1] + [0.0] * 5

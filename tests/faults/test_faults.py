@@ -44,10 +44,11 @@ Realtime (``test_fault_realtime``, ``corridor``, every pipeline service x kill, 
 delay under ``@pytest.mark.slow``; one cheap case in ``make test``): the simulator steps on
 its own clock with the newest command, so only timeouts stop the robot, and the speed rule
 becomes the realtime rule of ``services.runner.faults``: every step that moved the robot
-while the service was down (up to its first fresh output) came within the stop window of
-the timeout that applies (``stop_window``: the controller's ``pose_timeout`` for
+while the service was down (up to its first fresh output) started within the stop window
+of the timeout that applies (``stop_window``: the controller's ``pose_timeout`` for
 perception, ``grid_timeout`` for mapper and cbf, the simulator's ``command_timeout`` for
-the controller; the settings' defaults) plus one step period after the injection. During
+the controller; the settings' defaults) plus one step period (the command in flight)
+after the injection. During
 a delay every moving step applied an MPC answer (``ok``/``slack``) the controller had
 published within ``command_timeout`` (plus one period) before it. The rest as in lockstep.
 
@@ -279,7 +280,7 @@ def test_fault_realtime(scenario: str, service: str, action: str, tmp_path: Path
         assert all(v["restarts"] == 0 for v in services.values()), services
     if action in ("kill", "freeze"):
         assert f["fresh_wall"] is not None or (service, action) == ("simulator", "kill")
-        assert rule.ok, (f"{rule.late} of {rule.moving} moving steps came later than "
+        assert rule.ok, (f"{rule.late} of {rule.moving} moving steps started later than "
                          f"{rule.window:.2f} s after the fault (last {rule.last_moving} s)")
     else:
         check_delay_realtime(run, f, services[service]["counters"])
