@@ -255,11 +255,21 @@ class MappedObject(_Model):
 
 
 class ObjectLibrary(Message):
-    """The object-level map."""
+    """The object-level map.
+
+    The header is that of the observation the library answers (one library per
+    observation, integrated or rejected); ``map_stamp`` is how old its content is.
+    """
 
     SCHEMA: ClassVar[str] = "ObjectLibrary/1"
 
     objects: list[MappedObject]
+    map_stamp: float | None = Field(
+        None,
+        description="sim time of the newest observation integrated into this map, s (the "
+        "snapshot's for a restored map; it stays behind the header's stamp while "
+        "observations are rejected); None: not given (a reader takes the header's stamp)",
+    )
 
 
 # --- cbf -------------------------------------------------------------------------------

@@ -6,7 +6,9 @@ Inputs: ``mapper/objects`` (latest wins: only the newest library matters) and
 frame n. Every grid's header carries the ``stamp`` and ``frame_seq`` of the newest
 library received; its body says which library its content was built from
 (``library_seq``, ``library_stamp``, ``library_frame_seq``, ``library_source``) and, in
-``degraded``, why that is not the newest library (None when it is).
+``degraded``, why that is not the newest library (None when it is). ``library_stamp`` is
+the time of that library's map data: its ``map_stamp`` (the newest observation the mapper
+integrated), else its header stamp.
 
 Rejected library (the core raises :class:`CbfError`: inconsistent TSDF shapes, duplicate
 ids, absurd sizes, ...): counted in ``libraries_rejected``, the reason logged once and
@@ -92,7 +94,7 @@ def grid_message(result: CbfGridResult, lib: LibraryInput) -> CbfGrid:
         mode=result.mode,
         params=CbfParams(**{k: float(v) for k, v in result.params.items()}),
         library_seq=lib.seq,
-        library_stamp=lib.stamp,
+        library_stamp=lib.map_stamp,
         library_frame_seq=lib.frame_seq,
         library_source=lib.source,
         degraded=None,
@@ -106,7 +108,9 @@ class LibraryInput:
     seq: int
     """seq of the ObjectLibrary message (becomes the grid's library_seq)."""
     stamp: float
-    """Simulation time of the library, s."""
+    """Simulation time of the library (its header), s."""
+    map_stamp: float
+    """Simulation time of its map data (``map_stamp``, else the header's stamp), s."""
     frame_seq: int
     """Sensor frame the library derives from."""
     source: str
@@ -116,7 +120,8 @@ class LibraryInput:
 
     @classmethod
     def of(cls, library: ObjectLibrary) -> LibraryInput:
-        return cls(library.seq, library.stamp, library.frame_seq, library.source,
+        map_stamp = library.stamp if library.map_stamp is None else library.map_stamp
+        return cls(library.seq, library.stamp, map_stamp, library.frame_seq, library.source,
                    library_objects(library))
 
 

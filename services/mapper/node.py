@@ -13,7 +13,9 @@ Rejected observation (the conversion to the core's :class:`FrameObservation` rai
 :class:`ObservationError`: a ``T_world_camera`` that is not a rigid transform, duplicate
 segment ids, ...): counted in ``observations_rejected``, the reason logged once and kept
 in ``last_error``, the state becomes ``degraded``, the library is not changed and is
-published as it is for that frame. The next integrated observation returns the state to
+published as it is for that frame, its ``map_stamp`` still that of the newest observation
+integrated (so a reader sees the map is not being updated, and the controller stops once
+it is older than its ``grid_timeout``). The next integrated observation returns the state to
 ``running``. Segments the core ignores (too few points within ``depth_range``) are
 counted in ``segments_ignored``; that is not an error.
 
@@ -191,16 +193,19 @@ def mapped_object(e: ObjectExport, tsdf: Tsdf | None = None) -> MappedObject:
 
 
 def library_message(
-    library: Library, stamp: float, frame_seq: int, cache: WireTsdfCache | None = None
+    library: Library, stamp: float, frame_seq: int, cache: WireTsdfCache | None = None,
+    map_stamp: float | None = None,
 ) -> ObjectLibrary:
     """ObjectLibrary/1 of the library's current state (header seq etc. left to the
-    publisher); with ``cache``, unchanged TSDFs reuse their wire form."""
+    publisher); with ``cache``, unchanged TSDFs reuse their wire form; ``map_stamp``: sim
+    time of the newest observation integrated (None: none yet)."""
     exports = library.export_objects()
     if cache is not None:
         cache.keep_only({e.id for e in exports})
     return ObjectLibrary(
         stamp=float(stamp),
         frame_seq=frame_seq,
+        map_stamp=map_stamp,
         objects=[
             mapped_object(e, None if cache is None else cache.get(e.id, e.tsdf))
             for e in exports
@@ -303,6 +308,9 @@ class MapperNode:
         """``library.frame_count`` at start or at the last snapshot written."""
         self._dropped_seen = 0
         self._rejected_last = False
+        self.map_stamp: float | None = None
+        """Sim time of the newest observation integrated (or of the restored snapshot):
+        what the published library's ``map_stamp`` says (not advanced by a rejection)."""
         self._save_failed = False
         self._logged: set[str] = set()
         self._state_lock = threading.Lock()
@@ -323,6 +331,7 @@ class MapperNode:
         self.library = result.library
         self._saved_frames = self.library.frame_count
         if result.status == "loaded":
+            self.map_stamp = self.library.stamp
             self.bus.status.count("snapshot_restored")
             log.info(
                 "restored %d objects from %s (frame %d, stamp %.2f s)",
@@ -383,6 +392,7 @@ class MapperNode:
             self._rejected_last = True
         else:
             self._rejected_last = False
+            self.map_stamp = float(msg.stamp)
             s = self.bus.status
             s.count("frames_integrated")
             s.count("objects_spawned", len(report.spawned))
@@ -398,7 +408,8 @@ class MapperNode:
             self.save("periodic")
 
     def publish(self, stamp: float, frame_seq: int) -> ObjectLibrary:
-        sent = self.pub.put(library_message(self.library, stamp, frame_seq, self._wire))
+        sent = self.pub.put(library_message(self.library, stamp, frame_seq, self._wire,
+                                            self.map_stamp))
         self.bus.status.count("libraries_published")
         self.bus.status.tick()
         return sent

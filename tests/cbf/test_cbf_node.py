@@ -219,6 +219,16 @@ def test_rejected_library_republishes_the_last_good_grid(
     assert harness.state() == "running"
 
 
+def test_the_grid_carries_the_librarys_map_stamp_not_its_header(harness: Harness) -> None:
+    """The mapper rejected observations since t = 1.0: its library answers frame 12 at
+    t = 2.4 but its content is from t = 1.0; the grid says so (the controller's map age)."""
+    lib = library_message(two_boxes(), 2.4, 12).model_copy(update={"map_stamp": 1.0})
+    harness.libraries.put(lib)
+    g = harness.grid()
+    assert (g.stamp, g.frame_seq, g.library_stamp, g.library_frame_seq) == (2.4, 12, 1.0, 12)
+    assert g.degraded is None
+
+
 def test_settings_rebuild_after_a_rejected_library_stays_degraded(harness: Harness) -> None:
     """A live update rebuilds the last good library; the newest one is still the rejected
     one, so the rebuilt grid must still say it is not built from it."""

@@ -197,6 +197,8 @@ def test_malformed_observation_counted_library_unchanged_and_published(
         h.obs_pub.put(bad)
         lib = h.library("library of the rejected frame")
         assert (lib.frame_seq, lib.stamp) == (3, 0.6)
+        assert before.map_stamp == pytest.approx(0.4)
+        assert lib.map_stamp == pytest.approx(0.4)  # its content is still frame 2's map
         assert [o.model_dump() for o in lib.objects] == [o.model_dump() for o in before.objects]
         assert h.counter("observations_rejected") == 1
         assert h.counter("frames_integrated") == 3
@@ -209,7 +211,7 @@ def test_malformed_observation_counted_library_unchanged_and_published(
         dup.segments[1].instance_id = dup.segments[0].instance_id
         h.obs_pub.put(dup)
         lib = h.library("library of the second rejected frame")
-        assert lib.frame_seq == 4
+        assert lib.frame_seq == 4 and lib.map_stamp == pytest.approx(0.4)
         assert [o.model_dump() for o in lib.objects] == [o.model_dump() for o in before.objects]
         assert h.counter("observations_rejected") == 2
         assert "duplicate instance_id" in (h.bus.status.last_error or "")
@@ -218,6 +220,7 @@ def test_malformed_observation_counted_library_unchanged_and_published(
         h.send(scene_frame(5), 1.0, 5)
         lib = h.library("library after recovery")
         assert lib.frame_seq == 5 and h.counter("frames_integrated") == 4
+        assert lib.map_stamp == 1.0
         assert [o.n_observations for o in lib.objects] == [4, 4]
         assert h.state() == "running"
         assert h.counter("errors") == 0
