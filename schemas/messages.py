@@ -307,7 +307,8 @@ class CbfGrid(Message):
     params: CbfParams
     library_seq: int = Field(ge=-1, description="seq of the ObjectLibrary it was built from")
     library_stamp: float = Field(
-        description="stamp of the ObjectLibrary it was built from (sim time of its data), s"
+        description="sim time of the map data it was built from: that ObjectLibrary's "
+        "map_stamp, else its stamp, s"
     )
     library_frame_seq: int = Field(
         ge=-1, description="frame_seq of the ObjectLibrary it was built from (-1: a snapshot)"
