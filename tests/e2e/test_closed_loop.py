@@ -67,15 +67,18 @@ def test_narrow_gap_object_aware_keeps_further_from_the_dynamic_drawer(tmp_path:
 
 
 def test_lockstep_runs_repeat(tmp_path: Path) -> None:
-    """Same scenario, settings and seed: the same trajectory, frame by frame."""
-    paths = []
-    for k in range(2):
-        out = tmp_path / f"r{k}"
-        Run(RunSettings(scenario="corridor", max_time=6.0, out=out), progress=False).execute()
-        rows = (out / "trajectory.csv").read_text().splitlines()
-        paths.append([r.split(",")[:5] for r in rows])
-    assert len(paths[0]) > 20
-    assert paths[0] == paths[1]
+    """Same scenario, settings and seed, run twice into the same folder: byte for byte the
+    same trajectory.csv (the second run starts from an empty map, not from the first run's
+    snapshot in that folder)."""
+    out = tmp_path / "run"
+    settings = RunSettings(scenario="corridor", max_time=6.0, out=out)
+    texts = []
+    for _ in range(2):
+        Run(settings, progress=False).execute()
+        texts.append((out / "trajectory.csv").read_bytes())
+        assert (out / "mapper_snapshot.msgpack").exists()  # the first run left its map
+    assert len(texts[0].splitlines()) > 20
+    assert texts[0] == texts[1]
 
 
 @pytest.mark.slow
