@@ -163,13 +163,52 @@ class MapperSettings(BaseModel):
 
     # --- persistence ---
     snapshot_every: int = Field(
-        50, ge=1, description="Write a snapshot every this many integrated frames."
+        50,
+        ge=1,
+        description=(
+            "Write a whole snapshot every this many integrated frames; the journal holds "
+            "the inputs in between."
+        ),
     )
     snapshot_path: Path = Field(
         Path("var/mapper/library.msgpack"),
         description=(
             "Snapshot file (written atomically), relative to the working directory unless "
-            "absolute; restored on start."
+            "absolute; its journal is the same name with '.journal' appended. Restored on "
+            "start only when it belongs to this run (run_id): a restart after a crash."
+        ),
+    )
+    journal: bool = Field(
+        True,
+        description=(
+            "Journal every input between snapshots, so that a killed mapper comes back with "
+            "everything but at most the frame it was integrating."
+        ),
+    )
+    run_id: str = Field(
+        "",
+        max_length=128,
+        description=(
+            "Id of this stack start: snapshots and journal carry it, and a restarting "
+            "mapper restores only its own run's. Empty: the supervisor's SEMNAV_STACK_ID "
+            "(one per stack start, the same for every restart); none when not under a "
+            "supervisor (every start is a new run)."
+        ),
+    )
+    scenario: str = Field(
+        "",
+        max_length=200,
+        description=(
+            "Identity of the scenario mapped (schemas.snapshot.scenario_identity, given by "
+            "whoever starts the stack; empty: unknown). Written into snapshots; a resume "
+            "from a snapshot of another scenario is refused."
+        ),
+    )
+    resume_from: Path | None = Field(
+        None,
+        description=(
+            "Start from this snapshot of an earlier run (and its journal) instead of an "
+            "empty map; it must be of the same scenario. Without it a new run starts empty."
         ),
     )
 

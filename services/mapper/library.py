@@ -38,6 +38,14 @@ from typing import Any, Literal
 import msgpack
 import numpy as np
 
+from schemas.snapshot import (
+    SNAPSHOT_FORMAT,
+    SNAPSHOT_VERSION,
+    SnapshotHeader,
+    SnapshotHeaderError,
+    header_of,
+)
+
 from .association import Candidate, Query, associate
 from .config import MapperSettings
 from .consistency import GaussBeta, UpdateResult, forced_outlier, measurement_update
@@ -46,8 +54,6 @@ from .errors import MapperError, SnapshotError
 from .observation import F32, F64, B, FrameObservation, Segment
 from .tsdf import ObjectTsdf, depth_edges, euclidean_estimate, object_depth_edges
 
-SNAPSHOT_FORMAT = "semnav-mapper-library"
-SNAPSHOT_VERSION = 1
 _HEADING_RATIO = 1.5
 
 
@@ -181,6 +187,10 @@ class LoadResult:
     status: Literal["loaded", "missing", "corrupt"]
     reason: str = ""
     moved_to: Path | None = None
+    header: SnapshotHeader | None = None
+    """The loaded snapshot's header (schemas.snapshot)."""
+    saved_settings: dict[str, Any] | None = None
+    """The settings of the library that was saved (``MapperSettings`` as JSON data)."""
 
 
 class ObjectLibrary:
@@ -494,18 +504,29 @@ class ObjectLibrary:
             )
         return other
 
-    def to_snapshot_bytes(self) -> bytes:
-        """The whole library as msgpack (format and version tagged, CRC-32 checked)."""
+    def default_header(self) -> SnapshotHeader:
+        """A header saying only what the library knows (no scenario, run or frame_seq)."""
+        return SnapshotHeader(scenario="", run_id="", frame_seq=-1, stamp=self.stamp,
+                              frame_count=self.frame_count, journal_seq=0,
+                              objects=len(self.objects))
+
+    def to_snapshot_bytes(self, header: SnapshotHeader | None = None) -> bytes:
+        """The whole library as msgpack (format and version tagged, CRC-32 checked), with
+        ``header`` (schemas.snapshot: scenario, run, frame; default
+        :meth:`default_header`) readable on its own, and the library's settings."""
+        header = self.default_header() if header is None else header
         payload = {
             "next_id": self.next_id,
             "frame_count": self.frame_count,
             "stamp": self.stamp,
+            "settings": self.settings.model_dump(mode="json"),
             "objects": [_object_to_dict(o) for o in self.objects.values()],
         }
         body = msgpack.packb(payload, use_bin_type=True)
         outer = {
             "format": SNAPSHOT_FORMAT,
             "version": SNAPSHOT_VERSION,
+            "header": header.model_dump(),
             "crc32": zlib.crc32(body),
             "payload": body,
         }
@@ -517,19 +538,19 @@ class ObjectLibrary:
         cls, data: bytes, settings: MapperSettings | None = None
     ) -> ObjectLibrary:
         """Rebuild a library; raises :class:`SnapshotError` naming what is wrong."""
+        return cls.load_snapshot(data, settings)[0]
+
+    @classmethod
+    def load_snapshot(
+        cls, data: bytes, settings: MapperSettings | None = None
+    ) -> tuple[ObjectLibrary, SnapshotHeader, dict[str, Any]]:
+        """(library, header, saved settings as JSON data) of snapshot bytes; raises
+        :class:`SnapshotError` naming what is wrong."""
         try:
-            outer = msgpack.unpackb(data, raw=False)
-        except Exception as exc:  # msgpack raises several unrelated types
-            raise SnapshotError(f"snapshot is not valid msgpack: {exc}") from exc
-        if not isinstance(outer, dict):
-            raise SnapshotError("snapshot top level is not a map")
-        if outer.get("format") != SNAPSHOT_FORMAT:
-            raise SnapshotError(f"snapshot format is {outer.get('format')!r}, not mapper's")
-        if outer.get("version") != SNAPSHOT_VERSION:
-            raise SnapshotError(
-                f"snapshot version {outer.get('version')!r} unsupported "
-                f"(expected {SNAPSHOT_VERSION})"
-            )
+            header = header_of(data)
+        except SnapshotHeaderError as exc:
+            raise SnapshotError(str(exc)) from exc
+        outer = msgpack.unpackb(data, raw=False)  # valid: header_of parsed it
         body = outer.get("payload")
         if not isinstance(body, bytes) or zlib.crc32(body) != outer.get("crc32"):
             raise SnapshotError("snapshot payload fails its crc32 check")
@@ -539,6 +560,9 @@ class ObjectLibrary:
             lib.next_id = int(payload["next_id"])
             lib.frame_count = int(payload["frame_count"])
             lib.stamp = float(payload["stamp"])
+            saved = payload["settings"]
+            if not isinstance(saved, dict):
+                raise TypeError("settings is not a map")
             for raw in payload["objects"]:
                 obj = _object_from_dict(raw, lib.settings)
                 lib.objects[obj.id] = obj
@@ -548,26 +572,33 @@ class ObjectLibrary:
             raise SnapshotError(f"snapshot payload malformed: {exc!r}") from exc
         if lib.objects and lib.next_id <= max(lib.objects):
             raise SnapshotError("snapshot next_id is not above every object id")
-        return lib
+        if lib.frame_count != header.frame_count or len(lib.objects) != header.objects:
+            raise SnapshotError("snapshot header does not match its payload")
+        return lib, header, saved
 
-    def save_atomic(self, path: Path | str) -> Path:
+    def save_atomic(self, path: Path | str, header: SnapshotHeader | None = None) -> Path:
         """Write the snapshot to ``path`` atomically (temp file in the same dir, fsync,
-        rename). Returns the path."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        data = self.to_snapshot_bytes()
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-        return path
+        rename, fsync of the directory). Returns the path."""
+        return write_atomic(path, self.to_snapshot_bytes(header))
+
+
+def write_atomic(path: Path | str, data: bytes) -> Path:
+    """``data`` into ``path`` atomically (temp file in the same dir, fsync, rename, fsync
+    of the directory): whenever the process dies, ``path`` holds the old or the new bytes."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+    return path
 
 
 def load_library(path: Path | str, settings: MapperSettings | None = None) -> LoadResult:
@@ -581,12 +612,12 @@ def load_library(path: Path | str, settings: MapperSettings | None = None) -> Lo
     if not path.exists():
         return LoadResult(ObjectLibrary(settings), "missing", f"{path} does not exist")
     try:
-        library = ObjectLibrary.from_snapshot_bytes(path.read_bytes(), settings)
+        library, header, saved = ObjectLibrary.load_snapshot(path.read_bytes(), settings)
     except SnapshotError as exc:
         moved = path.with_name(f"{path.name}.corrupt-{int(time.time())}")
         os.replace(path, moved)
         return LoadResult(ObjectLibrary(settings), "corrupt", str(exc), moved)
-    return LoadResult(library, "loaded")
+    return LoadResult(library, "loaded", header=header, saved_settings=saved)
 
 
 # ----------------------------------------------------------------- encoding

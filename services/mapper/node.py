@@ -17,23 +17,29 @@ published as it is for that frame. The next integrated observation returns the s
 ``running``. Segments the core ignores (too few points within ``depth_range``) are
 counted in ``segments_ignored``; that is not an error.
 
-Persistence: on start the library is restored from ``snapshot_path``
-(:func:`load_library`): ``loaded`` logs how many objects came back and counts
-``snapshot_restored``, then the restored library is published once (``frame_seq`` -1,
-``stamp`` of the snapshot) so that readers see the map before the next frame;
-``corrupt`` logs an error naming where the file was moved and counts
-``snapshot_corrupt``; ``missing`` starts empty; a snapshot that cannot even be read or
-moved aside (an OS error) counts ``snapshot_unreadable``. Either failure starts empty.
-A snapshot is written atomically (:meth:`ObjectLibrary.save_atomic`) after publishing a
-frame whose report says ``snapshot_due`` (every ``snapshot_every`` integrated frames),
-and on shutdown if anything was integrated since the last write; counted in
-``snapshots_written``. The loop only takes a copy of the library
-(:meth:`ObjectLibrary.frozen_copy`, a memory copy of its arrays); a thread of its own
-(:class:`SnapshotWriter`) serialises and writes it, so the loop never waits on the disk,
-and the file always holds the latest complete snapshot written. Shutdown waits for the
-writer. A failed write (read-only directory, full disk) is counted in
-``snapshot_failed``, logged, kept in ``last_error`` and makes the state ``degraded``
-until a write succeeds; it never stops the service.
+Persistence. A run starts from an empty map unless it resumes (``resume_from``); only a
+mapper restarted inside its own run (the same ``run_id``: the supervisor gives one per
+stack start) restores what that run had mapped (:meth:`MapperNode.restore`). What is
+kept: a whole snapshot (:meth:`ObjectLibrary.save_atomic`, header: scenario, run id,
+frame) every ``snapshot_every`` integrated frames and on shutdown, and between snapshots
+the journal (:mod:`.journal`): every observation handled and every live settings update
+applied, appended right after the library of that frame is published. A restart replays
+the journal onto the snapshot, so a killed mapper loses at most the frame it was
+integrating; the restored library is published once (``frame_seq`` -1, ``stamp`` of the
+last frame restored) so that readers see the map before the next frame. Counted:
+``snapshot_restored`` (own run), ``snapshot_resumed``, ``journal_replayed`` (inputs),
+``journal_torn_tail``; ``snapshot_corrupt`` (a corrupt file is moved aside, never loaded);
+``snapshot_unreadable`` (an OS error; either failure starts empty). A resume from a
+snapshot of another scenario, or from a file that is not a snapshot, is refused before
+the service starts (it exits with the reason). An earlier run's snapshot and journal at
+``snapshot_path`` are kept as ``<name>.previous``. The loop only takes a copy of the
+library (:meth:`ObjectLibrary.frozen_copy`, a memory copy of its arrays) or hands over
+the message it has already decoded; threads of their own (:class:`SnapshotWriter`,
+:class:`~.journal.JournalWriter`) serialise and write, so the loop never waits on the disk,
+and the files always hold the latest complete snapshot and journal records written.
+Shutdown waits for both. A failed write (read-only directory, full disk) is counted in
+``snapshot_failed`` / ``journal_failed``, logged, kept in ``last_error`` and makes the
+state ``degraded`` until a snapshot succeeds; it never stops the service.
 
 Live settings (SettingsUpdate with ``service == "mapper"``; dotted keys as ``--set``),
 all or nothing, re-validated strictly as a whole :class:`MapperSettings`. Only the keys
@@ -58,14 +64,19 @@ while handling an observation, the library is still published for that frame.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from schemas.codec import decode
+from schemas.errors import WireError
 from schemas.messages import (
     GaussBetaState,
     MappedObject,
@@ -74,10 +85,18 @@ from schemas.messages import (
     SettingsUpdate,
     Tsdf,
 )
+from schemas.snapshot import SnapshotHeader, SnapshotHeaderError, check_resume, read_header
 from services.bus import Bus, Queue
 from services.mapper.config import MapperSettings
-from services.mapper.errors import MapperError
-from services.mapper.library import LoadResult, ObjectExport, TsdfExport, load_library
+from services.mapper.errors import MapperError, SnapshotError
+from services.mapper.journal import Entry, JournalWriter, journal_path, read_journal
+from services.mapper.library import (
+    LoadResult,
+    ObjectExport,
+    TsdfExport,
+    UpdateReport,
+    load_library,
+)
 from services.mapper.library import ObjectLibrary as Library
 from services.mapper.observation import CameraIntrinsics, FrameObservation, Segment
 from services.runtime import SettingsError, updated_settings
@@ -208,8 +227,8 @@ def library_message(
     )
 
 
-SnapshotDone = Callable[[str, Path, Library, "Exception | None"], None]
-"""(why, path, the library saved, the error or None), called after each write."""
+SnapshotDone = Callable[[str, Path, Library, SnapshotHeader, "Exception | None"], None]
+"""(why, path, the library saved, its header, the error or None), after each write."""
 
 
 class SnapshotWriter:
@@ -227,15 +246,15 @@ class SnapshotWriter:
     def __init__(self, on_done: SnapshotDone) -> None:
         self._on_done = on_done
         self._cond = threading.Condition()
-        self._pending: tuple[str, Path, Library] | None = None
+        self._pending: tuple[str, Path, Library, SnapshotHeader] | None = None
         self._busy = False
         self._closed = False
         """Tells the running thread to stop; close() clears it once the thread is gone."""
         self._thread: threading.Thread | None = None
 
-    def submit(self, why: str, path: Path, library: Library) -> None:
+    def submit(self, why: str, path: Path, library: Library, header: SnapshotHeader) -> None:
         with self._cond:
-            self._pending = (why, path, library)
+            self._pending = (why, path, library, header)
             if self._thread is None:
                 self._thread = threading.Thread(
                     target=self._run, name="mapper-snapshot", daemon=True
@@ -268,16 +287,16 @@ class SnapshotWriter:
                 self._cond.wait_for(lambda: self._pending is not None or self._closed)
                 if self._pending is None:
                     return
-                why, path, library = self._pending
+                why, path, library, header = self._pending
                 self._pending = None
                 self._busy = True
             error: Exception | None = None
             try:
-                library.save_atomic(path)
+                library.save_atomic(path, header)
             except Exception as exc:  # reported to the node, which counts it
                 error = exc
             try:
-                self._on_done(why, path, library, error)
+                self._on_done(why, path, library, header, error)
             except Exception:  # a reporting bug must not stop later snapshots
                 log.exception("snapshot report failed")
             with self._cond:
@@ -285,12 +304,24 @@ class SnapshotWriter:
                 self._cond.notify_all()
 
 
+class ResumeError(RuntimeError):
+    """The snapshot to resume from cannot be used (another scenario, unreadable)."""
+
+
+def stack_run_id(settings: MapperSettings) -> str:
+    """This run's id: ``run_id``, else the supervisor's SEMNAV_STACK_ID, else ''."""
+    return settings.run_id or os.environ.get("SEMNAV_STACK_ID", "")
+
+
 class MapperNode:
     """Owns the subscriptions, the library and its persistence; ``run`` is the loop."""
 
-    def __init__(self, bus: Bus, settings: MapperSettings) -> None:
+    def __init__(self, bus: Bus, settings: MapperSettings, run_id: str = "") -> None:
         self.bus = bus
         self.settings = settings
+        self.configured = settings
+        """the settings the service was started with (a resume returns to them)"""
+        self.run_id = run_id
         self.observations: Queue[Observations] = bus.queue(
             "perception/observations", Observations, maxlen=settings.observation_queue
         )
@@ -299,8 +330,14 @@ class MapperNode:
         )
         self.pub = bus.publisher("mapper/objects", ObjectLibrary)
         self.library = Library(settings)
+        self.frame_seq = -1
+        """frame_seq of the last observation handled"""
+        self.journal_seq = 0
+        """inputs journalled in this run (the snapshot header says how many it holds)"""
         self._saved_frames = 0
         """``library.frame_count`` at start or at the last snapshot written."""
+        self._saved_seq = 0
+        """``journal_seq`` held by the snapshot on disk."""
         self._dropped_seen = 0
         self._rejected_last = False
         self._save_failed = False
@@ -308,27 +345,139 @@ class MapperNode:
         self._state_lock = threading.Lock()
         self._wire = WireTsdfCache()
         self._writer = SnapshotWriter(self._snapshot_done)
+        self._journal: JournalWriter | None = None
 
     # -- persistence --------------------------------------------------------------------
+    @property
+    def journal_file(self) -> Path:
+        return journal_path(self.settings.snapshot_path)
+
+    def header(self, library: Library | None = None) -> SnapshotHeader:
+        """The snapshot header of ``library`` (default: the live one) as it stands now."""
+        lib = self.library if library is None else library
+        return SnapshotHeader(
+            scenario=self.settings.scenario, run_id=self.run_id, frame_seq=self.frame_seq,
+            stamp=lib.stamp, frame_count=lib.frame_count, journal_seq=self.journal_seq,
+            objects=len(lib),
+        )
+
     def restore(self) -> LoadResult | None:
-        """Load the snapshot at ``snapshot_path``; never raises. None on an OS error."""
+        """Where the map of this run starts; never raises but :class:`ResumeError`.
+
+        1. This run's own snapshot and journal (same ``run_id``: a restart after a crash):
+           the snapshot, then the journal's later inputs replayed, live settings as they
+           were.
+        2. Else ``resume_from``: that snapshot and its journal, checked to be of this
+           scenario (refused otherwise), replayed under its own settings; then the
+           configured settings again, and a snapshot of this run written at once.
+        3. Else an empty library. A snapshot or journal of an earlier run at
+           ``snapshot_path`` is moved aside to ``<name>.previous`` (kept, not loaded).
+
+        Returns the load result of the snapshot read (None on an OS error: empty).
+        """
         path = self.settings.snapshot_path
+        own = bool(self.run_id)
+        head = None
+        if path.exists():
+            try:
+                head = read_header(path)
+            except SnapshotHeaderError:
+                self._load(path)  # not even a header: set aside as corrupt, reported
+        journal = read_journal(self.journal_file) if self.settings.journal else None
+        own_snap = own and head is not None and head.run_id == self.run_id
+        own_journal = own and journal is not None and journal.run_id == self.run_id
         try:
-            result = load_library(path, self.settings)
+            if own_snap or own_journal:
+                result = self._restore_own(path, own_snap)
+            else:
+                result = self._start_new(path)
         except OSError as exc:
             self.bus.status.count("snapshot_unreadable")
             self.bus.status.last_error = f"snapshot {path} unreadable: {exc}"[:500]
             log.error("snapshot %s cannot be read or set aside (%s); starting empty", path, exc)
-            return None
-        self.library = result.library
+            self.library = Library(self.settings)
+            result = None
+            self._open_journal(())
         self._saved_frames = self.library.frame_count
-        if result.status == "loaded":
+        self._saved_seq = -1  # what a restore started from is saved again on stop
+        self.bus.status.set("objects", len(self.library))
+        return result
+
+    def _restore_own(self, path: Path, own_snap: bool) -> LoadResult:
+        result = LoadResult(Library(self.settings), "missing", f"no snapshot of this run at {path}")
+        if own_snap:
+            result = self._load(path)
+        elif path.exists():  # a crash before this run's first snapshot: not ours
+            dest = path.with_name(path.name + ".previous")
+            os.replace(path, dest)
+            log.info("%s is of an earlier run: kept as %s, not loaded", path, dest)
+        if result.header is not None:
+            self.frame_seq, self.journal_seq = result.header.frame_seq, result.header.journal_seq
+            self._apply_saved_settings(result.saved_settings)
+        self.library = result.library
+        kept = self._replay(self.journal_file, self.journal_seq)
+        self._open_journal(kept)
+        if result.status == "loaded" or kept:
             self.bus.status.count("snapshot_restored")
             log.info(
-                "restored %d objects from %s (frame %d, stamp %.2f s)",
-                len(self.library), path, self.library.frame_count, self.library.stamp,
+                "restored %d objects of this run from %s (+ %d journalled inputs; frame_seq "
+                "%d, stamp %.2f s)", len(self.library), path, len(kept), self.frame_seq,
+                self.library.stamp,
             )
-        elif result.status == "corrupt":
+            result = dataclasses.replace(result, status="loaded", library=self.library)
+        return result
+
+    def _start_new(self, path: Path) -> LoadResult:
+        resume = self.settings.resume_from
+        result = LoadResult(Library(self.settings), "missing", "a new run starts empty")
+        kept: tuple[Entry, ...] = ()
+        if resume is not None:
+            try:
+                check_resume(read_header(resume), self.settings.scenario, resume)
+            except SnapshotHeaderError as exc:
+                raise ResumeError(str(exc)) from exc
+            journal = journal_path(resume)
+            try:
+                lib, head, saved = Library.load_snapshot(resume.read_bytes(), self.settings)
+            except SnapshotError as exc:
+                raise ResumeError(f"cannot resume from {resume}: {exc}") from exc
+            result = LoadResult(lib, "loaded", header=head, saved_settings=saved)
+            self.library = lib
+            self.frame_seq, self.journal_seq = head.frame_seq, head.journal_seq
+            self._apply_saved_settings(saved)
+            stale = self._set_aside(path)  # after reading: resume may be that very file
+            replayed = self._replay(stale.get(journal, journal), head.journal_seq, head.run_id)
+            self.settings = self.library.settings = self.configured
+            log.info(
+                "resumed %d objects from %s (scenario %s, frame_seq %d, stamp %.2f s, "
+                "+ %d journalled inputs)", len(lib), resume, head.scenario or "unknown",
+                self.frame_seq, lib.stamp, len(replayed),
+            )
+            self.bus.status.count("snapshot_resumed")
+            self.journal_seq = 0
+        else:
+            self._set_aside(path)
+            self.library = Library(self.settings)
+        self._open_journal(kept)
+        if resume is not None:
+            self.library.save_atomic(path, self.header())  # this run's base, before any frame
+        return result
+
+    def _set_aside(self, path: Path) -> dict[Path, Path]:
+        """Move an earlier run's snapshot and journal at ``path`` to ``<name>.previous``."""
+        moved: dict[Path, Path] = {}
+        for p in (path, journal_path(path)):
+            if p.exists():
+                dest = p.with_name(p.name + ".previous")
+                os.replace(p, dest)
+                moved[p] = dest
+                log.info("%s is of an earlier run: kept as %s, not loaded (resume_from "
+                         "loads it)", p, dest)
+        return moved
+
+    def _load(self, path: Path) -> LoadResult:
+        result = load_library(path, self.settings)
+        if result.status == "corrupt":
             self.bus.status.count("snapshot_corrupt")
             self.bus.status.last_error = (
                 f"snapshot {path} corrupt ({result.reason}); moved to {result.moved_to}"
@@ -337,18 +486,95 @@ class MapperNode:
                 "snapshot %s is corrupt (%s); moved it to %s and starting empty",
                 path, result.reason, result.moved_to,
             )
-        else:
-            log.info("no snapshot at %s; starting empty", path)
-        self.bus.status.set("objects", len(self.library))
         return result
+
+    def _apply_saved_settings(self, saved: dict[str, Any] | None) -> None:
+        """The live settings a snapshot was taken under (its other settings stay ours)."""
+        if not saved:
+            return
+        values = {k: v for k, v in saved.items() if k in LIVE_KEYS}
+        try:
+            new = updated_settings(self.settings, values, LIVE_KEYS)
+        except SettingsError as exc:
+            log.warning("the snapshot's live settings are refused (%s); keeping ours", exc)
+            return
+        self.settings = self.library.settings = new
+
+    def _replay(self, path: Path, after: int, run_id: str | None = None) -> tuple[Entry, ...]:
+        """Replay the journal at ``path`` from seq ``after + 1`` on (only a journal of
+        ``run_id``, default this run's); returns the entries replayed. Stops at a gap or
+        a torn record; a replayed observation is handled as it was (never published)."""
+        journal = read_journal(path) if self.settings.journal or run_id else None
+        if journal is None or journal.run_id != (self.run_id if run_id is None else run_id):
+            return ()
+        done: list[Entry] = []
+        for e in journal.entries:
+            if e.seq <= after:
+                continue
+            if e.seq != after + len(done) + 1:
+                log.warning("journal %s has a gap after seq %d; replay stops there", path,
+                            after + len(done))
+                break
+            if e.kind == "settings":
+                try:
+                    self.settings = updated_settings(self.settings, dict(e.data), LIVE_KEYS)
+                    self.library.settings = self.settings
+                except SettingsError as exc:
+                    log.warning("journalled settings %s refused on replay: %s", e.data, exc)
+            else:
+                try:
+                    msg = decode(e.data, Observations)
+                except WireError as exc:
+                    log.warning("journal %s seq %d undecodable (%s); replay stops", path,
+                                e.seq, exc)
+                    break
+                self._integrate(msg)
+                self.frame_seq = msg.frame_seq
+                self.bus.status.count("journal_replayed")
+            done.append(e)
+        if journal.torn:
+            self.bus.status.count("journal_torn_tail")
+        self.journal_seq = after + len(done)
+        return tuple(done)
+
+    def _open_journal(self, kept: tuple[Entry, ...]) -> None:
+        """Start this run's journal (with the entries kept from before); a journal that
+        cannot be written is counted and the mapper goes on with snapshots only."""
+        if not self.settings.journal:
+            return
+        journal = JournalWriter(self.journal_file, self.run_id, self.settings.scenario,
+                                self._journal_failed)
+        try:
+            journal.open(kept)
+        except OSError as exc:
+            self._journal_failed(exc)
+            return
+        self._journal = journal
+
+    def _journal_failed(self, exc: Exception) -> None:
+        self.bus.status.count("journal_failed")
+        text = f"journal {self.journal_file} failed: {type(exc).__name__}: {exc}"
+        self.bus.status.last_error = text[:500]
+        self._log_once(logging.ERROR, text)
+        self._save_failed = True
+        self._update_state()
+
+    def _journal_input(self, kind: str, data: Observations | dict[str, Any]) -> None:
+        if self._journal is None:
+            return
+        self.journal_seq += 1
+        self._journal.append(self.journal_seq, "observation" if kind == "observation"
+                             else "settings", data)
 
     def save(self, why: str) -> None:
         """Hand a copy of the library to the snapshot writer; returns without waiting for
         the disk. The outcome is counted and logged when the write is done; a failure is
         never raised."""
-        self._writer.submit(why, self.settings.snapshot_path, self.library.frozen_copy())
+        self._writer.submit(why, self.settings.snapshot_path, self.library.frozen_copy(),
+                            self.header())
 
-    def _snapshot_done(self, why: str, path: Path, saved: Library, error: Exception | None) -> None:
+    def _snapshot_done(self, why: str, path: Path, saved: Library, header: SnapshotHeader,
+                       error: Exception | None) -> None:
         """Called by the writer thread after each write."""
         if error is not None:  # OSError mostly; whatever it is, the map keeps running
             self.bus.status.count("snapshot_failed")
@@ -358,14 +584,29 @@ class MapperNode:
             self._save_failed = True
         else:
             self._saved_frames = saved.frame_count
+            self._saved_seq = header.journal_seq
             self._save_failed = False
             self.bus.status.count("snapshots_written")
+            if self._journal is not None:
+                self._journal.compact(header.journal_seq)
             log.debug("snapshot (%s) written to %s: %d objects", why, path, len(saved))
         self._update_state()
 
     # -- inputs -------------------------------------------------------------------------
     def handle_observation(self, msg: Observations) -> None:
-        """Integrate one observation (or reject it), then publish the library for its frame."""
+        """Integrate one observation (or reject it), publish the library for its frame,
+        then journal the observation (and hand over a snapshot when one is due)."""
+        report = self._integrate(msg)
+        self.frame_seq = msg.frame_seq
+        self._update_state()
+        self.bus.status.set("objects", len(self.library))
+        self.publish(msg.stamp, msg.frame_seq)
+        self._journal_input("observation", msg)
+        if report is not None and report.snapshot_due:
+            self.save("periodic")
+
+    def _integrate(self, msg: Observations) -> UpdateReport | None:
+        """The library's part of one observation (also what a journal replay does)."""
         report = None
         try:
             frame = frame_observation(msg)
@@ -391,11 +632,7 @@ class MapperNode:
             s.count("segments_ignored", len(report.ignored_segments))
             for oid in report.removed:
                 log.info("object %d removed (E[v] below theta_stat)", oid)
-        self._update_state()
-        self.bus.status.set("objects", len(self.library))
-        self.publish(msg.stamp, msg.frame_seq)
-        if report is not None and report.snapshot_due:
-            self.save("periodic")
+        return report
 
     def publish(self, stamp: float, frame_seq: int) -> ObjectLibrary:
         sent = self.pub.put(library_message(self.library, stamp, frame_seq, self._wire))
@@ -421,6 +658,7 @@ class MapperNode:
         changed = {k: v for k, v in new.model_dump().items() if old[k] != v}
         self.settings = new
         self.library.settings = new
+        self._journal_input("settings", dict(update.values))
         self.bus.status.count("settings_applied")
         log.info("settings applied: %s", changed or "no change")
         return True
@@ -469,14 +707,23 @@ class MapperNode:
         """The snapshot on stop: after the writer has finished what it was given, written
         (and waited for) if frames were integrated since the last snapshot written."""
         self._writer.flush()
-        if self._saved_frames != self.library.frame_count:
+        if self._saved_frames != self.library.frame_count or (
+            self._journal is not None and self._saved_seq != self.journal_seq
+        ):
             self.save("shutdown")
         self._writer.close()
+        if self._journal is not None:
+            self._journal.close()
+            self._journal = None
 
 
 def run(bus: Bus, settings: MapperSettings, stop: threading.Event) -> None:
-    node = MapperNode(bus, settings)
-    result = node.restore()
+    node = MapperNode(bus, settings, stack_run_id(settings))
+    try:
+        result = node.restore()
+    except (ResumeError, OSError) as exc:
+        log.error("%s", exc)
+        raise SystemExit(f"mapper: {exc}") from None
     bus.start()
     log.info(
         "voxel %.3f m, tau %.3f m, snapshot every %d frames to %s",

@@ -214,7 +214,7 @@ def test_corrupt_snapshot_is_reported_and_set_aside(tmp_path, damage: str) -> No
     elif damage == "garbage":
         data = bytearray(b"\x00not a snapshot\xff" * 10)
     else:
-        data = bytearray(data.replace(b"\xa7version\x01", b"\xa7version\x07"))
+        data = bytearray(data.replace(b"\xa7version\x02", b"\xa7version\x07"))
     with pytest.raises(SnapshotError):
         ObjectLibrary.from_snapshot_bytes(bytes(data))
     path = tmp_path / "library.msgpack"

@@ -147,7 +147,9 @@ class Harness:
 
 @pytest.fixture
 def settings(tmp_path: Path) -> MapperSettings:
-    return MapperSettings(snapshot_path=tmp_path / "snap" / "library.msgpack", snapshot_every=3)
+    return MapperSettings(
+        snapshot_path=tmp_path / "snap" / "library.msgpack", snapshot_every=3, run_id="run-a"
+    )
 
 
 def test_observations_in_libraries_out_as_the_core_computes(settings: MapperSettings) -> None:
@@ -389,10 +391,10 @@ def test_snapshot_is_written_in_the_background_from_a_copy(
     started: list[int] = []
     real_save = Library.save_atomic
 
-    def slow_save(self: Library, path: Path | str) -> Path:
+    def slow_save(self: Library, path: Path | str, header: Any = None) -> Path:
         started.append(self.frame_count)
         assert releases[len(started) - 1].wait(20.0)
-        return real_save(self, path)
+        return real_save(self, path, header)
 
     monkeypatch.setattr(Library, "save_atomic", slow_save)
     ref = Library(settings)
@@ -422,7 +424,9 @@ def test_snapshot_writer_keeps_only_the_newest_waiting_and_reports_each_write(
     done: list[tuple[str, int, Exception | None]] = []
     gate = threading.Event()
 
-    def on_done(why: str, path: Path, saved: Library, error: Exception | None) -> None:
+    def on_done(
+        why: str, path: Path, saved: Library, header: Any, error: Exception | None
+    ) -> None:
         gate.wait(10.0)
         done.append((why, saved.frame_count, error))
 
@@ -431,7 +435,7 @@ def test_snapshot_writer_keeps_only_the_newest_waiting_and_reports_each_write(
     path = tmp_path / "lib.msgpack"
     for n in range(1, 5):  # the first is being written (held in on_done); 2 and 3 replaced
         lib.frame_count = n
-        writer.submit(f"f{n}", path, lib.frozen_copy())
+        writer.submit(f"f{n}", path, lib.frozen_copy(), lib.default_header())
         if n == 1:
             wait_for(lambda: path.exists(), 10.0, "the first write")
     assert not writer.flush(timeout=0.05)
@@ -440,9 +444,11 @@ def test_snapshot_writer_keeps_only_the_newest_waiting_and_reports_each_write(
     assert done == [("f1", 1, None), ("f4", 4, None)]
     assert Library.from_snapshot_bytes(path.read_bytes()).frame_count == 4
     (tmp_path / "blocker").write_text("not a directory")
-    writer.submit("bad", tmp_path / "blocker" / "lib.msgpack", lib.frozen_copy())
+    writer.submit("bad", tmp_path / "blocker" / "lib.msgpack", lib.frozen_copy(),
+                  lib.default_header())
     writer.close()
     assert done[-1][0] == "bad" and isinstance(done[-1][2], OSError)
-    writer.submit("again", path, lib.frozen_copy())  # a closed writer starts anew
+    # a closed writer starts anew
+    writer.submit("again", path, lib.frozen_copy(), lib.default_header())
     writer.close()
     assert done[-1] == ("again", 4, None)

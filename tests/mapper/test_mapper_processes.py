@@ -40,6 +40,7 @@ def _start_mapper(procs: Procs, router: str, snapshot: Path, every: int) -> None
     procs.start(
         "-m", "services.mapper", "--connect", router, "--log-level", "WARNING",
         "--set", f"snapshot_path={str(snapshot)!r}", "--set", f"snapshot_every={every}",
+        "--set", "run_id='one-stack-start'",  # a restart inside the same run
     )
 
 
@@ -117,21 +118,28 @@ def test_killed_mapper_restarts_with_the_same_library(
 
     after = wait_for(first_after_restart, 15.0, "the first library after restart", interval=0.3)
     assert after.frame_seq in (-1, n_next)
+    last = max(answered)  # the stamp of the last library published before the kill
+    if after.frame_seq == -1:  # snapshot + journal: at most the last frame's updates lost
+        assert after.stamp >= last - 0.2 - 1e-9, (after.stamp, last)
+        before = answered[after.stamp]
+    else:
+        before = answered[last]
     assert [(o.id, o.class_name, o.stationarity) for o in after.objects] == [
         (o.id, o.class_name, o.stationarity) for o in before.objects
     ]
     ev_before = np.array([o.consistency for o in before.objects])
     ev_after = np.array([o.consistency for o in after.objects])
-    if after.frame_seq == -1:  # exactly what was snapshot
+    if after.frame_seq == -1:  # exactly what was published for that frame
         np.testing.assert_allclose(ev_after, ev_before, atol=1e-9)
         assert [o.n_observations for o in after.objects] == [
             o.n_observations for o in before.objects
         ]
-    else:  # one more (consistent) frame on top of it
+    else:  # one more (consistent) frame on top of it (or of the frame before it)
         np.testing.assert_allclose(ev_after, ev_before, atol=0.05)
-        assert [o.n_observations for o in after.objects] == [
-            o.n_observations + 1 for o in before.objects
-        ]
+        assert all(
+            a.n_observations - b.n_observations in (0, 1)
+            for a, b in zip(after.objects, before.objects, strict=True)
+        )
     for a, b in zip(after.objects, before.objects, strict=True):
         assert np.linalg.norm(np.subtract(a.position, b.position)) < 0.05
 
