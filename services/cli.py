@@ -1,6 +1,6 @@
 """The ``semnav`` command line.
 
-    semnav up [--stack FILE] [--scenario NAME] [--set SERVICE.KEY=VALUE]...
+    semnav up [--stack FILE] [--scenario NAME] [--resume-map [FILE]] [--set SERVICE.KEY=VALUE]...
     semnav status
     semnav kill|freeze|resume|restart SERVICE [--seconds N]
     semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
@@ -8,6 +8,7 @@
     semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N]
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
+               [--resume-map FILE]
 """
 
 from __future__ import annotations
@@ -47,9 +48,51 @@ def cmd_up(args: argparse.Namespace) -> int:
     sets = list(args.set)
     if args.scenario:
         sets.append(f"simulator.scenario={args.scenario}")
+    sets += _mapper_sets(args.stack, sets, args.resume_map)
     for s in sets:
         argv += ["--set", s]
     return supervisor_main(argv)
+
+
+def _mapper_sets(stack_name: str, sets: list[str], resume: str | None) -> list[str]:
+    """``--set`` items telling the stack's mapper the scenario it maps (so that its
+    snapshots carry it) and, with ``--resume-map``, the snapshot to start from, checked
+    here to be of that scenario before anything starts. Nothing for a stack the command
+    cannot read (the supervisor then reports why)."""
+    from pathlib import Path
+
+    from schemas.snapshot import SnapshotHeaderError, check_resume, read_header
+    from services.mapper.config import MapperSettings
+    from services.runner.stack import map_identity
+    from services.simulator.config import SimulatorSettings
+    from services.simulator.errors import ScenarioError
+    from services.simulator.scenario import load_scenario
+    from services.supervisor.__main__ import apply_overrides
+    from services.supervisor.stack import StackError, load_stack
+
+    try:
+        stack = load_stack(stack_name)
+        apply_overrides(stack, sets)
+        names = {s.name for s in stack.services}
+        if "mapper" not in names:
+            if resume is not None:
+                raise SystemExit(f"semnav: --resume-map: stack {stack_name!r} has no mapper")
+            return []
+        sim = stack.service("simulator").set if "simulator" in names else {}
+        scenario = load_scenario(str(sim.get("scenario", SimulatorSettings().scenario)))
+    except (StackError, ValueError, ScenarioError):
+        return []
+    identity = map_identity(scenario)
+    out = [f"mapper.scenario={json.dumps(identity)}"]
+    if resume is not None:
+        path = Path(resume or stack.service("mapper").set.get(
+            "snapshot_path", MapperSettings().snapshot_path))
+        try:
+            check_resume(read_header(path), identity, path)
+        except SnapshotHeaderError as exc:
+            raise SystemExit(f"semnav: --resume-map: {exc}") from None
+        out.append(f"mapper.resume_from={json.dumps(str(path))}")
+    return out
 
 
 def cmd_status(args: argparse.Namespace) -> int:
@@ -91,6 +134,7 @@ def cmd_service(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from schemas.snapshot import SnapshotHeaderError
     from services.runner.config import RunSettings
     from services.runner.node import Run
     from services.simulator.errors import ScenarioError
@@ -98,11 +142,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
     settings = RunSettings(scenario=args.scenario, map=args.map, controller=args.controller,
                            gamma=args.gamma, clock=args.clock, seed=args.seed,
-                           max_time=args.max_time, out=out, dashboard=args.dashboard)
+                           max_time=args.max_time, out=out, dashboard=args.dashboard,
+                           resume_map=None if args.resume_map is None else Path(args.resume_map))
     try:
         result = Run(settings).execute()
     except ScenarioError as exc:
         raise SystemExit(f"semnav: {exc}") from None
+    except SnapshotHeaderError as exc:
+        raise SystemExit(f"semnav: --resume-map: {exc}") from None
     print(f"{result['end_reason']}: time to goal {result['time_to_goal']}, collisions "
           f"{result['collisions']}, path {result['path_length']:.2f} m; results in {out}/")
     return 0 if result["collisions"] == 0 else 1
@@ -141,6 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--stack", default="default", help="shipped stack name or TOML path")
     up.add_argument("--scenario", default=None, help="scenario name or path for the simulator")
     up.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE")
+    up.add_argument("--resume-map", nargs="?", const="", default=None, metavar="FILE",
+                    help="start the mapper from this snapshot of an earlier run of the same "
+                    "scenario (default FILE: the stack's own mapper snapshot, "
+                    "var/mapper/default.snapshot); without it the map starts empty")
     up.add_argument("--router", action="append", default=None, metavar="ENDPOINT")
     up.add_argument("--api-port", type=int, default=None)
     up.set_defaults(fn=cmd_up)
@@ -170,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--max-time", type=float, default=60.0, help="simulated seconds")
     run.add_argument("--out", default=None, help="output directory (default runs/SCENARIO)")
     run.add_argument("--dashboard", action="store_true", help="also start the dashboard")
+    run.add_argument("--resume-map", default=None, metavar="FILE",
+                     help="start from this mapper snapshot of an earlier run of the same "
+                     "scenario (e.g. DIR/mapper_snapshot.msgpack); default: an empty map")
     run.set_defaults(fn=cmd_run)
 
     ex = sub.add_parser("experiments", help="the paper's experiment set, with a report")

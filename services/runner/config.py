@@ -60,6 +60,11 @@ class RunSettings(BaseModel):
     seed: int = Field(0, ge=0)
     max_time: float = Field(60.0, gt=0.0, description="simulated time limit, s")
     out: Path = Field(Path("runs/latest"), description="output directory")
+    resume_map: Path | None = Field(
+        None,
+        description="start the mapper from this snapshot of an earlier run of the same "
+        "scenario (default: an empty map)",
+    )
     dashboard: bool = Field(False, description="also start the dashboard")
     stop_on_collision: bool = Field(True, description="end the run at the first collision")
     wall_timeout: float = Field(

@@ -41,6 +41,7 @@ from schemas.messages import (
     VelocityCommand,
 )
 from schemas.messages import Goal as GoalMsg
+from schemas.snapshot import check_resume, read_header
 from services.bus import Bus, BusConfig, open_bus
 from services.runner.config import RunSettings
 from services.runner.faults import FaultEvent, FaultSchedule, fault_report
@@ -55,7 +56,7 @@ from services.runner.record import (
     summary,
     write_csvs,
 )
-from services.runner.stack import stack_toml
+from services.runner.stack import map_identity, stack_toml
 from services.simulator.scenario import Scenario, load_scenario
 
 log = logging.getLogger("semnav.run")
@@ -143,7 +144,9 @@ class Recorder:
         for lib in self.libraries.drain():  # every library: a restored one is followed fast
             rec.libraries.append(LibraryRow(t=lib.stamp, frame_seq=lib.frame_seq,
                                             wall_time=lib.wall_time, source=lib.source,
-                                            ids=tuple(o.id for o in lib.objects)))
+                                            ids=tuple(o.id for o in lib.objects),
+                                            objects={o.id: (o.n_observations, o.consistency)
+                                                     for o in lib.objects}))
             for o in lib.objects:
                 rec.objects.append(ObjectRow(t=lib.stamp, id=o.id, class_name=o.class_name,
                                              stationarity=o.stationarity,
@@ -222,7 +225,15 @@ class Run:
         """GET /services just before the stack stops (restarts, alive, counters)."""
         self._api = f"http://127.0.0.1:{self.api_port}"
 
+    def check_resume(self) -> None:
+        """Refuse a ``resume_map`` that is no snapshot or of another scenario, before
+        anything starts (SnapshotHeaderError naming both scenarios)."""
+        path = self.settings.resume_map
+        if path is not None:
+            check_resume(read_header(path), map_identity(self.scenario), path)
+
     def _start_stack(self) -> None:
+        self.check_resume()
         self.out.mkdir(parents=True, exist_ok=True)
         text = stack_toml(self.settings, self.scenario, self.out, self.router_port,
                           self.api_port, available_services())

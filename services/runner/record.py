@@ -77,6 +77,8 @@ class LibraryRow:
     wall_time: float
     source: str
     ids: tuple[int, ...]
+    objects: dict[int, tuple[int, float]] = field(default_factory=dict)
+    """id -> (observations, E[v]) of each object"""
 
 
 @dataclass

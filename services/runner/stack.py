@@ -5,14 +5,25 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from schemas.snapshot import scenario_identity
 from services.runner.config import RunSettings
 from services.simulator.scenario import Scenario, scenario_path
 from services.supervisor.stack import Stack, parse_stack
 
 PIPELINE = ("simulator", "perception", "mapper", "cbf", "controller")
 """Services of the closed loop, in data-flow order (each depends on the one before)."""
-FAULT_SNAPSHOT_EVERY = 5
-"""Mapper snapshot period in runs with faults, frames (the default is 50)."""
+SNAPSHOT_NAME = "mapper_snapshot.msgpack"
+"""The mapper's snapshot in a run's output directory."""
+
+
+def map_identity(scenario: Scenario) -> str:
+    """The identity a map of ``scenario`` carries: its name and a hash of its objects and
+    scripted events (schemas.snapshot.scenario_identity)."""
+    world = {
+        "objects": [o.model_dump(mode="json", by_alias=True) for o in scenario.objects],
+        "events": [e.model_dump(mode="json", by_alias=True) for e in scenario.events],
+    }
+    return scenario_identity(scenario.name, world)
 
 
 def toml_value(v: Any) -> str:
@@ -42,14 +53,15 @@ def service_settings(
             "start_paused": True,
         },
         "perception": {},
-        "mapper": {"snapshot_path": str((out / "mapper_snapshot.msgpack").resolve())},
+        "mapper": {"snapshot_path": str((out / SNAPSHOT_NAME).resolve()),
+                   "scenario": map_identity(scenario)},
         "cbf": {"mode": settings.map},
         "controller": {"controller": settings.controller, "gamma_bar": settings.gamma,
                        "clock": settings.clock},
         "dashboard": {},
     }
-    if settings.faults:  # a killed mapper comes back with a library at most 1 s old
-        sets["mapper"]["snapshot_every"] = FAULT_SNAPSHOT_EVERY
+    if settings.resume_map is not None:
+        sets["mapper"]["resume_from"] = str(settings.resume_map.resolve())
     for svc, values in settings.set.items():
         sets.setdefault(svc, {}).update(values)
     return sets

@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -65,6 +66,9 @@ class Supervisor:
         self._stopping = threading.Event()
         self.ready = threading.Event()
         self.started_at = time.monotonic()
+        self.stack_id = uuid.uuid4().hex
+        """One per supervisor start, the same for every restart of a child: children see
+        it as SEMNAV_STACK_ID (the mapper restores only the snapshot of its own stack)."""
         self.startup_seconds: float | None = None
         self.router: Any = None
         self.bus: Bus | None = None
@@ -197,7 +201,7 @@ class Supervisor:
 
     def _spawn(self, c: Child) -> None:
         cmd = self.command(c.spec)
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "SEMNAV_STACK_ID": self.stack_id}
         c.proc = subprocess.Popen(cmd, env=env, start_new_session=True)
         c.state = "starting"
         c.started_at = time.monotonic()

@@ -69,9 +69,13 @@ def test_narrow_gap_object_aware_keeps_further_from_the_dynamic_drawer(tmp_path:
 def test_lockstep_runs_repeat(tmp_path: Path) -> None:
     """Same scenario, settings and seed, run twice into the same folder: byte for byte the
     same trajectory.csv (the second run starts from an empty map, not from the first run's
-    snapshot in that folder)."""
+    snapshot in that folder). The lockstep waits are wall-time limits (the controller's
+    grid_wait, the simulator's lockstep_timeout); they are raised here so that a machine
+    loaded by other work cannot turn a slow frame into a different (stopped) step."""
     out = tmp_path / "run"
-    settings = RunSettings(scenario="corridor", max_time=6.0, out=out)
+    waits: dict[str, dict[str, str | int | float | bool]] = {
+        "controller": {"grid_wait": 30.0}, "simulator": {"lockstep_timeout": 40.0}}
+    settings = RunSettings(scenario="corridor", max_time=6.0, out=out, set=waits)
     texts = []
     for _ in range(2):
         Run(settings, progress=False).execute()

@@ -22,7 +22,7 @@ from services.runner.faults import (
     steps_while_down,
 )
 from services.runner.record import LibraryRow, TruthRow
-from services.runner.stack import FAULT_SNAPSHOT_EVERY, stack_toml
+from services.runner.stack import map_identity, stack_toml
 from services.simulator.scenario import load_scenario
 
 DT = 0.2
@@ -121,31 +121,49 @@ def test_sim_time_at_a_wall_time() -> None:
 MAPPER_KILL = FaultSpec(at=2.0, service="mapper", action="kill")
 
 
-def lib(t: float, seq: int, wall: float, ids: tuple[int, ...]) -> LibraryRow:
-    return LibraryRow(t=t, frame_seq=seq, wall_time=wall, source="mapper", ids=ids)
+def lib(t: float, seq: int, wall: float, ids: tuple[int, ...], n: int | None = None) -> LibraryRow:
+    """A library row; each object seen ``n`` times (default: frame_seq + 1), E[v] 0.1 * n."""
+    k = seq + 1 if n is None else n
+    return LibraryRow(t=t, frame_seq=seq, wall_time=wall, source="mapper", ids=ids,
+                      objects={i: (k, 0.1 * k) for i in ids})
 
 
-def test_a_restarted_mapper_comes_back_with_its_snapshot() -> None:
+def test_a_restarted_mapper_reports_what_it_lost_per_object() -> None:
     libs = [lib(1.0, 5, 100.5, (0, 1)), lib(1.2, 6, 100.6, (0, 1, 2)),
             lib(1.4, 7, 100.7, (0, 1, 2, 3)),
-            lib(1.2, -1, 102.0, (0, 1, 2)),  # restored from the snapshot of frame 6
+            lib(1.2, -1, 102.0, (0, 1, 2), n=7),  # came back to frame 6: frame 7 lost
             lib(1.6, 8, 102.2, (0, 1, 2, 4))]
     lr = library_restore(injected(MAPPER_KILL, 100.8, 1.4, 102.1), libs)
     assert lr is not None
     assert (lr.before, lr.restored, lr.restored_frame_seq) == ((0, 1, 2, 3), (0, 1, 2), -1)
-    assert lr.snapshot == (0, 1, 2) and lr.lost == ()
+    assert lr.snapshot == (0, 1, 2) and lr.frames_behind == 1 and lr.spawned_last == (3,)
+    assert lr.lost == (3,)  # spawned by the one frame lost
+    assert [(o.id, o.observations_lost) for o in lr.objects] == [(0, 1), (1, 1), (2, 1),
+                                                                 (3, 8)]
+    assert lr.objects[0].consistency_change == pytest.approx(-0.1)
+    assert lr.objects[3].consistency_change is None
     assert lr.stamp_gap == pytest.approx(0.2)
     report = fault_report(injected(MAPPER_KILL, 100.8, 1.4, 102.1), truth([0.1] * 10), libs)
-    assert report["library"]["lost"] == [] and report["library"]["restored_frame_seq"] == -1
+    r = report["library"]
+    assert r["lost"] == [3] and r["restored_frame_seq"] == -1 and r["frames_behind"] == 1
+    assert r["objects"][0] == {"id": 0, "observations_before": 8, "observations_restored": 7,
+                               "observations_lost": 1, "consistency_before": 0.8,
+                               "consistency_restored": pytest.approx(0.7),
+                               "consistency_change": pytest.approx(-0.1)}
+    whole = [*libs[:3], lib(1.4, -1, 102.0, (0, 1, 2, 3), n=8)]  # everything came back
+    lr = library_restore(injected(MAPPER_KILL, 100.8, 1.4, 102.1), whole)
+    assert lr is not None and lr.lost == () and lr.frames_behind == 0
+    assert all(o.observations_lost == 0 and o.consistency_change == 0 for o in lr.objects)
 
 
 def test_a_mapper_that_forgot_objects_or_came_back_empty_loses_them() -> None:
-    libs = [lib(1.2, 6, 100.6, (0, 1, 2)), lib(1.2, -1, 102.0, (0, 2))]
+    libs = [lib(1.2, 6, 100.6, (0, 1, 2)), lib(1.2, -1, 102.0, (0, 2), n=7)]
     lr = library_restore(injected(MAPPER_KILL, 100.8, 1.4, 102.1), libs)
-    assert lr is not None and lr.lost == (1,)
+    assert lr is not None and lr.lost == (1,) and lr.frames_behind == 0
     libs = [lib(1.2, 6, 100.6, (0, 1, 2)), lib(0.0, 0, 102.0, ())]  # no snapshot: empty
     lr = library_restore(injected(MAPPER_KILL, 100.8, 1.4, 102.1), libs)
     assert lr is not None and lr.snapshot is None and lr.lost == (0, 1, 2)
+    assert lr.frames_behind is None
     lr = library_restore(injected(MAPPER_KILL, 100.8, 1.4, None), libs[:1])
     assert lr is not None and lr.restored is None and lr.lost == (0, 1, 2)
 
@@ -193,7 +211,9 @@ def test_labels() -> None:
         "freeze cbf for 3 s at 4.5 s")
 
 
-def test_runs_with_faults_snapshot_the_mapper_often(tmp_path: Path) -> None:
+def test_runs_with_faults_keep_the_default_snapshot_settings(tmp_path: Path) -> None:
+    """The fault matrix proves the defaults (issue 17): no faster snapshots when a run has
+    faults; the mapper is told the scenario it maps, and resumes only when asked."""
     sc = load_scenario("corridor")
 
     def mapper_set(settings: RunSettings) -> dict[str, object]:
@@ -202,10 +222,13 @@ def test_runs_with_faults_snapshot_the_mapper_often(tmp_path: Path) -> None:
         svc = next(s for s in tomllib.loads(text)["services"] if s["name"] == "mapper")
         return dict(svc["set"])
 
-    plain = RunSettings(scenario="corridor", out=tmp_path)
-    assert "snapshot_every" not in mapper_set(plain)
-    faulty = RunSettings(scenario="corridor", out=tmp_path, faults=[MAPPER_KILL])
-    assert mapper_set(faulty)["snapshot_every"] == FAULT_SNAPSHOT_EVERY == 5
+    plain = mapper_set(RunSettings(scenario="corridor", out=tmp_path))
+    faulty = mapper_set(RunSettings(scenario="corridor", out=tmp_path, faults=[MAPPER_KILL]))
+    assert plain == faulty and "snapshot_every" not in faulty and "resume_from" not in faulty
+    assert plain["scenario"] == map_identity(sc) and str(plain["scenario"]).startswith(
+        "corridor@sha256:")
     mine = RunSettings(scenario="corridor", out=tmp_path, faults=[MAPPER_KILL],
                        set={"mapper": {"snapshot_every": 2}})
     assert mapper_set(mine)["snapshot_every"] == 2
+    resumed = RunSettings(scenario="corridor", out=tmp_path, resume_map=tmp_path / "m.msgpack")
+    assert mapper_set(resumed)["resume_from"] == str((tmp_path / "m.msgpack").resolve())

@@ -32,9 +32,12 @@ supervisor: ``restarts >= 1``); nothing the runner records was dropped. Per faul
   the robot moved only on an MPC answer (``ok``/``slack``) to the pose of that very frame
   (lockstep pairing survives a slow service; a late grid makes a stop, see the
   controller's ``grid_wait``).
-* kill mapper: the first library after the restart is the restored snapshot
-  (``frame_seq`` -1) with every object of the library it was written from (ids present
-  before the kill reappear, none lost), at most ``FAULT_SNAPSHOT_EVERY`` frames old.
+* kill mapper, at the default snapshot settings (a whole snapshot every 50 frames, the
+  journal in between): the first library after the restart is the restored one
+  (``frame_seq`` -1) and it is at most one frame behind the last library published before
+  the kill; no object of that library is missing but one spawned by that very frame, and
+  no object lost more observations than the frames it is behind. run.json's fault report
+  (and fault_matrix.json) lists, per object, the observations and the E[v] change.
 * kill simulator: the simulator is the world; a restarted one starts its scenario again
   from t = 0 (the robot back at the start), and the run still reaches the goal.
 
@@ -57,7 +60,7 @@ import pytest
 
 from services.runner.config import FaultSpec, RunSettings
 from services.runner.node import Run
-from services.runner.stack import FAULT_SNAPSHOT_EVERY, PIPELINE
+from services.runner.stack import PIPELINE
 
 AT = 4.0  # s of simulation time: the robot is under way (scene_change: after the shove)
 FREEZE_S = 3.0
@@ -137,6 +140,7 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
            "steps_while_down": f["steps_while_down"],
            "recovery_seconds": f["recovery_seconds"], "time_to_goal": s["time_to_goal"],
            "objects_lost": len(f.get("library", {}).get("lost", [])),
+           "library_restore": f.get("library"),
            "records_dropped": s["recorder_dropped"]}
     matrix.append(row)
 
@@ -159,10 +163,13 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
         check_delay(run, f, services[service]["counters"])
     if (service, action) == ("mapper", "kill"):
         lib = f["library"]
-        assert lib["restored_frame_seq"] == -1  # the snapshot, before any new frame
-        assert lib["snapshot"] is not None and lib["restored"] == lib["snapshot"]
-        assert lib["lost"] == [] and len(lib["restored"]) >= 1
-        assert lib["stamp_gap"] <= FAULT_SNAPSHOT_EVERY * DT + 1e-9
+        assert lib["restored_frame_seq"] == -1  # the restored map, before any new frame
+        behind = lib["frames_behind"]
+        assert behind is not None and behind <= 1, lib  # at most the last frame's updates
+        assert set(lib["lost"]) <= (set(lib["spawned_last"]) if behind else set()), lib
+        assert all(o["observations_lost"] <= behind for o in lib["objects"]
+                   if o["observations_restored"] is not None), lib["objects"]
+        assert len(lib["restored"]) >= 1
     if (service, action) == ("simulator", "kill"):
         seqs = [r.frame_seq for r in run.record.truth]
         assert seqs.count(0) == 2  # the restarted simulator started its scenario again

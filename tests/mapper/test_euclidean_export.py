@@ -122,15 +122,38 @@ def test_bounded_edt_equals_scipy_on_fused_objects() -> None:
 
 
 def test_default_geometry_takes_the_bounded_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    """With 5 cm voxels and |d| up to the truncation the scipy EDT is not used at all."""
+    """With 5 cm voxels and |d| up to the truncation the scipy EDT is not used at all: the
+    fallback ``euclidean_estimate`` would call (``_clamp_by_scipy_edt``) refuses, and the
+    bounded EDT runs once."""
     proj, weight, _ = plane_tsdf(70.0)
     expected = euclidean_estimate_scipy(proj, weight, V)
+    bounded = tsdf_module._bounded_sq_edt
+    calls: list[int] = []
 
     def refuse(*args: object) -> np.ndarray:
         raise AssertionError("fell back to scipy's EDT")
 
-    monkeypatch.setattr(tsdf_module, "euclidean_estimate_scipy", refuse)
+    def spy(surface: np.ndarray, radius: int) -> np.ndarray:
+        calls.append(radius)
+        return bounded(surface, radius)
+
+    monkeypatch.setattr(tsdf_module, "_clamp_by_scipy_edt", refuse)
+    monkeypatch.setattr(tsdf_module.ndimage, "distance_transform_edt", refuse)
+    monkeypatch.setattr(tsdf_module, "_bounded_sq_edt", spy)
     _byte_equal(euclidean_estimate(proj, weight, V), expected)
+    assert calls == [math.ceil(TRUNC / V - 0.5)]  # radius 5: every |d| up to 0.25 m
+
+
+def test_the_fallback_is_the_scipy_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The counterpart: beyond the table's radius the bounded EDT is not used."""
+    rng = np.random.default_rng(4)
+    d, w = _random_tsdf(rng, (16, 16, 16), V, 1.5)
+
+    def refuse(*args: object) -> np.ndarray:
+        raise AssertionError("used the bounded EDT beyond its radius")
+
+    monkeypatch.setattr(tsdf_module, "_bounded_sq_edt", refuse)
+    _byte_equal(euclidean_estimate(d, w, V), euclidean_estimate_scipy(d, w, V))
 
 
 def test_distances_beyond_the_table_fall_back_to_scipy() -> None:

@@ -1,0 +1,110 @@
+"""What keeping the map costs the mapper's loop: journal vs whole snapshots per frame.
+
+Run: ``python benchmarks/bench_mapper_persistence.py [--frames N]``.
+
+The mapper node (``MapperNode.handle_observation``: integrate, export, publish, hand the
+input to persistence) on a fake bus, fed the 10-object room of ``bench_mapper`` at
+320x240 as Observations/1 messages, back to back (no idle time between frames, so a
+background writer competes with the loop as much as it can). Modes, each in the same
+run on fresh nodes: nothing kept (``journal`` off, a snapshot only every 10^6 frames),
+the default (journal of every input, a snapshot every 50 frames), and a whole snapshot
+after every frame (the alternative the journal replaces; the writer coalesces, so it
+writes as often as it can keep up). The table gives the loop's time per frame, its ratio
+to the bare loop, and what reaches the disk; then what a restart costs (snapshot load and
+journal replay per frame).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_mapper import frames
+
+from schemas.messages import Observations
+from services.bus import FakeBus, FakeHub
+from services.mapper.config import MapperSettings
+from services.mapper.journal import journal_path
+from services.mapper.node import MapperNode
+from tests.mapper.mapper_scene import camera
+from tests.mapper.test_mapper_node import observation_message
+
+MODES = {
+    "nothing kept": {"journal": False, "snapshot_every": 1_000_000},
+    "journal + snapshot every 50 (default)": {},
+    "whole snapshot every frame": {"journal": False, "snapshot_every": 1},
+}
+
+
+def node_for(directory: Path, values: dict[str, object]) -> tuple[MapperNode, FakeBus]:
+    settings = MapperSettings.model_validate(
+        {"snapshot_path": directory / "lib.msgpack", "run_id": "bench", **values}
+    )
+    bus = FakeBus("mapper", FakeHub())
+    node = MapperNode(bus, settings, "bench")
+    node.restore()
+    return node, bus
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument("--passes", type=int, default=3, help="timed passes over the frames")
+    args = parser.parse_args()
+    cam = camera(320, 240, 70.0)
+    msgs: list[Observations] = [
+        observation_message(f, 0.0, i) for i, f in enumerate(frames(args.frames, cam))
+    ]
+    rows = []
+    restart: dict[str, float] = {}
+    for label, values in MODES.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            node, bus = node_for(Path(tmp), values)
+            times: list[float] = []
+            seq = 0
+            for p in range(args.passes + 1):
+                for m in msgs:
+                    msg = m.model_copy(update={"stamp": 0.2 * seq, "frame_seq": seq})
+                    seq += 1
+                    t0 = time.perf_counter()
+                    node.handle_observation(msg)
+                    if p:  # the first pass builds the library
+                        times.append((time.perf_counter() - t0) * 1e3)
+            node._writer.flush()
+            if node._journal is not None:
+                node._journal.flush()
+            snaps = bus.status.get("snapshots_written")
+            jbytes = journal_path(node.settings.snapshot_path)
+            journal_mb = jbytes.stat().st_size / 1e6 if jbytes.exists() else 0.0
+            rows.append((label, statistics.median(times), statistics.quantiles(times, n=10)[-1],
+                         snaps, seq, journal_mb))
+            if values == {}:  # restart: snapshot + the journal since
+                n_journal = seq % node.settings.snapshot_every
+                t0 = time.perf_counter()
+                again, _ = node_for(Path(tmp), {})
+                restart = {"seconds": time.perf_counter() - t0, "journal": n_journal,
+                           "objects": len(again.library)}
+            node.shutdown()
+    base = rows[0][1]
+    print("## mapper loop per frame (320x240, 10-object room, frames back to back)")
+    print()
+    print("| mode | median ms | p90 ms | vs nothing kept | snapshots written / frames | "
+          "journal on disk at the end |")
+    print("|---|---|---|---|---|---|")
+    for label, med, p90, snaps, n, mb in rows:
+        print(f"| {label} | {med:.1f} | {p90:.1f} | {med / base:.2f}x | {snaps} / {n} | "
+              f"{mb:.1f} MB |")
+    print()
+    print(f"restart (default mode): snapshot + {restart['journal']} journalled frames "
+          f"replayed in {restart['seconds']:.2f} s, {restart['objects']} objects back")
+
+
+if __name__ == "__main__":
+    main()
