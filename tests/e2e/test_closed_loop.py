@@ -19,6 +19,26 @@ import pytest
 from services.runner.config import RunSettings
 from services.runner.node import Run, available_services
 
+# MATH.md section 2, for one consistent (E[v] = 1) likely-static object, from its face:
+THETA_ZERO, B, LAMBDA_C, CUTOFF = 0.15, 0.75, 3.0, 1.8
+UNSAFE = THETA_ZERO + B / LAMBDA_C  # 0.40 m: h = 0, where the CBF keeps the robot's centre
+CAUTIOUS = THETA_ZERO + (CUTOFF + B) / LAMBDA_C  # 1.00 m: beyond it h is cut off, no effect
+RADIUS = 0.25  # m, the robot's disk
+RES = 0.05  # m, the CBF grid: contours are placed to within one cell
+SCENES = Path(__file__).parent / "scenes"
+
+
+def cbf_clearance_bounds() -> tuple[float, float]:
+    """The disk clearance to a consistent static object that the object-aware CBF allows:
+    the centre outside the unsafe contour (E[v] <= 1 only moves it further out), and no
+    reason to stay outside the cautious contour, where h is cut off."""
+    return UNSAFE - RADIUS - RES, CAUTIOUS - RADIUS + RES
+
+
+def h_at_robot(out: Path) -> list[float]:
+    rows = csv.DictReader((out / "trajectory.csv").read_text().splitlines())
+    return [float(r["h"]) for r in rows if r["h"]]
+
 
 def test_corridor_reaches_the_goal_safely(tmp_path: Path) -> None:
     assert {"simulator", "perception", "mapper", "cbf", "controller"} <= available_services()
@@ -26,8 +46,11 @@ def test_corridor_reaches_the_goal_safely(tmp_path: Path) -> None:
     s = run.execute()
     assert s["reached_goal"], s["end_reason"]
     assert s["collisions"] == 0
-    # the drawer (likely-static, consistent) is passed outside its unsafe band
-    assert 0.15 < s["min_clearance"]["drawer"] < 1.0
+    # the drawer (likely-static, consistent) is passed outside its unsafe contour and
+    # inside its cautious one (its face, 0.75 m from the straight path, is within it)
+    low, high = cbf_clearance_bounds()
+    assert low <= s["min_clearance"]["drawer"] <= high
+    assert min(h_at_robot(tmp_path)) >= -0.05  # h >= 0 up to the linearisation
     assert min(v for k, v in s["min_clearance"].items() if k.startswith("wall")) > 0.5
     assert s["localisation_rmse"] < 0.05
     assert s["qp_status"].get("ok", 0) > 0.9 * s["commands"]
@@ -52,6 +75,28 @@ def test_corridor_reaches_the_goal_safely(tmp_path: Path) -> None:
     k = int(np.nonzero(np.diff(np.sign(col)))[0][0])
     y0 = yy[k] + res * col[k] / (col[k] - col[k + 1])
     assert 0.75 - y0 == pytest.approx(0.40, abs=res)
+
+
+def test_a_drawer_by_the_straight_path_is_passed_outside_its_unsafe_contour(
+    tmp_path: Path,
+) -> None:
+    """The drawer's face is 0.30 m from the straight path: a controller that ignored it
+    would pass at 0.05 m disk clearance with h < 0 at the robot. The object-aware
+    MPC-CBF keeps the centre outside the unsafe contour (0.40 m from the face) and, as
+    nothing else pushes it, inside the cautious contour (1.00 m)."""
+    low, high = cbf_clearance_bounds()
+    face_to_path = 0.55 - 0.25  # the drawer's centre y minus half its depth, m
+    ignoring = face_to_path - RADIUS
+    assert ignoring < low  # the bound tells the two controllers apart
+    ignoring_h = LAMBDA_C * (face_to_path - THETA_ZERO) - B
+    assert ignoring_h < 0
+    run = Run(RunSettings(scenario=str(SCENES / "drawer_by_the_path.toml"), max_time=40.0,
+                          out=tmp_path), progress=False)
+    s = run.execute()
+    assert s["reached_goal"], s["end_reason"]
+    assert s["collisions"] == 0
+    assert low <= s["min_clearance"]["drawer"] <= high, s["min_clearance"]
+    assert min(h_at_robot(tmp_path)) >= -0.05
 
 
 def test_narrow_gap_object_aware_keeps_further_from_the_dynamic_drawer(tmp_path: Path) -> None:
