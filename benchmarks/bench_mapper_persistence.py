@@ -1,17 +1,18 @@
 """What keeping the map costs the mapper's loop: journal vs whole snapshots per frame.
 
-Run: ``python benchmarks/bench_mapper_persistence.py [--frames N]``.
+Run: ``python benchmarks/bench_mapper_persistence.py [--frames N] [--passes N]``.
 
 The mapper node (``MapperNode.handle_observation``: integrate, export, publish, hand the
 input to persistence) on a fake bus, fed the 10-object room of ``bench_mapper`` at
 320x240 as Observations/1 messages, back to back (no idle time between frames, so a
-background writer competes with the loop as much as it can). Modes, each in the same
-run on fresh nodes: nothing kept (``journal`` off, a snapshot only every 10^6 frames),
-the default (journal of every input, a snapshot every 50 frames), and a whole snapshot
-after every frame (the alternative the journal replaces; the writer coalesces, so it
-writes as often as it can keep up). The table gives the loop's time per frame, its ratio
-to the bare loop, and what reaches the disk; then what a restart costs (snapshot load and
-journal replay per frame).
+background writer competes with the loop as much as it can). Modes, on fresh nodes in
+the same run, fed each frame in turn (interleaved, so that other load on the machine
+hits them alike): nothing kept (``journal`` off, a snapshot only every 10^6 frames), the
+default (journal of every input, a snapshot every 50 frames), and a whole snapshot after
+every frame (the alternative the journal replaces; the writer coalesces, so it writes as
+often as it keeps up). The table gives the loop's time per frame, its ratio to the bare
+loop and what reaches the disk; then the persistence work of one frame measured on its
+own, and what a restart costs (snapshot load and journal replay).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_mapper import frames
 
+from schemas.codec import encode
 from schemas.messages import Observations
 from services.bus import FakeBus, FakeHub
 from services.mapper.config import MapperSettings
@@ -64,33 +66,35 @@ def main() -> None:
     ]
     rows = []
     restart: dict[str, float] = {}
-    for label, values in MODES.items():
-        with tempfile.TemporaryDirectory() as tmp:
-            node, bus = node_for(Path(tmp), values)
-            times: list[float] = []
-            seq = 0
-            for p in range(args.passes + 1):
-                for m in msgs:
-                    msg = m.model_copy(update={"stamp": 0.2 * seq, "frame_seq": seq})
-                    seq += 1
+    with tempfile.TemporaryDirectory() as tmp:
+        nodes = [node_for(Path(tmp) / str(i), values) for i, values in enumerate(MODES.values())]
+        times: list[list[float]] = [[] for _ in nodes]
+        seq = 0
+        # interleaved frame by frame, so that other load on the machine hits every mode alike
+        for p in range(args.passes + 1):
+            for m in msgs:
+                msg = m.model_copy(update={"stamp": 0.2 * seq, "frame_seq": seq})
+                seq += 1
+                for (node, _), ts in zip(nodes, times, strict=True):
                     t0 = time.perf_counter()
                     node.handle_observation(msg)
                     if p:  # the first pass builds the library
-                        times.append((time.perf_counter() - t0) * 1e3)
+                        ts.append((time.perf_counter() - t0) * 1e3)
+        for (label, values), (node, bus), ts in zip(MODES.items(), nodes, times, strict=True):
             node._writer.flush()
             if node._journal is not None:
                 node._journal.flush()
-            snaps = bus.status.get("snapshots_written")
-            jbytes = journal_path(node.settings.snapshot_path)
-            journal_mb = jbytes.stat().st_size / 1e6 if jbytes.exists() else 0.0
-            rows.append((label, statistics.median(times), statistics.quantiles(times, n=10)[-1],
-                         snaps, seq, journal_mb))
-            if values == {}:  # restart: snapshot + the journal since
-                n_journal = seq % node.settings.snapshot_every
+            path = journal_path(node.settings.snapshot_path)
+            journal_mb = path.stat().st_size / 1e6 if path.exists() else 0.0
+            rows.append((label, statistics.median(ts), statistics.quantiles(ts, n=10)[-1],
+                         bus.status.get("snapshots_written"), seq, journal_mb))
+            if values == {}:  # restart: the snapshot + the journal since
+                n_journal = node.journal_seq - node._saved_seq
                 t0 = time.perf_counter()
-                again, _ = node_for(Path(tmp), {})
+                again, _ = node_for(node.settings.snapshot_path.parent, {})
                 restart = {"seconds": time.perf_counter() - t0, "journal": n_journal,
                            "objects": len(again.library)}
+                again.shutdown()
             node.shutdown()
     base = rows[0][1]
     print("## mapper loop per frame (320x240, 10-object room, frames back to back)")
@@ -102,6 +106,36 @@ def main() -> None:
         print(f"| {label} | {med:.1f} | {p90:.1f} | {med / base:.2f}x | {snaps} / {n} | "
               f"{mb:.1f} MB |")
     print()
+    # the persistence work of one frame, on its own (same process, same messages)
+    enc: list[float] = []
+    wr: list[float] = []
+    cp: list[float] = []
+    with tempfile.TemporaryFile() as fh:
+        for m in msgs:
+            t0 = time.perf_counter()
+            data = encode(m)
+            t1 = time.perf_counter()
+            fh.write(data)
+            fh.flush()
+            t2 = time.perf_counter()
+            enc.append((t1 - t0) * 1e3)
+            wr.append((t2 - t1) * 1e3)
+    for _ in range(5):
+        t0 = time.perf_counter()
+        copy = nodes[0][0].library.frozen_copy()
+        t1 = time.perf_counter()
+        copy.to_snapshot_bytes()
+        cp.append((time.perf_counter() - t1) * 1e3)
+        cp.append((t1 - t0) * 1e3)
+    loop = rows[0][1]
+    journal_ms = statistics.median(enc) + statistics.median(wr)
+    print(f"journal record per frame (its own thread): encode {statistics.median(enc):.2f} ms "
+          f"+ write {statistics.median(wr):.2f} ms = {journal_ms / loop:.1%} of the loop's "
+          f"frame; record {len(data) / 1e6:.2f} MB")
+    print(f"whole snapshot (its own thread): copy {statistics.median(cp[1::2]):.1f} ms in the "
+          f"loop + serialise {statistics.median(cp[0::2]):.1f} ms = "
+          f"{(statistics.median(cp[0::2]) + statistics.median(cp[1::2])) / loop:.1%} of the "
+          f"loop's frame")
     print(f"restart (default mode): snapshot + {restart['journal']} journalled frames "
           f"replayed in {restart['seconds']:.2f} s, {restart['objects']} objects back")
 
