@@ -1,0 +1,62 @@
+"""``--resume-map`` of ``semnav run`` and ``semnav up`` (issue 17): a map of another
+scenario is refused before anything starts, naming both; a map of the same scenario is
+passed to the mapper; without the option the mapper only learns the scenario it maps."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from schemas.snapshot import SnapshotHeader
+from services.cli import _mapper_sets, main
+from services.mapper.library import ObjectLibrary
+from services.runner.config import RunSettings
+from services.runner.node import Run
+from services.runner.stack import map_identity
+from services.simulator.scenario import load_scenario
+
+
+def snapshot_of(path: Path, scenario: str) -> Path:
+    lib = ObjectLibrary()
+    header = SnapshotHeader(scenario=map_identity(load_scenario(scenario)), run_id="earlier",
+                            frame_seq=41, stamp=8.2, frame_count=42, journal_seq=0,
+                            objects=0)
+    return lib.save_atomic(path, header)
+
+
+def test_run_refuses_a_map_of_another_scenario_before_starting(tmp_path: Path) -> None:
+    snap = snapshot_of(tmp_path / "corridor.msgpack", "corridor")
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "narrow_gap", "--out", str(out), "--resume-map", str(snap)])
+    text = str(exc.value)
+    assert map_identity(load_scenario("corridor")) in text
+    assert map_identity(load_scenario("narrow_gap")) in text and str(snap) in text
+    assert not out.exists()  # nothing started, nothing written
+    with pytest.raises(SystemExit, match="cannot read the snapshot"):
+        main(["run", "corridor", "--out", str(out), "--resume-map", str(tmp_path / "none")])
+
+
+def test_run_accepts_a_map_of_its_scenario(tmp_path: Path) -> None:
+    snap = snapshot_of(tmp_path / "corridor.msgpack", "corridor")
+    run = Run(RunSettings(scenario="corridor", out=tmp_path / "out", resume_map=snap))
+    run.check_resume()  # no error
+
+
+def test_up_tells_the_mapper_its_scenario_and_checks_a_resume(tmp_path: Path) -> None:
+    corridor = map_identity(load_scenario("corridor"))
+    assert _mapper_sets("default", [], None) == [f"mapper.scenario={json.dumps(corridor)}"]
+    narrow = map_identity(load_scenario("narrow_gap"))
+    sets = ["simulator.scenario=narrow_gap"]
+    assert _mapper_sets("default", sets, None) == [f"mapper.scenario={json.dumps(narrow)}"]
+    # --resume-map without FILE: the stack's own mapper snapshot
+    snap = snapshot_of(tmp_path / "default.snapshot", "corridor")
+    own = [f"mapper.snapshot_path={snap}"]
+    assert _mapper_sets("default", own, "") == [
+        f"mapper.scenario={json.dumps(corridor)}", f"mapper.resume_from={json.dumps(str(snap))}"
+    ]
+    with pytest.raises(SystemExit) as exc:
+        _mapper_sets("default", [*own, *sets], "")
+    assert corridor in str(exc.value) and narrow in str(exc.value)
