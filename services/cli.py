@@ -1,7 +1,7 @@
 """The ``semnav`` command line.
 
     semnav up [--stack FILE] [--scenario NAME] [--classes FILE] [--no-goal]
-              [--set SERVICE.KEY=VALUE]...
+              [--resume-map [FILE]] [--set SERVICE.KEY=VALUE]...
     semnav status
     semnav kill|freeze|resume|restart SERVICE [--seconds N]
     semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
@@ -9,7 +9,7 @@
     semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N]
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
-               [--classes FILE] [--set SERVICE.KEY=VALUE]... [--record]
+               [--classes FILE] [--set SERVICE.KEY=VALUE]... [--record] [--resume-map FILE]
     semnav record OUT.mcap [--connect EP | --api URL] [--keys PATTERN...] [--duration S]
                [--no-viewer]
     semnav replay IN.mcap [--connect EP] [--keys PATTERN...] [--rate R | --lockstep]
@@ -116,6 +116,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             print(f"semnav: {exc}", file=sys.stderr)
             return 2
     sets += args.set  # the command line's own, last: above the scenario's
+    sets += _mapper_sets(args.stack, sets, args.resume_map)
     for s in sets:
         argv += ["--set", s]
     return supervisor_main(argv)
@@ -144,6 +145,47 @@ def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) ->
     for svc, values in scen.service_settings().items():
         if svc in names:
             out += [f"{svc}.{k}={toml_value(v)}" for k, v in values.items()]
+    return out
+
+
+def _mapper_sets(stack_name: str, sets: list[str], resume: str | None) -> list[str]:
+    """``--set`` items telling the stack's mapper the scenario it maps (so that its
+    snapshots carry it) and, with ``--resume-map``, the snapshot to start from, checked
+    here to be of that scenario before anything starts. Nothing for a stack the command
+    cannot read (the supervisor then reports why)."""
+    from pathlib import Path
+
+    from schemas.snapshot import SnapshotHeaderError, check_resume, read_header
+    from services.mapper.config import MapperSettings
+    from services.runner.stack import map_identity
+    from services.simulator.config import SimulatorSettings
+    from services.simulator.errors import ScenarioError
+    from services.simulator.scenario import load_scenario
+    from services.supervisor.__main__ import apply_overrides
+    from services.supervisor.stack import StackError, load_stack
+
+    try:
+        stack = load_stack(stack_name)
+        apply_overrides(stack, sets)
+        names = {s.name for s in stack.services}
+        if "mapper" not in names:
+            if resume is not None:
+                raise SystemExit(f"semnav: --resume-map: stack {stack_name!r} has no mapper")
+            return []
+        sim = stack.service("simulator").set if "simulator" in names else {}
+        scenario = load_scenario(str(sim.get("scenario", SimulatorSettings().scenario)))
+    except (StackError, ValueError, ScenarioError):
+        return []
+    identity = map_identity(scenario)
+    out = [f"mapper.scenario={json.dumps(identity)}"]
+    if resume is not None:
+        path = Path(resume or stack.service("mapper").set.get(
+            "snapshot_path", MapperSettings().snapshot_path))
+        try:
+            check_resume(read_header(path), identity, path)
+        except SnapshotHeaderError as exc:
+            raise SystemExit(f"semnav: --resume-map: {exc}") from None
+        out.append(f"mapper.resume_from={json.dumps(str(path))}")
     return out
 
 
@@ -203,14 +245,19 @@ def run_settings(args: argparse.Namespace) -> Any:
         if not sep or not dot or not field:
             raise SystemExit(f"semnav: --set {item!r}: expected SERVICE.KEY=VALUE")
         sets.setdefault(svc, {})[field] = parse_value(value)
+    if args.record:
+        given["record"] = True
+    if args.resume_map is not None:
+        given["resume_map"] = Path(args.resume_map)
     return RunSettings(scenario=args.scenario, out=out, dashboard=args.dashboard, set=sets,
-                       record=args.record, **given)
+                       **given)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from schemas.classes import ClassTableError
+    from schemas.snapshot import SnapshotHeaderError
     from services.runner.node import Run
     from services.simulator.errors import ScenarioError
 
@@ -219,6 +266,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         result = Run(settings).execute()
     except (ScenarioError, ClassTableError, ValidationError) as exc:
         raise SystemExit(f"semnav: {exc}") from None
+    except SnapshotHeaderError as exc:
+        raise SystemExit(f"semnav: --resume-map: {exc}") from None
     out = settings.out
     if not result["valid"]:
         print(f"invalid run ({result['end_reason']}): {result['invalid_reason']}; results "
@@ -275,6 +324,10 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--classes", default=None, metavar="FILE",
                     help="class table file (TOML) adding classes to the shipped table")
     up.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE")
+    up.add_argument("--resume-map", nargs="?", const="", default=None, metavar="FILE",
+                    help="start the mapper from this snapshot of an earlier run of the same "
+                    "scenario (default FILE: the stack's own mapper snapshot, "
+                    "var/mapper/default.snapshot); without it the map starts empty")
     up.add_argument("--router", action="append", default=None, metavar="ENDPOINT")
     up.add_argument("--api-port", type=int, default=None)
     up.add_argument("--no-goal", action="store_true",
@@ -316,6 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default=None, help="output directory (default runs/SCENARIO)")
     run.add_argument("--dashboard", action="store_true", help="also start the dashboard")
     run.add_argument("--record", action="store_true", help="also write run.mcap (the wire)")
+    run.add_argument("--resume-map", default=None, metavar="FILE",
+                     help="start from this mapper snapshot of an earlier run of the same "
+                     "scenario (e.g. DIR/mapper_snapshot.msgpack); default: an empty map")
     run.set_defaults(fn=cmd_run)
 
     ex = sub.add_parser("experiments", help="the paper's experiment set, with a report")

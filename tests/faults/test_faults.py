@@ -32,9 +32,12 @@ supervisor: ``restarts >= 1``); nothing the runner records was dropped. Per faul
   the robot moved only on an MPC answer (``ok``/``slack``) to the pose of that very frame
   (lockstep pairing survives a slow service; a late grid makes a stop, see the
   controller's ``grid_wait``).
-* kill mapper: the first library after the restart is the restored snapshot
-  (``frame_seq`` -1) with every object of the library it was written from (ids present
-  before the kill reappear, none lost), at most ``FAULT_SNAPSHOT_EVERY`` frames old.
+* kill mapper, at the default snapshot settings (a whole snapshot every 50 frames, the
+  journal in between): the first library after the restart is the restored one
+  (``frame_seq`` -1) and it is at most one frame behind the last library published before
+  the kill; no object of that library is missing but one spawned by that very frame, and
+  no object lost more observations than the frames it is behind. run.json's fault report
+  (and fault_matrix.json) lists, per object, the observations and the E[v] change.
 * kill simulator: the simulator is the world; a restarted one would start its scenario
   again from t = 0 while the rest of the stack keeps its state, so the run ends there as
   invalid: end_reason ``simulator_restarted``, ``valid`` false, the restarted simulator
@@ -79,7 +82,7 @@ from services.runner.faults import (
     stop_window,
 )
 from services.runner.node import SIMULATOR_RESTARTED, Run
-from services.runner.stack import FAULT_SNAPSHOT_EVERY, PIPELINE
+from services.runner.stack import PIPELINE
 from services.simulator.config import SimulatorSettings
 
 AT = 4.0  # s of simulation time: the robot is under way (scene_change: after the shove)
@@ -170,6 +173,7 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
            "steps_while_down": f["steps_while_down"], "window_seconds": f["window_seconds"],
            "recovery_seconds": f["recovery_seconds"], "time_to_goal": s["time_to_goal"],
            "objects_lost": len(f.get("library", {}).get("lost", [])),
+           "library_restore": f.get("library"),
            "records_dropped": s["recorder_dropped"]}
     matrix.append(row)
 
@@ -196,10 +200,13 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
         check_delay(run, f, services[service]["counters"])
     if (service, action) == ("mapper", "kill"):
         lib = f["library"]
-        assert lib["restored_frame_seq"] == -1  # the snapshot, before any new frame
-        assert lib["snapshot"] is not None and lib["restored"] == lib["snapshot"]
-        assert lib["lost"] == [] and len(lib["restored"]) >= 1
-        assert lib["stamp_gap"] <= FAULT_SNAPSHOT_EVERY * DT + 1e-9
+        assert lib["restored_frame_seq"] == -1  # the restored map, before any new frame
+        behind = lib["frames_behind"]
+        assert behind is not None and behind <= 1, lib  # at most the last frame's updates
+        assert set(lib["lost"]) <= (set(lib["spawned_last"]) if behind else set()), lib
+        assert all(o["observations_lost"] <= behind for o in lib["objects"]
+                   if o["observations_restored"] is not None), lib["objects"]
+        assert len(lib["restored"]) >= 1
     row["survived"] = True
 
 
