@@ -12,6 +12,7 @@ from schemas.messages import (
     Message,
     ObjectLibrary,
     Observations,
+    Path,
     Plan,
     PoseEstimate,
     ServiceStatus,
@@ -33,6 +34,7 @@ TOPICS: dict[str, type[Message]] = {
     "cbf/grid": CbfGrid,
     "controller/cmd_vel": VelocityCommand,
     "controller/plan": Plan,
+    "planner/path": Path,
     "goal": Goal,
     "sim/control": SimControl,
 }
@@ -83,6 +85,7 @@ class Keys:
     grid = property(lambda self: self.key("cbf/grid"))
     cmd_vel = property(lambda self: self.key("controller/cmd_vel"))
     plan = property(lambda self: self.key("controller/plan"))
+    path = property(lambda self: self.key("planner/path"))
     goal = property(lambda self: self.key("goal"))
     sim_control = property(lambda self: self.key("sim/control"))
 

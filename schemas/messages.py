@@ -301,8 +301,10 @@ class CbfGrid(Message):
 # --- controller ------------------------------------------------------------------------
 
 CommandStatus = Literal[
-    "ok", "slack", "fallback", "stale_input", "no_goal", "no_map", "goal_reached"
+    "ok", "slack", "fallback", "stale_input", "no_goal", "no_map", "goal_reached", "stuck"
 ]
+"""``stuck``: the MPC solved (as ``ok``/``slack``) but the robot made no progress along
+its path (or toward the goal without one) for ``stuck_time`` s; the command still moves."""
 
 
 class Goal(Message):
@@ -349,6 +351,46 @@ class Plan(Message):
         for name in ("states", "h"):
             if getattr(self, name).shape[0] != n + 1:
                 raise ValueError(f"{name}: needs {n + 1} rows for {n} inputs")
+        return self
+
+
+# --- planner ---------------------------------------------------------------------------
+
+Waypoints = Annotated[np.ndarray, ArraySpec("<f8", 2, (None, 2))]
+PathStatus = Literal["ok", "no_path", "goal_blocked", "no_map", "no_goal"]
+
+
+class Path(Message):
+    """The global planner's path from the robot to the goal, on the CBF grid's cost map.
+
+    One Path per CbfGrid (its ``frame_seq`` is the grid's): either planned on that grid
+    or an earlier path checked against it and kept (``planned_stamp`` says when it was
+    planned, ``library_seq`` on which library)."""
+
+    SCHEMA: ClassVar[str] = "Path/1"
+
+    status: PathStatus
+    goal: Vec2 | None = Field(description="[x, y] of the goal planned to, m (nil: no goal)")
+    waypoints: Waypoints = Field(
+        description="float64 (N,2) [x,y] world frame, m; robot position first, goal last; "
+        "(0,2) unless status is ok"
+    )
+    length: float = Field(ge=0.0, description="polyline length, m")
+    cost: float = Field(ge=0.0, description="cost of the path on its cost map, m x density")
+    library_seq: int = Field(ge=-1, description="seq of the ObjectLibrary planned on")
+    planned_stamp: float = Field(description="simulation time the path was planned, s")
+    reason: str = Field(
+        "", max_length=64, description="why it was (re)planned: first, goal, map, stuck, "
+        "age, retry"
+    )
+
+    @model_validator(mode="after")
+    def _waypoints(self) -> Self:
+        n = self.waypoints.shape[0]
+        if self.status == "ok" and n < 2:
+            raise ValueError(f"waypoints: status ok needs >= 2 waypoints, got {n}")
+        if self.status != "ok" and n != 0:
+            raise ValueError(f"waypoints: status {self.status} carries none, got {n}")
         return self
 
 
@@ -409,6 +451,7 @@ MESSAGES: tuple[type[Message], ...] = (
     Goal,
     VelocityCommand,
     Plan,
+    Path,
     ServiceStatus,
     SettingsUpdate,
     SimControl,

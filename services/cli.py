@@ -7,6 +7,7 @@
     semnav service NAME [ARGS...]        run one service in the foreground
     semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N]
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
+               [--planner on|off]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
 """
 
@@ -19,7 +20,8 @@ import sys
 from typing import Any
 
 DEFAULT_API = "http://127.0.0.1:7450"
-SERVICES = ("simulator", "perception", "mapper", "cbf", "controller", "dashboard", "supervisor")
+SERVICES = ("simulator", "perception", "mapper", "cbf", "planner", "controller", "dashboard",
+            "supervisor")
 
 
 def _api(method: str, url: str) -> Any:
@@ -97,7 +99,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
     settings = RunSettings(scenario=args.scenario, map=args.map, controller=args.controller,
-                           gamma=args.gamma, clock=args.clock, seed=args.seed,
+                           gamma=args.gamma, planner=args.planner, clock=args.clock,
+                           seed=args.seed,
                            max_time=args.max_time, out=out, dashboard=args.dashboard)
     try:
         result = Run(settings).execute()
@@ -165,6 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--map", choices=("semantic", "geometric"), default="semantic")
     run.add_argument("--controller", choices=("cbf", "state"), default="cbf")
     run.add_argument("--gamma", type=float, default=0.1)
+    run.add_argument("--planner", choices=("on", "off"), default="on",
+                     help="global planner (off: the local MPC-CBF toward the goal only)")
     run.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--max-time", type=float, default=60.0, help="simulated seconds")

@@ -127,6 +127,38 @@ class ControllerSettings(BaseModel):
         "its own; after it the newest grid is used.",
     )
 
+    follow_path: bool = Field(
+        True,
+        description="Follow the global planner's Path/1 (planner/path): the MPC's stage "
+        "references lie along the path; without a fresh path, the goal (today's local "
+        "behaviour). False: always the goal.",
+    )
+    path_speed: Positive = Field(
+        0.5,
+        description="Stage k's reference is k * path_speed * dt m of arc length ahead of the "
+        "robot's projection on the path (m/s); the horizon's reach is T * dt * path_speed.",
+    )
+    path_wait: Positive = Field(
+        0.5,
+        le=60.0,
+        description="Lockstep: once the grid of frame n is in, longest wall time (s) the "
+        "command waits for the path of frame n. After a timeout the planner counts as down "
+        "(no more waiting, goal-directed) until a path arrives again.",
+    )
+    path_timeout: Positive = Field(
+        3.0,
+        description="Realtime: a path older than this (s, sim or wall) is not followed.",
+    )
+    stuck_time: Positive = Field(
+        5.0,
+        description="Status 'stuck' after this long (s of simulation time) without progress "
+        "along the path (toward the goal without one).",
+    )
+    stuck_progress: Positive = Field(
+        0.15,
+        description="A drop of the distance still to go by this much (m) counts as progress.",
+    )
+
     @model_validator(mode="after")
     def _check_slack_tolerance(self) -> ControllerSettings:
         if self.slack_tolerance >= 1.0:

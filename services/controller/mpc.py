@@ -82,12 +82,21 @@ class MpcCbf:
         self._inputs = None
         self._solution = None
 
-    def step(self, x_t: ArrayLike, goal: ArrayLike, barrier: Barrier) -> MpcResult:
+    def step(
+        self,
+        x_t: ArrayLike,
+        goal: ArrayLike,
+        barrier: Barrier,
+        reference: ArrayLike | None = None,
+    ) -> MpcResult:
         """One control cycle.
 
         x_t (3,) current pose [x, y, theta] world frame (m, m, rad); goal [x, y] or
-        [x, y, theta] world frame; barrier: the current CBF. A goal different from the previous
-        call's resets the warm start. Never raises for a solver failure: that is 'fallback'.
+        [x, y, theta] world frame; barrier: the current CBF. reference: optional (T+1,2)
+        positions [x, y] (m) that stage k is pulled toward instead of the goal (the global
+        path, ``services.controller.path``); the heading's bearing then aims at its last
+        point. A goal different from the previous call's resets the warm start. Never
+        raises for a solver failure: that is 'fallback'.
         """
         s = self.settings
         x = np.asarray(x_t, dtype=np.float64)
@@ -99,6 +108,13 @@ class MpcCbf:
         if self._goal is None or self._goal.shape != g.shape or not np.allclose(self._goal, g):
             self.reset()
             self._goal = g
+        ref = None
+        if reference is not None:
+            ref = np.asarray(reference, dtype=np.float64)
+            if ref.shape != (s.horizon + 1, 2) or not np.all(np.isfinite(ref)):
+                raise ControllerError(
+                    f"reference must be ({s.horizon + 1}, 2) finite positions, got {ref.shape}"
+                )
 
         start = time.perf_counter()
         cold = self._inputs is None
@@ -108,7 +124,9 @@ class MpcCbf:
         accepted: tuple[QpProblem, QpSolution] | None = None
         for attempt in range(1 + (s.cold_start_passes if cold else 0)):
             try:
-                problem, solution, its, qp_status = self._solve(x, g, ubar, barrier, attempt == 0)
+                problem, solution, its, qp_status = self._solve(
+                    x, g, ubar, barrier, attempt == 0, ref
+                )
             except ControllerError as error:
                 return self._fallback(x, barrier, start, iterations, f"build: {error}")
             iterations += its
@@ -124,7 +142,13 @@ class MpcCbf:
     # -- internals -------------------------------------------------------------------------
 
     def _solve(
-        self, x: FloatArray, goal: FloatArray, ubar: FloatArray, barrier: Barrier, shift: bool
+        self,
+        x: FloatArray,
+        goal: FloatArray,
+        ubar: FloatArray,
+        barrier: Barrier,
+        shift: bool,
+        reference: FloatArray | None = None,
     ) -> tuple[QpProblem, QpSolution | None, int, str]:
         """Linearise about ubar (re-simulated from x); hard QP, then the slack QP.
 
@@ -134,8 +158,9 @@ class MpcCbf:
         s = self.settings
         xbar = rollout(x, ubar, s.dt)
         x_ref = np.empty((s.horizon + 1, NX))
-        x_ref[:, :2] = goal[:2]
-        x_ref[:, 2] = self._heading_reference(x, xbar, ubar, goal)
+        x_ref[:, :2] = goal[:2] if reference is None else reference
+        aim = goal[:2] if reference is None else reference[-1]
+        x_ref[:, 2] = self._heading_reference(x, xbar, ubar, goal, aim)
         iterations = 0
         status = ""
         for slack in (False, True):
@@ -165,12 +190,19 @@ class MpcCbf:
         return np.clip(shifted, -u_max, u_max)
 
     def _heading_reference(
-        self, x: FloatArray, xbar: FloatArray, ubar: FloatArray, goal: FloatArray
+        self,
+        x: FloatArray,
+        xbar: FloatArray,
+        ubar: FloatArray,
+        goal: FloatArray,
+        aim: FloatArray | None = None,
     ) -> FloatArray:
-        """Reference heading per stage (T+1,), unwrapped next to the current heading."""
+        """Reference heading per stage (T+1,), unwrapped next to the current heading; the
+        bearing is toward ``aim`` [x, y] (the goal unless given)."""
         s = self.settings
         to_goal = goal[:2] - xbar[:, :2]
-        bearing = np.arctan2(to_goal[:, 1], to_goal[:, 0])
+        to_aim = to_goal if aim is None else aim[:2] - xbar[:, :2]
+        bearing = np.arctan2(to_aim[:, 1], to_aim[:, 0])
         if s.heading_policy == "hold":
             target = np.full(xbar.shape[0], x[2])
         elif s.heading_policy == "bearing":

@@ -2,9 +2,9 @@
 pose (and a Plan whenever a QP was solved) out.
 
 Inputs: PoseEstimate/1 on ``perception/pose``, CbfGrid/1 on ``cbf/grid``, Goal/1 on ``goal``,
-SettingsUpdate/1 on ``settings/controller``. Outputs: VelocityCommand/1 on
-``controller/cmd_vel`` and Plan/1 on ``controller/plan``. Subscription callbacks only hand
-messages over; every computation happens in the node's loop.
+Path/1 on ``planner/path``, SettingsUpdate/1 on ``settings/controller``. Outputs:
+VelocityCommand/1 on ``controller/cmd_vel`` and Plan/1 on ``controller/plan``. Subscription
+callbacks only hand messages over; every computation happens in the node's loop.
 
 Timing (ARCHITECTURE.md "Time"):
 
@@ -40,6 +40,22 @@ Fail-safe (ARCHITECTURE.md "Reliability rules"), every stop is a zero command:
 * Any exception in the loop is counted (``errors``, ``last_error``) and answered with a zero
   command with status ``fallback``, and the loop goes on.
 
+Global path (``follow_path``, default on; `services.controller.path`): the MPC's stage
+references lie along the planner's path, k * ``path_speed`` * dt ahead of the robot's
+projection. In lockstep the command for frame n waits, once grid n is in, up to ``path_wait``
+s for the path of frame n (derived from grid n); a timeout (``path_wait_timeouts``) marks the
+planner down, and until a path arrives again no command waits for one. A path is followed only
+if its status is ``ok``, it was planned to the current goal and it is fresh (lockstep: of this
+frame; realtime: younger than ``path_timeout``); otherwise the reference is the goal, as
+without a planner. Which one each command used is counted (``reference.path``,
+``reference.goal``) and shown by the gauge ``following_path`` (1/0).
+
+Progress: the distance still to go (along the path, or to the goal) must drop by
+``stuck_progress`` every ``stuck_time`` s of simulation time; otherwise a solved command's
+status is ``stuck`` (it still moves; the planner answers by replanning around the region).
+The count restarts with a new goal, a switch between path and goal, a new path that was not
+just an ``age`` replan, and every stop.
+
 A new goal resets the MPC's warm start (`MpcCbf.step` compares goals); every stop resets it
 too. A new grid replaces the barrier at once. Live settings are applied all-or-nothing: the
 update's dotted keys (``Q.0`` sets one weight, a string like ``"[1, 1, 0.5]"`` a whole tuple)
@@ -49,7 +65,9 @@ and are applied in order before the next command.
 
 Counters: ``status.<status>`` per command, ``solve_us_last`` (build + solve of the last MPC
 step, microseconds), ``plans``, ``settings_applied``, ``settings_rejected``,
-``goal_rejected``, ``grid_rejected``, ``grid_wait_timeouts``, ``poses_superseded``.
+``goal_rejected``, ``grid_rejected``, ``grid_wait_timeouts``, ``poses_superseded``,
+``path_rejected``, ``path_wait_timeouts``, ``reference.path``, ``reference.goal``,
+``following_path``.
 ServiceStatus ``state`` is ``degraded`` while the inputs are stale or after an exception.
 """
 
@@ -70,6 +88,7 @@ from schemas.messages import (
     CbfGrid,
     CommandStatus,
     Goal,
+    Path,
     Plan,
     PoseEstimate,
     SettingsUpdate,
@@ -83,6 +102,7 @@ from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError
 from services.controller.failsafe import GoalSpec, decide
 from services.controller.mpc import MpcCbf, MpcResult
+from services.controller.path import PathGeometry, PathTracker, ProgressMonitor
 from services.runtime import SettingsError, apply_override, parse_value, validation_reason
 
 log = logging.getLogger("semnav.controller")
@@ -157,6 +177,15 @@ class ReceivedGrid:
     received: float
 
 
+@dataclass(frozen=True)
+class ReceivedPath:
+    """A path, its geometry (None unless status ok) and when it arrived (monotonic, s)."""
+
+    msg: Path
+    geometry: PathGeometry | None
+    received: float
+
+
 class ControllerNode:
     """The controller's loop state: newest inputs, the MPC, publishers; `run` is the loop."""
 
@@ -173,6 +202,7 @@ class ControllerNode:
         self._poses: Latest[PoseEstimate] = bus.latest("perception/pose", PoseEstimate)
         self._grids: Latest[CbfGrid] = bus.latest("cbf/grid", CbfGrid)
         self._goals: Latest[Goal] = bus.latest("goal", Goal)
+        self._paths: Latest[Path] = bus.latest("planner/path", Path)
         self._updates: Queue[SettingsUpdate] = bus.queue(
             f"settings/{bus.service}", SettingsUpdate, maxlen=64
         )
@@ -184,6 +214,12 @@ class ControllerNode:
         self._pending: ReceivedPose | None = None
         self._fresh_since = clock()
         self._next_stale: float | None = None
+        self.path: ReceivedPath | None = None
+        self._tracker: PathTracker | None = None
+        self._progress = ProgressMonitor(settings.stuck_time, settings.stuck_progress)
+        self._ref_mode: tuple[str, float] | None = None
+        self._planner_down = False
+        self._path_wait_from: float | None = None
 
     # -- loop --------------------------------------------------------------------------------
 
@@ -203,11 +239,14 @@ class ControllerNode:
         now = self._clock()
         self._take_inputs(now)
         if self._pending is not None:
-            if self._grid_ready(self._pending, now):
+            if self._grid_ready(self._pending, now) and self._path_ready(self._pending, now):
                 pose, self._pending = self._pending, None
+                self._path_wait_from = None
                 self._answer(pose.msg, now)
                 return
             deadline = self._pending.received + self.settings.grid_wait
+            if self._path_wait_from is not None:
+                deadline = self._path_wait_from + self.settings.path_wait
         else:
             deadline = self._stale_due()
             if now >= deadline:
@@ -229,6 +268,9 @@ class ControllerNode:
         grid = self._grids.take()
         if grid is not None:
             self._set_grid(grid, now)
+        path = self._paths.take()
+        if path is not None:
+            self._set_path(path, now)
         if pose is not None:
             if self._pending is not None:
                 self.bus.status.count("poses_superseded")
@@ -248,15 +290,20 @@ class ControllerNode:
             return
         self.settings = new
         self.mpc = MpcCbf(new)
+        self._progress = ProgressMonitor(new.stuck_time, new.stuck_progress)
         self.bus.status.count("settings_applied")
         log.info("settings updated: %s", dict(update.values))
 
     def _set_goal(self, goal: Goal) -> None:
         try:
-            self.goal = GoalSpec(x=goal.x, y=goal.y, theta=goal.theta, tolerance=goal.tolerance)
+            spec = GoalSpec(x=goal.x, y=goal.y, theta=goal.theta, tolerance=goal.tolerance)
         except ControllerError as exc:
             self.bus.status.count("goal_rejected")
             log.warning("goal rejected: %s", exc)
+            return
+        if spec != self.goal:
+            self._progress.reset()
+        self.goal = spec
 
     def _set_grid(self, grid: CbfGrid, now: float) -> None:
         try:
@@ -276,6 +323,83 @@ class ControllerNode:
             self.bus.status.count("grid_wait_timeouts")
             return True
         return False
+
+    # -- global path (reference and progress) ------------------------------------------------
+
+    def _set_path(self, path: Path, now: float) -> None:
+        geometry = None
+        if path.status == "ok":
+            try:
+                geometry = PathGeometry.of(path.waypoints)
+            except ControllerError as exc:
+                self.bus.status.count("path_rejected")
+                log.warning("path %d rejected: %s", path.seq, exc)
+                return
+        self.path = ReceivedPath(path, geometry, now)
+        self._planner_down = False
+
+    def _path_ready(self, pose: ReceivedPose, now: float) -> bool:
+        """Lockstep: has the path of the pose's frame come (or is there no point waiting)?"""
+        s = self.settings
+        if not s.follow_path or s.clock == "realtime" or self.goal is None or self._planner_down:
+            return True
+        if self.grid is None or self.grid.msg.frame_seq < pose.msg.frame_seq:
+            return True  # no fresh grid: the command is a stop anyway
+        if self.path is not None and self.path.msg.frame_seq >= pose.msg.frame_seq:
+            return True
+        if self._path_wait_from is None:
+            self._path_wait_from = now
+        if now - self._path_wait_from >= s.path_wait:
+            self.bus.status.count("path_wait_timeouts")
+            self._planner_down = True
+            log.warning("no path for frame %d within %.2f s: following the goal until a path "
+                        "arrives", pose.msg.frame_seq, s.path_wait)
+            return True
+        return False
+
+    def _usable_path(self, pose: PoseEstimate, now: float) -> ReceivedPath | None:
+        """The path to follow for this pose, or None (then the goal is the reference)."""
+        s, p, goal = self.settings, self.path, self.goal
+        if not s.follow_path or p is None or p.geometry is None or goal is None:
+            return None
+        if p.msg.goal is None or math.hypot(p.msg.goal[0] - goal.x, p.msg.goal[1] - goal.y) > 1e-3:
+            return None
+        if s.clock == "lockstep":
+            return p if p.msg.frame_seq >= pose.frame_seq else None
+        fresh = now - p.received <= s.path_timeout and pose.stamp - p.msg.stamp <= s.path_timeout
+        return p if fresh else None
+
+    def _reference(self, pose: PoseEstimate, x: np.ndarray, now: float
+                   ) -> tuple[np.ndarray | None, float]:
+        """Stage references (T+1,2) along the path (None: the goal) and the distance still
+        to go (m) for the progress monitor."""
+        s = self.settings
+        assert self.goal is not None
+        p = self._usable_path(pose, now)
+        if p is None or p.geometry is None:
+            mode: tuple[str, float] = ("goal", 0.0)
+            if mode != self._ref_mode:
+                self._progress.reset()
+            self._ref_mode, self._tracker = mode, None
+            self.bus.status.count("reference.goal")
+            self.bus.status.set("following_path", 0)
+            return None, math.hypot(x[0] - self.goal.x, x[1] - self.goal.y)
+        mode = ("path", p.msg.planned_stamp)
+        if mode != self._ref_mode or self._tracker is None:
+            if self._ref_mode is None or self._ref_mode[0] != "path" or p.msg.reason != "age":
+                self._progress.reset()
+            self._tracker = PathTracker(p.geometry)
+        self._ref_mode = mode
+        step = s.path_speed * s.dt
+        s0 = self._tracker.update(x[:2], step * s.horizon)
+        self.bus.status.count("reference.path")
+        self.bus.status.set("following_path", 1)
+        return self._tracker.reference(s0, step, s.horizon), self._tracker.remaining(s0)
+
+    def _progress_status(self, status: CommandStatus, t: float, to_go: float) -> CommandStatus:
+        """'stuck' for a solved command when the distance to go has not dropped."""
+        stuck = self._progress.update(t, to_go)
+        return "stuck" if stuck and status in ("ok", "slack") else status
 
     def _stale_due(self) -> float:
         if self._next_stale is not None:
@@ -301,20 +425,24 @@ class ControllerNode:
         self._fresh_since = now
         if reason is not None:
             self.mpc.reset()
+            self._progress.reset()
             self._publish_command(pose, ZERO, reason, 0.0, self._h_at(x))
             return
         assert grid is not None and self.goal is not None  # decide checked both
-        result = self.mpc.step(x, self.goal.as_array(), grid.field)
+        reference, to_go = self._reference(pose, x, now)
+        result = self.mpc.step(x, self.goal.as_array(), grid.field, reference)
         h0 = float(result.h[0])
         self.bus.status.set("solve_us_last", round(1e3 * result.solve_ms))
+        status = self._progress_status(result.status, pose.stamp, to_go)
         self._publish_command(
-            pose, result.u, result.status, result.solve_ms, h0 if math.isfinite(h0) else None
+            pose, result.u, status, result.solve_ms, h0 if math.isfinite(h0) else None
         )
         if result.status != "fallback" and np.all(np.isfinite(result.h)):
             self._publish_plan(pose, result)
 
     def _publish_stale(self) -> None:
         self.mpc.reset()
+        self._progress.reset()
         pose = self.last_pose
         x = None if pose is None else np.array([pose.x, pose.y, pose.theta])
         self._publish_command(pose, ZERO, "stale_input", 0.0, None if x is None else self._h_at(x))

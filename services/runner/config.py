@@ -20,7 +20,8 @@ class FaultSpec(BaseModel):
 
     at: float = Field(ge=0.0, le=3600.0, description="inject once the recorded sim time "
                       "reaches this, s")
-    service: Literal["simulator", "perception", "mapper", "cbf", "controller", "dashboard"]
+    service: Literal["simulator", "perception", "mapper", "cbf", "planner", "controller",
+                     "dashboard"]
     action: Literal["kill", "freeze", "delay"]
     seconds: float | None = Field(None, gt=0.0, le=600.0,
                                   description="freeze/delay: length, s of wall time")
@@ -55,6 +56,9 @@ class RunSettings(BaseModel):
     scenario: str = Field(description="shipped scenario name or path of a scenario file")
     map: Literal["semantic", "geometric"] = Field("semantic", description="CBF mode")
     controller: Literal["cbf", "state"] = Field("cbf", description="MPC-CBF or classic MPC")
+    planner: Literal["on", "off"] = Field(
+        "on", description="global planner: on (the controller follows its path) or off "
+        "(local MPC-CBF toward the goal only, the paper's setting)")
     gamma: float = Field(0.1, gt=0.0, le=1.0, description="gamma_bar of the DCBF constraint")
     clock: Literal["lockstep", "realtime"] = "lockstep"
     seed: int = Field(0, ge=0)

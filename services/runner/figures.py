@@ -101,6 +101,11 @@ def top_down(rec: RunRecord, grid: GridSnapshot | None, path: Path, title: str) 
     if grid is not None:
         draw_grid(ax, grid)
     draw_scene(ax, rec)
+    planned = [p for p in rec.paths if p["status"] == "ok"]
+    if planned:  # the last global path the planner made
+        way = np.asarray(planned[-1]["waypoints"], dtype=np.float64)
+        ax.plot(way[:, 0], way[:, 1], "--", color="tab:purple", lw=1.2,
+                label=f"last global path ({len(rec.paths)} planned)")
     _limits(ax, rec)
     ax.plot([], [], color=UNSAFE, label="unsafe (h = 0)")
     ax.plot([], [], color=CAUTIOUS, label="cautious (h = cutoff)")

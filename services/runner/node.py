@@ -35,6 +35,7 @@ from schemas.messages import (
     CbfGrid,
     GroundTruth,
     ObjectLibrary,
+    Path,
     PoseEstimate,
     SimControl,
     SimEvent,
@@ -73,7 +74,7 @@ def free_port() -> int:
 
 def available_services() -> set[str]:
     """Services whose package is installed (``python -m services.<name>`` works)."""
-    names = ("simulator", "perception", "mapper", "cbf", "controller", "dashboard")
+    names = ("simulator", "perception", "mapper", "cbf", "planner", "controller", "dashboard")
     return {n for n in names if importlib.util.find_spec(f"services.{n}.__main__") is not None}
 
 
@@ -111,6 +112,8 @@ class Recorder:
         self.libraries = bus.queue("mapper/objects", ObjectLibrary, maxlen=10_000)
         self.library: ObjectLibrary | None = None
         self.grid = bus.queue("cbf/grid", CbfGrid, maxlen=10_000)
+        self.path = bus.queue("planner/path", Path, maxlen=100_000)
+        self._planned: float | None = None
         self._consistency: dict[int, dict[int, float]] = {}  # frame_seq -> {id: E[v]}
         self.grids: list[GridSnapshot] = []
         self.last_grid: GridSnapshot | None = None
@@ -120,7 +123,7 @@ class Recorder:
     def dropped(self) -> int:
         """Messages the recorder's queues dropped (a record that lost data: must be 0)."""
         return sum(q.dropped for q in (self.truth, self.cmds, self.poses, self.events,
-                                       self.libraries, self.grid))
+                                       self.libraries, self.grid, self.path))
 
     def poll(self) -> str | None:
         """Move new messages into the record; returns why the run ended, if it did."""
@@ -169,6 +172,15 @@ class Recorder:
         for seq in [k for k in self._consistency if k < (rec.truth[-1].frame_seq - 50
                                                           if rec.truth else 0)]:
             del self._consistency[seq]
+        for p in self.path.drain():
+            rec.path_walls.setdefault(p.frame_seq, p.wall_time)
+            rec.path_status[p.status] = rec.path_status.get(p.status, 0) + 1
+            if p.planned_stamp != self._planned:
+                self._planned = p.planned_stamp
+                rec.paths.append({"t": p.planned_stamp, "status": p.status, "reason": p.reason,
+                                  "length": p.length, "cost": p.cost,
+                                  "library_seq": p.library_seq,
+                                  "waypoints": p.waypoints.tolist()})
         for e in self.events.drain():
             rec.events.append({"t": e.stamp, "kind": e.kind, "object": e.object_name,
                                "reason": e.reason})
@@ -400,6 +412,7 @@ class Run:
                last_grid: GridSnapshot | None) -> dict[str, Any]:
         s = self.settings
         settings = {"scenario": self.scenario.name, "map": s.map, "controller": s.controller,
+                    "planner": s.planner,
                     "gamma": s.gamma, "clock": s.clock, "seed": s.seed, "max_time": s.max_time,
                     "services": sorted(available_services())}
         result = summary(rec, settings)
@@ -413,6 +426,8 @@ class Run:
             "counters": (r.get("last_status") or {}).get("counters", {})}
             for r in self.services_end}
         (self.out / "run.json").write_text(json.dumps(result, indent=2))
+        if rec.paths:
+            (self.out / "paths.json").write_text(json.dumps(rec.paths))
         write_csvs(rec, self.out)
         title = (f"{self.scenario.name}: {s.map} map, {s.controller} controller, "
                  f"gamma {s.gamma} ({rec.end_reason})")

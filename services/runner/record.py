@@ -92,6 +92,13 @@ class RunRecord:
     libraries: list[LibraryRow] = field(default_factory=list)
     grid_walls: dict[int, float] = field(default_factory=dict)
     """frame_seq -> wall time the CbfGrid of that frame was published"""
+    path_walls: dict[int, float] = field(default_factory=dict)
+    """frame_seq -> wall time the Path of that frame was published (empty: no planner)"""
+    paths: list[dict[str, Any]] = field(default_factory=list)
+    """Every planned path (a new ``planned_stamp``): t, status, reason, length, cost,
+    library_seq and the waypoints as a list of [x, y]."""
+    path_status: dict[str, int] = field(default_factory=dict)
+    """Published paths per status."""
     events: list[dict[str, Any]] = field(default_factory=list)
     end_reason: str = "unknown"
     end_time: float | None = None
@@ -128,7 +135,7 @@ def latencies_ms(rec: RunRecord) -> list[float]:
             if c.frame_seq in sent and c.wall_time >= sent[c.frame_seq]]
 
 
-STAGES = ("simulator", "perception", "mapper", "cbf", "controller")
+STAGES = ("simulator", "perception", "mapper", "cbf", "planner", "controller")
 
 
 def stage_ms(rec: RunRecord) -> dict[str, dict[str, float | None]]:
@@ -137,20 +144,24 @@ def stage_ms(rec: RunRecord) -> dict[str, dict[str, float | None]]:
     Each stage runs from the publication of its input to the publication of its output
     (so it includes the hop, the decode and the encode): simulator = command n-1 to frame
     n, perception = frame n to pose n, mapper = pose n to library n, cbf = library n to
-    grid n, controller = grid n to command n. Only frames with every stamp count.
+    grid n, planner = grid n to path n, controller = path n (grid n without a planner) to
+    command n. Only frames with every stamp count.
     """
     truth = {r.frame_seq: r.wall_time for r in rec.truth}
     pose = {p.frame_seq: p.wall_time for p in rec.poses if not math.isnan(p.wall_time)}
     lib = {r.frame_seq: r.wall_time for r in rec.libraries if r.frame_seq >= 0}
     grid = rec.grid_walls
     cmd = {c.frame_seq: c.wall_time for c in rec.commands if c.frame_seq >= 0}
-    spans: dict[str, list[float]] = {s: [] for s in STAGES}
+    path = rec.path_walls
+    stages = STAGES if path else tuple(s for s in STAGES if s != "planner")
+    spans: dict[str, list[float]] = {s: [] for s in stages}
     for n in sorted(truth):
-        chain = [cmd.get(n - 1), truth[n], pose.get(n), lib.get(n), grid.get(n), cmd.get(n)]
+        chain = [cmd.get(n - 1), truth[n], pose.get(n), lib.get(n), grid.get(n)]
+        chain += [path.get(n), cmd.get(n)] if path else [cmd.get(n)]
         if any(v is None for v in chain):
             continue
         walls = [float(v) for v in chain if v is not None]
-        for name, a, b in zip(STAGES, walls, walls[1:], strict=False):
+        for name, a, b in zip(stages, walls, walls[1:], strict=False):
             spans[name].append(1e3 * (b - a))
     return {s: {"median": _pct(v, 50), "p99": _pct(v, 99)} for s, v in spans.items()}
 
@@ -183,6 +194,9 @@ def summary(rec: RunRecord, settings: dict[str, Any]) -> dict[str, Any]:
         # chain frame n -> grid n -> command n only holds in lockstep
         "stage_ms": stage_ms(rec) if settings.get("clock", "lockstep") == "lockstep" else None,
         "localisation_rmse": pose_err,
+        "planner": {"paths": rec.path_status, "plans": len(rec.paths),
+                    "replans": dict(Counter(p["reason"] for p in rec.paths))}
+        if rec.path_walls else None,
         "frames": len(rec.truth),
         "commands": len(rec.commands),
         "wall_time": wall,

@@ -9,7 +9,7 @@ from services.runner.config import RunSettings
 from services.simulator.scenario import Scenario, scenario_path
 from services.supervisor.stack import Stack, parse_stack
 
-PIPELINE = ("simulator", "perception", "mapper", "cbf", "controller")
+PIPELINE = ("simulator", "perception", "mapper", "cbf", "planner", "controller")
 """Services of the closed loop, in data-flow order (each depends on the one before)."""
 FAULT_SNAPSHOT_EVERY = 5
 """Mapper snapshot period in runs with faults, frames (the default is 50)."""
@@ -44,8 +44,9 @@ def service_settings(
         "perception": {},
         "mapper": {"snapshot_path": str((out / "mapper_snapshot.msgpack").resolve())},
         "cbf": {"mode": settings.map},
+        "planner": {},
         "controller": {"controller": settings.controller, "gamma_bar": settings.gamma,
-                       "clock": settings.clock},
+                       "clock": settings.clock, "follow_path": settings.planner == "on"},
         "dashboard": {},
     }
     if settings.faults:  # a killed mapper comes back with a library at most 1 s old
@@ -59,7 +60,8 @@ def stack_toml(settings: RunSettings, scenario: Scenario, out: Path, router_port
                api_port: int, available: set[str]) -> str:
     """The run's stack file: the closed loop in dependency order on free ports."""
     sets = service_settings(settings, scenario, out)
-    names = [s for s in PIPELINE if s in available]
+    names = [s for s in PIPELINE if s in available
+             and not (s == "planner" and settings.planner == "off")]
     if settings.dashboard and "dashboard" in available:
         names.append("dashboard")
     lines = [

@@ -1,0 +1,212 @@
+"""The planner's bus shell: grid, pose, goal and the controller's status in; Path/1 out.
+
+Inputs: CbfGrid/1 on ``cbf/grid`` (latest wins), PoseEstimate/1 on ``perception/pose`` (the
+last poses are kept by frame), Goal/1 on ``goal``, VelocityCommand/1 on
+``controller/cmd_vel`` (only its ``status``: ``stuck`` asks for a replan around the stuck
+region) and SettingsUpdate/1 on ``settings/planner``. Output: Path/1 on ``planner/path``.
+
+Frame chain (lockstep): one Path per grid, with the grid's ``stamp`` and ``frame_seq``. The
+path for frame n is planned on, or checked against, grid n (built from frame n's
+library) from the robot's pose of frame n (the pose arrives before the grid: perception
+publishes it before the mapper and the CBF service have run on the frame); a ``stuck``
+taken into account is the controller's command of an earlier frame. So the controller's
+command for frame n uses grid n and the path derived from grid n, and two lockstep runs
+give the same paths. Without a goal the answer is ``no_goal``; a goal with no grid yet is
+answered at once with ``no_map``.
+
+A grid the core refuses (PlannerError: a bad shape, a window over ``max_cells``) is
+counted in ``grids_rejected``, the state becomes ``degraded`` and the current path (if
+any, else ``no_map``) is published for that frame, so the chain keeps flowing.
+
+Live settings (SettingsUpdate with ``service == "planner"``, dotted keys as ``--set``):
+all or nothing, re-validated strictly; an applied update forgets the current path, so the
+next grid is planned afresh (reason ``first``). Counted: ``settings_applied``,
+``settings_rejected``.
+
+Counters: ``paths_published``, ``plans`` (searches), ``replan.<reason>``,
+``status.<status>`` (per published path), ``plan_us_last`` / ``plan_us_avg`` (a grid's
+cost map, check and search, microseconds), ``stuck_reports``, ``no_pose`` (grids before
+any pose: nothing published), ``grids_rejected``, ``errors``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+
+from schemas.messages import CbfGrid, Goal, Path, PoseEstimate, SettingsUpdate, VelocityCommand
+from services.bus import Bus, Latest, Queue
+from services.planner.config import PlannerSettings
+from services.planner.errors import PlannerError
+from services.planner.replan import GlobalPlanner, PathOutcome, PlanRequest
+from services.runtime import SettingsError, updated_settings
+
+log = logging.getLogger("semnav.planner")
+
+POLL_S = 0.1
+"""s: longest wait of the loop between looks at the stop event."""
+AVG_WEIGHT = 0.2
+"""Weight of the newest grid in ``plan_us_avg``."""
+POSES_KEPT = 64
+"""Poses remembered by frame (a grid is several frames behind its pose at most)."""
+
+
+def path_message(out: PathOutcome, goal: tuple[float, float] | None) -> Path:
+    """The wire Path of a planner outcome (header stamp/frame_seq set by the caller)."""
+    ok = out.status == "ok"
+    return Path(
+        status=out.status,  # type: ignore[arg-type]  # PathOutcome.status is a PathStatus
+        goal=None if goal is None else [float(goal[0]), float(goal[1])],
+        waypoints=np.ascontiguousarray(out.waypoints if ok else np.zeros((0, 2)),
+                                       dtype=np.float64),
+        length=float(out.length) if ok else 0.0,
+        cost=float(out.cost) if ok else 0.0,
+        library_seq=out.library_seq,
+        planned_stamp=float(out.planned_stamp),
+        reason=out.reason,
+    )
+
+
+class PlannerNode:
+    """Owns the subscriptions, the settings and the :class:`GlobalPlanner`."""
+
+    def __init__(self, bus: Bus, settings: PlannerSettings) -> None:
+        self.bus = bus
+        self.settings = settings
+        self.planner = GlobalPlanner(settings)
+        self.grids: Latest[CbfGrid] = bus.latest("cbf/grid", CbfGrid)
+        self.poses: Queue[PoseEstimate] = bus.queue("perception/pose", PoseEstimate,
+                                                    maxlen=POSES_KEPT)
+        self.goals: Latest[Goal] = bus.latest("goal", Goal)
+        self.commands: Latest[VelocityCommand] = bus.latest("controller/cmd_vel",
+                                                            VelocityCommand)
+        self.updates: Queue[SettingsUpdate] = bus.queue(f"settings/{bus.service}",
+                                                        SettingsUpdate, maxlen=64)
+        self.pub = bus.publisher("planner/path", Path)
+        self.goal: tuple[float, float] | None = None
+        self.pose_by_frame: dict[int, tuple[float, float]] = {}
+        self.last: Path | None = None
+        self._avg_us: float | None = None
+
+    # -- inputs -------------------------------------------------------------------------
+    def _take_poses(self) -> None:
+        for p in self.poses.drain():
+            self.pose_by_frame[p.frame_seq] = (p.x, p.y)
+        while len(self.pose_by_frame) > POSES_KEPT:
+            del self.pose_by_frame[min(self.pose_by_frame)]
+
+    def pose_for(self, frame_seq: int) -> tuple[float, float] | None:
+        """The pose of ``frame_seq``, else the newest one not after it, else the newest."""
+        if frame_seq in self.pose_by_frame:
+            return self.pose_by_frame[frame_seq]
+        older = [f for f in self.pose_by_frame if f <= frame_seq]
+        if older:
+            return self.pose_by_frame[max(older)]
+        return self.pose_by_frame[max(self.pose_by_frame)] if self.pose_by_frame else None
+
+    def apply_settings(self, update: SettingsUpdate) -> None:
+        try:
+            if update.service != self.bus.service:
+                raise SettingsError(f"service: update is for {update.service!r}")
+            new = updated_settings(self.settings, dict(update.values))
+        except SettingsError as exc:
+            self.bus.status.count("settings_rejected")
+            self.bus.status.last_error = f"settings {dict(update.values)} rejected: {exc}"[:500]
+            log.warning("settings %s rejected: %s", dict(update.values), exc)
+            return
+        self.settings = new
+        self.planner = GlobalPlanner(new)
+        self.bus.status.count("settings_applied")
+        log.info("settings applied: %s", dict(update.values))
+
+    # -- outputs ------------------------------------------------------------------------
+    def publish(self, path: Path) -> None:
+        self.last = self.pub.put(path)
+        self.bus.status.count("paths_published")
+        self.bus.status.count(f"status.{path.status}")
+        self.bus.status.tick()
+
+    def handle_grid(self, grid: CbfGrid) -> None:
+        """Plan (or check and keep the path) for one grid and publish the answer."""
+        robot = self.pose_for(grid.frame_seq)
+        if robot is None:
+            self.bus.status.count("no_pose")
+            return
+        cmd = self.commands.take()
+        stuck = cmd is not None and cmd.status == "stuck" and cmd.frame_seq < grid.frame_seq
+        if stuck:
+            self.bus.status.count("stuck_reports")
+        req = PlanRequest(h=grid.h, origin=(grid.origin[0], grid.origin[1]),
+                          resolution=grid.resolution, cutoff=grid.params.cutoff,
+                          library_seq=grid.library_seq, stamp=grid.stamp, robot=robot,
+                          goal=self.goal, stuck=stuck)
+        t0 = time.perf_counter_ns()
+        try:
+            out = self.planner.update(req)
+        except PlannerError as exc:
+            self.bus.status.count("grids_rejected")
+            self.bus.status.state = "degraded"
+            self.bus.status.last_error = f"grid seq {grid.seq} rejected: {exc}"[:500]
+            log.warning("grid seq %d rejected: %s", grid.seq, exc)
+            self._republish(grid)
+            return
+        us = (time.perf_counter_ns() - t0) // 1000
+        self._avg_us = float(us) if self._avg_us is None else (
+            self._avg_us + AVG_WEIGHT * (us - self._avg_us))
+        self.bus.status.set("plan_us_last", int(us))
+        self.bus.status.set("plan_us_avg", round(self._avg_us))
+        if out.replanned:
+            self.bus.status.count("plans")
+            self.bus.status.count(f"replan.{out.reason}")
+        self.bus.status.state = "running"
+        msg = path_message(out, self.goal)
+        msg.stamp, msg.frame_seq = grid.stamp, grid.frame_seq
+        self.publish(msg)
+
+    def _republish(self, grid: CbfGrid) -> None:
+        if self.last is not None:
+            msg = self.last.model_copy(update={"stamp": grid.stamp, "frame_seq": grid.frame_seq})
+        else:
+            msg = Path(status="no_map", goal=None, waypoints=np.zeros((0, 2)), length=0.0,
+                       cost=0.0, library_seq=grid.library_seq, planned_stamp=grid.stamp)
+            msg.stamp, msg.frame_seq = grid.stamp, grid.frame_seq
+        self.publish(msg)
+
+    # -- loop ---------------------------------------------------------------------------
+    def step(self) -> None:
+        for update in self.updates.drain():
+            self.apply_settings(update)
+        self._take_poses()
+        goal = self.goals.take()
+        grid = self.grids.take()
+        if goal is not None:
+            new = (goal.x, goal.y)
+            changed = new != self.goal
+            self.goal = new
+            if changed and grid is None and self.last is None:
+                self.publish(Path(status="no_map", goal=[goal.x, goal.y],
+                                  waypoints=np.zeros((0, 2)), length=0.0, cost=0.0,
+                                  library_seq=-1, planned_stamp=goal.stamp))
+        if grid is not None:
+            self.handle_grid(grid)
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            self.bus.wait(POLL_S)
+            if stop.is_set():
+                break
+            try:
+                self.step()
+            except Exception as exc:  # keep the service up; the error is counted
+                self.bus.status.error("step", exc)
+
+
+def run(bus: Bus, settings: PlannerSettings, stop: threading.Event) -> None:
+    node = PlannerNode(bus, settings)
+    bus.start()
+    log.info("resolution %.3f m, replan period %.1f s", settings.resolution,
+             settings.replan_period)
+    node.run(stop)
