@@ -172,15 +172,15 @@ class Recorder:
         for seq in [k for k in self._consistency if k < (rec.truth[-1].frame_seq - 50
                                                           if rec.truth else 0)]:
             del self._consistency[seq]
-        for p in self.path.drain():
-            rec.path_walls.setdefault(p.frame_seq, p.wall_time)
-            rec.path_status[p.status] = rec.path_status.get(p.status, 0) + 1
-            if p.planned_stamp != self._planned:
-                self._planned = p.planned_stamp
-                rec.paths.append({"t": p.planned_stamp, "status": p.status, "reason": p.reason,
-                                  "length": p.length, "cost": p.cost,
-                                  "library_seq": p.library_seq,
-                                  "waypoints": p.waypoints.tolist()})
+        for path in self.path.drain():
+            rec.path_walls.setdefault(path.frame_seq, path.wall_time)
+            rec.path_status[path.status] = rec.path_status.get(path.status, 0) + 1
+            if path.planned_stamp != self._planned:
+                self._planned = path.planned_stamp
+                rec.paths.append({"t": path.planned_stamp, "status": path.status, "reason": path.reason,
+                                  "length": path.length, "cost": path.cost,
+                                  "library_seq": path.library_seq,
+                                  "waypoints": path.waypoints.tolist()})
         for e in self.events.drain():
             rec.events.append({"t": e.stamp, "kind": e.kind, "object": e.object_name,
                                "reason": e.reason})
