@@ -85,11 +85,25 @@ class CostMap:
         return self.origin + cells[:, ::-1].astype(np.float64) * self.resolution
 
     def sample(self, points: F64) -> F64:
-        """Density at world points (N,2) (nearest cell; ``unobserved_cost`` outside)."""
-        ij = np.floor((points - self.origin) / self.resolution + 0.5).astype(np.int64)
+        """Density at world points (N,2): the cell containing each point, or the cheapest
+        of the cells whose common edge or corner it lies on (so the midpoint of a
+        diagonal move between two cells is as passable as the move itself);
+        ``unobserved_cost`` outside."""
+        f = (points - self.origin) / self.resolution + 0.5
+        base = np.floor(f).astype(np.int64)
+        edge = (f - base) < 1e-6
+        out = self._lookup(base)
+        for dx, dy in ((1, 0), (0, 1), (1, 1)):
+            on = (edge[:, 0] if dx else True) & (edge[:, 1] if dy else True)
+            if np.any(on):
+                other = self._lookup(base[on] - np.array([dx, dy]))
+                out[on] = np.minimum(out[on], other)
+        return out
+
+    def _lookup(self, ij: npt.NDArray[np.int64]) -> F64:
         ny, nx = self.shape
         ok = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
-        out = np.full(points.shape[0], self.unobserved_cost)
+        out = np.full(ij.shape[0], self.unobserved_cost)
         out[ok] = self.density[ij[ok, 1], ij[ok, 0]]
         return out
 
@@ -98,6 +112,7 @@ def band_density(h: npt.NDArray[np.floating], cutoff: float, s: PlannerSettings)
     """Cost density of CBF values h (any shape): inf where h <= block_h, 1 at the cutoff."""
     hh = np.asarray(h, dtype=np.float64)
     depth = np.clip((cutoff - hh) / cutoff, 0.0, 1.0)
+    depth[depth < 1e-6] = 0.0  # the grid's float32 cutoff is free space
     density = 1.0 + s.band_weight * depth**s.band_power
     density[~(hh > s.block_h)] = np.inf  # NaN counts as blocked too
     return density

@@ -44,6 +44,8 @@ class SearchResult:
     """Integrated cost density along the waypoints, m (0 unless ok)."""
     cells: int
     """Cells of the raw cell path before shortening (0 unless ok)."""
+    cell_cost: float = 0.0
+    """The search's own cost of the cell path (Dijkstra's distance to the goal), m."""
 
 
 def none(status: SearchStatus) -> SearchResult:
@@ -133,4 +135,5 @@ def plan(cmap: CostMap, start: F64, goal: F64, settings: PlannerSettings) -> Sea
         cumulative = np.zeros(2)
     way = shorten(cmap, pts, cumulative, settings.shortcut_tolerance)
     cost, _ = path_cost(cmap, way)
-    return SearchResult("ok", way, polyline_length(way), cost, int(cells.shape[0]))
+    return SearchResult("ok", way, polyline_length(way), cost, int(cells.shape[0]),
+                        float(cumulative[-1] - cumulative[0]))

@@ -177,7 +177,8 @@ class Recorder:
             rec.path_status[path.status] = rec.path_status.get(path.status, 0) + 1
             if path.planned_stamp != self._planned:
                 self._planned = path.planned_stamp
-                rec.paths.append({"t": path.planned_stamp, "status": path.status, "reason": path.reason,
+                rec.paths.append({"t": path.planned_stamp, "status": path.status,
+                                  "reason": path.reason,
                                   "length": path.length, "cost": path.cost,
                                   "library_seq": path.library_seq,
                                   "waypoints": path.waypoints.tolist()})
