@@ -1,0 +1,125 @@
+"""The planner's bus shell on a fake bus: one Path per grid, stuck replans, bad input."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from schemas.messages import (
+    CbfGrid,
+    CbfParams,
+    Goal,
+    Path,
+    PoseEstimate,
+    SettingsUpdate,
+    VelocityCommand,
+)
+from services.bus import FakeBus, FakeHub
+from services.planner.config import PlannerSettings
+from services.planner.node import PlannerNode
+from tests.planner.test_planner_core import RES, u_field
+from tests.util import wait_for
+
+PARAMS = CbfParams(theta_z=1.0, theta_zero=0.15, cutoff=1.8, bias=0.75, lambda_c=3.0,
+                   lambda_s=2.0)
+
+
+class Harness:
+    def __init__(self, settings: PlannerSettings | None = None) -> None:
+        self.hub = FakeHub()
+        self.test = FakeBus("test", self.hub)
+        self.paths = self.test.queue("planner/path", Path, maxlen=1000)
+        self.grid_pub = self.test.publisher("cbf/grid", CbfGrid)
+        self.pose_pub = self.test.publisher("perception/pose", PoseEstimate)
+        self.goal_pub = self.test.publisher("goal", Goal)
+        self.cmd_pub = self.test.publisher("controller/cmd_vel", VelocityCommand)
+        self.settings_pub = self.test.publisher("settings/planner", SettingsUpdate)
+        self.bus = FakeBus("planner", self.hub)
+        self.node = PlannerNode(self.bus, settings or PlannerSettings())
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
+        self.h, _, _ = u_field()
+
+    def __enter__(self) -> Harness:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(10.0)
+
+    def frame(self, n: int, x: float = 0.5, h: np.ndarray | None = None) -> Path:
+        """Pose then grid of frame n, as the pipeline sends them; the path for frame n."""
+        self.pose_pub.put(PoseEstimate(x=x, y=0.0, theta=0.0, frame_seq=n, stamp=0.2 * n))
+        hh = self.h if h is None else h
+        self.grid_pub.put(CbfGrid(origin=[-0.5, -4.5], resolution=RES, h=hh,
+                                  object_id=np.full(hh.shape, -1, np.int32), mode="semantic",
+                                  params=PARAMS, library_seq=n, frame_seq=n, stamp=0.2 * n))
+
+        def path_n() -> Path | None:
+            while (p := self.paths.take()) is not None:
+                if p.frame_seq == n:
+                    return p
+            return None
+        return wait_for(path_n, 10.0, f"path of frame {n}")
+
+
+@pytest.fixture
+def harness() -> Iterator[Harness]:
+    with Harness() as h:
+        yield h
+
+
+def test_one_path_per_grid_planned_then_kept(harness: Harness) -> None:
+    h = harness
+    assert h.frame(0).status == "no_goal"
+    h.goal_pub.put(Goal(x=7.5, y=0.0))
+    wait_for(lambda: h.node.goal is not None, 5.0, "goal taken")
+    first = h.frame(1)
+    assert first.status == "ok" and first.reason == "first" and first.library_seq == 1
+    assert first.goal == [7.5, 0.0] and first.stamp == pytest.approx(0.2)
+    np.testing.assert_allclose(first.waypoints[0], [0.5, 0.0])
+    np.testing.assert_allclose(first.waypoints[-1], [7.5, 0.0])
+    assert np.max(np.abs(first.waypoints[:, 1])) > 2.3  # round an arm of the U
+    kept = h.frame(2, x=0.6)
+    assert kept.planned_stamp == first.planned_stamp and kept.library_seq == 1
+    np.testing.assert_array_equal(kept.waypoints, first.waypoints)
+    assert h.bus.status.get("plans") == 1 and h.bus.status.get("paths_published") == 3
+
+
+def test_a_stuck_command_makes_a_replan_with_the_region_penalised(harness: Harness) -> None:
+    h = harness
+    h.goal_pub.put(Goal(x=7.5, y=0.0))
+    wait_for(lambda: h.node.goal is not None, 5.0, "goal taken")
+    h.frame(1)
+    h.cmd_pub.put(VelocityCommand(vx=0.0, vy=0.0, omega=0.0, status="stuck", solve_ms=1.0,
+                                  h=1.0, pose_seq=1, grid_seq=1, frame_seq=1, stamp=0.2))
+    wait_for(lambda: h.node.commands.peek() is not None, 5.0, "command in")
+    p = h.frame(2)
+    assert p.reason == "stuck" and p.planned_stamp == pytest.approx(0.4)
+    assert h.bus.status.get("replan.stuck") == 1 and h.bus.status.get("stuck_reports") == 1
+
+
+def test_a_bad_grid_is_counted_and_the_last_path_goes_out_again() -> None:
+    with Harness(PlannerSettings(max_cells=20_000)) as h:
+        h.goal_pub.put(Goal(x=7.5, y=0.0))
+        wait_for(lambda: h.node.goal is not None, 5.0, "goal taken")
+        good = h.frame(1)
+        assert good.status == "ok"
+        big = np.full((400, 400), 1.8, np.float32)  # 20 m x 20 m: over max_cells at 0.1 m
+        again = h.frame(2, h=big)
+        assert h.bus.status.get("grids_rejected") == 1 and h.bus.status.state == "degraded"
+        assert again.planned_stamp == good.planned_stamp and again.frame_seq == 2
+        assert "max_cells" in (h.bus.status.last_error or "")
+
+
+def test_live_settings_all_or_nothing(harness: Harness) -> None:
+    h = harness
+    h.settings_pub.put(SettingsUpdate(service="planner", values={"band_weight": 8.0}))
+    h.settings_pub.put(SettingsUpdate(service="planner", values={"resolution": -1.0}))
+    wait_for(lambda: h.bus.status.get("settings_rejected") == 1, 5.0, "rejection")
+    assert h.bus.status.get("settings_applied") == 1
+    assert h.node.settings.band_weight == 8.0 and h.node.settings.resolution == 0.1
