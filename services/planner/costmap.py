@@ -101,10 +101,14 @@ class CostMap:
         return out
 
     def _lookup(self, ij: npt.NDArray[np.int64]) -> F64:
+        padded = self.__dict__.get("_padded")
+        if padded is None:  # one border cell of unobserved cost; indices clip onto it
+            padded = np.pad(self.density, 1, constant_values=self.unobserved_cost)
+            object.__setattr__(self, "_padded", padded)
         ny, nx = self.shape
-        ok = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
-        out = np.full(ij.shape[0], self.unobserved_cost)
-        out[ok] = self.density[ij[ok, 1], ij[ok, 0]]
+        ix = np.clip(ij[:, 0] + 1, 0, nx + 1)
+        iy = np.clip(ij[:, 1] + 1, 0, ny + 1)
+        out: F64 = padded[iy, ix]
         return out
 
 
@@ -127,8 +131,12 @@ def pool_min(h: npt.NDArray[np.floating], factor: int) -> F64:
     ny, nx = hh.shape
     py, px = -ny % factor, -nx % factor
     padded = np.pad(hh, ((0, py), (0, px)), constant_values=np.inf)
-    blocks = padded.reshape(padded.shape[0] // factor, factor, padded.shape[1] // factor, factor)
-    return np.asarray(blocks.min(axis=(1, 3)))
+    out = padded[0::factor, 0::factor].copy()
+    for i in range(factor):
+        for j in range(factor):
+            if i or j:
+                np.minimum(out, padded[i::factor, j::factor], out=out)
+    return out
 
 
 def build_costmap(
@@ -183,17 +191,17 @@ def build_costmap(
     density[shift[1]:shift[1] + ny, shift[0]:shift[0] + nx] = band_density(pooled, cutoff, settings)
     w_origin = p_origin - shift * res
     cmap = CostMap(w_origin, res, density, float(settings.unobserved_cost))
-    if penalties or escape_from is not None:
+    start = None if escape_from is None else cmap.cell(escape_from)
+    escape = start is not None and cmap.inside(start) and not math.isfinite(density[start])
+    if penalties or escape:
         yy, xx = np.mgrid[0:wny, 0:wnx]
         cx = w_origin[0] + xx * res
         cy = w_origin[1] + yy * res
         for pen in penalties:
             disk = (cx - pen.x) ** 2 + (cy - pen.y) ** 2 <= pen.radius**2
             density[disk] += pen.cost  # inf stays inf
-        if escape_from is not None:
-            c = cmap.cell(escape_from)
-            if cmap.inside(c) and not math.isfinite(density[c]):
-                near = (cx - escape_from[0]) ** 2 + (cy - escape_from[1]) ** 2
-                near_ok = near <= max(settings.escape_radius, res) ** 2
-                density[near_ok & ~np.isfinite(density)] = settings.escape_cost
+        if escape and escape_from is not None:
+            near = (cx - escape_from[0]) ** 2 + (cy - escape_from[1]) ** 2
+            near_ok = near <= max(settings.escape_radius, res) ** 2
+            density[near_ok & ~np.isfinite(density)] = settings.escape_cost
     return cmap

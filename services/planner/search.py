@@ -80,30 +80,52 @@ def polyline_length(waypoints: F64) -> float:
     return float(np.hypot(*np.diff(waypoints, axis=0).T).sum())
 
 
+def _segments(cmap: CostMap, a: F64, ends: F64) -> F64:
+    """Costs (m) of the straight segments from a (2,) to each of ends (C,2), inf where a
+    segment crosses a blocked cell; sampled at half a cell of the longest."""
+    vec = ends - a
+    seg = np.hypot(vec[:, 0], vec[:, 1])
+    n = max(2, math.ceil(float(seg.max()) / (0.5 * cmap.resolution)))
+    t = (np.arange(n) + 0.5) / n
+    dens = cmap.sample((a + t[None, :, None] * vec[:, None, :]).reshape(-1, 2))
+    cost: F64 = dens.reshape(ends.shape[0], n).mean(axis=1) * seg  # inf if blocked
+    return cost
+
+
 def shorten(cmap: CostMap, points: F64, cumulative: F64, tolerance: float) -> F64:
     """Line-of-sight shortening of a cell path ``points`` (N,2) whose cumulative cost
     (m) at each point is ``cumulative`` (N,); returns the kept points (first and last
-    always kept)."""
+    always kept).
+
+    From each anchor the path jumps to the farthest acceptable later point: a shortcut is
+    acceptable when it is free and costs at most ``(1 + tolerance)`` times the cell path
+    between its ends (the next cell is always acceptable). The candidates are tried in
+    two batches: jumps growing by about a third each, then every point between the
+    farthest acceptable one and the next candidate.
+    """
     n = points.shape[0]
     if n <= 2:
         return points.copy()
-    step = 0.5 * cmap.resolution
+
+    def acceptable(a: int, cand: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+        allowed = (cumulative[cand] - cumulative[a]) * (1.0 + tolerance) + 1e-9
+        ok: npt.NDArray[np.bool_] = (_segments(cmap, points[a], points[cand]) <= allowed)
+        return ok | (cand == a + 1)
+
     keep = [0]
     a = 0
     while a < n - 1:
-        cand = np.arange(a + 1, n)
-        vec = points[cand] - points[a]
-        seg = np.hypot(vec[:, 0], vec[:, 1])
-        s = max(2, math.ceil(float(seg.max()) / step))
-        t = (np.arange(s) + 0.5) / s
-        samples = points[a] + t[None, :, None] * vec[:, None, :]  # (C, S, 2)
-        dens = cmap.sample(samples.reshape(-1, 2)).reshape(cand.size, s)
-        free = np.all(np.isfinite(dens), axis=1)
-        cost = np.where(free, np.where(free[:, None], dens, 0.0).mean(axis=1) * seg, np.inf)
-        allowed = (cumulative[cand] - cumulative[a]) * (1.0 + tolerance) + 1e-9
-        ok = free & (cost <= allowed)
-        ok[0] = True  # the next cell of the path itself
-        a = int(cand[np.flatnonzero(ok)[-1]])
+        jumps = np.unique(np.minimum(a + np.ceil(1.35 ** np.arange(40)).astype(np.int64),
+                                     n - 1))
+        ok = acceptable(a, jumps)
+        best = int(np.flatnonzero(ok)[-1])
+        good = int(jumps[best])
+        if best + 1 < jumps.size and jumps[best + 1] - good > 1:
+            between = np.arange(good + 1, int(jumps[best + 1]), dtype=np.int64)
+            ok2 = acceptable(a, between)
+            if np.any(ok2):
+                good = int(between[np.flatnonzero(ok2)[-1]])
+        a = good
         keep.append(a)
     return points[keep]
 
@@ -129,11 +151,11 @@ def plan(cmap: CostMap, start: F64, goal: F64, settings: PlannerSettings) -> Sea
     cells = np.asarray(mcp.traceback(gc), dtype=np.int64)  # (N,2) [iy, ix], start first
     pts = cmap.centres(cells)
     cumulative = cum[cells[:, 0], cells[:, 1]] * cmap.resolution
-    pts[0], pts[-1] = start, goal
     if pts.shape[0] == 1:
-        pts = np.vstack([start, goal])
-        cumulative = np.zeros(2)
-    way = shorten(cmap, pts, cumulative, settings.shortcut_tolerance)
+        way = np.vstack([start, goal])
+    else:  # shortened on the cell centres the costs belong to, then the exact ends
+        way = shorten(cmap, pts, cumulative, settings.shortcut_tolerance)
+        way[0], way[-1] = start, goal
     cost, _ = path_cost(cmap, way)
     return SearchResult("ok", way, polyline_length(way), cost, int(cells.shape[0]),
                         float(cumulative[-1] - cumulative[0]))

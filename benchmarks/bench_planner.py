@@ -1,0 +1,136 @@
+"""Global planning time: a 10 m x 10 m CBF grid at 5 cm, against one whole-grid EDT.
+
+Run: ``python benchmarks/bench_planner.py [--repeats N]``. The grid holds 12 random
+boxes (static and dynamic h, as the CBF makes them); the start and goal are opposite
+corners, so Dijkstra settles nearly every cell. Rows, medians over the repeats, each as a
+ratio to one ``scipy.ndimage.distance_transform_edt`` of the same 200 x 200 grid measured
+in the same run (target: the planner's default <= 5x):
+
+* planner, default (0.1 m cells): cost map (pooling, band cost, window) + MCP_Geometric
+  search + line-of-sight shortening, i.e. one replan of the service;
+* the same at 0.05 m (no pooling: the search on the grid itself);
+* the same at 0.2 m;
+* scipy.sparse.csgraph.dijkstra at 0.1 m, graph built from the same cost map (the
+  alternative library; the build is part of its cost);
+* one check of a kept path against a new grid (the cost map and the path's cost: what
+  the service does per grid when it does not replan).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from services.planner.config import PlannerSettings
+from services.planner.costmap import CostMap, build_costmap
+from services.planner.search import path_cost, plan
+
+RES = 0.05
+N = 200
+CUTOFF = 1.8
+
+
+def grid(seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:N, 0:N] * RES
+    h = np.full((N, N), CUTOFF)
+    for _ in range(12):
+        x0, y0 = rng.uniform(1.0, 8.5, 2)
+        w, d = rng.uniform(0.3, 1.2, 2)
+        dx = np.maximum(np.maximum(x0 - xx, xx - (x0 + w)), 0.0)
+        dy = np.maximum(np.maximum(y0 - yy, yy - (y0 + d)), 0.0)
+        bias = 0.75 * (2.0 if rng.random() < 0.5 else 1.0)
+        h = np.minimum(h, 3.0 * np.hypot(dx, dy) - bias)
+    return np.minimum(h, CUTOFF).astype(np.float32)
+
+
+def csgraph_plan(cmap: CostMap, start: np.ndarray, goal: np.ndarray) -> float:
+    d = cmap.density
+    ny, nx = d.shape
+    idx = np.arange(ny * nx).reshape(ny, nx)
+    rows, cols, w = [], [], []
+    flat = d.ravel()
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = idx[0:ny - dy, max(0, -dx):nx - max(0, dx)].ravel()
+        b = idx[dy:ny, max(0, dx):nx + min(0, dx) or None].ravel()
+        c = 0.5 * (flat[a] + flat[b]) * math.hypot(dx, dy)
+        ok = np.isfinite(c)
+        rows += [a[ok], b[ok]]
+        cols += [b[ok], a[ok]]
+        w += [c[ok], c[ok]]
+    g = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
+                   shape=(ny * nx, ny * nx)).tocsr()
+    s, e = cmap.cell(start), cmap.cell(goal)
+    dist = dijkstra(g, indices=idx[s])
+    return float(dist[idx[e]]) * cmap.resolution
+
+
+def timed(fn: Callable[[], object], repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=20)
+    args = ap.parse_args()
+    h = grid()
+    start, goal = np.array([0.2, 0.2]), np.array([9.8, 9.8])
+    blocked = ~(h > 0)
+    edt = timed(lambda: ndimage.distance_transform_edt(~blocked), args.repeats)
+
+    def planner(res: float) -> Callable[[], object]:
+        s = PlannerSettings(resolution=res, window_margin=0.0)
+
+        def run() -> object:
+            cmap = build_costmap(h, (0.0, 0.0), RES, CUTOFF, s, include=[start, goal],
+                                 escape_from=start)
+            return plan(cmap, start, goal, s)
+        return run
+
+    s10 = PlannerSettings(window_margin=0.0)
+    cmap10 = build_costmap(h, (0.0, 0.0), RES, CUTOFF, s10, include=[start, goal])
+    kept = plan(cmap10, start, goal, s10)
+    assert kept.status == "ok", kept.status
+
+    def check() -> object:
+        cmap = build_costmap(h, (0.0, 0.0), RES, CUTOFF, s10, include=[start, goal],
+                             escape_from=start)
+        return path_cost(cmap, kept.waypoints)
+
+    rows = [
+        ("planner, default 0.1 m cells", timed(planner(0.1), args.repeats)),
+        ("planner, 0.05 m cells (the grid's own)", timed(planner(0.05), args.repeats)),
+        ("planner, 0.2 m cells", timed(planner(0.2), args.repeats)),
+        ("scipy csgraph Dijkstra, 0.1 m (graph build + search)",
+         timed(lambda: csgraph_plan(cmap10, start, goal), args.repeats)),
+        ("check of a kept path (cost map + path cost), 0.1 m", timed(check, args.repeats)),
+    ]
+    print(f"10 m x 10 m at 5 cm ({N} x {N}), corner to corner, {args.repeats} repeats")
+    print(f"{'case':56s} {'median ms':>10s} {'x EDT':>7s}")
+    print(f"{'scipy distance_transform_edt, whole grid (reference)':56s} {edt:10.2f} {1.0:7.2f}")
+    for name, ms in rows:
+        print(f"{name:56s} {ms:10.2f} {ms / edt:7.2f}")
+    print(f"path: {kept.waypoints.shape[0]} waypoints, {kept.length:.2f} m, "
+          f"cost {kept.cost:.2f} (cell path {kept.cells} cells)")
+
+
+if __name__ == "__main__":
+    main()
