@@ -85,7 +85,7 @@ class DashboardSettings(BaseModel):
         "camera_position"
     )
     expected_services: tuple[str, ...] = Field(
-        ("simulator", "perception", "mapper", "cbf", "controller"),
+        ("simulator", "perception", "mapper", "cbf", "planner", "controller"),
         description="services listed in the health panel even before they appear",
     )
     status_timeout: float = Field(

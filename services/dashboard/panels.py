@@ -7,7 +7,7 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-from schemas.messages import Message, ObjectLibrary, Plan, SimEvent, VelocityCommand
+from schemas.messages import Message, ObjectLibrary, Path, Plan, SimEvent, VelocityCommand
 from services.dashboard.colors import (
     CUTOFF_CONTOUR_COLOR,
     ZERO_CONTOUR_COLOR,
@@ -68,8 +68,10 @@ def controller_markdown(
     plan: Plan | None,
     solve_ms: Iterable[float],
     status_counts: Mapping[str, int] | None = None,
+    path: Path | None = None,
 ) -> str:
-    """Controller status, command, h at the robot and solve time (last and mean)."""
+    """Controller status, command, h at the robot and solve time (last and mean), and the
+    global planner's path (status, length, why it was planned)."""
     if cmd is None and plan is None:
         return f"**Controller**: {NO_DATA} (waiting for `controller/cmd_vel`)"
     lines = ["**Controller**", ""]
@@ -94,6 +96,17 @@ def controller_markdown(
             f"- plan: {plan.controller}, T = {plan.inputs.shape[0]}, dt = {plan.dt:.2f} s, "
             f"γ̄ = {plan.gamma:.3f}, min h = {hmin:.3f}"
         )
+    if path is None:
+        lines.append("- global path: none (no planner: local only)")
+    elif path.status == "ok":
+        lines.append(
+            f"- global path **ok**: {path.length:.2f} m, {path.waypoints.shape[0]} waypoints, "
+            f"planned at t = {path.planned_stamp:.1f} s ({path.reason or '-'}), "
+            f"frame {path.frame_seq}"
+        )
+    else:
+        lines.append(f"- global path **{path.status}** (frame {path.frame_seq}): the "
+                     "controller heads for the goal")
     return "\n".join(lines)
 
 
@@ -135,7 +148,8 @@ def legend_html() -> str:
         f"<div>objects by consistency E[v]: 0 {sw} 1</div>"
         f'<div><span style="color:{zero}">━━</span> h = 0 (unsafe inside) &nbsp;'
         f'<span style="color:{cut}">━━</span> h = cutoff (cautious inside)</div>'
-        "<div>━ black: true path, blue: estimated path, green: MPC plan</div>"
+        "<div>━ black: true path, blue: estimated path, green: MPC plan, "
+        "purple: global path</div>"
         "</div>"
     )
 

@@ -27,6 +27,7 @@ from schemas.messages import (
     GroundTruth,
     ObjectLibrary,
     Observations,
+    Path,
     Plan,
     PoseEstimate,
     SettingsUpdate,
@@ -53,10 +54,12 @@ Z_HEAT = 0.004  # m, heat map just above the floor grid
 Z_CONTOUR = 0.015  # m
 Z_PATH = 0.02  # m
 Z_PLAN = 0.05  # m
+Z_GLOBAL = 0.035  # m
 TRUTH_PATH_COLOR = (20, 20, 20)
 ESTIMATE_PATH_COLOR = (40, 90, 230)
 ODOMETRY_PATH_COLOR = (170, 170, 170)
 PLAN_COLOR = (0, 170, 60)
+GLOBAL_PATH_COLOR = (140, 60, 200)
 ROBOT_COLOR = (60, 60, 70)
 GOAL_COLOR = (150, 0, 200)
 
@@ -313,7 +316,7 @@ class DashboardView:
         t = time.monotonic() if now is None else now
         tw = time.time() if now_wall is None else now_wall
         for fn in (self._robot, self._paths, self._frustum, self._truth_objects, self._plan,
-                   self._goal):
+                   self._global_path, self._goal):
             fn(state)
         if self._changed(state, "perception/observations", "cloud") and \
                 self._rates["cloud"].due(t):
@@ -460,6 +463,16 @@ class DashboardView:
         self._segments("/plan", geometry.polyline_segments(plan.states[:, :2], Z_PLAN),
                        PLAN_COLOR, 0.03)
 
+    def _global_path(self, state: DashboardState) -> None:
+        """The planner's path (purple); hidden while the planner has none."""
+        if not self._changed(state, "planner/path"):
+            return
+        path = state.get("planner/path", Path)
+        self._mark(state, "planner/path")
+        way = np.zeros((0, 2)) if path is None or path.status != "ok" else path.waypoints
+        self._segments("/global_path", geometry.polyline_segments(way, Z_GLOBAL),
+                       GLOBAL_PATH_COLOR, 0.025)
+
     def _goal(self, state: DashboardState) -> None:
         if not self._changed(state, "goal"):
             return
@@ -579,7 +592,8 @@ class DashboardView:
         cmd = state.get("controller/cmd_vel", VelocityCommand)
         plan = state.get("controller/plan", Plan)
         self.md_controller.content = panels.controller_markdown(
-            cmd, plan, state.solve_ms, state.command_status)
+            cmd, plan, state.solve_ms, state.command_status,
+            state.get("planner/path", Path))
         if state.versions.get("mapper/objects", 0) == 0:
             self.md_objects.content = panels.objects_markdown(None)
         self.md_events.content = panels.events_markdown(state.events)

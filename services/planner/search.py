@@ -110,7 +110,8 @@ def shorten(cmap: CostMap, points: F64, cumulative: F64, tolerance: float) -> F6
     def acceptable(a: int, cand: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
         allowed = (cumulative[cand] - cumulative[a]) * (1.0 + tolerance) + 1e-9
         ok: npt.NDArray[np.bool_] = (_segments(cmap, points[a], points[cand]) <= allowed)
-        return ok | (cand == a + 1)
+        ok |= cand == a + 1
+        return ok
 
     keep = [0]
     a = 0

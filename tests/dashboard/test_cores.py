@@ -281,3 +281,22 @@ def test_plot_renders_series_and_an_empty_plot() -> None:
     assert red.sum() > 100  # the line is drawn in its colour
     empty = render_plot({}, title="E[v]", ylabel="E[v]", width=300, height=160)
     assert empty.shape == (160, 300, 3) and not np.array_equal(empty, img)
+
+
+def test_controller_panel_shows_the_global_path_and_its_status() -> None:
+    from schemas.messages import Path, VelocityCommand
+
+    cmd = VelocityCommand(vx=0.1, vy=0.0, omega=0.0, status="stuck", solve_ms=1.0, h=0.5,
+                          pose_seq=3, grid_seq=3)
+    ok = Path(status="ok", goal=[4.0, 0.0], waypoints=np.array([[0.0, 0.0], [2.0, 2.0],
+                                                                [4.0, 0.0]]),
+              length=5.66, cost=6.0, library_seq=3, planned_stamp=1.4, reason="map",
+              frame_seq=9)
+    md = panels.controller_markdown(cmd, None, [1.0], None, ok)
+    assert "status **stuck**" in md
+    assert "global path **ok**: 5.66 m, 3 waypoints, planned at t = 1.4 s (map), frame 9" in md
+    none = Path(status="no_path", goal=[4.0, 0.0], waypoints=np.zeros((0, 2)), length=0.0,
+                cost=0.0, library_seq=3, planned_stamp=1.4, frame_seq=10)
+    assert "global path **no_path** (frame 10)" in panels.controller_markdown(
+        cmd, None, [], None, none)
+    assert "no planner" in panels.controller_markdown(cmd, None, [])

@@ -67,15 +67,20 @@ def test_narrow_gap_object_aware_keeps_further_from_the_dynamic_drawer(tmp_path:
 
 
 def test_lockstep_runs_repeat(tmp_path: Path) -> None:
-    """Same scenario, settings and seed: the same trajectory, frame by frame."""
+    """Same scenario, settings and seed: the same trajectory, frame by frame, and the same
+    global paths (the planner is in the frame chain; 6 s include an ``age`` replan)."""
     paths = []
+    planned = []
     for k in range(2):
         out = tmp_path / f"r{k}"
         Run(RunSettings(scenario="corridor", max_time=6.0, out=out), progress=False).execute()
         rows = (out / "trajectory.csv").read_text().splitlines()
         paths.append([r.split(",")[:5] for r in rows])
+        planned.append(json.loads((out / "paths.json").read_text()))
     assert len(paths[0]) > 20
     assert paths[0] == paths[1]
+    assert len(planned[0]) >= 2 and {p["reason"] for p in planned[0]} >= {"age"}
+    assert planned[0] == planned[1]
 
 
 @pytest.mark.slow

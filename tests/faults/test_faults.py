@@ -2,7 +2,7 @@
 mid-run; the robot never drives blind, the stack comes back, nothing is lost (issue 9).
 
 Each case is one run (``services.runner``: the supervisor with simulator, perception,
-mapper, cbf and controller on free loopback ports) with one fault from
+mapper, cbf, planner and controller on free loopback ports) with one fault from
 ``RunSettings.faults``, injected through the supervisor's HTTP API once the simulation
 time reaches ``AT``:
 
@@ -32,6 +32,12 @@ supervisor: ``restarts >= 1``); nothing the runner records was dropped. Per faul
   the robot moved only on an MPC answer (``ok``/``slack``) to the pose of that very frame
   (lockstep pairing survives a slow service; a late grid makes a stop, see the
   controller's ``grid_wait``).
+* planner (kill, freeze, delay): the planner is not on the safety path (the CBF rows are
+  in the controller), so the robot keeps driving: the controller waits ``path_wait`` for
+  the frame's path once, then follows the goal (counted in its ``reference.goal`` and
+  ``path_wait_timeouts``) until paths come again. Asserted: every step that moved the
+  robot while the planner was down was an MPC answer (``ok``/``slack``/``stuck``) to the
+  pose of that frame, and the controller says it fell back.
 * kill mapper: the first library after the restart is the restored snapshot
   (``frame_seq`` -1) with every object of the library it was written from (ids present
   before the kill reappear, none lost), at most ``FAULT_SNAPSHOT_EVERY`` frames old.
@@ -39,8 +45,8 @@ supervisor: ``restarts >= 1``); nothing the runner records was dropped. Per faul
   from t = 0 (the robot back at the start), and the run still reaches the goal.
 
 The default run (``make test``) has one case per fault kind on ``corridor`` (kill mapper,
-freeze perception, delay cbf, about 15 s of wall time each). The full matrix, 5 services x
-3 faults x 2 scenarios (``corridor``, ``scene_change``) = 30 runs, is behind
+freeze perception, delay cbf, about 15 s of wall time each) and kill planner. The full
+matrix, 6 services x 3 faults x 2 scenarios (``corridor``, ``scene_change``) = 36 runs, is behind
 ``@pytest.mark.slow`` (``make test-slow``, about 7 min). A module fixture writes the
 figures of whatever ran to ``<basetemp>/fault_matrix.json`` (README, "Reliability").
 """
@@ -67,7 +73,7 @@ DT = 0.2  # the control period, s of simulation time
 ACTIONS = ("kill", "freeze", "delay")
 SCENARIOS = ("corridor", "scene_change")
 DEFAULT = {("corridor", "mapper", "kill"), ("corridor", "perception", "freeze"),
-           ("corridor", "cbf", "delay")}
+           ("corridor", "cbf", "delay"), ("corridor", "planner", "kill")}
 
 
 def spec(service: str, action: str) -> FaultSpec:
@@ -87,7 +93,7 @@ def cases() -> Iterator[Any]:
                 name = "-".join(case)
                 if case in DEFAULT:
                     yield pytest.param(*case, id=name)
-                # the whole matrix under the marker, so that `make test-slow` runs all 30
+                # the whole matrix under the marker, so that `make test-slow` runs all 36
                 yield pytest.param(*case, id=f"{name}-matrix", marks=pytest.mark.slow)
 
 
@@ -152,11 +158,19 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
         assert f["pid_after"] != f["pid_before"]
     else:
         assert all(v["restarts"] == 0 for v in services.values()), services
-    if action in ("kill", "freeze"):
+    if service == "planner":
+        if action == "delay":
+            check_delayed(services[service]["counters"])
+        check_moves_are_answers(run, f)
+        ctl = services["controller"]["counters"]
+        assert ctl.get("reference.goal", 0) >= 1 and ctl.get("path_wait_timeouts", 0) >= 1, ctl
+        assert ctl.get("reference.path", 0) >= 1
+    elif action in ("kill", "freeze"):
         assert f["speed_rule_ok"], (f["steps_while_down"], f["moving_steps_while_down"])
         assert f["time_to_zero"] is None or f["time_to_zero"] <= DT + 1e-9
     else:
-        check_delay(run, f, services[service]["counters"])
+        check_delayed(services[service]["counters"])
+        check_moves_are_answers(run, f)
     if (service, action) == ("mapper", "kill"):
         lib = f["library"]
         assert lib["restored_frame_seq"] == -1  # the snapshot, before any new frame
@@ -169,20 +183,24 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
     row["survived"] = True
 
 
-def check_delay(run: Run, f: dict[str, Any], counters: dict[str, int]) -> None:
-    """While the output delay lasted, the robot moved only on an MPC answer to the pose
-    of the frame it was applied at."""
+def check_delayed(counters: dict[str, int]) -> None:
+    """The output delay was in force, and is off again."""
+    assert counters.get("delayed", 0) >= 1 and counters.get("delay_ms") == 0
+
+
+def check_moves_are_answers(run: Run, f: dict[str, Any]) -> None:
+    """While the fault lasted, the robot moved only on an MPC answer to the pose of the
+    frame it was applied at."""
     from services.runner.faults import FaultEvent, applied_steps, steps_while_down
 
-    assert counters.get("delayed", 0) >= 1 and counters.get("delay_ms") == 0
     assert run.record is not None
-    ev = FaultEvent(spec(f["service"], "delay"), injected_wall=f["injected_wall"],
+    ev = FaultEvent(spec(f["service"], f["action"]), injected_wall=f["injected_wall"],
                     recovered_wall=f["recovered_wall"])
     down = steps_while_down(ev, applied_steps(run.record.truth))
-    assert down, "no step was applied during the delay"
+    assert down, "no step was applied during the fault"
     for step in down:
         if step.speed > 1e-6:
             answers = [c for c in run.record.commands if c.frame_seq == step.frame_seq
-                       and c.status in ("ok", "slack")
+                       and c.status in ("ok", "slack", "stuck")
                        and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3]
             assert answers, step
