@@ -5,7 +5,7 @@
     semnav kill|freeze|resume|restart SERVICE [--seconds N]
     semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
     semnav service NAME [ARGS...]        run one service in the foreground
-    semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N]
+    semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N] [--planner on|off]
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
                [--planner on|off]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
@@ -130,7 +130,8 @@ def cmd_experiments(args: argparse.Namespace) -> int:
         return RunOutcome(label, settings, summary, r.record, r.grids)
 
     only = {int(x) for x in args.only.split(",")} if args.only else None
-    base = RunSettings(scenario="corridor", seed=args.seed, max_time=args.max_time, out=out)
+    base = RunSettings(scenario="corridor", seed=args.seed, max_time=args.max_time, out=out,
+                       planner=args.planner)
     report = run_all(run, out, base, only)
     print(f"report: {report}")
     return 0
@@ -182,6 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--only", default=None, help="comma-separated experiment numbers (1-4)")
     ex.add_argument("--seed", type=int, default=0)
     ex.add_argument("--max-time", type=float, default=60.0, help="simulated seconds per run")
+    ex.add_argument("--planner", choices=("on", "off"), default="on",
+                    help="global planner in every run (off: the paper's local-only setting)")
     ex.set_defaults(fn=cmd_experiments)
 
     sv = sub.add_parser("service", help="run one service in the foreground")

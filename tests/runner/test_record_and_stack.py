@@ -140,3 +140,42 @@ def test_run_stack_chains_the_loop_and_carries_the_settings(tmp_path: Path) -> N
     assert stack.service("controller").set["gamma_bar"] == 0.03
     assert stack.service("perception").set == {"segmenter": "color"}
     assert tomllib.loads(text)["router"]["listen"] == ["tcp/127.0.0.1:17001"]
+
+
+def test_stage_breakdown_has_a_planner_stage_when_paths_were_recorded() -> None:
+    rec = RunRecord(robot_radius=0.25, goal=(0.0, 0.0))
+    for k in range(4):
+        t0 = 10.0 + 0.05 * k
+        rec.truth.append(TruthRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0, collisions=0,
+                                  clearance=1.0, wall_time=t0, boxes={}))
+        rec.poses.append(PoseRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0,
+                                 wall_time=t0 + 0.008))
+        rec.libraries.append(LibraryRow(t=0.2 * k, frame_seq=k, wall_time=t0 + 0.020,
+                                        source="mapper", ids=()))
+        rec.grid_walls[k] = t0 + 0.024
+        rec.path_walls[k] = t0 + 0.030
+        rec.commands.append(CommandRow(t=0.2 * k, frame_seq=k, vx=0, vy=0, omega=0,
+                                       status="ok", solve_ms=1, h=None, wall_time=t0 + 0.034))
+    st = stage_ms(rec)
+    assert st["planner"]["median"] == pytest.approx(6.0, abs=1e-6)
+    assert st["controller"]["median"] == pytest.approx(4.0, abs=1e-6)
+    rec.path_walls.clear()
+    st = stage_ms(rec)
+    assert "planner" not in st and st["controller"]["median"] == pytest.approx(10.0, abs=1e-6)
+
+
+def test_run_stack_has_the_planner_unless_it_is_off(tmp_path: Path) -> None:
+    everything = {"simulator", "perception", "mapper", "cbf", "planner", "controller"}
+    on = build_stack(stack_toml(RunSettings(scenario="narrow_gap", out=tmp_path),
+                                load_scenario("narrow_gap"), tmp_path, 17001, 17002,
+                                everything), tmp_path)
+    assert [s.name for s in on.start_order()] == [
+        "simulator", "perception", "mapper", "cbf", "planner", "controller"]
+    assert on.service("controller").depends_on == ["planner"]
+    assert on.service("controller").set["follow_path"] is True
+    off = build_stack(stack_toml(RunSettings(scenario="narrow_gap", out=tmp_path, planner="off"),
+                                 load_scenario("narrow_gap"), tmp_path, 17001, 17002,
+                                 everything), tmp_path)
+    assert "planner" not in [s.name for s in off.start_order()]
+    assert off.service("controller").depends_on == ["cbf"]
+    assert off.service("controller").set["follow_path"] is False
