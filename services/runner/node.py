@@ -113,7 +113,7 @@ class Recorder:
         self.library: ObjectLibrary | None = None
         self.grid = bus.queue("cbf/grid", CbfGrid, maxlen=10_000)
         self.path = bus.queue("planner/path", Path, maxlen=100_000)
-        self._planned: float | None = None
+        self._planned: tuple[float, str, str] | None = None
         self._consistency: dict[int, dict[int, float]] = {}  # frame_seq -> {id: E[v]}
         self.grids: list[GridSnapshot] = []
         self.last_grid: GridSnapshot | None = None
@@ -175,8 +175,9 @@ class Recorder:
         for path in self.path.drain():
             rec.path_walls.setdefault(path.frame_seq, path.wall_time)
             rec.path_status[path.status] = rec.path_status.get(path.status, 0) + 1
-            if path.planned_stamp != self._planned:
-                self._planned = path.planned_stamp
+            key = (path.planned_stamp, path.status, path.reason)
+            if key != self._planned:  # a new plan (or a new answer without one)
+                self._planned = key
                 rec.paths.append({"t": path.planned_stamp, "status": path.status,
                                   "reason": path.reason,
                                   "length": path.length, "cost": path.cost,

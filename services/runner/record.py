@@ -95,7 +95,8 @@ class RunRecord:
     path_walls: dict[int, float] = field(default_factory=dict)
     """frame_seq -> wall time the Path of that frame was published (empty: no planner)"""
     paths: list[dict[str, Any]] = field(default_factory=list)
-    """Every planned path (a new ``planned_stamp``): t, status, reason, length, cost,
+    """Every planned path (a new ``planned_stamp``, status or reason): t, status, reason,
+    length, cost,
     library_seq and the waypoints as a list of [x, y]."""
     path_status: dict[str, int] = field(default_factory=dict)
     """Published paths per status."""

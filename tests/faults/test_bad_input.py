@@ -63,7 +63,10 @@ SUBSCRIPTIONS: dict[str, set[str]] = {
     "perception": {"sim/frame", "settings/perception"},
     "mapper": {"perception/observations", "settings/mapper"},
     "cbf": {"mapper/objects", "settings/cbf"},
-    "controller": {"perception/pose", "cbf/grid", "goal", "settings/controller"},
+    "planner": {"cbf/grid", "perception/pose", "goal", "controller/cmd_vel",
+                "settings/planner"},
+    "controller": {"perception/pose", "cbf/grid", "goal", "planner/path",
+                   "settings/controller"},
     "supervisor": {f"status/{s}" for s in PIPELINE},
 }
 """Keys each process of the stack decodes (besides its own diag/delay key)."""

@@ -155,7 +155,7 @@ def test_the_default_stack_listens_on_loopback_only(tmp_path: Path, procs: Procs
     assert ("tcp", f"127.0.0.1:{api}") in found["supervisor"]
     assert any(a.endswith(f":{dash}") for _, a in found["dashboard"])
     # nothing else of the pipeline listens at all (clients only)
-    for name in ("simulator", "perception", "mapper", "cbf", "controller"):
+    for name in ("simulator", "perception", "mapper", "cbf", "planner", "controller"):
         assert found[name] == [], name
 
 
