@@ -123,3 +123,23 @@ def test_live_settings_all_or_nothing(harness: Harness) -> None:
     wait_for(lambda: h.bus.status.get("settings_rejected") == 1, 5.0, "rejection")
     assert h.bus.status.get("settings_applied") == 1
     assert h.node.settings.band_weight == 8.0 and h.node.settings.resolution == 0.1
+
+
+def test_path_message_refuses_inconsistent_waypoints_by_name() -> None:
+    from pydantic import ValidationError
+
+    kw = {"goal": [1.0, 0.0], "length": 1.0, "cost": 1.0, "library_seq": 0,
+          "planned_stamp": 0.0}
+    with pytest.raises(ValidationError, match="waypoints: status ok needs >= 2"):
+        Path(status="ok", waypoints=np.zeros((1, 2)), **kw)  # type: ignore[arg-type]
+    with pytest.raises(ValidationError, match="waypoints: status no_path carries none"):
+        Path(status="no_path", waypoints=np.zeros((2, 2)), **kw)  # type: ignore[arg-type]
+    with pytest.raises(ValidationError, match="waypoints"):
+        Path(status="ok", waypoints=np.zeros((3, 3)), **kw)  # type: ignore[arg-type]
+
+
+def test_a_goal_before_any_grid_is_answered_with_no_map(harness: Harness) -> None:
+    h = harness
+    h.goal_pub.put(Goal(x=7.5, y=0.0))
+    p = wait_for(h.paths.take, 5.0, "the no_map answer")
+    assert p.status == "no_map" and p.goal == [7.5, 0.0] and p.waypoints.shape == (0, 2)
