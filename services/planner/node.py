@@ -58,7 +58,7 @@ def path_message(out: PathOutcome, goal: tuple[float, float] | None) -> Path:
     """The wire Path of a planner outcome (header stamp/frame_seq set by the caller)."""
     ok = out.status == "ok"
     return Path(
-        status=out.status,  # type: ignore[arg-type]  # PathOutcome.status is a PathStatus
+        status=out.status,
         goal=None if goal is None else [float(goal[0]), float(goal[1])],
         waypoints=np.ascontiguousarray(out.waypoints if ok else np.zeros((0, 2)),
                                        dtype=np.float64),

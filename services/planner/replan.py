@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -57,11 +58,14 @@ class PlanRequest:
     """The controller's latest command said ``stuck``."""
 
 
+OutcomeStatus = Literal["ok", "no_path", "goal_blocked", "no_goal"]
+
+
 @dataclass(frozen=True, eq=False)
 class PathOutcome:
     """What to publish for one grid."""
 
-    status: str
+    status: OutcomeStatus
     waypoints: F64
     length: float
     cost: float
