@@ -118,3 +118,18 @@ def test_node_says_stuck_when_the_robot_makes_no_progress() -> None:
         assert statuses[:5] == ["ok"] * 5  # t = 0.2 .. 1.0: less than stuck_time since 0.2
         assert statuses[5:] == ["stuck"] * 3
         wait_for(lambda: h.counter("status.stuck") == 3, 5.0, "stuck counted")
+
+
+def test_realtime_follows_the_newest_path_until_it_is_older_than_path_timeout() -> None:
+    with Harness(["clock=realtime", "path_timeout=1.0"]) as h:
+        path_pub = h.test.publisher("planner/path", Path)
+        h.goal()
+        h.grid(1)
+        path_pub.put(up_first(1))
+        wait_for(lambda: h.node.path is not None, 5.0, "path taken")
+        h.pose(1)
+        assert h.command(1).vy > 0.3 and h.counter("reference.path") == 1
+        h.grid(8)
+        h.pose(8)  # 1.4 s of sim time after the path's stamp: too old to follow
+        h.command(8)
+        assert h.counter("reference.goal") == 1 and h.counter("path_wait_timeouts") == 0
