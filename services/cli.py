@@ -6,8 +6,9 @@
     semnav kill|freeze|resume|restart SERVICE [--seconds N]
     semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
     semnav service NAME [ARGS...]        run one service in the foreground
-    semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N]
+    semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N] [--planner on|off]
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
+               [--planner on|off]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
                [--classes FILE] [--set SERVICE.KEY=VALUE]... [--record] [--resume-map FILE]
     semnav record OUT.mcap [--connect EP | --api URL] [--keys PATTERN...] [--duration S]
@@ -45,7 +46,8 @@ def run_exit_code(result: dict[str, Any]) -> int:
         return EXIT_COLLISION
     return {"goal_reached": EXIT_OK, "collision": EXIT_COLLISION, "timeout": EXIT_TIMEOUT,
             "stuck": EXIT_STUCK}.get(str(result.get("end_reason")), EXIT_INVALID)
-SERVICES = ("simulator", "perception", "mapper", "cbf", "controller", "dashboard", "supervisor")
+SERVICES = ("simulator", "perception", "mapper", "cbf", "planner", "controller", "dashboard",
+            "supervisor")
 
 
 def _api(method: str, url: str) -> Any:
@@ -237,7 +239,8 @@ def run_settings(args: argparse.Namespace) -> Any:
     given = {k: v for k, v in (("map", args.map), ("controller", args.controller),
                                ("gamma", args.gamma), ("clock", args.clock),
                                ("seed", args.seed), ("max_time", args.max_time),
-                               ("classes", args.classes)) if v is not None}
+                               ("classes", args.classes), ("planner", args.planner))
+             if v is not None}
     sets: dict[str, dict[str, Any]] = {}
     for item in args.set:
         key, sep, value = item.partition("=")
@@ -303,7 +306,8 @@ def cmd_experiments(args: argparse.Namespace) -> int:
         return RunOutcome(label, settings, summary, r.record, r.grids)
 
     only = {int(x) for x in args.only.split(",")} if args.only else None
-    base = RunSettings(scenario="corridor", seed=args.seed, max_time=args.max_time, out=out)
+    base = RunSettings(scenario="corridor", seed=args.seed, max_time=args.max_time, out=out,
+                       planner=args.planner)
     report, found = run_all(run, out, base, only)
     failed = [x for x in found if not x.passed]
     for x in failed:
@@ -357,6 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--controller", choices=("cbf", "state"), default=None,
                      help="default cbf")
     run.add_argument("--gamma", type=float, default=None, help="gamma_bar (default 0.1)")
+    run.add_argument("--planner", choices=("on", "off"), default=None,
+                     help="global planner (default on; off: the local MPC-CBF toward the goal "
+                     "only)")
     run.add_argument("--clock", choices=("lockstep", "realtime"), default=None,
                      help="default lockstep")
     run.add_argument("--seed", type=int, default=None, help="default 0")
@@ -379,6 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--only", default=None, help="comma-separated experiment numbers (1-4)")
     ex.add_argument("--seed", type=int, default=0)
     ex.add_argument("--max-time", type=float, default=60.0, help="simulated seconds per run")
+    ex.add_argument("--planner", choices=("on", "off"), default="on",
+                    help="global planner in every run (off: the paper's local-only setting)")
     ex.set_defaults(fn=cmd_experiments)
 
     from services.recorder.commands import add_parsers as recorder_parsers

@@ -45,6 +45,7 @@ from schemas.messages import (
     CbfGrid,
     GroundTruth,
     ObjectLibrary,
+    Path,
     PoseEstimate,
     SimControl,
     SimEvent,
@@ -101,7 +102,7 @@ def free_port() -> int:
 
 def available_services() -> set[str]:
     """Services whose package is installed (``python -m services.<name>`` works)."""
-    names = ("simulator", "perception", "mapper", "cbf", "controller", "dashboard")
+    names = ("simulator", "perception", "mapper", "cbf", "planner", "controller", "dashboard")
     return {n for n in names if importlib.util.find_spec(f"services.{n}.__main__") is not None}
 
 
@@ -142,6 +143,8 @@ class Recorder:
         self.libraries = bus.queue("mapper/objects", ObjectLibrary, maxlen=10_000)
         self.library: ObjectLibrary | None = None
         self.grid = bus.queue("cbf/grid", CbfGrid, maxlen=10_000)
+        self.path = bus.queue("planner/path", Path, maxlen=100_000)
+        self._planned: tuple[float, str, str] | None = None
         self._consistency: dict[int, dict[int, float]] = {}  # frame_seq -> {id: E[v]}
         self.grids: list[GridSnapshot] = []
         self.last_grid: GridSnapshot | None = None
@@ -153,7 +156,7 @@ class Recorder:
     def dropped(self) -> int:
         """Messages the recorder's queues dropped (a record that lost data: must be 0)."""
         return sum(q.dropped for q in (self.truth, self.cmds, self.poses, self.events,
-                                       self.libraries, self.grid))
+                                       self.libraries, self.grid, self.path))
 
     def poll(self) -> str | None:
         """Move new messages into the record; returns why the run ended, if it did."""
@@ -214,6 +217,17 @@ class Recorder:
         for seq in [k for k in self._consistency if k < (rec.truth[-1].frame_seq - 50
                                                           if rec.truth else 0)]:
             del self._consistency[seq]
+        for path in self.path.drain():
+            rec.path_walls.setdefault(path.frame_seq, path.wall_time)
+            rec.path_status[path.status] = rec.path_status.get(path.status, 0) + 1
+            key = (path.planned_stamp, path.status, path.reason)
+            if key != self._planned:  # a new plan (or a new answer without one)
+                self._planned = key
+                rec.paths.append({"t": path.planned_stamp, "status": path.status,
+                                  "reason": path.reason,
+                                  "length": path.length, "cost": path.cost,
+                                  "library_seq": path.library_seq,
+                                  "waypoints": path.waypoints.tolist()})
         for e in self.events.drain():
             rec.events.append({"t": e.stamp, "kind": e.kind, "object": e.object_name,
                                "reason": e.reason})
@@ -536,6 +550,7 @@ class Run:
                last_grid: GridSnapshot | None) -> dict[str, Any]:
         s = self.settings
         settings = {"scenario": self.scenario.name, "map": s.map, "controller": s.controller,
+                    "planner": s.planner,
                     "gamma": s.gamma, "clock": s.clock, "seed": s.seed, "max_time": s.max_time,
                     "services": sorted(available_services())}
         result = summary(rec, settings)
@@ -556,6 +571,8 @@ class Run:
             "counters": (r.get("last_status") or {}).get("counters", {})}
             for r in self.services_end}
         (self.out / "run.json").write_text(json.dumps(result, indent=2))
+        if rec.paths:
+            (self.out / "paths.json").write_text(json.dumps(rec.paths))
         write_csvs(rec, self.out)
         title = (f"{self.scenario.name}: {s.map} map, {s.controller} controller, "
                  f"gamma {s.gamma} ({rec.end_reason})")

@@ -13,7 +13,7 @@ from services.simulator.errors import ScenarioError
 from services.simulator.scenario import Scenario, scenario_path
 from services.supervisor.stack import Stack, parse_stack
 
-PIPELINE = ("simulator", "perception", "mapper", "cbf", "controller")
+PIPELINE = ("simulator", "perception", "mapper", "cbf", "planner", "controller")
 """Services of the closed loop, in data-flow order (each depends on the one before)."""
 SNAPSHOT_NAME = "mapper_snapshot.msgpack"
 """The mapper's snapshot in a run's output directory."""
@@ -99,8 +99,9 @@ def service_settings(
         "mapper": {"snapshot_path": str((out / SNAPSHOT_NAME).resolve()),
                    "scenario": map_identity(scenario)},
         "cbf": {"mode": settings.map},
+        "planner": {},
         "controller": {"controller": settings.controller, "gamma_bar": settings.gamma,
-                       "clock": settings.clock},
+                       "clock": settings.clock, "follow_path": settings.planner == "on"},
         "dashboard": {},
     }
     if settings.resume_map is not None:
@@ -117,7 +118,8 @@ def stack_toml(settings: RunSettings, scenario: Scenario, out: Path, router_port
                api_port: int, available: set[str]) -> str:
     """The run's stack file: the closed loop in dependency order on free ports."""
     sets = service_settings(settings, scenario, out)
-    names = [s for s in PIPELINE if s in available]
+    names = [s for s in PIPELINE if s in available
+             and not (s == "planner" and settings.planner == "off")]
     if settings.dashboard and "dashboard" in available:
         names.append("dashboard")
     lines = [

@@ -114,20 +114,27 @@ def test_narrow_gap_object_aware_keeps_further_from_the_dynamic_drawer(tmp_path:
 def test_lockstep_runs_repeat(tmp_path: Path) -> None:
     """Same scenario, settings and seed, run twice into the same folder: byte for byte the
     same trajectory.csv (the second run starts from an empty map, not from the first run's
-    snapshot in that folder). The lockstep waits are wall-time limits (the controller's
-    grid_wait, the simulator's lockstep_timeout); they are raised here so that a machine
-    loaded by other work cannot turn a slow frame into a different (stopped) step."""
+    snapshot in that folder), and the same global paths (the planner is in the frame chain;
+    6 s include an ``age`` replan). The lockstep waits are wall-time limits (the
+    controller's grid_wait and path_wait, the simulator's lockstep_timeout); they are raised
+    here so that a machine loaded by other work cannot turn a slow frame into a different
+    (stopped) step."""
     out = tmp_path / "run"
     waits: dict[str, dict[str, str | int | float | bool]] = {
-        "controller": {"grid_wait": 30.0}, "simulator": {"lockstep_timeout": 40.0}}
+        "controller": {"grid_wait": 30.0, "path_wait": 30.0},
+        "simulator": {"lockstep_timeout": 40.0}}
     settings = RunSettings(scenario="corridor", max_time=6.0, out=out, set=waits)
     texts = []
+    planned = []
     for _ in range(2):
         Run(settings, progress=False).execute()
         texts.append((out / "trajectory.csv").read_bytes())
+        planned.append(json.loads((out / "paths.json").read_text()))
         assert (out / "mapper_snapshot.msgpack").exists()  # the first run left its map
     assert len(texts[0].splitlines()) > 20
     assert texts[0] == texts[1]
+    assert len(planned[0]) >= 2 and {p["reason"] for p in planned[0]} >= {"age"}
+    assert planned[0] == planned[1]
 
 
 @pytest.mark.slow

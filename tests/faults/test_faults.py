@@ -2,7 +2,7 @@
 mid-run; the robot never drives blind, the stack comes back, nothing is lost (issue 9).
 
 Each case is one run (``services.runner``: the supervisor with simulator, perception,
-mapper, cbf and controller on free loopback ports) with one fault from
+mapper, cbf, planner and controller on free loopback ports) with one fault from
 ``RunSettings.faults``, injected through the supervisor's HTTP API once the simulation
 time reaches ``AT``:
 
@@ -38,6 +38,12 @@ supervisor: ``restarts >= 1``); nothing the runner records was dropped. Per faul
   the kill; no object of that library is missing but one spawned by that very frame, and
   no object lost more observations than the frames it is behind. run.json's fault report
   (and fault_matrix.json) lists, per object, the observations and the E[v] change.
+* planner (kill, freeze, delay): the planner is not on the safety path (the CBF rows are
+  in the controller), so the robot keeps driving: the controller waits ``path_wait`` for
+  the frame's path once, then follows the goal (counted in its ``reference.goal`` and
+  ``path_wait_timeouts``) until paths come again. Asserted: every step that moved the
+  robot while the planner was down was an MPC answer (``ok``/``slack``/``stuck``) to the
+  pose of that frame, and the controller says it fell back.
 * kill simulator: the simulator is the world; a restarted one would start its scenario
   again from t = 0 while the rest of the stack keeps its state, so the run ends there as
   invalid: end_reason ``simulator_restarted``, ``valid`` false, the restarted simulator
@@ -56,8 +62,8 @@ a delay every moving step applied an MPC answer (``ok``/``slack``) the controlle
 published within ``command_timeout`` (plus one period) before it. The rest as in lockstep.
 
 The default run (``make test``) has one case per fault kind on ``corridor`` (kill mapper,
-freeze perception, delay cbf, about 15 s of wall time each). The full matrix, 5 services x
-3 faults x 2 scenarios (``corridor``, ``scene_change``) = 30 runs, is behind
+freeze perception, delay cbf, about 15 s of wall time each) and kill planner. The full
+matrix, 6 services x 3 faults x 2 scenarios (``corridor``, ``scene_change``) = 36 runs, is behind
 ``@pytest.mark.slow`` (``make test-slow``, about 7 min). A module fixture writes the
 figures of whatever ran to ``<basetemp>/fault_matrix.json`` (README, "Reliability").
 """
@@ -93,7 +99,7 @@ DT = 0.2  # the control period, s of simulation time
 ACTIONS = ("kill", "freeze", "delay")
 SCENARIOS = ("corridor", "scene_change")
 DEFAULT = {("corridor", "mapper", "kill"), ("corridor", "perception", "freeze"),
-           ("corridor", "cbf", "delay")}
+           ("corridor", "cbf", "delay"), ("corridor", "planner", "kill")}
 REALTIME_DEFAULT = {("corridor", "perception", "freeze")}
 CONTROLLER = ControllerSettings.model_fields
 SIMULATOR = SimulatorSettings.model_fields
@@ -193,11 +199,19 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
         assert f["pid_after"] != f["pid_before"]
     else:
         assert all(v["restarts"] == 0 for v in services.values()), services
-    if action in ("kill", "freeze"):
+    if service == "planner":
+        if action == "delay":
+            check_delayed(services[service]["counters"])
+        check_moves_are_answers(run, f)
+        ctl = services["controller"]["counters"]
+        assert ctl.get("reference.goal", 0) >= 1 and ctl.get("path_wait_timeouts", 0) >= 1, ctl
+        assert ctl.get("reference.path", 0) >= 1
+    elif action in ("kill", "freeze"):
         assert f["speed_rule_ok"], (f["steps_while_down"], f["moving_steps_while_down"])
         assert f["time_to_zero"] is None or f["time_to_zero"] <= DT + 1e-9
     else:
-        check_delay(run, f, services[service]["counters"])
+        check_delayed(services[service]["counters"])
+        check_moves_are_answers(run, f)
     if (service, action) == ("mapper", "kill"):
         lib = f["library"]
         assert lib["restored_frame_seq"] == -1  # the restored map, before any new frame
@@ -222,19 +236,23 @@ def check_simulator_restarted(run: Run, s: dict[str, Any]) -> None:
     assert any(e["kind"] == SIMULATOR_RESTARTED for e in run.record.events)
 
 
-def check_delay(run: Run, f: dict[str, Any], counters: dict[str, int]) -> None:
-    """While the output delay lasted, the robot moved only on an MPC answer to the pose
-    of the frame it was applied at."""
+def check_delayed(counters: dict[str, int]) -> None:
+    """The output delay was in force, and is off again."""
     assert counters.get("delayed", 0) >= 1 and counters.get("delay_ms") == 0
+
+
+def check_moves_are_answers(run: Run, f: dict[str, Any]) -> None:
+    """While the fault lasted, the robot moved only on an MPC answer to the pose of the
+    frame it was applied at."""
     assert run.record is not None
-    ev = FaultEvent(spec(f["service"], "delay"), injected_wall=f["injected_wall"],
+    ev = FaultEvent(spec(f["service"], f["action"]), injected_wall=f["injected_wall"],
                     recovered_wall=f["recovered_wall"])
     down = steps_while_down(ev, applied_steps(run.record.truth))
-    assert down, "no step was applied during the delay"
+    assert down, "no step was applied during the fault"
     for step in down:
         if step.speed > 1e-6:
             answers = [c for c in run.record.commands if c.frame_seq == step.frame_seq
-                       and c.status in ("ok", "slack")
+                       and c.status in ("ok", "slack", "stuck")
                        and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3]
             assert answers, step
 
