@@ -384,7 +384,11 @@ class ControllerNode:
         self._map_problem = problem
 
     def _publish_stale(self) -> None:
-        self.mpc.reset()
+        if self.settings.clock == "realtime":
+            # In lockstep the world waits for the next pose's command, so the plan stays
+            # valid across the pause; forgetting it would make the next command depend on
+            # wall time (a slow step under load), and the run on more than its seed.
+            self.mpc.reset()
         pose = self.last_pose
         x = None if pose is None else np.array([pose.x, pose.y, pose.theta])
         self._publish_command(pose, ZERO, "stale_input", 0.0, None if x is None else self._h_at(x))

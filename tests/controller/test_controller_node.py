@@ -249,6 +249,30 @@ def test_no_pose_stops_on_a_timer_until_a_pose_arrives() -> None:
         assert h.counter("status.stale_input") >= 3
 
 
+def test_a_slow_lockstep_step_does_not_change_the_next_command() -> None:
+    """In lockstep a pause longer than pose_timeout (a slow step under load) publishes
+    stale_input stops, but the next pose gets exactly the command it gets without the
+    pause: the run depends on its seed, not on wall time."""
+    def run(pause: bool) -> list[tuple[float, float, float]]:
+        with Harness(["grid_wait=5.0", "pose_timeout=0.2"]) as h:
+            h.goal()
+            out = []
+            for n in range(4):
+                h.grid(n)
+                h.pose(n, x=0.5 + 0.1 * n, y=0.02 * n, theta=0.05 * n)  # near the disk
+                c = h.command(n)
+                out.append((c.vx, c.vy, c.omega))
+                if pause and n == 1:
+                    wait_for(lambda: next((c for c in h.cmds.drain()
+                                           if c.status == "stale_input"), None),
+                             10.0, "the pose-timeout stop")
+            return out
+
+    paused, straight = run(pause=True), run(pause=False)
+    for a, b in zip(paused, straight, strict=True):
+        assert a == pytest.approx(b, abs=1e-9)
+
+
 def test_grid_too_old_in_sim_time_is_stale(lockstep: Harness) -> None:
     h = lockstep
     h.grid(100, stamp=0.0)  # frame_seq ahead of the poses: no lockstep wait
