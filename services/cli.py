@@ -48,13 +48,11 @@ def cmd_up(args: argparse.Namespace) -> int:
         argv += ["--router", ep]
     if args.api_port is not None:
         argv += ["--api-port", str(args.api_port)]
-    sets: list[str] = []
-    if args.scenario or args.classes:
-        try:
-            sets += scenario_sets(args.stack, args.scenario, args.classes)
-        except (ScenarioError, ClassTableError, StackError) as exc:
-            print(f"semnav: {exc}", file=sys.stderr)
-            return 2
+    try:
+        sets = scenario_sets(args.stack, args.scenario, args.classes)
+    except (ScenarioError, ClassTableError, StackError) as exc:
+        print(f"semnav: {exc}", file=sys.stderr)
+        return 2
     sets += args.set  # the command line's own, last: above the scenario's
     for s in sets:
         argv += ["--set", s]
@@ -62,9 +60,10 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 
 def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) -> list[str]:
-    """``SERVICE.KEY=VALUE`` items for ``semnav up``: the scenario (for the simulator)
-    and what it implies for the stack's services (its [settings] defaults, class table
-    file, object colours; :meth:`Scenario.service_settings`), and the class table."""
+    """``SERVICE.KEY=VALUE`` items for ``semnav up``: the scenario (``scenario``, else the
+    one the stack file gives the simulator) and what it implies for the stack's services
+    (its [settings] defaults, class table file, object colours;
+    :meth:`Scenario.service_settings`), and the class table."""
     from pathlib import Path
 
     from schemas.classes import load_class_table
@@ -72,13 +71,20 @@ def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) ->
     from services.simulator.scenario import load_scenario, scenario_path
     from services.supervisor.stack import load_stack
 
-    names = {s.name for s in load_stack(stack_name).services}
+    stack = load_stack(stack_name)
+    names = {s.name for s in stack.services}
     table = None if classes is None else load_class_table(classes)
+    if scenario is None and "simulator" in names:
+        given = stack.service("simulator").set.get("scenario")
+        if isinstance(given, str) and given:
+            path = scenario_path(given)
+            scenario = str(path if path.is_absolute() or not (stack.base_dir / path).is_file()
+                           else stack.base_dir / path)
     if scenario is None:
         if table is None:
             return []
-        path = toml_value(str(Path(classes or "").resolve()))
-        return [f"{svc}.classes={path}" for svc in ("simulator", "perception") if svc in names]
+        quoted = toml_value(str(Path(classes or "").resolve()))
+        return [f"{svc}.classes={quoted}" for svc in ("simulator", "perception") if svc in names]
     scen = load_scenario(scenario, table)
     out = [f"simulator.scenario={scenario_path(scenario).resolve()}"]
     for svc, values in scen.service_settings().items():

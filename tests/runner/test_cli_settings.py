@@ -41,15 +41,18 @@ def test_semnav_up_passes_the_scenarios_settings_to_the_stack() -> None:
     values = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--set"]
     perception = build_settings(PerceptionSettings, None, values)
     assert [r.color for r in perception.color.table] == [(0.85, 0.20, 0.15), (0.15, 0.35, 0.85)]
-    assert scenario_sets("default", None, None) == []
+    # without --scenario, the stack file's scenario (corridor) is the one
+    items = scenario_sets("default", None, None)
+    assert items[0].startswith("simulator.scenario=") and items[0].endswith("corridor.toml")
+    assert all(not i.startswith("controller.") for i in items)  # corridor sets nothing there
 
 
 def test_semnav_up_passes_a_class_table(tmp_path: Path) -> None:
     f = tmp_path / "office.toml"
     f.write_text('[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 0.2]\n')
     quoted = f'"{f.resolve()}"'
-    assert scenario_sets("default", None, str(f)) == [
-        f"simulator.classes={quoted}", f"perception.classes={quoted}"]
+    assert {f"simulator.classes={quoted}", f"perception.classes={quoted}"} <= set(
+        scenario_sets("default", None, str(f)))
     stack = load_stack("default")
     apply_overrides(stack, scenario_sets("default", "corridor", str(f)))
     assert stack.service("perception").set["classes"] == str(f.resolve())
