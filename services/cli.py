@@ -48,8 +48,12 @@ def cmd_up(args: argparse.Namespace) -> int:
         argv += ["--router", ep]
     if args.api_port is not None:
         argv += ["--api-port", str(args.api_port)]
+    scenario = args.scenario
+    for item in args.set:  # `--set simulator.scenario=X` names the scenario as well
+        if item.startswith("simulator.scenario="):
+            scenario = item.partition("=")[2]
     try:
-        sets = scenario_sets(args.stack, args.scenario, args.classes)
+        sets = scenario_sets(args.stack, scenario, args.classes)
     except (ScenarioError, ClassTableError, StackError) as exc:
         print(f"semnav: {exc}", file=sys.stderr)
         return 2
