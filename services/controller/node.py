@@ -510,9 +510,10 @@ class ControllerNode:
 
     def _publish_stale(self) -> None:
         if self.settings.clock == "realtime":
-            # In lockstep the world waits for the next pose's command, so the plan stays
-            # valid across the pause (and so does the progress monitor); forgetting it would make the next command depend on
-            # wall time (a slow step under load), and the run on more than its seed.
+            # In lockstep the world waits for the next pose's command, so the plan (and the
+            # progress monitor) stay valid across the pause; forgetting them would make the
+            # next command depend on wall time (a slow step under load), and the run on more
+            # than its seed.
             self.mpc.reset()
             self._progress.reset()
         pose = self.last_pose
