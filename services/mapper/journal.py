@@ -136,8 +136,9 @@ class JournalWriter:
         self._closed = False
         self._thread: threading.Thread | None = None
         self._fh: Any = None
-        self._kept: list[tuple[int, bytes]] = []
-        """(seq, record) of every record in the file since its header"""
+        self._kept: list[tuple[int, int, int]] = []
+        """(seq, offset, length) of every record in the file after its header"""
+        self._size = 0
 
     def open(self, entries: tuple[Entry, ...] = ()) -> None:
         """Start the journal file with ``entries`` (written atomically, before returning)."""
@@ -187,7 +188,7 @@ class JournalWriter:
                 if what == "append":
                     self._append(*arg)
                 else:
-                    self._rewrite([(s, r) for s, r in self._kept if s > arg])
+                    self._rewrite(self._read_kept(arg))
             except Exception as exc:  # reported to the node, which counts it
                 try:
                     self._on_error(exc)
@@ -204,7 +205,19 @@ class JournalWriter:
             raise OSError(f"journal {self.path} is not open")
         self._fh.write(record)
         self._fh.flush()  # into the OS: survives the process being killed
-        self._kept.append((seq, record))
+        self._kept.append((seq, self._size, len(record)))
+        self._size += len(record)
+
+    def _read_kept(self, upto: int) -> list[tuple[int, bytes]]:
+        """The records with seq > ``upto``, read back from the file."""
+        keep = [k for k in self._kept if k[0] > upto]
+        if not keep:
+            return []
+        with open(self.path, "rb") as fh:
+            fh.seek(keep[0][1])
+            tail = fh.read()
+        start = keep[0][1]
+        return [(seq, tail[off - start : off - start + n]) for seq, off, n in keep]
 
     def _rewrite(self, records: list[tuple[int, bytes]]) -> None:
         """The journal file anew (temp file, fsync, rename), then open for appending."""
@@ -213,12 +226,16 @@ class JournalWriter:
             self._fh = None
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+        head = _record(self._head)
+        self._kept, offset = [], len(head)
         with open(tmp, "wb") as fh:
-            fh.write(_record(self._head))
-            for _, r in records:
+            fh.write(head)
+            for seq, r in records:
                 fh.write(r)
+                self._kept.append((seq, offset, len(r)))
+                offset += len(r)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, self.path)
-        self._kept = list(records)
+        self._size = offset
         self._fh = open(self.path, "ab")  # noqa: SIM115 (held open between appends)
