@@ -7,7 +7,7 @@ input to persistence) on a fake bus, fed the 10-object room of ``bench_mapper`` 
 320x240 as Observations/1 messages, back to back (no idle time between frames, so a
 background writer competes with the loop as much as it can). Modes, on fresh nodes in
 the same run, fed each frame in turn (interleaved, so that other load on the machine
-hits them alike): nothing kept (``journal`` off, a snapshot only every 10^6 frames), the
+hits them alike, each first in turn): nothing kept (``journal`` off, a snapshot only every 10^6 frames), the
 default (journal of every input, a snapshot every 50 frames), and a whole snapshot after
 every frame (the alternative the journal replaces; the writer coalesces, so it writes as
 often as it keeps up). The table gives the loop's time per frame, its ratio to the bare
@@ -75,11 +75,12 @@ def main() -> None:
             for m in msgs:
                 msg = m.model_copy(update={"stamp": 0.2 * seq, "frame_seq": seq})
                 seq += 1
-                for (node, _), ts in zip(nodes, times, strict=True):
+                for j in range(len(nodes)):  # each mode first in turn
+                    i = (seq + j) % len(nodes)
                     t0 = time.perf_counter()
-                    node.handle_observation(msg)
+                    nodes[i][0].handle_observation(msg)
                     if p:  # the first pass builds the library
-                        ts.append((time.perf_counter() - t0) * 1e3)
+                        times[i].append((time.perf_counter() - t0) * 1e3)
         for (label, values), (node, bus), ts in zip(MODES.items(), nodes, times, strict=True):
             node._writer.flush()
             if node._journal is not None:
