@@ -8,9 +8,9 @@ input to persistence) on a fake bus, fed the 10-object room of ``bench_mapper`` 
 background writer competes with the loop as much as it can). Modes, on fresh nodes in
 the same run, fed each frame in turn (interleaved, so that other load on the machine
 hits them alike, each first in turn): nothing kept (``journal`` off, a snapshot only
-every 10^6 frames), the default (journal of every input, a snapshot every 50 frames), and a whole snapshot after
-every frame (the alternative the journal replaces; the writer coalesces, so it writes as
-often as it keeps up). The table gives the loop's time per frame, its ratio to the bare
+every 10^6 frames), the default (journal of every input, a snapshot every 50 frames),
+and a whole snapshot after every frame (the alternative the journal replaces; the writer
+coalesces, so it writes as often as it keeps up). The table gives the loop's time per frame, its ratio to the bare
 loop and what reaches the disk; then the persistence work of one frame measured on its
 own, and what a restart costs (snapshot load and journal replay).
 """
