@@ -10,9 +10,10 @@ the same run, fed each frame in turn (interleaved, so that other load on the mac
 hits them alike, each first in turn): nothing kept (``journal`` off, a snapshot only
 every 10^6 frames), the default (journal of every input, a snapshot every 50 frames),
 and a whole snapshot after every frame (the alternative the journal replaces; the writer
-coalesces, so it writes as often as it keeps up). The table gives the loop's time per frame, its ratio to the bare
-loop and what reaches the disk; then the persistence work of one frame measured on its
-own, and what a restart costs (snapshot load and journal replay).
+coalesces, so it writes as often as it keeps up). The table gives the loop's time per
+frame, its ratio to the bare loop and what reaches the disk; then the persistence work
+of one frame measured on its own, and what a restart costs (snapshot load and journal
+replay).
 """
 
 from __future__ import annotations
