@@ -39,11 +39,15 @@ from services.mapper.node import MapperNode
 from tests.mapper.mapper_scene import camera
 from tests.mapper.test_mapper_node import observation_message
 
-MODES = {
+MODES: dict[str, dict[str, object]] = {
     "nothing kept": {"journal": False, "snapshot_every": 1_000_000},
     "journal + snapshot every 50 (default)": {},
+    "default, writers idle when the frame comes (lockstep)": {},
     "whole snapshot every frame": {"journal": False, "snapshot_every": 1},
 }
+
+LOCKSTEP = 2
+"""index of the mode whose writers are given the time lockstep gives them"""
 
 
 def node_for(directory: Path, values: dict[str, object]) -> tuple[MapperNode, FakeBus]:
@@ -78,11 +82,16 @@ def main() -> None:
                 seq += 1
                 for j in range(len(nodes)):  # each mode first in turn
                     i = (seq + j) % len(nodes)
+                    if i == LOCKSTEP:  # the next frame comes >= 20 ms after the library
+                        writer = nodes[i][0]._journal
+                        assert writer is not None
+                        writer.flush()
+                        nodes[i][0]._writer.flush()
                     t0 = time.perf_counter()
                     nodes[i][0].handle_observation(msg)
                     if p:  # the first pass builds the library
                         times[i].append((time.perf_counter() - t0) * 1e3)
-        for (label, values), (node, bus), ts in zip(MODES.items(), nodes, times, strict=True):
+        for label, (node, bus), ts in zip(MODES, nodes, times, strict=True):
             node._writer.flush()
             if node._journal is not None:
                 node._journal.flush()
@@ -90,7 +99,7 @@ def main() -> None:
             journal_mb = path.stat().st_size / 1e6 if path.exists() else 0.0
             rows.append((label, statistics.median(ts), statistics.quantiles(ts, n=10)[-1],
                          bus.status.get("snapshots_written"), seq, journal_mb))
-            if values == {}:  # restart: the snapshot + the journal since
+            if label.endswith("(default)"):  # restart: the snapshot + the journal since
                 n_journal = node.journal_seq - node._saved_seq
                 t0 = time.perf_counter()
                 again, _ = node_for(node.settings.snapshot_path.parent, {})
