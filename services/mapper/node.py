@@ -26,7 +26,8 @@ the journal (:mod:`.journal`): every observation handled and every live settings
 applied, appended right after the library of that frame is published. A restart replays
 the journal onto the snapshot, so a killed mapper loses at most the frame it was
 integrating; the restored library is published once (``frame_seq`` -1, ``stamp`` of the
-last frame restored) so that readers see the map before the next frame. Counted:
+last frame restored) so that readers see the map before the next frame (a resumed map is
+first published with the new run's first frame). Counted:
 ``snapshot_restored`` (own run), ``snapshot_resumed``, ``journal_replayed`` (inputs),
 ``journal_torn_tail``; ``snapshot_corrupt`` (a corrupt file is moved aside, never loaded);
 ``snapshot_unreadable`` (an OS error; either failure starts empty). A resume from a
@@ -346,6 +347,8 @@ class MapperNode:
         self._wire = WireTsdfCache()
         self._writer = SnapshotWriter(self._snapshot_done)
         self._journal: JournalWriter | None = None
+        self.restored_own = False
+        """restore() brought back this run's own map (a restart after a crash)"""
 
     # -- persistence --------------------------------------------------------------------
     @property
@@ -425,6 +428,7 @@ class MapperNode:
                 self.library.stamp,
             )
             result = dataclasses.replace(result, status="loaded", library=self.library)
+            self.restored_own = True
         return result
 
     def _start_new(self, path: Path) -> LoadResult:
@@ -720,7 +724,7 @@ class MapperNode:
 def run(bus: Bus, settings: MapperSettings, stop: threading.Event) -> None:
     node = MapperNode(bus, settings, stack_run_id(settings))
     try:
-        result = node.restore()
+        node.restore()
     except (ResumeError, OSError) as exc:
         log.error("%s", exc)
         raise SystemExit(f"mapper: {exc}") from None
@@ -729,6 +733,8 @@ def run(bus: Bus, settings: MapperSettings, stop: threading.Event) -> None:
         "voxel %.3f m, tau %.3f m, snapshot every %d frames to %s",
         settings.voxel_size, settings.tau, settings.snapshot_every, settings.snapshot_path,
     )
-    if result is not None and result.status == "loaded" and len(node.library):
+    if node.restored_own and len(node.library):
+        # a restart inside the run: readers see the map again before the next frame (a
+        # resumed map waits for the new run's first frame: its stamps are the old run's)
         node.publish(node.library.stamp, -1)
     node.run(stop)

@@ -36,8 +36,9 @@ class Stack:
         self.node = MapperNode(self.bus, settings, run_id)
 
     def restore(self) -> None:
-        result = self.node.restore()
-        if result is not None and result.status == "loaded" and len(self.node.library):
+        """As ``node.run`` does it: restore, and publish a map restored inside the run."""
+        self.node.restore()
+        if self.node.restored_own and len(self.node.library):
             self.node.publish(self.node.library.stamp, -1)
 
     def frame(self, n: int) -> ObjectLibrary:
@@ -154,8 +155,8 @@ def test_resume_from_a_map_of_the_same_scenario(tmp_path: Path) -> None:
     resumed = settings.model_copy(update={"resume_from": settings.snapshot_path})
     second = Stack(resumed, "run-b")
     second.restore()
-    (restored,) = second.libraries.drain()
-    assert [o.n_observations for o in restored.objects] == [4, 4]
+    assert second.libraries.drain() == []  # first published with the new run's first frame
+    assert [o.n_observations for o in second.node.library.export_objects()] == [4, 4]
     assert second.counter("snapshot_resumed") == 1
     assert read_header(settings.snapshot_path).run_id == "run-b"  # written at once
     assert [o.n_observations for o in second.frame(4).objects] == [5, 5]
