@@ -4,16 +4,19 @@ Run: ``python benchmarks/bench_mapper_persistence.py [--frames N] [--passes N]``
 
 The mapper node (``MapperNode.handle_observation``: integrate, export, publish, hand the
 input to persistence) on a fake bus, fed the 10-object room of ``bench_mapper`` at
-320x240 as Observations/1 messages, back to back (no idle time between frames, so a
-background writer competes with the loop as much as it can). Modes, on fresh nodes in
-the same run, fed each frame in turn (interleaved, so that other load on the machine
-hits them alike, each first in turn): nothing kept (``journal`` off, a snapshot only
-every 10^6 frames), the default (journal of every input, a snapshot every 50 frames),
-and a whole snapshot after every frame (the alternative the journal replaces; the writer
-coalesces, so it writes as often as it keeps up). The table gives the loop's time per
-frame, its ratio to the bare loop and what reaches the disk; then the persistence work
-of one frame measured on its own, and what a restart costs (snapshot load and journal
-replay).
+320x240 as Observations/1 messages, back to back within a mode (no idle time between
+frames, so a background writer competes with the loop as much as it can). Modes, on
+fresh nodes in the same run, take turns in blocks of a few frames (each first in turn,
+so that other load on the machine hits them alike; a mode's writers finish before the
+next mode's block, so their work is charged to that mode only): nothing kept
+(``journal`` off, a snapshot only every 10^6 frames); the default (journal of every
+input, a snapshot every 50 frames); the default with its writers idle when each frame
+comes (lockstep: the next observation comes at least one CBF, controller, simulator and
+perception step later); and a whole snapshot after every frame (the alternative the
+journal replaces; the writer coalesces, so it writes as often as it keeps up). The table
+gives the loop's time per frame, its ratio to the bare loop and what reaches the disk;
+then the persistence work of one frame measured on its own, and what a restart costs
+(snapshot load and journal replay).
 """
 
 from __future__ import annotations
@@ -48,6 +51,15 @@ MODES: dict[str, dict[str, object]] = {
 
 LOCKSTEP = 2
 """index of the mode whose writers are given the time lockstep gives them"""
+BLOCK = 6
+"""frames fed to one mode before the next mode's turn"""
+
+
+def flush(node: MapperNode) -> None:
+    """Wait for the node's snapshot and journal writers."""
+    node._writer.flush()
+    if node._journal is not None:
+        node._journal.flush()
 
 
 def node_for(directory: Path, values: dict[str, object]) -> tuple[MapperNode, FakeBus]:
@@ -75,22 +87,24 @@ def main() -> None:
         nodes = [node_for(Path(tmp) / str(i), values) for i, values in enumerate(MODES.values())]
         times: list[list[float]] = [[] for _ in nodes]
         seq = 0
-        # interleaved frame by frame, so that other load on the machine hits every mode alike
-        for p in range(args.passes + 1):
-            for m in msgs:
-                msg = m.model_copy(update={"stamp": 0.2 * seq, "frame_seq": seq})
-                seq += 1
-                for j in range(len(nodes)):  # each mode first in turn
-                    i = (seq + j) % len(nodes)
+        # interleaved in blocks of BLOCK frames, each mode first in turn, so that other
+        # load on the machine hits every mode alike; a mode's writers finish (untimed)
+        # before the next mode's block, so that its background work is charged to it only
+        stream = [m.model_copy(update={"stamp": 0.2 * k, "frame_seq": k})
+                  for k, m in enumerate(msgs * (args.passes + 1))]
+        for b in range(0, len(stream), BLOCK):
+            for j in range(len(nodes)):
+                i = (b // BLOCK + j) % len(nodes)
+                node = nodes[i][0]
+                for k, msg in enumerate(stream[b : b + BLOCK], start=b):
                     if i == LOCKSTEP:  # the next frame comes >= 20 ms after the library
-                        writer = nodes[i][0]._journal
-                        assert writer is not None
-                        writer.flush()
-                        nodes[i][0]._writer.flush()
+                        flush(node)
                     t0 = time.perf_counter()
-                    nodes[i][0].handle_observation(msg)
-                    if p:  # the first pass builds the library
+                    node.handle_observation(msg)
+                    if k >= len(msgs):  # the first pass builds the library
                         times[i].append((time.perf_counter() - t0) * 1e3)
+                flush(node)
+        seq = len(stream)
         for label, (node, bus), ts in zip(MODES, nodes, times, strict=True):
             node._writer.flush()
             if node._journal is not None:
