@@ -374,7 +374,8 @@ class MapperNode:
            scenario (refused otherwise), replayed under its own settings; then the
            configured settings again, and a snapshot of this run written at once.
         3. Else an empty library. A snapshot or journal of an earlier run at
-           ``snapshot_path`` is moved aside to ``<name>.previous`` (kept, not loaded).
+           ``snapshot_path`` is moved aside to ``<name>.previous`` (kept, not loaded;
+           a resume from that very file continues it there instead).
 
         Returns the load result of the snapshot read (None on an OS error: empty).
         """
@@ -449,8 +450,7 @@ class MapperNode:
             self.library = lib
             self.frame_seq, self.journal_seq = head.frame_seq, head.journal_seq
             self._apply_saved_settings(saved)
-            stale = self._set_aside(path)  # after reading: resume may be that very file
-            replayed = self._replay(stale.get(journal, journal), head.journal_seq, head.run_id)
+            replayed = self._replay(journal, head.journal_seq, head.run_id)
             self.settings = self.library.settings = self.configured
             log.info(
                 "resumed %d objects from %s (scenario %s, frame_seq %d, stamp %.2f s, "
@@ -459,12 +459,15 @@ class MapperNode:
             )
             self.bus.status.count("snapshot_resumed")
             self.journal_seq = 0
+            if path.resolve() != resume.resolve():
+                self._set_aside(path)
+            # this run's base before its journal starts: killed in between, the next start
+            # resumes again (the old files are untouched) or finds this run's snapshot
+            self.library.save_atomic(path, self.header())
         else:
             self._set_aside(path)
             self.library = Library(self.settings)
         self._open_journal(kept)
-        if resume is not None:
-            self.library.save_atomic(path, self.header())  # this run's base, before any frame
         return result
 
     def _set_aside(self, path: Path) -> dict[Path, Path]:
