@@ -28,7 +28,8 @@ the journal (:mod:`.journal`): every observation handled and every live settings
 applied, appended right after the library of that frame is published. A restart replays
 the journal onto the snapshot, so a killed mapper loses at most the frame it was
 integrating; the restored library is published once (``frame_seq`` -1, ``stamp`` of the
-last frame restored) so that readers see the map before the next frame. Counted:
+last frame restored) so that readers see the map before the next frame (a resumed map is
+first published with the new run's first frame). Counted:
 ``snapshot_restored`` (own run), ``snapshot_resumed``, ``journal_replayed`` (inputs),
 ``journal_torn_tail``; ``snapshot_corrupt`` (a corrupt file is moved aside, never loaded);
 ``snapshot_unreadable`` (an OS error; either failure starts empty). A resume from a
@@ -354,6 +355,8 @@ class MapperNode:
         self._wire = WireTsdfCache()
         self._writer = SnapshotWriter(self._snapshot_done)
         self._journal: JournalWriter | None = None
+        self.restored_own = False
+        """restore() brought back this run's own map (a restart after a crash)"""
 
     # -- persistence --------------------------------------------------------------------
     @property
@@ -379,7 +382,8 @@ class MapperNode:
            scenario (refused otherwise), replayed under its own settings; then the
            configured settings again, and a snapshot of this run written at once.
         3. Else an empty library. A snapshot or journal of an earlier run at
-           ``snapshot_path`` is moved aside to ``<name>.previous`` (kept, not loaded).
+           ``snapshot_path`` is moved aside to ``<name>.previous`` (kept, not loaded;
+           a resume from that very file continues it there instead).
 
         Returns the load result of the snapshot read (None on an OS error: empty).
         """
@@ -435,6 +439,7 @@ class MapperNode:
                 self.library.stamp,
             )
             result = dataclasses.replace(result, status="loaded", library=self.library)
+            self.restored_own = True
         return result
 
     def _start_new(self, path: Path) -> LoadResult:
@@ -456,8 +461,7 @@ class MapperNode:
             self.map_stamp = lib.stamp
             self.frame_seq, self.journal_seq = head.frame_seq, head.journal_seq
             self._apply_saved_settings(saved)
-            stale = self._set_aside(path)  # after reading: resume may be that very file
-            replayed = self._replay(stale.get(journal, journal), head.journal_seq, head.run_id)
+            replayed = self._replay(journal, head.journal_seq, head.run_id)
             self.settings = self.library.settings = self.configured
             log.info(
                 "resumed %d objects from %s (scenario %s, frame_seq %d, stamp %.2f s, "
@@ -466,12 +470,15 @@ class MapperNode:
             )
             self.bus.status.count("snapshot_resumed")
             self.journal_seq = 0
+            if path.resolve() != resume.resolve():
+                self._set_aside(path)
+            # this run's base before its journal starts: killed in between, the next start
+            # resumes again (the old files are untouched) or finds this run's snapshot
+            self.library.save_atomic(path, self.header())
         else:
             self._set_aside(path)
             self.library = Library(self.settings)
         self._open_journal(kept)
-        if resume is not None:
-            self.library.save_atomic(path, self.header())  # this run's base, before any frame
         return result
 
     def _set_aside(self, path: Path) -> dict[Path, Path]:
@@ -733,7 +740,7 @@ class MapperNode:
 def run(bus: Bus, settings: MapperSettings, stop: threading.Event) -> None:
     node = MapperNode(bus, settings, stack_run_id(settings))
     try:
-        result = node.restore()
+        node.restore()
     except (ResumeError, OSError) as exc:
         log.error("%s", exc)
         raise SystemExit(f"mapper: {exc}") from None
@@ -742,6 +749,8 @@ def run(bus: Bus, settings: MapperSettings, stop: threading.Event) -> None:
         "voxel %.3f m, tau %.3f m, snapshot every %d frames to %s",
         settings.voxel_size, settings.tau, settings.snapshot_every, settings.snapshot_path,
     )
-    if result is not None and result.status == "loaded" and len(node.library):
+    if node.restored_own and len(node.library):
+        # a restart inside the run: readers see the map again before the next frame (a
+        # resumed map waits for the new run's first frame: its stamps are the old run's)
         node.publish(node.library.stamp, -1)
     node.run(stop)
