@@ -58,6 +58,7 @@ def by_frame(path: Path, key: str) -> dict[int, list[dict[str, Any]]]:
     return out
 
 
+@pytest.mark.timeout(900)  # the module's run is started by the first test
 def test_run_mcap_opens_and_every_channel_decodes(run_dir: Path) -> None:
     path = run_dir / "run.mcap"
     raw: dict[str, int] = {}
@@ -104,6 +105,7 @@ def test_run_mcap_opens_and_every_channel_decodes(run_dir: Path) -> None:
     assert fi.metadata["semnav.time"]["clock"] == "lockstep"
 
 
+@pytest.mark.timeout(900)
 def test_lockstep_replay_of_the_frames_reproduces_the_run(run_dir: Path) -> None:
     src, dst = run_dir / "run.mcap", run_dir / "replay.mcap"
     counts = replay_file(src, ReplaySettings(keys=["sim/frame", "goal"], lockstep=True),
