@@ -245,3 +245,70 @@ def test_pacing_and_lockstep_steps(recorded: tuple[Path, dict[str, list[bytes]]]
     assert [s.frame_seq for s in steps] == [0, 1, 2, -1]
     assert [len(s.before) for s in steps] == [0, 1, 1, 1]
     assert all(m.key == "goal" for s in steps for m in s.before)
+
+
+def test_semnav_info_prints_channels_counts_and_scenario(
+    recorded: tuple[Path, dict[str, list[bytes]]], capsys: pytest.CaptureFixture[str]
+) -> None:
+    from services.cli import main
+
+    path, sent = recorded
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "scenario:  unit" in out and "sim time:  0.00 .. 0.40 s (3 frames, clock lockstep)" \
+        in out
+    for suffix, payloads in sent.items():
+        model = TOPICS[suffix]
+        row = next(line for line in out.splitlines() if line.startswith(f"semnav/{suffix} "))
+        assert row.split()[1:] == [str(len(payloads)), "msgpack", model.SCHEMA]
+    assert main(["info", str(path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["complete"] and doc["messages"] == info(path).messages
+
+
+def test_replay_stack_runs_the_recorded_settings_with_a_fresh_map(tmp_path: Path) -> None:
+    import tomllib
+
+    from services.recorder.errors import RecordingError
+    from services.recorder.stack import replay_settings, stack_toml
+
+    recorded = {"simulator": {"clock": "lockstep"}, "cbf": {"mode": "geometric"},
+                "controller": {"gamma_bar": 0.03, "clock": "realtime"},
+                "mapper": {"snapshot_path": "/old/run/mapper_snapshot.msgpack"}}
+    sets = replay_settings(recorded, lockstep=True, snapshot_dir=tmp_path,
+                           extra={"mapper": {"centroid_gate": 0.5}})
+    doc = tomllib.loads(stack_toml(sets, "semnav", 17447, 17450))
+    assert doc["router"]["listen"] == ["tcp/127.0.0.1:17447"] and doc["api"]["port"] == 17450
+    svc = {s["name"]: s for s in doc["services"]}
+    assert list(svc) == ["perception", "mapper", "cbf", "controller"]  # no simulator
+    assert svc["cbf"]["set"] == {"mode": "geometric"}
+    assert svc["controller"]["set"] == {"gamma_bar": 0.03, "clock": "lockstep"}
+    assert svc["mapper"]["set"] == {"snapshot_path": str(tmp_path / "mapper.snapshot"),
+                                    "centroid_gate": 0.5}  # never the run's own snapshot
+    assert svc["controller"]["depends_on"] == ["cbf"]
+    with pytest.raises(RecordingError, match="runs only perception"):
+        replay_settings(recorded, True, tmp_path, {"simulator": {"seed": 1}})
+
+
+def test_a_path_message_becomes_a_line() -> None:
+    from typing import ClassVar
+
+    from pydantic import Field
+
+    from schemas.messages import Message, States
+    from services.recorder.viewer import ViewerState, path_points
+
+    class Path1(Message):  # the shape of a global path message (planner/path)
+        SCHEMA: ClassVar[str] = "Path/1"
+        poses: States = Field(description="float64 (N,3)")
+
+    msg = Path1(stamp=1.5, poses=np.array([[0.0, 0.0, 0.0], [1.0, 0.5, 0.1], [2.0, 1.0, 0.2]]))
+    assert path_points(msg) is not None
+    ((topic, update),) = ViewerState().views("planner/path", msg)
+    assert topic == "path"
+    decoded = _decoder("foxglove.SceneUpdate",
+                       type(update).get_schema().data).FromString(update.encode())
+    (line,) = decoded.entities[0].lines
+    assert [(p.x, p.y) for p in line.points] == [(0.0, 0.0), (1.0, 0.5), (2.0, 1.0)]
+    ts = decoded.entities[0].timestamp  # simulation time
+    assert (ts.seconds, ts.nanos) == (1, 500_000_000)

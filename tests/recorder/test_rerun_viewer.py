@@ -38,6 +38,7 @@ FLAGS = ["--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
 GREEN = (40, 170, 80)
 
 try:
+    from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 except ImportError:  # pragma: no cover - depends on the environment
     sync_playwright = None
@@ -115,12 +116,16 @@ def test_rerun_web_viewer_shows_a_semnav_recording(tmp_path: Path, procs: Procs)
             while time.monotonic() < deadline:
                 # Playwright's own screenshot waits for web fonts the page asks the
                 # internet for; the DevTools capture does not
-                shot = base64.b64decode(cdp.send("Page.captureScreenshot")["data"])
-                if green_pixels(shot) > 2000:
+                try:
+                    shot = base64.b64decode(cdp.send("Page.captureScreenshot")["data"])
+                except PlaywrightError:  # no frame to capture yet (the page is loading)
+                    shot = b""
+                if shot and green_pixels(shot) > 2000:
                     break
-                page.wait_for_timeout(2000)
+                page.wait_for_timeout(5000)
         finally:
             browser.close()
+    assert shot, "Chromium never rendered the page"
     (artifacts / "recording_rerun.png").write_bytes(shot)
     # the camera view shows the recorded image's green block (120x120 px, scaled)
     assert green_pixels(shot) > 2000, f"no camera image in {artifacts / 'recording_rerun.png'}"
