@@ -25,9 +25,12 @@ class RecorderSettings(BaseModel):
     flush_seconds: float = Field(1.0, gt=0.0, le=60.0,
                                  description="longest a message waits before its chunk "
                                              "is written, s of wall time")
-    queue_size: int = Field(2048, ge=16, le=1 << 20,
+    queue_size: int = Field(4096, ge=16, le=1 << 20,
                             description="messages held between the bus and the writer; "
                                         "beyond, messages are dropped and counted")
+    queue_bytes: int = Field(512 << 20, ge=1 << 20, le=16 << 30,
+                             description="payload bytes held between the bus and the "
+                                         "writer; beyond, messages are dropped and counted")
     overwrite: bool = Field(False, description="replace an existing file")
 
     @field_validator("keys", "exclude")

@@ -58,6 +58,8 @@ class Recorder:
                              compression=s.compression, flush_seconds=s.flush_seconds,
                              overwrite=s.overwrite)
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=s.queue_size)
+        self._pending_bytes = 0
+        self._pending_lock = threading.Lock()
         self.counts: dict[str, int] = {"received": 0, "recorded": 0, "dropped": 0,
                                        "excluded": 0, "undecodable": 0, "viewer": 0,
                                        "viewer_errors": 0}
@@ -81,10 +83,20 @@ class Recorder:
         if not self.filter(suffix):
             self.counts["excluded"] += 1
             return
+        with self._pending_lock:
+            if self._pending_bytes + len(payload) > self.settings.queue_bytes:
+                self.counts["dropped"] += 1
+                return
+            self._pending_bytes += len(payload)
         try:
             self._queue.put_nowait((suffix, payload, now))
         except queue.Full:
+            self._release(len(payload))
             self.counts["dropped"] += 1
+
+    def _release(self, n: int) -> None:
+        with self._pending_lock:
+            self._pending_bytes -= n
 
     def start(self) -> Recorder:
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
@@ -101,6 +113,7 @@ class Recorder:
             if item is _STOP:
                 return
             suffix, payload, log_ns = item
+            self._release(len(payload))
             try:
                 self._write(suffix, payload, log_ns)
             except Exception as exc:  # one bad message must not end the recording
@@ -164,6 +177,7 @@ class Recorder:
             while not self._queue.empty():
                 item = self._queue.get_nowait()
                 if item is not _STOP:
+                    self._release(len(item[1]))
                     self._write(*item)
         stamps = self._frame_stamps
         self.sink.metadata("semnav.time", {

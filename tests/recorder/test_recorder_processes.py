@@ -123,3 +123,23 @@ def test_replay_refuses_a_file_with_another_schema(tmp_path: Path) -> None:
                        match=r"Frame/1: field camera\.fx: exclusiveMinimum is 1\.0 in the "
                              r"file, 0\.0 installed"):
         replay_file(path, ReplaySettings(lockstep=True))
+
+
+def test_a_writer_that_falls_behind_drops_and_counts_beyond_its_byte_bound(
+    tmp_path: Path,
+) -> None:
+    from services.bus import FakeBus, FakeHub
+    from services.recorder.config import RecorderSettings
+    from services.recorder.node import Recorder
+
+    hub = FakeHub()
+    # not started: nothing drains the hand-over queue, as with a writer far behind
+    rec = Recorder(FakeBus("recorder", hub), tmp_path / "b.mcap", keys=["sim/frame"],
+                   settings=RecorderSettings(queue_bytes=1 << 20))
+    pub = FakeBus("simulator", hub).publisher("sim/frame", Frame)
+    sent = [encode(pub.put(big_frame(i))) for i in range(3)]
+    assert len(sent[0]) > (1 << 20) // 2  # one 320x240 frame fits, a second does not
+    counts = rec.stop()
+    assert (counts["recorded"], counts["dropped"]) == (1, 2)
+    assert [m.data for m in read_raw(tmp_path / "b.mcap")] == sent[:1]
+    assert info(tmp_path / "b.mcap").metadata["semnav.recorder"]["dropped"] == "2"

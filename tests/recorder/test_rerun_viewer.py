@@ -96,10 +96,10 @@ def test_rerun_web_viewer_shows_a_semnav_recording(tmp_path: Path, procs: Procs)
     write_recording(path)
     web, grpc = free_port(), free_port()
     env = {**os.environ, "RERUN_TELEMETRY": "0"}
-    log = (tmp_path / "rerun.log").open("wb")
-    procs.start("-m", "rerun_cli", str(path), "--serve-web", "--bind", "127.0.0.1",
-                "--web-viewer-port", str(web), "--port", str(grpc), env=env,
-                stdout=log, stderr=log)
+    with (tmp_path / "rerun.log").open("wb") as log:  # the child keeps its own copy
+        procs.start("-m", "rerun_cli", str(path), "--serve-web", "--bind", "127.0.0.1",
+                    "--web-viewer-port", str(web), "--port", str(grpc), env=env,
+                    stdout=log, stderr=log)
     wait_for(lambda: listening(web) and listening(grpc), 60.0, "rerun's web viewer")
     url = (f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
            "&renderer=webgl")
