@@ -35,7 +35,7 @@ from functools import cache
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.exceptions import McapError
+from mcap.exceptions import InvalidMagic, McapError
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
@@ -43,6 +43,7 @@ from mcap.writer import CompressionType, Writer
 from schemas.keys import schema_for
 from schemas.messages import BY_SCHEMA
 from schemas.messages import Message as WireMessage
+from services.recorder.errors import RecordingError
 
 RAW_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
@@ -314,9 +315,13 @@ class _Scan:
                     self.statistics = rec
                 elif isinstance(rec, Footer):
                     self.complete = True
-        except (McapError, ValueError, EOFError, OSError) as exc:
-            if isinstance(exc, OSError) and not isinstance(exc, EOFError):
-                raise
+        except InvalidMagic:
+            if pos == 0:
+                raise RecordingError(f"{self.path}: not an MCAP file") from None
+            self.truncated_at = pos
+        except (McapError, ValueError, EOFError) as exc:
+            if pos == 0 and stream.tell() <= 8:
+                raise RecordingError(f"{self.path}: not an MCAP file ({exc!r})") from None
             # a file cut short (a killed writer): everything before this record counts
             self.truncated_at = pos
 

@@ -312,3 +312,14 @@ def test_a_path_message_becomes_a_line() -> None:
     assert [(p.x, p.y) for p in line.points] == [(0.0, 0.0), (1.0, 0.5), (2.0, 1.0)]
     ts = decoded.entities[0].timestamp  # simulation time
     assert (ts.seconds, ts.nanos) == (1, 500_000_000)
+
+
+def test_a_file_that_is_not_mcap_is_named(tmp_path: Path) -> None:
+    from services.recorder.errors import RecordingError
+
+    bad = tmp_path / "notes.mcap"
+    bad.write_bytes(b"these are not the bytes you are looking for")
+    with pytest.raises(RecordingError, match=r"notes\.mcap: not an MCAP file"):
+        info(bad)
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        list(read_raw(bad))
