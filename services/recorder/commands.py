@@ -274,6 +274,13 @@ def format_info(fi: FileInfo) -> str:
             s = json.loads(run.get("settings", "{}"))
             lines.append("settings:  " + ", ".join(f"{k}={v}" for k, v in s.items()
                                                    if k not in ("out",)))
+    problems = check_schemas(fi.schemas)
+    if problems:
+        lines.append(f"schemas:   {len(problems)} difference(s) from the installed contract "
+                     "(replay needs --force):")
+        lines += [f"           {p}" for p in problems[:10]]
+    else:
+        lines.append("schemas:   as installed")
     lines.append("")
     lines.append(f"{'topic':40s} {'messages':>8s}  {'encoding':9s} schema")
     for c in sorted(fi.channels.values(), key=lambda c: (c.kind != "raw", c.topic)):

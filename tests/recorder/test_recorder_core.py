@@ -255,6 +255,7 @@ def test_semnav_info_prints_channels_counts_and_scenario(
     path, sent = recorded
     assert main(["info", str(path)]) == 0
     out = capsys.readouterr().out
+    assert "schemas:   as installed" in out
     assert "scenario:  unit" in out and "sim time:  0.00 .. 0.40 s (3 frames, clock lockstep)" \
         in out
     for suffix, payloads in sent.items():

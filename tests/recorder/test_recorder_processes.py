@@ -143,3 +143,54 @@ def test_a_writer_that_falls_behind_drops_and_counts_beyond_its_byte_bound(
     assert (counts["recorded"], counts["dropped"]) == (1, 2)
     assert [m.data for m in read_raw(tmp_path / "b.mcap")] == sent[:1]
     assert info(tmp_path / "b.mcap").metadata["semnav.recorder"]["dropped"] == "2"
+
+
+PING_STACK = """
+name = "rec"
+namespace = "recns"
+[router]
+listen = ["tcp/127.0.0.1:{router}"]
+[api]
+port = {api}
+[[services]]
+name = "ping"
+module = "services.bus.ping"
+restart = "never"
+"""
+
+
+def test_record_finds_the_router_through_the_supervisor_and_stops_after_its_duration(
+    procs: Procs, tmp_path: Path
+) -> None:
+    import subprocess
+    import sys
+
+    import httpx
+
+    from tests.util import free_port
+
+    api_port = free_port()
+    stack = tmp_path / "stack.toml"
+    stack.write_text(PING_STACK.format(router=free_port(), api=api_port))
+    procs.start("-m", "services.supervisor", "--stack", str(stack), "--log-level", "WARNING")
+    api = f"http://127.0.0.1:{api_port}"
+
+    def ready() -> bool:
+        try:
+            return bool(httpx.get(f"{api}/health", timeout=2.0).json()["ready"])
+        except httpx.HTTPError:
+            return False
+
+    wait_for(ready, 60.0, "the stack")
+    out = tmp_path / "status.mcap"
+    done = subprocess.run([sys.executable, "-m", "services.cli", "record", str(out), "--api",
+                           api, "--keys", "status/*", "--duration", "3"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    fi = info(out)
+    assert fi.complete
+    assert fi.metadata["semnav.recording"]["namespace"] == "recns"  # the stack's namespace
+    # the 1 Hz heartbeats of the supervisor and of ping, for about 3 s
+    for svc in ("supervisor", "ping"):
+        assert 2 <= fi.channels[f"recns/status/{svc}"].messages <= 5
+    assert f"{out}: " in done.stdout and "dropped 0" in done.stdout
