@@ -42,7 +42,7 @@ class Recorder:
     (e.g. ``{"semnav.run": {"scenario": ..., "settings": json}}``), written first.
     """
 
-    def __init__(self, bus: Bus, path: Path, keys: Iterable[str] | None = None,
+    def __init__(self, bus: Bus, path: Path | str, keys: Iterable[str] | None = None,
                  viewer: bool = True, metadata: Mapping[str, Mapping[str, str]] | None = None,
                  settings: RecorderSettings | None = None, clock: str = "") -> None:
         s = settings or RecorderSettings()
