@@ -324,3 +324,19 @@ def test_a_file_that_is_not_mcap_is_named(tmp_path: Path) -> None:
         info(bad)
     with pytest.raises(RecordingError, match="not an MCAP file"):
         list(read_raw(bad))
+
+
+def test_every_message_has_a_json_schema_that_describes_its_arrays() -> None:
+    from schemas.messages import MESSAGES
+
+    for model in MESSAGES:
+        schema = json.loads(json_schema(model))
+        assert schema["additionalProperties"] is False and "schema" in schema["properties"]
+    frame = json.loads(json_schema(Frame))
+    depth = frame["properties"]["depth"]
+    assert depth["properties"]["dtype"] == {"const": "<f4"}
+    assert depth["properties"]["shape"]["minItems"] == 2 == depth["properties"]["shape"][
+        "maxItems"]
+    assert depth["x-finite"] is True and depth["x-min-value"] == 0.0
+    rgb = frame["properties"]["rgb"]["properties"]["shape"]
+    assert rgb["prefixItems"][2] == {"const": 3}  # (H, W, 3)
