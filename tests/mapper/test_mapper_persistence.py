@@ -191,3 +191,42 @@ def test_scenario_identity_is_the_world_not_the_file() -> None:
     assert scenario_identity("a", world) != scenario_identity("a", moved)
     assert scenario_identity("a", world) != scenario_identity("b", world)
     assert scenario_identity("a", world).startswith("a@sha256:")
+
+
+def test_a_kill_at_any_byte_of_the_journal_loses_at_most_the_frame_being_written(
+    tmp_path: Path,
+) -> None:
+    """The journal as a kill can leave it: cut at every record boundary and inside every
+    record. The restart comes back with the library published for the last whole record,
+    whatever came after is at most the one frame being written."""
+    settings = settings_at(tmp_path)
+    first = Stack(settings, "run-a")
+    first.restore()
+    published = [first.frame(n) for n in range(5)]
+    first.kill()
+    jpath = journal_path(settings.snapshot_path)
+    whole = jpath.read_bytes()
+    # record boundaries: the header, then one record per frame (length-prefixed)
+    bounds, pos = [], 0
+    while pos < len(whole):
+        pos += 8 + int.from_bytes(whole[pos : pos + 4], "little")
+        bounds.append(pos)
+    assert len(bounds) == 1 + len(published)
+    for k in range(len(published) + 1):  # k whole frame records survive
+        end = bounds[k]
+        cuts = [end] if k == len(published) else [end, end + 3, (end + bounds[k + 1]) // 2,
+                                                   bounds[k + 1] - 1]
+        for cut in cuts:
+            jpath.write_bytes(whole[:cut])
+            again = Stack(settings, "run-a")
+            again.restore()
+            got = again.libraries.drain()
+            if k == 0:
+                assert got == []  # nothing was journalled yet: an empty start
+            else:
+                (restored,) = got
+                assert [o.model_dump() for o in restored.objects] == [
+                    o.model_dump() for o in published[k - 1].objects
+                ], (k, cut)
+            again.kill()
+    jpath.write_bytes(whole)
