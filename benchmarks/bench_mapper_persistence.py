@@ -152,7 +152,19 @@ def main() -> None:
         copy.to_snapshot_bytes()
         cp.append((time.perf_counter() - t1) * 1e3)
         cp.append((t1 - t0) * 1e3)
+    # what the loop itself adds per frame in the default mode: handing the message over
+    hand: list[float] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        node, _ = node_for(Path(tmp), {})
+        for m in msgs:
+            t0 = time.perf_counter()
+            node._journal_input("observation", m)
+            hand.append((time.perf_counter() - t0) * 1e6)
+            flush(node)
+        node.shutdown()
     loop = rows[0][1]
+    print(f"in the loop, handing one frame to the journal: {statistics.median(hand):.0f} us "
+          f"median ({statistics.median(hand) / 1e3 / loop:.3%} of the loop's frame)")
     journal_ms = statistics.median(enc) + statistics.median(wr)
     print(f"journal record per frame (its own thread): encode {statistics.median(enc):.2f} ms "
           f"+ write {statistics.median(wr):.2f} ms = {journal_ms / loop:.1%} of the loop's "
