@@ -39,8 +39,15 @@ class PlannerSettings(BaseModel):
         ),
     )
     band_weight: float = Field(
-        default=4.0, ge=0.0, le=1000.0,
-        description="Extra cost density at h -> 0 inside the cautious band (1 = free).",
+        default=1.0, ge=0.0, le=1000.0,
+        description=(
+            "Extra cost density at h -> 0 inside the cautious band (free space costs 1). "
+            "Light by default: the path prefers the side with more room (more from "
+            "likely-dynamic objects) but leaves the margins to the CBF, so the local "
+            "controller's behaviour near objects (the gamma_bar sweep, the narrow_gap "
+            "asymmetry) stays the paper's; 4 kept corridor's path 0.2 m further from the "
+            "drawer, where the CBF was no longer active and gamma_bar made no difference."
+        ),
     )
     band_power: float = Field(
         default=2.0, gt=0.0, le=10.0,

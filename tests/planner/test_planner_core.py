@@ -151,12 +151,12 @@ def test_goal_inside_an_obstacle_is_goal_blocked_and_an_enclosed_goal_no_path() 
 
 
 def test_path_keeps_more_room_from_the_likely_dynamic_object() -> None:
-    # narrow_gap in the core: two drawers 1.8 m apart; likely-dynamic has bias lambda_s b,
-    # so its h is lower at the same distance. Equal h is at y = 2.875, 0.125 m below the
-    # middle; the path shifts toward it against the cost of its length.
+    # two 4 m long objects 1.8 m apart; a likely-dynamic one has bias lambda_s b, so its h
+    # is lower at the same distance. Equal h is at y = 2.875, 0.125 m below the middle;
+    # the path shifts toward it, against the cost of its length.
     def crossing(upper_bias: float) -> float:
-        h = field(120, [(2.75, 3.9, 3.25, 4.4, 3.0, upper_bias),
-                        (2.75, 1.6, 3.25, 2.1, 3.0, 0.75)])
+        h = field(120, [(1.0, 3.9, 5.0, 4.4, 3.0, upper_bias),
+                        (1.0, 1.6, 5.0, 2.1, 3.0, 0.75)])
         start, goal = np.array([0.0, 3.0]), np.array([6.0, 3.0])
         cmap = build_costmap(h, (0, 0), RES, CUTOFF, S, include=[start, goal])
         r = plan(cmap, start, goal, S)
@@ -165,7 +165,7 @@ def test_path_keeps_more_room_from_the_likely_dynamic_object() -> None:
         return float(np.interp(3.0, dense[:, 0], dense[:, 1]))
 
     assert crossing(0.75) == pytest.approx(3.0, abs=0.01)  # both static: the middle
-    assert 2.875 - 0.01 < crossing(1.5) < 3.0 - 0.03  # upper likely-dynamic: lower
+    assert 2.875 - 0.01 < crossing(1.5) < 3.0 - 0.05  # upper likely-dynamic: lower
 
 
 def u_field() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
