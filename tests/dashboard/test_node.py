@@ -38,7 +38,7 @@ def test_one_message_of_every_stream_updates_state_and_scene(h: Harness) -> None
     st = h.node.state
     for suffix in ("sim/frame", "sim/truth", "perception/observations", "perception/pose",
                    "mapper/objects", "cbf/grid", "controller/cmd_vel", "controller/plan",
-                   "goal"):
+                   "planner/path", "goal"):
         assert st.versions[suffix] == 1, suffix
         assert st.latest[suffix].seq == sent[suffix].seq and st.latest[suffix].source == "simulator"
     assert [e.kind for e in st.events] == ["object_move_started"]
@@ -48,12 +48,14 @@ def test_one_message_of_every_stream_updates_state_and_scene(h: Harness) -> None
     assert len(st.truth_path) == 1 and len(st.estimate_path) == 1
     assert st.consistency.labels() == ["#0 drawer_wheeled", "#1 drawer_static"]
     v = h.node.view
-    for layer in ("robot", "cloud", "library", "heat", "image", "controller/plan", "goal",
-                  "panels", "plots", "truth_boxes"):
+    for layer in ("robot", "cloud", "library", "heat", "image", "controller/plan",
+                  "planner/path", "goal", "panels", "plots", "truth_boxes"):
         assert v.renders.get(layer) == 1, layer
     assert v.robot.visible and tuple(v.robot.position) == pytest.approx((1.0, 0.2, 0.0))
     assert "drawer_wheeled" in v.md_objects.content and "0.60" in v.md_objects.content
     assert "status **ok**" in v.md_controller.content
+    assert "global path **ok**: 5.20 m, 3 waypoints" in v.md_controller.content
+    assert "/global_path" in v._nodes
     assert "semantic" in v.md_cbf.content
     assert [lbl.text for lbl in v._region_labels] == ["region #0", "region #1"]
     # nothing new: the next frame rebuilds no heavy layer
