@@ -113,7 +113,30 @@ def test_experiment_set_reproduces_the_papers_findings(tmp_path: Path) -> None:
     assert aware["dynamic"] > aware["static"] + 0.08
     assert abs(naive["dynamic"] - naive["static"]) < 0.05
     assert all(c["collisions"] == 0 for c in f["3"].values())
-    # 4. the shoved drawer is removed and re-created at its new pose; the robot goes on
+    # 4. with the planner (the default): the shove makes the drawer inconsistent and its
+    #    unsafe region grows; the robot goes on round it. (The planner's replan turns the
+    #    robot, and its camera, away at once, so the drawer leaves the view before a second
+    #    outlier: its removal and re-creation is checked on the paper's local controller in
+    #    the test below.)
     sc = f["4"]
+    assert sc["reached"] and sc["collisions"] == 0 and sc["deviation"] > 0.15
+    push = sc["push"]
+    before = [r for r in sc["reach"] if r["t"] < push]
+    after = [r for r in sc["reach"] if push <= r["t"] <= push + 1.0]
+    assert min(r["consistency"] for r in after) < before[-1]["consistency"] - 0.2
+    assert max(r["unsafe"] for r in after) > before[-1]["unsafe"] + 0.2
+
+
+@pytest.mark.slow
+def test_scene_change_without_the_planner_removes_and_recreates_the_drawer(
+    tmp_path: Path,
+) -> None:
+    """The paper's fourth finding with its local controller (``--planner off``): the shoved
+    drawer is removed and re-created at its new pose; the robot goes on."""
+    from services.cli import main
+
+    assert main(["experiments", "--out", str(tmp_path), "--only", "4",
+                 "--planner", "off"]) == 0
+    sc = json.loads((tmp_path / "experiments.json").read_text())["4"]
     assert sc["reached"] and sc["collisions"] == 0 and len(sc["ids"]) >= 2
     assert sc["recreated_error"] < 0.1 and sc["deviation"] > 0.15
