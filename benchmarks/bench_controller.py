@@ -16,15 +16,22 @@ would produce them directly); their setup is inside it, like ProxSuite dense's i
 from __future__ import annotations
 
 import argparse
+import statistics
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
 from proxsuite import proxqp
 from scipy.optimize import LinearConstraint, minimize
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from summary import record as record_figure
 
 from services.controller.barrier import DiskBarrier
 from services.controller.config import ControllerSettings
@@ -212,5 +219,51 @@ def main() -> None:
         print(f"{T:>3} | {dense_med:8.3f} | " + " | ".join(f"{c:>26}" for c in cells))
 
 
+def figure3(repeats: int) -> None:
+    """Issue 16's figure 3: MpcCbf.step at T = 20 against each solver on the very QPs those
+    steps solved, timed side by side (one step, then each solver on that step's QP, warm
+    where the solver takes the controller's warm start)."""
+    settings = ControllerSettings(horizon=20)
+    cases, _ = record(settings)
+    it = settings.max_iter
+    times: dict[str, list[float]] = {k: [] for k in
+                                      ("step", "dense", "sparse", "condensed", "osqp")}
+    rounds: list[int] = []
+    for _ in range(repeats):
+        mpc = MpcCbf(settings)
+        x = START.copy()
+        for c in cases:
+            t0 = time.perf_counter()
+            result = mpc.step(c.x_t, GOAL, BARRIER)
+            times["step"].append(time.perf_counter() - t0)
+            rounds.append(result.rounds)
+            p = c.problem
+            for name in ("dense", "sparse", "condensed"):
+                t0 = time.perf_counter()
+                solve_qp(p, c.warm, max_iter=it, backend=name)  # type: ignore[arg-type]
+                times[name].append(time.perf_counter() - t0)
+            po = (sp.triu(sp.csc_matrix(p.H), format="csc"), sp.csc_matrix(np.vstack([p.A, p.C])))
+            t0 = time.perf_counter()
+            osqp_solve(p, po)
+            times["osqp"].append(time.perf_counter() - t0)
+        del x
+    med = {k: statistics.median(v) for k, v in times.items()}
+    fastest = min(("dense", "sparse", "condensed", "osqp"), key=lambda k: med[k])
+    print(f"\nissue 16 figure 3: T = 20, {len(times['step'])} steps side by side with the "
+          f"solvers on their QPs (rounds per step: {np.bincount(rounds).tolist()})")
+    for k in ("step", "dense", "sparse", "condensed", "osqp"):
+        label = {"step": "MpcCbf.step (build, solve, rounds, accept)",
+                 "dense": "ProxSuite dense, warm (the controller's)",
+                 "sparse": "ProxSuite sparse, warm (incl. CSC conversion)",
+                 "condensed": "ProxSuite dense on the condensed QP, warm",
+                 "osqp": "OSQP (matrices prepared outside)"}[k]
+        print(f"  {label:<48} {1e3 * med[k]:8.3f} ms  x{med[k] / med[fastest]:5.2f}"
+              + ("  (fastest)" if k == fastest else ""))
+    record_figure("3", med["step"] / med[fastest],
+                  f"step {1e3 * med['step']:.2f} ms, fastest {fastest} "
+                  f"{1e3 * med[fastest]:.2f} ms, dense {1e3 * med['dense']:.2f} ms")
+
+
 if __name__ == "__main__":
     main()
+    figure3(3)

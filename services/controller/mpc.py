@@ -66,6 +66,10 @@ class MpcResult:
     """Largest slack used (units of h); 0 unless status is 'slack'."""
     qp_status: str
     """Status of the last solver attempt (ProxSuite name), or the build error on fallback."""
+    rounds: int = 1
+    """Linearisations solved this step (1, or 1 + cold_start_passes without a previous plan)."""
+    slack_retries: int = 0
+    """Hard QPs that failed and were solved again with slack this step."""
 
 
 class MpcCbf:
@@ -76,6 +80,8 @@ class MpcCbf:
         self._inputs: FloatArray | None = None
         self._solution: QpSolution | None = None
         self._goal: FloatArray | None = None
+        self._rounds = 0
+        self._retries = 0
 
     def reset(self) -> None:
         """Forget the previous plan (new goal, new map, after a stop)."""
@@ -105,12 +111,14 @@ class MpcCbf:
         ubar = self._operating_inputs()
         iterations = 0
         qp_status = ""
+        self._rounds = self._retries = 0
         accepted: tuple[QpProblem, QpSolution] | None = None
         for attempt in range(1 + (s.cold_start_passes if cold else 0)):
             try:
                 problem, solution, its, qp_status = self._solve(x, g, ubar, barrier, attempt == 0)
             except ControllerError as error:
                 return self._fallback(x, barrier, start, iterations, f"build: {error}")
+            self._rounds += 1
             iterations += its
             if solution is None:
                 break
@@ -151,6 +159,8 @@ class MpcCbf:
             except NoSolutionFoundError as failure:
                 iterations += failure.solution.iterations
                 status = failure.solution.status
+                if not slack:
+                    self._retries += 1
                 continue
             return problem, solution, iterations + solution.iterations, solution.status
         return problem, None, iterations, status
@@ -239,6 +249,8 @@ class MpcCbf:
             iterations=iterations,
             max_slack=solution.max_slack if slack_used else 0.0,
             qp_status=solution.status,
+            rounds=self._rounds,
+            slack_retries=self._retries,
         )
 
     def _fallback(
@@ -264,6 +276,8 @@ class MpcCbf:
             iterations=iterations,
             max_slack=0.0,
             qp_status=qp_status,
+            rounds=self._rounds,
+            slack_retries=self._retries,
         )
 
 

@@ -307,6 +307,8 @@ class ControllerNode:
         result = self.mpc.step(x, self.goal.as_array(), grid.field)
         h0 = float(result.h[0])
         self.bus.status.set("solve_us_last", round(1e3 * result.solve_ms))
+        self.bus.status.count("qp_rounds", result.rounds)
+        self.bus.status.count("qp_slack_retries", result.slack_retries)
         self._publish_command(
             pose, result.u, result.status, result.solve_ms, h0 if math.isfinite(h0) else None
         )

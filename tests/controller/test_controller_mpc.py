@@ -112,3 +112,18 @@ def test_step_rejects_bad_pose_and_goal() -> None:
         mpc.step([0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], DISK)
     with pytest.raises(ControllerError, match="goal"):
         mpc.step([0.0, 0.0, 0.0], [np.inf, 0.0], DISK)
+
+
+def test_rounds_and_slack_retries_are_counted(linear_barrier: LinearFactory) -> None:
+    s = ControllerSettings()
+    mpc = MpcCbf(s)
+    far = DiskBarrier(((9.0, 9.0),), (0.5,))
+    x = np.array([0.0, 0.0, 0.0])
+    first = mpc.step(x, [2.0, 0.0], far)
+    assert (first.rounds, first.slack_retries) == (1 + s.cold_start_passes, 0)
+    second = mpc.step(x + 0.2 * first.u, [2.0, 0.0], far)
+    assert (second.rounds, second.slack_retries) == (1, 0)
+    # infeasible hard QP (see test_infeasible_hard_qp_falls_back_to_slack): one retry per round
+    stuck = MpcCbf(s)
+    r = stuck.step(np.array([5.0, 0.0, 0.0]), [0.0, 0.0], linear_barrier((1.0, 0.0), -10.0))
+    assert r.status == "slack" and r.slack_retries == r.rounds == 1 + s.cold_start_passes

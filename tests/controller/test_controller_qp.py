@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,7 +13,15 @@ from hypothesis import strategies as st
 from services.controller.barrier import Barrier, DiskBarrier
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError, NoSolutionFoundError
-from services.controller.qp import QpWarmStart, build_qp, constraint_violation, rollout, solve_qp
+from services.controller.qp import (
+    QpProblem,
+    QpWarmStart,
+    build_qp,
+    condense,
+    constraint_violation,
+    rollout,
+    solve_qp,
+)
 
 LinearFactory = Callable[[tuple[float, float], float], Barrier]
 
@@ -185,3 +194,53 @@ def test_solution_satisfies_its_own_constraints(
     np.testing.assert_allclose(sol.states[0], x_t, atol=1e-6)
     np.testing.assert_allclose(sol.states[1:], sol.states[:-1] + s.dt * sol.inputs, atol=1e-6)
     assert np.all(sol.z[p.slack_slice] >= -1e-6)
+
+
+def recorded_qps(horizon: int = 20, steps: int = 60) -> list[QpProblem]:
+    """The hard and slack QPs a closed loop past a disk obstacle really builds."""
+    from services.controller.mpc import MpcCbf
+
+    s = ControllerSettings(horizon=horizon)
+    barrier = DiskBarrier(((0.0, 0.0),), (0.5,), slope=3.0, bias=0.75, cutoff=1.8)
+    mpc = MpcCbf(s)
+    out: list[QpProblem] = []
+    real = build_qp
+
+    def spy(*args: Any, **kwargs: Any) -> QpProblem:
+        p = real(*args, **kwargs)
+        out.append(p)
+        return p
+
+    import services.controller.mpc as mpc_module
+
+    mpc_module.build_qp = spy  # type: ignore[assignment]
+    try:
+        x = np.array([-3.0, 0.05, 0.0])
+        for _ in range(steps):
+            x = x + s.dt * mpc.step(x, [3.0, 0.0], barrier).u
+    finally:
+        mpc_module.build_qp = real
+    for p in out[::6]:  # and the slack form of some of them
+        out.append(real(p.xbar[0], p.x_ref, p.xbar, p.ubar, barrier, s, slack=True))
+    return out
+
+
+def test_condensed_qp_has_the_delta_variable_optimum() -> None:
+    """Eliminating the states is exact: on recorded QPs, the condensed solve (mapped back to
+    z) has the delta-variable optimum, satisfies its equalities and inequalities, and its
+    multipliers satisfy the delta-variable KKT stationarity."""
+    problems = recorded_qps()
+    assert len(problems) > 50
+    for p in problems:
+        ref = solve_qp(p, eps_abs=1e-7, max_iter=20000)
+        got = solve_qp(p, eps_abs=1e-7, max_iter=20000, backend="condensed")
+        assert got.objective == pytest.approx(ref.objective, rel=1e-5, abs=1e-5)
+        np.testing.assert_allclose(got.inputs, ref.inputs, atol=1e-4)
+        assert constraint_violation(p, got.z) < 1e-6
+        stationarity = p.H @ got.z + p.g + p.A.T @ got.y + p.C.T @ got.w
+        assert np.abs(stationarity).max() < 1e-4
+        q = condense(p)
+        z0 = q.m0 + q.M @ np.zeros(q.H.shape[0])
+        assert np.abs(p.A @ z0 - p.b).max() < 1e-12  # z = m0 + M v obeys A z = b for any v
+        v = np.random.default_rng(0).normal(size=q.H.shape[0])
+        assert np.abs(p.A @ (q.m0 + q.M @ v) - p.b).max() < 1e-12
