@@ -463,7 +463,7 @@ def _solve_condensed(
     z = q.m0 + q.M @ v
     # H z + g + A'y + C'w = 0 on the dx rows: A_x' y = -(H z + g + C'w)_x
     r = -(np.diag(problem.H)[:n_dx] * z[:n_dx] + problem.g[:n_dx] + problem.C[:, :n_dx].T @ w)
-    y = np.linalg.solve(problem.A[:, :n_dx].T, r)
+    y: FloatArray = np.asarray(np.linalg.solve(problem.A[:, :n_dx].T, r), dtype=np.float64)
     return z, y, w, str(qp.results.info.status.name), int(qp.results.info.iter)
 
 
