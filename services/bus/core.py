@@ -23,6 +23,7 @@ from __future__ import annotations
 import abc
 import logging
 import math
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -158,6 +159,11 @@ class Publisher(Generic[M]):
         with self._buffer_lock:
             # one buffer per publisher, reused: no fresh multi-MB allocation per message
             encode_into(stamped, self._buffer)
+            # wall_time is the moment the bytes go out, after the encode (so a stage's
+            # encode counts in that stage, not in the next one's hop)
+            now = time.time()
+            if _restamp(self._buffer, now):
+                stamped = stamped.model_copy(update={"wall_time": now})
             self._sink(self._buffer)
         self._bus.status.count("published")
         return stamped
@@ -165,6 +171,20 @@ class Publisher(Generic[M]):
     @property
     def next_seq(self) -> int:
         return self._seq
+
+
+_WALL_TIME_KEY = b"\xa9wall_time\xcb"  # fixstr(9) "wall_time", then a msgpack float64
+
+
+def _restamp(payload: bytearray, wall_time: float) -> bool:
+    """Overwrite the header's ``wall_time`` (a float64 near the start of every encoded
+    message) in place; False if it is not where the header puts it."""
+    at = payload.find(_WALL_TIME_KEY, 0, 256)
+    if at < 0:
+        return False
+    at += len(_WALL_TIME_KEY)
+    payload[at : at + 8] = struct.pack(">d", wall_time)
+    return True
 
 
 class LivelinessView:

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 
-from schemas import encode
+from schemas import decode, encode
 from schemas.messages import Goal, PoseEstimate, ServiceStatus
 from services.bus import FakeBus, FakeHub, Latest, Queue, StatusReporter, Wakeup
 
@@ -108,3 +109,18 @@ def test_liveliness_and_status_heartbeat() -> None:
     svc.close()
     assert view.alive() == set()
     assert statuses.drain()[-1].state == "stopping"
+
+
+def test_wall_time_is_stamped_after_the_encode() -> None:
+    """The header's wall_time is rewritten in the encoded bytes just before they go out:
+    the subscriber decodes the same wall_time the publisher returns, and it is no earlier
+    than the start of put."""
+    hub = FakeHub()
+    bus = FakeBus("pub", hub)
+    pub = bus.publisher("goal", Goal)
+    t0 = time.time()
+    sent = pub.put(Goal(x=1.0, y=2.0))
+    _, payload = hub.sent[-1]
+    got = decode(payload, Goal)
+    assert got.wall_time == sent.wall_time >= t0
+    assert got.seq == sent.seq and got.x == 1.0 and got.source == "pub"
