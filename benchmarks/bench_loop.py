@@ -14,6 +14,7 @@ schedule); frame to command p99 is compared with one period (100 ms).
 from __future__ import annotations
 
 import argparse
+import itertools
 import statistics
 import sys
 import tempfile
@@ -53,7 +54,7 @@ def realtime(scenario: str, out: Path, rate: float) -> None:
     t0 = walls[0]
     on_time = sum(1 for k, w in enumerate(walls) if w - t0 < (k + 1) / rate)
     p99 = float(summary["latency_ms"]["p99"])
-    periods = [b - a for a, b in zip(walls, walls[1:], strict=False)]
+    periods = [b - a for a, b in itertools.pairwise(walls)]
     print(f"realtime {scenario} at {rate:g} Hz with the dashboard: {len(walls)} steps, "
           f"{on_time} on time, loop {summary['loop_rate_hz']:.2f} Hz, step period median "
           f"{1e3 * statistics.median(periods):.1f} ms, frame to command median "

@@ -332,3 +332,26 @@ def test_one_pass_value_check_agrees_with_the_exact_checks(spec: ArraySpec) -> N
         except Exception:
             got_ok = False
         assert got_ok == exact_ok, a
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
+def test_decoded_arrays_are_aligned_and_read_only(model: type[Message]) -> None:
+    """A bin sits wherever msgpack puts it; the array handed out is aligned for its dtype
+    (a view where the payload allows, else a copy) and read-only either way."""
+    msg = decode(encode(SAMPLES[model]()), model)
+    found = 0
+
+    def walk(obj: Any) -> None:
+        nonlocal found
+        if isinstance(obj, np.ndarray):
+            found += 1
+            assert obj.flags.aligned and not obj.flags.writeable
+        elif isinstance(obj, list):
+            for v in obj:
+                walk(v)
+        elif hasattr(obj, "__dict__"):
+            for v in obj.__dict__.values():
+                walk(v)
+
+    walk(msg)
+    assert found == len(arrays_in(wire(model)))
