@@ -10,8 +10,8 @@ pydantic model. It validates an array once, when the message is built or decoded
 * from Python (an ``ndarray`` or nested sequence): it is converted to the contract
   dtype with a same-kind cast (e.g. float64 -> float32 is allowed, float -> int is not).
 
-Decoded arrays are read-only: views on the received buffer where it is aligned for the
-dtype, else aligned copies. Copy before mutating.
+Decoded arrays are read-only views on the received buffer (possibly not aligned for
+their dtype): copy before mutating.
 """
 
 from __future__ import annotations
@@ -97,13 +97,11 @@ class ArraySpec:
                 "array_length", "data has {got} bytes, shape and dtype need {want}",
                 {"got": len(data), "want": count * itemsize},
             )
-        arr = np.frombuffer(data, dtype=np.dtype(self.dtype)).reshape(shape)
-        if not arr.flags.aligned:
-            # a view into a payload starts wherever msgpack put the bin: numpy's loops and
-            # C extensions want each element at a multiple of its size, so copy this one
-            arr = arr.copy()
-            arr.setflags(write=False)
-        return arr
+        # a view into the payload starts wherever msgpack put the bin, so it may not be
+        # aligned for its dtype: numpy handles that (measured: a copy to align the depth
+        # of a 640x480 frame costs more than its consumers lose on unaligned loads); a
+        # consumer that needs alignment copies (np.require(a, requirements="A"))
+        return np.frombuffer(data, dtype=np.dtype(self.dtype)).reshape(shape)
 
     def _from_py(self, value: Any) -> np.ndarray:
         try:

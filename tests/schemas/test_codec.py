@@ -335,9 +335,9 @@ def test_one_pass_value_check_agrees_with_the_exact_checks(spec: ArraySpec) -> N
 
 
 @pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
-def test_decoded_arrays_are_aligned_and_read_only(model: type[Message]) -> None:
-    """A bin sits wherever msgpack puts it; the array handed out is aligned for its dtype
-    (a view where the payload allows, else a copy) and read-only either way."""
+def test_decoded_arrays_are_read_only_and_usable_unaligned(model: type[Message]) -> None:
+    """A bin sits wherever msgpack puts it, so a view may be unaligned for its dtype; it is
+    read-only, and numpy computes on it as on an aligned copy."""
     msg = decode(encode(SAMPLES[model]()), model)
     found = 0
 
@@ -345,7 +345,10 @@ def test_decoded_arrays_are_aligned_and_read_only(model: type[Message]) -> None:
         nonlocal found
         if isinstance(obj, np.ndarray):
             found += 1
-            assert obj.flags.aligned and not obj.flags.writeable
+            assert not obj.flags.writeable
+            aligned = np.require(obj, requirements="A")
+            assert aligned.flags.aligned
+            assert np.array_equal(obj * 2, aligned * 2) and obj.sum() == aligned.sum()
         elif isinstance(obj, list):
             for v in obj:
                 walk(v)
