@@ -473,6 +473,8 @@ class ControllerNode:
         result = self.mpc.step(x, goal.as_array(), grid.field, reference)
         h0 = float(result.h[0])
         self.bus.status.set("solve_us_last", round(1e3 * result.solve_ms))
+        self.bus.status.count("qp_rounds", result.rounds)
+        self.bus.status.count("qp_slack_retries", result.slack_retries)
         if (result.status != "fallback" and goal_reached(x, goal, s)
                 and float(np.hypot(result.u[0], result.u[1])) < s.goal_settle_speed):
             # settled inside the tolerance: the plan gets no closer (the CBF holds it)

@@ -332,3 +332,29 @@ def test_one_pass_value_check_agrees_with_the_exact_checks(spec: ArraySpec) -> N
         except Exception:
             got_ok = False
         assert got_ok == exact_ok, a
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
+def test_decoded_arrays_are_read_only_and_usable_unaligned(model: type[Message]) -> None:
+    """A bin sits wherever msgpack puts it, so a view may be unaligned for its dtype; it is
+    read-only, and numpy computes on it as on an aligned copy."""
+    msg = decode(encode(SAMPLES[model]()), model)
+    found = 0
+
+    def walk(obj: Any) -> None:
+        nonlocal found
+        if isinstance(obj, np.ndarray):
+            found += 1
+            assert not obj.flags.writeable
+            aligned = np.require(obj, requirements="A")
+            assert aligned.flags.aligned
+            assert np.array_equal(obj * 2, aligned * 2) and obj.sum() == aligned.sum()
+        elif isinstance(obj, list):
+            for v in obj:
+                walk(v)
+        elif hasattr(obj, "__dict__"):
+            for v in obj.__dict__.values():
+                walk(v)
+
+    walk(msg)
+    assert found == len(arrays_in(wire(model)))
