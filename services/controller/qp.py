@@ -375,7 +375,7 @@ def _solution(
 
 @dataclass(frozen=True, eq=False)
 class CondensedQp:
-    """A QpProblem with the states eliminated (docs/math.md, section 3, "The condensed, inputs-only form").
+    """A QpProblem with the states eliminated (docs/math.md section 3, condensed form).
 
     The single integrator makes every state an affine function of the inputs,
     ``dx = c + S du`` (S: dt times the strictly lower block-triangular matrix of 3x3
