@@ -135,11 +135,14 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
     assert run.record is not None
     (f,) = s["faults"]
     services = s["services"]
+    stops = action != "delay" and service != "planner"
     row = {"case": f"{scenario}/{service}/{action}", "injected": f["injected"],
            "survived": False, "reached_goal": s["reached_goal"],
            "collisions": max_collisions(run), "restarts": services[service]["restarts"],
-           "speed_rule_ok": f["speed_rule_ok"] if action != "delay" else None,
-           "time_to_zero": f["time_to_zero"] if action != "delay" else None,
+           # the zero-step rule holds for the safety path, not for the planner (the robot
+           # drives on toward the goal while it is down): not applicable there
+           "speed_rule_ok": f["speed_rule_ok"] if stops else None,
+           "time_to_zero": f["time_to_zero"] if stops else None,
            "steps_while_down": f["steps_while_down"],
            "recovery_seconds": f["recovery_seconds"], "time_to_goal": s["time_to_goal"],
            "objects_lost": len(f.get("library", {}).get("lost", [])),
