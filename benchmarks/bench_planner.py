@@ -14,6 +14,9 @@ in the same run (target: the planner's default <= 5x):
   alternative library; the build is part of its cost);
 * one check of a kept path against a new grid (the cost map and the path's cost: what
   the service does per grid when it does not replan).
+
+The cases are timed in turn within each repeat, so that load from other work on the
+machine falls on all of them alike.
 """
 
 from __future__ import annotations
@@ -77,14 +80,18 @@ def csgraph_plan(cmap: CostMap, start: np.ndarray, goal: np.ndarray) -> float:
     return float(dist[idx[e]]) * cmap.resolution
 
 
-def timed(fn: Callable[[], object], repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+def interleaved(cases: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
+    """Median ms of each case, the cases timed in turn within every repeat (so that a
+    machine shared with other work slows all of them alike)."""
+    for fn in cases.values():
         fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+    times: dict[str, list[float]] = {k: [] for k in cases}
+    for _ in range(repeats):
+        for name, fn in cases.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    return {k: 1e3 * statistics.median(v) for k, v in times.items()}
 
 
 def main() -> None:
@@ -94,7 +101,6 @@ def main() -> None:
     h = grid()
     start, goal = np.array([0.2, 0.2]), np.array([9.8, 9.8])
     blocked = ~(h > 0)
-    edt = timed(lambda: ndimage.distance_transform_edt(~blocked), args.repeats)
 
     def planner(res: float) -> Callable[[], object]:
         s = PlannerSettings(resolution=res, window_margin=0.0)
@@ -115,17 +121,21 @@ def main() -> None:
                              escape_from=start)
         return path_cost(cmap, kept.waypoints)
 
-    rows = [
-        ("planner, default 0.1 m cells", timed(planner(0.1), args.repeats)),
-        ("planner, 0.05 m cells (the grid's own)", timed(planner(0.05), args.repeats)),
-        ("planner, 0.2 m cells", timed(planner(0.2), args.repeats)),
-        ("scipy csgraph Dijkstra, 0.1 m (graph build + search)",
-         timed(lambda: csgraph_plan(cmap10, start, goal), args.repeats)),
-        ("check of a kept path (cost map + path cost), 0.1 m", timed(check, args.repeats)),
-    ]
+    edt_name = "scipy distance_transform_edt, whole grid (reference)"
+    ms = interleaved({
+        edt_name: lambda: ndimage.distance_transform_edt(~blocked),
+        "planner, default 0.1 m cells": planner(0.1),
+        "planner, 0.05 m cells (the grid's own)": planner(0.05),
+        "planner, 0.2 m cells": planner(0.2),
+        "scipy csgraph Dijkstra, 0.1 m (graph build + search)":
+            lambda: csgraph_plan(cmap10, start, goal),
+        "check of a kept path (cost map + path cost), 0.1 m": check,
+    }, args.repeats)
+    edt = ms.pop(edt_name)
+    rows = list(ms.items())
     print(f"10 m x 10 m at 5 cm ({N} x {N}), corner to corner, {args.repeats} repeats")
     print(f"{'case':56s} {'median ms':>10s} {'x EDT':>7s}")
-    print(f"{'scipy distance_transform_edt, whole grid (reference)':56s} {edt:10.2f} {1.0:7.2f}")
+    print(f"{edt_name:56s} {edt:10.2f} {1.0:7.2f}")
     for name, ms in rows:
         print(f"{name:56s} {ms:10.2f} {ms / edt:7.2f}")
     print(f"path: {kept.waypoints.shape[0]} waypoints, {kept.length:.2f} m, "
