@@ -73,7 +73,7 @@ def up_first(n: int, goal: tuple[float, float] = GOAL) -> Path:
 
 
 def test_node_follows_a_fresh_path_and_falls_back_to_the_goal_without_one() -> None:
-    with Harness(["grid_wait=5.0", "path_wait=0.3"]) as h:
+    with Harness(["grid_wait=5.0", "path_wait=0.3", "pose_timeout=30.0"]) as h:
         path_pub = h.test.publisher("planner/path", Path)
         h.goal()
         h.grid(1)
@@ -108,7 +108,9 @@ def test_node_follows_a_fresh_path_and_falls_back_to_the_goal_without_one() -> N
 
 
 def test_node_says_stuck_when_the_robot_makes_no_progress() -> None:
-    with Harness(["grid_wait=5.0", "path_wait=0.2", "stuck_time=1.0"]) as h:
+    # pose_timeout: a slow test thread must not make a stale-pose stop (which restarts the
+    # progress count)
+    with Harness(["grid_wait=5.0", "path_wait=0.2", "stuck_time=1.0", "pose_timeout=30.0"]) as h:
         h.goal()
         statuses = []
         for n in range(1, 9):  # the pose never moves: 0.2 s of sim time per frame
