@@ -6,6 +6,7 @@
     semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
     semnav service NAME [ARGS...]        run one service in the foreground
     semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N]
+    semnav scenes --family F --count N --seed S --out DIR    generated scenario files
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
 """
@@ -133,6 +134,20 @@ def cmd_experiments(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_scenes(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from services.scenes.core import SceneGenerationError, write_scenes
+
+    try:
+        paths = write_scenes(args.family, args.count, args.seed, Path(args.out))
+    except SceneGenerationError as exc:
+        raise SystemExit(f"semnav scenes: {exc}") from None
+    for p in paths:
+        print(p)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="semnav", description="semantically safe navigation stack")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -178,6 +193,14 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--seed", type=int, default=0)
     ex.add_argument("--max-time", type=float, default=60.0, help="simulated seconds per run")
     ex.set_defaults(fn=cmd_experiments)
+
+    sc = sub.add_parser("scenes", help="generate seeded, solvable scenario files")
+    sc.add_argument("--family", required=True,
+                    help="aisle | gap | push | clutter | dead_end")
+    sc.add_argument("--count", type=int, default=1)
+    sc.add_argument("--seed", type=int, default=0)
+    sc.add_argument("--out", default="scenes", help="directory for <family>-<seed>-<k>.toml")
+    sc.set_defaults(fn=cmd_scenes)
 
     sv = sub.add_parser("service", help="run one service in the foreground")
     sv.add_argument("name", choices=SERVICES)
