@@ -43,12 +43,21 @@ class OdometrySettings(_Settings):
     Each step the true base-frame displacement (dx, dy, dtheta) is corrupted as
     ``d * (1 + N(0, mult_sigma)) + N(0, add_sigma * sqrt(dt))`` per component and
     integrated from the true start pose. No noise is added on steps without motion.
+    Each reading sent with a frame (the localisation's input pose) carries on top of
+    that an error that is not integrated, ``N(0, reading_sigma_xy)`` per axis and
+    ``N(0, reading_sigma_theta)`` (e.g. camera/odometry time offset, encoder jitter).
     """
 
     trans_mult_sigma: float = Field(0.02, ge=0.0, le=1.0, description="relative, 1")
     rot_mult_sigma: float = Field(0.02, ge=0.0, le=1.0, description="relative, 1")
     trans_add_sigma: float = Field(0.002, ge=0.0, le=1.0, description="m / sqrt(s)")
     rot_add_sigma: float = Field(0.002, ge=0.0, le=1.0, description="rad / sqrt(s)")
+    reading_sigma_xy: float = Field(
+        0.0, ge=0.0, le=1.0, description="per-reading position error, each of x and y, m"
+    )
+    reading_sigma_theta: float = Field(
+        0.0, ge=0.0, le=1.0, description="per-reading heading error, rad"
+    )
 
 
 class VelocityLimits(_Settings):

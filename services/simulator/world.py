@@ -214,9 +214,11 @@ class SimWorld:
     def __init__(self, scenario: Scenario, settings: SimulatorSettings) -> None:
         self.scenario = scenario
         self.settings = settings
-        seeds = np.random.SeedSequence(settings.seed).spawn(2)
+        seeds = np.random.SeedSequence(settings.seed).spawn(3)  # the first two as before
         self._rng_depth = np.random.default_rng(seeds[0])
         self._rng_odom = np.random.default_rng(seeds[1])
+        self._rng_reading = np.random.default_rng(seeds[2])
+        self._reading_error = (0.0, 0.0, 0.0)
 
         self._client = pb.connect(pb.DIRECT)
         if self._client < 0:
@@ -360,6 +362,12 @@ class SimWorld:
         blocked = self._move(vx * dt, vy * dt)
         self._pose = Pose2D(self._pose.x, self._pose.y, wrap_angle(old.theta + omega * dt))
         self._integrate_odometry(old, self._pose, dt)
+        o = self.settings.odometry
+        if o.reading_sigma_xy > 0.0 or o.reading_sigma_theta > 0.0:
+            e = self._rng_reading.standard_normal(3)
+            self._reading_error = (o.reading_sigma_xy * float(e[0]),
+                                   o.reading_sigma_xy * float(e[1]),
+                                   o.reading_sigma_theta * float(e[2]))
         records += self._update_contact(blocked)
         records += self._check_end()
         return records
@@ -466,8 +474,12 @@ class SimWorld:
         return index
 
     def odometry(self) -> Pose2D:
-        """Noisy dead-reckoning pose of the base (world frame; equals truth at t = 0)."""
-        return self._odom
+        """Noisy dead-reckoning pose of the base (world frame; equals truth at t = 0), with
+        this step's reading error (``odometry.reading_sigma_*``, not integrated)."""
+        ex, ey, et = self._reading_error
+        if ex == ey == et == 0.0:
+            return self._odom
+        return Pose2D(self._odom.x + ex, self._odom.y + ey, wrap_angle(self._odom.theta + et))
 
     def clearance_at(self, x: float, y: float) -> float:
         """Clearance (m) the robot disk would have at (x, y) with the objects as they are now."""
