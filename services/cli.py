@@ -9,6 +9,9 @@
     semnav scenes --family F --count N --seed S --out DIR    generated scenario files
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
+               [--noise nominal|high] [--set SERVICE.KEY=VALUE]...
+    semnav evaluate [--families F,..] [--scenes-per-family N] [--seed S] [--controllers C,..]
+               [--noise N,..] [--workers W] [--scheduler tcp://HOST:PORT] [--out DIR] [--resume]
 """
 
 from __future__ import annotations
@@ -93,13 +96,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from services.runner.config import RunSettings
+    from services.runner.evaluation.config import noise_sets
     from services.runner.node import Run
+    from services.runtime import SettingsError, parse_value
     from services.simulator.errors import ScenarioError
 
     out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
+    try:
+        sets = noise_sets(args.noise) if args.noise else {}
+    except SettingsError as exc:
+        raise SystemExit(f"semnav run: --noise: {exc}") from None
+    for item in args.set:
+        key, eq, value = item.partition("=")
+        svc, dot, field = key.partition(".")
+        if not eq or not dot or not field:
+            raise SystemExit(f"semnav run: --set {item!r}: expected SERVICE.KEY=VALUE")
+        sets.setdefault(svc, {})[field] = parse_value(value)
     settings = RunSettings(scenario=args.scenario, map=args.map, controller=args.controller,
                            gamma=args.gamma, clock=args.clock, seed=args.seed,
-                           max_time=args.max_time, out=out, dashboard=args.dashboard)
+                           max_time=args.max_time, out=out, dashboard=args.dashboard,
+                           set=sets)
     try:
         result = Run(settings).execute()
     except ScenarioError as exc:
@@ -131,6 +147,36 @@ def cmd_experiments(args: argparse.Namespace) -> int:
     base = RunSettings(scenario="corridor", seed=args.seed, max_time=args.max_time, out=out)
     report = run_all(run, out, base, only)
     print(f"report: {report}")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from pydantic import ValidationError
+
+    from services.runner.evaluation.config import EvaluationSettings
+    from services.runner.evaluation.evaluate import EvaluationError, evaluate
+    from services.runtime import validation_reason
+
+    given = {k: v for k, v in {
+        "families": args.families, "scenes_per_family": args.scenes_per_family,
+        "seed": args.seed, "controllers": args.controllers, "noise": args.noise,
+        "gamma": args.gamma, "workers": args.workers, "scheduler": args.scheduler,
+        "out": Path(args.out), "resume": args.resume, "batch_size": args.batch_size,
+        "time_limit_factor": args.time_limit_factor, "dashboard": args.dask_dashboard,
+    }.items() if v is not None}
+    try:
+        settings = EvaluationSettings(**given)
+    except ValidationError as exc:
+        raise SystemExit(f"semnav evaluate: {validation_reason(exc)}") from None
+    try:
+        summary = evaluate(settings)
+    except EvaluationError as exc:
+        raise SystemExit(f"semnav evaluate: {exc}") from None
+    except KeyboardInterrupt:
+        return 130
+    print(f"{summary['episodes']} episodes; report {settings.out / 'report.md'}")
     return 0
 
 
@@ -185,7 +231,29 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--max-time", type=float, default=60.0, help="simulated seconds")
     run.add_argument("--out", default=None, help="output directory (default runs/SCENARIO)")
     run.add_argument("--dashboard", action="store_true", help="also start the dashboard")
+    run.add_argument("--noise", default=None, help="a preset of compose/noise.toml")
+    run.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE",
+                     help="one service setting, e.g. simulator.depth_noise_sigma=0.02")
     run.set_defaults(fn=cmd_run)
+
+    ev = sub.add_parser("evaluate", help="many seeded episodes on generated scenes, with "
+                        "statistics and a report (on Dask)")
+    ev.add_argument("--families", default=None, help="aisle,gap,push,clutter,dead_end")
+    ev.add_argument("--scenes-per-family", type=int, default=None)
+    ev.add_argument("--seed", type=int, default=None)
+    ev.add_argument("--controllers", default=None, help="object-aware,naive,classic")
+    ev.add_argument("--noise", default=None, help="nominal,high (compose/noise.toml)")
+    ev.add_argument("--gamma", type=float, default=None, help="gamma_bar (default 0.03)")
+    ev.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes")
+    ev.add_argument("--scheduler", default=None, help="tcp://HOST:PORT of a Dask scheduler")
+    ev.add_argument("--out", default="runs/evaluation")
+    ev.add_argument("--resume", action="store_true", help="continue the evaluation in --out")
+    ev.add_argument("--batch-size", type=int, default=None, help="episodes per Dask task")
+    ev.add_argument("--time-limit-factor", type=float, default=None,
+                    help="time limit in multiples of the shortest path's time (default 4)")
+    ev.add_argument("--dask-dashboard", action="store_true", default=None,
+                    help="Dask's dashboard on 127.0.0.1 (a free port; printed)")
+    ev.set_defaults(fn=cmd_evaluate)
 
     ex = sub.add_parser("experiments", help="the paper's experiment set, with a report")
     ex.add_argument("--out", default="runs/experiments")

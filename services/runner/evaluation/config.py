@@ -1,0 +1,138 @@
+"""Typed settings of an evaluation, the paper's three controllers, the noise presets."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from services.runtime import SettingsError
+from services.scenes.families import FAMILIES
+from services.simulator.config import SimulatorSettings
+
+CONTROLLERS: dict[str, tuple[str, str]] = {
+    "object-aware": ("semantic", "cbf"),
+    "naive": ("geometric", "cbf"),
+    "classic": ("geometric", "state"),
+}
+"""The paper's controllers: name -> (``--map``, ``--controller``)."""
+
+NOISE_FILE = Path(__file__).resolve().parents[3] / "compose" / "noise.toml"
+"""The presets of ``--noise`` (``compose/noise.toml``)."""
+
+PresetSets = dict[str, dict[str, Any]]
+"""service -> {dotted key: value}"""
+
+_SERVICE_MODELS: dict[str, type[BaseModel]] = {"simulator": SimulatorSettings}
+
+
+def noise_presets(path: Path = NOISE_FILE) -> dict[str, PresetSets]:
+    """Every preset of the noise file, each checked against the settings it sets.
+
+    Raises:
+        SettingsError: unreadable file, a service without a settings model here, or a key
+            or value its model refuses (named).
+    """
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise SettingsError(f"noise presets {path}: {exc}") from None
+    out: dict[str, PresetSets] = {}
+    for name, services in data.items():
+        if not isinstance(services, dict):
+            raise SettingsError(f"noise presets {path}: [{name}] must be a table")
+        for svc, values in services.items():
+            if svc not in _SERVICE_MODELS or not isinstance(values, dict):
+                raise SettingsError(f"noise presets {path}: [{name}].{svc}: not a table of "
+                                    f"one of {', '.join(_SERVICE_MODELS)}")
+            nested: dict[str, Any] = {}
+            for key, value in values.items():
+                node = nested
+                *parents, leaf = key.split(".")
+                for p in parents:
+                    node = node.setdefault(p, {})
+                node[leaf] = value
+            try:
+                _SERVICE_MODELS[svc].model_validate(nested, strict=True)
+            except ValidationError as exc:
+                first = exc.errors()[0]
+                where = ".".join(str(p) for p in first["loc"])
+                raise SettingsError(f"noise presets {path}: [{name}].{svc}.{where}: "
+                                    f"{first['msg']}") from None
+        out[name] = {svc: dict(v) for svc, v in services.items()}
+    return out
+
+
+def noise_sets(name: str, path: Path = NOISE_FILE) -> PresetSets:
+    """The per-service settings of preset ``name``; refuses an unknown one by name."""
+    presets = noise_presets(path)
+    if name not in presets:
+        raise SettingsError(f"unknown noise preset {name!r} (presets in {path.name}: "
+                            f"{', '.join(presets)})")
+    return presets[name]
+
+
+def _csv_list(value: Any, known: tuple[str, ...] | list[str], what: str) -> list[str]:
+    items = [v.strip() for v in value.split(",")] if isinstance(value, str) else list(value)
+    if not items or any(not v for v in items):
+        raise ValueError(f"empty {what} in {value!r}")
+    bad = [v for v in items if v not in known]
+    if bad:
+        raise ValueError(f"unknown {what} {', '.join(map(repr, bad))} "
+                         f"(known: {', '.join(known)})")
+    if len(set(items)) != len(items):
+        raise ValueError(f"a {what} is listed twice in {value!r}")
+    return items
+
+
+class EvaluationSettings(BaseModel):
+    """What ``semnav evaluate`` takes."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    families: list[str] = Field(default_factory=lambda: list(FAMILIES))
+    scenes_per_family: int = Field(2, ge=1, le=10_000)
+    seed: int = Field(0, ge=0, description="seeds the scenes and every episode's noise")
+    controllers: list[str] = Field(default_factory=lambda: list(CONTROLLERS))
+    noise: list[str] = Field(default_factory=lambda: ["nominal", "high"])
+    gamma: float = Field(0.03, gt=0.0, le=1.0, description="gamma_bar of every controller "
+                         "(the paper's real-world value)")
+    workers: int = Field(1, ge=1, le=512, description="Dask worker processes (LocalCluster)")
+    scheduler: str | None = Field(None, description="tcp://HOST:PORT of an existing Dask "
+                                  "scheduler; None = a LocalCluster on 127.0.0.1")
+    out: Path = Path("runs/evaluation")
+    resume: bool = False
+    time_limit_factor: float = Field(4.0, ge=1.0, le=100.0, description="an episode's "
+                                     "time limit, in multiples of the shortest path's time")
+    time_limit_min: float = Field(20.0, gt=0.0, le=3600.0, description="s, at least")
+    nominal_speed: float = Field(0.5, gt=0.0, le=5.0, description="m/s of the optimal time")
+    batch_size: int = Field(0, ge=0, le=10_000, description="episodes per Dask task "
+                            "(0 = split evenly, at least 2 tasks per worker)")
+    retries: int = Field(2, ge=0, le=20, description="Dask retries of a task whose worker "
+                         "was lost")
+    dashboard: bool = Field(False, description="the Dask dashboard on 127.0.0.1")
+
+    @field_validator("families", mode="before")
+    @classmethod
+    def _families(cls, v: Any) -> list[str]:
+        return _csv_list(v, FAMILIES, "family")
+
+    @field_validator("controllers", mode="before")
+    @classmethod
+    def _controllers(cls, v: Any) -> list[str]:
+        return _csv_list(v, list(CONTROLLERS), "controller")
+
+    @field_validator("noise", mode="before")
+    @classmethod
+    def _noise(cls, v: Any) -> list[str]:
+        return _csv_list(v, list(noise_presets()), "noise preset")
+
+    @field_validator("scheduler")
+    @classmethod
+    def _scheduler(cls, v: str | None) -> str | None:
+        if v is not None and not re.fullmatch(r"(tcp|tls)://[^\s/:]+:\d{1,5}", v):
+            raise ValueError(f"expected tcp://HOST:PORT or tls://HOST:PORT, got {v!r}")
+        return v

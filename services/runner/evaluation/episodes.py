@@ -1,0 +1,284 @@
+"""Episodes: the plan of an evaluation, running one, and its row of episodes.csv.
+
+An episode is (scene, controller, noise preset, seed); its row is computed only from the
+files the run wrote (``run.json``, ``trajectory.csv``) and the scene file, so that it
+does not depend on the worker, the order or the machine, and a test can recompute it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import shlex
+import time
+import traceback
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from schemas.classes import stationarity
+from services.runner.config import RunSettings
+from services.runner.evaluation.config import CONTROLLERS, EvaluationSettings, noise_sets
+from services.scenes.model import Box, Event, Scene
+from services.scenes.solvability import shortest_path_length
+from services.simulator.scenario import Scenario, load_scenario
+
+STUCK_WINDOW = 10.0
+"""s of simulation time over which a robot that moved less than STUCK_DISTANCE is stuck"""
+STUCK_DISTANCE = 0.25
+"""m of net displacement"""
+
+COLUMNS = (
+    "episode", "scene", "family", "controller", "noise", "seed",
+    "end_reason", "reached_goal", "collisions", "time_to_goal", "path_length",
+    "path_efficiency", "min_clearance_static", "min_clearance_dynamic", "min_clearance_wall",
+    "slack_steps", "fallback_steps", "stale_steps", "steps", "score",
+    "shortest_path", "optimal_time", "time_limit", "sim_time", "stuck_time",
+    "final_distance_to_goal", "runner_end_reason", "error",
+    "wall_time", "run_wall_time", "overhead", "worker", "command",
+)
+"""Columns of episodes.csv, in order."""
+WALL_COLUMNS = ("wall_time", "run_wall_time", "overhead", "worker")
+"""Columns that depend on the machine and its load (everything else is the episode's)."""
+END_REASONS = ("goal_reached", "collision", "timeout", "stuck", "error")
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One (scene, controller, noise, seed); paths are strings (it travels to workers)."""
+
+    episode: str
+    scene: str
+    scene_file: str
+    family: str
+    controller: str
+    noise: str
+    seed: int
+    gamma: float
+    time_limit: float
+    shortest_path: float
+    optimal_time: float
+    out: str
+    """the episode's folder"""
+
+    def run_settings(self) -> RunSettings:
+        m, c = CONTROLLERS[self.controller]
+        return RunSettings(scenario=self.scene_file, map=m, controller=c, gamma=self.gamma,
+                           seed=self.seed, max_time=self.time_limit, out=Path(self.out),
+                           set=noise_sets(self.noise),
+                           wall_timeout=max(300.0, 20.0 * self.time_limit))
+
+    def command(self) -> str:
+        """The ``semnav run`` line that reproduces this episode alone."""
+        m, c = CONTROLLERS[self.controller]
+        return shlex.join(["semnav", "run", self.scene_file, "--map", m, "--controller", c,
+                           "--gamma", repr(self.gamma), "--noise", self.noise, "--seed",
+                           str(self.seed), "--max-time", repr(self.time_limit), "--out",
+                           self.out])
+
+
+def scene_of(sc: Scenario) -> Scene:
+    """The scenes module's plain data of a loaded scenario (for its shortest path)."""
+    objs = [Box(o.name, o.class_name, o.size, o.position, o.heading, o.color)
+            for o in sc.objects]
+    evs = [Event(e.time, e.object, e.move_to, e.duration) for e in sc.events]
+    return Scene(sc.name, sc.robot.start, sc.goal.position, objs, evs, sc.robot.radius,
+                 sc.goal.tolerance)
+
+
+def plan(settings: EvaluationSettings, scene_files: dict[str, list[Path]]) -> list[Episode]:
+    """Every episode, in a fixed order: family, scene, controller, noise."""
+    episodes: list[Episode] = []
+    for family in settings.families:
+        for path in scene_files[family]:
+            sc = load_scenario(path)
+            sp = shortest_path_length(scene_of(sc))
+            if sp is None:
+                raise ValueError(f"{path}: no feasible path (not a generated scene?)")
+            t_opt = sp / settings.nominal_speed
+            limit = round(max(settings.time_limit_min, settings.time_limit_factor * t_opt), 1)
+            for controller in settings.controllers:
+                for noise in settings.noise:
+                    name = f"{sc.name}-{controller}-{noise}-s{settings.seed}"
+                    episodes.append(Episode(
+                        episode=name, scene=sc.name, scene_file=str(path.resolve()),
+                        family=family, controller=controller, noise=noise,
+                        seed=settings.seed, gamma=settings.gamma, time_limit=limit,
+                        shortest_path=round(sp, 4), optimal_time=round(t_opt, 3),
+                        out=str((settings.out / "episodes" / name).resolve())))
+    return episodes
+
+
+def read_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(t (K,), xy (K, 2)) of trajectory.csv's true path."""
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    t = np.array([float(r["time"]) for r in rows])
+    xy = np.array([[float(r["x"]), float(r["y"])] for r in rows]).reshape(-1, 2)
+    return t, xy
+
+
+def stuck_time(t: np.ndarray, xy: np.ndarray, window: float = STUCK_WINDOW,
+               distance: float = STUCK_DISTANCE) -> float | None:
+    """First time (s) at which the robot had moved less than ``distance`` m (net) over the
+    last ``window`` s; None if it never did. The runner's own ``stuck`` end (when it has
+    one) ends the episode there; this is the same rule applied to a finished record."""
+    if t.size < 2 or t[-1] - t[0] < window:
+        return None
+    j = 0
+    for i in range(t.size):
+        if t[i] - t[0] < window - 1e-9:
+            continue
+        while t[i] - t[j + 1] >= window - 1e-9:
+            j += 1
+        if float(np.linalg.norm(xy[i] - xy[j])) < distance:
+            return float(t[i])
+    return None
+
+
+def _fmt(v: Any) -> Any:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "" if math.isnan(v) else f"{v:.4f}"
+    if isinstance(v, bool):
+        return int(v)
+    return v
+
+
+def episode_row(ep: Episode) -> dict[str, Any]:
+    """The row of ``ep`` from its folder's run.json and trajectory.csv (pure on files)."""
+    out = Path(ep.out)
+    result = json.loads((out / "run.json").read_text())
+    t, xy = read_trajectory(out / "trajectory.csv")
+    sc = load_scenario(ep.scene_file)
+    runner_end = str(result["end_reason"])
+    stuck: float | None = None
+    if runner_end in ("goal_reached", "collision", "timeout", "stuck"):
+        end = runner_end
+        if runner_end == "timeout":
+            stuck = stuck_time(t, xy)
+            if stuck is not None:
+                end = "stuck"
+        elif runner_end == "stuck":
+            stuck = float(result.get("sim_time", t[-1] if t.size else 0.0))
+    else:  # e.g. wall_timeout: the stack stopped stepping
+        end = "error"
+    clear: dict[str, float] = {"static": math.inf, "dynamic": math.inf, "wall": math.inf}
+    for o in sc.objects:
+        d = result["min_clearance"].get(o.name)
+        if d is None:
+            continue
+        kind = "wall" if o.class_name == "wall" else (
+            "static" if stationarity(o.class_name) == 1 else "dynamic")
+        clear[kind] = min(clear[kind], float(d))
+    qp = result.get("qp_status", {})
+    reached = bool(result["reached_goal"])
+    ttg = result["time_to_goal"]
+    length = float(result["path_length"])
+    score = 0.0
+    if reached and ttg is not None:
+        score = ep.optimal_time / min(max(ttg, 2 * ep.optimal_time), 8 * ep.optimal_time)
+    return {
+        "episode": ep.episode, "scene": ep.scene, "family": ep.family,
+        "controller": ep.controller, "noise": ep.noise, "seed": ep.seed,
+        "end_reason": end, "reached_goal": reached, "collisions": int(result["collisions"]),
+        "time_to_goal": ttg, "path_length": length,
+        "path_efficiency": (ep.shortest_path / length) if reached and length > 0 else None,
+        "min_clearance_static": None if math.isinf(clear["static"]) else clear["static"],
+        "min_clearance_dynamic": None if math.isinf(clear["dynamic"]) else clear["dynamic"],
+        "min_clearance_wall": None if math.isinf(clear["wall"]) else clear["wall"],
+        "slack_steps": int(qp.get("slack", 0)), "fallback_steps": int(qp.get("fallback", 0)),
+        "stale_steps": int(qp.get("stale_input", 0)), "steps": int(sum(qp.values())),
+        "score": score, "shortest_path": ep.shortest_path, "optimal_time": ep.optimal_time,
+        "time_limit": ep.time_limit, "sim_time": float(result["sim_time"]),
+        "stuck_time": stuck, "final_distance_to_goal": result.get("final_distance_to_goal"),
+        "runner_end_reason": runner_end, "error": "",
+        "run_wall_time": float(result.get("wall_time", math.nan)),
+        "command": ep.command(),
+    }
+
+
+def format_row(row: dict[str, Any]) -> dict[str, Any]:
+    """``row`` as written to episodes.csv (floats with 4 decimals, booleans 0/1)."""
+    return {c: _fmt(row.get(c)) for c in COLUMNS}
+
+
+def error_row(ep: Episode, message: str) -> dict[str, Any]:
+    return {"episode": ep.episode, "scene": ep.scene, "family": ep.family,
+            "controller": ep.controller, "noise": ep.noise, "seed": ep.seed,
+            "end_reason": "error", "reached_goal": False, "score": 0.0,
+            "shortest_path": ep.shortest_path, "optimal_time": ep.optimal_time,
+            "time_limit": ep.time_limit, "error": message, "command": ep.command()}
+
+
+DONE_FILE = "episode.json"
+"""The finished row of an episode in its folder (written last: its presence = done)."""
+
+
+def done_row(ep: Episode) -> dict[str, Any] | None:
+    """The stored row of an episode already done (not an error), else None."""
+    path = Path(ep.out) / DONE_FILE
+    with contextlib.suppress(OSError, ValueError):
+        row: dict[str, Any] = json.loads(path.read_text())
+        if row.get("end_reason") != "error" and row.get("episode") == ep.episode:
+            return row
+    return None
+
+
+def _guarded_run(settings: RunSettings) -> Any:
+    """A :class:`services.runner.node.Run` whose stack a watchdog process stops if this
+    process dies mid-episode (:mod:`services.runner.evaluation.watchdog`)."""
+    import os
+    import subprocess
+    import sys
+
+    from services.runner.node import Run
+
+    class GuardedRun(Run):
+        def _start_stack(self) -> None:
+            super()._start_stack()
+            assert self.proc is not None
+            subprocess.Popen([sys.executable, "-m", "services.runner.evaluation.watchdog",
+                              str(os.getpid()), str(self.proc.pid)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+
+    return GuardedRun(settings, progress=False)
+
+
+def run_episode(ep: Episode, worker: str = "") -> dict[str, Any]:
+    """Run one episode on a fresh stack; a crash becomes an ``error`` row with its log
+    (``error.log`` in the folder). Never raises (but lets KeyboardInterrupt through)."""
+    start = time.monotonic()
+    out = Path(ep.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / DONE_FILE).unlink(missing_ok=True)
+    try:
+        _guarded_run(ep.run_settings()).execute()
+        row = episode_row(ep)
+    except Exception as exc:  # the episode is lost, the evaluation goes on
+        log = traceback.format_exc()
+        stack_log = out / "stack.log"
+        if stack_log.is_file():
+            log += "\n--- stack.log (last 200 lines) ---\n" + "\n".join(
+                stack_log.read_text(errors="replace").splitlines()[-200:])
+        (out / "error.log").write_text(log)
+        row = error_row(ep, f"{type(exc).__name__}: {exc}"[:300])
+    wall = time.monotonic() - start
+    row["wall_time"] = wall
+    run_wall = row.get("run_wall_time")
+    row["overhead"] = None if run_wall is None else wall - float(run_wall)
+    row["worker"] = worker
+    tmp = out / (DONE_FILE + ".tmp")
+    tmp.write_text(json.dumps(row, indent=1))
+    tmp.replace(out / DONE_FILE)
+    return row
+
+
+def episode_dict(ep: Episode) -> dict[str, Any]:
+    return asdict(ep)

@@ -1,0 +1,56 @@
+"""``python -m services.runner.evaluation.watchdog PARENT PGID``: stop an episode's stack
+when the process that runs the episode dies (a lost Dask worker is SIGKILLed, so it
+cannot stop the supervisor it started; the supervisor's services then stop themselves).
+
+Polls every 0.5 s; exits when the stack's process group is gone; on the parent's death
+sends SIGTERM to the group, SIGKILL 20 s later if it is still there.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def main(argv: list[str]) -> int:
+    parent, pgid = int(argv[0]), int(argv[1])
+    while _group_alive(pgid):
+        if not _alive(parent):
+            try:
+                os.killpg(pgid, signal.SIGTERM)
+                deadline = time.monotonic() + 20.0
+                while _group_alive(pgid) and time.monotonic() < deadline:
+                    time.sleep(0.2)
+                if _group_alive(pgid):
+                    os.killpg(pgid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            return 0
+        time.sleep(0.5)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
