@@ -45,6 +45,13 @@ COLUMNS = (
 WALL_COLUMNS = ("wall_time", "run_wall_time", "overhead", "worker")
 """Columns that depend on the machine and its load (everything else is the episode's)."""
 END_REASONS = ("goal_reached", "collision", "timeout", "stuck", "error")
+PATIENT_LOCKSTEP: dict[str, dict[str, str | int | float | bool]] = {
+    "simulator": {"lockstep_timeout": 30.0},
+    "controller": {"grid_wait": 30.0},
+}
+"""Lockstep waits of an episode, s of wall time: the defaults (2 s and 1 s) turn a stage
+slowed by a loaded machine into a zero step, so the trajectory would depend on the load;
+with these it depends on the episode only (a dead stage still ends it: wall_timeout)."""
 
 
 @dataclass(frozen=True)
@@ -67,18 +74,23 @@ class Episode:
 
     def run_settings(self) -> RunSettings:
         m, c = CONTROLLERS[self.controller]
+        sets = noise_sets(self.noise)
+        for svc, values in PATIENT_LOCKSTEP.items():
+            sets.setdefault(svc, {}).update(values)
         return RunSettings(scenario=self.scene_file, map=m, controller=c, gamma=self.gamma,
                            seed=self.seed, max_time=self.time_limit, out=Path(self.out),
-                           set=noise_sets(self.noise),
+                           set=sets,
                            wall_timeout=max(300.0, 20.0 * self.time_limit))
 
     def command(self) -> str:
         """The ``semnav run`` line that reproduces this episode alone."""
         m, c = CONTROLLERS[self.controller]
+        sets = [a for svc, values in PATIENT_LOCKSTEP.items() for k, v in values.items()
+                for a in ("--set", f"{svc}.{k}={v!r}")]
         return shlex.join(["semnav", "run", self.scene_file, "--map", m, "--controller", c,
                            "--gamma", repr(self.gamma), "--noise", self.noise, "--seed",
-                           str(self.seed), "--max-time", repr(self.time_limit), "--out",
-                           self.out])
+                           str(self.seed), "--max-time", repr(self.time_limit), *sets,
+                           "--out", self.out])
 
 
 def scene_of(sc: Scenario) -> Scene:

@@ -60,7 +60,8 @@ def success_plot(summary: dict[str, Any], path: Path) -> None:
         ax.set_ylim(0, 1.05)
         ax.set_ylabel("success rate (95 % Wilson)")
         ax.set_title(f"noise: {noise}")
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -84,7 +85,8 @@ def clearance_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None
         ax.set_xlabel("min clearance to likely-static objects, m")
         ax.set_ylabel("min clearance to likely-dynamic objects, m")
         ax.set_title(f"noise: {noise} (above the diagonal: more room from dynamic)")
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -106,7 +108,8 @@ def ttg_cdf_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None:
     ax.set_xlabel("time to goal / optimal time")
     ax.set_ylabel("fraction of episodes at the goal")
     ax.set_ylim(0, 1.02)
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -1,0 +1,256 @@
+"""Evaluation cores without a stack: statistics, the stuck rule, settings, rows, report."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from services.runner.evaluation import episodes as eps
+from services.runner.evaluation.config import (
+    CONTROLLERS,
+    EvaluationSettings,
+    noise_presets,
+    noise_sets,
+)
+from services.runner.evaluation.evaluate import EvaluationError, evaluate, read_csv
+from services.runner.evaluation.execute import batches
+from services.runner.evaluation.stats import bootstrap_mean, mcnemar, wilson
+from services.runner.evaluation.summary import findings, summarise
+from services.runtime import SettingsError
+from services.simulator.config import SimulatorSettings
+
+
+def test_wilson_matches_the_textbook_values() -> None:
+    w = wilson(8, 10)
+    assert w["rate"] == 0.8
+    assert w["lo"] == pytest.approx(0.4902, abs=1e-4) and w["hi"] == pytest.approx(0.9433,
+                                                                                    abs=1e-4)
+    z = wilson(0, 20)
+    assert z["lo"] == 0.0 and z["hi"] == pytest.approx(0.1611, abs=1e-4)
+    assert wilson(0, 0)["rate"] is None
+
+
+def test_bootstrap_and_mcnemar() -> None:
+    rng = np.random.default_rng(1)
+    x = list(rng.normal(2.0, 1.0, 400))
+    b = bootstrap_mean(x)
+    assert b["lo"] < 2.0 < b["hi"] and b["hi"] - b["lo"] == pytest.approx(
+        2 * 1.96 / 20, rel=0.25)
+    assert bootstrap_mean(x) == b  # seeded
+    m = mcnemar([True] * 10 + [False] * 5, [False] * 10 + [False] * 5)
+    assert m["a_only"] == 10 and m["b_only"] == 0
+    assert m["p_value"] == pytest.approx(2 * 0.5 ** 10)
+    assert mcnemar([True, False], [True, False])["p_value"] == 1.0
+    with pytest.raises(ValueError, match="length"):
+        mcnemar([True], [])
+
+
+def test_stuck_rule() -> None:
+    t = np.arange(0, 40, 0.2)
+    moving = np.stack([0.5 * t, 0 * t], axis=1)
+    assert eps.stuck_time(t, moving) is None
+    stops = moving.copy()
+    stops[t >= 12.0] = stops[t >= 12.0][0]
+    assert eps.stuck_time(t, stops) == pytest.approx(12.0 + 10.0 - 0.5 / 0.5 * 0.5, abs=0.5)
+    dither = np.stack([0.1 * np.sin(t), 0 * t], axis=1)  # oscillates in place
+    assert eps.stuck_time(t, dither) == pytest.approx(10.0, abs=0.3)
+
+
+def test_bad_options_refused_by_name() -> None:
+    with pytest.raises(ValidationError, match="unknown family 'maze'"):
+        EvaluationSettings(families="gap,maze")
+    with pytest.raises(ValidationError, match="unknown controller 'mpc'"):
+        EvaluationSettings(controllers="object-aware,mpc")
+    with pytest.raises(ValidationError, match="unknown noise preset 'extreme'"):
+        EvaluationSettings(noise="extreme")
+    with pytest.raises(ValidationError, match="tcp://HOST:PORT"):
+        EvaluationSettings(scheduler="8786")
+    with pytest.raises(ValidationError, match="scenes_per_family"):
+        EvaluationSettings(scenes_per_family=0)
+    with pytest.raises(ValidationError, match="listed twice"):
+        EvaluationSettings(noise="high,high")
+    assert EvaluationSettings(families="gap, push").families == ["gap", "push"]
+    assert CONTROLLERS["classic"] == ("geometric", "state")
+
+
+def test_noise_presets_are_valid_settings(tmp_path: Path) -> None:
+    presets = noise_presets()
+    assert set(presets) >= {"nominal", "high"}
+    high = noise_sets("high")["simulator"]
+    data: dict[str, Any] = {}
+    for k, v in high.items():
+        node = data
+        *parents, leaf = k.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = v
+    s = SimulatorSettings.model_validate(data)
+    d = SimulatorSettings()
+    assert s.depth_noise_sigma > d.depth_noise_sigma
+    assert s.odometry.trans_mult_sigma > d.odometry.trans_mult_sigma
+    assert s.odometry.reading_sigma_xy > 0 == d.odometry.reading_sigma_xy
+    bad = tmp_path / "noise.toml"
+    bad.write_text('[high]\nsimulator = { depth_noise_sigma = -1.0 }\n')
+    with pytest.raises(SettingsError, match=r"\[high\]\.simulator\.depth_noise_sigma"):
+        noise_presets(bad)
+    bad.write_text('[high]\nsimulator = { "odometry.nope" = 1.0 }\n')
+    with pytest.raises(SettingsError, match=r"odometry\.nope"):
+        noise_presets(bad)
+    with pytest.raises(SettingsError, match="unknown noise preset 'x'"):
+        noise_sets("x")
+
+
+def test_batches_cover_every_episode_once() -> None:
+    items = list(range(23))
+    for workers, size in ((1, 0), (2, 0), (3, 5), (8, 0)):
+        bs = batches(items, workers, size)  # type: ignore[arg-type]
+        assert sorted(x for b in bs for x in b) == items
+        if size:
+            assert max(len(b) for b in bs) <= size
+
+
+def _row(controller: str, scene: str, end: str, cs: float, cd: float, **kw: Any) -> dict[str, Any]:
+    return {"episode": f"{scene}-{controller}", "scene": scene, "family": scene.split("-")[0],
+            "controller": controller, "noise": kw.pop("noise", "nominal"), "seed": 0,
+            "end_reason": end, "collisions": kw.pop("collisions", 0),
+            "min_clearance_static": cs, "min_clearance_dynamic": cd, "fallback_steps": 0,
+            "time_to_goal": 10.0, "optimal_time": 8.0, **kw}
+
+
+def test_summary_and_findings_from_rows() -> None:
+    rows = []
+    for k in range(12):
+        rows.append(_row("object-aware", f"gap-0-{k}", "goal_reached", 0.5, 0.8))
+        rows.append(_row("naive", f"gap-0-{k}", "goal_reached" if k < 6 else "timeout",
+                         0.7, 0.7))
+    s = summarise(rows, ["object-aware", "naive"], ["nominal"], ["gap"], 100.0, 2)
+    g = next(x for x in s["groups"] if x["controller"] == "naive" and x["family"] == "all")
+    assert g["rates"]["success"]["rate"] == 0.5 and g["rates"]["timeout"]["k"] == 6
+    p = s["paired"][0]
+    assert p["success_mcnemar"]["a_only"] == 6 and p["success_mcnemar"]["b_only"] == 0
+    assert p["clearance_dynamic_difference"]["mean"] == pytest.approx(0.1)
+    f = findings(rows, ["nominal"])
+    assert f[0]["verdict"] == "holds"
+    assert f[1]["verdict"] == "no data"  # no push family here
+    worse = [dict(r, min_clearance_dynamic=0.3) if r["controller"] == "object-aware" else r
+             for r in rows]
+    assert findings(worse, ["nominal"])[0]["verdict"].startswith("does not hold")
+
+
+def _fake_episode(ep: eps.Episode, worker: str = "") -> dict[str, Any]:
+    raise AssertionError("not used")
+
+
+def test_a_crashing_episode_is_an_error_row_with_its_log(tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    calls: list[str] = []
+
+    class Boom:
+        def __init__(self, settings: Any) -> None:
+            calls.append(str(settings.out))
+
+        def execute(self) -> None:
+            raise RuntimeError("the stack exited (1)")
+
+    monkeypatch.setattr(eps, "_guarded_run", Boom)
+    settings = EvaluationSettings(families="gap", scenes_per_family=2, controllers="naive",
+                                  noise="nominal", out=tmp_path / "ev")
+    summary = evaluate(settings, runner="serial")
+    rows = read_csv(tmp_path / "ev" / "episodes.csv")
+    assert [r["end_reason"] for r in rows] == ["error", "error"]
+    assert all("RuntimeError: the stack exited (1)" in r["error"] for r in rows)
+    for r in rows:
+        log = tmp_path / "ev" / "episodes" / r["episode"] / "error.log"
+        assert "the stack exited (1)" in log.read_text()
+        assert r["command"].startswith("semnav run ") and "--noise nominal" in r["command"]
+    assert summary["episodes"] == 2
+    assert (tmp_path / "ev" / "report.md").read_text().count("**error**") == 2
+    # the directory holds an evaluation: refused without --resume, resumed with it
+    with pytest.raises(EvaluationError, match="--resume"):
+        evaluate(settings, runner="serial")
+    with pytest.raises(EvaluationError, match="seed"):
+        evaluate(settings.model_copy(update={"resume": True, "seed": 1}), runner="serial")
+    calls.clear()
+    evaluate(settings.model_copy(update={"resume": True}), runner="serial")
+    assert len(calls) == 2  # errors are run again on resume
+
+
+def test_episode_row_from_files(tmp_path: Path) -> None:
+    """A row computed from a hand-made run.json and trajectory.csv."""
+    settings = EvaluationSettings(families="gap", scenes_per_family=1, controllers="classic",
+                                  noise="high", out=tmp_path / "ev")
+    from services.runner.evaluation.evaluate import episodes_of
+
+    (ep,) = episodes_of(settings)
+    out = Path(ep.out)
+    out.mkdir(parents=True)
+    from services.simulator.scenario import load_scenario
+
+    names = [o.name for o in load_scenario(ep.scene_file).objects]
+    static = next(n for n in names if n.startswith("static_"))
+    dynamic = next(n for n in names if n.startswith("dynamic_"))
+    run = {"end_reason": "timeout", "reached_goal": False, "time_to_goal": None,
+           "collisions": 0, "path_length": 3.0, "sim_time": 30.0,
+           "min_clearance": {static: 0.4, dynamic: 0.9, "wall_left": 1.0},
+           "qp_status": {"ok": 100, "fallback": 3, "stale_input": 2},
+           "final_distance_to_goal": 4.0, "wall_time": 9.0}
+    (out / "run.json").write_text(json.dumps(run))
+    with (out / "trajectory.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["time", "x", "y"])
+        for i in range(151):
+            t = 0.2 * i
+            w.writerow([t, min(t, 3.0) * 1.0, 0.0])
+    row = eps.episode_row(ep)
+    assert row["end_reason"] == "stuck" and row["runner_end_reason"] == "timeout"
+    assert row["stuck_time"] == pytest.approx(12.8, abs=0.3)
+    assert row["fallback_steps"] == 3 and row["stale_steps"] == 2 and row["steps"] == 105
+    assert row["min_clearance_wall"] == 1.0
+    assert row["min_clearance_static"] == 0.4 and row["min_clearance_dynamic"] == 0.9
+    assert row["score"] == 0.0 and row["path_efficiency"] is None
+    assert "--noise high" in row["command"] and "--controller state" in row["command"]
+
+
+def _write_fake_run(out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    run = {"end_reason": "goal_reached", "reached_goal": True, "time_to_goal": 20.0,
+           "collisions": 0, "path_length": 8.0, "sim_time": 20.0, "min_clearance": {},
+           "qp_status": {"ok": 100}, "final_distance_to_goal": 0.1, "wall_time": 5.0}
+    (out / "run.json").write_text(json.dumps(run))
+    (out / "trajectory.csv").write_text("time,x,y\n0.0,0.0,0.0\n20.0,8.0,0.0\n")
+
+
+def test_ctrl_c_leaves_a_valid_partial_table(tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    class Fake:
+        n = 0
+
+        def __init__(self, settings: Any) -> None:
+            self.out = Path(settings.out)
+
+        def execute(self) -> None:
+            Fake.n += 1
+            if Fake.n == 2:
+                raise KeyboardInterrupt
+            _write_fake_run(self.out)
+
+    monkeypatch.setattr(eps, "_guarded_run", Fake)
+    settings = EvaluationSettings(families="gap", scenes_per_family=2, controllers="naive",
+                                  noise="nominal", out=tmp_path / "ev")
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(settings, runner="serial")
+    rows = read_csv(tmp_path / "ev" / "episodes.csv")
+    assert [r["end_reason"] for r in rows] == ["goal_reached"]
+    assert rows[0]["episode"] == "gap-0-0-naive-nominal-s0"
+    # resumed: only the missing one runs, and the table is whole
+    summary = evaluate(settings.model_copy(update={"resume": True}), runner="serial")
+    assert summary["throughput"]["episodes_run"] == 1
+    assert [r["episode"] for r in read_csv(tmp_path / "ev" / "episodes.csv")] == [
+        "gap-0-0-naive-nominal-s0", "gap-0-1-naive-nominal-s0"]
