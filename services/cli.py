@@ -169,7 +169,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     try:
         settings = EvaluationSettings(**given)
     except ValidationError as exc:
-        raise SystemExit(f"semnav evaluate: {validation_reason(exc)}") from None
+        reason = validation_reason(exc).replace("Value error, ", "")
+        raise SystemExit(f"semnav evaluate: {reason}") from None
     try:
         summary = evaluate(settings)
     except EvaluationError as exc:

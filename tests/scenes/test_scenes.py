@@ -166,3 +166,15 @@ def test_a_class_added_to_the_table_appears(monkeypatch: pytest.MonkeyPatch) -> 
     seen = {b.class_name for s in range(10) for b in generate_scene("clutter", s, 0).objects}
     assert "shelf_on_wheels" in seen
     assert "shelf_on_wheels" in generate_scene("clutter", 0, 0).generator["classes"]
+
+
+def test_semnav_scenes_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from services.cli import main
+
+    assert main(["scenes", "--family", "dead_end", "--count", "2", "--seed", "4",
+                 "--out", str(tmp_path)]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dead_end-4-0.toml",
+                                                           "dead_end-4-1.toml"]
+    assert "dead_end-4-1.toml" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="unknown scene family 'maze'"):
+        main(["scenes", "--family", "maze", "--out", str(tmp_path)])
