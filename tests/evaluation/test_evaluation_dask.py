@@ -64,8 +64,9 @@ def _check_row_against_files(row: dict[str, str], out: Path) -> None:
     assert f"--out {folder.resolve()}" in row["command"]
 
 
-def test_cluster_listens_on_loopback_only() -> None:
-    with dask_client(2, None, dashboard=True) as client:
+@pytest.mark.parametrize("dashboard", [False, True])
+def test_cluster_listens_on_loopback_only(dashboard: bool) -> None:
+    with dask_client(2, None, dashboard=dashboard) as client:
         pids = list(client.run(os.getpid).values())
         assert len(pids) == 2
         for pid in [os.getpid(), *pids]:

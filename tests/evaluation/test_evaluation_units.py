@@ -254,3 +254,28 @@ def test_ctrl_c_leaves_a_valid_partial_table(tmp_path: Path,
     assert summary["throughput"]["episodes_run"] == 1
     assert [r["episode"] for r in read_csv(tmp_path / "ev" / "episodes.csv")] == [
         "gap-0-0-naive-nominal-s0", "gap-0-1-naive-nominal-s0"]
+
+
+def test_tasks_go_to_an_existing_scheduler(tmp_path: Path) -> None:
+    """--scheduler: batches are submitted to a running cluster and every row comes back
+    once per episode (episodes already done are not run again: the retry path)."""
+    from distributed import LocalCluster
+
+    from services.runner.evaluation.evaluate import episodes_of
+    from services.runner.evaluation.execute import run_dask
+
+    settings = EvaluationSettings(families="gap", scenes_per_family=2,
+                                  controllers="naive,classic", noise="nominal",
+                                  out=tmp_path / "ev")
+    episodes = episodes_of(settings)
+    for e in episodes:  # finished before: a retried batch only collects them
+        Path(e.out).mkdir(parents=True)
+        (Path(e.out) / eps.DONE_FILE).write_text(json.dumps(
+            {"episode": e.episode, "end_reason": "goal_reached", "worker": "earlier"}))
+    got: dict[str, list[dict[str, Any]]] = {}
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0", memory_limit=0) as cluster:
+        run_dask(episodes, 1, cluster.scheduler_address, False, 1, 0,
+                 lambda r: got.setdefault(r["episode"], []).append(r))
+    assert sorted(got) == sorted(e.episode for e in episodes)
+    assert all(r["worker"] == "earlier" for rs in got.values() for r in rs)

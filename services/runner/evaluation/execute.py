@@ -69,7 +69,8 @@ def dask_client(workers: int, scheduler: str | None, dashboard: bool) -> Iterato
     import dask
     from distributed import Client, LocalCluster
 
-    # no telemetry exists in dask; keep its HTTP dashboard off (or on loopback)
+    # dask sends no telemetry. The scheduler always serves HTTP (health, metrics; the
+    # dashboard only if asked): on a free loopback port, never a fixed 8787
     with dask.config.set({"distributed.scheduler.allowed-failures": 3,
                           "distributed.worker.daemon": False,
                           "distributed.admin.system-monitor.gil.enabled": False}):
@@ -82,7 +83,8 @@ def dask_client(workers: int, scheduler: str | None, dashboard: bool) -> Iterato
             return
         cluster = LocalCluster(
             n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-            scheduler_port=0, dashboard_address="127.0.0.1:0" if dashboard else None,
+            scheduler_port=0, dashboard_address="127.0.0.1:0",
+            scheduler_kwargs={"dashboard": dashboard},
             worker_dashboard_address=None, memory_limit=0, silence_logs=40)
         client = Client(cluster)
         try:
