@@ -138,8 +138,8 @@ def evaluate(settings: EvaluationSettings, runner: str = "dask",
         return [rows[k] for k in sorted(rows, key=order.__getitem__)]
 
     def on_row(row: Row) -> None:
-        if row.get("episode") not in order:
-            return
+        if row.get("episode") not in order or rows.get(row["episode"]) == row:
+            return  # not ours, or seen already (from the queue, then the task's result)
         rows[row["episode"]] = row
         write_csv(csv_path, ordered())
         progress.show(ordered())

@@ -84,7 +84,7 @@ def clearance_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None
         ax.plot([0, lim], [0, lim], "k:", lw=0.8)
         ax.set_xlabel("min clearance to likely-static objects, m")
         ax.set_ylabel("min clearance to likely-dynamic objects, m")
-        ax.set_title(f"noise: {noise} (above the diagonal: more room from dynamic)")
+        ax.set_title(f"noise: {noise}; above the line: more room from dynamic", fontsize=9)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     fig.tight_layout()
