@@ -7,15 +7,19 @@
     semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
     semnav service NAME [ARGS...]        run one service in the foreground
     semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N] [--planner on|off]
+    semnav scenes --family F --count N --seed S --out DIR    generated scenario files
     semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
                [--planner on|off]
                [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
-               [--classes FILE] [--set SERVICE.KEY=VALUE]... [--record] [--resume-map FILE]
+               [--classes FILE] [--noise nominal|high] [--set SERVICE.KEY=VALUE]... [--record]
+               [--resume-map FILE]
     semnav record OUT.mcap [--connect EP | --api URL] [--keys PATTERN...] [--duration S]
                [--no-viewer]
     semnav replay IN.mcap [--connect EP] [--keys PATTERN...] [--rate R | --lockstep]
                [--set SERVICE.KEY=VALUE]... [--record OUT.mcap] [--force]
     semnav info IN.mcap [--json]
+    semnav evaluate [--families F,..] [--scenes-per-family N] [--seed S] [--controllers C,..]
+               [--noise N,..] [--workers W] [--scheduler tcp://HOST:PORT] [--out DIR] [--resume]
 """
 
 from __future__ import annotations
@@ -243,7 +247,8 @@ def run_settings(args: argparse.Namespace) -> Any:
     from pathlib import Path
 
     from services.runner.config import RunSettings
-    from services.runtime import parse_value
+    from services.runner.evaluation.config import noise_sets
+    from services.runtime import SettingsError, parse_value
 
     out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
     given = {k: v for k, v in (("map", args.map), ("controller", args.controller),
@@ -251,7 +256,10 @@ def run_settings(args: argparse.Namespace) -> Any:
                                ("seed", args.seed), ("max_time", args.max_time),
                                ("classes", args.classes), ("planner", args.planner))
              if v is not None}
-    sets: dict[str, dict[str, Any]] = {}
+    try:  # a noise preset's settings, below the command line's own --set
+        sets: dict[str, dict[str, Any]] = noise_sets(args.noise) if args.noise else {}
+    except SettingsError as exc:
+        raise SystemExit(f"semnav run: --noise: {exc}") from None
     for item in args.set:
         key, sep, value = item.partition("=")
         svc, dot, field = key.partition(".")
@@ -327,6 +335,51 @@ def cmd_experiments(args: argparse.Namespace) -> int:
     return EXIT_FINDING_FAILED if failed else EXIT_OK
 
 
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from pydantic import ValidationError
+
+    from services.runner.evaluation.config import EvaluationSettings
+    from services.runner.evaluation.evaluate import EvaluationError, evaluate
+    from services.runtime import validation_reason
+
+    given = {k: v for k, v in {
+        "families": args.families, "scenes_per_family": args.scenes_per_family,
+        "seed": args.seed, "controllers": args.controllers, "noise": args.noise,
+        "gamma": args.gamma, "workers": args.workers, "scheduler": args.scheduler,
+        "out": Path(args.out), "resume": args.resume, "batch_size": args.batch_size,
+        "time_limit_factor": args.time_limit_factor, "dashboard": args.dask_dashboard,
+    }.items() if v is not None}
+    try:
+        settings = EvaluationSettings(**given)
+    except ValidationError as exc:
+        reason = validation_reason(exc).replace("Value error, ", "")
+        raise SystemExit(f"semnav evaluate: {reason}") from None
+    try:
+        summary = evaluate(settings)
+    except EvaluationError as exc:
+        raise SystemExit(f"semnav evaluate: {exc}") from None
+    except KeyboardInterrupt:
+        return 130
+    print(f"{summary['episodes']} episodes; report {settings.out / 'report.md'}")
+    return 0
+
+
+def cmd_scenes(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from services.scenes.core import SceneGenerationError, write_scenes
+
+    try:
+        paths = write_scenes(args.family, args.count, args.seed, Path(args.out))
+    except SceneGenerationError as exc:
+        raise SystemExit(f"semnav scenes: {exc}") from None
+    for p in paths:
+        print(p)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="semnav", description="semantically safe navigation stack")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -389,7 +442,27 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--resume-map", default=None, metavar="FILE",
                      help="start from this mapper snapshot of an earlier run of the same "
                      "scenario (e.g. DIR/mapper_snapshot.msgpack); default: an empty map")
+    run.add_argument("--noise", default=None, help="a preset of compose/noise.toml")
     run.set_defaults(fn=cmd_run)
+
+    ev = sub.add_parser("evaluate", help="many seeded episodes on generated scenes, with "
+                        "statistics and a report (on Dask)")
+    ev.add_argument("--families", default=None, help="aisle,gap,push,clutter,dead_end")
+    ev.add_argument("--scenes-per-family", type=int, default=None)
+    ev.add_argument("--seed", type=int, default=None)
+    ev.add_argument("--controllers", default=None, help="object-aware,naive,classic")
+    ev.add_argument("--noise", default=None, help="nominal,high (compose/noise.toml)")
+    ev.add_argument("--gamma", type=float, default=None, help="gamma_bar (default 0.03)")
+    ev.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes")
+    ev.add_argument("--scheduler", default=None, help="tcp://HOST:PORT of a Dask scheduler")
+    ev.add_argument("--out", default="runs/evaluation")
+    ev.add_argument("--resume", action="store_true", help="continue the evaluation in --out")
+    ev.add_argument("--batch-size", type=int, default=None, help="episodes per Dask task")
+    ev.add_argument("--time-limit-factor", type=float, default=None,
+                    help="time limit in multiples of the shortest path's time (default 4)")
+    ev.add_argument("--dask-dashboard", action="store_true", default=None,
+                    help="Dask's dashboard on 127.0.0.1 (a free port; printed)")
+    ev.set_defaults(fn=cmd_evaluate)
 
     ex = sub.add_parser("experiments", help="the paper's experiment set, with a report")
     ex.add_argument("--out", default="runs/experiments")
@@ -403,6 +476,14 @@ def build_parser() -> argparse.ArgumentParser:
     from services.recorder.commands import add_parsers as recorder_parsers
 
     recorder_parsers(sub)
+
+    sc = sub.add_parser("scenes", help="generate seeded, solvable scenario files")
+    sc.add_argument("--family", required=True,
+                    help="aisle | gap | push | clutter | dead_end")
+    sc.add_argument("--count", type=int, default=1)
+    sc.add_argument("--seed", type=int, default=0)
+    sc.add_argument("--out", default="scenes", help="directory for <family>-<seed>-<k>.toml")
+    sc.set_defaults(fn=cmd_scenes)
 
     sv = sub.add_parser("service", help="run one service in the foreground")
     sv.add_argument("name", choices=SERVICES)
