@@ -138,7 +138,7 @@ def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) ->
     from pathlib import Path
 
     from schemas.classes import load_class_table
-    from services.runner.stack import toml_value
+    from services.runtime import toml_value
     from services.simulator.scenario import load_scenario, scenario_path
     from services.supervisor.stack import load_stack
 

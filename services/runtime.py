@@ -34,6 +34,22 @@ class SettingsError(ValueError):
     """Settings that do not validate; the message names the field."""
 
 
+def toml_value(v: Any) -> str:
+    """A TOML literal of a setting value: bool, int, float, str or path, and lists and
+    tables (dicts) of them, as stack files and ``--set`` take them."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str | Path):
+        return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f'"{k}" = {toml_value(x)}' for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
 def parse_value(text: str) -> Any:
     """A ``--set`` value: a TOML literal if it parses as one (number, bool, list,
     quoted string), else the raw string (so ``mode=geometric`` works unquoted)."""

@@ -22,9 +22,19 @@ from typing import Any
 import httpx
 
 from services.recorder.errors import RecordingError
+from services.runtime import toml_value
 
-PIPELINE = ("perception", "mapper", "cbf", "controller")
-"""What a replay of frames feeds, in data-flow order."""
+PIPELINE = ("perception", "mapper", "cbf", "planner", "controller")
+"""What a replay of frames feeds, in data-flow order (the planner only where the recorded
+run had one: its controller followed a path)."""
+
+
+def pipeline(recorded: Mapping[str, Mapping[str, Any]]) -> tuple[str, ...]:
+    """The services of :data:`PIPELINE` the recorded run ran: the planner iff its
+    controller followed the planner's path (``follow_path``, on by default)."""
+    planner = "planner" in recorded and bool(recorded.get("controller", {}).get(
+        "follow_path", True))
+    return tuple(s for s in PIPELINE if s != "planner" or planner)
 
 
 def free_port() -> int:
@@ -33,27 +43,20 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def toml_value(v: Any) -> str:
-    """A TOML literal of a bool, int, float or str (JSON's spelling is valid TOML there)."""
-    if isinstance(v, bool | int | float | str):
-        return json.dumps(v)
-    raise RecordingError(f"setting value {v!r}: not a bool, int, float or str")
-
-
 def replay_settings(recorded: Mapping[str, Mapping[str, Any]], lockstep: bool,
                     snapshot_dir: Path,
                     extra: Mapping[str, Mapping[str, Any]] | None = None) -> dict[
                         str, dict[str, Any]]:
     """Per-service settings of the replay stack: the recorded ones of the pipeline, the
     mapper's snapshot in ``snapshot_dir``, the controller's clock, then ``extra``."""
-    sets: dict[str, dict[str, Any]] = {s: dict(recorded.get(s, {})) for s in PIPELINE}
+    sets: dict[str, dict[str, Any]] = {s: dict(recorded.get(s, {})) for s in pipeline(recorded)}
     sets["mapper"]["snapshot_path"] = str((snapshot_dir / "mapper.snapshot").resolve())
     if lockstep:
         sets["controller"]["clock"] = "lockstep"
     for svc, values in (extra or {}).items():
         if svc not in sets:
             raise RecordingError(f"--set {svc}...: the replay stack runs only "
-                                 f"{', '.join(PIPELINE)}")
+                                 f"{', '.join(sets)}")
         sets[svc].update(values)
     return sets
 
@@ -74,7 +77,7 @@ def stack_toml(sets: Mapping[str, Mapping[str, Any]], namespace: str, router_por
         "ready_timeout = 60.0",
     ]
     prev: str | None = None
-    for name in PIPELINE:
+    for name in [s for s in PIPELINE if s in sets]:
         lines += ["[[services]]", f'name = "{name}"']
         if prev is not None:
             lines.append(f'depends_on = ["{prev}"]')

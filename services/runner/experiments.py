@@ -25,7 +25,7 @@ from services.runner.analysis import consistency_track, max_abs_lateral, region_
 from services.runner.config import RunSettings
 from services.runner.figures import GridSnapshot, regions_over_time
 from services.runner.record import RunRecord
-from services.runner.stack import toml_value
+from services.runtime import toml_value
 from services.simulator.scenario import scenario_path
 
 GAMMAS = (0.03, 0.1, 0.3, 1.0)

@@ -9,6 +9,7 @@ from pydantic import ValidationError
 
 from schemas.snapshot import scenario_identity
 from services.runner.config import RunSettings
+from services.runtime import toml_value
 from services.simulator.errors import ScenarioError
 from services.simulator.scenario import Scenario, scenario_path
 from services.supervisor.stack import Stack, parse_stack
@@ -27,20 +28,6 @@ def map_identity(scenario: Scenario) -> str:
         "events": [e.model_dump(mode="json", by_alias=True) for e in scenario.events],
     }
     return scenario_identity(scenario.name, world)
-
-
-def toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    if isinstance(v, str | Path):
-        return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f'"{k}" = {toml_value(x)}' for k, x in v.items()) + " }"
-    raise TypeError(f"cannot write {type(v).__name__} as TOML")
 
 
 RUN_KEYS: dict[str, tuple[str, str]] = {

@@ -57,7 +57,8 @@ class Harness:
         hh = self.h if h is None else h
         self.grid_pub.put(CbfGrid(origin=[-0.5, -4.5], resolution=RES, h=hh,
                                   object_id=np.full(hh.shape, -1, np.int32), mode="semantic",
-                                  params=PARAMS, library_seq=n, frame_seq=n, stamp=0.2 * n))
+                                  params=PARAMS, library_seq=n, library_stamp=0.2 * n,
+                                  library_frame_seq=n, frame_seq=n, stamp=0.2 * n))
 
         def path_n() -> Path | None:
             while (p := self.paths.take()) is not None:
