@@ -450,7 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--families", default=None, help="aisle,gap,push,clutter,dead_end")
     ev.add_argument("--scenes-per-family", type=int, default=None)
     ev.add_argument("--seed", type=int, default=None)
-    ev.add_argument("--controllers", default=None, help="object-aware,naive,classic")
+    ev.add_argument("--controllers", default=None, help="object-aware,naive,classic (with "
+                    "the planner); NAME-local runs NAME with --planner off")
     ev.add_argument("--noise", default=None, help="nominal,high (compose/noise.toml)")
     ev.add_argument("--gamma", type=float, default=None, help="gamma_bar (default 0.03)")
     ev.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes")

@@ -18,7 +18,23 @@ CONTROLLERS: dict[str, tuple[str, str]] = {
     "naive": ("geometric", "cbf"),
     "classic": ("geometric", "state"),
 }
-"""The paper's controllers: name -> (``--map``, ``--controller``)."""
+"""The paper's controllers: name -> (``--map``, ``--controller``), with the global planner
+(as ``semnav run`` runs them)."""
+
+LOCAL_SUFFIX = "-local"
+"""A controller name ending in this runs with ``--planner off`` (the paper's local-only
+setting), e.g. ``object-aware-local``: paired with ``object-aware`` on the same scenes it
+gives the planner's effect (McNemar, paired clearances)."""
+
+ALL_CONTROLLERS: tuple[str, ...] = (*CONTROLLERS, *(c + LOCAL_SUFFIX for c in CONTROLLERS))
+"""Every name ``--controllers`` takes."""
+
+
+def controller_settings(name: str) -> tuple[str, str, str]:
+    """(``--map``, ``--controller``, ``--planner``) of a controller name."""
+    base = name.removesuffix(LOCAL_SUFFIX)
+    m, c = CONTROLLERS[base]
+    return m, c, "off" if name.endswith(LOCAL_SUFFIX) else "on"
 
 NOISE_FILE = Path(__file__).resolve().parents[3] / "compose" / "noise.toml"
 """The presets of ``--noise`` (``compose/noise.toml``)."""
@@ -123,7 +139,7 @@ class EvaluationSettings(BaseModel):
     @field_validator("controllers", mode="before")
     @classmethod
     def _controllers(cls, v: Any) -> list[str]:
-        return _csv_list(v, list(CONTROLLERS), "controller")
+        return _csv_list(v, list(ALL_CONTROLLERS), "controller")
 
     @field_validator("noise", mode="before")
     @classmethod

@@ -22,7 +22,11 @@ import numpy as np
 
 from schemas.classes import stationarity
 from services.runner.config import RunSettings
-from services.runner.evaluation.config import CONTROLLERS, EvaluationSettings, noise_sets
+from services.runner.evaluation.config import (
+    EvaluationSettings,
+    controller_settings,
+    noise_sets,
+)
 from services.scenes.model import Box, Event, Scene
 from services.scenes.solvability import shortest_path_length
 from services.simulator.scenario import Scenario, load_scenario
@@ -75,24 +79,24 @@ class Episode:
     """the episode's folder"""
 
     def run_settings(self) -> RunSettings:
-        m, c = CONTROLLERS[self.controller]
+        m, c, planner = controller_settings(self.controller)
         sets = noise_sets(self.noise)
         for svc, values in PATIENT_LOCKSTEP.items():
             sets.setdefault(svc, {}).update(values)
         return RunSettings(scenario=self.scene_file, map=m, controller=c, gamma=self.gamma,
-                           seed=self.seed, max_time=self.time_limit, out=Path(self.out),
-                           set=sets,
+                           planner=planner, seed=self.seed, max_time=self.time_limit,
+                           out=Path(self.out), set=sets,
                            wall_timeout=max(300.0, 20.0 * self.time_limit))
 
     def command(self) -> str:
         """The ``semnav run`` line that reproduces this episode alone."""
-        m, c = CONTROLLERS[self.controller]
+        m, c, planner = controller_settings(self.controller)
         sets = [a for svc, values in PATIENT_LOCKSTEP.items() for k, v in values.items()
                 for a in ("--set", f"{svc}.{k}={v!r}")]
         return shlex.join(["semnav", "run", self.scene_file, "--map", m, "--controller", c,
-                           "--gamma", repr(self.gamma), "--noise", self.noise, "--seed",
-                           str(self.seed), "--max-time", repr(self.time_limit), *sets,
-                           "--out", self.out])
+                           "--planner", planner, "--gamma", repr(self.gamma),
+                           "--noise", self.noise, "--seed", str(self.seed),
+                           "--max-time", repr(self.time_limit), *sets, "--out", self.out])
 
 
 def scene_of(sc: Scenario) -> Scene:
