@@ -64,6 +64,8 @@ class Recorder:
                                        "excluded": 0, "undecodable": 0, "viewer": 0,
                                        "viewer_errors": 0}
         self._frame_stamps: list[tuple[int, float]] = []
+        self.newest_frame: dict[str, int] = {}
+        """Key suffix -> the largest header ``frame_seq`` written so far (writer thread)."""
         self._viewer = ViewerState()
         self._schemas: dict[type, tuple[str, bytes]] = {}
         self._thread: threading.Thread | None = None
@@ -137,6 +139,9 @@ class Recorder:
         self.counts["recorded"] += 1
         if obj is None:
             return
+        frame = obj.get("frame_seq")
+        if isinstance(frame, int) and frame > self.newest_frame.get(suffix, -1):
+            self.newest_frame[suffix] = frame
         stamp = obj.get("stamp")
         if suffix == FRAME_KEY and isinstance(seq, int) and isinstance(stamp, int | float):
             self._frame_stamps.append((seq, float(stamp)))
@@ -164,6 +169,12 @@ class Recorder:
             got = (str(schema.name), bytes(schema.data))
             self._schemas[cls] = got
         return got
+
+    def answered(self, frame_key: str = FRAME_KEY,
+                 answer_key: str = "controller/cmd_vel") -> bool:
+        """Whether the newest frame written has its answer written too (its command)."""
+        newest = self.newest_frame.get(frame_key)
+        return newest is not None and self.newest_frame.get(answer_key, -1) >= newest
 
     def stop(self, metadata: Mapping[str, Mapping[str, str]] | None = None) -> dict[str, int]:
         """Write what is queued, the closing metadata (``semnav.time``,

@@ -89,6 +89,7 @@ so the rest of the record would not be one closed-loop run. Such a run is invali
 INVALID_END_REASONS = frozenset({SIMULATOR_RESTARTED})
 RESTART_WAIT = 30.0  # s of wall time a run that ends on a restart waits for the simulator
 SERVICES_POLL = 0.5  # s of wall time between looks at the supervisor's view of the simulator
+DRAIN_TIMEOUT = 5.0  # s of wall time a recorded run waits for its last frame's command
 RESUME_AFTER = 1.0  # s of wall time without truth before the clock's resume is re-sent
 API_TIMEOUT = 10.0  # s, one HTTP request to the supervisor
 SNAPSHOT_EVERY = 1.0  # s of simulation time between kept CBF grids
@@ -383,6 +384,8 @@ class Run:
             control = bus.publisher("sim/control", SimControl)
             bus.start()
             self._drive(bus, recorder, goal_pub, control, goal, rec)
+            if self.wire is not None:
+                self._drain(bus, self.wire, control)
             self.services_end = self._services()
         finally:
             if self.wire is not None:
@@ -393,6 +396,18 @@ class Run:
         self.grids = recorder.grids
         self.dropped = recorder.dropped()
         return self._write(rec, recorder.grids, recorder.last_grid)
+
+    def _drain(self, bus: Bus, wire: WireRecorder, control: Any,
+               timeout: float = DRAIN_TIMEOUT) -> None:
+        """Before run.mcap is closed: pause the clock so that no new frame starts, then
+        wait (at most ``timeout`` s of wall time) until the file holds the command that
+        answers its newest frame, so that every recorded frame has its whole chain
+        (observations, pose, library, grid, path, command) and a replay of the frames
+        meets no frame the run left unanswered. The run's own record is cut already."""
+        control.put(SimControl(action="pause"))
+        deadline = time.monotonic() + timeout
+        while not wire.answered() and time.monotonic() < deadline:
+            bus.wait(0.05)
 
     def _drive(self, bus: Bus, recorder: Recorder, goal_pub: Any, control: Any,
                goal: GoalMsg, rec: RunRecord) -> None:
