@@ -161,7 +161,24 @@ def experiment_3(run: RunFn, out: Path, base: RunSettings) -> Section:
 
 
 def experiment_4(run: RunFn, out: Path, base: RunSettings) -> Section:
-    o = run("e4_scene_change", base.model_copy(update={"scenario": "scene_change"}))
+    """The shove, with the base's planner setting; with the planner on, also the paper's
+    local-only controller (``e4_scene_change_local``): the global path turns the robot,
+    and so its camera, away from the inconsistent drawer, which can then leave the view
+    before the outlier that would remove it, so the removal and re-creation of the map
+    is checked on the local run, where the drawer stays in view as in the paper."""
+    md, facts = _scene_change(run("e4_scene_change",
+                                  base.model_copy(update={"scenario": "scene_change"})),
+                              "e4_scene_change", base.gamma, "")
+    if base.planner == "on":
+        local = run("e4_scene_change_local", base.model_copy(
+            update={"scenario": "scene_change", "planner": "off"}))
+        more, facts["local"] = _scene_change(local, "e4_scene_change_local", base.gamma,
+                                             " without the planner (`--planner off`)")
+        md += more
+    return md, facts
+
+
+def _scene_change(o: RunOutcome, label: str, gamma: float, how: str) -> Section:
     s = o.summary
     track = consistency_track(o.record, "drawer")
     ids = list(dict.fromkeys(oid for _, oid, _ in track))
@@ -184,9 +201,9 @@ def experiment_4(run: RunFn, out: Path, base: RunSettings) -> Section:
             f"and rises to {new[-1][1]:.2f}")
     else:
         lines.append(f"- never re-created (mapped ids {ids})")
-    md = ["## 4. Scene change (`scene_change`)", "",
-          "![regions](e4_scene_change/regions.png) "
-          "![consistency](e4_scene_change/consistency.png)", "",
+    md = [f"## 4. Scene change (`scene_change`){how}", "",
+          f"![regions]({label}/regions.png) "
+          f"![consistency]({label}/consistency.png)", "",
           f"- reached the goal: {s['reached_goal']} (time {_fmt(s['time_to_goal'], 1)} s), "
           f"collisions {s['collisions']}",
           *lines,
@@ -206,7 +223,7 @@ def experiment_4(run: RunFn, out: Path, base: RunSettings) -> Section:
         if later:
             story += [(later[0], "re-created"), (pairs[-1], "end")]
         regions_over_time(o.record, [g for (g, _), _ in story], o.settings.out / "regions.png",
-                          f"scene_change: the shoved drawer's regions (gamma {base.gamma})",
+                          f"scene_change: the shoved drawer's regions (gamma {gamma})",
                           [c for _, c in story])
     if reach:
         md += ["| t [s] | E[v] | unsafe reach [m] |", "|---|---|---|"]
@@ -301,18 +318,29 @@ def findings_3(f: dict[str, Any]) -> list[Finding]:
 
 
 def findings_4(f: dict[str, Any]) -> list[Finding]:
-    """The shoved drawer is removed and re-created at its new pose; the robot goes on."""
-    err, dev = f.get("recreated_error"), f.get("deviation", 0.0)
-    return [
+    """The robot goes on past the shoved drawer without collision, turning aside; the
+    drawer is removed and re-created at its new pose (on the local run when the planner
+    is on, see :func:`experiment_4`)."""
+    dev = f.get("deviation", 0.0)
+    out = [
         Finding(4, "goal reached without collision", bool(f.get("reached"))
                 and f.get("collisions") == 0,
                 f"reached {f.get('reached')}, collisions {f.get('collisions')}"),
-        Finding(4, "the drawer is re-created (two ids)", len(f.get("ids", [])) >= 2,
-                f"ids {f.get('ids')}"),
-        Finding(4, "re-created within 0.1 m of its new pose", err is not None and err < 0.1,
-                "-" if err is None else f"{err:.3f} m"),
         Finding(4, "the robot turns aside by more than 0.15 m", dev > 0.15, f"{dev:.2f} m"),
     ]
+    m, where = (f["local"], " (planner off)") if "local" in f else (f, "")
+    err = m.get("recreated_error")
+    if "local" in f:
+        out.append(Finding(4, "goal reached without collision" + where,
+                           bool(m.get("reached")) and m.get("collisions") == 0,
+                           f"reached {m.get('reached')}, collisions {m.get('collisions')}"))
+    out += [
+        Finding(4, "the drawer is re-created (two ids)" + where, len(m.get("ids", [])) >= 2,
+                f"ids {m.get('ids')}"),
+        Finding(4, "re-created within 0.1 m of its new pose" + where,
+                err is not None and err < 0.1, "-" if err is None else f"{err:.3f} m"),
+    ]
+    return out
 
 
 FINDINGS = (findings_1, findings_2, findings_3, findings_4)
