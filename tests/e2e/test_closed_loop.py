@@ -170,8 +170,8 @@ def test_experiment_set_reproduces_the_papers_findings(tmp_path: Path) -> None:
     # 4. with the planner (the default): the shove makes the drawer inconsistent and its
     #    unsafe region grows; the robot goes on round it. (The planner's replan turns the
     #    robot, and its camera, away at once, so the drawer leaves the view before a second
-    #    outlier: its removal and re-creation is checked on the paper's local controller in
-    #    the test below.)
+    #    outlier: its removal and re-creation is checked on the paper's local controller,
+    #    the run the experiment adds, and in the test below.)
     sc = f["4"]
     assert sc["reached"] and sc["collisions"] == 0 and sc["deviation"] > 0.15
     push = sc["push"]
@@ -179,6 +179,10 @@ def test_experiment_set_reproduces_the_papers_findings(tmp_path: Path) -> None:
     after = [r for r in sc["reach"] if push <= r["t"] <= push + 1.0]
     assert min(r["consistency"] for r in after) < before[-1]["consistency"] - 0.2
     assert max(r["unsafe"] for r in after) > before[-1]["unsafe"] + 0.2
+    # and the local run the experiment adds: removed and re-created at its new pose
+    local = sc["local"]
+    assert local["reached"] and local["collisions"] == 0 and len(local["ids"]) >= 2
+    assert local["recreated_error"] < 0.1
 
 
 @pytest.mark.slow
