@@ -183,6 +183,20 @@ def watch_parent(stop: threading.Event, period: float = 0.5) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
+def serve(bus: Bus, step: Callable[[], None], stop: threading.Event, poll_s: float) -> None:
+    """The loop of a node that reacts to its inputs: wait for the bus to wake it (or
+    ``poll_s`` s), run ``step``, and count an exception of a step in the status
+    (``errors``, ``last_error``) instead of going down; until ``stop`` is set."""
+    while not stop.is_set():
+        bus.wait(poll_s)
+        if stop.is_set():
+            break
+        try:
+            step()
+        except Exception as exc:  # keep the service up; the error is counted
+            bus.status.error("step", exc)
+
+
 def service_main(
     name: str,
     settings_model: type[S],

@@ -53,7 +53,7 @@ from services.bus import Bus, Latest, Queue
 from services.cbf.config import CbfSettings
 from services.cbf.core import CbfGridResult, GridBuilder, ObjectTsdf
 from services.cbf.errors import CbfError
-from services.runtime import SettingsError, updated_settings
+from services.runtime import SettingsError, serve, updated_settings
 
 log = logging.getLogger("semnav.cbf")
 
@@ -251,14 +251,7 @@ class CbfNode:
             self.publish(self.grid)
 
     def run(self, stop: threading.Event) -> None:
-        while not stop.is_set():
-            self.bus.wait(POLL_S)
-            if stop.is_set():
-                break
-            try:
-                self.step()
-            except Exception as exc:  # keep the service up; the error is counted
-                self.bus.status.error("step", exc)
+        serve(self.bus, self.step, stop, POLL_S)
 
 
 def run(bus: Bus, settings: CbfSettings, stop: threading.Event) -> None:

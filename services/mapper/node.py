@@ -102,7 +102,7 @@ from services.mapper.library import (
 )
 from services.mapper.library import ObjectLibrary as Library
 from services.mapper.observation import CameraIntrinsics, FrameObservation, Segment
-from services.runtime import SettingsError, updated_settings
+from services.runtime import SettingsError, serve, updated_settings
 
 log = logging.getLogger("semnav.mapper")
 
@@ -713,14 +713,7 @@ class MapperNode:
 
     def run(self, stop: threading.Event) -> None:
         """Serve until ``stop`` is set, then write the snapshot if anything is new."""
-        while not stop.is_set():
-            self.bus.wait(POLL_S)
-            if stop.is_set():
-                break
-            try:
-                self.step()
-            except Exception as exc:  # keep the service up; the error is counted
-                self.bus.status.error("step", exc)
+        serve(self.bus, self.step, stop, POLL_S)
         self.shutdown()
 
     def shutdown(self) -> None:

@@ -42,7 +42,7 @@ from services.bus import Bus, Latest, Queue
 from services.planner.config import PlannerSettings
 from services.planner.errors import PlannerError
 from services.planner.replan import GlobalPlanner, PathOutcome, PlanRequest
-from services.runtime import SettingsError, updated_settings
+from services.runtime import SettingsError, serve, updated_settings
 
 log = logging.getLogger("semnav.planner")
 
@@ -194,14 +194,7 @@ class PlannerNode:
             self.handle_grid(grid)
 
     def run(self, stop: threading.Event) -> None:
-        while not stop.is_set():
-            self.bus.wait(POLL_S)
-            if stop.is_set():
-                break
-            try:
-                self.step()
-            except Exception as exc:  # keep the service up; the error is counted
-                self.bus.status.error("step", exc)
+        serve(self.bus, self.step, stop, POLL_S)
 
 
 def run(bus: Bus, settings: PlannerSettings, stop: threading.Event) -> None:
