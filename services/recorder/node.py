@@ -29,6 +29,9 @@ from services.recorder.topics import KeyFilter
 from services.recorder.viewer import VIEWED_SUFFIXES, ViewerState
 
 log = logging.getLogger("semnav.recorder")
+FRAME_CHAIN = ("sim/truth", "perception/pose", "perception/observations", "mapper/objects",
+               "cbf/grid", "planner/path", "controller/cmd_vel")
+"""The keys whose messages derive from a frame, each with that frame's ``frame_seq``."""
 _STOP = object()
 
 
@@ -170,11 +173,14 @@ class Recorder:
             self._schemas[cls] = got
         return got
 
-    def answered(self, frame_key: str = FRAME_KEY,
-                 answer_key: str = "controller/cmd_vel") -> bool:
-        """Whether the newest frame written has its answer written too (its command)."""
-        newest = self.newest_frame.get(frame_key)
-        return newest is not None and self.newest_frame.get(answer_key, -1) >= newest
+    def answered(self, chain: Iterable[str] = FRAME_CHAIN) -> bool:
+        """Whether every key of the frame's ``chain`` that this file has seen at all has
+        been written up to the newest frame (messages of different keys arrive in any
+        order: a small command can overtake the large observations it derives from)."""
+        newest = self.newest_frame.get(FRAME_KEY)
+        if newest is None:
+            return False
+        return all(self.newest_frame[k] >= newest for k in chain if k in self.newest_frame)
 
     def stop(self, metadata: Mapping[str, Mapping[str, str]] | None = None) -> dict[str, int]:
         """Write what is queued, the closing metadata (``semnav.time``,

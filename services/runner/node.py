@@ -56,6 +56,7 @@ from schemas.snapshot import check_resume, read_header
 from services.bus import Bus, BusConfig, open_bus
 from services.recorder.config import RecorderSettings
 from services.recorder.node import Recorder as WireRecorder
+from services.recorder.pacing import FRAME_KEY
 from services.runner.config import RunSettings
 from services.runner.faults import (
     FaultEvent,
@@ -89,7 +90,8 @@ so the rest of the record would not be one closed-loop run. Such a run is invali
 INVALID_END_REASONS = frozenset({SIMULATOR_RESTARTED})
 RESTART_WAIT = 30.0  # s of wall time a run that ends on a restart waits for the simulator
 SERVICES_POLL = 0.5  # s of wall time between looks at the supervisor's view of the simulator
-DRAIN_TIMEOUT = 5.0  # s of wall time a recorded run waits for its last frame's command
+DRAIN_TIMEOUT = 5.0  # s of wall time a recorded run waits for its last frame's chain
+DRAIN_QUIET = 0.5  # s of wall time without a new frame before run.mcap is closed
 RESUME_AFTER = 1.0  # s of wall time without truth before the clock's resume is re-sent
 API_TIMEOUT = 10.0  # s, one HTTP request to the supervisor
 SNAPSHOT_EVERY = 1.0  # s of simulation time between kept CBF grids
@@ -400,13 +402,20 @@ class Run:
     def _drain(self, bus: Bus, wire: WireRecorder, control: Any,
                timeout: float = DRAIN_TIMEOUT) -> None:
         """Before run.mcap is closed: pause the clock so that no new frame starts, then
-        wait (at most ``timeout`` s of wall time) until the file holds the command that
-        answers its newest frame, so that every recorded frame has its whole chain
-        (observations, pose, library, grid, path, command) and a replay of the frames
-        meets no frame the run left unanswered. The run's own record is cut already."""
+        wait (at most ``timeout`` s of wall time) until the file holds the whole chain of
+        its newest frame (observations, pose, library, grid, path, command) and no new
+        frame has come for ``DRAIN_QUIET`` s (the step in flight when the pause arrived
+        still publishes its frame), so that a replay of the frames meets no frame the
+        run left unanswered. The run's own record is cut already."""
         control.put(SimControl(action="pause"))
         deadline = time.monotonic() + timeout
-        while not wire.answered() and time.monotonic() < deadline:
+        seen, since = wire.newest_frame.get(FRAME_KEY), time.monotonic()
+        while time.monotonic() < deadline:
+            newest = wire.newest_frame.get(FRAME_KEY)
+            if newest != seen:
+                seen, since = newest, time.monotonic()
+            elif wire.answered() and time.monotonic() - since >= DRAIN_QUIET:
+                return
             bus.wait(0.05)
 
     def _drive(self, bus: Bus, recorder: Recorder, goal_pub: Any, control: Any,

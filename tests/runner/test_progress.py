@@ -167,7 +167,21 @@ def test_findings_fail_on_numbers_that_break_the_claims() -> None:
     assert not any(f.passed for f in findings_2(bad))
     f4 = findings_4({"reached": True, "collisions": 0, "ids": [1], "recreated_error": None,
                      "deviation": 0.3})
-    assert [f.passed for f in f4] == [True, False, False, True]
+    assert {f.claim: f.passed for f in f4} == {
+        "goal reached without collision": True,
+        "the robot turns aside by more than 0.15 m": True,
+        "the drawer is re-created (two ids)": False,
+        "re-created within 0.1 m of its new pose": False}
+    # with the planner on, the re-creation is judged on the local run the experiment adds
+    local = {"reached": True, "collisions": 0, "ids": [0, 1], "recreated_error": 0.03,
+             "deviation": 0.4}
+    f4 = findings_4({"reached": True, "collisions": 0, "ids": [0], "recreated_error": None,
+                     "deviation": 1.2, "local": local})
+    assert all(f.passed for f in f4) and len(f4) == 5
+    assert sum("(planner off)" in f.claim for f in f4) == 3
+    f4 = findings_4({"reached": True, "collisions": 0, "ids": [0], "deviation": 1.2,
+                     "local": dict(local, ids=[0], recreated_error=None)})
+    assert [f.passed for f in f4] == [True, True, True, False, False]
 
 
 def test_experiments_exit_with_finding_failed(monkeypatch: pytest.MonkeyPatch,
