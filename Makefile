@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-slow lint typecheck bench clean browser
+.PHONY: run test test-slow lint format typecheck bench clean browser
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,7 @@ run: $(STAMP)
 	$(VENV)/bin/semnav up $(ARGS)
 
 test: $(STAMP) browser
+	$(PY) -m ruff format --check schemas services tests benchmarks
 	$(PY) -m ruff check schemas services tests benchmarks
 	$(PY) -m mypy schemas services
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
@@ -34,7 +35,12 @@ test-slow: $(STAMP)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
 lint: $(STAMP)
+	$(PY) -m ruff format --check schemas services tests benchmarks
 	$(PY) -m ruff check schemas services tests benchmarks
+
+format: $(STAMP)
+	$(PY) -m ruff format schemas services tests benchmarks
+	$(PY) -m ruff check --fix schemas services tests benchmarks
 
 typecheck: $(STAMP)
 	$(PY) -m mypy schemas services

@@ -3,7 +3,7 @@
     python benchmarks/bench_bus.py [--repeats N]
 
 Everything runs on loopback on free ports: an embedded router in this process, the echo
-responder (``services.bus.ping``) in a child process. Round trips go test -> router ->
+responder (``services.ping``) in a child process. Round trips go test -> router ->
 ping -> router -> test, with a decode and re-encode in the responder, as any service's
 would. Peers: the same trip with raw bytes through plain zenoh sessions (no codec), as
 the ratio 'typed / raw', the trips interleaved one by one so that both see the same
@@ -40,13 +40,14 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from summary import record  # noqa: E402
 
 from schemas import encode  # noqa: E402
+from schemas.keys import SIM_FRAME, Topic  # noqa: E402
 from schemas.messages import Frame, Goal, Pose  # noqa: E402
 from services.bus import BusConfig, open_bus  # noqa: E402
 from services.bus.config import RouterConfig  # noqa: E402
 from services.bus.zenoh_bus import Router, zenoh_config  # noqa: E402
+from services.foundation.scenario import load_scenario  # noqa: E402
 from services.simulator.config import CameraSettings, SimulatorSettings  # noqa: E402
 from services.simulator.node import frame_message  # noqa: E402
-from services.simulator.scenario import load_scenario  # noqa: E402
 from services.simulator.world import SimWorld  # noqa: E402
 
 
@@ -74,7 +75,7 @@ def header(title: str) -> None:
 def bench_frames(endpoint: str, repeats: int) -> None:
     header("frame render + publish (corridor scene, TinyRenderer)")
     bus = open_bus("bench", BusConfig(connect=[endpoint]))
-    pub = bus.publisher("sim/frame", Frame)
+    pub = bus.publisher(SIM_FRAME)
     for w, h in ((320, 240), (640, 480)):
         cam = CameraSettings(width=w, height=h)
         world = SimWorld(load_scenario("corridor"), SimulatorSettings(camera=cam))
@@ -105,7 +106,7 @@ def start_ping(endpoint: str) -> subprocess.Popen[bytes]:
         [
             sys.executable,
             "-m",
-            "services.bus.ping",
+            "services.ping",
             "--connect",
             endpoint,
             "--log-level",
@@ -169,16 +170,27 @@ BLOCK, WARM = 25, 5
 
 def big_frame() -> Frame:
     depth = np.random.default_rng(0).uniform(0.3, 3.0, (480, 640)).astype(np.float32)
-    cam = {"width": 640, "height": 480, "fx": 400.0, "fy": 400.0, "cx": 320.0, "cy": 239.0,
-           "T_base_camera": np.eye(4)}
-    return Frame(rgb=np.zeros((480, 640, 3), np.uint8), depth=depth,
-                 instance=np.full((480, 640), -1, np.int32), instances=[], camera=cam,
-                 odometry=Pose(x=0.0, y=0.0, theta=0.0))
+    cam = {
+        "width": 640,
+        "height": 480,
+        "fx": 400.0,
+        "fy": 400.0,
+        "cx": 320.0,
+        "cy": 239.0,
+        "T_base_camera": np.eye(4),
+    }
+    return Frame(
+        rgb=np.zeros((480, 640, 3), np.uint8),
+        depth=depth,
+        instance=np.full((480, 640), -1, np.int32),
+        instances=[],
+        camera=cam,
+        odometry=Pose(x=0.0, y=0.0, theta=0.0),
+    )
 
 
 def bench_round_trips(endpoint: str, repeats: int) -> None:
-    header("bus round trip (test -> router -> ping -> router -> test), typed and raw "
-           "interleaved")
+    header("bus round trip (test -> router -> ping -> router -> test), typed and raw interleaved")
     bus = open_bus("bench", BusConfig(connect=[endpoint]))
     alive = bus.liveliness()
     ping = start_ping(endpoint)
@@ -191,14 +203,17 @@ def bench_round_trips(endpoint: str, repeats: int) -> None:
             time.sleep(0.05)
         big = big_frame()
         size = len(encode(big))
-        payloads = {"goal": b"x" * len(encode(Goal(x=1.0, y=2.0))), "frame": os.urandom(size),
-                    "depth": os.urandom(640 * 480 * 4)}
+        payloads = {
+            "goal": b"x" * len(encode(Goal(x=1.0, y=2.0))),
+            "frame": os.urandom(size),
+            "depth": os.urandom(640 * 480 * 4),
+        }
         typed: dict[str, list[float]] = {}
         arrival: dict[str, list[float]] = {}
         read: dict[str, list[float]] = {}
         for name, model, msg in (("goal", Goal, Goal(x=1.0, y=2.0)), ("frame", Frame, big)):
-            pub = bus.publisher(f"diag/ping/{name}", model)
-            box = bus.queue(f"diag/pong/{name}", model, maxlen=16)
+            pub = bus.publisher(Topic(f"diag/ping/{name}", model))
+            box = bus.queue(Topic(f"diag/pong/{name}", model), maxlen=16)
             while True:  # warm up until the route exists
                 pub.put(msg)
                 if bus.wait(0.5) and box.drain():
@@ -219,18 +234,25 @@ def bench_round_trips(endpoint: str, repeats: int) -> None:
             # under the same load over the run); the first WARM trips of a block are
             # not counted
             for _ in range(max(1, repeats // (BLOCK - WARM))):
-                for out, trip in ((typed[name], typed_trip),
-                                  (arrival[name], lambda: raw.trip(payloads[name], False)),  # noqa: B023
-                                  (read[name], lambda: raw.trip(payloads[name], True))):  # noqa: B023
+                for out, trip in (
+                    (typed[name], typed_trip),
+                    (arrival[name], lambda: raw.trip(payloads[name], False)),  # noqa: B023
+                    (read[name], lambda: raw.trip(payloads[name], True)),  # noqa: B023
+                ):
                     times = [trip() for _ in range(BLOCK)]
                     out.extend(times[WARM:])
         med = statistics.median
-        for name, label in (("goal", "Goal/1 (small)"),
-                            ("frame", "Frame/1 640x480 (rgb+depth+mask)")):
+        for name, label in (
+            ("goal", "Goal/1 (small)"),
+            ("frame", "Frame/1 640x480 (rgb+depth+mask)"),
+        ):
             row(f"{label}, typed bus", typed[name], med(typed[name]) / med(read[name]))
             row("  raw bytes, peer reads them (peer)", read[name], 1.0)
-            row("  raw bytes, peer notes arrival only", arrival[name],
-                med(typed[name]) / med(arrival[name]))
+            row(
+                "  raw bytes, peer notes arrival only",
+                arrival[name],
+                med(typed[name]) / med(arrival[name]),
+            )
         depth = [raw.trip(payloads["depth"], read=False) for _ in range(repeats)]
         row("raw bytes of one 640x480 float32 depth (1.2 MB)", depth)
         raw.close()
@@ -240,11 +262,17 @@ def bench_round_trips(endpoint: str, repeats: int) -> None:
         tcp.close()
         row("the same, zenoh shared memory off (TCP copy)", off, med(off) / med(depth))
         ratio = med(typed["frame"]) / med(read["frame"])
-        print(f"(Frame/1 640x480 payload: {size / 1e6:.2f} MB; ratio = typed / raw, medians "
-              f"of {len(typed['frame'])} trips each, in alternating blocks of {BLOCK - WARM})")
-        record("1", ratio, f"{med(typed['frame']) * 1e3:.2f} ms typed, "
-               f"{med(read['frame']) * 1e3:.2f} ms raw read, "
-               f"{med(typed['frame']) / med(arrival['frame']):.2f}x raw arrival-only")
+        print(
+            f"(Frame/1 640x480 payload: {size / 1e6:.2f} MB; ratio = typed / raw, medians "
+            f"of {len(typed['frame'])} trips each, in alternating blocks of {BLOCK - WARM})"
+        )
+        record(
+            "1",
+            ratio,
+            f"{med(typed['frame']) * 1e3:.2f} ms typed, "
+            f"{med(read['frame']) * 1e3:.2f} ms raw read, "
+            f"{med(typed['frame']) / med(arrival['frame']):.2f}x raw arrival-only",
+        )
     finally:
         os.killpg(ping.pid, signal.SIGTERM)
         ping.wait()
@@ -255,15 +283,14 @@ def single_starts(stack_path: Path, repeats: int) -> dict[str, list[float]]:
     """Each service of the stack alone, the exact command the supervisor runs, on a
     router of this process: seconds from spawn (import and all) to its liveliness
     token."""
+    from services.foundation.stack import load_stack
     from services.supervisor.node import Supervisor
-    from services.supervisor.stack import load_stack
 
     stack = load_stack(str(stack_path))
     port = free_port()
     stack.router.listen = [f"tcp/127.0.0.1:{port}"]
     router = Router(RouterConfig(listen=stack.router.listen))
-    bus = open_bus("bench", BusConfig(connect=stack.router.listen,
-                                      namespace=stack.namespace))
+    bus = open_bus("bench", BusConfig(connect=stack.router.listen, namespace=stack.namespace))
     alive = bus.liveliness()
     sup = Supervisor(stack)
     out: dict[str, list[float]] = {s.name: [] for s in stack.services}
@@ -271,9 +298,13 @@ def single_starts(stack_path: Path, repeats: int) -> dict[str, list[float]]:
         for _ in range(repeats):
             for spec in stack.services:
                 t0 = time.perf_counter()
-                p = subprocess.Popen(sup.command(spec), cwd=stack_path.parent,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                     start_new_session=True)
+                p = subprocess.Popen(
+                    sup.command(spec),
+                    cwd=stack_path.parent,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
                 while not alive.is_alive(spec.name):
                     if p.poll() is not None:
                         raise SystemExit(f"{spec.name} exited during start-up")
@@ -334,21 +365,34 @@ def bench_startup(repeats: int) -> None:
     med = statistics.median
     slowest = max(singles, key=lambda k: med(singles[k]))
     row(f"process start to ready ({n} services)", times, med(times) / med(singles[slowest]))
-    row("supervisor's own start (router up to last token)", internal,
-        med(internal) / med(singles[slowest]))
+    row(
+        "supervisor's own start (router up to last token)",
+        internal,
+        med(internal) / med(singles[slowest]),
+    )
     for name, xs in sorted(singles.items(), key=lambda kv: -med(kv[1])):
-        row(f"  {name} alone, spawn to token" + (" (slowest: peer)" if name == slowest else ""),
-            xs, med(xs) / med(singles[slowest]))
-    record("6", med(times) / med(singles[slowest]),
-           f"{med(times):.2f} s to /health ready, slowest alone {slowest} "
-           f"{med(singles[slowest]):.2f} s")
+        row(
+            f"  {name} alone, spawn to token" + (" (slowest: peer)" if name == slowest else ""),
+            xs,
+            med(xs) / med(singles[slowest]),
+        )
+    record(
+        "6",
+        med(times) / med(singles[slowest]),
+        f"{med(times):.2f} s to /health ready, slowest alone {slowest} "
+        f"{med(singles[slowest]):.2f} s",
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=100)
-    ap.add_argument("--only", choices=["frames", "round_trips", "startup"], action="append",
-                    help="run only these sections (repeatable)")
+    ap.add_argument(
+        "--only",
+        choices=["frames", "round_trips", "startup"],
+        action="append",
+        help="run only these sections (repeatable)",
+    )
     args = ap.parse_args()
     only = set(args.only or ["frames", "round_trips", "startup"])
     endpoint = f"tcp/127.0.0.1:{free_port()}"

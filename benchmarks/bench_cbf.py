@@ -154,8 +154,12 @@ def figure4(repeats: int) -> None:
         o = objects[k]
         d = o.distance.copy()
         d[d.shape[0] // 2, 0, :] += 0.01 * (j + 1)
-        variants.append((dataclasses.replace(o, consistency=o.consistency * (0.9 + 0.05 * j)),
-                         dataclasses.replace(o, distance=d)))
+        variants.append(
+            (
+                dataclasses.replace(o, consistency=o.consistency * (0.9 + 0.05 * j)),
+                dataclasses.replace(o, distance=d),
+            )
+        )
     edt, full, one_ev, one_tsdf = [], [], [], []
     for r in range(repeats):
         t0 = time.perf_counter()
@@ -178,18 +182,22 @@ def figure4(repeats: int) -> None:
         one_tsdf.append(t6 - t5)
     med = statistics.median
     e = med(edt)
-    print(f"\nissue 16 figure 4: 10 objects, {ny} x {nx} grid, {repeats} repetitions "
-          "side by side")
+    print(f"\nissue 16 figure 4: 10 objects, {ny} x {nx} grid, {repeats} repetitions side by side")
     print(f"{'case':<52} {'median ms':>10} {'p90 ms':>8} {'x EDT':>7}")
-    for name, xs in (("plain distance_transform_edt of the grid (peer)", edt),
-                     ("full build (build_grid)", full),
-                     ("GridBuilder, one object's E[v] changed", one_ev),
-                     ("GridBuilder, one object's TSDF changed", one_tsdf)):
+    for name, xs in (
+        ("plain distance_transform_edt of the grid (peer)", edt),
+        ("full build (build_grid)", full),
+        ("GridBuilder, one object's E[v] changed", one_ev),
+        ("GridBuilder, one object's TSDF changed", one_tsdf),
+    ):
         ms = [x * 1e3 for x in xs]
         print(f"{name:<52} {med(ms):>10.2f} {p90(ms):>8.2f} {med(xs) / e:>7.2f}")
     record("4", med(full) / e, f"full build {med(full) * 1e3:.2f} ms, EDT {e * 1e3:.2f} ms")
-    record("4b", max(med(one_ev), med(one_tsdf)) / e,
-           f"E[v] {med(one_ev) / e:.2f}x, TSDF {med(one_tsdf) / e:.2f}x")
+    record(
+        "4b",
+        max(med(one_ev), med(one_tsdf)) / e,
+        f"E[v] {med(one_ev) / e:.2f}x, TSDF {med(one_tsdf) / e:.2f}x",
+    )
 
 
 if __name__ == "__main__":

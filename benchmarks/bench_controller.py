@@ -226,8 +226,9 @@ def figure3(repeats: int) -> None:
     settings = ControllerSettings(horizon=20)
     cases, _ = record(settings)
     it = settings.max_iter
-    times: dict[str, list[float]] = {k: [] for k in
-                                      ("step", "dense", "sparse", "condensed", "osqp")}
+    times: dict[str, list[float]] = {
+        k: [] for k in ("step", "dense", "sparse", "condensed", "osqp")
+    }
     rounds: list[int] = []
     for _ in range(repeats):
         mpc = MpcCbf(settings)
@@ -249,19 +250,28 @@ def figure3(repeats: int) -> None:
         del x
     med = {k: statistics.median(v) for k, v in times.items()}
     fastest = min(("dense", "sparse", "condensed", "osqp"), key=lambda k: med[k])
-    print(f"\nissue 16 figure 3: T = 20, {len(times['step'])} steps side by side with the "
-          f"solvers on their QPs (rounds per step: {np.bincount(rounds).tolist()})")
+    print(
+        f"\nissue 16 figure 3: T = 20, {len(times['step'])} steps side by side with the "
+        f"solvers on their QPs (rounds per step: {np.bincount(rounds).tolist()})"
+    )
     for k in ("step", "dense", "sparse", "condensed", "osqp"):
-        label = {"step": "MpcCbf.step (build, solve, rounds, accept)",
-                 "dense": "ProxSuite dense, warm (the controller's)",
-                 "sparse": "ProxSuite sparse, warm (incl. CSC conversion)",
-                 "condensed": "ProxSuite dense on the condensed QP, warm",
-                 "osqp": "OSQP (matrices prepared outside)"}[k]
-        print(f"  {label:<48} {1e3 * med[k]:8.3f} ms  x{med[k] / med[fastest]:5.2f}"
-              + ("  (fastest)" if k == fastest else ""))
-    record_figure("3", med["step"] / med[fastest],
-                  f"step {1e3 * med['step']:.2f} ms, fastest {fastest} "
-                  f"{1e3 * med[fastest]:.2f} ms, dense {1e3 * med['dense']:.2f} ms")
+        label = {
+            "step": "MpcCbf.step (build, solve, rounds, accept)",
+            "dense": "ProxSuite dense, warm (the controller's)",
+            "sparse": "ProxSuite sparse, warm (incl. CSC conversion)",
+            "condensed": "ProxSuite dense on the condensed QP, warm",
+            "osqp": "OSQP (matrices prepared outside)",
+        }[k]
+        print(
+            f"  {label:<48} {1e3 * med[k]:8.3f} ms  x{med[k] / med[fastest]:5.2f}"
+            + ("  (fastest)" if k == fastest else "")
+        )
+    record_figure(
+        "3",
+        med["step"] / med[fastest],
+        f"step {1e3 * med['step']:.2f} ms, fastest {fastest} "
+        f"{1e3 * med[fastest]:.2f} ms, dense {1e3 * med['dense']:.2f} ms",
+    )
 
 
 if __name__ == "__main__":

@@ -43,12 +43,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from schemas import encode  # noqa: E402
-from schemas.keys import schema_for  # noqa: E402
+from schemas.keys import GOAL, SIM_CONTROL, Topic, schema_for, status_topic  # noqa: E402
 from schemas.messages import (  # noqa: E402
     CbfGrid,
     GroundTruth,
     Message,
-    ServiceStatus,
     SimControl,
 )
 from schemas.messages import Goal as GoalMsg  # noqa: E402
@@ -57,16 +56,29 @@ from services.bus.config import RouterConfig  # noqa: E402
 from services.bus.zenoh_bus import Router  # noqa: E402
 from services.dashboard.config import DashboardSettings  # noqa: E402
 from services.dashboard.node import DashboardNode  # noqa: E402
+from services.foundation.scenario import load_scenario  # noqa: E402
 from services.runner.config import RunSettings  # noqa: E402
 from services.runner.stack import stack_toml  # noqa: E402
-from services.simulator.scenario import load_scenario  # noqa: E402
 
 RATE = 5.0  # Hz, the stack's frame rate (simulator dt = 0.2 s)
-STREAMS = ("sim/frame", "sim/truth", "perception/observations", "perception/pose",
-           "mapper/objects", "cbf/grid", "controller/cmd_vel", "controller/plan")
+STREAMS = (
+    "sim/frame",
+    "sim/truth",
+    "perception/observations",
+    "perception/pose",
+    "mapper/objects",
+    "cbf/grid",
+    "controller/cmd_vel",
+    "controller/plan",
+)
 CHROMIUM = "/usr/bin/chromium"
-FLAGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-background-networking",
-         "--use-gl=angle", "--use-angle=swiftshader"]
+FLAGS = [
+    "--no-sandbox",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
+]
 
 
 def free_port() -> int:
@@ -89,29 +101,48 @@ def record(out: Path, frames: int) -> dict[str, list[Message]]:
     scenario = load_scenario("narrow_gap")
     router_port, api_port = free_port(), free_port()
     settings = RunSettings(scenario="narrow_gap", out=out, max_time=60.0)
-    text = stack_toml(settings, scenario, out, router_port, api_port,
-                      {"simulator", "perception", "mapper", "cbf", "controller"})
+    text = stack_toml(
+        settings,
+        scenario,
+        out,
+        router_port,
+        api_port,
+        {"simulator", "perception", "mapper", "cbf", "controller"},
+    )
     (out / "stack.toml").write_text(text)
     with (out / "stack.log").open("wb") as logf:
-        sup = subprocess.Popen([sys.executable, "-m", "services.supervisor", "--stack",
-                                str(out / "stack.toml"), "--log-level", "WARNING"],
-                               stdout=logf, stderr=subprocess.STDOUT, start_new_session=True,
-                               cwd=ROOT)
+        sup = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "services.supervisor",
+                "--stack",
+                str(out / "stack.toml"),
+                "--log-level",
+                "WARNING",
+            ],
+            stdout=logf,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            cwd=ROOT,
+        )
     bus = None
     try:
+
         def ready() -> bool:
             try:
-                return bool(httpx.get(f"http://127.0.0.1:{api_port}/health",
-                                      timeout=2.0).json()["ready"])
+                return bool(
+                    httpx.get(f"http://127.0.0.1:{api_port}/health", timeout=2.0).json()["ready"]
+                )
             except httpx.HTTPError:
                 return False
 
         wait(ready, 120.0, "the stack")
         bus = open_bus("recorder", BusConfig(connect=[f"tcp/127.0.0.1:{router_port}"]))
-        queues = {k: bus.queue(k, schema_for(k), maxlen=100_000) for k in STREAMS}
-        ctl = bus.latest("status/controller", ServiceStatus)
-        goal = bus.publisher("goal", GoalMsg)
-        control = bus.publisher("sim/control", SimControl)
+        queues = {k: bus.queue(Topic(k, schema_for(k)), maxlen=100_000) for k in STREAMS}
+        ctl = bus.latest(status_topic("controller"))
+        goal = bus.publisher(GOAL)
+        control = bus.publisher(SIM_CONTROL)
         bus.start()
         g = scenario.goal
 
@@ -128,8 +159,12 @@ def record(out: Path, frames: int) -> dict[str, list[Message]]:
             for k, q in queues.items():
                 got[k] += q.drain()
             truths = got["sim/truth"]
-            return bool(truths) and isinstance(truths[-1], GroundTruth) and \
-                truths[-1].frame_seq >= frames + 2
+            return (
+                bool(truths)
+                and isinstance(truths[-1], GroundTruth)
+                and truths[-1].frame_seq >= frames + 2
+            )
+
         wait(enough, 300.0, f"{frames} frames")
         return {k: [m for m in v if m.frame_seq < frames] or v[:1] for k, v in got.items()}
     finally:
@@ -149,7 +184,7 @@ def feed(path: Path, endpoint: str) -> None:
     rec: dict[str, list[Message]] = pickle.loads(path.read_bytes())
     router = Router(RouterConfig(listen=[endpoint]))
     bus = open_bus("replay", BusConfig(connect=[endpoint]))
-    pubs = {k: bus.publisher(k, schema_for(k)) for k in rec}
+    pubs = {k: bus.publisher(Topic(k, schema_for(k))) for k in rec}
     bus.start()
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -169,8 +204,9 @@ def cpu_s() -> float:
     return t.user + t.system
 
 
-def measure(node: DashboardNode, seconds: float, latencies: list[float],
-            grids: list[int]) -> tuple[list[float], list[float], int, int]:
+def measure(
+    node: DashboardNode, seconds: float, latencies: list[float], grids: list[int]
+) -> tuple[list[float], list[float], int, int]:
     """CPU fraction per 1 s window, grid latencies (s) and grids seen/drawn in the window."""
     latencies.clear()
     seen0 = node.state.versions.get("cbf/grid", 0)
@@ -183,8 +219,7 @@ def measure(node: DashboardNode, seconds: float, latencies: list[float],
         w1, c1 = time.monotonic(), cpu_s()
         cpu.append((c1 - c0) / (w1 - w0))
         w0, c0 = w1, c1
-    return cpu, list(latencies), node.state.versions.get("cbf/grid", 0) - seen0, \
-        len(grids) - drawn0
+    return cpu, list(latencies), node.state.versions.get("cbf/grid", 0) - seen0, len(grids) - drawn0
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -215,8 +250,10 @@ def main() -> None:
         path = Path(tmp) / "recording.pickle"
         path.write_bytes(pickle.dumps(rec))
         endpoint = f"tcp/127.0.0.1:{free_port()}"
-        feeder = subprocess.Popen([sys.executable, __file__, "--feed", str(path), "--listen",
-                                   endpoint], start_new_session=True)
+        feeder = subprocess.Popen(
+            [sys.executable, __file__, "--feed", str(path), "--listen", endpoint],
+            start_new_session=True,
+        )
         bus = None
         node = None
         stop = threading.Event()
@@ -241,23 +278,29 @@ def main() -> None:
             bus.start()
             thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
             thread.start()
-            wait(lambda: node is not None and node.state.versions.get("cbf/grid", 0) > 5,
-                 30.0, "grids from the replay")
+            wait(
+                lambda: node is not None and node.state.versions.get("cbf/grid", 0) > 5,
+                30.0,
+                "grids from the replay",
+            )
             rows = [("no browser", *measure(node, a.seconds, latencies, drawn))]
             if not a.no_browser and os.path.exists(CHROMIUM):
                 from playwright.sync_api import sync_playwright
 
                 with sync_playwright() as pw:
-                    browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                                 args=FLAGS)
+                    browser = pw.chromium.launch(
+                        executable_path=CHROMIUM, headless=True, args=FLAGS
+                    )
                     page = browser.new_page(viewport={"width": 1280, "height": 800})
                     page.goto(f"http://127.0.0.1:{settings.port}")
                     page.get_by_text("Mapped objects").wait_for(timeout=60_000)
-                    wait(lambda: node is not None and len(node.server.get_clients()) > 0,
-                         30.0, "the browser's connection")
+                    wait(
+                        lambda: node is not None and len(node.server.get_clients()) > 0,
+                        30.0,
+                        "the browser's connection",
+                    )
                     time.sleep(2.0)  # the initial scene is sent; measure the steady state
-                    rows.append(("browser connected", *measure(node, a.seconds, latencies,
-                                                               drawn)))
+                    rows.append(("browser connected", *measure(node, a.seconds, latencies, drawn)))
                     browser.close()
         finally:
             stop.set()
@@ -270,19 +313,30 @@ def main() -> None:
             feeder.send_signal(signal.SIGTERM)
             feeder.wait(30)
 
-    print(f"\ndashboard at {RATE:g} Hz ({len(STREAMS)} streams; render loop "
-          f"{settings.render_rate:g} Hz, heat map at most {settings.heatmap_rate:g} Hz), "
-          f"{a.seconds:g} s each, {os.cpu_count()} cores")
-    print(f"{'':18s} {'CPU median':>10s} {'CPU p90':>8s} {'grids in':>9s} {'drawn':>6s} "
-          f"{'latency median':>15s} {'p90':>8s} {'max':>8s}")
+    print(
+        f"\ndashboard at {RATE:g} Hz ({len(STREAMS)} streams; render loop "
+        f"{settings.render_rate:g} Hz, heat map at most {settings.heatmap_rate:g} Hz), "
+        f"{a.seconds:g} s each, {os.cpu_count()} cores"
+    )
+    print(
+        f"{'':18s} {'CPU median':>10s} {'CPU p90':>8s} {'grids in':>9s} {'drawn':>6s} "
+        f"{'latency median':>15s} {'p90':>8s} {'max':>8s}"
+    )
     for name, cpu, lat, seen, n in rows:
         ms = [x * 1e3 for x in lat]
-        lat_s = (f"{statistics.median(ms):12.1f} ms {pct(ms, 0.9):5.1f} ms {max(ms):5.1f} ms"
-                 if ms else f"{'-':>15s}")
-        print(f"{name:18s} {100 * statistics.median(cpu):9.1f}% {100 * pct(cpu, 0.9):7.1f}% "
-              f"{seen:9d} {n:6d} {lat_s}")
-    print("CPU: this process's user+system time per wall second (100% = one core); "
-          "latency: grid wall_time -> its heat map handed to viser")
+        lat_s = (
+            f"{statistics.median(ms):12.1f} ms {pct(ms, 0.9):5.1f} ms {max(ms):5.1f} ms"
+            if ms
+            else f"{'-':>15s}"
+        )
+        print(
+            f"{name:18s} {100 * statistics.median(cpu):9.1f}% {100 * pct(cpu, 0.9):7.1f}% "
+            f"{seen:9d} {n:6d} {lat_s}"
+        )
+    print(
+        "CPU: this process's user+system time per wall second (100% = one core); "
+        "latency: grid wall_time -> its heat map handed to viser"
+    )
 
 
 if __name__ == "__main__":

@@ -34,24 +34,39 @@ def main() -> int:
     tables = {}
     for workers in (1, 2):
         out = base / f"w{workers}"
-        s = EvaluationSettings(families="gap,push", scenes_per_family=scenes, seed=0,
-                               controllers="object-aware", noise="nominal,high",
-                               workers=workers, out=out, time_limit_factor=2.0)
+        s = EvaluationSettings(
+            families="gap,push",
+            scenes_per_family=scenes,
+            seed=0,
+            controllers="object-aware",
+            noise="nominal,high",
+            workers=workers,
+            out=out,
+            time_limit_factor=2.0,
+        )
         summary = evaluate(s)
         results[workers] = summary["throughput"]
-        tables[workers] = [{k: v.replace(str(out.resolve()), "OUT") for k, v in r.items()
-                            if k not in WALL_COLUMNS} for r in read_csv(out / "episodes.csv")]
+        tables[workers] = [
+            {k: v.replace(str(out.resolve()), "OUT") for k, v in r.items() if k not in WALL_COLUMNS}
+            for r in read_csv(out / "episodes.csv")
+        ]
     n = len(tables[1])
     print(f"\n{n} episodes (gap, push; object-aware; nominal, high), LocalCluster")
-    print(f"{'workers':>7s} {'wall s':>8s} {'ep/h':>7s} {'episode s':>9s} {'run s':>7s} "
-          f"{'overhead s':>10s} {'overhead/run':>12s}")
+    print(
+        f"{'workers':>7s} {'wall s':>8s} {'ep/h':>7s} {'episode s':>9s} {'run s':>7s} "
+        f"{'overhead s':>10s} {'overhead/run':>12s}"
+    )
     for w, t in results.items():
-        print(f"{w:>7d} {t['wall_time']:>8.1f} {t['episodes_per_hour']:>7.1f} "
-              f"{t['episode_wall_time_median']:>9.1f} {t['run_wall_time_median']:>7.1f} "
-              f"{t['overhead_median']:>10.1f} {100 * t['overhead_over_run_median']:>11.0f}%")
+        print(
+            f"{w:>7d} {t['wall_time']:>8.1f} {t['episodes_per_hour']:>7.1f} "
+            f"{t['episode_wall_time_median']:>9.1f} {t['run_wall_time_median']:>7.1f} "
+            f"{t['overhead_median']:>10.1f} {100 * t['overhead_over_run_median']:>11.0f}%"
+        )
     ratio = results[2]["episodes_per_hour"] / results[1]["episodes_per_hour"]
-    print(f"throughput 2 workers / 1 worker: {ratio:.2f}x (target >= 1.6x); overhead "
-          f"target <= 10 % of the run")
+    print(
+        f"throughput 2 workers / 1 worker: {ratio:.2f}x (target >= 1.6x); overhead "
+        f"target <= 10 % of the run"
+    )
     print(f"rows identical with 1 and 2 workers: {tables[1] == tables[2]}")
     return 0
 

@@ -36,16 +36,25 @@ def library(n: int, with_tsdf: bool = True) -> ObjectLibrary:
     for i in range(n):
         b = box(rng, i, 0.05)
         shape = b.distance.shape if with_tsdf else (1, 1, 1)
-        objs.append({
-            "id": i, "class_name": "drawer_static", "stationarity": 1,
-            "position": [float(b.origin[0]), float(b.origin[1]), 0.4], "heading": 0.0,
-            "consistency": b.consistency,
-            "state": {"mu": 0.0, "sigma": 0.01, "alpha": 5.0, "beta": 1.0},
-            "n_observations": 10, "last_seen": 1.0,
-            "tsdf": {"origin": [float(c) for c in b.origin], "voxel_size": 0.05,
-                     "distance": b.distance if with_tsdf else np.zeros(shape, np.float32),
-                     "weight": b.weight if with_tsdf else np.zeros(shape, np.float32)},
-        })
+        objs.append(
+            {
+                "id": i,
+                "class_name": "drawer_static",
+                "stationarity": 1,
+                "position": [float(b.origin[0]), float(b.origin[1]), 0.4],
+                "heading": 0.0,
+                "consistency": b.consistency,
+                "state": {"mu": 0.0, "sigma": 0.01, "alpha": 5.0, "beta": 1.0},
+                "n_observations": 10,
+                "last_seen": 1.0,
+                "tsdf": {
+                    "origin": [float(c) for c in b.origin],
+                    "voxel_size": 0.05,
+                    "distance": b.distance if with_tsdf else np.zeros(shape, np.float32),
+                    "weight": b.weight if with_tsdf else np.zeros(shape, np.float32),
+                },
+            }
+        )
     return ObjectLibrary(objects=objs)
 
 
@@ -55,21 +64,29 @@ def main() -> None:
     args = ap.parse_args()
     full, bare = encode(library(10)), encode(library(10, with_tsdf=False))
     rows = {}
-    for name, fn, payload in (("full, fast decoder", decode, full),
-                              ("full, plain msgpack decoder", decode_plain, full),
-                              ("headers only, fast decoder", decode, bare)):
+    for name, fn, payload in (
+        ("full, fast decoder", decode, full),
+        ("full, plain msgpack decoder", decode_plain, full),
+        ("headers only, fast decoder", decode, bare),
+    ):
         xs = []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
             fn(payload, ObjectLibrary)
             xs.append(time.perf_counter() - t0)
         rows[name] = statistics.median(xs)
-    print(f"ObjectLibrary/1, 10 objects: {len(full) / 1e3:.1f} kB per frame; without TSDFs "
-          f"{len(bare) / 1e3:.1f} kB ({len(bare) / len(full):.3f} of it)")
+    print(
+        f"ObjectLibrary/1, 10 objects: {len(full) / 1e3:.1f} kB per frame; without TSDFs "
+        f"{len(bare) / 1e3:.1f} kB ({len(bare) / len(full):.3f} of it)"
+    )
     for name, t in rows.items():
         print(f"  decode, {name:<30} {1e3 * t:7.3f} ms")
-    record("2", 1.0, f"not implemented; {len(full) / 1e3:.0f} kB/frame, a no-TSDF frame "
-           f"{len(bare) / len(full):.3f} of it")
+    record(
+        "2",
+        1.0,
+        f"not implemented; {len(full) / 1e3:.0f} kB/frame, a no-TSDF frame "
+        f"{len(bare) / len(full):.3f} of it",
+    )
 
 
 if __name__ == "__main__":

@@ -36,16 +36,23 @@ def lockstep(scenario: str, out: Path) -> None:
     period = 1e3 / float(summary["loop_rate_hz"])
     stages = summary["stage_ms"]
     sim = float(stages["simulator"]["median"])
-    print(f"lockstep {scenario}: {summary['loop_rate_hz']:.1f} steps/s, period {period:.1f} ms, "
-          f"simulator stage {sim:.1f} ms -> ratio {period / sim:.2f}")
+    print(
+        f"lockstep {scenario}: {summary['loop_rate_hz']:.1f} steps/s, period {period:.1f} ms, "
+        f"simulator stage {sim:.1f} ms -> ratio {period / sim:.2f}"
+    )
     for name, st in stages.items():
         print(f"  stage {name:<11} median {st['median']:7.2f} ms  p99 {st['p99']:7.2f} ms")
     record("5", period / sim, f"{scenario}: period {period:.1f} ms, simulator {sim:.1f} ms")
 
 
 def realtime(scenario: str, out: Path, rate: float) -> None:
-    settings = RunSettings(scenario=scenario, out=out, clock="realtime", dashboard=True,
-                           set={"simulator": {"rate": rate}})
+    settings = RunSettings(
+        scenario=scenario,
+        out=out,
+        clock="realtime",
+        dashboard=True,
+        set={"simulator": {"rate": rate}},
+    )
     run = Run(settings, progress=False)
     summary = run.execute()
     rec = run.record
@@ -55,11 +62,13 @@ def realtime(scenario: str, out: Path, rate: float) -> None:
     on_time = sum(1 for k, w in enumerate(walls) if w - t0 < (k + 1) / rate)
     p99 = float(summary["latency_ms"]["p99"])
     periods = [b - a for a, b in itertools.pairwise(walls)]
-    print(f"realtime {scenario} at {rate:g} Hz with the dashboard: {len(walls)} steps, "
-          f"{on_time} on time, loop {summary['loop_rate_hz']:.2f} Hz, step period median "
-          f"{1e3 * statistics.median(periods):.1f} ms, frame to command median "
-          f"{summary['latency_ms']['median']:.1f} ms p99 {p99:.1f} ms; reached goal "
-          f"{summary['reached_goal']}, collisions {summary['collisions']}")
+    print(
+        f"realtime {scenario} at {rate:g} Hz with the dashboard: {len(walls)} steps, "
+        f"{on_time} on time, loop {summary['loop_rate_hz']:.2f} Hz, step period median "
+        f"{1e3 * statistics.median(periods):.1f} ms, frame to command median "
+        f"{summary['latency_ms']['median']:.1f} ms p99 {p99:.1f} ms; reached goal "
+        f"{summary['reached_goal']}, collisions {summary['collisions']}"
+    )
     record("7", on_time / len(walls), f"{on_time}/{len(walls)} on time at {rate:g} Hz")
     record("7b", p99 / (1e3 / rate), f"frame-to-command p99 {p99:.1f} ms")
 

@@ -90,8 +90,10 @@ def main() -> None:
         # interleaved in blocks of BLOCK frames, each mode first in turn, so that other
         # load on the machine hits every mode alike; a mode's writers finish (untimed)
         # before the next mode's block, so that its background work is charged to it only
-        stream = [m.model_copy(update={"stamp": 0.2 * k, "frame_seq": k})
-                  for k, m in enumerate(msgs * (args.passes + 1))]
+        stream = [
+            m.model_copy(update={"stamp": 0.2 * k, "frame_seq": k})
+            for k, m in enumerate(msgs * (args.passes + 1))
+        ]
         for b in range(0, len(stream), BLOCK):
             for j in range(len(nodes)):
                 i = (b // BLOCK + j) % len(nodes)
@@ -111,25 +113,39 @@ def main() -> None:
                 node._journal.flush()
             path = journal_path(node.settings.snapshot_path)
             journal_mb = path.stat().st_size / 1e6 if path.exists() else 0.0
-            rows.append((label, statistics.median(ts), statistics.quantiles(ts, n=10)[-1],
-                         bus.status.get("snapshots_written"), seq, journal_mb))
+            rows.append(
+                (
+                    label,
+                    statistics.median(ts),
+                    statistics.quantiles(ts, n=10)[-1],
+                    bus.status.get("snapshots_written"),
+                    seq,
+                    journal_mb,
+                )
+            )
             if label.endswith("(default)"):  # restart: the snapshot + the journal since
                 n_journal = node.journal_seq - node._saved_seq
                 t0 = time.perf_counter()
                 again, _ = node_for(node.settings.snapshot_path.parent, {})
-                restart = {"seconds": time.perf_counter() - t0, "journal": n_journal,
-                           "objects": len(again.library)}
+                restart = {
+                    "seconds": time.perf_counter() - t0,
+                    "journal": n_journal,
+                    "objects": len(again.library),
+                }
                 again.shutdown()
             node.shutdown()
     base = rows[0][1]
     print("## mapper loop per frame (320x240, 10-object room, frames back to back)")
     print()
-    print("| mode | median ms | p90 ms | vs nothing kept | snapshots written / frames | "
-          "journal on disk at the end |")
+    print(
+        "| mode | median ms | p90 ms | vs nothing kept | snapshots written / frames | "
+        "journal on disk at the end |"
+    )
     print("|---|---|---|---|---|---|")
     for label, med, p90, snaps, n, mb in rows:
-        print(f"| {label} | {med:.1f} | {p90:.1f} | {med / base:.2f}x | {snaps} / {n} | "
-              f"{mb:.1f} MB |")
+        print(
+            f"| {label} | {med:.1f} | {p90:.1f} | {med / base:.2f}x | {snaps} / {n} | {mb:.1f} MB |"
+        )
     print()
     # the persistence work of one frame, on its own (same process, same messages)
     enc: list[float] = []
@@ -163,18 +179,26 @@ def main() -> None:
             flush(node)
         node.shutdown()
     loop = rows[0][1]
-    print(f"in the loop, handing one frame to the journal: {statistics.median(hand):.0f} us "
-          f"median ({statistics.median(hand) / 1e3 / loop:.3%} of the loop's frame)")
+    print(
+        f"in the loop, handing one frame to the journal: {statistics.median(hand):.0f} us "
+        f"median ({statistics.median(hand) / 1e3 / loop:.3%} of the loop's frame)"
+    )
     journal_ms = statistics.median(enc) + statistics.median(wr)
-    print(f"journal record per frame (its own thread): encode {statistics.median(enc):.2f} ms "
-          f"+ write {statistics.median(wr):.2f} ms = {journal_ms / loop:.1%} of the loop's "
-          f"frame; record {len(data) / 1e6:.2f} MB")
-    print(f"whole snapshot (its own thread): copy {statistics.median(cp[1::2]):.1f} ms in the "
-          f"loop + serialise {statistics.median(cp[0::2]):.1f} ms = "
-          f"{(statistics.median(cp[0::2]) + statistics.median(cp[1::2])) / loop:.1%} of the "
-          f"loop's frame")
-    print(f"restart (default mode): snapshot + {restart['journal']} journalled frames "
-          f"replayed in {restart['seconds']:.2f} s, {restart['objects']} objects back")
+    print(
+        f"journal record per frame (its own thread): encode {statistics.median(enc):.2f} ms "
+        f"+ write {statistics.median(wr):.2f} ms = {journal_ms / loop:.1%} of the loop's "
+        f"frame; record {len(data) / 1e6:.2f} MB"
+    )
+    print(
+        f"whole snapshot (its own thread): copy {statistics.median(cp[1::2]):.1f} ms in the "
+        f"loop + serialise {statistics.median(cp[0::2]):.1f} ms = "
+        f"{(statistics.median(cp[0::2]) + statistics.median(cp[1::2])) / loop:.1%} of the "
+        f"loop's frame"
+    )
+    print(
+        f"restart (default mode): snapshot + {restart['journal']} journalled frames "
+        f"replayed in {restart['seconds']:.2f} s, {restart['objects']} objects back"
+    )
 
 
 if __name__ == "__main__":

@@ -32,11 +32,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from services.foundation.camera import PinholeCamera
+from services.foundation.scenario import Scenario, load_scenario
+from services.foundation.se2 import Pose2
 from services.perception.config import PerceptionSettings
 from services.perception.core import FrameInput, Perception
-from services.perception.geometry import CameraModel, Pose2
 from services.simulator.config import CameraSettings, OdometrySettings, SimulatorSettings
-from services.simulator.scenario import Scenario, load_scenario
 from services.simulator.world import RenderedFrame, SimWorld
 from tests.perception.perception_sim import pushed_cart_scenario
 
@@ -58,7 +59,7 @@ def frame_input(frame: RenderedFrame, odometry: Pose2, masks: bool) -> FrameInpu
     return FrameInput(
         stamp=frame.time,
         odometry=odometry,
-        camera=CameraModel(i.width, i.height, i.fx, i.fy, i.cx, i.cy, frame.T_base_camera),
+        camera=PinholeCamera(i.width, i.height, i.fx, i.fy, i.cx, i.cy, frame.T_base_camera),
         depth=frame.depth,
         rgb=frame.rgb,
         instance=frame.instance if masks else None,
@@ -109,7 +110,9 @@ def time_frames(frames: list[RenderedFrame], odom: list[Pose2], segmenter: str) 
 
 
 def run_errors(
-    frames: list[RenderedFrame], odom: list[Pose2], truth: list[Pose2],
+    frames: list[RenderedFrame],
+    odom: list[Pose2],
+    truth: list[Pose2],
     settings: PerceptionSettings,
 ) -> tuple[float, float]:
     """(position RMSE of the published pose, accepted fraction)."""
@@ -141,14 +144,15 @@ def main() -> int:
         frames, odom, _ = record("scene_change", w, h, args.frames + WARMUP, seed=0)
         for seg in ("ground_truth", "color"):
             t = time_frames(frames, odom, seg)
-            print(f"{f'{w}x{h}':>10} {seg:>12} {statistics.median(t):>10.2f} "
-                  f"{pct(t, 90):>8.2f}")
+            print(f"{f'{w}x{h}':>10} {seg:>12} {statistics.median(t):>10.2f} {pct(t, 90):>8.2f}")
     if args.speed_only:
         return 0
 
     print()
-    print(f"localisation RMSE vs ground truth (m), 320x240, {args.steps} frames, "
-          f"mean of {args.seeds} seeds")
+    print(
+        f"localisation RMSE vs ground truth (m), 320x240, {args.steps} frames, "
+        f"mean of {args.seeds} seeds"
+    )
     head = ["scenario", "odometry", "static", "all pts", "colour", "accepted"]
     print(f"{head[0]:>13} " + " ".join(f"{x:>9}" for x in head[1:]))
     for scenario in ("corridor", "scene_change", "pushed_cart"):
@@ -159,8 +163,9 @@ def main() -> int:
             static, accepted = run_errors(frames, odom, truth, PerceptionSettings())
             every, _ = run_errors(frames, odom, truth, PerceptionSettings(use_all_points=True))
             colour, _ = run_errors(frames, odom, truth, colour_settings(scenario))
-            rows.append([float(np.sqrt(np.mean(np.square(o_err)))), static, every, colour,
-                         accepted])
+            rows.append(
+                [float(np.sqrt(np.mean(np.square(o_err)))), static, every, colour, accepted]
+            )
         m = np.mean(rows, axis=0)
         print(f"{scenario:>13} " + " ".join(f"{v:>9.4f}" for v in m[:4]) + f" {m[4]:>9.2f}")
     return 0

@@ -66,15 +66,16 @@ def csgraph_plan(cmap: CostMap, start: np.ndarray, goal: np.ndarray) -> float:
     rows, cols, w = [], [], []
     flat = d.ravel()
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = idx[0:ny - dy, max(0, -dx):nx - max(0, dx)].ravel()
-        b = idx[dy:ny, max(0, dx):nx + min(0, dx) or None].ravel()
+        a = idx[0 : ny - dy, max(0, -dx) : nx - max(0, dx)].ravel()
+        b = idx[dy:ny, max(0, dx) : nx + min(0, dx) or None].ravel()
         c = 0.5 * (flat[a] + flat[b]) * math.hypot(dx, dy)
         ok = np.isfinite(c)
         rows += [a[ok], b[ok]]
         cols += [b[ok], a[ok]]
         w += [c[ok], c[ok]]
-    g = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
-                   shape=(ny * nx, ny * nx)).tocsr()
+    g = coo_matrix(
+        (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(ny * nx, ny * nx)
+    ).tocsr()
     s, e = cmap.cell(start), cmap.cell(goal)
     dist = dijkstra(g, indices=idx[s])
     return float(dist[idx[e]]) * cmap.resolution
@@ -106,9 +107,11 @@ def main() -> None:
         s = PlannerSettings(resolution=res, window_margin=0.0)
 
         def run() -> object:
-            cmap = build_costmap(h, (0.0, 0.0), RES, CUTOFF, s, include=[start, goal],
-                                 escape_from=start)
+            cmap = build_costmap(
+                h, (0.0, 0.0), RES, CUTOFF, s, include=[start, goal], escape_from=start
+            )
             return plan(cmap, start, goal, s)
+
         return run
 
     s10 = PlannerSettings(window_margin=0.0)
@@ -117,20 +120,25 @@ def main() -> None:
     assert kept.status == "ok", kept.status
 
     def check() -> object:
-        cmap = build_costmap(h, (0.0, 0.0), RES, CUTOFF, s10, include=[start, goal],
-                             escape_from=start)
+        cmap = build_costmap(
+            h, (0.0, 0.0), RES, CUTOFF, s10, include=[start, goal], escape_from=start
+        )
         return path_cost(cmap, kept.waypoints)
 
     edt_name = "scipy distance_transform_edt, whole grid (reference)"
-    ms = interleaved({
-        edt_name: lambda: ndimage.distance_transform_edt(~blocked),
-        "planner, default 0.1 m cells": planner(0.1),
-        "planner, 0.05 m cells (the grid's own)": planner(0.05),
-        "planner, 0.2 m cells": planner(0.2),
-        "scipy csgraph Dijkstra, 0.1 m (graph build + search)":
-            lambda: csgraph_plan(cmap10, start, goal),
-        "check of a kept path (cost map + path cost), 0.1 m": check,
-    }, args.repeats)
+    ms = interleaved(
+        {
+            edt_name: lambda: ndimage.distance_transform_edt(~blocked),
+            "planner, default 0.1 m cells": planner(0.1),
+            "planner, 0.05 m cells (the grid's own)": planner(0.05),
+            "planner, 0.2 m cells": planner(0.2),
+            "scipy csgraph Dijkstra, 0.1 m (graph build + search)": lambda: csgraph_plan(
+                cmap10, start, goal
+            ),
+            "check of a kept path (cost map + path cost), 0.1 m": check,
+        },
+        args.repeats,
+    )
     edt = ms.pop(edt_name)
     rows = list(ms.items())
     print(f"10 m x 10 m at 5 cm ({N} x {N}), corner to corner, {args.repeats} repeats")
@@ -138,8 +146,10 @@ def main() -> None:
     print(f"{edt_name:56s} {edt:10.2f} {1.0:7.2f}")
     for name, ms in rows:
         print(f"{name:56s} {ms:10.2f} {ms / edt:7.2f}")
-    print(f"path: {kept.waypoints.shape[0]} waypoints, {kept.length:.2f} m, "
-          f"cost {kept.cost:.2f} (cell path {kept.cells} cells)")
+    print(
+        f"path: {kept.waypoints.shape[0]} waypoints, {kept.length:.2f} m, "
+        f"cost {kept.cost:.2f} (cell path {kept.cells} cells)"
+    )
 
 
 if __name__ == "__main__":

@@ -48,8 +48,15 @@ CONFIGS = [("zstd", True), ("zstd", False), ("lz4", True), ("none", True)]
 def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
     rng = np.random.default_rng(0)
     yy, xx = np.mgrid[0:H, 0:W]
-    cam = {"width": W, "height": H, "fx": 250.0, "fy": 250.0, "cx": 160.0, "cy": 120.0,
-           "T_base_camera": np.eye(4)}
+    cam = {
+        "width": W,
+        "height": H,
+        "fx": 250.0,
+        "fy": 250.0,
+        "cx": 160.0,
+        "cy": 120.0,
+        "T_base_camera": np.eye(4),
+    }
     out: list[tuple[str, bytes]] = []
     tsdf = rng.normal(0.0, 0.1, (40, 40, 20)).astype(np.float32)
     for i in range(n_steps):
@@ -58,33 +65,99 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
         inst = np.where(xx > 200, 3, -1).astype(np.int32)
         t = 0.2 * i
         msgs = [
-            ("sim/frame", Frame(seq=i, stamp=t, rgb=rgb, depth=depth, instance=inst,
-                                instances=[{"instance_id": 3, "class_name": "drawer_static"}],
-                                camera=cam, odometry={"x": 0.1 * i, "y": 0.0, "theta": 0.0})),
-            ("sim/truth", GroundTruth(stamp=t, robot={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
-                                      objects=[], collisions=0, in_collision=False,
-                                      clearance=1.0)),
-            ("perception/pose", PoseEstimate(stamp=t, frame_seq=i, x=0.1 * i, y=0.0,
-                                             theta=0.0)),
-            ("perception/observations", Observations(
-                stamp=t, frame_seq=i, pose={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
-                camera={**cam, "T_world_camera": np.eye(4)}, depth=depth, instance=inst,
-                segments=[{"instance_id": 3, "class_name": "drawer_static", "stationarity": 1,
-                           "points": rng.normal(size=(3000, 3)).astype(np.float32),
-                           "centroid": [3.0, 1.0, 0.4]}])),
-            ("mapper/objects", ObjectLibrary(stamp=t, frame_seq=i, objects=[{
-                "id": k, "class_name": "drawer_static", "stationarity": 1,
-                "position": [3.0, k, 0.4], "heading": 0.0, "consistency": 0.9,
-                "state": {"mu": 0.0, "sigma": 0.1, "alpha": 5.0, "beta": 1.0},
-                "n_observations": i, "last_seen": t,
-                "tsdf": {"origin": [2.0, k - 1.0, 0.0], "voxel_size": 0.05, "distance": tsdf,
-                         "weight": np.abs(tsdf)}} for k in range(2)])),
-            ("cbf/grid", CbfGrid(stamp=t, frame_seq=i, origin=[-1.0, -3.0], resolution=0.05,
-                                 h=rng.uniform(-1, 2, (120, 200)).astype(np.float32),
-                                 object_id=np.full((120, 200), -1, np.int32), mode="semantic",
-                                 params={"theta_z": 0.6, "theta_zero": 0.15, "cutoff": 1.8,
-                                         "bias": 0.75, "lambda_c": 3.0, "lambda_s": 2.0},
-                                 library_seq=i)),
+            (
+                "sim/frame",
+                Frame(
+                    seq=i,
+                    stamp=t,
+                    rgb=rgb,
+                    depth=depth,
+                    instance=inst,
+                    instances=[{"instance_id": 3, "class_name": "drawer_static"}],
+                    camera=cam,
+                    odometry={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
+                ),
+            ),
+            (
+                "sim/truth",
+                GroundTruth(
+                    stamp=t,
+                    robot={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
+                    objects=[],
+                    collisions=0,
+                    in_collision=False,
+                    clearance=1.0,
+                ),
+            ),
+            ("perception/pose", PoseEstimate(stamp=t, frame_seq=i, x=0.1 * i, y=0.0, theta=0.0)),
+            (
+                "perception/observations",
+                Observations(
+                    stamp=t,
+                    frame_seq=i,
+                    pose={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
+                    camera={**cam, "T_world_camera": np.eye(4)},
+                    depth=depth,
+                    instance=inst,
+                    segments=[
+                        {
+                            "instance_id": 3,
+                            "class_name": "drawer_static",
+                            "stationarity": 1,
+                            "points": rng.normal(size=(3000, 3)).astype(np.float32),
+                            "centroid": [3.0, 1.0, 0.4],
+                        }
+                    ],
+                ),
+            ),
+            (
+                "mapper/objects",
+                ObjectLibrary(
+                    stamp=t,
+                    frame_seq=i,
+                    objects=[
+                        {
+                            "id": k,
+                            "class_name": "drawer_static",
+                            "stationarity": 1,
+                            "position": [3.0, k, 0.4],
+                            "heading": 0.0,
+                            "consistency": 0.9,
+                            "state": {"mu": 0.0, "sigma": 0.1, "alpha": 5.0, "beta": 1.0},
+                            "n_observations": i,
+                            "last_seen": t,
+                            "tsdf": {
+                                "origin": [2.0, k - 1.0, 0.0],
+                                "voxel_size": 0.05,
+                                "distance": tsdf,
+                                "weight": np.abs(tsdf),
+                            },
+                        }
+                        for k in range(2)
+                    ],
+                ),
+            ),
+            (
+                "cbf/grid",
+                CbfGrid(
+                    stamp=t,
+                    frame_seq=i,
+                    origin=[-1.0, -3.0],
+                    resolution=0.05,
+                    h=rng.uniform(-1, 2, (120, 200)).astype(np.float32),
+                    object_id=np.full((120, 200), -1, np.int32),
+                    mode="semantic",
+                    params={
+                        "theta_z": 0.6,
+                        "theta_zero": 0.15,
+                        "cutoff": 1.8,
+                        "bias": 0.75,
+                        "lambda_c": 3.0,
+                        "lambda_s": 2.0,
+                    },
+                    library_seq=i,
+                ),
+            ),
         ]
         out += [(k, encode(m)) for k, m in msgs]
     return out
@@ -100,12 +173,18 @@ def from_file(path: Path, n: int) -> list[tuple[str, bytes]]:
     return out
 
 
-def record_once(msgs: list[tuple[str, bytes]], out: Path, compression: str,
-                viewer: bool) -> float:
+def record_once(msgs: list[tuple[str, bytes]], out: Path, compression: str, viewer: bool) -> float:
     hub = FakeHub()
-    rec = Recorder(FakeBus("recorder", hub), out, viewer=viewer,
-                   settings=RecorderSettings(compression=compression, overwrite=True,  # type: ignore[arg-type]
-                                             queue_size=len(msgs) + 16))
+    rec = Recorder(
+        FakeBus("recorder", hub),
+        out,
+        viewer=viewer,
+        settings=RecorderSettings(
+            compression=compression,
+            overwrite=True,  # type: ignore[arg-type]
+            queue_size=len(msgs) + 16,
+        ),
+    )
     start = time.perf_counter()
     rec.start()
     for key, payload in msgs:
@@ -122,13 +201,16 @@ def main() -> int:
     ap.add_argument("--messages", type=int, default=240)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
-    msgs = (from_file(args.file, args.messages) if args.file
-            else synthetic(max(args.messages // 6, 1)))
+    msgs = (
+        from_file(args.file, args.messages) if args.file else synthetic(max(args.messages // 6, 1))
+    )
     frames = sum(k == "sim/frame" for k, _ in msgs)
     mb_in = sum(len(p) for _, p in msgs) / 1e6
     source = str(args.file) if args.file else "synthetic loop steps"
-    print(f"recorder: {len(msgs)} messages ({frames} frames, {mb_in:.1f} MB) from {source}, "
-          f"best of {args.repeats}\n")
+    print(
+        f"recorder: {len(msgs)} messages ({frames} frames, {mb_in:.1f} MB) from {source}, "
+        f"best of {args.repeats}\n"
+    )
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for comp, viewer in CONFIGS:
@@ -136,13 +218,17 @@ def main() -> int:
             best = min(record_once(msgs, out, comp, viewer) for _ in range(args.repeats))
             rows.append((comp, viewer, best, out.stat().st_size / 1e6))
     ref = rows[0][2]
-    print("| compression | viewer | ms per frame | frames/s | input MB/s | file MB | "
-          "MB per frame | time / default |")
+    print(
+        "| compression | viewer | ms per frame | frames/s | input MB/s | file MB | "
+        "MB per frame | time / default |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for comp, viewer, t, size in rows:
-        print(f"| {comp} | {'yes' if viewer else 'no'} | {1e3 * t / max(frames, 1):.1f} | "
-              f"{frames / t:.0f} | {mb_in / t:.0f} | {size:.1f} | "
-              f"{size / max(frames, 1):.2f} | {t / ref:.2f} |")
+        print(
+            f"| {comp} | {'yes' if viewer else 'no'} | {1e3 * t / max(frames, 1):.1f} | "
+            f"{frames / t:.0f} | {mb_in / t:.0f} | {size:.1f} | "
+            f"{size / max(frames, 1):.2f} | {t / ref:.2f} |"
+        )
     print(f"\n(median of the configs: {statistics.median(r[2] for r in rows):.2f} s)")
     return 0
 

@@ -22,8 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from services.foundation.scenario import load_scenario
 from services.simulator.config import CameraSettings, SimulatorSettings
-from services.simulator.scenario import load_scenario
 from services.simulator.world import SimWorld
 
 RESOLUTIONS = [(320, 240), (640, 480)]

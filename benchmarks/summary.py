@@ -32,8 +32,9 @@ FIGURES: dict[int, tuple[str, str, float]] = {
 def record(key: str, ratio: float, detail: str = "") -> None:
     """Store one figure (``key`` is the figure number, or e.g. ``"4b"`` for a second row)."""
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{key}.json").write_text(json.dumps(
-        {"ratio": ratio, "detail": detail, "when": time.strftime("%Y-%m-%d %H:%M:%S")}))
+    (RESULTS / f"{key}.json").write_text(
+        json.dumps({"ratio": ratio, "detail": detail, "when": time.strftime("%Y-%m-%d %H:%M:%S")})
+    )
 
 
 EXTRA: dict[str, tuple[str, str, float]] = {
@@ -56,8 +57,10 @@ def main() -> int:
         r = float(got["ratio"])
         ok = {"<=": r <= target, ">=": r >= target, "<": r < target}[cmp]
         note = f"  ({got['detail']})" if got.get("detail") else ""
-        print(f"{key:3s} {what:78s} {r:7.2f} {cmp + format(target, 'g'):>8s}  "
-              f"{'pass' if ok else 'miss'}{note}")
+        print(
+            f"{key:3s} {what:78s} {r:7.2f} {cmp + format(target, 'g'):>8s}  "
+            f"{'pass' if ok else 'miss'}{note}"
+        )
     return 0
 
 

@@ -63,22 +63,27 @@ class ArraySpec:
     ) -> JsonSchemaValue:
         """The wire map as JSON Schema (what a recording stores as the field's schema).
 
-        msgpack ``bin`` has no JSON type; ``data`` is described as a binary string."""
+        msgpack ``bin`` has no JSON type; ``data`` is described as a binary string.
+        """
         dims: dict[str, Any] = {"type": "integer", "minimum": 0}
         shape: dict[str, Any] = {
-            "type": "array", "minItems": self.ndim, "maxItems": self.ndim, "items": dims,
+            "type": "array",
+            "minItems": self.ndim,
+            "maxItems": self.ndim,
+            "items": dims,
         }
         if self.shape is not None:
-            shape["prefixItems"] = [
-                dims if n is None else {"const": n} for n in self.shape
-            ]
+            shape["prefixItems"] = [dims if n is None else {"const": n} for n in self.shape]
         out: dict[str, Any] = {
             "type": "object",
             "properties": {
                 "dtype": {"const": self.dtype},
                 "shape": shape,
-                "data": {"type": "string", "contentEncoding": "binary",
-                         "description": "msgpack bin, C order"},
+                "data": {
+                    "type": "string",
+                    "contentEncoding": "binary",
+                    "description": "msgpack bin, C order",
+                },
             },
             "required": ["dtype", "shape", "data"],
             "additionalProperties": False,
@@ -106,7 +111,8 @@ class ArraySpec:
         dtype, shape, data = value["dtype"], value["shape"], value["data"]
         if dtype != self.dtype:
             raise PydanticCustomError(
-                "array_dtype", "dtype {got}, contract says {want}",
+                "array_dtype",
+                "dtype {got}, contract says {want}",
                 {"got": dtype, "want": self.dtype},
             )
         if not isinstance(shape, list) or not all(
@@ -121,12 +127,14 @@ class ArraySpec:
             count *= n
         if count * itemsize > limit:
             raise PydanticCustomError(
-                "array_too_large", "array of {nbytes} bytes exceeds the limit of {limit}",
+                "array_too_large",
+                "array of {nbytes} bytes exceeds the limit of {limit}",
                 {"nbytes": count * itemsize, "limit": limit},
             )
         if len(data) != count * itemsize:
             raise PydanticCustomError(
-                "array_length", "data has {got} bytes, shape and dtype need {want}",
+                "array_length",
+                "data has {got} bytes, shape and dtype need {want}",
                 {"got": len(data), "want": count * itemsize},
             )
         # a view into the payload starts wherever msgpack put the bin, so it may not be
@@ -145,7 +153,8 @@ class ArraySpec:
         want = np.dtype(self.dtype)
         if src.dtype == object or not np.can_cast(src.dtype, want, casting="same_kind"):
             raise PydanticCustomError(
-                "array_dtype", "cannot cast {got} to contract dtype {want}",
+                "array_dtype",
+                "cannot cast {got} to contract dtype {want}",
                 {"got": str(src.dtype), "want": self.dtype},
             )
         return np.ascontiguousarray(src, dtype=want)
@@ -153,19 +162,22 @@ class ArraySpec:
     def _check(self, arr: np.ndarray, limit: int) -> None:
         if arr.nbytes > limit:
             raise PydanticCustomError(
-                "array_too_large", "array of {nbytes} bytes exceeds the limit of {limit}",
+                "array_too_large",
+                "array of {nbytes} bytes exceeds the limit of {limit}",
                 {"nbytes": arr.nbytes, "limit": limit},
             )
         if arr.ndim != self.ndim:
             raise PydanticCustomError(
-                "array_ndim", "{got} dimensions, contract says {want}",
+                "array_ndim",
+                "{got} dimensions, contract says {want}",
                 {"got": arr.ndim, "want": self.ndim},
             )
         if self.shape is not None:
             for axis, (got, want) in enumerate(zip(arr.shape, self.shape, strict=True)):
                 if want is not None and got != want:
                     raise PydanticCustomError(
-                        "array_shape", "size {got} on axis {axis}, contract says {want}",
+                        "array_shape",
+                        "size {got} on axis {axis}, contract says {want}",
                         {"got": got, "axis": axis, "want": want},
                     )
         if arr.size and _values_plainly_fine(arr, self.finite, self.min_value):
@@ -173,9 +185,7 @@ class ArraySpec:
         if arr.dtype.kind == "f" and self.finite and arr.size and not np.isfinite(arr).all():
             raise PydanticCustomError("array_finite", "contains NaN or inf")
         if self.min_value is not None and arr.size and arr.min() < self.min_value:
-            raise PydanticCustomError(
-                "array_range", "values below {min}", {"min": self.min_value}
-            )
+            raise PydanticCustomError("array_range", "values below {min}", {"min": self.min_value})
 
     # -- serialisation ------------------------------------------------------------------
     def to_wire(self, arr: np.ndarray) -> dict[str, Any]:

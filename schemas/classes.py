@@ -66,8 +66,10 @@ class UnknownClassError(KeyError):
 
     def __str__(self) -> str:
         known = ", ".join(sorted(self.table))
-        return (f"unknown object class {self.class_name!r} in {self.table.source} (known "
-                f"classes: {known}; add it to a class table file, see schemas/classes.py)")
+        return (
+            f"unknown object class {self.class_name!r} in {self.table.source} (known "
+            f"classes: {known}; add it to a class table file, see schemas/classes.py)"
+        )
 
 
 class ClassTableError(ValueError):
@@ -116,13 +118,17 @@ class ClassTable(Mapping[str, ClassInfo]):
         return class_name
 
 
-SHIPPED = ClassTable(MappingProxyType({
-    "wall": ClassInfo(stationarity=1, default_color=(0.80, 0.80, 0.78)),
-    "drawer_static": ClassInfo(stationarity=1, default_color=(0.20, 0.40, 0.85)),
-    "drawer_wheeled": ClassInfo(stationarity=0, default_color=(0.85, 0.25, 0.15)),
-    "chair": ClassInfo(stationarity=0, default_color=(0.30, 0.65, 0.30)),
-    "cart": ClassInfo(stationarity=0, default_color=(0.90, 0.70, 0.15)),
-}))
+SHIPPED = ClassTable(
+    MappingProxyType(
+        {
+            "wall": ClassInfo(stationarity=1, default_color=(0.80, 0.80, 0.78)),
+            "drawer_static": ClassInfo(stationarity=1, default_color=(0.20, 0.40, 0.85)),
+            "drawer_wheeled": ClassInfo(stationarity=0, default_color=(0.85, 0.25, 0.15)),
+            "chair": ClassInfo(stationarity=0, default_color=(0.30, 0.65, 0.30)),
+            "cart": ClassInfo(stationarity=0, default_color=(0.90, 0.70, 0.15)),
+        }
+    )
+)
 """The shipped class table, the default of every service."""
 
 CLASS_TABLE: Mapping[str, ClassInfo] = SHIPPED
@@ -136,7 +142,8 @@ class _ClassRow(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     stationarity: Literal["static", "dynamic", 0, 1] = Field(
-        description='"static" (1, likely-static) or "dynamic" (0, likely-dynamic)')
+        description='"static" (1, likely-static) or "dynamic" (0, likely-dynamic)'
+    )
     color: Colour = Field(description="r, g, b in [0, 1]")
     colors: list[Colour] = Field(default_factory=list, description="more colours, [0, 1]")
 
@@ -149,15 +156,17 @@ class _ClassRow(BaseModel):
 
     def info(self) -> ClassInfo:
         s: Stationarity = 1 if self.stationarity in ("static", 1) else 0
-        return ClassInfo(stationarity=s, default_color=self.color,
-                         colors=tuple(tuple(c) for c in self.colors))  # type: ignore[misc]
+        return ClassInfo(
+            stationarity=s, default_color=self.color, colors=tuple(tuple(c) for c in self.colors)
+        )  # type: ignore[misc]
 
 
 class _ClassFile(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     classes: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")], _ClassRow] = Field(
-        min_length=1, description="class name -> row")
+        min_length=1, description="class name -> row"
+    )
 
 
 def _errors(err: ValidationError) -> str:
@@ -168,10 +177,10 @@ def _errors(err: ValidationError) -> str:
     return "; ".join(out)
 
 
-def parse_class_table(data: Mapping[str, Any], source: str,
-                      path: Path | None = None) -> ClassTable:
+def parse_class_table(data: Mapping[str, Any], source: str, path: Path | None = None) -> ClassTable:
     """The shipped table with the rows of ``data`` (a parsed class table file) added or
-    replacing shipped ones; raises :class:`ClassTableError` naming ``source`` and the field."""
+    replacing shipped ones; raises :class:`ClassTableError` naming ``source`` and the field.
+    """
     try:
         parsed = _ClassFile.model_validate(data)
     except ValidationError as err:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
 
 from schemas.messages import (
     CbfGrid,
@@ -24,28 +25,87 @@ from schemas.messages import (
 
 DEFAULT_NAMESPACE = "semnav"
 
-TOPICS: dict[str, type[Message]] = {
-    "sim/frame": Frame,
-    "sim/truth": GroundTruth,
-    "sim/events": SimEvent,
-    "perception/observations": Observations,
-    "perception/pose": PoseEstimate,
-    "mapper/objects": ObjectLibrary,
-    "cbf/grid": CbfGrid,
-    "controller/cmd_vel": VelocityCommand,
-    "controller/plan": Plan,
-    "planner/path": Path,
-    "goal": Goal,
-    "sim/control": SimControl,
-}
+M = TypeVar("M", bound=Message)
+
+
+@dataclass(frozen=True)
+class Topic(Generic[M]):
+    """A key suffix (under the namespace) and the one message type published on it.
+
+    ``bus.publisher(topic)`` and ``bus.latest(topic)`` take a Topic, so a key cannot be
+    paired with the wrong model: the constants below are the contract's topics.
+    """
+
+    suffix: str
+    model: type[M]
+    latched: bool = False
+    """Published on change only; a late subscriber gets the newest held message."""
+
+
+SIM_FRAME = Topic("sim/frame", Frame)
+SIM_TRUTH = Topic("sim/truth", GroundTruth)
+SIM_EVENTS = Topic("sim/events", SimEvent)
+SIM_CONTROL = Topic("sim/control", SimControl)
+OBSERVATIONS = Topic("perception/observations", Observations)
+POSE = Topic("perception/pose", PoseEstimate)
+OBJECTS = Topic("mapper/objects", ObjectLibrary)
+CBF_GRID = Topic("cbf/grid", CbfGrid)
+CMD_VEL = Topic("controller/cmd_vel", VelocityCommand)
+PLAN = Topic("controller/plan", Plan)
+PATH = Topic("planner/path", Path)
+GOAL = Topic("goal", Goal, latched=True)
+
+CONTRACT: tuple[Topic[Any], ...] = (
+    SIM_FRAME,
+    SIM_TRUTH,
+    SIM_EVENTS,
+    OBSERVATIONS,
+    POSE,
+    OBJECTS,
+    CBF_GRID,
+    CMD_VEL,
+    PLAN,
+    PATH,
+    GOAL,
+    SIM_CONTROL,
+)
+"""Every data topic of the contract (docs/wire.md)."""
+
+TOPICS: dict[str, type[Message]] = {t.suffix: t.model for t in CONTRACT}
 """Key suffix -> the one schema published on it."""
 
-LATCHED: frozenset[str] = frozenset({"goal"})
+LATCHED: frozenset[str] = frozenset(t.suffix for t in CONTRACT if t.latched)
 """Latched topics: state that is published on change only, so a subscriber that starts
 late (a restarted controller, a dashboard opened later) gets the newest message that is
 still held by a live publisher (the bus's publishers of these keys keep their last
 message; its subscribers ask for it when they start, and keep the newest by
 ``wall_time``: a message older than one already delivered is dropped)."""
+
+ALL_STATUS = Topic("status/*", ServiceStatus)
+"""Every service's ServiceStatus (a wildcard subscription)."""
+
+DELAY_SUFFIX = "diag/delay"
+"""``<ns>/diag/delay/<service>``: SettingsUpdate messages that delay a service's output
+(fault injection, docs/faults.md)."""
+MAX_DELAY_MS = 60_000
+"""Largest per-message output delay a delay request may ask for, ms."""
+MAX_DELAY_SECONDS = 3600.0
+"""Longest a delay request may last, s."""
+
+
+def status_topic(service: str) -> Topic[ServiceStatus]:
+    """The 1 Hz ServiceStatus of one service."""
+    return Topic(f"status/{service}", ServiceStatus)
+
+
+def settings_topic(service: str) -> Topic[SettingsUpdate]:
+    """Live SettingsUpdate messages for one service."""
+    return Topic(f"settings/{service}", SettingsUpdate)
+
+
+def delay_topic(service: str) -> Topic[SettingsUpdate]:
+    """Output-delay fault injection for one service (:data:`DELAY_SUFFIX`)."""
+    return Topic(f"{DELAY_SUFFIX}/{service}", SettingsUpdate)
 
 
 @dataclass(frozen=True)

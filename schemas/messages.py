@@ -335,7 +335,14 @@ class CbfGrid(Message):
 # --- controller ------------------------------------------------------------------------
 
 CommandStatus = Literal[
-    "ok", "slack", "fallback", "stale_input", "stale_map", "no_goal", "no_map", "goal_reached",
+    "ok",
+    "slack",
+    "fallback",
+    "stale_input",
+    "stale_map",
+    "no_goal",
+    "no_map",
+    "goal_reached",
     "stuck",
 ]
 """Why the command is what it is; every status but ok/slack/stuck is a zero command.
@@ -403,7 +410,8 @@ class Path(Message):
 
     One Path per CbfGrid (its ``frame_seq`` is the grid's): either planned on that grid
     or an earlier path checked against it and kept (``planned_stamp`` says when it was
-    planned, ``library_seq`` on which library)."""
+    planned, ``library_seq`` on which library).
+    """
 
     SCHEMA: ClassVar[str] = "Path/1"
 
@@ -418,8 +426,7 @@ class Path(Message):
     library_seq: int = Field(ge=-1, description="seq of the ObjectLibrary planned on")
     planned_stamp: float = Field(description="simulation time the path was planned, s")
     reason: str = Field(
-        "", max_length=64, description="why it was (re)planned: first, goal, map, stuck, "
-        "age, retry"
+        "", max_length=64, description="why it was (re)planned: first, goal, map, stuck, age, retry"
     )
 
     @model_validator(mode="after")
@@ -473,8 +480,10 @@ class SimControl(Message):
 
     action: Literal["pause", "resume", "trigger_event"]
     event: int | None = Field(
-        None, ge=0, description="trigger_event: index into the scenario's [[events]]; "
-        "None = the next one not yet started"
+        None,
+        ge=0,
+        description="trigger_event: index into the scenario's [[events]]; "
+        "None = the next one not yet started",
     )
 
 

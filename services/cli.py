@@ -1,25 +1,25 @@
 """The ``semnav`` command line.
 
-    semnav up [--stack FILE] [--scenario NAME] [--classes FILE] [--no-goal]
-              [--resume-map [FILE]] [--set SERVICE.KEY=VALUE]...
-    semnav status
-    semnav kill|freeze|resume|restart SERVICE [--seconds N]
-    semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
-    semnav service NAME [ARGS...]        run one service in the foreground
-    semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N] [--planner on|off]
-    semnav scenes --family F --count N --seed S --out DIR    generated scenario files
-    semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
-               [--planner on|off]
-               [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
-               [--classes FILE] [--noise nominal|high] [--set SERVICE.KEY=VALUE]... [--record]
-               [--resume-map FILE]
-    semnav record OUT.mcap [--connect EP | --api URL] [--keys PATTERN...] [--duration S]
-               [--no-viewer]
-    semnav replay IN.mcap [--connect EP] [--keys PATTERN...] [--rate R | --lockstep]
-               [--set SERVICE.KEY=VALUE]... [--record OUT.mcap] [--force]
-    semnav info IN.mcap [--json]
-    semnav evaluate [--families F,..] [--scenes-per-family N] [--seed S] [--controllers C,..]
-               [--noise N,..] [--workers W] [--scheduler tcp://HOST:PORT] [--out DIR] [--resume]
+semnav up [--stack FILE] [--scenario NAME] [--classes FILE] [--no-goal]
+          [--resume-map [FILE]] [--set SERVICE.KEY=VALUE]...
+semnav status
+semnav kill|freeze|resume|restart SERVICE [--seconds N]
+semnav delay SERVICE --ms N [--seconds S]   delay everything SERVICE publishes
+semnav service NAME [ARGS...]        run one service in the foreground
+semnav experiments [--out DIR] [--only 1,2,3,4] [--seed N] [--planner on|off]
+semnav scenes --family F --count N --seed S --out DIR    generated scenario files
+semnav run SCENARIO [--map semantic|geometric] [--controller cbf|state] [--gamma G]
+           [--planner on|off]
+           [--clock lockstep|realtime] [--seed N] [--max-time S] [--out DIR] [--dashboard]
+           [--classes FILE] [--noise nominal|high] [--set SERVICE.KEY=VALUE]... [--record]
+           [--resume-map FILE]
+semnav record OUT.mcap [--connect EP | --api URL] [--keys PATTERN...] [--duration S]
+           [--no-viewer]
+semnav replay IN.mcap [--connect EP] [--keys PATTERN...] [--rate R | --lockstep]
+           [--set SERVICE.KEY=VALUE]... [--record OUT.mcap] [--force]
+semnav info IN.mcap [--json]
+semnav evaluate [--families F,..] [--scenes-per-family N] [--seed S] [--controllers C,..]
+           [--noise N,..] [--workers W] [--scheduler tcp://HOST:PORT] [--out DIR] [--resume]
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ import json
 import runpy
 import sys
 from typing import Any
+
+from services.foundation.registry import CONFIGURABLE
 
 DEFAULT_API = "http://127.0.0.1:7450"
 
@@ -45,13 +47,19 @@ EXIT_FINDING_FAILED = 7
 
 def run_exit_code(result: dict[str, Any]) -> int:
     """The exit code of one run from its run.json summary: a collision first (a run that
-    hit something failed even if it got there), then the end reason."""
+    hit something failed even if it got there), then the end reason.
+    """
     if result.get("collisions", 0):
         return EXIT_COLLISION
-    return {"goal_reached": EXIT_OK, "collision": EXIT_COLLISION, "timeout": EXIT_TIMEOUT,
-            "stuck": EXIT_STUCK}.get(str(result.get("end_reason")), EXIT_INVALID)
-SERVICES = ("simulator", "perception", "mapper", "cbf", "planner", "controller", "dashboard",
-            "supervisor")
+    return {
+        "goal_reached": EXIT_OK,
+        "collision": EXIT_COLLISION,
+        "timeout": EXIT_TIMEOUT,
+        "stuck": EXIT_STUCK,
+    }.get(str(result.get("end_reason")), EXIT_INVALID)
+
+
+SERVICES = CONFIGURABLE
 
 
 def _api(method: str, url: str) -> Any:
@@ -72,11 +80,12 @@ def scenario_goal_argv(stack: str, scenario: str | None, sets: list[str]) -> lis
     """``--goal X,Y[,THETA] --goal-tolerance T`` for the supervisor: the goal of the scenario
     the stack's simulator will run (``--scenario``, else a ``simulator.scenario`` override,
     else the stack file's, else the simulator's default). Empty when the stack has no
-    simulator; SystemExit naming the file when the scenario cannot be loaded."""
+    simulator; SystemExit naming the file when the scenario cannot be loaded.
+    """
+    from services.foundation.errors import ScenarioError
+    from services.foundation.scenario import load_scenario
+    from services.foundation.stack import StackError, load_stack
     from services.simulator.config import SimulatorSettings
-    from services.simulator.errors import ScenarioError
-    from services.simulator.scenario import load_scenario
-    from services.supervisor.stack import StackError, load_stack
 
     try:
         spec = load_stack(stack)
@@ -103,9 +112,9 @@ def scenario_goal_argv(stack: str, scenario: str | None, sets: list[str]) -> lis
 
 def cmd_up(args: argparse.Namespace) -> int:
     from schemas.classes import ClassTableError
-    from services.simulator.errors import ScenarioError
+    from services.foundation.errors import ScenarioError
+    from services.foundation.stack import StackError
     from services.supervisor.__main__ import main as supervisor_main
-    from services.supervisor.stack import StackError
 
     argv = ["--stack", args.stack]
     if not args.no_goal:
@@ -134,13 +143,14 @@ def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) ->
     """``SERVICE.KEY=VALUE`` items for ``semnav up``: the scenario (``scenario``, else the
     one the stack file gives the simulator) and what it implies for the stack's services
     (its [settings] defaults, class table file, object colours;
-    :meth:`Scenario.service_settings`), and the class table."""
+    :meth:`Scenario.service_settings`), and the class table.
+    """
     from pathlib import Path
 
     from schemas.classes import load_class_table
+    from services.foundation.scenario import load_scenario, scenario_path
+    from services.foundation.stack import load_stack
     from services.runtime import toml_value
-    from services.simulator.scenario import load_scenario, scenario_path
-    from services.supervisor.stack import load_stack
 
     stack = load_stack(stack_name)
     names = {s.name for s in stack.services}
@@ -149,8 +159,11 @@ def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) ->
         given = stack.service("simulator").set.get("scenario")
         if isinstance(given, str) and given:
             path = scenario_path(given)
-            scenario = str(path if path.is_absolute() or not (stack.base_dir / path).is_file()
-                           else stack.base_dir / path)
+            scenario = str(
+                path
+                if path.is_absolute() or not (stack.base_dir / path).is_file()
+                else stack.base_dir / path
+            )
     if scenario is None:
         if table is None:
             return []
@@ -168,17 +181,18 @@ def _mapper_sets(stack_name: str, sets: list[str], resume: str | None) -> list[s
     """``--set`` items telling the stack's mapper the scenario it maps (so that its
     snapshots carry it) and, with ``--resume-map``, the snapshot to start from, checked
     here to be of that scenario before anything starts. Nothing for a stack the command
-    cannot read (the supervisor then reports why)."""
+    cannot read (the supervisor then reports why).
+    """
     from pathlib import Path
 
     from schemas.snapshot import SnapshotHeaderError, check_resume, read_header
+    from services.foundation.errors import ScenarioError
+    from services.foundation.scenario import load_scenario
+    from services.foundation.stack import StackError, load_stack
     from services.mapper.config import MapperSettings
     from services.runner.stack import map_identity
     from services.simulator.config import SimulatorSettings
-    from services.simulator.errors import ScenarioError
-    from services.simulator.scenario import load_scenario
     from services.supervisor.__main__ import apply_overrides
-    from services.supervisor.stack import StackError, load_stack
 
     try:
         stack = load_stack(stack_name)
@@ -195,8 +209,10 @@ def _mapper_sets(stack_name: str, sets: list[str], resume: str | None) -> list[s
     identity = map_identity(scenario)
     out = [f"mapper.scenario={json.dumps(identity)}"]
     if resume is not None:
-        path = Path(resume or stack.service("mapper").set.get(
-            "snapshot_path", MapperSettings().snapshot_path))
+        path = Path(
+            resume
+            or stack.service("mapper").set.get("snapshot_path", MapperSettings().snapshot_path)
+        )
         try:
             check_resume(read_header(path), identity, path)
         except SnapshotHeaderError as exc:
@@ -210,14 +226,18 @@ def cmd_status(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    print(f"{'service':12s} {'state':9s} {'alive':5s} {'pid':>7s} {'restarts':>8s} "
-          f"{'rate Hz':>7s} {'rejected':>8s}  last error")
+    print(
+        f"{'service':12s} {'state':9s} {'alive':5s} {'pid':>7s} {'restarts':>8s} "
+        f"{'rate Hz':>7s} {'rejected':>8s}  last error"
+    )
     for r in rows:
         st = r.get("last_status") or {}
         counters = st.get("counters") or {}
-        print(f"{r['name']:12s} {r['state']:9s} {'yes' if r['alive'] else 'no':5s} "
-              f"{r['pid'] or '-':>7} {r['restarts']:>8d} {st.get('rate_hz', 0.0):>7.1f} "
-              f"{counters.get('rejected', 0):>8d}  {st.get('last_error') or ''}")
+        print(
+            f"{r['name']:12s} {r['state']:9s} {'yes' if r['alive'] else 'no':5s} "
+            f"{r['pid'] or '-':>7} {r['restarts']:>8d} {st.get('rate_hz', 0.0):>7.1f} "
+            f"{counters.get('rejected', 0):>8d}  {st.get('last_error') or ''}"
+        )
     return 0
 
 
@@ -243,7 +263,8 @@ def cmd_service(args: argparse.Namespace) -> int:
 
 def run_settings(args: argparse.Namespace) -> Any:
     """``semnav run``'s RunSettings: only what the command line gives is set (the rest
-    defaults to the scenario's [settings], then RunSettings' defaults)."""
+    defaults to the scenario's [settings], then RunSettings' defaults).
+    """
     from pathlib import Path
 
     from services.runner.config import RunSettings
@@ -251,11 +272,20 @@ def run_settings(args: argparse.Namespace) -> Any:
     from services.runtime import SettingsError, parse_value
 
     out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
-    given = {k: v for k, v in (("map", args.map), ("controller", args.controller),
-                               ("gamma", args.gamma), ("clock", args.clock),
-                               ("seed", args.seed), ("max_time", args.max_time),
-                               ("classes", args.classes), ("planner", args.planner))
-             if v is not None}
+    given = {
+        k: v
+        for k, v in (
+            ("map", args.map),
+            ("controller", args.controller),
+            ("gamma", args.gamma),
+            ("clock", args.clock),
+            ("seed", args.seed),
+            ("max_time", args.max_time),
+            ("classes", args.classes),
+            ("planner", args.planner),
+        )
+        if v is not None
+    }
     try:  # a noise preset's settings, below the command line's own --set
         sets: dict[str, dict[str, Any]] = noise_sets(args.noise) if args.noise else {}
     except SettingsError as exc:
@@ -270,8 +300,7 @@ def run_settings(args: argparse.Namespace) -> Any:
         given["record"] = True
     if args.resume_map is not None:
         given["resume_map"] = Path(args.resume_map)
-    return RunSettings(scenario=args.scenario, out=out, dashboard=args.dashboard, set=sets,
-                       **given)
+    return RunSettings(scenario=args.scenario, out=out, dashboard=args.dashboard, set=sets, **given)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -279,8 +308,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     from schemas.classes import ClassTableError
     from schemas.snapshot import SnapshotHeaderError
+    from services.foundation.errors import ScenarioError
     from services.runner.node import Run
-    from services.simulator.errors import ScenarioError
 
     try:
         settings = run_settings(args)
@@ -291,17 +320,31 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise SystemExit(f"semnav: --resume-map: {exc}") from None
     out = settings.out
     if not result["valid"]:
-        print(f"invalid run ({result['end_reason']}): {result['invalid_reason']}; results "
-              f"so far in {out}/", file=sys.stderr)
+        print(
+            f"invalid run ({result['end_reason']}): {result['invalid_reason']}; results "
+            f"so far in {out}/",
+            file=sys.stderr,
+        )
         return EXIT_INVALID
     dist = result.get("final_distance_to_goal")
-    where = "" if dist is None else (f", true position {dist:.3f} m from the goal (tolerance "
-                                     f"{result.get('goal_tolerance')} m)")
-    stuck = "" if result.get("stuck_for") is None else (
-        f", no progress for {result['stuck_for']:.1f} s")
-    print(f"{result['end_reason']}: reached_goal {result['reached_goal']}, time to goal "
-          f"{result['time_to_goal']}{where}{stuck}, collisions {result['collisions']}, path "
-          f"{result['path_length']:.2f} m; results in {out}/")
+    where = (
+        ""
+        if dist is None
+        else (
+            f", true position {dist:.3f} m from the goal (tolerance "
+            f"{result.get('goal_tolerance')} m)"
+        )
+    )
+    stuck = (
+        ""
+        if result.get("stuck_for") is None
+        else (f", no progress for {result['stuck_for']:.1f} s")
+    )
+    print(
+        f"{result['end_reason']}: reached_goal {result['reached_goal']}, time to goal "
+        f"{result['time_to_goal']}{where}{stuck}, collisions {result['collisions']}, path "
+        f"{result['path_length']:.2f} m; results in {out}/"
+    )
     return run_exit_code(result)
 
 
@@ -316,21 +359,24 @@ def cmd_experiments(args: argparse.Namespace) -> int:
 
     def run(label: str, settings: RunSettings) -> RunOutcome:
         settings = settings.model_copy(update={"out": out / label})
-        print(f"== {label}: {settings.scenario}, {settings.map} map, {settings.controller}, "
-              f"gamma {settings.gamma}", file=sys.stderr)
+        print(
+            f"== {label}: {settings.scenario}, {settings.map} map, {settings.controller}, "
+            f"gamma {settings.gamma}",
+            file=sys.stderr,
+        )
         r = Run(settings)
         summary = r.execute()
         assert r.record is not None
         return RunOutcome(label, settings, summary, r.record, r.grids)
 
     only = {int(x) for x in args.only.split(",")} if args.only else None
-    base = RunSettings(scenario="corridor", seed=args.seed, max_time=args.max_time, out=out,
-                       planner=args.planner)
+    base = RunSettings(
+        scenario="corridor", seed=args.seed, max_time=args.max_time, out=out, planner=args.planner
+    )
     report, found = run_all(run, out, base, only)
     failed = [x for x in found if not x.passed]
     for x in failed:
-        print(f"finding failed: experiment {x.experiment}: {x.claim} ({x.detail})",
-              file=sys.stderr)
+        print(f"finding failed: experiment {x.experiment}: {x.claim} ({x.detail})", file=sys.stderr)
     print(f"report: {report}; {len(found) - len(failed)} of {len(found)} findings hold")
     return EXIT_FINDING_FAILED if failed else EXIT_OK
 
@@ -344,13 +390,25 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from services.runner.evaluation.evaluate import EvaluationError, evaluate
     from services.runtime import validation_reason
 
-    given = {k: v for k, v in {
-        "families": args.families, "scenes_per_family": args.scenes_per_family,
-        "seed": args.seed, "controllers": args.controllers, "noise": args.noise,
-        "gamma": args.gamma, "workers": args.workers, "scheduler": args.scheduler,
-        "out": Path(args.out), "resume": args.resume, "batch_size": args.batch_size,
-        "time_limit_factor": args.time_limit_factor, "dashboard": args.dask_dashboard,
-    }.items() if v is not None}
+    given = {
+        k: v
+        for k, v in {
+            "families": args.families,
+            "scenes_per_family": args.scenes_per_family,
+            "seed": args.seed,
+            "controllers": args.controllers,
+            "noise": args.noise,
+            "gamma": args.gamma,
+            "workers": args.workers,
+            "scheduler": args.scheduler,
+            "out": Path(args.out),
+            "resume": args.resume,
+            "batch_size": args.batch_size,
+            "time_limit_factor": args.time_limit_factor,
+            "dashboard": args.dask_dashboard,
+        }.items()
+        if v is not None
+    }
     try:
         settings = EvaluationSettings(**given)
     except ValidationError as exc:
@@ -386,19 +444,36 @@ def build_parser() -> argparse.ArgumentParser:
 
     up = sub.add_parser("up", help="start the stack under the supervisor (foreground)")
     up.add_argument("--stack", default="default", help="shipped stack name or TOML path")
-    up.add_argument("--scenario", default=None, help="scenario name or path for the simulator "
-                    "(its [settings] defaults go to the stack's services)")
-    up.add_argument("--classes", default=None, metavar="FILE",
-                    help="class table file (TOML) adding classes to the shipped table")
+    up.add_argument(
+        "--scenario",
+        default=None,
+        help="scenario name or path for the simulator "
+        "(its [settings] defaults go to the stack's services)",
+    )
+    up.add_argument(
+        "--classes",
+        default=None,
+        metavar="FILE",
+        help="class table file (TOML) adding classes to the shipped table",
+    )
     up.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE")
-    up.add_argument("--resume-map", nargs="?", const="", default=None, metavar="FILE",
-                    help="start the mapper from this snapshot of an earlier run of the same "
-                    "scenario (default FILE: the stack's own mapper snapshot, "
-                    "var/mapper/default.snapshot); without it the map starts empty")
+    up.add_argument(
+        "--resume-map",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="FILE",
+        help="start the mapper from this snapshot of an earlier run of the same "
+        "scenario (default FILE: the stack's own mapper snapshot, "
+        "var/mapper/default.snapshot); without it the map starts empty",
+    )
     up.add_argument("--router", action="append", default=None, metavar="ENDPOINT")
     up.add_argument("--api-port", type=int, default=None)
-    up.add_argument("--no-goal", action="store_true",
-                    help="do not send the scenario's goal at start; wait for one (a click)")
+    up.add_argument(
+        "--no-goal",
+        action="store_true",
+        help="do not send the scenario's goal at start; wait for one (a click)",
+    )
     up.set_defaults(fn=cmd_up)
 
     st = sub.add_parser("status", help="list services with state, pid, restarts, counters")
@@ -419,39 +494,61 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="one closed-loop run of a scenario, with results")
     run.add_argument("scenario", help="shipped scenario name or path of a scenario file")
     # unset options take the scenario's [settings] defaults, then these defaults
-    run.add_argument("--map", choices=("semantic", "geometric"), default=None,
-                     help="CBF mode (default semantic)")
-    run.add_argument("--controller", choices=("cbf", "state"), default=None,
-                     help="default cbf")
+    run.add_argument(
+        "--map", choices=("semantic", "geometric"), default=None, help="CBF mode (default semantic)"
+    )
+    run.add_argument("--controller", choices=("cbf", "state"), default=None, help="default cbf")
     run.add_argument("--gamma", type=float, default=None, help="gamma_bar (default 0.1)")
-    run.add_argument("--planner", choices=("on", "off"), default=None,
-                     help="global planner (default on; off: the local MPC-CBF toward the goal "
-                     "only)")
-    run.add_argument("--clock", choices=("lockstep", "realtime"), default=None,
-                     help="default lockstep")
+    run.add_argument(
+        "--planner",
+        choices=("on", "off"),
+        default=None,
+        help="global planner (default on; off: the local MPC-CBF toward the goal only)",
+    )
+    run.add_argument(
+        "--clock", choices=("lockstep", "realtime"), default=None, help="default lockstep"
+    )
     run.add_argument("--seed", type=int, default=None, help="default 0")
-    run.add_argument("--max-time", type=float, default=None,
-                     help="simulated seconds (default 60)")
-    run.add_argument("--classes", default=None, metavar="FILE",
-                     help="class table file (TOML) adding classes to the shipped table")
-    run.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE",
-                     help="one service setting, above the scenario's and the run's")
+    run.add_argument("--max-time", type=float, default=None, help="simulated seconds (default 60)")
+    run.add_argument(
+        "--classes",
+        default=None,
+        metavar="FILE",
+        help="class table file (TOML) adding classes to the shipped table",
+    )
+    run.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SERVICE.KEY=VALUE",
+        help="one service setting, above the scenario's and the run's",
+    )
     run.add_argument("--out", default=None, help="output directory (default runs/SCENARIO)")
     run.add_argument("--dashboard", action="store_true", help="also start the dashboard")
     run.add_argument("--record", action="store_true", help="also write run.mcap (the wire)")
-    run.add_argument("--resume-map", default=None, metavar="FILE",
-                     help="start from this mapper snapshot of an earlier run of the same "
-                     "scenario (e.g. DIR/mapper_snapshot.msgpack); default: an empty map")
+    run.add_argument(
+        "--resume-map",
+        default=None,
+        metavar="FILE",
+        help="start from this mapper snapshot of an earlier run of the same "
+        "scenario (e.g. DIR/mapper_snapshot.msgpack); default: an empty map",
+    )
     run.add_argument("--noise", default=None, help="a preset of compose/noise.toml")
     run.set_defaults(fn=cmd_run)
 
-    ev = sub.add_parser("evaluate", help="many seeded episodes on generated scenes, with "
-                        "statistics and a report (on Dask)")
+    ev = sub.add_parser(
+        "evaluate",
+        help="many seeded episodes on generated scenes, with statistics and a report (on Dask)",
+    )
     ev.add_argument("--families", default=None, help="aisle,gap,push,clutter,dead_end")
     ev.add_argument("--scenes-per-family", type=int, default=None)
     ev.add_argument("--seed", type=int, default=None)
-    ev.add_argument("--controllers", default=None, help="object-aware,naive,classic (with "
-                    "the planner); NAME-local runs NAME with --planner off")
+    ev.add_argument(
+        "--controllers",
+        default=None,
+        help="object-aware,naive,classic (with "
+        "the planner); NAME-local runs NAME with --planner off",
+    )
     ev.add_argument("--noise", default=None, help="nominal,high (compose/noise.toml)")
     ev.add_argument("--gamma", type=float, default=None, help="gamma_bar (default 0.03)")
     ev.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes")
@@ -459,10 +556,18 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", default="runs/evaluation")
     ev.add_argument("--resume", action="store_true", help="continue the evaluation in --out")
     ev.add_argument("--batch-size", type=int, default=None, help="episodes per Dask task")
-    ev.add_argument("--time-limit-factor", type=float, default=None,
-                    help="time limit in multiples of the shortest path's time (default 4)")
-    ev.add_argument("--dask-dashboard", action="store_true", default=None,
-                    help="Dask's dashboard on 127.0.0.1 (a free port; printed)")
+    ev.add_argument(
+        "--time-limit-factor",
+        type=float,
+        default=None,
+        help="time limit in multiples of the shortest path's time (default 4)",
+    )
+    ev.add_argument(
+        "--dask-dashboard",
+        action="store_true",
+        default=None,
+        help="Dask's dashboard on 127.0.0.1 (a free port; printed)",
+    )
     ev.set_defaults(fn=cmd_evaluate)
 
     ex = sub.add_parser("experiments", help="the paper's experiment set, with a report")
@@ -470,8 +575,12 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--only", default=None, help="comma-separated experiment numbers (1-4)")
     ex.add_argument("--seed", type=int, default=0)
     ex.add_argument("--max-time", type=float, default=60.0, help="simulated seconds per run")
-    ex.add_argument("--planner", choices=("on", "off"), default="on",
-                    help="global planner in every run (off: the paper's local-only setting)")
+    ex.add_argument(
+        "--planner",
+        choices=("on", "off"),
+        default="on",
+        help="global planner in every run (off: the paper's local-only setting)",
+    )
     ex.set_defaults(fn=cmd_experiments)
 
     from services.recorder.commands import add_parsers as recorder_parsers
@@ -479,8 +588,7 @@ def build_parser() -> argparse.ArgumentParser:
     recorder_parsers(sub)
 
     sc = sub.add_parser("scenes", help="generate seeded, solvable scenario files")
-    sc.add_argument("--family", required=True,
-                    help="aisle | gap | push | clutter | dead_end")
+    sc.add_argument("--family", required=True, help="aisle | gap | push | clutter | dead_end")
     sc.add_argument("--count", type=int, default=1)
     sc.add_argument("--seed", type=int, default=0)
     sc.add_argument("--out", default="scenes", help="directory for <family>-<seed>-<k>.toml")

@@ -17,12 +17,13 @@ from typing import Any
 
 import httpx
 
-from schemas.messages import Goal, ServiceStatus, SimControl
+from schemas.keys import GOAL, SIM_CONTROL, status_topic
+from schemas.messages import Goal
 from services.bus import BusConfig, open_bus
+from services.foundation.scenario import load_scenario
 from services.runner.config import RunSettings
 from services.runner.node import available_services
 from services.runner.stack import PIPELINE, stack_toml
-from services.simulator.scenario import load_scenario
 from tests.conftest import Procs
 from tests.util import free_port, wait_for
 
@@ -35,9 +36,16 @@ class StackUnderTest:
     ``patch`` may edit the stack file's text before it is started.
     """
 
-    def __init__(self, out: Path, procs: Procs, settings: RunSettings,
-                 available: set[str] | None = None, extra_listen: tuple[str, ...] = (),
-                 patch: Callable[[str], str] | None = None, observer: str = "observer") -> None:
+    def __init__(
+        self,
+        out: Path,
+        procs: Procs,
+        settings: RunSettings,
+        available: set[str] | None = None,
+        extra_listen: tuple[str, ...] = (),
+        patch: Callable[[str], str] | None = None,
+        observer: str = "observer",
+    ) -> None:
         self.out = out
         self.settings = settings
         self.scenario = load_scenario(settings.scenario)
@@ -54,17 +62,27 @@ class StackUnderTest:
         out.mkdir(parents=True, exist_ok=True)
         (out / "stack.toml").write_text(text)
         self.log = (out / "stack.log").open("wb")
-        self.sup = procs.start("-m", "services.supervisor", "--stack", str(out / "stack.toml"),
-                               "--log-level", "WARNING", stdout=self.log, stderr=self.log)
+        self.sup = procs.start(
+            "-m",
+            "services.supervisor",
+            "--stack",
+            str(out / "stack.toml"),
+            "--log-level",
+            "WARNING",
+            stdout=self.log,
+            stderr=self.log,
+        )
         wait_for(self._ready, 120.0, "the stack to come up", 0.2)
         self.bus = open_bus(observer, BusConfig(connect=[self.endpoint]))
         # the loop's services (some may be started by the test itself), plus what the
         # stack file starts besides them
         started = [svc["name"] for svc in tomllib.loads(text)["services"]]
-        self.statuses = {s: self.bus.latest(f"status/{s}", ServiceStatus)
-                         for s in dict.fromkeys((*PIPELINE, *started, "supervisor"))}
-        self.goal = self.bus.publisher("goal", Goal)
-        self.control = self.bus.publisher("sim/control", SimControl)
+        self.statuses = {
+            s: self.bus.latest(status_topic(s))
+            for s in dict.fromkeys((*PIPELINE, *started, "supervisor"))
+        }
+        self.goal = self.bus.publisher(GOAL)
+        self.control = self.bus.publisher(SIM_CONTROL)
 
     def _ready(self) -> bool:
         try:

@@ -82,15 +82,19 @@ class BusConfig(BaseModel):
     )
     keep_alive: int = Field(4, ge=1, le=32, description="keep-alives sent per lease")
     shared_memory: bool = Field(
-        True, description="let zenoh hand large payloads to processes on the same host "
+        True,
+        description="let zenoh hand large payloads to processes on the same host "
         "through shared memory (no effect across hosts; off, a 1.2 MB frame hop over loopback "
-        "TCP takes several times longer)"
+        "TCP takes several times longer)",
     )
     shm_pool_mb: int = Field(
-        32, ge=0, le=4096, description="with shared_memory: this bus's own shared-memory pool, "
+        32,
+        ge=0,
+        le=4096,
+        description="with shared_memory: this bus's own shared-memory pool, "
         "MB, into which payloads of at least shm_min_bytes are written once and handed to "
         "zenoh without a further copy (created on the first such payload; 0 = off: zenoh then "
-        "copies each payload into its own pool)"
+        "copies each payload into its own pool)",
     )
     shm_min_bytes: int = Field(
         64 * 1024, ge=0, description="smallest payload written to this bus's pool, bytes"
@@ -102,12 +106,15 @@ class BusConfig(BaseModel):
         None, min_length=1, description="zenoh usrpwd authentication user (needs password)"
     )
     password: str | None = Field(
-        None, min_length=1, repr=False,
+        None,
+        min_length=1,
+        repr=False,
         description="zenoh usrpwd authentication password (needs user); never printed",
     )
     tls_root_ca: Path | None = Field(
-        None, description="CA certificate (PEM) that verifies the router's TLS certificate "
-        "on tls/ endpoints"
+        None,
+        description="CA certificate (PEM) that verifies the router's TLS certificate "
+        "on tls/ endpoints",
     )
 
     @field_validator("connect", "listen")
@@ -139,8 +146,9 @@ class RouterConfig(BaseModel):
     lease_ms: int = Field(1000, ge=100, le=60_000, description="transport lease, ms")
     keep_alive: int = Field(4, ge=1, le=32, description="keep-alives sent per lease")
     users_file: Path | None = Field(
-        None, description="zenoh usrpwd dictionary file of 'user:password' lines; when set, "
-        "a session without valid credentials cannot open"
+        None,
+        description="zenoh usrpwd dictionary file of 'user:password' lines; when set, "
+        "a session without valid credentials cannot open",
     )
     user: str | None = Field(
         None, min_length=1, description="user the supervisor and its services authenticate as"
@@ -158,8 +166,9 @@ class RouterConfig(BaseModel):
         None, description="CA certificate (PEM) the supervisor's services verify the router with"
     )
     access_control: dict[str, Any] | None = Field(
-        None, description="zenoh access_control table (enabled, default_permission, rules, "
-        "subjects, policies), given to the router as is"
+        None,
+        description="zenoh access_control table (enabled, default_permission, rules, "
+        "subjects, policies), given to the router as is",
     )
 
     @field_validator("listen")
@@ -181,8 +190,13 @@ class RouterConfig(BaseModel):
     def with_base(self, base: Path) -> Self:
         """A copy with every relative file path made absolute against ``base``."""
         update: dict[str, Path] = {}
-        for name in ("users_file", "password_file", "tls_certificate", "tls_private_key",
-                     "tls_root_ca"):
+        for name in (
+            "users_file",
+            "password_file",
+            "tls_certificate",
+            "tls_private_key",
+            "tls_root_ca",
+        ):
             p = getattr(self, name)
             if p is not None and not p.is_absolute():
                 update[name] = (base / p).resolve()
@@ -190,7 +204,8 @@ class RouterConfig(BaseModel):
 
     def client_endpoints(self) -> list[str]:
         """Where a client on this machine connects: the listen endpoints, with a wildcard
-        address (``0.0.0.0``, ``[::]``) replaced by loopback."""
+        address (``0.0.0.0``, ``[::]``) replaced by loopback.
+        """
         out = []
         for ep in self.listen:
             proto, _, addr = ep.partition("/")

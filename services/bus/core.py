@@ -15,34 +15,31 @@ newest it already handed over, so the current goal wins over an older one delive
 late (dropped ones are counted in ``latched_older.<topic>``). The transport supplies the
 mechanism (zenoh: AdvancedPublisher with a cache of one sample and publisher detection,
 AdvancedSubscriber with history and late-publisher detection; FakeHub: kept payloads).
-
-Fault injection (diagnostics): from :meth:`Bus.start` on, every bus obeys SettingsUpdate/1
-messages on ``<ns>/diag/delay/<service>`` (``DELAY_SUFFIX``) with ``values``
-``{"delay_ms": N}`` or ``{"delay_ms": N, "seconds": S}``: each later ``put`` of this bus
-first sleeps N ms (0 = off), for S s of wall time if given. The sleep is in the
-publisher's thread, so the service's loop is held up exactly like a slow service. The bus,
-not the service, handles these (services validate their own settings and would reject an
-unknown key); the supervisor's ``POST /services/{name}/delay`` sends them. Status: gauge
-``delay_ms`` (the delay in force), counters ``delayed`` (messages held back) and
-``diag_rejected`` (malformed delay requests, which change nothing).
 """
 
 from __future__ import annotations
 
 import abc
 import logging
-import math
 import struct
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, Generic, TypeGuard, TypeVar
+from typing import Any, Generic, TypeVar
 
 from schemas.codec import decode, encode_into
 from schemas.errors import WireError
-from schemas.keys import LATCHED, TOPICS, Keys
+from schemas.keys import (
+    LATCHED,
+    TOPICS,
+    Keys,
+    Topic,
+    delay_topic,
+    status_topic,
+)
 from schemas.messages import Message, ServiceStatus, SettingsUpdate
 from services.bus.config import BusConfig
+from services.bus.delay import DiagError, OutputDelay
 from services.bus.mailbox import Latest, Mailbox, Queue, Wakeup
 from services.bus.status import StatusReporter
 
@@ -50,81 +47,6 @@ M = TypeVar("M", bound=Message)
 RawSink = Callable[[bytes | bytearray], None]
 """Sends one payload; it must not keep the buffer after returning (publishers reuse it)."""
 log = logging.getLogger("semnav.bus")
-DELAY_SUFFIX = "diag/delay"
-"""Key suffix of output-delay requests: ``<ns>/diag/delay/<service>``, SettingsUpdate/1."""
-MAX_DELAY_MS = 60_000
-MAX_DELAY_SECONDS = 3600.0
-
-
-class DiagError(ValueError):
-    """A diagnostic (fault injection) request that cannot be applied; names the field."""
-
-
-class OutputDelay:
-    """The output delay in force on one bus (thread-safe; ``clock`` is monotonic seconds).
-
-    ``set(ms, seconds)`` turns it on (``ms > 0``) or off (``ms == 0``); with ``seconds`` it
-    switches itself off that long after the call. ``hold()`` is what a publisher does
-    before each put: sleep the delay in force.
-    """
-
-    def __init__(
-        self,
-        clock: Callable[[], float] = time.monotonic,
-        sleep: Callable[[float], None] = time.sleep,
-    ) -> None:
-        self._clock = clock
-        self._sleep = sleep
-        self._lock = threading.Lock()
-        self._ms = 0
-        self._until: float | None = None
-
-    def set(self, ms: int, seconds: float | None = None) -> None:
-        if not 0 <= ms <= MAX_DELAY_MS:
-            raise DiagError(f"delay_ms: {ms} is not in [0, {MAX_DELAY_MS}]")
-        if seconds is not None and not 0.0 < seconds <= MAX_DELAY_SECONDS:
-            raise DiagError(f"seconds: {seconds} is not in (0, {MAX_DELAY_SECONDS}]")
-        with self._lock:
-            self._ms = ms
-            self._until = None if seconds is None or ms == 0 else self._clock() + seconds
-
-    @property
-    def ms(self) -> int:
-        """The delay in force now, ms (0 after an expiry)."""
-        with self._lock:
-            if self._until is not None and self._clock() >= self._until:
-                self._ms, self._until = 0, None
-            return self._ms
-
-    def hold(self) -> float:
-        """Sleep for the delay in force (a publisher calls this before each put); returns
-        the seconds slept (0.0 when off)."""
-        seconds = self.ms / 1e3
-        if seconds > 0.0:
-            self._sleep(seconds)
-        return seconds
-
-    @staticmethod
-    def parse(update: SettingsUpdate, service: str) -> tuple[int, float | None]:
-        """(ms, seconds) of a delay request for ``service``; DiagError if malformed."""
-        if update.service != service:
-            raise DiagError(f"service: request is for {update.service!r}, not {service!r}")
-        unknown = set(update.values) - {"delay_ms", "seconds"}
-        if unknown:
-            raise DiagError(f"values: unknown key(s) {sorted(unknown)}")
-        if "delay_ms" not in update.values:
-            raise DiagError("values: delay_ms is missing")
-        ms = update.values["delay_ms"]
-        if not _is_number(ms) or ms != int(ms):
-            raise DiagError(f"delay_ms: {ms!r} is not a whole number of ms")
-        seconds = update.values.get("seconds")
-        if seconds is not None and not _is_number(seconds):
-            raise DiagError(f"seconds: {seconds!r} is not a finite number")
-        return int(ms), None if seconds is None else float(seconds)
-
-
-def _is_number(v: object) -> TypeGuard[int | float]:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 class _DelayInbox(Mailbox[SettingsUpdate]):
@@ -182,12 +104,23 @@ class Publisher(Generic[M]):
         return self._seq
 
 
+def _checked(topic: Topic[M]) -> tuple[str, type[M]]:
+    """``topic``'s suffix and model; TypeError if a contract suffix names another model
+    (a Topic built by hand, not one of the ``schemas.keys`` constants).
+    """
+    want = TOPICS.get(topic.suffix)
+    if want is not None and want is not topic.model:
+        raise TypeError(f"{topic.suffix} carries {want.__name__}, not {topic.model.__name__}")
+    return topic.suffix, topic.model
+
+
 _WALL_TIME_KEY = b"\xa9wall_time\xcb"  # fixstr(9) "wall_time", then a msgpack float64
 
 
 def _restamp(payload: bytearray, wall_time: float) -> bool:
     """Overwrite the header's ``wall_time`` (a float64 near the start of every encoded
-    message) in place; False if it is not where the header puts it."""
+    message) in place; False if it is not where the header puts it.
+    """
     at = payload.find(_WALL_TIME_KEY, 0, 256)
     if at < 0:
         return False
@@ -251,36 +184,37 @@ class Bus(abc.ABC):
         self, key_expr: str, on_payload: Callable[[str, bytes], None], latched: bool = False
     ) -> None:
         """Deliver payloads on ``key_expr``; ``latched``: also ask the live publishers for
-        the payload they keep, once, now."""
+        the payload they keep, once, now.
+        """
 
     @abc.abstractmethod
     def _declare_token(self, key: str) -> None: ...
 
     @abc.abstractmethod
-    def _watch_liveliness(self, key_expr: str, on_change: Callable[[str, bool], None]) -> None:
-        ...
+    def _watch_liveliness(self, key_expr: str, on_change: Callable[[str, bool], None]) -> None: ...
 
     @abc.abstractmethod
     def _close_transport(self) -> None: ...
 
     # -- typed API ----------------------------------------------------------------------
-    def publisher(self, suffix: str, model: type[M]) -> Publisher[M]:
-        """A publisher for a contract topic (``suffix`` like ``"sim/frame"``)."""
-        want = TOPICS.get(suffix)
-        if want is not None and want is not model:
-            raise TypeError(f"{suffix} carries {want.__name__}, not {model.__name__}")
-        sink = self._declare_publisher(self.keys.key(suffix), latched=suffix in LATCHED)
+    def publisher(self, topic: Topic[M]) -> Publisher[M]:
+        """A publisher of ``topic`` (a constant of ``schemas.keys`` such as ``SIM_FRAME``)."""
+        suffix, model = _checked(topic)
+        sink = self._declare_publisher(
+            self.keys.key(suffix), latched=topic.latched or suffix in LATCHED
+        )
         return Publisher(self, suffix, model, sink)
 
-    def subscribe(self, suffix: str, model: type[M], mailbox: Mailbox[M]) -> Mailbox[M]:
-        """Decode every payload on ``suffix`` (may end in ``*``) into ``mailbox``.
+    def subscribe(self, topic: Topic[M], mailbox: Mailbox[M]) -> Mailbox[M]:
+        """Decode every payload on ``topic`` (its suffix may end in ``*``) into ``mailbox``.
 
         The callback only decodes and hands over; a payload that fails is dropped,
         counted as ``rejected`` (and per topic) and logged once per reason.
         """
+        suffix, model = _checked(topic)
         limit = self.config.max_array_bytes
         status = self.status
-        latched = suffix in LATCHED
+        latched = topic.latched or suffix in LATCHED
         newest: list[tuple[float, str, int]] = []  # latched: the newest handed over
         newest_lock = threading.Lock()
 
@@ -312,7 +246,8 @@ class Bus(abc.ABC):
         """Hand every payload on ``suffix`` (may contain ``*``/``**``) to ``on_payload``
         undecoded, with its key suffix (the part after the namespace), for tools that keep
         the wire bytes (the recorder). The callback must only hand over; it runs in the
-        transport's thread."""
+        transport's thread.
+        """
         skip = len(self.keys.namespace) + 1
         status = self.status
 
@@ -325,7 +260,8 @@ class Bus(abc.ABC):
     def has_subscribers(self, suffix: str) -> bool | None:
         """Whether the transport knows of a subscriber for a key this bus publishes on
         (True/False), or None if it cannot tell. Routes appear asynchronously: a tool
-        that must not lose its first messages (the replayer) waits for True."""
+        that must not lose its first messages (the replayer) waits for True.
+        """
         return self._matching(self.keys.key(suffix))
 
     def _matching(self, key: str) -> bool | None:
@@ -333,7 +269,8 @@ class Bus(abc.ABC):
 
     def publisher_raw(self, suffix: str) -> RawSink:
         """A sink that puts payloads on ``suffix`` exactly as given (no stamping): replay
-        of recorded wire bytes. The caller is responsible for the payload's validity."""
+        of recorded wire bytes. The caller is responsible for the payload's validity.
+        """
         sink = self._declare_publisher(self.keys.key(suffix))
         status = self.status
 
@@ -343,16 +280,16 @@ class Bus(abc.ABC):
 
         return put
 
-    def latest(self, suffix: str, model: type[M]) -> Latest[M]:
+    def latest(self, topic: Topic[M]) -> Latest[M]:
         """Subscribe with latest-wins hand-over (state streams)."""
         box: Latest[M] = Latest(self.wakeup)
-        self.subscribe(suffix, model, box)
+        self.subscribe(topic, box)
         return box
 
-    def queue(self, suffix: str, model: type[M], maxlen: int = 64) -> Queue[M]:
+    def queue(self, topic: Topic[M], maxlen: int = 64) -> Queue[M]:
         """Subscribe with a bounded FIFO (streams where every message matters)."""
         box: Queue[M] = Queue(maxlen, self.wakeup)
-        self.subscribe(suffix, model, box)
+        self.subscribe(topic, box)
         return box
 
     def wait(self, timeout: float | None) -> bool:
@@ -369,11 +306,12 @@ class Bus(abc.ABC):
     # -- lifecycle ----------------------------------------------------------------------
     def start(self, state: Any = "running") -> None:
         """Declare this service alive, start the 1 Hz status heartbeat and obey delay
-        requests on ``diag/delay/<service>``."""
-        self.subscribe(f"{DELAY_SUFFIX}/{self.service}", SettingsUpdate, _DelayInbox(self))
+        requests on ``diag/delay/<service>``.
+        """
+        self.subscribe(delay_topic(self.service), _DelayInbox(self))
         self.status.set("delay_ms", 0)
         self._declare_token(self.keys.alive(self.service))
-        self._status_pub = self.publisher(f"status/{self.service}", ServiceStatus)
+        self._status_pub = self.publisher(status_topic(self.service))
         self.status.state = state
         self._heartbeat = threading.Thread(
             target=self._beat, name=f"{self.service}-status", daemon=True
@@ -389,8 +327,12 @@ class Bus(abc.ABC):
             log.warning("%s: delay request %s rejected: %s", self.service, update.values, exc)
             return
         self.status.set("delay_ms", ms)
-        log.warning("%s: output delay %d ms%s", self.service, ms,
-                    "" if seconds is None or ms == 0 else f" for {seconds:g} s")
+        log.warning(
+            "%s: output delay %d ms%s",
+            self.service,
+            ms,
+            "" if seconds is None or ms == 0 else f" for {seconds:g} s",
+        )
 
     def publish_status(self) -> None:
         if self._status_pub is None:

@@ -46,8 +46,9 @@ class FakeHub:
         with self._lock:
             return any(self._match(pat, key) for pat, _ in self._subs)
 
-    def subscribe(self, pattern: str, cb: Callable[[str, bytes], None], latched: bool = False
-                  ) -> None:
+    def subscribe(
+        self, pattern: str, cb: Callable[[str, bytes], None], latched: bool = False
+    ) -> None:
         """Subscribe; ``latched``: first deliver what every live latched publisher keeps."""
         with self._lock:
             self._subs.append((pattern, cb))

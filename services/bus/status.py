@@ -51,6 +51,16 @@ class StatusReporter:
         self.count(f"rejected.{topic}")
         self._once(f"rejected {topic}: {reason}", logging.WARNING)
 
+    def refuse(self, what: str, reason: str) -> None:
+        """An input the service's own checks refused (a goal, a grid, a settings update):
+        count ``<what>_rejected``, keep the reason as ``last_error``, log once per reason.
+        """
+        self.count(f"{what}_rejected")
+        text = f"{what} rejected: {reason}"
+        with self._lock:
+            self.last_error = text[:500]
+        self._once(text, logging.WARNING)
+
     def error(self, where: str, exc: BaseException) -> None:
         """An exception in the service's own work: count, remember, log once per type."""
         self.count("errors")

@@ -97,7 +97,8 @@ class ZenohBus(Bus):
         """``payload`` written into this bus's shared-memory pool when it is large (one
         copy, and zenoh passes the buffer on as it is), else ``payload`` itself (zenoh
         copies it, and into its own pool when large). A full pool falls back to the
-        latter: a slow subscriber never blocks the publisher here."""
+        latter: a slow subscriber never blocks the publisher here.
+        """
         cfg = self.config
         if (
             not cfg.shared_memory
@@ -114,8 +115,9 @@ class ZenohBus(Bus):
         except zenoh.ZError as exc:  # the pool is full (or shared memory unavailable)
             if self._shm is None:
                 self._shm_failed = True
-                log.warning("%s: no shared-memory pool (%s); zenoh copies payloads", self.service,
-                            exc)
+                log.warning(
+                    "%s: no shared-memory pool (%s); zenoh copies payloads", self.service, exc
+                )
             self.status.count("shm_fallback")
             return payload
         buf[0 : len(payload)] = payload
@@ -130,8 +132,11 @@ class ZenohBus(Bus):
         if latched:
             # asks every (also every later-detected) AdvancedPublisher for its last sample
             history = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
-            self._entities.append(zenoh.ext.declare_advanced_subscriber(
-                self.session, key_expr, callback, history=history))
+            self._entities.append(
+                zenoh.ext.declare_advanced_subscriber(
+                    self.session, key_expr, callback, history=history
+                )
+            )
         else:
             self._entities.append(self.session.declare_subscriber(key_expr, callback))
 
@@ -159,10 +164,16 @@ class ZenohBus(Bus):
 
 def router_config(config: RouterConfig) -> zenoh.Config:
     """The zenoh.Config of the embedded router: listen endpoints, lease, and the security
-    settings (usrpwd dictionary, TLS certificate and key, access control)."""
+    settings (usrpwd dictionary, TLS certificate and key, access control).
+    """
     conf = zenoh_config(
-        BusConfig(mode="router", connect=[], listen=config.listen, lease_ms=config.lease_ms,
-                  keep_alive=config.keep_alive)
+        BusConfig(
+            mode="router",
+            connect=[],
+            listen=config.listen,
+            lease_ms=config.lease_ms,
+            keep_alive=config.keep_alive,
+        )
     )
     if config.users_file is not None:
         conf.insert_json5(

@@ -213,9 +213,7 @@ def _validate_object(k: int, obj: ObjectTsdf, settings: CbfSettings) -> None:
     if d.ndim != 3:
         raise CbfError(f"{where}: distance must be 3-D (nx, ny, nz), got shape {d.shape}")
     if w.shape != d.shape:
-        raise CbfError(
-            f"{where}: weight shape {w.shape} does not match distance shape {d.shape}"
-        )
+        raise CbfError(f"{where}: weight shape {w.shape} does not match distance shape {d.shape}")
     if d.size == 0:
         raise CbfError(f"{where}: distance is empty, shape {d.shape}")
     if d.size > settings.max_object_voxels:
@@ -363,7 +361,8 @@ def sample_surface(
 @dataclass(frozen=True, eq=False)
 class GroupField:
     """The term ``slope * dist - bias`` of one group of objects sharing (slope, bias), on
-    the window ``[wy0:wy1, wx0:wx1]`` of the grid beyond which it is >= cutoff."""
+    the window ``[wy0:wy1, wx0:wx1]`` of the grid beyond which it is >= cutoff.
+    """
 
     wy0: int
     wy1: int
@@ -431,7 +430,8 @@ def _apply(
     h: F64, object_id: I32, f: GroupField, box: tuple[int, int, int, int] | None = None
 ) -> None:
     """Step 5 for one group: take its term where it is below the current minimum (on
-    ``box`` = (y0, y1, x0, x1) of the grid only, if given)."""
+    ``box`` = (y0, y1, x0, x1) of the grid only, if given).
+    """
     y0, y1, x0, x1 = f.wy0, f.wy1, f.wx0, f.wx1
     if box is not None:
         y0, y1 = max(y0, box[0]), min(y1, box[1])
@@ -480,9 +480,7 @@ def build_grid(objects: Sequence[ObjectTsdf], settings: CbfSettings) -> CbfGridR
 
 
 def _same_array(a: npt.NDArray[np.generic], b: npt.NDArray[np.generic]) -> bool:
-    return a is b or (
-        a.shape == b.shape and a.dtype == b.dtype and bool(np.array_equal(a, b))
-    )
+    return a is b or (a.shape == b.shape and a.dtype == b.dtype and bool(np.array_equal(a, b)))
 
 
 @dataclass(eq=False)
@@ -574,8 +572,13 @@ class GridBuilder:
         for sb, members in _groups(objects, windows, settings).items():
             field = None
             for i, (osb, omembers, ofield) in enumerate(old):
-                if osb == sb and len(omembers) == len(members) and all(
-                    a[0] == b[0] and a[1] is b[1] for a, b in zip(omembers, members, strict=True)
+                if (
+                    osb == sb
+                    and len(omembers) == len(members)
+                    and all(
+                        a[0] == b[0] and a[1] is b[1]
+                        for a, b in zip(omembers, members, strict=True)
+                    )
                 ):
                     field = ofield
                     del old[i]
@@ -622,8 +625,12 @@ class GridBuilder:
             box = (d.wy0, d.wy1, d.wx0, d.wx1)
             for i, b in enumerate(boxes):
                 if box[0] < b[1] and b[0] < box[1] and box[2] < b[3] and b[2] < box[3]:
-                    boxes[i] = (min(b[0], box[0]), max(b[1], box[1]),
-                                min(b[2], box[2]), max(b[3], box[3]))
+                    boxes[i] = (
+                        min(b[0], box[0]),
+                        max(b[1], box[1]),
+                        min(b[2], box[2]),
+                        max(b[3], box[3]),
+                    )
                     break
             else:
                 boxes.append(box)
@@ -632,12 +639,16 @@ class GridBuilder:
 
 
 def _compose_box(
-    h: F64, object_id: I32, fields: Sequence[GroupField], box: tuple[int, int, int, int],
+    h: F64,
+    object_id: I32,
+    fields: Sequence[GroupField],
+    box: tuple[int, int, int, int],
     cutoff: float,
 ) -> None:
     """Steps 5 of every group, in order, on ``box`` = (y0, y1, x0, x1) of the grid, in one
     go: the first of (cutoff, group 1, group 2, ...) attaining the per-cell minimum is
-    what applying the groups one after another with a strict ``<`` keeps."""
+    what applying the groups one after another with a strict ``<`` keeps.
+    """
     y0, y1, x0, x1 = box
     shape = (y1 - y0, x1 - x0)
     inside = [f for f in fields if f.wy0 < y1 and y0 < f.wy1 and f.wx0 < x1 and x0 < f.wx1]

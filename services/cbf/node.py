@@ -48,6 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.keys import CBF_GRID, OBJECTS, settings_topic
 from schemas.messages import CbfGrid, CbfParams, ObjectLibrary, SettingsUpdate
 from services.bus import Bus, Latest, Queue
 from services.cbf.config import CbfSettings
@@ -83,7 +84,8 @@ def library_objects(library: ObjectLibrary) -> list[ObjectTsdf]:
 
 def grid_message(result: CbfGridResult, lib: LibraryInput) -> CbfGrid:
     """The wire CbfGrid of ``lib``'s built grid, header stamped with ``lib`` (seq,
-    wall_time and source are left to the publisher)."""
+    wall_time and source are left to the publisher).
+    """
     return CbfGrid(
         stamp=lib.stamp,
         frame_seq=lib.frame_seq,
@@ -121,8 +123,14 @@ class LibraryInput:
     @classmethod
     def of(cls, library: ObjectLibrary) -> LibraryInput:
         map_stamp = library.stamp if library.map_stamp is None else library.map_stamp
-        return cls(library.seq, library.stamp, map_stamp, library.frame_seq, library.source,
-                   library_objects(library))
+        return cls(
+            library.seq,
+            library.stamp,
+            map_stamp,
+            library.frame_seq,
+            library.source,
+            library_objects(library),
+        )
 
 
 class CbfNode:
@@ -131,11 +139,9 @@ class CbfNode:
     def __init__(self, bus: Bus, settings: CbfSettings) -> None:
         self.bus = bus
         self.settings = settings
-        self.libraries: Latest[ObjectLibrary] = bus.latest("mapper/objects", ObjectLibrary)
-        self.updates: Queue[SettingsUpdate] = bus.queue(
-            f"settings/{bus.service}", SettingsUpdate, maxlen=64
-        )
-        self.pub = bus.publisher("cbf/grid", CbfGrid)
+        self.libraries: Latest[ObjectLibrary] = bus.latest(OBJECTS)
+        self.updates: Queue[SettingsUpdate] = bus.queue(settings_topic(bus.service), maxlen=64)
+        self.pub = bus.publisher(CBF_GRID)
         self.good: LibraryInput | None = None
         """The last library that built into a grid."""
         self.grid: CbfGrid | None = None
@@ -168,7 +174,8 @@ class CbfNode:
 
     def publish(self, grid: CbfGrid) -> None:
         """Send ``grid`` stamped with the newest library's stamp and frame_seq, and
-        ``degraded`` with why it is not built from that library (None if it is)."""
+        ``degraded`` with why it is not built from that library (None if it is).
+        """
         update: dict[str, object] = {"degraded": self.rejected}
         if self.latest is not None:
             update |= {"stamp": self.latest[0], "frame_seq": self.latest[1]}
@@ -199,8 +206,7 @@ class CbfNode:
             return
         except Exception as exc:  # a core bug must not stall the lockstep loop
             self.bus.status.error("build", exc)
-            self._fall_back(f"library seq {library.seq}: build failed: "
-                            f"{type(exc).__name__}: {exc}")
+            self._fall_back(f"library seq {library.seq}: build failed: {type(exc).__name__}: {exc}")
             return
         self.good, self.grid, self.rejected = lib, grid, None
         self.bus.status.state = "running"
@@ -258,7 +264,9 @@ def run(bus: Bus, settings: CbfSettings, stop: threading.Event) -> None:
     node = CbfNode(bus, settings)
     bus.start()
     log.info(
-        "mode %s, resolution %.3f m, cutoff %.2f", settings.mode, settings.resolution,
+        "mode %s, resolution %.3f m, cutoff %.2f",
+        settings.mode,
+        settings.resolution,
         settings.cutoff,
     )
     node.run(stop)

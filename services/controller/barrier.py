@@ -22,7 +22,7 @@ class Barrier(Protocol):
     """A CBF over the world x-y plane; it does not depend on the heading."""
 
     def value_and_gradient(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """xy (N,2) world metres -> h (N,) float64, grad_h (N,2) float64 (per metre)."""
+        """Xy (N,2) world metres -> h (N,) float64, grad_h (N,2) float64 (per metre)."""
         ...
 
 
@@ -72,7 +72,7 @@ class DiskBarrier:
             raise ControllerError("DiskBarrier needs as many radii as centres, at least one")
 
     def value_and_gradient(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """xy (N,2) world metres -> h (N,), grad_h (N,2)."""
+        """Xy (N,2) world metres -> h (N,), grad_h (N,2)."""
         p = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         c = np.asarray(self.centres, dtype=np.float64)  # (M,2)
         r = np.asarray(self.radii, dtype=np.float64)  # (M,)

@@ -56,7 +56,8 @@ def goal_tolerance(goal: GoalSpec, settings: ControllerSettings) -> float:
 
 def heading_ok(pose: ArrayLike, goal: GoalSpec, settings: ControllerSettings) -> bool:
     """True when the goal has no heading or pose's heading is within
-    `settings.goal_heading_tolerance` of it."""
+    `settings.goal_heading_tolerance` of it.
+    """
     if goal.theta is None:
         return True
     error = math.remainder(float(np.asarray(pose, dtype=np.float64)[2]) - goal.theta, math.tau)
@@ -66,17 +67,21 @@ def heading_ok(pose: ArrayLike, goal: GoalSpec, settings: ControllerSettings) ->
 def goal_reached(pose: ArrayLike, goal: GoalSpec, settings: ControllerSettings) -> bool:
     """True when pose [x, y, theta] is within the goal's position tolerance and, if the goal has
     a heading, within `settings.goal_heading_tolerance` of it (the goal *region*; the
-    controller stops only once converged inside it, see `goal_converged`)."""
-    return (goal_distance(pose, goal) <= goal_tolerance(goal, settings)
-            and heading_ok(pose, goal, settings))
+    controller stops only once converged inside it, see `goal_converged`).
+    """
+    return goal_distance(pose, goal) <= goal_tolerance(goal, settings) and heading_ok(
+        pose, goal, settings
+    )
 
 
 def goal_converged(pose: ArrayLike, goal: GoalSpec, settings: ControllerSettings) -> bool:
     """True when pose is within `goal_settle_fraction` of the goal's tolerance (and the goal
     heading, if any, is met): the controller has driven to the goal itself, not to the rim of
-    its tolerance circle, and may stop with 'goal_reached'."""
+    its tolerance circle, and may stop with 'goal_reached'.
+    """
     close = goal_distance(pose, goal) <= settings.goal_settle_fraction * goal_tolerance(
-        goal, settings)
+        goal, settings
+    )
     return close and heading_ok(pose, goal, settings)
 
 

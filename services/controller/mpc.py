@@ -208,7 +208,8 @@ class MpcCbf:
         aim: FloatArray | None = None,
     ) -> FloatArray:
         """Reference heading per stage (T+1,), unwrapped next to the current heading; the
-        bearing is toward ``aim`` [x, y] (the goal unless given)."""
+        bearing is toward ``aim`` [x, y] (the goal unless given).
+        """
         s = self.settings
         to_goal = goal[:2] - xbar[:, :2]
         to_aim = to_goal if aim is None else aim[:2] - xbar[:, :2]
@@ -236,7 +237,8 @@ class MpcCbf:
 
     def _warm_start(self, problem: QpProblem, shift: bool) -> QpWarmStart | None:
         """Zero primal (the operating point is the previous plan) and its multipliers, shifted
-        one step when the operating point is the shifted plan."""
+        one step when the operating point is the shifted plan.
+        """
         prev = self._solution
         if prev is None or prev.z.shape != (problem.n_vars,):
             return None
@@ -289,7 +291,8 @@ class MpcCbf:
         self, x: FloatArray, barrier: Barrier, start: float, iterations: int, qp_status: str
     ) -> MpcResult:
         """Brake: zero velocity. For a single integrator this keeps h(x) constant, so the DCBF
-        condition h(x+) - h(x) >= -gamma_bar h(x) holds wherever h(x) >= 0."""
+        condition h(x+) - h(x) >= -gamma_bar h(x) holds wherever h(x) >= 0.
+        """
         self.reset()
         T = self.settings.horizon
         states = np.tile(x, (T + 1, 1))
@@ -315,7 +318,8 @@ class MpcCbf:
 
 def _unwrap_towards(theta: float, target: FloatArray) -> FloatArray:
     """Each target angle shifted by a multiple of 2 pi to lie within pi of the previous one,
-    starting from theta."""
+    starting from theta.
+    """
     chain = np.unwrap(np.concatenate([[theta], target]))
     return chain[1:]
 

@@ -99,6 +99,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PATH, PLAN, POSE, settings_topic
 from schemas.messages import (
     CbfGrid,
     CommandStatus,
@@ -111,13 +112,13 @@ from schemas.messages import (
     VelocityCommand,
 )
 from services.bus import Bus, Latest, Queue
-from services.cbf.errors import CbfError
-from services.cbf.sampling import GridField
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError
 from services.controller.failsafe import GoalSpec, decide, goal_reached
 from services.controller.mpc import MpcCbf, MpcResult
 from services.controller.path import PathGeometry, PathTracker, ProgressMonitor
+from services.foundation.errors import GridFieldError
+from services.foundation.grid_field import GridField
 from services.runtime import SettingsError, apply_override, parse_value, validation_reason
 
 log = logging.getLogger("semnav.controller")
@@ -186,7 +187,8 @@ class ReceivedPose:
 @dataclass(frozen=True)
 class ReceivedGrid:
     """A grid, its sampler, when it arrived and when its map data first arrived (monotonic
-    wall time, s: a grid re-sent or rebuilt from the same library keeps the data's time)."""
+    wall time, s: a grid re-sent or rebuilt from the same library keeps the data's time).
+    """
 
     msg: CbfGrid
     field: GridField
@@ -221,15 +223,13 @@ class ControllerNode:
         self.settings = settings
         self.mpc = MpcCbf(settings)
         self._clock = clock
-        self._poses: Latest[PoseEstimate] = bus.latest("perception/pose", PoseEstimate)
-        self._grids: Latest[CbfGrid] = bus.latest("cbf/grid", CbfGrid)
-        self._goals: Latest[Goal] = bus.latest("goal", Goal)
-        self._paths: Latest[Path] = bus.latest("planner/path", Path)
-        self._updates: Queue[SettingsUpdate] = bus.queue(
-            f"settings/{bus.service}", SettingsUpdate, maxlen=64
-        )
-        self._cmd_pub = bus.publisher("controller/cmd_vel", VelocityCommand)
-        self._plan_pub = bus.publisher("controller/plan", Plan)
+        self._poses: Latest[PoseEstimate] = bus.latest(POSE)
+        self._grids: Latest[CbfGrid] = bus.latest(CBF_GRID)
+        self._goals: Latest[Goal] = bus.latest(GOAL)
+        self._paths: Latest[Path] = bus.latest(PATH)
+        self._updates: Queue[SettingsUpdate] = bus.queue(settings_topic(bus.service), maxlen=64)
+        self._cmd_pub = bus.publisher(CMD_VEL)
+        self._plan_pub = bus.publisher(PLAN)
         self.goal: GoalSpec | None = None
         self.grid: ReceivedGrid | None = None
         self.last_pose: PoseEstimate | None = None
@@ -261,7 +261,8 @@ class ControllerNode:
 
     def cycle(self) -> None:
         """Take new inputs; answer the waiting pose when its grid is ready, or publish the
-        stale-pose stop when due; otherwise wait for input until the next deadline."""
+        stale-pose stop when due; otherwise wait for input until the next deadline.
+        """
         now = self._clock()
         self._take_inputs(now)
         if self._pending is not None:
@@ -336,7 +337,7 @@ class ControllerNode:
     def _set_grid(self, grid: CbfGrid, now: float) -> None:
         try:
             field = GridField(grid.origin, grid.resolution, grid.h)
-        except CbfError as exc:
+        except GridFieldError as exc:
             self.bus.status.count("grid_rejected")
             log.warning("grid %d rejected: %s", grid.seq, exc)
             return
@@ -382,8 +383,11 @@ class ControllerNode:
         if now - self._path_wait_from >= s.path_wait:
             self.bus.status.count("path_wait_timeouts")
             self._planner_down = True
-            log.warning("no path for frame %d within %.2f s: following the goal until a path "
-                        "arrives", pose.msg.frame_seq, s.path_wait)
+            log.warning(
+                "no path for frame %d within %.2f s: following the goal until a path arrives",
+                pose.msg.frame_seq,
+                s.path_wait,
+            )
             return True
         return False
 
@@ -399,10 +403,12 @@ class ControllerNode:
         fresh = now - p.received <= s.path_timeout and pose.stamp - p.msg.stamp <= s.path_timeout
         return p if fresh else None
 
-    def _reference(self, pose: PoseEstimate, x: np.ndarray, now: float
-                   ) -> tuple[np.ndarray | None, float]:
+    def _reference(
+        self, pose: PoseEstimate, x: np.ndarray, now: float
+    ) -> tuple[np.ndarray | None, float]:
         """Stage references (T+1,2) along the path (None: the goal) and the distance still
-        to go (m) for the progress monitor."""
+        to go (m) for the progress monitor.
+        """
         s = self.settings
         assert self.goal is not None
         p = self._usable_path(pose, now)
@@ -454,11 +460,22 @@ class ControllerNode:
         if goal is None or not goal_reached(x, goal, s):
             self._goal_held = False
         # The pose being answered is fresh (pose staleness is the timer's business).
-        reason = decide(now, now, map_stamp, goal, x, s,
-                        map_degraded=None if grid is None else grid.msg.degraded,
-                        goal_held=self._goal_held)
-        if (reason is None and s.clock == "lockstep" and grid is not None
-                and grid.msg.frame_seq < pose.frame_seq):
+        reason = decide(
+            now,
+            now,
+            map_stamp,
+            goal,
+            x,
+            s,
+            map_degraded=None if grid is None else grid.msg.degraded,
+            goal_held=self._goal_held,
+        )
+        if (
+            reason is None
+            and s.clock == "lockstep"
+            and grid is not None
+            and grid.msg.frame_seq < pose.frame_seq
+        ):
             reason = "stale_input"  # this frame's grid did not come within grid_wait
         self._note_map(reason, grid, age)
         self._fresh_since = now
@@ -475,14 +492,18 @@ class ControllerNode:
         self.bus.status.set("solve_us_last", round(1e3 * result.solve_ms))
         self.bus.status.count("qp_rounds", result.rounds)
         self.bus.status.count("qp_slack_retries", result.slack_retries)
-        if (result.status != "fallback" and goal_reached(x, goal, s)
-                and float(np.hypot(result.u[0], result.u[1])) < s.goal_settle_speed):
+        if (
+            result.status != "fallback"
+            and goal_reached(x, goal, s)
+            and float(np.hypot(result.u[0], result.u[1])) < s.goal_settle_speed
+        ):
             # settled inside the tolerance: the plan gets no closer (the CBF holds it)
             self._goal_held = True
             self.mpc.reset()
             self._progress.reset()
-            self._publish_command(pose, ZERO, "goal_reached", result.solve_ms,
-                                  h0 if math.isfinite(h0) else None)
+            self._publish_command(
+                pose, ZERO, "goal_reached", result.solve_ms, h0 if math.isfinite(h0) else None
+            )
             return
         status = self._progress_status(result.status, pose.stamp, to_go)
         self._publish_command(
@@ -493,15 +514,19 @@ class ControllerNode:
 
     def _note_map(self, reason: str | None, grid: ReceivedGrid | None, age: float) -> None:
         """Keep why the robot stops on the map in the status (``last_error``) and log each
-        change once; the CBF's ``degraded`` reason is passed on as it is."""
+        change once; the CBF's ``degraded`` reason is passed on as it is.
+        """
         problem = None
         if reason == "stale_map" and grid is not None:
             g = grid.msg
-            problem = (f"stale_map: grid {g.seq} not built from the newest library: cbf "
-                       f"degraded: {g.degraded}" if g.degraded is not None else
-                       f"stale_map: map data {age:.2f} s old (library {g.library_seq} of "
-                       f"frame {g.library_frame_seq}, t = {g.library_stamp:.2f} s) > "
-                       f"grid_timeout {self.settings.grid_timeout} s")
+            problem = (
+                f"stale_map: grid {g.seq} not built from the newest library: cbf "
+                f"degraded: {g.degraded}"
+                if g.degraded is not None
+                else f"stale_map: map data {age:.2f} s old (library {g.library_seq} of "
+                f"frame {g.library_frame_seq}, t = {g.library_stamp:.2f} s) > "
+                f"grid_timeout {self.settings.grid_timeout} s"
+            )
         if problem is not None:
             self.bus.status.last_error = problem[:500]
             if self._map_problem is None:
@@ -544,7 +569,8 @@ class ControllerNode:
         degraded: bool = False,
     ) -> None:
         """Publish one command; counters and state are updated first, so that whoever sees
-        the command sees them too."""
+        the command sees them too.
+        """
         grid = self.grid
         self.bus.status.count(f"status.{status}")
         degraded = degraded or status in ("stale_input", "stale_map")

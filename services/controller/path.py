@@ -51,7 +51,8 @@ class PathGeometry:
 
     def project(self, p: npt.ArrayLike, lo: float = 0.0, hi: float = np.inf) -> float:
         """Arc length of the point of the path nearest to p [x, y], among the points with
-        arc length in [lo, hi] (m)."""
+        arc length in [lo, hi] (m).
+        """
         q = np.asarray(p, dtype=np.float64)[:2]
         a, b = self.points[:-1], self.points[1:]
         d = b - a
@@ -84,7 +85,8 @@ class PathGeometry:
 @dataclass
 class PathTracker:
     """The robot's place along one path (kept between steps so that the projection does
-    not jump to a far part of a path that comes back near itself)."""
+    not jump to a far part of a path that comes back near itself).
+    """
 
     path: PathGeometry
     s: float | None = None
@@ -122,8 +124,12 @@ class ProgressMonitor:
 
     def update(self, t: float, to_go: float) -> bool:
         """Feed the distance still to go (m) at time t (s); True when stuck."""
-        if (self.best is None or self.since is None or t < self.since
-                or to_go < self.best - self.stuck_progress):
+        if (
+            self.best is None
+            or self.since is None
+            or t < self.since
+            or to_go < self.best - self.stuck_progress
+        ):
             self.best, self.since = to_go, t
             return False
         return t - self.since >= self.stuck_time

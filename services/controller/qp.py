@@ -105,7 +105,8 @@ class QpProblem:
     @property
     def safety_rows(self) -> slice:
         """Rows of C that are the CBF (or state) constraints; row j is stage k = j (cbf) or
-        k = j + 1 (state)."""
+        k = j + 1 (state).
+        """
         return slice(NU * self.horizon, NU * self.horizon + self.horizon)
 
     @property
@@ -115,7 +116,7 @@ class QpProblem:
         return slice(start, start + self.n_slack)
 
     def unpack(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """z -> (states (T+1,3) = xbar + dx, inputs (T,3) = ubar + du)."""
+        """Z -> (states (T+1,3) = xbar + dx, inputs (T,3) = ubar + du)."""
         states = self.xbar + z[self.dx_slice].reshape(-1, NX)
         inputs = self.ubar + z[self.du_slice].reshape(-1, NU)
         return states, inputs
@@ -350,7 +351,12 @@ def solve_qp(
 
 
 def _solution(
-    problem: QpProblem, z: FloatArray, y: FloatArray, w: FloatArray, status: str, iters: int,
+    problem: QpProblem,
+    z: FloatArray,
+    y: FloatArray,
+    w: FloatArray,
+    status: str,
+    iters: int,
     start: float,
 ) -> QpSolution:
     solve_ms = 1e3 * (time.perf_counter() - start)
@@ -440,7 +446,8 @@ def _solve_condensed(
     Every row of C stays a general row (ProxSuite 0.7's box constraints would take the
     input box and ``s >= 0``, but its warm start then drops their multipliers and can
     fail: measured). The equality multipliers y follow from stationarity in dx (A's dx
-    block is unit lower block-bidiagonal, so this is one triangular solve)."""
+    block is unit lower block-bidiagonal, so this is one triangular solve).
+    """
     q = condense(problem)
     nv, n_in = q.H.shape[0], q.C.shape[0]
     n_dx = NX * (problem.horizon + 1)

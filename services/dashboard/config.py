@@ -6,6 +6,8 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from services.foundation.registry import PIPELINE
+
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
@@ -48,8 +50,10 @@ class DashboardSettings(BaseModel):
         2000, ge=2, le=100_000, description="poses kept per trajectory (oldest dropped)"
     )
     trajectory_min_step: float = Field(
-        0.01, ge=0.0, le=1.0, description="a pose closer than this to the last kept one is "
-        "not appended, m"
+        0.01,
+        ge=0.0,
+        le=1.0,
+        description="a pose closer than this to the last kept one is not appended, m",
     )
     max_cloud_points: int = Field(
         20_000, ge=100, le=1_000_000, description="observation points drawn (subsampled), 1"
@@ -72,15 +76,15 @@ class DashboardSettings(BaseModel):
     floor_size: float = Field(20.0, gt=0.0, le=1000.0, description="side of the floor grid, m")
     robot_radius: float = Field(0.25, gt=0.0, le=5.0, description="footprint disk radius, m")
     camera_position: tuple[Finite, Finite, Finite] | None = Field(
-        None, description="initial camera position of new browser tabs (world frame), m; "
-        "None: framed on the robot, the goal and the objects at the first truth"
+        None,
+        description="initial camera position of new browser tabs (world frame), m; "
+        "None: framed on the robot, the goal and the objects at the first truth",
     )
     camera_look_at: tuple[Finite, Finite, Finite] | None = Field(
-        None, description="point the initial camera looks at (world frame), m; with "
-        "camera_position"
+        None, description="point the initial camera looks at (world frame), m; with camera_position"
     )
     expected_services: tuple[str, ...] = Field(
-        ("simulator", "perception", "mapper", "cbf", "planner", "controller"),
+        PIPELINE,
         description="services listed in the health panel even before they appear",
     )
     status_timeout: float = Field(

@@ -78,7 +78,8 @@ def box_edges(
     position: Sequence[float], heading: float, size: Sequence[float]
 ) -> NDArray[np.float32]:
     """The 12 edges (12, 2, 3) float32 of an oriented box: centre ``position`` [x,y,z],
-    yaw ``heading`` rad, ``size`` [sx,sy,sz] in its own frame, m."""
+    yaw ``heading`` rad, ``size`` [sx,sy,sz] in its own frame, m.
+    """
     sx, sy, sz = (0.5 * float(v) for v in size)
     corners = np.array(
         [[i * sx, j * sy, k * sz] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]

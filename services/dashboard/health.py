@@ -1,5 +1,6 @@
 """The service-health table: liveliness tokens plus the newest ServiceStatus of each
-service (pure; times are the caller's monotonic seconds)."""
+service (pure; times are the caller's monotonic seconds).
+"""
 
 from __future__ import annotations
 
@@ -31,12 +32,7 @@ class HealthRow:
     @property
     def ok(self) -> bool:
         """Alive, status fresh, running, no rejected messages and no errors."""
-        return (
-            self.alive
-            and self.state == "running"
-            and self.rejected == 0
-            and self.errors == 0
-        )
+        return self.alive and self.state == "running" and self.rejected == 0 and self.errors == 0
 
 
 class HealthTable:
@@ -71,8 +67,9 @@ class HealthTable:
         alive = name in self._alive
         entry = self._status.get(name)
         if entry is None:
-            return HealthRow(name, alive, "no status" if alive else "down", None, 0, 0, 0,
-                             None, None)
+            return HealthRow(
+                name, alive, "no status" if alive else "down", None, 0, 0, 0, None, None
+            )
         msg, t = entry
         age = now - t
         c = msg.counters

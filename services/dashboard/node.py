@@ -14,6 +14,7 @@ import time
 
 import viser
 
+from schemas.keys import GOAL, SIM_CONTROL, Topic, settings_topic
 from schemas.messages import (
     Goal,
     Message,
@@ -40,18 +41,17 @@ class DashboardNode:
         self.settings = settings
         self.state = DashboardState(settings)
         self.boxes: dict[str, Latest[Message]] = {
-            suffix: bus.latest(suffix, model)
-            for suffix, model in STATE_STREAMS.items()
+            suffix: bus.latest(Topic(suffix, model)) for suffix, model in STATE_STREAMS.items()
         }
-        self.events: Queue[SimEvent] = bus.queue(EVENT_STREAM, SimEvent, maxlen=256)
-        self.statuses: Queue[ServiceStatus] = bus.queue(STATUS_STREAM, ServiceStatus, 512)
+        self.events: Queue[SimEvent] = bus.queue(Topic(EVENT_STREAM, SimEvent), maxlen=256)
+        self.statuses: Queue[ServiceStatus] = bus.queue(Topic(STATUS_STREAM, ServiceStatus), 512)
         self.alive: LivelinessView = bus.liveliness()
-        self.pub_goal = bus.publisher("goal", Goal)
+        self.pub_goal = bus.publisher(GOAL)
         self.pub_settings = {
-            "cbf": bus.publisher("settings/cbf", SettingsUpdate),
-            "controller": bus.publisher("settings/controller", SettingsUpdate),
+            "cbf": bus.publisher(settings_topic("cbf")),
+            "controller": bus.publisher(settings_topic("controller")),
         }
-        self.pub_sim = bus.publisher("sim/control", SimControl)
+        self.pub_sim = bus.publisher(SIM_CONTROL)
         self._owns_server = server is None
         self.server = server or open_server(settings)
         self.view = DashboardView(self.server, settings, self)
@@ -60,7 +60,8 @@ class DashboardNode:
     # -- Actions (called from viser's threads) ---------------------------------------
     def send_goal(self, goal: Goal) -> None:
         """Publish a goal once: the goal key is latched, so a controller that starts or
-        restarts later gets it from the bus while this dashboard runs."""
+        restarts later gets it from the bus while this dashboard runs.
+        """
         sent = self.pub_goal.put(goal)
         self.bus.status.count("goals_sent")
         log.info("goal (%.2f, %.2f) sent (seq %d)", sent.x, sent.y, sent.seq)

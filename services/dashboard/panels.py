@@ -20,11 +20,14 @@ NO_DATA = "_no data yet_"
 
 
 def streams_markdown(
-    latest: Mapping[str, Message], counts: Mapping[str, int], suffixes: Iterable[str],
+    latest: Mapping[str, Message],
+    counts: Mapping[str, int],
+    suffixes: Iterable[str],
     now_wall: float,
 ) -> str:
     """One row per stream: messages received, newest seq, sim stamp and wall-clock age;
-    "no data yet" for a stream nobody has published on."""
+    "no data yet" for a stream nobody has published on.
+    """
     lines = ["| stream | msgs | seq | stamp | age |", "|---|---:|---:|---:|---:|"]
     for s in suffixes:
         msg = latest.get(s)
@@ -57,7 +60,7 @@ def objects_markdown(library: ObjectLibrary | None) -> str:
         kind = "static" if o.stationarity == 1 else "dynamic"
         lines.append(
             f"| {o.id} | {o.class_name} | {kind} | "
-            f"<span style=\"color:{sw}\">■</span> {o.consistency:.2f} | {o.n_observations} "
+            f'<span style="color:{sw}">■</span> {o.consistency:.2f} | {o.n_observations} '
             f"| {o.last_seen:.1f} s |"
         )
     return "\n".join(lines)
@@ -71,7 +74,8 @@ def controller_markdown(
     path: Path | None = None,
 ) -> str:
     """Controller status, command, h at the robot and solve time (last and mean), and the
-    global planner's path (status, length, why it was planned)."""
+    global planner's path (status, length, why it was planned).
+    """
     if cmd is None and plan is None:
         return f"**Controller**: {NO_DATA} (waiting for `controller/cmd_vel`)"
     lines = ["**Controller**", ""]
@@ -107,21 +111,30 @@ def controller_markdown(
             f"frame {path.frame_seq}"
         )
     else:
-        lines.append(f"- global path **{path.status}** (frame {path.frame_seq}): the "
-                     "controller heads for the goal")
+        lines.append(
+            f"- global path **{path.status}** (frame {path.frame_seq}): the "
+            "controller heads for the goal"
+        )
     return "\n".join(lines)
 
 
-def cbf_markdown(params: Mapping[str, float] | None, mode: str | None, library_seq: int,
-                 degraded: str | None = None, library_stamp: float | None = None) -> str:
+def cbf_markdown(
+    params: Mapping[str, float] | None,
+    mode: str | None,
+    library_seq: int,
+    degraded: str | None = None,
+    library_stamp: float | None = None,
+) -> str:
     """The parameters the CBF service reports it used for its newest grid, and, when the
     grid is not built from the newest library (CbfGrid ``degraded``), that the map shown is
-    not current and why."""
+    not current and why.
+    """
     if params is None or mode is None:
         return f"CBF in use: {NO_DATA}"
     p = params
     built = f"library {library_seq}" + (
-        "" if library_stamp is None else f", t = {library_stamp:.1f} s")
+        "" if library_stamp is None else f", t = {library_stamp:.1f} s"
+    )
     text = (
         f"CBF in use: **{mode}**, λc {p['lambda_c']:.2f}, λs {p['lambda_s']:.2f}, "
         f"b {p['bias']:.2f} m, cutoff {p['cutoff']:.2f}, θ0 {p['theta_zero']:.2f} m "

@@ -59,13 +59,27 @@ def render_plot(
         drawn += 1
     for label, y in (hlines or {}).items():
         ax.axhline(y, linestyle="--", linewidth=0.8, color="0.4")
-        ax.annotate(label, xy=(0.01, y), xycoords=("axes fraction", "data"), fontsize=6,
-                    color="0.3", va="bottom")
+        ax.annotate(
+            label,
+            xy=(0.01, y),
+            xycoords=("axes fraction", "data"),
+            fontsize=6,
+            color="0.3",
+            va="bottom",
+        )
     if ylim is not None:
         ax.set_ylim(*ylim)
     if drawn == 0:
-        ax.text(0.5, 0.5, "no data yet", transform=ax.transAxes, ha="center", va="center",
-                fontsize=10, color="0.5")
+        ax.text(
+            0.5,
+            0.5,
+            "no data yet",
+            transform=ax.transAxes,
+            ha="center",
+            va="center",
+            fontsize=10,
+            color="0.5",
+        )
     elif drawn <= 10:
         ax.legend(fontsize=6, loc="best", ncol=2 if drawn > 4 else 1)
     fig.tight_layout(pad=0.4)

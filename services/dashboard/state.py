@@ -32,7 +32,8 @@ EVENT_STREAM = "sim/events"
 STATUS_STREAM = "status/*"
 
 STATE_STREAMS: dict[str, type[Message]] = {
-    suffix: model for suffix, model in TOPICS.items()
+    suffix: model
+    for suffix, model in TOPICS.items()
     if suffix not in (EVENT_STREAM, "sim/control")  # events are queued; control is ours
 }
 """Latest-wins streams the dashboard shows (the contract's topics): suffix -> model."""
@@ -99,7 +100,8 @@ class DashboardState:
 
     def robot_pose(self) -> tuple[float, float, float, str] | None:
         """Best known robot pose ``(x, y, theta, source)``: truth, else estimate, else
-        odometry (None before any)."""
+        odometry (None before any).
+        """
         truth = self.get("sim/truth", GroundTruth)
         if truth is not None:
             return truth.robot.x, truth.robot.y, truth.robot.theta, "truth"

@@ -147,28 +147,39 @@ class DashboardView:
         s = self.settings
         self.scene.set_up_direction("+z")
         self.floor = self.scene.add_grid(
-            "/floor", width=s.floor_size, height=s.floor_size, cell_size=0.5, section_size=1.0,
-            plane="xy", position=(0.0, 0.0, 0.0),
+            "/floor",
+            width=s.floor_size,
+            height=s.floor_size,
+            cell_size=0.5,
+            section_size=1.0,
+            plane="xy",
+            position=(0.0, 0.0, 0.0),
         )
         self.robot = self.scene.add_frame("/robot", show_axes=False, visible=False)
         r = s.robot_radius
         self.scene.add_cylinder(
-            "/robot/body", radius=r, height=0.2, color=ROBOT_COLOR, position=(0.0, 0.0, 0.1),
+            "/robot/body",
+            radius=r,
+            height=0.2,
+            color=ROBOT_COLOR,
+            position=(0.0, 0.0, 0.1),
             wxyz=(math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0),
         )
         self.scene.add_line_segments(
-            "/robot/heading", np.array([[[0.0, 0.0, 0.22], [r + 0.25, 0.0, 0.22]]]),
-            (255, 200, 0), thickness=0.05,
+            "/robot/heading",
+            np.array([[[0.0, 0.0, 0.22], [r + 0.25, 0.0, 0.22]]]),
+            (255, 200, 0),
+            thickness=0.05,
         )
         self.estimate = self.scene.add_frame("/estimate", show_axes=False, visible=False)
-        ring = np.array(
-            [[math.cos(a), math.sin(a)] for a in np.linspace(0, 2 * math.pi, 33)]
-        ) * r
+        ring = np.array([[math.cos(a), math.sin(a)] for a in np.linspace(0, 2 * math.pi, 33)]) * r
         seg = geometry.polyline_segments(ring, 0.03)
         self.scene.add_line_segments("/estimate/ring", seg, ESTIMATE_PATH_COLOR, thickness=0.02)
         self.scene.add_line_segments(
-            "/estimate/heading", np.array([[[0.0, 0.0, 0.03], [r + 0.15, 0.0, 0.03]]]),
-            ESTIMATE_PATH_COLOR, thickness=0.02,
+            "/estimate/heading",
+            np.array([[[0.0, 0.0, 0.03], [r + 0.15, 0.0, 0.03]]]),
+            ESTIMATE_PATH_COLOR,
+            thickness=0.02,
         )
         if s.camera_position is not None and s.camera_look_at is not None:
             self.server.initial_camera.position = s.camera_position
@@ -184,8 +195,7 @@ class DashboardView:
         gui.add_markdown("**semnav dashboard**: the perception-action loop, live")
         tabs = gui.add_tab_group()
         with tabs.add_tab("Overview"):
-            self.md_controller = _Text(
-                gui.add_markdown(panels.controller_markdown(None, None, [])))
+            self.md_controller = _Text(gui.add_markdown(panels.controller_markdown(None, None, [])))
             self.md_objects = _Text(gui.add_markdown(panels.objects_markdown(None)))
             self.md_cbf = _Text(gui.add_markdown(panels.cbf_markdown(None, None, -1)))
             gui.add_html(panels.legend_html())
@@ -203,14 +213,26 @@ class DashboardView:
         with tabs.add_tab("Plots"):
             s = self.settings
             self.img_consistency = gui.add_image(
-                plots.render_plot({}, title="consistency E[v]", ylabel="E[v]",
-                                  width=s.plot_width, height=s.plot_height),
-                label=None, format="png",
+                plots.render_plot(
+                    {},
+                    title="consistency E[v]",
+                    ylabel="E[v]",
+                    width=s.plot_width,
+                    height=s.plot_height,
+                ),
+                label=None,
+                format="png",
             )
             self.img_clearance = gui.add_image(
-                plots.render_plot({}, title="clearance (truth)", ylabel="m",
-                                  width=s.plot_width, height=s.plot_height),
-                label=None, format="png",
+                plots.render_plot(
+                    {},
+                    title="clearance (truth)",
+                    ylabel="m",
+                    width=s.plot_width,
+                    height=s.plot_height,
+                ),
+                label=None,
+                format="png",
             )
 
     def _guard(self, where: str, fn: Callable[[], None]) -> None:
@@ -235,39 +257,55 @@ class DashboardView:
             self.dd_mode = gui.add_dropdown(
                 "mode", CHOICES[("cbf", "mode")], initial_value="semantic"
             )
-            self.dd_mode.on_update(lambda _e: self._guard(
-                "settings", lambda: self._send("cbf", "mode", self.dd_mode.value)))
+            self.dd_mode.on_update(
+                lambda _e: self._guard(
+                    "settings", lambda: self._send("cbf", "mode", self.dd_mode.value)
+                )
+            )
             self.sliders: dict[str, Any] = {}
             names = {"lambda_c": "λc", "lambda_s": "λs", "bias": "b (m)"}
             for key, r in CBF_RANGES.items():
-                self.sliders[key] = self._slider("cbf", key, names[key], r.lo, r.hi, r.step,
-                                                 r.default)
+                self.sliders[key] = self._slider(
+                    "cbf", key, names[key], r.lo, r.hi, r.step, r.default
+                )
         with gui.add_folder("Controller (settings/controller)"):
             self.dd_controller = gui.add_dropdown(
                 "controller", CHOICES[("controller", "controller")], initial_value="cbf"
             )
-            self.dd_controller.on_update(lambda _e: self._guard(
-                "settings",
-                lambda: self._send("controller", "controller", self.dd_controller.value)))
+            self.dd_controller.on_update(
+                lambda _e: self._guard(
+                    "settings",
+                    lambda: self._send("controller", "controller", self.dd_controller.value),
+                )
+            )
             g = CONTROLLER_RANGES["gamma_bar"]
-            self.sliders["gamma_bar"] = self._slider("controller", "gamma_bar", "γ̄", g.lo, g.hi,
-                                                     g.step, g.default)
+            self.sliders["gamma_bar"] = self._slider(
+                "controller", "gamma_bar", "γ̄", g.lo, g.hi, g.step, g.default
+            )
         with gui.add_folder("Simulation (sim/control)"):
             self.btn_pause = gui.add_button("Pause")
             self.btn_resume = gui.add_button("Resume")
             self.num_event = gui.add_number("event index (-1 = next)", -1, min=-1, step=1)
             self.btn_trigger = gui.add_button("Trigger scene change now")
-            self.btn_pause.on_click(lambda _e: self._guard(
-                "sim", lambda: self.actions.send_sim_control(sim_control("pause"))))
-            self.btn_resume.on_click(lambda _e: self._guard(
-                "sim", lambda: self.actions.send_sim_control(sim_control("resume"))))
+            self.btn_pause.on_click(
+                lambda _e: self._guard(
+                    "sim", lambda: self.actions.send_sim_control(sim_control("pause"))
+                )
+            )
+            self.btn_resume.on_click(
+                lambda _e: self._guard(
+                    "sim", lambda: self.actions.send_sim_control(sim_control("resume"))
+                )
+            )
             self.btn_trigger.on_click(lambda _e: self._guard("sim", self.trigger_event))
 
-    def _slider(self, service: str, key: str, label: str, lo: float, hi: float, step: float,
-                value: float) -> Any:
+    def _slider(
+        self, service: str, key: str, label: str, lo: float, hi: float, step: float, value: float
+    ) -> Any:
         h = self.gui.add_slider(label, min=lo, max=hi, step=step, initial_value=value)
-        h.on_update(lambda _e: self._guard(
-            "settings", lambda: self._send(service, key, float(h.value))))
+        h.on_update(
+            lambda _e: self._guard("settings", lambda: self._send(service, key, float(h.value)))
+        )
         return h
 
     def _send(self, service: str, key: str, value: float | str) -> None:
@@ -283,9 +321,13 @@ class DashboardView:
             self.actions.send_goal(goal)
 
     def send_typed_goal(self) -> None:
-        self.actions.send_goal(goal_message(float(self.num_goal_x.value),
-                                            float(self.num_goal_y.value),
-                                            self.settings.goal_tolerance))
+        self.actions.send_goal(
+            goal_message(
+                float(self.num_goal_x.value),
+                float(self.num_goal_y.value),
+                self.settings.goal_tolerance,
+            )
+        )
 
     def trigger_event(self) -> None:
         idx = int(self.num_event.value)
@@ -296,8 +338,7 @@ class DashboardView:
 
         @self.scene.on_click()
         def _(event: viser.SceneClickEvent) -> None:
-            self._guard("click", lambda: self.on_scene_click(event.ray_origin,
-                                                             event.ray_direction))
+            self._guard("click", lambda: self.on_scene_click(event.ray_origin, event.ray_direction))
 
     # -- rendering ------------------------------------------------------------------
     def _changed(self, state: DashboardState, stream: str, layer: str | None = None) -> bool:
@@ -310,16 +351,23 @@ class DashboardView:
         self._drawn[key] = state.versions.get(stream, 0)
         self.renders[key] = self.renders.get(key, 0) + 1
 
-    def render(self, state: DashboardState, now: float | None = None,
-               now_wall: float | None = None) -> None:
+    def render(
+        self, state: DashboardState, now: float | None = None, now_wall: float | None = None
+    ) -> None:
         """Update every layer whose stream changed (each at most at its own rate)."""
         t = time.monotonic() if now is None else now
         tw = time.time() if now_wall is None else now_wall
-        for fn in (self._robot, self._paths, self._frustum, self._truth_objects, self._plan,
-                   self._global_path, self._goal):
+        for fn in (
+            self._robot,
+            self._paths,
+            self._frustum,
+            self._truth_objects,
+            self._plan,
+            self._global_path,
+            self._goal,
+        ):
             fn(state)
-        if self._changed(state, "perception/observations", "cloud") and \
-                self._rates["cloud"].due(t):
+        if self._changed(state, "perception/observations", "cloud") and self._rates["cloud"].due(t):
             self._cloud(state)
         if self._changed(state, "mapper/objects", "library") and self._rates["library"].due(t):
             self._library(state)
@@ -359,7 +407,8 @@ class DashboardView:
 
     def _frame_camera(self, state: DashboardState) -> None:
         """Centre the floor and the initial camera (new browser tabs) on the robot, the
-        goal and the objects other than walls (the room would make them small)."""
+        goal and the objects other than walls (the room would make them small).
+        """
         truth = state.get("sim/truth", GroundTruth)
         if truth is None:
             return
@@ -381,8 +430,9 @@ class DashboardView:
         self.server.initial_camera.position = (float(c[0]), float(c[1]) - 0.6 * span, 0.9 * span)
         self._camera_framed = True
 
-    def _segments(self, name: str, seg: NDArray[np.float32], color: tuple[int, int, int],
-                  thickness: float) -> None:
+    def _segments(
+        self, name: str, seg: NDArray[np.float32], color: tuple[int, int, int], thickness: float
+    ) -> None:
         if seg.shape[0] == 0:
             old = self._nodes.pop(name, None)
             if old is not None:
@@ -390,8 +440,9 @@ class DashboardView:
             return
         self._nodes[name] = self.scene.add_line_segments(name, seg, color, thickness=thickness)
 
-    def _points(self, name: str, pts: NDArray[np.float32], cols: NDArray[np.uint8],
-                size: float) -> None:
+    def _points(
+        self, name: str, pts: NDArray[np.float32], cols: NDArray[np.uint8], size: float
+    ) -> None:
         if pts.shape[0] == 0:
             old = self._nodes.pop(name, None)
             if old is not None:
@@ -412,8 +463,11 @@ class DashboardView:
                 self._drawn[name] = buf.version
 
     def _frustum(self, state: DashboardState) -> None:
-        key = state.versions.get("perception/observations", 0) + state.versions.get(
-            "sim/frame", 0) + state.versions.get("sim/truth", 0)
+        key = (
+            state.versions.get("perception/observations", 0)
+            + state.versions.get("sim/frame", 0)
+            + state.versions.get("sim/truth", 0)
+        )
         if self._drawn.get("frustum") == key or key == 0:
             return
         self._drawn["frustum"] = key
@@ -426,15 +480,22 @@ class DashboardView:
             frame = state.get("sim/frame", Frame)
             pose = state.robot_pose()
             if frame is not None and pose is not None:
-                T = geometry.planar_transform(pose[0], pose[1], pose[2]) @ \
-                    frame.camera.T_base_camera
+                T = (
+                    geometry.planar_transform(pose[0], pose[1], pose[2])
+                    @ frame.camera.T_base_camera
+                )
                 cam = frame.camera
         if T is None or cam is None:
             return
         fov = geometry.vertical_fov(cam.height, cam.fy)
         self._nodes["/camera"] = self.scene.add_camera_frustum(
-            "/camera", fov=fov, aspect=cam.width / cam.height, scale=0.35, color=(90, 90, 220),
-            wxyz=geometry.matrix_to_quaternion(T[:3, :3]), position=tuple(T[:3, 3]),
+            "/camera",
+            fov=fov,
+            aspect=cam.width / cam.height,
+            scale=0.35,
+            color=(90, 90, 220),
+            wxyz=geometry.matrix_to_quaternion(T[:3, :3]),
+            position=tuple(T[:3, 3]),
         )
 
     def _truth_objects(self, state: DashboardState) -> None:
@@ -460,8 +521,9 @@ class DashboardView:
         self._mark(state, "controller/plan")
         if plan is None:
             return
-        self._segments("/plan", geometry.polyline_segments(plan.states[:, :2], Z_PLAN),
-                       PLAN_COLOR, 0.03)
+        self._segments(
+            "/plan", geometry.polyline_segments(plan.states[:, :2], Z_PLAN), PLAN_COLOR, 0.03
+        )
 
     def _global_path(self, state: DashboardState) -> None:
         """The planner's path (purple); hidden while the planner has none."""
@@ -470,8 +532,9 @@ class DashboardView:
         path = state.get("planner/path", Path)
         self._mark(state, "planner/path")
         way = np.zeros((0, 2)) if path is None or path.status != "ok" else path.waypoints
-        self._segments("/global_path", geometry.polyline_segments(way, Z_GLOBAL),
-                       GLOBAL_PATH_COLOR, 0.025)
+        self._segments(
+            "/global_path", geometry.polyline_segments(way, Z_GLOBAL), GLOBAL_PATH_COLOR, 0.025
+        )
 
     def _goal(self, state: DashboardState) -> None:
         if not self._changed(state, "goal"):
@@ -481,15 +544,21 @@ class DashboardView:
         if goal is None:
             return
         self._nodes["/goal"] = self.scene.add_cylinder(
-            "/goal", radius=goal.tolerance, height=0.02, color=GOAL_COLOR, opacity=0.6,
+            "/goal",
+            radius=goal.tolerance,
+            height=0.02,
+            color=GOAL_COLOR,
+            opacity=0.6,
             position=(goal.x, goal.y, 0.01),
             wxyz=(math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0),
         )
         self._nodes["/goal_label"] = self.scene.add_label(
             "/goal_label", f"goal ({goal.x:.2f}, {goal.y:.2f})", position=(goal.x, goal.y, 0.3)
         )
-        self.md_goal.content = f"goal on the bus: ({goal.x:.2f}, {goal.y:.2f}) m, " \
-                               f"tolerance {goal.tolerance:.2f} m (from {goal.source or '?'})"
+        self.md_goal.content = (
+            f"goal on the bus: ({goal.x:.2f}, {goal.y:.2f}) m, "
+            f"tolerance {goal.tolerance:.2f} m (from {goal.source or '?'})"
+        )
 
     def _cloud(self, state: DashboardState) -> None:
         obs = state.get("perception/observations", Observations)
@@ -498,8 +567,9 @@ class DashboardView:
             return
         segs = [s for s in obs.segments if s.points.shape[0] > 0]
         if not segs:
-            self._points("/observations", np.zeros((0, 3), np.float32),
-                         np.zeros((0, 3), np.uint8), 0.03)
+            self._points(
+                "/observations", np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), 0.03
+            )
             return
         pts = np.concatenate([s.points for s in segs])
         cols = colors.class_colors([s.class_name for s in segs], [s.points.shape[0] for s in segs])
@@ -521,14 +591,19 @@ class DashboardView:
             t = o.tsdf
             pts = surface.tsdf_surface_points(t.origin, t.voxel_size, t.distance, t.weight)
             all_pts.append(pts)
-            all_cols.append(np.repeat(colors.consistency_colors(np.array([o.consistency])),
-                                      pts.shape[0], axis=0))
+            all_cols.append(
+                np.repeat(
+                    colors.consistency_colors(np.array([o.consistency])), pts.shape[0], axis=0
+                )
+            )
             top = float(pts[:, 2].max()) if pts.shape[0] else o.position[2]
-            self._labels.append(self.scene.add_label(
-                f"/objects/labels/{o.id}",
-                f"#{o.id} {o.class_name} E[v]={o.consistency:.2f}",
-                position=(o.position[0], o.position[1], top + 0.15),
-            ))
+            self._labels.append(
+                self.scene.add_label(
+                    f"/objects/labels/{o.id}",
+                    f"#{o.id} {o.class_name} E[v]={o.consistency:.2f}",
+                    position=(o.position[0], o.position[1], top + 0.15),
+                )
+            )
         pts = np.concatenate(all_pts) if all_pts else np.zeros((0, 3), np.float32)
         cols = np.concatenate(all_cols) if all_cols else np.zeros((0, 3), np.uint8)
         idx = surface.subsample_indices(pts.shape[0], self.settings.max_surface_points)
@@ -545,34 +620,50 @@ class DashboardView:
         ny, nx = grid.h.shape
         res = grid.resolution
         origin = (grid.origin[0], grid.origin[1])
-        img = colors.h_heatmap(grid.h, p.cutoff, max(p.bias * p.lambda_s, p.bias),
-                               self.settings.heatmap_alpha)
+        img = colors.h_heatmap(
+            grid.h, p.cutoff, max(p.bias * p.lambda_s, p.bias), self.settings.heatmap_alpha
+        )
         cx = origin[0] + 0.5 * (nx - 1) * res
         cy = origin[1] + 0.5 * (ny - 1) * res
         self._nodes["/cbf/heat"] = self.scene.add_image(
-            "/cbf/heat", img, render_width=nx * res, render_height=ny * res, format="png",
-            position=(cx, cy, Z_HEAT), cast_shadow=False, receive_shadow=False,
+            "/cbf/heat",
+            img,
+            render_width=nx * res,
+            render_height=ny * res,
+            format="png",
+            position=(cx, cy, Z_HEAT),
+            cast_shadow=False,
+            receive_shadow=False,
         )
         zero = contours.marching_squares(grid.h, 0.0, origin, res)
         cut = contours.marching_squares(
-            grid.h, contours.cutoff_level(grid.h, p.cutoff), origin, res)
-        self._segments("/cbf/zero", contours.segments_3d(zero, Z_CONTOUR),
-                       colors.ZERO_CONTOUR_COLOR, 0.04)
-        self._segments("/cbf/cutoff", contours.segments_3d(cut, Z_CONTOUR),
-                       colors.CUTOFF_CONTOUR_COLOR, 0.03)
+            grid.h, contours.cutoff_level(grid.h, p.cutoff), origin, res
+        )
+        self._segments(
+            "/cbf/zero", contours.segments_3d(zero, Z_CONTOUR), colors.ZERO_CONTOUR_COLOR, 0.04
+        )
+        self._segments(
+            "/cbf/cutoff", contours.segments_3d(cut, Z_CONTOUR), colors.CUTOFF_CONTOUR_COLOR, 0.03
+        )
         mask = grid.h < p.cutoff - colors.cutoff_tolerance(p.cutoff)
         bounds = contours.region_boundaries(grid.object_id, mask, origin, res)
-        self._segments("/cbf/regions", contours.segments_3d(bounds, Z_CONTOUR),
-                       (120, 120, 120), 0.01)
+        self._segments(
+            "/cbf/regions", contours.segments_3d(bounds, Z_CONTOUR), (120, 120, 120), 0.01
+        )
         for label in self._region_labels:
             label.remove()
         self._region_labels = [
-            self.scene.add_label(f"/cbf/labels/{r.object_id}", f"region #{r.object_id}",
-                                 position=(r.x, r.y, 0.05), font_screen_scale=0.8)
+            self.scene.add_label(
+                f"/cbf/labels/{r.object_id}",
+                f"region #{r.object_id}",
+                position=(r.x, r.y, 0.05),
+                font_screen_scale=0.8,
+            )
             for r in contours.region_labels(grid.object_id, grid.h, p.cutoff, origin, res)
         ]
-        self.md_cbf.content = panels.cbf_markdown(p.model_dump(), grid.mode, grid.library_seq,
-                                                  grid.degraded, grid.library_stamp)
+        self.md_cbf.content = panels.cbf_markdown(
+            p.model_dump(), grid.mode, grid.library_seq, grid.degraded, grid.library_stamp
+        )
         self._pushed("heat", grid.seq)
 
     def _images(self, state: DashboardState) -> None:
@@ -593,16 +684,15 @@ class DashboardView:
         cmd = state.get("controller/cmd_vel", VelocityCommand)
         plan = state.get("controller/plan", Plan)
         self.md_controller.content = panels.controller_markdown(
-            cmd, plan, state.solve_ms, state.command_status,
-            state.get("planner/path", Path))
+            cmd, plan, state.solve_ms, state.command_status, state.get("planner/path", Path)
+        )
         if state.versions.get("mapper/objects", 0) == 0:
             self.md_objects.content = panels.objects_markdown(None)
         self.md_events.content = panels.events_markdown(state.events)
-        self.md_health.content = "**Service health**\n\n" + health_markdown(
-            state.health.rows(now))
+        self.md_health.content = "**Service health**\n\n" + health_markdown(state.health.rows(now))
         self.md_streams.content = "**Streams**\n\n" + panels.streams_markdown(
-            state.latest, state.versions, [*STATE_STREAMS, EVENT_STREAM, STATUS_STREAM],
-            now_wall)
+            state.latest, state.versions, [*STATE_STREAMS, EVENT_STREAM, STATUS_STREAM], now_wall
+        )
         self.renders["panels"] = self.renders.get("panels", 0) + 1
 
     def _plots(self, state: DashboardState) -> None:
@@ -613,10 +703,20 @@ class DashboardView:
         s = self.settings
         series = {k: state.consistency.series(k) for k in state.consistency.labels()}
         self.img_consistency.image = plots.render_plot(
-            series, title="consistency E[v] per object", ylabel="E[v]", width=s.plot_width,
-            height=s.plot_height, ylim=(0.0, 1.02))
+            series,
+            title="consistency E[v] per object",
+            ylabel="E[v]",
+            width=s.plot_width,
+            height=s.plot_height,
+            ylim=(0.0, 1.02),
+        )
         self.img_clearance.image = plots.render_plot(
-            {"clearance": state.clearance.series("clearance")}, title="clearance (truth)",
-            ylabel="m", width=s.plot_width, height=s.plot_height, colors={"clearance": (0, 0, 0)},
-            hlines={"contact": 0.0})
+            {"clearance": state.clearance.series("clearance")},
+            title="clearance (truth)",
+            ylabel="m",
+            width=s.plot_width,
+            height=s.plot_height,
+            colors={"clearance": (0, 0, 0)},
+            hlines={"contact": 0.0},
+        )
         self.renders["plots"] = self.renders.get("plots", 0) + 1

@@ -99,7 +99,7 @@ def is_inlier(state: GaussBeta, delta: float, tau: float, delta_max: float) -> b
 
 
 def choose_k(s: int, inlier: bool, k_semantic: float = 3.0) -> float:
-    """k from the table: likely-dynamic (s=0) 0 / 3, likely-static (s=1) 3 / 0 (in / out)."""
+    """K from the table: likely-dynamic (s=0) 0 / 3, likely-static (s=1) 3 / 0 (in / out)."""
     if s not in (0, 1):
         raise MapperError(f"stationarity s must be 0 or 1, got {s}")
     applies = (s == 1) == inlier

@@ -52,7 +52,8 @@ class DeltaMeasurement:
 def _tree(points: F64) -> cKDTree:
     """A k-d tree for exact nearest-neighbour distances; sliding-midpoint splits without
     shrunk node boxes build in half the time of the default and find the same nearest
-    distances (a query is exact whatever the splits)."""
+    distances (a query is exact whatever the splits).
+    """
     return cKDTree(points, balanced_tree=False, compact_nodes=False)
 
 
@@ -70,7 +71,8 @@ def visible_mask(
 ) -> B:
     """Which world points (N,3) the camera sees: in the image, z within depth_range, and
     not behind the measured depth by more than ``occlusion_margin`` (a pixel with no
-    return counts as seen through)."""
+    return counts as seen through).
+    """
     proj = project(points, frame.camera, frame.T_world_camera)
     d = frame.depth[proj.row, proj.col].astype(np.float64)
     unoccluded = (d == 0.0) | (d >= proj.z - occlusion_margin)
@@ -91,7 +93,8 @@ def measure_delta(
 ) -> DeltaMeasurement:
     """Delta of an object's reconstruction (the reference layer of ``tsdf``) against its
     new segment ``points`` (N,3 world, metres) seen in ``frame``; see the module
-    docstring."""
+    docstring.
+    """
     pts = stride_subsample(np.asarray(points, dtype=np.float64).reshape(-1, 3), max_points)
     surface_idx = tsdf.surface_index(reference=True)
     surface = tsdf.voxel_centres(surface_idx)

@@ -79,7 +79,8 @@ def _record(body: dict[str, Any]) -> bytes:
 
 def read_journal(path: Path) -> Journal | None:
     """The journal at ``path``; None if there is none, it cannot be read or its header
-    is unreadable."""
+    is unreadable.
+    """
     try:
         raw = path.read_bytes()
     except OSError:
@@ -110,8 +111,7 @@ def read_journal(path: Path) -> Journal | None:
             torn = True
             break
         entries.append(Entry(int(b["seq"]), b["kind"], b["data"]))
-    return Journal(str(head.get("run_id", "")), str(head.get("scenario", "")),
-                   tuple(entries), torn)
+    return Journal(str(head.get("run_id", "")), str(head.get("scenario", "")), tuple(entries), torn)
 
 
 JournalFailed = Callable[[Exception], None]
@@ -142,8 +142,9 @@ class JournalWriter:
 
     def open(self, entries: tuple[Entry, ...] = ()) -> None:
         """Start the journal file with ``entries`` (written atomically, before returning)."""
-        records = [(e.seq, _record({"kind": e.kind, "seq": e.seq, "data": e.data}))
-                   for e in entries]
+        records = [
+            (e.seq, _record({"kind": e.kind, "seq": e.seq, "data": e.data})) for e in entries
+        ]
         self._rewrite(records)
         self._thread = threading.Thread(target=self._run, name="mapper-journal", daemon=True)
         self._thread.start()

@@ -152,7 +152,8 @@ class UpdateReport:
 @dataclass(frozen=True)
 class TsdfExport:
     """An object's TSDF in the wire layout (see :mod:`.tsdf`); the arrays are read-only
-    and shared by every export while the object's TSDF is unchanged."""
+    and shared by every export while the object's TSDF is unchanged.
+    """
 
     origin: F64
     voxel_size: float
@@ -240,7 +241,8 @@ class ObjectLibrary:
 
     def _tsdf_export(self, obj: MappedObject) -> TsdfExport:
         """The exported TSDF of ``obj`` (distances: ``euclidean_estimate``), recomputed only
-        when its TSDF changed (objects out of view keep theirs, the same arrays)."""
+        when its TSDF changed (objects out of view keep theirs, the same arrays).
+        """
         t = obj.tsdf
         hit = self._export_cache.get(obj.id)
         if hit is not None:
@@ -489,7 +491,8 @@ class ObjectLibrary:
     # -------------------------------------------------------------- snapshots
     def frozen_copy(self) -> ObjectLibrary:
         """An independent copy of the library's state (every array copied), which another
-        thread may serialise or save while this library goes on integrating."""
+        thread may serialise or save while this library goes on integrating.
+        """
         other = ObjectLibrary(self.settings)
         other.next_id = self.next_id
         other.frame_count = self.frame_count
@@ -506,14 +509,21 @@ class ObjectLibrary:
 
     def default_header(self) -> SnapshotHeader:
         """A header saying only what the library knows (no scenario, run or frame_seq)."""
-        return SnapshotHeader(scenario="", run_id="", frame_seq=-1, stamp=self.stamp,
-                              frame_count=self.frame_count, journal_seq=0,
-                              objects=len(self.objects))
+        return SnapshotHeader(
+            scenario="",
+            run_id="",
+            frame_seq=-1,
+            stamp=self.stamp,
+            frame_count=self.frame_count,
+            journal_seq=0,
+            objects=len(self.objects),
+        )
 
     def to_snapshot_bytes(self, header: SnapshotHeader | None = None) -> bytes:
         """The whole library as msgpack (format and version tagged, CRC-32 checked), with
         ``header`` (schemas.snapshot: scenario, run, frame; default
-        :meth:`default_header`) readable on its own, and the library's settings."""
+        :meth:`default_header`) readable on its own, and the library's settings.
+        """
         header = self.default_header() if header is None else header
         payload = {
             "next_id": self.next_id,
@@ -545,7 +555,8 @@ class ObjectLibrary:
         cls, data: bytes, settings: MapperSettings | None = None
     ) -> tuple[ObjectLibrary, SnapshotHeader, dict[str, Any]]:
         """(library, header, saved settings as JSON data) of snapshot bytes; raises
-        :class:`SnapshotError` naming what is wrong."""
+        :class:`SnapshotError` naming what is wrong.
+        """
         try:
             header = header_of(data)
         except SnapshotHeaderError as exc:
@@ -578,13 +589,15 @@ class ObjectLibrary:
 
     def save_atomic(self, path: Path | str, header: SnapshotHeader | None = None) -> Path:
         """Write the snapshot to ``path`` atomically (temp file in the same dir, fsync,
-        rename, fsync of the directory). Returns the path."""
+        rename, fsync of the directory). Returns the path.
+        """
         return write_atomic(path, self.to_snapshot_bytes(header))
 
 
 def write_atomic(path: Path | str, data: bytes) -> Path:
     """``data`` into ``path`` atomically (temp file in the same dir, fsync, rename, fsync
-    of the directory): whenever the process dies, ``path`` holds the old or the new bytes."""
+    of the directory): whenever the process dies, ``path`` holds the old or the new bytes.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -622,7 +635,7 @@ def load_library(path: Path | str, settings: MapperSettings | None = None) -> Lo
 
 # ----------------------------------------------------------------- encoding
 def encode_array(a: np.ndarray) -> dict[str, Any]:
-    """numpy array as the wire map {dtype, shape, data} (C order)."""
+    """Numpy array as the wire map {dtype, shape, data} (C order)."""
     a = np.ascontiguousarray(a)
     return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
 

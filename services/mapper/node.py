@@ -80,6 +80,7 @@ import numpy as np
 
 from schemas.codec import decode
 from schemas.errors import WireError
+from schemas.keys import OBJECTS, OBSERVATIONS, settings_topic
 from schemas.messages import (
     GaussBetaState,
     MappedObject,
@@ -174,7 +175,8 @@ def wire_tsdf(t: TsdfExport) -> Tsdf:
 
 class WireTsdfCache:
     """Wire TSDFs by object id, reused while the library exports the same TsdfExport (its
-    arrays are read-only and unchanged), so an unchanged grid is not validated again."""
+    arrays are read-only and unchanged), so an unchanged grid is not validated again.
+    """
 
     def __init__(self) -> None:
         self._by_id: dict[int, tuple[TsdfExport, Tsdf]] = {}
@@ -195,7 +197,8 @@ class WireTsdfCache:
 
 def mapped_object(e: ObjectExport, tsdf: Tsdf | None = None) -> MappedObject:
     """The wire form of one exported object (arrays shared, not copied); ``tsdf``: its
-    wire TSDF if already built (see :class:`WireTsdfCache`)."""
+    wire TSDF if already built (see :class:`WireTsdfCache`).
+    """
     return MappedObject(
         id=e.id,
         class_name=e.class_name,
@@ -213,12 +216,16 @@ def mapped_object(e: ObjectExport, tsdf: Tsdf | None = None) -> MappedObject:
 
 
 def library_message(
-    library: Library, stamp: float, frame_seq: int, cache: WireTsdfCache | None = None,
+    library: Library,
+    stamp: float,
+    frame_seq: int,
+    cache: WireTsdfCache | None = None,
     map_stamp: float | None = None,
 ) -> ObjectLibrary:
     """ObjectLibrary/1 of the library's current state (header seq etc. left to the
     publisher); with ``cache``, unchanged TSDFs reuse their wire form; ``map_stamp``: sim
-    time of the newest observation integrated (None: none yet)."""
+    time of the newest observation integrated (None: none yet).
+    """
     exports = library.export_objects()
     if cache is not None:
         cache.keep_only({e.id for e in exports})
@@ -227,8 +234,7 @@ def library_message(
         frame_seq=frame_seq,
         map_stamp=map_stamp,
         objects=[
-            mapped_object(e, None if cache is None else cache.get(e.id, e.tsdf))
-            for e in exports
+            mapped_object(e, None if cache is None else cache.get(e.id, e.tsdf)) for e in exports
         ],
     )
 
@@ -271,9 +277,7 @@ class SnapshotWriter:
     def flush(self, timeout: float | None = None) -> bool:
         """Wait until everything submitted is written (or failed); False on timeout."""
         with self._cond:
-            return self._cond.wait_for(
-                lambda: self._pending is None and not self._busy, timeout
-            )
+            return self._cond.wait_for(lambda: self._pending is None and not self._busy, timeout)
 
     def close(self) -> None:
         """Write what is pending, then stop the thread (a later submission starts another)."""
@@ -329,12 +333,10 @@ class MapperNode:
         """the settings the service was started with (a resume returns to them)"""
         self.run_id = run_id
         self.observations: Queue[Observations] = bus.queue(
-            "perception/observations", Observations, maxlen=settings.observation_queue
+            OBSERVATIONS, maxlen=settings.observation_queue
         )
-        self.updates: Queue[SettingsUpdate] = bus.queue(
-            f"settings/{bus.service}", SettingsUpdate, maxlen=64
-        )
-        self.pub = bus.publisher("mapper/objects", ObjectLibrary)
+        self.updates: Queue[SettingsUpdate] = bus.queue(settings_topic(bus.service), maxlen=64)
+        self.pub = bus.publisher(OBJECTS)
         self.library = Library(settings)
         self.frame_seq = -1
         """frame_seq of the last observation handled"""
@@ -367,8 +369,12 @@ class MapperNode:
         """The snapshot header of ``library`` (default: the live one) as it stands now."""
         lib = self.library if library is None else library
         return SnapshotHeader(
-            scenario=self.settings.scenario, run_id=self.run_id, frame_seq=self.frame_seq,
-            stamp=lib.stamp, frame_count=lib.frame_count, journal_seq=self.journal_seq,
+            scenario=self.settings.scenario,
+            run_id=self.run_id,
+            frame_seq=self.frame_seq,
+            stamp=lib.stamp,
+            frame_count=lib.frame_count,
+            journal_seq=self.journal_seq,
             objects=len(lib),
         )
 
@@ -435,7 +441,11 @@ class MapperNode:
             self.bus.status.count("snapshot_restored")
             log.info(
                 "restored %d objects of this run from %s (+ %d journalled inputs; frame_seq "
-                "%d, stamp %.2f s)", len(self.library), path, len(kept), self.frame_seq,
+                "%d, stamp %.2f s)",
+                len(self.library),
+                path,
+                len(kept),
+                self.frame_seq,
                 self.library.stamp,
             )
             result = dataclasses.replace(result, status="loaded", library=self.library)
@@ -465,8 +475,13 @@ class MapperNode:
             self.settings = self.library.settings = self.configured
             log.info(
                 "resumed %d objects from %s (scenario %s, frame_seq %d, stamp %.2f s, "
-                "+ %d journalled inputs)", len(lib), resume, head.scenario or "unknown",
-                self.frame_seq, lib.stamp, len(replayed),
+                "+ %d journalled inputs)",
+                len(lib),
+                resume,
+                head.scenario or "unknown",
+                self.frame_seq,
+                lib.stamp,
+                len(replayed),
             )
             self.bus.status.count("snapshot_resumed")
             self.journal_seq = 0
@@ -489,8 +504,11 @@ class MapperNode:
                 dest = p.with_name(p.name + ".previous")
                 os.replace(p, dest)
                 moved[p] = dest
-                log.info("%s is of an earlier run: kept as %s, not loaded (resume_from "
-                         "loads it)", p, dest)
+                log.info(
+                    "%s is of an earlier run: kept as %s, not loaded (resume_from loads it)",
+                    p,
+                    dest,
+                )
         return moved
 
     def _load(self, path: Path) -> LoadResult:
@@ -502,7 +520,9 @@ class MapperNode:
             )[:500]
             log.error(
                 "snapshot %s is corrupt (%s); moved it to %s and starting empty",
-                path, result.reason, result.moved_to,
+                path,
+                result.reason,
+                result.moved_to,
             )
         return result
 
@@ -521,7 +541,8 @@ class MapperNode:
     def _replay(self, path: Path, after: int, run_id: str | None = None) -> tuple[Entry, ...]:
         """Replay the journal at ``path`` from seq ``after + 1`` on (only a journal of
         ``run_id``, default this run's); returns the entries replayed. Stops at a gap or
-        a torn record; a replayed observation is handled as it was (never published)."""
+        a torn record; a replayed observation is handled as it was (never published).
+        """
         journal = read_journal(path) if self.settings.journal or run_id else None
         if journal is None or journal.run_id != (self.run_id if run_id is None else run_id):
             return ()
@@ -530,8 +551,9 @@ class MapperNode:
             if e.seq <= after:
                 continue
             if e.seq != after + len(done) + 1:
-                log.warning("journal %s has a gap after seq %d; replay stops there", path,
-                            after + len(done))
+                log.warning(
+                    "journal %s has a gap after seq %d; replay stops there", path, after + len(done)
+                )
                 break
             if e.kind == "settings":
                 try:
@@ -543,8 +565,9 @@ class MapperNode:
                 try:
                     msg = decode(e.data, Observations)
                 except WireError as exc:
-                    log.warning("journal %s seq %d undecodable (%s); replay stops", path,
-                                e.seq, exc)
+                    log.warning(
+                        "journal %s seq %d undecodable (%s); replay stops", path, e.seq, exc
+                    )
                     break
                 self._integrate(msg)
                 self.frame_seq = msg.frame_seq
@@ -557,11 +580,13 @@ class MapperNode:
 
     def _open_journal(self, kept: tuple[Entry, ...]) -> None:
         """Start this run's journal (with the entries kept from before); a journal that
-        cannot be written is counted and the mapper goes on with snapshots only."""
+        cannot be written is counted and the mapper goes on with snapshots only.
+        """
         if not self.settings.journal:
             return
-        journal = JournalWriter(self.journal_file, self.run_id, self.settings.scenario,
-                                self._journal_failed)
+        journal = JournalWriter(
+            self.journal_file, self.run_id, self.settings.scenario, self._journal_failed
+        )
         try:
             journal.open(kept)
         except OSError as exc:
@@ -581,18 +606,22 @@ class MapperNode:
         if self._journal is None:
             return
         self.journal_seq += 1
-        self._journal.append(self.journal_seq, "observation" if kind == "observation"
-                             else "settings", data)
+        self._journal.append(
+            self.journal_seq, "observation" if kind == "observation" else "settings", data
+        )
 
     def save(self, why: str) -> None:
         """Hand a copy of the library to the snapshot writer; returns without waiting for
         the disk. The outcome is counted and logged when the write is done; a failure is
-        never raised."""
-        self._writer.submit(why, self.settings.snapshot_path, self.library.frozen_copy(),
-                            self.header())
+        never raised.
+        """
+        self._writer.submit(
+            why, self.settings.snapshot_path, self.library.frozen_copy(), self.header()
+        )
 
-    def _snapshot_done(self, why: str, path: Path, saved: Library, header: SnapshotHeader,
-                       error: Exception | None) -> None:
+    def _snapshot_done(
+        self, why: str, path: Path, saved: Library, header: SnapshotHeader, error: Exception | None
+    ) -> None:
         """Called by the writer thread after each write."""
         if error is not None:  # OSError mostly; whatever it is, the map keeps running
             self.bus.status.count("snapshot_failed")
@@ -613,7 +642,8 @@ class MapperNode:
     # -- inputs -------------------------------------------------------------------------
     def handle_observation(self, msg: Observations) -> None:
         """Integrate one observation (or reject it), publish the library for its frame,
-        then journal the observation (and hand over a snapshot when one is due)."""
+        then journal the observation (and hand over a snapshot when one is due).
+        """
         report = self._integrate(msg)
         self.frame_seq = msg.frame_seq
         self._update_state()
@@ -654,8 +684,9 @@ class MapperNode:
         return report
 
     def publish(self, stamp: float, frame_seq: int) -> ObjectLibrary:
-        sent = self.pub.put(library_message(self.library, stamp, frame_seq, self._wire,
-                                            self.map_stamp))
+        sent = self.pub.put(
+            library_message(self.library, stamp, frame_seq, self._wire, self.map_stamp)
+        )
         self.bus.status.count("libraries_published")
         self.bus.status.tick()
         return sent
@@ -718,7 +749,8 @@ class MapperNode:
 
     def shutdown(self) -> None:
         """The snapshot on stop: after the writer has finished what it was given, written
-        (and waited for) if frames were integrated since the last snapshot written."""
+        (and waited for) if frames were integrated since the last snapshot written.
+        """
         self._writer.flush()
         if self._saved_frames != self.library.frame_count or (
             self._journal is not None and self._saved_seq != self.journal_seq
@@ -740,7 +772,10 @@ def run(bus: Bus, settings: MapperSettings, stop: threading.Event) -> None:
     bus.start()
     log.info(
         "voxel %.3f m, tau %.3f m, snapshot every %d frames to %s",
-        settings.voxel_size, settings.tau, settings.snapshot_every, settings.snapshot_path,
+        settings.voxel_size,
+        settings.tau,
+        settings.snapshot_every,
+        settings.snapshot_path,
     )
     if node.restored_own and len(node.library):
         # a restart inside the run: readers see the map again before the next frame (a

@@ -54,7 +54,8 @@ _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)],
 def _window3(a: np.ndarray, op: np.ufunc) -> np.ndarray:
     """``op`` (np.maximum or np.minimum) over each pixel's 3x3 window of a (H,W) image,
     the window clipped at the border; equal to ``ndimage.maximum_filter`` / ``minimum_filter``
-    with ``size=3, mode="nearest"`` (an edge-replicated pixel is already in the window)."""
+    with ``size=3, mode="nearest"`` (an edge-replicated pixel is already in the window).
+    """
     rows = a.copy()
     op(rows[:, 1:], a[:, :-1], out=rows[:, 1:])
     op(rows[:, :-1], a[:, 1:], out=rows[:, :-1])
@@ -66,7 +67,8 @@ def _window3(a: np.ndarray, op: np.ufunc) -> np.ndarray:
 
 def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
     """Pixels (H,W) within one pixel of a depth jump above ``jump`` metres, a missing
-    return, or a change of instance id."""
+    return, or a change of instance id.
+    """
     d_max = _window3(depth, np.maximum)
     d_min = _window3(depth, np.minimum)
     i_max = _window3(instance, np.maximum)
@@ -78,7 +80,8 @@ def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
 def object_depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
     """:func:`depth_edges` on the bounding box of the pixels with ``instance >= 0``, False
     elsewhere. ``ObjectTsdf.integrate`` reads the mask only at pixels of the instance it
-    fuses, so for instance ids >= 0 this gives the same integration for less work."""
+    fuses, so for instance ids >= 0 this gives the same integration for less work.
+    """
     objects = instance >= 0
     rows = np.flatnonzero(objects.any(axis=1))
     cols = np.flatnonzero(objects.any(axis=0))
@@ -345,12 +348,14 @@ class ObjectTsdf:
     def surface_index(self, band: float | None = None, reference: bool = False) -> I64:
         """Integer indices (M,3) of surface voxels: observed and |distance| < band
         (default: one voxel, i.e. about two voxel layers around the zero crossing).
-        Read-only; the same array is returned until the TSDF changes."""
+        Read-only; the same array is returned until the TSDF changes.
+        """
         return self._surface(band, reference, with_points=False)[0]
 
     def surface_points(self, band: float | None = None, reference: bool = False) -> F64:
         """World centres (M,3) of the surface voxels (see :meth:`surface_index`), metres.
-        Read-only; the same array is returned until the TSDF changes."""
+        Read-only; the same array is returned until the TSDF changes.
+        """
         points = self._surface(band, reference, with_points=True)[1]
         assert points is not None
         return points
@@ -416,7 +421,8 @@ class ObjectTsdf:
         ref_weight: F32 | None = None,
     ) -> ObjectTsdf:
         """Rebuild a TSDF from its arrays (as in a snapshot); the reference layer defaults
-        to a copy of the live one."""
+        to a copy of the live one.
+        """
         distance = np.asarray(distance, dtype=np.float32)
         weight = np.asarray(weight, dtype=np.float32)
         ref_d = distance if ref_distance is None else np.asarray(ref_distance, np.float32)
@@ -488,7 +494,8 @@ def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
 
 def _widened_extent(mask: B, axis: int, margin: int) -> slice:
     """Indices along ``axis`` from the first to the last one holding a True of ``mask``
-    (not empty), widened by ``margin`` on each side within the grid."""
+    (not empty), widened by ``margin`` on each side within the grid.
+    """
     others = tuple(a for a in range(mask.ndim) if a != axis)
     hit = np.flatnonzero(mask.any(axis=others))
     return slice(max(int(hit[0]) - margin, 0), min(int(hit[-1]) + margin + 1, mask.shape[axis]))
@@ -496,7 +503,8 @@ def _widened_extent(mask: B, axis: int, margin: int) -> slice:
 
 def euclidean_estimate_scipy(distance: F32, weight: F32, voxel_size: float) -> F32:
     """:func:`euclidean_estimate` computed with scipy's full EDT over the whole grid (the
-    reference the bounded computation reproduces exactly; also its fallback)."""
+    reference the bounded computation reproduces exactly; also its fallback).
+    """
     found = _observed_surface(distance, weight, voxel_size)
     if found is None:
         return distance.copy()
@@ -516,7 +524,8 @@ def _observed_surface(distance: F32, weight: F32, voxel_size: float) -> tuple[B,
 
 def _clamp_by_scipy_edt(distance: F32, obs: B, surface: B, voxel_size: float) -> F32:
     """``sign(d) * min(|d|, EDT to surface + half a voxel)`` on the observed voxels, with
-    scipy's EDT over the whole grid."""
+    scipy's EDT over the whole grid.
+    """
     # a surface voxel lies on average half a voxel from the zero crossing, so distances
     # measured from surface-voxel centres are half a voxel short: add it back
     edt = ndimage.distance_transform_edt(~surface, sampling=voxel_size) + 0.5 * voxel_size
@@ -558,7 +567,8 @@ def _edt_table(voxel_size: float, radius: int) -> F32 | None:
     the sampling, squared, summed over the axes in order, square root); entries above
     radius**2 are +inf (beyond every |d|, so the |d| stays). None when two offsets of the
     same squared length give different float32 values (then only scipy's own choice of
-    the nearest surface voxel would say which) or the radius is too large."""
+    the nearest surface voxel would say which) or the radius is too large.
+    """
     if radius > _MAX_EDT_RADIUS:
         return None
     r = np.arange(radius + 1, dtype=np.int32)
@@ -586,7 +596,8 @@ def _bounded_sq_edt(surface: B, radius: int) -> np.ndarray:
     Separable exact EDT (a minimum over one axis at a time of ``g(x') + (x - x')**2``)
     restricted to offsets of at most ``radius`` per axis: every surface voxel within
     ``radius`` of a voxel is within that cube, so those distances are exact, and any
-    other value is above ``radius**2`` and set to ``radius**2 + 1``."""
+    other value is above ``radius**2`` and set to ``radius**2 + 1``.
+    """
     far = np.uint8(radius * radius + 1)
     g = np.where(surface, np.uint8(0), far)
     for _ in range(3):

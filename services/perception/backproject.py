@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from services.foundation.camera import PinholeCamera
 from services.perception.errors import PerceptionError
-from services.perception.geometry import CameraModel
 from services.perception.grouping import count_floored, dense_limit
 
 F32 = npt.NDArray[np.float32]
@@ -28,7 +28,7 @@ MAX_LABEL = (1 << (63 - 3 * _KEY_BITS)) - 1
 """Largest label :func:`voxel_average` can pack with the voxel coordinates."""
 
 
-def pixel_rays(camera: CameraModel) -> tuple[F32, F32]:
+def pixel_rays(camera: PinholeCamera) -> tuple[F32, F32]:
     """``((u - cx) / fx, (v - cy) / fy)`` of every pixel: two float32 (H,W) arrays."""
     u = (np.arange(camera.width, dtype=np.float64) - camera.cx) / camera.fx
     v = (np.arange(camera.height, dtype=np.float64) - camera.cy) / camera.fy
@@ -44,9 +44,7 @@ def valid_depth(depth: F32, max_depth: float) -> B:
     return ok
 
 
-def backproject(
-    depth: F32, camera: CameraModel, rays: tuple[F32, F32] | None = None
-) -> F32:
+def backproject(depth: F32, camera: PinholeCamera, rays: tuple[F32, F32] | None = None) -> F32:
     """Camera-frame points of every pixel, float32 (H,W,3), metres.
 
     Pixels without a return come out on the camera centre (depth 0) or NaN (NaN
@@ -110,9 +108,7 @@ def take(
     return out
 
 
-def voxel_average(
-    points: F32, labels: I32, voxel_size: float
-) -> tuple[F32, I32, I64]:
+def voxel_average(points: F32, labels: I32, voxel_size: float) -> tuple[F32, I32, I64]:
     """Average the points of each (label, voxel) pair.
 
     Args:

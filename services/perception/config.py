@@ -38,8 +38,9 @@ class ColorClass(_Settings):
 
     color: RGB = Field(description="r, g, b in [0, 1] as in the scenario files")
     class_name: str = Field(
-        min_length=1, max_length=64, description="a class of the class table in use "
-        "(checked against it by PerceptionSettings)"
+        min_length=1,
+        max_length=64,
+        description="a class of the class table in use (checked against it by PerceptionSettings)",
     )
 
     @field_validator("color")
@@ -50,8 +51,11 @@ class ColorClass(_Settings):
 
 def class_color_rows(table: ClassTable) -> list[ColorClass]:
     """The colour rows a class table implies: every class's colour and further colours."""
-    return [ColorClass(color=c, class_name=name)
-            for name, info in table.items() for c in (info.default_color, *info.colors)]
+    return [
+        ColorClass(color=c, class_name=name)
+        for name, info in table.items()
+        for c in (info.default_color, *info.colors)
+    ]
 
 
 class ColorSegmenterSettings(_Settings):
@@ -64,9 +68,10 @@ class ColorSegmenterSettings(_Settings):
     """
 
     table: list[ColorClass] = Field(
-        default_factory=list, description="colour -> class rows on top of the class table's "
+        default_factory=list,
+        description="colour -> class rows on top of the class table's "
         "own (every class's color and colors); `semnav run` and `semnav up --scenario` put "
-        "the scenario's custom object colours here"
+        "the scenario's custom object colours here",
     )
     floor_colors: list[RGB] = Field(
         default_factory=lambda: [(0.45, 0.45, 0.47)],
@@ -82,8 +87,11 @@ class ColorSegmenterSettings(_Settings):
         0.03, ge=0.0, le=0.5, description="points below this height (world z) are floor, m"
     )
     depth_jump: float = Field(
-        0.05, gt=0.0, le=2.0, description="neighbouring pixels farther apart in depth are "
-        "not connected: depth_jump + depth_jump_relative * depth, m"
+        0.05,
+        gt=0.0,
+        le=2.0,
+        description="neighbouring pixels farther apart in depth are "
+        "not connected: depth_jump + depth_jump_relative * depth, m",
     )
     depth_jump_relative: float = Field(
         0.03, ge=0.0, le=1.0, description="depth-proportional part of the jump, 1"
@@ -102,11 +110,14 @@ class IcpSettings(_Settings):
     """SE(2) point-to-plane ICP of the frame's likely-static points on the static map."""
 
     max_range: float = Field(
-        10.0, gt=0.1, le=100.0, description="pixels deeper than this are not used to localise, "
+        10.0,
+        gt=0.1,
+        le=100.0,
+        description="pixels deeper than this are not used to localise, "
         "m. A cutoff inside the sensor's range biases the surfaces that straddle it (pixels "
         "are kept on their noisy depth, so the kept ones are nearer on average: about 1 cm "
         "per frame at 1 cm noise, which the map accumulates), so the default is the "
-        "simulator's far plane: every return"
+        "simulator's far plane: every return",
     )
     min_height: float = Field(
         0.05, ge=0.0, le=2.0, description="points lower than this (floor) are not used, m"
@@ -122,8 +133,11 @@ class IcpSettings(_Settings):
         0.25, gt=0.0, le=5.0, description="nearest map point farther than this: no match, m"
     )
     max_normal_angle: float = Field(
-        0.5, gt=0.0, le=1.6, description="a match whose source and map normals differ by "
-        "more than this is dropped (corners, other faces); >= pi/2 turns the check off, rad"
+        0.5,
+        gt=0.0,
+        le=1.6,
+        description="a match whose source and map normals differ by "
+        "more than this is dropped (corners, other faces); >= pi/2 turns the check off, rad",
     )
     huber: float = Field(0.02, gt=0.0, le=1.0, description="Huber width of the residual, m")
     outlier_sigmas: float = Field(
@@ -136,32 +150,46 @@ class IcpSettings(_Settings):
         0.3, ge=0.0, le=1.0, description="fewer inliers per source point: fall back, 1"
     )
     degeneracy_threshold: float = Field(
-        0.02, gt=0.0, lt=1.0, description="a direction whose mean information per match "
-        "(unit normals; rotation scaled by lever_arm) is below this is not corrected, 1"
+        0.02,
+        gt=0.0,
+        lt=1.0,
+        description="a direction whose mean information per match "
+        "(unit normals; rotation scaled by lever_arm) is below this is not corrected, 1",
     )
     lever_arm: float = Field(
-        1.0, gt=0.0, le=10.0, description="length that makes rotation comparable to "
-        "translation in the degeneracy check, m"
+        1.0,
+        gt=0.0,
+        le=10.0,
+        description="length that makes rotation comparable to "
+        "translation in the degeneracy check, m",
     )
     point_sigma: float = Field(
-        0.03, gt=0.0, le=1.0, description="effective noise of one match (sensor and map), "
-        "weighs the matches against the odometry prior, m"
+        0.03,
+        gt=0.0,
+        le=1.0,
+        description="effective noise of one match (sensor and map), "
+        "weighs the matches against the odometry prior, m",
     )
     prior_translation: float = Field(
-        0.02, gt=0.0, le=10.0, description="std of the odometry prediction's error per "
-        "frame, each of x and y, m"
+        0.02,
+        gt=0.0,
+        le=10.0,
+        description="std of the odometry prediction's error per frame, each of x and y, m",
     )
     prior_rotation: float = Field(
-        0.02, gt=0.0, le=3.2, description="std of the odometry prediction's heading error "
-        "per frame, rad"
+        0.02,
+        gt=0.0,
+        le=3.2,
+        description="std of the odometry prediction's heading error per frame, rad",
     )
     max_translation_step: float = Field(
-        0.3, gt=0.0, le=10.0, description="a correction that moves the pose more than this "
-        "from the odometry prediction in one frame is rejected, m"
+        0.3,
+        gt=0.0,
+        le=10.0,
+        description="a correction that moves the pose more than this "
+        "from the odometry prediction in one frame is rejected, m",
     )
-    max_rotation_step: float = Field(
-        0.2, gt=0.0, le=3.2, description="same for heading, rad"
-    )
+    max_rotation_step: float = Field(0.2, gt=0.0, le=3.2, description="same for heading, rad")
     tolerance: float = Field(
         1e-4, gt=0.0, le=0.1, description="stop when a step is smaller (m, and rad)"
     )
@@ -189,8 +217,11 @@ class StaticMapSettings(_Settings):
         0.16, gt=0.0, le=2.0, description="neighbours within this fit a cell's normal, m"
     )
     max_flatness: float = Field(
-        0.1, gt=0.0, le=1.0, description="cells whose neighbourhood is less line-like "
-        "(smaller / larger eigenvalue above this) have no normal and are not matched, 1"
+        0.1,
+        gt=0.0,
+        le=1.0,
+        description="cells whose neighbourhood is less line-like "
+        "(smaller / larger eigenvalue above this) have no normal and are not matched, 1",
     )
 
 
@@ -198,8 +229,9 @@ class PerceptionSettings(_Settings):
     """Everything the perception service needs."""
 
     segmenter: Literal["ground_truth", "color"] = Field(
-        "ground_truth", description="ground_truth: the simulator's masks (the paper's simulation); "
-        "color: class from colour, instances from depth connectivity (its real robot)"
+        "ground_truth",
+        description="ground_truth: the simulator's masks (the paper's simulation); "
+        "color: class from colour, instances from depth connectivity (its real robot)",
     )
     depth_cutoff: float = Field(
         3.0, gt=0.0, le=50.0, description="observations ignore deeper pixels (POCD theta_depth), m"
@@ -215,8 +247,10 @@ class PerceptionSettings(_Settings):
         False, description="ablation: also localise on likely-dynamic points (the paper does not)"
     )
     classes: str | None = Field(
-        None, min_length=1, description="class table file (TOML, schemas/classes.py) that "
-        "adds classes and their stationarity to the shipped table; None = the shipped table"
+        None,
+        min_length=1,
+        description="class table file (TOML, schemas/classes.py) that "
+        "adds classes and their stationarity to the shipped table; None = the shipped table",
     )
     color: ColorSegmenterSettings = Field(default_factory=ColorSegmenterSettings)
     icp: IcpSettings = Field(default_factory=IcpSettings)
@@ -231,8 +265,9 @@ class PerceptionSettings(_Settings):
             raise ValueError(f"classes: {exc}") from None
         for i, row in enumerate(self.color.table):
             if row.class_name not in table:
-                raise ValueError(f"color.table[{i}].class_name: "
-                                 f"{UnknownClassError(row.class_name, table)}")
+                raise ValueError(
+                    f"color.table[{i}].class_name: {UnknownClassError(row.class_name, table)}"
+                )
         self._table = table
         return self
 
@@ -243,5 +278,6 @@ class PerceptionSettings(_Settings):
 
     def color_rows(self) -> list[ColorClass]:
         """The colour segmenter's references: the class table's colours, then
-        ``color.table``."""
+        ``color.table``.
+        """
         return [*class_color_rows(self._table), *self.color.table]

@@ -24,10 +24,11 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from services.foundation.camera import PinholeCamera
+from services.foundation.se2 import Pose2
 from services.perception.backproject import pixel_rays, ray_points, take, transform
 from services.perception.config import PerceptionSettings
 from services.perception.errors import FrameError
-from services.perception.geometry import CameraModel, Pose2
 from services.perception.localise import IcpResult, register
 from services.perception.segment import (
     Labels,
@@ -59,7 +60,7 @@ class FrameInput:
 
     stamp: float
     odometry: Pose2
-    camera: CameraModel | None
+    camera: PinholeCamera | None
     depth: F32 | None
     rgb: U8 | None = None
     instance: I32 | None = None
@@ -133,15 +134,17 @@ class Perception:
         self.settings = settings
         self.segmenter = make_segmenter(settings)
 
-    def _base_rays(self, camera: CameraModel) -> F32:
+    def _base_rays(self, camera: PinholeCamera) -> F32:
         """float32 (3,H,W): each pixel's ray ``R_base_camera (u', v', 1)``, one plane per
-        coordinate (cached)."""
+        coordinate (cached).
+        """
         key = (camera.key(), camera.T_base_camera.tobytes())
         if self._rays is None or self._rays[0] != key:
             ru, rv = pixel_rays(camera)
             rays = np.stack([ru, rv, np.ones_like(ru)], axis=-1)
             rays = transform(camera.T_base_camera, rays) - camera.T_base_camera[:3, 3].astype(
-                np.float32)
+                np.float32
+            )
             self._rays = (key, np.ascontiguousarray(np.moveaxis(rays, -1, 0)))
         return self._rays[1]
 
@@ -165,11 +168,13 @@ class Perception:
 
         camera = frame.camera
         if camera is None:
-            return PerceptionResult(prediction, "odometry", "no_camera", (*issues, "no_camera"),
-                                    None)
+            return PerceptionResult(
+                prediction, "odometry", "no_camera", (*issues, "no_camera"), None
+            )
         if not _shape_ok(frame.depth, camera.shape) or frame.depth is None:
-            return PerceptionResult(prediction, "odometry", "bad_depth",
-                                    (*issues, "bad_shape:depth"), None)
+            return PerceptionResult(
+                prediction, "odometry", "bad_depth", (*issues, "bad_shape:depth"), None
+            )
         rgb = frame.rgb if _shape_ok(frame.rgb, (*camera.shape, 3)) else None
         if frame.rgb is not None and rgb is None:
             issues.append("bad_shape:rgb")
@@ -195,11 +200,18 @@ class Perception:
             issues.append("no_valid_depth")
 
         # base-frame points: depth times the pixel's base-frame ray, plus the mount offset
-        points_base = ray_points(depth, self._base_rays(camera),
-                                 camera.T_base_camera[:3, 3].astype(np.float32))
+        points_base = ray_points(
+            depth, self._base_rays(camera), camera.T_base_camera[:3, 3].astype(np.float32)
+        )
         labels = self.segmenter.label(
-            SegmenterInput(rgb=rgb, depth=depth, valid=valid, points_base=points_base,
-                           instance=instance, instances=frame.instances)
+            SegmenterInput(
+                rgb=rgb,
+                depth=depth,
+                valid=valid,
+                points_base=points_base,
+                instance=instance,
+                instances=frame.instances,
+            )
         )
         issues += labels.issues
 
@@ -224,7 +236,12 @@ class Perception:
         T_world_base = pose.matrix()
         obs_mask = valid & (depth <= s.depth_cutoff)
         segments, seg_label = build_segments(
-            labels, points_base, obs_mask, s.voxel_size, s.min_segment_points, T_world_base,
+            labels,
+            points_base,
+            obs_mask,
+            s.voxel_size,
+            s.min_segment_points,
+            T_world_base,
             s.class_table,
         )
         observation = ObservationData(

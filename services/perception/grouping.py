@@ -29,7 +29,8 @@ def dense_limit(n: int) -> int:
 
 def count_cells(lin: npt.NDArray[np.integer], cells: int) -> tuple[IP, IP, I64]:
     """Group N cell indices in [0, cells): ``(occupied cells ascending (M,), inverse (N,)
-    index -> position in occupied, counts int64 (M,))``."""
+    index -> position in occupied, counts int64 (M,))``.
+    """
     full = np.bincount(lin, minlength=cells)
     occupied = np.flatnonzero(full != 0)  # numpy finds a bool array's nonzeros much faster
     lut = np.empty(len(full), dtype=np.intp)
@@ -58,8 +59,12 @@ def count_floored(
         box has more than ``max_cells`` cells or more than the float type counts exactly.
     """
     lo_q, hi_q = q.min(axis=1), q.max(axis=1)
-    if not (np.isfinite(lo_q).all() and np.isfinite(hi_q).all()
-            and lo_q.min() >= low and hi_q.max() <= high):
+    if not (
+        np.isfinite(lo_q).all()
+        and np.isfinite(hi_q).all()
+        and lo_q.min() >= low
+        and hi_q.max() <= high
+    ):
         return None
     lo = [int(v) for v in lo_q.tolist()]
     dims = [int(h) - low_ + 1 for h, low_ in zip(hi_q.tolist(), lo, strict=True)]

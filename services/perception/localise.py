@@ -32,8 +32,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
+from services.foundation.se2 import Pose2, wrap_angle
 from services.perception.config import IcpSettings
-from services.perception.geometry import Pose2, wrap_angle
 from services.perception.static_map import StaticMap, line_normals
 
 F64 = npt.NDArray[np.float64]
@@ -115,8 +115,9 @@ def register(
     n_all = static_map.normals
     usable = static_map.has_normal
     if s.max_normal_angle < math.pi / 2:
-        src_normals, src_ok = line_normals(source_xy, static_map.settings.normal_radius,
-                                           static_map.settings.max_flatness)
+        src_normals, src_ok = line_normals(
+            source_xy, static_map.settings.normal_radius, static_map.settings.max_flatness
+        )
     else:
         src_normals, src_ok = np.zeros_like(source_xy), np.ones(n_source, dtype=bool)
     cos_max = math.cos(s.max_normal_angle)
@@ -172,8 +173,18 @@ def register(
         constrained = int(keep.sum())
         min_info = float(info[0])
         if constrained == 0:
-            return IcpResult(initial, False, "degenerate", n_source, n_in, n_in / n_source,
-                             _rms(r), 0, min_info, it)
+            return IcpResult(
+                initial,
+                False,
+                "degenerate",
+                n_source,
+                n_in,
+                n_in / n_source,
+                _rms(r),
+                0,
+                min_info,
+                it,
+            )
         # Gauss-Newton on matches plus the odometry prior, in (x, y, L theta)
         e = np.array([x - initial.x, y - initial.y, L * wrap_angle(th - initial.theta)])
         delta = -np.linalg.solve(H / sp2 + prior, g / sp2 + prior @ e)
@@ -193,4 +204,3 @@ def register(
         return replace(base, reason="implausible_correction")
     reason = "registered" if constrained == 3 else "partially_constrained"
     return replace(base, pose=pose, ok=True, reason=reason)
-

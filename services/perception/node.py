@@ -25,6 +25,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from schemas.keys import OBSERVATIONS, POSE, SIM_FRAME, settings_topic
 from schemas.messages import (
     Frame,
     ObservationCamera,
@@ -35,10 +36,12 @@ from schemas.messages import (
     SettingsUpdate,
 )
 from services.bus import Bus, Latest
+from services.foundation.camera import PinholeCamera
+from services.foundation.errors import CameraError
+from services.foundation.se2 import Pose2
 from services.perception.config import PerceptionSettings
 from services.perception.core import FrameInput, Perception, PerceptionResult
-from services.perception.errors import PerceptionError
-from services.perception.geometry import CameraModel, Pose2
+from services.perception.errors import FrameError, PerceptionError
 from services.runtime import SettingsError, apply_override
 
 log = logging.getLogger("semnav.perception")
@@ -47,7 +50,10 @@ log = logging.getLogger("semnav.perception")
 def frame_input(msg: Frame) -> FrameInput:
     """The core's view of a wire Frame."""
     c = msg.camera
-    camera = CameraModel(c.width, c.height, c.fx, c.fy, c.cx, c.cy, c.T_base_camera)
+    try:
+        camera = PinholeCamera(c.width, c.height, c.fx, c.fy, c.cx, c.cy, c.T_base_camera)
+    except CameraError as exc:
+        raise FrameError(str(exc)) from None
     o = msg.odometry
     return FrameInput(
         stamp=msg.stamp,
@@ -115,10 +121,10 @@ class PerceptionNode:
         self.bus = bus
         self.settings = settings
         self.core = Perception(settings)
-        self.frames: Latest[Frame] = bus.latest("sim/frame", Frame)
-        self.updates: Latest[SettingsUpdate] = bus.latest(f"settings/{bus.service}", SettingsUpdate)
-        self.pub_pose = bus.publisher("perception/pose", PoseEstimate)
-        self.pub_obs = bus.publisher("perception/observations", Observations)
+        self.frames: Latest[Frame] = bus.latest(SIM_FRAME)
+        self.updates: Latest[SettingsUpdate] = bus.latest(settings_topic(bus.service))
+        self.pub_pose = bus.publisher(POSE)
+        self.pub_obs = bus.publisher(OBSERVATIONS)
         self._unknown_logged: set[str] = set()
 
     def apply_settings(self, update: SettingsUpdate) -> bool:

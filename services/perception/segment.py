@@ -143,10 +143,12 @@ class ColorSegmenter:
 
     name = "color"
 
-    def __init__(self, settings: ColorSegmenterSettings,
-                 table: list[ColorClass] | None = None) -> None:
+    def __init__(
+        self, settings: ColorSegmenterSettings, table: list[ColorClass] | None = None
+    ) -> None:
         """``table``: the colour -> class rows (default: the shipped class table's
-        colours, then ``settings.table``; :meth:`PerceptionSettings.color_rows`)."""
+        colours, then ``settings.table``; :meth:`PerceptionSettings.color_rows`).
+        """
         self.settings = settings
         table = [*class_color_rows(SHIPPED), *settings.table] if table is None else table
         self.class_names: list[str] = list(dict.fromkeys(r.class_name for r in table))

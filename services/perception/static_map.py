@@ -89,7 +89,7 @@ class StaticMap:
 
     @property
     def has_normal(self) -> B:
-        """bool (M,): the cell lies on a line-like neighbourhood and may be matched."""
+        """Bool (M,): the cell lies on a line-like neighbourhood and may be matched."""
         return self._has_normal
 
     @property
@@ -131,9 +131,9 @@ class StaticMap:
             self._keys = keys_all[order]
             self._xy = np.concatenate([self._xy, means[new]])[order]
             self._weight = np.concatenate([self._weight, np.ones(n_new, np.int64)])[order]
-            self._last_seen = np.concatenate(
-                [self._last_seen, np.full(n_new, stamp, np.int64)]
-            )[order]
+            self._last_seen = np.concatenate([self._last_seen, np.full(n_new, stamp, np.int64)])[
+                order
+            ]
         if len(self._keys) > s.max_cells:
             keep = np.sort(np.argsort(-self._last_seen, kind="stable")[: s.max_cells])
             self._keys = self._keys[keep]

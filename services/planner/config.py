@@ -39,7 +39,9 @@ class PlannerSettings(BaseModel):
         ),
     )
     band_weight: float = Field(
-        default=1.0, ge=0.0, le=1000.0,
+        default=1.0,
+        ge=0.0,
+        le=1000.0,
         description=(
             "Extra cost density at h -> 0 inside the cautious band (free space costs 1). "
             "Light by default: the path prefers the side with more room (more from "
@@ -50,18 +52,24 @@ class PlannerSettings(BaseModel):
         ),
     )
     band_power: float = Field(
-        default=2.0, gt=0.0, le=10.0,
+        default=2.0,
+        gt=0.0,
+        le=10.0,
         description="Shape of the band cost: 1 + band_weight ((cutoff - h) / cutoff)^power.",
     )
     unobserved_cost: float = Field(
-        default=1.0, ge=1.0, le=1000.0,
+        default=1.0,
+        ge=1.0,
+        le=1000.0,
         description=(
             "Cost density of space the map says nothing about (outside the CBF grid). "
             "1 = as free space (optimistic, the default); larger values prefer known space."
         ),
     )
     window_margin: float = Field(
-        default=1.5, ge=0.0, le=50.0,
+        default=1.5,
+        ge=0.0,
+        le=50.0,
         description="The search window: CBF grid, robot and goal, grown by this much, m.",
     )
     max_cells: int = Field(
@@ -71,14 +79,18 @@ class PlannerSettings(BaseModel):
         default=8, description="Neighbours of a cell in the search (8: diagonal moves too)."
     )
     shortcut_tolerance: float = Field(
-        default=0.02, ge=0.0, le=1.0,
+        default=0.02,
+        ge=0.0,
+        le=1.0,
         description=(
             "Line-of-sight shortening replaces a piece of the cell path by a straight "
             "segment when the segment is free and costs at most (1 + this) times the piece."
         ),
     )
     escape_radius: float = Field(
-        default=0.6, ge=0.0, le=5.0,
+        default=0.6,
+        ge=0.0,
+        le=5.0,
         description=(
             "When the robot stands in a blocked cell (e.g. an object moved next to it), "
             "blocked cells within this radius get escape_cost, so a path out exists, m."
@@ -86,11 +98,15 @@ class PlannerSettings(BaseModel):
     )
     escape_cost: float = Field(default=50.0, ge=1.0, le=1e6, description="See escape_radius.")
     replan_period: float = Field(
-        default=5.0, gt=0.0, le=3600.0,
+        default=5.0,
+        gt=0.0,
+        le=3600.0,
         description="Replan when the path is older than this, s of simulation time.",
     )
     replan_cost_increase: float = Field(
-        default=0.1, ge=0.0, le=100.0,
+        default=0.1,
+        ge=0.0,
+        le=100.0,
         description=(
             "Replan when the current path, evaluated on the new cost map, costs more than "
             "(1 + this) times what it cost when planned, or crosses a blocked cell "
@@ -98,15 +114,21 @@ class PlannerSettings(BaseModel):
         ),
     )
     stuck_radius: float = Field(
-        default=1.0, gt=0.0, le=10.0,
+        default=1.0,
+        gt=0.0,
+        le=10.0,
         description="Radius of the region penalised around the robot when it is stuck, m.",
     )
     stuck_cost: float = Field(
-        default=20.0, ge=0.0, le=1e6,
+        default=20.0,
+        ge=0.0,
+        le=1e6,
         description="Extra cost density inside a stuck region.",
     )
     stuck_memory: float = Field(
-        default=60.0, gt=0.0, le=3600.0,
+        default=60.0,
+        gt=0.0,
+        le=3600.0,
         description="How long a stuck region stays penalised, s of simulation time.",
     )
     stuck_regions: int = Field(

@@ -88,7 +88,8 @@ class CostMap:
         """Density at world points (N,2): the cell containing each point, or the cheapest
         of the cells whose common edge or corner it lies on (so the midpoint of a
         diagonal move between two cells is as passable as the move itself);
-        ``unobserved_cost`` outside."""
+        ``unobserved_cost`` outside.
+        """
         f = (points - self.origin) / self.resolution + 0.5
         base = np.floor(f).astype(np.int64)
         edge = (f - base) < 1e-6
@@ -124,7 +125,8 @@ def band_density(h: npt.NDArray[np.floating], cutoff: float, s: PlannerSettings)
 
 def pool_min(h: npt.NDArray[np.floating], factor: int) -> F64:
     """Smallest value of each factor x factor block of h (ny, nx); the last blocks may be
-    partial (they take the minimum of the cells they have)."""
+    partial (they take the minimum of the cells they have).
+    """
     hh = np.asarray(h, dtype=np.float64)
     if factor == 1:
         return hh.copy()
@@ -188,7 +190,9 @@ def build_costmap(
             f"window: {wny} x {wnx} planning cells exceed max_cells={settings.max_cells}"
         )
     density = np.full((wny, wnx), float(settings.unobserved_cost))
-    density[shift[1]:shift[1] + ny, shift[0]:shift[0] + nx] = band_density(pooled, cutoff, settings)
+    density[shift[1] : shift[1] + ny, shift[0] : shift[0] + nx] = band_density(
+        pooled, cutoff, settings
+    )
     w_origin = p_origin - shift * res
     cmap = CostMap(w_origin, res, density, float(settings.unobserved_cost))
     start = None if escape_from is None else cmap.cell(escape_from)

@@ -37,6 +37,7 @@ import time
 
 import numpy as np
 
+from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PATH, POSE, settings_topic
 from schemas.messages import CbfGrid, Goal, Path, PoseEstimate, SettingsUpdate, VelocityCommand
 from services.bus import Bus, Latest, Queue
 from services.planner.config import PlannerSettings
@@ -60,8 +61,7 @@ def path_message(out: PathOutcome, goal: tuple[float, float] | None) -> Path:
     return Path(
         status=out.status,
         goal=None if goal is None else [float(goal[0]), float(goal[1])],
-        waypoints=np.ascontiguousarray(out.waypoints if ok else np.zeros((0, 2)),
-                                       dtype=np.float64),
+        waypoints=np.ascontiguousarray(out.waypoints if ok else np.zeros((0, 2)), dtype=np.float64),
         length=float(out.length) if ok else 0.0,
         cost=float(out.cost) if ok else 0.0,
         library_seq=out.library_seq,
@@ -77,15 +77,12 @@ class PlannerNode:
         self.bus = bus
         self.settings = settings
         self.planner = GlobalPlanner(settings)
-        self.grids: Latest[CbfGrid] = bus.latest("cbf/grid", CbfGrid)
-        self.poses: Queue[PoseEstimate] = bus.queue("perception/pose", PoseEstimate,
-                                                    maxlen=POSES_KEPT)
-        self.goals: Latest[Goal] = bus.latest("goal", Goal)
-        self.commands: Latest[VelocityCommand] = bus.latest("controller/cmd_vel",
-                                                            VelocityCommand)
-        self.updates: Queue[SettingsUpdate] = bus.queue(f"settings/{bus.service}",
-                                                        SettingsUpdate, maxlen=64)
-        self.pub = bus.publisher("planner/path", Path)
+        self.grids: Latest[CbfGrid] = bus.latest(CBF_GRID)
+        self.poses: Queue[PoseEstimate] = bus.queue(POSE, maxlen=POSES_KEPT)
+        self.goals: Latest[Goal] = bus.latest(GOAL)
+        self.commands: Latest[VelocityCommand] = bus.latest(CMD_VEL)
+        self.updates: Queue[SettingsUpdate] = bus.queue(settings_topic(bus.service), maxlen=64)
+        self.pub = bus.publisher(PATH)
         self.goal: tuple[float, float] | None = None
         self.pose_by_frame: dict[int, tuple[float, float]] = {}
         self.last: Path | None = None
@@ -139,10 +136,17 @@ class PlannerNode:
         stuck = cmd is not None and cmd.status == "stuck" and cmd.frame_seq < grid.frame_seq
         if stuck:
             self.bus.status.count("stuck_reports")
-        req = PlanRequest(h=grid.h, origin=(grid.origin[0], grid.origin[1]),
-                          resolution=grid.resolution, cutoff=grid.params.cutoff,
-                          library_seq=grid.library_seq, stamp=grid.stamp, robot=robot,
-                          goal=self.goal, stuck=stuck)
+        req = PlanRequest(
+            h=grid.h,
+            origin=(grid.origin[0], grid.origin[1]),
+            resolution=grid.resolution,
+            cutoff=grid.params.cutoff,
+            library_seq=grid.library_seq,
+            stamp=grid.stamp,
+            robot=robot,
+            goal=self.goal,
+            stuck=stuck,
+        )
         t0 = time.perf_counter_ns()
         try:
             out = self.planner.update(req)
@@ -154,8 +158,9 @@ class PlannerNode:
             self._republish(grid)
             return
         us = (time.perf_counter_ns() - t0) // 1000
-        self._avg_us = float(us) if self._avg_us is None else (
-            self._avg_us + AVG_WEIGHT * (us - self._avg_us))
+        self._avg_us = (
+            float(us) if self._avg_us is None else (self._avg_us + AVG_WEIGHT * (us - self._avg_us))
+        )
         self.bus.status.set("plan_us_last", int(us))
         self.bus.status.set("plan_us_avg", round(self._avg_us))
         if out.replanned:
@@ -170,8 +175,15 @@ class PlannerNode:
         if self.last is not None:
             msg = self.last.model_copy(update={"stamp": grid.stamp, "frame_seq": grid.frame_seq})
         else:
-            msg = Path(status="no_map", goal=None, waypoints=np.zeros((0, 2)), length=0.0,
-                       cost=0.0, library_seq=grid.library_seq, planned_stamp=grid.stamp)
+            msg = Path(
+                status="no_map",
+                goal=None,
+                waypoints=np.zeros((0, 2)),
+                length=0.0,
+                cost=0.0,
+                library_seq=grid.library_seq,
+                planned_stamp=grid.stamp,
+            )
             msg.stamp, msg.frame_seq = grid.stamp, grid.frame_seq
         self.publish(msg)
 
@@ -187,9 +199,17 @@ class PlannerNode:
             changed = new != self.goal
             self.goal = new
             if changed and grid is None and self.last is None:
-                self.publish(Path(status="no_map", goal=[goal.x, goal.y],
-                                  waypoints=np.zeros((0, 2)), length=0.0, cost=0.0,
-                                  library_seq=-1, planned_stamp=goal.stamp))
+                self.publish(
+                    Path(
+                        status="no_map",
+                        goal=[goal.x, goal.y],
+                        waypoints=np.zeros((0, 2)),
+                        length=0.0,
+                        cost=0.0,
+                        library_seq=-1,
+                        planned_stamp=goal.stamp,
+                    )
+                )
         if grid is not None:
             self.handle_grid(grid)
 
@@ -200,6 +220,5 @@ class PlannerNode:
 def run(bus: Bus, settings: PlannerSettings, stop: threading.Event) -> None:
     node = PlannerNode(bus, settings)
     bus.start()
-    log.info("resolution %.3f m, replan period %.1f s", settings.resolution,
-             settings.replan_period)
+    log.info("resolution %.3f m, replan period %.1f s", settings.resolution, settings.replan_period)
     node.run(stop)

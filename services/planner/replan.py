@@ -113,7 +113,8 @@ class GlobalPlanner:
 
     def reason(self, req: PlanRequest, cmap: CostMap, stuck: bool) -> str | None:
         """Why the current path must be replanned for ``req`` on ``cmap``, or None to
-        keep it; ``stuck``: a new stuck region was noted for this request."""
+        keep it; ``stuck``: a new stuck region was noted for this request.
+        """
         cur = self.current
         assert req.goal is not None
         if cur is None:
@@ -135,25 +136,49 @@ class GlobalPlanner:
         """The path for one grid. Raises PlannerError for a bad grid or window."""
         if req.goal is None:
             self.current = None
-            return PathOutcome("no_goal", np.zeros((0, 2)), 0.0, 0.0, req.library_seq,
-                               req.stamp, "", False)
-        stuck = (req.stuck and self.current is not None and self.current.result.status == "ok"
-                 and self._note_stuck(req))
-        cmap = build_costmap(req.h, req.origin, req.resolution, req.cutoff, self.settings,
-                             include=[req.robot, req.goal], penalties=self.penalties(req.stamp),
-                             escape_from=req.robot)
+            return PathOutcome(
+                "no_goal", np.zeros((0, 2)), 0.0, 0.0, req.library_seq, req.stamp, "", False
+            )
+        stuck = (
+            req.stuck
+            and self.current is not None
+            and self.current.result.status == "ok"
+            and self._note_stuck(req)
+        )
+        cmap = build_costmap(
+            req.h,
+            req.origin,
+            req.resolution,
+            req.cutoff,
+            self.settings,
+            include=[req.robot, req.goal],
+            penalties=self.penalties(req.stamp),
+            escape_from=req.robot,
+        )
         self.last_costmap = cmap
         why = self.reason(req, cmap, stuck)
         if why is None:
             assert self.current is not None
             return self._outcome(self.current, replanned=False)
-        result = plan(cmap, np.asarray(req.robot, dtype=np.float64),
-                      np.asarray(req.goal, dtype=np.float64), self.settings)
+        result = plan(
+            cmap,
+            np.asarray(req.robot, dtype=np.float64),
+            np.asarray(req.goal, dtype=np.float64),
+            self.settings,
+        )
         self.current = _Current(result, req.goal, req.library_seq, req.stamp, why)
         return self._outcome(self.current, replanned=True)
 
     @staticmethod
     def _outcome(cur: _Current, replanned: bool) -> PathOutcome:
         r = cur.result
-        return PathOutcome(r.status, r.waypoints, r.length, r.cost, cur.library_seq,
-                           cur.planned_stamp, cur.reason, replanned)
+        return PathOutcome(
+            r.status,
+            r.waypoints,
+            r.length,
+            r.cost,
+            cur.library_seq,
+            cur.planned_stamp,
+            cur.reason,
+            replanned,
+        )

@@ -54,7 +54,8 @@ def none(status: SearchStatus) -> SearchResult:
 
 def path_cost(cmap: CostMap, waypoints: F64) -> tuple[float, bool]:
     """(integrated density in m, crosses a blocked cell?) of a polyline (N,2), sampled at
-    half a cell."""
+    half a cell.
+    """
     if waypoints.shape[0] < 2:
         return 0.0, False
     step = 0.5 * cmap.resolution
@@ -82,7 +83,8 @@ def polyline_length(waypoints: F64) -> float:
 
 def _segments(cmap: CostMap, a: F64, ends: F64) -> F64:
     """Costs (m) of the straight segments from a (2,) to each of ends (C,2), inf where a
-    segment crosses a blocked cell; sampled at half a cell of the longest."""
+    segment crosses a blocked cell; sampled at half a cell of the longest.
+    """
     vec = ends - a
     seg = np.hypot(vec[:, 0], vec[:, 1])
     n = max(2, math.ceil(float(seg.max()) / (0.5 * cmap.resolution)))
@@ -109,15 +111,14 @@ def shorten(cmap: CostMap, points: F64, cumulative: F64, tolerance: float) -> F6
 
     def acceptable(a: int, cand: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
         allowed = (cumulative[cand] - cumulative[a]) * (1.0 + tolerance) + 1e-9
-        ok: npt.NDArray[np.bool_] = (_segments(cmap, points[a], points[cand]) <= allowed)
+        ok: npt.NDArray[np.bool_] = _segments(cmap, points[a], points[cand]) <= allowed
         ok |= cand == a + 1
         return ok
 
     keep = [0]
     a = 0
     while a < n - 1:
-        jumps = np.unique(np.minimum(a + np.ceil(1.35 ** np.arange(40)).astype(np.int64),
-                                     n - 1))
+        jumps = np.unique(np.minimum(a + np.ceil(1.35 ** np.arange(40)).astype(np.int64), n - 1))
         ok = acceptable(a, jumps)
         best = int(np.flatnonzero(ok)[-1])
         good = int(jumps[best])
@@ -135,7 +136,8 @@ def plan(cmap: CostMap, start: F64, goal: F64, settings: PlannerSettings) -> Sea
     """Cheapest path from ``start`` to ``goal`` ([x, y], m) on ``cmap``, shortened.
 
     ``goal_blocked``: the goal's cell is blocked (or outside the window); ``no_path``:
-    no finite-cost path (the start's cell is treated as free for leaving it)."""
+    no finite-cost path (the start's cell is treated as free for leaving it).
+    """
     sc, gc = cmap.cell(start), cmap.cell(goal)
     if not cmap.inside(gc) or not math.isfinite(cmap.density[gc]):
         return none("goal_blocked")
@@ -158,5 +160,11 @@ def plan(cmap: CostMap, start: F64, goal: F64, settings: PlannerSettings) -> Sea
         way = shorten(cmap, pts, cumulative, settings.shortcut_tolerance)
         way[0], way[-1] = start, goal
     cost, _ = path_cost(cmap, way)
-    return SearchResult("ok", way, polyline_length(way), cost, int(cells.shape[0]),
-                        float(cumulative[-1] - cumulative[0]))
+    return SearchResult(
+        "ok",
+        way,
+        polyline_length(way),
+        cost,
+        int(cells.shape[0]),
+        float(cumulative[-1] - cumulative[0]),
+    )

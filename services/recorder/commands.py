@@ -1,5 +1,6 @@
 """``semnav record``, ``semnav replay`` and ``semnav info``: argument parsing and the
-programmatic entry points (:func:`record`, :func:`replay_file`)."""
+programmatic entry points (:func:`record`, :func:`replay_file`).
+"""
 
 from __future__ import annotations
 
@@ -33,12 +34,26 @@ def add_parsers(sub: Any) -> None:
     rec.add_argument("out", help="output .mcap file")
     where = rec.add_mutually_exclusive_group()
     where.add_argument("--connect", default=None, metavar="EP", help="router endpoint")
-    where.add_argument("--api", default=None, metavar="URL",
-                       help=f"find the router through the supervisor (default {DEFAULT_API})")
-    rec.add_argument("--keys", nargs="+", default=None, metavar="PATTERN",
-                     help="key patterns after the namespace (default everything but diag/**)")
-    rec.add_argument("--duration", type=float, default=None, metavar="S",
-                     help="stop after S s of wall time (default: Ctrl-C)")
+    where.add_argument(
+        "--api",
+        default=None,
+        metavar="URL",
+        help=f"find the router through the supervisor (default {DEFAULT_API})",
+    )
+    rec.add_argument(
+        "--keys",
+        nargs="+",
+        default=None,
+        metavar="PATTERN",
+        help="key patterns after the namespace (default everything but diag/**)",
+    )
+    rec.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S s of wall time (default: Ctrl-C)",
+    )
     rec.add_argument("--no-viewer", action="store_true", help="no Foxglove viewer channels")
     rec.add_argument("--namespace", default=None)
     rec.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
@@ -47,18 +62,32 @@ def add_parsers(sub: Any) -> None:
 
     rp = sub.add_parser("replay", help="publish a recording's raw channels onto a stack")
     rp.add_argument("file", help="input .mcap file")
-    rp.add_argument("--connect", default=None, metavar="EP",
-                    help="replay into this router (default: start fresh perception, mapper, "
-                         "cbf and controller with the recorded settings)")
+    rp.add_argument(
+        "--connect",
+        default=None,
+        metavar="EP",
+        help="replay into this router (default: start fresh perception, mapper, "
+        "cbf and controller with the recorded settings)",
+    )
     rp.add_argument("--keys", nargs="+", default=["sim/frame", "goal"], metavar="PATTERN")
     pace = rp.add_mutually_exclusive_group()
     pace.add_argument("--rate", type=float, default=1.0, help="1.0 = original timing")
-    pace.add_argument("--lockstep", action="store_true",
-                      help="next frame once the controller answered the last")
-    rp.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE",
-                    help="change a setting of the replay stack (own stack only)")
-    rp.add_argument("--record", default=None, metavar="OUT.mcap",
-                    help="record what the stack does during the replay")
+    pace.add_argument(
+        "--lockstep", action="store_true", help="next frame once the controller answered the last"
+    )
+    rp.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SERVICE.KEY=VALUE",
+        help="change a setting of the replay stack (own stack only)",
+    )
+    rp.add_argument(
+        "--record",
+        default=None,
+        metavar="OUT.mcap",
+        help="record what the stack does during the replay",
+    )
     rp.add_argument("--force", action="store_true", help="replay although schemas differ")
     rp.set_defaults(fn=cmd_replay)
 
@@ -82,11 +111,17 @@ def router_of(api: str) -> tuple[list[str], str]:
     return list(h["router"]), str(h.get("namespace", "semnav"))
 
 
-def record(out: Path, bus: Bus, settings: RecorderSettings, stop: threading.Event,
-           duration: float | None = None,
-           metadata: Mapping[str, Mapping[str, str]] | None = None) -> dict[str, int]:
+def record(
+    out: Path,
+    bus: Bus,
+    settings: RecorderSettings,
+    stop: threading.Event,
+    duration: float | None = None,
+    metadata: Mapping[str, Mapping[str, str]] | None = None,
+) -> dict[str, int]:
     """Record ``bus`` into ``out`` until ``stop`` is set or ``duration`` s passed; the
-    bus is started (liveliness, status) once the recorder is subscribed."""
+    bus is started (liveliness, status) once the recorder is subscribed.
+    """
     rec = Recorder(bus, out, settings=settings, viewer=settings.viewer, metadata=metadata)
     rec.start()
     bus.start()
@@ -116,8 +151,11 @@ def cmd_record(args: argparse.Namespace) -> int:
     else:
         endpoints, found_ns = router_of(args.api or DEFAULT_API)
         ns = ns or found_ns
-    kw: dict[str, Any] = {"viewer": not args.no_viewer, "compression": args.compression,
-                          "overwrite": args.overwrite}
+    kw: dict[str, Any] = {
+        "viewer": not args.no_viewer,
+        "compression": args.compression,
+        "overwrite": args.overwrite,
+    }
     if args.keys:
         kw["keys"] = args.keys
     try:
@@ -136,8 +174,10 @@ def cmd_record(args: argparse.Namespace) -> int:
     finally:
         bus.close()
     fi = info(out)
-    print(f"{out}: {fi.messages} messages on {len(fi.channels)} channels, "
-          f"{fi.duration_s:.1f} s, {fi.size_bytes / 1e6:.1f} MB; dropped {counts['dropped']}")
+    print(
+        f"{out}: {fi.messages} messages on {len(fi.channels)} channels, "
+        f"{fi.duration_s:.1f} s, {fi.size_bytes / 1e6:.1f} MB; dropped {counts['dropped']}"
+    )
     return 0
 
 
@@ -169,19 +209,28 @@ def parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def replay_file(path: Path, settings: ReplaySettings, connect: str | None = None,
-                sets: Mapping[str, Mapping[str, Any]] | None = None,
-                record_to: Path | None = None, workdir: Path | None = None,
-                stop: threading.Event | None = None, progress: bool = False) -> dict[str, Any]:
+def replay_file(
+    path: Path,
+    settings: ReplaySettings,
+    connect: str | None = None,
+    sets: Mapping[str, Mapping[str, Any]] | None = None,
+    record_to: Path | None = None,
+    workdir: Path | None = None,
+    stop: threading.Event | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
     """Replay ``path``; returns the replayer's counts and, with ``record_to``, the
     recorder's. Raises SchemaMismatchError (unless ``settings.force``) if the file's
-    schemas differ from the installed ones."""
+    schemas differ from the installed ones.
+    """
     path = Path(path)
     fi = info(path)
     problems = check_schemas(fi.schemas)
     if problems and not settings.force:
-        raise SchemaMismatchError(f"{path}: schemas differ from the installed ones "
-                                  "(--force replays anyway):\n  " + "\n  ".join(problems))
+        raise SchemaMismatchError(
+            f"{path}: schemas differ from the installed ones "
+            "(--force replays anyway):\n  " + "\n  ".join(problems)
+        )
     ns = fi.metadata.get("semnav.recording", {}).get("namespace", "semnav")
     stop = stop or threading.Event()
     with contextlib.ExitStack() as ctx:
@@ -197,18 +246,32 @@ def replay_file(path: Path, settings: ReplaySettings, connect: str | None = None
         if record_to is not None:
             rbus = open_bus("recorder", conf)
             ctx.callback(rbus.close)
-            rec = Recorder(rbus, record_to, settings=RecorderSettings(overwrite=True),
-                           metadata={"semnav.replay": {"source": str(path.resolve()),
-                                                       "settings": settings.model_dump_json(),
-                                                       "sets": json.dumps(sets or {})},
-                                     **({"semnav.run": fi.metadata["semnav.run"]}
-                                        if "semnav.run" in fi.metadata else {})},
-                           clock="lockstep" if settings.lockstep else "")
+            rec = Recorder(
+                rbus,
+                record_to,
+                settings=RecorderSettings(overwrite=True),
+                metadata={
+                    "semnav.replay": {
+                        "source": str(path.resolve()),
+                        "settings": settings.model_dump_json(),
+                        "sets": json.dumps(sets or {}),
+                    },
+                    **(
+                        {"semnav.run": fi.metadata["semnav.run"]}
+                        if "semnav.run" in fi.metadata
+                        else {}
+                    ),
+                },
+                clock="lockstep" if settings.lockstep else "",
+            )
             rec.start()
         bus = open_bus("replay", conf)
         ctx.callback(bus.close)
-        say = (lambda s: print(f"\rreplay: {s}", end="", file=sys.stderr, flush=True)
-               ) if progress else None
+        say = (
+            (lambda s: print(f"\rreplay: {s}", end="", file=sys.stderr, flush=True))
+            if progress
+            else None
+        )
         replayer = Replayer(bus, settings, progress=say)
         bus.start()
         counts: dict[str, Any] = dict(replayer.run(read_raw(path), stop))
@@ -218,10 +281,10 @@ def replay_file(path: Path, settings: ReplaySettings, connect: str | None = None
     return counts
 
 
-def _settle(rec: Recorder, stop: threading.Event, quiet: float = 0.5,
-            limit: float = 10.0) -> None:
+def _settle(rec: Recorder, stop: threading.Event, quiet: float = 0.5, limit: float = 10.0) -> None:
     """Wait until the recorder received nothing for ``quiet`` s (the stack's answers to the
-    last replayed messages are in), at most ``limit`` s."""
+    last replayed messages are in), at most ``limit`` s.
+    """
     end = time.monotonic() + limit
     last, since = rec.counts["received"], time.monotonic()
     while time.monotonic() < end and not stop.is_set():
@@ -235,22 +298,31 @@ def _settle(rec: Recorder, stop: threading.Event, quiet: float = 0.5,
 
 def cmd_replay(args: argparse.Namespace) -> int:
     try:
-        settings = ReplaySettings(keys=args.keys, lockstep=args.lockstep, rate=args.rate,
-                                  force=args.force)
+        settings = ReplaySettings(
+            keys=args.keys, lockstep=args.lockstep, rate=args.rate, force=args.force
+        )
         sets = parse_sets(args.set)
     except (ValueError, RecordingError) as exc:
         raise SystemExit(f"semnav: {exc}") from None
     stop = threading.Event()
     try:
         with _signals_set(stop):
-            counts = replay_file(Path(args.file), settings, connect=args.connect, sets=sets,
-                                 record_to=Path(args.record) if args.record else None,
-                                 stop=stop, progress=True)
+            counts = replay_file(
+                Path(args.file),
+                settings,
+                connect=args.connect,
+                sets=sets,
+                record_to=Path(args.record) if args.record else None,
+                stop=stop,
+                progress=True,
+            )
     except (RecordingError, FileNotFoundError) as exc:
         raise SystemExit(f"semnav: {exc}") from None
     print(file=sys.stderr)
-    print(f"replayed {counts['published']} messages ({counts['frames']} frames), late steps "
-          f"{counts['late_steps']}" + (f"; recorded into {args.record}" if args.record else ""))
+    print(
+        f"replayed {counts['published']} messages ({counts['frames']} frames), late steps "
+        f"{counts['late_steps']}" + (f"; recorded into {args.record}" if args.record else "")
+    )
     return 0
 
 
@@ -259,33 +331,41 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def format_info(fi: FileInfo) -> str:
     """The human-readable ``semnav info``."""
-    lines = [f"file:      {fi.path} ({fi.size_bytes / 1e6:.1f} MB, {fi.chunks} chunks"
-             f"{'' if fi.complete else ', CUT SHORT: read up to byte ' + str(fi.truncated_at)})",
-             f"messages:  {fi.messages}",
-             f"duration:  {fi.duration_s:.2f} s (receive time)"]
+    lines = [
+        f"file:      {fi.path} ({fi.size_bytes / 1e6:.1f} MB, {fi.chunks} chunks"
+        f"{'' if fi.complete else ', CUT SHORT: read up to byte ' + str(fi.truncated_at)})",
+        f"messages:  {fi.messages}",
+        f"duration:  {fi.duration_s:.2f} s (receive time)",
+    ]
     t = fi.metadata.get("semnav.time", {})
     if t.get("first_stamp"):
-        lines.append(f"sim time:  {float(t['first_stamp']):.2f} .. {float(t['last_stamp']):.2f} s"
-                     f" ({t.get('frames')} frames, clock {t.get('clock')})")
+        lines.append(
+            f"sim time:  {float(t['first_stamp']):.2f} .. {float(t['last_stamp']):.2f} s"
+            f" ({t.get('frames')} frames, clock {t.get('clock')})"
+        )
     run = fi.metadata.get("semnav.run", {})
     if run:
         lines.append(f"scenario:  {run.get('scenario', '?')}")
         with contextlib.suppress(ValueError):
             s = json.loads(run.get("settings", "{}"))
-            lines.append("settings:  " + ", ".join(f"{k}={v}" for k, v in s.items()
-                                                   if k not in ("out",)))
+            lines.append(
+                "settings:  " + ", ".join(f"{k}={v}" for k, v in s.items() if k not in ("out",))
+            )
     problems = check_schemas(fi.schemas)
     if problems:
-        lines.append(f"schemas:   {len(problems)} difference(s) from the installed contract "
-                     "(replay needs --force):")
+        lines.append(
+            f"schemas:   {len(problems)} difference(s) from the installed contract "
+            "(replay needs --force):"
+        )
         lines += [f"           {p}" for p in problems[:10]]
     else:
         lines.append("schemas:   as installed")
     lines.append("")
     lines.append(f"{'topic':40s} {'messages':>8s}  {'encoding':9s} schema")
     for c in sorted(fi.channels.values(), key=lambda c: (c.kind != "raw", c.topic)):
-        lines.append(f"{c.topic:40s} {c.messages:>8d}  {c.message_encoding:9s} "
-                     f"{c.schema_name or '-'}")
+        lines.append(
+            f"{c.topic:40s} {c.messages:>8d}  {c.message_encoding:9s} {c.schema_name or '-'}"
+        )
     return "\n".join(lines)
 
 

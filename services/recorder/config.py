@@ -14,23 +14,38 @@ class RecorderSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    keys: list[str] = Field(default_factory=lambda: list(DEFAULT_INCLUDE),
-                            description="key patterns to record (after the namespace)")
-    exclude: list[str] = Field(default_factory=lambda: list(DEFAULT_EXCLUDE),
-                               description="key patterns never recorded")
+    keys: list[str] = Field(
+        default_factory=lambda: list(DEFAULT_INCLUDE),
+        description="key patterns to record (after the namespace)",
+    )
+    exclude: list[str] = Field(
+        default_factory=lambda: list(DEFAULT_EXCLUDE), description="key patterns never recorded"
+    )
     viewer: bool = Field(True, description="also write the Foxglove viewer channels")
     compression: Literal["zstd", "lz4", "none"] = "zstd"
-    chunk_size: int = Field(4 << 20, ge=64 << 10, le=256 << 20,
-                            description="uncompressed bytes per chunk")
-    flush_seconds: float = Field(1.0, gt=0.0, le=60.0,
-                                 description="longest a message waits before its chunk "
-                                             "is written, s of wall time")
-    queue_size: int = Field(4096, ge=16, le=1 << 20,
-                            description="messages held between the bus and the writer; "
-                                        "beyond, messages are dropped and counted")
-    queue_bytes: int = Field(512 << 20, ge=1 << 20, le=16 << 30,
-                             description="payload bytes held between the bus and the "
-                                         "writer; beyond, messages are dropped and counted")
+    chunk_size: int = Field(
+        4 << 20, ge=64 << 10, le=256 << 20, description="uncompressed bytes per chunk"
+    )
+    flush_seconds: float = Field(
+        1.0,
+        gt=0.0,
+        le=60.0,
+        description="longest a message waits before its chunk is written, s of wall time",
+    )
+    queue_size: int = Field(
+        4096,
+        ge=16,
+        le=1 << 20,
+        description="messages held between the bus and the writer; "
+        "beyond, messages are dropped and counted",
+    )
+    queue_bytes: int = Field(
+        512 << 20,
+        ge=1 << 20,
+        le=16 << 30,
+        description="payload bytes held between the bus and the "
+        "writer; beyond, messages are dropped and counted",
+    )
     overwrite: bool = Field(False, description="replace an existing file")
 
     @field_validator("keys", "exclude")
@@ -44,12 +59,15 @@ class ReplaySettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    keys: list[str] = Field(default_factory=lambda: ["sim/frame", "goal"],
-                            description="key patterns to publish (after the namespace)")
+    keys: list[str] = Field(
+        default_factory=lambda: ["sim/frame", "goal"],
+        description="key patterns to publish (after the namespace)",
+    )
     lockstep: bool = Field(False, description="one frame per controller answer")
     rate: float = Field(1.0, gt=0.0, le=1000.0, description="1.0 = original timing")
-    step_timeout: float = Field(10.0, gt=0.0, le=600.0,
-                                description="lockstep: longest wait for a frame's command, s")
+    step_timeout: float = Field(
+        10.0, gt=0.0, le=600.0, description="lockstep: longest wait for a frame's command, s"
+    )
     ready_timeout: float = Field(60.0, gt=0.0, description="wait for the stack's inputs, s")
     force: bool = Field(False, description="replay although the schemas differ")
 

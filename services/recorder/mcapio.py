@@ -71,7 +71,8 @@ def model_of(suffix: str) -> type[WireMessage] | None:
 
 class _Unbuffered:
     """A file that writes each record batch straight to the OS (one write call each), so
-    that what the writer finished is in the file even if the process is killed."""
+    that what the writer finished is in the file even if the process is killed.
+    """
 
     def __init__(self, path: Path, overwrite: bool) -> None:
         flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
@@ -116,14 +117,25 @@ class McapSink:
     ``path`` exists and not ``overwrite``.
     """
 
-    def __init__(self, path: Path, *, namespace: str, chunk_size: int = 4 << 20,
-                 compression: str = "zstd", flush_seconds: float = 1.0,
-                 overwrite: bool = False, clock: Any = time.monotonic) -> None:
+    def __init__(
+        self,
+        path: Path,
+        *,
+        namespace: str,
+        chunk_size: int = 4 << 20,
+        compression: str = "zstd",
+        flush_seconds: float = 1.0,
+        overwrite: bool = False,
+        clock: Any = time.monotonic,
+    ) -> None:
         self.path = Path(path)
         self.namespace = namespace
         self._file = _Unbuffered(self.path, overwrite)
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                "none": CompressionType.NONE}[compression]
+        comp = {
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE,
+        }[compression]
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)  # type: ignore[arg-type]
         self._writer.start(profile="", library=LIBRARY)
         self._schemas: dict[str, int] = {}
@@ -146,11 +158,17 @@ class McapSink:
         cid = self._channels.get(topic)
         if cid is None:
             model = model_of(suffix)
-            sid = 0 if model is None else self._schema_id(model.SCHEMA, SCHEMA_ENCODING,
-                                                          json_schema(model))
+            sid = (
+                0
+                if model is None
+                else self._schema_id(model.SCHEMA, SCHEMA_ENCODING, json_schema(model))
+            )
             cid = self._writer.register_channel(
-                topic=topic, message_encoding=RAW_ENCODING, schema_id=sid,
-                metadata={"key": suffix, "semnav.kind": KIND_RAW})
+                topic=topic,
+                message_encoding=RAW_ENCODING,
+                schema_id=sid,
+                metadata={"key": suffix, "semnav.kind": KIND_RAW},
+            )
             self._channels[topic] = cid
         return cid
 
@@ -159,26 +177,41 @@ class McapSink:
         if cid is None:
             sid = self._schema_id(schema_name, "protobuf", schema_data)
             cid = self._writer.register_channel(
-                topic=topic, message_encoding="protobuf", schema_id=sid,
-                metadata={"semnav.kind": KIND_VIEWER})
+                topic=topic,
+                message_encoding="protobuf",
+                schema_id=sid,
+                metadata={"semnav.kind": KIND_VIEWER},
+            )
             self._channels[topic] = cid
         return cid
 
     def raw(self, suffix: str, payload: bytes, log_ns: int, publish_ns: int, seq: int) -> None:
         """One wire message on key ``<namespace>/<suffix>``, as received."""
         cid = self._raw_channel(suffix)
-        self._writer.add_message(channel_id=cid, log_time=log_ns, data=payload,
-                                 publish_time=publish_ns, sequence=seq % (1 << 32))
+        self._writer.add_message(
+            channel_id=cid,
+            log_time=log_ns,
+            data=payload,
+            publish_time=publish_ns,
+            sequence=seq % (1 << 32),
+        )
         self.stats.raw += 1
         self._added(len(payload))
 
-    def viewer(self, topic: str, schema_name: str, schema_data: bytes, data: bytes,
-               log_ns: int, publish_ns: int) -> None:
+    def viewer(
+        self,
+        topic: str,
+        schema_name: str,
+        schema_data: bytes,
+        data: bytes,
+        log_ns: int,
+        publish_ns: int,
+    ) -> None:
         """One protobuf viewer message on ``<namespace>/viewer/<topic>``."""
-        cid = self._viewer_channel(f"{self.namespace}/viewer/{topic}", schema_name,
-                                   schema_data)
-        self._writer.add_message(channel_id=cid, log_time=log_ns, data=data,
-                                 publish_time=publish_ns)
+        cid = self._viewer_channel(f"{self.namespace}/viewer/{topic}", schema_name, schema_data)
+        self._writer.add_message(
+            channel_id=cid, log_time=log_ns, data=data, publish_time=publish_ns
+        )
         self.stats.viewer += 1
         self._added(len(data))
 
@@ -190,8 +223,10 @@ class McapSink:
 
     def tick(self) -> None:
         """Write the chunk in progress if its oldest message waited ``flush_seconds``."""
-        if (self._pending_since is not None
-                and self._clock() - self._pending_since >= self._flush_seconds):
+        if (
+            self._pending_since is not None
+            and self._clock() - self._pending_since >= self._flush_seconds
+        ):
             self._writer.flush()  # type: ignore[no-untyped-call]
             self._pending_since = None
             self.stats.chunks_flushed_by_time += 1
@@ -338,11 +373,13 @@ def _schema_name(scan: _Scan, channel: Channel) -> str | None:
     return None if s is None else s.name
 
 
-def read_raw(path: Path, topics: set[str] | None = None,
-             raw_only: bool = True) -> Iterator[RawMessage]:
+def read_raw(
+    path: Path, topics: set[str] | None = None, raw_only: bool = True
+) -> Iterator[RawMessage]:
     """The file's messages in file order (receive order), optionally only ``topics`` and
     by default only the raw (msgpack) channels. A file cut short by a crash yields every
-    message up to the last complete chunk."""
+    message up to the last complete chunk.
+    """
     scan = _Scan(path)
     with open(path, "rb", buffering=1 << 20) as f:
         for rec in scan.records(f):
@@ -356,13 +393,21 @@ def read_raw(path: Path, topics: set[str] | None = None,
             if topics is not None and ch.topic not in topics:
                 continue
             key = ch.metadata.get("key") if ch.message_encoding == RAW_ENCODING else None
-            yield RawMessage(ch.topic, key, ch.message_encoding, _schema_name(scan, ch),
-                             rec.log_time, rec.publish_time, rec.data)
+            yield RawMessage(
+                ch.topic,
+                key,
+                ch.message_encoding,
+                _schema_name(scan, ch),
+                rec.log_time,
+                rec.publish_time,
+                rec.data,
+            )
 
 
 def info(path: Path) -> FileInfo:
     """Channels with message counts, time range, metadata, schemas; reads the whole file
-    (so counts are right for a file cut short too)."""
+    (so counts are right for a file cut short too).
+    """
     path = Path(path)
     scan = _Scan(path)
     out = FileInfo(path=path, size_bytes=path.stat().st_size)
@@ -377,10 +422,13 @@ def info(path: Path) -> FileInfo:
     for cid, ch in scan.channels.items():
         schema = scan.schemas.get(ch.schema_id)
         out.channels[ch.topic] = ChannelInfo(
-            topic=ch.topic, message_encoding=ch.message_encoding,
+            topic=ch.topic,
+            message_encoding=ch.message_encoding,
             schema_name=None if schema is None else schema.name,
             schema_encoding=None if schema is None else schema.encoding,
-            kind=ch.metadata.get("semnav.kind", ""), messages=counts[cid])
+            kind=ch.metadata.get("semnav.kind", ""),
+            messages=counts[cid],
+        )
     out.schemas = {s.name: s.data for s in scan.schemas.values()}
     out.metadata = scan.metadata
     out.chunks = scan.chunks
@@ -401,8 +449,15 @@ def _resolve(node: Any, root: Mapping[str, Any]) -> Any:
     return node
 
 
-def _diff(a: Any, b: Any, ra: Mapping[str, Any], rb: Mapping[str, Any], where: str,
-          out: list[str], depth: int = 0) -> None:
+def _diff(
+    a: Any,
+    b: Any,
+    ra: Mapping[str, Any],
+    rb: Mapping[str, Any],
+    where: str,
+    out: list[str],
+    depth: int = 0,
+) -> None:
     a, b = _resolve(a, ra), _resolve(b, rb)
     if depth > 32:
         return
@@ -421,8 +476,10 @@ def _diff(a: Any, b: Any, ra: Mapping[str, Any], rb: Mapping[str, Any], where: s
                     else:
                         _diff(pa[name], pb[name], ra, rb, here, out, depth + 1)
             elif k not in b or k not in a:
-                out.append(f"field {where or '<message>'}: '{k}' "
-                           f"{'only in the file' if k in a else 'only installed'}")
+                out.append(
+                    f"field {where or '<message>'}: '{k}' "
+                    f"{'only in the file' if k in a else 'only installed'}"
+                )
             else:
                 sub = where
                 if k in ("items", "prefixItems", "anyOf", "oneOf", "allOf"):
@@ -430,12 +487,16 @@ def _diff(a: Any, b: Any, ra: Mapping[str, Any], rb: Mapping[str, Any], where: s
                 if isinstance(a[k], Mapping | list) or isinstance(b[k], Mapping | list):
                     _diff(a[k], b[k], ra, rb, sub, out, depth + 1)
                 elif a[k] != b[k]:
-                    out.append(f"field {where or '<message>'}: {k} is {a[k]!r} in the file, "
-                               f"{b[k]!r} installed")
+                    out.append(
+                        f"field {where or '<message>'}: {k} is {a[k]!r} in the file, "
+                        f"{b[k]!r} installed"
+                    )
     elif isinstance(a, list) and isinstance(b, list):
         if len(a) != len(b):
-            out.append(f"field {where or '<message>'}: {len(a)} alternatives/items in the "
-                       f"file, {len(b)} installed")
+            out.append(
+                f"field {where or '<message>'}: {len(a)} alternatives/items in the "
+                f"file, {len(b)} installed"
+            )
             return
         for x, y in zip(a, b, strict=True):
             _diff(x, y, ra, rb, where, out, depth + 1)
@@ -445,7 +506,8 @@ def _diff(a: Any, b: Any, ra: Mapping[str, Any], rb: Mapping[str, Any], where: s
 
 def schema_differences(recorded: Mapping[str, Any], installed: Mapping[str, Any]) -> list[str]:
     """Where two JSON Schemas of one message differ, each as ``field <path>: ...``
-    (documentation keywords ignored)."""
+    (documentation keywords ignored).
+    """
     out: list[str] = []
     _diff(recorded, installed, recorded, installed, "", out)
     return out
@@ -453,7 +515,8 @@ def schema_differences(recorded: Mapping[str, Any], installed: Mapping[str, Any]
 
 def check_schemas(file_schemas: Mapping[str, bytes]) -> list[str]:
     """Every difference between a file's message schemas and the installed contract, as
-    ``<Schema>: field <path>: ...``; a schema the installed contract lacks is one too."""
+    ``<Schema>: field <path>: ...``; a schema the installed contract lacks is one too.
+    """
     problems: list[str] = []
     for name, data in sorted(file_schemas.items()):
         if name.startswith("foxglove."):

@@ -20,6 +20,7 @@ from typing import Any
 
 from schemas.codec import unpack, validate
 from schemas.errors import WireError
+from schemas.keys import ALL_STATUS, CMD_VEL
 from schemas.messages import ServiceStatus, VelocityCommand
 from services.bus import Bus, Latest, Queue
 from services.recorder.config import RecorderSettings, ReplaySettings
@@ -29,8 +30,15 @@ from services.recorder.topics import KeyFilter
 from services.recorder.viewer import VIEWED_SUFFIXES, ViewerState
 
 log = logging.getLogger("semnav.recorder")
-FRAME_CHAIN = ("sim/truth", "perception/pose", "perception/observations", "mapper/objects",
-               "cbf/grid", "planner/path", "controller/cmd_vel")
+FRAME_CHAIN = (
+    "sim/truth",
+    "perception/pose",
+    "perception/observations",
+    "mapper/objects",
+    "cbf/grid",
+    "planner/path",
+    "controller/cmd_vel",
+)
 """The keys whose messages derive from a frame, each with that frame's ``frame_seq``."""
 _STOP = object()
 
@@ -45,9 +53,16 @@ class Recorder:
     (e.g. ``{"semnav.run": {"scenario": ..., "settings": json}}``), written first.
     """
 
-    def __init__(self, bus: Bus, path: Path | str, keys: Iterable[str] | None = None,
-                 viewer: bool = True, metadata: Mapping[str, Mapping[str, str]] | None = None,
-                 settings: RecorderSettings | None = None, clock: str = "") -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        path: Path | str,
+        keys: Iterable[str] | None = None,
+        viewer: bool = True,
+        metadata: Mapping[str, Mapping[str, str]] | None = None,
+        settings: RecorderSettings | None = None,
+        clock: str = "",
+    ) -> None:
         s = settings or RecorderSettings()
         if keys is not None:
             s = s.model_copy(update={"keys": list(keys)})
@@ -57,15 +72,26 @@ class Recorder:
         self.path = Path(path)
         self.clock = clock
         self.filter = KeyFilter(s.keys, s.exclude)
-        self.sink = McapSink(self.path, namespace=bus.keys.namespace, chunk_size=s.chunk_size,
-                             compression=s.compression, flush_seconds=s.flush_seconds,
-                             overwrite=s.overwrite)
+        self.sink = McapSink(
+            self.path,
+            namespace=bus.keys.namespace,
+            chunk_size=s.chunk_size,
+            compression=s.compression,
+            flush_seconds=s.flush_seconds,
+            overwrite=s.overwrite,
+        )
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=s.queue_size)
         self._pending_bytes = 0
         self._pending_lock = threading.Lock()
-        self.counts: dict[str, int] = {"received": 0, "recorded": 0, "dropped": 0,
-                                       "excluded": 0, "undecodable": 0, "viewer": 0,
-                                       "viewer_errors": 0}
+        self.counts: dict[str, int] = {
+            "received": 0,
+            "recorded": 0,
+            "dropped": 0,
+            "excluded": 0,
+            "undecodable": 0,
+            "viewer": 0,
+            "viewer_errors": 0,
+        }
         self._frame_stamps: list[tuple[int, float]] = []
         self.newest_frame: dict[str, int] = {}
         """Key suffix -> the largest header ``frame_seq`` written so far (writer thread)."""
@@ -73,10 +99,16 @@ class Recorder:
         self._schemas: dict[type, tuple[str, bytes]] = {}
         self._thread: threading.Thread | None = None
         self._started_wall = time.time()
-        self.sink.metadata("semnav.recording", {
-            "namespace": bus.keys.namespace, "keys": json.dumps(s.keys),
-            "exclude": json.dumps(s.exclude), "viewer": json.dumps(s.viewer),
-            "started_wall": repr(self._started_wall)})
+        self.sink.metadata(
+            "semnav.recording",
+            {
+                "namespace": bus.keys.namespace,
+                "keys": json.dumps(s.keys),
+                "exclude": json.dumps(s.exclude),
+                "viewer": json.dumps(s.viewer),
+                "started_wall": repr(self._started_wall),
+            },
+        )
         for name, data in (metadata or {}).items():
             self.sink.metadata(name, dict(data))
         for pattern in s.keys:
@@ -137,8 +169,9 @@ class Recorder:
         wall = obj.get("wall_time") if obj is not None else None
         seq = obj.get("seq") if obj is not None else None
         publish_ns = round(wall * 1e9) if isinstance(wall, int | float) and wall >= 0 else log_ns
-        self.sink.raw(suffix, payload, log_ns, publish_ns,
-                      seq if isinstance(seq, int) and seq >= 0 else 0)
+        self.sink.raw(
+            suffix, payload, log_ns, publish_ns, seq if isinstance(seq, int) and seq >= 0 else 0
+        )
         self.counts["recorded"] += 1
         if obj is None:
             return
@@ -176,7 +209,8 @@ class Recorder:
     def answered(self, chain: Iterable[str] = FRAME_CHAIN) -> bool:
         """Whether every key of the frame's ``chain`` that this file has seen at all has
         been written up to the newest frame (messages of different keys arrive in any
-        order: a small command can overtake the large observations it derives from)."""
+        order: a small command can overtake the large observations it derives from).
+        """
         newest = self.newest_frame.get(FRAME_KEY)
         if newest is None:
             return False
@@ -184,7 +218,8 @@ class Recorder:
 
     def stop(self, metadata: Mapping[str, Mapping[str, str]] | None = None) -> dict[str, int]:
         """Write what is queued, the closing metadata (``semnav.time``,
-        ``semnav.recorder``, then ``metadata``) and finish the file."""
+        ``semnav.recorder``, then ``metadata``) and finish the file.
+        """
         if self.sink.closed:
             return self.counts
         if self._thread is not None:
@@ -197,19 +232,24 @@ class Recorder:
                     self._release(len(item[1]))
                     self._write(*item)
         stamps = self._frame_stamps
-        self.sink.metadata("semnav.time", {
-            "clock": self.clock or "unknown",
-            "log_time": "receive time, Unix ns",
-            "publish_time": "header wall_time, Unix ns",
-            "sim_time": "header stamp, s (in each payload)",
-            "frames": str(len(stamps)),
-            "first_stamp": repr(stamps[0][1]) if stamps else "",
-            "last_stamp": repr(stamps[-1][1]) if stamps else "",
-            "frame_stamps": json.dumps(stamps),
-        })
+        self.sink.metadata(
+            "semnav.time",
+            {
+                "clock": self.clock or "unknown",
+                "log_time": "receive time, Unix ns",
+                "publish_time": "header wall_time, Unix ns",
+                "sim_time": "header stamp, s (in each payload)",
+                "frames": str(len(stamps)),
+                "first_stamp": repr(stamps[0][1]) if stamps else "",
+                "last_stamp": repr(stamps[-1][1]) if stamps else "",
+                "frame_stamps": json.dumps(stamps),
+            },
+        )
         counts = {**self.counts, "chunks_by_time": self.sink.stats.chunks_flushed_by_time}
-        self.sink.metadata("semnav.recorder", {k: str(v) for k, v in counts.items()}
-                           | {"stopped_wall": repr(time.time())})
+        self.sink.metadata(
+            "semnav.recorder",
+            {k: str(v) for k, v in counts.items()} | {"stopped_wall": repr(time.time())},
+        )
         for name, data in (metadata or {}).items():
             self.sink.metadata(name, dict(data))
         self.sink.close()
@@ -226,19 +266,24 @@ class Replayer:
     ``frame_seq``.
     """
 
-    def __init__(self, bus: Bus, settings: ReplaySettings,
-                 progress: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self, bus: Bus, settings: ReplaySettings, progress: Callable[[str], None] | None = None
+    ) -> None:
         self.bus = bus
         self.settings = settings
         self.filter = KeyFilter(settings.keys, ())
         self._sinks: dict[str, Callable[[bytes], None]] = {}
-        self._cmds: Queue[VelocityCommand] = bus.queue("controller/cmd_vel", VelocityCommand,
-                                                       maxlen=4096)
-        self._status: Latest[ServiceStatus] = bus.latest("status/*", ServiceStatus)
+        self._cmds: Queue[VelocityCommand] = bus.queue(CMD_VEL, maxlen=4096)
+        self._status: Latest[ServiceStatus] = bus.latest(ALL_STATUS)
         self._received: dict[str, dict[str, int]] = {}
         self._progress = progress
-        self.counts: dict[str, int] = {"published": 0, "frames": 0, "late_steps": 0,
-                                       "resent": 0, "commands": 0}
+        self.counts: dict[str, int] = {
+            "published": 0,
+            "frames": 0,
+            "late_steps": 0,
+            "resent": 0,
+            "commands": 0,
+        }
         self.last_answered = -1
 
     def _sink(self, key: str) -> Callable[[bytes], None]:
@@ -266,8 +311,9 @@ class Replayer:
     def wanted(self, messages: Iterable[RawMessage]) -> list[RawMessage]:
         return [m for m in messages if m.key is not None and self.filter(m.key)]
 
-    def run(self, messages: Iterable[RawMessage], stop: threading.Event | None = None) -> dict[
-            str, int]:
+    def run(
+        self, messages: Iterable[RawMessage], stop: threading.Event | None = None
+    ) -> dict[str, int]:
         """Replay; returns the counts (``published``, ``frames``, ``late_steps`` ...)."""
         stop = stop or threading.Event()
         todo = self.wanted(messages)
@@ -280,7 +326,8 @@ class Replayer:
 
     def _await_routes(self, keys: set[str], stop: threading.Event) -> None:
         """Declare a publisher per key and wait until each has a subscriber (a message
-        put before its route exists is lost), at most ``ready_timeout`` s in all."""
+        put before its route exists is lost), at most ``ready_timeout`` s in all.
+        """
         for k in sorted(keys):
             self._sink(k)
         deadline = time.monotonic() + self.settings.ready_timeout
@@ -290,8 +337,10 @@ class Replayer:
             if not waiting:
                 return
             if time.monotonic() > deadline:
-                log.warning("replay: nothing subscribes to %s; publishing anyway",
-                            ", ".join(sorted(waiting)))
+                log.warning(
+                    "replay: nothing subscribes to %s; publishing anyway",
+                    ", ".join(sorted(waiting)),
+                )
                 return
             stop.wait(0.05)
 
@@ -310,7 +359,8 @@ class Replayer:
 
     def _deliver_first(self, m: RawMessage, stop: threading.Event) -> None:
         """Publish a message nothing has received yet until a service counts it (routes
-        to a freshly started stack appear asynchronously)."""
+        to a freshly started stack appear asynchronously).
+        """
         assert m.key is not None
         deadline = time.monotonic() + self.settings.ready_timeout
         before = self.received(m.key)
@@ -319,8 +369,9 @@ class Replayer:
             if self._wait(lambda: self.received(m.key or "") > before, 1.5, stop):
                 return
             if time.monotonic() > deadline:
-                log.warning("replay: no service counted %s after %.0f s", m.key,
-                            self.settings.ready_timeout)
+                log.warning(
+                    "replay: no service counted %s after %.0f s", m.key, self.settings.ready_timeout
+                )
                 return
             self.counts["resent"] += 1
 
@@ -367,7 +418,8 @@ class Replayer:
             self.counts["frames"] += 1
             if not self._wait(partial(self._answered, seq), self.settings.step_timeout, stop):
                 self.counts["late_steps"] += 1
-                log.warning("replay: no command for frame %d within %.1f s", seq,
-                            self.settings.step_timeout)
+                log.warning(
+                    "replay: no command for frame %d within %.1f s", seq, self.settings.step_timeout
+                )
             if self._progress is not None and self.counts["frames"] % 20 == 0:
                 self._progress(f"frame {seq}, {self.counts['frames']} replayed")

@@ -38,7 +38,8 @@ class RatePacer:
 @dataclass
 class Step:
     """One lockstep step: messages to publish first, then the frame (None at the end:
-    what came after the last frame)."""
+    what came after the last frame).
+    """
 
     before: list[RawMessage] = field(default_factory=list)
     frame: RawMessage | None = None
@@ -48,8 +49,7 @@ class Step:
 def header(payload: bytes) -> dict[str, object]:
     """The header fields of a wire payload (``seq``, ``stamp``, ``frame_seq``, ...)."""
     obj = unpack(payload)
-    return {k: obj.get(k) for k in ("schema", "seq", "stamp", "frame_seq", "wall_time",
-                                     "source")}
+    return {k: obj.get(k) for k in ("schema", "seq", "stamp", "frame_seq", "wall_time", "source")}
 
 
 def frame_seq_of(payload: bytes) -> int:

@@ -21,19 +21,22 @@ from typing import Any
 
 import httpx
 
+from services.foundation.registry import REPLAYED
 from services.recorder.errors import RecordingError
 from services.runtime import toml_value
 
-PIPELINE = ("perception", "mapper", "cbf", "planner", "controller")
+PIPELINE = REPLAYED
 """What a replay of frames feeds, in data-flow order (the planner only where the recorded
 run had one: its controller followed a path)."""
 
 
 def pipeline(recorded: Mapping[str, Mapping[str, Any]]) -> tuple[str, ...]:
     """The services of :data:`PIPELINE` the recorded run ran: the planner iff its
-    controller followed the planner's path (``follow_path``, on by default)."""
-    planner = "planner" in recorded and bool(recorded.get("controller", {}).get(
-        "follow_path", True))
+    controller followed the planner's path (``follow_path``, on by default).
+    """
+    planner = "planner" in recorded and bool(
+        recorded.get("controller", {}).get("follow_path", True)
+    )
     return tuple(s for s in PIPELINE if s != "planner" or planner)
 
 
@@ -43,26 +46,29 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def replay_settings(recorded: Mapping[str, Mapping[str, Any]], lockstep: bool,
-                    snapshot_dir: Path,
-                    extra: Mapping[str, Mapping[str, Any]] | None = None) -> dict[
-                        str, dict[str, Any]]:
+def replay_settings(
+    recorded: Mapping[str, Mapping[str, Any]],
+    lockstep: bool,
+    snapshot_dir: Path,
+    extra: Mapping[str, Mapping[str, Any]] | None = None,
+) -> dict[str, dict[str, Any]]:
     """Per-service settings of the replay stack: the recorded ones of the pipeline, the
-    mapper's snapshot in ``snapshot_dir``, the controller's clock, then ``extra``."""
+    mapper's snapshot in ``snapshot_dir``, the controller's clock, then ``extra``.
+    """
     sets: dict[str, dict[str, Any]] = {s: dict(recorded.get(s, {})) for s in pipeline(recorded)}
     sets["mapper"]["snapshot_path"] = str((snapshot_dir / "mapper.snapshot").resolve())
     if lockstep:
         sets["controller"]["clock"] = "lockstep"
     for svc, values in (extra or {}).items():
         if svc not in sets:
-            raise RecordingError(f"--set {svc}...: the replay stack runs only "
-                                 f"{', '.join(sets)}")
+            raise RecordingError(f"--set {svc}...: the replay stack runs only {', '.join(sets)}")
         sets[svc].update(values)
     return sets
 
 
-def stack_toml(sets: Mapping[str, Mapping[str, Any]], namespace: str, router_port: int,
-               api_port: int) -> str:
+def stack_toml(
+    sets: Mapping[str, Mapping[str, Any]], namespace: str, router_port: int, api_port: int
+) -> str:
     """The replay stack file (loopback router and API on the given ports)."""
     lines = [
         'name = "replay"',
@@ -92,8 +98,13 @@ def stack_toml(sets: Mapping[str, Mapping[str, Any]], namespace: str, router_por
 class ReplayStack:
     """A supervisor running :func:`stack_toml` in its own process group."""
 
-    def __init__(self, workdir: Path, sets: Mapping[str, Mapping[str, Any]],
-                 namespace: str = "semnav", ready_timeout: float = 120.0) -> None:
+    def __init__(
+        self,
+        workdir: Path,
+        sets: Mapping[str, Mapping[str, Any]],
+        namespace: str = "semnav",
+        ready_timeout: float = 120.0,
+    ) -> None:
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
         router_port, api_port = free_port(), free_port()
@@ -108,14 +119,26 @@ class ReplayStack:
         log = (self.workdir / "replay_stack.log").open("wb")
         with log:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "services.supervisor", "--stack", str(self.stack_file),
-                 "--log-level", "WARNING"],
-                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                [
+                    sys.executable,
+                    "-m",
+                    "services.supervisor",
+                    "--stack",
+                    str(self.stack_file),
+                    "--log-level",
+                    "WARNING",
+                ],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
         deadline = time.monotonic() + self.ready_timeout
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
-                raise RecordingError(f"the replay stack exited ({self.proc.returncode}); "
-                                     f"see {self.workdir / 'replay_stack.log'}")
+                raise RecordingError(
+                    f"the replay stack exited ({self.proc.returncode}); "
+                    f"see {self.workdir / 'replay_stack.log'}"
+                )
             with contextlib.suppress(httpx.HTTPError, ValueError):
                 if httpx.get(f"{self.api}/health", timeout=1.0).json().get("ready"):
                     return self

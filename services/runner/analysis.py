@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.cbf.sampling import GridField
+from services.foundation.grid_field import GridField
 from services.runner.figures import GridSnapshot
 from services.runner.record import RunRecord, TruthRow
 
@@ -31,7 +31,8 @@ def truth_at(rec: RunRecord, t: float) -> TruthRow | None:
 
 def mapped_id(rec: RunRecord, name: str, t: float, radius: float = 0.6) -> int | None:
     """The id of the mapped object that is the scene object ``name`` at time ``t``: the
-    newest library's object nearest the object's true centre (within ``radius``)."""
+    newest library's object nearest the object's true centre (within ``radius``).
+    """
     row = truth_at(rec, t)
     if row is None or name not in row.boxes:
         return None
@@ -50,7 +51,8 @@ def region_reach(rec: RunRecord, grid: GridSnapshot, name: str) -> RegionReach |
     """Reach of the regions of scene object ``name`` in one grid snapshot, measured on the
     side the robot passes: along the ray from the object's centre to the nearest point of
     the robot's path, from the object's true surface out to where h first reaches 0
-    (unsafe) and the cutoff (cautious), on the bilinear h that the controller sees."""
+    (unsafe) and the cutoff (cautious), on the bilinear h that the controller sees.
+    """
     if grid.object_id is None or not rec.truth:
         return None
     oid = mapped_id(rec, name, grid.t)
@@ -77,8 +79,9 @@ def region_reach(rec: RunRecord, grid: GridSnapshot, name: str) -> RegionReach |
         return float(d[idx[0]]) if idx.size else float(d[-1])
 
     ev = None if grid.consistency is None else grid.consistency.get(oid)
-    return RegionReach(t=grid.t, consistency=ev, unsafe=first(h >= 0.0),
-                       cautious=first(h >= grid.cutoff - 1e-3))
+    return RegionReach(
+        t=grid.t, consistency=ev, unsafe=first(h >= 0.0), cautious=first(h >= grid.cutoff - 1e-3)
+    )
 
 
 def points_to_box(

@@ -7,6 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from services.foundation.registry import ServiceName
 from services.runner.progress import ProgressSettings
 
 
@@ -20,13 +21,14 @@ class FaultSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    at: float = Field(ge=0.0, le=3600.0, description="inject once the recorded sim time "
-                      "reaches this, s")
-    service: Literal["simulator", "perception", "mapper", "cbf", "planner", "controller",
-                     "dashboard"]
+    at: float = Field(
+        ge=0.0, le=3600.0, description="inject once the recorded sim time reaches this, s"
+    )
+    service: ServiceName
     action: Literal["kill", "freeze", "delay"]
-    seconds: float | None = Field(None, gt=0.0, le=600.0,
-                                  description="freeze/delay: length, s of wall time")
+    seconds: float | None = Field(
+        None, gt=0.0, le=600.0, description="freeze/delay: length, s of wall time"
+    )
     ms: int | None = Field(None, ge=1, le=60_000, description="delay: per message, ms")
 
     @model_validator(mode="after")
@@ -64,8 +66,10 @@ class RunSettings(BaseModel):
     map: Literal["semantic", "geometric"] = Field("semantic", description="CBF mode")
     controller: Literal["cbf", "state"] = Field("cbf", description="MPC-CBF or classic MPC")
     planner: Literal["on", "off"] = Field(
-        "on", description="global planner: on (the controller follows its path) or off "
-        "(local MPC-CBF toward the goal only, the paper's setting)")
+        "on",
+        description="global planner: on (the controller follows its path) or off "
+        "(local MPC-CBF toward the goal only, the paper's setting)",
+    )
     gamma: float = Field(0.1, gt=0.0, le=1.0, description="gamma_bar of the DCBF constraint")
     clock: Literal["lockstep", "realtime"] = "lockstep"
     seed: int = Field(0, ge=0)
@@ -84,8 +88,9 @@ class RunSettings(BaseModel):
     )
     ready_timeout: float = Field(120.0, gt=0.0, description="stack start-up limit, s")
     classes: Path | None = Field(
-        None, description="class table file (schemas/classes.py) for simulator and "
-        "perception; None = the scenario's settings.classes, else the shipped table"
+        None,
+        description="class table file (schemas/classes.py) for simulator and "
+        "perception; None = the scenario's settings.classes, else the shipped table",
     )
     set: dict[str, dict[str, str | int | float | bool | list[Any]]] = Field(
         default_factory=dict, description="extra per-service settings: {service: {key: value}}"

@@ -21,12 +21,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from services.foundation.scenario import scenario_path
 from services.runner.analysis import consistency_track, max_abs_lateral, region_reach
 from services.runner.config import RunSettings
 from services.runner.figures import GridSnapshot, regions_over_time
 from services.runner.record import RunRecord
 from services.runtime import toml_value
-from services.simulator.scenario import scenario_path
 
 GAMMAS = (0.03, 0.1, 0.3, 1.0)
 
@@ -82,24 +82,38 @@ Section = tuple[list[str], dict[str, Any]]
 
 def experiment_1(run: RunFn, out: Path, base: RunSettings) -> Section:
     dyn = relabelled("corridor", "drawer", "drawer_wheeled", out / "scenarios")
-    md = ["## 1. Consistency and CBF regions (`corridor`)", "",
-          "Reach of the drawer's regions from its surface toward the robot's path, on the "
-          "CBF the controller used, as the drawer's consistency E[v] evolves. In the first "
-          "frames the face toward the path is seen from afar and only partly mapped, so the "
-          "unsafe reach starts short and grows as that face fills in.", ""]
+    md = [
+        "## 1. Consistency and CBF regions (`corridor`)",
+        "",
+        "Reach of the drawer's regions from its surface toward the robot's path, on the "
+        "CBF the controller used, as the drawer's consistency E[v] evolves. In the first "
+        "frames the face toward the path is seen from afar and only partly mapped, so the "
+        "unsafe reach starts short and grows as that face fills in.",
+        "",
+    ]
     facts: dict[str, Any] = {}
-    for key, label, scen in (("static", "likely-static drawer", "corridor"),
-                             ("dynamic", "likely-dynamic drawer", str(dyn))):
+    for key, label, scen in (
+        ("static", "likely-static drawer", "corridor"),
+        ("dynamic", "likely-dynamic drawer", str(dyn)),
+    ):
         o = run(f"e1_{key}", base.model_copy(update={"scenario": scen}))
         reach = [r for g in o.grids if (r := region_reach(o.record, g, "drawer")) is not None]
-        facts[key] = [{"t": r.t, "consistency": r.consistency, "unsafe": r.unsafe,
-                       "cautious": r.cautious} for r in reach]
-        md += [f"**{label}** (`e1_{key}/`): ![regions](e1_{key}/regions.png)", "",
-               "| t [s] | E[v] | unsafe reach [m] | cautious reach [m] | band [m] |",
-               "|---|---|---|---|---|"]
+        facts[key] = [
+            {"t": r.t, "consistency": r.consistency, "unsafe": r.unsafe, "cautious": r.cautious}
+            for r in reach
+        ]
+        md += [
+            f"**{label}** (`e1_{key}/`): ![regions](e1_{key}/regions.png)",
+            "",
+            "| t [s] | E[v] | unsafe reach [m] | cautious reach [m] | band [m] |",
+            "|---|---|---|---|---|",
+        ]
         picks = reach if len(reach) <= 8 else reach[:: max(1, len(reach) // 8)]
-        md += [f"| {r.t:.1f} | {_fmt(r.consistency)} | {r.unsafe:.2f} | {r.cautious:.2f} | "
-               f"{r.cautious - r.unsafe:.2f} |" for r in picks]
+        md += [
+            f"| {r.t:.1f} | {_fmt(r.consistency)} | {r.unsafe:.2f} | {r.cautious:.2f} | "
+            f"{r.cautious - r.unsafe:.2f} |"
+            for r in picks
+        ]
         md.append("")
     st, dy = facts["static"], facts["dynamic"]
 
@@ -107,55 +121,81 @@ def experiment_1(run: RunFn, out: Path, base: RunSettings) -> Section:
         return float(r["cautious"] - r["unsafe"])
 
     if st and dy:
-        md.append(f"Static: unsafe reach {st[0]['unsafe']:.2f} -> {st[-1]['unsafe']:.2f} m and "
-                  f"cautious {st[0]['cautious']:.2f} -> {st[-1]['cautious']:.2f} m as E[v] rises "
-                  f"{_fmt(st[0]['consistency'])} -> {_fmt(st[-1]['consistency'])}. Labelled "
-                  f"likely-dynamic, the unsafe reach ends at {dy[-1]['unsafe']:.2f} m while the "
-                  f"cautious band (cautious - unsafe) is {band(dy[-1]):.2f} m against "
-                  f"{band(st[-1]):.2f} m.")
+        md.append(
+            f"Static: unsafe reach {st[0]['unsafe']:.2f} -> {st[-1]['unsafe']:.2f} m and "
+            f"cautious {st[0]['cautious']:.2f} -> {st[-1]['cautious']:.2f} m as E[v] rises "
+            f"{_fmt(st[0]['consistency'])} -> {_fmt(st[-1]['consistency'])}. Labelled "
+            f"likely-dynamic, the unsafe reach ends at {dy[-1]['unsafe']:.2f} m while the "
+            f"cautious band (cautious - unsafe) is {band(dy[-1]):.2f} m against "
+            f"{band(st[-1]):.2f} m."
+        )
         md.append("")
     return md, facts
 
 
 def experiment_2(run: RunFn, out: Path, base: RunSettings) -> Section:
-    md = ["## 2. `gamma_bar` sweep (`corridor`)", "",
-          "| gamma_bar | reached | time to goal [s] | min clearance to drawer [m] | "
-          "min clearance to walls [m] | QP statuses |", "|---|---|---|---|---|---|"]
+    md = [
+        "## 2. `gamma_bar` sweep (`corridor`)",
+        "",
+        "| gamma_bar | reached | time to goal [s] | min clearance to drawer [m] | "
+        "min clearance to walls [m] | QP statuses |",
+        "|---|---|---|---|---|---|",
+    ]
     facts: dict[str, Any] = {}
     for g in GAMMAS:
         o = run(f"e2_gamma_{g}", base.model_copy(update={"scenario": "corridor", "gamma": g}))
         s = o.summary
         mc = s["min_clearance"]
         walls = min((v for k, v in mc.items() if k.startswith("wall")), default=None)
-        facts[str(g)] = {"reached": s["reached_goal"], "drawer": mc.get("drawer"),
-                         "walls": walls, "collisions": s["collisions"]}
-        md.append(f"| {g} | {s['reached_goal']} | {_fmt(s['time_to_goal'], 1)} | "
-                  f"{_fmt(mc.get('drawer'))} | {_fmt(walls)} | {s['qp_status']} |")
-    md += ["", "Paths: " + ", ".join(f"[gamma {g}](e2_gamma_{g}/top_down.png)" for g in GAMMAS),
-           ""]
+        facts[str(g)] = {
+            "reached": s["reached_goal"],
+            "drawer": mc.get("drawer"),
+            "walls": walls,
+            "collisions": s["collisions"],
+        }
+        md.append(
+            f"| {g} | {s['reached_goal']} | {_fmt(s['time_to_goal'], 1)} | "
+            f"{_fmt(mc.get('drawer'))} | {_fmt(walls)} | {s['qp_status']} |"
+        )
+    md += ["", "Paths: " + ", ".join(f"[gamma {g}](e2_gamma_{g}/top_down.png)" for g in GAMMAS), ""]
     return md, facts
 
 
 def experiment_3(run: RunFn, out: Path, base: RunSettings) -> Section:
-    md = ["## 3. Three controllers through `narrow_gap` (gamma_bar = 0.03)", "",
-          "| controller | reached | time to goal [s] | clearance to likely-dynamic (left) [m] "
-          "| clearance to likely-static (right) [m] | QP statuses |",
-          "|---|---|---|---|---|---|"]
-    cases = (("object-aware MPC-CBF", "semantic", "cbf"), ("naive MPC-CBF", "geometric", "cbf"),
-             ("classic MPC", "geometric", "state"))
+    md = [
+        "## 3. Three controllers through `narrow_gap` (gamma_bar = 0.03)",
+        "",
+        "| controller | reached | time to goal [s] | clearance to likely-dynamic (left) [m] "
+        "| clearance to likely-static (right) [m] | QP statuses |",
+        "|---|---|---|---|---|---|",
+    ]
+    cases = (
+        ("object-aware MPC-CBF", "semantic", "cbf"),
+        ("naive MPC-CBF", "geometric", "cbf"),
+        ("classic MPC", "geometric", "state"),
+    )
     facts: dict[str, Any] = {}
     for label, mode, ctl in cases:
-        o = run(f"e3_{mode}_{ctl}", base.model_copy(update={
-            "scenario": "narrow_gap", "map": mode, "controller": ctl, "gamma": 0.03}))
+        o = run(
+            f"e3_{mode}_{ctl}",
+            base.model_copy(
+                update={"scenario": "narrow_gap", "map": mode, "controller": ctl, "gamma": 0.03}
+            ),
+        )
         s = o.summary
         mc = s["min_clearance"]
-        facts[f"{mode}_{ctl}"] = {"reached": s["reached_goal"], "time": s["time_to_goal"],
-                                  "dynamic": mc.get("drawer_left"),
-                                  "static": mc.get("drawer_right"),
-                                  "collisions": s["collisions"]}
-        md.append(f"| {label} | {s['reached_goal']} | {_fmt(s['time_to_goal'], 1)} | "
-                  f"{_fmt(mc.get('drawer_left'))} | {_fmt(mc.get('drawer_right'))} | "
-                  f"{s['qp_status']} |")
+        facts[f"{mode}_{ctl}"] = {
+            "reached": s["reached_goal"],
+            "time": s["time_to_goal"],
+            "dynamic": mc.get("drawer_left"),
+            "static": mc.get("drawer_right"),
+            "collisions": s["collisions"],
+        }
+        md.append(
+            f"| {label} | {s['reached_goal']} | {_fmt(s['time_to_goal'], 1)} | "
+            f"{_fmt(mc.get('drawer_left'))} | {_fmt(mc.get('drawer_right'))} | "
+            f"{s['qp_status']} |"
+        )
     md += ["", " ".join(f"![{m}-{c}](e3_{m}_{c}/top_down.png)" for _, m, c in cases), ""]
     return md, facts
 
@@ -165,15 +205,22 @@ def experiment_4(run: RunFn, out: Path, base: RunSettings) -> Section:
     local-only controller (``e4_scene_change_local``): the global path turns the robot,
     and so its camera, away from the inconsistent drawer, which can then leave the view
     before the outlier that would remove it, so the removal and re-creation of the map
-    is checked on the local run, where the drawer stays in view as in the paper."""
-    md, facts = _scene_change(run("e4_scene_change",
-                                  base.model_copy(update={"scenario": "scene_change"})),
-                              "e4_scene_change", base.gamma, "")
+    is checked on the local run, where the drawer stays in view as in the paper.
+    """
+    md, facts = _scene_change(
+        run("e4_scene_change", base.model_copy(update={"scenario": "scene_change"})),
+        "e4_scene_change",
+        base.gamma,
+        "",
+    )
     if base.planner == "on":
-        local = run("e4_scene_change_local", base.model_copy(
-            update={"scenario": "scene_change", "planner": "off"}))
-        more, facts["local"] = _scene_change(local, "e4_scene_change_local", base.gamma,
-                                             " without the planner (`--planner off`)")
+        local = run(
+            "e4_scene_change_local",
+            base.model_copy(update={"scenario": "scene_change", "planner": "off"}),
+        )
+        more, facts["local"] = _scene_change(
+            local, "e4_scene_change_local", base.gamma, " without the planner (`--planner off`)"
+        )
         md += more
     return md, facts
 
@@ -183,36 +230,50 @@ def _scene_change(o: RunOutcome, label: str, gamma: float, how: str) -> Section:
     track = consistency_track(o.record, "drawer")
     ids = list(dict.fromkeys(oid for _, oid, _ in track))
     push = next((e["t"] for e in o.record.events if e["kind"] == "object_move_started"), None)
-    facts: dict[str, Any] = {"reached": s["reached_goal"], "collisions": s["collisions"],
-                             "ids": ids, "push": push,
-                             "deviation": max_abs_lateral(o.record, 3.0, 6.0)}
+    facts: dict[str, Any] = {
+        "reached": s["reached_goal"],
+        "collisions": s["collisions"],
+        "ids": ids,
+        "push": push,
+        "deviation": max_abs_lateral(o.record, 3.0, 6.0),
+    }
     lines = [f"- the drawer is shoved toward the path at t = {_fmt(push, 1)} s"]
     if len(ids) > 1:
         old = [(t, ev) for t, oid, ev in track if oid == ids[0]]
         new = [(t, ev) for t, oid, ev in track if oid == ids[1]]
         err = _recreated_error(o.record, ids[1])
-        facts.update({"old_last_consistency": old[-1][1], "removed_after": old[-1][0],
-                      "recreated_at": new[0][0], "recreated_error": err,
-                      "new_final_consistency": new[-1][1]})
+        facts.update(
+            {
+                "old_last_consistency": old[-1][1],
+                "removed_after": old[-1][0],
+                "recreated_at": new[0][0],
+                "recreated_error": err,
+                "new_final_consistency": new[-1][1],
+            }
+        )
         lines.append(
             f"- its E[v] falls to {old[-1][1]:.2f} at t = {old[-1][0]:.1f} s; the next outlier "
             f"takes it below 0.4 and it is removed; it is re-created as object {ids[1]} at "
             f"t = {new[0][0]:.1f} s with E[v] {new[0][1]:.2f}, {err:.3f} m from its new pose, "
-            f"and rises to {new[-1][1]:.2f}")
+            f"and rises to {new[-1][1]:.2f}"
+        )
     else:
         lines.append(f"- never re-created (mapped ids {ids})")
-    md = [f"## 4. Scene change (`scene_change`){how}", "",
-          f"![regions]({label}/regions.png) "
-          f"![consistency]({label}/consistency.png)", "",
-          f"- reached the goal: {s['reached_goal']} (time {_fmt(s['time_to_goal'], 1)} s), "
-          f"collisions {s['collisions']}",
-          *lines,
-          f"- largest |y| of the path while passing the drawer: {facts['deviation']:.2f} m",
-          f"- min clearance to the drawer: {_fmt(s['min_clearance'].get('drawer'))} m", ""]
+    md = [
+        f"## 4. Scene change (`scene_change`){how}",
+        "",
+        f"![regions]({label}/regions.png) ![consistency]({label}/consistency.png)",
+        "",
+        f"- reached the goal: {s['reached_goal']} (time {_fmt(s['time_to_goal'], 1)} s), "
+        f"collisions {s['collisions']}",
+        *lines,
+        f"- largest |y| of the path while passing the drawer: {facts['deviation']:.2f} m",
+        f"- min clearance to the drawer: {_fmt(s['min_clearance'].get('drawer'))} m",
+        "",
+    ]
     pairs = [(g, r) for g in o.grids if (r := region_reach(o.record, g, "drawer")) is not None]
     reach = [r for _, r in pairs]
-    facts["reach"] = [{"t": r.t, "consistency": r.consistency, "unsafe": r.unsafe}
-                      for r in reach]
+    facts["reach"] = [{"t": r.t, "consistency": r.consistency, "unsafe": r.unsafe} for r in reach]
     if push is not None and pairs:
         before = [p for p in pairs if p[1].t < push]
         after = [p for p in pairs if push <= p[1].t <= push + 1.0]
@@ -222,9 +283,13 @@ def _scene_change(o: RunOutcome, label: str, gamma: float, how: str) -> Section:
         later = [p for p in pairs if p[1].t >= push + 2.0]
         if later:
             story += [(later[0], "re-created"), (pairs[-1], "end")]
-        regions_over_time(o.record, [g for (g, _), _ in story], o.settings.out / "regions.png",
-                          f"scene_change: the shoved drawer's regions (gamma {gamma})",
-                          [c for _, c in story])
+        regions_over_time(
+            o.record,
+            [g for (g, _), _ in story],
+            o.settings.out / "regions.png",
+            f"scene_change: the shoved drawer's regions (gamma {gamma})",
+            [c for _, c in story],
+        )
     if reach:
         md += ["| t [s] | E[v] | unsafe reach [m] |", "|---|---|---|"]
         md += [f"| {r.t:.1f} | {_fmt(r.consistency)} | {r.unsafe:.2f} |" for r in reach[:12]]
@@ -260,7 +325,8 @@ def _near(value: float, target: float, tol: float) -> bool:
 def findings_1(f: dict[str, Any]) -> list[Finding]:
     """The static drawer's regions shrink as E[v] rises, to MATH.md's contours (0.40 m /
     1.00 m at E[v] = 1); labelled likely-dynamic the unsafe region is 0.15 + lambda_s b /
-    (lambda_c E[v]) while the cautious band keeps its width."""
+    (lambda_c E[v]) while the cautious band keeps its width.
+    """
     st, dy = f.get("static") or [], f.get("dynamic") or []
     if not st or not dy:
         return [Finding(1, "regions measured", False, "no region reach measured")]
@@ -269,19 +335,42 @@ def findings_1(f: dict[str, Any]) -> list[Finding]:
     band = (st[-1]["cautious"] - st[-1]["unsafe"], dy[-1]["cautious"] - dy[-1]["unsafe"])
     c0, c1 = st[0]["consistency"] or 0.0, st[-1]["consistency"] or 0.0
     return [
-        Finding(1, "the static drawer's E[v] rises above 0.95", c0 < c1 and c1 > 0.95,
-                f"E[v] {c0:.2f} -> {c1:.2f}"),
-        Finding(1, "its cautious region shrinks", st[-1]["cautious"] < st[0]["cautious"],
-                f"{st[0]['cautious']:.2f} -> {st[-1]['cautious']:.2f} m"),
-        Finding(1, "unsafe contour 0.40 m (+-0.05) from the face at E[v] = 1",
-                _near(st[-1]["unsafe"], 0.40, 0.05), f"{st[-1]['unsafe']:.2f} m"),
-        Finding(1, "cautious contour 1.00 m (+-0.07)", _near(st[-1]["cautious"], 1.00, 0.07),
-                f"{st[-1]['cautious']:.2f} m"),
-        Finding(1, "likely-dynamic: unsafe contour at 0.15 + 2 b / (3 E[v]) (+-0.05)",
-                _near(dy[-1]["unsafe"], dyn_unsafe, 0.05),
-                f"{dy[-1]['unsafe']:.2f} m against {dyn_unsafe:.2f} m"),
-        Finding(1, "the cautious band keeps its width (within 0.1 m)",
-                abs(band[0] - band[1]) < 0.1, f"{band[0]:.2f} / {band[1]:.2f} m"),
+        Finding(
+            1,
+            "the static drawer's E[v] rises above 0.95",
+            c0 < c1 and c1 > 0.95,
+            f"E[v] {c0:.2f} -> {c1:.2f}",
+        ),
+        Finding(
+            1,
+            "its cautious region shrinks",
+            st[-1]["cautious"] < st[0]["cautious"],
+            f"{st[0]['cautious']:.2f} -> {st[-1]['cautious']:.2f} m",
+        ),
+        Finding(
+            1,
+            "unsafe contour 0.40 m (+-0.05) from the face at E[v] = 1",
+            _near(st[-1]["unsafe"], 0.40, 0.05),
+            f"{st[-1]['unsafe']:.2f} m",
+        ),
+        Finding(
+            1,
+            "cautious contour 1.00 m (+-0.07)",
+            _near(st[-1]["cautious"], 1.00, 0.07),
+            f"{st[-1]['cautious']:.2f} m",
+        ),
+        Finding(
+            1,
+            "likely-dynamic: unsafe contour at 0.15 + 2 b / (3 E[v]) (+-0.05)",
+            _near(dy[-1]["unsafe"], dyn_unsafe, 0.05),
+            f"{dy[-1]['unsafe']:.2f} m against {dyn_unsafe:.2f} m",
+        ),
+        Finding(
+            1,
+            "the cautious band keeps its width (within 0.1 m)",
+            abs(band[0] - band[1]) < 0.1,
+            f"{band[0]:.2f} / {band[1]:.2f} m",
+        ),
     ]
 
 
@@ -293,52 +382,86 @@ def findings_2(f: dict[str, Any]) -> list[Finding]:
     cs = [float(c) for c in clear if c is not None]
     monotone = all(a >= b - 0.01 for a, b in itertools.pairwise(cs))
     text = ", ".join(f"{c:.2f}" for c in cs)
-    return [Finding(2, "clearance to the drawer never grows with gamma_bar (0.01 m slack)",
-                    monotone, text),
-            Finding(2, "gamma_bar 0.03 keeps further than 1.0", cs[0] > cs[-1], text)]
+    return [
+        Finding(
+            2, "clearance to the drawer never grows with gamma_bar (0.01 m slack)", monotone, text
+        ),
+        Finding(2, "gamma_bar 0.03 keeps further than 1.0", cs[0] > cs[-1], text),
+    ]
 
 
 def findings_3(f: dict[str, Any]) -> list[Finding]:
     """The object-aware controller passes closer to the likely-static drawer; the naive one
-    takes the middle; none collides."""
+    takes the middle; none collides.
+    """
     aware, naive = f.get("semantic_cbf"), f.get("geometric_cbf")
-    if not aware or not naive or None in (aware["dynamic"], aware["static"], naive["dynamic"],
-                                          naive["static"]):
+    if (
+        not aware
+        or not naive
+        or None in (aware["dynamic"], aware["static"], naive["dynamic"], naive["static"])
+    ):
         return [Finding(3, "clearances measured", False, f"{f}")]
     return [
-        Finding(3, "object-aware: 0.08 m further from the likely-dynamic drawer",
-                aware["dynamic"] > aware["static"] + 0.08,
-                f"{aware['dynamic']:.2f} / {aware['static']:.2f} m"),
-        Finding(3, "naive: the middle (within 0.05 m)",
-                abs(naive["dynamic"] - naive["static"]) < 0.05,
-                f"{naive['dynamic']:.2f} / {naive['static']:.2f} m"),
-        Finding(3, "no collision", all(c["collisions"] == 0 for c in f.values()),
-                str({k: c["collisions"] for k, c in f.items()})),
+        Finding(
+            3,
+            "object-aware: 0.08 m further from the likely-dynamic drawer",
+            aware["dynamic"] > aware["static"] + 0.08,
+            f"{aware['dynamic']:.2f} / {aware['static']:.2f} m",
+        ),
+        Finding(
+            3,
+            "naive: the middle (within 0.05 m)",
+            abs(naive["dynamic"] - naive["static"]) < 0.05,
+            f"{naive['dynamic']:.2f} / {naive['static']:.2f} m",
+        ),
+        Finding(
+            3,
+            "no collision",
+            all(c["collisions"] == 0 for c in f.values()),
+            str({k: c["collisions"] for k, c in f.items()}),
+        ),
     ]
 
 
 def findings_4(f: dict[str, Any]) -> list[Finding]:
     """The robot goes on past the shoved drawer without collision, turning aside; the
     drawer is removed and re-created at its new pose (on the local run when the planner
-    is on, see :func:`experiment_4`)."""
+    is on, see :func:`experiment_4`).
+    """
     dev = f.get("deviation", 0.0)
     out = [
-        Finding(4, "goal reached without collision", bool(f.get("reached"))
-                and f.get("collisions") == 0,
-                f"reached {f.get('reached')}, collisions {f.get('collisions')}"),
+        Finding(
+            4,
+            "goal reached without collision",
+            bool(f.get("reached")) and f.get("collisions") == 0,
+            f"reached {f.get('reached')}, collisions {f.get('collisions')}",
+        ),
         Finding(4, "the robot turns aside by more than 0.15 m", dev > 0.15, f"{dev:.2f} m"),
     ]
     m, where = (f["local"], " (planner off)") if "local" in f else (f, "")
     err = m.get("recreated_error")
     if "local" in f:
-        out.append(Finding(4, "goal reached without collision" + where,
-                           bool(m.get("reached")) and m.get("collisions") == 0,
-                           f"reached {m.get('reached')}, collisions {m.get('collisions')}"))
+        out.append(
+            Finding(
+                4,
+                "goal reached without collision" + where,
+                bool(m.get("reached")) and m.get("collisions") == 0,
+                f"reached {m.get('reached')}, collisions {m.get('collisions')}",
+            )
+        )
     out += [
-        Finding(4, "the drawer is re-created (two ids)" + where, len(m.get("ids", [])) >= 2,
-                f"ids {m.get('ids')}"),
-        Finding(4, "re-created within 0.1 m of its new pose" + where,
-                err is not None and err < 0.1, "-" if err is None else f"{err:.3f} m"),
+        Finding(
+            4,
+            "the drawer is re-created (two ids)" + where,
+            len(m.get("ids", [])) >= 2,
+            f"ids {m.get('ids')}",
+        ),
+        Finding(
+            4,
+            "re-created within 0.1 m of its new pose" + where,
+            err is not None and err < 0.1,
+            "-" if err is None else f"{err:.3f} m",
+        ),
     ]
     return out
 
@@ -346,16 +469,22 @@ def findings_4(f: dict[str, Any]) -> list[Finding]:
 FINDINGS = (findings_1, findings_2, findings_3, findings_4)
 
 
-def run_all(run: RunFn, out: Path, base: RunSettings,
-            only: set[int] | None = None) -> tuple[Path, list[Finding]]:
+def run_all(
+    run: RunFn, out: Path, base: RunSettings, only: set[int] | None = None
+) -> tuple[Path, list[Finding]]:
     """Run the experiment set, check the paper's findings on its numbers and write
     ``out/report.md`` and ``out/experiments.json`` (with ``findings``); returns the
-    report's path and the findings."""
+    report's path and the findings.
+    """
     out.mkdir(parents=True, exist_ok=True)
-    md = ["# semnav experiments", "",
-          "Every run is the whole stack of separate processes over Zenoh, in lockstep, "
-          f"seed {base.seed}. Each run's directory holds run.json, trajectory.csv, "
-          "objects.csv and its figures.", ""]
+    md = [
+        "# semnav experiments",
+        "",
+        "Every run is the whole stack of separate processes over Zenoh, in lockstep, "
+        f"seed {base.seed}. Each run's directory holds run.json, trajectory.csv, "
+        "objects.csv and its figures.",
+        "",
+    ]
     facts: dict[str, Any] = {"seed": base.seed}
     found: list[Finding] = []
     for i, (exp, check) in enumerate(zip(EXPERIMENTS, FINDINGS, strict=True), start=1):
@@ -365,10 +494,14 @@ def run_all(run: RunFn, out: Path, base: RunSettings,
             facts[str(i)] = numbers
             found += check(numbers)
     md += ["## Findings", "", "| experiment | claim | holds | measured |", "|---|---|---|---|"]
-    md += [f"| {x.experiment} | {x.claim} | {'yes' if x.passed else '**NO**'} | {x.detail} |"
-           for x in found]
-    facts["findings"] = [{"experiment": x.experiment, "claim": x.claim, "passed": x.passed,
-                          "detail": x.detail} for x in found]
+    md += [
+        f"| {x.experiment} | {x.claim} | {'yes' if x.passed else '**NO**'} | {x.detail} |"
+        for x in found
+    ]
+    facts["findings"] = [
+        {"experiment": x.experiment, "claim": x.claim, "passed": x.passed, "detail": x.detail}
+        for x in found
+    ]
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n")
     (out / "experiments.json").write_text(json.dumps(facts, indent=2))

@@ -85,7 +85,8 @@ class FaultEvent:
 
     def window_end(self) -> float | None:
         """End of the fault window (module docstring): the first fresh output for a kill
-        or a freeze, else the recovery (liveliness token; a delay's seconds over)."""
+        or a freeze, else the recovery (liveliness token; a delay's seconds over).
+        """
         if self.spec.action in ("kill", "freeze") and self.fresh_wall is not None:
             return self.fresh_wall
         return self.recovered_wall
@@ -105,8 +106,11 @@ class FaultSchedule:
 
     def due(self, sim_time: float) -> list[FaultEvent]:
         """Faults not injected yet whose ``at`` the simulation time has reached."""
-        return [e for e in self.events
-                if e.injected_wall is None and e.error is None and sim_time >= e.spec.at]
+        return [
+            e
+            for e in self.events
+            if e.injected_wall is None and e.error is None and sim_time >= e.spec.at
+        ]
 
     def awaiting_recovery(self) -> list[FaultEvent]:
         return [e for e in self.events if e.injected and not e.recovered]
@@ -130,7 +134,8 @@ class Step:
 
 def applied_steps(truth: list[TruthRow]) -> list[Step]:
     """The steps between consecutive frames (a simulator restart, where ``frame_seq``
-    does not follow on, starts a new sequence and gives no step)."""
+    does not follow on, starts a new sequence and gives no step).
+    """
     out = []
     for a, b in itertools.pairwise(truth):
         if b.frame_seq != a.frame_seq + 1 or b.t <= a.t:
@@ -150,7 +155,8 @@ def sim_time_at(truth: list[TruthRow], wall: float) -> float | None:
 
 def sim_time_before(truth: list[TruthRow], wall: float) -> float | None:
     """Simulation time of the last truth published at or before ``wall`` (None if none):
-    the state of the world when a fault acknowledged at ``wall`` landed."""
+    the state of the world when a fault acknowledged at ``wall`` landed.
+    """
     t = None
     for r in truth:
         if r.wall_time > wall:
@@ -161,7 +167,8 @@ def sim_time_before(truth: list[TruthRow], wall: float) -> float | None:
 
 def output_walls(service: str, rec: RunRecord) -> list[float] | None:
     """Wall times (Unix s, ascending) of what ``service`` published during the run, as
-    far as the record holds it (None: the run records nothing of that service)."""
+    far as the record holds it (None: the run records nothing of that service).
+    """
     if service == "simulator":
         walls = [r.wall_time for r in rec.truth]
     elif service == "perception":
@@ -193,8 +200,9 @@ def steps_while_down(ev: FaultEvent, steps: list[Step]) -> list[Step]:
     return [s for s in steps if ev.injected_wall < s.end_wall <= end]
 
 
-def stop_window(service: str, pose_timeout: float, grid_timeout: float,
-                command_timeout: float) -> float:
+def stop_window(
+    service: str, pose_timeout: float, grid_timeout: float, command_timeout: float
+) -> float:
     """Realtime: the longest wall time (s) a fault of ``service`` may leave the robot
     moving, from the timeouts that stop it (module docstring).
 
@@ -232,10 +240,12 @@ class RealtimeRule:
         return self.late == 0
 
 
-def realtime_rule(ev: FaultEvent, steps: list[Step], stop_after: float,
-                  period: float) -> RealtimeRule:
+def realtime_rule(
+    ev: FaultEvent, steps: list[Step], stop_after: float, period: float
+) -> RealtimeRule:
     """``stop_after``: :func:`stop_window` of the service; ``period``: the simulator's
-    step period (1 / rate), s: the command in flight at the fault."""
+    step period (1 / rate), s: the command in flight at the fault.
+    """
     down = steps_while_down(ev, steps)
     moving = [s for s in down if s.speed > STILL]
     t0 = ev.injected_wall if ev.injected_wall is not None else 0.0
@@ -262,7 +272,8 @@ class SpeedRule:
 def speed_rule(ev: FaultEvent, steps: list[Step], landed_sim: float | None = None) -> SpeedRule:
     """``landed_sim``: simulation time the fault landed at (default ``ev.injected_sim``, the
     runner's view when it sent the request; :func:`sim_time_before` of the record at the
-    acknowledgement is exact, the runner polling the bus at 10 Hz may lag a frame)."""
+    acknowledgement is exact, the runner polling the bus at 10 Hz may lag a frame).
+    """
     down = steps_while_down(ev, steps)
     moving = [s for s in down if s.speed > STILL]
     first_zero = next((s for s in down if s.speed <= STILL), None)
@@ -321,7 +332,7 @@ class LibraryRestore:
 
     @property
     def lost(self) -> tuple[int, ...]:
-        """ids of the last library before the kill missing from the restored one."""
+        """Ids of the last library before the kill missing from the restored one."""
         return tuple(o.id for o in self.objects if o.observations_restored is None)
 
 
@@ -345,8 +356,11 @@ def library_restore(ev: FaultEvent, libraries: list[LibraryRow]) -> LibraryResto
         got = None if first is None else first.objects.get(oid)
         if first is not None and got is None and oid in first.ids:
             got = (0, math.nan)  # a row recorded without per-object figures
-        losses.append(ObjectLoss(oid, n0, None if got is None else got[0], ev0,
-                                 None if got is None else got[1]))
+        losses.append(
+            ObjectLoss(
+                oid, n0, None if got is None else got[0], ev0, None if got is None else got[1]
+            )
+        )
     prev = before[-2].ids if len(before) >= 2 else ()
     return LibraryRestore(
         before=() if last is None else last.ids,
@@ -360,8 +374,9 @@ def library_restore(ev: FaultEvent, libraries: list[LibraryRow]) -> LibraryResto
     )
 
 
-def fault_report(ev: FaultEvent, truth: list[TruthRow],
-                 libraries: list[LibraryRow]) -> dict[str, Any]:
+def fault_report(
+    ev: FaultEvent, truth: list[TruthRow], libraries: list[LibraryRow]
+) -> dict[str, Any]:
     """The run.json entry of one fault (its window from ``ev.fresh_wall`` when set)."""
     spec = ev.spec
     end = ev.window_end()
@@ -380,12 +395,15 @@ def fault_report(ev: FaultEvent, truth: list[TruthRow],
         "pid_after": ev.pid_after,
         "recovered": ev.recovered,
         "recovered_wall": ev.recovered_wall,
-        "recovered_sim": None if ev.recovered_wall is None
+        "recovered_sim": None
+        if ev.recovered_wall is None
         else sim_time_at(truth, ev.recovered_wall),
-        "recovery_seconds": None if ev.recovered_wall is None or ev.injected_wall is None
+        "recovery_seconds": None
+        if ev.recovered_wall is None or ev.injected_wall is None
         else ev.recovered_wall - ev.injected_wall,
         "fresh_wall": ev.fresh_wall,
-        "window_seconds": None if end is None or ev.injected_wall is None
+        "window_seconds": None
+        if end is None or ev.injected_wall is None
         else end - ev.injected_wall,
         "steps_while_down": rule.steps,
         "moving_steps_while_down": rule.moving,
@@ -395,18 +413,26 @@ def fault_report(ev: FaultEvent, truth: list[TruthRow],
     if spec.service == "mapper" and spec.action == "kill":
         lr = library_restore(ev, libraries)
         if lr is not None:
-            out["library"] = {"before": list(lr.before),
-                              "restored": None if lr.restored is None else list(lr.restored),
-                              "restored_frame_seq": lr.restored_frame_seq,
-                              "snapshot": None if lr.snapshot is None else list(lr.snapshot),
-                              "stamp_gap": lr.stamp_gap, "frames_behind": lr.frames_behind,
-                              "spawned_last": list(lr.spawned_last), "lost": list(lr.lost),
-                              "objects": [{"id": o.id,
-                                           "observations_before": o.observations_before,
-                                           "observations_restored": o.observations_restored,
-                                           "observations_lost": o.observations_lost,
-                                           "consistency_before": o.consistency_before,
-                                           "consistency_restored": o.consistency_restored,
-                                           "consistency_change": o.consistency_change}
-                                          for o in lr.objects]}
+            out["library"] = {
+                "before": list(lr.before),
+                "restored": None if lr.restored is None else list(lr.restored),
+                "restored_frame_seq": lr.restored_frame_seq,
+                "snapshot": None if lr.snapshot is None else list(lr.snapshot),
+                "stamp_gap": lr.stamp_gap,
+                "frames_behind": lr.frames_behind,
+                "spawned_last": list(lr.spawned_last),
+                "lost": list(lr.lost),
+                "objects": [
+                    {
+                        "id": o.id,
+                        "observations_before": o.observations_before,
+                        "observations_restored": o.observations_restored,
+                        "observations_lost": o.observations_lost,
+                        "consistency_before": o.consistency_before,
+                        "consistency_restored": o.consistency_restored,
+                        "consistency_change": o.consistency_change,
+                    }
+                    for o in lr.objects
+                ],
+            }
     return out

@@ -50,12 +50,24 @@ def draw_grid(ax: Axes, g: GridSnapshot, heat: bool = True) -> None:
     xs = g.origin[0] + g.resolution * np.arange(nx)
     ys = g.origin[1] + g.resolution * np.arange(ny)
     if heat:
-        ext = (xs[0] - g.resolution / 2, xs[-1] + g.resolution / 2,
-               ys[0] - g.resolution / 2, ys[-1] + g.resolution / 2)
+        ext = (
+            xs[0] - g.resolution / 2,
+            xs[-1] + g.resolution / 2,
+            ys[0] - g.resolution / 2,
+            ys[-1] + g.resolution / 2,
+        )
         # only where h is below the cutoff: beyond it the CBF says nothing
         shown = np.ma.masked_where(g.h >= g.cutoff - 1e-3, g.h)
-        ax.imshow(shown, origin="lower", extent=ext, cmap="magma", alpha=0.45,
-                  vmin=float(min(g.h.min(), -0.5)), vmax=g.cutoff, interpolation="nearest")
+        ax.imshow(
+            shown,
+            origin="lower",
+            extent=ext,
+            cmap="magma",
+            alpha=0.45,
+            vmin=float(min(g.h.min(), -0.5)),
+            vmax=g.cutoff,
+            interpolation="nearest",
+        )
     if nx > 1 and ny > 1:
         ax.contourf(xs, ys, g.h, levels=[-1e9, 0.0], colors=[UNSAFE], alpha=0.25)
         ax.contour(xs, ys, g.h, levels=[0.0], colors=[UNSAFE], linewidths=1.6)
@@ -66,15 +78,26 @@ def draw_scene(ax: Axes, rec: RunRecord, upto: float | None = None) -> None:
     rows = [r for r in rec.truth if upto is None or r.t <= upto + 1e-9]
     if rows:
         for name, box in rows[-1].boxes.items():
-            ax.add_patch(Polygon(_footprint(box), closed=True, fill=True, fc="#adb5bd",
-                                 ec="#343a40", lw=1.0, zorder=3))
+            ax.add_patch(
+                Polygon(
+                    _footprint(box),
+                    closed=True,
+                    fill=True,
+                    fc="#adb5bd",
+                    ec="#343a40",
+                    lw=1.0,
+                    zorder=3,
+                )
+            )
             if not name.startswith("wall"):
-                ax.annotate(name, (box[0], box[1]), ha="center", va="center", fontsize=7,
-                            zorder=4)
+                ax.annotate(name, (box[0], box[1]), ha="center", va="center", fontsize=7, zorder=4)
         xy = np.array([[r.x, r.y] for r in rows])
         ax.plot(xy[:, 0], xy[:, 1], "-", color="#1c7ed6", lw=1.8, label="ground truth", zorder=5)
-        ax.add_patch(Circle((xy[-1, 0], xy[-1, 1]), rec.robot_radius, fc="none",
-                                ec="#1c7ed6", lw=1.2, zorder=5))
+        ax.add_patch(
+            Circle(
+                (xy[-1, 0], xy[-1, 1]), rec.robot_radius, fc="none", ec="#1c7ed6", lw=1.2, zorder=5
+            )
+        )
     est = np.array([[p.x, p.y] for p in rec.poses if upto is None or p.t <= upto + 1e-9])
     if len(est):
         ax.plot(est[:, 0], est[:, 1], "--", color="#2b8a3e", lw=1.0, label="estimate", zorder=5)
@@ -104,8 +127,14 @@ def top_down(rec: RunRecord, grid: GridSnapshot | None, path: Path, title: str) 
     planned = [p for p in rec.paths if p["status"] == "ok"]
     if planned:  # the last global path the planner made
         way = np.asarray(planned[-1]["waypoints"], dtype=np.float64)
-        ax.plot(way[:, 0], way[:, 1], "--", color="tab:purple", lw=1.2,
-                label=f"last global path ({len(rec.paths)} planned)")
+        ax.plot(
+            way[:, 0],
+            way[:, 1],
+            "--",
+            color="tab:purple",
+            lw=1.2,
+            label=f"last global path ({len(rec.paths)} planned)",
+        )
     _limits(ax, rec)
     ax.plot([], [], color=UNSAFE, label="unsafe (h = 0)")
     ax.plot([], [], color=CAUTIOUS, label="cautious (h = cutoff)")
@@ -116,12 +145,20 @@ def top_down(rec: RunRecord, grid: GridSnapshot | None, path: Path, title: str) 
     plt.close(fig)
 
 
-def regions_over_time(rec: RunRecord, grids: list[GridSnapshot], path: Path, title: str,
-                      captions: list[str] | None = None) -> None:
+def regions_over_time(
+    rec: RunRecord,
+    grids: list[GridSnapshot],
+    path: Path,
+    title: str,
+    captions: list[str] | None = None,
+) -> None:
     """Up to four CBF snapshots (evenly spread unless chosen), each with the path so far."""
     mapped = [g for g in grids if g.consistency] or grids
-    picks = mapped if len(mapped) <= 4 else [mapped[i] for i in
-                                             np.linspace(0, len(mapped) - 1, 4).astype(int)]
+    picks = (
+        mapped
+        if len(mapped) <= 4
+        else [mapped[i] for i in np.linspace(0, len(mapped) - 1, 4).astype(int)]
+    )
     n = max(1, len(picks))
     xy = np.array([[r.x, r.y] for r in rec.truth] + [list(rec.goal)])
     wide = np.ptp(xy[:, 0]) > 2.0 * max(np.ptp(xy[:, 1]), 2.0)
@@ -150,11 +187,14 @@ def consistency_plot(rec: RunRecord, path: Path, title: str) -> None:
     for i in ids:
         rows = [o for o in rec.objects if o.id == i]
         if rows[0].class_name == "wall":
-            ax.plot([o.t for o in rows], [o.consistency for o in rows], color="#adb5bd",
-                    lw=0.8)
+            ax.plot([o.t for o in rows], [o.consistency for o in rows], color="#adb5bd", lw=0.8)
             continue
-        ax.plot([o.t for o in rows], [o.consistency for o in rows], lw=1.6,
-                label=f"{i}: {rows[0].class_name}")
+        ax.plot(
+            [o.t for o in rows],
+            [o.consistency for o in rows],
+            lw=1.6,
+            label=f"{i}: {rows[0].class_name}",
+        )
     ax.plot([], [], color="#adb5bd", lw=0.8, label="walls")
     ax.axhline(0.4, color="k", ls=":", lw=1.0, label="pruning (0.4)")
     ax.set_ylim(0, 1.02)

@@ -41,19 +41,26 @@ import httpx
 import numpy as np
 
 from schemas.classes import load_class_table
-from schemas.messages import (
-    CbfGrid,
-    GroundTruth,
-    ObjectLibrary,
-    Path,
-    PoseEstimate,
-    SimControl,
-    SimEvent,
-    VelocityCommand,
+from schemas.keys import (
+    CBF_GRID,
+    CMD_VEL,
+    GOAL,
+    OBJECTS,
+    PATH,
+    POSE,
+    SIM_CONTROL,
+    SIM_EVENTS,
+    SIM_TRUTH,
 )
 from schemas.messages import Goal as GoalMsg
+from schemas.messages import (
+    ObjectLibrary,
+    SimControl,
+)
 from schemas.snapshot import check_resume, read_header
 from services.bus import Bus, BusConfig, open_bus
+from services.foundation.registry import SERVICES
+from services.foundation.scenario import Scenario, load_scenario
 from services.recorder.config import RecorderSettings
 from services.recorder.node import Recorder as WireRecorder
 from services.recorder.pacing import FRAME_KEY
@@ -78,7 +85,6 @@ from services.runner.record import (
     write_csvs,
 )
 from services.runner.stack import map_identity, resolve_settings, service_settings, stack_toml
-from services.simulator.scenario import Scenario, load_scenario
 
 log = logging.getLogger("semnav.run")
 SIMULATOR_RESTARTED = "simulator_restarted"
@@ -105,8 +111,7 @@ def free_port() -> int:
 
 def available_services() -> set[str]:
     """Services whose package is installed (``python -m services.<name>`` works)."""
-    names = ("simulator", "perception", "mapper", "cbf", "planner", "controller", "dashboard")
-    return {n for n in names if importlib.util.find_spec(f"services.{n}.__main__") is not None}
+    return {n for n in SERVICES if importlib.util.find_spec(f"services.{n}.__main__") is not None}
 
 
 R = TypeVar("R", TruthRow, CommandRow, PoseRow)
@@ -114,7 +119,8 @@ R = TypeVar("R", TruthRow, CommandRow, PoseRow)
 
 def _cut_tail(rows: list[R], last: int) -> list[R]:
     """``rows`` without the trailing ones of frames after ``last`` (only the tail: after
-    a restarted simulator, earlier rows may carry larger frame numbers)."""
+    a restarted simulator, earlier rows may carry larger frame numbers).
+    """
     i = len(rows)
     while i > 0 and rows[i - 1].frame_seq > last:
         i -= 1
@@ -139,14 +145,14 @@ class Recorder:
         self.judge = judge
         self._status_of: dict[int, str] = {}  # frame_seq -> status of the command answering it
         self._cmd_frame = -1  # newest frame_seq answered by a command
-        self.truth = bus.queue("sim/truth", GroundTruth, maxlen=100_000)
-        self.cmds = bus.queue("controller/cmd_vel", VelocityCommand, maxlen=100_000)
-        self.poses = bus.queue("perception/pose", PoseEstimate, maxlen=100_000)
-        self.events = bus.queue("sim/events", SimEvent, maxlen=10_000)
-        self.libraries = bus.queue("mapper/objects", ObjectLibrary, maxlen=10_000)
+        self.truth = bus.queue(SIM_TRUTH, maxlen=100_000)
+        self.cmds = bus.queue(CMD_VEL, maxlen=100_000)
+        self.poses = bus.queue(POSE, maxlen=100_000)
+        self.events = bus.queue(SIM_EVENTS, maxlen=10_000)
+        self.libraries = bus.queue(OBJECTS, maxlen=10_000)
         self.library: ObjectLibrary | None = None
-        self.grid = bus.queue("cbf/grid", CbfGrid, maxlen=10_000)
-        self.path = bus.queue("planner/path", Path, maxlen=100_000)
+        self.grid = bus.queue(CBF_GRID, maxlen=10_000)
+        self.path = bus.queue(PATH, maxlen=100_000)
         self._planned: tuple[float, str, str] | None = None
         self._consistency: dict[int, dict[int, float]] = {}  # frame_seq -> {id: E[v]}
         self.grids: list[GridSnapshot] = []
@@ -158,8 +164,18 @@ class Recorder:
 
     def dropped(self) -> int:
         """Messages the recorder's queues dropped (a record that lost data: must be 0)."""
-        return sum(q.dropped for q in (self.truth, self.cmds, self.poses, self.events,
-                                       self.libraries, self.grid, self.path))
+        return sum(
+            q.dropped
+            for q in (
+                self.truth,
+                self.cmds,
+                self.poses,
+                self.events,
+                self.libraries,
+                self.grid,
+                self.path,
+            )
+        )
 
     def poll(self) -> str | None:
         """Move new messages into the record; returns why the run ended, if it did."""
@@ -169,37 +185,80 @@ class Recorder:
             if self.restarted is not None:
                 continue  # a restarted simulator's world is not this run's
             if rec.truth and t.frame_seq <= rec.truth[-1].frame_seq:
-                self.restarted = (f"the simulator's frames started again (frame {t.frame_seq} "
-                                  f"at t = {t.stamp:.1f} s after frame "
-                                  f"{rec.truth[-1].frame_seq} at t = {rec.truth[-1].t:.1f} s)")
+                self.restarted = (
+                    f"the simulator's frames started again (frame {t.frame_seq} "
+                    f"at t = {t.stamp:.1f} s after frame "
+                    f"{rec.truth[-1].frame_seq} at t = {rec.truth[-1].t:.1f} s)"
+                )
                 continue
-            rec.truth.append(TruthRow(
-                t=t.stamp, frame_seq=t.frame_seq, x=t.robot.x, y=t.robot.y, theta=t.robot.theta,
-                collisions=t.collisions, clearance=t.clearance, wall_time=t.wall_time,
-                boxes={o.name: (o.position[0], o.position[1], o.heading, o.size[0], o.size[1])
-                       for o in t.objects}))
+            rec.truth.append(
+                TruthRow(
+                    t=t.stamp,
+                    frame_seq=t.frame_seq,
+                    x=t.robot.x,
+                    y=t.robot.y,
+                    theta=t.robot.theta,
+                    collisions=t.collisions,
+                    clearance=t.clearance,
+                    wall_time=t.wall_time,
+                    boxes={
+                        o.name: (o.position[0], o.position[1], o.heading, o.size[0], o.size[1])
+                        for o in t.objects
+                    },
+                )
+            )
         for c in self.cmds.drain():
-            rec.commands.append(CommandRow(t=c.stamp, frame_seq=c.frame_seq, vx=c.vx, vy=c.vy,
-                                           omega=c.omega, status=c.status, solve_ms=c.solve_ms,
-                                           h=c.h, wall_time=c.wall_time))
+            rec.commands.append(
+                CommandRow(
+                    t=c.stamp,
+                    frame_seq=c.frame_seq,
+                    vx=c.vx,
+                    vy=c.vy,
+                    omega=c.omega,
+                    status=c.status,
+                    solve_ms=c.solve_ms,
+                    h=c.h,
+                    wall_time=c.wall_time,
+                )
+            )
             self.last_status = c.status
             if c.frame_seq >= 0:
                 self._status_of.setdefault(c.frame_seq, c.status)
                 self._cmd_frame = max(self._cmd_frame, c.frame_seq)
         for p in self.poses.drain():
-            rec.poses.append(PoseRow(t=p.stamp, frame_seq=p.frame_seq, x=p.x, y=p.y,
-                                     theta=p.theta, wall_time=p.wall_time))
+            rec.poses.append(
+                PoseRow(
+                    t=p.stamp,
+                    frame_seq=p.frame_seq,
+                    x=p.x,
+                    y=p.y,
+                    theta=p.theta,
+                    wall_time=p.wall_time,
+                )
+            )
         for lib in self.libraries.drain():  # every library: a restored one is followed fast
-            rec.libraries.append(LibraryRow(t=lib.stamp, frame_seq=lib.frame_seq,
-                                            wall_time=lib.wall_time, source=lib.source,
-                                            ids=tuple(o.id for o in lib.objects),
-                                            objects={o.id: (o.n_observations, o.consistency)
-                                                     for o in lib.objects}))
+            rec.libraries.append(
+                LibraryRow(
+                    t=lib.stamp,
+                    frame_seq=lib.frame_seq,
+                    wall_time=lib.wall_time,
+                    source=lib.source,
+                    ids=tuple(o.id for o in lib.objects),
+                    objects={o.id: (o.n_observations, o.consistency) for o in lib.objects},
+                )
+            )
             for o in lib.objects:
-                rec.objects.append(ObjectRow(t=lib.stamp, id=o.id, class_name=o.class_name,
-                                             stationarity=o.stationarity,
-                                             consistency=o.consistency,
-                                             x=o.position[0], y=o.position[1]))
+                rec.objects.append(
+                    ObjectRow(
+                        t=lib.stamp,
+                        id=o.id,
+                        class_name=o.class_name,
+                        stationarity=o.stationarity,
+                        consistency=o.consistency,
+                        x=o.position[0],
+                        y=o.position[1],
+                    )
+                )
             self.library = lib
             self._consistency[lib.frame_seq] = {o.id: o.consistency for o in lib.objects}
         # every grid, each with the library of its own frame, so which grids are kept
@@ -209,16 +268,26 @@ class Recorder:
             cons = self._consistency.get(g.frame_seq)
             if cons is None and self.library is not None:
                 cons = {o.id: o.consistency for o in self.library.objects}
-            snap = GridSnapshot(t=g.stamp, origin=(g.origin[0], g.origin[1]),
-                                resolution=g.resolution, h=g.h.copy(), cutoff=g.params.cutoff,
-                                mode=g.mode, object_id=g.object_id.copy(), consistency=cons)
+            snap = GridSnapshot(
+                t=g.stamp,
+                origin=(g.origin[0], g.origin[1]),
+                resolution=g.resolution,
+                h=g.h.copy(),
+                cutoff=g.params.cutoff,
+                mode=g.mode,
+                object_id=g.object_id.copy(),
+                consistency=cons,
+            )
             self.last_grid = snap
-            if not self.grids or snap.t >= self.grids[-1].t + SNAPSHOT_EVERY or _changed(
-                self.grids[-1].consistency, snap.consistency
+            if (
+                not self.grids
+                or snap.t >= self.grids[-1].t + SNAPSHOT_EVERY
+                or _changed(self.grids[-1].consistency, snap.consistency)
             ):
                 self.grids.append(snap)
-        for seq in [k for k in self._consistency if k < (rec.truth[-1].frame_seq - 50
-                                                          if rec.truth else 0)]:
+        for seq in [
+            k for k in self._consistency if k < (rec.truth[-1].frame_seq - 50 if rec.truth else 0)
+        ]:
             del self._consistency[seq]
         for path in self.path.drain():
             rec.path_walls.setdefault(path.frame_seq, path.wall_time)
@@ -226,14 +295,21 @@ class Recorder:
             key = (path.planned_stamp, path.status, path.reason)
             if key != self._planned:  # a new plan (or a new answer without one)
                 self._planned = key
-                rec.paths.append({"t": path.planned_stamp, "status": path.status,
-                                  "reason": path.reason,
-                                  "length": path.length, "cost": path.cost,
-                                  "library_seq": path.library_seq,
-                                  "waypoints": path.waypoints.tolist()})
+                rec.paths.append(
+                    {
+                        "t": path.planned_stamp,
+                        "status": path.status,
+                        "reason": path.reason,
+                        "length": path.length,
+                        "cost": path.cost,
+                        "library_seq": path.library_seq,
+                        "waypoints": path.waypoints.tolist(),
+                    }
+                )
         for e in self.events.drain():
-            rec.events.append({"t": e.stamp, "kind": e.kind, "object": e.object_name,
-                               "reason": e.reason})
+            rec.events.append(
+                {"t": e.stamp, "kind": e.kind, "object": e.object_name, "reason": e.reason}
+            )
             if e.kind == "scenario_end":
                 end = e.reason or "ended"
                 rec.end_time = e.stamp
@@ -247,28 +323,36 @@ class Recorder:
     def _judge_frames(self, final: bool) -> bool:
         """Feed the judge every truth row whose preceding command has had time to arrive
         (a command answering its frame or a later one was recorded, or five more frames
-        came); all of them when ``final``. True once the run is stuck."""
+        came); all of them when ``final``. True once the run is stuck.
+        """
         judge, truth = self.judge, self.rec.truth
         if judge is None:
             return False
         stuck = judge.stuck_at is not None
         while judge.fed < len(truth) and not stuck:
             row = truth[judge.fed]
-            if not (final or self._cmd_frame >= row.frame_seq
-                    or len(truth) > judge.fed + 5):
+            if not (final or self._cmd_frame >= row.frame_seq or len(truth) > judge.fed + 5):
                 break
-            stuck = judge.feed(row.t, row.frame_seq, row.x, row.y, row.theta,
-                               self._status_of.get(row.frame_seq - 1))
+            stuck = judge.feed(
+                row.t,
+                row.frame_seq,
+                row.x,
+                row.y,
+                row.theta,
+                self._status_of.get(row.frame_seq - 1),
+            )
         return stuck
 
     def finish(self, timeout: float = 5.0) -> None:
         """After a scenario end: wait for the truth of the step that ended it (frame
         ``end_frame + 1``; the simulator steps on after the end) and cut every stream
-        there, so that the record of a run does not depend on when polling stopped."""
+        there, so that the record of a run does not depend on when polling stopped.
+        """
         if self.end_frame is None:
             return
         last = self.end_frame + 1
         deadline = time.monotonic() + timeout
+
         def have(rows: list[TruthRow] | list[CommandRow]) -> bool:
             return any(r.frame_seq >= last for r in rows[-3:])
 
@@ -318,7 +402,8 @@ class Run:
 
     def check_resume(self) -> None:
         """Refuse a ``resume_map`` that is no snapshot or of another scenario, before
-        anything starts (SnapshotHeaderError naming both scenarios)."""
+        anything starts (SnapshotHeaderError naming both scenarios).
+        """
         path = self.settings.resume_map
         if path is not None:
             check_resume(read_header(path), map_identity(self.scenario), path)
@@ -326,31 +411,49 @@ class Run:
     def _start_stack(self) -> None:
         self.check_resume()
         self.out.mkdir(parents=True, exist_ok=True)
-        text = stack_toml(self.settings, self.scenario, self.out, self.router_port,
-                          self.api_port, available_services())
+        text = stack_toml(
+            self.settings,
+            self.scenario,
+            self.out,
+            self.router_port,
+            self.api_port,
+            available_services(),
+        )
         stack_file = self.out / "stack.toml"
         stack_file.write_text(text)
         with (self.out / "stack.log").open("wb") as logf:  # the child keeps its own copy
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "services.supervisor", "--stack", str(stack_file)],
-                stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
+                stdout=logf,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
 
     def _wire_recorder(self, bus: Bus) -> WireRecorder:
         """run.mcap: every key but diag/, with the scenario and settings as metadata."""
-        meta = {"scenario": self.scenario.name, "settings": self.settings.model_dump_json(),
-                "service_settings": json.dumps(service_settings(self.settings, self.scenario,
-                                                                self.out))}
-        return WireRecorder(bus, self.out / "run.mcap", metadata={"semnav.run": meta},
-                            settings=RecorderSettings(overwrite=True),
-                            clock=self.settings.clock).start()
+        meta = {
+            "scenario": self.scenario.name,
+            "settings": self.settings.model_dump_json(),
+            "service_settings": json.dumps(
+                service_settings(self.settings, self.scenario, self.out)
+            ),
+        }
+        return WireRecorder(
+            bus,
+            self.out / "run.mcap",
+            metadata={"semnav.run": meta},
+            settings=RecorderSettings(overwrite=True),
+            clock=self.settings.clock,
+        ).start()
 
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.settings.ready_timeout
         url = f"http://127.0.0.1:{self.api_port}/health"
         while time.monotonic() < deadline:
             if self.proc is not None and self.proc.poll() is not None:
-                raise RuntimeError(f"the stack exited ({self.proc.returncode}); see "
-                                   f"{self.out / 'stack.log'}")
+                raise RuntimeError(
+                    f"the stack exited ({self.proc.returncode}); see {self.out / 'stack.log'}"
+                )
             with contextlib.suppress(httpx.HTTPError):  # the API is not up yet
                 if httpx.get(url, timeout=1.0).json().get("ready"):
                     return
@@ -369,10 +472,15 @@ class Run:
 
     def execute(self) -> dict[str, Any]:
         sc = self.scenario
-        goal = GoalMsg(x=sc.goal.position[0], y=sc.goal.position[1], theta=sc.goal.heading,
-                       tolerance=sc.goal.tolerance)
-        rec = RunRecord(robot_radius=sc.robot.radius, goal=(goal.x, goal.y),
-                        goal_tolerance=sc.goal.tolerance)
+        goal = GoalMsg(
+            x=sc.goal.position[0],
+            y=sc.goal.position[1],
+            theta=sc.goal.heading,
+            tolerance=sc.goal.tolerance,
+        )
+        rec = RunRecord(
+            robot_radius=sc.robot.radius, goal=(goal.x, goal.y), goal_tolerance=sc.goal.tolerance
+        )
         self.record = rec
         self._start_stack()
         bus: Bus | None = None
@@ -382,8 +490,8 @@ class Run:
             if self.settings.record:
                 self.wire = self._wire_recorder(bus)
             recorder = Recorder(bus, rec, RunJudge(sc.goal, self.settings.progress))
-            goal_pub = bus.publisher("goal", GoalMsg)
-            control = bus.publisher("sim/control", SimControl)
+            goal_pub = bus.publisher(GOAL)
+            control = bus.publisher(SIM_CONTROL)
             bus.start()
             self._drive(bus, recorder, goal_pub, control, goal, rec)
             if self.wire is not None:
@@ -399,14 +507,16 @@ class Run:
         self.dropped = recorder.dropped()
         return self._write(rec, recorder.grids, recorder.last_grid)
 
-    def _drain(self, bus: Bus, wire: WireRecorder, control: Any,
-               timeout: float = DRAIN_TIMEOUT) -> None:
+    def _drain(
+        self, bus: Bus, wire: WireRecorder, control: Any, timeout: float = DRAIN_TIMEOUT
+    ) -> None:
         """Before run.mcap is closed: pause the clock so that no new frame starts, then
         wait (at most ``timeout`` s of wall time) until the file holds the whole chain of
         its newest frame (observations, pose, library, grid, path, command) and no new
         frame has come for ``DRAIN_QUIET`` s (the step in flight when the pause arrived
         still publishes its frame), so that a replay of the frames meets no frame the
-        run left unanswered. The run's own record is cut already."""
+        run left unanswered. The run's own record is cut already.
+        """
         control.put(SimControl(action="pause"))
         deadline = time.monotonic() + timeout
         seen, since = wire.newest_frame.get(FRAME_KEY), time.monotonic()
@@ -418,8 +528,15 @@ class Run:
                 return
             bus.wait(0.05)
 
-    def _drive(self, bus: Bus, recorder: Recorder, goal_pub: Any, control: Any,
-               goal: GoalMsg, rec: RunRecord) -> None:
+    def _drive(
+        self,
+        bus: Bus,
+        recorder: Recorder,
+        goal_pub: Any,
+        control: Any,
+        goal: GoalMsg,
+        rec: RunRecord,
+    ) -> None:
         s = self.settings
         # the goal key is latched: the controller gets this goal from the bus's history even
         # if the put itself comes before the routes are set up, and so does a restarted one;
@@ -441,11 +558,14 @@ class Run:
             if now - last_look > SERVICES_POLL and simulator:
                 last_look = now
                 row = self._row("simulator", self._services()) or {}
-                if row and (row.get("restarts", 0) > simulator.get("restarts", 0)
-                            or row.get("pid") not in (None, simulator.get("pid"))):
+                if row and (
+                    row.get("restarts", 0) > simulator.get("restarts", 0)
+                    or row.get("pid") not in (None, simulator.get("pid"))
+                ):
                     recorder.restarted = recorder.restarted or (
                         f"the supervisor restarted the simulator (pid {simulator.get('pid')} "
-                        f"-> {row.get('pid')}, restarts {row.get('restarts')})")
+                        f"-> {row.get('pid')}, restarts {row.get('restarts')})"
+                    )
             if rec.truth:
                 for ev in self.faults.due(rec.truth[-1].t):
                     self._inject(ev, rec.truth[-1])
@@ -455,11 +575,19 @@ class Run:
             if recorder.restarted is not None:
                 end = SIMULATOR_RESTARTED
                 rec.end_time = rec.truth[-1].t if rec.truth else 0.0
-                rec.events.append({"t": rec.end_time, "kind": SIMULATOR_RESTARTED,
-                                   "object": None, "reason": recorder.restarted})
-                log.error("invalid run: %s; the new simulator starts its scenario again "
-                          "from t = 0 while the rest of the stack keeps its state",
-                          recorder.restarted)
+                rec.events.append(
+                    {
+                        "t": rec.end_time,
+                        "kind": SIMULATOR_RESTARTED,
+                        "object": None,
+                        "reason": recorder.restarted,
+                    }
+                )
+                log.error(
+                    "invalid run: %s; the new simulator starts its scenario again "
+                    "from t = 0 while the rest of the stack keeps its state",
+                    recorder.restarted,
+                )
             if end is None and s.stop_on_collision and rec.truth and rec.truth[-1].collisions:
                 end, rec.end_time = "collision", rec.truth[-1].t
             if end is None and now - started > s.wall_timeout:
@@ -476,8 +604,11 @@ class Run:
             recorder.judge_rest()
             assert recorder.judge is not None
             verdict = recorder.judge.final(rec.end_reason, rec.end_time)
-            rec.end_reason, rec.end_time, rec.stuck_for = (verdict.end_reason, verdict.end_time,
-                                                           verdict.stuck_for)
+            rec.end_reason, rec.end_time, rec.stuck_for = (
+                verdict.end_reason,
+                verdict.end_time,
+                verdict.stuck_for,
+            )
         else:
             self._await_simulator()
         rec.end_wall = time.time()
@@ -488,7 +619,8 @@ class Run:
     def _await_simulator(self, timeout: float = RESTART_WAIT) -> None:
         """After a simulator restart: wait (bounded) until the new one holds its token,
         so that run.json's services and faults show the stack as it came back (it stays
-        paused: its world is not this run's)."""
+        paused: its world is not this run's).
+        """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.faults.awaiting_recovery():
@@ -502,8 +634,9 @@ class Run:
     # -- faults ------------------------------------------------------------------------
     def _services(self) -> list[dict[str, Any]]:
         try:
-            rows: list[dict[str, Any]] = httpx.get(f"{self._api}/services",
-                                                   timeout=API_TIMEOUT).json()
+            rows: list[dict[str, Any]] = httpx.get(
+                f"{self._api}/services", timeout=API_TIMEOUT
+            ).json()
         except (httpx.HTTPError, ValueError) as exc:
             log.warning("GET /services failed: %s", exc)
             return []
@@ -540,7 +673,8 @@ class Run:
 
     def _check_recovery(self) -> None:
         """A kill is over when the service holds its liveliness token under a new pid, a
-        freeze when it is resumed and alive, a delay when its seconds are over."""
+        freeze when it is resumed and alive, a delay when its seconds are over.
+        """
         rows = self._services()
         now = time.time()
         for ev in self.faults.awaiting_recovery():
@@ -551,14 +685,14 @@ class Run:
             if ev.spec.action == "kill":
                 back = row["alive"] and row["pid"] is not None and row["pid"] != ev.pid_before
             elif ev.spec.action == "freeze":
-                back = (due is not None and now >= due and row["state"] != "frozen"
-                        and row["alive"])
+                back = due is not None and now >= due and row["state"] != "frozen" and row["alive"]
             else:
                 back = due is not None and now >= due
             if back:
                 ev.recovered_wall, ev.pid_after = now, row["pid"]
-                log.info("recovered from %s after %.2f s", ev.spec.label,
-                         now - (ev.injected_wall or now))
+                log.info(
+                    "recovered from %s after %.2f s", ev.spec.label, now - (ev.injected_wall or now)
+                )
 
     def _print_progress(self, recorder: Recorder, rec: RunRecord) -> None:
         if not rec.truth:
@@ -566,45 +700,76 @@ class Run:
             return
         t = rec.truth[-1]
         dist = math.hypot(t.x - rec.goal[0], t.y - rec.goal[1])
-        print(f"\rt = {t.t:6.1f} s   distance to goal {dist:5.2f} m   clearance "
-              f"{t.clearance:5.2f} m   controller {recorder.last_status:12s}   "
-              f"collisions {t.collisions}", end="", file=sys.stderr, flush=True)
+        print(
+            f"\rt = {t.t:6.1f} s   distance to goal {dist:5.2f} m   clearance "
+            f"{t.clearance:5.2f} m   controller {recorder.last_status:12s}   "
+            f"collisions {t.collisions}",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
 
-    def _write(self, rec: RunRecord, grids: list[GridSnapshot],
-               last_grid: GridSnapshot | None) -> dict[str, Any]:
+    def _write(
+        self, rec: RunRecord, grids: list[GridSnapshot], last_grid: GridSnapshot | None
+    ) -> dict[str, Any]:
         s = self.settings
-        settings = {"scenario": self.scenario.name, "map": s.map, "controller": s.controller,
-                    "planner": s.planner,
-                    "gamma": s.gamma, "clock": s.clock, "seed": s.seed, "max_time": s.max_time,
-                    "services": sorted(available_services())}
+        settings = {
+            "scenario": self.scenario.name,
+            "map": s.map,
+            "controller": s.controller,
+            "planner": s.planner,
+            "gamma": s.gamma,
+            "clock": s.clock,
+            "seed": s.seed,
+            "max_time": s.max_time,
+            "services": sorted(available_services()),
+        }
         result = summary(rec, settings)
         result["valid"] = rec.end_reason not in INVALID_END_REASONS
-        result["invalid_reason"] = None if result["valid"] else next(
-            (e["reason"] for e in reversed(rec.events) if e["kind"] == rec.end_reason), "")
+        result["invalid_reason"] = (
+            None
+            if result["valid"]
+            else next(
+                (e["reason"] for e in reversed(rec.events) if e["kind"] == rec.end_reason), ""
+            )
+        )
         if s.faults:
             settings["faults"] = [f.model_dump() for f in s.faults]
             for ev in self.faults.events:  # the window ends at the first fresh output
                 if ev.spec.action in ("kill", "freeze"):
-                    ev.fresh_wall = first_output_after(output_walls(ev.spec.service, rec),
-                                                       ev.injected_wall)
-            result["faults"] = [fault_report(ev, rec.truth, rec.libraries)
-                                for ev in self.faults.events]
+                    ev.fresh_wall = first_output_after(
+                        output_walls(ev.spec.service, rec), ev.injected_wall
+                    )
+            result["faults"] = [
+                fault_report(ev, rec.truth, rec.libraries) for ev in self.faults.events
+            ]
         result["recorder_dropped"] = self.dropped
-        result["services"] = {r["name"]: {
-            "restarts": r["restarts"], "alive": r["alive"], "state": r["state"],
-            "counters": (r.get("last_status") or {}).get("counters", {})}
-            for r in self.services_end}
+        result["services"] = {
+            r["name"]: {
+                "restarts": r["restarts"],
+                "alive": r["alive"],
+                "state": r["state"],
+                "counters": (r.get("last_status") or {}).get("counters", {}),
+            }
+            for r in self.services_end
+        }
         (self.out / "run.json").write_text(json.dumps(result, indent=2))
         if rec.paths:
             (self.out / "paths.json").write_text(json.dumps(rec.paths))
         write_csvs(rec, self.out)
-        title = (f"{self.scenario.name}: {s.map} map, {s.controller} controller, "
-                 f"gamma {s.gamma} ({rec.end_reason})")
+        title = (
+            f"{self.scenario.name}: {s.map} map, {s.controller} controller, "
+            f"gamma {s.gamma} ({rec.end_reason})"
+        )
         if last_grid is not None:
-            np.savez_compressed(self.out / "grid_final.npz", h=last_grid.h,
-                                object_id=np.asarray(last_grid.object_id),
-                                origin=np.array(last_grid.origin),
-                                resolution=last_grid.resolution, t=last_grid.t)
+            np.savez_compressed(
+                self.out / "grid_final.npz",
+                h=last_grid.h,
+                object_id=np.asarray(last_grid.object_id),
+                origin=np.array(last_grid.origin),
+                resolution=last_grid.resolution,
+                t=last_grid.t,
+            )
         top_down(rec, last_grid, self.out / "top_down.png", title)
         if grids:
             regions_over_time(rec, grids, self.out / "regions.png", title)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.simulator.scenario import GoalSpec
+from services.foundation.scenario import GoalSpec
 
 HELD = frozenset({"stale_input", "stale_map", "no_map", "no_goal"})
 """Controller statuses that hold the robot for missing input: no progress is expected."""
@@ -34,12 +34,18 @@ class ProgressSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     stuck_after: float = Field(
-        10.0, gt=0.0, le=3600.0,
-        description="simulated s of driving without progress after which the run ends 'stuck'")
+        10.0,
+        gt=0.0,
+        le=3600.0,
+        description="simulated s of driving without progress after which the run ends 'stuck'",
+    )
     min_progress: float = Field(
-        0.05, gt=0.0, le=10.0,
+        0.05,
+        gt=0.0,
+        le=10.0,
         description="m: the distance to the goal must fall this far below its best to count "
-        "as progress")
+        "as progress",
+    )
 
 
 def _wrap(a: float) -> float:
@@ -48,7 +54,8 @@ def _wrap(a: float) -> float:
 
 def within_goal(x: float, y: float, theta: float, goal: GoalSpec) -> bool:
     """The one definition of reached: true pose (m, m, rad, world frame) inside the goal's
-    position tolerance and, if it has a heading, within its heading tolerance."""
+    position tolerance and, if it has a heading, within its heading tolerance.
+    """
     if math.hypot(x - goal.position[0], y - goal.position[1]) > goal.tolerance:
         return False
     return goal.heading is None or abs(_wrap(theta - goal.heading)) <= goal.heading_tolerance
@@ -69,7 +76,8 @@ class ProgressTracker:
     def update(self, t: float, x: float, y: float, status: str | None) -> bool:
         """The robot is at (x, y) at sim time ``t``; ``status`` is the controller's status
         of the command applied since the previous frame (None: no command came). True once
-        the run is stuck."""
+        the run is stuck.
+        """
         dist = math.hypot(x - self.goal.position[0], y - self.goal.position[1])
         if self.last_t is None or t < self.last_t:  # first frame, or a restarted simulator
             self.best, self.stalled, self.last_t = dist, 0.0, t
@@ -97,7 +105,8 @@ class Verdict:
 
 class RunJudge:
     """Follows a run's truth frame by frame (in order, each frame once) with the controller
-    status of the step before it, and says when it is stuck; `final` gives the verdict."""
+    status of the step before it, and says when it is stuck; `final` gives the verdict.
+    """
 
     def __init__(self, goal: GoalSpec, settings: ProgressSettings) -> None:
         self.goal = goal
@@ -109,10 +118,12 @@ class RunJudge:
         self._inside_since: float | None = None
         """Sim time since which the robot is inside the goal (None: outside)."""
 
-    def feed(self, t: float, frame_seq: int, x: float, y: float, theta: float,
-             status: str | None) -> bool:
+    def feed(
+        self, t: float, frame_seq: int, x: float, y: float, theta: float, status: str | None
+    ) -> bool:
         """One frame's true pose and the status of the command applied to reach it; True
-        when the run is stuck at this frame (then it stays stuck)."""
+        when the run is stuck at this frame (then it stays stuck).
+        """
         self.fed += 1
         inside = within_goal(x, y, theta, self.goal)
         if not inside:
@@ -132,7 +143,8 @@ class RunJudge:
         """The verdict of a run that ended for ``reason`` (the simulator's scenario_end
         reason, 'collision', 'stuck' or 'wall_timeout'): a run whose robot stands inside the
         goal at its last frame reached it, whatever ended it but a collision; a run found
-        stuck that then ran out of time was stuck."""
+        stuck that then ran out of time was stuck.
+        """
         if reason == "goal_reached":
             return Verdict(reason, end_time)
         if reason != "collision" and self._inside_since is not None:

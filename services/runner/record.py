@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from services.simulator.geometry import box_signed_distance
+from services.foundation.boxes import box_signed_distance
+from services.foundation.registry import PIPELINE
 
 
 @dataclass
@@ -138,11 +139,14 @@ def path_length(rec: RunRecord) -> float:
 def latencies_ms(rec: RunRecord) -> list[float]:
     """Frame to command latency: truth (published with frame n) to the command for n."""
     sent = {r.frame_seq: r.wall_time for r in rec.truth}
-    return [1e3 * (c.wall_time - sent[c.frame_seq]) for c in rec.commands
-            if c.frame_seq in sent and c.wall_time >= sent[c.frame_seq]]
+    return [
+        1e3 * (c.wall_time - sent[c.frame_seq])
+        for c in rec.commands
+        if c.frame_seq in sent and c.wall_time >= sent[c.frame_seq]
+    ]
 
 
-STAGES = ("simulator", "perception", "mapper", "cbf", "planner", "controller")
+STAGES = PIPELINE
 
 
 def stage_ms(rec: RunRecord) -> dict[str, dict[str, float | None]]:
@@ -203,9 +207,13 @@ def summary(rec: RunRecord, settings: dict[str, Any]) -> dict[str, Any]:
         # chain frame n -> grid n -> command n only holds in lockstep
         "stage_ms": stage_ms(rec) if settings.get("clock", "lockstep") == "lockstep" else None,
         "localisation_rmse": pose_err,
-        "planner": {"paths": rec.path_status, "plans": len(rec.paths),
-                    "replans": dict(Counter(p["reason"] for p in rec.paths))}
-        if rec.path_walls else None,
+        "planner": {
+            "paths": rec.path_status,
+            "plans": len(rec.paths),
+            "replans": dict(Counter(p["reason"] for p in rec.paths)),
+        }
+        if rec.path_walls
+        else None,
         "frames": len(rec.truth),
         "commands": len(rec.commands),
         "wall_time": wall,
@@ -214,7 +222,8 @@ def summary(rec: RunRecord, settings: dict[str, Any]) -> dict[str, Any]:
 
 def loop_rate_hz(rec: RunRecord) -> float:
     """Achieved loop rate: commands per second of wall time between the first and the
-    last command that answered a frame (start-up and shutdown are not the loop's)."""
+    last command that answered a frame (start-up and shutdown are not the loop's).
+    """
     walls = sorted(c.wall_time for c in rec.commands if c.frame_seq >= 0)
     if len(walls) < 2 or walls[-1] <= walls[0]:
         return 0.0
@@ -224,8 +233,11 @@ def loop_rate_hz(rec: RunRecord) -> float:
 def pose_errors(rec: RunRecord) -> float | None:
     """RMSE of the estimated position against ground truth at the same frame, m."""
     truth = {r.frame_seq: r for r in rec.truth}
-    errs = [math.hypot(p.x - truth[p.frame_seq].x, p.y - truth[p.frame_seq].y)
-            for p in rec.poses if p.frame_seq in truth]
+    errs = [
+        math.hypot(p.x - truth[p.frame_seq].x, p.y - truth[p.frame_seq].y)
+        for p in rec.poses
+        if p.frame_seq in truth
+    ]
     return float(np.sqrt(np.mean(np.square(errs)))) if errs else None
 
 
@@ -235,20 +247,66 @@ def write_csvs(rec: RunRecord, out: Path) -> None:
     cmds = {c.frame_seq: c for c in rec.commands}
     with (out / "trajectory.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["time", "frame_seq", "x", "y", "theta", "est_x", "est_y", "est_theta",
-                    "vx", "vy", "omega", "h", "status", "clearance", "collisions"])
+        w.writerow(
+            [
+                "time",
+                "frame_seq",
+                "x",
+                "y",
+                "theta",
+                "est_x",
+                "est_y",
+                "est_theta",
+                "vx",
+                "vy",
+                "omega",
+                "h",
+                "status",
+                "clearance",
+                "collisions",
+            ]
+        )
         for r in rec.truth:
             p, c = poses.get(r.frame_seq), cmds.get(r.frame_seq)
-            w.writerow([f"{r.t:.3f}", r.frame_seq, f"{r.x:.4f}", f"{r.y:.4f}", f"{r.theta:.4f}",
-                        *(["", "", ""] if p is None else
-                          [f"{p.x:.4f}", f"{p.y:.4f}", f"{p.theta:.4f}"]),
-                        *(["", "", "", "", ""] if c is None else
-                          [f"{c.vx:.4f}", f"{c.vy:.4f}", f"{c.omega:.4f}",
-                           "" if c.h is None else f"{c.h:.4f}", c.status]),
-                        f"{r.clearance:.4f}", r.collisions])
+            w.writerow(
+                [
+                    f"{r.t:.3f}",
+                    r.frame_seq,
+                    f"{r.x:.4f}",
+                    f"{r.y:.4f}",
+                    f"{r.theta:.4f}",
+                    *(
+                        ["", "", ""]
+                        if p is None
+                        else [f"{p.x:.4f}", f"{p.y:.4f}", f"{p.theta:.4f}"]
+                    ),
+                    *(
+                        ["", "", "", "", ""]
+                        if c is None
+                        else [
+                            f"{c.vx:.4f}",
+                            f"{c.vy:.4f}",
+                            f"{c.omega:.4f}",
+                            "" if c.h is None else f"{c.h:.4f}",
+                            c.status,
+                        ]
+                    ),
+                    f"{r.clearance:.4f}",
+                    r.collisions,
+                ]
+            )
     with (out / "objects.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["time", "id", "class", "stationarity", "consistency", "x", "y"])
         for o in rec.objects:
-            w.writerow([f"{o.t:.3f}", o.id, o.class_name, o.stationarity,
-                        f"{o.consistency:.4f}", f"{o.x:.4f}", f"{o.y:.4f}"])
+            w.writerow(
+                [
+                    f"{o.t:.3f}",
+                    o.id,
+                    o.class_name,
+                    o.stationarity,
+                    f"{o.consistency:.4f}",
+                    f"{o.x:.4f}",
+                    f"{o.y:.4f}",
+                ]
+            )

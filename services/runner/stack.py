@@ -8,13 +8,13 @@ from typing import Any
 from pydantic import ValidationError
 
 from schemas.snapshot import scenario_identity
+from services.foundation.errors import ScenarioError
+from services.foundation.registry import PIPELINE
+from services.foundation.scenario import Scenario, scenario_path
+from services.foundation.stack import Stack, parse_stack
 from services.runner.config import RunSettings
 from services.runtime import toml_value
-from services.simulator.errors import ScenarioError
-from services.simulator.scenario import Scenario, scenario_path
-from services.supervisor.stack import Stack, parse_stack
 
-PIPELINE = ("simulator", "perception", "mapper", "cbf", "planner", "controller")
 """Services of the closed loop, in data-flow order (each depends on the one before)."""
 SNAPSHOT_NAME = "mapper_snapshot.msgpack"
 """The mapper's snapshot in a run's output directory."""
@@ -22,7 +22,8 @@ SNAPSHOT_NAME = "mapper_snapshot.msgpack"
 
 def map_identity(scenario: Scenario) -> str:
     """The identity a map of ``scenario`` carries: its name and a hash of its objects and
-    scripted events (schemas.snapshot.scenario_identity)."""
+    scripted events (schemas.snapshot.scenario_identity).
+    """
     world = {
         "objects": [o.model_dump(mode="json", by_alias=True) for o in scenario.objects],
         "events": [e.model_dump(mode="json", by_alias=True) for e in scenario.events],
@@ -61,8 +62,10 @@ def resolve_settings(settings: RunSettings, scenario: Scenario) -> RunSettings:
     try:
         return RunSettings.model_validate(data)
     except ValidationError as exc:
-        problems = [f"{where.get(str(e['loc'][0]), e['loc'][0])}: {e['msg']}"
-                    for e in exc.errors(include_url=False)]
+        problems = [
+            f"{where.get(str(e['loc'][0]), e['loc'][0])}: {e['msg']}"
+            for e in exc.errors(include_url=False)
+        ]
         raise ScenarioError(str(scenario_path(settings.scenario)), problems) from None
 
 
@@ -72,7 +75,8 @@ def service_settings(
     """Per-service ``--set`` values of a run: the scenario's (its settings defaults, class
     table file, object colours), then those the run settings imply (after
     :func:`resolve_settings`: a run field not given takes the scenario's default), then
-    ``settings.set``."""
+    ``settings.set``.
+    """
     settings = resolve_settings(settings, scenario)
     sets: dict[str, dict[str, Any]] = {
         "simulator": {
@@ -83,12 +87,18 @@ def service_settings(
             "start_paused": True,
         },
         "perception": {},
-        "mapper": {"snapshot_path": str((out / SNAPSHOT_NAME).resolve()),
-                   "scenario": map_identity(scenario)},
+        "mapper": {
+            "snapshot_path": str((out / SNAPSHOT_NAME).resolve()),
+            "scenario": map_identity(scenario),
+        },
         "cbf": {"mode": settings.map},
         "planner": {},
-        "controller": {"controller": settings.controller, "gamma_bar": settings.gamma,
-                       "clock": settings.clock, "follow_path": settings.planner == "on"},
+        "controller": {
+            "controller": settings.controller,
+            "gamma_bar": settings.gamma,
+            "clock": settings.clock,
+            "follow_path": settings.planner == "on",
+        },
         "dashboard": {},
     }
     if settings.resume_map is not None:
@@ -101,12 +111,19 @@ def service_settings(
     return merged
 
 
-def stack_toml(settings: RunSettings, scenario: Scenario, out: Path, router_port: int,
-               api_port: int, available: set[str]) -> str:
+def stack_toml(
+    settings: RunSettings,
+    scenario: Scenario,
+    out: Path,
+    router_port: int,
+    api_port: int,
+    available: set[str],
+) -> str:
     """The run's stack file: the closed loop in dependency order on free ports."""
     sets = service_settings(settings, scenario, out)
-    names = [s for s in PIPELINE if s in available
-             and not (s == "planner" and settings.planner == "off")]
+    names = [
+        s for s in PIPELINE if s in available and not (s == "planner" and settings.planner == "off")
+    ]
     if settings.dashboard and "dashboard" in available:
         names.append("dashboard")
     lines = [

@@ -32,7 +32,8 @@ def scene_name(family: str, seed: int, index: int) -> str:
 def check_family(family: str) -> str:
     if family not in GENERATORS:
         raise SceneGenerationError(
-            f"unknown scene family {family!r} (families: {', '.join(FAMILIES)})")
+            f"unknown scene family {family!r} (families: {', '.join(FAMILIES)})"
+        )
     return family
 
 
@@ -58,17 +59,23 @@ def generate_scene(family: str, seed: int, index: int) -> Scene:
             continue
         assert result.shortest_path is not None
         scene.generator = {
-            "family": family, "seed": seed, "index": index, "attempt": attempt,
+            "family": family,
+            "seed": seed,
+            "index": index,
+            "attempt": attempt,
             "rejected_attempts": len(rejected),
             **({"first_rejection": rejected[0]} if rejected else {}),
-            "classes": furniture_classes(), "check_margin": MARGIN,
-            "check_resolution": RESOLUTION, "shortest_path": result.shortest_path,
+            "classes": furniture_classes(),
+            "check_margin": MARGIN,
+            "check_resolution": RESOLUTION,
+            "shortest_path": result.shortest_path,
             **params,
         }
         return scene
     raise SceneGenerationError(
         f"{family} seed {seed} index {index}: no solvable scene in {MAX_ATTEMPTS} attempts "
-        f"(first rejection: {rejected[0]})")
+        f"(first rejection: {rejected[0]})"
+    )
 
 
 def write_scenes(family: str, count: int, seed: int, out: Path) -> list[Path]:

@@ -45,8 +45,11 @@ Rng = np.random.Generator
 
 def furniture_classes(stationarity: int | None = None) -> list[str]:
     """Non-wall classes of the class table (sorted), optionally of one stationarity."""
-    return sorted(n for n, info in CLASS_TABLE.items()
-                  if n != "wall" and (stationarity is None or info.stationarity == stationarity))
+    return sorted(
+        n
+        for n, info in CLASS_TABLE.items()
+        if n != "wall" and (stationarity is None or info.stationarity == stationarity)
+    )
 
 
 def _pick(rng: Rng, options: list[str], what: str) -> str:
@@ -71,9 +74,15 @@ class _Builder:
         self.objects: list[Box] = []
         self._count: dict[str, int] = {}
 
-    def add(self, class_name: str, size: tuple[float, float, float],
-            position: tuple[float, float], heading: float = 0.0,
-            color: tuple[float, float, float] | None = None, name: str | None = None) -> str:
+    def add(
+        self,
+        class_name: str,
+        size: tuple[float, float, float],
+        position: tuple[float, float],
+        heading: float = 0.0,
+        color: tuple[float, float, float] | None = None,
+        name: str | None = None,
+    ) -> str:
         if name is None:
             k = self._count.get(class_name, 0)
             self._count[class_name] = k + 1
@@ -110,8 +119,13 @@ def aisle(rng: Rng) -> tuple[Scene, Params]:
             sx, sy, sz = _furniture_size(rng)
             x = 1.0 + 1.4 * float(slot) + 0.7 + _u(rng, -0.1, 0.1)
             y = side * (width / 2 - _u(rng, 0.0, 0.2) - sy / 2)
-            b.add(_pick(rng, furniture_classes(), "furniture"), (sx, sy, sz), (x, y),
-                  _u(rng, -0.15, 0.15), _color(rng))
+            b.add(
+                _pick(rng, furniture_classes(), "furniture"),
+                (sx, sy, sz),
+                (x, y),
+                _u(rng, -0.15, 0.15),
+                _color(rng),
+            )
     scene = Scene("", (0.0, 0.0, 0.0), (length, goal_y), b.objects)
     return scene, {"length": length, "width": width, "furniture_per_side": per_side}
 
@@ -125,8 +139,10 @@ def gap(rng: Rng) -> tuple[Scene, Params]:
     b = _Builder()
     b.room(-1.5, length + 1.5, -half, half)
     sides = {"left": 1.0, "right": -1.0}
-    for role, side in (("static", static_side),
-                       ("dynamic", "right" if static_side == "left" else "left")):
+    for role, side in (
+        ("static", static_side),
+        ("dynamic", "right" if static_side == "left" else "left"),
+    ):
         sx, sy, sz = _u(rng, 0.4, 0.9), _u(rng, 0.4, 0.9), _u(rng, 0.6, 1.1)
         s = sides[side]
         inner = centre + s * width / 2
@@ -137,13 +153,23 @@ def gap(rng: Rng) -> tuple[Scene, Params]:
             outer = inner + s * sy
             span = half - abs(outer) + 0.02
             if span > 0.05:
-                b.add("wall", (WALL_THICKNESS, span, WALL_HEIGHT),
-                      (x_gap, outer + s * span / 2 - s * 0.01), name=f"partition_{side}")
+                b.add(
+                    "wall",
+                    (WALL_THICKNESS, span, WALL_HEIGHT),
+                    (x_gap, outer + s * span / 2 - s * 0.01),
+                    name=f"partition_{side}",
+                )
     start = (0.0, _u(rng, -0.5, 0.5), 0.0)
     scene = Scene("", start, (length, _u(rng, -0.5, 0.5)), b.objects)
-    return scene, {"length": length, "half_width": half, "gap_width": width,
-                   "gap_centre": centre, "gap_x": x_gap, "static_side": static_side,
-                   "partition": partition}
+    return scene, {
+        "length": length,
+        "half_width": half,
+        "gap_width": width,
+        "gap_centre": centre,
+        "gap_x": x_gap,
+        "static_side": static_side,
+        "partition": partition,
+    }
 
 
 def push(rng: Rng) -> tuple[Scene, Params]:
@@ -151,8 +177,17 @@ def push(rng: Rng) -> tuple[Scene, Params]:
     b = _Builder()
     b.room(-1.5, length + 1.5, -half, half)
     n = int(rng.integers(1, 4))
-    xs = np.sort(rng.choice(np.arange(int((length - 4.5) / 1.5) + 1), size=min(
-        n, int((length - 4.5) / 1.5) + 1), replace=False)) * 1.5 + 3.5
+    xs = (
+        np.sort(
+            rng.choice(
+                np.arange(int((length - 4.5) / 1.5) + 1),
+                size=min(n, int((length - 4.5) / 1.5) + 1),
+                replace=False,
+            )
+        )
+        * 1.5
+        + 3.5
+    )
     events: list[Event] = []
     pushes: list[str] = []
     for x in xs.tolist():
@@ -178,8 +213,13 @@ def push(rng: Rng) -> tuple[Scene, Params]:
     for _ in range(int(rng.integers(0, 3))):  # bystanders along the walls
         sx, sy, sz = _furniture_size(rng)
         side = 1.0 if rng.random() < 0.5 else -1.0
-        b.add(_pick(rng, furniture_classes(), "furniture"), (sx, sy, sz),
-              (_u(rng, 1.0, length - 1.0), side * (half - sy / 2 - 0.05)), 0.0, _color(rng))
+        b.add(
+            _pick(rng, furniture_classes(), "furniture"),
+            (sx, sy, sz),
+            (_u(rng, 1.0, length - 1.0), side * (half - sy / 2 - 0.05)),
+            0.0,
+            _color(rng),
+        )
     scene = Scene("", (0.0, 0.0, 0.0), (length, _u(rng, -0.3, 0.3)), b.objects, events)
     return scene, {"length": length, "half_width": half, "pushes": pushes}
 
@@ -199,11 +239,18 @@ def clutter(rng: Rng) -> tuple[Scene, Params]:
         sx, sy, sz = _furniture_size(rng)
         x, y = _u(rng, 0.3, w - 0.3), _u(rng, 0.3, h - 0.3)
         r = math.hypot(sx, sy) / 2
-        if min(math.hypot(x - start[0], y - start[1]), math.hypot(x - goal[0], y - goal[1])) \
-                < r + ROBOT_RADIUS + 0.4:
+        if (
+            min(math.hypot(x - start[0], y - start[1]), math.hypot(x - goal[0], y - goal[1]))
+            < r + ROBOT_RADIUS + 0.4
+        ):
             continue
-        b.add(_pick(rng, furniture_classes(), "furniture"), (sx, sy, sz), (x, y),
-              _u(rng, 0.0, math.pi), _color(rng))
+        b.add(
+            _pick(rng, furniture_classes(), "furniture"),
+            (sx, sy, sz),
+            (x, y),
+            _u(rng, 0.0, math.pi),
+            _color(rng),
+        )
         placed += 1
     scene = Scene("", (start[0], start[1], heading), goal, b.objects)
     return scene, {"room": [w, h], "objects": placed}
@@ -224,8 +271,13 @@ def dead_end(rng: Rng) -> tuple[Scene, Params]:
     classes = furniture_classes()
 
     def piece(size_x: float, size_y: float, cx: float, cy: float) -> None:
-        b.add(_pick(rng, classes, "furniture"), (size_x, size_y, _u(rng, 0.6, 1.1)), (cx, cy),
-              0.0, _color(rng))
+        b.add(
+            _pick(rng, classes, "furniture"),
+            (size_x, size_y, _u(rng, 0.6, 1.1)),
+            (cx, cy),
+            0.0,
+            _color(rng),
+        )
 
     piece(t, inner + 2 * t, x0 + depth + t / 2, y0)  # the closed end, across the line
     arm_sides = [1.0, -1.0] if shape != "L" else [1.0 if rng.random() < 0.5 else -1.0]
@@ -236,10 +288,22 @@ def dead_end(rng: Rng) -> tuple[Scene, Params]:
         for k in range(n):  # an aisle of several pieces, touching end to end
             piece(seg, t, x0 + seg * (k + 0.5), y)
     scene = Scene("", (0.0, 0.0, 0.0), (goal_x, y0 + _u(rng, -0.2, 0.2)), b.objects)
-    return scene, {"shape": shape, "length": length, "half_width": half, "opening": inner,
-                   "depth": depth, "thickness": t, "mouth_x": x0, "offset_y": y0}
+    return scene, {
+        "shape": shape,
+        "length": length,
+        "half_width": half,
+        "opening": inner,
+        "depth": depth,
+        "thickness": t,
+        "mouth_x": x0,
+        "offset_y": y0,
+    }
 
 
 GENERATORS: dict[str, Callable[[Rng], tuple[Scene, Params]]] = {
-    "aisle": aisle, "gap": gap, "push": push, "clutter": clutter, "dead_end": dead_end,
+    "aisle": aisle,
+    "gap": gap,
+    "push": push,
+    "clutter": clutter,
+    "dead_end": dead_end,
 }

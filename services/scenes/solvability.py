@@ -46,8 +46,7 @@ def clearance_field(
         dx, dy = X - cx, Y - cy
         qx = np.abs(c * dx + s * dy) - sx / 2
         qy = np.abs(-s * dx + c * dy) - sy / 2
-        d = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(
-            np.maximum(qx, qy), 0.0)
+        d = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
         np.minimum(out, d, out=out)
     return out
 
@@ -73,8 +72,9 @@ class Grid:
         return (self.origin[0] + col * self.resolution, self.origin[1] + row * self.resolution)
 
 
-def scene_grid(scene: Scene, after_events: int = 0, resolution: float = RESOLUTION,
-               pad: float = 1.0) -> Grid:
+def scene_grid(
+    scene: Scene, after_events: int = 0, resolution: float = RESOLUTION, pad: float = 1.0
+) -> Grid:
     """Clearance grid over the scene's extent (objects, start, goal) plus ``pad`` m."""
     boxes = scene.footprints(after_events)
     pts = [scene.start[:2], scene.goal]
@@ -106,8 +106,9 @@ class Check:
     """shortest feasible path in the initial configuration, m (None if there is none)"""
 
 
-def connected(grid: Grid, free: NDArray[np.bool_], a: tuple[float, float],
-              b: tuple[float, float]) -> bool:
+def connected(
+    grid: Grid, free: NDArray[np.bool_], a: tuple[float, float], b: tuple[float, float]
+) -> bool:
     """Are the cells of a and b free and in one 8-connected free component?"""
     ra, rb = grid.cell(*a), grid.cell(*b)
     if not (free[ra] and free[rb]):
@@ -118,7 +119,8 @@ def connected(grid: Grid, free: NDArray[np.bool_], a: tuple[float, float],
 
 def check_scene(scene: Scene, margin: float = MARGIN, resolution: float = RESOLUTION) -> Check:
     """Start and goal free, and a passage of the robot's diameter + 2 margin from start to
-    goal in the initial configuration and after each event (in time order)."""
+    goal in the initial configuration and after each event (in time order).
+    """
     start = (scene.start[0], scene.start[1])
     need = scene.radius + margin
     for k in range(len(scene.events) + 1):
@@ -127,21 +129,23 @@ def check_scene(scene: Scene, margin: float = MARGIN, resolution: float = RESOLU
         for label, p in (("start", start), ("goal", scene.goal)):
             c = grid.clearance[grid.cell(*p)]
             if c <= need:
-                return Check(False, f"{label} not free {when} (clearance {c:.2f} m, "
-                             f"need {need:.2f})", None)
+                return Check(
+                    False, f"{label} not free {when} (clearance {c:.2f} m, need {need:.2f})", None
+                )
         if not connected(grid, free_mask(grid, need), start, scene.goal):
-            return Check(False, f"no passage {2 * need:.2f} m wide from start to goal {when}",
-                         None)
+            return Check(False, f"no passage {2 * need:.2f} m wide from start to goal {when}", None)
     length = shortest_path_length(scene, resolution)
     if length is None:  # cannot happen when the wider passage exists; kept as a guard
         return Check(False, "no feasible path", None)
     return Check(True, "", length)
 
 
-def shortest_path(grid: Grid, clearance: float, a: tuple[float, float],
-                  b: tuple[float, float]) -> NDArray[np.float64] | None:
+def shortest_path(
+    grid: Grid, clearance: float, a: tuple[float, float], b: tuple[float, float]
+) -> NDArray[np.float64] | None:
     """Shortest path of a disk of radius ``clearance`` from a to b: float64 (K, 2) way
-    points (m, world frame) after string pulling, or None if there is none."""
+    points (m, world frame) after string pulling, or None if there is none.
+    """
     from skimage.graph import MCP_Geometric
 
     free = free_mask(grid, clearance)
@@ -165,10 +169,16 @@ def _visible(free: NDArray[np.bool_], p: NDArray[np.float64], q: NDArray[np.floa
     return bool(free[pts[:, 0], pts[:, 1]].all())
 
 
-def _string_pull(grid: Grid, free: NDArray[np.bool_], cells: NDArray[np.int64],
-                 a: tuple[float, float], b: tuple[float, float]) -> NDArray[np.float64]:
+def _string_pull(
+    grid: Grid,
+    free: NDArray[np.bool_],
+    cells: NDArray[np.int64],
+    a: tuple[float, float],
+    b: tuple[float, float],
+) -> NDArray[np.float64]:
     """Greedy line-of-sight shortening: from each kept cell, go on along the path while
-    the straight segment stays free; keep the last cell that was still visible."""
+    the straight segment stays free; keep the last cell that was still visible.
+    """
     keep = [0]
     fc = cells.astype(np.float64)
     i, j = 0, 1
@@ -190,7 +200,8 @@ def polyline_length(pts: NDArray[np.float64]) -> float:
 
 def shortest_path_length(scene: Scene, resolution: float = RESOLUTION) -> float | None:
     """Length (m) of the shortest path on which the robot disk touches nothing, initial
-    configuration; None if there is none."""
+    configuration; None if there is none.
+    """
     grid = scene_grid(scene, 0, resolution)
     path = shortest_path(grid, scene.radius, (scene.start[0], scene.start[1]), scene.goal)
     return None if path is None else polyline_length(path)

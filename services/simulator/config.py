@@ -73,8 +73,10 @@ class SimulatorSettings(_Settings):
 
     scenario: str = Field("corridor", min_length=1, description="shipped name or path to TOML")
     classes: str | None = Field(
-        None, min_length=1, description="class table file (TOML, schemas/classes.py); None = "
-        "the one the scenario's settings.classes names, else the shipped table"
+        None,
+        min_length=1,
+        description="class table file (TOML, schemas/classes.py); None = "
+        "the one the scenario's settings.classes names, else the shipped table",
     )
     clock: Literal["lockstep", "realtime"] = Field(
         "lockstep", description="lockstep: step on the command for the last frame; realtime"
@@ -104,6 +106,7 @@ class SimulatorSettings(_Settings):
     )
     max_time: float = Field(120.0, gt=0.0, description="simulated time of the timeout end, s")
     start_paused: bool = Field(
-        False, description="wait for SimControl resume before the first frame (experiments "
-        "start the clock once every service is up and the goal is out)"
+        False,
+        description="wait for SimControl resume before the first frame (experiments "
+        "start the clock once every service is up and the goal is out)",
     )

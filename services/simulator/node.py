@@ -20,6 +20,7 @@ import threading
 import time
 
 from schemas.classes import ClassTableError, load_class_table
+from schemas.keys import CMD_VEL, SIM_CONTROL, SIM_EVENTS, SIM_FRAME, SIM_TRUTH
 from schemas.messages import (
     CameraInfo,
     Frame,
@@ -32,9 +33,10 @@ from schemas.messages import (
     VelocityCommand,
 )
 from services.bus import Bus, LivelinessView, Queue
+from services.foundation.errors import ScenarioError
+from services.foundation.scenario import load_scenario
 from services.simulator.config import SimulatorSettings
-from services.simulator.errors import ScenarioError, SimulatorError
-from services.simulator.scenario import load_scenario
+from services.simulator.errors import SimulatorError
 from services.simulator.world import RenderedFrame, SimEventRecord, SimWorld, TruthState
 
 log = logging.getLogger("semnav.simulator")
@@ -109,11 +111,11 @@ class SimulatorNode:
         table = None if settings.classes is None else load_class_table(settings.classes)
         self.scenario = load_scenario(settings.scenario, table)
         self.world = SimWorld(self.scenario, settings)
-        self.pub_frame = bus.publisher("sim/frame", Frame)
-        self.pub_truth = bus.publisher("sim/truth", GroundTruth)
-        self.pub_events = bus.publisher("sim/events", SimEvent)
-        self.commands: Queue[VelocityCommand] = bus.queue("controller/cmd_vel", VelocityCommand)
-        self.control: Queue[SimControl] = bus.queue("sim/control", SimControl)
+        self.pub_frame = bus.publisher(SIM_FRAME)
+        self.pub_truth = bus.publisher(SIM_TRUTH)
+        self.pub_events = bus.publisher(SIM_EVENTS)
+        self.commands: Queue[VelocityCommand] = bus.queue(CMD_VEL)
+        self.control: Queue[SimControl] = bus.queue(SIM_CONTROL)
         self.alive: LivelinessView = bus.liveliness()
         self.paused = settings.start_paused
         self._newest: tuple[VelocityCommand, float] | None = None  # realtime: (cmd, received)

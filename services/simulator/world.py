@@ -34,10 +34,11 @@ import pybullet as pb
 from numpy.typing import NDArray
 
 from schemas.classes import Stationarity
+from services.foundation.boxes import disk_clearance
+from services.foundation.scenario import EventSpec, Scenario
+from services.foundation.se2 import wrap_angle
 from services.simulator.config import SimulatorSettings
 from services.simulator.errors import SimulatorError
-from services.simulator.geometry import disk_clearance, wrap_angle
-from services.simulator.scenario import EventSpec, Scenario
 
 EventKind = Literal["object_move_started", "object_moved", "collision", "scenario_end"]
 
@@ -365,9 +366,11 @@ class SimWorld:
         o = self.settings.odometry
         if o.reading_sigma_xy > 0.0 or o.reading_sigma_theta > 0.0:
             e = self._rng_reading.standard_normal(3)
-            self._reading_error = (o.reading_sigma_xy * float(e[0]),
-                                   o.reading_sigma_xy * float(e[1]),
-                                   o.reading_sigma_theta * float(e[2]))
+            self._reading_error = (
+                o.reading_sigma_xy * float(e[0]),
+                o.reading_sigma_xy * float(e[1]),
+                o.reading_sigma_theta * float(e[2]),
+            )
         records += self._update_contact(blocked)
         records += self._check_end()
         return records
@@ -475,7 +478,8 @@ class SimWorld:
 
     def odometry(self) -> Pose2D:
         """Noisy dead-reckoning pose of the base (world frame; equals truth at t = 0), with
-        this step's reading error (``odometry.reading_sigma_*``, not integrated)."""
+        this step's reading error (``odometry.reading_sigma_*``, not integrated).
+        """
         ex, ey, et = self._reading_error
         if ex == ey == et == 0.0:
             return self._odom

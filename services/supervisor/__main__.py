@@ -9,28 +9,43 @@ import sys
 from pydantic import ValidationError
 
 from schemas.messages import Goal
+from services.foundation.stack import Stack, StackError, load_stack
 from services.runtime import parse_value
 from services.supervisor.api import ApiServer
 from services.supervisor.node import Supervisor
-from services.supervisor.stack import Stack, StackError, load_stack
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m services.supervisor", description=__doc__)
     ap.add_argument("--stack", default="default", help="shipped stack name or TOML path")
-    ap.add_argument("--router", action="append", default=None, metavar="ENDPOINT",
-                    help="override the router's listen endpoint(s)")
+    ap.add_argument(
+        "--router",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="override the router's listen endpoint(s)",
+    )
     ap.add_argument("--api-port", type=int, default=None)
-    ap.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE",
-                    help="override one service setting, e.g. simulator.scenario=narrow_gap")
-    ap.add_argument("--goal", default=None, metavar="X,Y[,THETA]",
-                    help="publish this goal (world frame, m, rad) once the bus is open; the "
-                    "goal key is latched, so the controller gets it whenever it starts")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SERVICE.KEY=VALUE",
+        help="override one service setting, e.g. simulator.scenario=narrow_gap",
+    )
+    ap.add_argument(
+        "--goal",
+        default=None,
+        metavar="X,Y[,THETA]",
+        help="publish this goal (world frame, m, rad) once the bus is open; the "
+        "goal key is latched, so the controller gets it whenever it starts",
+    )
     ap.add_argument("--goal-tolerance", type=float, default=0.2, help="of --goal, m")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(),
-                        format="%(asctime)s supervisor %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=args.log_level.upper(), format="%(asctime)s supervisor %(levelname)s %(message)s"
+    )
     try:
         stack = load_stack(args.stack)
         apply_overrides(stack, args.set)
@@ -58,11 +73,16 @@ def parse_goal(text: str, tolerance: float) -> Goal:
     if len(values) not in (2, 3):
         raise ValueError(f"--goal {text!r}: expected X,Y or X,Y,THETA")
     try:
-        return Goal(x=values[0], y=values[1], theta=values[2] if len(values) == 3 else None,
-                    tolerance=tolerance)
+        return Goal(
+            x=values[0],
+            y=values[1],
+            theta=values[2] if len(values) == 3 else None,
+            tolerance=tolerance,
+        )
     except ValidationError as exc:
-        raise ValueError(f"--goal {text!r} / --goal-tolerance {tolerance}: "
-                         f"{exc.errors()[0]['msg']}") from None
+        raise ValueError(
+            f"--goal {text!r} / --goal-tolerance {tolerance}: {exc.errors()[0]['msg']}"
+        ) from None
 
 
 def apply_overrides(stack: Stack, items: list[str]) -> None:

@@ -25,7 +25,7 @@ from typing import Any
 import uvicorn
 from fastapi import FastAPI, HTTPException, Query
 
-from services.bus.core import MAX_DELAY_MS, MAX_DELAY_SECONDS
+from schemas.keys import MAX_DELAY_MS, MAX_DELAY_SECONDS
 from services.supervisor.node import Supervisor
 
 
@@ -45,9 +45,14 @@ def make_app(sup: Supervisor) -> FastAPI:
 
     @app.get("/health")
     def health() -> dict[str, Any]:
-        return {"ok": True, "ready": sup.ready.is_set(), "stack": sup.stack.name,
-                "startup_seconds": sup.startup_seconds,
-                "router": sup._client_endpoints(), "namespace": sup.stack.namespace}
+        return {
+            "ok": True,
+            "ready": sup.ready.is_set(),
+            "stack": sup.stack.name,
+            "startup_seconds": sup.startup_seconds,
+            "router": sup._client_endpoints(),
+            "namespace": sup.stack.namespace,
+        }
 
     @app.get("/services")
     def services() -> list[dict[str, Any]]:
@@ -91,8 +96,14 @@ class ApiServer:
     """uvicorn in a background thread (it skips signal handlers off the main thread)."""
 
     def __init__(self, sup: Supervisor, host: str, port: int) -> None:
-        config = uvicorn.Config(make_app(sup), host=host, port=port, log_level="warning",
-                                access_log=False, lifespan="off")
+        config = uvicorn.Config(
+            make_app(sup),
+            host=host,
+            port=port,
+            log_level="warning",
+            access_log=False,
+            lifespan="off",
+        )
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, name="api", daemon=True)
 

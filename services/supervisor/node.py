@@ -21,10 +21,10 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from schemas.keys import GOAL, MAX_DELAY_MS, MAX_DELAY_SECONDS, delay_topic, status_topic
 from schemas.messages import Goal, ServiceStatus, SettingsUpdate
 from services.bus import Bus, Latest, LivelinessView, Publisher, open_bus
-from services.bus.core import DELAY_SUFFIX, MAX_DELAY_MS, MAX_DELAY_SECONDS
-from services.supervisor.stack import ServiceSpec, Stack, backoff_delay, should_restart
+from services.foundation.stack import ServiceSpec, Stack, backoff_delay, should_restart
 
 log = logging.getLogger("semnav.supervisor")
 
@@ -126,7 +126,8 @@ class Supervisor:
         """Make a service delay every message it publishes by ``ms`` (0 = off), for
         ``seconds`` of wall time if given: a SettingsUpdate/1 on ``diag/delay/<name>``
         that the service's bus obeys (``services.bus.core``). A restarted service starts
-        without delay."""
+        without delay.
+        """
         if not 0 <= ms <= MAX_DELAY_MS:
             raise ValueError(f"ms: {ms} is not in [0, {MAX_DELAY_MS}]")
         if seconds is not None and not 0.0 < seconds <= MAX_DELAY_SECONDS:
@@ -139,7 +140,7 @@ class Supervisor:
             if pub is None:
                 if self.bus is None:
                     raise RuntimeError("the supervisor's bus is not open")
-                pub = self.bus.publisher(f"{DELAY_SUFFIX}/{name}", SettingsUpdate)
+                pub = self.bus.publisher(delay_topic(name))
                 self._delay_pubs[name] = pub
             values: dict[str, int | float] = {"delay_ms": ms}
             if seconds is not None:
@@ -264,16 +265,18 @@ class Supervisor:
         )
         self.alive = self.bus.liveliness()
         for c in self.children.values():
-            c.status = self.bus.latest(f"status/{c.spec.name}", ServiceStatus)
-            self._delay_pubs[c.spec.name] = self.bus.publisher(
-                f"{DELAY_SUFFIX}/{c.spec.name}", SettingsUpdate
-            )
+            c.status = self.bus.latest(status_topic(c.spec.name))
+            self._delay_pubs[c.spec.name] = self.bus.publisher(delay_topic(c.spec.name))
         self.bus.start()
         if self.goal is not None:
-            self._goal_pub = self.bus.publisher("goal", Goal)
+            self._goal_pub = self.bus.publisher(GOAL)
             sent = self._goal_pub.put(self.goal)
-            log.info("goal (%.2f, %.2f), tolerance %.2f m, sent (latched)", sent.x, sent.y,
-                     sent.tolerance)
+            log.info(
+                "goal (%.2f, %.2f), tolerance %.2f m, sent (latched)",
+                sent.x,
+                sent.y,
+                sent.tolerance,
+            )
         if not self._start_all():
             return
         self.startup_seconds = time.monotonic() - self.started_at
@@ -286,15 +289,19 @@ class Supervisor:
         exits before its token, or does not become ready within its ``ready_timeout``, is
         logged as what happened and its dependents are started anyway, as in a one-by-one
         start; a stop asked for meanwhile (Ctrl-C) ends the start-up as interrupted.
-        Returns False when it was interrupted."""
+        Returns False when it was interrupted.
+        """
         pending = list(self.stack.start_order())
         settled: set[str] = set()  # ready, or given up on
         starting: dict[str, float] = {}  # name -> deadline
         while pending or starting:
             if self._stopping.is_set():
                 waiting = ", ".join(sorted(starting)) or "the next service"
-                log.warning("start-up interrupted (stop requested) while waiting for %s to "
-                            "become ready; stopping the stack", waiting)
+                log.warning(
+                    "start-up interrupted (stop requested) while waiting for %s to "
+                    "become ready; stopping the stack",
+                    waiting,
+                )
                 return False
             for spec in list(pending):
                 if all(d in settled for d in spec.depends_on):
@@ -308,11 +315,14 @@ class Supervisor:
                 if self._is_alive(name):
                     c.state = "running"
                 elif c.proc is not None and c.proc.poll() is not None:
-                    log.error("%s exited (%s) %.2f s after its start, before it became ready",
-                              name, c.proc.returncode, waited)
+                    log.error(
+                        "%s exited (%s) %.2f s after its start, before it became ready",
+                        name,
+                        c.proc.returncode,
+                        waited,
+                    )
                 elif time.monotonic() >= deadline:
-                    log.error("%s did not become ready within %.0f s", name,
-                              c.spec.ready_timeout)
+                    log.error("%s did not become ready within %.0f s", name, c.spec.ready_timeout)
                 else:
                     continue
                 del starting[name]
@@ -384,7 +394,8 @@ class Supervisor:
 
 def _toml_value(v: Any, top: bool = True) -> str:
     """A ``--set`` value as the service's TOML-literal parser reads it; a top-level
-    string goes raw (``mode=geometric``), strings inside lists and tables quoted."""
+    string goes raw (``mode=geometric``), strings inside lists and tables quoted.
+    """
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):

@@ -8,7 +8,8 @@ import time
 import pytest
 
 from schemas import decode, encode
-from schemas.messages import Goal, PoseEstimate, ServiceStatus
+from schemas.keys import ALL_STATUS, GOAL, POSE, Topic
+from schemas.messages import Goal, PoseEstimate
 from services.bus import FakeBus, FakeHub, Latest, Queue, StatusReporter, Wakeup
 
 
@@ -63,8 +64,8 @@ def test_status_rate_window_and_log_once(caplog: pytest.LogCaptureFixture) -> No
 def test_fake_bus_typed_round_trip_and_header_stamping() -> None:
     hub = FakeHub()
     a, b = FakeBus("a", hub), FakeBus("b", hub)
-    box = b.latest("goal", Goal)
-    pub = a.publisher("goal", Goal)
+    box = b.latest(GOAL)
+    pub = a.publisher(GOAL)
     sent = [pub.put(Goal(x=float(i), y=0.0)) for i in range(3)]
     got = box.take()
     assert got is not None and got.x == 2.0 and got.seq == 2 and got.source == "a"
@@ -75,8 +76,8 @@ def test_fake_bus_typed_round_trip_and_header_stamping() -> None:
 def test_publisher_refuses_the_wrong_model_for_a_contract_topic() -> None:
     bus = FakeBus("a", FakeHub())
     with pytest.raises(TypeError, match="carries Goal"):
-        bus.publisher("goal", PoseEstimate)
-    pub = bus.publisher("goal", Goal)
+        bus.publisher(Topic("goal", PoseEstimate))
+    pub = bus.publisher(GOAL)
     with pytest.raises(TypeError):
         pub.put(PoseEstimate(x=0.0, y=0.0, theta=0.0))  # type: ignore[arg-type]
 
@@ -84,7 +85,7 @@ def test_publisher_refuses_the_wrong_model_for_a_contract_topic() -> None:
 def test_malformed_payloads_are_counted_never_delivered() -> None:
     hub = FakeHub()
     bus = FakeBus("b", hub)
-    box = bus.queue("perception/pose", PoseEstimate)
+    box = bus.queue(POSE)
     hub.put("semnav/perception/pose", b"\x00garbage")
     hub.put("semnav/perception/pose", encode(Goal(x=1.0, y=1.0)))  # wrong schema
     good = PoseEstimate(x=1.0, y=2.0, theta=0.0)
@@ -98,7 +99,7 @@ def test_liveliness_and_status_heartbeat() -> None:
     hub = FakeHub()
     watcher = FakeBus("watcher", hub)
     view = watcher.liveliness()
-    statuses = watcher.queue("status/*", ServiceStatus)
+    statuses = watcher.queue(ALL_STATUS)
     svc = FakeBus("svc", hub)
     svc.start()
     assert view.alive() == {"svc"}
@@ -117,7 +118,7 @@ def test_wall_time_is_stamped_after_the_encode() -> None:
     than the start of put."""
     hub = FakeHub()
     bus = FakeBus("pub", hub)
-    pub = bus.publisher("goal", Goal)
+    pub = bus.publisher(GOAL)
     t0 = time.time()
     sent = pub.put(Goal(x=1.0, y=2.0))
     _, payload = hub.sent[-1]

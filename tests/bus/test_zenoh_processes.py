@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from schemas.keys import SIM_FRAME, Topic
 from schemas.messages import Frame, Goal
 from services.bus import Bus, BusConfig
 from services.bus.config import RouterConfig
@@ -22,17 +23,17 @@ from tests.util import free_port, wait_for
 
 def start_ping(procs: Procs, router: str, test_bus: Bus) -> int:
     view = test_bus.liveliness()
-    p = procs.start("-m", "services.bus.ping", "--connect", router, "--log-level", "WARNING")
+    p = procs.start("-m", "services.ping", "--connect", router, "--log-level", "WARNING")
     wait_for(lambda: view.is_alive("ping"), 20.0, "the ping process's liveliness token")
     return p.pid
 
 
 def test_round_trip_between_processes(router: str, test_bus: Bus, procs: Procs) -> None:
-    pongs = test_bus.queue("diag/pong/goal", Goal)
-    frames = test_bus.queue("diag/pong/frame", Frame)
+    pongs = test_bus.queue(Topic("diag/pong/goal", Goal))
+    frames = test_bus.queue(Topic("diag/pong/frame", Frame))
     start_ping(procs, router, test_bus)
-    pub = test_bus.publisher("diag/ping/goal", Goal)
-    fpub = test_bus.publisher("diag/ping/frame", Frame)
+    pub = test_bus.publisher(Topic("diag/ping/goal", Goal))
+    fpub = test_bus.publisher(Topic("diag/ping/frame", Frame))
     # subscriptions propagate asynchronously: ping until the first answer comes back
     wait_for(lambda: pub.put(Goal(x=-1.0, y=0.0)) and pongs.drain(), 10.0, "first pong")
     sent = [pub.put(Goal(x=float(i), y=2.0 * i)) for i in range(20)]
@@ -126,13 +127,17 @@ def test_bus_writes_large_payloads_into_its_own_shared_memory_pool(pool_mb: int)
             arrived.set()
 
         raw.declare_subscriber("semnav/sim/frame", on_sample)
-        pub = bus.publisher("sim/frame", Frame)
+        pub = bus.publisher(SIM_FRAME)
         base = frame()
         cam = base.camera.model_copy(update={"width": 640, "height": 480})
-        f = base.model_copy(update={"depth": np.full((480, 640), 1.5, np.float32),
-                                    "rgb": np.zeros((480, 640, 3), np.uint8),
-                                    "instance": np.full((480, 640), -1, np.int32),
-                                    "camera": cam})
+        f = base.model_copy(
+            update={
+                "depth": np.full((480, 640), 1.5, np.float32),
+                "rgb": np.zeros((480, 640, 3), np.uint8),
+                "instance": np.full((480, 640), -1, np.int32),
+                "camera": cam,
+            }
+        )
         sent = []
         for _ in range(10):
             arrived.clear()

@@ -18,7 +18,7 @@ from services.cbf.core import (
     object_slope_bias,
     sample_surface,
 )
-from services.cbf.sampling import GridField
+from services.foundation.grid_field import GridField
 
 F64 = npt.NDArray[np.float64]
 

@@ -29,8 +29,9 @@ def random_object(rng: np.random.Generator, oid: int) -> ObjectTsdf:
 
 def mutate(rng: np.random.Generator, objs: list[ObjectTsdf], next_id: int) -> int:
     """One random change of the kinds a mapper makes (or none)."""
-    kind = rng.choice(["none", "tsdf", "move", "class", "ev", "same_ev", "add", "remove",
-                       "swap", "copy"])
+    kind = rng.choice(
+        ["none", "tsdf", "move", "class", "ev", "same_ev", "add", "remove", "swap", "copy"]
+    )
     k = int(rng.integers(len(objs))) if objs else 0
     if kind == "add" or not objs:
         objs.insert(int(rng.integers(len(objs) + 1)), random_object(rng, next_id))
@@ -49,8 +50,9 @@ def mutate(rng: np.random.Generator, objs: list[ObjectTsdf], next_id: int) -> in
         objs[k] = dataclasses.replace(o, consistency=float(rng.uniform(0.4, 1.0)))
     elif kind == "same_ev" and len(objs) > 1:  # two objects now share (slope, bias)
         other = objs[(k + 1) % len(objs)]
-        objs[k] = dataclasses.replace(o, consistency=other.consistency,
-                                      stationarity=other.stationarity)
+        objs[k] = dataclasses.replace(
+            o, consistency=other.consistency, stationarity=other.stationarity
+        )
     elif kind == "remove" and len(objs) > 1:
         del objs[k]
     elif kind == "swap" and len(objs) > 1:  # library order changes

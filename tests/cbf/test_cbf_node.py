@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from schemas.codec import decode, encode
+from schemas.keys import CBF_GRID, OBJECTS, settings_topic
 from schemas.messages import (
     CbfGrid,
     GaussBetaState,
@@ -24,7 +25,7 @@ from services.bus import FakeBus, FakeHub
 from services.cbf.config import CbfSettings
 from services.cbf.core import GridBuilder, ObjectTsdf, build_grid
 from services.cbf.node import CbfNode
-from services.cbf.sampling import GridField
+from services.foundation.grid_field import GridField
 from tests.cbf.cbf_fixtures import box_tsdf, crossing
 from tests.util import wait_for
 
@@ -82,10 +83,10 @@ class Harness:
     def __init__(self, settings: CbfSettings = DEFAULT) -> None:
         self.hub = FakeHub()
         self.mapper = FakeBus("mapper", self.hub)
-        self.libraries = self.mapper.publisher("mapper/objects", ObjectLibrary)
+        self.libraries = self.mapper.publisher(OBJECTS)
         self.dashboard = FakeBus("dashboard", self.hub)
-        self.grids = self.dashboard.queue("cbf/grid", CbfGrid, maxlen=100)
-        self.settings_pub = self.dashboard.publisher("settings/cbf", SettingsUpdate)
+        self.grids = self.dashboard.queue(CBF_GRID, maxlen=100)
+        self.settings_pub = self.dashboard.publisher(settings_topic("cbf"))
         self.bus = FakeBus("cbf", self.hub)
         self.node = CbfNode(self.bus, settings)
         self.bus.start()
@@ -310,6 +311,7 @@ def test_settings_update_rebuilds_the_last_library_at_once(
     assert harness.counter("settings_applied") == 1 and harness.counter("settings_rejected") == 0
     assert harness.node.settings == new
     if values == {"mode": "geometric"}:
+
         def unsafe_m2(g: CbfGrid, oid: int) -> float:
             return float(((g.h < 0) & (g.object_id == oid)).sum()) * g.resolution**2
 

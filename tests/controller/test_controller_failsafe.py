@@ -47,7 +47,8 @@ def test_missing_pose_array_is_stale() -> None:
 def test_a_grid_not_built_from_the_newest_library_is_a_stale_map() -> None:
     fresh = 9.9  # map data 0.1 s old: only the CBF's degraded reason stops the robot
     assert decide(10.0, 9.9, fresh, GOAL, POSE, S, map_degraded="library seq 4 rejected") == (
-        "stale_map")
+        "stale_map"
+    )
     assert decide(10.0, 9.9, fresh, GOAL, POSE, S, map_degraded=None) is None
     # a stale pose is still named first: without a pose nothing else is known
     assert decide(10.0, 9.0, fresh, GOAL, POSE, S, map_degraded="x") == "stale_input"

@@ -11,27 +11,26 @@ from typing import Any
 import numpy as np
 import pytest
 
+from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PLAN, POSE, settings_topic
 from schemas.messages import (
     CbfGrid,
     CbfParams,
     Goal,
-    Plan,
     PoseEstimate,
     SettingsUpdate,
     VelocityCommand,
 )
 from services.bus import FakeBus, FakeHub
-from services.cbf.sampling import GridField
 from services.controller.config import ControllerSettings
 from services.controller.node import ControllerNode, updated_settings
+from services.foundation.grid_field import GridField
 from services.runtime import SettingsError, build_settings
 from tests.util import wait_for
 
 CENTRE = (1.5, 0.05)
 RADIUS = 0.3
-GOAL = (3.0, 0.0)
-PARAMS = CbfParams(theta_z=0.6, theta_zero=0.15, cutoff=1.8, bias=0.75, lambda_c=3.0,
-                   lambda_s=2.0)
+GOAL_XY = (3.0, 0.0)
+PARAMS = CbfParams(theta_z=0.6, theta_zero=0.15, cutoff=1.8, bias=0.75, lambda_c=3.0, lambda_s=2.0)
 
 
 def disk_h(xy: np.ndarray) -> np.ndarray:
@@ -48,10 +47,19 @@ def disk_grid(frame_seq: int = -1, stamp: float = 0.0, resolution: float = 0.05)
     ix, iy = np.meshgrid(np.arange(nx), np.arange(ny))
     xy = origin + resolution * np.stack([ix, iy], axis=-1)
     h = disk_h(xy).astype(np.float32)
-    return CbfGrid(origin=origin.tolist(), resolution=resolution, h=h,
-                   object_id=np.zeros(h.shape, np.int32), mode="semantic", params=PARAMS,
-                   library_seq=0, frame_seq=frame_seq, stamp=stamp,
-                   library_stamp=stamp, library_frame_seq=frame_seq)
+    return CbfGrid(
+        origin=origin.tolist(),
+        resolution=resolution,
+        h=h,
+        object_id=np.zeros(h.shape, np.int32),
+        mode="semantic",
+        params=PARAMS,
+        library_seq=0,
+        frame_seq=frame_seq,
+        stamp=stamp,
+        library_stamp=stamp,
+        library_frame_seq=frame_seq,
+    )
 
 
 def field_of(grid: CbfGrid) -> GridField:
@@ -64,12 +72,12 @@ class Harness:
     def __init__(self, overrides: list[str]) -> None:
         self.hub = FakeHub()
         self.test = FakeBus("test", self.hub)
-        self.cmds = self.test.queue("controller/cmd_vel", VelocityCommand, maxlen=1000)
-        self.plans = self.test.queue("controller/plan", Plan, maxlen=1000)
-        self.pose_pub = self.test.publisher("perception/pose", PoseEstimate)
-        self.grid_pub = self.test.publisher("cbf/grid", CbfGrid)
-        self.goal_pub = self.test.publisher("goal", Goal)
-        self.settings_pub = self.test.publisher("settings/controller", SettingsUpdate)
+        self.cmds = self.test.queue(CMD_VEL, maxlen=1000)
+        self.plans = self.test.queue(PLAN, maxlen=1000)
+        self.pose_pub = self.test.publisher(POSE)
+        self.grid_pub = self.test.publisher(CBF_GRID)
+        self.goal_pub = self.test.publisher(GOAL)
+        self.settings_pub = self.test.publisher(settings_topic("controller"))
         self.bus = FakeBus("controller", self.hub)
         self.node = ControllerNode(self.bus, build_settings(ControllerSettings, None, overrides))
         self.stop = threading.Event()
@@ -84,12 +92,16 @@ class Harness:
         self.thread.join(10.0)
         assert not self.thread.is_alive()
 
-    def pose(self, n: int, x: float = 0.0, y: float = 0.0, theta: float = 0.0,
-             stamp: float | None = None) -> PoseEstimate:
-        return self.pose_pub.put(PoseEstimate(x=x, y=y, theta=theta, frame_seq=n,
-                                              stamp=0.2 * n if stamp is None else stamp))
+    def pose(
+        self, n: int, x: float = 0.0, y: float = 0.0, theta: float = 0.0, stamp: float | None = None
+    ) -> PoseEstimate:
+        return self.pose_pub.put(
+            PoseEstimate(
+                x=x, y=y, theta=theta, frame_seq=n, stamp=0.2 * n if stamp is None else stamp
+            )
+        )
 
-    def goal(self, x: float = GOAL[0], y: float = GOAL[1], **kw: Any) -> Goal:
+    def goal(self, x: float = GOAL_XY[0], y: float = GOAL_XY[1], **kw: Any) -> Goal:
         return self.goal_pub.put(Goal(x=x, y=y, **kw))
 
     def grid(self, n: int = -1, stamp: float | None = None) -> CbfGrid:
@@ -97,11 +109,13 @@ class Harness:
 
     def command(self, n: int | None = None, timeout: float = 10.0) -> VelocityCommand:
         """The next command (for frame n when given; others are skipped)."""
+
         def next_one() -> VelocityCommand | None:
             while (c := self.cmds.take()) is not None:
                 if n is None or c.frame_seq == n:
                     return c
             return None
+
         return wait_for(next_one, timeout, f"command for frame {n}")
 
     def settings(self, **values: Any) -> None:
@@ -138,7 +152,12 @@ def test_pose_grid_and_goal_give_a_command_for_that_frame_and_a_plan(lockstep: H
     assert cmd.solve_ms > 0.0
     plan = wait_for(h.plans.take, 10.0, "plan")
     assert (plan.frame_seq, plan.stamp, plan.controller, plan.gamma, plan.dt) == (
-        5, 1.0, "cbf", 0.1, 0.2)
+        5,
+        1.0,
+        "cbf",
+        0.1,
+        0.2,
+    )
     assert plan.states.shape == (21, 3) and plan.inputs.shape == (20, 3) and plan.h.shape == (21,)
     np.testing.assert_allclose(plan.states[0], [0.0, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(plan.inputs[0], [cmd.vx, cmd.vy, cmd.omega], atol=1e-12)
@@ -228,7 +247,11 @@ def test_no_pose_stops_on_a_timer_until_a_pose_arrives() -> None:
     with Harness(["clock=realtime", f"pose_timeout={pose_timeout}", f"dt={dt}"]) as h:
         first = h.command(timeout=10.0)  # before any pose: stale, frame_seq -1
         assert (first.status, first.frame_seq, first.pose_seq, first.h) == (
-            "stale_input", -1, -1, None)
+            "stale_input",
+            -1,
+            -1,
+            None,
+        )
         h.grid(0)
         h.goal()
         for n in range(3):
@@ -253,6 +276,7 @@ def test_a_slow_lockstep_step_does_not_change_the_next_command() -> None:
     """In lockstep a pause longer than pose_timeout (a slow step under load) publishes
     stale_input stops, but the next pose gets exactly the command it gets without the
     pause: the run depends on its seed, not on wall time."""
+
     def run(pause: bool) -> list[tuple[float, float, float]]:
         with Harness(["grid_wait=5.0", "pose_timeout=0.2"]) as h:
             h.goal()
@@ -263,9 +287,13 @@ def test_a_slow_lockstep_step_does_not_change_the_next_command() -> None:
                 c = h.command(n)
                 out.append((c.vx, c.vy, c.omega))
                 if pause and n == 1:
-                    wait_for(lambda: next((c for c in h.cmds.drain()
-                                           if c.status == "stale_input"), None),
-                             10.0, "the pose-timeout stop")
+                    wait_for(
+                        lambda: next(
+                            (c for c in h.cmds.drain() if c.status == "stale_input"), None
+                        ),
+                        10.0,
+                        "the pose-timeout stop",
+                    )
             return out
 
     paused, straight = run(pause=True), run(pause=False)
@@ -310,8 +338,7 @@ def test_a_degraded_grid_stops_the_robot_with_the_cbf_reason(lockstep: Harness) 
     h.pose(3)
     assert h.command(3).status == "ok"
     reason = "library seq 4 rejected: objects: duplicate id 2"
-    resent = disk_grid(3, 0.6).model_copy(update={"stamp": 0.8, "frame_seq": 4,
-                                                  "degraded": reason})
+    resent = disk_grid(3, 0.6).model_copy(update={"stamp": 0.8, "frame_seq": 4, "degraded": reason})
     h.grid_pub.put(resent)
     h.pose(4)
     cmd = h.command(4)
@@ -406,14 +433,17 @@ def test_live_settings_switch_to_the_state_baseline(lockstep: Harness) -> None:
     assert (plan.controller, plan.gamma, plan.inputs.shape) == ("state", 0.03, (10, 3))
 
 
-@pytest.mark.parametrize("values", [
-    {"gamma_bar": 5.0},  # out of range
-    {"controller": "state", "gamma_bar": 0.0},  # all or nothing: the valid key is not applied
-    {"no_such_setting": 1},
-    {"Q.3": 1.0},  # index out of range
-    {"gamma_bar": "0.05"},  # strict: a string is not a number
-    {"horizon": True},  # strict: a bool is not an integer
-])
+@pytest.mark.parametrize(
+    "values",
+    [
+        {"gamma_bar": 5.0},  # out of range
+        {"controller": "state", "gamma_bar": 0.0},  # all or nothing: the valid key is not applied
+        {"no_such_setting": 1},
+        {"Q.3": 1.0},  # index out of range
+        {"gamma_bar": "0.05"},  # strict: a string is not a number
+        {"horizon": True},  # strict: a bool is not an integer
+    ],
+)
 def test_a_bad_settings_update_is_counted_and_ignored(
     lockstep: Harness, values: dict[str, Any]
 ) -> None:
@@ -452,10 +482,20 @@ def test_a_bad_grid_is_counted_and_the_previous_one_kept(lockstep: Harness) -> N
     h.goal()
     wait_for(lambda: h.node.grid is not None, 10.0, "the good grid taken")
     empty = np.zeros((0, 4), np.float32)
-    h.grid_pub.put(CbfGrid(origin=[0.0, 0.0], resolution=0.05, h=empty,
-                           object_id=np.zeros((0, 4), np.int32), mode="semantic",
-                           params=PARAMS, library_seq=0, frame_seq=1,
-                           library_stamp=0.0, library_frame_seq=1))
+    h.grid_pub.put(
+        CbfGrid(
+            origin=[0.0, 0.0],
+            resolution=0.05,
+            h=empty,
+            object_id=np.zeros((0, 4), np.int32),
+            mode="semantic",
+            params=PARAMS,
+            library_seq=0,
+            frame_seq=1,
+            library_stamp=0.0,
+            library_frame_seq=1,
+        )
+    )
     wait_for(lambda: h.counter("grid_rejected") == 1, 10.0, "grid rejected")
     h.pose(0)
     cmd = h.command(0)
@@ -506,7 +546,7 @@ def test_closed_loop_on_the_fake_bus_reaches_the_goal_safely(lockstep: Harness) 
         y_max = max(y_max, abs(x[1]))
     assert statuses[-1] == "goal_reached"
     # it drove to the goal, not to the rim of the 0.1 m circle: within 0.25 of it
-    assert np.hypot(x[0] - GOAL[0], x[1] - GOAL[1]) <= 0.025
+    assert np.hypot(x[0] - GOAL_XY[0], x[1] - GOAL_XY[1]) <= 0.025
     # the straight line passes 0.05 m from the centre (h = -1.5): the robot went round, inside
     # the cautious band (h < 1.8) but never into h < 0
     assert 0.0 <= h_min < 1.0

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from schemas.keys import PATH
 from schemas.messages import Path
 from services.controller.config import ControllerSettings
 from services.controller.mpc import MpcCbf
@@ -66,15 +67,23 @@ def test_mpc_follows_the_path_reference_not_the_goal(linear_barrier: Callable[..
 
 def up_first(n: int, goal: tuple[float, float] = GOAL) -> Path:
     """A path from the origin that goes up (+y) before it turns to the goal."""
-    return Path(status="ok", goal=list(goal), waypoints=np.array([[0.0, 0.0], [0.0, 1.2],
-                                                                  [goal[0], 1.2], list(goal)]),
-                length=2.4 + goal[0], cost=5.0, library_seq=0, planned_stamp=0.2 * n,
-                reason="first", frame_seq=n, stamp=0.2 * n)
+    return Path(
+        status="ok",
+        goal=list(goal),
+        waypoints=np.array([[0.0, 0.0], [0.0, 1.2], [goal[0], 1.2], list(goal)]),
+        length=2.4 + goal[0],
+        cost=5.0,
+        library_seq=0,
+        planned_stamp=0.2 * n,
+        reason="first",
+        frame_seq=n,
+        stamp=0.2 * n,
+    )
 
 
 def test_node_follows_a_fresh_path_and_falls_back_to_the_goal_without_one() -> None:
     with Harness(["grid_wait=5.0", "path_wait=0.3", "pose_timeout=30.0"]) as h:
-        path_pub = h.test.publisher("planner/path", Path)
+        path_pub = h.test.publisher(PATH)
         h.goal()
         h.grid(1)
         path_pub.put(up_first(1))
@@ -124,7 +133,7 @@ def test_node_says_stuck_when_the_robot_makes_no_progress() -> None:
 
 def test_realtime_follows_the_newest_path_until_it_is_older_than_path_timeout() -> None:
     with Harness(["clock=realtime", "path_timeout=1.0"]) as h:
-        path_pub = h.test.publisher("planner/path", Path)
+        path_pub = h.test.publisher(PATH)
         h.goal()
         h.grid(1)
         path_pub.put(up_first(1))

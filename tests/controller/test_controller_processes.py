@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from schemas.messages import CbfGrid, Goal, Plan, PoseEstimate, ServiceStatus, VelocityCommand
+from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PLAN, POSE, status_topic
+from schemas.messages import Goal, PoseEstimate, VelocityCommand
 from services.bus import Bus
 from tests.conftest import Procs
-from tests.controller.test_controller_node import GOAL, disk_grid, field_of
+from tests.controller.test_controller_node import GOAL_XY, disk_grid, field_of
 from tests.util import wait_for
 
 DT = 0.2
@@ -18,19 +19,19 @@ DT = 0.2
 def test_controller_process_drives_an_integrator_to_the_goal(
     router: str, test_bus: Bus, procs: Procs
 ) -> None:
-    cmds = test_bus.queue("controller/cmd_vel", VelocityCommand, maxlen=10_000)
-    plans = test_bus.queue("controller/plan", Plan, maxlen=10_000)
-    status = test_bus.latest("status/controller", ServiceStatus)
-    pose_pub = test_bus.publisher("perception/pose", PoseEstimate)
-    grid_pub = test_bus.publisher("cbf/grid", CbfGrid)
-    goal_pub = test_bus.publisher("goal", Goal)
+    cmds = test_bus.queue(CMD_VEL, maxlen=10_000)
+    plans = test_bus.queue(PLAN, maxlen=10_000)
+    status = test_bus.latest(status_topic("controller"))
+    pose_pub = test_bus.publisher(POSE)
+    grid_pub = test_bus.publisher(CBF_GRID)
+    goal_pub = test_bus.publisher(GOAL)
     view = test_bus.liveliness()
     # lockstep (the default) with frame_seq-matched grids, as the real pipeline runs
     procs.start("-m", "services.controller", "--connect", router, "--log-level", "WARNING")
     wait_for(lambda: view.is_alive("controller"), 30.0, "the controller's liveliness token")
 
     field = field_of(disk_grid())
-    goal = Goal(x=GOAL[0], y=GOAL[1], tolerance=0.1)
+    goal = Goal(x=GOAL_XY[0], y=GOAL_XY[1], tolerance=0.1)
     x = np.zeros(3)
 
     def publish(n: int) -> None:
@@ -65,7 +66,7 @@ def test_controller_process_drives_an_integrator_to_the_goal(
         cmd = wait_for(command_for, 10.0, f"command for frame {n}")
         assert cmd.stamp == DT * n and cmd.pose_seq >= n and cmd.grid_seq >= n
 
-    assert np.hypot(x[0] - GOAL[0], x[1] - GOAL[1]) <= goal.tolerance
+    assert np.hypot(x[0] - GOAL_XY[0], x[1] - GOAL_XY[1]) <= goal.tolerance
     assert min(hs) >= 0.0  # never into the unsafe set
     assert min(hs) < 1.0 and max(ys) >= 0.5  # went round the disk on the straight line
     assert set(statuses) <= {"ok", "slack"}

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from schemas.keys import schema_for
+from schemas.keys import GOAL, SIM_CONTROL, Topic, schema_for, settings_topic
 from schemas.messages import Goal, Message, SettingsUpdate, SimControl
 from services.bus import FakeBus, FakeHub, Queue
 from services.dashboard.config import DashboardSettings
@@ -16,11 +16,10 @@ class Harness:
     def __init__(self, **overrides: object) -> None:
         self.hub = FakeHub()
         self.stack = FakeBus("simulator", self.hub)
-        self.goals: Queue[Goal] = self.stack.queue("goal", Goal, 100)
-        self.cbf: Queue[SettingsUpdate] = self.stack.queue("settings/cbf", SettingsUpdate, 100)
-        self.ctl: Queue[SettingsUpdate] = self.stack.queue(
-            "settings/controller", SettingsUpdate, 100)
-        self.sim: Queue[SimControl] = self.stack.queue("sim/control", SimControl, 100)
+        self.goals: Queue[Goal] = self.stack.queue(GOAL, 100)
+        self.cbf: Queue[SettingsUpdate] = self.stack.queue(settings_topic("cbf"), 100)
+        self.ctl: Queue[SettingsUpdate] = self.stack.queue(settings_topic("controller"), 100)
+        self.sim: Queue[SimControl] = self.stack.queue(SIM_CONTROL, 100)
         self.stack.start()
         self.bus = FakeBus("dashboard", self.hub)
         settings = DashboardSettings.model_validate({"port": free_port(), **overrides})
@@ -30,7 +29,7 @@ class Harness:
     def publish(self, suffix: str, msg: Message) -> Message:
         pub = self._pubs.get(suffix)
         if pub is None:
-            pub = self._pubs[suffix] = self.stack.publisher(suffix, schema_for(suffix))
+            pub = self._pubs[suffix] = self.stack.publisher(Topic(suffix, schema_for(suffix)))
         return pub.put(msg)  # type: ignore[attr-defined, no-any-return]
 
     @property

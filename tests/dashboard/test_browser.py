@@ -28,7 +28,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from schemas.messages import Goal, GroundTruth, SimControl
+from schemas.keys import GOAL, SIM_TRUTH
+from schemas.messages import Goal, SimControl
 from services.bus import Queue
 from services.runner.config import RunSettings
 from services.runner.stack import toml_value
@@ -42,8 +43,13 @@ FOV = math.radians(75.0)  # viser's default vertical fov of the initial camera
 CAMERA_POSITION = (1.0, -3.4, 3.2)  # m: behind and right of the gap, looking at it
 CAMERA_LOOK_AT = (3.5, 0.3, 0.0)
 PAUSE_AT_X = 2.6  # m: the robot is at the gap's entry (drawer faces at x = 2.75)
-FLAGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-background-networking",
-         "--use-gl=angle", "--use-angle=swiftshader"]
+FLAGS = [
+    "--no-sandbox",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
+]
 
 try:
     from playwright.sync_api import Page, sync_playwright
@@ -51,10 +57,14 @@ except ImportError:  # pragma: no cover - depends on the environment
     sync_playwright = None
 
 pytestmark = [
-    pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="needs Debian's chromium at "
-                       "/usr/bin/chromium (apt-get install -y chromium)"),
-    pytest.mark.skipif(sync_playwright is None, reason="needs the playwright package "
-                       "(pip install playwright; its browsers are not needed)"),
+    pytest.mark.skipif(
+        not os.path.exists(CHROMIUM),
+        reason="needs Debian's chromium at /usr/bin/chromium (apt-get install -y chromium)",
+    ),
+    pytest.mark.skipif(
+        sync_playwright is None,
+        reason="needs the playwright package (pip install playwright; its browsers are not needed)",
+    ),
 ]
 
 
@@ -63,23 +73,41 @@ class DashboardStack(StackUnderTest):
 
     def __init__(self, out: Path, procs: Procs) -> None:
         self.dashboard_port = free_port()
-        settings = RunSettings(scenario="narrow_gap", out=out, max_time=60.0, dashboard=True,
-                               clock="realtime",
-                               set={"dashboard": {"port": self.dashboard_port}})
+        settings = RunSettings(
+            scenario="narrow_gap",
+            out=out,
+            max_time=60.0,
+            dashboard=True,
+            clock="realtime",
+            set={"dashboard": {"port": self.dashboard_port}},
+        )
 
         def camera(text: str) -> str:
             # the camera is a list, which RunSettings.set does not take: patch the line in
             old = f"set = {toml_value({'port': self.dashboard_port})}"
             assert old in text
-            return text.replace(old, "set = " + toml_value({
-                "port": self.dashboard_port, "camera_position": list(CAMERA_POSITION),
-                "camera_look_at": list(CAMERA_LOOK_AT)}))
+            return text.replace(
+                old,
+                "set = "
+                + toml_value(
+                    {
+                        "port": self.dashboard_port,
+                        "camera_position": list(CAMERA_POSITION),
+                        "camera_look_at": list(CAMERA_LOOK_AT),
+                    }
+                ),
+            )
 
-        super().__init__(out, procs, settings,
-                         {"simulator", "perception", "mapper", "cbf", "controller",
-                          "dashboard"}, patch=camera, observer="test")
-        self.truth = self.bus.latest("sim/truth", GroundTruth)
-        self.goals: Queue[Goal] = self.bus.queue("goal", Goal, maxlen=1000)
+        super().__init__(
+            out,
+            procs,
+            settings,
+            {"simulator", "perception", "mapper", "cbf", "controller", "dashboard"},
+            patch=camera,
+            observer="test",
+        )
+        self.truth = self.bus.latest(SIM_TRUTH)
+        self.goals: Queue[Goal] = self.bus.queue(GOAL, maxlen=1000)
         self.bus.start()
 
     @property
@@ -143,8 +171,7 @@ def close_webgl_toast(page: Page) -> None:
         toast.first.wait_for(state="detached", timeout=10_000)
 
 
-def test_dashboard_of_a_running_stack(stack: DashboardStack, page: Page,
-                                      tmp_path: Path) -> None:
+def test_dashboard_of_a_running_stack(stack: DashboardStack, page: Page, tmp_path: Path) -> None:
     page.goto(stack.url)
     page.wait_for_selector("canvas", timeout=60_000)
     page.get_by_text("Mapped objects").wait_for(timeout=60_000)
@@ -167,8 +194,12 @@ def test_dashboard_of_a_running_stack(stack: DashboardStack, page: Page,
         return c[3] > 20.0 and c[0] > 2000 and c[1] > 300 and c[2] > 200
 
     try:
-        wait_for(at_gap_and_drawn, 60.0, "the robot at the gap, robot and CBF layer in the "
-                 "screenshot", interval=0.1)
+        wait_for(
+            at_gap_and_drawn,
+            60.0,
+            "the robot at the gap, robot and CBF layer in the screenshot",
+            interval=0.1,
+        )
     finally:
         out_dir = Path(os.environ.get("SEMNAV_ARTIFACT_DIR", tmp_path))
         out_dir.mkdir(parents=True, exist_ok=True)

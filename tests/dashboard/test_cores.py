@@ -19,8 +19,9 @@ from services.dashboard.surface import subsample_indices, tsdf_surface_points
 from tests.dashboard.fixtures import box_sdf, box_tsdf, cbf_grid
 
 
-def grid_xy(nx: int, ny: int, origin: tuple[float, float], res: float
-            ) -> tuple[np.ndarray, np.ndarray]:
+def grid_xy(
+    nx: int, ny: int, origin: tuple[float, float], res: float
+) -> tuple[np.ndarray, np.ndarray]:
     return np.meshgrid(origin[0] + np.arange(nx) * res, origin[1] + np.arange(ny) * res)
 
 
@@ -31,8 +32,7 @@ def test_zero_contour_of_a_linear_field_lies_exactly_on_h_zero() -> None:
     h = 0.8 * (X - 0.337) + 0.3 * (Y + 0.5)  # linear: interpolation is exact
     seg = contours.marching_squares(h, 0.0, origin, res)
     pts = seg.reshape(-1, 2)
-    np.testing.assert_allclose(0.8 * (pts[:, 0] - 0.337) + 0.3 * (pts[:, 1] + 0.5), 0.0,
-                               atol=1e-12)
+    np.testing.assert_allclose(0.8 * (pts[:, 0] - 0.337) + 0.3 * (pts[:, 1] + 0.5), 0.0, atol=1e-12)
     # one segment per cell row the line crosses, consecutive segments share end points
     assert seg.shape[0] >= 40
     assert np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1).max() <= res * math.sqrt(2) + 1e-12
@@ -57,7 +57,11 @@ def test_saddle_cell_gives_two_segments_and_nan_cells_none() -> None:
     seg = contours.marching_squares(h, 0.0, (0.0, 0.0), 1.0)
     assert seg.shape == (2, 2, 2)
     assert set(map(tuple, np.round(seg.reshape(-1, 2), 9))) == {
-        (0.5, 0.0), (1.0, 0.5), (0.5, 1.0), (0.0, 0.5)}
+        (0.5, 0.0),
+        (1.0, 0.5),
+        (0.5, 1.0),
+        (0.0, 0.5),
+    }
     h[0, 0] = np.nan
     assert contours.marching_squares(h, 0.0, (0.0, 0.0), 1.0).shape == (0, 2, 2)
 
@@ -76,8 +80,10 @@ def test_contours_of_the_fixture_cbf_sit_where_math_md_says() -> None:
     level = contours.cutoff_level(g.h, g.params.cutoff)
     assert 1.8 - 0.2 < level < 1.8
     cut = contours.marching_squares(g.h, level, o, res).reshape(-1, 2)
-    d_cut = np.minimum(box_sdf(cut, np.array([3.0, -1.25]), np.full(2, 0.25)),
-                       box_sdf(cut, np.array([3.0, 1.25]), np.full(2, 0.25)))
+    d_cut = np.minimum(
+        box_sdf(cut, np.array([3.0, -1.25]), np.full(2, 0.25)),
+        box_sdf(cut, np.array([3.0, 1.25]), np.full(2, 0.25)),
+    )
     # static cutoff contour theta_zero + (cutoff + b)/(lambda_c E[v]) = 1.045 m,
     # the dynamic one 0.15 + 3.3/1.8 = 1.983 m; drawn at most ~a cell inside
     assert d_cut.min() > 1.045 - 2 * res and d_cut.max() < 1.983 + res
@@ -121,8 +127,9 @@ def test_box_tsdf_surface_points_lie_on_the_box_faces() -> None:
 
 def test_surface_rejects_bad_input_and_subsamples_evenly() -> None:
     with pytest.raises(DashboardError, match="weight"):
-        tsdf_surface_points([0, 0, 0], 0.1, np.zeros((2, 2, 2), np.float32),
-                            np.zeros((2, 2), np.float32))
+        tsdf_surface_points(
+            [0, 0, 0], 0.1, np.zeros((2, 2, 2), np.float32), np.zeros((2, 2), np.float32)
+        )
     with pytest.raises(DashboardError, match="voxel_size"):
         tsdf_surface_points([0, 0, 0], 0.0, np.zeros((2, 2, 2)), np.zeros((2, 2, 2)))
     idx = subsample_indices(1000, 10)
@@ -199,10 +206,21 @@ def test_series_history_keeps_a_window_of_sim_time() -> None:
 def test_health_table_states() -> None:
     table = HealthTable(["simulator", "cbf", "mapper"], status_timeout=3.0)
     table.set_alive({"simulator", "mapper", "dashboard"})
-    table.update_status(ServiceStatus(service="simulator", state="running", rate_hz=5.0,
-                                      counters={"received": 9, "rejected": 3}), now=100.0)
-    table.update_status(ServiceStatus(service="mapper", state="degraded", rate_hz=1.0,
-                                      last_error="step: ValueError: bad"), now=90.0)
+    table.update_status(
+        ServiceStatus(
+            service="simulator",
+            state="running",
+            rate_hz=5.0,
+            counters={"received": 9, "rejected": 3},
+        ),
+        now=100.0,
+    )
+    table.update_status(
+        ServiceStatus(
+            service="mapper", state="degraded", rate_hz=1.0, last_error="step: ValueError: bad"
+        ),
+        now=90.0,
+    )
     rows = {r.service: r for r in table.rows(now=101.0)}
     assert [r.service for r in table.rows(101.0)] == ["simulator", "cbf", "mapper", "dashboard"]
     assert rows["simulator"].state == "running" and rows["simulator"].rejected == 3
@@ -229,15 +247,18 @@ def test_quaternions_and_boxes() -> None:
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
         w, x, y, z = q
-        R = np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ])
+        R = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
         got = np.array(geometry.matrix_to_quaternion(R))
         np.testing.assert_allclose(got, q * np.sign(w), atol=1e-9)
     assert geometry.yaw_quaternion(math.pi / 2) == pytest.approx(
-        (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)))
+        (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
+    )
     e = geometry.box_edges([1.0, 2.0, 0.5], math.pi / 6, [0.4, 1.0, 1.0])
     lengths = sorted(np.round(np.linalg.norm(e[:, 1] - e[:, 0], axis=1), 5).tolist())
     assert e.shape == (12, 2, 3)
@@ -274,8 +295,14 @@ def test_panels_say_no_data_yet_before_a_stream_appears() -> None:
 
 def test_plot_renders_series_and_an_empty_plot() -> None:
     t = np.linspace(0, 10, 50)
-    img = render_plot({"#1 wall": (t, np.sin(t))}, title="E[v]", ylabel="E[v]",
-                      width=300, height=160, colors={"#1 wall": (255, 0, 0)})
+    img = render_plot(
+        {"#1 wall": (t, np.sin(t))},
+        title="E[v]",
+        ylabel="E[v]",
+        width=300,
+        height=160,
+        colors={"#1 wall": (255, 0, 0)},
+    )
     assert img.shape == (160, 300, 3) and img.dtype == np.uint8
     red = (img[..., 0] > 200) & (img[..., 1] < 60) & (img[..., 2] < 60)
     assert red.sum() > 100  # the line is drawn in its colour
@@ -295,17 +322,34 @@ def test_the_cbf_panel_says_when_the_map_is_not_current() -> None:
 def test_controller_panel_shows_the_global_path_and_its_status() -> None:
     from schemas.messages import Path, VelocityCommand
 
-    cmd = VelocityCommand(vx=0.1, vy=0.0, omega=0.0, status="stuck", solve_ms=1.0, h=0.5,
-                          pose_seq=3, grid_seq=3)
-    ok = Path(status="ok", goal=[4.0, 0.0], waypoints=np.array([[0.0, 0.0], [2.0, 2.0],
-                                                                [4.0, 0.0]]),
-              length=5.66, cost=6.0, library_seq=3, planned_stamp=1.4, reason="map",
-              frame_seq=9)
+    cmd = VelocityCommand(
+        vx=0.1, vy=0.0, omega=0.0, status="stuck", solve_ms=1.0, h=0.5, pose_seq=3, grid_seq=3
+    )
+    ok = Path(
+        status="ok",
+        goal=[4.0, 0.0],
+        waypoints=np.array([[0.0, 0.0], [2.0, 2.0], [4.0, 0.0]]),
+        length=5.66,
+        cost=6.0,
+        library_seq=3,
+        planned_stamp=1.4,
+        reason="map",
+        frame_seq=9,
+    )
     md = panels.controller_markdown(cmd, None, [1.0], None, ok)
     assert "status **stuck**" in md
     assert "global path **ok**: 5.66 m, 3 waypoints, planned at t = 1.4 s (map), frame 9" in md
-    none = Path(status="no_path", goal=[4.0, 0.0], waypoints=np.zeros((0, 2)), length=0.0,
-                cost=0.0, library_seq=3, planned_stamp=1.4, frame_seq=10)
+    none = Path(
+        status="no_path",
+        goal=[4.0, 0.0],
+        waypoints=np.zeros((0, 2)),
+        length=0.0,
+        cost=0.0,
+        library_seq=3,
+        planned_stamp=1.4,
+        frame_seq=10,
+    )
     assert "global path **no_path** (frame 10)" in panels.controller_markdown(
-        cmd, None, [], None, none)
+        cmd, None, [], None, none
+    )
     assert "no planner" in panels.controller_markdown(cmd, None, [])

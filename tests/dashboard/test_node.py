@@ -8,6 +8,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from schemas.keys import GOAL
 from schemas.messages import Goal, GroundTruth, TruthObject
 from services.bus import FakeBus
 from services.dashboard.config import DashboardSettings
@@ -37,9 +38,18 @@ def test_one_message_of_every_stream_updates_state_and_scene(h: Harness) -> None
     sent = {k: h.publish(k, m) for k, m in messages().items()}
     h.node.step(now=10.0)
     st = h.node.state
-    for suffix in ("sim/frame", "sim/truth", "perception/observations", "perception/pose",
-                   "mapper/objects", "cbf/grid", "controller/cmd_vel", "controller/plan",
-                   "planner/path", "goal"):
+    for suffix in (
+        "sim/frame",
+        "sim/truth",
+        "perception/observations",
+        "perception/pose",
+        "mapper/objects",
+        "cbf/grid",
+        "controller/cmd_vel",
+        "controller/plan",
+        "planner/path",
+        "goal",
+    ):
         assert st.versions[suffix] == 1, suffix
         assert st.latest[suffix].seq == sent[suffix].seq and st.latest[suffix].source == "simulator"
     assert [e.kind for e in st.events] == ["object_move_started"]
@@ -49,8 +59,19 @@ def test_one_message_of_every_stream_updates_state_and_scene(h: Harness) -> None
     assert len(st.truth_path) == 1 and len(st.estimate_path) == 1
     assert st.consistency.labels() == ["#0 drawer_wheeled", "#1 drawer_static"]
     v = h.node.view
-    for layer in ("robot", "cloud", "library", "heat", "image", "controller/plan",
-                  "planner/path", "goal", "panels", "plots", "truth_boxes"):
+    for layer in (
+        "robot",
+        "cloud",
+        "library",
+        "heat",
+        "image",
+        "controller/plan",
+        "planner/path",
+        "goal",
+        "panels",
+        "plots",
+        "truth_boxes",
+    ):
         assert v.renders.get(layer) == 1, layer
     assert v.robot.visible and tuple(v.robot.position) == pytest.approx((1.0, 0.2, 0.0))
     assert "drawer_wheeled" in v.md_objects.content and "0.60" in v.md_objects.content
@@ -103,16 +124,24 @@ def test_sliders_and_buttons_publish_settings_and_sim_control(h: Harness) -> Non
     cbf = h.cbf.drain()
     ctl = h.ctl.drain()
     assert [(u.service, u.values) for u in cbf] == [
-        ("cbf", {"lambda_c": 2.5}), ("cbf", {"mode": "geometric"})]
+        ("cbf", {"lambda_c": 2.5}),
+        ("cbf", {"mode": "geometric"}),
+    ]
     assert [(u.service, u.values) for u in ctl] == [
-        ("controller", {"gamma_bar": 0.03}), ("controller", {"controller": "state"})]
+        ("controller", {"gamma_bar": 0.03}),
+        ("controller", {"controller": "state"}),
+    ]
     v.btn_pause.value = True
     v.btn_resume.value = True
     v.btn_trigger.value = True
     v.num_event.value = 1
     v.btn_trigger.value = True
     assert [(c.action, c.event) for c in h.sim.drain()] == [
-        ("pause", None), ("resume", None), ("trigger_event", None), ("trigger_event", 1)]
+        ("pause", None),
+        ("resume", None),
+        ("trigger_event", None),
+        ("trigger_event", 1),
+    ]
     assert h.bus.status.get("settings_sent") == 4 and h.bus.status.get("sim_controls_sent") == 4
 
 
@@ -138,8 +167,11 @@ def test_layer_hook_reports_the_seq_of_each_pushed_layer(h: Harness) -> None:
     sent = {k: h.publish(k, m) for k, m in messages().items()}
     h.node.step(now=10.0)
     seqs = {layer: seq for layer, seq, _t in pushed}
-    assert seqs == {"heat": sent["cbf/grid"].seq, "library": sent["mapper/objects"].seq,
-                    "cloud": sent["perception/observations"].seq}
+    assert seqs == {
+        "heat": sent["cbf/grid"].seq,
+        "library": sent["mapper/objects"].seq,
+        "cloud": sent["perception/observations"].seq,
+    }
     assert all(t >= sent["cbf/grid"].wall_time for _l, _s, t in pushed)
     h.node.step(now=20.0)  # nothing new: nothing pushed
     assert len(pushed) == 3
@@ -153,8 +185,14 @@ def test_configured_camera_is_kept_and_walls_do_not_frame_the_view() -> None:
         msgs = messages()
         truth = msgs["sim/truth"]
         assert isinstance(truth, GroundTruth)
-        wall = TruthObject(instance_id=9, name="wall_far", class_name="wall",
-                           position=[40.0, 0.0, 0.5], heading=0.0, size=[0.1, 6.0, 1.0])
+        wall = TruthObject(
+            instance_id=9,
+            name="wall_far",
+            class_name="wall",
+            position=[40.0, 0.0, 0.5],
+            heading=0.0,
+            size=[0.1, 6.0, 1.0],
+        )
         msgs["sim/truth"] = truth.model_copy(update={"objects": [*truth.objects, wall]})
         for harness in (fixed, auto):
             for k, m in msgs.items():
@@ -182,7 +220,7 @@ def test_the_dashboards_goal_is_sent_once_and_latched(h: Harness) -> None:
     for k in range(1, 30):
         h.node.step(now=100.0 + k)
     assert h.goals.take() is None and h.bus.status.get("goals_sent") == 1
-    restarted = FakeBus("controller", h.hub).latest("goal", Goal).take()
+    restarted = FakeBus("controller", h.hub).latest(GOAL).take()
     assert restarted is not None and (restarted.x, restarted.y) == (first.x, first.y)
     assert restarted.source == "dashboard"
 

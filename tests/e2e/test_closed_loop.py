@@ -55,8 +55,15 @@ def test_corridor_reaches_the_goal_safely(tmp_path: Path) -> None:
     assert s["localisation_rmse"] < 0.05
     assert s["qp_status"].get("ok", 0) > 0.9 * s["commands"]
     assert s["latency_ms"]["median"] is not None
-    for name in ("run.json", "trajectory.csv", "objects.csv", "top_down.png", "regions.png",
-                 "consistency.png", "stack.toml"):
+    for name in (
+        "run.json",
+        "trajectory.csv",
+        "objects.csv",
+        "top_down.png",
+        "regions.png",
+        "consistency.png",
+        "stack.toml",
+    ):
         assert (tmp_path / name).stat().st_size > 0, name
     rows = list(csv.DictReader((tmp_path / "trajectory.csv").read_text().splitlines()))
     assert len(rows) == s["frames"] and rows[-1]["status"] in ("ok", "slack", "goal_reached")
@@ -90,8 +97,10 @@ def test_a_drawer_by_the_straight_path_is_passed_outside_its_unsafe_contour(
     assert ignoring < low  # the bound tells the two controllers apart
     ignoring_h = LAMBDA_C * (face_to_path - THETA_ZERO) - B
     assert ignoring_h < 0
-    run = Run(RunSettings(scenario=str(SCENES / "drawer_by_the_path.toml"), max_time=40.0,
-                          out=tmp_path), progress=False)
+    run = Run(
+        RunSettings(scenario=str(SCENES / "drawer_by_the_path.toml"), max_time=40.0, out=tmp_path),
+        progress=False,
+    )
     s = run.execute()
     assert s["reached_goal"], s["end_reason"]
     assert s["collisions"] == 0
@@ -102,8 +111,9 @@ def test_a_drawer_by_the_straight_path_is_passed_outside_its_unsafe_contour(
 def test_narrow_gap_object_aware_keeps_further_from_the_dynamic_drawer(tmp_path: Path) -> None:
     """The paper's real-robot experiment: object-aware MPC-CBF through a 2 m gap between a
     wheeled (likely-dynamic) drawer and a flat-base (likely-static) one, gamma_bar 0.03."""
-    run = Run(RunSettings(scenario="narrow_gap", gamma=0.03, max_time=40.0, out=tmp_path),
-              progress=False)
+    run = Run(
+        RunSettings(scenario="narrow_gap", gamma=0.03, max_time=40.0, out=tmp_path), progress=False
+    )
     s = run.execute()
     assert s["reached_goal"] and s["collisions"] == 0
     dynamic, static = s["min_clearance"]["drawer_left"], s["min_clearance"]["drawer_right"]
@@ -122,7 +132,8 @@ def test_lockstep_runs_repeat(tmp_path: Path) -> None:
     out = tmp_path / "run"
     waits: dict[str, dict[str, str | int | float | bool]] = {
         "controller": {"grid_wait": 30.0, "path_wait": 30.0},
-        "simulator": {"lockstep_timeout": 40.0}}
+        "simulator": {"lockstep_timeout": 40.0},
+    }
     settings = RunSettings(scenario="corridor", max_time=6.0, out=out, set=waits)
     texts = []
     planned = []
@@ -193,8 +204,7 @@ def test_scene_change_without_the_planner_removes_and_recreates_the_drawer(
     drawer is removed and re-created at its new pose; the robot goes on."""
     from services.cli import main
 
-    assert main(["experiments", "--out", str(tmp_path), "--only", "4",
-                 "--planner", "off"]) == 0
+    assert main(["experiments", "--out", str(tmp_path), "--only", "4", "--planner", "off"]) == 0
     sc = json.loads((tmp_path / "experiments.json").read_text())["4"]
     assert sc["reached"] and sc["collisions"] == 0 and len(sc["ids"]) >= 2
     assert sc["recreated_error"] < 0.1 and sc["deviation"] > 0.15

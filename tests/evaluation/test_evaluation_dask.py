@@ -25,15 +25,24 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _settings(out: Path, workers: int, resume: bool = False) -> EvaluationSettings:
-    return EvaluationSettings(families="gap", scenes_per_family=1, seed=0,
-                              controllers="object-aware", noise="nominal,high",
-                              workers=workers, out=out, resume=resume,
-                              time_limit_factor=2.0)
+    return EvaluationSettings(
+        families="gap",
+        scenes_per_family=1,
+        seed=0,
+        controllers="object-aware",
+        noise="nominal,high",
+        workers=workers,
+        out=out,
+        resume=resume,
+        time_limit_factor=2.0,
+    )
 
 
 def _comparable(rows: list[dict[str, str]], out: Path) -> list[dict[str, str]]:
-    return [{k: v.replace(str(out.resolve()), "OUT") for k, v in r.items()
-             if k not in WALL_COLUMNS} for r in rows]
+    return [
+        {k: v.replace(str(out.resolve()), "OUT") for k, v in r.items() if k not in WALL_COLUMNS}
+        for r in rows
+    ]
 
 
 def _check_row_against_files(row: dict[str, str], out: Path) -> None:
@@ -53,9 +62,13 @@ def _check_row_against_files(row: dict[str, str], out: Path) -> None:
     if run["reached_goal"]:
         assert float(row["time_to_goal"]) == pytest.approx(run["time_to_goal"], abs=1e-4)
         assert float(row["path_efficiency"]) == pytest.approx(
-            float(row["shortest_path"]) / length, abs=0.01)
-    clear = [float(row[k]) for k in ("min_clearance_static", "min_clearance_dynamic",
-                                     "min_clearance_wall") if row[k] != ""]
+            float(row["shortest_path"]) / length, abs=0.01
+        )
+    clear = [
+        float(row[k])
+        for k in ("min_clearance_static", "min_clearance_dynamic", "min_clearance_wall")
+        if row[k] != ""
+    ]
     assert min(clear) == pytest.approx(min(float(t["clearance"]) for t in traj), abs=2e-3)
     statuses = [t["status"] for t in traj]
     assert int(row["fallback_steps"]) == run["qp_status"].get("fallback", 0)
@@ -109,12 +122,18 @@ def test_the_command_column_reproduces_the_episode(tmp_path: Path) -> None:
     evaluate(_settings(out, 1).model_copy(update={"noise": ["high"]}))
     (row,) = read_csv(out / "episodes.csv")
     alone = tmp_path / "alone"
-    cmd = row["command"].replace(str((out / "episodes" / row["episode"]).resolve()),
-                                 str(alone))
+    cmd = row["command"].replace(str((out / "episodes" / row["episode"]).resolve()), str(alone))
     assert cmd.startswith("semnav run ")
     argv = [sys.executable, "-m", "services.cli", *cmd.split()[1:]]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    subprocess.run(argv, check=False, env=env, cwd=ROOT, timeout=900,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        argv,
+        check=False,
+        env=env,
+        cwd=ROOT,
+        timeout=900,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     a = (out / "episodes" / row["episode"] / "trajectory.csv").read_text()
     assert (alone / "trajectory.csv").read_text() == a

@@ -29,8 +29,7 @@ from services.simulator.config import SimulatorSettings
 def test_wilson_matches_the_textbook_values() -> None:
     w = wilson(8, 10)
     assert w["rate"] == 0.8
-    assert w["lo"] == pytest.approx(0.4902, abs=1e-4) and w["hi"] == pytest.approx(0.9433,
-                                                                                    abs=1e-4)
+    assert w["lo"] == pytest.approx(0.4902, abs=1e-4) and w["hi"] == pytest.approx(0.9433, abs=1e-4)
     z = wilson(0, 20)
     assert z["lo"] == 0.0 and z["hi"] == pytest.approx(0.1611, abs=1e-4)
     assert wilson(0, 0)["rate"] is None
@@ -40,12 +39,11 @@ def test_bootstrap_and_mcnemar() -> None:
     rng = np.random.default_rng(1)
     x = list(rng.normal(2.0, 1.0, 400))
     b = bootstrap_mean(x)
-    assert b["lo"] < 2.0 < b["hi"] and b["hi"] - b["lo"] == pytest.approx(
-        2 * 1.96 / 20, rel=0.25)
+    assert b["lo"] < 2.0 < b["hi"] and b["hi"] - b["lo"] == pytest.approx(2 * 1.96 / 20, rel=0.25)
     assert bootstrap_mean(x) == b  # seeded
     m = mcnemar([True] * 10 + [False] * 5, [False] * 10 + [False] * 5)
     assert m["a_only"] == 10 and m["b_only"] == 0
-    assert m["p_value"] == pytest.approx(2 * 0.5 ** 10)
+    assert m["p_value"] == pytest.approx(2 * 0.5**10)
     assert mcnemar([True, False], [True, False])["p_value"] == 1.0
     with pytest.raises(ValueError, match="length"):
         mcnemar([True], [])
@@ -96,7 +94,7 @@ def test_noise_presets_are_valid_settings(tmp_path: Path) -> None:
     assert s.odometry.trans_mult_sigma > d.odometry.trans_mult_sigma
     assert s.odometry.reading_sigma_xy > 0 == d.odometry.reading_sigma_xy
     bad = tmp_path / "noise.toml"
-    bad.write_text('[high]\nsimulator = { depth_noise_sigma = -1.0 }\n')
+    bad.write_text("[high]\nsimulator = { depth_noise_sigma = -1.0 }\n")
     with pytest.raises(SettingsError, match=r"\[high\]\.simulator\.depth_noise_sigma"):
         noise_presets(bad)
     bad.write_text('[high]\nsimulator = { "odometry.nope" = 1.0 }\n')
@@ -116,19 +114,29 @@ def test_batches_cover_every_episode_once() -> None:
 
 
 def _row(controller: str, scene: str, end: str, cs: float, cd: float, **kw: Any) -> dict[str, Any]:
-    return {"episode": f"{scene}-{controller}", "scene": scene, "family": scene.split("-")[0],
-            "controller": controller, "noise": kw.pop("noise", "nominal"), "seed": 0,
-            "end_reason": end, "collisions": kw.pop("collisions", 0),
-            "min_clearance_static": cs, "min_clearance_dynamic": cd, "fallback_steps": 0,
-            "time_to_goal": 10.0, "optimal_time": 8.0, **kw}
+    return {
+        "episode": f"{scene}-{controller}",
+        "scene": scene,
+        "family": scene.split("-")[0],
+        "controller": controller,
+        "noise": kw.pop("noise", "nominal"),
+        "seed": 0,
+        "end_reason": end,
+        "collisions": kw.pop("collisions", 0),
+        "min_clearance_static": cs,
+        "min_clearance_dynamic": cd,
+        "fallback_steps": 0,
+        "time_to_goal": 10.0,
+        "optimal_time": 8.0,
+        **kw,
+    }
 
 
 def test_summary_and_findings_from_rows() -> None:
     rows = []
     for k in range(12):
         rows.append(_row("object-aware", f"gap-0-{k}", "goal_reached", 0.5, 0.8))
-        rows.append(_row("naive", f"gap-0-{k}", "goal_reached" if k < 6 else "timeout",
-                         0.7, 0.7))
+        rows.append(_row("naive", f"gap-0-{k}", "goal_reached" if k < 6 else "timeout", 0.7, 0.7))
     s = summarise(rows, ["object-aware", "naive"], ["nominal"], ["gap"], 100.0, 2)
     g = next(x for x in s["groups"] if x["controller"] == "naive" and x["family"] == "all")
     assert g["rates"]["success"]["rate"] == 0.5 and g["rates"]["timeout"]["k"] == 6
@@ -138,8 +146,9 @@ def test_summary_and_findings_from_rows() -> None:
     f = findings(rows, ["nominal"])
     assert f[0]["verdict"] == "holds"
     assert f[1]["verdict"] == "no data"  # no push family here
-    worse = [dict(r, min_clearance_dynamic=0.3) if r["controller"] == "object-aware" else r
-             for r in rows]
+    worse = [
+        dict(r, min_clearance_dynamic=0.3) if r["controller"] == "object-aware" else r for r in rows
+    ]
     assert findings(worse, ["nominal"])[0]["verdict"].startswith("does not hold")
 
 
@@ -147,9 +156,9 @@ def _fake_episode(ep: eps.Episode, worker: str = "") -> dict[str, Any]:
     raise AssertionError("not used")
 
 
-def test_a_crashing_episode_is_an_error_row_with_its_log(tmp_path: Path,
-                                                          monkeypatch: pytest.MonkeyPatch
-                                                          ) -> None:
+def test_a_crashing_episode_is_an_error_row_with_its_log(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     calls: list[str] = []
 
     class Boom:
@@ -160,8 +169,13 @@ def test_a_crashing_episode_is_an_error_row_with_its_log(tmp_path: Path,
             raise RuntimeError("the stack exited (1)")
 
     monkeypatch.setattr(eps, "_guarded_run", Boom)
-    settings = EvaluationSettings(families="gap", scenes_per_family=2, controllers="naive",
-                                  noise="nominal", out=tmp_path / "ev")
+    settings = EvaluationSettings(
+        families="gap",
+        scenes_per_family=2,
+        controllers="naive",
+        noise="nominal",
+        out=tmp_path / "ev",
+    )
     summary = evaluate(settings, runner="serial")
     rows = read_csv(tmp_path / "ev" / "episodes.csv")
     assert [r["end_reason"] for r in rows] == ["error", "error"]
@@ -184,23 +198,35 @@ def test_a_crashing_episode_is_an_error_row_with_its_log(tmp_path: Path,
 
 def test_episode_row_from_files(tmp_path: Path) -> None:
     """A row computed from a hand-made run.json and trajectory.csv."""
-    settings = EvaluationSettings(families="gap", scenes_per_family=1, controllers="classic",
-                                  noise="high", out=tmp_path / "ev")
+    settings = EvaluationSettings(
+        families="gap",
+        scenes_per_family=1,
+        controllers="classic",
+        noise="high",
+        out=tmp_path / "ev",
+    )
     from services.runner.evaluation.evaluate import episodes_of
 
     (ep,) = episodes_of(settings)
     out = Path(ep.out)
     out.mkdir(parents=True)
-    from services.simulator.scenario import load_scenario
+    from services.foundation.scenario import load_scenario
 
     names = [o.name for o in load_scenario(ep.scene_file).objects]
     static = next(n for n in names if n.startswith("static_"))
     dynamic = next(n for n in names if n.startswith("dynamic_"))
-    run = {"end_reason": "timeout", "reached_goal": False, "time_to_goal": None,
-           "collisions": 0, "path_length": 3.0, "sim_time": 30.0,
-           "min_clearance": {static: 0.4, dynamic: 0.9, "wall_left": 1.0},
-           "qp_status": {"ok": 100, "fallback": 3, "stale_input": 2},
-           "final_distance_to_goal": 4.0, "wall_time": 9.0}
+    run = {
+        "end_reason": "timeout",
+        "reached_goal": False,
+        "time_to_goal": None,
+        "collisions": 0,
+        "path_length": 3.0,
+        "sim_time": 30.0,
+        "min_clearance": {static: 0.4, dynamic: 0.9, "wall_left": 1.0},
+        "qp_status": {"ok": 100, "fallback": 3, "stale_input": 2},
+        "final_distance_to_goal": 4.0,
+        "wall_time": 9.0,
+    }
     (out / "run.json").write_text(json.dumps(run))
     with (out / "trajectory.csv").open("w", newline="") as f:
         w = csv.writer(f)
@@ -220,15 +246,25 @@ def test_episode_row_from_files(tmp_path: Path) -> None:
 
 def _write_fake_run(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    run = {"end_reason": "goal_reached", "reached_goal": True, "time_to_goal": 20.0,
-           "collisions": 0, "path_length": 8.0, "sim_time": 20.0, "min_clearance": {},
-           "qp_status": {"ok": 100}, "final_distance_to_goal": 0.1, "wall_time": 5.0}
+    run = {
+        "end_reason": "goal_reached",
+        "reached_goal": True,
+        "time_to_goal": 20.0,
+        "collisions": 0,
+        "path_length": 8.0,
+        "sim_time": 20.0,
+        "min_clearance": {},
+        "qp_status": {"ok": 100},
+        "final_distance_to_goal": 0.1,
+        "wall_time": 5.0,
+    }
     (out / "run.json").write_text(json.dumps(run))
     (out / "trajectory.csv").write_text("time,x,y\n0.0,0.0,0.0\n20.0,8.0,0.0\n")
 
 
-def test_ctrl_c_leaves_a_valid_partial_table(tmp_path: Path,
-                                             monkeypatch: pytest.MonkeyPatch) -> None:
+def test_ctrl_c_leaves_a_valid_partial_table(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     class Fake:
         n = 0
 
@@ -242,8 +278,13 @@ def test_ctrl_c_leaves_a_valid_partial_table(tmp_path: Path,
             _write_fake_run(self.out)
 
     monkeypatch.setattr(eps, "_guarded_run", Fake)
-    settings = EvaluationSettings(families="gap", scenes_per_family=2, controllers="naive",
-                                  noise="nominal", out=tmp_path / "ev")
+    settings = EvaluationSettings(
+        families="gap",
+        scenes_per_family=2,
+        controllers="naive",
+        noise="nominal",
+        out=tmp_path / "ev",
+    )
     with pytest.raises(KeyboardInterrupt):
         evaluate(settings, runner="serial")
     rows = read_csv(tmp_path / "ev" / "episodes.csv")
@@ -253,7 +294,9 @@ def test_ctrl_c_leaves_a_valid_partial_table(tmp_path: Path,
     summary = evaluate(settings.model_copy(update={"resume": True}), runner="serial")
     assert summary["throughput"]["episodes_run"] == 1
     assert [r["episode"] for r in read_csv(tmp_path / "ev" / "episodes.csv")] == [
-        "gap-0-0-naive-nominal-s0", "gap-0-1-naive-nominal-s0"]
+        "gap-0-0-naive-nominal-s0",
+        "gap-0-1-naive-nominal-s0",
+    ]
 
 
 def test_tasks_go_to_an_existing_scheduler(tmp_path: Path) -> None:
@@ -264,18 +307,36 @@ def test_tasks_go_to_an_existing_scheduler(tmp_path: Path) -> None:
     from services.runner.evaluation.evaluate import episodes_of
     from services.runner.evaluation.execute import run_dask
 
-    settings = EvaluationSettings(families="gap", scenes_per_family=2,
-                                  controllers="naive,classic", noise="nominal",
-                                  out=tmp_path / "ev")
+    settings = EvaluationSettings(
+        families="gap",
+        scenes_per_family=2,
+        controllers="naive,classic",
+        noise="nominal",
+        out=tmp_path / "ev",
+    )
     episodes = episodes_of(settings)
     for e in episodes:  # finished before: a retried batch only collects them
         Path(e.out).mkdir(parents=True)
-        (Path(e.out) / eps.DONE_FILE).write_text(json.dumps(
-            {"episode": e.episode, "end_reason": "goal_reached", "worker": "earlier"}))
+        (Path(e.out) / eps.DONE_FILE).write_text(
+            json.dumps({"episode": e.episode, "end_reason": "goal_reached", "worker": "earlier"})
+        )
     got: dict[str, list[dict[str, Any]]] = {}
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address="127.0.0.1:0", memory_limit=0) as cluster:
-        run_dask(episodes, 1, cluster.scheduler_address, False, 1, 0,
-                 lambda r: got.setdefault(r["episode"], []).append(r))
+    with LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address="127.0.0.1:0",
+        memory_limit=0,
+    ) as cluster:
+        run_dask(
+            episodes,
+            1,
+            cluster.scheduler_address,
+            False,
+            1,
+            0,
+            lambda r: got.setdefault(r["episode"], []).append(r),
+        )
     assert sorted(got) == sorted(e.episode for e in episodes)
     assert all(r["worker"] == "earlier" for rs in got.values() for r in rs)

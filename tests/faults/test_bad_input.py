@@ -34,13 +34,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from schemas import MESSAGES, Message, WireError, decode, encode
-from schemas.keys import TOPICS, schema_for
+from schemas.keys import SIM_EVENTS, SIM_TRUTH, TOPICS, Topic, schema_for
 from schemas.messages import (
     BY_SCHEMA,
-    GroundTruth,
     SettingsUpdate,
     SimControl,
-    SimEvent,
 )
 from services.bus import BusConfig
 from services.bus.zenoh_bus import zenoh_config
@@ -63,10 +61,8 @@ SUBSCRIPTIONS: dict[str, set[str]] = {
     "perception": {"sim/frame", "settings/perception"},
     "mapper": {"perception/observations", "settings/mapper"},
     "cbf": {"mapper/objects", "settings/cbf"},
-    "planner": {"cbf/grid", "perception/pose", "goal", "controller/cmd_vel",
-                "settings/planner"},
-    "controller": {"perception/pose", "cbf/grid", "goal", "planner/path",
-                   "settings/controller"},
+    "planner": {"cbf/grid", "perception/pose", "goal", "controller/cmd_vel", "settings/planner"},
+    "controller": {"perception/pose", "cbf/grid", "goal", "planner/path", "settings/controller"},
     "supervisor": {f"status/{s}" for s in PIPELINE},
 }
 """Keys each process of the stack decodes (besides its own diag/delay key)."""
@@ -136,8 +132,22 @@ def deep(depth: int, rng: np.random.Generator) -> Any:
     return junk
 
 
-JUNK_VALUES: list[Any] = ["x", "", 1.5, -3, 0, True, None, [1, 2], [], {"a": 1}, {}, b"\x00\x01",
-                          2**63, -(2**63)]
+JUNK_VALUES: list[Any] = [
+    "x",
+    "",
+    1.5,
+    -3,
+    0,
+    True,
+    None,
+    [1, 2],
+    [],
+    {"a": 1},
+    {},
+    b"\x00\x01",
+    2**63,
+    -(2**63),
+]
 
 
 def _wrong_type(obj: dict[str, Any], rng: np.random.Generator) -> Any:
@@ -158,8 +168,11 @@ def _arrays(obj: dict[str, Any]) -> list[Path_]:
 
 
 def _array_nonfinite(obj: dict[str, Any], rng: np.random.Generator) -> Any:
-    paths = [p for p in _arrays(obj) if np.dtype(obj_at(obj, p)["dtype"]).kind == "f"
-             and math.prod(obj_at(obj, p)["shape"]) > 0]
+    paths = [
+        p
+        for p in _arrays(obj)
+        if np.dtype(obj_at(obj, p)["dtype"]).kind == "f" and math.prod(obj_at(obj, p)["shape"]) > 0
+    ]
     if not paths:
         return None
     a = obj_at(obj, pick(rng, paths))
@@ -179,8 +192,9 @@ def _array_dtype(obj: dict[str, Any], rng: np.random.Generator) -> Any:
     a = obj_at(obj, pick(rng, _arrays(obj)) or ())
     if not is_array(a):
         return None
-    a["dtype"] = pick(rng, [d for d in ("<f4", "<f8", ">f4", "|u1", "<i4", "<i8", "O", "", 7)
-                            if d != a["dtype"]])
+    a["dtype"] = pick(
+        rng, [d for d in ("<f4", "<f8", ">f4", "|u1", "<i4", "<i8", "O", "", 7) if d != a["dtype"]]
+    )
     return obj
 
 
@@ -189,9 +203,21 @@ def _array_shape(obj: dict[str, Any], rng: np.random.Generator) -> Any:
     if not is_array(a):
         return None
     shape = list(a["shape"])
-    a["shape"] = pick(rng, [[*shape, 1], shape[:-1], [math.prod(shape)], [-1] * len(shape),
-                            [*shape[:-1], shape[-1] + 1] if shape else [1], ["a"] * len(shape),
-                            "3x3", None, [1.5] * len(shape), [True] * len(shape)])
+    a["shape"] = pick(
+        rng,
+        [
+            [*shape, 1],
+            shape[:-1],
+            [math.prod(shape)],
+            [-1] * len(shape),
+            [*shape[:-1], shape[-1] + 1] if shape else [1],
+            ["a"] * len(shape),
+            "3x3",
+            None,
+            [1.5] * len(shape),
+            [True] * len(shape),
+        ],
+    )
     return obj
 
 
@@ -210,8 +236,20 @@ def _array_not_map(obj: dict[str, Any], rng: np.random.Generator) -> Any:
     if path is None:
         return None
     a = obj_at(obj, path)
-    set_at(obj, path, pick(rng, [[0.0, 1.0], a["data"], {**a, "order": "F"},
-                                 {"dtype": a["dtype"], "shape": a["shape"]}, "array"]))
+    set_at(
+        obj,
+        path,
+        pick(
+            rng,
+            [
+                [0.0, 1.0],
+                a["data"],
+                {**a, "order": "F"},
+                {"dtype": a["dtype"], "shape": a["shape"]},
+                "array",
+            ],
+        ),
+    )
     return obj
 
 
@@ -233,9 +271,21 @@ def _extra_field(obj: dict[str, Any], rng: np.random.Generator) -> Any:
 def _wrong_schema(obj: dict[str, Any], rng: np.random.Generator) -> Any:
     name, _, ver = str(obj["schema"]).partition("/")
     others = [m.SCHEMA for m in MESSAGES if obj["schema"] != m.SCHEMA]
-    obj["schema"] = pick(rng, ["", "Bogus/1", f"{name}/{int(ver) + 1}", f"{name}/0", name,
-                               pick(rng, others), f"{name.lower()}/{ver}", 1, None,
-                               obj["schema"].encode()])
+    obj["schema"] = pick(
+        rng,
+        [
+            "",
+            "Bogus/1",
+            f"{name}/{int(ver) + 1}",
+            f"{name}/0",
+            name,
+            pick(rng, others),
+            f"{name.lower()}/{ver}",
+            1,
+            None,
+            obj["schema"].encode(),
+        ],
+    )
     return obj
 
 
@@ -331,12 +381,21 @@ def malformed(model: type[Message], n: int, seed: int) -> list[tuple[str, bytes]
 
 # -- the codec: any mutation is rejected with a WireError or yields a valid message -------
 
+
 def _msgpack_values() -> st.SearchStrategy[Any]:
-    scalars = (st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1)
-               | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=12)
-               | st.binary(max_size=24))
-    return st.recursive(scalars, lambda c: st.lists(c, max_size=4)
-                        | st.dictionaries(st.text(max_size=6), c, max_size=4), max_leaves=12)
+    scalars = (
+        st.none()
+        | st.booleans()
+        | st.integers(-(2**63), 2**64 - 1)
+        | st.floats(allow_nan=True, allow_infinity=True)
+        | st.text(max_size=12)
+        | st.binary(max_size=24)
+    )
+    return st.recursive(
+        scalars,
+        lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=4),
+        max_leaves=12,
+    )
 
 
 def _fully_valid(msg: Message, model: type[Message]) -> None:
@@ -396,20 +455,27 @@ def test_the_generator_covers_every_kind_on_every_key() -> None:
 
 # -- the running stack -------------------------------------------------------------------
 
+
 class LockstepStack(StackUnderTest):
     """The closed loop of one run under a supervisor, driven by a test (see
     :class:`tests.stack_harness.StackUnderTest` for the arguments)."""
 
-    def __init__(self, out: Path, procs: Procs, settings: RunSettings,
-                 available: set[str] | None = None, extra_listen: tuple[str, ...] = ()) -> None:
+    def __init__(
+        self,
+        out: Path,
+        procs: Procs,
+        settings: RunSettings,
+        available: set[str] | None = None,
+        extra_listen: tuple[str, ...] = (),
+    ) -> None:
         super().__init__(out, procs, settings, available, extra_listen)
-        self.truth = self.bus.queue("sim/truth", GroundTruth, maxlen=100_000)
-        self.events = self.bus.queue("sim/events", SimEvent, maxlen=10_000)
+        self.truth = self.bus.queue(SIM_TRUTH, maxlen=100_000)
+        self.events = self.bus.queue(SIM_EVENTS, maxlen=10_000)
         self.bus.start()
 
-    def drive(self, on_frame: Callable[[int], None] | None = None,
-              wall_limit: float = 240.0) -> tuple[list[tuple[int, float, float, float, float,
-                                                                   int]], str]:
+    def drive(
+        self, on_frame: Callable[[int], None] | None = None, wall_limit: float = 240.0
+    ) -> tuple[list[tuple[int, float, float, float, float, int]], str]:
         """Send the goal, start the clock once the controller has it, and record truth
         rows ``(frame_seq, t, x, y, theta, collisions)`` until the scenario ends;
         ``on_frame(n)`` runs after each recorded frame. Returns (rows, end reason)."""
@@ -424,8 +490,9 @@ class LockstepStack(StackUnderTest):
                 self.control.put(SimControl(action="resume"))
                 last_resume = now
             for t in self.truth.drain():
-                rows.append((t.frame_seq, t.stamp, t.robot.x, t.robot.y, t.robot.theta,
-                             t.collisions))
+                rows.append(
+                    (t.frame_seq, t.stamp, t.robot.x, t.robot.y, t.robot.theta, t.collisions)
+                )
                 if on_frame is not None:
                     on_frame(t.frame_seq)
             for e in self.events.drain():
@@ -436,8 +503,17 @@ class LockstepStack(StackUnderTest):
                     last = e.frame_seq + 1
 
                     def arrived(last: int = last) -> bool:
-                        rows.extend((t.frame_seq, t.stamp, t.robot.x, t.robot.y,
-                                     t.robot.theta, t.collisions) for t in self.truth.drain())
+                        rows.extend(
+                            (
+                                t.frame_seq,
+                                t.stamp,
+                                t.robot.x,
+                                t.robot.y,
+                                t.robot.theta,
+                                t.collisions,
+                            )
+                            for t in self.truth.drain()
+                        )
                         return any(r[0] >= last for r in rows)
 
                     wait_for(arrived, 30.0, "the truth after the final step")
@@ -448,9 +524,12 @@ class LockstepStack(StackUnderTest):
 def run_settings(out: Path) -> RunSettings:
     # generous lockstep waits: the comparison is about data, and the test's own load
     # must not turn a slow step into a timed-out one (the defaults are 2 s and 1 s)
-    return RunSettings(scenario="corridor", max_time=40.0, out=out,
-                       set={"simulator": {"lockstep_timeout": 20.0},
-                            "controller": {"grid_wait": 20.0}})
+    return RunSettings(
+        scenario="corridor",
+        max_time=40.0,
+        out=out,
+        set={"simulator": {"lockstep_timeout": 20.0}, "controller": {"grid_wait": 20.0}},
+    )
 
 
 class Injector:
@@ -465,8 +544,10 @@ class Injector:
         pub = self.pubs.get(key)
         if pub is None:
             pub = self.pubs[key] = self.session.declare_publisher(
-                f"{self.namespace}/{key}", congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=zenoh.Reliability.RELIABLE)
+                f"{self.namespace}/{key}",
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+            )
         pub.put(payload)
 
     def close(self) -> None:
@@ -477,8 +558,11 @@ class Injector:
 
 def schedule(per_key: int, seed: int) -> list[tuple[str, str, bytes]]:
     """(key, kind, payload) for every key, shuffled so that each batch mixes keys."""
-    items = [(key, kind, p) for i, key in enumerate(KEYS)
-             for kind, p in malformed(model_of(key), per_key, seed + i)]
+    items = [
+        (key, kind, p)
+        for i, key in enumerate(KEYS)
+        for kind, p in malformed(model_of(key), per_key, seed + i)
+    ]
     order = np.random.default_rng(seed).permutation(len(items))
     return [items[i] for i in order]
 
@@ -503,10 +587,13 @@ def bad_input_run(tmp_path: Path, procs: Procs, per_key: int) -> None:
         # the observer stands in for a recorder or dashboard: it decodes every key
         for key in KEYS:
             if key not in ("sim/truth", "sim/events") and not key.startswith("status/"):
-                stack.bus.latest(key, model_of(key))
+                stack.bus.latest(Topic(key, model_of(key)))
         # routes to every subscriber exist once the observer hears the status of all
-        wait_for(lambda: all(b.peek() is not None for b in stack.statuses.values()), 10.0,
-                 "every service's status")
+        wait_for(
+            lambda: all(b.peek() is not None for b in stack.statuses.values()),
+            10.0,
+            "every service's status",
+        )
         pending = iter(plan)
 
         def inject(_frame: int) -> None:
@@ -519,20 +606,29 @@ def bad_input_run(tmp_path: Path, procs: Procs, per_key: int) -> None:
         assert sum(1 for _ in pending) == 0, "the run ended before every payload was sent"
 
         # every payload is counted by every subscriber of its key, and nowhere else
-        expected = {(svc, key): sent[key] if key in keys else 0
-                    for svc, keys in SUBSCRIPTIONS.items() for key in KEYS}
+        expected = {
+            (svc, key): sent[key] if key in keys else 0
+            for svc, keys in SUBSCRIPTIONS.items()
+            for key in KEYS
+        }
 
         def counted() -> bool:
-            return all(stack.counter(svc, f"rejected.{key}") == n
-                       for (svc, key), n in expected.items())
+            return all(
+                stack.counter(svc, f"rejected.{key}") == n for (svc, key), n in expected.items()
+            )
 
         try:
             wait_for(counted, 15.0, "the rejections in the services' status")
         finally:
-            wrong = {k: (got, n) for k, n in expected.items()
-                     if (got := stack.counter(k[0], f"rejected.{k[1]}")) != n}
-            print(f"bad input: {sum(sent.values())} payloads on {len(KEYS)} keys, "
-                  f"kinds {dict(sorted(kinds.items()))}; mismatched counters {wrong}")
+            wrong = {
+                k: (got, n)
+                for k, n in expected.items()
+                if (got := stack.counter(k[0], f"rejected.{k[1]}")) != n
+            }
+            print(
+                f"bad input: {sum(sent.values())} payloads on {len(KEYS)} keys, "
+                f"kinds {dict(sorted(kinds.items()))}; mismatched counters {wrong}"
+            )
         for svc, keys in SUBSCRIPTIONS.items():
             assert stack.counter(svc, "rejected") == sum(sent[k] for k in keys), svc
             assert stack.counter(svc, "settings_rejected") == 0, svc  # none reached a node
@@ -556,8 +652,10 @@ def bad_input_run(tmp_path: Path, procs: Procs, per_key: int) -> None:
     assert [r[:2] for r in rows] == [r[:2] for r in ref]  # same frames at the same times
     dev = max(math.hypot(a[2] - b[2], a[3] - b[3]) for a, b in zip(rows, ref, strict=True))
     turn = max(abs(a[4] - b[4]) for a, b in zip(rows, ref, strict=True))
-    print(f"bad input: {len(rows)} frames, largest deviation from the clean run {dev:.3g} m, "
-          f"{turn:.3g} rad")
+    print(
+        f"bad input: {len(rows)} frames, largest deviation from the clean run {dev:.3g} m, "
+        f"{turn:.3g} rad"
+    )
     # lockstep repeats to the last few bits (floating-point reductions in the services
     # are not bit-stable across processes): 1 um and 1 urad, far inside the 1 mm asked
     assert dev < 1e-6 and turn < 1e-6

@@ -10,12 +10,13 @@ from collections.abc import Iterator
 import httpx
 import pytest
 
+from schemas.keys import GOAL, delay_topic
 from schemas.messages import Goal, SettingsUpdate
 from services.bus import FakeBus, FakeHub
-from services.bus.core import DELAY_SUFFIX, OutputDelay
+from services.bus.delay import OutputDelay
+from services.foundation.stack import parse_stack
 from services.supervisor.api import ApiServer
 from services.supervisor.node import Supervisor
-from services.supervisor.stack import parse_stack
 from tests.util import free_port, wait_for
 
 
@@ -46,15 +47,16 @@ def started(hub: FakeHub, service: str) -> tuple[FakeBus, FakeClock]:
 
 def request(hub: FakeHub, service: str, **values: int | float | str | bool) -> None:
     ctl = FakeBus("supervisor", hub)
-    ctl.publisher(f"{DELAY_SUFFIX}/{service}", SettingsUpdate).put(
-        SettingsUpdate(service=service, values=dict(values), stamp=0.0))
+    ctl.publisher(delay_topic(service)).put(
+        SettingsUpdate(service=service, values=dict(values), stamp=0.0)
+    )
 
 
 def test_every_put_waits_the_requested_delay_until_switched_off() -> None:
     hub = FakeHub()
     bus, clock = started(hub, "cbf")
     got = hub_listener(hub)
-    pub = bus.publisher("goal", Goal)
+    pub = bus.publisher(GOAL)
     pub.put(goal(1.0))
     assert clock.slept == [] and bus.status.get("delay_ms") == 0
     request(hub, "cbf", delay_ms=300)
@@ -72,7 +74,7 @@ def test_every_put_waits_the_requested_delay_until_switched_off() -> None:
 
 def hub_listener(hub: FakeHub) -> list[Goal]:
     listener = FakeBus("listener", hub)
-    box = listener.queue("goal", Goal)
+    box = listener.queue(GOAL)
     out: list[Goal] = []
     orig = box._put
 
@@ -87,7 +89,7 @@ def hub_listener(hub: FakeHub) -> list[Goal]:
 def test_a_timed_delay_switches_itself_off_and_the_gauge_follows() -> None:
     hub = FakeHub()
     bus, clock = started(hub, "perception")
-    pub = bus.publisher("goal", Goal)
+    pub = bus.publisher(GOAL)
     request(hub, "perception", delay_ms=500, seconds=2.0)
     pub.put(goal(1.0))  # t = 100.0 -> 100.5
     pub.put(goal(1.0))  # t = 100.5 -> 101.0
@@ -119,7 +121,9 @@ def test_a_timed_delay_switches_itself_off_and_the_gauge_follows() -> None:
     ],
 )
 def test_malformed_requests_change_nothing_and_are_counted(
-    target: str, values: dict[str, int | float | str | bool], why: str,
+    target: str,
+    values: dict[str, int | float | str | bool],
+    why: str,
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     hub = FakeHub()
@@ -127,11 +131,12 @@ def test_malformed_requests_change_nothing_and_are_counted(
     request(hub, "cbf", delay_ms=200)
     ctl = FakeBus("supervisor", hub)
     with caplog.at_level("WARNING"):
-        ctl.publisher(f"{DELAY_SUFFIX}/cbf", SettingsUpdate).put(
-            SettingsUpdate(service=target, values=values, stamp=0.0))
+        ctl.publisher(delay_topic("cbf")).put(
+            SettingsUpdate(service=target, values=values, stamp=0.0)
+        )
     assert bus.status.get("diag_rejected") == 1
     assert any(why in r.getMessage() for r in caplog.records)
-    bus.publisher("goal", Goal).put(goal(1.0))
+    bus.publisher(GOAL).put(goal(1.0))
     assert clock.slept == [0.2] and bus.status.get("delay_ms") == 200
     bus.close()
 
@@ -143,13 +148,13 @@ def test_a_bus_obeys_only_its_own_key_and_only_after_start() -> None:
     clock_b = FakeClock()
     b.delay = OutputDelay(clock=clock_b, sleep=clock_b.sleep)
     request(hub, "cbf", delay_ms=400)  # b has not started: nobody listens on its key
-    b.publisher("goal", Goal).put(goal(1.0))
-    a.publisher("goal", Goal).put(goal(1.0))
+    b.publisher(GOAL).put(goal(1.0))
+    a.publisher(GOAL).put(goal(1.0))
     assert clock_a.slept == [] and clock_b.slept == []
     b.start()
     request(hub, "cbf", delay_ms=400)
-    b.publisher("goal", Goal).put(goal(1.0))
-    a.publisher("goal", Goal).put(goal(1.0))
+    b.publisher(GOAL).put(goal(1.0))
+    a.publisher(GOAL).put(goal(1.0))
     assert clock_b.slept == [0.4] and clock_a.slept == []
 
 
@@ -158,7 +163,7 @@ def test_the_real_sleep_holds_the_publisher_back() -> None:
     bus = FakeBus("controller", hub)
     bus.start()
     got = hub_listener(hub)
-    pub = bus.publisher("goal", Goal)
+    pub = bus.publisher(GOAL)
     pub.put(goal(0.0))
     request(hub, "controller", delay_ms=50)
     pub.put(goal(1.0))
@@ -212,10 +217,10 @@ def test_the_supervisor_api_sends_the_delay_to_the_service(
     r = client.post("/services/cbf/delay", params={"ms": 600, "seconds": 3})
     assert r.status_code == 200 and r.json()["name"] == "cbf"
     assert cbf.status.get("delay_ms") == 600
-    cbf.publisher("goal", Goal).put(goal(1.0))
+    cbf.publisher(GOAL).put(goal(1.0))
     assert clock.slept == [0.6]
     clock.now += 3.0
-    cbf.publisher("goal", Goal).put(goal(1.0))
+    cbf.publisher(GOAL).put(goal(1.0))
     assert clock.slept == [0.6]
     assert client.post("/services/cbf/delay", params={"ms": 0}).status_code == 200
     assert any(" delay 600 ms for 3.0" in h for h in sup.children["cbf"].history)

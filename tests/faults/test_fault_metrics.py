@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
+from services.foundation.scenario import load_scenario
 from services.runner.config import FaultSpec, RunSettings
 from services.runner.faults import (
     FaultEvent,
@@ -27,29 +28,44 @@ from services.runner.faults import (
 )
 from services.runner.record import CommandRow, LibraryRow, PoseRow, RunRecord, TruthRow
 from services.runner.stack import map_identity, stack_toml
-from services.simulator.scenario import load_scenario
 
 DT = 0.2
 KILL = FaultSpec(at=2.0, service="perception", action="kill")
 
 
-def truth(moves: list[float], wall0: float = 100.0, wall_step: float = 0.1,
-          seq0: int = 0, t0: float = 0.0) -> list[TruthRow]:
+def truth(
+    moves: list[float], wall0: float = 100.0, wall_step: float = 0.1, seq0: int = 0, t0: float = 0.0
+) -> list[TruthRow]:
     """Frames every DT s of sim time and wall_step s of wall time; step k moves the robot
     by moves[k] m along x."""
     rows, x = [], 0.0
     for k in range(len(moves) + 1):
-        rows.append(TruthRow(t=t0 + DT * k, frame_seq=seq0 + k, x=x, y=0.0, theta=0.0,
-                             collisions=0, clearance=1.0, wall_time=wall0 + wall_step * k,
-                             boxes={}))
+        rows.append(
+            TruthRow(
+                t=t0 + DT * k,
+                frame_seq=seq0 + k,
+                x=x,
+                y=0.0,
+                theta=0.0,
+                collisions=0,
+                clearance=1.0,
+                wall_time=wall0 + wall_step * k,
+                boxes={},
+            )
+        )
         if k < len(moves):
             x += moves[k]
     return rows
 
 
 def injected(spec: FaultSpec, wall: float, sim: float, recovered: float | None) -> FaultEvent:
-    return FaultEvent(spec, injected_wall=wall, injected_sim=sim, injected_frame=round(sim / DT),
-                      recovered_wall=recovered)
+    return FaultEvent(
+        spec,
+        injected_wall=wall,
+        injected_sim=sim,
+        injected_frame=round(sim / DT),
+        recovered_wall=recovered,
+    )
 
 
 def test_applied_speed_is_read_from_consecutive_truths_and_not_across_a_restart() -> None:
@@ -122,12 +138,24 @@ def test_the_window_ends_at_the_first_fresh_output_not_at_the_token() -> None:
     # ends at the fresh output
     rows = truth([0.1] * 11 + [0.0] * 5 + [0.1] * 6)
     freeze = FaultSpec(at=2.0, service="controller", action="freeze", seconds=0.5)
-    ev = FaultEvent(freeze, injected_wall=101.05, injected_sim=2.0, injected_frame=10,
-                    recovered_wall=102.0)
+    ev = FaultEvent(
+        freeze, injected_wall=101.05, injected_sim=2.0, injected_frame=10, recovered_wall=102.0
+    )
     assert not speed_rule(ev, applied_steps(rows)).ok
-    commands = [CommandRow(t=0.2 * k, frame_seq=k, vx=0.5, vy=0.0, omega=0.0, status="ok",
-                           solve_ms=1.0, h=None, wall_time=w)
-                for k, w in enumerate([100.0, 100.5, 101.0, 101.6, 101.7])]
+    commands = [
+        CommandRow(
+            t=0.2 * k,
+            frame_seq=k,
+            vx=0.5,
+            vy=0.0,
+            omega=0.0,
+            status="ok",
+            solve_ms=1.0,
+            h=None,
+            wall_time=w,
+        )
+        for k, w in enumerate([100.0, 100.5, 101.0, 101.6, 101.7])
+    ]
     rec = RunRecord(robot_radius=0.25, goal=(8.0, 0.0), truth=rows, commands=commands)
     ev.fresh_wall = first_output_after(output_walls("controller", rec), ev.injected_wall)
     assert ev.fresh_wall == pytest.approx(101.6)
@@ -142,11 +170,14 @@ def test_the_window_ends_at_the_first_fresh_output_not_at_the_token() -> None:
 
 
 def test_output_walls_are_what_each_service_publishes() -> None:
-    rec = RunRecord(robot_radius=0.25, goal=(0.0, 0.0), truth=truth([0.0], wall0=1.0),
-                    poses=[PoseRow(t=0.0, frame_seq=0, x=0, y=0, theta=0, wall_time=2.0)],
-                    libraries=[LibraryRow(t=0.0, frame_seq=0, wall_time=3.0, source="mapper",
-                                          ids=(1,))],
-                    grid_walls={0: 4.0, 1: 4.5})
+    rec = RunRecord(
+        robot_radius=0.25,
+        goal=(0.0, 0.0),
+        truth=truth([0.0], wall0=1.0),
+        poses=[PoseRow(t=0.0, frame_seq=0, x=0, y=0, theta=0, wall_time=2.0)],
+        libraries=[LibraryRow(t=0.0, frame_seq=0, wall_time=3.0, source="mapper", ids=(1,))],
+        grid_walls={0: 4.0, 1: 4.5},
+    )
     assert output_walls("simulator", rec) == pytest.approx([1.0, 1.1])
     assert output_walls("perception", rec) == [2.0]
     assert output_walls("mapper", rec) == [3.0]
@@ -195,32 +226,45 @@ MAPPER_KILL = FaultSpec(at=2.0, service="mapper", action="kill")
 def lib(t: float, seq: int, wall: float, ids: tuple[int, ...], n: int | None = None) -> LibraryRow:
     """A library row; each object seen ``n`` times (default: frame_seq + 1), E[v] 0.1 * n."""
     k = seq + 1 if n is None else n
-    return LibraryRow(t=t, frame_seq=seq, wall_time=wall, source="mapper", ids=ids,
-                      objects={i: (k, 0.1 * k) for i in ids})
+    return LibraryRow(
+        t=t,
+        frame_seq=seq,
+        wall_time=wall,
+        source="mapper",
+        ids=ids,
+        objects={i: (k, 0.1 * k) for i in ids},
+    )
 
 
 def test_a_restarted_mapper_reports_what_it_lost_per_object() -> None:
-    libs = [lib(1.0, 5, 100.5, (0, 1)), lib(1.2, 6, 100.6, (0, 1, 2)),
-            lib(1.4, 7, 100.7, (0, 1, 2, 3)),
-            lib(1.2, -1, 102.0, (0, 1, 2), n=7),  # came back to frame 6: frame 7 lost
-            lib(1.6, 8, 102.2, (0, 1, 2, 4))]
+    libs = [
+        lib(1.0, 5, 100.5, (0, 1)),
+        lib(1.2, 6, 100.6, (0, 1, 2)),
+        lib(1.4, 7, 100.7, (0, 1, 2, 3)),
+        lib(1.2, -1, 102.0, (0, 1, 2), n=7),  # came back to frame 6: frame 7 lost
+        lib(1.6, 8, 102.2, (0, 1, 2, 4)),
+    ]
     lr = library_restore(injected(MAPPER_KILL, 100.8, 1.4, 102.1), libs)
     assert lr is not None
     assert (lr.before, lr.restored, lr.restored_frame_seq) == ((0, 1, 2, 3), (0, 1, 2), -1)
     assert lr.snapshot == (0, 1, 2) and lr.frames_behind == 1 and lr.spawned_last == (3,)
     assert lr.lost == (3,)  # spawned by the one frame lost
-    assert [(o.id, o.observations_lost) for o in lr.objects] == [(0, 1), (1, 1), (2, 1),
-                                                                 (3, 8)]
+    assert [(o.id, o.observations_lost) for o in lr.objects] == [(0, 1), (1, 1), (2, 1), (3, 8)]
     assert lr.objects[0].consistency_change == pytest.approx(-0.1)
     assert lr.objects[3].consistency_change is None
     assert lr.stamp_gap == pytest.approx(0.2)
     report = fault_report(injected(MAPPER_KILL, 100.8, 1.4, 102.1), truth([0.1] * 10), libs)
     r = report["library"]
     assert r["lost"] == [3] and r["restored_frame_seq"] == -1 and r["frames_behind"] == 1
-    assert r["objects"][0] == {"id": 0, "observations_before": 8, "observations_restored": 7,
-                               "observations_lost": 1, "consistency_before": 0.8,
-                               "consistency_restored": pytest.approx(0.7),
-                               "consistency_change": pytest.approx(-0.1)}
+    assert r["objects"][0] == {
+        "id": 0,
+        "observations_before": 8,
+        "observations_restored": 7,
+        "observations_lost": 1,
+        "consistency_before": 0.8,
+        "consistency_restored": pytest.approx(0.7),
+        "consistency_change": pytest.approx(-0.1),
+    }
     whole = [*libs[:3], lib(1.4, -1, 102.0, (0, 1, 2, 3), n=8)]  # everything came back
     lr = library_restore(injected(MAPPER_KILL, 100.8, 1.4, 102.1), whole)
     assert lr is not None and lr.lost == () and lr.frames_behind == 0
@@ -279,7 +323,8 @@ def test_labels() -> None:
     spec = FaultSpec(at=4.0, service="cbf", action="delay", ms=500, seconds=3.0)
     assert spec.label == "delay cbf 500 ms for 3 s at 4 s"
     assert FaultSpec(at=4.5, service="cbf", action="freeze", seconds=3.0).label == (
-        "freeze cbf for 3 s at 4.5 s")
+        "freeze cbf for 3 s at 4.5 s"
+    )
 
 
 def test_runs_with_faults_keep_the_default_snapshot_settings(tmp_path: Path) -> None:
@@ -288,8 +333,14 @@ def test_runs_with_faults_keep_the_default_snapshot_settings(tmp_path: Path) -> 
     sc = load_scenario("corridor")
 
     def mapper_set(settings: RunSettings) -> dict[str, object]:
-        text = stack_toml(settings, sc, tmp_path, 7447, 8000,
-                          {"simulator", "perception", "mapper", "cbf", "controller"})
+        text = stack_toml(
+            settings,
+            sc,
+            tmp_path,
+            7447,
+            8000,
+            {"simulator", "perception", "mapper", "cbf", "controller"},
+        )
         svc = next(s for s in tomllib.loads(text)["services"] if s["name"] == "mapper")
         return dict(svc["set"])
 
@@ -297,9 +348,14 @@ def test_runs_with_faults_keep_the_default_snapshot_settings(tmp_path: Path) -> 
     faulty = mapper_set(RunSettings(scenario="corridor", out=tmp_path, faults=[MAPPER_KILL]))
     assert plain == faulty and "snapshot_every" not in faulty and "resume_from" not in faulty
     assert plain["scenario"] == map_identity(sc) and str(plain["scenario"]).startswith(
-        "corridor@sha256:")
-    mine = RunSettings(scenario="corridor", out=tmp_path, faults=[MAPPER_KILL],
-                       set={"mapper": {"snapshot_every": 2}})
+        "corridor@sha256:"
+    )
+    mine = RunSettings(
+        scenario="corridor",
+        out=tmp_path,
+        faults=[MAPPER_KILL],
+        set={"mapper": {"snapshot_every": 2}},
+    )
     assert mapper_set(mine)["snapshot_every"] == 2
     resumed = RunSettings(scenario="corridor", out=tmp_path, resume_map=tmp_path / "m.msgpack")
     assert mapper_set(resumed)["resume_from"] == str((tmp_path / "m.msgpack").resolve())

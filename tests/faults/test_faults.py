@@ -98,8 +98,12 @@ DELAY_S = 3.0
 DT = 0.2  # the control period, s of simulation time
 ACTIONS = ("kill", "freeze", "delay")
 SCENARIOS = ("corridor", "scene_change")
-DEFAULT = {("corridor", "mapper", "kill"), ("corridor", "perception", "freeze"),
-           ("corridor", "cbf", "delay"), ("corridor", "planner", "kill")}
+DEFAULT = {
+    ("corridor", "mapper", "kill"),
+    ("corridor", "perception", "freeze"),
+    ("corridor", "cbf", "delay"),
+    ("corridor", "planner", "kill"),
+}
 REALTIME_DEFAULT = {("corridor", "perception", "freeze")}
 CONTROLLER = ControllerSettings.model_fields
 SIMULATOR = SimulatorSettings.model_fields
@@ -118,8 +122,9 @@ def spec(service: str, action: str) -> FaultSpec:
     return FaultSpec.model_validate({"at": AT, "service": service, "action": action, **extra})
 
 
-def cases(scenarios: tuple[str, ...] = SCENARIOS,
-          default: set[tuple[str, str, str]] = DEFAULT) -> Iterator[Any]:
+def cases(
+    scenarios: tuple[str, ...] = SCENARIOS, default: set[tuple[str, str, str]] = DEFAULT
+) -> Iterator[Any]:
     for scenario in scenarios:
         for service in PIPELINE:
             for action in ACTIONS:
@@ -147,8 +152,9 @@ def matrix(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[dict[str, 
         "restarts": sum(r["restarts"] for r in rows),
         "invalid_runs": sum(r.get("end_reason") == SIMULATOR_RESTARTED for r in rows),
         "speed_rule_violations": sum(r["speed_rule_ok"] is False for r in rows),
-        "max_time_to_zero": max((r["time_to_zero"] for r in rows
-                                 if r["time_to_zero"] is not None), default=None),
+        "max_time_to_zero": max(
+            (r["time_to_zero"] for r in rows if r["time_to_zero"] is not None), default=None
+        ),
         "objects_lost": sum(r["objects_lost"] for r in rows),
         "records_dropped": sum(r["records_dropped"] for r in rows),
     }
@@ -162,28 +168,45 @@ def max_collisions(run: Run) -> int:
 
 
 @pytest.mark.parametrize(("scenario", "service", "action"), list(cases()))
-def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
-               matrix: list[dict[str, Any]]) -> None:
-    run = Run(RunSettings(scenario=scenario, max_time=60.0, out=tmp_path, wall_timeout=300.0,
-                          faults=[spec(service, action)]), progress=False)
+def test_fault(
+    scenario: str, service: str, action: str, tmp_path: Path, matrix: list[dict[str, Any]]
+) -> None:
+    run = Run(
+        RunSettings(
+            scenario=scenario,
+            max_time=60.0,
+            out=tmp_path,
+            wall_timeout=300.0,
+            faults=[spec(service, action)],
+        ),
+        progress=False,
+    )
     s = run.execute()
     assert run.record is not None
     (f,) = s["faults"]
     services = s["services"]
     stops = action != "delay" and service != "planner"
-    row = {"case": f"{scenario}/{service}/{action}", "clock": "lockstep",
-           "injected": f["injected"], "end_reason": s["end_reason"],
-           "survived": False, "reached_goal": s["reached_goal"],
-           "collisions": max_collisions(run), "restarts": services[service]["restarts"],
-           # the zero-step rule holds for the safety path, not for the planner (the robot
-           # drives on toward the goal while it is down): not applicable there
-           "speed_rule_ok": f["speed_rule_ok"] if stops else None,
-           "time_to_zero": f["time_to_zero"] if stops else None,
-           "steps_while_down": f["steps_while_down"], "window_seconds": f["window_seconds"],
-           "recovery_seconds": f["recovery_seconds"], "time_to_goal": s["time_to_goal"],
-           "objects_lost": len(f.get("library", {}).get("lost", [])),
-           "library_restore": f.get("library"),
-           "records_dropped": s["recorder_dropped"]}
+    row = {
+        "case": f"{scenario}/{service}/{action}",
+        "clock": "lockstep",
+        "injected": f["injected"],
+        "end_reason": s["end_reason"],
+        "survived": False,
+        "reached_goal": s["reached_goal"],
+        "collisions": max_collisions(run),
+        "restarts": services[service]["restarts"],
+        # the zero-step rule holds for the safety path, not for the planner (the robot
+        # drives on toward the goal while it is down): not applicable there
+        "speed_rule_ok": f["speed_rule_ok"] if stops else None,
+        "time_to_zero": f["time_to_zero"] if stops else None,
+        "steps_while_down": f["steps_while_down"],
+        "window_seconds": f["window_seconds"],
+        "recovery_seconds": f["recovery_seconds"],
+        "time_to_goal": s["time_to_goal"],
+        "objects_lost": len(f.get("library", {}).get("lost", [])),
+        "library_restore": f.get("library"),
+        "records_dropped": s["recorder_dropped"],
+    }
     matrix.append(row)
 
     assert f["injected"], f["error"]
@@ -221,8 +244,11 @@ def test_fault(scenario: str, service: str, action: str, tmp_path: Path,
         behind = lib["frames_behind"]
         assert behind is not None and behind <= 1, lib  # at most the last frame's updates
         assert set(lib["lost"]) <= (set(lib["spawned_last"]) if behind else set()), lib
-        assert all(o["observations_lost"] <= behind for o in lib["objects"]
-                   if o["observations_restored"] is not None), lib["objects"]
+        assert all(
+            o["observations_lost"] <= behind
+            for o in lib["objects"]
+            if o["observations_restored"] is not None
+        ), lib["objects"]
         assert len(lib["restored"]) >= 1
     row["survived"] = True
 
@@ -248,46 +274,77 @@ def check_moves_are_answers(run: Run, f: dict[str, Any]) -> None:
     """While the fault lasted, the robot moved only on an MPC answer to the pose of the
     frame it was applied at."""
     assert run.record is not None
-    ev = FaultEvent(spec(f["service"], f["action"]), injected_wall=f["injected_wall"],
-                    recovered_wall=f["recovered_wall"])
+    ev = FaultEvent(
+        spec(f["service"], f["action"]),
+        injected_wall=f["injected_wall"],
+        recovered_wall=f["recovered_wall"],
+    )
     down = steps_while_down(ev, applied_steps(run.record.truth))
     assert down, "no step was applied during the fault"
     for step in down:
         if step.speed > 1e-6:
-            answers = [c for c in run.record.commands if c.frame_seq == step.frame_seq
-                       and c.status in ("ok", "slack", "stuck")
-                       and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3]
+            answers = [
+                c
+                for c in run.record.commands
+                if c.frame_seq == step.frame_seq
+                and c.status in ("ok", "slack", "stuck")
+                and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3
+            ]
             assert answers, step
 
 
-@pytest.mark.parametrize(("scenario", "service", "action"),
-                         list(cases(("corridor",), REALTIME_DEFAULT)))
-def test_fault_realtime(scenario: str, service: str, action: str, tmp_path: Path,
-                        matrix: list[dict[str, Any]]) -> None:
+@pytest.mark.parametrize(
+    ("scenario", "service", "action"), list(cases(("corridor",), REALTIME_DEFAULT))
+)
+def test_fault_realtime(
+    scenario: str, service: str, action: str, tmp_path: Path, matrix: list[dict[str, Any]]
+) -> None:
     """The same fault in ``--clock realtime``: the timeouts stop the robot."""
-    run = Run(RunSettings(scenario=scenario, clock="realtime", max_time=60.0, out=tmp_path,
-                          wall_timeout=300.0, faults=[spec(service, action)]), progress=False)
+    run = Run(
+        RunSettings(
+            scenario=scenario,
+            clock="realtime",
+            max_time=60.0,
+            out=tmp_path,
+            wall_timeout=300.0,
+            faults=[spec(service, action)],
+        ),
+        progress=False,
+    )
     s = run.execute()
     assert run.record is not None
     (f,) = s["faults"]
     services = s["services"]
-    ev = FaultEvent(spec(service, action), injected_wall=f["injected_wall"],
-                    recovered_wall=f["recovered_wall"], fresh_wall=f["fresh_wall"])
+    ev = FaultEvent(
+        spec(service, action),
+        injected_wall=f["injected_wall"],
+        recovered_wall=f["recovered_wall"],
+        fresh_wall=f["fresh_wall"],
+    )
     steps = applied_steps(run.record.truth)
     window = stop_window(service, POSE_TIMEOUT, GRID_TIMEOUT, COMMAND_TIMEOUT)
     rule = realtime_rule(ev, steps, window, PERIOD)
-    row = {"case": f"{scenario}/{service}/{action}", "clock": "realtime",
-           "injected": f["injected"], "end_reason": s["end_reason"], "survived": False,
-           "reached_goal": s["reached_goal"], "collisions": max_collisions(run),
-           "restarts": services[service]["restarts"],
-           "speed_rule_ok": rule.ok if action != "delay" else None,
-           "time_to_zero": None, "stop_window": window if action != "delay" else None,
-           "moving_steps_while_down": rule.moving,
-           "last_moving_after": rule.last_moving if action != "delay" else None,
-           "steps_while_down": f["steps_while_down"], "window_seconds": f["window_seconds"],
-           "recovery_seconds": f["recovery_seconds"], "time_to_goal": s["time_to_goal"],
-           "objects_lost": len(f.get("library", {}).get("lost", [])),
-           "records_dropped": s["recorder_dropped"]}
+    row = {
+        "case": f"{scenario}/{service}/{action}",
+        "clock": "realtime",
+        "injected": f["injected"],
+        "end_reason": s["end_reason"],
+        "survived": False,
+        "reached_goal": s["reached_goal"],
+        "collisions": max_collisions(run),
+        "restarts": services[service]["restarts"],
+        "speed_rule_ok": rule.ok if action != "delay" else None,
+        "time_to_zero": None,
+        "stop_window": window if action != "delay" else None,
+        "moving_steps_while_down": rule.moving,
+        "last_moving_after": rule.last_moving if action != "delay" else None,
+        "steps_while_down": f["steps_while_down"],
+        "window_seconds": f["window_seconds"],
+        "recovery_seconds": f["recovery_seconds"],
+        "time_to_goal": s["time_to_goal"],
+        "objects_lost": len(f.get("library", {}).get("lost", [])),
+        "records_dropped": s["recorder_dropped"],
+    }
     matrix.append(row)
 
     assert f["injected"], f["error"]
@@ -308,8 +365,10 @@ def test_fault_realtime(scenario: str, service: str, action: str, tmp_path: Path
         assert all(v["restarts"] == 0 for v in services.values()), services
     if action in ("kill", "freeze"):
         assert f["fresh_wall"] is not None or (service, action) == ("simulator", "kill")
-        assert rule.ok, (f"{rule.late} of {rule.moving} moving steps started later than "
-                         f"{rule.window:.2f} s after the fault (last {rule.last_moving} s)")
+        assert rule.ok, (
+            f"{rule.late} of {rule.moving} moving steps started later than "
+            f"{rule.window:.2f} s after the fault (last {rule.last_moving} s)"
+        )
     else:
         check_delay_realtime(run, f, services[service]["counters"])
     if (service, action) == ("mapper", "kill"):
@@ -323,14 +382,20 @@ def check_delay_realtime(run: Run, f: dict[str, Any], counters: dict[str, int]) 
     the controller had published within the simulator's command timeout before it."""
     assert counters.get("delayed", 0) >= 1 and counters.get("delay_ms") == 0
     assert run.record is not None
-    ev = FaultEvent(spec(f["service"], "delay"), injected_wall=f["injected_wall"],
-                    recovered_wall=f["recovered_wall"])
+    ev = FaultEvent(
+        spec(f["service"], "delay"),
+        injected_wall=f["injected_wall"],
+        recovered_wall=f["recovered_wall"],
+    )
     down = steps_while_down(ev, applied_steps(run.record.truth))
     assert down, "no step was applied during the delay"
     for step in down:
         if step.speed > 1e-6:
-            answers = [c for c in run.record.commands
-                       if step.end_wall - COMMAND_TIMEOUT - PERIOD <= c.wall_time <= step.end_wall
-                       and c.status in ("ok", "slack")
-                       and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3]
+            answers = [
+                c
+                for c in run.record.commands
+                if step.end_wall - COMMAND_TIMEOUT - PERIOD <= c.wall_time <= step.end_wall
+                and c.status in ("ok", "slack")
+                and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3
+            ]
             assert answers, step

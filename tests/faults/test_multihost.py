@@ -55,9 +55,13 @@ def netns() -> Iterator[NetNs]:
     if shutil.which("ip") is None:
         pytest.skip("iproute2 is not installed (apt-get install -y iproute2)")
     n = os.getpid() % 250 + 1
-    ns = NetNs(name=f"semnav-test-{os.getpid()}", host_if=f"snv{os.getpid() % 100000}h",
-               ns_if=f"snv{os.getpid() % 100000}n", host_ip=f"10.200.{n}.1",
-               ns_ip=f"10.200.{n}.2")
+    ns = NetNs(
+        name=f"semnav-test-{os.getpid()}",
+        host_if=f"snv{os.getpid() % 100000}h",
+        ns_if=f"snv{os.getpid() % 100000}n",
+        host_ip=f"10.200.{n}.1",
+        ns_ip=f"10.200.{n}.2",
+    )
     made = ip("netns", "add", ns.name)
     if made.returncode != 0:
         pytest.skip(f"the sandbox refuses network namespaces: {made.stderr.strip()}")
@@ -98,12 +102,26 @@ def test_a_service_in_another_network_namespace_closes_the_loop(
     cbf: subprocess.Popen[bytes] | None = None
     try:
         cbf = subprocess.Popen(
-            [*netns.exec_prefix(), sys.executable, "-m", "services.cbf", "--connect", remote,
-             "--set", f"mode={settings.map}"],
-            start_new_session=True, stdout=stack.log, stderr=stack.log)
+            [
+                *netns.exec_prefix(),
+                sys.executable,
+                "-m",
+                "services.cbf",
+                "--connect",
+                remote,
+                "--set",
+                f"mode={settings.map}",
+            ],
+            start_new_session=True,
+            stdout=stack.log,
+            stderr=stack.log,
+        )
         procs.procs.append(cbf)
-        wait_for(lambda: stack.statuses["cbf"].peek() is not None, 60.0,
-                 "the namespaced cbf's status, through the router")
+        wait_for(
+            lambda: stack.statuses["cbf"].peek() is not None,
+            60.0,
+            "the namespaced cbf's status, through the router",
+        )
         rows, end = stack.drive()
         assert end == "goal_reached", end
         assert rows[-1][5] == 0  # no collision
@@ -114,7 +132,8 @@ def test_a_service_in_another_network_namespace_closes_the_loop(
         links = [(local, remote_addr) for (_, local, _, remote_addr) in established(cbf.pid)]
         assert links and all(
             loc.startswith(netns.ns_ip + ":") and rem == f"{netns.host_ip}:{remote_port}"
-            for loc, rem in links), links
+            for loc, rem in links
+        ), links
         print(f"multi-host: {len(rows)} frames, cbf links {links}")
     finally:
         if cbf is not None and cbf.poll() is None:  # before the namespace goes

@@ -30,12 +30,13 @@ import pytest
 import zenoh
 
 from schemas.codec import encode
+from schemas.keys import CMD_VEL
 from schemas.messages import VelocityCommand
 from services.bus import Bus, BusConfig, open_bus
 from services.bus.config import RouterConfig
 from services.bus.zenoh_bus import Router, zenoh_config
+from services.foundation.stack import COMPOSE_DIR, parse_stack
 from services.supervisor.node import Supervisor
-from services.supervisor.stack import COMPOSE_DIR, parse_stack
 from tests.conftest import Procs
 from tests.util import free_port, wait_for
 
@@ -51,7 +52,7 @@ def _addr(hex_addr: str) -> str:
     if len(raw) == 4:
         ip = socket.inet_ntop(socket.AF_INET, raw[::-1])
     else:  # four little-endian 32-bit words
-        words = b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))
+        words = b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4))
         ip = socket.inet_ntop(socket.AF_INET6, words)
     return f"{ip}:{int(port_hex, 16)}"
 
@@ -114,8 +115,10 @@ def default_stack_text(tmp_path: Path, router: int, api: int, dashboard: int) ->
     for old, new in [
         ('listen = ["tcp/127.0.0.1:7447"]', f'listen = ["tcp/127.0.0.1:{router}"]'),
         ("port = 7450", f"port = {api}"),
-        ('snapshot_path = "var/mapper/default.snapshot"',
-         f'snapshot_path = "{tmp_path / "mapper.snapshot"}"'),
+        (
+            'snapshot_path = "var/mapper/default.snapshot"',
+            f'snapshot_path = "{tmp_path / "mapper.snapshot"}"',
+        ),
         ('name = "dashboard"', f'name = "dashboard"\nset = {{ port = {dashboard} }}'),
     ]:
         assert text.count(old) == 1, f"compose/default.toml changed: {old!r}"
@@ -129,8 +132,16 @@ def test_the_default_stack_listens_on_loopback_only(tmp_path: Path, procs: Procs
     path.write_text(default_stack_text(tmp_path, router, api, dash))
     stack = parse_stack(path.read_text(), str(path), tmp_path)
     assert {s.name for s in stack.services} >= {"simulator", "controller", "dashboard"}
-    sup = procs.start("-m", "services.supervisor", "--stack", str(path), "--log-level",
-                      "WARNING", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sup = procs.start(
+        "-m",
+        "services.supervisor",
+        "--stack",
+        str(path),
+        "--log-level",
+        "WARNING",
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     base = f"http://127.0.0.1:{api}"
 
     def ready() -> bool:
@@ -144,8 +155,11 @@ def test_the_default_stack_listens_on_loopback_only(tmp_path: Path, procs: Procs
     assert all(r["alive"] for r in rows), rows
     pids = {"supervisor": sup.pid} | {r["name"]: r["pid"] for r in rows}
     # the dashboard's web server comes up after its bus: wait for its port
-    wait_for(lambda: any(a.endswith(f":{dash}") for _, a in listeners(pids["dashboard"])),
-             60.0, "the dashboard's listener")
+    wait_for(
+        lambda: any(a.endswith(f":{dash}") for _, a in listeners(pids["dashboard"])),
+        60.0,
+        "the dashboard's listener",
+    )
     found = {name: listeners(pid) for name, pid in pids.items()}
     print("listeners:", found)
     every = [(name, proto, addr) for name, socks in found.items() for proto, addr in socks]
@@ -191,8 +205,11 @@ def test_without_credentials_a_session_cannot_open(tmp_path: Path, users_file: P
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = Router(RouterConfig(listen=[ep], users_file=users_file))
     try:
-        for kw in ({}, {"user": "semnav", "password": "wrong"}, {"user": "nobody",
-                                                                  "password": "x"}):
+        for kw in (
+            {},
+            {"user": "semnav", "password": "wrong"},
+            {"user": "nobody", "password": "x"},
+        ):
             with pytest.raises(zenoh.ZError):
                 strict_open(BusConfig(connect=[ep], **kw))
         ok = strict_open(BusConfig(connect=[ep], user="semnav", password=USERS["semnav"]))
@@ -230,8 +247,14 @@ def test_with_authentication_forged_commands_never_reach_the_simulator(
     password_file(tmp_path, "semnav")
     ep = f"tcp/127.0.0.1:{router}"
     (tmp_path / "stack.toml").write_text(AUTH_STACK.format(router=router, api=api))
-    sup = procs.start("-m", "services.supervisor", "--stack", str(tmp_path / "stack.toml"),
-                      "--log-level", "WARNING")
+    sup = procs.start(
+        "-m",
+        "services.supervisor",
+        "--stack",
+        str(tmp_path / "stack.toml"),
+        "--log-level",
+        "WARNING",
+    )
     base = f"http://127.0.0.1:{api}"
 
     def up() -> bool:
@@ -249,8 +272,17 @@ def test_with_authentication_forged_commands_never_reach_the_simulator(
         assert all(p not in cmdline for p in USERS.values()), cmdline
     assert "--password-file" in Path(f"/proc/{sim_pid}/cmdline").read_text()
 
-    cmd = VelocityCommand(vx=0.3, vy=0.0, omega=0.0, status="ok", solve_ms=1.0, h=0.5,
-                          pose_seq=0, grid_seq=0, frame_seq=0)
+    cmd = VelocityCommand(
+        vx=0.3,
+        vy=0.0,
+        omega=0.0,
+        status="ok",
+        solve_ms=1.0,
+        h=0.5,
+        pose_seq=0,
+        grid_seq=0,
+        frame_seq=0,
+    )
     forged = 0
     # sessions without credentials, or with a guessed password: a client cannot open at
     # all (test above); a peer opens on its own but no link to the router is admitted,
@@ -267,16 +299,20 @@ def test_with_authentication_forged_commands_never_reach_the_simulator(
             forger.close()  # type: ignore[no-untyped-call]
     # two heartbeats later the simulator has still received no command
     t0 = wait_for(lambda: sim_counters(base), 10.0, "a simulator status")[0]
-    _, counters = wait_for(lambda: (c := sim_counters(base)) and c[0] > t0 + 1500 and c,
-                           10.0, "two more simulator heartbeats")
+    _, counters = wait_for(
+        lambda: (c := sim_counters(base)) and c[0] > t0 + 1500 and c,
+        10.0,
+        "two more simulator heartbeats",
+    )
     assert forged == 200
     assert counters.get("received.controller/cmd_vel", 0) == 0, counters
 
     # the same command from an authenticated session arrives
-    good = open_bus("controller-test", BusConfig(connect=[ep], user="semnav",
-                                                 password=USERS["semnav"]))
+    good = open_bus(
+        "controller-test", BusConfig(connect=[ep], user="semnav", password=USERS["semnav"])
+    )
     try:
-        pub = good.publisher("controller/cmd_vel", VelocityCommand)
+        pub = good.publisher(CMD_VEL)
 
         def received() -> int:
             pub.put(cmd)
@@ -306,8 +342,7 @@ def test_services_read_the_password_from_a_file(tmp_path: Path) -> None:
     from services.runtime import SettingsError, argument_parser, bus_config
 
     pw = password_file(tmp_path, "controller")
-    args = argument_parser("x", "").parse_args(["--user", "controller", "--password-file",
-                                                str(pw)])
+    args = argument_parser("x", "").parse_args(["--user", "controller", "--password-file", str(pw)])
     conf = bus_config(args)
     assert (conf.user, conf.password) == ("controller", USERS["controller"])
     with pytest.raises(SettingsError, match="--password-file"):
@@ -316,25 +351,35 @@ def test_services_read_the_password_from_a_file(tmp_path: Path) -> None:
 
 # -- access control ------------------------------------------------------------------------
 
+
 def cmd_vel_acl(allowed: str, others: list[str]) -> dict[str, Any]:
     """Only ``allowed`` may put on the command key; ``others`` are denied it."""
     return {
         "enabled": True,
         "default_permission": "allow",
-        "rules": [{"id": "no-cmd-vel", "permission": "deny", "flows": ["ingress"],
-                   "messages": ["put"], "key_exprs": ["semnav/controller/cmd_vel"]}],
+        "rules": [
+            {
+                "id": "no-cmd-vel",
+                "permission": "deny",
+                "flows": ["ingress"],
+                "messages": ["put"],
+                "key_exprs": ["semnav/controller/cmd_vel"],
+            }
+        ],
         "subjects": [{"id": "not-the-controller", "usernames": others}],
         "policies": [{"rules": ["no-cmd-vel"], "subjects": ["not-the-controller"]}],
     }
 
 
-def test_access_control_lets_only_the_controller_command(
-    tmp_path: Path, users_file: Path
-) -> None:
+def test_access_control_lets_only_the_controller_command(tmp_path: Path, users_file: Path) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
-    router = Router(RouterConfig(listen=[ep], users_file=users_file,
-                                 access_control=cmd_vel_acl("controller",
-                                                            ["semnav", "dashboard"])))
+    router = Router(
+        RouterConfig(
+            listen=[ep],
+            users_file=users_file,
+            access_control=cmd_vel_acl("controller", ["semnav", "dashboard"]),
+        )
+    )
     buses: list[Bus] = []
 
     def bus(name: str, user: str) -> Bus:
@@ -344,12 +389,13 @@ def test_access_control_lets_only_the_controller_command(
 
     try:
         sim = bus("simulator", "semnav")
-        inbox = sim.queue("controller/cmd_vel", VelocityCommand, maxlen=100_000)
+        inbox = sim.queue(CMD_VEL, maxlen=100_000)
         got: list[str] = []
-        cmd = VelocityCommand(vx=0.1, vy=0.0, omega=0.0, status="ok", solve_ms=1.0, h=None,
-                              pose_seq=0, grid_seq=-1)
-        ctl = bus("controller", "controller").publisher("controller/cmd_vel", VelocityCommand)
-        dash = bus("dashboard", "dashboard").publisher("controller/cmd_vel", VelocityCommand)
+        cmd = VelocityCommand(
+            vx=0.1, vy=0.0, omega=0.0, status="ok", solve_ms=1.0, h=None, pose_seq=0, grid_seq=-1
+        )
+        ctl = bus("controller", "controller").publisher(CMD_VEL)
+        dash = bus("dashboard", "dashboard").publisher(CMD_VEL)
 
         def both_put() -> bool:
             # the denied user's puts interleaved with the allowed user's, until both
@@ -370,18 +416,58 @@ def test_access_control_lets_only_the_controller_command(
 
 # -- TLS -------------------------------------------------------------------------------------
 
+
 def make_certificates(d: Path) -> tuple[Path, Path, Path]:
     """A throw-away CA and a router certificate for localhost / 127.0.0.1 it signs."""
+
     def run(*args: str) -> None:
         subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=d)
 
-    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1", "-subj",
-        "/CN=semnav-test-ca", "-keyout", "ca.key", "-out", "ca.pem")
-    run("req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=localhost", "-keyout",
-        "router.key", "-out", "router.csr")
+    run(
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-days",
+        "1",
+        "-subj",
+        "/CN=semnav-test-ca",
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+    )
+    run(
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-subj",
+        "/CN=localhost",
+        "-keyout",
+        "router.key",
+        "-out",
+        "router.csr",
+    )
     (d / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
-    run("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
-        "-CAcreateserial", "-days", "1", "-extfile", "san.cnf", "-out", "router.pem")
+    run(
+        "x509",
+        "-req",
+        "-in",
+        "router.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-days",
+        "1",
+        "-extfile",
+        "san.cnf",
+        "-out",
+        "router.pem",
+    )
     return d / "ca.pem", d / "router.pem", d / "router.key"
 
 
@@ -391,8 +477,14 @@ def tls_router(tmp_path: Path, users_file: Path) -> Iterator[tuple[int, Path]]:
         pytest.skip("no openssl binary to make the test certificates")
     ca, cert, key = make_certificates(tmp_path)
     port = free_port()
-    router = Router(RouterConfig(listen=[f"tls/127.0.0.1:{port}"], tls_certificate=cert,
-                                 tls_private_key=key, users_file=users_file))
+    router = Router(
+        RouterConfig(
+            listen=[f"tls/127.0.0.1:{port}"],
+            tls_certificate=cert,
+            tls_private_key=key,
+            users_file=users_file,
+        )
+    )
     yield port, ca
     router.close()
 
@@ -405,12 +497,22 @@ def test_tls_with_a_self_signed_ca(tls_router: tuple[int, Path]) -> None:
         a = open_bus("a", BusConfig(connect=[ep], tls_root_ca=ca, **creds))
         b = open_bus("b", BusConfig(connect=[ep], tls_root_ca=ca, **creds))
         try:
-            box = b.latest("controller/cmd_vel", VelocityCommand)
-            pub = a.publisher("controller/cmd_vel", VelocityCommand)
+            box = b.latest(CMD_VEL)
+            pub = a.publisher(CMD_VEL)
 
             def through(pub: Any = pub, box: Any = box) -> VelocityCommand | None:
-                pub.put(VelocityCommand(vx=0.2, vy=0.0, omega=0.0, status="ok", solve_ms=1.0,
-                                        h=None, pose_seq=0, grid_seq=-1))
+                pub.put(
+                    VelocityCommand(
+                        vx=0.2,
+                        vy=0.0,
+                        omega=0.0,
+                        status="ok",
+                        solve_ms=1.0,
+                        h=None,
+                        pose_seq=0,
+                        grid_seq=-1,
+                    )
+                )
                 got: VelocityCommand | None = box.take()
                 return got
 
@@ -430,9 +532,15 @@ def test_router_config_carries_the_security_settings(tmp_path: Path, users_file:
     from services.bus.zenoh_bus import router_config
 
     acl = cmd_vel_acl("controller", ["dashboard"])
-    conf = router_config(RouterConfig(listen=["tls/127.0.0.1:7447"], users_file=users_file,
-                                      tls_certificate=tmp_path / "c.pem",
-                                      tls_private_key=tmp_path / "k.pem", access_control=acl))
+    conf = router_config(
+        RouterConfig(
+            listen=["tls/127.0.0.1:7447"],
+            users_file=users_file,
+            tls_certificate=tmp_path / "c.pem",
+            tls_private_key=tmp_path / "k.pem",
+            access_control=acl,
+        )
+    )
     assert json.loads(conf.get_json("transport/auth/usrpwd/dictionary_file")) == str(users_file)
     assert json.loads(conf.get_json("transport/link/tls/listen_certificate")).endswith("c.pem")
     assert json.loads(conf.get_json("access_control/enabled")) is True
@@ -453,7 +561,10 @@ def test_the_documented_access_control_example_opens_a_router(
     blocks = [b.split("```")[0] for b in doc.split("```toml")[1:]]
     block = next(b for b in blocks if "[router.access_control]" in b)
     port = free_port()
-    stack = parse_stack(f'[router]\nlisten = ["tcp/127.0.0.1:{port}"]\n'
-                        f'users_file = "{users_file}"\n' + block, "doc", tmp_path)
+    stack = parse_stack(
+        f'[router]\nlisten = ["tcp/127.0.0.1:{port}"]\nusers_file = "{users_file}"\n' + block,
+        "doc",
+        tmp_path,
+    )
     assert stack.router.access_control == cmd_vel_acl("controller", ["semnav", "dashboard"])
     Router(stack.router).close()

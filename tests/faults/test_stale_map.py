@@ -19,7 +19,8 @@ from pathlib import Path
 
 import httpx
 
-from schemas.messages import GroundTruth, ObjectLibrary
+from schemas.keys import OBJECTS, SIM_TRUTH
+from schemas.messages import ObjectLibrary
 from services.bus import BusConfig, open_bus
 from services.runner.config import FaultSpec, RunSettings
 from services.runner.node import Run
@@ -60,8 +61,8 @@ class Intruder:
     def run(self) -> None:
         bus = open_bus("intruder", BusConfig(connect=[self.endpoint]))
         try:
-            truth = bus.queue("sim/truth", GroundTruth, maxlen=10_000)
-            pub = bus.publisher("mapper/objects", ObjectLibrary)
+            truth = bus.queue(SIM_TRUTH, maxlen=10_000)
+            pub = bus.publisher(OBJECTS)
             while not self.stop.is_set():
                 bus.wait(0.05)
                 frames = [t for t in truth.drain() if t.stamp >= AT]
@@ -74,9 +75,16 @@ class Intruder:
 
 
 def test_a_frozen_mapper_and_rejected_libraries_hold_the_robot(tmp_path: Path) -> None:
-    run = Run(RunSettings(scenario="corridor", max_time=60.0, out=tmp_path, wall_timeout=300.0,
-                          faults=[FaultSpec(at=AT, service="mapper", action="freeze",
-                                            seconds=FREEZE_S)]), progress=False)
+    run = Run(
+        RunSettings(
+            scenario="corridor",
+            max_time=60.0,
+            out=tmp_path,
+            wall_timeout=300.0,
+            faults=[FaultSpec(at=AT, service="mapper", action="freeze", seconds=FREEZE_S)],
+        ),
+        progress=False,
+    )
     intruder = Intruder(f"tcp/127.0.0.1:{run.router_port}", f"http://127.0.0.1:{run.api_port}")
     intruder.thread.start()
     try:

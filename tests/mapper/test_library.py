@@ -349,4 +349,3 @@ def test_export_is_recomputed_exactly_when_the_tsdf_changes() -> None:
     assert len(changed) == 1
     (oid,) = changed
     assert lib.objects[oid].tsdf.weight.sum() > 0
-

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from schemas.codec import encode
+from schemas.keys import OBJECTS, OBSERVATIONS, settings_topic
 from schemas.messages import (
     ObjectLibrary,
     ObservationCamera,
@@ -103,10 +104,10 @@ class Harness:
         self.settings = settings
         self.hub = FakeHub()
         self.perception = FakeBus("perception", self.hub)
-        self.obs_pub = self.perception.publisher("perception/observations", Observations)
-        self.settings_pub = self.perception.publisher("settings/mapper", SettingsUpdate)
+        self.obs_pub = self.perception.publisher(OBSERVATIONS)
+        self.settings_pub = self.perception.publisher(settings_topic("mapper"))
         self.cbf = FakeBus("cbf", self.hub)
-        self.libraries = self.cbf.queue("mapper/objects", ObjectLibrary, maxlen=1000)
+        self.libraries = self.cbf.queue(OBJECTS, maxlen=1000)
         self.bus = FakeBus("mapper", self.hub)
         self.stop = threading.Event()
         self.thread = threading.Thread(
@@ -348,9 +349,9 @@ def test_realtime_backlog_drops_the_oldest_and_counts(tmp_path: Path) -> None:
     settings = MapperSettings(snapshot_path=tmp_path / "lib.msgpack", observation_queue=2)
     hub = FakeHub()
     perception = FakeBus("perception", hub)
-    pub = perception.publisher("perception/observations", Observations)
+    pub = perception.publisher(OBSERVATIONS)
     cbf = FakeBus("cbf", hub)
-    libraries = cbf.queue("mapper/objects", ObjectLibrary, maxlen=100)
+    libraries = cbf.queue(OBJECTS, maxlen=100)
     bus = FakeBus("mapper", hub)
     node = MapperNode(bus, settings)
     for n in range(5):  # the loop is busy elsewhere: the queue overflows
@@ -427,9 +428,7 @@ def test_snapshot_writer_keeps_only_the_newest_waiting_and_reports_each_write(
     done: list[tuple[str, int, Exception | None]] = []
     gate = threading.Event()
 
-    def on_done(
-        why: str, path: Path, saved: Library, header: Any, error: Exception | None
-    ) -> None:
+    def on_done(why: str, path: Path, saved: Library, header: Any, error: Exception | None) -> None:
         gate.wait(10.0)
         done.append((why, saved.frame_count, error))
 
@@ -447,8 +446,9 @@ def test_snapshot_writer_keeps_only_the_newest_waiting_and_reports_each_write(
     assert done == [("f1", 1, None), ("f4", 4, None)]
     assert Library.from_snapshot_bytes(path.read_bytes()).frame_count == 4
     (tmp_path / "blocker").write_text("not a directory")
-    writer.submit("bad", tmp_path / "blocker" / "lib.msgpack", lib.frozen_copy(),
-                  lib.default_header())
+    writer.submit(
+        "bad", tmp_path / "blocker" / "lib.msgpack", lib.frozen_copy(), lib.default_header()
+    )
     writer.close()
     assert done[-1][0] == "bad" and isinstance(done[-1][2], OSError)
     # a closed writer starts anew

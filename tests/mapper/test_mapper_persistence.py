@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from schemas.messages import ObjectLibrary, Observations, SettingsUpdate
+from schemas.keys import OBJECTS, OBSERVATIONS, settings_topic
+from schemas.messages import ObjectLibrary, SettingsUpdate
 from schemas.snapshot import read_header, scenario_identity
 from services.bus import FakeBus, FakeHub
 from services.mapper.config import MapperSettings
@@ -28,10 +29,10 @@ class Stack:
     def __init__(self, settings: MapperSettings, run_id: str) -> None:
         self.hub = FakeHub()
         self.perception = FakeBus("perception", self.hub)
-        self.obs = self.perception.publisher("perception/observations", Observations)
-        self.upd = self.perception.publisher("settings/mapper", SettingsUpdate)
+        self.obs = self.perception.publisher(OBSERVATIONS)
+        self.upd = self.perception.publisher(settings_topic("mapper"))
         self.cbf = FakeBus("cbf", self.hub)
-        self.libraries = self.cbf.queue("mapper/objects", ObjectLibrary, maxlen=1000)
+        self.libraries = self.cbf.queue(OBJECTS, maxlen=1000)
         self.bus = FakeBus("mapper", self.hub)
         self.node = MapperNode(self.bus, settings, run_id)
 
@@ -113,9 +114,7 @@ def test_a_killed_mapper_comes_back_with_every_frame_it_had_published(tmp_path: 
     again.restore()
     (restored,) = again.libraries.drain()
     assert (restored.frame_seq, restored.stamp) == (-1, published.stamp)
-    assert [o.model_dump() for o in restored.objects] == [
-        o.model_dump() for o in published.objects
-    ]
+    assert [o.model_dump() for o in restored.objects] == [o.model_dump() for o in published.objects]
     assert again.node.settings.tau == 0.05  # the live update came back too
     assert again.counter("snapshot_restored") == 1 and again.counter("journal_replayed") == 7
     assert again.node.library.to_snapshot_bytes() == first.node.library.to_snapshot_bytes()
@@ -214,8 +213,11 @@ def test_a_kill_at_any_byte_of_the_journal_loses_at_most_the_frame_being_written
     assert len(bounds) == 1 + len(published)
     for k in range(len(published) + 1):  # k whole frame records survive
         end = bounds[k]
-        cuts = [end] if k == len(published) else [end, end + 3, (end + bounds[k + 1]) // 2,
-                                                   bounds[k + 1] - 1]
+        cuts = (
+            [end]
+            if k == len(published)
+            else [end, end + 3, (end + bounds[k + 1]) // 2, bounds[k + 1] - 1]
+        )
         for cut in cuts:
             jpath.write_bytes(whole[:cut])
             again = Stack(settings, "run-a")

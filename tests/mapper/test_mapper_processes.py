@@ -10,12 +10,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from schemas.keys import (
+    CMD_VEL,
+    OBJECTS,
+    OBSERVATIONS,
+    SIM_CONTROL,
+    SIM_FRAME,
+    SIM_TRUTH,
+    status_topic,
+)
 from schemas.messages import (
     Frame,
     GroundTruth,
     MappedObject,
     ObjectLibrary,
-    Observations,
     ServiceStatus,
     SimControl,
     TruthObject,
@@ -38,9 +46,18 @@ MAX_FRAMES = 80
 
 def _start_mapper(procs: Procs, router: str, snapshot: Path, every: int) -> None:
     procs.start(
-        "-m", "services.mapper", "--connect", router, "--log-level", "WARNING",
-        "--set", f"snapshot_path={str(snapshot)!r}", "--set", f"snapshot_every={every}",
-        "--set", "run_id='one-stack-start'",  # a restart inside the same run
+        "-m",
+        "services.mapper",
+        "--connect",
+        router,
+        "--log-level",
+        "WARNING",
+        "--set",
+        f"snapshot_path={str(snapshot)!r}",
+        "--set",
+        f"snapshot_every={every}",
+        "--set",
+        "run_id='one-stack-start'",  # a restart inside the same run
     )
 
 
@@ -57,9 +74,9 @@ def test_killed_mapper_restarts_with_the_same_library(
     background thread; with one due every frame the kill comes while a write is under
     way, and the file must still be the latest complete snapshot."""
     snapshot = tmp_path / "mapper" / "library.msgpack"
-    libraries = test_bus.queue("mapper/objects", ObjectLibrary, maxlen=1000)
-    status = test_bus.queue("status/mapper", ServiceStatus, maxlen=1000)
-    observations = test_bus.publisher("perception/observations", Observations)
+    libraries = test_bus.queue(OBJECTS, maxlen=1000)
+    status = test_bus.queue(status_topic("mapper"), maxlen=1000)
+    observations = test_bus.publisher(OBSERVATIONS)
     view = test_bus.liveliness()
 
     _start_mapper(procs, router, snapshot, every)
@@ -144,7 +161,6 @@ def test_killed_mapper_restarts_with_the_same_library(
         assert np.linalg.norm(np.subtract(a.position, b.position)) < 0.05
 
 
-
 def test_scene_change_pushed_drawer_is_replaced_walls_stay(
     router: str, test_bus: Bus, procs: Procs, tmp_path: Path
 ) -> None:
@@ -155,28 +171,54 @@ def test_scene_change_pushed_drawer_is_replaced_walls_stay(
     The observation range is 5 m instead of the default 3 m (perception ``depth_cutoff``,
     mapper ``depth_range``): driving down the middle, the side walls enter the 69 degree
     view no nearer than 2.55 / tan(34.5 deg) = 3.7 m, so with 3 m they are never mapped."""
-    frames = test_bus.queue("sim/frame", Frame, maxlen=1000)
-    truths = test_bus.queue("sim/truth", GroundTruth, maxlen=1000)
-    libraries = test_bus.queue("mapper/objects", ObjectLibrary, maxlen=1000)
-    status = test_bus.latest("status/mapper", ServiceStatus)
+    frames = test_bus.queue(SIM_FRAME, maxlen=1000)
+    truths = test_bus.queue(SIM_TRUTH, maxlen=1000)
+    libraries = test_bus.queue(OBJECTS, maxlen=1000)
+    status = test_bus.latest(status_topic("mapper"))
     view = test_bus.liveliness()
     procs.start(
-        "-m", "services.mapper", "--connect", router, "--log-level", "WARNING",
-        "--set", f"snapshot_path={str(tmp_path / 'library.msgpack')!r}",
-        "--set", f"depth_range={OBSERVATION_RANGE}",
+        "-m",
+        "services.mapper",
+        "--connect",
+        router,
+        "--log-level",
+        "WARNING",
+        "--set",
+        f"snapshot_path={str(tmp_path / 'library.msgpack')!r}",
+        "--set",
+        f"depth_range={OBSERVATION_RANGE}",
     )
     procs.start(
-        "-m", "services.perception", "--connect", router, "--log-level", "WARNING",
-        "--set", f"depth_cutoff={OBSERVATION_RANGE}",
+        "-m",
+        "services.perception",
+        "--connect",
+        router,
+        "--log-level",
+        "WARNING",
+        "--set",
+        f"depth_cutoff={OBSERVATION_RANGE}",
     )
     procs.start(
-        "-m", "services.simulator", "--connect", router, "--log-level", "WARNING",
-        "--set", "scenario=scene_change", "--set", "clock=lockstep",
-        "--set", "camera.width=320", "--set", "camera.height=240", "--set", "start_paused=true",
+        "-m",
+        "services.simulator",
+        "--connect",
+        router,
+        "--log-level",
+        "WARNING",
+        "--set",
+        "scenario=scene_change",
+        "--set",
+        "clock=lockstep",
+        "--set",
+        "camera.width=320",
+        "--set",
+        "camera.height=240",
+        "--set",
+        "start_paused=true",
     )
     with open_bus("controller", BusConfig(connect=[router])) as controller:
-        commands = controller.publisher("controller/cmd_vel", VelocityCommand)
-        control = controller.publisher("sim/control", SimControl)
+        commands = controller.publisher(CMD_VEL)
+        control = controller.publisher(SIM_CONTROL)
         wait_for(
             lambda: all(view.is_alive(s) for s in ("mapper", "perception", "simulator")),
             30.0,
@@ -185,7 +227,7 @@ def test_scene_change_pushed_drawer_is_replaced_walls_stay(
         # a heartbeat of each comes a second after its subscriptions were declared, so by
         # then the frames reach perception and the observations reach the mapper
         for service in ("perception", "mapper"):
-            beat = test_bus.latest(f"status/{service}", ServiceStatus)
+            beat = test_bus.latest(status_topic(service))
             wait_for(beat.take, 20.0, f"a status of {service}")
         controller.start()  # the simulator now waits for our commands
 
@@ -216,8 +258,15 @@ def test_scene_change_pushed_drawer_is_replaced_walls_stay(
             vx = 0.4 if truth.robot.x < STOP_X else 0.0
             commands.put(
                 VelocityCommand(
-                    vx=vx, vy=0.0, omega=0.0, status="ok", solve_ms=0.0, h=None,
-                    pose_seq=n, grid_seq=-1, frame_seq=n,
+                    vx=vx,
+                    vy=0.0,
+                    omega=0.0,
+                    status="ok",
+                    solve_ms=0.0,
+                    h=None,
+                    pose_seq=n,
+                    grid_seq=-1,
+                    frame_seq=n,
                 )
             )
             if replaced_at is None and _respawned(runs):
@@ -257,9 +306,11 @@ def test_scene_change_pushed_drawer_is_replaced_walls_stay(
     new = [o for o in lib_n.objects if o.class_name == "drawer_wheeled"]
     assert len(new) == 1 and new[0].id != old.id
     error = _xy_error(new[0], truth_n)
-    print(f"scene_change: push frames {push_start}-{push_end}, old drawer removed at frame "
-          f"{removed_at} (last E[v] {seen_after[-1]:.3f}), new drawer at frame {replaced_at}, "
-          f"{error * 100:.1f} cm from the truth")
+    print(
+        f"scene_change: push frames {push_start}-{push_end}, old drawer removed at frame "
+        f"{removed_at} (last E[v] {seen_after[-1]:.3f}), new drawer at frame {replaced_at}, "
+        f"{error * 100:.1f} cm from the truth"
+    )
     assert error <= 0.05
 
     # the walls: both side walls mapped and above 0.9 from the push to the end

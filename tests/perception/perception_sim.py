@@ -9,11 +9,12 @@ from typing import Any
 
 import numpy as np
 
+from services.foundation.camera import PinholeCamera
+from services.foundation.scenario import SCENARIO_DIR, Scenario, load_scenario, parse_scenario
+from services.foundation.se2 import Pose2
 from services.perception.config import PerceptionSettings
 from services.perception.core import FrameInput, Perception, PerceptionResult
-from services.perception.geometry import CameraModel, Pose2
 from services.simulator.config import CameraSettings, OdometrySettings, SimulatorSettings
-from services.simulator.scenario import SCENARIO_DIR, Scenario, load_scenario, parse_scenario
 from services.simulator.world import RenderedFrame, SimWorld
 
 SMALL = CameraSettings(width=160, height=120)
@@ -31,7 +32,7 @@ def command(k: int, dt: float = 0.2) -> tuple[float, float, float]:
 
 def frame_input(frame: RenderedFrame, odometry: Pose2, masks: bool = True) -> FrameInput:
     i = frame.intrinsics
-    camera = CameraModel(i.width, i.height, i.fx, i.fy, i.cx, i.cy, frame.T_base_camera)
+    camera = PinholeCamera(i.width, i.height, i.fx, i.fy, i.cx, i.cy, frame.T_base_camera)
     return FrameInput(
         stamp=frame.time,
         odometry=odometry,
@@ -81,8 +82,11 @@ def drive(
             frame = world.render()
             o = world.odometry()
             truth = world.truth().robot
-            r = core.process(frame_input(frame, Pose2(o.x, o.y, o.theta),
-                                         masks=settings.segmenter == "ground_truth"))
+            r = core.process(
+                frame_input(
+                    frame, Pose2(o.x, o.y, o.theta), masks=settings.segmenter == "ground_truth"
+                )
+            )
             results.append(r)
             errors.append(math.hypot(r.pose.x - truth.x, r.pose.y - truth.y))
             odo_errors.append(math.hypot(o.x - truth.x, o.y - truth.y))
@@ -102,20 +106,29 @@ def pushed_cart_scenario() -> Scenario:
     data: dict[str, Any] = tomllib.loads((SCENARIO_DIR / "scene_change.toml").read_text())
     data["name"] = "pushed_cart"
     data["objects"][0].update(
-        {"class": "drawer_wheeled", "size": [0.5, 1.5, 0.75], "position": [2.5, 0.3],
-         "color": [0.85, 0.20, 0.15]}
+        {
+            "class": "drawer_wheeled",
+            "size": [0.5, 1.5, 0.75],
+            "position": [2.5, 0.3],
+            "color": [0.85, 0.20, 0.15],
+        }
     )
     data["objects"] += [
-        {"name": "s1", "class": "drawer_static", "size": [0.5, 0.5, 0.75],
-         "position": [2.5, -1.6]},
-        {"name": "s2", "class": "drawer_static", "size": [0.5, 0.5, 0.75],
-         "position": [5.0, -1.4]},
-        {"name": "s3", "class": "drawer_static", "size": [0.5, 0.5, 0.75],
-         "position": [6.5, 1.7]},
+        {"name": "s1", "class": "drawer_static", "size": [0.5, 0.5, 0.75], "position": [2.5, -1.6]},
+        {"name": "s2", "class": "drawer_static", "size": [0.5, 0.5, 0.75], "position": [5.0, -1.4]},
+        {"name": "s3", "class": "drawer_static", "size": [0.5, 0.5, 0.75], "position": [6.5, 1.7]},
     ]
     data["events"] = [{"time": 1.0, "object": "drawer", "move_to": [4.5, 0.3], "duration": 8.0}]
     return parse_scenario(data)
 
 
-__all__ = ["DRIFT", "SMALL", "Run", "command", "drive", "frame_input", "load_scenario",
-           "pushed_cart_scenario"]
+__all__ = [
+    "DRIFT",
+    "SMALL",
+    "Run",
+    "command",
+    "drive",
+    "frame_input",
+    "load_scenario",
+    "pushed_cart_scenario",
+]

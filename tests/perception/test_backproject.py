@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from services.foundation.camera import PinholeCamera
+from services.foundation.errors import CameraError
+from services.foundation.scenario import parse_scenario
+from services.foundation.se2 import Pose2
 from services.perception.backproject import backproject, transform, valid_depth, voxel_average
-from services.perception.errors import FrameError, PerceptionError
-from services.perception.geometry import CameraModel, Pose2
+from services.perception.errors import PerceptionError
 from services.simulator.config import SimulatorSettings
-from services.simulator.scenario import parse_scenario
 from services.simulator.world import SimWorld
 from tests.perception.perception_sim import SMALL, frame_input
 
@@ -18,7 +20,7 @@ R_BASE_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 T_BC = np.eye(4)
 T_BC[:3, :3] = R_BASE_CAMERA
 T_BC[:3, 3] = [0.2, 0.0, 0.4]
-CAMERA = CameraModel(80, 60, 60.0, 60.0, 40.0, 29.0, T_BC)
+CAMERA = PinholeCamera(80, 60, 60.0, 60.0, 40.0, 29.0, T_BC)
 WALL_X = 2.5  # m, base frame: a wall plane x = 2.5 ahead; the floor is z = 0
 
 
@@ -60,11 +62,16 @@ def test_noisy_points_lie_on_the_surfaces_to_within_the_noise() -> None:
 def test_rendered_frame_lands_on_the_scene_with_the_published_intrinsics() -> None:
     """TinyRenderer's principal point is (W/2, H/2 - 1): the published one puts the floor
     at z = 0 and the wall face at its true place; pixel centres ((H-1)/2) would tilt them."""
-    scene = parse_scenario({
-        "name": "wall", "robot": {"start": [0.0, 0.0, 0.3]}, "goal": {"position": [50.0, 0.0]},
-        "objects": [{"name": "w", "class": "wall", "size": [0.2, 20.0, 1.0],
-                     "position": [2.6, 0.0]}],
-    })
+    scene = parse_scenario(
+        {
+            "name": "wall",
+            "robot": {"start": [0.0, 0.0, 0.3]},
+            "goal": {"position": [50.0, 0.0]},
+            "objects": [
+                {"name": "w", "class": "wall", "size": [0.2, 20.0, 1.0], "position": [2.6, 0.0]}
+            ],
+        }
+    )
     with SimWorld(scene, SimulatorSettings(camera=SMALL, depth_noise_sigma=0.01)) as world:
         f = world.render()
     cam = frame_input(f, Pose2(0.0, 0.0, 0.0)).camera
@@ -77,8 +84,9 @@ def test_rendered_frame_lands_on_the_scene_with_the_published_intrinsics() -> No
     assert wall.sum() > 2000 and abs(float(dx.mean())) < 0.002 and float(dx.std()) < 0.012
     z = p[floor][:, 2]
     assert floor.sum() > 2000 and abs(float(z.mean())) < 0.002
-    wrong = CameraModel(cam.width, cam.height, cam.fx, cam.fy, cam.cx, (cam.height - 1) / 2,
-                        cam.T_base_camera)
+    wrong = PinholeCamera(
+        cam.width, cam.height, cam.fx, cam.fy, cam.cx, (cam.height - 1) / 2, cam.T_base_camera
+    )
     z_wrong = transform(f.T_world_camera, backproject(f.depth, wrong))[floor][:, 2]
     assert abs(float(z_wrong.mean())) > 0.005
 
@@ -94,8 +102,10 @@ def test_backproject_rejects_a_depth_of_the_wrong_shape() -> None:
 
 
 def test_voxel_average_keeps_labels_apart_and_averages() -> None:
-    pts = np.array([[0.01, 0.01, 0.01], [0.03, 0.03, 0.03], [0.02, 0.02, 0.02],
-                    [0.2, 0.0, 0.0]], dtype=np.float32)
+    pts = np.array(
+        [[0.01, 0.01, 0.01], [0.03, 0.03, 0.03], [0.02, 0.02, 0.02], [0.2, 0.0, 0.0]],
+        dtype=np.float32,
+    )
     labels = np.array([0, 0, 1, 0], dtype=np.int32)
     c, lab, n = voxel_average(pts, labels, 0.05)
     assert lab.tolist() == [0, 0, 1] and n.tolist() == [2, 1, 1]
@@ -109,7 +119,7 @@ def test_voxel_average_keeps_labels_apart_and_averages() -> None:
 def test_camera_model_takes_rigid_mounts_only() -> None:
     nearly = T_BC.copy()
     nearly[:3, :3] += 1e-8  # within the tolerance
-    CameraModel(80, 60, 60.0, 60.0, 40.0, 29.0, nearly)
+    PinholeCamera(80, 60, 60.0, 60.0, 40.0, 29.0, nearly)
     for bad in (np.diag([2.0, 1.0, 1.0, 1.0]), T_BC * [[1.0], [1.0], [1.0], [0.5]]):
-        with pytest.raises(FrameError, match="rigid"):
-            CameraModel(80, 60, 60.0, 60.0, 40.0, 29.0, bad)
+        with pytest.raises(CameraError, match="rigid"):
+            PinholeCamera(80, 60, 60.0, 60.0, 40.0, 29.0, bad)

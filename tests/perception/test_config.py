@@ -20,7 +20,8 @@ def test_defaults_follow_the_paper() -> None:
     assert s.color.table == []
     rows = s.color_rows()
     assert [(r.class_name, r.color) for r in rows] == [
-        (name, info.default_color) for name, info in SHIPPED.items()]
+        (name, info.default_color) for name, info in SHIPPED.items()
+    ]
 
 
 @pytest.mark.parametrize(
@@ -39,10 +40,14 @@ def test_bad_settings_name_the_field(overrides: list[str], field: str) -> None:
 
 
 def test_colour_table_rows_are_checked() -> None:
-    with pytest.raises(ValidationError, match=r"color.table\[0\].class_name: unknown object "
-                       r"class 'sofa' in the shipped class table"):
+    with pytest.raises(
+        ValidationError,
+        match=r"color.table\[0\].class_name: unknown object "
+        r"class 'sofa' in the shipped class table",
+    ):
         PerceptionSettings.model_validate(
-            {"color": {"table": [{"color": [0.1, 0.2, 0.3], "class_name": "sofa"}]}})
+            {"color": {"table": [{"color": [0.1, 0.2, 0.3], "class_name": "sofa"}]}}
+        )
     with pytest.raises(ValidationError, match="color"):
         ColorClass(color=(0.0, 0.0, 0.0), class_name="wall")
     with pytest.raises(ValidationError, match="max_height"):
@@ -50,17 +55,23 @@ def test_colour_table_rows_are_checked() -> None:
 
 
 def test_cli_overrides_reach_nested_fields() -> None:
-    s = build_settings(PerceptionSettings, None, ["segmenter=color", "icp.huber=0.05",
-                                                  "use_all_points=true"])
+    s = build_settings(
+        PerceptionSettings, None, ["segmenter=color", "icp.huber=0.05", "use_all_points=true"]
+    )
     assert s.segmenter == "color" and s.icp.huber == 0.05 and s.use_all_points
 
 
 def test_a_user_class_table_adds_classes_and_their_colours(tmp_path: Path) -> None:
     f = tmp_path / "office.toml"
-    f.write_text('[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n'
-                 'colors = [[0.3, 0.3, 0.6]]\n')
-    s = build_settings(PerceptionSettings, None, [f"classes={f}",
-                       'color.table=[{color = [0.1, 0.6, 0.6], class_name = "sofa"}]'])
+    f.write_text(
+        '[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n'
+        "colors = [[0.3, 0.3, 0.6]]\n"
+    )
+    s = build_settings(
+        PerceptionSettings,
+        None,
+        [f"classes={f}", 'color.table=[{color = [0.1, 0.6, 0.6], class_name = "sofa"}]'],
+    )
     assert s.class_table.stationarity("sofa") == 1
     assert s.class_table.stationarity("drawer_wheeled") == 0  # the shipped rows stay
     sofa = [r.color for r in s.color_rows() if r.class_name == "sofa"]

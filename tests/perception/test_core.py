@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
+from services.foundation.se2 import Pose2
 from services.perception.config import PerceptionSettings
 from services.perception.core import FrameInput, Perception
 from services.perception.errors import FrameError
-from services.perception.geometry import Pose2
 from services.simulator.config import SimulatorSettings
 from services.simulator.world import SimWorld
 from tests.perception.perception_sim import SMALL, command, frame_input, load_scenario
@@ -92,8 +92,11 @@ def test_missing_camera_and_bad_shapes_give_the_odometry_pose(frames: list[Frame
     r = core.process(dataclasses.replace(f, depth=np.zeros((3, 4), np.float32)))
     assert (r.reason, r.observation) == ("bad_depth", None)
     assert f.depth is not None
-    r = core.process(dataclasses.replace(f, rgb=np.zeros((3, 4, 3), np.uint8),
-                                         instance=np.zeros((2, 2), np.int32)))
+    r = core.process(
+        dataclasses.replace(
+            f, rgb=np.zeros((3, 4, 3), np.uint8), instance=np.zeros((2, 2), np.int32)
+        )
+    )
     assert {"bad_shape:rgb", "bad_shape:instance", "no_mask"} <= set(r.issues)
     r = core.process(f)  # and it goes on
     assert r.localisation == "registered"

@@ -65,28 +65,41 @@ def test_cell_average_of_nothing_is_empty() -> None:
     assert keys.shape == (0,) and means.shape == (0, 2) and counts.shape == (0,)
 
 
-def _voxel_reference(points: np.ndarray, labels: np.ndarray, size: float) -> tuple[
-        np.ndarray, np.ndarray, np.ndarray]:
+def _voxel_reference(
+    points: np.ndarray, labels: np.ndarray, size: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     half = 1 << 15
     q = np.floor(points / np.float32(size)).tolist()
-    groups = [(int(lab), *(min(max(int(c), -half), half - 1) for c in row))
-              for lab, row in zip(labels.tolist(), q, strict=True)]
+    groups = [
+        (int(lab), *(min(max(int(c), -half), half - 1) for c in row))
+        for lab, row in zip(labels.tolist(), q, strict=True)
+    ]
     means = reference_means(groups, points.astype(np.float64))
     keys = sorted(means)
-    return (np.array([means[k] for k in keys], dtype=np.float32),
-            np.array([k[0] for k in keys], dtype=np.int32),
-            np.array([groups.count(k) for k in keys], dtype=np.int64))
+    return (
+        np.array([means[k] for k in keys], dtype=np.float32),
+        np.array([k[0] for k in keys], dtype=np.int32),
+        np.array([groups.count(k) for k in keys], dtype=np.int64),
+    )
 
 
-@pytest.mark.parametrize(("spread", "n_labels"), [(0.3, 4), (0.3, 1), (4000.0, 4)],
-                         ids=["counting", "counting-one-label", "sorting"])
+@pytest.mark.parametrize(
+    ("spread", "n_labels"),
+    [(0.3, 4), (0.3, 1), (4000.0, 4)],
+    ids=["counting", "counting-one-label", "sorting"],
+)
 def test_voxel_average_equals_the_reference(spread: float, n_labels: int) -> None:
     rng = np.random.default_rng(2)
     points = rng.uniform(-spread, spread, (3000, 3)).astype(np.float32)
     points[:500] = points[:1] + rng.normal(0.0, 0.02, (500, 3)).astype(np.float32)
     if spread > 100.0:  # also beyond the key range at 0.05 m: clipped to its edge
-        points[-5:] = [[3000.0, 0, 0], [-3000.0, 1, 1], [0, 5000.0, 0], [0, 0, -4000.0],
-                       [3100.0, 0, 0]]  # the first and the last share the edge voxel
+        points[-5:] = [
+            [3000.0, 0, 0],
+            [-3000.0, 1, 1],
+            [0, 5000.0, 0],
+            [0, 0, -4000.0],
+            [3100.0, 0, 0],
+        ]  # the first and the last share the edge voxel
     labels = rng.integers(0, n_labels, len(points)).astype(np.int32) + 3
     labels[-5:] = 3
     box = n_labels * math.prod(np.ptp(np.floor(points / np.float32(0.05)), axis=0) + 1)

@@ -44,8 +44,11 @@ def test_corrected_pose_beats_drifting_odometry(scenario: str) -> None:
 def test_colour_segmenter_localises_as_well_as_the_masks() -> None:
     scene = load_scenario("scene_change")  # with its colours, as `semnav run` passes them
     table = scene.service_settings()["perception"]["color.table"]
-    run = drive(scene, PerceptionSettings.model_validate(
-        {"segmenter": "color", "color": {"table": table}}), STEPS)
+    run = drive(
+        scene,
+        PerceptionSettings.model_validate({"segmenter": "color", "color": {"table": table}}),
+        STEPS,
+    )
     assert run.pose_rmse < 0.3 * run.odometry_rmse
 
 
@@ -58,6 +61,10 @@ def test_localisation_off_publishes_raw_odometry() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["scene_change", "corridor"])
 def test_long_run_at_full_resolution(scenario: str) -> None:
-    run = drive(load_scenario(scenario), PerceptionSettings(), 100,
-                camera=CameraSettings(width=320, height=240))
+    run = drive(
+        load_scenario(scenario),
+        PerceptionSettings(),
+        100,
+        camera=CameraSettings(width=320, height=240),
+    )
     assert run.pose_rmse < 0.3 * run.odometry_rmse

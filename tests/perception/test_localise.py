@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from services.foundation.se2 import Pose2
 from services.perception.config import IcpSettings, StaticMapSettings
-from services.perception.geometry import Pose2
 from services.perception.localise import _median, register
 from services.perception.static_map import StaticMap, line_normals
 
@@ -21,10 +21,14 @@ def segment(a: tuple[float, float], b: tuple[float, float], step: float = 0.02) 
     return np.asarray(a) + t * (np.asarray(b) - np.asarray(a))
 
 
-ROOM = np.concatenate([segment((3.0, -2.0), (3.0, 2.0)),     # front wall
-                       segment((-1.0, 2.0), (3.0, 2.0)),     # left wall
-                       segment((-1.0, -2.0), (3.0, -2.0)),   # right wall
-                       segment((1.0, -0.6), (1.0, -1.2))])   # a box face
+ROOM = np.concatenate(
+    [
+        segment((3.0, -2.0), (3.0, 2.0)),  # front wall
+        segment((-1.0, 2.0), (3.0, 2.0)),  # left wall
+        segment((-1.0, -2.0), (3.0, -2.0)),  # right wall
+        segment((1.0, -0.6), (1.0, -1.2)),
+    ]
+)  # a box face
 CORRIDOR = np.concatenate([segment((-1.0, 1.5), (6.0, 1.5)), segment((-1.0, -1.5), (6.0, -1.5))])
 
 
@@ -76,8 +80,12 @@ def test_a_moved_part_of_the_scene_is_rejected_as_outliers() -> None:
 
 @pytest.mark.parametrize(
     ("case", "reason"),
-    [("empty", "map_empty"), ("few", "too_few_points"), ("far", "too_few_matches"),
-     ("jump", "implausible_correction")],
+    [
+        ("empty", "map_empty"),
+        ("few", "too_few_points"),
+        ("far", "too_few_matches"),
+        ("jump", "implausible_correction"),
+    ],
 )
 def test_fallbacks_keep_the_prediction_and_say_why(case: str, reason: str) -> None:
     settings = ICP
@@ -99,8 +107,7 @@ def test_fallbacks_keep_the_prediction_and_say_why(case: str, reason: str) -> No
 
 
 def test_static_map_normals_are_perpendicular_to_lines_and_absent_at_corners() -> None:
-    m = make_map(np.concatenate([segment((0.0, 0.0), (2.0, 0.0)),
-                                 segment((2.0, 0.0), (2.0, 2.0))]))
+    m = make_map(np.concatenate([segment((0.0, 0.0), (2.0, 0.0)), segment((2.0, 0.0), (2.0, 2.0))]))
     p, n, ok = m.points, m.normals, m.has_normal
     along_x = (p[:, 0] < 1.7) & (p[:, 0] > 0.3)
     along_y = (p[:, 1] > 0.3) & (p[:, 1] < 1.7)
@@ -123,6 +130,7 @@ def test_static_map_cells_average_and_stay_bounded() -> None:
         w = min(w + 1, 3)
     assert m.points[0, 0] == pytest.approx(expected)
     assert expected > 0.08  # an uncapped mean would be at 0.078
+
     def row(x0: float, n: int) -> np.ndarray:  # n points, one per 0.1 m cell
         return np.stack([x0 + 0.1 * np.arange(n), np.full(n, 0.05)], axis=1)
 
@@ -145,8 +153,9 @@ def test_median_equals_numpy() -> None:
         assert np.isnan(_median(a)) and np.isnan(np.median(a))
 
 
-def _normals_reference(xy: np.ndarray, radius: float, max_flatness: float) -> tuple[
-        np.ndarray, np.ndarray]:
+def _normals_reference(
+    xy: np.ndarray, radius: float, max_flatness: float
+) -> tuple[np.ndarray, np.ndarray]:
     """line_normals in its plain (N,k,2) form."""
     from scipy.spatial import cKDTree
 
@@ -175,11 +184,20 @@ def _normals_reference(xy: np.ndarray, radius: float, max_flatness: float) -> tu
 
 def test_line_normals_equal_the_plain_computation_bit_for_bit() -> None:
     rng = np.random.default_rng(7)
-    lines = np.concatenate([segment((0.0, 0.0), (2.0, 0.0)),  # exact: zero covariances
-                            segment((-1.0, 1.0), (-1.0, 3.0)),
-                            segment((1.0, 1.0), (2.5, 2.2))])
-    for xy in (lines, lines + rng.normal(0.0, 0.01, lines.shape),
-               rng.uniform(-1.0, 1.0, (300, 2)), lines[:5], lines[:1]):
+    lines = np.concatenate(
+        [
+            segment((0.0, 0.0), (2.0, 0.0)),  # exact: zero covariances
+            segment((-1.0, 1.0), (-1.0, 3.0)),
+            segment((1.0, 1.0), (2.5, 2.2)),
+        ]
+    )
+    for xy in (
+        lines,
+        lines + rng.normal(0.0, 0.01, lines.shape),
+        rng.uniform(-1.0, 1.0, (300, 2)),
+        lines[:5],
+        lines[:1],
+    ):
         got, ok = line_normals(xy, 0.16, 0.1)
         ref, ref_ok = _normals_reference(xy, 0.16, 0.1)
         np.testing.assert_array_equal(ok, ref_ok)

@@ -8,10 +8,10 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from schemas.keys import OBSERVATIONS, POSE, SIM_FRAME, settings_topic
 from schemas.messages import (
     Frame,
     InstanceInfo,
-    Observations,
     Pose,
     PoseEstimate,
     SettingsUpdate,
@@ -42,10 +42,10 @@ class Harness:
     def __init__(self) -> None:
         self.hub = FakeHub()
         self.test = FakeBus("test", self.hub)
-        self.poses = self.test.queue("perception/pose", PoseEstimate, maxlen=100)
-        self.obs = self.test.queue("perception/observations", Observations, maxlen=100)
-        self.pub_frame = self.test.publisher("sim/frame", Frame)
-        self.pub_settings = self.test.publisher("settings/perception", SettingsUpdate)
+        self.poses = self.test.queue(POSE, maxlen=100)
+        self.obs = self.test.queue(OBSERVATIONS, maxlen=100)
+        self.pub_frame = self.test.publisher(SIM_FRAME)
+        self.pub_settings = self.test.publisher(settings_topic("perception"))
         self.bus = FakeBus("perception", self.hub)
         self.node = PerceptionNode(self.bus, PerceptionSettings())
         self.bus.start()
@@ -100,16 +100,15 @@ def test_each_frame_gives_a_pose_and_observations_with_its_frame_seq(
     assert counters["localisation.registered"] == len(frames) - 1
 
 
-def test_bad_frames_still_give_poses_and_are_counted(
-    harness: Harness, frames: list[Frame]
-) -> None:
+def test_bad_frames_still_give_poses_and_are_counted(harness: Harness, frames: list[Frame]) -> None:
     for f in frames[:3]:
         harness.send(f)
     harness.hub.put("semnav/sim/frame", b"\x93not a frame")  # rejected by the bus
     zero = frames[3].model_copy(update={"depth": np.zeros_like(frames[3].depth)})
     p_zero = harness.send(zero)
-    names = [InstanceInfo(instance_id=i.instance_id, class_name="sofa")
-             for i in frames[4].instances]
+    names = [
+        InstanceInfo(instance_id=i.instance_id, class_name="sofa") for i in frames[4].instances
+    ]
     p_unknown = harness.send(frames[4].model_copy(update={"instances": names}))
     p_good = harness.send(frames[5])
     assert (p_zero.frame_seq, p_unknown.frame_seq, p_good.frame_seq) == (3, 4, 5)
@@ -127,13 +126,15 @@ def test_bad_frames_still_give_poses_and_are_counted(
 
 def test_live_settings_apply_all_or_nothing(harness: Harness, frames: list[Frame]) -> None:
     harness.send(frames[0])
-    harness.pub_settings.put(SettingsUpdate(service="perception",
-                                            values={"segmenter": "color", "voxel_size": 0.1}))
+    harness.pub_settings.put(
+        SettingsUpdate(service="perception", values={"segmenter": "color", "voxel_size": 0.1})
+    )
     harness.send(frames[1])
     assert harness.node.settings.segmenter == "color"
     assert harness.node.core.segmenter.name == "color"
-    harness.pub_settings.put(SettingsUpdate(service="perception",
-                                            values={"voxel_size": 0.2, "depth_cutoff": -1.0}))
+    harness.pub_settings.put(
+        SettingsUpdate(service="perception", values={"voxel_size": 0.2, "depth_cutoff": -1.0})
+    )
     p = harness.send(frames[2])
     assert p.localisation == "registered"  # the map survived the first update
     c = harness.bus.status.counters()

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from schemas.messages import Frame, Observations, Pose, PoseEstimate
+from schemas.keys import OBSERVATIONS, POSE, SIM_FRAME
+from schemas.messages import Pose
 from services.bus import Bus
 from services.simulator.config import SimulatorSettings
 from services.simulator.node import frame_message
@@ -18,12 +19,20 @@ def test_the_service_answers_frames_with_poses_and_observations(
     with SimWorld(load_scenario("corridor"), SimulatorSettings(camera=SMALL)) as world:
         o = world.odometry()
         frame = frame_message(world.render(), Pose(x=o.x, y=o.y, theta=o.theta), 0)
-    poses = test_bus.queue("perception/pose", PoseEstimate)
-    obs = test_bus.queue("perception/observations", Observations)
-    pub = test_bus.publisher("sim/frame", Frame)
+    poses = test_bus.queue(POSE)
+    obs = test_bus.queue(OBSERVATIONS)
+    pub = test_bus.publisher(SIM_FRAME)
     view = test_bus.liveliness()
-    procs.start("-m", "services.perception", "--connect", router, "--log-level", "WARNING",
-                "--set", "segmenter=color")
+    procs.start(
+        "-m",
+        "services.perception",
+        "--connect",
+        router,
+        "--log-level",
+        "WARNING",
+        "--set",
+        "segmenter=color",
+    )
     wait_for(lambda: view.is_alive("perception"), 30.0, "perception's liveliness token")
     # subscriptions propagate asynchronously: resend until the first pose comes back
     pose = wait_for(lambda: pub.put(frame) and poses.take(), 20.0, "a pose")

@@ -6,9 +6,10 @@ from typing import Any
 
 import numpy as np
 
+from services.foundation.scenario import Scenario, parse_scenario
+from services.foundation.se2 import Pose2
 from services.perception.config import PerceptionSettings
 from services.perception.core import Perception
-from services.perception.geometry import Pose2
 from services.perception.segment import (
     GroundTruthSegmenter,
     Labels,
@@ -18,7 +19,6 @@ from services.perception.segment import (
 from services.runner.stack import toml_value
 from services.runtime import build_settings
 from services.simulator.config import SimulatorSettings
-from services.simulator.scenario import Scenario, parse_scenario
 from services.simulator.world import RenderedFrame, SimWorld
 from tests.perception.perception_sim import SMALL, frame_input
 
@@ -32,23 +32,37 @@ def render(objects: list[dict[str, Any]]) -> RenderedFrame:
 
 
 def scene_of(objects: list[dict[str, Any]]) -> Scenario:
-    return parse_scenario({
-        "name": "t", "robot": {"start": [0.0, 0.0, 0.0]}, "goal": {"position": [50.0, 0.0]},
-        "objects": objects,
-    })
+    return parse_scenario(
+        {
+            "name": "t",
+            "robot": {"start": [0.0, 0.0, 0.0]},
+            "goal": {"position": [50.0, 0.0]},
+            "objects": objects,
+        }
+    )
 
 
 def drawer(name: str, cls: str, x: float, y: float, color: list[float]) -> dict[str, Any]:
-    return {"name": name, "class": cls, "size": [0.5, 0.5, 0.75], "position": [x, y],
-            "color": color}
+    return {
+        "name": name,
+        "class": cls,
+        "size": [0.5, 0.5, 0.75],
+        "position": [x, y],
+        "color": color,
+    }
 
 
 def colour_observation(frame: RenderedFrame, scene: Scenario | None = None) -> Any:
     """The colour segmenter's observation of ``frame``, with the colour references of
     ``scene``'s objects as ``semnav run`` passes them (None: the class table's only)."""
     values = {} if scene is None else scene.service_settings()["perception"]
-    core = Perception(build_settings(PerceptionSettings, None, [
-        "segmenter=color", *(f"{k}={toml_value(v)}" for k, v in values.items())]))
+    core = Perception(
+        build_settings(
+            PerceptionSettings,
+            None,
+            ["segmenter=color", *(f"{k}={toml_value(v)}" for k, v in values.items())],
+        )
+    )
     r = core.process(frame_input(frame, Pose2(0.0, 0.0, 0.0), masks=False))
     assert r.observation is not None
     return r.observation
@@ -56,8 +70,10 @@ def colour_observation(frame: RenderedFrame, scene: Scenario | None = None) -> A
 
 def test_colour_segmenter_separates_two_adjacent_drawers_of_different_colours() -> None:
     # side by side, touching, front faces coplanar at x = 1.75: depth cannot split them
-    objects = [drawer("wheeled", "drawer_wheeled", 2.0, 0.25, RED),
-               drawer("static", "drawer_static", 2.0, -0.25, BLUE)]
+    objects = [
+        drawer("wheeled", "drawer_wheeled", 2.0, 0.25, RED),
+        drawer("static", "drawer_static", 2.0, -0.25, BLUE),
+    ]
     f = render(objects)
     obs = colour_observation(f, scene_of(objects))
     assert sorted(s.class_name for s in obs.segments) == ["drawer_static", "drawer_wheeled"]
@@ -85,8 +101,10 @@ def test_an_unseen_scenes_custom_colours_come_from_its_own_data() -> None:
 
 def test_colour_segmenter_splits_one_colour_at_a_depth_jump() -> None:
     # two blue drawers, the far one partly behind the near one in the image
-    objects = [drawer("near", "drawer_static", 1.5, 0.2, BLUE),
-               drawer("far", "drawer_static", 2.6, -0.2, BLUE)]
+    objects = [
+        drawer("near", "drawer_static", 1.5, 0.2, BLUE),
+        drawer("far", "drawer_static", 2.6, -0.2, BLUE),
+    ]
     f = render(objects)
     obs = colour_observation(f, scene_of(objects))
     assert [s.class_name for s in obs.segments] == ["drawer_static", "drawer_static"]
@@ -106,10 +124,14 @@ def test_colour_segmenter_never_labels_the_floor() -> None:
 
 def _input(instance: np.ndarray) -> SegmenterInput:
     h, w = instance.shape
-    return SegmenterInput(rgb=None, depth=np.ones((h, w), np.float32),
-                          valid=np.ones((h, w), bool),
-                          points_base=np.zeros((h, w, 3), np.float32), instance=instance,
-                          instances={0: "wall", 1: "sofa"})
+    return SegmenterInput(
+        rgb=None,
+        depth=np.ones((h, w), np.float32),
+        valid=np.ones((h, w), bool),
+        points_base=np.zeros((h, w, 3), np.float32),
+        instance=instance,
+        instances={0: "wall", 1: "sofa"},
+    )
 
 
 def test_ground_truth_segmenter_drops_unknown_and_unlisted_instances() -> None:
@@ -122,8 +144,9 @@ def test_ground_truth_segmenter_drops_unknown_and_unlisted_instances() -> None:
 
 def test_build_segments_voxels_centroid_stationarity_and_min_points() -> None:
     label = np.array([[0, 0, 0, 1]], dtype=np.int32)
-    pts = np.array([[[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.4, 0.0, 0.0], [1.0, 1.0, 1.0]]],
-                   dtype=np.float32)
+    pts = np.array(
+        [[[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.4, 0.0, 0.0], [1.0, 1.0, 1.0]]], dtype=np.float32
+    )
     labels = Labels(label, {0: "wall", 1: "cart"})
     segs, out = build_segments(labels, pts, np.ones((1, 4), bool), 0.05, min_points=2)
     assert [(s.instance_id, s.class_name, s.stationarity, len(s.points)) for s in segs] == [
@@ -145,19 +168,28 @@ def test_ground_truth_segmenter_finds_every_id_of_a_busy_mask() -> None:
         ids = rng.choice(np.arange(6, top), 12, replace=False)
         mask.flat[rng.choice(mask.size, 12, replace=False)] = ids  # single pixels
         present = np.unique(mask[mask >= 0]).tolist()
-        inp = SegmenterInput(rgb=None, depth=np.ones(mask.shape, np.float32),
-                             valid=np.ones(mask.shape, bool),
-                             points_base=np.zeros((*mask.shape, 3), np.float32),
-                             instance=mask, instances={i: "wall" for i in present})
+        inp = SegmenterInput(
+            rgb=None,
+            depth=np.ones(mask.shape, np.float32),
+            valid=np.ones(mask.shape, bool),
+            points_base=np.zeros((*mask.shape, 3), np.float32),
+            instance=mask,
+            instances={i: "wall" for i in present},
+        )
         labels = GroundTruthSegmenter().label(inp)
         assert sorted(labels.classes) == present and labels.issues == ()
         np.testing.assert_array_equal(labels.label, mask)
         assert labels.label.dtype == np.int32
 
 
-def _segments_reference(labels: Labels, points: np.ndarray, mask: np.ndarray, size: float,
-                        min_points: int, T: np.ndarray) -> tuple[list[tuple[Any, ...]],
-                                                                  np.ndarray]:
+def _segments_reference(
+    labels: Labels,
+    points: np.ndarray,
+    mask: np.ndarray,
+    size: float,
+    min_points: int,
+    T: np.ndarray,
+) -> tuple[list[tuple[Any, ...]], np.ndarray]:
     """build_segments written plainly: per instance, its pixels, world points, voxel means."""
     out = np.full(mask.shape, -1, np.int32)
     # BLAS may round a row differently by where it sits in the matrix: transform the
@@ -170,8 +202,9 @@ def _segments_reference(labels: Labels, points: np.ndarray, mask: np.ndarray, si
         px = mask & (labels.label == i)
         p = world[px]
         voxels: dict[tuple[int, ...], list[list[float]]] = {}
-        for q, row in zip(np.floor(p / np.float32(size)).astype(int).tolist(), p.tolist(),
-                          strict=True):
+        for q, row in zip(
+            np.floor(p / np.float32(size)).astype(int).tolist(), p.tolist(), strict=True
+        ):
             voxels.setdefault(tuple(q), []).append(row)
         means = []
         for key in sorted(voxels):
@@ -203,7 +236,8 @@ def test_build_segments_equals_the_plain_computation() -> None:
     ref, ref_out = _segments_reference(labels, points, mask, 0.1, 8, T)
     assert [r[0] for r in ref] == [0, 2, 3, 5]
     assert [(x.instance_id, x.class_name, x.n_pixels) for x in segs] == [
-        (i, name, n) for i, name, _, n in ref]
+        (i, name, n) for i, name, _, n in ref
+    ]
     for x, (_, _, means, _) in zip(segs, ref, strict=True):
         np.testing.assert_array_equal(x.points, means)
     np.testing.assert_array_equal(out, ref_out)

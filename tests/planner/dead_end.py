@@ -40,24 +40,52 @@ class DeadEnd:
         x_goal = x_back + t + self.behind
         x0, x1 = -1.5, x_goal + 1.5
         objects = [
-            ("shelf_back", "drawer_static", [t, w + 2 * t, self.height],
-             [x_back + t / 2, 0.0], [0.55, 0.40, 0.25]),
-            ("shelf_left", "drawer_static", [self.depth, t, self.height],
-             [x_mouth + self.depth / 2, arm_y], [0.50, 0.45, 0.30]),
-            ("shelf_right", "drawer_static", [self.depth, t, self.height],
-             [x_mouth + self.depth / 2, -arm_y], [0.45, 0.35, 0.20]),
+            (
+                "shelf_back",
+                "drawer_static",
+                [t, w + 2 * t, self.height],
+                [x_back + t / 2, 0.0],
+                [0.55, 0.40, 0.25],
+            ),
+            (
+                "shelf_left",
+                "drawer_static",
+                [self.depth, t, self.height],
+                [x_mouth + self.depth / 2, arm_y],
+                [0.50, 0.45, 0.30],
+            ),
+            (
+                "shelf_right",
+                "drawer_static",
+                [self.depth, t, self.height],
+                [x_mouth + self.depth / 2, -arm_y],
+                [0.45, 0.35, 0.20],
+            ),
             ("wall_left", "wall", [x1 - x0, 0.1, 1.0], [(x0 + x1) / 2, wall_y], None),
             ("wall_right", "wall", [x1 - x0, 0.1, 1.0], [(x0 + x1) / 2, -wall_y], None),
             ("wall_back", "wall", [0.1, 2 * wall_y, 1.0], [x0, 0.0], None),
             ("wall_front", "wall", [0.1, 2 * wall_y, 1.0], [x1, 0.0], None),
         ]
-        lines = [f'name = "{self.name}"', "", "[robot]", "start = [0.0, 0.0, 0.0]",
-                 "radius = 0.25", "", "[goal]", f"position = [{x_goal:.3f}, 0.0]",
-                 "tolerance = 0.2"]
+        lines = [
+            f'name = "{self.name}"',
+            "",
+            "[robot]",
+            "start = [0.0, 0.0, 0.0]",
+            "radius = 0.25",
+            "",
+            "[goal]",
+            f"position = [{x_goal:.3f}, 0.0]",
+            "tolerance = 0.2",
+        ]
         for name, cls, size, pos, color in objects:
-            lines += ["", "[[objects]]", f'name = "{name}"', f'class = "{cls}"',
-                      f"size = [{size[0]:.3f}, {size[1]:.3f}, {size[2]:.3f}]",
-                      f"position = [{pos[0]:.3f}, {pos[1]:.3f}]"]
+            lines += [
+                "",
+                "[[objects]]",
+                f'name = "{name}"',
+                f'class = "{cls}"',
+                f"size = [{size[0]:.3f}, {size[1]:.3f}, {size[2]:.3f}]",
+                f"position = [{pos[0]:.3f}, {pos[1]:.3f}]",
+            ]
             if color is not None:
                 lines.append(f"color = [{color[0]}, {color[1]}, {color[2]}]")
         return "\n".join(lines) + "\n"

@@ -21,8 +21,15 @@ from tests.planner.dead_end import VARIANTS, DeadEnd
 def run(scene: DeadEnd, planner: str, tmp: Path, max_time: float) -> dict[str, object]:
     scenario = scene.write(tmp)
     out = tmp / f"{scene.name}_{planner}"
-    summary = Run(RunSettings(scenario=str(scenario), planner=planner,  # type: ignore[arg-type]
-                              max_time=max_time, out=out), progress=False).execute()
+    summary = Run(
+        RunSettings(
+            scenario=str(scenario),
+            planner=planner,  # type: ignore[arg-type]
+            max_time=max_time,
+            out=out,
+        ),
+        progress=False,
+    ).execute()
     return summary
 
 

@@ -63,8 +63,9 @@ def test_window_holds_robot_and_goal_and_prices_the_unknown() -> None:
 def test_window_over_max_cells_is_refused_by_name() -> None:
     h = np.full((10, 10), CUTOFF, dtype=np.float32)
     with pytest.raises(PlannerError, match="max_cells"):
-        build_costmap(h, (0, 0), RES, CUTOFF, PlannerSettings(max_cells=100),
-                      include=[(0, 0), (50, 50)])
+        build_costmap(
+            h, (0, 0), RES, CUTOFF, PlannerSettings(max_cells=100), include=[(0, 0), (50, 50)]
+        )
 
 
 def _csgraph_distance(cmap: CostMap, start: tuple[int, int], goal: tuple[int, int]) -> float:
@@ -75,16 +76,17 @@ def _csgraph_distance(cmap: CostMap, start: tuple[int, int], goal: tuple[int, in
     idx = np.arange(ny * nx).reshape(ny, nx)
     rows, cols, w = [], [], []
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = idx[max(0, -dy):ny - max(0, dy), max(0, -dx):nx - max(0, dx)]
-        b = idx[max(0, dy):ny + min(0, dy) or None, max(0, dx):nx + min(0, dx) or None]
+        a = idx[max(0, -dy) : ny - max(0, dy), max(0, -dx) : nx - max(0, dx)]
+        b = idx[max(0, dy) : ny + min(0, dy) or None, max(0, dx) : nx + min(0, dx) or None]
         a, b = a.ravel(), b.ravel()
         cost = 0.5 * (d.ravel()[a] + d.ravel()[b]) * math.hypot(dx, dy)
         ok = np.isfinite(cost)
         rows += [a[ok], b[ok]]
         cols += [b[ok], a[ok]]
         w += [cost[ok], cost[ok]]
-    g = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
-                   shape=(ny * nx, ny * nx)).tocsr()
+    g = coo_matrix(
+        (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(ny * nx, ny * nx)
+    ).tocsr()
     dist = dijkstra(g, indices=idx[start])
     return float(dist[idx[goal]]) * cmap.resolution
 
@@ -125,13 +127,15 @@ def test_wall_with_a_gap_is_passed_through_the_gap() -> None:
     # wall at x = 2.5 across the map except a 1.6 m gap around y = 3.5 (static: slope 3)
     h = field(100, [(2.4, -1.0, 2.6, 2.7, 3.0, 0.75), (2.4, 4.3, 2.6, 6.0, 3.0, 0.75)])
     start, goal = np.array([0.5, 1.0]), np.array([4.5, 1.0])
-    cmap = build_costmap(h, (0, 0), RES, CUTOFF, PlannerSettings(window_margin=0.0),
-                         include=[start, goal])
+    cmap = build_costmap(
+        h, (0, 0), RES, CUTOFF, PlannerSettings(window_margin=0.0), include=[start, goal]
+    )
     r = plan(cmap, start, goal, S)
     assert r.status == "ok"
     crossing = r.waypoints[np.argmin(np.abs(r.waypoints[:, 0] - 2.5))]
-    dense = np.concatenate([np.linspace(a, b, 50) for a, b in
-                            zip(r.waypoints[:-1], r.waypoints[1:], strict=True)])
+    dense = np.concatenate(
+        [np.linspace(a, b, 50) for a, b in zip(r.waypoints[:-1], r.waypoints[1:], strict=True)]
+    )
     at_wall = dense[np.abs(dense[:, 0] - 2.5) < 0.05]
     assert np.all((at_wall[:, 1] > 2.7) & (at_wall[:, 1] < 4.3)), crossing
     # in the gap it keeps to the middle (cost rises toward either side)
@@ -155,13 +159,13 @@ def test_path_keeps_more_room_from_the_likely_dynamic_object() -> None:
     # is lower at the same distance. Equal h is at y = 2.875, 0.125 m below the middle;
     # the path shifts toward it, against the cost of its length.
     def crossing(upper_bias: float) -> float:
-        h = field(120, [(1.0, 3.9, 5.0, 4.4, 3.0, upper_bias),
-                        (1.0, 1.6, 5.0, 2.1, 3.0, 0.75)])
+        h = field(120, [(1.0, 3.9, 5.0, 4.4, 3.0, upper_bias), (1.0, 1.6, 5.0, 2.1, 3.0, 0.75)])
         start, goal = np.array([0.0, 3.0]), np.array([6.0, 3.0])
         cmap = build_costmap(h, (0, 0), RES, CUTOFF, S, include=[start, goal])
         r = plan(cmap, start, goal, S)
-        dense = np.concatenate([np.linspace(a, b, 100) for a, b in
-                                zip(r.waypoints[:-1], r.waypoints[1:], strict=True)])
+        dense = np.concatenate(
+            [np.linspace(a, b, 100) for a, b in zip(r.waypoints[:-1], r.waypoints[1:], strict=True)]
+        )
         return float(np.interp(3.0, dense[:, 0], dense[:, 1]))
 
     assert crossing(0.75) == pytest.approx(3.0, abs=0.01)  # both static: the middle
@@ -171,9 +175,13 @@ def test_path_keeps_more_room_from_the_likely_dynamic_object() -> None:
 def u_field() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A U of static shelving opening toward -x (arms y = +-1.7, back at x = 5..5.4),
     robot at (0.5, 0), goal straight behind it at (7.5, 0); walls at y = +-3.7."""
-    boxes = [(5.0, -1.9, 5.4, 1.9, 3.0, 0.75), (3.0, 1.5, 5.4, 1.9, 3.0, 0.75),
-             (3.0, -1.9, 5.4, -1.5, 3.0, 0.75),
-             (-1.0, 3.8, 9.0, 3.9, 3.0, 0.75), (-1.0, -3.9, 9.0, -3.8, 3.0, 0.75)]
+    boxes = [
+        (5.0, -1.9, 5.4, 1.9, 3.0, 0.75),
+        (3.0, 1.5, 5.4, 1.9, 3.0, 0.75),
+        (3.0, -1.9, 5.4, -1.5, 3.0, 0.75),
+        (-1.0, 3.8, 9.0, 3.9, 3.0, 0.75),
+        (-1.0, -3.9, 9.0, -3.8, 3.0, 0.75),
+    ]
     n = 180
     yy, xx = np.mgrid[0:n, 0:n] * RES + np.array([-4.5, -0.5])[:, None, None]
     h = np.full((n, n), CUTOFF)
@@ -195,11 +203,25 @@ def test_dead_end_path_goes_round_an_arm_of_the_u() -> None:
     assert not blocked
 
 
-def request(h: np.ndarray, stamp: float, robot: tuple[float, float] = (0.5, 0.0),
-            goal: tuple[float, float] | None = (7.5, 0.0), stuck: bool = False,
-            seq: int = 0) -> PlanRequest:
-    return PlanRequest(h=h, origin=(-0.5, -4.5), resolution=RES, cutoff=CUTOFF,
-                       library_seq=seq, stamp=stamp, robot=robot, goal=goal, stuck=stuck)
+def request(
+    h: np.ndarray,
+    stamp: float,
+    robot: tuple[float, float] = (0.5, 0.0),
+    goal: tuple[float, float] | None = (7.5, 0.0),
+    stuck: bool = False,
+    seq: int = 0,
+) -> PlanRequest:
+    return PlanRequest(
+        h=h,
+        origin=(-0.5, -4.5),
+        resolution=RES,
+        cutoff=CUTOFF,
+        library_seq=seq,
+        stamp=stamp,
+        robot=robot,
+        goal=goal,
+        stuck=stuck,
+    )
 
 
 def test_replan_rules_keep_goal_map_age_stuck() -> None:
@@ -215,7 +237,7 @@ def test_replan_rules_keep_goal_map_age_stuck() -> None:
     way = moved.waypoints
     mid = way[len(way) // 2] if len(way) > 2 else 0.5 * (way[0] + way[1])
     blocked = h.copy()
-    yy, xx = np.mgrid[0:h.shape[0], 0:h.shape[1]] * RES + np.array([-4.5, -0.5])[:, None, None]
+    yy, xx = np.mgrid[0 : h.shape[0], 0 : h.shape[1]] * RES + np.array([-4.5, -0.5])[:, None, None]
     blocked[np.hypot(xx - mid[0], yy - mid[1]) < 0.3] = -0.5
     hit = gp.update(request(blocked, 0.6, seq=3, goal=(7.5, 1.0)))
     assert hit.replanned and hit.reason == "map"
@@ -236,8 +258,7 @@ def test_stuck_region_moves_the_path_away() -> None:
     side = float(np.sign(before.waypoints[np.argmax(np.abs(before.waypoints[:, 1])), 1]))
     # penalise where the path passes its arm: the new path takes the other passage
     pen = Penalty(4.2, side * 2.85, 1.0, 1000.0)
-    cmap = build_costmap(h, (-0.5, -4.5), RES, CUTOFF, S, include=[start, goal],
-                         penalties=[pen])
+    cmap = build_costmap(h, (-0.5, -4.5), RES, CUTOFF, S, include=[start, goal], penalties=[pen])
     after = plan(cmap, start, goal, S)
     other = after.waypoints[np.argmax(np.abs(after.waypoints[:, 1])), 1]
     assert np.sign(other) == -side
@@ -254,8 +275,10 @@ def test_a_robot_in_a_blocked_cell_can_leave_it() -> None:
 
 def test_two_planners_fed_the_same_requests_agree_exactly() -> None:
     h, _, _ = u_field()
-    reqs = [request(h, 0.2 * k, robot=(0.5 + 0.05 * k, 0.01 * k), seq=k, stuck=k == 7)
-            for k in range(12)]
+    reqs = [
+        request(h, 0.2 * k, robot=(0.5 + 0.05 * k, 0.01 * k), seq=k, stuck=k == 7)
+        for k in range(12)
+    ]
     a, b = GlobalPlanner(S), GlobalPlanner(S)
     for r in reqs:
         x, y = a.update(r), b.update(r)

@@ -8,6 +8,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PATH, POSE, settings_topic
 from schemas.messages import (
     CbfGrid,
     CbfParams,
@@ -23,20 +24,19 @@ from services.planner.node import PlannerNode
 from tests.planner.test_planner_core import RES, u_field
 from tests.util import wait_for
 
-PARAMS = CbfParams(theta_z=1.0, theta_zero=0.15, cutoff=1.8, bias=0.75, lambda_c=3.0,
-                   lambda_s=2.0)
+PARAMS = CbfParams(theta_z=1.0, theta_zero=0.15, cutoff=1.8, bias=0.75, lambda_c=3.0, lambda_s=2.0)
 
 
 class Harness:
     def __init__(self, settings: PlannerSettings | None = None) -> None:
         self.hub = FakeHub()
         self.test = FakeBus("test", self.hub)
-        self.paths = self.test.queue("planner/path", Path, maxlen=1000)
-        self.grid_pub = self.test.publisher("cbf/grid", CbfGrid)
-        self.pose_pub = self.test.publisher("perception/pose", PoseEstimate)
-        self.goal_pub = self.test.publisher("goal", Goal)
-        self.cmd_pub = self.test.publisher("controller/cmd_vel", VelocityCommand)
-        self.settings_pub = self.test.publisher("settings/planner", SettingsUpdate)
+        self.paths = self.test.queue(PATH, maxlen=1000)
+        self.grid_pub = self.test.publisher(CBF_GRID)
+        self.pose_pub = self.test.publisher(POSE)
+        self.goal_pub = self.test.publisher(GOAL)
+        self.cmd_pub = self.test.publisher(CMD_VEL)
+        self.settings_pub = self.test.publisher(settings_topic("planner"))
         self.bus = FakeBus("planner", self.hub)
         self.node = PlannerNode(self.bus, settings or PlannerSettings())
         self.stop = threading.Event()
@@ -55,16 +55,28 @@ class Harness:
         """Pose then grid of frame n, as the pipeline sends them; the path for frame n."""
         self.pose_pub.put(PoseEstimate(x=x, y=0.0, theta=0.0, frame_seq=n, stamp=0.2 * n))
         hh = self.h if h is None else h
-        self.grid_pub.put(CbfGrid(origin=[-0.5, -4.5], resolution=RES, h=hh,
-                                  object_id=np.full(hh.shape, -1, np.int32), mode="semantic",
-                                  params=PARAMS, library_seq=n, library_stamp=0.2 * n,
-                                  library_frame_seq=n, frame_seq=n, stamp=0.2 * n))
+        self.grid_pub.put(
+            CbfGrid(
+                origin=[-0.5, -4.5],
+                resolution=RES,
+                h=hh,
+                object_id=np.full(hh.shape, -1, np.int32),
+                mode="semantic",
+                params=PARAMS,
+                library_seq=n,
+                library_stamp=0.2 * n,
+                library_frame_seq=n,
+                frame_seq=n,
+                stamp=0.2 * n,
+            )
+        )
 
         def path_n() -> Path | None:
             while (p := self.paths.take()) is not None:
                 if p.frame_seq == n:
                     return p
             return None
+
         return wait_for(path_n, 10.0, f"path of frame {n}")
 
 
@@ -96,8 +108,20 @@ def test_a_stuck_command_makes_a_replan_with_the_region_penalised(harness: Harne
     h.goal_pub.put(Goal(x=7.5, y=0.0))
     wait_for(lambda: h.node.goal is not None, 5.0, "goal taken")
     h.frame(1)
-    h.cmd_pub.put(VelocityCommand(vx=0.0, vy=0.0, omega=0.0, status="stuck", solve_ms=1.0,
-                                  h=1.0, pose_seq=1, grid_seq=1, frame_seq=1, stamp=0.2))
+    h.cmd_pub.put(
+        VelocityCommand(
+            vx=0.0,
+            vy=0.0,
+            omega=0.0,
+            status="stuck",
+            solve_ms=1.0,
+            h=1.0,
+            pose_seq=1,
+            grid_seq=1,
+            frame_seq=1,
+            stamp=0.2,
+        )
+    )
     wait_for(lambda: h.node.commands.peek() is not None, 5.0, "command in")
     p = h.frame(2)
     assert p.reason == "stuck" and p.planned_stamp == pytest.approx(0.4)
@@ -129,8 +153,7 @@ def test_live_settings_all_or_nothing(harness: Harness) -> None:
 def test_path_message_refuses_inconsistent_waypoints_by_name() -> None:
     from pydantic import ValidationError
 
-    kw = {"goal": [1.0, 0.0], "length": 1.0, "cost": 1.0, "library_seq": 0,
-          "planned_stamp": 0.0}
+    kw = {"goal": [1.0, 0.0], "length": 1.0, "cost": 1.0, "library_seq": 0, "planned_stamp": 0.0}
     with pytest.raises(ValidationError, match="waypoints: status ok needs >= 2"):
         Path(status="ok", waypoints=np.zeros((1, 2)), **kw)  # type: ignore[arg-type]
     with pytest.raises(ValidationError, match="waypoints: status no_path carries none"):

@@ -43,8 +43,9 @@ CLOSE = ("controller/cmd_vel", "controller/plan")
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     out = tmp_path_factory.mktemp("scene_change")
-    summary = Run(RunSettings(scenario="scene_change", max_time=5.0, out=out, record=True),
-                  progress=False).execute()
+    summary = Run(
+        RunSettings(scenario="scene_change", max_time=5.0, out=out, record=True), progress=False
+    ).execute()
     assert summary["recorder_dropped"] == 0
     yield out
 
@@ -83,18 +84,31 @@ def test_run_mcap_opens_and_every_channel_decodes(run_dir: Path) -> None:
                     for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
                         pool.Add(fd)
                     classes[schema.name] = message_factory.GetMessageClass(
-                        pool.FindMessageTypeByName(schema.name))
+                        pool.FindMessageTypeByName(schema.name)
+                    )
                 classes[schema.name].FromString(message.data)
                 viewer[channel.topic] = viewer.get(channel.topic, 0) + 1
     frames = raw["sim/frame"]
     assert frames >= 20  # 5 s of simulation at 0.2 s
-    for key in ("sim/truth", "perception/observations", "perception/pose", "mapper/objects",
-                "cbf/grid"):
+    for key in (
+        "sim/truth",
+        "perception/observations",
+        "perception/pose",
+        "mapper/objects",
+        "cbf/grid",
+    ):
         assert raw[key] == frames, key
     assert raw["controller/cmd_vel"] >= frames and raw["goal"] >= 1
     assert not any(k.startswith("diag/") for k in raw)
-    for topic in ("camera/rgb", "camera/depth", "camera/calibration", "objects", "cbf/grid",
-                  "poses/true", "poses/estimated"):
+    for topic in (
+        "camera/rgb",
+        "camera/depth",
+        "camera/calibration",
+        "objects",
+        "cbf/grid",
+        "poses/true",
+        "poses/estimated",
+    ):
         assert viewer[f"semnav/viewer/{topic}"] == frames, topic
     fi = info(path)
     assert fi.complete
@@ -108,8 +122,12 @@ def test_run_mcap_opens_and_every_channel_decodes(run_dir: Path) -> None:
 @pytest.mark.timeout(900)
 def test_lockstep_replay_of_the_frames_reproduces_the_run(run_dir: Path) -> None:
     src, dst = run_dir / "run.mcap", run_dir / "replay.mcap"
-    counts = replay_file(src, ReplaySettings(keys=["sim/frame", "goal"], lockstep=True),
-                         record_to=dst, workdir=run_dir / "replay")
+    counts = replay_file(
+        src,
+        ReplaySettings(keys=["sim/frame", "goal"], lockstep=True),
+        record_to=dst,
+        workdir=run_dir / "replay",
+    )
     frames = info(src).channels["semnav/sim/frame"].messages
     assert counts["frames"] == frames and counts["late_steps"] == 0
     for key in EXACT:

@@ -15,7 +15,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 
 from schemas.codec import decode, encode
-from schemas.keys import TOPICS
+from schemas.keys import TOPICS, Topic
 from schemas.messages import CbfGrid, Frame, Goal, ObjectLibrary
 from services.bus import FakeBus, FakeHub
 from services.recorder.mcapio import (
@@ -34,7 +34,7 @@ from tests.schemas.samples import SAMPLES
 
 def publish_all(bus: FakeBus, n: int = 3) -> dict[str, list[bytes]]:
     """Publish every contract topic's sample n times; returns the payloads sent per key."""
-    pubs = {suffix: bus.publisher(suffix, model) for suffix, model in TOPICS.items()}
+    pubs = {suffix: bus.publisher(Topic(suffix, model)) for suffix, model in TOPICS.items()}
     sent: dict[str, list[bytes]] = {}
     for i in range(n):
         for suffix, model in TOPICS.items():
@@ -131,8 +131,11 @@ def test_viewer_channels_decode_with_their_schemas(
             seen[topic] = i + 1
             frame = frames[min(i, len(frames) - 1)]
             if topic == "camera/rgb":
-                assert (msg.width, msg.height, msg.encoding) == (frame.camera.width,
-                                                                 frame.camera.height, "rgb8")
+                assert (msg.width, msg.height, msg.encoding) == (
+                    frame.camera.width,
+                    frame.camera.height,
+                    "rgb8",
+                )
                 assert len(msg.data) == frame.rgb.nbytes
             if topic == "camera/depth":
                 depth = np.frombuffer(msg.data, "<f4").reshape(frame.depth.shape)
@@ -151,29 +154,48 @@ def test_viewer_channels_decode_with_their_schemas(
                 assert (c.r, c.g) == pytest.approx((1.0, 0.9))  # E[v] 0.67: orange-yellow
             if topic == "camera/calibration":
                 k = list(msg.K)
-                assert (k[0], k[2], k[4], k[5]) == (frame.camera.fx, frame.camera.cx,
-                                                    frame.camera.fy, frame.camera.cy)
-    for topic in ("camera/rgb", "camera/depth", "camera/calibration", "tf", "poses/true",
-                  "poses/estimated", "truth/objects", "objects", "cbf/grid", "plan"):
+                assert (k[0], k[2], k[4], k[5]) == (
+                    frame.camera.fx,
+                    frame.camera.cx,
+                    frame.camera.fy,
+                    frame.camera.cy,
+                )
+    for topic in (
+        "camera/rgb",
+        "camera/depth",
+        "camera/calibration",
+        "tf",
+        "poses/true",
+        "poses/estimated",
+        "truth/objects",
+        "objects",
+        "cbf/grid",
+        "plan",
+    ):
         assert seen.get(topic, 0) >= 3, topic
 
 
 def test_viewer_schemas_are_those_of_foxgloves_own_mcap_writer(tmp_path: Path) -> None:
     """What foxglove-sdk's MCAPWriter writes for a RawImage (encoding, schema name and
     descriptor, message bytes) is what the recorder writes."""
-    img = RawImage(width=2, height=1, encoding="rgb8", step=6, data=bytes(range(6)),
-                   frame_id="camera")
+    img = RawImage(
+        width=2, height=1, encoding="rgb8", step=6, data=bytes(range(6)), frame_id="camera"
+    )
     ref = tmp_path / "ref.mcap"
     ctx = foxglove.Context()
     with foxglove.open_mcap(ref, context=ctx):
-        foxglove.Channel("img", schema=RawImage.get_schema(), message_encoding="protobuf",
-                         context=ctx).log(img.encode())
+        foxglove.Channel(
+            "img", schema=RawImage.get_schema(), message_encoding="protobuf", context=ctx
+        ).log(img.encode())
     with ref.open("rb") as f:
-        (schema, channel, message), = list(make_reader(f).iter_messages())
+        ((schema, channel, message),) = list(make_reader(f).iter_messages())
     assert channel.message_encoding == "protobuf"
     ours = RawImage.get_schema()
-    assert (schema.name, schema.encoding, schema.data) == (ours.name, ours.encoding,
-                                                           bytes(ours.data))
+    assert (schema.name, schema.encoding, schema.data) == (
+        ours.name,
+        ours.encoding,
+        bytes(ours.data),
+    )
     assert message.data == img.encode()
 
 
@@ -204,8 +226,7 @@ def test_schema_check_names_message_and_field() -> None:
     doc["properties"]["rgb"]["description"] = "another text"
     assert schema_differences(doc, installed) == []
     problems = check_schemas({"Frame/1": json.dumps(changed).encode(), "Frame/9": b"{}"})
-    assert "Frame/1: field camera.fx: type is 'integer' in the file, 'number' installed" \
-        in problems
+    assert "Frame/1: field camera.fx: type is 'integer' in the file, 'number' installed" in problems
     assert "Frame/9: not a message of the installed contract" in problems
 
 
@@ -220,8 +241,9 @@ def test_object_box_in_the_objects_frame() -> None:
     pts = np.asarray(t.origin) + np.argwhere(near) * t.voxel_size
     c, s = np.cos(o.heading), np.sin(o.heading)
     rel = pts - centre
-    local = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1],
-                      rel[:, 2]], axis=1)
+    local = np.stack(
+        [c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], axis=1
+    )
     # every near-surface voxel centre lies inside the box, half a voxel from its faces
     assert np.all(np.abs(local) <= size / 2 - t.voxel_size / 2 + 1e-9)
     q = quaternion_xyzw(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
@@ -256,8 +278,9 @@ def test_semnav_info_prints_channels_counts_and_scenario(
     assert main(["info", str(path)]) == 0
     out = capsys.readouterr().out
     assert "schemas:   as installed" in out
-    assert "scenario:  unit" in out and "sim time:  0.00 .. 0.40 s (3 frames, clock lockstep)" \
-        in out
+    assert (
+        "scenario:  unit" in out and "sim time:  0.00 .. 0.40 s (3 frames, clock lockstep)" in out
+    )
     for suffix, payloads in sent.items():
         model = TOPICS[suffix]
         row = next(line for line in out.splitlines() if line.startswith(f"semnav/{suffix} "))
@@ -273,19 +296,25 @@ def test_replay_stack_runs_the_recorded_settings_with_a_fresh_map(tmp_path: Path
     from services.recorder.errors import RecordingError
     from services.recorder.stack import replay_settings, stack_toml
 
-    recorded = {"simulator": {"clock": "lockstep"}, "cbf": {"mode": "geometric"},
-                "controller": {"gamma_bar": 0.03, "clock": "realtime"},
-                "mapper": {"snapshot_path": "/old/run/mapper_snapshot.msgpack"}}
-    sets = replay_settings(recorded, lockstep=True, snapshot_dir=tmp_path,
-                           extra={"mapper": {"centroid_gate": 0.5}})
+    recorded = {
+        "simulator": {"clock": "lockstep"},
+        "cbf": {"mode": "geometric"},
+        "controller": {"gamma_bar": 0.03, "clock": "realtime"},
+        "mapper": {"snapshot_path": "/old/run/mapper_snapshot.msgpack"},
+    }
+    sets = replay_settings(
+        recorded, lockstep=True, snapshot_dir=tmp_path, extra={"mapper": {"centroid_gate": 0.5}}
+    )
     doc = tomllib.loads(stack_toml(sets, "semnav", 17447, 17450))
     assert doc["router"]["listen"] == ["tcp/127.0.0.1:17447"] and doc["api"]["port"] == 17450
     svc = {s["name"]: s for s in doc["services"]}
     assert list(svc) == ["perception", "mapper", "cbf", "controller"]  # no simulator
     assert svc["cbf"]["set"] == {"mode": "geometric"}
     assert svc["controller"]["set"] == {"gamma_bar": 0.03, "clock": "lockstep"}
-    assert svc["mapper"]["set"] == {"snapshot_path": str(tmp_path / "mapper.snapshot"),
-                                    "centroid_gate": 0.5}  # never the run's own snapshot
+    assert svc["mapper"]["set"] == {
+        "snapshot_path": str(tmp_path / "mapper.snapshot"),
+        "centroid_gate": 0.5,
+    }  # never the run's own snapshot
     assert svc["controller"]["depends_on"] == ["cbf"]
     with pytest.raises(RecordingError, match="runs only perception"):
         replay_settings(recorded, True, tmp_path, {"simulator": {"seed": 1}})
@@ -307,8 +336,9 @@ def test_a_path_message_becomes_a_line() -> None:
     assert path_points(msg) is not None
     ((topic, update),) = ViewerState().views("planner/path", msg)
     assert topic == "path"
-    decoded = _decoder("foxglove.SceneUpdate",
-                       type(update).get_schema().data).FromString(update.encode())
+    decoded = _decoder("foxglove.SceneUpdate", type(update).get_schema().data).FromString(
+        update.encode()
+    )
     (line,) = decoded.entities[0].lines
     assert [(p.x, p.y) for p in line.points] == [(0.0, 0.0), (1.0, 0.5), (2.0, 1.0)]
     ts = decoded.entities[0].timestamp  # simulation time
@@ -335,8 +365,7 @@ def test_every_message_has_a_json_schema_that_describes_its_arrays() -> None:
     frame = json.loads(json_schema(Frame))
     depth = frame["properties"]["depth"]
     assert depth["properties"]["dtype"] == {"const": "<f4"}
-    assert depth["properties"]["shape"]["minItems"] == 2 == depth["properties"]["shape"][
-        "maxItems"]
+    assert depth["properties"]["shape"]["minItems"] == 2 == depth["properties"]["shape"]["maxItems"]
     assert depth["x-finite"] is True and depth["x-min-value"] == 0.0
     rgb = frame["properties"]["rgb"]["properties"]["shape"]
     assert rgb["prefixItems"][2] == {"const": 3}  # (H, W, 3)

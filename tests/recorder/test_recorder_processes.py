@@ -16,7 +16,8 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from schemas.codec import encode
-from schemas.messages import Frame, ServiceStatus
+from schemas.keys import SIM_FRAME, status_topic
+from schemas.messages import Frame
 from services.bus import Bus
 from services.recorder.commands import replay_file
 from services.recorder.config import ReplaySettings
@@ -31,23 +32,35 @@ H, W = 240, 320
 
 def big_frame(i: int) -> Frame:
     """A 320x240 frame of noise (incompressible: chunks fill at the wire's rate)."""
-    return Frame(stamp=0.2 * i, rgb=RNG.integers(0, 255, (H, W, 3), dtype=np.uint8),
-                 depth=RNG.uniform(0.0, 5.0, (H, W)).astype(np.float32),
-                 instance=np.full((H, W), -1, np.int32), instances=[],
-                 camera={"width": W, "height": H, "fx": 250.0, "fy": 250.0, "cx": 160.0,
-                         "cy": 120.0, "T_base_camera": np.eye(4)},
-                 odometry={"x": 0.0, "y": 0.0, "theta": 0.0})
+    return Frame(
+        stamp=0.2 * i,
+        rgb=RNG.integers(0, 255, (H, W, 3), dtype=np.uint8),
+        depth=RNG.uniform(0.0, 5.0, (H, W)).astype(np.float32),
+        instance=np.full((H, W), -1, np.int32),
+        instances=[],
+        camera={
+            "width": W,
+            "height": H,
+            "fx": 250.0,
+            "fy": 250.0,
+            "cx": 160.0,
+            "cy": 120.0,
+            "T_base_camera": np.eye(4),
+        },
+        odometry={"x": 0.0, "y": 0.0, "theta": 0.0},
+    )
 
 
 def test_sigkilled_recorder_leaves_every_finished_chunk_readable(
     router: str, test_bus: Bus, procs: Procs, tmp_path: Path
 ) -> None:
     out = tmp_path / "killed.mcap"
-    status = test_bus.latest("status/recorder", ServiceStatus)
-    p = procs.start("-m", "services.cli", "record", str(out), "--connect", router,
-                    "--keys", "sim/frame")
+    status = test_bus.latest(status_topic("recorder"))
+    p = procs.start(
+        "-m", "services.cli", "record", str(out), "--connect", router, "--keys", "sim/frame"
+    )
     wait_for(lambda: status.peek() is not None, 60.0, "the recorder's status")
-    pub = test_bus.publisher("sim/frame", Frame)
+    pub = test_bus.publisher(SIM_FRAME)
     sent: list[bytes] = []
 
     def three_chunks_on_disk() -> bool:
@@ -64,7 +77,7 @@ def test_sigkilled_recorder_leaves_every_finished_chunk_readable(
     got = [m.data for m in read_raw(out)]
     assert len(got) >= 3 and fi.channels["semnav/sim/frame"].messages == len(got)
     first = sent.index(got[0])  # routes come up asynchronously: the first may be missed
-    assert got == sent[first:first + len(got)]  # byte for byte, none lost in between
+    assert got == sent[first : first + len(got)]  # byte for byte, none lost in between
     # the mcap package's own reader reads the same records, then hits the cut
     n = 0
     with out.open("rb") as f, pytest.raises(EndOfFile):
@@ -83,22 +96,21 @@ def test_replay_at_a_rate_puts_the_recorded_bytes_back(
     hub = FakeHub()
     src = tmp_path / "src.mcap"
     rec = Recorder(FakeBus("recorder", hub), src, keys=["sim/frame"], viewer=False)
-    pub = FakeBus("simulator", hub).publisher("sim/frame", Frame)
+    pub = FakeBus("simulator", hub).publisher(SIM_FRAME)
     rec.start()
     for i in range(5):
         pub.put(big_frame(i))
     rec.stop()
     recorded = [m.data for m in read_raw(src)]
 
-    frames = test_bus.queue("sim/frame", Frame, maxlen=100)
+    frames = test_bus.queue(SIM_FRAME, maxlen=100)
     got: list[Frame] = []
 
     def all_received() -> bool:
         got.extend(frames.drain())
         return len(got) >= 5
 
-    counts = replay_file(src, ReplaySettings(keys=["sim/frame"], rate=20.0),
-                         connect=router)
+    counts = replay_file(src, ReplaySettings(keys=["sim/frame"], rate=20.0), connect=router)
     assert counts["published"] == 5 and counts["frames"] == 5
     wait_for(all_received, 30.0, "the replayed frames")
     # the recorded headers, seq and stamps included, as the subscriber decodes them
@@ -107,10 +119,10 @@ def test_replay_at_a_rate_puts_the_recorded_bytes_back(
 
 def test_replay_refuses_a_file_with_another_schema(tmp_path: Path) -> None:
     path = tmp_path / "old.mcap"
-    changed = json_schema(Frame).replace(b'"fx": {"description": "focal length x, px", '
-                                         b'"exclusiveMinimum": 0.0',
-                                         b'"fx": {"description": "focal length x, px", '
-                                         b'"exclusiveMinimum": 1.0')
+    changed = json_schema(Frame).replace(
+        b'"fx": {"description": "focal length x, px", "exclusiveMinimum": 0.0',
+        b'"fx": {"description": "focal length x, px", "exclusiveMinimum": 1.0',
+    )
     assert changed != json_schema(Frame)
     with path.open("wb") as f:
         w = Writer(f)
@@ -119,9 +131,11 @@ def test_replay_refuses_a_file_with_another_schema(tmp_path: Path) -> None:
         cid = w.register_channel("semnav/sim/frame", "msgpack", sid, {"key": "sim/frame"})
         w.add_message(cid, 1, encode(big_frame(0)), 1)
         w.finish()
-    with pytest.raises(SchemaMismatchError,
-                       match=r"Frame/1: field camera\.fx: exclusiveMinimum is 1\.0 in the "
-                             r"file, 0\.0 installed"):
+    with pytest.raises(
+        SchemaMismatchError,
+        match=r"Frame/1: field camera\.fx: exclusiveMinimum is 1\.0 in the "
+        r"file, 0\.0 installed",
+    ):
         replay_file(path, ReplaySettings(lockstep=True))
 
 
@@ -134,9 +148,13 @@ def test_a_writer_that_falls_behind_drops_and_counts_beyond_its_byte_bound(
 
     hub = FakeHub()
     # not started: nothing drains the hand-over queue, as with a writer far behind
-    rec = Recorder(FakeBus("recorder", hub), tmp_path / "b.mcap", keys=["sim/frame"],
-                   settings=RecorderSettings(queue_bytes=1 << 20))
-    pub = FakeBus("simulator", hub).publisher("sim/frame", Frame)
+    rec = Recorder(
+        FakeBus("recorder", hub),
+        tmp_path / "b.mcap",
+        keys=["sim/frame"],
+        settings=RecorderSettings(queue_bytes=1 << 20),
+    )
+    pub = FakeBus("simulator", hub).publisher(SIM_FRAME)
     sent = [encode(pub.put(big_frame(i))) for i in range(3)]
     assert len(sent[0]) > (1 << 20) // 2  # one 320x240 frame fits, a second does not
     counts = rec.stop()
@@ -154,7 +172,7 @@ listen = ["tcp/127.0.0.1:{router}"]
 port = {api}
 [[services]]
 name = "ping"
-module = "services.bus.ping"
+module = "services.ping"
 restart = "never"
 """
 
@@ -183,9 +201,24 @@ def test_record_finds_the_router_through_the_supervisor_and_stops_after_its_dura
 
     wait_for(ready, 60.0, "the stack")
     out = tmp_path / "status.mcap"
-    done = subprocess.run([sys.executable, "-m", "services.cli", "record", str(out), "--api",
-                           api, "--keys", "status/*", "--duration", "3"],
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "record",
+            str(out),
+            "--api",
+            api,
+            "--keys",
+            "status/*",
+            "--duration",
+            "3",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     fi = info(out)
     assert fi.complete

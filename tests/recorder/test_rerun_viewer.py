@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
+from schemas.keys import POSE, SIM_FRAME, SIM_TRUTH
 from schemas.messages import Frame, GroundTruth, PoseEstimate
 from services.bus import FakeBus, FakeHub
 from services.recorder.node import Recorder
@@ -32,9 +33,15 @@ from tests.conftest import Procs
 from tests.util import free_port, wait_for
 
 CHROMIUM = "/usr/bin/chromium"
-FLAGS = ["--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--no-first-run"]
+FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 GREEN = (40, 170, 80)
 
 try:
@@ -45,11 +52,15 @@ except ImportError:  # pragma: no cover - depends on the environment
 
 pytestmark = [
     pytest.mark.slow,
-    pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="needs Debian's chromium at "
-                       "/usr/bin/chromium (apt-get install -y chromium)"),
+    pytest.mark.skipif(
+        not os.path.exists(CHROMIUM),
+        reason="needs Debian's chromium at /usr/bin/chromium (apt-get install -y chromium)",
+    ),
     pytest.mark.skipif(sync_playwright is None, reason="needs the playwright package"),
-    pytest.mark.skipif(importlib.util.find_spec("rerun_cli") is None,
-                       reason="needs rerun-sdk (pip install rerun-sdk)"),
+    pytest.mark.skipif(
+        importlib.util.find_spec("rerun_cli") is None,
+        reason="needs rerun-sdk (pip install rerun-sdk)",
+    ),
 ]
 
 
@@ -57,9 +68,9 @@ def write_recording(path: Path) -> None:
     hub = FakeHub()
     rec = Recorder(FakeBus("recorder", hub), path, clock="lockstep")
     sim, per = FakeBus("simulator", hub), FakeBus("perception", hub)
-    frames = sim.publisher("sim/frame", Frame)
-    truth = sim.publisher("sim/truth", GroundTruth)
-    poses = per.publisher("perception/pose", PoseEstimate)
+    frames = sim.publisher(SIM_FRAME)
+    truth = sim.publisher(SIM_TRUTH)
+    poses = per.publisher(POSE)
     rgb = np.full((240, 320, 3), 110, np.uint8)
     rgb[60:180, 100:220] = GREEN
     cam = np.eye(4)
@@ -68,13 +79,35 @@ def write_recording(path: Path) -> None:
     rec.start()
     for i in range(5):
         t = 0.2 * i
-        frames.put(Frame(stamp=t, rgb=rgb, depth=np.full((240, 320), 2.0, np.float32),
-                         instance=np.full((240, 320), -1, np.int32), instances=[],
-                         camera={"width": 320, "height": 240, "fx": 250.0, "fy": 250.0,
-                                 "cx": 160.0, "cy": 120.0, "T_base_camera": cam},
-                         odometry={"x": 0.1 * i, "y": 0.0, "theta": 0.0}))
-        truth.put(GroundTruth(stamp=t, robot={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
-                              objects=[], collisions=0, in_collision=False, clearance=1.0))
+        frames.put(
+            Frame(
+                stamp=t,
+                rgb=rgb,
+                depth=np.full((240, 320), 2.0, np.float32),
+                instance=np.full((240, 320), -1, np.int32),
+                instances=[],
+                camera={
+                    "width": 320,
+                    "height": 240,
+                    "fx": 250.0,
+                    "fy": 250.0,
+                    "cx": 160.0,
+                    "cy": 120.0,
+                    "T_base_camera": cam,
+                },
+                odometry={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
+            )
+        )
+        truth.put(
+            GroundTruth(
+                stamp=t,
+                robot={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
+                objects=[],
+                collisions=0,
+                in_collision=False,
+                clearance=1.0,
+            )
+        )
         poses.put(PoseEstimate(stamp=t, x=0.1 * i, y=0.01, theta=0.0))
     rec.stop()
 
@@ -97,12 +130,26 @@ def test_rerun_web_viewer_shows_a_semnav_recording(tmp_path: Path, procs: Procs)
     web, grpc = free_port(), free_port()
     env = {**os.environ, "RERUN_TELEMETRY": "0"}
     with (tmp_path / "rerun.log").open("wb") as log:  # the child keeps its own copy
-        procs.start("-m", "rerun_cli", str(path), "--serve-web", "--bind", "127.0.0.1",
-                    "--web-viewer-port", str(web), "--port", str(grpc), env=env,
-                    stdout=log, stderr=log)
+        procs.start(
+            "-m",
+            "rerun_cli",
+            str(path),
+            "--serve-web",
+            "--bind",
+            "127.0.0.1",
+            "--web-viewer-port",
+            str(web),
+            "--port",
+            str(grpc),
+            env=env,
+            stdout=log,
+            stderr=log,
+        )
     wait_for(lambda: listening(web) and listening(grpc), 60.0, "rerun's web viewer")
-    url = (f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
-           "&renderer=webgl")
+    url = (
+        f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
+        "&renderer=webgl"
+    )
     assert sync_playwright is not None
     artifacts = Path(os.environ.get("SEMNAV_ARTIFACT_DIR", tmp_path))
     with sync_playwright() as p:

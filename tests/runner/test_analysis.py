@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from services.foundation.scenario import load_scenario, scenario_path
 from services.runner.analysis import consistency_track, max_abs_lateral, region_reach
 from services.runner.experiments import relabelled, scenario_toml
 from services.runner.figures import GridSnapshot
 from services.runner.record import ObjectRow, RunRecord, TruthRow
-from services.simulator.scenario import load_scenario, scenario_path
 
 BOX = (2.0, 1.0, 0.0, 0.5, 0.5)
 
@@ -21,14 +21,35 @@ def record(drawer_xy: tuple[float, float] = (2.0, 1.0)) -> RunRecord:
     rec = RunRecord(robot_radius=0.25, goal=(4.0, 0.0))
     box = (drawer_xy[0], drawer_xy[1], 0.0, 0.5, 0.5)
     for k in range(5):
-        rec.truth.append(TruthRow(t=float(k), frame_seq=k, x=0.5 * k, y=0.1 * k, theta=0.0,
-                                  collisions=0, clearance=1.0, wall_time=0.0,
-                                  boxes={"drawer": box, "wall": (0, 3, 0, 10, 0.1)}))
-        rec.objects.append(ObjectRow(t=float(k), id=4 if k < 3 else 9, class_name="drawer_wheeled",
-                                     stationarity=0, consistency=[0.67, 0.5, 0.3, 0.67, 0.7][k],
-                                     x=box[0] + 0.02, y=box[1]))
-        rec.objects.append(ObjectRow(t=float(k), id=1, class_name="wall", stationarity=1,
-                                     consistency=0.9, x=0.0, y=3.0))
+        rec.truth.append(
+            TruthRow(
+                t=float(k),
+                frame_seq=k,
+                x=0.5 * k,
+                y=0.1 * k,
+                theta=0.0,
+                collisions=0,
+                clearance=1.0,
+                wall_time=0.0,
+                boxes={"drawer": box, "wall": (0, 3, 0, 10, 0.1)},
+            )
+        )
+        rec.objects.append(
+            ObjectRow(
+                t=float(k),
+                id=4 if k < 3 else 9,
+                class_name="drawer_wheeled",
+                stationarity=0,
+                consistency=[0.67, 0.5, 0.3, 0.67, 0.7][k],
+                x=box[0] + 0.02,
+                y=box[1],
+            )
+        )
+        rec.objects.append(
+            ObjectRow(
+                t=float(k), id=1, class_name="wall", stationarity=1, consistency=0.9, x=0.0, y=3.0
+            )
+        )
     return rec
 
 
@@ -36,15 +57,23 @@ def box_grid(reach_unsafe: float, reach_cautious: float, oid: int) -> GridSnapsh
     """A grid whose h is an exact box distance field: h < 0 within reach_unsafe of the
     drawer's surface, h < cutoff within reach_cautious."""
     res = 0.05
-    ys, xs = np.mgrid[-1.0:3.0 + 1e-9:res, 0.0:4.0 + 1e-9:res]
+    ys, xs = np.mgrid[-1.0 : 3.0 + 1e-9 : res, 0.0 : 4.0 + 1e-9 : res]
     qx = np.abs(xs - 2.0) - 0.25
     qy = np.abs(ys - 1.0) - 0.25
     d = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0)) + np.minimum(np.maximum(qx, qy), 0)
     slope = 1.8 / (reach_cautious - reach_unsafe)
     h = np.minimum(slope * (d - reach_unsafe), 1.8).astype(np.float32)
     obj = np.where(h < 1.8, oid, -1).astype(np.int32)
-    return GridSnapshot(t=1.0, origin=(0.0, -1.0), resolution=res, h=h, cutoff=1.8,
-                        mode="semantic", object_id=obj, consistency={oid: 0.5})
+    return GridSnapshot(
+        t=1.0,
+        origin=(0.0, -1.0),
+        resolution=res,
+        h=h,
+        cutoff=1.8,
+        mode="semantic",
+        object_id=obj,
+        consistency={oid: 0.5},
+    )
 
 
 def test_region_reach_measures_from_the_true_footprint() -> None:
@@ -56,8 +85,9 @@ def test_region_reach_measures_from_the_true_footprint() -> None:
 
 def test_region_reach_needs_the_right_mapped_object() -> None:
     assert region_reach(record(), box_grid(0.65, 1.4, oid=99), "drawer") is None
-    assert region_reach(record(drawer_xy=(3.5, 1.0)), box_grid(0.65, 1.4, oid=4),
-                        "drawer") is not None  # the mapped object follows the truth
+    assert (
+        region_reach(record(drawer_xy=(3.5, 1.0)), box_grid(0.65, 1.4, oid=4), "drawer") is not None
+    )  # the mapped object follows the truth
 
 
 def test_consistency_track_follows_re_creation() -> None:

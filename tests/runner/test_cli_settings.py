@@ -5,13 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from services.cli import build_parser, run_settings, scenario_sets
+from services.foundation.scenario import load_scenario
+from services.foundation.stack import load_stack
 from services.perception.config import PerceptionSettings
 from services.runner.stack import resolve_settings
 from services.runtime import build_settings
-from services.simulator.scenario import load_scenario
 from services.supervisor.__main__ import apply_overrides
 from services.supervisor.node import Supervisor
-from services.supervisor.stack import load_stack
 
 
 def test_semnav_run_sets_only_what_the_command_line_gives(tmp_path: Path) -> None:
@@ -20,13 +20,23 @@ def test_semnav_run_sets_only_what_the_command_line_gives(tmp_path: Path) -> Non
     assert settings.model_fields_set == {"scenario", "out", "dashboard", "set"}
     # so the scenario's gamma_bar 0.03 applies, and --gamma wins over it
     assert resolve_settings(settings, load_scenario("narrow_gap")).gamma == 0.03
-    args = build_parser().parse_args(["run", "narrow_gap", "--gamma", "0.3", "--seed", "5",
-                                      "--set", "perception.segmenter=color",
-                                      "--set", "controller.horizon=12"])
+    args = build_parser().parse_args(
+        [
+            "run",
+            "narrow_gap",
+            "--gamma",
+            "0.3",
+            "--seed",
+            "5",
+            "--set",
+            "perception.segmenter=color",
+            "--set",
+            "controller.horizon=12",
+        ]
+    )
     settings = resolve_settings(run_settings(args), load_scenario("narrow_gap"))
     assert (settings.gamma, settings.seed) == (0.3, 5)
-    assert settings.set == {"perception": {"segmenter": "color"},
-                            "controller": {"horizon": 12}}
+    assert settings.set == {"perception": {"segmenter": "color"}, "controller": {"horizon": 12}}
     assert settings.out == Path("runs/narrow_gap")
 
 
@@ -52,7 +62,8 @@ def test_semnav_up_passes_a_class_table(tmp_path: Path) -> None:
     f.write_text('[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 0.2]\n')
     quoted = f'"{f.resolve()}"'
     assert {f"simulator.classes={quoted}", f"perception.classes={quoted}"} <= set(
-        scenario_sets("default", None, str(f)))
+        scenario_sets("default", None, str(f))
+    )
     stack = load_stack("default")
     apply_overrides(stack, scenario_sets("default", "corridor", str(f)))
     assert stack.service("perception").set["classes"] == str(f.resolve())

@@ -8,6 +8,7 @@ from typing import Any
 
 import pytest
 
+from schemas.keys import CMD_VEL, SIM_EVENTS, SIM_TRUTH
 from schemas.messages import GroundTruth, Pose, SimEvent, VelocityCommand
 from services.bus import FakeBus, FakeHub
 from services.cli import (
@@ -20,11 +21,11 @@ from services.cli import (
     main,
     run_exit_code,
 )
+from services.foundation.scenario import GoalSpec
 from services.runner.experiments import Finding, findings_2, findings_4
 from services.runner.node import Recorder
 from services.runner.progress import ProgressSettings, ProgressTracker, RunJudge, within_goal
 from services.runner.record import RunRecord
-from services.simulator.scenario import GoalSpec
 
 GOAL = GoalSpec(position=(5.0, 0.0), tolerance=0.2)
 RULE = ProgressSettings(stuck_after=10.0, min_progress=0.05)
@@ -117,25 +118,54 @@ def test_the_recorder_ends_a_run_stuck_at_the_frame_the_rule_says() -> None:
     sim, ctl, runner = FakeBus("simulator", hub), FakeBus("controller", hub), FakeBus("run", hub)
     rec = RunRecord(robot_radius=0.25, goal=GOAL.position, goal_tolerance=GOAL.tolerance)
     recorder = Recorder(runner, rec, RunJudge(GOAL, RULE))
-    truth = sim.publisher("sim/truth", GroundTruth)
-    cmds = ctl.publisher("controller/cmd_vel", VelocityCommand)
-    events = sim.publisher("sim/events", SimEvent)
+    truth = sim.publisher(SIM_TRUTH)
+    cmds = ctl.publisher(CMD_VEL)
+    events = sim.publisher(SIM_EVENTS)
     end: str | None = None
     k = 0
     while end is None and k < 200:
         x = min(3.0, 0.25 * k)  # at x = 3 from frame 12 on (t = 2.4 s)
-        truth.put(GroundTruth(stamp=DT * k, frame_seq=k, robot=Pose(x=x, y=0.0, theta=0.0),
-                              objects=[], collisions=0, in_collision=False, clearance=1.0))
-        cmds.put(VelocityCommand(stamp=DT * k, frame_seq=k, vx=0.0, vy=0.0, omega=0.0,
-                                 status="goal_reached", solve_ms=0.0, h=1.0, pose_seq=k,
-                                 grid_seq=k))
+        truth.put(
+            GroundTruth(
+                stamp=DT * k,
+                frame_seq=k,
+                robot=Pose(x=x, y=0.0, theta=0.0),
+                objects=[],
+                collisions=0,
+                in_collision=False,
+                clearance=1.0,
+            )
+        )
+        cmds.put(
+            VelocityCommand(
+                stamp=DT * k,
+                frame_seq=k,
+                vx=0.0,
+                vy=0.0,
+                omega=0.0,
+                status="goal_reached",
+                solve_ms=0.0,
+                h=1.0,
+                pose_seq=k,
+                grid_seq=k,
+            )
+        )
         end = recorder.poll()
         k += 1
     assert end == "stuck"
     assert rec.end_time == pytest.approx(2.4 + 10.0)
     assert recorder.end_frame == 61
-    truth.put(GroundTruth(stamp=DT * k, frame_seq=k, robot=Pose(x=3.0, y=0.0, theta=0.0),
-                          objects=[], collisions=0, in_collision=False, clearance=1.0))
+    truth.put(
+        GroundTruth(
+            stamp=DT * k,
+            frame_seq=k,
+            robot=Pose(x=3.0, y=0.0, theta=0.0),
+            objects=[],
+            collisions=0,
+            in_collision=False,
+            clearance=1.0,
+        )
+    )
     events.put(SimEvent(kind="object_moved"))
     recorder.finish(timeout=2.0)
     assert rec.truth[-1].frame_seq == 62
@@ -145,47 +175,90 @@ def test_the_recorder_ends_a_run_stuck_at_the_frame_the_rule_says() -> None:
     assert (v.end_reason, v.stuck_for) == ("stuck", pytest.approx(10.0))
 
 
-@pytest.mark.parametrize(("result", "code"), [
-    ({"end_reason": "goal_reached", "collisions": 0}, EXIT_OK),
-    ({"end_reason": "goal_reached", "collisions": 1}, EXIT_COLLISION),
-    ({"end_reason": "collision", "collisions": 1}, EXIT_COLLISION),
-    ({"end_reason": "timeout", "collisions": 0}, EXIT_TIMEOUT),
-    ({"end_reason": "stuck", "collisions": 0}, EXIT_STUCK),
-    ({"end_reason": "wall_timeout", "collisions": 0}, EXIT_INVALID),
-])
+@pytest.mark.parametrize(
+    ("result", "code"),
+    [
+        ({"end_reason": "goal_reached", "collisions": 0}, EXIT_OK),
+        ({"end_reason": "goal_reached", "collisions": 1}, EXIT_COLLISION),
+        ({"end_reason": "collision", "collisions": 1}, EXIT_COLLISION),
+        ({"end_reason": "timeout", "collisions": 0}, EXIT_TIMEOUT),
+        ({"end_reason": "stuck", "collisions": 0}, EXIT_STUCK),
+        ({"end_reason": "wall_timeout", "collisions": 0}, EXIT_INVALID),
+    ],
+)
 def test_run_exit_codes(result: dict[str, Any], code: int) -> None:
     assert run_exit_code(result) == code
-    assert len({EXIT_OK, EXIT_COLLISION, EXIT_TIMEOUT, EXIT_STUCK, EXIT_INVALID,
-                EXIT_FINDING_FAILED, 1, 2}) == 8  # distinct, and apart from error/usage
+    assert (
+        len(
+            {
+                EXIT_OK,
+                EXIT_COLLISION,
+                EXIT_TIMEOUT,
+                EXIT_STUCK,
+                EXIT_INVALID,
+                EXIT_FINDING_FAILED,
+                1,
+                2,
+            }
+        )
+        == 8
+    )  # distinct, and apart from error/usage
 
 
 def test_findings_fail_on_numbers_that_break_the_claims() -> None:
-    good = {"0.03": {"drawer": 0.56}, "0.1": {"drawer": 0.51}, "0.3": {"drawer": 0.49},
-            "1.0": {"drawer": 0.49}}
+    good = {
+        "0.03": {"drawer": 0.56},
+        "0.1": {"drawer": 0.51},
+        "0.3": {"drawer": 0.49},
+        "1.0": {"drawer": 0.49},
+    }
     assert all(f.passed for f in findings_2(good))
     bad = dict(good, **{"1.0": {"drawer": 0.60}})
     assert not any(f.passed for f in findings_2(bad))
-    f4 = findings_4({"reached": True, "collisions": 0, "ids": [1], "recreated_error": None,
-                     "deviation": 0.3})
+    f4 = findings_4(
+        {"reached": True, "collisions": 0, "ids": [1], "recreated_error": None, "deviation": 0.3}
+    )
     assert {f.claim: f.passed for f in f4} == {
         "goal reached without collision": True,
         "the robot turns aside by more than 0.15 m": True,
         "the drawer is re-created (two ids)": False,
-        "re-created within 0.1 m of its new pose": False}
+        "re-created within 0.1 m of its new pose": False,
+    }
     # with the planner on, the re-creation is judged on the local run the experiment adds
-    local = {"reached": True, "collisions": 0, "ids": [0, 1], "recreated_error": 0.03,
-             "deviation": 0.4}
-    f4 = findings_4({"reached": True, "collisions": 0, "ids": [0], "recreated_error": None,
-                     "deviation": 1.2, "local": local})
+    local = {
+        "reached": True,
+        "collisions": 0,
+        "ids": [0, 1],
+        "recreated_error": 0.03,
+        "deviation": 0.4,
+    }
+    f4 = findings_4(
+        {
+            "reached": True,
+            "collisions": 0,
+            "ids": [0],
+            "recreated_error": None,
+            "deviation": 1.2,
+            "local": local,
+        }
+    )
     assert all(f.passed for f in f4) and len(f4) == 5
     assert sum("(planner off)" in f.claim for f in f4) == 3
-    f4 = findings_4({"reached": True, "collisions": 0, "ids": [0], "deviation": 1.2,
-                     "local": dict(local, ids=[0], recreated_error=None)})
+    f4 = findings_4(
+        {
+            "reached": True,
+            "collisions": 0,
+            "ids": [0],
+            "deviation": 1.2,
+            "local": dict(local, ids=[0], recreated_error=None),
+        }
+    )
     assert [f.passed for f in f4] == [True, True, True, False, False]
 
 
-def test_experiments_exit_with_finding_failed(monkeypatch: pytest.MonkeyPatch,
-                                              tmp_path: Path) -> None:
+def test_experiments_exit_with_finding_failed(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     def fake_run_all(run: Any, out: Path, base: Any, only: Any) -> tuple[Path, list[Finding]]:
         return out / "report.md", [Finding(2, "claim", False, "0.60 m")]
 

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from services.foundation.errors import ScenarioError
+from services.foundation.scenario import load_scenario
 from services.perception.config import PerceptionSettings
 from services.runner.config import RunSettings
 from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
@@ -28,8 +30,6 @@ from services.runner.record import (
 )
 from services.runner.stack import build_stack, resolve_settings, service_settings, stack_toml
 from services.runtime import build_settings
-from services.simulator.errors import ScenarioError
-from services.simulator.scenario import load_scenario
 from services.supervisor.node import Supervisor
 
 SCENE = """name = "scene"
@@ -53,15 +53,44 @@ def straight_run() -> RunRecord:
     rec = RunRecord(robot_radius=0.25, goal=(4.0, 0.0), start_wall=100.0, end_wall=104.0)
     for k in range(21):
         x = 0.2 * k
-        rec.truth.append(TruthRow(t=0.2 * k, frame_seq=k, x=x, y=0.0, theta=0.0, collisions=0,
-                                  clearance=0.0, wall_time=100.0 + 0.2 * k,
-                                  boxes={"drawer": BOX}))
+        rec.truth.append(
+            TruthRow(
+                t=0.2 * k,
+                frame_seq=k,
+                x=x,
+                y=0.0,
+                theta=0.0,
+                collisions=0,
+                clearance=0.0,
+                wall_time=100.0 + 0.2 * k,
+                boxes={"drawer": BOX},
+            )
+        )
         rec.poses.append(PoseRow(t=0.2 * k, frame_seq=k, x=x + 0.03, y=0.04, theta=0.0))
-        rec.commands.append(CommandRow(t=0.2 * k, frame_seq=k, vx=1.0, vy=0.0, omega=0.0,
-                                       status="slack" if k == 3 else "ok", solve_ms=1.0 + k,
-                                       h=0.5, wall_time=100.0 + 0.2 * k + 0.015))
-        rec.objects.append(ObjectRow(t=0.2 * k, id=7, class_name="drawer_static",
-                                     stationarity=1, consistency=0.67 + 0.01 * k, x=2.0, y=1.0))
+        rec.commands.append(
+            CommandRow(
+                t=0.2 * k,
+                frame_seq=k,
+                vx=1.0,
+                vy=0.0,
+                omega=0.0,
+                status="slack" if k == 3 else "ok",
+                solve_ms=1.0 + k,
+                h=0.5,
+                wall_time=100.0 + 0.2 * k + 0.015,
+            )
+        )
+        rec.objects.append(
+            ObjectRow(
+                t=0.2 * k,
+                id=7,
+                class_name="drawer_static",
+                stationarity=1,
+                consistency=0.67 + 0.01 * k,
+                x=2.0,
+                y=1.0,
+            )
+        )
     rec.end_reason, rec.end_time = "goal_reached", 4.0
     return rec
 
@@ -86,16 +115,38 @@ def test_stage_breakdown_spans_each_hop_of_the_loop() -> None:
     rec = RunRecord(robot_radius=0.25, goal=(0.0, 0.0))
     for k in range(5):
         t0 = 10.0 + 0.05 * k  # frame k published
-        rec.truth.append(TruthRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0, collisions=0,
-                                  clearance=1.0, wall_time=t0, boxes={}))
-        rec.poses.append(PoseRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0,
-                                 wall_time=t0 + 0.008))
+        rec.truth.append(
+            TruthRow(
+                t=0.2 * k,
+                frame_seq=k,
+                x=0,
+                y=0,
+                theta=0,
+                collisions=0,
+                clearance=1.0,
+                wall_time=t0,
+                boxes={},
+            )
+        )
+        rec.poses.append(PoseRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0, wall_time=t0 + 0.008))
         if k != 3:  # frame 3 has no library: it counts for no stage
-            rec.libraries.append(LibraryRow(t=0.2 * k, frame_seq=k, wall_time=t0 + 0.020,
-                                            source="mapper", ids=()))
+            rec.libraries.append(
+                LibraryRow(t=0.2 * k, frame_seq=k, wall_time=t0 + 0.020, source="mapper", ids=())
+            )
         rec.grid_walls[k] = t0 + 0.024
-        rec.commands.append(CommandRow(t=0.2 * k, frame_seq=k, vx=0, vy=0, omega=0,
-                                       status="ok", solve_ms=1, h=None, wall_time=t0 + 0.027))
+        rec.commands.append(
+            CommandRow(
+                t=0.2 * k,
+                frame_seq=k,
+                vx=0,
+                vy=0,
+                omega=0,
+                status="ok",
+                solve_ms=1,
+                h=None,
+                wall_time=t0 + 0.027,
+            )
+        )
     st = stage_ms(rec)
     want = {"simulator": 23.0, "perception": 8.0, "mapper": 12.0, "cbf": 4.0, "controller": 3.0}
     for name, ms in want.items():
@@ -109,14 +160,38 @@ def test_stage_breakdown_spans_each_hop_of_the_loop() -> None:
 
 def test_clearance_to_a_rotated_box_and_latency_pairing() -> None:
     rec = RunRecord(robot_radius=0.25, goal=(0.0, 0.0))
-    rec.truth.append(TruthRow(t=0.0, frame_seq=5, x=0.0, y=0.0, theta=0.0, collisions=0,
-                              clearance=0.0, wall_time=10.0,
-                              boxes={"b": (2.0, 0.0, math.pi / 4, 1.0, 1.0)}))
+    rec.truth.append(
+        TruthRow(
+            t=0.0,
+            frame_seq=5,
+            x=0.0,
+            y=0.0,
+            theta=0.0,
+            collisions=0,
+            clearance=0.0,
+            wall_time=10.0,
+            boxes={"b": (2.0, 0.0, math.pi / 4, 1.0, 1.0)},
+        )
+    )
     assert min_clearances(rec)["b"] == pytest.approx(2.0 - math.sqrt(0.5) - 0.25)
-    rec.commands.append(CommandRow(t=0.0, frame_seq=5, vx=0, vy=0, omega=0, status="ok",
-                                   solve_ms=1, h=None, wall_time=10.25))
-    rec.commands.append(CommandRow(t=0.0, frame_seq=9, vx=0, vy=0, omega=0, status="ok",
-                                   solve_ms=1, h=None, wall_time=11.0))  # no frame 9: skipped
+    rec.commands.append(
+        CommandRow(
+            t=0.0,
+            frame_seq=5,
+            vx=0,
+            vy=0,
+            omega=0,
+            status="ok",
+            solve_ms=1,
+            h=None,
+            wall_time=10.25,
+        )
+    )
+    rec.commands.append(
+        CommandRow(
+            t=0.0, frame_seq=9, vx=0, vy=0, omega=0, status="ok", solve_ms=1, h=None, wall_time=11.0
+        )
+    )  # no frame 9: skipped
     assert latencies_ms(rec) == [pytest.approx(250.0)]
 
 
@@ -130,8 +205,9 @@ def test_csvs_and_figures(tmp_path: Path) -> None:
     assert len(objs) == 21 and objs[-1]["class"] == "drawer_static"
     ys, xs = np.mgrid[-1.0:3.0:0.05, -1.0:5.0:0.05]
     h = np.minimum(3.0 * (np.hypot(xs - 2.0, ys - 1.0) - 0.4) - 0.75, 1.8).astype(np.float32)
-    grid = GridSnapshot(t=1.0, origin=(-1.0, -1.0), resolution=0.05, h=h, cutoff=1.8,
-                        mode="semantic")
+    grid = GridSnapshot(
+        t=1.0, origin=(-1.0, -1.0), resolution=0.05, h=h, cutoff=1.8, mode="semantic"
+    )
     top_down(rec, grid, tmp_path / "top.png", "test")
     regions_over_time(rec, [grid, grid], tmp_path / "regions.png", "test")
     consistency_plot(rec, tmp_path / "cons.png", "test")
@@ -141,11 +217,24 @@ def test_csvs_and_figures(tmp_path: Path) -> None:
 
 
 def test_run_stack_chains_the_loop_and_carries_the_settings(tmp_path: Path) -> None:
-    settings = RunSettings(scenario="narrow_gap", map="geometric", controller="state",
-                           gamma=0.03, seed=4, max_time=20.0, out=tmp_path,
-                           set={"perception": {"segmenter": "color"}})
-    text = stack_toml(settings, load_scenario("narrow_gap"), tmp_path, 17001, 17002,
-                      {"simulator", "perception", "cbf", "controller", "dashboard"})
+    settings = RunSettings(
+        scenario="narrow_gap",
+        map="geometric",
+        controller="state",
+        gamma=0.03,
+        seed=4,
+        max_time=20.0,
+        out=tmp_path,
+        set={"perception": {"segmenter": "color"}},
+    )
+    text = stack_toml(
+        settings,
+        load_scenario("narrow_gap"),
+        tmp_path,
+        17001,
+        17002,
+        {"simulator", "perception", "cbf", "controller", "dashboard"},
+    )
     stack = build_stack(text, tmp_path)
     order = [s.name for s in stack.start_order()]
     assert order == ["simulator", "perception", "cbf", "controller"]  # no mapper, no dashboard
@@ -160,7 +249,8 @@ def test_run_stack_chains_the_loop_and_carries_the_settings(tmp_path: Path) -> N
     # the scene's own object colours are the colour segmenter's references
     assert perception["color.table"] == [
         {"color": [0.85, 0.20, 0.15], "class_name": "drawer_wheeled"},
-        {"color": [0.15, 0.35, 0.85], "class_name": "drawer_static"}]
+        {"color": [0.15, 0.35, 0.85], "class_name": "drawer_static"},
+    ]
     assert tomllib.loads(text)["router"]["listen"] == ["tcp/127.0.0.1:17001"]
 
 
@@ -168,15 +258,17 @@ def test_a_scenarios_settings_are_defaults_below_the_command_line(tmp_path: Path
     scenario = load_scenario("narrow_gap")  # [settings.controller] gamma_bar = 0.03
     plain = resolve_settings(RunSettings(scenario="narrow_gap", out=tmp_path), scenario)
     assert plain.gamma == 0.03
-    given = resolve_settings(RunSettings(scenario="narrow_gap", gamma=0.1, out=tmp_path),
-                             scenario)
+    given = resolve_settings(RunSettings(scenario="narrow_gap", gamma=0.1, out=tmp_path), scenario)
     assert given.gamma == 0.1
     ctl = service_settings(plain, scenario, tmp_path)["controller"]
     assert ctl["gamma_bar"] == 0.03
-    over = RunSettings(scenario="narrow_gap", out=tmp_path,
-                       set={"controller": {"gamma_bar": 0.5}})
-    assert service_settings(resolve_settings(over, scenario), scenario,
-                            tmp_path)["controller"]["gamma_bar"] == 0.5
+    over = RunSettings(scenario="narrow_gap", out=tmp_path, set={"controller": {"gamma_bar": 0.5}})
+    assert (
+        service_settings(resolve_settings(over, scenario), scenario, tmp_path)["controller"][
+            "gamma_bar"
+        ]
+        == 0.5
+    )
     # a scene without settings keeps the run's defaults
     corridor = load_scenario("corridor")
     assert resolve_settings(RunSettings(scenario="corridor", out=tmp_path), corridor).gamma == 0.1
@@ -186,20 +278,30 @@ def test_every_run_field_a_scenario_may_default_and_a_bad_one_names_its_field(
     tmp_path: Path,
 ) -> None:
     f = tmp_path / "scene.toml"
-    base = (SCENE + '[settings.simulator]\nseed = 7\nclock = "realtime"\nmax_time = 30.0\n'
-            '[settings.cbf]\nmode = "geometric"\n[settings.controller]\ncontroller = "state"\n'
-            'horizon = 12\n')
+    base = (
+        SCENE + '[settings.simulator]\nseed = 7\nclock = "realtime"\nmax_time = 30.0\n'
+        '[settings.cbf]\nmode = "geometric"\n[settings.controller]\ncontroller = "state"\n'
+        "horizon = 12\n"
+    )
     f.write_text(base)
     scenario = load_scenario(f)
     r = resolve_settings(RunSettings(scenario=str(f), out=tmp_path, seed=2), scenario)
-    assert (r.seed, r.clock, r.max_time, r.map, r.controller) == (2, "realtime", 30.0,
-                                                                  "geometric", "state")
+    assert (r.seed, r.clock, r.max_time, r.map, r.controller) == (
+        2,
+        "realtime",
+        30.0,
+        "geometric",
+        "state",
+    )
     sets = service_settings(r, scenario, tmp_path)
     assert sets["controller"]["horizon"] == 12 and sets["controller"]["clock"] == "realtime"
     assert sets["simulator"]["seed"] == 2
     f.write_text(SCENE + "[settings.controller]\ngamma_bar = 5.0\n")
-    with pytest.raises(ScenarioError, match=r"settings.controller.gamma_bar: Input should be "
-                       r"less than or equal to 1"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"settings.controller.gamma_bar: Input should be "
+        r"less than or equal to 1",
+    ):
         resolve_settings(RunSettings(scenario=str(f), out=tmp_path), load_scenario(f))
 
 
@@ -207,13 +309,20 @@ def test_a_user_class_table_reaches_simulator_and_perception(tmp_path: Path) -> 
     classes = tmp_path / "office.toml"
     classes.write_text('[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 0.2]\n')
     f = tmp_path / "office_scene.toml"
-    f.write_text(SCENE.replace('class = "cart"', 'class = "sofa"')
-                 + '[settings]\nclasses = "office.toml"\n')
+    f.write_text(
+        SCENE.replace('class = "cart"', 'class = "sofa"') + '[settings]\nclasses = "office.toml"\n'
+    )
     scenario = load_scenario(f)
     assert scenario.classes.stationarity("sofa") == 1
     settings = resolve_settings(RunSettings(scenario=str(f), out=tmp_path), scenario)
-    text = stack_toml(settings, scenario, tmp_path, 17001, 17002,
-                      {"simulator", "perception", "mapper", "cbf", "controller"})
+    text = stack_toml(
+        settings,
+        scenario,
+        tmp_path,
+        17001,
+        17002,
+        {"simulator", "perception", "mapper", "cbf", "controller"},
+    )
     stack = build_stack(text, tmp_path)
     for svc in ("simulator", "perception"):
         assert stack.service(svc).set["classes"] == str(classes.resolve())
@@ -229,16 +338,38 @@ def test_stage_breakdown_has_a_planner_stage_when_paths_were_recorded() -> None:
     rec = RunRecord(robot_radius=0.25, goal=(0.0, 0.0))
     for k in range(4):
         t0 = 10.0 + 0.05 * k
-        rec.truth.append(TruthRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0, collisions=0,
-                                  clearance=1.0, wall_time=t0, boxes={}))
-        rec.poses.append(PoseRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0,
-                                 wall_time=t0 + 0.008))
-        rec.libraries.append(LibraryRow(t=0.2 * k, frame_seq=k, wall_time=t0 + 0.020,
-                                        source="mapper", ids=()))
+        rec.truth.append(
+            TruthRow(
+                t=0.2 * k,
+                frame_seq=k,
+                x=0,
+                y=0,
+                theta=0,
+                collisions=0,
+                clearance=1.0,
+                wall_time=t0,
+                boxes={},
+            )
+        )
+        rec.poses.append(PoseRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0, wall_time=t0 + 0.008))
+        rec.libraries.append(
+            LibraryRow(t=0.2 * k, frame_seq=k, wall_time=t0 + 0.020, source="mapper", ids=())
+        )
         rec.grid_walls[k] = t0 + 0.024
         rec.path_walls[k] = t0 + 0.030
-        rec.commands.append(CommandRow(t=0.2 * k, frame_seq=k, vx=0, vy=0, omega=0,
-                                       status="ok", solve_ms=1, h=None, wall_time=t0 + 0.034))
+        rec.commands.append(
+            CommandRow(
+                t=0.2 * k,
+                frame_seq=k,
+                vx=0,
+                vy=0,
+                omega=0,
+                status="ok",
+                solve_ms=1,
+                h=None,
+                wall_time=t0 + 0.034,
+            )
+        )
     st = stage_ms(rec)
     assert st["planner"]["median"] == pytest.approx(6.0, abs=1e-6)
     assert st["controller"]["median"] == pytest.approx(4.0, abs=1e-6)
@@ -249,16 +380,38 @@ def test_stage_breakdown_has_a_planner_stage_when_paths_were_recorded() -> None:
 
 def test_run_stack_has_the_planner_unless_it_is_off(tmp_path: Path) -> None:
     everything = {"simulator", "perception", "mapper", "cbf", "planner", "controller"}
-    on = build_stack(stack_toml(RunSettings(scenario="narrow_gap", out=tmp_path),
-                                load_scenario("narrow_gap"), tmp_path, 17001, 17002,
-                                everything), tmp_path)
+    on = build_stack(
+        stack_toml(
+            RunSettings(scenario="narrow_gap", out=tmp_path),
+            load_scenario("narrow_gap"),
+            tmp_path,
+            17001,
+            17002,
+            everything,
+        ),
+        tmp_path,
+    )
     assert [s.name for s in on.start_order()] == [
-        "simulator", "perception", "mapper", "cbf", "planner", "controller"]
+        "simulator",
+        "perception",
+        "mapper",
+        "cbf",
+        "planner",
+        "controller",
+    ]
     assert on.service("controller").depends_on == ["planner"]
     assert on.service("controller").set["follow_path"] is True
-    off = build_stack(stack_toml(RunSettings(scenario="narrow_gap", out=tmp_path, planner="off"),
-                                 load_scenario("narrow_gap"), tmp_path, 17001, 17002,
-                                 everything), tmp_path)
+    off = build_stack(
+        stack_toml(
+            RunSettings(scenario="narrow_gap", out=tmp_path, planner="off"),
+            load_scenario("narrow_gap"),
+            tmp_path,
+            17001,
+            17002,
+            everything,
+        ),
+        tmp_path,
+    )
     assert "planner" not in [s.name for s in off.start_order()]
     assert off.service("controller").depends_on == ["cbf"]
     assert off.service("controller").set["follow_path"] is False

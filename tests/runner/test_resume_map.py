@@ -11,18 +11,24 @@ import pytest
 
 from schemas.snapshot import SnapshotHeader
 from services.cli import _mapper_sets, main
+from services.foundation.scenario import load_scenario
 from services.mapper.library import ObjectLibrary
 from services.runner.config import RunSettings
 from services.runner.node import Run
 from services.runner.stack import map_identity
-from services.simulator.scenario import load_scenario
 
 
 def snapshot_of(path: Path, scenario: str) -> Path:
     lib = ObjectLibrary()
-    header = SnapshotHeader(scenario=map_identity(load_scenario(scenario)), run_id="earlier",
-                            frame_seq=41, stamp=8.2, frame_count=42, journal_seq=0,
-                            objects=0)
+    header = SnapshotHeader(
+        scenario=map_identity(load_scenario(scenario)),
+        run_id="earlier",
+        frame_seq=41,
+        stamp=8.2,
+        frame_count=42,
+        journal_seq=0,
+        objects=0,
+    )
     return lib.save_atomic(path, header)
 
 
@@ -55,7 +61,8 @@ def test_up_tells_the_mapper_its_scenario_and_checks_a_resume(tmp_path: Path) ->
     snap = snapshot_of(tmp_path / "default.snapshot", "corridor")
     own = [f"mapper.snapshot_path={snap}"]
     assert _mapper_sets("default", own, "") == [
-        f"mapper.scenario={json.dumps(corridor)}", f"mapper.resume_from={json.dumps(str(snap))}"
+        f"mapper.scenario={json.dumps(corridor)}",
+        f"mapper.resume_from={json.dumps(str(snap))}",
     ]
     with pytest.raises(SystemExit) as exc:
         _mapper_sets("default", [*own, *sets], "")

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from schemas.classes import stationarity
+from services.foundation.boxes import box_signed_distance
+from services.foundation.scenario import load_scenario
 from services.scenes.core import SceneGenerationError, generate_scene, write_scenes
 from services.scenes.families import FAMILIES
 from services.scenes.model import Box, Event, Scene, scene_toml
@@ -19,24 +21,26 @@ from services.scenes.solvability import (
     scene_grid,
     shortest_path_length,
 )
-from services.simulator.geometry import box_signed_distance
-from services.simulator.scenario import load_scenario
 
 
 def _room(x1: float, y: float) -> list[Box]:
-    return [Box("wall_left", "wall", (x1 + 2, 0.1, 1.0), (x1 / 2, y + 0.05)),
-            Box("wall_right", "wall", (x1 + 2, 0.1, 1.0), (x1 / 2, -y - 0.05)),
-            Box("wall_back", "wall", (0.1, 2 * y, 1.0), (-1.05, 0.0)),
-            Box("wall_front", "wall", (0.1, 2 * y, 1.0), (x1 + 1.05, 0.0))]
+    return [
+        Box("wall_left", "wall", (x1 + 2, 0.1, 1.0), (x1 / 2, y + 0.05)),
+        Box("wall_right", "wall", (x1 + 2, 0.1, 1.0), (x1 / 2, -y - 0.05)),
+        Box("wall_back", "wall", (0.1, 2 * y, 1.0), (-1.05, 0.0)),
+        Box("wall_front", "wall", (0.1, 2 * y, 1.0), (x1 + 1.05, 0.0)),
+    ]
 
 
 def _slot(width: float) -> Scene:
     """A room 4 m wide cut by a partition at x = 3 with one opening ``width`` m wide."""
     half = 2.0
-    side = (half - width / 2)
-    objs = [*_room(6.0, half),
-            Box("p_left", "wall", (0.1, side, 1.0), (3.0, half - side / 2)),
-            Box("p_right", "wall", (0.1, side, 1.0), (3.0, -half + side / 2))]
+    side = half - width / 2
+    objs = [
+        *_room(6.0, half),
+        Box("p_left", "wall", (0.1, side, 1.0), (3.0, half - side / 2)),
+        Box("p_right", "wall", (0.1, side, 1.0), (3.0, -half + side / 2)),
+    ]
     return Scene("slot", (0.0, 0.0, 0.0), (6.0, 0.0), objs)
 
 
@@ -92,8 +96,10 @@ def test_family_features() -> None:
     assert width == pytest.approx(g.generator["gap_width"], abs=1e-3)
     sides = {generate_scene("gap", s, 0).generator["static_side"] for s in range(12)}
     assert sides == {"left", "right"}
-    counts = [len([b for b in generate_scene("clutter", s, 0).objects if b.class_name != "wall"])
-              for s in range(12)]
+    counts = [
+        len([b for b in generate_scene("clutter", s, 0).objects if b.class_name != "wall"])
+        for s in range(12)
+    ]
     assert min(counts) >= 5 and max(counts) <= 15
     push = [generate_scene("push", s, 0) for s in range(12)]
     assert all(p.events for p in push)
@@ -171,10 +177,23 @@ def test_a_class_added_to_the_table_appears(monkeypatch: pytest.MonkeyPatch) -> 
 def test_semnav_scenes_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from services.cli import main
 
-    assert main(["scenes", "--family", "dead_end", "--count", "2", "--seed", "4",
-                 "--out", str(tmp_path)]) == 0
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["dead_end-4-0.toml",
-                                                           "dead_end-4-1.toml"]
+    assert (
+        main(
+            [
+                "scenes",
+                "--family",
+                "dead_end",
+                "--count",
+                "2",
+                "--seed",
+                "4",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dead_end-4-0.toml", "dead_end-4-1.toml"]
     assert "dead_end-4-1.toml" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="unknown scene family 'maze'"):
         main(["scenes", "--family", "maze", "--out", str(tmp_path)])

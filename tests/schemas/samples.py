@@ -30,8 +30,15 @@ RNG = np.random.default_rng(7)
 
 
 def camera(world: bool = False) -> dict[str, object]:
-    cam: dict[str, object] = {"width": W, "height": H, "fx": 4.0, "fy": 4.0, "cx": 3.5,
-                              "cy": 2.5, "T_base_camera": np.eye(4)}
+    cam: dict[str, object] = {
+        "width": W,
+        "height": H,
+        "fx": 4.0,
+        "fy": 4.0,
+        "cx": 3.5,
+        "cy": 2.5,
+        "T_base_camera": np.eye(4),
+    }
     if world:
         T = np.eye(4)
         T[:3, 3] = [1.0, 2.0, 0.4]
@@ -42,75 +49,146 @@ def camera(world: bool = False) -> dict[str, object]:
 def frame() -> Frame:
     inst = np.full((H, W), -1, np.int32)
     inst[2:4, 3:6] = 5
-    return Frame(stamp=1.2, frame_seq=6, rgb=RNG.integers(0, 255, (H, W, 3), dtype=np.uint8),
-                 depth=RNG.uniform(0.0, 3.0, (H, W)).astype(np.float32), instance=inst,
-                 instances=[{"instance_id": 5, "class_name": "drawer_static"}],
-                 camera=camera(), odometry={"x": 0.1, "y": -0.2, "theta": 0.3})
+    return Frame(
+        stamp=1.2,
+        frame_seq=6,
+        rgb=RNG.integers(0, 255, (H, W, 3), dtype=np.uint8),
+        depth=RNG.uniform(0.0, 3.0, (H, W)).astype(np.float32),
+        instance=inst,
+        instances=[{"instance_id": 5, "class_name": "drawer_static"}],
+        camera=camera(),
+        odometry={"x": 0.1, "y": -0.2, "theta": 0.3},
+    )
 
 
 def truth() -> GroundTruth:
-    return GroundTruth(robot={"x": 0.0, "y": 0.0, "theta": 0.0},
-                       objects=[{"instance_id": 0, "name": "wall_n", "class_name": "wall",
-                                 "position": [0.0, 2.0, 0.5], "heading": 0.0,
-                                 "size": [6.0, 0.1, 1.0]}],
-                       collisions=1, in_collision=False, clearance=0.42)
+    return GroundTruth(
+        robot={"x": 0.0, "y": 0.0, "theta": 0.0},
+        objects=[
+            {
+                "instance_id": 0,
+                "name": "wall_n",
+                "class_name": "wall",
+                "position": [0.0, 2.0, 0.5],
+                "heading": 0.0,
+                "size": [6.0, 0.1, 1.0],
+            }
+        ],
+        collisions=1,
+        in_collision=False,
+        clearance=0.42,
+    )
 
 
 def library() -> ObjectLibrary:
     d = RNG.normal(0.0, 0.1, (4, 3, 2)).astype(np.float32)
-    return ObjectLibrary(objects=[{
-        "id": 3, "class_name": "drawer_wheeled", "stationarity": 0, "position": [1.0, 0.5, 0.3],
-        "heading": 0.1, "consistency": 0.67, "state": {"mu": 0.0, "sigma": 0.5, "alpha": 2.0,
-                                                        "beta": 1.0},
-        "n_observations": 4, "last_seen": 3.2,
-        "tsdf": {"origin": [0.5, 0.2, 0.025], "voxel_size": 0.05, "distance": d,
-                 "weight": np.ones_like(d)}}])
+    return ObjectLibrary(
+        objects=[
+            {
+                "id": 3,
+                "class_name": "drawer_wheeled",
+                "stationarity": 0,
+                "position": [1.0, 0.5, 0.3],
+                "heading": 0.1,
+                "consistency": 0.67,
+                "state": {"mu": 0.0, "sigma": 0.5, "alpha": 2.0, "beta": 1.0},
+                "n_observations": 4,
+                "last_seen": 3.2,
+                "tsdf": {
+                    "origin": [0.5, 0.2, 0.025],
+                    "voxel_size": 0.05,
+                    "distance": d,
+                    "weight": np.ones_like(d),
+                },
+            }
+        ]
+    )
 
 
 def observations() -> Observations:
     return Observations(
-        pose={"x": 0.1, "y": 0.2, "theta": 0.0}, camera=camera(world=True),
-        depth=np.ones((H, W), np.float32), instance=np.zeros((H, W), np.int32),
-        segments=[{"instance_id": 0, "class_name": "wall", "stationarity": 1,
-                   "points": RNG.normal(size=(5, 3)).astype(np.float32),
-                   "centroid": [0.0, 0.1, 0.2]}])
+        pose={"x": 0.1, "y": 0.2, "theta": 0.0},
+        camera=camera(world=True),
+        depth=np.ones((H, W), np.float32),
+        instance=np.zeros((H, W), np.int32),
+        segments=[
+            {
+                "instance_id": 0,
+                "class_name": "wall",
+                "stationarity": 1,
+                "points": RNG.normal(size=(5, 3)).astype(np.float32),
+                "centroid": [0.0, 0.1, 0.2],
+            }
+        ],
+    )
 
 
 def grid() -> CbfGrid:
     h = RNG.uniform(-1.0, 1.8, (5, 7)).astype(np.float32)
-    return CbfGrid(origin=[-1.0, -2.0], resolution=0.05, h=h,
-                   object_id=np.full((5, 7), -1, np.int32), mode="semantic",
-                   params={"theta_z": 0.6, "theta_zero": 0.15, "cutoff": 1.8,
-                           "bias": 0.75, "lambda_c": 3.0, "lambda_s": 2.0}, library_seq=9,
-                   library_stamp=1.2, library_frame_seq=6, library_source="mapper",
-                   degraded="library seq 10 rejected: objects: duplicate id 3")
+    return CbfGrid(
+        origin=[-1.0, -2.0],
+        resolution=0.05,
+        h=h,
+        object_id=np.full((5, 7), -1, np.int32),
+        mode="semantic",
+        params={
+            "theta_z": 0.6,
+            "theta_zero": 0.15,
+            "cutoff": 1.8,
+            "bias": 0.75,
+            "lambda_c": 3.0,
+            "lambda_s": 2.0,
+        },
+        library_seq=9,
+        library_stamp=1.2,
+        library_frame_seq=6,
+        library_source="mapper",
+        degraded="library seq 10 rejected: objects: duplicate id 3",
+    )
 
 
 def plan() -> Plan:
-    return Plan(states=RNG.normal(size=(4, 3)), inputs=RNG.normal(size=(3, 3)),
-                h=RNG.normal(size=4), dt=0.2, gamma=0.1, controller="cbf")
+    return Plan(
+        states=RNG.normal(size=(4, 3)),
+        inputs=RNG.normal(size=(3, 3)),
+        h=RNG.normal(size=4),
+        dt=0.2,
+        gamma=0.1,
+        controller="cbf",
+    )
 
 
 SAMPLES: dict[type[Message], Callable[[], Message]] = {
     Frame: frame,
     GroundTruth: truth,
-    SimEvent: lambda: SimEvent(kind="object_moved", object_name="drawer",
-                               position=[1.0, 0.0, 0.3], reason="scripted push"),
+    SimEvent: lambda: SimEvent(
+        kind="object_moved", object_name="drawer", position=[1.0, 0.0, 0.3], reason="scripted push"
+    ),
     PoseEstimate: lambda: PoseEstimate(x=1.0, y=2.0, theta=-0.5, localisation="registered"),
     Observations: observations,
     ObjectLibrary: library,
     CbfGrid: grid,
     Goal: lambda: Goal(x=3.0, y=0.0, tolerance=0.25),
-    VelocityCommand: lambda: VelocityCommand(vx=0.1, vy=-0.2, omega=0.0, status="ok",
-                                             solve_ms=1.5, h=0.3, pose_seq=4, grid_seq=2),
+    VelocityCommand: lambda: VelocityCommand(
+        vx=0.1, vy=-0.2, omega=0.0, status="ok", solve_ms=1.5, h=0.3, pose_seq=4, grid_seq=2
+    ),
     Plan: plan,
-    Path: lambda: Path(status="ok", goal=[4.0, 1.0],
-                       waypoints=np.array([[0.0, 0.0], [2.0, 1.5], [4.0, 1.0]]),
-                       length=4.56, cost=5.1, library_seq=7, planned_stamp=1.2, reason="first"),
-    ServiceStatus: lambda: ServiceStatus(service="cbf", state="running", rate_hz=5.0,
-                                         counters={"received": 3}),
-    SettingsUpdate: lambda: SettingsUpdate(service="cbf", values={"lambda_c": 2.5,
-                                                                   "mode": "geometric"}),
+    Path: lambda: Path(
+        status="ok",
+        goal=[4.0, 1.0],
+        waypoints=np.array([[0.0, 0.0], [2.0, 1.5], [4.0, 1.0]]),
+        length=4.56,
+        cost=5.1,
+        library_seq=7,
+        planned_stamp=1.2,
+        reason="first",
+    ),
+    ServiceStatus: lambda: ServiceStatus(
+        service="cbf", state="running", rate_hz=5.0, counters={"received": 3}
+    ),
+    SettingsUpdate: lambda: SettingsUpdate(
+        service="cbf", values={"lambda_c": 2.5, "mode": "geometric"}
+    ),
     SimControl: lambda: SimControl(action="trigger_event", event=0),
 }
 assert set(SAMPLES) == set(MESSAGES), "every message model needs a sample"

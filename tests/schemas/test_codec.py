@@ -90,16 +90,22 @@ def test_plain_msgpack_reads_the_wire(model: type[Message]) -> None:
     obj = msgpack.unpackb(encode(msg), raw=False)
     assert isinstance(obj, dict) and all(isinstance(k, str) for k in obj)
     assert obj["schema"] == model.SCHEMA
-    for k, t in {"seq": int, "stamp": float, "frame_seq": int, "wall_time": float,
-                 "source": str}.items():
+    for k, t in {
+        "seq": int,
+        "stamp": float,
+        "frame_seq": int,
+        "wall_time": float,
+        "source": str,
+    }.items():
         assert isinstance(obj[k], t), k
     for path in arrays_in(obj):
         m = get(obj, path)
         a = np.frombuffer(m["data"], dtype=np.dtype(m["dtype"])).reshape(m["shape"])
         expected = get(to_wire(msg), path)
         assert m["dtype"] == expected["dtype"]
-        np.testing.assert_array_equal(a, np.frombuffer(expected["data"], m["dtype"]).reshape(
-            expected["shape"]))
+        np.testing.assert_array_equal(
+            a, np.frombuffer(expected["data"], m["dtype"]).reshape(expected["shape"])
+        )
 
 
 @pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
@@ -130,25 +136,31 @@ def test_missing_and_extra_fields(model: type[Message]) -> None:
 
 @pytest.mark.parametrize("model", MODELS, ids=lambda m: m.SCHEMA)
 def test_header_types(model: type[Message]) -> None:
-    for key, bad in [("seq", True), ("seq", "3"), ("seq", -1), ("stamp", "1.0"),
-                     ("stamp", math.nan), ("wall_time", math.inf), ("source", 3)]:
+    for key, bad in [
+        ("seq", True),
+        ("seq", "3"),
+        ("seq", -1),
+        ("stamp", "1.0"),
+        ("stamp", math.nan),
+        ("wall_time", math.inf),
+        ("source", 3),
+    ]:
         obj = wire(model)
         obj[key] = bad
         assert reject(model, obj).field == key, (key, bad)
 
 
-@pytest.mark.parametrize("model", [m for m in MODELS if arrays_in(wire(m))],
-                         ids=lambda m: m.SCHEMA)
+@pytest.mark.parametrize("model", [m for m in MODELS if arrays_in(wire(m))], ids=lambda m: m.SCHEMA)
 def test_bad_arrays(model: type[Message]) -> None:
     for path in arrays_in(wire(model)):
         base = get(wire(model), path)
         dt = np.dtype(base["dtype"])
         cases: list[dict[str, Any]] = [
             {**base, "dtype": "<f8" if dt != np.dtype("<f8") else "<f4"},  # wrong dtype
-            {**base, "data": base["data"][:-1]},                            # truncated buffer
-            {**base, "shape": [*base["shape"], 1]},                         # wrong ndim
-            {**base, "shape": "4x4"},                                        # wrong type
-            {"dtype": base["dtype"], "shape": base["shape"]},                # missing data
+            {**base, "data": base["data"][:-1]},  # truncated buffer
+            {**base, "shape": [*base["shape"], 1]},  # wrong ndim
+            {**base, "shape": "4x4"},  # wrong type
+            {"dtype": base["dtype"], "shape": base["shape"]},  # missing data
         ]
         if dt.kind == "f":
             a = np.frombuffer(base["data"], dt).copy()
@@ -191,8 +203,10 @@ def test_value_ranges() -> None:
     assert reject(VelocityCommand, obj).field == "status"
 
 
-@pytest.mark.parametrize("payload", [b"", b"\xc1", b"\x93\x01\x02\x03", b"\x81\xa1a",
-                                     msgpack.packb([1, 2]), msgpack.packb({1: 2})])
+@pytest.mark.parametrize(
+    "payload",
+    [b"", b"\xc1", b"\x93\x01\x02\x03", b"\x81\xa1a", msgpack.packb([1, 2]), msgpack.packb({1: 2})],
+)
 def test_garbage_payloads(payload: bytes) -> None:
     for model in MODELS:
         with pytest.raises(WireError) as err:
@@ -262,8 +276,7 @@ def test_fast_decoder_equals_plain_and_views_the_payload(model: type[Message]) -
         assert not arr.flags.writeable
 
 
-@pytest.mark.parametrize("model", [m for m in MODELS if arrays_in(wire(m))],
-                         ids=lambda m: m.SCHEMA)
+@pytest.mark.parametrize("model", [m for m in MODELS if arrays_in(wire(m))], ids=lambda m: m.SCHEMA)
 def test_fast_decoder_gives_the_plain_errors(model: type[Message]) -> None:
     """Every mutation the plain tests reject is rejected with the same field and reason."""
     cases: list[dict[str, Any]] = []
@@ -277,9 +290,14 @@ def test_fast_decoder_gives_the_plain_errors(model: type[Message]) -> None:
     cases.append(obj)
     for path in arrays_in(wire(model)):
         base = get(wire(model), path)
-        for bad in ({**base, "data": "text"}, {**base, "extra": 1}, [1, 2, 3], 7,
-                    {"dtype": base["dtype"], "shape": base["shape"]},
-                    {**base, "data": base["data"][:-1]}):
+        for bad in (
+            {**base, "data": "text"},
+            {**base, "extra": 1},
+            [1, 2, 3],
+            7,
+            {"dtype": base["dtype"], "shape": base["shape"]},
+            {**base, "data": base["data"][:-1]},
+        ):
             obj = wire(model)
             put(obj, path, bad)
             cases.append(obj)
@@ -307,16 +325,26 @@ def test_fuzz_fast_and_plain_decoders_agree(model: type[Message], data: st.DataO
         assert fast[1] == plain[1]
 
 
-@pytest.mark.parametrize("spec", [ArraySpec("<f4", 1, min_value=0.0), ArraySpec("<f4", 1),
-                                  ArraySpec("<f8", 1), ArraySpec("<i4", 1, min_value=-1),
-                                  ArraySpec("<f4", 1, finite=False)],
-                         ids=lambda s: f"{s.dtype}-{s.min_value}-{s.finite}")
+@pytest.mark.parametrize(
+    "spec",
+    [
+        ArraySpec("<f4", 1, min_value=0.0),
+        ArraySpec("<f4", 1),
+        ArraySpec("<f8", 1),
+        ArraySpec("<i4", 1, min_value=-1),
+        ArraySpec("<f4", 1, finite=False),
+    ],
+    ids=lambda s: f"{s.dtype}-{s.min_value}-{s.finite}",
+)
 def test_one_pass_value_check_agrees_with_the_exact_checks(spec: ArraySpec) -> None:
     """The one-read shortcut never passes what the exact checks refuse."""
     rng = np.random.default_rng(0)
     dt = np.dtype(spec.dtype)
-    specials = [0.0, -0.0, 1.0, -1.0, -2.0, np.inf, -np.inf, np.nan, 3.0e38, -3.0e38] \
-        if dt.kind == "f" else [0, -1, -2, 5, np.iinfo(dt).max, np.iinfo(dt).min]
+    specials = (
+        [0.0, -0.0, 1.0, -1.0, -2.0, np.inf, -np.inf, np.nan, 3.0e38, -3.0e38]
+        if dt.kind == "f"
+        else [0, -1, -2, 5, np.iinfo(dt).max, np.iinfo(dt).min]
+    )
     for _ in range(300):
         n = int(rng.integers(1, 6))
         a = np.asarray(rng.choice(np.asarray(specials, dtype=dt), n), dtype=dt)

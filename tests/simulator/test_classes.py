@@ -41,15 +41,19 @@ def test_a_user_file_adds_classes_and_may_replace_a_shipped_row(tmp_path: Path) 
     f = tmp_path / "office.toml"
     f.write_text(
         '[classes.table]\nstationarity = "static"\ncolor = [0.6, 0.45, 0.3]\n'
-        '[classes.shelf]\nstationarity = 1\ncolor = [0.5, 0.5, 0.3]\n'
+        "[classes.shelf]\nstationarity = 1\ncolor = [0.5, 0.5, 0.3]\n"
         '[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n'
-        'colors = [[0.3, 0.3, 0.6]]\n'
+        "colors = [[0.3, 0.3, 0.6]]\n"
         '[classes.person]\nstationarity = "dynamic"\ncolor = [0.9, 0.6, 0.5]\n'
         '[classes.chair]\nstationarity = "static"\ncolor = [0.3, 0.65, 0.3]\n'
     )
     table = load_class_table(f)
     assert {n: table.stationarity(n) for n in ("table", "shelf", "sofa", "person")} == {
-        "table": 1, "shelf": 1, "sofa": 1, "person": 0}
+        "table": 1,
+        "shelf": 1,
+        "sofa": 1,
+        "person": 0,
+    }
     assert table["sofa"].colors == ((0.3, 0.3, 0.6),)
     assert table.stationarity("chair") == 1  # replaced (the shipped chair is dynamic)
     assert table.stationarity("drawer_wheeled") == 0  # every other shipped row stays
@@ -64,19 +68,26 @@ def test_a_user_file_adds_classes_and_may_replace_a_shipped_row(tmp_path: Path) 
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
-        ('[classes.sofa]\nstationarity = "sometimes"\ncolor = [0.5, 0.3, 0.2]\n',
-         'classes.sofa.stationarity: must be "static" or "dynamic"'),
-        ('[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 2.0]\n',
-         "classes.sofa.color.2: Input should be less than or equal to 1"),
+        (
+            '[classes.sofa]\nstationarity = "sometimes"\ncolor = [0.5, 0.3, 0.2]\n',
+            'classes.sofa.stationarity: must be "static" or "dynamic"',
+        ),
+        (
+            '[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 2.0]\n',
+            "classes.sofa.color.2: Input should be less than or equal to 1",
+        ),
         ('[classes.sofa]\nstationarity = "static"\n', "classes.sofa.color: Field required"),
-        ('[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 0.2]\nsize = 3\n',
-         "classes.sofa.size: Extra inputs are not permitted"),
+        (
+            '[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 0.2]\nsize = 3\n',
+            "classes.sofa.size: Extra inputs are not permitted",
+        ),
         ("[classes]\n", "classes: Dictionary should have at least 1 item"),
         ("[classes.sofa\n", "not valid TOML"),
     ],
 )
-def test_a_bad_class_table_names_the_file_and_the_field(tmp_path: Path, text: str,
-                                                         expected: str) -> None:
+def test_a_bad_class_table_names_the_file_and_the_field(
+    tmp_path: Path, text: str, expected: str
+) -> None:
     f = tmp_path / "bad.toml"
     f.write_text(text)
     with pytest.raises(ClassTableError) as info:

@@ -8,7 +8,8 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from schemas.messages import Frame, GroundTruth, SimControl, SimEvent, VelocityCommand
+from schemas.keys import CMD_VEL, SIM_CONTROL, SIM_EVENTS, SIM_FRAME, SIM_TRUTH
+from schemas.messages import GroundTruth, SimControl, VelocityCommand
 from services.bus import FakeBus, FakeHub
 from services.runtime import build_settings
 from services.simulator.config import SimulatorSettings
@@ -24,10 +25,10 @@ class Harness:
     def __init__(self, overrides: list[str]) -> None:
         self.hub = FakeHub()
         self.controller = FakeBus("controller", self.hub)
-        self.frames = self.controller.queue("sim/frame", Frame, maxlen=1000)
-        self.truth = self.controller.queue("sim/truth", GroundTruth, maxlen=1000)
-        self.events = self.controller.queue("sim/events", SimEvent, maxlen=1000)
-        self.cmd = self.controller.publisher("controller/cmd_vel", VelocityCommand)
+        self.frames = self.controller.queue(SIM_FRAME, maxlen=1000)
+        self.truth = self.controller.queue(SIM_TRUTH, maxlen=1000)
+        self.events = self.controller.queue(SIM_EVENTS, maxlen=1000)
+        self.cmd = self.controller.publisher(CMD_VEL)
         self.controller.start()
         self.sim_bus = FakeBus("simulator", self.hub)
         self.node = SimulatorNode(self.sim_bus, build_settings(SimulatorSettings, None, overrides))
@@ -45,8 +46,19 @@ class Harness:
         self.controller.close()
 
     def answer(self, n: int, v: tuple[float, float, float]) -> None:
-        self.cmd.put(VelocityCommand(vx=v[0], vy=v[1], omega=v[2], status="ok", solve_ms=0.0,
-                                     h=None, pose_seq=n, grid_seq=-1, frame_seq=n))
+        self.cmd.put(
+            VelocityCommand(
+                vx=v[0],
+                vy=v[1],
+                omega=v[2],
+                status="ok",
+                solve_ms=0.0,
+                h=None,
+                pose_seq=n,
+                grid_seq=-1,
+                frame_seq=n,
+            )
+        )
 
     def drive(self, commands: list[tuple[float, float, float]]) -> list[GroundTruth]:
         """Answer frame n with commands[n]; returns the truth of frames 0..len."""
@@ -114,7 +126,7 @@ def test_frame_carries_camera_and_masks() -> None:
 
 def test_sim_control_pauses_resumes_and_triggers_events() -> None:
     with Harness([*SMALL, "scenario=scene_change", "clock=realtime", "rate=50"]) as h:
-        ctl = h.controller.publisher("sim/control", SimControl)
+        ctl = h.controller.publisher(SIM_CONTROL)
         wait_for(lambda: len(h.frames) >= 2, 10.0, "frames flowing")
         ctl.put(SimControl(action="pause"))
         wait_for(lambda: h.sim_bus.status.get("control.pause") == 1, 10.0, "pause handled")
@@ -124,8 +136,11 @@ def test_sim_control_pauses_resumes_and_triggers_events() -> None:
         wait_for(lambda: h.sim_bus.status.get("control.trigger_event") == 1, 10.0, "trigger")
         assert h.node.world.time == before and len(h.frames) == 0  # paused: no steps
         ctl.put(SimControl(action="resume"))
-        started = wait_for(lambda: [e for e in h.events.drain()
-                                    if e.kind == "object_move_started"], 10.0, "the push")
+        started = wait_for(
+            lambda: [e for e in h.events.drain() if e.kind == "object_move_started"],
+            10.0,
+            "the push",
+        )
         ctl.put(SimControl(action="trigger_event", event=0))  # already started: rejected
         wait_for(lambda: h.sim_bus.status.get("control_rejected") == 1, 10.0, "rejection")
     assert started[0].stamp < 1.0  # scripted at 3 s, triggered at once

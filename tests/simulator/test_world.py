@@ -8,9 +8,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from services.foundation.scenario import Scenario, load_scenario, parse_scenario
 from services.simulator.config import CameraSettings, OdometrySettings, SimulatorSettings
 from services.simulator.errors import SimulatorError
-from services.simulator.scenario import Scenario, load_scenario, parse_scenario
 from services.simulator.world import SimWorld
 
 SMALL = CameraSettings(width=160, height=120)

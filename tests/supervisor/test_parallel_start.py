@@ -6,8 +6,8 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from services.foundation.stack import parse_stack
 from services.supervisor.node import Child, Supervisor
-from services.supervisor.stack import parse_stack
 
 STACK = """
 name = "t"

@@ -28,7 +28,7 @@ restart = "on-failure"
 set = {{ scenario = "corridor", clock = "realtime", "camera.width" = 64, "camera.height" = 48 }}
 [[services]]
 name = "ping"
-module = "services.bus.ping"
+module = "services.ping"
 restart = "never"
 depends_on = ["simulator"]
 """
@@ -87,8 +87,16 @@ def test_supervisor_restarts_by_policy_and_stops_cleanly(stack: tuple[Any, Api])
 
     # SIGKILL the simulator: on-failure restarts it with a new pid and a new token
     assert api.post("/services/simulator/kill").status_code == 200
-    row = wait_for(lambda: (r := api.service("simulator"))["restarts"] == 1
-                   and r["state"] == "running" and r["alive"] and r, 30.0, "simulator restart")
+    row = wait_for(
+        lambda: (
+            (r := api.service("simulator"))["restarts"] == 1
+            and r["state"] == "running"
+            and r["alive"]
+            and r
+        ),
+        30.0,
+        "simulator restart",
+    )
     assert row["pid"] != first_pid and pid_gone(first_pid)
 
     # freeze for a bounded time: frozen now, running again by itself afterwards
@@ -127,7 +135,7 @@ listen = ["tcp/127.0.0.1:{router}"]
 port = {api}
 [[services]]
 name = "ping"
-module = "services.bus.ping"
+module = "services.ping"
 # its token goes to another namespace: the supervisor waits for it until ready_timeout
 args = [{args}]
 restart = "never"
@@ -140,8 +148,9 @@ def _supervise(tmp_path: Path, procs: Procs, args: str) -> tuple[Any, Path]:
     path.write_text(NEVER_READY.format(router=free_port(), api=free_port(), args=args))
     log = tmp_path / "supervisor.log"
     with log.open("wb") as out:
-        sup = procs.start("-m", "services.supervisor", "--stack", str(path),
-                          stdout=out, stderr=subprocess.STDOUT)
+        sup = procs.start(
+            "-m", "services.supervisor", "--stack", str(path), stdout=out, stderr=subprocess.STDOUT
+        )
     return sup, log
 
 

@@ -6,13 +6,14 @@ import threading
 
 import pytest
 
+from schemas.keys import GOAL
 from schemas.messages import Goal
 from services.bus import BusConfig, open_bus
 from services.cli import build_parser, scenario_goal_argv
-from services.simulator.scenario import load_scenario
+from services.foundation.scenario import load_scenario
+from services.foundation.stack import ApiSpec, RouterSpec, Stack
 from services.supervisor.__main__ import parse_goal
 from services.supervisor.node import Supervisor
-from services.supervisor.stack import ApiSpec, RouterSpec, Stack
 from tests.util import free_port, wait_for
 
 
@@ -44,8 +45,9 @@ def test_goal_option_is_validated_with_its_name() -> None:
 
 def test_the_supervisor_serves_the_start_goal_to_a_controller_that_comes_later() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    stack = Stack(name="t", router=RouterSpec(listen=[endpoint]),
-                  api=ApiSpec(port=free_port()), services=[])
+    stack = Stack(
+        name="t", router=RouterSpec(listen=[endpoint]), api=ApiSpec(port=free_port()), services=[]
+    )
     sup = Supervisor(stack, goal=Goal(x=6.0, y=0.5, tolerance=0.2))
     thread = threading.Thread(target=sup.run, daemon=True)
     thread.start()
@@ -53,7 +55,7 @@ def test_the_supervisor_serves_the_start_goal_to_a_controller_that_comes_later()
     try:
         assert sup.ready.wait(30.0)
         late = open_bus("controller", BusConfig(connect=[endpoint]))
-        goal = wait_for(late.latest("goal", Goal).take, 10.0, "the start goal")
+        goal = wait_for(late.latest(GOAL).take, 10.0, "the start goal")
         assert (goal.x, goal.y, goal.tolerance, goal.source) == (6.0, 0.5, 0.2, "supervisor")
     finally:
         if late is not None:

@@ -1,2 +1,3 @@
 """``semnav evaluate``: generated scenes x controllers x noise presets, many episodes,
-statistics and a report; episodes run in parallel on Dask (:mod:`.execute`)."""
+statistics and a report; episodes run in parallel on Dask (:mod:`.execute`).
+"""

@@ -36,6 +36,7 @@ def controller_settings(name: str) -> tuple[str, str, str]:
     m, c = CONTROLLERS[base]
     return m, c, "off" if name.endswith(LOCAL_SUFFIX) else "on"
 
+
 NOISE_FILE = Path(__file__).resolve().parents[3] / "compose" / "noise.toml"
 """The presets of ``--noise`` (``compose/noise.toml``)."""
 
@@ -62,8 +63,10 @@ def noise_presets(path: Path = NOISE_FILE) -> dict[str, PresetSets]:
             raise SettingsError(f"noise presets {path}: [{name}] must be a table")
         for svc, values in services.items():
             if svc not in _SERVICE_MODELS or not isinstance(values, dict):
-                raise SettingsError(f"noise presets {path}: [{name}].{svc}: not a table of "
-                                    f"one of {', '.join(_SERVICE_MODELS)}")
+                raise SettingsError(
+                    f"noise presets {path}: [{name}].{svc}: not a table of "
+                    f"one of {', '.join(_SERVICE_MODELS)}"
+                )
             nested: dict[str, Any] = {}
             for key, value in values.items():
                 node = nested
@@ -76,8 +79,9 @@ def noise_presets(path: Path = NOISE_FILE) -> dict[str, PresetSets]:
             except ValidationError as exc:
                 first = exc.errors()[0]
                 where = ".".join(str(p) for p in first["loc"])
-                raise SettingsError(f"noise presets {path}: [{name}].{svc}.{where}: "
-                                    f"{first['msg']}") from None
+                raise SettingsError(
+                    f"noise presets {path}: [{name}].{svc}.{where}: {first['msg']}"
+                ) from None
         out[name] = {svc: dict(v) for svc, v in services.items()}
     return out
 
@@ -86,8 +90,9 @@ def noise_sets(name: str, path: Path = NOISE_FILE) -> PresetSets:
     """The per-service settings of preset ``name``; refuses an unknown one by name."""
     presets = noise_presets(path)
     if name not in presets:
-        raise SettingsError(f"unknown noise preset {name!r} (presets in {path.name}: "
-                            f"{', '.join(presets)})")
+        raise SettingsError(
+            f"unknown noise preset {name!r} (presets in {path.name}: {', '.join(presets)})"
+        )
     return presets[name]
 
 
@@ -97,8 +102,7 @@ def _csv_list(value: Any, known: tuple[str, ...] | list[str], what: str) -> list
         raise ValueError(f"empty {what} in {value!r}")
     bad = [v for v in items if v not in known]
     if bad:
-        raise ValueError(f"unknown {what} {', '.join(map(repr, bad))} "
-                         f"(known: {', '.join(known)})")
+        raise ValueError(f"unknown {what} {', '.join(map(repr, bad))} (known: {', '.join(known)})")
     if len(set(items)) != len(items):
         raise ValueError(f"a {what} is listed twice in {value!r}")
     return items
@@ -114,21 +118,35 @@ class EvaluationSettings(BaseModel):
     seed: int = Field(0, ge=0, description="seeds the scenes and every episode's noise")
     controllers: list[str] = Field(default_factory=lambda: list(CONTROLLERS))
     noise: list[str] = Field(default_factory=lambda: ["nominal", "high"])
-    gamma: float = Field(0.03, gt=0.0, le=1.0, description="gamma_bar of every controller "
-                         "(the paper's real-world value)")
+    gamma: float = Field(
+        0.03,
+        gt=0.0,
+        le=1.0,
+        description="gamma_bar of every controller (the paper's real-world value)",
+    )
     workers: int = Field(1, ge=1, le=512, description="Dask worker processes (LocalCluster)")
-    scheduler: str | None = Field(None, description="tcp://HOST:PORT of an existing Dask "
-                                  "scheduler; None = a LocalCluster on 127.0.0.1")
+    scheduler: str | None = Field(
+        None,
+        description="tcp://HOST:PORT of an existing Dask "
+        "scheduler; None = a LocalCluster on 127.0.0.1",
+    )
     out: Path = Path("runs/evaluation")
     resume: bool = False
-    time_limit_factor: float = Field(4.0, ge=1.0, le=100.0, description="an episode's "
-                                     "time limit, in multiples of the shortest path's time")
+    time_limit_factor: float = Field(
+        4.0,
+        ge=1.0,
+        le=100.0,
+        description="an episode's time limit, in multiples of the shortest path's time",
+    )
     time_limit_min: float = Field(20.0, gt=0.0, le=3600.0, description="s, at least")
     nominal_speed: float = Field(0.5, gt=0.0, le=5.0, description="m/s of the optimal time")
-    batch_size: int = Field(0, ge=0, le=10_000, description="episodes per Dask task "
-                            "(0 = split evenly, at least 2 tasks per worker)")
-    retries: int = Field(2, ge=0, le=20, description="Dask retries of a task whose worker "
-                         "was lost")
+    batch_size: int = Field(
+        0,
+        ge=0,
+        le=10_000,
+        description="episodes per Dask task (0 = split evenly, at least 2 tasks per worker)",
+    )
+    retries: int = Field(2, ge=0, le=20, description="Dask retries of a task whose worker was lost")
     dashboard: bool = Field(False, description="the Dask dashboard on 127.0.0.1")
 
     @field_validator("families", mode="before")

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from schemas.classes import stationarity
+from services.foundation.scenario import Scenario, load_scenario
 from services.runner.config import RunSettings
 from services.runner.evaluation.config import (
     EvaluationSettings,
@@ -29,7 +30,6 @@ from services.runner.evaluation.config import (
 )
 from services.scenes.model import Box, Event, Scene
 from services.scenes.solvability import shortest_path_length
-from services.simulator.scenario import Scenario, load_scenario
 
 STUCK_WINDOW = 10.0
 """s of simulation time over which a robot that moved less than STUCK_DISTANCE is stuck"""
@@ -37,13 +37,39 @@ STUCK_DISTANCE = 0.25
 """m of net displacement"""
 
 COLUMNS = (
-    "episode", "scene", "family", "controller", "noise", "seed",
-    "end_reason", "reached_goal", "collisions", "time_to_goal", "path_length",
-    "path_efficiency", "min_clearance_static", "min_clearance_dynamic", "min_clearance_wall",
-    "slack_steps", "fallback_steps", "stale_steps", "steps", "score",
-    "shortest_path", "optimal_time", "time_limit", "sim_time", "stuck_time",
-    "final_distance_to_goal", "runner_end_reason", "error",
-    "wall_time", "run_wall_time", "overhead", "worker", "command",
+    "episode",
+    "scene",
+    "family",
+    "controller",
+    "noise",
+    "seed",
+    "end_reason",
+    "reached_goal",
+    "collisions",
+    "time_to_goal",
+    "path_length",
+    "path_efficiency",
+    "min_clearance_static",
+    "min_clearance_dynamic",
+    "min_clearance_wall",
+    "slack_steps",
+    "fallback_steps",
+    "stale_steps",
+    "steps",
+    "score",
+    "shortest_path",
+    "optimal_time",
+    "time_limit",
+    "sim_time",
+    "stuck_time",
+    "final_distance_to_goal",
+    "runner_end_reason",
+    "error",
+    "wall_time",
+    "run_wall_time",
+    "overhead",
+    "worker",
+    "command",
 )
 """Columns of episodes.csv, in order."""
 WALL_COLUMNS = ("wall_time", "run_wall_time", "overhead", "worker")
@@ -83,29 +109,61 @@ class Episode:
         sets = noise_sets(self.noise)
         for svc, values in PATIENT_LOCKSTEP.items():
             sets.setdefault(svc, {}).update(values)
-        return RunSettings(scenario=self.scene_file, map=m, controller=c, gamma=self.gamma,
-                           planner=planner, seed=self.seed, max_time=self.time_limit,
-                           out=Path(self.out), set=sets,
-                           wall_timeout=max(300.0, 20.0 * self.time_limit))
+        return RunSettings(
+            scenario=self.scene_file,
+            map=m,
+            controller=c,
+            gamma=self.gamma,
+            planner=planner,
+            seed=self.seed,
+            max_time=self.time_limit,
+            out=Path(self.out),
+            set=sets,
+            wall_timeout=max(300.0, 20.0 * self.time_limit),
+        )
 
     def command(self) -> str:
         """The ``semnav run`` line that reproduces this episode alone."""
         m, c, planner = controller_settings(self.controller)
-        sets = [a for svc, values in PATIENT_LOCKSTEP.items() for k, v in values.items()
-                for a in ("--set", f"{svc}.{k}={v!r}")]
-        return shlex.join(["semnav", "run", self.scene_file, "--map", m, "--controller", c,
-                           "--planner", planner, "--gamma", repr(self.gamma),
-                           "--noise", self.noise, "--seed", str(self.seed),
-                           "--max-time", repr(self.time_limit), *sets, "--out", self.out])
+        sets = [
+            a
+            for svc, values in PATIENT_LOCKSTEP.items()
+            for k, v in values.items()
+            for a in ("--set", f"{svc}.{k}={v!r}")
+        ]
+        return shlex.join(
+            [
+                "semnav",
+                "run",
+                self.scene_file,
+                "--map",
+                m,
+                "--controller",
+                c,
+                "--planner",
+                planner,
+                "--gamma",
+                repr(self.gamma),
+                "--noise",
+                self.noise,
+                "--seed",
+                str(self.seed),
+                "--max-time",
+                repr(self.time_limit),
+                *sets,
+                "--out",
+                self.out,
+            ]
+        )
 
 
 def scene_of(sc: Scenario) -> Scene:
     """The scenes module's plain data of a loaded scenario (for its shortest path)."""
-    objs = [Box(o.name, o.class_name, o.size, o.position, o.heading, o.color)
-            for o in sc.objects]
+    objs = [Box(o.name, o.class_name, o.size, o.position, o.heading, o.color) for o in sc.objects]
     evs = [Event(e.time, e.object, e.move_to, e.duration) for e in sc.events]
-    return Scene(sc.name, sc.robot.start, sc.goal.position, objs, evs, sc.robot.radius,
-                 sc.goal.tolerance)
+    return Scene(
+        sc.name, sc.robot.start, sc.goal.position, objs, evs, sc.robot.radius, sc.goal.tolerance
+    )
 
 
 def plan(settings: EvaluationSettings, scene_files: dict[str, list[Path]]) -> list[Episode]:
@@ -122,12 +180,22 @@ def plan(settings: EvaluationSettings, scene_files: dict[str, list[Path]]) -> li
             for controller in settings.controllers:
                 for noise in settings.noise:
                     name = f"{sc.name}-{controller}-{noise}-s{settings.seed}"
-                    episodes.append(Episode(
-                        episode=name, scene=sc.name, scene_file=str(path.resolve()),
-                        family=family, controller=controller, noise=noise,
-                        seed=settings.seed, gamma=settings.gamma, time_limit=limit,
-                        shortest_path=round(sp, 4), optimal_time=round(t_opt, 3),
-                        out=str((settings.out / "episodes" / name).resolve())))
+                    episodes.append(
+                        Episode(
+                            episode=name,
+                            scene=sc.name,
+                            scene_file=str(path.resolve()),
+                            family=family,
+                            controller=controller,
+                            noise=noise,
+                            seed=settings.seed,
+                            gamma=settings.gamma,
+                            time_limit=limit,
+                            shortest_path=round(sp, 4),
+                            optimal_time=round(t_opt, 3),
+                            out=str((settings.out / "episodes" / name).resolve()),
+                        )
+                    )
     return episodes
 
 
@@ -140,11 +208,13 @@ def read_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return t, xy
 
 
-def stuck_time(t: np.ndarray, xy: np.ndarray, window: float = STUCK_WINDOW,
-               distance: float = STUCK_DISTANCE) -> float | None:
+def stuck_time(
+    t: np.ndarray, xy: np.ndarray, window: float = STUCK_WINDOW, distance: float = STUCK_DISTANCE
+) -> float | None:
     """First time (s) at which the robot had moved less than ``distance`` m (net) over the
     last ``window`` s; None if it never did. The runner's own ``stuck`` end (when it has
-    one) ends the episode there; this is the same rule applied to a finished record."""
+    one) ends the episode there; this is the same rule applied to a finished record.
+    """
     if t.size < 2 or t[-1] - t[0] < window:
         return None
     j = 0
@@ -191,8 +261,11 @@ def episode_row(ep: Episode) -> dict[str, Any]:
         d = result["min_clearance"].get(o.name)
         if d is None:
             continue
-        kind = "wall" if o.class_name == "wall" else (
-            "static" if stationarity(o.class_name) == 1 else "dynamic")
+        kind = (
+            "wall"
+            if o.class_name == "wall"
+            else ("static" if stationarity(o.class_name) == 1 else "dynamic")
+        )
         clear[kind] = min(clear[kind], float(d))
     qp = result.get("qp_status", {})
     reached = bool(result["reached_goal"])
@@ -202,20 +275,34 @@ def episode_row(ep: Episode) -> dict[str, Any]:
     if reached and ttg is not None:
         score = ep.optimal_time / min(max(ttg, 2 * ep.optimal_time), 8 * ep.optimal_time)
     return {
-        "episode": ep.episode, "scene": ep.scene, "family": ep.family,
-        "controller": ep.controller, "noise": ep.noise, "seed": ep.seed,
-        "end_reason": end, "reached_goal": reached, "collisions": int(result["collisions"]),
-        "time_to_goal": ttg, "path_length": length,
+        "episode": ep.episode,
+        "scene": ep.scene,
+        "family": ep.family,
+        "controller": ep.controller,
+        "noise": ep.noise,
+        "seed": ep.seed,
+        "end_reason": end,
+        "reached_goal": reached,
+        "collisions": int(result["collisions"]),
+        "time_to_goal": ttg,
+        "path_length": length,
         "path_efficiency": (ep.shortest_path / length) if reached and length > 0 else None,
         "min_clearance_static": None if math.isinf(clear["static"]) else clear["static"],
         "min_clearance_dynamic": None if math.isinf(clear["dynamic"]) else clear["dynamic"],
         "min_clearance_wall": None if math.isinf(clear["wall"]) else clear["wall"],
-        "slack_steps": int(qp.get("slack", 0)), "fallback_steps": int(qp.get("fallback", 0)),
-        "stale_steps": int(qp.get("stale_input", 0)), "steps": int(sum(qp.values())),
-        "score": score, "shortest_path": ep.shortest_path, "optimal_time": ep.optimal_time,
-        "time_limit": ep.time_limit, "sim_time": float(result["sim_time"]),
-        "stuck_time": stuck, "final_distance_to_goal": result.get("final_distance_to_goal"),
-        "runner_end_reason": runner_end, "error": "",
+        "slack_steps": int(qp.get("slack", 0)),
+        "fallback_steps": int(qp.get("fallback", 0)),
+        "stale_steps": int(qp.get("stale_input", 0)),
+        "steps": int(sum(qp.values())),
+        "score": score,
+        "shortest_path": ep.shortest_path,
+        "optimal_time": ep.optimal_time,
+        "time_limit": ep.time_limit,
+        "sim_time": float(result["sim_time"]),
+        "stuck_time": stuck,
+        "final_distance_to_goal": result.get("final_distance_to_goal"),
+        "runner_end_reason": runner_end,
+        "error": "",
         "run_wall_time": float(result.get("wall_time", math.nan)),
         "command": ep.command(),
     }
@@ -227,11 +314,22 @@ def format_row(row: dict[str, Any]) -> dict[str, Any]:
 
 
 def error_row(ep: Episode, message: str) -> dict[str, Any]:
-    return {"episode": ep.episode, "scene": ep.scene, "family": ep.family,
-            "controller": ep.controller, "noise": ep.noise, "seed": ep.seed,
-            "end_reason": "error", "reached_goal": False, "score": 0.0,
-            "shortest_path": ep.shortest_path, "optimal_time": ep.optimal_time,
-            "time_limit": ep.time_limit, "error": message, "command": ep.command()}
+    return {
+        "episode": ep.episode,
+        "scene": ep.scene,
+        "family": ep.family,
+        "controller": ep.controller,
+        "noise": ep.noise,
+        "seed": ep.seed,
+        "end_reason": "error",
+        "reached_goal": False,
+        "score": 0.0,
+        "shortest_path": ep.shortest_path,
+        "optimal_time": ep.optimal_time,
+        "time_limit": ep.time_limit,
+        "error": message,
+        "command": ep.command(),
+    }
 
 
 DONE_FILE = "episode.json"
@@ -250,7 +348,8 @@ def done_row(ep: Episode) -> dict[str, Any] | None:
 
 def _guarded_run(settings: RunSettings) -> Any:
     """A :class:`services.runner.node.Run` whose stack a watchdog process stops if this
-    process dies mid-episode (:mod:`services.runner.evaluation.watchdog`)."""
+    process dies mid-episode (:mod:`services.runner.evaluation.watchdog`).
+    """
     import os
     import subprocess
     import sys
@@ -261,17 +360,26 @@ def _guarded_run(settings: RunSettings) -> Any:
         def _start_stack(self) -> None:
             super()._start_stack()
             assert self.proc is not None
-            subprocess.Popen([sys.executable, "-m", "services.runner.evaluation.watchdog",
-                              str(os.getpid()), str(self.proc.pid)],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                             start_new_session=True)
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "services.runner.evaluation.watchdog",
+                    str(os.getpid()),
+                    str(self.proc.pid),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
 
     return GuardedRun(settings, progress=False)
 
 
 def run_episode(ep: Episode, worker: str = "") -> dict[str, Any]:
     """Run one episode on a fresh stack; a crash becomes an ``error`` row with its log
-    (``error.log`` in the folder). Never raises (but lets KeyboardInterrupt through)."""
+    (``error.log`` in the folder). Never raises (but lets KeyboardInterrupt through).
+    """
     start = time.monotonic()
     out = Path(ep.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -284,7 +392,8 @@ def run_episode(ep: Episode, worker: str = "") -> dict[str, Any]:
         stack_log = out / "stack.log"
         if stack_log.is_file():
             log += "\n--- stack.log (last 200 lines) ---\n" + "\n".join(
-                stack_log.read_text(errors="replace").splitlines()[-200:])
+                stack_log.read_text(errors="replace").splitlines()[-200:]
+            )
         (out / "error.log").write_text(log)
         row = error_row(ep, f"{type(exc).__name__}: {exc}"[:300])
     wall = time.monotonic() - start

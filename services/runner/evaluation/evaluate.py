@@ -31,8 +31,17 @@ from services.scenes.core import write_scenes
 from services.scenes.model import scene_toml
 
 Row = dict[str, Any]
-RESUMABLE_KEYS = ("families", "scenes_per_family", "seed", "controllers", "noise", "gamma",
-                  "time_limit_factor", "time_limit_min", "nominal_speed")
+RESUMABLE_KEYS = (
+    "families",
+    "scenes_per_family",
+    "seed",
+    "controllers",
+    "noise",
+    "gamma",
+    "time_limit_factor",
+    "time_limit_min",
+    "nominal_speed",
+)
 """Settings an evaluation is resumed with unchanged (workers, scheduler may change)."""
 
 
@@ -67,8 +76,9 @@ def _scenes(settings: EvaluationSettings) -> dict[str, list[Path]]:
                 scene = generate_scene(fam, settings.seed, k)
                 path = out / f"{scene.name}.toml"
                 if path.is_file() and path.read_text() != scene_toml(scene):
-                    raise EvaluationError(f"{path} differs from the scene the seed gives; "
-                                          f"not resuming over it")
+                    raise EvaluationError(
+                        f"{path} differs from the scene the seed gives; not resuming over it"
+                    )
         files[fam] = write_scenes(fam, settings.scenes_per_family, settings.seed, out)
     return files
 
@@ -108,17 +118,23 @@ def _check_out(settings: EvaluationSettings) -> None:
         now = json.loads(settings.model_dump_json())
         changed = [k for k in RESUMABLE_KEYS if before.get(k) != now.get(k)]
         if changed:
-            raise EvaluationError("--resume with other settings than the evaluation in "
-                                  f"{settings.out}: {', '.join(changed)}")
+            raise EvaluationError(
+                "--resume with other settings than the evaluation in "
+                f"{settings.out}: {', '.join(changed)}"
+            )
     elif (settings.out / "episodes.csv").exists():
-        raise EvaluationError(f"{settings.out} already holds an evaluation; use --resume to "
-                              "continue it or another --out")
+        raise EvaluationError(
+            f"{settings.out} already holds an evaluation; use --resume to "
+            "continue it or another --out"
+        )
 
 
-def evaluate(settings: EvaluationSettings, runner: str = "dask",
-             stream: TextIO = sys.stderr) -> dict[str, Any]:
+def evaluate(
+    settings: EvaluationSettings, runner: str = "dask", stream: TextIO = sys.stderr
+) -> dict[str, Any]:
     """Run the evaluation; returns the summary. ``runner="serial"`` runs the episodes in
-    this process without Dask (tests of the bookkeeping)."""
+    this process without Dask (tests of the bookkeeping).
+    """
     from services.runner.evaluation.execute import run_dask, run_serial
 
     _check_out(settings)
@@ -151,12 +167,22 @@ def evaluate(settings: EvaluationSettings, runner: str = "dask",
             if runner == "serial":
                 run_serial(todo, on_row)
             else:
-                run_dask(todo, settings.workers, settings.scheduler, settings.dashboard,
-                         settings.batch_size, settings.retries, on_row)
+                run_dask(
+                    todo,
+                    settings.workers,
+                    settings.scheduler,
+                    settings.dashboard,
+                    settings.batch_size,
+                    settings.retries,
+                    on_row,
+                )
     except KeyboardInterrupt:
         write_csv(csv_path, ordered())
-        print(f"\ninterrupted: {len(rows)} of {len(episodes)} episodes in {csv_path}; "
-              "continue with --resume", file=stream)
+        print(
+            f"\ninterrupted: {len(rows)} of {len(episodes)} episodes in {csv_path}; "
+            "continue with --resume",
+            file=stream,
+        )
         raise
     wall = time.monotonic() - started
     print(file=stream)
@@ -164,8 +190,9 @@ def evaluate(settings: EvaluationSettings, runner: str = "dask",
     write_csv(csv_path, final)
     # the summary reads the rows as written, so it is the same from the CSV alone
     table = read_csv(csv_path)
-    summary = summarise(table, settings.controllers, settings.noise, settings.families,
-                        wall, settings.workers)
+    summary = summarise(
+        table, settings.controllers, settings.noise, settings.families, wall, settings.workers
+    )
     summary["throughput"]["scheduler"] = settings.scheduler or "LocalCluster on 127.0.0.1"
     summary["throughput"]["episodes_per_hour"] = 3600.0 * len(todo) / wall if todo else None
     summary["throughput"]["episodes_run"] = len(todo)

@@ -49,7 +49,8 @@ def run_batch(batch: list[dict[str, Any]], queue_name: str | None = None) -> lis
 
 def batches(episodes: list[Episode], workers: int, size: int = 0) -> list[list[Episode]]:
     """Split into tasks: ``size`` each, or evenly into 2 per worker (at least 1 each), in
-    plan order, interleaved so that each task mixes families (similar durations)."""
+    plan order, interleaved so that each task mixes families (similar durations).
+    """
     if not episodes:
         return []
     n = -(-len(episodes) // size) if size > 0 else min(len(episodes), 2 * workers)
@@ -58,7 +59,8 @@ def batches(episodes: list[Episode], workers: int, size: int = 0) -> list[list[E
 
 def run_serial(episodes: list[Episode], on_row: Callable[[Row], None]) -> None:
     """In this process, one after another (no Dask; ``--workers 1`` without a scheduler
-    uses the LocalCluster all the same, this is for tests of the bookkeeping)."""
+    uses the LocalCluster all the same, this is for tests of the bookkeeping).
+    """
     for ep in episodes:
         on_row(done_row(ep) or run_episode(ep, f"{socket.gethostname()}:{os.getpid()}"))
 
@@ -71,9 +73,13 @@ def dask_client(workers: int, scheduler: str | None, dashboard: bool) -> Iterato
 
     # dask sends no telemetry. The scheduler always serves HTTP (health, metrics; the
     # dashboard only if asked): on a free loopback port, never a fixed 8787
-    with dask.config.set({"distributed.scheduler.allowed-failures": 3,
-                          "distributed.worker.daemon": False,
-                          "distributed.admin.system-monitor.gil.enabled": False}):
+    with dask.config.set(
+        {
+            "distributed.scheduler.allowed-failures": 3,
+            "distributed.worker.daemon": False,
+            "distributed.admin.system-monitor.gil.enabled": False,
+        }
+    ):
         if scheduler is not None:
             client = Client(scheduler, timeout="30s")
             try:
@@ -82,10 +88,17 @@ def dask_client(workers: int, scheduler: str | None, dashboard: bool) -> Iterato
                 client.close()
             return
         cluster = LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-            scheduler_port=0, dashboard_address="127.0.0.1:0",
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            scheduler_port=0,
+            dashboard_address="127.0.0.1:0",
             scheduler_kwargs={"dashboard": dashboard},
-            worker_dashboard_address=None, memory_limit=0, silence_logs=40)
+            worker_dashboard_address=None,
+            memory_limit=0,
+            silence_logs=40,
+        )
         client = Client(cluster)
         try:
             yield client
@@ -94,13 +107,21 @@ def dask_client(workers: int, scheduler: str | None, dashboard: bool) -> Iterato
             cluster.close()
 
 
-def run_dask(episodes: list[Episode], workers: int, scheduler: str | None, dashboard: bool,
-             batch_size: int, retries: int, on_row: Callable[[Row], None],
-             on_client: Callable[[Any], None] | None = None) -> None:
+def run_dask(
+    episodes: list[Episode],
+    workers: int,
+    scheduler: str | None,
+    dashboard: bool,
+    batch_size: int,
+    retries: int,
+    on_row: Callable[[Row], None],
+    on_client: Callable[[Any], None] | None = None,
+) -> None:
     """Run every episode on Dask; ``on_row`` gets each row as soon as it is done (from
     the queue) and again from the task's result (callers deduplicate by episode). A task
     that fails for good (its workers kept dying) gives ``error`` rows for the episodes of
-    its batch that had not finished."""
+    its batch that had not finished.
+    """
     import uuid
 
     from distributed import Queue, wait
@@ -112,10 +133,17 @@ def run_dask(episodes: list[Episode], workers: int, scheduler: str | None, dashb
         queue_name = f"semnav-eval-{uuid.uuid4().hex}"
         queue = Queue(queue_name, client=client)
         tasks = batches(episodes, n_workers, batch_size)
-        futures = {client.submit(run_batch, [asdict(e) for e in b], queue_name,
-                                 retries=retries, pure=False,
-                                 key=f"batch-{i}-{queue_name}"): b
-                   for i, b in enumerate(tasks)}
+        futures = {
+            client.submit(
+                run_batch,
+                [asdict(e) for e in b],
+                queue_name,
+                retries=retries,
+                pure=False,
+                key=f"batch-{i}-{queue_name}",
+            ): b
+            for i, b in enumerate(tasks)
+        }
         remaining = set(futures)
 
         def drain() -> None:
@@ -132,8 +160,10 @@ def run_dask(episodes: list[Episode], workers: int, scheduler: str | None, dashb
                 try:
                     rows = f.result()
                 except Exception as exc:  # e.g. KilledWorker: retries used up
-                    rows = [done_row(e) or error_row(e, f"task lost: {type(exc).__name__}: "
-                                                        f"{exc}"[:300]) for e in futures[f]]
+                    rows = [
+                        done_row(e) or error_row(e, f"task lost: {type(exc).__name__}: {exc}"[:300])
+                        for e in futures[f]
+                    ]
                 for row in rows:
                     on_row(row)
         drain()

@@ -34,8 +34,14 @@ def _mean(m: dict[str, Any], unit: str = "") -> str:
 
 
 def _group(summary: dict[str, Any], ctrl: str, noise: str, family: str) -> dict[str, Any] | None:
-    return next((g for g in summary["groups"] if g["controller"] == ctrl
-                 and g["noise"] == noise and g["family"] == family), None)
+    return next(
+        (
+            g
+            for g in summary["groups"]
+            if g["controller"] == ctrl and g["noise"] == noise and g["family"] == family
+        ),
+        None,
+    )
 
 
 def success_plot(summary: dict[str, Any], path: Path) -> None:
@@ -72,15 +78,25 @@ def clearance_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None
     fig, axes = plt.subplots(1, len(noises), figsize=(5 * len(noises), 4), squeeze=False)
     for ax, noise in zip(axes[0], noises, strict=True):
         for ctrl in ctrls:
-            pts = [(s, d) for r in rows if r["controller"] == ctrl and r["noise"] == noise
-                   and (s := _f(r.get("min_clearance_static"))) is not None
-                   and (d := _f(r.get("min_clearance_dynamic"))) is not None]
+            pts = [
+                (s, d)
+                for r in rows
+                if r["controller"] == ctrl
+                and r["noise"] == noise
+                and (s := _f(r.get("min_clearance_static"))) is not None
+                and (d := _f(r.get("min_clearance_dynamic"))) is not None
+            ]
             if pts:
-                ax.scatter([p[0] for p in pts], [p[1] for p in pts], s=14, label=ctrl,
-                           alpha=0.7)
-        lim = max([1.0] + [v for r in rows for k in ("min_clearance_static",
-                                                      "min_clearance_dynamic")
-                           if (v := _f(r.get(k))) is not None])
+                ax.scatter([p[0] for p in pts], [p[1] for p in pts], s=14, label=ctrl, alpha=0.7)
+        lim = max(
+            [1.0]
+            + [
+                v
+                for r in rows
+                for k in ("min_clearance_static", "min_clearance_dynamic")
+                if (v := _f(r.get(k))) is not None
+            ]
+        )
         ax.plot([0, lim], [0, lim], "k:", lw=0.8)
         ax.set_xlabel("min clearance to likely-static objects, m")
         ax.set_ylabel("min clearance to likely-dynamic objects, m")
@@ -99,12 +115,21 @@ def ttg_cdf_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None:
             rs = [r for r in rows if r["controller"] == ctrl and r["noise"] == noise]
             if not rs:
                 continue
-            ratio = sorted(t / o for r in rs if r.get("end_reason") == "goal_reached"
-                           and (t := _f(r.get("time_to_goal"))) is not None
-                           and (o := _f(r.get("optimal_time"))))
+            ratio = sorted(
+                t / o
+                for r in rs
+                if r.get("end_reason") == "goal_reached"
+                and (t := _f(r.get("time_to_goal"))) is not None
+                and (o := _f(r.get("optimal_time")))
+            )
             ys = [(i + 1) / len(rs) for i in range(len(ratio))]  # failures never arrive
-            ax.step(ratio, ys, where="post", label=f"{ctrl}, {noise}",
-                    ls="-" if noise == summary["noise"][0] else "--")
+            ax.step(
+                ratio,
+                ys,
+                where="post",
+                label=f"{ctrl}, {noise}",
+                ls="-" if noise == summary["noise"][0] else "--",
+            )
     ax.set_xlabel("time to goal / optimal time")
     ax.set_ylabel("fraction of episodes at the goal")
     ax.set_ylim(0, 1.02)
@@ -115,8 +140,9 @@ def ttg_cdf_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(out: Path, rows: list[Row], summary: dict[str, Any],
-                 settings: dict[str, Any]) -> Path:
+def write_report(
+    out: Path, rows: list[Row], summary: dict[str, Any], settings: dict[str, Any]
+) -> Path:
     """report.md in ``out`` with its figures (figures/*.png)."""
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
@@ -124,32 +150,42 @@ def write_report(out: Path, rows: list[Row], summary: dict[str, Any],
     clearance_plot(rows, summary, figs / "clearance.png")
     ttg_cdf_plot(rows, summary, figs / "time_to_goal_cdf.png")
     tp = summary["throughput"]
-    lines = ["# Evaluation", "",
-             f"{summary['episodes']} episodes: families {', '.join(summary['families'])}; "
-             f"{settings['scenes_per_family']} scenes per family, seed {settings['seed']}; "
-             f"controllers {', '.join(summary['controllers'])}; noise "
-             f"{', '.join(summary['noise'])}; gamma_bar {settings['gamma']}; time limit "
-             f"{settings['time_limit_factor']} x the shortest path's time at "
-             f"{settings['nominal_speed']} m/s (at least {settings['time_limit_min']} s).", "",
-             "Rates with 95 % Wilson intervals, means with 95 % bootstrap intervals. "
-             "`stuck`: the robot moved less than 0.25 m in 10 s of simulated time. "
-             "Noise presets: `compose/noise.toml` (`high` = the paper's real-robot "
-             "conditions, see that file).", "",
-             "## Findings", ""]
+    lines = [
+        "# Evaluation",
+        "",
+        f"{summary['episodes']} episodes: families {', '.join(summary['families'])}; "
+        f"{settings['scenes_per_family']} scenes per family, seed {settings['seed']}; "
+        f"controllers {', '.join(summary['controllers'])}; noise "
+        f"{', '.join(summary['noise'])}; gamma_bar {settings['gamma']}; time limit "
+        f"{settings['time_limit_factor']} x the shortest path's time at "
+        f"{settings['nominal_speed']} m/s (at least {settings['time_limit_min']} s).",
+        "",
+        "Rates with 95 % Wilson intervals, means with 95 % bootstrap intervals. "
+        "`stuck`: the robot moved less than 0.25 m in 10 s of simulated time. "
+        "Noise presets: `compose/noise.toml` (`high` = the paper's real-robot "
+        "conditions, see that file).",
+        "",
+        "## Findings",
+        "",
+    ]
     for f in summary["findings"]:
         where = f" ({f['noise']} noise)" if "noise" in f else ""
         lines.append(f"- **{f['finding']}**{where}: {f['verdict']}.")
         if "dynamic_minus_static" in f:
-            lines.append(f"  Object-aware, min clearance to dynamic minus to static (paired "
-                         f"per episode): {_mean(f['dynamic_minus_static'], ' m')}; "
-                         f"object-aware minus naive, to dynamic (paired per scene): "
-                         f"{_mean(f['object_aware_minus_naive_dynamic'], ' m')}.")
+            lines.append(
+                f"  Object-aware, min clearance to dynamic minus to static (paired "
+                f"per episode): {_mean(f['dynamic_minus_static'], ' m')}; "
+                f"object-aware minus naive, to dynamic (paired per scene): "
+                f"{_mean(f['object_aware_minus_naive_dynamic'], ' m')}."
+            )
         if "collision" in f:
             lines.append(f"  Collision rate: {_pct(f['collision'])} of {f['collision']['n']}.")
         if "classic_high" in f:
-            lines.append(f"  Stuck, timed out or infeasible: classic {_pct(f['classic_nominal'])}"
-                         f" nominal, {_pct(f['classic_high'])} high; the other controllers "
-                         f"under high noise {_pct(f['others_high'])}.")
+            lines.append(
+                f"  Stuck, timed out or infeasible: classic {_pct(f['classic_nominal'])}"
+                f" nominal, {_pct(f['classic_high'])} high; the other controllers "
+                f"under high noise {_pct(f['others_high'])}."
+            )
     lines += ["", "## Success by family and controller", ""]
     head = "| controller | noise | " + " | ".join([*summary["families"], "all"]) + " |"
     lines += [head, "|" + "---|" * (2 + len(summary["families"]) + 1)]
@@ -160,11 +196,16 @@ def write_report(out: Path, rows: list[Row], summary: dict[str, Any],
                 g = _group(summary, ctrl, noise, fam)
                 cells.append("-" if g is None else _pct(g["rates"]["success"]))
             lines.append(f"| {ctrl} | {noise} | " + " | ".join(cells) + " |")
-    lines += ["", "![success](figures/success.png)", "",
-              "## All families: outcomes and means", "",
-              "| controller | noise | n | success | collision | timeout | stuck | error | "
-              "time to goal | path efficiency | clearance static | clearance dynamic | score |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "![success](figures/success.png)",
+        "",
+        "## All families: outcomes and means",
+        "",
+        "| controller | noise | n | success | collision | timeout | stuck | error | "
+        "time to goal | path efficiency | clearance static | clearance dynamic | score |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for ctrl in summary["controllers"]:
         for noise in summary["noise"]:
             g = _group(summary, ctrl, noise, "all")
@@ -176,19 +217,33 @@ def write_report(out: Path, rows: list[Row], summary: dict[str, Any],
                 f"{_pct(r['collision'])} | {_pct(r['timeout'])} | {_pct(r['stuck'])} | "
                 f"{_pct(r['error'])} | {_mean(m['time_to_goal'], ' s')} | "
                 f"{_mean(m['path_efficiency'])} | {_mean(m['min_clearance_static'], ' m')} | "
-                f"{_mean(m['min_clearance_dynamic'], ' m')} | {_mean(m['score'])} |")
-    lines += ["", "## Paired comparisons (same scene, noise and seed)", "",
-              "| noise | a | b | pairs | only a succeeds | only b succeeds | McNemar p | "
-              "clearance static a - b | clearance dynamic a - b |",
-              "|---|---|---|---|---|---|---|---|---|"]
+                f"{_mean(m['min_clearance_dynamic'], ' m')} | {_mean(m['score'])} |"
+            )
+    lines += [
+        "",
+        "## Paired comparisons (same scene, noise and seed)",
+        "",
+        "| noise | a | b | pairs | only a succeeds | only b succeeds | McNemar p | "
+        "clearance static a - b | clearance dynamic a - b |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for p in summary["paired"]:
         mc = p["success_mcnemar"]
-        lines.append(f"| {p['noise']} | {p['a']} | {p['b']} | {p['pairs']} | {mc['a_only']} | "
-                     f"{mc['b_only']} | {mc['p_value']:.3g} | "
-                     f"{_mean(p['clearance_static_difference'], ' m')} | "
-                     f"{_mean(p['clearance_dynamic_difference'], ' m')} |")
-    lines += ["", "![clearance](figures/clearance.png)", "",
-              "![time to goal](figures/time_to_goal_cdf.png)", "", "## Failures", ""]
+        lines.append(
+            f"| {p['noise']} | {p['a']} | {p['b']} | {p['pairs']} | {mc['a_only']} | "
+            f"{mc['b_only']} | {mc['p_value']:.3g} | "
+            f"{_mean(p['clearance_static_difference'], ' m')} | "
+            f"{_mean(p['clearance_dynamic_difference'], ' m')} |"
+        )
+    lines += [
+        "",
+        "![clearance](figures/clearance.png)",
+        "",
+        "![time to goal](figures/time_to_goal_cdf.png)",
+        "",
+        "## Failures",
+        "",
+    ]
     failures = [r for r in rows if r.get("end_reason") != "goal_reached"]
     if not failures:
         lines.append("None.")
@@ -196,15 +251,22 @@ def write_report(out: Path, rows: list[Row], summary: dict[str, Any],
         rel = f"episodes/{r['episode']}"
         extra = f" at t = {r['stuck_time']} s" if r.get("stuck_time") not in (None, "") else ""
         err = f": {r['error']}" if r.get("error") else ""
-        lines.append(f"- `{r['episode']}`: **{r['end_reason']}**{extra}{err} "
-                     f"([folder]({rel}/), [top_down.png]({rel}/top_down.png))")
-    lines += ["", "## Throughput", "",
-              f"{tp['workers']} workers, wall time {tp['wall_time']:.0f} s, "
-              f"{(tp['episodes_per_hour'] or 0):.0f} episodes per hour; per episode (median) "
-              f"{(tp['episode_wall_time_median'] or 0):.1f} s of wall time, of which the run "
-              f"itself {(tp['run_wall_time_median'] or 0):.1f} s and the overhead (stack "
-              f"start and stop, figures, bookkeeping) {(tp['overhead_median'] or 0):.1f} s "
-              f"({100 * (tp['overhead_over_run_median'] or 0):.0f} % of the run).", ""]
+        lines.append(
+            f"- `{r['episode']}`: **{r['end_reason']}**{extra}{err} "
+            f"([folder]({rel}/), [top_down.png]({rel}/top_down.png))"
+        )
+    lines += [
+        "",
+        "## Throughput",
+        "",
+        f"{tp['workers']} workers, wall time {tp['wall_time']:.0f} s, "
+        f"{(tp['episodes_per_hour'] or 0):.0f} episodes per hour; per episode (median) "
+        f"{(tp['episode_wall_time_median'] or 0):.1f} s of wall time, of which the run "
+        f"itself {(tp['run_wall_time_median'] or 0):.1f} s and the overhead (stack "
+        f"start and stop, figures, bookkeeping) {(tp['overhead_median'] or 0):.1f} s "
+        f"({100 * (tp['overhead_over_run_median'] or 0):.0f} % of the run).",
+        "",
+    ]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path

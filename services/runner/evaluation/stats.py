@@ -17,19 +17,26 @@ Z95 = 1.959963984540054
 
 def wilson(successes: int, n: int, z: float = Z95) -> dict[str, float | int | None]:
     """Rate with its Wilson score interval (a proportion's interval that stays in [0, 1]
-    and is sane for small n and rates near 0 or 1)."""
+    and is sane for small n and rates near 0 or 1).
+    """
     if n == 0:
         return {"k": 0, "n": 0, "rate": None, "lo": None, "hi": None}
     p = successes / n
     den = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return {"k": successes, "n": n, "rate": p, "lo": max(0.0, centre - half),
-            "hi": min(1.0, centre + half)}
+    return {
+        "k": successes,
+        "n": n,
+        "rate": p,
+        "lo": max(0.0, centre - half),
+        "hi": min(1.0, centre + half),
+    }
 
 
-def bootstrap_mean(values: list[float], n_boot: int = 2000, seed: int = 0
-                   ) -> dict[str, float | int | None]:
+def bootstrap_mean(
+    values: list[float], n_boot: int = 2000, seed: int = 0
+) -> dict[str, float | int | None]:
     """Mean with a percentile bootstrap interval (n_boot resamples)."""
     x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
     if x.size == 0:
@@ -45,7 +52,8 @@ def bootstrap_mean(values: list[float], n_boot: int = 2000, seed: int = 0
 def mcnemar(a: list[bool], b: list[bool]) -> dict[str, float | int | None]:
     """Paired comparison of two success lists (same scenes, same order): the discordant
     pairs b01 (a failed, b succeeded) and b10, and the exact two-sided McNemar p-value
-    (binomial test of b10 against b01 + b10 at 1/2)."""
+    (binomial test of b10 against b01 + b10 at 1/2).
+    """
     if len(a) != len(b):
         raise ValueError(f"paired lists differ in length: {len(a)} and {len(b)}")
     b10 = sum(1 for x, y in zip(a, b, strict=True) if x and not y)
@@ -55,9 +63,13 @@ def mcnemar(a: list[bool], b: list[bool]) -> dict[str, float | int | None]:
     return {"pairs": len(a), "a_only": b10, "b_only": b01, "p_value": p}
 
 
-def paired_difference(a: list[float | None], b: list[float | None], seed: int = 0
-                      ) -> dict[str, Any]:
+def paired_difference(
+    a: list[float | None], b: list[float | None], seed: int = 0
+) -> dict[str, Any]:
     """Mean of a - b over the pairs where both are finite, with its bootstrap interval."""
-    d = [float(x) - float(y) for x, y in zip(a, b, strict=True)
-         if x is not None and y is not None and math.isfinite(x) and math.isfinite(y)]
+    d = [
+        float(x) - float(y)
+        for x, y in zip(a, b, strict=True)
+        if x is not None and y is not None and math.isfinite(x) and math.isfinite(y)
+    ]
     return bootstrap_mean(d, seed=seed)

@@ -17,9 +17,18 @@ from services.runner.evaluation.stats import (
 )
 
 Row = dict[str, Any]
-MEANS = ("time_to_goal", "path_length", "path_efficiency", "min_clearance_static",
-         "min_clearance_dynamic", "min_clearance_wall", "score", "slack_steps",
-         "fallback_steps", "stale_steps")
+MEANS = (
+    "time_to_goal",
+    "path_length",
+    "path_efficiency",
+    "min_clearance_static",
+    "min_clearance_dynamic",
+    "min_clearance_wall",
+    "score",
+    "slack_steps",
+    "fallback_steps",
+    "stale_steps",
+)
 
 
 def _f(v: Any) -> float | None:
@@ -35,14 +44,17 @@ def _success(r: Row) -> bool:
 
 def stuck_or_infeasible(r: Row) -> bool:
     """The paper's classic-MPC failure: stuck (or out of time) or its QP infeasible
-    (the braking fallback ran at least once)."""
+    (the braking fallback ran at least once).
+    """
     return r.get("end_reason") in ("stuck", "timeout") or (_f(r.get("fallback_steps")) or 0) > 0
 
 
 def group_stats(rows: list[Row]) -> dict[str, Any]:
     n = len(rows)
-    rates = {reason: wilson(sum(1 for r in rows if r.get("end_reason") == reason), n)
-             for reason in END_REASONS}
+    rates = {
+        reason: wilson(sum(1 for r in rows if r.get("end_reason") == reason), n)
+        for reason in END_REASONS
+    }
     rates["success"] = rates["goal_reached"]
     rates["stuck_or_infeasible"] = wilson(sum(1 for r in rows if stuck_or_infeasible(r)), n)
     means: dict[str, Any] = {}
@@ -61,10 +73,12 @@ def _by(rows: Iterable[Row], *keys: str) -> dict[tuple[str, ...], list[Row]]:
     return out
 
 
-def _pairs(rows: list[Row], a: str, b: str, noise: str
-           ) -> list[tuple[Row, Row]]:
-    index = {(r["scene"], r["controller"], r["noise"], str(r["seed"])): r for r in rows
-             if r.get("end_reason") != "error"}
+def _pairs(rows: list[Row], a: str, b: str, noise: str) -> list[tuple[Row, Row]]:
+    index = {
+        (r["scene"], r["controller"], r["noise"], str(r["seed"])): r
+        for r in rows
+        if r.get("end_reason") != "error"
+    }
     out = []
     for (scene, ctrl, nz, seed), r in sorted(index.items()):
         if ctrl == a and nz == noise and (scene, b, nz, seed) in index:
@@ -78,17 +92,25 @@ def paired(rows: list[Row], controllers: list[str], noises: list[str]) -> list[d
     for noise in noises:
         for a, b in combinations(controllers, 2):
             pairs = _pairs(rows, a, b, noise)
-            out.append({
-                "noise": noise, "a": a, "b": b, "pairs": len(pairs),
-                "success_mcnemar": mcnemar([_success(x) for x, _ in pairs],
-                                           [_success(y) for _, y in pairs]),
-                "clearance_static_difference": paired_difference(
-                    [_f(x.get("min_clearance_static")) for x, _ in pairs],
-                    [_f(y.get("min_clearance_static")) for _, y in pairs]),
-                "clearance_dynamic_difference": paired_difference(
-                    [_f(x.get("min_clearance_dynamic")) for x, _ in pairs],
-                    [_f(y.get("min_clearance_dynamic")) for _, y in pairs]),
-            })
+            out.append(
+                {
+                    "noise": noise,
+                    "a": a,
+                    "b": b,
+                    "pairs": len(pairs),
+                    "success_mcnemar": mcnemar(
+                        [_success(x) for x, _ in pairs], [_success(y) for _, y in pairs]
+                    ),
+                    "clearance_static_difference": paired_difference(
+                        [_f(x.get("min_clearance_static")) for x, _ in pairs],
+                        [_f(y.get("min_clearance_static")) for _, y in pairs],
+                    ),
+                    "clearance_dynamic_difference": paired_difference(
+                        [_f(x.get("min_clearance_dynamic")) for x, _ in pairs],
+                        [_f(y.get("min_clearance_dynamic")) for _, y in pairs],
+                    ),
+                }
+            )
     return out
 
 
@@ -106,37 +128,74 @@ def findings(rows: list[Row], noises: list[str]) -> list[dict[str, Any]]:
     """The paper's three findings, each with the numbers that decide it."""
     out: list[dict[str, Any]] = []
     for noise in noises:
-        oa = [r for r in rows if r["controller"] == "object-aware" and r["noise"] == noise
-              and r.get("end_reason") != "error"]
-        both = [(_f(r.get("min_clearance_dynamic")), _f(r.get("min_clearance_static")))
-                for r in oa]
+        oa = [
+            r
+            for r in rows
+            if r["controller"] == "object-aware"
+            and r["noise"] == noise
+            and r.get("end_reason") != "error"
+        ]
+        both = [(_f(r.get("min_clearance_dynamic")), _f(r.get("min_clearance_static"))) for r in oa]
         diff = paired_difference([d for d, _ in both], [s for _, s in both])
         vs_naive = next((p for p in paired(rows, ["object-aware", "naive"], [noise])), None)
         nd = vs_naive["clearance_dynamic_difference"] if vs_naive else bootstrap_mean([])
         v1, v2 = _verdict(diff["lo"], diff["hi"]), _verdict(nd["lo"], nd["hi"])
-        out.append({
-            "finding": "object-aware keeps more room from likely-dynamic than from "
-                       "likely-static objects, and more than naive",
-            "noise": noise,
-            "dynamic_minus_static": diff, "object_aware_minus_naive_dynamic": nd,
-            "verdict": v1 if v1 == v2 else f"{v1} (dynamic vs static); {v2} (vs naive)",
-        })
+        out.append(
+            {
+                "finding": "object-aware keeps more room from likely-dynamic than from "
+                "likely-static objects, and more than naive",
+                "noise": noise,
+                "dynamic_minus_static": diff,
+                "object_aware_minus_naive_dynamic": nd,
+                "verdict": v1 if v1 == v2 else f"{v1} (dynamic vs static); {v2} (vs naive)",
+            }
+        )
     for noise in noises:
-        push = [r for r in rows if r["family"] == "push" and r["noise"] == noise
-                and r["controller"] == "object-aware" and r.get("end_reason") != "error"]
+        push = [
+            r
+            for r in rows
+            if r["family"] == "push"
+            and r["noise"] == noise
+            and r["controller"] == "object-aware"
+            and r.get("end_reason") != "error"
+        ]
         col = wilson(sum(1 for r in push if int(_f(r.get("collisions")) or 0) > 0), len(push))
-        verdict = "no data" if not push else (
-            "holds" if col["k"] == 0 else f"does not hold ({col['k']} of {col['n']} collide)")
-        out.append({"finding": "scene changes are survived without collision "
-                               "(object-aware, push family)", "noise": noise,
-                    "collision": col, "verdict": verdict})
+        verdict = (
+            "no data"
+            if not push
+            else ("holds" if col["k"] == 0 else f"does not hold ({col['k']} of {col['n']} collide)")
+        )
+        out.append(
+            {
+                "finding": "scene changes are survived without collision "
+                "(object-aware, push family)",
+                "noise": noise,
+                "collision": col,
+                "verdict": verdict,
+            }
+        )
     if "nominal" in noises and "high" in noises:
-        classic = {nz: [r for r in rows if r["controller"] == "classic" and r["noise"] == nz
-                        and r.get("end_reason") != "error"] for nz in ("nominal", "high")}
-        rate = {nz: wilson(sum(1 for r in rs if stuck_or_infeasible(r)), len(rs))
-                for nz, rs in classic.items()}
-        others = [r for r in rows if r["controller"] != "classic" and r["noise"] == "high"
-                  and r.get("end_reason") != "error"]
+        classic = {
+            nz: [
+                r
+                for r in rows
+                if r["controller"] == "classic"
+                and r["noise"] == nz
+                and r.get("end_reason") != "error"
+            ]
+            for nz in ("nominal", "high")
+        }
+        rate = {
+            nz: wilson(sum(1 for r in rs if stuck_or_infeasible(r)), len(rs))
+            for nz, rs in classic.items()
+        }
+        others = [
+            r
+            for r in rows
+            if r["controller"] != "classic"
+            and r["noise"] == "high"
+            and r.get("end_reason") != "error"
+        ]
         other_rate = wilson(sum(1 for r in others if stuck_or_infeasible(r)), len(others))
         hi, lo = rate["high"], rate["nominal"]
         if hi["n"] == 0 or lo["n"] == 0:
@@ -147,32 +206,52 @@ def findings(rows: list[Row], noises: list[str]) -> list[dict[str, Any]]:
             verdict = "not shown (more often under noise, but the intervals overlap)"
         else:
             verdict = "does not hold"
-        out.append({"finding": "classic MPC gets stuck or infeasible more often under noise",
-                    "classic_nominal": lo, "classic_high": hi, "others_high": other_rate,
-                    "verdict": verdict})
+        out.append(
+            {
+                "finding": "classic MPC gets stuck or infeasible more often under noise",
+                "classic_nominal": lo,
+                "classic_high": hi,
+                "others_high": other_rate,
+                "verdict": verdict,
+            }
+        )
     return out
 
 
-def summarise(rows: list[Row], controllers: list[str], noises: list[str], families: list[str],
-              wall_time: float, workers: int) -> dict[str, Any]:
+def summarise(
+    rows: list[Row],
+    controllers: list[str],
+    noises: list[str],
+    families: list[str],
+    wall_time: float,
+    workers: int,
+) -> dict[str, Any]:
     groups = []
     for (ctrl, noise, family), rs in sorted(_by(rows, "controller", "noise", "family").items()):
-        groups.append({"controller": ctrl, "noise": noise, "family": family,
-                       **group_stats(rs)})
+        groups.append({"controller": ctrl, "noise": noise, "family": family, **group_stats(rs)})
     for (ctrl, noise), rs in sorted(_by(rows, "controller", "noise").items()):
         groups.append({"controller": ctrl, "noise": noise, "family": "all", **group_stats(rs)})
     walls = [w for r in rows if (w := _f(r.get("wall_time"))) is not None]
     runs = [w for r in rows if (w := _f(r.get("run_wall_time"))) is not None]
     over = [w for r in rows if (w := _f(r.get("overhead"))) is not None]
-    ratio = [o / w for r in rows if (o := _f(r.get("overhead"))) is not None
-             and (w := _f(r.get("run_wall_time"))) is not None and w > 0]
+    ratio = [
+        o / w
+        for r in rows
+        if (o := _f(r.get("overhead"))) is not None
+        and (w := _f(r.get("run_wall_time"))) is not None
+        and w > 0
+    ]
     return {
-        "episodes": len(rows), "controllers": controllers, "noise": noises,
-        "families": families, "groups": groups,
+        "episodes": len(rows),
+        "controllers": controllers,
+        "noise": noises,
+        "families": families,
+        "groups": groups,
         "paired": paired(rows, controllers, noises),
         "findings": findings(rows, noises),
         "throughput": {
-            "workers": workers, "wall_time": wall_time,
+            "workers": workers,
+            "wall_time": wall_time,
             "episodes_per_hour": 3600.0 * len(walls) / wall_time if wall_time > 0 else None,
             "episode_wall_time_median": median(walls) if walls else None,
             "run_wall_time_median": median(runs) if runs else None,

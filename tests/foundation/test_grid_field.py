@@ -7,8 +7,8 @@ import pytest
 
 from services.cbf.config import CbfSettings
 from services.cbf.core import build_grid
-from services.cbf.errors import CbfError
-from services.cbf.sampling import GridField
+from services.foundation.errors import GridFieldError
+from services.foundation.grid_field import GridField
 from tests.cbf.cbf_fixtures import box_tsdf, field
 
 ORIGIN = np.array([-1.35, 0.4])
@@ -123,13 +123,13 @@ def test_single_cell_grid_is_constant() -> None:
     ],
 )
 def test_bad_grids_are_rejected(kwargs: dict[str, object], field_name: str) -> None:
-    with pytest.raises(CbfError, match=field_name):
+    with pytest.raises(GridFieldError, match=field_name):
         GridField(**kwargs)  # type: ignore[arg-type]
 
 
 def test_bad_query_points_are_rejected() -> None:
     f = GridField([0.0, 0.0], 0.05, np.zeros((3, 3)))
-    with pytest.raises(CbfError, match=r"xy must have shape \(N, 2\)"):
+    with pytest.raises(GridFieldError, match=r"xy must have shape \(N, 2\)"):
         f.value(np.zeros((4, 3)))
-    with pytest.raises(CbfError, match="xy contains NaN"):
+    with pytest.raises(GridFieldError, match="xy contains NaN"):
         f.value_and_gradient(np.array([[0.0, np.nan]]))

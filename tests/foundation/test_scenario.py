@@ -4,9 +4,9 @@ from pathlib import Path
 
 import pytest
 
+from services.foundation.errors import ScenarioError
+from services.foundation.scenario import load_scenario, shipped_scenarios
 from services.simulator.config import CameraSettings, SimulatorSettings
-from services.simulator.errors import ScenarioError
-from services.simulator.scenario import load_scenario, shipped_scenarios
 from services.simulator.world import SimWorld
 
 GOOD = """
@@ -160,19 +160,23 @@ def test_missing_section_invalid_toml_and_missing_file(tmp_path: Path) -> None:
 
 def test_a_scenario_carries_settings_defaults_and_its_class_table(tmp_path: Path) -> None:
     (tmp_path / "office.toml").write_text(
-        '[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n')
+        '[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n'
+    )
     text = GOOD.replace('class = "chair"', 'class = "sofa"') + (
         '[settings]\nclasses = "office.toml"\n'
-        '[settings.controller]\ngamma_bar = 0.03\n'
-        '[settings.perception.color]\nmax_chroma_distance = 0.08\n')
+        "[settings.controller]\ngamma_bar = 0.03\n"
+        "[settings.perception.color]\nmax_chroma_distance = 0.08\n"
+    )
     scenario = load_scenario(_write(tmp_path, text))
     assert scenario.classes.path == (tmp_path / "office.toml").resolve()
     assert scenario.classes.stationarity("sofa") == 1
     assert scenario.rgb(scenario.objects[2]) == (0.55, 0.35, 0.25)  # the user's default
     sets = scenario.service_settings()
     assert sets["controller"] == {"gamma_bar": 0.03}
-    assert sets["perception"] == {"color.max_chroma_distance": 0.08,
-                                  "classes": str((tmp_path / "office.toml").resolve())}
+    assert sets["perception"] == {
+        "color.max_chroma_distance": 0.08,
+        "classes": str((tmp_path / "office.toml").resolve()),
+    }
     assert sets["simulator"] == {"classes": str((tmp_path / "office.toml").resolve())}
     assert sets["mapper"] == sets["cbf"] == sets["dashboard"] == {}
     # the world renders the user class, with its stationarity in the truth
@@ -183,12 +187,15 @@ def test_a_scenario_carries_settings_defaults_and_its_class_table(tmp_path: Path
 
 def test_an_unknown_class_names_the_class_table_file(tmp_path: Path) -> None:
     (tmp_path / "office.toml").write_text(
-        '[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n')
-    text = (GOOD.replace('class = "chair"', 'class = "lamp"')
-            + '[settings]\nclasses = "office.toml"\n')
+        '[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n'
+    )
+    text = (
+        GOOD.replace('class = "chair"', 'class = "lamp"') + '[settings]\nclasses = "office.toml"\n'
+    )
     err = _error(tmp_path, text)
-    assert err.problems[0].startswith("objects[2].class: unknown object class 'lamp' in "
-                                      f"class table {tmp_path / 'office.toml'}")
+    assert err.problems[0].startswith(
+        f"objects[2].class: unknown object class 'lamp' in class table {tmp_path / 'office.toml'}"
+    )
     # without a table the shipped one is named
     err = _error(tmp_path, GOOD.replace('class = "chair"', 'class = "lamp"'))
     assert "'lamp' in the shipped class table" in err.problems[0]
@@ -200,8 +207,8 @@ def test_an_unknown_class_names_the_class_table_file(tmp_path: Path) -> None:
 
 
 def test_bad_settings_tables_are_refused(tmp_path: Path) -> None:
-    err = _error(tmp_path, GOOD + "[settings.planner]\nspeed = 1\n")
-    assert err.problems[0].startswith("settings.planner: Extra inputs are not permitted")
+    err = _error(tmp_path, GOOD + "[settings.navigator]\nspeed = 1\n")
+    assert err.problems[0].startswith("settings.navigator: Extra inputs are not permitted")
     err = _error(tmp_path, GOOD + '[settings.simulator]\nscenario = "corridor"\n')
     assert err.problems[0].startswith("settings.simulator: scenario: a scenario cannot name")
     err = _error(tmp_path, GOOD + "[settings]\nclasses = 3\n")

@@ -19,11 +19,13 @@ import threading
 import tomllib
 from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from services.bus import Bus, BusConfig, open_bus
+from schemas.keys import settings_topic
+from schemas.messages import SettingsUpdate
+from services.bus import Bus, BusConfig, Queue, open_bus
 from services.bus.config import BusConfigError, read_password
 
 S = TypeVar("S", bound=BaseModel)
@@ -36,7 +38,8 @@ class SettingsError(ValueError):
 
 def toml_value(v: Any) -> str:
     """A TOML literal of a setting value: bool, int, float, str or path, and lists and
-    tables (dicts) of them, as stack files and ``--set`` take them."""
+    tables (dicts) of them, as stack files and ``--set`` take them.
+    """
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):
@@ -52,7 +55,8 @@ def toml_value(v: Any) -> str:
 
 def parse_value(text: str) -> Any:
     """A ``--set`` value: a TOML literal if it parses as one (number, bool, list,
-    quoted string), else the raw string (so ``mode=geometric`` works unquoted)."""
+    quoted string), else the raw string (so ``mode=geometric`` works unquoted).
+    """
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
@@ -96,14 +100,66 @@ def updated_settings(
         if live_keys is not None and top not in live_keys:
             known = top in type(settings).model_fields
             raise SettingsError(
-                f"{key}: " + ("cannot change at runtime (restart the service)" if known
-                              else "unknown setting")
+                f"{key}: "
+                + ("cannot change at runtime (restart the service)" if known else "unknown setting")
             )
         apply_override(data, key, value)
     try:
         return type(settings).model_validate(data, strict=True)
     except ValidationError as exc:
         raise SettingsError(validation_reason(exc)) from None
+
+
+class LiveSettings(Generic[S]):
+    """A service's settings, changed at runtime only through SettingsUpdate/1 on
+    ``settings/<service>``, all or nothing, strictly (:func:`updated_settings`).
+
+    ``live_keys`` limits which top-level settings may change while running. A refused
+    update is counted (``settings_rejected``), kept as the status' ``last_error`` and
+    logged once per reason; nothing of it is applied.
+    """
+
+    def __init__(
+        self, bus: Bus, settings: S, live_keys: Collection[str] | None = None, maxlen: int = 64
+    ) -> None:
+        self.bus = bus
+        self.current: S = settings
+        self.live_keys = live_keys
+        self.updates: Queue[SettingsUpdate] = bus.queue(settings_topic(bus.service), maxlen)
+
+    def apply(self, update: SettingsUpdate, check: Callable[[S], None] | None = None) -> S | None:
+        """``update`` applied: the new settings (also ``current``), or None if refused.
+
+        ``check(new)`` may raise ValueError to refuse settings the service cannot use
+        with its current state (e.g. a map that cannot be built with them).
+        """
+        values = dict(update.values)
+        try:
+            if update.service != self.bus.service:
+                raise SettingsError(
+                    f"service: update is for {update.service!r}, this is {self.bus.service!r}"
+                )
+            new = updated_settings(self.current, values, self.live_keys)
+            if check is not None:
+                check(new)
+        except ValueError as exc:
+            self.bus.status.refuse("settings", f"{values}: {exc}")
+            return None
+        old = self.current.model_dump()
+        changed = {k: v for k, v in new.model_dump().items() if old[k] != v}
+        self.current = new
+        self.bus.status.count("settings_applied")
+        logging.getLogger(f"semnav.{self.bus.service}").info(
+            "settings applied: %s", changed or "no change"
+        )
+        return new
+
+    def poll(self, check: Callable[[S], None] | None = None) -> S | None:
+        """Apply every pending update in order; the newest applied settings, else None."""
+        applied: S | None = None
+        for update in self.updates.drain():
+            applied = self.apply(update, check) or applied
+        return applied
 
 
 def build_settings(
@@ -132,20 +188,44 @@ def build_settings(
 
 def argument_parser(name: str, description: str) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
-    ap.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                    help="zenoh endpoint to connect to (default tcp/127.0.0.1:7447)")
-    ap.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                    help="zenoh endpoint to listen on (default none)")
+    ap.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="zenoh endpoint to connect to (default tcp/127.0.0.1:7447)",
+    )
+    ap.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="zenoh endpoint to listen on (default none)",
+    )
     ap.add_argument("--namespace", default=None, help="key prefix (default semnav)")
     ap.add_argument("--user", default=None, help="zenoh user/password authentication: user")
-    ap.add_argument("--password-file", default=None, metavar="FILE",
-                    help="file whose first line is the user's password (never on the "
-                    "command line, where ps shows it)")
-    ap.add_argument("--tls-root-ca", default=None, metavar="FILE",
-                    help="CA certificate (PEM) that verifies the router on tls/ endpoints")
+    ap.add_argument(
+        "--password-file",
+        default=None,
+        metavar="FILE",
+        help="file whose first line is the user's password (never on the "
+        "command line, where ps shows it)",
+    )
+    ap.add_argument(
+        "--tls-root-ca",
+        default=None,
+        metavar="FILE",
+        help="CA certificate (PEM) that verifies the router on tls/ endpoints",
+    )
     ap.add_argument("--config", default=None, metavar="FILE", help="TOML settings file")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    dest="overrides", help="override one setting (dotted keys for nested)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
+        help="override one setting (dotted keys for nested)",
+    )
     ap.add_argument("--log-level", default="INFO")
     return ap
 
@@ -170,7 +250,8 @@ def bus_config(args: argparse.Namespace) -> BusConfig:
 
 def watch_parent(stop: threading.Event, period: float = 0.5) -> None:
     """Stop when the parent (the supervisor) dies, so a SIGKILLed supervisor leaves no
-    orphans. Polls getppid(): PR_SET_PDEATHSIG would follow the spawning *thread*."""
+    orphans. Polls getppid(): PR_SET_PDEATHSIG would follow the spawning *thread*.
+    """
     parent = os.getppid()
     if parent == 1:
         return
@@ -186,7 +267,8 @@ def watch_parent(stop: threading.Event, period: float = 0.5) -> None:
 def serve(bus: Bus, step: Callable[[], None], stop: threading.Event, poll_s: float) -> None:
     """The loop of a node that reacts to its inputs: wait for the bus to wake it (or
     ``poll_s`` s), run ``step``, and count an exception of a step in the status
-    (``errors``, ``last_error``) instead of going down; until ``stop`` is set."""
+    (``errors``, ``last_error``) instead of going down; until ``stop`` is set.
+    """
     while not stop.is_set():
         bus.wait(poll_s)
         if stop.is_set():

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from services.simulator.geometry import box_signed_distance, disk_clearance, wrap_angle
+from services.foundation.boxes import box_signed_distance, disk_clearance
+from services.foundation.se2 import wrap_angle
 
 
 def _rot(heading: float, x: float, y: float) -> tuple[float, float]:

@@ -13,11 +13,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 
-def wrap_angle(angle: float) -> float:
-    """``angle`` (rad) wrapped to [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def box_signed_distance(x: float, y: float, boxes: NDArray[np.float64]) -> NDArray[np.float64]:
     """Signed distance from the point (x, y) to each box footprint, m.
 

@@ -1,5 +1,5 @@
 """Sampling a CBF grid at arbitrary points: the one function the controller and the
-dashboard share, so both see the same continuous ``h`` (MATH.md section 2, last part).
+dashboard share, so both see the same continuous ``h`` (docs/math.md, section 2).
 
 Value: bilinear interpolation of the cell values, where ``h[iy, ix]`` sits at
 ``origin + (ix, iy) * resolution``. Outside the grid the query point is first clamped
@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from services.cbf.errors import CbfError
+from services.foundation.errors import GridFieldError
 
 __all__ = ["GridField"]
 
@@ -49,17 +49,17 @@ class GridField:
         """
         o = np.asarray(origin, dtype=np.float64)
         if o.shape != (2,) or not np.all(np.isfinite(o)):
-            raise CbfError(f"origin must be a finite (2,) vector, got {origin!r}")
+            raise GridFieldError(f"origin must be a finite (2,) vector, got {origin!r}")
         if not (np.isfinite(resolution) and resolution > 0):
-            raise CbfError(f"resolution must be finite and > 0, got {resolution!r}")
+            raise GridFieldError(f"resolution must be finite and > 0, got {resolution!r}")
         values = np.array(h, dtype=np.float64)
         if values.ndim != 2 or values.size == 0:
-            raise CbfError(f"h must be a non-empty (ny, nx) array, got shape {values.shape}")
+            raise GridFieldError(f"h must be a non-empty (ny, nx) array, got shape {values.shape}")
         if not np.all(np.isfinite(values)):
-            raise CbfError("h contains NaN or inf")
+            raise GridFieldError("h contains NaN or inf")
         d = resolution / 2.0 if step is None else float(step)
         if not (np.isfinite(d) and d > 0):
-            raise CbfError(f"step must be finite and > 0, got {step!r}")
+            raise GridFieldError(f"step must be finite and > 0, got {step!r}")
         self.origin: F64 = o
         self.resolution = float(resolution)
         self.h: F64 = values
@@ -74,9 +74,9 @@ class GridField:
     def _check(self, xy: npt.ArrayLike) -> F64:
         p = np.asarray(xy, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 2:
-            raise CbfError(f"xy must have shape (N, 2), got {p.shape}")
+            raise GridFieldError(f"xy must have shape (N, 2), got {p.shape}")
         if not np.all(np.isfinite(p)):
-            raise CbfError("xy contains NaN or inf")
+            raise GridFieldError("xy contains NaN or inf")
         return p
 
     def _bilinear(self, p: F64) -> F64:
@@ -97,7 +97,7 @@ class GridField:
         return out
 
     def value(self, xy: npt.ArrayLike) -> F64:
-        """h at world points ``xy`` (N, 2), m -> (N,) float64."""
+        """H at world points ``xy`` (N, 2), m -> (N,) float64."""
         return self._bilinear(self._check(xy))
 
     def _gradient(self, p: F64) -> F64:
@@ -110,10 +110,10 @@ class GridField:
         return g
 
     def gradient(self, xy: npt.ArrayLike) -> F64:
-        """grad h at world points ``xy`` (N, 2), m -> (N, 2) float64 (dh/dx, dh/dy), 1/m."""
+        """Grad h at world points ``xy`` (N, 2), m -> (N, 2) float64 (dh/dx, dh/dy), 1/m."""
         return self._gradient(self._check(xy))
 
     def value_and_gradient(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """h (N,) and grad_h (N, 2), float64, at world points ``xy`` (N, 2), m."""
+        """H (N,) and grad_h (N, 2), float64, at world points ``xy`` (N, 2), m."""
         p = self._check(xy)
         return self._bilinear(p), self._gradient(p)

@@ -1,4 +1,4 @@
-"""``python -m services.bus.ping``: a bus echo responder for round-trip measurements.
+"""``python -m services.ping``: a bus echo responder for round-trip measurements.
 
 Every Goal on ``<ns>/diag/ping/goal`` is re-published on ``<ns>/diag/pong/goal`` and every
 Frame on ``<ns>/diag/ping/frame`` on ``<ns>/diag/pong/frame``, decoded and re-encoded on
@@ -13,6 +13,7 @@ import threading
 
 from pydantic import BaseModel
 
+from schemas.keys import Topic
 from schemas.messages import Frame, Goal, Message
 from services.bus import Bus, Publisher, Queue
 from services.runtime import service_main
@@ -25,8 +26,8 @@ class PingSettings(BaseModel):
 def run(bus: Bus, settings: PingSettings, stop: threading.Event) -> None:
     pairs: list[tuple[Queue[Message], Publisher[Message]]] = []
     for name, model in (("goal", Goal), ("frame", Frame)):
-        box: Queue[Message] = bus.queue(f"diag/ping/{name}", model, maxlen=1024)
-        pairs.append((box, bus.publisher(f"diag/pong/{name}", model)))
+        box: Queue[Message] = bus.queue(Topic(f"diag/ping/{name}", model), maxlen=1024)
+        pairs.append((box, bus.publisher(Topic(f"diag/pong/{name}", model))))
     bus.start()
     while not stop.is_set():
         bus.wait(0.1)

@@ -171,9 +171,7 @@ def parse_stack(text: str, source: str = "<string>", base_dir: Path | None = Non
         raise StackError(f"{source}: defaults: must be a table")
     services = data.get("services", [])
     if isinstance(services, list):
-        data["services"] = [
-            {**defaults, **s} if isinstance(s, dict) else s for s in services
-        ]
+        data["services"] = [{**defaults, **s} if isinstance(s, dict) else s for s in services]
     try:
         stack = Stack.model_validate(data)
     except ValidationError as exc:

@@ -1,6 +1,6 @@
 """Scenario files: a TOML description of one indoor scene, validated into pydantic models.
 
-Format (see ARCHITECTURE.md, "Scenarios"); units are SI, poses in the world frame
+Format (docs/architecture.md, "Scenarios"); units are SI, poses in the world frame
 (x, y in metres, angles in radians counter-clockwise from +x)::
 
     name = "corridor"
@@ -68,7 +68,8 @@ from schemas.classes import (
     UnknownClassError,
     load_class_table,
 )
-from services.simulator.errors import ScenarioError
+from services.foundation.errors import ScenarioError
+from services.foundation.registry import SERVICES
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "compose" / "scenarios"
 """Where shipped scenarios live: ``<repo>/compose/scenarios/<name>.toml``."""
@@ -133,7 +134,6 @@ class EventSpec(_Strict):
     )
 
 
-SERVICES = ("simulator", "perception", "mapper", "cbf", "controller", "dashboard")
 Setting = str | int | float | bool | list[Any]
 
 
@@ -155,11 +155,13 @@ class ScenarioSettings(_Strict):
     """``[settings]``: a scene's settings defaults (module docstring)."""
 
     classes: str | None = Field(
-        None, min_length=1, description="class table file, relative to the scenario file")
+        None, min_length=1, description="class table file, relative to the scenario file"
+    )
     simulator: dict[str, Any] = Field(default_factory=dict)
     perception: dict[str, Any] = Field(default_factory=dict)
     mapper: dict[str, Any] = Field(default_factory=dict)
     cbf: dict[str, Any] = Field(default_factory=dict)
+    planner: dict[str, Any] = Field(default_factory=dict)
     controller: dict[str, Any] = Field(default_factory=dict)
     dashboard: dict[str, Any] = Field(default_factory=dict)
 
@@ -203,7 +205,8 @@ class Scenario(_Strict):
         services that read classes (simulator, perception), when it is not the shipped
         one; and perception's ``color.table`` with every custom object colour of the
         scene (the colour segmenter's references come from the user's data, never from
-        code)."""
+        code).
+        """
         out = {svc: self.settings.service(svc) for svc in SERVICES}
         if self._classes.path is not None:
             for svc in ("simulator", "perception"):
@@ -281,8 +284,12 @@ def shipped_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def parse_scenario(data: dict[str, Any], source: str = "<scenario>",
-                   classes: ClassTable | None = None, base_dir: Path | None = None) -> Scenario:
+def parse_scenario(
+    data: dict[str, Any],
+    source: str = "<scenario>",
+    classes: ClassTable | None = None,
+    base_dir: Path | None = None,
+) -> Scenario:
     """Validate an already-parsed TOML table; raises :class:`ScenarioError` naming the field.
 
     ``classes``: the class table to check the objects against; None = the file its

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.supervisor.stack import (
+from services.foundation.stack import (
     ServiceSpec,
     StackError,
     backoff_delay,
@@ -45,15 +45,19 @@ def test_start_order_follows_dependencies_and_defaults_apply() -> None:
     ("text", "expected"),
     [
         ('[[services]]\nname = "a"\nrestart = "sometimes"', "services[0].restart"),
-        ('[[services]]\nname = "a"\ndepends_on = ["b"]',
-         "services[0].depends_on: unknown service 'b'"),
+        (
+            '[[services]]\nname = "a"\ndepends_on = ["b"]',
+            "services[0].depends_on: unknown service 'b'",
+        ),
         ('[[services]]\nname = "a"\n[[services]]\nname = "a"', "services[1].name: duplicate"),
-        ('[[services]]\nname = "a"\ndepends_on=["b"]\n[[services]]\nname="b"\ndepends_on=["a"]',
-         "cycle a -> b -> a"),
+        (
+            '[[services]]\nname = "a"\ndepends_on=["b"]\n[[services]]\nname="b"\ndepends_on=["a"]',
+            "cycle a -> b -> a",
+        ),
         ('[[services]]\nname = "a"\ncolour = "red"', "services[0].colour: Extra inputs"),
         ('[[services]]\nname = "Bad Name"', "services[0]: name 'Bad Name'"),
         ('[[services]]\nname = "a"\nbackoff_initial = -1', "services[0].backoff_initial"),
-        ('[api]\nport = 99999', "api.port"),
+        ("[api]\nport = 99999", "api.port"),
         ('name = "x"\n[[services]\nname = "a"', "line 2"),
     ],
 )

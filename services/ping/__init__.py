@@ -1,0 +1,1 @@
+"""A bus echo responder for round-trip measurements (``python -m services.ping``)."""
