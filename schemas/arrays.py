@@ -203,7 +203,9 @@ _F32_MAX_BITS = np.uint32(0x7F7FFFFF)  # the bits of float32's largest finite va
 
 
 def _values_plainly_fine(arr: np.ndarray, finite: bool, min_value: float | None) -> bool:
-    """One read of ``arr`` that proves the finite and min-value checks pass (a False is
+    """Whether one read of ``arr`` proves the finite and min-value checks pass.
+
+    One read of ``arr`` that proves the finite and min-value checks pass (a False is
     no verdict: the exact checks then run and name what is wrong).
 
     * float32 with ``min_value == 0``: as uint32 bits, every value in [+0, largest

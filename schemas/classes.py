@@ -157,8 +157,10 @@ class _ClassRow(BaseModel):
     def info(self) -> ClassInfo:
         s: Stationarity = 1 if self.stationarity in ("static", 1) else 0
         return ClassInfo(
-            stationarity=s, default_color=self.color, colors=tuple(tuple(c) for c in self.colors)
-        )  # type: ignore[misc]
+            stationarity=s,
+            default_color=self.color,
+            colors=tuple(tuple(c) for c in self.colors),  # type: ignore[misc]
+        )
 
 
 class _ClassFile(BaseModel):
@@ -178,7 +180,9 @@ def _errors(err: ValidationError) -> str:
 
 
 def parse_class_table(data: Mapping[str, Any], source: str, path: Path | None = None) -> ClassTable:
-    """The shipped table with the rows of ``data`` (a parsed class table file) added or
+    """The shipped table with the rows of a class table file added.
+
+    The shipped table with the rows of ``data`` (a parsed class table file) added or
     replacing shipped ones; raises :class:`ClassTableError` naming ``source`` and the field.
     """
     try:

@@ -48,7 +48,9 @@ def encode(msg: Message) -> bytes:
 
 
 def encode_into(msg: Message, buffer: bytearray) -> None:
-    """Pack a message into ``buffer`` (resized to the payload; its memory is reused
+    """Pack a message into ``buffer``, reused from one message to the next.
+
+    Pack a message into ``buffer`` (resized to the payload; its memory is reused
     from one message to the next, which spares a large allocation per message).
     """
     _ENCODER.encode_into(to_wire(msg), buffer)
@@ -198,7 +200,9 @@ def _fast_reader(model: type[Message]) -> tuple[msgspec.msgpack.Decoder[Any], _M
 
 
 def unpack_views(payload: Payload, model: type[Message]) -> dict[str, Any] | None:
-    """The map :func:`unpack` would give for a payload of ``model``, but with every
+    """The map :func:`unpack` would give, with arrays as read-only views on ``payload``.
+
+    The map :func:`unpack` would give for a payload of ``model``, but with every
     array's ``data`` a read-only view on ``payload``; None if the fast reader does not
     accept the payload (then the plain decoder must judge it).
     """

@@ -137,10 +137,12 @@ class Keys:
 
     @property
     def all_status(self) -> str:
+        """Key expression of every service's ServiceStatus."""
         return f"{self.namespace}/status/*"
 
     @property
     def all_alive(self) -> str:
+        """Key expression of every service's liveliness token."""
         return f"{self.namespace}/alive/*"
 
     frame = property(lambda self: self.key("sim/frame"))

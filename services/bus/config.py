@@ -48,6 +48,7 @@ def read_password(path: Path) -> str:
 
 
 def check_endpoints(v: list[str]) -> list[str]:
+    """``v`` if every endpoint is ``<protocol>/<address>`` of a known protocol, else ValueError."""
     for ep in v:
         proto, sep, addr = ep.partition("/")
         if not sep or proto not in PROTOCOLS:
@@ -203,7 +204,9 @@ class RouterConfig(BaseModel):
         return self.model_copy(update=update)
 
     def client_endpoints(self) -> list[str]:
-        """Where a client on this machine connects: the listen endpoints, with a wildcard
+        """Where a client on this machine connects.
+
+        Where a client on this machine connects: the listen endpoints, with a wildcard
         address (``0.0.0.0``, ``[::]``) replaced by loopback.
         """
         out = []

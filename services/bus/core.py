@@ -101,11 +101,14 @@ class Publisher(Generic[M]):
 
     @property
     def next_seq(self) -> int:
+        """The seq the next ``put`` will stamp."""
         return self._seq
 
 
 def _checked(topic: Topic[M]) -> tuple[str, type[M]]:
-    """``topic``'s suffix and model; TypeError if a contract suffix names another model
+    """``topic``'s suffix and model, checked against the contract.
+
+    ``topic``'s suffix and model; TypeError if a contract suffix names another model
     (a Topic built by hand, not one of the ``schemas.keys`` constants).
     """
     want = TOPICS.get(topic.suffix)
@@ -118,7 +121,9 @@ _WALL_TIME_KEY = b"\xa9wall_time\xcb"  # fixstr(9) "wall_time", then a msgpack f
 
 
 def _restamp(payload: bytearray, wall_time: float) -> bool:
-    """Overwrite the header's ``wall_time`` (a float64 near the start of every encoded
+    """Overwrite the header's ``wall_time`` in place.
+
+    Overwrite the header's ``wall_time`` (a float64 near the start of every encoded
     message) in place; False if it is not where the header puts it.
     """
     at = payload.find(_WALL_TIME_KEY, 0, 256)
@@ -151,10 +156,12 @@ class LivelinessView:
             self._wakeup.set()
 
     def alive(self) -> set[str]:
+        """Services whose liveliness token is alive now."""
         with self._lock:
             return set(self._alive)
 
     def is_alive(self, service: str) -> bool:
+        """Whether ``service``'s liveliness token is alive now."""
         with self._lock:
             return service in self._alive
 
@@ -183,7 +190,9 @@ class Bus(abc.ABC):
     def _declare_subscriber(
         self, key_expr: str, on_payload: Callable[[str, bytes], None], latched: bool = False
     ) -> None:
-        """Deliver payloads on ``key_expr``; ``latched``: also ask the live publishers for
+        """Deliver payloads on ``key_expr`` to ``on_payload``.
+
+        Deliver payloads on ``key_expr``; ``latched``: also ask the live publishers for
         the payload they keep, once, now.
         """
 
@@ -243,7 +252,9 @@ class Bus(abc.ABC):
         return mailbox
 
     def subscribe_raw(self, suffix: str, on_payload: Callable[[str, bytes], None]) -> None:
-        """Hand every payload on ``suffix`` (may contain ``*``/``**``) to ``on_payload``
+        """Hand every payload on ``suffix`` to ``on_payload`` undecoded.
+
+        Hand every payload on ``suffix`` (may contain ``*``/``**``) to ``on_payload``
         undecoded, with its key suffix (the part after the namespace), for tools that keep
         the wire bytes (the recorder). The callback must only hand over; it runs in the
         transport's thread.
@@ -258,7 +269,9 @@ class Bus(abc.ABC):
         self._declare_subscriber(self.keys.key(suffix), on_raw)
 
     def has_subscribers(self, suffix: str) -> bool | None:
-        """Whether the transport knows of a subscriber for a key this bus publishes on
+        """Whether the transport knows of a subscriber for a key this bus publishes on.
+
+        Whether the transport knows of a subscriber for a key this bus publishes on
         (True/False), or None if it cannot tell. Routes appear asynchronously: a tool
         that must not lose its first messages (the replayer) waits for True.
         """
@@ -268,7 +281,9 @@ class Bus(abc.ABC):
         return None
 
     def publisher_raw(self, suffix: str) -> RawSink:
-        """A sink that puts payloads on ``suffix`` exactly as given (no stamping): replay
+        """A sink that puts payloads on ``suffix`` exactly as given.
+
+        A sink that puts payloads on ``suffix`` exactly as given (no stamping): replay
         of recorded wire bytes. The caller is responsible for the payload's validity.
         """
         sink = self._declare_publisher(self.keys.key(suffix))
@@ -305,7 +320,9 @@ class Bus(abc.ABC):
 
     # -- lifecycle ----------------------------------------------------------------------
     def start(self, state: Any = "running") -> None:
-        """Declare this service alive, start the 1 Hz status heartbeat and obey delay
+        """Declare this service alive and start its heartbeat.
+
+        Declare this service alive, start the 1 Hz status heartbeat and obey delay
         requests on ``diag/delay/<service>``.
         """
         self.subscribe(delay_topic(self.service), _DelayInbox(self))
@@ -335,6 +352,7 @@ class Bus(abc.ABC):
         )
 
     def publish_status(self) -> None:
+        """Publish this bus's ServiceStatus now (the heartbeat calls it at 1 Hz)."""
         if self._status_pub is None:
             return
         s = self.status
@@ -360,9 +378,11 @@ class Bus(abc.ABC):
 
     @property
     def closed(self) -> bool:
+        """Whether :meth:`close` has run."""
         return self._closed.is_set()
 
     def close(self) -> None:
+        """Publish a last ``stopping`` status, withdraw the token and close the transport."""
         if self._closed.is_set():
             return
         self.status.state = "stopping"

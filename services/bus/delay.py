@@ -47,6 +47,7 @@ class OutputDelay:
         self._until: float | None = None
 
     def set(self, ms: int, seconds: float | None = None) -> None:
+        """Turn the delay on (``ms > 0``) or off (``ms == 0``), for ``seconds`` if given."""
         if not 0 <= ms <= MAX_DELAY_MS:
             raise DiagError(f"delay_ms: {ms} is not in [0, {MAX_DELAY_MS}]")
         if seconds is not None and not 0.0 < seconds <= MAX_DELAY_SECONDS:
@@ -64,7 +65,9 @@ class OutputDelay:
             return self._ms
 
     def hold(self) -> float:
-        """Sleep for the delay in force (a publisher calls this before each put); returns
+        """Sleep for the delay in force.
+
+        Sleep for the delay in force (a publisher calls this before each put); returns
         the seconds slept (0.0 when off).
         """
         seconds = self.ms / 1e3

@@ -43,6 +43,7 @@ class FakeHub:
             cb(key, payload)
 
     def has_subscriber(self, key: str) -> bool:
+        """Whether any subscription's pattern matches ``key``."""
         with self._lock:
             return any(self._match(pat, key) for pat, _ in self._subs)
 
@@ -68,6 +69,7 @@ class FakeHub:
             self._kept.pop(publisher, None)
 
     def token(self, key: str, alive: bool) -> None:
+        """Declare (``alive``) or withdraw a liveliness token and tell the watchers."""
         with self._lock:
             (self._tokens.add if alive else self._tokens.discard)(key)
             watchers = [cb for pat, cb in self._watchers if self._match(pat, key)]
@@ -75,6 +77,7 @@ class FakeHub:
             cb(key, alive)
 
     def watch(self, pattern: str, cb: Callable[[str, bool], None]) -> None:
+        """Call ``cb(key, alive)`` on token changes matching ``pattern`` (and now, for present ones)."""
         with self._lock:
             self._watchers.append((pattern, cb))
             present = [k for k in self._tokens if self._match(pattern, k)]

@@ -23,6 +23,7 @@ class Wakeup:
         self._event = threading.Event()
 
     def set(self) -> None:
+        """Wake every waiter."""
         self._event.set()
 
     def wait(self, timeout: float | None) -> bool:
@@ -46,6 +47,7 @@ class Mailbox(abc.ABC, Generic[T]):
         self.dropped = 0
 
     def put(self, item: T) -> None:
+        """Hand over one item (from the transport's thread)."""
         with self._lock:
             self.received += 1
             self._put(item)

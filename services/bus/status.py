@@ -30,6 +30,7 @@ class StatusReporter:
         self._log = logger or logging.getLogger(f"semnav.{service}")
 
     def count(self, name: str, n: int = 1) -> None:
+        """Add ``n`` to the counter ``name``."""
         with self._lock:
             self._counters[name] += n
 
@@ -52,7 +53,9 @@ class StatusReporter:
         self._once(f"rejected {topic}: {reason}", logging.WARNING)
 
     def refuse(self, what: str, reason: str) -> None:
-        """An input the service's own checks refused (a goal, a grid, a settings update):
+        """Count, keep and log once an input the service's own checks refused.
+
+        An input the service's own checks refused (a goal, a grid, a settings update):
         count ``<what>_rejected``, keep the reason as ``last_error``, log once per reason.
         """
         self.count(f"{what}_rejected")
@@ -81,15 +84,18 @@ class StatusReporter:
             self._ticks.popleft()
 
     def rate_hz(self, now: float | None = None) -> float:
+        """Outputs (:meth:`tick`) in the last second, Hz."""
         t = time.monotonic() if now is None else now
         with self._lock:
             self._trim(t)
             return float(len(self._ticks))
 
     def counters(self) -> dict[str, int]:
+        """A copy of every counter."""
         with self._lock:
             return dict(self._counters)
 
     def get(self, name: str) -> int:
+        """One counter (0 if never counted)."""
         with self._lock:
             return self._counters[name]

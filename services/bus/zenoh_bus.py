@@ -94,7 +94,9 @@ class ZenohBus(Bus):
         return bool(getattr(status, "matching", status))
 
     def _shm_payload(self, payload: bytes | bytearray) -> Any:
-        """``payload`` written into this bus's shared-memory pool when it is large (one
+        """The bytes to put for ``payload``: in shared memory when large.
+
+        ``payload`` written into this bus's shared-memory pool when it is large (one
         copy, and zenoh passes the buffer on as it is), else ``payload`` itself (zenoh
         copies it, and into its own pool when large). A full pool falls back to the
         latter: a slow subscriber never blocks the publisher here.
@@ -163,7 +165,9 @@ class ZenohBus(Bus):
 
 
 def router_config(config: RouterConfig) -> zenoh.Config:
-    """The zenoh.Config of the embedded router: listen endpoints, lease, and the security
+    """The zenoh.Config of the embedded router.
+
+    The zenoh.Config of the embedded router: listen endpoints, lease, and the security
     settings (usrpwd dictionary, TLS certificate and key, access control).
     """
     conf = zenoh_config(
@@ -203,4 +207,5 @@ class Router:
         self.session = zenoh.open(router_config(config))
 
     def close(self) -> None:
+        """Stop the router."""
         self.session.close()  # type: ignore[no-untyped-call]

@@ -17,7 +17,8 @@ def box_signed_distance(x: float, y: float, boxes: NDArray[np.float64]) -> NDArr
     """Signed distance from the point (x, y) to each box footprint, m.
 
     Args:
-        x, y: the point, world frame, m.
+        x: the point's x, world frame, m.
+        y: the point's y, world frame, m.
         boxes: float64 (N, 5) rows ``[cx, cy, heading, sx, sy]``.
 
     Returns:

@@ -1,4 +1,6 @@
-"""Sampling a CBF grid at arbitrary points: the one function the controller and the
+"""Sampling a CBF grid at arbitrary points.
+
+Sampling a CBF grid at arbitrary points: the one function the controller and the
 dashboard share, so both see the same continuous ``h`` (docs/math.md, section 2).
 
 Value: bilinear interpolation of the cell values, where ``h[iy, ix]`` sits at

@@ -200,7 +200,9 @@ class Scenario(_Strict):
         return obj.color if obj.color is not None else self._classes.default_color(obj.class_name)
 
     def service_settings(self) -> dict[str, dict[str, Setting]]:
-        """Per-service settings this scene implies, as dotted ``--set`` keys: its
+        """Per-service settings this scene implies, as dotted ``--set`` keys.
+
+        Per-service settings this scene implies, as dotted ``--set`` keys: its
         ``[settings.<service>]`` defaults; the class table file (absolute) for the
         services that read classes (simulator, perception), when it is not the shipped
         one; and perception's ``color.table`` with every custom object colour of the

@@ -32,6 +32,7 @@ class Pose2:
 
     @staticmethod
     def identity() -> Pose2:
+        """The identity transform."""
         return Pose2(0.0, 0.0, 0.0)
 
     def __matmul__(self, other: Pose2) -> Pose2:
@@ -43,10 +44,12 @@ class Pose2:
         )
 
     def inverse(self) -> Pose2:
+        """The inverse transform (``p @ p.inverse()`` is the identity)."""
         c, s = math.cos(self.theta), math.sin(self.theta)
         return Pose2(-c * self.x - s * self.y, s * self.x - c * self.y, wrap_angle(-self.theta))
 
     def is_finite(self) -> bool:
+        """Whether x, y and theta are all finite."""
         return all(math.isfinite(v) for v in (self.x, self.y, self.theta))
 
     def apply(self, xy: FloatArray) -> FloatArray:

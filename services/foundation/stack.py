@@ -71,6 +71,7 @@ class ServiceSpec(_Strict):
 
     @property
     def python_module(self) -> str:
+        """The module the supervisor starts with ``python -m``."""
         return self.module or f"services.{self.name}"
 
 
@@ -79,6 +80,8 @@ class RouterSpec(RouterConfig):
 
 
 class ApiSpec(_Strict):
+    """``[api]``: where the supervisor's HTTP API listens."""
+
     host: str = "127.0.0.1"
     port: int = Field(7450, ge=0, le=65535)
 
@@ -129,6 +132,7 @@ class Stack(_Strict):
         return order
 
     def service(self, name: str) -> ServiceSpec:
+        """The service named ``name``; KeyError if the stack has none."""
         for s in self.services:
             if s.name == name:
                 return s
@@ -162,6 +166,7 @@ def resolve_stack_path(name_or_path: str) -> Path:
 
 
 def parse_stack(text: str, source: str = "<string>", base_dir: Path | None = None) -> Stack:
+    """A stack file's text, validated; StackError names ``source`` and the line or field."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -182,6 +187,7 @@ def parse_stack(text: str, source: str = "<string>", base_dir: Path | None = Non
 
 
 def load_stack(name_or_path: str) -> Stack:
+    """A shipped stack by name, or a stack file by path, validated."""
     path = resolve_stack_path(name_or_path)
     try:
         text = path.read_text()

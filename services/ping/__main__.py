@@ -24,6 +24,7 @@ class PingSettings(BaseModel):
 
 
 def run(bus: Bus, settings: PingSettings, stop: threading.Event) -> None:
+    """Echo every ping as a pong until ``stop`` is set."""
     pairs: list[tuple[Queue[Message], Publisher[Message]]] = []
     for name, model in (("goal", Goal), ("frame", Frame)):
         box: Queue[Message] = bus.queue(Topic(f"diag/ping/{name}", model), maxlen=1024)

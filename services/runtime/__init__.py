@@ -37,7 +37,9 @@ class SettingsError(ValueError):
 
 
 def toml_value(v: Any) -> str:
-    """A TOML literal of a setting value: bool, int, float, str or path, and lists and
+    """A TOML literal of a setting value.
+
+    A TOML literal of a setting value: bool, int, float, str or path, and lists and
     tables (dicts) of them, as stack files and ``--set`` take them.
     """
     if isinstance(v, bool):
@@ -54,7 +56,9 @@ def toml_value(v: Any) -> str:
 
 
 def parse_value(text: str) -> Any:
-    """A ``--set`` value: a TOML literal if it parses as one (number, bool, list,
+    """A ``--set`` value, parsed.
+
+    A ``--set`` value: a TOML literal if it parses as one (number, bool, list,
     quoted string), else the raw string (so ``mode=geometric`` works unquoted).
     """
     try:
@@ -88,7 +92,9 @@ def validation_reason(exc: ValidationError) -> str:
 def updated_settings(
     settings: S, values: Mapping[str, Any], live_keys: Collection[str] | None = None
 ) -> S:
-    """``settings`` with the dotted-key ``values`` applied, re-validated strictly as a
+    """``settings`` with dotted-key ``values`` applied, re-validated strictly.
+
+    ``settings`` with the dotted-key ``values`` applied, re-validated strictly as a
     whole (``True`` is not a number, ``"0.5"`` not a float), for live SettingsUpdate/1.
 
     ``live_keys`` limits which top-level settings may change at runtime. Raises
@@ -111,7 +117,9 @@ def updated_settings(
 
 
 class LiveSettings(Generic[S]):
-    """A service's settings, changed at runtime only through SettingsUpdate/1 on
+    """A service's settings, changed at runtime only through SettingsUpdate/1.
+
+    A service's settings, changed at runtime only through SettingsUpdate/1 on
     ``settings/<service>``, all or nothing, strictly (:func:`updated_settings`).
 
     ``live_keys`` limits which top-level settings may change while running. A refused
@@ -187,6 +195,7 @@ def build_settings(
 
 
 def argument_parser(name: str, description: str) -> argparse.ArgumentParser:
+    """The command line every service shares (module docstring)."""
     ap = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
     ap.add_argument(
         "--connect",
@@ -231,6 +240,7 @@ def argument_parser(name: str, description: str) -> argparse.ArgumentParser:
 
 
 def bus_config(args: argparse.Namespace) -> BusConfig:
+    """The bus settings of the command line; SettingsError for a bad combination."""
     kw: dict[str, Any] = {}
     if args.connect is not None:
         kw["connect"] = args.connect
@@ -249,7 +259,9 @@ def bus_config(args: argparse.Namespace) -> BusConfig:
 
 
 def watch_parent(stop: threading.Event, period: float = 0.5) -> None:
-    """Stop when the parent (the supervisor) dies, so a SIGKILLed supervisor leaves no
+    """Stop when the parent (the supervisor) dies.
+
+    Stop when the parent (the supervisor) dies, so a SIGKILLed supervisor leaves no
     orphans. Polls getppid(): PR_SET_PDEATHSIG would follow the spawning *thread*.
     """
     parent = os.getppid()
@@ -265,7 +277,9 @@ def watch_parent(stop: threading.Event, period: float = 0.5) -> None:
 
 
 def serve(bus: Bus, step: Callable[[], None], stop: threading.Event, poll_s: float) -> None:
-    """The loop of a node that reacts to its inputs: wait for the bus to wake it (or
+    """The loop of a node that reacts to its inputs.
+
+    The loop of a node that reacts to its inputs: wait for the bus to wake it (or
     ``poll_s`` s), run ``step``, and count an exception of a step in the status
     (``errors``, ``last_error``) instead of going down; until ``stop`` is set.
     """

@@ -14,7 +14,7 @@ from schemas.messages import Path
 from services.controller.config import ControllerSettings
 from services.controller.mpc import MpcCbf
 from services.controller.path import PathGeometry, PathTracker, ProgressMonitor
-from tests.controller.test_controller_node import GOAL, Harness
+from tests.controller.test_controller_node import GOAL_XY, Harness
 from tests.util import wait_for
 
 
@@ -65,7 +65,7 @@ def test_mpc_follows_the_path_reference_not_the_goal(linear_barrier: Callable[..
         MpcCbf(s).step(x, goal, barrier, ref[:5])
 
 
-def up_first(n: int, goal: tuple[float, float] = GOAL) -> Path:
+def up_first(n: int, goal: tuple[float, float] = GOAL_XY) -> Path:
     """A path from the origin that goes up (+y) before it turns to the goal."""
     return Path(
         status="ok",
