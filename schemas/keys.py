@@ -16,6 +16,7 @@ from schemas.messages import (
     Path,
     Plan,
     PoseEstimate,
+    Reset,
     ServiceStatus,
     SettingsUpdate,
     SimControl,
@@ -54,6 +55,7 @@ CMD_VEL = Topic("controller/cmd_vel", VelocityCommand)
 PLAN = Topic("controller/plan", Plan)
 PATH = Topic("planner/path", Path)
 GOAL = Topic("goal", Goal, latched=True)
+RESET = Topic("reset", Reset)
 
 CONTRACT: tuple[Topic[Any], ...] = (
     SIM_FRAME,
@@ -68,6 +70,7 @@ CONTRACT: tuple[Topic[Any], ...] = (
     PATH,
     GOAL,
     SIM_CONTROL,
+    RESET,
 )
 """Every data topic of the contract (docs/wire.md)."""
 

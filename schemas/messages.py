@@ -16,7 +16,7 @@ from __future__ import annotations
 from typing import Annotated, ClassVar, Literal, Self
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, JsonValue, model_validator
 
 from schemas.arrays import ArraySpec
 
@@ -452,9 +452,35 @@ class ServiceStatus(Message):
     rate_hz: float = Field(ge=0.0, description="main-loop output rate over the last second")
     last_error: str | None = None
     counters: dict[str, int] = Field(default_factory=dict)
+    run_id: str | None = Field(
+        None,
+        max_length=128,
+        description="the run the service's state belongs to: the newest Reset/1's run_id "
+        "(nil until a reset; an optional field of ServiceStatus/1)",
+    )
 
 
 # --- control from the dashboard and experiments -----------------------------------------
+
+
+class Reset(Message):
+    """Reset a stack to a fresh start: every service drops its state and restarts.
+
+    Each service that receives it stops its node, undeclares what the node declared,
+    clears its status counters and starts a fresh node from its start settings (defaults,
+    ``--config``, ``--set``) with ``settings[<service>]`` applied on top (dotted keys, as
+    ``--set``), e.g. ``{"simulator": {"scenario": "/path/s.toml", "seed": 3}}``. A
+    service not named restarts with its start settings. Its status then carries
+    ``run_id``. A reset stack behaves exactly as a freshly started one.
+    """
+
+    SCHEMA: ClassVar[str] = "Reset/1"
+
+    run_id: str = Field(min_length=1, max_length=128, description="id of the new run")
+    settings: dict[str, dict[str, JsonValue]] = Field(
+        default_factory=dict, description="service -> dotted setting key -> value"
+    )
+
 
 SettingValue = bool | int | float | str
 
@@ -502,6 +528,7 @@ MESSAGES: tuple[type[Message], ...] = (
     ServiceStatus,
     SettingsUpdate,
     SimControl,
+    Reset,
 )
 """Every message model; tests walk this so a new one cannot be missed."""
 

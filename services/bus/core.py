@@ -20,11 +20,12 @@ AdvancedSubscriber with history and late-publisher detection; FakeHub: kept payl
 from __future__ import annotations
 
 import abc
+import contextlib
 import logging
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any, Generic, TypeVar
 
 from schemas.codec import decode, encode_into
@@ -180,6 +181,11 @@ class Bus(abc.ABC):
         self._status_pub: Publisher[ServiceStatus] | None = None
         self.delay = OutputDelay()
         """Output delay for fault injection (see the module docstring)."""
+        self._scopes: list[list[Callable[[], None]]] = []
+        self._unscoped = False
+        self._scope_lock = threading.Lock()
+        self.run_id: str | None = None
+        """The run this service's state belongs to (the newest Reset/1's ``run_id``)."""
 
     # -- transport primitives -----------------------------------------------------------
     @abc.abstractmethod
@@ -198,6 +204,35 @@ class Bus(abc.ABC):
 
     @abc.abstractmethod
     def _declare_token(self, key: str) -> None: ...
+
+    def _own(self, undeclare: Callable[[], None]) -> None:
+        """Register how to undeclare an entity just declared, in the innermost scope."""
+        with self._scope_lock:
+            if self._scopes and not self._unscoped:
+                self._scopes[-1].append(undeclare)
+
+    @contextlib.contextmanager
+    def scope(self) -> Iterator[None]:
+        """Undeclare, on exit, every publisher and subscription declared inside.
+
+        A reset (``services.runtime``) runs each incarnation of a node in a scope, so the
+        old node's subscriptions stop delivering and its publishers go before the new one
+        starts. What :meth:`start` declares (token, heartbeat, delay requests) outlives
+        every scope.
+        """
+        owned: list[Callable[[], None]] = []
+        with self._scope_lock:
+            self._scopes.append(owned)
+        try:
+            yield
+        finally:
+            with self._scope_lock:
+                self._scopes.remove(owned)
+            for undeclare in reversed(owned):
+                try:
+                    undeclare()
+                except Exception as exc:  # a transport error must not stop the reset
+                    log.warning("%s: undeclare failed: %s", self.service, exc)
 
     @abc.abstractmethod
     def _watch_liveliness(self, key_expr: str, on_change: Callable[[str, bool], None]) -> None: ...
@@ -323,12 +358,23 @@ class Bus(abc.ABC):
         """Declare this service alive and start its heartbeat.
 
         Declare this service alive, start the 1 Hz status heartbeat and obey delay
-        requests on ``diag/delay/<service>``.
+        requests on ``diag/delay/<service>``. Called again (a node restarted by a reset
+        on the same bus), it only sets the state.
         """
-        self.subscribe(delay_topic(self.service), _DelayInbox(self))
+        if self._status_pub is not None:
+            self.status.state = state
+            self.publish_status()  # a reset node is up: say so now, with the run id
+            return
+        with self._scope_lock:
+            self._unscoped = True
+        try:
+            self.subscribe(delay_topic(self.service), _DelayInbox(self))
+            self._declare_token(self.keys.alive(self.service))
+            self._status_pub = self.publisher(status_topic(self.service))
+        finally:
+            with self._scope_lock:
+                self._unscoped = False
         self.status.set("delay_ms", 0)
-        self._declare_token(self.keys.alive(self.service))
-        self._status_pub = self.publisher(status_topic(self.service))
         self.status.state = state
         self._heartbeat = threading.Thread(
             target=self._beat, name=f"{self.service}-status", daemon=True
@@ -365,6 +411,7 @@ class Bus(abc.ABC):
                 last_error=s.last_error,
                 counters=s.counters(),
                 stamp=0.0,
+                run_id=self.run_id,
             )
         )
 

@@ -58,6 +58,12 @@ class FakeHub:
             for key, payload in kept:
                 cb(key, payload)
 
+    def unsubscribe(self, pattern: str, cb: Callable[[str, bytes], None]) -> None:
+        """Remove one subscription (its bus's scope ended)."""
+        with self._lock:
+            if (pattern, cb) in self._subs:
+                self._subs.remove((pattern, cb))
+
     def keep(self, publisher: int, key: str, payload: bytes) -> None:
         """A latched publisher's last payload (what a late subscriber gets)."""
         with self._lock:
@@ -76,8 +82,14 @@ class FakeHub:
         for cb in watchers:
             cb(key, alive)
 
+    def unwatch(self, pattern: str, cb: Callable[[str, bool], None]) -> None:
+        """Stop calling ``cb`` on token changes (its bus's scope ended)."""
+        with self._lock:
+            if (pattern, cb) in self._watchers:
+                self._watchers.remove((pattern, cb))
+
     def watch(self, pattern: str, cb: Callable[[str, bool], None]) -> None:
-        """Call ``cb(key, alive)`` on token changes matching ``pattern`` (and now, for present ones)."""
+        """Call ``cb(key, alive)`` on token changes matching ``pattern``, now for present ones."""
         with self._lock:
             self._watchers.append((pattern, cb))
             present = [k for k in self._tokens if self._match(pattern, k)]
@@ -99,6 +111,7 @@ class FakeBus(Bus):
             return lambda payload: self.hub.put(key, bytes(payload))
         ident = next(_PUBLISHER_IDS)
         self._latched.append(ident)
+        self._own(lambda: self.hub.forget(ident))
 
         def sink(payload: bytes | bytearray) -> None:
             data = bytes(payload)
@@ -111,6 +124,7 @@ class FakeBus(Bus):
         self, key_expr: str, on_payload: Callable[[str, bytes], None], latched: bool = False
     ) -> None:
         self.hub.subscribe(key_expr, on_payload, latched)
+        self._own(lambda: self.hub.unsubscribe(key_expr, on_payload))
 
     def _matching(self, key: str) -> bool | None:
         return self.hub.has_subscriber(key)
@@ -121,6 +135,7 @@ class FakeBus(Bus):
 
     def _watch_liveliness(self, key_expr: str, on_change: Callable[[str, bool], None]) -> None:
         self.hub.watch(key_expr, on_change)
+        self._own(lambda: self.hub.unwatch(key_expr, on_change))
 
     def _close_transport(self) -> None:
         for key in self._tokens:

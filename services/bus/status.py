@@ -29,6 +29,14 @@ class StatusReporter:
         self._lock = threading.Lock()
         self._log = logger or logging.getLogger(f"semnav.{service}")
 
+    def clear(self) -> None:
+        """Forget every counter, the rate and the last error (a node reset to fresh)."""
+        with self._lock:
+            self._counters.clear()
+            self._ticks.clear()
+            self._logged.clear()
+            self.last_error = None
+
     def count(self, name: str, n: int = 1) -> None:
         """Add ``n`` to the counter ``name``."""
         with self._lock:

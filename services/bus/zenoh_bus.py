@@ -79,6 +79,13 @@ class ZenohBus(Bus):
         self._entities.append(pub)
         self._publishers[key] = pub
 
+        def undeclare() -> None:
+            self._drop(pub)
+            if self._publishers.get(key) is pub:
+                del self._publishers[key]
+
+        self._own(undeclare)
+
         def sink(payload: bytes | bytearray) -> None:
             pub.put(self._shm_payload(payload))
 
@@ -131,16 +138,25 @@ class ZenohBus(Bus):
         def callback(sample: zenoh.Sample) -> None:
             on_payload(str(sample.key_expr), sample.payload.to_bytes())
 
+        sub: Any
         if latched:
             # asks every (also every later-detected) AdvancedPublisher for its last sample
             history = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
-            self._entities.append(
-                zenoh.ext.declare_advanced_subscriber(
-                    self.session, key_expr, callback, history=history
-                )
+            sub = zenoh.ext.declare_advanced_subscriber(
+                self.session, key_expr, callback, history=history
             )
         else:
-            self._entities.append(self.session.declare_subscriber(key_expr, callback))
+            sub = self.session.declare_subscriber(key_expr, callback)
+        self._entities.append(sub)
+        self._own(lambda: self._drop(sub))
+
+    def _drop(self, entity: Any) -> None:
+        """Undeclare one entity of this session (a scope's end)."""
+        for i, e in enumerate(self._entities):
+            if e is entity:
+                del self._entities[i]
+                entity.undeclare()
+                return
 
     def _declare_token(self, key: str) -> None:
         self._entities.append(self.session.liveliness().declare_token(key))
@@ -149,9 +165,9 @@ class ZenohBus(Bus):
         def callback(sample: zenoh.Sample) -> None:
             on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
-        self._entities.append(
-            self.session.liveliness().declare_subscriber(key_expr, callback, history=True)
-        )
+        sub = self.session.liveliness().declare_subscriber(key_expr, callback, history=True)
+        self._entities.append(sub)
+        self._own(lambda: self._drop(sub))
 
     def _close_transport(self) -> None:
         for ent in reversed(self._entities):

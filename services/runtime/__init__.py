@@ -27,6 +27,7 @@ from schemas.keys import settings_topic
 from schemas.messages import SettingsUpdate
 from services.bus import Bus, BusConfig, Queue, open_bus
 from services.bus.config import BusConfigError, read_password
+from services.runtime.reset import Resettable
 
 S = TypeVar("S", bound=BaseModel)
 RunFn = Callable[[Bus, S, threading.Event], None]
@@ -171,9 +172,15 @@ class LiveSettings(Generic[S]):
 
 
 def build_settings(
-    model: type[S], config_file: str | None = None, overrides: Sequence[str] = ()
+    model: type[S],
+    config_file: str | None = None,
+    overrides: Sequence[str] = (),
+    extra: Mapping[str, Any] | None = None,
 ) -> S:
-    """Defaults < TOML file < ``key=value`` overrides, validated by ``model``."""
+    """Defaults < TOML file < ``key=value`` overrides < ``extra``, validated by ``model``.
+
+    ``extra`` maps dotted keys to values already parsed (a Reset/1's settings).
+    """
     data: dict[str, Any] = {}
     if config_file:
         path = Path(config_file)
@@ -188,6 +195,8 @@ def build_settings(
         if not sep or not key:
             raise SettingsError(f"--set {item!r}: expected key=value")
         apply_override(data, key.strip(), parse_value(text.strip()))
+    for key, value in (extra or {}).items():
+        apply_override(data, key, value)
     try:
         return model.model_validate(data)
     except ValidationError as exc:
@@ -300,7 +309,11 @@ def service_main(
     description: str,
     argv: Sequence[str] | None = None,
 ) -> int:
-    """Parse the command line, open the bus, run ``run(bus, settings, stop)``."""
+    """Parse the command line, open the bus, run ``run(bus, settings, stop)``.
+
+    ``run`` is called again, with fresh settings, after every Reset/1
+    (:mod:`services.runtime.reset`).
+    """
     args = argument_parser(name, description).parse_args(argv)
     logging.basicConfig(
         level=args.log_level.upper(),
@@ -316,6 +329,9 @@ def service_main(
         return 2
     stop = threading.Event()
 
+    def build(extra: Mapping[str, Any]) -> S:
+        return build_settings(settings_model, args.config, args.overrides, extra)
+
     def on_signal(signum: int, _frame: object) -> None:
         stop.set()
 
@@ -324,6 +340,6 @@ def service_main(
     watch_parent(stop)
     with open_bus(name, config) as bus:
         log.info("up (namespace %s, connect %s)", config.namespace, config.connect)
-        run(bus, settings, stop)
+        Resettable(bus, run, build, settings, stop).serve()
     log.info("stopped")
     return 0
