@@ -45,9 +45,12 @@ format: $(STAMP)
 typecheck: $(STAMP)
 	$(PY) -m mypy schemas services
 
+# Each bench runs as a module from the repository root: python -m benchmarks.bench_cbf
 bench: $(STAMP)
-	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
-	@echo "== issue 16 summary (ratios measured side by side in one run)"; $(PY) benchmarks/summary.py
+	@for b in benchmarks/bench_*.py; do m=$$(basename $$b .py); echo "== $$m"; \
+		$(PY) -m benchmarks.$$m || exit 1; done
+	@echo "== issue 16 summary (ratios measured side by side in one run)"; \
+		$(PY) -m benchmarks.summary
 
 clean:
 	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache

@@ -1,6 +1,6 @@
 """Foundation benchmark: frame render + publish, bus round trips, supervisor start-up.
 
-    python benchmarks/bench_bus.py [--repeats N]
+    python -m benchmarks.bench_bus [--repeats N]
 
 Everything runs on loopback on free ports: an embedded router in this process, the echo
 responder (``services.ping``) in a child process. Round trips go test -> router ->
@@ -11,7 +11,7 @@ load. Targets: 320x240 frame < 20 ms (issue 2); issue 16's figure 1, typed Frame
 640x480 round trip / raw round trip of the same bytes <= 1.3; figure 6, stack start-up /
 the slowest single service's own start <= 1.5.
 
-    python benchmarks/bench_bus.py --only round_trips --repeats 300
+    python -m benchmarks.bench_bus --only round_trips --repeats 300
 """
 
 from __future__ import annotations
@@ -20,8 +20,6 @@ import argparse
 import contextlib
 import os
 import signal
-import socket
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -33,47 +31,42 @@ import httpx
 import numpy as np
 import zenoh
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-from summary import record  # noqa: E402
-
-from schemas import encode  # noqa: E402
-from schemas.keys import SIM_FRAME, Topic  # noqa: E402
-from schemas.messages import Frame, Goal, Pose  # noqa: E402
-from services.bus import BusConfig, open_bus  # noqa: E402
-from services.bus.config import RouterConfig  # noqa: E402
-from services.bus.zenoh_bus import Router, zenoh_config  # noqa: E402
-from services.foundation.scenario import load_scenario  # noqa: E402
-from services.simulator.config import CameraSettings, SimulatorSettings  # noqa: E402
-from services.simulator.node import frame_message  # noqa: E402
-from services.simulator.world import SimWorld  # noqa: E402
+from benchmarks.common import ROOT, Column, Table, free_port, median, record, summarize
+from schemas import encode
+from schemas.keys import SIM_FRAME, Topic
+from schemas.messages import Frame, Goal, Pose
+from services.bus import BusConfig, open_bus
+from services.bus.config import RouterConfig
+from services.bus.zenoh_bus import Router, zenoh_config
+from services.foundation.scenario import load_scenario
+from services.simulator.config import CameraSettings, SimulatorSettings
+from services.simulator.node import frame_message
+from services.simulator.world import SimWorld
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+class Rows:
+    """The table of one section: case, median, p90 and p99 in ms, and a ratio."""
 
+    def __init__(self, title: str) -> None:
+        self.table = Table(
+            [
+                Column("case", 44, align="<"),
+                Column("median ms", 9, ".3f"),
+                Column("p90 ms", 9, ".3f"),
+                Column("p99 ms", 9, ".3f"),
+                Column("ratio", 7, ".2f"),
+            ],
+            title=f"\n{title}",
+        )
 
-def stats(xs: list[float]) -> tuple[float, float, float]:
-    a = np.asarray(xs) * 1e3
-    return float(np.median(a)), float(np.percentile(a, 90)), float(np.percentile(a, 99))
-
-
-def row(name: str, xs: list[float], ratio: float | None = None) -> None:
-    med, p90, p99 = stats(xs)
-    r = f"{ratio:7.2f}" if ratio is not None else "       "
-    print(f"{name:44s} {med:9.3f} {p90:9.3f} {p99:9.3f} {r}")
-
-
-def header(title: str) -> None:
-    print(f"\n{title}\n{'case':44s} {'median ms':>9s} {'p90 ms':>9s} {'p99 ms':>9s} {'ratio':>7s}")
+    def row(self, name: str, xs: list[float], ratio: float | None = None) -> None:
+        """``xs`` in s."""
+        st = summarize(xs, 1e3)
+        self.table.row(name, st.median, st.p90, st.p99, ratio)
 
 
 def bench_frames(endpoint: str, repeats: int) -> None:
-    header("frame render + publish (corridor scene, TinyRenderer)")
+    rows = Rows("frame render + publish (corridor scene, TinyRenderer)")
     bus = open_bus("bench", BusConfig(connect=[endpoint]))
     pub = bus.publisher(SIM_FRAME)
     for w, h in ((320, 240), (640, 480)):
@@ -94,10 +87,10 @@ def bench_frames(endpoint: str, repeats: int) -> None:
             publish.append(t3 - t2)
             total.append(t3 - t0)
         world.close()
-        row(f"{w}x{h} render", render)
-        row(f"{w}x{h} build message (validate)", build)
-        row(f"{w}x{h} encode + publish", publish)
-        row(f"{w}x{h} total", total)
+        rows.row(f"{w}x{h} render", render)
+        rows.row(f"{w}x{h} build message (validate)", build)
+        rows.row(f"{w}x{h} encode + publish", publish)
+        rows.row(f"{w}x{h} total", total)
     bus.close()
 
 
@@ -190,7 +183,9 @@ def big_frame() -> Frame:
 
 
 def bench_round_trips(endpoint: str, repeats: int) -> None:
-    header("bus round trip (test -> router -> ping -> router -> test), typed and raw interleaved")
+    rows = Rows(
+        "bus round trip (test -> router -> ping -> router -> test), typed and raw interleaved"
+    )
     bus = open_bus("bench", BusConfig(connect=[endpoint]))
     alive = bus.liveliness()
     ping = start_ping(endpoint)
@@ -241,26 +236,26 @@ def bench_round_trips(endpoint: str, repeats: int) -> None:
                 ):
                     times = [trip() for _ in range(BLOCK)]
                     out.extend(times[WARM:])
-        med = statistics.median
+        med = median
         for name, label in (
             ("goal", "Goal/1 (small)"),
             ("frame", "Frame/1 640x480 (rgb+depth+mask)"),
         ):
-            row(f"{label}, typed bus", typed[name], med(typed[name]) / med(read[name]))
-            row("  raw bytes, peer reads them (peer)", read[name], 1.0)
-            row(
+            rows.row(f"{label}, typed bus", typed[name], med(typed[name]) / med(read[name]))
+            rows.row("  raw bytes, peer reads them (peer)", read[name], 1.0)
+            rows.row(
                 "  raw bytes, peer notes arrival only",
                 arrival[name],
                 med(typed[name]) / med(arrival[name]),
             )
         depth = [raw.trip(payloads["depth"], read=False) for _ in range(repeats)]
-        row("raw bytes of one 640x480 float32 depth (1.2 MB)", depth)
+        rows.row("raw bytes of one 640x480 float32 depth (1.2 MB)", depth)
         raw.close()
         tcp = RawPeer(endpoint, shared_memory=False)
         tcp.warm(payloads["depth"])
         off = [tcp.trip(payloads["depth"], read=False) for _ in range(repeats)]
         tcp.close()
-        row("the same, zenoh shared memory off (TCP copy)", off, med(off) / med(depth))
+        rows.row("the same, zenoh shared memory off (TCP copy)", off, med(off) / med(depth))
         ratio = med(typed["frame"]) / med(read["frame"])
         print(
             f"(Frame/1 640x480 payload: {size / 1e6:.2f} MB; ratio = typed / raw, medians "
@@ -321,7 +316,7 @@ def single_starts(stack_path: Path, repeats: int) -> dict[str, list[float]]:
 
 
 def bench_startup(repeats: int) -> None:
-    header("supervisor start-up of the default stack (until /health says ready)")
+    rows = Rows("supervisor start-up of the default stack (until /health says ready)")
     times, internal = [], []
     singles: dict[str, list[float]] = {}
     for _ in range(repeats):  # stack and single starts take turns: the same load
@@ -362,16 +357,16 @@ def bench_startup(repeats: int) -> None:
             for name, xs in single_starts(path, 1).items():
                 singles.setdefault(name, []).extend(xs)
     n = (ROOT / "compose" / "default.toml").read_text().count("[[services]]")
-    med = statistics.median
+    med = median
     slowest = max(singles, key=lambda k: med(singles[k]))
-    row(f"process start to ready ({n} services)", times, med(times) / med(singles[slowest]))
-    row(
+    rows.row(f"process start to ready ({n} services)", times, med(times) / med(singles[slowest]))
+    rows.row(
         "supervisor's own start (router up to last token)",
         internal,
         med(internal) / med(singles[slowest]),
     )
     for name, xs in sorted(singles.items(), key=lambda kv: -med(kv[1])):
-        row(
+        rows.row(
             f"  {name} alone, spawn to token" + (" (slowest: peer)" if name == slowest else ""),
             xs,
             med(xs) / med(singles[slowest]),

@@ -1,6 +1,6 @@
 """CBF grid build time: 10 m x 10 m at 5 cm with 1, 10 and 50 objects.
 
-Run: ``python benchmarks/bench_cbf.py [--repeats N]``. Prints one table row per case:
+Run: ``python -m benchmarks.bench_cbf [--repeats N]``. Prints one table row per case:
 median and 90th percentile of ``build_grid`` over the repeats, and the ratio of the
 median to one plain ``scipy.ndimage.distance_transform_edt`` of the whole 200 x 200
 grid (the lower bound of the work: every cell needs a distance). Objects are random
@@ -16,20 +16,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from summary import record
-
+from benchmarks.common import Column, Table, median, percentile, record, timed
 from services.cbf.config import CbfSettings
 from services.cbf.core import GridBuilder, ObjectTsdf, build_grid, grid_geometry
 
@@ -82,22 +74,6 @@ def area_margin(objects: list[ObjectTsdf], side: float) -> float:
     return float((side - (hi - lo).max()) / 2)
 
 
-def timed(fn: object, repeats: int) -> list[float]:
-    """Wall times of ``fn()`` in ms, after one warm-up call."""
-    assert callable(fn)
-    fn()
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        out.append((time.perf_counter() - t0) * 1e3)
-    return out
-
-
-def p90(xs: list[float]) -> float:
-    return float(np.percentile(xs, 90))
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=40)
@@ -105,13 +81,21 @@ def main() -> None:
 
     mask = np.ones((200, 200), dtype=bool)
     mask[95:105, 95:105] = False
-    edt_ms = statistics.median(
-        timed(lambda: ndimage.distance_transform_edt(mask, sampling=0.05), args.repeats * 2)
+    edt_ms = median(
+        timed(
+            lambda: ndimage.distance_transform_edt(mask, sampling=0.05), args.repeats * 2, warmup=1
+        ).ms()
     )
     print(f"plain distance_transform_edt, 200 x 200 grid: {edt_ms:.3f} ms (median)\n")
-    print(
-        f"{'case':<28} {'objects':>7} {'grid (ny x nx)':>15} {'median ms':>10} "
-        f"{'p90 ms':>8} {'x EDT':>7}"
+    table = Table(
+        [
+            Column("case", 28, align="<"),
+            Column("objects", 7),
+            Column("grid (ny x nx)", 15),
+            Column("median ms", 10, ".2f"),
+            Column("p90 ms", 8, ".2f"),
+            Column("x EDT", 7, ".1f"),
+        ]
     )
     cases = [
         ("semantic", CbfSettings(), 0.05),
@@ -124,13 +108,12 @@ def main() -> None:
             objects = [box(rng, i, voxel) for i in range(n)]
             cfg = cfg.model_copy(update={"margin": area_margin(objects, 10.0)})
             result = build_grid(objects, cfg)
-            times = timed(lambda objects=objects, cfg=cfg: build_grid(objects, cfg), args.repeats)
-            med = statistics.median(times)
+            times = timed(
+                lambda objects=objects, cfg=cfg: build_grid(objects, cfg), args.repeats, warmup=1
+            ).ms()
+            med = median(times)
             ny, nx = result.h.shape
-            print(
-                f"{name:<28} {n:>7} {f'{ny} x {nx}':>15} {med:>10.2f} "
-                f"{p90(times):>8.2f} {med / edt_ms:>7.1f}"
-            )
+            table.row(name, n, f"{ny} x {nx}", med, percentile(times, 90), med / edt_ms)
     figure4(args.repeats * 3)
 
 
@@ -180,10 +163,18 @@ def figure4(repeats: int) -> None:
         full.append(t2 - t1)
         one_ev.append(t4 - t3)
         one_tsdf.append(t6 - t5)
-    med = statistics.median
+    med = median
     e = med(edt)
-    print(f"\nissue 16 figure 4: 10 objects, {ny} x {nx} grid, {repeats} repetitions side by side")
-    print(f"{'case':<52} {'median ms':>10} {'p90 ms':>8} {'x EDT':>7}")
+    table = Table(
+        [
+            Column("case", 52, align="<"),
+            Column("median ms", 10, ".2f"),
+            Column("p90 ms", 8, ".2f"),
+            Column("x EDT", 7, ".2f"),
+        ],
+        title=f"\nissue 16 figure 4: 10 objects, {ny} x {nx} grid, {repeats} "
+        "repetitions side by side",
+    )
     for name, xs in (
         ("plain distance_transform_edt of the grid (peer)", edt),
         ("full build (build_grid)", full),
@@ -191,7 +182,7 @@ def figure4(repeats: int) -> None:
         ("GridBuilder, one object's TSDF changed", one_tsdf),
     ):
         ms = [x * 1e3 for x in xs]
-        print(f"{name:<52} {med(ms):>10.2f} {p90(ms):>8.2f} {med(xs) / e:>7.2f}")
+        table.row(name, med(ms), percentile(ms, 90), med(xs) / e)
     record("4", med(full) / e, f"full build {med(full) * 1e3:.2f} ms, EDT {e * 1e3:.2f} ms")
     record(
         "4b",

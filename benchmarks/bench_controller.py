@@ -1,6 +1,6 @@
 """Controller QP speed: build and solve times, and solver peers on identical QPs.
 
-Run: `python benchmarks/bench_controller.py [--repeats N]`.
+Run: `python -m benchmarks.bench_controller [--repeats N]`.
 
 The QPs are the ones a closed loop really solves: MpcCbf drives a single integrator from
 (-3, 0.05) to (3, 0) past a 0.5 m disk obstacle with the paper-shaped CBF (slope 3, bias
@@ -16,12 +16,10 @@ would produce them directly); their setup is inside it, like ProxSuite dense's i
 from __future__ import annotations
 
 import argparse
-import statistics
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
+from functools import partial
 
 import numpy as np
 import osqp
@@ -29,10 +27,9 @@ import scipy.sparse as sp
 from proxsuite import proxqp
 from scipy.optimize import LinearConstraint, minimize
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from summary import record as record_figure
-
+from benchmarks.common import Column, RatioRow, Table, median, percentile
+from benchmarks.common import record as record_figure
+from benchmarks.common import timed as timed_calls
 from services.controller.barrier import DiskBarrier
 from services.controller.config import ControllerSettings
 from services.controller.mpc import MpcCbf
@@ -66,15 +63,21 @@ def record(settings: ControllerSettings, steps: int = 80) -> tuple[list[Case], l
     original = mpc._solve
 
     def spy(
-        x: np.ndarray, goal: np.ndarray, ubar: np.ndarray, barrier: DiskBarrier, shift: bool
+        x: np.ndarray,
+        goal: np.ndarray,
+        ubar: np.ndarray,
+        barrier: DiskBarrier,
+        shift: bool,
+        reference: np.ndarray | None = None,
     ) -> tuple[QpProblem, object, int, str]:
         xbar = rollout(x, ubar, settings.dt)
         x_ref = np.empty((settings.horizon + 1, 3))
-        x_ref[:, :2] = goal[:2]
-        x_ref[:, 2] = mpc._heading_reference(x, xbar, ubar, goal)
+        x_ref[:, :2] = goal[:2] if reference is None else reference
+        aim = goal[:2] if reference is None else reference[-1]
+        x_ref[:, 2] = mpc._heading_reference(x, xbar, ubar, goal, aim)
         problem = build_qp(x, x_ref, xbar, ubar, barrier, settings)
         captured.append((problem, mpc._warm_start(problem, shift)))
-        return original(x, goal, ubar, barrier, shift)
+        return original(x, goal, ubar, barrier, shift, reference)
 
     mpc._solve = spy  # type: ignore[method-assign,assignment]
     x = START.copy()
@@ -92,12 +95,7 @@ def record(settings: ControllerSettings, steps: int = 80) -> tuple[list[Case], l
 
 def timed(repeats: int, fn: Callable[..., object], *args: object, **kwargs: object) -> list[float]:
     """Wall times (ms) of `repeats` calls fn(*args, **kwargs)."""
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn(*args, **kwargs)
-        out.append(1e3 * (time.perf_counter() - t0))
-    return out
+    return timed_calls(partial(fn, *args, **kwargs), repeats).ms()
 
 
 def proxsuite_sparse(p: QpProblem, mats: tuple[sp.csc_matrix, ...]) -> np.ndarray:
@@ -137,7 +135,8 @@ def slsqp_solve(p: QpProblem) -> np.ndarray:
 
 
 def stats(ms: list[float]) -> str:
-    return f"{np.median(ms):7.3f} {np.percentile(ms, 99):7.3f}"
+    """'median p99' of a cell of the main table."""
+    return f"{median(ms):7.3f} {percentile(ms, 99):7.3f}"
 
 
 def main() -> None:
@@ -148,12 +147,18 @@ def main() -> None:
 
     print("controller QP benchmark (times in ms: median p99 over the recorded closed-loop QPs)")
     print(f"ProxSuite {proxqp.__name__}, OSQP {osqp.__version__}, eps_abs = {EPS:g}\n")
-    header = (
-        f"{'T':>3} {'n':>4} {'QPs':>4} | {'build':>15} | {'dense cold':>15} | "
-        f"{'dense warm':>15} | {'build+warm':>15} | {'MpcCbf.step':>15}"
+    table = Table(
+        [
+            Column("T", 3),
+            Column("n", 4),
+            Column("QPs", 4),
+            *(
+                Column(name, 15, sep=" | ")
+                for name in ("build", "dense cold", "dense warm", "build+warm", "MpcCbf.step")
+            ),
+        ],
+        rule=True,
     )
-    print(header)
-    print("-" * len(header))
     peers_rows = []
     target_line = ""
     for T in (10, 20, 40):
@@ -170,16 +175,16 @@ def main() -> None:
             warm += w_ms
             total += [b + w for b, w in zip(b_ms, w_ms, strict=True)]
         n = cases[0].problem.n_vars
-        print(
-            f"{T:>3} {n:>4} {len(cases):>4} | {stats(build)} | {stats(cold)} | {stats(warm)} | "
-            f"{stats(total)} | {stats(step_ms)}"
+        table.row(
+            T, n, len(cases), stats(build), stats(cold), stats(warm), stats(total), stats(step_ms)
         )
         if T == 20:
-            med = float(np.median(total))
-            verdict = "meets" if med < TARGET_MS else "MISSES"
+            med = float(median(total))
+            target = RatioRow("T=20", "build + solve (warm) median ms", med, "<", TARGET_MS)
+            verdict = "meets" if target.passed else "MISSES"
             target_line = (
                 f"T = 20: build + solve (warm, as in the loop) median {med:.3f} ms {verdict} the "
-                f"{TARGET_MS:.0f} ms target; cold {np.median(build) + np.median(cold):.3f} ms"
+                f"{TARGET_MS:.0f} ms target; cold {median(build) + median(cold):.3f} ms"
             )
 
         # Peers on identical QPs.
@@ -199,24 +204,27 @@ def main() -> None:
                 peer_ms["slsqp"] += timed(1, slsqp_solve, p)
                 z = slsqp_solve(p)
                 peer_err["slsqp"] = max(peer_err["slsqp"], abs(p.objective(z) - ref) / scale)
-        dense_med = float(np.median(cold))
+        dense_med = float(median(cold))
         peers_rows.append((T, dense_med, peer_ms, peer_err))
 
     print()
     print(target_line)
     print("\npeers on identical QPs: solve median (ms), ratio to ProxSuite dense cold,")
     print("largest relative objective difference to ProxSuite dense")
-    header = f"{'T':>3} | {'dense':>8} | " + " | ".join(
-        f"{name:>26}" for name in ("ProxSuite sparse", "OSQP", "SLSQP")
+    peers = Table(
+        [
+            Column("T", 3),
+            Column("dense", 8, ".3f", sep=" | "),
+            *(Column(name, 26, sep=" | ") for name in ("ProxSuite sparse", "OSQP", "SLSQP")),
+        ],
+        rule=True,
     )
-    print(header)
-    print("-" * len(header))
     for T, dense_med, peer_ms, peer_err in peers_rows:
         cells = []
         for name in ("sparse", "osqp", "slsqp"):
-            med = float(np.median(peer_ms[name]))
+            med = float(median(peer_ms[name]))
             cells.append(f"{med:8.3f} x{med / dense_med:6.2f} {peer_err[name]:8.1e}")
-        print(f"{T:>3} | {dense_med:8.3f} | " + " | ".join(f"{c:>26}" for c in cells))
+        peers.row(T, dense_med, *cells)
 
 
 def figure3(repeats: int) -> None:
@@ -248,7 +256,7 @@ def figure3(repeats: int) -> None:
             osqp_solve(p, po)
             times["osqp"].append(time.perf_counter() - t0)
         del x
-    med = {k: statistics.median(v) for k, v in times.items()}
+    med = {k: median(v) for k, v in times.items()}
     fastest = min(("dense", "sparse", "condensed", "osqp"), key=lambda k: med[k])
     print(
         f"\nissue 16 figure 3: T = 20, {len(times['step'])} steps side by side with the "

@@ -1,6 +1,6 @@
 """Dashboard benchmark: CPU use at the stack's rate and grid-to-scene latency.
 
-    python benchmarks/bench_dashboard.py [--seconds S] [--frames N] [--no-browser]
+    python -m benchmarks.bench_dashboard [--seconds S] [--frames N] [--no-browser]
 
 1. Record: the closed loop runs on ``narrow_gap`` in lockstep under the supervisor (its
    run stack file, no dashboard) and an observer keeps the first N frames' messages of
@@ -27,38 +27,42 @@ import argparse
 import os
 import pickle
 import signal
-import socket
-import statistics
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import httpx
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from schemas import encode  # noqa: E402
-from schemas.keys import GOAL, SIM_CONTROL, Topic, schema_for, status_topic  # noqa: E402
-from schemas.messages import (  # noqa: E402
+from benchmarks.common import (
+    ROOT,
+    Column,
+    Table,
+    free_port,
+    median,
+    percentile,
+    wait_until,
+)
+from schemas import encode
+from schemas.keys import SIM_CONTROL, Topic, schema_for
+from schemas.messages import (
     CbfGrid,
     GroundTruth,
     Message,
+    ServiceStatus,
     SimControl,
 )
-from schemas.messages import Goal as GoalMsg  # noqa: E402
-from services.bus import BusConfig, open_bus  # noqa: E402
-from services.bus.config import RouterConfig  # noqa: E402
-from services.bus.zenoh_bus import Router  # noqa: E402
-from services.dashboard.config import DashboardSettings  # noqa: E402
-from services.dashboard.node import DashboardNode  # noqa: E402
-from services.foundation.scenario import load_scenario  # noqa: E402
-from services.runner.config import RunSettings  # noqa: E402
-from services.runner.stack import stack_toml  # noqa: E402
+from schemas.messages import Goal as GoalMsg
+from services.bus import BusConfig, open_bus
+from services.bus.config import RouterConfig
+from services.bus.zenoh_bus import Router
+from services.dashboard.config import DashboardSettings
+from services.dashboard.node import DashboardNode
+from services.foundation.scenario import load_scenario
+from services.runner.config import RunSettings
+from services.runner.stack import stack_toml
 
 RATE = 5.0  # Hz, the stack's frame rate (simulator dt = 0.2 s)
 STREAMS = (
@@ -79,20 +83,6 @@ FLAGS = [
     "--use-gl=angle",
     "--use-angle=swiftshader",
 ]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait(pred: Any, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"timed out waiting for {what}")
-        time.sleep(0.1)
 
 
 # -- 1. record -------------------------------------------------------------------------
@@ -137,11 +127,11 @@ def record(out: Path, frames: int) -> dict[str, list[Message]]:
             except httpx.HTTPError:
                 return False
 
-        wait(ready, 120.0, "the stack")
+        wait_until(ready, 120.0, "the stack")
         bus = open_bus("recorder", BusConfig(connect=[f"tcp/127.0.0.1:{router_port}"]))
         queues = {k: bus.queue(Topic(k, schema_for(k)), maxlen=100_000) for k in STREAMS}
-        ctl = bus.latest(status_topic("controller"))
-        goal = bus.publisher(GOAL)
+        ctl = bus.latest(Topic("status/controller", ServiceStatus))
+        goal = bus.publisher(Topic("goal", GoalMsg))
         control = bus.publisher(SIM_CONTROL)
         bus.start()
         g = scenario.goal
@@ -151,7 +141,7 @@ def record(out: Path, frames: int) -> dict[str, list[Message]]:
             st = ctl.peek()
             return st is not None and st.counters.get("received.goal", 0) > 0
 
-        wait(has_goal, 30.0, "the controller's goal")
+        wait_until(has_goal, 30.0, "the controller's goal")
         control.put(SimControl(action="resume"))
         got: dict[str, list[Message]] = {k: [] for k in STREAMS}
 
@@ -165,7 +155,7 @@ def record(out: Path, frames: int) -> dict[str, list[Message]]:
                 and truths[-1].frame_seq >= frames + 2
             )
 
-        wait(enough, 300.0, f"{frames} frames")
+        wait_until(enough, 300.0, f"{frames} frames")
         return {k: [m for m in v if m.frame_seq < frames] or v[:1] for k, v in got.items()}
     finally:
         if bus is not None:
@@ -222,11 +212,6 @@ def measure(
     return cpu, list(latencies), node.state.versions.get("cbf/grid", 0) - seen0, len(grids) - drawn0
 
 
-def pct(xs: list[float], q: float) -> float:
-    s = sorted(xs)
-    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="each measurement, s")
@@ -251,8 +236,17 @@ def main() -> None:
         path.write_bytes(pickle.dumps(rec))
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         feeder = subprocess.Popen(
-            [sys.executable, __file__, "--feed", str(path), "--listen", endpoint],
+            [
+                sys.executable,
+                "-m",
+                "benchmarks.bench_dashboard",
+                "--feed",
+                str(path),
+                "--listen",
+                endpoint,
+            ],
             start_new_session=True,
+            cwd=ROOT,
         )
         bus = None
         node = None
@@ -278,7 +272,7 @@ def main() -> None:
             bus.start()
             thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
             thread.start()
-            wait(
+            wait_until(
                 lambda: node is not None and node.state.versions.get("cbf/grid", 0) > 5,
                 30.0,
                 "grids from the replay",
@@ -294,7 +288,7 @@ def main() -> None:
                     page = browser.new_page(viewport={"width": 1280, "height": 800})
                     page.goto(f"http://127.0.0.1:{settings.port}")
                     page.get_by_text("Mapped objects").wait_for(timeout=60_000)
-                    wait(
+                    wait_until(
                         lambda: node is not None and len(node.server.get_clients()) > 0,
                         30.0,
                         "the browser's connection",
@@ -318,20 +312,38 @@ def main() -> None:
         f"{settings.render_rate:g} Hz, heat map at most {settings.heatmap_rate:g} Hz), "
         f"{a.seconds:g} s each, {os.cpu_count()} cores"
     )
-    print(
-        f"{'':18s} {'CPU median':>10s} {'CPU p90':>8s} {'grids in':>9s} {'drawn':>6s} "
-        f"{'latency median':>15s} {'p90':>8s} {'max':>8s}"
+
+    def percent(v: object) -> str:
+        return f"{v:.1f}%"
+
+    def ms(v: object) -> str:
+        return f"{v:.1f} ms"
+
+    table = Table(
+        [
+            Column("", 18, align="<"),
+            Column("CPU median", 10, percent),
+            Column("CPU p90", 8, percent),
+            Column("grids in", 9),
+            Column("drawn", 6),
+            Column("latency median", 15, ms, missing="-"),
+            Column("p90", 8, ms),
+            Column("max", 8, ms),
+        ]
     )
     for name, cpu, lat, seen, n in rows:
-        ms = [x * 1e3 for x in lat]
-        lat_s = (
-            f"{statistics.median(ms):12.1f} ms {pct(ms, 0.9):5.1f} ms {max(ms):5.1f} ms"
-            if ms
-            else f"{'-':>15s}"
-        )
-        print(
-            f"{name:18s} {100 * statistics.median(cpu):9.1f}% {100 * pct(cpu, 0.9):7.1f}% "
-            f"{seen:9d} {n:6d} {lat_s}"
+        lat_ms = [x * 1e3 for x in lat]
+        table.row(
+            name,
+            100 * median(cpu),
+            100 * percentile(cpu, 90, "nearest"),
+            seen,
+            n,
+            *(
+                (median(lat_ms), percentile(lat_ms, 90, "nearest"), max(lat_ms))
+                if lat_ms
+                else (None, None, None)
+            ),
         )
     print(
         "CPU: this process's user+system time per wall second (100% = one core); "

@@ -1,6 +1,6 @@
 """Evaluation throughput: the same episodes on 1 and on 2 Dask workers, side by side.
 
-Run: `python benchmarks/bench_evaluate.py [--episodes N] [--out DIR]`.
+Run: `python -m benchmarks.bench_evaluate [--episodes N] [--out DIR]`.
 
 Both runs evaluate the same N episodes (gap and push scenes, object-aware, nominal and
 high noise; 4 by default) on a LocalCluster, one after the other in this process. The
@@ -18,6 +18,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
+from benchmarks.common import Column, Table
 from services.runner.evaluation.config import EvaluationSettings
 from services.runner.evaluation.episodes import WALL_COLUMNS
 from services.runner.evaluation.evaluate import evaluate, read_csv
@@ -52,15 +53,26 @@ def main() -> int:
         ]
     n = len(tables[1])
     print(f"\n{n} episodes (gap, push; object-aware; nominal, high), LocalCluster")
-    print(
-        f"{'workers':>7s} {'wall s':>8s} {'ep/h':>7s} {'episode s':>9s} {'run s':>7s} "
-        f"{'overhead s':>10s} {'overhead/run':>12s}"
+    table = Table(
+        [
+            Column("workers", 7),
+            Column("wall s", 8, ".1f"),
+            Column("ep/h", 7, ".1f"),
+            Column("episode s", 9, ".1f"),
+            Column("run s", 7, ".1f"),
+            Column("overhead s", 10, ".1f"),
+            Column("overhead/run", 12, lambda v: f"{v:.0f}%"),
+        ]
     )
     for w, t in results.items():
-        print(
-            f"{w:>7d} {t['wall_time']:>8.1f} {t['episodes_per_hour']:>7.1f} "
-            f"{t['episode_wall_time_median']:>9.1f} {t['run_wall_time_median']:>7.1f} "
-            f"{t['overhead_median']:>10.1f} {100 * t['overhead_over_run_median']:>11.0f}%"
+        table.row(
+            w,
+            t["wall_time"],
+            t["episodes_per_hour"],
+            t["episode_wall_time_median"],
+            t["run_wall_time_median"],
+            t["overhead_median"],
+            100 * t["overhead_over_run_median"],
         )
     ratio = results[2]["episodes_per_hour"] / results[1]["episodes_per_hour"]
     print(

@@ -2,7 +2,7 @@
 figure 2, which ObjectLibrary/2 deltas would cut; not implemented yet, so the figure is
 today's / today's = 1.0 and this bench measures what a delta would leave).
 
-    python benchmarks/bench_library.py [--repeats N]
+    python -m benchmarks.bench_library [--repeats N]
 
 Objects are the random boxes of bench_cbf (5 cm voxels, 0.3 m truncation); the
 mapper's real TSDFs are of the same kind. 'headers only' is the library with every TSDF
@@ -12,22 +12,13 @@ replaced by an empty one: a bound on what a frame with no TSDF changed would car
 from __future__ import annotations
 
 import argparse
-import statistics
-import sys
-import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-from bench_cbf import box  # noqa: E402
-from summary import record  # noqa: E402
-
-from schemas.codec import decode, decode_plain, encode  # noqa: E402
-from schemas.messages import ObjectLibrary  # noqa: E402
+from benchmarks.bench_cbf import box
+from benchmarks.common import median, record, timed
+from schemas.codec import decode, decode_plain, encode
+from schemas.messages import ObjectLibrary
 
 
 def library(n: int, with_tsdf: bool = True) -> ObjectLibrary:
@@ -69,12 +60,9 @@ def main() -> None:
         ("full, plain msgpack decoder", decode_plain, full),
         ("headers only, fast decoder", decode, bare),
     ):
-        xs = []
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            fn(payload, ObjectLibrary)
-            xs.append(time.perf_counter() - t0)
-        rows[name] = statistics.median(xs)
+        rows[name] = median(
+            timed(lambda fn=fn, payload=payload: fn(payload, ObjectLibrary), args.repeats).warm
+        )
     print(
         f"ObjectLibrary/1, 10 objects: {len(full) / 1e3:.1f} kB per frame; without TSDFs "
         f"{len(bare) / 1e3:.1f} kB ({len(bare) / len(full):.3f} of it)"

@@ -1,6 +1,6 @@
 """The closed loop as a whole: issue 16's figures 5 (lockstep) and 7 (realtime, 10 Hz).
 
-    python benchmarks/bench_loop.py [--scenario narrow_gap] [--runs 1]
+    python -m benchmarks.bench_loop [--scenario narrow_gap] [--rate 10] [--only lockstep|realtime]
 
 Figure 5: one lockstep run; the loop period (1 / loop_rate_hz) over the simulator's own
 stage (``stage_ms.simulator`` median, step and render) from the same run.json.
@@ -15,19 +15,12 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import statistics
-import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-from summary import record  # noqa: E402
-
-from services.runner.config import RunSettings  # noqa: E402
-from services.runner.node import Run  # noqa: E402
+from benchmarks.common import median, record
+from services.runner.config import RunSettings
+from services.runner.node import Run
 
 
 def lockstep(scenario: str, out: Path) -> None:
@@ -65,7 +58,7 @@ def realtime(scenario: str, out: Path, rate: float) -> None:
     print(
         f"realtime {scenario} at {rate:g} Hz with the dashboard: {len(walls)} steps, "
         f"{on_time} on time, loop {summary['loop_rate_hz']:.2f} Hz, step period median "
-        f"{1e3 * statistics.median(periods):.1f} ms, frame to command median "
+        f"{1e3 * median(periods):.1f} ms, frame to command median "
         f"{summary['latency_ms']['median']:.1f} ms p99 {p99:.1f} ms; reached goal "
         f"{summary['reached_goal']}, collisions {summary['collisions']}"
     )

@@ -1,6 +1,6 @@
 """Mapper speed and memory: library update per frame, library bytes, TSDF integration.
 
-Run: ``python benchmarks/bench_mapper.py [--frames N] [--repeats N]``.
+Run: ``python -m benchmarks.bench_mapper [--frames N] [--repeats N]``.
 
 Scene: a 6 m x 5 m room (4 walls) with 6 drawers (3 likely-static, 3 likely-dynamic),
 10 objects in all, rendered at 320x240 (70 deg horizontal field of view, depth noise
@@ -26,15 +26,12 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
+from benchmarks.common import Column, Table, median, percentile
 from services.mapper.config import MapperSettings
 from services.mapper.library import ObjectLibrary
 from services.mapper.observation import CameraIntrinsics, FrameObservation
@@ -117,10 +114,6 @@ def naive_integrate(
     wgt[upd] = np.minimum(w_old + 1.0, tsdf.max_weight).astype(np.float32)
 
 
-def percentile(values: list[float], q: float) -> float:
-    return float(np.percentile(np.asarray(values), q))
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=40)
@@ -150,37 +143,53 @@ def main() -> None:
 
     print("## mapper update (320x240, 10-object room)")
     print()
-    print("| objects mapped | segments/frame | median ms | p90 ms | max ms | target |")
-    print("|---|---|---|---|---|---|")
-    print(
-        f"| {n_objects} (now {len(lib)}) | {statistics.mean(segs):.1f} | "
-        f"{statistics.median(times):.1f} | {percentile(times, 90):.1f} | {max(times):.1f} "
-        f"| < 30 ms |"
+    one = ".1f"
+    table = Table(
+        [
+            Column("objects mapped"),
+            Column("segments/frame", fmt=one),
+            Column("median ms", fmt=one),
+            Column("p90 ms", fmt=one),
+            Column("max ms", fmt=one),
+            Column("target"),
+        ],
+        style="markdown",
     )
     total = [a + b for a, b in zip(times, exports, strict=True)]
-    print(
-        f"| export_objects (Euclidean distances, cached per object) | | "
-        f"{statistics.median(exports):.1f} | {percentile(exports, 90):.1f} | "
-        f"{max(exports):.1f} | |"
-    )
-    print(
-        f"| integrate + export (one frame of the node) | | {statistics.median(total):.1f} | "
-        f"{percentile(total, 90):.1f} | {max(total):.1f} | < 30 ms |"
-    )
+    for label, segments, xs, target in (
+        (f"{n_objects} (now {len(lib)})", statistics.mean(segs), times, "< 30 ms"),
+        ("export_objects (Euclidean distances, cached per object)", None, exports, ""),
+        ("integrate + export (one frame of the node)", None, total, "< 30 ms"),
+    ):
+        table.row(label, segments, median(xs), percentile(xs, 90), max(xs), target)
     print()
     print("## library memory")
     print()
-    print("| voxels | TSDF bytes (live + reference layers) | snapshot bytes |")
-    print("|---|---|---|")
     snap = len(lib.to_snapshot_bytes())
-    print(f"| {voxels:,} | {lib.nbytes:,} | {snap:,} |")
+    Table(
+        [
+            Column("voxels", fmt=","),
+            Column("TSDF bytes (live + reference layers)", fmt=","),
+            Column("snapshot bytes", fmt=","),
+        ],
+        style="markdown",
+    ).row(voxels, lib.nbytes, snap)
     print()
 
     # TSDF integration vs the reference integrator: every (object, frame) pair of the room
     print("## TSDF integration vs plain reference integrator (same grids, same frames)")
     print()
-    print("| object | grid | ours ms | reference ms | reference / ours | max |diff| m |")
-    print("|---|---|---|---|---|---|")
+    table = Table(
+        [
+            Column("object"),
+            Column("grid"),
+            Column("ours ms", fmt=".2f"),
+            Column("reference ms", fmt=".2f"),
+            Column("reference / ours", fmt=".2f"),
+            Column("max |diff| m", fmt=".1e"),
+        ],
+        style="markdown",
+    )
     boxes = {b.instance_id: b for b in room()}
     edge_ms: list[float] = []
     object_edge_ms: list[float] = []
@@ -214,17 +223,14 @@ def main() -> None:
             ours_t.append((t1 - t0) * 1e3)
             ref_t.append((t2 - t1) * 1e3)
             worst = max(worst, float(np.max(np.abs(a.distance - b.distance))))
-        mo, mr = statistics.median(ours_t), statistics.median(ref_t)
+        mo, mr = median(ours_t), median(ref_t)
         nx, ny, nz = obj.tsdf.shape
-        print(
-            f"| {obj.class_name} #{obj.id} | {nx}x{ny}x{nz} | {mo:.2f} | {mr:.2f} | "
-            f"{mr / mo:.2f} | {worst:.1e} |"
-        )
+        table.row(f"{obj.class_name} #{obj.id}", f"{nx}x{ny}x{nz}", mo, mr, mr / mo, worst)
     print()
     print(
         f"Depth-edge mask (once per frame, shared by all objects, not in the rows above): "
-        f"median {statistics.median(edge_ms):.2f} ms on the whole image, "
-        f"{statistics.median(object_edge_ms):.2f} ms on the objects' bounding box (what the "
+        f"median {median(edge_ms):.2f} ms on the whole image, "
+        f"{median(object_edge_ms):.2f} ms on the objects' bounding box (what the "
         f"library computes)."
     )
     print()
@@ -232,8 +238,17 @@ def main() -> None:
     # the exported Euclidean distances: bounded EDT vs scipy's EDT over the whole grid
     print("## Euclidean export: bounded EDT vs scipy's whole-grid EDT (same grids)")
     print()
-    print("| object | grid | ours ms | scipy ms | scipy / ours | identical |")
-    print("|---|---|---|---|---|---|")
+    table = Table(
+        [
+            Column("object"),
+            Column("grid"),
+            Column("ours ms", fmt=".2f"),
+            Column("scipy ms", fmt=".2f"),
+            Column("scipy / ours", fmt=".2f"),
+            Column("identical"),
+        ],
+        style="markdown",
+    )
     for obj in sorted(lib.objects.values(), key=lambda o: int(np.prod(o.tsdf.shape))):
         t = obj.tsdf
         ours_t, ref_t = [], []
@@ -244,11 +259,15 @@ def main() -> None:
             ref = euclidean_estimate_scipy(t.distance, t.weight, t.voxel_size)
             ours_t.append((t1 - t0) * 1e3)
             ref_t.append((time.perf_counter() - t1) * 1e3)
-        mo, mr = statistics.median(ours_t), statistics.median(ref_t)
+        mo, mr = median(ours_t), median(ref_t)
         nx, ny, nz = t.shape
-        print(
-            f"| {obj.class_name} #{obj.id} | {nx}x{ny}x{nz} | {mo:.2f} | {mr:.2f} | "
-            f"{mr / mo:.2f} | {ours.tobytes() == ref.tobytes()} |"
+        table.row(
+            f"{obj.class_name} #{obj.id}",
+            f"{nx}x{ny}x{nz}",
+            mo,
+            mr,
+            mr / mo,
+            ours.tobytes() == ref.tobytes(),
         )
 
 

@@ -1,6 +1,6 @@
 """What keeping the map costs the mapper's loop: journal vs whole snapshots per frame.
 
-Run: ``python benchmarks/bench_mapper_persistence.py [--frames N] [--passes N]``.
+Run: ``python -m benchmarks.bench_mapper_persistence [--frames N] [--passes N]``.
 
 The mapper node (``MapperNode.handle_observation``: integrate, export, publish, hand the
 input to persistence) on a fake bus, fed the 10-object room of ``bench_mapper`` at
@@ -22,17 +22,12 @@ then the persistence work of one frame measured on its own, and what a restart c
 from __future__ import annotations
 
 import argparse
-import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_mapper import frames
-
+from benchmarks.bench_mapper import frames
+from benchmarks.common import Column, Table, median, percentile
 from schemas.codec import encode
 from schemas.messages import Observations
 from services.bus import FakeBus, FakeHub
@@ -116,8 +111,8 @@ def main() -> None:
             rows.append(
                 (
                     label,
-                    statistics.median(ts),
-                    statistics.quantiles(ts, n=10)[-1],
+                    median(ts),
+                    percentile(ts, 90, "weibull"),
                     bus.status.get("snapshots_written"),
                     seq,
                     journal_mb,
@@ -137,15 +132,19 @@ def main() -> None:
     base = rows[0][1]
     print("## mapper loop per frame (320x240, 10-object room, frames back to back)")
     print()
-    print(
-        "| mode | median ms | p90 ms | vs nothing kept | snapshots written / frames | "
-        "journal on disk at the end |"
+    table = Table(
+        [
+            Column("mode"),
+            Column("median ms", fmt=".1f"),
+            Column("p90 ms", fmt=".1f"),
+            Column("vs nothing kept"),
+            Column("snapshots written / frames"),
+            Column("journal on disk at the end"),
+        ],
+        style="markdown",
     )
-    print("|---|---|---|---|---|---|")
     for label, med, p90, snaps, n, mb in rows:
-        print(
-            f"| {label} | {med:.1f} | {p90:.1f} | {med / base:.2f}x | {snaps} / {n} | {mb:.1f} MB |"
-        )
+        table.row(label, med, p90, f"{med / base:.2f}x", f"{snaps} / {n}", f"{mb:.1f} MB")
     print()
     # the persistence work of one frame, on its own (same process, same messages)
     enc: list[float] = []
@@ -180,19 +179,19 @@ def main() -> None:
         node.shutdown()
     loop = rows[0][1]
     print(
-        f"in the loop, handing one frame to the journal: {statistics.median(hand):.0f} us "
-        f"median ({statistics.median(hand) / 1e3 / loop:.3%} of the loop's frame)"
+        f"in the loop, handing one frame to the journal: {median(hand):.0f} us "
+        f"median ({median(hand) / 1e3 / loop:.3%} of the loop's frame)"
     )
-    journal_ms = statistics.median(enc) + statistics.median(wr)
+    journal_ms = median(enc) + median(wr)
     print(
-        f"journal record per frame (its own thread): encode {statistics.median(enc):.2f} ms "
-        f"+ write {statistics.median(wr):.2f} ms = {journal_ms / loop:.1%} of the loop's "
+        f"journal record per frame (its own thread): encode {median(enc):.2f} ms "
+        f"+ write {median(wr):.2f} ms = {journal_ms / loop:.1%} of the loop's "
         f"frame; record {len(data) / 1e6:.2f} MB"
     )
     print(
-        f"whole snapshot (its own thread): copy {statistics.median(cp[1::2]):.1f} ms in the "
-        f"loop + serialise {statistics.median(cp[0::2]):.1f} ms = "
-        f"{(statistics.median(cp[0::2]) + statistics.median(cp[1::2])) / loop:.1%} of the "
+        f"whole snapshot (its own thread): copy {median(cp[1::2]):.1f} ms in the "
+        f"loop + serialise {median(cp[0::2]):.1f} ms = "
+        f"{(median(cp[0::2]) + median(cp[1::2])) / loop:.1%} of the "
         f"loop's frame"
     )
     print(

@@ -1,6 +1,6 @@
 """Perception core: time per frame, and localisation error against odometry.
 
-Run: ``python benchmarks/bench_perception.py [--frames N] [--steps N] [--seeds N]``.
+Run: ``python -m benchmarks.bench_perception [--frames N] [--steps N] [--seeds N]``.
 
 Table 1 (speed): frames of ``scene_change`` are rendered first (not timed), then
 ``Perception.process`` runs on them in order and is timed per frame: back-projection,
@@ -23,15 +23,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
+from benchmarks.common import Column, Table, median, percentile
 from services.foundation.camera import PinholeCamera
 from services.foundation.scenario import Scenario, load_scenario
 from services.foundation.se2 import Pose2
@@ -126,10 +123,6 @@ def run_errors(
     return float(np.sqrt(np.mean(np.square(err)))), ok / len(frames)
 
 
-def pct(values: list[float], q: float) -> float:
-    return float(np.percentile(values, q))
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60, help="timed frames per case")
@@ -139,12 +132,19 @@ def main() -> int:
     args = ap.parse_args()
 
     print("perception time per frame (scene_change, drift on; segmentation + localisation)")
-    print(f"{'resolution':>10} {'segmenter':>12} {'median ms':>10} {'p90 ms':>8}")
+    speed = Table(
+        [
+            Column("resolution", 10),
+            Column("segmenter", 12),
+            Column("median ms", 10, ".2f"),
+            Column("p90 ms", 8, ".2f"),
+        ]
+    )
     for w, h in RESOLUTIONS:
         frames, odom, _ = record("scene_change", w, h, args.frames + WARMUP, seed=0)
         for seg in ("ground_truth", "color"):
             t = time_frames(frames, odom, seg)
-            print(f"{f'{w}x{h}':>10} {seg:>12} {statistics.median(t):>10.2f} {pct(t, 90):>8.2f}")
+            speed.row(f"{w}x{h}", seg, median(t), percentile(t, 90))
     if args.speed_only:
         return 0
 
@@ -153,8 +153,13 @@ def main() -> int:
         f"localisation RMSE vs ground truth (m), 320x240, {args.steps} frames, "
         f"mean of {args.seeds} seeds"
     )
-    head = ["scenario", "odometry", "static", "all pts", "colour", "accepted"]
-    print(f"{head[0]:>13} " + " ".join(f"{x:>9}" for x in head[1:]))
+    accuracy = Table(
+        [
+            Column("scenario", 13),
+            *(Column(x, 9, ".4f") for x in ("odometry", "static", "all pts", "colour")),
+            Column("accepted", 9, ".2f"),
+        ]
+    )
     for scenario in ("corridor", "scene_change", "pushed_cart"):
         rows = []
         for seed in range(1, args.seeds + 1):
@@ -166,8 +171,7 @@ def main() -> int:
             rows.append(
                 [float(np.sqrt(np.mean(np.square(o_err)))), static, every, colour, accepted]
             )
-        m = np.mean(rows, axis=0)
-        print(f"{scenario:>13} " + " ".join(f"{v:>9.4f}" for v in m[:4]) + f" {m[4]:>9.2f}")
+        accuracy.row(scenario, *(float(v) for v in np.mean(rows, axis=0)))
     return 0
 
 

@@ -1,6 +1,6 @@
 """Global planning time: a 10 m x 10 m CBF grid at 5 cm, against one whole-grid EDT.
 
-Run: ``python benchmarks/bench_planner.py [--repeats N]``. The grid holds 12 random
+Run: ``python -m benchmarks.bench_planner [--repeats N]``. The grid holds 12 random
 boxes (static and dynamic h, as the CBF makes them); the start and goal are opposite
 corners, so Dijkstra settles nearly every cell. Rows, medians over the repeats, each as a
 ratio to one ``scipy.ndimage.distance_transform_edt`` of the same 200 x 200 grid measured
@@ -22,23 +22,16 @@ machine falls on all of them alike.
 from __future__ import annotations
 
 import argparse
-import math
-import statistics
-import sys
-import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
+from benchmarks.common import Column, Table, interleaved, median
 from services.planner.config import PlannerSettings
-from services.planner.costmap import CostMap, build_costmap
+from services.planner.costmap import build_costmap
 from services.planner.search import path_cost, plan
+from tests.planner.csgraph_reference import csgraph_distance
 
 RES = 0.05
 N = 200
@@ -57,42 +50,6 @@ def grid(seed: int = 0) -> np.ndarray:
         bias = 0.75 * (2.0 if rng.random() < 0.5 else 1.0)
         h = np.minimum(h, 3.0 * np.hypot(dx, dy) - bias)
     return np.minimum(h, CUTOFF).astype(np.float32)
-
-
-def csgraph_plan(cmap: CostMap, start: np.ndarray, goal: np.ndarray) -> float:
-    d = cmap.density
-    ny, nx = d.shape
-    idx = np.arange(ny * nx).reshape(ny, nx)
-    rows, cols, w = [], [], []
-    flat = d.ravel()
-    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = idx[0 : ny - dy, max(0, -dx) : nx - max(0, dx)].ravel()
-        b = idx[dy:ny, max(0, dx) : nx + min(0, dx) or None].ravel()
-        c = 0.5 * (flat[a] + flat[b]) * math.hypot(dx, dy)
-        ok = np.isfinite(c)
-        rows += [a[ok], b[ok]]
-        cols += [b[ok], a[ok]]
-        w += [c[ok], c[ok]]
-    g = coo_matrix(
-        (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(ny * nx, ny * nx)
-    ).tocsr()
-    s, e = cmap.cell(start), cmap.cell(goal)
-    dist = dijkstra(g, indices=idx[s])
-    return float(dist[idx[e]]) * cmap.resolution
-
-
-def interleaved(cases: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
-    """Median ms of each case, the cases timed in turn within every repeat (so that a
-    machine shared with other work slows all of them alike)."""
-    for fn in cases.values():
-        fn()
-    times: dict[str, list[float]] = {k: [] for k in cases}
-    for _ in range(repeats):
-        for name, fn in cases.items():
-            t0 = time.perf_counter()
-            fn()
-            times[name].append(time.perf_counter() - t0)
-    return {k: 1e3 * statistics.median(v) for k, v in times.items()}
 
 
 def main() -> None:
@@ -126,26 +83,28 @@ def main() -> None:
         return path_cost(cmap, kept.waypoints)
 
     edt_name = "scipy distance_transform_edt, whole grid (reference)"
-    ms = interleaved(
+    times = interleaved(
         {
             edt_name: lambda: ndimage.distance_transform_edt(~blocked),
             "planner, default 0.1 m cells": planner(0.1),
             "planner, 0.05 m cells (the grid's own)": planner(0.05),
             "planner, 0.2 m cells": planner(0.2),
-            "scipy csgraph Dijkstra, 0.1 m (graph build + search)": lambda: csgraph_plan(
-                cmap10, start, goal
+            "scipy csgraph Dijkstra, 0.1 m (graph build + search)": lambda: csgraph_distance(
+                cmap10, cmap10.cell(start), cmap10.cell(goal)
             ),
             "check of a kept path (cost map + path cost), 0.1 m": check,
         },
         args.repeats,
     )
+    ms = {k: 1e3 * median(v) for k, v in times.items()}
     edt = ms.pop(edt_name)
-    rows = list(ms.items())
-    print(f"10 m x 10 m at 5 cm ({N} x {N}), corner to corner, {args.repeats} repeats")
-    print(f"{'case':56s} {'median ms':>10s} {'x EDT':>7s}")
-    print(f"{edt_name:56s} {edt:10.2f} {1.0:7.2f}")
-    for name, ms in rows:
-        print(f"{name:56s} {ms:10.2f} {ms / edt:7.2f}")
+    table = Table(
+        [Column("case", 56, align="<"), Column("median ms", 10, ".2f"), Column("x EDT", 7, ".2f")],
+        title=f"10 m x 10 m at 5 cm ({N} x {N}), corner to corner, {args.repeats} repeats",
+    )
+    table.row(edt_name, edt, 1.0)
+    for name, t in ms.items():
+        table.row(name, t, t / edt)
     print(
         f"path: {kept.waypoints.shape[0]} waypoints, {kept.length:.2f} m, "
         f"cost {kept.cost:.2f} (cell path {kept.cells} cells)"

@@ -1,7 +1,7 @@
 """Recorder benchmark: how fast the MCAP writer takes a run's messages, and how big the
 file gets, per compression and with or without the viewer channels.
 
-    python benchmarks/bench_recorder.py [--file RUN.mcap] [--messages N] [--repeats R]
+    python -m benchmarks.bench_recorder [--file RUN.mcap] [--messages N] [--repeats R]
 
 The messages are the raw channels of a recorded run (``--file``, e.g. a ``semnav run
 --record`` file; its first N messages) or, without it, N frame-sized synthetic loop
@@ -16,7 +16,6 @@ with the time ratio to the default measured in the same run.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
 import time
@@ -24,11 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from schemas import encode  # noqa: E402
-from schemas.messages import (  # noqa: E402
+from benchmarks.common import Column, Table, median
+from schemas import encode
+from schemas.messages import (
     CbfGrid,
     Frame,
     GroundTruth,
@@ -36,10 +33,10 @@ from schemas.messages import (  # noqa: E402
     Observations,
     PoseEstimate,
 )
-from services.bus import FakeBus, FakeHub  # noqa: E402
-from services.recorder.config import RecorderSettings  # noqa: E402
-from services.recorder.mcapio import read_raw  # noqa: E402
-from services.recorder.node import Recorder  # noqa: E402
+from services.bus import FakeBus, FakeHub
+from services.recorder.config import RecorderSettings
+from services.recorder.mcapio import read_raw
+from services.recorder.node import Recorder
 
 H, W = 240, 320
 CONFIGS = [("zstd", True), ("zstd", False), ("lz4", True), ("none", True)]
@@ -156,6 +153,8 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
                         "lambda_s": 2.0,
                     },
                     library_seq=i,
+                    library_stamp=t,
+                    library_frame_seq=i,
                 ),
             ),
         ]
@@ -218,18 +217,31 @@ def main() -> int:
             best = min(record_once(msgs, out, comp, viewer) for _ in range(args.repeats))
             rows.append((comp, viewer, best, out.stat().st_size / 1e6))
     ref = rows[0][2]
-    print(
-        "| compression | viewer | ms per frame | frames/s | input MB/s | file MB | "
-        "MB per frame | time / default |"
+    table = Table(
+        [
+            Column("compression"),
+            Column("viewer"),
+            Column("ms per frame", fmt=".1f"),
+            Column("frames/s", fmt=".0f"),
+            Column("input MB/s", fmt=".0f"),
+            Column("file MB", fmt=".1f"),
+            Column("MB per frame", fmt=".2f"),
+            Column("time / default", fmt=".2f"),
+        ],
+        style="markdown",
     )
-    print("|---|---|---|---|---|---|---|---|")
     for comp, viewer, t, size in rows:
-        print(
-            f"| {comp} | {'yes' if viewer else 'no'} | {1e3 * t / max(frames, 1):.1f} | "
-            f"{frames / t:.0f} | {mb_in / t:.0f} | {size:.1f} | "
-            f"{size / max(frames, 1):.2f} | {t / ref:.2f} |"
+        table.row(
+            comp,
+            "yes" if viewer else "no",
+            1e3 * t / max(frames, 1),
+            frames / t,
+            mb_in / t,
+            size,
+            size / max(frames, 1),
+            t / ref,
         )
-    print(f"\n(median of the configs: {statistics.median(r[2] for r in rows):.2f} s)")
+    print(f"\n(median of the configs: {median(r[2] for r in rows):.2f} s)")
     return 0
 
 

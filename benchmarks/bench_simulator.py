@@ -1,6 +1,6 @@
 """Simulator core speed: frame render time per renderer and resolution, and step time.
 
-Run: ``python benchmarks/bench_simulator.py [--frames N] [--scenario NAME]``. For each
+Run: ``python -m benchmarks.bench_simulator [--frames N] [--scenario NAME]``. For each
 renderer (TinyRenderer, and the EGL plugin where it loads) and each resolution
 (320x240, 640x480) a world of the scenario is built and the robot drives forward while
 ``SimWorld.render()`` is timed (RGB + linearised noisy depth + instance mask: the whole
@@ -13,15 +13,9 @@ Target: 320x240 frame under 20 ms.
 from __future__ import annotations
 
 import argparse
-import statistics
-import sys
 import time
-from pathlib import Path
 
-import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
+from benchmarks.common import Column, Table, median, percentile
 from services.foundation.scenario import load_scenario
 from services.simulator.config import CameraSettings, SimulatorSettings
 from services.simulator.world import SimWorld
@@ -60,10 +54,6 @@ def time_step(scenario: str, steps: int) -> list[float]:
     return times
 
 
-def p90(values: list[float]) -> float:
-    return float(np.percentile(values, 90))
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=60, help="timed frames per case")
@@ -71,22 +61,27 @@ def main() -> None:
     args = parser.parse_args()
 
     print(f"scenario {args.scenario}, {args.frames} frames per case, median / p90 in ms")
-    print(f"{'case':<28} {'median':>8} {'p90':>8} {'vs tiny':>8}")
+    table = Table(
+        [
+            Column("case", 28, align="<"),
+            Column("median", 8, ".2f"),
+            Column("p90", 8, ".2f"),
+            Column("vs tiny", 8, ".2f"),
+        ]
+    )
     for width, height in RESOLUTIONS:
         tiny_median = None
         for renderer in ("tiny", "egl"):
             used, times = time_render(args.scenario, renderer, width, height, args.frames)
             if used != renderer:
-                print(f"{renderer + f' {width}x{height}':<28} {'(plugin did not load)':>26}")
+                table.span(renderer + f" {width}x{height}", "(plugin did not load)")
                 continue
-            median = statistics.median(times)
-            tiny_median = median if renderer == "tiny" else tiny_median
-            ratio = median / tiny_median if tiny_median else float("nan")
-            label = f"render {renderer} {width}x{height}"
-            print(f"{label:<28} {median:8.2f} {p90(times):8.2f} {ratio:8.2f}")
+            med = median(times)
+            tiny_median = med if renderer == "tiny" else tiny_median
+            ratio = med / tiny_median if tiny_median else float("nan")
+            table.row(f"render {renderer} {width}x{height}", med, percentile(times, 90), ratio)
     steps = time_step(args.scenario, 20 * args.frames)
-    label = "step (no render)"
-    print(f"{label:<28} {statistics.median(steps):8.3f} {p90(steps):8.3f} {'':>8}")
+    print(f"{'step (no render)':<28} {median(steps):8.3f} {percentile(steps, 90):8.3f} {'':>8}")
 
 
 if __name__ == "__main__":

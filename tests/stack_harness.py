@@ -25,7 +25,7 @@ from services.runner.config import RunSettings
 from services.runner.node import available_services
 from services.runner.stack import PIPELINE, stack_toml
 from tests.conftest import Procs
-from tests.util import free_port, wait_for
+from tests.util import free_port, stack_ready, wait_for
 
 
 class StackUnderTest:
@@ -72,7 +72,7 @@ class StackUnderTest:
             stdout=self.log,
             stderr=self.log,
         )
-        wait_for(self._ready, 120.0, "the stack to come up", 0.2)
+        wait_for(lambda: stack_ready(self.api), 120.0, "the stack to come up", 0.2)
         self.bus = open_bus(observer, BusConfig(connect=[self.endpoint]))
         # the loop's services (some may be started by the test itself), plus what the
         # stack file starts besides them
@@ -83,12 +83,6 @@ class StackUnderTest:
         }
         self.goal = self.bus.publisher(GOAL)
         self.control = self.bus.publisher(SIM_CONTROL)
-
-    def _ready(self) -> bool:
-        try:
-            return bool(httpx.get(self.api + "/health", timeout=2.0).json()["ready"])
-        except httpx.HTTPError:
-            return False
 
     def services(self) -> list[dict[str, Any]]:
         """The supervisor's GET /services."""

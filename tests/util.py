@@ -1,4 +1,5 @@
-"""Helpers shared by the tests: free loopback ports and waiting on conditions."""
+"""Helpers shared by the tests: free loopback ports, waiting on conditions, a stack's
+readiness."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import socket
 import time
 from collections.abc import Callable
 from typing import TypeVar
+
+import httpx
 
 T = TypeVar("T")
 
@@ -29,3 +32,12 @@ def wait_for(
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout} s waiting for {what}")
         time.sleep(interval)
+
+
+def stack_ready(api: str) -> bool:
+    """Whether the supervisor at ``api`` (``http://127.0.0.1:PORT``) says ready on
+    /health; False while it is not answering yet."""
+    try:
+        return bool(httpx.get(api + "/health", timeout=2.0).json()["ready"])
+    except httpx.HTTPError:
+        return False

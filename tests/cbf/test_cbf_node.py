@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -27,6 +26,7 @@ from services.cbf.core import GridBuilder, ObjectTsdf, build_grid
 from services.cbf.node import CbfNode
 from services.foundation.grid_field import GridField
 from tests.cbf.cbf_fixtures import box_tsdf, crossing
+from tests.harness import NodeThread
 from tests.util import wait_for
 
 DEFAULT = CbfSettings()
@@ -77,7 +77,7 @@ def zero_contour_from_face(grid: CbfGrid) -> float:
     return crossing(GridField(grid.origin, grid.resolution, grid.h), (0.5, 0.0), (1.0, 0.0), 0.0)
 
 
-class Harness:
+class Harness(NodeThread):
     """A cbf node in a thread on a fake hub, with a fake mapper and a fake dashboard."""
 
     def __init__(self, settings: CbfSettings = DEFAULT) -> None:
@@ -90,24 +90,11 @@ class Harness:
         self.bus = FakeBus("cbf", self.hub)
         self.node = CbfNode(self.bus, settings)
         self.bus.start()
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
+        super().__init__(self.node.run)
 
-    def __enter__(self) -> Harness:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(10.0)
-        assert not self.thread.is_alive()
+    def close(self) -> None:
+        assert self.stop_thread()
         self.bus.close()
-
-    def counter(self, name: str) -> int:
-        return self.bus.status.get(name)
-
-    def state(self) -> str:
-        return self.bus.status.state
 
     def send(self, objects: list[ObjectTsdf], stamp: float, frame_seq: int) -> ObjectLibrary:
         return self.libraries.put(library_message(objects, stamp, frame_seq))

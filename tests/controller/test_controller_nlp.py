@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from scipy.optimize import minimize
@@ -34,6 +36,20 @@ def exact_dcbf(v: np.ndarray) -> np.ndarray:
     return h[1:] - (1.0 - SETTINGS.gamma_bar) * h[:-1]
 
 
+def exact_optimum(dcbf: bool) -> Any:
+    """SLSQP on the exact nonlinear MPC (with the exact DCBF rows when ``dcbf``), from
+    zero inputs within the input box."""
+    extra: dict[str, Any] = {"constraints": [{"type": "ineq", "fun": exact_dcbf}]} if dcbf else {}
+    return minimize(
+        exact_cost,
+        np.zeros(3 * T),
+        method="SLSQP",
+        bounds=[(-0.5, 0.5), (-0.5, 0.5), (-1.0, 1.0)] * T,
+        options={"ftol": 1e-14, "maxiter": 500},
+        **extra,
+    )
+
+
 def test_relinearisation_converges_to_the_slsqp_optimum() -> None:
     ubar = np.zeros((T, 3))
     for _ in range(60):
@@ -45,14 +61,7 @@ def test_relinearisation_converges_to_the_slsqp_optimum() -> None:
             break
     assert change < 1e-11
 
-    nlp = minimize(
-        exact_cost,
-        np.zeros(3 * T),
-        method="SLSQP",
-        bounds=[(-0.5, 0.5), (-0.5, 0.5), (-1.0, 1.0)] * T,
-        constraints=[{"type": "ineq", "fun": exact_dcbf}],
-        options={"ftol": 1e-14, "maxiter": 500},
-    )
+    nlp = exact_optimum(dcbf=True)
     assert nlp.success
     # The DCBF binds at the optimum (otherwise this would only test the unconstrained MPC).
     assert np.min(exact_dcbf(nlp.x)) < 1e-8
@@ -65,19 +74,6 @@ def test_relinearisation_converges_to_the_slsqp_optimum() -> None:
 
 def test_dcbf_changes_the_optimum() -> None:
     """Without the DCBF the optimum is cheaper: the safety rows shape this test case."""
-    free = minimize(
-        exact_cost,
-        np.zeros(3 * T),
-        method="SLSQP",
-        bounds=[(-0.5, 0.5), (-0.5, 0.5), (-1.0, 1.0)] * T,
-        options={"ftol": 1e-14, "maxiter": 500},
-    )
-    constrained = minimize(
-        exact_cost,
-        np.zeros(3 * T),
-        method="SLSQP",
-        bounds=[(-0.5, 0.5), (-0.5, 0.5), (-1.0, 1.0)] * T,
-        constraints=[{"type": "ineq", "fun": exact_dcbf}],
-        options={"ftol": 1e-14, "maxiter": 500},
-    )
+    free = exact_optimum(dcbf=False)
+    constrained = exact_optimum(dcbf=True)
     assert constrained.fun > free.fun * (1.0 + 1e-3)

@@ -3,7 +3,6 @@ fail-safe stops, live settings, exceptions."""
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -25,6 +24,7 @@ from services.controller.config import ControllerSettings
 from services.controller.node import ControllerNode, updated_settings
 from services.foundation.grid_field import GridField
 from services.runtime import SettingsError, build_settings
+from tests.harness import NodeThread, next_for_frame
 from tests.util import wait_for
 
 CENTRE = (1.5, 0.05)
@@ -66,7 +66,7 @@ def field_of(grid: CbfGrid) -> GridField:
     return GridField(grid.origin, grid.resolution, grid.h)
 
 
-class Harness:
+class Harness(NodeThread):
     """A controller node in a thread on a fake hub, and the test's side of the wire."""
 
     def __init__(self, overrides: list[str]) -> None:
@@ -80,17 +80,10 @@ class Harness:
         self.settings_pub = self.test.publisher(settings_topic("controller"))
         self.bus = FakeBus("controller", self.hub)
         self.node = ControllerNode(self.bus, build_settings(ControllerSettings, None, overrides))
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
+        super().__init__(self.node.run)
 
-    def __enter__(self) -> Harness:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(10.0)
-        assert not self.thread.is_alive()
+    def close(self) -> None:
+        assert self.stop_thread()
 
     def pose(
         self, n: int, x: float = 0.0, y: float = 0.0, theta: float = 0.0, stamp: float | None = None
@@ -109,20 +102,10 @@ class Harness:
 
     def command(self, n: int | None = None, timeout: float = 10.0) -> VelocityCommand:
         """The next command (for frame n when given; others are skipped)."""
-
-        def next_one() -> VelocityCommand | None:
-            while (c := self.cmds.take()) is not None:
-                if n is None or c.frame_seq == n:
-                    return c
-            return None
-
-        return wait_for(next_one, timeout, f"command for frame {n}")
+        return next_for_frame(self.cmds, n, timeout, f"command for frame {n}")
 
     def settings(self, **values: Any) -> None:
         self.settings_pub.put(SettingsUpdate(service="controller", values=values))
-
-    def counter(self, name: str) -> int:
-        return self.bus.status.get(name)
 
 
 @pytest.fixture

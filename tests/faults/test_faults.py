@@ -209,22 +209,7 @@ def test_fault(
     }
     matrix.append(row)
 
-    assert f["injected"], f["error"]
-    assert f["recovered"], f"{service} did not come back after {f['label']}"
-    assert row["collisions"] == 0
-    if (service, action) == ("simulator", "kill"):
-        check_simulator_restarted(run, s)
-    else:
-        assert s["reached_goal"], s["end_reason"]
-        assert s["valid"]
-    assert s["recorder_dropped"] == 0
-    assert set(services) == set(PIPELINE)
-    assert all(v["alive"] for v in services.values()), services
-    if action == "kill":
-        assert services[service]["restarts"] >= 1
-        assert f["pid_after"] != f["pid_before"]
-    else:
-        assert all(v["restarts"] == 0 for v in services.values()), services
+    check_recovered(run, s, f, service, action, row["collisions"])
     if service == "planner":
         if action == "delay":
             check_delayed(services[service]["counters"])
@@ -251,6 +236,31 @@ def test_fault(
         ), lib["objects"]
         assert len(lib["restored"]) >= 1
     row["survived"] = True
+
+
+def check_recovered(
+    run: Run, s: dict[str, Any], f: dict[str, Any], service: str, action: str, collisions: int
+) -> None:
+    """What every fault case asserts, in either clock: injected, recovered, no collision,
+    the goal reached in a valid run (a killed simulator: ended as restarted), nothing lost
+    by the recorder, every service alive, restarted only where it was killed."""
+    services = s["services"]
+    assert f["injected"], f["error"]
+    assert f["recovered"], f"{service} did not come back after {f['label']}"
+    assert collisions == 0
+    if (service, action) == ("simulator", "kill"):
+        check_simulator_restarted(run, s)
+    else:
+        assert s["reached_goal"], s["end_reason"]
+        assert s["valid"]
+    assert s["recorder_dropped"] == 0
+    assert set(services) == set(PIPELINE)
+    assert all(v["alive"] for v in services.values()), services
+    if action == "kill":
+        assert services[service]["restarts"] >= 1
+        assert f["pid_after"] != f["pid_before"]
+    else:
+        assert all(v["restarts"] == 0 for v in services.values()), services
 
 
 def check_simulator_restarted(run: Run, s: dict[str, Any]) -> None:
@@ -347,22 +357,7 @@ def test_fault_realtime(
     }
     matrix.append(row)
 
-    assert f["injected"], f["error"]
-    assert f["recovered"], f"{service} did not come back after {f['label']}"
-    assert row["collisions"] == 0
-    if (service, action) == ("simulator", "kill"):
-        check_simulator_restarted(run, s)
-    else:
-        assert s["reached_goal"], s["end_reason"]
-        assert s["valid"]
-    assert s["recorder_dropped"] == 0
-    assert set(services) == set(PIPELINE)
-    assert all(v["alive"] for v in services.values()), services
-    if action == "kill":
-        assert services[service]["restarts"] >= 1
-        assert f["pid_after"] != f["pid_before"]
-    else:
-        assert all(v["restarts"] == 0 for v in services.values()), services
+    check_recovered(run, s, f, service, action, row["collisions"])
     if action in ("kill", "freeze"):
         assert f["fresh_wall"] is not None or (service, action) == ("simulator", "kill")
         assert rule.ok, (

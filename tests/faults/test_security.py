@@ -38,7 +38,7 @@ from services.bus.zenoh_bus import Router, zenoh_config
 from services.foundation.stack import COMPOSE_DIR, parse_stack
 from services.supervisor.node import Supervisor
 from tests.conftest import Procs
-from tests.util import free_port, wait_for
+from tests.util import free_port, stack_ready, wait_for
 
 # -- listening sockets -------------------------------------------------------------------
 
@@ -143,14 +143,7 @@ def test_the_default_stack_listens_on_loopback_only(tmp_path: Path, procs: Procs
         stderr=subprocess.DEVNULL,
     )
     base = f"http://127.0.0.1:{api}"
-
-    def ready() -> bool:
-        try:
-            return bool(httpx.get(base + "/health", timeout=2.0).json()["ready"])
-        except httpx.HTTPError:
-            return False
-
-    wait_for(ready, 180.0, "the default stack to come up")
+    wait_for(lambda: stack_ready(base), 180.0, "the default stack to come up")
     rows = httpx.get(base + "/services", timeout=5.0).json()
     assert all(r["alive"] for r in rows), rows
     pids = {"supervisor": sup.pid} | {r["name"]: r["pid"] for r in rows}

@@ -32,6 +32,7 @@ from services.mapper.node import (
     run,
 )
 from services.mapper.observation import FrameObservation
+from tests.harness import NodeThread
 from tests.mapper.mapper_scene import Box, drawer, orbit_pose, render
 from tests.util import wait_for
 
@@ -96,7 +97,7 @@ def assert_same_objects(lib: ObjectLibrary, ref: Library, tol: float = 0.0) -> N
         assert o.tsdf.voxel_size == e.tsdf.voxel_size and o.last_seen == e.last_seen
 
 
-class Harness:
+class Harness(NodeThread):
     """A mapper (``node.run``: restore, start, loop, save) in a thread on a fake hub, with
     a fake perception and a fake CBF."""
 
@@ -109,32 +110,18 @@ class Harness:
         self.cbf = FakeBus("cbf", self.hub)
         self.libraries = self.cbf.queue(OBJECTS, maxlen=1000)
         self.bus = FakeBus("mapper", self.hub)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(
-            target=run, args=(self.bus, settings, self.stop), daemon=True
-        )
+        super().__init__(lambda stop: run(self.bus, settings, stop))
 
     def __enter__(self) -> Harness:
-        self.thread.start()
+        super().__enter__()
         wait_for(lambda: self.bus.status.state != "starting", 10.0, "the mapper to start")
         return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def close(self) -> None:
         if not self.thread.is_alive():
             return
-        self.stop.set()
-        self.thread.join(20.0)
-        assert not self.thread.is_alive()
+        assert self.stop_thread(20.0)
         self.bus.close()
-
-    def counter(self, name: str) -> int:
-        return self.bus.status.get(name)
-
-    def state(self) -> str:
-        return self.bus.status.state
 
     def send(self, frame: FrameObservation, stamp: float, frame_seq: int) -> None:
         self.obs_pub.put(observation_message(frame, stamp, frame_seq))

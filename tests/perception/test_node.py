@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterator
 
 import numpy as np
@@ -22,6 +21,7 @@ from services.perception.node import PerceptionNode
 from services.simulator.config import SimulatorSettings
 from services.simulator.node import frame_message
 from services.simulator.world import SimWorld
+from tests.harness import NodeThread
 from tests.perception.perception_sim import SMALL, command, load_scenario
 from tests.util import wait_for
 
@@ -38,7 +38,7 @@ def frames() -> list[Frame]:
     return out
 
 
-class Harness:
+class Harness(NodeThread):
     def __init__(self) -> None:
         self.hub = FakeHub()
         self.test = FakeBus("test", self.hub)
@@ -49,14 +49,12 @@ class Harness:
         self.bus = FakeBus("perception", self.hub)
         self.node = PerceptionNode(self.bus, PerceptionSettings())
         self.bus.start()
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
+        super().__init__(self.node.run)
         self.thread.start()
         self.sent = 0
 
     def close(self) -> None:
-        self.stop.set()
-        self.thread.join(10.0)
+        self.stop_thread()
         self.bus.close()
         self.test.close()
 

@@ -7,14 +7,13 @@ import math
 
 import numpy as np
 import pytest
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from services.planner.config import PlannerSettings
-from services.planner.costmap import CostMap, Penalty, band_density, build_costmap, pool_min
+from services.planner.costmap import Penalty, band_density, build_costmap, pool_min
 from services.planner.errors import PlannerError
 from services.planner.replan import GlobalPlanner, PlanRequest
 from services.planner.search import path_cost, plan
+from tests.planner.csgraph_reference import csgraph_distance
 
 S = PlannerSettings()
 RES = 0.05
@@ -68,29 +67,6 @@ def test_window_over_max_cells_is_refused_by_name() -> None:
         )
 
 
-def _csgraph_distance(cmap: CostMap, start: tuple[int, int], goal: tuple[int, int]) -> float:
-    """scipy's Dijkstra on the same 8-connected graph: an edge costs the mean density of
-    its two cells times its length (cell units), as MCP_Geometric defines it."""
-    d = cmap.density
-    ny, nx = d.shape
-    idx = np.arange(ny * nx).reshape(ny, nx)
-    rows, cols, w = [], [], []
-    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = idx[max(0, -dy) : ny - max(0, dy), max(0, -dx) : nx - max(0, dx)]
-        b = idx[max(0, dy) : ny + min(0, dy) or None, max(0, dx) : nx + min(0, dx) or None]
-        a, b = a.ravel(), b.ravel()
-        cost = 0.5 * (d.ravel()[a] + d.ravel()[b]) * math.hypot(dx, dy)
-        ok = np.isfinite(cost)
-        rows += [a[ok], b[ok]]
-        cols += [b[ok], a[ok]]
-        w += [cost[ok], cost[ok]]
-    g = coo_matrix(
-        (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(ny * nx, ny * nx)
-    ).tocsr()
-    dist = dijkstra(g, indices=idx[start])
-    return float(dist[idx[goal]]) * cmap.resolution
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_search_cost_equals_scipy_dijkstra_on_random_maps(seed: int) -> None:
     rng = np.random.default_rng(seed)
@@ -103,7 +79,7 @@ def test_search_cost_equals_scipy_dijkstra_on_random_maps(seed: int) -> None:
     start, goal = np.array([0.2, 0.2]), np.array([4.8, 4.8])
     cmap = build_costmap(h, (0, 0), RES, CUTOFF, S, include=[start, goal])
     r = plan(cmap, start, goal, S)
-    ref = _csgraph_distance(cmap, cmap.cell(start), cmap.cell(goal))
+    ref = csgraph_distance(cmap, cmap.cell(start), cmap.cell(goal))
     assert math.isfinite(ref) and r.status == "ok"
     assert r.cell_cost == pytest.approx(ref, rel=1e-9)
     # the shortened path is free, no costlier than the tolerance allows, and not longer

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterator
 
 import numpy as np
@@ -21,13 +20,14 @@ from schemas.messages import (
 from services.bus import FakeBus, FakeHub
 from services.planner.config import PlannerSettings
 from services.planner.node import PlannerNode
+from tests.harness import NodeThread, next_for_frame
 from tests.planner.test_planner_core import RES, u_field
 from tests.util import wait_for
 
 PARAMS = CbfParams(theta_z=1.0, theta_zero=0.15, cutoff=1.8, bias=0.75, lambda_c=3.0, lambda_s=2.0)
 
 
-class Harness:
+class Harness(NodeThread):
     def __init__(self, settings: PlannerSettings | None = None) -> None:
         self.hub = FakeHub()
         self.test = FakeBus("test", self.hub)
@@ -39,17 +39,8 @@ class Harness:
         self.settings_pub = self.test.publisher(settings_topic("planner"))
         self.bus = FakeBus("planner", self.hub)
         self.node = PlannerNode(self.bus, settings or PlannerSettings())
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
+        super().__init__(self.node.run)
         self.h, _, _ = u_field()
-
-    def __enter__(self) -> Harness:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(10.0)
 
     def frame(self, n: int, x: float = 0.5, h: np.ndarray | None = None) -> Path:
         """Pose then grid of frame n, as the pipeline sends them; the path for frame n."""
@@ -70,14 +61,7 @@ class Harness:
                 stamp=0.2 * n,
             )
         )
-
-        def path_n() -> Path | None:
-            while (p := self.paths.take()) is not None:
-                if p.frame_seq == n:
-                    return p
-            return None
-
-        return wait_for(path_n, 10.0, f"path of frame {n}")
+        return next_for_frame(self.paths, n, 10.0, f"path of frame {n}")
 
 
 @pytest.fixture

@@ -24,7 +24,7 @@ from services.recorder.config import ReplaySettings
 from services.recorder.errors import SchemaMismatchError
 from services.recorder.mcapio import info, json_schema, read_raw
 from tests.conftest import Procs
-from tests.util import wait_for
+from tests.util import stack_ready, wait_for
 
 RNG = np.random.default_rng(3)
 H, W = 240, 320
@@ -183,8 +183,6 @@ def test_record_finds_the_router_through_the_supervisor_and_stops_after_its_dura
     import subprocess
     import sys
 
-    import httpx
-
     from tests.util import free_port
 
     api_port = free_port()
@@ -192,14 +190,7 @@ def test_record_finds_the_router_through_the_supervisor_and_stops_after_its_dura
     stack.write_text(PING_STACK.format(router=free_port(), api=api_port))
     procs.start("-m", "services.supervisor", "--stack", str(stack), "--log-level", "WARNING")
     api = f"http://127.0.0.1:{api_port}"
-
-    def ready() -> bool:
-        try:
-            return bool(httpx.get(f"{api}/health", timeout=2.0).json()["ready"])
-        except httpx.HTTPError:
-            return False
-
-    wait_for(ready, 60.0, "the stack")
+    wait_for(lambda: stack_ready(api), 60.0, "the stack")
     out = tmp_path / "status.mcap"
     done = subprocess.run(
         [

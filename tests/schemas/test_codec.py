@@ -222,9 +222,8 @@ def test_fuzz_random_bytes_only_raise_wire_error(data: bytes) -> None:
             decode(data, model)
 
 
-@settings(max_examples=200, deadline=None)
-@given(st.sampled_from(MODELS), st.data())
-def test_fuzz_truncated_and_flipped_payloads(model: type[Message], data: st.DataObject) -> None:
+def truncated_and_flipped(model: type[Message], data: st.DataObject) -> bytes:
+    """The sample of ``model`` encoded, cut at a drawn length, up to 4 drawn bytes flipped."""
     payload = bytearray(encode(SAMPLES[model]()))
     cut = data.draw(st.integers(0, len(payload)))
     flips = data.draw(st.lists(st.integers(0, max(0, cut - 1)), max_size=4))
@@ -232,8 +231,15 @@ def test_fuzz_truncated_and_flipped_payloads(model: type[Message], data: st.Data
     for i in flips:
         if mutated:
             mutated[i] ^= 0xFF
+    return bytes(mutated)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(MODELS), st.data())
+def test_fuzz_truncated_and_flipped_payloads(model: type[Message], data: st.DataObject) -> None:
+    mutated = truncated_and_flipped(model, data)
     try:
-        msg = decode(bytes(mutated), model)
+        msg = decode(mutated, model)
     except WireError:
         return
     assert isinstance(msg, model)  # a surviving payload still validates completely
@@ -309,15 +315,9 @@ def test_fast_decoder_gives_the_plain_errors(model: type[Message]) -> None:
 @settings(max_examples=200, deadline=None)
 @given(st.sampled_from([m for m in MODELS if arrays_in(wire(m))]), st.data())
 def test_fuzz_fast_and_plain_decoders_agree(model: type[Message], data: st.DataObject) -> None:
-    payload = bytearray(encode(SAMPLES[model]()))
-    cut = data.draw(st.integers(0, len(payload)))
-    flips = data.draw(st.lists(st.integers(0, max(0, cut - 1)), max_size=4))
-    mutated = payload[:cut]
-    for i in flips:
-        if mutated:
-            mutated[i] ^= 0xFF
-    fast = outcome(decode, bytes(mutated), model)
-    plain = outcome(decode_plain, bytes(mutated), model)
+    mutated = truncated_and_flipped(model, data)
+    fast = outcome(decode, mutated, model)
+    plain = outcome(decode_plain, mutated, model)
     assert fast[0] == plain[0]
     if fast[0] == "ok":
         assert equal(fast[1], plain[1])

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterator
 
 import numpy as np
@@ -14,12 +13,13 @@ from services.bus import FakeBus, FakeHub
 from services.runtime import build_settings
 from services.simulator.config import SimulatorSettings
 from services.simulator.node import SimulatorNode
+from tests.harness import NodeThread
 from tests.util import wait_for
 
 SMALL = ["camera.width=64", "camera.height=48", "lockstep_timeout=0.3"]
 
 
-class Harness:
+class Harness(NodeThread):
     """A simulator node running in a thread on a fake hub, plus a fake controller."""
 
     def __init__(self, overrides: list[str]) -> None:
@@ -30,18 +30,12 @@ class Harness:
         self.events = self.controller.queue(SIM_EVENTS, maxlen=1000)
         self.cmd = self.controller.publisher(CMD_VEL)
         self.controller.start()
-        self.sim_bus = FakeBus("simulator", self.hub)
+        self.sim_bus = self.bus = FakeBus("simulator", self.hub)
         self.node = SimulatorNode(self.sim_bus, build_settings(SimulatorSettings, None, overrides))
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
+        super().__init__(self.node.run)
 
-    def __enter__(self) -> Harness:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(10.0)
+    def close(self) -> None:
+        self.stop_thread()
         self.node.close()
         self.controller.close()
 

@@ -45,6 +45,19 @@ def _wall_ahead(face_x: float, height: float = 1.0) -> dict[str, Any]:
 # --- determinism ------------------------------------------------------------------------
 
 
+def _fit_fx_cx(depth: np.ndarray, th: float) -> tuple[float, float]:
+    """fx and cx (px) fitted to the middle image row of the wall whose face is at x = 3
+    (``_wall_ahead(3.0)``) seen by the robot at the origin turned by ``th`` rad: the
+    camera, 0.2 m ahead of the base, sees 1/Z = (cos th + sin th (u - cx) / fx) / D with
+    D = 3 - 0.2 cos th, linear in the column u."""
+    D = 3.0 - 0.2 * math.cos(th)
+    u = np.arange(depth.shape[1])
+    slope, icpt = np.polyfit(u, 1.0 / depth[depth.shape[0] // 2].astype(np.float64), 1)
+    fx = math.sin(th) / (slope * D)
+    cx = (math.cos(th) - icpt * D) * fx / math.sin(th)
+    return fx, cx
+
+
 def _run(seed: int, commands: np.ndarray) -> tuple[list[Any], list[Any], list[np.ndarray]]:
     truths, odoms, depths = [], [], []
     with SimWorld(load_scenario("scene_change"), _settings(seed=seed)) as world:
@@ -190,12 +203,7 @@ def test_published_intrinsics_match_the_rendered_rays() -> None:
     with SimWorld(scene, _settings(depth_noise_sigma=0.0)) as world:
         frame = world.render()
         K = frame.intrinsics
-        # wall x = 3: 1/Z = (cos th + sin th (u - cx) / fx) / D, D = 3 - 0.2 cos th
-        D = 3.0 - 0.2 * math.cos(th)
-        u = np.arange(K.width)
-        slope, icpt = np.polyfit(u, 1.0 / frame.depth[K.height // 2].astype(np.float64), 1)
-        fx = math.sin(th) / (slope * D)
-        cx = (math.cos(th) - icpt * D) * fx / math.sin(th)
+        fx, cx = _fit_fx_cx(frame.depth, th)
         assert fx == pytest.approx(K.fx, rel=1e-4)
         assert cx == pytest.approx(K.cx, abs=0.01)
     scene = _scene([_wall_ahead(9.0, height=0.05)])
@@ -403,11 +411,7 @@ def test_egl_renderer_agrees_with_its_intrinsics_and_depth() -> None:
         frame = world.render()
     K = frame.intrinsics
     assert (K.cx, K.cy) == (79.5, 59.5)
-    D = 3.0 - 0.2 * math.cos(th)
-    u = np.arange(K.width)
-    slope, icpt = np.polyfit(u, 1.0 / frame.depth[K.height // 2].astype(np.float64), 1)
-    fx = math.sin(th) / (slope * D)
-    cx = (math.cos(th) - icpt * D) * fx / math.sin(th)
+    fx, cx = _fit_fx_cx(frame.depth, th)
     assert fx == pytest.approx(K.fx, rel=1e-3)
     assert cx == pytest.approx(K.cx, abs=0.05)
     assert (frame.instance[: K.height // 2] == 0).all()  # wall above the horizon

@@ -12,7 +12,7 @@ import httpx
 import pytest
 
 from tests.conftest import Procs
-from tests.util import free_port, wait_for
+from tests.util import free_port, stack_ready, wait_for
 
 STACK = """
 name = "test"
@@ -57,10 +57,7 @@ class Api:
         return httpx.post(self.base + path, timeout=10.0)
 
     def ready(self) -> bool:
-        try:
-            return bool(self.get("/health")["ready"])
-        except httpx.HTTPError:
-            return False
+        return stack_ready(self.base)
 
     def service(self, name: str) -> dict[str, Any]:
         row: dict[str, Any] = self.get(f"/services/{name}")
