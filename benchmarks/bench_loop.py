@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from summary import record  # noqa: E402
 
 from services.runner.config import RunSettings  # noqa: E402
-from services.runner.node import Run  # noqa: E402
+from services.runner.run import Run  # noqa: E402
 
 
 def lockstep(scenario: str, out: Path) -> None:

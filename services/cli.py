@@ -309,7 +309,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from schemas.classes import ClassTableError
     from schemas.snapshot import SnapshotHeaderError
     from services.foundation.errors import ScenarioError
-    from services.runner.node import Run
+    from services.runner.run import Run
 
     try:
         settings = run_settings(args)
@@ -353,7 +353,7 @@ def cmd_experiments(args: argparse.Namespace) -> int:
 
     from services.runner.config import RunSettings
     from services.runner.experiments import RunOutcome, run_all
-    from services.runner.node import Run
+    from services.runner.run import Run
 
     out = Path(args.out)
 

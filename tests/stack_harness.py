@@ -22,8 +22,7 @@ from schemas.messages import Goal
 from services.bus import BusConfig, open_bus
 from services.foundation.scenario import load_scenario
 from services.runner.config import RunSettings
-from services.runner.node import available_services
-from services.runner.stack import PIPELINE, stack_toml
+from services.runner.stack import PIPELINE, available_services, stack_toml
 from tests.conftest import Procs
 from tests.util import free_port, wait_for
 

@@ -10,3 +10,18 @@
 
 ``docs/recording.md`` is the user's guide.
 """
+
+from services.recorder.config import RecorderSettings, ReplaySettings
+from services.recorder.mcapio import info, read_raw
+from services.recorder.node import Recorder, Replayer
+from services.recorder.pacing import FRAME_KEY
+
+__all__ = [
+    "FRAME_KEY",
+    "Recorder",
+    "RecorderSettings",
+    "ReplaySettings",
+    "Replayer",
+    "info",
+    "read_raw",
+]

@@ -8,20 +8,13 @@ mapper starts without a snapshot (its snapshot goes to a fresh directory), and e
 
 from __future__ import annotations
 
-import contextlib
 import json
-import signal
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import httpx
-
 from services.foundation.registry import REPLAYED
+from services.foundation.stack_process import StackProcess, StackProcessError, free_port
 from services.recorder.errors import RecordingError
 from services.runtime import toml_value
 
@@ -38,12 +31,6 @@ def pipeline(recorded: Mapping[str, Mapping[str, Any]]) -> tuple[str, ...]:
         recorded.get("controller", {}).get("follow_path", True)
     )
     return tuple(s for s in PIPELINE if s != "planner" or planner)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def replay_settings(
@@ -109,52 +96,35 @@ class ReplayStack:
         self.workdir.mkdir(parents=True, exist_ok=True)
         router_port, api_port = free_port(), free_port()
         self.endpoint = f"tcp/127.0.0.1:{router_port}"
-        self.api = f"http://127.0.0.1:{api_port}"
         self.stack_file = self.workdir / "replay_stack.toml"
         self.stack_file.write_text(stack_toml(sets, namespace, router_port, api_port))
         self.ready_timeout = ready_timeout
-        self.proc: subprocess.Popen[bytes] | None = None
+        self.process = StackProcess(
+            self.stack_file,
+            self.workdir / "replay_stack.log",
+            api_port,
+            name="the replay stack",
+            args=("--log-level", "WARNING"),
+        )
+        self.api = self.process.api
 
     def start(self) -> ReplayStack:
-        log = (self.workdir / "replay_stack.log").open("wb")
-        with log:
-            self.proc = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "services.supervisor",
-                    "--stack",
-                    str(self.stack_file),
-                    "--log-level",
-                    "WARNING",
-                ],
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-            )
-        deadline = time.monotonic() + self.ready_timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RecordingError(
-                    f"the replay stack exited ({self.proc.returncode}); "
-                    f"see {self.workdir / 'replay_stack.log'}"
-                )
-            with contextlib.suppress(httpx.HTTPError, ValueError):
-                if httpx.get(f"{self.api}/health", timeout=1.0).json().get("ready"):
-                    return self
-            time.sleep(0.1)
-        self.stop()
-        raise RecordingError(f"the replay stack was not ready after {self.ready_timeout} s")
+        """Start the supervisor and wait until its stack is ready.
+
+        Raises:
+            RecordingError: it exited first or was not ready within ``ready_timeout`` s.
+        """
+        self.process.start()
+        try:
+            self.process.wait_ready(self.ready_timeout)
+        except StackProcessError as exc:
+            self.stop()
+            raise RecordingError(str(exc)) from None
+        return self
 
     def stop(self) -> None:
-        if self.proc is None or self.proc.poll() is not None:
-            return
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        """Stop the supervisor and its services (nothing if it is not running)."""
+        self.process.stop()
 
     def __enter__(self) -> ReplayStack:
         return self.start()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 from typing import Any
 
@@ -9,7 +10,7 @@ from pydantic import ValidationError
 
 from schemas.snapshot import scenario_identity
 from services.foundation.errors import ScenarioError
-from services.foundation.registry import PIPELINE
+from services.foundation.registry import PIPELINE, SERVICES
 from services.foundation.scenario import Scenario, scenario_path
 from services.foundation.stack import Stack, parse_stack
 from services.runner.config import RunSettings
@@ -18,6 +19,11 @@ from services.runtime import toml_value
 """Services of the closed loop, in data-flow order (each depends on the one before)."""
 SNAPSHOT_NAME = "mapper_snapshot.msgpack"
 """The mapper's snapshot in a run's output directory."""
+
+
+def available_services() -> set[str]:
+    """Services whose package is installed (``python -m services.<name>`` works)."""
+    return {n for n in SERVICES if importlib.util.find_spec(f"services.{n}.__main__") is not None}
 
 
 def map_identity(scenario: Scenario) -> str:

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from services.runner.config import RunSettings
-from services.runner.node import Run, available_services
+from services.runner.run import Run
+from services.runner.stack import available_services
 
 # MATH.md section 2, for one consistent (E[v] = 1) likely-static object, from its face:
 THETA_ZERO, B, LAMBDA_C, CUTOFF = 0.15, 0.75, 3.0, 1.8

@@ -17,7 +17,6 @@ from services.runner.faults import (
     applied_steps,
     fault_report,
     first_output_after,
-    library_restore,
     output_walls,
     realtime_rule,
     sim_time_at,
@@ -27,6 +26,7 @@ from services.runner.faults import (
     stop_window,
 )
 from services.runner.record import CommandRow, LibraryRow, PoseRow, RunRecord, TruthRow
+from services.runner.restore import library_restore
 from services.runner.stack import map_identity, stack_toml
 
 DT = 0.2

@@ -87,7 +87,8 @@ from services.runner.faults import (
     steps_while_down,
     stop_window,
 )
-from services.runner.node import SIMULATOR_RESTARTED, Run
+from services.runner.outputs import SIMULATOR_RESTARTED
+from services.runner.run import Run
 from services.runner.stack import PIPELINE
 from services.simulator.config import SimulatorSettings
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from services.runner.node import available_services
+from services.runner.stack import available_services
 from tests.conftest import Procs
 from tests.faults.test_bad_input import LockstepStack, run_settings
 from tests.faults.test_security import socket_table

@@ -23,7 +23,7 @@ from schemas.keys import OBJECTS, SIM_TRUTH
 from schemas.messages import ObjectLibrary
 from services.bus import BusConfig, open_bus
 from services.runner.config import FaultSpec, RunSettings
-from services.runner.node import Run
+from services.runner.run import Run
 from tests.cbf.cbf_fixtures import box_tsdf
 from tests.cbf.test_cbf_node import library_message
 

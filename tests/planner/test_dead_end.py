@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from services.runner.config import RunSettings
-from services.runner.node import Run
+from services.runner.run import Run
 from tests.planner.dead_end import VARIANTS, DeadEnd
 
 

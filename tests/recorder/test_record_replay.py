@@ -34,7 +34,7 @@ from services.recorder.commands import replay_file
 from services.recorder.config import ReplaySettings
 from services.recorder.mcapio import info, read_raw
 from services.runner.config import RunSettings
-from services.runner.node import Run
+from services.runner.run import Run
 
 EXACT = ("perception/observations", "perception/pose", "mapper/objects", "cbf/grid")
 CLOSE = ("controller/cmd_vel", "controller/plan")

@@ -22,8 +22,8 @@ from services.cli import (
     run_exit_code,
 )
 from services.foundation.scenario import GoalSpec
+from services.runner.capture import RunCapture
 from services.runner.experiments import Finding, findings_2, findings_4
-from services.runner.node import Recorder
 from services.runner.progress import ProgressSettings, ProgressTracker, RunJudge, within_goal
 from services.runner.record import RunRecord
 
@@ -117,7 +117,7 @@ def test_the_recorder_ends_a_run_stuck_at_the_frame_the_rule_says() -> None:
     hub = FakeHub()
     sim, ctl, runner = FakeBus("simulator", hub), FakeBus("controller", hub), FakeBus("run", hub)
     rec = RunRecord(robot_radius=0.25, goal=GOAL.position, goal_tolerance=GOAL.tolerance)
-    recorder = Recorder(runner, rec, RunJudge(GOAL, RULE))
+    recorder = RunCapture(runner, rec, RunJudge(GOAL, RULE))
     truth = sim.publisher(SIM_TRUTH)
     cmds = ctl.publisher(CMD_VEL)
     events = sim.publisher(SIM_EVENTS)

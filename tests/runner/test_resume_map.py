@@ -14,7 +14,7 @@ from services.cli import _mapper_sets, main
 from services.foundation.scenario import load_scenario
 from services.mapper.library import ObjectLibrary
 from services.runner.config import RunSettings
-from services.runner.node import Run
+from services.runner.run import Run
 from services.runner.stack import map_identity
 
 

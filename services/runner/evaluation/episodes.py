@@ -347,26 +347,26 @@ def done_row(ep: Episode) -> dict[str, Any] | None:
 
 
 def _guarded_run(settings: RunSettings) -> Any:
-    """A :class:`services.runner.node.Run` whose stack a watchdog process stops if this
+    """A :class:`services.runner.run.Run` whose stack a watchdog process stops if this
     process dies mid-episode (:mod:`services.runner.evaluation.watchdog`).
     """
     import os
     import subprocess
     import sys
 
-    from services.runner.node import Run
+    from services.runner.run import Run
 
     class GuardedRun(Run):
         def _start_stack(self) -> None:
             super()._start_stack()
-            assert self.proc is not None
+            assert self.stack is not None and self.stack.proc is not None
             subprocess.Popen(
                 [
                     sys.executable,
                     "-m",
                     "services.runner.evaluation.watchdog",
                     str(os.getpid()),
-                    str(self.proc.pid),
+                    str(self.stack.proc.pid),
                 ],
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,

@@ -1,0 +1,290 @@
+"""What one run records from the bus: truth, commands, poses, libraries, grids, paths.
+
+:class:`RunCapture` subscribes to the keys a run needs and turns their messages into the
+rows of a :class:`~services.runner.record.RunRecord` (and the kept CBF grids of the
+figures); it knows how a run ends as far as the bus shows it (the simulator's
+``scenario_end``, frames starting again, the progress rule's ``stuck``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TypeVar
+
+from schemas.keys import CBF_GRID, CMD_VEL, OBJECTS, PATH, POSE, SIM_EVENTS, SIM_TRUTH
+from schemas.messages import ObjectLibrary
+from services.bus import Bus
+from services.runner.figures import GridSnapshot
+from services.runner.progress import RunJudge
+from services.runner.record import (
+    CommandRow,
+    LibraryRow,
+    ObjectRow,
+    PoseRow,
+    RunRecord,
+    TruthRow,
+)
+
+SNAPSHOT_EVERY = 1.0  # s of simulation time between kept CBF grids
+
+
+R = TypeVar("R", TruthRow, CommandRow, PoseRow)
+
+
+def _cut_tail(rows: list[R], last: int) -> list[R]:
+    """``rows`` without the trailing ones of frames after ``last`` (only the tail: after
+    a restarted simulator, earlier rows may carry larger frame numbers).
+    """
+    i = len(rows)
+    while i > 0 and rows[i - 1].frame_seq > last:
+        i -= 1
+    return rows[:i]
+
+
+def _changed(before: dict[int, float] | None, after: dict[int, float] | None) -> bool:
+    """Did an object appear, vanish or change its E[v] by more than 0.03?"""
+    if before is None or after is None:
+        return before is not after
+    if before.keys() != after.keys():
+        return True
+    return any(abs(after[i] - before[i]) > 0.03 for i in after)
+
+
+class RunCapture:
+    """Subscribes to what a run needs and turns messages into record rows."""
+
+    def __init__(self, bus: Bus, rec: RunRecord, judge: RunJudge | None = None) -> None:
+        self.bus = bus
+        self.rec = rec
+        self.judge = judge
+        self._status_of: dict[int, str] = {}  # frame_seq -> status of the command answering it
+        self._cmd_frame = -1  # newest frame_seq answered by a command
+        self.truth = bus.queue(SIM_TRUTH, maxlen=100_000)
+        self.cmds = bus.queue(CMD_VEL, maxlen=100_000)
+        self.poses = bus.queue(POSE, maxlen=100_000)
+        self.events = bus.queue(SIM_EVENTS, maxlen=10_000)
+        self.libraries = bus.queue(OBJECTS, maxlen=10_000)
+        self.library: ObjectLibrary | None = None
+        self.grid = bus.queue(CBF_GRID, maxlen=10_000)
+        self.path = bus.queue(PATH, maxlen=100_000)
+        self._planned: tuple[float, str, str] | None = None
+        self._consistency: dict[int, dict[int, float]] = {}  # frame_seq -> {id: E[v]}
+        self.grids: list[GridSnapshot] = []
+        self.last_grid: GridSnapshot | None = None
+        self.last_status = "-"
+        self.end_frame: int | None = None
+        self.restarted: str | None = None
+        """Why the simulator is known to have restarted (its frames started again)."""
+
+    def dropped(self) -> int:
+        """Messages the recorder's queues dropped (a record that lost data: must be 0)."""
+        return sum(
+            q.dropped
+            for q in (
+                self.truth,
+                self.cmds,
+                self.poses,
+                self.events,
+                self.libraries,
+                self.grid,
+                self.path,
+            )
+        )
+
+    def poll(self) -> str | None:
+        """Move new messages into the record; returns why the run ended, if it did."""
+        rec = self.rec
+        end: str | None = None
+        for t in self.truth.drain():
+            if self.restarted is not None:
+                continue  # a restarted simulator's world is not this run's
+            if rec.truth and t.frame_seq <= rec.truth[-1].frame_seq:
+                self.restarted = (
+                    f"the simulator's frames started again (frame {t.frame_seq} "
+                    f"at t = {t.stamp:.1f} s after frame "
+                    f"{rec.truth[-1].frame_seq} at t = {rec.truth[-1].t:.1f} s)"
+                )
+                continue
+            rec.truth.append(
+                TruthRow(
+                    t=t.stamp,
+                    frame_seq=t.frame_seq,
+                    x=t.robot.x,
+                    y=t.robot.y,
+                    theta=t.robot.theta,
+                    collisions=t.collisions,
+                    clearance=t.clearance,
+                    wall_time=t.wall_time,
+                    boxes={
+                        o.name: (o.position[0], o.position[1], o.heading, o.size[0], o.size[1])
+                        for o in t.objects
+                    },
+                )
+            )
+        for c in self.cmds.drain():
+            rec.commands.append(
+                CommandRow(
+                    t=c.stamp,
+                    frame_seq=c.frame_seq,
+                    vx=c.vx,
+                    vy=c.vy,
+                    omega=c.omega,
+                    status=c.status,
+                    solve_ms=c.solve_ms,
+                    h=c.h,
+                    wall_time=c.wall_time,
+                )
+            )
+            self.last_status = c.status
+            if c.frame_seq >= 0:
+                self._status_of.setdefault(c.frame_seq, c.status)
+                self._cmd_frame = max(self._cmd_frame, c.frame_seq)
+        for p in self.poses.drain():
+            rec.poses.append(
+                PoseRow(
+                    t=p.stamp,
+                    frame_seq=p.frame_seq,
+                    x=p.x,
+                    y=p.y,
+                    theta=p.theta,
+                    wall_time=p.wall_time,
+                )
+            )
+        for lib in self.libraries.drain():  # every library: a restored one is followed fast
+            rec.libraries.append(
+                LibraryRow(
+                    t=lib.stamp,
+                    frame_seq=lib.frame_seq,
+                    wall_time=lib.wall_time,
+                    source=lib.source,
+                    ids=tuple(o.id for o in lib.objects),
+                    objects={o.id: (o.n_observations, o.consistency) for o in lib.objects},
+                )
+            )
+            for o in lib.objects:
+                rec.objects.append(
+                    ObjectRow(
+                        t=lib.stamp,
+                        id=o.id,
+                        class_name=o.class_name,
+                        stationarity=o.stationarity,
+                        consistency=o.consistency,
+                        x=o.position[0],
+                        y=o.position[1],
+                    )
+                )
+            self.library = lib
+            self._consistency[lib.frame_seq] = {o.id: o.consistency for o in lib.objects}
+        # every grid, each with the library of its own frame, so which grids are kept
+        # depends only on the run, not on when this loop happened to poll
+        for g in self.grid.drain():
+            rec.grid_walls.setdefault(g.frame_seq, g.wall_time)
+            cons = self._consistency.get(g.frame_seq)
+            if cons is None and self.library is not None:
+                cons = {o.id: o.consistency for o in self.library.objects}
+            snap = GridSnapshot(
+                t=g.stamp,
+                origin=(g.origin[0], g.origin[1]),
+                resolution=g.resolution,
+                h=g.h.copy(),
+                cutoff=g.params.cutoff,
+                mode=g.mode,
+                object_id=g.object_id.copy(),
+                consistency=cons,
+            )
+            self.last_grid = snap
+            if (
+                not self.grids
+                or snap.t >= self.grids[-1].t + SNAPSHOT_EVERY
+                or _changed(self.grids[-1].consistency, snap.consistency)
+            ):
+                self.grids.append(snap)
+        for seq in [
+            k for k in self._consistency if k < (rec.truth[-1].frame_seq - 50 if rec.truth else 0)
+        ]:
+            del self._consistency[seq]
+        for path in self.path.drain():
+            rec.path_walls.setdefault(path.frame_seq, path.wall_time)
+            rec.path_status[path.status] = rec.path_status.get(path.status, 0) + 1
+            key = (path.planned_stamp, path.status, path.reason)
+            if key != self._planned:  # a new plan (or a new answer without one)
+                self._planned = key
+                rec.paths.append(
+                    {
+                        "t": path.planned_stamp,
+                        "status": path.status,
+                        "reason": path.reason,
+                        "length": path.length,
+                        "cost": path.cost,
+                        "library_seq": path.library_seq,
+                        "waypoints": path.waypoints.tolist(),
+                    }
+                )
+        for e in self.events.drain():
+            rec.events.append(
+                {"t": e.stamp, "kind": e.kind, "object": e.object_name, "reason": e.reason}
+            )
+            if e.kind == "scenario_end":
+                end = e.reason or "ended"
+                rec.end_time = e.stamp
+                self.end_frame = e.frame_seq
+        if end is None and self._judge_frames(final=False):
+            assert self.judge is not None and self.judge.stuck_at is not None
+            stuck_t, stuck_frame, _ = self.judge.stuck_at
+            end, rec.end_time, self.end_frame = "stuck", stuck_t, stuck_frame - 1
+        return end
+
+    def _judge_frames(self, final: bool) -> bool:
+        """Feed the judge every truth row whose preceding command has had time to arrive
+        (a command answering its frame or a later one was recorded, or five more frames
+        came); all of them when ``final``. True once the run is stuck.
+        """
+        judge, truth = self.judge, self.rec.truth
+        if judge is None:
+            return False
+        stuck = judge.stuck_at is not None
+        while judge.fed < len(truth) and not stuck:
+            row = truth[judge.fed]
+            if not (final or self._cmd_frame >= row.frame_seq or len(truth) > judge.fed + 5):
+                break
+            stuck = judge.feed(
+                row.t,
+                row.frame_seq,
+                row.x,
+                row.y,
+                row.theta,
+                self._status_of.get(row.frame_seq - 1),
+            )
+        return stuck
+
+    def finish(self, timeout: float = 5.0) -> None:
+        """After a scenario end: wait for the truth of the step that ended it (frame
+        ``end_frame + 1``; the simulator steps on after the end) and cut every stream
+        there, so that the record of a run does not depend on when polling stopped.
+        """
+        if self.end_frame is None:
+            return
+        last = self.end_frame + 1
+        deadline = time.monotonic() + timeout
+
+        def have(rows: list[TruthRow] | list[CommandRow]) -> bool:
+            return any(r.frame_seq >= last for r in rows[-3:])
+
+        # the truth of that frame, and (if the controller is up) the command answering it
+        while not (have(self.rec.truth) and have(self.rec.commands)):
+            if time.monotonic() > deadline:
+                if not have(self.rec.truth):
+                    return
+                break
+            self.bus.wait(0.05)
+            self.poll()
+        rec = self.rec
+        rec.truth = _cut_tail(rec.truth, last)
+        rec.commands = _cut_tail(rec.commands, last)
+        rec.poses = _cut_tail(rec.poses, last)
+
+    def judge_rest(self) -> None:
+        """After the end: the judge sees every kept truth row (for the final verdict)."""
+        if self.judge is not None and self.judge.stuck_at is None:
+            self.judge.fed = min(self.judge.fed, len(self.rec.truth))
+            self._judge_frames(final=True)
