@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from services.cli import build_parser, run_settings, scenario_sets
+from services.cli import build_parser
 from services.foundation.scenario import load_scenario
 from services.foundation.stack import load_stack
 from services.perception.config import PerceptionSettings
+from services.runner.commands import run_settings
 from services.runner.stack import resolve_settings
+from services.runner.up import scenario_sets
 from services.runtime import build_settings
 from services.supervisor.__main__ import apply_overrides
 from services.supervisor.node import Supervisor

@@ -11,18 +11,18 @@ import pytest
 from schemas.keys import CMD_VEL, SIM_EVENTS, SIM_TRUTH
 from schemas.messages import GroundTruth, Pose, SimEvent, VelocityCommand
 from services.bus import FakeBus, FakeHub
-from services.cli import (
+from services.cli import main
+from services.foundation.scenario import GoalSpec
+from services.runner.capture import RunCapture
+from services.runner.commands import (
     EXIT_COLLISION,
     EXIT_FINDING_FAILED,
     EXIT_INVALID,
     EXIT_OK,
     EXIT_STUCK,
     EXIT_TIMEOUT,
-    main,
     run_exit_code,
 )
-from services.foundation.scenario import GoalSpec
-from services.runner.capture import RunCapture
 from services.runner.experiments import Finding, findings_2, findings_4
 from services.runner.progress import ProgressSettings, ProgressTracker, RunJudge, within_goal
 from services.runner.record import RunRecord

@@ -10,12 +10,13 @@ from pathlib import Path
 import pytest
 
 from schemas.snapshot import SnapshotHeader
-from services.cli import _mapper_sets, main
+from services.cli import main
 from services.foundation.scenario import load_scenario
 from services.mapper.library import ObjectLibrary
 from services.runner.config import RunSettings
 from services.runner.run import Run
 from services.runner.stack import map_identity
+from services.runner.up import mapper_sets
 
 
 def snapshot_of(path: Path, scenario: str) -> Path:
@@ -53,17 +54,17 @@ def test_run_accepts_a_map_of_its_scenario(tmp_path: Path) -> None:
 
 def test_up_tells_the_mapper_its_scenario_and_checks_a_resume(tmp_path: Path) -> None:
     corridor = map_identity(load_scenario("corridor"))
-    assert _mapper_sets("default", [], None) == [f"mapper.scenario={json.dumps(corridor)}"]
+    assert mapper_sets("default", [], None) == [f"mapper.scenario={json.dumps(corridor)}"]
     narrow = map_identity(load_scenario("narrow_gap"))
     sets = ["simulator.scenario=narrow_gap"]
-    assert _mapper_sets("default", sets, None) == [f"mapper.scenario={json.dumps(narrow)}"]
+    assert mapper_sets("default", sets, None) == [f"mapper.scenario={json.dumps(narrow)}"]
     # --resume-map without FILE: the stack's own mapper snapshot
     snap = snapshot_of(tmp_path / "default.snapshot", "corridor")
     own = [f"mapper.snapshot_path={snap}"]
-    assert _mapper_sets("default", own, "") == [
+    assert mapper_sets("default", own, "") == [
         f"mapper.scenario={json.dumps(corridor)}",
         f"mapper.resume_from={json.dumps(str(snap))}",
     ]
     with pytest.raises(SystemExit) as exc:
-        _mapper_sets("default", [*own, *sets], "")
+        mapper_sets("default", [*own, *sets], "")
     assert corridor in str(exc.value) and narrow in str(exc.value)

@@ -9,9 +9,10 @@ import pytest
 from schemas.keys import GOAL
 from schemas.messages import Goal
 from services.bus import BusConfig, open_bus
-from services.cli import build_parser, scenario_goal_argv
+from services.cli import build_parser
 from services.foundation.scenario import load_scenario
 from services.foundation.stack import ApiSpec, RouterSpec, Stack
+from services.runner.up import scenario_goal_argv
 from services.supervisor.__main__ import parse_goal
 from services.supervisor.node import Supervisor
 from tests.util import free_port, wait_for

@@ -10,7 +10,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from services.runtime import SettingsError
-from services.scenes.families import FAMILIES
+from services.scenes import FAMILIES
 from services.simulator.config import SimulatorSettings
 
 CONTROLLERS: dict[str, tuple[str, str]] = {

@@ -28,8 +28,7 @@ from services.runner.evaluation.config import (
     controller_settings,
     noise_sets,
 )
-from services.scenes.model import Box, Event, Scene
-from services.scenes.solvability import shortest_path_length
+from services.scenes import Box, Event, Scene, shortest_path_length
 
 STUCK_WINDOW = 10.0
 """s of simulation time over which a robot that moved less than STUCK_DISTANCE is stuck"""

@@ -27,8 +27,7 @@ from services.runner.evaluation.episodes import (
 )
 from services.runner.evaluation.report import write_report
 from services.runner.evaluation.summary import summarise
-from services.scenes.core import write_scenes
-from services.scenes.model import scene_toml
+from services.scenes import scene_toml, write_scenes
 
 Row = dict[str, Any]
 RESUMABLE_KEYS = (
@@ -66,7 +65,7 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 
 
 def _scenes(settings: EvaluationSettings) -> dict[str, list[Path]]:
-    from services.scenes.core import generate_scene
+    from services.scenes import generate_scene
 
     out = settings.out / "scenes"
     files: dict[str, list[Path]] = {}

@@ -1,0 +1,83 @@
+"""``semnav status`` and ``semnav kill|freeze|resume|restart|delay``: a running stack's
+supervisor, through its HTTP API (:mod:`services.supervisor.api`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+DEFAULT_API = "http://127.0.0.1:7450"
+"""The supervisor's API of a stack started by ``semnav up`` with the shipped stacks."""
+ACTIONS = ("kill", "freeze", "resume", "restart", "delay")
+"""What ``semnav ACTION SERVICE`` asks of the supervisor (POST /services/SERVICE/ACTION)."""
+
+
+def _api(method: str, url: str) -> Any:
+    """One request to the API, its JSON answer; SystemExit saying why when it fails."""
+    import httpx
+
+    try:
+        r = httpx.request(method, url, timeout=10.0)
+    except httpx.HTTPError as exc:
+        raise SystemExit(
+            f"semnav: cannot reach the supervisor at {url} ({exc}); is it up?"
+        ) from None
+    if r.status_code >= 400:
+        raise SystemExit(f"semnav: {r.json().get('detail', r.text)}")
+    return r.json()
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    """Print one row per service (state, alive, pid, restarts, rate, rejected, last error)."""
+    rows = _api("GET", f"{args.api}/services")
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print(
+        f"{'service':12s} {'state':9s} {'alive':5s} {'pid':>7s} {'restarts':>8s} "
+        f"{'rate Hz':>7s} {'rejected':>8s}  last error"
+    )
+    for r in rows:
+        st = r.get("last_status") or {}
+        counters = st.get("counters") or {}
+        print(
+            f"{r['name']:12s} {r['state']:9s} {'yes' if r['alive'] else 'no':5s} "
+            f"{r['pid'] or '-':>7} {r['restarts']:>8d} {st.get('rate_hz', 0.0):>7.1f} "
+            f"{counters.get('rejected', 0):>8d}  {st.get('last_error') or ''}"
+        )
+    return 0
+
+
+def cmd_action(args: argparse.Namespace) -> int:
+    """Ask the supervisor to kill, freeze, resume, restart or delay one service."""
+    url = f"{args.api}/services/{args.service}/{args.action}"
+    query = []
+    if args.action == "delay":
+        query.append(f"ms={args.ms}")
+    if args.action in ("freeze", "delay") and args.seconds:
+        query.append(f"seconds={args.seconds}")
+    if query:
+        url += "?" + "&".join(query)
+    row = _api("POST", url)
+    print(f"{row['name']}: {row['state']} (pid {row['pid']}, restarts {row['restarts']})")
+    return 0
+
+
+def add_parsers(sub: Any) -> None:
+    """``status`` and the five actions, on ``semnav``'s subparsers."""
+    st = sub.add_parser("status", help="list services with state, pid, restarts, counters")
+    st.add_argument("--api", default=DEFAULT_API)
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(fn=cmd_status)
+
+    for action in ACTIONS:
+        p = sub.add_parser(action, help=f"{action} a service through the supervisor")
+        p.add_argument("service")
+        p.add_argument("--api", default=DEFAULT_API)
+        if action == "delay":
+            p.add_argument("--ms", type=int, required=True, help="delay per message, ms")
+        if action in ("freeze", "delay"):
+            p.add_argument("--seconds", type=float, default=None, help="undo after N s")
+        p.set_defaults(fn=cmd_action, action=action)
