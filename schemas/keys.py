@@ -16,6 +16,7 @@ from schemas.messages import (
     Path,
     Plan,
     PoseEstimate,
+    Reset,
     ServiceStatus,
     SettingsUpdate,
     SimControl,
@@ -54,6 +55,7 @@ CMD_VEL = Topic("controller/cmd_vel", VelocityCommand)
 PLAN = Topic("controller/plan", Plan)
 PATH = Topic("planner/path", Path)
 GOAL = Topic("goal", Goal, latched=True)
+RESET = Topic("reset", Reset)
 
 CONTRACT: tuple[Topic[Any], ...] = (
     SIM_FRAME,
@@ -68,6 +70,7 @@ CONTRACT: tuple[Topic[Any], ...] = (
     PATH,
     GOAL,
     SIM_CONTROL,
+    RESET,
 )
 """Every data topic of the contract (docs/wire.md)."""
 
@@ -137,10 +140,12 @@ class Keys:
 
     @property
     def all_status(self) -> str:
+        """Key expression of every service's ServiceStatus."""
         return f"{self.namespace}/status/*"
 
     @property
     def all_alive(self) -> str:
+        """Key expression of every service's liveliness token."""
         return f"{self.namespace}/alive/*"
 
     frame = property(lambda self: self.key("sim/frame"))

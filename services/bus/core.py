@@ -20,11 +20,12 @@ AdvancedSubscriber with history and late-publisher detection; FakeHub: kept payl
 from __future__ import annotations
 
 import abc
+import contextlib
 import logging
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any, Generic, TypeVar
 
 from schemas.codec import decode, encode_into
@@ -101,11 +102,14 @@ class Publisher(Generic[M]):
 
     @property
     def next_seq(self) -> int:
+        """The seq the next ``put`` will stamp."""
         return self._seq
 
 
 def _checked(topic: Topic[M]) -> tuple[str, type[M]]:
-    """``topic``'s suffix and model; TypeError if a contract suffix names another model
+    """``topic``'s suffix and model, checked against the contract.
+
+    ``topic``'s suffix and model; TypeError if a contract suffix names another model
     (a Topic built by hand, not one of the ``schemas.keys`` constants).
     """
     want = TOPICS.get(topic.suffix)
@@ -118,7 +122,9 @@ _WALL_TIME_KEY = b"\xa9wall_time\xcb"  # fixstr(9) "wall_time", then a msgpack f
 
 
 def _restamp(payload: bytearray, wall_time: float) -> bool:
-    """Overwrite the header's ``wall_time`` (a float64 near the start of every encoded
+    """Overwrite the header's ``wall_time`` in place.
+
+    Overwrite the header's ``wall_time`` (a float64 near the start of every encoded
     message) in place; False if it is not where the header puts it.
     """
     at = payload.find(_WALL_TIME_KEY, 0, 256)
@@ -151,10 +157,12 @@ class LivelinessView:
             self._wakeup.set()
 
     def alive(self) -> set[str]:
+        """Services whose liveliness token is alive now."""
         with self._lock:
             return set(self._alive)
 
     def is_alive(self, service: str) -> bool:
+        """Whether ``service``'s liveliness token is alive now."""
         with self._lock:
             return service in self._alive
 
@@ -173,6 +181,11 @@ class Bus(abc.ABC):
         self._status_pub: Publisher[ServiceStatus] | None = None
         self.delay = OutputDelay()
         """Output delay for fault injection (see the module docstring)."""
+        self._scopes: list[list[Callable[[], None]]] = []
+        self._unscoped = False
+        self._scope_lock = threading.Lock()
+        self.run_id: str | None = None
+        """The run this service's state belongs to (the newest Reset/1's ``run_id``)."""
 
     # -- transport primitives -----------------------------------------------------------
     @abc.abstractmethod
@@ -183,12 +196,43 @@ class Bus(abc.ABC):
     def _declare_subscriber(
         self, key_expr: str, on_payload: Callable[[str, bytes], None], latched: bool = False
     ) -> None:
-        """Deliver payloads on ``key_expr``; ``latched``: also ask the live publishers for
+        """Deliver payloads on ``key_expr`` to ``on_payload``.
+
+        Deliver payloads on ``key_expr``; ``latched``: also ask the live publishers for
         the payload they keep, once, now.
         """
 
     @abc.abstractmethod
     def _declare_token(self, key: str) -> None: ...
+
+    def _own(self, undeclare: Callable[[], None]) -> None:
+        """Register how to undeclare an entity just declared, in the innermost scope."""
+        with self._scope_lock:
+            if self._scopes and not self._unscoped:
+                self._scopes[-1].append(undeclare)
+
+    @contextlib.contextmanager
+    def scope(self) -> Iterator[None]:
+        """Undeclare, on exit, every publisher and subscription declared inside.
+
+        A reset (``services.runtime``) runs each incarnation of a node in a scope, so the
+        old node's subscriptions stop delivering and its publishers go before the new one
+        starts. What :meth:`start` declares (token, heartbeat, delay requests) outlives
+        every scope.
+        """
+        owned: list[Callable[[], None]] = []
+        with self._scope_lock:
+            self._scopes.append(owned)
+        try:
+            yield
+        finally:
+            with self._scope_lock:
+                self._scopes.remove(owned)
+            for undeclare in reversed(owned):
+                try:
+                    undeclare()
+                except Exception as exc:  # a transport error must not stop the reset
+                    log.warning("%s: undeclare failed: %s", self.service, exc)
 
     @abc.abstractmethod
     def _watch_liveliness(self, key_expr: str, on_change: Callable[[str, bool], None]) -> None: ...
@@ -243,7 +287,9 @@ class Bus(abc.ABC):
         return mailbox
 
     def subscribe_raw(self, suffix: str, on_payload: Callable[[str, bytes], None]) -> None:
-        """Hand every payload on ``suffix`` (may contain ``*``/``**``) to ``on_payload``
+        """Hand every payload on ``suffix`` to ``on_payload`` undecoded.
+
+        Hand every payload on ``suffix`` (may contain ``*``/``**``) to ``on_payload``
         undecoded, with its key suffix (the part after the namespace), for tools that keep
         the wire bytes (the recorder). The callback must only hand over; it runs in the
         transport's thread.
@@ -258,7 +304,9 @@ class Bus(abc.ABC):
         self._declare_subscriber(self.keys.key(suffix), on_raw)
 
     def has_subscribers(self, suffix: str) -> bool | None:
-        """Whether the transport knows of a subscriber for a key this bus publishes on
+        """Whether the transport knows of a subscriber for a key this bus publishes on.
+
+        Whether the transport knows of a subscriber for a key this bus publishes on
         (True/False), or None if it cannot tell. Routes appear asynchronously: a tool
         that must not lose its first messages (the replayer) waits for True.
         """
@@ -268,7 +316,9 @@ class Bus(abc.ABC):
         return None
 
     def publisher_raw(self, suffix: str) -> RawSink:
-        """A sink that puts payloads on ``suffix`` exactly as given (no stamping): replay
+        """A sink that puts payloads on ``suffix`` exactly as given.
+
+        A sink that puts payloads on ``suffix`` exactly as given (no stamping): replay
         of recorded wire bytes. The caller is responsible for the payload's validity.
         """
         sink = self._declare_publisher(self.keys.key(suffix))
@@ -305,13 +355,26 @@ class Bus(abc.ABC):
 
     # -- lifecycle ----------------------------------------------------------------------
     def start(self, state: Any = "running") -> None:
-        """Declare this service alive, start the 1 Hz status heartbeat and obey delay
-        requests on ``diag/delay/<service>``.
+        """Declare this service alive and start its heartbeat.
+
+        Declare this service alive, start the 1 Hz status heartbeat and obey delay
+        requests on ``diag/delay/<service>``. Called again (a node restarted by a reset
+        on the same bus), it only sets the state.
         """
-        self.subscribe(delay_topic(self.service), _DelayInbox(self))
+        if self._status_pub is not None:
+            self.status.state = state
+            self.publish_status()  # a reset node is up: say so now, with the run id
+            return
+        with self._scope_lock:
+            self._unscoped = True
+        try:
+            self.subscribe(delay_topic(self.service), _DelayInbox(self))
+            self._declare_token(self.keys.alive(self.service))
+            self._status_pub = self.publisher(status_topic(self.service))
+        finally:
+            with self._scope_lock:
+                self._unscoped = False
         self.status.set("delay_ms", 0)
-        self._declare_token(self.keys.alive(self.service))
-        self._status_pub = self.publisher(status_topic(self.service))
         self.status.state = state
         self._heartbeat = threading.Thread(
             target=self._beat, name=f"{self.service}-status", daemon=True
@@ -335,6 +398,7 @@ class Bus(abc.ABC):
         )
 
     def publish_status(self) -> None:
+        """Publish this bus's ServiceStatus now (the heartbeat calls it at 1 Hz)."""
         if self._status_pub is None:
             return
         s = self.status
@@ -347,6 +411,7 @@ class Bus(abc.ABC):
                 last_error=s.last_error,
                 counters=s.counters(),
                 stamp=0.0,
+                run_id=self.run_id,
             )
         )
 
@@ -360,9 +425,11 @@ class Bus(abc.ABC):
 
     @property
     def closed(self) -> bool:
+        """Whether :meth:`close` has run."""
         return self._closed.is_set()
 
     def close(self) -> None:
+        """Publish a last ``stopping`` status, withdraw the token and close the transport."""
         if self._closed.is_set():
             return
         self.status.state = "stopping"

@@ -43,6 +43,7 @@ class FakeHub:
             cb(key, payload)
 
     def has_subscriber(self, key: str) -> bool:
+        """Whether any subscription's pattern matches ``key``."""
         with self._lock:
             return any(self._match(pat, key) for pat, _ in self._subs)
 
@@ -57,6 +58,12 @@ class FakeHub:
             for key, payload in kept:
                 cb(key, payload)
 
+    def unsubscribe(self, pattern: str, cb: Callable[[str, bytes], None]) -> None:
+        """Remove one subscription (its bus's scope ended)."""
+        with self._lock:
+            if (pattern, cb) in self._subs:
+                self._subs.remove((pattern, cb))
+
     def keep(self, publisher: int, key: str, payload: bytes) -> None:
         """A latched publisher's last payload (what a late subscriber gets)."""
         with self._lock:
@@ -68,13 +75,21 @@ class FakeHub:
             self._kept.pop(publisher, None)
 
     def token(self, key: str, alive: bool) -> None:
+        """Declare (``alive``) or withdraw a liveliness token and tell the watchers."""
         with self._lock:
             (self._tokens.add if alive else self._tokens.discard)(key)
             watchers = [cb for pat, cb in self._watchers if self._match(pat, key)]
         for cb in watchers:
             cb(key, alive)
 
+    def unwatch(self, pattern: str, cb: Callable[[str, bool], None]) -> None:
+        """Stop calling ``cb`` on token changes (its bus's scope ended)."""
+        with self._lock:
+            if (pattern, cb) in self._watchers:
+                self._watchers.remove((pattern, cb))
+
     def watch(self, pattern: str, cb: Callable[[str, bool], None]) -> None:
+        """Call ``cb(key, alive)`` on token changes matching ``pattern``, now for present ones."""
         with self._lock:
             self._watchers.append((pattern, cb))
             present = [k for k in self._tokens if self._match(pattern, k)]
@@ -96,6 +111,7 @@ class FakeBus(Bus):
             return lambda payload: self.hub.put(key, bytes(payload))
         ident = next(_PUBLISHER_IDS)
         self._latched.append(ident)
+        self._own(lambda: self.hub.forget(ident))
 
         def sink(payload: bytes | bytearray) -> None:
             data = bytes(payload)
@@ -108,6 +124,7 @@ class FakeBus(Bus):
         self, key_expr: str, on_payload: Callable[[str, bytes], None], latched: bool = False
     ) -> None:
         self.hub.subscribe(key_expr, on_payload, latched)
+        self._own(lambda: self.hub.unsubscribe(key_expr, on_payload))
 
     def _matching(self, key: str) -> bool | None:
         return self.hub.has_subscriber(key)
@@ -118,6 +135,7 @@ class FakeBus(Bus):
 
     def _watch_liveliness(self, key_expr: str, on_change: Callable[[str, bool], None]) -> None:
         self.hub.watch(key_expr, on_change)
+        self._own(lambda: self.hub.unwatch(key_expr, on_change))
 
     def _close_transport(self) -> None:
         for key in self._tokens:

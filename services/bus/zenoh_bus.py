@@ -79,6 +79,13 @@ class ZenohBus(Bus):
         self._entities.append(pub)
         self._publishers[key] = pub
 
+        def undeclare() -> None:
+            self._drop(pub)
+            if self._publishers.get(key) is pub:
+                del self._publishers[key]
+
+        self._own(undeclare)
+
         def sink(payload: bytes | bytearray) -> None:
             pub.put(self._shm_payload(payload))
 
@@ -94,7 +101,9 @@ class ZenohBus(Bus):
         return bool(getattr(status, "matching", status))
 
     def _shm_payload(self, payload: bytes | bytearray) -> Any:
-        """``payload`` written into this bus's shared-memory pool when it is large (one
+        """The bytes to put for ``payload``: in shared memory when large.
+
+        ``payload`` written into this bus's shared-memory pool when it is large (one
         copy, and zenoh passes the buffer on as it is), else ``payload`` itself (zenoh
         copies it, and into its own pool when large). A full pool falls back to the
         latter: a slow subscriber never blocks the publisher here.
@@ -129,16 +138,25 @@ class ZenohBus(Bus):
         def callback(sample: zenoh.Sample) -> None:
             on_payload(str(sample.key_expr), sample.payload.to_bytes())
 
+        sub: Any
         if latched:
             # asks every (also every later-detected) AdvancedPublisher for its last sample
             history = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
-            self._entities.append(
-                zenoh.ext.declare_advanced_subscriber(
-                    self.session, key_expr, callback, history=history
-                )
+            sub = zenoh.ext.declare_advanced_subscriber(
+                self.session, key_expr, callback, history=history
             )
         else:
-            self._entities.append(self.session.declare_subscriber(key_expr, callback))
+            sub = self.session.declare_subscriber(key_expr, callback)
+        self._entities.append(sub)
+        self._own(lambda: self._drop(sub))
+
+    def _drop(self, entity: Any) -> None:
+        """Undeclare one entity of this session (a scope's end)."""
+        for i, e in enumerate(self._entities):
+            if e is entity:
+                del self._entities[i]
+                entity.undeclare()
+                return
 
     def _declare_token(self, key: str) -> None:
         self._entities.append(self.session.liveliness().declare_token(key))
@@ -147,9 +165,9 @@ class ZenohBus(Bus):
         def callback(sample: zenoh.Sample) -> None:
             on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
-        self._entities.append(
-            self.session.liveliness().declare_subscriber(key_expr, callback, history=True)
-        )
+        sub = self.session.liveliness().declare_subscriber(key_expr, callback, history=True)
+        self._entities.append(sub)
+        self._own(lambda: self._drop(sub))
 
     def _close_transport(self) -> None:
         for ent in reversed(self._entities):
@@ -163,7 +181,9 @@ class ZenohBus(Bus):
 
 
 def router_config(config: RouterConfig) -> zenoh.Config:
-    """The zenoh.Config of the embedded router: listen endpoints, lease, and the security
+    """The zenoh.Config of the embedded router.
+
+    The zenoh.Config of the embedded router: listen endpoints, lease, and the security
     settings (usrpwd dictionary, TLS certificate and key, access control).
     """
     conf = zenoh_config(
@@ -203,4 +223,5 @@ class Router:
         self.session = zenoh.open(router_config(config))
 
     def close(self) -> None:
+        """Stop the router."""
         self.session.close()  # type: ignore[no-untyped-call]

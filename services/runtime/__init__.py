@@ -27,6 +27,7 @@ from schemas.keys import settings_topic
 from schemas.messages import SettingsUpdate
 from services.bus import Bus, BusConfig, Queue, open_bus
 from services.bus.config import BusConfigError, read_password
+from services.runtime.reset import Resettable
 
 S = TypeVar("S", bound=BaseModel)
 RunFn = Callable[[Bus, S, threading.Event], None]
@@ -37,7 +38,9 @@ class SettingsError(ValueError):
 
 
 def toml_value(v: Any) -> str:
-    """A TOML literal of a setting value: bool, int, float, str or path, and lists and
+    """A TOML literal of a setting value.
+
+    A TOML literal of a setting value: bool, int, float, str or path, and lists and
     tables (dicts) of them, as stack files and ``--set`` take them.
     """
     if isinstance(v, bool):
@@ -54,7 +57,9 @@ def toml_value(v: Any) -> str:
 
 
 def parse_value(text: str) -> Any:
-    """A ``--set`` value: a TOML literal if it parses as one (number, bool, list,
+    """A ``--set`` value, parsed.
+
+    A ``--set`` value: a TOML literal if it parses as one (number, bool, list,
     quoted string), else the raw string (so ``mode=geometric`` works unquoted).
     """
     try:
@@ -88,7 +93,9 @@ def validation_reason(exc: ValidationError) -> str:
 def updated_settings(
     settings: S, values: Mapping[str, Any], live_keys: Collection[str] | None = None
 ) -> S:
-    """``settings`` with the dotted-key ``values`` applied, re-validated strictly as a
+    """``settings`` with dotted-key ``values`` applied, re-validated strictly.
+
+    ``settings`` with the dotted-key ``values`` applied, re-validated strictly as a
     whole (``True`` is not a number, ``"0.5"`` not a float), for live SettingsUpdate/1.
 
     ``live_keys`` limits which top-level settings may change at runtime. Raises
@@ -111,7 +118,9 @@ def updated_settings(
 
 
 class LiveSettings(Generic[S]):
-    """A service's settings, changed at runtime only through SettingsUpdate/1 on
+    """A service's settings, changed at runtime only through SettingsUpdate/1.
+
+    A service's settings, changed at runtime only through SettingsUpdate/1 on
     ``settings/<service>``, all or nothing, strictly (:func:`updated_settings`).
 
     ``live_keys`` limits which top-level settings may change while running. A refused
@@ -163,9 +172,15 @@ class LiveSettings(Generic[S]):
 
 
 def build_settings(
-    model: type[S], config_file: str | None = None, overrides: Sequence[str] = ()
+    model: type[S],
+    config_file: str | None = None,
+    overrides: Sequence[str] = (),
+    extra: Mapping[str, Any] | None = None,
 ) -> S:
-    """Defaults < TOML file < ``key=value`` overrides, validated by ``model``."""
+    """Defaults < TOML file < ``key=value`` overrides < ``extra``, validated by ``model``.
+
+    ``extra`` maps dotted keys to values already parsed (a Reset/1's settings).
+    """
     data: dict[str, Any] = {}
     if config_file:
         path = Path(config_file)
@@ -180,6 +195,8 @@ def build_settings(
         if not sep or not key:
             raise SettingsError(f"--set {item!r}: expected key=value")
         apply_override(data, key.strip(), parse_value(text.strip()))
+    for key, value in (extra or {}).items():
+        apply_override(data, key, value)
     try:
         return model.model_validate(data)
     except ValidationError as exc:
@@ -187,6 +204,7 @@ def build_settings(
 
 
 def argument_parser(name: str, description: str) -> argparse.ArgumentParser:
+    """The command line every service shares (module docstring)."""
     ap = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
     ap.add_argument(
         "--connect",
@@ -231,6 +249,7 @@ def argument_parser(name: str, description: str) -> argparse.ArgumentParser:
 
 
 def bus_config(args: argparse.Namespace) -> BusConfig:
+    """The bus settings of the command line; SettingsError for a bad combination."""
     kw: dict[str, Any] = {}
     if args.connect is not None:
         kw["connect"] = args.connect
@@ -249,7 +268,9 @@ def bus_config(args: argparse.Namespace) -> BusConfig:
 
 
 def watch_parent(stop: threading.Event, period: float = 0.5) -> None:
-    """Stop when the parent (the supervisor) dies, so a SIGKILLed supervisor leaves no
+    """Stop when the parent (the supervisor) dies.
+
+    Stop when the parent (the supervisor) dies, so a SIGKILLed supervisor leaves no
     orphans. Polls getppid(): PR_SET_PDEATHSIG would follow the spawning *thread*.
     """
     parent = os.getppid()
@@ -265,7 +286,9 @@ def watch_parent(stop: threading.Event, period: float = 0.5) -> None:
 
 
 def serve(bus: Bus, step: Callable[[], None], stop: threading.Event, poll_s: float) -> None:
-    """The loop of a node that reacts to its inputs: wait for the bus to wake it (or
+    """The loop of a node that reacts to its inputs.
+
+    The loop of a node that reacts to its inputs: wait for the bus to wake it (or
     ``poll_s`` s), run ``step``, and count an exception of a step in the status
     (``errors``, ``last_error``) instead of going down; until ``stop`` is set.
     """
@@ -286,7 +309,11 @@ def service_main(
     description: str,
     argv: Sequence[str] | None = None,
 ) -> int:
-    """Parse the command line, open the bus, run ``run(bus, settings, stop)``."""
+    """Parse the command line, open the bus, run ``run(bus, settings, stop)``.
+
+    ``run`` is called again, with fresh settings, after every Reset/1
+    (:mod:`services.runtime.reset`).
+    """
     args = argument_parser(name, description).parse_args(argv)
     logging.basicConfig(
         level=args.log_level.upper(),
@@ -302,6 +329,9 @@ def service_main(
         return 2
     stop = threading.Event()
 
+    def build(extra: Mapping[str, Any]) -> S:
+        return build_settings(settings_model, args.config, args.overrides, extra)
+
     def on_signal(signum: int, _frame: object) -> None:
         stop.set()
 
@@ -310,6 +340,6 @@ def service_main(
     watch_parent(stop)
     with open_bus(name, config) as bus:
         log.info("up (namespace %s, connect %s)", config.namespace, config.connect)
-        run(bus, settings, stop)
+        Resettable(bus, run, build, settings, stop).serve()
     log.info("stopped")
     return 0
