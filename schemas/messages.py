@@ -470,7 +470,9 @@ class Reset(Message):
     clears its status counters and starts a fresh node from its start settings (defaults,
     ``--config``, ``--set``) with ``settings[<service>]`` applied on top (dotted keys, as
     ``--set``), e.g. ``{"simulator": {"scenario": "/path/s.toml", "seed": 3}}``. A
-    service not named restarts with its start settings. Its status then carries
+    service not named restarts with its start settings. With ``from_defaults`` the
+    ``--set`` overrides of the start are dropped: ``settings[<service>]`` are then all of
+    them, as a fresh stack started with that table would have. Its status then carries
     ``run_id``. A reset stack behaves exactly as a freshly started one.
     """
 
@@ -479,6 +481,11 @@ class Reset(Message):
     run_id: str = Field(min_length=1, max_length=128, description="id of the new run")
     settings: dict[str, dict[str, JsonValue]] = Field(
         default_factory=dict, description="service -> dotted setting key -> value"
+    )
+    from_defaults: bool = Field(
+        False,
+        description="start from the defaults (and --config), not from the --set overrides "
+        "the service was started with: ``settings`` is then the whole of them",
     )
 
 

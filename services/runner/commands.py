@@ -180,6 +180,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             "batch_size": args.batch_size,
             "time_limit_factor": args.time_limit_factor,
             "dashboard": args.dask_dashboard,
+            "fresh_stacks": args.fresh_stacks,
         }.items()
         if v is not None
     }
@@ -320,6 +321,13 @@ def add_parsers(sub: Any) -> None:
         action="store_true",
         default=None,
         help="Dask's dashboard on 127.0.0.1 (a free port; printed)",
+    )
+    ev.add_argument(
+        "--fresh-stacks",
+        action="store_true",
+        default=None,
+        help="start a stack per episode instead of resetting one per task over the wire "
+        "(same results, slower)",
     )
     ev.set_defaults(fn=cmd_evaluate)
 

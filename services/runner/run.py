@@ -49,6 +49,7 @@ from services.runner.figures import GridSnapshot
 from services.runner.outputs import SIMULATOR_RESTARTED, write_outputs
 from services.runner.progress import RunJudge
 from services.runner.record import RunRecord
+from services.runner.shared import SharedStack
 from services.runner.stack import (
     available_services,
     map_identity,
@@ -69,16 +70,23 @@ RESUME_AFTER = 1.0  # s of wall time without truth before the clock's resume is 
 class Run:
     """Orchestrates one run; ``execute()`` returns the run.json summary."""
 
-    def __init__(self, settings: RunSettings, progress: bool = True) -> None:
-        """Raises ScenarioError or ClassTableError for a bad scenario or class table."""
+    def __init__(
+        self, settings: RunSettings, progress: bool = True, shared: SharedStack | None = None
+    ) -> None:
+        """Raises ScenarioError or ClassTableError for a bad scenario or class table.
+
+        With ``shared``, the run resets that running stack (Reset/1) instead of starting
+        and stopping a stack of its own; the trajectory is the same.
+        """
         table = None if settings.classes is None else load_class_table(settings.classes)
         self.scenario: Scenario = load_scenario(settings.scenario, table)
         settings = resolve_settings(settings, self.scenario)  # the scenario's defaults
         self.settings = settings
         self.out = settings.out
         self.progress = progress
-        self.router_port = free_port()
-        self.api_port = free_port()
+        self.shared = shared
+        self.router_port = free_port() if shared is None else shared.router_port
+        self.api_port = free_port() if shared is None else shared.api_port
         self.stack: StackProcess | None = None
         """The supervisor running the run's stack (once started)."""
         self.record: RunRecord | None = None
@@ -111,7 +119,10 @@ class Run:
             available_services(),
         )
         stack_file = self.out / "stack.toml"
-        stack_file.write_text(text)
+        stack_file.write_text(text)  # on a shared stack: what a fresh one would have run
+        if self.shared is not None:
+            self.shared.reset(service_settings(self.settings, self.scenario, self.out))
+            return
         self.stack = StackProcess(stack_file, self.out / "stack.log", self.api_port)
         self.stack.start()
 
@@ -133,6 +144,8 @@ class Run:
         ).start()
 
     def _wait_ready(self) -> None:
+        if self.shared is not None:
+            return  # the reset waited for every service
         assert self.stack is not None
         self.stack.wait_ready(self.settings.ready_timeout)
 

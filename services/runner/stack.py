@@ -117,6 +117,16 @@ def service_settings(
     return merged
 
 
+def stack_services(settings: RunSettings, available: set[str]) -> tuple[str, ...]:
+    """The services a run's stack runs, in dependency order (the dashboard last)."""
+    names = [
+        s for s in PIPELINE if s in available and not (s == "planner" and settings.planner == "off")
+    ]
+    if settings.dashboard and "dashboard" in available:
+        names.append("dashboard")
+    return tuple(names)
+
+
 def stack_toml(
     settings: RunSettings,
     scenario: Scenario,
@@ -127,11 +137,7 @@ def stack_toml(
 ) -> str:
     """The run's stack file: the closed loop in dependency order on free ports."""
     sets = service_settings(settings, scenario, out)
-    names = [
-        s for s in PIPELINE if s in available and not (s == "planner" and settings.planner == "off")
-    ]
-    if settings.dashboard and "dashboard" in available:
-        names.append("dashboard")
+    names = stack_services(settings, available)
     lines = [
         f'name = "run-{scenario.name}"',
         "[router]",

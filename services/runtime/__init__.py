@@ -329,8 +329,9 @@ def service_main(
         return 2
     stop = threading.Event()
 
-    def build(extra: Mapping[str, Any]) -> S:
-        return build_settings(settings_model, args.config, args.overrides, extra)
+    def build(extra: Mapping[str, Any], from_defaults: bool) -> S:
+        overrides = () if from_defaults else args.overrides
+        return build_settings(settings_model, args.config, overrides, extra)
 
     def on_signal(signum: int, _frame: object) -> None:
         stop.set()

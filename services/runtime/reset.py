@@ -8,7 +8,8 @@ them between episodes instead of starting seven new ones. Every service started 
 2. everything the node declared on the bus is undeclared (``Bus.scope``), its status
    counters and last error are cleared, and a fault-injection delay is switched off;
 3. a fresh node starts from the service's start settings (defaults, ``--config``,
-   ``--set``) with the reset's ``settings[<service>]`` applied on top (dotted keys);
+   ``--set``; without the ``--set`` overrides if the reset says ``from_defaults``) with
+   the reset's ``settings[<service>]`` applied on top (dotted keys);
 4. the process' ``SEMNAV_STACK_ID`` and the status' ``run_id`` become the reset's
    ``run_id``, so the mapper treats its earlier snapshots as another run's and a client
    can wait until every service reports the new run.
@@ -37,7 +38,8 @@ from services.bus.mailbox import Mailbox
 
 S = TypeVar("S", bound=BaseModel)
 RunFn = Callable[[Bus, S, threading.Event], None]
-BuildFn = Callable[[Mapping[str, Any]], S]
+BuildFn = Callable[[Mapping[str, Any], bool], S]
+"""``build(settings, from_defaults)``: a node's settings after a reset."""
 
 log = logging.getLogger("semnav.runtime")
 
@@ -123,7 +125,7 @@ class Resettable(Generic[S]):
         """The settings of the node after ``reset``; ``current`` if they are refused."""
         service = self.bus.service
         try:
-            new = self.build(reset.settings.get(service, {}))
+            new = self.build(reset.settings.get(service, {}), reset.from_defaults)
         except ValueError as exc:
             self.bus.status.refuse("reset", str(exc))
             return current

@@ -111,18 +111,19 @@ class _Stack:
             bus.start()
             serve(bus, node.step, stop, poll_s=0.01)
 
-        def build(extra: Mapping[str, Any]) -> _Settings:
-            return build_settings(_Settings, None, ["gain=2.0"], extra)
+        def build(extra: Mapping[str, Any], from_defaults: bool) -> _Settings:
+            return build_settings(_Settings, None, [] if from_defaults else ["gain=2.0"], extra)
 
-        self.service = Resettable(self.bus, run, build, build({}), self.stop)
+        self.service = Resettable(self.bus, run, build, build({}, False), self.stop)
         self.thread = threading.Thread(target=self.service.serve, daemon=True)
 
     def command_for(self, x: float) -> VelocityCommand:
         self.poses.put(_pose(x))
         return wait_for(self.cmds.take, 10.0, f"the command for pose {x}")
 
-    def reset(self, run_id: str, **values: Any) -> None:
-        self.resets.put(Reset(run_id=run_id, settings={"node": values} if values else {}))
+    def reset(self, run_id: str, from_defaults: bool = False, **values: Any) -> None:
+        settings = {"node": values} if values else {}
+        self.resets.put(Reset(run_id=run_id, settings=settings, from_defaults=from_defaults))
 
 
 @pytest.fixture
@@ -171,6 +172,16 @@ def test_a_reset_without_settings_goes_back_to_the_start_settings(stack: _Stack)
     stack.reset("run-2")
     _status_of(stack, "run-2")
     assert stack.command_for(1.0).vx == 2.0
+
+
+def test_a_reset_from_defaults_drops_the_start_overrides(stack: _Stack) -> None:
+    stack.reset("run-1", from_defaults=True, label="episode")
+    _status_of(stack, "run-1")
+    assert stack.command_for(3.0).vx == 3.0  # gain back at its default 1.0, not --set's 2.0
+    stack.reset("run-2", from_defaults=True, gain=4.0)
+    _status_of(stack, "run-2")
+    assert stack.command_for(1.0).vx == 4.0
+    assert stack.seen[-1] == ("start", 1.0)
 
 
 def test_a_reset_with_bad_settings_is_refused_and_the_node_comes_back(stack: _Stack) -> None:

@@ -148,6 +148,11 @@ class EvaluationSettings(BaseModel):
     )
     retries: int = Field(2, ge=0, le=20, description="Dask retries of a task whose worker was lost")
     dashboard: bool = Field(False, description="the Dask dashboard on 127.0.0.1")
+    fresh_stacks: bool = Field(
+        False,
+        description="start a stack for every episode instead of resetting one per task "
+        "over the wire (same results, slower; for comparison)",
+    )
 
     @field_validator("families", mode="before")
     @classmethod

@@ -28,6 +28,7 @@ from services.runner.evaluation.config import (
     controller_settings,
     noise_sets,
 )
+from services.runner.shared import SharedStack
 from services.scenes import Box, Event, Scene, shortest_path_length
 
 STUCK_WINDOW = 10.0
@@ -345,50 +346,62 @@ def done_row(ep: Episode) -> dict[str, Any] | None:
     return None
 
 
-def _guarded_run(settings: RunSettings) -> Any:
-    """A :class:`services.runner.run.Run` whose stack a watchdog process stops if this
-    process dies mid-episode (:mod:`services.runner.evaluation.watchdog`).
+def guard(stack_pid: int) -> None:
+    """Start a watchdog that stops the stack of ``stack_pid`` if this process dies.
+
+    See :mod:`services.runner.evaluation.watchdog`.
     """
     import os
     import subprocess
     import sys
 
+    subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.runner.evaluation.watchdog",
+            str(os.getpid()),
+            str(stack_pid),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+
+
+def _guarded_run(settings: RunSettings, shared: SharedStack | None) -> Any:
+    """A :class:`services.runner.run.Run` on ``shared`` or on a guarded stack of its own.
+
+    On ``shared`` the stack is reset before the run; a stack of its own is stopped by a
+    watchdog if this process dies mid-episode.
+    """
     from services.runner.run import Run
 
     class GuardedRun(Run):
         def _start_stack(self) -> None:
             super()._start_stack()
-            assert self.stack is not None and self.stack.proc is not None
-            subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "services.runner.evaluation.watchdog",
-                    str(os.getpid()),
-                    str(self.stack.proc.pid),
-                ],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-                start_new_session=True,
-            )
+            if self.stack is not None and self.stack.proc is not None:
+                guard(self.stack.proc.pid)
 
-    return GuardedRun(settings, progress=False)
+    return GuardedRun(settings, progress=False, shared=shared)
 
 
-def run_episode(ep: Episode, worker: str = "") -> dict[str, Any]:
-    """Run one episode on a fresh stack; a crash becomes an ``error`` row with its log
-    (``error.log`` in the folder). Never raises (but lets KeyboardInterrupt through).
+def run_episode(ep: Episode, worker: str = "", shared: SharedStack | None = None) -> dict[str, Any]:
+    """Run one episode on ``shared`` (reset first) or on a fresh stack.
+
+    A crash becomes an ``error`` row with its log (``error.log`` in the folder). Never
+    raises (but lets KeyboardInterrupt through).
     """
     start = time.monotonic()
     out = Path(ep.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / DONE_FILE).unlink(missing_ok=True)
     try:
-        _guarded_run(ep.run_settings()).execute()
+        _guarded_run(ep.run_settings(), shared).execute()
         row = episode_row(ep)
     except Exception as exc:  # the episode is lost, the evaluation goes on
         log = traceback.format_exc()
-        stack_log = out / "stack.log"
+        stack_log = out / "stack.log" if shared is None else shared.log_file
         if stack_log.is_file():
             log += "\n--- stack.log (last 200 lines) ---\n" + "\n".join(
                 stack_log.read_text(errors="replace").splitlines()[-200:]

@@ -164,7 +164,7 @@ def evaluate(
     try:
         if todo:
             if runner == "serial":
-                run_serial(todo, on_row)
+                run_serial(todo, on_row, reuse=not settings.fresh_stacks)
             else:
                 run_dask(
                     todo,
@@ -174,6 +174,7 @@ def evaluate(
                     settings.batch_size,
                     settings.retries,
                     on_row,
+                    reuse=not settings.fresh_stacks,
                 )
     except KeyboardInterrupt:
         write_csv(csv_path, ordered())

@@ -6,9 +6,12 @@ thread each, scheduler and workers bound to 127.0.0.1, the dashboard off (or on
 go to an existing cluster whose workers have semnav installed and see the output
 directory at the same path (a shared file system).
 
-A task is a batch of episodes run one after another by one worker; every episode starts
-its own stack on free loopback ports under its own supervisor (so its Zenoh router, its
-namespace of keys, and its ports are its own). A finished episode leaves ``episode.json``
+A task is a batch of episodes run one after another by one worker on stacks of its own
+(free loopback ports, its own supervisor, Zenoh router and ports): one stack per set of
+services (the planner on or off), started once and reset over the wire (Reset/1) before
+each episode (:mod:`services.runner.shared`), which gives the trajectory of a fresh stack
+without its start-up; after an episode that ends in ``error`` its stack is replaced. With
+``reuse=False`` every episode starts a stack of its own. A finished episode leaves ``episode.json``
 in its folder, so a batch that is retried (its worker was lost: Dask reschedules it on
 another worker, up to ``retries`` times) skips the episodes already done, and each
 finished row is also put on a Dask queue at once, for the progress line.
@@ -21,14 +24,79 @@ import os
 import socket
 from collections.abc import Callable, Iterator
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
-from services.runner.evaluation.episodes import Episode, done_row, error_row, run_episode
+from services.runner.evaluation.episodes import Episode, done_row, error_row, guard, run_episode
+from services.runner.shared import SharedStack
+from services.runner.stack import available_services, stack_services
 
 Row = dict[str, Any]
+STACK_READY_TIMEOUT = 120.0
+"""s of wall time a shared stack may take to come up (the services' imports, loaded)"""
 
 
-def run_batch(batch: list[dict[str, Any]], queue_name: str | None = None) -> list[Row]:
+class StackPool:
+    """The shared stacks of one task: one per set of services, started on first use."""
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = directory
+        self.stacks: dict[tuple[str, ...], SharedStack] = {}
+        self.started = 0
+
+    def for_episode(self, ep: Episode) -> SharedStack:
+        """The running stack for ``ep``'s services (started, and guarded, if need be)."""
+        names = stack_services(ep.run_settings(), available_services())
+        stack = self.stacks.get(names)
+        if stack is None:
+            self.started += 1
+            where = self.directory / f"{os.getpid()}-{self.started}"
+            stack = SharedStack(where, names, STACK_READY_TIMEOUT)
+            try:
+                stack.start()
+            except Exception:
+                stack.stop()
+                raise
+            if stack.stack is not None and stack.stack.proc is not None:
+                guard(stack.stack.proc.pid)
+            self.stacks[names] = stack
+        return stack
+
+    def discard(self, stack: SharedStack) -> None:
+        """Stop ``stack`` (its episode failed); the next episode gets a fresh one."""
+        for k, v in list(self.stacks.items()):
+            if v is stack:
+                del self.stacks[k]
+        stack.stop()
+
+    def close(self) -> None:
+        """Stop every stack."""
+        for stack in self.stacks.values():
+            stack.stop()
+        self.stacks.clear()
+
+
+def _run_on(pool: StackPool | None, ep: Episode, worker: str) -> Row:
+    """``ep`` on a stack of the pool (a fresh one without a pool)."""
+    if pool is None:
+        return run_episode(ep, worker)
+    try:
+        shared = pool.for_episode(ep)
+    except Exception as exc:  # the stack did not come up: this episode is lost
+        return error_row(ep, f"shared stack: {type(exc).__name__}: {exc}"[:300])
+    row = run_episode(ep, worker, shared)
+    if row.get("end_reason") == "error":
+        pool.discard(shared)
+    return row
+
+
+def _pool(batch: list[Episode], reuse: bool) -> StackPool | None:
+    return StackPool(Path(batch[0].out).parent.parent / "stacks") if reuse and batch else None
+
+
+def run_batch(
+    batch: list[dict[str, Any]], queue_name: str | None = None, reuse: bool = True
+) -> list[Row]:
     """A Dask task: run each episode (``Episode`` as a dict) unless it is done already."""
     worker = f"{socket.gethostname()}:{os.getpid()}"
     queue = None
@@ -37,13 +105,18 @@ def run_batch(batch: list[dict[str, Any]], queue_name: str | None = None) -> lis
             from distributed import Queue
 
             queue = Queue(queue_name)
+    episodes = [Episode(**d) for d in batch]
+    pool = _pool([e for e in episodes if done_row(e) is None], reuse)
     rows = []
-    for d in batch:
-        ep = Episode(**d)
-        row = done_row(ep) or run_episode(ep, worker)
-        rows.append(row)
-        if queue is not None:
-            queue.put(row)
+    try:
+        for ep in episodes:
+            row = done_row(ep) or _run_on(pool, ep, worker)
+            rows.append(row)
+            if queue is not None:
+                queue.put(row)
+    finally:
+        if pool is not None:
+            pool.close()
     return rows
 
 
@@ -57,12 +130,18 @@ def batches(episodes: list[Episode], workers: int, size: int = 0) -> list[list[E
     return [episodes[i::n] for i in range(n)]
 
 
-def run_serial(episodes: list[Episode], on_row: Callable[[Row], None]) -> None:
+def run_serial(episodes: list[Episode], on_row: Callable[[Row], None], reuse: bool = True) -> None:
     """In this process, one after another (no Dask; ``--workers 1`` without a scheduler
     uses the LocalCluster all the same, this is for tests of the bookkeeping).
     """
-    for ep in episodes:
-        on_row(done_row(ep) or run_episode(ep, f"{socket.gethostname()}:{os.getpid()}"))
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    pool = _pool([e for e in episodes if done_row(e) is None], reuse)
+    try:
+        for ep in episodes:
+            on_row(done_row(ep) or _run_on(pool, ep, worker))
+    finally:
+        if pool is not None:
+            pool.close()
 
 
 @contextlib.contextmanager
@@ -116,6 +195,7 @@ def run_dask(
     retries: int,
     on_row: Callable[[Row], None],
     on_client: Callable[[Any], None] | None = None,
+    reuse: bool = True,
 ) -> None:
     """Run every episode on Dask; ``on_row`` gets each row as soon as it is done (from
     the queue) and again from the task's result (callers deduplicate by episode). A task
@@ -138,6 +218,7 @@ def run_dask(
                 run_batch,
                 [asdict(e) for e in b],
                 queue_name,
+                reuse,
                 retries=retries,
                 pure=False,
                 key=f"batch-{i}-{queue_name}",
