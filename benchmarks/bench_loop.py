@@ -20,7 +20,7 @@ from pathlib import Path
 
 from benchmarks.common import median, record
 from services.runner.config import RunSettings
-from services.runner.node import Run
+from services.runner.run import Run
 
 
 def lockstep(scenario: str, out: Path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 from typing import Any
 
@@ -9,7 +10,7 @@ from pydantic import ValidationError
 
 from schemas.snapshot import scenario_identity
 from services.foundation.errors import ScenarioError
-from services.foundation.registry import PIPELINE
+from services.foundation.registry import PIPELINE, SERVICES
 from services.foundation.scenario import Scenario, scenario_path
 from services.foundation.stack import Stack, parse_stack
 from services.runner.config import RunSettings
@@ -18,6 +19,11 @@ from services.runtime import toml_value
 """Services of the closed loop, in data-flow order (each depends on the one before)."""
 SNAPSHOT_NAME = "mapper_snapshot.msgpack"
 """The mapper's snapshot in a run's output directory."""
+
+
+def available_services() -> set[str]:
+    """Services whose package is installed (``python -m services.<name>`` works)."""
+    return {n for n in SERVICES if importlib.util.find_spec(f"services.{n}.__main__") is not None}
 
 
 def map_identity(scenario: Scenario) -> str:
@@ -111,6 +117,16 @@ def service_settings(
     return merged
 
 
+def stack_services(settings: RunSettings, available: set[str]) -> tuple[str, ...]:
+    """The services a run's stack runs, in dependency order (the dashboard last)."""
+    names = [
+        s for s in PIPELINE if s in available and not (s == "planner" and settings.planner == "off")
+    ]
+    if settings.dashboard and "dashboard" in available:
+        names.append("dashboard")
+    return tuple(names)
+
+
 def stack_toml(
     settings: RunSettings,
     scenario: Scenario,
@@ -121,11 +137,7 @@ def stack_toml(
 ) -> str:
     """The run's stack file: the closed loop in dependency order on free ports."""
     sets = service_settings(settings, scenario, out)
-    names = [
-        s for s in PIPELINE if s in available and not (s == "planner" and settings.planner == "off")
-    ]
-    if settings.dashboard and "dashboard" in available:
-        names.append("dashboard")
+    names = stack_services(settings, available)
     lines = [
         f'name = "run-{scenario.name}"',
         "[router]",

@@ -11,19 +11,19 @@ import pytest
 from schemas.keys import CMD_VEL, SIM_EVENTS, SIM_TRUTH
 from schemas.messages import GroundTruth, Pose, SimEvent, VelocityCommand
 from services.bus import FakeBus, FakeHub
-from services.cli import (
+from services.cli import main
+from services.foundation.scenario import GoalSpec
+from services.runner.capture import RunCapture
+from services.runner.commands import (
     EXIT_COLLISION,
     EXIT_FINDING_FAILED,
     EXIT_INVALID,
     EXIT_OK,
     EXIT_STUCK,
     EXIT_TIMEOUT,
-    main,
     run_exit_code,
 )
-from services.foundation.scenario import GoalSpec
 from services.runner.experiments import Finding, findings_2, findings_4
-from services.runner.node import Recorder
 from services.runner.progress import ProgressSettings, ProgressTracker, RunJudge, within_goal
 from services.runner.record import RunRecord
 
@@ -117,7 +117,7 @@ def test_the_recorder_ends_a_run_stuck_at_the_frame_the_rule_says() -> None:
     hub = FakeHub()
     sim, ctl, runner = FakeBus("simulator", hub), FakeBus("controller", hub), FakeBus("run", hub)
     rec = RunRecord(robot_radius=0.25, goal=GOAL.position, goal_tolerance=GOAL.tolerance)
-    recorder = Recorder(runner, rec, RunJudge(GOAL, RULE))
+    recorder = RunCapture(runner, rec, RunJudge(GOAL, RULE))
     truth = sim.publisher(SIM_TRUTH)
     cmds = ctl.publisher(CMD_VEL)
     events = sim.publisher(SIM_EVENTS)
