@@ -1,15 +1,17 @@
-"""Evaluation throughput: the same episodes on 1 and on 2 Dask workers, side by side.
+"""Evaluation throughput: the same episodes on fresh and on reset stacks, 1 and 2 workers.
 
 Run: `python -m benchmarks.bench_evaluate [--episodes N] [--out DIR]`.
 
-Both runs evaluate the same N episodes (gap and push scenes, object-aware, nominal and
-high noise; 4 by default) on a LocalCluster, one after the other in this process. The
-table gives, per worker count: wall time, episodes per hour, the median episode's wall
-time, its own lockstep run time (run.json ``wall_time``: the drive loop from the clock's
-start to the scenario's end) and the overhead (the rest: stack start and stop, figures,
-bookkeeping) as a fraction of the run; and the throughput of 2 workers as a ratio to 1
-(targets: overhead <= 10 % of the run, 2 workers >= 1.6 x). Rows of both runs are
-checked identical except the wall-time columns.
+Three runs evaluate the same N episodes (gap and push scenes, object-aware, nominal and
+high noise; 4 by default) on a LocalCluster, one after the other in this process: 1
+worker with a fresh stack per episode (``--fresh-stacks``), 1 worker and 2 workers with
+one stack per task reset over the wire between episodes. The table gives, per run: wall
+time, episodes per hour, the median episode's wall time, its own lockstep run time
+(run.json ``wall_time``: the drive loop from the clock's start to the scenario's end)
+and the overhead (the rest: stack start or reset, figures, bookkeeping) as a fraction of
+the run; and the ratios reset / fresh and 2 workers / 1 worker (targets: overhead <= 10 %
+of the run, 2 workers >= 1.6 x). Rows of all runs are checked identical except the
+wall-time columns.
 """
 
 from __future__ import annotations
@@ -33,8 +35,9 @@ def main() -> int:
     base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_eval_"))
     results = {}
     tables = {}
-    for workers in (1, 2):
-        out = base / f"w{workers}"
+    runs = {"1 fresh": (1, True), "1 reset": (1, False), "2 reset": (2, False)}
+    for name, (workers, fresh) in runs.items():
+        out = base / name.replace(" ", "-")
         s = EvaluationSettings(
             families="gap,push",
             scenes_per_family=scenes,
@@ -44,18 +47,19 @@ def main() -> int:
             workers=workers,
             out=out,
             time_limit_factor=2.0,
+            fresh_stacks=fresh,
         )
         summary = evaluate(s)
-        results[workers] = summary["throughput"]
-        tables[workers] = [
+        results[name] = summary["throughput"]
+        tables[name] = [
             {k: v.replace(str(out.resolve()), "OUT") for k, v in r.items() if k not in WALL_COLUMNS}
             for r in read_csv(out / "episodes.csv")
         ]
-    n = len(tables[1])
+    n = len(tables["1 fresh"])
     print(f"\n{n} episodes (gap, push; object-aware; nominal, high), LocalCluster")
     table = Table(
         [
-            Column("workers", 7),
+            Column("run", 8),
             Column("wall s", 8, ".1f"),
             Column("ep/h", 7, ".1f"),
             Column("episode s", 9, ".1f"),
@@ -74,12 +78,14 @@ def main() -> int:
             t["overhead_median"],
             100 * t["overhead_over_run_median"],
         )
-    ratio = results[2]["episodes_per_hour"] / results[1]["episodes_per_hour"]
+    eph = {k: t["episodes_per_hour"] for k, t in results.items()}
     print(
-        f"throughput 2 workers / 1 worker: {ratio:.2f}x (target >= 1.6x); overhead "
-        f"target <= 10 % of the run"
+        f"throughput reset / fresh stacks (1 worker): {eph['1 reset'] / eph['1 fresh']:.2f}x; "
+        f"2 workers / 1 worker (reset): {eph['2 reset'] / eph['1 reset']:.2f}x (target >= 1.6x); "
+        "overhead target <= 10 % of the run"
     )
-    print(f"rows identical with 1 and 2 workers: {tables[1] == tables[2]}")
+    same = tables["1 fresh"] == tables["1 reset"] == tables["2 reset"]
+    print(f"rows identical in all three runs: {same}")
     return 0
 
 
