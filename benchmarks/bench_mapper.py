@@ -5,11 +5,12 @@ Run: ``python benchmarks/bench_mapper.py [--frames N] [--repeats N]``.
 Scene: a 6 m x 5 m room (4 walls) with 6 drawers (3 likely-static, 3 likely-dynamic),
 10 objects in all, rendered at 320x240 (70 deg horizontal field of view, depth noise
 0.01 m per metre) from a camera 0.6 m high that walks a loop around the room looking
-inward. The frames are rendered once, then fed through ``ObjectLibrary.integrate``
+inward. The frames are rendered once, then fed through ``ObjectMap.integrate``
 twice: the first pass builds the library, the second (timed) pass is the steady state
 (every object mapped; association, Delta, POCD update, TSDF fusion, forced-outlier
-visibility checks), then ``export_objects`` as the node publishes it every frame (the
-Euclidean distances of the objects whose TSDF changed). Target: median under 30 ms per
+visibility checks), then ``MapExporter.message`` as the node publishes it every frame (the
+Euclidean distances and wire TSDFs of the objects whose TSDF changed). Target: median
+under 30 ms per
 frame.
 
 TSDF integration peer: Open3D's TSDF volume needs heavy extra dependencies (its wheel is
@@ -17,7 +18,7 @@ about 300 MB unpacked and imports dash, plotly and libusb), so the peer is a pla
 reference integrator: the textbook per-voxel projection over an explicit (N, 3) array of
 voxel centres (meshgrid, matrix product, projection, gather, weighted update), vectorised
 with numpy but without the separable-coordinate and frustum-culling shortcuts of
-``ObjectTsdf.integrate``. Both run the same update rule (including the depth-edge rule)
+``TsdfVolume.integrate``. Both run the same update rule (including the depth-edge rule)
 on the same grids and frames, with the frame's edge mask computed once beforehand; the
 table gives the largest difference of their results, as a correctness check.
 """
@@ -35,16 +36,15 @@ import numpy.typing as npt
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from services.foundation.camera import PinholeCamera
 from services.mapper.config import MapperSettings
-from services.mapper.library import ObjectLibrary
-from services.mapper.observation import CameraIntrinsics, FrameObservation
-from services.mapper.tsdf import (
-    ObjectTsdf,
-    depth_edges,
-    euclidean_estimate,
-    euclidean_estimate_scipy,
-    object_depth_edges,
-)
+from services.mapper.edges import depth_edges, object_depth_edges
+from services.mapper.euclidean import euclidean_estimate, euclidean_estimate_scipy
+from services.mapper.export import MapExporter
+from services.mapper.fusion import TsdfVolume
+from services.mapper.integration import ObjectMap
+from services.mapper.observation import FrameObservation
+from services.mapper.persistence import snapshot_bytes
 from tests.mapper.mapper_scene import Box, camera, drawer, look_at, render
 
 F32 = npt.NDArray[np.float32]
@@ -67,7 +67,7 @@ def room() -> list[Box]:
     return walls + drawers
 
 
-def frames(n: int, cam: CameraIntrinsics) -> list[FrameObservation]:
+def frames(n: int, cam: PinholeCamera) -> list[FrameObservation]:
     """A walk around an ellipse inside the room, looking at the centre-ish."""
     boxes = room()
     out = []
@@ -80,11 +80,11 @@ def frames(n: int, cam: CameraIntrinsics) -> list[FrameObservation]:
 
 
 def naive_integrate(
-    tsdf: ObjectTsdf,
+    tsdf: TsdfVolume,
     depth: F32,
     instance: npt.NDArray[np.int32],
     instance_id: int,
-    cam: CameraIntrinsics,
+    cam: PinholeCamera,
     T_world_camera: F64,
     depth_range: float,
     edges: npt.NDArray[np.bool_],
@@ -130,7 +130,8 @@ def main() -> None:
     cam = camera(320, 240, 70.0)
     settings = MapperSettings()
     seq = frames(args.frames, cam)
-    lib = ObjectLibrary(settings)
+    lib = ObjectMap(settings)
+    exporter = MapExporter()
     for i, frame in enumerate(seq):
         lib.integrate(frame, 0.1 * i)
     n_objects = len(lib)
@@ -142,7 +143,7 @@ def main() -> None:
             t0 = time.perf_counter()
             lib.integrate(frame, 0.1 * (i + (rep + 1) * len(seq)))
             t1 = time.perf_counter()
-            lib.export_objects()  # what the node publishes every frame (Euclidean export)
+            exporter.message(lib, 0.0, i)  # what the node publishes every frame
             times.append((t1 - t0) * 1e3)
             exports.append((time.perf_counter() - t1) * 1e3)
             segs.append(len(frame.segments))
@@ -159,7 +160,7 @@ def main() -> None:
     )
     total = [a + b for a, b in zip(times, exports, strict=True)]
     print(
-        f"| export_objects (Euclidean distances, cached per object) | | "
+        f"| export (ObjectLibrary/1, wire TSDFs kept per unchanged object) | | "
         f"{statistics.median(exports):.1f} | {percentile(exports, 90):.1f} | "
         f"{max(exports):.1f} | |"
     )
@@ -172,7 +173,7 @@ def main() -> None:
     print()
     print("| voxels | TSDF bytes (live + reference layers) | snapshot bytes |")
     print("|---|---|---|")
-    snap = len(lib.to_snapshot_bytes())
+    snap = len(snapshot_bytes(lib))
     print(f"| {voxels:,} | {lib.nbytes:,} | {snap:,} |")
     print()
 

@@ -39,6 +39,7 @@ from services.bus import FakeBus, FakeHub
 from services.mapper.config import MapperSettings
 from services.mapper.journal import journal_path
 from services.mapper.node import MapperNode
+from services.mapper.persistence import snapshot_bytes
 from tests.mapper.mapper_scene import camera
 from tests.mapper.test_mapper_node import observation_message
 
@@ -165,7 +166,7 @@ def main() -> None:
         t0 = time.perf_counter()
         copy = nodes[0][0].library.frozen_copy()
         t1 = time.perf_counter()
-        copy.to_snapshot_bytes()
+        snapshot_bytes(copy)
         cp.append((time.perf_counter() - t1) * 1e3)
         cp.append((t1 - t0) * 1e3)
     # what the loop itself adds per frame in the default mode: handing the message over

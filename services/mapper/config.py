@@ -11,6 +11,32 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 CBF_THETA_ZERO = 0.15  # m
 
 
+LIVE_KEYS = frozenset(
+    {
+        # consistency filter
+        "tau",
+        "delta_max",
+        "theta_stat",
+        "min_updates_before_pruning",
+        "prior",
+        "counter_cap",
+        "k_semantic",
+        "forced_delta",
+        "forced_tau",
+        # forced-outlier visibility
+        "visible_min_fraction",
+        "visible_min_voxels",
+        "occlusion_margin",
+        # association
+        "weight_centroid",
+        "weight_semantic",
+        "centroid_gate",
+        "cutoff_cost",
+    }
+)
+"""Top-level settings a SettingsUpdate may change at runtime (``prior`` with its sub-keys)."""
+
+
 class PriorSettings(BaseModel):
     """Gaussian-Beta prior of a newly spawned object (MATH.md section 1)."""
 
@@ -20,6 +46,36 @@ class PriorSettings(BaseModel):
     sigma: float = Field(0.5, gt=0.0, description="Prior standard deviation of l, metres.")
     alpha: float = Field(2.0, gt=0.0, description="Prior Beta alpha (consistent counts).")
     beta: float = Field(1.0, gt=0.0, description="Prior Beta beta (inconsistent counts).")
+
+
+class TsdfGeometry(BaseModel):
+    """What one object's TSDF volume is built with (a view of :class:`MapperSettings`).
+
+    No defaults here: they are the fields of :class:`MapperSettings`
+    (:attr:`MapperSettings.tsdf`), or what a snapshot stored for an object.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    voxel_size: float = Field(gt=0.0, description="voxel edge, metres")
+    truncation: float = Field(gt=0.0, description="truncation distance, metres")
+    truncation_behind: float = Field(gt=0.0, description="band fused behind a surface, metres")
+    max_weight: float = Field(gt=0.0, description="cap on a voxel's integration weight")
+    freeze_weight: float = Field(ge=1.0, description="observations freezing a reference voxel")
+    max_voxels: int = Field(gt=0, description="largest grid the volume may grow to, voxels")
+
+
+class DeltaSettings(BaseModel):
+    """What Delta is measured with (a view of :class:`MapperSettings`: its ``delta``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    delta_max: float = Field(gt=0.0, description="cap on a distance term, metres")
+    depth_range: float = Field(gt=0.0, description="depth beyond this is not seen, metres")
+    occlusion_margin: float = Field(ge=0.0, description="occlusion tolerance, metres")
+    max_points: int = Field(ge=1, description="segment points used (evenly strided)")
+    min_points: int = Field(ge=1, description="least points for the forward term")
+    min_voxels: int = Field(ge=1, description="least visible voxels for the reverse term")
 
 
 class MapperSettings(BaseModel):
@@ -222,6 +278,30 @@ class MapperSettings(BaseModel):
             "flight; in realtime a loop that falls behind drops the oldest (counted)."
         ),
     )
+
+    @property
+    def tsdf(self) -> TsdfGeometry:
+        """The geometry of a newly spawned object's TSDF volume."""
+        return TsdfGeometry(
+            voxel_size=self.voxel_size,
+            truncation=self.truncation,
+            truncation_behind=self.truncation_behind,
+            max_weight=self.max_weight,
+            freeze_weight=self.freeze_weight,
+            max_voxels=self.max_voxels_per_object,
+        )
+
+    @property
+    def delta(self) -> DeltaSettings:
+        """The settings of Delta's measurement."""
+        return DeltaSettings(
+            delta_max=self.delta_max,
+            depth_range=self.depth_range,
+            occlusion_margin=self.occlusion_margin,
+            max_points=self.max_delta_points,
+            min_points=self.min_delta_points,
+            min_voxels=self.min_delta_voxels,
+        )
 
     @model_validator(mode="after")
     def _check_truncation(self) -> Self:

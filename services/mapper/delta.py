@@ -33,8 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .config import DeltaSettings
+from .fusion import TsdfVolume
 from .observation import F64, B, FrameObservation, project
-from .tsdf import ObjectTsdf
 
 
 @dataclass(frozen=True)
@@ -81,21 +82,16 @@ def visible_mask(
 
 
 def measure_delta(
-    tsdf: ObjectTsdf,
-    points: F64,
-    frame: FrameObservation,
-    delta_max: float,
-    depth_range: float,
-    occlusion_margin: float,
-    max_points: int = 1500,
-    min_points: int = 50,
-    min_voxels: int = 10,
+    tsdf: TsdfVolume, points: F64, frame: FrameObservation, settings: DeltaSettings
 ) -> DeltaMeasurement:
-    """Delta of an object's reconstruction (the reference layer of ``tsdf``) against its
-    new segment ``points`` (N,3 world, metres) seen in ``frame``; see the module
-    docstring.
+    """Delta of an object's reconstruction against its new segment.
+
+    ``tsdf``: the object's volume (its reference layer is compared); ``points``: (N,3)
+    world, metres, the segment seen in ``frame``. See the module docstring.
     """
-    pts = stride_subsample(np.asarray(points, dtype=np.float64).reshape(-1, 3), max_points)
+    delta_max = settings.delta_max
+    min_points, min_voxels = settings.min_points, settings.min_voxels
+    pts = stride_subsample(np.asarray(points, dtype=np.float64).reshape(-1, 3), settings.max_points)
     surface_idx = tsdf.surface_index(reference=True)
     surface = tsdf.voxel_centres(surface_idx)
     if surface.shape[0] == 0 or pts.shape[0] == 0:
@@ -115,7 +111,7 @@ def measure_delta(
     forward_mean = float(known_values.mean()) if n_forward >= min_points else None
 
     # reverse: the visible reconstructed surface against the new points
-    vis = visible_mask(surface, frame, depth_range, occlusion_margin)
+    vis = visible_mask(surface, frame, settings.depth_range, settings.occlusion_margin)
     reverse_mean: float | None = None
     n_reverse = int(np.count_nonzero(vis))
     if n_reverse >= min_voxels:

@@ -13,3 +13,7 @@ class ObservationError(MapperError):
 
 class SnapshotError(MapperError):
     """A library snapshot cannot be decoded (corrupt, truncated, wrong format or version)."""
+
+
+class ResumeError(MapperError):
+    """The snapshot to resume from cannot be used (another scenario, unreadable)."""

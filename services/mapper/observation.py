@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from services.foundation.camera import PinholeCamera
+
 from .errors import ObservationError
 
 F32 = npt.NDArray[np.float32]
@@ -19,30 +21,6 @@ F64 = npt.NDArray[np.float64]
 I32 = npt.NDArray[np.int32]
 I64 = npt.NDArray[np.int64]
 B = npt.NDArray[np.bool_]
-
-
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics in pixels; image size in pixels."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-
-    def __post_init__(self) -> None:
-        for name in ("fx", "fy", "cx", "cy"):
-            value = getattr(self, name)
-            if not np.isfinite(value):
-                raise ObservationError(f"camera.{name} must be finite, got {value}")
-        if self.fx <= 0 or self.fy <= 0:
-            raise ObservationError(f"camera.fx/fy must be positive, got {self.fx}, {self.fy}")
-        if self.width <= 0 or self.height <= 0:
-            raise ObservationError(
-                f"camera.width/height must be positive, got {self.width}x{self.height}"
-            )
 
 
 @dataclass(frozen=True)
@@ -60,7 +38,7 @@ class Projection:
     inside: B
 
 
-def project(points_world: F64, camera: CameraIntrinsics, T_world_camera: F64) -> Projection:
+def project(points_world: F64, camera: PinholeCamera, T_world_camera: F64) -> Projection:
     """Project world points (N,3) into the image of a camera at T_world_camera (4,4)."""
     R = T_world_camera[:3, :3]
     t = T_world_camera[:3, 3]
@@ -120,12 +98,13 @@ class Segment:
 class FrameObservation:
     """One perceived frame (from Observations/1).
 
-    camera: intrinsics; T_world_camera: float64 (4,4) camera pose in the world; depth:
+    camera: intrinsics and mount (the mount is not used: ``T_world_camera`` is the pose);
+    T_world_camera: float64 (4,4) camera pose in the world; depth:
     float32 (H,W) metres, 0 = no return; instance: int32 (H,W), -1 = no object;
     segments: the instances of this frame.
     """
 
-    camera: CameraIntrinsics
+    camera: PinholeCamera
     T_world_camera: F64
     depth: F32
     instance: I32

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from services.mapper.observation import CameraIntrinsics, FrameObservation, Segment
+from services.foundation.camera import PinholeCamera
+from services.mapper.observation import FrameObservation, Segment
 
 F64 = npt.NDArray[np.float64]
 
@@ -42,9 +43,9 @@ def drawer(
     return Box(instance_id, name, stationarity, (x, y, size[2] / 2), size)
 
 
-def camera(width: int = 160, height: int = 120, fov_deg: float = 70.0) -> CameraIntrinsics:
+def camera(width: int = 160, height: int = 120, fov_deg: float = 70.0) -> PinholeCamera:
     f = 0.5 * width / np.tan(np.radians(fov_deg) / 2)
-    return CameraIntrinsics(f, f, (width - 1) / 2, (height - 1) / 2, width, height)
+    return PinholeCamera(width, height, f, f, (width - 1) / 2, (height - 1) / 2, np.eye(4))
 
 
 def look_at(eye: tuple[float, float, float], target: tuple[float, float, float]) -> F64:
@@ -63,7 +64,7 @@ def look_at(eye: tuple[float, float, float], target: tuple[float, float, float])
 def render(
     boxes: list[Box],
     T_world_camera: F64,
-    cam: CameraIntrinsics | None = None,
+    cam: PinholeCamera | None = None,
     noise_per_metre: float = 0.01,
     seed: int = 0,
     floor: bool = True,

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from services.mapper import tsdf as tsdf_module
+from services.mapper import euclidean as euclidean_module
 from services.mapper.config import MapperSettings
-from services.mapper.tsdf import ObjectTsdf, euclidean_estimate, euclidean_estimate_scipy
+from services.mapper.euclidean import euclidean_estimate, euclidean_estimate_scipy
+from services.mapper.fusion import TsdfVolume
 from tests.mapper.mapper_scene import drawer, orbit_pose, render
 
 V = 0.05  # voxel, m
@@ -105,7 +106,7 @@ def test_bounded_edt_equals_scipy_on_fused_objects() -> None:
     """Real TSDFs: a drawer seen from around it, and the plane fixtures."""
     cfg = MapperSettings()
     box = drawer()
-    tsdf = ObjectTsdf(cfg.voxel_size, cfg.truncation)
+    tsdf = TsdfVolume(cfg.tsdf)
     for i in range(8):
         frame = render([box], orbit_pose(i), seed=i)
         pts = frame.segments[0].points.astype(np.float64)
@@ -127,7 +128,7 @@ def test_default_geometry_takes_the_bounded_path(monkeypatch: pytest.MonkeyPatch
     bounded EDT runs once."""
     proj, weight, _ = plane_tsdf(70.0)
     expected = euclidean_estimate_scipy(proj, weight, V)
-    bounded = tsdf_module._bounded_sq_edt
+    bounded = euclidean_module._bounded_sq_edt
     calls: list[int] = []
 
     def refuse(*args: object) -> np.ndarray:
@@ -137,9 +138,9 @@ def test_default_geometry_takes_the_bounded_path(monkeypatch: pytest.MonkeyPatch
         calls.append(radius)
         return bounded(surface, radius)
 
-    monkeypatch.setattr(tsdf_module, "_clamp_by_scipy_edt", refuse)
-    monkeypatch.setattr(tsdf_module.ndimage, "distance_transform_edt", refuse)
-    monkeypatch.setattr(tsdf_module, "_bounded_sq_edt", spy)
+    monkeypatch.setattr(euclidean_module, "_clamp_by_scipy_edt", refuse)
+    monkeypatch.setattr(euclidean_module.ndimage, "distance_transform_edt", refuse)
+    monkeypatch.setattr(euclidean_module, "_bounded_sq_edt", spy)
     _byte_equal(euclidean_estimate(proj, weight, V), expected)
     assert calls == [math.ceil(TRUNC / V - 0.5)]  # radius 5: every |d| up to 0.25 m
 
@@ -152,7 +153,7 @@ def test_the_fallback_is_the_scipy_path(monkeypatch: pytest.MonkeyPatch) -> None
     def refuse(*args: object) -> np.ndarray:
         raise AssertionError("used the bounded EDT beyond its radius")
 
-    monkeypatch.setattr(tsdf_module, "_bounded_sq_edt", refuse)
+    monkeypatch.setattr(euclidean_module, "_bounded_sq_edt", refuse)
     _byte_equal(euclidean_estimate(d, w, V), euclidean_estimate_scipy(d, w, V))
 
 
@@ -169,7 +170,7 @@ def test_bounded_squared_edt_is_exact_within_its_radius(radius: int) -> None:
     rng = np.random.default_rng(radius)
     surface = rng.random((25, 19, 31)) < 0.004
     surface[3, 4, 5] = True
-    got = tsdf_module._bounded_sq_edt(surface, radius).astype(np.int64)
+    got = euclidean_module._bounded_sq_edt(surface, radius).astype(np.int64)
     full = ndimage.distance_transform_edt(~surface, return_indices=True)[1]
     exact = np.sum((full - np.indices(surface.shape)) ** 2, axis=0)
     near = exact <= radius * radius

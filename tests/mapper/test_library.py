@@ -7,26 +7,23 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from schemas.messages import MappedObject
 from services.mapper.config import MapperSettings
 from services.mapper.errors import MapperError, ObservationError, SnapshotError
-from services.mapper.library import (
-    MatchReport,
-    ObjectExport,
-    ObjectLibrary,
-    load_library,
-    principal_heading,
-)
+from services.mapper.euclidean import euclidean_estimate
+from services.mapper.export import MapExporter
+from services.mapper.integration import MatchReport, ObjectMap, principal_heading
 from services.mapper.observation import FrameObservation
-from services.mapper.tsdf import euclidean_estimate
+from services.mapper.persistence import load_map, load_snapshot, save_atomic, snapshot_bytes
 from tests.mapper.mapper_scene import Box, camera, drawer, look_at, orbit_pose, render
 
 
-def _run(lib: ObjectLibrary, boxes: list[Box], frames: range) -> None:
+def _run(lib: ObjectMap, boxes: list[Box], frames: range) -> None:
     for i in frames:
         lib.integrate(render(boxes, orbit_pose(i), seed=i), stamp=0.1 * i)
 
 
-def _only(lib: ObjectLibrary) -> float:
+def _only(lib: ObjectMap) -> float:
     assert len(lib) == 1
     return next(iter(lib.objects.values())).consistency
 
@@ -34,7 +31,7 @@ def _only(lib: ObjectLibrary) -> float:
 def test_static_rises_toward_one_dynamic_more_slowly() -> None:
     history: dict[int, list[float]] = {0: [], 1: []}
     for s in (0, 1):
-        lib = ObjectLibrary()
+        lib = ObjectMap()
         for i in range(12):
             lib.integrate(render([drawer(stationarity=s)], orbit_pose(i), seed=i), 0.1 * i)
             history[s].append(_only(lib))
@@ -47,7 +44,7 @@ def test_static_rises_toward_one_dynamic_more_slowly() -> None:
 
 def test_moved_dynamic_object_is_pruned_and_respawned_at_new_pose() -> None:
     cfg = MapperSettings()
-    lib = ObjectLibrary(cfg)
+    lib = ObjectMap(cfg)
     box = drawer(stationarity=0)
     _run(lib, [box], range(10))
     old = next(iter(lib.objects.values()))
@@ -78,7 +75,7 @@ def test_moved_dynamic_object_is_pruned_and_respawned_at_new_pose() -> None:
 def test_moved_static_object_drops_more_slowly_then_is_pruned() -> None:
     curves: dict[int, list[float]] = {}
     for s in (0, 1):
-        lib = ObjectLibrary()
+        lib = ObjectMap()
         box = drawer(stationarity=s)
         _run(lib, [box], range(10))
         curve = []
@@ -97,7 +94,7 @@ def test_moved_static_object_drops_more_slowly_then_is_pruned() -> None:
 def test_side_by_side_drawers_of_different_classes_are_never_merged() -> None:
     static = drawer(1, x=2.0, y=-0.27, stationarity=1)
     wheeled = drawer(2, x=2.0, y=0.27, stationarity=0)
-    lib = ObjectLibrary()
+    lib = ObjectMap()
     for i in range(12):
         frame = render([static, wheeled], orbit_pose(i), seed=i)
         rep = lib.integrate(frame, 0.1 * i)
@@ -128,7 +125,7 @@ def test_side_by_side_drawers_of_different_classes_are_never_merged() -> None:
 
 
 def test_vanished_object_gets_forced_outliers_and_is_removed() -> None:
-    lib = ObjectLibrary()
+    lib = ObjectMap()
     _run(lib, [drawer(stationarity=1)], range(6))
     before = _only(lib)
     evs = []
@@ -143,7 +140,7 @@ def test_vanished_object_gets_forced_outliers_and_is_removed() -> None:
 
 
 def test_occluded_or_distant_object_gets_no_forced_update() -> None:
-    lib = ObjectLibrary()
+    lib = ObjectMap()
     _run(lib, [drawer(stationarity=1)], range(5))
     ev = _only(lib)
     wall = Box(9, "wall", 1, (1.2, 0.0, 0.8), (0.1, 3.0, 1.6))  # between camera and drawer
@@ -157,19 +154,19 @@ def test_occluded_or_distant_object_gets_no_forced_update() -> None:
 
 
 def test_segments_with_too_few_points_are_ignored() -> None:
-    lib = ObjectLibrary(MapperSettings(min_segment_points=10_000))
+    lib = ObjectMap(MapperSettings(min_segment_points=10_000))
     rep = lib.integrate(render([drawer()], orbit_pose(0)), 0.0)
     assert len(lib) == 0 and rep.ignored_segments[0][0] == 1
     assert "min_segment_points" in rep.ignored_segments[0][1]
 
 
 def test_snapshot_round_trip_continues_identically() -> None:
-    lib = ObjectLibrary(MapperSettings(snapshot_every=3))
+    lib = ObjectMap(MapperSettings(snapshot_every=3))
     boxes = [drawer(1, y=-0.4, stationarity=1), drawer(2, y=0.4, stationarity=0)]
     _run(lib, boxes, range(4))
     _run(lib, [boxes[0], boxes[1].moved(dy=0.6)], range(4, 5))  # live and reference differ
-    data = lib.to_snapshot_bytes()
-    back = ObjectLibrary.from_snapshot_bytes(data, lib.settings)
+    data = snapshot_bytes(lib)
+    back = load_snapshot(data, lib.settings)[0]
     assert back.next_id == lib.next_id and back.frame_count == lib.frame_count
     assert sorted(back.objects) == sorted(lib.objects)
     for oid, obj in lib.objects.items():
@@ -186,27 +183,27 @@ def test_snapshot_round_trip_continues_identically() -> None:
     frame = render([boxes[0], boxes[1].moved(dy=0.6)], orbit_pose(5), seed=5)
     rep_a, rep_b = lib.integrate(frame, 0.5), back.integrate(frame, 0.5)
     assert rep_a == rep_b and rep_a.snapshot_due  # frame 6, snapshot_every 3
-    exp_a, exp_b = lib.export_objects(), back.export_objects()
+    exp_a, exp_b = MapExporter().objects(lib), MapExporter().objects(back)
     assert [e.consistency for e in exp_a] == [e.consistency for e in exp_b]
 
 
 def test_save_atomic_and_load(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    lib = ObjectLibrary()
+    lib = ObjectMap()
     _run(lib, [drawer()], range(3))
     path = tmp_path / "sub" / "library.msgpack"
-    assert lib.save_atomic(path) == path
+    assert save_atomic(lib, path) == path
     assert sorted(p.name for p in path.parent.iterdir()) == ["library.msgpack"]
-    result = load_library(path, lib.settings)
-    assert result.status == "loaded" and sorted(result.library.objects) == sorted(lib.objects)
-    missing = load_library(tmp_path / "nope.msgpack")
-    assert missing.status == "missing" and len(missing.library) == 0
+    result = load_map(path, lib.settings)
+    assert result.status == "loaded" and sorted(result.objects.objects) == sorted(lib.objects)
+    missing = load_map(tmp_path / "nope.msgpack")
+    assert missing.status == "missing" and len(missing.objects) == 0
 
 
 @pytest.mark.parametrize("damage", ["flip", "truncate", "garbage", "version"])
 def test_corrupt_snapshot_is_reported_and_set_aside(tmp_path, damage: str) -> None:  # type: ignore[no-untyped-def]
-    lib = ObjectLibrary()
+    lib = ObjectMap()
     _run(lib, [drawer()], range(2))
-    data = bytearray(lib.to_snapshot_bytes())
+    data = bytearray(snapshot_bytes(lib))
     if damage == "flip":
         data[len(data) // 2] ^= 0xFF
     elif damage == "truncate":
@@ -216,11 +213,11 @@ def test_corrupt_snapshot_is_reported_and_set_aside(tmp_path, damage: str) -> No
     else:
         data = bytearray(data.replace(b"\xa7version\x02", b"\xa7version\x07"))
     with pytest.raises(SnapshotError):
-        ObjectLibrary.from_snapshot_bytes(bytes(data))
+        load_snapshot(bytes(data))
     path = tmp_path / "library.msgpack"
     path.write_bytes(bytes(data))
-    result = load_library(path)
-    assert result.status == "corrupt" and len(result.library) == 0
+    result = load_map(path)
+    assert result.status == "corrupt" and len(result.objects) == 0
     assert result.moved_to is not None and result.moved_to.exists() and not path.exists()
     assert result.moved_to.name.startswith("library.msgpack.corrupt-")
     assert result.moved_to.read_bytes() == bytes(data)
@@ -251,7 +248,7 @@ def test_malformed_observations_are_rejected_with_the_field_named() -> None:
 
 def test_wall_seen_a_stretch_at_a_time_stays_one_consistent_object() -> None:
     wall = Box(3, "wall", 1, (3.0, 1.5, 0.5), (8.0, 0.1, 1.0))
-    lib = ObjectLibrary()
+    lib = ObjectMap()
     shapes = []
     for i in range(15):
         T = look_at((0.3 * i, 0.0, 0.4), (0.3 * i + 2.0, 1.0, 0.4))
@@ -276,7 +273,7 @@ def test_settings_validate_truncation_and_forbid_unknown_fields() -> None:
 
 def test_non_finite_stamp_is_rejected() -> None:
     with pytest.raises(MapperError, match="stamp"):
-        ObjectLibrary().integrate(render([drawer()], orbit_pose(0)), float("nan"))
+        ObjectMap().integrate(render([drawer()], orbit_pose(0)), float("nan"))
 
 
 def test_heading_is_the_principal_horizontal_axis() -> None:
@@ -304,7 +301,7 @@ def test_gradual_push_is_not_absorbed() -> None:
         Box(2, "wall", 1, (4.5, 2.55, 0.5), (12.2, 0.1, 1.0)),
         Box(3, "wall", 1, (4.5, -2.55, 0.5), (12.2, 0.1, 1.0)),
     ]
-    lib = ObjectLibrary()
+    lib = ObjectMap()
     after: list[MatchReport] = []
     for i in range(50):
         t = 0.2 * i
@@ -324,11 +321,11 @@ def test_gradual_push_is_not_absorbed() -> None:
 def test_export_is_recomputed_exactly_when_the_tsdf_changes() -> None:
     """Unchanged objects export the same (read-only) arrays; a fused one is recomputed;
     every export equals euclidean_estimate of the current TSDF."""
-    lib = ObjectLibrary()
+    lib = ObjectMap()
     near, far = drawer(1, y=-0.4), drawer(2, x=2.0, y=0.4)
     _run(lib, [near, far], range(3))
 
-    def check(exports: list[ObjectExport]) -> None:
+    def check(exports: list[MappedObject]) -> None:
         for e in exports:
             t = lib.objects[e.id].tsdf
             want = euclidean_estimate(t.distance, t.weight, t.voxel_size)
@@ -337,13 +334,14 @@ def test_export_is_recomputed_exactly_when_the_tsdf_changes() -> None:
             np.testing.assert_array_equal(e.tsdf.origin, t.origin)
             assert not e.tsdf.distance.flags.writeable and not e.tsdf.weight.flags.writeable
 
-    before = lib.export_objects()
+    exporter = MapExporter()
+    before = exporter.objects(lib)
     check(before)
-    again = lib.export_objects()
+    again = exporter.objects(lib)
     assert all(a.tsdf is b.tsdf for a, b in zip(before, again, strict=True))
     # only the first drawer is in this frame: its export changes, the other one's does not
     lib.integrate(render([near], orbit_pose(3), seed=3), 0.3)
-    after = lib.export_objects()
+    after = exporter.objects(lib)
     check(after)
     changed = {a.id for a, b in zip(before, after, strict=True) if a.tsdf is not b.tsdf}
     assert len(changed) == 1

@@ -11,28 +11,26 @@ import numpy as np
 import pytest
 
 from schemas.codec import encode
-from schemas.keys import OBJECTS, OBSERVATIONS, settings_topic
+from schemas.keys import OBJECTS, OBSERVATIONS
 from schemas.messages import (
     ObjectLibrary,
     ObservationCamera,
     Observations,
     Pose,
-    SettingsUpdate,
 )
 from schemas.messages import Segment as WireSegment
 from services.bus import FakeBus, FakeHub
+from services.mapper import snapshots
 from services.mapper.config import MapperSettings
-from services.mapper.library import ObjectLibrary as Library
-from services.mapper.library import load_library
-from services.mapper.node import (
-    MapperNode,
-    SnapshotWriter,
-    WireTsdfCache,
-    library_message,
-    run,
-)
+from services.mapper.euclidean import euclidean_estimate
+from services.mapper.export import MapExporter
+from services.mapper.integration import ObjectMap
+from services.mapper.node import MapperNode, run
 from services.mapper.observation import FrameObservation
+from services.mapper.persistence import default_header, load_map, load_snapshot, snapshot_bytes
+from services.mapper.snapshots import SnapshotWriter
 from tests.mapper.mapper_scene import Box, drawer, orbit_pose, render
+from tests.node_harness import NodeHarness
 from tests.util import wait_for
 
 TWO_DRAWERS = [drawer(1, y=-0.45, stationarity=0), drawer(2, y=0.45, stationarity=1)]
@@ -75,11 +73,11 @@ def scene_frame(i: int, boxes: list[Box] = TWO_DRAWERS) -> FrameObservation:
     return render(boxes, orbit_pose(i), seed=i)
 
 
-def assert_same_objects(lib: ObjectLibrary, ref: Library, tol: float = 0.0) -> None:
-    """The wire library carries exactly the core library's objects."""
-    exported = ref.export_objects()
-    assert [o.id for o in lib.objects] == [e.id for e in exported]
-    for o, e in zip(lib.objects, exported, strict=True):
+def assert_same_objects(lib: ObjectLibrary, ref: ObjectMap, tol: float = 0.0) -> None:
+    """The wire library carries exactly the core map's objects."""
+    core = sorted(ref.objects.values(), key=lambda e: e.id)
+    assert [o.id for o in lib.objects] == [e.id for e in core]
+    for o, e in zip(lib.objects, core, strict=True):
         assert (o.class_name, o.stationarity, o.n_observations) == (
             e.class_name,
             e.stationarity,
@@ -87,63 +85,50 @@ def assert_same_objects(lib: ObjectLibrary, ref: Library, tol: float = 0.0) -> N
         )
         assert o.consistency == pytest.approx(e.consistency, abs=tol)
         assert [o.state.mu, o.state.sigma, o.state.alpha, o.state.beta] == pytest.approx(
-            [e.mu, e.sigma, e.alpha, e.beta], abs=tol
+            [e.state.mu, e.state.sigma, e.state.alpha, e.state.beta], abs=tol
         )
         np.testing.assert_allclose(o.position, e.position, atol=tol)
         np.testing.assert_allclose(o.tsdf.origin, e.tsdf.origin, atol=1e-12)
-        np.testing.assert_array_equal(o.tsdf.distance, e.tsdf.distance)
-        np.testing.assert_array_equal(o.tsdf.weight, e.tsdf.weight)
-        assert o.tsdf.voxel_size == e.tsdf.voxel_size and o.last_seen == e.last_seen
+        t = e.tsdf
+        want = euclidean_estimate(t.distance, t.weight, t.voxel_size)
+        np.testing.assert_array_equal(o.tsdf.distance, want)
+        np.testing.assert_array_equal(o.tsdf.weight, t.weight)
+        assert o.tsdf.voxel_size == t.voxel_size and o.last_seen == e.last_seen
 
 
-class Harness:
-    """A mapper (``node.run``: restore, start, loop, save) in a thread on a fake hub, with
-    a fake perception and a fake CBF."""
+class _Service:
+    """The mapper service as ``python -m services.mapper`` runs it (restore, start, loop)."""
+
+    def __init__(self, bus: FakeBus, settings: MapperSettings) -> None:
+        self.bus, self.settings = bus, settings
+
+    def run(self, stop: threading.Event) -> None:
+        run(self.bus, self.settings, stop)
+
+
+class Harness(NodeHarness[_Service]):
+    """The mapper service in a thread on a fake hub, with a fake perception and CBF."""
 
     def __init__(self, settings: MapperSettings) -> None:
-        self.settings = settings
-        self.hub = FakeHub()
-        self.perception = FakeBus("perception", self.hub)
-        self.obs_pub = self.perception.publisher(OBSERVATIONS)
-        self.settings_pub = self.perception.publisher(settings_topic("mapper"))
-        self.cbf = FakeBus("cbf", self.hub)
-        self.libraries = self.cbf.queue(OBJECTS, maxlen=1000)
-        self.bus = FakeBus("mapper", self.hub)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(
-            target=run, args=(self.bus, settings, self.stop), daemon=True
-        )
+        super().__init__("mapper", lambda bus: _Service(bus, settings), start_bus=False)
+        self.libraries = self.peer("cbf").queue(OBJECTS, maxlen=1000)
 
     def __enter__(self) -> Harness:
-        self.thread.start()
-        wait_for(lambda: self.bus.status.state != "starting", 10.0, "the mapper to start")
+        super().__enter__()
+        wait_for(lambda: self.state != "starting", 10.0, "the mapper to start")
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def close(self) -> None:
-        if not self.thread.is_alive():
-            return
-        self.stop.set()
-        self.thread.join(20.0)
-        assert not self.thread.is_alive()
-        self.bus.close()
-
-    def counter(self, name: str) -> int:
-        return self.bus.status.get(name)
-
-    def state(self) -> str:
-        return self.bus.status.state
+    def put(self, msg: Observations) -> None:
+        """Publish an observation from the fake perception."""
+        self.publish("perception", OBSERVATIONS, msg)
 
     def send(self, frame: FrameObservation, stamp: float, frame_seq: int) -> None:
-        self.obs_pub.put(observation_message(frame, stamp, frame_seq))
+        """Publish ``frame`` as Observations/1."""
+        self.put(observation_message(frame, stamp, frame_seq))
 
     def library(self, what: str = "library") -> ObjectLibrary:
+        """The next library the mapper publishes."""
         return wait_for(self.libraries.take, 20.0, what)
-
-    def update(self, values: dict[str, Any], service: str = "mapper") -> None:
-        self.settings_pub.put(SettingsUpdate(service=service, values=values))
 
 
 @pytest.fixture
@@ -154,7 +139,7 @@ def settings(tmp_path: Path) -> MapperSettings:
 
 
 def test_observations_in_libraries_out_as_the_core_computes(settings: MapperSettings) -> None:
-    ref = Library(settings)
+    ref = ObjectMap(settings)
     with Harness(settings) as h:
         for n in range(5):
             frame = scene_frame(n)
@@ -180,7 +165,7 @@ def test_observations_in_libraries_out_as_the_core_computes(settings: MapperSett
         assert h.counter("objects_removed") == 0 and h.counter("forced_outliers") == 0
         assert h.counter("update_us_last") > 0
         assert h.counter("observations_rejected") == 0 and h.counter("errors") == 0
-        assert h.state() == "running"
+        assert h.state == "running"
 
 
 def test_malformed_observation_counted_library_unchanged_and_published(
@@ -197,7 +182,7 @@ def test_malformed_observation_counted_library_unchanged_and_published(
         T = bad.camera.T_world_camera.copy()
         T[:3, :3] *= 1.1
         bad.camera.T_world_camera = T
-        h.obs_pub.put(bad)
+        h.put(bad)
         lib = h.library("library of the rejected frame")
         assert (lib.frame_seq, lib.stamp) == (3, 0.6)
         assert before.map_stamp == pytest.approx(0.4)
@@ -205,14 +190,15 @@ def test_malformed_observation_counted_library_unchanged_and_published(
         assert [o.model_dump() for o in lib.objects] == [o.model_dump() for o in before.objects]
         assert h.counter("observations_rejected") == 1
         assert h.counter("frames_integrated") == 3
-        assert h.state() == "degraded"
-        assert "frame_seq 3 rejected" in (h.bus.status.last_error or "")
+        assert h.state == "degraded"
+        assert "observations rejected" in (h.bus.status.last_error or "")
+        assert h.counter("observation_rejected_seq") == 3
         assert "T_world_camera rotation is not orthonormal" in (h.bus.status.last_error or "")
 
         # duplicate segment ids: rejected the same way
         dup = observation_message(scene_frame(4), 0.8, 4)
         dup.segments[1].instance_id = dup.segments[0].instance_id
-        h.obs_pub.put(dup)
+        h.put(dup)
         lib = h.library("library of the second rejected frame")
         assert lib.frame_seq == 4 and lib.map_stamp == pytest.approx(0.4)
         assert [o.model_dump() for o in lib.objects] == [o.model_dump() for o in before.objects]
@@ -225,13 +211,13 @@ def test_malformed_observation_counted_library_unchanged_and_published(
         assert lib.frame_seq == 5 and h.counter("frames_integrated") == 4
         assert lib.map_stamp == 1.0
         assert [o.n_observations for o in lib.objects] == [4, 4]
-        assert h.state() == "running"
+        assert h.state == "running"
         assert h.counter("errors") == 0
 
 
 def test_snapshot_every_n_frames_and_on_stop(settings: MapperSettings) -> None:
     path = settings.snapshot_path
-    ref = Library(settings)
+    ref = ObjectMap(settings)
     h = Harness(settings)
     with h:
         for n in range(3):
@@ -241,9 +227,9 @@ def test_snapshot_every_n_frames_and_on_stop(settings: MapperSettings) -> None:
             h.library()
         wait_for(lambda: h.counter("snapshots_written") == 1, 10.0, "the first snapshot")
         assert not any(p.name.startswith(".") for p in path.parent.iterdir())  # no temp left
-        at3 = load_library(path, settings)
-        assert at3.status == "loaded" and at3.library.frame_count == 3
-        assert at3.library.to_snapshot_bytes() == ref.to_snapshot_bytes()
+        at3 = load_map(path, settings)
+        assert at3.status == "loaded" and at3.objects.frame_count == 3
+        assert snapshot_bytes(at3.objects) == snapshot_bytes(ref)
         for n in range(3, 5):
             frame = scene_frame(n)
             ref.integrate(frame, 0.2 * n)
@@ -251,9 +237,9 @@ def test_snapshot_every_n_frames_and_on_stop(settings: MapperSettings) -> None:
             h.library()
         assert h.counter("snapshots_written") == 1  # not due at frames 4 and 5
     assert h.counter("snapshots_written") == 2  # on stop
-    at5 = load_library(path, settings)
-    assert at5.status == "loaded" and at5.library.frame_count == 5
-    assert at5.library.to_snapshot_bytes() == ref.to_snapshot_bytes()
+    at5 = load_map(path, settings)
+    assert at5.status == "loaded" and at5.objects.frame_count == 5
+    assert snapshot_bytes(at5.objects) == snapshot_bytes(ref)
 
 
 def test_restart_from_the_snapshot_restores_the_same_objects(settings: MapperSettings) -> None:
@@ -297,7 +283,7 @@ def test_corrupt_snapshot_is_moved_aside_and_reported(settings: MapperSettings) 
         h.send(scene_frame(0), 0.0, 0)
         lib = h.library("first library")
         assert [o.id for o in lib.objects] == [0, 1]  # started empty
-    assert load_library(path, settings).status == "loaded"  # written on stop
+    assert load_map(path, settings).status == "loaded"  # written on stop
 
 
 def test_failing_snapshot_is_counted_and_not_fatal(tmp_path: Path) -> None:
@@ -310,7 +296,7 @@ def test_failing_snapshot_is_counted_and_not_fatal(tmp_path: Path) -> None:
             lib = h.library()
             assert lib.frame_seq == n
         # the write runs in the background: wait for its report
-        wait_for(lambda: h.state() == "degraded", 10.0, "the failed snapshot's report")
+        wait_for(lambda: h.state == "degraded", 10.0, "the failed snapshot's report")
         assert h.counter("snapshot_failed") == 1 and h.counter("snapshots_written") == 0
         assert "snapshot (periodic)" in (h.bus.status.last_error or "")
         assert h.counter("frames_integrated") == 3
@@ -364,26 +350,26 @@ def test_realtime_backlog_drops_the_oldest_and_counts(tmp_path: Path) -> None:
         bus_.close()
 
 
-def test_wire_tsdfs_are_reused_only_while_the_export_is_unchanged() -> None:
-    lib = Library(MapperSettings())
+def test_wire_tsdfs_are_reused_only_while_the_volume_is_unchanged() -> None:
+    lib = ObjectMap(MapperSettings())
     near, far = drawer(1, y=-0.45), drawer(2, y=0.45, stationarity=1)
     for n in range(3):
         lib.integrate(render([near, far], orbit_pose(n), seed=n), 0.2 * n)
-    cache = WireTsdfCache()
-    first = library_message(lib, 0.4, 2, cache)
-    second = library_message(lib, 0.4, 2, cache)
+    cache = MapExporter()
+    first = cache.message(lib, 0.4, 2)
+    second = cache.message(lib, 0.4, 2)
     assert [a.tsdf is b.tsdf for a, b in zip(first.objects, second.objects, strict=True)] == [
         True,
         True,
     ]
     lib.integrate(render([near], orbit_pose(3), seed=3), 0.6)  # only one drawer seen
-    third = library_message(lib, 0.6, 3, cache)
-    uncached = library_message(lib, 0.6, 3)
+    third = cache.message(lib, 0.6, 3)
+    uncached = MapExporter().message(lib, 0.6, 3)
     assert sum(a.tsdf is b.tsdf for a, b in zip(second.objects, third.objects, strict=True)) == 1
     assert encode(third) == encode(uncached)
     del lib.objects[min(lib.objects)]
-    fourth = library_message(lib, 0.8, 4, cache)
-    assert len(fourth.objects) == 1 and len(cache._by_id) == 1
+    fourth = cache.message(lib, 0.8, 4)
+    assert len(fourth.objects) == 1 and len(cache._tsdfs) == 1
 
 
 def test_snapshot_is_written_in_the_background_from_a_copy(
@@ -393,15 +379,15 @@ def test_snapshot_is_written_in_the_background_from_a_copy(
     holds the library of the due frame (3), not what was integrated after it."""
     releases = [threading.Event(), threading.Event()]
     started: list[int] = []
-    real_save = Library.save_atomic
+    real_save = snapshots.save_atomic
 
-    def slow_save(self: Library, path: Path | str, header: Any = None) -> Path:
-        started.append(self.frame_count)
+    def slow_save(objects: ObjectMap, path: Path | str, header: Any = None) -> Path:
+        started.append(objects.frame_count)
         assert releases[len(started) - 1].wait(20.0)
-        return real_save(self, path, header)
+        return real_save(objects, path, header)
 
-    monkeypatch.setattr(Library, "save_atomic", slow_save)
-    ref = Library(settings)
+    monkeypatch.setattr(snapshots, "save_atomic", slow_save)
+    ref = ObjectMap(settings)
     with Harness(settings) as h:
         for n in range(6):
             frame = scene_frame(n)
@@ -409,16 +395,16 @@ def test_snapshot_is_written_in_the_background_from_a_copy(
             assert h.library().frame_seq == n  # published although the write is stuck
             ref.integrate(frame, 0.2 * n)
             if n == 2:
-                at3 = ref.to_snapshot_bytes()
+                at3 = snapshot_bytes(ref)
                 wait_for(lambda: started == [3], 10.0, "the snapshot write to start")
         assert h.counter("snapshots_written") == 0 and not settings.snapshot_path.exists()
         releases[0].set()
         wait_for(lambda: h.counter("snapshots_written") == 1, 10.0, "the first snapshot")
-        assert load_library(settings.snapshot_path, settings).library.to_snapshot_bytes() == at3
+        assert snapshot_bytes(load_map(settings.snapshot_path, settings).objects) == at3
         wait_for(lambda: started == [3, 6], 10.0, "the second write to start")
         releases[1].set()
-    at6 = load_library(settings.snapshot_path, settings).library  # stop waits for writes
-    assert at6.frame_count == 6 and at6.to_snapshot_bytes() == ref.to_snapshot_bytes()
+    at6 = load_map(settings.snapshot_path, settings).objects  # stop waits for writes
+    assert at6.frame_count == 6 and snapshot_bytes(at6) == snapshot_bytes(ref)
     assert h.counter("snapshots_written") == 2
 
 
@@ -428,30 +414,32 @@ def test_snapshot_writer_keeps_only_the_newest_waiting_and_reports_each_write(
     done: list[tuple[str, int, Exception | None]] = []
     gate = threading.Event()
 
-    def on_done(why: str, path: Path, saved: Library, header: Any, error: Exception | None) -> None:
+    def on_done(
+        why: str, path: Path, saved: ObjectMap, header: Any, error: Exception | None
+    ) -> None:
         gate.wait(10.0)
         done.append((why, saved.frame_count, error))
 
     writer = SnapshotWriter(on_done)
-    lib = Library(MapperSettings())
+    lib = ObjectMap(MapperSettings())
     path = tmp_path / "lib.msgpack"
     for n in range(1, 5):  # the first is being written (held in on_done); 2 and 3 replaced
         lib.frame_count = n
-        writer.submit(f"f{n}", path, lib.frozen_copy(), lib.default_header())
+        writer.submit(f"f{n}", path, lib.frozen_copy(), default_header(lib))
         if n == 1:
             wait_for(lambda: path.exists(), 10.0, "the first write")
     assert not writer.flush(timeout=0.05)
     gate.set()
     assert writer.flush(timeout=10.0)
     assert done == [("f1", 1, None), ("f4", 4, None)]
-    assert Library.from_snapshot_bytes(path.read_bytes()).frame_count == 4
+    assert load_snapshot(path.read_bytes())[0].frame_count == 4
     (tmp_path / "blocker").write_text("not a directory")
     writer.submit(
-        "bad", tmp_path / "blocker" / "lib.msgpack", lib.frozen_copy(), lib.default_header()
+        "bad", tmp_path / "blocker" / "lib.msgpack", lib.frozen_copy(), default_header(lib)
     )
     writer.close()
     assert done[-1][0] == "bad" and isinstance(done[-1][2], OSError)
     # a closed writer starts anew
-    writer.submit("again", path, lib.frozen_copy(), lib.default_header())
+    writer.submit("again", path, lib.frozen_copy(), default_header(lib))
     writer.close()
     assert done[-1] == ("again", 4, None)

@@ -14,9 +14,8 @@ from schemas.snapshot import read_header, scenario_identity
 from services.bus import FakeBus, FakeHub
 from services.mapper.config import MapperSettings
 from services.mapper.journal import journal_path, read_journal
-from services.mapper.library import ObjectLibrary as Library
-from services.mapper.library import load_library
 from services.mapper.node import MapperNode, ResumeError
+from services.mapper.persistence import load_map, load_snapshot, snapshot_bytes
 from tests.mapper.test_mapper_node import observation_message, scene_frame
 
 CORRIDOR = scenario_identity("corridor", {"objects": [1], "events": []})
@@ -89,7 +88,7 @@ def test_a_new_run_starts_empty_and_keeps_the_earlier_runs_map(tmp_path: Path) -
     assert [o.n_observations for o in lib.objects] == [1, 1]  # an empty start
     assert second.counter("snapshot_restored") == 0
     kept = settings.snapshot_path.with_name("library.msgpack.previous")
-    assert read_header(kept).run_id == "run-a" and len(load_library(kept).library) == 2
+    assert read_header(kept).run_id == "run-a" and len(load_map(kept).objects) == 2
     second.stop()
     assert read_header(settings.snapshot_path).run_id == "run-b"
 
@@ -117,7 +116,7 @@ def test_a_killed_mapper_comes_back_with_every_frame_it_had_published(tmp_path: 
     assert [o.model_dump() for o in restored.objects] == [o.model_dump() for o in published.objects]
     assert again.node.settings.tau == 0.05  # the live update came back too
     assert again.counter("snapshot_restored") == 1 and again.counter("journal_replayed") == 7
-    assert again.node.library.to_snapshot_bytes() == first.node.library.to_snapshot_bytes()
+    assert snapshot_bytes(again.node.library) == snapshot_bytes(first.node.library)
     # and it goes on as the killed one would have
     assert again.frame(7).model_dump(exclude={"seq", "wall_time"}) == first.frame(7).model_dump(
         exclude={"seq", "wall_time"}
@@ -155,7 +154,9 @@ def test_resume_from_a_map_of_the_same_scenario(tmp_path: Path) -> None:
     second = Stack(resumed, "run-b")
     second.restore()
     assert second.libraries.drain() == []  # first published with the new run's first frame
-    assert [o.n_observations for o in second.node.library.export_objects()] == [4, 4]
+    assert [
+        o.n_observations for o in sorted(second.node.library.objects.values(), key=lambda o: o.id)
+    ] == [4, 4]
     assert second.counter("snapshot_resumed") == 1
     assert read_header(settings.snapshot_path).run_id == "run-b"  # written at once
     assert [o.n_observations for o in second.frame(4).objects] == [5, 5]
@@ -179,7 +180,7 @@ def test_resume_from_another_scenario_is_refused_naming_both(tmp_path: Path) -> 
         second.node.restore()
     assert CORRIDOR in str(err.value) and OTHER in str(err.value)
     assert str(settings.snapshot_path) in str(err.value)
-    assert len(Library.from_snapshot_bytes(settings.snapshot_path.read_bytes())) == 2  # kept
+    assert len(load_snapshot(settings.snapshot_path.read_bytes())[0]) == 2  # kept
 
 
 def test_scenario_identity_is_the_world_not_the_file() -> None:

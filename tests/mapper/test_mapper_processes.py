@@ -30,7 +30,8 @@ from schemas.messages import (
     VelocityCommand,
 )
 from services.bus import Bus, BusConfig, Latest, Queue, open_bus
-from services.mapper.library import ObjectLibrary as Library
+from services.mapper.integration import ObjectMap
+from services.mapper.persistence import load_snapshot
 from tests.conftest import Procs
 from tests.mapper.test_mapper_node import observation_message, scene_frame
 from tests.util import wait_for
@@ -61,9 +62,9 @@ def _start_mapper(procs: Procs, router: str, snapshot: Path, every: int) -> None
     )
 
 
-def _on_disk(path: Path) -> Library | None:
+def _on_disk(path: Path) -> ObjectMap | None:
     """The snapshot at ``path`` if there is one (read without moving anything)."""
-    return Library.from_snapshot_bytes(path.read_bytes()) if path.exists() else None
+    return load_snapshot(path.read_bytes())[0] if path.exists() else None
 
 
 @pytest.mark.parametrize("every", [SNAPSHOT_EVERY, 1], ids=["every-3", "every-frame"])

@@ -12,17 +12,18 @@ from scipy.spatial import cKDTree
 from services.mapper import delta as delta_module
 from services.mapper.config import MapperSettings
 from services.mapper.delta import measure_delta
+from services.mapper.edges import depth_edges, object_depth_edges
 from services.mapper.errors import MapperError
+from services.mapper.fusion import TsdfVolume
 from services.mapper.observation import FrameObservation
-from services.mapper.tsdf import ObjectTsdf, depth_edges, object_depth_edges
 from tests.mapper.mapper_scene import Box, drawer, look_at, orbit_pose, render
 
 CFG = MapperSettings()
 
 
-def _fused(box_frames: int = 6, stationarity: int = 1) -> tuple[ObjectTsdf, Box]:
+def _fused(box_frames: int = 6, stationarity: int = 1) -> tuple[TsdfVolume, Box]:
     box = drawer(stationarity=stationarity)
-    tsdf = ObjectTsdf(CFG.voxel_size, CFG.truncation)
+    tsdf = TsdfVolume(CFG.tsdf)
     for i in range(box_frames):
         frame = render([box], orbit_pose(i), seed=i)
         pts = frame.segments[0].points.astype(np.float64)
@@ -36,7 +37,7 @@ def test_front_face_distances_are_signed_and_truncated() -> None:
     box = drawer()
     T = look_at((0.0, 0.0, 0.4), (2.0, 0.0, 0.4))
     frame = render([box], T, noise_per_metre=0.0, floor=False)
-    tsdf = ObjectTsdf(0.05, 0.25)
+    tsdf = TsdfVolume(CFG.tsdf)
     tsdf.ensure_contains(np.array([1.2, -0.5, 0.0]), np.array([2.6, 0.5, 0.9]))
     assert tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, T, 3.0) > 0
     xs = np.array([1.55, 1.65, 1.70, 1.75, 1.78, 1.80])
@@ -55,7 +56,7 @@ def test_front_face_distances_are_signed_and_truncated() -> None:
 
 
 def test_wire_layout_origin_is_voxel_zero_centre() -> None:
-    tsdf = ObjectTsdf(0.05, 0.25)
+    tsdf = TsdfVolume(CFG.tsdf)
     tsdf.ensure_contains(np.array([0.97, -0.02, 0.0]), np.array([1.2, 0.1, 0.3]))
     assert tsdf.distance.dtype == np.float32 and tsdf.weight.dtype == np.float32
     np.testing.assert_allclose(tsdf.origin, [0.95, -0.05, 0.0], atol=1e-12)
@@ -76,20 +77,18 @@ def test_growth_pads_and_keeps_values() -> None:
 
 
 def test_growth_beyond_limit_is_refused() -> None:
-    tsdf = ObjectTsdf(0.05, 0.25, max_voxels=1000)
+    tsdf = TsdfVolume(MapperSettings(max_voxels_per_object=1000).tsdf)
     with pytest.raises(MapperError, match="max_voxels_per_object"):
         tsdf.ensure_contains(np.zeros(3), np.ones(3))
 
 
-def _delta(tsdf: ObjectTsdf, box_moved: Box, seed: int = 100) -> float:
+def _delta(tsdf: TsdfVolume, box_moved: Box, seed: int = 100) -> float:
     frame = render([box_moved], orbit_pose(7), seed=seed)
     m = measure_delta(
         tsdf,
         frame.segments[0].points.astype(np.float64),
         frame,
-        CFG.delta_max,
-        CFG.depth_range,
-        CFG.occlusion_margin,
+        CFG.delta,
     )
     assert m.delta is not None
     return m.delta
@@ -120,7 +119,7 @@ def test_no_phantom_surface_behind_corners(behind: float | None, phantoms: bool)
     phantom surface beyond the corners, which this test would catch)."""
     cfg = MapperSettings() if behind is None else MapperSettings(truncation_behind=behind)
     box = drawer()
-    tsdf = ObjectTsdf(cfg.voxel_size, cfg.truncation, truncation_behind=cfg.truncation_behind)
+    tsdf = TsdfVolume(cfg.tsdf)
     for i in range(12):
         a = -1.2 + 0.2 * i
         eye = (2.0 - 1.8 * np.cos(a), 1.8 * np.sin(a), 1.0)
@@ -165,7 +164,7 @@ def test_depth_edges_equal_scipy_rank_filters(shape: tuple[int, int]) -> None:
 
 
 def _evaluate_reference(
-    tsdf: ObjectTsdf, points: np.ndarray, reference: bool
+    tsdf: TsdfVolume, points: np.ndarray, reference: bool
 ) -> tuple[np.ndarray, np.ndarray]:
     """Trilinear evaluation one corner at a time on (i, j, k) indices (the reference)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -222,10 +221,10 @@ def test_delta_with_fast_trees_equals_default_trees(monkeypatch: pytest.MonkeyPa
 
 
 def _integrate_reference(
-    tsdf: ObjectTsdf, frame: FrameObservation, instance_id: int, edges: np.ndarray
+    tsdf: TsdfVolume, frame: FrameObservation, instance_id: int, edges: np.ndarray
 ) -> None:
     """Projective integration with (i, j, k) recovered from the raveled in-front indices
-    (the reference of ObjectTsdf.integrate's whole-grid x, y)."""
+    (the reference of TsdfVolume.integrate's whole-grid x, y)."""
     R, t = frame.T_world_camera[:3, :3], frame.T_world_camera[:3, 3]
     cam = frame.camera
     c0 = (tsdf.origin - t) @ R
@@ -263,7 +262,7 @@ def _integrate_reference(
 def test_integrate_equals_the_index_recovering_reference() -> None:
     """The live layer bit for bit after fusing frames from around the box."""
     box = drawer()
-    ours = ObjectTsdf(CFG.voxel_size, CFG.truncation, truncation_behind=CFG.truncation_behind)
+    ours = TsdfVolume(CFG.tsdf)
     # orbit views (the whole grid in front, within range) and views from 3 m away, where
     # the far part of the grid lies beyond depth_range + truncation
     poses = [orbit_pose(i) for i in range(4)] + [
@@ -343,7 +342,7 @@ def test_object_depth_edges_equal_depth_edges_on_every_object_pixel() -> None:
 
 def test_integration_with_object_edges_equals_whole_image_edges() -> None:
     box = drawer()
-    a = ObjectTsdf(CFG.voxel_size, CFG.truncation, truncation_behind=CFG.truncation_behind)
+    a = TsdfVolume(CFG.tsdf)
     for i in range(6):
         frame = render([box, drawer(2, y=0.7)], orbit_pose(i), seed=i)
         pts = frame.segments[0].points.astype(np.float64)

@@ -12,14 +12,15 @@ import pytest
 from schemas.snapshot import SnapshotHeader
 from services.cli import _mapper_sets, main
 from services.foundation.scenario import load_scenario
-from services.mapper.library import ObjectLibrary
+from services.mapper.integration import ObjectMap
+from services.mapper.persistence import save_atomic
 from services.runner.config import RunSettings
 from services.runner.node import Run
 from services.runner.stack import map_identity
 
 
 def snapshot_of(path: Path, scenario: str) -> Path:
-    lib = ObjectLibrary()
+    lib = ObjectMap()
     header = SnapshotHeader(
         scenario=map_identity(load_scenario(scenario)),
         run_id="earlier",
@@ -29,7 +30,7 @@ def snapshot_of(path: Path, scenario: str) -> Path:
         journal_seq=0,
         objects=0,
     )
-    return lib.save_atomic(path, header)
+    return save_atomic(lib, path, header)
 
 
 def test_run_refuses_a_map_of_another_scenario_before_starting(tmp_path: Path) -> None:

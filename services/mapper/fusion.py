@@ -38,64 +38,18 @@ voxel behind a silhouette edge is not known to be inside.
 
 from __future__ import annotations
 
-import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
+from services.foundation.camera import PinholeCamera
+
+from .config import TsdfGeometry
+from .edges import depth_edges
 from .errors import MapperError
-from .observation import F32, F64, I32, I64, B, CameraIntrinsics
+from .observation import F32, F64, I32, I64, B
 
 _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)
-
-
-def _window3(a: np.ndarray, op: np.ufunc) -> np.ndarray:
-    """``op`` (np.maximum or np.minimum) over each pixel's 3x3 window of a (H,W) image,
-    the window clipped at the border; equal to ``ndimage.maximum_filter`` / ``minimum_filter``
-    with ``size=3, mode="nearest"`` (an edge-replicated pixel is already in the window).
-    """
-    rows = a.copy()
-    op(rows[:, 1:], a[:, :-1], out=rows[:, 1:])
-    op(rows[:, :-1], a[:, 1:], out=rows[:, :-1])
-    out = rows.copy()
-    op(out[1:], rows[:-1], out=out[1:])
-    op(out[:-1], rows[1:], out=out[:-1])
-    return out
-
-
-def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
-    """Pixels (H,W) within one pixel of a depth jump above ``jump`` metres, a missing
-    return, or a change of instance id.
-    """
-    d_max = _window3(depth, np.maximum)
-    d_min = _window3(depth, np.minimum)
-    i_max = _window3(instance, np.maximum)
-    i_min = _window3(instance, np.minimum)
-    edges: B = (d_max - d_min > jump) | (d_min <= 0.0) | (i_max != i_min)
-    return edges
-
-
-def object_depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
-    """:func:`depth_edges` on the bounding box of the pixels with ``instance >= 0``, False
-    elsewhere. ``ObjectTsdf.integrate`` reads the mask only at pixels of the instance it
-    fuses, so for instance ids >= 0 this gives the same integration for less work.
-    """
-    objects = instance >= 0
-    rows = np.flatnonzero(objects.any(axis=1))
-    cols = np.flatnonzero(objects.any(axis=0))
-    edges: B = np.zeros(instance.shape, dtype=bool)
-    if rows.size == 0:
-        return edges
-    r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
-    # one more pixel around the box: the 3x3 windows of its pixels are then complete (or
-    # clipped at the image border just as on the whole image)
-    box = (slice(max(r0 - 1, 0), r1 + 1), slice(max(c0 - 1, 0), c1 + 1))
-    top, left = box[0].start, box[1].start
-    crop = depth_edges(depth[box], instance[box], jump)
-    edges[r0:r1, c0:c1] = crop[r0 - top : r1 - top, c0 - left : c1 - left]
-    return edges
 
 
 @dataclass
@@ -112,39 +66,24 @@ class _SurfaceMemo:
         return version == self.version and distance is self.distance and weight is self.weight
 
 
-class ObjectTsdf:
+class TsdfVolume:
     """Truncated signed distance field of one object (world frame, metres)."""
 
-    def __init__(
-        self,
-        voxel_size: float,
-        truncation: float,
-        max_weight: float = 64.0,
-        max_voxels: int = 4_000_000,
-        truncation_behind: float | None = None,
-        freeze_weight: float = 10.0,
-    ) -> None:
-        if voxel_size <= 0 or truncation <= 0:
+    def __init__(self, geometry: TsdfGeometry) -> None:
+        if not 0.0 < geometry.truncation_behind <= geometry.truncation:
             raise MapperError(
-                f"voxel_size ({voxel_size}) and truncation ({truncation}) must be positive"
+                f"truncation_behind ({geometry.truncation_behind}) must be in (0, truncation]"
             )
-        self.voxel_size = float(voxel_size)
-        self.truncation = float(truncation)
-        self.truncation_behind = float(
-            min(truncation, 2.0 * voxel_size) if truncation_behind is None else truncation_behind
-        )
+        self.geometry = geometry
+        self.voxel_size = geometry.voxel_size
+        self.truncation = geometry.truncation
+        self.truncation_behind = geometry.truncation_behind
         """Depth behind the measured surface that is still fused (as inside), metres."""
-        if not 0.0 < self.truncation_behind <= self.truncation:
-            raise MapperError(
-                f"truncation_behind ({self.truncation_behind}) must be in (0, truncation]"
-            )
-        self.max_weight = float(max_weight)
-        self.max_voxels = int(max_voxels)
+        self.max_weight = geometry.max_weight
+        self.max_voxels = geometry.max_voxels
+        self.freeze_weight = geometry.freeze_weight
         self.origin_index = np.zeros(3, dtype=np.int64)
         """Lattice index of voxel [0,0,0]; origin = voxel_size * origin_index."""
-        if freeze_weight < 1.0:
-            raise MapperError(f"freeze_weight ({freeze_weight}) must be >= 1")
-        self.freeze_weight = float(freeze_weight)
         self.distance: F32 = np.full((0, 0, 0), self.truncation, dtype=np.float32)
         self.weight: F32 = np.zeros((0, 0, 0), dtype=np.float32)
         self.ref_distance: F32 = np.full((0, 0, 0), self.truncation, dtype=np.float32)
@@ -224,7 +163,7 @@ class ObjectTsdf:
         depth: F32,
         instance: I32,
         instance_id: int,
-        camera: CameraIntrinsics,
+        camera: PinholeCamera,
         T_world_camera: F64,
         depth_range: float,
         edges: B | None = None,
@@ -388,16 +327,9 @@ class ObjectTsdf:
         return int(np.count_nonzero(self.weight))
 
     # ------------------------------------------------------------------ transfer
-    def copy(self) -> ObjectTsdf:
+    def copy(self) -> TsdfVolume:
         """A deep copy."""
-        other = ObjectTsdf(
-            self.voxel_size,
-            self.truncation,
-            self.max_weight,
-            self.max_voxels,
-            self.truncation_behind,
-            self.freeze_weight,
-        )
+        other = TsdfVolume(self.geometry)
         other.origin_index = self.origin_index.copy()
         other.distance = self.distance.copy()
         other.weight = self.weight.copy()
@@ -408,18 +340,13 @@ class ObjectTsdf:
     @classmethod
     def from_arrays(
         cls,
+        geometry: TsdfGeometry,
         origin_index: I64,
         distance: F32,
         weight: F32,
-        voxel_size: float,
-        truncation: float,
-        max_weight: float = 64.0,
-        max_voxels: int = 4_000_000,
-        truncation_behind: float | None = None,
-        freeze_weight: float = 10.0,
         ref_distance: F32 | None = None,
         ref_weight: F32 | None = None,
-    ) -> ObjectTsdf:
+    ) -> TsdfVolume:
         """Rebuild a TSDF from its arrays (as in a snapshot); the reference layer defaults
         to a copy of the live one.
         """
@@ -435,7 +362,7 @@ class ObjectTsdf:
                 f"ref_distance {ref_d.shape}, ref_weight {ref_w.shape}, "
                 f"origin_index {origin_index.shape}"
             )
-        tsdf = cls(voxel_size, truncation, max_weight, max_voxels, truncation_behind, freeze_weight)
+        tsdf = cls(geometry)
         tsdf.origin_index = origin_index.copy()
         tsdf.distance = distance.copy()
         tsdf.weight = weight.copy()
@@ -451,168 +378,3 @@ def _fuse_into(distance: F32, weight: F32, flat: I64, sdf: F64, max_weight: floa
     w_old = wgt[flat].astype(np.float64)
     dist[flat] = ((dist[flat] * w_old + sdf) / (w_old + 1.0)).astype(np.float32)
     wgt[flat] = np.minimum(w_old + 1.0, max_weight).astype(np.float32)
-
-
-def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
-    """Observed distances made no larger than the Euclidean distance to the surface.
-
-    A projective TSDF stores distances along camera rays, which overstate the distance
-    to a face seen at a grazing angle (by 1/cos of the angle), and a voxel just in front
-    of a face that was only ever seen through rays hitting something else carries the
-    truncation value. Either way the band ``|M| <= theta_zero`` that the CBF takes as the
-    object's surface shrinks towards the face (measured on the corridor drawer: the
-    unsafe contour 8 cm too close). Here every observed voxel gets
-    ``sign(d) * min(|d|, EDT to the surface voxels)``, where surface voxels are the
-    observed ones within half a voxel of zero or on either side of a sign change (they
-    get at most half a voxel). The magnitude never grows, so the band can only widen
-    (the safe side). float32, same shape; unobserved voxels are returned unchanged.
-    """
-    found = _observed_surface(distance, weight, voxel_size)
-    if found is None:
-        return distance.copy()
-    obs, surface = found
-    if distance.dtype != np.float32:
-        return _clamp_by_scipy_edt(distance, obs, surface, voxel_size)
-    # Only an EDT whose value (plus half a voxel) is below the largest |d| changes
-    # anything: at ``radius`` voxels, r v + v/2 >= max |d|, and a voxel whose nearest
-    # surface voxel is farther (at least sqrt(r**2 + 1) voxels) keeps its |d|. So a
-    # bounded exact EDT in whole voxels suffices, on the box around the surface voxels
-    # widened by the radius (outside it every voxel keeps its value), then a table of the
-    # float32 values scipy's EDT gives: the result is that of euclidean_estimate_scipy.
-    radius = max(0, math.ceil(float(np.abs(distance[obs]).max()) / voxel_size - 0.5))
-    table = _edt_table(float(voxel_size), radius)
-    if table is None:
-        return _clamp_by_scipy_edt(distance, obs, surface, voxel_size)
-    box = tuple(_widened_extent(surface, axis, radius) for axis in range(3))
-    d = distance[box]
-    magnitude = np.minimum(np.abs(d), table[_bounded_sq_edt(surface[box], radius)])
-    np.negative(magnitude, out=magnitude, where=~(d > 0))
-    out: F32 = distance.copy()
-    np.copyto(out[box], magnitude, where=obs[box])
-    return out
-
-
-def _widened_extent(mask: B, axis: int, margin: int) -> slice:
-    """Indices along ``axis`` from the first to the last one holding a True of ``mask``
-    (not empty), widened by ``margin`` on each side within the grid.
-    """
-    others = tuple(a for a in range(mask.ndim) if a != axis)
-    hit = np.flatnonzero(mask.any(axis=others))
-    return slice(max(int(hit[0]) - margin, 0), min(int(hit[-1]) + margin + 1, mask.shape[axis]))
-
-
-def euclidean_estimate_scipy(distance: F32, weight: F32, voxel_size: float) -> F32:
-    """:func:`euclidean_estimate` computed with scipy's full EDT over the whole grid (the
-    reference the bounded computation reproduces exactly; also its fallback).
-    """
-    found = _observed_surface(distance, weight, voxel_size)
-    if found is None:
-        return distance.copy()
-    return _clamp_by_scipy_edt(distance, *found, voxel_size)
-
-
-def _observed_surface(distance: F32, weight: F32, voxel_size: float) -> tuple[B, B] | None:
-    """(observed, surface) voxel masks, or None when either is empty (nothing to clamp)."""
-    obs = weight > 0
-    if not obs.any():
-        return None
-    surface = _surface_voxels(distance, obs, voxel_size)
-    if not surface.any():
-        return None
-    return obs, surface
-
-
-def _clamp_by_scipy_edt(distance: F32, obs: B, surface: B, voxel_size: float) -> F32:
-    """``sign(d) * min(|d|, EDT to surface + half a voxel)`` on the observed voxels, with
-    scipy's EDT over the whole grid.
-    """
-    # a surface voxel lies on average half a voxel from the zero crossing, so distances
-    # measured from surface-voxel centres are half a voxel short: add it back
-    edt = ndimage.distance_transform_edt(~surface, sampling=voxel_size) + 0.5 * voxel_size
-    magnitude = np.minimum(np.abs(distance), edt)
-    out: F32 = np.where(obs, np.where(distance > 0, magnitude, -magnitude), distance).astype(
-        np.float32
-    )
-    return out
-
-
-def _surface_voxels(distance: F32, obs: B, voxel_size: float) -> B:
-    """Observed voxels within half a voxel of zero or on either side of a sign change."""
-    inside = obs & (distance <= 0)
-    outside = obs & (distance > 0)
-    surface = obs & (np.abs(distance) <= 0.5 * voxel_size)
-    for axis in range(3):
-        n = distance.shape[axis]
-        if n < 2:
-            continue
-        a = [slice(None)] * 3
-        b = [slice(None)] * 3
-        a[axis], b[axis] = slice(0, n - 1), slice(1, n)
-        ta, tb = tuple(a), tuple(b)
-        change = (inside[ta] & outside[tb]) | (outside[ta] & inside[tb])
-        surface[ta] |= change
-        surface[tb] |= change
-    return surface
-
-
-_MAX_EDT_RADIUS = 11
-"""Voxels: the bounded EDT's squared distances (up to 2 r**2 + 1) must fit in uint8; above
-it (|d| beyond 11 voxels, not a TSDF of this mapper) scipy's EDT is used."""
-
-
-@functools.lru_cache(maxsize=16)
-def _edt_table(voxel_size: float, radius: int) -> F32 | None:
-    """float32 (radius**2 + 2,): entry s is ``float32(EDT + 0.5 voxel)`` for a squared
-    distance of s whole voxels, computed as scipy's EDT computes it (per-axis offsets times
-    the sampling, squared, summed over the axes in order, square root); entries above
-    radius**2 are +inf (beyond every |d|, so the |d| stays). None when two offsets of the
-    same squared length give different float32 values (then only scipy's own choice of
-    the nearest surface voxel would say which) or the radius is too large.
-    """
-    if radius > _MAX_EDT_RADIUS:
-        return None
-    r = np.arange(radius + 1, dtype=np.int32)
-    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij")).reshape(3, -1)
-    sq = np.sum(offsets.astype(np.int64) ** 2, axis=0)
-    keep = sq <= radius * radius
-    offsets, sq = offsets[:, keep], sq[keep]
-    dt = offsets.astype(np.float64)
-    for axis in range(3):
-        dt[axis, ...] *= voxel_size
-    np.multiply(dt, dt, dt)
-    value = (np.sqrt(np.add.reduce(dt, axis=0)) + 0.5 * voxel_size).astype(np.float32)
-    table = np.full(radius * radius + 2, np.inf, dtype=np.float32)
-    table[sq] = value
-    if not np.array_equal(table[sq], value):
-        return None
-    table.setflags(write=False)
-    return table
-
-
-def _bounded_sq_edt(surface: B, radius: int) -> np.ndarray:
-    """Squared distance (whole voxels, uint8, same shape) from each voxel to the nearest
-    ``surface`` voxel where that is at most ``radius**2``; ``radius**2 + 1`` elsewhere.
-
-    Separable exact EDT (a minimum over one axis at a time of ``g(x') + (x - x')**2``)
-    restricted to offsets of at most ``radius`` per axis: every surface voxel within
-    ``radius`` of a voxel is within that cube, so those distances are exact, and any
-    other value is above ``radius**2`` and set to ``radius**2 + 1``.
-    """
-    far = np.uint8(radius * radius + 1)
-    g = np.where(surface, np.uint8(0), far)
-    for _ in range(3):
-        # the pass runs along the first axis; the transpose brings the next one first
-        # (contiguous slices), and after three passes the axes are back in order
-        h = g.copy()
-        step_buf = np.empty_like(g)
-        n = g.shape[0]
-        for o in range(1, min(radius, n - 1) + 1):
-            step = np.uint8(o * o)
-            shifted = step_buf[: n - o]
-            np.add(g[o:], step, out=shifted)
-            np.minimum(h[:-o], shifted, out=h[:-o])
-            np.add(g[:-o], step, out=shifted)
-            np.minimum(h[o:], shifted, out=h[o:])
-        np.minimum(h, far, out=h)
-        g = np.ascontiguousarray(h.transpose(1, 2, 0))
-    return g
