@@ -51,8 +51,10 @@ class DeltaMeasurement:
 
 
 def _tree(points: F64) -> cKDTree:
-    """A k-d tree for exact nearest-neighbour distances; sliding-midpoint splits without
-    shrunk node boxes build in half the time of the default and find the same nearest
+    """A k-d tree for exact nearest-neighbour distances.
+
+    Sliding-midpoint splits without shrunk node boxes build in half the time of the default and
+    find the same nearest
     distances (a query is exact whatever the splits).
     """
     return cKDTree(points, balanced_tree=False, compact_nodes=False)
@@ -70,8 +72,10 @@ def stride_subsample(points: F64, max_points: int) -> F64:
 def visible_mask(
     points: F64, frame: FrameObservation, depth_range: float, occlusion_margin: float
 ) -> B:
-    """Which world points (N,3) the camera sees: in the image, z within depth_range, and
-    not behind the measured depth by more than ``occlusion_margin`` (a pixel with no
+    """Which world points (N,3) the camera sees.
+
+    Seen: in the image, z within depth_range, and not behind the measured depth by more than
+    ``occlusion_margin`` (a pixel with no
     return counts as seen through).
     """
     proj = project(points, frame.camera, frame.T_world_camera)

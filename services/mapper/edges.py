@@ -13,8 +13,9 @@ from .observation import F32, I32, B
 
 
 def _window3(a: np.ndarray, op: np.ufunc) -> np.ndarray:
-    """``op`` (np.maximum or np.minimum) over each pixel's 3x3 window of a (H,W) image,
-    the window clipped at the border; equal to ``ndimage.maximum_filter`` / ``minimum_filter``
+    """``op`` (np.maximum or np.minimum) over each pixel's 3x3 window of a (H,W) image.
+
+    The window clipped at the border; equal to ``ndimage.maximum_filter`` / ``minimum_filter``
     with ``size=3, mode="nearest"`` (an edge-replicated pixel is already in the window).
     """
     rows = a.copy()
@@ -27,8 +28,10 @@ def _window3(a: np.ndarray, op: np.ufunc) -> np.ndarray:
 
 
 def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
-    """Pixels (H,W) within one pixel of a depth jump above ``jump`` metres, a missing
-    return, or a change of instance id.
+    """Silhouette pixels, bool (H,W).
+
+    Within one pixel of a depth jump above ``jump`` metres, a missing return, or a
+    change of instance id.
     """
     d_max = _window3(depth, np.maximum)
     d_min = _window3(depth, np.minimum)
@@ -39,8 +42,10 @@ def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
 
 
 def object_depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
-    """:func:`depth_edges` on the bounding box of the pixels with ``instance >= 0``, False
-    elsewhere. ``TsdfVolume.integrate`` reads the mask only at pixels of the instance it
+    """:func:`depth_edges` on the bounding box of the object pixels, False elsewhere.
+
+    The box is that of the pixels with ``instance >= 0``. ``TsdfVolume.integrate`` reads the mask
+    only at pixels of the instance it
     fuses, so for instance ids >= 0 this gives the same integration for less work.
     """
     objects = instance >= 0

@@ -57,8 +57,10 @@ def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
 
 
 def _widened_extent(mask: B, axis: int, margin: int) -> slice:
-    """Indices along ``axis`` from the first to the last one holding a True of ``mask``
-    (not empty), widened by ``margin`` on each side within the grid.
+    """The extent of ``mask`` along ``axis``, widened by ``margin``.
+
+    Indices from the first to the last one holding a True of ``mask`` (not empty), widened by
+    ``margin`` on each side within the grid.
     """
     others = tuple(a for a in range(mask.ndim) if a != axis)
     hit = np.flatnonzero(mask.any(axis=others))
@@ -66,8 +68,9 @@ def _widened_extent(mask: B, axis: int, margin: int) -> slice:
 
 
 def euclidean_estimate_scipy(distance: F32, weight: F32, voxel_size: float) -> F32:
-    """:func:`euclidean_estimate` computed with scipy's full EDT over the whole grid (the
-    reference the bounded computation reproduces exactly; also its fallback).
+    """:func:`euclidean_estimate` computed with scipy's full EDT over the whole grid.
+
+    The reference the bounded computation reproduces exactly; also its fallback).
     """
     found = _observed_surface(distance, weight, voxel_size)
     if found is None:
@@ -87,8 +90,9 @@ def _observed_surface(distance: F32, weight: F32, voxel_size: float) -> tuple[B,
 
 
 def _clamp_by_scipy_edt(distance: F32, obs: B, surface: B, voxel_size: float) -> F32:
-    """``sign(d) * min(|d|, EDT to surface + half a voxel)`` on the observed voxels, with
-    scipy's EDT over the whole grid.
+    """``sign(d) * min(|d|, EDT to surface + half a voxel)`` on the observed voxels.
+
+    The EDT is scipy's, over the whole grid.
     """
     # a surface voxel lies on average half a voxel from the zero crossing, so distances
     # measured from surface-voxel centres are half a voxel short: add it back
@@ -126,7 +130,9 @@ it (|d| beyond 11 voxels, not a TSDF of this mapper) scipy's EDT is used."""
 
 @functools.lru_cache(maxsize=16)
 def _edt_table(voxel_size: float, radius: int) -> F32 | None:
-    """float32 (radius**2 + 2,): entry s is ``float32(EDT + 0.5 voxel)`` for a squared
+    """Exported magnitudes by squared whole-voxel distance, float32 (radius**2 + 2,).
+
+    Entry s is ``float32(EDT + 0.5 voxel)`` for a squared
     distance of s whole voxels, computed as scipy's EDT computes it (per-axis offsets times
     the sampling, squared, summed over the axes in order, square root); entries above
     radius**2 are +inf (beyond every |d|, so the |d| stays). None when two offsets of the
@@ -154,8 +160,10 @@ def _edt_table(voxel_size: float, radius: int) -> F32 | None:
 
 
 def _bounded_sq_edt(surface: B, radius: int) -> np.ndarray:
-    """Squared distance (whole voxels, uint8, same shape) from each voxel to the nearest
-    ``surface`` voxel where that is at most ``radius**2``; ``radius**2 + 1`` elsewhere.
+    """Squared distance to the nearest surface voxel, bounded by ``radius``.
+
+    Whole voxels, uint8, same shape: from each voxel to the nearest ``surface`` voxel where that is
+    at most ``radius**2``; ``radius**2 + 1`` elsewhere.
 
     Separable exact EDT (a minimum over one axis at a time of ``g(x') + (x - x')**2``)
     restricted to offsets of at most ``radius`` per axis: every surface voxel within

@@ -285,14 +285,17 @@ class TsdfVolume:
         return out, observed
 
     def surface_index(self, band: float | None = None, reference: bool = False) -> I64:
-        """Integer indices (M,3) of surface voxels: observed and |distance| < band
-        (default: one voxel, i.e. about two voxel layers around the zero crossing).
+        """Integer indices (M,3) of the surface voxels.
+
+        Surface: observed and |distance| < band (default: one voxel, i.e. about two voxel layers
+        around the zero crossing).
         Read-only; the same array is returned until the TSDF changes.
         """
         return self._surface(band, reference, with_points=False)[0]
 
     def surface_points(self, band: float | None = None, reference: bool = False) -> F64:
         """World centres (M,3) of the surface voxels (see :meth:`surface_index`), metres.
+
         Read-only; the same array is returned until the TSDF changes.
         """
         points = self._surface(band, reference, with_points=True)[1]
@@ -347,8 +350,9 @@ class TsdfVolume:
         ref_distance: F32 | None = None,
         ref_weight: F32 | None = None,
     ) -> TsdfVolume:
-        """Rebuild a TSDF from its arrays (as in a snapshot); the reference layer defaults
-        to a copy of the live one.
+        """Rebuild a volume from its arrays (as in a snapshot).
+
+        The reference layer defaults to a copy of the live one.
         """
         distance = np.asarray(distance, dtype=np.float32)
         weight = np.asarray(weight, dtype=np.float32)

@@ -368,8 +368,9 @@ class ObjectMap:
 
     # -------------------------------------------------------------- copies
     def frozen_copy(self) -> ObjectMap:
-        """An independent copy of the library's state (every array copied), which another
-        thread may serialise or save while this library goes on integrating.
+        """An independent copy of the map (every array copied).
+
+        Another thread may serialise or save while this library goes on integrating.
         """
         other = ObjectMap(self.settings)
         other.next_id = self.next_id

@@ -78,8 +78,9 @@ def _record(body: dict[str, Any]) -> bytes:
 
 
 def read_journal(path: Path) -> Journal | None:
-    """The journal at ``path``; None if there is none, it cannot be read or its header
-    is unreadable.
+    """The journal at ``path``.
+
+    None if there is none, it cannot be read or its header is unreadable.
     """
     try:
         raw = path.read_bytes()
@@ -150,6 +151,7 @@ class JournalWriter:
         self._thread.start()
 
     def append(self, seq: int, kind: Kind, data: Observations | dict[str, Any]) -> None:
+        """Queue input ``seq`` (an observation or applied settings) to be appended."""
         self._submit(("append", (seq, kind, data)))
 
     def compact(self, upto: int) -> None:
@@ -162,6 +164,7 @@ class JournalWriter:
             return self._cond.wait_for(lambda: not self._ops and not self._busy, timeout)
 
     def close(self) -> None:
+        """Write what is queued, then stop the thread and close the file."""
         self.flush()
         with self._cond:
             self._closed = True

@@ -258,8 +258,10 @@ class MapStore(abc.ABC):
         self.settings = self.library.settings = new
 
     def _replay(self, path: Path, after: int, run_id: str | None = None) -> tuple[Entry, ...]:
-        """Replay the journal at ``path`` from seq ``after + 1`` on (only a journal of
-        ``run_id``, default this run's); returns the entries replayed. Stops at a gap or
+        """Replay the journal at ``path`` from seq ``after + 1`` on.
+
+        Only a journal of ``run_id`` (default this run's) is replayed; returns the entries
+        replayed. Stops at a gap or
         a torn record; a replayed observation is handled as it was (never published).
         """
         journal = read_journal(path) if self.settings.journal or run_id else None
@@ -298,8 +300,9 @@ class MapStore(abc.ABC):
         return tuple(done)
 
     def _open_journal(self, kept: tuple[Entry, ...]) -> None:
-        """Start this run's journal (with the entries kept from before); a journal that
-        cannot be written is counted and the mapper goes on with snapshots only.
+        """Start this run's journal (with the entries kept from before).
+
+        A journal that cannot be written is counted and the mapper goes on with snapshots only.
         """
         if not self.settings.journal:
             return
@@ -330,8 +333,10 @@ class MapStore(abc.ABC):
         )
 
     def save(self, why: str) -> None:
-        """Hand a copy of the library to the snapshot writer; returns without waiting for
-        the disk. The outcome is counted and logged when the write is done; a failure is
+        """Hand a copy of the map to the snapshot writer.
+
+        Returns without waiting for the disk. The outcome is counted and logged when the write is
+        done; a failure is
         never raised.
         """
         self._writer.submit(
@@ -377,8 +382,10 @@ class MapStore(abc.ABC):
         log.log(level, "%s (further occurrences are only counted)", text)
 
     def shutdown(self) -> None:
-        """The snapshot on stop: after the writer has finished what it was given, written
-        (and waited for) if frames were integrated since the last snapshot written.
+        """The snapshot on stop, then the writers closed.
+
+        After the writer has finished what it was given, a snapshot is written (and waited for) if
+        frames were integrated since the last snapshot written.
         """
         self._writer.flush()
         if self._saved_frames != self.library.frame_count or (
