@@ -65,6 +65,19 @@ class TsdfGeometry(BaseModel):
     max_voxels: int = Field(gt=0, description="largest grid the volume may grow to, voxels")
 
 
+class FilterSettings(BaseModel):
+    """What the consistency filter updates with (a view of :class:`MapperSettings`)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    tau: float = Field(gt=0.0, description="spread of Delta for an unchanged object, metres")
+    delta_max: float = Field(gt=0.0, description="half-width of the outlier density, metres")
+    counter_cap: float = Field(gt=1.0, description="cap on max(alpha, beta)")
+    k_semantic: float = Field(ge=0.0, description="weight of the semantic evidence")
+    forced_delta: float = Field(description="Delta of the forced outlier update, metres")
+    forced_tau: float = Field(gt=0.0, description="tau of the forced outlier update, metres")
+
+
 class DeltaSettings(BaseModel):
     """What Delta is measured with (a view of :class:`MapperSettings`: its ``delta``)."""
 
@@ -289,6 +302,18 @@ class MapperSettings(BaseModel):
             max_weight=self.max_weight,
             freeze_weight=self.freeze_weight,
             max_voxels=self.max_voxels_per_object,
+        )
+
+    @property
+    def filter(self) -> FilterSettings:
+        """The settings of the consistency filter's updates."""
+        return FilterSettings(
+            tau=self.tau,
+            delta_max=self.delta_max,
+            counter_cap=self.counter_cap,
+            k_semantic=self.k_semantic,
+            forced_delta=self.forced_delta,
+            forced_tau=self.forced_tau,
         )
 
     @property

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from scipy.special import betaln
 
+from .config import FilterSettings
 from .errors import MapperError
 
 
@@ -98,7 +99,7 @@ def is_inlier(state: GaussBeta, delta: float, tau: float, delta_max: float) -> b
     return log_c1 >= log_c2
 
 
-def choose_k(s: int, inlier: bool, k_semantic: float = 3.0) -> float:
+def choose_k(s: int, inlier: bool, k_semantic: float) -> float:
     """K from the table: likely-dynamic (s=0) 0 / 3, likely-static (s=1) 3 / 0 (in / out)."""
     if s not in (0, 1):
         raise MapperError(f"stationarity s must be 0 or 1, got {s}")
@@ -113,7 +114,7 @@ def update(
     k: float,
     tau: float,
     delta_max: float,
-    cap: float = 25.0,
+    cap: float,
 ) -> GaussBeta:
     """One POCD update with a given k (exactly MATH.md), then the counter cap.
 
@@ -163,34 +164,32 @@ def inlier_weight(
 
 
 def measurement_update(
-    state: GaussBeta,
-    delta: float,
-    s: int,
-    tau: float,
-    delta_max: float,
-    cap: float = 25.0,
-    k_semantic: float = 3.0,
+    state: GaussBeta, delta: float, s: int, settings: FilterSettings
 ) -> UpdateResult:
-    """Classify Delta (k = 0 test), pick k from the table, and update with it."""
+    """Classify Delta (k = 0 test), pick k from the table, and update with it.
+
+    delta: metres; s: stationarity (1 likely-static); settings: tau, delta_max, the
+    counter cap and k_semantic.
+    """
+    return _classified_update(state, delta, s, settings.tau, settings)
+
+
+def _classified_update(
+    state: GaussBeta, delta: float, s: int, tau: float, settings: FilterSettings
+) -> UpdateResult:
+    delta_max = settings.delta_max
     _check(state, s, tau, delta_max)
     inlier = is_inlier(state, delta, tau, delta_max)
-    k = choose_k(s, inlier, k_semantic)
-    new_state = update(state, delta, s, k, tau, delta_max, cap)
+    k = choose_k(s, inlier, settings.k_semantic)
+    new_state = update(state, delta, s, k, tau, delta_max, settings.counter_cap)
     C1 = inlier_weight(state, delta, s, k, tau, delta_max)
     return UpdateResult(state=new_state, C1=C1, k=k, inlier=inlier, delta=delta)
 
 
-def forced_outlier(
-    state: GaussBeta,
-    delta_max: float,
-    cap: float = 25.0,
-    k_semantic: float = 3.0,
-    forced_delta: float = 100.0,
-    forced_tau: float = 1e-5,
-) -> UpdateResult:
+def forced_outlier(state: GaussBeta, settings: FilterSettings) -> UpdateResult:
     """Update of an object that should have been seen but was not associated.
 
     POCD's released code: Delta = 100, tau = 1e-5, s := 0. It is an outlier by the rule
     above, so k is the likely-dynamic outlier weight (3): E[v] falls and mu, sigma stay.
     """
-    return measurement_update(state, forced_delta, 0, forced_tau, delta_max, cap, k_semantic)
+    return _classified_update(state, settings.forced_delta, 0, settings.forced_tau, settings)

@@ -212,14 +212,7 @@ class ObjectMap:
         for obj in objects:
             if obj.id in seen_ids or not self._should_have_been_seen(obj, frame):
                 continue
-            result = forced_outlier(
-                obj.state,
-                cfg.delta_max,
-                cfg.counter_cap,
-                cfg.k_semantic,
-                cfg.forced_delta,
-                cfg.forced_tau,
-            )
+            result = forced_outlier(obj.state, cfg.filter)
             obj.state = result.state
             obj.n_updates += 1
             forced.append(obj.id)
@@ -290,15 +283,7 @@ class ObjectMap:
         obj.last_delta = meas.delta
         result: UpdateResult | None = None
         if meas.delta is not None:
-            result = measurement_update(
-                obj.state,
-                meas.delta,
-                obj.stationarity,
-                cfg.tau,
-                cfg.delta_max,
-                cfg.counter_cap,
-                cfg.k_semantic,
-            )
+            result = measurement_update(obj.state, meas.delta, obj.stationarity, cfg.filter)
             obj.state = result.state
             obj.n_updates += 1
         fused = True

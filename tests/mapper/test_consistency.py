@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from services.mapper.config import FilterSettings, MapperSettings
 from services.mapper.consistency import (
     GaussBeta,
     choose_k,
@@ -18,6 +19,11 @@ from services.mapper.consistency import (
 from services.mapper.errors import MapperError
 
 PRIOR = GaussBeta(mu=0.0, sigma2=0.25, alpha=2.0, beta=1.0)
+
+
+def filt(tau: float, delta_max: float = 4.0) -> FilterSettings:
+    """The filter's settings at the defaults but ``tau`` and ``delta_max``."""
+    return MapperSettings(tau=tau, delta_max=delta_max).filter
 
 
 def test_check_value_static_inlier() -> None:
@@ -40,14 +46,14 @@ def test_check_value_dynamic_outlier() -> None:
 
 def test_rule_picks_the_k_of_the_check_values() -> None:
     """The k = 0 inlier test classifies both check measurements as MATH.md uses them."""
-    first = measurement_update(PRIOR, 0.05, 1, tau=0.2, delta_max=4.0)
+    first = measurement_update(PRIOR, 0.05, 1, filt(0.2))
     assert first.inlier and first.k == 3.0
     assert first.state.alpha == pytest.approx(5.7301542895, abs=1e-8)
-    second = measurement_update(PRIOR, 1.5, 0, tau=0.2, delta_max=4.0)
+    second = measurement_update(PRIOR, 1.5, 0, filt(0.2))
     assert not second.inlier and second.k == 3.0
     assert second.state.beta == pytest.approx(4.7385301422, abs=1e-8)
-    assert choose_k(0, True) == 0.0 and choose_k(0, False) == 3.0
-    assert choose_k(1, True) == 3.0 and choose_k(1, False) == 0.0
+    assert choose_k(0, True, 3.0) == 0.0 and choose_k(0, False, 3.0) == 3.0
+    assert choose_k(1, True, 3.0) == 3.0 and choose_k(1, False, 3.0) == 0.0
 
 
 def test_inlier_test_is_c1_ge_c2_at_k0() -> None:
@@ -72,21 +78,21 @@ def test_counter_cap_keeps_expectation() -> None:
 def test_static_rises_faster_than_dynamic_and_falls_slower() -> None:
     static, dynamic = PRIOR, PRIOR
     for _ in range(10):
-        static = measurement_update(static, 0.02, 1, 0.03, 4.0).state
-        dynamic = measurement_update(dynamic, 0.02, 0, 0.03, 4.0).state
+        static = measurement_update(static, 0.02, 1, filt(0.03)).state
+        dynamic = measurement_update(dynamic, 0.02, 0, filt(0.03)).state
     assert static.expected_v > 0.97
     assert PRIOR.expected_v < dynamic.expected_v < static.expected_v - 0.04
     s_ev, d_ev = static.expected_v, dynamic.expected_v
     for _ in range(3):
-        static = measurement_update(static, 0.3, 1, 0.03, 4.0).state
-        dynamic = measurement_update(dynamic, 0.3, 0, 0.03, 4.0).state
+        static = measurement_update(static, 0.3, 1, filt(0.03)).state
+        dynamic = measurement_update(dynamic, 0.3, 0, filt(0.03)).state
     assert dynamic.expected_v < 0.5 and static.expected_v > 0.85
     assert s_ev - static.expected_v < d_ev - dynamic.expected_v
 
 
 def test_forced_outlier_lowers_consistency_only() -> None:
     state = GaussBeta(0.02, 0.001, 20.0, 1.0)
-    result = forced_outlier(state, delta_max=4.0)
+    result = forced_outlier(state, filt(0.03))
     assert not result.inlier and result.k == 3.0 and result.C1 == 0.0
     assert result.state.mu == pytest.approx(state.mu, abs=1e-12)
     assert result.state.sigma2 == pytest.approx(state.sigma2, rel=1e-9)
@@ -96,11 +102,11 @@ def test_forced_outlier_lowers_consistency_only() -> None:
 
 def test_bad_arguments_are_named() -> None:
     with pytest.raises(MapperError, match="stationarity"):
-        update(PRIOR, 0.0, 2, 3, 0.2, 4.0)
+        update(PRIOR, 0.0, 2, 3, 0.2, 4.0, 25.0)
     with pytest.raises(MapperError, match="tau"):
-        update(PRIOR, 0.0, 1, 3, 0.0, 4.0)
+        update(PRIOR, 0.0, 1, 3, 0.0, 4.0, 25.0)
     with pytest.raises(MapperError, match="sigma2"):
-        update(GaussBeta(0.0, 0.0, 1.0, 1.0), 0.0, 1, 3, 0.2, 4.0)
+        update(GaussBeta(0.0, 0.0, 1.0, 1.0), 0.0, 1, 3, 0.2, 4.0, 25.0)
 
 
 def test_long_runs_of_updates_stay_finite_and_inside_the_unit_interval() -> None:
@@ -111,8 +117,8 @@ def test_long_runs_of_updates_stay_finite_and_inside_the_unit_interval() -> None
     static = GaussBeta(mu=0.0, sigma2=0.25, alpha=2.0, beta=1.0)
     gone = GaussBeta(mu=0.0, sigma2=0.25, alpha=2.0, beta=1.0)
     for _ in range(3000):
-        static = update(static, 0.01, 1, 3.0, 0.03, 4.0)
-        gone = update(gone, 3.0, 0, 3.0, 0.03, 4.0)
+        static = update(static, 0.01, 1, 3.0, 0.03, 4.0, 25.0)
+        gone = update(gone, 3.0, 0, 3.0, 0.03, 4.0, 25.0)
     for st in (static, gone):
         assert min(st.alpha, st.beta) >= COUNT_FLOOR and max(st.alpha, st.beta) <= 25.0 + 1e-9
         assert 0.0 < st.expected_v < 1.0 and st.sigma2 > 0.0
