@@ -12,7 +12,8 @@ import pytest
 from schemas.snapshot import SnapshotHeader
 from services.cli import main
 from services.foundation.scenario import load_scenario
-from services.mapper.library import ObjectLibrary
+from services.mapper.integration import ObjectMap
+from services.mapper.persistence import save_atomic
 from services.runner.config import RunSettings
 from services.runner.run import Run
 from services.runner.stack import map_identity
@@ -20,7 +21,7 @@ from services.runner.up import mapper_sets
 
 
 def snapshot_of(path: Path, scenario: str) -> Path:
-    lib = ObjectLibrary()
+    lib = ObjectMap()
     header = SnapshotHeader(
         scenario=map_identity(load_scenario(scenario)),
         run_id="earlier",
@@ -30,7 +31,7 @@ def snapshot_of(path: Path, scenario: str) -> Path:
         journal_seq=0,
         objects=0,
     )
-    return lib.save_atomic(path, header)
+    return save_atomic(lib, path, header)
 
 
 def test_run_refuses_a_map_of_another_scenario_before_starting(tmp_path: Path) -> None:
