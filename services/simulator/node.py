@@ -2,10 +2,11 @@
 
 Clocks (ARCHITECTURE.md "Time"):
 
-* ``lockstep``: publish frame n, then wait for the VelocityCommand whose
-  ``frame_seq == n`` (up to ``lockstep_timeout``); on timeout apply zero velocity and
-  count a ``late_steps``. When no controller holds its liveliness token there is
-  nobody to wait for: the step applies zero at ``rate`` Hz without waiting.
+* ``lockstep`` (the rule: `services.runtime.lockstep`): publish frame n, then wait for
+  the VelocityCommand whose ``frame_seq == n`` (up to ``lockstep_timeout``); a command
+  of another frame is counted in ``stale_commands`` and dropped; on timeout apply zero
+  velocity and count a ``late_steps``. When no controller holds its liveliness token
+  there is nobody to wait for: the step applies zero at ``rate`` Hz without waiting.
 * ``realtime``: step every ``1 / rate`` s of wall time with the newest command, or zero
   if it arrived more than ``command_timeout`` ago.
 
@@ -35,6 +36,7 @@ from schemas.messages import (
 from services.bus import Bus, LivelinessView, Queue
 from services.foundation.errors import ScenarioError
 from services.foundation.scenario import load_scenario
+from services.runtime.lockstep import LockstepGate
 from services.simulator.config import SimulatorSettings
 from services.simulator.errors import SimulatorError
 from services.simulator.world import RenderedFrame, SimEventRecord, SimWorld, TruthState
@@ -70,6 +72,7 @@ def frame_message(frame: RenderedFrame, odometry: Pose, seq: int) -> Frame:
 
 
 def truth_message(truth: TruthState, seq: int) -> GroundTruth:
+    """The wire GroundTruth of frame ``seq`` (world frame, m, rad)."""
     return GroundTruth(
         stamp=truth.time,
         frame_seq=seq,
@@ -92,6 +95,7 @@ def truth_message(truth: TruthState, seq: int) -> GroundTruth:
 
 
 def event_message(ev: SimEventRecord, seq: int) -> SimEvent:
+    """The wire SimEvent of a world event, stamped with the frame it happened after."""
     return SimEvent(
         stamp=ev.time,
         frame_seq=seq,
@@ -119,6 +123,8 @@ class SimulatorNode:
         self.alive: LivelinessView = bus.liveliness()
         self.paused = settings.start_paused
         self._newest: tuple[VelocityCommand, float] | None = None  # realtime: (cmd, received)
+        self.gate = LockstepGate()
+        """Lockstep: the frame whose command the world waits for."""
 
     def publish_frame(self) -> int:
         """Render and publish frame n and the truth at the same instant; returns n."""
@@ -131,24 +137,29 @@ class SimulatorNode:
 
     def wait_command(self, n: int, stop: threading.Event) -> tuple[float, float, float]:
         """Lockstep: the command for frame n, or zero after the timeout."""
-        deadline = time.monotonic() + self.settings.lockstep_timeout
-        while not stop.is_set():
-            for cmd in self.commands.drain():
-                if cmd.frame_seq == n:
-                    return (cmd.vx, cmd.vy, cmd.omega)
-                self.bus.status.count("stale_commands")
-            if not self.alive.is_alive("controller"):
-                stop.wait(1.0 / self.settings.rate)
-                self.bus.status.count("steps_without_controller")
-                return ZERO
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                self.bus.status.count("late_steps")
-                return ZERO
-            self.bus.wait(min(remaining, 0.05))
-        return ZERO
+        gate = self.gate
+        gate.open(n, self.settings.lockstep_timeout)
+        try:
+            while not stop.is_set():
+                for cmd in self.commands.drain():
+                    if gate.answers(cmd.frame_seq):
+                        return (cmd.vx, cmd.vy, cmd.omega)
+                    self.bus.status.count("stale_commands")
+                if not self.alive.is_alive("controller"):
+                    stop.wait(1.0 / self.settings.rate)
+                    self.bus.status.count("steps_without_controller")
+                    return ZERO
+                remaining = gate.remaining()
+                if remaining <= 0:
+                    self.bus.status.count("late_steps")
+                    return ZERO
+                self.bus.wait(min(remaining, 0.05))
+            return ZERO
+        finally:
+            gate.close()
 
     def realtime_command(self) -> tuple[float, float, float]:
+        """Realtime: the newest command, or zero once it is older than command_timeout."""
         now = time.monotonic()
         for cmd in self.commands.drain():
             self._newest = (cmd, now)
@@ -158,12 +169,14 @@ class SimulatorNode:
         return (c.vx, c.vy, c.omega)
 
     def step(self, cmd: tuple[float, float, float], n: int) -> None:
+        """Step the world with ``cmd`` (vx, vy m/s, omega rad/s) and publish its events."""
         for ev in self.world.step(cmd):
             self.pub_events.put(event_message(ev, n))
             if ev.kind == "scenario_end":
                 log.info("scenario %s ended: %s", self.scenario.name, ev.reason)
 
     def handle_control(self) -> None:
+        """Apply every pending SimControl/1 (pause, resume, trigger) in order."""
         for c in self.control.drain():
             if c.action == "pause":
                 self.paused = True
@@ -173,13 +186,13 @@ class SimulatorNode:
                 try:
                     index = self.world.trigger_event(c.event)
                 except SimulatorError as exc:
-                    self.bus.status.count("control_rejected")
-                    log.warning("sim/control rejected: %s", exc)
+                    self.bus.status.refuse("control", str(exc))
                     continue
                 log.info("scripted event %d triggered now", index)
             self.bus.status.count(f"control.{c.action}")
 
     def run(self, stop: threading.Event) -> None:
+        """The service loop: one frame per step, on the configured clock, until ``stop``."""
         period = 1.0 / self.settings.rate
         next_tick = time.monotonic()
         while not stop.is_set():
@@ -203,10 +216,12 @@ class SimulatorNode:
                 stop.wait(period)
 
     def close(self) -> None:
+        """Release the world's renderer."""
         self.world.close()
 
 
 def run(bus: Bus, settings: SimulatorSettings, stop: threading.Event) -> None:
+    """Service entry point (`services.runtime.service_main`)."""
     try:
         node = SimulatorNode(bus, settings)
     except (ScenarioError, ClassTableError) as exc:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterator
 
 import numpy as np
@@ -10,43 +9,30 @@ import pytest
 
 from schemas.keys import CMD_VEL, SIM_CONTROL, SIM_EVENTS, SIM_FRAME, SIM_TRUTH
 from schemas.messages import GroundTruth, SimControl, VelocityCommand
-from services.bus import FakeBus, FakeHub
 from services.runtime import build_settings
 from services.simulator.config import SimulatorSettings
 from services.simulator.node import SimulatorNode
+from tests.node_harness import NodeHarness
 from tests.util import wait_for
 
 SMALL = ["camera.width=64", "camera.height=48", "lockstep_timeout=0.3"]
 
 
-class Harness:
-    """A simulator node running in a thread on a fake hub, plus a fake controller."""
+class Sim(NodeHarness[SimulatorNode]):
+    """A simulator node on the fake hub, and the queues and commands of a fake controller."""
 
     def __init__(self, overrides: list[str]) -> None:
-        self.hub = FakeHub()
-        self.controller = FakeBus("controller", self.hub)
-        self.frames = self.controller.queue(SIM_FRAME, maxlen=1000)
-        self.truth = self.controller.queue(SIM_TRUTH, maxlen=1000)
-        self.events = self.controller.queue(SIM_EVENTS, maxlen=1000)
-        self.cmd = self.controller.publisher(CMD_VEL)
-        self.controller.start()
-        self.sim_bus = FakeBus("simulator", self.hub)
-        self.node = SimulatorNode(self.sim_bus, build_settings(SimulatorSettings, None, overrides))
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
-
-    def __enter__(self) -> Harness:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(10.0)
-        self.node.close()
-        self.controller.close()
+        settings = build_settings(SimulatorSettings, None, overrides)
+        super().__init__("simulator", lambda bus: SimulatorNode(bus, settings))
+        controller = self.peer("controller")
+        self.frames = controller.queue(SIM_FRAME, maxlen=1000)
+        self.truth = controller.queue(SIM_TRUTH, maxlen=1000)
+        self.events = controller.queue(SIM_EVENTS, maxlen=1000)
 
     def answer(self, n: int, v: tuple[float, float, float]) -> None:
-        self.cmd.put(
+        self.publish(
+            "controller",
+            CMD_VEL,
             VelocityCommand(
                 vx=v[0],
                 vy=v[1],
@@ -57,7 +43,7 @@ class Harness:
                 pose_seq=n,
                 grid_seq=-1,
                 frame_seq=n,
-            )
+            ),
         )
 
     def drive(self, commands: list[tuple[float, float, float]]) -> list[GroundTruth]:
@@ -79,14 +65,14 @@ def commands() -> Iterator[list[tuple[float, float, float]]]:
 def test_lockstep_applies_the_command_of_each_frame(
     commands: list[tuple[float, float, float]],
 ) -> None:
-    with Harness(SMALL) as h:
+    with Sim(SMALL) as h:
         truth = h.drive(commands)
     xs = np.array([[t.robot.x, t.robot.y] for t in truth])
     steps = np.diff(xs, axis=0)
     expected = np.array([[vx, vy] for vx, vy, _ in commands]) * 0.2
     np.testing.assert_allclose(steps, expected, atol=1e-9)
     assert [t.stamp for t in truth] == pytest.approx([0.2 * k for k in range(len(truth))])
-    assert h.sim_bus.status.get("late_steps") == 0
+    assert h.counter("late_steps") == 0
 
 
 def test_lockstep_runs_are_identical_for_the_same_seed(
@@ -94,28 +80,28 @@ def test_lockstep_runs_are_identical_for_the_same_seed(
 ) -> None:
     runs = []
     for _ in range(2):
-        with Harness([*SMALL, "seed=11"]) as h:
+        with Sim([*SMALL, "seed=11"]) as h:
             truth = h.drive(commands)
             runs.append([(t.robot.x, t.robot.y, t.robot.theta) for t in truth])
     assert runs[0] == runs[1]
 
 
 def test_missing_command_times_out_to_zero_velocity() -> None:
-    with Harness(SMALL) as h:
+    with Sim(SMALL) as h:
         f0 = wait_for(h.frames.take, 10.0, "frame 0")
         # no answer for frame 0: after lockstep_timeout the step applies zero
         f1 = wait_for(h.frames.take, 10.0, "frame 1")
         assert (f0.seq, f1.seq) == (0, 1)
         h.answer(0, (0.5, 0.0, 0.0))  # late: for a frame already stepped, must be ignored
         h.answer(1, (0.0, 0.0, 0.0))
-        wait_for(lambda: h.sim_bus.status.get("stale_commands") >= 1, 10.0, "stale count")
+        wait_for(lambda: h.counter("stale_commands") >= 1, 10.0, "stale count")
         truth = h.truth.drain()
-    assert h.sim_bus.status.get("late_steps") >= 1
+    assert h.counter("late_steps") >= 1
     assert truth[1].robot.x == truth[0].robot.x
 
 
 def test_frame_carries_camera_and_masks() -> None:
-    with Harness(SMALL) as h:
+    with Sim(SMALL) as h:
         f = wait_for(h.frames.take, 10.0, "frame 0")
     assert f.depth.shape == (48, 64) and f.rgb.shape == (48, 64, 3)
     assert f.camera.width == 64 and f.camera.T_base_camera.shape == (4, 4)
@@ -125,22 +111,23 @@ def test_frame_carries_camera_and_masks() -> None:
 
 
 def test_sim_control_pauses_resumes_and_triggers_events() -> None:
-    with Harness([*SMALL, "scenario=scene_change", "clock=realtime", "rate=50"]) as h:
-        ctl = h.controller.publisher(SIM_CONTROL)
+    with Sim([*SMALL, "scenario=scene_change", "clock=realtime", "rate=50"]) as h:
         wait_for(lambda: len(h.frames) >= 2, 10.0, "frames flowing")
-        ctl.put(SimControl(action="pause"))
-        wait_for(lambda: h.sim_bus.status.get("control.pause") == 1, 10.0, "pause handled")
+        h.publish("controller", SIM_CONTROL, SimControl(action="pause"))
+        wait_for(lambda: h.counter("control.pause") == 1, 10.0, "pause handled")
         h.frames.drain()
         before = h.node.world.time
-        ctl.put(SimControl(action="trigger_event"))
-        wait_for(lambda: h.sim_bus.status.get("control.trigger_event") == 1, 10.0, "trigger")
+        h.publish("controller", SIM_CONTROL, SimControl(action="trigger_event"))
+        wait_for(lambda: h.counter("control.trigger_event") == 1, 10.0, "trigger")
         assert h.node.world.time == before and len(h.frames) == 0  # paused: no steps
-        ctl.put(SimControl(action="resume"))
+        h.publish("controller", SIM_CONTROL, SimControl(action="resume"))
         started = wait_for(
             lambda: [e for e in h.events.drain() if e.kind == "object_move_started"],
             10.0,
             "the push",
         )
-        ctl.put(SimControl(action="trigger_event", event=0))  # already started: rejected
-        wait_for(lambda: h.sim_bus.status.get("control_rejected") == 1, 10.0, "rejection")
+        # already started: rejected, with the reason
+        h.publish("controller", SIM_CONTROL, SimControl(action="trigger_event", event=0))
+        wait_for(lambda: h.counter("control_rejected") == 1, 10.0, "rejection")
+        assert (h.bus.status.last_error or "").startswith("control rejected: ")
     assert started[0].stamp < 1.0  # scripted at 3 s, triggered at once
