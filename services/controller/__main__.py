@@ -1,5 +1,7 @@
-"""``python -m services.controller``: the MPC-CBF controller service (pose, CBF grid and goal in;
-a VelocityCommand per pose and the MPC's Plan out; see services/controller/node.py).
+"""``python -m services.controller``: the MPC-CBF controller service.
+
+Pose, CBF grid, goal and path in; a VelocityCommand per pose and the MPC's Plan out (see
+services/controller/node.py).
 """
 
 import sys

@@ -37,6 +37,7 @@ class PathGeometry:
 
     @classmethod
     def of(cls, waypoints: npt.ArrayLike) -> PathGeometry:
+        """The geometry of (N, 2) waypoints (m); raises ControllerError if unusable."""
         pts = np.asarray(waypoints, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
             raise ControllerError(f"path waypoints: expected (N>=2, 2), got {pts.shape}")
@@ -47,11 +48,13 @@ class PathGeometry:
 
     @property
     def length(self) -> float:
+        """Total arc length, m."""
         return float(self.s[-1])
 
     def project(self, p: npt.ArrayLike, lo: float = 0.0, hi: float = np.inf) -> float:
-        """Arc length of the point of the path nearest to p [x, y], among the points with
-        arc length in [lo, hi] (m).
+        """Arc length (m) of the point of the path nearest to p [x, y].
+
+        Only points with arc length in [lo, hi] (m) are candidates.
         """
         q = np.asarray(p, dtype=np.float64)[:2]
         a, b = self.points[:-1], self.points[1:]
@@ -84,8 +87,10 @@ class PathGeometry:
 
 @dataclass
 class PathTracker:
-    """The robot's place along one path (kept between steps so that the projection does
-    not jump to a far part of a path that comes back near itself).
+    """The robot's place along one path.
+
+    It is kept between steps so that the projection does not jump to a far part of a
+    path that comes back near itself.
     """
 
     path: PathGeometry
@@ -104,6 +109,7 @@ class PathTracker:
         return self.path.at(s0 + step * np.arange(horizon + 1))
 
     def remaining(self, s0: float) -> float:
+        """Arc length still to go from s0 to the path's end, m (>= 0)."""
         return max(self.path.length - s0, 0.0)
 
 
@@ -119,6 +125,7 @@ class ProgressMonitor:
     since: float | None = None
 
     def reset(self) -> None:
+        """Forget the best distance: the count starts again with the next update."""
         self.best = None
         self.since = None
 

@@ -91,6 +91,9 @@ def updated_settings(
     """``settings`` with the dotted-key ``values`` applied, re-validated strictly as a
     whole (``True`` is not a number, ``"0.5"`` not a float), for live SettingsUpdate/1.
 
+    ``"Q.1": 2.0`` sets one element of a tuple setting, a string like ``"[1, 1, 0.5]"``
+    a whole tuple.
+
     ``live_keys`` limits which top-level settings may change at runtime. Raises
     SettingsError naming the offending key or field; nothing is applied then.
     """
@@ -103,11 +106,45 @@ def updated_settings(
                 f"{key}: "
                 + ("cannot change at runtime (restart the service)" if known else "unknown setting")
             )
-        apply_override(data, key, value)
+        _override_live(data, key, value)
     try:
         return type(settings).model_validate(data, strict=True)
     except ValidationError as exc:
         raise SettingsError(validation_reason(exc)) from None
+
+
+def _lookup(data: Mapping[str, Any], parts: list[str]) -> Any:
+    node: Any = data
+    for p in parts:
+        if not isinstance(node, Mapping) or p not in node:
+            return None
+        node = node[p]
+    return node
+
+
+def _override_live(data: dict[str, Any], key: str, value: Any) -> None:
+    """:func:`apply_override` for a live update, which also reaches into tuples.
+
+    ``"Q.1": 2.0`` replaces one element of a tuple (list) setting; a string for a tuple
+    setting is parsed as a TOML literal (``"Q": "[1, 1, 0.5]"``), as ``--set`` would.
+    """
+    parts = key.split(".")
+    if len(parts) >= 2 and parts[-1].isdigit():
+        container = _lookup(data, parts[:-1])
+        if isinstance(container, list | tuple):
+            index = int(parts[-1])
+            if index >= len(container):
+                raise SettingsError(f"{key}: index {index} out of range (length {len(container)})")
+            items = list(container)
+            items[index] = value
+            apply_override(data, ".".join(parts[:-1]), tuple(items))
+            return
+    current = _lookup(data, parts)
+    if isinstance(current, list | tuple) and isinstance(value, str):
+        parsed = parse_value(value)
+        apply_override(data, key, tuple(parsed) if isinstance(parsed, list) else parsed)
+    else:
+        apply_override(data, key, value)
 
 
 class LiveSettings(Generic[S]):

@@ -68,6 +68,15 @@ class LockstepGate:
         self.frame = frame
         self.deadline = (self.clock() if now is None else now) + timeout
 
+    def supersede(self, frame: int) -> None:
+        """Await ``frame`` instead, within the deadline already running (if open).
+
+        For a stage that may be down: frames that keep coming must not restart the wait
+        for it each time, or a stage that never answers would hold every frame forever.
+        """
+        if self.frame is not None:
+            self.frame = frame
+
     def close(self) -> None:
         """Stop awaiting (the frame was answered, or its wait is given up)."""
         self.frame = None

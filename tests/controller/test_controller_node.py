@@ -3,7 +3,6 @@ fail-safe stops, live settings, exceptions."""
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -11,20 +10,19 @@ from typing import Any
 import numpy as np
 import pytest
 
-from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PLAN, POSE, settings_topic
+from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PLAN, POSE
 from schemas.messages import (
     CbfGrid,
     CbfParams,
     Goal,
     PoseEstimate,
-    SettingsUpdate,
     VelocityCommand,
 )
-from services.bus import FakeBus, FakeHub
 from services.controller.config import ControllerSettings
-from services.controller.node import ControllerNode, updated_settings
+from services.controller.node import ControllerNode
 from services.foundation.grid_field import GridField
-from services.runtime import SettingsError, build_settings
+from services.runtime import SettingsError, build_settings, updated_settings
+from tests.node_harness import NodeHarness
 from tests.util import wait_for
 
 CENTRE = (1.5, 0.05)
@@ -66,46 +64,31 @@ def field_of(grid: CbfGrid) -> GridField:
     return GridField(grid.origin, grid.resolution, grid.h)
 
 
-class Harness:
-    """A controller node in a thread on a fake hub, and the test's side of the wire."""
+class Harness(NodeHarness[ControllerNode]):
+    """A controller node on the fake hub, and the test's side of the wire (peer "test")."""
 
     def __init__(self, overrides: list[str]) -> None:
-        self.hub = FakeHub()
-        self.test = FakeBus("test", self.hub)
-        self.cmds = self.test.queue(CMD_VEL, maxlen=1000)
-        self.plans = self.test.queue(PLAN, maxlen=1000)
-        self.pose_pub = self.test.publisher(POSE)
-        self.grid_pub = self.test.publisher(CBF_GRID)
-        self.goal_pub = self.test.publisher(GOAL)
-        self.settings_pub = self.test.publisher(settings_topic("controller"))
-        self.bus = FakeBus("controller", self.hub)
-        self.node = ControllerNode(self.bus, build_settings(ControllerSettings, None, overrides))
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
-
-    def __enter__(self) -> Harness:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(10.0)
-        assert not self.thread.is_alive()
+        settings = build_settings(ControllerSettings, None, overrides)
+        super().__init__("controller", lambda bus: ControllerNode(bus, settings))
+        self.cmds = self.peer("test").queue(CMD_VEL, maxlen=1000)
+        self.plans = self.peer("test").queue(PLAN, maxlen=1000)
 
     def pose(
         self, n: int, x: float = 0.0, y: float = 0.0, theta: float = 0.0, stamp: float | None = None
     ) -> PoseEstimate:
-        return self.pose_pub.put(
-            PoseEstimate(
-                x=x, y=y, theta=theta, frame_seq=n, stamp=0.2 * n if stamp is None else stamp
-            )
+        msg = PoseEstimate(
+            x=x, y=y, theta=theta, frame_seq=n, stamp=0.2 * n if stamp is None else stamp
         )
+        return self.publish("test", POSE, msg)
 
     def goal(self, x: float = GOAL_XY[0], y: float = GOAL_XY[1], **kw: Any) -> Goal:
-        return self.goal_pub.put(Goal(x=x, y=y, **kw))
+        return self.publish("test", GOAL, Goal(x=x, y=y, **kw))
 
     def grid(self, n: int = -1, stamp: float | None = None) -> CbfGrid:
-        return self.grid_pub.put(disk_grid(n, 0.2 * max(n, 0) if stamp is None else stamp))
+        return self.put_grid(disk_grid(n, 0.2 * max(n, 0) if stamp is None else stamp))
+
+    def put_grid(self, grid: CbfGrid) -> CbfGrid:
+        return self.publish("test", CBF_GRID, grid)
 
     def command(self, n: int | None = None, timeout: float = 10.0) -> VelocityCommand:
         """The next command (for frame n when given; others are skipped)."""
@@ -119,10 +102,7 @@ class Harness:
         return wait_for(next_one, timeout, f"command for frame {n}")
 
     def settings(self, **values: Any) -> None:
-        self.settings_pub.put(SettingsUpdate(service="controller", values=values))
-
-    def counter(self, name: str) -> int:
-        return self.bus.status.get(name)
+        self.update(values)
 
 
 @pytest.fixture
@@ -183,7 +163,7 @@ def test_a_newer_pose_supersedes_the_waiting_one(lockstep: Harness) -> None:
     h.grid(4)
     h.goal()
     h.pose(5)
-    wait_for(lambda: h.node._pending is not None, 10.0, "pose 5 waiting for its grid")
+    wait_for(lambda: h.node.waiting.pose is not None, 10.0, "pose 5 waiting for its grid")
     h.pose(6, x=0.1)
     wait_for(lambda: h.counter("poses_superseded") == 1, 10.0, "pose 6 superseding pose 5")
     grid = h.grid(6)
@@ -320,7 +300,7 @@ def test_map_age_is_the_age_of_the_library_not_of_the_grid_message(lockstep: Har
     h = lockstep
     h.goal()
     old = disk_grid(0, 0.0)
-    h.grid_pub.put(old.model_copy(update={"stamp": 3.2, "frame_seq": 16}))
+    h.put_grid(old.model_copy(update={"stamp": 3.2, "frame_seq": 16}))
     h.pose(16, stamp=3.2)
     cmd = h.command(16)
     assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("stale_map", 0, 0, 0)
@@ -339,7 +319,7 @@ def test_a_degraded_grid_stops_the_robot_with_the_cbf_reason(lockstep: Harness) 
     assert h.command(3).status == "ok"
     reason = "library seq 4 rejected: objects: duplicate id 2"
     resent = disk_grid(3, 0.6).model_copy(update={"stamp": 0.8, "frame_seq": 4, "degraded": reason})
-    h.grid_pub.put(resent)
+    h.put_grid(resent)
     h.pose(4)
     cmd = h.command(4)
     assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("stale_map", 0, 0, 0)
@@ -356,7 +336,7 @@ def test_a_resent_grid_of_the_same_library_does_not_renew_the_map_in_wall_time()
     grid_timeout = 0.3
     with Harness(["clock=realtime", f"grid_timeout={grid_timeout}"]) as h:
         base = disk_grid(0, 0.0)
-        h.grid_pub.put(base)
+        h.put_grid(base)
         t_data = time.time()
         h.goal()
         n = iter(range(10_000))
@@ -365,7 +345,7 @@ def test_a_resent_grid_of_the_same_library_does_not_renew_the_map_in_wall_time()
             k = next(n)
             # the same library's grid again, with a new header each time (as the CBF
             # re-sends it), and a pose at the same sim time: only wall time ages the data
-            h.grid_pub.put(base.model_copy(update={"frame_seq": k}))
+            h.put_grid(base.model_copy(update={"frame_seq": k}))
             h.pose(k, stamp=0.0)
             c = h.command(k)
             return c if c.status == "stale_map" else None
@@ -461,7 +441,7 @@ def test_a_bad_settings_update_is_counted_and_ignored(
 
 def test_settings_update_for_another_service_is_rejected(lockstep: Harness) -> None:
     h = lockstep
-    h.settings_pub.put(SettingsUpdate(service="cbf", values={"gamma_bar": 0.05}))
+    h.update({"gamma_bar": 0.05}, service="cbf")
     wait_for(lambda: h.counter("settings_rejected") == 1, 10.0, "settings rejected")
     assert h.node.settings.gamma_bar == 0.1
 
@@ -482,7 +462,7 @@ def test_a_bad_grid_is_counted_and_the_previous_one_kept(lockstep: Harness) -> N
     h.goal()
     wait_for(lambda: h.node.grid is not None, 10.0, "the good grid taken")
     empty = np.zeros((0, 4), np.float32)
-    h.grid_pub.put(
+    h.put_grid(
         CbfGrid(
             origin=[0.0, 0.0],
             resolution=0.05,

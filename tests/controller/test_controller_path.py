@@ -14,7 +14,8 @@ from schemas.messages import Path
 from services.controller.config import ControllerSettings
 from services.controller.mpc import MpcCbf
 from services.controller.path import PathGeometry, PathTracker, ProgressMonitor
-from tests.controller.test_controller_node import GOAL, Harness
+from tests.controller.test_controller_node import GOAL_XY as GOAL
+from tests.controller.test_controller_node import Harness
 from tests.util import wait_for
 
 
@@ -83,7 +84,7 @@ def up_first(n: int, goal: tuple[float, float] = GOAL) -> Path:
 
 def test_node_follows_a_fresh_path_and_falls_back_to_the_goal_without_one() -> None:
     with Harness(["grid_wait=5.0", "path_wait=0.3", "pose_timeout=30.0"]) as h:
-        path_pub = h.test.publisher(PATH)
+        path_pub = h.peer("test").publisher(PATH)
         h.goal()
         h.grid(1)
         path_pub.put(up_first(1))
@@ -133,14 +134,31 @@ def test_node_says_stuck_when_the_robot_makes_no_progress() -> None:
 
 def test_realtime_follows_the_newest_path_until_it_is_older_than_path_timeout() -> None:
     with Harness(["clock=realtime", "path_timeout=1.0"]) as h:
-        path_pub = h.test.publisher(PATH)
+        path_pub = h.peer("test").publisher(PATH)
         h.goal()
         h.grid(1)
         path_pub.put(up_first(1))
-        wait_for(lambda: h.node.path is not None, 5.0, "path taken")
+        wait_for(lambda: h.node.following.path is not None, 5.0, "path taken")
         h.pose(1)
         assert h.command(1).vy > 0.3 and h.counter("reference.path") == 1
         h.grid(8)
         h.pose(8)  # 1.4 s of sim time after the path's stamp: too old to follow
         h.command(8)
         assert h.counter("reference.goal") == 1 and h.counter("path_wait_timeouts") == 0
+
+
+def test_poses_that_keep_coming_do_not_restart_the_wait_for_a_missing_path() -> None:
+    # the planner is down; the same frame's grid and pose arrive again and again (as a
+    # sender retrying does): the path wait runs from the first, and the pose is answered
+    with Harness(["grid_wait=5.0", "path_wait=0.5", "pose_timeout=30.0"]) as h:
+        h.goal()
+
+        def resend() -> bool:
+            h.grid(0)
+            h.pose(0)
+            return h.counter("path_wait_timeouts") >= 1
+
+        wait_for(resend, 10.0, "the path wait to time out", interval=0.05)
+        cmd = h.command(0)
+        assert cmd.status == "ok" and h.counter("reference.goal") >= 1
+        assert h.counter("poses_superseded") >= 1

@@ -94,3 +94,21 @@ def test_closing_ends_the_wait() -> None:
     clock.t = 1.0
     gate.close()
     assert not gate.is_open and not gate.expired() and not gate.answers(1)
+
+
+def test_superseding_keeps_the_running_deadline() -> None:
+    clock = FakeClock(0.0)
+    gate = LockstepGate(clock, accept_newer=True)
+    gate.open(1, 1.0)
+    clock.t = 0.6
+    gate.supersede(2)
+    assert gate.frame == 2 and gate.deadline == 1.0
+    assert not gate.answers(1) and gate.answers(2)
+    clock.t = 1.0
+    assert gate.verdict(1) == "timed_out"
+
+
+def test_superseding_a_closed_gate_opens_nothing() -> None:
+    gate = LockstepGate(FakeClock())
+    gate.supersede(3)
+    assert not gate.is_open and gate.frame is None
