@@ -30,11 +30,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from summary import record
 
+from services.cbf.builder import GridBuilder
+from services.cbf.compose import build_grid
 from services.cbf.config import CbfSettings
-from services.cbf.core import GridBuilder, ObjectTsdf, build_grid, grid_geometry
+from services.cbf.objects import CbfObject, grid_geometry
 
 
-def box(rng: np.random.Generator, object_id: int, voxel: float, trunc: float = 0.3) -> ObjectTsdf:
+def box(rng: np.random.Generator, object_id: int, voxel: float, trunc: float = 0.3) -> CbfObject:
     """A random upright box TSDF (observed everywhere, truncated) near the origin."""
     half = rng.uniform(0.1, 0.4, size=2)
     height = rng.uniform(0.4, 1.2)
@@ -61,7 +63,7 @@ def box(rng: np.random.Generator, object_id: int, voxel: float, trunc: float = 0
         axis=-1,
     )
     sdf = np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(axis=-1), 0)
-    return ObjectTsdf(
+    return CbfObject(
         id=object_id,
         stationarity=int(rng.integers(0, 2)),
         consistency=float(rng.uniform(0.4, 1.0)),
@@ -72,7 +74,7 @@ def box(rng: np.random.Generator, object_id: int, voxel: float, trunc: float = 0
     )
 
 
-def area_margin(objects: list[ObjectTsdf], side: float) -> float:
+def area_margin(objects: list[CbfObject], side: float) -> float:
     """The margin that makes the grid span ``side`` metres along the longer axis."""
     lo = np.min([o.origin[:2] for o in objects], axis=0)
     hi = np.max(

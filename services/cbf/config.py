@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 class CbfSettings(BaseModel):
     """Parameters of the object-aware CBF grid.
 
-    Rule for unobserved space (see ``services.cbf.core``): voxels with weight 0 are
+    Rule for unobserved space (see ``services.cbf.compose``): voxels with weight 0 are
     ignored everywhere, so they neither create obstacle surface nor clear it. A grid
     cell that no object observes in the height band gets no surface and therefore
     ``h = cutoff`` unless it lies near some observed surface. The inside of an object

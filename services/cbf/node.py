@@ -19,13 +19,14 @@ reason, so no reader can take it for a map of the newest data (the controller st
 on it with ``stale_map``). Before the first good grid nothing is published. The next
 good library returns the state to ``running`` and ``degraded`` to None.
 
-Live settings (SettingsUpdate with ``service == "cbf"``; dotted keys as ``--set``):
-all or nothing. The update is applied to the current settings and re-validated
-strictly by :class:`CbfSettings` (so ``True`` is not a number and ``"0.5"`` not a
-float); if there is a good library it is also rebuilt with the new settings, and an
-update that library cannot be built with (e.g. a resolution that makes the grid
-exceed ``max_cells``) is rejected too. An applied update publishes the rebuilt grid at
-once. Counted: ``settings_applied``, ``settings_rejected`` (with the reason logged).
+Live settings (`services.runtime.LiveSettings`: SettingsUpdate with ``service ==
+"cbf"``; dotted keys as ``--set``): all or nothing. The update is applied to the current
+settings and re-validated strictly by :class:`CbfSettings` (so ``True`` is not a number
+and ``"0.5"`` not a float); if there is a good library it is also rebuilt with the new
+settings, and an update that library cannot be built with (e.g. a resolution that makes
+the grid exceed ``max_cells``) is rejected too. An applied update publishes the rebuilt
+grid at once. Counted: ``settings_applied``, ``settings_rejected`` (the reason in
+``last_error``, logged once).
 
 Other counters: ``grids_published`` (every grid sent, re-publications included),
 ``grids_republished`` (the last good grid sent again for a rejected library),
@@ -48,13 +49,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.keys import CBF_GRID, OBJECTS, settings_topic
+from schemas.keys import CBF_GRID, OBJECTS
 from schemas.messages import CbfGrid, CbfParams, ObjectLibrary, SettingsUpdate
-from services.bus import Bus, Latest, Queue
+from services.bus import Bus, Latest
+from services.cbf.builder import GridBuilder
+from services.cbf.compose import CbfGridResult
 from services.cbf.config import CbfSettings
-from services.cbf.core import CbfGridResult, GridBuilder, ObjectTsdf
 from services.cbf.errors import CbfError
-from services.runtime import SettingsError, serve, updated_settings
+from services.cbf.objects import CbfObject
+from services.runtime import LiveSettings, SettingsError, serve
 
 log = logging.getLogger("semnav.cbf")
 
@@ -62,14 +65,12 @@ POLL_S = 0.1
 """s: longest wait of the loop between looks at the stop event."""
 BUILD_AVG_WEIGHT = 0.2
 """Weight of the newest build in ``build_us_avg`` (about ten builds of memory)."""
-MAX_LOGGED_REASONS = 100
-"""Distinct rejection reasons logged before they are only counted."""
 
 
-def library_objects(library: ObjectLibrary) -> list[ObjectTsdf]:
+def library_objects(library: ObjectLibrary) -> list[CbfObject]:
     """The core's view of a decoded library (arrays are shared, not copied)."""
     return [
-        ObjectTsdf(
+        CbfObject(
             id=o.id,
             stationarity=o.stationarity,
             consistency=o.consistency,
@@ -83,8 +84,9 @@ def library_objects(library: ObjectLibrary) -> list[ObjectTsdf]:
 
 
 def grid_message(result: CbfGridResult, lib: LibraryInput) -> CbfGrid:
-    """The wire CbfGrid of ``lib``'s built grid, header stamped with ``lib`` (seq,
-    wall_time and source are left to the publisher).
+    """The wire CbfGrid of ``lib``'s built grid, header stamped with ``lib``.
+
+    Its seq, wall_time and source are left to the publisher.
     """
     return CbfGrid(
         stamp=lib.stamp,
@@ -117,11 +119,12 @@ class LibraryInput:
     """Sensor frame the library derives from."""
     source: str
     """Publishing service of the library."""
-    objects: list[ObjectTsdf]
+    objects: list[CbfObject]
     """Its objects in the core's form."""
 
     @classmethod
     def of(cls, library: ObjectLibrary) -> LibraryInput:
+        """What the node keeps of a decoded library (arrays shared, not copied)."""
         map_stamp = library.stamp if library.map_stamp is None else library.map_stamp
         return cls(
             library.seq,
@@ -138,9 +141,8 @@ class CbfNode:
 
     def __init__(self, bus: Bus, settings: CbfSettings) -> None:
         self.bus = bus
-        self.settings = settings
+        self.live = LiveSettings(bus, settings)
         self.libraries: Latest[ObjectLibrary] = bus.latest(OBJECTS)
-        self.updates: Queue[SettingsUpdate] = bus.queue(settings_topic(bus.service), maxlen=64)
         self.pub = bus.publisher(CBF_GRID)
         self.good: LibraryInput | None = None
         """The last library that built into a grid."""
@@ -151,7 +153,6 @@ class CbfNode:
         self.rejected: str | None = None
         """Why the newest library built no grid (None if it did): the grids' ``degraded``."""
         self._build_avg_us: float | None = None
-        self._logged: set[str] = set()
         self.builder = GridBuilder()
         """Rebuilds only the objects that changed since the last library (same grid)."""
 
@@ -173,8 +174,9 @@ class CbfNode:
         return grid_message(result, lib)
 
     def publish(self, grid: CbfGrid) -> None:
-        """Send ``grid`` stamped with the newest library's stamp and frame_seq, and
-        ``degraded`` with why it is not built from that library (None if it is).
+        """Send ``grid`` stamped with the newest library's stamp and frame_seq.
+
+        Its ``degraded`` says why it is not built from that library (None if it is).
         """
         update: dict[str, object] = {"degraded": self.rejected}
         if self.latest is not None:
@@ -184,12 +186,6 @@ class CbfNode:
         self.bus.status.count("grids_published")
         self.bus.status.tick()
 
-    def _log_once(self, level: int, text: str) -> None:
-        if text in self._logged or len(self._logged) >= MAX_LOGGED_REASONS:
-            return
-        self._logged.add(text)
-        log.log(level, "%s (further occurrences are only counted)", text)
-
     # -- inputs -------------------------------------------------------------------------
     def handle_library(self, library: ObjectLibrary) -> None:
         """Build and publish one library; on rejection re-publish the last good grid."""
@@ -198,11 +194,8 @@ class CbfNode:
             lib = LibraryInput.of(library)
             grid = self.build(lib, self.settings)
         except CbfError as exc:
-            self.bus.status.count("libraries_rejected")
-            text = f"library seq {library.seq} rejected: {exc}"
-            self.bus.status.last_error = text[:500]
-            self._log_once(logging.WARNING, f"library rejected: {exc}")
-            self._fall_back(text)
+            self.bus.status.refuse("libraries", f"library seq {library.seq}: {exc}")
+            self._fall_back(f"library seq {library.seq} rejected: {exc}")
             return
         except Exception as exc:  # a core bug must not stall the lockstep loop
             self.bus.status.error("build", exc)
@@ -219,36 +212,39 @@ class CbfNode:
             self.bus.status.count("grids_republished")
             self.publish(self.grid)
 
+    @property
+    def settings(self) -> CbfSettings:
+        """The settings in force (changed only through live updates)."""
+        return self.live.current
+
     def apply_settings(self, update: SettingsUpdate) -> bool:
-        """Apply one update all or nothing; True if applied (``self.grid`` then rebuilt)."""
-        try:
-            if update.service != self.bus.service:
+        """Apply one update all or nothing; True if applied (``self.grid`` then rebuilt).
+
+        The update is refused too if the last good library cannot be built with it.
+        """
+        rebuilt: list[CbfGrid] = []
+
+        def check(new: CbfSettings) -> None:
+            if self.good is None:
+                return
+            try:
+                rebuilt.append(self.build(self.good, new))
+            except CbfError as exc:
                 raise SettingsError(
-                    f"service: update is for {update.service!r}, this is {self.bus.service!r}"
-                )
-            new = updated_settings(self.settings, dict(update.values))
-            grid = None if self.good is None else self.build(self.good, new)
-        except (SettingsError, CbfError) as exc:
-            self.bus.status.count("settings_rejected")
-            reason = str(exc)
-            if isinstance(exc, CbfError):
-                reason = f"the current library cannot be built with them: {reason}"
-            self.bus.status.last_error = f"settings {dict(update.values)} rejected: {reason}"[:500]
-            log.warning("settings %s rejected: %s", dict(update.values), reason)
+                    f"the current library cannot be built with them: {exc}"
+                ) from None
+
+        if self.live.apply(update, check) is None:
             return False
-        changed = {k: v for k, v in new.model_dump().items() if getattr(self.settings, k) != v}
-        self.settings = new
-        if grid is not None:
-            self.grid = grid
-        self.bus.status.count("settings_applied")
-        log.info("settings applied: %s", changed or "no change")
+        if rebuilt:
+            self.grid = rebuilt[0]
         return True
 
     # -- loop ---------------------------------------------------------------------------
     def step(self) -> None:
         """Handle everything that arrived: settings first, then the newest library."""
         rebuilt = False
-        for update in self.updates.drain():
+        for update in self.live.updates.drain():
             rebuilt |= self.apply_settings(update) and self.good is not None
         library = self.libraries.take()
         if library is not None:
@@ -257,10 +253,12 @@ class CbfNode:
             self.publish(self.grid)
 
     def run(self, stop: threading.Event) -> None:
+        """The service loop (`services.runtime.serve`) until ``stop`` is set."""
         serve(self.bus, self.step, stop, POLL_S)
 
 
 def run(bus: Bus, settings: CbfSettings, stop: threading.Event) -> None:
+    """Service entry point (`services.runtime.service_main`)."""
     node = CbfNode(bus, settings)
     bus.start()
     log.info(

@@ -12,7 +12,7 @@ lower at the same distance from a likely-dynamic or inconsistent object, the pat
 more room from those. Free space (``h = cutoff``) costs 1.
 
 Unobserved space. The CBF grid gives ``h = cutoff`` to every cell that no object observes
-(see ``services.cbf.core``): inside the grid, unobserved and observed-free look the same,
+(see ``services.cbf.compose``): inside the grid, unobserved and observed-free look the same,
 and the library cannot tell them apart either, since the mapper keeps TSDFs only around
 objects and no free-space map exists in the contract. What the map certainly says nothing
 about is everything outside the grid (which covers every object's voxel grid plus the

@@ -8,16 +8,10 @@ import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
 
+from services.cbf.compose import CbfGridResult
 from services.cbf.config import CbfSettings
-from services.cbf.core import (
-    Z_TOLERANCE,
-    ZERO_LEVEL_TOLERANCE,
-    CbfGridResult,
-    ObjectTsdf,
-    grid_geometry,
-    object_slope_bias,
-    sample_surface,
-)
+from services.cbf.objects import CbfObject, grid_geometry, object_slope_bias
+from services.cbf.surface import Z_TOLERANCE, ZERO_LEVEL_TOLERANCE, sample_surface
 from services.foundation.grid_field import GridField
 
 F64 = npt.NDArray[np.float64]
@@ -55,7 +49,7 @@ def box_tsdf(
     z_bottom: float = 0.0,
     origin_offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
     observed_depth: float | None = None,
-) -> ObjectTsdf:
+) -> CbfObject:
     """Truncated TSDF of a box standing on z = z_bottom, observed everywhere.
 
     The voxel lattice is ``k * voxel + origin_offset``; the grid covers the box's
@@ -78,7 +72,7 @@ def box_tsdf(
     weight = np.ones(sdf.shape, dtype=np.float32)
     if observed_depth is not None:
         weight[sdf < -observed_depth] = 0.0
-    return ObjectTsdf(
+    return CbfObject(
         id=object_id,
         stationarity=stationarity,
         consistency=consistency,
@@ -90,7 +84,7 @@ def box_tsdf(
 
 
 def reference_surface(
-    obj: ObjectTsdf, settings: CbfSettings, origin: F64, nx: int, ny: int
+    obj: CbfObject, settings: CbfSettings, origin: F64, nx: int, ny: int
 ) -> npt.NDArray[np.bool_]:
     """Zero-level set of an object on the full grid, computed independently.
 
@@ -134,7 +128,7 @@ def reference_surface(
 
 
 def brute_force_h(
-    objects: list[ObjectTsdf], settings: CbfSettings
+    objects: list[CbfObject], settings: CbfSettings
 ) -> tuple[F64, list[tuple[int, F64]]]:
     """h by an explicit minimum over every zero-level cell of every object.
 

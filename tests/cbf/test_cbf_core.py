@@ -11,16 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
+from services.cbf.compose import build_grid
 from services.cbf.config import CbfSettings
-from services.cbf.core import (
-    CbfError,
-    ObjectTsdf,
-    build_grid,
-    grid_geometry,
-    object_slope_bias,
-    sample_surface,
-    validate_library,
-)
+from services.cbf.errors import CbfError
+from services.cbf.objects import CbfObject, grid_geometry, object_slope_bias, validate_library
+from services.cbf.surface import sample_surface
 from tests.cbf.cbf_fixtures import (
     box_sdf,
     box_tsdf,
@@ -220,7 +215,7 @@ def test_partially_unobserved_voxels_are_ignored() -> None:
 Box = tuple[np.ndarray, np.ndarray, float]  # centre (3,), half extents (3,), heading
 
 
-def _boxes(draw: st.DrawFn, max_objects: int = 4) -> tuple[list[ObjectTsdf], list[Box]]:
+def _boxes(draw: st.DrawFn, max_objects: int = 4) -> tuple[list[CbfObject], list[Box]]:
     n = draw(st.integers(1, max_objects))
     objs, boxes = [], []
     for i in range(n):
@@ -246,7 +241,7 @@ def _boxes(draw: st.DrawFn, max_objects: int = 4) -> tuple[list[ObjectTsdf], lis
     return objs, boxes
 
 
-def _library(draw: st.DrawFn) -> list[ObjectTsdf]:
+def _library(draw: st.DrawFn) -> list[CbfObject]:
     return _boxes(draw)[0]
 
 
@@ -256,7 +251,7 @@ box_libraries = st.composite(_boxes)
 
 @settings(max_examples=12, deadline=None)
 @given(objs=libraries(), mode=st.sampled_from(["semantic", "geometric"]))
-def test_matches_brute_force_minimum_over_surface_cells(objs: list[ObjectTsdf], mode: str) -> None:
+def test_matches_brute_force_minimum_over_surface_cells(objs: list[CbfObject], mode: str) -> None:
     cfg = SMALL.model_copy(update={"mode": mode, "resolution": 0.1})
     r = build_grid(objs, cfg)
     h_bf, terms = brute_force_h(objs, cfg)
@@ -300,7 +295,7 @@ def test_matches_brute_force_at_default_settings() -> None:
 @settings(max_examples=15, deadline=None)
 @given(objs=libraries(), dropout=st.sampled_from([0.0, 0.3, 0.8]), seed=st.integers(0, 2**16))
 def test_zero_level_set_matches_reference_sampler(
-    objs: list[ObjectTsdf], dropout: float, seed: int
+    objs: list[CbfObject], dropout: float, seed: int
 ) -> None:
     """The core's sampling equals map_coordinates of weight-masked distances + fill_holes,
     also with scattered unobserved voxels."""
@@ -322,7 +317,7 @@ def test_zero_level_set_matches_reference_sampler(
 
 @settings(max_examples=12, deadline=None)
 @given(objs=libraries(), mode=st.sampled_from(["semantic", "geometric"]))
-def test_h_is_lipschitz_with_the_largest_slope(objs: list[ObjectTsdf], mode: str) -> None:
+def test_h_is_lipschitz_with_the_largest_slope(objs: list[CbfObject], mode: str) -> None:
     cfg = SMALL.model_copy(update={"mode": mode})
     r = build_grid(objs, cfg)
     L = max(object_slope_bias(o, cfg)[0] for o in objs)
@@ -344,7 +339,7 @@ def test_h_is_lipschitz_with_the_largest_slope(objs: list[ObjectTsdf], mode: str
 @settings(max_examples=12, deadline=None)
 @given(lib=box_libraries(), mode=st.sampled_from(["semantic", "geometric"]))
 def test_h_is_negative_inside_every_object(
-    lib: tuple[list[ObjectTsdf], list[Box]], mode: str
+    lib: tuple[list[CbfObject], list[Box]], mode: str
 ) -> None:
     objs, boxes = lib
     cfg = SMALL.model_copy(update={"mode": mode})
@@ -362,7 +357,7 @@ def test_h_is_negative_inside_every_object(
 @settings(max_examples=12, deadline=None)
 @given(objs=libraries(), data=st.data())
 def test_lowering_consistency_never_shrinks_the_unsafe_region(
-    objs: list[ObjectTsdf], data: st.DataObject
+    objs: list[CbfObject], data: st.DataObject
 ) -> None:
     k = data.draw(st.integers(0, len(objs) - 1))
     factor = data.draw(st.floats(0.0, 0.99))
@@ -380,11 +375,11 @@ def test_lowering_consistency_never_shrinks_the_unsafe_region(
 # ---- validation -------------------------------------------------------------------
 
 
-def _good() -> ObjectTsdf:
+def _good() -> CbfObject:
     return box_tsdf((0.0, 0.0), (0.3, 0.3), object_id=5)
 
 
-def _nan_distance() -> ObjectTsdf:
+def _nan_distance() -> CbfObject:
     o = _good()
     d = o.distance.copy()
     d[3, 4, 5] = np.nan

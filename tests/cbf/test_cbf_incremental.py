@@ -8,12 +8,15 @@ import dataclasses
 import numpy as np
 import pytest
 
+from services.cbf.builder import GridBuilder
+from services.cbf.compose import build_grid
 from services.cbf.config import CbfSettings
-from services.cbf.core import CbfError, GridBuilder, ObjectTsdf, build_grid
+from services.cbf.errors import CbfError
+from services.cbf.objects import CbfObject
 from tests.cbf.cbf_fixtures import box_tsdf
 
 
-def random_object(rng: np.random.Generator, oid: int) -> ObjectTsdf:
+def random_object(rng: np.random.Generator, oid: int) -> CbfObject:
     voxel = float(rng.choice([0.05, 0.05, 0.04]))
     return box_tsdf(
         (float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2))),
@@ -27,7 +30,7 @@ def random_object(rng: np.random.Generator, oid: int) -> ObjectTsdf:
     )
 
 
-def mutate(rng: np.random.Generator, objs: list[ObjectTsdf], next_id: int) -> int:
+def mutate(rng: np.random.Generator, objs: list[CbfObject], next_id: int) -> int:
     """One random change of the kinds a mapper makes (or none)."""
     kind = rng.choice(
         ["none", "tsdf", "move", "class", "ev", "same_ev", "add", "remove", "swap", "copy"]

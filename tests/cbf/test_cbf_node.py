@@ -22,9 +22,11 @@ from schemas.messages import (
     Tsdf,
 )
 from services.bus import FakeBus, FakeHub
+from services.cbf.builder import GridBuilder
+from services.cbf.compose import build_grid
 from services.cbf.config import CbfSettings
-from services.cbf.core import GridBuilder, ObjectTsdf, build_grid
 from services.cbf.node import CbfNode
+from services.cbf.objects import CbfObject
 from services.foundation.grid_field import GridField
 from tests.cbf.cbf_fixtures import box_tsdf, crossing
 from tests.util import wait_for
@@ -33,7 +35,7 @@ DEFAULT = CbfSettings()
 CELL = DEFAULT.resolution
 
 
-def two_boxes() -> list[ObjectTsdf]:
+def two_boxes() -> list[CbfObject]:
     """Box 3: 1.0 m x 0.6 m at the origin, E[v] = 1, s = 1 (its +x face at x = 0.5);
     box 7: 0.6 m square at (-2.5, 1.0), E[v] = 0.5, s = 0, well away from +x of box 3."""
     return [
@@ -43,7 +45,7 @@ def two_boxes() -> list[ObjectTsdf]:
 
 
 def library_message(
-    objects: list[ObjectTsdf], stamp: float = 0.0, frame_seq: int = -1
+    objects: list[CbfObject], stamp: float = 0.0, frame_seq: int = -1
 ) -> ObjectLibrary:
     """An ObjectLibrary/1 carrying the given TSDFs (the other fields plausible fillers)."""
     return ObjectLibrary(
@@ -109,7 +111,7 @@ class Harness:
     def state(self) -> str:
         return self.bus.status.state
 
-    def send(self, objects: list[ObjectTsdf], stamp: float, frame_seq: int) -> ObjectLibrary:
+    def send(self, objects: list[CbfObject], stamp: float, frame_seq: int) -> ObjectLibrary:
         return self.libraries.put(library_message(objects, stamp, frame_seq))
 
     def grid(self, what: str = "grid") -> CbfGrid:
@@ -149,25 +151,25 @@ def test_library_in_grid_out_matches_the_core(harness: Harness) -> None:
     assert harness.state() == "running"
 
 
-def _far_apart(objs: list[ObjectTsdf]) -> list[ObjectTsdf]:
+def _far_apart(objs: list[CbfObject]) -> list[CbfObject]:
     # 300 m apart on both axes: 6000 x 6000 cells at 5 cm, over max_cells = 4e6
     return [objs[0], box_tsdf((300.0, 300.0), (0.3, 0.3), object_id=7)]
 
 
-def _duplicate_ids(objs: list[ObjectTsdf]) -> list[ObjectTsdf]:
+def _duplicate_ids(objs: list[CbfObject]) -> list[CbfObject]:
     return [objs[0], dataclasses.replace(objs[1], id=objs[0].id)]
 
 
-def _huge_voxels(objs: list[ObjectTsdf]) -> list[ObjectTsdf]:
+def _huge_voxels(objs: list[CbfObject]) -> list[CbfObject]:
     return [objs[0], dataclasses.replace(objs[1], voxel_size=1.5)]
 
 
-def _empty_tsdf(objs: list[ObjectTsdf]) -> list[ObjectTsdf]:
+def _empty_tsdf(objs: list[CbfObject]) -> list[CbfObject]:
     empty = np.zeros((0, 4, 4), dtype=np.float32)
     return [objs[0], dataclasses.replace(objs[1], distance=empty, weight=empty)]
 
 
-def _negative_weight(objs: list[ObjectTsdf]) -> list[ObjectTsdf]:
+def _negative_weight(objs: list[CbfObject]) -> list[CbfObject]:
     w = objs[1].weight.copy()
     w[3, 3, 3] = -1.0
     return [objs[0], dataclasses.replace(objs[1], weight=w)]
@@ -185,7 +187,7 @@ BAD_LIBRARIES = [
 
 @pytest.mark.parametrize(("make_bad", "reason"), BAD_LIBRARIES)
 def test_rejected_library_republishes_the_last_good_grid(
-    harness: Harness, make_bad: Callable[[list[ObjectTsdf]], list[ObjectTsdf]], reason: str
+    harness: Harness, make_bad: Callable[[list[CbfObject]], list[CbfObject]], reason: str
 ) -> None:
     good = two_boxes()
     bad = library_message(make_bad(good), 2.2, 11)
@@ -262,7 +264,7 @@ def test_unexpected_build_failure_is_counted_and_the_loop_goes_on(
     real = GridBuilder.build
     calls: list[int] = []
 
-    def flaky(self: GridBuilder, objects: list[ObjectTsdf], settings: CbfSettings) -> Any:
+    def flaky(self: GridBuilder, objects: list[CbfObject], settings: CbfSettings) -> Any:
         calls.append(1)
         if len(calls) == 1:
             raise RuntimeError("boom")

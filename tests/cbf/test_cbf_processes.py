@@ -8,8 +8,8 @@ import pytest
 from schemas.keys import CBF_GRID, OBJECTS, settings_topic, status_topic
 from schemas.messages import CbfGrid, ObjectLibrary, SettingsUpdate
 from services.bus import Bus
+from services.cbf.compose import build_grid
 from services.cbf.config import CbfSettings
-from services.cbf.core import build_grid
 from services.foundation.grid_field import GridField
 from tests.cbf.test_cbf_node import library_message, two_boxes, zero_contour_from_face
 from tests.conftest import Procs

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from services.cbf.compose import build_grid
 from services.cbf.config import CbfSettings
-from services.cbf.core import build_grid
 from services.foundation.errors import GridFieldError
 from services.foundation.grid_field import GridField
 from tests.cbf.cbf_fixtures import box_tsdf, field

@@ -1,0 +1,246 @@
+"""Object library -> object-aware CBF grid (docs/math.md section 2), pure numpy/scipy.
+
+Algorithm, for every object ``i`` with TSDF ``M_i`` (world frame, positive outside):
+
+1. Sampling. The 2D grid lives on the global lattice ``x = k * resolution`` (so grids of
+   successive libraries line up). At every cell centre inside the xy extent of the
+   object's voxel grid, and for every voxel layer whose centre height satisfies
+   ``0 < z <= theta_z``, ``M_i`` is interpolated bilinearly in xy from its *observed*
+   voxels (weight > 0; the bilinear weights are renormalised over the observed corners;
+   a sample with no observed corner is unobserved). Layers are the voxel layers
+   themselves, so the trilinear interpolant is exact in z at every sample. (Where cell
+   centres sit on voxel columns this is a plain gather; otherwise a cell whose
+   corners decide the outcome, since the value is their convex combination, is not
+   interpolated, and only the cells along the contour are.)
+2. 2.5D band and zero-level set. ``A_i = min_z |M_i|`` over the observed samples of
+   the band; the object's surface cells are ``A_i <= theta_zero`` (compared with a
+   1 um tolerance for float32 rounding).
+3. Inside. A cell whose band contains an observed negative distance is inside object
+   ``i``; so is a cell enclosed (4-connected) by the object's own surface and inside
+   cells. Both join the object's zero-level set. Without this a cell deep inside a large
+   object, where ``|M|`` is the truncation distance, would look far from any surface and
+   come out safe. With it ``h = -bias_i < 0`` everywhere inside, and distances seen
+   from outside are unchanged (the outer band already encloses the interior).
+4. Object-aware EDF. ``h_i(p) = slope_i * dist(p, S_i) - bias_i`` with the exact
+   Euclidean distance between cell centres (``scipy.ndimage.distance_transform_edt``),
+   where semantic mode uses ``slope_i = lambda_c E[v_i]`` and
+   ``bias_i = [lambda_s (1 - s_i) + s_i] b`` and geometric mode ``slope_i = 1``,
+   ``bias_i = b``. Objects sharing ``(slope, bias)`` share one transform. Each
+   transform runs on a window: the group's surface bounding box grown by
+   ``(cutoff + bias_i) / slope_i``, beyond which ``h_i >= cutoff`` anyway, so the
+   crop changes nothing.
+5. ``h = min(min_i h_i, cutoff)``; ``object_id`` is the object attaining the minimum
+   where it is below the cutoff, -1 elsewhere.
+
+Each object keeps all of its own surface cells. MATH.md takes the global TSDF
+``min_i M_i`` before the absolute value; the two agree wherever objects do not
+interpenetrate, and where they do the per-object form only adds surface cells (it is
+never less safe).
+
+Unobserved space: unobserved voxels are ignored. A cell that no object observes gets
+no surface and ends up at ``cutoff`` unless it is near an observed surface. An object
+seen from one side only is obstacle up to the depth its TSDF observed as negative;
+deeper unobserved parts behind it count as inside only once they are enclosed by the
+object's surface cells.
+
+Grid extent: the xy extents of all voxel grids plus ``settings.margin`` on every side,
+snapped outward to the lattice. An empty library gives a single cell at (0, 0) with
+``h = cutoff``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from scipy import ndimage
+
+from services.cbf.config import CbfSettings
+from services.cbf.objects import (
+    F32,
+    F64,
+    CbfObject,
+    grid_geometry,
+    object_slope_bias,
+    validate_library,
+)
+from services.cbf.surface import SurfaceWindow, sample_surface
+
+I32 = npt.NDArray[np.int32]
+
+
+@dataclass(frozen=True, eq=False)
+class CbfGridResult:
+    """The CBF on a 2D grid; ``h[iy, ix]`` is at ``origin + (ix, iy) * resolution``."""
+
+    origin: F64
+    """(2,) world-frame xy of the centre of cell [0, 0], m."""
+    resolution: float
+    """Cell size, m."""
+    h: F32
+    """(ny, nx) CBF value, indexed [iy, ix]; < 0 unsafe, == cutoff far from everything."""
+    object_id: I32
+    """(ny, nx) id of the object attaining the minimum, -1 where h is at the cutoff."""
+    mode: Literal["semantic", "geometric"]
+    """Which CBF this is (settings.mode)."""
+    params: dict[str, float]
+    """theta_z, theta_zero, cutoff, bias, lambda_c, lambda_s used for this grid."""
+
+
+@dataclass(frozen=True, eq=False)
+class GroupField:
+    """The term ``slope * dist - bias`` of one group of objects sharing (slope, bias).
+
+    It is kept on the window ``[wy0:wy1, wx0:wx1]`` of the grid beyond which it is
+    >= cutoff.
+    """
+
+    wy0: int
+    wy1: int
+    wx0: int
+    wx1: int
+    h: F64
+    """(wy1 - wy0, wx1 - wx0) the group's h_i."""
+    ids: I32 | int
+    """Object attaining it per cell, or the one id of a one-object group."""
+
+
+Members = list[tuple[int, SurfaceWindow]]
+
+
+def object_groups(
+    objects: Sequence[CbfObject],
+    windows: Sequence[SurfaceWindow | None],
+    settings: CbfSettings,
+) -> dict[tuple[float, float], Members]:
+    """Objects with a zero-level set, grouped by (slope, bias) in library order."""
+    groups: dict[tuple[float, float], Members] = {}
+    for obj, win in zip(objects, windows, strict=True):
+        if win is not None:
+            groups.setdefault(object_slope_bias(obj, settings), []).append((obj.id, win))
+    return groups
+
+
+def group_field(
+    slope: float, bias: float, members: Members, settings: CbfSettings, nx: int, ny: int
+) -> GroupField:
+    """One distance transform for a group (step 4 of the module docstring)."""
+    res, cutoff = settings.resolution, settings.cutoff
+    # cells further than reach from the group's surface have h_i >= cutoff
+    reach_cells = math.inf if slope <= 0.0 else (cutoff + bias) / slope / res
+    pad = nx + ny if not reach_cells < nx + ny else math.ceil(reach_cells) + 1
+    bx0 = min(w.ix0 for _, w in members)
+    by0 = min(w.iy0 for _, w in members)
+    bx1 = max(w.ix0 + w.mask.shape[1] for _, w in members)
+    by1 = max(w.iy0 + w.mask.shape[0] for _, w in members)
+    wx0, wy0 = max(bx0 - pad, 0), max(by0 - pad, 0)
+    wx1, wy1 = min(bx1 + pad, nx), min(by1 + pad, ny)
+    surface = np.zeros((wy1 - wy0, wx1 - wx0), dtype=bool)
+    owner = np.full(surface.shape, -1, dtype=np.int32) if len(members) > 1 else None
+    for oid, w in members:
+        sl = (
+            slice(w.iy0 - wy0, w.iy0 - wy0 + w.mask.shape[0]),
+            slice(w.ix0 - wx0, w.ix0 - wx0 + w.mask.shape[1]),
+        )
+        if owner is not None:
+            # first object of the library wins a cell two objects share
+            owner[sl][w.mask & ~surface[sl]] = oid
+        surface[sl] |= w.mask
+    if owner is None:
+        dist = ndimage.distance_transform_edt(~surface, sampling=res)
+        ids: I32 | int = members[0][0]
+    else:
+        dist, (niy, nix) = ndimage.distance_transform_edt(
+            ~surface, sampling=res, return_indices=True
+        )
+        ids = owner[niy, nix]
+    return GroupField(wy0, wy1, wx0, wx1, slope * dist - bias, ids)
+
+
+def apply_group(
+    h: F64, object_id: I32, f: GroupField, box: tuple[int, int, int, int] | None = None
+) -> None:
+    """Step 5 for one group: take its term where it is below the current minimum.
+
+    Only on ``box`` = (y0, y1, x0, x1) of the grid, if given.
+    """
+    y0, y1, x0, x1 = f.wy0, f.wy1, f.wx0, f.wx1
+    if box is not None:
+        y0, y1 = max(y0, box[0]), min(y1, box[1])
+        x0, x1 = max(x0, box[2]), min(x1, box[3])
+        if y0 >= y1 or x0 >= x1:
+            return
+    h_i = f.h[y0 - f.wy0 : y1 - f.wy0, x0 - f.wx0 : x1 - f.wx0]
+    h_win = h[y0:y1, x0:x1]
+    id_win = object_id[y0:y1, x0:x1]
+    better = h_i < h_win
+    h_win[better] = h_i[better]
+    if isinstance(f.ids, np.ndarray):
+        id_win[better] = f.ids[y0 - f.wy0 : y1 - f.wy0, x0 - f.wx0 : x1 - f.wx0][better]
+    else:
+        id_win[better] = f.ids
+
+
+def grid_params(settings: CbfSettings) -> dict[str, float]:
+    """The parameters a grid was built with (CbfParams' fields; m and unitless)."""
+    return {
+        "theta_z": settings.theta_z,
+        "theta_zero": settings.theta_zero,
+        "cutoff": settings.cutoff,
+        "bias": settings.bias,
+        "lambda_c": settings.lambda_c,
+        "lambda_s": settings.lambda_s,
+    }
+
+
+def build_grid(objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridResult:
+    """Build the CBF grid of a library (validates it first; raises :class:`CbfError`)."""
+    validate_library(objects, settings)
+    origin, nx, ny = grid_geometry(objects, settings)
+    h = np.full((ny, nx), settings.cutoff, dtype=np.float64)
+    object_id = np.full((ny, nx), -1, dtype=np.int32)
+    windows = [sample_surface(obj, settings, origin, nx, ny) for obj in objects]
+    for (slope, bias), members in object_groups(objects, windows, settings).items():
+        apply_group(h, object_id, group_field(slope, bias, members, settings, nx, ny))
+    return CbfGridResult(
+        origin=origin,
+        resolution=settings.resolution,
+        h=h.astype(np.float32),
+        object_id=object_id,
+        mode=settings.mode,
+        params=grid_params(settings),
+    )
+
+
+def compose_box(
+    h: F64,
+    object_id: I32,
+    fields: Sequence[GroupField],
+    box: tuple[int, int, int, int],
+    cutoff: float,
+) -> None:
+    """Step 5 of every group, in order, on ``box`` = (y0, y1, x0, x1) of the grid, at once.
+
+    The first of (cutoff, group 1, group 2, ...) attaining the per-cell minimum is what
+    applying the groups one after another with a strict ``<`` keeps.
+    """
+    y0, y1, x0, x1 = box
+    shape = (y1 - y0, x1 - x0)
+    inside = [f for f in fields if f.wy0 < y1 and y0 < f.wy1 and f.wx0 < x1 and x0 < f.wx1]
+    vals = np.full((len(inside) + 1, *shape), np.inf)
+    ids = np.full(vals.shape, -1, dtype=np.int32)
+    vals[0] = cutoff
+    for k, f in enumerate(inside, start=1):
+        fy0, fy1 = max(f.wy0, y0), min(f.wy1, y1)
+        fx0, fx1 = max(f.wx0, x0), min(f.wx1, x1)
+        src = (slice(fy0 - f.wy0, fy1 - f.wy0), slice(fx0 - f.wx0, fx1 - f.wx0))
+        dst = (k, slice(fy0 - y0, fy1 - y0), slice(fx0 - x0, fx1 - x0))
+        vals[dst] = f.h[src]
+        ids[dst] = f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids
+    win = np.argmin(vals, axis=0)[None]
+    h[y0:y1, x0:x1] = np.take_along_axis(vals, win, axis=0)[0]
+    object_id[y0:y1, x0:x1] = np.take_along_axis(ids, win, axis=0)[0]
