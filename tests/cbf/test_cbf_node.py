@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -12,16 +11,14 @@ import numpy as np
 import pytest
 
 from schemas.codec import decode, encode
-from schemas.keys import CBF_GRID, OBJECTS, settings_topic
+from schemas.keys import CBF_GRID, OBJECTS
 from schemas.messages import (
     CbfGrid,
     GaussBetaState,
     MappedObject,
     ObjectLibrary,
-    SettingsUpdate,
     Tsdf,
 )
-from services.bus import FakeBus, FakeHub
 from services.cbf.builder import GridBuilder
 from services.cbf.compose import build_grid
 from services.cbf.config import CbfSettings
@@ -29,6 +26,7 @@ from services.cbf.node import CbfNode
 from services.cbf.objects import CbfObject
 from services.foundation.grid_field import GridField
 from tests.cbf.cbf_fixtures import box_tsdf, crossing
+from tests.node_harness import NodeHarness
 from tests.util import wait_for
 
 DEFAULT = CbfSettings()
@@ -79,46 +77,18 @@ def zero_contour_from_face(grid: CbfGrid) -> float:
     return crossing(GridField(grid.origin, grid.resolution, grid.h), (0.5, 0.0), (1.0, 0.0), 0.0)
 
 
-class Harness:
-    """A cbf node in a thread on a fake hub, with a fake mapper and a fake dashboard."""
+class Harness(NodeHarness[CbfNode]):
+    """A cbf node on the fake hub, with a fake mapper and a fake dashboard."""
 
     def __init__(self, settings: CbfSettings = DEFAULT) -> None:
-        self.hub = FakeHub()
-        self.mapper = FakeBus("mapper", self.hub)
-        self.libraries = self.mapper.publisher(OBJECTS)
-        self.dashboard = FakeBus("dashboard", self.hub)
-        self.grids = self.dashboard.queue(CBF_GRID, maxlen=100)
-        self.settings_pub = self.dashboard.publisher(settings_topic("cbf"))
-        self.bus = FakeBus("cbf", self.hub)
-        self.node = CbfNode(self.bus, settings)
-        self.bus.start()
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
-
-    def __enter__(self) -> Harness:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(10.0)
-        assert not self.thread.is_alive()
-        self.bus.close()
-
-    def counter(self, name: str) -> int:
-        return self.bus.status.get(name)
-
-    def state(self) -> str:
-        return self.bus.status.state
+        super().__init__("cbf", lambda bus: CbfNode(bus, settings))
+        self.grids = self.peer("dashboard").queue(CBF_GRID, maxlen=100)
 
     def send(self, objects: list[CbfObject], stamp: float, frame_seq: int) -> ObjectLibrary:
-        return self.libraries.put(library_message(objects, stamp, frame_seq))
+        return self.publish("mapper", OBJECTS, library_message(objects, stamp, frame_seq))
 
     def grid(self, what: str = "grid") -> CbfGrid:
         return wait_for(self.grids.take, 10.0, what)
-
-    def update(self, values: dict[str, Any], service: str = "cbf") -> None:
-        self.settings_pub.put(SettingsUpdate(service=service, values=values))
 
 
 @pytest.fixture
@@ -148,7 +118,7 @@ def test_library_in_grid_out_matches_the_core(harness: Harness) -> None:
     assert harness.counter("grids_published") == harness.counter("grids_built") >= 1
     assert harness.counter("build_us_last") > 0 and harness.counter("build_us_avg") > 0
     assert harness.counter("libraries_rejected") == 0 and harness.counter("errors") == 0
-    assert harness.state() == "running"
+    assert harness.state == "running"
 
 
 def _far_apart(objs: list[CbfObject]) -> list[CbfObject]:
@@ -195,7 +165,7 @@ def test_rejected_library_republishes_the_last_good_grid(
 
     harness.send(good, 2.0, 10)
     g0 = harness.grid("good grid")
-    harness.libraries.put(bad)
+    harness.publish("mapper", OBJECTS, bad)
     g1 = harness.grid("re-published grid")
     assert (g1.stamp, g1.frame_seq) == (2.2, 11)  # the lockstep loop keeps flowing
     assert g1.library_seq == g0.library_seq == 0  # ... and a reader can tell it is old:
@@ -213,20 +183,20 @@ def test_rejected_library_republishes_the_last_good_grid(
     assert harness.counter("rejected") == 0  # not a wire rejection
     last_error = harness.bus.status.last_error
     assert last_error is not None and "library seq 1" in last_error and reason in last_error
-    assert harness.state() == "degraded"
+    assert harness.state == "degraded"
 
     harness.send(good, 2.4, 12)
     g2 = harness.grid("grid of the next good library")
     assert (g2.frame_seq, g2.library_seq) == (12, 2)
     assert (g2.library_stamp, g2.library_frame_seq, g2.degraded) == (2.4, 12, None)
-    assert harness.state() == "running"
+    assert harness.state == "running"
 
 
 def test_the_grid_carries_the_librarys_map_stamp_not_its_header(harness: Harness) -> None:
     """The mapper rejected observations since t = 1.0: its library answers frame 12 at
     t = 2.4 but its content is from t = 1.0; the grid says so (the controller's map age)."""
     lib = library_message(two_boxes(), 2.4, 12).model_copy(update={"map_stamp": 1.0})
-    harness.libraries.put(lib)
+    harness.publish("mapper", OBJECTS, lib)
     g = harness.grid()
     assert (g.stamp, g.frame_seq, g.library_stamp, g.library_frame_seq) == (2.4, 12, 1.0, 12)
     assert g.degraded is None
