@@ -68,6 +68,7 @@ class CostMap:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """(ny, nx) of the window."""
         return (int(self.density.shape[0]), int(self.density.shape[1]))
 
     def cell(self, xy: Sequence[float] | F64) -> tuple[int, int]:
@@ -77,6 +78,7 @@ class CostMap:
         return iy, ix
 
     def inside(self, cell: tuple[int, int]) -> bool:
+        """Whether ``cell`` (iy, ix) lies in the window."""
         ny, nx = self.shape
         return 0 <= cell[0] < ny and 0 <= cell[1] < nx
 
@@ -85,10 +87,11 @@ class CostMap:
         return self.origin + cells[:, ::-1].astype(np.float64) * self.resolution
 
     def sample(self, points: F64) -> F64:
-        """Density at world points (N,2): the cell containing each point, or the cheapest
-        of the cells whose common edge or corner it lies on (so the midpoint of a
-        diagonal move between two cells is as passable as the move itself);
-        ``unobserved_cost`` outside.
+        """Density at world points (N,2), world frame, m.
+
+        The density of the cell containing each point, or the cheapest of the cells whose
+        common edge or corner it lies on (so the midpoint of a diagonal move between two
+        cells is as passable as the move itself); ``unobserved_cost`` outside.
         """
         f = (points - self.origin) / self.resolution + 0.5
         base = np.floor(f).astype(np.int64)
@@ -124,8 +127,9 @@ def band_density(h: npt.NDArray[np.floating], cutoff: float, s: PlannerSettings)
 
 
 def pool_min(h: npt.NDArray[np.floating], factor: int) -> F64:
-    """Smallest value of each factor x factor block of h (ny, nx); the last blocks may be
-    partial (they take the minimum of the cells they have).
+    """Smallest value of each factor x factor block of h (ny, nx).
+
+    The last blocks may be partial (they take the minimum of the cells they have).
     """
     hh = np.asarray(h, dtype=np.float64)
     if factor == 1:
@@ -151,8 +155,9 @@ def build_costmap(
     penalties: Sequence[Penalty] = (),
     escape_from: Sequence[float] | None = None,
 ) -> CostMap:
-    """The cost map of a CBF grid ``h`` (ny, nx) [iy, ix] with cell [0, 0] at ``origin``
-    (m) and cells of ``resolution`` m.
+    """The cost map of a CBF grid ``h`` (ny, nx) [iy, ix].
+
+    Cell [0, 0] of ``h`` is at ``origin`` (world frame, m); its cells are ``resolution`` m.
 
     The window is the grid, grown to hold every ``include`` point [x, y] (robot, goal)
     plus ``settings.window_margin``; cells outside the grid cost ``unobserved_cost``.

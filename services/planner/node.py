@@ -18,10 +18,11 @@ A grid the core refuses (PlannerError: a bad shape, a window over ``max_cells``)
 counted in ``grids_rejected``, the state becomes ``degraded`` and the current path (if
 any, else ``no_map``) is published for that frame, so the chain keeps flowing.
 
-Live settings (SettingsUpdate with ``service == "planner"``, dotted keys as ``--set``):
-all or nothing, re-validated strictly; an applied update forgets the current path, so the
-next grid is planned afresh (reason ``first``). Counted: ``settings_applied``,
-``settings_rejected``.
+Live settings (`services.runtime.LiveSettings`: SettingsUpdate with ``service ==
+"planner"``, dotted keys as ``--set``): all or nothing, re-validated strictly; an applied
+update forgets the current path, so the next grid is planned afresh (reason ``first``).
+Counted: ``settings_applied``, ``settings_rejected`` (the reason in ``last_error``, logged
+once).
 
 Counters: ``paths_published``, ``plans`` (searches), ``replan.<reason>``,
 ``status.<status>`` (per published path), ``plan_us_last`` / ``plan_us_avg`` (a grid's
@@ -37,13 +38,13 @@ import time
 
 import numpy as np
 
-from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PATH, POSE, settings_topic
-from schemas.messages import CbfGrid, Goal, Path, PoseEstimate, SettingsUpdate, VelocityCommand
+from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PATH, POSE
+from schemas.messages import CbfGrid, Goal, Path, PoseEstimate, VelocityCommand
 from services.bus import Bus, Latest, Queue
 from services.planner.config import PlannerSettings
 from services.planner.errors import PlannerError
 from services.planner.replan import GlobalPlanner, PathOutcome, PlanRequest
-from services.runtime import SettingsError, serve, updated_settings
+from services.runtime import LiveSettings, serve
 
 log = logging.getLogger("semnav.planner")
 
@@ -75,18 +76,22 @@ class PlannerNode:
 
     def __init__(self, bus: Bus, settings: PlannerSettings) -> None:
         self.bus = bus
-        self.settings = settings
+        self.live = LiveSettings(bus, settings)
         self.planner = GlobalPlanner(settings)
         self.grids: Latest[CbfGrid] = bus.latest(CBF_GRID)
         self.poses: Queue[PoseEstimate] = bus.queue(POSE, maxlen=POSES_KEPT)
         self.goals: Latest[Goal] = bus.latest(GOAL)
         self.commands: Latest[VelocityCommand] = bus.latest(CMD_VEL)
-        self.updates: Queue[SettingsUpdate] = bus.queue(settings_topic(bus.service), maxlen=64)
         self.pub = bus.publisher(PATH)
         self.goal: tuple[float, float] | None = None
         self.pose_by_frame: dict[int, tuple[float, float]] = {}
         self.last: Path | None = None
         self._avg_us: float | None = None
+
+    @property
+    def settings(self) -> PlannerSettings:
+        """The settings in force (changed only through live updates)."""
+        return self.live.current
 
     # -- inputs -------------------------------------------------------------------------
     def _take_poses(self) -> None:
@@ -104,23 +109,9 @@ class PlannerNode:
             return self.pose_by_frame[max(older)]
         return self.pose_by_frame[max(self.pose_by_frame)] if self.pose_by_frame else None
 
-    def apply_settings(self, update: SettingsUpdate) -> None:
-        try:
-            if update.service != self.bus.service:
-                raise SettingsError(f"service: update is for {update.service!r}")
-            new = updated_settings(self.settings, dict(update.values))
-        except SettingsError as exc:
-            self.bus.status.count("settings_rejected")
-            self.bus.status.last_error = f"settings {dict(update.values)} rejected: {exc}"[:500]
-            log.warning("settings %s rejected: %s", dict(update.values), exc)
-            return
-        self.settings = new
-        self.planner = GlobalPlanner(new)
-        self.bus.status.count("settings_applied")
-        log.info("settings applied: %s", dict(update.values))
-
     # -- outputs ------------------------------------------------------------------------
     def publish(self, path: Path) -> None:
+        """Send ``path`` (its header already set) and count it."""
         self.last = self.pub.put(path)
         self.bus.status.count("paths_published")
         self.bus.status.count(f"status.{path.status}")
@@ -151,10 +142,8 @@ class PlannerNode:
         try:
             out = self.planner.update(req)
         except PlannerError as exc:
-            self.bus.status.count("grids_rejected")
             self.bus.status.state = "degraded"
-            self.bus.status.last_error = f"grid seq {grid.seq} rejected: {exc}"[:500]
-            log.warning("grid seq %d rejected: %s", grid.seq, exc)
+            self.bus.status.refuse("grids", f"grid seq {grid.seq}: {exc}")
             self._republish(grid)
             return
         us = (time.perf_counter_ns() - t0) // 1000
@@ -189,8 +178,10 @@ class PlannerNode:
 
     # -- loop ---------------------------------------------------------------------------
     def step(self) -> None:
-        for update in self.updates.drain():
-            self.apply_settings(update)
+        """Handle what arrived: settings first, then poses, the goal and the newest grid."""
+        new = self.live.poll()
+        if new is not None:
+            self.planner = GlobalPlanner(new)
         self._take_poses()
         goal = self.goals.take()
         grid = self.grids.take()
@@ -214,10 +205,12 @@ class PlannerNode:
             self.handle_grid(grid)
 
     def run(self, stop: threading.Event) -> None:
+        """The service loop (`services.runtime.serve`) until ``stop`` is set."""
         serve(self.bus, self.step, stop, POLL_S)
 
 
 def run(bus: Bus, settings: PlannerSettings, stop: threading.Event) -> None:
+    """Service entry point (`services.runtime.service_main`)."""
     node = PlannerNode(bus, settings)
     bus.start()
     log.info("resolution %.3f m, replan period %.1f s", settings.resolution, settings.replan_period)

@@ -96,6 +96,7 @@ class GlobalPlanner:
     last_costmap: CostMap | None = None
 
     def penalties(self, now: float) -> list[Penalty]:
+        """The stuck regions still remembered at ``now`` (s), as cost-density disks."""
         s = self.settings
         self.stuck_at = [r for r in self.stuck_at if now - r[2] <= s.stuck_memory]
         return [Penalty(x, y, s.stuck_radius, s.stuck_cost) for x, y, _ in self.stuck_at]
@@ -112,8 +113,9 @@ class GlobalPlanner:
         return True
 
     def reason(self, req: PlanRequest, cmap: CostMap, stuck: bool) -> str | None:
-        """Why the current path must be replanned for ``req`` on ``cmap``, or None to
-        keep it; ``stuck``: a new stuck region was noted for this request.
+        """Why the current path must be replanned for ``req`` on ``cmap``, or None.
+
+        None keeps it; ``stuck``: a new stuck region was noted for this request.
         """
         cur = self.current
         assert req.goal is not None

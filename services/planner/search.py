@@ -1,5 +1,6 @@
-"""Shortest path on a cost map (scikit-image's MCP_Geometric) and its line-of-sight
-shortening (pure numpy).
+"""Shortest path on a cost map and its line-of-sight shortening (pure numpy).
+
+The search is scikit-image's MCP_Geometric.
 
 ``MCP_Geometric`` is Dijkstra on the cost array in Cython: moving between neighbouring
 cells costs the mean of their densities times the step length, so the cumulative cost is
@@ -49,12 +50,14 @@ class SearchResult:
 
 
 def none(status: SearchStatus) -> SearchResult:
+    """A result without a path, for ``status``."""
     return SearchResult(status, np.zeros((0, 2)), 0.0, 0.0, 0)
 
 
 def path_cost(cmap: CostMap, waypoints: F64) -> tuple[float, bool]:
-    """(integrated density in m, crosses a blocked cell?) of a polyline (N,2), sampled at
-    half a cell.
+    """(integrated density in m, crosses a blocked cell?) of a polyline (N,2), m.
+
+    Sampled at half a cell.
     """
     if waypoints.shape[0] < 2:
         return 0.0, False
@@ -76,14 +79,16 @@ def path_cost(cmap: CostMap, waypoints: F64) -> tuple[float, bool]:
 
 
 def polyline_length(waypoints: F64) -> float:
+    """Length of a polyline (N,2), m (0 for fewer than two points)."""
     if waypoints.shape[0] < 2:
         return 0.0
     return float(np.hypot(*np.diff(waypoints, axis=0).T).sum())
 
 
 def _segments(cmap: CostMap, a: F64, ends: F64) -> F64:
-    """Costs (m) of the straight segments from a (2,) to each of ends (C,2), inf where a
-    segment crosses a blocked cell; sampled at half a cell of the longest.
+    """Costs (m) of the straight segments from a (2,) to each of ends (C,2).
+
+    Inf where a segment crosses a blocked cell; sampled at half a cell of the longest.
     """
     vec = ends - a
     seg = np.hypot(vec[:, 0], vec[:, 1])
@@ -95,9 +100,10 @@ def _segments(cmap: CostMap, a: F64, ends: F64) -> F64:
 
 
 def shorten(cmap: CostMap, points: F64, cumulative: F64, tolerance: float) -> F64:
-    """Line-of-sight shortening of a cell path ``points`` (N,2) whose cumulative cost
-    (m) at each point is ``cumulative`` (N,); returns the kept points (first and last
-    always kept).
+    """Line-of-sight shortening of a cell path ``points`` (N,2).
+
+    ``cumulative`` (N,) is its cumulative cost (m) at each point; returns the kept
+    points (first and last always kept).
 
     From each anchor the path jumps to the farthest acceptable later point: a shortcut is
     acceptable when it is free and costs at most ``(1 + tolerance)`` times the cell path

@@ -2,60 +2,46 @@
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
-from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PATH, POSE, settings_topic
+from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PATH, POSE
 from schemas.messages import (
     CbfGrid,
     CbfParams,
     Goal,
     Path,
     PoseEstimate,
-    SettingsUpdate,
     VelocityCommand,
 )
-from services.bus import FakeBus, FakeHub
 from services.planner.config import PlannerSettings
 from services.planner.node import PlannerNode
+from tests.node_harness import NodeHarness
 from tests.planner.test_planner_core import RES, u_field
 from tests.util import wait_for
 
 PARAMS = CbfParams(theta_z=1.0, theta_zero=0.15, cutoff=1.8, bias=0.75, lambda_c=3.0, lambda_s=2.0)
 
 
-class Harness:
+class Harness(NodeHarness[PlannerNode]):
+    """A planner node on the fake hub, and the test's side of the wire (peer "test")."""
+
     def __init__(self, settings: PlannerSettings | None = None) -> None:
-        self.hub = FakeHub()
-        self.test = FakeBus("test", self.hub)
-        self.paths = self.test.queue(PATH, maxlen=1000)
-        self.grid_pub = self.test.publisher(CBF_GRID)
-        self.pose_pub = self.test.publisher(POSE)
-        self.goal_pub = self.test.publisher(GOAL)
-        self.cmd_pub = self.test.publisher(CMD_VEL)
-        self.settings_pub = self.test.publisher(settings_topic("planner"))
-        self.bus = FakeBus("planner", self.hub)
-        self.node = PlannerNode(self.bus, settings or PlannerSettings())
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
+        node_settings = settings or PlannerSettings()
+        super().__init__("planner", lambda bus: PlannerNode(bus, node_settings))
+        self.paths = self.peer("test").queue(PATH, maxlen=1000)
         self.h, _, _ = u_field()
-
-    def __enter__(self) -> Harness:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(10.0)
 
     def frame(self, n: int, x: float = 0.5, h: np.ndarray | None = None) -> Path:
         """Pose then grid of frame n, as the pipeline sends them; the path for frame n."""
-        self.pose_pub.put(PoseEstimate(x=x, y=0.0, theta=0.0, frame_seq=n, stamp=0.2 * n))
+        pose = PoseEstimate(x=x, y=0.0, theta=0.0, frame_seq=n, stamp=0.2 * n)
+        self.publish("test", POSE, pose)
         hh = self.h if h is None else h
-        self.grid_pub.put(
+        self.publish(
+            "test",
+            CBF_GRID,
             CbfGrid(
                 origin=[-0.5, -4.5],
                 resolution=RES,
@@ -68,7 +54,7 @@ class Harness:
                 library_frame_seq=n,
                 frame_seq=n,
                 stamp=0.2 * n,
-            )
+            ),
         )
 
         def path_n() -> Path | None:
@@ -89,7 +75,7 @@ def harness() -> Iterator[Harness]:
 def test_one_path_per_grid_planned_then_kept(harness: Harness) -> None:
     h = harness
     assert h.frame(0).status == "no_goal"
-    h.goal_pub.put(Goal(x=7.5, y=0.0))
+    h.publish("test", GOAL, Goal(x=7.5, y=0.0))
     wait_for(lambda: h.node.goal is not None, 5.0, "goal taken")
     first = h.frame(1)
     assert first.status == "ok" and first.reason == "first" and first.library_seq == 1
@@ -105,10 +91,12 @@ def test_one_path_per_grid_planned_then_kept(harness: Harness) -> None:
 
 def test_a_stuck_command_makes_a_replan_with_the_region_penalised(harness: Harness) -> None:
     h = harness
-    h.goal_pub.put(Goal(x=7.5, y=0.0))
+    h.publish("test", GOAL, Goal(x=7.5, y=0.0))
     wait_for(lambda: h.node.goal is not None, 5.0, "goal taken")
     h.frame(1)
-    h.cmd_pub.put(
+    h.publish(
+        "test",
+        CMD_VEL,
         VelocityCommand(
             vx=0.0,
             vy=0.0,
@@ -120,7 +108,7 @@ def test_a_stuck_command_makes_a_replan_with_the_region_penalised(harness: Harne
             grid_seq=1,
             frame_seq=1,
             stamp=0.2,
-        )
+        ),
     )
     wait_for(lambda: h.node.commands.peek() is not None, 5.0, "command in")
     p = h.frame(2)
@@ -130,7 +118,7 @@ def test_a_stuck_command_makes_a_replan_with_the_region_penalised(harness: Harne
 
 def test_a_bad_grid_is_counted_and_the_last_path_goes_out_again() -> None:
     with Harness(PlannerSettings(max_cells=20_000)) as h:
-        h.goal_pub.put(Goal(x=7.5, y=0.0))
+        h.publish("test", GOAL, Goal(x=7.5, y=0.0))
         wait_for(lambda: h.node.goal is not None, 5.0, "goal taken")
         good = h.frame(1)
         assert good.status == "ok"
@@ -143,8 +131,8 @@ def test_a_bad_grid_is_counted_and_the_last_path_goes_out_again() -> None:
 
 def test_live_settings_all_or_nothing(harness: Harness) -> None:
     h = harness
-    h.settings_pub.put(SettingsUpdate(service="planner", values={"band_weight": 8.0}))
-    h.settings_pub.put(SettingsUpdate(service="planner", values={"resolution": -1.0}))
+    h.update({"band_weight": 8.0})
+    h.update({"resolution": -1.0})
     wait_for(lambda: h.bus.status.get("settings_rejected") == 1, 5.0, "rejection")
     assert h.bus.status.get("settings_applied") == 1
     assert h.node.settings.band_weight == 8.0 and h.node.settings.resolution == 0.1
@@ -164,6 +152,6 @@ def test_path_message_refuses_inconsistent_waypoints_by_name() -> None:
 
 def test_a_goal_before_any_grid_is_answered_with_no_map(harness: Harness) -> None:
     h = harness
-    h.goal_pub.put(Goal(x=7.5, y=0.0))
+    h.publish("test", GOAL, Goal(x=7.5, y=0.0))
     p = wait_for(h.paths.take, 5.0, "the no_map answer")
     assert p.status == "no_map" and p.goal == [7.5, 0.0] and p.waypoints.shape == (0, 2)
