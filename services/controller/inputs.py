@@ -42,6 +42,11 @@ class ReceivedGrid:
     @classmethod
     def of(cls, grid: CbfGrid, now: float, previous: ReceivedGrid | None) -> ReceivedGrid:
         """``grid`` received at ``now`` after ``previous``; raises GridFieldError if bad."""
+        # GridField copies h to float64 and checks it is finite, which CbfGrid/2's codec
+        # already guarantees. Kept: sampling the float32 array directly gives bit-equal
+        # values and gradients (measured), but GridField is the foundation's, shared with
+        # callers of unchecked arrays, and the MPC's last bits depend on the memory
+        # alignment of its inputs, so fewer copies can still move a lockstep run's bits.
         field = GridField(grid.origin, grid.resolution, grid.h)
         same_data = previous is not None and map_data(previous.msg) == map_data(grid)
         data_received = previous.data_received if previous is not None and same_data else now
