@@ -179,9 +179,9 @@ class PlannerNode:
     # -- loop ---------------------------------------------------------------------------
     def step(self) -> None:
         """Handle what arrived: settings first, then poses, the goal and the newest grid."""
-        new = self.live.poll()
-        if new is not None:
-            self.planner = GlobalPlanner(new)
+        settings = self.live.poll()
+        if settings is not None:
+            self.planner = GlobalPlanner(settings)
         self._take_poses()
         goal = self.goals.take()
         grid = self.grids.take()
