@@ -167,9 +167,17 @@ def test_a_newer_pose_supersedes_the_waiting_one(lockstep: Harness) -> None:
     h.pose(6, x=0.1)
     wait_for(lambda: h.counter("poses_superseded") == 1, 10.0, "pose 6 superseding pose 5")
     grid = h.grid(6)
-    cmd = h.command()
-    assert (cmd.frame_seq, cmd.grid_seq) == (6, grid.seq)
-    assert len(h.cmds) == 0  # pose 5 got no command
+    seen: list[VelocityCommand] = []
+
+    def command_6() -> VelocityCommand | None:
+        seen.extend(h.cmds.drain())
+        return next((c for c in seen if c.frame_seq == 6), None)
+
+    cmd = wait_for(command_6, 10.0, "the command for pose 6")
+    assert cmd.grid_seq == grid.seq
+    # pose 5 got no command (a slow test thread may see stale-pose stops before any pose)
+    assert all(c.frame_seq in (-1, 6) for c in seen), [c.frame_seq for c in seen]
+    assert all(c.status == "stale_input" for c in seen if c.frame_seq == -1)
 
 
 def test_lockstep_stops_when_the_frames_grid_does_not_come_within_grid_wait() -> None:
