@@ -8,7 +8,7 @@ from schemas.keys import CBF_GRID, OBJECTS, RESET, status_topic
 from schemas.messages import CbfGrid, Reset, ServiceStatus
 from services.bus import Bus
 from services.cbf.config import CbfSettings
-from services.cbf.core import build_grid
+from services.cbf.compose import build_grid
 from tests.cbf.test_cbf_node import library_message, two_boxes
 from tests.conftest import Procs
 from tests.util import wait_for
