@@ -38,8 +38,8 @@ from schemas.messages import (  # noqa: E402
 )
 from services.bus import FakeBus, FakeHub  # noqa: E402
 from services.recorder.config import RecorderSettings  # noqa: E402
-from services.recorder.mcapio import read_raw  # noqa: E402
 from services.recorder.node import Recorder  # noqa: E402
+from services.recorder.reader import read_raw  # noqa: E402
 
 H, W = 240, 320
 CONFIGS = [("zstd", True), ("zstd", False), ("lz4", True), ("none", True)]

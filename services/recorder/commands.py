@@ -21,8 +21,10 @@ import httpx
 from services.bus import Bus, BusConfig, open_bus
 from services.recorder.config import RecorderSettings, ReplaySettings
 from services.recorder.errors import RecordingError, SchemaMismatchError
-from services.recorder.mcapio import FileInfo, check_schemas, info, read_raw
-from services.recorder.node import Recorder, Replayer
+from services.recorder.node import Recorder
+from services.recorder.replayer import Replayer
+from services.recorder.reader import FileInfo, info, read_raw
+from services.recorder.schema_check import check_schemas
 from services.recorder.stack import ReplayStack, replay_settings
 
 DEFAULT_API = "http://127.0.0.1:7450"

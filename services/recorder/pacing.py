@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 from schemas.codec import unpack
 from schemas.errors import WireError
-from services.recorder.mcapio import RawMessage
+from services.recorder.reader import RawMessage
 
 FRAME_KEY = "sim/frame"
 

@@ -50,7 +50,7 @@ def make_app(sup: Supervisor) -> FastAPI:
             "ready": sup.ready.is_set(),
             "stack": sup.stack.name,
             "startup_seconds": sup.startup_seconds,
-            "router": sup._client_endpoints(),
+            "router": sup.stack.router.client_endpoints(),
             "namespace": sup.stack.namespace,
         }
 

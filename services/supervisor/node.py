@@ -188,7 +188,7 @@ class Supervisor:
     # -- process handling -----------------------------------------------------------------
     def command(self, spec: ServiceSpec) -> list[str]:
         cmd = [self.python, "-m", spec.python_module, "--namespace", self.stack.namespace]
-        for ep in self._client_endpoints():
+        for ep in self.stack.router.client_endpoints():
             cmd += ["--connect", ep]
         cmd += self.stack.router.client_args()  # credentials: names of files, no secrets
         if spec.config:
@@ -196,16 +196,6 @@ class Supervisor:
         for k, v in spec.set.items():
             cmd += ["--set", f"{k}={_toml_value(v)}"]
         return cmd + list(spec.args)
-
-    def _client_endpoints(self) -> list[str]:
-        out = []
-        for ep in self.stack.router.listen:
-            proto, _, addr = ep.partition("/")
-            host, _, port = addr.rpartition(":")
-            if host in ("0.0.0.0", "[::]"):
-                host = "127.0.0.1"
-            out.append(f"{proto}/{host}:{port}")
-        return out
 
     def _spawn(self, c: Child) -> None:
         cmd = self.command(c.spec)
@@ -261,7 +251,7 @@ class Supervisor:
         self.router = Router(self.stack.router)
         self.bus = open_bus(
             "supervisor",
-            self.stack.router.client_config(self.stack.namespace, self._client_endpoints()),
+            self.stack.router.client_config(self.stack.namespace),
         )
         self.alive = self.bus.liveliness()
         for c in self.children.values():

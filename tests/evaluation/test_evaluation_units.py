@@ -12,6 +12,7 @@ import pytest
 from pydantic import ValidationError
 
 from services.runner.evaluation import episodes as eps
+from services.runner.evaluation import running
 from services.runner.evaluation.config import (
     CONTROLLERS,
     EvaluationSettings,
@@ -168,7 +169,7 @@ def test_a_crashing_episode_is_an_error_row_with_its_log(
         def execute(self) -> None:
             raise RuntimeError("the stack exited (1)")
 
-    monkeypatch.setattr(eps, "_guarded_run", Boom)
+    monkeypatch.setattr(running, "_guarded_run", Boom)
     settings = EvaluationSettings(
         families="gap",
         scenes_per_family=2,
@@ -277,7 +278,7 @@ def test_ctrl_c_leaves_a_valid_partial_table(
                 raise KeyboardInterrupt
             _write_fake_run(self.out)
 
-    monkeypatch.setattr(eps, "_guarded_run", Fake)
+    monkeypatch.setattr(running, "_guarded_run", Fake)
     settings = EvaluationSettings(
         families="gap",
         scenes_per_family=2,
@@ -317,7 +318,7 @@ def test_tasks_go_to_an_existing_scheduler(tmp_path: Path) -> None:
     episodes = episodes_of(settings)
     for e in episodes:  # finished before: a retried batch only collects them
         Path(e.out).mkdir(parents=True)
-        (Path(e.out) / eps.DONE_FILE).write_text(
+        (Path(e.out) / running.DONE_FILE).write_text(
             json.dumps({"episode": e.episode, "end_reason": "goal_reached", "worker": "earlier"})
         )
     got: dict[str, list[dict[str, Any]]] = {}

@@ -32,7 +32,7 @@ from schemas.codec import validate
 from schemas.keys import schema_for
 from services.recorder.commands import replay_file
 from services.recorder.config import ReplaySettings
-from services.recorder.mcapio import info, read_raw
+from services.recorder.reader import info, read_raw
 from services.runner.config import RunSettings
 from services.runner.run import Run
 

@@ -18,17 +18,14 @@ from schemas.codec import decode, encode
 from schemas.keys import TOPICS, Topic
 from schemas.messages import CbfGrid, Frame, Goal, ObjectLibrary
 from services.bus import FakeBus, FakeHub
-from services.recorder.mcapio import (
-    check_schemas,
-    info,
-    json_schema,
-    read_raw,
-    schema_differences,
-)
+from services.recorder.mcapio import json_schema
 from services.recorder.node import Recorder
 from services.recorder.pacing import RatePacer, lockstep_steps
+from services.recorder.reader import info, read_raw
+from services.recorder.schema_check import check_schemas, schema_differences
 from services.recorder.topics import KeyFilter, check_pattern, key_matches
-from services.recorder.viewer import consistency_rgb, object_box, quaternion_xyzw
+from services.recorder.viewer_basics import consistency_rgb, quaternion_xyzw
+from services.recorder.viewer_map import object_box
 from tests.schemas.samples import SAMPLES
 
 
@@ -326,7 +323,8 @@ def test_a_path_message_becomes_a_line() -> None:
     from pydantic import Field
 
     from schemas.messages import Message, States
-    from services.recorder.viewer import ViewerState, path_points
+    from services.recorder.viewer import ViewerState
+    from services.recorder.viewer_map import path_points
 
     class Path1(Message):  # the shape of a global path message (planner/path)
         SCHEMA: ClassVar[str] = "Path/1"

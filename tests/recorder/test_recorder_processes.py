@@ -22,7 +22,8 @@ from services.bus import Bus
 from services.recorder.commands import replay_file
 from services.recorder.config import ReplaySettings
 from services.recorder.errors import SchemaMismatchError
-from services.recorder.mcapio import info, json_schema, read_raw
+from services.recorder.mcapio import json_schema
+from services.recorder.reader import info, read_raw
 from tests.conftest import Procs
 from tests.util import wait_for
 

@@ -23,7 +23,7 @@ from services.runner.commands import (
     EXIT_TIMEOUT,
     run_exit_code,
 )
-from services.runner.experiments import Finding, findings_2, findings_4
+from services.runner.findings import Finding, findings_2, findings_4
 from services.runner.progress import ProgressSettings, ProgressTracker, RunJudge, within_goal
 from services.runner.record import RunRecord
 

@@ -21,11 +21,11 @@ from services.runner.evaluation.config import EvaluationSettings
 from services.runner.evaluation.episodes import (
     COLUMNS,
     Episode,
-    done_row,
     format_row,
     plan,
 )
 from services.runner.evaluation.report import write_report
+from services.runner.evaluation.running import done_row
 from services.runner.evaluation.summary import summarise
 from services.scenes import scene_toml, write_scenes
 

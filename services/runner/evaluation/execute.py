@@ -23,7 +23,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import asdict
 from typing import Any
 
-from services.runner.evaluation.episodes import Episode, done_row, error_row, run_episode
+from services.runner.evaluation.episodes import Episode, error_row
+from services.runner.evaluation.running import done_row, run_episode
 
 Row = dict[str, Any]
 

@@ -1,0 +1,80 @@
+"""Building blocks of the viewer channels: frames, timestamps, planar poses, E[v] colours."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from foxglove.messages import (
+    Color,
+    Pose,
+    Quaternion,
+    Timestamp,
+    Vector3,
+)
+
+WORLD, BASE, BASE_EST, CAMERA = "world", "base", "base_est", "camera"
+PRUNE_EV = 0.4
+HISTORY = 2000
+"""Poses kept in a PosesInFrame path (the newest)."""
+
+View = tuple[str, Any]
+"""(topic below ``<ns>/viewer/``, a foxglove message)."""
+
+
+def stamp(t: float) -> Timestamp:
+    """A Foxglove Timestamp of ``t`` seconds (>= 0)."""
+    t = max(float(t), 0.0)
+    sec = math.floor(t)
+    return Timestamp(sec, min(round((t - sec) * 1e9), 999_999_999))
+
+
+def yaw_quaternion(theta: float) -> Quaternion:
+    return Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2))
+
+
+def matrix_quaternion(r: np.ndarray) -> Quaternion:
+    """Quaternion of a 3x3 rotation matrix."""
+    x, y, z, w = quaternion_xyzw(r)
+    return Quaternion(x=x, y=y, z=z, w=w)
+
+
+def quaternion_xyzw(r: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a 3x3 rotation matrix (Shepperd's method, w >= 0)."""
+    m = np.asarray(r, dtype=np.float64)
+    tr = float(m[0, 0] + m[1, 1] + m[2, 2])
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2
+        w, x = 0.25 * s, (m[2, 1] - m[1, 2]) / s
+        y, z = (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        w, x = (m[2, 1] - m[1, 2]) / s, 0.25 * s
+        y, z = (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        w, x = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s
+        y, z = 0.25 * s, (m[1, 2] + m[2, 1]) / s
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        w, x = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s
+        y, z = (m[1, 2] + m[2, 1]) / s, 0.25 * s
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    return float(x), float(y), float(z), float(w)
+
+
+def planar_pose(x: float, y: float, theta: float, z: float = 0.0) -> Pose:
+    return Pose(position=Vector3(x=x, y=y, z=z), orientation=yaw_quaternion(theta))
+
+
+def consistency_rgb(ev: float) -> tuple[float, float, float]:
+    """Red at E[v] <= 0.4 (pruning) through yellow (0.7) to green at 1.0."""
+    u = min(max((ev - PRUNE_EV) / (1.0 - PRUNE_EV), 0.0), 1.0)
+    return min(1.0, 2.0 * (1.0 - u)), min(1.0, 2.0 * u), 0.1
+
+
+def consistency_color(ev: float, alpha: float = 0.6) -> Color:
+    r, g, b = consistency_rgb(ev)
+    return Color(r=r, g=g, b=b, a=alpha)

@@ -1,0 +1,92 @@
+"""Running one episode: a guarded run on a fresh stack, its row stored in its folder.
+
+A finished episode leaves ``episode.json`` (:data:`DONE_FILE`) in its folder, written
+last, so that a resumed evaluation or a retried Dask batch skips it; a crash becomes an
+``error`` row with its log instead.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from services.runner.config import RunSettings
+from services.runner.evaluation.episodes import Episode, episode_row, error_row
+
+DONE_FILE = "episode.json"
+"""The finished row of an episode in its folder (written last: its presence = done)."""
+
+
+def done_row(ep: Episode) -> dict[str, Any] | None:
+    """The stored row of an episode already done (not an error), else None."""
+    path = Path(ep.out) / DONE_FILE
+    with contextlib.suppress(OSError, ValueError):
+        row: dict[str, Any] = json.loads(path.read_text())
+        if row.get("end_reason") != "error" and row.get("episode") == ep.episode:
+            return row
+    return None
+
+
+def _guarded_run(settings: RunSettings) -> Any:
+    """A :class:`services.runner.run.Run` whose stack a watchdog process stops if this
+    process dies mid-episode (:mod:`services.runner.evaluation.watchdog`).
+    """
+    import os
+    import subprocess
+    import sys
+
+    from services.runner.run import Run
+
+    class GuardedRun(Run):
+        def _start_stack(self) -> None:
+            super()._start_stack()
+            assert self.stack is not None and self.stack.proc is not None
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "services.runner.evaluation.watchdog",
+                    str(os.getpid()),
+                    str(self.stack.proc.pid),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+
+    return GuardedRun(settings, progress=False)
+
+
+def run_episode(ep: Episode, worker: str = "") -> dict[str, Any]:
+    """Run one episode on a fresh stack; a crash becomes an ``error`` row with its log
+    (``error.log`` in the folder). Never raises (but lets KeyboardInterrupt through).
+    """
+    start = time.monotonic()
+    out = Path(ep.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / DONE_FILE).unlink(missing_ok=True)
+    try:
+        _guarded_run(ep.run_settings()).execute()
+        row = episode_row(ep)
+    except Exception as exc:  # the episode is lost, the evaluation goes on
+        log = traceback.format_exc()
+        stack_log = out / "stack.log"
+        if stack_log.is_file():
+            log += "\n--- stack.log (last 200 lines) ---\n" + "\n".join(
+                stack_log.read_text(errors="replace").splitlines()[-200:]
+            )
+        (out / "error.log").write_text(log)
+        row = error_row(ep, f"{type(exc).__name__}: {exc}"[:300])
+    wall = time.monotonic() - start
+    row["wall_time"] = wall
+    run_wall = row.get("run_wall_time")
+    row["overhead"] = None if run_wall is None else wall - float(run_wall)
+    row["worker"] = worker
+    tmp = out / (DONE_FILE + ".tmp")
+    tmp.write_text(json.dumps(row, indent=1))
+    tmp.replace(out / DONE_FILE)
+    return row
