@@ -13,9 +13,9 @@
 
 from services.recorder.config import RecorderSettings, ReplaySettings
 from services.recorder.node import Recorder
-from services.recorder.replayer import Replayer
 from services.recorder.pacing import FRAME_KEY
 from services.recorder.reader import info, read_raw
+from services.recorder.replayer import Replayer
 
 __all__ = [
     "FRAME_KEY",

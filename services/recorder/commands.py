@@ -1,5 +1,6 @@
-"""``semnav record``, ``semnav replay`` and ``semnav info``: argument parsing and the
-programmatic entry points (:func:`record`, :func:`replay_file`).
+"""``semnav record``, ``semnav replay`` and ``semnav info``.
+
+Argument parsing and the programmatic entry points (:func:`record`, :func:`replay_file`).
 """
 
 from __future__ import annotations
@@ -22,8 +23,8 @@ from services.bus import Bus, BusConfig, open_bus
 from services.recorder.config import RecorderSettings, ReplaySettings
 from services.recorder.errors import RecordingError, SchemaMismatchError
 from services.recorder.node import Recorder
-from services.recorder.replayer import Replayer
 from services.recorder.reader import FileInfo, info, read_raw
+from services.recorder.replayer import Replayer
 from services.recorder.schema_check import check_schemas
 from services.recorder.stack import ReplayStack, replay_settings
 
@@ -121,7 +122,9 @@ def record(
     duration: float | None = None,
     metadata: Mapping[str, Mapping[str, str]] | None = None,
 ) -> dict[str, int]:
-    """Record ``bus`` into ``out`` until ``stop`` is set or ``duration`` s passed; the
+    """Record ``bus`` into an MCAP file until stopped or ``duration`` s passed.
+
+    Record ``bus`` into ``out`` until ``stop`` is set or ``duration`` s passed; the
     bus is started (liveliness, status) once the recorder is subscribed.
     """
     rec = Recorder(bus, out, settings=settings, viewer=settings.viewer, metadata=metadata)
@@ -147,6 +150,7 @@ def _signals_set(event: threading.Event) -> Iterator[None]:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    """``semnav record``: the wire of a live stack into ``args.out``; its exit code."""
     ns = args.namespace
     if args.connect:
         endpoints = [args.connect]
@@ -199,6 +203,7 @@ def recorded_settings(fi: FileInfo) -> dict[str, dict[str, Any]]:
 
 
 def parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``--set SERVICE.KEY=VALUE`` items as per-service settings (values as TOML literals)."""
     from services.runtime import parse_value
 
     out: dict[str, dict[str, Any]] = {}
@@ -221,7 +226,9 @@ def replay_file(
     stop: threading.Event | None = None,
     progress: bool = False,
 ) -> dict[str, Any]:
-    """Replay ``path``; returns the replayer's counts and, with ``record_to``, the
+    """Replay the file at ``path`` into a bus; the counts of what was sent (and recorded).
+
+    Replay ``path``; returns the replayer's counts and, with ``record_to``, the
     recorder's. Raises SchemaMismatchError (unless ``settings.force``) if the file's
     schemas differ from the installed ones.
     """
@@ -284,7 +291,9 @@ def replay_file(
 
 
 def _settle(rec: Recorder, stop: threading.Event, quiet: float = 0.5, limit: float = 10.0) -> None:
-    """Wait until the recorder received nothing for ``quiet`` s (the stack's answers to the
+    """Wait until the recorder has been quiet for ``quiet`` s, at most ``limit`` s.
+
+    Wait until the recorder received nothing for ``quiet`` s (the stack's answers to the
     last replayed messages are in), at most ``limit`` s.
     """
     end = time.monotonic() + limit
@@ -299,6 +308,7 @@ def _settle(rec: Recorder, stop: threading.Event, quiet: float = 0.5, limit: flo
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    """``semnav replay``: a recording into a stack (its own, or one at ``--connect``)."""
     try:
         settings = ReplaySettings(
             keys=args.keys, lockstep=args.lockstep, rate=args.rate, force=args.force
@@ -372,6 +382,7 @@ def format_info(fi: FileInfo) -> str:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
+    """``semnav info``: what a recording holds, as text or JSON."""
     try:
         fi = info(Path(args.file))
     except (OSError, RecordingError) as exc:

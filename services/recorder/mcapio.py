@@ -62,7 +62,9 @@ def model_of(suffix: str) -> type[WireMessage] | None:
 
 
 class _Unbuffered:
-    """A file that writes each record batch straight to the OS (one write call each), so
+    """A file whose every write goes straight to the OS.
+
+    A file that writes each record batch straight to the OS (one write call each), so
     that what the writer finished is in the file even if the process is killed.
     """
 
@@ -94,6 +96,8 @@ class _Unbuffered:
 
 @dataclass
 class WriterStats:
+    """Counts of a writer: messages (raw, viewer), chunks flushed by time, bytes in."""
+
     messages: int = 0
     raw: int = 0
     viewer: int = 0
@@ -224,6 +228,7 @@ class McapSink:
             self.stats.chunks_flushed_by_time += 1
 
     def metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Add a metadata record ``name`` (string keys and values) to the file."""
         self._writer.add_metadata(name, dict(data))
 
     def close(self) -> None:

@@ -133,6 +133,7 @@ class Recorder:
             self._pending_bytes -= n
 
     def start(self) -> Recorder:
+        """Start the writer thread; returns ``self``."""
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
         return self
@@ -204,7 +205,9 @@ class Recorder:
         return got
 
     def answered(self, chain: Iterable[str] = FRAME_CHAIN) -> bool:
-        """Whether every key of the frame's ``chain`` that this file has seen at all has
+        """Whether the newest frame's whole chain has been written.
+
+        Whether every key of the frame's ``chain`` that this file has seen at all has
         been written up to the newest frame (messages of different keys arrive in any
         order: a small command can overtake the large observations it derives from).
         """
@@ -214,7 +217,9 @@ class Recorder:
         return all(self.newest_frame[k] >= newest for k in chain if k in self.newest_frame)
 
     def stop(self, metadata: Mapping[str, Mapping[str, str]] | None = None) -> dict[str, int]:
-        """Write what is queued, the closing metadata (``semnav.time``,
+        """Finish the file; the counts of what was written.
+
+        Write what is queued, the closing metadata (``semnav.time``,
         ``semnav.recorder``, then ``metadata``) and finish the file.
         """
         if self.sink.closed:

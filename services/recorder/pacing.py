@@ -32,12 +32,15 @@ class RatePacer:
             raise ValueError(f"rate: {self.rate} is not > 0")
 
     def due(self, log_ns: int) -> float:
+        """Wall seconds after the first message at which the one logged at ``log_ns`` is due."""
         return max(log_ns - self.first_log_ns, 0) / 1e9 / self.rate
 
 
 @dataclass
 class Step:
-    """One lockstep step: messages to publish first, then the frame (None at the end:
+    """One lockstep step: messages to publish first, then the frame.
+
+    One lockstep step: messages to publish first, then the frame (None at the end:
     what came after the last frame).
     """
 

@@ -36,6 +36,8 @@ class RawMessage:
 
 @dataclass
 class ChannelInfo:
+    """One channel of a file: its topic, encodings, schema name, kind and message count."""
+
     topic: str
     message_encoding: str
     schema_name: str | None
@@ -64,15 +66,18 @@ class FileInfo:
 
     @property
     def messages(self) -> int:
+        """All messages of the file, every channel."""
         return sum(c.messages for c in self.channels.values())
 
     @property
     def duration_s(self) -> float:
+        """Seconds between the first and the last message's log time."""
         if self.start_ns is None or self.end_ns is None:
             return 0.0
         return (self.end_ns - self.start_ns) / 1e9
 
     def as_dict(self) -> dict[str, Any]:
+        """The summary as plain JSON data (``semnav info --json``)."""
         return {
             "path": str(self.path),
             "size_bytes": self.size_bytes,
@@ -147,7 +152,9 @@ def _schema_name(scan: _Scan, channel: Channel) -> str | None:
 def read_raw(
     path: Path, topics: set[str] | None = None, raw_only: bool = True
 ) -> Iterator[RawMessage]:
-    """The file's messages in file order (receive order), optionally only ``topics`` and
+    """The raw messages of a file, in file (receive) order.
+
+    The file's messages in file order (receive order), optionally only ``topics`` and
     by default only the raw (msgpack) channels. A file cut short by a crash yields every
     message up to the last complete chunk.
     """
@@ -176,7 +183,9 @@ def read_raw(
 
 
 def info(path: Path) -> FileInfo:
-    """Channels with message counts, time range, metadata, schemas; reads the whole file
+    """What a file holds: channels, counts, time range, metadata and schemas.
+
+    Channels with message counts, time range, metadata, schemas; reads the whole file
     (so counts are right for a file cut short too).
     """
     path = Path(path)

@@ -72,6 +72,7 @@ class Replayer:
         return sum(c.get(f"received.{key}", 0) for c in self._received.values())
 
     def wanted(self, messages: Iterable[RawMessage]) -> list[RawMessage]:
+        """The messages of ``messages`` this replay publishes (keys it replays)."""
         return [m for m in messages if m.key is not None and self.filter(m.key)]
 
     def run(
@@ -88,7 +89,9 @@ class Replayer:
         return self.counts
 
     def _await_routes(self, keys: set[str], stop: threading.Event) -> None:
-        """Declare a publisher per key and wait until each has a subscriber (a message
+        """Declare a publisher per key and wait until each has a subscriber.
+
+        Declare a publisher per key and wait until each has a subscriber (a message
         put before its route exists is lost), at most ``ready_timeout`` s in all.
         """
         for k in sorted(keys):
@@ -121,7 +124,9 @@ class Replayer:
                 self.counts["frames"] += 1
 
     def _deliver_first(self, m: RawMessage, stop: threading.Event) -> None:
-        """Publish a message nothing has received yet until a service counts it (routes
+        """Publish a message until a service counts it (the first one of its key).
+
+        Publish a message nothing has received yet until a service counts it (routes
         to a freshly started stack appear asynchronously).
         """
         assert m.key is not None

@@ -1,4 +1,4 @@
-"""Do a file's message schemas match the installed ones? (``semnav replay``'s check)
+"""Whether a file's message schemas match the installed ones (``semnav replay``'s check).
 
 A schema differs when a constraint differs (types, required fields, enums, bounds ...);
 keywords that only document (``title``, ``description``, ``examples``) are ignored.
@@ -82,7 +82,9 @@ def _diff(
 
 
 def schema_differences(recorded: Mapping[str, Any], installed: Mapping[str, Any]) -> list[str]:
-    """Where two JSON Schemas of one message differ, each as ``field <path>: ...``
+    """Where two JSON Schemas of one message differ.
+
+    Where two JSON Schemas of one message differ, each as ``field <path>: ...``
     (documentation keywords ignored).
     """
     out: list[str] = []
@@ -91,7 +93,9 @@ def schema_differences(recorded: Mapping[str, Any], installed: Mapping[str, Any]
 
 
 def check_schemas(file_schemas: Mapping[str, bytes]) -> list[str]:
-    """Every difference between a file's message schemas and the installed contract, as
+    """Every difference between a file's schemas and the installed contract.
+
+    Every difference between a file's message schemas and the installed contract, as
     ``<Schema>: field <path>: ...``; a schema the installed contract lacks is one too.
     """
     problems: list[str] = []

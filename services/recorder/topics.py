@@ -56,6 +56,7 @@ class KeyFilter:
         self.exclude = tuple(check_pattern(p) for p in exclude)
 
     def __call__(self, suffix: str) -> bool:
+        """Whether key ``suffix`` is recorded (included and not excluded)."""
         return any(key_matches(p, suffix) for p in self.include) and not any(
             key_matches(p, suffix) for p in self.exclude
         )

@@ -140,6 +140,7 @@ class PathHistory:
     poses: deque[tuple[float, float, float]] = field(default_factory=deque)
 
     def add(self, x: float, y: float, theta: float) -> None:
+        """Append a pose (world frame: m, m, rad), keeping the newest ``maxlen``."""
         self.poses.append((x, y, theta))
         while len(self.poses) > self.maxlen:
             self.poses.popleft()
@@ -217,6 +218,7 @@ def truth_views(g: GroundTruth, history: PathHistory) -> list[View]:
 
 
 def estimate_views(p: PoseEstimate, history: PathHistory) -> list[View]:
+    """The estimated base's transform and path so far (``base_est``)."""
     return pose_views(p.stamp, p.x, p.y, p.theta, BASE_EST, "poses/estimated", history)
 
 

@@ -31,6 +31,7 @@ def stamp(t: float) -> Timestamp:
 
 
 def yaw_quaternion(theta: float) -> Quaternion:
+    """The quaternion of a rotation by ``theta`` rad about z."""
     return Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2))
 
 
@@ -66,6 +67,7 @@ def quaternion_xyzw(r: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def planar_pose(x: float, y: float, theta: float, z: float = 0.0) -> Pose:
+    """A Pose at (x, y, z) m with heading ``theta`` rad about z."""
     return Pose(position=Vector3(x=x, y=y, z=z), orientation=yaw_quaternion(theta))
 
 
@@ -76,5 +78,6 @@ def consistency_rgb(ev: float) -> tuple[float, float, float]:
 
 
 def consistency_color(ev: float, alpha: float = 0.6) -> Color:
+    """The colour of consistency ``ev`` (red at the pruning threshold, green at 1)."""
     r, g, b = consistency_rgb(ev)
     return Color(r=r, g=g, b=b, a=alpha)

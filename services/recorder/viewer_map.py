@@ -49,7 +49,9 @@ from services.recorder.viewer_basics import (
 
 
 def object_box(o: MappedObject) -> tuple[np.ndarray, np.ndarray] | None:
-    """Centre (3,) in the world and size (3,) in the object's frame of the object's
+    """The box of a mapped object's observed near-surface voxels.
+
+    Centre (3,) in the world and size (3,) in the object's frame of the object's
     near-surface observed voxels, or None if it has none.
     """
     t = o.tsdf
@@ -73,7 +75,9 @@ def object_box(o: MappedObject) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def library_views(lib: ObjectLibrary) -> list[View]:
-    """Every mapped object as a box coloured by E[v] with a label (id, class, E[v],
+    """Every mapped object as a box coloured by E[v], with a label.
+
+    Every mapped object as a box coloured by E[v] with a label (id, class, E[v],
     static/dynamic); the update replaces all earlier objects.
     """
     ts = stamp(lib.stamp)
@@ -133,7 +137,9 @@ def library_views(lib: ObjectLibrary) -> list[View]:
 
 
 def grid_views(g: CbfGrid) -> list[View]:
-    """The CBF as a Grid on the floor: per cell ``h`` (float32, m-like) and ``object``
+    """The CBF as a Foxglove Grid on the floor.
+
+    The CBF as a Grid on the floor: per cell ``h`` (float32, m-like) and ``object``
     (int32, -1 none); row iy, column ix, the grid's corner half a cell before the centre
     of cell [0,0].
     """
@@ -169,6 +175,7 @@ def line_update(
     color: Color,
     thickness: float = 0.04,
 ) -> SceneUpdate:
+    """A SceneUpdate with one line strip ``points`` (world frame, m) named ``name``."""
     line = LinePrimitive(
         type=LinePrimitiveLineType.LineStrip,
         pose=Pose(
@@ -192,7 +199,9 @@ def plan_views(p: Plan) -> list[View]:
 
 
 def path_points(msg: Message) -> np.ndarray | None:
-    """The (N,2+) float array of a path message: its first 2-D float field with 2 or 3
+    """The (N,2+) float array of a path message, or None.
+
+    The (N,2+) float array of a path message: its first 2-D float field with 2 or 3
     columns (x, y[, theta or z]); None if it has none.
     """
     for name in type(msg).model_fields:
@@ -208,7 +217,9 @@ def path_points(msg: Message) -> np.ndarray | None:
 
 
 def path_views(msg: Message) -> list[View]:
-    """A global path (any message with an (N,2|3) float array, e.g. ``planner/path``)
+    """A global path as a blue line 3 cm above the floor.
+
+    A global path (any message with an (N,2|3) float array, e.g. ``planner/path``)
     as a blue line 3 cm above the floor.
     """
     pts = path_points(msg)

@@ -25,12 +25,15 @@ class RegionReach:
 
 
 def truth_at(rec: RunRecord, t: float) -> TruthRow | None:
+    """The newest truth row at or before sim time ``t`` (the first row if none is)."""
     rows = [r for r in rec.truth if r.t <= t + 1e-9]
     return rows[-1] if rows else (rec.truth[0] if rec.truth else None)
 
 
 def mapped_id(rec: RunRecord, name: str, t: float, radius: float = 0.6) -> int | None:
-    """The id of the mapped object that is the scene object ``name`` at time ``t``: the
+    """The id of the mapped object that is scene object ``name`` at time ``t``.
+
+    The id of the mapped object that is the scene object ``name`` at time ``t``: the
     newest library's object nearest the object's true centre (within ``radius``).
     """
     row = truth_at(rec, t)
@@ -48,7 +51,9 @@ def mapped_id(rec: RunRecord, name: str, t: float, radius: float = 0.6) -> int |
 
 
 def region_reach(rec: RunRecord, grid: GridSnapshot, name: str) -> RegionReach | None:
-    """Reach of the regions of scene object ``name`` in one grid snapshot, measured on the
+    """Reach of the regions of scene object ``name`` in one grid snapshot.
+
+    Reach of the regions of scene object ``name`` in one grid snapshot, measured on the
     side the robot passes: along the ray from the object's centre to the nearest point of
     the robot's path, from the object's true surface out to where h first reaches 0
     (unsafe) and the cutoff (cautious), on the bilinear h that the controller sees.

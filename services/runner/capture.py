@@ -32,7 +32,9 @@ R = TypeVar("R", TruthRow, CommandRow, PoseRow)
 
 
 def _cut_tail(rows: list[R], last: int) -> list[R]:
-    """``rows`` without the trailing ones of frames after ``last`` (only the tail: after
+    """``rows`` without the trailing rows of frames after ``last``.
+
+    ``rows`` without the trailing ones of frames after ``last`` (only the tail: after
     a restarted simulator, earlier rows may carry larger frame numbers).
     """
     i = len(rows)
@@ -235,7 +237,9 @@ class RunCapture:
         return end
 
     def _judge_frames(self, final: bool) -> bool:
-        """Feed the judge every truth row whose preceding command has had time to arrive
+        """Feed the judge the truth rows whose command has had time to arrive.
+
+        Feed the judge every truth row whose preceding command has had time to arrive
         (a command answering its frame or a later one was recorded, or five more frames
         came); all of them when ``final``. True once the run is stuck.
         """
@@ -258,7 +262,9 @@ class RunCapture:
         return stuck
 
     def finish(self, timeout: float = 5.0) -> None:
-        """After a scenario end: wait for the truth of the step that ended it (frame
+        """Cut every stream at the truth of the step that ended the scenario.
+
+        After a scenario end: wait for the truth of the step that ended it (frame
         ``end_frame + 1``; the simulator steps on after the end) and cut every stream
         there, so that the record of a run does not depend on when polling stopped.
         """

@@ -1,5 +1,7 @@
-"""``semnav run``, ``semnav experiments``, ``semnav evaluate`` and ``semnav up``: argument
-parsing and the commands, with their exit codes (README, "Running an experiment").
+"""``semnav run``, ``semnav experiments``, ``semnav evaluate`` and ``semnav up``.
+
+Argument parsing and the commands, with their exit codes (README, "Running an
+experiment").
 
 What a command needs is imported when it runs, so that ``semnav --help`` starts fast.
 """
@@ -22,7 +24,9 @@ EXIT_FINDING_FAILED = 7
 
 
 def run_exit_code(result: dict[str, Any]) -> int:
-    """The exit code of one run from its run.json summary: a collision first (a run that
+    """The exit code of one run from its run.json summary.
+
+    The exit code of one run from its run.json summary: a collision first (a run that
     hit something failed even if it got there), then the end reason.
     """
     if result.get("collisions", 0):
@@ -36,7 +40,9 @@ def run_exit_code(result: dict[str, Any]) -> int:
 
 
 def run_settings(args: argparse.Namespace) -> Any:
-    """``semnav run``'s RunSettings: only what the command line gives is set (the rest
+    """``semnav run``'s RunSettings, from the command line.
+
+    ``semnav run``'s RunSettings: only what the command line gives is set (the rest
     defaults to the scenario's [settings], then RunSettings' defaults).
     """
     from pathlib import Path
@@ -78,6 +84,7 @@ def run_settings(args: argparse.Namespace) -> Any:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    """``semnav run``: one closed-loop run; prints its outcome, returns its exit code."""
     from pydantic import ValidationError
 
     from schemas.classes import ClassTableError
@@ -123,6 +130,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_experiments(args: argparse.Namespace) -> int:
+    """``semnav experiments``: the paper's experiment set and its report."""
     from pathlib import Path
 
     from services.runner.config import RunSettings
@@ -156,6 +164,7 @@ def cmd_experiments(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    """``semnav evaluate``: generated scenes, many episodes, statistics and a report."""
     from pathlib import Path
 
     from pydantic import ValidationError

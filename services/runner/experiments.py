@@ -79,6 +79,7 @@ Section = tuple[list[str], dict[str, Any]]
 
 
 def experiment_1(run: RunFn, out: Path, base: RunSettings) -> Section:
+    """Experiment 1: the drawer's regions against its consistency (static, then dynamic)."""
     dyn = relabelled("corridor", "drawer", "drawer_wheeled", out / "scenarios")
     md = [
         "## 1. Consistency and CBF regions (`corridor`)",
@@ -132,6 +133,7 @@ def experiment_1(run: RunFn, out: Path, base: RunSettings) -> Section:
 
 
 def experiment_2(run: RunFn, out: Path, base: RunSettings) -> Section:
+    """Experiment 2: the ``gamma_bar`` sweep on ``corridor``."""
     md = [
         "## 2. `gamma_bar` sweep (`corridor`)",
         "",
@@ -160,6 +162,7 @@ def experiment_2(run: RunFn, out: Path, base: RunSettings) -> Section:
 
 
 def experiment_3(run: RunFn, out: Path, base: RunSettings) -> Section:
+    """Experiment 3: ``narrow_gap`` with the three controllers at gamma_bar = 0.03."""
     md = [
         "## 3. Three controllers through `narrow_gap` (gamma_bar = 0.03)",
         "",
@@ -199,7 +202,9 @@ def experiment_3(run: RunFn, out: Path, base: RunSettings) -> Section:
 
 
 def experiment_4(run: RunFn, out: Path, base: RunSettings) -> Section:
-    """The shove, with the base's planner setting; with the planner on, also the paper's
+    """Experiment 4: the shoved drawer of ``scene_change``.
+
+    The shove, with the base's planner setting; with the planner on, also the paper's
     local-only controller (``e4_scene_change_local``): the global path turns the robot,
     and so its camera, away from the inconsistent drawer, which can then leave the view
     before the outlier that would remove it, so the removal and re-creation of the map
@@ -309,7 +314,9 @@ EXPERIMENTS = (experiment_1, experiment_2, experiment_3, experiment_4)
 def run_all(
     run: RunFn, out: Path, base: RunSettings, only: set[int] | None = None
 ) -> tuple[Path, list[Finding]]:
-    """Run the experiment set, check the paper's findings on its numbers and write
+    """Run the experiment set, check the paper's findings and write the report.
+
+    Run the experiment set, check the paper's findings on its numbers and write
     ``out/report.md`` and ``out/experiments.json`` (with ``findings``); returns the
     report's path and the findings.
     """

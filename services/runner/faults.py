@@ -78,14 +78,18 @@ class FaultEvent:
 
     @property
     def injected(self) -> bool:
+        """Whether the API acknowledged the injection."""
         return self.injected_wall is not None and self.error is None
 
     @property
     def recovered(self) -> bool:
+        """Whether the service is known to be back."""
         return self.recovered_wall is not None
 
     def window_end(self) -> float | None:
-        """End of the fault window (module docstring): the first fresh output for a kill
+        """End of the fault window (wall time, Unix s; None: not over).
+
+        End of the fault window (module docstring): the first fresh output for a kill
         or a freeze, else the recovery (liveliness token; a delay's seconds over).
         """
         if self.spec.action in ("kill", "freeze") and self.fresh_wall is not None:
@@ -114,6 +118,7 @@ class FaultSchedule:
         ]
 
     def awaiting_recovery(self) -> list[FaultEvent]:
+        """The injected faults whose recovery has not been seen yet."""
         return [e for e in self.events if e.injected and not e.recovered]
 
 
@@ -134,7 +139,9 @@ class Step:
 
 
 def applied_steps(truth: list[TruthRow]) -> list[Step]:
-    """The steps between consecutive frames (a simulator restart, where ``frame_seq``
+    """The applied steps between consecutive frames.
+
+    The steps between consecutive frames (a simulator restart, where ``frame_seq``
     does not follow on, starts a new sequence and gives no step).
     """
     out = []
@@ -155,7 +162,9 @@ def sim_time_at(truth: list[TruthRow], wall: float) -> float | None:
 
 
 def sim_time_before(truth: list[TruthRow], wall: float) -> float | None:
-    """Simulation time of the last truth published at or before ``wall`` (None if none):
+    """Simulation time of the last truth published at or before ``wall``.
+
+    Simulation time of the last truth published at or before ``wall`` (None if none):
     the state of the world when a fault acknowledged at ``wall`` landed.
     """
     t = None
@@ -167,7 +176,9 @@ def sim_time_before(truth: list[TruthRow], wall: float) -> float | None:
 
 
 def output_walls(service: str, rec: RunRecord) -> list[float] | None:
-    """Wall times (Unix s, ascending) of what ``service`` published during the run, as
+    """Wall times (Unix s, ascending) of what ``service`` published during the run.
+
+    Wall times (Unix s, ascending) of what ``service`` published during the run, as
     far as the record holds it (None: the run records nothing of that service).
     """
     if service == "simulator":
@@ -204,7 +215,9 @@ def steps_while_down(ev: FaultEvent, steps: list[Step]) -> list[Step]:
 def stop_window(
     service: str, pose_timeout: float, grid_timeout: float, command_timeout: float
 ) -> float:
-    """Realtime: the longest wall time (s) a fault of ``service`` may leave the robot
+    """Realtime: how long (wall s) a fault of ``service`` may leave the robot moving.
+
+    Realtime: the longest wall time (s) a fault of ``service`` may leave the robot
     moving, from the timeouts that stop it (module docstring).
 
     simulator: 0 (nothing steps the robot); perception: no pose, so the controller's
@@ -238,13 +251,16 @@ class RealtimeRule:
 
     @property
     def ok(self) -> bool:
+        """Whether no moving step started after the window."""
         return self.late == 0
 
 
 def realtime_rule(
     ev: FaultEvent, steps: list[Step], stop_after: float, period: float
 ) -> RealtimeRule:
-    """``stop_after``: :func:`stop_window` of the service; ``period``: the simulator's
+    """The realtime speed rule of one fault.
+
+    ``stop_after``: :func:`stop_window` of the service; ``period``: the simulator's
     step period (1 / rate), s: the command in flight at the fault.
     """
     down = steps_while_down(ev, steps)
@@ -271,7 +287,9 @@ class SpeedRule:
 
 
 def speed_rule(ev: FaultEvent, steps: list[Step], landed_sim: float | None = None) -> SpeedRule:
-    """``landed_sim``: simulation time the fault landed at (default ``ev.injected_sim``, the
+    """The lockstep speed rule of one fault.
+
+    ``landed_sim``: simulation time the fault landed at (default ``ev.injected_sim``, the
     runner's view when it sent the request; :func:`sim_time_before` of the record at the
     acknowledgement is exact, the runner polling the bus at 10 Hz may lag a frame).
     """

@@ -75,6 +75,7 @@ def draw_grid(ax: Axes, g: GridSnapshot, heat: bool = True) -> None:
 
 
 def draw_scene(ax: Axes, rec: RunRecord, upto: float | None = None) -> None:
+    """Draw the scene at time ``upto`` (default: the end), both paths and the goal."""
     rows = [r for r in rec.truth if upto is None or r.t <= upto + 1e-9]
     if rows:
         for name, box in rows[-1].boxes.items():

@@ -31,7 +31,9 @@ def _near(value: float, target: float, tol: float) -> bool:
 
 
 def findings_1(f: dict[str, Any]) -> list[Finding]:
-    """The static drawer's regions shrink as E[v] rises, to MATH.md's contours (0.40 m /
+    """Experiment 1: the static drawer's regions shrink as E[v] rises.
+
+    The static drawer's regions shrink as E[v] rises, to MATH.md's contours (0.40 m /
     1.00 m at E[v] = 1); labelled likely-dynamic the unsafe region is 0.15 + lambda_s b /
     (lambda_c E[v]) while the cautious band keeps its width.
     """
@@ -99,7 +101,9 @@ def findings_2(f: dict[str, Any]) -> list[Finding]:
 
 
 def findings_3(f: dict[str, Any]) -> list[Finding]:
-    """The object-aware controller passes closer to the likely-static drawer; the naive one
+    """Experiment 3: the object-aware controller passes closer to the static drawer.
+
+    The object-aware controller passes closer to the likely-static drawer; the naive one
     takes the middle; none collides.
     """
     aware, naive = f.get("semantic_cbf"), f.get("geometric_cbf")
@@ -132,7 +136,9 @@ def findings_3(f: dict[str, Any]) -> list[Finding]:
 
 
 def findings_4(f: dict[str, Any]) -> list[Finding]:
-    """The robot goes on past the shoved drawer without collision, turning aside; the
+    """Experiment 4: the robot goes on past the shoved drawer without collision.
+
+    The robot goes on past the shoved drawer without collision, turning aside; the
     drawer is removed and re-created at its new pose (on the local run when the planner
     is on, see :func:`experiment_4`).
     """

@@ -53,7 +53,9 @@ def _wrap(a: float) -> float:
 
 
 def within_goal(x: float, y: float, theta: float, goal: GoalSpec) -> bool:
-    """The one definition of reached: true pose (m, m, rad, world frame) inside the goal's
+    """The one definition of reached: the true pose inside the goal's tolerances.
+
+    The one definition of reached: true pose (m, m, rad, world frame) inside the goal's
     position tolerance and, if it has a heading, within its heading tolerance.
     """
     if math.hypot(x - goal.position[0], y - goal.position[1]) > goal.tolerance:
@@ -74,7 +76,9 @@ class ProgressTracker:
     last_t: float | None = None
 
     def update(self, t: float, x: float, y: float, status: str | None) -> bool:
-        """The robot is at (x, y) at sim time ``t``; ``status`` is the controller's status
+        """The robot is at (x, y) at sim time ``t``; True once the run is stuck.
+
+        The robot is at (x, y) at sim time ``t``; ``status`` is the controller's status
         of the command applied since the previous frame (None: no command came). True once
         the run is stuck.
         """
@@ -104,7 +108,9 @@ class Verdict:
 
 
 class RunJudge:
-    """Follows a run's truth frame by frame (in order, each frame once) with the controller
+    """Follows a run's truth frame by frame and says when it is stuck.
+
+    Follows a run's truth frame by frame (in order, each frame once) with the controller
     status of the step before it, and says when it is stuck; `final` gives the verdict.
     """
 
@@ -121,7 +127,9 @@ class RunJudge:
     def feed(
         self, t: float, frame_seq: int, x: float, y: float, theta: float, status: str | None
     ) -> bool:
-        """One frame's true pose and the status of the command applied to reach it; True
+        """One frame's true pose and the status of the command that led to it.
+
+        One frame's true pose and the status of the command applied to reach it; True
         when the run is stuck at this frame (then it stays stuck).
         """
         self.fed += 1
@@ -140,7 +148,9 @@ class RunJudge:
         return False
 
     def final(self, reason: str, end_time: float | None) -> Verdict:
-        """The verdict of a run that ended for ``reason`` (the simulator's scenario_end
+        """The verdict of a run that ended for ``reason``.
+
+        The verdict of a run that ended for ``reason`` (the simulator's scenario_end
         reason, 'collision', 'stuck' or 'wall_timeout'): a run whose robot stands inside the
         goal at its last frame reached it, whatever ended it but a collision; a run found
         stuck that then ran out of time was stuck.

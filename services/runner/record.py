@@ -37,6 +37,8 @@ class TruthRow:
 
 @dataclass
 class CommandRow:
+    """One velocity command as the run recorded it (vx, vy in m/s, omega in rad/s)."""
+
     t: float
     frame_seq: int
     vx: float
@@ -50,6 +52,8 @@ class CommandRow:
 
 @dataclass
 class PoseRow:
+    """One pose estimate as the run recorded it (x, y in m, theta in rad)."""
+
     t: float
     frame_seq: int
     x: float
@@ -60,6 +64,8 @@ class PoseRow:
 
 @dataclass
 class ObjectRow:
+    """One object of one library as the run recorded it (position in m)."""
+
     t: float
     id: int
     class_name: str
@@ -130,6 +136,7 @@ def min_clearances(rec: RunRecord) -> dict[str, float]:
 
 
 def path_length(rec: RunRecord) -> float:
+    """Length (m) of the true path: the sum of its steps."""
     if len(rec.truth) < 2:
         return 0.0
     xy = np.array([[r.x, r.y] for r in rec.truth])
@@ -221,7 +228,9 @@ def summary(rec: RunRecord, settings: dict[str, Any]) -> dict[str, Any]:
 
 
 def loop_rate_hz(rec: RunRecord) -> float:
-    """Achieved loop rate: commands per second of wall time between the first and the
+    """Achieved loop rate: commands per second of wall time.
+
+    Achieved loop rate: commands per second of wall time between the first and the
     last command that answered a frame (start-up and shutdown are not the loop's).
     """
     walls = sorted(c.wall_time for c in rec.commands if c.frame_seq >= 0)

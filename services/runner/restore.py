@@ -30,10 +30,12 @@ class ObjectLoss:
 
     @property
     def observations_lost(self) -> int:
+        """Observations of the object the restart lost."""
         return self.observations_before - (self.observations_restored or 0)
 
     @property
     def consistency_change(self) -> float | None:
+        """Change of the object's E[v] from before the kill to the restored library."""
         if self.consistency_restored is None:
             return None
         return self.consistency_restored - self.consistency_before

@@ -92,7 +92,9 @@ class Run:
         self.supervisor = SupervisorApi(f"http://127.0.0.1:{self.api_port}")
 
     def check_resume(self) -> None:
-        """Refuse a ``resume_map`` that is no snapshot or of another scenario, before
+        """Refuse a ``resume_map`` of another scenario, before anything starts.
+
+        Refuse a ``resume_map`` that is no snapshot or of another scenario, before
         anything starts (SnapshotHeaderError naming both scenarios).
         """
         path = self.settings.resume_map
@@ -141,6 +143,7 @@ class Run:
             self.stack.stop()
 
     def execute(self) -> dict[str, Any]:
+        """Run the scenario on a fresh stack and write the results; the run.json summary."""
         sc = self.scenario
         goal = GoalMsg(
             x=sc.goal.position[0],
@@ -191,7 +194,9 @@ class Run:
     def _drain(
         self, bus: Bus, wire: WireRecorder, control: Any, timeout: float = DRAIN_TIMEOUT
     ) -> None:
-        """Before run.mcap is closed: pause the clock so that no new frame starts, then
+        """Before run.mcap is closed: pause the clock and wait for the newest chain.
+
+        Before run.mcap is closed: pause the clock so that no new frame starts, then
         wait (at most ``timeout`` s of wall time) until the file holds the whole chain of
         its newest frame (observations, pose, library, grid, path, command) and no new
         frame has come for ``DRAIN_QUIET`` s (the step in flight when the pause arrived
@@ -298,7 +303,9 @@ class Run:
             print(file=sys.stderr)
 
     def _await_simulator(self, timeout: float = RESTART_WAIT) -> None:
-        """After a simulator restart: wait (bounded) until the new one holds its token,
+        """After a simulator restart: wait (bounded) until the new one is alive.
+
+        After a simulator restart: wait (bounded) until the new one holds its token,
         so that run.json's services and faults show the stack as it came back (it stays
         paused: its world is not this run's).
         """

@@ -27,7 +27,9 @@ def available_services() -> set[str]:
 
 
 def map_identity(scenario: Scenario) -> str:
-    """The identity a map of ``scenario`` carries: its name and a hash of its objects and
+    """The identity a map of ``scenario`` carries.
+
+    The identity a map of ``scenario`` carries: its name and a hash of its objects and
     scripted events (schemas.snapshot.scenario_identity).
     """
     world = {
@@ -49,7 +51,9 @@ RUN_KEYS: dict[str, tuple[str, str]] = {
 
 
 def resolve_settings(settings: RunSettings, scenario: Scenario) -> RunSettings:
-    """``settings`` with the scenario's ``[settings]`` defaults for every run field not
+    """``settings`` with the scenario's ``[settings]`` defaults for every field not given.
+
+    ``settings`` with the scenario's ``[settings]`` defaults for every run field not
     given explicitly (e.g. ``narrow_gap``'s ``controller.gamma_bar`` unless ``--gamma``).
 
     Raises:
@@ -78,7 +82,9 @@ def resolve_settings(settings: RunSettings, scenario: Scenario) -> RunSettings:
 def service_settings(
     settings: RunSettings, scenario: Scenario, out: Path
 ) -> dict[str, dict[str, Any]]:
-    """Per-service ``--set`` values of a run: the scenario's (its settings defaults, class
+    """Per-service ``--set`` values of a run.
+
+    Per-service ``--set`` values of a run: the scenario's (its settings defaults, class
     table file, object colours), then those the run settings imply (after
     :func:`resolve_settings`: a run field not given takes the scenario's default), then
     ``settings.set``.
@@ -157,4 +163,5 @@ def stack_toml(
 
 
 def build_stack(text: str, base_dir: Path) -> Stack:
+    """The Stack of a run's stack file text (its relative paths below ``base_dir``)."""
     return parse_stack(text, "run stack", base_dir)

@@ -33,7 +33,9 @@ class SupervisorApi:
         self.api = api
 
     def services(self) -> list[dict[str, Any]]:
-        """GET /services: one row per service (state, pid, restarts, alive, last status);
+        """GET /services: one row per service.
+
+        GET /services: one row per service (state, pid, restarts, alive, last status);
         empty (and logged) when the API does not answer.
         """
         try:
@@ -46,7 +48,9 @@ class SupervisorApi:
         return rows
 
     def inject(self, ev: FaultEvent, at: TruthRow) -> None:
-        """One fault through the API, ``at`` the newest truth the run has seen; fills
+        """One fault through the API, at the newest truth the run has seen.
+
+        One fault through the API, ``at`` the newest truth the run has seen; fills
         ``ev``'s injection fields (or its ``error``).
         """
         spec = ev.spec

@@ -28,7 +28,9 @@ from services.supervisor.__main__ import main as supervisor_main
 
 
 def scenario_goal_argv(stack: str, scenario: str | None, sets: list[str]) -> list[str]:
-    """``--goal X,Y[,THETA] --goal-tolerance T`` for the supervisor: the goal of the scenario
+    """``--goal X,Y[,THETA] --goal-tolerance T``: the goal of the stack's scenario.
+
+    ``--goal X,Y[,THETA] --goal-tolerance T`` for the supervisor: the goal of the scenario
     the stack's simulator will run (``--scenario``, else a ``simulator.scenario`` override,
     else the stack file's, else the simulator's default). Empty when the stack has no
     simulator; SystemExit naming the file when the scenario cannot be loaded.
@@ -82,7 +84,9 @@ def up(args: argparse.Namespace) -> int:
 
 
 def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) -> list[str]:
-    """``SERVICE.KEY=VALUE`` items for ``semnav up``: the scenario (``scenario``, else the
+    """``SERVICE.KEY=VALUE`` items of the scenario for ``semnav up``.
+
+    ``SERVICE.KEY=VALUE`` items for ``semnav up``: the scenario (``scenario``, else the
     one the stack file gives the simulator) and what it implies for the stack's services
     (its [settings] defaults, class table file, object colours;
     :meth:`Scenario.service_settings`), and the class table.
@@ -113,7 +117,9 @@ def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) ->
 
 
 def mapper_sets(stack_name: str, sets: list[str], resume: str | None) -> list[str]:
-    """``--set`` items telling the stack's mapper the scenario it maps (so that its
+    """``--set`` items telling the stack's mapper its scenario (and ``--resume-map``).
+
+    ``--set`` items telling the stack's mapper the scenario it maps (so that its
     snapshots carry it) and, with ``--resume-map``, the snapshot to start from, checked
     here to be of that scenario before anything starts. Nothing for a stack the command
     cannot read (the supervisor then reports why).

@@ -16,6 +16,7 @@ from services.supervisor.node import Supervisor
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m services.supervisor``: run a stack in the foreground; the exit code."""
     ap = argparse.ArgumentParser(prog="python -m services.supervisor", description=__doc__)
     ap.add_argument("--stack", default="default", help="shipped stack name or TOML path")
     ap.add_argument(

@@ -30,6 +30,7 @@ from services.supervisor.node import Supervisor
 
 
 def make_app(sup: Supervisor) -> FastAPI:
+    """The FastAPI app of the supervisor's HTTP API over ``sup``."""
     app = FastAPI(title="semnav supervisor", version="1")
 
     def act(name: str, fn: Any, *args: Any) -> dict[str, Any]:
@@ -108,8 +109,10 @@ class ApiServer:
         self.thread = threading.Thread(target=self.server.run, name="api", daemon=True)
 
     def start(self) -> None:
+        """Serve the API in a background thread."""
         self.thread.start()
 
     def stop(self) -> None:
+        """Stop serving the API and wait for its thread."""
         self.server.should_exit = True
         self.thread.join(timeout=5.0)

@@ -1,5 +1,7 @@
-"""``semnav status`` and ``semnav kill|freeze|resume|restart|delay``: a running stack's
-supervisor, through its HTTP API (:mod:`services.supervisor.api`).
+"""``semnav status`` and ``semnav kill|freeze|resume|restart|delay``.
+
+They talk to a running stack's supervisor through its HTTP API
+(:mod:`services.supervisor.api`).
 """
 
 from __future__ import annotations

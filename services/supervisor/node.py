@@ -18,40 +18,15 @@ import sys
 import threading
 import time
 import uuid
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 from schemas.keys import GOAL, MAX_DELAY_MS, MAX_DELAY_SECONDS, delay_topic, status_topic
-from schemas.messages import Goal, ServiceStatus, SettingsUpdate
-from services.bus import Bus, Latest, LivelinessView, Publisher, open_bus
+from schemas.messages import Goal, SettingsUpdate
+from services.bus import Bus, LivelinessView, Publisher, open_bus
 from services.foundation.stack import ServiceSpec, Stack, backoff_delay, should_restart
+from services.supervisor.child import Child, set_value
 
 log = logging.getLogger("semnav.supervisor")
-
-ChildState = Literal[
-    "pending", "starting", "running", "frozen", "backoff", "exited", "failed", "stopped"
-]
-
-
-@dataclass
-class Child:
-    """Book-keeping of one supervised service."""
-
-    spec: ServiceSpec
-    proc: subprocess.Popen[bytes] | None = None
-    state: ChildState = "pending"
-    restarts: int = 0
-    failures: int = 0
-    started_at: float = 0.0
-    restart_at: float | None = None
-    resume_at: float | None = None
-    exit_code: int | None = None
-    status: Latest[ServiceStatus] | None = None
-    history: list[str] = field(default_factory=list)
-
-    @property
-    def pid(self) -> int | None:
-        return self.proc.pid if self.proc is not None and self.proc.poll() is None else None
 
 
 class Supervisor:
@@ -84,6 +59,7 @@ class Supervisor:
 
     # -- commands (thread-safe; used by the API and signal handlers) ----------------------
     def request_stop(self) -> None:
+        """Ask the main loop to stop every service and return."""
         self._events.put(("stop", None))
 
     def _child(self, name: str) -> Child:
@@ -113,6 +89,7 @@ class Supervisor:
             c.history.append(f"{time.time():.3f} freeze {seconds}")
 
     def resume(self, name: str) -> None:
+        """Resume a frozen service (SIGCONT)."""
         with self._lock:
             c = self._child(name)
             if c.proc is None or c.proc.poll() is not None:
@@ -123,7 +100,9 @@ class Supervisor:
             c.history.append(f"{time.time():.3f} resume")
 
     def delay(self, name: str, ms: int, seconds: float | None = None) -> None:
-        """Make a service delay every message it publishes by ``ms`` (0 = off), for
+        """Make a service delay every message it publishes by ``ms``.
+
+        Make a service delay every message it publishes by ``ms`` (0 = off), for
         ``seconds`` of wall time if given: a SettingsUpdate/1 on ``diag/delay/<name>``
         that the service's bus obeys (``services.bus.core``). A restarted service starts
         without delay.
@@ -187,6 +166,7 @@ class Supervisor:
 
     # -- process handling -----------------------------------------------------------------
     def command(self, spec: ServiceSpec) -> list[str]:
+        """The command line that starts service ``spec`` (module, namespace, router, settings)."""
         cmd = [self.python, "-m", spec.python_module, "--namespace", self.stack.namespace]
         for ep in self.stack.router.client_endpoints():
             cmd += ["--connect", ep]
@@ -194,7 +174,7 @@ class Supervisor:
         if spec.config:
             cmd += ["--config", str(self.stack.base_dir / spec.config)]
         for k, v in spec.set.items():
-            cmd += ["--set", f"{k}={_toml_value(v)}"]
+            cmd += ["--set", f"{k}={set_value(v)}"]
         return cmd + list(spec.args)
 
     def _spawn(self, c: Child) -> None:
@@ -238,6 +218,8 @@ class Supervisor:
             self._stopping.set()
 
     def install_signal_handlers(self) -> None:
+        """Stop the stack on SIGINT and SIGTERM (through the main loop's queue)."""
+
         def on_signal(signum: int, _frame: object) -> None:
             self._events.put(("stop", signum))
 
@@ -274,7 +256,9 @@ class Supervisor:
         log.info("stack %r up in %.2f s", self.stack.name, self.startup_seconds)
 
     def _start_all(self) -> bool:
-        """Start every service as soon as the services it ``depends_on`` are ready (hold
+        """Start every service once the services it depends on are ready.
+
+        Start every service as soon as the services it ``depends_on`` are ready (hold
         their liveliness token), so independent services start together. A service that
         exits before its token, or does not become ready within its ``ready_timeout``, is
         logged as what happened and its dependents are started anyway, as in a one-by-one
@@ -380,21 +364,3 @@ class Supervisor:
         if self.router is not None:
             self.router.close()
             self.router = None
-
-
-def _toml_value(v: Any, top: bool = True) -> str:
-    """A ``--set`` value as the service's TOML-literal parser reads it; a top-level
-    string goes raw (``mode=geometric``), strings inside lists and tables quoted.
-    """
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    if isinstance(v, str):
-        return v if top else '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x, False) for x in v) + "]"
-    if isinstance(v, dict):
-        items = (f'"{k}" = {_toml_value(x, False)}' for k, x in v.items())
-        return "{ " + ", ".join(items) + " }"
-    raise TypeError(f"cannot pass {type(v).__name__} as --set value")

@@ -7,7 +7,8 @@ import time
 from typing import Any
 
 from services.foundation.stack import parse_stack
-from services.supervisor.node import Child, Supervisor
+from services.supervisor.child import Child
+from services.supervisor.node import Supervisor
 
 STACK = """
 name = "t"

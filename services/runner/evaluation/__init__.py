@@ -1,3 +1,5 @@
-"""``semnav evaluate``: generated scenes x controllers x noise presets, many episodes,
-statistics and a report; episodes run in parallel on Dask (:mod:`.execute`).
+"""``semnav evaluate``: many seeded episodes on generated scenes, with statistics.
+
+Generated scenes x controllers x noise presets, many episodes, statistics and a report;
+episodes run in parallel on Dask (:mod:`.execute`).
 """

@@ -100,7 +100,19 @@ class Episode:
     out: str
     """the episode's folder"""
 
+    def identity(self) -> dict[str, Any]:
+        """The columns that name the episode (the first of its row)."""
+        return {
+            "episode": self.episode,
+            "scene": self.scene,
+            "family": self.family,
+            "controller": self.controller,
+            "noise": self.noise,
+            "seed": self.seed,
+        }
+
     def run_settings(self) -> RunSettings:
+        """The RunSettings of this episode's run (controller, noise preset, scene, seed)."""
         m, c, planner = controller_settings(self.controller)
         sets = noise_sets(self.noise)
         for svc, values in PATIENT_LOCKSTEP.items():
@@ -207,7 +219,9 @@ def read_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
 def stuck_time(
     t: np.ndarray, xy: np.ndarray, window: float = STUCK_WINDOW, distance: float = STUCK_DISTANCE
 ) -> float | None:
-    """First time (s) at which the robot had moved less than ``distance`` m (net) over the
+    """First time (s) the robot had moved less than ``distance`` m in ``window`` s.
+
+    First time (s) at which the robot had moved less than ``distance`` m (net) over the
     last ``window`` s; None if it never did. The runner's own ``stuck`` end (when it has
     one) ends the episode there; this is the same rule applied to a finished record.
     """
@@ -271,12 +285,7 @@ def episode_row(ep: Episode) -> dict[str, Any]:
     if reached and ttg is not None:
         score = ep.optimal_time / min(max(ttg, 2 * ep.optimal_time), 8 * ep.optimal_time)
     return {
-        "episode": ep.episode,
-        "scene": ep.scene,
-        "family": ep.family,
-        "controller": ep.controller,
-        "noise": ep.noise,
-        "seed": ep.seed,
+        **ep.identity(),
         "end_reason": end,
         "reached_goal": reached,
         "collisions": int(result["collisions"]),
@@ -310,13 +319,9 @@ def format_row(row: dict[str, Any]) -> dict[str, Any]:
 
 
 def error_row(ep: Episode, message: str) -> dict[str, Any]:
+    """The row of an episode that failed to run, with ``message`` as its error."""
     return {
-        "episode": ep.episode,
-        "scene": ep.scene,
-        "family": ep.family,
-        "controller": ep.controller,
-        "noise": ep.noise,
-        "seed": ep.seed,
+        **ep.identity(),
         "end_reason": "error",
         "reached_goal": False,
         "score": 0.0,
@@ -329,4 +334,5 @@ def error_row(ep: Episode, message: str) -> dict[str, Any]:
 
 
 def episode_dict(ep: Episode) -> dict[str, Any]:
+    """The episode as a plain dict (a Dask task's argument)."""
     return asdict(ep)

@@ -1,5 +1,4 @@
-"""``semnav evaluate``: generate the scenes, plan the episodes, run them, write the table,
-the summary and the report.
+"""``semnav evaluate``: scenes, episodes, their table, the summary and the report.
 
 Output in ``out``: ``scenes/``, ``episodes/<episode>/`` (what ``semnav run`` writes, plus
 ``episode.json``, the finished row), ``episodes.csv`` (rewritten atomically, in plan
@@ -60,6 +59,7 @@ def write_csv(path: Path, rows: list[Row]) -> None:
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
+    """The rows of a CSV file with a header, as strings."""
     with path.open(newline="") as f:
         return list(csv.DictReader(f))
 
@@ -91,6 +91,7 @@ class Progress:
         self.stream = stream
 
     def line(self, rows: list[Row]) -> str:
+        """The progress line after ``rows``: episodes done, end-reason rates and time left."""
         done = len(rows)
         new = max(0, done - self.already)
         el = time.monotonic() - self.start
@@ -105,6 +106,7 @@ class Progress:
         return f"[{done}/{self.total}] {rates}  {3600 * new / max(el, 1e-9):.0f} ep/h  ETA {eta}"
 
     def show(self, rows: list[Row]) -> None:
+        """Print the progress line (over the previous one)."""
         print("\r" + self.line(rows).ljust(100), end="", file=self.stream, flush=True)
 
 
@@ -131,8 +133,10 @@ def _check_out(settings: EvaluationSettings) -> None:
 def evaluate(
     settings: EvaluationSettings, runner: str = "dask", stream: TextIO = sys.stderr
 ) -> dict[str, Any]:
-    """Run the evaluation; returns the summary. ``runner="serial"`` runs the episodes in
-    this process without Dask (tests of the bookkeeping).
+    """Run the evaluation; returns the summary.
+
+    ``runner="serial"`` runs the episodes in this process without Dask (tests of the
+    bookkeeping).
     """
     from services.runner.evaluation.execute import run_dask, run_serial
 

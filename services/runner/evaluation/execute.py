@@ -49,7 +49,9 @@ def run_batch(batch: list[dict[str, Any]], queue_name: str | None = None) -> lis
 
 
 def batches(episodes: list[Episode], workers: int, size: int = 0) -> list[list[Episode]]:
-    """Split into tasks: ``size`` each, or evenly into 2 per worker (at least 1 each), in
+    """Split the episodes into tasks of ``size``, or 2 per worker.
+
+    Split into tasks: ``size`` each, or evenly into 2 per worker (at least 1 each), in
     plan order, interleaved so that each task mixes families (similar durations).
     """
     if not episodes:
@@ -59,7 +61,9 @@ def batches(episodes: list[Episode], workers: int, size: int = 0) -> list[list[E
 
 
 def run_serial(episodes: list[Episode], on_row: Callable[[Row], None]) -> None:
-    """In this process, one after another (no Dask; ``--workers 1`` without a scheduler
+    """Run the episodes in this process, one after another (no Dask).
+
+    In this process, one after another (no Dask; ``--workers 1`` without a scheduler
     uses the LocalCluster all the same, this is for tests of the bookkeeping).
     """
     for ep in episodes:
@@ -118,7 +122,9 @@ def run_dask(
     on_row: Callable[[Row], None],
     on_client: Callable[[Any], None] | None = None,
 ) -> None:
-    """Run every episode on Dask; ``on_row`` gets each row as soon as it is done (from
+    """Run every episode on Dask; ``on_row`` gets each row as it is done.
+
+    Run every episode on Dask; ``on_row`` gets each row as soon as it is done (from
     the queue) and again from the task's result (callers deduplicate by episode). A task
     that fails for good (its workers kept dying) gives ``error`` rows for the episodes of
     its batch that had not finished.

@@ -45,6 +45,7 @@ def _group(summary: dict[str, Any], ctrl: str, noise: str, family: str) -> dict[
 
 
 def success_plot(summary: dict[str, Any], path: Path) -> None:
+    """Success rates with their Wilson intervals, per family and controller."""
     fams = [*summary["families"], "all"]
     ctrls, noises = summary["controllers"], summary["noise"]
     fig, axes = plt.subplots(1, len(noises), figsize=(5 * len(noises), 3.6), squeeze=False)
@@ -74,6 +75,7 @@ def success_plot(summary: dict[str, Any], path: Path) -> None:
 
 
 def clearance_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None:
+    """The minimum clearance (m) per controller and noise preset."""
     ctrls, noises = summary["controllers"], summary["noise"]
     fig, axes = plt.subplots(1, len(noises), figsize=(5 * len(noises), 4), squeeze=False)
     for ax, noise in zip(axes[0], noises, strict=True):
@@ -109,6 +111,7 @@ def clearance_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None
 
 
 def ttg_cdf_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None:
+    """Cumulative distribution of the time to goal (s) per controller and noise preset."""
     fig, ax = plt.subplots(figsize=(6, 4))
     for ctrl in summary["controllers"]:
         for noise in summary["noise"]:

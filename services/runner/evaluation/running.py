@@ -32,7 +32,9 @@ def done_row(ep: Episode) -> dict[str, Any] | None:
 
 
 def _guarded_run(settings: RunSettings) -> Any:
-    """A :class:`services.runner.run.Run` whose stack a watchdog process stops if this
+    """A Run whose stack a watchdog stops if this process dies.
+
+    A :class:`services.runner.run.Run` whose stack a watchdog process stops if this
     process dies mid-episode (:mod:`services.runner.evaluation.watchdog`).
     """
     import os
@@ -62,7 +64,9 @@ def _guarded_run(settings: RunSettings) -> Any:
 
 
 def run_episode(ep: Episode, worker: str = "") -> dict[str, Any]:
-    """Run one episode on a fresh stack; a crash becomes an ``error`` row with its log
+    """Run one episode on a fresh stack; its row (an ``error`` row if it crashed).
+
+    Run one episode on a fresh stack; a crash becomes an ``error`` row with its log
     (``error.log`` in the folder). Never raises (but lets KeyboardInterrupt through).
     """
     start = time.monotonic()

@@ -16,7 +16,9 @@ Z95 = 1.959963984540054
 
 
 def wilson(successes: int, n: int, z: float = Z95) -> dict[str, float | int | None]:
-    """Rate with its Wilson score interval (a proportion's interval that stays in [0, 1]
+    """A success rate with its Wilson score interval.
+
+    Rate with its Wilson score interval (a proportion's interval that stays in [0, 1]
     and is sane for small n and rates near 0 or 1).
     """
     if n == 0:
@@ -50,7 +52,9 @@ def bootstrap_mean(
 
 
 def mcnemar(a: list[bool], b: list[bool]) -> dict[str, float | int | None]:
-    """Paired comparison of two success lists (same scenes, same order): the discordant
+    """Paired comparison of two success lists with the exact McNemar test.
+
+    Paired comparison of two success lists (same scenes, same order): the discordant
     pairs b01 (a failed, b succeeded) and b10, and the exact two-sided McNemar p-value
     (binomial test of b10 against b01 + b10 at 1/2).
     """

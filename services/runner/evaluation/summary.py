@@ -43,13 +43,16 @@ def _success(r: Row) -> bool:
 
 
 def stuck_or_infeasible(r: Row) -> bool:
-    """The paper's classic-MPC failure: stuck (or out of time) or its QP infeasible
+    """The paper's classic-MPC failure: stuck, out of time or QP infeasible.
+
+    The paper's classic-MPC failure: stuck (or out of time) or its QP infeasible
     (the braking fallback ran at least once).
     """
     return r.get("end_reason") in ("stuck", "timeout") or (_f(r.get("fallback_steps")) or 0) > 0
 
 
 def group_stats(rows: list[Row]) -> dict[str, Any]:
+    """Rates (with Wilson intervals) and means of the episodes ``rows`` of one group."""
     n = len(rows)
     rates = {
         reason: wilson(sum(1 for r in rows if r.get("end_reason") == reason), n)
@@ -226,6 +229,7 @@ def summarise(
     wall_time: float,
     workers: int,
 ) -> dict[str, Any]:
+    """The evaluation's summary: statistics per controller, noise and family, and overall."""
     groups = []
     for (ctrl, noise, family), rs in sorted(_by(rows, "controller", "noise", "family").items()):
         groups.append({"controller": ctrl, "noise": noise, "family": family, **group_stats(rs)})

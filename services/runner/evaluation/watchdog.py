@@ -1,6 +1,8 @@
-"""``python -m services.runner.evaluation.watchdog PARENT PGID``: stop an episode's stack
-when the process that runs the episode dies (a lost Dask worker is SIGKILLed, so it
-cannot stop the supervisor it started; the supervisor's services then stop themselves).
+"""Stop an episode's stack when the process running the episode dies.
+
+``python -m services.runner.evaluation.watchdog PARENT PGID`` (a lost Dask worker is
+SIGKILLed, so it cannot stop the supervisor it started; the supervisor's services then
+stop themselves).
 
 Polls every 0.5 s; exits when the stack's process group is gone; on the parent's death
 sends SIGTERM to the group, SIGKILL 20 s later if it is still there.
@@ -35,6 +37,7 @@ def _group_alive(pgid: int) -> bool:
 
 
 def main(argv: list[str]) -> int:
+    """``PARENT PGID``: SIGTERM process group PGID once PARENT is gone; the exit code."""
     parent, pgid = int(argv[0]), int(argv[1])
     while _group_alive(pgid):
         if not _alive(parent):
