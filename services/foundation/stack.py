@@ -78,9 +78,15 @@ class RouterSpec(RouterConfig):
     """``[router]`` of a stack file: the bus's RouterConfig."""
 
 
+API_PORT = 7450
+"""The port of the supervisor's HTTP API unless a stack file's ``[api]`` says otherwise."""
+DEFAULT_API = f"http://127.0.0.1:{API_PORT}"
+"""Where ``semnav status``, the actions and ``semnav record --api`` find a supervisor."""
+
+
 class ApiSpec(_Strict):
     host: str = "127.0.0.1"
-    port: int = Field(7450, ge=0, le=65535)
+    port: int = Field(API_PORT, ge=0, le=65535)
 
 
 class Stack(_Strict):

@@ -20,6 +20,7 @@ from typing import Any
 import httpx
 
 from services.bus import Bus, BusConfig, open_bus
+from services.foundation.stack import DEFAULT_API
 from services.recorder.config import RecorderSettings, ReplaySettings
 from services.recorder.errors import RecordingError, SchemaMismatchError
 from services.recorder.node import Recorder
@@ -27,8 +28,6 @@ from services.recorder.reader import FileInfo, info, read_raw
 from services.recorder.replayer import Replayer
 from services.recorder.schema_check import check_schemas
 from services.recorder.stack import ReplayStack, replay_settings
-
-DEFAULT_API = "http://127.0.0.1:7450"
 
 
 def add_parsers(sub: Any) -> None:

@@ -84,8 +84,7 @@ def _diff(
 def schema_differences(recorded: Mapping[str, Any], installed: Mapping[str, Any]) -> list[str]:
     """Where two JSON Schemas of one message differ.
 
-    Where two JSON Schemas of one message differ, each as ``field <path>: ...``
-    (documentation keywords ignored).
+    Each as ``field <path>: ...`` (documentation keywords ignored).
     """
     out: list[str] = []
     _diff(recorded, installed, recorded, installed, "", out)

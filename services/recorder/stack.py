@@ -26,8 +26,7 @@ run had one: its controller followed a path)."""
 def pipeline(recorded: Mapping[str, Mapping[str, Any]]) -> tuple[str, ...]:
     """The services of :data:`PIPELINE` the recorded run ran.
 
-    The services of :data:`PIPELINE` the recorded run ran: the planner iff its
-    controller followed the planner's path (``follow_path``, on by default).
+    The planner iff its controller followed the planner's path (``follow_path``, on by default).
     """
     planner = "planner" in recorded and bool(
         recorded.get("controller", {}).get("follow_path", True)
@@ -43,8 +42,8 @@ def replay_settings(
 ) -> dict[str, dict[str, Any]]:
     """Per-service settings of the replay stack.
 
-    Per-service settings of the replay stack: the recorded ones of the pipeline, the
-    mapper's snapshot in ``snapshot_dir``, the controller's clock, then ``extra``.
+    The recorded ones of the pipeline, the mapper's snapshot in ``snapshot_dir``, the
+    controller's clock, then ``extra``.
     """
     sets: dict[str, dict[str, Any]] = {s: dict(recorded.get(s, {})) for s in pipeline(recorded)}
     sets["mapper"]["snapshot_path"] = str((snapshot_dir / "mapper.snapshot").resolve())

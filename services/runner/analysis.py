@@ -53,9 +53,8 @@ def mapped_id(rec: RunRecord, name: str, t: float, radius: float = 0.6) -> int |
 def region_reach(rec: RunRecord, grid: GridSnapshot, name: str) -> RegionReach | None:
     """Reach of the regions of scene object ``name`` in one grid snapshot.
 
-    Reach of the regions of scene object ``name`` in one grid snapshot, measured on the
-    side the robot passes: along the ray from the object's centre to the nearest point of
-    the robot's path, from the object's true surface out to where h first reaches 0
+    Measured on the side the robot passes: along the ray from the object's centre to the nearest
+    point of the robot's path, from the object's true surface out to where h first reaches 0
     (unsafe) and the cutoff (cautious), on the bilinear h that the controller sees.
     """
     if grid.object_id is None or not rec.truth:

@@ -26,8 +26,8 @@ EXIT_FINDING_FAILED = 7
 def run_exit_code(result: dict[str, Any]) -> int:
     """The exit code of one run from its run.json summary.
 
-    The exit code of one run from its run.json summary: a collision first (a run that
-    hit something failed even if it got there), then the end reason.
+    A collision first (a run that hit something failed even if it got there), then the end
+    reason.
     """
     if result.get("collisions", 0):
         return EXIT_COLLISION

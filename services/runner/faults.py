@@ -178,8 +178,7 @@ def sim_time_before(truth: list[TruthRow], wall: float) -> float | None:
 def output_walls(service: str, rec: RunRecord) -> list[float] | None:
     """Wall times (Unix s, ascending) of what ``service`` published during the run.
 
-    Wall times (Unix s, ascending) of what ``service`` published during the run, as
-    far as the record holds it (None: the run records nothing of that service).
+    As far as the record holds it (None: the run records nothing of that service).
     """
     if service == "simulator":
         walls = [r.wall_time for r in rec.truth]

@@ -29,8 +29,7 @@ def available_services() -> set[str]:
 def map_identity(scenario: Scenario) -> str:
     """The identity a map of ``scenario`` carries.
 
-    The identity a map of ``scenario`` carries: its name and a hash of its objects and
-    scripted events (schemas.snapshot.scenario_identity).
+    Its name and a hash of its objects and scripted events (schemas.snapshot.scenario_identity).
     """
     world = {
         "objects": [o.model_dump(mode="json", by_alias=True) for o in scenario.objects],
@@ -84,10 +83,9 @@ def service_settings(
 ) -> dict[str, dict[str, Any]]:
     """Per-service ``--set`` values of a run.
 
-    Per-service ``--set`` values of a run: the scenario's (its settings defaults, class
-    table file, object colours), then those the run settings imply (after
-    :func:`resolve_settings`: a run field not given takes the scenario's default), then
-    ``settings.set``.
+    The scenario's (its settings defaults, class table file, object colours), then those the run
+    settings imply (after :func:`resolve_settings`: a run field not given takes the scenario's
+    default), then ``settings.set``.
     """
     settings = resolve_settings(settings, scenario)
     sets: dict[str, dict[str, Any]] = {

@@ -40,8 +40,7 @@ class Child:
 def set_value(v: Any, top: bool = True) -> str:
     """A ``--set`` value as the service's TOML-literal parser reads it.
 
-    A ``--set`` value as the service's TOML-literal parser reads it; a top-level
-    string goes raw (``mode=geometric``), strings inside lists and tables quoted.
+    A top-level string goes raw (``mode=geometric``), strings inside lists and tables quoted.
     """
     if isinstance(v, bool):
         return "true" if v else "false"

@@ -10,8 +10,8 @@ import argparse
 import json
 from typing import Any
 
-DEFAULT_API = "http://127.0.0.1:7450"
-"""The supervisor's API of a stack started by ``semnav up`` with the shipped stacks."""
+from services.foundation.stack import DEFAULT_API
+
 ACTIONS = ("kill", "freeze", "resume", "restart", "delay")
 """What ``semnav ACTION SERVICE`` asks of the supervisor (POST /services/SERVICE/ACTION)."""
 
