@@ -28,7 +28,7 @@ from services.runner.record import (
 SNAPSHOT_EVERY = 1.0  # s of simulation time between kept CBF grids
 
 
-R = TypeVar("R", TruthRow, CommandRow, PoseRow)
+R = TypeVar("R", TruthRow, CommandRow, PoseRow, LibraryRow)
 
 
 def _cut_tail(rows: list[R], last: int) -> list[R]:
@@ -288,6 +288,15 @@ class RunCapture:
         rec.truth = _cut_tail(rec.truth, last)
         rec.commands = _cut_tail(rec.commands, last)
         rec.poses = _cut_tail(rec.poses, last)
+        # the libraries (and their objects) too: the mapper answers frames after the end
+        # for as long as polling goes on, which depends on the machine's load
+        rec.libraries = _cut_tail(rec.libraries, last)
+        if rec.truth:
+            end = rec.truth[-1].t
+            i = len(rec.objects)
+            while i > 0 and rec.objects[i - 1].t > end:
+                i -= 1
+            rec.objects = rec.objects[:i]
 
     def judge_rest(self) -> None:
         """After the end: the judge sees every kept truth row (for the final verdict)."""

@@ -25,7 +25,7 @@ from services.runner.commands import (
 )
 from services.runner.findings import Finding, findings_2, findings_4
 from services.runner.progress import ProgressSettings, ProgressTracker, RunJudge, within_goal
-from services.runner.record import RunRecord
+from services.runner.record import CommandRow, LibraryRow, ObjectRow, RunRecord, TruthRow
 
 GOAL = GoalSpec(position=(5.0, 0.0), tolerance=0.2)
 RULE = ProgressSettings(stuck_after=10.0, min_progress=0.05)
@@ -108,6 +108,25 @@ def test_a_robot_that_stopped_outside_the_tolerance_is_stuck_with_its_time() -> 
     v = judge.final("stuck", t)
     assert v.end_reason == "stuck" and v.stuck_for == pytest.approx(10.0, abs=1e-9)
     assert judge.final("timeout", t).end_reason == "stuck"  # stuck stays stuck
+
+
+def test_the_end_cuts_the_libraries_and_objects_with_the_truth() -> None:
+    """Libraries of frames after the run's last one (the mapper goes on answering while the
+    runner polls, longer on a loaded machine) are cut with the truth, and so are their
+    objects: objects.csv ends at the last truth row's time, however long polling went on."""
+    rec = RunRecord(robot_radius=0.25, goal=GOAL.position, goal_tolerance=GOAL.tolerance)
+    for k in range(8):
+        t = DT * k
+        rec.truth.append(TruthRow(t, k, 0.1 * k, 0.0, 0.0, 0, 1.0, 100.0 + t, {}))
+        rec.commands.append(CommandRow(t, k, 0.5, 0.0, 0.0, "ok", 1.0, 1.0, 100.0 + t))
+        rec.libraries.append(LibraryRow(t, k, 100.0 + t, "mapper", (0,), {0: (k + 1, 0.9)}))
+        rec.objects.append(ObjectRow(t, 0, "drawer", 1, 0.9, 1.0, 0.0))
+    capture = RunCapture(FakeBus("run", FakeHub()), rec)
+    capture.end_frame = 4  # scenario_end at frame 4: the run keeps frame 5, its step's truth
+    capture.finish(timeout=0.5)
+    assert [r.frame_seq for r in rec.truth] == [0, 1, 2, 3, 4, 5]
+    assert [r.frame_seq for r in rec.libraries] == [0, 1, 2, 3, 4, 5]
+    assert [r.t for r in rec.objects] == pytest.approx([DT * k for k in range(6)])
 
 
 def test_the_recorder_ends_a_run_stuck_at_the_frame_the_rule_says() -> None:
