@@ -273,11 +273,17 @@ class RunCapture:
         last = self.end_frame + 1
         deadline = time.monotonic() + timeout
 
-        def have(rows: list[TruthRow] | list[CommandRow]) -> bool:
+        def have(rows: list[TruthRow] | list[CommandRow] | list[LibraryRow]) -> bool:
             return any(r.frame_seq >= last for r in rows[-3:])
 
-        # the truth of that frame, and (if the controller is up) the command answering it
-        while not (have(self.rec.truth) and have(self.rec.commands)):
+        # the truth of that frame, and (if the controller is up) the command answering it;
+        # with a mapper, its library too (a command can overtake the library it derives from)
+        mapped = bool(self.rec.libraries)
+        while not (
+            have(self.rec.truth)
+            and have(self.rec.commands)
+            and (not mapped or have(self.rec.libraries))
+        ):
             if time.monotonic() > deadline:
                 if not have(self.rec.truth):
                     return

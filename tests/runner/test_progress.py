@@ -8,8 +8,8 @@ from typing import Any
 
 import pytest
 
-from schemas.keys import CMD_VEL, SIM_EVENTS, SIM_TRUTH
-from schemas.messages import GroundTruth, Pose, SimEvent, VelocityCommand
+from schemas.keys import CMD_VEL, OBJECTS, SIM_EVENTS, SIM_TRUTH
+from schemas.messages import GroundTruth, ObjectLibrary, Pose, SimEvent, VelocityCommand
 from services.bus import FakeBus, FakeHub
 from services.cli import main
 from services.foundation.scenario import GoalSpec
@@ -127,6 +127,26 @@ def test_the_end_cuts_the_libraries_and_objects_with_the_truth() -> None:
     assert [r.frame_seq for r in rec.truth] == [0, 1, 2, 3, 4, 5]
     assert [r.frame_seq for r in rec.libraries] == [0, 1, 2, 3, 4, 5]
     assert [r.t for r in rec.objects] == pytest.approx([DT * k for k in range(6)])
+
+
+def test_the_end_waits_for_the_library_of_the_last_frame() -> None:
+    """A command can overtake the library it derives from: the end waits for the last
+    frame's library as well, so the record keeps it whatever the order of arrival."""
+    hub = FakeHub()
+    rec = RunRecord(robot_radius=0.25, goal=GOAL.position, goal_tolerance=GOAL.tolerance)
+    for k in range(6):
+        t = DT * k
+        rec.truth.append(TruthRow(t, k, 0.1 * k, 0.0, 0.0, 0, 1.0, 100.0 + t, {}))
+        rec.commands.append(CommandRow(t, k, 0.5, 0.0, 0.0, "ok", 1.0, 1.0, 100.0 + t))
+        if k < 5:
+            rec.libraries.append(LibraryRow(t, k, 100.0 + t, "mapper", (), {}))
+    capture = RunCapture(FakeBus("run", hub), rec)
+    FakeBus("mapper", hub).publisher(OBJECTS).put(
+        ObjectLibrary(stamp=DT * 5, frame_seq=5, objects=[])
+    )
+    capture.end_frame = 4
+    capture.finish(timeout=2.0)
+    assert [r.frame_seq for r in rec.libraries] == [0, 1, 2, 3, 4, 5]
 
 
 def test_the_recorder_ends_a_run_stuck_at_the_frame_the_rule_says() -> None:
