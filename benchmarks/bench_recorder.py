@@ -35,8 +35,8 @@ from schemas.messages import (
 )
 from services.bus import FakeBus, FakeHub
 from services.recorder.config import RecorderSettings
-from services.recorder.mcapio import read_raw
 from services.recorder.node import Recorder
+from services.recorder.reader import read_raw
 
 H, W = 240, 320
 CONFIGS = [("zstd", True), ("zstd", False), ("lz4", True), ("none", True)]

@@ -28,11 +28,13 @@ from services.runner.record import (
 SNAPSHOT_EVERY = 1.0  # s of simulation time between kept CBF grids
 
 
-R = TypeVar("R", TruthRow, CommandRow, PoseRow)
+R = TypeVar("R", TruthRow, CommandRow, PoseRow, LibraryRow)
 
 
 def _cut_tail(rows: list[R], last: int) -> list[R]:
-    """``rows`` without the trailing ones of frames after ``last`` (only the tail: after
+    """``rows`` without the trailing rows of frames after ``last``.
+
+    ``rows`` without the trailing ones of frames after ``last`` (only the tail: after
     a restarted simulator, earlier rows may carry larger frame numbers).
     """
     i = len(rows)
@@ -235,7 +237,9 @@ class RunCapture:
         return end
 
     def _judge_frames(self, final: bool) -> bool:
-        """Feed the judge every truth row whose preceding command has had time to arrive
+        """Feed the judge the truth rows whose command has had time to arrive.
+
+        Feed the judge every truth row whose preceding command has had time to arrive
         (a command answering its frame or a later one was recorded, or five more frames
         came); all of them when ``final``. True once the run is stuck.
         """
@@ -258,7 +262,9 @@ class RunCapture:
         return stuck
 
     def finish(self, timeout: float = 5.0) -> None:
-        """After a scenario end: wait for the truth of the step that ended it (frame
+        """Cut every stream at the truth of the step that ended the scenario.
+
+        After a scenario end: wait for the truth of the step that ended it (frame
         ``end_frame + 1``; the simulator steps on after the end) and cut every stream
         there, so that the record of a run does not depend on when polling stopped.
         """
@@ -267,11 +273,17 @@ class RunCapture:
         last = self.end_frame + 1
         deadline = time.monotonic() + timeout
 
-        def have(rows: list[TruthRow] | list[CommandRow]) -> bool:
+        def have(rows: list[TruthRow] | list[CommandRow] | list[LibraryRow]) -> bool:
             return any(r.frame_seq >= last for r in rows[-3:])
 
-        # the truth of that frame, and (if the controller is up) the command answering it
-        while not (have(self.rec.truth) and have(self.rec.commands)):
+        # the truth of that frame, and (if the controller is up) the command answering it;
+        # with a mapper, its library too (a command can overtake the library it derives from)
+        mapped = bool(self.rec.libraries)
+        while not (
+            have(self.rec.truth)
+            and have(self.rec.commands)
+            and (not mapped or have(self.rec.libraries))
+        ):
             if time.monotonic() > deadline:
                 if not have(self.rec.truth):
                     return
@@ -282,6 +294,15 @@ class RunCapture:
         rec.truth = _cut_tail(rec.truth, last)
         rec.commands = _cut_tail(rec.commands, last)
         rec.poses = _cut_tail(rec.poses, last)
+        # the libraries (and their objects) too: the mapper answers frames after the end
+        # for as long as polling goes on, which depends on the machine's load
+        rec.libraries = _cut_tail(rec.libraries, last)
+        if rec.truth:
+            end = rec.truth[-1].t
+            i = len(rec.objects)
+            while i > 0 and rec.objects[i - 1].t > end:
+                i -= 1
+            rec.objects = rec.objects[:i]
 
     def judge_rest(self) -> None:
         """After the end: the judge sees every kept truth row (for the final verdict)."""

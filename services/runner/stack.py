@@ -27,8 +27,9 @@ def available_services() -> set[str]:
 
 
 def map_identity(scenario: Scenario) -> str:
-    """The identity a map of ``scenario`` carries: its name and a hash of its objects and
-    scripted events (schemas.snapshot.scenario_identity).
+    """The identity a map of ``scenario`` carries.
+
+    Its name and a hash of its objects and scripted events (schemas.snapshot.scenario_identity).
     """
     world = {
         "objects": [o.model_dump(mode="json", by_alias=True) for o in scenario.objects],
@@ -49,7 +50,9 @@ RUN_KEYS: dict[str, tuple[str, str]] = {
 
 
 def resolve_settings(settings: RunSettings, scenario: Scenario) -> RunSettings:
-    """``settings`` with the scenario's ``[settings]`` defaults for every run field not
+    """``settings`` with the scenario's ``[settings]`` defaults for every field not given.
+
+    ``settings`` with the scenario's ``[settings]`` defaults for every run field not
     given explicitly (e.g. ``narrow_gap``'s ``controller.gamma_bar`` unless ``--gamma``).
 
     Raises:
@@ -78,10 +81,11 @@ def resolve_settings(settings: RunSettings, scenario: Scenario) -> RunSettings:
 def service_settings(
     settings: RunSettings, scenario: Scenario, out: Path
 ) -> dict[str, dict[str, Any]]:
-    """Per-service ``--set`` values of a run: the scenario's (its settings defaults, class
-    table file, object colours), then those the run settings imply (after
-    :func:`resolve_settings`: a run field not given takes the scenario's default), then
-    ``settings.set``.
+    """Per-service ``--set`` values of a run.
+
+    The scenario's (its settings defaults, class table file, object colours), then those the run
+    settings imply (after :func:`resolve_settings`: a run field not given takes the scenario's
+    default), then ``settings.set``.
     """
     settings = resolve_settings(settings, scenario)
     sets: dict[str, dict[str, Any]] = {
@@ -163,4 +167,5 @@ def stack_toml(
 
 
 def build_stack(text: str, base_dir: Path) -> Stack:
+    """The Stack of a run's stack file text (its relative paths below ``base_dir``)."""
     return parse_stack(text, "run stack", base_dir)

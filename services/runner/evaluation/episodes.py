@@ -7,13 +7,10 @@ does not depend on the worker, the order or the machine, and a test can recomput
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import math
 import shlex
-import time
-import traceback
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +25,6 @@ from services.runner.evaluation.config import (
     controller_settings,
     noise_sets,
 )
-from services.runner.shared import SharedStack
 from services.scenes import Box, Event, Scene, shortest_path_length
 
 STUCK_WINDOW = 10.0
@@ -104,7 +100,19 @@ class Episode:
     out: str
     """the episode's folder"""
 
+    def identity(self) -> dict[str, Any]:
+        """The columns that name the episode (the first of its row)."""
+        return {
+            "episode": self.episode,
+            "scene": self.scene,
+            "family": self.family,
+            "controller": self.controller,
+            "noise": self.noise,
+            "seed": self.seed,
+        }
+
     def run_settings(self) -> RunSettings:
+        """The RunSettings of this episode's run (controller, noise preset, scene, seed)."""
         m, c, planner = controller_settings(self.controller)
         sets = noise_sets(self.noise)
         for svc, values in PATIENT_LOCKSTEP.items():
@@ -211,7 +219,9 @@ def read_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
 def stuck_time(
     t: np.ndarray, xy: np.ndarray, window: float = STUCK_WINDOW, distance: float = STUCK_DISTANCE
 ) -> float | None:
-    """First time (s) at which the robot had moved less than ``distance`` m (net) over the
+    """First time (s) the robot had moved less than ``distance`` m in ``window`` s.
+
+    First time (s) at which the robot had moved less than ``distance`` m (net) over the
     last ``window`` s; None if it never did. The runner's own ``stuck`` end (when it has
     one) ends the episode there; this is the same rule applied to a finished record.
     """
@@ -275,12 +285,7 @@ def episode_row(ep: Episode) -> dict[str, Any]:
     if reached and ttg is not None:
         score = ep.optimal_time / min(max(ttg, 2 * ep.optimal_time), 8 * ep.optimal_time)
     return {
-        "episode": ep.episode,
-        "scene": ep.scene,
-        "family": ep.family,
-        "controller": ep.controller,
-        "noise": ep.noise,
-        "seed": ep.seed,
+        **ep.identity(),
         "end_reason": end,
         "reached_goal": reached,
         "collisions": int(result["collisions"]),
@@ -314,13 +319,9 @@ def format_row(row: dict[str, Any]) -> dict[str, Any]:
 
 
 def error_row(ep: Episode, message: str) -> dict[str, Any]:
+    """The row of an episode that failed to run, with ``message`` as its error."""
     return {
-        "episode": ep.episode,
-        "scene": ep.scene,
-        "family": ep.family,
-        "controller": ep.controller,
-        "noise": ep.noise,
-        "seed": ep.seed,
+        **ep.identity(),
         "end_reason": "error",
         "reached_goal": False,
         "score": 0.0,
@@ -332,92 +333,6 @@ def error_row(ep: Episode, message: str) -> dict[str, Any]:
     }
 
 
-DONE_FILE = "episode.json"
-"""The finished row of an episode in its folder (written last: its presence = done)."""
-
-
-def done_row(ep: Episode) -> dict[str, Any] | None:
-    """The stored row of an episode already done (not an error), else None."""
-    path = Path(ep.out) / DONE_FILE
-    with contextlib.suppress(OSError, ValueError):
-        row: dict[str, Any] = json.loads(path.read_text())
-        if row.get("end_reason") != "error" and row.get("episode") == ep.episode:
-            return row
-    return None
-
-
-def guard(stack_pid: int) -> None:
-    """Start a watchdog that stops the stack of ``stack_pid`` if this process dies.
-
-    See :mod:`services.runner.evaluation.watchdog`.
-    """
-    import os
-    import subprocess
-    import sys
-
-    subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "services.runner.evaluation.watchdog",
-            str(os.getpid()),
-            str(stack_pid),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-
-
-def _guarded_run(settings: RunSettings, shared: SharedStack | None) -> Any:
-    """A :class:`services.runner.run.Run` on ``shared`` or on a guarded stack of its own.
-
-    On ``shared`` the stack is reset before the run; a stack of its own is stopped by a
-    watchdog if this process dies mid-episode.
-    """
-    from services.runner.run import Run
-
-    class GuardedRun(Run):
-        def _start_stack(self) -> None:
-            super()._start_stack()
-            if self.stack is not None and self.stack.proc is not None:
-                guard(self.stack.proc.pid)
-
-    return GuardedRun(settings, progress=False, shared=shared)
-
-
-def run_episode(ep: Episode, worker: str = "", shared: SharedStack | None = None) -> dict[str, Any]:
-    """Run one episode on ``shared`` (reset first) or on a fresh stack.
-
-    A crash becomes an ``error`` row with its log (``error.log`` in the folder). Never
-    raises (but lets KeyboardInterrupt through).
-    """
-    start = time.monotonic()
-    out = Path(ep.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / DONE_FILE).unlink(missing_ok=True)
-    try:
-        _guarded_run(ep.run_settings(), shared).execute()
-        row = episode_row(ep)
-    except Exception as exc:  # the episode is lost, the evaluation goes on
-        log = traceback.format_exc()
-        stack_log = out / "stack.log" if shared is None else shared.log_file
-        if stack_log.is_file():
-            log += "\n--- stack.log (last 200 lines) ---\n" + "\n".join(
-                stack_log.read_text(errors="replace").splitlines()[-200:]
-            )
-        (out / "error.log").write_text(log)
-        row = error_row(ep, f"{type(exc).__name__}: {exc}"[:300])
-    wall = time.monotonic() - start
-    row["wall_time"] = wall
-    run_wall = row.get("run_wall_time")
-    row["overhead"] = None if run_wall is None else wall - float(run_wall)
-    row["worker"] = worker
-    tmp = out / (DONE_FILE + ".tmp")
-    tmp.write_text(json.dumps(row, indent=1))
-    tmp.replace(out / DONE_FILE)
-    return row
-
-
 def episode_dict(ep: Episode) -> dict[str, Any]:
+    """The episode as a plain dict (a Dask task's argument)."""
     return asdict(ep)

@@ -27,7 +27,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from services.runner.evaluation.episodes import Episode, done_row, error_row, guard, run_episode
+from services.runner.evaluation.episodes import Episode, error_row
+from services.runner.evaluation.running import done_row, guard, run_episode
 from services.runner.shared import SharedStack
 from services.runner.stack import available_services, stack_services
 
@@ -121,7 +122,9 @@ def run_batch(
 
 
 def batches(episodes: list[Episode], workers: int, size: int = 0) -> list[list[Episode]]:
-    """Split into tasks: ``size`` each, or evenly into 2 per worker (at least 1 each), in
+    """Split the episodes into tasks of ``size``, or 2 per worker.
+
+    Split into tasks: ``size`` each, or evenly into 2 per worker (at least 1 each), in
     plan order, interleaved so that each task mixes families (similar durations).
     """
     if not episodes:
@@ -197,7 +200,9 @@ def run_dask(
     on_client: Callable[[Any], None] | None = None,
     reuse: bool = True,
 ) -> None:
-    """Run every episode on Dask; ``on_row`` gets each row as soon as it is done (from
+    """Run every episode on Dask; ``on_row`` gets each row as it is done.
+
+    Run every episode on Dask; ``on_row`` gets each row as soon as it is done (from
     the queue) and again from the task's result (callers deduplicate by episode). A task
     that fails for good (its workers kept dying) gives ``error`` rows for the episodes of
     its batch that had not finished.
