@@ -10,22 +10,22 @@ lockstep there is one in flight; in realtime a slow perception skips to the newe
 Status counters: ``frames``, ``localisation.registered|odometry``, ``reason.<reason>``
 (see ``services.perception.localise.REASONS``, plus ``localisation_off``, ``no_camera``,
 ``bad_depth``, ``error``), ``issue.<issue>`` (input problems, e.g. ``issue.nan_depth``,
-``issue.unknown_class``), ``settings_applied``, ``settings_rejected``. The state is
-``degraded`` while the newest frame had input problems, else ``running``.
+``issue.unknown_class``), ``input_rejected`` (an issue with a detail, e.g. an unknown
+class's name or a bad image shape, logged once per distinct issue), ``settings_applied``,
+``settings_rejected``. The state is ``degraded`` while the newest frame had input
+problems, else ``running``.
 
 Live settings: ``settings/perception`` (SettingsUpdate/1, dotted keys as ``--set``),
-applied all-or-nothing; the static map survives unless its own settings change.
+through :class:`services.runtime.LiveSettings`: validated strictly, applied
+all-or-nothing; the static map survives unless its own settings change.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
-from typing import Any
 
-from pydantic import ValidationError
-
-from schemas.keys import OBSERVATIONS, POSE, SIM_FRAME, settings_topic
+from schemas.keys import OBSERVATIONS, POSE, SIM_FRAME
 from schemas.messages import (
     Frame,
     ObservationCamera,
@@ -33,7 +33,6 @@ from schemas.messages import (
     Pose,
     PoseEstimate,
     Segment,
-    SettingsUpdate,
 )
 from services.bus import Bus, Latest
 from services.foundation.camera import PinholeCamera
@@ -42,9 +41,10 @@ from services.foundation.se2 import Pose2
 from services.perception.config import PerceptionSettings
 from services.perception.core import FrameInput, Perception, PerceptionResult
 from services.perception.errors import FrameError, PerceptionError
-from services.runtime import SettingsError, apply_override
+from services.runtime import LiveSettings, serve
 
 log = logging.getLogger("semnav.perception")
+POLL_S = 0.1  # s: longest wait for the bus before the loop looks again
 
 
 def frame_input(msg: Frame) -> FrameInput:
@@ -119,30 +119,16 @@ class PerceptionNode:
 
     def __init__(self, bus: Bus, settings: PerceptionSettings) -> None:
         self.bus = bus
-        self.settings = settings
+        self.live = LiveSettings(bus, settings)
         self.core = Perception(settings)
         self.frames: Latest[Frame] = bus.latest(SIM_FRAME)
-        self.updates: Latest[SettingsUpdate] = bus.latest(settings_topic(bus.service))
         self.pub_pose = bus.publisher(POSE)
         self.pub_obs = bus.publisher(OBSERVATIONS)
-        self._unknown_logged: set[str] = set()
 
-    def apply_settings(self, update: SettingsUpdate) -> bool:
-        """Apply a live update all-or-nothing; False (counted, logged) if it is rejected."""
-        data: dict[str, Any] = self.settings.model_dump()
-        try:
-            for key, value in update.values.items():
-                apply_override(data, key, value)
-            new = PerceptionSettings.model_validate(data)
-        except (SettingsError, ValidationError) as exc:
-            self.bus.status.count("settings_rejected")
-            log.warning("settings update rejected: %s", exc)
-            return False
-        self.settings = new
-        self.core.configure(new)
-        self.bus.status.count("settings_applied")
-        log.info("settings applied: %s", dict(update.values))
-        return True
+    @property
+    def settings(self) -> PerceptionSettings:
+        """The settings in use (the newest applied live update)."""
+        return self.live.current
 
     def handle(self, frame: Frame) -> PoseEstimate:
         """Process one frame and publish its pose (always) and observations (if any)."""
@@ -166,9 +152,8 @@ class PerceptionNode:
         for issue in result.issues:
             kind, _, detail = issue.partition(":")
             status.count(f"issue.{kind}")
-            if detail and issue not in self._unknown_logged and len(self._unknown_logged) < 100:
-                self._unknown_logged.add(issue)
-                log.warning("frame %d: %s", frame.frame_seq, issue)
+            if detail:
+                status.refuse("input", issue)
         status.state = "degraded" if result.issues else "running"
         status.tick()
         return sent
@@ -186,31 +171,26 @@ class PerceptionNode:
         self.bus.status.tick()
         return sent
 
-    def step(self) -> bool:
-        """Apply a pending settings update and handle the newest frame; True if one came."""
-        update = self.updates.take()
-        if update is not None:
-            self.apply_settings(update)
+    def step(self) -> None:
+        """Apply pending settings updates, then handle the newest frame (if one came)."""
+        applied = self.live.poll()
+        if applied is not None:
+            self.core.configure(applied)
         frame = self.frames.take()
         if frame is None:
-            return False
+            return
         skipped = self.frames.dropped - self.bus.status.get("frames_skipped")
         if skipped > 0:
             self.bus.status.count("frames_skipped", skipped)
         self.handle(frame)
-        return True
 
     def run(self, stop: threading.Event) -> None:
-        while not stop.is_set():
-            try:
-                if not self.step():
-                    self.bus.wait(0.1)
-            except Exception as exc:  # keep the service up; the error is counted
-                self.bus.status.error("loop", exc)
-                stop.wait(0.1)
+        """The service loop (:func:`services.runtime.serve`) until ``stop`` is set."""
+        serve(self.bus, self.step, stop, POLL_S)
 
 
 def run(bus: Bus, settings: PerceptionSettings, stop: threading.Event) -> None:
+    """The service's entry point: build the node, start the bus, serve until ``stop``."""
     node = PerceptionNode(bus, settings)
     bus.start()
     log.info(

@@ -2,26 +2,24 @@
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
-from schemas.keys import OBSERVATIONS, POSE, SIM_FRAME, settings_topic
+from schemas.keys import OBSERVATIONS, POSE, SIM_FRAME
 from schemas.messages import (
     Frame,
     InstanceInfo,
     Pose,
     PoseEstimate,
-    SettingsUpdate,
 )
-from services.bus import FakeBus, FakeHub
 from services.perception.config import PerceptionSettings
 from services.perception.node import PerceptionNode
 from services.simulator.config import SimulatorSettings
 from services.simulator.node import frame_message
 from services.simulator.world import SimWorld
+from tests.node_harness import NodeHarness
 from tests.perception.perception_sim import SMALL, command, load_scenario
 from tests.util import wait_for
 
@@ -38,31 +36,19 @@ def frames() -> list[Frame]:
     return out
 
 
-class Harness:
-    def __init__(self) -> None:
-        self.hub = FakeHub()
-        self.test = FakeBus("test", self.hub)
-        self.poses = self.test.queue(POSE, maxlen=100)
-        self.obs = self.test.queue(OBSERVATIONS, maxlen=100)
-        self.pub_frame = self.test.publisher(SIM_FRAME)
-        self.pub_settings = self.test.publisher(settings_topic("perception"))
-        self.bus = FakeBus("perception", self.hub)
-        self.node = PerceptionNode(self.bus, PerceptionSettings())
-        self.bus.start()
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.node.run, args=(self.stop,), daemon=True)
-        self.thread.start()
-        self.sent = 0
+class Harness(NodeHarness[PerceptionNode]):
+    """The perception node on a fake hub; the peer ``test`` plays the simulator."""
 
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(10.0)
-        self.bus.close()
-        self.test.close()
+    def __init__(self) -> None:
+        super().__init__("perception", lambda bus: PerceptionNode(bus, PerceptionSettings()))
+        test = self.peer("test")
+        self.poses = test.queue(POSE, maxlen=100)
+        self.obs = test.queue(OBSERVATIONS, maxlen=100)
+        self.sent = 0
 
     def send(self, frame: Frame) -> PoseEstimate:
         """Publish a frame and wait for its pose."""
-        self.pub_frame.put(frame)
+        self.publish("test", SIM_FRAME, frame)
         self.sent += 1
         pose = wait_for(self.poses.take, 20.0, f"pose {self.sent}")
         return pose
@@ -70,9 +56,8 @@ class Harness:
 
 @pytest.fixture
 def harness() -> Iterator[Harness]:
-    h = Harness()
-    yield h
-    h.close()
+    with Harness() as h:
+        yield h
 
 
 def test_each_frame_gives_a_pose_and_observations_with_its_frame_seq(
@@ -119,24 +104,33 @@ def test_bad_frames_still_give_poses_and_are_counted(harness: Harness, frames: l
     assert c["issue.no_valid_depth"] == 1 and c["issue.unknown_class"] == 1
     assert c["reason.too_few_points"] == 2
     assert c.get("errors", 0) == 0
-    obs = harness.obs.drain()
+    obs = wait_for(lambda: len(harness.obs) == 6 and harness.obs.drain(), 10.0, "observations")
     assert [o.frame_seq for o in obs] == [0, 1, 2, 3, 4, 5]
     assert obs[3].segments == [] and obs[4].segments == []
 
 
 def test_live_settings_apply_all_or_nothing(harness: Harness, frames: list[Frame]) -> None:
     harness.send(frames[0])
-    harness.pub_settings.put(
-        SettingsUpdate(service="perception", values={"segmenter": "color", "voxel_size": 0.1})
-    )
+    harness.update({"segmenter": "color", "voxel_size": 0.1})
     harness.send(frames[1])
     assert harness.node.settings.segmenter == "color"
     assert harness.node.core.segmenter.name == "color"
-    harness.pub_settings.put(
-        SettingsUpdate(service="perception", values={"voxel_size": 0.2, "depth_cutoff": -1.0})
-    )
+    harness.update({"voxel_size": 0.2, "depth_cutoff": -1.0})
     p = harness.send(frames[2])
     assert p.localisation == "registered"  # the map survived the first update
     c = harness.bus.status.counters()
     assert c["settings_applied"] == 1 and c["settings_rejected"] == 1
     assert harness.node.settings.voxel_size == 0.1
+
+
+def test_live_settings_are_strict_and_a_refusal_names_the_field(
+    harness: Harness, frames: list[Frame]
+) -> None:
+    """The one strict live path: a string is not a float (perception's old lenient path
+    coerced "0.2" to 0.2); the refusal is counted and its reason names the field."""
+    harness.send(frames[0])
+    harness.update({"voxel_size": "0.2"})
+    harness.send(frames[1])
+    assert harness.counter("settings_rejected") == 1 and harness.counter("settings_applied") == 0
+    assert harness.node.settings.voxel_size == PerceptionSettings().voxel_size
+    assert "voxel_size" in (harness.bus.status.last_error or "")
