@@ -130,8 +130,9 @@ def colorize_depth(depth: NDArray[np.floating], depth_max: float) -> NDArray[np.
 
 
 def class_color(class_name: str) -> RGB8:
-    """The class table's default colour of ``class_name`` (0-255); a stable hashed
-    colour for classes the table does not list.
+    """The RGB colour (0-255) of ``class_name``.
+
+    The class table's default colour; a stable hashed colour for classes it does not list.
     """
     info = CLASS_TABLE.get(class_name)
     if info is not None:

@@ -111,8 +111,10 @@ def region_boundaries(
     origin: tuple[float, float],
     resolution: float,
 ) -> Segments:
-    """Cell edges between two neighbouring cells of different ``object_id``, both in
-    ``mask`` (e.g. ``h < cutoff``), as world segments (N, 2, 2), m.
+    """Cell edges where the ``object_id`` of two neighbouring cells in ``mask`` differs.
+
+    Both cells must be in ``mask`` (e.g. ``h < cutoff``); the edges come as world
+    segments (N, 2, 2), m.
 
     Cell ``[iy, ix]`` covers ``origin + (ix ± 0.5, iy ± 0.5) * res``; the edges drawn
     are the lines where the object that attains the minimum of the CBF changes.

@@ -66,9 +66,10 @@ def goal_from_click(
 
 
 def settings_update(service: str, values: Mapping[str, SettingValue]) -> SettingsUpdate:
-    """A SettingsUpdate/1 for ``service``; numeric values must lie in the slider range
-    and choices among the allowed ones (so the dashboard never sends what it could not
-    have shown).
+    """A SettingsUpdate/1 for ``service``, checked against what the controls offer.
+
+    Numeric values must lie in the slider range and choices among the allowed ones (so
+    the dashboard never sends what it could not have shown).
     """
     if not values:
         raise DashboardError("values: empty settings update")
@@ -96,8 +97,9 @@ def settings_update(service: str, values: Mapping[str, SettingValue]) -> Setting
 
 
 def sim_control(action: str, event: int | None = None) -> SimControl:
-    """A SimControl/1: ``pause``, ``resume`` or ``trigger_event`` (event index or None
-    for the next scripted event not yet started).
+    """A SimControl/1: ``pause``, ``resume`` or ``trigger_event``.
+
+    ``event`` is the event index, or None for the next scripted event not yet started.
     """
     if action not in ("pause", "resume", "trigger_event"):
         raise DashboardError(f"action: {action!r}, expected pause, resume or trigger_event")

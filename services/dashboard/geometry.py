@@ -68,8 +68,10 @@ def matrix_to_quaternion(R: NDArray[np.floating]) -> tuple[float, float, float, 
 def box_edges(
     position: Sequence[float], heading: float, size: Sequence[float]
 ) -> NDArray[np.float32]:
-    """The 12 edges (12, 2, 3) float32 of an oriented box: centre ``position`` [x,y,z],
-    yaw ``heading`` rad, ``size`` [sx,sy,sz] in its own frame, m.
+    """The 12 edges (12, 2, 3) float32 of an oriented box, world frame, m.
+
+    The box has centre ``position`` [x,y,z], yaw ``heading`` rad and ``size`` [sx,sy,sz]
+    in its own frame.
     """
     sx, sy, sz = (0.5 * float(v) for v in size)
     corners = np.array(

@@ -1,5 +1,6 @@
-"""The service-health table: liveliness tokens plus the newest ServiceStatus of each
-service (pure; times are the caller's monotonic seconds).
+"""The service-health table: liveliness tokens plus each service's newest ServiceStatus.
+
+Pure; times are the caller's monotonic seconds.
 """
 
 from __future__ import annotations

@@ -45,6 +45,7 @@ class TrajectoryBuffer:
         return True
 
     def clear(self) -> None:
+        """Forget every point (a new run started)."""
         self._xy.clear()
         self._last_stamp = -math.inf
         self.version += 1

@@ -59,22 +59,27 @@ class DashboardNode:
 
     # -- Actions (called from viser's threads) ---------------------------------------
     def send_goal(self, goal: Goal) -> None:
-        """Publish a goal once: the goal key is latched, so a controller that starts or
-        restarts later gets it from the bus while this dashboard runs.
+        """Publish a goal once.
+
+        The goal key is latched, so a controller that starts or restarts later gets it
+        from the bus while this dashboard runs.
         """
         sent = self.pub_goal.put(goal)
         self.bus.status.count("goals_sent")
         log.info("goal (%.2f, %.2f) sent (seq %d)", sent.x, sent.y, sent.seq)
 
     def send_settings(self, update: SettingsUpdate) -> None:
+        """Publish a live settings update on ``settings/<its service>``."""
         self.pub_settings[update.service].put(update)
         self.bus.status.count("settings_sent")
 
     def send_sim_control(self, control: SimControl) -> None:
+        """Publish a simulation control (pause, resume, trigger an event)."""
         self.pub_sim.put(control)
         self.bus.status.count("sim_controls_sent")
 
     def report_error(self, where: str, exc: BaseException) -> None:
+        """Count a failed control in the status (``errors``, ``last_error``)."""
         self.bus.status.error(where, exc)
 
     # -- loop --------------------------------------------------------------------------
@@ -102,6 +107,7 @@ class DashboardNode:
         self.view.render(self.state, now)
 
     def run(self, stop: threading.Event) -> None:
+        """The render loop at ``render_rate`` Hz until ``stop`` is set; errors are counted."""
         period = 1.0 / self.settings.render_rate
         while not stop.is_set():
             t0 = time.monotonic()
@@ -113,6 +119,7 @@ class DashboardNode:
             stop.wait(max(0.0, period - (time.monotonic() - t0)))
 
     def close(self) -> None:
+        """Stop the viser server if this node opened it."""
         if self._owns_server:
             self.server.stop()
 
@@ -143,6 +150,7 @@ def open_server(settings: DashboardSettings) -> viser.ViserServer:
 
 
 def run(bus: Bus, settings: DashboardSettings, stop: threading.Event) -> None:
+    """The service's entry point; a taken port exits with status 2 and the reason."""
     try:
         node = DashboardNode(bus, settings)
     except PortTakenError as exc:

@@ -25,8 +25,9 @@ def streams_markdown(
     suffixes: Iterable[str],
     now_wall: float,
 ) -> str:
-    """One row per stream: messages received, newest seq, sim stamp and wall-clock age;
-    "no data yet" for a stream nobody has published on.
+    """The streams table: messages received, newest seq, sim stamp and wall-clock age.
+
+    A stream nobody has published on says "no data yet".
     """
     lines = ["| stream | msgs | seq | stamp | age |", "|---|---:|---:|---:|---:|"]
     for s in suffixes:
@@ -73,8 +74,10 @@ def controller_markdown(
     status_counts: Mapping[str, int] | None = None,
     path: Path | None = None,
 ) -> str:
-    """Controller status, command, h at the robot and solve time (last and mean), and the
-    global planner's path (status, length, why it was planned).
+    """The controller panel: status, command, h at the robot, solve time, global path.
+
+    Solve time as last and mean; the global planner's path as status, length and why it
+    was planned.
     """
     if cmd is None and plan is None:
         return f"**Controller**: {NO_DATA} (waiting for `controller/cmd_vel`)"
@@ -125,9 +128,10 @@ def cbf_markdown(
     degraded: str | None = None,
     library_stamp: float | None = None,
 ) -> str:
-    """The parameters the CBF service reports it used for its newest grid, and, when the
-    grid is not built from the newest library (CbfGrid ``degraded``), that the map shown is
-    not current and why.
+    """The CBF panel: the parameters the CBF service used for its newest grid.
+
+    When the grid is not built from the newest library (CbfGrid ``degraded``), it says
+    that the map shown is not current and why.
     """
     if params is None or mode is None:
         return f"CBF in use: {NO_DATA}"

@@ -1,5 +1,6 @@
-"""The dashboard's state model: the newest message of every stream plus derived
-histories (pure; no viser, no bus).
+"""The dashboard's state model: the newest message of every stream, derived histories.
+
+Pure; no viser, no bus.
 
 The node's loop moves messages from the bus mailboxes into :meth:`DashboardState.ingest`;
 the view reads the state and compares :attr:`DashboardState.versions` with what it drew
@@ -99,8 +100,9 @@ class DashboardState:
         self.health.set_alive(services)
 
     def robot_pose(self) -> tuple[float, float, float, str] | None:
-        """Best known robot pose ``(x, y, theta, source)``: truth, else estimate, else
-        odometry (None before any).
+        """Best known robot pose ``(x, y, theta, source)``, m and rad, world frame.
+
+        Truth, else estimate, else odometry; None before any.
         """
         truth = self.get("sim/truth", GroundTruth)
         if truth is not None:

@@ -38,8 +38,10 @@ def tsdf_surface_points(
 
 
 def subsample_indices(n: int, max_count: int) -> NDArray[np.intp]:
-    """Indices of at most ``max_count`` of ``n`` items, evenly strided and deterministic
-    (the same input gives the same drawing, so a static layer does not flicker).
+    """Indices of at most ``max_count`` of ``n`` items, evenly strided.
+
+    Deterministic: the same input gives the same drawing, so a static layer does not
+    flicker.
     """
     if max_count < 1:
         raise DashboardError(f"max_count: {max_count}, must be >= 1")

@@ -35,7 +35,7 @@ def test_before_any_data_the_panels_say_no_data_yet(h: Harness) -> None:
 
 
 def test_one_message_of_every_stream_updates_state_and_scene(h: Harness) -> None:
-    sent = {k: h.publish(k, m) for k, m in messages().items()}
+    sent = {k: h.publish_stream(k, m) for k, m in messages().items()}
     h.node.step(now=10.0)
     st = h.node.state
     for suffix in (
@@ -84,9 +84,9 @@ def test_one_message_of_every_stream_updates_state_and_scene(h: Harness) -> None
     h.node.step(now=20.0)
     assert v.renders["heat"] == v.renders["library"] == v.renders["cloud"] == 1
     # a new grid is redrawn, a second one within the heat-map period waits for the next
-    h.publish("cbf/grid", messages()["cbf/grid"])
+    h.publish_stream("cbf/grid", messages()["cbf/grid"])
     h.node.step(now=20.1)
-    h.publish("cbf/grid", messages()["cbf/grid"])
+    h.publish_stream("cbf/grid", messages()["cbf/grid"])
     h.node.step(now=20.2)
     assert v.renders["heat"] == 2
     h.node.step(now=21.0)
@@ -151,7 +151,7 @@ def test_run_loop_renders_until_stopped(h: Harness) -> None:
     t.start()
     try:
         for k, m in messages().items():
-            h.publish(k, m)
+            h.publish_stream(k, m)
         wait_for(lambda: h.node.view.renders.get("heat"), 10.0, "heat map drawn by the loop")
         wait_for(lambda: h.bus.status.rate_hz() > 0, 10.0, "render ticks")
     finally:
@@ -164,7 +164,7 @@ def test_run_loop_renders_until_stopped(h: Harness) -> None:
 def test_layer_hook_reports_the_seq_of_each_pushed_layer(h: Harness) -> None:
     pushed: list[tuple[str, int, float]] = []
     h.node.view.on_layer = lambda layer, seq, t: pushed.append((layer, seq, t))
-    sent = {k: h.publish(k, m) for k, m in messages().items()}
+    sent = {k: h.publish_stream(k, m) for k, m in messages().items()}
     h.node.step(now=10.0)
     seqs = {layer: seq for layer, seq, _t in pushed}
     assert seqs == {
@@ -196,7 +196,7 @@ def test_configured_camera_is_kept_and_walls_do_not_frame_the_view() -> None:
         msgs["sim/truth"] = truth.model_copy(update={"objects": [*truth.objects, wall]})
         for harness in (fixed, auto):
             for k, m in msgs.items():
-                harness.publish(k, m)
+                harness.publish_stream(k, m)
             harness.node.step(now=10.0)
         c = fixed.node.server.initial_camera
         assert tuple(c.position) == pytest.approx(cam["camera_position"])
