@@ -13,7 +13,7 @@ import viser
 from schemas.messages import CameraInfo, Frame, Observations
 from services.dashboard import colors, geometry
 from services.dashboard.config import DashboardSettings
-from services.dashboard.layer import Clock, Stream, Text, Watch
+from services.dashboard.layer import Clock, Rate, Text, Watch
 from services.dashboard.state import DashboardState
 from services.foundation.arrays import FloatArray
 from services.foundation.se2 import planar_matrix
@@ -72,14 +72,18 @@ class ImageLayer:
         self.caption = caption
         self.rgb = rgb
         self.depth = depth
-        self._frames = Stream("sim/frame", Frame, settings.image_rate)
+        self._watch = Watch("sim/frame")
+        self._rate = Rate(settings.image_rate)
 
     def update(self, state: DashboardState, clock: Clock) -> None:
         """Show the newest frame (at most ``image_rate`` Hz)."""
-        frame = self._frames.fresh(state, clock.now)
+        if not (self._watch.changed(state) and self._rate.due(clock.now)):
+            return
+        frame = state.get("sim/frame", Frame)
+        self._watch.mark(state)
+        self.renders += 1
         if frame is None:
             return
-        self.renders += 1
         self.rgb.image = frame.rgb
         self.depth.image = colors.colorize_depth(frame.depth, self.settings.depth_max)
         self.rgb.visible = True

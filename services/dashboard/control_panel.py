@@ -24,7 +24,7 @@ from services.dashboard.controls import (
     settings_update,
     sim_control,
 )
-from services.dashboard.layer import Clock, Stream, Text
+from services.dashboard.layer import Clock, Text, Watch
 from services.dashboard.state import DashboardState
 
 
@@ -61,7 +61,7 @@ class ControlPanel:
         self.gui = gui
         self.settings = settings
         self.actions = actions
-        self._goals = Stream("goal", Goal)
+        self._watch = Watch("goal")
         with gui.add_folder("Goal"):
             self.md_goal = Text(gui.add_markdown(f"goal: {panels.NO_DATA}"))
             self.cb_click_goal = gui.add_checkbox(
@@ -120,7 +120,10 @@ class ControlPanel:
 
     def update(self, state: DashboardState, clock: Clock) -> None:
         """Show the goal on the bus when it changed."""
-        goal = self._goals.fresh(state, clock.now)
+        if not self._watch.changed(state):
+            return
+        goal = state.get("goal", Goal)
+        self._watch.mark(state)
         if goal is None:
             return
         self.md_goal.content = (

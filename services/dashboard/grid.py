@@ -12,7 +12,7 @@ import viser
 from schemas.messages import CbfGrid
 from services.dashboard import colors, contours, panels
 from services.dashboard.config import DashboardSettings
-from services.dashboard.layer import Clock, Pushed, Segments, Stream, Text, remove_all
+from services.dashboard.layer import Clock, Pushed, Rate, Segments, Text, Watch, remove_all
 from services.dashboard.state import DashboardState
 
 Z_HEAT = 0.004  # m, heat map just above the floor grid
@@ -32,7 +32,8 @@ class GridLayer:
         self.settings = settings
         self.panel = panel
         self._pushed = pushed
-        self._grids = Stream("cbf/grid", CbfGrid, settings.heatmap_rate)
+        self._watch = Watch("cbf/grid")
+        self._rate = Rate(settings.heatmap_rate)
         self._zero = Segments(scene, "/cbf/zero", colors.ZERO_CONTOUR_COLOR, 0.04)
         self._cutoff = Segments(scene, "/cbf/cutoff", colors.CUTOFF_CONTOUR_COLOR, 0.03)
         self._regions = Segments(scene, "/cbf/regions", (120, 120, 120), 0.01)
@@ -40,10 +41,13 @@ class GridLayer:
 
     def update(self, state: DashboardState, clock: Clock) -> None:
         """Redraw everything of the newest grid (at most ``heatmap_rate`` Hz)."""
-        grid = self._grids.fresh(state, clock.now)
+        if not (self._watch.changed(state) and self._rate.due(clock.now)):
+            return
+        grid = state.get("cbf/grid", CbfGrid)
+        self._watch.mark(state)
+        self.renders += 1
         if grid is None:
             return
-        self.renders += 1
         p = grid.params
         ny, nx = grid.h.shape
         res = grid.resolution

@@ -11,16 +11,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Generic, Protocol, TypeVar
+from typing import Any, Protocol
 
 import numpy as np
 import viser
 from numpy.typing import NDArray
 
-from schemas.messages import Message
 from services.dashboard.state import DashboardState
-
-M = TypeVar("M", bound=Message)
 
 Pushed = Callable[[str, int], None]
 """Told ``(layer name, seq of the message shown)`` once a layer's update went to viser."""
@@ -81,30 +78,6 @@ class Rate:
             self.last = now
             return True
         return False
-
-
-class Stream(Generic[M]):
-    """One stream a layer draws: its newest message, once per change, at most at ``rate``."""
-
-    def __init__(self, suffix: str, model: type[M], rate: float | None = None) -> None:
-        self.suffix = suffix
-        self.model = model
-        self._watch = Watch(suffix)
-        self._rate = None if rate is None else Rate(rate)
-
-    def fresh(self, state: DashboardState, now: float) -> M | None:
-        """The newest message if it changed since the last call and the rate allows, else None.
-
-        Args:
-            state: the dashboard's state model.
-            now: monotonic time, s (for the rate).
-        """
-        if not self._watch.changed(state):
-            return None
-        if self._rate is not None and not self._rate.due(now):
-            return None
-        self._watch.mark(state)
-        return state.get(self.suffix, self.model)
 
 
 class Text:

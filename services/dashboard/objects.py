@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from schemas.messages import GroundTruth, ObjectLibrary, Observations
 from services.dashboard import colors, geometry, panels, surface
 from services.dashboard.config import DashboardSettings
-from services.dashboard.layer import Clock, Points, Pushed, Segments, Stream, Text, remove_all
+from services.dashboard.layer import Clock, Points, Pushed, Rate, Segments, Text, Watch, remove_all
 from services.dashboard.state import DashboardState
 
 
@@ -26,13 +26,16 @@ class TruthBoxesLayer:
 
     def __init__(self, scene: viser.SceneApi) -> None:
         self.renders = 0
-        self._truths = Stream("sim/truth", GroundTruth)
+        self._watch = Watch("sim/truth")
         self._boxes = Segments(scene, "/truth/boxes", (150, 150, 150), 0.01)
         self._key: tuple[Any, ...] = ()
 
     def update(self, state: DashboardState, clock: Clock) -> None:
         """Redraw the boxes when the truth changed and some box moved."""
-        truth = self._truths.fresh(state, clock.now)
+        if not self._watch.changed(state):
+            return
+        truth = state.get("sim/truth", GroundTruth)
+        self._watch.mark(state)
         if truth is None:
             return
         key = tuple((o.name, *o.position, o.heading, *o.size) for o in truth.objects)
@@ -54,15 +57,19 @@ class CloudLayer:
         self.renders = 0
         self.settings = settings
         self._pushed = pushed
-        self._observations = Stream("perception/observations", Observations, settings.cloud_rate)
+        self._watch = Watch("perception/observations")
+        self._rate = Rate(settings.cloud_rate)
         self._points = Points(scene, "/observations", 0.03)
 
     def update(self, state: DashboardState, clock: Clock) -> None:
         """Redraw the points of the newest observations."""
-        obs = self._observations.fresh(state, clock.now)
+        if not (self._watch.changed(state) and self._rate.due(clock.now)):
+            return
+        obs = state.get("perception/observations", Observations)
+        self._watch.mark(state)
+        self.renders += 1
         if obs is None:
             return
-        self.renders += 1
         segs = [s for s in obs.segments if s.points.shape[0] > 0]
         if not segs:
             self._points.draw(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8))
@@ -87,16 +94,20 @@ class LibraryLayer:
         self.settings = settings
         self.table = table
         self._pushed = pushed
-        self._libraries = Stream("mapper/objects", ObjectLibrary, settings.library_rate)
+        self._watch = Watch("mapper/objects")
+        self._rate = Rate(settings.library_rate)
         self._surface = Points(scene, "/objects/surface", 0.04)
         self.labels: list[Any] = []
 
     def update(self, state: DashboardState, clock: Clock) -> None:
         """Redraw the surfaces, labels and table of the newest library."""
-        lib = self._libraries.fresh(state, clock.now)
+        if not (self._watch.changed(state) and self._rate.due(clock.now)):
+            return
+        lib = state.get("mapper/objects", ObjectLibrary)
+        self._watch.mark(state)
+        self.renders += 1
         if lib is None:
             return
-        self.renders += 1
         all_pts: list[NDArray[np.float32]] = []
         all_cols: list[NDArray[np.uint8]] = []
         remove_all(self.labels)

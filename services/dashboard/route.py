@@ -13,7 +13,7 @@ import viser
 
 from schemas.messages import Goal, Path, Plan
 from services.dashboard import geometry
-from services.dashboard.layer import Clock, Segments, Stream
+from services.dashboard.layer import Clock, Segments, Watch
 from services.dashboard.state import DashboardState
 
 Z_PLAN = 0.05  # m
@@ -30,15 +30,18 @@ class PlanLayer:
 
     def __init__(self, scene: viser.SceneApi) -> None:
         self.renders = 0
-        self._plans = Stream("controller/plan", Plan)
+        self._watch = Watch("controller/plan")
         self._line = Segments(scene, "/plan", PLAN_COLOR, 0.03)
 
     def update(self, state: DashboardState, clock: Clock) -> None:
         """Redraw the newest plan."""
-        plan = self._plans.fresh(state, clock.now)
+        if not self._watch.changed(state):
+            return
+        plan = state.get("controller/plan", Plan)
+        self._watch.mark(state)
+        self.renders += 1
         if plan is None:
             return
-        self.renders += 1
         self._line.draw(geometry.polyline_segments(plan.states[:, :2], Z_PLAN))
 
 
@@ -49,16 +52,17 @@ class PathLayer:
 
     def __init__(self, scene: viser.SceneApi) -> None:
         self.renders = 0
-        self._paths = Stream("planner/path", Path)
+        self._watch = Watch("planner/path")
         self.line = Segments(scene, "/global_path", GLOBAL_PATH_COLOR, 0.025)
 
     def update(self, state: DashboardState, clock: Clock) -> None:
         """Redraw the newest path, or hide it when its status is not ok."""
-        path = self._paths.fresh(state, clock.now)
-        if path is None:
+        if not self._watch.changed(state):
             return
+        path = state.get("planner/path", Path)
+        self._watch.mark(state)
         self.renders += 1
-        way = path.waypoints if path.status == "ok" else np.zeros((0, 2))
+        way = np.zeros((0, 2)) if path is None or path.status != "ok" else path.waypoints
         self.line.draw(geometry.polyline_segments(way, Z_GLOBAL))
 
 
@@ -70,16 +74,19 @@ class GoalLayer:
     def __init__(self, scene: viser.SceneApi) -> None:
         self.renders = 0
         self.scene = scene
-        self._goals = Stream("goal", Goal)
+        self._watch = Watch("goal")
         self.marker: Any | None = None
         self.label: Any | None = None
 
     def update(self, state: DashboardState, clock: Clock) -> None:
         """Move the marker to the newest goal."""
-        goal = self._goals.fresh(state, clock.now)
+        if not self._watch.changed(state):
+            return
+        goal = state.get("goal", Goal)
+        self._watch.mark(state)
+        self.renders += 1
         if goal is None:
             return
-        self.renders += 1
         self.marker = self.scene.add_cylinder(
             "/goal",
             radius=goal.tolerance,
