@@ -65,15 +65,6 @@ def matrix_to_quaternion(R: NDArray[np.floating]) -> tuple[float, float, float, 
     return (sign * w / n, sign * x / n, sign * y / n, sign * z / n)
 
 
-def planar_transform(x: float, y: float, theta: float) -> NDArray[np.float64]:
-    """4x4 pose of a base at ``(x, y)`` with yaw ``theta`` on the floor."""
-    c, s = math.cos(theta), math.sin(theta)
-    T = np.eye(4)
-    T[:2, :2] = [[c, -s], [s, c]]
-    T[0, 3], T[1, 3] = x, y
-    return T
-
-
 def box_edges(
     position: Sequence[float], heading: float, size: Sequence[float]
 ) -> NDArray[np.float32]:

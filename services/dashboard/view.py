@@ -47,6 +47,7 @@ from services.dashboard.controls import (
 )
 from services.dashboard.health import health_markdown
 from services.dashboard.state import EVENT_STREAM, STATE_STREAMS, STATUS_STREAM, DashboardState
+from services.foundation.se2 import planar_matrix
 
 log = logging.getLogger("semnav.dashboard")
 
@@ -67,13 +68,21 @@ GOAL_COLOR = (150, 0, 200)
 class Actions(Protocol):
     """What the controls can do (the node implements it by publishing on the bus)."""
 
-    def send_goal(self, goal: Goal) -> None: ...
+    def send_goal(self, goal: Goal) -> None:
+        """Publish a goal."""
+        ...
 
-    def send_settings(self, update: SettingsUpdate) -> None: ...
+    def send_settings(self, update: SettingsUpdate) -> None:
+        """Publish a live settings update."""
+        ...
 
-    def send_sim_control(self, control: SimControl) -> None: ...
+    def send_sim_control(self, control: SimControl) -> None:
+        """Publish a simulation control."""
+        ...
 
-    def report_error(self, where: str, exc: BaseException) -> None: ...
+    def report_error(self, where: str, exc: BaseException) -> None:
+        """Count and report a failed control."""
+        ...
 
 
 class _Rate:
@@ -321,6 +330,7 @@ class DashboardView:
             self.actions.send_goal(goal)
 
     def send_typed_goal(self) -> None:
+        """Send the goal typed in the x, y fields."""
         self.actions.send_goal(
             goal_message(
                 float(self.num_goal_x.value),
@@ -330,6 +340,7 @@ class DashboardView:
         )
 
     def trigger_event(self) -> None:
+        """Ask the simulator to start the event of the index field (-1: the next one)."""
         idx = int(self.num_event.value)
         self.actions.send_sim_control(sim_control("trigger_event", None if idx < 0 else idx))
 
@@ -406,8 +417,10 @@ class DashboardView:
         self.renders["robot"] = self.renders.get("robot", 0) + 1
 
     def _frame_camera(self, state: DashboardState) -> None:
-        """Centre the floor and the initial camera (new browser tabs) on the robot, the
-        goal and the objects other than walls (the room would make them small).
+        """Centre the floor and the initial camera (new browser tabs) on the scene.
+
+        On the robot, the goal and the objects other than walls (the room would make them
+        small).
         """
         truth = state.get("sim/truth", GroundTruth)
         if truth is None:
@@ -480,10 +493,7 @@ class DashboardView:
             frame = state.get("sim/frame", Frame)
             pose = state.robot_pose()
             if frame is not None and pose is not None:
-                T = (
-                    geometry.planar_transform(pose[0], pose[1], pose[2])
-                    @ frame.camera.T_base_camera
-                )
+                T = planar_matrix(pose[0], pose[1], pose[2]) @ frame.camera.T_base_camera
                 cam = frame.camera
         if T is None or cam is None:
             return
