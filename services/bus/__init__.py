@@ -7,9 +7,11 @@
 from __future__ import annotations
 
 from services.bus.config import DEFAULT_ENDPOINT, BusConfig
-from services.bus.core import Bus, LivelinessView, Publisher
+from services.bus.core import Bus
 from services.bus.fake import FakeBus, FakeHub
+from services.bus.liveliness import LivelinessView
 from services.bus.mailbox import Latest, Queue, Wakeup
+from services.bus.publisher import Publisher
 from services.bus.status import StatusReporter
 
 

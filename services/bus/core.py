@@ -22,17 +22,14 @@ from __future__ import annotations
 import abc
 import contextlib
 import logging
-import struct
 import threading
-import time
 from collections.abc import Callable, Iterator
-from typing import Any, Generic, TypeVar
+from typing import Any, TypeVar
 
-from schemas.codec import decode, encode_into
+from schemas.codec import decode
 from schemas.errors import WireError
 from schemas.keys import (
     LATCHED,
-    TOPICS,
     Keys,
     Topic,
     delay_topic,
@@ -41,12 +38,12 @@ from schemas.keys import (
 from schemas.messages import Message, ServiceStatus, SettingsUpdate
 from services.bus.config import BusConfig
 from services.bus.delay import DiagError, OutputDelay
+from services.bus.liveliness import LivelinessView
 from services.bus.mailbox import Latest, Mailbox, Queue, Wakeup
+from services.bus.publisher import Publisher, RawSink, checked
 from services.bus.status import StatusReporter
 
 M = TypeVar("M", bound=Message)
-RawSink = Callable[[bytes | bytearray], None]
-"""Sends one payload; it must not keep the buffer after returning (publishers reuse it)."""
 log = logging.getLogger("semnav.bus")
 
 
@@ -59,112 +56,6 @@ class _DelayInbox(Mailbox[SettingsUpdate]):
 
     def _put(self, item: SettingsUpdate) -> None:
         self._bus._apply_delay(item)
-
-
-class Publisher(Generic[M]):
-    """Publishes one model on one key, stamping seq, wall_time and source."""
-
-    def __init__(self, bus: Bus, suffix: str, model: type[M], sink: RawSink) -> None:
-        self._bus = bus
-        self.suffix = suffix
-        self.model = model
-        self._sink = sink
-        self._seq = 0
-        self._lock = threading.Lock()
-        self._buffer = bytearray()
-        self._buffer_lock = threading.Lock()
-
-    def put(self, msg: M) -> M:
-        """Stamp and send ``msg``; returns the message as sent."""
-        if not isinstance(msg, self.model):
-            raise TypeError(
-                f"{self.suffix} carries {self.model.__name__}, got {type(msg).__name__}"
-            )
-        with self._lock:
-            seq = self._seq
-            self._seq += 1
-        if self._bus.delay.hold() > 0.0:
-            self._bus.status.count("delayed")
-        stamped = msg.model_copy(
-            update={"seq": seq, "wall_time": time.time(), "source": self._bus.service}
-        )
-        with self._buffer_lock:
-            # one buffer per publisher, reused: no fresh multi-MB allocation per message
-            encode_into(stamped, self._buffer)
-            # wall_time is the moment the bytes go out, after the encode (so a stage's
-            # encode counts in that stage, not in the next one's hop)
-            now = time.time()
-            if _restamp(self._buffer, now):
-                stamped = stamped.model_copy(update={"wall_time": now})
-            self._sink(self._buffer)
-        self._bus.status.count("published")
-        return stamped
-
-    @property
-    def next_seq(self) -> int:
-        """The seq the next ``put`` will stamp."""
-        return self._seq
-
-
-def _checked(topic: Topic[M]) -> tuple[str, type[M]]:
-    """``topic``'s suffix and model, checked against the contract.
-
-    ``topic``'s suffix and model; TypeError if a contract suffix names another model
-    (a Topic built by hand, not one of the ``schemas.keys`` constants).
-    """
-    want = TOPICS.get(topic.suffix)
-    if want is not None and want is not topic.model:
-        raise TypeError(f"{topic.suffix} carries {want.__name__}, not {topic.model.__name__}")
-    return topic.suffix, topic.model
-
-
-_WALL_TIME_KEY = b"\xa9wall_time\xcb"  # fixstr(9) "wall_time", then a msgpack float64
-
-
-def _restamp(payload: bytearray, wall_time: float) -> bool:
-    """Overwrite the header's ``wall_time`` in place.
-
-    Overwrite the header's ``wall_time`` (a float64 near the start of every encoded
-    message) in place; False if it is not where the header puts it.
-    """
-    at = payload.find(_WALL_TIME_KEY, 0, 256)
-    if at < 0:
-        return False
-    at += len(_WALL_TIME_KEY)
-    payload[at : at + 8] = struct.pack(">d", wall_time)
-    return True
-
-
-class LivelinessView:
-    """The set of services whose liveliness token is present (thread-safe)."""
-
-    def __init__(self, prefix: str, wakeup: Wakeup | None = None) -> None:
-        self._prefix = prefix
-        self._alive: dict[str, float] = {}
-        self._lock = threading.Lock()
-        self._wakeup = wakeup
-        self.changes = 0
-
-    def _on_change(self, key: str, alive: bool) -> None:
-        name = key[len(self._prefix) :] if key.startswith(self._prefix) else key
-        with self._lock:
-            if alive:
-                self._alive[name] = time.monotonic()
-            else:
-                self._alive.pop(name, None)
-            self.changes += 1
-        if self._wakeup is not None:
-            self._wakeup.set()
-
-    def alive(self) -> set[str]:
-        """Services whose liveliness token is alive now."""
-        with self._lock:
-            return set(self._alive)
-
-    def is_alive(self, service: str) -> bool:
-        """Whether ``service``'s liveliness token is alive now."""
-        with self._lock:
-            return service in self._alive
 
 
 class Bus(abc.ABC):
@@ -243,7 +134,7 @@ class Bus(abc.ABC):
     # -- typed API ----------------------------------------------------------------------
     def publisher(self, topic: Topic[M]) -> Publisher[M]:
         """A publisher of ``topic`` (a constant of ``schemas.keys`` such as ``SIM_FRAME``)."""
-        suffix, model = _checked(topic)
+        suffix, model = checked(topic)
         sink = self._declare_publisher(
             self.keys.key(suffix), latched=topic.latched or suffix in LATCHED
         )
@@ -255,7 +146,7 @@ class Bus(abc.ABC):
         The callback only decodes and hands over; a payload that fails is dropped,
         counted as ``rejected`` (and per topic) and logged once per reason.
         """
-        suffix, model = _checked(topic)
+        suffix, model = checked(topic)
         limit = self.config.max_array_bytes
         status = self.status
         latched = topic.latched or suffix in LATCHED

@@ -12,7 +12,8 @@ import threading
 from collections.abc import Callable
 
 from services.bus.config import BusConfig
-from services.bus.core import Bus, RawSink
+from services.bus.core import Bus
+from services.bus.publisher import RawSink
 
 _PUBLISHER_IDS = itertools.count()
 

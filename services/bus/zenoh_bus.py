@@ -12,7 +12,8 @@ import zenoh.ext
 import zenoh.shm
 
 from services.bus.config import BusConfig, RouterConfig
-from services.bus.core import Bus, RawSink
+from services.bus.core import Bus
+from services.bus.publisher import RawSink
 
 log = logging.getLogger("semnav.bus")
 

@@ -11,13 +11,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from services.controller.barrier import Barrier, DiskBarrier
+from services.controller.condensed import condense
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError, NoSolutionFoundError
 from services.controller.qp import (
     QpProblem,
     QpWarmStart,
     build_qp,
-    condense,
     constraint_violation,
     rollout,
     solve_qp,

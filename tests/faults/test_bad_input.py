@@ -34,7 +34,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from schemas import MESSAGES, Message, WireError, decode, encode
-from schemas.keys import SIM_EVENTS, SIM_TRUTH, TOPICS, Topic, schema_for
+from schemas.keys import (
+    DELAY_SUFFIX,  # the output-delay requests every bus obeys
+    SIM_EVENTS,
+    SIM_TRUTH,
+    TOPICS,
+    Topic,
+    schema_for,
+)
 from schemas.messages import (
     BY_SCHEMA,
     SettingsUpdate,
@@ -48,11 +55,6 @@ from tests.conftest import Procs
 from tests.schemas.samples import SAMPLES
 from tests.stack_harness import StackUnderTest
 from tests.util import wait_for
-
-try:  # the output-delay requests every bus obeys (fault injection, issue 9)
-    from services.bus.core import DELAY_SUFFIX
-except ImportError:  # pragma: no cover - older bus
-    DELAY_SUFFIX = ""
 
 # -- who listens to what -----------------------------------------------------------------
 

@@ -18,6 +18,7 @@ from schemas.messages import (
     Path,
     Plan,
     PoseEstimate,
+    Reset,
     ServiceStatus,
     SettingsUpdate,
     SimControl,
@@ -190,5 +191,13 @@ SAMPLES: dict[type[Message], Callable[[], Message]] = {
         service="cbf", values={"lambda_c": 2.5, "mode": "geometric"}
     ),
     SimControl: lambda: SimControl(action="trigger_event", event=0),
+    Reset: lambda: Reset(
+        run_id="episode-7",
+        settings={
+            "simulator": {"scenario": "/tmp/s.toml", "seed": 3},
+            "cbf": {"mode": "geometric"},
+        },
+        from_defaults=True,
+    ),
 }
 assert set(SAMPLES) == set(MESSAGES), "every message model needs a sample"
