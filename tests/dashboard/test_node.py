@@ -27,11 +27,11 @@ def h() -> Iterator[Harness]:
 def test_before_any_data_the_panels_say_no_data_yet(h: Harness) -> None:
     h.node.step(now=0.0)
     v = h.node.view
-    assert "no data yet" in v.md_objects.content
-    assert "no data yet" in v.md_controller.content
-    assert "| `cbf/grid` | 0 | | | _no data yet_ |" in v.md_streams.content
+    assert "no data yet" in v.library.table.content
+    assert "no data yet" in v.panels.controller.content
+    assert "| `cbf/grid` | 0 | | | _no data yet_ |" in v.panels.streams.content
     assert "cbf/grid" not in h.node.state.latest
-    assert not v.robot.visible
+    assert not v.robot.robot.visible
 
 
 def test_one_message_of_every_stream_updates_state_and_scene(h: Harness) -> None:
@@ -73,13 +73,13 @@ def test_one_message_of_every_stream_updates_state_and_scene(h: Harness) -> None
         "truth_boxes",
     ):
         assert v.renders.get(layer) == 1, layer
-    assert v.robot.visible and tuple(v.robot.position) == pytest.approx((1.0, 0.2, 0.0))
-    assert "drawer_wheeled" in v.md_objects.content and "0.60" in v.md_objects.content
-    assert "status **ok**" in v.md_controller.content
-    assert "global path **ok**: 5.20 m, 3 waypoints" in v.md_controller.content
-    assert "/global_path" in v._nodes
-    assert "semantic" in v.md_cbf.content
-    assert [lbl.text for lbl in v._region_labels] == ["region #0", "region #1"]
+    assert v.robot.robot.visible and tuple(v.robot.robot.position) == pytest.approx((1.0, 0.2, 0.0))
+    assert "drawer_wheeled" in v.library.table.content and "0.60" in v.library.table.content
+    assert "status **ok**" in v.panels.controller.content
+    assert "global path **ok**: 5.20 m, 3 waypoints" in v.panels.controller.content
+    assert v.path.line.handle is not None
+    assert "semantic" in v.grid.panel.content
+    assert [lbl.text for lbl in v.grid.region_labels] == ["region #0", "region #1"]
     # nothing new: the next frame rebuilds no heavy layer
     h.node.step(now=20.0)
     assert v.renders["heat"] == v.renders["library"] == v.renders["cloud"] == 1
@@ -101,26 +101,26 @@ def test_click_and_typed_goal_publish_goal(h: Harness) -> None:
     assert g.tolerance == h.node.settings.goal_tolerance and g.source == "dashboard"
     v.on_scene_click((0.0, 0.0, 5.0), (1.0, 0.0, 0.2))  # at the sky: no goal
     assert h.goals.take() is None
-    v.num_goal_x.value = 1.5
-    v.num_goal_y.value = -0.75
-    v.btn_goal.value = True  # a click on "Send goal"
+    v.controls.num_goal_x.value = 1.5
+    v.controls.num_goal_y.value = -0.75
+    v.controls.btn_goal.value = True  # a click on "Send goal"
     g2 = h.goals.take()
     assert g2 is not None and (g2.x, g2.y) == (1.5, -0.75) and g2.seq == g.seq + 1
     # the dashboard hears its own goal and draws it
     h.node.step(now=1.0)
     assert h.node.state.get("goal", Goal) == g2
-    assert "(1.50, -0.75)" in v.md_goal.content
-    v.cb_click_goal.value = False
+    assert "(1.50, -0.75)" in v.controls.md_goal.content
+    v.controls.cb_click_goal.value = False
     v.on_scene_click((0.0, -5.0, 5.0), (0.5, 0.5, -0.5))
     assert h.goals.take() is None
 
 
 def test_sliders_and_buttons_publish_settings_and_sim_control(h: Harness) -> None:
     v = h.node.view
-    v.sliders["lambda_c"].value = 2.5
-    v.dd_mode.value = "geometric"
-    v.sliders["gamma_bar"].value = 0.03
-    v.dd_controller.value = "state"
+    v.controls.sliders["lambda_c"].value = 2.5
+    v.controls.dd_mode.value = "geometric"
+    v.controls.sliders["gamma_bar"].value = 0.03
+    v.controls.dd_controller.value = "state"
     cbf = h.cbf.drain()
     ctl = h.ctl.drain()
     assert [(u.service, u.values) for u in cbf] == [
@@ -131,11 +131,11 @@ def test_sliders_and_buttons_publish_settings_and_sim_control(h: Harness) -> Non
         ("controller", {"gamma_bar": 0.03}),
         ("controller", {"controller": "state"}),
     ]
-    v.btn_pause.value = True
-    v.btn_resume.value = True
-    v.btn_trigger.value = True
-    v.num_event.value = 1
-    v.btn_trigger.value = True
+    v.controls.btn_pause.value = True
+    v.controls.btn_resume.value = True
+    v.controls.btn_trigger.value = True
+    v.controls.num_event.value = 1
+    v.controls.btn_trigger.value = True
     assert [(c.action, c.event) for c in h.sim.drain()] == [
         ("pause", None),
         ("resume", None),
