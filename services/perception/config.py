@@ -128,9 +128,42 @@ class IcpSettings(_Settings):
     cell_size: float = Field(
         0.05, gt=0.005, le=1.0, description="source points are averaged per 2D cell, m"
     )
+    block_rows: int = Field(
+        16,
+        ge=1,
+        le=64,
+        description="source pixels are first averaged per block of this "
+        "many rows (and block_cols columns), edge-preserving (services/perception/"
+        "decimate.py): depth noise shrinks by sqrt(pixels) before the 2D cells; 1 x 1 = off",
+    )
+    block_cols: int = Field(
+        1,
+        ge=1,
+        le=64,
+        description="columns of a source block, px; 1 keeps the horizontal "
+        "resolution, which far walls need (at 2 columns a 160 px image loses their normals)",
+    )
+    block_tolerance: float = Field(
+        0.1,
+        gt=0.0,
+        le=2.0,
+        description="a block averages its pixels within this of its "
+        "median depth (the rest belong to another surface), m",
+    )
+    block_min_pixels: int = Field(
+        3, ge=1, le=4096, description="blocks with fewer such pixels are dropped"
+    )
     max_iterations: int = Field(15, ge=1, le=200, description="Gauss-Newton iterations")
     max_correspondence: float = Field(
         0.25, gt=0.0, le=5.0, description="nearest map point farther than this: no match, m"
+    )
+    coarse_correspondence: float = Field(
+        0.75,
+        gt=0.0,
+        le=10.0,
+        description="when too few points match at the prediction, "
+        "a coarse registration matches up to this far, then a fine one refines it; <= "
+        "max_correspondence turns the retry off, m",
     )
     max_normal_angle: float = Field(
         0.5,
@@ -212,6 +245,14 @@ class StaticMapSettings(_Settings):
     )
     max_weight: int = Field(
         20, ge=1, le=10_000, description="a cell's mean keeps adapting: frames it averages, 1"
+    )
+    unregistered_margin: float = Field(
+        0.5,
+        gt=0.0,
+        le=10.0,
+        description="a frame that was not registered (its pose is the "
+        "odometry prediction) adds only its points farther than this from every cell: it "
+        "extends the map into unseen space but never blurs what is mapped, m",
     )
     normal_radius: float = Field(
         0.16, gt=0.0, le=2.0, description="neighbours within this fit a cell's normal, m"

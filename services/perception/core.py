@@ -26,10 +26,11 @@ import numpy.typing as npt
 
 from services.foundation.camera import PinholeCamera
 from services.foundation.se2 import Pose2
-from services.perception.backproject import pixel_rays, ray_points, take, transform
+from services.perception.backproject import pixel_rays, ray_points, transform
 from services.perception.config import PerceptionSettings
+from services.perception.decimate import block_footprints
 from services.perception.errors import FrameError
-from services.perception.localise import IcpResult, register
+from services.perception.localise import IcpResult, localise
 from services.perception.segment import (
     Labels,
     SegmentData,
@@ -223,14 +224,17 @@ class Perception:
         else:
             source = self._static_source(labels, depth, valid, points_base)
             n_static = len(source)
-            icp = register(source, prediction, self.static_map, s.icp)
+            icp = localise(source, prediction, self.static_map, s.icp)
             if icp.ok:
                 pose, loc, reason = icp.pose, "registered", icp.reason
                 self.correction = pose @ odom.inverse()
             else:
                 pose, loc, reason = prediction, "odometry", icp.reason
             if n_static:
-                self.static_map.insert(pose.apply(source), self.frames)
+                world = pose.apply(source)
+                if not icp.ok:  # the prediction may be off: only extend the map
+                    world = world[self.static_map.unmapped(world, s.static_map.unregistered_margin)]
+                self.static_map.insert(world, self.frames)
 
         # --- observations ----------------------------------------------------------------
         T_world_base = pose.matrix()
@@ -266,7 +270,15 @@ class Perception:
         m = valid & (depth <= s.icp.max_range) & (z >= s.icp.min_height) & (z <= s.icp.max_height)
         # the classes, on fewer pixels: use[clip(label, -1, top) + 1]
         m[m] = use.take(np.add(labels.label[m], 1, dtype=np.intp), mode="clip")
-        xy = take(points_base, m, 2, np.float64)
+        xy = block_footprints(
+            points_base,
+            depth,
+            m,
+            s.icp.block_rows,
+            s.icp.block_cols,
+            s.icp.block_tolerance,
+            s.icp.block_min_pixels,
+        )
         if len(xy) == 0:
             return np.zeros((0, 2))
         _, means, _ = cell_average(xy, s.icp.cell_size)

@@ -6,7 +6,8 @@ cell ``q_i`` (k-d tree, at most ``max_correspondence`` away) with normal ``n_i``
 residual is ``r_i = n_i . (p_i - q_i)``. A Gauss-Newton step on the robust cost
 ``sum_i rho(r_i)`` (Huber weights; matches beyond ``outlier_sigmas`` robust sigmas,
 sigma = 1.4826 median |r| but at least ``huber``, dropped: e.g. a moved object's points;
-so the prediction must lie within about that gate, as one frame of odometry does)
+so the prediction must lie within about that gate, as one frame of odometry does; when
+it does not, :func:`localise` retries coarse-to-fine)
 perturbs the pose about the robot's centre:
 ``p_i' = R(dtheta) (p_i - t) + t + dt``, whose Jacobian row is
 ``a_i = [n_x, n_y, n_i . J (p_i - t)]`` with ``J = [[0, -1], [1, 0]]``.
@@ -59,7 +60,8 @@ class IcpResult:
     :data:`REASONS`; n_source: source points; n_matches: inlier matches at the last
     iteration; overlap: ``n_matches / n_source``; rms: root mean square point-to-plane
     residual of the inliers, m; constrained: observable directions (0..3); min_information:
-    smallest eigenvalue of the information per unit weight (1); iterations: done.
+    smallest eigenvalue of the information per unit weight (1); iterations: done;
+    coarse: see below.
     """
 
     pose: Pose2
@@ -72,6 +74,8 @@ class IcpResult:
     constrained: int = 0
     min_information: float = 0.0
     iterations: int = 0
+    coarse: bool = False
+    """the result is a fine registration started from a coarse one (:func:`localise`)"""
 
 
 def _median(a: F64) -> float:
@@ -90,16 +94,22 @@ def _rms(r: F64) -> float:
 
 
 def register(
-    source_xy: F64, initial: Pose2, static_map: StaticMap, settings: IcpSettings
+    source_xy: F64,
+    initial: Pose2,
+    static_map: StaticMap,
+    settings: IcpSettings,
+    start: Pose2 | None = None,
 ) -> IcpResult:
     """Refine ``initial`` (``T_world_base``) so that ``source_xy`` lies on the map.
 
     Args:
         source_xy: float64 (N,2) likely-static points in the base frame, m (e.g. cell
             means of the frame's points).
-        initial: the prediction (correction composed with odometry).
+        initial: the prediction (correction composed with odometry): the prior's centre,
+            the pose the step gates are measured from, and the pose of a failed result.
         static_map: the map so far (its tree and normals).
         settings: ICP parameters.
+        start: where the iterations start (default ``initial``), e.g. a coarse result.
 
     Returns:
         The result; never raises on degenerate input (it says why in ``reason``).
@@ -121,7 +131,8 @@ def register(
     else:
         src_normals, src_ok = np.zeros_like(source_xy), np.ones(n_source, dtype=bool)
     cos_max = math.cos(s.max_normal_angle)
-    x, y, th = initial.x, initial.y, initial.theta
+    first = initial if start is None else start
+    x, y, th = first.x, first.y, first.theta
     L = s.lever_arm
     sp2 = s.point_sigma**2
     prior = np.diag(
@@ -204,3 +215,31 @@ def register(
         return replace(base, reason="implausible_correction")
     reason = "registered" if constrained == 3 else "partially_constrained"
     return replace(base, pose=pose, ok=True, reason=reason)
+
+
+_RETRY = frozenset({"too_few_matches", "poor_overlap"})
+
+
+def localise(
+    source_xy: F64, prediction: Pose2, static_map: StaticMap, settings: IcpSettings
+) -> IcpResult:
+    """:func:`register` from ``prediction``; if too few points match there (a prediction
+    off by more than ``max_correspondence`` at the range of most points, e.g. 4 deg of
+    heading moves points 3-8 m away by 0.2-0.6 m), a coarse registration with matches up
+    to ``coarse_correspondence`` and, if that one is accepted, a fine one started from
+    its pose (prior and gates still about ``prediction``). The first result is returned
+    when the retry fails too.
+    """
+    first = register(source_xy, prediction, static_map, settings)
+    if (
+        first.ok
+        or first.reason not in _RETRY
+        or (settings.coarse_correspondence <= settings.max_correspondence)
+    ):
+        return first
+    wide = settings.model_copy(update={"max_correspondence": settings.coarse_correspondence})
+    coarse = register(source_xy, prediction, static_map, wide)
+    if not coarse.ok:
+        return first
+    fine = register(source_xy, prediction, static_map, settings, start=coarse.pose)
+    return replace(fine, coarse=True) if fine.ok else first

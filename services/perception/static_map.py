@@ -97,6 +97,16 @@ class StaticMap:
         """k-d tree over :attr:`points` (None while the map is empty)."""
         return self._tree
 
+    def unmapped(self, xy: F64, distance: float) -> B:
+        """Bool (N,): which world-frame points (N,2) lie farther than ``distance`` (m) from
+        every cell (all of them while the map is empty).
+        """
+        if self._tree is None or len(xy) == 0:
+            return np.ones(len(xy), dtype=bool)
+        d, _ = self._tree.query(xy, distance_upper_bound=distance)
+        far: B = ~np.isfinite(d)
+        return far
+
     def insert(self, xy: F64, stamp: int) -> None:
         """Add one frame's points.
 

@@ -22,6 +22,15 @@ DRIFT = OdometrySettings(
     trans_mult_sigma=0.1, rot_mult_sigma=0.1, trans_add_sigma=0.01, rot_add_sigma=0.02
 )
 """Odometry drift well above the simulator's default (5x relative, 5-10x additive)."""
+HIGH = OdometrySettings(
+    trans_mult_sigma=0.05,
+    rot_mult_sigma=0.05,
+    trans_add_sigma=0.01,
+    rot_add_sigma=0.0175,
+    reading_sigma_xy=0.03,
+    reading_sigma_theta=0.026,
+)
+"""The odometry of compose/noise.toml's ``high`` preset (with 3 cm depth noise there)."""
 
 
 def command(k: int, dt: float = 0.2) -> tuple[float, float, float]:
@@ -72,9 +81,12 @@ def drive(
     camera: CameraSettings = SMALL,
     odometry: OdometrySettings = DRIFT,
     seed: int = 1,
+    depth_noise_sigma: float = 0.01,
 ) -> Run:
     """Drive :func:`command` for ``steps`` frames; localise every frame."""
-    sim = SimulatorSettings(camera=camera, odometry=odometry, seed=seed)
+    sim = SimulatorSettings(
+        camera=camera, odometry=odometry, seed=seed, depth_noise_sigma=depth_noise_sigma
+    )
     core = Perception(settings)
     errors, odo_errors, results = [], [], []
     with SimWorld(scenario, sim) as world:
@@ -124,6 +136,7 @@ def pushed_cart_scenario() -> Scenario:
 
 __all__ = [
     "DRIFT",
+    "HIGH",
     "SMALL",
     "Run",
     "command",

@@ -44,6 +44,36 @@ def test_good_frames_register(frames: list[FrameInput]) -> None:
     assert r.observation is not None and len(r.observation.segments) >= 1
 
 
+def test_an_unregistered_frame_only_extends_the_static_map(frames: list[FrameInput]) -> None:
+    o = frames[5].odometry
+    off = dataclasses.replace(frames[5], odometry=Pose2(o.x, o.y + 0.1, o.theta + 0.3))
+    default = PerceptionSettings().static_map
+
+    def run(margin: float) -> tuple[int, int, int]:
+        """(mapped cells that moved, cells added within the margin, cells added)."""
+        core = Perception(
+            PerceptionSettings.model_validate({"static_map": {"unregistered_margin": margin}})
+        )
+        for f in frames[:5]:
+            core.process(f)
+        before = core.static_map.points.copy()
+        r = core.process(off)
+        assert r.localisation == "odometry", r.reason  # 0.3 rad off: beyond the gates
+        mapped = core.static_map.points
+        kept = (mapped[:, None, :] == before[None, :, :]).all(axis=2)
+        gap = np.hypot(*(mapped[:, None, :] - before[None, :, :]).transpose(2, 0, 1)).min(axis=1)
+        added = ~kept.any(axis=1)
+        near = added & (gap < default.unregistered_margin - default.cell_size)
+        return int((~kept.any(axis=0)).sum()), int(near.sum()), int(added.sum())
+
+    moved, near, added = run(default.unregistered_margin)
+    assert moved == 0 and near == 0  # no mapped cell moved, nothing added near the map
+    assert added > 0  # but the unseen space the frame saw was added
+    # without the margin the wrong pose blurs the map: cells move and doubles appear
+    moved, near, added = run(1e-3)
+    assert moved > 0 and near > 10
+
+
 def test_all_zero_depth_falls_back_with_an_empty_observation(frames: list[FrameInput]) -> None:
     core = warmed(frames)
     f = dataclasses.replace(frames[5], depth=np.zeros_like(frames[5].depth))

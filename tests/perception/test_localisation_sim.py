@@ -9,7 +9,7 @@ import pytest
 
 from services.perception.config import PerceptionSettings
 from services.simulator.config import CameraSettings
-from tests.perception.perception_sim import drive, load_scenario, pushed_cart_scenario
+from tests.perception.perception_sim import HIGH, drive, load_scenario, pushed_cart_scenario
 
 STEPS = 50  # 10 s at dt = 0.2 s: 4 m driven
 
@@ -39,6 +39,35 @@ def test_corrected_pose_beats_drifting_odometry(scenario: str) -> None:
     reasons = Counter(r.reason for r in run.results)
     assert reasons["map_empty"] == 1  # only the first frame
     assert reasons["registered"] + reasons["partially_constrained"] >= 0.8 * STEPS
+
+
+BEFORE_HIGH = {
+    "icp": {"block_rows": 1, "coarse_correspondence": 0.1},
+    "static_map": {"unregistered_margin": 0.001},
+}
+"""The localisation before the high preset was measured: no block averaging, no coarse
+retry, every frame inserted into the static map."""
+
+
+@pytest.mark.parametrize("scenario", ["scene_change", "corridor"])
+def test_high_noise_preset_stays_within_a_few_centimetres(scenario: str) -> None:
+    # 3 cm depth noise, 5 % drift, 3 cm / 1.5 deg error of every odometry reading
+    scene = load_scenario(scenario)
+    run = drive(scene, PerceptionSettings(), STEPS, odometry=HIGH, depth_noise_sigma=0.03)
+    assert run.pose_rmse < 0.045
+    reasons = Counter(r.reason for r in run.results)
+    assert reasons["registered"] + reasons["partially_constrained"] >= STEPS - 1
+    before = drive(
+        scene,
+        PerceptionSettings.model_validate(BEFORE_HIGH),
+        STEPS,
+        odometry=HIGH,
+        depth_noise_sigma=0.03,
+    )
+    np.testing.assert_array_equal(before.odometry_errors, run.odometry_errors)
+    assert before.pose_rmse > 1.5 * run.pose_rmse
+    # the noisy walls it mapped failed most registrations
+    assert Counter(r.reason for r in before.results)["too_few_matches"] > 20
 
 
 def test_colour_segmenter_localises_as_well_as_the_masks() -> None:

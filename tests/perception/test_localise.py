@@ -9,7 +9,7 @@ import pytest
 
 from services.foundation.se2 import Pose2
 from services.perception.config import IcpSettings, StaticMapSettings
-from services.perception.localise import _median, register
+from services.perception.localise import _median, localise, register
 from services.perception.static_map import StaticMap, line_normals
 
 ICP = IcpSettings()
@@ -104,6 +104,40 @@ def test_fallbacks_keep_the_prediction_and_say_why(case: str, reason: str) -> No
     r = register(src, guess, m, settings)
     assert not r.ok and r.reason == reason
     assert r.pose == guess
+
+
+HALL = np.concatenate([segment((-1.0, 2.5), (12.0, 2.5)), segment((-1.0, -2.5), (12.0, -2.5))])
+"""Two long walls; the camera sees them 0.5-9 m ahead and no wall across (end out of range)."""
+
+
+def seen_from(points: np.ndarray, pose: Pose2) -> np.ndarray:
+    b = pose.inverse().apply(points)
+    keep = (b[:, 0] > 0.5) & (np.hypot(b[:, 0], b[:, 1]) < 9.0)
+    return points[keep & (np.abs(np.arctan2(b[:, 1], b[:, 0])) < 0.7)]
+
+
+def test_a_heading_error_beyond_the_match_gate_is_recovered_coarse_to_fine() -> None:
+    m = make_map(HALL)
+    src = source_of(seen_from(HALL, TRUTH), TRUTH)
+    guess = Pose2(TRUTH.x, TRUTH.y, TRUTH.theta + 0.08)  # 4.6 deg: far points 0.3-0.7 m off
+    plain = register(src, guess, m, ICP)
+    assert not plain.ok and plain.reason == "too_few_matches"
+    r = localise(src, guess, m, ICP)
+    assert r.ok and r.coarse and r.reason == "partially_constrained"
+    assert abs(r.pose.y - TRUTH.y) < 0.004 and abs(r.pose.theta - TRUTH.theta) < 0.001
+    assert abs(r.pose.x - guess.x) < 0.002  # along the walls the prediction stands
+    # the retry is off when its gate is no wider, and never runs on an accepted result
+    off = localise(src, guess, m, ICP.model_copy(update={"coarse_correspondence": 0.25}))
+    assert off == plain
+    near = Pose2(TRUTH.x, TRUTH.y, TRUTH.theta + 0.02)
+    assert localise(src, near, m, ICP) == register(src, near, m, ICP)
+
+
+def test_unmapped_points_are_those_beyond_the_margin_of_every_cell() -> None:
+    m = make_map(segment((0.0, 0.0), (2.0, 0.0)))
+    pts = np.array([[1.0, 0.3], [1.0, 0.6], [2.4, 0.0], [2.7, 0.0], [-1.0, -1.0]])
+    np.testing.assert_array_equal(m.unmapped(pts, 0.5), [False, True, False, True, True])
+    assert StaticMap(StaticMapSettings()).unmapped(pts, 0.5).all()
 
 
 def test_static_map_normals_are_perpendicular_to_lines_and_absent_at_corners() -> None:
