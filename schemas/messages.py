@@ -344,8 +344,11 @@ CommandStatus = Literal[
     "no_map",
     "goal_reached",
     "stuck",
+    "recover",
 ]
-"""Why the command is what it is; every status but ok/slack/stuck is a zero command.
+"""Why the command is what it is; every status but ok/slack/stuck/recover is a zero command.
+``recover``: h < 0 at the pose (inside an unsafe region); the command backs out along
+grad h at the controller's ``recovery_speed``, or is zero where grad h gives no way out.
 ``stale_map``: the map data is older than ``grid_timeout`` or the CBF grid is not built from
 the newest library (``CbfGrid.degraded``). ``stuck``: the MPC solved (as ``ok``/``slack``)
 but the robot made no progress along its path (or toward the goal without one) for

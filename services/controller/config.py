@@ -65,6 +65,31 @@ class ControllerSettings(BaseModel):
         description="A slack above this (units of h) makes the command status 'slack' instead "
         "of 'ok'.",
     )
+    recovery_speed: Positive = Field(
+        0.2,
+        description="Inside an unsafe region (h < 0 at the pose) the controller does not "
+        "pursue the goal: it backs out along grad h at this speed (m/s, clipped to u_max), "
+        "status 'recover' (services/controller/recovery.py).",
+    )
+    recovery_min_gradient: Positive = Field(
+        0.05,
+        description="Recovery brakes (zero command, status 'recover') where |grad h| is below "
+        "this (1/m): the flat inside of an object gives no direction out.",
+    )
+    recovery_backtracks: int = Field(
+        4,
+        ge=0,
+        le=30,
+        description="Recovery halves its step up to this many times until h one step ahead "
+        "grows; when none does it brakes.",
+    )
+    first_step_check: Literal["retries", "always"] = Field(
+        "retries",
+        description="When the plan's first step must keep its safety row on the barrier "
+        "itself (not only on the linearisation), its velocity scaled down in steps of 5 % "
+        "until it does: 'retries' = for plans solved after a failed hard QP or with slack; "
+        "'always' = for every plan.",
+    )
     qp_backend: Literal["dense", "sparse"] = Field(
         "dense",
         description="ProxSuite backend: 'dense' (proxqp.dense, diagonal Hessian) or 'sparse' "

@@ -1,20 +1,25 @@
-"""Receding-horizon MPC-CBF: operating point, heading policy, slack retry, braking fallback.
+"""Receding-horizon MPC-CBF: operating point, heading policy, retries, recovery, braking.
 
-Each `MpcCbf.step` linearises about the previous plan shifted one step (last input repeated,
-re-simulated from the current pose), solves the hard QP, retries with slack on the safety rows
-when that fails, and brakes (zero velocity) when even the slack QP fails. Without a previous
-plan (first step, new goal, after a fallback) the operating point is standing still, where a
-cut-off barrier has no gradient; `cold_start_passes` extra re-linearisations about the QP's
-own solution then let the first plan see the obstacles ahead.
+Each `MpcCbf.step` first looks at h at the current pose. Inside an unsafe region (h < 0) it
+does not solve for the goal: it backs out along grad h (`services.controller.recovery`,
+status 'recover'). Otherwise it linearises about the previous plan shifted one step (last
+input repeated, re-simulated from the current pose) and solves the hard QP. Without a
+previous plan (first step, new goal, after a fallback or a recovery), or when the hard QP
+about it is infeasible, the operating point is standing still at the current pose, followed
+by `cold_start_passes` re-linearisations about the QP's own solution (a standstill
+linearisation sees only the gradient at the pose, none at all on a cut-off plateau; the
+passes let the plan see the obstacles ahead; a pass whose hard QP fails keeps the plan of
+the pass before). Linearised at standstill, braking satisfies every safety row whenever
+h >= 0 (each row reads 0 >= -gamma_bar h(x_t), or 0 >= -h(x_t) for the state rows), so
+that hard QP is feasible. An infeasible hard QP about the previous plan is an artefact of
+that operating point: when the plan runs through an object, rows about its stages inside the
+object's flat interior (grad h = 0) cannot be met by any input, and rows about stages beyond
+it extrapolate the far side's gradient back to the robot; a slack QP about such a plan
+(measured in the pilot evaluation) pays those rows and drives on along the old plan into the
+object. Only when the standstill hard QP fails too (a solver failure) is the slack QP solved
+(status 'slack'), and when that fails the robot brakes (zero velocity, 'fallback').
 
-Heading policy (the omni base drives in any direction, the camera looks along +x of the base):
-theta does not enter h, so the heading is a pure tracking task inside the same QP. The
-reference heading of stage k is, by default ('travel'), the direction of the planned velocity
-of stage k in the previous plan, so the camera looks where the robot is about to go, including
-while it turns aside around an obstacle; with no previous plan or a planned speed below
-`heading_min_speed` it is the bearing to the goal. Within `heading_goal_radius` of the goal the
-goal heading takes over when the goal has one (else the last heading from outside is kept).
-References are unwrapped next to the current heading, so the robot never turns the long way.
+The heading policy is `services.controller.heading`.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from services.controller.barrier import Barrier, evaluate_barrier
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError, NoSolutionFoundError
+from services.controller.heading import heading_reference
 from services.controller.qp import (
     NU,
     NX,
@@ -39,9 +45,10 @@ from services.controller.qp import (
     rollout,
     solve_qp,
 )
+from services.controller.recovery import first_step_scale, recovery_command
 
 FloatArray = NDArray[np.float64]
-MpcStatus = Literal["ok", "slack", "fallback"]
+MpcStatus = Literal["ok", "slack", "fallback", "recover"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,7 +64,9 @@ class MpcResult:
     h: FloatArray
     """Barrier along the plan (T+1,); h[0] is at the current pose (nan if h failed there)."""
     status: MpcStatus
-    """'ok' (hard QP solved), 'slack' (a safety row needed slack), 'fallback' (braking)."""
+    """'ok' (hard QP solved), 'slack' (a safety row needed slack), 'fallback' (braking),
+    'recover' (h < 0 at the pose: a step out along grad h, or braking where there is none;
+    `qp_status` says which)."""
     solve_ms: float
     """Build + solve wall time of this step, all attempts (ms)."""
     iterations: int
@@ -65,11 +74,18 @@ class MpcResult:
     max_slack: float
     """Largest slack used (units of h); 0 unless status is 'slack'."""
     qp_status: str
-    """Status of the last solver attempt (ProxSuite name), or the build error on fallback."""
+    """Status of the last solver attempt (ProxSuite name), the build error on fallback, or
+    'recover: ascent|flat|no_ascent' (`services.controller.recovery.Recovery.kind`)."""
     rounds: int = 1
-    """Linearisations solved this step (1, or 1 + cold_start_passes without a previous plan)."""
+    """Linearisations solved this step: 1 about the previous plan, 1 + cold_start_passes
+    without one, 2 + cold_start_passes when the one about the previous plan failed (fewer
+    when a pass fails hard and with slack: the passes stop there); 0 on recovery."""
     slack_retries: int = 0
-    """Hard QPs that failed and were solved again with slack this step."""
+    """Hard QPs that failed and were retried this step (about standstill after the previous
+    plan's, with slack after the standstill one's)."""
+    step_scale: float = 1.0
+    """Factor (1, 0.95, ..., 0) the plan's first velocity was scaled by so that the first
+    step keeps its safety row on the barrier itself (`recovery.first_step_scale`)."""
 
 
 class MpcCbf:
@@ -123,23 +139,46 @@ class MpcCbf:
                 )
 
         start = time.perf_counter()
-        cold = self._inputs is None
-        ubar = self._operating_inputs()
+        self._rounds = self._retries = 0
+        try:
+            h0 = float(evaluate_barrier(barrier, x[None, :2])[0][0])
+        except ControllerError as error:
+            return self._fallback(x, barrier, start, 0, f"build: {error}")
+        if h0 < 0.0:
+            return self._recover(x, barrier, start)
         iterations = 0
         qp_status = ""
-        self._rounds = self._retries = 0
-        accepted: tuple[QpProblem, QpSolution] | None = None
-        for attempt in range(1 + (s.cold_start_passes if cold else 0)):
+        if self._inputs is not None:
             try:
-                problem, solution, its, qp_status = self._solve(
-                    x, g, ubar, barrier, attempt == 0, ref
+                problem, solution, iterations, qp_status = self._solve(
+                    x, g, self._operating_inputs(), barrier, True, ref, slack=False
                 )
             except ControllerError as error:
                 return self._fallback(x, barrier, start, iterations, f"build: {error}")
             self._rounds += 1
-            iterations += its
+            if solution is not None:
+                return self._accept(problem, solution, barrier, start, iterations)
+            self._retries += 1
+            self.reset()  # the old plan's operating point admits no safe plan: start afresh
+        ubar = np.zeros((s.horizon, NU))
+        accepted: tuple[QpProblem, QpSolution] | None = None
+        for attempt in range(1 + s.cold_start_passes):
+            try:
+                problem, solution, its, qp_status = self._solve(
+                    x, g, ubar, barrier, attempt == 0, ref, slack=False
+                )
+                iterations += its
+                if solution is None:
+                    self._retries += 1
+                    problem, solution, its, qp_status = self._solve(
+                        x, g, ubar, barrier, attempt == 0, ref, slack=True
+                    )
+                    iterations += its
+            except ControllerError as error:
+                return self._fallback(x, barrier, start, iterations, f"build: {error}")
+            self._rounds += 1
             if solution is None:
-                break
+                break  # keep the plan of the pass before, if any
             accepted = (problem, solution)
             self._solution = solution
             ubar = solution.inputs
@@ -156,39 +195,33 @@ class MpcCbf:
         ubar: FloatArray,
         barrier: Barrier,
         shift: bool,
-        reference: FloatArray | None = None,
+        reference: FloatArray | None,
+        *,
+        slack: bool,
     ) -> tuple[QpProblem, QpSolution | None, int, str]:
-        """Linearise about ubar (re-simulated from x); hard QP, then the slack QP.
+        """Linearise about ubar (re-simulated from x) and solve the hard or the slack QP.
 
-        Returns the last problem, its solution (None when both attempts failed), the
-        iterations spent and the last solver status. Raises ControllerError if building fails.
+        Returns the problem, its solution (None when the solver failed), the iterations
+        spent and the solver status. Raises ControllerError if building fails.
         """
         s = self.settings
         xbar = rollout(x, ubar, s.dt)
         x_ref = np.empty((s.horizon + 1, NX))
         x_ref[:, :2] = goal[:2] if reference is None else reference
         aim = goal[:2] if reference is None else reference[-1]
-        x_ref[:, 2] = self._heading_reference(x, xbar, ubar, goal, aim)
-        iterations = 0
-        status = ""
-        for slack in (False, True):
-            problem = build_qp(x, x_ref, xbar, ubar, barrier, s, slack=slack)
-            try:
-                solution = solve_qp(
-                    problem,
-                    self._warm_start(problem, shift),
-                    max_iter=s.max_iter,
-                    eps_abs=s.eps_abs,
-                    backend=s.qp_backend,
-                )
-            except NoSolutionFoundError as failure:
-                iterations += failure.solution.iterations
-                status = failure.solution.status
-                if not slack:
-                    self._retries += 1
-                continue
-            return problem, solution, iterations + solution.iterations, solution.status
-        return problem, None, iterations, status
+        x_ref[:, 2] = heading_reference(s, x, xbar, ubar, goal, aim)
+        problem = build_qp(x, x_ref, xbar, ubar, barrier, s, slack=slack)
+        try:
+            solution = solve_qp(
+                problem,
+                self._warm_start(problem, shift),
+                max_iter=s.max_iter,
+                eps_abs=s.eps_abs,
+                backend=s.qp_backend,
+            )
+        except NoSolutionFoundError as failure:
+            return problem, None, failure.solution.iterations, failure.solution.status
+        return problem, solution, solution.iterations, solution.status
 
     def _operating_inputs(self) -> FloatArray:
         """Previous plan's inputs shifted one step, last repeated, clipped to the box."""
@@ -198,42 +231,6 @@ class MpcCbf:
         u_max = np.asarray(self.settings.u_max)
         shifted = np.vstack([self._inputs[1:], self._inputs[-1:]])
         return np.clip(shifted, -u_max, u_max)
-
-    def _heading_reference(
-        self,
-        x: FloatArray,
-        xbar: FloatArray,
-        ubar: FloatArray,
-        goal: FloatArray,
-        aim: FloatArray | None = None,
-    ) -> FloatArray:
-        """Reference heading per stage (T+1,), unwrapped next to the current heading; the
-        bearing is toward ``aim`` [x, y] (the goal unless given).
-        """
-        s = self.settings
-        to_goal = goal[:2] - xbar[:, :2]
-        to_aim = to_goal if aim is None else aim[:2] - xbar[:, :2]
-        bearing = np.arctan2(to_aim[:, 1], to_aim[:, 0])
-        if s.heading_policy == "hold":
-            target = np.full(xbar.shape[0], x[2])
-        elif s.heading_policy == "bearing":
-            target = bearing
-        else:
-            v = np.vstack([ubar[:, :2], ubar[-1:, :2]])
-            speed = np.linalg.norm(v, axis=1)
-            travel = np.arctan2(v[:, 1], v[:, 0])
-            target = np.where(speed >= s.heading_min_speed, travel, bearing)
-        near = np.linalg.norm(to_goal, axis=1) <= s.heading_goal_radius
-        if goal.shape == (3,):
-            target = np.where(near, goal[2], target)
-        else:
-            # No goal heading: stages near the goal keep the last reference from outside
-            # (the current heading if the robot is already there).
-            values = np.concatenate([[x[2]], target])
-            keep = np.concatenate([[True], ~near])
-            last = np.maximum.accumulate(np.where(keep, np.arange(values.size), 0))
-            target = values[last][1:]
-        return _unwrap_towards(float(x[2]), target)
 
     def _warm_start(self, problem: QpProblem, shift: bool) -> QpWarmStart | None:
         """Zero primal (the operating point is the previous plan) and its multipliers, shifted
@@ -266,8 +263,23 @@ class MpcCbf:
         u_max = np.asarray(self.settings.u_max)
         inputs = np.clip(solution.inputs, -u_max, u_max)
         states = rollout(problem.xbar[0], inputs, problem.dt)  # xbar_0 is the pose x_t
+        scale = 1.0
         try:
             h, _ = evaluate_barrier(barrier, states[:, :2])
+            certify = (
+                self._retries > 0
+                or problem.n_slack > 0
+                or self.settings.first_step_check == "always"
+            )
+            bound = (1.0 - self.settings.gamma_bar) * h[0] if problem.kind == "cbf" else 0.0
+            if certify and h[1] < bound:
+                # the linearisation let the first step break its row on the barrier itself
+                scale, _ = first_step_scale(
+                    states[0], inputs[0], float(h[0]), barrier, self.settings
+                )
+                inputs[0, :2] *= scale
+                states = rollout(problem.xbar[0], inputs, problem.dt)
+                h, _ = evaluate_barrier(barrier, states[:, :2])
         except ControllerError:
             h = np.full(states.shape[0], np.nan)
         self._inputs = inputs
@@ -285,6 +297,38 @@ class MpcCbf:
             qp_status=solution.status,
             rounds=self._rounds,
             slack_retries=self._retries,
+            step_scale=scale,
+        )
+
+    def _recover(self, x: FloatArray, barrier: Barrier, start: float) -> MpcResult:
+        """H < 0 at x: one checked step out along grad h (or braking), no goal, no QP. The
+        plan is that step, then standing still (the next step decides again).
+        """
+        self.reset()
+        try:
+            rec = recovery_command(x, barrier, self.settings)
+        except ControllerError as error:
+            return self._fallback(x, barrier, start, 0, f"recover: {error}")
+        T = self.settings.horizon
+        inputs = np.zeros((T, NU))
+        inputs[0] = rec.u
+        states = rollout(x, inputs, self.settings.dt)
+        try:
+            h, _ = evaluate_barrier(barrier, states[:, :2])
+        except ControllerError:
+            h = np.full(T + 1, np.nan)
+        return MpcResult(
+            u=rec.u.copy(),
+            states=states,
+            inputs=inputs,
+            h=h,
+            status="recover",
+            solve_ms=1e3 * (time.perf_counter() - start),
+            iterations=0,
+            max_slack=0.0,
+            qp_status=f"recover: {rec.kind}",
+            rounds=0,
+            slack_retries=0,
         )
 
     def _fallback(
@@ -314,14 +358,6 @@ class MpcCbf:
             rounds=self._rounds,
             slack_retries=self._retries,
         )
-
-
-def _unwrap_towards(theta: float, target: FloatArray) -> FloatArray:
-    """Each target angle shifted by a multiple of 2 pi to lie within pi of the previous one,
-    starting from theta.
-    """
-    chain = np.unwrap(np.concatenate([[theta], target]))
-    return chain[1:]
 
 
 def _shift_blocks(v: FloatArray, block: int) -> FloatArray:

@@ -291,7 +291,7 @@ class ControllerNode:
         self.bus.status.count("qp_rounds", result.rounds)
         self.bus.status.count("qp_slack_retries", result.slack_retries)
         if (
-            result.status != "fallback"
+            result.status not in ("fallback", "recover")
             and goal_reached(x, goal, s)
             and float(np.hypot(result.u[0], result.u[1])) < s.goal_settle_speed
         ):

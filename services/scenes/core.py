@@ -15,7 +15,7 @@ import numpy as np
 
 from services.scenes.families import FAMILIES, GENERATORS, furniture_classes
 from services.scenes.model import Scene, round_scene, scene_toml
-from services.scenes.solvability import MARGIN, RESOLUTION, check_scene
+from services.scenes.solvability import MARGIN, RESOLUTION, START_GOAL_CLEARANCE, check_scene
 
 MAX_ATTEMPTS = 200
 
@@ -67,6 +67,7 @@ def generate_scene(family: str, seed: int, index: int) -> Scene:
             **({"first_rejection": rejected[0]} if rejected else {}),
             "classes": furniture_classes(),
             "check_margin": MARGIN,
+            "check_start_goal_clearance": START_GOAL_CLEARANCE,
             "check_resolution": RESOLUTION,
             "shortest_path": result.shortest_path,
             **params,

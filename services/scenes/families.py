@@ -14,7 +14,7 @@ likely-static and likely-dynamic ones are told apart by the table's stationarity
   centre line to 0.3 m beyond it) or away from it, shoved (0.2 s) or slowly (2-5 s), at a
   time when the robot (at most 0.6 m/s) is still at least 2 m short of it;
 - ``clutter``: a room 6-9 m x 5-8 m with 5-15 objects anywhere at any heading, start
-  and goal in opposite corners;
+  and goal in opposite corners, 1.0-1.6 m from both walls there;
 - ``dead_end``: concave furniture (``U``, ``L`` or ``closed_aisle``) across the straight
   line from start to goal, its opening toward the robot, the goal behind it.
 """
@@ -29,13 +29,16 @@ import numpy as np
 
 from schemas.classes import CLASS_TABLE
 from services.scenes.model import Box, Event, Scene
+from services.scenes.solvability import START_GOAL_CLEARANCE
 
 FAMILIES = ("aisle", "gap", "push", "clutter", "dead_end")
-"""Family names, in the order of their seed offsets."""
+"""Family names, in the order of their seed offsets.
+
+Every family keeps start and goal at least ``START_GOAL_CLEARANCE`` from every object;
+:func:`services.scenes.solvability.check_scene` rejects a draw that does not."""
 
 WALL_THICKNESS = 0.1
 WALL_HEIGHT = 1.0
-ROBOT_RADIUS = 0.25
 ROBOT_SPEED = 0.6
 """An upper bound of the robot's speed along its path (limits 0.5 m/s per axis), m/s."""
 
@@ -229,8 +232,9 @@ def clutter(rng: Rng) -> tuple[Scene, Params]:
     n = int(rng.integers(5, 16))
     b = _Builder()
     b.room(0.0, w, 0.0, h)
-    start = (_u(rng, 0.6, 1.2), _u(rng, 0.6, 1.2), 0.0)
-    goal = (w - _u(rng, 0.6, 1.2), h - _u(rng, 0.6, 1.2))
+    c0 = START_GOAL_CLEARANCE  # from the walls too: the camera has not seen those behind
+    start = (_u(rng, c0, c0 + 0.6), _u(rng, c0, c0 + 0.6), 0.0)
+    goal = (w - _u(rng, c0, c0 + 0.6), h - _u(rng, c0, c0 + 0.6))
     heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
     placed = 0
     for _ in range(200):
@@ -241,7 +245,7 @@ def clutter(rng: Rng) -> tuple[Scene, Params]:
         r = math.hypot(sx, sy) / 2
         if (
             min(math.hypot(x - start[0], y - start[1]), math.hypot(x - goal[0], y - goal[1]))
-            < r + ROBOT_RADIUS + 0.4
+            < r + c0
         ):
             continue
         b.add(

@@ -25,6 +25,18 @@ RESOLUTION = 0.05
 """Grid cell side, m."""
 MARGIN = 0.1
 """Extra clearance on each side of the robot a passage must have, m."""
+UNSAFE_REACH = 0.90
+"""How far from an obstacle's surface its unsafe region (h < 0) reaches, m, with the CBF's
+default settings (services/cbf/config.py): theta_zero + b = 0.15 + 0.75 for the geometric
+CBF, and as far for a likely-dynamic object of the object-aware CBF at the mapper's prior
+consistency E[v] = 2/3 (services/mapper/config.py, Beta(2, 1)): theta_zero + lambda_s b /
+(lambda_c E[v]) = 0.15 + 1.5 / 2. Likely-static objects reach less (0.525 m at the prior);
+any object reaches further as its consistency drops, which no scene can provide for."""
+START_GOAL_CLEARANCE = UNSAFE_REACH + MARGIN
+"""Least distance (m) from the start and goal positions (the robot's centre) to every
+footprint: the robot must not start, or be sent, inside an unsafe region, least of all one
+of a wall beside or behind it that its camera has not seen yet (an unobserved obstacle has
+h > 0 up to its surface, so the controller would drive into it)."""
 
 
 def clearance_field(
@@ -49,6 +61,14 @@ def clearance_field(
         d = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
         np.minimum(out, d, out=out)
     return out
+
+
+def point_clearance(boxes: NDArray[np.float64], p: tuple[float, float]) -> float:
+    """Exact distance (m) from point p to the nearest footprint of ``boxes`` (N, 5); inf
+    without boxes, negative inside one.
+    """
+    field = clearance_field(boxes, np.array([p[0]]), np.array([p[1]]))
+    return float(field[0, 0])
 
 
 @dataclass(frozen=True)
@@ -117,21 +137,34 @@ def connected(
     return bool(labels[ra] == labels[rb])
 
 
-def check_scene(scene: Scene, margin: float = MARGIN, resolution: float = RESOLUTION) -> Check:
-    """Start and goal free, and a passage of the robot's diameter + 2 margin from start to
-    goal in the initial configuration and after each event (in time order).
+def check_scene(
+    scene: Scene,
+    margin: float = MARGIN,
+    resolution: float = RESOLUTION,
+    clear: float = START_GOAL_CLEARANCE,
+) -> Check:
+    """Start (initially) and goal (always) at least ``clear`` m from every footprint
+    (exact distances), and a passage of the robot's diameter + 2 margin from start to goal
+    in the initial configuration and after each event (in time order).
     """
     start = (scene.start[0], scene.start[1])
     need = scene.radius + margin
+    limit = max(clear, need)
     for k in range(len(scene.events) + 1):
-        grid = scene_grid(scene, k, resolution)
+        boxes = scene.footprints(k)
         when = "initially" if k == 0 else f"after event {k - 1}"
         for label, p in (("start", start), ("goal", scene.goal)):
-            c = grid.clearance[grid.cell(*p)]
-            if c <= need:
+            if label == "start" and k > 0:
+                continue  # the robot has left it
+            c = point_clearance(boxes, p)
+            if c < limit:
                 return Check(
-                    False, f"{label} not free {when} (clearance {c:.2f} m, need {need:.2f})", None
+                    False,
+                    f"{label} too close to an object {when} (clearance "
+                    f"{c:.2f} m, need {limit:.2f}: the unsafe reach + margin)",
+                    None,
                 )
+        grid = scene_grid(scene, k, resolution)
         if not connected(grid, free_mask(grid, need), start, scene.goal):
             return Check(False, f"no passage {2 * need:.2f} m wide from start to goal {when}", None)
     length = shortest_path_length(scene, resolution)

@@ -61,32 +61,40 @@ def test_goal_heading_is_tracked_near_the_goal() -> None:
     assert np.hypot(x[0] - 0.3, x[1]) < 0.05
 
 
-def test_infeasible_hard_qp_falls_back_to_slack(linear_barrier: LinearFactory) -> None:
-    # h = x - 10 at x = 5: h = -5, the DCBF wants +0.5 per step, the box gives at most +0.1.
+def test_inside_the_unsafe_region_it_recovers_instead_of_pursuing_the_goal(
+    linear_barrier: LinearFactory,
+) -> None:
+    # h = x - 10 at x = 5: h = -5. The goal lies deeper inside; the command backs out along
+    # grad h = +x at the recovery speed, and h grows every step.
     barrier = linear_barrier((1.0, 0.0), -10.0)
-    mpc = MpcCbf(ControllerSettings())
-    x = np.array([5.0, 0.0, 0.0])
+    s = ControllerSettings()
+    mpc = MpcCbf(s)
+    x = np.array([5.0, 0.0, 0.3])
     hs = [x[0] - 10.0]
     for _ in range(5):
         r = mpc.step(x, [0.0, 0.0], barrier)
-        assert r.status == "slack"
-        assert r.max_slack > 0.3  # the first row alone misses by 0.4 - 0.01 k
-        assert r.u[0] == pytest.approx(0.5, abs=1e-6)  # escapes at full speed
+        assert r.status == "recover" and r.qp_status == "recover: ascent"
+        np.testing.assert_allclose(r.u, [s.recovery_speed, 0.0, 0.0], atol=1e-12)
+        assert r.rounds == 0 and r.iterations == 0 and r.max_slack == 0.0
+        np.testing.assert_allclose(r.inputs[1:], 0.0)  # one step, then the next decision
+        assert r.h[1] == pytest.approx(r.h[0] + 0.2 * s.recovery_speed)
         x = x + 0.2 * r.u
         hs.append(x[0] - 10.0)
-    assert np.all(np.diff(hs) > 0.099)
+    np.testing.assert_allclose(np.diff(hs), 0.2 * s.recovery_speed)
 
 
 def test_solver_failure_brakes(linear_barrier: LinearFactory) -> None:
-    barrier = linear_barrier((1.0, 0.0), -10.0)
+    # h = x + 10 at x = 5 (h = 15 > 0): one iteration solves nothing, hard or slack.
+    barrier = linear_barrier((1.0, 0.0), 10.0)
     mpc = MpcCbf(ControllerSettings(max_iter=1))
     x = np.array([5.0, 1.0, 0.5])
     r = mpc.step(x, [0.0, 0.0], barrier)
     assert r.status == "fallback"
     np.testing.assert_array_equal(r.u, np.zeros(3))
     np.testing.assert_array_equal(r.states, np.tile(x, (21, 1)))
-    np.testing.assert_allclose(r.h, np.full(21, -5.0))  # braking keeps h where it is
+    np.testing.assert_allclose(r.h, np.full(21, 15.0))  # braking keeps h where it is
     assert r.qp_status == "PROXQP_MAX_ITER_REACHED"
+    assert r.slack_retries == 1  # the standstill hard QP, then its slack QP
 
 
 def test_broken_barrier_brakes_and_the_next_good_one_recovers(
@@ -123,7 +131,3 @@ def test_rounds_and_slack_retries_are_counted(linear_barrier: LinearFactory) -> 
     assert (first.rounds, first.slack_retries) == (1 + s.cold_start_passes, 0)
     second = mpc.step(x + 0.2 * first.u, [2.0, 0.0], far)
     assert (second.rounds, second.slack_retries) == (1, 0)
-    # infeasible hard QP (see test_infeasible_hard_qp_falls_back_to_slack): one retry per round
-    stuck = MpcCbf(s)
-    r = stuck.step(np.array([5.0, 0.0, 0.0]), [0.0, 0.0], linear_barrier((1.0, 0.0), -10.0))
-    assert r.status == "slack" and r.slack_retries == r.rounds == 1 + s.cold_start_passes

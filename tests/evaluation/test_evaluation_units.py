@@ -224,7 +224,7 @@ def test_episode_row_from_files(tmp_path: Path) -> None:
         "path_length": 3.0,
         "sim_time": 30.0,
         "min_clearance": {static: 0.4, dynamic: 0.9, "wall_left": 1.0},
-        "qp_status": {"ok": 100, "fallback": 3, "stale_input": 2},
+        "qp_status": {"ok": 100, "fallback": 3, "recover": 4, "stale_input": 2},
         "final_distance_to_goal": 4.0,
         "wall_time": 9.0,
     }
@@ -238,7 +238,8 @@ def test_episode_row_from_files(tmp_path: Path) -> None:
     row = eps.episode_row(ep)
     assert row["end_reason"] == "stuck" and row["runner_end_reason"] == "timeout"
     assert row["stuck_time"] == pytest.approx(12.8, abs=0.3)
-    assert row["fallback_steps"] == 3 and row["stale_steps"] == 2 and row["steps"] == 105
+    assert row["fallback_steps"] == 3 and row["stale_steps"] == 2 and row["steps"] == 109
+    assert row["recover_steps"] == 4
     assert row["min_clearance_wall"] == 1.0
     assert row["min_clearance_static"] == 0.4 and row["min_clearance_dynamic"] == 0.9
     assert row["score"] == 0.0 and row["path_efficiency"] is None

@@ -16,6 +16,8 @@ from services.scenes.core import SceneGenerationError, generate_scene, write_sce
 from services.scenes.families import FAMILIES
 from services.scenes.model import Box, Event, Scene, scene_toml
 from services.scenes.solvability import (
+    START_GOAL_CLEARANCE,
+    UNSAFE_REACH,
     check_scene,
     free_mask,
     scene_grid,
@@ -27,8 +29,8 @@ def _room(x1: float, y: float) -> list[Box]:
     return [
         Box("wall_left", "wall", (x1 + 2, 0.1, 1.0), (x1 / 2, y + 0.05)),
         Box("wall_right", "wall", (x1 + 2, 0.1, 1.0), (x1 / 2, -y - 0.05)),
-        Box("wall_back", "wall", (0.1, 2 * y, 1.0), (-1.05, 0.0)),
-        Box("wall_front", "wall", (0.1, 2 * y, 1.0), (x1 + 1.05, 0.0)),
+        Box("wall_back", "wall", (0.1, 2 * y, 1.0), (-1.55, 0.0)),
+        Box("wall_front", "wall", (0.1, 2 * y, 1.0), (x1 + 1.55, 0.0)),
     ]
 
 
@@ -75,11 +77,26 @@ def test_every_family_solvable_at_many_seeds(family: str) -> None:
         assert sp is not None
         straight = math.dist(scene.start[:2], scene.goal)
         assert straight - 1e-6 <= sp <= 3.0 * straight
-        # independent of the check: a 0.7 m disk fits at start and goal in every configuration
+        # independent of the check: start (initially) and goal (always) lie beyond the
+        # unsafe reach of every object, measured with the simulator's own geometry
+        sx, sy = scene.start[:2]
+        assert box_signed_distance(sx, sy, scene.footprints(0)).min() >= START_GOAL_CLEARANCE
         for k in range(len(scene.events) + 1):
-            boxes = scene.footprints(k)
-            for x, y in (scene.start[:2], scene.goal):
-                assert box_signed_distance(x, y, boxes).min() > scene.radius + 0.1
+            gx, gy = scene.goal
+            assert box_signed_distance(gx, gy, scene.footprints(k)).min() >= START_GOAL_CLEARANCE
+
+
+def test_start_and_goal_clearance_is_the_unsafe_reach_plus_margin() -> None:
+    assert START_GOAL_CLEARANCE == pytest.approx(UNSAFE_REACH + 0.1) == pytest.approx(1.0)
+    # the pilot's clutter-0-1 class: a start 0.61 m from a wall (inside its 0.9 m reach)
+    near = _slot(1.5)
+    near.start = (0.0, 2.0 - 0.61, 0.0)
+    r = check_scene(near)
+    assert not r.ok and r.reason == (
+        "start too close to an object initially (clearance "
+        "0.61 m, need 1.00: the unsafe reach + margin)"
+    )
+    assert check_scene(near, clear=0.5).ok  # the old rule (robot radius + margin) let it pass
 
 
 def test_family_features() -> None:
@@ -133,7 +150,7 @@ def test_known_unsolvable_configurations_rejected() -> None:
     on_goal = _slot(1.5)
     on_goal.objects.append(Box("c", "chair", (0.5, 0.5, 0.7), (6.0, 0.3)))
     r = check_scene(on_goal)
-    assert not r.ok and r.reason.startswith("goal not free")
+    assert not r.ok and r.reason.startswith("goal too close to an object initially")
     # solvable before the event, closed after it
     pushed = _slot(1.5)
     pushed.objects.append(Box("cart_0", "cart", (0.4, 1.6, 0.7), (3.5, 1.2)))

@@ -50,6 +50,7 @@ COLUMNS = (
     "min_clearance_wall",
     "slack_steps",
     "fallback_steps",
+    "recover_steps",
     "stale_steps",
     "steps",
     "score",
@@ -297,6 +298,7 @@ def episode_row(ep: Episode) -> dict[str, Any]:
         "min_clearance_wall": None if math.isinf(clear["wall"]) else clear["wall"],
         "slack_steps": int(qp.get("slack", 0)),
         "fallback_steps": int(qp.get("fallback", 0)),
+        "recover_steps": int(qp.get("recover", 0)),  # h < 0 at the pose: backing out
         "stale_steps": int(qp.get("stale_input", 0)),
         "steps": int(sum(qp.values())),
         "score": score,

@@ -27,6 +27,7 @@ MEANS = (
     "score",
     "slack_steps",
     "fallback_steps",
+    "recover_steps",
     "stale_steps",
 )
 
