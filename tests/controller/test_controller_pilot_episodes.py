@@ -12,10 +12,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from services.runner.node import Run
 
 from services.runner.config import RunSettings
 from services.runner.evaluation.config import noise_sets
+from services.runner.run import Run
 
 ROOT = Path(__file__).resolve().parents[2]
 

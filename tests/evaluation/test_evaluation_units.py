@@ -163,7 +163,7 @@ def test_a_crashing_episode_is_an_error_row_with_its_log(
     calls: list[str] = []
 
     class Boom:
-        def __init__(self, settings: Any) -> None:
+        def __init__(self, settings: Any, shared: Any = None) -> None:
             calls.append(str(settings.out))
 
         def execute(self) -> None:
@@ -176,6 +176,7 @@ def test_a_crashing_episode_is_an_error_row_with_its_log(
         controllers="naive",
         noise="nominal",
         out=tmp_path / "ev",
+        fresh_stacks=True,  # the runs crash before any stack: nothing to share
     )
     summary = evaluate(settings, runner="serial")
     rows = read_csv(tmp_path / "ev" / "episodes.csv")
@@ -270,7 +271,7 @@ def test_ctrl_c_leaves_a_valid_partial_table(
     class Fake:
         n = 0
 
-        def __init__(self, settings: Any) -> None:
+        def __init__(self, settings: Any, shared: Any = None) -> None:
             self.out = Path(settings.out)
 
         def execute(self) -> None:
@@ -286,6 +287,7 @@ def test_ctrl_c_leaves_a_valid_partial_table(
         controllers="naive",
         noise="nominal",
         out=tmp_path / "ev",
+        fresh_stacks=True,  # fake runs: no stack to share
     )
     with pytest.raises(KeyboardInterrupt):
         evaluate(settings, runner="serial")
@@ -315,6 +317,7 @@ def test_tasks_go_to_an_existing_scheduler(tmp_path: Path) -> None:
         controllers="naive,classic",
         noise="nominal",
         out=tmp_path / "ev",
+        fresh_stacks=True,  # fake runs: no stack to share
     )
     episodes = episodes_of(settings)
     for e in episodes:  # finished before: a retried batch only collects them
