@@ -55,7 +55,9 @@ def goal_tolerance(goal: GoalSpec, settings: ControllerSettings) -> float:
 
 
 def heading_ok(pose: ArrayLike, goal: GoalSpec, settings: ControllerSettings) -> bool:
-    """True when the goal has no heading or pose's heading is within
+    """Whether the pose's heading meets the goal's (always, for a goal without one).
+
+    True when the goal has no heading or pose's heading is within
     `settings.goal_heading_tolerance` of it.
     """
     if goal.theta is None:
@@ -65,7 +67,9 @@ def heading_ok(pose: ArrayLike, goal: GoalSpec, settings: ControllerSettings) ->
 
 
 def goal_reached(pose: ArrayLike, goal: GoalSpec, settings: ControllerSettings) -> bool:
-    """True when pose [x, y, theta] is within the goal's position tolerance and, if the goal has
+    """Whether the pose is inside the goal region (position and heading tolerance).
+
+    True when pose [x, y, theta] is within the goal's position tolerance and, if the goal has
     a heading, within `settings.goal_heading_tolerance` of it (the goal *region*; the
     controller stops only once converged inside it, see `goal_converged`).
     """
@@ -75,7 +79,9 @@ def goal_reached(pose: ArrayLike, goal: GoalSpec, settings: ControllerSettings) 
 
 
 def goal_converged(pose: ArrayLike, goal: GoalSpec, settings: ControllerSettings) -> bool:
-    """True when pose is within `goal_settle_fraction` of the goal's tolerance (and the goal
+    """Whether the pose has converged on the goal itself, not just its tolerance rim.
+
+    True when pose is within `goal_settle_fraction` of the goal's tolerance (and the goal
     heading, if any, is met): the controller has driven to the goal itself, not to the rim of
     its tolerance circle, and may stop with 'goal_reached'.
     """

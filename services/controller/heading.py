@@ -1,4 +1,6 @@
-"""Heading policy (the omni base drives in any direction, the camera looks along +x of the base):
+"""Heading policy of the MPC: where the camera of the omni base looks.
+
+Heading policy (the omni base drives in any direction, the camera looks along +x of the base):
 theta does not enter h, so the heading is a pure tracking task inside the same QP. The
 reference heading of stage k is, by default ('travel'), the direction of the planned velocity
 of stage k in the previous plan, so the camera looks where the robot is about to go, including
@@ -58,7 +60,9 @@ def heading_reference(
 
 
 def unwrap_towards(theta: float, target: FloatArray) -> FloatArray:
-    """Each target angle shifted by a multiple of 2 pi to lie within pi of the previous one,
+    """Target angles unwrapped, each within pi of the one before, from theta.
+
+    Each target angle shifted by a multiple of 2 pi to lie within pi of the previous one,
     starting from theta.
     """
     chain = np.unwrap(np.concatenate([[theta], target]))

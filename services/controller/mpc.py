@@ -233,7 +233,9 @@ class MpcCbf:
         return np.clip(shifted, -u_max, u_max)
 
     def _warm_start(self, problem: QpProblem, shift: bool) -> QpWarmStart | None:
-        """Zero primal (the operating point is the previous plan) and its multipliers, shifted
+        """The warm start: zero primal and the previous multipliers.
+
+        Zero primal (the operating point is the previous plan) and its multipliers, shifted
         one step when the operating point is the shifted plan.
         """
         prev = self._solution
@@ -301,7 +303,9 @@ class MpcCbf:
         )
 
     def _recover(self, x: FloatArray, barrier: Barrier, start: float) -> MpcResult:
-        """H < 0 at x: one checked step out along grad h (or braking), no goal, no QP. The
+        """Recovery inside the unsafe region: one checked step out along grad h.
+
+        H < 0 at x: one checked step out along grad h (or braking), no goal, no QP. The
         plan is that step, then standing still (the next step decides again).
         """
         self.reset()
@@ -334,7 +338,9 @@ class MpcCbf:
     def _fallback(
         self, x: FloatArray, barrier: Barrier, start: float, iterations: int, qp_status: str
     ) -> MpcResult:
-        """Brake: zero velocity. For a single integrator this keeps h(x) constant, so the DCBF
+        """Brake: zero velocity (keeps h constant for a single integrator).
+
+        Brake: zero velocity. For a single integrator this keeps h(x) constant, so the DCBF
         condition h(x+) - h(x) >= -gamma_bar h(x) holds wherever h(x) >= 0.
         """
         self.reset()

@@ -104,7 +104,9 @@ class QpProblem:
 
     @property
     def safety_rows(self) -> slice:
-        """Rows of C that are the CBF (or state) constraints; row j is stage k = j (cbf) or
+        """Rows of C that are the CBF (or state) constraints.
+
+        Rows of C that are the CBF (or state) constraints; row j is stage k = j (cbf) or
         k = j + 1 (state).
         """
         return slice(NU * self.horizon, NU * self.horizon + self.horizon)
@@ -299,7 +301,9 @@ def solve_qp(
     eps_abs: float = 1e-6,
     backend: Literal["dense", "sparse", "condensed"] = "dense",
 ) -> QpSolution:
-    """Solve `problem` with ProxSuite, iterations capped, no preconditioning (the QP is scaled
+    """Solve ``problem`` with ProxSuite, iterations capped, no preconditioning.
+
+    Solve `problem` with ProxSuite, iterations capped, no preconditioning (the QP is scaled
     in SI units already).
 
     `backend` 'dense' is proxqp.dense (diagonal Hessian); 'sparse' is proxqp.sparse on CSC

@@ -87,7 +87,9 @@ def recovery_command(x: FloatArray, barrier: Barrier, settings: ControllerSettin
 def first_step_scale(
     x: FloatArray, u: FloatArray, h0: float, barrier: Barrier, settings: ControllerSettings
 ) -> tuple[float, float]:
-    """The factor a in (1, 0.95, ..., 0.05, 0) to apply to the planned
+    """The factor on the planned velocity that keeps the first step's DCBF row.
+
+    The factor a in (1, 0.95, ..., 0.05, 0) to apply to the planned
     velocity u[:2] (m/s) at pose x (3,) so that the first step keeps its safety row on the
     barrier itself, not on its linearisation, and h one step ahead under a u.
 

@@ -79,8 +79,10 @@ def ray_points(depth: F32, rays: F32, offset: F32) -> F32:
     """Every pixel's point ``depth * ray + offset``: float32 (H,W,3), metres.
 
     Args:
-        depth: float32 (H,W), m; rays: float32 (3,H,W), one plane per coordinate (e.g.
-            :func:`pixel_rays` turned into another frame); offset: float32 (3,), m.
+        depth: float32 (H,W), m.
+        rays: float32 (3,H,W), one plane per coordinate (e.g. :func:`pixel_rays` turned
+            into another frame).
+        offset: float32 (3,), m.
 
     The result is a view on three contiguous (H,W) planes (strides (W, 1, H*W) items),
     which :func:`take` and per-coordinate work read fast.
@@ -94,7 +96,9 @@ def ray_points(depth: F32, rays: F32, offset: F32) -> F32:
 def take(
     points: F32, mask: B, axes: int = 3, dtype: npt.DTypeLike | None = None
 ) -> npt.NDArray[Any]:
-    """``points[mask][:, :axes]`` as a C-contiguous (N, axes) array of ``dtype`` (by
+    """``points[mask][:, :axes]`` as a C-contiguous (N, axes) array.
+
+    ``points[mask][:, :axes]`` as a C-contiguous (N, axes) array of ``dtype`` (by
     default that of ``points``).
 
     ``points`` is (H,W,3) (any strides), ``mask`` bool (H,W). Selected one coordinate at

@@ -318,7 +318,9 @@ class PerceptionSettings(_Settings):
         return self._table
 
     def color_rows(self) -> list[ColorClass]:
-        """The colour segmenter's references: the class table's colours, then
+        """The colour segmenter's reference rows.
+
+        The colour segmenter's references: the class table's colours, then
         ``color.table``.
         """
         return [*class_color_rows(self._table), *self.color.table]

@@ -136,7 +136,9 @@ class Perception:
         self.segmenter = make_segmenter(settings)
 
     def _base_rays(self, camera: PinholeCamera) -> F32:
-        """float32 (3,H,W): each pixel's ray ``R_base_camera (u', v', 1)``, one plane per
+        """Each pixel's ray in the base frame, float32 (3,H,W) (cached).
+
+        float32 (3,H,W): each pixel's ray ``R_base_camera (u', v', 1)``, one plane per
         coordinate (cached).
         """
         key = (camera.key(), camera.T_base_camera.tobytes())

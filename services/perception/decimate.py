@@ -30,7 +30,9 @@ B = npt.NDArray[np.bool_]
 
 
 def _pad(a: npt.NDArray[Any], rows: int, cols: int, fill: object) -> npt.NDArray[Any]:
-    """(H,W) padded with ``fill`` to whole blocks, as (Hb, rows, Wb, cols) (a view when
+    """An (H,W) image as (Hb, rows, Wb, cols) blocks, padded with ``fill``.
+
+    (H,W) padded with ``fill`` to whole blocks, as (Hb, rows, Wb, cols) (a view when
     no padding is needed).
     """
     H, W = a.shape
@@ -51,7 +53,8 @@ def block_footprints(
         points: float32 (H,W,3) points of every pixel (any frame; x, y are averaged).
         depth: float32 (H,W) depth along the optical axis, m.
         mask: bool (H,W) pixels to use.
-        rows, cols: block size, px; 1 x 1 returns every masked pixel's (x, y).
+        rows: block height, px.
+        cols: block width, px (1 x 1 returns every masked pixel's (x, y)).
         tolerance: pixels farther than this from the block's median depth are left out, m.
         min_pixels: blocks with fewer pixels kept are dropped.
 

@@ -28,7 +28,9 @@ def dense_limit(n: int) -> int:
 
 
 def count_cells(lin: npt.NDArray[np.integer], cells: int) -> tuple[IP, IP, I64]:
-    """Group N cell indices in [0, cells): ``(occupied cells ascending (M,), inverse (N,)
+    """Group N cell indices in [0, cells).
+
+    Group N cell indices in [0, cells): ``(occupied cells ascending (M,), inverse (N,)
     index -> position in occupied, counts int64 (M,))``.
     """
     full = np.bincount(lin, minlength=cells)
@@ -49,7 +51,8 @@ def count_floored(
         q: float32 or float64 (d,N) (N > 0), e.g. floored voxel coordinates, the first
             row the most significant; modified in place.
         max_cells: the largest bounding box to count.
-        low, high: the range every value must lie in (e.g. a key's).
+        low: the smallest value allowed (e.g. a key's).
+        high: the largest value allowed.
 
     Returns:
         ``(lo, dims, occupied, inverse, counts)``: the box's corner and size per row, the

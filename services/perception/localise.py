@@ -223,7 +223,9 @@ _RETRY = frozenset({"too_few_matches", "poor_overlap"})
 def localise(
     source_xy: F64, prediction: Pose2, static_map: StaticMap, settings: IcpSettings
 ) -> IcpResult:
-    """:func:`register` from ``prediction``; if too few points match there (a prediction
+    """Register from ``prediction``, retrying coarse-to-fine when too few points match.
+
+    :func:`register` from ``prediction``; if too few points match there (a prediction
     off by more than ``max_correspondence`` at the range of most points, e.g. 4 deg of
     heading moves points 3-8 m away by 0.2-0.6 m), a coarse registration with matches up
     to ``coarse_correspondence`` and, if that one is accepted, a fine one started from

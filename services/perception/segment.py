@@ -95,6 +95,7 @@ class GroundTruthSegmenter:
         self.table = table
 
     def label(self, inp: SegmenterInput) -> Labels:
+        """Label every pixel by the simulator's instance mask (``inp.instance``)."""
         shape = inp.valid.shape
         if inp.instance is None:
             return Labels(np.full(shape, -1, np.int32), {}, ("no_mask",))
@@ -146,7 +147,9 @@ class ColorSegmenter:
     def __init__(
         self, settings: ColorSegmenterSettings, table: list[ColorClass] | None = None
     ) -> None:
-        """``table``: the colour -> class rows (default: the shipped class table's
+        """A colour segmenter over the colour -> class rows ``table``.
+
+        ``table``: the colour -> class rows (default: the shipped class table's
         colours, then ``settings.table``; :meth:`PerceptionSettings.color_rows`).
         """
         self.settings = settings
@@ -203,6 +206,7 @@ class ColorSegmenter:
         return edge
 
     def label(self, inp: SegmenterInput) -> Labels:
+        """Label every pixel by its nearest reference colour, within the settings' distance."""
         shape = inp.valid.shape
         label = np.full(shape, -1, np.int32)
         if inp.rgb is None:
@@ -276,10 +280,12 @@ def build_segments(
     Args:
         labels: the segmenter's output.
         points: float32 (H,W,3), m, in the world frame or in the frame that
-            ``T_world_points`` (float64 (4,4)) places in the world (e.g. the base frame
-            with ``T_world_base``); voxels are aligned with the world axes.
+            ``T_world_points`` places in the world (e.g. the base frame with
+            ``T_world_base``); voxels are aligned with the world axes.
+        T_world_points: float64 (4,4), the points' frame in the world.
         mask: bool (H,W): pixels that may enter a segment (e.g. depth within the cutoff).
-        voxel_size: m; min_points: segments with fewer voxels are dropped.
+        voxel_size: m.
+        min_points: segments with fewer voxels are dropped.
         table: the class table that gives each segment's stationarity.
 
     Returns:

@@ -98,7 +98,9 @@ class StaticMap:
         return self._tree
 
     def unmapped(self, xy: F64, distance: float) -> B:
-        """Bool (N,): which world-frame points (N,2) lie farther than ``distance`` (m) from
+        """Which world-frame points lie farther than ``distance`` from every mapped cell.
+
+        Bool (N,): which world-frame points (N,2) lie farther than ``distance`` (m) from
         every cell (all of them while the map is empty).
         """
         if self._tree is None or len(xy) == 0:

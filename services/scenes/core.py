@@ -30,6 +30,7 @@ def scene_name(family: str, seed: int, index: int) -> str:
 
 
 def check_family(family: str) -> str:
+    """``family`` if it is one of the generator families, else SceneGenerationError."""
     if family not in GENERATORS:
         raise SceneGenerationError(
             f"unknown scene family {family!r} (families: {', '.join(FAMILIES)})"

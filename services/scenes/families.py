@@ -109,6 +109,7 @@ def _furniture_size(rng: Rng) -> tuple[float, float, float]:
 
 
 def aisle(rng: Rng) -> tuple[Scene, Params]:
+    """An ``aisle`` scene: a corridor with furniture on both sides."""
     length, width = _u(rng, 8.0, 12.0), _u(rng, 3.0, 4.5)
     goal_y = _u(rng, -0.5, 0.5)
     b = _Builder()
@@ -134,6 +135,7 @@ def aisle(rng: Rng) -> tuple[Scene, Params]:
 
 
 def gap(rng: Rng) -> tuple[Scene, Params]:
+    """A ``gap`` scene: a passage between a likely-static and a likely-dynamic object."""
     length, half = _u(rng, 6.0, 8.0), _u(rng, 2.5, 3.5)
     width, centre = _u(rng, 1.6, 3.0), _u(rng, -0.4, 0.4)
     x_gap = _u(rng, 2.5, length - 2.5)
@@ -176,6 +178,7 @@ def gap(rng: Rng) -> tuple[Scene, Params]:
 
 
 def push(rng: Rng) -> tuple[Scene, Params]:
+    """A ``push`` scene: objects pushed toward or away from the path during the run."""
     length, half = _u(rng, 8.0, 11.0), _u(rng, 2.2, 3.0)
     b = _Builder()
     b.room(-1.5, length + 1.5, -half, half)
@@ -228,6 +231,7 @@ def push(rng: Rng) -> tuple[Scene, Params]:
 
 
 def clutter(rng: Rng) -> tuple[Scene, Params]:
+    """A ``clutter`` scene: a room with 5-15 objects."""
     w, h = _u(rng, 6.0, 9.0), _u(rng, 5.0, 8.0)
     n = int(rng.integers(5, 16))
     b = _Builder()
@@ -261,6 +265,7 @@ def clutter(rng: Rng) -> tuple[Scene, Params]:
 
 
 def dead_end(rng: Rng) -> tuple[Scene, Params]:
+    """A ``dead_end`` scene: concave furniture between start and goal."""
     shape = ("U", "L", "closed_aisle")[int(rng.integers(3))]
     half = _u(rng, 3.0, 4.0)
     inner = _u(rng, 1.0, 1.8)  # opening, along y

@@ -55,7 +55,9 @@ class Scene:
     """family, seed, index, attempt and the family's drawn parameters (the file's comment)"""
 
     def footprints(self, after_events: int = 0) -> NDArray[np.float64]:
-        """float64 (N, 5) footprints with the first ``after_events`` events (in time
+        """Footprints float64 (N, 5) after the first ``after_events`` events.
+
+        float64 (N, 5) footprints with the first ``after_events`` events (in time
         order) applied at their end poses.
         """
         boxes = {b.name: list(b.footprint()) for b in self.objects}
@@ -82,7 +84,9 @@ def _comment_value(v: Any) -> str:
 
 
 def scene_toml(scene: Scene) -> str:
-    """The scenario file of ``scene``: a comment with every generator setting, then the
+    """The scenario file (TOML) of ``scene``.
+
+    The scenario file of ``scene``: a comment with every generator setting, then the
     tables of compose/scenarios/*.toml (``[robot]``, ``[goal]``, ``[[objects]]``,
     ``[[events]]``).
     """
@@ -126,7 +130,9 @@ def scene_toml(scene: Scene) -> str:
 
 
 def round_scene(scene: Scene) -> Scene:
-    """``scene`` with every number rounded as :func:`scene_toml` writes it, so that the
+    """``scene`` with every number rounded as :func:`scene_toml` writes it.
+
+    ``scene`` with every number rounded as :func:`scene_toml` writes it, so that the
     solvability check runs on exactly the geometry of the file.
     """
 

@@ -46,7 +46,8 @@ def clearance_field(
 
     Args:
         boxes: float64 (N, 5) rows ``[cx, cy, heading, sx, sy]``.
-        xs, ys: float64 (W,) and (H,) cell-centre coordinates, m.
+        xs: float64 (W,) cell-centre x coordinates, m.
+        ys: float64 (H,) cell-centre y coordinates, m.
 
     Returns:
         float64 (H, W); ``inf`` without boxes.
@@ -64,7 +65,9 @@ def clearance_field(
 
 
 def point_clearance(boxes: NDArray[np.float64], p: tuple[float, float]) -> float:
-    """Exact distance (m) from point p to the nearest footprint of ``boxes`` (N, 5); inf
+    """Exact distance (m) from point p to the nearest footprint of ``boxes``.
+
+    Exact distance (m) from point p to the nearest footprint of ``boxes`` (N, 5); inf
     without boxes, negative inside one.
     """
     field = clearance_field(boxes, np.array([p[0]]), np.array([p[1]]))
@@ -89,6 +92,7 @@ class Grid:
         return min(max(row, 0), h - 1), min(max(col, 0), w - 1)
 
     def point(self, row: int, col: int) -> tuple[float, float]:
+        """World (x, y) of cell (row, col), m."""
         return (self.origin[0] + col * self.resolution, self.origin[1] + row * self.resolution)
 
 
@@ -143,7 +147,9 @@ def check_scene(
     resolution: float = RESOLUTION,
     clear: float = START_GOAL_CLEARANCE,
 ) -> Check:
-    """Start (initially) and goal (always) at least ``clear`` m from every footprint
+    """Whether a scene is solvable: start and goal clear, a wide enough passage.
+
+    Start (initially) and goal (always) at least ``clear`` m from every footprint
     (exact distances), and a passage of the robot's diameter + 2 margin from start to goal
     in the initial configuration and after each event (in time order).
     """
@@ -176,7 +182,9 @@ def check_scene(
 def shortest_path(
     grid: Grid, clearance: float, a: tuple[float, float], b: tuple[float, float]
 ) -> NDArray[np.float64] | None:
-    """Shortest path of a disk of radius ``clearance`` from a to b: float64 (K, 2) way
+    """Shortest path of a disk of radius ``clearance`` from a to b.
+
+    Shortest path of a disk of radius ``clearance`` from a to b: float64 (K, 2) way
     points (m, world frame) after string pulling, or None if there is none.
     """
     from skimage.graph import MCP_Geometric
@@ -209,7 +217,9 @@ def _string_pull(
     a: tuple[float, float],
     b: tuple[float, float],
 ) -> NDArray[np.float64]:
-    """Greedy line-of-sight shortening: from each kept cell, go on along the path while
+    """Greedy line-of-sight shortening of a cell path.
+
+    Greedy line-of-sight shortening: from each kept cell, go on along the path while
     the straight segment stays free; keep the last cell that was still visible.
     """
     keep = [0]
@@ -228,11 +238,14 @@ def _string_pull(
 
 
 def polyline_length(pts: NDArray[np.float64]) -> float:
+    """Length (m) of a polyline (K, 2)."""
     return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
 
 
 def shortest_path_length(scene: Scene, resolution: float = RESOLUTION) -> float | None:
-    """Length (m) of the shortest path on which the robot disk touches nothing, initial
+    """Length (m) of the shortest collision-free path of the robot disk.
+
+    Length (m) of the shortest path on which the robot disk touches nothing, initial
     configuration; None if there is none.
     """
     grid = scene_grid(scene, 0, resolution)

@@ -134,7 +134,9 @@ def batches(episodes: list[Episode], workers: int, size: int = 0) -> list[list[E
 
 
 def run_serial(episodes: list[Episode], on_row: Callable[[Row], None], reuse: bool = True) -> None:
-    """In this process, one after another (no Dask; ``--workers 1`` without a scheduler
+    """Run the episodes in this process, one after another (no Dask).
+
+    In this process, one after another (no Dask; ``--workers 1`` without a scheduler
     uses the LocalCluster all the same, this is for tests of the bookkeeping).
     """
     worker = f"{socket.gethostname()}:{os.getpid()}"
