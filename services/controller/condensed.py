@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from proxsuite import proxqp
 
-from services.controller.qp import NU, NX, FloatArray, QpProblem, QpWarmStart
+from services.controller.qp import NU, NX, QpProblem, QpWarmStart
+from services.foundation.arrays import FloatArray
 
 
 @dataclass(frozen=True, eq=False)

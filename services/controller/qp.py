@@ -18,16 +18,13 @@ from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 from proxsuite import proxqp
 from scipy.sparse import csc_matrix
 
 from services.controller.barrier import Barrier, evaluate_barrier
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError, NoSolutionFoundError
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
+from services.foundation.arrays import FloatArray
 
 NX = 3
 """State size: x, y (m), theta (rad)."""
@@ -301,19 +298,13 @@ def solve_qp(
     eps_abs: float = 1e-6,
     backend: Literal["dense", "sparse", "condensed"] = "dense",
 ) -> QpSolution:
-    """Solve ``problem`` with ProxSuite, iterations capped, no preconditioning.
+    """Solve ``problem`` with ProxSuite, iterations capped, no preconditioning (SI scaled).
 
-    Solve `problem` with ProxSuite, iterations capped, no preconditioning (the QP is scaled
-    in SI units already).
-
-    `backend` 'dense' is proxqp.dense (diagonal Hessian); 'sparse' is proxqp.sparse on CSC
-    copies of H, A, C (faster from T ~ 20 on, see benchmarks/bench_controller.py);
-    'condensed' is proxqp.dense on the inputs-only form (:func:`condense`: the same
-    optimum; a measured peer, not a controller setting: it is slower here and, warm-started
-    from the delta form's multipliers, can run out of iterations). With a
-    `warm_start` of the right size the solver starts from its primal and dual guesses;
-    otherwise from the equality-constrained initial guess. Raises
-    NoSolutionFoundError(problem, solution) unless ProxSuite reports PROXQP_SOLVED.
+    ``backend``: 'dense' is proxqp.dense (diagonal Hessian), 'sparse' proxqp.sparse on CSC
+    copies of H, A, C, 'condensed' the inputs-only form (:mod:`.condensed`, a measured
+    peer). A ``warm_start`` of the right size starts the solver from its guesses, else
+    from the equality-constrained one. Raises NoSolutionFoundError(problem, solution)
+    unless ProxSuite reports PROXQP_SOLVED.
     """
     n, n_eq, n_in = problem.n_vars, problem.A.shape[0], problem.C.shape[0]
     start = time.perf_counter()
