@@ -91,9 +91,11 @@ class ControllerSettings(BaseModel):
         "'always' = for every plan.",
     )
     qp_backend: Literal["dense", "sparse"] = Field(
-        "dense",
-        description="ProxSuite backend: 'dense' (proxqp.dense, diagonal Hessian) or 'sparse' "
-        "(proxqp.sparse; faster for long horizons, T >= 40).",
+        "sparse",
+        description="ProxSuite backend: 'sparse' (proxqp.sparse, the default: its result "
+        "depends only on the QP, so a lockstep run repeats bit for bit and a replay "
+        "reproduces the commands exactly) or 'dense' (proxqp.dense, diagonal Hessian: its "
+        "last bits depend on where its work memory lies in the process).",
     )
     max_iter: int = Field(
         100,

@@ -9,10 +9,10 @@ and grids byte for byte except the header's ``wall_time`` (time of publication),
 the commands (each frame's answer, its first command) and plans except ``wall_time``,
 ``solve_ms`` (measured time), the
 command's ``seq`` (the controller's count includes its stale-input stops while waiting
-for the first pose, which depend on start-up timing) and the last bits of the QP's
-solution: ProxSuite's result depends on where its work memory lies (the same inputs in
-two processes differ by ~1e-15; two lockstep runs of the same scenario differ just so),
-so those are compared to 1e-9.
+for the first pose, which depend on start-up timing): every array and number of a
+command and a plan is the recorded one bit for bit (the controller's default QP backend,
+proxqp.sparse, gives a result that depends only on the QP; proxqp.dense's last bits
+depend on where its work memory lies in the process).
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
-import numpy as np
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
@@ -37,7 +36,7 @@ from services.runner.config import RunSettings
 from services.runner.run import Run
 
 EXACT = ("perception/observations", "perception/pose", "mapper/objects", "cbf/grid")
-CLOSE = ("controller/cmd_vel", "controller/plan")
+COMMANDS = ("controller/cmd_vel", "controller/plan")
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +137,7 @@ def test_lockstep_replay_of_the_frames_reproduces_the_run(run_dir: Path) -> None
                 x.pop("wall_time"), y.pop("wall_time")
                 assert x == y, (key, seq)  # every other byte of the payload
     # the run stopped recording right after its last frame's command: its plan may be cut
-    for key in CLOSE:
+    for key in COMMANDS:
         a, b = by_frame(src, key), by_frame(dst, key)
         common = sorted(set(a) & set(b))
         assert len(common) >= frames - 1, key
@@ -149,13 +148,4 @@ def test_lockstep_replay_of_the_frames_reproduces_the_run(run_dir: Path) -> None
             for d in (x, y):
                 for f in ("wall_time", "solve_ms", "seq"):
                     d.pop(f, None)
-            for f in sorted(x):
-                if isinstance(x[f], dict) and "data" in x[f]:  # an array
-                    u = np.frombuffer(x[f]["data"], x[f]["dtype"])
-                    v = np.frombuffer(y[f]["data"], y[f]["dtype"])
-                    assert x[f]["shape"] == y[f]["shape"]
-                    np.testing.assert_allclose(u, v, rtol=0, atol=1e-9, err_msg=f"{key} {f}")
-                elif isinstance(x[f], float):
-                    assert x[f] == pytest.approx(y[f], abs=1e-9), (key, seq, f)
-                else:
-                    assert x[f] == y[f], (key, seq, f)  # status, pose_seq, grid_seq, ...
+            assert x == y, (key, seq)  # arrays as bytes, floats bit for bit
