@@ -109,14 +109,15 @@ def test_node_follows_a_fresh_path_and_falls_back_to_the_goal_without_one() -> N
         path_pub.put(up_first(4, goal=(3.0, 1.0)))
         h.grid(4)
         h.pose(4)
-        h.command(4)
+        toward_goal = h.command(4)
         assert h.counter("reference.goal") == 3
         path_pub.put(up_first(5))
         h.grid(5)
         h.pose(5)
         # warm start from frame 4's plan, which turned down (-y) round the disk (frame 3's
-        # hard QP about the plan into the disk failed: replanned from standstill): slower
-        assert h.command(5).vy > 0.0 and h.counter("reference.path") == 2
+        # hard QP about the plan into the disk failed: replanned from standstill): the path
+        # that goes up (+y) turns the command up from there
+        assert h.command(5).vy > toward_goal.vy + 0.1 and h.counter("reference.path") == 2
 
 
 def test_node_says_stuck_when_the_robot_makes_no_progress() -> None:

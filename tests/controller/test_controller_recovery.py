@@ -143,7 +143,9 @@ def test_slack_qp_only_after_the_standstill_hard_qp_fails(
         return real(problem, warm, **kw)  # type: ignore[arg-type]
 
     monkeypatch.setattr(mpc_module, "solve_qp", hard_qps_fail)
-    s = ControllerSettings()
+    # dense: its slack QP's optimum crosses DISK with slack above the tolerance (sparse's,
+    # within its eps_abs, keeps the slack under it and reports "ok")
+    s = ControllerSettings(qp_backend="dense")
     r = MpcCbf(s).step([-3.0, 0.05, 0.0], [3.0, 0.0], DISK)
     assert r.status == "slack" and r.max_slack > s.slack_tolerance  # the plan crosses DISK
     assert r.slack_retries == r.rounds == 1 + s.cold_start_passes

@@ -36,6 +36,7 @@ from hypothesis import strategies as st
 from schemas import MESSAGES, Message, WireError, decode, encode
 from schemas.keys import (
     DELAY_SUFFIX,  # the output-delay requests every bus obeys
+    RESET,
     SIM_EVENTS,
     SIM_TRUTH,
     TOPICS,
@@ -71,6 +72,8 @@ SUBSCRIPTIONS: dict[str, set[str]] = {
 if DELAY_SUFFIX:
     for _svc, _keys in SUBSCRIPTIONS.items():
         _keys.add(f"{DELAY_SUFFIX}/{_svc}")
+for _svc in PIPELINE:  # every service started through the runtime obeys Reset/1
+    SUBSCRIPTIONS[_svc].add(RESET.suffix)
 
 KEYS: list[str] = [
     *TOPICS,

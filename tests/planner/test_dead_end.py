@@ -41,7 +41,9 @@ def check_solved(s: dict[str, object]) -> None:
 
 
 def check_fails(s: dict[str, object], scene: DeadEnd) -> None:
-    assert not s["reached_goal"] and s["end_reason"] == "stuck"  # the run's progress rule
+    # it fails: the run's progress rule ends it stuck, or it stands in the U until the time
+    # limit (a recovery step out of a grown region restarts the progress window)
+    assert not s["reached_goal"] and s["end_reason"] in ("stuck", "timeout")
     assert s["collisions"] == 0
     assert s["planner"] is None  # no planner in the stack
     statuses = s["qp_status"]
