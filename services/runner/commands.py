@@ -190,6 +190,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             "time_limit_factor": args.time_limit_factor,
             "dashboard": args.dask_dashboard,
             "fresh_stacks": args.fresh_stacks,
+            "record": args.record,
         }.items()
         if v is not None
     }
@@ -330,6 +331,12 @@ def add_parsers(sub: Any) -> None:
         action="store_true",
         default=None,
         help="Dask's dashboard on 127.0.0.1 (a free port; printed)",
+    )
+    ev.add_argument(
+        "--record",
+        choices=("none", "failures", "all"),
+        default=None,
+        help="keep each episode's run.mcap: for the failed episodes only, or all (default none)",
     )
     ev.add_argument(
         "--fresh-stacks",

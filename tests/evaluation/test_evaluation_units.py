@@ -345,3 +345,49 @@ def test_tasks_go_to_an_existing_scheduler(tmp_path: Path) -> None:
         )
     assert sorted(got) == sorted(e.episode for e in episodes)
     assert all(r["worker"] == "earlier" for rs in got.values() for r in rs)
+
+
+@pytest.mark.parametrize("record", ["failures", "all", "none"])
+def test_record_failures_keeps_run_mcap_of_the_failed_episodes_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, record: str
+) -> None:
+    recorded: list[bool] = []
+
+    class Fake:
+        n = 0
+
+        def __init__(self, settings: Any, shared: Any = None) -> None:
+            self.out = Path(settings.out)
+            recorded.append(settings.record)
+
+        def execute(self) -> None:
+            Fake.n += 1
+            _write_fake_run(self.out)
+            if self.out.name.startswith("gap-0-1"):  # the second scene's run fails
+                run = json.loads((self.out / "run.json").read_text())
+                run.update(end_reason="collision", reached_goal=False, collisions=1)
+                (self.out / "run.json").write_text(json.dumps(run))
+            if recorded[-1]:
+                (self.out / "run.mcap").write_bytes(b"\x89MCAP0\r\n")
+
+    monkeypatch.setattr(running, "_guarded_run", Fake)
+    settings = EvaluationSettings(
+        families="gap",
+        scenes_per_family=2,
+        controllers="naive",
+        noise="nominal",
+        out=tmp_path / "ev",
+        fresh_stacks=True,  # fake runs: no stack to share
+        record=record,
+    )
+    evaluate(settings, runner="serial")
+    rows = {r["episode"]: r for r in read_csv(tmp_path / "ev" / "episodes.csv")}
+    assert [r["end_reason"] for r in rows.values()] == ["goal_reached", "collision"]
+    assert recorded == [record != "none"] * 2
+    kept = {e for e in rows if (tmp_path / "ev" / "episodes" / e / "run.mcap").is_file()}
+    expected = {
+        "none": set(),
+        "failures": {e for e, r in rows.items() if r["end_reason"] != "goal_reached"},
+        "all": set(rows),
+    }[record]
+    assert kept == expected

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -148,6 +148,11 @@ class EvaluationSettings(BaseModel):
     )
     retries: int = Field(2, ge=0, le=20, description="Dask retries of a task whose worker was lost")
     dashboard: bool = Field(False, description="the Dask dashboard on 127.0.0.1")
+    record: Literal["none", "failures", "all"] = Field(
+        "none",
+        description="write each episode's run.mcap (the wire, docs/recording.md): for the "
+        "failed episodes only, or for all",
+    )
     fresh_stacks: bool = Field(
         False,
         description="start a stack for every episode instead of resetting one per task "

@@ -100,6 +100,8 @@ class Episode:
     optimal_time: float
     out: str
     """the episode's folder"""
+    record: str = "none"
+    """``none``, ``failures`` (keep run.mcap only if the episode failed) or ``all``"""
 
     def identity(self) -> dict[str, Any]:
         """The columns that name the episode (the first of its row)."""
@@ -128,6 +130,7 @@ class Episode:
             max_time=self.time_limit,
             out=Path(self.out),
             set=sets,
+            record=self.record != "none",
             wall_timeout=max(300.0, 20.0 * self.time_limit),
         )
 
@@ -203,6 +206,7 @@ def plan(settings: EvaluationSettings, scene_files: dict[str, list[Path]]) -> li
                             shortest_path=round(sp, 4),
                             optimal_time=round(t_opt, 3),
                             out=str((settings.out / "episodes" / name).resolve()),
+                            record=settings.record,
                         )
                     )
     return episodes

@@ -94,6 +94,8 @@ def run_episode(ep: Episode, worker: str = "", shared: SharedStack | None = None
             )
         (out / "error.log").write_text(log)
         row = error_row(ep, f"{type(exc).__name__}: {exc}"[:300])
+    if ep.record == "failures" and row.get("end_reason") == "goal_reached":
+        (out / "run.mcap").unlink(missing_ok=True)  # kept for the failures only
     wall = time.monotonic() - start
     row["wall_time"] = wall
     run_wall = row.get("run_wall_time")
