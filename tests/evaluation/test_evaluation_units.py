@@ -170,14 +170,7 @@ def test_a_crashing_episode_is_an_error_row_with_its_log(
             raise RuntimeError("the stack exited (1)")
 
     monkeypatch.setattr(running, "_guarded_run", Boom)
-    settings = EvaluationSettings(
-        families="gap",
-        scenes_per_family=2,
-        controllers="naive",
-        noise="nominal",
-        out=tmp_path / "ev",
-        fresh_stacks=True,  # the runs crash before any stack: nothing to share
-    )
+    settings = _fake_settings(tmp_path)
     summary = evaluate(settings, runner="serial")
     rows = read_csv(tmp_path / "ev" / "episodes.csv")
     assert [r["end_reason"] for r in rows] == ["error", "error"]
@@ -247,6 +240,19 @@ def test_episode_row_from_files(tmp_path: Path) -> None:
     assert "--noise high" in row["command"] and "--controller state" in row["command"]
 
 
+def _fake_settings(tmp_path: Path, **kw: Any) -> EvaluationSettings:
+    """Two gap scenes, one controller, nominal noise, for runs faked in this process."""
+    return EvaluationSettings(
+        families="gap",
+        scenes_per_family=2,
+        controllers="naive",
+        noise="nominal",
+        out=tmp_path / "ev",
+        fresh_stacks=True,  # fake runs: no stack to share
+        **kw,
+    )
+
+
 def _write_fake_run(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     run = {
@@ -281,14 +287,7 @@ def test_ctrl_c_leaves_a_valid_partial_table(
             _write_fake_run(self.out)
 
     monkeypatch.setattr(running, "_guarded_run", Fake)
-    settings = EvaluationSettings(
-        families="gap",
-        scenes_per_family=2,
-        controllers="naive",
-        noise="nominal",
-        out=tmp_path / "ev",
-        fresh_stacks=True,  # fake runs: no stack to share
-    )
+    settings = _fake_settings(tmp_path)
     with pytest.raises(KeyboardInterrupt):
         evaluate(settings, runner="serial")
     rows = read_csv(tmp_path / "ev" / "episodes.csv")
@@ -371,15 +370,7 @@ def test_record_failures_keeps_run_mcap_of_the_failed_episodes_only(
                 (self.out / "run.mcap").write_bytes(b"\x89MCAP0\r\n")
 
     monkeypatch.setattr(running, "_guarded_run", Fake)
-    settings = EvaluationSettings(
-        families="gap",
-        scenes_per_family=2,
-        controllers="naive",
-        noise="nominal",
-        out=tmp_path / "ev",
-        fresh_stacks=True,  # fake runs: no stack to share
-        record=record,
-    )
+    settings = _fake_settings(tmp_path, record=record)
     evaluate(settings, runner="serial")
     rows = {r["episode"]: r for r in read_csv(tmp_path / "ev" / "episodes.csv")}
     assert [r["end_reason"] for r in rows.values()] == ["goal_reached", "collision"]
