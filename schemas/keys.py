@@ -126,40 +126,9 @@ class Keys:
         """Full key for a topic suffix, e.g. ``key("sim/frame") == "semnav/sim/frame"``."""
         return f"{self.namespace}/{suffix}"
 
-    def status(self, service: str) -> str:
-        """Key of a service's 1 Hz ServiceStatus."""
-        return f"{self.namespace}/status/{service}"
-
-    def settings(self, service: str) -> str:
-        """Key of live SettingsUpdate messages for a service."""
-        return f"{self.namespace}/settings/{service}"
-
     def alive(self, service: str) -> str:
         """Key of a service's liveliness token."""
         return f"{self.namespace}/alive/{service}"
-
-    @property
-    def all_status(self) -> str:
-        """Key expression of every service's ServiceStatus."""
-        return f"{self.namespace}/status/*"
-
-    @property
-    def all_alive(self) -> str:
-        """Key expression of every service's liveliness token."""
-        return f"{self.namespace}/alive/*"
-
-    frame = property(lambda self: self.key("sim/frame"))
-    truth = property(lambda self: self.key("sim/truth"))
-    events = property(lambda self: self.key("sim/events"))
-    observations = property(lambda self: self.key("perception/observations"))
-    pose = property(lambda self: self.key("perception/pose"))
-    objects = property(lambda self: self.key("mapper/objects"))
-    grid = property(lambda self: self.key("cbf/grid"))
-    cmd_vel = property(lambda self: self.key("controller/cmd_vel"))
-    plan = property(lambda self: self.key("controller/plan"))
-    path = property(lambda self: self.key("planner/path"))
-    goal = property(lambda self: self.key("goal"))
-    sim_control = property(lambda self: self.key("sim/control"))
 
 
 def schema_for(suffix: str) -> type[Message]:

@@ -27,10 +27,9 @@ from schemas.keys import settings_topic
 from schemas.messages import SettingsUpdate
 from services.bus import Bus, BusConfig, Queue, open_bus
 from services.bus.config import BusConfigError, read_password
-from services.runtime.reset import Resettable
+from services.runtime.reset import Resettable, RunFn
 
 S = TypeVar("S", bound=BaseModel)
-RunFn = Callable[[Bus, S, threading.Event], None]
 
 
 class SettingsError(ValueError):
