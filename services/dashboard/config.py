@@ -87,6 +87,13 @@ class DashboardSettings(BaseModel):
         PIPELINE,
         description="services listed in the health panel even before they appear",
     )
+    scenario: str | None = Field(
+        None,
+        min_length=1,
+        description="scenario (shipped name or path) whose goal the dashboard publishes "
+        "(latched) when it starts; its own 'Load scenario' reset sets it, so the reset "
+        "stack drives to the new scenario's goal",
+    )
     status_timeout: float = Field(
         3.0, gt=0.0, le=60.0, description="a status older than this is shown as stale, s"
     )

@@ -1,4 +1,4 @@
-"""The Controls tab: goal, CBF and controller settings, simulation control.
+"""The Controls tab: goal, CBF and controller settings, simulation control, scenario.
 
 GUI callbacks run on viser's threads; they only build a message (pure functions of
 :mod:`services.dashboard.controls`) and hand it to :class:`Actions`. A bad input is
@@ -12,7 +12,7 @@ from typing import Any, Protocol
 
 import viser
 
-from schemas.messages import Goal, SettingsUpdate, SimControl
+from schemas.messages import Goal, Reset, SettingsUpdate, SimControl
 from services.dashboard import panels
 from services.dashboard.config import DashboardSettings
 from services.dashboard.controls import (
@@ -21,11 +21,13 @@ from services.dashboard.controls import (
     CONTROLLER_RANGES,
     goal_from_click,
     goal_message,
+    load_scenario_reset,
     settings_update,
     sim_control,
 )
 from services.dashboard.layer import Clock, Stream, Text
 from services.dashboard.state import DashboardState
+from services.foundation.scenario import shipped_scenarios
 
 
 class Actions(Protocol):
@@ -41,6 +43,10 @@ class Actions(Protocol):
 
     def send_sim_control(self, control: SimControl) -> None:
         """Publish a simulation control."""
+        ...
+
+    def send_reset(self, reset: Reset) -> None:
+        """Publish a stack reset."""
         ...
 
     def report_error(self, where: str, exc: BaseException) -> None:
@@ -117,6 +123,19 @@ class ControlPanel:
                 )
             )
             self.btn_trigger.on_click(lambda _e: self.guard("sim", self.trigger_event))
+        with gui.add_folder("Scenario (reset)"):
+            shipped = shipped_scenarios()
+            self.dd_scenario = gui.add_dropdown(
+                "shipped", shipped, initial_value=shipped[0] if shipped else ""
+            )
+            self.txt_scenario = gui.add_text(
+                "or a path", "", hint="a scenario .toml file; takes precedence when set"
+            )
+            self.num_seed = gui.add_number("seed", 0, min=0, step=1)
+            self.btn_load = gui.add_button(
+                "Load scenario", hint="resets every service of the stack (Reset/1)"
+            )
+            self.btn_load.on_click(lambda _e: self.guard("reset", self.load_scenario))
 
     def update(self, state: DashboardState, clock: Clock) -> None:
         """Show the goal on the bus when it changed."""
@@ -158,6 +177,11 @@ class ControlPanel:
         """Ask the simulator to start the event of the index field (-1: the next one)."""
         idx = int(self.num_event.value)
         self.actions.send_sim_control(sim_control("trigger_event", None if idx < 0 else idx))
+
+    def load_scenario(self) -> None:
+        """Reset the stack to the scenario of the path field, else of the dropdown."""
+        chosen = str(self.txt_scenario.value).strip() or str(self.dd_scenario.value)
+        self.actions.send_reset(load_scenario_reset(chosen, int(self.num_seed.value)))
 
     def _slider(
         self, service: str, key: str, label: str, lo: float, hi: float, step: float, value: float

@@ -5,17 +5,21 @@
   ``lambda_s``, ``bias``; on ``settings/controller``: ``controller`` (cbf|state),
   ``gamma_bar``. The receiving service validates and applies all values or none.
 * SimControl/1 on ``sim/control``: pause, resume, trigger a scenario event now.
+* Reset/1 on ``reset``: load another scenario into the running stack ("Load scenario").
 """
 
 from __future__ import annotations
 
 import math
+import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from schemas.messages import Goal, SettingsUpdate, SettingValue, SimControl
+from schemas.messages import Goal, Reset, SettingsUpdate, SettingValue, SimControl
 from services.dashboard.errors import DashboardError
 from services.dashboard.geometry import ray_floor
+from services.foundation.errors import ScenarioError
+from services.foundation.scenario import load_scenario, scenario_path
 
 
 @dataclass(frozen=True)
@@ -110,3 +114,42 @@ def sim_control(action: str, event: int | None = None) -> SimControl:
     if action == "resume":
         return SimControl(action="resume")
     return SimControl(action="trigger_event", event=event)
+
+
+def scenario_goal(name_or_path: str, tolerance: float | None = None) -> Goal:
+    """The goal of a scenario (shipped name or path), as the stack's start sends it.
+
+    ``tolerance``: None keeps the scenario's own. Raises :class:`DashboardError` naming
+    the file and the offending field when the scenario does not load.
+    """
+    try:
+        sc = load_scenario(name_or_path)
+    except ScenarioError as exc:
+        raise DashboardError(f"scenario: {exc}") from None
+    x, y = sc.goal.position[0], sc.goal.position[1]
+    return goal_message(
+        x, y, sc.goal.tolerance if tolerance is None else tolerance, sc.goal.heading
+    )
+
+
+def load_scenario_reset(name_or_path: str, seed: int, run_id: str | None = None) -> Reset:
+    """A Reset/1 that loads a scenario into the running stack, checked here first.
+
+    The simulator restarts with ``scenario`` (the file's absolute path, so a simulator
+    started in another folder finds it) and ``seed``; every other service restarts with
+    its start settings; the dashboard restarts with ``scenario`` set and then publishes
+    the scenario's goal (latched), as the stack's start does. A scenario that does not
+    load, or a negative seed, is refused before anything is sent, so a typo never resets
+    the stack. ``run_id``: None makes a fresh one (``dashboard-<12 hex>``).
+    """
+    text = name_or_path.strip()
+    if not text:
+        raise DashboardError("scenario: empty (a shipped name or a path to a .toml file)")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise DashboardError(f"seed: {seed!r} must be an integer >= 0")
+    scenario_goal(text)
+    path = str(scenario_path(text).resolve())
+    return Reset(
+        run_id=run_id or f"dashboard-{uuid.uuid4().hex[:12]}",
+        settings={"simulator": {"scenario": path, "seed": seed}, "dashboard": {"scenario": path}},
+    )

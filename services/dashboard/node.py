@@ -14,10 +14,11 @@ import time
 
 import viser
 
-from schemas.keys import GOAL, SIM_CONTROL, Topic, settings_topic
+from schemas.keys import GOAL, RESET, SIM_CONTROL, Topic, settings_topic
 from schemas.messages import (
     Goal,
     Message,
+    Reset,
     ServiceStatus,
     SettingsUpdate,
     SimControl,
@@ -25,6 +26,7 @@ from schemas.messages import (
 )
 from services.bus import Bus, Latest, LivelinessView, Queue
 from services.dashboard.config import DashboardSettings
+from services.dashboard.controls import scenario_goal
 from services.dashboard.state import EVENT_STREAM, STATE_STREAMS, STATUS_STREAM, DashboardState
 from services.dashboard.view import DashboardView
 
@@ -52,6 +54,7 @@ class DashboardNode:
             "controller": bus.publisher(settings_topic("controller")),
         }
         self.pub_sim = bus.publisher(SIM_CONTROL)
+        self.pub_reset = bus.publisher(RESET)
         self._owns_server = server is None
         self.server = server or open_server(settings)
         self.view = DashboardView(self.server, settings, self)
@@ -77,6 +80,26 @@ class DashboardNode:
         """Publish a simulation control (pause, resume, trigger an event)."""
         self.pub_sim.put(control)
         self.bus.status.count("sim_controls_sent")
+
+    def send_reset(self, reset: Reset) -> None:
+        """Publish a stack reset ("Load scenario"); this node too restarts on it."""
+        self.pub_reset.put(reset)
+        self.bus.status.count("resets_sent")
+        log.info("reset %s sent: %s", reset.run_id, reset.settings)
+
+    def send_scenario_goal(self) -> None:
+        """Publish the goal of ``settings.scenario`` (after a 'Load scenario' reset).
+
+        A scenario that no longer loads is counted in the status, not raised.
+        """
+        if self.settings.scenario is None:
+            return
+        try:
+            goal = scenario_goal(self.settings.scenario)
+        except Exception as exc:  # a file removed since the reset must not stop the server
+            self.report_error("scenario", exc)
+            return
+        self.send_goal(goal)
 
     def report_error(self, where: str, exc: BaseException) -> None:
         """Count a failed control in the status (``errors``, ``last_error``)."""
@@ -157,6 +180,7 @@ def run(bus: Bus, settings: DashboardSettings, stop: threading.Event) -> None:
         log.error("%s", exc)
         raise SystemExit(2) from None
     bus.start()
+    node.send_scenario_goal()
     log.info("dashboard on http://%s:%d", settings.host, node.server.get_port())
     try:
         node.run(stop)

@@ -5,8 +5,8 @@ The node is not run in a thread: the tests drive its render loop with ``node.ste
 
 from __future__ import annotations
 
-from schemas.keys import GOAL, SIM_CONTROL, Topic, schema_for, settings_topic
-from schemas.messages import Goal, Message, SettingsUpdate, SimControl
+from schemas.keys import GOAL, RESET, SIM_CONTROL, Topic, schema_for, settings_topic
+from schemas.messages import Goal, Message, Reset, SettingsUpdate, SimControl
 from services.bus import Queue
 from services.dashboard.config import DashboardSettings
 from services.dashboard.node import DashboardNode
@@ -25,6 +25,7 @@ class Harness(NodeHarness[DashboardNode]):
         self.cbf: Queue[SettingsUpdate] = self.stack.queue(settings_topic("cbf"), 100)
         self.ctl: Queue[SettingsUpdate] = self.stack.queue(settings_topic("controller"), 100)
         self.sim: Queue[SimControl] = self.stack.queue(SIM_CONTROL, 100)
+        self.resets: Queue[Reset] = self.stack.queue(RESET, 10)
 
     def publish_stream(self, suffix: str, msg: Message) -> Message:
         """Publish ``msg`` on the stream ``suffix`` from the stack; returns it as stamped."""

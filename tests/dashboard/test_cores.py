@@ -10,7 +10,13 @@ import pytest
 
 from schemas.messages import ServiceStatus
 from services.dashboard import colors, contours, geometry, panels
-from services.dashboard.controls import goal_from_click, settings_update, sim_control
+from services.dashboard.controls import (
+    goal_from_click,
+    load_scenario_reset,
+    scenario_goal,
+    settings_update,
+    sim_control,
+)
 from services.dashboard.errors import DashboardError
 from services.dashboard.health import HealthTable, health_markdown
 from services.dashboard.history import SeriesHistory, TrajectoryBuffer
@@ -282,6 +288,23 @@ def test_settings_updates_are_validated() -> None:
     assert sim_control("pause").action == "pause"
     with pytest.raises(DashboardError, match="event"):
         sim_control("pause", 1)
+
+
+def test_load_scenario_reset_refuses_what_would_not_start_and_names_the_field() -> None:
+    reset = load_scenario_reset(" corridor ", 4, run_id="r1")
+    assert reset.run_id == "r1"
+    assert reset.settings["simulator"]["seed"] == 4
+    assert str(reset.settings["simulator"]["scenario"]).endswith("compose/scenarios/corridor.toml")
+    assert load_scenario_reset("corridor", 0).run_id.startswith("dashboard-")
+    for name, seed, field in (
+        ("", 0, "scenario"),
+        ("corridor", -1, "seed"),
+        ("nope", 0, "scenario"),
+    ):
+        with pytest.raises(DashboardError, match=f"^{field}:"):
+            load_scenario_reset(name, seed)
+    goal = scenario_goal("narrow_gap")
+    assert (goal.x, goal.y, goal.tolerance) == (6.0, 0.0, 0.2)
 
 
 # -- panels and plots -------------------------------------------------------------------

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -12,6 +13,7 @@ from schemas.keys import GOAL
 from schemas.messages import Goal, GroundTruth, TruthObject
 from services.bus import FakeBus
 from services.dashboard.config import DashboardSettings
+from services.foundation.scenario import SCENARIO_DIR, load_scenario
 from tests.dashboard.fixtures import messages
 from tests.dashboard.harness import Harness
 from tests.util import wait_for
@@ -250,3 +252,58 @@ def test_a_taken_port_is_refused_with_its_number_and_the_option_to_change() -> N
             assert ex.value.code == 2
         finally:
             bus.close()
+
+
+def test_load_scenario_resets_the_stack_and_the_new_dashboard_sends_its_goal(
+    h: Harness, tmp_path: Path
+) -> None:
+    text = (SCENARIO_DIR / "narrow_gap.toml").read_text()
+    own = tmp_path / "mine.toml"
+    own.write_text(
+        text.replace(
+            "position = [6.0, 0.0]\ntolerance = 0.2", "position = [5.5, 0.4]\ntolerance = 0.3", 1
+        )
+    )
+    v = h.node.view
+    v.controls.txt_scenario.value = str(own)
+    v.controls.num_seed.value = 3
+    v.controls.btn_load.value = True
+    (reset,) = h.resets.drain()
+    assert reset.run_id.startswith("dashboard-") and not reset.from_defaults
+    assert reset.settings == {
+        "simulator": {"scenario": str(own.resolve()), "seed": 3},
+        "dashboard": {"scenario": str(own.resolve())},
+    }
+    assert h.bus.status.get("resets_sent") == 1
+    # the path field empty: the dropdown's shipped scenario
+    v.controls.txt_scenario.value = ""
+    v.controls.dd_scenario.value = "corridor"
+    v.controls.num_seed.value = 0
+    v.controls.btn_load.value = True
+    (shipped,) = h.resets.drain()
+    assert shipped.settings["simulator"] == {
+        "scenario": str((SCENARIO_DIR / "corridor.toml").resolve()),
+        "seed": 0,
+    }
+    # a scenario that does not load is refused in the dashboard, nothing is sent
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("[goal]", "[goal]\nbogus = 1", 1))
+    v.controls.txt_scenario.value = str(bad)
+    v.controls.btn_load.value = True
+    v.controls.txt_scenario.value = str(tmp_path / "missing.toml")
+    v.controls.btn_load.value = True
+    assert h.resets.drain() == [] and h.bus.status.get("resets_sent") == 2
+    assert h.bus.status.get("errors") == 2
+    # the dashboard the reset starts publishes the scenario's goal (latched)
+    after = Harness(scenario=str(own))
+    try:
+        after.node.send_scenario_goal()
+        goal = after.goals.take()
+        scenario = load_scenario(own)
+        assert scenario.goal.position[:2] == (5.5, 0.4) or list(scenario.goal.position[:2]) == [
+            5.5,
+            0.4,
+        ]
+        assert goal is not None and (goal.x, goal.y, goal.tolerance) == (5.5, 0.4, 0.3)
+    finally:
+        after.close()
