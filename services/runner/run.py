@@ -188,6 +188,7 @@ class Run:
                 self.wire.stop()
             if bus is not None:
                 bus.close()
+            self.supervisor.close()
             self._stop_stack()
         self.grids = recorder.grids
         self.dropped = recorder.dropped()

@@ -27,10 +27,20 @@ def service_row(name: str, rows: list[dict[str, Any]]) -> dict[str, Any] | None:
 
 
 class SupervisorApi:
-    """The HTTP API of a run's supervisor at ``api`` (``http://127.0.0.1:PORT``)."""
+    """The HTTP API of a run's supervisor at ``api`` (``http://127.0.0.1:PORT``).
+
+    One HTTP client for the run's lifetime: a client per request builds a TLS context
+    each time (CA bundle loaded), which was a third of an evaluation worker's CPU at the
+    run's two looks per second. :meth:`close` releases its connection.
+    """
 
     def __init__(self, api: str) -> None:
         self.api = api
+        self._http = httpx.Client(timeout=API_TIMEOUT, trust_env=False)
+
+    def close(self) -> None:
+        """Close the HTTP client (its keep-alive connection to the supervisor)."""
+        self._http.close()
 
     def services(self) -> list[dict[str, Any]]:
         """GET /services: one row per service.
@@ -39,9 +49,7 @@ class SupervisorApi:
         empty (and logged) when the API does not answer.
         """
         try:
-            rows: list[dict[str, Any]] = httpx.get(
-                f"{self.api}/services", timeout=API_TIMEOUT
-            ).json()
+            rows: list[dict[str, Any]] = self._http.get(f"{self.api}/services").json()
         except (httpx.HTTPError, ValueError) as exc:
             log.warning("GET /services failed: %s", exc)
             return []
@@ -65,7 +73,7 @@ class SupervisorApi:
         ev.injected_sim, ev.injected_frame = at.t, at.frame_seq
         ev.pid_before = (service_row(spec.service, self.services()) or {}).get("pid")
         try:
-            r = httpx.post(url, params=params, timeout=API_TIMEOUT)
+            r = self._http.post(url, params=params)
         except httpx.HTTPError as exc:
             ev.error = f"{type(exc).__name__}: {exc}"
         else:
