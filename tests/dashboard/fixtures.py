@@ -28,8 +28,8 @@ from schemas.messages import (
     SimEvent,
     TruthObject,
     Tsdf,
-    VelocityCommand,
 )
+from tests.schemas.samples import velocity_command
 
 H, W = 48, 64
 BOXES = {  # id: (centre xy, half size, class, stationarity, E[v])
@@ -202,17 +202,8 @@ def messages() -> dict[str, Message]:
         ),
         "mapper/objects": ObjectLibrary(stamp=4.0, frame_seq=20, objects=objects),
         "cbf/grid": cbf_grid(),
-        "controller/cmd_vel": VelocityCommand(
-            stamp=4.0,
-            frame_seq=20,
-            vx=0.4,
-            vy=-0.05,
-            omega=0.0,
-            status="ok",
-            solve_ms=3.5,
-            h=0.9,
-            pose_seq=20,
-            grid_seq=7,
+        "controller/cmd_vel": velocity_command(
+            0.4, -0.05, solve_ms=3.5, h=0.9, pose_seq=20, grid_seq=7, stamp=4.0, frame_seq=20
         ),
         "controller/plan": Plan(
             stamp=4.0,

@@ -17,6 +17,7 @@ from services.dashboard.history import SeriesHistory, TrajectoryBuffer
 from services.dashboard.plots import render_plot
 from services.dashboard.surface import subsample_indices, tsdf_surface_points
 from tests.dashboard.fixtures import box_sdf, box_tsdf, cbf_grid
+from tests.schemas.samples import velocity_command
 
 
 def grid_xy(
@@ -320,11 +321,9 @@ def test_the_cbf_panel_says_when_the_map_is_not_current() -> None:
 
 
 def test_controller_panel_shows_the_global_path_and_its_status() -> None:
-    from schemas.messages import Path, VelocityCommand
+    from schemas.messages import Path
 
-    cmd = VelocityCommand(
-        vx=0.1, vy=0.0, omega=0.0, status="stuck", solve_ms=1.0, h=0.5, pose_seq=3, grid_seq=3
-    )
+    cmd = velocity_command(0.1, status="stuck", solve_ms=1.0, h=0.5, pose_seq=3, grid_seq=3)
     ok = Path(
         status="ok",
         goal=[4.0, 0.0],

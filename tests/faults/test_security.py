@@ -38,6 +38,7 @@ from services.bus.zenoh_bus import Router, zenoh_config
 from services.foundation.stack import COMPOSE_DIR, parse_stack
 from services.supervisor.node import Supervisor
 from tests.conftest import Procs
+from tests.schemas.samples import velocity_command
 from tests.util import free_port, stack_ready, wait_for
 
 # -- listening sockets -------------------------------------------------------------------
@@ -265,17 +266,7 @@ def test_with_authentication_forged_commands_never_reach_the_simulator(
         assert all(p not in cmdline for p in USERS.values()), cmdline
     assert "--password-file" in Path(f"/proc/{sim_pid}/cmdline").read_text()
 
-    cmd = VelocityCommand(
-        vx=0.3,
-        vy=0.0,
-        omega=0.0,
-        status="ok",
-        solve_ms=1.0,
-        h=0.5,
-        pose_seq=0,
-        grid_seq=0,
-        frame_seq=0,
-    )
+    cmd = velocity_command(0.3, solve_ms=1.0, h=0.5, pose_seq=0, grid_seq=0, frame_seq=0)
     forged = 0
     # sessions without credentials, or with a guessed password: a client cannot open at
     # all (test above); a peer opens on its own but no link to the router is admitted,
@@ -384,9 +375,7 @@ def test_access_control_lets_only_the_controller_command(tmp_path: Path, users_f
         sim = bus("simulator", "semnav")
         inbox = sim.queue(CMD_VEL, maxlen=100_000)
         got: list[str] = []
-        cmd = VelocityCommand(
-            vx=0.1, vy=0.0, omega=0.0, status="ok", solve_ms=1.0, h=None, pose_seq=0, grid_seq=-1
-        )
+        cmd = velocity_command(0.1, solve_ms=1.0, pose_seq=0)
         ctl = bus("controller", "controller").publisher(CMD_VEL)
         dash = bus("dashboard", "dashboard").publisher(CMD_VEL)
 
@@ -494,18 +483,7 @@ def test_tls_with_a_self_signed_ca(tls_router: tuple[int, Path]) -> None:
             pub = a.publisher(CMD_VEL)
 
             def through(pub: Any = pub, box: Any = box) -> VelocityCommand | None:
-                pub.put(
-                    VelocityCommand(
-                        vx=0.2,
-                        vy=0.0,
-                        omega=0.0,
-                        status="ok",
-                        solve_ms=1.0,
-                        h=None,
-                        pose_seq=0,
-                        grid_seq=-1,
-                    )
-                )
+                pub.put(velocity_command(0.2, solve_ms=1.0, pose_seq=0))
                 got: VelocityCommand | None = box.take()
                 return got
 

@@ -27,13 +27,13 @@ from schemas.messages import (
     ServiceStatus,
     SimControl,
     TruthObject,
-    VelocityCommand,
 )
 from services.bus import Bus, BusConfig, Latest, Queue, open_bus
 from services.mapper.integration import ObjectMap
 from services.mapper.persistence import load_snapshot
 from tests.conftest import Procs
 from tests.mapper.test_mapper_node import observation_message, scene_frame
+from tests.schemas.samples import velocity_command
 from tests.util import wait_for
 
 SNAPSHOT_EVERY = 3
@@ -257,19 +257,7 @@ def test_scene_change_pushed_drawer_is_replaced_walls_stay(
             )
             runs.append((truth, library))
             vx = 0.4 if truth.robot.x < STOP_X else 0.0
-            commands.put(
-                VelocityCommand(
-                    vx=vx,
-                    vy=0.0,
-                    omega=0.0,
-                    status="ok",
-                    solve_ms=0.0,
-                    h=None,
-                    pose_seq=n,
-                    grid_seq=-1,
-                    frame_seq=n,
-                )
-            )
+            commands.put(velocity_command(vx, pose_seq=n, frame_seq=n))
             if replaced_at is None and _respawned(runs):
                 replaced_at = n
             if replaced_at is not None and n >= replaced_at + 5:

@@ -14,12 +14,12 @@ from schemas.messages import (
     Goal,
     Path,
     PoseEstimate,
-    VelocityCommand,
 )
 from services.planner.config import PlannerSettings
 from services.planner.node import PlannerNode
 from tests.node_harness import NodeHarness
 from tests.planner.test_planner_core import RES, u_field
+from tests.schemas.samples import velocity_command
 from tests.util import wait_for
 
 PARAMS = CbfParams(theta_z=1.0, theta_zero=0.15, cutoff=1.8, bias=0.75, lambda_c=3.0, lambda_s=2.0)
@@ -97,17 +97,8 @@ def test_a_stuck_command_makes_a_replan_with_the_region_penalised(harness: Harne
     h.publish(
         "test",
         CMD_VEL,
-        VelocityCommand(
-            vx=0.0,
-            vy=0.0,
-            omega=0.0,
-            status="stuck",
-            solve_ms=1.0,
-            h=1.0,
-            pose_seq=1,
-            grid_seq=1,
-            frame_seq=1,
-            stamp=0.2,
+        velocity_command(
+            status="stuck", solve_ms=1.0, h=1.0, pose_seq=1, grid_seq=1, frame_seq=1, stamp=0.2
         ),
     )
     wait_for(lambda: h.node.commands.peek() is not None, 5.0, "command in")

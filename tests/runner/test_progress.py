@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from schemas.keys import CMD_VEL, OBJECTS, SIM_EVENTS, SIM_TRUTH
-from schemas.messages import GroundTruth, ObjectLibrary, Pose, SimEvent, VelocityCommand
+from schemas.messages import GroundTruth, ObjectLibrary, Pose, SimEvent
 from services.bus import FakeBus, FakeHub
 from services.cli import main
 from services.foundation.scenario import GoalSpec
@@ -26,6 +26,7 @@ from services.runner.commands import (
 from services.runner.findings import Finding, findings_2, findings_4
 from services.runner.progress import ProgressSettings, ProgressTracker, RunJudge, within_goal
 from services.runner.record import CommandRow, LibraryRow, ObjectRow, RunRecord, TruthRow
+from tests.schemas.samples import velocity_command
 
 GOAL = GoalSpec(position=(5.0, 0.0), tolerance=0.2)
 RULE = ProgressSettings(stuck_after=10.0, min_progress=0.05)
@@ -176,17 +177,8 @@ def test_the_recorder_ends_a_run_stuck_at_the_frame_the_rule_says() -> None:
             )
         )
         cmds.put(
-            VelocityCommand(
-                stamp=DT * k,
-                frame_seq=k,
-                vx=0.0,
-                vy=0.0,
-                omega=0.0,
-                status="goal_reached",
-                solve_ms=0.0,
-                h=1.0,
-                pose_seq=k,
-                grid_seq=k,
+            velocity_command(
+                status="goal_reached", h=1.0, pose_seq=k, grid_seq=k, stamp=DT * k, frame_seq=k
             )
         )
         end = recorder.poll()

@@ -15,17 +15,12 @@ from schemas.messages import Goal, PoseEstimate, Reset, ServiceStatus, VelocityC
 from services.bus import Bus, FakeBus, FakeHub, Queue
 from services.runtime import build_settings, serve
 from services.runtime.reset import Resettable
+from tests.schemas.samples import velocity_command
 from tests.util import wait_for
 
 
 def _pose(x: float) -> PoseEstimate:
     return PoseEstimate(x=x, y=0.0, theta=0.0, localisation="odometry")
-
-
-def _cmd(vx: float) -> VelocityCommand:
-    return VelocityCommand(
-        vx=vx, vy=0.0, omega=0.0, status="ok", solve_ms=0.0, h=None, pose_seq=-1, grid_seq=-1
-    )
 
 
 def test_a_scope_undeclares_what_was_declared_inside_and_nothing_else() -> None:
@@ -84,7 +79,7 @@ class _Node:
         for pose in self.poses.drain():
             self.seen.append((self.settings.label, pose.x))
             self.bus.status.count("poses")
-            self.pub.put(_cmd(self.settings.gain * pose.x))
+            self.pub.put(velocity_command(self.settings.gain * pose.x))
 
 
 class _Stack:

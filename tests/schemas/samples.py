@@ -3,28 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
-from schemas.messages import (
-    MESSAGES,
-    CbfGrid,
-    Frame,
-    Goal,
-    GroundTruth,
-    Message,
-    ObjectLibrary,
-    Observations,
-    Path,
-    Plan,
-    PoseEstimate,
-    Reset,
-    ServiceStatus,
-    SettingsUpdate,
-    SimControl,
-    SimEvent,
-    VelocityCommand,
-)
+from schemas import messages as m
 
 H, W = 6, 8
 RNG = np.random.default_rng(7)
@@ -47,10 +30,10 @@ def camera(world: bool = False) -> dict[str, object]:
     return cam
 
 
-def frame() -> Frame:
+def frame() -> m.Frame:
     inst = np.full((H, W), -1, np.int32)
     inst[2:4, 3:6] = 5
-    return Frame(
+    return m.Frame(
         stamp=1.2,
         frame_seq=6,
         rgb=RNG.integers(0, 255, (H, W, 3), dtype=np.uint8),
@@ -62,8 +45,8 @@ def frame() -> Frame:
     )
 
 
-def truth() -> GroundTruth:
-    return GroundTruth(
+def truth() -> m.GroundTruth:
+    return m.GroundTruth(
         robot={"x": 0.0, "y": 0.0, "theta": 0.0},
         objects=[
             {
@@ -81,9 +64,9 @@ def truth() -> GroundTruth:
     )
 
 
-def library() -> ObjectLibrary:
+def library() -> m.ObjectLibrary:
     d = RNG.normal(0.0, 0.1, (4, 3, 2)).astype(np.float32)
-    return ObjectLibrary(
+    return m.ObjectLibrary(
         objects=[
             {
                 "id": 3,
@@ -106,8 +89,8 @@ def library() -> ObjectLibrary:
     )
 
 
-def observations() -> Observations:
-    return Observations(
+def observations() -> m.Observations:
+    return m.Observations(
         pose={"x": 0.1, "y": 0.2, "theta": 0.0},
         camera=camera(world=True),
         depth=np.ones((H, W), np.float32),
@@ -124,9 +107,9 @@ def observations() -> Observations:
     )
 
 
-def grid() -> CbfGrid:
+def grid() -> m.CbfGrid:
     h = RNG.uniform(-1.0, 1.8, (5, 7)).astype(np.float32)
-    return CbfGrid(
+    return m.CbfGrid(
         origin=[-1.0, -2.0],
         resolution=0.05,
         h=h,
@@ -148,8 +131,24 @@ def grid() -> CbfGrid:
     )
 
 
-def plan() -> Plan:
-    return Plan(
+def velocity_command(
+    vx: float = 0.0, vy: float = 0.0, omega: float = 0.0, **fields: Any
+) -> m.VelocityCommand:
+    """A VelocityCommand of ``vx``, ``vy`` (m/s) and ``omega`` (rad/s), world frame, with
+    status "ok", 0 ms solve, no map (``h`` None) and no pose or grid used (seq -1) unless
+    ``fields`` say otherwise (any other field, header fields too)."""
+    values: dict[str, Any] = {
+        "status": "ok",
+        "solve_ms": 0.0,
+        "h": None,
+        "pose_seq": -1,
+        "grid_seq": -1,
+    }
+    return m.VelocityCommand(vx=vx, vy=vy, omega=omega, **(values | fields))
+
+
+def plan() -> m.Plan:
+    return m.Plan(
         states=RNG.normal(size=(4, 3)),
         inputs=RNG.normal(size=(3, 3)),
         h=RNG.normal(size=4),
@@ -159,22 +158,22 @@ def plan() -> Plan:
     )
 
 
-SAMPLES: dict[type[Message], Callable[[], Message]] = {
-    Frame: frame,
-    GroundTruth: truth,
-    SimEvent: lambda: SimEvent(
+SAMPLES: dict[type[m.Message], Callable[[], m.Message]] = {
+    m.Frame: frame,
+    m.GroundTruth: truth,
+    m.SimEvent: lambda: m.SimEvent(
         kind="object_moved", object_name="drawer", position=[1.0, 0.0, 0.3], reason="scripted push"
     ),
-    PoseEstimate: lambda: PoseEstimate(x=1.0, y=2.0, theta=-0.5, localisation="registered"),
-    Observations: observations,
-    ObjectLibrary: library,
-    CbfGrid: grid,
-    Goal: lambda: Goal(x=3.0, y=0.0, tolerance=0.25),
-    VelocityCommand: lambda: VelocityCommand(
-        vx=0.1, vy=-0.2, omega=0.0, status="ok", solve_ms=1.5, h=0.3, pose_seq=4, grid_seq=2
+    m.PoseEstimate: lambda: m.PoseEstimate(x=1.0, y=2.0, theta=-0.5, localisation="registered"),
+    m.Observations: observations,
+    m.ObjectLibrary: library,
+    m.CbfGrid: grid,
+    m.Goal: lambda: m.Goal(x=3.0, y=0.0, tolerance=0.25),
+    m.VelocityCommand: lambda: velocity_command(
+        0.1, -0.2, solve_ms=1.5, h=0.3, pose_seq=4, grid_seq=2
     ),
-    Plan: plan,
-    Path: lambda: Path(
+    m.Plan: plan,
+    m.Path: lambda: m.Path(
         status="ok",
         goal=[4.0, 1.0],
         waypoints=np.array([[0.0, 0.0], [2.0, 1.5], [4.0, 1.0]]),
@@ -184,14 +183,14 @@ SAMPLES: dict[type[Message], Callable[[], Message]] = {
         planned_stamp=1.2,
         reason="first",
     ),
-    ServiceStatus: lambda: ServiceStatus(
+    m.ServiceStatus: lambda: m.ServiceStatus(
         service="cbf", state="running", rate_hz=5.0, counters={"received": 3}
     ),
-    SettingsUpdate: lambda: SettingsUpdate(
+    m.SettingsUpdate: lambda: m.SettingsUpdate(
         service="cbf", values={"lambda_c": 2.5, "mode": "geometric"}
     ),
-    SimControl: lambda: SimControl(action="trigger_event", event=0),
-    Reset: lambda: Reset(
+    m.SimControl: lambda: m.SimControl(action="trigger_event", event=0),
+    m.Reset: lambda: m.Reset(
         run_id="episode-7",
         settings={
             "simulator": {"scenario": "/tmp/s.toml", "seed": 3},
@@ -200,4 +199,4 @@ SAMPLES: dict[type[Message], Callable[[], Message]] = {
         from_defaults=True,
     ),
 }
-assert set(SAMPLES) == set(MESSAGES), "every message model needs a sample"
+assert set(SAMPLES) == set(m.MESSAGES), "every message model needs a sample"

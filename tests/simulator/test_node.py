@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from schemas.keys import CMD_VEL, SIM_CONTROL, SIM_EVENTS, SIM_FRAME, SIM_TRUTH
-from schemas.messages import GroundTruth, SimControl, VelocityCommand
+from schemas.messages import GroundTruth, SimControl
 from services.runtime import build_settings
 from services.simulator.config import SimulatorSettings
 from services.simulator.node import SimulatorNode
 from tests.node_harness import NodeHarness
+from tests.schemas.samples import velocity_command
 from tests.util import wait_for
 
 SMALL = ["camera.width=64", "camera.height=48", "lockstep_timeout=0.3"]
@@ -33,17 +34,7 @@ class Sim(NodeHarness[SimulatorNode]):
         self.publish(
             "controller",
             CMD_VEL,
-            VelocityCommand(
-                vx=v[0],
-                vy=v[1],
-                omega=v[2],
-                status="ok",
-                solve_ms=0.0,
-                h=None,
-                pose_seq=n,
-                grid_seq=-1,
-                frame_seq=n,
-            ),
+            velocity_command(*v, pose_seq=n, frame_seq=n),
         )
 
     def drive(self, commands: list[tuple[float, float, float]]) -> list[GroundTruth]:
