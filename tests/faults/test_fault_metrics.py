@@ -25,9 +25,10 @@ from services.runner.faults import (
     steps_while_down,
     stop_window,
 )
-from services.runner.record import CommandRow, LibraryRow, PoseRow, RunRecord, TruthRow
+from services.runner.record import LibraryRow, PoseRow, RunRecord, TruthRow
 from services.runner.restore import library_restore
 from services.runner.stack import map_identity, stack_toml
+from tests.runner.rows import command_row, truth_row
 
 DT = 0.2
 KILL = FaultSpec(at=2.0, service="perception", action="kill")
@@ -40,19 +41,7 @@ def truth(
     by moves[k] m along x."""
     rows, x = [], 0.0
     for k in range(len(moves) + 1):
-        rows.append(
-            TruthRow(
-                t=t0 + DT * k,
-                frame_seq=seq0 + k,
-                x=x,
-                y=0.0,
-                theta=0.0,
-                collisions=0,
-                clearance=1.0,
-                wall_time=wall0 + wall_step * k,
-                boxes={},
-            )
-        )
+        rows.append(truth_row(t0 + DT * k, seq0 + k, wall0 + wall_step * k, x=x))
         if k < len(moves):
             x += moves[k]
     return rows
@@ -143,17 +132,7 @@ def test_the_window_ends_at_the_first_fresh_output_not_at_the_token() -> None:
     )
     assert not speed_rule(ev, applied_steps(rows)).ok
     commands = [
-        CommandRow(
-            t=0.2 * k,
-            frame_seq=k,
-            vx=0.5,
-            vy=0.0,
-            omega=0.0,
-            status="ok",
-            solve_ms=1.0,
-            h=None,
-            wall_time=w,
-        )
+        command_row(0.2 * k, k, w, vx=0.5)
         for k, w in enumerate([100.0, 100.5, 101.0, 101.6, 101.7])
     ]
     rec = RunRecord(robot_radius=0.25, goal=(8.0, 0.0), truth=rows, commands=commands)

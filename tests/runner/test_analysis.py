@@ -12,7 +12,8 @@ from services.foundation.scenario import load_scenario, scenario_path
 from services.runner.analysis import consistency_track, max_abs_lateral, region_reach
 from services.runner.experiments import relabelled, scenario_toml
 from services.runner.figures import GridSnapshot
-from services.runner.record import ObjectRow, RunRecord, TruthRow
+from services.runner.record import ObjectRow, RunRecord
+from tests.runner.rows import truth_row
 
 BOX = (2.0, 1.0, 0.0, 0.5, 0.5)
 
@@ -21,19 +22,8 @@ def record(drawer_xy: tuple[float, float] = (2.0, 1.0)) -> RunRecord:
     rec = RunRecord(robot_radius=0.25, goal=(4.0, 0.0))
     box = (drawer_xy[0], drawer_xy[1], 0.0, 0.5, 0.5)
     for k in range(5):
-        rec.truth.append(
-            TruthRow(
-                t=float(k),
-                frame_seq=k,
-                x=0.5 * k,
-                y=0.1 * k,
-                theta=0.0,
-                collisions=0,
-                clearance=1.0,
-                wall_time=0.0,
-                boxes={"drawer": box, "wall": (0, 3, 0, 10, 0.1)},
-            )
-        )
+        boxes = {"drawer": box, "wall": (0, 3, 0, 10, 0.1)}
+        rec.truth.append(truth_row(float(k), k, 0.0, x=0.5 * k, y=0.1 * k, boxes=boxes))
         rec.objects.append(
             ObjectRow(
                 t=float(k),

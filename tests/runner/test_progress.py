@@ -25,7 +25,8 @@ from services.runner.commands import (
 )
 from services.runner.findings import Finding, findings_2, findings_4
 from services.runner.progress import ProgressSettings, ProgressTracker, RunJudge, within_goal
-from services.runner.record import CommandRow, LibraryRow, ObjectRow, RunRecord, TruthRow
+from services.runner.record import LibraryRow, ObjectRow, RunRecord
+from tests.runner.rows import command_row, truth_row
 from tests.schemas.samples import velocity_command
 
 GOAL = GoalSpec(position=(5.0, 0.0), tolerance=0.2)
@@ -118,8 +119,8 @@ def test_the_end_cuts_the_libraries_and_objects_with_the_truth() -> None:
     rec = RunRecord(robot_radius=0.25, goal=GOAL.position, goal_tolerance=GOAL.tolerance)
     for k in range(8):
         t = DT * k
-        rec.truth.append(TruthRow(t, k, 0.1 * k, 0.0, 0.0, 0, 1.0, 100.0 + t, {}))
-        rec.commands.append(CommandRow(t, k, 0.5, 0.0, 0.0, "ok", 1.0, 1.0, 100.0 + t))
+        rec.truth.append(truth_row(t, k, 100.0 + t, x=0.1 * k))
+        rec.commands.append(command_row(t, k, 100.0 + t, vx=0.5, h=1.0))
         rec.libraries.append(LibraryRow(t, k, 100.0 + t, "mapper", (0,), {0: (k + 1, 0.9)}))
         rec.objects.append(ObjectRow(t, 0, "drawer", 1, 0.9, 1.0, 0.0))
     capture = RunCapture(FakeBus("run", FakeHub()), rec)
@@ -137,8 +138,8 @@ def test_the_end_waits_for_the_library_of_the_last_frame() -> None:
     rec = RunRecord(robot_radius=0.25, goal=GOAL.position, goal_tolerance=GOAL.tolerance)
     for k in range(6):
         t = DT * k
-        rec.truth.append(TruthRow(t, k, 0.1 * k, 0.0, 0.0, 0, 1.0, 100.0 + t, {}))
-        rec.commands.append(CommandRow(t, k, 0.5, 0.0, 0.0, "ok", 1.0, 1.0, 100.0 + t))
+        rec.truth.append(truth_row(t, k, 100.0 + t, x=0.1 * k))
+        rec.commands.append(command_row(t, k, 100.0 + t, vx=0.5, h=1.0))
         if k < 5:
             rec.libraries.append(LibraryRow(t, k, 100.0 + t, "mapper", (), {}))
     capture = RunCapture(FakeBus("run", hub), rec)

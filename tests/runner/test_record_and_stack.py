@@ -16,12 +16,9 @@ from services.perception.config import PerceptionSettings
 from services.runner.config import RunSettings
 from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
 from services.runner.record import (
-    CommandRow,
-    LibraryRow,
     ObjectRow,
     PoseRow,
     RunRecord,
-    TruthRow,
     latencies_ms,
     min_clearances,
     stage_ms,
@@ -31,6 +28,7 @@ from services.runner.record import (
 from services.runner.stack import build_stack, resolve_settings, service_settings, stack_toml
 from services.runtime import build_settings
 from services.supervisor.node import Supervisor
+from tests.runner.rows import command_row, hop_record, truth_row
 
 SCENE = """name = "scene"
 [robot]
@@ -54,31 +52,13 @@ def straight_run() -> RunRecord:
     for k in range(21):
         x = 0.2 * k
         rec.truth.append(
-            TruthRow(
-                t=0.2 * k,
-                frame_seq=k,
-                x=x,
-                y=0.0,
-                theta=0.0,
-                collisions=0,
-                clearance=0.0,
-                wall_time=100.0 + 0.2 * k,
-                boxes={"drawer": BOX},
-            )
+            truth_row(0.2 * k, k, 100.0 + 0.2 * k, x=x, clearance=0.0, boxes={"drawer": BOX})
         )
         rec.poses.append(PoseRow(t=0.2 * k, frame_seq=k, x=x + 0.03, y=0.04, theta=0.0))
+        status = "slack" if k == 3 else "ok"
+        wall = 100.0 + 0.2 * k + 0.015
         rec.commands.append(
-            CommandRow(
-                t=0.2 * k,
-                frame_seq=k,
-                vx=1.0,
-                vy=0.0,
-                omega=0.0,
-                status="slack" if k == 3 else "ok",
-                solve_ms=1.0 + k,
-                h=0.5,
-                wall_time=100.0 + 0.2 * k + 0.015,
-            )
+            command_row(0.2 * k, k, wall, vx=1.0, status=status, solve_ms=1.0 + k, h=0.5)
         )
         rec.objects.append(
             ObjectRow(
@@ -112,41 +92,7 @@ def test_summary_numbers() -> None:
 def test_stage_breakdown_spans_each_hop_of_the_loop() -> None:
     """Stages run from each input's publication to the output's: command n-1 -> frame n ->
     pose n -> library n -> grid n -> command n; frames missing a stamp are skipped."""
-    rec = RunRecord(robot_radius=0.25, goal=(0.0, 0.0))
-    for k in range(5):
-        t0 = 10.0 + 0.05 * k  # frame k published
-        rec.truth.append(
-            TruthRow(
-                t=0.2 * k,
-                frame_seq=k,
-                x=0,
-                y=0,
-                theta=0,
-                collisions=0,
-                clearance=1.0,
-                wall_time=t0,
-                boxes={},
-            )
-        )
-        rec.poses.append(PoseRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0, wall_time=t0 + 0.008))
-        if k != 3:  # frame 3 has no library: it counts for no stage
-            rec.libraries.append(
-                LibraryRow(t=0.2 * k, frame_seq=k, wall_time=t0 + 0.020, source="mapper", ids=())
-            )
-        rec.grid_walls[k] = t0 + 0.024
-        rec.commands.append(
-            CommandRow(
-                t=0.2 * k,
-                frame_seq=k,
-                vx=0,
-                vy=0,
-                omega=0,
-                status="ok",
-                solve_ms=1,
-                h=None,
-                wall_time=t0 + 0.027,
-            )
-        )
+    rec = hop_record(5, command_after=0.027, no_library=3)  # frame 3 counts for no stage
     st = stage_ms(rec)
     want = {"simulator": 23.0, "perception": 8.0, "mapper": 12.0, "cbf": 4.0, "controller": 3.0}
     for name, ms in want.items():
@@ -161,37 +107,11 @@ def test_stage_breakdown_spans_each_hop_of_the_loop() -> None:
 def test_clearance_to_a_rotated_box_and_latency_pairing() -> None:
     rec = RunRecord(robot_radius=0.25, goal=(0.0, 0.0))
     rec.truth.append(
-        TruthRow(
-            t=0.0,
-            frame_seq=5,
-            x=0.0,
-            y=0.0,
-            theta=0.0,
-            collisions=0,
-            clearance=0.0,
-            wall_time=10.0,
-            boxes={"b": (2.0, 0.0, math.pi / 4, 1.0, 1.0)},
-        )
+        truth_row(0.0, 5, 10.0, clearance=0.0, boxes={"b": (2.0, 0.0, math.pi / 4, 1.0, 1.0)})
     )
     assert min_clearances(rec)["b"] == pytest.approx(2.0 - math.sqrt(0.5) - 0.25)
-    rec.commands.append(
-        CommandRow(
-            t=0.0,
-            frame_seq=5,
-            vx=0,
-            vy=0,
-            omega=0,
-            status="ok",
-            solve_ms=1,
-            h=None,
-            wall_time=10.25,
-        )
-    )
-    rec.commands.append(
-        CommandRow(
-            t=0.0, frame_seq=9, vx=0, vy=0, omega=0, status="ok", solve_ms=1, h=None, wall_time=11.0
-        )
-    )  # no frame 9: skipped
+    rec.commands.append(command_row(0.0, 5, 10.25))
+    rec.commands.append(command_row(0.0, 9, 11.0))  # no frame 9: skipped
     assert latencies_ms(rec) == [pytest.approx(250.0)]
 
 
@@ -335,41 +255,7 @@ def test_a_user_class_table_reaches_simulator_and_perception(tmp_path: Path) -> 
 
 
 def test_stage_breakdown_has_a_planner_stage_when_paths_were_recorded() -> None:
-    rec = RunRecord(robot_radius=0.25, goal=(0.0, 0.0))
-    for k in range(4):
-        t0 = 10.0 + 0.05 * k
-        rec.truth.append(
-            TruthRow(
-                t=0.2 * k,
-                frame_seq=k,
-                x=0,
-                y=0,
-                theta=0,
-                collisions=0,
-                clearance=1.0,
-                wall_time=t0,
-                boxes={},
-            )
-        )
-        rec.poses.append(PoseRow(t=0.2 * k, frame_seq=k, x=0, y=0, theta=0, wall_time=t0 + 0.008))
-        rec.libraries.append(
-            LibraryRow(t=0.2 * k, frame_seq=k, wall_time=t0 + 0.020, source="mapper", ids=())
-        )
-        rec.grid_walls[k] = t0 + 0.024
-        rec.path_walls[k] = t0 + 0.030
-        rec.commands.append(
-            CommandRow(
-                t=0.2 * k,
-                frame_seq=k,
-                vx=0,
-                vy=0,
-                omega=0,
-                status="ok",
-                solve_ms=1,
-                h=None,
-                wall_time=t0 + 0.034,
-            )
-        )
+    rec = hop_record(4, command_after=0.034, path_after=0.030)
     st = stage_ms(rec)
     assert st["planner"]["median"] == pytest.approx(6.0, abs=1e-6)
     assert st["controller"]["median"] == pytest.approx(4.0, abs=1e-6)

@@ -137,13 +137,7 @@ def velocity_command(
     """A VelocityCommand of ``vx``, ``vy`` (m/s) and ``omega`` (rad/s), world frame, with
     status "ok", 0 ms solve, no map (``h`` None) and no pose or grid used (seq -1) unless
     ``fields`` say otherwise (any other field, header fields too)."""
-    values: dict[str, Any] = {
-        "status": "ok",
-        "solve_ms": 0.0,
-        "h": None,
-        "pose_seq": -1,
-        "grid_seq": -1,
-    }
+    values: dict[str, Any] = dict(status="ok", solve_ms=0.0, h=None, pose_seq=-1, grid_seq=-1)
     return m.VelocityCommand(vx=vx, vy=vy, omega=omega, **(values | fields))
 
 
