@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from services.foundation.errors import ScenarioError
-from services.foundation.scenario import load_scenario
+from services.foundation.scenario import Scenario, load_scenario
 from services.perception.config import PerceptionSettings
 from services.runner.config import RunSettings
 from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
@@ -44,6 +44,16 @@ color = [0.5, 0.2, 0.6]
 """
 
 BOX = (2.0, 1.0, 0.0, 0.5, 0.5)  # footprint [cx, cy, heading, sx, sy]
+
+
+def run_stack_text(
+    settings: RunSettings, available: set[str], scenario: Scenario | None = None
+) -> str:
+    """The stack file of a run of ``settings`` (its scenario unless ``scenario`` is given)
+    with ``available`` services, written to ``settings.out``, router on port 17001 and the
+    API on 17002."""
+    scene = load_scenario(settings.scenario) if scenario is None else scenario
+    return stack_toml(settings, scene, settings.out, 17001, 17002, available)
 
 
 def straight_run() -> RunRecord:
@@ -147,14 +157,7 @@ def test_run_stack_chains_the_loop_and_carries_the_settings(tmp_path: Path) -> N
         out=tmp_path,
         set={"perception": {"segmenter": "color"}},
     )
-    text = stack_toml(
-        settings,
-        load_scenario("narrow_gap"),
-        tmp_path,
-        17001,
-        17002,
-        {"simulator", "perception", "cbf", "controller", "dashboard"},
-    )
+    text = run_stack_text(settings, {"simulator", "perception", "cbf", "controller", "dashboard"})
     stack = build_stack(text, tmp_path)
     order = [s.name for s in stack.start_order()]
     assert order == ["simulator", "perception", "cbf", "controller"]  # no mapper, no dashboard
@@ -235,13 +238,8 @@ def test_a_user_class_table_reaches_simulator_and_perception(tmp_path: Path) -> 
     scenario = load_scenario(f)
     assert scenario.classes.stationarity("sofa") == 1
     settings = resolve_settings(RunSettings(scenario=str(f), out=tmp_path), scenario)
-    text = stack_toml(
-        settings,
-        scenario,
-        tmp_path,
-        17001,
-        17002,
-        {"simulator", "perception", "mapper", "cbf", "controller"},
+    text = run_stack_text(
+        settings, {"simulator", "perception", "mapper", "cbf", "controller"}, scenario
     )
     stack = build_stack(text, tmp_path)
     for svc in ("simulator", "perception"):
@@ -267,15 +265,7 @@ def test_stage_breakdown_has_a_planner_stage_when_paths_were_recorded() -> None:
 def test_run_stack_has_the_planner_unless_it_is_off(tmp_path: Path) -> None:
     everything = {"simulator", "perception", "mapper", "cbf", "planner", "controller"}
     on = build_stack(
-        stack_toml(
-            RunSettings(scenario="narrow_gap", out=tmp_path),
-            load_scenario("narrow_gap"),
-            tmp_path,
-            17001,
-            17002,
-            everything,
-        ),
-        tmp_path,
+        run_stack_text(RunSettings(scenario="narrow_gap", out=tmp_path), everything), tmp_path
     )
     assert [s.name for s in on.start_order()] == [
         "simulator",
@@ -287,17 +277,8 @@ def test_run_stack_has_the_planner_unless_it_is_off(tmp_path: Path) -> None:
     ]
     assert on.service("controller").depends_on == ["planner"]
     assert on.service("controller").set["follow_path"] is True
-    off = build_stack(
-        stack_toml(
-            RunSettings(scenario="narrow_gap", out=tmp_path, planner="off"),
-            load_scenario("narrow_gap"),
-            tmp_path,
-            17001,
-            17002,
-            everything,
-        ),
-        tmp_path,
-    )
+    off_settings = RunSettings(scenario="narrow_gap", out=tmp_path, planner="off")
+    off = build_stack(run_stack_text(off_settings, everything), tmp_path)
     assert "planner" not in [s.name for s in off.start_order()]
     assert off.service("controller").depends_on == ["cbf"]
     assert off.service("controller").set["follow_path"] is False
