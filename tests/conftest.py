@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -45,6 +46,20 @@ class Procs:
         p = subprocess.Popen([sys.executable, *args], start_new_session=True, **kw)
         self.procs.append(p)
         return p
+
+    def service(self, name: str, router: str, *sets: str, **kw: Any) -> subprocess.Popen[bytes]:
+        """``python -m services.<name>`` as a client of ``router``, logging warnings only,
+        with one ``--set`` for each ``key=value`` of ``sets``."""
+        options = [arg for item in sets for arg in ("--set", item)]
+        return self.start(
+            "-m", f"services.{name}", "--connect", router, "--log-level", "WARNING", *options, **kw
+        )
+
+    def supervisor(self, stack: Path, **kw: Any) -> subprocess.Popen[bytes]:
+        """The supervisor of the stack file ``stack``, logging warnings only."""
+        return self.start(
+            "-m", "services.supervisor", "--stack", str(stack), "--log-level", "WARNING", **kw
+        )
 
     def cleanup(self) -> None:
         for p in self.procs:

@@ -61,16 +61,7 @@ class StackUnderTest:
         out.mkdir(parents=True, exist_ok=True)
         (out / "stack.toml").write_text(text)
         self.log = (out / "stack.log").open("wb")
-        self.sup = procs.start(
-            "-m",
-            "services.supervisor",
-            "--stack",
-            str(out / "stack.toml"),
-            "--log-level",
-            "WARNING",
-            stdout=self.log,
-            stderr=self.log,
-        )
+        self.sup = procs.supervisor(out / "stack.toml", stdout=self.log, stderr=self.log)
         wait_for(lambda: stack_ready(self.api), 120.0, "the stack to come up", 0.2)
         self.bus = open_bus(observer, BusConfig(connect=[self.endpoint]))
         # the loop's services (some may be started by the test itself), plus what the

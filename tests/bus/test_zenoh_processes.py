@@ -23,7 +23,7 @@ from tests.util import free_port, wait_for
 
 def start_ping(procs: Procs, router: str, test_bus: Bus) -> int:
     view = test_bus.liveliness()
-    p = procs.start("-m", "services.ping", "--connect", router, "--log-level", "WARNING")
+    p = procs.service("ping", router)
     wait_for(lambda: view.is_alive("ping"), 20.0, "the ping process's liveliness token")
     return p.pid
 

@@ -26,7 +26,7 @@ def test_service_builds_grids_from_libraries_on_the_bus(
     view = test_bus.liveliness()
     libraries = test_bus.publisher(OBJECTS)
     updates = test_bus.publisher(settings_topic("cbf"))
-    procs.start("-m", "services.cbf", "--connect", router, "--log-level", "WARNING")
+    procs.service("cbf", router)
     wait_for(lambda: view.is_alive("cbf"), 20.0, "the cbf service's liveliness token")
 
     objects = two_boxes()

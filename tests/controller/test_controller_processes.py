@@ -27,7 +27,7 @@ def test_controller_process_drives_an_integrator_to_the_goal(
     goal_pub = test_bus.publisher(GOAL)
     view = test_bus.liveliness()
     # lockstep (the default) with frame_seq-matched grids, as the real pipeline runs
-    procs.start("-m", "services.controller", "--connect", router, "--log-level", "WARNING")
+    procs.service("controller", router)
     wait_for(lambda: view.is_alive("controller"), 30.0, "the controller's liveliness token")
 
     field = field_of(disk_grid())

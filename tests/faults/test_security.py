@@ -133,16 +133,7 @@ def test_the_default_stack_listens_on_loopback_only(tmp_path: Path, procs: Procs
     path.write_text(default_stack_text(tmp_path, router, api, dash))
     stack = parse_stack(path.read_text(), str(path), tmp_path)
     assert {s.name for s in stack.services} >= {"simulator", "controller", "dashboard"}
-    sup = procs.start(
-        "-m",
-        "services.supervisor",
-        "--stack",
-        str(path),
-        "--log-level",
-        "WARNING",
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    sup = procs.supervisor(path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{api}"
     wait_for(lambda: stack_ready(base), 180.0, "the default stack to come up")
     rows = httpx.get(base + "/services", timeout=5.0).json()
@@ -241,14 +232,7 @@ def test_with_authentication_forged_commands_never_reach_the_simulator(
     password_file(tmp_path, "semnav")
     ep = f"tcp/127.0.0.1:{router}"
     (tmp_path / "stack.toml").write_text(AUTH_STACK.format(router=router, api=api))
-    sup = procs.start(
-        "-m",
-        "services.supervisor",
-        "--stack",
-        str(tmp_path / "stack.toml"),
-        "--log-level",
-        "WARNING",
-    )
+    sup = procs.supervisor(tmp_path / "stack.toml")
     base = f"http://127.0.0.1:{api}"
 
     def up() -> bool:

@@ -46,18 +46,11 @@ MAX_FRAMES = 80
 
 
 def _start_mapper(procs: Procs, router: str, snapshot: Path, every: int) -> None:
-    procs.start(
-        "-m",
-        "services.mapper",
-        "--connect",
+    procs.service(
+        "mapper",
         router,
-        "--log-level",
-        "WARNING",
-        "--set",
         f"snapshot_path={str(snapshot)!r}",
-        "--set",
         f"snapshot_every={every}",
-        "--set",
         "run_id='one-stack-start'",  # a restart inside the same run
     )
 
@@ -177,44 +170,18 @@ def test_scene_change_pushed_drawer_is_replaced_walls_stay(
     libraries = test_bus.queue(OBJECTS, maxlen=1000)
     status = test_bus.latest(status_topic("mapper"))
     view = test_bus.liveliness()
-    procs.start(
-        "-m",
-        "services.mapper",
-        "--connect",
-        router,
-        "--log-level",
-        "WARNING",
-        "--set",
-        f"snapshot_path={str(tmp_path / 'library.msgpack')!r}",
-        "--set",
-        f"depth_range={OBSERVATION_RANGE}",
+    snapshot = tmp_path / "library.msgpack"
+    procs.service(
+        "mapper", router, f"snapshot_path={str(snapshot)!r}", f"depth_range={OBSERVATION_RANGE}"
     )
-    procs.start(
-        "-m",
-        "services.perception",
-        "--connect",
+    procs.service("perception", router, f"depth_cutoff={OBSERVATION_RANGE}")
+    procs.service(
+        "simulator",
         router,
-        "--log-level",
-        "WARNING",
-        "--set",
-        f"depth_cutoff={OBSERVATION_RANGE}",
-    )
-    procs.start(
-        "-m",
-        "services.simulator",
-        "--connect",
-        router,
-        "--log-level",
-        "WARNING",
-        "--set",
         "scenario=scene_change",
-        "--set",
         "clock=lockstep",
-        "--set",
         "camera.width=320",
-        "--set",
         "camera.height=240",
-        "--set",
         "start_paused=true",
     )
     with open_bus("controller", BusConfig(connect=[router])) as controller:

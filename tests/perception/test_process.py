@@ -23,16 +23,7 @@ def test_the_service_answers_frames_with_poses_and_observations(
     obs = test_bus.queue(OBSERVATIONS)
     pub = test_bus.publisher(SIM_FRAME)
     view = test_bus.liveliness()
-    procs.start(
-        "-m",
-        "services.perception",
-        "--connect",
-        router,
-        "--log-level",
-        "WARNING",
-        "--set",
-        "segmenter=color",
-    )
+    procs.service("perception", router, "segmenter=color")
     wait_for(lambda: view.is_alive("perception"), 30.0, "perception's liveliness token")
     # subscriptions propagate asynchronously: resend until the first pose comes back
     pose = wait_for(lambda: pub.put(frame) and poses.take(), 20.0, "a pose")

@@ -189,7 +189,7 @@ def test_record_finds_the_router_through_the_supervisor_and_stops_after_its_dura
     api_port = free_port()
     stack = tmp_path / "stack.toml"
     stack.write_text(PING_STACK.format(router=free_port(), api=api_port))
-    procs.start("-m", "services.supervisor", "--stack", str(stack), "--log-level", "WARNING")
+    procs.supervisor(stack)
     api = f"http://127.0.0.1:{api_port}"
     wait_for(lambda: stack_ready(api), 60.0, "the stack")
     out = tmp_path / "status.mcap"

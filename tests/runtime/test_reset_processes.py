@@ -22,9 +22,7 @@ def test_a_reset_service_answers_as_a_fresh_one_with_the_reset_settings(
     view = test_bus.liveliness()
     libraries = test_bus.publisher(OBJECTS)
     resets = test_bus.publisher(RESET)
-    proc = procs.start(
-        "-m", "services.cbf", "--connect", router, "--log-level", "WARNING", "--set", "cutoff=1.5"
-    )
+    proc = procs.service("cbf", router, "cutoff=1.5")
     wait_for(lambda: view.is_alive("cbf"), 20.0, "the cbf service's liveliness token")
     objects = two_boxes()
     frames = iter(range(10_000))

@@ -69,7 +69,7 @@ def stack(tmp_path: Path, procs: Procs) -> tuple[Any, Api]:
     api_port = free_port()
     path = tmp_path / "stack.toml"
     path.write_text(STACK.format(router=free_port(), api=api_port))
-    sup = procs.start("-m", "services.supervisor", "--stack", str(path), "--log-level", "WARNING")
+    sup = procs.supervisor(path)
     api = Api(api_port)
     wait_for(api.ready, 60.0, "the stack to come up")
     return sup, api
