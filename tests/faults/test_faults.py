@@ -74,7 +74,7 @@ import json
 import math
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import pytest
 
@@ -168,45 +168,62 @@ def max_collisions(run: Run) -> int:
     return max((r.collisions for r in run.record.truth), default=0)
 
 
-@pytest.mark.parametrize(("scenario", "service", "action"), list(cases()))
-def test_fault(
-    scenario: str, service: str, action: str, tmp_path: Path, matrix: list[dict[str, Any]]
-) -> None:
-    run = Run(
-        RunSettings(
-            scenario=scenario,
-            max_time=60.0,
-            out=tmp_path,
-            wall_timeout=300.0,
-            faults=[spec(service, action)],
-        ),
-        progress=False,
+def run_with_fault(
+    scenario: str, service: str, action: str, out: Path, clock: Literal["lockstep", "realtime"]
+) -> tuple[Run, dict[str, Any], dict[str, Any]]:
+    """One run of ``scenario`` (60 s of sim time at most, 300 s of wall time) with the
+    fault ``spec(service, action)``: the run, its summary and the fault's report."""
+    settings = RunSettings(
+        scenario=scenario,
+        clock=clock,
+        max_time=60.0,
+        out=out,
+        wall_timeout=300.0,
+        faults=[spec(service, action)],
     )
+    run = Run(settings, progress=False)
     s = run.execute()
     assert run.record is not None
     (f,) = s["faults"]
-    services = s["services"]
-    stops = action != "delay" and service != "planner"
-    row = {
-        "case": f"{scenario}/{service}/{action}",
-        "clock": "lockstep",
+    return run, s, f
+
+
+def matrix_row(
+    run: Run, s: dict[str, Any], f: dict[str, Any], service: str, action: str
+) -> dict[str, Any]:
+    """The numbers of one case that both clocks report in the fault matrix
+    (``survived`` is set once every check of the case has passed)."""
+    return {
+        "case": f"{run.settings.scenario}/{service}/{action}",
+        "clock": run.settings.clock,
         "injected": f["injected"],
         "end_reason": s["end_reason"],
         "survived": False,
         "reached_goal": s["reached_goal"],
         "collisions": max_collisions(run),
-        "restarts": services[service]["restarts"],
-        # the zero-step rule holds for the safety path, not for the planner (the robot
-        # drives on toward the goal while it is down): not applicable there
-        "speed_rule_ok": f["speed_rule_ok"] if stops else None,
-        "time_to_zero": f["time_to_zero"] if stops else None,
+        "restarts": s["services"][service]["restarts"],
         "steps_while_down": f["steps_while_down"],
         "window_seconds": f["window_seconds"],
         "recovery_seconds": f["recovery_seconds"],
         "time_to_goal": s["time_to_goal"],
         "objects_lost": len(f.get("library", {}).get("lost", [])),
-        "library_restore": f.get("library"),
         "records_dropped": s["recorder_dropped"],
+    }
+
+
+@pytest.mark.parametrize(("scenario", "service", "action"), list(cases()))
+def test_fault(
+    scenario: str, service: str, action: str, tmp_path: Path, matrix: list[dict[str, Any]]
+) -> None:
+    run, s, f = run_with_fault(scenario, service, action, tmp_path, "lockstep")
+    services = s["services"]
+    # the zero-step rule holds for the safety path, not for the planner (the robot drives
+    # on toward the goal while it is down): not applicable there
+    stops = action != "delay" and service != "planner"
+    row = matrix_row(run, s, f, service, action) | {
+        "speed_rule_ok": f["speed_rule_ok"] if stops else None,
+        "time_to_zero": f["time_to_zero"] if stops else None,
+        "library_restore": f.get("library"),
     }
     matrix.append(row)
 
@@ -311,20 +328,8 @@ def test_fault_realtime(
     scenario: str, service: str, action: str, tmp_path: Path, matrix: list[dict[str, Any]]
 ) -> None:
     """The same fault in ``--clock realtime``: the timeouts stop the robot."""
-    run = Run(
-        RunSettings(
-            scenario=scenario,
-            clock="realtime",
-            max_time=60.0,
-            out=tmp_path,
-            wall_timeout=300.0,
-            faults=[spec(service, action)],
-        ),
-        progress=False,
-    )
-    s = run.execute()
+    run, s, f = run_with_fault(scenario, service, action, tmp_path, "realtime")
     assert run.record is not None
-    (f,) = s["faults"]
     services = s["services"]
     ev = FaultEvent(
         spec(service, action),
@@ -335,26 +340,12 @@ def test_fault_realtime(
     steps = applied_steps(run.record.truth)
     window = stop_window(service, POSE_TIMEOUT, GRID_TIMEOUT, COMMAND_TIMEOUT)
     rule = realtime_rule(ev, steps, window, PERIOD)
-    row = {
-        "case": f"{scenario}/{service}/{action}",
-        "clock": "realtime",
-        "injected": f["injected"],
-        "end_reason": s["end_reason"],
-        "survived": False,
-        "reached_goal": s["reached_goal"],
-        "collisions": max_collisions(run),
-        "restarts": services[service]["restarts"],
+    row = matrix_row(run, s, f, service, action) | {
         "speed_rule_ok": rule.ok if action != "delay" else None,
         "time_to_zero": None,
         "stop_window": window if action != "delay" else None,
         "moving_steps_while_down": rule.moving,
         "last_moving_after": rule.last_moving if action != "delay" else None,
-        "steps_while_down": f["steps_while_down"],
-        "window_seconds": f["window_seconds"],
-        "recovery_seconds": f["recovery_seconds"],
-        "time_to_goal": s["time_to_goal"],
-        "objects_lost": len(f.get("library", {}).get("lost", [])),
-        "records_dropped": s["recorder_dropped"],
     }
     matrix.append(row)
 
