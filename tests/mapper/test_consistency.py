@@ -26,22 +26,36 @@ def filt(tau: float, delta_max: float = 4.0) -> FilterSettings:
     return MapperSettings(tau=tau, delta_max=delta_max).filter
 
 
-def test_check_value_static_inlier() -> None:
-    new = update(PRIOR, delta=0.05, s=1, k=3, tau=0.2, delta_max=4.0, cap=25.0)
-    assert inlier_weight(PRIOR, 0.05, 1, 3, 0.2, 4.0) == pytest.approx(0.9672187429, abs=1e-8)
-    assert new.mu == pytest.approx(0.0416904631, abs=1e-8)
-    assert new.sigma2 == pytest.approx(0.041606592737, abs=1e-8)
-    assert new.alpha == pytest.approx(5.7301542895, abs=1e-8)
-    assert new.beta == pytest.approx(0.9917511333, abs=1e-8)
-
-
-def test_check_value_dynamic_outlier() -> None:
-    new = update(PRIOR, delta=1.5, s=0, k=3, tau=0.2, delta_max=4.0, cap=25.0)
-    assert inlier_weight(PRIOR, 1.5, 0, 3, 0.2, 4.0) == pytest.approx(0.0577026742, abs=1e-8)
-    assert new.mu == pytest.approx(0.0746155269, abs=1e-8)
-    assert new.sigma2 == pytest.approx(0.32848219716, abs=1e-8)
-    assert new.alpha == pytest.approx(1.9728651480, abs=1e-8)
-    assert new.beta == pytest.approx(4.7385301422, abs=1e-8)
+@pytest.mark.parametrize(
+    ("delta", "s", "weight", "want"),
+    [
+        pytest.param(
+            0.05,
+            1,
+            0.9672187429,
+            GaussBeta(
+                mu=0.0416904631, sigma2=0.041606592737, alpha=5.7301542895, beta=0.9917511333
+            ),
+            id="static-inlier",
+        ),
+        pytest.param(
+            1.5,
+            0,
+            0.0577026742,
+            GaussBeta(mu=0.0746155269, sigma2=0.32848219716, alpha=1.9728651480, beta=4.7385301422),
+            id="dynamic-outlier",
+        ),
+    ],
+)
+def test_check_value(delta: float, s: int, weight: float, want: GaussBeta) -> None:
+    """MATH.md's two check measurements of PRIOR (k = 3, tau = 0.2, delta_max = 4, cap 25):
+    the inlier weight and every parameter of the updated state, to 1e-8."""
+    new = update(PRIOR, delta=delta, s=s, k=3, tau=0.2, delta_max=4.0, cap=25.0)
+    assert inlier_weight(PRIOR, delta, s, 3, 0.2, 4.0) == pytest.approx(weight, abs=1e-8)
+    assert new.mu == pytest.approx(want.mu, abs=1e-8)
+    assert new.sigma2 == pytest.approx(want.sigma2, abs=1e-8)
+    assert new.alpha == pytest.approx(want.alpha, abs=1e-8)
+    assert new.beta == pytest.approx(want.beta, abs=1e-8)
 
 
 def test_rule_picks_the_k_of_the_check_values() -> None:
