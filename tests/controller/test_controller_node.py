@@ -104,6 +104,24 @@ class Harness(NodeHarness[ControllerNode]):
     def settings(self, **values: Any) -> None:
         self.update(values)
 
+    def drive(self, frames: int) -> tuple[list[str], np.ndarray]:
+        """Close the loop from the origin for up to ``frames`` frames of 0.2 s: answer frame
+        n with the disk grid and the pose the commands so far integrate to, until a
+        command says goal_reached. Returns every command's status and the poses after
+        each applied command, (N + 1, 3) [x, y, theta] from the start."""
+        x = np.array([0.0, 0.0, 0.0])
+        statuses, poses = [], [x]
+        for n in range(frames):
+            self.grid(n)
+            self.pose(n, *x)
+            cmd = self.command(n)
+            statuses.append(cmd.status)
+            if cmd.status == "goal_reached":
+                break
+            x = x + 0.2 * np.array([cmd.vx, cmd.vy, cmd.omega])
+            poses.append(x)
+        return statuses, np.array(poses)
+
 
 @pytest.fixture
 def lockstep() -> Iterator[Harness]:
@@ -518,20 +536,11 @@ def test_an_exception_stops_the_robot_and_the_loop_goes_on(
 def test_closed_loop_on_the_fake_bus_reaches_the_goal_safely(lockstep: Harness) -> None:
     h = lockstep
     field = field_of(disk_grid())
-    x = np.array([0.0, 0.0, 0.0])
     h.goal(tolerance=0.1)
-    statuses = []
-    h_min, y_max = np.inf, 0.0
-    for n in range(120):
-        h.grid(n)
-        h.pose(n, *x)
-        cmd = h.command(n)
-        statuses.append(cmd.status)
-        if cmd.status == "goal_reached":
-            break
-        x = x + 0.2 * np.array([cmd.vx, cmd.vy, cmd.omega])
-        h_min = min(h_min, float(field.value(x[None, :2])[0]))
-        y_max = max(y_max, abs(x[1]))
+    statuses, poses = h.drive(120)
+    x = poses[-1]
+    h_min = float(field.value(poses[1:, :2]).min())
+    y_max = float(np.abs(poses[1:, 1]).max())
     assert statuses[-1] == "goal_reached"
     # it drove to the goal, not to the rim of the 0.1 m circle: within 0.25 of it
     assert np.hypot(x[0] - GOAL_XY[0], x[1] - GOAL_XY[1]) <= 0.025
@@ -548,18 +557,10 @@ def test_a_goal_the_cbf_keeps_it_from_settles_inside_the_tolerance(lockstep: Har
     and no longer getting closer it settles: 'goal_reached', zero, instead of pushing on."""
     h = lockstep
     field = field_of(disk_grid())
-    x = np.array([0.0, 0.0, 0.0])
     h.goal(x=CENTRE[0], y=CENTRE[1], tolerance=0.8)
-    statuses = []
-    for n in range(300):
-        h.grid(n)
-        h.pose(n, *x)
-        cmd = h.command(n)
-        statuses.append(cmd.status)
-        if cmd.status == "goal_reached":
-            break
-        x = x + 0.2 * np.array([cmd.vx, cmd.vy, cmd.omega])
-        assert float(field.value(x[None, :2])[0]) >= -1e-3
+    statuses, poses = h.drive(300)
+    x = poses[-1]
+    assert float(field.value(poses[1:, :2]).min()) >= -1e-3
     assert statuses[-1] == "goal_reached", statuses[-5:]
     d = float(np.hypot(x[0] - CENTRE[0], x[1] - CENTRE[1]))
     assert 0.2 < d <= 0.8
