@@ -1,18 +1,24 @@
-"""Synthetic object TSDFs and reference implementations for the cbf tests."""
+"""Synthetic object TSDFs and reference implementations for the cbf tests, and the test
+bus's side of a cbf service process."""
 
 from __future__ import annotations
 
 import math
+import subprocess
 
 import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
 
+from schemas.keys import CBF_GRID, OBJECTS, RESET, settings_topic, status_topic
+from services.bus import Bus
 from services.cbf.compose import CbfGridResult
 from services.cbf.config import CbfSettings
 from services.cbf.objects import CbfObject, grid_geometry, object_slope_bias
 from services.cbf.surface import Z_TOLERANCE, ZERO_LEVEL_TOLERANCE, sample_surface
 from services.foundation.grid_field import GridField
+from tests.conftest import Procs
+from tests.util import wait_for
 
 F64 = npt.NDArray[np.float64]
 
@@ -181,3 +187,24 @@ def crossing(
         return 0.0
     h0, h1 = h[k - 1], h[k]
     return float(s[k - 1] + (level - h0) / (h1 - h0) * (s[k] - s[k - 1]))
+
+
+class CbfOnTheBus:
+    """The test bus's side of a cbf service process: what the service publishes (grids,
+    its status) and what it listens to (libraries, settings updates, resets), declared
+    before the process starts so that nothing it sends first is missed."""
+
+    def __init__(self, test_bus: Bus) -> None:
+        self.grids = test_bus.queue(CBF_GRID, maxlen=1000)
+        self.status = test_bus.latest(status_topic("cbf"))
+        self.libraries = test_bus.publisher(OBJECTS)
+        self.updates = test_bus.publisher(settings_topic("cbf"))
+        self.resets = test_bus.publisher(RESET)
+        self._view = test_bus.liveliness()
+
+    def start(self, procs: Procs, router: str, *sets: str) -> subprocess.Popen[bytes]:
+        """Start the service on ``router`` (``sets``: its ``--set key=value`` items) and
+        wait for its liveliness token."""
+        proc = procs.service("cbf", router, *sets)
+        wait_for(lambda: self._view.is_alive("cbf"), 20.0, "the cbf service's liveliness token")
+        return proc

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from schemas.keys import CBF_GRID, OBJECTS, settings_topic, status_topic
 from schemas.messages import CbfGrid, ObjectLibrary, SettingsUpdate
 from services.bus import Bus
 from services.cbf.compose import build_grid
 from services.cbf.config import CbfSettings
 from services.foundation.grid_field import GridField
+from tests.cbf.cbf_fixtures import CbfOnTheBus
 from tests.cbf.test_cbf_node import library_message, two_boxes, zero_contour_from_face
 from tests.conftest import Procs
 from tests.util import wait_for
@@ -21,13 +21,9 @@ CELL = CbfSettings().resolution
 def test_service_builds_grids_from_libraries_on_the_bus(
     router: str, test_bus: Bus, procs: Procs
 ) -> None:
-    grids = test_bus.queue(CBF_GRID, maxlen=1000)
-    status = test_bus.latest(status_topic("cbf"))
-    view = test_bus.liveliness()
-    libraries = test_bus.publisher(OBJECTS)
-    updates = test_bus.publisher(settings_topic("cbf"))
-    procs.service("cbf", router)
-    wait_for(lambda: view.is_alive("cbf"), 20.0, "the cbf service's liveliness token")
+    cbf = CbfOnTheBus(test_bus)
+    grids, status, libraries, updates = cbf.grids, cbf.status, cbf.libraries, cbf.updates
+    cbf.start(procs, router)
 
     objects = two_boxes()
     frame = iter(range(10_000))

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from schemas.keys import CBF_GRID, OBJECTS, RESET, status_topic
 from schemas.messages import CbfGrid, Reset, ServiceStatus
 from services.bus import Bus
 from services.cbf.compose import build_grid
 from services.cbf.config import CbfSettings
+from tests.cbf.cbf_fixtures import CbfOnTheBus
 from tests.cbf.test_cbf_node import library_message, two_boxes
 from tests.conftest import Procs
 from tests.util import wait_for
@@ -17,13 +17,9 @@ from tests.util import wait_for
 def test_a_reset_service_answers_as_a_fresh_one_with_the_reset_settings(
     router: str, test_bus: Bus, procs: Procs
 ) -> None:
-    grids = test_bus.queue(CBF_GRID, maxlen=1000)
-    status = test_bus.latest(status_topic("cbf"))
-    view = test_bus.liveliness()
-    libraries = test_bus.publisher(OBJECTS)
-    resets = test_bus.publisher(RESET)
-    proc = procs.service("cbf", router, "cutoff=1.5")
-    wait_for(lambda: view.is_alive("cbf"), 20.0, "the cbf service's liveliness token")
+    cbf = CbfOnTheBus(test_bus)
+    grids, status, libraries, resets = cbf.grids, cbf.status, cbf.libraries, cbf.resets
+    proc = cbf.start(procs, router, "cutoff=1.5")
     objects = two_boxes()
     frames = iter(range(10_000))
 
