@@ -82,12 +82,14 @@ from services.controller.config import ControllerSettings
 from services.runner.config import FaultSpec, RunSettings
 from services.runner.faults import (
     FaultEvent,
+    Step,
     applied_steps,
     realtime_rule,
     steps_while_down,
     stop_window,
 )
 from services.runner.outputs import SIMULATOR_RESTARTED
+from services.runner.record import CommandRow
 from services.runner.run import Run
 from services.runner.stack import PIPELINE
 from services.simulator.config import SimulatorSettings
@@ -298,9 +300,9 @@ def check_delayed(counters: dict[str, int]) -> None:
     assert counters.get("delayed", 0) >= 1 and counters.get("delay_ms") == 0
 
 
-def check_moves_are_answers(run: Run, f: dict[str, Any]) -> None:
-    """While the fault lasted, the robot moved only on an MPC answer to the pose of the
-    frame it was applied at."""
+def moving_steps_while_down(run: Run, f: dict[str, Any]) -> list[Step]:
+    """The steps applied while the fault of report ``f`` lasted that moved the robot (and
+    there were steps applied then)."""
     assert run.record is not None
     ev = FaultEvent(
         spec(f["service"], f["action"]),
@@ -309,16 +311,27 @@ def check_moves_are_answers(run: Run, f: dict[str, Any]) -> None:
     )
     down = steps_while_down(ev, applied_steps(run.record.truth))
     assert down, "no step was applied during the fault"
-    for step in down:
-        if step.speed > 1e-6:
-            answers = [
-                c
-                for c in run.record.commands
-                if c.frame_seq == step.frame_seq
-                and c.status in ("ok", "slack", "stuck")
-                and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3
-            ]
-            assert answers, step
+    return [step for step in down if step.speed > 1e-6]
+
+
+def drives_at(c: CommandRow, step: Step) -> bool:
+    """Whether command ``c`` asks for the speed the robot moved at in ``step`` (1 mm/s)."""
+    return abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3
+
+
+def check_moves_are_answers(run: Run, f: dict[str, Any]) -> None:
+    """While the fault lasted, the robot moved only on an MPC answer to the pose of the
+    frame it was applied at."""
+    assert run.record is not None
+    for step in moving_steps_while_down(run, f):
+        answers = [
+            c
+            for c in run.record.commands
+            if c.frame_seq == step.frame_seq
+            and c.status in ("ok", "slack", "stuck")
+            and drives_at(c, step)
+        ]
+        assert answers, step
 
 
 @pytest.mark.parametrize(
@@ -369,20 +382,12 @@ def check_delay_realtime(run: Run, f: dict[str, Any], counters: dict[str, int]) 
     the controller had published within the simulator's command timeout before it."""
     assert counters.get("delayed", 0) >= 1 and counters.get("delay_ms") == 0
     assert run.record is not None
-    ev = FaultEvent(
-        spec(f["service"], "delay"),
-        injected_wall=f["injected_wall"],
-        recovered_wall=f["recovered_wall"],
-    )
-    down = steps_while_down(ev, applied_steps(run.record.truth))
-    assert down, "no step was applied during the delay"
-    for step in down:
-        if step.speed > 1e-6:
-            answers = [
-                c
-                for c in run.record.commands
-                if step.end_wall - COMMAND_TIMEOUT - PERIOD <= c.wall_time <= step.end_wall
-                and c.status in ("ok", "slack")
-                and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3
-            ]
-            assert answers, step
+    for step in moving_steps_while_down(run, f):
+        answers = [
+            c
+            for c in run.record.commands
+            if step.end_wall - COMMAND_TIMEOUT - PERIOD <= c.wall_time <= step.end_wall
+            and c.status in ("ok", "slack")
+            and drives_at(c, step)
+        ]
+        assert answers, step
