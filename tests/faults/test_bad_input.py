@@ -463,17 +463,10 @@ def test_the_generator_covers_every_kind_on_every_key() -> None:
 
 class LockstepStack(StackUnderTest):
     """The closed loop of one run under a supervisor, driven by a test (see
-    :class:`tests.stack_harness.StackUnderTest` for the arguments)."""
+    :class:`tests.stack_harness.StackUnderTest` for the arguments and ``options``)."""
 
-    def __init__(
-        self,
-        out: Path,
-        procs: Procs,
-        settings: RunSettings,
-        available: set[str] | None = None,
-        extra_listen: tuple[str, ...] = (),
-    ) -> None:
-        super().__init__(out, procs, settings, available, extra_listen)
+    def __init__(self, out: Path, procs: Procs, settings: RunSettings, **options: Any) -> None:
+        super().__init__(out, procs, settings, **options)
         self.truth = self.bus.queue(SIM_TRUTH, maxlen=100_000)
         self.events = self.bus.queue(SIM_EVENTS, maxlen=10_000)
         self.bus.start()

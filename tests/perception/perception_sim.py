@@ -39,6 +39,18 @@ def command(k: int, dt: float = 0.2) -> tuple[float, float, float]:
     return (0.4, 0.15 * math.sin(0.5 * t), 0.3 * math.sin(0.7 * t))
 
 
+def corridor_frames(n: int) -> list[tuple[RenderedFrame, Pose2]]:
+    """The first ``n`` frames of the corridor at 160x120 under :func:`command`, each with
+    the odometry read just before it was rendered."""
+    out = []
+    with SimWorld(load_scenario("corridor"), SimulatorSettings(camera=SMALL)) as world:
+        for k in range(n):
+            odometry = world.odometry()
+            out.append((world.render(), odometry))
+            world.step(command(k))
+    return out
+
+
 def frame_input(frame: RenderedFrame, odometry: Pose2, masks: bool = True) -> FrameInput:
     i = frame.intrinsics
     camera = PinholeCamera(i.width, i.height, i.fx, i.fy, i.cx, i.cy, frame.T_base_camera)

@@ -12,21 +12,13 @@ from services.foundation.se2 import Pose2
 from services.perception.config import PerceptionSettings
 from services.perception.core import FrameInput, Perception
 from services.perception.errors import FrameError
-from services.simulator.config import SimulatorSettings
-from services.simulator.world import SimWorld
-from tests.perception.perception_sim import SMALL, command, frame_input, load_scenario
+from tests.perception.perception_sim import corridor_frames, frame_input
 
 
 @pytest.fixture(scope="module")
 def frames() -> list[FrameInput]:
     """Six real frames of the corridor (true odometry), 160x120."""
-    out = []
-    with SimWorld(load_scenario("corridor"), SimulatorSettings(camera=SMALL)) as world:
-        for k in range(6):
-            o = world.odometry()
-            out.append(frame_input(world.render(), Pose2(o.x, o.y, o.theta)))
-            world.step(command(k))
-    return out
+    return [frame_input(frame, o) for frame, o in corridor_frames(6)]
 
 
 def warmed(frames: list[FrameInput]) -> Perception:

@@ -16,24 +16,19 @@ from schemas.messages import (
 )
 from services.perception.config import PerceptionSettings
 from services.perception.node import PerceptionNode
-from services.simulator.config import SimulatorSettings
 from services.simulator.node import frame_message
-from services.simulator.world import SimWorld
 from tests.node_harness import NodeHarness
-from tests.perception.perception_sim import SMALL, command, load_scenario
+from tests.perception.perception_sim import corridor_frames
 from tests.util import wait_for
 
 
 @pytest.fixture(scope="module")
 def frames() -> list[Frame]:
     """Eight wire frames of the corridor, 160x120."""
-    out = []
-    with SimWorld(load_scenario("corridor"), SimulatorSettings(camera=SMALL)) as world:
-        for k in range(8):
-            o = world.odometry()
-            out.append(frame_message(world.render(), Pose(x=o.x, y=o.y, theta=o.theta), k))
-            world.step(command(k))
-    return out
+    return [
+        frame_message(frame, Pose(x=o.x, y=o.y, theta=o.theta), k)
+        for k, (frame, o) in enumerate(corridor_frames(8))
+    ]
 
 
 class Harness(NodeHarness[PerceptionNode]):

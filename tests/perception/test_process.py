@@ -5,20 +5,17 @@ from __future__ import annotations
 from schemas.keys import OBSERVATIONS, POSE, SIM_FRAME
 from schemas.messages import Pose
 from services.bus import Bus
-from services.simulator.config import SimulatorSettings
 from services.simulator.node import frame_message
-from services.simulator.world import SimWorld
 from tests.conftest import Procs
-from tests.perception.perception_sim import SMALL, load_scenario
+from tests.perception.perception_sim import corridor_frames
 from tests.util import wait_for
 
 
 def test_the_service_answers_frames_with_poses_and_observations(
     router: str, test_bus: Bus, procs: Procs
 ) -> None:
-    with SimWorld(load_scenario("corridor"), SimulatorSettings(camera=SMALL)) as world:
-        o = world.odometry()
-        frame = frame_message(world.render(), Pose(x=o.x, y=o.y, theta=o.theta), 0)
+    ((rendered, o),) = corridor_frames(1)
+    frame = frame_message(rendered, Pose(x=o.x, y=o.y, theta=o.theta), 0)
     poses = test_bus.queue(POSE)
     obs = test_bus.queue(OBSERVATIONS)
     pub = test_bus.publisher(SIM_FRAME)
