@@ -68,14 +68,19 @@ def colour_observation(frame: RenderedFrame, scene: Scenario | None = None) -> A
     return r.observation
 
 
+def seen(*objects: dict[str, Any]) -> tuple[RenderedFrame, Any]:
+    """A scene of ``objects`` rendered from the start, and the colour segmenter's
+    observation of that frame with the scene's own colours."""
+    frame = render(list(objects))
+    return frame, colour_observation(frame, scene_of(list(objects)))
+
+
 def test_colour_segmenter_separates_two_adjacent_drawers_of_different_colours() -> None:
     # side by side, touching, front faces coplanar at x = 1.75: depth cannot split them
-    objects = [
+    f, obs = seen(
         drawer("wheeled", "drawer_wheeled", 2.0, 0.25, RED),
         drawer("static", "drawer_static", 2.0, -0.25, BLUE),
-    ]
-    f = render(objects)
-    obs = colour_observation(f, scene_of(objects))
+    )
     assert sorted(s.class_name for s in obs.segments) == ["drawer_static", "drawer_wheeled"]
     for seg in obs.segments:
         truth = f.instance == (0 if seg.class_name == "drawer_wheeled" else 1)
@@ -101,21 +106,17 @@ def test_an_unseen_scenes_custom_colours_come_from_its_own_data() -> None:
 
 def test_colour_segmenter_splits_one_colour_at_a_depth_jump() -> None:
     # two blue drawers, the far one partly behind the near one in the image
-    objects = [
+    _, obs = seen(
         drawer("near", "drawer_static", 1.5, 0.2, BLUE),
         drawer("far", "drawer_static", 2.6, -0.2, BLUE),
-    ]
-    f = render(objects)
-    obs = colour_observation(f, scene_of(objects))
+    )
     assert [s.class_name for s in obs.segments] == ["drawer_static", "drawer_static"]
     xs = sorted(float(s.centroid[0]) for s in obs.segments)
     np.testing.assert_allclose(xs, [1.25, 2.35], atol=0.05)
 
 
 def test_colour_segmenter_never_labels_the_floor() -> None:
-    objects = [drawer("static", "drawer_static", 2.0, 0.0, BLUE)]
-    f = render(objects)
-    obs = colour_observation(f, scene_of(objects))
+    f, obs = seen(drawer("static", "drawer_static", 2.0, 0.0, BLUE))
     floor = (f.instance < 0) & (f.depth > 0)
     assert floor.sum() > 5000
     assert (obs.instance[floor] >= 0).sum() == 0
