@@ -17,6 +17,16 @@ class FakeClock:
         return self.t
 
 
+def opened(
+    frame: int, timeout: float, accept_newer: bool = False
+) -> tuple[FakeClock, LockstepGate]:
+    """A gate opened for ``frame`` at 0 s on its fake clock, to wait ``timeout`` s."""
+    clock = FakeClock(0.0)
+    gate = LockstepGate(clock, accept_newer=accept_newer)
+    gate.open(frame, timeout)
+    return clock, gate
+
+
 def test_a_closed_gate_awaits_nothing() -> None:
     gate = LockstepGate(FakeClock())
     assert not gate.is_open and gate.frame is None
@@ -57,9 +67,7 @@ def test_deadline_is_timeout_after_opening_on_the_injected_clock() -> None:
 
 
 def test_an_answer_in_hand_wins_over_the_deadline() -> None:
-    clock = FakeClock(0.0)
-    gate = LockstepGate(clock)
-    gate.open(1, 0.1)
+    clock, gate = opened(1, 0.1)
     clock.t = 5.0
     assert gate.verdict(1) == "answered"
 
@@ -76,9 +84,7 @@ def test_given_now_is_used_instead_of_the_clock() -> None:
 
 
 def test_reopening_for_a_newer_frame_restarts_the_wait() -> None:
-    clock = FakeClock(0.0)
-    gate = LockstepGate(clock)
-    gate.open(1, 1.0)
+    clock, gate = opened(1, 1.0)
     clock.t = 0.9
     gate.open(2, 1.0)
     assert gate.frame == 2 and gate.deadline == pytest.approx(1.9)
@@ -88,18 +94,14 @@ def test_reopening_for_a_newer_frame_restarts_the_wait() -> None:
 
 
 def test_closing_ends_the_wait() -> None:
-    clock = FakeClock(0.0)
-    gate = LockstepGate(clock)
-    gate.open(1, 0.1)
+    clock, gate = opened(1, 0.1)
     clock.t = 1.0
     gate.close()
     assert not gate.is_open and not gate.expired() and not gate.answers(1)
 
 
 def test_superseding_keeps_the_running_deadline() -> None:
-    clock = FakeClock(0.0)
-    gate = LockstepGate(clock, accept_newer=True)
-    gate.open(1, 1.0)
+    clock, gate = opened(1, 1.0, accept_newer=True)
     clock.t = 0.6
     gate.supersede(2)
     assert gate.frame == 2 and gate.deadline == 1.0
