@@ -27,7 +27,7 @@ import pytest
 from services.runner.stack import available_services
 from tests.conftest import Procs
 from tests.faults.test_bad_input import LockstepStack, run_settings
-from tests.faults.test_security import socket_table
+from tests.faults.test_security import open_sockets
 from tests.util import free_port, wait_for
 
 
@@ -148,28 +148,4 @@ def test_a_service_in_another_network_namespace_closes_the_loop(
 
 def established(pid: int) -> list[tuple[str, str, str, str]]:
     """(proto, local, state, remote) of the process's established TCP sockets."""
-    table = socket_table(pid)
-    remote = remote_addresses(pid)
-    out = []
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = fd.readlink().name
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inode = int(target[8:-1])
-            entry = table.get(inode)
-            if entry is not None and entry[0].startswith("tcp") and entry[2] == "01":
-                out.append((entry[0], entry[1], entry[2], remote[inode]))
-    return out
-
-
-def remote_addresses(pid: int) -> dict[int, str]:
-    from tests.faults.test_security import _addr
-
-    out: dict[int, str] = {}
-    for proto in ("tcp", "tcp6"):
-        for line in Path(f"/proc/{pid}/net/{proto}").read_text().splitlines()[1:]:
-            f = line.split()
-            out[int(f[9])] = _addr(f[2])
-    return out
+    return [s for s in open_sockets(pid) if s[0].startswith("tcp") and s[2] == "01"]

@@ -58,38 +58,42 @@ def _addr(hex_addr: str) -> str:
     return f"{ip}:{int(port_hex, 16)}"
 
 
-def socket_table(pid: int) -> dict[int, tuple[str, str, str]]:
-    """inode -> (protocol, local address, state) from the process's network namespace."""
-    out: dict[int, tuple[str, str, str]] = {}
+def socket_table(pid: int) -> dict[int, tuple[str, str, str, str]]:
+    """inode -> (protocol, local address, state, remote address) from the process's
+    network namespace."""
+    out: dict[int, tuple[str, str, str, str]] = {}
     for proto in ("tcp", "tcp6", "udp", "udp6"):
         lines = Path(f"/proc/{pid}/net/{proto}").read_text().splitlines()[1:]
         for line in lines:
             f = line.split()
-            out[int(f[9])] = (proto, _addr(f[1]), f[3])
+            out[int(f[9])] = (proto, _addr(f[1]), f[3], _addr(f[2]))
     return out
 
 
-def listeners(pid: int) -> list[tuple[str, str]]:
-    """(protocol, local address) of every socket ``pid`` listens on: TCP in LISTEN,
-    UDP bound but not connected."""
+def open_sockets(pid: int) -> list[tuple[str, str, str, str]]:
+    """(protocol, local address, state, remote address) of every TCP or UDP socket ``pid``
+    has open (its unix and netlink sockets are left out)."""
     table = socket_table(pid)
     found = []
     for fd in Path(f"/proc/{pid}/fd").iterdir():
         try:
             target = fd.readlink().name
         except OSError:
-            continue
-        if not target.startswith("socket:["):
-            continue
-        entry = table.get(int(target[8:-1]))
-        if entry is None:
-            continue  # a unix or netlink socket
-        proto, addr, state = entry
-        if (proto.startswith("tcp") and state == TCP_LISTEN) or (
-            proto.startswith("udp") and state == UDP_UNCONNECTED
-        ):
-            found.append((proto, addr))
+            continue  # closed meanwhile
+        if target.startswith("socket:[") and (entry := table.get(int(target[8:-1]))):
+            found.append(entry)
     return found
+
+
+def listeners(pid: int) -> list[tuple[str, str]]:
+    """(protocol, local address) of every socket ``pid`` listens on: TCP in LISTEN,
+    UDP bound but not connected."""
+    return [
+        (proto, addr)
+        for proto, addr, state, _ in open_sockets(pid)
+        if (proto.startswith("tcp") and state == TCP_LISTEN)
+        or (proto.startswith("udp") and state == UDP_UNCONNECTED)
+    ]
 
 
 def is_loopback(addr: str) -> bool:
