@@ -23,7 +23,7 @@ from services.runner.evaluation.evaluate import EvaluationError, evaluate, read_
 from services.runner.evaluation.execute import batches
 from services.runner.evaluation.stats import bootstrap_mean, mcnemar, wilson
 from services.runner.evaluation.summary import findings, summarise
-from services.runtime import SettingsError
+from services.runtime import SettingsError, apply_override
 from services.simulator.config import SimulatorSettings
 
 
@@ -84,11 +84,7 @@ def test_noise_presets_are_valid_settings(tmp_path: Path) -> None:
     high = noise_sets("high")["simulator"]
     data: dict[str, Any] = {}
     for k, v in high.items():
-        node = data
-        *parents, leaf = k.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = v
+        apply_override(data, k, v)
     s = SimulatorSettings.model_validate(data)
     d = SimulatorSettings()
     assert s.depth_noise_sigma > d.depth_noise_sigma
@@ -241,16 +237,11 @@ def test_episode_row_from_files(tmp_path: Path) -> None:
 
 
 def _fake_settings(tmp_path: Path, **kw: Any) -> EvaluationSettings:
-    """Two gap scenes, one controller, nominal noise, for runs faked in this process."""
-    return EvaluationSettings(
-        families="gap",
-        scenes_per_family=2,
-        controllers="naive",
-        noise="nominal",
-        out=tmp_path / "ev",
-        fresh_stacks=True,  # fake runs: no stack to share
-        **kw,
-    )
+    """Two gap scenes, one controller, nominal noise, for runs faked in this process
+    (``kw``: other or further settings)."""
+    values: dict[str, Any] = dict(families="gap", scenes_per_family=2, controllers="naive")
+    values |= dict(noise="nominal", out=tmp_path / "ev", fresh_stacks=True)  # no stack to share
+    return EvaluationSettings(**(values | kw))
 
 
 def _write_fake_run(out: Path) -> None:
@@ -310,14 +301,7 @@ def test_tasks_go_to_an_existing_scheduler(tmp_path: Path) -> None:
     from services.runner.evaluation.evaluate import episodes_of
     from services.runner.evaluation.execute import run_dask
 
-    settings = EvaluationSettings(
-        families="gap",
-        scenes_per_family=2,
-        controllers="naive,classic",
-        noise="nominal",
-        out=tmp_path / "ev",
-        fresh_stacks=True,  # fake runs: no stack to share
-    )
+    settings = _fake_settings(tmp_path, controllers="naive,classic")
     episodes = episodes_of(settings)
     for e in episodes:  # finished before: a retried batch only collects them
         Path(e.out).mkdir(parents=True)
