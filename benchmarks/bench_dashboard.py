@@ -34,8 +34,6 @@ import threading
 import time
 from pathlib import Path
 
-import httpx
-
 from benchmarks.common import (
     ROOT,
     Column,
@@ -46,12 +44,25 @@ from benchmarks.common import (
     wait_until,
 )
 from schemas import encode
-from schemas.keys import SIM_CONTROL, Topic, schema_for
+from schemas.keys import (
+    CBF_GRID,
+    CMD_VEL,
+    GOAL,
+    OBJECTS,
+    OBSERVATIONS,
+    PLAN,
+    POSE,
+    SIM_CONTROL,
+    SIM_FRAME,
+    SIM_TRUTH,
+    Topic,
+    schema_for,
+    status_topic,
+)
 from schemas.messages import (
     CbfGrid,
     GroundTruth,
     Message,
-    ServiceStatus,
     SimControl,
 )
 from schemas.messages import Goal as GoalMsg
@@ -61,20 +72,15 @@ from services.bus.zenoh_bus import Router
 from services.dashboard.config import DashboardSettings
 from services.dashboard.node import DashboardNode
 from services.foundation.scenario import load_scenario
+from services.foundation.stack_process import StackProcess
 from services.runner.config import RunSettings
 from services.runner.stack import stack_toml
 
 RATE = 5.0  # Hz, the stack's frame rate (simulator dt = 0.2 s)
-STREAMS = (
-    "sim/frame",
-    "sim/truth",
-    "perception/observations",
-    "perception/pose",
-    "mapper/objects",
-    "cbf/grid",
-    "controller/cmd_vel",
-    "controller/plan",
-)
+STREAMS = (SIM_FRAME, SIM_TRUTH, OBSERVATIONS, POSE, OBJECTS, CBF_GRID, CMD_VEL, PLAN)
+"""what is recorded and replayed: the streams the dashboard shows that the run's stack
+publishes (no planner in it; the goal is the observer's own)"""
+QUIET = ("--log-level", "WARNING")
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = [
     "--no-sandbox",
@@ -100,38 +106,15 @@ def record(out: Path, frames: int) -> dict[str, list[Message]]:
         {"simulator", "perception", "mapper", "cbf", "controller"},
     )
     (out / "stack.toml").write_text(text)
-    with (out / "stack.log").open("wb") as logf:
-        sup = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "services.supervisor",
-                "--stack",
-                str(out / "stack.toml"),
-                "--log-level",
-                "WARNING",
-            ],
-            stdout=logf,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            cwd=ROOT,
-        )
+    sup = StackProcess(out / "stack.toml", out / "stack.log", api_port, args=QUIET)
     bus = None
     try:
-
-        def ready() -> bool:
-            try:
-                return bool(
-                    httpx.get(f"http://127.0.0.1:{api_port}/health", timeout=2.0).json()["ready"]
-                )
-            except httpx.HTTPError:
-                return False
-
-        wait_until(ready, 120.0, "the stack")
+        sup.start()
+        sup.wait_ready(120.0)
         bus = open_bus("recorder", BusConfig(connect=[f"tcp/127.0.0.1:{router_port}"]))
-        queues = {k: bus.queue(Topic(k, schema_for(k)), maxlen=100_000) for k in STREAMS}
-        ctl = bus.latest(Topic("status/controller", ServiceStatus))
-        goal = bus.publisher(Topic("goal", GoalMsg))
+        queues = {t.suffix: bus.queue(t, maxlen=100_000) for t in STREAMS}
+        ctl = bus.latest(status_topic("controller"))
+        goal = bus.publisher(GOAL)
         control = bus.publisher(SIM_CONTROL)
         bus.start()
         g = scenario.goal
@@ -143,7 +126,7 @@ def record(out: Path, frames: int) -> dict[str, list[Message]]:
 
         wait_until(has_goal, 30.0, "the controller's goal")
         control.put(SimControl(action="resume"))
-        got: dict[str, list[Message]] = {k: [] for k in STREAMS}
+        got: dict[str, list[Message]] = {t.suffix: [] for t in STREAMS}
 
         def enough() -> bool:
             for k, q in queues.items():
@@ -160,12 +143,7 @@ def record(out: Path, frames: int) -> dict[str, list[Message]]:
     finally:
         if bus is not None:
             bus.close()
-        sup.send_signal(signal.SIGTERM)
-        try:
-            sup.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            sup.kill()
-            sup.wait()
+        sup.stop()
 
 
 # -- 2. replay (child process) ---------------------------------------------------------
