@@ -34,6 +34,8 @@ from schemas.messages import (
     PoseEstimate,
 )
 from services.bus import FakeBus, FakeHub
+from services.cbf.compose import grid_params
+from services.cbf.config import CbfSettings
 from services.recorder.config import RecorderSettings
 from services.recorder.node import Recorder
 from services.recorder.reader import read_raw
@@ -61,6 +63,7 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
         depth = (2.0 + 0.002 * yy + rng.normal(0, 0.01, (H, W))).astype(np.float32)
         inst = np.where(xx > 200, 3, -1).astype(np.int32)
         t = 0.2 * i
+        pose = {"x": 0.1 * i, "y": 0.0, "theta": 0.0}  # odometry, truth and estimate alike
         msgs = [
             (
                 "sim/frame",
@@ -72,27 +75,22 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
                     instance=inst,
                     instances=[{"instance_id": 3, "class_name": "drawer_static"}],
                     camera=cam,
-                    odometry={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
+                    odometry=pose,
                 ),
             ),
             (
                 "sim/truth",
                 GroundTruth(
-                    stamp=t,
-                    robot={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
-                    objects=[],
-                    collisions=0,
-                    in_collision=False,
-                    clearance=1.0,
+                    stamp=t, robot=pose, objects=[], collisions=0, in_collision=False, clearance=1.0
                 ),
             ),
-            ("perception/pose", PoseEstimate(stamp=t, frame_seq=i, x=0.1 * i, y=0.0, theta=0.0)),
+            ("perception/pose", PoseEstimate(stamp=t, frame_seq=i, **pose)),
             (
                 "perception/observations",
                 Observations(
                     stamp=t,
                     frame_seq=i,
-                    pose={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
+                    pose=pose,
                     camera={**cam, "T_world_camera": np.eye(4)},
                     depth=depth,
                     instance=inst,
@@ -144,14 +142,7 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
                     h=rng.uniform(-1, 2, (120, 200)).astype(np.float32),
                     object_id=np.full((120, 200), -1, np.int32),
                     mode="semantic",
-                    params={
-                        "theta_z": 0.6,
-                        "theta_zero": 0.15,
-                        "cutoff": 1.8,
-                        "bias": 0.75,
-                        "lambda_c": 3.0,
-                        "lambda_s": 2.0,
-                    },
+                    params=grid_params(CbfSettings()),
                     library_seq=i,
                     library_stamp=t,
                     library_frame_seq=i,
