@@ -114,6 +114,13 @@ def naive_integrate(
     wgt[upd] = np.minimum(w_old + 1.0, tsdf.max_weight).astype(np.float32)
 
 
+def versus(peer: str, agreement: Column) -> Table:
+    """A markdown table of one row per object grid: our median time and ``peer``'s (ms),
+    their ratio measured in the same run, and how far the two results agree."""
+    times = [Column(name, fmt=".2f") for name in ("ours ms", f"{peer} ms", f"{peer} / ours")]
+    return Table([Column("object"), Column("grid"), *times, agreement], style="markdown")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=40)
@@ -180,17 +187,7 @@ def main() -> None:
     # TSDF integration vs the reference integrator: every (object, frame) pair of the room
     print("## TSDF integration vs plain reference integrator (same grids, same frames)")
     print()
-    table = Table(
-        [
-            Column("object"),
-            Column("grid"),
-            Column("ours ms", fmt=".2f"),
-            Column("reference ms", fmt=".2f"),
-            Column("reference / ours", fmt=".2f"),
-            Column("max |diff| m", fmt=".1e"),
-        ],
-        style="markdown",
-    )
+    table = versus("reference", Column("max |diff| m", fmt=".1e"))
     boxes = {b.instance_id: b for b in room()}
     edge_ms: list[float] = []
     object_edge_ms: list[float] = []
@@ -239,17 +236,7 @@ def main() -> None:
     # the exported Euclidean distances: bounded EDT vs scipy's EDT over the whole grid
     print("## Euclidean export: bounded EDT vs scipy's whole-grid EDT (same grids)")
     print()
-    table = Table(
-        [
-            Column("object"),
-            Column("grid"),
-            Column("ours ms", fmt=".2f"),
-            Column("scipy ms", fmt=".2f"),
-            Column("scipy / ours", fmt=".2f"),
-            Column("identical"),
-        ],
-        style="markdown",
-    )
+    table = versus("scipy", Column("identical"))
     for obj in sorted(lib.objects.values(), key=lambda o: int(np.prod(o.tsdf.shape))):
         t = obj.tsdf
         ours_t, ref_t = [], []
