@@ -64,7 +64,20 @@ def room() -> list[Box]:
     return walls + drawers
 
 
-def frames(n: int, cam: PinholeCamera) -> list[FrameObservation]:
+CAMERA = camera(320, 240, 70.0)
+"""the camera of the mapper benches' walk round the room: 320x240, 70 degrees wide"""
+
+
+def room_parser(doc: str, passes: str) -> argparse.ArgumentParser:
+    """The mapper benches' command line: ``--frames`` of the walk round the room and
+    ``--<passes>``, how many timed passes over them."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument(f"--{passes}", type=int, default=3, help="timed passes over the frames")
+    return parser
+
+
+def frames(n: int, cam: PinholeCamera = CAMERA) -> list[FrameObservation]:
     """A walk around an ellipse inside the room, looking at the centre-ish."""
     boxes = room()
     out = []
@@ -122,12 +135,8 @@ def versus(peer: str, agreement: Column) -> Table:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=40)
-    parser.add_argument("--repeats", type=int, default=3, help="timed passes over the frames")
-    args = parser.parse_args()
-
-    cam = camera(320, 240, 70.0)
+    args = room_parser(__doc__, "repeats").parse_args()
+    cam = CAMERA
     settings = MapperSettings()
     seq = frames(args.frames, cam)
     lib = ObjectMap(settings)

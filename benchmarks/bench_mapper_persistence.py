@@ -21,12 +21,11 @@ then the persistence work of one frame measured on its own, and what a restart c
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.bench_mapper import frames
+from benchmarks.bench_mapper import frames, room_parser
 from benchmarks.common import Column, Table, median, percentile
 from schemas.codec import encode
 from schemas.messages import Observations
@@ -35,7 +34,6 @@ from services.mapper.config import MapperSettings
 from services.mapper.journal import journal_path
 from services.mapper.node import MapperNode
 from services.mapper.persistence import snapshot_bytes
-from tests.mapper.mapper_scene import camera
 from tests.mapper.test_mapper_node import observation_message
 
 MODES: dict[str, dict[str, object]] = {
@@ -69,13 +67,9 @@ def node_for(directory: Path, values: dict[str, object]) -> tuple[MapperNode, Fa
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=40)
-    parser.add_argument("--passes", type=int, default=3, help="timed passes over the frames")
-    args = parser.parse_args()
-    cam = camera(320, 240, 70.0)
+    args = room_parser(__doc__, "passes").parse_args()
     msgs: list[Observations] = [
-        observation_message(f, 0.0, i) for i, f in enumerate(frames(args.frames, cam))
+        observation_message(f, 0.0, i) for i, f in enumerate(frames(args.frames))
     ]
     rows = []
     restart: dict[str, float] = {}
