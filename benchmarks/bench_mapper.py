@@ -64,7 +64,20 @@ def room() -> list[Box]:
     return walls + drawers
 
 
-def frames(n: int, cam: PinholeCamera) -> list[FrameObservation]:
+CAMERA = camera(320, 240, 70.0)
+"""the camera of the mapper benches' walk round the room: 320x240, 70 degrees wide"""
+
+
+def room_parser(doc: str, passes: str) -> argparse.ArgumentParser:
+    """The mapper benches' command line: ``--frames`` of the walk round the room and
+    ``--<passes>``, how many timed passes over them."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument(f"--{passes}", type=int, default=3, help="timed passes over the frames")
+    return parser
+
+
+def frames(n: int, cam: PinholeCamera = CAMERA) -> list[FrameObservation]:
     """A walk around an ellipse inside the room, looking at the centre-ish."""
     boxes = room()
     out = []
@@ -114,13 +127,16 @@ def naive_integrate(
     wgt[upd] = np.minimum(w_old + 1.0, tsdf.max_weight).astype(np.float32)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=40)
-    parser.add_argument("--repeats", type=int, default=3, help="timed passes over the frames")
-    args = parser.parse_args()
+def versus(peer: str, agreement: Column) -> Table:
+    """A markdown table of one row per object grid: our median time and ``peer``'s (ms),
+    their ratio measured in the same run, and how far the two results agree."""
+    times = [Column(name, fmt=".2f") for name in ("ours ms", f"{peer} ms", f"{peer} / ours")]
+    return Table([Column("object"), Column("grid"), *times, agreement], style="markdown")
 
-    cam = camera(320, 240, 70.0)
+
+def main() -> None:
+    args = room_parser(__doc__, "repeats").parse_args()
+    cam = CAMERA
     settings = MapperSettings()
     seq = frames(args.frames, cam)
     lib = ObjectMap(settings)
@@ -180,17 +196,7 @@ def main() -> None:
     # TSDF integration vs the reference integrator: every (object, frame) pair of the room
     print("## TSDF integration vs plain reference integrator (same grids, same frames)")
     print()
-    table = Table(
-        [
-            Column("object"),
-            Column("grid"),
-            Column("ours ms", fmt=".2f"),
-            Column("reference ms", fmt=".2f"),
-            Column("reference / ours", fmt=".2f"),
-            Column("max |diff| m", fmt=".1e"),
-        ],
-        style="markdown",
-    )
+    table = versus("reference", Column("max |diff| m", fmt=".1e"))
     boxes = {b.instance_id: b for b in room()}
     edge_ms: list[float] = []
     object_edge_ms: list[float] = []
@@ -239,17 +245,7 @@ def main() -> None:
     # the exported Euclidean distances: bounded EDT vs scipy's EDT over the whole grid
     print("## Euclidean export: bounded EDT vs scipy's whole-grid EDT (same grids)")
     print()
-    table = Table(
-        [
-            Column("object"),
-            Column("grid"),
-            Column("ours ms", fmt=".2f"),
-            Column("scipy ms", fmt=".2f"),
-            Column("scipy / ours", fmt=".2f"),
-            Column("identical"),
-        ],
-        style="markdown",
-    )
+    table = versus("scipy", Column("identical"))
     for obj in sorted(lib.objects.values(), key=lambda o: int(np.prod(o.tsdf.shape))):
         t = obj.tsdf
         ours_t, ref_t = [], []

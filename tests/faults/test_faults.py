@@ -74,7 +74,7 @@ import json
 import math
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import pytest
 
@@ -82,12 +82,14 @@ from services.controller.config import ControllerSettings
 from services.runner.config import FaultSpec, RunSettings
 from services.runner.faults import (
     FaultEvent,
+    Step,
     applied_steps,
     realtime_rule,
     steps_while_down,
     stop_window,
 )
 from services.runner.outputs import SIMULATOR_RESTARTED
+from services.runner.record import CommandRow
 from services.runner.run import Run
 from services.runner.stack import PIPELINE
 from services.simulator.config import SimulatorSettings
@@ -168,45 +170,62 @@ def max_collisions(run: Run) -> int:
     return max((r.collisions for r in run.record.truth), default=0)
 
 
-@pytest.mark.parametrize(("scenario", "service", "action"), list(cases()))
-def test_fault(
-    scenario: str, service: str, action: str, tmp_path: Path, matrix: list[dict[str, Any]]
-) -> None:
-    run = Run(
-        RunSettings(
-            scenario=scenario,
-            max_time=60.0,
-            out=tmp_path,
-            wall_timeout=300.0,
-            faults=[spec(service, action)],
-        ),
-        progress=False,
+def run_with_fault(
+    scenario: str, service: str, action: str, out: Path, clock: Literal["lockstep", "realtime"]
+) -> tuple[Run, dict[str, Any], dict[str, Any]]:
+    """One run of ``scenario`` (60 s of sim time at most, 300 s of wall time) with the
+    fault ``spec(service, action)``: the run, its summary and the fault's report."""
+    settings = RunSettings(
+        scenario=scenario,
+        clock=clock,
+        max_time=60.0,
+        out=out,
+        wall_timeout=300.0,
+        faults=[spec(service, action)],
     )
+    run = Run(settings, progress=False)
     s = run.execute()
     assert run.record is not None
     (f,) = s["faults"]
-    services = s["services"]
-    stops = action != "delay" and service != "planner"
-    row = {
-        "case": f"{scenario}/{service}/{action}",
-        "clock": "lockstep",
+    return run, s, f
+
+
+def matrix_row(
+    run: Run, s: dict[str, Any], f: dict[str, Any], service: str, action: str
+) -> dict[str, Any]:
+    """The numbers of one case that both clocks report in the fault matrix
+    (``survived`` is set once every check of the case has passed)."""
+    return {
+        "case": f"{run.settings.scenario}/{service}/{action}",
+        "clock": run.settings.clock,
         "injected": f["injected"],
         "end_reason": s["end_reason"],
         "survived": False,
         "reached_goal": s["reached_goal"],
         "collisions": max_collisions(run),
-        "restarts": services[service]["restarts"],
-        # the zero-step rule holds for the safety path, not for the planner (the robot
-        # drives on toward the goal while it is down): not applicable there
-        "speed_rule_ok": f["speed_rule_ok"] if stops else None,
-        "time_to_zero": f["time_to_zero"] if stops else None,
+        "restarts": s["services"][service]["restarts"],
         "steps_while_down": f["steps_while_down"],
         "window_seconds": f["window_seconds"],
         "recovery_seconds": f["recovery_seconds"],
         "time_to_goal": s["time_to_goal"],
         "objects_lost": len(f.get("library", {}).get("lost", [])),
-        "library_restore": f.get("library"),
         "records_dropped": s["recorder_dropped"],
+    }
+
+
+@pytest.mark.parametrize(("scenario", "service", "action"), list(cases()))
+def test_fault(
+    scenario: str, service: str, action: str, tmp_path: Path, matrix: list[dict[str, Any]]
+) -> None:
+    run, s, f = run_with_fault(scenario, service, action, tmp_path, "lockstep")
+    services = s["services"]
+    # the zero-step rule holds for the safety path, not for the planner (the robot drives
+    # on toward the goal while it is down): not applicable there
+    stops = action != "delay" and service != "planner"
+    row = matrix_row(run, s, f, service, action) | {
+        "speed_rule_ok": f["speed_rule_ok"] if stops else None,
+        "time_to_zero": f["time_to_zero"] if stops else None,
+        "library_restore": f.get("library"),
     }
     matrix.append(row)
 
@@ -281,9 +300,9 @@ def check_delayed(counters: dict[str, int]) -> None:
     assert counters.get("delayed", 0) >= 1 and counters.get("delay_ms") == 0
 
 
-def check_moves_are_answers(run: Run, f: dict[str, Any]) -> None:
-    """While the fault lasted, the robot moved only on an MPC answer to the pose of the
-    frame it was applied at."""
+def moving_steps_while_down(run: Run, f: dict[str, Any]) -> list[Step]:
+    """The steps applied while the fault of report ``f`` lasted that moved the robot (and
+    there were steps applied then)."""
     assert run.record is not None
     ev = FaultEvent(
         spec(f["service"], f["action"]),
@@ -292,16 +311,27 @@ def check_moves_are_answers(run: Run, f: dict[str, Any]) -> None:
     )
     down = steps_while_down(ev, applied_steps(run.record.truth))
     assert down, "no step was applied during the fault"
-    for step in down:
-        if step.speed > 1e-6:
-            answers = [
-                c
-                for c in run.record.commands
-                if c.frame_seq == step.frame_seq
-                and c.status in ("ok", "slack", "stuck")
-                and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3
-            ]
-            assert answers, step
+    return [step for step in down if step.speed > 1e-6]
+
+
+def drives_at(c: CommandRow, step: Step) -> bool:
+    """Whether command ``c`` asks for the speed the robot moved at in ``step`` (1 mm/s)."""
+    return abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3
+
+
+def check_moves_are_answers(run: Run, f: dict[str, Any]) -> None:
+    """While the fault lasted, the robot moved only on an MPC answer to the pose of the
+    frame it was applied at."""
+    assert run.record is not None
+    for step in moving_steps_while_down(run, f):
+        answers = [
+            c
+            for c in run.record.commands
+            if c.frame_seq == step.frame_seq
+            and c.status in ("ok", "slack", "stuck")
+            and drives_at(c, step)
+        ]
+        assert answers, step
 
 
 @pytest.mark.parametrize(
@@ -311,20 +341,8 @@ def test_fault_realtime(
     scenario: str, service: str, action: str, tmp_path: Path, matrix: list[dict[str, Any]]
 ) -> None:
     """The same fault in ``--clock realtime``: the timeouts stop the robot."""
-    run = Run(
-        RunSettings(
-            scenario=scenario,
-            clock="realtime",
-            max_time=60.0,
-            out=tmp_path,
-            wall_timeout=300.0,
-            faults=[spec(service, action)],
-        ),
-        progress=False,
-    )
-    s = run.execute()
+    run, s, f = run_with_fault(scenario, service, action, tmp_path, "realtime")
     assert run.record is not None
-    (f,) = s["faults"]
     services = s["services"]
     ev = FaultEvent(
         spec(service, action),
@@ -335,26 +353,12 @@ def test_fault_realtime(
     steps = applied_steps(run.record.truth)
     window = stop_window(service, POSE_TIMEOUT, GRID_TIMEOUT, COMMAND_TIMEOUT)
     rule = realtime_rule(ev, steps, window, PERIOD)
-    row = {
-        "case": f"{scenario}/{service}/{action}",
-        "clock": "realtime",
-        "injected": f["injected"],
-        "end_reason": s["end_reason"],
-        "survived": False,
-        "reached_goal": s["reached_goal"],
-        "collisions": max_collisions(run),
-        "restarts": services[service]["restarts"],
+    row = matrix_row(run, s, f, service, action) | {
         "speed_rule_ok": rule.ok if action != "delay" else None,
         "time_to_zero": None,
         "stop_window": window if action != "delay" else None,
         "moving_steps_while_down": rule.moving,
         "last_moving_after": rule.last_moving if action != "delay" else None,
-        "steps_while_down": f["steps_while_down"],
-        "window_seconds": f["window_seconds"],
-        "recovery_seconds": f["recovery_seconds"],
-        "time_to_goal": s["time_to_goal"],
-        "objects_lost": len(f.get("library", {}).get("lost", [])),
-        "records_dropped": s["recorder_dropped"],
     }
     matrix.append(row)
 
@@ -378,20 +382,12 @@ def check_delay_realtime(run: Run, f: dict[str, Any], counters: dict[str, int]) 
     the controller had published within the simulator's command timeout before it."""
     assert counters.get("delayed", 0) >= 1 and counters.get("delay_ms") == 0
     assert run.record is not None
-    ev = FaultEvent(
-        spec(f["service"], "delay"),
-        injected_wall=f["injected_wall"],
-        recovered_wall=f["recovered_wall"],
-    )
-    down = steps_while_down(ev, applied_steps(run.record.truth))
-    assert down, "no step was applied during the delay"
-    for step in down:
-        if step.speed > 1e-6:
-            answers = [
-                c
-                for c in run.record.commands
-                if step.end_wall - COMMAND_TIMEOUT - PERIOD <= c.wall_time <= step.end_wall
-                and c.status in ("ok", "slack")
-                and abs(math.hypot(c.vx, c.vy) - step.speed) < 1e-3
-            ]
-            assert answers, step
+    for step in moving_steps_while_down(run, f):
+        answers = [
+            c
+            for c in run.record.commands
+            if step.end_wall - COMMAND_TIMEOUT - PERIOD <= c.wall_time <= step.end_wall
+            and c.status in ("ok", "slack")
+            and drives_at(c, step)
+        ]
+        assert answers, step

@@ -38,6 +38,7 @@ from services.bus.zenoh_bus import Router, zenoh_config
 from services.foundation.stack import COMPOSE_DIR, parse_stack
 from services.supervisor.node import Supervisor
 from tests.conftest import Procs
+from tests.schemas.samples import velocity_command
 from tests.util import free_port, stack_ready, wait_for
 
 # -- listening sockets -------------------------------------------------------------------
@@ -57,38 +58,42 @@ def _addr(hex_addr: str) -> str:
     return f"{ip}:{int(port_hex, 16)}"
 
 
-def socket_table(pid: int) -> dict[int, tuple[str, str, str]]:
-    """inode -> (protocol, local address, state) from the process's network namespace."""
-    out: dict[int, tuple[str, str, str]] = {}
+def socket_table(pid: int) -> dict[int, tuple[str, str, str, str]]:
+    """inode -> (protocol, local address, state, remote address) from the process's
+    network namespace."""
+    out: dict[int, tuple[str, str, str, str]] = {}
     for proto in ("tcp", "tcp6", "udp", "udp6"):
         lines = Path(f"/proc/{pid}/net/{proto}").read_text().splitlines()[1:]
         for line in lines:
             f = line.split()
-            out[int(f[9])] = (proto, _addr(f[1]), f[3])
+            out[int(f[9])] = (proto, _addr(f[1]), f[3], _addr(f[2]))
     return out
 
 
-def listeners(pid: int) -> list[tuple[str, str]]:
-    """(protocol, local address) of every socket ``pid`` listens on: TCP in LISTEN,
-    UDP bound but not connected."""
+def open_sockets(pid: int) -> list[tuple[str, str, str, str]]:
+    """(protocol, local address, state, remote address) of every TCP or UDP socket ``pid``
+    has open (its unix and netlink sockets are left out)."""
     table = socket_table(pid)
     found = []
     for fd in Path(f"/proc/{pid}/fd").iterdir():
         try:
             target = fd.readlink().name
         except OSError:
-            continue
-        if not target.startswith("socket:["):
-            continue
-        entry = table.get(int(target[8:-1]))
-        if entry is None:
-            continue  # a unix or netlink socket
-        proto, addr, state = entry
-        if (proto.startswith("tcp") and state == TCP_LISTEN) or (
-            proto.startswith("udp") and state == UDP_UNCONNECTED
-        ):
-            found.append((proto, addr))
+            continue  # closed meanwhile
+        if target.startswith("socket:[") and (entry := table.get(int(target[8:-1]))):
+            found.append(entry)
     return found
+
+
+def listeners(pid: int) -> list[tuple[str, str]]:
+    """(protocol, local address) of every socket ``pid`` listens on: TCP in LISTEN,
+    UDP bound but not connected."""
+    return [
+        (proto, addr)
+        for proto, addr, state, _ in open_sockets(pid)
+        if (proto.startswith("tcp") and state == TCP_LISTEN)
+        or (proto.startswith("udp") and state == UDP_UNCONNECTED)
+    ]
 
 
 def is_loopback(addr: str) -> bool:
@@ -132,16 +137,7 @@ def test_the_default_stack_listens_on_loopback_only(tmp_path: Path, procs: Procs
     path.write_text(default_stack_text(tmp_path, router, api, dash))
     stack = parse_stack(path.read_text(), str(path), tmp_path)
     assert {s.name for s in stack.services} >= {"simulator", "controller", "dashboard"}
-    sup = procs.start(
-        "-m",
-        "services.supervisor",
-        "--stack",
-        str(path),
-        "--log-level",
-        "WARNING",
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    sup = procs.supervisor(path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{api}"
     wait_for(lambda: stack_ready(base), 180.0, "the default stack to come up")
     rows = httpx.get(base + "/services", timeout=5.0).json()
@@ -240,14 +236,7 @@ def test_with_authentication_forged_commands_never_reach_the_simulator(
     password_file(tmp_path, "semnav")
     ep = f"tcp/127.0.0.1:{router}"
     (tmp_path / "stack.toml").write_text(AUTH_STACK.format(router=router, api=api))
-    sup = procs.start(
-        "-m",
-        "services.supervisor",
-        "--stack",
-        str(tmp_path / "stack.toml"),
-        "--log-level",
-        "WARNING",
-    )
+    sup = procs.supervisor(tmp_path / "stack.toml")
     base = f"http://127.0.0.1:{api}"
 
     def up() -> bool:
@@ -265,17 +254,7 @@ def test_with_authentication_forged_commands_never_reach_the_simulator(
         assert all(p not in cmdline for p in USERS.values()), cmdline
     assert "--password-file" in Path(f"/proc/{sim_pid}/cmdline").read_text()
 
-    cmd = VelocityCommand(
-        vx=0.3,
-        vy=0.0,
-        omega=0.0,
-        status="ok",
-        solve_ms=1.0,
-        h=0.5,
-        pose_seq=0,
-        grid_seq=0,
-        frame_seq=0,
-    )
+    cmd = velocity_command(0.3, solve_ms=1.0, h=0.5, pose_seq=0, grid_seq=0, frame_seq=0)
     forged = 0
     # sessions without credentials, or with a guessed password: a client cannot open at
     # all (test above); a peer opens on its own but no link to the router is admitted,
@@ -384,9 +363,7 @@ def test_access_control_lets_only_the_controller_command(tmp_path: Path, users_f
         sim = bus("simulator", "semnav")
         inbox = sim.queue(CMD_VEL, maxlen=100_000)
         got: list[str] = []
-        cmd = VelocityCommand(
-            vx=0.1, vy=0.0, omega=0.0, status="ok", solve_ms=1.0, h=None, pose_seq=0, grid_seq=-1
-        )
+        cmd = velocity_command(0.1, solve_ms=1.0, pose_seq=0)
         ctl = bus("controller", "controller").publisher(CMD_VEL)
         dash = bus("dashboard", "dashboard").publisher(CMD_VEL)
 
@@ -494,18 +471,7 @@ def test_tls_with_a_self_signed_ca(tls_router: tuple[int, Path]) -> None:
             pub = a.publisher(CMD_VEL)
 
             def through(pub: Any = pub, box: Any = box) -> VelocityCommand | None:
-                pub.put(
-                    VelocityCommand(
-                        vx=0.2,
-                        vy=0.0,
-                        omega=0.0,
-                        status="ok",
-                        solve_ms=1.0,
-                        h=None,
-                        pose_seq=0,
-                        grid_seq=-1,
-                    )
-                )
+                pub.put(velocity_command(0.2, solve_ms=1.0, pose_seq=0))
                 got: VelocityCommand | None = box.take()
                 return got
 

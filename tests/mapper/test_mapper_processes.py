@@ -27,13 +27,13 @@ from schemas.messages import (
     ServiceStatus,
     SimControl,
     TruthObject,
-    VelocityCommand,
 )
 from services.bus import Bus, BusConfig, Latest, Queue, open_bus
 from services.mapper.integration import ObjectMap
 from services.mapper.persistence import load_snapshot
 from tests.conftest import Procs
 from tests.mapper.test_mapper_node import observation_message, scene_frame
+from tests.schemas.samples import velocity_command
 from tests.util import wait_for
 
 SNAPSHOT_EVERY = 3
@@ -46,18 +46,11 @@ MAX_FRAMES = 80
 
 
 def _start_mapper(procs: Procs, router: str, snapshot: Path, every: int) -> None:
-    procs.start(
-        "-m",
-        "services.mapper",
-        "--connect",
+    procs.service(
+        "mapper",
         router,
-        "--log-level",
-        "WARNING",
-        "--set",
         f"snapshot_path={str(snapshot)!r}",
-        "--set",
         f"snapshot_every={every}",
-        "--set",
         "run_id='one-stack-start'",  # a restart inside the same run
     )
 
@@ -177,44 +170,18 @@ def test_scene_change_pushed_drawer_is_replaced_walls_stay(
     libraries = test_bus.queue(OBJECTS, maxlen=1000)
     status = test_bus.latest(status_topic("mapper"))
     view = test_bus.liveliness()
-    procs.start(
-        "-m",
-        "services.mapper",
-        "--connect",
-        router,
-        "--log-level",
-        "WARNING",
-        "--set",
-        f"snapshot_path={str(tmp_path / 'library.msgpack')!r}",
-        "--set",
-        f"depth_range={OBSERVATION_RANGE}",
+    snapshot = tmp_path / "library.msgpack"
+    procs.service(
+        "mapper", router, f"snapshot_path={str(snapshot)!r}", f"depth_range={OBSERVATION_RANGE}"
     )
-    procs.start(
-        "-m",
-        "services.perception",
-        "--connect",
+    procs.service("perception", router, f"depth_cutoff={OBSERVATION_RANGE}")
+    procs.service(
+        "simulator",
         router,
-        "--log-level",
-        "WARNING",
-        "--set",
-        f"depth_cutoff={OBSERVATION_RANGE}",
-    )
-    procs.start(
-        "-m",
-        "services.simulator",
-        "--connect",
-        router,
-        "--log-level",
-        "WARNING",
-        "--set",
         "scenario=scene_change",
-        "--set",
         "clock=lockstep",
-        "--set",
         "camera.width=320",
-        "--set",
         "camera.height=240",
-        "--set",
         "start_paused=true",
     )
     with open_bus("controller", BusConfig(connect=[router])) as controller:
@@ -257,19 +224,7 @@ def test_scene_change_pushed_drawer_is_replaced_walls_stay(
             )
             runs.append((truth, library))
             vx = 0.4 if truth.robot.x < STOP_X else 0.0
-            commands.put(
-                VelocityCommand(
-                    vx=vx,
-                    vy=0.0,
-                    omega=0.0,
-                    status="ok",
-                    solve_ms=0.0,
-                    h=None,
-                    pose_seq=n,
-                    grid_seq=-1,
-                    frame_seq=n,
-                )
-            )
+            commands.put(velocity_command(vx, pose_seq=n, frame_seq=n))
             if replaced_at is None and _respawned(runs):
                 replaced_at = n
             if replaced_at is not None and n >= replaced_at + 5:

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from schemas.keys import CMD_VEL, OBJECTS, SIM_EVENTS, SIM_TRUTH
-from schemas.messages import GroundTruth, ObjectLibrary, Pose, SimEvent, VelocityCommand
+from schemas.messages import GroundTruth, ObjectLibrary, Pose, SimEvent
 from services.bus import FakeBus, FakeHub
 from services.cli import main
 from services.foundation.scenario import GoalSpec
@@ -25,7 +25,9 @@ from services.runner.commands import (
 )
 from services.runner.findings import Finding, findings_2, findings_4
 from services.runner.progress import ProgressSettings, ProgressTracker, RunJudge, within_goal
-from services.runner.record import CommandRow, LibraryRow, ObjectRow, RunRecord, TruthRow
+from services.runner.record import LibraryRow, ObjectRow, RunRecord
+from tests.runner.rows import command_row, truth_row
+from tests.schemas.samples import velocity_command
 
 GOAL = GoalSpec(position=(5.0, 0.0), tolerance=0.2)
 RULE = ProgressSettings(stuck_after=10.0, min_progress=0.05)
@@ -117,8 +119,8 @@ def test_the_end_cuts_the_libraries_and_objects_with_the_truth() -> None:
     rec = RunRecord(robot_radius=0.25, goal=GOAL.position, goal_tolerance=GOAL.tolerance)
     for k in range(8):
         t = DT * k
-        rec.truth.append(TruthRow(t, k, 0.1 * k, 0.0, 0.0, 0, 1.0, 100.0 + t, {}))
-        rec.commands.append(CommandRow(t, k, 0.5, 0.0, 0.0, "ok", 1.0, 1.0, 100.0 + t))
+        rec.truth.append(truth_row(t, k, 100.0 + t, x=0.1 * k))
+        rec.commands.append(command_row(t, k, 100.0 + t, vx=0.5, h=1.0))
         rec.libraries.append(LibraryRow(t, k, 100.0 + t, "mapper", (0,), {0: (k + 1, 0.9)}))
         rec.objects.append(ObjectRow(t, 0, "drawer", 1, 0.9, 1.0, 0.0))
     capture = RunCapture(FakeBus("run", FakeHub()), rec)
@@ -136,8 +138,8 @@ def test_the_end_waits_for_the_library_of_the_last_frame() -> None:
     rec = RunRecord(robot_radius=0.25, goal=GOAL.position, goal_tolerance=GOAL.tolerance)
     for k in range(6):
         t = DT * k
-        rec.truth.append(TruthRow(t, k, 0.1 * k, 0.0, 0.0, 0, 1.0, 100.0 + t, {}))
-        rec.commands.append(CommandRow(t, k, 0.5, 0.0, 0.0, "ok", 1.0, 1.0, 100.0 + t))
+        rec.truth.append(truth_row(t, k, 100.0 + t, x=0.1 * k))
+        rec.commands.append(command_row(t, k, 100.0 + t, vx=0.5, h=1.0))
         if k < 5:
             rec.libraries.append(LibraryRow(t, k, 100.0 + t, "mapper", (), {}))
     capture = RunCapture(FakeBus("run", hub), rec)
@@ -176,17 +178,8 @@ def test_the_recorder_ends_a_run_stuck_at_the_frame_the_rule_says() -> None:
             )
         )
         cmds.put(
-            VelocityCommand(
-                stamp=DT * k,
-                frame_seq=k,
-                vx=0.0,
-                vy=0.0,
-                omega=0.0,
-                status="goal_reached",
-                solve_ms=0.0,
-                h=1.0,
-                pose_seq=k,
-                grid_seq=k,
+            velocity_command(
+                status="goal_reached", h=1.0, pose_seq=k, grid_seq=k, stamp=DT * k, frame_seq=k
             )
         )
         end = recorder.poll()
