@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
+from typing import Any
 
 import numpy as np
 import osqp
@@ -27,13 +28,15 @@ import scipy.sparse as sp
 from proxsuite import proxqp
 from scipy.optimize import LinearConstraint, minimize
 
+import services.controller.mpc as mpc_module
 from benchmarks.common import Column, RatioRow, Table, median, percentile
 from benchmarks.common import record as record_figure
 from benchmarks.common import timed as timed_calls
 from services.controller.barrier import DiskBarrier
 from services.controller.config import ControllerSettings
+from services.controller.errors import NoSolutionFoundError
 from services.controller.mpc import MpcCbf
-from services.controller.qp import QpProblem, QpWarmStart, build_qp, rollout, solve_qp
+from services.controller.qp import QpProblem, QpWarmStart, build_qp, solve_qp
 
 BARRIER = DiskBarrier(((0.0, 0.0),), (0.5,), slope=3.0, bias=0.75, cutoff=1.8)
 START = np.array([-3.0, 0.05, 0.0])
@@ -55,42 +58,58 @@ class Case:
 
 
 def record(settings: ControllerSettings, steps: int = 80) -> tuple[list[Case], list[float]]:
-    """Closed loop; capture every step's first (hard) QP and warm start, and step times."""
+    """Closed loop; capture every step's first (hard) QP and warm start, and step times.
+
+    The QPs are the controller's own: the module's ``build_qp`` and the instance's
+    ``_warm_start`` are wrapped for the recording, so nothing of the step is re-implemented.
+    """
     mpc = MpcCbf(settings)
     cases: list[Case] = []
     step_ms: list[float] = []
     captured: list[tuple[QpProblem, QpWarmStart | None]] = []
-    original = mpc._solve
+    build = mpc_module.build_qp
+    warm_start = mpc._warm_start
 
-    def spy(
-        x: np.ndarray,
-        goal: np.ndarray,
-        ubar: np.ndarray,
-        barrier: DiskBarrier,
-        shift: bool,
-        reference: np.ndarray | None = None,
-    ) -> tuple[QpProblem, object, int, str]:
-        xbar = rollout(x, ubar, settings.dt)
-        x_ref = np.empty((settings.horizon + 1, 3))
-        x_ref[:, :2] = goal[:2] if reference is None else reference
-        aim = goal[:2] if reference is None else reference[-1]
-        x_ref[:, 2] = mpc._heading_reference(x, xbar, ubar, goal, aim)
-        problem = build_qp(x, x_ref, xbar, ubar, barrier, settings)
-        captured.append((problem, mpc._warm_start(problem, shift)))
-        return original(x, goal, ubar, barrier, shift, reference)
+    def build_spy(*args: Any, **kwargs: Any) -> QpProblem:
+        problem = build(*args, **kwargs)
+        captured.append((problem, None))
+        return problem
 
-    mpc._solve = spy  # type: ignore[method-assign,assignment]
-    x = START.copy()
-    for _ in range(steps):
-        captured.clear()
-        result = mpc.step(x, GOAL, BARRIER)
-        step_ms.append(result.solve_ms)
-        problem, warm = captured[0]
-        cases.append(Case(x, problem.x_ref, problem.xbar, problem.ubar, warm, problem))
-        x = x + settings.dt * result.u
-        if np.linalg.norm(x[:2] - GOAL) < settings.goal_tolerance:
-            break
+    def warm_spy(problem: QpProblem, shift: bool) -> QpWarmStart | None:
+        warm = warm_start(problem, shift)
+        if captured and captured[-1][0] is problem:
+            captured[-1] = (problem, warm)
+        return warm
+
+    mpc_module.build_qp = build_spy  # type: ignore[assignment]
+    mpc._warm_start = warm_spy  # type: ignore[method-assign]
+    try:
+        x = START.copy()
+        for _ in range(steps):
+            captured.clear()
+            result = mpc.step(x, GOAL, BARRIER)
+            step_ms.append(result.solve_ms)
+            problem, warm = captured[0]
+            cases.append(Case(x, problem.x_ref, problem.xbar, problem.ubar, warm, problem))
+            x = x + settings.dt * result.u
+            if np.linalg.norm(x[:2] - GOAL) < settings.goal_tolerance:
+                break
+    finally:
+        mpc_module.build_qp = build
     return cases, step_ms
+
+
+def dense_solvable(cases: list[Case], max_iter: int) -> list[Case]:
+    """The cases ProxSuite dense solves cold within ``max_iter`` (every peer is compared
+    with it, so a QP it fails has no reference)."""
+    kept = []
+    for c in cases:
+        try:
+            solve_qp(c.problem, max_iter=max_iter)
+        except NoSolutionFoundError:
+            continue
+        kept.append(c)
+    return kept
 
 
 def timed(repeats: int, fn: Callable[..., object], *args: object, **kwargs: object) -> list[float]:
@@ -161,11 +180,15 @@ def main() -> None:
     )
     peers_rows = []
     target_line = ""
+    dropped: list[str] = []
     for T in (10, 20, 40):
         settings = ControllerSettings(horizon=T)
-        cases, step_ms = record(settings)
-        build, cold, warm, total = [], [], [], []
+        recorded, step_ms = record(settings)
         r, it = args.repeats, settings.max_iter
+        cases = dense_solvable(recorded, it)
+        if len(cases) < len(recorded):
+            dropped.append(f"T = {T}: {len(recorded) - len(cases)} of {len(recorded)}")
+        build, cold, warm, total = [], [], [], []
         for c in cases:
             b_ms = timed(r, build_qp, c.x_t, c.x_ref, c.xbar, c.ubar, BARRIER, settings)
             c_ms = timed(r, solve_qp, c.problem, max_iter=it)
@@ -209,6 +232,11 @@ def main() -> None:
 
     print()
     print(target_line)
+    if dropped:
+        print(
+            "QPs ProxSuite dense does not solve cold within max_iter (the controller's sparse "
+            "backend solved them), left out of the tables: " + "; ".join(dropped)
+        )
     print("\npeers on identical QPs: solve median (ms), ratio to ProxSuite dense cold,")
     print("largest relative objective difference to ProxSuite dense")
     peers = Table(
@@ -265,8 +293,8 @@ def figure3(repeats: int) -> None:
     for k in ("step", "dense", "sparse", "condensed", "osqp"):
         label = {
             "step": "MpcCbf.step (build, solve, rounds, accept)",
-            "dense": "ProxSuite dense, warm (the controller's)",
-            "sparse": "ProxSuite sparse, warm (incl. CSC conversion)",
+            "dense": "ProxSuite dense, warm (qp_backend=dense)",
+            "sparse": "ProxSuite sparse, warm (the default backend)",
             "condensed": "ProxSuite dense on the condensed QP, warm",
             "osqp": "OSQP (matrices prepared outside)",
         }[k]
