@@ -82,10 +82,11 @@ PATIENT_LOCKSTEP: dict[str, dict[str, str | int | float | bool]] = {
     },
 }
 """Wall-time waits of an episode, s: the defaults (the simulator waits 2 s for a command,
-the controller 1 s for a frame's grid and then 0.5 s for its path, 0.5 s for a pose before its timer sends a zero
-command, a grid older than 3 s is stale) turn a stage slowed by a loaded machine into a
-zero step or an extra command, so the record would depend on the load; with these it
-depends on the episode only (a dead stage still ends it: the run's wall_timeout)."""
+the controller 1 s for a frame's grid and then 0.5 s for its path, 0.5 s for a pose
+before its timer sends a zero command, a grid older than 3 s is stale) turn a stage
+slowed by a loaded machine into a zero step or an extra command, so the record would
+depend on the load; with these it depends on the episode only (a dead stage still ends
+it: the run's wall_timeout)."""
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import math
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -10,15 +10,22 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from services.runner.evaluation.summary import number
 
 Row = dict[str, Any]
 
 
-def _f(v: Any) -> float | None:
-    if v is None or v == "":
-        return None
-    x = float(v)
-    return x if math.isfinite(x) else None
+def _finish(fig: Figure, axes: Iterable[Axes], path: Path) -> None:
+    """Legends on the axes that have labelled artists, then ``fig`` saved to ``path``."""
+    for ax in axes:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _pct(rate: dict[str, Any]) -> str:
@@ -67,11 +74,7 @@ def success_plot(summary: dict[str, Any], path: Path) -> None:
         ax.set_ylim(0, 1.05)
         ax.set_ylabel("success rate (95 % Wilson)")
         ax.set_title(f"noise: {noise}")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, axes[0], path)
 
 
 def clearance_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None:
@@ -85,8 +88,8 @@ def clearance_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None
                 for r in rows
                 if r["controller"] == ctrl
                 and r["noise"] == noise
-                and (s := _f(r.get("min_clearance_static"))) is not None
-                and (d := _f(r.get("min_clearance_dynamic"))) is not None
+                and (s := number(r.get("min_clearance_static"))) is not None
+                and (d := number(r.get("min_clearance_dynamic"))) is not None
             ]
             if pts:
                 ax.scatter([p[0] for p in pts], [p[1] for p in pts], s=14, label=ctrl, alpha=0.7)
@@ -96,18 +99,14 @@ def clearance_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None
                 v
                 for r in rows
                 for k in ("min_clearance_static", "min_clearance_dynamic")
-                if (v := _f(r.get(k))) is not None
+                if (v := number(r.get(k))) is not None
             ]
         )
         ax.plot([0, lim], [0, lim], "k:", lw=0.8)
         ax.set_xlabel("min clearance to likely-static objects, m")
         ax.set_ylabel("min clearance to likely-dynamic objects, m")
         ax.set_title(f"noise: {noise}; above the line: more room from dynamic", fontsize=9)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, axes[0], path)
 
 
 def ttg_cdf_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None:
@@ -122,8 +121,8 @@ def ttg_cdf_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None:
                 t / o
                 for r in rs
                 if r.get("end_reason") == "goal_reached"
-                and (t := _f(r.get("time_to_goal"))) is not None
-                and (o := _f(r.get("optimal_time")))
+                and (t := number(r.get("time_to_goal"))) is not None
+                and (o := number(r.get("optimal_time")))
             )
             ys = [(i + 1) / len(rs) for i in range(len(ratio))]  # failures never arrive
             ax.step(
@@ -136,11 +135,7 @@ def ttg_cdf_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None:
     ax.set_xlabel("time to goal / optimal time")
     ax.set_ylabel("fraction of episodes at the goal")
     ax.set_ylim(0, 1.02)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, [ax], path)
 
 
 def write_report(

@@ -32,7 +32,8 @@ MEANS = (
 )
 
 
-def _f(v: Any) -> float | None:
+def number(v: Any) -> float | None:
+    """A row's value as a finite float; None for a missing, empty or non-finite one."""
     if v is None or v == "":
         return None
     x = float(v)
@@ -49,7 +50,7 @@ def stuck_or_infeasible(r: Row) -> bool:
     The paper's classic-MPC failure: stuck (or out of time) or its QP infeasible
     (the braking fallback ran at least once).
     """
-    return r.get("end_reason") in ("stuck", "timeout") or (_f(r.get("fallback_steps")) or 0) > 0
+    return r.get("end_reason") in ("stuck", "timeout") or (number(r.get("fallback_steps")) or 0) > 0
 
 
 def group_stats(rows: list[Row]) -> dict[str, Any]:
@@ -63,7 +64,7 @@ def group_stats(rows: list[Row]) -> dict[str, Any]:
     rates["stuck_or_infeasible"] = wilson(sum(1 for r in rows if stuck_or_infeasible(r)), n)
     means: dict[str, Any] = {}
     for key in MEANS:
-        vals = [_f(r.get(key)) for r in rows]
+        vals = [number(r.get(key)) for r in rows]
         if key in ("time_to_goal", "path_efficiency"):
             vals = [v for v, r in zip(vals, rows, strict=True) if _success(r)]
         means[key] = bootstrap_mean([v for v in vals if v is not None])
@@ -106,12 +107,12 @@ def paired(rows: list[Row], controllers: list[str], noises: list[str]) -> list[d
                         [_success(x) for x, _ in pairs], [_success(y) for _, y in pairs]
                     ),
                     "clearance_static_difference": paired_difference(
-                        [_f(x.get("min_clearance_static")) for x, _ in pairs],
-                        [_f(y.get("min_clearance_static")) for _, y in pairs],
+                        [number(x.get("min_clearance_static")) for x, _ in pairs],
+                        [number(y.get("min_clearance_static")) for _, y in pairs],
                     ),
                     "clearance_dynamic_difference": paired_difference(
-                        [_f(x.get("min_clearance_dynamic")) for x, _ in pairs],
-                        [_f(y.get("min_clearance_dynamic")) for _, y in pairs],
+                        [number(x.get("min_clearance_dynamic")) for x, _ in pairs],
+                        [number(y.get("min_clearance_dynamic")) for _, y in pairs],
                     ),
                 }
             )
@@ -139,7 +140,10 @@ def findings(rows: list[Row], noises: list[str]) -> list[dict[str, Any]]:
             and r["noise"] == noise
             and r.get("end_reason") != "error"
         ]
-        both = [(_f(r.get("min_clearance_dynamic")), _f(r.get("min_clearance_static"))) for r in oa]
+        both = [
+            (number(r.get("min_clearance_dynamic")), number(r.get("min_clearance_static")))
+            for r in oa
+        ]
         diff = paired_difference([d for d, _ in both], [s for _, s in both])
         vs_naive = next((p for p in paired(rows, ["object-aware", "naive"], [noise])), None)
         nd = vs_naive["clearance_dynamic_difference"] if vs_naive else bootstrap_mean([])
@@ -163,7 +167,7 @@ def findings(rows: list[Row], noises: list[str]) -> list[dict[str, Any]]:
             and r["controller"] == "object-aware"
             and r.get("end_reason") != "error"
         ]
-        col = wilson(sum(1 for r in push if int(_f(r.get("collisions")) or 0) > 0), len(push))
+        col = wilson(sum(1 for r in push if int(number(r.get("collisions")) or 0) > 0), len(push))
         verdict = (
             "no data"
             if not push
@@ -236,14 +240,14 @@ def summarise(
         groups.append({"controller": ctrl, "noise": noise, "family": family, **group_stats(rs)})
     for (ctrl, noise), rs in sorted(_by(rows, "controller", "noise").items()):
         groups.append({"controller": ctrl, "noise": noise, "family": "all", **group_stats(rs)})
-    walls = [w for r in rows if (w := _f(r.get("wall_time"))) is not None]
-    runs = [w for r in rows if (w := _f(r.get("run_wall_time"))) is not None]
-    over = [w for r in rows if (w := _f(r.get("overhead"))) is not None]
+    walls = [w for r in rows if (w := number(r.get("wall_time"))) is not None]
+    runs = [w for r in rows if (w := number(r.get("run_wall_time"))) is not None]
+    over = [w for r in rows if (w := number(r.get("overhead"))) is not None]
     ratio = [
         o / w
         for r in rows
-        if (o := _f(r.get("overhead"))) is not None
-        and (w := _f(r.get("run_wall_time"))) is not None
+        if (o := number(r.get("overhead"))) is not None
+        and (w := number(r.get("run_wall_time"))) is not None
         and w > 0
     ]
     return {

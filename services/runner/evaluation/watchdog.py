@@ -14,21 +14,13 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 
 
-def _alive(pid: int) -> bool:
+def _exists(kill: Callable[[int, int], None], ident: int) -> bool:
+    """Whether signal 0 through ``kill`` (os.kill, os.killpg) finds ``ident``."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _group_alive(pgid: int) -> bool:
-    try:
-        os.killpg(pgid, 0)
+        kill(ident, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
@@ -39,14 +31,14 @@ def _group_alive(pgid: int) -> bool:
 def main(argv: list[str]) -> int:
     """``PARENT PGID``: SIGTERM process group PGID once PARENT is gone; the exit code."""
     parent, pgid = int(argv[0]), int(argv[1])
-    while _group_alive(pgid):
-        if not _alive(parent):
+    while _exists(os.killpg, pgid):
+        if not _exists(os.kill, parent):
             try:
                 os.killpg(pgid, signal.SIGTERM)
                 deadline = time.monotonic() + 20.0
-                while _group_alive(pgid) and time.monotonic() < deadline:
+                while _exists(os.killpg, pgid) and time.monotonic() < deadline:
                     time.sleep(0.2)
-                if _group_alive(pgid):
+                if _exists(os.killpg, pgid):
                     os.killpg(pgid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
