@@ -48,6 +48,13 @@ class _Model(BaseModel):
     )
 
 
+def _same_shape(model: BaseModel, name: str, reference: str) -> None:
+    """Refuse ``model`` when array field ``name`` has another shape than ``reference``."""
+    array, ref = getattr(model, name), getattr(model, reference)
+    if array.shape != ref.shape:
+        raise ValueError(f"{name}: shape {array.shape} differs from {reference} {ref.shape}")
+
+
 class Pose(_Model):
     """Planar pose of the robot base in the world frame."""
 
@@ -232,10 +239,7 @@ class Tsdf(_Model):
 
     @model_validator(mode="after")
     def _shapes(self) -> Self:
-        if self.distance.shape != self.weight.shape:
-            raise ValueError(
-                f"weight: shape {self.weight.shape} differs from distance {self.distance.shape}"
-            )
+        _same_shape(self, "weight", "distance")
         return self
 
 
@@ -325,10 +329,7 @@ class CbfGrid(Message):
 
     @model_validator(mode="after")
     def _shapes(self) -> Self:
-        if self.h.shape != self.object_id.shape:
-            raise ValueError(
-                f"object_id: shape {self.object_id.shape} differs from h {self.h.shape}"
-            )
+        _same_shape(self, "object_id", "h")
         return self
 
 

@@ -58,6 +58,12 @@ def check_endpoints(v: list[str]) -> list[str]:
     return v
 
 
+def _both_or_neither(model: BaseModel, first: str, second: str) -> None:
+    """Refuse ``model`` when exactly one of the optional fields ``first``, ``second`` is set."""
+    if (getattr(model, first) is None) != (getattr(model, second) is None):
+        raise ValueError(f"{first} and {second}: give both or neither")
+
+
 class BusConfig(BaseModel):
     """How a service joins the bus."""
 
@@ -125,8 +131,7 @@ class BusConfig(BaseModel):
 
     @model_validator(mode="after")
     def _credentials(self) -> Self:
-        if (self.user is None) != (self.password is None):
-            raise ValueError("user and password: give both or neither")
+        _both_or_neither(self, "user", "password")
         return self
 
 
@@ -179,10 +184,8 @@ class RouterConfig(BaseModel):
 
     @model_validator(mode="after")
     def _pairs(self) -> Self:
-        if (self.user is None) != (self.password_file is None):
-            raise ValueError("user and password_file: give both or neither")
-        if (self.tls_certificate is None) != (self.tls_private_key is None):
-            raise ValueError("tls_certificate and tls_private_key: give both or neither")
+        _both_or_neither(self, "user", "password_file")
+        _both_or_neither(self, "tls_certificate", "tls_private_key")
         uses_tls = any(ep.startswith("tls/") for ep in self.listen)
         if uses_tls and self.tls_certificate is None:
             raise ValueError("listen: tls/ endpoints need tls_certificate and tls_private_key")
