@@ -13,7 +13,6 @@ import numpy as np
 import numpy.typing as npt
 
 from services.cbf.compose import (
-    I32,
     CbfGridResult,
     GroupField,
     Members,
@@ -25,8 +24,9 @@ from services.cbf.compose import (
 )
 from services.cbf.config import CbfSettings
 from services.cbf.errors import CbfError
-from services.cbf.objects import F64, CbfObject, check_extent, grid_geometry, validate_object
+from services.cbf.objects import CbfObject, check_extent, grid_geometry, validate_object
 from services.cbf.surface import SurfaceWindow, sample_surface
+from services.foundation.arrays import FloatArray, Int32Array
 
 
 def _same_array(a: npt.NDArray[np.generic], b: npt.NDArray[np.generic]) -> bool:
@@ -78,8 +78,8 @@ class GridBuilder:
         self._seen: dict[int, _Seen] = {}
         self._fields: list[tuple[tuple[float, float], Members, GroupField]] = []
         self._key: tuple[object, ...] | None = None
-        self._h: F64 | None = None
-        self._ids: I32 | None = None
+        self._h: FloatArray | None = None
+        self._ids: Int32Array | None = None
         self.rebuilt = self.reused = self.transforms = 0
 
     def build(self, objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridResult:

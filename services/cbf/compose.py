@@ -56,34 +56,30 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-import numpy.typing as npt
 from scipy import ndimage
 
 from services.cbf.config import CbfSettings
 from services.cbf.objects import (
-    F32,
-    F64,
     CbfObject,
     grid_geometry,
     object_slope_bias,
     validate_library,
 )
 from services.cbf.surface import SurfaceWindow, sample_surface
-
-I32 = npt.NDArray[np.int32]
+from services.foundation.arrays import Float32Array, FloatArray, Int32Array
 
 
 @dataclass(frozen=True, eq=False)
 class CbfGridResult:
     """The CBF on a 2D grid; ``h[iy, ix]`` is at ``origin + (ix, iy) * resolution``."""
 
-    origin: F64
+    origin: FloatArray
     """(2,) world-frame xy of the centre of cell [0, 0], m."""
     resolution: float
     """Cell size, m."""
-    h: F32
+    h: Float32Array
     """(ny, nx) CBF value, indexed [iy, ix]; < 0 unsafe, == cutoff far from everything."""
-    object_id: I32
+    object_id: Int32Array
     """(ny, nx) id of the object attaining the minimum, -1 where h is at the cutoff."""
     mode: Literal["semantic", "geometric"]
     """Which CBF this is (settings.mode)."""
@@ -103,9 +99,9 @@ class GroupField:
     wy1: int
     wx0: int
     wx1: int
-    h: F64
+    h: FloatArray
     """(wy1 - wy0, wx1 - wx0) the group's h_i."""
-    ids: I32 | int
+    ids: Int32Array | int
     """Object attaining it per cell, or the one id of a one-object group."""
 
 
@@ -152,7 +148,7 @@ def group_field(
         surface[sl] |= w.mask
     if owner is None:
         dist = ndimage.distance_transform_edt(~surface, sampling=res)
-        ids: I32 | int = members[0][0]
+        ids: Int32Array | int = members[0][0]
     else:
         dist, (niy, nix) = ndimage.distance_transform_edt(
             ~surface, sampling=res, return_indices=True
@@ -162,7 +158,10 @@ def group_field(
 
 
 def apply_group(
-    h: F64, object_id: I32, f: GroupField, box: tuple[int, int, int, int] | None = None
+    h: FloatArray,
+    object_id: Int32Array,
+    f: GroupField,
+    box: tuple[int, int, int, int] | None = None,
 ) -> None:
     """Step 5 for one group: take its term where it is below the current minimum.
 
@@ -217,8 +216,8 @@ def build_grid(objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridRe
 
 
 def compose_box(
-    h: F64,
-    object_id: I32,
+    h: FloatArray,
+    object_id: Int32Array,
     fields: Sequence[GroupField],
     box: tuple[int, int, int, int],
     cutoff: float,

@@ -13,13 +13,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
 from services.cbf.config import CbfSettings
 from services.cbf.errors import CbfError
-
-F64 = npt.NDArray[np.float64]
-F32 = npt.NDArray[np.float32]
+from services.foundation.arrays import Float32Array, FloatArray
 
 SNAP = 1e-6
 """Fractional-index tolerance: a sample this close to a lattice node sits on it."""
@@ -35,13 +32,13 @@ class CbfObject:
     """Stationarity class s: 1 likely-static, 0 likely-dynamic."""
     consistency: float
     """Consistency estimate E[v] in [0, 1]."""
-    origin: F64
+    origin: FloatArray
     """(3,) world-frame centre of voxel [0, 0, 0], m."""
     voxel_size: float
     """Voxel edge length, m."""
-    distance: F32
+    distance: Float32Array
     """(nx, ny, nz) signed distance indexed [ix, iy, iz], m, positive outside."""
-    weight: F32
+    weight: Float32Array
     """(nx, ny, nz) integration weight, 0 = unobserved."""
 
 
@@ -63,7 +60,9 @@ def _xy_extent(obj: CbfObject) -> tuple[float, float, float, float]:
     return x0, x0 + (nx - 1) * v, y0, y0 + (ny - 1) * v
 
 
-def grid_geometry(objects: Sequence[CbfObject], settings: CbfSettings) -> tuple[F64, int, int]:
+def grid_geometry(
+    objects: Sequence[CbfObject], settings: CbfSettings
+) -> tuple[FloatArray, int, int]:
     """Grid ``(origin (2,), nx, ny)`` covering every voxel grid plus the margin.
 
     The origin is a multiple of the resolution. Assumes a validated library.

@@ -16,7 +16,8 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from services.cbf.config import CbfSettings
-from services.cbf.objects import F32, F64, SNAP, CbfObject
+from services.cbf.objects import SNAP, CbfObject
+from services.foundation.arrays import Float32Array, FloatArray
 
 BoolArr = npt.NDArray[np.bool_]
 
@@ -42,7 +43,7 @@ class SurfaceWindow:
 
 def axis_samples(
     grid_o: float, res: float, n_grid: int, vox_o: float, v: float, n_vox: int
-) -> tuple[int, npt.NDArray[np.intp], npt.NDArray[np.intp], F64] | None:
+) -> tuple[int, npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray] | None:
     """Grid cells inside the voxel extent on one axis and their bilinear stencil."""
     lo = math.ceil((vox_o - grid_o) / res - SNAP)
     hi = math.floor((vox_o + (n_vox - 1) * v - grid_o) / res + SNAP)
@@ -68,10 +69,10 @@ def fill_enclosed(mask: BoolArr) -> BoolArr:
 
 
 def bilinear_zero_level(
-    dist: F32,
+    dist: Float32Array,
     seen: BoolArr,
-    stencil_x: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], F64],
-    stencil_y: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], F64],
+    stencil_x: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray],
+    stencil_y: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray],
     threshold: float,
 ) -> BoolArr:
     """(mx, my): some band layer's observed-only bilinear value is <= threshold.
@@ -107,7 +108,7 @@ def bilinear_zero_level(
 
 
 def sample_surface(
-    obj: CbfObject, settings: CbfSettings, origin: F64, nx: int, ny: int
+    obj: CbfObject, settings: CbfSettings, origin: FloatArray, nx: int, ny: int
 ) -> SurfaceWindow | None:
     """The object's zero-level set (steps 1-3 of the module docstring) on the grid.
 

@@ -10,11 +10,9 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-from numpy.typing import NDArray
 
 from services.controller.errors import ControllerError
-
-FloatArray = NDArray[np.float64]
+from services.foundation.arrays import FloatArray
 
 
 @runtime_checkable

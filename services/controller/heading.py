@@ -13,11 +13,9 @@ References are unwrapped next to the current heading, so the robot never turns t
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
 from services.controller.config import ControllerSettings
-
-FloatArray = NDArray[np.float64]
+from services.foundation.arrays import FloatArray
 
 
 def heading_reference(

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from services.controller.barrier import Barrier, evaluate_barrier
 from services.controller.config import ControllerSettings
@@ -46,8 +46,8 @@ from services.controller.qp import (
     solve_qp,
 )
 from services.controller.recovery import first_step_scale, recovery_command
+from services.foundation.arrays import FloatArray
 
-FloatArray = NDArray[np.float64]
 MpcStatus = Literal["ok", "slack", "fallback", "recover"]
 
 

@@ -20,8 +20,8 @@ import numpy as np
 import numpy.typing as npt
 
 from services.controller.errors import ControllerError
+from services.foundation.arrays import FloatArray
 
-F64 = npt.NDArray[np.float64]
 BACK_WINDOW = 0.5
 """m: the projection may move back along the path by at most this between steps."""
 
@@ -30,9 +30,9 @@ BACK_WINDOW = 0.5
 class PathGeometry:
     """A polyline with its arc lengths."""
 
-    points: F64
+    points: FloatArray
     """(N,2) waypoints, world frame, m (N >= 2)."""
-    s: F64
+    s: FloatArray
     """(N,) arc length at each waypoint, m; s[0] = 0."""
 
     @classmethod
@@ -77,7 +77,7 @@ class PathGeometry:
         i = int(np.argmin(dist))
         return float(s0[i] + t[i] * seg_len[i])
 
-    def at(self, s: npt.ArrayLike) -> F64:
+    def at(self, s: npt.ArrayLike) -> FloatArray:
         """Points (M,2) at arc lengths s (M,), clamped to [0, length]."""
         ss = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.length)
         x = np.interp(ss, self.s, self.points[:, 0])
@@ -104,7 +104,7 @@ class PathTracker:
             self.s = self.path.project(p, self.s - BACK_WINDOW, self.s + BACK_WINDOW + reach)
         return self.s
 
-    def reference(self, s0: float, step: float, horizon: int) -> F64:
+    def reference(self, s0: float, step: float, horizon: int) -> FloatArray:
         """Stage references (T+1,2): path points at s0 + k * step, k = 0..T."""
         return self.path.at(s0 + step * np.arange(horizon + 1))
 

@@ -28,12 +28,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
 from services.controller.barrier import Barrier, evaluate_barrier
 from services.controller.config import ControllerSettings
-
-FloatArray = NDArray[np.float64]
+from services.foundation.arrays import FloatArray
 
 ASCENT_FRACTION = 0.1
 """An accepted step gains at least this fraction of the ascent its linearisation predicts."""

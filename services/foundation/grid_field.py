@@ -25,11 +25,10 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from services.foundation.arrays import FloatArray
 from services.foundation.errors import GridFieldError
 
 __all__ = ["GridField"]
-
-F64 = npt.NDArray[np.float64]
 
 
 class GridField:
@@ -62,9 +61,9 @@ class GridField:
         d = resolution / 2.0 if step is None else float(step)
         if not (np.isfinite(d) and d > 0):
             raise GridFieldError(f"step must be finite and > 0, got {step!r}")
-        self.origin: F64 = o
+        self.origin: FloatArray = o
         self.resolution = float(resolution)
-        self.h: F64 = values
+        self.h: FloatArray = values
         self.step = d
 
     @property
@@ -73,7 +72,7 @@ class GridField:
         ny, nx = self.h.shape
         return int(ny), int(nx)
 
-    def _check(self, xy: npt.ArrayLike) -> F64:
+    def _check(self, xy: npt.ArrayLike) -> FloatArray:
         p = np.asarray(xy, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 2:
             raise GridFieldError(f"xy must have shape (N, 2), got {p.shape}")
@@ -81,7 +80,7 @@ class GridField:
             raise GridFieldError("xy contains NaN or inf")
         return p
 
-    def _bilinear(self, p: F64) -> F64:
+    def _bilinear(self, p: FloatArray) -> FloatArray:
         ny, nx = self.h.shape
         f = (p - self.origin) / self.resolution
         fx = np.clip(f[:, 0], 0.0, nx - 1)
@@ -95,14 +94,14 @@ class GridField:
         h = self.h
         top = (1.0 - tx) * h[j0, i0] + tx * h[j0, i1]
         bottom = (1.0 - tx) * h[j1, i0] + tx * h[j1, i1]
-        out: F64 = (1.0 - ty) * top + ty * bottom
+        out: FloatArray = (1.0 - ty) * top + ty * bottom
         return out
 
-    def value(self, xy: npt.ArrayLike) -> F64:
+    def value(self, xy: npt.ArrayLike) -> FloatArray:
         """H at world points ``xy`` (N, 2), m -> (N,) float64."""
         return self._bilinear(self._check(xy))
 
-    def _gradient(self, p: F64) -> F64:
+    def _gradient(self, p: FloatArray) -> FloatArray:
         d = self.step
         ex = np.array([d, 0.0])
         ey = np.array([0.0, d])
@@ -111,7 +110,7 @@ class GridField:
         g[:, 1] = (self._bilinear(p + ey) - self._bilinear(p - ey)) / (2.0 * d)
         return g
 
-    def gradient(self, xy: npt.ArrayLike) -> F64:
+    def gradient(self, xy: npt.ArrayLike) -> FloatArray:
         """Grad h at world points ``xy`` (N, 2), m -> (N, 2) float64 (dh/dx, dh/dy), 1/m."""
         return self._gradient(self._check(xy))
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .observation import F64
+from services.foundation.arrays import FloatArray
 
 _TIE_BREAK = 1e-3
 _FORBIDDEN = 1e9
@@ -29,11 +29,11 @@ class Candidate:
     """What association needs to know of a mapped object (world frame, metres)."""
 
     class_name: str
-    centroid: F64
+    centroid: FloatArray
     """(3,) centre of the object's surface."""
-    lower: F64
+    lower: FloatArray
     """(3,) lower corner of its surface's axis-aligned box."""
-    upper: F64
+    upper: FloatArray
     """(3,) upper corner."""
 
 
@@ -42,7 +42,7 @@ class Query:
     """What association needs to know of a segment."""
 
     class_name: str
-    centroid: F64
+    centroid: FloatArray
     """(3,) world frame, metres."""
 
 
@@ -61,7 +61,7 @@ def cost_matrix(
     weight_centroid: float,
     weight_semantic: float,
     gate: float,
-) -> tuple[F64, np.ndarray]:
+) -> tuple[FloatArray, np.ndarray]:
     """Costs (Q, C) and the allowed mask (gate passed and same class)."""
     cost = np.full((len(queries), len(candidates)), _FORBIDDEN)
     allowed = np.zeros((len(queries), len(candidates)), dtype=bool)

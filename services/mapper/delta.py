@@ -33,9 +33,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from services.foundation.arrays import BoolArray, FloatArray
+
 from .config import DeltaSettings
 from .fusion import TsdfVolume
-from .observation import F64, B, FrameObservation, project
+from .observation import FrameObservation, project
 
 
 @dataclass(frozen=True)
@@ -50,7 +52,7 @@ class DeltaMeasurement:
     n_reverse: int
 
 
-def _tree(points: F64) -> cKDTree:
+def _tree(points: FloatArray) -> cKDTree:
     """A k-d tree for exact nearest-neighbour distances.
 
     Sliding-midpoint splits without shrunk node boxes build in half the time of the default and
@@ -60,7 +62,7 @@ def _tree(points: F64) -> cKDTree:
     return cKDTree(points, balanced_tree=False, compact_nodes=False)
 
 
-def stride_subsample(points: F64, max_points: int) -> F64:
+def stride_subsample(points: FloatArray, max_points: int) -> FloatArray:
     """At most ``max_points`` rows of (N,3), evenly strided (deterministic)."""
     n = points.shape[0]
     if n <= max_points:
@@ -70,8 +72,8 @@ def stride_subsample(points: F64, max_points: int) -> F64:
 
 
 def visible_mask(
-    points: F64, frame: FrameObservation, depth_range: float, occlusion_margin: float
-) -> B:
+    points: FloatArray, frame: FrameObservation, depth_range: float, occlusion_margin: float
+) -> BoolArray:
     """Which world points (N,3) the camera sees.
 
     Seen: in the image, z within depth_range, and not behind the measured depth by more than
@@ -81,12 +83,12 @@ def visible_mask(
     proj = project(points, frame.camera, frame.T_world_camera)
     d = frame.depth[proj.row, proj.col].astype(np.float64)
     unoccluded = (d == 0.0) | (d >= proj.z - occlusion_margin)
-    result: B = proj.inside & (proj.z <= depth_range) & unoccluded
+    result: BoolArray = proj.inside & (proj.z <= depth_range) & unoccluded
     return result
 
 
 def measure_delta(
-    tsdf: TsdfVolume, points: F64, frame: FrameObservation, settings: DeltaSettings
+    tsdf: TsdfVolume, points: FloatArray, frame: FrameObservation, settings: DeltaSettings
 ) -> DeltaMeasurement:
     """Delta of an object's reconstruction against its new segment.
 

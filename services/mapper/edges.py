@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .observation import F32, I32, B
+from services.foundation.arrays import BoolArray, Float32Array, Int32Array
 
 
 def _window3(a: np.ndarray, op: np.ufunc) -> np.ndarray:
@@ -27,7 +27,7 @@ def _window3(a: np.ndarray, op: np.ufunc) -> np.ndarray:
     return out
 
 
-def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
+def depth_edges(depth: Float32Array, instance: Int32Array, jump: float = 0.1) -> BoolArray:
     """Silhouette pixels, bool (H,W).
 
     Within one pixel of a depth jump above ``jump`` metres, a missing return, or a
@@ -37,11 +37,11 @@ def depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
     d_min = _window3(depth, np.minimum)
     i_max = _window3(instance, np.maximum)
     i_min = _window3(instance, np.minimum)
-    edges: B = (d_max - d_min > jump) | (d_min <= 0.0) | (i_max != i_min)
+    edges: BoolArray = (d_max - d_min > jump) | (d_min <= 0.0) | (i_max != i_min)
     return edges
 
 
-def object_depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
+def object_depth_edges(depth: Float32Array, instance: Int32Array, jump: float = 0.1) -> BoolArray:
     """:func:`depth_edges` on the bounding box of the object pixels, False elsewhere.
 
     The box is that of the pixels with ``instance >= 0``. ``TsdfVolume.integrate`` reads the mask
@@ -51,7 +51,7 @@ def object_depth_edges(depth: F32, instance: I32, jump: float = 0.1) -> B:
     objects = instance >= 0
     rows = np.flatnonzero(objects.any(axis=1))
     cols = np.flatnonzero(objects.any(axis=0))
-    edges: B = np.zeros(instance.shape, dtype=bool)
+    edges: BoolArray = np.zeros(instance.shape, dtype=bool)
     if rows.size == 0:
         return edges
     r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1

@@ -14,10 +14,12 @@ import math
 import numpy as np
 from scipy import ndimage
 
-from .observation import F32, B
+from services.foundation.arrays import BoolArray, Float32Array
 
 
-def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
+def euclidean_estimate(
+    distance: Float32Array, weight: Float32Array, voxel_size: float
+) -> Float32Array:
     """Observed distances made no larger than the Euclidean distance to the surface.
 
     A projective TSDF stores distances along camera rays, which overstate the distance
@@ -51,12 +53,12 @@ def euclidean_estimate(distance: F32, weight: F32, voxel_size: float) -> F32:
     d = distance[box]
     magnitude = np.minimum(np.abs(d), table[_bounded_sq_edt(surface[box], radius)])
     np.negative(magnitude, out=magnitude, where=~(d > 0))
-    out: F32 = distance.copy()
+    out: Float32Array = distance.copy()
     np.copyto(out[box], magnitude, where=obs[box])
     return out
 
 
-def _widened_extent(mask: B, axis: int, margin: int) -> slice:
+def _widened_extent(mask: BoolArray, axis: int, margin: int) -> slice:
     """The extent of ``mask`` along ``axis``, widened by ``margin``.
 
     Indices from the first to the last one holding a True of ``mask`` (not empty), widened by
@@ -67,7 +69,9 @@ def _widened_extent(mask: B, axis: int, margin: int) -> slice:
     return slice(max(int(hit[0]) - margin, 0), min(int(hit[-1]) + margin + 1, mask.shape[axis]))
 
 
-def euclidean_estimate_scipy(distance: F32, weight: F32, voxel_size: float) -> F32:
+def euclidean_estimate_scipy(
+    distance: Float32Array, weight: Float32Array, voxel_size: float
+) -> Float32Array:
     """:func:`euclidean_estimate` computed with scipy's full EDT over the whole grid.
 
     The reference the bounded computation reproduces exactly; also its fallback).
@@ -78,7 +82,9 @@ def euclidean_estimate_scipy(distance: F32, weight: F32, voxel_size: float) -> F
     return _clamp_by_scipy_edt(distance, *found, voxel_size)
 
 
-def _observed_surface(distance: F32, weight: F32, voxel_size: float) -> tuple[B, B] | None:
+def _observed_surface(
+    distance: Float32Array, weight: Float32Array, voxel_size: float
+) -> tuple[BoolArray, BoolArray] | None:
     """(observed, surface) voxel masks, or None when either is empty (nothing to clamp)."""
     obs = weight > 0
     if not obs.any():
@@ -89,7 +95,9 @@ def _observed_surface(distance: F32, weight: F32, voxel_size: float) -> tuple[B,
     return obs, surface
 
 
-def _clamp_by_scipy_edt(distance: F32, obs: B, surface: B, voxel_size: float) -> F32:
+def _clamp_by_scipy_edt(
+    distance: Float32Array, obs: BoolArray, surface: BoolArray, voxel_size: float
+) -> Float32Array:
     """``sign(d) * min(|d|, EDT to surface + half a voxel)`` on the observed voxels.
 
     The EDT is scipy's, over the whole grid.
@@ -98,13 +106,13 @@ def _clamp_by_scipy_edt(distance: F32, obs: B, surface: B, voxel_size: float) ->
     # measured from surface-voxel centres are half a voxel short: add it back
     edt = ndimage.distance_transform_edt(~surface, sampling=voxel_size) + 0.5 * voxel_size
     magnitude = np.minimum(np.abs(distance), edt)
-    out: F32 = np.where(obs, np.where(distance > 0, magnitude, -magnitude), distance).astype(
-        np.float32
-    )
+    out: Float32Array = np.where(
+        obs, np.where(distance > 0, magnitude, -magnitude), distance
+    ).astype(np.float32)
     return out
 
 
-def _surface_voxels(distance: F32, obs: B, voxel_size: float) -> B:
+def _surface_voxels(distance: Float32Array, obs: BoolArray, voxel_size: float) -> BoolArray:
     """Observed voxels within half a voxel of zero or on either side of a sign change."""
     inside = obs & (distance <= 0)
     outside = obs & (distance > 0)
@@ -129,7 +137,7 @@ it (|d| beyond 11 voxels, not a TSDF of this mapper) scipy's EDT is used."""
 
 
 @functools.lru_cache(maxsize=16)
-def _edt_table(voxel_size: float, radius: int) -> F32 | None:
+def _edt_table(voxel_size: float, radius: int) -> Float32Array | None:
     """Exported magnitudes by squared whole-voxel distance, float32 (radius**2 + 2,).
 
     Entry s is ``float32(EDT + 0.5 voxel)`` for a squared
@@ -159,7 +167,7 @@ def _edt_table(voxel_size: float, radius: int) -> F32 | None:
     return table
 
 
-def _bounded_sq_edt(surface: B, radius: int) -> np.ndarray:
+def _bounded_sq_edt(surface: BoolArray, radius: int) -> np.ndarray:
     """Squared distance to the nearest surface voxel, bounded by ``radius``.
 
     Whole voxels, uint8, same shape: from each voxel to the nearest ``surface`` voxel where that is

@@ -42,12 +42,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.foundation.arrays import BoolArray, Float32Array, FloatArray, Int32Array, IntArray
 from services.foundation.camera import PinholeCamera
 
 from .config import TsdfGeometry
 from .edges import depth_edges
 from .errors import MapperError
-from .observation import F32, F64, I32, I64, B
 
 _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)
 
@@ -57,12 +57,12 @@ class _SurfaceMemo:
     """Surface voxels of one band and layer, valid while version and arrays are the same."""
 
     version: int
-    distance: F32
-    weight: F32
-    index: I64
-    points: F64 | None = None
+    distance: Float32Array
+    weight: Float32Array
+    index: IntArray
+    points: FloatArray | None = None
 
-    def holds(self, version: int, distance: F32, weight: F32) -> bool:
+    def holds(self, version: int, distance: Float32Array, weight: Float32Array) -> bool:
         return version == self.version and distance is self.distance and weight is self.weight
 
 
@@ -84,10 +84,10 @@ class TsdfVolume:
         self.freeze_weight = geometry.freeze_weight
         self.origin_index = np.zeros(3, dtype=np.int64)
         """Lattice index of voxel [0,0,0]; origin = voxel_size * origin_index."""
-        self.distance: F32 = np.full((0, 0, 0), self.truncation, dtype=np.float32)
-        self.weight: F32 = np.zeros((0, 0, 0), dtype=np.float32)
-        self.ref_distance: F32 = np.full((0, 0, 0), self.truncation, dtype=np.float32)
-        self.ref_weight: F32 = np.zeros((0, 0, 0), dtype=np.float32)
+        self.distance: Float32Array = np.full((0, 0, 0), self.truncation, dtype=np.float32)
+        self.weight: Float32Array = np.zeros((0, 0, 0), dtype=np.float32)
+        self.ref_distance: Float32Array = np.full((0, 0, 0), self.truncation, dtype=np.float32)
+        self.ref_weight: Float32Array = np.zeros((0, 0, 0), dtype=np.float32)
         self.version = 0
         """Incremented whenever integration or growth changes the arrays; with the arrays'
         identity it keys what is derived from them (surface voxels here, the export in the
@@ -96,7 +96,7 @@ class TsdfVolume:
 
     # ------------------------------------------------------------------ geometry
     @property
-    def origin(self) -> F64:
+    def origin(self) -> FloatArray:
         """World position of the centre of voxel [0,0,0], metres, (3,)."""
         return self.origin_index.astype(np.float64) * self.voxel_size
 
@@ -116,11 +116,11 @@ class TsdfVolume:
             + self.ref_weight.nbytes
         )
 
-    def voxel_centres(self, index: I64) -> F64:
+    def voxel_centres(self, index: IntArray) -> FloatArray:
         """World centres (M,3) of voxels given by integer indices (M,3)."""
         return self.origin + self.voxel_size * index.astype(np.float64)
 
-    def ensure_contains(self, lo: F64, hi: F64) -> None:
+    def ensure_contains(self, lo: FloatArray, hi: FloatArray) -> None:
         """Grow the grid (padding with unobserved voxels) to cover the world box [lo, hi]."""
         lo_idx = np.floor(np.asarray(lo, dtype=np.float64) / self.voxel_size).astype(np.int64)
         hi_idx = np.ceil(np.asarray(hi, dtype=np.float64) / self.voxel_size).astype(np.int64)
@@ -143,7 +143,7 @@ class TsdfVolume:
         nx, ny, nz = self.shape
         inner = (slice(o[0], o[0] + nx), slice(o[1], o[1] + ny), slice(o[2], o[2] + nz))
 
-        def grown(old: F32, fill: float) -> F32:
+        def grown(old: Float32Array, fill: float) -> Float32Array:
             new = np.full(new_shape, fill, dtype=np.float32)
             if old.size:
                 new[inner] = old
@@ -160,13 +160,13 @@ class TsdfVolume:
     # --------------------------------------------------------------- integration
     def integrate(
         self,
-        depth: F32,
-        instance: I32,
+        depth: Float32Array,
+        instance: Int32Array,
         instance_id: int,
         camera: PinholeCamera,
-        T_world_camera: F64,
+        T_world_camera: FloatArray,
         depth_range: float,
-        edges: B | None = None,
+        edges: BoolArray | None = None,
         update_reference: bool = True,
     ) -> int:
         """Fuse one depth image; pixels with ``instance == instance_id`` are this object.
@@ -196,7 +196,7 @@ class TsdfVolume:
         # broadcast and a gather cost less than recovering (i, j, k) from ``front``)
         x = (c0[0] + step[0, 0] * ix + step[1, 0] * iy + step[2, 0] * iz).reshape(-1)
         y = (c0[1] + step[0, 1] * ix + step[1, 1] * iy + step[2, 1] * iz).reshape(-1)
-        front: I64 | None = None  # None: every voxel (the usual case, no gathers)
+        front: IntArray | None = None  # None: every voxel (the usual case, no gathers)
         z = Z
         if not in_front.all():
             front = np.flatnonzero(in_front)
@@ -234,13 +234,13 @@ class TsdfVolume:
         return int(flat.size)
 
     # ---------------------------------------------------------------- evaluation
-    def layer(self, reference: bool) -> tuple[F32, F32]:
+    def layer(self, reference: bool) -> tuple[Float32Array, Float32Array]:
         """(distance, weight) of the reference or the live layer."""
         if reference:
             return self.ref_distance, self.ref_weight
         return self.distance, self.weight
 
-    def evaluate(self, points: F64, reference: bool = False) -> tuple[F64, B]:
+    def evaluate(self, points: FloatArray, reference: bool = False) -> tuple[FloatArray, BoolArray]:
         """Trilinear TSDF at world points (N,3), metres, using observed corners only.
 
         Returns (distance (N,), observed (N,)): observed where the observed corners carry
@@ -284,7 +284,7 @@ class TsdfVolume:
         out[observed] = num[observed] / den[observed]
         return out, observed
 
-    def surface_index(self, band: float | None = None, reference: bool = False) -> I64:
+    def surface_index(self, band: float | None = None, reference: bool = False) -> IntArray:
         """Integer indices (M,3) of the surface voxels.
 
         Surface: observed and |distance| < band (default: one voxel, i.e. about two voxel layers
@@ -293,7 +293,7 @@ class TsdfVolume:
         """
         return self._surface(band, reference, with_points=False)[0]
 
-    def surface_points(self, band: float | None = None, reference: bool = False) -> F64:
+    def surface_points(self, band: float | None = None, reference: bool = False) -> FloatArray:
         """World centres (M,3) of the surface voxels (see :meth:`surface_index`), metres.
 
         Read-only; the same array is returned until the TSDF changes.
@@ -304,7 +304,7 @@ class TsdfVolume:
 
     def _surface(
         self, band: float | None, reference: bool, with_points: bool
-    ) -> tuple[I64, F64 | None]:
+    ) -> tuple[IntArray, FloatArray | None]:
         """(surface_index, surface_points if asked for), memoised per band and layer."""
         limit = self.voxel_size if band is None else band
         dist, wgt = self.layer(reference)
@@ -315,7 +315,7 @@ class TsdfVolume:
             mask &= wgt > 0
             # flatnonzero + unravel_index: np.argwhere's rows in a third of the time, and
             # its layout (the transpose of (3, M)), so that sums over them round the same
-            index: I64 = np.transpose(np.unravel_index(np.flatnonzero(mask), mask.shape))
+            index: IntArray = np.transpose(np.unravel_index(np.flatnonzero(mask), mask.shape))
             index = index.astype(np.int64)
             index.setflags(write=False)
             memo = _SurfaceMemo(self.version, dist, wgt, index)
@@ -344,11 +344,11 @@ class TsdfVolume:
     def from_arrays(
         cls,
         geometry: TsdfGeometry,
-        origin_index: I64,
-        distance: F32,
-        weight: F32,
-        ref_distance: F32 | None = None,
-        ref_weight: F32 | None = None,
+        origin_index: IntArray,
+        distance: Float32Array,
+        weight: Float32Array,
+        ref_distance: Float32Array | None = None,
+        ref_weight: Float32Array | None = None,
     ) -> TsdfVolume:
         """Rebuild a volume from its arrays (as in a snapshot).
 
@@ -375,7 +375,9 @@ class TsdfVolume:
         return tsdf
 
 
-def _fuse_into(distance: F32, weight: F32, flat: I64, sdf: F64, max_weight: float) -> None:
+def _fuse_into(
+    distance: Float32Array, weight: Float32Array, flat: IntArray, sdf: FloatArray, max_weight: float
+) -> None:
     """Running weighted average of ``sdf`` into the voxels ``flat`` (raveled indices)."""
     dist = distance.reshape(-1)
     wgt = weight.reshape(-1)

@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.foundation.arrays import BoolArray, FloatArray
+
 from .association import Candidate, Query, associate
 from .config import MapperSettings
 from .consistency import GaussBeta, UpdateResult, forced_outlier, measurement_update
@@ -39,7 +41,7 @@ from .delta import measure_delta, visible_mask
 from .edges import depth_edges, object_depth_edges
 from .errors import MapperError
 from .fusion import TsdfVolume
-from .observation import F64, B, FrameObservation, Segment
+from .observation import FrameObservation, Segment
 
 _HEADING_RATIO = 1.5
 
@@ -59,11 +61,11 @@ class TrackedObject:
     """Frames in which a segment was associated to it (including the spawning one)."""
     n_updates: int = 0
     """Consistency updates received (measurement and forced)."""
-    position: F64 = field(default_factory=lambda: np.zeros(3))
+    position: FloatArray = field(default_factory=lambda: np.zeros(3))
     heading: float = 0.0
-    lower: F64 = field(default_factory=lambda: np.zeros(3))
+    lower: FloatArray = field(default_factory=lambda: np.zeros(3))
     """Lower corner of the axis-aligned box of the surface voxels."""
-    upper: F64 = field(default_factory=lambda: np.zeros(3))
+    upper: FloatArray = field(default_factory=lambda: np.zeros(3))
     last_delta: float | None = None
 
     @property
@@ -71,7 +73,7 @@ class TrackedObject:
         """E[v]."""
         return self.state.expected_v
 
-    def refresh_pose(self, fallback: F64) -> None:
+    def refresh_pose(self, fallback: FloatArray) -> None:
         """Recompute position, heading and extent from the surface voxels."""
         surface = self.tsdf.surface_points(0.5 * self.tsdf.voxel_size)
         if surface.shape[0] == 0:
@@ -87,7 +89,7 @@ class TrackedObject:
         self.heading = principal_heading(surface[:, :2])
 
 
-def principal_heading(xy: F64) -> float:
+def principal_heading(xy: FloatArray) -> float:
     """Angle (rad, (-pi/2, pi/2]) of the major axis of 2D points, 0 if not dominant."""
     if xy.shape[0] < 3:
         return 0.0
@@ -145,7 +147,7 @@ class ObjectMap:
         self.next_id = 0
         self.frame_count = 0
         self.stamp = 0.0
-        self._edges: tuple[FrameObservation, B] | None = None
+        self._edges: tuple[FrameObservation, BoolArray] | None = None
 
     # ----------------------------------------------------------------- queries
     def __len__(self) -> int:

@@ -10,17 +10,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import numpy.typing as npt
 
+from services.foundation.arrays import BoolArray, Float32Array, FloatArray, Int32Array, IntArray
 from services.foundation.camera import PinholeCamera
 
 from .errors import ObservationError
-
-F32 = npt.NDArray[np.float32]
-F64 = npt.NDArray[np.float64]
-I32 = npt.NDArray[np.int32]
-I64 = npt.NDArray[np.int64]
-B = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
@@ -32,13 +26,15 @@ class Projection:
     within the image.
     """
 
-    col: I64
-    row: I64
-    z: F64
-    inside: B
+    col: IntArray
+    row: IntArray
+    z: FloatArray
+    inside: BoolArray
 
 
-def project(points_world: F64, camera: PinholeCamera, T_world_camera: F64) -> Projection:
+def project(
+    points_world: FloatArray, camera: PinholeCamera, T_world_camera: FloatArray
+) -> Projection:
     """Project world points (N,3) into the image of a camera at T_world_camera (4,4)."""
     R = T_world_camera[:3, :3]
     t = T_world_camera[:3, 3]
@@ -67,8 +63,8 @@ class Segment:
     instance_id: int
     class_name: str
     stationarity: int
-    points: F32
-    centroid: F64
+    points: Float32Array
+    centroid: FloatArray
 
     def __post_init__(self) -> None:
         if self.stationarity not in (0, 1):
@@ -105,9 +101,9 @@ class FrameObservation:
     """
 
     camera: PinholeCamera
-    T_world_camera: F64
-    depth: F32
-    instance: I32
+    T_world_camera: FloatArray
+    depth: Float32Array
+    instance: Int32Array
     segments: tuple[Segment, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -142,6 +138,6 @@ class FrameObservation:
         object.__setattr__(self, "segments", tuple(self.segments))
 
     @property
-    def camera_position(self) -> F64:
+    def camera_position(self) -> FloatArray:
         """Camera centre in the world, metres, (3,)."""
         return self.T_world_camera[:3, 3].copy()

@@ -12,15 +12,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from services.foundation.arrays import BoolArray, Float32Array, FloatArray, Int32Array, IntArray
 from services.foundation.camera import PinholeCamera
 from services.perception.errors import PerceptionError
 from services.perception.grouping import count_floored, dense_limit
-
-F32 = npt.NDArray[np.float32]
-F64 = npt.NDArray[np.float64]
-I32 = npt.NDArray[np.int32]
-I64 = npt.NDArray[np.int64]
-B = npt.NDArray[np.bool_]
 
 _KEY_BITS = 16  # bits per voxel coordinate in a packed key
 _KEY_HALF = 1 << (_KEY_BITS - 1)
@@ -28,7 +23,7 @@ MAX_LABEL = (1 << (63 - 3 * _KEY_BITS)) - 1
 """Largest label :func:`voxel_average` can pack with the voxel coordinates."""
 
 
-def pixel_rays(camera: PinholeCamera) -> tuple[F32, F32]:
+def pixel_rays(camera: PinholeCamera) -> tuple[Float32Array, Float32Array]:
     """``((u - cx) / fx, (v - cy) / fy)`` of every pixel: two float32 (H,W) arrays."""
     u = (np.arange(camera.width, dtype=np.float64) - camera.cx) / camera.fx
     v = (np.arange(camera.height, dtype=np.float64) - camera.cy) / camera.fy
@@ -37,14 +32,18 @@ def pixel_rays(camera: PinholeCamera) -> tuple[F32, F32]:
     return np.ascontiguousarray(ru), np.ascontiguousarray(rv)
 
 
-def valid_depth(depth: F32, max_depth: float) -> B:
+def valid_depth(depth: Float32Array, max_depth: float) -> BoolArray:
     """Pixels with a usable return: finite, > 0 and <= ``max_depth`` (m); bool (H,W)."""
     with np.errstate(invalid="ignore"):
-        ok: B = np.isfinite(depth) & (depth > 0.0) & (depth <= max_depth)
+        ok: BoolArray = np.isfinite(depth) & (depth > 0.0) & (depth <= max_depth)
     return ok
 
 
-def backproject(depth: F32, camera: PinholeCamera, rays: tuple[F32, F32] | None = None) -> F32:
+def backproject(
+    depth: Float32Array,
+    camera: PinholeCamera,
+    rays: tuple[Float32Array, Float32Array] | None = None,
+) -> Float32Array:
     """Camera-frame points of every pixel, float32 (H,W,3), metres.
 
     Pixels without a return come out on the camera centre (depth 0) or NaN (NaN
@@ -65,17 +64,17 @@ def backproject(depth: F32, camera: PinholeCamera, rays: tuple[F32, F32] | None 
     return out
 
 
-def transform(T: F64, points: F32) -> F32:
+def transform(T: FloatArray, points: Float32Array) -> Float32Array:
     """Apply a float64 (4,4) rigid transform to float32 points (..., 3)."""
     R = T[:3, :3].astype(np.float32)
     t = T[:3, 3].astype(np.float32)
-    out: F32 = points @ R.T
+    out: Float32Array = points @ R.T
     for axis in range(3):  # per coordinate: numpy broadcasts a (3,) row slowly
         out[..., axis] += t[axis]
     return out
 
 
-def ray_points(depth: F32, rays: F32, offset: F32) -> F32:
+def ray_points(depth: Float32Array, rays: Float32Array, offset: Float32Array) -> Float32Array:
     """Every pixel's point ``depth * ray + offset``: float32 (H,W,3), metres.
 
     Args:
@@ -89,12 +88,12 @@ def ray_points(depth: F32, rays: F32, offset: F32) -> F32:
     """
     planes = depth * rays
     planes += offset[:, None, None]
-    out: F32 = np.moveaxis(planes, 0, -1)
+    out: Float32Array = np.moveaxis(planes, 0, -1)
     return out
 
 
 def take(
-    points: F32, mask: B, axes: int = 3, dtype: npt.DTypeLike | None = None
+    points: Float32Array, mask: BoolArray, axes: int = 3, dtype: npt.DTypeLike | None = None
 ) -> npt.NDArray[Any]:
     """``points[mask][:, :axes]`` as a C-contiguous (N, axes) array.
 
@@ -112,7 +111,9 @@ def take(
     return out
 
 
-def voxel_average(points: F32, labels: I32, voxel_size: float) -> tuple[F32, I32, I64]:
+def voxel_average(
+    points: Float32Array, labels: Int32Array, voxel_size: float
+) -> tuple[Float32Array, Int32Array, IntArray]:
     """Average the points of each (label, voxel) pair.
 
     Args:

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import numpy.typing as npt
 
+from services.foundation.arrays import BoolArray, Float32Array, FloatArray, Int32Array, UInt8Array
 from services.foundation.camera import PinholeCamera
 from services.foundation.se2 import Pose2
 from services.perception.backproject import pixel_rays, ray_points, transform
@@ -39,12 +39,6 @@ from services.perception.segment import (
     make_segmenter,
 )
 from services.perception.static_map import StaticMap, cell_average
-
-F32 = npt.NDArray[np.float32]
-F64 = npt.NDArray[np.float64]
-I32 = npt.NDArray[np.int32]
-U8 = npt.NDArray[np.uint8]
-B = npt.NDArray[np.bool_]
 
 Localisation = Literal["registered", "odometry"]
 
@@ -62,9 +56,9 @@ class FrameInput:
     stamp: float
     odometry: Pose2
     camera: PinholeCamera | None
-    depth: F32 | None
-    rgb: U8 | None = None
-    instance: I32 | None = None
+    depth: Float32Array | None
+    rgb: UInt8Array | None = None
+    instance: Int32Array | None = None
     instances: Mapping[int, str] = field(default_factory=dict)
 
 
@@ -77,9 +71,9 @@ class ObservationData:
     published segments' ids, -1 elsewhere; segments: ascending instance id.
     """
 
-    T_world_camera: F64
-    depth: F32
-    instance: I32
+    T_world_camera: FloatArray
+    depth: Float32Array
+    instance: Int32Array
     segments: list[SegmentData]
 
 
@@ -119,7 +113,7 @@ class Perception:
         self.frames = 0
         """frames processed since the last reset"""
         self._last_stamp: float | None = None
-        self._rays: tuple[tuple[object, bytes], F32] | None = None
+        self._rays: tuple[tuple[object, bytes], Float32Array] | None = None
 
     def reset(self) -> None:
         """Forget the map and the correction (e.g. the simulation restarted)."""
@@ -135,7 +129,7 @@ class Perception:
         self.settings = settings
         self.segmenter = make_segmenter(settings)
 
-    def _base_rays(self, camera: PinholeCamera) -> F32:
+    def _base_rays(self, camera: PinholeCamera) -> Float32Array:
         """Each pixel's ray in the base frame, float32 (3,H,W) (cached).
 
         float32 (3,H,W): each pixel's ray ``R_base_camera (u', v', 1)``, one plane per
@@ -259,7 +253,9 @@ class Perception:
         loc_t: Localisation = "registered" if loc == "registered" else "odometry"
         return PerceptionResult(pose, loc_t, reason, tuple(issues), observation, icp, n_static)
 
-    def _static_source(self, labels: Labels, depth: F32, valid: B, points_base: F32) -> F64:
+    def _static_source(
+        self, labels: Labels, depth: Float32Array, valid: BoolArray, points_base: Float32Array
+    ) -> FloatArray:
         """Cell means (float64 (N,2), base frame) of the pixels localisation may use."""
         s = self.settings
         if not labels.classes:

@@ -22,11 +22,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from services.foundation.arrays import BoolArray, Float32Array, FloatArray
 from services.perception.backproject import take
-
-F32 = npt.NDArray[np.float32]
-F64 = npt.NDArray[np.float64]
-B = npt.NDArray[np.bool_]
 
 
 def _pad(a: npt.NDArray[Any], rows: int, cols: int, fill: object) -> npt.NDArray[Any]:
@@ -45,8 +42,14 @@ def _pad(a: npt.NDArray[Any], rows: int, cols: int, fill: object) -> npt.NDArray
 
 
 def block_footprints(
-    points: F32, depth: F32, mask: B, rows: int, cols: int, tolerance: float, min_pixels: int
-) -> F64:
+    points: Float32Array,
+    depth: Float32Array,
+    mask: BoolArray,
+    rows: int,
+    cols: int,
+    tolerance: float,
+    min_pixels: int,
+) -> FloatArray:
     """Floor-plane footprints (x, y) of the masked pixels' points, averaged per block.
 
     Args:

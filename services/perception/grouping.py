@@ -18,7 +18,8 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-I64 = npt.NDArray[np.int64]
+from services.foundation.arrays import IntArray
+
 IP = npt.NDArray[np.intp]
 
 
@@ -27,7 +28,7 @@ def dense_limit(n: int) -> int:
     return 4 * n + 4096
 
 
-def count_cells(lin: npt.NDArray[np.integer], cells: int) -> tuple[IP, IP, I64]:
+def count_cells(lin: npt.NDArray[np.integer], cells: int) -> tuple[IP, IP, IntArray]:
     """Group N cell indices in [0, cells).
 
     Group N cell indices in [0, cells): ``(occupied cells ascending (M,), inverse (N,)
@@ -38,13 +39,13 @@ def count_cells(lin: npt.NDArray[np.integer], cells: int) -> tuple[IP, IP, I64]:
     lut = np.empty(len(full), dtype=np.intp)
     lut[occupied] = np.arange(len(occupied))
     inverse: IP = lut.take(lin)
-    counts: I64 = full[occupied].astype(np.int64, copy=False)
+    counts: IntArray = full[occupied].astype(np.int64, copy=False)
     return occupied, inverse, counts
 
 
 def count_floored(
     q: npt.NDArray[np.floating], max_cells: int, low: float, high: float
-) -> tuple[list[int], list[int], IP, IP, I64] | None:
+) -> tuple[list[int], list[int], IP, IP, IntArray] | None:
     """Group the columns of ``q`` (d,N), integral floats, by equal columns.
 
     Args:

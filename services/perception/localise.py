@@ -31,13 +31,11 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-import numpy.typing as npt
 
+from services.foundation.arrays import FloatArray
 from services.foundation.se2 import Pose2, wrap_angle
 from services.perception.config import IcpSettings
 from services.perception.static_map import StaticMap, line_normals
-
-F64 = npt.NDArray[np.float64]
 
 REASONS = (
     "registered",
@@ -78,7 +76,7 @@ class IcpResult:
     """the result is a fine registration started from a coarse one (:func:`localise`)"""
 
 
-def _median(a: F64) -> float:
+def _median(a: FloatArray) -> float:
     """``np.median`` of a non-empty 1-D array (the same value), without its overhead."""
     n = len(a)
     k = n // 2
@@ -88,13 +86,13 @@ def _median(a: F64) -> float:
     return float(part[k] if n % 2 else (part[k - 1] + part[k]) / 2.0)
 
 
-def _rms(r: F64) -> float:
+def _rms(r: FloatArray) -> float:
     """Root mean square of the residuals (N,) > 0, m."""
     return float(np.sqrt(np.mean(r**2)))
 
 
 def register(
-    source_xy: F64,
+    source_xy: FloatArray,
     initial: Pose2,
     static_map: StaticMap,
     settings: IcpSettings,
@@ -221,7 +219,7 @@ _RETRY = frozenset({"too_few_matches", "poor_overlap"})
 
 
 def localise(
-    source_xy: F64, prediction: Pose2, static_map: StaticMap, settings: IcpSettings
+    source_xy: FloatArray, prediction: Pose2, static_map: StaticMap, settings: IcpSettings
 ) -> IcpResult:
     """Register from ``prediction``, retrying coarse-to-fine when too few points match.
 

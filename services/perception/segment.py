@@ -21,10 +21,10 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-import numpy.typing as npt
 from scipy import ndimage
 
 from schemas.classes import SHIPPED, ClassTable, Stationarity
+from services.foundation.arrays import BoolArray, Float32Array, FloatArray, Int32Array, UInt8Array
 from services.perception.backproject import take, transform, voxel_average
 from services.perception.config import (
     ColorClass,
@@ -33,12 +33,6 @@ from services.perception.config import (
     class_color_rows,
 )
 from services.perception.errors import PerceptionError
-
-F32 = npt.NDArray[np.float32]
-F64 = npt.NDArray[np.float64]
-I32 = npt.NDArray[np.int32]
-U8 = npt.NDArray[np.uint8]
-B = npt.NDArray[np.bool_]
 
 _LUT_BITS = 6  # bits per channel of the colour segmenter's look-up table
 _LUT_IDS = 1 << 20  # instance ids below this are mapped by a look-up table
@@ -54,11 +48,11 @@ class SegmenterInput:
     None (-1 = none); instances: ground-truth id -> class name.
     """
 
-    rgb: U8 | None
-    depth: F32
-    valid: B
-    points_base: F32
-    instance: I32 | None = None
+    rgb: UInt8Array | None
+    depth: Float32Array
+    valid: BoolArray
+    points_base: Float32Array
+    instance: Int32Array | None = None
     instances: Mapping[int, str] = field(default_factory=dict)
 
 
@@ -71,7 +65,7 @@ class Labels:
     issues: input problems met, e.g. ``"unknown_class:sofa"``, ``"no_mask"``.
     """
 
-    label: I32
+    label: Int32Array
     classes: dict[int, str]
     issues: tuple[str, ...] = ()
 
@@ -132,10 +126,10 @@ class GroundTruthSegmenter:
         return Labels(label, classes, tuple(dict.fromkeys(issues)))
 
 
-def _chroma(rgb: F32) -> F32:
+def _chroma(rgb: Float32Array) -> Float32Array:
     """Chromaticity rgb / (r + g + b) of (..., 3) colours (black maps to 1/3 each)."""
     s = rgb.sum(axis=-1, keepdims=True)
-    out: F32 = np.divide(rgb, s, out=np.full_like(rgb, 1.0 / 3.0), where=s > 0)
+    out: Float32Array = np.divide(rgb, s, out=np.full_like(rgb, 1.0 / 3.0), where=s > 0)
     return out
 
 
@@ -168,7 +162,7 @@ class ColorSegmenter:
         cube = np.stack(np.meshgrid(centres, centres, centres, indexing="ij"), axis=-1)
         self._lut = self._classify_colors(cube.reshape(-1, 3))
 
-    def classify(self, rgb: U8, candidates: B) -> I32:
+    def classify(self, rgb: UInt8Array, candidates: BoolArray) -> Int32Array:
         """Class index (into :attr:`class_names`) of every pixel, -1 = none; int32 (H,W).
 
         A look-up table over the colour cube quantised to ``_LUT_BITS`` bits per channel
@@ -176,20 +170,20 @@ class ColorSegmenter:
         """
         q = (rgb >> np.uint8(8 - _LUT_BITS)).astype(np.int32)
         index = (q[..., 0] << (2 * _LUT_BITS)) | (q[..., 1] << _LUT_BITS) | q[..., 2]
-        out: I32 = np.where(candidates, self._lut[index], np.int32(-1))
+        out: Int32Array = np.where(candidates, self._lut[index], np.int32(-1))
         return out
 
-    def _classify_colors(self, c: F32) -> I32:
+    def _classify_colors(self, c: Float32Array) -> Int32Array:
         """Class index of colours (N,3) in [0,1], -1 = none (dark, floor or no match)."""
         bright = c.max(axis=1) >= self.settings.min_brightness
         ch = _chroma(c)
         d2 = ((ch[:, None, :] - self._ref[None, :, :]) ** 2).sum(axis=2)
         nearest = d2.argmin(axis=1)
         ok = bright & (d2[np.arange(len(c)), nearest] <= self.settings.max_chroma_distance**2)
-        out: I32 = np.where(ok, self._ref_class[nearest], -1).astype(np.int32)
+        out: Int32Array = np.where(ok, self._ref_class[nearest], -1).astype(np.int32)
         return out
 
-    def depth_edges(self, depth: F32, same: B) -> B:
+    def depth_edges(self, depth: Float32Array, same: BoolArray) -> BoolArray:
         """Pixels whose depth jumps against a 4-neighbour of the same class; bool (H,W)."""
         s = self.settings
         edge = np.zeros(depth.shape, dtype=bool)
@@ -261,20 +255,20 @@ class SegmentData:
     instance_id: int
     class_name: str
     stationarity: Stationarity
-    points: F32
-    centroid: F64
+    points: Float32Array
+    centroid: FloatArray
     n_pixels: int
 
 
 def build_segments(
     labels: Labels,
-    points: F32,
-    mask: B,
+    points: Float32Array,
+    mask: BoolArray,
     voxel_size: float,
     min_points: int,
-    T_world_points: F64 | None = None,
+    T_world_points: FloatArray | None = None,
     table: ClassTable = SHIPPED,
-) -> tuple[list[SegmentData], I32]:
+) -> tuple[list[SegmentData], Int32Array]:
     """The segments of the pixels in ``mask`` (bool (H,W)) with a label.
 
     Args:

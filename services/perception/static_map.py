@@ -14,16 +14,12 @@ adapting; beyond ``max_cells`` the least recently seen cells are dropped.
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from services.foundation.arrays import BoolArray, FloatArray, IntArray
 from services.perception.config import StaticMapSettings
 from services.perception.errors import PerceptionError
 from services.perception.grouping import count_floored, dense_limit
-
-F64 = npt.NDArray[np.float64]
-I64 = npt.NDArray[np.int64]
-B = npt.NDArray[np.bool_]
 
 _NORMAL_NEIGHBOURS = 9  # cells (itself included) that fit a cell's normal, at most
 
@@ -31,7 +27,7 @@ _NORMAL_NEIGHBOURS = 9  # cells (itself included) that fit a cell's normal, at m
 _KEY_LIMIT = 1 << 31  # |cell index| below this packs into the int64 key in order
 
 
-def cell_average(xy: F64, cell_size: float) -> tuple[I64, F64, I64]:
+def cell_average(xy: FloatArray, cell_size: float) -> tuple[IntArray, FloatArray, IntArray]:
     """Group 2D points (N,2) by square cell: (sorted cell keys (M,), means (M,2), counts (M,)).
 
     A cell (i, j) = floor(xy / cell_size) has the key ``(i << 32) + j``; a mean sums its
@@ -78,17 +74,17 @@ class StaticMap:
         return len(self._keys)
 
     @property
-    def points(self) -> F64:
+    def points(self) -> FloatArray:
         """float64 (M,2): cell means, world frame, m."""
         return self._xy
 
     @property
-    def normals(self) -> F64:
+    def normals(self) -> FloatArray:
         """float64 (M,2): unit normals (sign arbitrary); zero where :attr:`has_normal` is False."""
         return self._normals
 
     @property
-    def has_normal(self) -> B:
+    def has_normal(self) -> BoolArray:
         """Bool (M,): the cell lies on a line-like neighbourhood and may be matched."""
         return self._has_normal
 
@@ -97,7 +93,7 @@ class StaticMap:
         """k-d tree over :attr:`points` (None while the map is empty)."""
         return self._tree
 
-    def unmapped(self, xy: F64, distance: float) -> B:
+    def unmapped(self, xy: FloatArray, distance: float) -> BoolArray:
         """Which world-frame points lie farther than ``distance`` from every mapped cell.
 
         Bool (N,): which world-frame points (N,2) lie farther than ``distance`` (m) from
@@ -106,10 +102,10 @@ class StaticMap:
         if self._tree is None or len(xy) == 0:
             return np.ones(len(xy), dtype=bool)
         d, _ = self._tree.query(xy, distance_upper_bound=distance)
-        far: B = ~np.isfinite(d)
+        far: BoolArray = ~np.isfinite(d)
         return far
 
-    def insert(self, xy: F64, stamp: int) -> None:
+    def insert(self, xy: FloatArray, stamp: int) -> None:
         """Add one frame's points.
 
         Args:
@@ -168,8 +164,8 @@ class StaticMap:
 
 
 def line_normals(
-    xy: F64, radius: float, max_flatness: float, tree: cKDTree | None = None
-) -> tuple[F64, B]:
+    xy: FloatArray, radius: float, max_flatness: float, tree: cKDTree | None = None
+) -> tuple[FloatArray, BoolArray]:
     """Normals of 2D points (N,2) from a PCA of their neighbours within ``radius`` (m).
 
     Returns ``(normals (N,2) unit, sign arbitrary, zero where not ok; ok (N,) bool)``:

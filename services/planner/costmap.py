@@ -33,10 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from services.foundation.arrays import FloatArray
 from services.planner.config import PlannerSettings
 from services.planner.errors import PlannerError
-
-F64 = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -57,11 +56,11 @@ class Penalty:
 class CostMap:
     """Cost density on a planning lattice; ``density[iy, ix]`` at origin + (ix, iy) * res."""
 
-    origin: F64
+    origin: FloatArray
     """(2,) world position of the centre of cell [0, 0], m."""
     resolution: float
     """Cell size, m."""
-    density: F64
+    density: FloatArray
     """(ny, nx) cost density >= 1, +inf where blocked."""
     unobserved_cost: float
     """Density assumed outside the window."""
@@ -71,7 +70,7 @@ class CostMap:
         """(ny, nx) of the window."""
         return (int(self.density.shape[0]), int(self.density.shape[1]))
 
-    def cell(self, xy: Sequence[float] | F64) -> tuple[int, int]:
+    def cell(self, xy: Sequence[float] | FloatArray) -> tuple[int, int]:
         """(iy, ix) of the cell containing world point xy (m); may lie outside the map."""
         ix = math.floor((float(xy[0]) - self.origin[0]) / self.resolution + 0.5)
         iy = math.floor((float(xy[1]) - self.origin[1]) / self.resolution + 0.5)
@@ -82,11 +81,11 @@ class CostMap:
         ny, nx = self.shape
         return 0 <= cell[0] < ny and 0 <= cell[1] < nx
 
-    def centres(self, cells: npt.NDArray[np.int64]) -> F64:
+    def centres(self, cells: npt.NDArray[np.int64]) -> FloatArray:
         """World positions (N,2) [x, y] of cells (N,2) [iy, ix], m."""
         return self.origin + cells[:, ::-1].astype(np.float64) * self.resolution
 
-    def sample(self, points: F64) -> F64:
+    def sample(self, points: FloatArray) -> FloatArray:
         """Density at world points (N,2), world frame, m.
 
         The density of the cell containing each point, or the cheapest of the cells whose
@@ -104,7 +103,7 @@ class CostMap:
                 out[on] = np.minimum(out[on], other)
         return out
 
-    def _lookup(self, ij: npt.NDArray[np.int64]) -> F64:
+    def _lookup(self, ij: npt.NDArray[np.int64]) -> FloatArray:
         padded = self.__dict__.get("_padded")
         if padded is None:  # one border cell of unobserved cost; indices clip onto it
             padded = np.pad(self.density, 1, constant_values=self.unobserved_cost)
@@ -112,11 +111,11 @@ class CostMap:
         ny, nx = self.shape
         ix = np.clip(ij[:, 0] + 1, 0, nx + 1)
         iy = np.clip(ij[:, 1] + 1, 0, ny + 1)
-        out: F64 = padded[iy, ix]
+        out: FloatArray = padded[iy, ix]
         return out
 
 
-def band_density(h: npt.NDArray[np.floating], cutoff: float, s: PlannerSettings) -> F64:
+def band_density(h: npt.NDArray[np.floating], cutoff: float, s: PlannerSettings) -> FloatArray:
     """Cost density of CBF values h (any shape): inf where h <= block_h, 1 at the cutoff."""
     hh = np.asarray(h, dtype=np.float64)
     depth = np.clip((cutoff - hh) / cutoff, 0.0, 1.0)
@@ -126,7 +125,7 @@ def band_density(h: npt.NDArray[np.floating], cutoff: float, s: PlannerSettings)
     return density
 
 
-def pool_min(h: npt.NDArray[np.floating], factor: int) -> F64:
+def pool_min(h: npt.NDArray[np.floating], factor: int) -> FloatArray:
     """Smallest value of each factor x factor block of h (ny, nx).
 
     The last blocks may be partial (they take the minimum of the cells they have).

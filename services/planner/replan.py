@@ -27,11 +27,10 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from services.foundation.arrays import FloatArray
 from services.planner.config import PlannerSettings
 from services.planner.costmap import CostMap, Penalty, build_costmap
 from services.planner.search import SearchResult, path_cost, plan
-
-F64 = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,7 +65,7 @@ class PathOutcome:
     """What to publish for one grid."""
 
     status: OutcomeStatus
-    waypoints: F64
+    waypoints: FloatArray
     length: float
     cost: float
     library_seq: int

@@ -25,10 +25,10 @@ import numpy as np
 import numpy.typing as npt
 from skimage.graph import MCP_Geometric
 
+from services.foundation.arrays import FloatArray
 from services.planner.config import PlannerSettings
 from services.planner.costmap import CostMap
 
-F64 = npt.NDArray[np.float64]
 SearchStatus = Literal["ok", "no_path", "goal_blocked"]
 
 
@@ -37,7 +37,7 @@ class SearchResult:
     """A planned path, or why there is none."""
 
     status: SearchStatus
-    waypoints: F64
+    waypoints: FloatArray
     """(N,2) world frame [x, y], m: start first, goal last; (0,2) unless ok."""
     length: float
     """Polyline length, m (0 unless ok)."""
@@ -54,7 +54,7 @@ def none(status: SearchStatus) -> SearchResult:
     return SearchResult(status, np.zeros((0, 2)), 0.0, 0.0, 0)
 
 
-def path_cost(cmap: CostMap, waypoints: F64) -> tuple[float, bool]:
+def path_cost(cmap: CostMap, waypoints: FloatArray) -> tuple[float, bool]:
     """(integrated density in m, crosses a blocked cell?) of a polyline (N,2), m.
 
     Sampled at half a cell.
@@ -78,14 +78,14 @@ def path_cost(cmap: CostMap, waypoints: F64) -> tuple[float, bool]:
     return total, blocked
 
 
-def polyline_length(waypoints: F64) -> float:
+def polyline_length(waypoints: FloatArray) -> float:
     """Length of a polyline (N,2), m (0 for fewer than two points)."""
     if waypoints.shape[0] < 2:
         return 0.0
     return float(np.hypot(*np.diff(waypoints, axis=0).T).sum())
 
 
-def _segments(cmap: CostMap, a: F64, ends: F64) -> F64:
+def _segments(cmap: CostMap, a: FloatArray, ends: FloatArray) -> FloatArray:
     """Costs (m) of the straight segments from a (2,) to each of ends (C,2).
 
     Inf where a segment crosses a blocked cell; sampled at half a cell of the longest.
@@ -95,11 +95,13 @@ def _segments(cmap: CostMap, a: F64, ends: F64) -> F64:
     n = max(2, math.ceil(float(seg.max()) / (0.5 * cmap.resolution)))
     t = (np.arange(n) + 0.5) / n
     dens = cmap.sample((a + t[None, :, None] * vec[:, None, :]).reshape(-1, 2))
-    cost: F64 = dens.reshape(ends.shape[0], n).mean(axis=1) * seg  # inf if blocked
+    cost: FloatArray = dens.reshape(ends.shape[0], n).mean(axis=1) * seg  # inf if blocked
     return cost
 
 
-def shorten(cmap: CostMap, points: F64, cumulative: F64, tolerance: float) -> F64:
+def shorten(
+    cmap: CostMap, points: FloatArray, cumulative: FloatArray, tolerance: float
+) -> FloatArray:
     """Line-of-sight shortening of a cell path ``points`` (N,2).
 
     ``cumulative`` (N,) is its cumulative cost (m) at each point; returns the kept
@@ -138,7 +140,9 @@ def shorten(cmap: CostMap, points: F64, cumulative: F64, tolerance: float) -> F6
     return points[keep]
 
 
-def plan(cmap: CostMap, start: F64, goal: F64, settings: PlannerSettings) -> SearchResult:
+def plan(
+    cmap: CostMap, start: FloatArray, goal: FloatArray, settings: PlannerSettings
+) -> SearchResult:
     """Cheapest path from ``start`` to ``goal`` ([x, y], m) on ``cmap``, shortened.
 
     ``goal_blocked``: the goal's cell is blocked (or outside the window); ``no_path``:
