@@ -14,7 +14,7 @@ Security settings map onto Zenoh 1.x's own configuration (see ``docs/security.md
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -25,6 +25,11 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the supervisor's embedded Zenoh router listens and services connect."""
 
 PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "unixsock-stream", "ws"})
+
+LeaseMs = Annotated[int, Field(ge=100, le=60_000)]
+"""A zenoh transport lease, ms (a session's and the router's)."""
+KeepAlive = Annotated[int, Field(ge=1, le=32, description="keep-alives sent per lease")]
+"""Keep-alives per lease (a session's and the router's)."""
 
 
 class BusConfigError(ValueError):
@@ -80,14 +85,12 @@ class BusConfig(BaseModel):
     multicast_scouting: bool = Field(
         False, description="zenoh multicast discovery; off: it would leave loopback"
     )
-    lease_ms: int = Field(
+    lease_ms: LeaseMs = Field(
         1000,
-        ge=100,
-        le=60_000,
         description="transport lease, ms: a frozen process's liveliness token disappears "
         "after about this long (zenoh's default is 10 s)",
     )
-    keep_alive: int = Field(4, ge=1, le=32, description="keep-alives sent per lease")
+    keep_alive: KeepAlive = 4
     shared_memory: bool = Field(
         True,
         description="let zenoh hand large payloads to processes on the same host "
@@ -149,8 +152,8 @@ class RouterConfig(BaseModel):
     listen: list[str] = Field(
         default_factory=lambda: [DEFAULT_ENDPOINT], description="endpoints to listen on"
     )
-    lease_ms: int = Field(1000, ge=100, le=60_000, description="transport lease, ms")
-    keep_alive: int = Field(4, ge=1, le=32, description="keep-alives sent per lease")
+    lease_ms: LeaseMs = Field(1000, description="transport lease, ms")
+    keep_alive: KeepAlive = 4
     users_file: Path | None = Field(
         None,
         description="zenoh usrpwd dictionary file of 'user:password' lines; when set, "
