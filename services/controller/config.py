@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+from services.foundation.constraints import GammaBar, NonNegative, Positive
+
 Weights = tuple[NonNegative, NonNegative, NonNegative]
 PositiveWeights = tuple[Positive, Positive, Positive]
 
@@ -45,10 +45,8 @@ class ControllerSettings(BaseModel):
         description="Symmetric input box |vx|, |vy| <= u_max[0:2] (m/s), |omega| <= u_max[2] "
         "(rad/s).",
     )
-    gamma_bar: float = Field(
+    gamma_bar: GammaBar = Field(
         0.1,
-        gt=0.0,
-        le=1.0,
         description="DCBF decay gamma_bar in (0, 1]; smaller is more conservative (paper: 0.1 "
         "in simulation, 0.03 on the robot).",
     )

@@ -6,9 +6,11 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from services.foundation.constraints import Finite
 from services.foundation.registry import PIPELINE
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+LayerRate = Annotated[float, Field(gt=0.0, le=30.0)]
+"""The most a decimated layer is redrawn, Hz."""
 
 
 class DashboardSettings(BaseModel):
@@ -28,23 +30,21 @@ class DashboardSettings(BaseModel):
     render_rate: float = Field(
         10.0, gt=0.0, le=60.0, description="render loop rate (robot, trajectories, plan), Hz"
     )
-    heatmap_rate: float = Field(
-        2.0, gt=0.0, le=30.0, description="max rate of the CBF heat map and contours, Hz"
+    heatmap_rate: LayerRate = Field(
+        2.0, description="max rate of the CBF heat map and contours, Hz"
     )
-    library_rate: float = Field(
-        2.0, gt=0.0, le=30.0, description="max rate of the mapped-object layer and table, Hz"
+    library_rate: LayerRate = Field(
+        2.0, description="max rate of the mapped-object layer and table, Hz"
     )
-    cloud_rate: float = Field(
-        5.0, gt=0.0, le=30.0, description="max rate of the observation point clouds, Hz"
-    )
-    image_rate: float = Field(
-        2.0, gt=0.0, le=30.0, description="max rate of the camera image and depth panel, Hz"
+    cloud_rate: LayerRate = Field(5.0, description="max rate of the observation point clouds, Hz")
+    image_rate: LayerRate = Field(
+        2.0, description="max rate of the camera image and depth panel, Hz"
     )
     plot_rate: float = Field(
         1.0, gt=0.0, le=10.0, description="max rate of the consistency/clearance plots, Hz"
     )
-    panel_rate: float = Field(
-        2.0, gt=0.0, le=30.0, description="max rate of the text panels (health, status), Hz"
+    panel_rate: LayerRate = Field(
+        2.0, description="max rate of the text panels (health, status), Hz"
     )
     trajectory_length: int = Field(
         2000, ge=2, le=100_000, description="poses kept per trajectory (oldest dropped)"

@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 from pydantic import (
     BaseModel,
@@ -65,18 +65,16 @@ from schemas.classes import (
     SHIPPED,
     ClassTable,
     ClassTableError,
+    Colour,
     UnknownClassError,
     load_class_table,
 )
+from services.foundation.constraints import Finite, NonNegative, Positive
 from services.foundation.errors import ScenarioError
 from services.foundation.registry import SERVICES
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "compose" / "scenarios"
 """Where shipped scenarios live: ``<repo>/compose/scenarios/<name>.toml``."""
-
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
-Unit = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 
 
 class _Strict(BaseModel):
@@ -107,7 +105,7 @@ class ObjectSpec(_Strict):
     size: tuple[Positive, Positive, Positive] = Field(description="[sx, sy, sz], m")
     position: tuple[Finite, Finite] = Field(description="footprint centre [x, y], m")
     heading: Finite = Field(0.0, description="yaw, rad")
-    color: tuple[Unit, Unit, Unit] | None = Field(
+    color: Colour | None = Field(
         None, description="[r, g, b] in [0, 1]; None = the class's default colour"
     )
 
@@ -123,15 +121,11 @@ class ObjectSpec(_Strict):
 class EventSpec(_Strict):
     """A scripted push: ``object`` moves from its pose at ``time`` to ``move_to``."""
 
-    time: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = Field(
-        description="start of the move, s"
-    )
+    time: NonNegative = Field(description="start of the move, s")
     object: str = Field(min_length=1, description="name of the object to move")
     move_to: tuple[Finite, Finite] = Field(description="new footprint centre [x, y], m")
     heading: Finite | None = Field(None, description="new yaw, rad (None = keep)")
-    duration: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = Field(
-        1.0, description="s; linear interpolation, 0 = jump"
-    )
+    duration: NonNegative = Field(1.0, description="s; linear interpolation, 0 = jump")
 
 
 Setting = str | int | float | bool | list[Any]

@@ -7,6 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from services.foundation.constraints import GammaBar
 from services.foundation.registry import ServiceName
 from services.runner.progress import ProgressSettings
 
@@ -70,7 +71,7 @@ class RunSettings(BaseModel):
         description="global planner: on (the controller follows its path) or off "
         "(local MPC-CBF toward the goal only, the paper's setting)",
     )
-    gamma: float = Field(0.1, gt=0.0, le=1.0, description="gamma_bar of the DCBF constraint")
+    gamma: GammaBar = Field(0.1, description="gamma_bar of the DCBF constraint")
     clock: Literal["lockstep", "realtime"] = "lockstep"
     seed: int = Field(0, ge=0)
     max_time: float = Field(60.0, gt=0.0, description="simulated time limit, s")

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
+
+Sigma = Annotated[float, Field(ge=0.0, le=1.0)]
+"""A standard deviation of odometry noise (units at its field)."""
 
 
 class _Settings(BaseModel):
@@ -48,16 +51,14 @@ class OdometrySettings(_Settings):
     ``N(0, reading_sigma_theta)`` (e.g. camera/odometry time offset, encoder jitter).
     """
 
-    trans_mult_sigma: float = Field(0.02, ge=0.0, le=1.0, description="relative, 1")
-    rot_mult_sigma: float = Field(0.02, ge=0.0, le=1.0, description="relative, 1")
-    trans_add_sigma: float = Field(0.002, ge=0.0, le=1.0, description="m / sqrt(s)")
-    rot_add_sigma: float = Field(0.002, ge=0.0, le=1.0, description="rad / sqrt(s)")
-    reading_sigma_xy: float = Field(
-        0.0, ge=0.0, le=1.0, description="per-reading position error, each of x and y, m"
+    trans_mult_sigma: Sigma = Field(0.02, description="relative, 1")
+    rot_mult_sigma: Sigma = Field(0.02, description="relative, 1")
+    trans_add_sigma: Sigma = Field(0.002, description="m / sqrt(s)")
+    rot_add_sigma: Sigma = Field(0.002, description="rad / sqrt(s)")
+    reading_sigma_xy: Sigma = Field(
+        0.0, description="per-reading position error, each of x and y, m"
     )
-    reading_sigma_theta: float = Field(
-        0.0, ge=0.0, le=1.0, description="per-reading heading error, rad"
-    )
+    reading_sigma_theta: Sigma = Field(0.0, description="per-reading heading error, rad")
 
 
 class VelocityLimits(_Settings):

@@ -9,6 +9,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from services.foundation.constraints import GammaBar
 from services.runtime import SettingsError
 from services.scenes import FAMILIES
 from services.simulator.config import SimulatorSettings
@@ -118,11 +119,8 @@ class EvaluationSettings(BaseModel):
     seed: int = Field(0, ge=0, description="seeds the scenes and every episode's noise")
     controllers: list[str] = Field(default_factory=lambda: list(CONTROLLERS))
     noise: list[str] = Field(default_factory=lambda: ["nominal", "high"])
-    gamma: float = Field(
-        0.03,
-        gt=0.0,
-        le=1.0,
-        description="gamma_bar of every controller (the paper's real-world value)",
+    gamma: GammaBar = Field(
+        0.03, description="gamma_bar of every controller (the paper's real-world value)"
     )
     workers: int = Field(1, ge=1, le=512, description="Dask worker processes (LocalCluster)")
     scheduler: str | None = Field(
