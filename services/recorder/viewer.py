@@ -38,17 +38,9 @@ import numpy as np
 from foxglove.messages import (
     CameraCalibration,
     Color,
-    CubePrimitive,
     FrameTransform,
-    KeyValuePair,
-    Pose,
     PosesInFrame,
     RawImage,
-    SceneEntity,
-    SceneEntityDeletion,
-    SceneEntityDeletionType,
-    SceneUpdate,
-    TextPrimitive,
     Vector3,
 )
 
@@ -68,8 +60,10 @@ from services.recorder.viewer_basics import (
     HISTORY,
     WORLD,
     View,
+    labelled_box,
     matrix_quaternion,
     planar_pose,
+    replace_all,
     stamp,
     yaw_quaternion,
 )
@@ -171,49 +165,22 @@ def truth_views(g: GroundTruth, history: PathHistory) -> list[View]:
     """The true pose and path, and the true object boxes (grey, named)."""
     out = pose_views(g.stamp, g.robot.x, g.robot.y, g.robot.theta, BASE, "poses/true", history)
     ts = stamp(g.stamp)
-    entities = []
-    for o in g.objects:
-        pose = planar_pose(o.position[0], o.position[1], o.heading, o.position[2])
-        label = Pose(
-            position=Vector3(
-                x=o.position[0], y=o.position[1], z=o.position[2] + o.size[2] / 2 + 0.15
-            ),
-            orientation=yaw_quaternion(0.0),
+    entities = [
+        labelled_box(
+            ts,
+            f"truth/{o.name}",
+            planar_pose(o.position[0], o.position[1], o.heading, o.position[2]),
+            Vector3(x=o.size[0], y=o.size[1], z=o.size[2]),
+            Color(r=0.6, g=0.6, b=0.6, a=0.25),
+            Vector3(x=o.position[0], y=o.position[1], z=o.position[2] + o.size[2] / 2 + 0.15),
+            f"{o.name} ({o.class_name})",
+            14.0,
+            Color(r=0.8, g=0.8, b=0.8, a=1),
+            {"class": o.class_name},
         )
-        entities.append(
-            SceneEntity(
-                timestamp=ts,
-                frame_id=WORLD,
-                id=f"truth/{o.name}",
-                cubes=[
-                    CubePrimitive(
-                        pose=pose,
-                        size=Vector3(x=o.size[0], y=o.size[1], z=o.size[2]),
-                        color=Color(r=0.6, g=0.6, b=0.6, a=0.25),
-                    )
-                ],
-                texts=[
-                    TextPrimitive(
-                        pose=label,
-                        billboard=True,
-                        font_size=14.0,
-                        scale_invariant=True,
-                        color=Color(r=0.8, g=0.8, b=0.8, a=1),
-                        text=f"{o.name} ({o.class_name})",
-                    )
-                ],
-                metadata=[KeyValuePair(key="class", value=o.class_name)],
-            )
-        )
-    out.append(
-        (
-            "truth/objects",
-            SceneUpdate(
-                deletions=[SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.All)],
-                entities=entities,
-            ),
-        )
-    )
+        for o in g.objects
+    ]
+    out.append(("truth/objects", replace_all(ts, entities)))
     return out
 
 

@@ -8,8 +8,15 @@ from typing import Any
 import numpy as np
 from foxglove.messages import (
     Color,
+    CubePrimitive,
+    KeyValuePair,
     Pose,
     Quaternion,
+    SceneEntity,
+    SceneEntityDeletion,
+    SceneEntityDeletionType,
+    SceneUpdate,
+    TextPrimitive,
     Timestamp,
     Vector3,
 )
@@ -81,3 +88,47 @@ def consistency_color(ev: float, alpha: float = 0.6) -> Color:
     """The colour of consistency ``ev`` (red at the pruning threshold, green at 1)."""
     r, g, b = consistency_rgb(ev)
     return Color(r=r, g=g, b=b, a=alpha)
+
+
+def labelled_box(
+    ts: Timestamp,
+    entity: str,
+    pose: Pose,
+    size: Vector3,
+    color: Color,
+    label: Vector3,
+    text: str,
+    font_size: float,
+    text_color: Color,
+    metadata: dict[str, str],
+) -> SceneEntity:
+    """A box (world frame: ``pose`` its centre, ``size`` its edges, m) with a text above it.
+
+    The text stands upright at ``label`` (world frame, m), ``font_size`` px whatever the
+    zoom; ``metadata`` becomes the entity's key-value pairs, in order.
+    """
+    return SceneEntity(
+        timestamp=ts,
+        frame_id=WORLD,
+        id=entity,
+        cubes=[CubePrimitive(pose=pose, size=size, color=color)],
+        texts=[
+            TextPrimitive(
+                pose=Pose(position=label, orientation=yaw_quaternion(0.0)),
+                billboard=True,
+                font_size=font_size,
+                scale_invariant=True,
+                color=text_color,
+                text=text,
+            )
+        ],
+        metadata=[KeyValuePair(key=k, value=v) for k, v in metadata.items()],
+    )
+
+
+def replace_all(ts: Timestamp, entities: list[SceneEntity]) -> SceneUpdate:
+    """A SceneUpdate that deletes every earlier entity, then adds ``entities``."""
+    return SceneUpdate(
+        deletions=[SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.All)],
+        entities=entities,
+    )

@@ -11,9 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 from foxglove.messages import (
     Color,
-    CubePrimitive,
     Grid,
-    KeyValuePair,
     LinePrimitive,
     LinePrimitiveLineType,
     PackedElementField,
@@ -22,10 +20,7 @@ from foxglove.messages import (
     Pose,
     Quaternion,
     SceneEntity,
-    SceneEntityDeletion,
-    SceneEntityDeletionType,
     SceneUpdate,
-    TextPrimitive,
     Timestamp,
     Vector2,
     Vector3,
@@ -42,9 +37,10 @@ from services.recorder.viewer_basics import (
     WORLD,
     View,
     consistency_color,
+    labelled_box,
     planar_pose,
+    replace_all,
     stamp,
-    yaw_quaternion,
 )
 
 
@@ -88,52 +84,28 @@ def library_views(lib: ObjectLibrary) -> list[View]:
             continue
         centre, size = box
         kind = "static" if o.stationarity == 1 else "dynamic"
-        pose = planar_pose(float(centre[0]), float(centre[1]), o.heading, float(centre[2]))
-        label = Pose(
-            position=Vector3(
-                x=float(centre[0]), y=float(centre[1]), z=float(centre[2] + size[2] / 2 + 0.3)
-            ),
-            orientation=yaw_quaternion(0.0),
-        )
         entities.append(
-            SceneEntity(
-                timestamp=ts,
-                frame_id=WORLD,
-                id=f"object/{o.id}",
-                cubes=[
-                    CubePrimitive(
-                        pose=pose,
-                        size=Vector3(x=float(size[0]), y=float(size[1]), z=float(size[2])),
-                        color=consistency_color(o.consistency),
-                    )
-                ],
-                texts=[
-                    TextPrimitive(
-                        pose=label,
-                        billboard=True,
-                        font_size=16.0,
-                        scale_invariant=True,
-                        color=Color(r=1, g=1, b=1, a=1),
-                        text=f"#{o.id} {o.class_name} ({kind}) E[v]={o.consistency:.2f}",
-                    )
-                ],
-                metadata=[
-                    KeyValuePair(key="consistency", value=f"{o.consistency:.4f}"),
-                    KeyValuePair(key="class", value=o.class_name),
-                    KeyValuePair(key="stationarity", value=str(o.stationarity)),
-                    KeyValuePair(key="n_observations", value=str(o.n_observations)),
-                ],
+            labelled_box(
+                ts,
+                f"object/{o.id}",
+                planar_pose(float(centre[0]), float(centre[1]), o.heading, float(centre[2])),
+                Vector3(x=float(size[0]), y=float(size[1]), z=float(size[2])),
+                consistency_color(o.consistency),
+                Vector3(
+                    x=float(centre[0]), y=float(centre[1]), z=float(centre[2] + size[2] / 2 + 0.3)
+                ),
+                f"#{o.id} {o.class_name} ({kind}) E[v]={o.consistency:.2f}",
+                16.0,
+                Color(r=1, g=1, b=1, a=1),
+                {
+                    "consistency": f"{o.consistency:.4f}",
+                    "class": o.class_name,
+                    "stationarity": str(o.stationarity),
+                    "n_observations": str(o.n_observations),
+                },
             )
         )
-    return [
-        (
-            "objects",
-            SceneUpdate(
-                deletions=[SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.All)],
-                entities=entities,
-            ),
-        )
-    ]
+    return [("objects", replace_all(ts, entities))]
 
 
 def grid_views(g: CbfGrid) -> list[View]:
