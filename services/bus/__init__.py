@@ -12,7 +12,7 @@ from services.bus.fake import FakeBus, FakeHub
 from services.bus.liveliness import LivelinessView
 from services.bus.mailbox import Latest, Queue, Wakeup
 from services.bus.publisher import Publisher
-from services.bus.status import StatusReporter
+from services.bus.status import LogOnce, StatusReporter
 
 
 def open_bus(service: str, config: BusConfig) -> Bus:
@@ -30,6 +30,7 @@ __all__ = [
     "FakeHub",
     "Latest",
     "LivelinessView",
+    "LogOnce",
     "Publisher",
     "Queue",
     "StatusReporter",

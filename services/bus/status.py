@@ -9,6 +9,34 @@ import time
 from typing import Literal
 
 ServiceState = Literal["starting", "running", "degraded", "stopping"]
+LOGGED_REASONS = 1001
+"""Distinct reasons a StatusReporter logs before it only counts them."""
+
+
+class LogOnce:
+    """Logs each distinct reason once, for the first ``limit`` reasons (thread-safe).
+
+    A repeated fault does not flood the log; the callers count every occurrence themselves.
+    """
+
+    def __init__(self, logger: logging.Logger, limit: int) -> None:
+        self._log = logger
+        self._limit = limit
+        self._seen: set[str] = set()
+        self._lock = threading.Lock()
+
+    def __call__(self, level: int, key: str, text: str | None = None) -> None:
+        """Log ``text`` (default ``key``) at ``level`` unless ``key`` was logged before."""
+        with self._lock:
+            if key in self._seen or len(self._seen) >= self._limit:
+                return
+            self._seen.add(key)
+        self._log.log(level, "%s (further occurrences are only counted)", text or key)
+
+    def clear(self) -> None:
+        """Forget the reasons logged (they are logged again once)."""
+        with self._lock:
+            self._seen.clear()
 
 
 class StatusReporter:
@@ -25,17 +53,16 @@ class StatusReporter:
         self.last_error: str | None = None
         self._counters: collections.Counter[str] = collections.Counter()
         self._ticks: collections.deque[float] = collections.deque()
-        self._logged: set[str] = set()
         self._lock = threading.Lock()
-        self._log = logger or logging.getLogger(f"semnav.{service}")
+        self._log_once = LogOnce(logger or logging.getLogger(f"semnav.{service}"), LOGGED_REASONS)
 
     def clear(self) -> None:
         """Forget every counter, the rate and the last error (a node reset to fresh)."""
         with self._lock:
             self._counters.clear()
             self._ticks.clear()
-            self._logged.clear()
             self.last_error = None
+        self._log_once.clear()
 
     def count(self, name: str, n: int = 1) -> None:
         """Add ``n`` to the counter ``name``."""
@@ -58,7 +85,7 @@ class StatusReporter:
         """A message on ``topic`` failed to decode or validate: count, log once."""
         self.count("rejected")
         self.count(f"rejected.{topic}")
-        self._once(f"rejected {topic}: {reason}", logging.WARNING)
+        self._log_once(logging.WARNING, f"rejected {topic}: {reason}")
 
     def refuse(self, what: str, reason: str) -> None:
         """Count, keep and log once an input the service's own checks refused.
@@ -70,7 +97,7 @@ class StatusReporter:
         text = f"{what} rejected: {reason}"
         with self._lock:
             self.last_error = text[:500]
-        self._once(text, logging.WARNING)
+        self._log_once(logging.WARNING, text)
 
     def error(self, where: str, exc: BaseException) -> None:
         """An exception in the service's own work: count, remember, log once per type."""
@@ -78,14 +105,7 @@ class StatusReporter:
         text = f"{where}: {type(exc).__name__}: {exc}"
         with self._lock:
             self.last_error = text[:500]
-        self._once(f"{where}: {type(exc).__name__}", logging.ERROR, text)
-
-    def _once(self, key: str, level: int, text: str | None = None) -> None:
-        with self._lock:
-            if key in self._logged or len(self._logged) > 1000:
-                return
-            self._logged.add(key)
-        self._log.log(level, "%s (further occurrences are only counted)", text or key)
+        self._log_once(logging.ERROR, f"{where}: {type(exc).__name__}", text)
 
     def _trim(self, now: float) -> None:
         while self._ticks and self._ticks[0] < now - 1.0:

@@ -21,7 +21,7 @@ from schemas.codec import decode
 from schemas.errors import WireError
 from schemas.messages import Observations
 from schemas.snapshot import SnapshotHeader, SnapshotHeaderError, check_resume, read_header
-from services.bus import Bus
+from services.bus import Bus, LogOnce
 from services.runtime import SettingsError, updated_settings
 
 from .config import LIVE_KEYS, MapperSettings
@@ -66,7 +66,7 @@ class MapStore(abc.ABC):
         """Sim time of the newest observation integrated (or of the restored snapshot):
         what the published library's ``map_stamp`` says (not advanced by a rejection)."""
         self._save_failed = False
-        self._logged: set[str] = set()
+        self._log_once = LogOnce(log, MAX_LOGGED_REASONS)
         self._state_lock = threading.Lock()
         self._writer = SnapshotWriter(self._snapshot_done)
         self._journal: JournalWriter | None = None
@@ -373,13 +373,6 @@ class MapStore(abc.ABC):
             self.bus.status.state = (
                 "degraded" if self._rejected_last or self._save_failed else "running"
             )
-
-    def _log_once(self, level: int, text: str) -> None:
-        with self._state_lock:
-            if text in self._logged or len(self._logged) >= MAX_LOGGED_REASONS:
-                return
-            self._logged.add(text)
-        log.log(level, "%s (further occurrences are only counted)", text)
 
     def shutdown(self) -> None:
         """The snapshot on stop, then the writers closed.
