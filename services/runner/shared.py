@@ -21,6 +21,7 @@ from schemas.keys import ALL_STATUS, CMD_VEL, RESET, SIM_CONTROL, SIM_TRUTH
 from schemas.messages import GroundTruth, Reset, ServiceStatus, SimControl, VelocityCommand
 from services.bus import Bus, BusConfig, Publisher, Queue, open_bus
 from services.foundation.stack_process import StackProcess, free_port
+from services.runner.stack import stack_header
 
 READY_STATES = ("running", "degraded")
 QUIET = 0.3
@@ -68,18 +69,7 @@ class SharedStack:
     def start(self) -> None:
         """Start the supervisor on the stack's services (default settings) and wait."""
         self.directory.mkdir(parents=True, exist_ok=True)
-        lines = [
-            'name = "shared"',
-            "[router]",
-            f'listen = ["{self.router}"]',
-            "[api]",
-            f"port = {self.api_port}",
-            "[defaults]",
-            'restart = "on-failure"',
-            "backoff_initial = 0.2",
-            "backoff_max = 2.0",
-            f"ready_timeout = {self.ready_timeout}",
-        ]
+        lines = stack_header("shared", self.router_port, self.api_port, self.ready_timeout)
         for name in self.services:
             lines += ["[[services]]", f'name = "{name}"']
             if name == "simulator":  # paused until the first run's reset and resume

@@ -131,6 +131,26 @@ def stack_services(settings: RunSettings, available: set[str]) -> tuple[str, ...
     return tuple(names)
 
 
+def stack_header(name: str, router_port: int, api_port: int, ready_timeout: float) -> list[str]:
+    """The first lines of a runner's stack file: its name, loopback router and API ports.
+
+    Every service restarts on failure (0.2 s, doubling to 2 s) and has ``ready_timeout``
+    s to report ready.
+    """
+    return [
+        f'name = "{name}"',
+        "[router]",
+        f'listen = ["tcp/127.0.0.1:{router_port}"]',
+        "[api]",
+        f"port = {api_port}",
+        "[defaults]",
+        'restart = "on-failure"',
+        "backoff_initial = 0.2",
+        "backoff_max = 2.0",
+        f"ready_timeout = {ready_timeout}",
+    ]
+
+
 def stack_toml(
     settings: RunSettings,
     scenario: Scenario,
@@ -142,18 +162,7 @@ def stack_toml(
     """The run's stack file: the closed loop in dependency order on free ports."""
     sets = service_settings(settings, scenario, out)
     names = stack_services(settings, available)
-    lines = [
-        f'name = "run-{scenario.name}"',
-        "[router]",
-        f'listen = ["tcp/127.0.0.1:{router_port}"]',
-        "[api]",
-        f"port = {api_port}",
-        "[defaults]",
-        'restart = "on-failure"',
-        "backoff_initial = 0.2",
-        "backoff_max = 2.0",
-        "ready_timeout = 60.0",
-    ]
+    lines = stack_header(f"run-{scenario.name}", router_port, api_port, 60.0)
     prev: str | None = None
     for name in names:
         lines += ["[[services]]", f'name = "{name}"']
