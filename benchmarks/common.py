@@ -17,6 +17,7 @@ so ``schemas``, ``services``, ``tests`` and ``benchmarks`` import without path t
 from __future__ import annotations
 
 import json
+import os
 import socket
 import statistics
 import time
@@ -30,8 +31,11 @@ import numpy.typing as npt
 
 ROOT = Path(__file__).resolve().parents[1]
 """the repository root (benchmarks that start processes run them there)"""
-RESULTS = Path(__file__).resolve().parent / ".results"
-"""where :func:`record` keeps one JSON file per issue-16 figure (git-ignored)"""
+RESULTS = Path(
+    os.environ.get("SEMNAV_BENCH_RESULTS") or Path(__file__).resolve().parent / ".results"
+)
+"""where :func:`record` keeps one JSON file per issue-16 figure (git-ignored;
+``SEMNAV_BENCH_RESULTS`` moves it, so a smoke run does not overwrite the figures)"""
 
 
 def free_port() -> int:

@@ -78,6 +78,8 @@ def run_settings(args: argparse.Namespace) -> Any:
         sets.setdefault(svc, {})[field] = parse_value(value)
     if args.record:
         given["record"] = True
+    if args.figures != "all":
+        given["figures"] = args.figures
     if args.resume_map is not None:
         given["resume_map"] = Path(args.resume_map)
     return RunSettings(scenario=args.scenario, out=out, dashboard=args.dashboard, set=sets, **given)
@@ -290,6 +292,12 @@ def add_parsers(sub: Any) -> None:
     run.add_argument("--out", default=None, help="output directory (default runs/SCENARIO)")
     run.add_argument("--dashboard", action="store_true", help="also start the dashboard")
     run.add_argument("--record", action="store_true", help="also write run.mcap (the wire)")
+    run.add_argument(
+        "--figures",
+        choices=["all", "top_down"],
+        default="all",
+        help="figures at the end: all, or only top_down.png (faster)",
+    )
     run.add_argument(
         "--resume-map",
         default=None,

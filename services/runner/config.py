@@ -83,6 +83,12 @@ class RunSettings(BaseModel):
     )
     dashboard: bool = Field(False, description="also start the dashboard")
     record: bool = Field(False, description="also record the wire into run.mcap")
+    figures: Literal["all", "top_down"] = Field(
+        "all",
+        description="figures written at the end: all (top_down.png, regions.png, "
+        "consistency.png) or only top_down.png (an evaluation: the other two cost most of "
+        "an episode's bookkeeping)",
+    )
     stop_on_collision: bool = Field(True, description="end the run at the first collision")
     wall_timeout: float = Field(
         900.0, gt=0.0, description="give up after this much wall time, s (a stuck stack)"

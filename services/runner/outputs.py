@@ -95,8 +95,8 @@ def write_outputs(
             t=last_grid.t,
         )
     top_down(rec, last_grid, out / "top_down.png", title)
-    if grids:
+    if s.figures == "all" and grids:
         regions_over_time(rec, grids, out / "regions.png", title)
-    if rec.objects:
+    if s.figures == "all" and rec.objects:
         consistency_plot(rec, out / "consistency.png", title)
     return result

@@ -137,6 +137,7 @@ class Episode:
             out=Path(self.out),
             set=sets,
             record=self.record != "none",
+            figures="top_down",
             wall_timeout=max(300.0, 20.0 * self.time_limit),
         )
 
