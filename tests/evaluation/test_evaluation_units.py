@@ -141,12 +141,22 @@ def test_summary_and_findings_from_rows() -> None:
     assert p["success_mcnemar"]["a_only"] == 6 and p["success_mcnemar"]["b_only"] == 0
     assert p["clearance_dynamic_difference"]["mean"] == pytest.approx(0.1)
     f = findings(rows, ["nominal"])
-    assert f[0]["verdict"] == "holds"
-    assert f[1]["verdict"] == "no data"  # no push family here
+    assert [(x["family"], x["verdict"]) for x in f[:2]] == [("gap", "holds"), ("all", "holds")]
+    assert f[2]["verdict"] == "no data"  # no push family here
     worse = [
         dict(r, min_clearance_dynamic=0.3) if r["controller"] == "object-aware" else r for r in rows
     ]
     assert findings(worse, ["nominal"])[0]["verdict"].startswith("does not hold")
+    # an aisle where object-aware passes dynamic objects closely moves the pooled figure
+    # only: the gap family decides the finding on its own rows
+    aisle = [
+        _row(c, f"aisle-0-{k}", "goal_reached", 0.8, 0.1 if c == "object-aware" else 0.9)
+        for k in range(12)
+        for c in ("object-aware", "naive")
+    ]
+    mixed = findings(rows + aisle, ["nominal"])
+    assert mixed[0]["family"] == "gap" and mixed[0]["verdict"] == "holds"
+    assert mixed[1]["family"] == "all" and mixed[1]["verdict"] != "holds"
 
 
 def _fake_episode(ep: eps.Episode, worker: str = "") -> dict[str, Any]:

@@ -167,7 +167,8 @@ def write_report(
         "",
     ]
     for f in summary["findings"]:
-        where = f" ({f['noise']} noise)" if "noise" in f else ""
+        scope = {"gap": ", gap family: the paper's setting", "all": ", all families"}
+        where = f" ({f['noise']} noise{scope.get(f.get('family', ''), '')})" if "noise" in f else ""
         lines.append(f"- **{f['finding']}**{where}: {f['verdict']}.")
         if "dynamic_minus_static" in f:
             lines.append(

@@ -133,31 +133,39 @@ def findings(rows: list[Row], noises: list[str]) -> list[dict[str, Any]]:
     """The paper's three findings, each with the numbers that decide it."""
     out: list[dict[str, Any]] = []
     for noise in noises:
-        oa = [
-            r
-            for r in rows
-            if r["controller"] == "object-aware"
-            and r["noise"] == noise
-            and r.get("end_reason") != "error"
-        ]
-        both = [
-            (number(r.get("min_clearance_dynamic")), number(r.get("min_clearance_static")))
-            for r in oa
-        ]
-        diff = paired_difference([d for d, _ in both], [s for _, s in both])
-        vs_naive = next((p for p in paired(rows, ["object-aware", "naive"], [noise])), None)
-        nd = vs_naive["clearance_dynamic_difference"] if vs_naive else bootstrap_mean([])
-        v1, v2 = _verdict(diff["lo"], diff["hi"]), _verdict(nd["lo"], nd["hi"])
-        out.append(
-            {
-                "finding": "object-aware keeps more room from likely-dynamic than from "
-                "likely-static objects, and more than naive",
-                "noise": noise,
-                "dynamic_minus_static": diff,
-                "object_aware_minus_naive_dynamic": nd,
-                "verdict": v1 if v1 == v2 else f"{v1} (dynamic vs static); {v2} (vs naive)",
-            }
-        )
+        # the gap family is the paper's setting (the robot passes between a
+        # likely-static and a likely-dynamic object); elsewhere the layout sets the
+        # clearances, so the pooled figure says less
+        for family in ("gap", "all"):
+            scoped = rows if family == "all" else [r for r in rows if r["family"] == family]
+            if family != "all" and not scoped:
+                continue
+            oa = [
+                r
+                for r in scoped
+                if r["controller"] == "object-aware"
+                and r["noise"] == noise
+                and r.get("end_reason") != "error"
+            ]
+            both = [
+                (number(r.get("min_clearance_dynamic")), number(r.get("min_clearance_static")))
+                for r in oa
+            ]
+            diff = paired_difference([d for d, _ in both], [s for _, s in both])
+            vs_naive = next((p for p in paired(scoped, ["object-aware", "naive"], [noise])), None)
+            nd = vs_naive["clearance_dynamic_difference"] if vs_naive else bootstrap_mean([])
+            v1, v2 = _verdict(diff["lo"], diff["hi"]), _verdict(nd["lo"], nd["hi"])
+            out.append(
+                {
+                    "finding": "object-aware keeps more room from likely-dynamic than from "
+                    "likely-static objects, and more than naive",
+                    "noise": noise,
+                    "family": family,
+                    "dynamic_minus_static": diff,
+                    "object_aware_minus_naive_dynamic": nd,
+                    "verdict": v1 if v1 == v2 else f"{v1} (dynamic vs static); {v2} (vs naive)",
+                }
+            )
     for noise in noises:
         push = [
             r
