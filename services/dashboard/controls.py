@@ -116,20 +116,18 @@ def sim_control(action: str, event: int | None = None) -> SimControl:
     return SimControl(action="trigger_event", event=event)
 
 
-def scenario_goal(name_or_path: str, tolerance: float | None = None) -> Goal:
+def scenario_goal(name_or_path: str) -> Goal:
     """The goal of a scenario (shipped name or path), as the stack's start sends it.
 
-    ``tolerance``: None keeps the scenario's own. Raises :class:`DashboardError` naming
-    the file and the offending field when the scenario does not load.
+    Raises :class:`DashboardError` naming the file and the offending field when the
+    scenario does not load.
     """
     try:
         sc = load_scenario(name_or_path)
     except ScenarioError as exc:
         raise DashboardError(f"scenario: {exc}") from None
     x, y = sc.goal.position[0], sc.goal.position[1]
-    return goal_message(
-        x, y, sc.goal.tolerance if tolerance is None else tolerance, sc.goal.heading
-    )
+    return goal_message(x, y, sc.goal.tolerance, sc.goal.heading)
 
 
 def load_scenario_reset(name_or_path: str, seed: int, run_id: str | None = None) -> Reset:
