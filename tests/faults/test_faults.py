@@ -39,7 +39,8 @@ supervisor: ``restarts >= 1``); nothing the runner records was dropped. Per faul
   no object lost more observations than the frames it is behind. run.json's fault report
   (and fault_matrix.json) lists, per object, the observations and the E[v] change.
 * planner (kill, freeze, delay): the planner is not on the safety path (the CBF rows are
-  in the controller), so the robot keeps driving: the controller waits ``path_wait`` for
+  in the controller), so the robot keeps driving: the controller waits ``path_wait`` (here
+  0.1 s, less than a forked planner's restart, which the default 0.5 s would bridge) for
   the frame's path once, then follows the goal (counted in its ``reference.goal`` and
   ``path_wait_timeouts``) until paths come again. Asserted: every step that moved the
   robot while the planner was down was an MPC answer (``ok``/``slack``/``stuck``) to the
@@ -51,7 +52,9 @@ supervisor: ``restarts >= 1``); nothing the runner records was dropped. Per faul
 
 Realtime (``test_fault_realtime``, ``corridor``, every pipeline service x kill, freeze,
 delay under ``@pytest.mark.slow``; one cheap case in ``make test``): the simulator steps on
-its own clock with the newest command, so only timeouts stop the robot, and the speed rule
+its own clock with the newest command, so only timeouts stop the robot (the planner's
+faults stop nothing: every step that moved the robot while it was down applied an MPC
+answer published within ``command_timeout`` before it), and the speed rule
 becomes the realtime rule of ``services.runner.faults``: every step that moved the robot
 while the service was down (up to its first fresh output) started within the stop window
 of the timeout that applies (``stop_window``: the controller's ``pose_timeout`` for
@@ -107,6 +110,7 @@ DEFAULT = {
     ("corridor", "cbf", "delay"),
     ("corridor", "planner", "kill"),
 }
+PLANNER_PATH_WAIT = 0.1  # s of wall time; a replan here takes a few ms
 REALTIME_DEFAULT = {("corridor", "perception", "freeze")}
 CONTROLLER = ControllerSettings.model_fields
 SIMULATOR = SimulatorSettings.model_fields
@@ -182,6 +186,10 @@ def run_with_fault(
         out=out,
         wall_timeout=300.0,
         faults=[spec(service, action)],
+        # A killed planner is back (forked, after the 0.2 s backoff) within the default
+        # path_wait of 0.5 s, which the controller would bridge: wait less, so the case
+        # exercises the goal-directed fallback it is about.
+        set={"controller": {"path_wait": PLANNER_PATH_WAIT}} if service == "planner" else {},
     )
     run = Run(settings, progress=False)
     s = run.execute()
@@ -350,6 +358,9 @@ def test_fault_realtime(
         recovered_wall=f["recovered_wall"],
         fresh_wall=f["fresh_wall"],
     )
+    if service == "planner":
+        check_planner_realtime(run, s, f, action, matrix)
+        return
     steps = applied_steps(run.record.truth)
     window = stop_window(service, POSE_TIMEOUT, GRID_TIMEOUT, COMMAND_TIMEOUT)
     rule = realtime_rule(ev, steps, window, PERIOD)
@@ -377,17 +388,45 @@ def test_fault_realtime(
     row["survived"] = True
 
 
+def check_planner_realtime(
+    run: Run, s: dict[str, Any], f: dict[str, Any], action: str, matrix: list[dict[str, Any]]
+) -> None:
+    """A planner fault in realtime: no timeout stops the robot (the planner is not on the
+    safety path), so every step that moved it while the planner was down applied an MPC
+    answer (``ok``/``slack``/``stuck``) published within the command timeout before it."""
+    row = matrix_row(run, s, f, "planner", action) | {
+        "speed_rule_ok": None,
+        "time_to_zero": None,
+        "stop_window": None,
+        "moving_steps_while_down": None,
+        "last_moving_after": None,
+    }
+    matrix.append(row)
+    check_recovered(run, s, f, "planner", action, row["collisions"])
+    if action == "delay":
+        check_delayed(s["services"]["planner"]["counters"])
+    check_answers_realtime(run, f, ("ok", "slack", "stuck"))
+    row["survived"] = True
+
+
 def check_delay_realtime(run: Run, f: dict[str, Any], counters: dict[str, int]) -> None:
     """While the delay lasted, every step that moved the robot applied an MPC answer that
     the controller had published within the simulator's command timeout before it."""
-    assert counters.get("delayed", 0) >= 1 and counters.get("delay_ms") == 0
+    check_delayed(counters)
+    check_answers_realtime(run, f, ("ok", "slack"))
+
+
+def check_answers_realtime(run: Run, f: dict[str, Any], statuses: tuple[str, ...]) -> None:
+    """Every step that moved the robot during the fault of ``f`` applied a command of one
+    of ``statuses`` that the controller had published within the command timeout (plus
+    one period) before it."""
     assert run.record is not None
     for step in moving_steps_while_down(run, f):
         answers = [
             c
             for c in run.record.commands
             if step.end_wall - COMMAND_TIMEOUT - PERIOD <= c.wall_time <= step.end_wall
-            and c.status in ("ok", "slack")
+            and c.status in statuses
             and drives_at(c, step)
         ]
         assert answers, step
