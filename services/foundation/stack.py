@@ -100,6 +100,12 @@ class Stack(_Strict):
     router: RouterSpec = Field(default_factory=RouterSpec)
     api: ApiSpec = Field(default_factory=ApiSpec)
     services: list[ServiceSpec] = Field(default_factory=list)
+    preload: bool = Field(
+        True,
+        description="start services as forks of one process that has imported their "
+        "entry points' modules (shared imports: a faster start); false: each in a fresh "
+        "interpreter",
+    )
     base_dir: Path = Field(Path("."), exclude=True)
 
     @model_validator(mode="after")

@@ -11,8 +11,7 @@ from pydantic import ValidationError
 from schemas.messages import Goal
 from services.foundation.stack import Stack, StackError, load_stack
 from services.runtime import parse_value
-from services.supervisor.api import ApiServer
-from services.supervisor.node import Supervisor
+from services.supervisor.forked import ForkServer
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
         stack.router.listen = args.router
     if args.api_port is not None:
         stack.api.port = args.api_port
+    if stack.preload:
+        # Its preload (the services' imports) then overlaps the supervisor's own.
+        ForkServer(s.python_module for s in stack.services).start()
     return run_stack(stack, goal)
 
 
@@ -101,6 +103,10 @@ def apply_overrides(stack: Stack, items: list[str]) -> None:
 
 def run_stack(stack: Stack, goal: Goal | None = None) -> int:
     """Run the stack and its HTTP API until SIGINT/SIGTERM; publish ``goal`` at start."""
+    # Imported here, after the fork server started, so its preload overlaps these imports.
+    from services.supervisor.api import ApiServer
+    from services.supervisor.node import Supervisor
+
     sup = Supervisor(stack, goal=goal)
     sup.install_signal_handlers()
     api = ApiServer(sup, stack.api.host, stack.api.port)

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import subprocess
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from schemas.messages import ServiceStatus
 from services.bus import Latest
 from services.foundation.stack import ServiceSpec
+from services.supervisor.forked import ServiceProcess
 
 ChildState = Literal[
     "pending", "starting", "running", "frozen", "backoff", "exited", "failed", "stopped"
@@ -20,7 +20,7 @@ class Child:
     """Book-keeping of one supervised service."""
 
     spec: ServiceSpec
-    proc: subprocess.Popen[bytes] | None = None
+    proc: ServiceProcess | None = None
     state: ChildState = "pending"
     restarts: int = 0
     failures: int = 0

@@ -25,6 +25,7 @@ from schemas.messages import Goal, SettingsUpdate
 from services.bus import Bus, LivelinessView, Publisher, open_bus
 from services.foundation.stack import ServiceSpec, Stack, backoff_delay, should_restart
 from services.supervisor.child import Child, set_value
+from services.supervisor.forked import ForkServer
 
 log = logging.getLogger("semnav.supervisor")
 
@@ -56,6 +57,10 @@ class Supervisor:
         self.bus: Bus | None = None
         self.alive: LivelinessView | None = None
         self._delay_pubs: dict[str, Publisher[SettingsUpdate]] = {}
+        self.forks: ForkServer | None = None
+        """The fork server services start from (``services.supervisor.forked``); None:
+        every service is spawned with ``python -m`` (``preload = false``, or another
+        interpreter than the supervisor's)."""
 
     # -- commands (thread-safe; used by the API and signal handlers) ----------------------
     def request_stop(self) -> None:
@@ -167,7 +172,11 @@ class Supervisor:
     # -- process handling -----------------------------------------------------------------
     def command(self, spec: ServiceSpec) -> list[str]:
         """The command line that starts service ``spec`` (module, namespace, router, settings)."""
-        cmd = [self.python, "-m", spec.python_module, "--namespace", self.stack.namespace]
+        return [self.python, "-m", spec.python_module, *self.arguments(spec)]
+
+    def arguments(self, spec: ServiceSpec) -> list[str]:
+        """The arguments of ``python -m <module>`` for ``spec`` (namespace, router, settings)."""
+        cmd = ["--namespace", self.stack.namespace]
         for ep in self.stack.router.client_endpoints():
             cmd += ["--connect", ep]
         cmd += self.stack.router.client_args()  # credentials: names of files, no secrets
@@ -178,9 +187,11 @@ class Supervisor:
         return cmd + list(spec.args)
 
     def _spawn(self, c: Child) -> None:
-        cmd = self.command(c.spec)
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "SEMNAV_STACK_ID": self.stack_id}
-        c.proc = subprocess.Popen(cmd, env=env, start_new_session=True)
+        if self.forks is not None:
+            c.proc = self.forks.spawn(c.spec.python_module, self.arguments(c.spec), env)
+        else:
+            c.proc = subprocess.Popen(self.command(c.spec), env=env, start_new_session=True)
         c.state = "starting"
         c.started_at = time.monotonic()
         c.restart_at = None
@@ -230,6 +241,9 @@ class Supervisor:
         """Open the router and the supervisor's own bus, then start every service."""
         from services.bus.zenoh_bus import Router
 
+        if self.stack.preload and self.python == sys.executable:
+            self.forks = ForkServer(s.python_module for s in self.stack.services)
+            self.forks.start()
         self.router = Router(self.stack.router)
         self.bus = open_bus(
             "supervisor",

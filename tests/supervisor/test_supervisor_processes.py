@@ -16,6 +16,7 @@ from tests.util import free_port, stack_ready, wait_for
 
 STACK = """
 name = "test"
+preload = {preload}
 [router]
 listen = ["tcp/127.0.0.1:{router}"]
 [api]
@@ -64,11 +65,13 @@ class Api:
         return row
 
 
-@pytest.fixture
-def stack(tmp_path: Path, procs: Procs) -> tuple[Any, Api]:
+@pytest.fixture(params=[True, False], ids=["forked", "spawned"])
+def stack(request: pytest.FixtureRequest, tmp_path: Path, procs: Procs) -> tuple[Any, Api]:
+    """The stack, its services forked from the fork server or spawned with ``python -m``."""
     api_port = free_port()
     path = tmp_path / "stack.toml"
-    path.write_text(STACK.format(router=free_port(), api=api_port))
+    preload = "true" if request.param else "false"
+    path.write_text(STACK.format(router=free_port(), api=api_port, preload=preload))
     sup = procs.supervisor(path)
     api = Api(api_port)
     wait_for(api.ready, 60.0, "the stack to come up")
