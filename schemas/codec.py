@@ -122,7 +122,7 @@ class _WireArray(msgspec.Struct, forbid_unknown_fields=True):
 
 
 # how one field of a mirror struct turns back into the plain map's value
-_PLAIN, _ARRAY, _NESTED, _NESTED_LIST = range(4)
+_PLAIN, _ARRAY, _NESTED, _NESTED_LIST, _NESTED_OPT = range(5)
 _Step = tuple[str, str, int, Any]  # (attribute, wire key, kind, nested mirror)
 
 
@@ -145,6 +145,9 @@ class _Mirror:
             elif isinstance(ann, type) and issubclass(ann, BaseModel) and _has_arrays(ann):
                 sub = _mirror(ann)
                 kind, typ = _NESTED, sub.struct | msgspec.UnsetType
+            elif (opt := _optional_model(ann)) is not None and _has_arrays(opt):
+                sub = _mirror(opt)
+                kind, typ = _NESTED_OPT, sub.struct | None | msgspec.UnsetType
             elif get_origin(ann) is list:
                 (item,) = get_args(ann)
                 if isinstance(item, type) and issubclass(item, BaseModel) and _has_arrays(item):
@@ -170,8 +173,19 @@ class _Mirror:
                 v = sub.as_map(v)
             elif kind == _NESTED_LIST:
                 v = [sub.as_map(x) for x in v]
+            elif kind == _NESTED_OPT and v is not None:
+                v = sub.as_map(v)
             out[key] = v
         return out
+
+
+def _optional_model(ann: Any) -> type[BaseModel] | None:
+    """The model ``M`` of an ``M | None`` annotation, else None."""
+    args = get_args(ann)
+    if len(args) != 2 or type(None) not in args or get_origin(ann) is list:
+        return None
+    (item,) = (a for a in args if a is not type(None))
+    return item if isinstance(item, type) and issubclass(item, BaseModel) else None
 
 
 def _has_arrays(model: type[BaseModel]) -> bool:
@@ -181,6 +195,7 @@ def _has_arrays(model: type[BaseModel]) -> bool:
         ann = info.annotation
         if get_origin(ann) is list:
             (ann,) = get_args(ann)
+        ann = _optional_model(ann) or ann
         if isinstance(ann, type) and issubclass(ann, BaseModel) and _has_arrays(ann):
             return True
     return False

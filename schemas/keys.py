@@ -10,8 +10,9 @@ from schemas.messages import (
     Frame,
     Goal,
     GroundTruth,
+    LibraryRequest,
     Message,
-    ObjectLibrary,
+    ObjectLibraryDelta,
     Observations,
     Path,
     Plan,
@@ -49,7 +50,11 @@ SIM_EVENTS = Topic("sim/events", SimEvent)
 SIM_CONTROL = Topic("sim/control", SimControl)
 OBSERVATIONS = Topic("perception/observations", Observations)
 POSE = Topic("perception/pose", PoseEstimate)
-OBJECTS = Topic("mapper/objects", ObjectLibrary)
+OBJECTS = Topic("mapper/objects", ObjectLibraryDelta)
+"""ObjectLibrary/2: rebuild full libraries with :class:`schemas.library.LibraryAssembler`."""
+LIBRARY_REQUEST = Topic("mapper/library_request", LibraryRequest)
+"""Asks the mapper for a key library on its next publication (a receiver that cannot
+rebuild the library from the deltas it has)."""
 CBF_GRID = Topic("cbf/grid", CbfGrid)
 CMD_VEL = Topic("controller/cmd_vel", VelocityCommand)
 PLAN = Topic("controller/plan", Plan)
@@ -64,6 +69,7 @@ CONTRACT: tuple[Topic[Any], ...] = (
     OBSERVATIONS,
     POSE,
     OBJECTS,
+    LIBRARY_REQUEST,
     CBF_GRID,
     CMD_VEL,
     PLAN,

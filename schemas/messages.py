@@ -243,8 +243,8 @@ class Tsdf(_Model):
         return self
 
 
-class MappedObject(_Model):
-    """One object of the library."""
+class _ObjectFields(_Model):
+    """What every mapped object carries in every library, whatever its TSDF."""
 
     id: int = Field(ge=0, description="stable while the object lives")
     class_name: str = Field(min_length=1, max_length=64)
@@ -255,14 +255,38 @@ class MappedObject(_Model):
     state: GaussBetaState
     n_observations: int = Field(ge=0)
     last_seen: float = Field(description="sim time of the last association, s")
+
+
+class MappedObject(_ObjectFields):
+    """One object of a full library (ObjectLibrary/1), with its TSDF."""
+
     tsdf: Tsdf
 
 
+class LibraryObject(_ObjectFields):
+    """One object of an ObjectLibrary/2: its TSDF only when it changed.
+
+    ``tsdf_version`` names the object's TSDF within the library's ``stream``: the mapper
+    takes it from one counter for the whole map whenever an object's TSDF changes, so
+    ``(id, tsdf_version)`` never names two different TSDFs in one stream. ``tsdf`` is
+    that TSDF, or None when the receiver already has it (the object's TSDF did not
+    change since the version was first sent).
+    """
+
+    tsdf_version: int = Field(ge=0, description="version of the TSDF within the stream")
+    tsdf: Tsdf | None = Field(
+        None, description="the TSDF of that version, None: unchanged (already sent)"
+    )
+
+
 class ObjectLibrary(Message):
-    """The object-level map.
+    """The object-level map, every object with its TSDF (the full library).
 
     The header is that of the observation the library answers (one library per
-    observation, integrated or rejected); ``map_stamp`` is how old its content is.
+    observation, integrated or rejected); ``map_stamp`` is how old its content is. The
+    mapper sends it as ObjectLibrary/2 (:class:`ObjectLibraryDelta`); this is what
+    :class:`schemas.library.LibraryAssembler` rebuilds from that stream, with the
+    header of the ObjectLibrary/2 it answers.
     """
 
     SCHEMA: ClassVar[str] = "ObjectLibrary/1"
@@ -274,6 +298,55 @@ class ObjectLibrary(Message):
         "snapshot's for a restored map; it stays behind the header's stamp while "
         "observations are rejected); None: not given (a reader takes the header's stamp)",
     )
+
+
+class ObjectLibraryDelta(Message):
+    """ObjectLibrary/2, the mapper's library on the wire: a key library or a delta.
+
+    Every object is listed in every message with its pose, class, consistency and state,
+    as in ObjectLibrary/1; its TSDF only when it changed (a *delta*) or in every object
+    (a *key* library, ``key`` True). A receiver rebuilds the full library with
+    :class:`schemas.library.LibraryAssembler`, which gives the ObjectLibrary/1 the
+    message stands for. ``stream`` names the numbering of the TSDF versions: a mapper
+    draws a new one whenever it starts, restarts, restores a snapshot or resets, and the
+    first library of a stream is a key library; a delta of another stream than the key
+    library a receiver holds cannot be rebuilt from it.
+    """
+
+    SCHEMA: ClassVar[str] = "ObjectLibrary/2"
+
+    key: bool = Field(description="True: a key library, every object carries its TSDF")
+    stream: str = Field(
+        min_length=1,
+        max_length=64,
+        description="the TSDF versions' numbering (new on every mapper start or reset)",
+    )
+    objects: list[LibraryObject]
+    map_stamp: float | None = Field(
+        None,
+        description="sim time of the newest observation integrated into this map, s "
+        "(as in ObjectLibrary/1)",
+    )
+
+    @model_validator(mode="after")
+    def _key_complete(self) -> Self:
+        if self.key:
+            for i, o in enumerate(self.objects):
+                if o.tsdf is None:
+                    raise ValueError(f"objects.{i}.tsdf: a key library carries every TSDF")
+        return self
+
+
+class LibraryRequest(Message):
+    """A subscriber asks the mapper for a key library on its next publication.
+
+    Sent by a receiver of ``mapper/objects`` that cannot rebuild the library (it started
+    late, lost a message, or the mapper restarted); the header's ``source`` names it.
+    """
+
+    SCHEMA: ClassVar[str] = "LibraryRequest/1"
+
+    reason: str = Field("", max_length=256, description="why, for the mapper's log")
 
 
 # --- cbf -------------------------------------------------------------------------------
@@ -531,6 +604,8 @@ MESSAGES: tuple[type[Message], ...] = (
     PoseEstimate,
     Observations,
     ObjectLibrary,
+    ObjectLibraryDelta,
+    LibraryRequest,
     CbfGrid,
     Goal,
     VelocityCommand,

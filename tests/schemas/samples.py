@@ -89,6 +89,23 @@ def library() -> m.ObjectLibrary:
     )
 
 
+def library_delta() -> m.ObjectLibraryDelta:
+    """A delta: object 3 carries a changed TSDF, object 5 refers to version 2 it had."""
+    full = library().objects[0]
+    common = {n: getattr(full, n) for n in m.MappedObject.model_fields if n != "tsdf"}
+    return m.ObjectLibraryDelta(
+        stamp=3.4,
+        frame_seq=17,
+        map_stamp=3.4,
+        key=False,
+        stream="5f0c2a9e71d3b864",
+        objects=[
+            m.LibraryObject(**common, tsdf_version=7, tsdf=full.tsdf),
+            m.LibraryObject(**{**common, "id": 5, "consistency": 0.9}, tsdf_version=2),
+        ],
+    )
+
+
 def observations() -> m.Observations:
     return m.Observations(
         pose={"x": 0.1, "y": 0.2, "theta": 0.0},
@@ -161,6 +178,8 @@ SAMPLES: dict[type[m.Message], Callable[[], m.Message]] = {
     m.PoseEstimate: lambda: m.PoseEstimate(x=1.0, y=2.0, theta=-0.5, localisation="registered"),
     m.Observations: observations,
     m.ObjectLibrary: library,
+    m.ObjectLibraryDelta: library_delta,
+    m.LibraryRequest: lambda: m.LibraryRequest(reason="object 5: TSDF version 2 not held"),
     m.CbfGrid: grid,
     m.Goal: lambda: m.Goal(x=3.0, y=0.0, tolerance=0.25),
     m.VelocityCommand: lambda: velocity_command(
