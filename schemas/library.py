@@ -71,75 +71,86 @@ class StaleLibraryError(LibraryStreamError):
     kind = "library_stale"
 
 
+STREAMS_HELD = 4
+"""Streams whose TSDFs an assembler holds at once (the newest used)."""
+
+
 class LibraryAssembler:
     """Rebuilds full libraries from ObjectLibrary/2 messages, fed in arrival order.
 
-    Holds the TSDFs of the newest library rebuilt (one per object, with its version)
-    and the stream and ``seq`` of that library. Pure (no bus); not thread-safe (feed it
-    from one thread). The TSDFs of a rebuilt library are the very arrays of the message
-    that carried them (read-only when decoded from the wire), shared by later
-    libraries while the object's TSDF is unchanged.
+    Holds, per stream, the TSDFs of the newest library rebuilt from it (one per object,
+    with its version) and that library's ``seq``, for the :data:`STREAMS_HELD` streams
+    used last: a second publisher on the key (an outside tool beside the mapper) does
+    not break the mapper's deltas, and a restarted mapper's old stream is soon
+    forgotten. Pure (no bus); not thread-safe (feed it from one thread). The TSDFs of a
+    rebuilt library are the very arrays of the message that carried them (read-only
+    when decoded from the wire), shared by later libraries while the object's TSDF is
+    unchanged.
     """
 
     def __init__(self) -> None:
-        self._stream: str | None = None
-        self._seq = -1
-        self._tsdfs: dict[int, tuple[int, Tsdf]] = {}
+        self._streams: dict[str, tuple[int, dict[int, tuple[int, Tsdf]]]] = {}
+        self._newest: str | None = None
 
     @property
     def stream(self) -> str | None:
         """The stream of the newest library rebuilt (None before the first key library)."""
-        return self._stream
+        return self._newest
 
     @property
     def holds(self) -> Mapping[int, int]:
-        """Object id -> the TSDF version held for it."""
-        return {oid: v for oid, (v, _) in self._tsdfs.items()}
+        """Object id -> the TSDF version held for it, in the newest library's stream."""
+        if self._newest is None:
+            return {}
+        return {oid: v for oid, (v, _) in self._streams[self._newest][1].items()}
 
     def reset(self) -> None:
         """Forget everything held (the next library must be a key library)."""
-        self._stream, self._seq, self._tsdfs = None, -1, {}
+        self._streams, self._newest = {}, None
 
     def feed(self, msg: ObjectLibraryDelta) -> ObjectLibrary:
         """The full library ``msg`` stands for; raises LibraryGapError or StaleLibraryError.
 
-        A key library is always rebuilt (it starts its stream afresh, unless it is of the
-        current stream and not newer than the last library rebuilt); a delta only on the
-        key library of its own stream and the messages after it. On an error nothing
-        held changes.
+        A key library is always rebuilt (it starts its stream afresh, unless that stream
+        already had a library at least as new); a delta only on the key library of its
+        own stream and the messages after it. On an error nothing held changes.
         """
-        same_stream = msg.stream == self._stream
-        if same_stream and msg.seq <= self._seq:
+        held_stream = self._streams.get(msg.stream)
+        if held_stream is not None and msg.seq <= held_stream[0]:
             raise StaleLibraryError(
-                msg.seq, f"not newer than library seq {self._seq} of stream {msg.stream!r}"
+                msg.seq, f"not newer than library seq {held_stream[0]} of stream {msg.stream!r}"
             )
-        if not msg.key:
-            if self._stream is None:
+        if not msg.key and held_stream is None:
+            if self._newest is None:
                 raise LibraryGapError(msg.seq, "a delta before any key library")
-            if not same_stream:
-                raise LibraryGapError(
-                    msg.seq,
-                    f"a delta of stream {msg.stream!r}, the key library held is of "
-                    f"{self._stream!r} (the mapper restarted or reset)",
-                )
+            raise LibraryGapError(
+                msg.seq,
+                f"a delta of stream {msg.stream!r} without its key library (the key "
+                f"library held is of {self._newest!r}: the mapper restarted or reset)",
+            )
+        held = {} if held_stream is None or msg.key else held_stream[1]
         tsdfs: dict[int, tuple[int, Tsdf]] = {}
         objects: list[MappedObject] = []
         for o in msg.objects:
             tsdf = o.tsdf
             if tsdf is None:
-                held = self._tsdfs.get(o.id)
-                if held is None or held[0] != o.tsdf_version:
-                    have = "none" if held is None else f"version {held[0]}"
+                have = held.get(o.id)
+                if have is None or have[0] != o.tsdf_version:
+                    what = "none" if have is None else f"version {have[0]}"
                     raise LibraryGapError(
                         msg.seq,
-                        f"object {o.id}: TSDF version {o.tsdf_version} not held ({have})",
+                        f"object {o.id}: TSDF version {o.tsdf_version} not held ({what})",
                         o.id,
                         o.tsdf_version,
                     )
-                tsdf = held[1]
+                tsdf = have[1]
             tsdfs[o.id] = (o.tsdf_version, tsdf)
             objects.append(_full_object(o, tsdf))
-        self._stream, self._seq, self._tsdfs = msg.stream, msg.seq, tsdfs
+        self._streams.pop(msg.stream, None)
+        self._streams[msg.stream] = (msg.seq, tsdfs)  # the newest last
+        while len(self._streams) > STREAMS_HELD:
+            del self._streams[next(iter(self._streams))]
+        self._newest = msg.stream
         return ObjectLibrary.model_construct(
             schema_=ObjectLibrary.SCHEMA,
             seq=msg.seq,

@@ -35,9 +35,10 @@ from schemas.keys import (
     delay_topic,
     status_topic,
 )
-from schemas.messages import Message, ServiceStatus, SettingsUpdate
+from schemas.messages import Message, ObjectLibrary, ServiceStatus, SettingsUpdate
 from services.bus.config import BusConfig
 from services.bus.delay import DiagError, OutputDelay
+from services.bus.library import subscribe_library
 from services.bus.liveliness import LivelinessView
 from services.bus.mailbox import Latest, Mailbox, Queue, Wakeup
 from services.bus.publisher import Publisher, RawSink, checked
@@ -231,6 +232,23 @@ class Bus(abc.ABC):
         """Subscribe with a bounded FIFO (streams where every message matters)."""
         box: Queue[M] = Queue(maxlen, self.wakeup)
         self.subscribe(topic, box)
+        return box
+
+    def latest_library(self) -> Latest[ObjectLibrary]:
+        """Full object libraries, latest wins, rebuilt from ``mapper/objects``.
+
+        Every ObjectLibrary/2 is fed to a :class:`schemas.library.LibraryAssembler` as it
+        arrives; what cannot be rebuilt is counted and answered with a key-library
+        request (:mod:`services.bus.library`).
+        """
+        box: Latest[ObjectLibrary] = Latest(self.wakeup)
+        subscribe_library(self, box)
+        return box
+
+    def library_queue(self, maxlen: int = 64) -> Queue[ObjectLibrary]:
+        """Full object libraries in a bounded FIFO (as :meth:`latest_library`)."""
+        box: Queue[ObjectLibrary] = Queue(maxlen, self.wakeup)
+        subscribe_library(self, box)
         return box
 
     def wait(self, timeout: float | None) -> bool:

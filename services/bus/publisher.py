@@ -32,6 +32,8 @@ class Publisher(Generic[M]):
         self._lock = threading.Lock()
         self._buffer = bytearray()
         self._buffer_lock = threading.Lock()
+        self.last_bytes = 0
+        """Size of the last payload sent, bytes."""
 
     def put(self, msg: M) -> M:
         """Stamp and send ``msg``; returns the message as sent."""
@@ -56,6 +58,7 @@ class Publisher(Generic[M]):
             if _restamp(self._buffer, now):
                 stamped = stamped.model_copy(update={"wall_time": now})
             self._sink(self._buffer)
+            self.last_bytes = len(self._buffer)
         self._bus.status.count("published")
         return stamped
 

@@ -1,6 +1,8 @@
-"""The cbf service's bus shell: ObjectLibrary/1 in, CbfGrid/2 out, live settings.
+"""The cbf service's bus shell: ObjectLibrary/2 in, CbfGrid/2 out, live settings.
 
-Inputs: ``mapper/objects`` (latest wins: only the newest library matters) and
+Inputs: ``mapper/objects`` (every ObjectLibrary/2 rebuilt into the full library at the
+bus edge, :meth:`services.bus.Bus.latest_library`, which asks the mapper for a key
+library when it cannot; then latest wins: only the newest library matters) and
 ``settings/cbf`` (a FIFO: every update is applied or rejected on its own). Output:
 ``cbf/grid``, one grid per library, so the lockstep loop can wait for the grid of
 frame n. Every grid's header carries the ``stamp`` and ``frame_seq`` of the newest
@@ -49,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.keys import CBF_GRID, OBJECTS
+from schemas.keys import CBF_GRID
 from schemas.messages import CbfGrid, CbfParams, ObjectLibrary, SettingsUpdate
 from services.bus import Bus, Latest
 from services.cbf.builder import GridBuilder
@@ -142,7 +144,7 @@ class CbfNode:
     def __init__(self, bus: Bus, settings: CbfSettings) -> None:
         self.bus = bus
         self.live = LiveSettings(bus, settings)
-        self.libraries: Latest[ObjectLibrary] = bus.latest(OBJECTS)
+        self.libraries: Latest[ObjectLibrary] = bus.latest_library()
         self.pub = bus.publisher(CBF_GRID)
         self.good: LibraryInput | None = None
         """The last library that built into a grid."""

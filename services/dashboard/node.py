@@ -27,7 +27,13 @@ from schemas.messages import (
 from services.bus import Bus, Latest, LivelinessView, Queue
 from services.dashboard.config import DashboardSettings
 from services.dashboard.controls import scenario_goal
-from services.dashboard.state import EVENT_STREAM, STATE_STREAMS, STATUS_STREAM, DashboardState
+from services.dashboard.state import (
+    EVENT_STREAM,
+    LIBRARY_STREAM,
+    STATE_STREAMS,
+    STATUS_STREAM,
+    DashboardState,
+)
 from services.dashboard.view import DashboardView
 
 log = logging.getLogger("semnav.dashboard")
@@ -43,8 +49,12 @@ class DashboardNode:
         self.settings = settings
         self.state = DashboardState(settings)
         self.boxes: dict[str, Latest[Message]] = {
-            suffix: bus.latest(Topic(suffix, model)) for suffix, model in STATE_STREAMS.items()
+            suffix: bus.latest(Topic(suffix, model))
+            for suffix, model in STATE_STREAMS.items()
+            if suffix != LIBRARY_STREAM
         }
+        # full libraries, rebuilt from ObjectLibrary/2 at the bus edge
+        self.boxes[LIBRARY_STREAM] = bus.latest_library()  # type: ignore[assignment]
         self.events: Queue[SimEvent] = bus.queue(Topic(EVENT_STREAM, SimEvent), maxlen=256)
         self.statuses: Queue[ServiceStatus] = bus.queue(Topic(STATUS_STREAM, ServiceStatus), 512)
         self.alive: LivelinessView = bus.liveliness()

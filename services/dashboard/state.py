@@ -32,12 +32,18 @@ M = TypeVar("M", bound=Message)
 EVENT_STREAM = "sim/events"
 STATUS_STREAM = "status/*"
 
+LIBRARY_STREAM = "mapper/objects"
+
 STATE_STREAMS: dict[str, type[Message]] = {
-    suffix: model
+    suffix: ObjectLibrary if suffix == LIBRARY_STREAM else model
     for suffix, model in TOPICS.items()
-    if suffix not in (EVENT_STREAM, "sim/control")  # events are queued; control is ours
+    # events are queued; control and key-library requests are ours
+    if suffix not in (EVENT_STREAM, "sim/control", "mapper/library_request")
 }
-"""Latest-wins streams the dashboard shows (the contract's topics): suffix -> model."""
+"""Latest-wins streams the dashboard shows (the contract's topics): suffix -> model.
+
+``mapper/objects`` holds full libraries (ObjectLibrary/1), rebuilt from the mapper's
+ObjectLibrary/2 at the bus edge (:meth:`services.bus.Bus.latest_library`)."""
 
 
 def object_key(object_id: int, class_name: str) -> str:

@@ -282,6 +282,16 @@ class MapperSettings(BaseModel):
     )
 
     # --- bus shell ---
+    key_every: int = Field(
+        20,
+        ge=1,
+        le=100_000,
+        description=(
+            "A key library (every object's TSDF) every this many libraries, count; in "
+            "between, ObjectLibrary/2 deltas carry only the TSDFs that changed. 1: every "
+            "library is a key library."
+        ),
+    )
     observation_queue: int = Field(
         16,
         ge=1,

@@ -1,4 +1,4 @@
-"""The mapper's bus shell: Observations/1 in, ObjectLibrary/1 out, snapshots, live settings.
+"""The mapper's bus shell: Observations/1 in, ObjectLibrary/2 out, snapshots, live settings.
 
 Inputs: ``perception/observations`` (a bounded FIFO, ``observation_queue`` long, so that
 in lockstep every frame is integrated, in order; in realtime a loop that falls behind
@@ -7,7 +7,15 @@ drops the oldest, counted in ``observations_dropped``) and ``settings/mapper``
 next observation). Output: ``mapper/objects``, one library per observation, integrated
 or rejected, with the observation's ``stamp`` and ``frame_seq`` (the CBF and then the
 controller wait for the data of frame n, so no frame goes unanswered). The objects are
-the map's export (:class:`.export.MapExporter`), ordered by id.
+the map's export (:class:`.export.MapExporter`), ordered by id, as ObjectLibrary/2: an
+object's TSDF only when it changed since the previous library, every TSDF in a key
+library. A key library goes out every ``key_every`` libraries, as the first library of
+a node (a start, a restart, a restored or resumed map, a reset: each draws a new
+``stream``), and as the next library after a LibraryRequest/1 on
+``mapper/library_request`` (a subscriber that cannot rebuild the library; requests
+until then are answered by that one key library). Counted: ``key_libraries_published``,
+``library_requests``, ``library_bytes`` (payload bytes of every library sent) and the
+gauge ``library_bytes_last``.
 
 Rejected observation (the conversion to the core's :class:`FrameObservation` raises
 :class:`ObservationError`: a ``T_world_camera`` that is not a rigid transform, duplicate
@@ -74,8 +82,8 @@ import time
 
 import numpy as np
 
-from schemas.keys import OBJECTS, OBSERVATIONS
-from schemas.messages import ObjectLibrary, Observations, SettingsUpdate
+from schemas.keys import LIBRARY_REQUEST, OBJECTS, OBSERVATIONS
+from schemas.messages import LibraryRequest, ObjectLibraryDelta, Observations, SettingsUpdate
 from services.bus import Bus, Queue
 from services.foundation.camera import PinholeCamera
 from services.foundation.errors import CameraError
@@ -130,8 +138,10 @@ class MapperNode(MapStore):
             OBSERVATIONS, maxlen=settings.observation_queue
         )
         self.pub = bus.publisher(OBJECTS)
+        self.requests: Queue[LibraryRequest] = bus.queue(LIBRARY_REQUEST, maxlen=64)
         self.library = ObjectMap(settings)
         self._export = MapExporter()
+        self._since_key = 0
         self._dropped_seen = 0
         super().__init__(run_id)
 
@@ -187,10 +197,25 @@ class MapperNode(MapStore):
                 log.info("object %d removed (E[v] below theta_stat)", oid)
         return report
 
-    def publish(self, stamp: float, frame_seq: int) -> ObjectLibrary:
-        """Publish ObjectLibrary/1 of the map for frame ``frame_seq`` (sim time ``stamp``)."""
-        sent = self.pub.put(self._export.message(self.library, stamp, frame_seq, self.map_stamp))
+    def publish(self, stamp: float, frame_seq: int) -> ObjectLibraryDelta:
+        """Publish ObjectLibrary/2 of the map for frame ``frame_seq`` (sim time ``stamp``).
+
+        A key library when one is due (``key_every``), asked for, or the first.
+        """
+        requests = self.requests.drain()
+        for r in requests:
+            self.bus.status.count("library_requests")
+            log.info("key library requested by %s: %s", r.source or "?", r.reason)
+        self._since_key += 1
+        key = bool(requests) or self._since_key >= self.settings.key_every
+        msg = self._export.message(self.library, stamp, frame_seq, self.map_stamp, key)
+        sent = self.pub.put(msg)
+        if sent.key:
+            self._since_key = 0
+            self.bus.status.count("key_libraries_published")
         self.bus.status.count("libraries_published")
+        self.bus.status.set("library_bytes_last", self.pub.last_bytes)
+        self.bus.status.count("library_bytes", self.pub.last_bytes)
         self.bus.status.tick()
         return sent
 

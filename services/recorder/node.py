@@ -4,6 +4,11 @@
 time and hands the bytes to a bounded queue; a writer thread writes them (and the viewer
 channels derived from them) into the MCAP file. Replaying a file is
 :class:`services.recorder.replayer.Replayer`'s (the other bus shell here).
+
+``mapper/objects`` is recorded as sent (ObjectLibrary/2, deltas and key libraries); its
+viewer channel is drawn from the full libraries rebuilt from them, and a recorder whose
+first library is a delta (it joined mid-stream) asks the mapper for a key library
+(LibraryRequest/1, counted in ``viewer_library_gaps``).
 """
 
 from __future__ import annotations
@@ -19,6 +24,9 @@ from typing import Any
 
 from schemas.codec import unpack, validate
 from schemas.errors import WireError
+from schemas.keys import LIBRARY_REQUEST
+from schemas.library import LibraryGapError
+from schemas.messages import LibraryRequest
 from services.bus import Bus
 from services.recorder.config import RecorderSettings
 from services.recorder.mcapio import McapSink, model_of
@@ -88,6 +96,7 @@ class Recorder:
             "undecodable": 0,
             "viewer": 0,
             "viewer_errors": 0,
+            "viewer_library_gaps": 0,
         }
         self._frame_stamps: list[tuple[int, float]] = []
         self.newest_frame: dict[str, int] = {}
@@ -108,8 +117,18 @@ class Recorder:
         )
         for name, data in (metadata or {}).items():
             self.sink.metadata(name, dict(data))
+        self._key_requests = bus.publisher(LIBRARY_REQUEST) if s.viewer else None
+        self._key_requested = -float("inf")
         for pattern in s.keys:
             bus.subscribe_raw(pattern, self._on_payload)
+
+    def _request_key(self, reason: str) -> None:
+        """Ask the mapper for a key library (writer thread; one per second at most)."""
+        now = time.monotonic()
+        if self._key_requests is None or now - self._key_requested < 1.0:
+            return
+        self._key_requested = now
+        self._key_requests.put(LibraryRequest(reason=f"recorder viewer: {reason}"[:256]))
 
     # bus thread: stamp and hand over, nothing else
     def _on_payload(self, suffix: str, payload: bytes) -> None:
@@ -187,6 +206,11 @@ class Recorder:
         try:
             msg = validate(obj, model)
             views = self._viewer.views(suffix, msg)
+        except LibraryGapError as exc:
+            # a recording that joined mid-stream: the mapper sends a key library next
+            self.counts["viewer_library_gaps"] += 1
+            self._request_key(str(exc))
+            return
         except (WireError, ValueError) as exc:
             self.counts["viewer_errors"] += 1
             log.debug("no viewer message for %s: %s", suffix, exc)

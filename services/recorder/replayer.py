@@ -8,7 +8,9 @@ import time
 from collections.abc import Callable, Iterable
 from functools import partial
 
-from schemas.keys import ALL_STATUS, CMD_VEL
+from schemas.codec import unpack
+from schemas.errors import WireError
+from schemas.keys import ALL_STATUS, CMD_VEL, OBJECTS
 from schemas.messages import ServiceStatus, VelocityCommand
 from services.bus import Bus, Latest, Queue
 from services.recorder.config import ReplaySettings
@@ -17,6 +19,19 @@ from services.recorder.reader import RawMessage
 from services.recorder.topics import KeyFilter
 
 log = logging.getLogger("semnav.recorder")
+
+
+def _is_key_library(payload: bytes) -> bool:
+    """Whether a recorded ``mapper/objects`` payload is an ObjectLibrary/2 key library.
+
+    A payload that is no ObjectLibrary/2 (another version, garbage) counts as one: it is
+    replayed as recorded and judged by its receivers.
+    """
+    try:
+        obj = unpack(payload)
+    except WireError:
+        return True
+    return obj.get("schema") != "ObjectLibrary/2" or obj.get("key") is True
 
 
 class Replayer:
@@ -46,6 +61,7 @@ class Replayer:
             "late_steps": 0,
             "resent": 0,
             "commands": 0,
+            "skipped_before_key": 0,
         }
         self.last_answered = -1
 
@@ -72,8 +88,25 @@ class Replayer:
         return sum(c.get(f"received.{key}", 0) for c in self._received.values())
 
     def wanted(self, messages: Iterable[RawMessage]) -> list[RawMessage]:
-        """The messages of ``messages`` this replay publishes (keys it replays)."""
-        return [m for m in messages if m.key is not None and self.filter(m.key)]
+        """The messages of ``messages`` this replay publishes (keys it replays).
+
+        ``mapper/objects`` starts at the file's first key library: the ObjectLibrary/2
+        deltas recorded before it (a recording started mid-stream) refer to TSDFs the
+        file does not hold, so no receiver could rebuild them (counted in
+        ``skipped_before_key``).
+        """
+        out: list[RawMessage] = []
+        keyed = False
+        for m in messages:
+            if m.key is None or not self.filter(m.key):
+                continue
+            if m.key == OBJECTS.suffix and not keyed:
+                keyed = _is_key_library(m.data)
+                if not keyed:
+                    self.counts["skipped_before_key"] += 1
+                    continue
+            out.append(m)
+        return out
 
     def run(
         self, messages: Iterable[RawMessage], stop: threading.Event | None = None

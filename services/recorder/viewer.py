@@ -16,11 +16,16 @@ topic                            type                                   from
 ``poses/true``                   PosesInFrame (path so far, ``world``)  GroundTruth/1
 ``poses/estimated``              PosesInFrame                           PoseEstimate/1
 ``truth/objects``                SceneUpdate, grey boxes with names     GroundTruth/1
-``objects``                      SceneUpdate, boxes coloured by E[v]    ObjectLibrary/1
+``objects``                      SceneUpdate, boxes coloured by E[v]    ObjectLibrary/2 (a)
 ``cbf/grid``                     Grid, fields ``h`` (f32), ``object``   CbfGrid/1
 ``plan``                         SceneUpdate, line strip of the plan    Plan/1
 ``path``                         SceneUpdate, line strip                a path message
 ==============================  =====================================  ======================
+
+(a) the full library rebuilt from the ObjectLibrary/2 stream
+(:class:`schemas.library.LibraryAssembler`): a recording that starts between key
+libraries has its first ``objects`` message at the first key library it holds, and a
+delta that cannot be rebuilt (a lost message) gives no viewer message until the next.
 
 Frames: ``world`` (z up), ``base`` (true robot base), ``base_est`` (estimated base),
 ``camera`` (OpenCV optical frame, child of ``base``). An object's box is its TSDF's
@@ -44,12 +49,14 @@ from foxglove.messages import (
     Vector3,
 )
 
+from schemas.library import LibraryAssembler
 from schemas.messages import (
     CbfGrid,
     Frame,
     GroundTruth,
     Message,
     ObjectLibrary,
+    ObjectLibraryDelta,
     Plan,
     PoseEstimate,
 )
@@ -195,9 +202,19 @@ class ViewerState:
     def __init__(self, history: int = HISTORY) -> None:
         self.true_path = PathHistory(history)
         self.est_path = PathHistory(history)
+        self.libraries = LibraryAssembler()
 
     def views(self, suffix: str, msg: Message) -> list[View]:
-        """The viewer messages of one decoded wire message on key ``suffix``."""
+        """The viewer messages of one decoded wire message on key ``suffix``.
+
+        Raises :class:`schemas.library.LibraryStreamError` for an ObjectLibrary/2 that
+        cannot be rebuilt (no key library yet, a lost message).
+        """
+        if isinstance(msg, ObjectLibraryDelta):
+            return library_views(self.libraries.feed(msg))
+        return self._views(suffix, msg)
+
+    def _views(self, suffix: str, msg: Message) -> list[View]:
         if isinstance(msg, Frame):
             return frame_views(msg)
         if isinstance(msg, GroundTruth):

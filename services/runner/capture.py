@@ -11,9 +11,10 @@ from __future__ import annotations
 import time
 from typing import TypeVar
 
-from schemas.keys import CBF_GRID, CMD_VEL, OBJECTS, PATH, POSE, SIM_EVENTS, SIM_TRUTH
+from schemas.keys import CBF_GRID, CMD_VEL, PATH, POSE, SIM_EVENTS, SIM_TRUTH
 from schemas.messages import ObjectLibrary
-from services.bus import Bus
+from services.bus import Bus, Queue
+from services.bus.library import subscribe_library
 from services.runner.figures import GridSnapshot
 from services.runner.progress import RunJudge
 from services.runner.record import (
@@ -65,7 +66,8 @@ class RunCapture:
         self.cmds = bus.queue(CMD_VEL, maxlen=100_000)
         self.poses = bus.queue(POSE, maxlen=100_000)
         self.events = bus.queue(SIM_EVENTS, maxlen=10_000)
-        self.libraries = bus.queue(OBJECTS, maxlen=10_000)
+        self.libraries: Queue[ObjectLibrary] = Queue(10_000, bus.wakeup)
+        self._library_inbox = subscribe_library(bus, self.libraries)
         self.library: ObjectLibrary | None = None
         self.grid = bus.queue(CBF_GRID, maxlen=10_000)
         self.path = bus.queue(PATH, maxlen=100_000)
@@ -79,8 +81,11 @@ class RunCapture:
         """Why the simulator is known to have restarted (its frames started again)."""
 
     def dropped(self) -> int:
-        """Messages the recorder's queues dropped (a record that lost data: must be 0)."""
-        return sum(
+        """Messages the recorder's queues dropped (a record that lost data: must be 0).
+
+        A library that could not be rebuilt from the ObjectLibrary/2 stream counts too.
+        """
+        return self._library_inbox.unbuilt + sum(
             q.dropped
             for q in (
                 self.truth,

@@ -12,11 +12,13 @@ import pytest
 
 from schemas.codec import decode, encode
 from schemas.keys import CBF_GRID, OBJECTS
+from schemas.library import key_library
 from schemas.messages import (
     CbfGrid,
     GaussBetaState,
     MappedObject,
     ObjectLibrary,
+    ObjectLibraryDelta,
     Tsdf,
 )
 from services.cbf.builder import GridBuilder
@@ -44,8 +46,16 @@ def two_boxes() -> list[CbfObject]:
 
 def library_message(
     objects: list[CbfObject], stamp: float = 0.0, frame_seq: int = -1
+) -> ObjectLibraryDelta:
+    """An ObjectLibrary/2 key library carrying the given TSDFs (the other fields plausible
+    fillers), as a mapper sends it."""
+    return key_library(full_library(objects, stamp, frame_seq), "test-mapper")
+
+
+def full_library(
+    objects: list[CbfObject], stamp: float = 0.0, frame_seq: int = -1
 ) -> ObjectLibrary:
-    """An ObjectLibrary/1 carrying the given TSDFs (the other fields plausible fillers)."""
+    """The ObjectLibrary/1 carrying the given TSDFs."""
     return ObjectLibrary(
         stamp=stamp,
         frame_seq=frame_seq,
@@ -84,7 +94,7 @@ class Harness(NodeHarness[CbfNode]):
         super().__init__("cbf", lambda bus: CbfNode(bus, settings))
         self.grids = self.peer("dashboard").queue(CBF_GRID, maxlen=100)
 
-    def send(self, objects: list[CbfObject], stamp: float, frame_seq: int) -> ObjectLibrary:
+    def send(self, objects: list[CbfObject], stamp: float, frame_seq: int) -> ObjectLibraryDelta:
         return self.publish("mapper", OBJECTS, library_message(objects, stamp, frame_seq))
 
     def grid(self, what: str = "grid") -> CbfGrid:
@@ -161,7 +171,7 @@ def test_rejected_library_republishes_the_last_good_grid(
 ) -> None:
     good = two_boxes()
     bad = library_message(make_bad(good), 2.2, 11)
-    decode(encode(bad), ObjectLibrary)  # the wire lets it through: only the core objects
+    decode(encode(bad), ObjectLibraryDelta)  # the wire lets it through: only the core objects
 
     harness.send(good, 2.0, 10)
     g0 = harness.grid("good grid")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from schemas.messages import CbfGrid, ObjectLibrary, SettingsUpdate
+from schemas.messages import CbfGrid, ObjectLibraryDelta, SettingsUpdate
 from services.bus import Bus
 from services.cbf.compose import build_grid
 from services.cbf.config import CbfSettings
@@ -27,9 +27,9 @@ def test_service_builds_grids_from_libraries_on_the_bus(
 
     objects = two_boxes()
     frame = iter(range(10_000))
-    sent: dict[int, ObjectLibrary] = {}
+    sent: dict[int, ObjectLibraryDelta] = {}
 
-    def publish() -> ObjectLibrary:
+    def publish() -> ObjectLibraryDelta:
         n = next(frame)
         lib = libraries.put(library_message(objects, stamp=0.2 * n, frame_seq=n))
         sent[lib.seq] = lib

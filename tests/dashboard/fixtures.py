@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from schemas.library import key_library
 from schemas.messages import (
     CameraInfo,
     CbfGrid,
@@ -200,7 +201,10 @@ def messages() -> dict[str, Message]:
         "perception/pose": PoseEstimate(
             stamp=4.0, frame_seq=20, x=1.01, y=0.19, theta=0.29, localisation="registered"
         ),
-        "mapper/objects": ObjectLibrary(stamp=4.0, frame_seq=20, objects=objects),
+        # as the mapper sends it: ObjectLibrary/2 (a key library)
+        "mapper/objects": key_library(
+            ObjectLibrary(stamp=4.0, frame_seq=20, objects=objects), "test-mapper"
+        ),
         "cbf/grid": cbf_grid(),
         "controller/cmd_vel": velocity_command(
             0.4, -0.05, solve_ms=3.5, h=0.9, pose_seq=20, grid_seq=7, stamp=4.0, frame_seq=20

@@ -20,7 +20,7 @@ from pathlib import Path
 import httpx
 
 from schemas.keys import OBJECTS, SIM_TRUTH
-from schemas.messages import ObjectLibrary
+from schemas.messages import ObjectLibraryDelta
 from services.bus import BusConfig, open_bus
 from services.runner.config import FaultSpec, RunSettings
 from services.runner.run import Run
@@ -33,7 +33,7 @@ HOLD = 0.05  # m
 DT = 0.2  # the control period, s of simulation time
 
 
-def duplicate_id_library(stamp: float, frame_seq: int) -> ObjectLibrary:
+def duplicate_id_library(stamp: float, frame_seq: int) -> ObjectLibraryDelta:
     """Two valid object TSDFs with the same id: the wire accepts it, the CBF must not."""
     a = box_tsdf((20.0, 20.0), (0.3, 0.3), object_id=5, consistency=1.0, stationarity=1)
     b = box_tsdf((22.0, 20.0), (0.3, 0.3), object_id=5, consistency=1.0, stationarity=1)

@@ -11,8 +11,12 @@ import numpy as np
 import pytest
 
 from schemas.codec import encode
-from schemas.keys import OBJECTS, OBSERVATIONS
+from schemas.keys import LIBRARY_REQUEST, OBJECTS, OBSERVATIONS
+from schemas.library import LibraryAssembler
 from schemas.messages import (
+    LibraryObject,
+    LibraryRequest,
+    MappedObject,
     ObjectLibrary,
     ObservationCamera,
     Observations,
@@ -111,7 +115,7 @@ class Harness(NodeHarness[_Service]):
 
     def __init__(self, settings: MapperSettings) -> None:
         super().__init__("mapper", lambda bus: _Service(bus, settings), start_bus=False)
-        self.libraries = self.peer("cbf").queue(OBJECTS, maxlen=1000)
+        self.libraries = self.peer("cbf").library_queue(maxlen=1000)
 
     def __enter__(self) -> Harness:
         super().__enter__()
@@ -337,7 +341,7 @@ def test_realtime_backlog_drops_the_oldest_and_counts(tmp_path: Path) -> None:
     perception = FakeBus("perception", hub)
     pub = perception.publisher(OBSERVATIONS)
     cbf = FakeBus("cbf", hub)
-    libraries = cbf.queue(OBJECTS, maxlen=100)
+    libraries = cbf.library_queue(maxlen=100)
     bus = FakeBus("mapper", hub)
     node = MapperNode(bus, settings)
     for n in range(5):  # the loop is busy elsewhere: the queue overflows
@@ -355,21 +359,83 @@ def test_wire_tsdfs_are_reused_only_while_the_volume_is_unchanged() -> None:
     near, far = drawer(1, y=-0.45), drawer(2, y=0.45, stationarity=1)
     for n in range(3):
         lib.integrate(render([near, far], orbit_pose(n), seed=n), 0.2 * n)
-    cache = MapExporter()
-    first = cache.message(lib, 0.4, 2)
-    second = cache.message(lib, 0.4, 2)
+    cache = MapExporter("s")
+    first = cache.message(lib, 0.4, 2, key=True)
+    second = cache.message(lib, 0.4, 2, key=True)
     assert [a.tsdf is b.tsdf for a, b in zip(first.objects, second.objects, strict=True)] == [
         True,
         True,
     ]
     lib.integrate(render([near], orbit_pose(3), seed=3), 0.6)  # only one drawer seen
-    third = cache.message(lib, 0.6, 3)
-    uncached = MapExporter().message(lib, 0.6, 3)
+    third = cache.message(lib, 0.6, 3, key=True)
+    uncached = MapExporter("s").message(lib, 0.6, 3)
     assert sum(a.tsdf is b.tsdf for a, b in zip(second.objects, third.objects, strict=True)) == 1
-    assert encode(third) == encode(uncached)
+    # the same TSDFs as a fresh exporter's (whose versions are numbered from scratch)
+    assert [encode_tsdf(o) for o in third.objects] == [encode_tsdf(o) for o in uncached.objects]
     del lib.objects[min(lib.objects)]
     fourth = cache.message(lib, 0.8, 4)
     assert len(fourth.objects) == 1 and len(cache._tsdfs) == 1
+
+
+def encode_tsdf(o: LibraryObject | MappedObject) -> tuple[object, ...]:
+    """An object's TSDF as comparable bytes."""
+    t = o.tsdf
+    assert t is not None
+    return (t.origin, t.voxel_size, t.distance.tobytes(), t.weight.tobytes())
+
+
+def test_unchanged_objects_are_sent_without_their_tsdf() -> None:
+    """A delta carries only the TSDFs integration changed, under a new version; a key
+    library (every key_every libraries, first, on request) carries every TSDF."""
+    lib = ObjectMap(MapperSettings())
+    near, far = drawer(1, y=-0.45), drawer(2, y=0.45, stationarity=1)
+    for n in range(3):
+        lib.integrate(render([near, far], orbit_pose(n), seed=n), 0.2 * n)
+    exporter = MapExporter("s")
+    first = exporter.message(lib, 0.4, 2)  # the first library is a key library
+    assert first.key and all(o.tsdf is not None for o in first.objects)
+    versions = {o.id: o.tsdf_version for o in first.objects}
+    assert len(set(versions.values())) == 2  # one counter for the map: never shared
+    same = exporter.message(lib, 0.4, 3)  # nothing integrated: no TSDF at all
+    assert not same.key and [o.tsdf for o in same.objects] == [None, None]
+    assert {o.id: o.tsdf_version for o in same.objects} == versions
+    lib.integrate(render([near], orbit_pose(3), seed=3), 0.6)  # only one drawer seen
+    delta = exporter.message(lib, 0.6, 4)
+    sent = {o.id: o.tsdf_version for o in delta.objects if o.tsdf is not None}
+    assert len(sent) == 1
+    (oid, v) = next(iter(sent.items()))
+    assert v == max(versions.values()) + 1 and lib.objects[oid].tsdf.weight.sum() > 0
+    (other,) = [o for o in delta.objects if o.id != oid]
+    assert other.tsdf is None and other.tsdf_version == versions[other.id]
+    # the payload: the unchanged object costs no voxel
+    assert len(encode(delta)) < 0.7 * len(encode(first))
+    # a receiver rebuilds the map as a full library: TSDFs equal a full export's
+    a = LibraryAssembler()
+    full = [a.feed(m.model_copy(update={"seq": i})) for i, m in enumerate((first, same, delta))]
+    want = exporter.message(lib, 0.6, 4, key=True)
+    assert [encode_tsdf(o) for o in want.objects] == [encode_tsdf(o) for o in full[-1].objects]
+    assert want.key and all(o.tsdf is not None for o in want.objects)
+
+
+def test_the_node_sends_key_libraries_every_key_every_and_on_request() -> None:
+    hub = FakeHub()
+    mapper_bus = FakeBus("mapper", hub)
+    client = FakeBus("client", hub)
+    got = client.queue(OBJECTS, maxlen=64)
+    node = MapperNode(mapper_bus, MapperSettings(key_every=3))
+    keys = []
+    for n in range(7):
+        node.publish(0.2 * n, n)
+        keys.append(got.take().key)  # type: ignore[union-attr]
+    assert keys == [True, False, False, True, False, False, True]
+    client.publisher(LIBRARY_REQUEST).put(LibraryRequest(reason="late"))
+    node.publish(1.4, 7)
+    assert got.take().key  # type: ignore[union-attr]
+    assert mapper_bus.status.get("library_requests") == 1
+    assert mapper_bus.status.get("key_libraries_published") == 4
+    assert mapper_bus.status.get("library_bytes_last") > 0
+    mapper_bus.close()
+    client.close()
 
 
 def test_snapshot_is_written_in_the_background_from_a_copy(

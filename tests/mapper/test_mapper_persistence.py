@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from schemas.keys import OBJECTS, OBSERVATIONS, settings_topic
+from schemas.keys import OBSERVATIONS, settings_topic
 from schemas.messages import ObjectLibrary, SettingsUpdate
 from schemas.snapshot import read_header, scenario_identity
 from services.bus import FakeBus, FakeHub
@@ -31,7 +31,7 @@ class Stack:
         self.obs = self.perception.publisher(OBSERVATIONS)
         self.upd = self.perception.publisher(settings_topic("mapper"))
         self.cbf = FakeBus("cbf", self.hub)
-        self.libraries = self.cbf.queue(OBJECTS, maxlen=1000)
+        self.libraries = self.cbf.library_queue(maxlen=1000)
         self.bus = FakeBus("mapper", self.hub)
         self.node = MapperNode(self.bus, settings, run_id)
 

@@ -12,7 +12,6 @@ import pytest
 
 from schemas.keys import (
     CMD_VEL,
-    OBJECTS,
     OBSERVATIONS,
     SIM_CONTROL,
     SIM_FRAME,
@@ -68,7 +67,7 @@ def test_killed_mapper_restarts_with_the_same_library(
     background thread; with one due every frame the kill comes while a write is under
     way, and the file must still be the latest complete snapshot."""
     snapshot = tmp_path / "mapper" / "library.msgpack"
-    libraries = test_bus.queue(OBJECTS, maxlen=1000)
+    libraries = test_bus.library_queue(maxlen=1000)
     status = test_bus.queue(status_topic("mapper"), maxlen=1000)
     observations = test_bus.publisher(OBSERVATIONS)
     view = test_bus.liveliness()
@@ -167,7 +166,7 @@ def test_scene_change_pushed_drawer_is_replaced_walls_stay(
     view no nearer than 2.55 / tan(34.5 deg) = 3.7 m, so with 3 m they are never mapped."""
     frames = test_bus.queue(SIM_FRAME, maxlen=1000)
     truths = test_bus.queue(SIM_TRUTH, maxlen=1000)
-    libraries = test_bus.queue(OBJECTS, maxlen=1000)
+    libraries = test_bus.library_queue(maxlen=1000)
     status = test_bus.latest(status_topic("mapper"))
     view = test_bus.liveliness()
     snapshot = tmp_path / "library.msgpack"

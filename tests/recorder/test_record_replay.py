@@ -135,6 +135,8 @@ def test_lockstep_replay_of_the_frames_reproduces_the_run(run_dir: Path) -> None
         for seq in a:
             for x, y in zip(a[seq], b[seq], strict=True):
                 x.pop("wall_time"), y.pop("wall_time")
+                # a mapper draws a new ObjectLibrary/2 stream token whenever it starts
+                x.pop("stream", None), y.pop("stream", None)
                 assert x == y, (key, seq)  # every other byte of the payload
     # the run stopped recording right after its last frame's command: its plan may be cut
     for key in COMMANDS:

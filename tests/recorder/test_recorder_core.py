@@ -15,8 +15,9 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 
 from schemas.codec import decode, encode
-from schemas.keys import TOPICS, Topic
-from schemas.messages import CbfGrid, Frame, Goal, ObjectLibrary
+from schemas.keys import LIBRARY_REQUEST, OBJECTS, TOPICS, Topic
+from schemas.library import key_library
+from schemas.messages import CbfGrid, Frame, Goal, ObjectLibrary, ObjectLibraryDelta
 from services.bus import FakeBus, FakeHub
 from services.recorder.mcapio import json_schema
 from services.recorder.node import Recorder
@@ -29,13 +30,40 @@ from services.recorder.viewer_map import object_box
 from tests.schemas.samples import SAMPLES
 
 
+def test_a_recorder_joining_mid_stream_asks_for_a_key_library(tmp_path: Path) -> None:
+    """Its first library is a delta it cannot draw: it records it as sent, draws nothing
+    for it and asks the mapper for a key library (once: requests are rate-limited)."""
+    hub = FakeHub()
+    mapper, rec_bus = FakeBus("mapper", hub), FakeBus("recorder", hub)
+    requests = mapper.queue(LIBRARY_REQUEST)
+    rec = Recorder(rec_bus, tmp_path / "mid.mcap").start()
+    pub = mapper.publisher(OBJECTS)
+    for i in (1, 2):
+        pub.put(library_stream(i))
+    pub.put(library_stream(0))  # the key library the mapper sends on the request
+    counts = rec.stop()
+    assert counts["viewer_library_gaps"] == 2 and counts["viewer"] == 1
+    (req,) = requests.drain()
+    assert req.source == "recorder" and "before any key library" in req.reason
+    assert info(tmp_path / "mid.mcap").channels["semnav/mapper/objects"].messages == 3
+
+
+def library_stream(i: int) -> ObjectLibraryDelta:
+    """The mapper's i-th library: a key library, then deltas with the TSDF unchanged."""
+    key = key_library(SAMPLES[ObjectLibrary](), "unit-mapper")  # type: ignore[arg-type]
+    if i == 0:
+        return key
+    same = [o.model_copy(update={"tsdf": None}) for o in key.objects]
+    return key.model_copy(update={"key": False, "objects": same})
+
+
 def publish_all(bus: FakeBus, n: int = 3) -> dict[str, list[bytes]]:
     """Publish every contract topic's sample n times; returns the payloads sent per key."""
     pubs = {suffix: bus.publisher(Topic(suffix, model)) for suffix, model in TOPICS.items()}
     sent: dict[str, list[bytes]] = {}
     for i in range(n):
         for suffix, model in TOPICS.items():
-            msg = SAMPLES[model]()
+            msg = library_stream(i) if model is ObjectLibraryDelta else SAMPLES[model]()
             msg = msg.model_copy(update={"stamp": 0.2 * i, "frame_seq": i})
             pubs[suffix].put(msg)
             sent.setdefault(suffix, []).append(bus.hub.sent[-1][1])
@@ -54,6 +82,7 @@ def recorded(tmp_path: Path) -> tuple[Path, dict[str, list[bytes]]]:
     hub.put("semnav/diag/delay/cbf", encode(SAMPLES[Goal]()))  # excluded by default
     counts = rec.stop()
     assert counts["dropped"] == 0 and counts["excluded"] == 1
+    assert counts["viewer_library_gaps"] == 0 and counts["viewer_errors"] == 0
     return path, sent
 
 

@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 
 from schemas.keys import CMD_VEL, OBJECTS, SIM_EVENTS, SIM_TRUTH
+from schemas.library import key_library
 from schemas.messages import GroundTruth, ObjectLibrary, Pose, SimEvent
 from services.bus import FakeBus, FakeHub
 from services.cli import main
@@ -144,7 +145,7 @@ def test_the_end_waits_for_the_library_of_the_last_frame() -> None:
             rec.libraries.append(LibraryRow(t, k, 100.0 + t, "mapper", (), {}))
     capture = RunCapture(FakeBus("run", hub), rec)
     FakeBus("mapper", hub).publisher(OBJECTS).put(
-        ObjectLibrary(stamp=DT * 5, frame_seq=5, objects=[])
+        key_library(ObjectLibrary(stamp=DT * 5, frame_seq=5, objects=[]), "test-mapper")
     )
     capture.end_frame = 4
     capture.finish(timeout=2.0)

@@ -8,6 +8,7 @@ import pytest
 from schemas.codec import decode, decode_plain, encode
 from schemas.errors import WireError
 from schemas.library import (
+    STREAMS_HELD,
     LibraryAssembler,
     LibraryGapError,
     StaleLibraryError,
@@ -188,3 +189,18 @@ def test_key_library_of_a_full_library_round_trips() -> None:
     k = key_library(full, "tool", {3: 12})
     assert k.key and k.objects[0].tsdf_version == 12
     assert encode(a.feed(decode(encode(k), ObjectLibraryDelta))) == encode(full)
+
+
+def test_two_publishers_on_the_key_do_not_break_each_others_deltas() -> None:
+    """An outside tool's key libraries between the mapper's deltas: both rebuild."""
+    a = LibraryAssembler()
+    feed(a, msg(0, [obj(1, 1, tsdf(0.1))], key=True, stream="mapper"))
+    tool = feed(a, msg(0, [obj(5, 0, tsdf(0.5))], key=True, stream="tool"))
+    assert fills(tool) == {5: pytest.approx(0.5)} and a.stream == "tool"
+    back = feed(a, msg(1, [obj(1, 1, None)], stream="mapper"))
+    assert fills(back) == {1: pytest.approx(0.1)} and a.stream == "mapper"
+    # streams beyond STREAMS_HELD are forgotten, the least recently used first
+    for i in range(STREAMS_HELD):
+        feed(a, msg(0, [obj(9, 0, tsdf(0.9))], key=True, stream=f"other{i}"))
+    with pytest.raises(LibraryGapError, match="without its key library"):
+        feed(a, msg(2, [obj(1, 1, None)], stream="mapper"))
