@@ -19,10 +19,12 @@ from schemas.keys import LIBRARY_REQUEST, OBJECTS, TOPICS, Topic
 from schemas.library import key_library
 from schemas.messages import CbfGrid, Frame, Goal, ObjectLibrary, ObjectLibraryDelta
 from services.bus import FakeBus, FakeHub
+from services.recorder.config import ReplaySettings
 from services.recorder.mcapio import json_schema
 from services.recorder.node import Recorder
 from services.recorder.pacing import RatePacer, lockstep_steps
 from services.recorder.reader import info, read_raw
+from services.recorder.replayer import Replayer
 from services.recorder.schema_check import check_schemas, schema_differences
 from services.recorder.topics import KeyFilter, check_pattern, key_matches
 from services.recorder.viewer_basics import consistency_rgb, quaternion_xyzw
@@ -396,3 +398,23 @@ def test_every_message_has_a_json_schema_that_describes_its_arrays() -> None:
     assert depth["x-finite"] is True and depth["x-min-value"] == 0.0
     rgb = frame["properties"]["rgb"]["properties"]["shape"]
     assert rgb["prefixItems"][2] == {"const": 3}  # (H, W, 3)
+
+
+def test_a_replay_of_a_file_recorded_mid_stream_starts_at_its_first_key_library(
+    tmp_path: Path,
+) -> None:
+    """The deltas before the file's first key library refer to TSDFs it does not hold: the
+    replay leaves them out (counted), and publishes the rest as recorded."""
+    hub = FakeHub()
+    mapper, rec_bus = FakeBus("mapper", hub), FakeBus("recorder", hub)
+    path = tmp_path / "mid.mcap"
+    rec = Recorder(rec_bus, path, viewer=False).start()
+    pub = mapper.publisher(OBJECTS)
+    for i in (1, 2, 0, 1, 2):  # two deltas, the key library, two deltas on it
+        pub.put(library_stream(i))
+    rec.stop()
+    replayer = Replayer(FakeBus("replay", FakeHub()), ReplaySettings(keys=["mapper/**"]))
+    todo = replayer.wanted(read_raw(path))
+    assert replayer.counts["skipped_before_key"] == 2
+    frames = [msgpack.unpackb(m.data) for m in todo]
+    assert [(f["seq"], f["key"]) for f in frames] == [(2, True), (3, False), (4, False)]
