@@ -19,6 +19,8 @@ writes the same bytes as ``msgpack.packb(..., use_bin_type=True)`` (tested).
 from __future__ import annotations
 
 import functools
+import operator
+from collections.abc import Callable
 from typing import Any, TypeVar, get_args, get_origin
 
 import msgpack
@@ -158,12 +160,29 @@ class _Mirror:
         self.struct: Any = msgspec.defstruct(
             f"_Wire{model.__name__}", fields, forbid_unknown_fields=True, rename=rename
         )
+        # plain fields are fetched all at once (one attrgetter call: most of a message's
+        # fields are plain, e.g. an object's pose and state), the others one by one
+        plain = [(attr, key) for attr, key, kind, _ in self.steps if kind == _PLAIN]
+        self._plain_keys = tuple(key for _, key in plain)
+        get = operator.attrgetter(*(attr for attr, _ in plain)) if plain else None
+        self._plain_get: Callable[[Any], tuple[Any, ...]] = (
+            (lambda obj: ())
+            if get is None
+            else (lambda obj: (get(obj),))
+            if len(plain) == 1
+            else get
+        )
+        self._special = [step for step in self.steps if step[2] != _PLAIN]
 
     def as_map(self, obj: Any) -> dict[str, Any]:
         """The plain decoder's map for a decoded mirror struct."""
-        out: dict[str, Any] = {}
         unset = msgspec.UNSET
-        for attr, key, kind, sub in self.steps:
+        out = {
+            k: v
+            for k, v in zip(self._plain_keys, self._plain_get(obj), strict=True)
+            if v is not unset
+        }
+        for attr, key, kind, sub in self._special:
             v = getattr(obj, attr)
             if v is unset:
                 continue

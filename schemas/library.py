@@ -164,12 +164,31 @@ class LibraryAssembler:
 
 
 _COMMON = tuple(n for n in MappedObject.model_fields if n != "tsdf")
+_set = object.__setattr__
+
+
+def _construct(d: dict[str, object]) -> MappedObject:
+    """``MappedObject.model_construct(**d)`` for a ``d`` holding every field, in order.
+
+    What pydantic's ``model_construct`` does for such a model (no defaults to fill, no
+    extra or private attributes, no post-init), without its per-field alias lookups: the
+    rebuild constructs every object of every library, and this is a third of its cost
+    (tested equal to ``model_construct``).
+    """
+    m = MappedObject.__new__(MappedObject)
+    _set(m, "__dict__", d)
+    _set(m, "__pydantic_fields_set__", set(d))
+    _set(m, "__pydantic_extra__", None)
+    _set(m, "__pydantic_private__", None)
+    return m
 
 
 def _full_object(o: LibraryObject, tsdf: Tsdf) -> MappedObject:
     """``o`` with its TSDF, as a MappedObject (its fields are validated already)."""
-    d = o.__dict__
-    return MappedObject.model_construct(**{n: d[n] for n in _COMMON}, tsdf=tsdf)
+    d = o.__dict__.copy()  # the fields in MappedObject's order, tsdf last
+    del d["tsdf_version"]
+    d["tsdf"] = tsdf
+    return _construct(d)
 
 
 def key_library(

@@ -204,3 +204,18 @@ def test_two_publishers_on_the_key_do_not_break_each_others_deltas() -> None:
         feed(a, msg(0, [obj(9, 0, tsdf(0.9))], key=True, stream=f"other{i}"))
     with pytest.raises(LibraryGapError, match="without its key library"):
         feed(a, msg(2, [obj(1, 1, None)], stream="mapper"))
+
+
+def test_the_fast_construction_is_pydantics_model_construct() -> None:
+    from schemas.library import _full_object
+
+    o, t = obj(4, 2, None, 0.7), tsdf(0.2)
+    fast = _full_object(o, t)
+    d = {k: v for k, v in o.__dict__.items() if k != "tsdf_version"} | {"tsdf": t}
+    ref = MappedObject.model_construct(**d)
+    assert fast == ref and fast.model_fields_set == ref.model_fields_set
+    assert list(fast.__dict__) == list(MappedObject.model_fields)
+    assert fast.model_dump().keys() == ref.model_dump().keys()
+    fast.consistency = 0.1  # an instance of its own: assignment works as on any model
+    assert ref.consistency == 0.7 and fast.consistency == 0.1
+    assert fast.tsdf is t
