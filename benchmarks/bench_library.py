@@ -130,43 +130,47 @@ def synthetic(repeats: int, key_every: int) -> tuple[float, float]:
     return rb, rt
 
 
-def recorded_run(mcap: Path) -> tuple[float, float, float, int, int]:
+def recorded_run(mcap: Path, passes: int = 5) -> tuple[float, float, float, int, int]:
     """(bytes ratio, mean /2 bytes, mean /1 bytes, frames, key libraries) of the
-    ``mapper/objects`` messages of a recording, and the decode times, printed."""
+    ``mapper/objects`` messages of a recording, and the decode times, printed.
+
+    Decode times: ``passes`` passes over the run, each with a fresh assembler fed in
+    order; per message the /2 decode + assemble and the /1 decode alternate which goes
+    first; the median per message over the passes, then the median over the messages.
+    """
     from services.recorder.reader import read_raw
 
-    assembler = LibraryAssembler()
-    v2_bytes: list[int] = []
-    v1_bytes: list[int] = []
-    t2: list[float] = []
-    t1: list[float] = []
-    keys = 0
-    for m in read_raw(mcap):
-        if m.key != OBJECTS.suffix:
-            continue
-        t0 = time.perf_counter()
-        full = assembler.feed(decode(m.data, ObjectLibraryDelta))
-        t2.append(time.perf_counter() - t0)
-        keys += decode(m.data, ObjectLibraryDelta).key
-        v1 = encode(full)
-        t0 = time.perf_counter()
-        decode(v1, ObjectLibrary)
-        t1.append(time.perf_counter() - t0)
-        v2_bytes.append(len(m.data))
-        v1_bytes.append(len(v1))
-    if not v2_bytes:
+    v2 = [m.data for m in read_raw(mcap) if m.key == OBJECTS.suffix]
+    if not v2:
         raise SystemExit(f"{mcap}: no mapper/objects messages")
-    m2, m1 = float(np.mean(v2_bytes)), float(np.mean(v1_bytes))
+    assembler = LibraryAssembler()
+    v1 = [encode(assembler.feed(decode(p, ObjectLibraryDelta))) for p in v2]
+    keys = sum(decode(p, ObjectLibraryDelta).key for p in v2)
+    t2 = np.zeros((passes, len(v2)))
+    t1 = np.zeros((passes, len(v2)))
+    for k in range(passes):
+        a = LibraryAssembler()
+        for i, (p2, p1) in enumerate(zip(v2, v1, strict=True)):
+            for first in (0, 1) if (k + i) % 2 else (1, 0):
+                t0 = time.perf_counter()
+                if first == 0:
+                    a.feed(decode(p2, ObjectLibraryDelta))
+                    t2[k, i] = time.perf_counter() - t0
+                else:
+                    decode(p1, ObjectLibrary)
+                    t1[k, i] = time.perf_counter() - t0
+    m2, m1 = float(np.mean([len(p) for p in v2])), float(np.mean([len(p) for p in v1]))
+    d2, d1 = float(np.median(np.median(t2, 0))), float(np.median(np.median(t1, 0)))
     print(
-        f"recorded run ({mcap.name}): {len(v2_bytes)} libraries, {keys} key libraries; "
+        f"recorded run ({mcap.name}): {len(v2)} libraries, {keys} key libraries; "
         f"mean bytes per frame ObjectLibrary/2 {m2 / 1e3:.1f} kB, ObjectLibrary/1 would "
         f"have sent {m1 / 1e3:.1f} kB -> {m2 / m1:.3f}"
     )
     print(
-        f"  decode per frame, median: /2 decode + assemble {1e3 * median(t2):.3f} ms, "
-        f"/1 decode {1e3 * median(t1):.3f} ms -> {median(t2) / median(t1):.3f}"
+        f"  decode per frame, median: /2 decode + assemble {1e3 * d2:.3f} ms, "
+        f"/1 decode {1e3 * d1:.3f} ms -> {d2 / d1:.3f}"
     )
-    return m2 / m1, m2, m1, len(v2_bytes), keys
+    return m2 / m1, m2, m1, len(v2), keys
 
 
 def run_and_record(scenario: str, max_time: float, out: Path) -> Path:

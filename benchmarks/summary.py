@@ -16,16 +16,22 @@ from benchmarks.common import Comparison, RatioRow, ratio_table, recorded
 
 FIGURES: dict[int, tuple[str, Comparison, float]] = {
     1: ("typed Frame/1 640x480 round trip / raw zenoh round trip of the same bytes", "<=", 1.3),
-    2: ("ObjectLibrary bytes per frame, most TSDFs unchanged / today's", "<=", 0.2),
+    2: (
+        "ObjectLibrary/2 bytes & decode+assemble per frame, 1 of 10 TSDFs changed / /1's",
+        "<=",
+        0.2,
+    ),
     3: ("MpcCbf.step (T=20) / fastest solver on the same QPs", "<=", 1.2),
     4: ("CBF grid, 10 objects, 10x10 m at 5 cm / one plain whole-grid EDT", "<=", 2.0),
     5: ("lockstep loop period / simulator stage alone", "<=", 1.5),
     6: ("default stack start-up / slowest single service's start", "<=", 1.5),
     7: ("realtime 10 Hz with the dashboard: steps on time / steps", ">=", 0.99),
 }
-"""figure -> (what, comparison, target); 4 also has a second row, one object changed."""
+"""figure -> (what, comparison, target); 2 and 4 also have a second row (2b: a real run;
+4b: one object changed)."""
 
 EXTRA: dict[str, tuple[str, Comparison, float]] = {
+    "2b": ("ObjectLibrary/2 bytes per frame of a lockstep narrow_gap run / as /1", "<=", 0.2),
     "4b": ("CBF grid, a frame where one object changed / one plain EDT", "<=", 0.5),
     "7b": ("realtime 10 Hz: frame-to-command p99 / one period", "<", 1.0),
 }
@@ -34,7 +40,8 @@ EXTRA: dict[str, tuple[str, Comparison, float]] = {
 def rows() -> list[RatioRow]:
     """The figures in table order, as last recorded."""
     keys = [(str(k), *v) for k, v in FIGURES.items()]
-    keys.insert(4, ("4b", *EXTRA["4b"]))
+    keys.insert(2, ("2b", *EXTRA["2b"]))
+    keys.insert(5, ("4b", *EXTRA["4b"]))
     keys.append(("7b", *EXTRA["7b"]))
     return [recorded(key, what, cmp, target) for key, what, cmp, target in keys]
 

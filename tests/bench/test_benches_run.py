@@ -23,7 +23,7 @@ SMALL: dict[str, list[str]] = {
     "bench_bus": ["--repeats", "5"],
     "bench_cbf": ["--repeats", "2"],
     "bench_controller": ["--repeats", "1", "--slsqp-cases", "1"],
-    "bench_library": ["--repeats", "5"],
+    "bench_library": ["--repeats", "5", "--max-time", "1.0"],
     "bench_planner": ["--repeats", "2"],
     "bench_mapper": ["--frames", "3"],
     "bench_mapper_persistence": [],
