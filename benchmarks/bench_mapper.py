@@ -175,7 +175,7 @@ def main() -> None:
     total = [a + b for a, b in zip(times, exports, strict=True)]
     for label, segments, xs, target in (
         (f"{n_objects} (now {len(lib)})", statistics.mean(segs), times, "< 30 ms"),
-        ("export (ObjectLibrary/1, wire TSDFs kept per unchanged object)", None, exports, ""),
+        ("export (ObjectLibrary/2, wire TSDFs kept per unchanged object)", None, exports, ""),
         ("integrate + export (one frame of the node)", None, total, "< 30 ms"),
     ):
         table.row(label, segments, median(xs), percentile(xs, 90), max(xs), target)

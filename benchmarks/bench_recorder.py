@@ -6,7 +6,7 @@ file gets, per compression and with or without the viewer channels.
 The messages are the raw channels of a recorded run (``--file``, e.g. a ``semnav run
 --record`` file; its first N messages) or, without it, N frame-sized synthetic loop
 steps (a Frame/1 at 320x240 with a smooth image and noisy depth, an Observations/1, an
-ObjectLibrary/1 with two 40x40x20 TSDFs, a CbfGrid/1 of 200x120, a PoseEstimate/1, a
+ObjectLibrary/2 key library with two 40x40x20 TSDFs, a CbfGrid/2 of 200x120, a PoseEstimate/1, a
 GroundTruth/1). They go through the recorder on an in-memory bus (the same path as from
 Zenoh: hand-over queue, writer thread, viewer conversion, chunking and compression)
 into a file in a temporary directory. Rows: the default (zstd, viewer) and its peers,
@@ -20,16 +20,19 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from benchmarks.common import Column, Table, median
 from schemas import encode
+from schemas.library import key_library
 from schemas.messages import (
     CbfGrid,
     Frame,
     GroundTruth,
     ObjectLibrary,
+    ObjectLibraryDelta,
     Observations,
     PoseEstimate,
 )
@@ -107,7 +110,8 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
             ),
             (
                 "mapper/objects",
-                ObjectLibrary(
+                library_message(
+                    i,
                     stamp=t,
                     frame_seq=i,
                     objects=[
@@ -151,6 +155,11 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
         ]
         out += [(k, encode(m)) for k, m in msgs]
     return out
+
+
+def library_message(i: int, **fields: Any) -> ObjectLibraryDelta:
+    """The mapper's library of frame ``i`` as sent: a key library (every TSDF) with seq i."""
+    return key_library(ObjectLibrary(**fields), "bench").model_copy(update={"seq": i})
 
 
 def from_file(path: Path, n: int) -> list[tuple[str, bytes]]:
