@@ -346,7 +346,7 @@ class LibraryRequest(Message):
 
     SCHEMA: ClassVar[str] = "LibraryRequest/1"
 
-    reason: str = Field("", max_length=256, description="why, for the mapper's log")
+    reason: str = Field(min_length=1, max_length=256, description="why, for the mapper's log")
 
 
 # --- cbf -------------------------------------------------------------------------------

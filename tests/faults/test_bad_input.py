@@ -62,7 +62,7 @@ from tests.util import wait_for
 SUBSCRIPTIONS: dict[str, set[str]] = {
     "simulator": {"controller/cmd_vel", "sim/control"},
     "perception": {"sim/frame", "settings/perception"},
-    "mapper": {"perception/observations", "settings/mapper"},
+    "mapper": {"perception/observations", "settings/mapper", "mapper/library_request"},
     "cbf": {"mapper/objects", "settings/cbf"},
     "planner": {"cbf/grid", "perception/pose", "goal", "controller/cmd_vel", "settings/planner"},
     "controller": {"perception/pose", "cbf/grid", "goal", "planner/path", "settings/controller"},
