@@ -415,6 +415,10 @@ def test_unchanged_objects_are_sent_without_their_tsdf() -> None:
     want = exporter.message(lib, 0.6, 4, key=True)
     assert [encode_tsdf(o) for o in want.objects] == [encode_tsdf(o) for o in full[-1].objects]
     assert want.key and all(o.tsdf is not None for o in want.objects)
+    # a map that replaced the exported one (a restored snapshot) goes out as a key library
+    restored = exporter.message(lib.frozen_copy(), 0.8, 5)
+    assert restored.key and all(o.tsdf is not None for o in restored.objects)
+    assert exporter.message(lib.frozen_copy(), 0.8, 6).key
 
 
 def test_the_node_sends_key_libraries_every_key_every_and_on_request() -> None:
