@@ -19,6 +19,8 @@ writes the same bytes as ``msgpack.packb(..., use_bin_type=True)`` (tested).
 from __future__ import annotations
 
 import functools
+import operator
+from collections.abc import Callable
 from typing import Any, TypeVar, get_args, get_origin
 
 import msgpack
@@ -122,7 +124,7 @@ class _WireArray(msgspec.Struct, forbid_unknown_fields=True):
 
 
 # how one field of a mirror struct turns back into the plain map's value
-_PLAIN, _ARRAY, _NESTED, _NESTED_LIST = range(4)
+_PLAIN, _ARRAY, _NESTED, _NESTED_LIST, _NESTED_OPT = range(5)
 _Step = tuple[str, str, int, Any]  # (attribute, wire key, kind, nested mirror)
 
 
@@ -145,6 +147,9 @@ class _Mirror:
             elif isinstance(ann, type) and issubclass(ann, BaseModel) and _has_arrays(ann):
                 sub = _mirror(ann)
                 kind, typ = _NESTED, sub.struct | msgspec.UnsetType
+            elif (opt := _optional_model(ann)) is not None and _has_arrays(opt):
+                sub = _mirror(opt)
+                kind, typ = _NESTED_OPT, sub.struct | None | msgspec.UnsetType
             elif get_origin(ann) is list:
                 (item,) = get_args(ann)
                 if isinstance(item, type) and issubclass(item, BaseModel) and _has_arrays(item):
@@ -155,12 +160,29 @@ class _Mirror:
         self.struct: Any = msgspec.defstruct(
             f"_Wire{model.__name__}", fields, forbid_unknown_fields=True, rename=rename
         )
+        # plain fields are fetched all at once (one attrgetter call: most of a message's
+        # fields are plain, e.g. an object's pose and state), the others one by one
+        plain = [(attr, key) for attr, key, kind, _ in self.steps if kind == _PLAIN]
+        self._plain_keys = tuple(key for _, key in plain)
+        get = operator.attrgetter(*(attr for attr, _ in plain)) if plain else None
+        self._plain_get: Callable[[Any], tuple[Any, ...]] = (
+            (lambda obj: ())
+            if get is None
+            else (lambda obj: (get(obj),))
+            if len(plain) == 1
+            else get
+        )
+        self._special = [step for step in self.steps if step[2] != _PLAIN]
 
     def as_map(self, obj: Any) -> dict[str, Any]:
         """The plain decoder's map for a decoded mirror struct."""
-        out: dict[str, Any] = {}
         unset = msgspec.UNSET
-        for attr, key, kind, sub in self.steps:
+        out = {
+            k: v
+            for k, v in zip(self._plain_keys, self._plain_get(obj), strict=True)
+            if v is not unset
+        }
+        for attr, key, kind, sub in self._special:
             v = getattr(obj, attr)
             if v is unset:
                 continue
@@ -170,8 +192,19 @@ class _Mirror:
                 v = sub.as_map(v)
             elif kind == _NESTED_LIST:
                 v = [sub.as_map(x) for x in v]
+            elif kind == _NESTED_OPT and v is not None:
+                v = sub.as_map(v)
             out[key] = v
         return out
+
+
+def _optional_model(ann: Any) -> type[BaseModel] | None:
+    """The model ``M`` of an ``M | None`` annotation, else None."""
+    args = get_args(ann)
+    if len(args) != 2 or type(None) not in args or get_origin(ann) is list:
+        return None
+    (item,) = (a for a in args if a is not type(None))
+    return item if isinstance(item, type) and issubclass(item, BaseModel) else None
 
 
 def _has_arrays(model: type[BaseModel]) -> bool:
@@ -181,6 +214,7 @@ def _has_arrays(model: type[BaseModel]) -> bool:
         ann = info.annotation
         if get_origin(ann) is list:
             (ann,) = get_args(ann)
+        ann = _optional_model(ann) or ann
         if isinstance(ann, type) and issubclass(ann, BaseModel) and _has_arrays(ann):
             return True
     return False

@@ -15,18 +15,48 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 
 from schemas.codec import decode, encode
-from schemas.keys import TOPICS, Topic
-from schemas.messages import CbfGrid, Frame, Goal, ObjectLibrary
+from schemas.keys import LIBRARY_REQUEST, OBJECTS, TOPICS, Topic
+from schemas.library import key_library
+from schemas.messages import CbfGrid, Frame, Goal, ObjectLibrary, ObjectLibraryDelta
 from services.bus import FakeBus, FakeHub
+from services.recorder.config import ReplaySettings
 from services.recorder.mcapio import json_schema
 from services.recorder.node import Recorder
 from services.recorder.pacing import RatePacer, lockstep_steps
 from services.recorder.reader import info, read_raw
+from services.recorder.replayer import Replayer
 from services.recorder.schema_check import check_schemas, schema_differences
 from services.recorder.topics import KeyFilter, check_pattern, key_matches
 from services.recorder.viewer_basics import consistency_rgb, quaternion_xyzw
 from services.recorder.viewer_map import object_box
 from tests.schemas.samples import SAMPLES
+
+
+def test_a_recorder_joining_mid_stream_asks_for_a_key_library(tmp_path: Path) -> None:
+    """Its first library is a delta it cannot draw: it records it as sent, draws nothing
+    for it and asks the mapper for a key library (once: requests are rate-limited)."""
+    hub = FakeHub()
+    mapper, rec_bus = FakeBus("mapper", hub), FakeBus("recorder", hub)
+    requests = mapper.queue(LIBRARY_REQUEST)
+    rec = Recorder(rec_bus, tmp_path / "mid.mcap").start()
+    pub = mapper.publisher(OBJECTS)
+    for i in (1, 2):
+        pub.put(library_stream(i))
+    pub.put(library_stream(0))  # the key library the mapper sends on the request
+    counts = rec.stop()
+    assert counts["viewer_library_gaps"] == 2 and counts["viewer"] == 1
+    (req,) = requests.drain()
+    assert req.source == "recorder" and "before any key library" in req.reason
+    assert info(tmp_path / "mid.mcap").channels["semnav/mapper/objects"].messages == 3
+
+
+def library_stream(i: int) -> ObjectLibraryDelta:
+    """The mapper's i-th library: a key library, then deltas with the TSDF unchanged."""
+    key = key_library(SAMPLES[ObjectLibrary](), "unit-mapper")  # type: ignore[arg-type]
+    if i == 0:
+        return key
+    same = [o.model_copy(update={"tsdf": None}) for o in key.objects]
+    return key.model_copy(update={"key": False, "objects": same})
 
 
 def publish_all(bus: FakeBus, n: int = 3) -> dict[str, list[bytes]]:
@@ -35,7 +65,7 @@ def publish_all(bus: FakeBus, n: int = 3) -> dict[str, list[bytes]]:
     sent: dict[str, list[bytes]] = {}
     for i in range(n):
         for suffix, model in TOPICS.items():
-            msg = SAMPLES[model]()
+            msg = library_stream(i) if model is ObjectLibraryDelta else SAMPLES[model]()
             msg = msg.model_copy(update={"stamp": 0.2 * i, "frame_seq": i})
             pubs[suffix].put(msg)
             sent.setdefault(suffix, []).append(bus.hub.sent[-1][1])
@@ -54,6 +84,7 @@ def recorded(tmp_path: Path) -> tuple[Path, dict[str, list[bytes]]]:
     hub.put("semnav/diag/delay/cbf", encode(SAMPLES[Goal]()))  # excluded by default
     counts = rec.stop()
     assert counts["dropped"] == 0 and counts["excluded"] == 1
+    assert counts["viewer_library_gaps"] == 0 and counts["viewer_errors"] == 0
     return path, sent
 
 
@@ -367,3 +398,23 @@ def test_every_message_has_a_json_schema_that_describes_its_arrays() -> None:
     assert depth["x-finite"] is True and depth["x-min-value"] == 0.0
     rgb = frame["properties"]["rgb"]["properties"]["shape"]
     assert rgb["prefixItems"][2] == {"const": 3}  # (H, W, 3)
+
+
+def test_a_replay_of_a_file_recorded_mid_stream_starts_at_its_first_key_library(
+    tmp_path: Path,
+) -> None:
+    """The deltas before the file's first key library refer to TSDFs it does not hold: the
+    replay leaves them out (counted), and publishes the rest as recorded."""
+    hub = FakeHub()
+    mapper, rec_bus = FakeBus("mapper", hub), FakeBus("recorder", hub)
+    path = tmp_path / "mid.mcap"
+    rec = Recorder(rec_bus, path, viewer=False).start()
+    pub = mapper.publisher(OBJECTS)
+    for i in (1, 2, 0, 1, 2):  # two deltas, the key library, two deltas on it
+        pub.put(library_stream(i))
+    rec.stop()
+    replayer = Replayer(FakeBus("replay", FakeHub()), ReplaySettings(keys=["mapper/**"]))
+    todo = replayer.wanted(read_raw(path))
+    assert replayer.counts["skipped_before_key"] == 2
+    frames = [msgpack.unpackb(m.data) for m in todo]
+    assert [(f["seq"], f["key"]) for f in frames] == [(2, True), (3, False), (4, False)]
