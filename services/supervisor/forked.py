@@ -9,11 +9,12 @@ fork of that process that runs its module as ``__main__``, as ``python -m`` woul
 
 A forked service is the same program as a spawned one: its own session and process
 group, the supervisor's environment plus the service's, ``sys.argv`` as ``python -m``
-sets it, atexit handlers run at exit, exit code (negative: the signal) reported to the
-supervisor. Only the import is shared. The fork server is a child of the supervisor and
-exits with it (its services then see their parent go and stop, as they do when a
-spawning supervisor dies). ``preload = false`` in a stack file starts every service with
-``python -m`` in a fresh interpreter instead.
+sets it (``ps`` shows that command line, through ``setproctitle``), atexit handlers run
+at exit, exit code (negative: the signal) reported to the supervisor. Only the import is
+shared. The fork server is a child of the supervisor and exits with it (its services
+then see their parent go and stop, as they do when a spawning supervisor dies).
+``preload = false`` in a stack file starts every service with ``python -m`` in a fresh
+interpreter instead.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ import subprocess
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Protocol
+
+import setproctitle
 
 log = logging.getLogger("semnav.supervisor")
 
@@ -98,6 +101,9 @@ def entry_imports(modules: Iterable[str]) -> list[str]:
 
 def _run_module(module: str, args: Sequence[str], env: Mapping[str, str]) -> None:
     """The forked child: become ``python -m module args`` with environment ``env``."""
+    # What ps and /proc/PID/cmdline show: the command line it would have been started
+    # with (before the environment changes: setproctitle finds its room from it).
+    setproctitle.setproctitle(" ".join([sys.executable, "-m", module, *args]))
     os.setsid()
     # A fork server lives while anyone holds its "alive" pipe, and multiprocessing hands
     # that pipe to every child: the server would outlive a killed supervisor, and with

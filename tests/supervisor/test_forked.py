@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -43,6 +44,20 @@ def test_a_forked_child_runs_as_main_with_its_argv_env_and_own_session(
     assert seen["marker"] == "m1"
     assert seen["pid"] == p.pid == seen["pgid"] == seen["sid"]  # setsid: own group
     assert out.with_suffix(".atexit").read_text() == "ran"  # as at a python -m exit
+
+
+def test_ps_shows_the_forked_child_as_its_python_m_command(
+    forks: ForkServer, tmp_path: Path
+) -> None:
+    out = tmp_path / "seen.json"
+    p = forks.spawn(CHILD, [str(out), "wait"], dict(os.environ))
+    wait_for(out.exists, 30.0, "the child to start")
+    try:
+        cmdline = Path(f"/proc/{p.pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        assert cmdline.strip() == f"{sys.executable} -m {CHILD} {out} wait"
+    finally:
+        p.kill()
+        p.wait(timeout=30)
 
 
 def test_a_forked_child_reports_signals_and_wait_times_out(
