@@ -1,0 +1,256 @@
+"""The CBF grid exactly as ``services.cbf.compose.build_grid`` computed it before its fast
+paths (one plain ``distance_transform_edt`` per (slope, bias) group on its window,
+sampling with plain numpy), kept as the reference the fast paths must match bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy import ndimage
+
+from services.cbf.compose import CbfGridResult, grid_params
+from services.cbf.config import CbfSettings
+from services.cbf.objects import (
+    SNAP,
+    CbfObject,
+    grid_geometry,
+    object_slope_bias,
+    validate_library,
+)
+from services.cbf.surface import Z_TOLERANCE, ZERO_LEVEL_TOLERANCE, SurfaceWindow
+from services.foundation.arrays import Float32Array, FloatArray, Int32Array
+
+BoolArr = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True, eq=False)
+class GroupField:
+    """One group's term ``slope * dist - bias`` on the window [wy0:wy1, wx0:wx1]."""
+
+    wy0: int
+    wy1: int
+    wx0: int
+    wx1: int
+    h: FloatArray
+    ids: Int32Array | int
+
+
+Members = list[tuple[int, SurfaceWindow]]
+
+
+def object_groups(
+    objects: Sequence[CbfObject],
+    windows: Sequence[SurfaceWindow | None],
+    settings: CbfSettings,
+) -> dict[tuple[float, float], Members]:
+    """Objects with a zero-level set, grouped by (slope, bias) in library order."""
+    groups: dict[tuple[float, float], Members] = {}
+    for obj, win in zip(objects, windows, strict=True):
+        if win is not None:
+            groups.setdefault(object_slope_bias(obj, settings), []).append((obj.id, win))
+    return groups
+
+
+def axis_samples(
+    grid_o: float, res: float, n_grid: int, vox_o: float, v: float, n_vox: int
+) -> tuple[int, npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray] | None:
+    """Grid cells inside the voxel extent on one axis and their bilinear stencil."""
+    lo = math.ceil((vox_o - grid_o) / res - SNAP)
+    hi = math.floor((vox_o + (n_vox - 1) * v - grid_o) / res + SNAP)
+    lo, hi = max(lo, 0), min(hi, n_grid - 1)
+    if hi < lo:
+        return None
+    f = (grid_o + np.arange(lo, hi + 1) * res - vox_o) / v
+    f_round = np.round(f)
+    f = np.clip(np.where(np.abs(f - f_round) < SNAP, f_round, f), 0.0, n_vox - 1)
+    i0 = np.minimum(np.floor(f).astype(np.intp), max(n_vox - 2, 0))
+    t = f - i0
+    i1 = np.minimum(i0 + 1, n_vox - 1)
+    return lo, i0, i1, t
+
+
+def fill_enclosed(mask: BoolArr) -> BoolArr:
+    """``mask`` plus every cell 4-connected-enclosed by it (not reachable from outside)."""
+    padded = np.pad(~mask, 1, constant_values=True)
+    labels, _ = ndimage.label(padded)
+    outside: BoolArr = np.asarray(labels == labels[0, 0], dtype=bool)
+    filled: BoolArr = mask | ~outside[1:-1, 1:-1]
+    return filled
+
+
+def bilinear_zero_level(
+    dist: Float32Array,
+    seen: BoolArr,
+    stencil_x: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray],
+    stencil_y: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray],
+    threshold: float,
+) -> BoolArr:
+    """(mx, my): some band layer's observed-only bilinear value is <= threshold.
+
+    dist, seen: (nvx, nvy, nz) band of the object's TSDF and its observed mask.
+    The observed-only bilinear value is a convex combination of the observed corners
+    with positive weight, so a cell whose corners are all <= threshold in one layer is
+    in, one with no such corner in any layer is out, and only the rest (the cells along
+    the contour) are interpolated in floating point.
+    """
+    i0, i1, tx = stencil_x
+    j0, j1, ty = stencil_y
+    good = seen & (dist <= threshold)
+    # corners of zero bilinear weight do not count: True for "all", False for "any"
+    use_i0, use_i1 = (tx < 1)[:, None, None], (tx > 0)[:, None, None]
+    all_x = (good[i0] | ~use_i0) & (good[i1] | ~use_i1)
+    any_x = (good[i0] & use_i0) | (good[i1] & use_i1)
+    use_j0, use_j1 = (ty < 1)[None, :, None], (ty > 0)[None, :, None]
+    certain = np.any((all_x[:, j0] | ~use_j0) & (all_x[:, j1] | ~use_j1), axis=2)
+    possible = np.any((any_x[:, j0] & use_j0) | (any_x[:, j1] & use_j1), axis=2)
+    ux, uy = np.nonzero(possible & ~certain)
+    acc = np.zeros((ux.size, dist.shape[2]))
+    wsum = np.zeros_like(acc)
+    for a, wa in ((i0[ux], 1.0 - tx[ux]), (i1[ux], tx[ux])):
+        for b, wb in ((j0[uy], 1.0 - ty[uy]), (j1[uy], ty[uy])):
+            w = (wa * wb)[:, None] * seen[a, b]
+            acc += w * dist[a, b]
+            wsum += w
+    zero_level: BoolArr = np.array(certain, dtype=bool)
+    # acc / wsum <= threshold, without dividing, where observed (wsum > 0)
+    zero_level[ux, uy] = np.any((wsum > 0) & (acc <= threshold * wsum), axis=1)
+    return zero_level
+
+
+def reference_sample_surface(
+    obj: CbfObject, settings: CbfSettings, origin: FloatArray, nx: int, ny: int
+) -> SurfaceWindow | None:
+    """The object's zero-level set (steps 1-3 of the module docstring) on the grid.
+
+    ``origin`` (2,) and ``nx, ny`` describe the grid (see :func:`grid_geometry`).
+    Returns None if the object has no zero-level cell on the grid.
+    """
+    res = settings.resolution
+    v = float(obj.voxel_size)
+    ox, oy, oz = (float(c) for c in obj.origin)
+    nvx, nvy, nvz = obj.distance.shape
+    # voxel layers with centre height in (0, theta_z], to within Z_TOLERANCE
+    z = oz + np.arange(nvz) * v
+    layers = np.flatnonzero((z > Z_TOLERANCE) & (z <= settings.theta_z + Z_TOLERANCE))
+    if layers.size == 0:
+        return None
+    sx = axis_samples(float(origin[0]), res, nx, ox, v, nvx)
+    sy = axis_samples(float(origin[1]), res, ny, oy, v, nvy)
+    if sx is None or sy is None:
+        return None
+    ix0, i0, i1, tx = sx
+    iy0, j0, j1, ty = sy
+    band = slice(int(layers[0]), int(layers[-1]) + 1)
+    # surface (|M| <= theta_zero) or inside (M < 0) is M <= theta_zero, observed only
+    threshold = settings.theta_zero + ZERO_LEVEL_TOLERANCE
+    if np.all((tx == 0) | (tx == 1)) and np.all((ty == 0) | (ty == 1)):
+        # every cell centre sits on a voxel column: reduce the columns, then gather
+        ia, ja = i0 + (tx == 1), j0 + (ty == 1)
+        xs = slice(int(ia[0]), int(ia[-1]) + 1)
+        ys = slice(int(ja[0]), int(ja[-1]) + 1)
+        dist = np.asarray(obj.distance)[xs, ys, band]
+        weight = np.asarray(obj.weight)[xs, ys, band]
+        column = np.any((weight > 0) & (dist <= threshold), axis=2)
+        zero_level = column[np.ix_(ia - ia[0], ja - ja[0])]
+    else:
+        zero_level = bilinear_zero_level(
+            np.asarray(obj.distance)[:, :, band],
+            np.asarray(obj.weight)[:, :, band] > 0,
+            (i0, i1, tx),
+            (j0, j1, ty),
+            threshold,
+        )
+    mask = zero_level.T  # (my, mx), [iy, ix]
+    if not mask.any():
+        return None
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    mask = mask[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
+    return SurfaceWindow(ix0=ix0 + int(cols[0]), iy0=iy0 + int(rows[0]), mask=fill_enclosed(mask))
+
+
+def reference_group_field(
+    slope: float, bias: float, members: Members, settings: CbfSettings, nx: int, ny: int
+) -> GroupField:
+    """One distance transform for a group (step 4 of the module docstring)."""
+    res, cutoff = settings.resolution, settings.cutoff
+    # cells further than reach from the group's surface have h_i >= cutoff
+    reach_cells = math.inf if slope <= 0.0 else (cutoff + bias) / slope / res
+    pad = nx + ny if not reach_cells < nx + ny else math.ceil(reach_cells) + 1
+    bx0 = min(w.ix0 for _, w in members)
+    by0 = min(w.iy0 for _, w in members)
+    bx1 = max(w.ix0 + w.mask.shape[1] for _, w in members)
+    by1 = max(w.iy0 + w.mask.shape[0] for _, w in members)
+    wx0, wy0 = max(bx0 - pad, 0), max(by0 - pad, 0)
+    wx1, wy1 = min(bx1 + pad, nx), min(by1 + pad, ny)
+    surface = np.zeros((wy1 - wy0, wx1 - wx0), dtype=bool)
+    owner = np.full(surface.shape, -1, dtype=np.int32) if len(members) > 1 else None
+    for oid, w in members:
+        sl = (
+            slice(w.iy0 - wy0, w.iy0 - wy0 + w.mask.shape[0]),
+            slice(w.ix0 - wx0, w.ix0 - wx0 + w.mask.shape[1]),
+        )
+        if owner is not None:
+            # first object of the library wins a cell two objects share
+            owner[sl][w.mask & ~surface[sl]] = oid
+        surface[sl] |= w.mask
+    if owner is None:
+        dist = ndimage.distance_transform_edt(~surface, sampling=res)
+        ids: Int32Array | int = members[0][0]
+    else:
+        dist, (niy, nix) = ndimage.distance_transform_edt(
+            ~surface, sampling=res, return_indices=True
+        )
+        ids = owner[niy, nix]
+    return GroupField(wy0, wy1, wx0, wx1, slope * dist - bias, ids)
+
+
+def apply_group(
+    h: FloatArray,
+    object_id: Int32Array,
+    f: GroupField,
+    box: tuple[int, int, int, int] | None = None,
+) -> None:
+    """Step 5 for one group: take its term where it is below the current minimum.
+
+    Only on ``box`` = (y0, y1, x0, x1) of the grid, if given.
+    """
+    y0, y1, x0, x1 = f.wy0, f.wy1, f.wx0, f.wx1
+    if box is not None:
+        y0, y1 = max(y0, box[0]), min(y1, box[1])
+        x0, x1 = max(x0, box[2]), min(x1, box[3])
+        if y0 >= y1 or x0 >= x1:
+            return
+    h_i = f.h[y0 - f.wy0 : y1 - f.wy0, x0 - f.wx0 : x1 - f.wx0]
+    h_win = h[y0:y1, x0:x1]
+    id_win = object_id[y0:y1, x0:x1]
+    better = h_i < h_win
+    h_win[better] = h_i[better]
+    if isinstance(f.ids, np.ndarray):
+        id_win[better] = f.ids[y0 - f.wy0 : y1 - f.wy0, x0 - f.wx0 : x1 - f.wx0][better]
+    else:
+        id_win[better] = f.ids
+
+
+def reference_build_grid(objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridResult:
+    """Build the CBF grid of a library (validates it first; raises :class:`CbfError`)."""
+    validate_library(objects, settings)
+    origin, nx, ny = grid_geometry(objects, settings)
+    h = np.full((ny, nx), settings.cutoff, dtype=np.float64)
+    object_id = np.full((ny, nx), -1, dtype=np.int32)
+    windows = [reference_sample_surface(obj, settings, origin, nx, ny) for obj in objects]
+    for (slope, bias), members in object_groups(objects, windows, settings).items():
+        apply_group(h, object_id, reference_group_field(slope, bias, members, settings, nx, ny))
+    return CbfGridResult(
+        origin=origin,
+        resolution=settings.resolution,
+        h=h.astype(np.float32),
+        object_id=object_id,
+        mode=settings.mode,
+        params=grid_params(settings),
+    )
