@@ -24,13 +24,19 @@ from services.cbf.compose import (
 )
 from services.cbf.config import CbfSettings
 from services.cbf.errors import CbfError
-from services.cbf.objects import CbfObject, check_extent, grid_geometry, validate_object
-from services.cbf.surface import SurfaceWindow, sample_surface
+from services.cbf.objects import CbfObject, check_extent, validate_object
+from services.cbf.surface import Stencil, SurfaceWindow, sample_stencil, sample_surface
 from services.foundation.arrays import FloatArray, Int32Array
 
 
 def _same_array(a: npt.NDArray[np.generic], b: npt.NDArray[np.generic]) -> bool:
     return a is b or (a.shape == b.shape and a.dtype == b.dtype and bool(np.array_equal(a, b)))
+
+
+def _same_window(a: SurfaceWindow | None, b: SurfaceWindow | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return a.ix0 == b.ix0 and a.iy0 == b.iy0 and _same_array(a.mask, b.mask)
 
 
 @dataclass(eq=False)
@@ -39,6 +45,16 @@ class _Seen:
 
     obj: CbfObject
     window: SurfaceWindow | None
+    stencil: Stencil | None
+
+    def same_placement(self, obj: CbfObject) -> bool:
+        """Same voxel size, origin and TSDF shape: same sample stencil."""
+        o = self.obj
+        return (
+            o.voxel_size == obj.voxel_size
+            and o.distance.shape == obj.distance.shape
+            and _same_array(np.asarray(o.origin), np.asarray(obj.origin))
+        )
 
     def same_geometry(self, obj: CbfObject) -> bool:
         """Same TSDF (values and weights), voxel size and origin: same window."""
@@ -64,9 +80,10 @@ class GridBuilder:
     """:func:`~services.cbf.compose.build_grid` that remembers the last library.
 
     An object whose TSDF, pose (origin), class (stationarity) and E[v] are unchanged
-    keeps its zero-level set, a group whose members are unchanged keeps its distance
-    transform, and only the cells within the windows of groups that changed are composed
-    again (the final minimum is per cell, so elsewhere it cannot change). The result is
+    keeps its zero-level set, and one whose TSDF changed but whose zero-level set came out
+    the same keeps it too; a group whose members' zero-level sets are unchanged keeps its
+    distance transform, and only the cells within the windows of groups that changed are
+    composed again (the final minimum is per cell, so elsewhere it cannot change). The result is
     bit-identical to ``build_grid`` (tested on random sequences of changes); a change of
     settings or of the grid's extent starts from scratch.
 
@@ -95,8 +112,7 @@ class GridBuilder:
             prev = self._seen.get(obj.id)
             if prev is None or not same_settings or not prev.same(obj):
                 validate_object(k, obj, settings)
-        check_extent(objects, settings)
-        origin, nx, ny = grid_geometry(objects, settings)
+        origin, nx, ny = check_extent(objects, settings)
         key = (settings, float(origin[0]), float(origin[1]), nx, ny)
         if not same_settings or key[1:] != (self._key or ())[1:]:
             self._seen.clear()
@@ -109,13 +125,23 @@ class GridBuilder:
         for obj in objects:
             prev = self._seen.get(obj.id)
             if prev is not None and prev.same_geometry(obj):
-                win = prev.window
+                win, stencil = prev.window, prev.stencil
                 self.reused += 1
             else:
-                win = sample_surface(obj, settings, origin, nx, ny)
+                if prev is not None and prev.same_placement(obj):
+                    stencil = prev.stencil
+                else:
+                    stencil = sample_stencil(obj, settings, origin, nx, ny)
+                win = (
+                    None
+                    if stencil is None
+                    else sample_surface(obj, settings, origin, nx, ny, stencil)
+                )
                 self.rebuilt += 1
+                if prev is not None and _same_window(prev.window, win):
+                    win = prev.window  # a new TSDF with the same zero-level set
             windows.append(win)
-            seen[obj.id] = _Seen(obj, win)
+            seen[obj.id] = _Seen(obj, win, stencil)
         self._seen = seen
 
         fields: list[tuple[tuple[float, float], Members, GroupField]] = []

@@ -56,12 +56,12 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 from scipy import ndimage
 
 from services.cbf.config import CbfSettings
 from services.cbf.objects import (
     CbfObject,
-    grid_geometry,
     object_slope_bias,
     validate_library,
 )
@@ -121,6 +121,55 @@ def object_groups(
     return groups
 
 
+def squared_offsets(n: int, res: float) -> FloatArray:
+    """(n,) ``(k * res) ** 2`` for k = 0 .. n - 1, in float64.
+
+    k as float64, then * res, then squared: the terms ``distance_transform_edt`` sums for
+    an offset of k cells.
+    """
+    a = np.arange(n, dtype=np.float64)
+    a *= res
+    a *= a
+    return a
+
+
+_distance_table: tuple[float, FloatArray] = (0.0, np.zeros((0, 0)))
+"""(resolution, table): table[a, b] = ``sqrt((a res)^2 + (b res)^2)`` as
+:func:`edt_from_features` computes it, for the largest offsets asked for so far."""
+
+
+def distance_table(res: float, hh: int, ww: int) -> FloatArray:
+    """The cell-offset distance table of ``res`` with at least (hh, ww) entries."""
+    global _distance_table
+    cached_res, table = _distance_table
+    if cached_res != res or table.shape[0] < hh or table.shape[1] < ww:
+        hh, ww = max(hh, table.shape[0]), max(ww, table.shape[1])
+        sq = squared_offsets(max(hh, ww), res)
+        table = np.sqrt(sq[:hh, None] + sq[None, :ww])
+        _distance_table = (res, table)
+    return table
+
+
+def edt_from_features(ft: npt.NDArray[np.int32], res: float, out: FloatArray) -> FloatArray:
+    """``distance_transform_edt``'s distances from its feature transform ``ft`` (2, H, W).
+
+    Bit-identical to scipy's, which computes per cell ``sqrt((dy res)^2 + (dx res)^2)``
+    in float64 from the offsets (dy, dx) to the feature; here that value is looked up by
+    (|dy|, |dx|) in :func:`distance_table` (the same operations, done once per offset),
+    without scipy's (2, H, W) float64 temporaries. Writes into ``out`` (H, W) float64.
+    """
+    hh, ww = ft.shape[1], ft.shape[2]
+    table = distance_table(res, hh, ww)
+    dy = ft[0] - np.arange(hh, dtype=np.intp)[:, None]
+    np.abs(dy, out=dy)
+    dy *= table.shape[1]
+    dx = ft[1] - np.arange(ww, dtype=np.intp)[None, :]
+    np.abs(dx, out=dx)
+    dy += dx
+    np.take(table.ravel(), dy, out=out)
+    return out
+
+
 def group_field(
     slope: float, bias: float, members: Members, settings: CbfSettings, nx: int, ny: int
 ) -> GroupField:
@@ -135,8 +184,9 @@ def group_field(
     by1 = max(w.iy0 + w.mask.shape[0] for _, w in members)
     wx0, wy0 = max(bx0 - pad, 0), max(by0 - pad, 0)
     wx1, wy1 = min(bx1 + pad, nx), min(by1 + pad, ny)
-    surface = np.zeros((wy1 - wy0, wx1 - wx0), dtype=bool)
-    owner = np.full(surface.shape, -1, dtype=np.int32) if len(members) > 1 else None
+    shape = (wy1 - wy0, wx1 - wx0)
+    background = np.ones(shape, dtype=np.int8)  # 0 on the group's zero-level set
+    owner = np.full(shape, -1, dtype=np.int32) if len(members) > 1 else None
     for oid, w in members:
         sl = (
             slice(w.iy0 - wy0, w.iy0 - wy0 + w.mask.shape[0]),
@@ -144,17 +194,20 @@ def group_field(
         )
         if owner is not None:
             # first object of the library wins a cell two objects share
-            owner[sl][w.mask & ~surface[sl]] = oid
-        surface[sl] |= w.mask
+            owner[sl][w.mask & (background[sl] != 0)] = oid
+        background[sl][w.mask] = 0
+    ft = np.empty((2, *shape), dtype=np.int32)
+    ndimage.distance_transform_edt(
+        background, sampling=res, return_distances=False, return_indices=True, indices=ft
+    )
+    h = edt_from_features(ft, res, np.empty(shape))
+    h *= slope
+    h -= bias
     if owner is None:
-        dist = ndimage.distance_transform_edt(~surface, sampling=res)
         ids: Int32Array | int = members[0][0]
     else:
-        dist, (niy, nix) = ndimage.distance_transform_edt(
-            ~surface, sampling=res, return_indices=True
-        )
-        ids = owner[niy, nix]
-    return GroupField(wy0, wy1, wx0, wx1, slope * dist - bias, ids)
+        ids = owner.ravel().take(ft[0] * shape[1] + ft[1])
+    return GroupField(wy0, wy1, wx0, wx1, h, ids)
 
 
 def apply_group(
@@ -173,15 +226,16 @@ def apply_group(
         x0, x1 = max(x0, box[2]), min(x1, box[3])
         if y0 >= y1 or x0 >= x1:
             return
-    h_i = f.h[y0 - f.wy0 : y1 - f.wy0, x0 - f.wx0 : x1 - f.wx0]
+    src = (slice(y0 - f.wy0, y1 - f.wy0), slice(x0 - f.wx0, x1 - f.wx0))
+    h_i = f.h[src]
     h_win = h[y0:y1, x0:x1]
-    id_win = object_id[y0:y1, x0:x1]
-    better = h_i < h_win
-    h_win[better] = h_i[better]
-    if isinstance(f.ids, np.ndarray):
-        id_win[better] = f.ids[y0 - f.wy0 : y1 - f.wy0, x0 - f.wx0 : x1 - f.wx0][better]
-    else:
-        id_win[better] = f.ids
+    better = np.less(h_i, h_win)
+    np.copyto(h_win, h_i, where=better)
+    np.copyto(
+        object_id[y0:y1, x0:x1],
+        f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids,
+        where=better,
+    )
 
 
 def grid_params(settings: CbfSettings) -> dict[str, float]:
@@ -198,8 +252,7 @@ def grid_params(settings: CbfSettings) -> dict[str, float]:
 
 def build_grid(objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridResult:
     """Build the CBF grid of a library (validates it first; raises :class:`CbfError`)."""
-    validate_library(objects, settings)
-    origin, nx, ny = grid_geometry(objects, settings)
+    origin, nx, ny = validate_library(objects, settings)
     h = np.full((ny, nx), settings.cutoff, dtype=np.float64)
     object_id = np.full((ny, nx), -1, dtype=np.int32)
     windows = [sample_surface(obj, settings, origin, nx, ny) for obj in objects]
@@ -222,24 +275,14 @@ def compose_box(
     box: tuple[int, int, int, int],
     cutoff: float,
 ) -> None:
-    """Step 5 of every group, in order, on ``box`` = (y0, y1, x0, x1) of the grid, at once.
+    """Step 5 of every group, in order, on ``box`` = (y0, y1, x0, x1) of the grid again.
 
-    The first of (cutoff, group 1, group 2, ...) attaining the per-cell minimum is what
-    applying the groups one after another with a strict ``<`` keeps.
+    The box starts over at (cutoff, -1) and takes the groups one after another with a
+    strict ``<``, as :func:`build_grid` does on the whole grid, so the first of (cutoff,
+    group 1, group 2, ...) attaining the per-cell minimum wins.
     """
     y0, y1, x0, x1 = box
-    shape = (y1 - y0, x1 - x0)
-    inside = [f for f in fields if f.wy0 < y1 and y0 < f.wy1 and f.wx0 < x1 and x0 < f.wx1]
-    vals = np.full((len(inside) + 1, *shape), np.inf)
-    ids = np.full(vals.shape, -1, dtype=np.int32)
-    vals[0] = cutoff
-    for k, f in enumerate(inside, start=1):
-        fy0, fy1 = max(f.wy0, y0), min(f.wy1, y1)
-        fx0, fx1 = max(f.wx0, x0), min(f.wx1, x1)
-        src = (slice(fy0 - f.wy0, fy1 - f.wy0), slice(fx0 - f.wx0, fx1 - f.wx0))
-        dst = (k, slice(fy0 - y0, fy1 - y0), slice(fx0 - x0, fx1 - x0))
-        vals[dst] = f.h[src]
-        ids[dst] = f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids
-    win = np.argmin(vals, axis=0)[None]
-    h[y0:y1, x0:x1] = np.take_along_axis(vals, win, axis=0)[0]
-    object_id[y0:y1, x0:x1] = np.take_along_axis(ids, win, axis=0)[0]
+    h[y0:y1, x0:x1] = cutoff
+    object_id[y0:y1, x0:x1] = -1
+    for f in fields:
+        apply_group(h, object_id, f, box)

@@ -70,17 +70,22 @@ def grid_geometry(
     res = settings.resolution
     if not objects:
         return np.zeros(2), 1, 1
-    ext = np.array([_xy_extent(o) for o in objects])
-    lo = np.array([ext[:, 0].min(), ext[:, 2].min()]) - settings.margin
-    hi = np.array([ext[:, 1].max(), ext[:, 3].max()]) + settings.margin
-    k_lo = np.floor(lo / res + SNAP)
-    k_hi = np.ceil(hi / res - SNAP)
-    n = (k_hi - k_lo).astype(np.int64) + 1
-    return k_lo * res, int(n[0]), int(n[1])
+    ext = [_xy_extent(o) for o in objects]
+    lo_x = min(e[0] for e in ext) - settings.margin
+    lo_y = min(e[2] for e in ext) - settings.margin
+    hi_x = max(e[1] for e in ext) + settings.margin
+    hi_y = max(e[3] for e in ext) + settings.margin
+    kx_lo, ky_lo = math.floor(lo_x / res + SNAP), math.floor(lo_y / res + SNAP)
+    kx_hi, ky_hi = math.ceil(hi_x / res - SNAP), math.ceil(hi_y / res - SNAP)
+    return np.array([kx_lo * res, ky_lo * res]), kx_hi - kx_lo + 1, ky_hi - ky_lo + 1
 
 
-def validate_library(objects: Sequence[CbfObject], settings: CbfSettings) -> None:
+def validate_library(
+    objects: Sequence[CbfObject], settings: CbfSettings
+) -> tuple[FloatArray, int, int]:
     """Reject a library the CBF cannot use; raise :class:`CbfError` naming object and field.
+
+    Returns the library's :func:`grid_geometry`.
 
     Checks: unique ids; stationarity in {0, 1}; consistency finite in [0, 1]; origin a
     finite (3,) vector; voxel size finite in (0, max_voxel_size]; distance and weight
@@ -94,7 +99,7 @@ def validate_library(objects: Sequence[CbfObject], settings: CbfSettings) -> Non
             raise CbfError(f"objects[{k}] (id {obj.id}): id duplicates objects[{seen[obj.id]}].id")
         seen[obj.id] = k
         validate_object(k, obj, settings)
-    check_extent(objects, settings)
+    return check_extent(objects, settings)
 
 
 def validate_object(k: int, obj: CbfObject, settings: CbfSettings) -> None:
@@ -130,17 +135,22 @@ def validate_object(k: int, obj: CbfObject, settings: CbfSettings) -> None:
         raise CbfError(
             f"{where}: distance and weight must be floating point, got {d.dtype} and {w.dtype}"
         )
-    if not np.all(np.isfinite(d)):
+    # min and max propagate NaN: both finite means every value is (two passes, no copies)
+    if not (math.isfinite(float(d.min())) and math.isfinite(float(d.max()))):
         raise CbfError(f"{where}: distance contains NaN or inf")
-    if not (np.all(np.isfinite(w)) and np.all(w >= 0)):
+    w_min = float(w.min())
+    if not (w_min >= 0.0 and math.isfinite(float(w.max()))):
         raise CbfError(f"{where}: weight must be finite and >= 0")
 
 
-def check_extent(objects: Sequence[CbfObject], settings: CbfSettings) -> None:
-    """Raise :class:`CbfError` if the library's grid would exceed ``max_cells``."""
-    _, nx, ny = grid_geometry(objects, settings)
+def check_extent(
+    objects: Sequence[CbfObject], settings: CbfSettings
+) -> tuple[FloatArray, int, int]:
+    """The library's :func:`grid_geometry`; :class:`CbfError` if it exceeds ``max_cells``."""
+    origin, nx, ny = grid_geometry(objects, settings)
     if nx * ny > settings.max_cells:
         raise CbfError(
             f"grid extent: library spans {nx} x {ny} = {nx * ny} cells, more than "
             f"max_cells={settings.max_cells}"
         )
+    return origin, nx, ny

@@ -103,10 +103,17 @@ def test_one_changed_object_is_the_only_one_sampled_and_transformed() -> None:
     assert (builder.rebuilt, builder.reused, builder.transforms) == (0, 6, 1)
     assert got.h.tobytes() == build_grid(objs, settings).h.tobytes()
     d = objs[k].distance.copy()
-    d[0, 0, 0] = -d[0, 0, 0] if d[0, 0, 0] != 0 else 0.1
+    d[0, 0, 0] = -d[0, 0, 0] if d[0, 0, 0] != 0 else 0.1  # below the band: same surface
     objs[k] = dataclasses.replace(objs[k], distance=d)
-    builder.build(objs, settings)
+    got = builder.build(objs, settings)
+    assert (builder.rebuilt, builder.reused, builder.transforms) == (1, 5, 0)
+    assert got.h.tobytes() == build_grid(objs, settings).h.tobytes()
+    d = d.copy()
+    d[1, d.shape[1] // 2, :] = 0.0  # a voxel column in the band becomes surface
+    objs[k] = dataclasses.replace(objs[k], distance=d)
+    got = builder.build(objs, settings)
     assert (builder.rebuilt, builder.reused, builder.transforms) == (1, 5, 1)
+    assert got.h.tobytes() == build_grid(objs, settings).h.tobytes()
     builder.build(objs, settings)
     assert (builder.rebuilt, builder.reused, builder.transforms) == (0, 6, 0)
 
