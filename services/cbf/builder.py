@@ -14,13 +14,15 @@ import numpy.typing as npt
 
 from services.cbf.compose import (
     CbfGridResult,
+    GroupDistance,
     GroupField,
     Members,
-    apply_group,
-    compose_box,
+    Window,
     grid_params,
-    group_field,
+    group_distance,
+    group_window,
     object_groups,
+    term_field,
 )
 from services.cbf.config import CbfSettings
 from services.cbf.errors import CbfError
@@ -31,6 +33,16 @@ from services.foundation.arrays import FloatArray, Int32Array
 
 def _same_array(a: npt.NDArray[np.generic], b: npt.NDArray[np.generic]) -> bool:
     return a is b or (a.shape == b.shape and a.dtype == b.dtype and bool(np.array_equal(a, b)))
+
+
+def _same_members(a: Members, b: Members) -> bool:
+    return len(a) == len(b) and all(
+        x[0] == y[0] and x[1] is y[1] for x, y in zip(a, b, strict=True)
+    )
+
+
+def _union(a: Window, b: Window) -> Window:
+    return min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3])
 
 
 def _same_window(a: SurfaceWindow | None, b: SurfaceWindow | None) -> bool:
@@ -93,10 +105,11 @@ class GridBuilder:
 
     def __init__(self) -> None:
         self._seen: dict[int, _Seen] = {}
-        self._fields: list[tuple[tuple[float, float], Members, GroupField]] = []
+        self._fields: list[_Group] = []
         self._key: tuple[object, ...] | None = None
         self._h: FloatArray | None = None
         self._ids: Int32Array | None = None
+        self._win: Int32Array | None = None
         self.rebuilt = self.reused = self.transforms = 0
 
     def build(self, objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridResult:
@@ -117,7 +130,7 @@ class GridBuilder:
         if not same_settings or key[1:] != (self._key or ())[1:]:
             self._seen.clear()
             self._fields = []
-            self._h = self._ids = None
+            self._h = self._ids = self._win = None
         self.rebuilt = self.reused = self.transforms = 0
 
         windows: list[SurfaceWindow | None] = []
@@ -144,26 +157,26 @@ class GridBuilder:
             seen[obj.id] = _Seen(obj, win, stencil)
         self._seen = seen
 
-        fields: list[tuple[tuple[float, float], Members, GroupField]] = []
+        fields: list[_Group] = []
         old = list(self._fields)
+        kept = {_members_key(g.members): g.dist for g in self._fields}
         for sb, members in object_groups(objects, windows, settings).items():
-            field = None
-            for i, (osb, omembers, ofield) in enumerate(old):
-                if (
-                    osb == sb
-                    and len(omembers) == len(members)
-                    and all(
-                        a[0] == b[0] and a[1] is b[1]
-                        for a, b in zip(omembers, members, strict=True)
-                    )
-                ):
-                    field = ofield
+            group = None
+            for i, g in enumerate(old):
+                if g.sb == sb and _same_members(g.members, members):
+                    group = g
                     del old[i]
                     break
-            if field is None:
-                field = group_field(sb[0], sb[1], members, settings, nx, ny)
-                self.transforms += 1
-            fields.append((sb, members, field))
+            if group is None:
+                window = group_window(sb[0], sb[1], members, settings, nx, ny)
+                # the distances of the same zero-level sets serve any (slope, bias)
+                dist = kept.get(_members_key(members))
+                if dist is None or not dist.contains(window):
+                    grown = window if dist is None else _union(window, dist.window)
+                    dist = group_distance(members, grown, settings.resolution)
+                    self.transforms += 1
+                group = _Group(sb, members, dist, term_field(dist, window, sb[0], sb[1]))
+            fields.append(group)
         self._compose(fields, settings, nx, ny)
         self._fields = fields
         self._key = key
@@ -177,39 +190,148 @@ class GridBuilder:
             params=grid_params(settings),
         )
 
-    def _compose(
-        self,
-        fields: list[tuple[tuple[float, float], Members, GroupField]],
-        settings: CbfSettings,
-        nx: int,
-        ny: int,
-    ) -> None:
-        new = [f for _, _, f in fields]
-        before = [f for _, _, f in self._fields]
+    def _compose(self, groups: list[_Group], settings: CbfSettings, nx: int, ny: int) -> None:
+        """The per-cell minimum of the groups' terms, again only where it can have changed.
+
+        Besides h and object_id the builder keeps ``win``, the position (in ``groups``) of
+        the group attaining the minimum per cell (-1: the cutoff). A group that is gone
+        leaves the cells it attained to be composed again from all groups; a new group
+        then takes the cells where it is below the minimum, or equal to it and earlier
+        in the order than the group attaining it, which is what composing every group
+        in order with a strict ``<`` gives. A group whose distances stay and whose term
+        did not rise (E[v] up or class change with the same zero-level sets) gives up
+        no cell, so only the cells where it rose are composed again.
+        """
+        new = [g.field for g in groups]
+        before = [g.field for g in self._fields]
         kept_now = [f for f in new if any(f is b for b in before)]
         kept_before = [b for b in before if any(b is f for f in new)]
-        if self._h is None or self._ids is None or kept_now != kept_before:
+        h, ids, win = self._h, self._ids, self._win
+        if h is None or ids is None or win is None or kept_now != kept_before:
             # first grid, or the kept groups changed order (a tie could go the other way)
-            self._h = np.full((ny, nx), settings.cutoff, dtype=np.float64)
-            self._ids = np.full((ny, nx), -1, dtype=np.int32)
-            for f in new:
-                apply_group(self._h, self._ids, f)
+            h = self._h = np.full((ny, nx), settings.cutoff, dtype=np.float64)
+            ids = self._ids = np.full((ny, nx), -1, dtype=np.int32)
+            win = self._win = np.full((ny, nx), -1, dtype=np.int32)
+            for q, f in enumerate(new):
+                _apply_ranked(h, ids, win, f, q)
             return
-        dirty = [f for f in new if not any(f is b for b in before)]
-        dirty += [b for b in before if not any(b is f for f in new)]
-        boxes: list[tuple[int, int, int, int]] = []
-        for d in dirty:  # overlapping windows are composed once, as their bounding box
-            box = (d.wy0, d.wy1, d.wx0, d.wx1)
-            for i, b in enumerate(boxes):
-                if box[0] < b[1] and b[0] < box[1] and box[2] < b[3] and b[2] < box[3]:
-                    boxes[i] = (
-                        min(b[0], box[0]),
-                        max(b[1], box[1]),
-                        min(b[2], box[2]),
-                        max(b[3], box[3]),
+        position = {id(f): q for q, f in enumerate(new)}
+        lut = np.arange(-1, len(before), dtype=np.int32)  # old win + 1 -> new win
+        boxes: list[Window] = []
+        for q_old, g_old in enumerate(self._fields):
+            f_old = g_old.field
+            q_new = position.get(id(f_old))
+            if q_new is not None:
+                lut[q_old + 1] = q_new
+                continue
+            # gone: its cells are composed again, unless its successor at the same
+            # place, over the same distances, is not above it there
+            succ = groups[q_old] if q_old < len(groups) else None
+            same = (
+                succ is not None
+                and succ.dist is g_old.dist
+                and id(succ.field) not in {id(b) for b in before}
+            )
+            lut[q_old + 1] = q_old if same else -2
+            box = (f_old.wy0, f_old.wy1, f_old.wx0, f_old.wx1)
+            lost = win[box[0] : box[1], box[2] : box[3]] == q_old
+            if same and succ is not None:
+                lost &= ~_not_above(succ.field, f_old)
+            rows = np.flatnonzero(lost.any(axis=1))
+            if rows.size:
+                cols = np.flatnonzero(lost.any(axis=0))
+                boxes.append(
+                    (
+                        box[0] + int(rows[0]),
+                        box[0] + int(rows[-1]) + 1,
+                        box[2] + int(cols[0]),
+                        box[2] + int(cols[-1]) + 1,
                     )
-                    break
-            else:
-                boxes.append(box)
-        for box in boxes:  # compose every cell of the box again, all groups in order
-            compose_box(self._h, self._ids, new, box, settings.cutoff)
+                )
+        if not np.array_equal(lut, np.arange(-1, len(before), dtype=np.int32)):
+            win[...] = lut[win + 1]
+        for box in _merge(boxes):
+            y0, y1, x0, x1 = box
+            h[y0:y1, x0:x1] = settings.cutoff
+            ids[y0:y1, x0:x1] = -1
+            win[y0:y1, x0:x1] = -1
+            for q, f in enumerate(new):
+                _apply_ranked(h, ids, win, f, q, box)
+        for q, f in enumerate(new):
+            if not any(f is b for b in before):
+                _apply_ranked(h, ids, win, f, q, ties=True)
+
+
+@dataclass(eq=False)
+class _Group:
+    """One (slope, bias) group of the last library: members, distances and term."""
+
+    sb: tuple[float, float]
+    members: Members
+    dist: GroupDistance
+    field: GroupField
+
+
+def _members_key(members: Members) -> tuple[tuple[int, int], ...]:
+    return tuple((oid, id(w)) for oid, w in members)
+
+
+def _merge(boxes: list[Window]) -> list[Window]:
+    """Overlapping boxes merged into their bounding boxes."""
+    out: list[Window] = []
+    for box in boxes:
+        for i, b in enumerate(out):
+            if box[0] < b[1] and b[0] < box[1] and box[2] < b[3] and b[2] < box[3]:
+                out[i] = _union(b, box)
+                break
+        else:
+            out.append(box)
+    return out
+
+
+def _not_above(f: GroupField, g: GroupField) -> npt.NDArray[np.bool_]:
+    """On g's window: True where f's term is <= g's (False outside f's window)."""
+    out = np.zeros((g.wy1 - g.wy0, g.wx1 - g.wx0), dtype=bool)
+    y0, y1 = max(f.wy0, g.wy0), min(f.wy1, g.wy1)
+    x0, x1 = max(f.wx0, g.wx0), min(f.wx1, g.wx1)
+    if y0 < y1 and x0 < x1:
+        np.less_equal(
+            f.h[y0 - f.wy0 : y1 - f.wy0, x0 - f.wx0 : x1 - f.wx0],
+            g.h[y0 - g.wy0 : y1 - g.wy0, x0 - g.wx0 : x1 - g.wx0],
+            out=out[y0 - g.wy0 : y1 - g.wy0, x0 - g.wx0 : x1 - g.wx0],
+        )
+    return out
+
+
+def _apply_ranked(
+    h: FloatArray,
+    ids: Int32Array,
+    win: Int32Array,
+    f: GroupField,
+    q: int,
+    box: Window | None = None,
+    ties: bool = False,
+) -> None:
+    """:func:`~services.cbf.compose.apply_group` that also records the group's position q.
+
+    With ``ties`` it also takes the cells where it equals the minimum and the group
+    attaining it comes later in the order (inserting a group into a composed grid).
+    """
+    y0, y1, x0, x1 = f.wy0, f.wy1, f.wx0, f.wx1
+    if box is not None:
+        y0, y1 = max(y0, box[0]), min(y1, box[1])
+        x0, x1 = max(x0, box[2]), min(x1, box[3])
+        if y0 >= y1 or x0 >= x1:
+            return
+    src = (slice(y0 - f.wy0, y1 - f.wy0), slice(x0 - f.wx0, x1 - f.wx0))
+    h_i = f.h[src]
+    h_win = h[y0:y1, x0:x1]
+    win_win = win[y0:y1, x0:x1]
+    better = np.less(h_i, h_win)
+    if ties:
+        better |= (h_i == h_win) & (win_win > q)
+    np.copyto(h_win, h_i, where=better)
+    np.copyto(
+        ids[y0:y1, x0:x1], f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids, where=better
+    )
+    np.copyto(win_win, q, where=better)

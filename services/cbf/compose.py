@@ -170,20 +170,53 @@ def edt_from_features(ft: npt.NDArray[np.int32], res: float, out: FloatArray) ->
     return out
 
 
-def group_field(
+Window = tuple[int, int, int, int]
+"""(wy0, wy1, wx0, wx1): rows wy0:wy1, columns wx0:wx1 of the grid."""
+
+
+@dataclass(frozen=True, eq=False)
+class GroupDistance:
+    """The distance (before slope and bias) from a group's zero-level set, on a window."""
+
+    window: Window
+    dist: FloatArray
+    """(wy1 - wy0, wx1 - wx0) distance to the nearest zero-level cell of the group, m."""
+    ids: Int32Array | int
+    """Object owning that nearest cell, or the one id of a one-object group."""
+
+    def contains(self, window: Window) -> bool:
+        """True if ``window`` lies inside this one."""
+        y0, y1, x0, x1 = self.window
+        return y0 <= window[0] and window[1] <= y1 and x0 <= window[2] and window[3] <= x1
+
+
+def group_window(
     slope: float, bias: float, members: Members, settings: CbfSettings, nx: int, ny: int
-) -> GroupField:
-    """One distance transform for a group (step 4 of the module docstring)."""
-    res, cutoff = settings.resolution, settings.cutoff
-    # cells further than reach from the group's surface have h_i >= cutoff
-    reach_cells = math.inf if slope <= 0.0 else (cutoff + bias) / slope / res
+) -> Window:
+    """The window of a group's term, beyond which ``slope * dist - bias >= cutoff``.
+
+    The group's surface bounding box grown by that reach, clipped to the grid.
+    """
+    reach_cells = (
+        math.inf if slope <= 0.0 else (settings.cutoff + bias) / slope / settings.resolution
+    )
     pad = nx + ny if not reach_cells < nx + ny else math.ceil(reach_cells) + 1
     bx0 = min(w.ix0 for _, w in members)
     by0 = min(w.iy0 for _, w in members)
     bx1 = max(w.ix0 + w.mask.shape[1] for _, w in members)
     by1 = max(w.iy0 + w.mask.shape[0] for _, w in members)
-    wx0, wy0 = max(bx0 - pad, 0), max(by0 - pad, 0)
-    wx1, wy1 = min(bx1 + pad, nx), min(by1 + pad, ny)
+    return max(by0 - pad, 0), min(by1 + pad, ny), max(bx0 - pad, 0), min(bx1 + pad, nx)
+
+
+def group_distance(members: Members, window: Window, res: float) -> GroupDistance:
+    """One distance transform of a group's zero-level set on ``window`` (step 4).
+
+    The window must hold every member's zero-level set. scipy's feature transform picks
+    the same nearest cell for a cell of any such window (its arithmetic is in offsets
+    between cells, and no feature lies outside; tested), so the distances on a window
+    inside ``window`` are a crop of these.
+    """
+    wy0, wy1, wx0, wx1 = window
     shape = (wy1 - wy0, wx1 - wx0)
     background = np.ones(shape, dtype=np.int8)  # 0 on the group's zero-level set
     owner = np.full(shape, -1, dtype=np.int32) if len(members) > 1 else None
@@ -200,14 +233,30 @@ def group_field(
     ndimage.distance_transform_edt(
         background, sampling=res, return_distances=False, return_indices=True, indices=ft
     )
-    h = edt_from_features(ft, res, np.empty(shape))
-    h *= slope
-    h -= bias
+    dist = edt_from_features(ft, res, np.empty(shape))
     if owner is None:
         ids: Int32Array | int = members[0][0]
     else:
         ids = owner.ravel().take(ft[0] * shape[1] + ft[1])
+    return GroupDistance(window, dist, ids)
+
+
+def term_field(d: GroupDistance, window: Window, slope: float, bias: float) -> GroupField:
+    """The term ``slope * dist - bias`` on ``window`` (inside ``d``'s) from the distances."""
+    wy0, wy1, wx0, wx1 = window
+    src = (slice(wy0 - d.window[0], wy1 - d.window[0]), slice(wx0 - d.window[2], wx1 - d.window[2]))
+    h = np.multiply(d.dist[src], slope)
+    h -= bias
+    ids = d.ids[src] if isinstance(d.ids, np.ndarray) else d.ids
     return GroupField(wy0, wy1, wx0, wx1, h, ids)
+
+
+def group_field(
+    slope: float, bias: float, members: Members, settings: CbfSettings, nx: int, ny: int
+) -> GroupField:
+    """One distance transform for a group (step 4 of the module docstring)."""
+    window = group_window(slope, bias, members, settings, nx, ny)
+    return term_field(group_distance(members, window, settings.resolution), window, slope, bias)
 
 
 def apply_group(
@@ -266,23 +315,3 @@ def build_grid(objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridRe
         mode=settings.mode,
         params=grid_params(settings),
     )
-
-
-def compose_box(
-    h: FloatArray,
-    object_id: Int32Array,
-    fields: Sequence[GroupField],
-    box: tuple[int, int, int, int],
-    cutoff: float,
-) -> None:
-    """Step 5 of every group, in order, on ``box`` = (y0, y1, x0, x1) of the grid again.
-
-    The box starts over at (cutoff, -1) and takes the groups one after another with a
-    strict ``<``, as :func:`build_grid` does on the whole grid, so the first of (cutoff,
-    group 1, group 2, ...) attaining the per-cell minimum wins.
-    """
-    y0, y1, x0, x1 = box
-    h[y0:y1, x0:x1] = cutoff
-    object_id[y0:y1, x0:x1] = -1
-    for f in fields:
-        apply_group(h, object_id, f, box)

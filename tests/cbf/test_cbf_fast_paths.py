@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from services.cbf.builder import GridBuilder
 from services.cbf.compose import CbfGridResult, build_grid
@@ -142,3 +143,67 @@ def test_builder_frames_are_bit_identical_to_the_reference() -> None:
         else:
             objs[k] = dataclasses.replace(o, origin=o.origin + np.array([0.05, 0.0, 0.0]))
         assert_same(builder.build(objs, cfg), reference_build_grid(objs, cfg))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_builder_on_crowded_libraries_is_bit_identical_to_the_reference(seed: int) -> None:
+    """Overlapping objects (ties at -bias on shared surface cells), E[v] up and down,
+    class flips, reorders, removals and additions: every frame against the reference."""
+    rng = np.random.default_rng(200 + seed)
+    cfg = CbfSettings(margin=3.0, mode="semantic" if seed % 3 else "geometric")
+    objs = random_library(rng, 6, spread=0.4)
+    builder = GridBuilder()
+    next_id, reused = 5000, 0
+    for _ in range(30):
+        assert_same(builder.build(objs, cfg), reference_build_grid(objs, cfg))
+        reused += builder.reused
+        k = int(rng.integers(len(objs)))
+        o = objs[k]
+        kind = int(rng.integers(7))
+        if kind == 0:
+            objs[k] = dataclasses.replace(o, consistency=min(1.0, o.consistency * 1.2))
+        elif kind == 1:
+            objs[k] = dataclasses.replace(o, consistency=o.consistency * 0.8)
+        elif kind == 2:
+            objs[k] = dataclasses.replace(o, stationarity=1 - o.stationarity)
+        elif kind == 3 and len(objs) > 1:
+            j = (k + 1) % len(objs)
+            objs[k], objs[j] = objs[j], objs[k]
+        elif kind == 4 and len(objs) > 2:
+            del objs[k]
+        elif kind == 5:
+            objs.insert(k, random_library(rng, 1, spread=0.4)[0])
+            objs[k] = dataclasses.replace(objs[k], id=next_id)
+            next_id += 1
+        else:  # the same E[v] as another object: the two share a group
+            other = objs[(k + 1) % len(objs)]
+            objs[k] = dataclasses.replace(
+                o, consistency=other.consistency, stationarity=other.stationarity
+            )
+    assert reused > 0
+
+
+@pytest.mark.parametrize("res", [0.05, 0.04, 0.03, 0.1])
+def test_feature_transform_of_a_window_is_a_crop_of_a_larger_one(res: float) -> None:
+    """What the builder's reuse of a group's distances on a smaller window relies on:
+    scipy's nearest cell is the same for any window holding every feature."""
+    rng = np.random.default_rng(int(res * 1000))
+    for trial in range(300):
+        hh, ww = (int(n) for n in rng.integers(20, 100, 2))
+        feat = np.zeros((hh, ww), dtype=bool)
+        cy, cx = hh // 2, ww // 2
+        if trial % 2:
+            feat[cy - int(rng.integers(0, 8)) : cy + 1, cx : cx + int(rng.integers(1, 8))] = True
+        n = int(rng.integers(1, 40))
+        feat[rng.integers(cy - 9, cy + 9, n), rng.integers(cx - 9, cx + 9, n)] = True
+        ys, xs = np.nonzero(feat)
+        y0, x0 = int(rng.integers(0, ys.min() + 1)), int(rng.integers(0, xs.min() + 1))
+        y1, x1 = int(rng.integers(ys.max() + 1, hh + 1)), int(rng.integers(xs.max() + 1, ww + 1))
+        big = ndimage.distance_transform_edt(
+            ~feat, sampling=res, return_distances=False, return_indices=True
+        )
+        small = ndimage.distance_transform_edt(
+            ~feat[y0:y1, x0:x1], sampling=res, return_distances=False, return_indices=True
+        )
+        assert np.array_equal(big[0, y0:y1, x0:x1] - y0, small[0])
+        assert np.array_equal(big[1, y0:y1, x0:x1] - x0, small[1])
