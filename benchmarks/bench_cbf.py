@@ -79,7 +79,13 @@ def area_margin(objects: list[CbfObject], side: float) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=40)
+    parser.add_argument(
+        "--figure-only", action="store_true", help="only issue 16's figure 4 (3 x repeats)"
+    )
     args = parser.parse_args()
+    if args.figure_only:
+        figure4(args.repeats * 3)
+        return
 
     mask = np.ones((200, 200), dtype=bool)
     mask[95:105, 95:105] = False
@@ -121,9 +127,16 @@ def main() -> None:
 
 def figure4(repeats: int) -> None:
     """Issue 16's figure 4, side by side: per repetition one plain EDT of the grid, one
-    full build, and one GridBuilder frame where one object changed (its E[v]; its TSDF),
-    so the three see the same load."""
+    full build, the same build by the plain reference (tests/cbf/reference_grid.py, the
+    code before its fast paths), and GridBuilder frames where one object changed: its
+    E[v] (x 0.9 and x 0.95 in turn); then its TSDF, far from its surface so that its
+    zero-level set stays, with E[v] back as it was (so the frame changes both); and, on
+    a second builder that sees only this change, its zero-level set (a voxel column in
+    the band becomes surface, two such states in turn). All see the same load; medians,
+    p90 and p99 in ms."""
     import dataclasses
+
+    from tests.cbf.reference_grid import reference_build_grid
 
     rng = np.random.default_rng(10)
     objects = [box(rng, i, 0.05) for i in range(10)]
@@ -134,62 +147,80 @@ def figure4(repeats: int) -> None:
     builder = GridBuilder()
     builder.build(objects, cfg)
     k = 4
+    surface_builder = GridBuilder()
+    surface_builder.build(objects, cfg)
     variants = []
     for j in range(2):  # the changed object alternates between two states
         o = objects[k]
-        d = o.distance.copy()
-        d[d.shape[0] // 2, 0, :] += 0.01 * (j + 1)
+        far = o.distance.copy()
+        far[far.shape[0] // 2, 0, :] += 0.01 * (j + 1)
+        near = o.distance.copy()
+        near[1 + j, near.shape[1] // 2, :] = 0.0
         variants.append(
             (
                 dataclasses.replace(o, consistency=o.consistency * (0.9 + 0.05 * j)),
-                dataclasses.replace(o, distance=d),
+                dataclasses.replace(o, distance=far),
+                dataclasses.replace(o, distance=near),
             )
         )
-    edt, full, one_ev, one_tsdf = [], [], [], []
+    cols = ("edt", "full", "reference", "ev", "tsdf", "surface")
+    times: dict[str, list[float]] = {c: [] for c in cols}
     for r in range(repeats):
         t0 = time.perf_counter()
         ndimage.distance_transform_edt(mask, sampling=cfg.resolution)
         t1 = time.perf_counter()
         build_grid(objects, cfg)
         t2 = time.perf_counter()
-        lib = objects.copy()
-        lib[k] = variants[r % 2][0]
+        reference_build_grid(objects, cfg)
         t3 = time.perf_counter()
-        builder.build(lib, cfg)
+        ev, tsdf, surface = variants[r % 2]
+        lib = objects.copy()
+        lib[k] = ev
         t4 = time.perf_counter()
-        lib[k] = variants[r % 2][1]
-        t5 = time.perf_counter()
         builder.build(lib, cfg)
+        t5 = time.perf_counter()
+        lib[k] = tsdf
         t6 = time.perf_counter()
-        edt.append(t1 - t0)
-        full.append(t2 - t1)
-        one_ev.append(t4 - t3)
-        one_tsdf.append(t6 - t5)
-    med = median
-    e = med(edt)
+        builder.build(lib, cfg)
+        t7 = time.perf_counter()
+        lib[k] = surface
+        t8 = time.perf_counter()
+        surface_builder.build(lib, cfg)
+        t9 = time.perf_counter()
+        for c, dt in zip(cols, (t1 - t0, t2 - t1, t3 - t2, t5 - t4, t7 - t6, t9 - t8), strict=True):
+            times[c].append(dt)
+    e = median(times["edt"])
     table = Table(
         [
-            Column("case", 52, align="<"),
-            Column("median ms", 10, ".2f"),
-            Column("p90 ms", 8, ".2f"),
+            Column("case", 60, align="<"),
+            Column("median ms", 10, ".3f"),
+            Column("p90 ms", 8, ".3f"),
+            Column("p99 ms", 8, ".3f"),
             Column("x EDT", 7, ".2f"),
         ],
         title=f"\nissue 16 figure 4: 10 objects, {ny} x {nx} grid, {repeats} "
         "repetitions side by side",
     )
-    for name, xs in (
-        ("plain distance_transform_edt of the grid (peer)", edt),
-        ("full build (build_grid)", full),
-        ("GridBuilder, one object's E[v] changed", one_ev),
-        ("GridBuilder, one object's TSDF changed", one_tsdf),
-    ):
-        ms = [x * 1e3 for x in xs]
-        table.row(name, med(ms), percentile(ms, 90), med(xs) / e)
-    record("4", med(full) / e, f"full build {med(full) * 1e3:.2f} ms, EDT {e * 1e3:.2f} ms")
+    names = {
+        "edt": "plain distance_transform_edt of the grid (peer)",
+        "full": "full build (build_grid)",
+        "reference": "full build, plain reference (the code before its fast paths)",
+        "ev": "GridBuilder, one object's E[v] changed",
+        "tsdf": "GridBuilder, one object's TSDF changed, E[v] back",
+        "surface": "GridBuilder, one object's zero-level set changed",
+    }
+    for c in cols:
+        ms = [x * 1e3 for x in times[c]]
+        table.row(
+            names[c], median(ms), percentile(ms, 90), percentile(ms, 99), median(times[c]) / e
+        )
+    full, ev, tsdf = median(times["full"]), median(times["ev"]), median(times["tsdf"])
+    record("4", full / e, f"full build {full * 1e3:.2f} ms, EDT {e * 1e3:.2f} ms")
     record(
         "4b",
-        max(med(one_ev), med(one_tsdf)) / e,
-        f"E[v] {med(one_ev) / e:.2f}x, TSDF {med(one_tsdf) / e:.2f}x",
+        max(ev, tsdf) / e,
+        f"E[v] {ev / e:.2f}x, TSDF {tsdf / e:.2f}x, "
+        f"zero-level set {median(times['surface']) / e:.2f}x",
     )
 
 
