@@ -123,8 +123,10 @@ class GridBuilder:
                 )
             seen_ids[obj.id] = k
             prev = self._seen.get(obj.id)
-            if prev is None or not same_settings or not prev.same(obj):
+            if prev is None or not same_settings:
                 validate_object(k, obj, settings)
+            elif not prev.same(obj):
+                validate_object(k, obj, settings, known=prev.obj)
         origin, nx, ny = check_extent(objects, settings)
         key = (settings, float(origin[0]), float(origin[1]), nx, ny)
         if not same_settings or key[1:] != (self._key or ())[1:]:
@@ -199,13 +201,14 @@ class GridBuilder:
         then takes the cells where it is below the minimum, or equal to it and earlier
         in the order than the group attaining it, which is what composing every group
         in order with a strict ``<`` gives. A group whose distances stay and whose term
-        did not rise (E[v] up or class change with the same zero-level sets) gives up
-        no cell, so only the cells where it rose are composed again.
+        did not rise (a lower E[v] with the same zero-level sets) gives up no cell; in
+        general only the cells it attained and where it rose are composed again.
         """
         new = [g.field for g in groups]
         before = [g.field for g in self._fields]
-        kept_now = [f for f in new if any(f is b for b in before)]
-        kept_before = [b for b in before if any(b is f for f in new)]
+        new_ids, before_ids = {id(f) for f in new}, {id(b) for b in before}
+        kept_now = [f for f in new if id(f) in before_ids]
+        kept_before = [b for b in before if id(b) in new_ids]
         h, ids, win = self._h, self._ids, self._win
         if h is None or ids is None or win is None or kept_now != kept_before:
             # first grid, or the kept groups changed order (a tie could go the other way)
@@ -250,15 +253,20 @@ class GridBuilder:
                 )
         if not np.array_equal(lut, np.arange(-1, len(before), dtype=np.int32)):
             win[...] = lut[win + 1]
+        one_id = np.array([-1] + [f.ids if isinstance(f.ids, int) else -1 for f in new], np.int32)
         for box in _merge(boxes):
             y0, y1, x0, x1 = box
             h[y0:y1, x0:x1] = settings.cutoff
-            ids[y0:y1, x0:x1] = -1
             win[y0:y1, x0:x1] = -1
             for q, f in enumerate(new):
-                _apply_ranked(h, ids, win, f, q, box)
+                _apply_ranked(h, None, win, f, q, box)
+            # object ids from the winners: one-object groups by table, others per cell
+            np.take(one_id, win[y0:y1, x0:x1] + 1, out=ids[y0:y1, x0:x1])
+            for q, f in enumerate(new):
+                if isinstance(f.ids, np.ndarray):
+                    _ids_where_won(ids, win, f, q, box)
         for q, f in enumerate(new):
-            if not any(f is b for b in before):
+            if id(f) not in before_ids:
                 _apply_ranked(h, ids, win, f, q, ties=True)
 
 
@@ -303,9 +311,21 @@ def _not_above(f: GroupField, g: GroupField) -> npt.NDArray[np.bool_]:
     return out
 
 
+def _ids_where_won(ids: Int32Array, win: Int32Array, f: GroupField, q: int, box: Window) -> None:
+    """The object ids of a many-object group at the cells of ``box`` it attains."""
+    y0, y1 = max(f.wy0, box[0]), min(f.wy1, box[1])
+    x0, x1 = max(f.wx0, box[2]), min(f.wx1, box[3])
+    if y0 < y1 and x0 < x1 and isinstance(f.ids, np.ndarray):
+        np.copyto(
+            ids[y0:y1, x0:x1],
+            f.ids[y0 - f.wy0 : y1 - f.wy0, x0 - f.wx0 : x1 - f.wx0],
+            where=win[y0:y1, x0:x1] == q,
+        )
+
+
 def _apply_ranked(
     h: FloatArray,
-    ids: Int32Array,
+    ids: Int32Array | None,
     win: Int32Array,
     f: GroupField,
     q: int,
@@ -316,6 +336,7 @@ def _apply_ranked(
 
     With ``ties`` it also takes the cells where it equals the minimum and the group
     attaining it comes later in the order (inserting a group into a composed grid).
+    With ``ids`` None only h and win are written.
     """
     y0, y1, x0, x1 = f.wy0, f.wy1, f.wx0, f.wx1
     if box is not None:
@@ -329,9 +350,13 @@ def _apply_ranked(
     win_win = win[y0:y1, x0:x1]
     better = np.less(h_i, h_win)
     if ties:
-        better |= (h_i == h_win) & (win_win > q)
+        tie = np.equal(h_i, h_win)
+        if tie.any():
+            tie &= win_win > q
+            better |= tie
     np.copyto(h_win, h_i, where=better)
-    np.copyto(
-        ids[y0:y1, x0:x1], f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids, where=better
-    )
+    if ids is not None:
+        np.copyto(
+            ids[y0:y1, x0:x1], f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids, where=better
+        )
     np.copyto(win_win, q, where=better)

@@ -102,8 +102,14 @@ def validate_library(
     return check_extent(objects, settings)
 
 
-def validate_object(k: int, obj: CbfObject, settings: CbfSettings) -> None:
-    """The checks of :func:`validate_library` on one object (``k`` its index)."""
+def validate_object(
+    k: int, obj: CbfObject, settings: CbfSettings, known: CbfObject | None = None
+) -> None:
+    """The checks of :func:`validate_library` on one object (``k`` its index).
+
+    ``known``: an object that passed them with the same settings; the values of a
+    distance or weight array that is the very array of ``known`` are not checked again.
+    """
     where = f"objects[{k}] (id {obj.id})"
     if obj.stationarity not in (0, 1):
         raise CbfError(f"{where}: stationarity must be 0 or 1, got {obj.stationarity!r}")
@@ -136,11 +142,14 @@ def validate_object(k: int, obj: CbfObject, settings: CbfSettings) -> None:
             f"{where}: distance and weight must be floating point, got {d.dtype} and {w.dtype}"
         )
     # min and max propagate NaN: both finite means every value is (two passes, no copies)
-    if not (math.isfinite(float(d.min())) and math.isfinite(float(d.max()))):
+    if (known is None or obj.distance is not known.distance) and not (
+        math.isfinite(float(d.min())) and math.isfinite(float(d.max()))
+    ):
         raise CbfError(f"{where}: distance contains NaN or inf")
-    w_min = float(w.min())
-    if not (w_min >= 0.0 and math.isfinite(float(w.max()))):
-        raise CbfError(f"{where}: weight must be finite and >= 0")
+    if known is None or obj.weight is not known.weight:
+        w_min = float(w.min())
+        if not (w_min >= 0.0 and math.isfinite(float(w.max()))):
+            raise CbfError(f"{where}: weight must be finite and >= 0")
 
 
 def check_extent(

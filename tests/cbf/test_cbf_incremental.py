@@ -128,7 +128,11 @@ def test_builder_rejects_what_build_grid_rejects_and_keeps_its_state() -> None:
     d = bad[1].distance.copy()
     d[0, 0, 0] = np.nan
     bad[1] = dataclasses.replace(bad[1], distance=d)
-    for lib in (bad, [objs[0], objs[0]]):
+    bad_weight = objs.copy()  # same distance array as before, a new weight array
+    w = bad_weight[2].weight.copy()
+    w[1, 1, 1] = -1.0
+    bad_weight[2] = dataclasses.replace(bad_weight[2], weight=w)
+    for lib in (bad, bad_weight, [objs[0], objs[0]]):
         with pytest.raises(CbfError) as want:
             build_grid(lib, settings)
         with pytest.raises(CbfError) as got:
