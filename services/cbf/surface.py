@@ -56,10 +56,15 @@ def axis_gather(
     """The voxel column of each cell lo..hi, or None unless all sit on voxel nodes.
 
     A cell sits on a node when :func:`axis_samples` gives it bilinear weight 0 or 1. The
-    same float operations as :func:`axis_samples`, per cell in plain Python (faster than
-    numpy for the few dozen cells of an object).
+    same float operations as :func:`axis_samples`; where some cell is off its node, per
+    cell in plain Python.
     """
     top, last = float(n_vox - 1), max(n_vox - 2, 0)
+    f_all = (grid_o + np.arange(lo, hi + 1) * res - vox_o) / v
+    nodes = np.rint(f_all)
+    if np.all(np.abs(f_all - nodes) < SNAP):
+        # all within SNAP of a node: each snaps to it, clipped to the grid a node still
+        return [int(c) for c in np.clip(nodes, 0.0, top)]
     cols = []
     for k in range(lo, hi + 1):
         f = (grid_o + k * res - vox_o) / v
