@@ -62,9 +62,14 @@ def axis_gather(
     top, last = float(n_vox - 1), max(n_vox - 2, 0)
     f_all = (grid_o + np.arange(lo, hi + 1) * res - vox_o) / v
     nodes = np.rint(f_all)
-    if np.all(np.abs(f_all - nodes) < SNAP):
+    off = f_all - nodes
+    np.abs(off, out=off)
+    if off.max() < SNAP:
         # all within SNAP of a node: each snaps to it, clipped to the grid a node still
-        return [int(c) for c in np.clip(nodes, 0.0, top)]
+        np.maximum(nodes, 0.0, out=nodes)
+        np.minimum(nodes, top, out=nodes)
+        cells: list[int] = nodes.astype(np.intp).tolist()
+        return cells
     cols = []
     for k in range(lo, hi + 1):
         f = (grid_o + k * res - vox_o) / v
