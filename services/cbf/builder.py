@@ -35,12 +35,6 @@ def _same_array(a: npt.NDArray[np.generic], b: npt.NDArray[np.generic]) -> bool:
     return a is b or (a.shape == b.shape and a.dtype == b.dtype and bool(np.array_equal(a, b)))
 
 
-def _same_members(a: Members, b: Members) -> bool:
-    return len(a) == len(b) and all(
-        x[0] == y[0] and x[1] is y[1] for x, y in zip(a, b, strict=True)
-    )
-
-
 def _union(a: Window, b: Window) -> Window:
     return min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3])
 
@@ -114,7 +108,9 @@ class GridBuilder:
 
     def build(self, objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridResult:
         """The grid of ``objects``; raises :class:`CbfError` like ``build_grid``."""
-        same_settings = self._key is not None and self._key[0] == settings
+        same_settings = self._key is not None and (
+            self._key[0] is settings or self._key[0] == settings
+        )
         seen_ids: dict[int, int] = {}
         for k, obj in enumerate(objects):
             if obj.id in seen_ids:
@@ -160,19 +156,17 @@ class GridBuilder:
         self._seen = seen
 
         fields: list[_Group] = []
-        old = list(self._fields)
+        # keyed by the windows' id(): the old groups keep their windows alive, so a key
+        # that matches names the very same windows
+        old = {(g.sb, _members_key(g.members)): g for g in self._fields}
         kept = {_members_key(g.members): g.dist for g in self._fields}
         for sb, members in object_groups(objects, windows, settings).items():
-            group = None
-            for i, g in enumerate(old):
-                if g.sb == sb and _same_members(g.members, members):
-                    group = g
-                    del old[i]
-                    break
+            mkey = _members_key(members)
+            group = old.pop((sb, mkey), None)
             if group is None:
                 window = group_window(sb[0], sb[1], members, settings, nx, ny)
                 # the distances of the same zero-level sets serve any (slope, bias)
-                dist = kept.get(_members_key(members))
+                dist = kept.get(mkey)
                 if dist is None or not dist.contains(window):
                     grown = window if dist is None else _union(window, dist.window)
                     dist = group_distance(members, grown, settings.resolution)
@@ -218,6 +212,8 @@ class GridBuilder:
             for q, f in enumerate(new):
                 _apply_ranked(h, ids, win, f, q)
             return
+        if len(kept_now) == len(new) == len(before):
+            return  # the same groups in the same order
         position = {id(f): q for q, f in enumerate(new)}
         lut = np.arange(-1, len(before), dtype=np.int32)  # old win + 1 -> new win
         boxes: list[Window] = []
@@ -251,7 +247,7 @@ class GridBuilder:
                         box[2] + int(cols[-1]) + 1,
                     )
                 )
-        if not np.array_equal(lut, np.arange(-1, len(before), dtype=np.int32)):
+        if lut.tolist() != list(range(-1, len(before))):
             win[...] = lut[win + 1]
         one_id = np.array([-1] + [f.ids if isinstance(f.ids, int) else -1 for f in new], np.int32)
         for box in _merge(boxes):

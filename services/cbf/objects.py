@@ -55,7 +55,7 @@ def object_slope_bias(obj: CbfObject, settings: CbfSettings) -> tuple[float, flo
 
 def _xy_extent(obj: CbfObject) -> tuple[float, float, float, float]:
     nx, ny = obj.distance.shape[0], obj.distance.shape[1]
-    x0, y0 = float(obj.origin[0]), float(obj.origin[1])
+    x0, y0 = (float(c) for c in np.asarray(obj.origin).tolist()[:2])
     v = float(obj.voxel_size)
     return x0, x0 + (nx - 1) * v, y0, y0 + (ny - 1) * v
 
