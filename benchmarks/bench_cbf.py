@@ -130,10 +130,10 @@ def figure4(repeats: int) -> None:
     full build, the same build by the plain reference (tests/cbf/reference_grid.py, the
     code before its fast paths), and GridBuilder frames where one object changed: its
     E[v] (x 0.9 and x 0.95 in turn); then its TSDF, far from its surface so that its
-    zero-level set stays, with E[v] back as it was (so the frame changes both); and, on
-    a second builder that sees only this change, its zero-level set (a voxel column in
-    the band becomes surface, two such states in turn). All see the same load; medians,
-    p90 and p99 in ms."""
+    zero-level set stays, with E[v] back as it was (so the frame changes both); and, each
+    on a builder of its own that sees only that change, its E[v] alone, its TSDF alone
+    and its zero-level set (a voxel column in the band becomes surface, two such states
+    in turn). All see the same load; medians, p90 and p99 in ms."""
     import dataclasses
 
     from tests.cbf.reference_grid import reference_build_grid
@@ -147,8 +147,10 @@ def figure4(repeats: int) -> None:
     builder = GridBuilder()
     builder.build(objects, cfg)
     k = 4
-    surface_builder = GridBuilder()
-    surface_builder.build(objects, cfg)
+    # one builder per kind of change that sees only that change, frame after frame
+    only = {c: GridBuilder() for c in ("ev_only", "tsdf_only", "surface")}
+    for b in only.values():
+        b.build(objects, cfg)
     variants = []
     for j in range(2):  # the changed object alternates between two states
         o = objects[k]
@@ -163,7 +165,7 @@ def figure4(repeats: int) -> None:
                 dataclasses.replace(o, distance=near),
             )
         )
-    cols = ("edt", "full", "reference", "ev", "tsdf", "surface")
+    cols = ("edt", "full", "reference", "ev", "tsdf", "ev_only", "tsdf_only", "surface")
     times: dict[str, list[float]] = {c: [] for c in cols}
     for r in range(repeats):
         t0 = time.perf_counter()
@@ -183,12 +185,17 @@ def figure4(repeats: int) -> None:
         t6 = time.perf_counter()
         builder.build(lib, cfg)
         t7 = time.perf_counter()
-        lib[k] = surface
-        t8 = time.perf_counter()
-        surface_builder.build(lib, cfg)
-        t9 = time.perf_counter()
-        for c, dt in zip(cols, (t1 - t0, t2 - t1, t3 - t2, t5 - t4, t7 - t6, t9 - t8), strict=True):
-            times[c].append(dt)
+        times["edt"].append(t1 - t0)
+        times["full"].append(t2 - t1)
+        times["reference"].append(t3 - t2)
+        times["ev"].append(t5 - t4)
+        times["tsdf"].append(t7 - t6)
+        for c, variant in (("ev_only", ev), ("tsdf_only", tsdf), ("surface", surface)):
+            lib = objects.copy()
+            lib[k] = variant
+            t0 = time.perf_counter()
+            only[c].build(lib, cfg)
+            times[c].append(time.perf_counter() - t0)
     e = median(times["edt"])
     table = Table(
         [
@@ -207,7 +214,9 @@ def figure4(repeats: int) -> None:
         "reference": "full build, plain reference (the code before its fast paths)",
         "ev": "GridBuilder, one object's E[v] changed",
         "tsdf": "GridBuilder, one object's TSDF changed, E[v] back",
-        "surface": "GridBuilder, one object's zero-level set changed",
+        "ev_only": "  ... its E[v] alone (a builder that sees only this change)",
+        "tsdf_only": "  ... its TSDF alone, zero-level set kept (likewise)",
+        "surface": "  ... its zero-level set (likewise)",
     }
     for c in cols:
         ms = [x * 1e3 for x in times[c]]
@@ -219,7 +228,8 @@ def figure4(repeats: int) -> None:
     record(
         "4b",
         max(ev, tsdf) / e,
-        f"E[v] {ev / e:.2f}x, TSDF {tsdf / e:.2f}x, "
+        f"E[v] {ev / e:.2f}x, TSDF {tsdf / e:.2f}x; alone: E[v] "
+        f"{median(times['ev_only']) / e:.2f}x, TSDF {median(times['tsdf_only']) / e:.2f}x, "
         f"zero-level set {median(times['surface']) / e:.2f}x",
     )
 
