@@ -194,9 +194,10 @@ class GridBuilder:
         leaves the cells it attained to be composed again from all groups; a new group
         then takes the cells where it is below the minimum, or equal to it and earlier
         in the order than the group attaining it, which is what composing every group
-        in order with a strict ``<`` gives. A group whose distances stay and whose term
-        did not rise (a lower E[v] with the same zero-level sets) gives up no cell; in
-        general only the cells it attained and where it rose are composed again.
+        in order with a strict ``<`` gives. A group replaced at the same place by one with
+        the same object ids per cell (the same zero-level sets with another E[v], or the
+        same one object with another zero-level set) keeps the cells where its term did
+        not rise; only the cells it attained and where it rose are composed again.
         """
         new = [g.field for g in groups]
         before = [g.field for g in self._fields]
@@ -215,6 +216,8 @@ class GridBuilder:
         if len(kept_now) == len(new) == len(before):
             return  # the same groups in the same order
         position = {id(f): q for q, f in enumerate(new)}
+        kept_ahead_old = np.cumsum([0] + [id(b) in new_ids for b in before]).tolist()
+        kept_ahead_new = np.cumsum([0] + [id(f) in before_ids for f in new]).tolist()
         lut = np.arange(-1, len(before), dtype=np.int32)  # old win + 1 -> new win
         boxes: list[Window] = []
         for q_old, g_old in enumerate(self._fields):
@@ -224,12 +227,24 @@ class GridBuilder:
                 lut[q_old + 1] = q_new
                 continue
             # gone: its cells are composed again, unless its successor at the same
-            # place, over the same distances, is not above it there
+            # place is not above it there
             succ = groups[q_old] if q_old < len(groups) else None
+            # a successor with the same object ids per cell (the same distances, or the
+            # same one object) keeps every cell where its term is not above the old one
             same = (
                 succ is not None
-                and succ.dist is g_old.dist
-                and id(succ.field) not in {id(b) for b in before}
+                and id(succ.field) not in before_ids
+                # and as many kept groups before it as before the old one, so that ties
+                # with them still go the same way
+                and kept_ahead_old[q_old] == kept_ahead_new[q_old]
+                and (
+                    succ.dist is g_old.dist
+                    or (
+                        isinstance(succ.field.ids, int)
+                        and isinstance(f_old.ids, int)
+                        and succ.field.ids == f_old.ids
+                    )
+                )
             )
             lut[q_old + 1] = q_old if same else -2
             box = (f_old.wy0, f_old.wy1, f_old.wx0, f_old.wx1)

@@ -145,10 +145,11 @@ def test_builder_frames_are_bit_identical_to_the_reference() -> None:
         assert_same(builder.build(objs, cfg), reference_build_grid(objs, cfg))
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", range(8))
 def test_builder_on_crowded_libraries_is_bit_identical_to_the_reference(seed: int) -> None:
     """Overlapping objects (ties at -bias on shared surface cells), E[v] up and down,
-    class flips, reorders, removals and additions: every frame against the reference."""
+    class flips, reorders, removals, additions, zero-level sets growing or shrinking and
+    voxel grids moving: every frame against the reference."""
     rng = np.random.default_rng(200 + seed)
     cfg = CbfSettings(margin=3.0, mode="semantic" if seed % 3 else "geometric")
     objs = random_library(rng, 6, spread=0.4)
@@ -159,7 +160,7 @@ def test_builder_on_crowded_libraries_is_bit_identical_to_the_reference(seed: in
         reused += builder.reused
         k = int(rng.integers(len(objs)))
         o = objs[k]
-        kind = int(rng.integers(7))
+        kind = int(rng.integers(9))
         if kind == 0:
             objs[k] = dataclasses.replace(o, consistency=min(1.0, o.consistency * 1.2))
         elif kind == 1:
@@ -175,6 +176,14 @@ def test_builder_on_crowded_libraries_is_bit_identical_to_the_reference(seed: in
             objs.insert(k, random_library(rng, 1, spread=0.4)[0])
             objs[k] = dataclasses.replace(objs[k], id=next_id)
             next_id += 1
+        elif kind == 6:  # the zero-level set grows or shrinks by a voxel column
+            d = o.distance.copy()
+            i, j = (int(rng.integers(1, n - 1)) for n in d.shape[:2])
+            d[i, j, :] = 0.0 if d[i, j, d.shape[2] // 2] > 0.15 else 0.3
+            objs[k] = dataclasses.replace(o, distance=d)
+        elif kind == 7:  # the voxel grid moves by a voxel
+            step = np.array([o.voxel_size * float(rng.choice([-1, 1])), 0.0, 0.0])
+            objs[k] = dataclasses.replace(o, origin=o.origin + step)
         else:  # the same E[v] as another object: the two share a group
             other = objs[(k + 1) % len(objs)]
             objs[k] = dataclasses.replace(
@@ -207,3 +216,36 @@ def test_feature_transform_of_a_window_is_a_crop_of_a_larger_one(res: float) -> 
         )
         assert np.array_equal(big[0, y0:y1, x0:x1] - y0, small[0])
         assert np.array_equal(big[1, y0:y1, x0:x1] - x0, small[1])
+
+
+def test_a_replaced_group_that_moves_behind_a_kept_one_gives_up_its_ties() -> None:
+    """Two overlapping objects of one class tie at -bias on their shared surface cells,
+    where the first in the library wins. Removing the objects before them puts the other
+    one first: after an E[v] change of the first the shared cells must go to the other."""
+    a = box_tsdf((-1.5, 0.0), (0.2, 0.2), object_id=1, consistency=0.6)
+    b = box_tsdf((1.5, 0.0), (0.2, 0.2), object_id=2, consistency=0.7)
+    k = box_tsdf((0.0, 0.0), (0.3, 0.3), object_id=3, consistency=0.8)
+    g = box_tsdf((0.2, 0.0), (0.3, 0.3), object_id=4, consistency=0.9)
+    x = box_tsdf((0.0, 1.5), (0.2, 0.2), object_id=5, consistency=0.5)
+    shape = (121, 121, 2)  # no surface, only the grid's extent, the same in both libraries
+    extent = CbfObject(
+        id=6,
+        stationarity=1,
+        consistency=1.0,
+        origin=np.array([-3.0, -3.0, 0.1]),
+        voxel_size=0.05,
+        distance=np.full(shape, 0.3, dtype=np.float32),
+        weight=np.ones(shape, dtype=np.float32),
+    )
+    cfg = CbfSettings(margin=3.0)
+    builder = GridBuilder()
+    first = builder.build([a, b, k, g, extent], cfg)
+    assert_same(first, reference_build_grid([a, b, k, g, extent], cfg))
+    lib = [x, g, dataclasses.replace(k, consistency=0.75), extent]
+    got = builder.build(lib, cfg)
+    assert builder.reused == 3  # k, g and the extent: the builder went the incremental way
+    want = reference_build_grid(lib, cfg)
+    assert_same(got, want)
+    # the tie cells changed hands
+    moved = (first.h == -cfg.bias) & (first.object_id == 3) & (want.object_id == 4)
+    assert np.any(moved & (want.h == -cfg.bias))
