@@ -37,9 +37,9 @@ def evaluate_barrier(barrier: Barrier, xy: FloatArray) -> tuple[FloatArray, Floa
         raise ControllerError(f"barrier h has shape {h.shape}, expected ({n},)")
     if grad_h.shape != (n, 2):
         raise ControllerError(f"barrier grad_h has shape {grad_h.shape}, expected ({n}, 2)")
-    if not np.all(np.isfinite(h)):
+    if not np.isfinite(h).all():
         raise ControllerError(f"barrier h is not finite at xy={xy[~np.isfinite(h)][0].tolist()}")
-    if not np.all(np.isfinite(grad_h)):
+    if not np.isfinite(grad_h).all():
         bad = ~np.all(np.isfinite(grad_h), axis=1)
         raise ControllerError(f"barrier grad_h is not finite at xy={xy[bad][0].tolist()}")
     return h, grad_h

@@ -20,6 +20,6 @@ class NoSolutionFoundError(ControllerError):
         self.solution = solution
         kind = "slack" if problem.n_slack else "hard"
         super().__init__(
-            f"QP ({kind}, {problem.n_vars} variables, {problem.C.shape[0]} inequalities) "
+            f"QP ({kind}, {problem.n_vars} variables, {problem.C_csc.shape[0]} inequalities) "
             f"not solved: status={solution.status} after {solution.iterations} iterations"
         )

@@ -57,11 +57,25 @@ def heading_reference(
     return unwrap_towards(float(x[2]), target)
 
 
+_PERIOD = 2.0 * np.pi
+
+
 def unwrap_towards(theta: float, target: FloatArray) -> FloatArray:
     """Target angles unwrapped, each within pi of the one before, from theta.
 
     Each target angle shifted by a multiple of 2 pi to lie within pi of the previous one,
     starting from theta.
     """
-    chain = np.unwrap(np.concatenate([[theta], target]))
-    return chain[1:]
+    # np.unwrap(np.concatenate([[theta], target]))[1:], its steps inlined (same bits,
+    # a quarter of the heading's time went into np.unwrap's generic set-up)
+    if target.size == 0:
+        return target.copy()
+    dd = np.empty(target.shape[0])
+    dd[0] = target[0] - theta
+    np.subtract(target[1:], target[:-1], out=dd[1:])
+    ddmod = np.mod(dd + np.pi, _PERIOD) - np.pi
+    np.copyto(ddmod, np.pi, where=(ddmod == -np.pi) & (dd > 0))
+    correction = ddmod - dd
+    np.copyto(correction, 0.0, where=np.abs(dd) < np.pi)
+    out: FloatArray = target + np.cumsum(correction)
+    return out

@@ -122,12 +122,16 @@ class MpcCbf:
         """
         s = self.settings
         x = np.asarray(x_t, dtype=np.float64)
-        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+        if x.shape != (NX,) or not np.isfinite(x).all():
             raise ControllerError(f"x_t must be 3 finite numbers, got {x.tolist()}")
         g = np.asarray(goal, dtype=np.float64).ravel()
-        if g.shape not in ((2,), (3,)) or not np.all(np.isfinite(g)):
+        if g.shape not in ((2,), (3,)) or not np.isfinite(g).all():
             raise ControllerError(f"goal must be [x, y] or [x, y, theta], got {g.tolist()}")
-        if self._goal is None or self._goal.shape != g.shape or not np.allclose(self._goal, g):
+        if (
+            self._goal is None
+            or self._goal.shape != g.shape
+            or not ((self._goal == g).all() or np.allclose(self._goal, g))
+        ):
             self.reset()
             self._goal = g
         ref = None
@@ -250,7 +254,7 @@ class MpcCbf:
         w[problem.safety_rows] = _shift_blocks(prev.w[problem.safety_rows], 1)
         if problem.n_slack:
             w[problem.slack_rows] = _shift_blocks(prev.w[problem.slack_rows], 1)
-        if y.shape != (NX * (T + 1),) or w.shape != (problem.C.shape[0],):
+        if y.shape != (NX * (T + 1),) or w.shape != (problem.C_csc.shape[0],):
             return None
         return QpWarmStart(z=np.zeros(problem.n_vars), y=y, w=w)
 

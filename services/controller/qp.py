@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Any, Literal
 
 import numpy as np
@@ -24,7 +24,7 @@ from scipy.sparse import csc_matrix
 from services.controller.barrier import Barrier, evaluate_barrier
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError, NoSolutionFoundError
-from services.foundation.arrays import FloatArray
+from services.foundation.arrays import FloatArray, Int32Array, IntArray
 
 NX = 3
 """State size: x, y (m), theta (rad)."""
@@ -44,8 +44,9 @@ class QpProblem:
     """Equality matrix (3(T+1), n): initial state and dynamics."""
     b: FloatArray
     """Equality right-hand side (3(T+1),)."""
-    C: FloatArray
-    """Inequality matrix (3T + T [+ T], n): input box, safety rows [, slack >= 0]."""
+    C_csc: csc_matrix
+    """Inequality matrix (3T + T [+ T], n) in CSC form (exact zeros not stored): input box,
+    safety rows [, slack >= 0]; ``C`` is the dense form."""
     l: FloatArray  # noqa: E741 (ProxSuite's name)
     """Inequality lower bounds (rows of C)."""
     u: FloatArray
@@ -66,6 +67,22 @@ class QpProblem:
     """Reference states (T+1,3) the cost pulls towards."""
     h_bar: FloatArray
     """h at the operating states xbar_k (T+1,)."""
+    H_csc: csc_matrix
+    """H in CSC form (shared by every problem of one horizon and weights: do not modify)."""
+    A_csc: csc_matrix
+    """A in CSC form (shared by every problem of one horizon and dt: do not modify)."""
+    c_entries: FloatArray
+    """Every structural entry of C in CSC order, exact zeros (and their signs) kept
+    (the dense ``C`` is scattered from it)."""
+    c_layout: _Layout
+    """Where ``c_entries`` lie in C."""
+
+    @cached_property
+    def C(self) -> FloatArray:
+        """Inequality matrix (3T + T [+ T], n), dense (built on first use)."""
+        C = np.zeros(self.c_layout.shape)
+        C[self.c_layout.rows, self.c_layout.cols] = self.c_entries
+        return C
 
     @property
     def n_vars(self) -> int:
@@ -168,9 +185,87 @@ class QpSolution:
         return self.status == "PROXQP_SOLVED"
 
 
+@dataclass(frozen=True, eq=False)
+class _Layout:
+    """Where the entries of C lie for one (T, kind, slack), in CSC order; cached.
+
+    Entries that are always 1 (input box, slack columns) are preset in ``template``; the
+    safety-row coefficients go to ``dx_pos`` and ``du_pos`` (cbf) or ``dx_pos`` (state), in
+    the row-major order of their (T,2) arrays.
+    """
+
+    shape: tuple[int, int]
+    rows: Int32Array
+    """Row of each entry (nnz,)."""
+    cols: Int32Array
+    """Column of each entry (nnz,)."""
+    indptr: Int32Array
+    """CSC column pointers (n+1,) when every entry is nonzero."""
+    template: FloatArray
+    """Entry values with the constant ones set and the safety coefficients 0 (nnz,)."""
+    dx_pos: IntArray
+    """Entries of the safety coefficients on dx (2T,): rows k, columns x, y of dx_k (cbf)
+    or of dx_{k+1} (state)."""
+    du_pos: IntArray
+    """Entries of the CBF coefficients on du_k (2T,), empty for state rows."""
+
+
 @lru_cache(maxsize=32)
-def _equalities(horizon: int, dt: float, n_vars: int) -> FloatArray:
-    """A (3(T+1), n): dx_0 = .,  dx_{k+1} - dx_k - dt du_k = . (read-only, cached)."""
+def _layout(horizon: int, kind: str, slack: bool) -> _Layout:
+    T = horizon
+    n_dx, n_du, n_s = NX * (T + 1), NU * T, (T if slack else 0)
+    n, m = n_dx + n_du + n_s, n_du + T + n_s
+    k2 = np.repeat(np.arange(T), 2)  # stage of each safety coefficient (row-major (T,2))
+    xy = np.tile(np.arange(2), T)
+    safety_rows = n_du + k2
+    rows = [np.arange(n_du)]  # input box: C[j, n_dx + j] = 1
+    cols = [n_dx + np.arange(n_du)]
+    ones = [n_du]
+    if kind == "cbf":
+        rows += [safety_rows, safety_rows]
+        cols += [NX * k2 + xy, n_dx + NU * k2 + xy]
+    else:
+        rows += [safety_rows]
+        cols += [NX * (k2 + 1) + xy]
+    if slack:
+        s_cols = n_dx + n_du + np.arange(T)
+        rows += [n_du + np.arange(T), n_du + T + np.arange(T)]
+        cols += [s_cols, s_cols]
+        ones += [2 * T]
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    order = np.lexsort((r, c))  # CSC order: by column, then row
+    position = np.empty_like(order)
+    position[order] = np.arange(order.size)  # source entry -> its place in CSC order
+    template = np.zeros(order.size)
+    template[position[:n_du]] = 1.0
+    if slack:
+        template[position[-2 * T :]] = 1.0
+    dx_pos = position[n_du : n_du + 2 * T]
+    du_pos = position[n_du + 2 * T : n_du + 4 * T] if kind == "cbf" else position[:0]
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(c, minlength=n))])
+    layout = _Layout(
+        shape=(m, n),
+        rows=r[order].astype(np.int32),
+        cols=c[order].astype(np.int32),
+        indptr=indptr.astype(np.int32),
+        template=template,
+        dx_pos=dx_pos,
+        du_pos=du_pos,
+    )
+    # rows and indptr stay writable: ProxSuite's sparse init refuses read-only arrays, and
+    # C_csc shares them when every entry is nonzero (nothing writes them)
+    for a in (layout.cols, layout.template, dx_pos, du_pos):
+        a.setflags(write=False)
+    return layout
+
+
+@lru_cache(maxsize=32)
+def _equalities(horizon: int, dt: float, n_vars: int) -> tuple[FloatArray, csc_matrix]:
+    """A (3(T+1), n): dx_0 = .,  dx_{k+1} - dx_k - dt du_k = ., dense (read-only) and CSC.
+
+    Cached: every problem of one horizon shares them (the CSC arrays stay writable because
+    ProxSuite's sparse init refuses read-only ones; nothing writes them).
+    """
     T = horizon
     n_dx = NX * (T + 1)
     A = np.zeros((n_dx, n_vars))
@@ -178,12 +273,96 @@ def _equalities(horizon: int, dt: float, n_vars: int) -> FloatArray:
     A[NX:, : n_dx - NX] -= np.eye(n_dx - NX)
     A[NX:, n_dx : n_dx + NU * T] = -dt * np.eye(NU * T)
     A.setflags(write=False)
-    return A
+    return A, csc_matrix(A)
+
+
+@dataclass(frozen=True, eq=False)
+class _Weights:
+    """The cost's constant parts for one horizon, weights and slack size (read-only, cached)."""
+
+    wx: FloatArray
+    """State weights per stage (T+1,3): Q for k < T, P for k = T."""
+    R: FloatArray
+    """Input weights (3,)."""
+    u_max: FloatArray
+    """Input box half-widths (3,)."""
+    H: FloatArray
+    """2 blkdiag(Q..Q, P, R..R, 2*slack_quadratic*I), dense (n,n)."""
+    H_csc: csc_matrix
+    """H in CSC form."""
+
+
+@lru_cache(maxsize=32)
+def _weights(
+    horizon: int,
+    Q: tuple[float, ...],
+    R: tuple[float, ...],
+    P: tuple[float, ...],
+    u_max: tuple[float, ...],
+    slack_quadratic: float,
+    n_s: int,
+) -> _Weights:
+    T = horizon
+    r = np.asarray(R, dtype=np.float64)
+    wx = np.vstack([np.tile(np.asarray(Q), (T, 1)), np.asarray(P)])  # (T+1,3)
+    h_diag = np.concatenate(
+        [2.0 * wx.ravel(), np.tile(2.0 * r, T), np.full(n_s, 2.0 * slack_quadratic)]
+    )
+    H = np.diag(h_diag)
+    out = _Weights(wx=wx, R=r, u_max=np.asarray(u_max), H=H, H_csc=csc_matrix(H))
+    for a in (wx, r, out.u_max, H):
+        a.setflags(write=False)
+    return out
+
+
+def _c_matrix(layout: _Layout, entries: FloatArray) -> csc_matrix:
+    """C in CSC form from its structural entries, exact zeros dropped.
+
+    csc_matrix(dense) drops them too, so the solver sees the very matrix it saw before.
+    """
+    nonzero = entries != 0.0
+    if nonzero.all():
+        return _csc(entries, layout.rows, layout.indptr, layout.shape)
+    counts = np.bincount(layout.cols[nonzero], minlength=layout.shape[1])
+    indptr = np.zeros(layout.shape[1] + 1, dtype=np.int32)
+    np.cumsum(counts, out=indptr[1:])
+    return _csc(entries[nonzero], layout.rows[nonzero], indptr, layout.shape)
+
+
+_CSC_PROBE = csc_matrix(
+    (np.ones(1), np.zeros(1, dtype=np.int32), np.array([0, 1], dtype=np.int32)), shape=(1, 1)
+)
+_CSC_DIRECT = set(_CSC_PROBE.__dict__) == {"_shape", "maxprint", "data", "indices", "indptr"}
+
+
+def _csc(
+    data: FloatArray, indices: Int32Array, indptr: Int32Array, shape: tuple[int, int]
+) -> csc_matrix:
+    """csc_matrix((data, indices, indptr), shape), without scipy's format checks.
+
+    The builder's arrays are canonical (int32, rows sorted, no duplicates) by construction,
+    and the checks cost 30 us of a ~1 ms step. The matrix is assembled directly only when
+    this scipy's matrices hold exactly these attributes (checked on a probe at import),
+    else by the checked constructor.
+    """
+    if not _CSC_DIRECT:
+        return csc_matrix((data, indices, indptr), shape=shape)
+    M = csc_matrix.__new__(csc_matrix)
+    M.__dict__.update(
+        _shape=shape, maxprint=_CSC_PROBE.maxprint, data=data, indices=indices, indptr=indptr
+    )
+    return M
 
 
 def rollout(x_t: FloatArray, inputs: FloatArray, dt: float) -> FloatArray:
     """Single-integrator states (T+1,3) from x_t (3,) under inputs (T,3): x_{k+1} = x_k + dt u_k."""
-    return np.vstack([x_t, x_t + dt * np.cumsum(inputs, axis=0)])
+    out = np.empty((inputs.shape[0] + 1, NX))
+    out[0] = x_t
+    steps = out[1:]
+    np.cumsum(inputs, axis=0, out=steps)
+    steps *= dt
+    steps += x_t  # x_t + dt * cumsum, the same bits
+    return out
 
 
 def build_qp(
@@ -216,8 +395,9 @@ def build_qp(
 
     n_dx, n_du, n_s = NX * (T + 1), NU * T, (T if slack else 0)
     n = n_dx + n_du + n_s
-    dx_cols = np.arange(n_dx).reshape(T + 1, NX)
-    du_cols = n_dx + np.arange(n_du).reshape(T, NU)
+    w = _weights(T, settings.Q, settings.R, settings.P, settings.u_max,
+                 settings.slack_quadratic, n_s)  # fmt: skip
+    layout = _layout(T, settings.controller, slack)
 
     # Barrier at the operating states and at the one-step predictions xbar_k + dt ubar_k.
     xplus = xbar[:-1, :2] + dt * ubar[:, :2]
@@ -225,58 +405,46 @@ def build_qp(
     h_bar, grad_bar = h_all[: T + 1], grad_all[: T + 1]
     h_plus, grad_plus = h_all[T + 1 :], grad_all[T + 1 :]
 
-    # Cost.
-    Q = np.asarray(settings.Q)
-    R = np.asarray(settings.R)
-    P = np.asarray(settings.P)
-    wx = np.vstack([np.tile(Q, (T, 1)), P])  # (T+1,3)
+    # Cost (H is constant for the horizon and weights).
     ex = xbar - x_ref
-    h_diag = np.concatenate(
-        [2.0 * wx.ravel(), np.tile(2.0 * R, T), np.full(n_s, 2.0 * settings.slack_quadratic)]
-    )
-    H = np.diag(h_diag)
-    g = np.concatenate(
-        [2.0 * (wx * ex).ravel(), 2.0 * (R * ubar).ravel(), np.full(n_s, settings.slack_linear)]
-    )
-    cost_offset = float(np.sum(wx * ex * ex) + np.sum(R * ubar * ubar))
+    wex = w.wx * ex
+    ru = w.R * ubar
+    g = np.empty(n)
+    np.multiply(wex.ravel(), 2.0, out=g[:n_dx])
+    np.multiply(ru.ravel(), 2.0, out=g[n_dx : n_dx + n_du])
+    g[n_dx + n_du :] = settings.slack_linear
+    cost_offset = float(np.sum(wex * ex) + np.sum(ru * ubar))
 
-    # Equalities.
-    A = _equalities(T, dt, n)
+    # Equalities (constant matrix).
+    A, A_csc = _equalities(T, dt, n)
     b = np.concatenate([x_t - xbar[0], (xbar[:-1] + dt * ubar - xbar[1:]).ravel()])
 
-    # Inequalities: input box, safety rows, slack >= 0.
+    # Inequalities: input box, safety rows, slack >= 0; C's entries in CSC order.
     m = n_du + T + n_s
-    C = np.zeros((m, n))
+    entries = layout.template.copy()
     l = np.empty(m)  # noqa: E741
     u = np.empty(m)
-    C[:n_du, n_dx : n_dx + n_du] = np.eye(n_du)
-    u_max = np.asarray(settings.u_max)
-    l[:n_du] = (-u_max - ubar).ravel()
-    u[:n_du] = (u_max - ubar).ravel()
-    rows = n_du + np.arange(T)
+    l[:n_du] = (-w.u_max - ubar).ravel()
+    u[:n_du] = (w.u_max - ubar).ravel()
     if settings.controller == "cbf":
         one_minus = 1.0 - settings.gamma_bar
-        C[rows[:, None], dx_cols[:T, :2]] = grad_plus - one_minus * grad_bar[:T]
-        C[rows[:, None], du_cols[:, :2]] = dt * grad_plus
-        l[rows] = -(h_plus - one_minus * h_bar[:T])
+        entries[layout.dx_pos] = (grad_plus - one_minus * grad_bar[:T]).ravel()
+        entries[layout.du_pos] = (dt * grad_plus).ravel()
+        l[n_du : n_du + T] = -(h_plus - one_minus * h_bar[:T])
     else:
-        C[rows[:, None], dx_cols[1:, :2]] = grad_bar[1:]
-        l[rows] = -h_bar[1:]
-    u[rows] = np.inf
+        entries[layout.dx_pos] = grad_bar[1:].ravel()
+        l[n_du : n_du + T] = -h_bar[1:]
+    u[n_du : n_du + T] = np.inf
     if slack:
-        s_cols = n_dx + n_du + np.arange(T)
-        C[rows, s_cols] = 1.0
-        s_rows = n_du + T + np.arange(T)
-        C[s_rows, s_cols] = 1.0
-        l[s_rows] = 0.0
-        u[s_rows] = np.inf
+        l[n_du + T :] = 0.0
+        u[n_du + T :] = np.inf
 
     return QpProblem(
-        H=H,
+        H=w.H,
         g=g,
         A=A,
         b=b,
-        C=C,
+        C_csc=_c_matrix(layout, entries),
         l=l,
         u=u,
         cost_offset=cost_offset,
@@ -287,6 +455,10 @@ def build_qp(
         ubar=ubar,
         x_ref=x_ref,
         h_bar=h_bar,
+        H_csc=w.H_csc,
+        A_csc=A_csc,
+        c_entries=entries,
+        c_layout=layout,
     )
 
 
@@ -306,7 +478,7 @@ def solve_qp(
     from the equality-constrained one. Raises NoSolutionFoundError(problem, solution)
     unless ProxSuite reports PROXQP_SOLVED.
     """
-    n, n_eq, n_in = problem.n_vars, problem.A.shape[0], problem.C.shape[0]
+    n, n_eq, n_in = problem.n_vars, problem.A.shape[0], problem.C_csc.shape[0]
     start = time.perf_counter()
     qp: Any
     if backend == "condensed":
@@ -319,7 +491,7 @@ def solve_qp(
         H, A, C = problem.H, problem.A, problem.C
     elif backend == "sparse":
         qp = proxqp.sparse.QP(n, n_eq, n_in)
-        H, A, C = (csc_matrix(M) for M in (problem.H, problem.A, problem.C))
+        H, A, C = problem.H_csc, problem.A_csc, problem.C_csc
     else:
         raise ControllerError(f"backend must be 'dense' or 'sparse', got {backend!r}")
     qp.settings.eps_abs = eps_abs
@@ -393,6 +565,6 @@ def _as_array(name: str, value: FloatArray, shape: tuple[int, ...]) -> FloatArra
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != shape:
         raise ControllerError(f"{name} has shape {arr.shape}, expected {shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ControllerError(f"{name} is not finite")
     return arr
