@@ -45,6 +45,29 @@ def evaluate_barrier(barrier: Barrier, xy: FloatArray) -> tuple[FloatArray, Floa
     return h, grad_h
 
 
+@dataclass(frozen=True, eq=False)
+class BarrierSample:
+    """`evaluate_barrier`'s answer at one point, kept for a later batch that contains it.
+
+    A barrier's value at a point does not depend on the other points of a batch, so the
+    batch need not evaluate the point again.
+    """
+
+    xy: FloatArray
+    """The point (2,) world metres."""
+    h: FloatArray
+    """h there (1,)."""
+    grad_h: FloatArray
+    """grad h there (1,2) (per metre)."""
+
+
+def sample_barrier(barrier: Barrier, xy: FloatArray) -> BarrierSample:
+    """`evaluate_barrier` at the one point xy (2,); raises ControllerError like it."""
+    point = np.array(xy[:2], dtype=np.float64)
+    h, grad_h = evaluate_barrier(barrier, point[None, :])
+    return BarrierSample(point, h, grad_h)
+
+
 @dataclass(frozen=True)
 class DiskBarrier:
     """Analytic CBF of disk obstacles, shaped like the paper's (MATH.md section 2).

@@ -31,7 +31,12 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from services.controller.barrier import Barrier, evaluate_barrier
+from services.controller.barrier import (
+    Barrier,
+    BarrierSample,
+    evaluate_barrier,
+    sample_barrier,
+)
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError, NoSolutionFoundError
 from services.controller.heading import heading_reference
@@ -145,17 +150,17 @@ class MpcCbf:
         start = time.perf_counter()
         self._rounds = self._retries = 0
         try:
-            h0 = float(evaluate_barrier(barrier, x[None, :2])[0][0])
+            at_pose = sample_barrier(barrier, x)
         except ControllerError as error:
             return self._fallback(x, barrier, start, 0, f"build: {error}")
-        if h0 < 0.0:
+        if float(at_pose.h[0]) < 0.0:
             return self._recover(x, barrier, start)
         iterations = 0
         qp_status = ""
         if self._inputs is not None:
             try:
                 problem, solution, iterations, qp_status = self._solve(
-                    x, g, self._operating_inputs(), barrier, True, ref, slack=False
+                    x, g, self._operating_inputs(), barrier, at_pose, True, ref, slack=False
                 )
             except ControllerError as error:
                 return self._fallback(x, barrier, start, iterations, f"build: {error}")
@@ -169,13 +174,13 @@ class MpcCbf:
         for attempt in range(1 + s.cold_start_passes):
             try:
                 problem, solution, its, qp_status = self._solve(
-                    x, g, ubar, barrier, attempt == 0, ref, slack=False
+                    x, g, ubar, barrier, at_pose, attempt == 0, ref, slack=False
                 )
                 iterations += its
                 if solution is None:
                     self._retries += 1
                     problem, solution, its, qp_status = self._solve(
-                        x, g, ubar, barrier, attempt == 0, ref, slack=True
+                        x, g, ubar, barrier, at_pose, attempt == 0, ref, slack=True
                     )
                     iterations += its
             except ControllerError as error:
@@ -198,12 +203,15 @@ class MpcCbf:
         goal: FloatArray,
         ubar: FloatArray,
         barrier: Barrier,
+        at_pose: BarrierSample,
         shift: bool,
         reference: FloatArray | None,
         *,
         slack: bool,
     ) -> tuple[QpProblem, QpSolution | None, int, str]:
         """Linearise about ubar (re-simulated from x) and solve the hard or the slack QP.
+
+        ``at_pose`` is the barrier at x, evaluated once per step (xbar_0 = x).
 
         Returns the problem, its solution (None when the solver failed), the iterations
         spent and the solver status. Raises ControllerError if building fails.
@@ -214,7 +222,7 @@ class MpcCbf:
         x_ref[:, :2] = goal[:2] if reference is None else reference
         aim = goal[:2] if reference is None else reference[-1]
         x_ref[:, 2] = heading_reference(s, x, xbar, ubar, goal, aim)
-        problem = build_qp(x, x_ref, xbar, ubar, barrier, s, slack=slack)
+        problem = build_qp(x, x_ref, xbar, ubar, barrier, s, slack=slack, at_start=at_pose)
         try:
             solution = solve_qp(
                 problem,

@@ -21,7 +21,7 @@ import numpy as np
 from proxsuite import proxqp
 from scipy.sparse import csc_matrix
 
-from services.controller.barrier import Barrier, evaluate_barrier
+from services.controller.barrier import Barrier, BarrierSample, evaluate_barrier
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError, NoSolutionFoundError
 from services.foundation.arrays import FloatArray, Int32Array, IntArray
@@ -374,13 +374,16 @@ def build_qp(
     settings: ControllerSettings,
     *,
     slack: bool = False,
+    at_start: BarrierSample | None = None,
 ) -> QpProblem:
     """Linearise the MPC-CBF about (xbar, ubar) and return the QP in delta variables.
 
     x_t (3,) current state; x_ref (3,) or (T+1,3) reference (theta already unwrapped next to
     xbar's); xbar (T+1,3), ubar (T,3) operating trajectory (world frame; need not obey the
     dynamics, the equalities absorb the defect). `settings.controller` picks CBF or state rows;
-    `slack=True` adds one nonnegative, penalised slack per safety row.
+    `slack=True` adds one nonnegative, penalised slack per safety row. `at_start`: the
+    barrier already evaluated at xbar[0, :2] (the step evaluates it at the pose first); used
+    only when its point is exactly that one, it saves evaluating the point again.
     Raises ControllerError on a wrong shape or a non-finite input or barrier value.
     """
     T = settings.horizon
@@ -401,7 +404,12 @@ def build_qp(
 
     # Barrier at the operating states and at the one-step predictions xbar_k + dt ubar_k.
     xplus = xbar[:-1, :2] + dt * ubar[:, :2]
-    h_all, grad_all = evaluate_barrier(barrier, np.vstack([xbar[:, :2], xplus]))
+    if at_start is not None and (at_start.xy == xbar[0, :2]).all():
+        h_rest, grad_rest = evaluate_barrier(barrier, np.vstack([xbar[1:, :2], xplus]))
+        h_all = np.concatenate([at_start.h, h_rest])
+        grad_all = np.concatenate([at_start.grad_h, grad_rest])
+    else:
+        h_all, grad_all = evaluate_barrier(barrier, np.vstack([xbar[:, :2], xplus]))
     h_bar, grad_bar = h_all[: T + 1], grad_all[: T + 1]
     h_plus, grad_plus = h_all[T + 1 :], grad_all[T + 1 :]
 
@@ -531,6 +539,7 @@ def _solution(
     solve_ms = 1e3 * (time.perf_counter() - start)
     states, inputs = problem.unpack(z)
     max_slack = float(np.max(z[problem.slack_slice], initial=0.0))
+    finite = bool(np.isfinite(z).all())
     solution = QpSolution(
         z=z,
         y=y,
@@ -538,12 +547,12 @@ def _solution(
         status=status,
         iterations=iters,
         solve_ms=solve_ms,
-        objective=problem.objective(z) if np.all(np.isfinite(z)) else float("nan"),
+        objective=problem.objective(z) if finite else float("nan"),
         max_slack=max_slack,
         states=states,
         inputs=inputs,
     )
-    if not solution.solved or not np.all(np.isfinite(z)):
+    if not solution.solved or not finite:
         raise NoSolutionFoundError(problem, solution)
     return solution
 

@@ -12,7 +12,13 @@ import pytest
 from proxsuite import proxqp
 from scipy.sparse import csc_matrix
 
-from services.controller.barrier import Barrier, DiskBarrier, evaluate_barrier
+from services.controller.barrier import (
+    Barrier,
+    BarrierSample,
+    DiskBarrier,
+    evaluate_barrier,
+    sample_barrier,
+)
 from services.controller.config import ControllerSettings
 from services.controller.errors import NoSolutionFoundError
 from services.controller.heading import unwrap_towards
@@ -26,8 +32,13 @@ from services.controller.qp import (
     rollout,
     solve_qp,
 )
+from services.foundation.grid_field import GridField
 
 DISK = DiskBarrier(((0.0, 0.0), (1.5, -1.0)), (0.5, 0.3), slope=3.0, bias=0.75, cutoff=1.8)
+_xs = np.arange(-4.0, 4.0, 0.05)
+GRID = GridField(  # the controller's barrier in the loop: a sampled grid, cut off at 1.8
+    (-4.0, -4.0), 0.05, np.minimum(3.0 * np.hypot(*np.meshgrid(_xs, _xs)) - 2.25, 1.8)
+)
 
 
 @dataclass(frozen=True)
@@ -172,7 +183,9 @@ def operating_points(seed: int, T: int, dt: float) -> tuple[np.ndarray, ...]:
 
 @pytest.mark.parametrize("controller", ["cbf", "state"])
 @pytest.mark.parametrize("slack", [False, True])
-@pytest.mark.parametrize("barrier", [DISK, SignedZeroBarrier()], ids=["disk", "signed_zero"])
+@pytest.mark.parametrize(
+    "barrier", [DISK, GRID, SignedZeroBarrier()], ids=["disk", "grid", "signed_zero"]
+)
 def test_build_is_bit_identical_to_the_plain_dense_build(
     controller: str, slack: bool, barrier: Barrier
 ) -> None:
@@ -191,6 +204,15 @@ def test_build_is_bit_identical_to_the_plain_dense_build(
         ref = reference_build(x_t, x_ref, xbar, ubar, barrier, s, slack)
         assert_same_problem(p, ref)
         zeros_seen += int(p.C_csc.nnz < p.c_entries.size)
+        # the barrier at xbar_0 handed in (as the step does) instead of evaluated again
+        at_start = sample_barrier(barrier, xbar[0])
+        assert_same_problem(
+            build_qp(x_t, x_ref, xbar, ubar, barrier, s, slack=slack, at_start=at_start), ref
+        )
+        elsewhere = BarrierSample(xbar[0, :2] + 0.1, at_start.h + 1.0, at_start.grad_h)
+        assert_same_problem(  # a sample of another point is not used
+            build_qp(x_t, x_ref, xbar, ubar, barrier, s, slack=slack, at_start=elsewhere), ref
+        )
     assert zeros_seen > 0  # the path that drops exact zeros was exercised
 
 
