@@ -88,12 +88,16 @@ class ControllerSettings(BaseModel):
         "until it does: 'retries' = for plans solved after a failed hard QP or with slack; "
         "'always' = for every plan.",
     )
-    qp_backend: Literal["dense", "sparse"] = Field(
+    qp_backend: Literal["dense", "sparse", "condensed_daqp"] = Field(
         "sparse",
-        description="ProxSuite backend: 'sparse' (proxqp.sparse, the default: its result "
-        "depends only on the QP, so a lockstep run repeats bit for bit and a replay "
-        "reproduces the commands exactly) or 'dense' (proxqp.dense, diagonal Hessian: its "
-        "last bits depend on where its work memory lies in the process).",
+        description="QP solver: 'sparse' (proxqp.sparse on the delta-variable QP, the "
+        "default: its result depends only on the QP, so a lockstep run repeats bit for bit "
+        "and a replay reproduces the commands exactly), 'dense' (proxqp.dense, diagonal "
+        "Hessian: its last bits depend on where its work memory lies in the process) or "
+        "'condensed_daqp' (DAQP, a dual active-set solver, on the condensed inputs-only QP: "
+        "the same optimum within the tolerance, its result depends only on the QP, several "
+        "times faster than 'sparse' (benchmarks/bench_controller.py); it changes "
+        "trajectories within the solver tolerance, so runs differ from the default's).",
     )
     max_iter: int = Field(
         100,

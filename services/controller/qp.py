@@ -26,6 +26,9 @@ from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError, NoSolutionFoundError
 from services.foundation.arrays import FloatArray, Int32Array, IntArray
 
+QpBackend = Literal["dense", "sparse", "condensed", "condensed_sparse", "condensed_daqp"]
+"""Solvers of `solve_qp` (the controller's setting offers those a controller may use)."""
+
 NX = 3
 """State size: x, y (m), theta (rad)."""
 NU = 3
@@ -181,8 +184,8 @@ class QpSolution:
 
     @property
     def solved(self) -> bool:
-        """True when ProxSuite reported PROXQP_SOLVED."""
-        return self.status == "PROXQP_SOLVED"
+        """True when ProxSuite reported PROXQP_SOLVED (DAQP: DAQP_OPTIMAL)."""
+        return self.status in ("PROXQP_SOLVED", "DAQP_OPTIMAL")
 
 
 @dataclass(frozen=True, eq=False)
@@ -476,7 +479,7 @@ def solve_qp(
     *,
     max_iter: int = 100,
     eps_abs: float = 1e-6,
-    backend: Literal["dense", "sparse", "condensed"] = "dense",
+    backend: QpBackend = "dense",
 ) -> QpSolution:
     """Solve ``problem`` with ProxSuite, iterations capped, no preconditioning (SI scaled).
 
@@ -489,10 +492,15 @@ def solve_qp(
     n, n_eq, n_in = problem.n_vars, problem.A.shape[0], problem.C_csc.shape[0]
     start = time.perf_counter()
     qp: Any
-    if backend == "condensed":
-        from services.controller.condensed import solve_condensed
+    if backend in ("condensed", "condensed_sparse", "condensed_daqp"):
+        from services.controller import condensed
 
-        z, y, w, status, iters = solve_condensed(problem, warm_start, max_iter, eps_abs)
+        solve = {
+            "condensed": condensed.solve_condensed,
+            "condensed_sparse": condensed.solve_condensed_sparse,
+            "condensed_daqp": condensed.solve_condensed_daqp,
+        }[backend]
+        z, y, w, status, iters = solve(problem, warm_start, max_iter, eps_abs)
         return _solution(problem, z, y, w, status, iters, start)
     if backend == "dense":
         qp = proxqp.dense.QP(n, n_eq, n_in, False, proxqp.dense.HessianType.Diagonal)

@@ -232,13 +232,16 @@ def test_condensed_qp_has_the_delta_variable_optimum() -> None:
     problems = recorded_qps()
     assert len(problems) > 50
     for p in problems:
-        ref = solve_qp(p, eps_abs=1e-7, max_iter=20000)
-        got = solve_qp(p, eps_abs=1e-7, max_iter=20000, backend="condensed")
-        assert got.objective == pytest.approx(ref.objective, rel=1e-5, abs=1e-5)
-        np.testing.assert_allclose(got.inputs, ref.inputs, atol=1e-4)
-        assert constraint_violation(p, got.z) < 1e-6
-        stationarity = p.H @ got.z + p.g + p.A.T @ got.y + p.C.T @ got.w
-        assert np.abs(stationarity).max() < 1e-4
+        # the reference at a tight tolerance: at 1e-7 ProxSuite's slack rows are violated
+        # by ~1e-10, which the slack penalty (1e4) turns into a 1e-6 lower cost
+        ref = solve_qp(p, eps_abs=1e-9, max_iter=50_000, backend="sparse")
+        for backend in ("condensed", "condensed_sparse"):  # proxqp dense, proxqp sparse
+            got = solve_qp(p, eps_abs=1e-7, max_iter=20000, backend=backend)
+            assert got.objective == pytest.approx(ref.objective, rel=1e-5, abs=1e-5)
+            np.testing.assert_allclose(got.inputs, ref.inputs, atol=1e-4)
+            assert constraint_violation(p, got.z) < 1e-6
+            stationarity = p.H @ got.z + p.g + p.A.T @ got.y + p.C.T @ got.w
+            assert np.abs(stationarity).max() < 1e-4
         q = condense(p)
         z0 = q.m0 + q.M @ np.zeros(q.H.shape[0])
         assert np.abs(p.A @ z0 - p.b).max() < 1e-12  # z = m0 + M v obeys A z = b for any v
