@@ -11,14 +11,21 @@ ProxSuite sparse, OSQP and scipy SLSQP on the same H, g, A, b, C, l, u. Peers ar
 ratios to ProxSuite dense (cold), with their largest objective difference to it.
 Sparse/OSQP matrices are converted to CSC outside the timed region (a sparse-native builder
 would produce them directly); their setup is inside it, like ProxSuite dense's init.
+
+Then issue 16's figure 3 (`figure3`): each recorded step timed, then every solver on that
+step's own QP, side by side, `--repeats` passes; and each solver's repeatability (how many
+different solution histories it gives over heap states with misaligned inputs). Recorded
+as "3" (step / fastest solver) and "3b" (step / fastest solver whose result depends only
+on the QP, the peer a lockstep run can use).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any
 
@@ -158,9 +165,9 @@ def stats(ms: list[float]) -> str:
     return f"{median(ms):7.3f} {percentile(ms, 99):7.3f}"
 
 
-def main() -> None:
+def main() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=3, help="timings per QP")
+    parser.add_argument("--repeats", type=int, default=3, help="timings per QP; passes of figure 3")
     parser.add_argument("--slsqp-cases", type=int, default=8, help="QPs given to SLSQP per T")
     args = parser.parse_args()
 
@@ -253,63 +260,147 @@ def main() -> None:
             med = float(median(peer_ms[name]))
             cells.append(f"{med:8.3f} x{med / dense_med:6.2f} {peer_err[name]:8.1e}")
         peers.row(T, dense_med, *cells)
+    return args
 
 
-def figure3(repeats: int) -> None:
+SOLVERS = ("dense", "sparse", "condensed", "condensed_sparse", "condensed_daqp", "osqp")
+LABELS = {
+    "step": "MpcCbf.step (default backend: build, solve, rounds, accept)",
+    "dense": "ProxSuite dense, warm (qp_backend=dense)",
+    "sparse": "ProxSuite sparse, warm (qp_backend=sparse, the default)",
+    "condensed": "condensed QP, ProxSuite dense, warm",
+    "condensed_sparse": "condensed QP, ProxSuite sparse, warm",
+    "condensed_daqp": "condensed QP, DAQP, warm (qp_backend=condensed_daqp)",
+    "osqp": "OSQP, cold (matrices prepared outside)",
+    "step_daqp": "MpcCbf.step with qp_backend=condensed_daqp",
+}
+
+
+def _osqp_mats(p: QpProblem) -> tuple[sp.csc_matrix, ...]:
+    return (sp.triu(sp.csc_matrix(p.H), format="csc"), sp.csc_matrix(np.vstack([p.A, p.C])))
+
+
+def _solve(name: str, c: Case, it: int, mats: tuple[sp.csc_matrix, ...]) -> np.ndarray:
+    """One solver on the step's QP (warm where the solver takes the controller's warm start)."""
+    if name == "osqp":
+        return osqp_solve(c.problem, mats)
+    try:
+        return solve_qp(c.problem, c.warm, max_iter=it, backend=name).z  # type: ignore[arg-type]
+    except NoSolutionFoundError as failure:
+        return failure.solution.z
+
+
+def _misaligned(a: np.ndarray, offset: int) -> np.ndarray:
+    buf = np.empty(a.nbytes + 64, dtype=np.uint8)
+    view = buf[offset : offset + a.nbytes].view(a.dtype).reshape(a.shape)
+    view[...] = a
+    return view
+
+
+def histories(name: str, cases: list[Case], it: int, states: int) -> int:
+    """How many different solution histories (all QPs' solutions, bit for bit) one solver
+    gives over ``states`` heap states: before each pass arrays of other sizes are allocated
+    and kept, and every input vector and warm start is copied to a buffer misaligned by a
+    multiple of 8 bytes (how ProxSuite dense was found to be unrepeatable)."""
+    held: list[np.ndarray] = []
+    seen = set()
+    for state in range(states):
+        rng = np.random.default_rng(state)
+        held += [np.empty(int(rng.integers(1, 300_000))) for _ in range(state % 4 + 1)]
+        off = 8 * (state % 8)
+        h = hashlib.sha256()
+        for c in cases:
+            p = c.problem
+            moved = replace(
+                p,
+                g=_misaligned(p.g, off),
+                b=_misaligned(p.b, off),
+                l=_misaligned(p.l, off),
+                u=_misaligned(p.u, off),
+            )
+            warm = None
+            if c.warm is not None:
+                w = c.warm
+                warm = QpWarmStart(*(_misaligned(a, off) for a in (w.z, w.y, w.w)))
+            mats = _osqp_mats(p) if name == "osqp" else ()
+            h.update(_solve(name, replace(c, problem=moved, warm=warm), it, mats).tobytes())
+        seen.add(h.hexdigest())
+    return len(seen)
+
+
+def figure3(repeats: int, states: int = 6) -> None:
     """Issue 16's figure 3: MpcCbf.step at T = 20 against each solver on the very QPs those
     steps solved, timed side by side (one step, then each solver on that step's QP, warm
-    where the solver takes the controller's warm start)."""
+    where the solver takes the controller's warm start), and each solver's repeatability.
+
+    Recorded twice: "3" against the fastest solver, "3b" against the fastest one whose
+    result depends only on the QP (one history over ``states`` heap states), the peer a
+    lockstep run can use. Also timed: the step with qp_backend = condensed_daqp.
+    """
     settings = ControllerSettings(horizon=20)
+    daqp_settings = ControllerSettings(horizon=20, qp_backend="condensed_daqp")
     cases, _ = record(settings)
     it = settings.max_iter
-    times: dict[str, list[float]] = {
-        k: [] for k in ("step", "dense", "sparse", "condensed", "osqp")
-    }
+    times: dict[str, list[float]] = {k: [] for k in ("step", *SOLVERS, "step_daqp")}
     rounds: list[int] = []
+    osqp_mats = [_osqp_mats(c.problem) for c in cases]
     for _ in range(repeats):
-        mpc = MpcCbf(settings)
-        x = START.copy()
-        for c in cases:
+        mpc, mpc_daqp = MpcCbf(settings), MpcCbf(daqp_settings)
+        for c, mats in zip(cases, osqp_mats, strict=True):
             t0 = time.perf_counter()
             result = mpc.step(c.x_t, GOAL, BARRIER)
             times["step"].append(time.perf_counter() - t0)
             rounds.append(result.rounds)
-            p = c.problem
-            for name in ("dense", "sparse", "condensed"):
+            for name in SOLVERS:
                 t0 = time.perf_counter()
-                solve_qp(p, c.warm, max_iter=it, backend=name)  # type: ignore[arg-type]
+                _solve(name, c, it, mats)
                 times[name].append(time.perf_counter() - t0)
-            po = (sp.triu(sp.csc_matrix(p.H), format="csc"), sp.csc_matrix(np.vstack([p.A, p.C])))
             t0 = time.perf_counter()
-            osqp_solve(p, po)
-            times["osqp"].append(time.perf_counter() - t0)
-        del x
+            mpc_daqp.step(c.x_t, GOAL, BARRIER)
+            times["step_daqp"].append(time.perf_counter() - t0)
+    n_hist = {name: histories(name, cases, it, states) for name in SOLVERS}
     med = {k: median(v) for k, v in times.items()}
-    fastest = min(("dense", "sparse", "condensed", "osqp"), key=lambda k: med[k])
+    p99 = {k: percentile(v, 99) for k, v in times.items()}
+    fastest = min(SOLVERS, key=lambda k: med[k])
+    repeatable = [k for k in SOLVERS if n_hist[k] == 1]
+    peer = min(repeatable, key=lambda k: med[k]) if repeatable else None
     print(
         f"\nissue 16 figure 3: T = 20, {len(times['step'])} steps side by side with the "
-        f"solvers on their QPs (rounds per step: {np.bincount(rounds).tolist()})"
+        f"solvers on their QPs (rounds per step: {np.bincount(rounds).tolist()}); "
+        f"histories: different solution histories over {states} heap states"
     )
-    for k in ("step", "dense", "sparse", "condensed", "osqp"):
-        label = {
-            "step": "MpcCbf.step (build, solve, rounds, accept)",
-            "dense": "ProxSuite dense, warm (qp_backend=dense)",
-            "sparse": "ProxSuite sparse, warm (the default backend)",
-            "condensed": "ProxSuite dense on the condensed QP, warm",
-            "osqp": "OSQP (matrices prepared outside)",
-        }[k]
+    print(f"  {'':<62} {'median':>8} {'p99':>8}  {'/fastest':>8}  histories")
+    for k in ("step", *SOLVERS, "step_daqp"):
+        mark = " (fastest)" if k == fastest else ""
+        mark += " (fastest repeatable)" if k == peer else ""
+        hist = f"{n_hist[k]:9d}" if k in n_hist else " " * 9
         print(
-            f"  {label:<48} {1e3 * med[k]:8.3f} ms  x{med[k] / med[fastest]:5.2f}"
-            + ("  (fastest)" if k == fastest else "")
+            f"  {LABELS[k]:<62} {1e3 * med[k]:8.3f} {1e3 * p99[k]:8.3f}  "
+            f"x{med[k] / med[fastest]:7.2f}  {hist}{mark}"
         )
-    record_figure(
-        "3",
-        med["step"] / med[fastest],
-        f"step {1e3 * med['step']:.2f} ms, fastest {fastest} "
-        f"{1e3 * med[fastest]:.2f} ms, dense {1e3 * med['dense']:.2f} ms",
+    print(
+        f"  step / fastest ({fastest}): {med['step'] / med[fastest]:.2f}; step / fastest "
+        f"repeatable ({peer}): "
+        + (f"{med['step'] / med[peer]:.2f}" if peer else "none repeatable")
+        + f"; step / its own solve (sparse): {med['step'] / med['sparse']:.2f}"
+        + f"; with qp_backend=condensed_daqp, step / DAQP: "
+        f"{med['step_daqp'] / med['condensed_daqp']:.2f}"
     )
+    detail = (
+        f"step {1e3 * med['step']:.2f} ms (sparse), fastest {fastest} "
+        f"{1e3 * med[fastest]:.2f} ms (histories {n_hist[fastest]}/{states}); "
+        f"sparse {1e3 * med['sparse']:.2f} ms = {med['step'] / med['sparse']:.2f}x"
+    )
+    record_figure("3", med["step"] / med[fastest], detail)
+    if peer is not None:
+        record_figure(
+            "3b",
+            med["step"] / med[peer],
+            f"step {1e3 * med['step']:.2f} ms (sparse), fastest repeatable {peer} "
+            f"{1e3 * med[peer]:.2f} ms; step with condensed_daqp {1e3 * med['step_daqp']:.2f}"
+            f" ms = {med['step_daqp'] / med['condensed_daqp']:.2f}x DAQP",
+        )
 
 
 if __name__ == "__main__":
-    main()
-    figure3(3)
+    figure3(main().repeats)

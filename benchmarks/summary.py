@@ -23,9 +23,11 @@ FIGURES: dict[int, tuple[str, Comparison, float]] = {
     6: ("default stack start-up / slowest single service's start", "<=", 1.5),
     7: ("realtime 10 Hz with the dashboard: steps on time / steps", ">=", 0.99),
 }
-"""figure -> (what, comparison, target); 4 also has a second row, one object changed."""
+"""figure -> (what, comparison, target); 3 also has a second row (the fastest solver whose
+result depends only on the QP), 4 one (one object changed)."""
 
 EXTRA: dict[str, tuple[str, Comparison, float]] = {
+    "3b": ("MpcCbf.step (T=20) / fastest bit-repeatable solver on the same QPs", "<=", 1.2),
     "4b": ("CBF grid, a frame where one object changed / one plain EDT", "<=", 0.5),
     "7b": ("realtime 10 Hz: frame-to-command p99 / one period", "<", 1.0),
 }
@@ -34,7 +36,8 @@ EXTRA: dict[str, tuple[str, Comparison, float]] = {
 def rows() -> list[RatioRow]:
     """The figures in table order, as last recorded."""
     keys = [(str(k), *v) for k, v in FIGURES.items()]
-    keys.insert(4, ("4b", *EXTRA["4b"]))
+    keys.insert(3, ("3b", *EXTRA["3b"]))
+    keys.insert(5, ("4b", *EXTRA["4b"]))
     keys.append(("7b", *EXTRA["7b"]))
     return [recorded(key, what, cmp, target) for key, what, cmp, target in keys]
 
