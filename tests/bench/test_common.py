@@ -97,7 +97,7 @@ def test_record_and_summary_table(
     common.record("7", 0.5)
     assert json.loads((tmp_path / ".results" / "1.json").read_text())["ratio"] == 1.25
     rows = {r.key: r for r in summary.rows()}
-    assert [r.key for r in summary.rows()] == ["1", "2", "3", "4", "4b", "5", "6", "7", "7b"]
+    assert [r.key for r in summary.rows()] == ["1", "2", "3", "3b", "4", "4b", "5", "6", "7", "7b"]
     assert (rows["1"].verdict, rows["7"].verdict, rows["2"].verdict) == (
         "pass",
         "miss",
