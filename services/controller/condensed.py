@@ -1,9 +1,12 @@
 """The condensed (inputs-only) form of the MPC-CBF QP: the states eliminated.
 
 Exact for the single integrator (docs/math.md section 3, condensed form): the same
-optimum as the delta-variable QP of :mod:`services.controller.qp`, solved with
-proxqp.dense. A measured peer of the delta form (``solve_qp(..., backend="condensed")``,
-benchmarks/bench_controller.py), not a controller setting.
+optimum as the delta-variable QP of :mod:`services.controller.qp`. Three solvers
+(``solve_qp(..., backend=...)``): 'condensed' (proxqp.dense on `condense`'s matrix
+products) and 'condensed_sparse' (proxqp.sparse) are measured peers of the delta form
+(benchmarks/bench_controller.py); 'condensed_daqp' (DAQP) is also a controller setting
+(``qp_backend``), not the default. The last two assemble the condensed QP from the
+structure, without matrix products.
 """
 
 from __future__ import annotations

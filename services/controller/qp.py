@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 from proxsuite import proxqp
@@ -481,13 +481,14 @@ def solve_qp(
     eps_abs: float = 1e-6,
     backend: QpBackend = "dense",
 ) -> QpSolution:
-    """Solve ``problem`` with ProxSuite, iterations capped, no preconditioning (SI scaled).
+    """Solve ``problem``, iterations capped, no preconditioning (SI scaled).
 
-    ``backend``: 'dense' is proxqp.dense (diagonal Hessian), 'sparse' proxqp.sparse on CSC
-    copies of H, A, C, 'condensed' the inputs-only form (:mod:`.condensed`, a measured
-    peer). A ``warm_start`` of the right size starts the solver from its guesses, else
-    from the equality-constrained one. Raises NoSolutionFoundError(problem, solution)
-    unless ProxSuite reports PROXQP_SOLVED.
+    ``backend``: 'dense' is proxqp.dense (diagonal Hessian), 'sparse' proxqp.sparse on the
+    problem's CSC forms of H, A, C; 'condensed', 'condensed_sparse' and 'condensed_daqp'
+    the inputs-only form (:mod:`.condensed`) with proxqp.dense, proxqp.sparse or DAQP. A
+    ``warm_start`` of the right size starts the solver from its guesses, else from the
+    solver's own. Raises NoSolutionFoundError(problem, solution) unless the solver reports
+    PROXQP_SOLVED (DAQP: DAQP_OPTIMAL).
     """
     n, n_eq, n_in = problem.n_vars, problem.A.shape[0], problem.C_csc.shape[0]
     start = time.perf_counter()
@@ -509,7 +510,9 @@ def solve_qp(
         qp = proxqp.sparse.QP(n, n_eq, n_in)
         H, A, C = problem.H_csc, problem.A_csc, problem.C_csc
     else:
-        raise ControllerError(f"backend must be 'dense' or 'sparse', got {backend!r}")
+        raise ControllerError(
+            f"backend must be one of {', '.join(get_args(QpBackend))}, got {backend!r}"
+        )
     qp.settings.eps_abs = eps_abs
     qp.settings.eps_rel = 0.0
     qp.settings.max_iter = max_iter
