@@ -40,11 +40,12 @@ def heading_reference(
     elif s.heading_policy == "bearing":
         target = bearing
     else:
-        v = np.vstack([ubar[:, :2], ubar[-1:, :2]])
-        speed = np.linalg.norm(v, axis=1)
+        v = np.empty((xbar.shape[0], 2))
+        v[:-1] = ubar[:, :2]
+        v[-1] = ubar[-1, :2]
         travel = np.arctan2(v[:, 1], v[:, 0])
-        target = np.where(speed >= s.heading_min_speed, travel, bearing)
-    near = np.linalg.norm(to_goal, axis=1) <= s.heading_goal_radius
+        target = np.where(_norm2(v) >= s.heading_min_speed, travel, bearing)
+    near = _norm2(to_goal) <= s.heading_goal_radius
     if goal.shape == (3,):
         target = np.where(near, goal[2], target)
     else:
@@ -58,6 +59,12 @@ def heading_reference(
 
 
 _PERIOD = 2.0 * np.pi
+
+
+def _norm2(v: FloatArray) -> FloatArray:
+    """Row norms of v (N,2): np.linalg.norm(v, axis=1), the same bits, without its set-up."""
+    out: FloatArray = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
+    return out
 
 
 def unwrap_towards(theta: float, target: FloatArray) -> FloatArray:

@@ -98,6 +98,7 @@ class MpcCbf:
 
     def __init__(self, settings: ControllerSettings) -> None:
         self.settings = settings
+        self._u_max: FloatArray = np.asarray(settings.u_max, dtype=np.float64)
         self._inputs: FloatArray | None = None
         self._solution: QpSolution | None = None
         self._goal: FloatArray | None = None
@@ -240,9 +241,10 @@ class MpcCbf:
         T = self.settings.horizon
         if self._inputs is None or self._inputs.shape != (T, NU):
             return np.zeros((T, NU))
-        u_max = np.asarray(self.settings.u_max)
-        shifted = np.vstack([self._inputs[1:], self._inputs[-1:]])
-        return np.clip(shifted, -u_max, u_max)
+        shifted = np.empty((T, NU))
+        shifted[:-1] = self._inputs[1:]
+        shifted[-1] = self._inputs[-1]
+        return np.clip(shifted, -self._u_max, self._u_max, out=shifted)
 
     def _warm_start(self, problem: QpProblem, shift: bool) -> QpWarmStart | None:
         """The warm start: zero primal and the previous multipliers.
@@ -274,8 +276,7 @@ class MpcCbf:
         start: float,
         iterations: int,
     ) -> MpcResult:
-        u_max = np.asarray(self.settings.u_max)
-        inputs = np.clip(solution.inputs, -u_max, u_max)
+        inputs = np.clip(solution.inputs, -self._u_max, self._u_max)
         states = rollout(problem.xbar[0], inputs, problem.dt)  # xbar_0 is the pose x_t
         scale = 1.0
         try:

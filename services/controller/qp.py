@@ -142,7 +142,8 @@ class QpProblem:
 
     def objective(self, z: FloatArray) -> float:
         """MPC cost (with slack penalty) at z: 1/2 z'Hz + g'z + cost_offset."""
-        return float(0.5 * z @ (self.H @ z) + self.g @ z + self.cost_offset)
+        # H is diagonal: diag(H) * z is H @ z bit for bit (one nonzero term per row)
+        return float(0.5 * z @ (np.diagonal(self.H) * z) + self.g @ z + self.cost_offset)
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from services.controller.barrier import (
 )
 from services.controller.config import ControllerSettings
 from services.controller.errors import NoSolutionFoundError
-from services.controller.heading import unwrap_towards
+from services.controller.heading import heading_reference, unwrap_towards
 from services.controller.qp import (
     NU,
     NX,
@@ -166,6 +166,55 @@ def test_heading_unwrap_is_bit_identical_to_numpy_unwrap() -> None:
             target = theta + np.cumsum(rng.choice([np.pi, -np.pi, 2 * np.pi, 0.5], target.size))
         plain = np.unwrap(np.concatenate([[theta], target]))[1:]
         assert same_bits(unwrap_towards(theta, target), plain)
+
+
+def reference_heading(
+    s: ControllerSettings,
+    x: np.ndarray,
+    xbar: np.ndarray,
+    ubar: np.ndarray,
+    goal: np.ndarray,
+    aim: np.ndarray | None,
+) -> np.ndarray:
+    """heading_reference as it was before (np.linalg.norm, np.vstack, np.unwrap)."""
+    to_goal = goal[:2] - xbar[:, :2]
+    to_aim = to_goal if aim is None else aim[:2] - xbar[:, :2]
+    bearing = np.arctan2(to_aim[:, 1], to_aim[:, 0])
+    if s.heading_policy == "hold":
+        target = np.full(xbar.shape[0], x[2])
+    elif s.heading_policy == "bearing":
+        target = bearing
+    else:
+        v = np.vstack([ubar[:, :2], ubar[-1:, :2]])
+        speed = np.linalg.norm(v, axis=1)
+        travel = np.arctan2(v[:, 1], v[:, 0])
+        target = np.where(speed >= s.heading_min_speed, travel, bearing)
+    near = np.linalg.norm(to_goal, axis=1) <= s.heading_goal_radius
+    if goal.shape == (3,):
+        target = np.where(near, goal[2], target)
+    else:
+        values = np.concatenate([[x[2]], target])
+        keep = np.concatenate([[True], ~near])
+        last = np.maximum.accumulate(np.where(keep, np.arange(values.size), 0))
+        target = values[last][1:]
+    return np.unwrap(np.concatenate([[float(x[2])], target]))[1:]
+
+
+@pytest.mark.parametrize("policy", ["travel", "bearing", "hold"])
+def test_heading_reference_is_bit_identical_to_the_plain_one(policy: str) -> None:
+    rng = np.random.default_rng(11)
+    for i in range(150):
+        T = int(rng.integers(1, 25))
+        s = ControllerSettings(horizon=T, heading_policy=policy)
+        x = np.array([*rng.uniform(-3, 3, 2), rng.uniform(-9, 9)])
+        ubar = rng.uniform(-0.5, 0.5, size=(T, NU)) * (rng.random((T, 1)) < 0.8)
+        xbar = rollout(x, ubar, s.dt)
+        goal = xbar[int(rng.integers(0, T + 1)), :2] + rng.normal(scale=0.3, size=2)
+        if i % 2:
+            goal = np.array([*goal, rng.uniform(-4, 4)])
+        aim = None if i % 3 else rng.uniform(-3, 3, size=2)
+        got = heading_reference(s, x, xbar, ubar, goal, aim)
+        assert same_bits(got, reference_heading(s, x, xbar, ubar, goal, aim))
 
 
 def operating_points(seed: int, T: int, dt: float) -> tuple[np.ndarray, ...]:
