@@ -17,9 +17,18 @@ step's own QP, side by side, `--repeats` passes; and each solver's repeatability
 different solution histories it gives over heap states with misaligned inputs). Recorded
 as "3" (step / fastest solver) and "3b" (step / fastest solver whose result depends only
 on the QP, the peer a lockstep run can use).
+
+BLAS runs on one thread (``OPENBLAS_NUM_THREADS=1`` unless set): the QPs are small, and on
+this 2-core machine OpenBLAS's spinning worker threads after the condensed peer's matrix
+products slowed whatever was timed next (measured: the condensed ProxSuite dense solve
+4.9 -> 1.4 ms, the step's p99 17 -> 8 ms); the controller's own solvers use no threads.
 """
 
 from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy is imported: see above
 
 import argparse
 import hashlib
