@@ -27,11 +27,13 @@ FIGURES: dict[int, tuple[str, Comparison, float]] = {
     6: ("default stack start-up / slowest single service's start", "<=", 1.5),
     7: ("realtime 10 Hz with the dashboard: steps on time / steps", ">=", 0.99),
 }
-"""figure -> (what, comparison, target); 2 and 4 also have a second row (2b: a real run;
-4b: one object changed)."""
+"""figure -> (what, comparison, target); 2, 3 and 4 also have a second row (2b: a real
+run; 3b: the fastest solver whose result depends only on the QP; 4b: one object
+changed)."""
 
 EXTRA: dict[str, tuple[str, Comparison, float]] = {
     "2b": ("ObjectLibrary/2 bytes per frame of a lockstep narrow_gap run / as /1", "<=", 0.2),
+    "3b": ("MpcCbf.step (T=20) / fastest bit-repeatable solver on the same QPs", "<=", 1.2),
     "4b": ("CBF grid, a frame where one object changed / one plain EDT", "<=", 0.5),
     "7b": ("realtime 10 Hz: frame-to-command p99 / one period", "<", 1.0),
 }
@@ -39,10 +41,11 @@ EXTRA: dict[str, tuple[str, Comparison, float]] = {
 
 def rows() -> list[RatioRow]:
     """The figures in table order, as last recorded."""
-    keys = [(str(k), *v) for k, v in FIGURES.items()]
-    keys.insert(2, ("2b", *EXTRA["2b"]))
-    keys.insert(5, ("4b", *EXTRA["4b"]))
-    keys.append(("7b", *EXTRA["7b"]))
+    keys = []
+    for k, v in FIGURES.items():
+        keys.append((str(k), *v))
+        if f"{k}b" in EXTRA:  # the second row right after its figure
+            keys.append((f"{k}b", *EXTRA[f"{k}b"]))
     return [recorded(key, what, cmp, target) for key, what, cmp, target in keys]
 
 

@@ -37,12 +37,35 @@ def evaluate_barrier(barrier: Barrier, xy: FloatArray) -> tuple[FloatArray, Floa
         raise ControllerError(f"barrier h has shape {h.shape}, expected ({n},)")
     if grad_h.shape != (n, 2):
         raise ControllerError(f"barrier grad_h has shape {grad_h.shape}, expected ({n}, 2)")
-    if not np.all(np.isfinite(h)):
+    if not np.isfinite(h).all():
         raise ControllerError(f"barrier h is not finite at xy={xy[~np.isfinite(h)][0].tolist()}")
-    if not np.all(np.isfinite(grad_h)):
+    if not np.isfinite(grad_h).all():
         bad = ~np.all(np.isfinite(grad_h), axis=1)
         raise ControllerError(f"barrier grad_h is not finite at xy={xy[bad][0].tolist()}")
     return h, grad_h
+
+
+@dataclass(frozen=True, eq=False)
+class BarrierSample:
+    """`evaluate_barrier`'s answer at one point, kept for a later batch that contains it.
+
+    A barrier's value at a point does not depend on the other points of a batch, so the
+    batch need not evaluate the point again.
+    """
+
+    xy: FloatArray
+    """The point (2,) world metres."""
+    h: FloatArray
+    """h there (1,)."""
+    grad_h: FloatArray
+    """grad h there (1,2) (per metre)."""
+
+
+def sample_barrier(barrier: Barrier, xy: FloatArray) -> BarrierSample:
+    """`evaluate_barrier` at the one point xy (2,); raises ControllerError like it."""
+    point = np.array(xy[:2], dtype=np.float64)
+    h, grad_h = evaluate_barrier(barrier, point[None, :])
+    return BarrierSample(point, h, grad_h)
 
 
 @dataclass(frozen=True)

@@ -40,11 +40,12 @@ def heading_reference(
     elif s.heading_policy == "bearing":
         target = bearing
     else:
-        v = np.vstack([ubar[:, :2], ubar[-1:, :2]])
-        speed = np.linalg.norm(v, axis=1)
+        v = np.empty((xbar.shape[0], 2))
+        v[:-1] = ubar[:, :2]
+        v[-1] = ubar[-1, :2]
         travel = np.arctan2(v[:, 1], v[:, 0])
-        target = np.where(speed >= s.heading_min_speed, travel, bearing)
-    near = np.linalg.norm(to_goal, axis=1) <= s.heading_goal_radius
+        target = np.where(_norm2(v) >= s.heading_min_speed, travel, bearing)
+    near = _norm2(to_goal) <= s.heading_goal_radius
     if goal.shape == (3,):
         target = np.where(near, goal[2], target)
     else:
@@ -57,11 +58,31 @@ def heading_reference(
     return unwrap_towards(float(x[2]), target)
 
 
+_PERIOD = 2.0 * np.pi
+
+
+def _norm2(v: FloatArray) -> FloatArray:
+    """Row norms of v (N,2): np.linalg.norm(v, axis=1), the same bits, without its set-up."""
+    out: FloatArray = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
+    return out
+
+
 def unwrap_towards(theta: float, target: FloatArray) -> FloatArray:
     """Target angles unwrapped, each within pi of the one before, from theta.
 
     Each target angle shifted by a multiple of 2 pi to lie within pi of the previous one,
     starting from theta.
     """
-    chain = np.unwrap(np.concatenate([[theta], target]))
-    return chain[1:]
+    # np.unwrap(np.concatenate([[theta], target]))[1:], its steps inlined (same bits,
+    # a quarter of the heading's time went into np.unwrap's generic set-up)
+    if target.size == 0:
+        return target.copy()
+    dd = np.empty(target.shape[0])
+    dd[0] = target[0] - theta
+    np.subtract(target[1:], target[:-1], out=dd[1:])
+    ddmod = np.mod(dd + np.pi, _PERIOD) - np.pi
+    np.copyto(ddmod, np.pi, where=(ddmod == -np.pi) & (dd > 0))
+    correction = ddmod - dd
+    np.copyto(correction, 0.0, where=np.abs(dd) < np.pi)
+    out: FloatArray = target + np.cumsum(correction)
+    return out

@@ -31,7 +31,12 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from services.controller.barrier import Barrier, evaluate_barrier
+from services.controller.barrier import (
+    Barrier,
+    BarrierSample,
+    evaluate_barrier,
+    sample_barrier,
+)
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError, NoSolutionFoundError
 from services.controller.heading import heading_reference
@@ -93,6 +98,7 @@ class MpcCbf:
 
     def __init__(self, settings: ControllerSettings) -> None:
         self.settings = settings
+        self._u_max: FloatArray = np.asarray(settings.u_max, dtype=np.float64)
         self._inputs: FloatArray | None = None
         self._solution: QpSolution | None = None
         self._goal: FloatArray | None = None
@@ -122,12 +128,16 @@ class MpcCbf:
         """
         s = self.settings
         x = np.asarray(x_t, dtype=np.float64)
-        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+        if x.shape != (NX,) or not np.isfinite(x).all():
             raise ControllerError(f"x_t must be 3 finite numbers, got {x.tolist()}")
         g = np.asarray(goal, dtype=np.float64).ravel()
-        if g.shape not in ((2,), (3,)) or not np.all(np.isfinite(g)):
+        if g.shape not in ((2,), (3,)) or not np.isfinite(g).all():
             raise ControllerError(f"goal must be [x, y] or [x, y, theta], got {g.tolist()}")
-        if self._goal is None or self._goal.shape != g.shape or not np.allclose(self._goal, g):
+        if (
+            self._goal is None
+            or self._goal.shape != g.shape
+            or not ((self._goal == g).all() or np.allclose(self._goal, g))
+        ):
             self.reset()
             self._goal = g
         ref = None
@@ -141,17 +151,17 @@ class MpcCbf:
         start = time.perf_counter()
         self._rounds = self._retries = 0
         try:
-            h0 = float(evaluate_barrier(barrier, x[None, :2])[0][0])
+            at_pose = sample_barrier(barrier, x)
         except ControllerError as error:
             return self._fallback(x, barrier, start, 0, f"build: {error}")
-        if h0 < 0.0:
+        if float(at_pose.h[0]) < 0.0:
             return self._recover(x, barrier, start)
         iterations = 0
         qp_status = ""
         if self._inputs is not None:
             try:
                 problem, solution, iterations, qp_status = self._solve(
-                    x, g, self._operating_inputs(), barrier, True, ref, slack=False
+                    x, g, self._operating_inputs(), barrier, at_pose, True, ref, slack=False
                 )
             except ControllerError as error:
                 return self._fallback(x, barrier, start, iterations, f"build: {error}")
@@ -165,13 +175,13 @@ class MpcCbf:
         for attempt in range(1 + s.cold_start_passes):
             try:
                 problem, solution, its, qp_status = self._solve(
-                    x, g, ubar, barrier, attempt == 0, ref, slack=False
+                    x, g, ubar, barrier, at_pose, attempt == 0, ref, slack=False
                 )
                 iterations += its
                 if solution is None:
                     self._retries += 1
                     problem, solution, its, qp_status = self._solve(
-                        x, g, ubar, barrier, attempt == 0, ref, slack=True
+                        x, g, ubar, barrier, at_pose, attempt == 0, ref, slack=True
                     )
                     iterations += its
             except ControllerError as error:
@@ -194,12 +204,15 @@ class MpcCbf:
         goal: FloatArray,
         ubar: FloatArray,
         barrier: Barrier,
+        at_pose: BarrierSample,
         shift: bool,
         reference: FloatArray | None,
         *,
         slack: bool,
     ) -> tuple[QpProblem, QpSolution | None, int, str]:
         """Linearise about ubar (re-simulated from x) and solve the hard or the slack QP.
+
+        ``at_pose`` is the barrier at x, evaluated once per step (xbar_0 = x).
 
         Returns the problem, its solution (None when the solver failed), the iterations
         spent and the solver status. Raises ControllerError if building fails.
@@ -210,7 +223,7 @@ class MpcCbf:
         x_ref[:, :2] = goal[:2] if reference is None else reference
         aim = goal[:2] if reference is None else reference[-1]
         x_ref[:, 2] = heading_reference(s, x, xbar, ubar, goal, aim)
-        problem = build_qp(x, x_ref, xbar, ubar, barrier, s, slack=slack)
+        problem = build_qp(x, x_ref, xbar, ubar, barrier, s, slack=slack, at_start=at_pose)
         try:
             solution = solve_qp(
                 problem,
@@ -228,9 +241,10 @@ class MpcCbf:
         T = self.settings.horizon
         if self._inputs is None or self._inputs.shape != (T, NU):
             return np.zeros((T, NU))
-        u_max = np.asarray(self.settings.u_max)
-        shifted = np.vstack([self._inputs[1:], self._inputs[-1:]])
-        return np.clip(shifted, -u_max, u_max)
+        shifted = np.empty((T, NU))
+        shifted[:-1] = self._inputs[1:]
+        shifted[-1] = self._inputs[-1]
+        return np.clip(shifted, -self._u_max, self._u_max, out=shifted)
 
     def _warm_start(self, problem: QpProblem, shift: bool) -> QpWarmStart | None:
         """The warm start: zero primal and the previous multipliers.
@@ -250,7 +264,7 @@ class MpcCbf:
         w[problem.safety_rows] = _shift_blocks(prev.w[problem.safety_rows], 1)
         if problem.n_slack:
             w[problem.slack_rows] = _shift_blocks(prev.w[problem.slack_rows], 1)
-        if y.shape != (NX * (T + 1),) or w.shape != (problem.C.shape[0],):
+        if y.shape != (NX * (T + 1),) or w.shape != (problem.C_csc.shape[0],):
             return None
         return QpWarmStart(z=np.zeros(problem.n_vars), y=y, w=w)
 
@@ -262,8 +276,7 @@ class MpcCbf:
         start: float,
         iterations: int,
     ) -> MpcResult:
-        u_max = np.asarray(self.settings.u_max)
-        inputs = np.clip(solution.inputs, -u_max, u_max)
+        inputs = np.clip(solution.inputs, -self._u_max, self._u_max)
         states = rollout(problem.xbar[0], inputs, problem.dt)  # xbar_0 is the pose x_t
         scale = 1.0
         try:
