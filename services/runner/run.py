@@ -168,9 +168,9 @@ class Run:
             robot_radius=sc.robot.radius, goal=(goal.x, goal.y), goal_tolerance=sc.goal.tolerance
         )
         self.record = rec
-        self._start_stack()
         bus: Bus | None = None
         try:
+            self._start_stack()
             self._wait_ready()
             bus = open_bus("runner", BusConfig(connect=[f"tcp/127.0.0.1:{self.router_port}"]))
             if self.settings.record:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from schemas.snapshot import SnapshotHeader
+from schemas.snapshot import SnapshotHeader, SnapshotHeaderError
 from services.cli import main
 from services.foundation.scenario import load_scenario
 from services.mapper.integration import ObjectMap
@@ -69,3 +69,12 @@ def test_up_tells_the_mapper_its_scenario_and_checks_a_resume(tmp_path: Path) ->
     with pytest.raises(SystemExit) as exc:
         mapper_sets("default", [*own, *sets], "")
     assert corridor in str(exc.value) and narrow in str(exc.value)
+
+
+def test_a_run_refused_before_its_stack_starts_closes_its_api_client(tmp_path: Path) -> None:
+    snap = snapshot_of(tmp_path / "corridor.msgpack", "corridor")
+    run = Run(RunSettings(scenario="narrow_gap", out=tmp_path / "out", resume_map=snap))
+    with pytest.raises(SnapshotHeaderError, match="refusing to resume"):
+        run.execute()
+    assert run.supervisor._http.is_closed
+    assert run.stack is None  # nothing was started
