@@ -94,6 +94,13 @@ class DashboardSettings(BaseModel):
         "(latched) when it starts; its own 'Load scenario' reset sets it, so the reset "
         "stack drives to the new scenario's goal",
     )
+    classes: str | None = Field(
+        None,
+        min_length=1,
+        description="class table file (TOML, schemas/classes.py) that 'Load scenario' checks "
+        "a scenario against, the simulator's; None = the one the scenario's "
+        "settings.classes names, else the shipped table",
+    )
     status_timeout: float = Field(
         3.0, gt=0.0, le=60.0, description="a status older than this is shown as stale, s"
     )

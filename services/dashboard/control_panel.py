@@ -181,7 +181,8 @@ class ControlPanel:
     def load_scenario(self) -> None:
         """Reset the stack to the scenario of the path field, else of the dropdown."""
         chosen = str(self.txt_scenario.value).strip() or str(self.dd_scenario.value)
-        self.actions.send_reset(load_scenario_reset(chosen, int(self.num_seed.value)))
+        reset = load_scenario_reset(chosen, int(self.num_seed.value), classes=self.settings.classes)
+        self.actions.send_reset(reset)
 
     def _slider(
         self, service: str, key: str, label: str, lo: float, hi: float, step: float, value: float

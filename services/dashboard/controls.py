@@ -15,6 +15,7 @@ import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from schemas.classes import ClassTable, ClassTableError, load_class_table
 from schemas.messages import Goal, Reset, SettingsUpdate, SettingValue, SimControl
 from services.dashboard.errors import DashboardError
 from services.dashboard.geometry import ray_floor
@@ -116,21 +117,39 @@ def sim_control(action: str, event: int | None = None) -> SimControl:
     return SimControl(action="trigger_event", event=event)
 
 
-def scenario_goal(name_or_path: str) -> Goal:
+def class_table(path: str | None) -> ClassTable | None:
+    """The class table of file ``path`` (the ``classes`` setting); None for None.
+
+    Raises :class:`DashboardError` naming the file when it does not load.
+    """
+    if path is None:
+        return None
+    try:
+        return load_class_table(path)
+    except ClassTableError as exc:
+        raise DashboardError(f"classes: {exc}") from None
+
+
+def scenario_goal(name_or_path: str, classes: str | None = None) -> Goal:
     """The goal of a scenario (shipped name or path), as the stack's start sends it.
 
+    ``classes``: the class table file the scenario is checked against (the dashboard's
+    ``classes`` setting, the simulator's), None = the scenario's own or the shipped one.
     Raises :class:`DashboardError` naming the file and the offending field when the
     scenario does not load.
     """
+    table = class_table(classes)
     try:
-        sc = load_scenario(name_or_path)
+        sc = load_scenario(name_or_path, table)
     except ScenarioError as exc:
         raise DashboardError(f"scenario: {exc}") from None
     x, y = sc.goal.position[0], sc.goal.position[1]
     return goal_message(x, y, sc.goal.tolerance, sc.goal.heading)
 
 
-def load_scenario_reset(name_or_path: str, seed: int, run_id: str | None = None) -> Reset:
+def load_scenario_reset(
+    name_or_path: str, seed: int, run_id: str | None = None, classes: str | None = None
+) -> Reset:
     """A Reset/1 that loads a scenario into the running stack, checked here first.
 
     The simulator restarts with ``scenario`` (the file's absolute path, so a simulator
@@ -138,14 +157,15 @@ def load_scenario_reset(name_or_path: str, seed: int, run_id: str | None = None)
     its start settings; the dashboard restarts with ``scenario`` set and then publishes
     the scenario's goal (latched), as the stack's start does. A scenario that does not
     load, or a negative seed, is refused before anything is sent, so a typo never resets
-    the stack. ``run_id``: None makes a fresh one (``dashboard-<12 hex>``).
+    the stack. ``run_id``: None makes a fresh one (``dashboard-<12 hex>``). ``classes``:
+    the class table file to check against (:func:`scenario_goal`).
     """
     text = name_or_path.strip()
     if not text:
         raise DashboardError("scenario: empty (a shipped name or a path to a .toml file)")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise DashboardError(f"seed: {seed!r} must be an integer >= 0")
-    scenario_goal(text)
+    scenario_goal(text, classes)
     path = str(scenario_path(text).resolve())
     return Reset(
         run_id=run_id or f"dashboard-{uuid.uuid4().hex[:12]}",

@@ -105,7 +105,7 @@ class DashboardNode:
         if self.settings.scenario is None:
             return
         try:
-            goal = scenario_goal(self.settings.scenario)
+            goal = scenario_goal(self.settings.scenario, self.settings.classes)
         except Exception as exc:  # a file removed since the reset must not stop the server
             self.report_error("scenario", exc)
             return

@@ -198,14 +198,14 @@ class Scenario(_Strict):
 
         Per-service settings this scene implies, as dotted ``--set`` keys: its
         ``[settings.<service>]`` defaults; the class table file (absolute) for the
-        services that read classes (simulator, perception), when it is not the shipped
-        one; and perception's ``color.table`` with every custom object colour of the
-        scene (the colour segmenter's references come from the user's data, never from
-        code).
+        services that read classes (simulator, perception, and the dashboard, which checks
+        a scenario to load against it), when it is not the shipped one; and perception's
+        ``color.table`` with every custom object colour of the scene (the colour
+        segmenter's references come from the user's data, never from code).
         """
         out = {svc: self.settings.service(svc) for svc in SERVICES}
         if self._classes.path is not None:
-            for svc in ("simulator", "perception"):
+            for svc in ("simulator", "perception", "dashboard"):
                 out[svc]["classes"] = str(self._classes.path)
         rows: list[dict[str, Any]] = []
         for obj in self.objects:

@@ -107,7 +107,8 @@ def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) ->
         if table is None:
             return []
         quoted = toml_value(str(Path(classes or "").resolve()))
-        return [f"{svc}.classes={quoted}" for svc in ("simulator", "perception") if svc in names]
+        readers = ("simulator", "perception", "dashboard")
+        return [f"{svc}.classes={quoted}" for svc in readers if svc in names]
     scen = load_scenario(scenario, table)
     out = [f"simulator.scenario={scenario_path(scenario).resolve()}"]
     for svc, values in scen.service_settings().items():

@@ -4,6 +4,7 @@ health, geometry, controls and plots."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -306,6 +307,24 @@ def test_load_scenario_reset_refuses_what_would_not_start_and_names_the_field() 
             load_scenario_reset(name, seed)
     goal = scenario_goal("narrow_gap")
     assert (goal.x, goal.y, goal.tolerance) == (6.0, 0.0, 0.2)
+
+
+def test_load_scenario_checks_against_the_class_table_of_the_stack(tmp_path: Path) -> None:
+    classes = tmp_path / "office.toml"
+    classes.write_text('[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n')
+    scene = tmp_path / "lounge.toml"
+    scene.write_text(
+        'name = "lounge"\n[robot]\nstart = [0.0, 0.0, 0.0]\n[goal]\nposition = [3.0, 0.0]\n'
+        '[[objects]]\nname = "s"\nclass = "sofa"\nsize = [1.0, 0.5, 0.5]\nposition = [1.5, 1.5]\n'
+    )
+    unknown = r"(?s)^scenario: .*objects\[0\]\.class: unknown object class 'sofa'"
+    with pytest.raises(DashboardError, match=unknown):
+        load_scenario_reset(str(scene), 0)  # the shipped table has no sofa
+    reset = load_scenario_reset(str(scene), 0, classes=str(classes))
+    assert reset.settings["dashboard"]["scenario"] == str(scene.resolve())
+    assert scenario_goal(str(scene), str(classes)).x == 3.0
+    with pytest.raises(DashboardError, match=r"^classes:"):
+        load_scenario_reset(str(scene), 0, classes=str(tmp_path / "missing.toml"))
 
 
 # -- panels and plots -------------------------------------------------------------------

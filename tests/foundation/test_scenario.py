@@ -178,7 +178,8 @@ def test_a_scenario_carries_settings_defaults_and_its_class_table(tmp_path: Path
         "classes": str((tmp_path / "office.toml").resolve()),
     }
     assert sets["simulator"] == {"classes": str((tmp_path / "office.toml").resolve())}
-    assert sets["mapper"] == sets["cbf"] == sets["dashboard"] == {}
+    assert sets["dashboard"] == sets["simulator"]  # its "Load scenario" checks against it
+    assert sets["mapper"] == sets["cbf"] == {}
     # the world renders the user class, with its stationarity in the truth
     with SimWorld(scenario, SimulatorSettings(camera=CameraSettings(width=64, height=48))) as w:
         sofa = next(o for o in w.truth().objects if o.name == "box_b")

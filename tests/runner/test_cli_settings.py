@@ -63,10 +63,10 @@ def test_semnav_up_passes_a_class_table(tmp_path: Path) -> None:
     f = tmp_path / "office.toml"
     f.write_text('[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 0.2]\n')
     quoted = f'"{f.resolve()}"'
-    assert {f"simulator.classes={quoted}", f"perception.classes={quoted}"} <= set(
-        scenario_sets("default", None, str(f))
-    )
+    readers = {f"{svc}.classes={quoted}" for svc in ("simulator", "perception", "dashboard")}
+    assert readers <= set(scenario_sets("default", None, str(f)))
     stack = load_stack("default")
     apply_overrides(stack, scenario_sets("default", "corridor", str(f)))
     assert stack.service("perception").set["classes"] == str(f.resolve())
     assert stack.service("simulator").set["classes"] == str(f.resolve())
+    assert stack.service("dashboard").set["classes"] == str(f.resolve())
