@@ -52,7 +52,8 @@ from services.controller.barrier import DiskBarrier
 from services.controller.config import ControllerSettings
 from services.controller.errors import NoSolutionFoundError
 from services.controller.mpc import MpcCbf
-from services.controller.qp import QpProblem, QpWarmStart, build_qp, solve_qp
+from services.controller.qp import QpProblem, QpWarmStart, build_qp
+from services.controller.solve import solve_qp
 
 BARRIER = DiskBarrier(((0.0, 0.0),), (0.5,), slope=3.0, bias=0.75, cutoff=1.8)
 START = np.array([-3.0, 0.05, 0.0])

@@ -40,17 +40,9 @@ from services.controller.barrier import (
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError, NoSolutionFoundError
 from services.controller.heading import heading_reference
-from services.controller.qp import (
-    NU,
-    NX,
-    QpProblem,
-    QpSolution,
-    QpWarmStart,
-    build_qp,
-    rollout,
-    solve_qp,
-)
+from services.controller.qp import NU, NX, QpProblem, QpSolution, QpWarmStart, build_qp, rollout
 from services.controller.recovery import first_step_scale, recovery_command
+from services.controller.solve import solve_qp
 from services.foundation.arrays import FloatArray
 
 MpcStatus = Literal["ok", "slack", "fallback", "recover"]

@@ -1,4 +1,4 @@
-"""Build and solve the linearised MPC-CBF QP (MATH.md section 3), as two separate steps.
+"""Build the linearised MPC-CBF QP (docs/math.md section 3); :mod:`.solve` solves it.
 
 Decision vector (delta variables about an operating trajectory xbar (T+1,3), ubar (T,3)):
 
@@ -12,27 +12,31 @@ problem has slack. Each safety row j gets `+ s_j` on its left side, and the cost
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
-from functools import cached_property, lru_cache
-from typing import Any, Literal, get_args
+from functools import cached_property
+from typing import Literal
 
 import numpy as np
-from proxsuite import proxqp
 from scipy.sparse import csc_matrix
 
 from services.controller.barrier import Barrier, BarrierSample, evaluate_barrier
 from services.controller.config import ControllerSettings
-from services.controller.errors import ControllerError, NoSolutionFoundError
-from services.foundation.arrays import FloatArray, Int32Array, IntArray
+from services.controller.errors import ControllerError
+from services.controller.qp_layout import (
+    NU,
+    NX,
+    CLayout,
+    c_layout_of,
+    c_matrix,
+    equalities,
+    weights_of,
+)
+from services.foundation.arrays import FloatArray
+
+__all__ = ["NU", "NX", "QpBackend", "QpProblem", "QpSolution", "QpWarmStart", "build_qp"]
 
 QpBackend = Literal["dense", "sparse", "condensed", "condensed_sparse", "condensed_daqp"]
 """Solvers of `solve_qp` (the controller's setting offers those a controller may use)."""
-
-NX = 3
-"""State size: x, y (m), theta (rad)."""
-NU = 3
-"""Input size: vx, vy (m/s), omega (rad/s), world frame."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,7 +81,7 @@ class QpProblem:
     c_entries: FloatArray
     """Every structural entry of C in CSC order, exact zeros (and their signs) kept
     (the dense ``C`` is scattered from it)."""
-    c_layout: _Layout
+    c_layout: CLayout
     """Where ``c_entries`` lie in C."""
 
     @cached_property
@@ -189,175 +193,6 @@ class QpSolution:
         return self.status in ("PROXQP_SOLVED", "DAQP_OPTIMAL")
 
 
-@dataclass(frozen=True, eq=False)
-class _Layout:
-    """Where the entries of C lie for one (T, kind, slack), in CSC order; cached.
-
-    Entries that are always 1 (input box, slack columns) are preset in ``template``; the
-    safety-row coefficients go to ``dx_pos`` and ``du_pos`` (cbf) or ``dx_pos`` (state), in
-    the row-major order of their (T,2) arrays.
-    """
-
-    shape: tuple[int, int]
-    rows: Int32Array
-    """Row of each entry (nnz,)."""
-    cols: Int32Array
-    """Column of each entry (nnz,)."""
-    indptr: Int32Array
-    """CSC column pointers (n+1,) when every entry is nonzero."""
-    template: FloatArray
-    """Entry values with the constant ones set and the safety coefficients 0 (nnz,)."""
-    dx_pos: IntArray
-    """Entries of the safety coefficients on dx (2T,): rows k, columns x, y of dx_k (cbf)
-    or of dx_{k+1} (state)."""
-    du_pos: IntArray
-    """Entries of the CBF coefficients on du_k (2T,), empty for state rows."""
-
-
-@lru_cache(maxsize=32)
-def _layout(horizon: int, kind: str, slack: bool) -> _Layout:
-    T = horizon
-    n_dx, n_du, n_s = NX * (T + 1), NU * T, (T if slack else 0)
-    n, m = n_dx + n_du + n_s, n_du + T + n_s
-    k2 = np.repeat(np.arange(T), 2)  # stage of each safety coefficient (row-major (T,2))
-    xy = np.tile(np.arange(2), T)
-    safety_rows = n_du + k2
-    rows = [np.arange(n_du)]  # input box: C[j, n_dx + j] = 1
-    cols = [n_dx + np.arange(n_du)]
-    ones = [n_du]
-    if kind == "cbf":
-        rows += [safety_rows, safety_rows]
-        cols += [NX * k2 + xy, n_dx + NU * k2 + xy]
-    else:
-        rows += [safety_rows]
-        cols += [NX * (k2 + 1) + xy]
-    if slack:
-        s_cols = n_dx + n_du + np.arange(T)
-        rows += [n_du + np.arange(T), n_du + T + np.arange(T)]
-        cols += [s_cols, s_cols]
-        ones += [2 * T]
-    r, c = np.concatenate(rows), np.concatenate(cols)
-    order = np.lexsort((r, c))  # CSC order: by column, then row
-    position = np.empty_like(order)
-    position[order] = np.arange(order.size)  # source entry -> its place in CSC order
-    template = np.zeros(order.size)
-    template[position[:n_du]] = 1.0
-    if slack:
-        template[position[-2 * T :]] = 1.0
-    dx_pos = position[n_du : n_du + 2 * T]
-    du_pos = position[n_du + 2 * T : n_du + 4 * T] if kind == "cbf" else position[:0]
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(c, minlength=n))])
-    layout = _Layout(
-        shape=(m, n),
-        rows=r[order].astype(np.int32),
-        cols=c[order].astype(np.int32),
-        indptr=indptr.astype(np.int32),
-        template=template,
-        dx_pos=dx_pos,
-        du_pos=du_pos,
-    )
-    # rows and indptr stay writable: ProxSuite's sparse init refuses read-only arrays, and
-    # C_csc shares them when every entry is nonzero (nothing writes them)
-    for a in (layout.cols, layout.template, dx_pos, du_pos):
-        a.setflags(write=False)
-    return layout
-
-
-@lru_cache(maxsize=32)
-def _equalities(horizon: int, dt: float, n_vars: int) -> tuple[FloatArray, csc_matrix]:
-    """A (3(T+1), n): dx_0 = .,  dx_{k+1} - dx_k - dt du_k = ., dense (read-only) and CSC.
-
-    Cached: every problem of one horizon shares them (the CSC arrays stay writable because
-    ProxSuite's sparse init refuses read-only ones; nothing writes them).
-    """
-    T = horizon
-    n_dx = NX * (T + 1)
-    A = np.zeros((n_dx, n_vars))
-    A[:, :n_dx] = np.eye(n_dx)
-    A[NX:, : n_dx - NX] -= np.eye(n_dx - NX)
-    A[NX:, n_dx : n_dx + NU * T] = -dt * np.eye(NU * T)
-    A.setflags(write=False)
-    return A, csc_matrix(A)
-
-
-@dataclass(frozen=True, eq=False)
-class _Weights:
-    """The cost's constant parts for one horizon, weights and slack size (read-only, cached)."""
-
-    wx: FloatArray
-    """State weights per stage (T+1,3): Q for k < T, P for k = T."""
-    R: FloatArray
-    """Input weights (3,)."""
-    u_max: FloatArray
-    """Input box half-widths (3,)."""
-    H: FloatArray
-    """2 blkdiag(Q..Q, P, R..R, 2*slack_quadratic*I), dense (n,n)."""
-    H_csc: csc_matrix
-    """H in CSC form."""
-
-
-@lru_cache(maxsize=32)
-def _weights(
-    horizon: int,
-    Q: tuple[float, ...],
-    R: tuple[float, ...],
-    P: tuple[float, ...],
-    u_max: tuple[float, ...],
-    slack_quadratic: float,
-    n_s: int,
-) -> _Weights:
-    T = horizon
-    r = np.asarray(R, dtype=np.float64)
-    wx = np.vstack([np.tile(np.asarray(Q), (T, 1)), np.asarray(P)])  # (T+1,3)
-    h_diag = np.concatenate(
-        [2.0 * wx.ravel(), np.tile(2.0 * r, T), np.full(n_s, 2.0 * slack_quadratic)]
-    )
-    H = np.diag(h_diag)
-    out = _Weights(wx=wx, R=r, u_max=np.asarray(u_max), H=H, H_csc=csc_matrix(H))
-    for a in (wx, r, out.u_max, H):
-        a.setflags(write=False)
-    return out
-
-
-def _c_matrix(layout: _Layout, entries: FloatArray) -> csc_matrix:
-    """C in CSC form from its structural entries, exact zeros dropped.
-
-    csc_matrix(dense) drops them too, so the solver sees the very matrix it saw before.
-    """
-    nonzero = entries != 0.0
-    if nonzero.all():
-        return _csc(entries, layout.rows, layout.indptr, layout.shape)
-    counts = np.bincount(layout.cols[nonzero], minlength=layout.shape[1])
-    indptr = np.zeros(layout.shape[1] + 1, dtype=np.int32)
-    np.cumsum(counts, out=indptr[1:])
-    return _csc(entries[nonzero], layout.rows[nonzero], indptr, layout.shape)
-
-
-_CSC_PROBE = csc_matrix(
-    (np.ones(1), np.zeros(1, dtype=np.int32), np.array([0, 1], dtype=np.int32)), shape=(1, 1)
-)
-_CSC_DIRECT = set(_CSC_PROBE.__dict__) == {"_shape", "maxprint", "data", "indices", "indptr"}
-
-
-def _csc(
-    data: FloatArray, indices: Int32Array, indptr: Int32Array, shape: tuple[int, int]
-) -> csc_matrix:
-    """csc_matrix((data, indices, indptr), shape), without scipy's format checks.
-
-    The builder's arrays are canonical (int32, rows sorted, no duplicates) by construction,
-    and the checks cost 30 us of a ~1 ms step. The matrix is assembled directly only when
-    this scipy's matrices hold exactly these attributes (checked on a probe at import),
-    else by the checked constructor.
-    """
-    if not _CSC_DIRECT:
-        return csc_matrix((data, indices, indptr), shape=shape)
-    M = csc_matrix.__new__(csc_matrix)
-    M.__dict__.update(
-        _shape=shape, maxprint=_CSC_PROBE.maxprint, data=data, indices=indices, indptr=indptr
-    )
-    return M
-
-
 def rollout(x_t: FloatArray, inputs: FloatArray, dt: float) -> FloatArray:
     """Single-integrator states (T+1,3) from x_t (3,) under inputs (T,3): x_{k+1} = x_k + dt u_k."""
     out = np.empty((inputs.shape[0] + 1, NX))
@@ -402,9 +237,9 @@ def build_qp(
 
     n_dx, n_du, n_s = NX * (T + 1), NU * T, (T if slack else 0)
     n = n_dx + n_du + n_s
-    w = _weights(T, settings.Q, settings.R, settings.P, settings.u_max,
+    w = weights_of(T, settings.Q, settings.R, settings.P, settings.u_max,
                  settings.slack_quadratic, n_s)  # fmt: skip
-    layout = _layout(T, settings.controller, slack)
+    layout = c_layout_of(T, settings.controller, slack)
 
     # Barrier at the operating states and at the one-step predictions xbar_k + dt ubar_k.
     xplus = xbar[:-1, :2] + dt * ubar[:, :2]
@@ -428,7 +263,7 @@ def build_qp(
     cost_offset = float(np.sum(wex * ex) + np.sum(ru * ubar))
 
     # Equalities (constant matrix).
-    A, A_csc = _equalities(T, dt, n)
+    A, A_csc = equalities(T, dt, n)
     b = np.concatenate([x_t - xbar[0], (xbar[:-1] + dt * ubar - xbar[1:]).ravel()])
 
     # Inequalities: input box, safety rows, slack >= 0; C's entries in CSC order.
@@ -456,7 +291,7 @@ def build_qp(
         g=g,
         A=A,
         b=b,
-        C_csc=_c_matrix(layout, entries),
+        C_csc=c_matrix(layout, entries),
         l=l,
         u=u,
         cost_offset=cost_offset,
@@ -472,114 +307,6 @@ def build_qp(
         c_entries=entries,
         c_layout=layout,
     )
-
-
-def solve_qp(
-    problem: QpProblem,
-    warm_start: QpWarmStart | None = None,
-    *,
-    max_iter: int = 100,
-    eps_abs: float = 1e-6,
-    backend: QpBackend = "dense",
-) -> QpSolution:
-    """Solve ``problem``, iterations capped, no preconditioning (SI scaled).
-
-    ``backend``: 'dense' is proxqp.dense (diagonal Hessian), 'sparse' proxqp.sparse on the
-    problem's CSC forms of H, A, C; 'condensed', 'condensed_sparse' and 'condensed_daqp'
-    the inputs-only form (:mod:`.condensed`) with proxqp.dense, proxqp.sparse or DAQP. A
-    ``warm_start`` of the right size starts the solver from its guesses, else from the
-    solver's own. Raises NoSolutionFoundError(problem, solution) unless the solver reports
-    PROXQP_SOLVED (DAQP: DAQP_OPTIMAL).
-    """
-    n, n_eq, n_in = problem.n_vars, problem.A.shape[0], problem.C_csc.shape[0]
-    start = time.perf_counter()
-    qp: Any
-    if backend in ("condensed", "condensed_sparse", "condensed_daqp"):
-        from services.controller import condensed
-
-        solve = {
-            "condensed": condensed.solve_condensed,
-            "condensed_sparse": condensed.solve_condensed_sparse,
-            "condensed_daqp": condensed.solve_condensed_daqp,
-        }[backend]
-        z, y, w, status, iters = solve(problem, warm_start, max_iter, eps_abs)
-        return _solution(problem, z, y, w, status, iters, start)
-    if backend == "dense":
-        qp = proxqp.dense.QP(n, n_eq, n_in, False, proxqp.dense.HessianType.Diagonal)
-        H, A, C = problem.H, problem.A, problem.C
-    elif backend == "sparse":
-        qp = proxqp.sparse.QP(n, n_eq, n_in)
-        H, A, C = problem.H_csc, problem.A_csc, problem.C_csc
-    else:
-        raise ControllerError(
-            f"backend must be one of {', '.join(get_args(QpBackend))}, got {backend!r}"
-        )
-    qp.settings.eps_abs = eps_abs
-    qp.settings.eps_rel = 0.0
-    qp.settings.max_iter = max_iter
-    qp.settings.verbose = False
-    use_warm = warm_start is not None and _fits(warm_start, n, n_eq, n_in)
-    if use_warm:
-        qp.settings.initial_guess = proxqp.InitialGuess.WARM_START
-    qp.init(H, problem.g, A, problem.b, C, problem.l, problem.u, compute_preconditioner=False)
-    if use_warm:
-        assert warm_start is not None
-        qp.solve(warm_start.z, warm_start.y, warm_start.w)
-    else:
-        qp.solve()
-    info = qp.results.info
-    return _solution(
-        problem,
-        np.array(qp.results.x, dtype=np.float64),
-        np.array(qp.results.y, dtype=np.float64),
-        np.array(qp.results.z, dtype=np.float64),
-        str(info.status.name),
-        int(info.iter),
-        start,
-    )
-
-
-def _solution(
-    problem: QpProblem,
-    z: FloatArray,
-    y: FloatArray,
-    w: FloatArray,
-    status: str,
-    iters: int,
-    start: float,
-) -> QpSolution:
-    solve_ms = 1e3 * (time.perf_counter() - start)
-    states, inputs = problem.unpack(z)
-    max_slack = float(np.max(z[problem.slack_slice], initial=0.0))
-    finite = bool(np.isfinite(z).all())
-    solution = QpSolution(
-        z=z,
-        y=y,
-        w=w,
-        status=status,
-        iterations=iters,
-        solve_ms=solve_ms,
-        objective=problem.objective(z) if finite else float("nan"),
-        max_slack=max_slack,
-        states=states,
-        inputs=inputs,
-    )
-    if not solution.solved or not finite:
-        raise NoSolutionFoundError(problem, solution)
-    return solution
-
-
-def constraint_violation(problem: QpProblem, z: FloatArray) -> float:
-    """Largest violation of `problem`'s equalities and inequalities at z (0 if feasible)."""
-    eq = np.abs(problem.A @ z - problem.b)
-    cz = problem.C @ z
-    lo = problem.l - cz
-    hi = cz - problem.u
-    return float(max(np.max(eq, initial=0.0), np.max(lo, initial=0.0), np.max(hi, initial=0.0)))
-
-
-def _fits(ws: QpWarmStart, n: int, n_eq: int, n_in: int) -> bool:
-    return ws.z.shape == (n,) and ws.y.shape == (n_eq,) and ws.w.shape == (n_in,)
 
 
 def _as_array(name: str, value: FloatArray, shape: tuple[int, ...]) -> FloatArray:

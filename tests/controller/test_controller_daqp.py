@@ -15,7 +15,8 @@ import numpy as np
 from services.controller.barrier import DiskBarrier, evaluate_barrier
 from services.controller.config import ControllerSettings
 from services.controller.mpc import MpcCbf
-from services.controller.qp import QpWarmStart, constraint_violation, solve_qp
+from services.controller.qp import QpWarmStart
+from services.controller.solve import constraint_violation, solve_qp
 from tests.controller.test_controller_qp import recorded_qps
 
 ROOT = Path(__file__).resolve().parents[2]

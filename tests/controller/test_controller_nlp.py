@@ -10,7 +10,8 @@ from scipy.optimize import minimize
 
 from services.controller.barrier import DiskBarrier
 from services.controller.config import ControllerSettings
-from services.controller.qp import build_qp, rollout, solve_qp
+from services.controller.qp import build_qp, rollout
+from services.controller.solve import solve_qp
 
 T = 6
 SETTINGS = ControllerSettings(horizon=T, gamma_bar=0.3)

@@ -14,14 +14,8 @@ from services.controller.barrier import Barrier, DiskBarrier
 from services.controller.condensed import condense
 from services.controller.config import ControllerSettings
 from services.controller.errors import ControllerError, NoSolutionFoundError
-from services.controller.qp import (
-    QpProblem,
-    QpWarmStart,
-    build_qp,
-    constraint_violation,
-    rollout,
-    solve_qp,
-)
+from services.controller.qp import QpProblem, QpWarmStart, build_qp, rollout
+from services.controller.solve import constraint_violation, solve_qp
 
 LinearFactory = Callable[[tuple[float, float], float], Barrier]
 

@@ -22,16 +22,8 @@ from services.controller.barrier import (
 from services.controller.config import ControllerSettings
 from services.controller.errors import NoSolutionFoundError
 from services.controller.heading import heading_reference, unwrap_towards
-from services.controller.qp import (
-    NU,
-    NX,
-    QpProblem,
-    QpSolution,
-    QpWarmStart,
-    build_qp,
-    rollout,
-    solve_qp,
-)
+from services.controller.qp import NU, NX, QpProblem, QpSolution, QpWarmStart, build_qp, rollout
+from services.controller.solve import solve_qp
 from services.foundation.grid_field import GridField
 
 DISK = DiskBarrier(((0.0, 0.0), (1.5, -1.0)), (0.5, 0.3), slope=3.0, bias=0.75, cutoff=1.8)

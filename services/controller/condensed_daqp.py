@@ -1,0 +1,154 @@
+"""The condensed MPC-CBF QP solved with DAQP (``qp_backend = "condensed_daqp"``).
+
+DAQP is a dual active-set solver in plain C; on the condensed (inputs-only) form
+(:mod:`.condensed`, docs/math.md section 3) it gives the delta form's optimum, and its
+result depends only on the QP (benchmarks/bench_controller.py measures both).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from services.controller.condensed import Parts, tail_sums
+from services.controller.qp import NU, QpProblem, QpWarmStart
+from services.foundation.arrays import FloatArray, IntArray
+
+
+@dataclass(frozen=True, eq=False)
+class _DensePattern:
+    """Where the condensed H and C's safety rows take their values, for one (T, kind, slack).
+
+    Flat indices into the dense (nv,nv) H and (T,nv) safety block; cached.
+    """
+
+    h_flat: IntArray
+    """Entries of H's du block (both triangles): row (j, a), column (i, a)."""
+    h_tail: IntArray
+    """Their flat index into the (T,3) tail sums of the state weights, at max(i, j)."""
+    h_diag: IntArray
+    """Flat indices of H's diagonal (nv,)."""
+    a_alpha: IntArray
+    """Entries of the safety block that are dt alpha_k[a] ..."""
+    a_alpha_src: IntArray
+    """... their flat index into alpha (T,2)."""
+    a_beta: IntArray
+    """Entries that are beta_k[a] (cbf: the row's own du_k) ..."""
+    a_beta_src: IntArray
+    """... their flat index into beta (T,2)."""
+    a_slack: IntArray
+    """Entries that are 1 (a safety row's own slack)."""
+
+
+@lru_cache(maxsize=16)
+def _dense_pattern(horizon: int, kind: str, n_s: int) -> _DensePattern:
+    T, n_du = horizon, NU * horizon
+    nv = n_du + n_s
+    j, i, a = (m.ravel() for m in np.meshgrid(np.arange(T), np.arange(T), np.arange(NU),
+                                                indexing="ij"))  # fmt: skip
+    h_flat = (NU * j + a) * nv + (NU * i + a)
+    h_tail = NU * np.maximum(i, j) + a
+    k, jj, aa = (m.ravel() for m in np.meshgrid(np.arange(T), np.arange(T), np.arange(2),
+                                                 indexing="ij"))  # fmt: skip
+    flat = k * nv + NU * jj + aa
+    src = 2 * k + aa
+    if kind == "cbf":
+        alpha, beta = jj < k, jj == k  # dx_k carries du_j, j < k; du_k acts itself
+    else:
+        alpha, beta = jj <= k, np.zeros_like(jj, dtype=bool)  # dx_{k+1} carries du_j, j <= k
+    a_slack = np.arange(n_s) * nv + n_du + np.arange(n_s)
+    return _DensePattern(
+        h_flat=h_flat,
+        h_tail=h_tail,
+        h_diag=np.arange(nv) * (nv + 1),
+        a_alpha=flat[alpha],
+        a_alpha_src=src[alpha],
+        a_beta=flat[beta],
+        a_beta_src=src[beta],
+        a_slack=a_slack,
+    )
+
+
+DAQP_STATUS = {
+    1: "DAQP_OPTIMAL",
+    2: "DAQP_SOFT_OPTIMAL",
+    -1: "DAQP_INFEASIBLE",
+    -2: "DAQP_CYCLING",
+    -3: "DAQP_UNBOUNDED",
+    -4: "DAQP_ITERATION_LIMIT",
+    -5: "DAQP_NONCONVEX",
+    -6: "DAQP_INITIAL_INFEASIBLE",
+}
+"""DAQP's exit flags by name; only DAQP_OPTIMAL counts as solved."""
+_DAQP_INF = 1e30  # DAQP's infinity
+
+
+def solve_condensed_daqp(
+    problem: QpProblem,
+    warm_start: QpWarmStart | None,
+    max_iter: int,
+    eps_abs: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, str, int]:
+    """Solve the condensed form with DAQP (dual active set); returns z, y, w, status, iters.
+
+    The condensed H, g and the safety rows of C M are assembled from the QP's structure by
+    elementwise operations and running sums only (no matrix products, whose last bits may
+    depend on the BLAS and its threads), as in `solve_condensed_sparse`. The input box and
+    ``s >= 0`` are DAQP's simple bounds on v = [du, s]; the safety rows its general rows.
+    DAQP works in its own plain-C workspace: its result depends only on the QP (measured
+    over heap states, misaligned inputs and processes, benchmarks/bench_controller.py).
+    A warm start's inequality multipliers give DAQP its starting active set (their signs;
+    DAQP's multipliers have ProxSuite's sign convention). ``max_iter`` caps DAQP's
+    active-set changes at no less than 1000 (its own default: an active-set iteration is
+    not a ProxSuite iteration); ``eps_abs`` is its primal tolerance.
+    """
+    import daqp
+
+    q = Parts.of(problem)
+    T, dt, n_dx, n_du, n_s = q.T, q.dt, q.n_dx, q.n_du, q.n_s
+    hd, hx, gx, c, alpha = q.hd, q.hx, q.gx, q.c, q.alpha
+    nv = n_du + n_s
+    layout = problem.c_layout
+    pattern = _dense_pattern(T, problem.kind, n_s)
+
+    H = np.zeros((nv, nv))
+    H.ravel()[pattern.h_flat] = (dt * dt) * tail_sums(hx).ravel()[pattern.h_tail]
+    H.ravel()[pattern.h_diag] += hd[n_dx:]
+    f = problem.g[n_dx:].copy()
+    f[:n_du] += dt * tail_sums(hx * c + gx).ravel()
+    A = np.zeros((T, nv))
+    A.ravel()[pattern.a_alpha] = dt * alpha.ravel()[pattern.a_alpha_src]
+    if problem.kind == "cbf":
+        beta = problem.c_entries[layout.du_pos]
+        A.ravel()[pattern.a_beta] = beta[pattern.a_beta_src]
+        at = c[:T, :2]
+    else:
+        at = c[1:, :2]
+    A.ravel()[pattern.a_slack] = 1.0
+    shift = alpha[:, 0] * at[:, 0] + alpha[:, 1] * at[:, 1]
+    rows = problem.safety_rows
+    box, slack_rows = problem.input_rows, problem.slack_rows
+    upper = np.concatenate([problem.u[box], np.full(n_s + T, _DAQP_INF)])
+    lower = np.concatenate([problem.l[box], np.zeros(n_s), problem.l[rows] - shift])
+
+    lam0 = None
+    n_in = problem.C_csc.shape[0]
+    if warm_start is not None and warm_start.w.shape == (n_in,):
+        w0 = warm_start.w
+        lam0 = np.concatenate([w0[box], w0[slack_rows], w0[rows]])
+    x, _, flag, info = daqp.solve(
+        H, f, A, upper, lower, dual_start=lam0, primal_tol=eps_abs,
+        iter_limit=max(1000, max_iter),
+    )  # fmt: skip
+    v = np.asarray(x, dtype=np.float64)
+    lam = np.asarray(info["lam"], dtype=np.float64)
+    w = np.empty(n_in)
+    w[box] = lam[:n_du]
+    w[slack_rows] = lam[n_du:nv]
+    w[rows] = lam[nv:]
+
+    z, y = q.delta_solution(problem, v, w)
+    status = DAQP_STATUS.get(int(flag), f"DAQP_EXIT_{int(flag)}")
+    return z, y, w, status, int(info["iterations"])
