@@ -349,16 +349,13 @@ def _apply_ranked(
     attaining it comes later in the order (inserting a group into a composed grid).
     With ``ids`` None only h and win are written.
     """
-    y0, y1, x0, x1 = f.wy0, f.wy1, f.wx0, f.wx1
-    if box is not None:
-        y0, y1 = max(y0, box[0]), min(y1, box[1])
-        x0, x1 = max(x0, box[2]), min(x1, box[3])
-        if y0 >= y1 or x0 >= x1:
-            return
-    src = (slice(y0 - f.wy0, y1 - f.wy0), slice(x0 - f.wx0, x1 - f.wx0))
+    cut = f.on(box)
+    if cut is None:
+        return
+    grid, src = cut
     h_i = f.h[src]
-    h_win = h[y0:y1, x0:x1]
-    win_win = win[y0:y1, x0:x1]
+    h_win = h[grid]
+    win_win = win[grid]
     better = np.less(h_i, h_win)
     if ties:
         tie = np.equal(h_i, h_win)
@@ -367,7 +364,5 @@ def _apply_ranked(
             better |= tie
     np.copyto(h_win, h_i, where=better)
     if ids is not None:
-        np.copyto(
-            ids[y0:y1, x0:x1], f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids, where=better
-        )
+        np.copyto(ids[grid], f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids, where=better)
     np.copyto(win_win, q, where=better)

@@ -104,6 +104,23 @@ class GroupField:
     ids: Int32Array | int
     """Object attaining it per cell, or the one id of a one-object group."""
 
+    def on(
+        self, box: tuple[int, int, int, int] | None
+    ) -> tuple[tuple[slice, slice], tuple[slice, slice]] | None:
+        """Its window cut to ``box`` = (y0, y1, x0, x1) of the grid (None: all of it).
+
+        The (rows, cols) slices of the grid and of ``h``/``ids`` there; None when they do
+        not meet.
+        """
+        y0, y1, x0, x1 = self.wy0, self.wy1, self.wx0, self.wx1
+        if box is not None:
+            y0, y1 = max(y0, box[0]), min(y1, box[1])
+            x0, x1 = max(x0, box[2]), min(x1, box[3])
+            if y0 >= y1 or x0 >= x1:
+                return None
+        grid = (slice(y0, y1), slice(x0, x1))
+        return grid, (slice(y0 - self.wy0, y1 - self.wy0), slice(x0 - self.wx0, x1 - self.wx0))
+
 
 Members = list[tuple[int, SurfaceWindow]]
 
@@ -269,19 +286,16 @@ def apply_group(
 
     Only on ``box`` = (y0, y1, x0, x1) of the grid, if given.
     """
-    y0, y1, x0, x1 = f.wy0, f.wy1, f.wx0, f.wx1
-    if box is not None:
-        y0, y1 = max(y0, box[0]), min(y1, box[1])
-        x0, x1 = max(x0, box[2]), min(x1, box[3])
-        if y0 >= y1 or x0 >= x1:
-            return
-    src = (slice(y0 - f.wy0, y1 - f.wy0), slice(x0 - f.wx0, x1 - f.wx0))
+    cut = f.on(box)
+    if cut is None:
+        return
+    grid, src = cut
     h_i = f.h[src]
-    h_win = h[y0:y1, x0:x1]
+    h_win = h[grid]
     better = np.less(h_i, h_win)
     np.copyto(h_win, h_i, where=better)
     np.copyto(
-        object_id[y0:y1, x0:x1],
+        object_id[grid],
         f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids,
         where=better,
     )

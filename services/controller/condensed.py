@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from proxsuite import proxqp
@@ -78,6 +79,43 @@ def condense(problem: QpProblem) -> CondensedQp:
     return CondensedQp(H=Hc, g=gc, C=Cc, l=problem.l - shift, u=problem.u - shift, m0=m0, M=M)
 
 
+def _proxqp_solve(
+    qp: Any,
+    data: tuple[Any, FloatArray, Any, FloatArray, FloatArray],
+    warm_start: QpWarmStart | None,
+    n_dx: int,
+    max_iter: int,
+    eps_abs: float,
+) -> tuple[FloatArray, FloatArray]:
+    """ProxSuite's primal v and inequality multipliers w of a condensed QP.
+
+    ``data = (H, g, C, l, u)``, no equalities; ``qp`` is a proxqp.dense or proxqp.sparse QP.
+    Warm-started with the delta form's multipliers, the condensed QP's residuals can be
+    under eps_abs after 1-2 iterations at a point whose duality gap is ~2 (measured: plans
+    0.3 % above the optimum cost); the gap check (at eps_abs, not ProxSuite's default
+    1e-4) makes it iterate to the optimum.
+    """
+    H, g, C, lo, hi = data
+    n_in = lo.shape[0]
+    qp.settings.eps_abs = eps_abs
+    qp.settings.eps_rel = 0.0
+    qp.settings.max_iter = max_iter
+    qp.settings.verbose = False
+    qp.settings.check_duality_gap = True
+    qp.settings.eps_duality_gap_abs = eps_abs
+    qp.settings.eps_duality_gap_rel = 0.0
+    use_warm = warm_start is not None and warm_start.w.shape == (n_in,)
+    if use_warm:
+        qp.settings.initial_guess = proxqp.InitialGuess.WARM_START
+    qp.init(H, g, None, None, C, lo, hi, compute_preconditioner=False)
+    if use_warm:
+        assert warm_start is not None
+        qp.solve(warm_start.z[n_dx:], np.zeros(0), warm_start.w)
+    else:
+        qp.solve()
+    return np.array(qp.results.x, dtype=np.float64), np.array(qp.results.z, dtype=np.float64)
+
+
 def solve_condensed(
     problem: QpProblem,
     warm_start: QpWarmStart | None,
@@ -95,28 +133,7 @@ def solve_condensed(
     nv, n_in = q.H.shape[0], q.C.shape[0]
     n_dx = NX * (problem.horizon + 1)
     qp = proxqp.dense.QP(nv, 0, n_in, False, proxqp.dense.HessianType.Dense)
-    qp.settings.eps_abs = eps_abs
-    qp.settings.eps_rel = 0.0
-    qp.settings.max_iter = max_iter
-    qp.settings.verbose = False
-    # Warm-started with the delta form's multipliers, the condensed QP's residuals can be
-    # under eps_abs after 1-2 iterations at a point whose duality gap is ~2 (measured: plans
-    # 0.3 % above the optimum cost); the gap check (at eps_abs, not ProxSuite's default
-    # 1e-4) makes it iterate to the optimum.
-    qp.settings.check_duality_gap = True
-    qp.settings.eps_duality_gap_abs = eps_abs
-    qp.settings.eps_duality_gap_rel = 0.0
-    use_warm = warm_start is not None and warm_start.w.shape == (n_in,)
-    if use_warm:
-        qp.settings.initial_guess = proxqp.InitialGuess.WARM_START
-    qp.init(q.H, q.g, None, None, q.C, q.l, q.u, compute_preconditioner=False)
-    if use_warm:
-        assert warm_start is not None
-        qp.solve(warm_start.z[n_dx:], np.zeros(0), warm_start.w)
-    else:
-        qp.solve()
-    v = np.array(qp.results.x, dtype=np.float64)
-    w = np.array(qp.results.z, dtype=np.float64)
+    v, w = _proxqp_solve(qp, (q.H, q.g, q.C, q.l, q.u), warm_start, n_dx, max_iter, eps_abs)
     z = q.m0 + q.M @ v
     # H z + g + A'y + C'w = 0 on the dx rows: A_x' y = -(H z + g + C'w)_x
     r = -(np.diag(problem.H)[:n_dx] * z[:n_dx] + problem.g[:n_dx] + problem.C[:, :n_dx].T @ w)
@@ -341,24 +358,7 @@ def solve_condensed_sparse(
     H = csc_matrix((h_data, pattern.h_indices, pattern.h_indptr), shape=(nv, nv))
     C = csc_matrix((c_data, pattern.c_indices, pattern.c_indptr), shape=(n_in, nv))
     qp = proxqp.sparse.QP(nv, 0, n_in)
-    qp.settings.eps_abs = eps_abs
-    qp.settings.eps_rel = 0.0
-    qp.settings.max_iter = max_iter
-    qp.settings.verbose = False
-    qp.settings.check_duality_gap = True  # see solve_condensed
-    qp.settings.eps_duality_gap_abs = eps_abs
-    qp.settings.eps_duality_gap_rel = 0.0
-    use_warm = warm_start is not None and warm_start.w.shape == (n_in,)
-    if use_warm:
-        qp.settings.initial_guess = proxqp.InitialGuess.WARM_START
-    qp.init(H, g, None, None, C, lo, hi, compute_preconditioner=False)
-    if use_warm:
-        assert warm_start is not None
-        qp.solve(warm_start.z[n_dx:], np.zeros(0), warm_start.w)
-    else:
-        qp.solve()
-    v = np.array(qp.results.x, dtype=np.float64)
-    w = np.array(qp.results.z, dtype=np.float64)
+    v, w = _proxqp_solve(qp, (H, g, C, lo, hi), warm_start, n_dx, max_iter, eps_abs)
 
     z, y = q.delta_solution(problem, v, w)
     return z, y, w, str(qp.results.info.status.name), int(qp.results.info.iter)
