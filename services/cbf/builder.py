@@ -18,6 +18,7 @@ from services.cbf.compose import (
     GroupField,
     Members,
     Window,
+    apply_group,
     grid_params,
     group_distance,
     group_window,
@@ -211,7 +212,7 @@ class GridBuilder:
             ids = self._ids = np.full((ny, nx), -1, dtype=np.int32)
             win = self._win = np.full((ny, nx), -1, dtype=np.int32)
             for q, f in enumerate(new):
-                _apply_ranked(h, ids, win, f, q)
+                apply_group(h, ids, f, rank=(win, q))
             return
         if len(kept_now) == len(new) == len(before):
             return  # the same groups in the same order
@@ -270,7 +271,7 @@ class GridBuilder:
             h[y0:y1, x0:x1] = settings.cutoff
             win[y0:y1, x0:x1] = -1
             for q, f in enumerate(new):
-                _apply_ranked(h, None, win, f, q, box)
+                apply_group(h, None, f, box, rank=(win, q))
             # object ids from the winners: one-object groups by table, others per cell
             np.take(one_id, win[y0:y1, x0:x1] + 1, out=ids[y0:y1, x0:x1])
             for q, f in enumerate(new):
@@ -278,7 +279,7 @@ class GridBuilder:
                     _ids_where_won(ids, win, f, q, box)
         for q, f in enumerate(new):
             if id(f) not in before_ids:
-                _apply_ranked(h, ids, win, f, q, ties=True)
+                apply_group(h, ids, f, rank=(win, q), ties=True)
 
 
 @dataclass(eq=False)
@@ -332,37 +333,3 @@ def _ids_where_won(ids: Int32Array, win: Int32Array, f: GroupField, q: int, box:
             f.ids[y0 - f.wy0 : y1 - f.wy0, x0 - f.wx0 : x1 - f.wx0],
             where=win[y0:y1, x0:x1] == q,
         )
-
-
-def _apply_ranked(
-    h: FloatArray,
-    ids: Int32Array | None,
-    win: Int32Array,
-    f: GroupField,
-    q: int,
-    box: Window | None = None,
-    ties: bool = False,
-) -> None:
-    """:func:`~services.cbf.compose.apply_group` that also records the group's position q.
-
-    With ``ties`` it also takes the cells where it equals the minimum and the group
-    attaining it comes later in the order (inserting a group into a composed grid).
-    With ``ids`` None only h and win are written.
-    """
-    cut = f.on(box)
-    if cut is None:
-        return
-    grid, src = cut
-    h_i = f.h[src]
-    h_win = h[grid]
-    win_win = win[grid]
-    better = np.less(h_i, h_win)
-    if ties:
-        tie = np.equal(h_i, h_win)
-        if tie.any():
-            tie &= win_win > q
-            better |= tie
-    np.copyto(h_win, h_i, where=better)
-    if ids is not None:
-        np.copyto(ids[grid], f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids, where=better)
-    np.copyto(win_win, q, where=better)

@@ -278,13 +278,20 @@ def group_field(
 
 def apply_group(
     h: FloatArray,
-    object_id: Int32Array,
+    object_id: Int32Array | None,
     f: GroupField,
     box: tuple[int, int, int, int] | None = None,
+    *,
+    rank: tuple[Int32Array, int] | None = None,
+    ties: bool = False,
 ) -> None:
     """Step 5 for one group: take its term where it is below the current minimum.
 
-    Only on ``box`` = (y0, y1, x0, x1) of the grid, if given.
+    Only on ``box`` = (y0, y1, x0, x1) of the grid, if given. ``object_id`` None: only h
+    (and the rank) are written. ``rank = (win, q)``: also record the group's position q
+    in the order where it wins (:class:`services.cbf.builder.GridBuilder`); with ``ties``
+    it then also takes the cells where it equals the minimum and the group attaining it
+    comes later in the order (inserting a group into a composed grid).
     """
     cut = f.on(box)
     if cut is None:
@@ -293,12 +300,20 @@ def apply_group(
     h_i = f.h[src]
     h_win = h[grid]
     better = np.less(h_i, h_win)
+    if rank is not None and ties:
+        tie = np.equal(h_i, h_win)
+        if tie.any():
+            tie &= rank[0][grid] > rank[1]
+            better |= tie
     np.copyto(h_win, h_i, where=better)
-    np.copyto(
-        object_id[grid],
-        f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids,
-        where=better,
-    )
+    if object_id is not None:
+        np.copyto(
+            object_id[grid],
+            f.ids[src] if isinstance(f.ids, np.ndarray) else f.ids,
+            where=better,
+        )
+    if rank is not None:
+        np.copyto(rank[0][grid], rank[1], where=better)
 
 
 def grid_params(settings: CbfSettings) -> dict[str, float]:
