@@ -103,8 +103,10 @@ def test_a_frozen_mapper_and_rejected_libraries_hold_the_robot(tmp_path: Path) -
     assert s["qp_status"].get("stale_map", 0) >= 2, s["qp_status"]
 
     # from one control period after the freeze (the command already computed from fresh
-    # input is applied) until the mapper is back, the robot holds
-    t0, t1 = f["injected_sim"] + DT, f["recovered_sim"]
+    # input is applied) until the frame before the mapper is seen back, the robot holds:
+    # the recovery is seen at the first frame after the mapper's first fresh library,
+    # which may be one frame late, so the frame before it may already drive on fresh input
+    t0, t1 = f["injected_sim"] + DT, f["recovered_sim"] - DT
     window = [r for r in rec.truth if t0 - 1e-6 <= r.t <= t1 + 1e-6]
     assert len(window) >= 3, [r.t for r in rec.truth]
     x0, y0 = window[0].x, window[0].y
