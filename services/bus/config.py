@@ -16,7 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from schemas.arrays import DEFAULT_MAX_ARRAY_BYTES
 from schemas.keys import DEFAULT_NAMESPACE
@@ -63,6 +63,10 @@ def check_endpoints(v: list[str]) -> list[str]:
     return v
 
 
+Endpoints = Annotated[list[str], AfterValidator(check_endpoints)]
+"""Zenoh endpoints, each ``<protocol>/<address>`` of a known protocol."""
+
+
 def _both_or_neither(model: BaseModel, first: str, second: str) -> None:
     """Refuse ``model`` when exactly one of the optional fields ``first``, ``second`` is set."""
     if (getattr(model, first) is None) != (getattr(model, second) is None):
@@ -72,65 +76,39 @@ def _both_or_neither(model: BaseModel, first: str, second: str) -> None:
 class BusConfig(BaseModel):
     """How a service joins the bus."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
 
-    mode: Literal["client", "peer", "router"] = Field(
-        "client", description="zenoh session mode; the supervisor runs the one router"
-    )
-    connect: list[str] = Field(
-        default_factory=lambda: [DEFAULT_ENDPOINT], description="zenoh endpoints to connect to"
-    )
-    listen: list[str] = Field(default_factory=list, description="zenoh endpoints to listen on")
-    namespace: str = Field(DEFAULT_NAMESPACE, description="key prefix of every topic")
-    multicast_scouting: bool = Field(
-        False, description="zenoh multicast discovery; off: it would leave loopback"
-    )
-    lease_ms: LeaseMs = Field(
-        1000,
-        description="transport lease, ms: a frozen process's liveliness token disappears "
-        "after about this long (zenoh's default is 10 s)",
-    )
+    mode: Literal["client", "peer", "router"] = "client"
+    """zenoh session mode; the supervisor runs the one router"""
+    connect: Endpoints = Field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    """zenoh endpoints to connect to"""
+    listen: Endpoints = Field(default_factory=list)
+    """zenoh endpoints to listen on"""
+    namespace: str = DEFAULT_NAMESPACE
+    """key prefix of every topic"""
+    multicast_scouting: bool = False
+    """zenoh multicast discovery; off: it would leave loopback"""
+    lease_ms: LeaseMs = 1000
+    """transport lease, ms: a frozen process's liveliness token disappears after about this long
+    (zenoh's default is 10 s)"""
     keep_alive: KeepAlive = 4
-    shared_memory: bool = Field(
-        True,
-        description="let zenoh hand large payloads to processes on the same host "
-        "through shared memory (no effect across hosts; off, a 1.2 MB frame hop over loopback "
-        "TCP takes several times longer)",
-    )
-    shm_pool_mb: int = Field(
-        32,
-        ge=0,
-        le=4096,
-        description="with shared_memory: this bus's own shared-memory pool, "
-        "MB, into which payloads of at least shm_min_bytes are written once and handed to "
-        "zenoh without a further copy (created on the first such payload; 0 = off: zenoh then "
-        "copies each payload into its own pool)",
-    )
-    shm_min_bytes: int = Field(
-        64 * 1024, ge=0, description="smallest payload written to this bus's pool, bytes"
-    )
-    max_array_bytes: int = Field(
-        DEFAULT_MAX_ARRAY_BYTES, gt=0, description="largest array accepted from the wire, bytes"
-    )
-    user: str | None = Field(
-        None, min_length=1, description="zenoh usrpwd authentication user (needs password)"
-    )
-    password: str | None = Field(
-        None,
-        min_length=1,
-        repr=False,
-        description="zenoh usrpwd authentication password (needs user); never printed",
-    )
-    tls_root_ca: Path | None = Field(
-        None,
-        description="CA certificate (PEM) that verifies the router's TLS certificate "
-        "on tls/ endpoints",
-    )
-
-    @field_validator("connect", "listen")
-    @classmethod
-    def _endpoints(cls, v: list[str]) -> list[str]:
-        return check_endpoints(v)
+    shared_memory: bool = True
+    """let zenoh hand large payloads to processes on the same host through shared memory (no effect
+    across hosts; off, a 1.2 MB frame hop over loopback TCP takes several times longer)"""
+    shm_pool_mb: int = Field(32, ge=0, le=4096)
+    """with shared_memory: this bus's own shared-memory pool, MB, into which payloads of at least
+    shm_min_bytes are written once and handed to zenoh without a further copy (created on the first
+    such payload; 0 = off: zenoh then copies each payload into its own pool)"""
+    shm_min_bytes: int = Field(64 * 1024, ge=0)
+    """smallest payload written to this bus's pool, bytes"""
+    max_array_bytes: int = Field(DEFAULT_MAX_ARRAY_BYTES, gt=0)
+    """largest array accepted from the wire, bytes"""
+    user: str | None = Field(None, min_length=1)
+    """zenoh usrpwd authentication user (needs password)"""
+    password: str | None = Field(None, min_length=1, repr=False)
+    """zenoh usrpwd authentication password (needs user); never printed"""
+    tls_root_ca: Path | None = None
+    """CA certificate (PEM) that verifies the router's TLS certificate on tls/ endpoints"""
 
     @model_validator(mode="after")
     def _credentials(self) -> Self:
@@ -147,43 +125,29 @@ class RouterConfig(BaseModel):
     ``--tls-root-ca``). Relative paths are resolved against the stack file's folder.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
 
-    listen: list[str] = Field(
-        default_factory=lambda: [DEFAULT_ENDPOINT], description="endpoints to listen on"
-    )
-    lease_ms: LeaseMs = Field(1000, description="transport lease, ms")
+    listen: Endpoints = Field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    """endpoints to listen on"""
+    lease_ms: LeaseMs = 1000
+    """transport lease, ms"""
     keep_alive: KeepAlive = 4
-    users_file: Path | None = Field(
-        None,
-        description="zenoh usrpwd dictionary file of 'user:password' lines; when set, "
-        "a session without valid credentials cannot open",
-    )
-    user: str | None = Field(
-        None, min_length=1, description="user the supervisor and its services authenticate as"
-    )
-    password_file: Path | None = Field(
-        None, description="file whose first line is that user's password"
-    )
-    tls_certificate: Path | None = Field(
-        None, description="router's TLS certificate (PEM) for its tls/ endpoints"
-    )
-    tls_private_key: Path | None = Field(
-        None, description="router's TLS private key (PEM) for its tls/ endpoints"
-    )
-    tls_root_ca: Path | None = Field(
-        None, description="CA certificate (PEM) the supervisor's services verify the router with"
-    )
-    access_control: dict[str, Any] | None = Field(
-        None,
-        description="zenoh access_control table (enabled, default_permission, rules, "
-        "subjects, policies), given to the router as is",
-    )
-
-    @field_validator("listen")
-    @classmethod
-    def _endpoints(cls, v: list[str]) -> list[str]:
-        return check_endpoints(v)
+    users_file: Path | None = None
+    """zenoh usrpwd dictionary file of 'user:password' lines; when set, a session without valid
+    credentials cannot open"""
+    user: str | None = Field(None, min_length=1)
+    """user the supervisor and its services authenticate as"""
+    password_file: Path | None = None
+    """file whose first line is that user's password"""
+    tls_certificate: Path | None = None
+    """router's TLS certificate (PEM) for its tls/ endpoints"""
+    tls_private_key: Path | None = None
+    """router's TLS private key (PEM) for its tls/ endpoints"""
+    tls_root_ca: Path | None = None
+    """CA certificate (PEM) the supervisor's services verify the router with"""
+    access_control: dict[str, Any] | None = None
+    """zenoh access_control table (enabled, default_permission, rules, subjects, policies), given to
+    the router as is"""
 
     @model_validator(mode="after")
     def _pairs(self) -> Self:

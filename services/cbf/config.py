@@ -19,74 +19,40 @@ class CbfSettings(BaseModel):
     zero-level set, so ``h = -[lambda_s (1 - s) + s] b < 0`` there.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
-    mode: Literal["semantic", "geometric"] = Field(
-        default="semantic",
-        description=(
-            "semantic: slope lambda_c E[v] and bias [lambda_s (1-s) + s] b per object "
-            "(the paper's object-aware CBF); geometric: slope 1 and bias b for every "
-            "object (the paper's non-semantic baseline)."
-        ),
-    )
-    theta_z: float = Field(
-        default=1.0,
-        gt=0.0,
-        le=5.0,
-        description=(
-            "Top of the traversable height band, m: TSDF layers with 0 < z <= theta_z "
-            "enter the 2.5D map. The paper gives no value; 1.0 m covers a 0.5 m-diameter "
-            "base with its RGB-D camera mast, so anything the robot can hit is included."
-        ),
-    )
-    theta_zero: float = Field(
-        default=0.15,
-        gt=0.0,
-        le=1.0,
-        description=(
-            "Zero-level threshold, m: cells with 2.5D |TSDF| <= theta_zero are obstacle "
-            "surface. The mapper's truncation distance must exceed it."
-        ),
-    )
-    cutoff: float = Field(
-        default=1.8, gt=0.0, le=100.0, description="Cutoff theta_cutoff of h (units of h)."
-    )
-    bias: float = Field(default=0.75, ge=0.0, le=10.0, description="Bias b, m.")
-    lambda_c: float = Field(
-        default=3.0, gt=0.0, le=100.0, description="Consistency factor lambda_c (slope scale)."
-    )
-    lambda_s: float = Field(
-        default=2.0,
-        gt=0.0,
-        le=100.0,
-        description="Stationarity factor lambda_s: bias multiplier for likely-dynamic objects.",
-    )
-    resolution: float = Field(
-        default=0.05, gt=0.0, le=1.0, description="Cell size of the 2D grid, m."
-    )
-    margin: float = Field(
-        default=3.0,
-        gt=0.0,
-        le=50.0,
-        description=(
-            "Grid extent beyond the xy footprint of every object's voxel grid, m. Must "
-            "reach the cutoff contour of a slope-1 object, theta_zero + cutoff + bias "
-            "(2.70 m with the paper's values), so the geometric CBF and every semantic "
-            "object with lambda_c E[v] >= 1 (>= 1.2 for s = 0) reach the cutoff inside "
-            "the grid. Beyond the grid the sampler holds the border value."
-        ),
-    )
-    max_cells: int = Field(
-        default=4_000_000,
-        gt=0,
-        description="Largest accepted 2D grid, cells (4e6 = 100 m x 100 m at 5 cm).",
-    )
-    max_object_voxels: int = Field(
-        default=16_000_000, gt=0, description="Largest accepted TSDF of one object, voxels."
-    )
-    max_voxel_size: float = Field(
-        default=1.0, gt=0.0, description="Largest accepted voxel size of an object TSDF, m."
-    )
+    mode: Literal["semantic", "geometric"] = "semantic"
+    """semantic: slope lambda_c E[v] and bias [lambda_s (1-s) + s] b per object (the paper's
+    object-aware CBF); geometric: slope 1 and bias b for every object (the paper's non-semantic
+    baseline)."""
+    theta_z: float = Field(default=1.0, gt=0.0, le=5.0)
+    """Top of the traversable height band, m: TSDF layers with 0 < z <= theta_z enter the 2.5D map.
+    The paper gives no value; 1.0 m covers a 0.5 m-diameter base with its RGB-D camera mast, so
+    anything the robot can hit is included."""
+    theta_zero: float = Field(default=0.15, gt=0.0, le=1.0)
+    """Zero-level threshold, m: cells with 2.5D |TSDF| <= theta_zero are obstacle surface. The
+    mapper's truncation distance must exceed it."""
+    cutoff: float = Field(default=1.8, gt=0.0, le=100.0)
+    """Cutoff theta_cutoff of h (units of h)."""
+    bias: float = Field(default=0.75, ge=0.0, le=10.0)
+    """Bias b, m."""
+    lambda_c: float = Field(default=3.0, gt=0.0, le=100.0)
+    """Consistency factor lambda_c (slope scale)."""
+    lambda_s: float = Field(default=2.0, gt=0.0, le=100.0)
+    """Stationarity factor lambda_s: bias multiplier for likely-dynamic objects."""
+    resolution: float = Field(default=0.05, gt=0.0, le=1.0)
+    """Cell size of the 2D grid, m."""
+    margin: float = Field(default=3.0, gt=0.0, le=50.0)
+    """Grid extent beyond the xy footprint of every object's voxel grid, m. Must reach the cutoff
+    contour of a slope-1 object, theta_zero + cutoff + bias (2.70 m with the paper's values), so the
+    geometric CBF and every semantic object with lambda_c E[v] >= 1 (>= 1.2 for s = 0) reach the
+    cutoff inside the grid. Beyond the grid the sampler holds the border value."""
+    max_cells: int = Field(default=4_000_000, gt=0)
+    """Largest accepted 2D grid, cells (4e6 = 100 m x 100 m at 5 cm)."""
+    max_object_voxels: int = Field(default=16_000_000, gt=0)
+    """Largest accepted TSDF of one object, voxels."""
+    max_voxel_size: float = Field(default=1.0, gt=0.0)
+    """Largest accepted voxel size of an object TSDF, m."""
 
     @model_validator(mode="after")
     def _margin_fits_cutoff_contour(self) -> Self:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Self
+from typing import Self, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -37,15 +37,30 @@ LIVE_KEYS = frozenset(
 """Top-level settings a SettingsUpdate may change at runtime (``prior`` with its sub-keys)."""
 
 
+_View = TypeVar("_View", bound=BaseModel)
+
+
+def _view(model: type[_View], source: BaseModel, **renames: str) -> _View:
+    """``model`` built from the same-named fields of ``source``.
+
+    ``renames`` maps a field of ``model`` to the field of ``source`` it is taken from.
+    """
+    return model(**{name: getattr(source, renames.get(name, name)) for name in model.model_fields})
+
+
 class PriorSettings(BaseModel):
     """Gaussian-Beta prior of a newly spawned object (MATH.md section 1)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
 
-    mu: float = Field(0.0, description="Prior mean of the geometric change l, metres.")
-    sigma: float = Field(0.5, gt=0.0, description="Prior standard deviation of l, metres.")
-    alpha: float = Field(2.0, gt=0.0, description="Prior Beta alpha (consistent counts).")
-    beta: float = Field(1.0, gt=0.0, description="Prior Beta beta (inconsistent counts).")
+    mu: float = 0.0
+    """Prior mean of the geometric change l, metres."""
+    sigma: float = Field(0.5, gt=0.0)
+    """Prior standard deviation of l, metres."""
+    alpha: float = Field(2.0, gt=0.0)
+    """Prior Beta alpha (consistent counts)."""
+    beta: float = Field(1.0, gt=0.0)
+    """Prior Beta beta (inconsistent counts)."""
 
 
 class TsdfGeometry(BaseModel):
@@ -55,287 +70,192 @@ class TsdfGeometry(BaseModel):
     (:attr:`MapperSettings.tsdf`), or what a snapshot stored for an object.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
-    voxel_size: float = Field(gt=0.0, description="voxel edge, metres")
-    truncation: float = Field(gt=0.0, description="truncation distance, metres")
-    truncation_behind: float = Field(gt=0.0, description="band fused behind a surface, metres")
-    max_weight: float = Field(gt=0.0, description="cap on a voxel's integration weight")
-    freeze_weight: float = Field(ge=1.0, description="observations freezing a reference voxel")
-    max_voxels: int = Field(gt=0, description="largest grid the volume may grow to, voxels")
+    voxel_size: float = Field(gt=0.0)
+    """voxel edge, metres"""
+    truncation: float = Field(gt=0.0)
+    """truncation distance, metres"""
+    truncation_behind: float = Field(gt=0.0)
+    """band fused behind a surface, metres"""
+    max_weight: float = Field(gt=0.0)
+    """cap on a voxel's integration weight"""
+    freeze_weight: float = Field(ge=1.0)
+    """observations freezing a reference voxel"""
+    max_voxels: int = Field(gt=0)
+    """largest grid the volume may grow to, voxels"""
 
 
 class FilterSettings(BaseModel):
     """What the consistency filter updates with (a view of :class:`MapperSettings`)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
-    tau: float = Field(gt=0.0, description="spread of Delta for an unchanged object, metres")
-    delta_max: float = Field(gt=0.0, description="half-width of the outlier density, metres")
-    counter_cap: float = Field(gt=1.0, description="cap on max(alpha, beta)")
-    k_semantic: float = Field(ge=0.0, description="weight of the semantic evidence")
-    forced_delta: float = Field(description="Delta of the forced outlier update, metres")
-    forced_tau: float = Field(gt=0.0, description="tau of the forced outlier update, metres")
+    tau: float = Field(gt=0.0)
+    """spread of Delta for an unchanged object, metres"""
+    delta_max: float = Field(gt=0.0)
+    """half-width of the outlier density, metres"""
+    counter_cap: float = Field(gt=1.0)
+    """cap on max(alpha, beta)"""
+    k_semantic: float = Field(ge=0.0)
+    """weight of the semantic evidence"""
+    forced_delta: float
+    """Delta of the forced outlier update, metres"""
+    forced_tau: float = Field(gt=0.0)
+    """tau of the forced outlier update, metres"""
 
 
 class DeltaSettings(BaseModel):
     """What Delta is measured with (a view of :class:`MapperSettings`: its ``delta``)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
-    delta_max: float = Field(gt=0.0, description="cap on a distance term, metres")
-    depth_range: float = Field(gt=0.0, description="depth beyond this is not seen, metres")
-    occlusion_margin: float = Field(ge=0.0, description="occlusion tolerance, metres")
-    max_points: int = Field(ge=1, description="segment points used (evenly strided)")
-    min_points: int = Field(ge=1, description="least points for the forward term")
-    min_voxels: int = Field(ge=1, description="least visible voxels for the reverse term")
+    delta_max: float = Field(gt=0.0)
+    """cap on a distance term, metres"""
+    depth_range: float = Field(gt=0.0)
+    """depth beyond this is not seen, metres"""
+    occlusion_margin: float = Field(ge=0.0)
+    """occlusion tolerance, metres"""
+    max_points: int = Field(ge=1)
+    """segment points used (evenly strided)"""
+    min_points: int = Field(ge=1)
+    """least points for the forward term"""
+    min_voxels: int = Field(ge=1)
+    """least visible voxels for the reverse term"""
 
 
 class MapperSettings(BaseModel):
     """Everything the mapper core can be tuned with. Lengths in metres."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
 
     # --- consistency filter (POCD) ---
-    tau: float = Field(
-        0.03,
-        gt=0.0,
-        le=1.0,
-        description=(
-            "Frame-to-frame spread of Delta for an unchanged object, metres (a steady bias is "
-            "absorbed by the filter's mean mu). Delta averages the TSDF residual over about a "
-            "thousand points, so the per-point depth noise (0.01 m, or 0.01 m per metre of "
-            "range) averages out to millimetres; what remains is view dependent: the "
-            "quantisation of 5 cm voxels (about 1 cm as the view changes) and localisation "
-            "error (1-2 cm), together about 2-3 cm. A 0.5 m displacement gives Delta of "
-            "about 0.2 m, some 7 tau away, so mu cannot drift to it. POCD's 0.2 m was tuned "
-            "for a RealSense with SLAM drift in a warehouse."
-        ),
-    )
-    delta_max: float = Field(
-        4.0, gt=0.0, description="Half-width of the uniform outlier density U(Delta), metres."
-    )
-    theta_stat: float = Field(
-        0.4, ge=0.0, le=1.0, description="Objects with E[v] below this are removed."
-    )
-    min_updates_before_pruning: int = Field(
-        2, ge=0, description="An object is pruned only after more than this many updates."
-    )
-    prior: PriorSettings = Field(
-        default_factory=PriorSettings, description="Prior of spawned objects."
-    )
-    counter_cap: float = Field(
-        25.0, gt=1.0, description="Cap on max(alpha, beta); both are scaled down to keep E[v]."
-    )
-    k_semantic: float = Field(
-        3.0, ge=0.0, description="Weight k of the semantic evidence when it applies (table)."
-    )
-    forced_delta: float = Field(
-        100.0, description="Delta of the forced outlier update (POCD's released code), metres."
-    )
-    forced_tau: float = Field(1e-5, gt=0.0, description="tau of the forced outlier update, metres.")
+    tau: float = Field(0.03, gt=0.0, le=1.0)
+    """Frame-to-frame spread of Delta for an unchanged object, metres (a steady bias is absorbed by
+    the filter's mean mu). Delta averages the TSDF residual over about a thousand points, so the
+    per-point depth noise (0.01 m, or 0.01 m per metre of range) averages out to millimetres; what
+    remains is view dependent: the quantisation of 5 cm voxels (about 1 cm as the view changes) and
+    localisation error (1-2 cm), together about 2-3 cm. A 0.5 m displacement gives Delta of about
+    0.2 m, some 7 tau away, so mu cannot drift to it. POCD's 0.2 m was tuned for a RealSense with
+    SLAM drift in a warehouse."""
+    delta_max: float = Field(4.0, gt=0.0)
+    """Half-width of the uniform outlier density U(Delta), metres."""
+    theta_stat: float = Field(0.4, ge=0.0, le=1.0)
+    """Objects with E[v] below this are removed."""
+    min_updates_before_pruning: int = Field(2, ge=0)
+    """An object is pruned only after more than this many updates."""
+    prior: PriorSettings = Field(default_factory=PriorSettings)
+    """Prior of spawned objects."""
+    counter_cap: float = Field(25.0, gt=1.0)
+    """Cap on max(alpha, beta); both are scaled down to keep E[v]."""
+    k_semantic: float = Field(3.0, ge=0.0)
+    """Weight k of the semantic evidence when it applies (table)."""
+    forced_delta: float = 100.0
+    """Delta of the forced outlier update (POCD's released code), metres."""
+    forced_tau: float = Field(1e-5, gt=0.0)
+    """tau of the forced outlier update, metres."""
 
     # --- association ---
-    weight_centroid: float = Field(
-        1.0, ge=0.0, description="Association cost per metre of centroid distance."
-    )
-    weight_semantic: float = Field(
-        1000.0, ge=0.0, description="Association cost of a class mismatch (never matched)."
-    )
-    centroid_gate: float = Field(
-        0.9, gt=0.0, description="Largest centroid distance that may be associated, metres."
-    )
-    cutoff_cost: float = Field(
-        3.6, gt=0.0, description="Assignments costing more than this are dropped."
-    )
+    weight_centroid: float = Field(1.0, ge=0.0)
+    """Association cost per metre of centroid distance."""
+    weight_semantic: float = Field(1000.0, ge=0.0)
+    """Association cost of a class mismatch (never matched)."""
+    centroid_gate: float = Field(0.9, gt=0.0)
+    """Largest centroid distance that may be associated, metres."""
+    cutoff_cost: float = Field(3.6, gt=0.0)
+    """Assignments costing more than this are dropped."""
 
     # --- TSDF ---
-    voxel_size: float = Field(0.05, gt=0.0, le=1.0, description="TSDF voxel edge, metres.")
-    truncation: float = Field(
-        0.25,
-        gt=0.0,
-        description=(
-            "TSDF truncation distance, metres; a whole number of voxels (default 5) and above "
-            "the CBF's theta_zero = 0.15 m, or every observed voxel would count as surface."
-        ),
-    )
-    truncation_behind: float = Field(
-        0.1,
-        gt=0.0,
-        description=(
-            "How far behind a measured surface voxels are fused as inside, metres (<= "
-            "truncation). Short, because a ray crossing a box's corner is inside it only "
-            "briefly; the CBF needs only the outside band."
-        ),
-    )
-    grid_padding: float = Field(
-        0.35,
-        ge=0.0,
-        description=(
-            "Free-space margin kept around an object's points in its grid, metres; observed "
-            "free space there is what reveals a moved object."
-        ),
-    )
-    max_weight: float = Field(
-        64.0, gt=0.0, description="Cap on the per-voxel integration weight (adaptivity)."
-    )
-    freeze_weight: float = Field(
-        10.0,
-        ge=1.0,
-        description=(
-            "Observations after which a voxel of an object's reference reconstruction (what "
-            "Delta is measured against) stops changing; the live map keeps averaging."
-        ),
-    )
-    max_voxels_per_object: int = Field(
-        4_000_000, gt=0, description="Largest grid an object may grow to, voxels."
-    )
-    depth_range: float = Field(3.0, gt=0.0, description="Depth beyond this is ignored, metres.")
-    min_segment_points: int = Field(
-        50,
-        ge=1,
-        description=(
-            "Segments with fewer points within depth_range are ignored (no spawn, no update)."
-        ),
-    )
-    min_delta_points: int = Field(
-        50, ge=1, description="Least points for Delta's forward term to count."
-    )
-    min_delta_voxels: int = Field(
-        10, ge=1, description="Least visible surface voxels for Delta's reverse term to count."
-    )
-    max_delta_points: int = Field(
-        1500, ge=10, description="Segment points used for Delta (evenly strided), count."
-    )
+    voxel_size: float = Field(0.05, gt=0.0, le=1.0)
+    """TSDF voxel edge, metres."""
+    truncation: float = Field(0.25, gt=0.0)
+    """TSDF truncation distance, metres; a whole number of voxels (default 5) and above the CBF's
+    theta_zero = 0.15 m, or every observed voxel would count as surface."""
+    truncation_behind: float = Field(0.1, gt=0.0)
+    """How far behind a measured surface voxels are fused as inside, metres (<= truncation). Short,
+    because a ray crossing a box's corner is inside it only briefly; the CBF needs only the outside
+    band."""
+    grid_padding: float = Field(0.35, ge=0.0)
+    """Free-space margin kept around an object's points in its grid, metres; observed free space
+    there is what reveals a moved object."""
+    max_weight: float = Field(64.0, gt=0.0)
+    """Cap on the per-voxel integration weight (adaptivity)."""
+    freeze_weight: float = Field(10.0, ge=1.0)
+    """Observations after which a voxel of an object's reference reconstruction (what Delta is
+    measured against) stops changing; the live map keeps averaging."""
+    max_voxels_per_object: int = Field(4_000_000, gt=0)
+    """Largest grid an object may grow to, voxels."""
+    depth_range: float = Field(3.0, gt=0.0)
+    """Depth beyond this is ignored, metres."""
+    min_segment_points: int = Field(50, ge=1)
+    """Segments with fewer points within depth_range are ignored (no spawn, no update)."""
+    min_delta_points: int = Field(50, ge=1)
+    """Least points for Delta's forward term to count."""
+    min_delta_voxels: int = Field(10, ge=1)
+    """Least visible surface voxels for Delta's reverse term to count."""
+    max_delta_points: int = Field(1500, ge=10)
+    """Segment points used for Delta (evenly strided), count."""
 
     # --- forced outlier visibility ---
-    visible_min_fraction: float = Field(
-        0.3,
-        gt=0.0,
-        le=1.0,
-        description=(
-            "An unassociated object gets the forced outlier update when at least this fraction "
-            "of its surface voxels is visible (in frustum, in range, not occluded)."
-        ),
-    )
-    visible_min_voxels: int = Field(
-        20, ge=1, description="... and at least this many surface voxels are visible."
-    )
-    occlusion_margin: float = Field(
-        0.1,
-        ge=0.0,
-        description=(
-            "A surface voxel counts as occluded when the measured depth at its pixel is "
-            "nearer than its depth by more than this, metres."
-        ),
-    )
+    visible_min_fraction: float = Field(0.3, gt=0.0, le=1.0)
+    """An unassociated object gets the forced outlier update when at least this fraction of its
+    surface voxels is visible (in frustum, in range, not occluded)."""
+    visible_min_voxels: int = Field(20, ge=1)
+    """... and at least this many surface voxels are visible."""
+    occlusion_margin: float = Field(0.1, ge=0.0)
+    """A surface voxel counts as occluded when the measured depth at its pixel is nearer than its
+    depth by more than this, metres."""
 
     # --- persistence ---
-    snapshot_every: int = Field(
-        50,
-        ge=1,
-        description=(
-            "Write a whole snapshot every this many integrated frames; the journal holds "
-            "the inputs in between."
-        ),
-    )
-    snapshot_path: Path = Field(
-        Path("var/mapper/library.msgpack"),
-        description=(
-            "Snapshot file (written atomically), relative to the working directory unless "
-            "absolute; its journal is the same name with '.journal' appended. Restored on "
-            "start only when it belongs to this run (run_id): a restart after a crash."
-        ),
-    )
-    journal: bool = Field(
-        True,
-        description=(
-            "Journal every input between snapshots, so that a killed mapper comes back with "
-            "everything but at most the frame it was integrating."
-        ),
-    )
-    run_id: str = Field(
-        "",
-        max_length=128,
-        description=(
-            "Id of this stack start: snapshots and journal carry it, and a restarting "
-            "mapper restores only its own run's. Empty: the supervisor's SEMNAV_STACK_ID "
-            "(one per stack start, the same for every restart); none when not under a "
-            "supervisor (every start is a new run)."
-        ),
-    )
-    scenario: str = Field(
-        "",
-        max_length=200,
-        description=(
-            "Identity of the scenario mapped (schemas.snapshot.scenario_identity, given by "
-            "whoever starts the stack; empty: unknown). Written into snapshots; a resume "
-            "from a snapshot of another scenario is refused."
-        ),
-    )
-    resume_from: Path | None = Field(
-        None,
-        description=(
-            "Start from this snapshot of an earlier run (and its journal) instead of an "
-            "empty map; it must be of the same scenario. Without it a new run starts empty."
-        ),
-    )
+    snapshot_every: int = Field(50, ge=1)
+    """Write a whole snapshot every this many integrated frames; the journal holds the inputs in
+    between."""
+    snapshot_path: Path = Field(Path("var/mapper/library.msgpack"))
+    """Snapshot file (written atomically), relative to the working directory unless absolute; its
+    journal is the same name with '.journal' appended. Restored on start only when it belongs to
+    this run (run_id): a restart after a crash."""
+    journal: bool = True
+    """Journal every input between snapshots, so that a killed mapper comes back with everything but
+    at most the frame it was integrating."""
+    run_id: str = Field("", max_length=128)
+    """Id of this stack start: snapshots and journal carry it, and a restarting mapper restores only
+    its own run's. Empty: the supervisor's SEMNAV_STACK_ID (one per stack start, the same for every
+    restart); none when not under a supervisor (every start is a new run)."""
+    scenario: str = Field("", max_length=200)
+    """Identity of the scenario mapped (schemas.snapshot.scenario_identity, given by whoever starts
+    the stack; empty: unknown). Written into snapshots; a resume from a snapshot of another scenario
+    is refused."""
+    resume_from: Path | None = None
+    """Start from this snapshot of an earlier run (and its journal) instead of an empty map; it must
+    be of the same scenario. Without it a new run starts empty."""
 
     # --- bus shell ---
-    key_every: int = Field(
-        20,
-        ge=1,
-        le=100_000,
-        description=(
-            "A key library (every object's TSDF) every this many libraries, count; in "
-            "between, ObjectLibrary/2 deltas carry only the TSDFs that changed. 1: every "
-            "library is a key library."
-        ),
-    )
-    observation_queue: int = Field(
-        16,
-        ge=1,
-        le=1024,
-        description=(
-            "Observations buffered while the loop is busy, count. In lockstep one is in "
-            "flight; in realtime a loop that falls behind drops the oldest (counted)."
-        ),
-    )
+    key_every: int = Field(20, ge=1, le=100_000)
+    """A key library (every object's TSDF) every this many libraries, count; in between,
+    ObjectLibrary/2 deltas carry only the TSDFs that changed. 1: every library is a key library."""
+    observation_queue: int = Field(16, ge=1, le=1024)
+    """Observations buffered while the loop is busy, count. In lockstep one is in flight; in
+    realtime a loop that falls behind drops the oldest (counted)."""
 
     @property
     def tsdf(self) -> TsdfGeometry:
         """The geometry of a newly spawned object's TSDF volume."""
-        return TsdfGeometry(
-            voxel_size=self.voxel_size,
-            truncation=self.truncation,
-            truncation_behind=self.truncation_behind,
-            max_weight=self.max_weight,
-            freeze_weight=self.freeze_weight,
-            max_voxels=self.max_voxels_per_object,
-        )
+        return _view(TsdfGeometry, self, max_voxels="max_voxels_per_object")
 
     @property
     def filter(self) -> FilterSettings:
         """The settings of the consistency filter's updates."""
-        return FilterSettings(
-            tau=self.tau,
-            delta_max=self.delta_max,
-            counter_cap=self.counter_cap,
-            k_semantic=self.k_semantic,
-            forced_delta=self.forced_delta,
-            forced_tau=self.forced_tau,
-        )
+        return _view(FilterSettings, self)
 
     @property
     def delta(self) -> DeltaSettings:
         """The settings of Delta's measurement."""
-        return DeltaSettings(
-            delta_max=self.delta_max,
-            depth_range=self.depth_range,
-            occlusion_margin=self.occlusion_margin,
-            max_points=self.max_delta_points,
-            min_points=self.min_delta_points,
-            min_voxels=self.min_delta_voxels,
+        return _view(
+            DeltaSettings,
+            self,
+            max_points="max_delta_points",
+            min_points="min_delta_points",
+            min_voxels="min_delta_voxels",
         )
 
     @model_validator(mode="after")

@@ -20,17 +20,16 @@ class FaultSpec(BaseModel):
     service delays every message it publishes by ``ms`` ms for ``seconds`` s of wall time.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
 
-    at: float = Field(
-        ge=0.0, le=3600.0, description="inject once the recorded sim time reaches this, s"
-    )
+    at: float = Field(ge=0.0, le=3600.0)
+    """inject once the recorded sim time reaches this, s"""
     service: ServiceName
     action: Literal["kill", "freeze", "delay"]
-    seconds: float | None = Field(
-        None, gt=0.0, le=600.0, description="freeze/delay: length, s of wall time"
-    )
-    ms: int | None = Field(None, ge=1, le=60_000, description="delay: per message, ms")
+    seconds: float | None = Field(None, gt=0.0, le=600.0)
+    """freeze/delay: length, s of wall time"""
+    ms: int | None = Field(None, ge=1, le=60_000)
+    """delay: per message, ms"""
 
     @model_validator(mode="after")
     def _fields_of_action(self) -> FaultSpec:
@@ -61,51 +60,47 @@ class RunSettings(BaseModel):
     field given explicitly (``semnav run --gamma``) wins over the scenario.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
 
-    scenario: str = Field(description="shipped scenario name or path of a scenario file")
-    map: Literal["semantic", "geometric"] = Field("semantic", description="CBF mode")
-    controller: Literal["cbf", "state"] = Field("cbf", description="MPC-CBF or classic MPC")
-    planner: Literal["on", "off"] = Field(
-        "on",
-        description="global planner: on (the controller follows its path) or off "
-        "(local MPC-CBF toward the goal only, the paper's setting)",
-    )
-    gamma: GammaBar = Field(0.1, description="gamma_bar of the DCBF constraint")
+    scenario: str
+    """shipped scenario name or path of a scenario file"""
+    map: Literal["semantic", "geometric"] = "semantic"
+    """CBF mode"""
+    controller: Literal["cbf", "state"] = "cbf"
+    """MPC-CBF or classic MPC"""
+    planner: Literal["on", "off"] = "on"
+    """global planner: on (the controller follows its path) or off (local MPC-CBF toward the goal
+    only, the paper's setting)"""
+    gamma: GammaBar = 0.1
+    """gamma_bar of the DCBF constraint"""
     clock: Literal["lockstep", "realtime"] = "lockstep"
     seed: int = Field(0, ge=0)
-    max_time: float = Field(60.0, gt=0.0, description="simulated time limit, s")
-    out: Path = Field(Path("runs/latest"), description="output directory")
-    resume_map: Path | None = Field(
-        None,
-        description="start the mapper from this snapshot of an earlier run of the same "
-        "scenario (default: an empty map)",
-    )
-    dashboard: bool = Field(False, description="also start the dashboard")
-    record: bool = Field(False, description="also record the wire into run.mcap")
-    figures: Literal["all", "top_down"] = Field(
-        "all",
-        description="figures written at the end: all (top_down.png, regions.png, "
-        "consistency.png) or only top_down.png (an evaluation: the other two cost most of "
-        "an episode's bookkeeping)",
-    )
-    stop_on_collision: bool = Field(True, description="end the run at the first collision")
-    wall_timeout: float = Field(
-        900.0, gt=0.0, description="give up after this much wall time, s (a stuck stack)"
-    )
-    ready_timeout: float = Field(120.0, gt=0.0, description="stack start-up limit, s")
-    classes: Path | None = Field(
-        None,
-        description="class table file (schemas/classes.py) for simulator and "
-        "perception; None = the scenario's settings.classes, else the shipped table",
-    )
-    set: dict[str, dict[str, str | int | float | bool | list[Any]]] = Field(
-        default_factory=dict, description="extra per-service settings: {service: {key: value}}"
-    )
-    faults: list[FaultSpec] = Field(
-        default_factory=list, description="faults to inject, by sim time (see FaultSpec)"
-    )
-    progress: ProgressSettings = Field(
-        default_factory=ProgressSettings,
-        description="when a run that makes no progress ends 'stuck' (services.runner.progress)",
-    )
+    max_time: float = Field(60.0, gt=0.0)
+    """simulated time limit, s"""
+    out: Path = Field(Path("runs/latest"))
+    """output directory"""
+    resume_map: Path | None = None
+    """start the mapper from this snapshot of an earlier run of the same scenario (default: an empty
+    map)"""
+    dashboard: bool = False
+    """also start the dashboard"""
+    record: bool = False
+    """also record the wire into run.mcap"""
+    figures: Literal["all", "top_down"] = "all"
+    """figures written at the end: all (top_down.png, regions.png, consistency.png) or only
+    top_down.png (an evaluation: the other two cost most of an episode's bookkeeping)"""
+    stop_on_collision: bool = True
+    """end the run at the first collision"""
+    wall_timeout: float = Field(900.0, gt=0.0)
+    """give up after this much wall time, s (a stuck stack)"""
+    ready_timeout: float = Field(120.0, gt=0.0)
+    """stack start-up limit, s"""
+    classes: Path | None = None
+    """class table file (schemas/classes.py) for simulator and perception; None = the scenario's
+    settings.classes, else the shipped table"""
+    set: dict[str, dict[str, str | int | float | bool | list[Any]]] = Field(default_factory=dict)
+    """extra per-service settings: {service: {key: value}}"""
+    faults: list[FaultSpec] = Field(default_factory=list)
+    """faults to inject, by sim time (see FaultSpec)"""
+    progress: ProgressSettings = Field(default_factory=ProgressSettings)
+    """when a run that makes no progress ends 'stuck' (services.runner.progress)"""

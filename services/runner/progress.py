@@ -31,21 +31,12 @@ HELD = frozenset({"stale_input", "stale_map", "no_map", "no_goal"})
 class ProgressSettings(BaseModel):
     """The progress rule of a run (see the module docstring)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
 
-    stuck_after: float = Field(
-        10.0,
-        gt=0.0,
-        le=3600.0,
-        description="simulated s of driving without progress after which the run ends 'stuck'",
-    )
-    min_progress: float = Field(
-        0.05,
-        gt=0.0,
-        le=10.0,
-        description="m: the distance to the goal must fall this far below its best to count "
-        "as progress",
-    )
+    stuck_after: float = Field(10.0, gt=0.0, le=3600.0)
+    """simulated s of driving without progress after which the run ends 'stuck'"""
+    min_progress: float = Field(0.05, gt=0.0, le=10.0)
+    """m: the distance to the goal must fall this far below its best to count as progress"""
 
 
 def _wrap(a: float) -> float:

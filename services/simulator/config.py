@@ -12,26 +12,30 @@ Sigma = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
 class _Settings(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(
+        extra="forbid", validate_assignment=True, use_attribute_docstrings=True
+    )
 
 
 class CameraSettings(_Settings):
     """The RGB-D camera on the robot (pinhole, square pixels, OpenCV frame)."""
 
-    width: int = Field(320, ge=16, le=640, description="image width, px")
-    height: int = Field(240, ge=12, le=480, description="image height, px")
-    hfov_deg: float = Field(
-        69.0, gt=10.0, lt=150.0, description="horizontal field of view, deg (D435 colour: 69)"
-    )
-    near: float = Field(0.1, gt=0.0, le=1.0, description="nearest return, m (< far)")
-    far: float = Field(10.0, gt=1.0, le=50.0, description="farthest return (max range), m")
-    mount_x: float = Field(
-        0.2, ge=-0.5, le=0.5, description="camera ahead of the base centre, base frame x, m"
-    )
-    mount_height: float = Field(0.4, gt=0.0, le=2.0, description="camera above the floor, m")
-    pitch_deg: float = Field(
-        0.0, ge=-45.0, le=45.0, description="downward tilt of the optical axis, deg"
-    )
+    width: int = Field(320, ge=16, le=640)
+    """image width, px"""
+    height: int = Field(240, ge=12, le=480)
+    """image height, px"""
+    hfov_deg: float = Field(69.0, gt=10.0, lt=150.0)
+    """horizontal field of view, deg (D435 colour: 69)"""
+    near: float = Field(0.1, gt=0.0, le=1.0)
+    """nearest return, m (< far)"""
+    far: float = Field(10.0, gt=1.0, le=50.0)
+    """farthest return (max range), m"""
+    mount_x: float = Field(0.2, ge=-0.5, le=0.5)
+    """camera ahead of the base centre, base frame x, m"""
+    mount_height: float = Field(0.4, gt=0.0, le=2.0)
+    """camera above the floor, m"""
+    pitch_deg: float = Field(0.0, ge=-45.0, le=45.0)
+    """downward tilt of the optical axis, deg"""
 
     @property
     def vfov_deg(self) -> float:
@@ -51,63 +55,63 @@ class OdometrySettings(_Settings):
     ``N(0, reading_sigma_theta)`` (e.g. camera/odometry time offset, encoder jitter).
     """
 
-    trans_mult_sigma: Sigma = Field(0.02, description="relative, 1")
-    rot_mult_sigma: Sigma = Field(0.02, description="relative, 1")
-    trans_add_sigma: Sigma = Field(0.002, description="m / sqrt(s)")
-    rot_add_sigma: Sigma = Field(0.002, description="rad / sqrt(s)")
-    reading_sigma_xy: Sigma = Field(
-        0.0, description="per-reading position error, each of x and y, m"
-    )
-    reading_sigma_theta: Sigma = Field(0.0, description="per-reading heading error, rad")
+    trans_mult_sigma: Sigma = 0.02
+    """relative, 1"""
+    rot_mult_sigma: Sigma = 0.02
+    """relative, 1"""
+    trans_add_sigma: Sigma = 0.002
+    """m / sqrt(s)"""
+    rot_add_sigma: Sigma = 0.002
+    """rad / sqrt(s)"""
+    reading_sigma_xy: Sigma = 0.0
+    """per-reading position error, each of x and y, m"""
+    reading_sigma_theta: Sigma = 0.0
+    """per-reading heading error, rad"""
 
 
 class VelocityLimits(_Settings):
     """Symmetric clip of each commanded world-frame velocity component."""
 
-    vx_max: float = Field(0.5, gt=0.0, le=5.0, description="|vx| limit, m/s")
-    vy_max: float = Field(0.5, gt=0.0, le=5.0, description="|vy| limit, m/s")
-    omega_max: float = Field(1.0, gt=0.0, le=10.0, description="|omega| limit, rad/s")
+    vx_max: float = Field(0.5, gt=0.0, le=5.0)
+    """|vx| limit, m/s"""
+    vy_max: float = Field(0.5, gt=0.0, le=5.0)
+    """|vy| limit, m/s"""
+    omega_max: float = Field(1.0, gt=0.0, le=10.0)
+    """|omega| limit, rad/s"""
 
 
 class SimulatorSettings(_Settings):
     """Everything the simulator needs besides its scenario file."""
 
-    scenario: str = Field("corridor", min_length=1, description="shipped name or path to TOML")
-    classes: str | None = Field(
-        None,
-        min_length=1,
-        description="class table file (TOML, schemas/classes.py); None = "
-        "the one the scenario's settings.classes names, else the shipped table",
-    )
-    clock: Literal["lockstep", "realtime"] = Field(
-        "lockstep", description="lockstep: step on the command for the last frame; realtime"
-    )
-    dt: float = Field(0.2, gt=0.0, le=1.0, description="simulated time per step, s")
-    rate: float = Field(
-        5.0, gt=0.0, le=100.0, description="realtime mode: steps per wall-clock second, Hz"
-    )
+    scenario: str = Field("corridor", min_length=1)
+    """shipped name or path to TOML"""
+    classes: str | None = Field(None, min_length=1)
+    """class table file (TOML, schemas/classes.py); None = the one the scenario's settings.classes
+    names, else the shipped table"""
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    """lockstep: step on the command for the last frame; realtime"""
+    dt: float = Field(0.2, gt=0.0, le=1.0)
+    """simulated time per step, s"""
+    rate: float = Field(5.0, gt=0.0, le=100.0)
+    """realtime mode: steps per wall-clock second, Hz"""
     camera: CameraSettings = Field(default_factory=CameraSettings)
-    renderer: Literal["tiny", "egl"] = Field(
-        "tiny",
-        description="tiny: TinyRenderer (faster here at 320x240); egl: the EGL plugin, "
-        "falls back to tiny if it cannot load",
-    )
-    depth_noise_sigma: float = Field(0.01, ge=0.0, le=0.5, description="Gaussian depth noise, m")
+    renderer: Literal["tiny", "egl"] = "tiny"
+    """tiny: TinyRenderer (faster here at 320x240); egl: the EGL plugin, falls back to tiny if it
+    cannot load"""
+    depth_noise_sigma: float = Field(0.01, ge=0.0, le=0.5)
+    """Gaussian depth noise, m"""
     odometry: OdometrySettings = Field(default_factory=OdometrySettings)
     limits: VelocityLimits = Field(default_factory=VelocityLimits)
-    seed: int = Field(0, ge=0, description="seeds depth noise and odometry drift")
-    contact_tolerance: float = Field(
-        1e-3, ge=0.0, le=0.05, description="clearance at or below which the robot is in contact, m"
-    )
-    command_timeout: float = Field(
-        0.5, gt=0.0, le=10.0, description="realtime: a command older than this is zero, s"
-    )
-    lockstep_timeout: float = Field(
-        2.0, gt=0.0, le=60.0, description="lockstep: wait this long for the command, then step"
-    )
-    max_time: float = Field(120.0, gt=0.0, description="simulated time of the timeout end, s")
-    start_paused: bool = Field(
-        False,
-        description="wait for SimControl resume before the first frame (experiments "
-        "start the clock once every service is up and the goal is out)",
-    )
+    seed: int = Field(0, ge=0)
+    """seeds depth noise and odometry drift"""
+    contact_tolerance: float = Field(1e-3, ge=0.0, le=0.05)
+    """clearance at or below which the robot is in contact, m"""
+    command_timeout: float = Field(0.5, gt=0.0, le=10.0)
+    """realtime: a command older than this is zero, s"""
+    lockstep_timeout: float = Field(2.0, gt=0.0, le=60.0)
+    """lockstep: wait this long for the command, then step"""
+    max_time: float = Field(120.0, gt=0.0)
+    """simulated time of the timeout end, s"""
+    start_paused: bool = False
+    """wait for SimControl resume before the first frame (experiments start the clock once every
+    service is up and the goal is out)"""
