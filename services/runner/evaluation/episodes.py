@@ -32,6 +32,17 @@ STUCK_WINDOW = 10.0
 STUCK_DISTANCE = 0.25
 """m of net displacement"""
 
+PATH_MEASURES = (
+    "time_to_goal",
+    "path_length",
+    "path_efficiency",
+    "min_clearance_static",
+    "min_clearance_dynamic",
+    "min_clearance_wall",
+)
+"""Columns of what an episode's path measured (empty where it has no value)."""
+FALLBACK_STEPS = ("slack_steps", "fallback_steps", "recover_steps", "stale_steps")
+"""Columns counting the steps the controller spent in each of its fallbacks."""
 COLUMNS = (
     "episode",
     "scene",
@@ -42,16 +53,8 @@ COLUMNS = (
     "end_reason",
     "reached_goal",
     "collisions",
-    "time_to_goal",
-    "path_length",
-    "path_efficiency",
-    "min_clearance_static",
-    "min_clearance_dynamic",
-    "min_clearance_wall",
-    "slack_steps",
-    "fallback_steps",
-    "recover_steps",
-    "stale_steps",
+    *PATH_MEASURES,
+    *FALLBACK_STEPS,
     "steps",
     "score",
     "shortest_path",

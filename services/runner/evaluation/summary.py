@@ -8,7 +8,7 @@ from itertools import combinations
 from statistics import median
 from typing import Any
 
-from services.runner.evaluation.episodes import END_REASONS
+from services.runner.evaluation.episodes import END_REASONS, FALLBACK_STEPS, PATH_MEASURES
 from services.runner.evaluation.stats import (
     bootstrap_mean,
     mcnemar,
@@ -17,19 +17,7 @@ from services.runner.evaluation.stats import (
 )
 
 Row = dict[str, Any]
-MEANS = (
-    "time_to_goal",
-    "path_length",
-    "path_efficiency",
-    "min_clearance_static",
-    "min_clearance_dynamic",
-    "min_clearance_wall",
-    "score",
-    "slack_steps",
-    "fallback_steps",
-    "recover_steps",
-    "stale_steps",
-)
+MEANS = (*PATH_MEASURES, "score", *FALLBACK_STEPS)
 
 
 def number(v: Any) -> float | None:
