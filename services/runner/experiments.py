@@ -78,6 +78,33 @@ Section = tuple[list[str], dict[str, Any]]
 """Markdown lines of a report section, and its numbers (for experiments.json and tests)."""
 
 
+def _outcome_table(heading: str, names: tuple[str, str, str], rows: list[str]) -> list[str]:
+    """A section's heading and its table of runs, one run a row (:func:`_outcome_row`).
+
+    The columns: the run's case, whether and when it reached the goal, two clearances
+    and its QP statuses; ``names`` names the case's column and the two clearances'.
+    """
+    case, first, second = names
+    return [
+        heading,
+        "",
+        f"| {case} | reached | time to goal [s] | {first} | {second} | QP statuses |",
+        "|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+def _outcome_row(
+    case: str, summary: dict[str, Any], clearances: tuple[float | None, float | None]
+) -> str:
+    """One run's row of an :func:`_outcome_table` (its run.json ``summary``; clearances m)."""
+    first, second = clearances
+    return (
+        f"| {case} | {summary['reached_goal']} | {_fmt(summary['time_to_goal'], 1)} | "
+        f"{_fmt(first)} | {_fmt(second)} | {summary['qp_status']} |"
+    )
+
+
 def experiment_1(run: RunFn, out: Path, base: RunSettings) -> Section:
     """Experiment 1: the drawer's regions against its consistency (static, then dynamic)."""
     dyn = relabelled("corridor", "drawer", "drawer_wheeled", out / "scenarios")
@@ -134,14 +161,8 @@ def experiment_1(run: RunFn, out: Path, base: RunSettings) -> Section:
 
 def experiment_2(run: RunFn, out: Path, base: RunSettings) -> Section:
     """Experiment 2: the ``gamma_bar`` sweep on ``corridor``."""
-    md = [
-        "## 2. `gamma_bar` sweep (`corridor`)",
-        "",
-        "| gamma_bar | reached | time to goal [s] | min clearance to drawer [m] | "
-        "min clearance to walls [m] | QP statuses |",
-        "|---|---|---|---|---|---|",
-    ]
     facts: dict[str, Any] = {}
+    rows: list[str] = []
     for g in GAMMAS:
         o = run(f"e2_gamma_{g}", base.model_copy(update={"scenario": "corridor", "gamma": g}))
         s = o.summary
@@ -153,29 +174,25 @@ def experiment_2(run: RunFn, out: Path, base: RunSettings) -> Section:
             "walls": walls,
             "collisions": s["collisions"],
         }
-        md.append(
-            f"| {g} | {s['reached_goal']} | {_fmt(s['time_to_goal'], 1)} | "
-            f"{_fmt(mc.get('drawer'))} | {_fmt(walls)} | {s['qp_status']} |"
-        )
+        rows.append(_outcome_row(str(g), s, (mc.get("drawer"), walls)))
+    md = _outcome_table(
+        "## 2. `gamma_bar` sweep (`corridor`)",
+        ("gamma_bar", "min clearance to drawer [m]", "min clearance to walls [m]"),
+        rows,
+    )
     md += ["", "Paths: " + ", ".join(f"[gamma {g}](e2_gamma_{g}/top_down.png)" for g in GAMMAS), ""]
     return md, facts
 
 
 def experiment_3(run: RunFn, out: Path, base: RunSettings) -> Section:
     """Experiment 3: ``narrow_gap`` with the three controllers at gamma_bar = 0.03."""
-    md = [
-        "## 3. Three controllers through `narrow_gap` (gamma_bar = 0.03)",
-        "",
-        "| controller | reached | time to goal [s] | clearance to likely-dynamic (left) [m] "
-        "| clearance to likely-static (right) [m] | QP statuses |",
-        "|---|---|---|---|---|---|",
-    ]
     cases = (
         ("object-aware MPC-CBF", "semantic", "cbf"),
         ("naive MPC-CBF", "geometric", "cbf"),
         ("classic MPC", "geometric", "state"),
     )
     facts: dict[str, Any] = {}
+    rows: list[str] = []
     for label, mode, ctl in cases:
         o = run(
             f"e3_{mode}_{ctl}",
@@ -192,11 +209,16 @@ def experiment_3(run: RunFn, out: Path, base: RunSettings) -> Section:
             "static": mc.get("drawer_right"),
             "collisions": s["collisions"],
         }
-        md.append(
-            f"| {label} | {s['reached_goal']} | {_fmt(s['time_to_goal'], 1)} | "
-            f"{_fmt(mc.get('drawer_left'))} | {_fmt(mc.get('drawer_right'))} | "
-            f"{s['qp_status']} |"
-        )
+        rows.append(_outcome_row(label, s, (mc.get("drawer_left"), mc.get("drawer_right"))))
+    md = _outcome_table(
+        "## 3. Three controllers through `narrow_gap` (gamma_bar = 0.03)",
+        (
+            "controller",
+            "clearance to likely-dynamic (left) [m]",
+            "clearance to likely-static (right) [m]",
+        ),
+        rows,
+    )
     md += ["", " ".join(f"![{m}-{c}](e3_{m}_{c}/top_down.png)" for _, m, c in cases), ""]
     return md, facts
 
