@@ -46,11 +46,13 @@ from foxglove.messages import (
     FrameTransform,
     PosesInFrame,
     RawImage,
+    Timestamp,
     Vector3,
 )
 
 from schemas.library import LibraryAssembler
 from schemas.messages import (
+    CameraInfo,
     CbfGrid,
     Frame,
     GroundTruth,
@@ -79,28 +81,28 @@ from services.recorder.viewer_map import grid_views, library_views, path_views, 
 # --- sensor -----------------------------------------------------------------------------
 
 
+def _camera_image(
+    cam: CameraInfo, ts: Timestamp, encoding: str, pixel_bytes: int, data: bytes
+) -> RawImage:
+    """One image of camera ``cam`` (frame ``camera``), ``data`` row by row."""
+    return RawImage(
+        timestamp=ts,
+        frame_id=CAMERA,
+        width=cam.width,
+        height=cam.height,
+        encoding=encoding,
+        step=pixel_bytes * cam.width,
+        data=data,
+    )
+
+
 def frame_views(f: Frame) -> list[View]:
     """RGB and depth images, the calibration and the camera mount of one frame."""
     cam, ts = f.camera, stamp(f.stamp)
     w, h = cam.width, cam.height
-    rgb = RawImage(
-        timestamp=ts,
-        frame_id=CAMERA,
-        width=w,
-        height=h,
-        encoding="rgb8",
-        step=3 * w,
-        data=np.ascontiguousarray(f.rgb).tobytes(),
-    )
-    depth = RawImage(
-        timestamp=ts,
-        frame_id=CAMERA,
-        width=w,
-        height=h,
-        encoding="32FC1",
-        step=4 * w,
-        data=np.ascontiguousarray(f.depth, dtype="<f4").tobytes(),
-    )
+    rgb = _camera_image(cam, ts, "rgb8", 3, np.ascontiguousarray(f.rgb).tobytes())
+    depth_f32 = np.ascontiguousarray(f.depth, dtype="<f4")
+    depth = _camera_image(cam, ts, "32FC1", 4, depth_f32.tobytes())
     k = [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
     p = [cam.fx, 0.0, cam.cx, 0.0, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
     calib = CameraCalibration(
