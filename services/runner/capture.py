@@ -9,7 +9,10 @@ figures); it knows how a run ends as far as the bus shows it (the simulator's
 from __future__ import annotations
 
 import time
-from typing import TypeVar
+from dataclasses import fields
+from typing import Any, TypeVar
+
+from pydantic import BaseModel
 
 from schemas.keys import CBF_GRID, CMD_VEL, PATH, POSE, SIM_EVENTS, SIM_TRUTH
 from schemas.messages import ObjectLibrary
@@ -42,6 +45,19 @@ def _cut_tail(rows: list[R], last: int) -> list[R]:
     while i > 0 and rows[i - 1].frame_seq > last:
         i -= 1
     return rows[:i]
+
+
+Row = TypeVar("Row", TruthRow, CommandRow, PoseRow, LibraryRow, ObjectRow)
+
+
+def _row(cls: type[Row], msg: BaseModel, **given: Any) -> Row:
+    """The record row ``cls`` of ``msg`` (a wire message, or one object of a library).
+
+    Each field is the one ``given``, else the message's field of the same name (``t``:
+    its ``stamp``, simulation time s); the values are the message's own, not copies.
+    """
+    rest = [f.name for f in fields(cls) if f.name not in given]
+    return cls(**given, **{n: getattr(msg, "stamp" if n == "t" else n) for n in rest})
 
 
 def _changed(before: dict[int, float] | None, after: dict[int, float] | None) -> bool:
@@ -113,15 +129,12 @@ class RunCapture:
                 )
                 continue
             rec.truth.append(
-                TruthRow(
-                    t=t.stamp,
-                    frame_seq=t.frame_seq,
+                _row(
+                    TruthRow,
+                    t,
                     x=t.robot.x,
                     y=t.robot.y,
                     theta=t.robot.theta,
-                    collisions=t.collisions,
-                    clearance=t.clearance,
-                    wall_time=t.wall_time,
                     boxes={
                         o.name: (o.position[0], o.position[1], o.heading, o.size[0], o.size[1])
                         for o in t.objects
@@ -129,57 +142,26 @@ class RunCapture:
                 )
             )
         for c in self.cmds.drain():
-            rec.commands.append(
-                CommandRow(
-                    t=c.stamp,
-                    frame_seq=c.frame_seq,
-                    vx=c.vx,
-                    vy=c.vy,
-                    omega=c.omega,
-                    status=c.status,
-                    solve_ms=c.solve_ms,
-                    h=c.h,
-                    wall_time=c.wall_time,
-                )
-            )
+            rec.commands.append(_row(CommandRow, c))
             self.last_status = c.status
             if c.frame_seq >= 0:
                 self._status_of.setdefault(c.frame_seq, c.status)
                 self._cmd_frame = max(self._cmd_frame, c.frame_seq)
         for p in self.poses.drain():
-            rec.poses.append(
-                PoseRow(
-                    t=p.stamp,
-                    frame_seq=p.frame_seq,
-                    x=p.x,
-                    y=p.y,
-                    theta=p.theta,
-                    wall_time=p.wall_time,
-                )
-            )
+            rec.poses.append(_row(PoseRow, p))
         for lib in self.libraries.drain():  # every library: a restored one is followed fast
             rec.libraries.append(
-                LibraryRow(
-                    t=lib.stamp,
-                    frame_seq=lib.frame_seq,
-                    wall_time=lib.wall_time,
-                    source=lib.source,
+                _row(
+                    LibraryRow,
+                    lib,
                     ids=tuple(o.id for o in lib.objects),
                     objects={o.id: (o.n_observations, o.consistency) for o in lib.objects},
                 )
             )
-            for o in lib.objects:
-                rec.objects.append(
-                    ObjectRow(
-                        t=lib.stamp,
-                        id=o.id,
-                        class_name=o.class_name,
-                        stationarity=o.stationarity,
-                        consistency=o.consistency,
-                        x=o.position[0],
-                        y=o.position[1],
-                    )
-                )
+            rec.objects += [
+                _row(ObjectRow, o, t=lib.stamp, x=o.position[0], y=o.position[1])
+                for o in lib.objects
+            ]
             self.library = lib
             self._consistency[lib.frame_seq] = {o.id: o.consistency for o in lib.objects}
         # every grid, each with the library of its own frame, so which grids are kept
