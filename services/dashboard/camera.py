@@ -12,8 +12,7 @@ import viser
 
 from schemas.messages import CameraInfo, Frame, Observations
 from services.dashboard import colors, geometry
-from services.dashboard.config import DashboardSettings
-from services.dashboard.layer import Clock, Stream, Text, Watch
+from services.dashboard.layer import Canvas, Clock, Stream, StreamLayer, Text, Watch
 from services.dashboard.state import DashboardState
 from services.foundation.arrays import FloatArray
 from services.foundation.se2 import planar_matrix
@@ -61,25 +60,19 @@ class FrustumLayer:
         self.renders += 1
 
 
-class ImageLayer:
+class ImageLayer(StreamLayer[Frame]):
     """The newest frame's RGB and colourised depth images and their caption."""
 
     name = "image"
 
-    def __init__(self, settings: DashboardSettings, caption: Text, rgb: Any, depth: Any) -> None:
-        self.renders = 0
-        self.settings = settings
+    def __init__(self, canvas: Canvas, caption: Text, rgb: Any, depth: Any) -> None:
+        super().__init__(canvas, Stream("sim/frame", Frame, canvas.settings.image_rate))
         self.caption = caption
         self.rgb = rgb
         self.depth = depth
-        self._frames = Stream("sim/frame", Frame, settings.image_rate)
 
-    def update(self, state: DashboardState, clock: Clock) -> None:
+    def draw(self, frame: Frame) -> None:
         """Show the newest frame (at most ``image_rate`` Hz)."""
-        frame = self._frames.fresh(state, clock.now)
-        if frame is None:
-            return
-        self.renders += 1
         self.rgb.image = frame.rgb
         self.depth.image = colors.colorize_depth(frame.depth, self.settings.depth_max)
         self.rgb.visible = True

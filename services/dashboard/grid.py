@@ -7,43 +7,30 @@ from __future__ import annotations
 
 from typing import Any
 
-import viser
-
 from schemas.messages import CbfGrid
 from services.dashboard import colors, contours, panels
-from services.dashboard.config import DashboardSettings
-from services.dashboard.layer import Clock, Pushed, Segments, Stream, Text, remove_all
-from services.dashboard.state import DashboardState
+from services.dashboard.layer import Canvas, Segments, Stream, StreamLayer, Text, remove_all
 
 Z_HEAT = 0.004  # m, heat map just above the floor grid
 Z_CONTOUR = 0.015  # m
 
 
-class GridLayer:
+class GridLayer(StreamLayer[CbfGrid]):
     """The newest CbfGrid: heat map, contours, region labels and the CBF panel."""
 
     name = "heat"
 
-    def __init__(
-        self, scene: viser.SceneApi, settings: DashboardSettings, panel: Text, pushed: Pushed
-    ) -> None:
-        self.renders = 0
-        self.scene = scene
-        self.settings = settings
+    def __init__(self, canvas: Canvas, panel: Text) -> None:
+        super().__init__(canvas, Stream("cbf/grid", CbfGrid, canvas.settings.heatmap_rate))
         self.panel = panel
-        self._pushed = pushed
-        self._grids = Stream("cbf/grid", CbfGrid, settings.heatmap_rate)
+        scene = canvas.scene
         self._zero = Segments(scene, "/cbf/zero", colors.ZERO_CONTOUR_COLOR, 0.04)
         self._cutoff = Segments(scene, "/cbf/cutoff", colors.CUTOFF_CONTOUR_COLOR, 0.03)
         self._regions = Segments(scene, "/cbf/regions", (120, 120, 120), 0.01)
         self.region_labels: list[Any] = []
 
-    def update(self, state: DashboardState, clock: Clock) -> None:
+    def draw(self, grid: CbfGrid) -> None:
         """Redraw everything of the newest grid (at most ``heatmap_rate`` Hz)."""
-        grid = self._grids.fresh(state, clock.now)
-        if grid is None:
-            return
-        self.renders += 1
         p = grid.params
         ny, nx = grid.h.shape
         res = grid.resolution
@@ -85,4 +72,4 @@ class GridLayer:
         self.panel.content = panels.cbf_markdown(
             p.model_dump(), grid.mode, grid.library_seq, grid.degraded, grid.library_stamp
         )
-        self._pushed(self.name, grid.seq)
+        self.pushed(grid.seq)

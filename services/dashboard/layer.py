@@ -9,6 +9,7 @@ respects its own maximum rate (monotonic time) so heavy layers stay decimated.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Generic, Protocol, TypeVar
@@ -18,6 +19,7 @@ import viser
 from numpy.typing import NDArray
 
 from schemas.messages import Message
+from services.dashboard.config import DashboardSettings
 from services.dashboard.state import DashboardState
 
 M = TypeVar("M", bound=Message)
@@ -105,6 +107,48 @@ class Stream(Generic[M]):
             return None
         self._watch.mark(state)
         return state.get(self.suffix, self.model)
+
+
+@dataclass(frozen=True)
+class Canvas:
+    """What the layers draw with: the viser scene, the settings and the push hook."""
+
+    scene: viser.SceneApi
+    settings: DashboardSettings
+    pushed: Pushed
+
+
+class StreamLayer(ABC, Generic[M]):
+    """A layer that draws one stream: its newest message once per change, at most at its rate.
+
+    A subclass names itself (``name``) and draws a message in :meth:`draw`; ``renders``
+    counts the draws.
+    """
+
+    name: str
+
+    def __init__(self, canvas: Canvas, stream: Stream[M]) -> None:
+        self.renders = 0
+        self.scene = canvas.scene
+        self.settings = canvas.settings
+        self._pushed = canvas.pushed
+        self.stream = stream
+
+    def update(self, state: DashboardState, clock: Clock) -> None:
+        """Draw the stream's newest message if it changed and the stream's rate allows."""
+        msg = self.stream.fresh(state, clock.now)
+        if msg is None:
+            return
+        self.renders += 1
+        self.draw(msg)
+
+    @abstractmethod
+    def draw(self, msg: M) -> None:
+        """Draw ``msg``, the stream's newest message."""
+
+    def pushed(self, seq: int) -> None:
+        """Tell the push hook that the scene update showing message ``seq`` went to viser."""
+        self._pushed(self.name, seq)
 
 
 class Text:

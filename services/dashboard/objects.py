@@ -14,8 +14,16 @@ from numpy.typing import NDArray
 
 from schemas.messages import GroundTruth, ObjectLibrary, Observations
 from services.dashboard import colors, geometry, panels, surface
-from services.dashboard.config import DashboardSettings
-from services.dashboard.layer import Clock, Points, Pushed, Segments, Stream, Text, remove_all
+from services.dashboard.layer import (
+    Canvas,
+    Clock,
+    Points,
+    Segments,
+    Stream,
+    StreamLayer,
+    Text,
+    remove_all,
+)
 from services.dashboard.state import DashboardState
 
 
@@ -45,24 +53,18 @@ class TruthBoxesLayer:
         self.renders += 1
 
 
-class CloudLayer:
+class CloudLayer(StreamLayer[Observations]):
     """Perception's observed points, coloured by class, at most ``cloud_rate`` Hz."""
 
     name = "cloud"
 
-    def __init__(self, scene: viser.SceneApi, settings: DashboardSettings, pushed: Pushed) -> None:
-        self.renders = 0
-        self.settings = settings
-        self._pushed = pushed
-        self._observations = Stream("perception/observations", Observations, settings.cloud_rate)
-        self._points = Points(scene, "/observations", 0.03)
+    def __init__(self, canvas: Canvas) -> None:
+        rate = canvas.settings.cloud_rate
+        super().__init__(canvas, Stream("perception/observations", Observations, rate))
+        self._points = Points(canvas.scene, "/observations", 0.03)
 
-    def update(self, state: DashboardState, clock: Clock) -> None:
+    def draw(self, obs: Observations) -> None:
         """Redraw the points of the newest observations."""
-        obs = self._observations.fresh(state, clock.now)
-        if obs is None:
-            return
-        self.renders += 1
         segs = [s for s in obs.segments if s.points.shape[0] > 0]
         if not segs:
             self._points.draw(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8))
@@ -71,32 +73,23 @@ class CloudLayer:
         cols = colors.class_colors([s.class_name for s in segs], [s.points.shape[0] for s in segs])
         idx = surface.subsample_indices(pts.shape[0], self.settings.max_cloud_points)
         self._points.draw(pts[idx], cols[idx])
-        self._pushed(self.name, obs.seq)
+        self.pushed(obs.seq)
 
 
-class LibraryLayer:
+class LibraryLayer(StreamLayer[ObjectLibrary]):
     """The mapper's objects: TSDF surfaces coloured by consistency, labels, and the table."""
 
     name = "library"
 
-    def __init__(
-        self, scene: viser.SceneApi, settings: DashboardSettings, table: Text, pushed: Pushed
-    ) -> None:
-        self.renders = 0
-        self.scene = scene
-        self.settings = settings
+    def __init__(self, canvas: Canvas, table: Text) -> None:
+        rate = canvas.settings.library_rate
+        super().__init__(canvas, Stream("mapper/objects", ObjectLibrary, rate))
         self.table = table
-        self._pushed = pushed
-        self._libraries = Stream("mapper/objects", ObjectLibrary, settings.library_rate)
-        self._surface = Points(scene, "/objects/surface", 0.04)
+        self._surface = Points(canvas.scene, "/objects/surface", 0.04)
         self.labels: list[Any] = []
 
-    def update(self, state: DashboardState, clock: Clock) -> None:
+    def draw(self, lib: ObjectLibrary) -> None:
         """Redraw the surfaces, labels and table of the newest library."""
-        lib = self._libraries.fresh(state, clock.now)
-        if lib is None:
-            return
-        self.renders += 1
         all_pts: list[NDArray[np.float32]] = []
         all_cols: list[NDArray[np.uint8]] = []
         remove_all(self.labels)
@@ -122,4 +115,4 @@ class LibraryLayer:
         idx = surface.subsample_indices(pts.shape[0], self.settings.max_surface_points)
         self._surface.draw(pts[idx], cols[idx])
         self.table.content = panels.objects_markdown(lib)
-        self._pushed(self.name, lib.seq)
+        self.pushed(lib.seq)

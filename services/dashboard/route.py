@@ -6,80 +6,94 @@ World frame x, y on the floor (m); the lines are drawn at small heights above it
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
-import viser
 
-from schemas.messages import Goal, Path, Plan
+from schemas.messages import Goal, Message, Path, Plan
 from services.dashboard import geometry
-from services.dashboard.layer import Clock, Segments, Stream
-from services.dashboard.state import DashboardState
+from services.dashboard.layer import Canvas, Segments, Stream, StreamLayer
+from services.foundation.arrays import FloatArray
 
-Z_PLAN = 0.05  # m
-Z_GLOBAL = 0.035  # m
-PLAN_COLOR = (0, 170, 60)
-GLOBAL_PATH_COLOR = (140, 60, 200)
+
+@dataclass(frozen=True)
+class LineStyle:
+    """How a route line is drawn: its scene node, colour (RGB), thickness and height (m)."""
+
+    node: str
+    color: tuple[int, int, int]
+    thickness: float
+    z: float
+
+
+PLAN_LINE = LineStyle("/plan", (0, 170, 60), 0.03, 0.05)
+"""The controller's MPC plan: green, above the global path."""
+GLOBAL_PATH_LINE = LineStyle("/global_path", (140, 60, 200), 0.025, 0.035)
+"""The planner's global path: purple."""
 GOAL_COLOR = (150, 0, 200)
 
+M = TypeVar("M", bound=Message)
 
-class PlanLayer:
+
+class LineLayer(StreamLayer[M]):
+    """One stream's newest message as a line above the floor, named after its stream.
+
+    ``points`` gives the message's vertices, world frame x, y (m), (N, 2); fewer than two
+    remove the line.
+    """
+
+    def __init__(
+        self,
+        canvas: Canvas,
+        stream: Stream[M],
+        style: LineStyle,
+        points: Callable[[M], FloatArray],
+    ) -> None:
+        super().__init__(canvas, stream)
+        self.name = stream.suffix
+        self.line = Segments(canvas.scene, style.node, style.color, style.thickness)
+        self._z = style.z
+        self._points = points
+
+    def draw(self, msg: M) -> None:
+        """Redraw the line of the newest message."""
+        self.line.draw(geometry.polyline_segments(self._points(msg), self._z))
+
+
+def plan_layer(canvas: Canvas) -> LineLayer[Plan]:
     """The controller's MPC plan (green): the predicted positions over the horizon."""
-
-    name = "controller/plan"
-
-    def __init__(self, scene: viser.SceneApi) -> None:
-        self.renders = 0
-        self._plans = Stream("controller/plan", Plan)
-        self._line = Segments(scene, "/plan", PLAN_COLOR, 0.03)
-
-    def update(self, state: DashboardState, clock: Clock) -> None:
-        """Redraw the newest plan."""
-        plan = self._plans.fresh(state, clock.now)
-        if plan is None:
-            return
-        self.renders += 1
-        self._line.draw(geometry.polyline_segments(plan.states[:, :2], Z_PLAN))
+    return LineLayer(canvas, Stream("controller/plan", Plan), PLAN_LINE, _plan_positions)
 
 
-class PathLayer:
+def path_layer(canvas: Canvas) -> LineLayer[Path]:
     """The planner's global path (purple); hidden while the planner has none."""
-
-    name = "planner/path"
-
-    def __init__(self, scene: viser.SceneApi) -> None:
-        self.renders = 0
-        self._paths = Stream("planner/path", Path)
-        self.line = Segments(scene, "/global_path", GLOBAL_PATH_COLOR, 0.025)
-
-    def update(self, state: DashboardState, clock: Clock) -> None:
-        """Redraw the newest path, or hide it when its status is not ok."""
-        path = self._paths.fresh(state, clock.now)
-        if path is None:
-            return
-        self.renders += 1
-        way = path.waypoints if path.status == "ok" else np.zeros((0, 2))
-        self.line.draw(geometry.polyline_segments(way, Z_GLOBAL))
+    return LineLayer(canvas, Stream("planner/path", Path), GLOBAL_PATH_LINE, _path_waypoints)
 
 
-class GoalLayer:
+def _plan_positions(plan: Plan) -> FloatArray:
+    """The plan's predicted positions x, y (m), (T+1, 2)."""
+    return plan.states[:, :2]
+
+
+def _path_waypoints(path: Path) -> FloatArray:
+    """The path's waypoints (m), (N, 2); none unless its status is ok."""
+    return path.waypoints if path.status == "ok" else np.zeros((0, 2))
+
+
+class GoalLayer(StreamLayer[Goal]):
     """The goal on the bus: a disk of its tolerance and a label with its position."""
 
     name = "goal"
 
-    def __init__(self, scene: viser.SceneApi) -> None:
-        self.renders = 0
-        self.scene = scene
-        self._goals = Stream("goal", Goal)
+    def __init__(self, canvas: Canvas) -> None:
+        super().__init__(canvas, Stream("goal", Goal))
         self.marker: Any | None = None
         self.label: Any | None = None
 
-    def update(self, state: DashboardState, clock: Clock) -> None:
+    def draw(self, goal: Goal) -> None:
         """Move the marker to the newest goal."""
-        goal = self._goals.fresh(state, clock.now)
-        if goal is None:
-            return
-        self.renders += 1
         self.marker = self.scene.add_cylinder(
             "/goal",
             radius=goal.tolerance,

@@ -20,10 +20,10 @@ from services.dashboard.camera import FrustumLayer, ImageLayer
 from services.dashboard.config import DashboardSettings
 from services.dashboard.control_panel import Actions, ControlPanel
 from services.dashboard.grid import GridLayer
-from services.dashboard.layer import Clock, Layer, Text
+from services.dashboard.layer import Canvas, Clock, Layer, Text
 from services.dashboard.objects import CloudLayer, LibraryLayer, TruthBoxesLayer
 from services.dashboard.poses import PathsLayer, RobotLayer
-from services.dashboard.route import GoalLayer, PathLayer, PlanLayer
+from services.dashboard.route import GoalLayer, path_layer, plan_layer
 from services.dashboard.state import DashboardState
 from services.dashboard.status import PanelsLayer, PlotsLayer, empty_plot
 
@@ -80,16 +80,17 @@ class DashboardView:
                 empty_plot(settings, "clearance (truth)", "m"), label=None, format="png"
             )
 
+        canvas = Canvas(scene, settings, self._pushed)
         self.paths = PathsLayer(scene)
         self.frustum = FrustumLayer(scene)
         self.truth_boxes = TruthBoxesLayer(scene)
-        self.plan = PlanLayer(scene)
-        self.path = PathLayer(scene)
-        self.goal = GoalLayer(scene)
-        self.cloud = CloudLayer(scene, settings, self._pushed)
-        self.library = LibraryLayer(scene, settings, md_objects, self._pushed)
-        self.grid = GridLayer(scene, settings, md_cbf, self._pushed)
-        self.images = ImageLayer(settings, md_camera, img_rgb, img_depth)
+        self.plan = plan_layer(canvas)
+        self.path = path_layer(canvas)
+        self.goal = GoalLayer(canvas)
+        self.cloud = CloudLayer(canvas)
+        self.library = LibraryLayer(canvas, md_objects)
+        self.grid = GridLayer(canvas, md_cbf)
+        self.images = ImageLayer(canvas, md_camera, img_rgb, img_depth)
         self.panels = PanelsLayer(settings, md_controller, md_events, md_health, md_streams)
         self.plots = PlotsLayer(settings, img_consistency, img_clearance)
         self.layers: tuple[Layer, ...] = (
