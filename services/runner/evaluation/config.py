@@ -112,50 +112,40 @@ def _csv_list(value: Any, known: tuple[str, ...] | list[str], what: str) -> list
 class EvaluationSettings(BaseModel):
     """What ``semnav evaluate`` takes."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
 
     families: list[str] = Field(default_factory=lambda: list(FAMILIES))
     scenes_per_family: int = Field(2, ge=1, le=10_000)
-    seed: int = Field(0, ge=0, description="seeds the scenes and every episode's noise")
+    seed: int = Field(0, ge=0)
+    """seeds the scenes and every episode's noise"""
     controllers: list[str] = Field(default_factory=lambda: list(CONTROLLERS))
     noise: list[str] = Field(default_factory=lambda: ["nominal", "high"])
-    gamma: GammaBar = Field(
-        0.03, description="gamma_bar of every controller (the paper's real-world value)"
-    )
-    workers: int = Field(1, ge=1, le=512, description="Dask worker processes (LocalCluster)")
-    scheduler: str | None = Field(
-        None,
-        description="tcp://HOST:PORT of an existing Dask "
-        "scheduler; None = a LocalCluster on 127.0.0.1",
-    )
+    gamma: GammaBar = Field(0.03)
+    """gamma_bar of every controller (the paper's real-world value)"""
+    workers: int = Field(1, ge=1, le=512)
+    """Dask worker processes (LocalCluster)"""
+    scheduler: str | None = Field(None)
+    """tcp://HOST:PORT of an existing Dask scheduler; None = a LocalCluster on 127.0.0.1"""
     out: Path = Path("runs/evaluation")
     resume: bool = False
-    time_limit_factor: float = Field(
-        4.0,
-        ge=1.0,
-        le=100.0,
-        description="an episode's time limit, in multiples of the shortest path's time",
-    )
-    time_limit_min: float = Field(20.0, gt=0.0, le=3600.0, description="s, at least")
-    nominal_speed: float = Field(0.5, gt=0.0, le=5.0, description="m/s of the optimal time")
-    batch_size: int = Field(
-        0,
-        ge=0,
-        le=10_000,
-        description="episodes per Dask task (0 = split evenly, at least 2 tasks per worker)",
-    )
-    retries: int = Field(2, ge=0, le=20, description="Dask retries of a task whose worker was lost")
-    dashboard: bool = Field(False, description="the Dask dashboard on 127.0.0.1")
-    record: Literal["none", "failures", "all"] = Field(
-        "none",
-        description="write each episode's run.mcap (the wire, docs/recording.md): for the "
-        "failed episodes only, or for all",
-    )
-    fresh_stacks: bool = Field(
-        False,
-        description="start a stack for every episode instead of resetting one per task "
-        "over the wire (same results, slower; for comparison)",
-    )
+    time_limit_factor: float = Field(4.0, ge=1.0, le=100.0)
+    """an episode's time limit, in multiples of the shortest path's time"""
+    time_limit_min: float = Field(20.0, gt=0.0, le=3600.0)
+    """s, at least"""
+    nominal_speed: float = Field(0.5, gt=0.0, le=5.0)
+    """m/s of the optimal time"""
+    batch_size: int = Field(0, ge=0, le=10_000)
+    """episodes per Dask task (0 = split evenly, at least 2 tasks per worker)"""
+    retries: int = Field(2, ge=0, le=20)
+    """Dask retries of a task whose worker was lost"""
+    dashboard: bool = Field(False)
+    """the Dask dashboard on 127.0.0.1"""
+    record: Literal["none", "failures", "all"] = Field("none")
+    """write each episode's run.mcap (the wire, docs/recording.md): for the failed episodes only, or
+    for all"""
+    fresh_stacks: bool = Field(False)
+    """start a stack for every episode instead of resetting one per task over the wire (same
+    results, slower; for comparison)"""
 
     @field_validator("families", mode="before")
     @classmethod
