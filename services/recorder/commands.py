@@ -203,16 +203,13 @@ def recorded_settings(fi: FileInfo) -> dict[str, dict[str, Any]]:
 
 def parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:
     """``--set SERVICE.KEY=VALUE`` items as per-service settings (values as TOML literals)."""
-    from services.runtime import parse_value
+    from services.runtime import SettingsError
+    from services.runtime import parse_sets as parse
 
-    out: dict[str, dict[str, Any]] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        svc, dot, field = key.partition(".")
-        if not sep or not dot or not field:
-            raise RecordingError(f"--set {item!r}: expected SERVICE.KEY=VALUE")
-        out.setdefault(svc, {})[field] = parse_value(value)
-    return out
+    try:
+        return parse(items)
+    except SettingsError as exc:
+        raise RecordingError(str(exc)) from None
 
 
 def replay_file(

@@ -49,7 +49,7 @@ def run_settings(args: argparse.Namespace) -> Any:
 
     from services.runner.config import RunSettings
     from services.runner.evaluation.config import noise_sets
-    from services.runtime import SettingsError, parse_value
+    from services.runtime import SettingsError, parse_sets
 
     out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
     given = {
@@ -70,12 +70,12 @@ def run_settings(args: argparse.Namespace) -> Any:
         sets: dict[str, dict[str, Any]] = noise_sets(args.noise) if args.noise else {}
     except SettingsError as exc:
         raise SystemExit(f"semnav run: --noise: {exc}") from None
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        svc, dot, field = key.partition(".")
-        if not sep or not dot or not field:
-            raise SystemExit(f"semnav: --set {item!r}: expected SERVICE.KEY=VALUE")
-        sets.setdefault(svc, {})[field] = parse_value(value)
+    try:
+        given_sets = parse_sets(args.set)
+    except SettingsError as exc:
+        raise SystemExit(f"semnav: {exc}") from None
+    for svc, values in given_sets.items():
+        sets.setdefault(svc, {}).update(values)
     if args.record:
         given["record"] = True
     if args.figures != "all":
@@ -173,7 +173,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     from services.runner.evaluation.config import EvaluationSettings
     from services.runner.evaluation.evaluate import EvaluationError, evaluate
-    from services.runtime import validation_reason
+    from services.runtime import SettingsError, parse_sets, validation_reason
 
     given = {
         k: v
@@ -196,6 +196,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         }.items()
         if v is not None
     }
+    try:
+        given["set"] = parse_sets(args.set)
+    except SettingsError as exc:
+        raise SystemExit(f"semnav evaluate: {exc}") from None
     try:
         settings = EvaluationSettings(**given)
     except ValidationError as exc:
@@ -352,6 +356,14 @@ def add_parsers(sub: Any) -> None:
         default=None,
         help="start a stack per episode instead of resetting one per task over the wire "
         "(same results, slower)",
+    )
+    ev.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SERVICE.KEY=VALUE",
+        help="a setting of every episode's stack (repeatable), e.g. "
+        "controller.qp_backend=condensed_daqp; checked before any episode runs",
     )
     ev.set_defaults(fn=cmd_evaluate)
 

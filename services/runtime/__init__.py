@@ -67,6 +67,26 @@ def parse_value(text: str) -> Any:
         return text
 
 
+ServiceSets = dict[str, dict[str, Any]]
+"""Per-service settings values: service -> {dotted key: value}."""
+
+
+def parse_sets(items: Sequence[str]) -> ServiceSets:
+    """``--set SERVICE.KEY=VALUE`` items as per-service values (each a :func:`parse_value`).
+
+    Raises:
+        SettingsError: an item that is not ``SERVICE.KEY=VALUE`` (named).
+    """
+    out: ServiceSets = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        svc, dot, field = key.partition(".")
+        if not sep or not dot or not svc or not field:
+            raise SettingsError(f"--set {item!r}: expected SERVICE.KEY=VALUE")
+        out.setdefault(svc, {})[field] = parse_value(value)
+    return out
+
+
 def apply_override(data: dict[str, Any], dotted: str, value: Any) -> None:
     """Set ``data[a][b]... = value`` for ``dotted = "a.b..."``, creating tables."""
     parts = dotted.split(".")

@@ -376,3 +376,93 @@ def test_record_failures_keeps_run_mcap_of_the_failed_episodes_only(
         "all": set(rows),
     }[record]
     assert kept == expected
+
+
+def test_evaluation_set_is_checked_against_each_services_settings() -> None:
+    ok = EvaluationSettings(set={"controller": {"qp_backend": "condensed_daqp"}})
+    assert ok.set == {"controller": {"qp_backend": "condensed_daqp"}}
+    assert EvaluationSettings().set == {}
+    with pytest.raises(ValidationError, match="'dashbord' is not a service of an episode's"):
+        EvaluationSettings(set={"dashbord": {"port": 1}})
+    with pytest.raises(ValidationError, match="controller: ControllerSettings: no_such"):
+        EvaluationSettings(set={"controller": {"no_such": 1}})
+    with pytest.raises(ValidationError, match="controller: ControllerSettings: gamma_bar"):
+        EvaluationSettings(set={"controller": {"gamma_bar": -1.0}})
+    with pytest.raises(ValidationError, match=r"simulator: SimulatorSettings: odometry\.nope"):
+        EvaluationSettings(set={"simulator": {"odometry.nope": 0.1}})
+
+
+def _episode(**kw: Any) -> eps.Episode:
+    scene = Path(__file__).resolve().parents[2] / "compose" / "scenarios" / "corridor.toml"
+    values: dict[str, Any] = dict(
+        episode="e", scene="corridor", scene_file=str(scene), family="gap",
+        controller="object-aware", noise="high", seed=3, gamma=0.03, time_limit=40.0,
+        shortest_path=8.0, optimal_time=16.0, out="/tmp/e",
+    )  # fmt: skip
+    return eps.Episode(**(values | kw))
+
+
+def test_episode_sets_go_over_the_noise_preset_and_the_waits() -> None:
+    high = noise_sets("high")["simulator"]
+    key = "odometry.trans_mult_sigma"
+    assert key in high
+    sets = {
+        "controller": {"grid_wait": 5.0, "qp_backend": "condensed_daqp"},
+        "simulator": {key: 0.5},
+    }
+    run = _episode(sets=sets).run_settings().set
+    assert run["controller"]["grid_wait"] == 5.0  # over PATIENT_LOCKSTEP's 30 s
+    assert run["controller"]["path_wait"] == eps.PATIENT_LOCKSTEP["controller"]["path_wait"]
+    assert run["controller"]["qp_backend"] == "condensed_daqp"
+    assert run["simulator"][key] == 0.5 != high[key]
+    assert run["simulator"]["depth_noise_sigma"] == high["depth_noise_sigma"]
+    plain = _episode().run_settings().set
+    assert plain["controller"]["grid_wait"] == 30.0 and "qp_backend" not in plain["controller"]
+
+
+def test_episode_command_reproduces_its_run_settings() -> None:
+    import shlex
+
+    from services.cli import build_parser
+    from services.runner.commands import run_settings
+
+    sets = {
+        "controller": {"qp_backend": "condensed_daqp", "follow_path": False},
+        "simulator": {"odometry.trans_mult_sigma": 0.5},
+    }
+    for ep in (_episode(), _episode(sets=sets, controller="naive-local", noise="nominal")):
+        argv = shlex.split(ep.command())
+        assert argv[:2] == ["semnav", "run"]
+        again = run_settings(build_parser().parse_args(argv[1:]))
+        want = ep.run_settings()
+        assert again.set == want.set
+        for name in ("map", "controller", "planner", "gamma", "seed", "max_time", "out"):
+            assert getattr(again, name) == getattr(want, name), name
+
+
+def test_resume_refuses_other_sets_and_takes_an_older_evaluation_json(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    class Boom:  # every episode an error row: the evaluation completes, resumes run them again
+        def __init__(self, settings: Any, shared: Any = None) -> None:
+            pass
+
+        def execute(self) -> None:
+            raise RuntimeError("not run")
+
+    monkeypatch.setattr(running, "_guarded_run", Boom)
+    settings = _fake_settings(tmp_path, set={"controller": {"qp_backend": "condensed_daqp"}})
+    evaluate(settings, runner="serial")
+    report = (tmp_path / "ev" / "report.md").read_text()
+    assert "settings `controller.qp_backend = 'condensed_daqp'`" in report
+    with pytest.raises(EvaluationError, match=r"other settings .*: set"):
+        evaluate(settings.model_copy(update={"resume": True, "set": {}}), runner="serial")
+    evaluate(settings.model_copy(update={"resume": True}), runner="serial")
+    # an evaluation.json written before ``set`` existed resumes with no sets
+    meta = tmp_path / "ev" / "evaluation.json"
+    old = json.loads(meta.read_text())
+    del old["set"]
+    meta.write_text(json.dumps(old))
+    with pytest.raises(EvaluationError, match=": set"):
+        evaluate(settings.model_copy(update={"resume": True}), runner="serial")
+    evaluate(settings.model_copy(update={"resume": True, "set": {}}), runner="serial")

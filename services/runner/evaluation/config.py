@@ -9,8 +9,13 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from services.cbf.config import CbfSettings
+from services.controller.config import ControllerSettings
 from services.foundation.constraints import GammaBar
-from services.runtime import SettingsError
+from services.mapper.config import MapperSettings
+from services.perception.config import PerceptionSettings
+from services.planner.config import PlannerSettings
+from services.runtime import ServiceSets, SettingsError, build_settings
 from services.scenes import FAMILIES
 from services.simulator.config import SimulatorSettings
 
@@ -44,7 +49,35 @@ NOISE_FILE = Path(__file__).resolve().parents[3] / "compose" / "noise.toml"
 PresetSets = dict[str, dict[str, Any]]
 """service -> {dotted key: value}"""
 
-_SERVICE_MODELS: dict[str, type[BaseModel]] = {"simulator": SimulatorSettings}
+_SERVICE_MODELS: dict[str, type[BaseModel]] = {
+    "simulator": SimulatorSettings,
+    "perception": PerceptionSettings,
+    "mapper": MapperSettings,
+    "cbf": CbfSettings,
+    "planner": PlannerSettings,
+    "controller": ControllerSettings,
+}
+"""The settings model of each service of an episode's stack: what the noise presets and an
+evaluation's ``set`` are checked against before any episode runs."""
+
+
+def check_sets(sets: ServiceSets) -> ServiceSets:
+    """``sets`` if every service is one of an episode's stack and its model takes its values.
+
+    Raises:
+        ValueError: an unknown service, or a key or value its settings model refuses (named).
+    """
+    for svc, values in sets.items():
+        model = _SERVICE_MODELS.get(svc)
+        if model is None:
+            raise ValueError(
+                f"{svc!r} is not a service of an episode's stack ({', '.join(_SERVICE_MODELS)})"
+            )
+        try:
+            build_settings(model, extra=values)
+        except SettingsError as exc:
+            raise ValueError(f"{svc}: {exc}") from None
+    return sets
 
 
 def noise_presets(path: Path = NOISE_FILE) -> dict[str, PresetSets]:
@@ -120,11 +153,11 @@ class EvaluationSettings(BaseModel):
     """seeds the scenes and every episode's noise"""
     controllers: list[str] = Field(default_factory=lambda: list(CONTROLLERS))
     noise: list[str] = Field(default_factory=lambda: ["nominal", "high"])
-    gamma: GammaBar = Field(0.03)
+    gamma: GammaBar = 0.03
     """gamma_bar of every controller (the paper's real-world value)"""
     workers: int = Field(1, ge=1, le=512)
     """Dask worker processes (LocalCluster)"""
-    scheduler: str | None = Field(None)
+    scheduler: str | None = None
     """tcp://HOST:PORT of an existing Dask scheduler; None = a LocalCluster on 127.0.0.1"""
     out: Path = Path("runs/evaluation")
     resume: bool = False
@@ -138,14 +171,17 @@ class EvaluationSettings(BaseModel):
     """episodes per Dask task (0 = split evenly, at least 2 tasks per worker)"""
     retries: int = Field(2, ge=0, le=20)
     """Dask retries of a task whose worker was lost"""
-    dashboard: bool = Field(False)
+    dashboard: bool = False
     """the Dask dashboard on 127.0.0.1"""
-    record: Literal["none", "failures", "all"] = Field("none")
+    record: Literal["none", "failures", "all"] = "none"
     """write each episode's run.mcap (the wire, docs/recording.md): for the failed episodes only, or
     for all"""
-    fresh_stacks: bool = Field(False)
+    fresh_stacks: bool = False
     """start a stack for every episode instead of resetting one per task over the wire (same
     results, slower; for comparison)"""
+    set: ServiceSets = Field(default_factory=dict)
+    """per-service settings of every episode (``--set SERVICE.KEY=VALUE``), over the noise
+    preset's and the evaluation's own waits; checked against each service's settings model"""
 
     @field_validator("families", mode="before")
     @classmethod
@@ -161,6 +197,11 @@ class EvaluationSettings(BaseModel):
     @classmethod
     def _noise(cls, v: Any) -> list[str]:
         return _csv_list(v, list(noise_presets()), "noise preset")
+
+    @field_validator("set")
+    @classmethod
+    def _sets(cls, v: ServiceSets) -> ServiceSets:
+        return check_sets(v)
 
     @field_validator("scheduler")
     @classmethod

@@ -11,7 +11,7 @@ import csv
 import json
 import math
 import shlex
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +25,7 @@ from services.runner.evaluation.config import (
     controller_settings,
     noise_sets,
 )
+from services.runtime import ServiceSets, toml_value
 from services.scenes import Box, Event, Scene, shortest_path_length
 
 STUCK_WINDOW = 10.0
@@ -111,6 +112,9 @@ class Episode:
     """the episode's folder"""
     record: str = "none"
     """``none``, ``failures`` (keep run.mcap only if the episode failed) or ``all``"""
+    sets: ServiceSets = field(default_factory=dict)
+    """the evaluation's ``set``: per-service settings over the noise preset's and
+    :data:`PATIENT_LOCKSTEP`"""
 
     def identity(self) -> dict[str, Any]:
         """The columns that name the episode (the first of its row)."""
@@ -127,8 +131,9 @@ class Episode:
         """The RunSettings of this episode's run (controller, noise preset, scene, seed)."""
         m, c, planner = controller_settings(self.controller)
         sets = noise_sets(self.noise)
-        for svc, values in PATIENT_LOCKSTEP.items():
-            sets.setdefault(svc, {}).update(values)
+        for extra in (PATIENT_LOCKSTEP, self.sets):
+            for svc, values in extra.items():
+                sets.setdefault(svc, {}).update(values)
         return RunSettings(
             scenario=self.scene_file,
             map=m,
@@ -149,9 +154,10 @@ class Episode:
         m, c, planner = controller_settings(self.controller)
         sets = [
             a
-            for svc, values in PATIENT_LOCKSTEP.items()
+            for extra in (PATIENT_LOCKSTEP, self.sets)
+            for svc, values in extra.items()
             for k, v in values.items()
-            for a in ("--set", f"{svc}.{k}={v!r}")
+            for a in ("--set", f"{svc}.{k}={toml_value(v)}")
         ]
         return shlex.join(
             [
@@ -217,6 +223,7 @@ def plan(settings: EvaluationSettings, scene_files: dict[str, list[Path]]) -> li
                             optimal_time=round(t_opt, 3),
                             out=str((settings.out / "episodes" / name).resolve()),
                             record=settings.record,
+                            sets=settings.set,
                         )
                     )
     return episodes

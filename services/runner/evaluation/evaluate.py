@@ -39,6 +39,7 @@ RESUMABLE_KEYS = (
     "time_limit_factor",
     "time_limit_min",
     "nominal_speed",
+    "set",
 )
 """Settings an evaluation is resumed with unchanged (workers, scheduler may change)."""
 
@@ -117,7 +118,9 @@ def _check_out(settings: EvaluationSettings) -> None:
             raise EvaluationError(f"--resume: {meta} does not exist (nothing to resume)")
         before = json.loads(meta.read_text())
         now = json.loads(settings.model_dump_json())
-        changed = [k for k in RESUMABLE_KEYS if before.get(k) != now.get(k)]
+        # a key an older evaluation.json lacks held its default then
+        defaults = json.loads(EvaluationSettings().model_dump_json())
+        changed = [k for k in RESUMABLE_KEYS if before.get(k, defaults[k]) != now[k]]
         if changed:
             raise EvaluationError(
                 "--resume with other settings than the evaluation in "

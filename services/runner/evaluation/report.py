@@ -138,6 +138,12 @@ def ttg_cdf_plot(rows: list[Row], summary: dict[str, Any], path: Path) -> None:
     _finish(fig, [ax], path)
 
 
+def _sets_clause(sets: dict[str, dict[str, Any]]) -> str:
+    """``; settings a.b = v, ...`` of an evaluation's ``set``, or nothing."""
+    items = [f"`{svc}.{k} = {v!r}`" for svc, values in sets.items() for k, v in values.items()]
+    return f"; settings {', '.join(items)}" if items else ""
+
+
 def write_report(
     out: Path, rows: list[Row], summary: dict[str, Any], settings: dict[str, Any]
 ) -> Path:
@@ -156,7 +162,9 @@ def write_report(
         f"controllers {', '.join(summary['controllers'])}; noise "
         f"{', '.join(summary['noise'])}; gamma_bar {settings['gamma']}; time limit "
         f"{settings['time_limit_factor']} x the shortest path's time at "
-        f"{settings['nominal_speed']} m/s (at least {settings['time_limit_min']} s).",
+        f"{settings['nominal_speed']} m/s (at least {settings['time_limit_min']} s)"
+        + _sets_clause(settings.get("set") or {})
+        + ".",
         "",
         "Rates with 95 % Wilson intervals, means with 95 % bootstrap intervals. "
         "`stuck`: the robot moved less than 0.25 m in 10 s of simulated time. "
