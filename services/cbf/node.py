@@ -44,7 +44,6 @@ mailboxes. An unexpected exception is counted (``errors``), remembered in
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
 from dataclasses import dataclass
@@ -59,12 +58,8 @@ from services.cbf.compose import CbfGridResult
 from services.cbf.config import CbfSettings
 from services.cbf.errors import CbfError
 from services.cbf.objects import CbfObject
-from services.runtime import LiveSettings, SettingsError, serve
+from services.runtime import ReactiveNode, SettingsError, start_node
 
-log = logging.getLogger("semnav.cbf")
-
-POLL_S = 0.1
-"""s: longest wait of the loop between looks at the stop event."""
 BUILD_AVG_WEIGHT = 0.2
 """Weight of the newest build in ``build_us_avg`` (about ten builds of memory)."""
 
@@ -138,12 +133,11 @@ class LibraryInput:
         )
 
 
-class CbfNode:
+class CbfNode(ReactiveNode[CbfSettings]):
     """Owns the subscriptions, the settings, the last good grid; ``run`` is the loop."""
 
     def __init__(self, bus: Bus, settings: CbfSettings) -> None:
-        self.bus = bus
-        self.live = LiveSettings(bus, settings)
+        super().__init__(bus, settings)
         self.libraries: Latest[ObjectLibrary] = bus.latest_library()
         self.pub = bus.publisher(CBF_GRID)
         self.good: LibraryInput | None = None
@@ -214,10 +208,10 @@ class CbfNode:
             self.bus.status.count("grids_republished")
             self.publish(self.grid)
 
-    @property
-    def settings(self) -> CbfSettings:
-        """The settings in force (changed only through live updates)."""
-        return self.live.current
+    def describe(self) -> str:
+        """The start-up line of the log."""
+        s = self.settings
+        return f"mode {s.mode}, resolution {s.resolution:.3f} m, cutoff {s.cutoff:.2f}"
 
     def apply_settings(self, update: SettingsUpdate) -> bool:
         """Apply one update all or nothing; True if applied (``self.grid`` then rebuilt).
@@ -254,19 +248,7 @@ class CbfNode:
         elif rebuilt and self.grid is not None:
             self.publish(self.grid)
 
-    def run(self, stop: threading.Event) -> None:
-        """The service loop (`services.runtime.serve`) until ``stop`` is set."""
-        serve(self.bus, self.step, stop, POLL_S)
-
 
 def run(bus: Bus, settings: CbfSettings, stop: threading.Event) -> None:
     """Service entry point (`services.runtime.service_main`)."""
-    node = CbfNode(bus, settings)
-    bus.start()
-    log.info(
-        "mode %s, resolution %.3f m, cutoff %.2f",
-        settings.mode,
-        settings.resolution,
-        settings.cutoff,
-    )
-    node.run(stop)
+    start_node(bus, CbfNode(bus, settings), stop)

@@ -106,7 +106,7 @@ from services.controller.stops import stop_reason
 from services.controller.waiting import PoseWait, StaleTimer
 from services.foundation.arrays import FloatArray
 from services.foundation.errors import GridFieldError
-from services.runtime import LiveSettings
+from services.runtime import LiveNode, start_node
 
 log = logging.getLogger("semnav.controller")
 
@@ -115,7 +115,7 @@ MAX_WAIT = 0.1
 """Longest single wait of the loop (s), so that a stop request is noticed promptly."""
 
 
-class ControllerNode:
+class ControllerNode(LiveNode[ControllerSettings]):
     """The controller's loop state: newest inputs, the MPC, publishers; `run` is the loop."""
 
     def __init__(
@@ -124,8 +124,7 @@ class ControllerNode:
         settings: ControllerSettings,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        self.bus = bus
-        self.live = LiveSettings(bus, settings)
+        super().__init__(bus, settings)
         self.mpc = MpcCbf(settings)
         self._clock = clock
         self._poses: Latest[PoseEstimate] = bus.latest(POSE)
@@ -147,10 +146,13 @@ class ControllerNode:
         self._map_problem: str | None = None
         """Why the last command stopped on the map ('stale_map'), for status and logs."""
 
-    @property
-    def settings(self) -> ControllerSettings:
-        """The settings in force (changed only through live updates)."""
-        return self.live.current
+    def describe(self) -> str:
+        """The start-up line of the log."""
+        s = self.settings
+        return (
+            f"controller {s.controller}, clock {s.clock}, T {s.horizon:d}, dt {s.dt:.3g} s, "
+            f"gamma_bar {s.gamma_bar:.3g}"
+        )
 
     # -- loop --------------------------------------------------------------------------------
 
@@ -385,14 +387,4 @@ class ControllerNode:
 
 def run(bus: Bus, settings: ControllerSettings, stop: threading.Event) -> None:
     """Service entry point (`services.runtime.service_main`)."""
-    node = ControllerNode(bus, settings)
-    bus.start()
-    log.info(
-        "controller %s, clock %s, T %d, dt %.3g s, gamma_bar %.3g",
-        settings.controller,
-        settings.clock,
-        settings.horizon,
-        settings.dt,
-        settings.gamma_bar,
-    )
-    node.run(stop)
+    start_node(bus, ControllerNode(bus, settings), stop)

@@ -22,7 +22,6 @@ all-or-nothing; the static map survives unless its own settings change.
 
 from __future__ import annotations
 
-import logging
 import threading
 
 from schemas.keys import OBSERVATIONS, POSE, SIM_FRAME
@@ -41,10 +40,7 @@ from services.foundation.se2 import Pose2
 from services.perception.config import PerceptionSettings
 from services.perception.core import FrameInput, Perception, PerceptionResult
 from services.perception.errors import FrameError, PerceptionError
-from services.runtime import LiveSettings, serve
-
-log = logging.getLogger("semnav.perception")
-POLL_S = 0.1  # s: longest wait for the bus before the loop looks again
+from services.runtime import ReactiveNode, start_node
 
 
 def frame_input(msg: Frame) -> FrameInput:
@@ -114,21 +110,24 @@ def observations_message(frame: Frame, result: PerceptionResult) -> Observations
     )
 
 
-class PerceptionNode:
+class PerceptionNode(ReactiveNode[PerceptionSettings]):
     """Owns the core, the subscriptions and the publishers; ``run`` is the service loop."""
 
     def __init__(self, bus: Bus, settings: PerceptionSettings) -> None:
-        self.bus = bus
-        self.live = LiveSettings(bus, settings)
+        super().__init__(bus, settings)
         self.core = Perception(settings)
         self.frames: Latest[Frame] = bus.latest(SIM_FRAME)
         self.pub_pose = bus.publisher(POSE)
         self.pub_obs = bus.publisher(OBSERVATIONS)
 
-    @property
-    def settings(self) -> PerceptionSettings:
-        """The settings in use (the newest applied live update)."""
-        return self.live.current
+    def describe(self) -> str:
+        """The start-up line of the log."""
+        s = self.settings
+        points = " (all points)" if s.use_all_points else ""
+        return (
+            f"segmenter {s.segmenter}, depth cutoff {s.depth_cutoff:.1f} m, "
+            f"localise {s.localise}{points}"
+        )
 
     def handle(self, frame: Frame) -> PoseEstimate:
         """Process one frame and publish its pose (always) and observations (if any)."""
@@ -184,20 +183,7 @@ class PerceptionNode:
             self.bus.status.count("frames_skipped", skipped)
         self.handle(frame)
 
-    def run(self, stop: threading.Event) -> None:
-        """The service loop (:func:`services.runtime.serve`) until ``stop`` is set."""
-        serve(self.bus, self.step, stop, POLL_S)
-
 
 def run(bus: Bus, settings: PerceptionSettings, stop: threading.Event) -> None:
     """The service's entry point: build the node, start the bus, serve until ``stop``."""
-    node = PerceptionNode(bus, settings)
-    bus.start()
-    log.info(
-        "segmenter %s, depth cutoff %.1f m, localise %s%s",
-        settings.segmenter,
-        settings.depth_cutoff,
-        settings.localise,
-        " (all points)" if settings.use_all_points else "",
-    )
-    node.run(stop)
+    start_node(bus, PerceptionNode(bus, settings), stop)

@@ -32,7 +32,6 @@ any pose: nothing published), ``grids_rejected``, ``errors``.
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
 
@@ -44,12 +43,8 @@ from services.bus import Bus, Latest, Queue
 from services.planner.config import PlannerSettings
 from services.planner.errors import PlannerError
 from services.planner.replan import GlobalPlanner, PathOutcome, PlanRequest
-from services.runtime import LiveSettings, serve
+from services.runtime import ReactiveNode, start_node
 
-log = logging.getLogger("semnav.planner")
-
-POLL_S = 0.1
-"""s: longest wait of the loop between looks at the stop event."""
 AVG_WEIGHT = 0.2
 """Weight of the newest grid in ``plan_us_avg``."""
 POSES_KEPT = 64
@@ -71,12 +66,11 @@ def path_message(out: PathOutcome, goal: tuple[float, float] | None) -> Path:
     )
 
 
-class PlannerNode:
+class PlannerNode(ReactiveNode[PlannerSettings]):
     """Owns the subscriptions, the settings and the :class:`GlobalPlanner`."""
 
     def __init__(self, bus: Bus, settings: PlannerSettings) -> None:
-        self.bus = bus
-        self.live = LiveSettings(bus, settings)
+        super().__init__(bus, settings)
         self.planner = GlobalPlanner(settings)
         self.grids: Latest[CbfGrid] = bus.latest(CBF_GRID)
         self.poses: Queue[PoseEstimate] = bus.queue(POSE, maxlen=POSES_KEPT)
@@ -88,10 +82,10 @@ class PlannerNode:
         self.last: Path | None = None
         self._avg_us: float | None = None
 
-    @property
-    def settings(self) -> PlannerSettings:
-        """The settings in force (changed only through live updates)."""
-        return self.live.current
+    def describe(self) -> str:
+        """The start-up line of the log."""
+        s = self.settings
+        return f"resolution {s.resolution:.3f} m, replan period {s.replan_period:.1f} s"
 
     # -- inputs -------------------------------------------------------------------------
     def _take_poses(self) -> None:
@@ -204,14 +198,7 @@ class PlannerNode:
         if grid is not None:
             self.handle_grid(grid)
 
-    def run(self, stop: threading.Event) -> None:
-        """The service loop (`services.runtime.serve`) until ``stop`` is set."""
-        serve(self.bus, self.step, stop, POLL_S)
-
 
 def run(bus: Bus, settings: PlannerSettings, stop: threading.Event) -> None:
     """Service entry point (`services.runtime.service_main`)."""
-    node = PlannerNode(bus, settings)
-    bus.start()
-    log.info("resolution %.3f m, replan period %.1f s", settings.resolution, settings.replan_period)
-    node.run(stop)
+    start_node(bus, PlannerNode(bus, settings), stop)

@@ -17,9 +17,10 @@ import signal
 import sys
 import threading
 import tomllib
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Generic, TypeVar
+from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
@@ -336,6 +337,64 @@ def serve(bus: Bus, step: Callable[[], None], stop: threading.Event, poll_s: flo
             step()
         except Exception as exc:  # keep the service up; the error is counted
             bus.status.error("step", exc)
+
+
+class Node(Protocol):
+    """What a service's entry point serves (:func:`start_node`)."""
+
+    def describe(self) -> str:
+        """The start-up line of the log: what the node runs with."""
+        ...
+
+    def run(self, stop: threading.Event) -> None:
+        """The service loop, until ``stop`` is set."""
+        ...
+
+
+class LiveNode(Generic[S]):
+    """A node on ``bus`` whose settings change only through live updates (SettingsUpdate/1).
+
+    ``live_keys``: the top-level settings that may change while running (all if None).
+    """
+
+    def __init__(self, bus: Bus, settings: S, live_keys: Collection[str] | None = None) -> None:
+        self.bus = bus
+        self.live = LiveSettings(bus, settings, live_keys)
+
+    @property
+    def settings(self) -> S:
+        """The settings in force (the newest applied live update)."""
+        return self.live.current
+
+
+class ReactiveNode(LiveNode[S], ABC):
+    """The skeleton of a node that reacts to its inputs: ``step`` handles what arrived.
+
+    ``run`` is the loop :func:`serve` runs: ``step`` after every wake-up of the bus (or
+    every ``POLL_S`` s), an exception of a step counted instead of taking the node down.
+    """
+
+    POLL_S: ClassVar[float] = 0.1
+    """s: longest wait for the bus before the loop looks again (at ``stop``)."""
+
+    @abstractmethod
+    def step(self) -> None:
+        """Handle everything that has arrived since the last step."""
+
+    def run(self, stop: threading.Event) -> None:
+        """The service loop (:func:`serve`) until ``stop`` is set."""
+        serve(self.bus, self.step, stop, self.POLL_S)
+
+
+def start_node(bus: Bus, node: Node, stop: threading.Event) -> None:
+    """Start ``bus``, log the node's start-up line, serve ``node`` until ``stop`` is set.
+
+    What a service's entry point does once its node is built; the line is logged as
+    ``semnav.<service>``.
+    """
+    bus.start()
+    logging.getLogger(f"semnav.{bus.service}").info("%s", node.describe())
+    node.run(stop)
 
 
 def service_main(

@@ -36,6 +36,7 @@ from schemas.messages import (
 from services.bus import Bus, LivelinessView, Queue
 from services.foundation.errors import ScenarioError
 from services.foundation.scenario import load_scenario
+from services.runtime import start_node
 from services.runtime.lockstep import LockstepGate
 from services.simulator.config import SimulatorSettings
 from services.simulator.errors import SimulatorError
@@ -125,6 +126,14 @@ class SimulatorNode:
         self._newest: tuple[VelocityCommand, float] | None = None  # realtime: (cmd, received)
         self.gate = LockstepGate()
         """Lockstep: the frame whose command the world waits for."""
+
+    def describe(self) -> str:
+        """The start-up line of the log."""
+        s = self.settings
+        return (
+            f"scenario {self.scenario.name}, clock {s.clock}, "
+            f"{s.camera.width:d}x{s.camera.height:d}"
+        )
 
     def publish_frame(self) -> int:
         """Render and publish frame n and the truth at the same instant; returns n."""
@@ -227,15 +236,7 @@ def run(bus: Bus, settings: SimulatorSettings, stop: threading.Event) -> None:
     except (ScenarioError, ClassTableError) as exc:
         log.error("%s", exc)
         raise SystemExit(2) from None
-    bus.start()
-    log.info(
-        "scenario %s, clock %s, %dx%d",
-        node.scenario.name,
-        settings.clock,
-        settings.camera.width,
-        settings.camera.height,
-    )
     try:
-        node.run(stop)
+        start_node(bus, node, stop)
     finally:
         node.close()
