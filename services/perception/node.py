@@ -79,22 +79,13 @@ def observations_message(frame: Frame, result: PerceptionResult) -> Observations
     obs = result.observation
     if obs is None:
         return None
-    c = frame.camera
     p = result.pose
     return Observations(
         stamp=frame.stamp,
         frame_seq=frame.frame_seq,
         pose=Pose(x=p.x, y=p.y, theta=p.theta),
-        camera=ObservationCamera(
-            width=c.width,
-            height=c.height,
-            fx=c.fx,
-            fy=c.fy,
-            cx=c.cx,
-            cy=c.cy,
-            T_base_camera=c.T_base_camera,
-            T_world_camera=obs.T_world_camera,
-        ),
+        # the frame's camera (every CameraInfo field as received) with its estimated pose
+        camera=ObservationCamera(**dict(frame.camera), T_world_camera=obs.T_world_camera),
         depth=obs.depth,
         instance=obs.instance,
         segments=[
