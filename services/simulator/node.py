@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from dataclasses import asdict
 
 from schemas.classes import ClassTableError, load_class_table
 from schemas.keys import CMD_VEL, SIM_CONTROL, SIM_EVENTS, SIM_FRAME, SIM_TRUTH
@@ -48,7 +49,6 @@ ZERO = (0.0, 0.0, 0.0)
 
 def frame_message(frame: RenderedFrame, odometry: Pose, seq: int) -> Frame:
     """The wire Frame of a rendered frame (the true camera pose is not sent)."""
-    i = frame.intrinsics
     return Frame(
         stamp=frame.time,
         frame_seq=seq,
@@ -59,15 +59,7 @@ def frame_message(frame: RenderedFrame, odometry: Pose, seq: int) -> Frame:
             InstanceInfo(instance_id=x.instance_id, class_name=x.class_name)
             for x in frame.instances
         ],
-        camera=CameraInfo(
-            width=i.width,
-            height=i.height,
-            fx=i.fx,
-            fy=i.fy,
-            cx=i.cx,
-            cy=i.cy,
-            T_base_camera=frame.T_base_camera,
-        ),
+        camera=CameraInfo(**asdict(frame.intrinsics)),  # the same fields (a copy of the mount)
         odometry=odometry,
     )
 

@@ -96,6 +96,10 @@ def test_frame_carries_camera_and_masks() -> None:
         f = wait_for(h.frames.take, 10.0, "frame 0")
     assert f.depth.shape == (48, 64) and f.rgb.shape == (48, 64, 3)
     assert f.camera.width == 64 and f.camera.T_base_camera.shape == (4, 4)
+    cam = h.node.world.camera  # the published intrinsics and mount are the world's camera
+    for name in ("width", "height", "fx", "fy", "cx", "cy"):
+        assert getattr(f.camera, name) == getattr(cam, name), name
+    np.testing.assert_array_equal(f.camera.T_base_camera, cam.T_base_camera)
     ids = {i.instance_id for i in f.instances}
     assert ids == set(np.unique(f.instance[f.instance >= 0]).tolist())
     assert np.isfinite(f.depth).all() and (f.depth >= 0).all()
