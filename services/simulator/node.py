@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from dataclasses import asdict
 
 from schemas.classes import ClassTableError, load_class_table
 from schemas.keys import CMD_VEL, SIM_CONTROL, SIM_EVENTS, SIM_FRAME, SIM_TRUTH
@@ -36,6 +37,7 @@ from schemas.messages import (
 from services.bus import Bus, LivelinessView, Queue
 from services.foundation.errors import ScenarioError
 from services.foundation.scenario import load_scenario
+from services.runtime import start_node
 from services.runtime.lockstep import LockstepGate
 from services.simulator.config import SimulatorSettings
 from services.simulator.errors import SimulatorError
@@ -47,7 +49,6 @@ ZERO = (0.0, 0.0, 0.0)
 
 def frame_message(frame: RenderedFrame, odometry: Pose, seq: int) -> Frame:
     """The wire Frame of a rendered frame (the true camera pose is not sent)."""
-    i = frame.intrinsics
     return Frame(
         stamp=frame.time,
         frame_seq=seq,
@@ -58,15 +59,7 @@ def frame_message(frame: RenderedFrame, odometry: Pose, seq: int) -> Frame:
             InstanceInfo(instance_id=x.instance_id, class_name=x.class_name)
             for x in frame.instances
         ],
-        camera=CameraInfo(
-            width=i.width,
-            height=i.height,
-            fx=i.fx,
-            fy=i.fy,
-            cx=i.cx,
-            cy=i.cy,
-            T_base_camera=frame.T_base_camera,
-        ),
+        camera=CameraInfo(**asdict(frame.intrinsics)),  # the same fields (a copy of the mount)
         odometry=odometry,
     )
 
@@ -125,6 +118,14 @@ class SimulatorNode:
         self._newest: tuple[VelocityCommand, float] | None = None  # realtime: (cmd, received)
         self.gate = LockstepGate()
         """Lockstep: the frame whose command the world waits for."""
+
+    def describe(self) -> str:
+        """The start-up line of the log."""
+        s = self.settings
+        return (
+            f"scenario {self.scenario.name}, clock {s.clock}, "
+            f"{s.camera.width:d}x{s.camera.height:d}"
+        )
 
     def publish_frame(self) -> int:
         """Render and publish frame n and the truth at the same instant; returns n."""
@@ -227,15 +228,7 @@ def run(bus: Bus, settings: SimulatorSettings, stop: threading.Event) -> None:
     except (ScenarioError, ClassTableError) as exc:
         log.error("%s", exc)
         raise SystemExit(2) from None
-    bus.start()
-    log.info(
-        "scenario %s, clock %s, %dx%d",
-        node.scenario.name,
-        settings.clock,
-        settings.camera.width,
-        settings.camera.height,
-    )
     try:
-        node.run(stop)
+        start_node(bus, node, stop)
     finally:
         node.close()
