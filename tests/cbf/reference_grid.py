@@ -1,77 +1,43 @@
 """The CBF grid exactly as ``services.cbf.compose.build_grid`` computed it before its fast
 paths (one plain ``distance_transform_edt`` per (slope, bias) group on its window,
 sampling with plain numpy), kept as the reference the fast paths must match bit for bit.
+
+Frozen here are only the parts the fast paths replaced: the sampling (every axis through
+:func:`axis_samples`, the on-node case detected from its weights), the hole filling (always
+labelled), the distance transform (scipy's distances on a bool surface) and step 5 (boolean
+indexing). The parts the service still runs as they were, the bilinear stencil and the
+observed-only interpolation, the grouping by (slope, bias), a group's window and the grid's
+parameters, are imported from it.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
 
-from services.cbf.compose import CbfGridResult, grid_params
-from services.cbf.config import CbfSettings
-from services.cbf.objects import (
-    SNAP,
-    CbfObject,
-    grid_geometry,
-    object_slope_bias,
-    validate_library,
+from services.cbf.compose import (
+    CbfGridResult,
+    GroupField,
+    Members,
+    grid_params,
+    group_window,
+    object_groups,
 )
-from services.cbf.surface import Z_TOLERANCE, ZERO_LEVEL_TOLERANCE, SurfaceWindow
-from services.foundation.arrays import Float32Array, FloatArray, Int32Array
+from services.cbf.config import CbfSettings
+from services.cbf.objects import CbfObject, grid_geometry, validate_library
+from services.cbf.surface import (
+    Z_TOLERANCE,
+    ZERO_LEVEL_TOLERANCE,
+    SurfaceWindow,
+    axis_samples,
+    bilinear_zero_level,
+)
+from services.foundation.arrays import FloatArray, Int32Array
 
 BoolArr = npt.NDArray[np.bool_]
-
-
-@dataclass(frozen=True, eq=False)
-class GroupField:
-    """One group's term ``slope * dist - bias`` on the window [wy0:wy1, wx0:wx1]."""
-
-    wy0: int
-    wy1: int
-    wx0: int
-    wx1: int
-    h: FloatArray
-    ids: Int32Array | int
-
-
-Members = list[tuple[int, SurfaceWindow]]
-
-
-def object_groups(
-    objects: Sequence[CbfObject],
-    windows: Sequence[SurfaceWindow | None],
-    settings: CbfSettings,
-) -> dict[tuple[float, float], Members]:
-    """Objects with a zero-level set, grouped by (slope, bias) in library order."""
-    groups: dict[tuple[float, float], Members] = {}
-    for obj, win in zip(objects, windows, strict=True):
-        if win is not None:
-            groups.setdefault(object_slope_bias(obj, settings), []).append((obj.id, win))
-    return groups
-
-
-def axis_samples(
-    grid_o: float, res: float, n_grid: int, vox_o: float, v: float, n_vox: int
-) -> tuple[int, npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray] | None:
-    """Grid cells inside the voxel extent on one axis and their bilinear stencil."""
-    lo = math.ceil((vox_o - grid_o) / res - SNAP)
-    hi = math.floor((vox_o + (n_vox - 1) * v - grid_o) / res + SNAP)
-    lo, hi = max(lo, 0), min(hi, n_grid - 1)
-    if hi < lo:
-        return None
-    f = (grid_o + np.arange(lo, hi + 1) * res - vox_o) / v
-    f_round = np.round(f)
-    f = np.clip(np.where(np.abs(f - f_round) < SNAP, f_round, f), 0.0, n_vox - 1)
-    i0 = np.minimum(np.floor(f).astype(np.intp), max(n_vox - 2, 0))
-    t = f - i0
-    i1 = np.minimum(i0 + 1, n_vox - 1)
-    return lo, i0, i1, t
 
 
 def fill_enclosed(mask: BoolArr) -> BoolArr:
@@ -81,45 +47,6 @@ def fill_enclosed(mask: BoolArr) -> BoolArr:
     outside: BoolArr = np.asarray(labels == labels[0, 0], dtype=bool)
     filled: BoolArr = mask | ~outside[1:-1, 1:-1]
     return filled
-
-
-def bilinear_zero_level(
-    dist: Float32Array,
-    seen: BoolArr,
-    stencil_x: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray],
-    stencil_y: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray],
-    threshold: float,
-) -> BoolArr:
-    """(mx, my): some band layer's observed-only bilinear value is <= threshold.
-
-    dist, seen: (nvx, nvy, nz) band of the object's TSDF and its observed mask.
-    The observed-only bilinear value is a convex combination of the observed corners
-    with positive weight, so a cell whose corners are all <= threshold in one layer is
-    in, one with no such corner in any layer is out, and only the rest (the cells along
-    the contour) are interpolated in floating point.
-    """
-    i0, i1, tx = stencil_x
-    j0, j1, ty = stencil_y
-    good = seen & (dist <= threshold)
-    # corners of zero bilinear weight do not count: True for "all", False for "any"
-    use_i0, use_i1 = (tx < 1)[:, None, None], (tx > 0)[:, None, None]
-    all_x = (good[i0] | ~use_i0) & (good[i1] | ~use_i1)
-    any_x = (good[i0] & use_i0) | (good[i1] & use_i1)
-    use_j0, use_j1 = (ty < 1)[None, :, None], (ty > 0)[None, :, None]
-    certain = np.any((all_x[:, j0] | ~use_j0) & (all_x[:, j1] | ~use_j1), axis=2)
-    possible = np.any((any_x[:, j0] & use_j0) | (any_x[:, j1] & use_j1), axis=2)
-    ux, uy = np.nonzero(possible & ~certain)
-    acc = np.zeros((ux.size, dist.shape[2]))
-    wsum = np.zeros_like(acc)
-    for a, wa in ((i0[ux], 1.0 - tx[ux]), (i1[ux], tx[ux])):
-        for b, wb in ((j0[uy], 1.0 - ty[uy]), (j1[uy], ty[uy])):
-            w = (wa * wb)[:, None] * seen[a, b]
-            acc += w * dist[a, b]
-            wsum += w
-    zero_level: BoolArr = np.array(certain, dtype=bool)
-    # acc / wsum <= threshold, without dividing, where observed (wsum > 0)
-    zero_level[ux, uy] = np.any((wsum > 0) & (acc <= threshold * wsum), axis=1)
-    return zero_level
 
 
 def reference_sample_surface(
@@ -178,16 +105,8 @@ def reference_group_field(
     slope: float, bias: float, members: Members, settings: CbfSettings, nx: int, ny: int
 ) -> GroupField:
     """One distance transform for a group (step 4 of the module docstring)."""
-    res, cutoff = settings.resolution, settings.cutoff
-    # cells further than reach from the group's surface have h_i >= cutoff
-    reach_cells = math.inf if slope <= 0.0 else (cutoff + bias) / slope / res
-    pad = nx + ny if not reach_cells < nx + ny else math.ceil(reach_cells) + 1
-    bx0 = min(w.ix0 for _, w in members)
-    by0 = min(w.iy0 for _, w in members)
-    bx1 = max(w.ix0 + w.mask.shape[1] for _, w in members)
-    by1 = max(w.iy0 + w.mask.shape[0] for _, w in members)
-    wx0, wy0 = max(bx0 - pad, 0), max(by0 - pad, 0)
-    wx1, wy1 = min(bx1 + pad, nx), min(by1 + pad, ny)
+    res = settings.resolution
+    wy0, wy1, wx0, wx1 = group_window(slope, bias, members, settings, nx, ny)
     surface = np.zeros((wy1 - wy0, wx1 - wx0), dtype=bool)
     owner = np.full(surface.shape, -1, dtype=np.int32) if len(members) > 1 else None
     for oid, w in members:
