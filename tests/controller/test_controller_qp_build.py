@@ -168,27 +168,26 @@ def reference_heading(
     goal: np.ndarray,
     aim: np.ndarray | None,
 ) -> np.ndarray:
-    """heading_reference as it was before (np.linalg.norm, np.vstack, np.unwrap)."""
+    """heading_reference written plainly: np.linalg.norm, np.vstack, np.unwrap, and the
+    near-goal hold stage by stage."""
     to_goal = goal[:2] - xbar[:, :2]
     to_aim = to_goal if aim is None else aim[:2] - xbar[:, :2]
     bearing = np.arctan2(to_aim[:, 1], to_aim[:, 0])
-    if s.heading_policy == "hold":
-        target = np.full(xbar.shape[0], x[2])
-    elif s.heading_policy == "bearing":
-        target = bearing
-    else:
-        v = np.vstack([ubar[:, :2], ubar[-1:, :2]])
-        speed = np.linalg.norm(v, axis=1)
-        travel = np.arctan2(v[:, 1], v[:, 0])
-        target = np.where(speed >= s.heading_min_speed, travel, bearing)
+    v = np.vstack([ubar[:, :2], ubar[-1:, :2]])
+    travel = np.where(
+        np.linalg.norm(v, axis=1) >= s.heading_min_speed, np.arctan2(v[:, 1], v[:, 0]), bearing
+    )
+    policies = {"hold": np.full(xbar.shape[0], x[2]), "bearing": bearing, "travel": travel}
+    target = policies[s.heading_policy].copy()
     near = np.linalg.norm(to_goal, axis=1) <= s.heading_goal_radius
     if goal.shape == (3,):
         target = np.where(near, goal[2], target)
-    else:
-        values = np.concatenate([[x[2]], target])
-        keep = np.concatenate([[True], ~near])
-        last = np.maximum.accumulate(np.where(keep, np.arange(values.size), 0))
-        target = values[last][1:]
+    else:  # a stage near the goal keeps the reference of the last stage outside
+        held = x[2]
+        for k in range(target.size):
+            if near[k]:
+                target[k] = held
+            held = target[k]
     return np.unwrap(np.concatenate([[float(x[2])], target]))[1:]
 
 
