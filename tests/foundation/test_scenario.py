@@ -8,33 +8,7 @@ from services.foundation.errors import ScenarioError
 from services.foundation.scenario import load_scenario, shipped_scenarios
 from services.simulator.config import CameraSettings, SimulatorSettings
 from services.simulator.world import SimWorld
-
-GOOD = """
-name = "tiny"
-[robot]
-start = [0.0, 0.0, 0.0]
-[goal]
-position = [2.0, 0.0]
-[[objects]]
-name = "wall"
-class = "wall"
-size = [0.1, 4.0, 1.0]
-position = [3.0, 0.0]
-[[objects]]
-name = "box_a"
-class = "cart"
-size = [0.4, 0.4, 0.5]
-position = [1.0, 1.0]
-[[objects]]
-name = "box_b"
-class = "chair"
-size = [0.4, 0.4, 0.5]
-position = [1.0, -1.0]
-[[events]]
-time = 1.0
-object = "box_a"
-move_to = [1.0, 0.8]
-"""
+from tests.foundation.scene_text import SMALL_SCENE
 
 
 def _write(tmp_path: Path, text: str) -> Path:
@@ -93,7 +67,7 @@ def test_every_object_has_a_distinct_colour_except_walls() -> None:
 
 
 def test_load_by_path(tmp_path: Path) -> None:
-    scenario = load_scenario(_write(tmp_path, GOOD))
+    scenario = load_scenario(_write(tmp_path, SMALL_SCENE))
     assert [o.name for o in scenario.objects] == ["wall", "box_a", "box_b"]
     assert scenario.robot.radius == 0.25
     assert scenario.events[0].duration == 1.0
@@ -103,7 +77,7 @@ def test_load_by_path(tmp_path: Path) -> None:
 def test_bad_size_names_the_field(tmp_path: Path) -> None:
     err = _error(
         tmp_path,
-        GOOD.replace(
+        SMALL_SCENE.replace(
             "size = [0.4, 0.4, 0.5]\nposition = [1.0, -1.0]",
             "size = [0.4, -0.4, 0.5]\nposition = [1.0, -1.0]",
         ),
@@ -112,47 +86,47 @@ def test_bad_size_names_the_field(tmp_path: Path) -> None:
 
 
 def test_wrong_arity_names_the_field(tmp_path: Path) -> None:
-    err = _error(tmp_path, GOOD.replace("start = [0.0, 0.0, 0.0]", "start = [0.0, 0.0]"))
+    err = _error(tmp_path, SMALL_SCENE.replace("start = [0.0, 0.0, 0.0]", "start = [0.0, 0.0]"))
     assert err.problems == ["robot.start[2]: Field required"]
 
 
 def test_unknown_class_names_the_field(tmp_path: Path) -> None:
-    err = _error(tmp_path, GOOD.replace('class = "chair"', 'class = "sofa"'))
+    err = _error(tmp_path, SMALL_SCENE.replace('class = "chair"', 'class = "sofa"'))
     assert len(err.problems) == 1
     assert err.problems[0].startswith("objects[2].class:")
     assert "'sofa'" in err.problems[0]
 
 
 def test_event_naming_an_unknown_object(tmp_path: Path) -> None:
-    err = _error(tmp_path, GOOD.replace('object = "box_a"', 'object = "box_c"'))
+    err = _error(tmp_path, SMALL_SCENE.replace('object = "box_a"', 'object = "box_c"'))
     assert err.problems == [
         "events[0].object: no object named 'box_c' (objects: wall, box_a, box_b)"
     ]
 
 
 def test_duplicate_names(tmp_path: Path) -> None:
-    err = _error(tmp_path, GOOD.replace('name = "box_b"', 'name = "box_a"'))
+    err = _error(tmp_path, SMALL_SCENE.replace('name = "box_b"', 'name = "box_a"'))
     assert err.problems == ["objects[2].name: duplicate 'box_a' (objects[1])"]
 
 
 def test_overlapping_moves_of_one_object(tmp_path: Path) -> None:
     second = '\n[[events]]\ntime = 1.5\nobject = "box_a"\nmove_to = [1.0, 0.5]\n'
-    err = _error(tmp_path, GOOD + second)
+    err = _error(tmp_path, SMALL_SCENE + second)
     assert len(err.problems) == 1
     assert err.problems[0].startswith("events[1].time:")
 
 
 def test_colour_out_of_range_and_unknown_field(tmp_path: Path) -> None:
-    text = GOOD.replace('class = "cart"', 'class = "cart"\ncolor = [255, 0, 0]\nmass = 3.0')
+    text = SMALL_SCENE.replace('class = "cart"', 'class = "cart"\ncolor = [255, 0, 0]\nmass = 3.0')
     err = _error(tmp_path, text)
     assert any(p.startswith("objects[1].color[0]:") for p in err.problems), err.problems
     assert any(p.startswith("objects[1].mass:") for p in err.problems), err.problems
 
 
 def test_missing_section_invalid_toml_and_missing_file(tmp_path: Path) -> None:
-    err = _error(tmp_path, GOOD.replace("[goal]\nposition = [2.0, 0.0]\n", ""))
+    err = _error(tmp_path, SMALL_SCENE.replace("[goal]\nposition = [2.0, 0.0]\n", ""))
     assert err.problems == ["goal: Field required"]
-    err = _error(tmp_path, GOOD + "\n[robot\n")
+    err = _error(tmp_path, SMALL_SCENE + "\n[robot\n")
     assert err.problems[0].startswith("not valid TOML")
     with pytest.raises(ScenarioError, match=r"no such file.*corridor"):
         load_scenario("no_such_scene")
@@ -162,7 +136,7 @@ def test_a_scenario_carries_settings_defaults_and_its_class_table(tmp_path: Path
     (tmp_path / "office.toml").write_text(
         '[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n'
     )
-    text = GOOD.replace('class = "chair"', 'class = "sofa"') + (
+    text = SMALL_SCENE.replace('class = "chair"', 'class = "sofa"') + (
         '[settings]\nclasses = "office.toml"\n'
         "[settings.controller]\ngamma_bar = 0.03\n"
         "[settings.perception.color]\nmax_chroma_distance = 0.08\n"
@@ -191,28 +165,29 @@ def test_an_unknown_class_names_the_class_table_file(tmp_path: Path) -> None:
         '[classes.sofa]\nstationarity = "static"\ncolor = [0.55, 0.35, 0.25]\n'
     )
     text = (
-        GOOD.replace('class = "chair"', 'class = "lamp"') + '[settings]\nclasses = "office.toml"\n'
+        SMALL_SCENE.replace('class = "chair"', 'class = "lamp"')
+        + '[settings]\nclasses = "office.toml"\n'
     )
     err = _error(tmp_path, text)
     assert err.problems[0].startswith(
         f"objects[2].class: unknown object class 'lamp' in class table {tmp_path / 'office.toml'}"
     )
     # without a table the shipped one is named
-    err = _error(tmp_path, GOOD.replace('class = "chair"', 'class = "lamp"'))
+    err = _error(tmp_path, SMALL_SCENE.replace('class = "chair"', 'class = "lamp"'))
     assert "'lamp' in the shipped class table" in err.problems[0]
     # a bad table file is the scenario's error, naming both
     (tmp_path / "office.toml").write_text("[classes.sofa]\nstationarity = 2\ncolor = [1, 1, 1]\n")
-    err = _error(tmp_path, GOOD + '[settings]\nclasses = "office.toml"\n')
+    err = _error(tmp_path, SMALL_SCENE + '[settings]\nclasses = "office.toml"\n')
     assert err.problems[0].startswith("settings.classes: class table ")
     assert "classes.sofa.stationarity" in err.problems[0]
 
 
 def test_bad_settings_tables_are_refused(tmp_path: Path) -> None:
-    err = _error(tmp_path, GOOD + "[settings.navigator]\nspeed = 1\n")
+    err = _error(tmp_path, SMALL_SCENE + "[settings.navigator]\nspeed = 1\n")
     assert err.problems[0].startswith("settings.navigator: Extra inputs are not permitted")
-    err = _error(tmp_path, GOOD + '[settings.simulator]\nscenario = "corridor"\n')
+    err = _error(tmp_path, SMALL_SCENE + '[settings.simulator]\nscenario = "corridor"\n')
     assert err.problems[0].startswith("settings.simulator: scenario: a scenario cannot name")
-    err = _error(tmp_path, GOOD + "[settings]\nclasses = 3\n")
+    err = _error(tmp_path, SMALL_SCENE + "[settings]\nclasses = 3\n")
     assert err.problems[0].startswith("settings.classes:")
 
 

@@ -28,20 +28,8 @@ from services.runner.record import (
 from services.runner.stack import build_stack, resolve_settings, service_settings, stack_toml
 from services.runtime import build_settings
 from services.supervisor.node import Supervisor
+from tests.foundation.scene_text import SMALL_SCENE
 from tests.runner.rows import command_row, hop_record, truth_row
-
-SCENE = """name = "scene"
-[robot]
-start = [0.0, 0.0, 0.0]
-[goal]
-position = [3.0, 0.0]
-[[objects]]
-name = "thing"
-class = "cart"
-size = [0.5, 0.5, 0.75]
-position = [1.5, 1.0]
-color = [0.5, 0.2, 0.6]
-"""
 
 BOX = (2.0, 1.0, 0.0, 0.5, 0.5)  # footprint [cx, cy, heading, sx, sy]
 
@@ -202,7 +190,7 @@ def test_every_run_field_a_scenario_may_default_and_a_bad_one_names_its_field(
 ) -> None:
     f = tmp_path / "scene.toml"
     base = (
-        SCENE + '[settings.simulator]\nseed = 7\nclock = "realtime"\nmax_time = 30.0\n'
+        SMALL_SCENE + '[settings.simulator]\nseed = 7\nclock = "realtime"\nmax_time = 30.0\n'
         '[settings.cbf]\nmode = "geometric"\n[settings.controller]\ncontroller = "state"\n'
         "horizon = 12\n"
     )
@@ -219,7 +207,7 @@ def test_every_run_field_a_scenario_may_default_and_a_bad_one_names_its_field(
     sets = service_settings(r, scenario, tmp_path)
     assert sets["controller"]["horizon"] == 12 and sets["controller"]["clock"] == "realtime"
     assert sets["simulator"]["seed"] == 2
-    f.write_text(SCENE + "[settings.controller]\ngamma_bar = 5.0\n")
+    f.write_text(SMALL_SCENE + "[settings.controller]\ngamma_bar = 5.0\n")
     with pytest.raises(
         ScenarioError,
         match=r"settings.controller.gamma_bar: Input should be "
@@ -232,8 +220,9 @@ def test_a_user_class_table_reaches_simulator_and_perception(tmp_path: Path) -> 
     classes = tmp_path / "office.toml"
     classes.write_text('[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 0.2]\n')
     f = tmp_path / "office_scene.toml"
+    sofa = 'class = "sofa"\ncolor = [0.5, 0.2, 0.6]'  # its own colour: a row of color.table
     f.write_text(
-        SCENE.replace('class = "cart"', 'class = "sofa"') + '[settings]\nclasses = "office.toml"\n'
+        SMALL_SCENE.replace('class = "cart"', sofa) + '[settings]\nclasses = "office.toml"\n'
     )
     scenario = load_scenario(f)
     assert scenario.classes.stationarity("sofa") == 1
