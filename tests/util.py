@@ -1,11 +1,12 @@
 """Helpers shared by the tests: free loopback ports, waiting on conditions, a stack's
-readiness."""
+readiness, a one-service stack file."""
 
 from __future__ import annotations
 
 import socket
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 import httpx
@@ -41,3 +42,23 @@ def stack_ready(api: str) -> bool:
         return bool(httpx.get(api + "/health", timeout=2.0).json()["ready"])
     except httpx.HTTPError:
         return False
+
+
+def ping_stack(
+    path: Path, name: str = "test", *, namespace: str | None = None, ping: str = ""
+) -> str:
+    """Write to ``path`` a stack file of one service, ``services.ping`` (never restarted),
+    with its router and API on free loopback ports; return the API's base URL.
+
+    ``namespace`` sets the stack's namespace; ``ping`` is TOML added to the ping service's
+    table (e.g. ``args``, ``ready_timeout``).
+    """
+    api_port = free_port()
+    top = "" if namespace is None else f'namespace = "{namespace}"\n'
+    path.write_text(
+        f'name = "{name}"\n{top}'
+        f'[router]\nlisten = ["tcp/127.0.0.1:{free_port()}"]\n'
+        f"[api]\nport = {api_port}\n"
+        f'[[services]]\nname = "ping"\nmodule = "services.ping"\nrestart = "never"\n{ping}'
+    )
+    return f"http://127.0.0.1:{api_port}"

@@ -25,7 +25,7 @@ from services.recorder.errors import SchemaMismatchError
 from services.recorder.mcapio import json_schema
 from services.recorder.reader import info, read_raw
 from tests.conftest import Procs
-from tests.util import stack_ready, wait_for
+from tests.util import ping_stack, stack_ready, wait_for
 
 RNG = np.random.default_rng(3)
 H, W = 240, 320
@@ -164,33 +164,15 @@ def test_a_writer_that_falls_behind_drops_and_counts_beyond_its_byte_bound(
     assert info(tmp_path / "b.mcap").metadata["semnav.recorder"]["dropped"] == "2"
 
 
-PING_STACK = """
-name = "rec"
-namespace = "recns"
-[router]
-listen = ["tcp/127.0.0.1:{router}"]
-[api]
-port = {api}
-[[services]]
-name = "ping"
-module = "services.ping"
-restart = "never"
-"""
-
-
 def test_record_finds_the_router_through_the_supervisor_and_stops_after_its_duration(
     procs: Procs, tmp_path: Path
 ) -> None:
     import subprocess
     import sys
 
-    from tests.util import free_port
-
-    api_port = free_port()
     stack = tmp_path / "stack.toml"
-    stack.write_text(PING_STACK.format(router=free_port(), api=api_port))
+    api = ping_stack(stack, "rec", namespace="recns")
     procs.supervisor(stack)
-    api = f"http://127.0.0.1:{api_port}"
     wait_for(lambda: stack_ready(api), 60.0, "the stack")
     out = tmp_path / "status.mcap"
     done = subprocess.run(

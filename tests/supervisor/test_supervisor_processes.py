@@ -12,7 +12,7 @@ import httpx
 import pytest
 
 from tests.conftest import Procs
-from tests.util import free_port, stack_ready, wait_for
+from tests.util import free_port, ping_stack, stack_ready, wait_for
 
 STACK = """
 name = "test"
@@ -127,25 +127,11 @@ def test_children_stop_when_the_supervisor_is_killed(stack: tuple[Any, Api]) -> 
     wait_for(lambda: all(pid_gone(p) for p in children), 20.0, "orphans to stop by themselves")
 
 
-NEVER_READY = """
-name = "test"
-[router]
-listen = ["tcp/127.0.0.1:{router}"]
-[api]
-port = {api}
-[[services]]
-name = "ping"
-module = "services.ping"
-# its token goes to another namespace: the supervisor waits for it until ready_timeout
-args = [{args}]
-restart = "never"
-ready_timeout = 60.0
-"""
-
-
 def _supervise(tmp_path: Path, procs: Procs, args: str) -> tuple[Any, Path]:
+    """The supervisor on a ping stack, ping started with ``args`` (TOML list items) and
+    waited for up to 60 s; its output goes to the returned log."""
     path = tmp_path / "stack.toml"
-    path.write_text(NEVER_READY.format(router=free_port(), api=free_port(), args=args))
+    ping_stack(path, ping=f"args = [{args}]\nready_timeout = 60.0\n")
     log = tmp_path / "supervisor.log"
     with log.open("wb") as out:
         sup = procs.start(
@@ -157,6 +143,7 @@ def _supervise(tmp_path: Path, procs: Procs, args: str) -> tuple[Any, Path]:
 def test_ctrl_c_during_start_up_is_reported_as_an_interrupted_start_up(
     tmp_path: Path, procs: Procs
 ) -> None:
+    # ping's ready token goes to another namespace: the supervisor waits until ready_timeout
     sup, log = _supervise(tmp_path, procs, '"--namespace", "elsewhere"')
     wait_for(lambda: "started ping" in log.read_text(), 30.0, "the supervisor to start ping")
     os.kill(sup.pid, signal.SIGINT)
