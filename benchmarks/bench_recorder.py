@@ -42,6 +42,7 @@ from services.cbf.config import CbfSettings
 from services.recorder.config import RecorderSettings
 from services.recorder.node import Recorder
 from services.recorder.reader import read_raw
+from tests.schemas.samples import centred_camera
 
 H, W = 240, 320
 CONFIGS = [("zstd", True), ("zstd", False), ("lz4", True), ("none", True)]
@@ -50,15 +51,7 @@ CONFIGS = [("zstd", True), ("zstd", False), ("lz4", True), ("none", True)]
 def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
     rng = np.random.default_rng(0)
     yy, xx = np.mgrid[0:H, 0:W]
-    cam = {
-        "width": W,
-        "height": H,
-        "fx": 250.0,
-        "fy": 250.0,
-        "cx": 160.0,
-        "cy": 120.0,
-        "T_base_camera": np.eye(4),
-    }
+    cam = centred_camera(W, H, 250.0)
     out: list[tuple[str, bytes]] = []
     tsdf = rng.normal(0.0, 0.1, (40, 40, 20)).astype(np.float32)
     for i in range(n_steps):

@@ -25,6 +25,7 @@ from services.recorder.errors import SchemaMismatchError
 from services.recorder.mcapio import json_schema
 from services.recorder.reader import info, read_raw
 from tests.conftest import Procs
+from tests.schemas.samples import centred_camera
 from tests.util import ping_stack, stack_ready, wait_for
 
 RNG = np.random.default_rng(3)
@@ -39,15 +40,7 @@ def big_frame(i: int) -> Frame:
         depth=RNG.uniform(0.0, 5.0, (H, W)).astype(np.float32),
         instance=np.full((H, W), -1, np.int32),
         instances=[],
-        camera={
-            "width": W,
-            "height": H,
-            "fx": 250.0,
-            "fy": 250.0,
-            "cx": 160.0,
-            "cy": 120.0,
-            "T_base_camera": np.eye(4),
-        },
+        camera=centred_camera(W, H, 250.0),
         odometry={"x": 0.0, "y": 0.0, "theta": 0.0},
     )
 

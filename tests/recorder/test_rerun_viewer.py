@@ -30,6 +30,7 @@ from schemas.messages import Frame, GroundTruth, PoseEstimate
 from services.bus import FakeBus, FakeHub
 from services.recorder.node import Recorder
 from tests.conftest import Procs
+from tests.schemas.samples import centred_camera
 from tests.util import free_port, wait_for
 
 CHROMIUM = "/usr/bin/chromium"
@@ -86,15 +87,7 @@ def write_recording(path: Path) -> None:
                 depth=np.full((240, 320), 2.0, np.float32),
                 instance=np.full((240, 320), -1, np.int32),
                 instances=[],
-                camera={
-                    "width": 320,
-                    "height": 240,
-                    "fx": 250.0,
-                    "fy": 250.0,
-                    "cx": 160.0,
-                    "cy": 120.0,
-                    "T_base_camera": cam,
-                },
+                camera=centred_camera(320, 240, 250.0, cam),
                 odometry={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
             )
         )

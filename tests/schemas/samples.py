@@ -30,6 +30,23 @@ def camera(world: bool = False) -> dict[str, object]:
     return cam
 
 
+def centred_camera(
+    width: int, height: int, f: float, T_base_camera: np.ndarray | None = None
+) -> dict[str, object]:
+    """CameraInfo fields of a ``width`` x ``height`` px pinhole camera with focal length
+    ``f`` px in x and y and its principal point at (width / 2, height / 2) px;
+    T_base_camera (4, 4) identity unless given."""
+    return {
+        "width": width,
+        "height": height,
+        "fx": f,
+        "fy": f,
+        "cx": width / 2,
+        "cy": height / 2,
+        "T_base_camera": np.eye(4) if T_base_camera is None else T_base_camera,
+    }
+
+
 def frame() -> m.Frame:
     inst = np.full((H, W), -1, np.int32)
     inst[2:4, 3:6] = 5
