@@ -75,20 +75,13 @@ from services.foundation.scenario import load_scenario
 from services.foundation.stack_process import StackProcess
 from services.runner.config import RunSettings
 from services.runner.stack import stack_toml
+from tests.dashboard.chromium import CHROMIUM, launch
 
 RATE = 5.0  # Hz, the stack's frame rate (simulator dt = 0.2 s)
 STREAMS = (SIM_FRAME, SIM_TRUTH, OBSERVATIONS, POSE, OBJECTS, CBF_GRID, CMD_VEL, PLAN)
 """what is recorded and replayed: the streams the dashboard shows that the run's stack
 publishes (no planner in it; the goal is the observer's own)"""
 QUIET = ("--log-level", "WARNING")
-CHROMIUM = "/usr/bin/chromium"
-FLAGS = [
-    "--no-sandbox",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--use-gl=angle",
-    "--use-angle=swiftshader",
-]
 
 
 # -- 1. record -------------------------------------------------------------------------
@@ -260,9 +253,7 @@ def main() -> None:
                 from playwright.sync_api import sync_playwright
 
                 with sync_playwright() as pw:
-                    browser = pw.chromium.launch(
-                        executable_path=CHROMIUM, headless=True, args=FLAGS
-                    )
+                    browser = launch(pw)
                     page = browser.new_page(viewport={"width": 1280, "height": 800})
                     page.goto(f"http://127.0.0.1:{settings.port}")
                     page.get_by_text("Mapped objects").wait_for(timeout=60_000)

@@ -34,22 +34,15 @@ from services.bus import Queue
 from services.runner.config import RunSettings
 from services.runner.stack import toml_value
 from tests.conftest import Procs
+from tests.dashboard.chromium import CHROMIUM, launch
 from tests.stack_harness import StackUnderTest
 from tests.util import free_port, wait_for
 
-CHROMIUM = "/usr/bin/chromium"
 W, H = 1440, 900  # viewport, CSS px
 FOV = math.radians(75.0)  # viser's default vertical fov of the initial camera
 CAMERA_POSITION = (1.0, -3.4, 3.2)  # m: behind and right of the gap, looking at it
 CAMERA_LOOK_AT = (3.5, 0.3, 0.0)
 PAUSE_AT_X = 2.6  # m: the robot is at the gap's entry (drawer faces at x = 2.75)
-FLAGS = [
-    "--no-sandbox",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--use-gl=angle",
-    "--use-angle=swiftshader",
-]
 
 try:
     from playwright.sync_api import Page, sync_playwright
@@ -131,7 +124,7 @@ def stack(tmp_path: Path, procs: Procs) -> Iterator[DashboardStack]:
 def page() -> Iterator[Page]:
     assert sync_playwright is not None
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+        browser = launch(pw)
         try:
             yield browser.new_page(viewport={"width": W, "height": H})
         finally:
