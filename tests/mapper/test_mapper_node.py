@@ -3,6 +3,7 @@ restart, corrupt snapshot, live settings, realtime drops."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from pathlib import Path
 from typing import Any
@@ -41,21 +42,15 @@ TWO_DRAWERS = [drawer(1, y=-0.45, stationarity=0), drawer(2, y=0.45, stationarit
 
 
 def observation_message(frame: FrameObservation, stamp: float, frame_seq: int) -> Observations:
-    """Observations/1 carrying a rendered frame exactly (T_base_camera is a filler)."""
-    cam = frame.camera
+    """Observations/1 carrying a rendered frame exactly (the render's camera, its
+    intrinsics and mount, at its world pose; the base pose is the camera's position)."""
     T = frame.T_world_camera
     return Observations(
         stamp=stamp,
         frame_seq=frame_seq,
         pose=Pose(x=float(T[0, 3]), y=float(T[1, 3]), theta=0.0),
         camera=ObservationCamera(
-            width=cam.width,
-            height=cam.height,
-            fx=cam.fx,
-            fy=cam.fy,
-            cx=cam.cx,
-            cy=cam.cy,
-            T_base_camera=np.eye(4),
+            **dataclasses.asdict(frame.camera),
             T_world_camera=np.ascontiguousarray(T, dtype=np.float64),
         ),
         depth=frame.depth,
