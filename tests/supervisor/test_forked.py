@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from services.supervisor.forked import ForkServer, entry_imports
+from services.supervisor.forked import ForkedService, ForkServer, entry_imports
 from tests.util import wait_for
 
 CHILD = "tests.supervisor.forked_child"
@@ -29,6 +29,13 @@ def forks() -> ForkServer:
     server = ForkServer([CHILD])
     server.start()
     return server
+
+
+def waiting_child(forks: ForkServer, out: Path) -> ForkedService:
+    """A forked child that waits for a signal, once it has started (written ``out``)."""
+    p = forks.spawn(CHILD, [str(out), "wait"], dict(os.environ))
+    wait_for(out.exists, 30.0, f"the child writing {out.name} to start")
+    return p
 
 
 def test_a_forked_child_runs_as_main_with_its_argv_env_and_own_session(
@@ -50,8 +57,7 @@ def test_ps_shows_the_forked_child_as_its_python_m_command(
     forks: ForkServer, tmp_path: Path
 ) -> None:
     out = tmp_path / "seen.json"
-    p = forks.spawn(CHILD, [str(out), "wait"], dict(os.environ))
-    wait_for(out.exists, 30.0, "the child to start")
+    p = waiting_child(forks, out)
     try:
         cmdline = Path(f"/proc/{p.pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
         assert cmdline.strip() == f"{sys.executable} -m {CHILD} {out} wait"
@@ -63,9 +69,7 @@ def test_ps_shows_the_forked_child_as_its_python_m_command(
 def test_a_forked_child_reports_signals_and_wait_times_out(
     forks: ForkServer, tmp_path: Path
 ) -> None:
-    out = tmp_path / "seen.json"
-    p = forks.spawn(CHILD, [str(out), "wait"], dict(os.environ))
-    wait_for(out.exists, 30.0, "the child to start")
+    p = waiting_child(forks, tmp_path / "seen.json")
     assert p.poll() is None
     with pytest.raises(subprocess.TimeoutExpired):
         p.wait(timeout=0.05)
@@ -75,8 +79,7 @@ def test_a_forked_child_reports_signals_and_wait_times_out(
     p.terminate()
     assert p.wait(timeout=30) == -signal.SIGTERM
     p.kill()  # after the exit: a no-op, as Popen's
-    q = forks.spawn(CHILD, [str(tmp_path / "q.json"), "wait"], dict(os.environ))
-    wait_for((tmp_path / "q.json").exists, 30.0, "the second child to start")
+    q = waiting_child(forks, tmp_path / "q.json")
     q.kill()
     assert q.wait(timeout=30) == -signal.SIGKILL
     assert not (tmp_path / "q.atexit").exists()  # SIGKILL: no atexit, as for any process
