@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from services.runner.config import RunSettings
-from services.runner.evaluation.config import noise_sets
+from services.runner.evaluation.config import EvaluationSettings
+from services.runner.evaluation.episodes import plan
 from services.runner.run import Run
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -22,25 +22,14 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.mark.slow
 def test_dead_end_without_the_planner_no_longer_drives_into_the_drawer(tmp_path: Path) -> None:
-    sets = noise_sets("nominal")
-    extra = {
-        "simulator": {"lockstep_timeout": 30.0},
-        "controller": {"grid_wait": 30.0, "pose_timeout": 30.0, "grid_timeout": 60.0},
-    }
-    for service, values in extra.items():
-        sets.setdefault(service, {}).update(values)
-    settings = RunSettings(
-        scenario=str(ROOT / "docs/evaluation/scenes/dead_end-0-0.toml"),
-        map="semantic",
-        controller="cbf",
-        planner="off",
-        gamma=0.03,
-        seed=0,
-        max_time=62.5,
-        out=tmp_path / "run",
-        set=sets,
+    evaluation = EvaluationSettings(
+        families=["dead_end"], controllers=["object-aware-local"], noise=["nominal"], out=tmp_path
     )
-    summary = Run(settings, progress=False).execute()
+    scene = ROOT / "docs/evaluation/scenes/dead_end-0-0.toml"
+    (episode,) = plan(evaluation, {"dead_end": [scene]})  # the run the evaluation makes of it
+    assert episode.episode == "dead_end-0-0-object-aware-local-nominal-s0"
+    assert (episode.gamma, episode.time_limit) == (0.03, 62.5)
+    summary = Run(episode.run_settings(), progress=False).execute()
     assert summary["collisions"] == 0, summary["end_reason"]
     statuses = summary["qp_status"]
     assert isinstance(statuses, dict)
