@@ -24,7 +24,7 @@ from services.dashboard.history import SeriesHistory, TrajectoryBuffer
 from services.dashboard.plots import render_plot
 from services.dashboard.surface import subsample_indices, tsdf_surface_points
 from tests.dashboard.fixtures import box_sdf, box_tsdf, cbf_grid
-from tests.schemas.samples import velocity_command
+from tests.schemas.samples import path, velocity_command
 
 
 def grid_xy(
@@ -363,33 +363,12 @@ def test_the_cbf_panel_says_when_the_map_is_not_current() -> None:
 
 
 def test_controller_panel_shows_the_global_path_and_its_status() -> None:
-    from schemas.messages import Path
-
     cmd = velocity_command(0.1, status="stuck", solve_ms=1.0, h=0.5, pose_seq=3, grid_seq=3)
-    ok = Path(
-        status="ok",
-        goal=[4.0, 0.0],
-        waypoints=np.array([[0.0, 0.0], [2.0, 2.0], [4.0, 0.0]]),
-        length=5.66,
-        cost=6.0,
-        library_seq=3,
-        planned_stamp=1.4,
-        reason="map",
-        frame_seq=9,
-    )
+    ok = path(length=5.66, planned_stamp=1.4, reason="map", frame_seq=9)  # 3 waypoints
     md = panels.controller_markdown(cmd, None, [1.0], None, ok)
     assert "status **stuck**" in md
     assert "global path **ok**: 5.66 m, 3 waypoints, planned at t = 1.4 s (map), frame 9" in md
-    none = Path(
-        status="no_path",
-        goal=[4.0, 0.0],
-        waypoints=np.zeros((0, 2)),
-        length=0.0,
-        cost=0.0,
-        library_seq=3,
-        planned_stamp=1.4,
-        frame_seq=10,
-    )
+    none = path(status="no_path", waypoints=np.zeros((0, 2)), length=0.0, cost=0.0, frame_seq=10)
     assert "global path **no_path** (frame 10)" in panels.controller_markdown(
         cmd, None, [], None, none
     )

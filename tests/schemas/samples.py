@@ -175,6 +175,23 @@ def velocity_command(
     return m.VelocityCommand(vx=vx, vy=vy, omega=omega, **(values | fields))
 
 
+def path(**fields: Any) -> m.Path:
+    """A Path: status "ok", 3 waypoints from (0, 0) to the goal (4, 1), 4.56 m long, cost
+    5.1, planned at t = 1.2 s on library 7 for the reason "first", unless ``fields`` say
+    otherwise (any other field, header fields too)."""
+    values: dict[str, Any] = dict(
+        status="ok",
+        goal=[4.0, 1.0],
+        waypoints=np.array([[0.0, 0.0], [2.0, 1.5], [4.0, 1.0]]),
+        length=4.56,
+        cost=5.1,
+        library_seq=7,
+        planned_stamp=1.2,
+        reason="first",
+    )
+    return m.Path(**(values | fields))
+
+
 def plan() -> m.Plan:
     return m.Plan(
         states=RNG.normal(size=(4, 3)),
@@ -203,16 +220,7 @@ SAMPLES: dict[type[m.Message], Callable[[], m.Message]] = {
         0.1, -0.2, solve_ms=1.5, h=0.3, pose_seq=4, grid_seq=2
     ),
     m.Plan: plan,
-    m.Path: lambda: m.Path(
-        status="ok",
-        goal=[4.0, 1.0],
-        waypoints=np.array([[0.0, 0.0], [2.0, 1.5], [4.0, 1.0]]),
-        length=4.56,
-        cost=5.1,
-        library_seq=7,
-        planned_stamp=1.2,
-        reason="first",
-    ),
+    m.Path: path,
     m.ServiceStatus: lambda: m.ServiceStatus(
         service="cbf", state="running", rate_hz=5.0, counters={"received": 3}
     ),
