@@ -25,7 +25,8 @@ from services.recorder.errors import SchemaMismatchError
 from services.recorder.mcapio import json_schema
 from services.recorder.reader import info, read_raw
 from tests.conftest import Procs
-from tests.util import stack_ready, wait_for
+from tests.schemas.samples import centred_camera
+from tests.util import ping_stack, stack_ready, wait_for
 
 RNG = np.random.default_rng(3)
 H, W = 240, 320
@@ -39,15 +40,7 @@ def big_frame(i: int) -> Frame:
         depth=RNG.uniform(0.0, 5.0, (H, W)).astype(np.float32),
         instance=np.full((H, W), -1, np.int32),
         instances=[],
-        camera={
-            "width": W,
-            "height": H,
-            "fx": 250.0,
-            "fy": 250.0,
-            "cx": 160.0,
-            "cy": 120.0,
-            "T_base_camera": np.eye(4),
-        },
+        camera=centred_camera(W, H, 250.0),
         odometry={"x": 0.0, "y": 0.0, "theta": 0.0},
     )
 
@@ -164,33 +157,15 @@ def test_a_writer_that_falls_behind_drops_and_counts_beyond_its_byte_bound(
     assert info(tmp_path / "b.mcap").metadata["semnav.recorder"]["dropped"] == "2"
 
 
-PING_STACK = """
-name = "rec"
-namespace = "recns"
-[router]
-listen = ["tcp/127.0.0.1:{router}"]
-[api]
-port = {api}
-[[services]]
-name = "ping"
-module = "services.ping"
-restart = "never"
-"""
-
-
 def test_record_finds_the_router_through_the_supervisor_and_stops_after_its_duration(
     procs: Procs, tmp_path: Path
 ) -> None:
     import subprocess
     import sys
 
-    from tests.util import free_port
-
-    api_port = free_port()
     stack = tmp_path / "stack.toml"
-    stack.write_text(PING_STACK.format(router=free_port(), api=api_port))
+    api = ping_stack(stack, "rec", namespace="recns")
     procs.supervisor(stack)
-    api = f"http://127.0.0.1:{api_port}"
     wait_for(lambda: stack_ready(api), 60.0, "the stack")
     out = tmp_path / "status.mcap"
     done = subprocess.run(
