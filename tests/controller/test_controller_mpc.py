@@ -131,3 +131,21 @@ def test_rounds_and_slack_retries_are_counted(linear_barrier: LinearFactory) -> 
     assert (first.rounds, first.slack_retries) == (1 + s.cold_start_passes, 0)
     second = mpc.step(x + 0.2 * first.u, [2.0, 0.0], far)
     assert (second.rounds, second.slack_retries) == (1, 0)
+
+
+def test_heading_travel_policy_takes_a_planned_speed_at_the_threshold_as_travel() -> None:
+    """A stage whose planned speed equals ``heading_min_speed`` looks along its velocity; a
+    stage just below it looks at the goal (the rule is ``speed >= heading_min_speed``)."""
+    from services.controller.heading import heading_reference
+
+    v = np.array([0.3, 0.4])
+    speed = float(np.sqrt(v[0] * v[0] + v[1] * v[1]))
+    s = ControllerSettings(heading_min_speed=speed, heading_goal_radius=0.1)
+    below = v * np.nextafter(speed, 0.0) / speed
+    assert float(np.sqrt(below[0] * below[0] + below[1] * below[1])) < speed
+    ubar = np.array([[v[0], v[1], 0.0], [below[0], below[1], 0.0]])
+    xbar = np.zeros((3, 3))
+    goal = np.array([0.0, 5.0])  # bearing pi/2 from every stage
+    ref = heading_reference(s, np.zeros(3), xbar, ubar, goal)
+    travel = math.atan2(v[1], v[0])
+    np.testing.assert_allclose(ref, [travel, math.pi / 2, math.pi / 2], atol=1e-12)
