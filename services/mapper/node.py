@@ -87,7 +87,7 @@ from schemas.messages import LibraryRequest, ObjectLibraryDelta, Observations, S
 from services.bus import Bus, Queue
 from services.foundation.camera import PinholeCamera
 from services.foundation.errors import CameraError
-from services.runtime import LiveSettings, serve
+from services.runtime import ReactiveNode, start_node
 
 from .config import LIVE_KEYS, MapperSettings
 from .errors import MapperError, ResumeError
@@ -97,9 +97,6 @@ from .observation import FrameObservation, Segment
 from .store import MapStore, stack_run_id
 
 log = logging.getLogger("semnav.mapper")
-
-POLL_S = 0.1
-"""s: longest wait of the loop between looks at the stop event."""
 
 
 def frame_observation(msg: Observations) -> FrameObservation:
@@ -128,12 +125,11 @@ def frame_observation(msg: Observations) -> FrameObservation:
     )
 
 
-class MapperNode(MapStore):
+class MapperNode(MapStore, ReactiveNode[MapperSettings]):
     """Owns the subscriptions, the map and its persistence; ``run`` is the loop."""
 
     def __init__(self, bus: Bus, settings: MapperSettings, run_id: str = "") -> None:
-        self.bus = bus
-        self.live = LiveSettings(bus, settings, LIVE_KEYS)
+        ReactiveNode.__init__(self, bus, settings, LIVE_KEYS)
         self.observations: Queue[Observations] = bus.queue(
             OBSERVATIONS, maxlen=settings.observation_queue
         )
@@ -143,7 +139,7 @@ class MapperNode(MapStore):
         self._export = MapExporter()
         self._since_key = 0
         self._dropped_seen = 0
-        super().__init__(run_id)
+        MapStore.__init__(self, run_id)
 
     @property
     def settings(self) -> MapperSettings:
@@ -243,9 +239,24 @@ class MapperNode(MapStore):
                 return
             self.handle_observation(msg)
 
+    def describe(self) -> str:
+        """The start-up line: voxel, tau and where the snapshots go (the start settings)."""
+        s = self.configured
+        return (
+            f"voxel {s.voxel_size:.3f} m, tau {s.tau:.3f} m, snapshot every "
+            f"{s.snapshot_every} frames to {s.snapshot_path}"
+        )
+
     def run(self, stop: threading.Event) -> None:
-        """Serve until ``stop`` is set, then write the snapshot if anything is new."""
-        serve(self.bus, self.step, stop, POLL_S)
+        """Serve until ``stop`` is set, then write the snapshot if anything is new.
+
+        A map restored from this run's own snapshot is published first, so readers see
+        it again before the next frame (a resumed map waits for the new run's first
+        frame: its stamps are the old run's).
+        """
+        if self.restored_own and len(self.library):
+            self.publish(self.library.stamp, -1)
+        super().run(stop)
         self.shutdown()
 
 
@@ -257,16 +268,4 @@ def run(bus: Bus, settings: MapperSettings, stop: threading.Event) -> None:
     except (ResumeError, OSError) as exc:
         log.error("%s", exc)
         raise SystemExit(f"mapper: {exc}") from None
-    bus.start()
-    log.info(
-        "voxel %.3f m, tau %.3f m, snapshot every %d frames to %s",
-        settings.voxel_size,
-        settings.tau,
-        settings.snapshot_every,
-        settings.snapshot_path,
-    )
-    if node.restored_own and len(node.library):
-        # a restart inside the run: readers see the map again before the next frame (a
-        # resumed map waits for the new run's first frame: its stamps are the old run's)
-        node.publish(node.library.stamp, -1)
-    node.run(stop)
+    start_node(bus, node, stop)
