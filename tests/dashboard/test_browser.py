@@ -4,10 +4,11 @@ driven by Playwright with ``executable_path``).
 The supervisor starts the closed loop on ``narrow_gap`` in real time with the dashboard
 (the run's own stack file, :func:`services.runner.stack.stack_toml`, with the dashboard
 on a free port and a fixed initial camera); the test sends the scenario's goal, starts
-the clock, takes the screenshot once the robot is at the gap, pauses, and checks in the
-browser that the scene shows the robot and the CBF layer (unsafe red and cautious
-orange pixels), that the panel lists both drawers, and that a click on the floor
-publishes a Goal/1 from the dashboard at the clicked floor point.
+the clock, pauses it once the robot is at the gap until the browser shows the robot and
+the CBF layer (unsafe red and cautious orange pixels), runs on until the controller's
+panel says ok again, takes the screenshot and pauses; then it checks that the panel lists
+both drawers, and that a click on the floor publishes a Goal/1 from the dashboard at the
+clicked floor point.
 
 Skipped when /usr/bin/chromium is absent (``apt-get install -y chromium``) or the
 ``playwright`` package cannot be imported. The screenshot is saved to
@@ -95,7 +96,7 @@ class DashboardStack(StackUnderTest):
             out,
             procs,
             settings,
-            {"simulator", "perception", "mapper", "cbf", "controller", "dashboard"},
+            {"simulator", "perception", "mapper", "cbf", "planner", "controller", "dashboard"},
             patch=camera,
             observer="test",
         )
@@ -175,14 +176,20 @@ def test_dashboard_of_a_running_stack(stack: DashboardStack, page: Page, tmp_pat
     shot: dict[str, Any] = {}
 
     def at_gap_and_drawn() -> bool:
-        """Screenshot once the robot is at the gap; True when the robot, unsafe and
-        cautious colours are all on screen (viser fades the scene in, so the first
-        frames are pale)."""
-        t = stack.truth.peek()
-        if t is None or t.robot.x < PAUSE_AT_X:
-            return False
+        """Pause the clock once the robot is at the gap, then screenshot; True when the
+        robot, unsafe and cautious colours are all on screen (viser fades the scene in,
+        so the first frames are pale)."""
+        if "paused" not in shot:
+            t = stack.truth.peek()
+            if t is None or t.robot.x < PAUSE_AT_X:
+                return False
+            stack.control.put(SimControl(action="pause"))  # the shot shows the gap
+            shot["paused"] = t.robot.x
         shot["png"] = page.screenshot()
-        c = pixel_counts(shot["png"])
+        return drawn(shot["png"])
+
+    def drawn(png: bytes) -> bool:
+        c = pixel_counts(png)
         counts.append(c)
         return c[3] > 20.0 and c[0] > 2000 and c[1] > 300 and c[2] > 200
 
@@ -193,13 +200,23 @@ def test_dashboard_of_a_running_stack(stack: DashboardStack, page: Page, tmp_pat
             "the robot at the gap, robot and CBF layer in the screenshot",
             interval=0.1,
         )
+        # the figure shows the loop running: on again until the panel says ok, then the shot
+        stack.control.put(SimControl(action="resume"))
+        wait_for(
+            lambda: "status ok" in page.inner_text("body"),
+            30.0,
+            "the controller panel's status ok after the resume",
+            interval=0.05,
+        )
+        shot["png"] = page.screenshot()
+        stack.control.put(SimControl(action="pause"))  # the click's goal must not move it on
+        assert drawn(shot["png"]), counts[-1]
     finally:
         out_dir = Path(os.environ.get("SEMNAV_ARTIFACT_DIR", tmp_path))
         out_dir.mkdir(parents=True, exist_ok=True)
         if "png" in shot:
             (out_dir / "dashboard.png").write_bytes(shot["png"])
     print("pixel counts (unsafe, cautious, robot, std) per screenshot:", counts)
-    stack.control.put(SimControl(action="pause"))  # the click's goal must not move it on
     t = stack.truth.peek()
     assert t is not None and t.collisions == 0
     text = page.inner_text("body")
