@@ -12,16 +12,21 @@ done when every service's status reports the run's id.
 
 from __future__ import annotations
 
+import logging
 import time
 import uuid
 from pathlib import Path
 from typing import Any
+
+import httpx
 
 from schemas.keys import ALL_STATUS, CMD_VEL, RESET, SIM_CONTROL, SIM_TRUTH
 from schemas.messages import GroundTruth, Reset, ServiceStatus, SimControl, VelocityCommand
 from services.bus import Bus, BusConfig, Publisher, Queue, open_bus
 from services.foundation.stack_process import StackProcess, free_port
 from services.runner.stack import stack_header
+
+log = logging.getLogger("semnav.runner")
 
 READY_STATES = ("running", "degraded")
 QUIET = 0.3
@@ -55,11 +60,19 @@ class SharedStack:
         self._control: Publisher[SimControl] | None = None
         self._resets: Publisher[Reset] | None = None
         self.runs = 0
+        """Reset/1s published (a retried reset counts twice)."""
+        self.restarted: list[str] = []
+        """Services restarted because they did not report a reset, in order."""
 
     @property
     def log_file(self) -> Path:
         """The supervisor's log (every service's output)."""
         return self.directory / "shared-stack.log"
+
+    @property
+    def api(self) -> str:
+        """The supervisor's HTTP API."""
+        return f"http://127.0.0.1:{self.api_port}"
 
     @property
     def router(self) -> str:
@@ -91,19 +104,44 @@ class SharedStack:
         """Reset every service to a fresh node with ``settings``; returns the run id.
 
         ``settings`` is the run's whole per-service table; the call returns once every
-        service reports the reset.
+        service reports the reset. A service that does not report it within ``timeout`` s
+        (hung, e.g. blocked in a send) is restarted through the supervisor's API, and the
+        whole stack is reset once more (a new run id), again within ``timeout`` s; the
+        restarted services are added to :attr:`restarted`.
 
         Raises:
-            SharedStackError: a service did not report the reset within ``timeout`` s
+            SharedStackError: a service did not report the reset, also after its restart
                 (naming it and its last error).
+        """
+        if self.runs:
+            self.quiesce()
+        table = {name: settings.get(name, {}) for name in self.services}
+        run_id, pending, why = self._reset_once(table, timeout)
+        if not pending:
+            return run_id
+        log.warning("no reset of %s within %s s (%s): restarting them", pending, timeout, why)
+        for name in pending:
+            self._restart(name, timeout)
+        self.restarted.extend(pending)
+        run_id, still, why = self._reset_once(table, timeout)
+        if still:
+            raise SharedStackError(
+                f"no reset of {still} within {timeout} s, also after restarting {pending} ({why})"
+            )
+        return run_id
+
+    def _reset_once(
+        self, table: dict[str, dict[str, Any]], timeout: float
+    ) -> tuple[str, list[str], str]:
+        """Publish one Reset/1 of ``table`` and wait for it.
+
+        Returns its run id, the services that did not report it within ``timeout`` s and
+        their last errors.
         """
         assert self._bus is not None and self._resets is not None
         assert self._statuses is not None
-        if self.runs:
-            self.quiesce()
         self.runs += 1
         run_id = f"shared-{uuid.uuid4().hex[:12]}-{self.runs}"
-        table = {name: settings.get(name, {}) for name in self.services}
         self._resets.put(Reset(run_id=run_id, settings=table, from_defaults=True))
         pending = set(self.services)
         last: dict[str, ServiceStatus] = {}
@@ -114,13 +152,31 @@ class SharedStack:
                 if s.run_id == run_id and s.state in READY_STATES:
                     pending.discard(s.service)
             self._bus.wait(0.05)
-        if pending:
-            why = "; ".join(
-                f"{n}: {getattr(last.get(n), 'last_error', None) or 'no status'}"
-                for n in sorted(pending)
-            )
-            raise SharedStackError(f"no reset of {sorted(pending)} within {timeout} s ({why})")
-        return run_id
+        why = "; ".join(
+            f"{n}: {getattr(last.get(n), 'last_error', None) or 'no status'}"
+            for n in sorted(pending)
+        )
+        return run_id, sorted(pending), why
+
+    def _restart(self, name: str, timeout: float) -> None:
+        """Restart service ``name`` through the supervisor; wait for its first status.
+
+        Raises:
+            SharedStackError: the API refused, or no status came within ``timeout`` s.
+        """
+        assert self._bus is not None and self._statuses is not None
+        try:
+            r = httpx.post(f"{self.api}/services/{name}/restart", timeout=timeout + 60.0)
+            r.raise_for_status()
+        except httpx.HTTPError as exc:
+            raise SharedStackError(f"restart of {name} through the API failed: {exc}") from None
+        self._statuses.drain()  # a status from before the restart is the old process'
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(s.service == name for s in self._statuses.drain()):
+                return
+            self._bus.wait(0.05)
+        raise SharedStackError(f"{name} sent no status within {timeout} s of its restart")
 
     def quiesce(self) -> bool:
         """Pause the clock and wait until the pipeline has answered its last frame.

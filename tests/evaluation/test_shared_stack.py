@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import httpx
+import pytest
 
 from services.runner.config import RunSettings
 from services.runner.evaluation.episodes import PATIENT_LOCKSTEP
@@ -51,3 +52,33 @@ def test_a_reset_stack_runs_exactly_as_a_fresh_one(tmp_path: Path) -> None:
         assert (tmp_path / "reset" / name).read_bytes() == fresh, name
     assert (tmp_path / "other" / "trajectory.csv").read_bytes() != fresh
     assert shared.runs == 2
+
+
+def test_a_service_that_does_not_answer_a_reset_is_restarted_and_the_reset_retried(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Class F of the evaluation: a hung service (here frozen with SIGSTOP) does not end
+    the shared stack; the reset restarts it through the supervisor and resets again."""
+    shared = SharedStack(tmp_path / "stacks", ("simulator", "controller"), ready_timeout=120.0)
+    # no run between these resets, so no frame is in flight: nothing for quiesce to wait for
+    # (it would wait its whole timeout for a command the paused, unstarted loop never sends)
+    monkeypatch.setattr(shared, "quiesce", lambda: True)
+    shared.start()
+    try:
+        shared.reset({})
+        before = _pids(shared)
+        r = httpx.post(f"{shared.api}/services/controller/freeze", timeout=10.0)
+        r.raise_for_status()
+        run_id = shared.reset({}, timeout=3.0)
+        assert shared.restarted == ["controller"]
+        after = _pids(shared)
+        assert after["simulator"] == before["simulator"]  # reset, not restarted
+        assert after["controller"] != before["controller"]
+        rows = httpx.get(f"{shared.api}/services", timeout=5.0).json()
+        ctrl = next(row for row in rows if row["name"] == "controller")
+        assert ctrl["restarts"] == 1 and ctrl["state"] == "running"
+        assert run_id.endswith("-3")  # the first reset, the one not answered, the retry
+        shared.reset({}, timeout=30.0)  # and the stack goes on as before
+        assert shared.restarted == ["controller"]
+    finally:
+        shared.stop()
