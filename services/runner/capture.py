@@ -15,7 +15,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel
 
 from schemas.keys import CBF_GRID, CMD_VEL, PATH, POSE, SIM_EVENTS, SIM_TRUTH
-from schemas.messages import ObjectLibrary
+from schemas.messages import CbfGrid, ObjectLibrary
 from services.bus import Bus, Queue
 from services.bus.library import subscribe_library
 from services.runner.figures import GridSnapshot
@@ -30,6 +30,8 @@ from services.runner.record import (
 )
 
 SNAPSHOT_EVERY = 1.0  # s of simulation time between kept CBF grids
+GRID_TAIL = 16
+"""newest grids held back, so that the end of a run can keep the grid of its last frame"""
 
 
 R = TypeVar("R", TruthRow, CommandRow, PoseRow, LibraryRow)
@@ -89,6 +91,9 @@ class RunCapture:
         self.path = bus.queue(PATH, maxlen=100_000)
         self._planned: tuple[float, str, str] | None = None
         self._consistency: dict[int, dict[int, float]] = {}  # frame_seq -> {id: E[v]}
+        self._library_frame = -1  # newest frame_seq of a library recorded
+        self._grid_backlog: list[CbfGrid] = []  # grids waiting for their frame's library
+        self._grid_tail: list[GridSnapshot] = []  # the newest GRID_TAIL grids
         self.grids: list[GridSnapshot] = []
         self.last_grid: GridSnapshot | None = None
         self.last_status = "-"
@@ -163,31 +168,19 @@ class RunCapture:
                 for o in lib.objects
             ]
             self.library = lib
+            self._library_frame = max(self._library_frame, lib.frame_seq)
             self._consistency[lib.frame_seq] = {o.id: o.consistency for o in lib.objects}
         # every grid, each with the library of its own frame, so which grids are kept
-        # depends only on the run, not on when this loop happened to poll
-        for g in self.grid.drain():
+        # depends only on the run, not on when this loop happened to poll: the library and
+        # the grid of a frame come on separate subscriptions, so a grid whose library is
+        # not in yet waits for it (unless a later frame's library is in: its own is lost)
+        grids, self._grid_backlog = self._grid_backlog + self.grid.drain(), []
+        for k, g in enumerate(grids):
             rec.grid_walls.setdefault(g.frame_seq, g.wall_time)
-            cons = self._consistency.get(g.frame_seq)
-            if cons is None and self.library is not None:
-                cons = {o.id: o.consistency for o in self.library.objects}
-            snap = GridSnapshot(
-                t=g.stamp,
-                origin=(g.origin[0], g.origin[1]),
-                resolution=g.resolution,
-                h=g.h.copy(),
-                cutoff=g.params.cutoff,
-                mode=g.mode,
-                object_id=g.object_id.copy(),
-                consistency=cons,
-            )
-            self.last_grid = snap
-            if (
-                not self.grids
-                or snap.t >= self.grids[-1].t + SNAPSHOT_EVERY
-                or _changed(self.grids[-1].consistency, snap.consistency)
-            ):
-                self.grids.append(snap)
+            if g.frame_seq not in self._consistency and self._library_frame < g.frame_seq:
+                self._grid_backlog = grids[k:]
+                break
+            self._keep_grid(g)
         for seq in [
             k for k in self._consistency if k < (rec.truth[-1].frame_seq - 50 if rec.truth else 0)
         ]:
@@ -222,6 +215,39 @@ class RunCapture:
             stuck_t, stuck_frame, _ = self.judge.stuck_at
             end, rec.end_time, self.end_frame = "stuck", stuck_t, stuck_frame - 1
         return end
+
+    def _keep_grid(self, g: CbfGrid) -> None:
+        """Record grid ``g`` as the newest; keep it for the figures if it is new enough.
+
+        New enough: a second of simulation time after the last kept one, or the
+        consistencies of its frame's library moved on.
+        """
+        cons = self._consistency.get(g.frame_seq)
+        if cons is None:  # its frame's library never came: the newest before it stands in
+            earlier = [k for k in self._consistency if k < g.frame_seq]
+            if earlier:
+                cons = self._consistency[max(earlier)]
+            elif self.library is not None:
+                cons = {o.id: o.consistency for o in self.library.objects}
+        snap = GridSnapshot(
+            t=g.stamp,
+            origin=(g.origin[0], g.origin[1]),
+            resolution=g.resolution,
+            h=g.h.copy(),
+            cutoff=g.params.cutoff,
+            mode=g.mode,
+            object_id=g.object_id.copy(),
+            consistency=cons,
+            frame_seq=g.frame_seq,
+        )
+        self.last_grid = snap
+        self._grid_tail = [*self._grid_tail[-(GRID_TAIL - 1) :], snap]
+        if (
+            not self.grids
+            or snap.t >= self.grids[-1].t + SNAPSHOT_EVERY
+            or _changed(self.grids[-1].consistency, snap.consistency)
+        ):
+            self.grids.append(snap)
 
     def _judge_frames(self, final: bool) -> bool:
         """Feed the judge the truth rows whose command has had time to arrive.
@@ -266,10 +292,17 @@ class RunCapture:
         # the truth of that frame, and (if the controller is up) the command answering it;
         # with a mapper, its library too (a command can overtake the library it derives from)
         mapped = bool(self.rec.libraries)
+        gridded = bool(self._grid_tail or self._grid_backlog)
+
+        def have_grid() -> bool:
+            tail = [g.frame_seq for g in self._grid_tail]
+            return any(f >= last for f in tail + [g.frame_seq for g in self._grid_backlog])
+
         while not (
             have(self.rec.truth)
             and have(self.rec.commands)
             and (not mapped or have(self.rec.libraries))
+            and (not gridded or have_grid())
         ):
             if time.monotonic() > deadline:
                 if not have(self.rec.truth):
@@ -277,6 +310,15 @@ class RunCapture:
                 break
             self.bus.wait(0.05)
             self.poll()
+        for g in self._grid_backlog:  # their libraries will not come now
+            if g.frame_seq <= last:
+                self._keep_grid(g)
+        self._grid_backlog = []
+        # the grids, too, end at that frame: the last one is the grid of the last frame
+        self.grids = [g for g in self.grids if g.frame_seq <= last]
+        self.last_grid = next(
+            (g for g in reversed(self._grid_tail) if g.frame_seq <= last), self.last_grid
+        )
         rec = self.rec
         rec.truth = _cut_tail(rec.truth, last)
         rec.commands = _cut_tail(rec.commands, last)

@@ -33,7 +33,9 @@ class GridSnapshot:
     object_id: np.ndarray | None = None
     """int32 (ny, nx): object attaining the minimum, -1 none"""
     consistency: dict[int, float] | None = None
-    """E[v] of each mapped object when the grid was built (from the newest library)"""
+    """E[v] of each mapped object when the grid was built (the library of its frame)"""
+    frame_seq: int = -1
+    """the frame the grid answers (-1: not known)"""
 
 
 def _footprint(box: tuple[float, float, float, float, float]) -> np.ndarray:

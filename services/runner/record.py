@@ -206,7 +206,10 @@ def summary(rec: RunRecord, settings: dict[str, Any]) -> dict[str, Any]:
         "collisions": rec.truth[-1].collisions if rec.truth else 0,
         "min_clearance": min_clearances(rec),
         "path_length": path_length(rec),
-        "qp_status": dict(Counter(c.status for c in rec.commands)),
+        # the commands that answer a frame: before the first frame (the clock paused until
+        # the stack is up) the controller only waits, for as long as the start-up takes
+        "qp_status": dict(Counter(c.status for c in rec.commands if c.frame_seq >= 0)),
+        "commands_before_first_frame": sum(1 for c in rec.commands if c.frame_seq < 0),
         "solve_ms": {"median": _pct(solve, 50), "p99": _pct(solve, 99)},
         "loop_rate_hz": loop_rate_hz(rec),
         "latency_ms": {"median": _pct(lat, 50), "p99": _pct(lat, 99)},

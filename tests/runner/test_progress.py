@@ -303,3 +303,39 @@ def test_experiments_exit_with_finding_failed(
 
     monkeypatch.setattr("services.runner.experiments.run_all", passing)
     assert main(["experiments", "--out", str(tmp_path)]) == EXIT_OK
+
+
+def _capture_grids(library_first: bool) -> list[tuple[float, int, dict[int, float] | None]]:
+    """Kept grids (t, frame, consistencies) of a capture that gets frames 0-5, each
+    frame's library and grid, the library before or after the grid of its frame."""
+    from schemas.keys import CBF_GRID
+    from tests.schemas.samples import grid, library
+
+    hub = FakeHub()
+    rec = RunRecord(robot_radius=0.25, goal=GOAL.position, goal_tolerance=GOAL.tolerance)
+    capture = RunCapture(FakeBus("run", hub), rec)
+    objects = FakeBus("mapper", hub).publisher(OBJECTS)
+    grids = FakeBus("cbf", hub).publisher(CBF_GRID)
+    lib = library()
+    for k in range(6):
+        consistency = 0.5 + 0.08 * k  # every frame's library moves E[v] on
+        obj = lib.objects[0].model_copy(update={"consistency": consistency})
+        msg = ObjectLibrary(stamp=DT * k, frame_seq=k, objects=[obj])
+        g = grid().model_copy(update={"stamp": DT * k, "frame_seq": k})
+        if library_first:
+            objects.put(key_library(msg, "test-mapper"))
+            capture.poll()
+            grids.put(g)
+        else:
+            grids.put(g)
+            capture.poll()  # the grid of frame k is in before its library
+            objects.put(key_library(msg, "test-mapper"))
+        capture.poll()
+    return [(s.t, s.frame_seq, s.consistency) for s in capture.grids]
+
+
+def test_kept_grids_carry_their_own_frames_library_whatever_the_order_of_arrival() -> None:
+    in_order = _capture_grids(library_first=True)
+    assert [f for _, f, _ in in_order] == [0, 1, 2, 3, 4, 5]
+    assert [c[3] for _, _, c in in_order if c] == pytest.approx([0.5 + 0.08 * k for k in range(6)])
+    assert _capture_grids(library_first=False) == in_order

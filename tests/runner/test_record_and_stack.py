@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import tomllib
 from pathlib import Path
@@ -85,6 +86,18 @@ def test_summary_numbers() -> None:
     assert s["latency_ms"]["median"] == pytest.approx(15.0, abs=1e-6)
     assert s["localisation_rmse"] == pytest.approx(0.05)
     assert s["loop_rate_hz"] == pytest.approx(20 / 4.0)  # 21 commands over 4.0 s
+
+
+def test_qp_statuses_count_the_commands_that_answer_a_frame() -> None:
+    """Zero commands before the first frame (the stack waits, for as long as start-up
+    takes) are counted apart, so the statuses depend on the run only."""
+    rec = straight_run()
+    waiting = [dataclasses.replace(rec.commands[0], frame_seq=-1, status="stale_input")] * 3
+    rec.commands = waiting + rec.commands
+    s = summary(rec, {"scenario": "x"})
+    assert s["qp_status"] == {"ok": 20, "slack": 1}
+    assert s["commands_before_first_frame"] == 3
+    assert s["commands"] == 24
 
 
 def test_stage_breakdown_spans_each_hop_of_the_loop() -> None:
