@@ -73,11 +73,13 @@ def controller_markdown(
     solve_ms: Iterable[float],
     status_counts: Mapping[str, int] | None = None,
     path: Path | None = None,
+    waiting: int = 0,
 ) -> str:
     """The controller panel: status, command, h at the robot, solve time, global path.
 
-    Solve time as last and mean; the global planner's path as status, length and why it
-    was planned.
+    Solve time as last and mean; the statuses of the commands that answered a frame
+    (``waiting``: those sent before the first frame, counted apart); the global planner's
+    path as status, length and why it was planned.
     """
     if cmd is None and plan is None:
         return f"**Controller**: {NO_DATA} (waiting for `controller/cmd_vel`)"
@@ -94,9 +96,10 @@ def controller_markdown(
         ]
         if cmd.status == "stale_map":
             lines.append("- stopped: the map is not current (why: CBF panel, service health)")
-        if status_counts:
-            counts = ", ".join(f"{k} {v}" for k, v in sorted(status_counts.items()))
-            lines.append(f"- statuses so far: {counts}")
+        if status_counts or waiting:
+            counts = ", ".join(f"{k} {v}" for k, v in sorted((status_counts or {}).items()))
+            before = f" ({waiting} before the first frame)" if waiting else ""
+            lines.append(f"- statuses so far: {counts or 'none'}{before}")
     else:
         lines.append(f"- command: {NO_DATA}")
     if plan is not None:

@@ -67,6 +67,9 @@ class DashboardState:
         self.clearance = SeriesHistory(settings.plot_window)
         self.solve_ms: collections.deque[float] = collections.deque(maxlen=100)
         self.command_status: collections.Counter[str] = collections.Counter()
+        """Statuses of the commands that answer a frame (as run.json counts them)."""
+        self.waiting_commands = 0
+        """Commands sent before the first frame (the stack waiting for its clock)."""
         self.events: collections.deque[SimEvent] = collections.deque(maxlen=20)
         self.health = HealthTable(settings.expected_services, settings.status_timeout)
 
@@ -99,7 +102,10 @@ class DashboardState:
                 self.consistency.add(object_key(o.id, o.class_name), msg.stamp, o.consistency)
         elif isinstance(msg, VelocityCommand):
             self.solve_ms.append(msg.solve_ms)
-            self.command_status[msg.status] += 1
+            if msg.frame_seq >= 0:
+                self.command_status[msg.status] += 1
+            else:
+                self.waiting_commands += 1
 
     def set_alive(self, services: set[str]) -> None:
         """The services holding a liveliness token now."""

@@ -42,7 +42,12 @@ class PanelsLayer:
         cmd = state.get("controller/cmd_vel", VelocityCommand)
         plan = state.get("controller/plan", Plan)
         self.controller.content = panels.controller_markdown(
-            cmd, plan, state.solve_ms, state.command_status, state.get("planner/path", Path)
+            cmd,
+            plan,
+            state.solve_ms,
+            state.command_status,
+            state.get("planner/path", Path),
+            state.waiting_commands,
         )
         self.events.content = panels.events_markdown(state.events)
         self.health.content = "**Service health**\n\n" + health_markdown(

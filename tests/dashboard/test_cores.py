@@ -11,6 +11,7 @@ import pytest
 
 from schemas.messages import ServiceStatus
 from services.dashboard import colors, contours, geometry, panels
+from services.dashboard.config import DashboardSettings
 from services.dashboard.controls import (
     goal_from_click,
     load_scenario_reset,
@@ -22,6 +23,7 @@ from services.dashboard.errors import DashboardError
 from services.dashboard.health import HealthTable, health_markdown
 from services.dashboard.history import SeriesHistory, TrajectoryBuffer
 from services.dashboard.plots import render_plot
+from services.dashboard.state import DashboardState
 from services.dashboard.surface import subsample_indices, tsdf_surface_points
 from tests.dashboard.fixtures import box_sdf, box_tsdf, cbf_grid
 from tests.schemas.samples import path, velocity_command
@@ -360,6 +362,20 @@ def test_the_cbf_panel_says_when_the_map_is_not_current() -> None:
     reason = "library seq 9 rejected: objects: duplicate id 2"
     stale = panels.cbf_markdown(params, "semantic", 7, reason, 1.4)
     assert "CBF degraded: the map is not current" in stale and reason in stale
+
+
+def test_controller_panel_counts_the_commands_before_the_first_frame_apart() -> None:
+    state = DashboardState(DashboardSettings())
+    for k, status in [(-1, "stale_input"), (-1, "stale_input"), (0, "ok"), (1, "slack")]:
+        cmd = velocity_command(status=status, pose_seq=k, grid_seq=k, frame_seq=k)
+        state.ingest("controller/cmd_vel", cmd, 0.0)
+    assert state.command_status == {"ok": 1, "slack": 1} and state.waiting_commands == 2
+    md = panels.controller_markdown(
+        cmd, None, [1.0], state.command_status, None, state.waiting_commands
+    )
+    assert "- statuses so far: ok 1, slack 1 (2 before the first frame)" in md
+    only = panels.controller_markdown(cmd, None, [], {}, None, 3)
+    assert "- statuses so far: none (3 before the first frame)" in only
 
 
 def test_controller_panel_shows_the_global_path_and_its_status() -> None:
