@@ -19,7 +19,6 @@ from services.cbf.compose import (
     Members,
     Window,
     apply_group,
-    grid_params,
     group_distance,
     group_window,
     object_groups,
@@ -178,14 +177,7 @@ class GridBuilder:
         self._fields = fields
         self._key = key
         assert self._h is not None and self._ids is not None
-        return CbfGridResult(
-            origin=origin,
-            resolution=settings.resolution,
-            h=self._h.astype(np.float32),
-            object_id=self._ids.copy(),
-            mode=settings.mode,
-            params=grid_params(settings),
-        )
+        return CbfGridResult.of(origin, self._h, self._ids.copy(), settings)
 
     def _compose(self, groups: list[_Group], settings: CbfSettings, nx: int, ny: int) -> None:
         """The per-cell minimum of the groups' terms, again only where it can have changed.

@@ -86,6 +86,23 @@ class CbfGridResult:
     params: dict[str, float]
     """theta_z, theta_zero, cutoff, bias, lambda_c, lambda_s used for this grid."""
 
+    @classmethod
+    def of(
+        cls, origin: FloatArray, h: FloatArray, object_id: Int32Array, settings: CbfSettings
+    ) -> CbfGridResult:
+        """The grid of ``h`` and ``object_id`` built with ``settings``.
+
+        ``h`` float64 (ny, nx) is stored as float32; ``object_id`` as given (not copied).
+        """
+        return cls(
+            origin=origin,
+            resolution=settings.resolution,
+            h=h.astype(np.float32),
+            object_id=object_id,
+            mode=settings.mode,
+            params=grid_params(settings),
+        )
+
 
 @dataclass(frozen=True, eq=False)
 class GroupField:
@@ -336,11 +353,4 @@ def build_grid(objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridRe
     windows = [sample_surface(obj, settings, origin, nx, ny) for obj in objects]
     for (slope, bias), members in object_groups(objects, windows, settings).items():
         apply_group(h, object_id, group_field(slope, bias, members, settings, nx, ny))
-    return CbfGridResult(
-        origin=origin,
-        resolution=settings.resolution,
-        h=h.astype(np.float32),
-        object_id=object_id,
-        mode=settings.mode,
-        params=grid_params(settings),
-    )
+    return CbfGridResult.of(origin, h, object_id, settings)

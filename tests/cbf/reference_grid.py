@@ -22,7 +22,6 @@ from services.cbf.compose import (
     CbfGridResult,
     GroupField,
     Members,
-    grid_params,
     group_window,
     object_groups,
 )
@@ -165,11 +164,4 @@ def reference_build_grid(objects: Sequence[CbfObject], settings: CbfSettings) ->
     windows = [reference_sample_surface(obj, settings, origin, nx, ny) for obj in objects]
     for (slope, bias), members in object_groups(objects, windows, settings).items():
         apply_group(h, object_id, reference_group_field(slope, bias, members, settings, nx, ny))
-    return CbfGridResult(
-        origin=origin,
-        resolution=settings.resolution,
-        h=h.astype(np.float32),
-        object_id=object_id,
-        mode=settings.mode,
-        params=grid_params(settings),
-    )
+    return CbfGridResult.of(origin, h, object_id, settings)
