@@ -95,11 +95,15 @@ class RunCapture:
         self._grid_backlog: list[CbfGrid] = []  # grids waiting for their frame's library
         self._grid_tail: list[GridSnapshot] = []  # the newest GRID_TAIL grids
         self.grids: list[GridSnapshot] = []
-        self.last_grid: GridSnapshot | None = None
         self.last_status = "-"
         self.end_frame: int | None = None
         self.restarted: str | None = None
         """Why the simulator is known to have restarted (its frames started again)."""
+
+    @property
+    def last_grid(self) -> GridSnapshot | None:
+        """The newest grid recorded (after :meth:`finish`: the grid of the run's last frame)."""
+        return self._grid_tail[-1] if self._grid_tail else None
 
     def dropped(self) -> int:
         """Messages the recorder's queues dropped (a record that lost data: must be 0).
@@ -240,7 +244,6 @@ class RunCapture:
             consistency=cons,
             frame_seq=g.frame_seq,
         )
-        self.last_grid = snap
         self._grid_tail = [*self._grid_tail[-(GRID_TAIL - 1) :], snap]
         if (
             not self.grids
@@ -295,8 +298,9 @@ class RunCapture:
         gridded = bool(self._grid_tail or self._grid_backlog)
 
         def have_grid() -> bool:
-            tail = [g.frame_seq for g in self._grid_tail]
-            return any(f >= last for f in tail + [g.frame_seq for g in self._grid_backlog])
+            return any(g.frame_seq >= last for g in self._grid_tail) or any(
+                g.frame_seq >= last for g in self._grid_backlog
+            )
 
         while not (
             have(self.rec.truth)
@@ -316,9 +320,7 @@ class RunCapture:
         self._grid_backlog = []
         # the grids, too, end at that frame: the last one is the grid of the last frame
         self.grids = [g for g in self.grids if g.frame_seq <= last]
-        self.last_grid = next(
-            (g for g in reversed(self._grid_tail) if g.frame_seq <= last), self.last_grid
-        )
+        self._grid_tail = [g for g in self._grid_tail if g.frame_seq <= last]
         rec = self.rec
         rec.truth = _cut_tail(rec.truth, last)
         rec.commands = _cut_tail(rec.commands, last)

@@ -70,11 +70,6 @@ class SharedStack:
         return self.directory / "shared-stack.log"
 
     @property
-    def api(self) -> str:
-        """The supervisor's HTTP API."""
-        return f"http://127.0.0.1:{self.api_port}"
-
-    @property
     def router(self) -> str:
         """The zenoh endpoint of the stack's router."""
         return f"tcp/127.0.0.1:{self.router_port}"
@@ -165,8 +160,9 @@ class SharedStack:
             SharedStackError: the API refused, or no status came within ``timeout`` s.
         """
         assert self._bus is not None and self._statuses is not None
+        assert self.stack is not None
         try:
-            r = httpx.post(f"{self.api}/services/{name}/restart", timeout=timeout + 60.0)
+            r = httpx.post(f"{self.stack.api}/services/{name}/restart", timeout=timeout + 60.0)
             r.raise_for_status()
         except httpx.HTTPError as exc:
             raise SharedStackError(f"restart of {name} through the API failed: {exc}") from None

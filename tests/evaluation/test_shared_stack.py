@@ -26,8 +26,12 @@ def _settings(scenario: str, out: Path, **kw: object) -> RunSettings:
     )
 
 
+def _api(stack: SharedStack) -> str:
+    return f"http://127.0.0.1:{stack.api_port}"
+
+
 def _pids(stack: SharedStack) -> dict[str, int]:
-    rows = httpx.get(f"http://127.0.0.1:{stack.api_port}/services", timeout=5.0).json()
+    rows = httpx.get(f"{_api(stack)}/services", timeout=5.0).json()
     return {r["name"]: r["pid"] for r in rows}
 
 
@@ -67,14 +71,14 @@ def test_a_service_that_does_not_answer_a_reset_is_restarted_and_the_reset_retri
     try:
         shared.reset({})
         before = _pids(shared)
-        r = httpx.post(f"{shared.api}/services/controller/freeze", timeout=10.0)
+        r = httpx.post(f"{_api(shared)}/services/controller/freeze", timeout=10.0)
         r.raise_for_status()
         run_id = shared.reset({}, timeout=3.0)
         assert shared.restarted == ["controller"]
         after = _pids(shared)
         assert after["simulator"] == before["simulator"]  # reset, not restarted
         assert after["controller"] != before["controller"]
-        rows = httpx.get(f"{shared.api}/services", timeout=5.0).json()
+        rows = httpx.get(f"{_api(shared)}/services", timeout=5.0).json()
         ctrl = next(row for row in rows if row["name"] == "controller")
         assert ctrl["restarts"] == 1 and ctrl["state"] == "running"
         assert run_id.endswith("-3")  # the first reset, the one not answered, the retry
