@@ -51,7 +51,7 @@ snapped outward to the lattice. An empty library gives a single cell at (0, 0) w
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -345,12 +345,38 @@ def grid_params(settings: CbfSettings) -> dict[str, float]:
     }
 
 
-def build_grid(objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridResult:
-    """Build the CBF grid of a library (validates it first; raises :class:`CbfError`)."""
+SampleSurface = Callable[[CbfObject, CbfSettings, FloatArray, int, int], SurfaceWindow | None]
+"""Steps 1-3 for one object: its zero-level set on the grid ``(origin, nx, ny)``, or None."""
+FieldOfGroup = Callable[[float, float, Members, CbfSettings, int, int], GroupField]
+"""Step 4 for one (slope, bias) group on the grid's ``nx, ny``: its term on its window."""
+ApplyGroup = Callable[[FloatArray, Int32Array, GroupField], None]
+"""Step 5 for one group: take its term into ``h`` and ``object_id`` where it is lower."""
+
+
+def compose_grid(
+    objects: Sequence[CbfObject],
+    settings: CbfSettings,
+    sample: SampleSurface,
+    field: FieldOfGroup,
+    apply: ApplyGroup,
+) -> CbfGridResult:
+    """The CBF grid of a library with the given kernels of steps 1-3, 4 and 5.
+
+    Validates the library first (raises :class:`CbfError`), then samples every object,
+    groups them by (slope, bias) in library order and takes the minimum of the groups'
+    terms, in that order, from ``h = cutoff``, ``object_id = -1``. :func:`build_grid` is
+    this with the service's kernels; the kernels are parameters so that other
+    implementations of them (a plain reference) compose exactly the same way.
+    """
     origin, nx, ny = validate_library(objects, settings)
     h = np.full((ny, nx), settings.cutoff, dtype=np.float64)
     object_id = np.full((ny, nx), -1, dtype=np.int32)
-    windows = [sample_surface(obj, settings, origin, nx, ny) for obj in objects]
+    windows = [sample(obj, settings, origin, nx, ny) for obj in objects]
     for (slope, bias), members in object_groups(objects, windows, settings).items():
-        apply_group(h, object_id, group_field(slope, bias, members, settings, nx, ny))
+        apply(h, object_id, field(slope, bias, members, settings, nx, ny))
     return CbfGridResult.of(origin, h, object_id, settings)
+
+
+def build_grid(objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridResult:
+    """Build the CBF grid of a library (validates it first; raises :class:`CbfError`)."""
+    return compose_grid(objects, settings, sample_surface, group_field, apply_group)

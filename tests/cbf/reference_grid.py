@@ -5,8 +5,9 @@ sampling with plain numpy), kept as the reference the fast paths must match bit 
 Frozen here are only the parts the fast paths replaced: the sampling (every axis through
 :func:`axis_samples`, the on-node case detected from its weights), the hole filling (always
 labelled), the distance transform (scipy's distances on a bool surface) and step 5 (boolean
-indexing). The parts the service still runs as they were, the bilinear stencil and the
-observed-only interpolation, the grouping by (slope, bias), a group's window and the grid's
+indexing). The parts the service still runs as they were, the composition of the steps
+(validation, the grouping by (slope, bias) and the order of the minimum: ``compose_grid``),
+the bilinear stencil and the observed-only interpolation, a group's window and the grid's
 parameters, are imported from it.
 """
 
@@ -22,11 +23,11 @@ from services.cbf.compose import (
     CbfGridResult,
     GroupField,
     Members,
+    compose_grid,
     group_window,
-    object_groups,
 )
 from services.cbf.config import CbfSettings
-from services.cbf.objects import CbfObject, grid_geometry, validate_library
+from services.cbf.objects import CbfObject
 from services.cbf.surface import (
     Z_TOLERANCE,
     ZERO_LEVEL_TOLERANCE,
@@ -53,7 +54,7 @@ def reference_sample_surface(
 ) -> SurfaceWindow | None:
     """The object's zero-level set (steps 1-3 of the module docstring) on the grid.
 
-    ``origin`` (2,) and ``nx, ny`` describe the grid (see :func:`grid_geometry`).
+    ``origin`` (2,) and ``nx, ny`` describe the grid (see ``services.cbf.objects.grid_geometry``).
     Returns None if the object has no zero-level cell on the grid.
     """
     res = settings.resolution
@@ -156,12 +157,10 @@ def apply_group(
 
 
 def reference_build_grid(objects: Sequence[CbfObject], settings: CbfSettings) -> CbfGridResult:
-    """Build the CBF grid of a library (validates it first; raises :class:`CbfError`)."""
-    validate_library(objects, settings)
-    origin, nx, ny = grid_geometry(objects, settings)
-    h = np.full((ny, nx), settings.cutoff, dtype=np.float64)
-    object_id = np.full((ny, nx), -1, dtype=np.int32)
-    windows = [reference_sample_surface(obj, settings, origin, nx, ny) for obj in objects]
-    for (slope, bias), members in object_groups(objects, windows, settings).items():
-        apply_group(h, object_id, reference_group_field(slope, bias, members, settings, nx, ny))
-    return CbfGridResult.of(origin, h, object_id, settings)
+    """Build the CBF grid of a library (validates it first; raises :class:`CbfError`).
+
+    ``build_grid``'s composition with the frozen kernels of this module.
+    """
+    return compose_grid(
+        objects, settings, reference_sample_surface, reference_group_field, apply_group
+    )
