@@ -33,7 +33,6 @@ from schemas.messages import (
     GroundTruth,
     ObjectLibrary,
     ObjectLibraryDelta,
-    Observations,
     PoseEstimate,
 )
 from services.bus import FakeBus, FakeHub
@@ -42,7 +41,7 @@ from services.cbf.config import CbfSettings
 from services.recorder.config import RecorderSettings
 from services.recorder.node import Recorder
 from services.recorder.reader import read_raw
-from tests.schemas.samples import centred_camera
+from tests.schemas.samples import centred_camera, one_segment_observations
 
 H, W = 240, 320
 CONFIGS = [("zstd", True), ("zstd", False), ("lz4", True), ("none", True)]
@@ -83,22 +82,17 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
             ("perception/pose", PoseEstimate(stamp=t, frame_seq=i, **pose)),
             (
                 "perception/observations",
-                Observations(
+                one_segment_observations(
+                    rng.normal(size=(3000, 3)).astype(np.float32),
+                    instance_id=3,
+                    class_name="drawer_static",
+                    centroid=(3.0, 1.0, 0.4),
                     stamp=t,
                     frame_seq=i,
                     pose=pose,
                     camera={**cam, "T_world_camera": np.eye(4)},
                     depth=depth,
                     instance=inst,
-                    segments=[
-                        {
-                            "instance_id": 3,
-                            "class_name": "drawer_static",
-                            "stationarity": 1,
-                            "points": rng.normal(size=(3000, 3)).astype(np.float32),
-                            "centroid": [3.0, 1.0, 0.4],
-                        }
-                    ],
                 ),
             ),
             (

@@ -123,22 +123,37 @@ def library_delta() -> m.ObjectLibraryDelta:
     )
 
 
-def observations() -> m.Observations:
-    return m.Observations(
+def one_segment_observations(
+    points: np.ndarray,
+    *,
+    instance_id: int = 0,
+    class_name: str = "wall",
+    stationarity: int = 1,
+    centroid: tuple[float, float, float] = (0.0, 0.1, 0.2),
+    **fields: Any,
+) -> m.Observations:
+    """Observations of one segment: ``points`` float32 (N, 3) world frame, m, of instance
+    ``instance_id`` (class ``class_name``, ``stationarity``) with ``centroid`` (m); pose
+    (0.1, 0.2, 0), the posed :func:`camera`, depth 1 m and instance 0 on H x W unless
+    ``fields`` say otherwise (any other field, header fields too)."""
+    values: dict[str, Any] = dict(
         pose={"x": 0.1, "y": 0.2, "theta": 0.0},
         camera=camera(world=True),
         depth=np.ones((H, W), np.float32),
         instance=np.zeros((H, W), np.int32),
-        segments=[
-            {
-                "instance_id": 0,
-                "class_name": "wall",
-                "stationarity": 1,
-                "points": RNG.normal(size=(5, 3)).astype(np.float32),
-                "centroid": [0.0, 0.1, 0.2],
-            }
-        ],
     )
+    segment = {
+        "instance_id": instance_id,
+        "class_name": class_name,
+        "stationarity": stationarity,
+        "points": points,
+        "centroid": list(centroid),
+    }
+    return m.Observations(segments=[segment], **(values | fields))
+
+
+def observations() -> m.Observations:
+    return one_segment_observations(RNG.normal(size=(5, 3)).astype(np.float32))
 
 
 def grid() -> m.CbfGrid:
