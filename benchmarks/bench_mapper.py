@@ -44,9 +44,6 @@ from services.mapper.observation import FrameObservation
 from services.mapper.persistence import snapshot_bytes
 from tests.mapper.mapper_scene import Box, camera, drawer, look_at, render
 
-F32 = npt.NDArray[np.float32]
-F64 = npt.NDArray[np.float64]
-
 
 def room() -> list[Box]:
     """4 walls and 6 drawers: 10 objects."""
@@ -91,19 +88,18 @@ def frames(n: int, cam: PinholeCamera = CAMERA) -> list[FrameObservation]:
 
 def naive_integrate(
     tsdf: TsdfVolume,
-    depth: F32,
-    instance: npt.NDArray[np.int32],
+    frame: FrameObservation,
     instance_id: int,
-    cam: PinholeCamera,
-    T_world_camera: F64,
     depth_range: float,
     edges: npt.NDArray[np.bool_],
 ) -> None:
-    """Reference projective integration over every voxel centre (same update rule)."""
+    """Reference projective integration over every voxel centre (same update rule and
+    arguments as ``TsdfVolume.integrate``)."""
+    cam = frame.camera
     nx, ny, nz = tsdf.shape
     ii, jj, kk = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
     centres = tsdf.origin + tsdf.voxel_size * np.stack([ii, jj, kk], -1).reshape(-1, 3)
-    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
+    R, t = frame.T_world_camera[:3, :3], frame.T_world_camera[:3, 3]
     p_c = (centres - t) @ R
     z = p_c[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -112,8 +108,8 @@ def naive_integrate(
     ok = (z > 1e-3) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
     ci = np.where(ok, col, 0).astype(np.int64)
     ri = np.where(ok, row, 0).astype(np.int64)
-    d = depth[ri, ci].astype(np.float64)
-    own = instance[ri, ci] == instance_id
+    d = frame.depth[ri, ci].astype(np.float64)
+    own = frame.instance[ri, ci] == instance_id
     sdf = np.minimum(d, depth_range) - z
     trunc = tsdf.truncation
     behind = np.where(edges[ri, ci], 0.0, -tsdf.truncation_behind)
@@ -221,11 +217,10 @@ def main() -> None:
             a = obj.tsdf.copy()
             b = a.copy()
             edges = edges_of[id(frame)]
-            T = frame.T_world_camera
             t0 = time.perf_counter()
-            a.integrate(frame.depth, frame.instance, inst, cam, T, 3.0, edges)
+            a.integrate(frame, inst, 3.0, edges)
             t1 = time.perf_counter()
-            naive_integrate(b, frame.depth, frame.instance, inst, cam, T, 3.0, edges)
+            naive_integrate(b, frame, inst, 3.0, edges)
             t2 = time.perf_counter()
             ours_t.append((t1 - t0) * 1e3)
             ref_t.append((t2 - t1) * 1e3)

@@ -42,12 +42,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.foundation.arrays import BoolArray, Float32Array, FloatArray, Int32Array, IntArray
-from services.foundation.camera import PinholeCamera
+from services.foundation.arrays import BoolArray, Float32Array, FloatArray, IntArray
 
 from .config import TsdfGeometry
 from .edges import depth_edges
 from .errors import MapperError
+from .observation import FrameObservation
 
 _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)
 
@@ -160,30 +160,29 @@ class TsdfVolume:
     # --------------------------------------------------------------- integration
     def integrate(
         self,
-        depth: Float32Array,
-        instance: Int32Array,
+        frame: FrameObservation,
         instance_id: int,
-        camera: PinholeCamera,
-        T_world_camera: FloatArray,
         depth_range: float,
         edges: BoolArray | None = None,
         update_reference: bool = True,
     ) -> int:
-        """Fuse one depth image; pixels with ``instance == instance_id`` are this object.
+        """Fuse one frame; the object is its pixels with ``instance == instance_id``.
 
-        depth: float32 (H,W) metres, 0 = no return; instance: int32 (H,W);
-        T_world_camera: (4,4); edges: bool (H,W) from :func:`depth_edges` (computed here
-        when None; pass it when fusing one frame into several objects);
-        update_reference: also fuse into the reference layer's voxels that are not yet
-        frozen (False for an observation that disagrees with the reference). Returns the
-        number of voxels updated.
+        frame: its depth (float32 (H,W), metres, 0 = no return), instance mask (int32
+        (H,W)), camera and T_world_camera (4,4) are read; depth_range: metres, a return
+        beyond it counts as free space up to it; edges: bool (H,W) from
+        :func:`depth_edges` of the frame (computed here when None; pass it when fusing
+        one frame into several objects); update_reference: also fuse into the reference
+        layer's voxels that are not yet frozen (False for an observation that disagrees
+        with the reference). Returns the number of voxels updated.
         """
         if self.distance.size == 0:
             return 0
         if edges is None:
-            edges = depth_edges(depth, instance)
-        R = T_world_camera[:3, :3]
-        t = T_world_camera[:3, 3]
+            edges = depth_edges(frame.depth, frame.instance)
+        camera = frame.camera
+        R = frame.T_world_camera[:3, :3]
+        t = frame.T_world_camera[:3, 3]
         c0 = (self.origin - t) @ R
         step = self.voxel_size * R  # row a = camera-frame step of lattice axis a
         nx, ny, nz = self.shape
@@ -211,8 +210,8 @@ class TsdfVolume:
         flat = np.flatnonzero(inside) if front is None else front[inside]
         z = z[inside]
         pix = row[inside].astype(np.int64) * camera.width + col[inside].astype(np.int64)
-        d = depth.ravel()[pix].astype(np.float64)
-        own = instance.ravel()[pix] == instance_id
+        d = frame.depth.ravel()[pix].astype(np.float64)
+        own = frame.instance.ravel()[pix] == instance_id
         sdf = np.minimum(d, depth_range) - z
         in_range = (d > 0) & (d <= depth_range)
         behind_limit = np.where(edges.ravel()[pix], 0.0, -self.truncation_behind)

@@ -265,14 +265,7 @@ class ObjectMap:
         pts = seg.points.astype(np.float64)
         tsdf.ensure_contains(pts.min(axis=0) - pad, pts.max(axis=0) + pad)
         tsdf.integrate(
-            frame.depth,
-            frame.instance,
-            seg.instance_id,
-            frame.camera,
-            frame.T_world_camera,
-            self.settings.depth_range,
-            self._edges[1],
-            update_reference,
+            frame, seg.instance_id, self.settings.depth_range, self._edges[1], update_reference
         )
 
     def _update_matched(

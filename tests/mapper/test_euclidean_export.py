@@ -111,7 +111,7 @@ def test_bounded_edt_equals_scipy_on_fused_objects() -> None:
         frame = render([box], orbit_pose(i), seed=i)
         pts = frame.segments[0].points.astype(np.float64)
         tsdf.ensure_contains(pts.min(0) - cfg.grid_padding, pts.max(0) + cfg.grid_padding)
-        tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0)
+        tsdf.integrate(frame, 1, 3.0)
         for dist, wgt in (tsdf.layer(False), tsdf.layer(True)):
             _byte_equal(
                 euclidean_estimate(dist, wgt, cfg.voxel_size),

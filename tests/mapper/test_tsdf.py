@@ -28,7 +28,7 @@ def _fused(box_frames: int = 6, stationarity: int = 1) -> tuple[TsdfVolume, Box]
         frame = render([box], orbit_pose(i), seed=i)
         pts = frame.segments[0].points.astype(np.float64)
         tsdf.ensure_contains(pts.min(0) - CFG.grid_padding, pts.max(0) + CFG.grid_padding)
-        tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0)
+        tsdf.integrate(frame, 1, 3.0)
     return tsdf, box
 
 
@@ -39,7 +39,7 @@ def test_front_face_distances_are_signed_and_truncated() -> None:
     frame = render([box], T, noise_per_metre=0.0, floor=False)
     tsdf = TsdfVolume(CFG.tsdf)
     tsdf.ensure_contains(np.array([1.2, -0.5, 0.0]), np.array([2.6, 0.5, 0.9]))
-    assert tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, T, 3.0) > 0
+    assert tsdf.integrate(frame, 1, 3.0) > 0
     xs = np.array([1.55, 1.65, 1.70, 1.75, 1.78, 1.80])
     pts = np.stack([xs, np.full(6, 0.02), np.full(6, 0.41)], axis=1)
     values, observed = tsdf.evaluate(pts)
@@ -126,7 +126,7 @@ def test_no_phantom_surface_behind_corners(behind: float | None, phantoms: bool)
         frame = render([box], look_at(eye, (2.0, 0.0, 0.4)), seed=i)
         pts = frame.segments[0].points.astype(np.float64)
         tsdf.ensure_contains(pts.min(0) - cfg.grid_padding, pts.max(0) + cfg.grid_padding)
-        tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0)
+        tsdf.integrate(frame, 1, 3.0)
     surface = tsdf.surface_points(0.5 * cfg.voxel_size)
     lo = np.array(box.center) - 0.5 * np.array(box.size)
     hi = np.array(box.center) + 0.5 * np.array(box.size)
@@ -274,9 +274,7 @@ def test_integrate_equals_the_index_recovering_reference() -> None:
         ours.ensure_contains(pts.min(0) - CFG.grid_padding, pts.max(0) + CFG.grid_padding)
         ref = ours.copy()
         edges = depth_edges(frame.depth, frame.instance)
-        ours.integrate(
-            frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0, edges
-        )
+        ours.integrate(frame, 1, 3.0, edges)
         _integrate_reference(ref, frame, 1, edges)
         assert ours.distance.tobytes() == ref.distance.tobytes()
         assert ours.weight.tobytes() == ref.weight.tobytes()
@@ -305,7 +303,7 @@ def test_surface_index_is_argwhere_and_follows_every_change() -> None:
     first = tsdf.surface_index()
     assert tsdf.surface_index() is first and not first.flags.writeable
     frame = render([box], orbit_pose(5), seed=5)
-    tsdf.integrate(frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0)
+    tsdf.integrate(frame, 1, 3.0)
     assert tsdf.surface_index() is not first
     check()
     tsdf.ensure_contains(tsdf.origin - 0.2, tsdf.origin)
@@ -348,8 +346,7 @@ def test_integration_with_object_edges_equals_whole_image_edges() -> None:
         pts = frame.segments[0].points.astype(np.float64)
         a.ensure_contains(pts.min(0) - CFG.grid_padding, pts.max(0) + CFG.grid_padding)
         b = a.copy()
-        args = (frame.depth, frame.instance, 1, frame.camera, frame.T_world_camera, 3.0)
-        a.integrate(*args, object_depth_edges(frame.depth, frame.instance))
-        b.integrate(*args, depth_edges(frame.depth, frame.instance))
+        a.integrate(frame, 1, 3.0, object_depth_edges(frame.depth, frame.instance))
+        b.integrate(frame, 1, 3.0, depth_edges(frame.depth, frame.instance))
         layers = zip(a.layer(False) + a.layer(True), b.layer(False) + b.layer(True), strict=True)
         assert all(x.tobytes() == y.tobytes() for x, y in layers)
