@@ -86,44 +86,6 @@ class TsdfGeometry(BaseModel):
     """largest grid the volume may grow to, voxels"""
 
 
-class FilterSettings(BaseModel):
-    """What the consistency filter updates with (a view of :class:`MapperSettings`)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
-
-    tau: float = Field(gt=0.0)
-    """spread of Delta for an unchanged object, metres"""
-    delta_max: float = Field(gt=0.0)
-    """half-width of the outlier density, metres"""
-    counter_cap: float = Field(gt=1.0)
-    """cap on max(alpha, beta)"""
-    k_semantic: float = Field(ge=0.0)
-    """weight of the semantic evidence"""
-    forced_delta: float
-    """Delta of the forced outlier update, metres"""
-    forced_tau: float = Field(gt=0.0)
-    """tau of the forced outlier update, metres"""
-
-
-class DeltaSettings(BaseModel):
-    """What Delta is measured with (a view of :class:`MapperSettings`: its ``delta``)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
-
-    delta_max: float = Field(gt=0.0)
-    """cap on a distance term, metres"""
-    depth_range: float = Field(gt=0.0)
-    """depth beyond this is not seen, metres"""
-    occlusion_margin: float = Field(ge=0.0)
-    """occlusion tolerance, metres"""
-    max_points: int = Field(ge=1)
-    """segment points used (evenly strided)"""
-    min_points: int = Field(ge=1)
-    """least points for the forward term"""
-    min_voxels: int = Field(ge=1)
-    """least visible voxels for the reverse term"""
-
-
 class MapperSettings(BaseModel):
     """Everything the mapper core can be tuned with. Lengths in metres."""
 
@@ -241,22 +203,6 @@ class MapperSettings(BaseModel):
     def tsdf(self) -> TsdfGeometry:
         """The geometry of a newly spawned object's TSDF volume."""
         return _view(TsdfGeometry, self, max_voxels="max_voxels_per_object")
-
-    @property
-    def filter(self) -> FilterSettings:
-        """The settings of the consistency filter's updates."""
-        return _view(FilterSettings, self)
-
-    @property
-    def delta(self) -> DeltaSettings:
-        """The settings of Delta's measurement."""
-        return _view(
-            DeltaSettings,
-            self,
-            max_points="max_delta_points",
-            min_points="min_delta_points",
-            min_voxels="min_delta_voxels",
-        )
 
     @model_validator(mode="after")
     def _check_truncation(self) -> Self:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from scipy.special import betaln
 
-from .config import FilterSettings
+from .config import MapperSettings
 from .errors import MapperError
 
 
@@ -164,18 +164,18 @@ def inlier_weight(
 
 
 def measurement_update(
-    state: GaussBeta, delta: float, s: int, settings: FilterSettings
+    state: GaussBeta, delta: float, s: int, settings: MapperSettings
 ) -> UpdateResult:
     """Classify Delta (k = 0 test), pick k from the table, and update with it.
 
-    delta: metres; s: stationarity (1 likely-static); settings: tau, delta_max, the
-    counter cap and k_semantic.
+    delta: metres; s: stationarity (1 likely-static); settings: its ``tau``,
+    ``delta_max``, ``counter_cap`` and ``k_semantic`` are used.
     """
     return _classified_update(state, delta, s, settings.tau, settings)
 
 
 def _classified_update(
-    state: GaussBeta, delta: float, s: int, tau: float, settings: FilterSettings
+    state: GaussBeta, delta: float, s: int, tau: float, settings: MapperSettings
 ) -> UpdateResult:
     delta_max = settings.delta_max
     _check(state, s, tau, delta_max)
@@ -186,10 +186,12 @@ def _classified_update(
     return UpdateResult(state=new_state, C1=C1, k=k, inlier=inlier, delta=delta)
 
 
-def forced_outlier(state: GaussBeta, settings: FilterSettings) -> UpdateResult:
+def forced_outlier(state: GaussBeta, settings: MapperSettings) -> UpdateResult:
     """Update of an object that should have been seen but was not associated.
 
-    POCD's released code: Delta = 100, tau = 1e-5, s := 0. It is an outlier by the rule
-    above, so k is the likely-dynamic outlier weight (3): E[v] falls and mu, sigma stay.
+    POCD's released code: Delta = 100, tau = 1e-5, s := 0 (``settings.forced_delta``,
+    ``forced_tau``; its ``delta_max``, ``counter_cap`` and ``k_semantic`` as for a
+    measurement). It is an outlier by the rule above, so k is the likely-dynamic outlier
+    weight (3): E[v] falls and mu, sigma stay.
     """
     return _classified_update(state, settings.forced_delta, 0, settings.forced_tau, settings)

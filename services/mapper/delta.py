@@ -20,9 +20,9 @@ reverse
     Delta_max. This catches an object that moved away from where it was seen, which the
     forward term cannot (its new points may lie in never-observed space).
 
-A term counts only with enough support (``min_points`` points, ``min_voxels`` voxels),
-so a sliver of an object at the image border cannot decide its fate. An unchanged
-object gives Delta near the depth noise; a moved one gives a Delta that grows
+A term counts only with enough support (``min_delta_points`` points, ``min_delta_voxels``
+voxels), so a sliver of an object at the image border cannot decide its fate. An
+unchanged object gives Delta near the depth noise; a moved one gives a Delta that grows
 with the displacement instead of saturating at the truncation distance.
 """
 
@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from services.foundation.arrays import BoolArray, FloatArray
 
-from .config import DeltaSettings
+from .config import MapperSettings
 from .fusion import TsdfVolume
 from .observation import FrameObservation, project
 
@@ -88,16 +88,19 @@ def visible_mask(
 
 
 def measure_delta(
-    tsdf: TsdfVolume, points: FloatArray, frame: FrameObservation, settings: DeltaSettings
+    tsdf: TsdfVolume, points: FloatArray, frame: FrameObservation, settings: MapperSettings
 ) -> DeltaMeasurement:
     """Delta of an object's reconstruction against its new segment.
 
     ``tsdf``: the object's volume (its reference layer is compared); ``points``: (N,3)
-    world, metres, the segment seen in ``frame``. See the module docstring.
+    world, metres, the segment seen in ``frame``; ``settings``: its ``delta_max``,
+    ``depth_range``, ``occlusion_margin``, ``max_delta_points``, ``min_delta_points`` and
+    ``min_delta_voxels`` are used. See the module docstring.
     """
     delta_max = settings.delta_max
-    min_points, min_voxels = settings.min_points, settings.min_voxels
-    pts = stride_subsample(np.asarray(points, dtype=np.float64).reshape(-1, 3), settings.max_points)
+    min_points, min_voxels = settings.min_delta_points, settings.min_delta_voxels
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    pts = stride_subsample(pts, settings.max_delta_points)
     surface_idx = tsdf.surface_index(reference=True)
     surface = tsdf.voxel_centres(surface_idx)
     if surface.shape[0] == 0 or pts.shape[0] == 0:

@@ -214,7 +214,7 @@ class ObjectMap:
         for obj in objects:
             if obj.id in seen_ids or not self._should_have_been_seen(obj, frame):
                 continue
-            result = forced_outlier(obj.state, cfg.filter)
+            result = forced_outlier(obj.state, cfg)
             obj.state = result.state
             obj.n_updates += 1
             forced.append(obj.id)
@@ -272,13 +272,13 @@ class ObjectMap:
         self, obj: TrackedObject, seg: Segment, frame: FrameObservation, stamp: float
     ) -> MatchReport:
         cfg = self.settings
-        meas = measure_delta(obj.tsdf, seg.points.astype(np.float64), frame, cfg.delta)
+        meas = measure_delta(obj.tsdf, seg.points.astype(np.float64), frame, cfg)
         obj.n_observations += 1
         obj.last_seen = float(stamp)
         obj.last_delta = meas.delta
         result: UpdateResult | None = None
         if meas.delta is not None:
-            result = measurement_update(obj.state, meas.delta, obj.stationarity, cfg.filter)
+            result = measurement_update(obj.state, meas.delta, obj.stationarity, cfg)
             obj.state = result.state
             obj.n_updates += 1
         fused = True

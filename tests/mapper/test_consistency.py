@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from services.mapper.config import FilterSettings, MapperSettings
+from services.mapper.config import MapperSettings
 from services.mapper.consistency import (
     GaussBeta,
     choose_k,
@@ -21,9 +21,9 @@ from services.mapper.errors import MapperError
 PRIOR = GaussBeta(mu=0.0, sigma2=0.25, alpha=2.0, beta=1.0)
 
 
-def filt(tau: float, delta_max: float = 4.0) -> FilterSettings:
-    """The filter's settings at the defaults but ``tau`` and ``delta_max``."""
-    return MapperSettings(tau=tau, delta_max=delta_max).filter
+def filt(tau: float, delta_max: float = 4.0) -> MapperSettings:
+    """The mapper's settings at the defaults but ``tau`` and ``delta_max``."""
+    return MapperSettings(tau=tau, delta_max=delta_max)
 
 
 @pytest.mark.parametrize(

@@ -88,7 +88,7 @@ def _delta(tsdf: TsdfVolume, box_moved: Box, seed: int = 100) -> float:
         tsdf,
         frame.segments[0].points.astype(np.float64),
         frame,
-        CFG.delta,
+        CFG,
     )
     assert m.delta is not None
     return m.delta
