@@ -12,7 +12,7 @@ condensed QP from the structure, without matrix products.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -141,14 +141,34 @@ def solve_condensed(
     return z, y, w, str(qp.results.info.status.name), int(qp.results.info.iter)
 
 
-@dataclass(frozen=True, eq=False)
-class _SparsePattern:
-    """CSC patterns of the condensed H (upper triangle) and C for one (T, kind, slack).
+def _grid(*sizes: int) -> tuple[IntArray, ...]:
+    """Every index tuple of a grid of ``sizes``, the last index fastest: one flat array per axis."""
+    return tuple(m.ravel() for m in np.meshgrid(*map(np.arange, sizes), indexing="ij"))
 
-    Both are fixed by the structure alone (entries that happen to be zero are kept), so
-    every step hands ProxSuite the same pattern and only the values change. Cached.
+
+def _indptr(cols: IntArray, n_cols: int) -> Int32Array:
+    """CSC column pointers of entries listed column by column (``cols``: each one's column)."""
+    counts = np.bincount(cols, minlength=n_cols)
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+
+
+def _columns(indptr: Int32Array) -> IntArray:
+    """The column of every entry of a CSC matrix, from its column pointers."""
+    return np.repeat(np.arange(indptr.shape[0] - 1), np.diff(indptr))
+
+
+@dataclass(frozen=True, eq=False)
+class CondensedPattern:
+    """Where the condensed H and C take their values, for one (T, kind, slack).
+
+    The one description of the condensed QP's structure: CSC patterns of H (upper
+    triangle) and C, fixed by the structure alone (entries that happen to be zero are
+    kept), so every step hands ProxSuite the same pattern and only the values change. The
+    dense form (DAQP) places the same entries by their flat indices (`h_dense`,
+    `safety_block`). Cached (`condensed_pattern`).
     """
 
+    horizon: int
     h_indices: Int32Array
     h_indptr: Int32Array
     h_tail: IntArray
@@ -169,71 +189,71 @@ class _SparsePattern:
     c_beta_src: IntArray
     """Their flat index into beta (T,2)."""
 
+    @cached_property
+    def h_dense(self) -> tuple[IntArray, IntArray]:
+        """H's du block in the dense row-major (nv,nv) H, both triangles.
+
+        The flat index of every entry and its index into the tail sums: the upper
+        triangle's entries, then the mirror of those off the diagonal.
+        """
+        nv, n_hu = self.h_indptr.shape[0] - 1, self.h_tail.shape[0]
+        rows = self.h_indices[:n_hu].astype(np.int64)
+        cols = _columns(self.h_indptr)[:n_hu]
+        off = rows != cols
+        flat = np.concatenate([rows * nv + cols, cols[off] * nv + rows[off]])
+        return flat, np.concatenate([self.h_tail, self.h_tail[off]])
+
+    @cached_property
+    def safety_block(self) -> tuple[IntArray, IntArray, IntArray]:
+        """C's safety rows as a dense row-major (T,nv) block.
+
+        The flat indices of its dt alpha entries and beta entries (in the order of
+        `c_alpha_src`, `c_beta_src`) and of its ones (each row's own slack).
+        """
+        nv = self.c_indptr.shape[0] - 1
+        row = self.c_indices.astype(np.int64) - NU * self.horizon  # safety row k or < 0
+        flat = row * nv + _columns(self.c_indptr)
+        ones = np.flatnonzero(self.c_template)
+        slack = ones[(row[ones] >= 0) & (row[ones] < self.horizon)]
+        return flat[self.c_alpha_pos], flat[self.c_beta_pos], flat[slack]
+
 
 @lru_cache(maxsize=16)
-def _pattern(horizon: int, kind: str, n_s: int) -> _SparsePattern:
+def condensed_pattern(horizon: int, kind: str, n_s: int) -> CondensedPattern:
+    """The structure of the condensed QP of horizon T, controller ``kind`` and n_s slacks."""
     T, n_du = horizon, NU * horizon
-    # H's du block, upper triangle: column (i, a) holds rows (j, a), j <= i.
-    h_indices: list[int] = []
-    h_tail: list[int] = []
-    h_diag: list[int] = []
-    h_indptr = [0]
-    for i in range(T):
-        for a in range(NU):
-            for j in range(i + 1):
-                if j == i:
-                    h_diag.append(len(h_indices))
-                h_indices.append(NU * j + a)
-                h_tail.append(NU * i + a)
-            h_indptr.append(len(h_indices))
-    for s in range(n_s):
-        h_indices.append(n_du + s)
-        h_indptr.append(len(h_indices))
-    # C: column (j, a) holds its box row, then (a < 2) the safety rows k >= j reaching it:
-    # through dx_k for k > j (cbf) or dx_{k+1} for k >= j (state), and du_j itself (cbf).
-    c_indices: list[int] = []
-    ones: list[int] = []
-    alpha_pos: list[int] = []
-    alpha_src: list[int] = []
-    beta_pos: list[int] = []
-    beta_src: list[int] = []
-    c_indptr = [0]
-    for j in range(T):
-        for a in range(NU):
-            ones.append(len(c_indices))
-            c_indices.append(NU * j + a)
-            if a < 2:
-                for k in range(j, T):
-                    if kind == "cbf" and k == j:
-                        beta_pos.append(len(c_indices))
-                        beta_src.append(2 * k + a)
-                    else:
-                        alpha_pos.append(len(c_indices))
-                        alpha_src.append(2 * k + a)
-                    c_indices.append(n_du + k)
-            c_indptr.append(len(c_indices))
-    for s in range(n_s):  # slack column s: its safety row, then its s >= 0 row
-        ones += [len(c_indices), len(c_indices) + 1]
-        c_indices += [n_du + s, n_du + T + s]
-        c_indptr.append(len(c_indices))
-    template = np.zeros(len(c_indices))
-    template[ones] = 1.0
-
-    def ints(v: list[int]) -> IntArray:
-        return np.asarray(v, dtype=np.int64)
-
-    return _SparsePattern(
-        h_indices=np.asarray(h_indices, dtype=np.int32),
-        h_indptr=np.asarray(h_indptr, dtype=np.int32),
-        h_tail=ints(h_tail),
-        h_diag=ints(h_diag),
-        c_indices=np.asarray(c_indices, dtype=np.int32),
-        c_indptr=np.asarray(c_indptr, dtype=np.int32),
-        c_template=template,
-        c_alpha_pos=ints(alpha_pos),
-        c_alpha_src=ints(alpha_src),
-        c_beta_pos=ints(beta_pos),
-        c_beta_src=ints(beta_src),
+    nv, slack = n_du + n_s, n_du + np.arange(n_s)
+    # H's du block, upper triangle: column (i, a) holds rows (j, a), j <= i; then the
+    # slacks' diagonal.
+    i, a, j = _grid(T, NU, T)
+    upper = j <= i
+    du_cols = (NU * i + a)[upper]  # also the index into the tail sums, at max(i, j) = i
+    # C: column (j, a) holds its box row (r = 0), then (a < 2) the safety rows k >= j
+    # reaching it (r = 1 + k - j): through dx_k for k > j (cbf) or dx_{k+1} for k >= j
+    # (state), and du_j itself (cbf, k = j). Slack column s: its safety row, its s >= 0 row.
+    jc, ac, r = _grid(T, NU, T + 1)
+    k = jc + r - 1
+    held = (r == 0) | ((ac < 2) & (k < T))
+    jc, ac, r, k = jc[held], ac[held], r[held], k[held]
+    safety = r > 0
+    beta = safety & (k == jc) if kind == "cbf" else np.zeros(k.shape, dtype=bool)
+    alpha = safety & ~beta
+    slack_rows = np.stack([slack, slack + T], axis=1).ravel()
+    c_rows = np.concatenate([np.where(safety, n_du + k, NU * jc + ac), slack_rows])
+    c_cols = np.concatenate([NU * jc + ac, np.repeat(slack, 2)])
+    return CondensedPattern(
+        horizon=T,
+        h_indices=np.concatenate([(NU * j + a)[upper], slack]).astype(np.int32),
+        h_indptr=_indptr(np.concatenate([du_cols, slack]), nv),
+        h_tail=du_cols,
+        h_diag=np.flatnonzero((j == i)[upper]),
+        c_indices=c_rows.astype(np.int32),
+        c_indptr=_indptr(c_cols, nv),
+        c_template=np.concatenate([(~safety).astype(np.float64), np.ones(2 * n_s)]),
+        c_alpha_pos=np.flatnonzero(alpha),
+        c_alpha_src=(2 * k + ac)[alpha],
+        c_beta_pos=np.flatnonzero(beta),
+        c_beta_src=(2 * k + ac)[beta],
     )
 
 
@@ -331,7 +351,7 @@ def solve_condensed_sparse(
     T, dt, n_dx, n_du, n_s = q.T, q.dt, q.n_dx, q.n_du, q.n_s
     hd, hx, gx, c, alpha = q.hd, q.hx, q.gx, q.c, q.alpha
     layout = problem.c_layout
-    pattern = _pattern(T, problem.kind, n_s)
+    pattern = condensed_pattern(T, problem.kind, n_s)
 
     h_data = np.empty(pattern.h_indices.shape[0])
     n_hu = pattern.h_tail.shape[0]

@@ -7,69 +7,11 @@ result depends only on the QP (benchmarks/bench_controller.py measures both).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from functools import lru_cache
-
 import numpy as np
 
-from services.controller.condensed import Parts, tail_sums
-from services.controller.qp import NU, QpProblem, QpWarmStart
-from services.foundation.arrays import FloatArray, IntArray
-
-
-@dataclass(frozen=True, eq=False)
-class _DensePattern:
-    """Where the condensed H and C's safety rows take their values, for one (T, kind, slack).
-
-    Flat indices into the dense (nv,nv) H and (T,nv) safety block; cached.
-    """
-
-    h_flat: IntArray
-    """Entries of H's du block (both triangles): row (j, a), column (i, a)."""
-    h_tail: IntArray
-    """Their flat index into the (T,3) tail sums of the state weights, at max(i, j)."""
-    h_diag: IntArray
-    """Flat indices of H's diagonal (nv,)."""
-    a_alpha: IntArray
-    """Entries of the safety block that are dt alpha_k[a] ..."""
-    a_alpha_src: IntArray
-    """... their flat index into alpha (T,2)."""
-    a_beta: IntArray
-    """Entries that are beta_k[a] (cbf: the row's own du_k) ..."""
-    a_beta_src: IntArray
-    """... their flat index into beta (T,2)."""
-    a_slack: IntArray
-    """Entries that are 1 (a safety row's own slack)."""
-
-
-@lru_cache(maxsize=16)
-def _dense_pattern(horizon: int, kind: str, n_s: int) -> _DensePattern:
-    T, n_du = horizon, NU * horizon
-    nv = n_du + n_s
-    j, i, a = (m.ravel() for m in np.meshgrid(np.arange(T), np.arange(T), np.arange(NU),
-                                                indexing="ij"))  # fmt: skip
-    h_flat = (NU * j + a) * nv + (NU * i + a)
-    h_tail = NU * np.maximum(i, j) + a
-    k, jj, aa = (m.ravel() for m in np.meshgrid(np.arange(T), np.arange(T), np.arange(2),
-                                                 indexing="ij"))  # fmt: skip
-    flat = k * nv + NU * jj + aa
-    src = 2 * k + aa
-    if kind == "cbf":
-        alpha, beta = jj < k, jj == k  # dx_k carries du_j, j < k; du_k acts itself
-    else:
-        alpha, beta = jj <= k, np.zeros_like(jj, dtype=bool)  # dx_{k+1} carries du_j, j <= k
-    a_slack = np.arange(n_s) * nv + n_du + np.arange(n_s)
-    return _DensePattern(
-        h_flat=h_flat,
-        h_tail=h_tail,
-        h_diag=np.arange(nv) * (nv + 1),
-        a_alpha=flat[alpha],
-        a_alpha_src=src[alpha],
-        a_beta=flat[beta],
-        a_beta_src=src[beta],
-        a_slack=a_slack,
-    )
-
+from services.controller.condensed import Parts, condensed_pattern, tail_sums
+from services.controller.qp import QpProblem, QpWarmStart
+from services.foundation.arrays import FloatArray
 
 DAQP_STATUS = {
     1: "DAQP_OPTIMAL",
@@ -111,22 +53,24 @@ def solve_condensed_daqp(
     hd, hx, gx, c, alpha = q.hd, q.hx, q.gx, q.c, q.alpha
     nv = n_du + n_s
     layout = problem.c_layout
-    pattern = _dense_pattern(T, problem.kind, n_s)
+    pattern = condensed_pattern(T, problem.kind, n_s)
+    h_flat, h_tail = pattern.h_dense
+    a_alpha, a_beta, a_slack = pattern.safety_block
 
     H = np.zeros((nv, nv))
-    H.ravel()[pattern.h_flat] = (dt * dt) * tail_sums(hx).ravel()[pattern.h_tail]
-    H.ravel()[pattern.h_diag] += hd[n_dx:]
+    H.ravel()[h_flat] = (dt * dt) * tail_sums(hx).ravel()[h_tail]
+    H.ravel()[:: nv + 1] += hd[n_dx:]  # the diagonal
     f = problem.g[n_dx:].copy()
     f[:n_du] += dt * tail_sums(hx * c + gx).ravel()
-    A = np.zeros((T, nv))
-    A.ravel()[pattern.a_alpha] = dt * alpha.ravel()[pattern.a_alpha_src]
+    A = np.zeros((T, nv))  # the safety rows of C M
+    A.ravel()[a_alpha] = dt * alpha.ravel()[pattern.c_alpha_src]
     if problem.kind == "cbf":
         beta = problem.c_entries[layout.du_pos]
-        A.ravel()[pattern.a_beta] = beta[pattern.a_beta_src]
+        A.ravel()[a_beta] = beta[pattern.c_beta_src]
         at = c[:T, :2]
     else:
         at = c[1:, :2]
-    A.ravel()[pattern.a_slack] = 1.0
+    A.ravel()[a_slack] = 1.0
     shift = alpha[:, 0] * at[:, 0] + alpha[:, 1] * at[:, 1]
     rows = problem.safety_rows
     box, slack_rows = problem.input_rows, problem.slack_rows

@@ -11,8 +11,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
+from scipy.sparse import csc_matrix
 
 from services.controller.barrier import DiskBarrier, evaluate_barrier
+from services.controller.condensed import condensed_pattern
 from services.controller.config import ControllerSettings
 from services.controller.mpc import MpcCbf
 from services.controller.qp import QpWarmStart
@@ -44,6 +47,43 @@ def test_daqp_has_the_delta_variable_optimum_and_its_multipliers() -> None:
         finite = np.isfinite(p.u)
         assert np.abs(upper[finite] * (p.u[finite] - cz[finite])).max(initial=0.0) < 1e-8
         assert not np.any(upper[~finite])
+
+
+@pytest.mark.parametrize("kind", ["cbf", "state"])
+def test_dense_layout_places_the_sparse_patterns_entries(kind: str) -> None:
+    """DAQP's dense H and safety block hold exactly the entries of ProxSuite sparse's CSC
+    patterns (one structure, two layouts): with random values in every role, the dense H
+    is the CSC upper triangle mirrored and the dense block is C's safety rows."""
+    rng = np.random.default_rng(3)
+    for T in (1, 2, 9, 20):
+        for n_s in (0, T):
+            p = condensed_pattern(T, kind, n_s)
+            n_du, nv, n_in = 3 * T, 3 * T + n_s, 3 * T + T + n_s
+            tail = rng.uniform(1.0, 2.0, n_du)
+            h_data = np.zeros(p.h_indices.shape[0])
+            h_data[: p.h_tail.shape[0]] = tail[p.h_tail]
+            upper = csc_matrix((h_data, p.h_indices, p.h_indptr), shape=(nv, nv)).toarray()
+            assert not np.any(np.tril(upper, -1))
+            h_flat, h_tail = p.h_dense
+            H = np.zeros((nv, nv))
+            H.ravel()[h_flat] = tail[h_tail]
+            np.testing.assert_array_equal(H, upper + np.triu(upper, 1).T)
+
+            alpha, beta = rng.uniform(-2.0, -1.0, 2 * T), rng.uniform(1.0, 2.0, 2 * T)
+            c_data = p.c_template.copy()
+            c_data[p.c_alpha_pos] = alpha[p.c_alpha_src]
+            c_data[p.c_beta_pos] = beta[p.c_beta_src]
+            C = csc_matrix((c_data, p.c_indices, p.c_indptr), shape=(n_in, nv)).toarray()
+            np.testing.assert_array_equal(C[:n_du], np.eye(n_du, nv))  # the input box
+            np.testing.assert_array_equal(C[n_du + T :, n_du:], np.eye(n_s))  # s >= 0
+            a_alpha, a_beta, a_slack = p.safety_block
+            A = np.zeros((T, nv))
+            A.ravel()[a_alpha] = alpha[p.c_alpha_src]
+            A.ravel()[a_beta] = beta[p.c_beta_src]
+            A.ravel()[a_slack] = 1.0
+            np.testing.assert_array_equal(A, C[n_du : n_du + T])
+            assert a_slack.shape == (n_s,)
+            assert a_beta.shape == ((2 * T,) if kind == "cbf" else (0,))
 
 
 def _misaligned(a: np.ndarray, offset: int) -> np.ndarray:
