@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.messages import CameraInfo
 from services.foundation.arrays import FloatArray
 from services.foundation.errors import CameraError
 
@@ -48,6 +49,15 @@ class PinholeCamera:
         ):
             raise CameraError("camera.T_base_camera: not a rigid transform")
         object.__setattr__(self, "T_base_camera", T)
+
+    @classmethod
+    def of(cls, info: CameraInfo) -> PinholeCamera:
+        """The camera of a wire CameraInfo (or ObservationCamera), checked as any other.
+
+        Raises :class:`CameraError` for a mount that is not a rigid transform (what the
+        message's own validation does not check).
+        """
+        return cls(info.width, info.height, info.fx, info.fy, info.cx, info.cy, info.T_base_camera)
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -105,7 +105,7 @@ def frame_observation(msg: Observations) -> FrameObservation:
     Arrays are shared with the message, not copied (the core does not write to them).
     """
     cam = msg.camera
-    camera = PinholeCamera(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, cam.T_base_camera)
+    camera = PinholeCamera.of(cam)
     segments = tuple(
         Segment(
             instance_id=s.instance_id,

@@ -45,9 +45,8 @@ from services.runtime import ReactiveNode, start_node
 
 def frame_input(msg: Frame) -> FrameInput:
     """The core's view of a wire Frame."""
-    c = msg.camera
     try:
-        camera = PinholeCamera(c.width, c.height, c.fx, c.fy, c.cx, c.cy, c.T_base_camera)
+        camera = PinholeCamera.of(msg.camera)
     except CameraError as exc:
         raise FrameError(str(exc)) from None
     o = msg.odometry
