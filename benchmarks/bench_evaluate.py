@@ -2,16 +2,18 @@
 
 Run: `python -m benchmarks.bench_evaluate [--episodes N] [--out DIR]`.
 
-Three runs evaluate the same N episodes (gap and push scenes, object-aware, nominal and
+Four runs evaluate the same N episodes (gap and push scenes, object-aware, nominal and
 high noise; 4 by default) on a LocalCluster, one after the other in this process: 1
-worker with a fresh stack per episode (``--fresh-stacks``), 1 worker and 2 workers with
-one stack per task reset over the wire between episodes. The table gives, per run: wall
+worker with a fresh stack per episode (``--fresh-stacks``), 1 worker with one stack per
+task reset over the wire between episodes drawing every episode's top_down.png
+(``--figures all``) and drawing it for the failed ones only (the default), and 2 workers
+(reset, default figures). The table gives, per run: wall
 time, episodes per hour, the median episode's wall time, its own lockstep run time
 (run.json ``wall_time``: the drive loop from the clock's start to the scenario's end)
 and the overhead (the rest: stack start or reset, figures, bookkeeping) as a fraction of
-the run; and the ratios reset / fresh and 2 workers / 1 worker (targets: overhead <= 10 %
-of the run, 2 workers >= 1.6 x). Rows of all runs are checked identical except the
-wall-time columns.
+the run; and the ratios reset / fresh, figures for failures only / for all, and 2 workers / 1
+worker (targets: overhead <= 10 % of the run, 2 workers >= 1.6 x). Rows of all runs are
+checked identical except the wall-time columns.
 """
 
 from __future__ import annotations
@@ -35,8 +37,13 @@ def main() -> int:
     base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_eval_"))
     results = {}
     tables = {}
-    runs = {"1 fresh": (1, True), "1 reset": (1, False), "2 reset": (2, False)}
-    for name, (workers, fresh) in runs.items():
+    runs = {
+        "1 fresh": (1, True, "failures"),
+        "1 reset all figures": (1, False, "all"),
+        "1 reset": (1, False, "failures"),
+        "2 reset": (2, False, "failures"),
+    }
+    for name, (workers, fresh, figures) in runs.items():
         out = base / name.replace(" ", "-")
         s = EvaluationSettings(
             families="gap,push",
@@ -48,6 +55,7 @@ def main() -> int:
             out=out,
             time_limit_factor=2.0,
             fresh_stacks=fresh,
+            figures=figures,
         )
         summary = evaluate(s)
         results[name] = summary["throughput"]
@@ -59,7 +67,7 @@ def main() -> int:
     print(f"\n{n} episodes (gap, push; object-aware; nominal, high), LocalCluster")
     table = Table(
         [
-            Column("run", 8),
+            Column("run", 19),
             Column("wall s", 8, ".1f"),
             Column("ep/h", 7, ".1f"),
             Column("episode s", 9, ".1f"),
@@ -81,11 +89,13 @@ def main() -> int:
     eph = {k: t["episodes_per_hour"] for k, t in results.items()}
     print(
         f"throughput reset / fresh stacks (1 worker): {eph['1 reset'] / eph['1 fresh']:.2f}x; "
+        f"figures for failures only / for all (1 worker, reset): "
+        f"{eph['1 reset'] / eph['1 reset all figures']:.2f}x; "
         f"2 workers / 1 worker (reset): {eph['2 reset'] / eph['1 reset']:.2f}x (target >= 1.6x); "
         "overhead target <= 10 % of the run"
     )
-    same = tables["1 fresh"] == tables["1 reset"] == tables["2 reset"]
-    print(f"rows identical in all three runs: {same}")
+    same = all(rows == tables["1 fresh"] for rows in tables.values())
+    print(f"rows identical in all {len(tables)} runs: {same}")
     return 0
 
 

@@ -193,6 +193,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             "dashboard": args.dask_dashboard,
             "fresh_stacks": args.fresh_stacks,
             "record": args.record,
+            "figures": args.figures,
         }.items()
         if v is not None
     }
@@ -298,9 +299,10 @@ def add_parsers(sub: Any) -> None:
     run.add_argument("--record", action="store_true", help="also write run.mcap (the wire)")
     run.add_argument(
         "--figures",
-        choices=["all", "top_down"],
+        choices=["all", "top_down", "failures"],
         default="all",
-        help="figures at the end: all, or only top_down.png (faster)",
+        help="figures at the end: all, only top_down.png (faster), or top_down.png only "
+        "if the goal is not reached",
     )
     run.add_argument(
         "--resume-map",
@@ -349,6 +351,12 @@ def add_parsers(sub: Any) -> None:
         choices=("none", "failures", "all"),
         default=None,
         help="keep each episode's run.mcap: for the failed episodes only, or all (default none)",
+    )
+    ev.add_argument(
+        "--figures",
+        choices=("failures", "all"),
+        default=None,
+        help="draw each episode's top_down.png: for the failed episodes only (default), or all",
     )
     ev.add_argument(
         "--fresh-stacks",

@@ -86,9 +86,10 @@ class RunSettings(BaseModel):
     """also start the dashboard"""
     record: bool = False
     """also record the wire into run.mcap"""
-    figures: Literal["all", "top_down"] = "all"
-    """figures written at the end: all (top_down.png, regions.png, consistency.png) or only
-    top_down.png (an evaluation: the other two cost most of an episode's bookkeeping)"""
+    figures: Literal["all", "top_down", "failures"] = "all"
+    """figures written at the end: all (top_down.png, regions.png, consistency.png), only
+    top_down.png, or top_down.png only when the goal was not reached (an evaluation: drawing
+    is most of an episode's bookkeeping)"""
     stop_on_collision: bool = True
     """end the run at the first collision"""
     wall_timeout: float = Field(900.0, gt=0.0)

@@ -94,7 +94,8 @@ def write_outputs(
             resolution=last_grid.resolution,
             t=last_grid.t,
         )
-    top_down(rec, last_grid, out / "top_down.png", title)
+    if s.figures != "failures" or rec.end_reason != "goal_reached":
+        top_down(rec, last_grid, out / "top_down.png", title)
     if s.figures == "all" and grids:
         regions_over_time(rec, grids, out / "regions.png", title)
     if s.figures == "all" and rec.objects:

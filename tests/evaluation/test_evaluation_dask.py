@@ -100,10 +100,10 @@ def test_small_evaluation_two_workers_equals_one(tmp_path: Path) -> None:
     assert {r["worker"] for r in rows_a} and all(r["end_reason"] != "error" for r in rows_a)
     for r in rows_a:
         _check_row_against_files(r, a)
-        # an episode draws only the figure the report links (the others cost most of
-        # an episode's bookkeeping)
+        # an episode draws only the figure the report links, and only when it failed
+        # (drawing is most of an episode's bookkeeping)
         figures = {p.name for p in (a / "episodes" / r["episode"]).glob("*.png")}
-        assert figures == {"top_down.png"}
+        assert figures == (set() if r["end_reason"] == "goal_reached" else {"top_down.png"})
     assert (a / "report.md").is_file() and (a / "figures" / "success.png").is_file()
     assert sorted(p.name for p in (a / "scenes").iterdir()) == ["gap-0-0.toml"]
 

@@ -378,6 +378,23 @@ def test_record_failures_keeps_run_mcap_of_the_failed_episodes_only(
     assert kept == expected
 
 
+@pytest.mark.parametrize(
+    ("figures", "run_figures"), [("failures", "failures"), ("all", "top_down")]
+)
+def test_figures_go_from_the_evaluation_to_every_episodes_run(
+    tmp_path: Path, figures: str, run_figures: str
+) -> None:
+    from services.runner.evaluation.evaluate import episodes_of
+
+    settings = _fake_settings(tmp_path, figures=figures)
+    episodes = episodes_of(settings)
+    assert len(episodes) == 2
+    assert {e.run_settings().figures for e in episodes} == {run_figures}
+    assert EvaluationSettings().figures == "failures"
+    # the command that reproduces an episode alone draws every figure (semnav run's default)
+    assert "--figures" not in episodes[0].command()
+
+
 def test_evaluation_set_is_checked_against_each_services_settings() -> None:
     ok = EvaluationSettings(set={"controller": {"qp_backend": "condensed_daqp"}})
     assert ok.set == {"controller": {"qp_backend": "condensed_daqp"}}

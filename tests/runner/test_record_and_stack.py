@@ -15,7 +15,9 @@ from services.foundation.errors import ScenarioError
 from services.foundation.scenario import Scenario, load_scenario
 from services.perception.config import PerceptionSettings
 from services.runner.config import RunSettings
+from services.runner.faults import FaultSchedule
 from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
+from services.runner.outputs import write_outputs
 from services.runner.record import (
     ObjectRow,
     PoseRow,
@@ -145,6 +147,28 @@ def test_csvs_and_figures(tmp_path: Path) -> None:
     for name in ("top.png", "regions.png", "cons.png"):
         data = (tmp_path / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+@pytest.mark.parametrize(
+    ("figures", "end_reason", "drawn"),
+    [
+        ("all", "goal_reached", {"top_down.png", "consistency.png"}),
+        ("top_down", "goal_reached", {"top_down.png"}),
+        ("failures", "goal_reached", set()),
+        ("failures", "stuck", {"top_down.png"}),
+        ("failures", "collision", {"top_down.png"}),
+    ],
+)
+def test_figures_setting_decides_what_is_drawn(
+    tmp_path: Path, figures: str, end_reason: str, drawn: set[str]
+) -> None:
+    rec = straight_run()
+    rec.end_reason = end_reason
+    settings = RunSettings(scenario="s", figures=figures, out=tmp_path)
+    result = write_outputs(tmp_path, "s", settings, [], rec, FaultSchedule([]), 0, [], [], None)
+    assert result["end_reason"] == end_reason
+    assert {p.name for p in tmp_path.glob("*.png")} == drawn
+    assert (tmp_path / "run.json").is_file() and (tmp_path / "trajectory.csv").is_file()
 
 
 def test_run_stack_chains_the_loop_and_carries_the_settings(tmp_path: Path) -> None:

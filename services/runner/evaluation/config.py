@@ -176,6 +176,9 @@ class EvaluationSettings(BaseModel):
     record: Literal["none", "failures", "all"] = "none"
     """write each episode's run.mcap (the wire, docs/recording.md): for the failed episodes only, or
     for all"""
+    figures: Literal["failures", "all"] = "failures"
+    """draw each episode's top_down.png: for the episodes that did not reach their goal only,
+    or for all (drawing is most of an episode's bookkeeping; ``command`` redraws one)"""
     fresh_stacks: bool = False
     """start a stack for every episode instead of resetting one per task over the wire (same
     results, slower; for comparison)"""

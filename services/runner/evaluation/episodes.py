@@ -112,6 +112,8 @@ class Episode:
     """the episode's folder"""
     record: str = "none"
     """``none``, ``failures`` (keep run.mcap only if the episode failed) or ``all``"""
+    figures: str = "failures"
+    """``failures`` (draw top_down.png only if the episode failed) or ``all``"""
     sets: ServiceSets = field(default_factory=dict)
     """the evaluation's ``set``: per-service settings over the noise preset's and
     :data:`PATIENT_LOCKSTEP`"""
@@ -145,7 +147,7 @@ class Episode:
             out=Path(self.out),
             set=sets,
             record=self.record != "none",
-            figures="top_down",
+            figures="failures" if self.figures == "failures" else "top_down",
             wall_timeout=max(300.0, 20.0 * self.time_limit),
         )
 
@@ -223,6 +225,7 @@ def plan(settings: EvaluationSettings, scene_files: dict[str, list[Path]]) -> li
                             optimal_time=round(t_opt, 3),
                             out=str((settings.out / "episodes" / name).resolve()),
                             record=settings.record,
+                            figures=settings.figures,
                             sets=settings.set,
                         )
                     )
