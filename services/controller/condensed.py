@@ -301,6 +301,24 @@ class Parts:
             alpha=problem.c_entries[problem.c_layout.dx_pos].reshape(T, 2),
         )
 
+    def condensed_g(self, problem: QpProblem) -> FloatArray:
+        """The condensed linear term over ``v = [du, s]``, (nv,).
+
+        ``g_u + dt sum_{k > j} (H_x c + g_x)_k`` for du_j; the slacks keep their own g.
+        """
+        g = problem.g[self.n_dx :].copy()
+        g[: self.n_du] += self.dt * tail_sums(self.hx * self.c + self.gx).ravel()
+        return g
+
+    def safety_shift(self, problem: QpProblem) -> FloatArray:
+        """(T,): what each safety row's dx coefficients contribute at ``du = 0``.
+
+        A row's alpha acts on dx_k (cbf) or dx_{k+1} (state); the condensed rows' bounds
+        are the delta form's minus this.
+        """
+        at = self.c[: self.T, :2] if problem.kind == "cbf" else self.c[1:, :2]
+        return self.alpha[:, 0] * at[:, 0] + self.alpha[:, 1] * at[:, 1]
+
     def delta_solution(
         self, problem: QpProblem, v: FloatArray, w: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
@@ -349,7 +367,7 @@ def solve_condensed_sparse(
     """
     q = Parts.of(problem)
     T, dt, n_dx, n_du, n_s = q.T, q.dt, q.n_dx, q.n_du, q.n_s
-    hd, hx, gx, c, alpha = q.hd, q.hx, q.gx, q.c, q.alpha
+    hd, hx, alpha = q.hd, q.hx, q.alpha
     layout = problem.c_layout
     pattern = condensed_pattern(T, problem.kind, n_s)
 
@@ -358,17 +376,13 @@ def solve_condensed_sparse(
     np.multiply(tail_sums(hx).ravel()[pattern.h_tail], dt * dt, out=h_data[:n_hu])
     h_data[pattern.h_diag] += hd[n_dx : n_dx + n_du]
     h_data[n_hu:] = hd[n_dx + n_du :]
-    g = problem.g[n_dx:].copy()
-    g[:n_du] += dt * tail_sums(hx * c + gx).ravel()
+    g = q.condensed_g(problem)
 
     c_data = pattern.c_template.copy()
     c_data[pattern.c_alpha_pos] = dt * alpha.ravel()[pattern.c_alpha_src]
     if problem.kind == "cbf":
         c_data[pattern.c_beta_pos] = problem.c_entries[layout.du_pos][pattern.c_beta_src]
-        at = c[:T, :2]  # row k's dx coefficients act on dx_k ...
-    else:
-        at = c[1:, :2]  # ... or on dx_{k+1}
-    shift = alpha[:, 0] * at[:, 0] + alpha[:, 1] * at[:, 1]
+    shift = q.safety_shift(problem)
     lo, hi = problem.l.copy(), problem.u.copy()
     rows = problem.safety_rows
     lo[rows] -= shift

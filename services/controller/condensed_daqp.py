@@ -50,7 +50,7 @@ def solve_condensed_daqp(
 
     q = Parts.of(problem)
     T, dt, n_dx, n_du, n_s = q.T, q.dt, q.n_dx, q.n_du, q.n_s
-    hd, hx, gx, c, alpha = q.hd, q.hx, q.gx, q.c, q.alpha
+    hd, hx, alpha = q.hd, q.hx, q.alpha
     nv = n_du + n_s
     layout = problem.c_layout
     pattern = condensed_pattern(T, problem.kind, n_s)
@@ -60,18 +60,14 @@ def solve_condensed_daqp(
     H = np.zeros((nv, nv))
     H.ravel()[h_flat] = (dt * dt) * tail_sums(hx).ravel()[h_tail]
     H.ravel()[:: nv + 1] += hd[n_dx:]  # the diagonal
-    f = problem.g[n_dx:].copy()
-    f[:n_du] += dt * tail_sums(hx * c + gx).ravel()
+    f = q.condensed_g(problem)
     A = np.zeros((T, nv))  # the safety rows of C M
     A.ravel()[a_alpha] = dt * alpha.ravel()[pattern.c_alpha_src]
     if problem.kind == "cbf":
         beta = problem.c_entries[layout.du_pos]
         A.ravel()[a_beta] = beta[pattern.c_beta_src]
-        at = c[:T, :2]
-    else:
-        at = c[1:, :2]
     A.ravel()[a_slack] = 1.0
-    shift = alpha[:, 0] * at[:, 0] + alpha[:, 1] * at[:, 1]
+    shift = q.safety_shift(problem)
     rows = problem.safety_rows
     box, slack_rows = problem.input_rows, problem.slack_rows
     upper = np.concatenate([problem.u[box], np.full(n_s + T, _DAQP_INF)])
