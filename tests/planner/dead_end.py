@@ -11,6 +11,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from services.scenes import Box, Scene, scene_toml
+
+BROWN, TAN, DARK = (0.55, 0.40, 0.25), (0.50, 0.45, 0.30), (0.45, 0.35, 0.20)
+"""The shelves' colours (RGB, 0..1)."""
+
 
 @dataclass(frozen=True)
 class DeadEnd:
@@ -31,64 +36,32 @@ class DeadEnd:
     """From the back shelf's outer face to the goal."""
     height: float = 1.2
 
-    def toml(self) -> str:
+    def scene(self) -> Scene:
+        """The U, its side passages and the room's four walls, robot at the origin."""
         t, w = self.thickness, self.inner_width
         x_mouth = self.mouth
         x_back = x_mouth + self.depth  # inner face of the back shelf
+        x_arm = x_mouth + self.depth / 2
         arm_y = w / 2 + t / 2
         wall_y = w / 2 + t + self.passage + 0.05  # walls 0.1 thick
         x_goal = x_back + t + self.behind
         x0, x1 = -1.5, x_goal + 1.5
+        shelf, arm = (t, w + 2 * t, self.height), (self.depth, t, self.height)
+        long_wall, end_wall = (x1 - x0, 0.1, 1.0), (0.1, 2 * wall_y, 1.0)
         objects = [
-            (
-                "shelf_back",
-                "drawer_static",
-                [t, w + 2 * t, self.height],
-                [x_back + t / 2, 0.0],
-                [0.55, 0.40, 0.25],
-            ),
-            (
-                "shelf_left",
-                "drawer_static",
-                [self.depth, t, self.height],
-                [x_mouth + self.depth / 2, arm_y],
-                [0.50, 0.45, 0.30],
-            ),
-            (
-                "shelf_right",
-                "drawer_static",
-                [self.depth, t, self.height],
-                [x_mouth + self.depth / 2, -arm_y],
-                [0.45, 0.35, 0.20],
-            ),
-            ("wall_left", "wall", [x1 - x0, 0.1, 1.0], [(x0 + x1) / 2, wall_y], None),
-            ("wall_right", "wall", [x1 - x0, 0.1, 1.0], [(x0 + x1) / 2, -wall_y], None),
-            ("wall_back", "wall", [0.1, 2 * wall_y, 1.0], [x0, 0.0], None),
-            ("wall_front", "wall", [0.1, 2 * wall_y, 1.0], [x1, 0.0], None),
+            Box("shelf_back", "drawer_static", shelf, (x_back + t / 2, 0.0), color=BROWN),
+            Box("shelf_left", "drawer_static", arm, (x_arm, arm_y), color=TAN),
+            Box("shelf_right", "drawer_static", arm, (x_arm, -arm_y), color=DARK),
+            Box("wall_left", "wall", long_wall, ((x0 + x1) / 2, wall_y)),
+            Box("wall_right", "wall", long_wall, ((x0 + x1) / 2, -wall_y)),
+            Box("wall_back", "wall", end_wall, (x0, 0.0)),
+            Box("wall_front", "wall", end_wall, (x1, 0.0)),
         ]
-        lines = [
-            f'name = "{self.name}"',
-            "",
-            "[robot]",
-            "start = [0.0, 0.0, 0.0]",
-            "radius = 0.25",
-            "",
-            "[goal]",
-            f"position = [{x_goal:.3f}, 0.0]",
-            "tolerance = 0.2",
-        ]
-        for name, cls, size, pos, color in objects:
-            lines += [
-                "",
-                "[[objects]]",
-                f'name = "{name}"',
-                f'class = "{cls}"',
-                f"size = [{size[0]:.3f}, {size[1]:.3f}, {size[2]:.3f}]",
-                f"position = [{pos[0]:.3f}, {pos[1]:.3f}]",
-            ]
-            if color is not None:
-                lines.append(f"color = [{color[0]}, {color[1]}, {color[2]}]")
-        return "\n".join(lines) + "\n"
+        return Scene(self.name, (0.0, 0.0, 0.0), (x_goal, 0.0), objects)
+
+    def toml(self) -> str:
+        """The scenario file of :meth:`scene`."""
+        return scene_toml(self.scene())
 
     def write(self, directory: Path) -> Path:
         path = directory / f"{self.name}.toml"
