@@ -8,6 +8,7 @@ from typing import Any, Literal
 from schemas.messages import ServiceStatus
 from services.bus import Latest
 from services.foundation.stack import ServiceSpec
+from services.runtime import toml_value
 from services.supervisor.forked import ServiceProcess
 
 ChildState = Literal[
@@ -37,20 +38,11 @@ class Child:
         return self.proc.pid if self.proc is not None and self.proc.poll() is None else None
 
 
-def set_value(v: Any, top: bool = True) -> str:
+def set_value(v: Any) -> str:
     """A ``--set`` value as the service's TOML-literal parser reads it.
 
-    A top-level string goes raw (``mode=geometric``), strings inside lists and tables quoted.
+    A top-level string goes raw (``mode=geometric``: the runtime's ``parse_value`` reads
+    it as the string); every other value, strings inside lists and tables too, as its
+    TOML literal.
     """
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    if isinstance(v, str):
-        return v if top else '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list):
-        return "[" + ", ".join(set_value(x, False) for x in v) + "]"
-    if isinstance(v, dict):
-        items = (f'"{k}" = {set_value(x, False)}' for k, x in v.items())
-        return "{ " + ", ".join(items) + " }"
-    raise TypeError(f"cannot pass {type(v).__name__} as --set value")
+    return v if isinstance(v, str) else toml_value(v)

@@ -73,22 +73,25 @@ class Supervisor:
         except KeyError:
             raise KeyError(f"no service {name!r} in stack {self.stack.name!r}") from None
 
+    def _running(self, name: str) -> tuple[Child, int]:
+        """The child ``name`` and its process id; RuntimeError unless its process runs."""
+        c = self._child(name)
+        if c.proc is None or c.proc.poll() is not None:
+            raise RuntimeError(f"{name} is not running")
+        return c, c.proc.pid
+
     def kill(self, name: str) -> None:
         """SIGKILL a service (the restart policy then applies)."""
         with self._lock:
-            c = self._child(name)
-            if c.proc is None or c.proc.poll() is not None:
-                raise RuntimeError(f"{name} is not running")
+            c, pid = self._running(name)
             c.history.append(f"{time.time():.3f} kill")
-            os.kill(c.proc.pid, signal.SIGKILL)
+            os.kill(pid, signal.SIGKILL)
 
     def freeze(self, name: str, seconds: float | None = None) -> None:
         """SIGSTOP a service, optionally resuming it after ``seconds``."""
         with self._lock:
-            c = self._child(name)
-            if c.proc is None or c.proc.poll() is not None:
-                raise RuntimeError(f"{name} is not running")
-            os.kill(c.proc.pid, signal.SIGSTOP)
+            c, pid = self._running(name)
+            os.kill(pid, signal.SIGSTOP)
             c.state = "frozen"
             c.resume_at = time.monotonic() + seconds if seconds else None
             c.history.append(f"{time.time():.3f} freeze {seconds}")
@@ -96,10 +99,8 @@ class Supervisor:
     def resume(self, name: str) -> None:
         """Resume a frozen service (SIGCONT)."""
         with self._lock:
-            c = self._child(name)
-            if c.proc is None or c.proc.poll() is not None:
-                raise RuntimeError(f"{name} is not running")
-            os.kill(c.proc.pid, signal.SIGCONT)
+            c, pid = self._running(name)
+            os.kill(pid, signal.SIGCONT)
             c.resume_at = None
             c.state = "running" if self._is_alive(name) else "starting"
             c.history.append(f"{time.time():.3f} resume")
@@ -117,9 +118,7 @@ class Supervisor:
         if seconds is not None and not 0.0 < seconds <= MAX_DELAY_SECONDS:
             raise ValueError(f"seconds: {seconds} is not in (0, {MAX_DELAY_SECONDS}]")
         with self._lock:
-            c = self._child(name)
-            if c.proc is None or c.proc.poll() is not None:
-                raise RuntimeError(f"{name} is not running")
+            c, _ = self._running(name)
             pub = self._delay_pubs.get(name)
             if pub is None:
                 if self.bus is None:
