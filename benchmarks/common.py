@@ -3,7 +3,8 @@
 Benchmarks run from the repository root as modules (``python -m benchmarks.bench_cbf``),
 so ``schemas``, ``services``, ``tests`` and ``benchmarks`` import without path tricks.
 
-* :func:`free_port`: a free TCP port on 127.0.0.1 (every server of a bench binds there).
+* :func:`free_port` (the stack runner's): a free TCP port on 127.0.0.1 (every server of a
+  bench binds there).
 * :func:`timed`, :func:`interleaved`: wall times of calls, with untimed-for-the-statistics
   warm-up calls kept apart (:class:`Timing`'s ``cold`` and ``warm``), and several cases
   timed in turn so that load from other work falls on all of them alike.
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -29,6 +29,8 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from services.foundation.stack_process import free_port as free_port
+
 ROOT = Path(__file__).resolve().parents[1]
 """the repository root (benchmarks that start processes run them there)"""
 RESULTS = Path(
@@ -36,13 +38,6 @@ RESULTS = Path(
 )
 """where :func:`record` keeps one JSON file per issue-16 figure (git-ignored;
 ``SEMNAV_BENCH_RESULTS`` moves it, so a smoke run does not overwrite the figures)"""
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def wait_until(
