@@ -44,6 +44,15 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
     return conf
 
 
+PUBLISHER_QOS: dict[str, Any] = {
+    "congestion_control": zenoh.CongestionControl.BLOCK,
+    "express": True,
+    "reliability": zenoh.Reliability.RELIABLE,
+}
+"""Every publisher's QoS, latched or not: reliable, sent at once (no batching), and a full
+queue blocks the put instead of dropping the sample."""
+
+
 class ZenohBus(Bus):
     """A service's bus over one zenoh session."""
 
@@ -64,19 +73,12 @@ class ZenohBus(Bus):
             pub = zenoh.ext.declare_advanced_publisher(
                 self.session,
                 key,
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                express=True,
-                reliability=zenoh.Reliability.RELIABLE,
+                **PUBLISHER_QOS,
                 cache=zenoh.ext.CacheConfig(1),
                 publisher_detection=True,
             )
         else:
-            pub = self.session.declare_publisher(
-                key,
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                express=True,
-                reliability=zenoh.Reliability.RELIABLE,
-            )
+            pub = self.session.declare_publisher(key, **PUBLISHER_QOS)
         self._entities.append(pub)
         self._publishers[key] = pub
 
