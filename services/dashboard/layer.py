@@ -170,21 +170,31 @@ class Text:
             self.handle.content = text
 
 
-class Segments:
-    """One line-segment scene node: replaced on every draw, removed when empty.
+class SceneNode:
+    """One scene node named ``name``: replaced on every draw, removed when empty."""
 
-    Segments are float32 (N, 2, 3), world frame, m.
-    """
+    def __init__(self, scene: viser.SceneApi, name: str) -> None:
+        self.scene = scene
+        self.name = name
+        self.handle: Any | None = None
+        """The scene node, None while nothing is drawn."""
+
+    def remove(self) -> None:
+        """Remove the node (if drawn)."""
+        if self.handle is not None:
+            self.handle.remove()
+            self.handle = None
+
+
+class Segments(SceneNode):
+    """A line-segment scene node; segments are float32 (N, 2, 3), world frame, m."""
 
     def __init__(
         self, scene: viser.SceneApi, name: str, color: tuple[int, int, int], thickness: float
     ) -> None:
-        self.scene = scene
-        self.name = name
+        super().__init__(scene, name)
         self.color = color
         self.thickness = thickness
-        self.handle: Any | None = None
-        """The scene node, None while nothing is drawn."""
 
     def draw(self, seg: NDArray[np.float32]) -> None:
         """Show ``seg`` (float32 (N, 2, 3)); none removes the node."""
@@ -195,25 +205,13 @@ class Segments:
             self.name, seg, self.color, thickness=self.thickness
         )
 
-    def remove(self) -> None:
-        """Remove the node (if drawn)."""
-        if self.handle is not None:
-            self.handle.remove()
-            self.handle = None
 
-
-class Points:
-    """One point-cloud scene node: replaced on every draw, removed when empty.
-
-    Points are float32 (N, 3), world frame, m; colours uint8 (N, 3).
-    """
+class Points(SceneNode):
+    """A point-cloud scene node; points are float32 (N, 3), world frame, m; colours uint8 (N, 3)."""
 
     def __init__(self, scene: viser.SceneApi, name: str, size: float) -> None:
-        self.scene = scene
-        self.name = name
+        super().__init__(scene, name)
         self.size = size
-        self.handle: Any | None = None
-        """The scene node, None while nothing is drawn."""
 
     def draw(self, pts: NDArray[np.float32], cols: NDArray[np.uint8]) -> None:
         """Show ``pts`` with colours ``cols``; none removes the node."""
@@ -228,12 +226,6 @@ class Points:
             point_shape="circle",
             point_shading="flat",
         )
-
-    def remove(self) -> None:
-        """Remove the node (if drawn)."""
-        if self.handle is not None:
-            self.handle.remove()
-            self.handle = None
 
 
 def remove_all(handles: list[Any]) -> None:
