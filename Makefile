@@ -26,7 +26,7 @@ run: $(STAMP)
 	$(VENV)/bin/semnav up $(ARGS)
 
 test: $(STAMP) browser
-	$(PY) -m ruff format --check schemas services tests benchmarks
+	$(PY) -m ruff format --check schemas services tests benchmarks docs README.md
 	$(PY) -m ruff check schemas services tests benchmarks
 	$(PY) -m mypy schemas services
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
@@ -35,11 +35,11 @@ test-slow: $(STAMP)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
 lint: $(STAMP)
-	$(PY) -m ruff format --check schemas services tests benchmarks
+	$(PY) -m ruff format --check schemas services tests benchmarks docs README.md
 	$(PY) -m ruff check schemas services tests benchmarks
 
 format: $(STAMP)
-	$(PY) -m ruff format schemas services tests benchmarks
+	$(PY) -m ruff format schemas services tests benchmarks docs README.md
 	$(PY) -m ruff check --fix schemas services tests benchmarks
 
 typecheck: $(STAMP)
