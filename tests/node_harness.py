@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Self, TypeVar
 
 from schemas.keys import Topic, settings_topic
 from schemas.messages import Message, SettingsUpdate
@@ -81,7 +81,7 @@ class NodeHarness(Generic[N]):
         """The node's status state."""
         return self.bus.status.state
 
-    def __enter__(self) -> NodeHarness[N]:
+    def __enter__(self) -> Self:
         self.thread.start()
         return self
 
