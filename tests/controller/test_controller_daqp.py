@@ -17,9 +17,10 @@ from scipy.sparse import csc_matrix
 from services.controller.barrier import DiskBarrier, evaluate_barrier
 from services.controller.condensed import condensed_pattern
 from services.controller.config import ControllerSettings
-from services.controller.mpc import MpcCbf
+from services.controller.mpc import MpcCbf, MpcStatus
 from services.controller.qp import QpWarmStart
 from services.controller.solve import constraint_violation, solve_qp
+from services.foundation.arrays import FloatArray
 from tests.controller.test_controller_qp import recorded_qps
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -135,7 +136,7 @@ def test_daqp_result_depends_only_on_the_qp() -> None:
     assert out.stdout.strip() == here[0]
 
 
-def _drive(settings: ControllerSettings) -> tuple[list[np.ndarray], list[str], float, float]:
+def _drive(settings: ControllerSettings) -> tuple[list[FloatArray], list[MpcStatus], float, float]:
     barrier = DiskBarrier(((0.0, 0.0),), (0.5,), slope=3.0, bias=0.75, cutoff=1.8)
     mpc, x = MpcCbf(settings), np.array([-3.0, 0.05, 0.0])
     commands, statuses, h_min = [], [], np.inf

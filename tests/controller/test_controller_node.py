@@ -14,6 +14,7 @@ from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PLAN, POSE
 from schemas.messages import (
     CbfGrid,
     CbfParams,
+    CommandStatus,
     Goal,
     PoseEstimate,
     VelocityCommand,
@@ -104,7 +105,7 @@ class Harness(NodeHarness[ControllerNode]):
     def settings(self, **values: Any) -> None:
         self.update(values)
 
-    def drive(self, frames: int) -> tuple[list[str], np.ndarray]:
+    def drive(self, frames: int) -> tuple[list[CommandStatus], np.ndarray]:
         """Close the loop from the origin for up to ``frames`` frames of 0.2 s: answer frame
         n with the disk grid and the pose the commands so far integrate to, until a
         command says goal_reached. Returns every command's status and the poses after
@@ -351,11 +352,11 @@ def test_a_degraded_grid_stops_the_robot_with_the_cbf_reason(lockstep: Harness) 
     assert (cmd.status, cmd.vx, cmd.vy, cmd.omega) == ("stale_map", 0, 0, 0)
     last_error = h.bus.status.last_error or ""
     assert "cbf degraded" in last_error and reason in last_error
-    assert h.bus.status.state == "degraded" and h.counter("status.stale_map") == 1
+    assert h.state == "degraded" and h.counter("status.stale_map") == 1
     h.grid(5)  # the CBF builds from the newest library again
     h.pose(5)
     assert h.command(5).status == "ok"
-    assert h.bus.status.state == "running"
+    assert h.state == "running"
 
 
 def test_a_resent_grid_of_the_same_library_does_not_renew_the_map_in_wall_time() -> None:

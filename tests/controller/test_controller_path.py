@@ -20,16 +20,16 @@ from tests.util import wait_for
 
 
 def test_projection_and_points_along_a_polyline() -> None:
-    g = PathGeometry.of([[0, 0], [2, 0], [2, 2]])
+    g = PathGeometry.of([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
     assert g.length == 4.0
     assert g.project([1.0, 0.3]) == pytest.approx(1.0)
     assert g.project([2.4, 1.5]) == pytest.approx(3.5)
-    np.testing.assert_allclose(g.at([0.5, 2.5, 9.0]), [[0.5, 0], [2, 0.5], [2, 2]])
+    np.testing.assert_allclose(g.at([0.5, 2.5, 9.0]), [[0.5, 0.0], [2.0, 0.5], [2.0, 2.0]])
 
 
 def test_tracker_does_not_jump_to_a_far_part_of_a_path_that_comes_back() -> None:
     # a hairpin: out along y = 0, back along y = 0.4
-    g = PathGeometry.of([[0, 0], [5, 0], [5, 0.4], [0, 0.4]])
+    g = PathGeometry.of([[0.0, 0.0], [5.0, 0.0], [5.0, 0.4], [0.0, 0.4]])
     t = PathTracker(g)
     assert t.update([1.0, 0.1], reach=2.0) == pytest.approx(1.0)
     # next step the robot is nearer the return leg, but the tracker stays on the outbound one

@@ -207,13 +207,11 @@ def recorded_qps(horizon: int = 20, steps: int = 60) -> list[QpProblem]:
 
     import services.controller.mpc as mpc_module
 
-    mpc_module.build_qp = spy  # type: ignore[assignment]
-    try:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(mpc_module, "build_qp", spy)
         x = np.array([-3.0, 0.05, 0.0])
         for _ in range(steps):
             x = x + s.dt * mpc.step(x, [3.0, 0.0], barrier).u
-    finally:
-        mpc_module.build_qp = real
     for p in out[::6]:  # and the slack form of some of them
         out.append(real(p.xbar[0], p.x_ref, p.xbar, p.ubar, barrier, s, slack=True))
     return out

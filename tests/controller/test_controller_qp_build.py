@@ -264,19 +264,17 @@ def recorded_operating_points() -> list[tuple[np.ndarray, ...]]:
     s = ControllerSettings(horizon=20)
     barrier = DiskBarrier(((0.0, 0.0),), (0.5,), slope=3.0, bias=0.75, cutoff=1.8)
     calls: list[tuple[np.ndarray, ...]] = []
-    real = mpc_module.build_qp
+    real = build_qp
 
     def spy(*args: Any, **kwargs: Any) -> QpProblem:
         calls.append(tuple(np.array(a, copy=True) for a in args[:4]))
         return real(*args, **kwargs)
 
-    mpc_module.build_qp = spy  # type: ignore[assignment]
-    try:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(mpc_module, "build_qp", spy)
         mpc, x = MpcCbf(s), np.array([-3.0, 0.05, 0.0])
         for _ in range(60):
             x = x + s.dt * mpc.step(x, [3.0, 0.0], barrier).u
-    finally:
-        mpc_module.build_qp = real
     return calls
 
 

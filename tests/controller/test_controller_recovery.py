@@ -13,8 +13,9 @@ import services.controller.mpc as mpc_module
 from services.controller.barrier import DiskBarrier
 from services.controller.config import ControllerSettings
 from services.controller.mpc import MpcCbf
-from services.controller.qp import QpProblem, QpSolution, QpWarmStart
+from services.controller.qp import QpBackend, QpProblem, QpSolution, QpWarmStart
 from services.controller.recovery import first_step_scale, recovery_command
+from services.controller.solve import solve_qp
 
 
 @dataclass(frozen=True)
@@ -133,14 +134,19 @@ def test_plan_through_a_new_object_restarts_from_standstill_within_the_dcbf() ->
 def test_slack_qp_only_after_the_standstill_hard_qp_fails(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    real = mpc_module.solve_qp
+    real = solve_qp
 
     def hard_qps_fail(
-        problem: QpProblem, warm: QpWarmStart | None = None, **kw: object
+        problem: QpProblem,
+        warm: QpWarmStart | None = None,
+        *,
+        max_iter: int = 100,
+        eps_abs: float = 1e-6,
+        backend: QpBackend = "dense",
     ) -> QpSolution:
         if problem.n_slack == 0:
             return real(problem, warm, max_iter=1)  # raises NoSolutionFoundError
-        return real(problem, warm, **kw)  # type: ignore[arg-type]
+        return real(problem, warm, max_iter=max_iter, eps_abs=eps_abs, backend=backend)
 
     monkeypatch.setattr(mpc_module, "solve_qp", hard_qps_fail)
     # dense: its slack QP's optimum crosses DISK with slack above the tolerance (sparse's,
@@ -164,4 +170,4 @@ def test_slack_qp_only_after_the_standstill_hard_qp_fails(
 )
 def test_bad_recovery_settings_are_refused_by_name(field: str, value: object) -> None:
     with pytest.raises(ValidationError, match=field):
-        ControllerSettings(**{field: value})  # type: ignore[arg-type]
+        ControllerSettings(**{field: value})
