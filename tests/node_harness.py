@@ -16,13 +16,20 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Protocol, Self, TypeVar
 
 from schemas.keys import Topic, settings_topic
 from schemas.messages import Message, SettingsUpdate
 from services.bus import BusConfig, FakeBus, FakeHub, Publisher
 
-N = TypeVar("N")
+
+class Runnable(Protocol):
+    """What the harness runs in its thread: a service loop until ``stop`` is set."""
+
+    def run(self, stop: threading.Event) -> None: ...
+
+
+N = TypeVar("N", bound=Runnable)
 M = TypeVar("M", bound=Message)
 
 
@@ -81,7 +88,7 @@ class NodeHarness(Generic[N]):
         """The node's status state."""
         return self.bus.status.state
 
-    def __enter__(self) -> NodeHarness[N]:
+    def __enter__(self) -> Self:
         self.thread.start()
         return self
 

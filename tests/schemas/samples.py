@@ -56,24 +56,24 @@ def frame() -> m.Frame:
         rgb=RNG.integers(0, 255, (H, W, 3), dtype=np.uint8),
         depth=RNG.uniform(0.0, 3.0, (H, W)).astype(np.float32),
         instance=inst,
-        instances=[{"instance_id": 5, "class_name": "drawer_static"}],
-        camera=camera(),
-        odometry={"x": 0.1, "y": -0.2, "theta": 0.3},
+        instances=[m.InstanceInfo(instance_id=5, class_name="drawer_static")],
+        camera=m.CameraInfo.model_validate(camera()),
+        odometry=m.Pose(x=0.1, y=-0.2, theta=0.3),
     )
 
 
 def truth() -> m.GroundTruth:
     return m.GroundTruth(
-        robot={"x": 0.0, "y": 0.0, "theta": 0.0},
+        robot=m.Pose(x=0.0, y=0.0, theta=0.0),
         objects=[
-            {
-                "instance_id": 0,
-                "name": "wall_n",
-                "class_name": "wall",
-                "position": [0.0, 2.0, 0.5],
-                "heading": 0.0,
-                "size": [6.0, 0.1, 1.0],
-            }
+            m.TruthObject(
+                instance_id=0,
+                name="wall_n",
+                class_name="wall",
+                position=[0.0, 2.0, 0.5],
+                heading=0.0,
+                size=[6.0, 0.1, 1.0],
+            )
         ],
         collisions=1,
         in_collision=False,
@@ -85,23 +85,23 @@ def library() -> m.ObjectLibrary:
     d = RNG.normal(0.0, 0.1, (4, 3, 2)).astype(np.float32)
     return m.ObjectLibrary(
         objects=[
-            {
-                "id": 3,
-                "class_name": "drawer_wheeled",
-                "stationarity": 0,
-                "position": [1.0, 0.5, 0.3],
-                "heading": 0.1,
-                "consistency": 0.67,
-                "state": {"mu": 0.0, "sigma": 0.5, "alpha": 2.0, "beta": 1.0},
-                "n_observations": 4,
-                "last_seen": 3.2,
-                "tsdf": {
-                    "origin": [0.5, 0.2, 0.025],
-                    "voxel_size": 0.05,
-                    "distance": d,
-                    "weight": np.ones_like(d),
-                },
-            }
+            m.MappedObject(
+                id=3,
+                class_name="drawer_wheeled",
+                stationarity=0,
+                position=[1.0, 0.5, 0.3],
+                heading=0.1,
+                consistency=0.67,
+                state=m.GaussBetaState(mu=0.0, sigma=0.5, alpha=2.0, beta=1.0),
+                n_observations=4,
+                last_seen=3.2,
+                tsdf=m.Tsdf(
+                    origin=[0.5, 0.2, 0.025],
+                    voxel_size=0.05,
+                    distance=d,
+                    weight=np.ones_like(d),
+                ),
+            )
         ]
     )
 
@@ -128,7 +128,7 @@ def one_segment_observations(
     *,
     instance_id: int = 0,
     class_name: str = "wall",
-    stationarity: int = 1,
+    stationarity: m.Stationarity = 1,
     centroid: tuple[float, float, float] = (0.0, 0.1, 0.2),
     **fields: Any,
 ) -> m.Observations:
@@ -142,13 +142,13 @@ def one_segment_observations(
         depth=np.ones((H, W), np.float32),
         instance=np.zeros((H, W), np.int32),
     )
-    segment = {
-        "instance_id": instance_id,
-        "class_name": class_name,
-        "stationarity": stationarity,
-        "points": points,
-        "centroid": list(centroid),
-    }
+    segment = m.Segment(
+        instance_id=instance_id,
+        class_name=class_name,
+        stationarity=stationarity,
+        points=points,
+        centroid=list(centroid),
+    )
     return m.Observations(segments=[segment], **(values | fields))
 
 
@@ -164,14 +164,14 @@ def grid() -> m.CbfGrid:
         h=h,
         object_id=np.full((5, 7), -1, np.int32),
         mode="semantic",
-        params={
-            "theta_z": 0.6,
-            "theta_zero": 0.15,
-            "cutoff": 1.8,
-            "bias": 0.75,
-            "lambda_c": 3.0,
-            "lambda_s": 2.0,
-        },
+        params=m.CbfParams(
+            theta_z=0.6,
+            theta_zero=0.15,
+            cutoff=1.8,
+            bias=0.75,
+            lambda_c=3.0,
+            lambda_s=2.0,
+        ),
         library_seq=9,
         library_stamp=1.2,
         library_frame_seq=6,
