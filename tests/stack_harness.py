@@ -20,9 +20,10 @@ import httpx
 from schemas.keys import GOAL, SIM_CONTROL, status_topic
 from schemas.messages import Goal
 from services.bus import BusConfig, open_bus
+from services.foundation.registry import PIPELINE
 from services.foundation.scenario import load_scenario
 from services.runner.config import RunSettings
-from services.runner.stack import PIPELINE, available_services, stack_toml
+from services.runner.stack import available_services, stack_toml
 from tests.conftest import Procs
 from tests.util import free_port, stack_ready, wait_for
 

@@ -36,7 +36,9 @@ def equal(a: Any, b: Any) -> bool:
 
 
 def wire(model: type[Message]) -> dict[str, Any]:
-    return msgpack.unpackb(encode(SAMPLES[model]()), raw=False)
+    unpacked = msgpack.unpackb(encode(SAMPLES[model]()), raw=False)
+    assert isinstance(unpacked, dict)
+    return unpacked
 
 
 def arrays_in(obj: Any, path: str = "") -> list[str]:
@@ -355,7 +357,7 @@ def test_one_pass_value_check_agrees_with_the_exact_checks(spec: ArraySpec) -> N
             exact_ok = False
         wire_map = spec.to_wire(a)
         try:
-            spec._validate(wire_map, info=type("I", (), {"context": None})())  # type: ignore[arg-type]
+            spec._validate(wire_map, info=type("I", (), {"context": None})())
             got_ok = True
         except Exception:
             got_ok = False

@@ -70,7 +70,7 @@ def test_a_key_library_then_deltas_rebuild_every_tsdf() -> None:
     second = feed(a, msg(1, [obj(1, 1, None, 0.6), obj(2, 3, tsdf(0.3))]))
     assert fills(second) == {1: pytest.approx(0.1), 2: pytest.approx(0.3)}
     assert second.objects[0].consistency == 0.6  # everything but the TSDF is the delta's
-    assert (second.seq, second.frame_seq, second.stamp) == (1, 1, pytest.approx(0.2))
+    assert (second.seq, second.frame_seq) == (1, 1) and second.stamp == pytest.approx(0.2)
     # the unchanged TSDF is the very array that came with the key library (no copy)
     assert second.objects[0].tsdf.distance is first.objects[0].tsdf.distance
     assert a.holds == {1: 1, 2: 3}

@@ -13,8 +13,8 @@ import pytest
 
 from schemas.codec import decode, encode
 from schemas.library import LibraryAssembler, LibraryGapError, key_library
-from schemas.messages import LibraryRequest, ObjectLibrary, ObjectLibraryDelta
-from tests.schemas.samples import SAMPLES
+from schemas.messages import LibraryRequest, ObjectLibraryDelta
+from tests.schemas.samples import library
 
 WIRE_MD = Path(__file__).resolve().parents[2] / "docs" / "wire.md"
 
@@ -45,7 +45,7 @@ class Sample:
 
 def test_the_documented_client_rebuilds_and_requests(capsys: pytest.CaptureFixture[str]) -> None:
     env = doc_client()
-    key = key_library(SAMPLES[ObjectLibrary](), "s")
+    key = key_library(library(), "s")
     delta = key.model_copy(
         update={
             "key": False,
