@@ -139,7 +139,7 @@ def test_default_geometry_takes_the_bounded_path(monkeypatch: pytest.MonkeyPatch
         return bounded(surface, radius)
 
     monkeypatch.setattr(euclidean_module, "_clamp_by_scipy_edt", refuse)
-    monkeypatch.setattr(euclidean_module.ndimage, "distance_transform_edt", refuse)
+    monkeypatch.setattr(ndimage, "distance_transform_edt", refuse)
     monkeypatch.setattr(euclidean_module, "_bounded_sq_edt", spy)
     _byte_equal(euclidean_estimate(proj, weight, V), expected)
     assert calls == [math.ceil(TRUNC / V - 0.5)]  # radius 5: every |d| up to 0.25 m

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from schemas.messages import MappedObject
+from schemas.messages import LibraryObject
 from services.mapper.config import MapperSettings
 from services.mapper.errors import MapperError, ObservationError, SnapshotError
 from services.mapper.euclidean import euclidean_estimate
@@ -325,8 +325,9 @@ def test_export_is_recomputed_exactly_when_the_tsdf_changes() -> None:
     near, far = drawer(1, y=-0.4), drawer(2, x=2.0, y=0.4)
     _run(lib, [near, far], range(3))
 
-    def check(exports: list[MappedObject]) -> None:
+    def check(exports: list[LibraryObject]) -> None:
         for e in exports:
+            assert e.tsdf is not None  # a key export carries every TSDF
             t = lib.objects[e.id].tsdf
             want = euclidean_estimate(t.distance, t.weight, t.voxel_size)
             assert e.tsdf.distance.tobytes() == want.tobytes()

@@ -32,7 +32,13 @@ from services.mapper.export import MapExporter
 from services.mapper.integration import ObjectMap
 from services.mapper.node import MapperNode, run
 from services.mapper.observation import FrameObservation
-from services.mapper.persistence import default_header, load_map, load_snapshot, snapshot_bytes
+from services.mapper.persistence import (
+    default_header,
+    load_map,
+    load_snapshot,
+    save_atomic,
+    snapshot_bytes,
+)
 from services.mapper.snapshots import SnapshotWriter
 from tests.mapper.mapper_scene import Box, drawer, orbit_pose, render
 from tests.node_harness import NodeHarness
@@ -444,7 +450,7 @@ def test_snapshot_is_written_in_the_background_from_a_copy(
     holds the library of the due frame (3), not what was integrated after it."""
     releases = [threading.Event(), threading.Event()]
     started: list[int] = []
-    real_save = snapshots.save_atomic
+    real_save = save_atomic
 
     def slow_save(objects: ObjectMap, path: Path | str, header: Any = None) -> Path:
         started.append(objects.frame_count)

@@ -9,12 +9,13 @@ from pathlib import Path
 import pytest
 
 from schemas.keys import OBSERVATIONS, settings_topic
-from schemas.messages import ObjectLibrary, SettingsUpdate
+from schemas.messages import ObjectLibrary, SettingsUpdate, SettingValue
 from schemas.snapshot import read_header, scenario_identity
 from services.bus import FakeBus, FakeHub
 from services.mapper.config import MapperSettings
+from services.mapper.errors import ResumeError
 from services.mapper.journal import journal_path, read_journal
-from services.mapper.node import MapperNode, ResumeError
+from services.mapper.node import MapperNode
 from services.mapper.persistence import load_map, load_snapshot, snapshot_bytes
 from tests.mapper.test_mapper_node import observation_message, scene_frame
 
@@ -47,7 +48,7 @@ class Stack:
         (lib,) = self.libraries.drain()
         return lib
 
-    def update(self, values: dict[str, float]) -> None:
+    def update(self, values: dict[str, SettingValue]) -> None:
         self.upd.put(SettingsUpdate(service="mapper", values=values))
 
     def kill(self) -> None:

@@ -329,7 +329,12 @@ def test_object_depth_edges_equal_depth_edges_on_every_object_pixel() -> None:
         assert not got[outside].any() and full[outside].any()
     # objects touching the image border, a single object pixel, and none
     depth = rng.uniform(0.5, 3.0, (30, 40)).astype(np.float32)
-    for corner in [(slice(0, 5), slice(0, 7)), (slice(25, 30), slice(33, 40)), (3, 4)]:
+    corners: list[tuple[slice | int, slice | int]] = [
+        (slice(0, 5), slice(0, 7)),
+        (slice(25, 30), slice(33, 40)),
+        (3, 4),
+    ]
+    for corner in corners:
         instance = np.full((30, 40), -1, np.int32)
         instance[corner] = 5
         full = depth_edges(depth, instance)
