@@ -136,7 +136,8 @@ def test_dead_end_blocks_the_straight_line() -> None:
         ys = np.linspace(s.start[1], s.goal[1], n)
         blocked = [not free[grid.cell(x, y)] for x, y in zip(xs, ys, strict=True)]
         assert any(blocked), s.name
-        assert shortest_path_length(s) > math.dist(s.start[:2], s.goal) + 0.3
+        length = shortest_path_length(s)
+        assert length is not None and length > math.dist(s.start[:2], s.goal) + 0.3
 
 
 def test_known_unsolvable_configurations_rejected() -> None:
