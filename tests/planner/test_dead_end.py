@@ -24,7 +24,7 @@ def run(scene: DeadEnd, planner: str, tmp: Path, max_time: float) -> dict[str, o
     summary = Run(
         RunSettings(
             scenario=str(scenario),
-            planner=planner,  # type: ignore[arg-type]
+            planner=planner,
             max_time=max_time,
             out=out,
         ),

@@ -6,8 +6,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 
+from services.foundation.arrays import FloatArray
 from services.planner.config import PlannerSettings
 from services.planner.costmap import Penalty, band_density, build_costmap, pool_min
 from services.planner.errors import PlannerError
@@ -20,11 +22,18 @@ RES = 0.05
 CUTOFF = 1.8
 
 
-def field(n: int, boxes: list[tuple[float, float, float, float, float, float]]) -> np.ndarray:
+def xy(p: FloatArray) -> tuple[float, float]:
+    """The point ``p`` [x, y] (m) as a cost map takes its include and escape points."""
+    return float(p[0]), float(p[1])
+
+
+def field(
+    n: int, boxes: list[tuple[float, float, float, float, float, float]]
+) -> npt.NDArray[np.float32]:
     """h (n, n) at 5 cm from origin (0, 0) for axis-aligned boxes (x0, y0, x1, y1, slope,
     bias): h = min_i slope_i * dist_i - bias_i, cut at CUTOFF (distance 0 inside)."""
     yy, xx = np.mgrid[0:n, 0:n] * RES
-    h = np.full((n, n), CUTOFF)
+    h: FloatArray = np.full((n, n), CUTOFF)
     for x0, y0, x1, y1, slope, bias in boxes:
         dx = np.maximum(np.maximum(x0 - xx, xx - x1), 0.0)
         dy = np.maximum(np.maximum(y0 - yy, yy - y1), 0.0)
@@ -77,7 +86,7 @@ def test_search_cost_equals_scipy_dijkstra_on_random_maps(seed: int) -> None:
         boxes.append((x, y, x + w, y + hh, rng.uniform(2.0, 3.0), rng.uniform(0.2, 0.6)))
     h = field(100, boxes)
     start, goal = np.array([0.2, 0.2]), np.array([4.8, 4.8])
-    cmap = build_costmap(h, (0, 0), RES, CUTOFF, S, include=[start, goal])
+    cmap = build_costmap(h, (0, 0), RES, CUTOFF, S, include=[xy(start), xy(goal)])
     r = plan(cmap, start, goal, S)
     ref = csgraph_distance(cmap, cmap.cell(start), cmap.cell(goal))
     assert math.isfinite(ref) and r.status == "ok"
@@ -92,7 +101,7 @@ def test_search_cost_equals_scipy_dijkstra_on_random_maps(seed: int) -> None:
 def test_free_space_path_is_the_straight_line() -> None:
     h = np.full((100, 100), CUTOFF, dtype=np.float32)
     start, goal = np.array([0.3, 0.4]), np.array([4.1, 3.3])
-    cmap = build_costmap(h, (0, 0), RES, CUTOFF, S, include=[start, goal])
+    cmap = build_costmap(h, (0, 0), RES, CUTOFF, S, include=[xy(start), xy(goal)])
     r = plan(cmap, start, goal, S)
     assert r.status == "ok" and r.waypoints.shape == (2, 2)
     assert r.length == pytest.approx(float(np.hypot(*(goal - start))), rel=1e-9)
@@ -104,7 +113,7 @@ def test_wall_with_a_gap_is_passed_through_the_gap() -> None:
     h = field(100, [(2.4, -1.0, 2.6, 2.7, 3.0, 0.75), (2.4, 4.3, 2.6, 6.0, 3.0, 0.75)])
     start, goal = np.array([0.5, 1.0]), np.array([4.5, 1.0])
     cmap = build_costmap(
-        h, (0, 0), RES, CUTOFF, PlannerSettings(window_margin=0.0), include=[start, goal]
+        h, (0, 0), RES, CUTOFF, PlannerSettings(window_margin=0.0), include=[xy(start), xy(goal)]
     )
     r = plan(cmap, start, goal, S)
     assert r.status == "ok"
@@ -137,7 +146,7 @@ def test_path_keeps_more_room_from_the_likely_dynamic_object() -> None:
     def crossing(upper_bias: float) -> float:
         h = field(120, [(1.0, 3.9, 5.0, 4.4, 3.0, upper_bias), (1.0, 1.6, 5.0, 2.1, 3.0, 0.75)])
         start, goal = np.array([0.0, 3.0]), np.array([6.0, 3.0])
-        cmap = build_costmap(h, (0, 0), RES, CUTOFF, S, include=[start, goal])
+        cmap = build_costmap(h, (0, 0), RES, CUTOFF, S, include=[xy(start), xy(goal)])
         r = plan(cmap, start, goal, S)
         dense = np.concatenate(
             [np.linspace(a, b, 100) for a, b in zip(r.waypoints[:-1], r.waypoints[1:], strict=True)]
@@ -171,7 +180,7 @@ def u_field() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def test_dead_end_path_goes_round_an_arm_of_the_u() -> None:
     h, start, goal = u_field()
     origin = (-0.5, -4.5)
-    cmap = build_costmap(h, origin, RES, CUTOFF, S, include=[start, goal])
+    cmap = build_costmap(h, origin, RES, CUTOFF, S, include=[xy(start), xy(goal)])
     r = plan(cmap, start, goal, S)
     assert r.status == "ok"
     assert np.max(np.abs(r.waypoints[:, 1])) > 1.9 + 0.4  # outside an arm, in the passage
@@ -229,12 +238,14 @@ def test_replan_rules_keep_goal_map_age_stuck() -> None:
 
 def test_stuck_region_moves_the_path_away() -> None:
     h, start, goal = u_field()
-    plain = build_costmap(h, (-0.5, -4.5), RES, CUTOFF, S, include=[start, goal])
+    plain = build_costmap(h, (-0.5, -4.5), RES, CUTOFF, S, include=[xy(start), xy(goal)])
     before = plan(plain, start, goal, S)
     side = float(np.sign(before.waypoints[np.argmax(np.abs(before.waypoints[:, 1])), 1]))
     # penalise where the path passes its arm: the new path takes the other passage
     pen = Penalty(4.2, side * 2.85, 1.0, 1000.0)
-    cmap = build_costmap(h, (-0.5, -4.5), RES, CUTOFF, S, include=[start, goal], penalties=[pen])
+    cmap = build_costmap(
+        h, (-0.5, -4.5), RES, CUTOFF, S, include=[xy(start), xy(goal)], penalties=[pen]
+    )
     after = plan(cmap, start, goal, S)
     other = after.waypoints[np.argmax(np.abs(after.waypoints[:, 1])), 1]
     assert np.sign(other) == -side
@@ -244,7 +255,9 @@ def test_a_robot_in_a_blocked_cell_can_leave_it() -> None:
     h = field(100, [(2.0, 2.0, 3.0, 3.0, 3.0, 0.75)])
     start = np.array([1.8, 2.5])  # inside the unsafe band, h < 0
     goal = np.array([0.3, 0.3])
-    cmap = build_costmap(h, (0, 0), RES, CUTOFF, S, include=[start, goal], escape_from=start)
+    cmap = build_costmap(
+        h, (0, 0), RES, CUTOFF, S, include=[xy(start), xy(goal)], escape_from=xy(start)
+    )
     r = plan(cmap, start, goal, S)
     assert r.status == "ok" and np.allclose(r.waypoints[0], start)
 
