@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,9 @@ def test_bootstrap_and_mcnemar() -> None:
     rng = np.random.default_rng(1)
     x = list(rng.normal(2.0, 1.0, 400))
     b = bootstrap_mean(x)
-    assert b["lo"] < 2.0 < b["hi"] and b["hi"] - b["lo"] == pytest.approx(2 * 1.96 / 20, rel=0.25)
+    lo, hi = b["lo"], b["hi"]
+    assert lo is not None and hi is not None
+    assert lo < 2.0 < hi and hi - lo == pytest.approx(2 * 1.96 / 20, rel=0.25)
     assert bootstrap_mean(x) == b  # seeded
     m = mcnemar([True] * 10 + [False] * 5, [False] * 10 + [False] * 5)
     assert m["a_only"] == 10 and m["b_only"] == 0
@@ -102,10 +105,10 @@ def test_noise_presets_are_valid_settings(tmp_path: Path) -> None:
 
 
 def test_batches_cover_every_episode_once() -> None:
-    items = list(range(23))
+    items = [_episode(episode=f"e{i}", seed=i) for i in range(23)]
     for workers, size in ((1, 0), (2, 0), (3, 5), (8, 0)):
-        bs = batches(items, workers, size)  # type: ignore[arg-type]
-        assert sorted(x for b in bs for x in b) == items
+        bs = batches(items, workers, size)
+        assert sorted(x.seed for b in bs for x in b) == list(range(23))
         if size:
             assert max(len(b) for b in bs) <= size
 
@@ -319,7 +322,9 @@ def test_tasks_go_to_an_existing_scheduler(tmp_path: Path) -> None:
             json.dumps({"episode": e.episode, "end_reason": "goal_reached", "worker": "earlier"})
         )
     got: dict[str, list[dict[str, Any]]] = {}
-    with LocalCluster(
+    # distributed's LocalCluster carries no annotations: typed here as what it builds
+    local_cluster: Callable[..., LocalCluster] = LocalCluster
+    with local_cluster(
         n_workers=2,
         threads_per_worker=1,
         processes=True,
