@@ -69,7 +69,8 @@ def test_start_node_starts_the_bus_logs_the_line_and_serves_until_stop(
     stop = threading.Event()
     node = _Counter(bus, stop)
     assert node.bus is bus and node.settings.rate == 2.5
-    assert bus.status.state == "starting"
+    before = bus.status.state
+    assert before == "starting"
     with caplog.at_level("INFO", logger="semnav.svc"):
         start_node(bus, node, stop)
     assert node.steps == 3  # the loop of ReactiveNode ran the steps until stop
