@@ -52,6 +52,14 @@ class FaultSpec(BaseModel):
         return f"{self.action} {self.service}{what} at {self.at:g} s"
 
 
+MapMode = Literal["semantic", "geometric"]
+"""``--map``: the CBF of the object-aware (semantic) or the geometric map."""
+ControllerKind = Literal["cbf", "state"]
+"""``--controller``: the MPC-CBF or the classic MPC with state constraints."""
+PlannerMode = Literal["on", "off"]
+"""``--planner``: with the global planner, or the local MPC-CBF toward the goal only."""
+
+
 class RunSettings(BaseModel):
     """One run: a scenario under a map mode, a controller and a clock.
 
@@ -64,11 +72,11 @@ class RunSettings(BaseModel):
 
     scenario: str
     """shipped scenario name or path of a scenario file"""
-    map: Literal["semantic", "geometric"] = "semantic"
+    map: MapMode = "semantic"
     """CBF mode"""
-    controller: Literal["cbf", "state"] = "cbf"
+    controller: ControllerKind = "cbf"
     """MPC-CBF or classic MPC"""
-    planner: Literal["on", "off"] = "on"
+    planner: PlannerMode = "on"
     """global planner: on (the controller follows its path) or off (local MPC-CBF toward the goal
     only, the paper's setting)"""
     gamma: GammaBar = 0.1

@@ -15,11 +15,12 @@ from services.foundation.constraints import GammaBar
 from services.mapper.config import MapperSettings
 from services.perception.config import PerceptionSettings
 from services.planner.config import PlannerSettings
+from services.runner.config import ControllerKind, MapMode, PlannerMode
 from services.runtime import ServiceSets, SettingsError, build_settings
 from services.scenes import FAMILIES
 from services.simulator.config import SimulatorSettings
 
-CONTROLLERS: dict[str, tuple[str, str]] = {
+CONTROLLERS: dict[str, tuple[MapMode, ControllerKind]] = {
     "object-aware": ("semantic", "cbf"),
     "naive": ("geometric", "cbf"),
     "classic": ("geometric", "state"),
@@ -36,7 +37,7 @@ ALL_CONTROLLERS: tuple[str, ...] = (*CONTROLLERS, *(c + LOCAL_SUFFIX for c in CO
 """Every name ``--controllers`` takes."""
 
 
-def controller_settings(name: str) -> tuple[str, str, str]:
+def controller_settings(name: str) -> tuple[MapMode, ControllerKind, PlannerMode]:
     """(``--map``, ``--controller``, ``--planner``) of a controller name."""
     base = name.removesuffix(LOCAL_SUFFIX)
     m, c = CONTROLLERS[base]
