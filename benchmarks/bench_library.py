@@ -40,7 +40,14 @@ from benchmarks.common import interleaved, median, record
 from schemas.codec import decode, encode
 from schemas.keys import OBJECTS
 from schemas.library import LibraryAssembler, key_library
-from schemas.messages import LibraryObject, ObjectLibrary, ObjectLibraryDelta
+from schemas.messages import (
+    GaussBetaState,
+    LibraryObject,
+    MappedObject,
+    ObjectLibrary,
+    ObjectLibraryDelta,
+    Tsdf,
+)
 
 
 def library(n: int) -> ObjectLibrary:
@@ -50,23 +57,23 @@ def library(n: int) -> ObjectLibrary:
     for i in range(n):
         b = box(rng, i, 0.05)
         objs.append(
-            {
-                "id": i,
-                "class_name": "drawer_static",
-                "stationarity": 1,
-                "position": [float(b.origin[0]), float(b.origin[1]), 0.4],
-                "heading": 0.0,
-                "consistency": b.consistency,
-                "state": {"mu": 0.0, "sigma": 0.01, "alpha": 5.0, "beta": 1.0},
-                "n_observations": 10,
-                "last_seen": 1.0,
-                "tsdf": {
-                    "origin": [float(c) for c in b.origin],
-                    "voxel_size": 0.05,
-                    "distance": b.distance,
-                    "weight": b.weight,
-                },
-            }
+            MappedObject(
+                id=i,
+                class_name="drawer_static",
+                stationarity=1,
+                position=[float(b.origin[0]), float(b.origin[1]), 0.4],
+                heading=0.0,
+                consistency=b.consistency,
+                state=GaussBetaState(mu=0.0, sigma=0.01, alpha=5.0, beta=1.0),
+                n_observations=10,
+                last_seen=1.0,
+                tsdf=Tsdf(
+                    origin=[float(c) for c in b.origin],
+                    voxel_size=0.05,
+                    distance=b.distance,
+                    weight=b.weight,
+                ),
+            )
         )
     return ObjectLibrary(objects=objs)
 

@@ -25,6 +25,7 @@ import argparse
 from collections.abc import Callable
 
 import numpy as np
+import numpy.typing as npt
 from scipy import ndimage
 
 from benchmarks.common import Column, Table, interleaved, median
@@ -38,7 +39,7 @@ N = 200
 CUTOFF = 1.8
 
 
-def grid(seed: int = 0) -> np.ndarray:
+def grid(seed: int = 0) -> npt.NDArray[np.float32]:
     rng = np.random.default_rng(seed)
     yy, xx = np.mgrid[0:N, 0:N] * RES
     h = np.full((N, N), CUTOFF)
@@ -49,7 +50,8 @@ def grid(seed: int = 0) -> np.ndarray:
         dy = np.maximum(np.maximum(y0 - yy, yy - (y0 + d)), 0.0)
         bias = 0.75 * (2.0 if rng.random() < 0.5 else 1.0)
         h = np.minimum(h, 3.0 * np.hypot(dx, dy) - bias)
-    return np.minimum(h, CUTOFF).astype(np.float32)
+    out: npt.NDArray[np.float32] = np.minimum(h, CUTOFF).astype(np.float32)
+    return out
 
 
 def main() -> None:
@@ -57,7 +59,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=20)
     args = ap.parse_args()
     h = grid()
-    start, goal = np.array([0.2, 0.2]), np.array([9.8, 9.8])
+    start_xy, goal_xy = (0.2, 0.2), (9.8, 9.8)  # m; the cost map takes them as given
+    start, goal = np.array(start_xy), np.array(goal_xy)  # the search takes arrays
     blocked = ~(h > 0)
 
     def planner(res: float) -> Callable[[], object]:
@@ -65,20 +68,20 @@ def main() -> None:
 
         def run() -> object:
             cmap = build_costmap(
-                h, (0.0, 0.0), RES, CUTOFF, s, include=[start, goal], escape_from=start
+                h, (0.0, 0.0), RES, CUTOFF, s, include=[start_xy, goal_xy], escape_from=start_xy
             )
             return plan(cmap, start, goal, s)
 
         return run
 
     s10 = PlannerSettings(window_margin=0.0)
-    cmap10 = build_costmap(h, (0.0, 0.0), RES, CUTOFF, s10, include=[start, goal])
+    cmap10 = build_costmap(h, (0.0, 0.0), RES, CUTOFF, s10, include=[start_xy, goal_xy])
     kept = plan(cmap10, start, goal, s10)
     assert kept.status == "ok", kept.status
 
     def check() -> object:
         cmap = build_costmap(
-            h, (0.0, 0.0), RES, CUTOFF, s10, include=[start, goal], escape_from=start
+            h, (0.0, 0.0), RES, CUTOFF, s10, include=[start_xy, goal_xy], escape_from=start_xy
         )
         return path_cost(cmap, kept.waypoints)
 

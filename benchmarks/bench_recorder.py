@@ -28,11 +28,15 @@ from benchmarks.common import Column, Table, median
 from schemas import encode
 from schemas.library import key_library
 from schemas.messages import (
+    CameraInfo,
     CbfGrid,
+    CbfParams,
     Frame,
     GroundTruth,
+    InstanceInfo,
     ObjectLibrary,
     ObjectLibraryDelta,
+    Pose,
     PoseEstimate,
 )
 from services.bus import FakeBus, FakeHub
@@ -58,7 +62,7 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
         depth = (2.0 + 0.002 * yy + rng.normal(0, 0.01, (H, W))).astype(np.float32)
         inst = np.where(xx > 200, 3, -1).astype(np.int32)
         t = 0.2 * i
-        pose = {"x": 0.1 * i, "y": 0.0, "theta": 0.0}  # odometry, truth and estimate alike
+        pose = Pose(x=0.1 * i, y=0.0, theta=0.0)  # odometry, truth and estimate alike
         msgs = [
             (
                 "sim/frame",
@@ -68,8 +72,8 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
                     rgb=rgb,
                     depth=depth,
                     instance=inst,
-                    instances=[{"instance_id": 3, "class_name": "drawer_static"}],
-                    camera=cam,
+                    instances=[InstanceInfo(instance_id=3, class_name="drawer_static")],
+                    camera=CameraInfo.model_validate(cam),
                     odometry=pose,
                 ),
             ),
@@ -79,7 +83,10 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
                     stamp=t, robot=pose, objects=[], collisions=0, in_collision=False, clearance=1.0
                 ),
             ),
-            ("perception/pose", PoseEstimate(stamp=t, frame_seq=i, **pose)),
+            (
+                "perception/pose",
+                PoseEstimate(stamp=t, frame_seq=i, x=pose.x, y=pose.y, theta=pose.theta),
+            ),
             (
                 "perception/observations",
                 one_segment_observations(
@@ -133,7 +140,7 @@ def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
                     h=rng.uniform(-1, 2, (120, 200)).astype(np.float32),
                     object_id=np.full((120, 200), -1, np.int32),
                     mode="semantic",
-                    params=grid_params(CbfSettings()),
+                    params=CbfParams(**grid_params(CbfSettings())),
                     library_seq=i,
                     library_stamp=t,
                     library_frame_seq=i,
@@ -167,7 +174,7 @@ def record_once(msgs: list[tuple[str, bytes]], out: Path, compression: str, view
         viewer=viewer,
         settings=RecorderSettings(
             compression=compression,
-            overwrite=True,  # type: ignore[arg-type]
+            overwrite=True,
             queue_size=len(msgs) + 16,
         ),
     )
