@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from functools import partial
 
 import numpy as np
 from scipy import ndimage
@@ -116,9 +117,7 @@ def main() -> None:
             objects = [box(rng, i, voxel) for i in range(n)]
             cfg = cfg.model_copy(update={"margin": area_margin(objects, 10.0)})
             result = build_grid(objects, cfg)
-            times = timed(
-                lambda objects=objects, cfg=cfg: build_grid(objects, cfg), args.repeats, warmup=1
-            ).ms()
+            times = timed(partial(build_grid, objects, cfg), args.repeats, warmup=1).ms()
             med = median(times)
             ny, nx = result.h.shape
             table.row(name, n, f"{ny} x {nx}", med, percentile(times, 90), med / edt_ms)
@@ -223,12 +222,12 @@ def figure4(repeats: int) -> None:
         table.row(
             names[c], median(ms), percentile(ms, 90), percentile(ms, 99), median(times[c]) / e
         )
-    full, ev, tsdf = median(times["full"]), median(times["ev"]), median(times["tsdf"])
-    record("4", full / e, f"full build {full * 1e3:.2f} ms, EDT {e * 1e3:.2f} ms")
+    t_full, t_ev, t_tsdf = median(times["full"]), median(times["ev"]), median(times["tsdf"])
+    record("4", t_full / e, f"full build {t_full * 1e3:.2f} ms, EDT {e * 1e3:.2f} ms")
     record(
         "4b",
-        max(ev, tsdf) / e,
-        f"E[v] {ev / e:.2f}x, TSDF {tsdf / e:.2f}x; alone: E[v] "
+        max(t_ev, t_tsdf) / e,
+        f"E[v] {t_ev / e:.2f}x, TSDF {t_tsdf / e:.2f}x; alone: E[v] "
         f"{median(times['ev_only']) / e:.2f}x, TSDF {median(times['tsdf_only']) / e:.2f}x, "
         f"zero-level set {median(times['surface']) / e:.2f}x",
     )

@@ -37,6 +37,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any
+from unittest.mock import patch
 
 import numpy as np
 import osqp
@@ -44,7 +45,6 @@ import scipy.sparse as sp
 from proxsuite import proxqp
 from scipy.optimize import LinearConstraint, minimize
 
-import services.controller.mpc as mpc_module
 from benchmarks.common import Column, RatioRow, Table, median, percentile
 from benchmarks.common import record as record_figure
 from benchmarks.common import timed as timed_calls
@@ -84,11 +84,10 @@ def record(settings: ControllerSettings, steps: int = 80) -> tuple[list[Case], l
     cases: list[Case] = []
     step_ms: list[float] = []
     captured: list[tuple[QpProblem, QpWarmStart | None]] = []
-    build = mpc_module.build_qp
     warm_start = mpc._warm_start
 
     def build_spy(*args: Any, **kwargs: Any) -> QpProblem:
-        problem = build(*args, **kwargs)
+        problem = build_qp(*args, **kwargs)  # qp's own, not the patched name in mpc
         captured.append((problem, None))
         return problem
 
@@ -98,9 +97,10 @@ def record(settings: ControllerSettings, steps: int = 80) -> tuple[list[Case], l
             captured[-1] = (problem, warm)
         return warm
 
-    mpc_module.build_qp = build_spy  # type: ignore[assignment]
-    mpc._warm_start = warm_spy  # type: ignore[method-assign]
-    try:
+    with (
+        patch("services.controller.mpc.build_qp", build_spy),
+        patch.object(mpc, "_warm_start", warm_spy),
+    ):
         x = START.copy()
         for _ in range(steps):
             captured.clear()
@@ -111,8 +111,6 @@ def record(settings: ControllerSettings, steps: int = 80) -> tuple[list[Case], l
             x = x + settings.dt * result.u
             if np.linalg.norm(x[:2] - GOAL) < settings.goal_tolerance:
                 break
-    finally:
-        mpc_module.build_qp = build
     return cases, step_ms
 
 
