@@ -25,6 +25,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import httpx
@@ -34,7 +35,7 @@ import zenoh
 from benchmarks.common import ROOT, Column, Table, free_port, median, record, summarize
 from schemas import encode
 from schemas.keys import SIM_FRAME, Topic
-from schemas.messages import Frame, Goal, Pose
+from schemas.messages import CameraInfo, Frame, Goal, Pose
 from services.bus import BusConfig, open_bus
 from services.bus.config import RouterConfig
 from services.bus.zenoh_bus import Router, zenoh_config
@@ -154,8 +155,15 @@ class RawPeer:
                 return
 
     def close(self) -> None:
-        self.a.close()
-        self.b.close()
+        close_session(self.a)
+        close_session(self.b)
+
+
+def close_session(session: zenoh.Session) -> None:
+    """Close a plain zenoh session: zenoh's stub leaves ``Session.close`` unannotated,
+    and it takes nothing and returns None."""
+    close: Callable[[], None] = session.close
+    close()
 
 
 BLOCK, WARM = 25, 5
@@ -163,15 +171,9 @@ BLOCK, WARM = 25, 5
 
 def big_frame() -> Frame:
     depth = np.random.default_rng(0).uniform(0.3, 3.0, (480, 640)).astype(np.float32)
-    cam = {
-        "width": 640,
-        "height": 480,
-        "fx": 400.0,
-        "fy": 400.0,
-        "cx": 320.0,
-        "cy": 239.0,
-        "T_base_camera": np.eye(4),
-    }
+    cam = CameraInfo(
+        width=640, height=480, fx=400.0, fy=400.0, cx=320.0, cy=239.0, T_base_camera=np.eye(4)
+    )
     return Frame(
         rgb=np.zeros((480, 640, 3), np.uint8),
         depth=depth,
