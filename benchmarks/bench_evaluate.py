@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 from pathlib import Path
+from typing import Literal
 
 from benchmarks.common import Column, Table
 from services.runner.evaluation.config import EvaluationSettings
@@ -37,7 +38,7 @@ def main() -> int:
     base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_eval_"))
     results = {}
     tables = {}
-    runs = {
+    runs: dict[str, tuple[int, bool, Literal["failures", "all"]]] = {
         "1 fresh": (1, True, "failures"),
         "1 reset all figures": (1, False, "all"),
         "1 reset": (1, False, "failures"),
@@ -46,11 +47,11 @@ def main() -> int:
     for name, (workers, fresh, figures) in runs.items():
         out = base / name.replace(" ", "-")
         s = EvaluationSettings(
-            families="gap,push",
+            families=["gap", "push"],
             scenes_per_family=scenes,
             seed=0,
-            controllers="object-aware",
-            noise="nominal,high",
+            controllers=["object-aware"],
+            noise=["nominal", "high"],
             workers=workers,
             out=out,
             time_limit_factor=2.0,

@@ -20,7 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -48,7 +48,13 @@ from services.recorder.reader import read_raw
 from tests.schemas.samples import centred_camera, one_segment_observations
 
 H, W = 240, 320
-CONFIGS = [("zstd", True), ("zstd", False), ("lz4", True), ("none", True)]
+Compression = Literal["zstd", "lz4", "none"]
+CONFIGS: list[tuple[Compression, bool]] = [
+    ("zstd", True),
+    ("zstd", False),
+    ("lz4", True),
+    ("none", True),
+]
 
 
 def synthetic(n_steps: int) -> list[tuple[str, bytes]]:
@@ -166,7 +172,9 @@ def from_file(path: Path, n: int) -> list[tuple[str, bytes]]:
     return out
 
 
-def record_once(msgs: list[tuple[str, bytes]], out: Path, compression: str, viewer: bool) -> float:
+def record_once(
+    msgs: list[tuple[str, bytes]], out: Path, compression: Compression, viewer: bool
+) -> float:
     hub = FakeHub()
     rec = Recorder(
         FakeBus("recorder", hub),

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Literal
 
 from benchmarks.common import Column, Table, median, percentile
 from services.foundation.scenario import load_scenario
@@ -25,7 +26,7 @@ WARMUP = 3  # frames not timed (first-frame set-up in the renderer)
 
 
 def time_render(
-    scenario: str, renderer: str, width: int, height: int, frames: int
+    scenario: str, renderer: Literal["tiny", "egl"], width: int, height: int, frames: int
 ) -> tuple[str, list[float]]:
     """The renderer actually used and the render times (ms) of ``frames`` frames."""
     settings = SimulatorSettings(

@@ -58,6 +58,8 @@ ControllerKind = Literal["cbf", "state"]
 """``--controller``: the MPC-CBF or the classic MPC with state constraints."""
 PlannerMode = Literal["on", "off"]
 """``--planner``: with the global planner, or the local MPC-CBF toward the goal only."""
+RunSets = dict[str, dict[str, str | int | float | bool | list[Any]]]
+"""Per-service settings of a run: {service: {dotted key: value}} (``--set``)."""
 
 
 class RunSettings(BaseModel):
@@ -107,7 +109,7 @@ class RunSettings(BaseModel):
     classes: Path | None = None
     """class table file (schemas/classes.py) for simulator and perception; None = the scenario's
     settings.classes, else the shipped table"""
-    set: dict[str, dict[str, str | int | float | bool | list[Any]]] = Field(default_factory=dict)
+    set: RunSets = Field(default_factory=dict)
     """extra per-service settings: {service: {key: value}}"""
     faults: list[FaultSpec] = Field(default_factory=list)
     """faults to inject, by sim time (see FaultSpec)"""

@@ -459,4 +459,4 @@ def test_settings_reject_a_margin_that_cannot_hold_the_cutoff_contour() -> None:
     with pytest.raises(ValidationError, match="extra"):
         CbfSettings(theta_cutoff=1.0)  # type: ignore[call-arg]
     with pytest.raises(ValidationError, match="mode"):
-        CbfSettings(mode="fancy")
+        CbfSettings.model_validate({"mode": "fancy"})

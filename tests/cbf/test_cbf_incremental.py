@@ -4,6 +4,7 @@ bit-identical grids over random sequences of library changes."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -68,7 +69,9 @@ def mutate(rng: np.random.Generator, objs: list[CbfObject], next_id: int) -> int
 
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("mode", ["semantic", "geometric"])
-def test_builder_is_bit_identical_to_the_full_rebuild(seed: int, mode: str) -> None:
+def test_builder_is_bit_identical_to_the_full_rebuild(
+    seed: int, mode: Literal["semantic", "geometric"]
+) -> None:
     rng = np.random.default_rng(seed)
     settings = CbfSettings(mode=mode, margin=3.0)
     objs = [random_object(rng, i) for i in range(int(rng.integers(1, 6)))]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cache
+from typing import Literal
 
 import numpy as np
 
@@ -39,7 +40,7 @@ class Run:
 
 
 @cache
-def run(controller: str, gamma_bar: float, steps: int = 150) -> Run:
+def run(controller: Literal["cbf", "state"], gamma_bar: float, steps: int = 150) -> Run:
     settings = ControllerSettings(controller=controller, gamma_bar=gamma_bar)
     mpc = MpcCbf(settings)
     x = np.array(START)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -173,7 +173,10 @@ def test_sparse_backend_solves_the_same_qp() -> None:
     gamma_bar=st.floats(0.02, 1.0),
 )
 def test_solution_satisfies_its_own_constraints(
-    x0: tuple[float, float, float], seed: int, controller: str, gamma_bar: float
+    x0: tuple[float, float, float],
+    seed: int,
+    controller: Literal["cbf", "state"],
+    gamma_bar: float,
 ) -> None:
     s = ControllerSettings(horizon=8, controller=controller, gamma_bar=gamma_bar)
     rng = np.random.default_rng(seed)

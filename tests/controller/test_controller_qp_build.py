@@ -5,7 +5,7 @@ ProxSuite sparse was given before, and so the same solution bit for bit."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -192,7 +192,9 @@ def reference_heading(
 
 
 @pytest.mark.parametrize("policy", ["travel", "bearing", "hold"])
-def test_heading_reference_is_bit_identical_to_the_plain_one(policy: str) -> None:
+def test_heading_reference_is_bit_identical_to_the_plain_one(
+    policy: Literal["travel", "bearing", "hold"],
+) -> None:
     rng = np.random.default_rng(11)
     for i in range(150):
         T = int(rng.integers(1, 25))
@@ -227,7 +229,7 @@ def operating_points(seed: int, T: int, dt: float) -> tuple[np.ndarray, ...]:
     "barrier", [DISK, GRID, SignedZeroBarrier()], ids=["disk", "grid", "signed_zero"]
 )
 def test_build_is_bit_identical_to_the_plain_dense_build(
-    controller: str, slack: bool, barrier: Barrier
+    controller: Literal["cbf", "state"], slack: bool, barrier: Barrier
 ) -> None:
     zeros_seen = 0
     for seed in range(40):

@@ -170,4 +170,4 @@ def test_slack_qp_only_after_the_standstill_hard_qp_fails(
 )
 def test_bad_recovery_settings_are_refused_by_name(field: str, value: object) -> None:
     with pytest.raises(ValidationError, match=field):
-        ControllerSettings(**{field: value})
+        ControllerSettings.model_validate({field: value})

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.runner.config import RunSettings
+from services.runner.config import RunSets, RunSettings
 from services.runner.run import Run
 from services.runner.stack import available_services
 
@@ -131,7 +131,7 @@ def test_lockstep_runs_repeat(tmp_path: Path) -> None:
     here so that a machine loaded by other work cannot turn a slow frame into a different
     (stopped) step."""
     out = tmp_path / "run"
-    waits: dict[str, dict[str, str | int | float | bool]] = {
+    waits: RunSets = {
         "controller": {"grid_wait": 30.0, "path_wait": 30.0},
         "simulator": {"lockstep_timeout": 40.0},
     }

@@ -26,11 +26,11 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def _settings(out: Path, workers: int, resume: bool = False) -> EvaluationSettings:
     return EvaluationSettings(
-        families="gap",
+        families=["gap"],
         scenes_per_family=1,
         seed=0,
-        controllers="object-aware",
-        noise="nominal,high",
+        controllers=["object-aware"],
+        noise=["nominal", "high"],
         workers=workers,
         out=out,
         resume=resume,

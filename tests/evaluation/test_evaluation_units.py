@@ -66,18 +66,18 @@ def test_stuck_rule() -> None:
 
 def test_bad_options_refused_by_name() -> None:
     with pytest.raises(ValidationError, match="unknown family 'maze'"):
-        EvaluationSettings(families="gap,maze")
+        EvaluationSettings.model_validate({"families": "gap,maze"})
     with pytest.raises(ValidationError, match="unknown controller 'mpc'"):
-        EvaluationSettings(controllers="object-aware,mpc")
+        EvaluationSettings.model_validate({"controllers": "object-aware,mpc"})
     with pytest.raises(ValidationError, match="unknown noise preset 'extreme'"):
-        EvaluationSettings(noise="extreme")
+        EvaluationSettings.model_validate({"noise": "extreme"})
     with pytest.raises(ValidationError, match="tcp://HOST:PORT"):
         EvaluationSettings(scheduler="8786")
     with pytest.raises(ValidationError, match="scenes_per_family"):
         EvaluationSettings(scenes_per_family=0)
     with pytest.raises(ValidationError, match="listed twice"):
-        EvaluationSettings(noise="high,high")
-    assert EvaluationSettings(families="gap, push").families == ["gap", "push"]
+        EvaluationSettings.model_validate({"noise": "high,high"})
+    assert EvaluationSettings.model_validate({"families": "gap, push"}).families == ["gap", "push"]
     assert CONTROLLERS["classic"] == ("geometric", "state")
 
 
@@ -203,10 +203,10 @@ def test_a_crashing_episode_is_an_error_row_with_its_log(
 def test_episode_row_from_files(tmp_path: Path) -> None:
     """A row computed from a hand-made run.json and trajectory.csv."""
     settings = EvaluationSettings(
-        families="gap",
+        families=["gap"],
         scenes_per_family=1,
-        controllers="classic",
-        noise="high",
+        controllers=["classic"],
+        noise=["high"],
         out=tmp_path / "ev",
     )
     from services.runner.evaluation.evaluate import episodes_of

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import pytest
 
-from services.runner.config import RunSettings
+from services.runner.config import PlannerMode, RunSettings
 from services.runner.run import Run
 from tests.planner.dead_end import VARIANTS, DeadEnd
 
 
-def run(scene: DeadEnd, planner: str, tmp: Path, max_time: float) -> dict[str, object]:
+def run(scene: DeadEnd, planner: PlannerMode, tmp: Path, max_time: float) -> dict[str, object]:
     scenario = scene.write(tmp)
     out = tmp / f"{scene.name}_{planner}"
     summary = Run(
