@@ -27,13 +27,15 @@ from schemas.messages import (
     Segment,
     ServiceStatus,
     SimEvent,
+    Stationarity,
     TruthObject,
     Tsdf,
 )
 from tests.schemas.samples import velocity_command
 
 H, W = 48, 64
-BOXES = {  # id: (centre xy, half size, class, stationarity, E[v])
+Box = tuple[tuple[float, float], float, str, Stationarity, float]
+BOXES: dict[int, Box] = {  # id: (centre xy, half size, class, stationarity, E[v])
     0: ((3.0, 1.25), 0.25, "drawer_wheeled", 0, 0.6),
     1: ((3.0, -1.25), 0.25, "drawer_static", 1, 0.95),
 }

@@ -5,6 +5,8 @@ The node is not run in a thread: the tests drive its render loop with ``node.ste
 
 from __future__ import annotations
 
+from typing import Protocol, TypeVar
+
 from schemas.keys import GOAL, RESET, SIM_CONTROL, Topic, schema_for, settings_topic
 from schemas.messages import Goal, Message, Reset, SettingsUpdate, SimControl
 from services.bus import Queue
@@ -12,6 +14,27 @@ from services.dashboard.config import DashboardSettings
 from services.dashboard.node import DashboardNode
 from tests.node_harness import NodeHarness
 from tests.util import free_port
+
+T = TypeVar("T")
+T_co = TypeVar("T_co", covariant=True)
+
+
+class GuiInput(Protocol[T_co]):
+    """A viser GUI input handle (number, dropdown, text, checkbox, button): its value."""
+
+    @property
+    def value(self) -> T_co: ...
+
+
+def edit(handle: GuiInput[T], value: T) -> None:
+    """Set ``handle.value`` as an edit in the browser does: viser runs the handle's update
+    (for a button: click) callbacks.
+
+    viser 1.1 declares the setter of ``value`` apart from its getter (another method
+    between them), which mypy reads as a read-only property; ``setattr`` calls the same
+    setter as the plain assignment.
+    """
+    setattr(handle, "value", value)  # noqa: B010 - the assignment mypy cannot see
 
 
 class Harness(NodeHarness[DashboardNode]):

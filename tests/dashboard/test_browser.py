@@ -33,7 +33,7 @@ from schemas.keys import GOAL, SIM_TRUTH
 from schemas.messages import Goal, SimControl
 from services.bus import Queue
 from services.runner.config import RunSettings
-from services.runner.stack import toml_value
+from services.runtime import toml_value
 from tests.conftest import Procs
 from tests.dashboard.chromium import CHROMIUM, launch
 from tests.stack_harness import StackUnderTest
@@ -48,7 +48,9 @@ PAUSE_AT_X = 2.6  # m: the robot is at the gap's entry (drawer faces at x = 2.75
 try:
     from playwright.sync_api import Page, sync_playwright
 except ImportError:  # pragma: no cover - depends on the environment
-    sync_playwright = None
+    HAVE_PLAYWRIGHT = False
+else:
+    HAVE_PLAYWRIGHT = True
 
 pytestmark = [
     pytest.mark.skipif(
@@ -56,7 +58,7 @@ pytestmark = [
         reason="needs Debian's chromium at /usr/bin/chromium (apt-get install -y chromium)",
     ),
     pytest.mark.skipif(
-        sync_playwright is None,
+        not HAVE_PLAYWRIGHT,
         reason="needs the playwright package (pip install playwright; its browsers are not needed)",
     ),
 ]
@@ -123,7 +125,6 @@ def stack(tmp_path: Path, procs: Procs) -> Iterator[DashboardStack]:
 
 @pytest.fixture
 def page() -> Iterator[Page]:
-    assert sync_playwright is not None
     with sync_playwright() as pw:
         browser = launch(pw)
         try:

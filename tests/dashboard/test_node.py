@@ -15,7 +15,7 @@ from services.bus import FakeBus
 from services.dashboard.config import DashboardSettings
 from services.foundation.scenario import SCENARIO_DIR, load_scenario
 from tests.dashboard.fixtures import messages
-from tests.dashboard.harness import Harness
+from tests.dashboard.harness import Harness, edit
 from tests.util import wait_for
 
 
@@ -103,26 +103,26 @@ def test_click_and_typed_goal_publish_goal(h: Harness) -> None:
     assert g.tolerance == h.node.settings.goal_tolerance and g.source == "dashboard"
     v.on_scene_click((0.0, 0.0, 5.0), (1.0, 0.0, 0.2))  # at the sky: no goal
     assert h.goals.take() is None
-    v.controls.num_goal_x.value = 1.5
-    v.controls.num_goal_y.value = -0.75
-    v.controls.btn_goal.value = True  # a click on "Send goal"
+    edit(v.controls.num_goal_x, 1.5)
+    edit(v.controls.num_goal_y, -0.75)
+    edit(v.controls.btn_goal, True)  # a click on "Send goal"
     g2 = h.goals.take()
     assert g2 is not None and (g2.x, g2.y) == (1.5, -0.75) and g2.seq == g.seq + 1
     # the dashboard hears its own goal and draws it
     h.node.step(now=1.0)
     assert h.node.state.get("goal", Goal) == g2
     assert "(1.50, -0.75)" in v.controls.md_goal.content
-    v.controls.cb_click_goal.value = False
+    edit(v.controls.cb_click_goal, False)
     v.on_scene_click((0.0, -5.0, 5.0), (0.5, 0.5, -0.5))
     assert h.goals.take() is None
 
 
 def test_sliders_and_buttons_publish_settings_and_sim_control(h: Harness) -> None:
     v = h.node.view
-    v.controls.sliders["lambda_c"].value = 2.5
-    v.controls.dd_mode.value = "geometric"
-    v.controls.sliders["gamma_bar"].value = 0.03
-    v.controls.dd_controller.value = "state"
+    edit(v.controls.sliders["lambda_c"], 2.5)
+    edit(v.controls.dd_mode, "geometric")
+    edit(v.controls.sliders["gamma_bar"], 0.03)
+    edit(v.controls.dd_controller, "state")
     cbf = h.cbf.drain()
     ctl = h.ctl.drain()
     assert [(u.service, u.values) for u in cbf] == [
@@ -133,11 +133,11 @@ def test_sliders_and_buttons_publish_settings_and_sim_control(h: Harness) -> Non
         ("controller", {"gamma_bar": 0.03}),
         ("controller", {"controller": "state"}),
     ]
-    v.controls.btn_pause.value = True
-    v.controls.btn_resume.value = True
-    v.controls.btn_trigger.value = True
-    v.controls.num_event.value = 1
-    v.controls.btn_trigger.value = True
+    edit(v.controls.btn_pause, True)
+    edit(v.controls.btn_resume, True)
+    edit(v.controls.btn_trigger, True)
+    edit(v.controls.num_event, 1)
+    edit(v.controls.btn_trigger, True)
     assert [(c.action, c.event) for c in h.sim.drain()] == [
         ("pause", None),
         ("resume", None),
@@ -265,9 +265,9 @@ def test_load_scenario_resets_the_stack_and_the_new_dashboard_sends_its_goal(
         )
     )
     v = h.node.view
-    v.controls.txt_scenario.value = str(own)
-    v.controls.num_seed.value = 3
-    v.controls.btn_load.value = True
+    edit(v.controls.txt_scenario, str(own))
+    edit(v.controls.num_seed, 3)
+    edit(v.controls.btn_load, True)
     (reset,) = h.resets.drain()
     assert reset.run_id.startswith("dashboard-") and not reset.from_defaults
     assert reset.settings == {
@@ -276,10 +276,10 @@ def test_load_scenario_resets_the_stack_and_the_new_dashboard_sends_its_goal(
     }
     assert h.bus.status.get("resets_sent") == 1
     # the path field empty: the dropdown's shipped scenario
-    v.controls.txt_scenario.value = ""
-    v.controls.dd_scenario.value = "corridor"
-    v.controls.num_seed.value = 0
-    v.controls.btn_load.value = True
+    edit(v.controls.txt_scenario, "")
+    edit(v.controls.dd_scenario, "corridor")
+    edit(v.controls.num_seed, 0)
+    edit(v.controls.btn_load, True)
     (shipped,) = h.resets.drain()
     assert shipped.settings["simulator"] == {
         "scenario": str((SCENARIO_DIR / "corridor.toml").resolve()),
@@ -288,10 +288,10 @@ def test_load_scenario_resets_the_stack_and_the_new_dashboard_sends_its_goal(
     # a scenario that does not load is refused in the dashboard, nothing is sent
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("[goal]", "[goal]\nbogus = 1", 1))
-    v.controls.txt_scenario.value = str(bad)
-    v.controls.btn_load.value = True
-    v.controls.txt_scenario.value = str(tmp_path / "missing.toml")
-    v.controls.btn_load.value = True
+    edit(v.controls.txt_scenario, str(bad))
+    edit(v.controls.btn_load, True)
+    edit(v.controls.txt_scenario, str(tmp_path / "missing.toml"))
+    edit(v.controls.btn_load, True)
     assert h.resets.drain() == [] and h.bus.status.get("resets_sent") == 2
     assert h.bus.status.get("errors") == 2
     # the dashboard the reset starts publishes the scenario's goal (latched)
