@@ -17,8 +17,9 @@ ICP = IcpSettings()
 
 def segment(a: tuple[float, float], b: tuple[float, float], step: float = 0.02) -> np.ndarray:
     n = int(math.hypot(b[0] - a[0], b[1] - a[1]) / step) + 1
-    t = np.linspace(0.0, 1.0, n)[:, None]
-    return np.asarray(a) + t * (np.asarray(b) - np.asarray(a))
+    t = np.linspace(0.0, 1.0, n).reshape(n, 1)
+    pa, pb = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return pa + t * (pb - pa)
 
 
 ROOM = np.concatenate(

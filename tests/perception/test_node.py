@@ -11,6 +11,7 @@ from schemas.keys import OBSERVATIONS, POSE, SIM_FRAME
 from schemas.messages import (
     Frame,
     InstanceInfo,
+    Observations,
     Pose,
     PoseEstimate,
 )
@@ -48,6 +49,14 @@ class Harness(NodeHarness[PerceptionNode]):
         pose = wait_for(self.poses.take, 20.0, f"pose {self.sent}")
         return pose
 
+    def observations(self, n: int, what: str) -> list[Observations]:
+        """Wait until exactly ``n`` Observations/1 are queued; returns (drains) them."""
+
+        def all_queued() -> list[Observations] | None:
+            return self.obs.drain() if len(self.obs) == n else None
+
+        return wait_for(all_queued, 10.0, what)
+
 
 @pytest.fixture
 def harness() -> Iterator[Harness]:
@@ -63,7 +72,7 @@ def test_each_frame_gives_a_pose_and_observations_with_its_frame_seq(
     assert [p.stamp for p in poses] == [f.stamp for f in frames]
     assert poses[0].localisation == "odometry"  # nothing mapped yet
     assert all(p.localisation == "registered" for p in poses[1:])
-    obs = wait_for(lambda: len(harness.obs) == len(frames) and harness.obs.drain(), 10.0, "obs")
+    obs = harness.observations(len(frames), "obs")
     assert [o.frame_seq for o in obs] == [f.frame_seq for f in frames]
     o, p, f = obs[-1], poses[-1], frames[-1]
     assert (o.pose.x, o.pose.y, o.pose.theta) == (p.x, p.y, p.theta)
@@ -99,7 +108,7 @@ def test_bad_frames_still_give_poses_and_are_counted(harness: Harness, frames: l
     assert c["issue.no_valid_depth"] == 1 and c["issue.unknown_class"] == 1
     assert c["reason.too_few_points"] == 2
     assert c.get("errors", 0) == 0
-    obs = wait_for(lambda: len(harness.obs) == 6 and harness.obs.drain(), 10.0, "observations")
+    obs = harness.observations(6, "observations")
     assert [o.frame_seq for o in obs] == [0, 1, 2, 3, 4, 5]
     assert obs[3].segments == [] and obs[4].segments == []
 

@@ -16,8 +16,7 @@ from services.perception.segment import (
     SegmenterInput,
     build_segments,
 )
-from services.runner.stack import toml_value
-from services.runtime import build_settings
+from services.runtime import build_settings, toml_value
 from services.simulator.config import SimulatorSettings
 from services.simulator.world import RenderedFrame, SimWorld
 from tests.perception.perception_sim import SMALL, frame_input
