@@ -25,6 +25,7 @@ from typing import Any
 import msgpack
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import Message as ProtoMessage
 from mcap.reader import make_reader
 
 from schemas.codec import validate
@@ -63,7 +64,7 @@ def test_run_mcap_opens_and_every_channel_decodes(run_dir: Path) -> None:
     path = run_dir / "run.mcap"
     raw: dict[str, int] = {}
     viewer: dict[str, int] = {}
-    classes: dict[str, Any] = {}
+    classes: dict[str, type[ProtoMessage]] = {}
     with path.open("rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()

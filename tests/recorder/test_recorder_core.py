@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import foxglove
 import msgpack
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 from foxglove.messages import RawImage
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import Message as ProtoMessage
 from mcap.reader import make_reader
 
 from schemas.codec import decode, encode
@@ -133,12 +135,18 @@ def test_info_counts_channels_and_keeps_metadata(
     assert fi.channels["semnav/viewer/camera/rgb"].schema_name == "foxglove.RawImage"
 
 
-def _decoder(schema_name: str, data: bytes) -> type:
+def _decode(schema_name: str, data: bytes, payload: bytes) -> Any:
+    """``payload`` as a message of the class ``schema_name`` that the FileDescriptorSet
+    ``data`` describes. Any: that class and its fields are made at run time from the
+    descriptor, the type checker knows only their base ``google.protobuf`` Message."""
     fds = descriptor_pb2.FileDescriptorSet.FromString(data)
     pool = descriptor_pool.DescriptorPool()
     for fd in fds.file:
         pool.Add(fd)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+    cls: type[ProtoMessage] = message_factory.GetMessageClass(
+        pool.FindMessageTypeByName(schema_name)
+    )
+    return cls.FromString(payload)
 
 
 def test_viewer_channels_decode_with_their_schemas(
@@ -153,7 +161,7 @@ def test_viewer_channels_decode_with_their_schemas(
             if channel.message_encoding != "protobuf":
                 continue
             assert schema is not None and schema.encoding == "protobuf"
-            msg = _decoder(schema.name, schema.data).FromString(message.data)
+            msg = _decode(schema.name, schema.data, message.data)
             topic = channel.topic.removeprefix("semnav/viewer/")
             i = seen.get(topic, 0)
             seen[topic] = i + 1
@@ -219,6 +227,7 @@ def test_viewer_schemas_are_those_of_foxgloves_own_mcap_writer(tmp_path: Path) -
         ((schema, channel, message),) = list(make_reader(f).iter_messages())
     assert channel.message_encoding == "protobuf"
     ours = RawImage.get_schema()
+    assert schema is not None
     assert (schema.name, schema.encoding, schema.data) == (
         ours.name,
         ours.encoding,
@@ -260,6 +269,7 @@ def test_schema_check_names_message_and_field() -> None:
 
 def test_object_box_in_the_objects_frame() -> None:
     lib = SAMPLES[ObjectLibrary]()
+    assert isinstance(lib, ObjectLibrary)
     o = lib.objects[0]
     box = object_box(o)
     assert box is not None
@@ -324,7 +334,7 @@ def test_replay_stack_runs_the_recorded_settings_with_a_fresh_map(tmp_path: Path
     from services.recorder.errors import RecordingError
     from services.recorder.stack import replay_settings, stack_toml
 
-    recorded = {
+    recorded: dict[str, dict[str, object]] = {
         "simulator": {"clock": "lockstep"},
         "cbf": {"mode": "geometric"},
         "controller": {"gamma_bar": 0.03, "clock": "realtime"},
@@ -365,9 +375,7 @@ def test_a_path_message_becomes_a_line() -> None:
     assert path_points(msg) is not None
     ((topic, update),) = ViewerState().views("planner/path", msg)
     assert topic == "path"
-    decoded = _decoder("foxglove.SceneUpdate", type(update).get_schema().data).FromString(
-        update.encode()
-    )
+    decoded = _decode("foxglove.SceneUpdate", type(update).get_schema().data, update.encode())
     (line,) = decoded.entities[0].lines
     assert [(p.x, p.y) for p in line.points] == [(0.0, 0.0), (1.0, 0.5), (2.0, 1.0)]
     ts = decoded.entities[0].timestamp  # simulation time

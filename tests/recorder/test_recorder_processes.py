@@ -17,7 +17,7 @@ from mcap.writer import Writer
 
 from schemas.codec import encode
 from schemas.keys import SIM_FRAME, status_topic
-from schemas.messages import Frame
+from schemas.messages import CameraInfo, Frame, Pose
 from services.bus import Bus
 from services.recorder.commands import replay_file
 from services.recorder.config import ReplaySettings
@@ -40,8 +40,8 @@ def big_frame(i: int) -> Frame:
         depth=RNG.uniform(0.0, 5.0, (H, W)).astype(np.float32),
         instance=np.full((H, W), -1, np.int32),
         instances=[],
-        camera=centred_camera(W, H, 250.0),
-        odometry={"x": 0.0, "y": 0.0, "theta": 0.0},
+        camera=CameraInfo.model_validate(centred_camera(W, H, 250.0)),
+        odometry=Pose(x=0.0, y=0.0, theta=0.0),
     )
 
 
@@ -124,7 +124,7 @@ def test_replay_refuses_a_file_with_another_schema(tmp_path: Path) -> None:
         sid = w.register_schema("Frame/1", "jsonschema", changed)
         cid = w.register_channel("semnav/sim/frame", "msgpack", sid, {"key": "sim/frame"})
         w.add_message(cid, 1, encode(big_frame(0)), 1)
-        w.finish()
+        w.finish()  # type: ignore[no-untyped-call]
     with pytest.raises(
         SchemaMismatchError,
         match=r"Frame/1: field camera\.fx: exclusiveMinimum is 1\.0 in the "

@@ -26,7 +26,7 @@ import pytest
 from matplotlib.image import imread
 
 from schemas.keys import POSE, SIM_FRAME, SIM_TRUTH
-from schemas.messages import Frame, GroundTruth, PoseEstimate
+from schemas.messages import CameraInfo, Frame, GroundTruth, Pose, PoseEstimate
 from services.bus import FakeBus, FakeHub
 from services.recorder.node import Recorder
 from tests.conftest import Procs
@@ -49,7 +49,9 @@ try:
     from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 except ImportError:  # pragma: no cover - depends on the environment
-    sync_playwright = None
+    HAVE_PLAYWRIGHT = False
+else:
+    HAVE_PLAYWRIGHT = True
 
 pytestmark = [
     pytest.mark.slow,
@@ -57,7 +59,7 @@ pytestmark = [
         not os.path.exists(CHROMIUM),
         reason="needs Debian's chromium at /usr/bin/chromium (apt-get install -y chromium)",
     ),
-    pytest.mark.skipif(sync_playwright is None, reason="needs the playwright package"),
+    pytest.mark.skipif(not HAVE_PLAYWRIGHT, reason="needs the playwright package"),
     pytest.mark.skipif(
         importlib.util.find_spec("rerun_cli") is None,
         reason="needs rerun-sdk (pip install rerun-sdk)",
@@ -87,14 +89,14 @@ def write_recording(path: Path) -> None:
                 depth=np.full((240, 320), 2.0, np.float32),
                 instance=np.full((240, 320), -1, np.int32),
                 instances=[],
-                camera=centred_camera(320, 240, 250.0, cam),
-                odometry={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
+                camera=CameraInfo.model_validate(centred_camera(320, 240, 250.0, cam)),
+                odometry=Pose(x=0.1 * i, y=0.0, theta=0.0),
             )
         )
         truth.put(
             GroundTruth(
                 stamp=t,
-                robot={"x": 0.1 * i, "y": 0.0, "theta": 0.0},
+                robot=Pose(x=0.1 * i, y=0.0, theta=0.0),
                 objects=[],
                 collisions=0,
                 in_collision=False,
@@ -143,7 +145,6 @@ def test_rerun_web_viewer_shows_a_semnav_recording(tmp_path: Path, procs: Procs)
         f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
         "&renderer=webgl"
     )
-    assert sync_playwright is not None
     artifacts = Path(os.environ.get("SEMNAV_ARTIFACT_DIR", tmp_path))
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
