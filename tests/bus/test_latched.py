@@ -56,7 +56,7 @@ def test_zenoh_late_subscriber_gets_the_current_goal(router: str, test_bus: Bus)
         # nobody subscribed when they were put: only the publishers' caches hold them
         late = open_bus("controller", BusConfig(connect=[router]))
         box = late.latest(GOAL)
-        got = wait_for(box.peek, 10.0, "the latched goal")
+        wait_for(box.peek, 10.0, "the latched goal")
         # both caches answer; whichever comes first, the newest is what the box ends with
         wait_for(
             lambda: late is not None and late.status.get("received.goal") >= 2,

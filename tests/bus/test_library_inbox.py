@@ -83,7 +83,7 @@ def test_full_libraries_come_out_and_a_late_subscriber_asks_for_a_key() -> None:
 
 def test_requests_are_rate_limited(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     now = [100.0]
-    monkeypatch.setattr(bus_library.time, "monotonic", lambda: now[0])
+    monkeypatch.setattr("services.bus.library.time.monotonic", lambda: now[0])
     hub = FakeHub()
     mapper, late = FakeBus("mapper", hub), FakeBus("planner", hub)
     requests = mapper.queue(LIBRARY_REQUEST)

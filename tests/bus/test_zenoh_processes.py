@@ -100,8 +100,8 @@ def test_large_payloads_go_through_shared_memory_when_enabled(shared_memory: boo
         if not shared_memory:
             assert not any(shm for shm, _ in got)
     finally:
-        a.close()
-        b.close()
+        a.close()  # type: ignore[no-untyped-call]
+        b.close()  # type: ignore[no-untyped-call]
         router.close()
 
 
@@ -138,10 +138,15 @@ def test_bus_writes_large_payloads_into_its_own_shared_memory_pool(pool_mb: int)
                 "camera": cam,
             }
         )
-        sent = []
+        sent: list[Frame] = []
+
+        def put_and_wait() -> bool:
+            sent.append(pub.put(f))
+            return arrived.wait(0.2)
+
         for _ in range(10):
             arrived.clear()
-            wait_for(lambda: (sent.append(pub.put(f)), arrived.wait(0.2))[1], 20.0, "frame")
+            wait_for(put_and_wait, 20.0, "frame")
         shm, payload = got[-1]
         assert payload == encode(sent[-1]) and len(payload) > 3 << 20
         fallbacks = bus.status.counters().get("shm_fallback", 0)
@@ -151,5 +156,5 @@ def test_bus_writes_large_payloads_into_its_own_shared_memory_pool(pool_mb: int)
             assert fallbacks == len(sent)
     finally:
         bus.close()
-        raw.close()
+        raw.close()  # type: ignore[no-untyped-call]
         router.close()
