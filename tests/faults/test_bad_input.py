@@ -50,8 +50,8 @@ from schemas.messages import (
 )
 from services.bus import BusConfig
 from services.bus.zenoh_bus import zenoh_config
+from services.foundation.registry import PIPELINE
 from services.runner.config import RunSettings
-from services.runner.stack import PIPELINE
 from tests.conftest import Procs
 from tests.schemas.samples import SAMPLES
 from tests.stack_harness import StackUnderTest
@@ -340,6 +340,12 @@ BYTE_KINDS = ("random_bytes", "truncated", "bit_flips", "empty_map", "not_a_map"
 KINDS = (*BYTE_KINDS, *MAP_MUTATIONS)
 
 
+def packb(obj: object) -> bytes:
+    """``msgpack.packb(obj)`` with its type (msgpack carries no annotations)."""
+    payload: bytes = msgpack.packb(obj)
+    return payload
+
+
 def candidate(model: type[Message], kind: str, rng: np.random.Generator) -> bytes | None:
     """One mutated payload of ``kind`` from a valid ``model`` message (None: not
     applicable, e.g. an array mutation of a model without arrays)."""
@@ -354,9 +360,9 @@ def candidate(model: type[Message], kind: str, rng: np.random.Generator) -> byte
             b[int(rng.integers(len(b)))] ^= 1 << int(rng.integers(8))
         return bytes(b)
     if kind == "empty_map":
-        return msgpack.packb(pick(rng, [{}, {"schema": model.SCHEMA}]))
+        return packb(pick(rng, [{}, {"schema": model.SCHEMA}]))
     if kind == "not_a_map":
-        return msgpack.packb(pick(rng, [[model.SCHEMA], 3, "map", None, True, 1.5, b"\x80"]))
+        return packb(pick(rng, [[model.SCHEMA], 3, "map", None, True, 1.5, b"\x80"]))
     obj = msgpack.unpackb(valid, raw=False)
     out = MAP_MUTATIONS[kind](obj, rng)
     return None if out is None else msgpack.packb(out, use_bin_type=True)

@@ -82,6 +82,7 @@ from typing import Any, Literal
 import pytest
 
 from services.controller.config import ControllerSettings
+from services.foundation.registry import PIPELINE
 from services.runner.config import FaultSpec, RunSettings
 from services.runner.faults import (
     FaultEvent,
@@ -94,7 +95,6 @@ from services.runner.faults import (
 from services.runner.outputs import SIMULATOR_RESTARTED
 from services.runner.record import CommandRow
 from services.runner.run import Run
-from services.runner.stack import PIPELINE
 from services.simulator.config import SimulatorSettings
 
 AT = 4.0  # s of simulation time: the robot is under way (scene_change: after the shove)

@@ -271,11 +271,12 @@ def test_with_authentication_forged_commands_never_reach_the_simulator(
             forger.close()  # type: ignore[no-untyped-call]
     # two heartbeats later the simulator has still received no command
     t0 = wait_for(lambda: sim_counters(base), 10.0, "a simulator status")[0]
-    _, counters = wait_for(
-        lambda: (c := sim_counters(base)) and c[0] > t0 + 1500 and c,
-        10.0,
-        "two more simulator heartbeats",
-    )
+
+    def two_heartbeats_later() -> tuple[int, dict[str, int]] | None:
+        c = sim_counters(base)
+        return c if c and c[0] > t0 + 1500 else None
+
+    _, counters = wait_for(two_heartbeats_later, 10.0, "two more simulator heartbeats")
     assert forged == 200
     assert counters.get("received.controller/cmd_vel", 0) == 0, counters
 
