@@ -205,7 +205,7 @@ def test_the_recorder_ends_a_run_stuck_at_the_frame_the_rule_says() -> None:
     recorder.judge_rest()
     assert recorder.judge is not None
     v = recorder.judge.final("stuck", rec.end_time)
-    assert (v.end_reason, v.stuck_for) == ("stuck", pytest.approx(10.0))
+    assert v.end_reason == "stuck" and v.stuck_for == pytest.approx(10.0)
 
 
 @pytest.mark.parametrize(

@@ -24,8 +24,12 @@ def test_up_takes_the_goal_of_the_scenario_the_simulator_runs() -> None:
     assert argv[0] == "--goal" and argv[2:] == ["--goal-tolerance", repr(corridor.tolerance)]
     assert [float(v) for v in argv[1].split(",")] == list(corridor.position)
     gap = load_scenario("narrow_gap").goal
-    for args in (("narrow_gap", []), (None, ["simulator.scenario=narrow_gap"])):
-        got = scenario_goal_argv("default", args[0], args[1])
+    cases: list[tuple[str | None, list[str]]] = [
+        ("narrow_gap", []),
+        (None, ["simulator.scenario=narrow_gap"]),
+    ]
+    for scenario, overrides in cases:
+        got = scenario_goal_argv("default", scenario, overrides)
         assert [float(v) for v in got[1].split(",")] == list(gap.position)
     with pytest.raises(SystemExit, match="no_such_scene"):
         scenario_goal_argv("default", "no_such_scene", [])
