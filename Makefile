@@ -28,7 +28,7 @@ run: $(STAMP)
 test: $(STAMP) browser
 	$(PY) -m ruff format --check schemas services tests benchmarks docs README.md
 	$(PY) -m ruff check schemas services tests benchmarks
-	$(PY) -m mypy schemas services
+	$(PY) -m mypy schemas services tests benchmarks
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
 test-slow: $(STAMP)
@@ -43,7 +43,7 @@ format: $(STAMP)
 	$(PY) -m ruff check --fix schemas services tests benchmarks
 
 typecheck: $(STAMP)
-	$(PY) -m mypy schemas services
+	$(PY) -m mypy schemas services tests benchmarks
 
 # Each bench runs as a module from the repository root: python -m benchmarks.bench_cbf
 bench: $(STAMP)

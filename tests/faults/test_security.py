@@ -23,7 +23,7 @@ import socket
 import subprocess
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import httpx
 import pytest
@@ -164,6 +164,14 @@ def test_the_default_stack_listens_on_loopback_only(tmp_path: Path, procs: Procs
 
 # -- user/password authentication ---------------------------------------------------------
 
+
+class Credentials(TypedDict, total=False):
+    """What a session presents to the router: ``BusConfig``'s user and password."""
+
+    user: str
+    password: str
+
+
 USERS = {"semnav": "stack-secret-1", "controller": "ctl-secret-2", "dashboard": "dash-secret-3"}
 
 
@@ -194,11 +202,12 @@ def test_without_credentials_a_session_cannot_open(tmp_path: Path, users_file: P
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = Router(RouterConfig(listen=[ep], users_file=users_file))
     try:
-        for kw in (
+        wrong: list[Credentials] = [
             {},
             {"user": "semnav", "password": "wrong"},
             {"user": "nobody", "password": "x"},
-        ):
+        ]
+        for kw in wrong:
             with pytest.raises(zenoh.ZError):
                 strict_open(BusConfig(connect=[ep], **kw))
         ok = strict_open(BusConfig(connect=[ep], user="semnav", password=USERS["semnav"]))
@@ -259,7 +268,8 @@ def test_with_authentication_forged_commands_never_reach_the_simulator(
     # sessions without credentials, or with a guessed password: a client cannot open at
     # all (test above); a peer opens on its own but no link to the router is admitted,
     # so its valid-looking commands go nowhere
-    for kw in ({}, {"user": "semnav", "password": "guessed"}):
+    guessed: list[Credentials] = [{}, {"user": "semnav", "password": "guessed"}]
+    for kw in guessed:
         conf = zenoh_config(BusConfig(mode="peer", connect=[ep], **kw))
         conf.insert_json5("connect/timeout_ms", "0")  # do not wait for the refused link
         forger = zenoh.open(conf)
@@ -462,7 +472,7 @@ def tls_router(tmp_path: Path, users_file: Path) -> Iterator[tuple[int, Path]]:
 
 def test_tls_with_a_self_signed_ca(tls_router: tuple[int, Path]) -> None:
     port, ca = tls_router
-    creds = {"user": "semnav", "password": USERS["semnav"]}
+    creds: Credentials = {"user": "semnav", "password": USERS["semnav"]}
     for host in ("127.0.0.1", "localhost"):
         ep = f"tls/{host}:{port}"
         a = open_bus("a", BusConfig(connect=[ep], tls_root_ca=ca, **creds))

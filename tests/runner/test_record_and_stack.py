@@ -7,6 +7,7 @@ import dataclasses
 import math
 import tomllib
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -160,7 +161,10 @@ def test_csvs_and_figures(tmp_path: Path) -> None:
     ],
 )
 def test_figures_setting_decides_what_is_drawn(
-    tmp_path: Path, figures: str, end_reason: str, drawn: set[str]
+    tmp_path: Path,
+    figures: Literal["all", "top_down", "failures"],
+    end_reason: str,
+    drawn: set[str],
 ) -> None:
     rec = straight_run()
     rec.end_reason = end_reason

@@ -28,4 +28,4 @@ def test_unknown_key_and_bad_ranges_name_the_field() -> None:
     with pytest.raises(ValidationError, match="depth_noise_sigma"):
         SimulatorSettings(depth_noise_sigma=-0.01)
     with pytest.raises(ValidationError, match="clock"):
-        SimulatorSettings(clock="fast")
+        SimulatorSettings.model_validate({"clock": "fast"})
