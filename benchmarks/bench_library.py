@@ -37,37 +37,30 @@ import numpy as np
 
 from benchmarks.bench_cbf import box
 from benchmarks.common import interleaved, median, record
+from schemas import messages as m
 from schemas.codec import decode, encode
 from schemas.keys import OBJECTS
 from schemas.library import LibraryAssembler, key_library
-from schemas.messages import (
-    GaussBetaState,
-    LibraryObject,
-    MappedObject,
-    ObjectLibrary,
-    ObjectLibraryDelta,
-    Tsdf,
-)
 
 
-def library(n: int) -> ObjectLibrary:
+def library(n: int) -> m.ObjectLibrary:
     """A full library of ``n`` random boxes (ObjectLibrary/1)."""
     rng = np.random.default_rng(n)
     objs = []
     for i in range(n):
         b = box(rng, i, 0.05)
         objs.append(
-            MappedObject(
+            m.MappedObject(
                 id=i,
                 class_name="drawer_static",
                 stationarity=1,
                 position=[float(b.origin[0]), float(b.origin[1]), 0.4],
                 heading=0.0,
                 consistency=b.consistency,
-                state=GaussBetaState(mu=0.0, sigma=0.01, alpha=5.0, beta=1.0),
+                state=m.GaussBetaState(mu=0.0, sigma=0.01, alpha=5.0, beta=1.0),
                 n_observations=10,
                 last_seen=1.0,
-                tsdf=Tsdf(
+                tsdf=m.Tsdf(
                     origin=[float(c) for c in b.origin],
                     voxel_size=0.05,
                     distance=b.distance,
@@ -75,17 +68,17 @@ def library(n: int) -> ObjectLibrary:
                 ),
             )
         )
-    return ObjectLibrary(objects=objs)
+    return m.ObjectLibrary(objects=objs)
 
 
-def stream(lib: ObjectLibrary, frames: int, changed: int) -> list[bytes]:
+def stream(lib: m.ObjectLibrary, frames: int, changed: int) -> list[bytes]:
     """ObjectLibrary/2 payloads: a key library (seq 0), then ``frames`` deltas in which
     the first ``changed`` objects' TSDFs changed (a new version, carried) and the rest
     did not (referred to by version)."""
     key = key_library(lib, "bench", {o.id: 1 for o in lib.objects})
     out = [encode(key)]
     for f in range(1, frames + 1):
-        objs: list[LibraryObject] = [
+        objs: list[m.LibraryObject] = [
             o.model_copy(update={"tsdf_version": 1 + f})
             if i < changed
             else o.model_copy(update={"tsdf": None})
@@ -102,17 +95,17 @@ def synthetic(repeats: int, key_every: int) -> tuple[float, float]:
     payloads = stream(lib, repeats + 2, changed=1)
     key, deltas = payloads[0], payloads[1:]
     assembler = LibraryAssembler()
-    assembler.feed(decode(key, ObjectLibraryDelta))
+    assembler.feed(decode(key, m.ObjectLibraryDelta))
     feed_next = iter(deltas)
 
     def v2_delta() -> object:
-        return assembler.feed(decode(next(feed_next), ObjectLibraryDelta))
+        return assembler.feed(decode(next(feed_next), m.ObjectLibraryDelta))
 
     def v2_key() -> object:
-        return LibraryAssembler().feed(decode(key, ObjectLibraryDelta))
+        return LibraryAssembler().feed(decode(key, m.ObjectLibraryDelta))
 
     cases: dict[str, Callable[[], object]] = {
-        "ObjectLibrary/1 decode": lambda: decode(v1, ObjectLibrary),
+        "ObjectLibrary/1 decode": lambda: decode(v1, m.ObjectLibrary),
         "ObjectLibrary/2 delta decode + assemble": v2_delta,
         "ObjectLibrary/2 key decode + assemble": v2_key,
     }
@@ -151,8 +144,8 @@ def recorded_run(mcap: Path, passes: int = 5) -> tuple[float, float, float, int,
     if not v2:
         raise SystemExit(f"{mcap}: no mapper/objects messages")
     assembler = LibraryAssembler()
-    v1 = [encode(assembler.feed(decode(p, ObjectLibraryDelta))) for p in v2]
-    keys = sum(decode(p, ObjectLibraryDelta).key for p in v2)
+    v1 = [encode(assembler.feed(decode(p, m.ObjectLibraryDelta))) for p in v2]
+    keys = sum(decode(p, m.ObjectLibraryDelta).key for p in v2)
     t2 = np.zeros((passes, len(v2)))
     t1 = np.zeros((passes, len(v2)))
     for k in range(passes):
@@ -161,10 +154,10 @@ def recorded_run(mcap: Path, passes: int = 5) -> tuple[float, float, float, int,
             for first in (0, 1) if (k + i) % 2 else (1, 0):
                 t0 = time.perf_counter()
                 if first == 0:
-                    a.feed(decode(p2, ObjectLibraryDelta))
+                    a.feed(decode(p2, m.ObjectLibraryDelta))
                     t2[k, i] = time.perf_counter() - t0
                 else:
-                    decode(p1, ObjectLibrary)
+                    decode(p1, m.ObjectLibrary)
                     t1[k, i] = time.perf_counter() - t0
     m2, m1 = float(np.mean([len(p) for p in v2])), float(np.mean([len(p) for p in v1]))
     d2, d1 = float(np.median(np.median(t2, 0))), float(np.median(np.median(t1, 0)))

@@ -4,6 +4,7 @@ the first-step check on the barrier itself (services/controller/recovery.py, mpc
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ import services.controller.mpc as mpc_module
 from services.controller.barrier import DiskBarrier
 from services.controller.config import ControllerSettings
 from services.controller.mpc import MpcCbf
-from services.controller.qp import QpBackend, QpProblem, QpSolution, QpWarmStart
+from services.controller.qp import QpProblem, QpSolution, QpWarmStart
 from services.controller.recovery import first_step_scale, recovery_command
 from services.controller.solve import solve_qp
 
@@ -136,17 +137,10 @@ def test_slack_qp_only_after_the_standstill_hard_qp_fails(
 ) -> None:
     real = solve_qp
 
-    def hard_qps_fail(
-        problem: QpProblem,
-        warm: QpWarmStart | None = None,
-        *,
-        max_iter: int = 100,
-        eps_abs: float = 1e-6,
-        backend: QpBackend = "dense",
-    ) -> QpSolution:
+    def hard_qps_fail(problem: QpProblem, warm: QpWarmStart | None = None, **kw: Any) -> QpSolution:
         if problem.n_slack == 0:
             return real(problem, warm, max_iter=1)  # raises NoSolutionFoundError
-        return real(problem, warm, max_iter=max_iter, eps_abs=eps_abs, backend=backend)
+        return real(problem, warm, **kw)
 
     monkeypatch.setattr(mpc_module, "solve_qp", hard_qps_fail)
     # dense: its slack QP's optimum crosses DISK with slack above the tolerance (sparse's,

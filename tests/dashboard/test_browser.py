@@ -35,7 +35,7 @@ from services.bus import Queue
 from services.runner.config import RunSettings
 from services.runtime import toml_value
 from tests.conftest import Procs
-from tests.dashboard.chromium import CHROMIUM, launch
+from tests.dashboard.chromium import HAVE_PLAYWRIGHT, NEEDS_BROWSER, launch
 from tests.stack_harness import StackUnderTest
 from tests.util import free_port, wait_for
 
@@ -45,23 +45,10 @@ CAMERA_POSITION = (1.0, -3.4, 3.2)  # m: behind and right of the gap, looking at
 CAMERA_LOOK_AT = (3.5, 0.3, 0.0)
 PAUSE_AT_X = 2.6  # m: the robot is at the gap's entry (drawer faces at x = 2.75)
 
-try:
+if HAVE_PLAYWRIGHT:
     from playwright.sync_api import Page, sync_playwright
-except ImportError:  # pragma: no cover - depends on the environment
-    HAVE_PLAYWRIGHT = False
-else:
-    HAVE_PLAYWRIGHT = True
 
-pytestmark = [
-    pytest.mark.skipif(
-        not os.path.exists(CHROMIUM),
-        reason="needs Debian's chromium at /usr/bin/chromium (apt-get install -y chromium)",
-    ),
-    pytest.mark.skipif(
-        not HAVE_PLAYWRIGHT,
-        reason="needs the playwright package (pip install playwright; its browsers are not needed)",
-    ),
-]
+pytestmark = NEEDS_BROWSER
 
 
 class DashboardStack(StackUnderTest):

@@ -30,10 +30,10 @@ from schemas.messages import CameraInfo, Frame, GroundTruth, Pose, PoseEstimate
 from services.bus import FakeBus, FakeHub
 from services.recorder.node import Recorder
 from tests.conftest import Procs
+from tests.dashboard.chromium import CHROMIUM, HAVE_PLAYWRIGHT, NEEDS_BROWSER
 from tests.schemas.samples import centred_camera
 from tests.util import free_port, wait_for
 
-CHROMIUM = "/usr/bin/chromium"
 FLAGS = [
     "--no-sandbox",
     "--disable-gpu",
@@ -45,21 +45,13 @@ FLAGS = [
 ]
 GREEN = (40, 170, 80)
 
-try:
+if HAVE_PLAYWRIGHT:
     from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
-except ImportError:  # pragma: no cover - depends on the environment
-    HAVE_PLAYWRIGHT = False
-else:
-    HAVE_PLAYWRIGHT = True
 
 pytestmark = [
     pytest.mark.slow,
-    pytest.mark.skipif(
-        not os.path.exists(CHROMIUM),
-        reason="needs Debian's chromium at /usr/bin/chromium (apt-get install -y chromium)",
-    ),
-    pytest.mark.skipif(not HAVE_PLAYWRIGHT, reason="needs the playwright package"),
+    *NEEDS_BROWSER,
     pytest.mark.skipif(
         importlib.util.find_spec("rerun_cli") is None,
         reason="needs rerun-sdk (pip install rerun-sdk)",
