@@ -66,13 +66,15 @@ def truth() -> m.GroundTruth:
     return m.GroundTruth(
         robot=m.Pose(x=0.0, y=0.0, theta=0.0),
         objects=[
-            m.TruthObject(
-                instance_id=0,
-                name="wall_n",
-                class_name="wall",
-                position=[0.0, 2.0, 0.5],
-                heading=0.0,
-                size=[6.0, 0.1, 1.0],
+            m.TruthObject.model_validate(
+                {
+                    "instance_id": 0,
+                    "name": "wall_n",
+                    "class_name": "wall",
+                    "position": [0.0, 2.0, 0.5],
+                    "heading": 0.0,
+                    "size": [6.0, 0.1, 1.0],
+                }
             )
         ],
         collisions=1,
@@ -164,13 +166,15 @@ def grid() -> m.CbfGrid:
         h=h,
         object_id=np.full((5, 7), -1, np.int32),
         mode="semantic",
-        params=m.CbfParams(
-            theta_z=0.6,
-            theta_zero=0.15,
-            cutoff=1.8,
-            bias=0.75,
-            lambda_c=3.0,
-            lambda_s=2.0,
+        params=m.CbfParams.model_validate(
+            {
+                "theta_z": 0.6,
+                "theta_zero": 0.15,
+                "cutoff": 1.8,
+                "bias": 0.75,
+                "lambda_c": 3.0,
+                "lambda_s": 2.0,
+            }
         ),
         library_seq=9,
         library_stamp=1.2,
