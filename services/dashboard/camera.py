@@ -27,7 +27,7 @@ class FrustumLayer:
         self.renders = 0
         self.scene = scene
         self._watch = Watch("perception/observations", "sim/frame", "sim/truth")
-        self.frustum: Any | None = None
+        self.frustum: viser.CameraFrustumHandle | None = None
 
     def update(self, state: DashboardState, clock: Clock) -> None:
         """Move the frustum when the observations, the frame or the truth changed."""
@@ -48,15 +48,26 @@ class FrustumLayer:
         if T is None or cam is None:
             return
         fov = geometry.vertical_fov(cam.height, cam.fy)
-        self.frustum = self.scene.add_camera_frustum(
-            "/camera",
-            fov=fov,
-            aspect=cam.width / cam.height,
-            scale=0.35,
-            color=(90, 90, 220),
-            wxyz=geometry.matrix_to_quaternion(T[:3, :3]),
-            position=tuple(T[:3, 3]),
-        )
+        aspect = cam.width / cam.height
+        wxyz = geometry.matrix_to_quaternion(T[:3, :3])
+        position = (float(T[0, 3]), float(T[1, 3]), float(T[2, 3]))
+        if self.frustum is None:
+            self.frustum = self.scene.add_camera_frustum(
+                "/camera",
+                fov=fov,
+                aspect=aspect,
+                scale=0.35,
+                color=(90, 90, 220),
+                wxyz=wxyz,
+                position=position,
+            )
+        else:
+            # moved in place: re-adding the node would resend the whole frustum each frame
+            if (self.frustum.fov, self.frustum.aspect) != (fov, aspect):
+                self.frustum.fov = fov
+                self.frustum.aspect = aspect
+            self.frustum.wxyz = wxyz
+            self.frustum.position = position
         self.renders += 1
 
 

@@ -7,12 +7,14 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from schemas.keys import GOAL
-from schemas.messages import Goal, GroundTruth, TruthObject
+from schemas.messages import Goal, GroundTruth, ObservationCamera, Observations, TruthObject
 from services.bus import FakeBus
 from services.dashboard.config import DashboardSettings
+from services.dashboard.geometry import matrix_to_quaternion, vertical_fov
 from services.foundation.scenario import SCENARIO_DIR, load_scenario
 from tests.dashboard.fixtures import messages
 from tests.dashboard.harness import Harness, edit
@@ -93,6 +95,38 @@ def test_one_message_of_every_stream_updates_state_and_scene(h: Harness) -> None
     assert v.renders["heat"] == 2
     h.node.step(now=21.0)
     assert v.renders["heat"] == 3 and st.versions["cbf/grid"] == 3
+
+
+def test_the_frustum_follows_perceptions_camera_and_is_moved_not_re_added(h: Harness) -> None:
+    obs = messages()["perception/observations"]
+    assert isinstance(obs, Observations)
+    h.publish_stream("perception/observations", obs)
+    h.node.step(now=10.0)
+    layer = h.node.view.frustum
+    first = layer.frustum
+    assert layer.renders == 1 and first is not None
+    T = obs.camera.T_world_camera
+    assert tuple(first.position) == pytest.approx(tuple(T[:3, 3]))
+    assert tuple(first.wxyz) == pytest.approx(matrix_to_quaternion(T[:3, :3]))
+    fov = vertical_fov(obs.camera.height, obs.camera.fy)
+    assert first.fov == pytest.approx(fov)
+    # the camera turned 90 deg about the world z, moved 1 m along x, zoomed in 2x
+    turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    moved = T.copy()
+    moved[:3, :3] = turn @ T[:3, :3]
+    moved[0, 3] += 1.0
+    cam = ObservationCamera.model_validate(
+        {**obs.camera.model_dump(), "T_world_camera": moved, "fy": 2.0 * obs.camera.fy}
+    )
+    h.publish_stream("perception/observations", obs.model_copy(update={"camera": cam}))
+    h.node.step(now=11.0)
+    assert layer.renders == 2 and layer.frustum is first
+    assert tuple(first.position) == pytest.approx(tuple(moved[:3, 3]))
+    assert tuple(first.wxyz) == pytest.approx(matrix_to_quaternion(moved[:3, :3]))
+    assert first.fov == pytest.approx(vertical_fov(obs.camera.height, 2.0 * obs.camera.fy))
+    assert first.fov < fov
+    h.node.step(now=12.0)  # nothing new: not drawn again
+    assert layer.renders == 2
 
 
 def test_click_and_typed_goal_publish_goal(h: Harness) -> None:
