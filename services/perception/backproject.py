@@ -93,7 +93,10 @@ def ray_points(depth: Float32Array, rays: Float32Array, offset: Float32Array) ->
 
 
 def take(
-    points: Float32Array, mask: BoolArray, axes: int = 3, dtype: npt.DTypeLike | None = None
+    points: npt.NDArray[np.floating],
+    mask: BoolArray,
+    axes: int = 3,
+    dtype: npt.DTypeLike | None = None,
 ) -> npt.NDArray[Any]:
     """``points[mask][:, :axes]`` as a C-contiguous (N, axes) array.
 
@@ -112,12 +115,13 @@ def take(
 
 
 def voxel_average(
-    points: Float32Array, labels: Int32Array, voxel_size: float
+    points: npt.NDArray[np.floating], labels: Int32Array, voxel_size: float
 ) -> tuple[Float32Array, Int32Array, IntArray]:
     """Average the points of each (label, voxel) pair.
 
     Args:
-        points: float32 (N,3), metres, any frame.
+        points: float32 (or float64) (N,3), metres, any frame; the voxels are found in
+            its type.
         labels: int32 (N,), in [0, MAX_LABEL]; points of different labels never merge.
         voxel_size: edge of the cubic voxels, m.
 

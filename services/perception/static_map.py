@@ -14,6 +14,7 @@ adapting; beyond ``max_cells`` the least recently seen cells are dropped.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from services.foundation.arrays import BoolArray, FloatArray, IntArray
@@ -27,11 +28,14 @@ _NORMAL_NEIGHBOURS = 9  # cells (itself included) that fit a cell's normal, at m
 _KEY_LIMIT = 1 << 31  # |cell index| below this packs into the int64 key in order
 
 
-def cell_average(xy: FloatArray, cell_size: float) -> tuple[IntArray, FloatArray, IntArray]:
+def cell_average(
+    xy: npt.NDArray[np.floating], cell_size: float
+) -> tuple[IntArray, FloatArray, IntArray]:
     """Group 2D points (N,2) by square cell: (sorted cell keys (M,), means (M,2), counts (M,)).
 
-    A cell (i, j) = floor(xy / cell_size) has the key ``(i << 32) + j``; a mean sums its
-    points in input order.
+    A cell (i, j) = floor(xy / cell_size), the quotient in the type of ``xy`` (float32 or
+    float64, m), has the key ``(i << 32) + j``; a mean (float64) sums its points in input
+    order.
     """
     q = np.empty((2, len(xy)), np.result_type(xy.dtype, cell_size))  # rows (i, j)
     np.divide(xy.T, cell_size, out=q)

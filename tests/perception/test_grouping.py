@@ -53,10 +53,7 @@ def test_cell_average_equals_the_reference(spread: float) -> None:
     narrow = xy.astype(np.float32)
     # a cell boundary that a float64 quotient puts elsewhere: two cells, not one
     narrow[1:3] = [[-1.35, 0.01], [-1.36, 0.01]]
-    # float64 and float32 (cell_average's annotation names only float64): cells of p / size
-    # in p's type
-    both: tuple[np.ndarray, ...] = (xy, narrow)
-    for p in both:
+    for p in (xy, narrow):  # cells of p / size in p's type
         keys, means, counts = cell_average(p, 0.05)
         ref_keys, ref_means, ref_counts = _cell_reference(p, 0.05)
         np.testing.assert_array_equal(keys, ref_keys)
@@ -112,10 +109,7 @@ def test_voxel_average_equals_the_reference(spread: float, n_labels: int) -> Non
     # a voxel boundary that a float32 quotient rounds across: one voxel, not two
     wide[1:3] = [[0.01, 4.29999994, 0.01], [0.01, 4.27, 0.01]]
     labels[1:3] = labels[0]
-    # float32 and float64 (voxel_average's annotation names only float32): voxels of
-    # p / size in p's type
-    both: tuple[np.ndarray, ...] = (points, wide)
-    for p in both:
+    for p in (points, wide):  # voxels of p / size in p's type
         got = voxel_average(p, labels, 0.05)
         ref = _voxel_reference(p, labels, 0.05)
         for g, r in zip(got, ref, strict=True):
@@ -151,7 +145,6 @@ def test_ray_points_and_take_equal_the_plain_expressions() -> None:
         xy = take(points, mask, 2, np.float64)
         assert xy.dtype == np.float64 and xy.flags.c_contiguous
         np.testing.assert_array_equal(xy, plain[mask][:, :2].astype(np.float64))
-    # the dtype is kept unless one is asked for (take's annotation names only float32)
-    wide: np.ndarray = plain.astype(np.float64)
+    wide = plain.astype(np.float64)  # the dtype is kept unless one is asked for
     assert take(wide, mask).dtype == np.float64
     np.testing.assert_array_equal(take(wide, mask), wide[mask])
