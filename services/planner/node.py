@@ -38,11 +38,11 @@ import time
 import numpy as np
 
 from schemas.keys import CBF_GRID, CMD_VEL, GOAL, PATH, POSE
-from schemas.messages import CbfGrid, Goal, Path, PoseEstimate, VelocityCommand
+from schemas.messages import CbfGrid, Goal, Path, PathStatus, PoseEstimate, VelocityCommand
 from services.bus import Bus, Latest, Queue
 from services.planner.config import PlannerSettings
 from services.planner.errors import PlannerError
-from services.planner.replan import GlobalPlanner, PathOutcome, PlanRequest
+from services.planner.replan import GlobalPlanner, Plan, PlanRequest
 from services.runtime import ReactiveNode, start_node
 
 AVG_WEIGHT = 0.2
@@ -51,19 +51,39 @@ POSES_KEPT = 64
 """Poses remembered by frame (a grid is several frames behind its pose at most)."""
 
 
-def path_message(out: PathOutcome, goal: tuple[float, float] | None) -> Path:
-    """The wire Path of a planner outcome (header stamp/frame_seq set by the caller)."""
-    ok = out.status == "ok"
+def no_path_message(
+    status: PathStatus, goal: list[float] | None, library_seq: int, planned_stamp: float
+) -> Path:
+    """A Path without waypoints: ``no_goal``, or ``no_map`` before any grid could be used."""
     return Path(
-        status=out.status,
-        goal=None if goal is None else [float(goal[0]), float(goal[1])],
-        waypoints=np.ascontiguousarray(out.waypoints if ok else np.zeros((0, 2)), dtype=np.float64),
-        length=float(out.length) if ok else 0.0,
-        cost=float(out.cost) if ok else 0.0,
-        library_seq=out.library_seq,
-        planned_stamp=float(out.planned_stamp),
-        reason=out.reason,
+        status=status,
+        goal=goal,
+        waypoints=np.zeros((0, 2)),
+        length=0.0,
+        cost=0.0,
+        library_seq=library_seq,
+        planned_stamp=planned_stamp,
     )
+
+
+def path_message(plan: Plan | None, goal: tuple[float, float] | None, grid: CbfGrid) -> Path:
+    """The wire Path for ``grid`` (its stamp and frame_seq): ``plan``, or ``no_goal``."""
+    if plan is None:
+        msg = no_path_message("no_goal", None, grid.library_seq, grid.stamp)
+    else:
+        found = plan.search
+        msg = Path(
+            status=found.status,
+            goal=None if goal is None else [float(goal[0]), float(goal[1])],
+            waypoints=np.ascontiguousarray(found.waypoints, dtype=np.float64),
+            length=float(found.length),
+            cost=float(found.cost),
+            library_seq=plan.library_seq,
+            planned_stamp=float(plan.planned_stamp),
+            reason=plan.reason,
+        )
+    msg.stamp, msg.frame_seq = grid.stamp, grid.frame_seq
+    return msg
 
 
 class PlannerNode(ReactiveNode[PlannerSettings]):
@@ -146,27 +166,17 @@ class PlannerNode(ReactiveNode[PlannerSettings]):
         )
         self.bus.status.set("plan_us_last", int(us))
         self.bus.status.set("plan_us_avg", round(self._avg_us))
-        if out.replanned:
+        if out.replanned and out.plan is not None:
             self.bus.status.count("plans")
-            self.bus.status.count(f"replan.{out.reason}")
+            self.bus.status.count(f"replan.{out.plan.reason}")
         self.bus.status.state = "running"
-        msg = path_message(out, self.goal)
-        msg.stamp, msg.frame_seq = grid.stamp, grid.frame_seq
-        self.publish(msg)
+        self.publish(path_message(out.plan, self.goal, grid))
 
     def _republish(self, grid: CbfGrid) -> None:
         if self.last is not None:
             msg = self.last.model_copy(update={"stamp": grid.stamp, "frame_seq": grid.frame_seq})
         else:
-            msg = Path(
-                status="no_map",
-                goal=None,
-                waypoints=np.zeros((0, 2)),
-                length=0.0,
-                cost=0.0,
-                library_seq=grid.library_seq,
-                planned_stamp=grid.stamp,
-            )
+            msg = no_path_message("no_map", None, grid.library_seq, grid.stamp)
             msg.stamp, msg.frame_seq = grid.stamp, grid.frame_seq
         self.publish(msg)
 
@@ -184,17 +194,7 @@ class PlannerNode(ReactiveNode[PlannerSettings]):
             changed = new != self.goal
             self.goal = new
             if changed and grid is None and self.last is None:
-                self.publish(
-                    Path(
-                        status="no_map",
-                        goal=[goal.x, goal.y],
-                        waypoints=np.zeros((0, 2)),
-                        length=0.0,
-                        cost=0.0,
-                        library_seq=-1,
-                        planned_stamp=goal.stamp,
-                    )
-                )
+                self.publish(no_path_message("no_map", [goal.x, goal.y], -1, goal.stamp))
         if grid is not None:
             self.handle_grid(grid)
 

@@ -2,7 +2,7 @@
 
 :class:`GlobalPlanner` gets one :class:`PlanRequest` per CBF grid and answers with the
 path to publish for that grid: a new plan, or the current path kept after it has been
-checked against the new grid. Rules, in order (``PathOutcome.reason``):
+checked against the new grid. Rules, in order (``Plan.reason``):
 
 * ``first``: no path yet; ``retry``: the last answer was not ``ok`` (every grid retries);
 * ``goal``: the goal changed (position or tolerance moved by more than 1 mm);
@@ -27,7 +27,6 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from services.foundation.arrays import FloatArray
 from services.planner.config import PlannerSettings
 from services.planner.costmap import CostMap, Penalty, build_costmap
 from services.planner.search import SearchResult, path_cost, plan
@@ -61,27 +60,33 @@ OutcomeStatus = Literal["ok", "no_path", "goal_blocked", "no_goal"]
 
 
 @dataclass(frozen=True, eq=False)
-class PathOutcome:
-    """What to publish for one grid."""
+class Plan:
+    """A search made for one grid: its result, what it was searched on, and why."""
 
-    status: OutcomeStatus
-    waypoints: FloatArray
-    length: float
-    cost: float
-    library_seq: int
-    planned_stamp: float
-    reason: str
-    replanned: bool
-    """True if this grid was searched (False: the kept path, or no goal)."""
-
-
-@dataclass
-class _Current:
-    result: SearchResult
+    search: SearchResult
     goal: tuple[float, float]
+    """The goal searched for [x, y], m."""
     library_seq: int
+    """seq of the library the grid searched on was built from."""
     planned_stamp: float
+    """Simulation time of that grid, s."""
     reason: str
+    """The rule that called for the search (the list above)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PathOutcome:
+    """The answer to one grid: the plan in force, and whether this grid searched it."""
+
+    plan: Plan | None
+    """None: there is no goal."""
+    replanned: bool
+    """True if this grid was searched (False: the kept plan, or no goal)."""
+
+    @property
+    def status(self) -> OutcomeStatus:
+        """The plan's search status, or ``no_goal``."""
+        return "no_goal" if self.plan is None else self.plan.search.status
 
 
 @dataclass
@@ -89,7 +94,7 @@ class GlobalPlanner:
     """Replanning rules and stuck memory around :func:`services.planner.search.plan`."""
 
     settings: PlannerSettings
-    current: _Current | None = None
+    current: Plan | None = None
     stuck_at: list[tuple[float, float, float]] = field(default_factory=list)
     """Stuck regions (x, y, sim time), oldest first."""
     last_costmap: CostMap | None = None
@@ -120,14 +125,14 @@ class GlobalPlanner:
         assert req.goal is not None
         if cur is None:
             return "first"
-        if cur.result.status != "ok":
+        if cur.search.status != "ok":
             return "retry"
         if math.hypot(req.goal[0] - cur.goal[0], req.goal[1] - cur.goal[1]) > 1e-3:
             return "goal"
         if stuck:
             return "stuck"
-        cost, blocked = path_cost(cmap, cur.result.waypoints)
-        if blocked or cost > cur.result.cost * (1.0 + self.settings.replan_cost_increase) + 1e-9:
+        cost, blocked = path_cost(cmap, cur.search.waypoints)
+        if blocked or cost > cur.search.cost * (1.0 + self.settings.replan_cost_increase) + 1e-9:
             return "map"
         if req.stamp - cur.planned_stamp >= self.settings.replan_period:
             return "age"
@@ -137,13 +142,11 @@ class GlobalPlanner:
         """The path for one grid. Raises PlannerError for a bad grid or window."""
         if req.goal is None:
             self.current = None
-            return PathOutcome(
-                "no_goal", np.zeros((0, 2)), 0.0, 0.0, req.library_seq, req.stamp, "", False
-            )
+            return PathOutcome(None, replanned=False)
         stuck = (
             req.stuck
             and self.current is not None
-            and self.current.result.status == "ok"
+            and self.current.search.status == "ok"
             and self._note_stuck(req)
         )
         cmap = build_costmap(
@@ -159,27 +162,12 @@ class GlobalPlanner:
         self.last_costmap = cmap
         why = self.reason(req, cmap, stuck)
         if why is None:
-            assert self.current is not None
-            return self._outcome(self.current, replanned=False)
-        result = plan(
+            return PathOutcome(self.current, replanned=False)
+        search = plan(
             cmap,
             np.asarray(req.robot, dtype=np.float64),
             np.asarray(req.goal, dtype=np.float64),
             self.settings,
         )
-        self.current = _Current(result, req.goal, req.library_seq, req.stamp, why)
-        return self._outcome(self.current, replanned=True)
-
-    @staticmethod
-    def _outcome(cur: _Current, replanned: bool) -> PathOutcome:
-        r = cur.result
-        return PathOutcome(
-            r.status,
-            r.waypoints,
-            r.length,
-            r.cost,
-            cur.library_seq,
-            cur.planned_stamp,
-            cur.reason,
-            replanned,
-        )
+        self.current = Plan(search, req.goal, req.library_seq, req.stamp, why)
+        return PathOutcome(self.current, replanned=True)

@@ -13,7 +13,7 @@ from services.foundation.arrays import FloatArray
 from services.planner.config import PlannerSettings
 from services.planner.costmap import Penalty, band_density, build_costmap, pool_min
 from services.planner.errors import PlannerError
-from services.planner.replan import GlobalPlanner, PlanRequest
+from services.planner.replan import GlobalPlanner, Plan, PlanRequest
 from services.planner.search import path_cost, plan
 from tests.planner.csgraph_reference import csgraph_distance
 
@@ -209,31 +209,39 @@ def request(
     )
 
 
+def planned(gp: GlobalPlanner, req: PlanRequest) -> tuple[Plan, bool]:
+    """The plan in force after ``req``, and whether ``req`` searched it."""
+    out = gp.update(req)
+    assert out.plan is not None and out.status == out.plan.search.status
+    return out.plan, out.replanned
+
+
 def test_replan_rules_keep_goal_map_age_stuck() -> None:
     h, _, _ = u_field()
     gp = GlobalPlanner(PlannerSettings(replan_period=5.0))
-    first = gp.update(request(h, 0.0))
-    assert first.replanned and first.reason == "first" and first.status == "ok"
-    kept = gp.update(request(h, 0.2, robot=(0.6, 0.0), seq=1))
-    assert not kept.replanned and kept.planned_stamp == 0.0 and kept.library_seq == 0
-    moved = gp.update(request(h, 0.4, goal=(7.5, 1.0), seq=2))
-    assert moved.replanned and moved.reason == "goal"
+    first, searched = planned(gp, request(h, 0.0))
+    assert searched and first.reason == "first" and first.search.status == "ok"
+    kept, searched = planned(gp, request(h, 0.2, robot=(0.6, 0.0), seq=1))
+    assert not searched and kept is first and kept.planned_stamp == 0.0 and kept.library_seq == 0
+    moved, searched = planned(gp, request(h, 0.4, goal=(7.5, 1.0), seq=2))
+    assert searched and moved.reason == "goal" and moved.goal == (7.5, 1.0)
     # an object appears across the path: the map rule replans around it
-    way = moved.waypoints
+    way = moved.search.waypoints
     mid = way[len(way) // 2] if len(way) > 2 else 0.5 * (way[0] + way[1])
     blocked = h.copy()
     yy, xx = np.mgrid[0 : h.shape[0], 0 : h.shape[1]] * RES + np.array([-4.5, -0.5])[:, None, None]
     blocked[np.hypot(xx - mid[0], yy - mid[1]) < 0.3] = -0.5
-    hit = gp.update(request(blocked, 0.6, seq=3, goal=(7.5, 1.0)))
-    assert hit.replanned and hit.reason == "map"
-    assert not path_cost(gp.last_costmap, hit.waypoints)[1]  # type: ignore[arg-type]
-    old = gp.update(request(blocked, 5.6, seq=4, goal=(7.5, 1.0)))
-    assert old.replanned and old.reason == "age"
-    stuck = gp.update(request(blocked, 5.8, seq=5, goal=(7.5, 1.0), stuck=True))
-    assert stuck.replanned and stuck.reason == "stuck" and len(gp.stuck_at) == 1
-    again = gp.update(request(blocked, 6.0, seq=6, goal=(7.5, 1.0), stuck=True))
-    assert again.reason == "stuck" and not again.replanned  # same place, just penalised
-    assert gp.update(request(h, 6.2, goal=None)).status == "no_goal"
+    hit, searched = planned(gp, request(blocked, 0.6, seq=3, goal=(7.5, 1.0)))
+    assert searched and hit.reason == "map"
+    assert not path_cost(gp.last_costmap, hit.search.waypoints)[1]  # type: ignore[arg-type]
+    old, searched = planned(gp, request(blocked, 5.6, seq=4, goal=(7.5, 1.0)))
+    assert searched and old.reason == "age"
+    stuck, searched = planned(gp, request(blocked, 5.8, seq=5, goal=(7.5, 1.0), stuck=True))
+    assert searched and stuck.reason == "stuck" and len(gp.stuck_at) == 1
+    again, searched = planned(gp, request(blocked, 6.0, seq=6, goal=(7.5, 1.0), stuck=True))
+    assert again is stuck and not searched  # same place, just penalised
+    none = gp.update(request(h, 6.2, goal=None))
+    assert none.status == "no_goal" and none.plan is None and gp.current is None
 
 
 def test_stuck_region_moves_the_path_away() -> None:
@@ -270,5 +278,6 @@ def test_two_planners_fed_the_same_requests_agree_exactly() -> None:
     ]
     a, b = GlobalPlanner(S), GlobalPlanner(S)
     for r in reqs:
-        x, y = a.update(r), b.update(r)
-        assert x.reason == y.reason and np.array_equal(x.waypoints, y.waypoints)
+        (x, x_searched), (y, y_searched) = planned(a, r), planned(b, r)
+        assert x.reason == y.reason and x_searched == y_searched
+        assert np.array_equal(x.search.waypoints, y.search.waypoints)

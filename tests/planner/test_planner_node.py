@@ -74,7 +74,10 @@ def harness() -> Iterator[Harness]:
 
 def test_one_path_per_grid_planned_then_kept(harness: Harness) -> None:
     h = harness
-    assert h.frame(0).status == "no_goal"
+    none = h.frame(3)  # no goal yet: the answer names the grid it is for
+    assert none.status == "no_goal" and none.goal is None and none.waypoints.shape == (0, 2)
+    assert none.library_seq == 3 and none.planned_stamp == none.stamp == pytest.approx(0.6)
+    assert none.length == none.cost == 0.0 and none.reason == ""
     h.publish("test", GOAL, Goal(x=7.5, y=0.0))
     wait_for(lambda: h.node.goal is not None, 5.0, "goal taken")
     first = h.frame(1)
