@@ -52,6 +52,7 @@ from services.runner.record import RunRecord
 from services.runner.shared import SharedStack
 from services.runner.stack import (
     available_services,
+    dashboard_port,
     map_identity,
     resolve_settings,
     service_settings,
@@ -81,6 +82,8 @@ class Run:
         table = None if settings.classes is None else load_class_table(settings.classes)
         self.scenario: Scenario = load_scenario(settings.scenario, table)
         settings = resolve_settings(settings, self.scenario)  # the scenario's defaults
+        if shared is None:
+            settings = dashboard_port(settings, free_port())
         self.settings = settings
         self.out = settings.out
         self.progress = progress
@@ -150,6 +153,10 @@ class Run:
             return  # the reset waited for every service
         assert self.stack is not None
         self.stack.wait_ready(self.settings.ready_timeout)
+        dash = self.settings.set.get("dashboard", {})
+        if self.progress and self.settings.dashboard:
+            host, port = dash.get("host", "127.0.0.1"), dash.get("port")
+            print(f"dashboard on http://{host}:{port}", file=sys.stderr, flush=True)
 
     def _stop_stack(self) -> None:
         if self.stack is not None:

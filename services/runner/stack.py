@@ -121,6 +121,20 @@ def service_settings(
     return merged
 
 
+def dashboard_port(settings: RunSettings, port: int) -> RunSettings:
+    """``settings`` with its dashboard on ``port``, unless ``--set dashboard.port`` chose one.
+
+    A run's dashboard listens on a free port like the run's router and API, so that it
+    never collides with ``make run`` (8080) or another run; without ``dashboard`` the
+    settings are returned as they are.
+    """
+    chosen = settings.set.get("dashboard", {})
+    if not settings.dashboard or "port" in chosen:
+        return settings
+    sets = {**settings.set, "dashboard": {**chosen, "port": port}}
+    return settings.model_copy(update={"set": sets})
+
+
 def stack_services(settings: RunSettings, available: set[str]) -> tuple[str, ...]:
     """The services a run's stack runs, in dependency order (the dashboard last)."""
     names = [
