@@ -8,7 +8,9 @@ Clocks (ARCHITECTURE.md "Time"):
   velocity and count a ``late_steps``. When no controller holds its liveliness token
   there is nobody to wait for: the step applies zero at ``rate`` Hz without waiting.
 * ``realtime``: step every ``1 / rate`` s of wall time with the newest command, or zero
-  if it arrived more than ``command_timeout`` ago.
+  if it arrived more than ``command_timeout`` ago. A loop that fell a period or more
+  behind (a stall, an overrun) drops the missed steps instead of making them up in a
+  burst, and counts them in ``skipped_steps`` (`services.simulator.clock`).
 
 Either way the robot stops when commands stop. SimControl/1 on ``sim/control`` pauses
 (no steps, no frames) and resumes the clock, and starts a scripted event now.
@@ -39,6 +41,7 @@ from services.foundation.errors import ScenarioError
 from services.foundation.scenario import load_scenario
 from services.runtime import start_node
 from services.runtime.lockstep import LockstepGate
+from services.simulator.clock import next_deadline
 from services.simulator.config import SimulatorSettings
 from services.simulator.errors import SimulatorError
 from services.simulator.world import RenderedFrame, SimEventRecord, SimWorld, TruthState
@@ -207,7 +210,9 @@ class SimulatorNode:
                 if self.settings.clock == "lockstep":
                     cmd = self.wait_command(n, stop)
                 else:
-                    next_tick += period
+                    next_tick, skipped = next_deadline(next_tick, period, time.monotonic())
+                    if skipped:
+                        self.bus.status.count("skipped_steps", skipped)
                     stop.wait(max(0.0, next_tick - time.monotonic()))
                     cmd = self.realtime_command()
                 self.step(cmd, n)

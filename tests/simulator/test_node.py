@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from schemas.keys import CMD_VEL, SIM_CONTROL, SIM_EVENTS, SIM_FRAME, SIM_TRUTH
 from schemas.messages import GroundTruth, SimControl
+from services.bus import FakeBus, FakeHub
 from services.runtime import build_settings
 from services.simulator.config import SimulatorSettings
 from services.simulator.node import SimulatorNode
@@ -126,3 +129,61 @@ def test_sim_control_pauses_resumes_and_triggers_events() -> None:
         wait_for(lambda: h.counter("control_rejected") == 1, 10.0, "rejection")
         assert (h.bus.status.last_error or "").startswith("control rejected: ")
     assert started[0].stamp < 1.0  # scripted at 3 s, triggered at once
+
+
+class FakeWall:
+    """A monotonic clock that moves only when the loop waits (or a stall is played)."""
+
+    def __init__(self, t: float) -> None:
+        self.t = t
+
+    def monotonic(self) -> float:
+        return self.t
+
+
+class StopAfter(threading.Event):
+    """A stop event whose waits advance the fake clock; set once ``steps`` are taken."""
+
+    def __init__(self, wall: FakeWall, steps: list[float], n: int) -> None:
+        super().__init__()
+        self.wall, self.steps, self.n = wall, steps, n
+
+    def is_set(self) -> bool:
+        return len(self.steps) >= self.n
+
+    def wait(self, timeout: float | None = None) -> bool:
+        self.wall.t += timeout or 0.0
+        return self.is_set()
+
+
+def test_realtime_drops_the_steps_missed_in_a_stall(monkeypatch: pytest.MonkeyPatch) -> None:
+    wall = FakeWall(100.0)
+    monkeypatch.setattr("services.simulator.node.time", SimpleNamespace(monotonic=wall.monotonic))
+    settings = build_settings(SimulatorSettings, None, [*SMALL, "clock=realtime", "rate=4"])
+    bus = FakeBus("simulator", FakeHub())
+    bus.start()
+    node = SimulatorNode(bus, settings)
+    steps: list[float] = []  # the fake wall time of each step, s
+    publish_frame, step = node.publish_frame, node.step
+
+    def stalling_publish() -> int:
+        n = publish_frame()
+        if n == 3:
+            wall.t += 5.0  # the process is frozen for 5 s before it can step frame 3
+        return n
+
+    def timed_step(cmd: tuple[float, float, float], n: int) -> None:
+        steps.append(wall.t)
+        step(cmd, n)
+
+    monkeypatch.setattr(node, "publish_frame", stalling_publish)
+    monkeypatch.setattr(node, "step", timed_step)
+    try:
+        node.run(StopAfter(wall, steps, 7))
+    finally:
+        node.close()
+        bus.close()
+    # one step at once after the stall, then on the 0.25 s schedule again (the old loop
+    # stepped 20 times at 105.75 to catch up)
+    assert steps == [100.25, 100.5, 100.75, 105.75, 106.0, 106.25, 106.5]
+    assert bus.status.get("skipped_steps") == 19
