@@ -8,6 +8,10 @@ table, the table a fresh stack of that run would get as ``--set`` (``service_set
 Every service then restarts its node fresh in its process, so the run's trajectory is
 byte for byte the one of a freshly started stack (``tests/evaluation``). The reset is
 done when every service's status reports the run's id.
+
+Files: the stack's own (its stack file, log, and the snapshot and journal of the mapper
+it starts, all in its ``directory``); each run's reset points the mapper at the run's
+output directory (``service_settings``), so the runs' maps never share a file.
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ from schemas.keys import ALL_STATUS, CMD_VEL, RESET, SIM_CONTROL, SIM_TRUTH
 from schemas.messages import GroundTruth, Reset, ServiceStatus, SimControl, VelocityCommand
 from services.bus import Bus, BusConfig, Publisher, Queue, open_bus
 from services.foundation.stack_process import StackProcess, free_port
-from services.runner.stack import stack_header
+from services.runner.stack import SNAPSHOT_NAME, stack_header
+from services.runtime import toml_value
 
 log = logging.getLogger("semnav.runner")
 
@@ -43,7 +48,8 @@ class SharedStack:
     """One supervisor running ``services``, reset before each run.
 
     ``directory`` holds its stack file and log (``shared-stack.toml``,
-    ``shared-stack.log``).
+    ``shared-stack.log``) and the snapshot of the mapper as started (before the first
+    reset: ``mapper_snapshot.msgpack`` and its journal), never the working directory.
     """
 
     def __init__(self, directory: Path, services: tuple[str, ...], ready_timeout: float) -> None:
@@ -74,16 +80,33 @@ class SharedStack:
         """The zenoh endpoint of the stack's router."""
         return f"tcp/127.0.0.1:{self.router_port}"
 
-    def start(self) -> None:
-        """Start the supervisor on the stack's services (default settings) and wait."""
-        self.directory.mkdir(parents=True, exist_ok=True)
+    def start_settings(self) -> dict[str, dict[str, Any]]:
+        """The ``--set`` of each service as started, before the first reset.
+
+        The simulator starts paused (until the first run's reset and resume); the mapper
+        keeps its snapshot in :attr:`directory` (absolute), not in the working directory.
+        """
+        sets: dict[str, dict[str, Any]] = {
+            "simulator": {"start_paused": True},
+            "mapper": {"snapshot_path": str((self.directory / SNAPSHOT_NAME).resolve())},
+        }
+        return {name: sets[name] for name in self.services if name in sets}
+
+    def stack_text(self) -> str:
+        """The supervisor's stack file: the services on the stack's ports, start settings."""
         lines = stack_header("shared", self.router_port, self.api_port, self.ready_timeout)
+        sets = self.start_settings()
         for name in self.services:
             lines += ["[[services]]", f'name = "{name}"']
-            if name == "simulator":  # paused until the first run's reset and resume
-                lines.append("set = { start_paused = true }")
+            if name in sets:
+                lines.append(f"set = {toml_value(sets[name])}")
+        return "\n".join(lines) + "\n"
+
+    def start(self) -> None:
+        """Start the supervisor on the stack's services (start settings) and wait."""
+        self.directory.mkdir(parents=True, exist_ok=True)
         stack_file = self.directory / "shared-stack.toml"
-        stack_file.write_text("\n".join(lines) + "\n")
+        stack_file.write_text(self.stack_text())
         self.stack = StackProcess(stack_file, self.log_file, self.api_port)
         self.stack.start()
         self.stack.wait_ready(self.ready_timeout)
