@@ -1,4 +1,7 @@
-"""The replay's own stack: fresh perception, mapper, cbf and controller under a supervisor.
+"""The replay's own stack: fresh perception to controller under a supervisor.
+
+The services after the simulator the recorded run ran (:func:`pipeline`: perception,
+mapper, cbf, the planner if its controller followed the planner's path, controller).
 
 Their settings are those the recording's run used (``semnav.run`` metadata,
 ``service_settings``), so a lockstep replay of the frames recomputes the run; the
