@@ -36,7 +36,9 @@ def write_outputs(
 ) -> dict[str, Any]:
     """Write a finished run's files into ``out`` and return its run.json summary.
 
-    ``scenario`` is the scenario's name, ``services`` the names of the installed services,
+    ``scenario`` is the scenario's name, ``services`` (run.json's ``settings.services``)
+    the names of the services installed in this environment (``available_services``:
+    what a stack could run, not the ones this run's stack ran, which ``services_end`` has),
     ``dropped`` what the run's capture lost (must be 0), ``services_end`` the supervisor's
     view of every service at the end (GET /services rows), ``grids`` the kept CBF grids
     and ``last_grid`` the newest one (saved as grid_final.npz).
