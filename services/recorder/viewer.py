@@ -17,9 +17,9 @@ topic                            type                                   from
 ``poses/estimated``              PosesInFrame                           PoseEstimate/1
 ``truth/objects``                SceneUpdate, grey boxes with names     GroundTruth/1
 ``objects``                      SceneUpdate, boxes coloured by E[v]    ObjectLibrary/2 (a)
-``cbf/grid``                     Grid, fields ``h`` (f32), ``object``   CbfGrid/1
+``cbf/grid``                     Grid, fields ``h`` (f32), ``object``   CbfGrid/2
 ``plan``                         SceneUpdate, line strip of the plan    Plan/1
-``path``                         SceneUpdate, line strip                a path message
+``path``                         SceneUpdate, line strip                Path/1
 ==============================  =====================================  ======================
 
 (a) the full library rebuilt from the ObjectLibrary/2 stream
@@ -245,4 +245,4 @@ VIEWED_SUFFIXES = frozenset(
         "planner/path",
     }
 )
-"""Keys whose messages have viewer channels (``planner/path`` once it is in the contract)."""
+"""Keys whose messages have viewer channels."""
