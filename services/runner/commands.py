@@ -92,11 +92,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     from schemas.classes import ClassTableError
     from schemas.snapshot import SnapshotHeaderError
     from services.foundation.errors import ScenarioError
+    from services.runner.checks import check_service_settings
     from services.runner.run import Run
+    from services.runtime import SettingsError
 
     try:
         settings = run_settings(args)
-        result = Run(settings).execute()
+        run = Run(settings)
+        try:
+            check_service_settings(run.settings, run.scenario, run.out)
+        except SettingsError as exc:
+            raise SystemExit(f"semnav run: {exc}") from None
+        result = run.execute()
     except (ScenarioError, ClassTableError, ValidationError) as exc:
         raise SystemExit(f"semnav: {exc}") from None
     except SnapshotHeaderError as exc:

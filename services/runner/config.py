@@ -2,14 +2,85 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from services.cbf.config import CbfSettings
+from services.controller.config import ControllerSettings
+from services.dashboard.config import DashboardSettings
 from services.foundation.constraints import GammaBar
 from services.foundation.registry import ServiceName
+from services.mapper.config import MapperSettings
+from services.perception.config import PerceptionSettings
+from services.planner.config import PlannerSettings
 from services.runner.progress import ProgressSettings
+from services.runtime import ServiceSets, SettingsError, apply_override
+from services.simulator.config import SimulatorSettings
+
+EPISODE_MODELS: dict[str, type[BaseModel]] = {
+    "simulator": SimulatorSettings,
+    "perception": PerceptionSettings,
+    "mapper": MapperSettings,
+    "cbf": CbfSettings,
+    "planner": PlannerSettings,
+    "controller": ControllerSettings,
+}
+"""The settings model of each service of an episode's stack: what the noise presets and an
+evaluation's ``set`` are checked against before any episode runs."""
+
+RUN_MODELS: dict[str, type[BaseModel]] = {**EPISODE_MODELS, "dashboard": DashboardSettings}
+"""The settings model of each service a run's stack may hold (``semnav run --dashboard``)."""
+
+
+class SetsError(ValueError):
+    """Per-service settings that their services would refuse.
+
+    Attributes:
+        problems: ``(service, dotted field, reason)`` of each refused setting; the field is
+            ``""`` for a service that is not one of the stack's or a whole-model check.
+    """
+
+    def __init__(self, problems: list[tuple[str, str, str]]) -> None:
+        self.problems = problems
+        super().__init__("; ".join(f"{s}.{f}: {r}" if f else f"{s}: {r}" for s, f, r in problems))
+
+
+def check_sets(
+    sets: ServiceSets, models: Mapping[str, type[BaseModel]] = EPISODE_MODELS
+) -> ServiceSets:
+    """``sets`` if every service is one of ``models`` and its model takes its values.
+
+    Each service's dotted keys are applied and validated as the service applies them at
+    start (``services.runtime.build_settings``: the model's defaults, then the values).
+
+    Raises:
+        SetsError: every unknown service, and every key or value a model refuses, named
+            ``service.field``.
+    """
+    problems: list[tuple[str, str, str]] = []
+    for svc, values in sets.items():
+        model = models.get(svc)
+        if model is None:
+            problems.append((svc, "", f"not a service of the stack ({', '.join(models)})"))
+            continue
+        data: dict[str, Any] = {}
+        try:
+            for key, value in values.items():
+                apply_override(data, key, value)
+            model.model_validate(data)
+        except SettingsError as exc:
+            problems.append((svc, "", str(exc)))
+        except ValidationError as exc:
+            problems += [
+                (svc, ".".join(str(p) for p in e["loc"]), e["msg"].removeprefix("Value error, "))
+                for e in exc.errors(include_url=False)
+            ]
+    if problems:
+        raise SetsError(problems)
+    return sets
 
 
 class FaultSpec(BaseModel):
@@ -110,7 +181,8 @@ class RunSettings(BaseModel):
     """class table file (schemas/classes.py) for simulator and perception; None = the scenario's
     settings.classes, else the shipped table"""
     set: RunSets = Field(default_factory=dict)
-    """extra per-service settings: {service: {key: value}}"""
+    """extra per-service settings: {service: {key: value}}; ``semnav run`` checks them, with the
+    scenario's, before the stack starts (``services.runner.commands.check_service_settings``)"""
     faults: list[FaultSpec] = Field(default_factory=list)
     """faults to inject, by sim time (see FaultSpec)"""
     progress: ProgressSettings = Field(default_factory=ProgressSettings)

@@ -404,14 +404,19 @@ def test_evaluation_set_is_checked_against_each_services_settings() -> None:
     ok = EvaluationSettings(set={"controller": {"qp_backend": "condensed_daqp"}})
     assert ok.set == {"controller": {"qp_backend": "condensed_daqp"}}
     assert EvaluationSettings().set == {}
-    with pytest.raises(ValidationError, match="'dashbord' is not a service of an episode's"):
+    with pytest.raises(ValidationError, match=r"dashbord: not a service of the stack \(simu"):
         EvaluationSettings(set={"dashbord": {"port": 1}})
-    with pytest.raises(ValidationError, match="controller: ControllerSettings: no_such"):
+    with pytest.raises(
+        ValidationError, match=r"controller\.no_such: Extra inputs are not permitted"
+    ):
         EvaluationSettings(set={"controller": {"no_such": 1}})
-    with pytest.raises(ValidationError, match="controller: ControllerSettings: gamma_bar"):
+    with pytest.raises(ValidationError, match=r"controller\.gamma_bar: Input should be greater"):
         EvaluationSettings(set={"controller": {"gamma_bar": -1.0}})
-    with pytest.raises(ValidationError, match=r"simulator: SimulatorSettings: odometry\.nope"):
+    with pytest.raises(ValidationError, match=r"simulator\.odometry\.nope: Extra inputs"):
         EvaluationSettings(set={"simulator": {"odometry.nope": 0.1}})
+    # an episode's stack has no dashboard
+    with pytest.raises(ValidationError, match=r"dashboard: not a service of the stack"):
+        EvaluationSettings(set={"dashboard": {"port": 8081}})
 
 
 def _episode(**kw: Any) -> eps.Episode:

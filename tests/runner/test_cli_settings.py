@@ -3,17 +3,24 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
-from services.cli import build_parser
+import pytest
+
+from services.cli import build_parser, main
 from services.foundation.scenario import load_scenario
 from services.foundation.stack import load_stack
 from services.perception.config import PerceptionSettings
+from services.runner.checks import check_service_settings
 from services.runner.commands import run_settings
+from services.runner.config import RUN_MODELS, SetsError, check_sets
+from services.runner.run import Run
 from services.runner.stack import resolve_settings
 from services.runner.up import scenario_sets
 from services.runtime import build_settings
 from services.supervisor.__main__ import apply_overrides
 from services.supervisor.node import Supervisor
+from tests.foundation.scene_text import SMALL_SCENE
 
 
 def test_semnav_run_sets_only_what_the_command_line_gives(tmp_path: Path) -> None:
@@ -70,3 +77,90 @@ def test_semnav_up_passes_a_class_table(tmp_path: Path) -> None:
     assert stack.service("perception").set["classes"] == str(f.resolve())
     assert stack.service("simulator").set["classes"] == str(f.resolve())
     assert stack.service("dashboard").set["classes"] == str(f.resolve())
+
+
+@pytest.mark.parametrize(
+    ("item", "reason"),
+    [
+        ("controller.nosuch=1", "--set controller.nosuch: Extra inputs are not permitted"),
+        (
+            "controller.horizon=0",
+            "--set controller.horizon: Input should be greater than or equal to 1",
+        ),
+        (
+            "controller.gamma_bar=abc",
+            "--set controller.gamma_bar: Input should be a valid number, unable to parse string "
+            "as a number",
+        ),
+        (
+            "perception.segmenter=colr",
+            "--set perception.segmenter: Input should be 'ground_truth' or 'color'",
+        ),
+        (
+            "nosuchsvc.x=1",
+            "--set nosuchsvc: not a service of the stack (simulator, perception, mapper, cbf, "
+            "planner, controller, dashboard)",
+        ),
+        # the dashboard is not in this run's stack, but a setting the user gives is still checked
+        ("dashboard.port=0", "--set dashboard.port: Input should be greater than or equal to 1"),
+    ],
+)
+def test_semnav_run_refuses_a_bad_set_before_anything_starts(
+    item: str, reason: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(Run, "execute", _no_run)
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "corridor", "--set", item, "--out", str(out)])
+    assert exc.value.code == f"semnav run: {reason}"  # exit status 1
+    assert not out.exists()
+
+
+def test_semnav_run_names_the_scenario_files_setting_it_refuses(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(Run, "execute", _no_run)
+    f = tmp_path / "typo.toml"
+    f.write_text(
+        SMALL_SCENE
+        + "[settings.controller]\ngama_bar = 0.03\n[settings.mapper]\nvoxel_size = 0.0\n"
+    )
+    with pytest.raises(SystemExit) as exc:
+        main(["run", str(f), "--out", str(tmp_path / "out")])
+    assert exc.value.code == (
+        f"semnav run: {f}: settings.mapper.voxel_size: Input should be greater than 0; "
+        f"{f}: settings.controller.gama_bar: Extra inputs are not permitted"
+    )
+    # a --set of the same key wins over the scenario's, so the error is the --set's
+    with pytest.raises(SystemExit) as exc:
+        main(["run", str(f), "--out", str(tmp_path / "out"), "--set", "controller.gama_bar=1"])
+    assert "--set controller.gama_bar: Extra inputs are not permitted" in str(exc.value.code)
+
+
+def test_the_run_check_takes_the_settings_the_services_receive(tmp_path: Path) -> None:
+    """A colour row of a user class is valid with the scenario's class table, which the check
+    sees because it checks the merged settings (perception alone would refuse "sofa")."""
+    classes = tmp_path / "office.toml"
+    classes.write_text('[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 0.2]\n')
+    f = tmp_path / "office_scene.toml"
+    sofa = 'class = "sofa"\ncolor = [0.5, 0.2, 0.6]'
+    f.write_text(
+        SMALL_SCENE.replace('class = "cart"', sofa) + '[settings]\nclasses = "office.toml"\n'
+    )
+    args = build_parser().parse_args(
+        ["run", str(f), "--out", str(tmp_path / "out"), "--set", "perception.segmenter=color"]
+    )
+    run = Run(run_settings(args))
+    check_service_settings(run.settings, run.scenario, run.out)  # no error
+    with pytest.raises(
+        SetsError, match=r"^perception: color\.table\[0\]\.class_name: unknown object class 'sofa'"
+    ):
+        check_sets(
+            {"perception": {"color.table": [{"color": [0.5, 0.2, 0.6], "class_name": "sofa"}]}},
+            RUN_MODELS,
+        )
+    assert not (tmp_path / "out").exists()
+
+
+def _no_run(self: Run) -> dict[str, Any]:
+    raise AssertionError("the run started")

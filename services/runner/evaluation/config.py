@@ -9,16 +9,16 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from services.cbf.config import CbfSettings
-from services.controller.config import ControllerSettings
 from services.foundation.constraints import GammaBar
-from services.mapper.config import MapperSettings
-from services.perception.config import PerceptionSettings
-from services.planner.config import PlannerSettings
-from services.runner.config import ControllerKind, MapMode, PlannerMode
-from services.runtime import ServiceSets, SettingsError, build_settings
+from services.runner.config import (
+    EPISODE_MODELS,
+    ControllerKind,
+    MapMode,
+    PlannerMode,
+    check_sets,
+)
+from services.runtime import ServiceSets, SettingsError
 from services.scenes import FAMILIES
-from services.simulator.config import SimulatorSettings
 
 CONTROLLERS: dict[str, tuple[MapMode, ControllerKind]] = {
     "object-aware": ("semantic", "cbf"),
@@ -50,36 +50,6 @@ NOISE_FILE = Path(__file__).resolve().parents[3] / "compose" / "noise.toml"
 PresetSets = dict[str, dict[str, Any]]
 """service -> {dotted key: value}"""
 
-_SERVICE_MODELS: dict[str, type[BaseModel]] = {
-    "simulator": SimulatorSettings,
-    "perception": PerceptionSettings,
-    "mapper": MapperSettings,
-    "cbf": CbfSettings,
-    "planner": PlannerSettings,
-    "controller": ControllerSettings,
-}
-"""The settings model of each service of an episode's stack: what the noise presets and an
-evaluation's ``set`` are checked against before any episode runs."""
-
-
-def check_sets(sets: ServiceSets) -> ServiceSets:
-    """``sets`` if every service is one of an episode's stack and its model takes its values.
-
-    Raises:
-        ValueError: an unknown service, or a key or value its settings model refuses (named).
-    """
-    for svc, values in sets.items():
-        model = _SERVICE_MODELS.get(svc)
-        if model is None:
-            raise ValueError(
-                f"{svc!r} is not a service of an episode's stack ({', '.join(_SERVICE_MODELS)})"
-            )
-        try:
-            build_settings(model, extra=values)
-        except SettingsError as exc:
-            raise ValueError(f"{svc}: {exc}") from None
-    return sets
-
 
 def noise_presets(path: Path = NOISE_FILE) -> dict[str, PresetSets]:
     """Every preset of the noise file, each checked against the settings it sets.
@@ -97,10 +67,10 @@ def noise_presets(path: Path = NOISE_FILE) -> dict[str, PresetSets]:
         if not isinstance(services, dict):
             raise SettingsError(f"noise presets {path}: [{name}] must be a table")
         for svc, values in services.items():
-            if svc not in _SERVICE_MODELS or not isinstance(values, dict):
+            if svc not in EPISODE_MODELS or not isinstance(values, dict):
                 raise SettingsError(
                     f"noise presets {path}: [{name}].{svc}: not a table of "
-                    f"one of {', '.join(_SERVICE_MODELS)}"
+                    f"one of {', '.join(EPISODE_MODELS)}"
                 )
             nested: dict[str, Any] = {}
             for key, value in values.items():
@@ -110,7 +80,7 @@ def noise_presets(path: Path = NOISE_FILE) -> dict[str, PresetSets]:
                     node = node.setdefault(p, {})
                 node[leaf] = value
             try:
-                _SERVICE_MODELS[svc].model_validate(nested, strict=True)
+                EPISODE_MODELS[svc].model_validate(nested, strict=True)
             except ValidationError as exc:
                 first = exc.errors()[0]
                 where = ".".join(str(p) for p in first["loc"])
