@@ -16,6 +16,27 @@ ACTIONS = ("kill", "freeze", "resume", "restart", "delay")
 """What ``semnav ACTION SERVICE`` asks of the supervisor (POST /services/SERVICE/ACTION)."""
 
 
+ROW_KEYS = ("name", "state", "alive", "pid", "restarts")
+"""What every service row of the API has (``Supervisor.describe``)."""
+
+
+def error_lines(body: Any) -> list[str]:
+    """The lines of an API error answer.
+
+    Its ``detail``, or one ``parameter: message`` per error of a list (FastAPI's 422, e.g.
+    ``seconds: Input should be greater than 0``).
+    """
+    detail = body.get("detail", body) if isinstance(body, dict) else body
+    if not isinstance(detail, list) or not all(isinstance(e, dict) for e in detail):
+        return [str(detail)]
+    lines = []
+    for e in detail:
+        loc = [str(p) for p in e.get("loc", [])]
+        # loc starts with where the parameter was (query, path, body)
+        lines.append(f"{'.'.join(loc[1:]) or '.'.join(loc) or 'request'}: {e.get('msg', e)}")
+    return lines
+
+
 def _api(method: str, url: str) -> Any:
     """One request to the API, its JSON answer; SystemExit saying why when it fails."""
     import httpx
@@ -26,14 +47,33 @@ def _api(method: str, url: str) -> Any:
         raise SystemExit(
             f"semnav: cannot reach the supervisor at {url} ({exc}); is it up?"
         ) from None
+    try:
+        body = r.json()
+    except ValueError:
+        raise SystemExit(
+            f"semnav: {url} answered HTTP {r.status_code} without JSON; is that the "
+            "supervisor's API?"
+        ) from None
     if r.status_code >= 400:
-        raise SystemExit(f"semnav: {r.json().get('detail', r.text)}")
-    return r.json()
+        raise SystemExit("\n".join(f"semnav: {line}" for line in error_lines(body)))
+    return body
+
+
+def _rows(body: Any, url: str) -> list[dict[str, Any]]:
+    """``body`` if it is a list of service rows; SystemExit naming ``url`` if not."""
+    if not isinstance(body, list) or not all(
+        isinstance(r, dict) and all(k in r for k in ROW_KEYS) for r in body
+    ):
+        raise SystemExit(
+            f"semnav: {url} did not answer service rows; is that the supervisor's API?"
+        )
+    return body
 
 
 def cmd_status(args: argparse.Namespace) -> int:
     """Print one row per service (state, alive, pid, restarts, rate, rejected, last error)."""
-    rows = _api("GET", f"{args.api}/services")
+    url = f"{args.api}/services"
+    rows = _rows(_api("GET", url), url)
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
@@ -58,11 +98,11 @@ def cmd_action(args: argparse.Namespace) -> int:
     query = []
     if args.action == "delay":
         query.append(f"ms={args.ms}")
-    if args.action in ("freeze", "delay") and args.seconds:
-        query.append(f"seconds={args.seconds}")
+    if args.action in ("freeze", "delay") and args.seconds is not None:
+        query.append(f"seconds={args.seconds}")  # 0 too: the API refuses it, it is no "forever"
     if query:
         url += "?" + "&".join(query)
-    row = _api("POST", url)
+    row = _rows([_api("POST", url)], url)[0]
     print(f"{row['name']}: {row['state']} (pid {row['pid']}, restarts {row['restarts']})")
     return 0
 
