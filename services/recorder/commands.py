@@ -150,11 +150,18 @@ def _signals_set(event: threading.Event) -> Iterator[None]:
 
 def cmd_record(args: argparse.Namespace) -> int:
     """``semnav record``: the wire of a live stack into ``args.out``; its exit code."""
+    out = Path(args.out)
+    # refused before reaching the stack; the recorder's exclusive create still guards a race
+    if out.exists() and not args.overwrite:
+        raise SystemExit(f"semnav: {out} exists (--overwrite replaces it)")
     ns = args.namespace
     if args.connect:
         endpoints = [args.connect]
     else:
-        endpoints, found_ns = router_of(args.api or DEFAULT_API)
+        try:
+            endpoints, found_ns = router_of(args.api or DEFAULT_API)
+        except RecordingError as exc:
+            raise SystemExit(f"semnav: {exc}") from None
         ns = ns or found_ns
     kw: dict[str, Any] = {
         "viewer": not args.no_viewer,
@@ -169,7 +176,6 @@ def cmd_record(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise SystemExit(f"semnav: {exc}") from None
     stop = threading.Event()
-    out = Path(args.out)
     try:
         with _signals_set(stop):
             print(f"recording {', '.join(endpoints)} into {out}; Ctrl-C stops", file=sys.stderr)
