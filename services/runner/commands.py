@@ -94,7 +94,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from services.foundation.errors import ScenarioError
     from services.runner.checks import check_service_settings
     from services.runner.run import Run
-    from services.runtime import SettingsError
+    from services.runtime import SettingsError, validation_reason
 
     try:
         settings = run_settings(args)
@@ -104,7 +104,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         except SettingsError as exc:
             raise SystemExit(f"semnav run: {exc}") from None
         result = run.execute()
-    except (ScenarioError, ClassTableError, ValidationError) as exc:
+    except ValidationError as exc:
+        raise SystemExit(f"semnav run: {validation_reason(exc)}") from None
+    except (ScenarioError, ClassTableError) as exc:
         raise SystemExit(f"semnav: {exc}") from None
     except SnapshotHeaderError as exc:
         raise SystemExit(f"semnav: --resume-map: {exc}") from None

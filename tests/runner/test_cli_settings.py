@@ -162,5 +162,22 @@ def test_the_run_check_takes_the_settings_the_services_receive(tmp_path: Path) -
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize(
+    ("option", "reason"),
+    [
+        (["--gamma", "-1"], "gamma: Input should be greater than 0"),
+        (["--max-time", "0"], "max_time: Input should be greater than 0"),
+        (["--seed", "-1"], "seed: Input should be greater than or equal to 0"),
+    ],
+)
+def test_semnav_run_names_a_bad_option_in_one_line(
+    option: list[str], reason: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(Run, "execute", _no_run)
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "corridor", "--out", str(tmp_path / "out"), *option])
+    assert exc.value.code == f"semnav run: {reason}"
+
+
 def _no_run(self: Run) -> dict[str, Any]:
     raise AssertionError("the run started")
