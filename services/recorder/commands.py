@@ -68,8 +68,9 @@ def add_parsers(sub: Any) -> None:
         "--connect",
         default=None,
         metavar="EP",
-        help="replay into this router (default: start fresh perception, mapper, "
-        "cbf and controller with the recorded settings)",
+        help="replay into this router (default: start fresh perception, mapper, cbf, "
+        "the planner if the recorded controller followed its path, and the controller, "
+        "with the recorded settings)",
     )
     rp.add_argument("--keys", nargs="+", default=["sim/frame", "goal"], metavar="PATTERN")
     pace = rp.add_mutually_exclusive_group()
