@@ -20,6 +20,7 @@ from services.foundation.errors import ScenarioError
 from services.foundation.scenario import load_scenario, scenario_path
 from services.foundation.stack import StackError, load_stack
 from services.mapper.config import MapperSettings
+from services.runner.config import RUN_MODELS, SetsError, check_sets
 from services.runner.stack import map_identity
 from services.runtime import toml_value
 from services.simulator.config import SimulatorSettings
@@ -78,9 +79,35 @@ def up(args: argparse.Namespace) -> int:
         return 2
     sets += args.set  # the command line's own, last: above the scenario's
     sets += mapper_sets(args.stack, sets, args.resume_map)
+    refused = refused_settings(args.stack, sets)
+    if refused:
+        print(f"semnav up: {refused}", file=sys.stderr)
+        return 2
     for s in sets:
         argv += ["--set", s]
     return supervisor_main(argv)
+
+
+def refused_settings(stack_name: str, sets: list[str]) -> str | None:
+    """Why a service of the stack would refuse its settings at start, or None.
+
+    The stack file's ``set`` tables with ``sets`` (``SERVICE.KEY=VALUE``) applied are what
+    each service receives; every semnav service's is checked against its settings model
+    (:func:`services.runner.config.check_sets`), so that a bad field is refused here, named
+    ``service.field``, instead of a service that exits and is restarted forever. None
+    too for a stack or item the command cannot read (the supervisor then reports why).
+    """
+    try:
+        stack = load_stack(stack_name)
+        apply_overrides(stack, sets)
+    except (StackError, ValueError):
+        return None
+    received = {s.name: s.set for s in stack.services if s.name in RUN_MODELS}
+    try:
+        check_sets(received, RUN_MODELS)
+    except SetsError as exc:
+        return str(exc)
+    return None
 
 
 def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) -> list[str]:

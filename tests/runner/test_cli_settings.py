@@ -181,3 +181,24 @@ def test_semnav_run_names_a_bad_option_in_one_line(
 
 def _no_run(self: Run) -> dict[str, Any]:
     raise AssertionError("the run started")
+
+
+def test_semnav_up_refuses_a_setting_a_service_would_refuse_before_starting(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import services.runner.up as up
+
+    def no_supervisor(argv: list[str]) -> int:
+        raise AssertionError(f"the supervisor was started: {argv}")
+
+    monkeypatch.setattr(up, "supervisor_main", no_supervisor)
+    assert main(["up", "--no-goal", "--set", "controller.nosuch=1"]) == 2
+    assert (
+        capsys.readouterr().err == "semnav up: controller.nosuch: Extra inputs are not permitted\n"
+    )
+    f = tmp_path / "typo.toml"
+    f.write_text(SMALL_SCENE + "[settings.controller]\ngama_bar = 0.03\n")
+    assert main(["up", "--no-goal", "--scenario", str(f)]) == 2
+    assert "controller.gama_bar: Extra inputs are not permitted" in capsys.readouterr().err
+    # what the default stack and a shipped scenario give every service is taken
+    assert up.refused_settings("default", scenario_sets("default", "narrow_gap", None)) is None
