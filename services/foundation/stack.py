@@ -151,10 +151,10 @@ class Stack(_Strict):
         raise KeyError(name)
 
 
-def _format_errors(exc: ValidationError) -> str:
+def _format_errors(exc: ValidationError, prefix: str | None = None) -> str:
     out = []
     for err in exc.errors(include_url=False):
-        parts: list[str] = []
+        parts: list[str] = [] if prefix is None else [prefix]
         for p in err["loc"]:
             if isinstance(p, int):
                 parts[-1] = f"{parts[-1]}[{p}]" if parts else f"[{p}]"
@@ -186,6 +186,11 @@ def parse_stack(text: str, source: str = "<string>", base_dir: Path | None = Non
     defaults = data.pop("defaults", {})
     if not isinstance(defaults, dict):
         raise StackError(f"{source}: defaults: must be a table")
+    try:
+        # On its own, so that a bad default is named once, not in every service.
+        ServiceSpec.model_validate({"name": "defaults", **defaults})
+    except ValidationError as exc:
+        raise StackError(f"{source}: {_format_errors(exc, 'defaults')}") from None
     services = data.get("services", [])
     if isinstance(services, list):
         data["services"] = [{**defaults, **s} if isinstance(s, dict) else s for s in services]

@@ -89,3 +89,22 @@ def test_restart_policies() -> None:
     assert should_restart("on-failure", -9, False) and not should_restart("on-failure", 0, False)
     assert not should_restart("never", -9, False)
     assert not should_restart("always", -9, True)  # never while the stack is stopping
+
+
+@pytest.mark.parametrize(
+    ("defaults", "expected"),
+    [
+        ("backof_max = 5", "bad.toml: defaults.backof_max: Extra inputs are not permitted"),
+        (
+            'restart = "sometimes"',
+            "bad.toml: defaults.restart: Input should be 'never', 'on-failure' or 'always'",
+        ),
+        ("backoff_initial = -1", "bad.toml: defaults.backoff_initial: Input should be greater"),
+    ],
+)
+def test_a_bad_default_is_named_once_in_the_defaults_table(defaults: str, expected: str) -> None:
+    text = f'[defaults]\n{defaults}\n[[services]]\nname = "a"\n[[services]]\nname = "b"\n'
+    with pytest.raises(StackError) as err:
+        parse_stack(text, "bad.toml")
+    assert str(err.value).startswith(expected)
+    assert "services[" not in str(err.value)
