@@ -25,6 +25,8 @@ the line (syntax errors) or the field (``services[1].restart: ...``).
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
 import re
 import tomllib
 from pathlib import Path
@@ -33,6 +35,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from services.bus.config import RouterConfig
+from services.foundation.registry import SERVICES
 
 RestartPolicy = Literal["never", "on-failure", "always"]
 _NAME = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
@@ -203,14 +206,52 @@ def parse_stack(text: str, source: str = "<string>", base_dir: Path | None = Non
     return stack
 
 
+def runnable(module: str) -> bool:
+    """Whether ``python -m module`` finds something to run.
+
+    That is a module, or a package with a ``__main__``; only the module's parent
+    packages are imported to find out.
+    """
+    try:
+        spec = importlib.util.find_spec(module)
+    except (ImportError, ValueError):  # a parent package that is missing, or not one
+        return False
+    if spec is None:
+        return False
+    if spec.submodule_search_locations is None:
+        return True
+    main = importlib.machinery.PathFinder.find_spec(
+        f"{module}.__main__", list(spec.submodule_search_locations)
+    )
+    return main is not None
+
+
+def check_modules(stack: Stack, source: str) -> None:
+    """StackError naming the first service whose module ``python -m`` cannot run."""
+    for i, s in enumerate(stack.services):
+        if runnable(s.python_module):
+            continue
+        if s.module is None:
+            raise StackError(
+                f"{source}: services[{i}].name: no service {s.name!r} (semnav's services: "
+                f'{", ".join(SERVICES)}; another program needs its module = "...")'
+            )
+        raise StackError(f"{source}: services[{i}].module: no runnable module {s.module!r}")
+
+
 def load_stack(name_or_path: str) -> Stack:
-    """A shipped stack by name, or a stack file by path, validated."""
+    """A shipped stack by name, or a stack file by path, validated.
+
+    Beyond :func:`parse_stack`, every service's module must be one ``python -m`` can run.
+    """
     path = resolve_stack_path(name_or_path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise StackError(f"{path}: {exc.strerror}") from None
-    return parse_stack(text, str(path), path.parent)
+    stack = parse_stack(text, str(path), path.parent)
+    check_modules(stack, str(path))
+    return stack
 
 
 def backoff_delay(spec: ServiceSpec, consecutive_failures: int) -> float:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from services.foundation.stack import (
@@ -108,3 +110,30 @@ def test_a_bad_default_is_named_once_in_the_defaults_table(defaults: str, expect
         parse_stack(text, "bad.toml")
     assert str(err.value).startswith(expected)
     assert "services[" not in str(err.value)
+
+
+def test_a_service_without_a_runnable_module_is_refused_at_load(tmp_path: Path) -> None:
+    path = tmp_path / "typo.toml"
+    path.write_text('[[services]]\nname = "simulator"\n[[services]]\nname = "plannr"\n')
+    with pytest.raises(StackError) as err:
+        load_stack(str(path))
+    assert str(err.value).startswith(f"{path}: services[1].name: no service 'plannr'")
+    assert "perception, mapper, cbf, planner, controller, dashboard" in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "module",
+    ["services.plannr", "no_such_package.node", "services.foundation"],  # last: no __main__
+)
+def test_a_named_module_must_be_runnable(tmp_path: Path, module: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(f'[[services]]\nname = "ping"\nmodule = "{module}"\n')
+    with pytest.raises(StackError) as err:
+        load_stack(str(path))
+    assert str(err.value) == f"{path}: services[0].module: no runnable module {module!r}"
+
+
+def test_a_service_outside_the_registry_runs_its_module(tmp_path: Path) -> None:
+    path = tmp_path / "ping.toml"
+    path.write_text('[[services]]\nname = "ping"\nmodule = "services.ping"\n')
+    assert load_stack(str(path)).service("ping").python_module == "services.ping"
