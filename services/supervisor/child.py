@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -36,6 +37,29 @@ class Child:
     def pid(self) -> int | None:
         """The child's process id (None: not running)."""
         return self.proc.pid if self.proc is not None and self.proc.poll() is None else None
+
+    def row(self, alive: bool) -> dict[str, Any]:
+        """What the API shows of it; ``alive``: whether it holds its liveliness token."""
+        st = self.status.peek() if self.status is not None else None
+        return {
+            "name": self.spec.name,
+            "pid": self.pid,
+            "state": self.state,
+            "alive": alive,
+            "restarts": self.restarts,
+            "exit_code": self.exit_code,
+            "restart_policy": self.spec.restart,
+            "uptime": round(time.monotonic() - self.started_at, 3) if self.pid else None,
+            "last_status": None
+            if st is None
+            else {
+                "state": st.state,
+                "rate_hz": st.rate_hz,
+                "last_error": st.last_error,
+                "counters": st.counters,
+                "wall_time": st.wall_time,
+            },
+        }
 
 
 def set_value(v: Any) -> str:

@@ -142,31 +142,7 @@ class Supervisor:
     def describe(self) -> list[dict[str, Any]]:
         """What the API lists: one row per service."""
         with self._lock:
-            rows = []
-            for c in self.children.values():
-                st = c.status.peek() if c.status is not None else None
-                rows.append(
-                    {
-                        "name": c.spec.name,
-                        "pid": c.pid,
-                        "state": c.state,
-                        "alive": self._is_alive(c.spec.name),
-                        "restarts": c.restarts,
-                        "exit_code": c.exit_code,
-                        "restart_policy": c.spec.restart,
-                        "uptime": round(time.monotonic() - c.started_at, 3) if c.pid else None,
-                        "last_status": None
-                        if st is None
-                        else {
-                            "state": st.state,
-                            "rate_hz": st.rate_hz,
-                            "last_error": st.last_error,
-                            "counters": st.counters,
-                            "wall_time": st.wall_time,
-                        },
-                    }
-                )
-            return rows
+            return [c.row(self._is_alive(c.spec.name)) for c in self.children.values()]
 
     # -- process handling -----------------------------------------------------------------
     def command(self, spec: ServiceSpec) -> list[str]:
