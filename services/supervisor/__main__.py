@@ -105,11 +105,20 @@ def run_stack(stack: Stack, goal: Goal | None = None) -> int:
     """Run the stack and its HTTP API until SIGINT/SIGTERM; publish ``goal`` at start."""
     # Imported here, after the fork server started, so its preload overlaps these imports.
     from services.supervisor.api import ApiServer
-    from services.supervisor.node import Supervisor
+    from services.supervisor.node import StartError, Supervisor
 
     sup = Supervisor(stack, goal=goal)
     sup.install_signal_handlers()
-    api = ApiServer(sup, stack.api.host, stack.api.port)
+    api: ApiServer | None = None
+    try:
+        api = ApiServer(sup, stack.api.host, stack.api.port)
+        sup.open()
+    except StartError as exc:
+        if api is not None:
+            api.stop()
+        sup.shutdown()
+        print(f"semnav: {exc}", file=sys.stderr)
+        return 1
     api.start()
     names = [s.name for s in stack.services]
     where = ""
@@ -118,7 +127,7 @@ def run_stack(stack: Stack, goal: Goal | None = None) -> int:
         where = f"dashboard http://{d.get('host', '127.0.0.1')}:{d.get('port', 8080)}, "
     print(
         f"semnav: stack {stack.name!r} ({', '.join(names)}): {where}"
-        f"API http://{stack.api.host}:{stack.api.port}/services, "
+        f"API http://{stack.api.host}:{api.port}/services, "
         f"router {', '.join(stack.router.listen)}; Ctrl-C stops everything",
         flush=True,
     )
@@ -126,7 +135,7 @@ def run_stack(stack: Stack, goal: Goal | None = None) -> int:
         sup.run()
     finally:
         api.stop()
-    return 0
+    return 1 if api.failed else 0
 
 
 if __name__ == "__main__":

@@ -19,6 +19,10 @@ like a slow service (gauge ``delay_ms`` in its status; see ``services.bus.core``
 
 from __future__ import annotations
 
+import errno
+import logging
+import os
+import socket
 import threading
 from typing import Any
 
@@ -26,7 +30,9 @@ import uvicorn
 from fastapi import FastAPI, HTTPException, Query
 
 from schemas.keys import MAX_DELAY_MS, MAX_DELAY_SECONDS
-from services.supervisor.node import Supervisor
+from services.supervisor.node import StartError, Supervisor
+
+log = logging.getLogger("semnav.supervisor")
 
 
 def make_app(sup: Supervisor) -> FastAPI:
@@ -94,25 +100,65 @@ def make_app(sup: Supervisor) -> FastAPI:
 
 
 class ApiServer:
-    """uvicorn in a background thread (it skips signal handlers off the main thread)."""
+    """uvicorn in a background thread (it skips signal handlers off the main thread).
+
+    The port is bound when this is made, so that a port in use is a StartError before
+    any service starts rather than a log line of uvicorn's thread. Should the server
+    stop by itself later, it asks the supervisor to stop the stack (``failed``).
+    """
 
     def __init__(self, sup: Supervisor, host: str, port: int) -> None:
+        self.sup = sup
+        self.socket = _listen(host, port)
+        self.host = host
+        self.port: int = self.socket.getsockname()[1]
+        """The port it listens on (the OS's pick when asked for port 0)."""
+        self.failed = False
+        """Whether the server stopped without being asked to (the stack then stops)."""
+        self._stopping = False
         config = uvicorn.Config(
             make_app(sup),
             host=host,
-            port=port,
+            port=self.port,
             log_level="warning",
             access_log=False,
             lifespan="off",
         )
         self.server = uvicorn.Server(config)
-        self.thread = threading.Thread(target=self.server.run, name="api", daemon=True)
+        self.thread = threading.Thread(target=self._serve, name="api", daemon=True)
+
+    def _serve(self) -> None:
+        try:
+            self.server.run(sockets=[self.socket])
+        except Exception:
+            log.exception("the API server failed")
+        finally:
+            # uvicorn ends a failed start with SystemExit, which only ends this thread.
+            if not self._stopping:
+                self.failed = True
+                log.error("the API on %s:%d stopped; stopping the stack", self.host, self.port)
+                self.sup.request_stop()
 
     def start(self) -> None:
         """Serve the API in a background thread."""
         self.thread.start()
 
     def stop(self) -> None:
-        """Stop serving the API and wait for its thread."""
+        """Stop serving the API and wait for its thread; close its socket."""
+        self._stopping = True
         self.server.should_exit = True
-        self.thread.join(timeout=5.0)
+        if self.thread.is_alive():
+            self.thread.join(timeout=5.0)
+        self.socket.close()
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    """A TCP socket listening on ``host:port``; StartError naming them if it cannot."""
+    try:
+        family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][0]
+        return socket.create_server((host, port), family=family, backlog=2048)
+    except OSError as exc:
+        # create_server's message repeats the address; getaddrinfo's errno is its own.
+        reason = os.strerror(exc.errno) if exc.errno and exc.errno > 0 else exc.strerror
+        hint = " (--api-port picks another port)" if exc.errno == errno.EADDRINUSE else ""
+        raise StartError(f"cannot serve the API on {host}:{port}: {reason or exc}{hint}") from None

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import os
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -28,6 +29,16 @@ from services.supervisor.child import Child, set_value
 from services.supervisor.forked import ForkServer
 
 log = logging.getLogger("semnav.supervisor")
+
+
+class StartError(RuntimeError):
+    """The stack cannot start: one line naming what (API port, router endpoint) and why."""
+
+
+def _zenoh_reason(exc: Exception) -> str:
+    """A zenoh error's message on one line, without the Rust source locations."""
+    text = " ".join(str(exc).split())
+    return re.sub(r" at \S+\.rs:\d+\.?", "", text)
 
 
 class Supervisor:
@@ -212,14 +223,25 @@ class Supervisor:
         signal.signal(signal.SIGINT, on_signal)
         signal.signal(signal.SIGTERM, on_signal)
 
-    def start(self) -> None:
-        """Open the router and the supervisor's own bus, then start every service."""
+    def open(self) -> None:
+        """Start the fork server, open the router and the supervisor's own bus.
+
+        StartError when the router cannot listen (an endpoint's port is taken, a
+        security file cannot be read). ``start`` opens them unless this did.
+        """
+        import zenoh
+
         from services.bus.zenoh_bus import Router
 
+        if self.bus is not None:
+            return
         if self.stack.preload and self.python == sys.executable:
             self.forks = ForkServer(s.python_module for s in self.stack.services)
             self.forks.start()
-        self.router = Router(self.stack.router)
+        try:
+            self.router = Router(self.stack.router)
+        except zenoh.ZError as exc:
+            raise StartError(f"cannot open the router: {_zenoh_reason(exc)}") from None
         self.bus = open_bus(
             "supervisor",
             self.stack.router.client_config(self.stack.namespace),
@@ -229,6 +251,11 @@ class Supervisor:
             c.status = self.bus.latest(status_topic(c.spec.name))
             self._delay_pubs[c.spec.name] = self.bus.publisher(delay_topic(c.spec.name))
         self.bus.start()
+
+    def start(self) -> None:
+        """Open the router and the supervisor's own bus (``open``), then start every service."""
+        self.open()
+        assert self.bus is not None  # opened
         if self.goal is not None:
             self._goal_pub = self.bus.publisher(GOAL)
             sent = self._goal_pub.put(self.goal)
@@ -345,7 +372,8 @@ class Supervisor:
             for spec in reversed(self.stack.start_order()):
                 c = self.children[spec.name]
                 self._terminate(c)
-                log.info("stopped %s", spec.name)
+                if c.proc is not None:  # not for a start that ended before it
+                    log.info("stopped %s", spec.name)
         if self.bus is not None:
             self.bus.close()
             self.bus = None
