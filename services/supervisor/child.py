@@ -27,6 +27,9 @@ class Child:
     restarts: int = 0
     failures: int = 0
     started_at: float = 0.0
+    spawned_wall: float = 0.0
+    """Unix time just before its process started: a status stamped earlier is an
+    earlier process's."""
     restart_at: float | None = None
     resume_at: float | None = None
     exit_code: int | None = None
@@ -41,6 +44,8 @@ class Child:
     def row(self, alive: bool) -> dict[str, Any]:
         """What the API shows of it; ``alive``: whether it holds its liveliness token."""
         st = self.status.peek() if self.status is not None else None
+        if st is not None and st.wall_time < self.spawned_wall:
+            st = None  # the previous process's
         return {
             "name": self.spec.name,
             "pid": self.pid,

@@ -92,11 +92,18 @@ class Supervisor:
         return c, c.proc.pid
 
     def kill(self, name: str) -> None:
-        """SIGKILL a service (the restart policy then applies)."""
+        """SIGKILL a service and wait for it to go; the restart policy then applies."""
         with self._lock:
             c, pid = self._running(name)
             c.history.append(f"{time.time():.3f} kill")
             os.kill(pid, signal.SIGKILL)
+            assert c.proc is not None  # running
+            try:
+                rc = c.proc.wait(timeout=c.spec.stop_timeout)
+            except subprocess.TimeoutExpired:
+                log.warning("%s still runs %.1f s after SIGKILL", name, c.spec.stop_timeout)
+                return
+            self._on_exit(c, rc, time.monotonic())
 
     def freeze(self, name: str, seconds: float | None = None) -> None:
         """SIGSTOP a service, optionally resuming it after ``seconds``."""
@@ -174,6 +181,7 @@ class Supervisor:
 
     def _spawn(self, c: Child) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "SEMNAV_STACK_ID": self.stack_id}
+        c.spawned_wall = time.time()
         if self.forks is not None:
             c.proc = self.forks.spawn(c.spec.python_module, self.arguments(c.spec), env)
         else:
