@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -26,6 +27,9 @@ class Child:
     restarts: int = 0
     failures: int = 0
     started_at: float = 0.0
+    spawned_wall: float = 0.0
+    """Unix time just before its process started: a status stamped earlier is an
+    earlier process's."""
     restart_at: float | None = None
     resume_at: float | None = None
     exit_code: int | None = None
@@ -36,6 +40,31 @@ class Child:
     def pid(self) -> int | None:
         """The child's process id (None: not running)."""
         return self.proc.pid if self.proc is not None and self.proc.poll() is None else None
+
+    def row(self, alive: bool) -> dict[str, Any]:
+        """What the API shows of it; ``alive``: whether it holds its liveliness token."""
+        st = self.status.peek() if self.status is not None else None
+        if st is not None and st.wall_time < self.spawned_wall:
+            st = None  # the previous process's
+        return {
+            "name": self.spec.name,
+            "pid": self.pid,
+            "state": self.state,
+            "alive": alive,
+            "restarts": self.restarts,
+            "exit_code": self.exit_code,
+            "restart_policy": self.spec.restart,
+            "uptime": round(time.monotonic() - self.started_at, 3) if self.pid else None,
+            "last_status": None
+            if st is None
+            else {
+                "state": st.state,
+                "rate_hz": st.rate_hz,
+                "last_error": st.last_error,
+                "counters": st.counters,
+                "wall_time": st.wall_time,
+            },
+        }
 
 
 def set_value(v: Any) -> str:

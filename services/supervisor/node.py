@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import os
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -28,6 +29,16 @@ from services.supervisor.child import Child, set_value
 from services.supervisor.forked import ForkServer
 
 log = logging.getLogger("semnav.supervisor")
+
+
+class StartError(RuntimeError):
+    """The stack cannot start: one line naming what (API port, router endpoint) and why."""
+
+
+def _zenoh_reason(exc: Exception) -> str:
+    """A zenoh error's message on one line, without the Rust source locations."""
+    text = " ".join(str(exc).split())
+    return re.sub(r" at \S+\.rs:\d+\.?", "", text)
 
 
 class Supervisor:
@@ -81,11 +92,18 @@ class Supervisor:
         return c, c.proc.pid
 
     def kill(self, name: str) -> None:
-        """SIGKILL a service (the restart policy then applies)."""
+        """SIGKILL a service and wait for it to go; the restart policy then applies."""
         with self._lock:
             c, pid = self._running(name)
             c.history.append(f"{time.time():.3f} kill")
             os.kill(pid, signal.SIGKILL)
+            assert c.proc is not None  # running
+            try:
+                rc = c.proc.wait(timeout=c.spec.stop_timeout)
+            except subprocess.TimeoutExpired:
+                log.warning("%s still runs %.1f s after SIGKILL", name, c.spec.stop_timeout)
+                return
+            self._on_exit(c, rc, time.monotonic())
 
     def freeze(self, name: str, seconds: float | None = None) -> None:
         """SIGSTOP a service, optionally resuming it after ``seconds``."""
@@ -142,31 +160,7 @@ class Supervisor:
     def describe(self) -> list[dict[str, Any]]:
         """What the API lists: one row per service."""
         with self._lock:
-            rows = []
-            for c in self.children.values():
-                st = c.status.peek() if c.status is not None else None
-                rows.append(
-                    {
-                        "name": c.spec.name,
-                        "pid": c.pid,
-                        "state": c.state,
-                        "alive": self._is_alive(c.spec.name),
-                        "restarts": c.restarts,
-                        "exit_code": c.exit_code,
-                        "restart_policy": c.spec.restart,
-                        "uptime": round(time.monotonic() - c.started_at, 3) if c.pid else None,
-                        "last_status": None
-                        if st is None
-                        else {
-                            "state": st.state,
-                            "rate_hz": st.rate_hz,
-                            "last_error": st.last_error,
-                            "counters": st.counters,
-                            "wall_time": st.wall_time,
-                        },
-                    }
-                )
-            return rows
+            return [c.row(self._is_alive(c.spec.name)) for c in self.children.values()]
 
     # -- process handling -----------------------------------------------------------------
     def command(self, spec: ServiceSpec) -> list[str]:
@@ -187,6 +181,7 @@ class Supervisor:
 
     def _spawn(self, c: Child) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "SEMNAV_STACK_ID": self.stack_id}
+        c.spawned_wall = time.time()
         if self.forks is not None:
             c.proc = self.forks.spawn(c.spec.python_module, self.arguments(c.spec), env)
         else:
@@ -236,14 +231,25 @@ class Supervisor:
         signal.signal(signal.SIGINT, on_signal)
         signal.signal(signal.SIGTERM, on_signal)
 
-    def start(self) -> None:
-        """Open the router and the supervisor's own bus, then start every service."""
+    def open(self) -> None:
+        """Start the fork server, open the router and the supervisor's own bus.
+
+        StartError when the router cannot listen (an endpoint's port is taken, a
+        security file cannot be read). ``start`` opens them unless this did.
+        """
+        import zenoh
+
         from services.bus.zenoh_bus import Router
 
+        if self.bus is not None:
+            return
         if self.stack.preload and self.python == sys.executable:
             self.forks = ForkServer(s.python_module for s in self.stack.services)
             self.forks.start()
-        self.router = Router(self.stack.router)
+        try:
+            self.router = Router(self.stack.router)
+        except zenoh.ZError as exc:
+            raise StartError(f"cannot open the router: {_zenoh_reason(exc)}") from None
         self.bus = open_bus(
             "supervisor",
             self.stack.router.client_config(self.stack.namespace),
@@ -253,6 +259,11 @@ class Supervisor:
             c.status = self.bus.latest(status_topic(c.spec.name))
             self._delay_pubs[c.spec.name] = self.bus.publisher(delay_topic(c.spec.name))
         self.bus.start()
+
+    def start(self) -> None:
+        """Open the router and the supervisor's own bus (``open``), then start every service."""
+        self.open()
+        assert self.bus is not None  # opened
         if self.goal is not None:
             self._goal_pub = self.bus.publisher(GOAL)
             sent = self._goal_pub.put(self.goal)
@@ -369,7 +380,8 @@ class Supervisor:
             for spec in reversed(self.stack.start_order()):
                 c = self.children[spec.name]
                 self._terminate(c)
-                log.info("stopped %s", spec.name)
+                if c.proc is not None:  # not for a start that ended before it
+                    log.info("stopped %s", spec.name)
         if self.bus is not None:
             self.bus.close()
             self.bus = None
