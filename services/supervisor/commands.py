@@ -103,7 +103,7 @@ def cmd_action(args: argparse.Namespace) -> int:
     if query:
         url += "?" + "&".join(query)
     row = _rows([_api("POST", url)], url)[0]
-    print(f"{row['name']}: {row['state']} (pid {row['pid']}, restarts {row['restarts']})")
+    print(f"{row['name']}: {row['state']} (pid {row['pid'] or '-'}, restarts {row['restarts']})")
     return 0
 
 

@@ -22,6 +22,12 @@ class FakeSupervisor:
 
     def __init__(self) -> None:
         self.calls: list[tuple[Any, ...]] = []
+        self.pid: int | None = 42
+
+    def kill(self, name: str) -> None:
+        self._known(name)
+        self.calls.append(("kill", name))
+        self.pid = None  # dead, waiting out its restart backoff
 
     def freeze(self, name: str, seconds: float | None) -> None:
         self._known(name)
@@ -32,7 +38,9 @@ class FakeSupervisor:
         self.calls.append(("delay", name, ms, seconds))
 
     def describe(self) -> list[dict[str, Any]]:
-        return [{"name": "cbf", "state": "frozen", "alive": True, "pid": 42, "restarts": 0}]
+        state = "frozen" if self.pid is not None else "backoff"
+        alive = self.pid is not None
+        return [{"name": "cbf", "state": state, "alive": alive, "pid": self.pid, "restarts": 0}]
 
     def _known(self, name: str) -> None:
         if name != "cbf":
@@ -88,6 +96,15 @@ def test_a_freeze_for_n_seconds_and_an_unknown_service(
     with pytest.raises(SystemExit) as exc:
         main(["freeze", "nosuch", "--api", url])
     assert exc.value.code == "semnav: no service 'nosuch'"
+
+
+def test_a_killed_service_is_shown_without_a_pid(
+    api: tuple[FakeSupervisor, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    sup, url = api
+    assert main(["kill", "cbf", "--api", url]) == 0
+    assert sup.calls == [("kill", "cbf")]
+    assert capsys.readouterr().out == "cbf: backoff (pid -, restarts 0)\n"
 
 
 class _Other(BaseHTTPRequestHandler):
