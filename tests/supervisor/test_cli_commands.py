@@ -119,7 +119,7 @@ class _Other(BaseHTTPRequestHandler):
         self.wfile.write(self.body)
 
     def log_message(self, *_: Any) -> None:
-        pass
+        """No request log on stderr."""
 
 
 @pytest.fixture
