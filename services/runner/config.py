@@ -182,7 +182,7 @@ class RunSettings(BaseModel):
     settings.classes, else the shipped table"""
     set: RunSets = Field(default_factory=dict)
     """extra per-service settings: {service: {key: value}}; ``semnav run`` checks them, with the
-    scenario's, before the stack starts (``services.runner.commands.check_service_settings``)"""
+    scenario's, before the stack starts (``services.runner.checks.check_service_settings``)"""
     faults: list[FaultSpec] = Field(default_factory=list)
     """faults to inject, by sim time (see FaultSpec)"""
     progress: ProgressSettings = Field(default_factory=ProgressSettings)
