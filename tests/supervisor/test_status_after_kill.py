@@ -29,7 +29,11 @@ restart = "never"
 
 
 class Sleepers(Supervisor):
-    """Every service is a process that sleeps until it is signalled."""
+    """Every service is a process that does nothing until it is signalled.
+
+    It sleeps, not waits for a signal, so that one a crashed test left behind still ends
+    (600 s); no test waits on it.
+    """
 
     def command(self, spec: ServiceSpec) -> list[str]:
         return [sys.executable, "-c", "import time; time.sleep(600)"]
