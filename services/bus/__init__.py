@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 from services.bus.config import DEFAULT_ENDPOINT, BusConfig
-from services.bus.core import Bus
+from services.bus.core import Bus, latched_order
 from services.bus.fake import FakeBus, FakeHub
 from services.bus.liveliness import LivelinessView
 from services.bus.mailbox import Latest, Queue, Wakeup
@@ -35,5 +35,6 @@ __all__ = [
     "Queue",
     "StatusReporter",
     "Wakeup",
+    "latched_order",
     "open_bus",
 ]

@@ -48,6 +48,14 @@ M = TypeVar("M", bound=Message)
 log = logging.getLogger("semnav.bus")
 
 
+def latched_order(msg: Message) -> tuple[float, str, int]:
+    """Which of two messages on a latched key is the newer: the greater of these.
+
+    Header ``wall_time`` (s, Unix), then ``source`` and ``seq`` to break ties.
+    """
+    return (msg.wall_time, msg.source, msg.seq)
+
+
 class _DelayInbox(Mailbox[SettingsUpdate]):
     """Applies each delay request as it arrives (in the transport's thread)."""
 
@@ -76,6 +84,9 @@ class Bus(abc.ABC):
         self._scopes: list[list[Callable[[], None]]] = []
         self._unscoped = False
         self._scope_lock = threading.Lock()
+        self._capture = threading.local()
+        """``owned``: where this thread's declarations register their undeclare instead of
+        the innermost scope (a publisher collecting its own, :meth:`publisher`)."""
         self.run_id: str | None = None
         """The run this service's state belongs to (the newest Reset/1's ``run_id``)."""
 
@@ -99,6 +110,10 @@ class Bus(abc.ABC):
 
     def _own(self, undeclare: Callable[[], None]) -> None:
         """Register how to undeclare an entity just declared, in the innermost scope."""
+        captured: list[Callable[[], None]] | None = getattr(self._capture, "owned", None)
+        if captured is not None:
+            captured.append(undeclare)
+            return
         with self._scope_lock:
             if self._scopes and not self._unscoped:
                 self._scopes[-1].append(undeclare)
@@ -134,12 +149,23 @@ class Bus(abc.ABC):
 
     # -- typed API ----------------------------------------------------------------------
     def publisher(self, topic: Topic[M]) -> Publisher[M]:
-        """A publisher of ``topic`` (a constant of ``schemas.keys`` such as ``SIM_FRAME``)."""
+        """A publisher of ``topic`` (a constant of ``schemas.keys`` such as ``SIM_FRAME``).
+
+        It is undeclared by :meth:`Publisher.close`, at the end of the scope it was made
+        in, or when the bus closes, whichever comes first.
+        """
         suffix, model = checked(topic)
-        sink = self._declare_publisher(
-            self.keys.key(suffix), latched=topic.latched or suffix in LATCHED
-        )
-        return Publisher(self, suffix, model, sink)
+        owned: list[Callable[[], None]] = []
+        self._capture.owned = owned
+        try:
+            sink = self._declare_publisher(
+                self.keys.key(suffix), latched=topic.latched or suffix in LATCHED
+            )
+        finally:
+            self._capture.owned = None
+        pub = Publisher(self, suffix, model, sink, owned)
+        self._own(pub.close)
+        return pub
 
     def subscribe(self, topic: Topic[M], mailbox: Mailbox[M]) -> Mailbox[M]:
         """Decode every payload on ``topic`` (its suffix may end in ``*``) into ``mailbox``.
@@ -167,7 +193,7 @@ class Bus(abc.ABC):
                 status.reject(topic, f"{type(exc).__name__}")
                 return
             if latched:
-                order = (msg.wall_time, msg.source, msg.seq)
+                order = latched_order(msg)
                 with newest_lock:
                     if newest and order <= newest[0]:
                         status.count(f"latched_older.{topic}")

@@ -23,11 +23,20 @@ RawSink = Callable[[bytes | bytearray], None]
 class Publisher(Generic[M]):
     """Publishes one model on one key, stamping seq, wall_time and source."""
 
-    def __init__(self, bus: Bus, suffix: str, model: type[M], sink: RawSink) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        suffix: str,
+        model: type[M],
+        sink: RawSink,
+        undeclare: list[Callable[[], None]] | None = None,
+    ) -> None:
         self._bus = bus
         self.suffix = suffix
         self.model = model
         self._sink = sink
+        self._undeclare = undeclare or []
+        self._closed = False
         self._seq = 0
         self._lock = threading.Lock()
         self._buffer = bytearray()
@@ -42,6 +51,8 @@ class Publisher(Generic[M]):
                 f"{self.suffix} carries {self.model.__name__}, got {type(msg).__name__}"
             )
         with self._lock:
+            if self._closed:
+                raise RuntimeError(f"{self.suffix}: the publisher is closed")
             seq = self._seq
             self._seq += 1
         if self._bus.delay.hold() > 0.0:
@@ -61,6 +72,17 @@ class Publisher(Generic[M]):
             self.last_bytes = len(self._buffer)
         self._bus.status.count("published")
         return stamped
+
+    def close(self) -> None:
+        """Undeclare it: a latched publisher's last message is no longer served.
+
+        Idempotent; a ``put`` after it raises RuntimeError.
+        """
+        with self._lock:
+            undeclare, self._undeclare = self._undeclare, []
+            self._closed = True
+        for u in reversed(undeclare):
+            u()
 
     @property
     def next_seq(self) -> int:

@@ -21,12 +21,13 @@ import time
 import uuid
 from typing import Any
 
-from schemas.keys import GOAL, MAX_DELAY_MS, MAX_DELAY_SECONDS, delay_topic, status_topic
+from schemas.keys import MAX_DELAY_MS, MAX_DELAY_SECONDS, delay_topic, status_topic
 from schemas.messages import Goal, SettingsUpdate
 from services.bus import Bus, LivelinessView, Publisher, open_bus
 from services.foundation.stack import ServiceSpec, Stack, backoff_delay, should_restart
 from services.supervisor.child import Child, set_value
 from services.supervisor.forked import ForkServer
+from services.supervisor.goal import StartGoal
 
 log = logging.getLogger("semnav.supervisor")
 
@@ -51,9 +52,9 @@ class Supervisor:
         self.python = python
         self.goal = goal
         """Published once on the latched ``goal`` key when the bus opens (``semnav up``
-        sends the scenario's goal); the supervisor's publisher keeps serving it to any
-        controller that starts later, until a newer goal (a click) supersedes it."""
-        self._goal_pub: Publisher[Goal] | None = None
+        sends the scenario's goal) and served to any service that starts later, until a
+        newer goal (a click) supersedes it (``services.supervisor.goal``)."""
+        self.start_goal: StartGoal | None = None
         self.children = {s.name: Child(s) for s in stack.services}
         self._events: queue.Queue[tuple[str, Any]] = queue.Queue()
         self._lock = threading.RLock()
@@ -265,8 +266,8 @@ class Supervisor:
         self.open()
         assert self.bus is not None  # opened
         if self.goal is not None:
-            self._goal_pub = self.bus.publisher(GOAL)
-            sent = self._goal_pub.put(self.goal)
+            self.start_goal = StartGoal(self.bus, self.goal)
+            sent = self.start_goal.sent
             log.info(
                 "goal (%.2f, %.2f), tolerance %.2f m, sent (latched)",
                 sent.x,
@@ -330,8 +331,10 @@ class Supervisor:
         return True
 
     def tick(self) -> None:
-        """One pass of supervision: reap, restart, resume, refresh states."""
+        """One pass of supervision: reap, restart, resume, refresh states, the goal."""
         now = time.monotonic()
+        if self.start_goal is not None:
+            self.start_goal.check()
         with self._lock:
             for c in self.children.values():
                 if c.proc is not None and c.state not in ("stopped", "exited", "failed", "backoff"):

@@ -68,3 +68,29 @@ def test_the_supervisor_serves_the_start_goal_to_a_controller_that_comes_later()
         sup.request_stop()
         thread.join(30.0)
     assert not thread.is_alive()
+
+
+def test_the_supervisors_loop_withdraws_the_start_goal_a_click_superseded() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    stack = Stack(
+        name="t", router=RouterSpec(listen=[endpoint]), api=ApiSpec(port=free_port()), services=[]
+    )
+    sup = Supervisor(stack, goal=Goal(x=6.0, y=0.5, tolerance=0.2))
+    thread = threading.Thread(target=sup.run, daemon=True)
+    thread.start()
+    cli = None
+    try:
+        assert sup.ready.wait(30.0)
+        start = sup.start_goal
+        assert start is not None and start.served
+        cli = open_bus("dashboard", BusConfig(connect=[endpoint]))
+        cli.publisher(GOAL).put(Goal(x=1.0, y=-1.0))
+        wait_for(lambda: not start.served, 10.0, "the supervisor to withdraw the start goal")
+        assert start.superseded_by is not None
+        assert (start.superseded_by.x, start.superseded_by.source) == (1.0, "dashboard")
+    finally:
+        if cli is not None:
+            cli.close()
+        sup.request_stop()
+        thread.join(30.0)
+    assert not thread.is_alive()
