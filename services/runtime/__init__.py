@@ -25,7 +25,7 @@ from pydantic import ValidationError
 from services.bus import BusConfig, open_bus
 from services.bus.config import BusConfigError, read_password
 from services.runtime.node import LiveNode, Node, ReactiveNode, serve, start_node
-from services.runtime.reset import Resettable, RunFn
+from services.runtime.reset import RESET_ENV, Resettable, RunFn, handed_over
 from services.runtime.settings import (
     LiveSettings,
     S,
@@ -41,6 +41,7 @@ from services.runtime.settings import (
 )
 
 __all__ = [
+    "RESET_ENV",
     "LiveNode",
     "LiveSettings",
     "Node",
@@ -51,6 +52,7 @@ __all__ = [
     "argument_parser",
     "build_settings",
     "bus_config",
+    "handed_over",
     "parse_sets",
     "parse_value",
     "serve",
@@ -184,6 +186,7 @@ def service_main(
     watch_parent(stop)
     with open_bus(name, config) as bus:
         log.info("up (namespace %s, connect %s)", config.namespace, config.connect)
-        Resettable(bus, run, build, settings, stop).serve()
+        inherited = os.environ.pop(RESET_ENV, None)
+        Resettable(bus, run, build, settings, stop, inherited).serve()
     log.info("stopped")
     return 0

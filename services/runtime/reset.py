@@ -19,6 +19,16 @@ look-up tables), so a reset service behaves exactly as a freshly started one. A 
 whose settings do not validate (or whose node cannot start, e.g. a scenario file that
 is not there) is refused (``reset_rejected``, the reason in ``last_error``) and the
 service comes back with the settings it had.
+
+A process that the supervisor starts again after the stack was reset (a crash, a kill,
+``semnav restart``) starts as of the newest reset: the supervisor hands it over in the
+environment (:data:`RESET_ENV`, the Reset/1 as JSON with this service's settings only),
+and the process applies it before its first node exactly as it would have applied it
+on the wire (settings, ``run_id``, ``SEMNAV_STACK_ID``). Without that, a service that
+crashed in the middle of an evaluation episode, or after a scenario was loaded from the
+dashboard, came back with the stack file's settings while the rest of the stack ran the
+reset's; a restarted mapper now restores the map of the run it belongs to. A hand-over
+that does not parse is refused like a reset (``reset_rejected``).
 """
 
 from __future__ import annotations
@@ -29,7 +39,7 @@ import threading
 from collections.abc import Callable, Mapping
 from typing import Any, Generic, TypeVar
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
 from schemas.keys import RESET
 from schemas.messages import Reset
@@ -42,6 +52,18 @@ BuildFn = Callable[[Mapping[str, Any], bool], S]
 """``build(settings, from_defaults)``: a node's settings after a reset."""
 
 log = logging.getLogger("semnav.runtime")
+
+RESET_ENV = "SEMNAV_RESET"
+"""Environment variable of a restarted service: the Reset/1 (JSON) it starts as of."""
+
+
+def handed_over(reset: Reset, service: str) -> str:
+    """What :data:`RESET_ENV` holds for ``service`` restarted after ``reset``.
+
+    The reset with only ``service``'s settings (its run id and ``from_defaults`` kept).
+    """
+    own = {service: reset.settings[service]} if service in reset.settings else {}
+    return reset.model_copy(update={"settings": own}).model_dump_json()
 
 
 class ResetInbox(Mailbox[Reset]):
@@ -83,9 +105,17 @@ class Resettable(Generic[S]):
     """Runs a service's node until ``stop``, restarting it fresh on every Reset/1."""
 
     def __init__(
-        self, bus: Bus, run: RunFn[S], build: BuildFn[S], settings: S, stop: threading.Event
+        self,
+        bus: Bus,
+        run: RunFn[S],
+        build: BuildFn[S],
+        settings: S,
+        stop: threading.Event,
+        inherited: str | None = None,
     ) -> None:
+        """``inherited``: the :data:`RESET_ENV` the process was started with, if any."""
         self.bus = bus
+        self.inherited = inherited
         self.run = run
         self.build = build
         self.settings = settings
@@ -103,6 +133,14 @@ class Resettable(Generic[S]):
         """Run node after node until ``stop`` is set or a node returns by itself."""
         current = self.settings
         fallback: S | None = None  # the settings to come back with if this node fails
+        if self.inherited:
+            try:
+                taken = Reset.model_validate_json(self.inherited)
+            except ValidationError as exc:
+                self.bus.status.refuse("reset", f"{RESET_ENV}: {exc.errors()[0]['msg']}")
+            else:
+                fallback = current
+                current = self._apply(taken, current)
         while not self.stop.is_set():
             node_stop = threading.Event()
             self.inbox.arm(node_stop)

@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from schemas.messages import ServiceStatus
 from services.bus import Latest
-from services.foundation.stack import ServiceSpec
+from services.foundation.stack import ServiceSpec, Stack
 from services.runtime import toml_value
 from services.supervisor.forked import ServiceProcess
 
@@ -63,8 +63,22 @@ class Child:
                 "last_error": st.last_error,
                 "counters": st.counters,
                 "wall_time": st.wall_time,
+                "run_id": st.run_id,
             },
         }
+
+
+def service_arguments(stack: Stack, spec: ServiceSpec) -> list[str]:
+    """The arguments of ``python -m <module>`` for ``spec`` (namespace, router, settings)."""
+    cmd = ["--namespace", stack.namespace]
+    for ep in stack.router.client_endpoints():
+        cmd += ["--connect", ep]
+    cmd += stack.router.client_args()  # credentials: names of files, no secrets
+    if spec.config:
+        cmd += ["--config", str(stack.base_dir / spec.config)]
+    for k, v in spec.set.items():
+        cmd += ["--set", f"{k}={set_value(v)}"]
+    return cmd + list(spec.args)
 
 
 def set_value(v: Any) -> str:

@@ -21,11 +21,12 @@ import time
 import uuid
 from typing import Any
 
-from schemas.keys import MAX_DELAY_MS, MAX_DELAY_SECONDS, delay_topic, status_topic
-from schemas.messages import Goal, SettingsUpdate
-from services.bus import Bus, LivelinessView, Publisher, open_bus
+from schemas.keys import MAX_DELAY_MS, MAX_DELAY_SECONDS, RESET, delay_topic, status_topic
+from schemas.messages import Goal, Reset, SettingsUpdate
+from services.bus import Bus, Latest, LivelinessView, Publisher, open_bus
 from services.foundation.stack import ServiceSpec, Stack, backoff_delay, should_restart
-from services.supervisor.child import Child, set_value
+from services.runtime import RESET_ENV, handed_over
+from services.supervisor.child import Child, service_arguments
 from services.supervisor.forked import ForkServer
 from services.supervisor.goal import StartGoal
 
@@ -69,6 +70,8 @@ class Supervisor:
         self.bus: Bus | None = None
         self.alive: LivelinessView | None = None
         self._delay_pubs: dict[str, Publisher[SettingsUpdate]] = {}
+        self._resets: Latest[Reset] | None = None
+        """The newest Reset/1 on the stack's bus (what a restarted service starts as of)."""
         self.forks: ForkServer | None = None
         """The fork server services start from (``services.supervisor.forked``); None:
         every service is spawned with ``python -m`` (``preload = false``, or another
@@ -166,25 +169,25 @@ class Supervisor:
     # -- process handling -----------------------------------------------------------------
     def command(self, spec: ServiceSpec) -> list[str]:
         """The command line that starts service ``spec`` (module, namespace, router, settings)."""
-        return [self.python, "-m", spec.python_module, *self.arguments(spec)]
+        return [self.python, "-m", spec.python_module, *service_arguments(self.stack, spec)]
 
-    def arguments(self, spec: ServiceSpec) -> list[str]:
-        """The arguments of ``python -m <module>`` for ``spec`` (namespace, router, settings)."""
-        cmd = ["--namespace", self.stack.namespace]
-        for ep in self.stack.router.client_endpoints():
-            cmd += ["--connect", ep]
-        cmd += self.stack.router.client_args()  # credentials: names of files, no secrets
-        if spec.config:
-            cmd += ["--config", str(self.stack.base_dir / spec.config)]
-        for k, v in spec.set.items():
-            cmd += ["--set", f"{k}={set_value(v)}"]
-        return cmd + list(spec.args)
+    def environment(self, name: str) -> dict[str, str]:
+        """The environment service ``name`` starts with: the stack's id, the newest reset.
+
+        After a Reset/1 a service started again starts as of it (``services.runtime.reset``).
+        """
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "SEMNAV_STACK_ID": self.stack_id}
+        reset = self._resets.peek() if self._resets is not None else None
+        if reset is not None:
+            env[RESET_ENV] = handed_over(reset, name)
+        return env
 
     def _spawn(self, c: Child) -> None:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", "SEMNAV_STACK_ID": self.stack_id}
+        env = self.environment(c.spec.name)
         c.spawned_wall = time.time()
         if self.forks is not None:
-            c.proc = self.forks.spawn(c.spec.python_module, self.arguments(c.spec), env)
+            args = service_arguments(self.stack, c.spec)
+            c.proc = self.forks.spawn(c.spec.python_module, args, env)
         else:
             c.proc = subprocess.Popen(self.command(c.spec), env=env, start_new_session=True)
         c.state = "starting"
@@ -256,6 +259,7 @@ class Supervisor:
             self.stack.router.client_config(self.stack.namespace),
         )
         self.alive = self.bus.liveliness()
+        self._resets = self.bus.latest(RESET)
         for c in self.children.values():
             c.status = self.bus.latest(status_topic(c.spec.name))
             self._delay_pubs[c.spec.name] = self.bus.publisher(delay_topic(c.spec.name))

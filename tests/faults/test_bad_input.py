@@ -66,7 +66,8 @@ SUBSCRIPTIONS: dict[str, set[str]] = {
     "cbf": {"mapper/objects", "settings/cbf"},
     "planner": {"cbf/grid", "perception/pose", "goal", "controller/cmd_vel", "settings/planner"},
     "controller": {"perception/pose", "cbf/grid", "goal", "planner/path", "settings/controller"},
-    "supervisor": {f"status/{s}" for s in PIPELINE},
+    # the newest reset: what a service it starts again starts as of
+    "supervisor": {f"status/{s}" for s in PIPELINE} | {"reset"},
 }
 """Keys each process of the stack decodes (besides its own diag/delay key)."""
 if DELAY_SUFFIX:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import threading
 from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any
 
 import pytest
@@ -13,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from schemas.keys import CMD_VEL, GOAL, POSE, RESET, status_topic
 from schemas.messages import Goal, PoseEstimate, Reset, ServiceStatus, VelocityCommand
 from services.bus import Bus, FakeBus, FakeHub, Queue
-from services.runtime import build_settings, serve
+from services.runtime import build_settings, handed_over, serve
 from services.runtime.reset import Resettable
 from tests.schemas.samples import velocity_command
 from tests.util import wait_for
@@ -85,7 +86,7 @@ class _Node:
 class _Stack:
     """A resettable ``_Node`` service in a thread on a fake hub, and a peer."""
 
-    def __init__(self, fail_label: str | None = None) -> None:
+    def __init__(self, fail_label: str | None = None, inherited: str | None = None) -> None:
         self.hub = FakeHub()
         self.bus = FakeBus("node", self.hub)
         self.peer = FakeBus("peer", self.hub)
@@ -109,10 +110,11 @@ class _Stack:
         def build(extra: Mapping[str, Any], from_defaults: bool) -> _Settings:
             return build_settings(_Settings, None, [] if from_defaults else ["gain=2.0"], extra)
 
-        self.service = Resettable(self.bus, run, build, build({}, False), self.stop)
+        self.service = Resettable(self.bus, run, build, build({}, False), self.stop, inherited)
         self.thread = threading.Thread(target=self.service.serve, daemon=True)
 
     def command_for(self, x: float) -> VelocityCommand:
+        wait_for(lambda: self.nodes, 10.0, "the first node")  # subscribed: the pose is not lost
         self.poses.put(_pose(x))
         return wait_for(self.cmds.take, 10.0, f"the command for pose {x}")
 
@@ -123,8 +125,11 @@ class _Stack:
 
 @pytest.fixture
 def stack() -> Iterator[_Stack]:
+    yield from _running(_Stack(fail_label="broken"))
+
+
+def _running(s: _Stack) -> Iterator[_Stack]:
     old = os.environ.get("SEMNAV_STACK_ID")
-    s = _Stack(fail_label="broken")
     s.thread.start()
     yield s
     s.stop.set()
@@ -203,3 +208,62 @@ def test_stop_ends_the_service_without_a_reset(stack: _Stack) -> None:
     stack.thread.join(10.0)
     assert not stack.thread.is_alive()
     assert len(stack.nodes) == 1
+
+
+@contextmanager
+def _restarted(inherited: str) -> Iterator[_Stack]:
+    """A process started again by the supervisor, handed ``inherited`` (RESET_ENV)."""
+    yield from _running(_Stack(fail_label="broken", inherited=inherited))
+
+
+def _handed(run_id: str, from_defaults: bool = False, **values: Any) -> str:
+    reset = Reset(
+        run_id=run_id, settings={"node": values, "other": {"x": 1}}, from_defaults=from_defaults
+    )
+    return handed_over(reset, "node")
+
+
+def test_the_hand_over_holds_the_services_own_settings_only() -> None:
+    got = Reset.model_validate_json(_handed("ep-3", True, gain=0.5))
+    assert (got.run_id, got.settings, got.from_defaults) == ("ep-3", {"node": {"gain": 0.5}}, True)
+    bare = Reset(run_id="ep-4", settings={"other": {"x": 1}})
+    assert Reset.model_validate_json(handed_over(bare, "node")).settings == {}
+
+
+def test_a_restarted_process_starts_as_of_the_reset_it_was_handed() -> None:
+    with _restarted(_handed("ep-3", gain=0.5, label="episode")) as s:
+        status = _status_of(s, "ep-3")  # its very first node belongs to the episode
+        assert status.counters["resets"] == 1
+        assert os.environ["SEMNAV_STACK_ID"] == "ep-3"  # the mapper restores that run's map
+        assert s.command_for(2.0).vx == 1.0  # gain 0.5, not the start's 2.0
+        assert s.seen == [("episode", 2.0)] and len(s.nodes) == 1
+        s.reset("ep-4")  # the next reset as for any process
+        _status_of(s, "ep-4")
+        assert s.command_for(1.0).vx == 2.0
+
+
+def test_a_hand_over_from_defaults_drops_the_start_overrides() -> None:
+    with _restarted(_handed("ep-3", from_defaults=True, label="episode")) as s:
+        _status_of(s, "ep-3")
+        assert s.command_for(3.0).vx == 3.0  # default gain 1.0, --set's 2.0 dropped
+
+
+@pytest.mark.parametrize(
+    ("inherited", "reason"),
+    [("{not json", "SEMNAV_RESET: Invalid JSON"), (_handed("ep-3", gain=-1.0), "gain")],
+)
+def test_a_bad_hand_over_is_refused_and_the_process_starts_with_its_start_settings(
+    inherited: str, reason: str
+) -> None:
+    with _restarted(inherited) as s:
+        assert s.command_for(1.0).vx == 2.0
+        assert s.bus.status.get("reset_rejected") == 1
+        assert reason in (s.bus.status.last_error or "")
+        assert s.bus.run_id is None
+
+
+def test_a_hand_over_whose_node_cannot_start_falls_back_to_the_start_settings() -> None:
+    with _restarted(_handed("ep-3", label="broken")) as s:
+        wait_for(lambda: s.bus.status.get("reset_rejected") == 1, 10.0, "the refusal")
+        assert "did not start" in (s.bus.status.last_error or "")
+        assert s.command_for(1.0).vx == 2.0

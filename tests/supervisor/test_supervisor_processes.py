@@ -11,6 +11,9 @@ from typing import Any
 import httpx
 import pytest
 
+from schemas.keys import RESET
+from schemas.messages import Reset
+from services.bus import BusConfig, open_bus
 from tests.conftest import Procs
 from tests.util import free_port, ping_stack, stack_ready, wait_for
 
@@ -165,3 +168,38 @@ def test_a_service_that_dies_during_start_up_is_reported_as_exited(
     assert "did not become ready" not in text
     os.kill(sup.pid, signal.SIGINT)
     assert sup.wait(timeout=30.0) == 0
+
+
+def test_a_service_started_again_after_a_reset_starts_as_of_it(stack: tuple[Any, Api]) -> None:
+    _, api = stack
+    health = api.get("/health")
+    bus = open_bus("test", BusConfig(connect=health["router"], namespace=health["namespace"]))
+    try:
+        bus.publisher(RESET).put(
+            Reset(run_id="ep-1", settings={"simulator": {"scenario": "narrow_gap"}})
+        )
+
+        def run_of(name: str) -> str | None:
+            st = api.service(name)["last_status"]
+            return None if st is None else st["run_id"]
+
+        wait_for(lambda: run_of("simulator") == "ep-1", 30.0, "the simulator's reset")
+        wait_for(lambda: run_of("ping") == "ep-1", 30.0, "ping's reset")
+        # a crash: the restart policy starts it again, in the episode, not the stack's
+        first = api.service("simulator")["pid"]
+        assert api.post("/services/simulator/kill").status_code == 200
+        wait_for(
+            lambda: (
+                (r := api.service("simulator"))["pid"] not in (None, first)
+                and r["last_status"] is not None
+            ),
+            30.0,
+            "the new simulator's first status",
+        )
+        assert run_of("simulator") == "ep-1"
+        # and so does a restart asked for
+        assert api.post("/services/ping/restart").status_code == 200
+        wait_for(lambda: api.service("ping")["last_status"] is not None, 30.0, "ping's status")
+        assert run_of("ping") == "ep-1"
+    finally:
+        bus.close()
