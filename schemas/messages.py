@@ -519,8 +519,15 @@ class Path(Message):
 # --- every service ---------------------------------------------------------------------
 
 
+STATUS_PERIOD = 1.0
+"""s between two ServiceStatus heartbeats of a service."""
+STATUS_STALE_AFTER = 3.0
+"""s after which a service's newest status is stale (three heartbeats missed): a frozen,
+stopped or GIL-starved process, or a lost route; its rate and counters are old news."""
+
+
 class ServiceStatus(Message):
-    """1 Hz heartbeat of a service."""
+    """1 Hz heartbeat of a service (every ``STATUS_PERIOD``)."""
 
     SCHEMA: ClassVar[str] = "ServiceStatus/1"
 

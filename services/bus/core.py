@@ -35,7 +35,13 @@ from schemas.keys import (
     delay_topic,
     status_topic,
 )
-from schemas.messages import Message, ObjectLibrary, ServiceStatus, SettingsUpdate
+from schemas.messages import (
+    STATUS_PERIOD,
+    Message,
+    ObjectLibrary,
+    ServiceStatus,
+    SettingsUpdate,
+)
 from services.bus.config import BusConfig
 from services.bus.delay import DiagError, OutputDelay
 from services.bus.library import subscribe_library
@@ -351,7 +357,7 @@ class Bus(abc.ABC):
         )
 
     def _beat(self) -> None:
-        while not self._closed.wait(1.0):
+        while not self._closed.wait(STATUS_PERIOD):
             try:
                 self.publish_status()
             except Exception as exc:  # a closed session at shutdown, say

@@ -6,6 +6,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from schemas.messages import STATUS_STALE_AFTER
 from services.foundation.constraints import Finite
 from services.foundation.registry import PIPELINE
 
@@ -78,7 +79,7 @@ class DashboardSettings(BaseModel):
     classes: str | None = Field(None, min_length=1)
     """class table file (TOML, schemas/classes.py) that 'Load scenario' checks a scenario against,
     the simulator's; None = the one the scenario's settings.classes names, else the shipped table"""
-    status_timeout: float = Field(3.0, gt=0.0, le=60.0)
+    status_timeout: float = Field(STATUS_STALE_AFTER, gt=0.0, le=60.0)
     """a status older than this is shown as stale, s"""
 
     @model_validator(mode="after")

@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from schemas.messages import ServiceStatus
+from schemas.messages import STATUS_STALE_AFTER, ServiceStatus
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,9 @@ class HealthRow:
 class HealthTable:
     """Who is up, how fast, and what went wrong, per service."""
 
-    def __init__(self, expected: Iterable[str] = (), status_timeout: float = 3.0) -> None:
+    def __init__(
+        self, expected: Iterable[str] = (), status_timeout: float = STATUS_STALE_AFTER
+    ) -> None:
         self.expected = tuple(expected)
         self.status_timeout = status_timeout
         self._status: dict[str, tuple[ServiceStatus, float]] = {}

@@ -63,6 +63,7 @@ class Child:
                 "last_error": st.last_error,
                 "counters": st.counters,
                 "wall_time": st.wall_time,
+                "age": round(time.time() - st.wall_time, 3),
                 "run_id": st.run_id,
             },
         }

@@ -10,6 +10,7 @@ import argparse
 import json
 from typing import Any
 
+from schemas.messages import STATUS_STALE_AFTER
 from services.foundation.stack import DEFAULT_API
 
 ACTIONS = ("kill", "freeze", "resume", "restart", "delay")
@@ -79,17 +80,30 @@ def cmd_status(args: argparse.Namespace) -> int:
         return 0
     print(
         f"{'service':12s} {'state':9s} {'alive':5s} {'pid':>7s} {'restarts':>8s} "
-        f"{'rate Hz':>7s} {'rejected':>8s}  last error"
+        f"{'rate Hz':>7s} {'age s':>6s} {'rejected':>8s}  last error"
     )
     for r in rows:
         st = r.get("last_status") or {}
         counters = st.get("counters") or {}
         print(
             f"{r['name']:12s} {r['state']:9s} {'yes' if r['alive'] else 'no':5s} "
-            f"{r['pid'] or '-':>7} {r['restarts']:>8d} {st.get('rate_hz', 0.0):>7.1f} "
+            f"{r['pid'] or '-':>7} {r['restarts']:>8d} {_rate_and_age(st)} "
             f"{counters.get('rejected', 0):>8d}  {st.get('last_error') or ''}"
         )
     return 0
+
+
+def _rate_and_age(st: dict[str, Any]) -> str:
+    """The rate and age columns of one status: ``stale`` for the rate of an old status.
+
+    A status older than ``STATUS_STALE_AFTER`` (three heartbeats missed) says nothing of
+    the service's rate now: it is frozen, stopped or starved, or its route is lost.
+    """
+    age = st.get("age")
+    if not isinstance(age, (int, float)):
+        return f"{'-':>7s} {'-':>6s}"
+    rate = "stale" if age > STATUS_STALE_AFTER else f"{st.get('rate_hz', 0.0):.1f}"
+    return f"{rate:>7s} {age:>6.1f}"
 
 
 def cmd_action(args: argparse.Namespace) -> int:

@@ -3,6 +3,7 @@ parameter, a missing service, and a port where something else answers."""
 
 from __future__ import annotations
 
+import json
 import threading
 from collections.abc import Iterator
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -149,3 +150,25 @@ def test_status_against_something_else_says_so(
     with pytest.raises(SystemExit) as exc:
         main(["status", "--api", url])
     assert exc.value.code == f"semnav: {url}/services {reason}; is that the supervisor's API?"
+
+
+def _row(name: str, last_status: dict[str, Any] | None) -> dict[str, Any]:
+    return {"name": name, "state": "running", "alive": True, "pid": 7, "restarts": 0} | {
+        "last_status": last_status
+    }
+
+
+def test_status_shows_each_status_age_and_an_old_ones_rate_as_stale(
+    other: ThreadingHTTPServer, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    fresh = {"rate_hz": 9.8, "age": 0.4, "counters": {"rejected": 2}, "last_error": None}
+    old = {"rate_hz": 4.0, "age": 12.25, "counters": {}, "last_error": "frame: stale"}
+    rows = [_row("cbf", fresh), _row("mapper", old), _row("ping", None)]
+    monkeypatch.setattr(_Other, "body", json.dumps(rows).encode())
+    assert main(["status", "--api", f"http://127.0.0.1:{other.server_address[1]}"]) == 0
+    header, cbf, mapper, ping = capsys.readouterr().out.splitlines()
+    assert header.split()[5:] == ["rate", "Hz", "age", "s", "rejected", "last", "error"]
+    assert cbf.split()[5:] == ["9.8", "0.4", "2"]
+    # 12 s without a heartbeat: the 4 Hz it last reported is not its rate now
+    assert mapper.split()[5:] == ["stale", "12.2", "0", "frame:", "stale"]
+    assert ping.split()[5:] == ["-", "-", "0"]

@@ -81,3 +81,13 @@ def test_a_restarted_service_shows_no_status_of_its_previous_process(sup: Sleepe
     assert after["last_status"] is None
     box.put(status("cbf", 2))  # the new process's first heartbeat
     assert row(sup, "cbf")["last_status"]["counters"] == {"sent": 2}
+
+
+def test_a_status_says_how_old_it_is(sup: Sleepers) -> None:
+    child = sup.children["cbf"]
+    assert child.status is not None
+    child.spawned_wall -= 60.0  # the process has run for a minute
+    old = status("cbf", 5).model_copy(update={"wall_time": time.time() - 20.0})
+    child.status.put(old)
+    age = row(sup, "cbf")["last_status"]["age"]
+    assert 20.0 <= age < 30.0  # stamped 20 s ago, read just now
