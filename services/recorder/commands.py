@@ -19,7 +19,7 @@ from typing import Any
 
 import httpx
 
-from services.bus import Bus, BusConfig, open_bus
+from services.bus import Bus, BusConfig, ConnectInterruptedError, connect_bus
 from services.foundation.stack import DEFAULT_API
 from services.recorder.config import RecorderSettings, ReplaySettings
 from services.recorder.errors import RecordingError, SchemaMismatchError
@@ -149,6 +149,22 @@ def _signals_set(event: threading.Event) -> Iterator[None]:
             signal.signal(s, h)
 
 
+def _connect(service: str, config: BusConfig, stop: threading.Event, command: str) -> Bus:
+    """The command's bus; it says so if the router is not there yet, Ctrl-C gives up."""
+
+    def waiting() -> None:
+        print(
+            f"{command}: waiting for a router at {', '.join(config.connect)} (Ctrl-C stops)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    try:
+        return connect_bus(service, config, waiting=waiting, stop=stop)
+    except ConnectInterruptedError as exc:
+        raise SystemExit(f"{command}: {exc}") from None
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     """``semnav record``: the wire of a live stack into ``args.out``; its exit code."""
     out = Path(args.out)
@@ -173,18 +189,19 @@ def cmd_record(args: argparse.Namespace) -> int:
         kw["keys"] = args.keys
     try:
         settings = RecorderSettings(**kw)
-        bus = open_bus("recorder", BusConfig(connect=endpoints, namespace=ns or "semnav"))
+        config = BusConfig(connect=endpoints, namespace=ns or "semnav")
     except ValueError as exc:
         raise SystemExit(f"semnav: {exc}") from None
     stop = threading.Event()
-    try:
-        with _signals_set(stop):
+    with _signals_set(stop):
+        bus = _connect("recorder", config, stop, "semnav record")
+        try:
             print(f"recording {', '.join(endpoints)} into {out}; Ctrl-C stops", file=sys.stderr)
             counts = record(out, bus, settings, stop, args.duration)
-    except FileExistsError:
-        raise SystemExit(f"semnav: {out} exists (--overwrite replaces it)") from None
-    finally:
-        bus.close()
+        except FileExistsError:
+            raise SystemExit(f"semnav: {out} exists (--overwrite replaces it)") from None
+        finally:
+            bus.close()
     fi = info(out)
     print(
         f"{out}: {fi.messages} messages on {len(fi.channels)} channels, "
@@ -256,7 +273,7 @@ def replay_file(
         conf = BusConfig(connect=[connect], namespace=ns)
         rec: Recorder | None = None
         if record_to is not None:
-            rbus = open_bus("recorder", conf)
+            rbus = _connect("recorder", conf, stop, "semnav replay")
             ctx.callback(rbus.close)
             rec = Recorder(
                 rbus,
@@ -277,7 +294,7 @@ def replay_file(
                 clock="lockstep" if settings.lockstep else "",
             )
             rec.start()
-        bus = open_bus("replay", conf)
+        bus = _connect("replay", conf, stop, "semnav replay")
         ctx.callback(bus.close)
         say = (
             (lambda s: print(f"\rreplay: {s}", end="", file=sys.stderr, flush=True))
