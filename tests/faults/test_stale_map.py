@@ -13,6 +13,7 @@ it is not built from the newest library (``degraded``) and the controller stops
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 from pathlib import Path
@@ -102,16 +103,42 @@ def test_a_frozen_mapper_and_rejected_libraries_hold_the_robot(tmp_path: Path) -
     assert counters["libraries_rejected"] >= 2
     assert s["qp_status"].get("stale_map", 0) >= 2, s["qp_status"]
 
-    # from one control period after the freeze (the command already computed from fresh
-    # input is applied) until the frame before the mapper is seen back, the robot holds:
-    # the recovery is seen at the first frame after the mapper's first fresh library,
-    # which may be one frame late, so the frame before it may already drive on fresh input
-    t0, t1 = f["injected_sim"] + DT, f["recovered_sim"] - DT
+    # The robot holds from the first frame the mapper missed (the command of its last
+    # library's frame still acts for one control period) to the first frame the mapper
+    # answers in time again. Both ends are read from the mapper's own libraries, not from
+    # the wall-timed fault instants: the freeze lands some wall time after the runner asks
+    # for it, and the supervisor is polled for the recovery, so under load those are off
+    # by a frame or more. The freeze is the longest pause between two of its libraries;
+    # after it the mapper works through its backlog (old frames, after their commands
+    # went out) before it answers a frame before that frame's command.
+    mapper = sorted(
+        (lib for lib in rec.libraries if lib.source == "mapper" and lib.frame_seq >= 0),
+        key=lambda lib: lib.wall_time,
+    )
+    pause, last = max(
+        ((b.wall_time - a.wall_time, a) for a, b in itertools.pairwise(mapper)),
+        key=lambda gap: gap[0],
+    )
+    # the frame of `at` may already be one the mapper missed
+    assert pause >= 0.8 * FREEZE_S and last.t >= AT - DT - 1e-6, (pause, last.t)
+    command_wall = {c.frame_seq: c.wall_time for c in rec.commands}
+    back = min(
+        (
+            lib
+            for lib in mapper
+            if lib.frame_seq > last.frame_seq
+            and lib.wall_time < command_wall.get(lib.frame_seq, -math.inf)
+        ),
+        key=lambda lib: lib.frame_seq,
+    )
+    t0, t1 = last.t + DT, back.t
     window = [r for r in rec.truth if t0 - 1e-6 <= r.t <= t1 + 1e-6]
     assert len(window) >= 3, [r.t for r in rec.truth]
     x0, y0 = window[0].x, window[0].y
     moved = max(math.hypot(r.x - x0, r.y - y0) for r in window)
-    assert moved <= HOLD, f"the robot drove {moved:.3f} m on a map no longer being built"
+    cmds = {c.frame_seq: (c.status, round(c.vx, 3)) for c in rec.commands}
+    trace = [(round(r.t, 2), round(r.x, 3), cmds.get(r.frame_seq)) for r in window]
+    assert moved <= HOLD, f"the robot drove {moved:.3f} m on a map no longer built: {trace}"
     frames = {r.frame_seq for r in window[:-1]}
     statuses = [c.status for c in rec.commands if c.frame_seq in frames]
     assert statuses and set(statuses) <= {"stale_map", "stale_input"}, set(statuses)
