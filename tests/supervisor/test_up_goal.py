@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Iterator
 
 import pytest
 
@@ -48,7 +49,9 @@ def test_goal_option_is_validated_with_its_name() -> None:
         parse_goal("1,2", 0.0)
 
 
-def test_the_supervisor_serves_the_start_goal_to_a_controller_that_comes_later() -> None:
+@pytest.fixture
+def supervisor() -> Iterator[tuple[Supervisor, str]]:
+    """A supervisor of no services started with a goal, in a thread; (it, its router)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     stack = Stack(
         name="t", router=RouterSpec(listen=[endpoint]), api=ApiSpec(port=free_port()), services=[]
@@ -56,41 +59,32 @@ def test_the_supervisor_serves_the_start_goal_to_a_controller_that_comes_later()
     sup = Supervisor(stack, goal=Goal(x=6.0, y=0.5, tolerance=0.2))
     thread = threading.Thread(target=sup.run, daemon=True)
     thread.start()
-    late = None
     try:
         assert sup.ready.wait(30.0)
-        late = open_bus("controller", BusConfig(connect=[endpoint]))
-        goal = wait_for(late.latest(GOAL).take, 10.0, "the start goal")
-        assert (goal.x, goal.y, goal.tolerance, goal.source) == (6.0, 0.5, 0.2, "supervisor")
+        yield sup, endpoint
     finally:
-        if late is not None:
-            late.close()
         sup.request_stop()
         thread.join(30.0)
     assert not thread.is_alive()
 
 
-def test_the_supervisors_loop_withdraws_the_start_goal_a_click_superseded() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    stack = Stack(
-        name="t", router=RouterSpec(listen=[endpoint]), api=ApiSpec(port=free_port()), services=[]
-    )
-    sup = Supervisor(stack, goal=Goal(x=6.0, y=0.5, tolerance=0.2))
-    thread = threading.Thread(target=sup.run, daemon=True)
-    thread.start()
-    cli = None
-    try:
-        assert sup.ready.wait(30.0)
-        start = sup.start_goal
-        assert start is not None and start.served
-        cli = open_bus("dashboard", BusConfig(connect=[endpoint]))
+def test_the_supervisor_serves_the_start_goal_to_a_controller_that_comes_later(
+    supervisor: tuple[Supervisor, str],
+) -> None:
+    _, endpoint = supervisor
+    with open_bus("controller", BusConfig(connect=[endpoint])) as late:
+        goal = wait_for(late.latest(GOAL).take, 10.0, "the start goal")
+    assert (goal.x, goal.y, goal.tolerance, goal.source) == (6.0, 0.5, 0.2, "supervisor")
+
+
+def test_the_supervisors_loop_withdraws_the_start_goal_a_click_superseded(
+    supervisor: tuple[Supervisor, str],
+) -> None:
+    sup, endpoint = supervisor
+    start = sup.start_goal
+    assert start is not None and start.served
+    with open_bus("dashboard", BusConfig(connect=[endpoint])) as cli:
         cli.publisher(GOAL).put(Goal(x=1.0, y=-1.0))
         wait_for(lambda: not start.served, 10.0, "the supervisor to withdraw the start goal")
-        assert start.superseded_by is not None
-        assert (start.superseded_by.x, start.superseded_by.source) == (1.0, "dashboard")
-    finally:
-        if cli is not None:
-            cli.close()
-        sup.request_stop()
-        thread.join(30.0)
-    assert not thread.is_alive()
+    assert start.superseded_by is not None
+    assert (start.superseded_by.x, start.superseded_by.source) == (1.0, "dashboard")
