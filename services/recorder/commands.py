@@ -149,8 +149,12 @@ def _signals_set(event: threading.Event) -> Iterator[None]:
             signal.signal(s, h)
 
 
-def _connect(service: str, config: BusConfig, stop: threading.Event, command: str) -> Bus:
-    """The command's bus; it says so if the router is not there yet, Ctrl-C gives up."""
+def _connect(service: str, config: BusConfig, stop: threading.Event, command: str | None) -> Bus:
+    """A bus to ``config``'s router, waited for until ``stop`` (or Ctrl-C).
+
+    With ``command``, it says so on stderr if the router is not there yet. An ended wait
+    is a RecordingError.
+    """
 
     def waiting() -> None:
         print(
@@ -160,9 +164,9 @@ def _connect(service: str, config: BusConfig, stop: threading.Event, command: st
         )
 
     try:
-        return connect_bus(service, config, waiting=waiting, stop=stop)
+        return connect_bus(service, config, waiting=waiting if command else None, stop=stop)
     except ConnectInterruptedError as exc:
-        raise SystemExit(f"{command}: {exc}") from None
+        raise RecordingError(str(exc)) from None
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -194,7 +198,10 @@ def cmd_record(args: argparse.Namespace) -> int:
         raise SystemExit(f"semnav: {exc}") from None
     stop = threading.Event()
     with _signals_set(stop):
-        bus = _connect("recorder", config, stop, "semnav record")
+        try:
+            bus = _connect("recorder", config, stop, "semnav record")
+        except RecordingError as exc:
+            raise SystemExit(f"semnav record: {exc}") from None
         try:
             print(f"recording {', '.join(endpoints)} into {out}; Ctrl-C stops", file=sys.stderr)
             counts = record(out, bus, settings, stop, args.duration)
@@ -250,7 +257,8 @@ def replay_file(
 
     Replay ``path``; returns the replayer's counts and, with ``record_to``, the
     recorder's. Raises SchemaMismatchError (unless ``settings.force``) if the file's
-    schemas differ from the installed ones.
+    schemas differ from the installed ones, RecordingError if ``stop`` ends the wait for
+    the router at ``connect``.
     """
     path = Path(path)
     fi = info(path)
@@ -273,7 +281,7 @@ def replay_file(
         conf = BusConfig(connect=[connect], namespace=ns)
         rec: Recorder | None = None
         if record_to is not None:
-            rbus = _connect("recorder", conf, stop, "semnav replay")
+            rbus = _connect("recorder", conf, stop, "semnav replay" if progress else None)
             ctx.callback(rbus.close)
             rec = Recorder(
                 rbus,
@@ -294,7 +302,7 @@ def replay_file(
                 clock="lockstep" if settings.lockstep else "",
             )
             rec.start()
-        bus = _connect("replay", conf, stop, "semnav replay")
+        bus = _connect("replay", conf, stop, "semnav replay" if progress else None)
         ctx.callback(bus.close)
         say = (
             (lambda s: print(f"\rreplay: {s}", end="", file=sys.stderr, flush=True))
