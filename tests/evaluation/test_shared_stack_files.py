@@ -41,12 +41,17 @@ def test_each_shared_stack_keeps_its_mapper_snapshot_in_its_own_folder_of_out(
     pool.discard(first)  # an episode ended in error: the next one gets a fresh stack
     second = pool.for_episode(ep)
 
+    # the worker's next task: a pool of its own, in the same process (or another thread)
+    later = execute._pool([ep], reuse=True)
+    assert later is not None
+    third = later.for_episode(ep)
+
     stacks = cwd / "eval" / "stacks"
-    assert [first.directory.resolve(), second.directory.resolve()] == [
-        stacks / f"{os.getpid()}-1",
-        stacks / f"{os.getpid()}-2",
-    ]
-    for shared in (first, second):
+    folders = [s.directory.resolve() for s in (first, second, third)]
+    assert len(set(folders)) == 3  # no stack writes over another's log or snapshot
+    assert sorted(folders) == sorted(stacks.iterdir())
+    assert all(f.name.startswith(f"{os.getpid()}-") for f in folders)
+    for shared in (first, second, third):
         stack = parse_stack(shared.stack_text(), "shared stack", shared.directory)
         where = str(shared.directory.resolve() / "mapper_snapshot.msgpack")
         assert stack.service("mapper").set == {"snapshot_path": where}

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
+import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import asdict
 from pathlib import Path
@@ -51,8 +52,7 @@ class StackPool:
         stack = self.stacks.get(names)
         if stack is None:
             self.started += 1
-            where = self.directory / f"{os.getpid()}-{self.started}"
-            stack = SharedStack(where, names, STACK_READY_TIMEOUT)
+            stack = SharedStack(self.fresh_directory(), names, STACK_READY_TIMEOUT)
             try:
                 stack.start()
             except Exception:
@@ -62,6 +62,15 @@ class StackPool:
                 guard(stack.stack.proc.pid)
             self.stacks[names] = stack
         return stack
+
+    def fresh_directory(self) -> Path:
+        """A new folder ``<pid>-<unique>`` for one stack's files, in :attr:`directory`.
+
+        Made atomically, so that no two stacks share one: a worker runs many tasks (a
+        pool each) one after another, and a worker with several threads runs them at once.
+        """
+        self.directory.mkdir(parents=True, exist_ok=True)
+        return Path(tempfile.mkdtemp(prefix=f"{os.getpid()}-", dir=self.directory))
 
     def discard(self, stack: SharedStack) -> None:
         """Stop ``stack`` (its episode failed); the next episode gets a fresh one."""
