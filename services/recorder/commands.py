@@ -24,7 +24,7 @@ from services.foundation.stack import DEFAULT_API
 from services.recorder.config import RecorderSettings, ReplaySettings
 from services.recorder.errors import RecordingError, SchemaMismatchError
 from services.recorder.node import Recorder
-from services.recorder.reader import FileInfo, info, read_raw
+from services.recorder.reader import FileInfo, format_info, info, read_raw
 from services.recorder.replayer import Replayer
 from services.recorder.schema_check import check_schemas
 from services.recorder.stack import ReplayStack, replay_settings
@@ -367,46 +367,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 # --- info ---------------------------------------------------------------------------------
-
-
-def format_info(fi: FileInfo) -> str:
-    """The human-readable ``semnav info``."""
-    lines = [
-        f"file:      {fi.path} ({fi.size_bytes / 1e6:.1f} MB, {fi.chunks} chunks"
-        f"{'' if fi.complete else ', CUT SHORT: read up to byte ' + str(fi.truncated_at)})",
-        f"messages:  {fi.messages}",
-        f"duration:  {fi.duration_s:.2f} s (receive time)",
-    ]
-    t = fi.metadata.get("semnav.time", {})
-    if t.get("first_stamp"):
-        lines.append(
-            f"sim time:  {float(t['first_stamp']):.2f} .. {float(t['last_stamp']):.2f} s"
-            f" ({t.get('frames')} frames, clock {t.get('clock')})"
-        )
-    run = fi.metadata.get("semnav.run", {})
-    if run:
-        lines.append(f"scenario:  {run.get('scenario', '?')}")
-        with contextlib.suppress(ValueError):
-            s = json.loads(run.get("settings", "{}"))
-            lines.append(
-                "settings:  " + ", ".join(f"{k}={v}" for k, v in s.items() if k not in ("out",))
-            )
-    problems = check_schemas(fi.schemas)
-    if problems:
-        lines.append(
-            f"schemas:   {len(problems)} difference(s) from the installed contract "
-            "(replay needs --force):"
-        )
-        lines += [f"           {p}" for p in problems[:10]]
-    else:
-        lines.append("schemas:   as installed")
-    lines.append("")
-    lines.append(f"{'topic':40s} {'messages':>8s}  {'encoding':9s} schema")
-    for c in sorted(fi.channels.values(), key=lambda c: (c.kind != "raw", c.topic)):
-        lines.append(
-            f"{c.topic:40s} {c.messages:>8d}  {c.message_encoding:9s} {c.schema_name or '-'}"
-        )
-    return "\n".join(lines)
 
 
 def cmd_info(args: argparse.Namespace) -> int:

@@ -1,11 +1,14 @@
-"""Reading a semnav MCAP file (:mod:`.mcapio`'s layout): its raw messages and ``info``.
+"""Reading a semnav MCAP file (:mod:`.mcapio`'s layout): raw messages, ``info``, its text.
 
-The file is read record by record, so a file cut short by a crash (a writer killed
-with SIGKILL) yields every finished chunk and says where it was cut (``truncated``).
+The text is what ``semnav info`` prints (:func:`format_info`). The file is read record by
+record, so a file cut short by a crash (a writer killed with SIGKILL) yields every
+finished chunk and says where it was cut (``truncated``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -18,6 +21,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from services.recorder.errors import RecordingError
 from services.recorder.mcapio import RAW_ENCODING
+from services.recorder.schema_check import check_schemas
 
 
 @dataclass(frozen=True)
@@ -215,3 +219,43 @@ def info(path: Path) -> FileInfo:
     out.complete = scan.complete
     out.truncated_at = scan.truncated_at
     return out
+
+
+def format_info(fi: FileInfo) -> str:
+    """The human-readable ``semnav info``."""
+    lines = [
+        f"file:      {fi.path} ({fi.size_bytes / 1e6:.1f} MB, {fi.chunks} chunks"
+        f"{'' if fi.complete else ', CUT SHORT: read up to byte ' + str(fi.truncated_at)})",
+        f"messages:  {fi.messages}",
+        f"duration:  {fi.duration_s:.2f} s (receive time)",
+    ]
+    t = fi.metadata.get("semnav.time", {})
+    if t.get("first_stamp"):
+        lines.append(
+            f"sim time:  {float(t['first_stamp']):.2f} .. {float(t['last_stamp']):.2f} s"
+            f" ({t.get('frames')} frames, clock {t.get('clock')})"
+        )
+    run = fi.metadata.get("semnav.run", {})
+    if run:
+        lines.append(f"scenario:  {run.get('scenario', '?')}")
+        with contextlib.suppress(ValueError):
+            s = json.loads(run.get("settings", "{}"))
+            lines.append(
+                "settings:  " + ", ".join(f"{k}={v}" for k, v in s.items() if k not in ("out",))
+            )
+    problems = check_schemas(fi.schemas)
+    if problems:
+        lines.append(
+            f"schemas:   {len(problems)} difference(s) from the installed contract "
+            "(replay needs --force):"
+        )
+        lines += [f"           {p}" for p in problems[:10]]
+    else:
+        lines.append("schemas:   as installed")
+    lines.append("")
+    lines.append(f"{'topic':40s} {'messages':>8s}  {'encoding':9s} schema")
+    for c in sorted(fi.channels.values(), key=lambda c: (c.kind != "raw", c.topic)):
+        lines.append(
+            f"{c.topic:40s} {c.messages:>8d}  {c.message_encoding:9s} {c.schema_name or '-'}"
+        )
+    return "\n".join(lines)
