@@ -56,6 +56,11 @@ class PlannerSettings(BaseModel):
     """Replan when the current path, evaluated on the new cost map, costs more than (1 + this) times
     what it cost when planned, or crosses a blocked cell (an object appeared, moved or its unsafe
     region grew across the path)."""
+    pose_wait: float = Field(default=0.25, gt=0.0, le=30.0)
+    """Longest wall time (s) a grid waits for the pose of its own frame. The pose is sent
+    before the frame's grid exists, but on another route, so under load it can arrive after
+    it; past the wait (or once the next grid comes) the newest earlier pose is used
+    (``pose_wait_timeouts``). Keep it well under the controller's ``path_wait``."""
     stuck_radius: float = Field(default=1.0, gt=0.0, le=10.0)
     """Radius of the region penalised around the robot when it is stuck, m."""
     stuck_cost: float = Field(default=20.0, ge=0.0, le=1e6)

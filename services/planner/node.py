@@ -7,12 +7,15 @@ region) and SettingsUpdate/1 on ``settings/planner``. Output: Path/1 on ``planne
 
 Frame chain (lockstep): one Path per grid, with the grid's ``stamp`` and ``frame_seq``. The
 path for frame n is planned on, or checked against, grid n (built from frame n's
-library) from the robot's pose of frame n (the pose arrives before the grid: perception
-publishes it before the mapper and the CBF service have run on the frame); a ``stuck``
-taken into account is the controller's command of an earlier frame. So the controller's
-command for frame n uses grid n and the path derived from grid n, and two lockstep runs
-give the same paths. Without a goal the answer is ``no_goal``; a goal with no grid yet is
-answered at once with ``no_map``.
+library) from the robot's pose of frame n. Perception sends that pose before the mapper
+and the CBF service have run on the frame, but on another route, so under load it can
+arrive after grid n: such a grid waits for it (a :class:`LockstepGate`, up to
+``pose_wait`` s of wall time, or until the next grid comes; then the newest earlier
+pose is used, counted in ``pose_wait_timeouts``), since a path planned from pose n - 1
+makes two lockstep runs differ. A ``stuck`` taken into account is the controller's
+command of an earlier frame. So the controller's command for frame n uses grid n and the
+path derived from grid n, and two lockstep runs give the same paths. Without a goal the
+answer is ``no_goal``; a goal with no grid yet is answered at once with ``no_map``.
 
 A grid the core refuses (PlannerError: a bad shape, a window over ``max_cells``) is
 counted in ``grids_rejected``, the state becomes ``degraded`` and the current path (if
@@ -27,7 +30,7 @@ once).
 Counters: ``paths_published``, ``plans`` (searches), ``replan.<reason>``,
 ``status.<status>`` (per published path), ``plan_us_last`` / ``plan_us_avg`` (a grid's
 cost map, check and search, microseconds), ``stuck_reports``, ``no_pose`` (grids before
-any pose: nothing published), ``grids_rejected``, ``errors``.
+any pose: nothing published), ``pose_wait_timeouts``, ``grids_rejected``, ``errors``.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from services.planner.config import PlannerSettings
 from services.planner.errors import PlannerError
 from services.planner.replan import GlobalPlanner, Plan, PlanRequest
 from services.runtime import ReactiveNode, start_node
+from services.runtime.lockstep import LockstepGate
 
 AVG_WEIGHT = 0.2
 """Weight of the newest grid in ``plan_us_avg``."""
@@ -101,6 +105,9 @@ class PlannerNode(ReactiveNode[PlannerSettings]):
         self.pose_by_frame: dict[int, tuple[float, float]] = {}
         self.last: Path | None = None
         self._avg_us: float | None = None
+        self.pending: CbfGrid | None = None
+        """A grid waiting for the pose of its frame (at most one: the next grid ends it)."""
+        self.pose_gate = LockstepGate()
 
     def describe(self) -> str:
         """The start-up line of the log."""
@@ -113,6 +120,10 @@ class PlannerNode(ReactiveNode[PlannerSettings]):
             self.pose_by_frame[p.frame_seq] = (p.x, p.y)
         while len(self.pose_by_frame) > POSES_KEPT:
             del self.pose_by_frame[min(self.pose_by_frame)]
+
+    def pose_came(self, frame_seq: int) -> bool:
+        """Whether the pose of ``frame_seq`` is here, or can no longer come (a later one is)."""
+        return frame_seq in self.pose_by_frame or max(self.pose_by_frame, default=-1) > frame_seq
 
     def pose_for(self, frame_seq: int) -> tuple[float, float] | None:
         """The pose of ``frame_seq``, else the newest one not after it, else the newest."""
@@ -193,10 +204,23 @@ class PlannerNode(ReactiveNode[PlannerSettings]):
             new = (goal.x, goal.y)
             changed = new != self.goal
             self.goal = new
-            if changed and grid is None and self.last is None:
+            if changed and grid is None and self.last is None and self.pending is None:
                 self.publish(no_path_message("no_map", [goal.x, goal.y], -1, goal.stamp))
+        waiting = self.pending
+        if waiting is not None and (
+            grid is not None or self.pose_came(waiting.frame_seq) or self.pose_gate.expired()
+        ):
+            self.pending = None
+            self.pose_gate.close()
+            if not self.pose_came(waiting.frame_seq):
+                self.bus.status.count("pose_wait_timeouts")
+            self.handle_grid(waiting)
         if grid is not None:
-            self.handle_grid(grid)
+            if self.pose_came(grid.frame_seq):
+                self.handle_grid(grid)
+            else:
+                self.pending = grid
+                self.pose_gate.open(grid.frame_seq, self.settings.pose_wait)
 
 
 def run(bus: Bus, settings: PlannerSettings, stop: threading.Event) -> None:

@@ -36,8 +36,16 @@ class Harness(NodeHarness[PlannerNode]):
 
     def frame(self, n: int, x: float = 0.5, h: np.ndarray | None = None) -> Path:
         """Pose then grid of frame n, as the pipeline sends them; the path for frame n."""
-        pose = PoseEstimate(x=x, y=0.0, theta=0.0, frame_seq=n, stamp=0.2 * n)
-        self.publish("test", POSE, pose)
+        self.pose(n, x)
+        self.grid(n, h)
+        return self.path_of(n)
+
+    def pose(self, n: int, x: float) -> None:
+        """The pose of frame n (at y 0, heading 0)."""
+        self.publish("test", POSE, PoseEstimate(x=x, y=0.0, theta=0.0, frame_seq=n, stamp=0.2 * n))
+
+    def grid(self, n: int, h: np.ndarray | None = None) -> None:
+        """The grid of frame n (``h``, else the U field)."""
         hh = self.h if h is None else h
         self.publish(
             "test",
@@ -56,6 +64,9 @@ class Harness(NodeHarness[PlannerNode]):
                 stamp=0.2 * n,
             ),
         )
+
+    def path_of(self, n: int) -> Path:
+        """The path the node publishes for frame n."""
 
         def path_n() -> Path | None:
             while (p := self.paths.take()) is not None:
@@ -149,3 +160,42 @@ def test_a_goal_before_any_grid_is_answered_with_no_map(harness: Harness) -> Non
     h.publish("test", GOAL, Goal(x=7.5, y=0.0))
     p = wait_for(h.paths.take, 5.0, "the no_map answer")
     assert p.status == "no_map" and p.goal == [7.5, 0.0] and p.waypoints.shape == (0, 2)
+
+
+def test_a_grid_that_comes_before_its_frames_pose_waits_for_it(harness: Harness) -> None:
+    # under load the pose of frame n (sent first, on another route) can arrive after grid
+    # n; planning from pose n - 1 then made a shared-stack episode differ from a fresh one
+    h = harness
+    h.publish("test", GOAL, Goal(x=7.5, y=0.0))
+    wait_for(lambda: h.node.goal is not None, 5.0, "goal taken")
+    h.pose(1, 0.3)
+    h.grid(2)  # before its pose
+    wait_for(lambda: h.node.pending is not None, 5.0, "the grid taken, waiting")
+    h.pose(2, 0.8)
+    path = h.path_of(2)
+    assert path.status == "ok" and path.reason == "first"
+    np.testing.assert_allclose(path.waypoints[0], [0.8, 0.0])  # from pose 2, not pose 1
+    assert h.bus.status.get("pose_wait_timeouts") == 0
+
+
+def test_a_pose_that_does_not_come_in_pose_wait_is_replaced_by_the_newest_earlier() -> None:
+    with Harness(PlannerSettings(pose_wait=0.05)) as h:
+        h.publish("test", GOAL, Goal(x=7.5, y=0.0))
+        wait_for(lambda: h.node.goal is not None, 5.0, "goal taken")
+        h.pose(1, 0.3)
+        h.grid(2)  # its pose never comes
+        path = h.path_of(2)
+        np.testing.assert_allclose(path.waypoints[0], [0.3, 0.0])
+        assert h.bus.status.get("pose_wait_timeouts") == 1
+
+
+def test_a_later_grid_ends_the_wait_so_every_grid_is_answered(harness: Harness) -> None:
+    h = harness
+    h.pose(1, 0.3)
+    h.grid(2)  # no pose 2 yet: waits
+    wait_for(lambda: h.node.pending is not None, 5.0, "the grid taken, waiting")
+    h.grid(3)  # the next frame's grid: grid 2 is answered at once, from pose 1
+    assert h.path_of(2).frame_seq == 2
+    h.pose(3, 0.9)
+    assert h.path_of(3).frame_seq == 3
+    assert h.bus.status.get("paths_published") == 2
