@@ -146,6 +146,10 @@ class Stack(_Strict):
             visit(s.name, [])
         return order
 
+    def has(self, name: str) -> bool:
+        """Whether the stack runs a service named ``name``."""
+        return any(s.name == name for s in self.services)
+
     def service(self, name: str) -> ServiceSpec:
         """The service named ``name``; KeyError if the stack has none."""
         for s in self.services:

@@ -1,10 +1,23 @@
-"""``semnav up``: a stack file and a scenario, turned into the supervisor's command line.
+"""``semnav up``: a stack file and a scenario, turned into the stack the supervisor runs.
 
-The scenario (``--scenario``, else a ``simulator.scenario`` override, else the stack
-file's) gives the stack's services its ``[settings]`` defaults, class table and object
-colours (:func:`scenario_sets`), the supervisor the goal to send at start
-(:func:`scenario_goal_argv`) and the mapper the identity its snapshots carry, with
-``--resume-map`` checked against it before anything starts (:func:`mapper_sets`).
+:func:`plan_up` reads the stack file, the class table and the scenario once each and
+derives everything from them:
+
+- the scenario the simulator runs: ``--scenario``, else a ``--set simulator.scenario``,
+  else the stack file's (relative to the stack file, as the simulator reads it), else the
+  simulator's default; ``--scenario`` and a ``--set simulator.scenario`` naming different
+  scenarios are refused;
+- the ``SERVICE.KEY=VALUE`` items every service receives on top of the stack file's
+  ``set`` tables, in this order: the scenario's (:func:`scenario_items`: its
+  ``[settings]`` defaults, class table, object colours), the command line's, the
+  mapper's (:func:`mapper_items`: the identity its snapshots carry, and ``--resume-map``
+  checked against it before anything starts);
+- the goal the supervisor sends at start: the scenario's;
+- whether a service would refuse what it receives (:func:`refusal`), checked before
+  anything starts.
+
+A file that cannot be read, a bad item or a refused setting is an :class:`UpError` that
+names the file, option or field; nothing has started then.
 """
 
 from __future__ import annotations
@@ -12,96 +25,182 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from schemas.classes import ClassTableError, load_class_table
+from schemas.messages import Goal
 from schemas.snapshot import SnapshotHeaderError, check_resume, read_header
 from services.foundation.errors import ScenarioError
-from services.foundation.scenario import load_scenario, scenario_path
-from services.foundation.stack import StackError, load_stack
+from services.foundation.scenario import Scenario, load_scenario, scenario_path
+from services.foundation.stack import Stack, StackError, load_stack
 from services.mapper.config import MapperSettings
 from services.runner.config import RUN_MODELS, SetsError, check_sets
 from services.runner.stack import map_identity
-from services.runtime import toml_value
+from services.runtime import parse_value, toml_value
 from services.simulator.config import SimulatorSettings
-from services.supervisor.__main__ import apply_overrides
-from services.supervisor.__main__ import main as supervisor_main
+from services.supervisor.__main__ import apply_overrides, serve
+
+CLASS_READERS = ("simulator", "perception", "dashboard")
+"""The services that take a class table (``classes``)."""
 
 
-def scenario_goal_argv(stack: str, scenario: str | None, sets: list[str]) -> list[str]:
-    """``--goal X,Y[,THETA] --goal-tolerance T``: the goal of the stack's scenario.
-
-    ``--goal X,Y[,THETA] --goal-tolerance T`` for the supervisor: the goal of the scenario
-    the stack's simulator will run (``--scenario``, else a ``simulator.scenario`` override,
-    else the stack file's, else the simulator's default). Empty when the stack has no
-    simulator; SystemExit naming the file when the scenario cannot be loaded.
-    """
-    try:
-        spec = load_stack(stack)
-    except StackError as exc:
-        raise SystemExit(f"semnav: {exc}") from None
-    sim = next((s for s in spec.services if s.name == "simulator"), None)
-    if sim is None:
-        return []
-    name = scenario
-    for item in sets:
-        key, _, value = item.partition("=")
-        if key == "simulator.scenario" and name is None:
-            name = value
-    name = name or str(sim.set.get("scenario", SimulatorSettings().scenario))
-    try:
-        goal = load_scenario(name).goal
-    except ScenarioError as exc:
-        raise SystemExit(f"semnav: {exc}") from None
-    xy = f"{goal.position[0]!r},{goal.position[1]!r}"
-    if goal.heading is not None:
-        xy += f",{goal.heading!r}"
-    return ["--goal", xy, "--goal-tolerance", repr(goal.tolerance)]
+class UpError(Exception):
+    """Why ``semnav up`` does not start; the message names the file, option or field."""
 
 
-def up(args: argparse.Namespace) -> int:
-    """Start the stack of ``args`` under the supervisor, in the foreground; its exit code."""
-    argv = ["--stack", args.stack]
-    if not args.no_goal:
-        argv += scenario_goal_argv(args.stack, args.scenario, list(args.set))
-    for ep in args.router or []:
-        argv += ["--router", ep]
-    if args.api_port is not None:
-        argv += ["--api-port", str(args.api_port)]
-    scenario = args.scenario
-    for item in args.set:  # `--set simulator.scenario=X` names the scenario as well
-        if item.startswith("simulator.scenario="):
-            scenario = item.partition("=")[2]
-    try:
-        sets = scenario_sets(args.stack, scenario, args.classes)
-    except (ScenarioError, ClassTableError, StackError) as exc:
-        print(f"semnav: {exc}", file=sys.stderr)
-        return 2
-    sets += args.set  # the command line's own, last: above the scenario's
-    sets += mapper_sets(args.stack, sets, args.resume_map)
-    refused = refused_settings(args.stack, sets)
-    if refused:
-        print(f"semnav up: {refused}", file=sys.stderr)
-        return 2
-    for s in sets:
-        argv += ["--set", s]
-    return supervisor_main(argv)
+@dataclass(frozen=True)
+class UpPlan:
+    """What ``semnav up`` starts, read from its files once."""
+
+    stack: Stack
+    """The stack file with every item of :attr:`sets` applied: what each service gets."""
+    sets: list[str]
+    """``SERVICE.KEY=VALUE`` items applied, in order: scenario's, command line's, mapper's."""
+    scenario: Scenario | None
+    """The scenario the simulator runs (None: no simulator and no ``--scenario``)."""
+    goal: Goal | None
+    """The goal sent at start: the scenario's (None: no simulator, or not asked for)."""
 
 
-def refused_settings(stack_name: str, sets: list[str]) -> str | None:
-    """Why a service of the stack would refuse its settings at start, or None.
-
-    The stack file's ``set`` tables with ``sets`` (``SERVICE.KEY=VALUE``) applied are what
-    each service receives; every semnav service's is checked against its settings model
-    (:func:`services.runner.config.check_sets`), so that a bad field is refused here, named
-    ``service.field``, instead of a service that exits and is restarted forever. None
-    too for a stack or item the command cannot read (the supervisor then reports why).
-    """
+def plan_up(
+    stack_name: str,
+    *,
+    scenario: str | None = None,
+    classes: str | None = None,
+    sets: Sequence[str] = (),
+    resume: str | None = None,
+    send_goal: bool = True,
+) -> UpPlan:
+    """The stack ``semnav up`` runs for these options (module docstring); UpError if none."""
     try:
         stack = load_stack(stack_name)
-        apply_overrides(stack, sets)
-    except (StackError, ValueError):
+    except StackError as exc:
+        raise UpError(str(exc)) from None
+    table = None
+    if classes is not None:
+        try:
+            table = load_class_table(classes)
+        except ClassTableError as exc:
+            raise UpError(str(exc)) from None
+    name = scenario_choice(stack, scenario, sets)
+    scen = None
+    if name is not None:
+        try:
+            scen = load_scenario(name, table)
+        except ScenarioError as exc:
+            raise UpError(str(exc)) from None
+    applied = scenario_items(stack, name, scen, classes)
+    applied += sets  # the command line's own, above the scenario's
+    try:
+        apply_overrides(stack, applied)
+    except ValueError as exc:
+        raise UpError(str(exc)) from None
+    own = mapper_items(stack, scen, resume)
+    apply_overrides(stack, own)
+    reason = refusal(stack)
+    if reason is not None:
+        raise UpError(reason)
+    goal = None
+    if send_goal and scen is not None and stack.has("simulator"):
+        goal = scenario_goal(scen)
+    return UpPlan(stack, [*applied, *own], scen, goal)
+
+
+def scenario_choice(stack: Stack, scenario: str | None, sets: Sequence[str]) -> str | None:
+    """The scenario (name or path) the stack's simulator will run; None: none is named.
+
+    ``scenario`` (``--scenario``), else the last ``simulator.scenario`` item of ``sets``,
+    else the stack file's (a path relative to the stack file's folder when that file is
+    there), else the simulator's default when the stack has one. UpError when
+    ``--scenario`` and a ``--set simulator.scenario`` name different scenarios.
+    """
+    named = None
+    for item in sets:
+        key, _, value = item.partition("=")
+        if key == "simulator.scenario":
+            named = str(parse_value(value))
+    if scenario is not None and named is not None and named != scenario:
+        raise UpError(
+            f"--scenario {scenario!r} and --set simulator.scenario={named!r} name "
+            "different scenarios; give one"
+        )
+    if scenario is not None or named is not None:
+        return scenario if scenario is not None else named
+    if not stack.has("simulator"):
         return None
+    given = stack.service("simulator").set.get("scenario")
+    if isinstance(given, str) and given:
+        path = scenario_path(given)
+        beside = stack.base_dir / path
+        return str(beside if not path.is_absolute() and beside.is_file() else path)
+    return SimulatorSettings().scenario
+
+
+def scenario_items(
+    stack: Stack, name: str | None, scen: Scenario | None, classes: str | None
+) -> list[str]:
+    """``SERVICE.KEY=VALUE`` items of scenario ``scen`` (read from ``name``) for the stack.
+
+    The simulator's scenario (absolute path), and what the scenario implies for the
+    stack's services (its [settings] defaults, class table file, object colours;
+    :meth:`Scenario.service_settings`). Without a scenario, the class table file
+    ``classes`` for the services that read one.
+    """
+    names = {s.name for s in stack.services}
+    if scen is None or name is None:
+        if classes is None:
+            return []
+        quoted = toml_value(str(Path(classes).resolve()))
+        return [f"{svc}.classes={quoted}" for svc in CLASS_READERS if svc in names]
+    out = []
+    if "simulator" in names:
+        out.append(f"simulator.scenario={scenario_path(name).resolve()}")
+    for svc, values in scen.service_settings().items():
+        if svc in names:
+            out += [f"{svc}.{k}={toml_value(v)}" for k, v in values.items()]
+    return out
+
+
+def mapper_items(stack: Stack, scen: Scenario | None, resume: str | None) -> list[str]:
+    """``--set`` items telling the stack's mapper the scenario it maps (and ``--resume-map``).
+
+    The identity of ``scen`` that the mapper's snapshots carry and, with ``resume`` (a
+    file, or ``""`` for the mapper's own ``snapshot_path`` in ``stack``), the snapshot to
+    start from, checked here to be a map of ``scen``: UpError naming both identities if
+    it is not. Nothing for a stack without a mapper or a simulator.
+    """
+    if not stack.has("mapper"):
+        if resume is not None:
+            raise UpError(f"--resume-map: stack {stack.name!r} has no mapper")
+        return []
+    if scen is None:
+        if resume is not None:
+            raise UpError(f"--resume-map: stack {stack.name!r} runs no scenario to check it by")
+        return []
+    identity = map_identity(scen)
+    out = [f"mapper.scenario={json.dumps(identity)}"]
+    if resume is not None:
+        mapper = stack.service("mapper").set
+        path = Path(resume or mapper.get("snapshot_path", MapperSettings().snapshot_path))
+        try:
+            check_resume(read_header(path), identity, path)
+        except SnapshotHeaderError as exc:
+            raise UpError(f"--resume-map: {exc}") from None
+        out.append(f"mapper.resume_from={json.dumps(str(path))}")
+    return out
+
+
+def refusal(stack: Stack) -> str | None:
+    """Why a service of ``stack`` would refuse its settings at start, or None.
+
+    Every semnav service's ``set`` table is checked against its settings model
+    (:func:`services.runner.config.check_sets`), so that a bad field is refused here,
+    named ``service.field``, instead of a service that exits and is restarted forever.
+    """
     received = {s.name: s.set for s in stack.services if s.name in RUN_MODELS}
     try:
         check_sets(received, RUN_MODELS)
@@ -110,70 +209,31 @@ def refused_settings(stack_name: str, sets: list[str]) -> str | None:
     return None
 
 
-def scenario_sets(stack_name: str, scenario: str | None, classes: str | None) -> list[str]:
-    """``SERVICE.KEY=VALUE`` items of the scenario for ``semnav up``.
-
-    ``SERVICE.KEY=VALUE`` items for ``semnav up``: the scenario (``scenario``, else the
-    one the stack file gives the simulator) and what it implies for the stack's services
-    (its [settings] defaults, class table file, object colours;
-    :meth:`Scenario.service_settings`), and the class table.
-    """
-    stack = load_stack(stack_name)
-    names = {s.name for s in stack.services}
-    table = None if classes is None else load_class_table(classes)
-    if scenario is None and "simulator" in names:
-        given = stack.service("simulator").set.get("scenario")
-        if isinstance(given, str) and given:
-            path = scenario_path(given)
-            scenario = str(
-                path
-                if path.is_absolute() or not (stack.base_dir / path).is_file()
-                else stack.base_dir / path
-            )
-    if scenario is None:
-        if table is None:
-            return []
-        quoted = toml_value(str(Path(classes or "").resolve()))
-        readers = ("simulator", "perception", "dashboard")
-        return [f"{svc}.classes={quoted}" for svc in readers if svc in names]
-    scen = load_scenario(scenario, table)
-    out = [f"simulator.scenario={scenario_path(scenario).resolve()}"]
-    for svc, values in scen.service_settings().items():
-        if svc in names:
-            out += [f"{svc}.{k}={toml_value(v)}" for k, v in values.items()]
-    return out
-
-
-def mapper_sets(stack_name: str, sets: list[str], resume: str | None) -> list[str]:
-    """``--set`` items telling the stack's mapper its scenario (and ``--resume-map``).
-
-    ``--set`` items telling the stack's mapper the scenario it maps (so that its
-    snapshots carry it) and, with ``--resume-map``, the snapshot to start from, checked
-    here to be of that scenario before anything starts. Nothing for a stack the command
-    cannot read (the supervisor then reports why).
-    """
+def scenario_goal(scen: Scenario) -> Goal:
+    """The Goal/1 of ``scen`` (world frame, m, rad), as the supervisor sends it."""
+    g = scen.goal
     try:
-        stack = load_stack(stack_name)
-        apply_overrides(stack, sets)
-        names = {s.name for s in stack.services}
-        if "mapper" not in names:
-            if resume is not None:
-                raise SystemExit(f"semnav: --resume-map: stack {stack_name!r} has no mapper")
-            return []
-        sim = stack.service("simulator").set if "simulator" in names else {}
-        scenario = load_scenario(str(sim.get("scenario", SimulatorSettings().scenario)))
-    except (StackError, ValueError, ScenarioError):
-        return []
-    identity = map_identity(scenario)
-    out = [f"mapper.scenario={json.dumps(identity)}"]
-    if resume is not None:
-        path = Path(
-            resume
-            or stack.service("mapper").set.get("snapshot_path", MapperSettings().snapshot_path)
+        return Goal(x=g.position[0], y=g.position[1], theta=g.heading, tolerance=g.tolerance)
+    except ValidationError as exc:
+        raise UpError(f"goal of scenario {scen.name!r}: {exc.errors()[0]['msg']}") from None
+
+
+def up(args: argparse.Namespace) -> int:
+    """Start the stack of ``args`` under the supervisor, in the foreground; its exit code."""
+    try:
+        plan = plan_up(
+            args.stack,
+            scenario=args.scenario,
+            classes=args.classes,
+            sets=list(args.set),
+            resume=args.resume_map,
+            send_goal=not args.no_goal,
         )
-        try:
-            check_resume(read_header(path), identity, path)
-        except SnapshotHeaderError as exc:
-            raise SystemExit(f"semnav: --resume-map: {exc}") from None
-        out.append(f"mapper.resume_from={json.dumps(str(path))}")
-    return out
+    except UpError as exc:
+        print(f"semnav up: {exc}", file=sys.stderr)
+        return 2
+    if args.router:
+        plan.stack.router.listen = list(args.router)
+    if args.api_port is not None:
+        plan.stack.api.port = args.api_port
+    return serve(plan.stack, plan.goal)

@@ -43,9 +43,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--goal-tolerance", type=float, default=0.2, help="of --goal, m")
     ap.add_argument("--log-level", default="INFO")
     args = ap.parse_args(argv)
-    logging.basicConfig(
-        level=args.log_level.upper(), format="%(asctime)s supervisor %(levelname)s %(message)s"
-    )
     try:
         stack = load_stack(args.stack)
         apply_overrides(stack, args.set)
@@ -61,6 +58,18 @@ def main(argv: list[str] | None = None) -> int:
         stack.router.listen = args.router
     if args.api_port is not None:
         stack.api.port = args.api_port
+    return serve(stack, goal, args.log_level)
+
+
+def serve(stack: Stack, goal: Goal | None = None, log_level: str = "INFO") -> int:
+    """Run ``stack`` (its overrides applied) in the foreground, ``goal`` sent at start.
+
+    What ``python -m services.supervisor`` and ``semnav up`` run once their options are
+    read: the supervisor's log, the fork server, then :func:`run_stack`; the exit code.
+    """
+    logging.basicConfig(
+        level=log_level.upper(), format="%(asctime)s supervisor %(levelname)s %(message)s"
+    )
     if stack.preload:
         # Its preload (the services' imports) then overlaps the supervisor's own.
         ForkServer(s.python_module for s in stack.services).start()

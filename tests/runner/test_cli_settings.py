@@ -7,18 +7,18 @@ from typing import Any
 
 import pytest
 
+from schemas.messages import Goal
 from services.cli import build_parser, main
 from services.foundation.scenario import load_scenario
-from services.foundation.stack import load_stack
+from services.foundation.stack import Stack, load_stack
 from services.perception.config import PerceptionSettings
 from services.runner.checks import check_service_settings
 from services.runner.commands import run_settings
 from services.runner.config import RUN_MODELS, SetsError, check_sets
 from services.runner.run import Run
 from services.runner.stack import resolve_settings
-from services.runner.up import scenario_sets
+from services.runner.up import plan_up
 from services.runtime import build_settings
-from services.supervisor.__main__ import apply_overrides
 from services.supervisor.node import Supervisor
 from tests.foundation.scene_text import SMALL_SCENE
 
@@ -50,18 +50,18 @@ def test_semnav_run_sets_only_what_the_command_line_gives(tmp_path: Path) -> Non
 
 
 def test_semnav_up_passes_the_scenarios_settings_to_the_stack() -> None:
-    items = scenario_sets("default", "narrow_gap", None)
+    plan = plan_up("default", scenario="narrow_gap", sets=["controller.gamma_bar=0.2"])
+    items, stack = plan.sets, plan.stack
     assert items[0].startswith("simulator.scenario=") and items[0].endswith("narrow_gap.toml")
-    assert "controller.gamma_bar=0.03" in items
-    stack = load_stack("default")
-    apply_overrides(stack, [*items, "controller.gamma_bar=0.2"])  # the user's --set wins
-    assert stack.service("controller").set["gamma_bar"] == 0.2
+    assert items.index("controller.gamma_bar=0.03") < items.index("controller.gamma_bar=0.2")
+    assert stack.service("controller").set["gamma_bar"] == 0.2  # the user's --set wins
+    assert load_stack("default").service("controller").set.get("gamma_bar") is None
     cmd = Supervisor(stack).command(stack.service("perception"))
     values = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--set"]
     perception = build_settings(PerceptionSettings, None, values)
     assert [r.color for r in perception.color.table] == [(0.85, 0.20, 0.15), (0.15, 0.35, 0.85)]
     # without --scenario, the stack file's scenario (corridor) is the one
-    items = scenario_sets("default", None, None)
+    items = plan_up("default").sets
     assert items[0].startswith("simulator.scenario=") and items[0].endswith("corridor.toml")
     assert all(not i.startswith("controller.") for i in items)  # corridor sets nothing there
 
@@ -71,9 +71,8 @@ def test_semnav_up_passes_a_class_table(tmp_path: Path) -> None:
     f.write_text('[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 0.2]\n')
     quoted = f'"{f.resolve()}"'
     readers = {f"{svc}.classes={quoted}" for svc in ("simulator", "perception", "dashboard")}
-    assert readers <= set(scenario_sets("default", None, str(f)))
-    stack = load_stack("default")
-    apply_overrides(stack, scenario_sets("default", "corridor", str(f)))
+    assert readers <= set(plan_up("default", classes=str(f)).sets)
+    stack = plan_up("default", scenario="corridor", classes=str(f)).stack
     assert stack.service("perception").set["classes"] == str(f.resolve())
     assert stack.service("simulator").set["classes"] == str(f.resolve())
     assert stack.service("dashboard").set["classes"] == str(f.resolve())
@@ -188,10 +187,10 @@ def test_semnav_up_refuses_a_setting_a_service_would_refuse_before_starting(
 ) -> None:
     import services.runner.up as up
 
-    def no_supervisor(argv: list[str]) -> int:
-        raise AssertionError(f"the supervisor was started: {argv}")
+    def no_supervisor(stack: Stack, goal: Goal | None) -> int:
+        raise AssertionError(f"the supervisor was started: {stack.name}")
 
-    monkeypatch.setattr(up, "supervisor_main", no_supervisor)
+    monkeypatch.setattr(up, "serve", no_supervisor)
     assert main(["up", "--no-goal", "--set", "controller.nosuch=1"]) == 2
     assert (
         capsys.readouterr().err == "semnav up: controller.nosuch: Extra inputs are not permitted\n"
@@ -201,4 +200,5 @@ def test_semnav_up_refuses_a_setting_a_service_would_refuse_before_starting(
     assert main(["up", "--no-goal", "--scenario", str(f)]) == 2
     assert "controller.gama_bar: Extra inputs are not permitted" in capsys.readouterr().err
     # what the default stack and a shipped scenario give every service is taken
-    assert up.refused_settings("default", scenario_sets("default", "narrow_gap", None)) is None
+    assert up.refusal(up.plan_up("default", scenario="narrow_gap").stack) is None
+    assert up.refusal(up.plan_up("default").stack) is None

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -17,7 +18,7 @@ from services.mapper.persistence import save_atomic
 from services.runner.config import RunSettings
 from services.runner.run import Run
 from services.runner.stack import map_identity
-from services.runner.up import mapper_sets
+from services.runner.up import UpError, plan_up
 
 
 def snapshot_of(path: Path, scenario: str) -> Path:
@@ -53,22 +54,29 @@ def test_run_accepts_a_map_of_its_scenario(tmp_path: Path) -> None:
     run.check_resume()  # no error
 
 
+def mapper_items_of(**options: Any) -> list[str]:
+    """The mapper's items of ``semnav up`` for ``options`` (of :func:`plan_up`)."""
+    own = ("mapper.scenario=", "mapper.resume_from=")
+    return [i for i in plan_up("default", **options).sets if i.startswith(own)]
+
+
 def test_up_tells_the_mapper_its_scenario_and_checks_a_resume(tmp_path: Path) -> None:
     corridor = map_identity(load_scenario("corridor"))
-    assert mapper_sets("default", [], None) == [f"mapper.scenario={json.dumps(corridor)}"]
+    assert mapper_items_of() == [f"mapper.scenario={json.dumps(corridor)}"]
     narrow = map_identity(load_scenario("narrow_gap"))
     sets = ["simulator.scenario=narrow_gap"]
-    assert mapper_sets("default", sets, None) == [f"mapper.scenario={json.dumps(narrow)}"]
+    assert mapper_items_of(sets=sets) == [f"mapper.scenario={json.dumps(narrow)}"]
     # --resume-map without FILE: the stack's own mapper snapshot
     snap = snapshot_of(tmp_path / "default.snapshot", "corridor")
     own = [f"mapper.snapshot_path={snap}"]
-    assert mapper_sets("default", own, "") == [
+    assert mapper_items_of(sets=own, resume="") == [
         f"mapper.scenario={json.dumps(corridor)}",
         f"mapper.resume_from={json.dumps(str(snap))}",
     ]
-    with pytest.raises(SystemExit) as exc:
-        mapper_sets("default", [*own, *sets], "")
+    with pytest.raises(UpError) as exc:
+        mapper_items_of(sets=[*own, *sets], resume="")
     assert corridor in str(exc.value) and narrow in str(exc.value)
+    assert str(exc.value).startswith("--resume-map: ")
 
 
 def test_a_run_refused_before_its_stack_starts_closes_its_api_client(tmp_path: Path) -> None:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import re
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -12,8 +14,9 @@ from schemas.messages import Goal
 from services.bus import BusConfig, open_bus
 from services.cli import build_parser
 from services.foundation.scenario import load_scenario
-from services.foundation.stack import ApiSpec, RouterSpec, Stack
-from services.runner.up import scenario_goal_argv
+from services.foundation.stack import COMPOSE_DIR, ApiSpec, RouterSpec, Stack
+from services.runner.stack import map_identity
+from services.runner.up import UpError, plan_up
 from services.supervisor.__main__ import parse_goal
 from services.supervisor.node import Supervisor
 from tests.util import free_port, wait_for
@@ -21,21 +24,58 @@ from tests.util import free_port, wait_for
 
 def test_up_takes_the_goal_of_the_scenario_the_simulator_runs() -> None:
     corridor = load_scenario("corridor").goal  # the default stack's scenario
-    argv = scenario_goal_argv("default", None, [])
-    assert argv[0] == "--goal" and argv[2:] == ["--goal-tolerance", repr(corridor.tolerance)]
-    assert [float(v) for v in argv[1].split(",")] == list(corridor.position)
+    goal = plan_up("default").goal
+    assert goal is not None and (goal.x, goal.y) == tuple(corridor.position)
+    assert goal.tolerance == corridor.tolerance and goal.theta == corridor.heading
     gap = load_scenario("narrow_gap").goal
-    cases: list[tuple[str | None, list[str]]] = [
-        ("narrow_gap", []),
-        (None, ["simulator.scenario=narrow_gap"]),
-    ]
-    for scenario, overrides in cases:
-        got = scenario_goal_argv("default", scenario, overrides)
-        assert [float(v) for v in got[1].split(",")] == list(gap.position)
-    with pytest.raises(SystemExit, match="no_such_scene"):
-        scenario_goal_argv("default", "no_such_scene", [])
+    for got in (
+        plan_up("default", scenario="narrow_gap").goal,
+        plan_up("default", sets=["simulator.scenario=narrow_gap"]).goal,
+        plan_up("default", scenario="narrow_gap", sets=["simulator.scenario=narrow_gap"]).goal,
+    ):
+        assert got is not None and (got.x, got.y) == tuple(gap.position)
+    with pytest.raises(UpError, match="no_such_scene"):
+        plan_up("default", scenario="no_such_scene")
+    with pytest.raises(
+        UpError, match=re.escape("'narrow_gap' and --set simulator.scenario='corridor'")
+    ):
+        plan_up("default", scenario="narrow_gap", sets=["simulator.scenario=corridor"])
+    assert plan_up("default", send_goal=False).goal is None
     assert build_parser().parse_args(["up", "--no-goal"]).no_goal
     assert not build_parser().parse_args(["up"]).no_goal
+
+
+def test_up_reads_a_stack_files_scenario_beside_it(tmp_path: Path) -> None:
+    """A stack file's relative scenario is the file beside it, for the goal as for the
+    simulator (the goal was read from the working directory's, or not found)."""
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    text = (COMPOSE_DIR / "default.toml").read_text()
+    assert 'scenario = "corridor"' in text
+    (lab / "stack.toml").write_text(text.replace('"corridor"', '"my_scene.toml"'))
+    scene = (COMPOSE_DIR / "scenarios" / "narrow_gap.toml").read_text()
+    assert "position = [6.0, 0.0]" in scene
+    (lab / "my_scene.toml").write_text(scene.replace("[6.0, 0.0]", "[5.5, 0.25]"))
+    plan = plan_up(str(lab / "stack.toml"))
+    assert plan.goal is not None and (plan.goal.x, plan.goal.y) == (5.5, 0.25)
+    sim = plan.stack.service("simulator").set
+    assert sim["scenario"] == str((lab / "my_scene.toml").resolve())
+
+
+def test_up_takes_the_goal_of_a_scenario_with_a_class_of_the_users(tmp_path: Path) -> None:
+    classes = tmp_path / "classes.toml"
+    classes.write_text('[classes.sofa]\nstationarity = "static"\ncolor = [0.5, 0.3, 0.2]\n')
+    scene = (COMPOSE_DIR / "scenarios" / "narrow_gap.toml").read_text()
+    assert '"drawer_static"' in scene
+    path = tmp_path / "sofa.toml"
+    path.write_text(scene.replace('"drawer_static"', '"sofa"'))
+    with pytest.raises(UpError, match="unknown object class 'sofa'"):
+        plan_up("default", scenario=str(path))
+    plan = plan_up("default", scenario=str(path), classes=str(classes))
+    assert plan.goal is not None and (plan.goal.x, plan.goal.y) == (6.0, 0.0)
+    assert plan.stack.service("perception").set["classes"] == str(classes.resolve())
+    mapper = plan.stack.service("mapper").set["scenario"]
+    assert plan.scenario is not None and mapper == map_identity(plan.scenario)
 
 
 def test_goal_option_is_validated_with_its_name() -> None:
