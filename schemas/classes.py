@@ -1,6 +1,6 @@
 """The class table: every object class of the scenes, its stationarity and its colours.
 
-Stationarity follows MATH.md section 1: ``1`` = likely-static (the class rarely moves,
+Stationarity follows docs/math.md section 1: ``1`` = likely-static (the class rarely moves,
 e.g. walls and flat-base drawers), ``0`` = likely-dynamic (it is built to move, e.g.
 wheeled drawers, chairs, carts). Perception attaches it to every segment; the mapper's
 consistency filter and the object-aware CBF consume it.

@@ -353,7 +353,7 @@ class LibraryRequest(Message):
 
 
 class CbfParams(_Model):
-    """Parameters of the object-aware CBF (MATH.md section 2)."""
+    """Parameters of the object-aware CBF (docs/math.md section 2)."""
 
     theta_z: float = Field(description="top of the traversable height band, m")
     theta_zero: float = Field(description="zero-level threshold, m")

@@ -32,10 +32,10 @@ Algorithm, for every object ``i`` with TSDF ``M_i`` (world frame, positive outsi
 5. ``h = min(min_i h_i, cutoff)``; ``object_id`` is the object attaining the minimum
    where it is below the cutoff, -1 elsewhere.
 
-Each object keeps all of its own surface cells. MATH.md takes the global TSDF
+Each object keeps all of its own surface cells. The paper takes the global TSDF
 ``min_i M_i`` before the absolute value; the two agree wherever objects do not
 interpenetrate, and where they do the per-object form only adds surface cells (it is
-never less safe).
+never less safe; docs/math.md section 2, "Departures and choices").
 
 Unobserved space: unobserved voxels are ignored. A cell that no object observes gets
 no surface and ends up at ``cutoff`` unless it is near an observed surface. An object

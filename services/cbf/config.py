@@ -1,4 +1,4 @@
-"""Typed settings of the cbf service (MATH.md section 2; paper parameters as defaults)."""
+"""Typed settings of the cbf service (docs/math.md section 2; paper parameters as defaults)."""
 
 from __future__ import annotations
 

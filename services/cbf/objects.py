@@ -43,7 +43,7 @@ class CbfObject:
 
 
 def object_slope_bias(obj: CbfObject, settings: CbfSettings) -> tuple[float, float]:
-    """Slope and bias of one object's term ``slope * dist - bias`` (MATH.md 2.4)."""
+    """Slope and bias of one object's term ``slope * dist - bias`` (docs/math.md section 2)."""
     if settings.mode == "geometric":
         return 1.0, settings.bias
     s = float(obj.stationarity)

@@ -70,7 +70,7 @@ def sample_barrier(barrier: Barrier, xy: FloatArray) -> BarrierSample:
 
 @dataclass(frozen=True)
 class DiskBarrier:
-    """Analytic CBF of disk obstacles, shaped like the paper's (MATH.md section 2).
+    """Analytic CBF of disk obstacles, shaped like the paper's (docs/math.md section 2).
 
     `h(p) = min(min_i slope * (||p - c_i|| - r_i) - bias, cutoff)`; the zero contour lies at
     `r_i + bias/slope` from each centre. `cutoff = inf` gives a smooth barrier (away from the

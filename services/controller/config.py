@@ -13,7 +13,7 @@ PositiveWeights = tuple[Positive, Positive, Positive]
 
 
 class ControllerSettings(BaseModel):
-    """Settings of the MPC-CBF controller (MATH.md section 3).
+    """Settings of the MPC-CBF controller (docs/math.md section 3).
 
     State `x = [x, y, theta]` (m, m, rad) and input `u = [vx, vy, omega]` (m/s, m/s, rad/s),
     both in the world frame. Weights are the diagonals of Q, R, P.

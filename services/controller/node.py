@@ -7,7 +7,7 @@ Path/1 on ``planner/path``, SettingsUpdate/1 on ``settings/controller``. Outputs
 VelocityCommand/1 on ``controller/cmd_vel`` and Plan/1 on ``controller/plan``. Subscription
 callbacks only hand messages over; every computation happens in the node's loop.
 
-Timing (ARCHITECTURE.md "Time"):
+Timing (docs/architecture.md, "How a frame travels to a command"):
 
 * One command per received pose. Its header carries the pose's ``frame_seq`` and ``stamp``
   (the simulator in lockstep applies the command whose ``frame_seq`` is its last frame), its
@@ -25,7 +25,7 @@ Timing (ARCHITECTURE.md "Time"):
 * While a pose waits, the loop keeps taking poses, grids, goals and settings: a newer pose
   supersedes the waiting one (counted in ``poses_superseded``; the older pose gets no command).
 
-Fail-safe (ARCHITECTURE.md "Reliability rules"), every stop is a zero command:
+Fail-safe (docs/architecture.md, "Reliability, in one place"), every stop is a zero command:
 
 * ``stale_input`` (pose): no pose arrived for ``pose_timeout`` s of wall time, counted from
   the later of the last pose's receipt and the command that answered it (a pose waiting for its

@@ -38,7 +38,7 @@ CBF_RANGES: dict[str, Range] = {
     "lambda_s": Range(0.1, 10.0, 0.1, 2.0),
     "bias": Range(0.0, 3.0, 0.05, 0.75),
 }
-"""Sliders of ``settings/cbf`` (paper values as defaults; MATH.md section 2)."""
+"""Sliders of ``settings/cbf`` (paper values as defaults; docs/math.md section 2)."""
 
 CONTROLLER_RANGES: dict[str, Range] = {"gamma_bar": Range(0.01, 1.0, 0.01, 0.1)}
 """Sliders of ``settings/controller`` (gamma_bar in (0, 1])."""

@@ -7,7 +7,7 @@ from typing import Self, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-#: Zero-level threshold of the CBF (MATH.md section 2); the TSDF truncation must exceed it.
+#: Zero-level threshold of the CBF (docs/math.md section 2); the TSDF truncation must exceed it.
 CBF_THETA_ZERO = 0.15  # m
 
 
@@ -49,7 +49,7 @@ def _view(model: type[_View], source: BaseModel, **renames: str) -> _View:
 
 
 class PriorSettings(BaseModel):
-    """Gaussian-Beta prior of a newly spawned object (MATH.md section 1)."""
+    """Gaussian-Beta prior of a newly spawned object (docs/math.md section 1)."""
 
     model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
 

@@ -1,12 +1,13 @@
-"""POCD Gaussian-Beta consistency filter (MATH.md section 1), computed in log space.
+"""POCD Gaussian-Beta consistency filter (docs/math.md section 1), computed in log space.
 
-Choice of k (MATH.md leaves the order open). A measurement is classified *before* the
-semantic evidence is applied: C1 and C2 are computed with k = 0 (geometry and the current
-belief alone), and it is an inlier when C1 >= C2. k is then read from the table
+Choice of k (the paper leaves the order open; docs/math.md section 1 states this one). A
+measurement is classified *before* the semantic evidence is applied: C1 and C2 are
+computed with k = 0 (geometry and the current belief alone), and it is an inlier when
+C1 >= C2. k is then read from the table
 (likely-dynamic: inlier 0, outlier 3; likely-static: inlier 3, outlier 0) and the update
 is run with that k. With k = 0, eta1 = E[v] and eta2 = 1 - E[v], so the test reads
 ``E[v] N(Delta | mu, tau^2 + sigma^2) >= (1 - E[v]) / (2 Delta_max)``. The two check
-values of MATH.md are classified this way as inlier (s=1, k=3) and outlier (s=0, k=3).
+values of docs/math.md are classified this way as inlier (s=1, k=3) and outlier (s=0, k=3).
 """
 
 from __future__ import annotations
@@ -116,7 +117,7 @@ def update(
     delta_max: float,
     cap: float,
 ) -> GaussBeta:
-    """One POCD update with a given k (exactly MATH.md), then the counter cap.
+    """One POCD update with a given k (exactly docs/math.md), then the counter cap.
 
     delta: measured average TSDF difference, metres; s: stationarity (1 likely-static);
     k: semantic weight; tau: spread of Delta, metres; delta_max: half-width of U, metres;

@@ -1,6 +1,6 @@
 """CBF grid -> 2D cost map for the global planner (pure numpy).
 
-The CBF h (MATH.md section 2) is evaluated at the robot's *centre*: its zero contour lies
+The CBF h (docs/math.md section 2) is evaluated at the robot's *centre*: its zero contour lies
 ``theta_zero + bias_i / slope_i`` from an object's surface (0.40 m for a consistent
 likely-static object, 0.65 m for a likely-dynamic one), more than the robot's 0.25 m
 radius. So the robot's footprint is already inside ``h <= 0`` and the planner needs no

@@ -33,7 +33,7 @@ def _near(value: float, target: float, tol: float) -> bool:
 def findings_1(f: dict[str, Any]) -> list[Finding]:
     """Experiment 1: the static drawer's regions shrink as E[v] rises.
 
-    The static drawer's regions shrink as E[v] rises, to MATH.md's contours (0.40 m /
+    The static drawer's regions shrink as E[v] rises, to docs/math.md's contours (0.40 m /
     1.00 m at E[v] = 1); labelled likely-dynamic the unsafe region is 0.15 + lambda_s b /
     (lambda_c E[v]) while the cautious band keeps its width.
     """

@@ -1,6 +1,6 @@
 """The simulator's bus shell: frames, truth and events out; velocity commands in.
 
-Clocks (ARCHITECTURE.md "Time"):
+Clocks (docs/architecture.md, "How a frame travels to a command"):
 
 * ``lockstep`` (the rule: `services.runtime.lockstep`): publish frame n, then wait for
   the VelocityCommand whose ``frame_seq == n`` (up to ``lockstep_timeout``); a command

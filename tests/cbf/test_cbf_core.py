@@ -1,4 +1,4 @@
-"""The CBF core against MATH.md section 2: contour distances, properties, brute force."""
+"""The CBF core against docs/math.md section 2: contour distances, properties, brute force."""
 
 from __future__ import annotations
 

@@ -123,7 +123,7 @@ def test_library_in_grid_out_matches_the_core(harness: Harness) -> None:
     assert grid.resolution == expected.resolution == 0.05
     assert grid.params.model_dump() == expected.params
     assert set(np.unique(grid.object_id).tolist()) == {-1, 3, 7}
-    # MATH.md: zero contour 0.40 m from the face of a consistent static object
+    # docs/math.md: zero contour 0.40 m from the face of a consistent static object
     assert zero_contour_from_face(grid) == pytest.approx(0.40, abs=CELL)
     assert harness.counter("grids_published") == harness.counter("grids_built") >= 1
     assert harness.counter("build_us_last") > 0 and harness.counter("build_us_avg") > 0

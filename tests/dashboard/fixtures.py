@@ -72,7 +72,7 @@ def box_tsdf(
 
 
 def cbf_grid(res: float = 0.05) -> CbfGrid:
-    """Semantic-mode h of the two boxes with the paper's parameters (MATH.md section 2)."""
+    """Semantic-mode h of the two boxes with the paper's parameters (docs/math.md section 2)."""
     theta_zero, cutoff, b, lc, ls = 0.15, 1.8, 0.75, 3.0, 2.0
     xs = np.arange(0.0, 6.0 + 1e-9, res)
     ys = np.arange(-3.0, 3.0 + 1e-9, res)

@@ -20,7 +20,7 @@ from services.runner.config import RunSets, RunSettings
 from services.runner.run import Run
 from services.runner.stack import available_services
 
-# MATH.md section 2, for one consistent (E[v] = 1) likely-static object, from its face:
+# docs/math.md section 2, for one consistent (E[v] = 1) likely-static object, from its face:
 THETA_ZERO, B, LAMBDA_C, CUTOFF = 0.15, 0.75, 3.0, 1.8
 UNSAFE = THETA_ZERO + B / LAMBDA_C  # 0.40 m: h = 0, where the CBF keeps the robot's centre
 CAUTIOUS = THETA_ZERO + (CUTOFF + B) / LAMBDA_C  # 1.00 m: beyond it h is cut off, no effect
@@ -73,7 +73,7 @@ def test_corridor_reaches_the_goal_safely(tmp_path: Path) -> None:
     drawer = [r for r in objects if r["class"] == "drawer_static"]
     assert drawer and float(drawer[-1]["consistency"]) > 0.95  # rises while it is watched
     # perceived, mapped and turned into a CBF, the consistent static drawer's unsafe
-    # contour lies 0.40 m in front of its face (MATH.md: theta_zero + b / lambda_c)
+    # contour lies 0.40 m in front of its face (docs/math.md: theta_zero + b / lambda_c)
     z = np.load(tmp_path / "grid_final.npz")
     h, origin, res = z["h"], z["origin"], float(z["resolution"])
     ix = round((4.0 - origin[0]) / res)  # the column through the drawer's centre
@@ -157,7 +157,7 @@ def test_experiment_set_reproduces_the_papers_findings(tmp_path: Path) -> None:
     assert main(["experiments", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "report.md").stat().st_size > 0
     f = json.loads((tmp_path / "experiments.json").read_text())
-    # 1. the static drawer's cautious region shrinks as E[v] rises, to MATH.md's contours
+    # 1. the static drawer's cautious region shrinks as E[v] rises, to docs/math.md's contours
     #    (0.40 m / 1.00 m at E[v] = 1; early on the face toward the path is not mapped yet,
     #    so the first unsafe reach is short); labelled likely-dynamic the unsafe region is
     #    larger (0.15 + lambda_s b / (lambda_c E[v])) while the band keeps its width

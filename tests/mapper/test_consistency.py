@@ -1,4 +1,4 @@
-"""The POCD filter against MATH.md section 1: check values, k rule, cap, forced update."""
+"""The POCD filter against docs/math.md section 1: check values, k rule, cap, forced update."""
 
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ def filt(tau: float, delta_max: float = 4.0) -> MapperSettings:
     ],
 )
 def test_check_value(delta: float, s: int, weight: float, want: GaussBeta) -> None:
-    """MATH.md's two check measurements of PRIOR (k = 3, tau = 0.2, delta_max = 4, cap 25):
+    """docs/math.md's two check measurements of PRIOR (k = 3, tau = 0.2, delta_max = 4, cap 25):
     the inlier weight and every parameter of the updated state, to 1e-8."""
     new = update(PRIOR, delta=delta, s=s, k=3, tau=0.2, delta_max=4.0, cap=25.0)
     assert inlier_weight(PRIOR, delta, s, 3, 0.2, 4.0) == pytest.approx(weight, abs=1e-8)
@@ -59,7 +59,7 @@ def test_check_value(delta: float, s: int, weight: float, want: GaussBeta) -> No
 
 
 def test_rule_picks_the_k_of_the_check_values() -> None:
-    """The k = 0 inlier test classifies both check measurements as MATH.md uses them."""
+    """The k = 0 inlier test classifies both check measurements as docs/math.md uses them."""
     first = measurement_update(PRIOR, 0.05, 1, filt(0.2))
     assert first.inlier and first.k == 3.0
     assert first.state.alpha == pytest.approx(5.7301542895, abs=1e-8)
