@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import re
+import signal
+import subprocess
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,7 +22,8 @@ from services.runner.stack import map_identity
 from services.runner.up import UpError, plan_up
 from services.supervisor.__main__ import parse_goal
 from services.supervisor.node import Supervisor
-from tests.util import free_port, wait_for
+from tests.conftest import Procs
+from tests.util import free_port, stack_ready, wait_for
 
 
 def test_up_takes_the_goal_of_the_scenario_the_simulator_runs() -> None:
@@ -60,6 +64,41 @@ def test_up_reads_a_stack_files_scenario_beside_it(tmp_path: Path) -> None:
     assert plan.goal is not None and (plan.goal.x, plan.goal.y) == (5.5, 0.25)
     sim = plan.stack.service("simulator").set
     assert sim["scenario"] == str((lab / "my_scene.toml").resolve())
+
+
+def test_semnav_up_runs_the_stack_it_planned_and_sends_its_goal(
+    tmp_path: Path, procs: Procs
+) -> None:
+    """End to end: ``semnav up`` on a stack file whose scenario is the file beside it sends
+    that scenario's goal, its simulator runs that scenario, and Ctrl-C stops it with 0."""
+    router, api_port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    stack = tmp_path / "stack.toml"
+    stack.write_text(
+        f'name = "lab"\n[router]\nlisten = ["{router}"]\n[api]\nport = {free_port()}\n'
+        '[[services]]\nname = "simulator"\nrestart = "never"\n'
+        'set = { scenario = "my_scene.toml", clock = "lockstep", '
+        '"camera.width" = 64, "camera.height" = 48 }\n'
+    )
+    scene = (COMPOSE_DIR / "scenarios" / "narrow_gap.toml").read_text()
+    assert 'name = "narrow_gap"' in scene
+    mine = scene.replace("[6.0, 0.0]", "[5.5, 0.25]").replace('"narrow_gap"', '"my_scene"')
+    (tmp_path / "my_scene.toml").write_text(mine)
+    log = tmp_path / "up.log"
+    with log.open("wb") as out:
+        up = procs.start(
+            "-m", "services.cli", "up", "--stack", str(stack), "--api-port", str(api_port),
+            stdout=out, stderr=subprocess.STDOUT, cwd=str(COMPOSE_DIR.parent / "docs"),
+        )  # fmt: skip
+    api = f"http://127.0.0.1:{api_port}"
+    wait_for(lambda: stack_ready(api) or up.poll() is not None, 60.0, "the stack")
+    assert up.poll() is None, log.read_text()
+    with open_bus("test", BusConfig(connect=[router])) as bus:
+        goal = wait_for(bus.latest(GOAL).take, 10.0, "the start goal")
+    assert (goal.x, goal.y, goal.source) == (5.5, 0.25, "supervisor")
+    wait_for(lambda: "scenario my_scene" in log.read_text(), 30.0, "the simulator's start line")
+    os.kill(up.pid, signal.SIGINT)
+    assert up.wait(timeout=30.0) == 0, log.read_text()
+    assert "semnav: stack 'lab' (simulator)" in log.read_text()
 
 
 def test_up_takes_the_goal_of_a_scenario_with_a_class_of_the_users(tmp_path: Path) -> None:
