@@ -232,6 +232,27 @@ def cmd_up(args: argparse.Namespace) -> int:
     return up(args)
 
 
+def add_set_option(parser: argparse.ArgumentParser, meaning: str) -> None:
+    """``--set SERVICE.KEY=VALUE`` (repeatable, into ``args.set``) on ``parser``."""
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SERVICE.KEY=VALUE",
+        help=f"{meaning} (repeatable)",
+    )
+
+
+def add_classes_option(parser: argparse.ArgumentParser) -> None:
+    """``--classes FILE`` (into ``args.classes``) on ``parser``."""
+    parser.add_argument(
+        "--classes",
+        default=None,
+        metavar="FILE",
+        help="class table file (TOML) adding classes to the shipped table",
+    )
+
+
 def add_up_parser(sub: Any) -> None:
     """``up``, on ``semnav``'s subparsers (first in its help, before the supervisor's)."""
     up = sub.add_parser("up", help="start the stack under the supervisor (foreground)")
@@ -242,13 +263,8 @@ def add_up_parser(sub: Any) -> None:
         help="scenario name or path for the simulator "
         "(its [settings] defaults go to the stack's services)",
     )
-    up.add_argument(
-        "--classes",
-        default=None,
-        metavar="FILE",
-        help="class table file (TOML) adding classes to the shipped table",
-    )
-    up.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE")
+    add_classes_option(up)
+    add_set_option(up, "one service setting, above the stack file's and the scenario's")
     up.add_argument(
         "--resume-map",
         nargs="?",
@@ -290,19 +306,8 @@ def add_parsers(sub: Any) -> None:
     )
     run.add_argument("--seed", type=int, default=None, help="default 0")
     run.add_argument("--max-time", type=float, default=None, help="simulated seconds (default 60)")
-    run.add_argument(
-        "--classes",
-        default=None,
-        metavar="FILE",
-        help="class table file (TOML) adding classes to the shipped table",
-    )
-    run.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="SERVICE.KEY=VALUE",
-        help="one service setting, above the scenario's and the run's",
-    )
+    add_classes_option(run)
+    add_set_option(run, "one service setting, above the scenario's and the run's")
     run.add_argument("--out", default=None, help="output directory (default runs/SCENARIO)")
     run.add_argument("--dashboard", action="store_true", help="also start the dashboard")
     run.add_argument("--record", action="store_true", help="also write run.mcap (the wire)")
@@ -374,13 +379,10 @@ def add_parsers(sub: Any) -> None:
         help="start a stack per episode instead of resetting one per task over the wire "
         "(same results, slower)",
     )
-    ev.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="SERVICE.KEY=VALUE",
-        help="a setting of every episode's stack (repeatable), e.g. "
-        "controller.qp_backend=condensed_daqp; checked before any episode runs",
+    add_set_option(
+        ev,
+        "a setting of every episode's stack, e.g. controller.qp_backend=condensed_daqp; "
+        "checked before any episode runs",
     )
     ev.set_defaults(fn=cmd_evaluate)
 
