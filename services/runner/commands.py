@@ -98,8 +98,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     try:
         settings = run_settings(args)
-        run = Run(settings)
         try:
+            run = Run(settings)
             check_service_settings(run.settings, run.scenario, run.out)
         except SettingsError as exc:
             raise SystemExit(f"semnav run: {exc}") from None
@@ -213,8 +213,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     try:
         settings = EvaluationSettings(**given)
     except ValidationError as exc:
-        reason = validation_reason(exc).replace("Value error, ", "")
-        raise SystemExit(f"semnav evaluate: {reason}") from None
+        raise SystemExit(f"semnav evaluate: {validation_reason(exc)}") from None
     try:
         summary = evaluate(settings)
     except EvaluationError as exc:

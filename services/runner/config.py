@@ -6,7 +6,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from services.cbf.config import CbfSettings
 from services.controller.config import ControllerSettings
@@ -33,6 +40,44 @@ evaluation's ``set`` are checked against before any episode runs."""
 
 RUN_MODELS: dict[str, type[BaseModel]] = {**EPISODE_MODELS, "dashboard": DashboardSettings}
 """The settings model of each service a run's stack may hold (``semnav run --dashboard``)."""
+
+
+RUN_KEYS: dict[str, tuple[str, str]] = {
+    "gamma": ("controller", "gamma_bar"),
+    "controller": ("controller", "controller"),
+    "map": ("cbf", "mode"),
+    "clock": ("simulator", "clock"),
+    "seed": ("simulator", "seed"),
+    "max_time": ("simulator", "max_time"),
+}
+"""RunSettings field -> the service setting it sets (a scenario may default it, and a
+``set`` of that setting is the field's value: :func:`services.runner.stack.resolve_settings`)."""
+
+RUN_OWNED: dict[tuple[str, str], str] = {
+    ("simulator", "scenario"): "the run's scenario (semnav run SCENARIO)",
+    ("simulator", "start_paused"): "the run, which starts the clock once the stack is up",
+    ("mapper", "snapshot_path"): "the run, which keeps the map in its --out",
+    ("mapper", "scenario"): "the run, from its scenario",
+    ("mapper", "resume_from"): "--resume-map",
+    ("controller", "clock"): "--clock, which sets the simulator's and the controller's",
+    ("controller", "follow_path"): "--planner",
+}
+"""Service settings that a run's own machinery sets, with what sets them: a ``set`` of one
+is refused, since the run would then judge or record another run than its stack ran."""
+
+
+def refuse_owned(
+    sets: Mapping[str, Mapping[str, Any]], owners: Mapping[tuple[str, str], str]
+) -> None:
+    """Raise ValueError naming every ``svc.key`` of ``sets`` that ``owners`` sets instead."""
+    refused = [
+        f"{svc}.{key} is set by {owners[(svc, key)]}"
+        for svc, values in sets.items()
+        for key in values
+        if (svc, key) in owners
+    ]
+    if refused:
+        raise ValueError("; ".join(refused))
 
 
 class SetsError(ValueError):
@@ -181,9 +226,17 @@ class RunSettings(BaseModel):
     """class table file (schemas/classes.py) for simulator and perception; None = the scenario's
     settings.classes, else the shipped table"""
     set: RunSets = Field(default_factory=dict)
-    """extra per-service settings: {service: {key: value}}; ``semnav run`` checks them, with the
-    scenario's, before the stack starts (``services.runner.checks.check_service_settings``)"""
+    """extra per-service settings: {service: {key: value}}, above the scenario's and the run's
+    fields; ``semnav run`` checks them, with the scenario's, before the stack starts
+    (``services.runner.checks.check_service_settings``). One of :data:`RUN_KEYS` becomes its
+    field's value; one of :data:`RUN_OWNED` is refused."""
     faults: list[FaultSpec] = Field(default_factory=list)
     """faults to inject, by sim time (see FaultSpec)"""
     progress: ProgressSettings = Field(default_factory=ProgressSettings)
     """when a run that makes no progress ends 'stuck' (services.runner.progress)"""
+
+    @field_validator("set")
+    @classmethod
+    def _not_the_runs_own(cls, v: RunSets) -> RunSets:
+        refuse_owned(v, RUN_OWNED)
+        return v

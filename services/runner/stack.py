@@ -13,8 +13,8 @@ from services.foundation.errors import ScenarioError
 from services.foundation.registry import PIPELINE, SERVICES
 from services.foundation.scenario import Scenario, scenario_path
 from services.foundation.stack import Stack, parse_stack
-from services.runner.config import RunSettings
-from services.runtime import toml_value
+from services.runner.config import RUN_KEYS, RunSettings
+from services.runtime import SettingsError, toml_value
 
 """Services of the closed loop, in data-flow order (each depends on the one before)."""
 SNAPSHOT_NAME = "mapper_snapshot.msgpack"
@@ -38,31 +38,28 @@ def map_identity(scenario: Scenario) -> str:
     return scenario_identity(scenario.name, world)
 
 
-RUN_KEYS: dict[str, tuple[str, str]] = {
-    "gamma": ("controller", "gamma_bar"),
-    "controller": ("controller", "controller"),
-    "map": ("cbf", "mode"),
-    "clock": ("simulator", "clock"),
-    "seed": ("simulator", "seed"),
-    "max_time": ("simulator", "max_time"),
-}
-"""RunSettings field -> the service setting it sets (and a scenario may default)."""
-
-
 def resolve_settings(settings: RunSettings, scenario: Scenario) -> RunSettings:
-    """``settings`` with the scenario's ``[settings]`` defaults for every field not given.
+    """``settings`` with each run field's value where another layer gives it.
 
-    ``settings`` with the scenario's ``[settings]`` defaults for every run field not
-    given explicitly (e.g. ``narrow_gap``'s ``controller.gamma_bar`` unless ``--gamma``).
+    A run field (:data:`~services.runner.config.RUN_KEYS`) takes, highest first: a ``set``
+    of its service setting (``--set controller.gamma_bar=0.3`` is ``gamma`` 0.3, so that
+    run.json records what the controller ran), the option given explicitly (``--gamma``),
+    the scenario's ``[settings]`` default (``narrow_gap``'s ``controller.gamma_bar``), the
+    run's default.
 
     Raises:
+        SettingsError: a ``set`` value the run field refuses, named ``--set svc.key``.
         ScenarioError: a scenario default the run refuses, naming the scenario's field.
     """
     update: dict[str, Any] = {}
     where: dict[str, str] = {}
     for field, (svc, key) in RUN_KEYS.items():
+        given = settings.set.get(svc, {})
         values = scenario.settings.service(svc)
-        if field not in settings.model_fields_set and key in values:
+        if key in given:
+            update[field] = given[key]
+            where[field] = f"--set {svc}.{key}"
+        elif field not in settings.model_fields_set and key in values:
             update[field] = values[key]
             where[field] = f"settings.{svc}.{key}"
     if not update:
@@ -72,10 +69,13 @@ def resolve_settings(settings: RunSettings, scenario: Scenario) -> RunSettings:
         return RunSettings.model_validate(data)
     except ValidationError as exc:
         problems = [
-            f"{where.get(str(e['loc'][0]), e['loc'][0])}: {e['msg']}"
+            (where.get(str(e["loc"][0]), str(e["loc"][0])), str(e["msg"]))
             for e in exc.errors(include_url=False)
         ]
-        raise ScenarioError(str(scenario_path(settings.scenario)), problems) from None
+        if any(origin.startswith("--set ") for origin, _ in problems):
+            raise SettingsError("; ".join(f"{o}: {m}" for o, m in problems)) from None
+        file = str(scenario_path(settings.scenario))
+        raise ScenarioError(file, [f"{o}: {m}" for o, m in problems]) from None
 
 
 def service_settings(

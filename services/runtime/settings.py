@@ -93,9 +93,13 @@ def apply_override(data: dict[str, Any], dotted: str, value: Any) -> None:
 
 
 def validation_reason(exc: ValidationError) -> str:
-    """``field: message`` for every error of a pydantic ValidationError, joined."""
+    """``field: message`` for every error of a pydantic ValidationError, joined.
+
+    A validator's own message comes without pydantic's ``Value error,`` in front.
+    """
     return "; ".join(
-        f"{'.'.join(str(p) for p in e['loc']) or '<settings>'}: {e['msg']}"
+        f"{'.'.join(str(p) for p in e['loc']) or '<settings>'}: "
+        f"{str(e['msg']).removeprefix('Value error, ')}"
         for e in exc.errors(include_url=False)
     )
 

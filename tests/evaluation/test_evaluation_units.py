@@ -12,10 +12,12 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from services.runner.config import RUN_KEYS, RUN_OWNED
 from services.runner.evaluation import episodes as eps
 from services.runner.evaluation import running
 from services.runner.evaluation.config import (
     CONTROLLERS,
+    EVALUATION_OWNED,
     EvaluationSettings,
     noise_presets,
     noise_sets,
@@ -400,6 +402,20 @@ def test_figures_go_from_the_evaluation_to_every_episodes_run(
     assert "--figures" not in episodes[0].command()
 
 
+def test_evaluation_set_refuses_what_the_evaluation_sets_itself() -> None:
+    """A ``set`` of a setting the evaluation gives every episode (gamma_bar, the
+    controller's kind, the seed...) is refused, naming the option that sets it: the rows
+    would otherwise name settings their stacks did not run."""
+    with pytest.raises(ValidationError, match=r"controller\.gamma_bar is set by --gamma"):
+        EvaluationSettings(set={"controller": {"gamma_bar": 0.3}})
+    for (svc, key), owner in EVALUATION_OWNED.items():
+        with pytest.raises(ValidationError) as exc:
+            EvaluationSettings(set={svc: {key: 1}})
+        assert f"{svc}.{key} is set by {owner}" in str(exc.value)
+    # every run field's setting and every setting a run's machinery owns is covered
+    assert {*RUN_KEYS.values(), *RUN_OWNED} <= set(EVALUATION_OWNED)
+
+
 def test_evaluation_set_is_checked_against_each_services_settings() -> None:
     ok = EvaluationSettings(set={"controller": {"qp_backend": "condensed_daqp"}})
     assert ok.set == {"controller": {"qp_backend": "condensed_daqp"}}
@@ -410,8 +426,8 @@ def test_evaluation_set_is_checked_against_each_services_settings() -> None:
         ValidationError, match=r"controller\.no_such: Extra inputs are not permitted"
     ):
         EvaluationSettings(set={"controller": {"no_such": 1}})
-    with pytest.raises(ValidationError, match=r"controller\.gamma_bar: Input should be greater"):
-        EvaluationSettings(set={"controller": {"gamma_bar": -1.0}})
+    with pytest.raises(ValidationError, match=r"controller\.horizon: Input should be greater"):
+        EvaluationSettings(set={"controller": {"horizon": 0}})
     with pytest.raises(ValidationError, match=r"simulator\.odometry\.nope: Extra inputs"):
         EvaluationSettings(set={"simulator": {"odometry.nope": 0.1}})
     # an episode's stack has no dashboard
@@ -454,7 +470,7 @@ def test_episode_command_reproduces_its_run_settings() -> None:
     from services.runner.commands import run_settings
 
     sets = {
-        "controller": {"qp_backend": "condensed_daqp", "follow_path": False},
+        "controller": {"qp_backend": "condensed_daqp", "horizon": 12},
         "simulator": {"odometry.trans_mult_sigma": 0.5},
     }
     for ep in (_episode(), _episode(sets=sets, controller="naive-local", noise="nominal")):

@@ -11,11 +11,12 @@ from typing import Literal
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from services.foundation.errors import ScenarioError
 from services.foundation.scenario import Scenario, load_scenario
 from services.perception.config import PerceptionSettings
-from services.runner.config import RunSettings
+from services.runner.config import RUN_KEYS, RUN_OWNED, RunSets, RunSettings
 from services.runner.faults import FaultSchedule
 from services.runner.figures import GridSnapshot, consistency_plot, regions_over_time, top_down
 from services.runner.outputs import write_outputs
@@ -30,7 +31,7 @@ from services.runner.record import (
     write_csvs,
 )
 from services.runner.stack import build_stack, resolve_settings, service_settings, stack_toml
-from services.runtime import build_settings
+from services.runtime import SettingsError, build_settings
 from services.supervisor.node import Supervisor
 from tests.foundation.scene_text import SMALL_SCENE
 from tests.runner.rows import command_row, hop_record, truth_row
@@ -224,6 +225,54 @@ def test_a_scenarios_settings_are_defaults_below_the_command_line(tmp_path: Path
     # a scene without settings keeps the run's defaults
     corridor = load_scenario("corridor")
     assert resolve_settings(RunSettings(scenario="corridor", out=tmp_path), corridor).gamma == 0.1
+
+
+def test_a_set_of_a_run_fields_setting_is_that_field_so_run_json_records_it(
+    tmp_path: Path,
+) -> None:
+    """``--set controller.gamma_bar=0.5`` wins over ``--gamma`` and the scenario, as every
+    ``--set`` does, and is the run's ``gamma``: run.json (the resolved settings) records the
+    value the controller ran, not the option's (it recorded 0.1 and ran 0.5)."""
+    scenario = load_scenario("narrow_gap")  # [settings.controller] gamma_bar = 0.03
+    sets: RunSets = {
+        "controller": {"gamma_bar": 0.5, "controller": "state"},
+        "simulator": {"seed": 7, "max_time": 12.0, "clock": "realtime"},
+        "cbf": {"mode": "geometric"},
+    }
+    over = RunSettings(scenario="narrow_gap", gamma=0.1, seed=2, out=tmp_path, set=sets)
+    r = resolve_settings(over, scenario)
+    assert (r.gamma, r.controller, r.seed, r.max_time, r.clock, r.map) == (
+        0.5,
+        "state",
+        7,
+        12.0,
+        "realtime",
+        "geometric",
+    )
+    ran = service_settings(over, scenario, tmp_path)
+    assert (ran["controller"]["gamma_bar"], ran["controller"]["clock"]) == (0.5, "realtime")
+    assert (ran["simulator"]["seed"], ran["cbf"]["mode"]) == (7, "geometric")
+    # a value the run field refuses is named as the user wrote it
+    bad = RunSettings(scenario="narrow_gap", out=tmp_path, set={"controller": {"gamma_bar": 5.0}})
+    with pytest.raises(SettingsError, match=r"^--set controller\.gamma_bar: Input should be less"):
+        resolve_settings(bad, scenario)
+
+
+def test_a_set_of_what_the_run_itself_sets_is_refused(tmp_path: Path) -> None:
+    """``--set simulator.scenario=B`` on a run of A ran B and judged it against A's goal and
+    objects; every setting the run's machinery owns is refused, naming what sets it."""
+    with pytest.raises(ValidationError, match=r"simulator\.scenario is set by the run's scen"):
+        RunSettings(scenario="corridor", out=tmp_path, set={"simulator": {"scenario": "x"}})
+    for (svc, key), owner in RUN_OWNED.items():
+        with pytest.raises(ValidationError) as exc:
+            RunSettings(scenario="corridor", out=tmp_path, set={svc: {key: 1}})
+        assert f"{svc}.{key} is set by {owner}" in str(exc.value)
+    # what the machinery sets covers every setting the run adds to the scenario's
+    corridor = load_scenario("corridor")
+    ran = service_settings(RunSettings(scenario="corridor", out=tmp_path), corridor, tmp_path)
+    scene = corridor.service_settings()
+    given = {(svc, k) for svc, values in ran.items() for k in values if k not in scene[svc]}
+    assert given - set(RUN_KEYS.values()) <= set(RUN_OWNED)
 
 
 def test_every_run_field_a_scenario_may_default_and_a_bad_one_names_its_field(

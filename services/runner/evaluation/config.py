@@ -16,6 +16,7 @@ from services.runner.config import (
     MapMode,
     PlannerMode,
     check_sets,
+    refuse_owned,
 )
 from services.runtime import ServiceSets, SettingsError
 from services.scenes import FAMILIES
@@ -43,6 +44,25 @@ def controller_settings(name: str) -> tuple[MapMode, ControllerKind, PlannerMode
     m, c = CONTROLLERS[base]
     return m, c, "off" if name.endswith(LOCAL_SUFFIX) else "on"
 
+
+EVALUATION_OWNED: dict[tuple[str, str], str] = {
+    ("controller", "gamma_bar"): "--gamma",
+    ("controller", "controller"): "--controllers",
+    ("cbf", "mode"): "--controllers",
+    ("controller", "follow_path"): "--controllers (NAME-local runs without the planner)",
+    ("simulator", "seed"): "--seed",
+    ("simulator", "max_time"): "--time-limit-factor",
+    ("simulator", "clock"): "the evaluation (its episodes run in lockstep)",
+    ("controller", "clock"): "the evaluation (its episodes run in lockstep)",
+    ("simulator", "scenario"): "the evaluation's scene draws (--families, --scenes-per-family)",
+    ("simulator", "start_paused"): "the evaluation, which starts each episode's clock",
+    ("mapper", "snapshot_path"): "the evaluation (each episode's map is in its folder)",
+    ("mapper", "scenario"): "the evaluation, from each episode's scene",
+    ("mapper", "resume_from"): "the evaluation (every episode starts with an empty map)",
+}
+"""Service settings an evaluation sets for every episode, with the option that does: an
+evaluation's ``set`` of one is refused (the episodes' rows would name other settings than
+their stacks ran)."""
 
 NOISE_FILE = Path(__file__).resolve().parents[3] / "compose" / "noise.toml"
 """The presets of ``--noise`` (``compose/noise.toml``)."""
@@ -175,6 +195,7 @@ class EvaluationSettings(BaseModel):
     @field_validator("set")
     @classmethod
     def _sets(cls, v: ServiceSets) -> ServiceSets:
+        refuse_owned(v, EVALUATION_OWNED)
         return check_sets(v)
 
     @field_validator("scheduler")
