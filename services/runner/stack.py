@@ -16,7 +16,6 @@ from services.foundation.stack import Stack, parse_stack
 from services.runner.config import RUN_KEYS, RunSettings
 from services.runtime import SettingsError, toml_value
 
-"""Services of the closed loop, in data-flow order (each depends on the one before)."""
 SNAPSHOT_NAME = "mapper_snapshot.msgpack"
 """The mapper's snapshot in a run's output directory."""
 
