@@ -171,7 +171,8 @@ def mapper_items(stack: Stack, scen: Scenario | None, resume: str | None) -> lis
     The identity of ``scen`` that the mapper's snapshots carry and, with ``resume`` (a
     file, or ``""`` for the mapper's own ``snapshot_path`` in ``stack``), the snapshot to
     start from, checked here to be a map of ``scen``: UpError naming both identities if
-    it is not. Nothing for a stack without a mapper or a simulator.
+    it is not. Nothing for a stack without a mapper, or one that runs no scenario (no
+    simulator and no ``--scenario``).
     """
     if not stack.has("mapper"):
         if resume is not None:
